@@ -1,0 +1,32 @@
+# The two front-door commands: `make demo` and `make test`. Both build .venv from scratch
+# when it is missing or stale, so a fresh clone needs nothing else.
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip --disable-pip-version-check
+STAMP  := $(VENV)/.installed
+DEMO_OUT ?= demo-output
+
+.PHONY: install demo test bench clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
+	@echo "installing torch 2.13.0 (CPU) first, then vizcraft and its dependencies..."
+	@$(PIP) install -q "torch==2.13.0" 2>&1 | grep -v "is ignored: it is neither" || true
+	@$(PIP) install -q -e ".[test]" 2>&1 | grep -v "is ignored: it is neither" || true
+	@$(PY) -c "import vizcraft, torch, trimesh, moderngl; assert torch.__version__.startswith('2.13.0'), torch.__version__"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/vizcraft demo -o $(DEMO_OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -n 2 --timeout=900
+
+bench: $(STAMP)
+	$(PY) benchmarks/analysis.py
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

@@ -1,0 +1,185 @@
+"""Contacts between the parts of a shape (thesis section 2.2.4, spec "Analysis" 3).
+
+For every pair of parts whose surfaces come within ``near`` metres we store the minimum
+surface distance and the contact points, so each tool applies its own threshold (blend:
+0.1 % of the bounding-box diagonal; materials: 0.01 %).
+
+Distances are measured from one part's samples to the other part's *triangles*: comparing
+samples with samples overestimates gaps by up to the sample spacing, which misses about
+half of the real contacts at practical sample counts. Candidates come from one k-d tree over
+all samples; exact point-to-triangle distances from point-cloud-utils' AABB tree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import point_cloud_utils as pcu
+from scipy.spatial import cKDTree
+
+from ..geometry.sampling import PartSamples
+
+COVERAGE = 1.5  # a surface point lies within COVERAGE * spacing of some sample
+
+
+@dataclass
+class Contacts:
+    """Per-pair minimum distances and contact points.
+
+    Attributes
+    ----------
+    pairs : (K, 2) int64       part indices ``i < j``
+    distance : (K,) float64    minimum surface distance of the pair, metres
+    point_offsets : (K + 1,)   contact points of pair ``k`` are ``point_offsets[k]:[k+1]``
+    points : (Q, 3) float64    sample positions lying within ``near`` of the other part
+    points_other : (Q, 3)      the closest points on the other part's triangles
+    point_part : (Q,) int64    which part of the pair each point's sample belongs to
+    point_distance : (Q,)      distance of each point to the other part
+    near : float               the largest distance stored, metres
+    """
+
+    pairs: np.ndarray
+    distance: np.ndarray
+    point_offsets: np.ndarray
+    points: np.ndarray
+    points_other: np.ndarray
+    point_part: np.ndarray
+    point_distance: np.ndarray
+    near: float
+
+    def within(self, threshold: float) -> np.ndarray:
+        """(k, 2) pairs in contact at ``threshold`` metres."""
+        return self.pairs[self.distance <= threshold]
+
+    def points_of(self, k: int, threshold: float | None = None):
+        """Contact points of pair ``k``: (points, closest points on other part, part ids)."""
+        sl = slice(self.point_offsets[k], self.point_offsets[k + 1])
+        sel = np.ones(sl.stop - sl.start, bool) if threshold is None else self.point_distance[sl] <= threshold
+        return self.points[sl][sel], self.points_other[sl][sel], self.point_part[sl][sel]
+
+    def to_arrays(self, prefix: str = "contact_") -> dict[str, np.ndarray]:
+        return {prefix + k: getattr(self, k) for k in
+                ("pairs", "distance", "point_offsets", "points", "points_other", "point_part", "point_distance")}
+
+    @classmethod
+    def from_arrays(cls, arrays, near: float, prefix: str = "contact_") -> "Contacts":
+        return cls(*(np.asarray(arrays[prefix + k]) for k in
+                     ("pairs", "distance", "point_offsets", "points", "points_other", "point_part",
+                      "point_distance")), near=near)
+
+    @classmethod
+    def empty(cls, near: float) -> "Contacts":
+        z3 = np.zeros((0, 3))
+        return cls(np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(1, np.int64), z3, z3,
+                   np.zeros(0, np.int64), np.zeros(0), near)
+
+
+def find_contacts(parts, samples: PartSamples, spacing: float, near: float) -> Contacts:
+    """Find every pair of parts whose surfaces come within ``near`` metres.
+
+    Parameters
+    ----------
+    parts : sequence with ``vertices`` (n, 3) and ``faces`` (m, 3) per part
+    samples : PartSamples of those parts (spacing ``spacing``)
+    spacing : float    the sample spacing used, metres
+    near : float       largest distance to keep, metres
+    """
+    n_parts = len(parts)
+    if n_parts < 2 or len(samples.points) == 0:
+        return Contacts.empty(near)
+    radius = near + 2.0 * COVERAGE * spacing
+    tree = cKDTree(samples.points)
+    close = tree.query_pairs(radius, output_type="ndarray")
+    if len(close) == 0:
+        return Contacts.empty(near)
+    pa, pb = samples.part[close[:, 0]], samples.part[close[:, 1]]
+    cross = pa != pb
+    close, pa, pb = close[cross], pa[cross], pb[cross]
+    # (sample, other part) candidates in both directions, deduplicated
+    cand_sample = np.concatenate([close[:, 0], close[:, 1]])
+    cand_target = np.concatenate([pb, pa])
+    key = np.unique(cand_target * len(samples.points) + cand_sample)
+    cand_target, cand_sample = key // len(samples.points), key % len(samples.points)
+
+    rec_sample, rec_target, rec_dist, rec_closest = [], [], [], []
+    bounds = np.searchsorted(cand_target, np.arange(n_parts + 1))
+    for target in range(n_parts):
+        idx = cand_sample[bounds[target]:bounds[target + 1]]
+        if len(idx) == 0:
+            continue
+        part = parts[target]
+        v = np.ascontiguousarray(part.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(part.faces, dtype=np.int64)
+        d, fi, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(samples.points[idx]), v, f)
+        d = np.asarray(d)
+        ok = d <= near
+        if not ok.any():
+            continue
+        closest = pcu.interpolate_barycentric_coords(f, np.asarray(fi)[ok], np.asarray(bc)[ok], v)
+        rec_sample.append(idx[ok])
+        rec_target.append(np.full(int(ok.sum()), target, np.int64))
+        rec_dist.append(d[ok])
+        rec_closest.append(np.asarray(closest).reshape(-1, 3))
+    if not rec_sample:
+        return Contacts.empty(near)
+    s_idx = np.concatenate(rec_sample)
+    tgt = np.concatenate(rec_target)
+    dist = np.concatenate(rec_dist)
+    closest = np.concatenate(rec_closest)
+    src = samples.part[s_idx]
+    lo, hi = np.minimum(src, tgt), np.maximum(src, tgt)
+    pair_key = lo * n_parts + hi
+    order = np.lexsort((s_idx, pair_key))
+    pair_key, s_idx, src, dist, closest = pair_key[order], s_idx[order], src[order], dist[order], closest[order]
+    uniq, start = np.unique(pair_key, return_index=True)
+    offsets = np.concatenate([start, [len(pair_key)]]).astype(np.int64)
+    min_dist = np.minimum.reduceat(dist, start)
+    pairs = np.stack([uniq // n_parts, uniq % n_parts], axis=1).astype(np.int64)
+    return Contacts(pairs, min_dist, offsets, samples.points[s_idx], closest, src.astype(np.int64), dist, near)
+
+
+def adjacency(n_parts: int, contacts: Contacts, threshold: float, centers: np.ndarray):
+    """Part adjacency for the hierarchy: contacts within ``threshold``, plus links that join
+    otherwise disconnected groups of parts through their closest pair.
+
+    Real models have floating parts (a lamp shade hovering over its bulb). The hierarchy
+    must keep every node connected, so each disconnected group is linked to its nearest
+    group (minimum stored distance, else nearest centres) — a minimum spanning forest
+    over the groups. Returns (edges (E, 2), is_contact (E,) bool).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+    edges = contacts.within(threshold)
+    if n_parts <= 1:
+        return edges.reshape(-1, 2), np.ones(len(edges), bool)
+    g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_parts, n_parts))
+    n_groups, label = connected_components(g, directed=False)
+    if n_groups == 1:
+        return edges, np.ones(len(edges), bool)
+    # distance between parts: stored pair distance where known, else centre distance
+    # (offset so that a stored distance always wins)
+    d = np.linalg.norm(centers[:, None] - centers[None], axis=2)
+    d += d.max() + 1.0
+    if len(contacts.pairs):
+        d[contacts.pairs[:, 0], contacts.pairs[:, 1]] = contacts.distance
+        d[contacts.pairs[:, 1], contacts.pairs[:, 0]] = contacts.distance
+    # the best link between every two groups
+    ii, jj = np.triu_indices(n_parts, 1)
+    cross = label[ii] != label[jj]
+    ii, jj = ii[cross], jj[cross]
+    ga, gb = np.minimum(label[ii], label[jj]), np.maximum(label[ii], label[jj])
+    dist = d[ii, jj]
+    order = np.lexsort((dist, gb, ga))
+    ga, gb, ii, jj, dist = ga[order], gb[order], ii[order], jj[order], dist[order]
+    first = np.concatenate([[True], (ga[1:] != ga[:-1]) | (gb[1:] != gb[:-1])])
+    ga, gb, ii, jj, dist = ga[first], gb[first], ii[first], jj[first], dist[first]
+    group_graph = coo_matrix((dist + 1e-12, (ga, gb)), shape=(n_groups, n_groups))
+    mst = minimum_spanning_tree(group_graph).tocoo()
+    link_of = {(a, b): (i, j) for a, b, i, j in zip(ga.tolist(), gb.tolist(), ii.tolist(), jj.tolist())}
+    links = np.array([link_of[(min(a, b), max(a, b))] for a, b in zip(mst.row.tolist(), mst.col.tolist())],
+                     dtype=np.int64).reshape(-1, 2)
+    all_edges = np.concatenate([edges, links]) if len(edges) else links
+    is_contact = np.concatenate([np.ones(len(edges), bool), np.zeros(len(links), bool)])
+    return all_edges, is_contact

@@ -1,0 +1,298 @@
+"""The ``vizcraft`` command line: a thin layer over the Python API.
+
+Every command that reports results takes ``--json`` and then prints one JSON object with a
+``"version"`` field (schemas in the README). Errors go to stderr, name the file or shape and
+the reason, and exit with status 1 (2 for bad arguments).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import __version__
+
+JSON_VERSION = 1
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="vizcraft: data-driven tools for making new 3D and video content.")
+corpus_app = typer.Typer(no_args_is_help=True, help="Inspect an analysed corpus.")
+app.add_typer(corpus_app, name="corpus")
+
+err = Console(stderr=True)
+out = Console()
+
+
+def _emit_json(payload: dict) -> None:
+    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _fail(message: str, code: int = 1) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+@app.callback(invoke_without_command=True)
+def _main(version: bool = typer.Option(False, "--version", help="Print the version and exit.")):
+    if version:
+        out.print(f"vizcraft {__version__}")
+        raise typer.Exit()
+
+
+# --------------------------------------------------------------------------- analyze
+@app.command()
+def analyze(
+    paths: List[Path] = typer.Argument(..., help="Mesh files or folders (searched recursively)."),
+    corpus: Path = typer.Option(..., "--corpus", help="Corpus directory (created if missing)."),
+    category: Optional[str] = typer.Option(None, help="Category stored with every shape of this run."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Local worker processes (default: all cores)."),
+    cluster: Optional[str] = typer.Option(None, help="dask.distributed scheduler address, e.g. tcp://host:8786."),
+    spacing: float = typer.Option(0.01, min=1e-4, max=0.2, help="Sample spacing, fraction of the bounding-box diagonal."),
+    force: bool = typer.Option(False, help="Re-analyse shapes even when unchanged."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON report."),
+):
+    """Analyse shapes (parts, samples, contacts, symmetry, hierarchy) into a corpus."""
+    from .analysis import AnalysisSettings
+    from .corpus import analyze_paths
+
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        _fail(f"no such file or folder: {', '.join(missing)}")
+    settings = AnalysisSettings(spacing=spacing)
+    with Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), console=err, transient=as_json) as bar:
+        task = bar.add_task("", total=None)
+
+        def progress(done, total, name):
+            bar.update(task, completed=done, total=total, description=name)
+
+        report = analyze_paths(paths, corpus, category=category, workers=workers, cluster=cluster,
+                               settings=settings, force=force, progress=progress)
+    if as_json:
+        _emit_json({"command": "analyze", "corpus": str(corpus), **report.to_dict()})
+    else:
+        table = Table("shape", "parts", "contacts", "symmetry", "levels", "s", title=f"corpus {corpus}")
+        for row in report.analysed:
+            table.add_row(row["name"], str(row["parts"]), str(row["contacts"]), row["symmetry"],
+                          str(row["levels"]), f"{row.get('seconds') or 0:.2f}")
+        if report.analysed:
+            out.print(table)
+        for f in report.failed:
+            err.print(f"[yellow]skipped[/] {f['name']}: {f['error']}", highlight=False)
+        out.print(f"{len(report.analysed)} analysed, {len(report.skipped)} unchanged, {len(report.failed)} failed"
+                  + (" (interrupted: the corpus holds everything finished so far)" if report.interrupted else ""))
+    if report.interrupted:
+        raise typer.Exit(130)
+
+
+# --------------------------------------------------------------------------- corpus
+def _open_corpus(path: Path):
+    from .corpus import Corpus
+
+    c = Corpus(path)
+    if not (path / "catalog.sqlite").is_file():
+        _fail(f"{path}: not a vizcraft corpus (no catalog.sqlite); create one with `vizcraft analyze FILES --corpus {path}`")
+    return c
+
+
+@corpus_app.command("list")
+def corpus_list(
+    corpus: Path = typer.Option(..., "--corpus", help="Corpus directory."),
+    errors: bool = typer.Option(False, help="Also list shapes that failed analysis."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """List the shapes of a corpus with part, contact and symmetry counts."""
+    c = _open_corpus(corpus)
+    entries = c.entries(status=None if errors else "ok")
+    rows = [{"name": e.name, "category": e.category, "status": e.status, "parts": e.n_parts,
+             "contacts": e.n_contacts, "symmetry": e.symmetry, "levels": e.levels, "error": e.error,
+             "source": e.source} for e in entries]
+    if as_json:
+        _emit_json({"command": "corpus list", "corpus": str(corpus), "shapes": rows})
+        return
+    table = Table("name", "category", "parts", "contacts", "symmetry", "levels", title=f"{corpus} ({len(rows)} shapes)")
+    for r in rows:
+        if r["status"] == "ok":
+            table.add_row(r["name"], r["category"] or "", str(r["parts"]), str(r["contacts"]), r["symmetry"], str(r["levels"]))
+        else:
+            table.add_row(r["name"], r["category"] or "", "-", "-", "[red]error[/]", r["error"] or "")
+    out.print(table)
+
+
+@corpus_app.command("show")
+def corpus_show(
+    name: str = typer.Argument(..., help="Shape name (path relative to the analysed folder, no extension)."),
+    corpus: Path = typer.Option(..., "--corpus", help="Corpus directory."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Show one shape's parts, contacts, symmetry and hierarchy."""
+    c = _open_corpus(corpus)
+    try:
+        a = c.load(name)
+    except (KeyError, ValueError) as exc:
+        _fail(str(exc).strip('"'))
+    payload = _describe(a)
+    if as_json:
+        _emit_json({"command": "corpus show", **payload})
+        return
+    s = payload["summary"]
+    out.print(f"[bold]{a.name}[/]  ({a.source})  category={a.category}  diagonal={a.diagonal:.3f} m")
+    t = Table("#", "part", "material", "faces", "area m²", "centre", title="parts")
+    for p in payload["parts"]:
+        t.add_row(str(p["index"]), p["name"], p["material"], str(p["faces"]), f"{p['area']:.4g}",
+                  " ".join(f"{x:.3f}" for x in p["center"]))
+    out.print(t)
+    out.print(f"contacts (≤ {a.settings.contact_threshold:.2%} of diagonal): {s['contacts']}  "
+              f"pairs stored (≤ {a.settings.near:.1%}): {s['pairs_stored']}")
+    sym = payload["symmetry"]
+    out.print(f"symmetry: {sym['kind']} (support {sym['support']:.0%})")
+    for lv in payload["hierarchy"]:
+        out.print(f"level {lv['level']}: {len(lv['nodes'])} nodes  "
+                  + "  ".join(f"[{','.join(map(str, n['parts']))}]" + (f"~{n['partner']}" if n["partner"] >= 0 else "")
+                              for n in lv["nodes"][:12]) + (" ..." if len(lv["nodes"]) > 12 else ""))
+    for w in a.warnings:
+        err.print(f"[yellow]warning:[/] {w}", highlight=False)
+
+
+def _describe(a) -> dict:
+    th = a.settings.contact_threshold * a.diagonal
+    pairs = a.contacts.pairs
+    sym = a.symmetry.to_dict()
+    sym.pop("part_map_inverse", None)
+    return {
+        "name": a.name,
+        "source": a.source,
+        "category": a.category,
+        "summary": a.summary(),
+        "parts": [{"index": i, "name": p.name, "node": p.node, "material": a.materials[p.material].name,
+                   "faces": int(len(p.faces)), "area": float(a.areas[i]),
+                   "center": a.frames[i].center.round(6).tolist(),
+                   "singular_values": a.frames[i].singular_values.round(6).tolist()} for i, p in enumerate(a.parts)],
+        "contacts": [{"parts": [int(i), int(j)], "distance": float(d), "in_contact": bool(d <= th)}
+                     for (i, j), d in zip(pairs, a.contacts.distance)],
+        "symmetry": sym,
+        "hierarchy": [{"level": k, "nodes": [{"id": n.id, "parts": n.parts, "parent": n.parent, "partner": n.partner,
+                                               "group": n.group, "symmetry": n.symmetry.kind}
+                                              for n in a.hierarchy.level(k)]}
+                      for k in range(a.hierarchy.depth)],
+    }
+
+
+# --------------------------------------------------------------------------- render
+@app.command()
+def render(
+    shape: str = typer.Argument(..., help="A corpus shape name (with --corpus) or a mesh file."),
+    output: Path = typer.Option(..., "-o", "--output", help="PNG to write."),
+    corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus to look the shape up in."),
+    color_by: str = typer.Option("material", "--color-by", help="material | part | level:K"),
+    size: int = typer.Option(768, min=64, max=4096, help="Image width and height in pixels."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Render a shape offscreen to a PNG (no display needed)."""
+    from .render import save_png
+    from .render.views import parse_color_by, render_shape
+
+    try:
+        parse_color_by(color_by)
+    except ValueError as exc:
+        _fail(str(exc), 2)
+    target = _resolve_shape(shape, corpus, need_analysis=color_by.startswith("level:"))
+    try:
+        image = render_shape(target, color_by=color_by, width=size, height=size)
+    except ValueError as exc:
+        _fail(f"{shape}: {exc}", 2)
+    save_png(output, image)
+    if as_json:
+        _emit_json({"command": "render", "shape": shape, "output": str(output), "color_by": color_by,
+                    "width": size, "height": size})
+    else:
+        out.print(f"wrote {output}")
+
+
+def _resolve_shape(shape: str, corpus: Optional[Path], need_analysis: bool):
+    """A corpus entry, or a mesh file (analysed on the fly when the caller needs it)."""
+    from .analysis import analyze_shape
+    from .geometry import ShapeFileError, load_shape
+
+    if corpus is not None:
+        c = _open_corpus(corpus)
+        if shape in c:
+            return c.load(shape)
+        if not Path(shape).is_file():
+            try:
+                c.load(shape)
+            except (KeyError, ValueError) as exc:
+                _fail(str(exc).strip('"'))
+    if not Path(shape).is_file():
+        _fail(f"{shape}: no such file" + ("" if corpus else " (to use a corpus name, pass --corpus DIR)"))
+    try:
+        loaded = load_shape(shape)
+        return analyze_shape(loaded) if need_analysis else loaded
+    except (ShapeFileError, ValueError) as exc:
+        _fail(str(exc))
+
+
+# --------------------------------------------------------------------------- fixtures & demo
+@app.command()
+def fixtures(
+    output: Path = typer.Argument(..., help="Folder to write GLB files (and .truth.json sidecars) into."),
+    per_category: int = typer.Option(2, min=1, max=50, help="Shapes per category."),
+    seed: int = typer.Option(0, help="Random seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Generate procedural multi-part objects with materials and known answers."""
+    from .fixtures import generate_corpus
+
+    paths = generate_corpus(output, per_category=per_category, seed=seed)
+    if as_json:
+        _emit_json({"command": "fixtures", "output": str(output), "files": [str(p) for p in paths]})
+    else:
+        out.print(f"wrote {len(paths)} shapes under {output}")
+
+
+@app.command()
+def demo(
+    output: Path = typer.Option(Path("demo-output"), "-o", "--output", help="Folder for the demo's results."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Run the built-in demo: analyse the procedural corpus and render it by hierarchy level."""
+    from .demo import run_demo
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=as_json) as bar:
+        task = bar.add_task("demo", total=None)
+
+        def progress(done, total, what):
+            bar.update(task, completed=done, total=total, description=what)
+
+        result = run_demo(output, progress=progress)
+    if as_json:
+        _emit_json({"command": "demo", **result})
+    else:
+        for k, v in result["outputs"].items():
+            out.print(f"{k}: {v}")
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,131 @@
+"""Analysing files into a corpus, on all local cores or on a dask.distributed cluster.
+
+Each file is one task: :func:`analyze_file` loads and analyses it and returns the
+serialised analysis (or the reason it failed). Only the caller writes to the corpus, so
+workers need no shared file system and a failure never leaves a half-written entry.
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+from ..analysis.pipeline import AnalysisSettings, analyze_shape
+from ..geometry.io import ShapeFileError, load_shape
+from .store import Corpus, file_hash, find_mesh_files, settings_hash
+
+
+@dataclass
+class AnalyzeReport:
+    """What one ``analyze`` run did: per-file rows and the counts."""
+
+    analysed: list[dict] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: list[dict] = field(default_factory=list)
+    interrupted: bool = False
+
+    def to_dict(self) -> dict:
+        return {"analysed": len(self.analysed), "skipped": len(self.skipped), "failed": len(self.failed),
+                "interrupted": self.interrupted, "shapes": self.analysed, "errors": self.failed,
+                "unchanged": self.skipped}
+
+
+def analyze_file(path: str, name: str, settings: dict, category: str | None = None) -> dict:
+    """Analyse one file; never raises. Returns name, ok, data (npz bytes), summary or error."""
+    try:
+        shape = load_shape(path, name=name)
+        analysis = analyze_shape(shape, AnalysisSettings.from_dict(settings), category=category)
+        analysis.source = str(path)
+        return {"name": name, "ok": True, "data": analysis.to_bytes(), "summary": analysis.summary(),
+                "timings": analysis.timings}
+    except (ShapeFileError, ValueError) as exc:
+        return {"name": name, "ok": False, "error": str(exc)}
+    except MemoryError:
+        return {"name": name, "ok": False, "error": f"{path}: out of memory while analysing (file too large)"}
+    except Exception as exc:  # an analysis bug must not stop the whole run; report it by file
+        tb = traceback.format_exc(limit=3)
+        return {"name": name, "ok": False, "error": f"{path}: analysis failed ({type(exc).__name__}: {exc})",
+                "traceback": tb}
+
+
+def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, workers: int | None = None,
+                  cluster: str | None = None, settings: AnalysisSettings | None = None, force: bool = False,
+                  progress: Callable[[int, int, str], None] | None = None) -> AnalyzeReport:
+    """Analyse mesh files and folders (recursively) into ``corpus_dir``.
+
+    Parameters
+    ----------
+    paths : files or folders; names are paths relative to the folder given, without extension
+    corpus_dir : the corpus directory (created if missing)
+    category : stored with every shape of this run
+    workers : local processes (default: all cores); ignored with ``cluster``
+    cluster : address of a dask.distributed scheduler (``tcp://host:8786``) to run tasks on
+    force : re-analyse even unchanged shapes
+    progress : called as ``progress(done, total, name)`` after each file
+    """
+    settings = settings or AnalysisSettings()
+    corpus = Corpus(corpus_dir).create()
+    shash = settings_hash(settings)
+    report = AnalyzeReport()
+    todo = []
+    for path, name in find_mesh_files(paths):
+        if not path.is_file():
+            report.failed.append({"name": name, "error": f"{path}: no such file"})
+            continue
+        h = file_hash(path)
+        if not force and corpus.is_current(name, h, shash):
+            report.skipped.append(name)
+            continue
+        todo.append((str(path), name, h))
+    total = len(todo)
+    hashes = {name: (src, h) for src, name, h in todo}
+    sdict = settings.to_dict()
+
+    def record(result: dict) -> None:
+        src, h = hashes[result["name"]]
+        if result["ok"]:
+            corpus.put(result["name"], src, h, shash, result["data"], result["summary"], category)
+            report.analysed.append(result["summary"] | {"seconds": result["timings"].get("total_s")})
+        else:
+            corpus.put_error(result["name"], src, h, shash, result["error"], category)
+            report.failed.append({"name": result["name"], "error": result["error"]})
+        if progress:
+            progress(len(report.analysed) + len(report.failed), total, result["name"])
+
+    if total == 0:
+        return report
+    try:
+        if cluster:
+            _run_on_cluster(cluster, todo, sdict, category, record)
+        else:
+            n = max(1, min(workers or os.cpu_count() or 1, total))
+            if n == 1:
+                for src, name, _ in todo:
+                    record(analyze_file(src, name, sdict, category))
+            else:
+                with ProcessPoolExecutor(max_workers=n) as pool:
+                    futures = [pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo]
+                    try:
+                        for fut in as_completed(futures):
+                            record(fut.result())
+                    except BaseException:
+                        for f in futures:
+                            f.cancel()
+                        raise
+    except KeyboardInterrupt:
+        report.interrupted = True
+    return report
+
+
+def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
+    from dask.distributed import Client, as_completed as dask_completed
+
+    with Client(address, timeout="30s") as client:
+        futures = [client.submit(analyze_file, src, name, sdict, category, key=f"vizcraft-analyze-{name}-{h[:12]}",
+                                 pure=False) for src, name, h in todo]
+        for fut in dask_completed(futures):
+            record(fut.result())

@@ -1,0 +1,111 @@
+"""Segmentation of a triangle mesh into parts: weld, then connected components.
+
+Loaders split vertices along UV and normal seams, so a raw mesh's components are far too
+many (a median of ~99 instead of ~10 on the shared models). We weld vertices that share a
+position first, then label connected components over the welded triangles. Open meshes are
+kept (unlike trimesh's ``split()`` default, which drops non-watertight pieces).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+
+def weld_vertices(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.0):
+    """Merge vertices that share a position.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    tolerance : float
+        Positions closer than this (per coordinate, after quantisation) merge; 0 merges
+        only bit-identical positions up to float rounding (1e-9 of the extent).
+
+    Returns
+    -------
+    vertices : (k, 3) float   the unique positions, in order of first use
+    faces : (m, 3) int        re-indexed
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 1.0
+    step = tolerance if tolerance > 0 else max(extent, 1e-12) * 1e-9
+    keys = np.round(vertices / step).astype(np.int64)
+    # hash rows into one int64 per vertex, then unique on that (much faster than axis=0)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if np.prod(span.astype(np.float64)) < 2 ** 62:
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+    else:
+        _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return vertices[first], inverse[faces]
+
+
+def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
+    """Weld, drop degenerate/non-finite triangles, and split into connected components.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    parts : list of (vertices (k, 3) float64, faces (j, 3) int64, face_ids (j,) int64)
+        One entry per connected component, ordered by its first face in the input;
+        ``face_ids`` index the input ``faces`` (to carry per-face attributes over).
+    dropped : int
+        Number of input triangles dropped (non-finite vertex, repeated index, zero area).
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0 or len(vertices) == 0:
+        return [], len(faces)
+    in_range = (faces >= 0).all(axis=1) & (faces < len(vertices)).all(axis=1)
+    finite_vertex = np.isfinite(vertices).all(axis=1)
+    keep = in_range.copy()
+    keep[in_range] &= finite_vertex[faces[in_range]].all(axis=1)
+    face_ids = np.flatnonzero(keep)
+    if len(face_ids) == 0:
+        return [], len(faces)
+    used = np.unique(faces[face_ids])
+    welded_v, welded_f = weld_vertices(vertices[used], np.searchsorted(used, faces[face_ids]))
+    tri = welded_v[welded_f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    scale = float(np.ptp(welded_v, axis=0).max()) or 1.0
+    good = (
+        (welded_f[:, 0] != welded_f[:, 1])
+        & (welded_f[:, 1] != welded_f[:, 2])
+        & (welded_f[:, 0] != welded_f[:, 2])
+        & (area2 > (scale * 1e-12) ** 2)
+    )
+    welded_f, face_ids = welded_f[good], face_ids[good]
+    dropped = len(faces) - len(face_ids)
+    if len(face_ids) == 0:
+        return [], dropped
+
+    n = len(welded_v)
+    edges = np.concatenate([welded_f[:, [0, 1]], welded_f[:, [1, 2]]])
+    graph = sp.coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, vertex_label = connected_components(graph, directed=False)
+    face_label = vertex_label[welded_f[:, 0]]
+    # order components by first appearance so part order follows the file
+    _, first_face = np.unique(face_label, return_index=True)
+    rank = np.empty(vertex_label.max() + 1, dtype=np.int64)
+    rank[face_label[np.sort(first_face)]] = np.arange(len(first_face))
+    face_label = rank[face_label]
+
+    order = np.argsort(face_label, kind="stable")
+    bounds = np.searchsorted(face_label[order], np.arange(len(first_face) + 1))
+    parts = []
+    for c in range(len(first_face)):
+        sel = order[bounds[c]:bounds[c + 1]]
+        f = welded_f[sel]
+        verts, local = np.unique(f, return_inverse=True)
+        parts.append((welded_v[verts], local.reshape(-1, 3).astype(np.int64), face_ids[sel]))
+    return parts, dropped

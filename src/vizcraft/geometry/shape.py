@@ -1,0 +1,84 @@
+"""A multi-part shape: parts (triangle meshes in world coordinates) and their materials."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .material import Material
+
+
+@dataclass
+class Part:
+    """One part: a connected triangle mesh with a single material.
+
+    Attributes
+    ----------
+    name : str
+        Unique within the shape: the source node name, with ``#k`` appended when one node
+        holds several parts.
+    vertices : (n, 3) float64
+        World coordinates in metres, Y up.
+    faces : (m, 3) int64
+        Triangles indexing ``vertices``.
+    material : int
+        Index into :attr:`Shape.materials`.
+    node : str
+        Name of the scene node the part came from.
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    material: int = 0
+    node: str = ""
+
+    @property
+    def area(self) -> float:
+        return float(triangle_areas(self.vertices, self.faces).sum())
+
+    @property
+    def bounds(self) -> np.ndarray:
+        return np.stack([self.vertices.min(0), self.vertices.max(0)])
+
+
+@dataclass
+class Shape:
+    """A shape as vizcraft works with it: parts, one material each.
+
+    ``warnings`` collects what loading had to fix or guess (missing MTL, dropped NaN faces),
+    each message naming the file.
+    """
+
+    name: str
+    parts: list[Part]
+    materials: list[Material]
+    source: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) axis-aligned bounds over all parts."""
+        lo = np.min([p.vertices.min(0) for p in self.parts], axis=0)
+        hi = np.max([p.vertices.max(0) for p in self.parts], axis=0)
+        return np.stack([lo, hi])
+
+    @property
+    def diagonal(self) -> float:
+        """Length of the bounding-box diagonal in metres."""
+        lo, hi = self.bounds
+        return float(np.linalg.norm(hi - lo))
+
+    @property
+    def n_faces(self) -> int:
+        return int(sum(len(p.faces) for p in self.parts))
+
+    def part_material(self, index: int) -> Material:
+        return self.materials[self.parts[index].material]
+
+
+def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) areas of the triangles ``faces`` (m, 3) over ``vertices`` (n, 3)."""
+    tri = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
