@@ -175,13 +175,20 @@ def _split(node: Node, centers, sv, s: HierarchySettings) -> list[list[int]]:
 def _enforce_connectivity(groups, adj, areas, similar_size: float):
     """Separate every group into contact-connected pieces, then merge back to the count."""
     target = len(groups)
+    # pieces = components of the adjacency restricted to edges inside one group (one call)
+    n_parts = adj.shape[0]
+    group_of = np.full(n_parts, -1, dtype=np.int64)
+    for g, (_, parts) in enumerate(groups):
+        group_of[parts] = g
+    coo = adj.tocoo()
+    inside = (group_of[coo.row] == group_of[coo.col]) & (group_of[coo.row] >= 0)
+    sub = coo_matrix((np.ones(int(inside.sum())), (coo.row[inside], coo.col[inside])), shape=adj.shape)
+    _, label = connected_components(sub, directed=False)
     pieces: list[tuple[int, list[int]]] = []
-    for parent, parts in groups:
+    for g, (parent, parts) in enumerate(groups):
         parts = np.asarray(parts)
-        sub = adj[parts][:, parts]
-        n_comp, label = connected_components(sub, directed=False)
-        for c in range(n_comp):
-            pieces.append((parent, parts[label == c].tolist()))
+        for c in np.unique(label[parts]):
+            pieces.append((parent, parts[label[parts] == c].tolist()))
     if len(pieces) == target:
         return pieces
     area = np.array([areas[p].sum() for _, p in pieces])

@@ -73,8 +73,11 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
     face_ids = np.flatnonzero(keep)
     if len(face_ids) == 0:
         return [], len(faces)
-    used = np.unique(faces[face_ids])
-    welded_v, welded_f = weld_vertices(vertices[used], np.searchsorted(used, faces[face_ids]))
+    used_mask = np.zeros(len(vertices), dtype=bool)
+    used_mask[faces[face_ids].ravel()] = True
+    used = np.flatnonzero(used_mask)
+    remap = np.cumsum(used_mask) - 1  # old vertex index -> index among used vertices
+    welded_v, welded_f = weld_vertices(vertices[used], remap[faces[face_ids]])
     tri = welded_v[welded_f]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     scale = float(np.ptp(welded_v, axis=0).max()) or 1.0
@@ -90,9 +93,18 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
         return [], dropped
 
     n = len(welded_v)
+    # drop vertices that only degenerate faces used
+    used_mask = np.zeros(n, dtype=bool)
+    used_mask[welded_f.ravel()] = True
+    if not used_mask.all():
+        remap = np.cumsum(used_mask) - 1
+        welded_v, welded_f = welded_v[used_mask], remap[welded_f]
+        n = len(welded_v)
     edges = np.concatenate([welded_f[:, [0, 1]], welded_f[:, [1, 2]]])
     graph = sp.coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    _, vertex_label = connected_components(graph, directed=False)
+    n_comp, vertex_label = connected_components(graph, directed=False)
+    if n_comp == 1:
+        return [(welded_v, welded_f, face_ids)], dropped
     face_label = vertex_label[welded_f[:, 0]]
     # order components by first appearance so part order follows the file
     _, first_face = np.unique(face_label, return_index=True)
