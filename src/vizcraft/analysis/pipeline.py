@@ -199,7 +199,7 @@ def analyze_shape(shape: Shape, settings: AnalysisSettings | None = None,
     timings["sample_s"] = time.perf_counter() - t0
 
     t = time.perf_counter()
-    frames = [pca_frame(samples.of_part(i)) for i in range(len(shape.parts))]
+    frames = [pca_frame(samples.of_part(i), center=p.surface_centroid) for i, p in enumerate(shape.parts)]
     areas = np.array([p.area for p in shape.parts])
     timings["pca_s"] = time.perf_counter() - t
 

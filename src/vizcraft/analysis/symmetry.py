@@ -235,7 +235,7 @@ def _refine_reflection(sym: Symmetry, centers, evaluate) -> Symmetry:
     d *= np.sign(d @ sym.normal)[:, None]
     normal = d.sum(0)
     normal /= np.linalg.norm(normal)
-    on_plane = np.concatenate([0.5 * (centers[pairs] + centers[m[pairs]]), centers[m == i]])
+    on_plane = 0.5 * (centers[pairs] + centers[m[pairs]])
     point = normal * float(np.mean(on_plane @ normal))
     refined = evaluate(Symmetry("reflection", normal=normal, point=point))
     return refined if refined.support >= sym.support else sym

@@ -43,8 +43,11 @@ class PCAFrame:
                    np.asarray(d["singular_values"], float))
 
 
-def pca_frame(points: np.ndarray) -> PCAFrame:
+def pca_frame(points: np.ndarray, center: np.ndarray | None = None) -> PCAFrame:
     """PCA frame of ``points`` (n, 3), with a deterministic sign per axis.
+
+    ``center`` overrides the points' mean (e.g. the exact area centroid of a mesh, which
+    unlike a sample mean has no sampling noise).
 
     Each axis points towards the side with the longer tail (positive third moment) and,
     when the point set is symmetric along it, towards its largest world component; the
@@ -53,7 +56,7 @@ def pca_frame(points: np.ndarray) -> PCAFrame:
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return PCAFrame(np.zeros(3), np.eye(3), np.zeros(3))
-    center = points.mean(axis=0)
+    center = points.mean(axis=0) if center is None else np.asarray(center, dtype=np.float64)
     centred = points - center
     if len(points) < 2:
         return PCAFrame(center, np.eye(3), np.zeros(3))

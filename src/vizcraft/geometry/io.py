@@ -76,7 +76,9 @@ def load_shape(path, name: str | None = None) -> Shape:
     parts: list[Part] = []
     n_dropped = 0
     parents = scene.graph.transforms.parents
-    for node in scene.graph.nodes_geometry:
+    geometry_order = {g: i for i, g in enumerate(scene.geometry)}
+    nodes = sorted(scene.graph.nodes_geometry, key=lambda n: (geometry_order.get(scene.graph[n][1], 0), str(n)))
+    for node in nodes:
         transform, geom_name = scene.graph[node]
         node_name = _source_node_name(node, parents, scene)
         geom = scene.geometry.get(geom_name)
@@ -331,24 +333,27 @@ def _write_glb(shape: Shape, path: Path) -> None:
 
 
 def _write_obj(shape: Shape, path: Path) -> None:
+    """OBJ with one ``o`` group per part and an MTL of Phong views (names made unique)."""
     mtl_path = path.with_suffix(".mtl")
-    lines = [f"# vizcraft: {shape.name}", f"mtllib {mtl_path.name}"]
+    names, seen = [], set()
+    for i, m in enumerate(shape.materials):
+        n = mtl_safe_name(m.name)
+        n = n if n not in seen else f"{n}_{i}"
+        seen.add(n)
+        names.append(n)
+    chunks = [f"# vizcraft: {shape.name}\nmtllib {mtl_path.name}\n"]
     base = 1
-    chunks = []
     for part in shape.parts:
-        header = f"o {mtl_safe_name(part.name)}\nusemtl {mtl_safe_name(shape.materials[part.material].name)}_{part.material}\n"
-        v = _format_rows("v", part.vertices, "%.7g")
-        f = _format_rows("f", part.faces + base, "%d")
-        chunks.append(header + v + f)
+        chunks.append(f"o {mtl_safe_name(part.name)}\nusemtl {names[part.material]}\n")
+        chunks.append(_format_rows("v", part.vertices, "%.9g"))
+        chunks.append(_format_rows("f", part.faces + base, "%d"))
         base += len(part.vertices)
-    mtl = "".join(
-        m.to_mtl().replace(f"newmtl {mtl_safe_name(m.name)}\n", f"newmtl {mtl_safe_name(m.name)}_{i}\n", 1) + "\n"
-        for i, m in enumerate(shape.materials)
-    )
+    mtl = "".join(m.to_mtl().replace(f"newmtl {mtl_safe_name(m.name)}\n", f"newmtl {n}\n", 1) + "\n"
+                  for m, n in zip(shape.materials, names))
     with atomic_path(mtl_path) as tmp:
         tmp.write_text(mtl)
     with atomic_path(path) as tmp:
-        tmp.write_text("\n".join(lines) + "\n" + "".join(chunks))
+        tmp.write_text("".join(chunks))
 
 
 def _format_rows(prefix: str, rows: np.ndarray, fmt: str) -> str:

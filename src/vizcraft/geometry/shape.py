@@ -42,6 +42,15 @@ class Part:
     def bounds(self) -> np.ndarray:
         return np.stack([self.vertices.min(0), self.vertices.max(0)])
 
+    @property
+    def surface_centroid(self) -> np.ndarray:
+        """(3,) area-weighted centroid of the surface (exact; what a dense sampling's mean tends to)."""
+        tri = self.vertices[self.faces]
+        w = triangle_areas(self.vertices, self.faces)
+        if w.sum() <= 0:
+            return self.vertices.mean(0)
+        return (tri.mean(axis=1) * w[:, None]).sum(0) / w.sum()
+
 
 @dataclass
 class Shape:
