@@ -26,7 +26,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 corpus_app = typer.Typer(no_args_is_help=True, help="Inspect an analysed corpus.")
 app.add_typer(corpus_app, name="corpus")
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)
 out = Console()
 
 

@@ -72,7 +72,12 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
     shash = settings_hash(settings)
     report = AnalyzeReport()
     todo = []
-    for path, name in find_mesh_files(paths):
+    collisions: list = []
+    files = find_mesh_files(paths, collisions)
+    for path, name, kept in collisions:
+        report.failed.append({"name": name, "error": f"{path}: its corpus name {name!r} is already taken by {kept}; "
+                                                     "analyse their common parent folder so both get distinct names"})
+    for path, name in files:
         if not path.is_file():
             report.failed.append({"name": name, "error": f"{path}: no such file"})
             continue

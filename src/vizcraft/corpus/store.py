@@ -89,16 +89,28 @@ def shape_name(path: Path, root: Path) -> str:
     return rel.with_suffix("").as_posix()
 
 
-def find_mesh_files(paths) -> list[tuple[Path, str]]:
-    """Expand files and folders (recursively) into (file, corpus name) pairs, sorted."""
+def find_mesh_files(paths, collisions: list | None = None) -> list[tuple[Path, str]]:
+    """Expand files and folders (recursively) into (file, corpus name) pairs, sorted.
+
+    Two files that would get the same name (``x/chair.glb`` from two folders given side by
+    side) keep the first; the others are appended to ``collisions`` as (file, name, kept).
+    """
     out: dict[str, Path] = {}
+
+    def add(f: Path, name: str) -> None:
+        if name in out and out[name].resolve() != f.resolve():
+            if collisions is not None:
+                collisions.append((f, name, out[name]))
+            return
+        out.setdefault(name, f)
+
     for given in map(Path, paths):
         if given.is_dir():
             for f in sorted(given.rglob("*")):
                 if f.is_file() and f.suffix.lower() in MESH_SUFFIXES and not f.name.startswith("."):
-                    out.setdefault(shape_name(f, given), f)
+                    add(f, shape_name(f, given))
         else:
-            out.setdefault(shape_name(given, given.parent), given)
+            add(given, shape_name(given, given.parent))
     return [(f, n) for n, f in sorted(out.items())]
 
 

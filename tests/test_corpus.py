@@ -1,0 +1,111 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from vizcraft.corpus import Corpus, analyze_paths, find_mesh_files
+from vizcraft.geometry import write_shape
+
+from conftest import box_part, make_shape, simple_chair
+
+
+@pytest.fixture
+def models(tmp_path):
+    root = tmp_path / "models"
+    write_shape(simple_chair(), root / "a" / "chair.glb")
+    write_shape(simple_chair(), root / "b" / "chair.glb")  # same file name, other folder
+    write_shape(make_shape([box_part("x", [0, 0, 0], [1, 1, 1]), box_part("y", [0, 1, 0], [1, 1, 1])]),
+                root / "b" / "stack.obj")
+    (root / "b" / "broken.glb").write_bytes(b"glTF garbage")
+    return root
+
+
+def test_analyze_names_by_relative_path_and_reports_bad_files(models, tmp_path):
+    corpus_dir = tmp_path / "corpus"
+    report = analyze_paths([models], corpus_dir, category="test", workers=1)
+    assert sorted(r["name"] for r in report.analysed) == ["a/chair", "b/chair", "b/stack"]
+    assert [f["name"] for f in report.failed] == ["b/broken"]
+    assert "broken.glb" in report.failed[0]["error"]
+    c = Corpus(corpus_dir)
+    assert c.names() == ["a/chair", "b/chair", "b/stack"]
+    a = c.load("a/chair")
+    assert a.category == "test" and len(a.parts) == 6
+    assert c.entry("b/broken").status == "error"
+    # nothing half-written
+    assert not list(corpus_dir.rglob("*.tmp"))
+
+
+def test_rerun_skips_unchanged_and_redoes_changed(models, tmp_path):
+    corpus_dir = tmp_path / "corpus"
+    analyze_paths([models], corpus_dir, workers=1)
+    again = analyze_paths([models], corpus_dir, workers=1)
+    assert sorted(again.skipped) == ["a/chair", "b/chair", "b/stack"]
+    assert not again.analysed
+    write_shape(make_shape([box_part("z", [0, 0, 0], [1, 1, 1])]), models / "a" / "chair.glb")
+    third = analyze_paths([models], corpus_dir, workers=1)
+    assert [r["name"] for r in third.analysed] == ["a/chair"]
+    assert len(Corpus(corpus_dir).load("a/chair").parts) == 1
+
+
+def test_a_later_failure_keeps_the_earlier_good_analysis(models, tmp_path):
+    corpus_dir = tmp_path / "corpus"
+    analyze_paths([models / "a"], corpus_dir, workers=1)
+    (models / "a" / "chair.glb").write_bytes(b"now broken")
+    report = analyze_paths([models / "a"], corpus_dir, workers=1)
+    assert report.failed and "chair.glb" in report.failed[0]["error"]
+    assert len(Corpus(corpus_dir).load("chair").parts) == 6
+
+
+def test_parallel_workers_match_serial(models, tmp_path):
+    serial = analyze_paths([models], tmp_path / "c1", workers=1)
+    parallel = analyze_paths([models], tmp_path / "c2", workers=2)
+    key = lambda r: r["name"]
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in sorted(rows, key=key)]
+    assert strip(serial.analysed) == strip(parallel.analysed)
+
+
+def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        report = analyze_paths([models], tmp_path / "cd", cluster=cluster.scheduler_address)
+    assert sorted(r["name"] for r in report.analysed) == ["a/chair", "b/chair", "b/stack"]
+    local = analyze_paths([models], tmp_path / "cl", workers=1)
+    a, b = Corpus(tmp_path / "cd").load("b/stack"), Corpus(tmp_path / "cl").load("b/stack")
+    assert a.summary() == b.summary()
+    assert np.array_equal(a.samples.points, b.samples.points)
+
+
+def test_killing_analyze_leaves_a_valid_corpus(tmp_path):
+    root = tmp_path / "many"
+    for i in range(12):
+        write_shape(simple_chair(), root / f"chair{i:02d}.glb")
+    corpus_dir = tmp_path / "corpus"
+    proc = subprocess.Popen([sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir),
+                             "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if (corpus_dir / "catalog.sqlite").exists() and len(list((corpus_dir / "shapes").glob("*.npz"))) >= 2:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    c = Corpus(corpus_dir)
+    names = c.names()
+    assert names  # some finished
+    for n in names:
+        assert len(c.load(n).parts) == 6  # and every catalogued entry is complete
+    # resuming analyses only what is missing
+    report = analyze_paths([root], corpus_dir, workers=1)
+    assert sorted(report.skipped) == names
+    assert len(Corpus(corpus_dir).names()) == 12
+
+
+def test_find_mesh_files_recurses_and_filters(models):
+    found = find_mesh_files([models])
+    assert [n for _, n in found] == ["a/chair", "b/broken", "b/chair", "b/stack"]

@@ -1,0 +1,40 @@
+"""Integration: analyse every model in ../shared/data/models (skipped when absent)."""
+
+import json
+from collections import Counter
+
+import pytest
+
+from vizcraft.corpus import Corpus, analyze_paths
+
+from conftest import SHARED_MODELS, requires_shared
+
+pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
+
+
+def test_analyse_the_whole_shared_corpus(tmp_path):
+    report = analyze_paths([SHARED_MODELS], tmp_path / "corpus", workers=2)
+    total = len(report.analysed) + len(report.failed)
+    assert total == 216
+    assert len(report.analysed) >= 205, report.failed
+    rows = sorted(report.analysed, key=lambda r: r["name"])
+    print("\nshape                                                     parts contacts symmetry   levels")
+    for r in rows:
+        print(f"{r['name']:<58}{r['parts']:>5}{r['contacts']:>9} {r['symmetry']:<11}{r['levels']:>4}")
+    for f in report.failed:
+        print(f"FAILED {f['name']}: {f['error']}")
+    kinds = Counter(r["symmetry"] for r in rows)
+    print("symmetry found:", dict(kinds))
+    parts = sorted(r["parts"] for r in rows)
+    print("median parts:", parts[len(parts) // 2], "contacts total:", sum(r["contacts"] for r in rows))
+    # welding matters: the median shape has a handful of parts, not ~100 seam fragments
+    assert 3 <= parts[len(parts) // 2] <= 30
+    assert kinds["reflection"] >= 60
+    assert sum(r["contacts"] > 0 for r in rows) >= 150
+    corpus = Corpus(tmp_path / "corpus")
+    # names are relative paths: the duplicated file names stay distinct
+    assert "kenney_furniture_fbx2glb/chair" in corpus
+    a = corpus.load("khronos_gltf_sample_models/ReciprocatingSaw")
+    assert len(a.parts) > 50
+    spec_gloss = corpus.load("kenney_furniture_fbx2glb/bathroomSink")
+    assert any(m.specular_glossiness is not None for m in spec_gloss.materials)
