@@ -212,3 +212,35 @@ def test_distinct_colors():
     d = np.linalg.norm(c[:, None, :3] - c[None, :, :3], axis=2)
     assert d[~np.eye(12, dtype=bool)].min() > 0.05
     assert distinct_colors(0).shape == (0, 4)
+
+
+def _render_in_child(queue):
+    import signal
+
+    signal.alarm(30)  # never hang the test run
+    try:
+        v, f = box()
+        render_meshes([RenderMesh(v, f, (1, 0, 0, 1))], 16, 16)
+        queue.put("rendered")
+    except RuntimeError as e:
+        queue.put(f"RuntimeError: {e}")
+
+
+def test_forked_child_raises_instead_of_hanging():
+    import multiprocessing as mp
+    import os
+
+    if not hasattr(os, "fork"):
+        pytest.skip("no fork on this platform")
+    v, f = box()
+    render_meshes([RenderMesh(v, f, (1, 0, 0, 1))], 16, 16)  # parent owns a context
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_render_in_child, args=(q,))
+    p.start()
+    msg = q.get(timeout=40)
+    p.join(timeout=10)
+    if os.environ.get("LP_NUM_THREADS", "").strip() == "0":
+        assert msg == "rendered"
+    else:
+        assert msg.startswith("RuntimeError") and "spawn" in msg

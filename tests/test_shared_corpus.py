@@ -33,7 +33,8 @@ def test_analyse_the_whole_shared_corpus(tmp_path):
     assert sum(r["contacts"] > 0 for r in rows) >= 150
     corpus = Corpus(tmp_path / "corpus")
     # names are relative paths: the duplicated file names stay distinct
-    assert "kenney_furniture_fbx2glb/chair" in corpus
+    assert "quaternius_blend2glb/furniture_2017/Chair" in corpus
+    assert "quaternius_fbx2glb/furniture_2019/Chair" in corpus
     a = corpus.load("khronos_gltf_sample_models/ReciprocatingSaw")
     assert len(a.parts) > 50
     spec_gloss = corpus.load("kenney_furniture_fbx2glb/bathroomSink")

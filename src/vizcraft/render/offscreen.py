@@ -307,6 +307,7 @@ def default_camera(
 
 _LOCK = threading.RLock()
 _STATE: dict[str, Any] = {}
+_ORPHANS: list[dict[str, Any]] = []  # GL objects inherited over fork: kept alive, never touched
 
 _INSTALL_HINT = (
     "Headless rendering needs OpenGL 3.3 through EGL (Mesa's llvmpipe works without a GPU). "
@@ -318,15 +319,34 @@ _INSTALL_HINT = (
 def get_context() -> Any:
     """The process-wide :class:`moderngl.Context`, created on first use.
 
-    Tries ``create_standalone_context(backend="egl")``, then the default backend. A forked
-    child gets its own context (contexts do not survive ``fork``). Raises ``RuntimeError``
-    naming the system packages to install when neither works.
+    Tries ``create_standalone_context(backend="egl")``, then the default backend. Raises
+    ``RuntimeError`` naming the system packages to install when neither works.
+
+    Fork: a child forked (``os.fork``, multiprocessing's default "fork" start method on Linux)
+    from a process that already rendered cannot render: Mesa's llvmpipe worker threads (and GPU
+    drivers' state) do not survive ``fork`` and the child would deadlock, so this raises
+    ``RuntimeError`` instead. Use the "spawn" / "forkserver" start methods, or set
+    ``LP_NUM_THREADS=0`` before the first render (single-threaded llvmpipe, ~1.6x slower, but
+    fork-safe). Children of processes that never rendered are unaffected.
     """
     with _LOCK:
         ctx = _STATE.get("ctx")
         if ctx is not None and _STATE.get("pid") == os.getpid():
             return ctx
-        _STATE.clear()  # inherited over fork: do not touch the parent's GL objects
+        if ctx is not None or _STATE.get("forked_unsafe"):
+            # inherited over fork: never touch (or garbage-collect) the parent's GL objects
+            _ORPHANS.append(dict(_STATE))
+            unsafe = _STATE.get("forked_unsafe") or not _STATE.get("fork_safe")
+            _STATE.clear()
+            if unsafe:
+                _STATE["forked_unsafe"] = True
+                raise RuntimeError(
+                    "vizcraft.render: this process was forked from one that had already created "
+                    "an OpenGL context; rendering here would deadlock (Mesa llvmpipe threads do "
+                    "not survive fork). Render in the parent, use multiprocessing's 'spawn' or "
+                    "'forkserver' start method, or set LP_NUM_THREADS=0 in the environment "
+                    "before the first render (fork-safe, single-threaded llvmpipe)."
+                )
         try:
             import moderngl
         except ImportError as e:  # pragma: no cover - dependency of the package
@@ -344,7 +364,9 @@ def get_context() -> Any:
                 "Could not create an offscreen OpenGL context (" + "; ".join(errors) + "). "
                 + _INSTALL_HINT
             )
-        _STATE.update(ctx=ctx, pid=os.getpid(), prog=ctx.program(
+        renderer = str(ctx.info.get("GL_RENDERER", ""))
+        fork_safe = "llvmpipe" in renderer and os.environ.get("LP_NUM_THREADS", "").strip() == "0"
+        _STATE.update(ctx=ctx, pid=os.getpid(), fork_safe=fork_safe, prog=ctx.program(
             vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER))
         return ctx
 
@@ -406,7 +428,12 @@ void main() {
     float hemi = 0.5 + 0.5 * dot(n, u_up);
     vec3 ambient = mix(vec3(0.20, 0.19, 0.18), vec3(0.34, 0.36, 0.40), hemi);
 
-    vec3 c = albedo * ambient + f0 * ambient * (0.5 + 0.5 * metallic);
+    // cheap environment reflection: sky/ground gradient seen along the reflected view ray,
+    // blurred towards its average as roughness grows (what makes metals read as metal)
+    vec3 r = reflect(-v, n);
+    float sky = mix(smoothstep(-0.25, 0.35, dot(r, u_up)), 0.55, rough * rough);
+    vec3 env = mix(vec3(0.22, 0.20, 0.19), vec3(0.90, 0.93, 1.00), sky);
+    vec3 c = albedo * ambient + f0 * env * (1.0 - 0.5 * rough);
     vec3 dirs[2] = vec3[2](u_key_dir, u_fill_dir);
     vec3 powers[2] = vec3[2](vec3(0.95, 0.93, 0.88), vec3(0.32, 0.34, 0.38));
     for (int i = 0; i < 2; ++i) {
