@@ -75,7 +75,7 @@ class Contacts:
                    np.zeros(0, np.int64), np.zeros(0), near)
 
 
-def find_contacts(parts, samples: PartSamples, spacing: float, near: float) -> Contacts:
+def find_contacts(parts, samples: PartSamples, spacing: float, near: float, workers: int = 1) -> Contacts:
     """Find every pair of parts whose surfaces come within ``near`` metres.
 
     Parameters
@@ -84,11 +84,13 @@ def find_contacts(parts, samples: PartSamples, spacing: float, near: float) -> C
     samples : PartSamples of those parts (spacing ``spacing``)
     spacing : float    the sample spacing used, metres
     near : float       largest distance to keep, metres
+    workers : int      processes for the exact distance queries (used for large shapes only)
     """
     n_parts = len(parts)
     if n_parts < 2 or len(samples.points) == 0:
         return Contacts.empty(near)
-    radius = near + 2.0 * COVERAGE * spacing
+    # a sample within `near` of the other surface has one of its samples within near + cover
+    radius = near + COVERAGE * spacing
     tree = cKDTree(samples.points)
     close = tree.query_pairs(radius, output_type="ndarray")
     if len(close) == 0:
@@ -102,25 +104,14 @@ def find_contacts(parts, samples: PartSamples, spacing: float, near: float) -> C
     key = np.unique(cand_target * len(samples.points) + cand_sample)
     cand_target, cand_sample = key // len(samples.points), key % len(samples.points)
 
-    rec_sample, rec_target, rec_dist, rec_closest = [], [], [], []
     bounds = np.searchsorted(cand_target, np.arange(n_parts + 1))
-    for target in range(n_parts):
-        idx = cand_sample[bounds[target]:bounds[target + 1]]
-        if len(idx) == 0:
-            continue
-        part = parts[target]
-        v = np.ascontiguousarray(part.vertices, dtype=np.float64)
-        f = np.ascontiguousarray(part.faces, dtype=np.int64)
-        d, fi, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(samples.points[idx]), v, f)
-        d = np.asarray(d)
-        ok = d <= near
-        if not ok.any():
-            continue
-        closest = pcu.interpolate_barycentric_coords(f, np.asarray(fi)[ok], np.asarray(bc)[ok], v)
-        rec_sample.append(idx[ok])
-        rec_target.append(np.full(int(ok.sum()), target, np.int64))
-        rec_dist.append(d[ok])
-        rec_closest.append(np.asarray(closest).reshape(-1, 3))
+    jobs = [(t, cand_sample[bounds[t]:bounds[t + 1]]) for t in range(n_parts) if bounds[t + 1] > bounds[t]]
+    records = _run_exact_queries(parts, samples.points, jobs, near, workers)
+    found = [(t, r) for (t, _), r in zip(jobs, records) if r is not None]
+    rec_target = [np.full(len(r[0]), t, np.int64) for t, r in found]
+    rec_sample = [r[0] for _, r in found]
+    rec_dist = [r[1] for _, r in found]
+    rec_closest = [r[2] for _, r in found]
     if not rec_sample:
         return Contacts.empty(near)
     s_idx = np.concatenate(rec_sample)
@@ -137,6 +128,95 @@ def find_contacts(parts, samples: PartSamples, spacing: float, near: float) -> C
     min_dist = np.minimum.reduceat(dist, start)
     pairs = np.stack([uniq // n_parts, uniq % n_parts], axis=1).astype(np.int64)
     return Contacts(pairs, min_dist, offsets, samples.points[s_idx], closest, src.astype(np.int64), dist, near)
+
+
+def _exact_query(part, points: np.ndarray, idx: np.ndarray, near: float):
+    """Samples ``idx`` within ``near`` of ``part``'s triangles: (idx, distance, closest points)."""
+    v = np.ascontiguousarray(part.vertices, dtype=np.float64)
+    query = np.ascontiguousarray(points[idx])
+    f = _faces_near(v, np.asarray(part.faces, dtype=np.int64), query, near)
+    if len(f) == 0:
+        return None
+    d, fi, bc = pcu.closest_points_on_mesh(query, v, f)
+    d = np.asarray(d)
+    ok = d <= near
+    if not ok.any():
+        return None
+    closest = pcu.interpolate_barycentric_coords(f, np.asarray(fi)[ok], np.asarray(bc)[ok], v)
+    return idx[ok], d[ok], np.asarray(closest).reshape(-1, 3)
+
+
+_FORK_STATE: tuple | None = None
+PARALLEL_MIN_FACES = 400_000  # below this, starting processes costs more than it saves
+
+
+def _fork_chunk(chunk: list[int]):
+    parts, points, jobs, near = _FORK_STATE
+    return [_exact_query(parts[jobs[j][0]], points, jobs[j][1], near) for j in chunk]
+
+
+def _run_exact_queries(parts, points, jobs, near: float, workers: int):
+    """Exact queries for every (target part, candidate samples) job, in order.
+
+    pcu holds the GIL, so large shapes use forked processes (which inherit the parts
+    without pickling); inside a daemonic worker (corpus analysis already uses every
+    core) or for small shapes it runs serially.
+    """
+    import multiprocessing as mp
+
+    n_faces = sum(len(parts[t].faces) for t, _ in jobs)
+    if workers <= 1 or n_faces < PARALLEL_MIN_FACES or mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+        return [_exact_query(parts[t], points, idx, near) for t, idx in jobs]
+    global _FORK_STATE
+    # balance chunks by face count (greedy, largest first)
+    load = [0] * workers
+    chunks: list[list[int]] = [[] for _ in range(workers)]
+    for j in sorted(range(len(jobs)), key=lambda j: -len(parts[jobs[j][0]].faces)):
+        k = load.index(min(load))
+        chunks[k].append(j)
+        load[k] += len(parts[jobs[j][0]].faces)
+    _FORK_STATE = (parts, points, jobs, near)
+    try:
+        with mp.get_context("fork").Pool(workers) as pool:
+            results = pool.map(_fork_chunk, chunks)
+    finally:
+        _FORK_STATE = None
+    out = [None] * len(jobs)
+    for chunk, res in zip(chunks, results):
+        for j, r in zip(chunk, res):
+            out[j] = r
+    return out
+
+
+_NEIGHBOURS = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
+_DILATE2 = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _faces_near(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray, near: float) -> np.ndarray:
+    """The faces that can come within ``near`` of any query point (a superset, exact).
+
+    Query points mark grid cells of size ``near``. A face no wider than a cell on any axis
+    has all its points within one cell of its centroid, so if it comes within ``near`` of
+    a query its centroid's cell is within two cells of the query's: faces whose centroid
+    cell is not marked (dilated by two) are dropped; wider faces are always kept. This
+    spares pcu from building its AABB tree over the whole part when the contact is a small
+    patch of it.
+    """
+    cell = max(near, 1e-12)
+    origin = query.min(0) - 3 * cell
+    qc = np.unique(np.floor((query - origin) / cell).astype(np.int64), axis=0)
+    marked = (qc[:, None, :] + _DILATE2[None]).reshape(-1, 3)
+    dims = marked.max(0) + 3
+    occupied = np.unique((marked[:, 0] * dims[1] + marked[:, 1]) * dims[2] + marked[:, 2])
+    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    lo = np.minimum(np.minimum(v0, v1), v2)
+    hi = np.maximum(np.maximum(v0, v1), v2)
+    wide = ((hi - lo) > cell).any(axis=1)
+    c = np.floor(((v0 + v1 + v2) / 3.0 - origin) / cell).astype(np.int64)
+    inside = ((c >= 0) & (c < dims)).all(axis=1)
+    key = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+    hit = inside & np.isin(key, occupied)
+    return np.ascontiguousarray(faces[wide | hit])
 
 
 def adjacency(n_parts: int, contacts: Contacts, threshold: float, centers: np.ndarray):

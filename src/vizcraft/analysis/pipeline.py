@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -31,9 +32,10 @@ class AnalysisSettings:
 
     spacing: float = 0.01           # blue-noise sample spacing
     min_samples: int = 24           # per part, however small
-    near: float = 0.01              # contacts stored up to this distance
+    near: float = 0.005             # contacts stored up to this distance (blend judges gaps at 0.5 %)
     contact_threshold: float = 0.001  # contacts the hierarchy uses (thesis: 0.1 %)
     seed: int = 0
+    workers: int = 0                # processes for one large shape (0: all cores)
     symmetry: SymmetrySettings = field(default_factory=SymmetrySettings)
     hierarchy: HierarchySettings = field(default_factory=HierarchySettings)
 
@@ -204,7 +206,7 @@ def analyze_shape(shape: Shape, settings: AnalysisSettings | None = None,
     timings["pca_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    contacts = find_contacts(shape.parts, samples, spacing, s.near * diag)
+    contacts = find_contacts(shape.parts, samples, spacing, s.near * diag, workers=s.workers or os.cpu_count() or 1)
     centers = np.stack([f.center for f in frames])
     edges, is_contact = adjacency(len(shape.parts), contacts, s.contact_threshold * diag, centers)
     timings["contacts_s"] = time.perf_counter() - t

@@ -14,7 +14,7 @@ import point_cloud_utils as pcu
 
 from .shape import triangle_areas
 
-OVERSAMPLING = 5.0  # dense random samples per final sample before thinning
+OVERSAMPLING = 3.0  # dense random samples per final sample before thinning
 
 
 @dataclass
@@ -58,40 +58,31 @@ def sample_parts(parts, spacing: float, min_per_part: int = 24, seed: int = 0) -
         raise ValueError(f"sample spacing must be positive, got {spacing}")
     rng = np.random.default_rng(seed)
     n_parts = len(parts)
-    all_v, all_f, part_of_face, local_face, v_base = [], [], [], [], 0
-    areas = []
-    for i, p in enumerate(parts):
-        a = triangle_areas(p.vertices, p.faces)
-        areas.append(a)
-        all_v.append(np.asarray(p.vertices, dtype=np.float64))
-        all_f.append(np.asarray(p.faces, dtype=np.int64) + v_base)
-        part_of_face.append(np.full(len(p.faces), i, dtype=np.int64))
-        local_face.append(np.arange(len(p.faces), dtype=np.int64))
-        v_base += len(p.vertices)
-    V = np.concatenate(all_v)
-    F = np.concatenate(all_f)
-    face_part = np.concatenate(part_of_face)
-    face_local = np.concatenate(local_face)
-    face_area = np.concatenate(areas)
-    part_area = np.bincount(face_part, weights=face_area, minlength=n_parts)
-
-    # dense random samples: each part gets max(oversampled Poisson count, 2 * minimum)
     disk_area = 0.75 * spacing * spacing  # area one Poisson-disk sample covers (approx.)
-    want = np.maximum(OVERSAMPLING * part_area / disk_area, 2.0 * min_per_part)
-    density = want / np.maximum(part_area, 1e-300)
-    expected = face_area * density[face_part]
-    counts = np.floor(expected).astype(np.int64)
-    counts += rng.random(len(counts)) < (expected - counts)
-    face_ids = np.repeat(np.arange(len(F)), counts)
-    r1, r2 = rng.random(len(face_ids)), rng.random(len(face_ids))
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    tri = V[F[face_ids]]
-    dense = np.einsum("ij,ijk->ik", bary, tri)
-    dense_part = face_part[face_ids]
+    dense_pts, dense_face, dense_part = [], [], []
+    for i, p in enumerate(parts):
+        areas = getattr(p, "face_areas", None)
+        if areas is None:
+            areas = triangle_areas(p.vertices, p.faces)
+        total = float(areas.sum())
+        # dense random samples, area-weighted: enough to thin to the Poisson-disk count,
+        # and never fewer than twice the minimum
+        n = int(max(OVERSAMPLING * total / disk_area, 2.0 * min_per_part))
+        cum = np.cumsum(areas)
+        face = np.minimum(np.searchsorted(cum, rng.random(n) * cum[-1], side="right"), len(areas) - 1)
+        r1, r2 = rng.random(n), rng.random(n)
+        s = np.sqrt(r1)
+        tri = np.asarray(p.vertices, dtype=np.float64)[np.asarray(p.faces)[face]]
+        pts = tri[:, 0] * (1 - s)[:, None] + tri[:, 1] * (s * (1 - r2))[:, None] + tri[:, 2] * (s * r2)[:, None]
+        dense_pts.append(pts)
+        dense_face.append(face)
+        dense_part.append(np.full(n, i, dtype=np.int64))
+    dense = np.concatenate(dense_pts)
+    face_ids = np.concatenate(dense_face)  # face index within its part
+    dense_part = np.concatenate(dense_part)
 
     # thin all parts in one call, each part moved far from the others
-    lo, hi = V.min(0), V.max(0)
+    lo, hi = dense.min(0), dense.max(0)
     stride = 4.0 * float(np.linalg.norm(hi - lo)) + 10.0 * spacing
     shifted = dense - lo
     shifted[:, 0] += dense_part * stride
@@ -114,9 +105,12 @@ def sample_parts(parts, spacing: float, min_per_part: int = 24, seed: int = 0) -
 
     points = dense[keep]
     faces_kept = face_ids[keep]
-    t = V[F[faces_kept]]
-    normals = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     part = dense_part[keep]
+    normals = np.empty_like(points)
     offsets = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=n_parts))])
-    return PartSamples(points, normals, part, face_local[faces_kept], offsets)
+    for i, p in enumerate(parts):
+        sl = slice(offsets[i], offsets[i + 1])
+        t = np.asarray(p.vertices, dtype=np.float64)[np.asarray(p.faces)[faces_kept[sl]]]
+        normals[sl] = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return PartSamples(points, normals, part, faces_kept, offsets)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -34,9 +35,14 @@ class Part:
     material: int = 0
     node: str = ""
 
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(m,) triangle areas in m² (computed once; parts are not mutated in place)."""
+        return triangle_areas(self.vertices, self.faces)
+
     @property
     def area(self) -> float:
-        return float(triangle_areas(self.vertices, self.faces).sum())
+        return float(self.face_areas.sum())
 
     @property
     def bounds(self) -> np.ndarray:
@@ -45,11 +51,14 @@ class Part:
     @property
     def surface_centroid(self) -> np.ndarray:
         """(3,) area-weighted centroid of the surface (exact; what a dense sampling's mean tends to)."""
-        tri = self.vertices[self.faces]
-        w = triangle_areas(self.vertices, self.faces)
+        w = self.face_areas
         if w.sum() <= 0:
             return self.vertices.mean(0)
-        return (tri.mean(axis=1) * w[:, None]).sum(0) / w.sum()
+        # sum over faces of area * (v0 + v1 + v2) / 3, without building (m, 3, 3)
+        acc = np.zeros(3)
+        for k in range(3):
+            acc += w @ self.vertices[self.faces[:, k]]
+        return acc / (3.0 * w.sum())
 
 
 @dataclass
