@@ -126,20 +126,32 @@ def bisector_planes(centres, similar, min_separation):
     return centres[j] - centres[i], (centres[i] + centres[j]) / 2.0
 
 
-def coplanar_support(centres: np.ndarray, tol: float) -> float:
-    """Largest fraction of centres within tol/2 of one plane through three centres
-    (those parts map onto themselves under the reflection in that plane)."""
+def coplanar_planes(centres: np.ndarray, tol: float):
+    """Planes through every three centres: (unit normals, points, fraction of centres
+    within tol/2 of the plane); those parts map onto themselves under that reflection."""
     n = len(centres)
-    if n < 4:
-        return 1.0
     triples = np.array(list(itertools.combinations(range(n), 3)))
+    if len(triples) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
     a, b, c = (centres[triples[:, k]] for k in range(3))
     normals = np.cross(b - a, c - a)
     length = np.linalg.norm(normals, axis=1)
     keep = length > 1e-9
-    normals = normals[keep] / length[keep, None]
-    distance = np.abs(np.einsum("mk,mnk->mn", normals, centres[None] - a[keep][:, None]))
-    return float((distance <= tol / 2.0).sum(axis=1).max() / n) if len(normals) else 1.0
+    normals, a = normals[keep] / length[keep, None], a[keep]
+    distance = np.abs(np.einsum("mk,mnk->mn", normals, centres[None] - a[:, None]))
+    return normals, a, (distance <= tol / 2.0).mean(axis=1)
+
+
+def coplanar_support(centres: np.ndarray, tol: float) -> float:
+    """Largest fraction of centres on one plane through three of them (1.0 for < 4 parts)."""
+    if len(centres) < 4:
+        return 1.0
+    return float(coplanar_planes(centres, tol)[2].max(initial=0.0))
+
+
+def is_same_plane(normals, points, normal, point, tol) -> np.ndarray:
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    return (np.abs(unit @ normal) > 1 - 1e-6) & (np.abs((points - point) @ normal) <= tol)
 
 
 def best_reflection(centres, spreads, diag, position=LOOSE_POSITION, spread=LOOSE_SPREAD):
@@ -247,18 +259,21 @@ def check_symmetry(scene, truth):
 
     normals, points, reflection_support = best_reflection(centres, spreads, diag)
     winners = reflection_support >= SUPPORT_THRESHOLD
-    coplanar = coplanar_support(centres, LOOSE_POSITION * diag)
     if kind == "reflection":
         normal = np.array(truth.symmetry["normal"], float)
         normal /= np.linalg.norm(normal)
         point = np.array(truth.symmetry["point"], float)
-        unit = normals[winners] / np.linalg.norm(normals[winners], axis=1, keepdims=True)
-        assert np.all(np.abs(unit @ normal) > 1 - 1e-6), "another mirror plane also reaches 80 %"
-        assert np.all(np.abs((points[winners] - point) @ normal) <= LOOSE_POSITION * diag)
-        assert coplanar < SUPPORT_THRESHOLD
+        tol = LOOSE_POSITION * diag
+        assert np.all(is_same_plane(normals[winners], points[winners], normal, point, tol)), "another mirror reaches 80 %"
+        plane_normals, plane_points, on_plane = coplanar_planes(centres, tol)
+        crowded = on_plane >= SUPPORT_THRESHOLD
+        assert np.all(is_same_plane(plane_normals[crowded], plane_points[crowded], normal, point, tol)), (
+            "80 % of the centres lie on a plane other than the mirror plane"
+        )
         return
 
     assert not np.any(winners), f"a mirror plane reaches {reflection_support.max():.2f}"
+    coplanar = coplanar_support(centres, LOOSE_POSITION * diag)
     assert coplanar < SUPPORT_THRESHOLD, f"{coplanar:.2f} of the centres lie on one plane"
     offsets, translation_support = translation_candidates(centres, spreads, diag)
     if kind == "translation":

@@ -49,6 +49,7 @@ def test_ply_bakes_material_colours(tmp_path):
     mesh = trimesh.load(path, process=False)
     colours = np.unique(mesh.visual.vertex_colors[:, :3], axis=0)
     assert len(colours) == 2  # two materials
+    # a single PLY mesh: parts are split by colour, then by connectivity
     back = load_shape(path)
     assert len(back.parts) == len(shape.parts)
     assert {back.materials[p.material].source for p in back.parts} == {"vertex_color"}

@@ -86,12 +86,18 @@ def load_shape(path, name: str | None = None) -> Shape:
             continue
         vertices = np.asarray(geom.vertices, dtype=np.float64)
         vertices = trimesh.transformations.transform_points(vertices, transform)
-        material = materials_by_geometry.get(geom_name) or _trimesh_material(geom, geom_name)
+        faces = np.asarray(geom.faces, dtype=np.int64)
+        if geom_name in materials_by_geometry:
+            groups = [(materials_by_geometry[geom_name], np.arange(len(faces)))]
+        else:  # no material record: one material per vertex/face colour (PLY, OFF...)
+            groups = _color_groups(geom, geom_name)
         face_colors = _texture_face_colors(geom)
-        pieces, dropped = split_into_parts(vertices, np.asarray(geom.faces, dtype=np.int64))
-        n_dropped += dropped
-        for k, (pv, pf, face_ids) in enumerate(pieces):
-            m = material
+        pieces = []
+        for material, face_subset in groups:
+            found, dropped = split_into_parts(vertices, faces[face_subset])
+            n_dropped += dropped
+            pieces.extend((material, pv, pf, face_subset[ids]) for pv, pf, ids in found)
+        for k, (m, pv, pf, face_ids) in enumerate(pieces):
             if face_colors is not None:
                 m = m.with_texture_color(_dominant_color(face_colors[face_ids], pv, pf))
             if m not in material_index:
@@ -193,15 +199,27 @@ def _obj_materials(path: Path, scene: trimesh.Scene, warnings: list[str]) -> dic
     return out
 
 
-def _trimesh_material(geom: trimesh.Trimesh, geom_name: str) -> Material:
-    """A material for geometry whose file has no material record (PLY/OFF/STL)."""
+def _color_groups(geom: trimesh.Trimesh, geom_name: str) -> list[tuple[Material, np.ndarray]]:
+    """Faces grouped by colour, one material each, for files without material records."""
     visual = geom.visual
-    if getattr(visual, "kind", None) in ("vertex", "face"):
-        colors = np.asarray(visual.vertex_colors if visual.kind == "vertex" else visual.face_colors)
-        rgba = srgb_to_linear(colors[:, :3].mean(0) / 255.0)
-        return Material.from_metallic_roughness(
-            f"{geom_name}_color", (*rgba, colors[:, 3].mean() / 255.0), 0.0, 0.8, source="vertex_color")
-    return Material(name="default")
+    kind = getattr(visual, "kind", None)
+    if kind not in ("vertex", "face"):
+        return [(Material(name="default"), np.arange(len(geom.faces)))]
+    if kind == "face":
+        colors = np.asarray(visual.face_colors, dtype=np.int64)
+    else:  # a face takes its vertices' mean colour
+        colors = np.round(np.asarray(visual.vertex_colors, dtype=np.float64)[geom.faces].mean(axis=1)).astype(np.int64)
+    keys = colors @ np.array([1 << 24, 1 << 16, 1 << 8, 1], dtype=np.int64)
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    groups = []
+    for g in range(len(uniq)):
+        faces = np.flatnonzero(inverse == g)
+        rgba = colors[faces[0]] / 255.0
+        material = Material.from_metallic_roughness(
+            f"{geom_name}_color{g}" if len(uniq) > 1 else f"{geom_name}_color",
+            (*srgb_to_linear(rgba[:3]), rgba[3]), 0.0, 0.8, source="vertex_color")
+        groups.append((material, faces))
+    return groups
 
 
 def _texture_face_colors(geom: trimesh.Trimesh) -> np.ndarray | None:

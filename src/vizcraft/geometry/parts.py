@@ -21,27 +21,38 @@ def weld_vertices(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.
     vertices : (n, 3) float
     faces : (m, 3) int
     tolerance : float
-        Positions closer than this (per coordinate, after quantisation) merge; 0 merges
-        only bit-identical positions up to float rounding (1e-9 of the extent).
+        Positions that quantise to the same grid cell of this size merge; 0 uses a cell of
+        2**-20 of the mesh's extent, which merges the identical positions seams leave.
 
     Returns
     -------
-    vertices : (k, 3) float   the unique positions, in order of first use
+    vertices : (k, 3) float   the unique positions
     faces : (m, 3) int        re-indexed
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 1.0
-    step = tolerance if tolerance > 0 else max(extent, 1e-12) * 1e-9
+    # default grid: 2**-20 of the extent (about a micrometre per metre, finer than float32
+    # glTF positions resolve), which also keeps the packed key below 2**62
+    step = tolerance if tolerance > 0 else max(extent, 1e-12) * 2.0 ** -20
     keys = np.round(vertices / step).astype(np.int64)
     # hash rows into one int64 per vertex, then unique on that (much faster than axis=0)
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
     if np.prod(span.astype(np.float64)) < 2 ** 62:
         flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
-    else:
-        _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    else:  # astronomically fine grids: fall back to a slower exact row sort
+        _, flat = np.unique(keys, axis=0, return_inverse=True)
+        flat = flat.reshape(-1)
+    # quicksort-based grouping (np.unique's return_index would force a slower stable sort);
+    # the representative of each group is deterministic for the same input
+    order = np.argsort(flat)
+    sorted_keys = flat[order]
+    starts = np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]])
+    group = np.cumsum(starts) - 1
+    inverse = np.empty_like(group)
+    inverse[order] = group
+    first = order[starts]
     inverse = inverse.reshape(-1)
     return vertices[first], inverse[faces]
 
