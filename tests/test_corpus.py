@@ -79,6 +79,10 @@ def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
     a, b = Corpus(tmp_path / "cd").load("b/stack"), Corpus(tmp_path / "cl").load("b/stack")
     assert a.summary() == b.summary()
     assert np.array_equal(a.samples.points, b.samples.points)
+    # the file travelled with its MTL: same materials, and the catalog shows the real path
+    assert a.materials == b.materials and a.materials[0].source == "phong"
+    assert a.source == str(models / "b" / "stack.obj")
+    assert Corpus(tmp_path / "cd").entry("b/broken").error.startswith(str(models / "b" / "broken.glb"))
 
 
 def test_killing_analyze_leaves_a_valid_corpus(tmp_path):

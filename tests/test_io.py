@@ -106,3 +106,21 @@ def test_write_is_atomic_and_rejects_unknown_suffix(tmp_path):
     write_shape(shape, target)
     assert target.read_bytes()[:4] == b"glTF"
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_missing_texture_warns_and_uses_base_colour(tmp_path):
+    import json
+
+    from PIL import Image
+
+    box = trimesh.creation.box()
+    box.visual = trimesh.visual.TextureVisuals(uv=np.random.default_rng(0).random((8, 2)), image=Image.new("RGB", (4, 4), (255, 0, 0)))
+    box.export(tmp_path / "box.gltf")
+    textured = load_shape(tmp_path / "box.gltf")
+    assert textured.materials[0].texture_color == pytest.approx((1.0, 0.0, 0.0, 1.0))
+    doc = json.loads((tmp_path / "box.gltf").read_text())
+    doc["images"] = [{"uri": "missing.png"}]
+    (tmp_path / "box.gltf").write_text(json.dumps(doc))
+    shape = load_shape(tmp_path / "box.gltf")
+    assert shape.materials[0].texture_color is None
+    assert any("texture" in w and "box.gltf" in w for w in shape.warnings)

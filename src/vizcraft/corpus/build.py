@@ -34,12 +34,19 @@ class AnalyzeReport:
                 "unchanged": self.skipped}
 
 
-def analyze_file(path: str, name: str, settings: dict, category: str | None = None) -> dict:
-    """Analyse one file; never raises. Returns name, ok, data (npz bytes), summary or error."""
+def analyze_file(path: str, name: str, settings: dict, category: str | None = None,
+                 source: str | None = None) -> dict:
+    """Analyse one file; never raises. Returns name, ok, data (npz bytes), summary or error.
+
+    ``source`` is the path messages and the catalog show (default ``path``; a cluster
+    worker analyses a copy of the file under another path).
+    """
+    source = source or str(path)
     try:
         shape = load_shape(path, name=name)
+        shape.warnings = [w.replace(str(path), source) for w in shape.warnings]
+        shape.source = source
         analysis = analyze_shape(shape, AnalysisSettings.from_dict(settings), category=category)
-        analysis.source = str(path)
         return {"name": name, "ok": True, "data": analysis.to_bytes(), "summary": analysis.summary(),
                 "timings": analysis.timings}
     except (ShapeFileError, ValueError) as exc:
@@ -50,6 +57,59 @@ def analyze_file(path: str, name: str, settings: dict, category: str | None = No
         tb = traceback.format_exc(limit=3)
         return {"name": name, "ok": False, "error": f"{path}: analysis failed ({type(exc).__name__}: {exc})",
                 "traceback": tb}
+
+
+def bundle_file(path) -> dict[str, bytes]:
+    """The bytes of a mesh file and the sidecar files it references, by relative path.
+
+    Lets a cluster worker without the client's file system analyse the file: glTF buffers
+    and images, OBJ material libraries and their textures travel with it.
+    """
+    path = Path(path)
+    names = [path.name]
+    suffix = path.suffix.lower()
+    if suffix == ".gltf":
+        import json
+
+        doc = json.loads(path.read_text(errors="replace"))
+        for item in doc.get("buffers", []) + doc.get("images", []):
+            uri = item.get("uri", "")
+            if uri and not uri.startswith("data:"):
+                names.append(uri)
+    elif suffix == ".obj":
+        for line in path.read_text(errors="replace").splitlines():
+            if line.startswith("mtllib") and len(line.split()) > 1:
+                lib = line.split(None, 1)[1].strip()
+                names.append(lib)
+                mtl = path.parent / lib
+                if mtl.is_file():
+                    for mline in mtl.read_text(errors="replace").splitlines():
+                        parts = mline.strip().split()
+                        if parts and parts[0].lower().startswith("map_") and len(parts) > 1:
+                            names.append(parts[-1])
+    out = {}
+    for n in names:
+        f = path.parent / n
+        if f.is_file() and (path.parent in f.resolve().parents or f.resolve().parent == path.parent.resolve()):
+            out[n] = f.read_bytes()
+    return out
+
+
+def analyze_bundle(bundle: dict[str, bytes], filename: str, source: str, name: str, settings: dict,
+                   category: str | None = None) -> dict:
+    """:func:`analyze_file` on a bundle from :func:`bundle_file`, unpacked to a temp folder."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="vizcraft-") as tmp:
+        for rel, data in bundle.items():
+            target = Path(tmp) / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+        local = str(Path(tmp) / filename)
+        result = analyze_file(local, name, settings, category, source=source)
+    if not result["ok"]:
+        result["error"] = result["error"].replace(local, source)
+    return result
 
 
 def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, workers: int | None = None,
@@ -63,7 +123,9 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
     corpus_dir : the corpus directory (created if missing)
     category : stored with every shape of this run
     workers : local processes (default: all cores); ignored with ``cluster``
-    cluster : address of a dask.distributed scheduler (``tcp://host:8786``) to run tasks on
+    cluster : address of a dask.distributed scheduler (``tcp://host:8786``) to run tasks on;
+        each file travels to the worker with its sidecar files, so workers need no shared
+        file system
     force : re-analyse even unchanged shapes
     progress : called as ``progress(done, total, name)`` after each file
     """
@@ -130,7 +192,10 @@ def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
     from dask.distributed import Client, as_completed as dask_completed
 
     with Client(address, timeout="30s") as client:
-        futures = [client.submit(analyze_file, src, name, sdict, category, key=f"vizcraft-analyze-{name}-{h[:12]}",
-                                 pure=False) for src, name, h in todo]
+        futures = []
+        for src, name, h in todo:
+            bundle = bundle_file(src)
+            futures.append(client.submit(analyze_bundle, bundle, Path(src).name, src, name, sdict, category,
+                                         key=f"vizcraft-analyze-{h[:16]}-{len(futures)}", pure=False))
         for fut in dask_completed(futures):
             record(fut.result())

@@ -92,6 +92,11 @@ def load_shape(path, name: str | None = None) -> Shape:
         else:  # no material record: one material per vertex/face colour (PLY, OFF...)
             groups = _color_groups(geom, geom_name)
         face_colors = _texture_face_colors(geom)
+        if face_colors is None:
+            for material, _ in groups:
+                if material.has_texture:
+                    warnings.append(f"{path}: the texture of material {material.name!r} is missing or unreadable; "
+                                    "its parts use the base colour")
         pieces = []
         for material, face_subset in groups:
             found, dropped = split_into_parts(vertices, faces[face_subset])
