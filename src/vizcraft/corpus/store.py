@@ -239,5 +239,8 @@ class Corpus:
 
 
 def settings_hash(settings) -> str:
-    return hashlib.sha256(json.dumps(settings.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+    """Hash of the settings that change results (not how many processes ran them)."""
+    d = settings.to_dict()
+    d.pop("workers", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
