@@ -110,6 +110,29 @@ def test_killing_analyze_leaves_a_valid_corpus(tmp_path):
     assert len(Corpus(corpus_dir).names()) == 12
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "kill"])
+def test_interrupting_analyze_stops_promptly_and_keeps_finished_work(tmp_path, sig):
+    root = tmp_path / "many"
+    for i in range(16):
+        write_shape(simple_chair(), root / f"chair{i:02d}.glb")
+    corpus_dir = tmp_path / "corpus"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir), "--workers", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list((corpus_dir / "shapes").glob("*.npz"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 130
+    assert "interrupted" in out
+    names = Corpus(corpus_dir).names()
+    assert 2 <= len(names) <= 16
+    for n in names:
+        assert len(Corpus(corpus_dir).load(n).parts) == 6
+
+
 def test_find_mesh_files_recurses_and_filters(models):
     found = find_mesh_files([models])
     assert [n for _, n in found] == ["a/chair", "b/broken", "b/chair", "b/stack"]

@@ -237,8 +237,12 @@ def check_contacts(scene, truth):
     assert not problems, problems
 
 
-def check_symmetry(scene, truth):
-    """Assert the stated symmetry is what a reflection->translation->rotation detector finds."""
+def check_symmetry(scene, truth, position=LOOSE_POSITION, spread=LOOSE_SPREAD):
+    """Assert the stated symmetry is what a reflection->translation->rotation detector finds.
+
+    ``position`` (fraction of the diagonal) and ``spread`` (relative) are the lenient
+    matching tolerances under which every competing transform must stay below 80 %.
+    """
     meshes = world_meshes(scene, truth.part_names)
     diag = bbox_diagonal(meshes)
     centres, spreads = part_statistics(meshes)
@@ -249,21 +253,21 @@ def check_symmetry(scene, truth):
         if n >= 2:
             difference = spread_difference(spreads)
             np.fill_diagonal(difference, np.inf)
-            assert difference.min() > LOOSE_SPREAD, "parts of a 'none' shape must all differ in size"
-            assert coplanar_support(centres, LOOSE_POSITION * diag) < SUPPORT_THRESHOLD
+            assert difference.min() > spread, "parts of a 'none' shape must all differ in size"
+            assert coplanar_support(centres, position * diag) < SUPPORT_THRESHOLD
         return
 
     support = exact_support(truth, centres, spreads, diag)
     assert support >= SUPPORT_THRESHOLD
     assert support == pytest.approx(truth.symmetry["support"], abs=1e-6)
 
-    normals, points, reflection_support = best_reflection(centres, spreads, diag)
+    normals, points, reflection_support = best_reflection(centres, spreads, diag, position, spread)
     winners = reflection_support >= SUPPORT_THRESHOLD
     if kind == "reflection":
         normal = np.array(truth.symmetry["normal"], float)
         normal /= np.linalg.norm(normal)
         point = np.array(truth.symmetry["point"], float)
-        tol = LOOSE_POSITION * diag
+        tol = position * diag
         assert np.all(is_same_plane(normals[winners], points[winners], normal, point, tol)), "another mirror reaches 80 %"
         plane_normals, plane_points, on_plane = coplanar_planes(centres, tol)
         crowded = on_plane >= SUPPORT_THRESHOLD
@@ -273,14 +277,14 @@ def check_symmetry(scene, truth):
         return
 
     assert not np.any(winners), f"a mirror plane reaches {reflection_support.max():.2f}"
-    coplanar = coplanar_support(centres, LOOSE_POSITION * diag)
+    coplanar = coplanar_support(centres, position * diag)
     assert coplanar < SUPPORT_THRESHOLD, f"{coplanar:.2f} of the centres lie on one plane"
-    offsets, translation_support = translation_candidates(centres, spreads, diag)
+    offsets, translation_support = translation_candidates(centres, spreads, diag, position, spread)
     if kind == "translation":
         step = np.array(truth.symmetry["offset"], float)
         winners = offsets[translation_support >= SUPPORT_THRESHOLD]
         multiples = winners @ step / (step @ step)
-        assert np.allclose(winners, np.round(multiples)[:, None] * step, atol=LOOSE_POSITION * diag)
+        assert np.allclose(winners, np.round(multiples)[:, None] * step, atol=position * diag)
         return
 
     assert kind == "rotation"
@@ -294,8 +298,8 @@ def check_symmetry(scene, truth):
     angles = np.radians(np.arange(0.0, 180.0, 0.25))
     plane_normals = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v
     plane_points = np.repeat(np.array([truth.symmetry["center"]], float), len(angles), axis=0)
-    similar = spread_difference(spreads) <= LOOSE_SPREAD
-    through_axis = support_fractions(reflect(centres, plane_normals, plane_points), centres, similar, LOOSE_POSITION * diag)
+    similar = spread_difference(spreads) <= spread
+    through_axis = support_fractions(reflect(centres, plane_normals, plane_points), centres, similar, position * diag)
     assert through_axis.max() < SUPPORT_THRESHOLD
 
 

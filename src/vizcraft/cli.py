@@ -75,6 +75,7 @@ def analyze(
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         _fail(f"no such file or folder: {', '.join(missing)}")
+    _stop_on_sigterm()
     settings = AnalysisSettings(spacing=spacing)
     with Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=err, transient=as_json) as bar:
@@ -100,6 +101,16 @@ def analyze(
                   + (" (interrupted: the corpus holds everything finished so far)" if report.interrupted else ""))
     if report.interrupted:
         raise typer.Exit(130)
+
+
+def _stop_on_sigterm() -> None:
+    """Treat `kill` like Ctrl-C: stop cleanly, keeping every finished entry."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 # --------------------------------------------------------------------------- corpus

@@ -174,18 +174,34 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
                 for src, name, _ in todo:
                     record(analyze_file(src, name, sdict, category))
             else:
-                with ProcessPoolExecutor(max_workers=n) as pool:
-                    futures = [pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo]
-                    try:
-                        for fut in as_completed(futures):
-                            record(fut.result())
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
+                _run_on_local_pool(n, todo, sdict, category, record)
     except KeyboardInterrupt:
         report.interrupted = True
     return report
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
+    """Analyse on ``n`` local processes; on Ctrl-C stop at once, keeping what finished."""
+    pool = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
+    futures = [pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo]
+    try:
+        for fut in as_completed(futures):
+            record(fut.result())
+    except BaseException:
+        # the running tasks' results are not wanted: end their processes now
+        # (ProcessPoolExecutor has no public way to do so)
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
