@@ -185,7 +185,9 @@ def exact_support(truth: FixtureTruth, centres, spreads, diag) -> float:
     elif sym["type"] == "translation":
         mapped = centres[None] + np.array(sym["offset"], float)
     elif sym["type"] == "rotation":
-        rotation = trimesh.transformations.rotation_matrix(np.radians(sym["angle_deg"]), sym["axis"], sym["center"])
+        rotation = trimesh.transformations.rotation_matrix(
+            np.radians(sym["angle_deg"]), sym["axis"], sym["center"]
+        )
         mapped = trimesh.transform_points(centres, rotation)[None]
     else:
         raise AssertionError("no transform")
@@ -268,7 +270,8 @@ def check_symmetry(scene, truth, position=LOOSE_POSITION, spread=LOOSE_SPREAD):
         normal /= np.linalg.norm(normal)
         point = np.array(truth.symmetry["point"], float)
         tol = position * diag
-        assert np.all(is_same_plane(normals[winners], points[winners], normal, point, tol)), "another mirror reaches 80 %"
+        same = is_same_plane(normals[winners], points[winners], normal, point, tol)
+        assert np.all(same), "another mirror plane reaches 80 %"
         plane_normals, plane_points, on_plane = coplanar_planes(centres, tol)
         crowded = on_plane >= SUPPORT_THRESHOLD
         assert np.all(is_same_plane(plane_normals[crowded], plane_points[crowded], normal, point, tol)), (
@@ -299,7 +302,9 @@ def check_symmetry(scene, truth, position=LOOSE_POSITION, spread=LOOSE_SPREAD):
     plane_normals = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v
     plane_points = np.repeat(np.array([truth.symmetry["center"]], float), len(angles), axis=0)
     similar = spread_difference(spreads) <= spread
-    through_axis = support_fractions(reflect(centres, plane_normals, plane_points), centres, similar, position * diag)
+    through_axis = support_fractions(
+        reflect(centres, plane_normals, plane_points), centres, similar, position * diag
+    )
     assert through_axis.max() < SUPPORT_THRESHOLD
 
 
@@ -379,7 +384,8 @@ def test_fan_reflection_fails_for_every_plane_through_the_axis(shapes):
         points = np.repeat(np.array([truth.symmetry["center"]]), len(angles), axis=0)
         similar = spread_difference(spreads) <= LOOSE_SPREAD
         diag = bbox_diagonal(meshes)
-        best = support_fractions(reflect(centres, normals, points), centres, similar, LOOSE_POSITION * diag).max()
+        mirrored = reflect(centres, normals, points)
+        best = support_fractions(mirrored, centres, similar, LOOSE_POSITION * diag).max()
         assert best == pytest.approx((5 + blades) / (5 + 2 * blades))
         assert best < SUPPORT_THRESHOLD
 
