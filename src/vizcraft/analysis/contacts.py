@@ -19,6 +19,7 @@ import point_cloud_utils as pcu
 from scipy.spatial import cKDTree
 
 from ..geometry.sampling import PartSamples
+from ..parallel import fork_map
 
 COVERAGE = 1.5  # a surface point lies within COVERAGE * spacing of some sample
 
@@ -32,9 +33,10 @@ class Contacts:
     pairs : (K, 2) int64       part indices ``i < j``
     distance : (K,) float64    minimum surface distance of the pair, metres
     point_offsets : (K + 1,)   contact points of pair ``k`` are ``point_offsets[k]:[k+1]``
-    points : (Q, 3) float64    sample positions lying within ``near`` of the other part
+    points : (Q, 3) float64    surface points (samples and mesh vertices) lying within
+                               ``near`` of the other part
     points_other : (Q, 3)      the closest points on the other part's triangles
-    point_part : (Q,) int64    which part of the pair each point's sample belongs to
+    point_part : (Q,) int64    which part of the pair each point belongs to
     point_distance : (Q,)      distance of each point to the other part
     near : float               the largest distance stored, metres
     """
@@ -92,9 +94,7 @@ def find_contacts(parts, samples: PartSamples, spacing: float, near: float, work
     # a sample within `near` of the other surface has one of its samples within near + cover
     radius = near + COVERAGE * spacing
     tree = cKDTree(samples.points)
-    close = tree.query_pairs(radius, output_type="ndarray")
-    if len(close) == 0:
-        return Contacts.empty(near)
+    close = tree.query_pairs(radius, output_type="ndarray").reshape(-1, 2)
     pa, pb = samples.part[close[:, 0]], samples.part[close[:, 1]]
     cross = pa != pb
     close, pa, pb = close[cross], pa[cross], pb[cross]
@@ -104,91 +104,105 @@ def find_contacts(parts, samples: PartSamples, spacing: float, near: float, work
     key = np.unique(cand_target * len(samples.points) + cand_sample)
     cand_target, cand_sample = key // len(samples.points), key % len(samples.points)
 
+    # query points: the samples, plus the vertices of each candidate partner that lie near
+    # the target: a vertex resting on the other part's face (a thin rod's end, a knob)
+    # gives an exact zero even where no sample landed close to the contact
+    n_samples = len(samples.points)
+    vertex_offsets = np.concatenate([[0], np.cumsum([len(p.vertices) for p in parts])]) + n_samples
+    points = np.concatenate([samples.points] + [np.asarray(p.vertices, dtype=np.float64) for p in parts])
+    point_part = np.concatenate([samples.part] + [np.full(len(p.vertices), i, np.int64) for i, p in enumerate(parts)])
+    # partners whose boxes (grown by `near`) overlap: only their vertices can be near
+    box_lo = np.stack([p.vertices.min(0) for p in parts]) - near
+    box_hi = np.stack([p.vertices.max(0) for p in parts]) + near
+    overlap = np.all((box_lo[:, None] <= box_hi[None]) & (box_hi[:, None] >= box_lo[None]), axis=2)
+    np.fill_diagonal(overlap, False)
     bounds = np.searchsorted(cand_target, np.arange(n_parts + 1))
-    jobs = [(t, cand_sample[bounds[t]:bounds[t + 1]]) for t in range(n_parts) if bounds[t + 1] > bounds[t]]
-    records = _run_exact_queries(parts, samples.points, jobs, near, workers)
-    found = [(t, r) for (t, _), r in zip(jobs, records) if r is not None]
-    rec_target = [np.full(len(r[0]), t, np.int64) for t, r in found]
-    rec_sample = [r[0] for _, r in found]
-    rec_dist = [r[1] for _, r in found]
-    rec_closest = [r[2] for _, r in found]
-    if not rec_sample:
+    ctx = _TargetContext(parts, samples, points, cand_sample, bounds, overlap, box_lo, box_hi, vertex_offsets,
+                         radius, spacing, near)
+    n_faces = sum(len(p.faces) for p in parts)
+    records = fork_map(_target_contacts, n_parts, ctx, weights=[len(p.faces) for p in parts],
+                       workers=workers if n_faces >= PARALLEL_MIN_FACES else 1)
+    found = [(t, r) for t, r in enumerate(records) if r is not None]
+    if not found:
         return Contacts.empty(near)
-    s_idx = np.concatenate(rec_sample)
-    tgt = np.concatenate(rec_target)
-    dist = np.concatenate(rec_dist)
-    closest = np.concatenate(rec_closest)
-    src = samples.part[s_idx]
+    q_idx = np.concatenate([r[0] for _, r in found])
+    tgt = np.concatenate([np.full(len(r[0]), t, np.int64) for t, r in found])
+    dist = np.concatenate([r[1] for _, r in found])
+    closest = np.concatenate([r[2] for _, r in found])
+    src = point_part[q_idx]
     lo, hi = np.minimum(src, tgt), np.maximum(src, tgt)
     pair_key = lo * n_parts + hi
-    order = np.lexsort((s_idx, pair_key))
-    pair_key, s_idx, src, dist, closest = pair_key[order], s_idx[order], src[order], dist[order], closest[order]
+    order = np.lexsort((q_idx, pair_key))
+    pair_key, q_idx, src, dist, closest = pair_key[order], q_idx[order], src[order], dist[order], closest[order]
     uniq, start = np.unique(pair_key, return_index=True)
     offsets = np.concatenate([start, [len(pair_key)]]).astype(np.int64)
     min_dist = np.minimum.reduceat(dist, start)
     pairs = np.stack([uniq // n_parts, uniq % n_parts], axis=1).astype(np.int64)
-    return Contacts(pairs, min_dist, offsets, samples.points[s_idx], closest, src.astype(np.int64), dist, near)
+    return Contacts(pairs, min_dist, offsets, points[q_idx], closest, src.astype(np.int64), dist, near)
 
 
-def _exact_query(part, points: np.ndarray, idx: np.ndarray, near: float):
-    """Samples ``idx`` within ``near`` of ``part``'s triangles: (idx, distance, closest points)."""
+PARALLEL_MIN_FACES = 400_000  # below this, starting processes costs more than it saves
+
+
+@dataclass
+class _TargetContext:
+    parts: list
+    samples: PartSamples
+    points: np.ndarray          # samples, then every part's vertices
+    cand_sample: np.ndarray     # candidate samples, grouped by target (see bounds)
+    bounds: np.ndarray
+    overlap: np.ndarray         # (P, P) grown boxes overlap
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    vertex_offsets: np.ndarray  # where each part's vertices start in `points`
+    radius: float
+    spacing: float
+    near: float
+
+
+def _target_contacts(t: int, ctx: _TargetContext):
+    """Points of other parts within ``near`` of part ``t``: (point ids, distances, closest points)."""
+    idx = [ctx.cand_sample[ctx.bounds[t]:ctx.bounds[t + 1]]]
+    partners = np.flatnonzero(ctx.overlap[t]).tolist()
+    own = cKDTree(ctx.samples.of_part(t)) if partners else None
+    for src in partners:
+        v = ctx.parts[src].vertices
+        inside = np.flatnonzero(np.all((v >= ctx.box_lo[t]) & (v <= ctx.box_hi[t]), axis=1))
+        if len(inside) == 0:
+            continue
+        # a vertex within `near` of the target has a target sample within near + cover
+        d, _ = own.query(v[inside], k=1, distance_upper_bound=ctx.radius)
+        band = np.isfinite(d)
+        inside, d = inside[band], d[band]
+        if len(inside) > 64:
+            # dense meshes: per cell of half a sample spacing keep only the vertex closest
+            # to the target's samples (the others add queries, not contacts)
+            cells = np.floor(v[inside] / (0.5 * ctx.spacing)).astype(np.int64)
+            cells -= cells.min(axis=0)
+            span = cells.max(axis=0) + 1
+            key = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+            order = np.lexsort((d, key))
+            first = np.concatenate([[True], key[order][1:] != key[order][:-1]])
+            inside = inside[order[first]]
+        idx.append(inside + ctx.vertex_offsets[src])
+    idx = np.concatenate(idx)
+    if len(idx) == 0:
+        return None
+    part = ctx.parts[t]
     v = np.ascontiguousarray(part.vertices, dtype=np.float64)
-    query = np.ascontiguousarray(points[idx])
-    f = _faces_near(v, np.asarray(part.faces, dtype=np.int64), query, near)
+    query = np.ascontiguousarray(ctx.points[idx])
+    f = _faces_near(v, np.asarray(part.faces, dtype=np.int64), query, ctx.near)
     if len(f) == 0:
         return None
     d, fi, bc = pcu.closest_points_on_mesh(query, v, f)
     d = np.asarray(d)
-    ok = d <= near
+    ok = d <= ctx.near
     if not ok.any():
         return None
     closest = pcu.interpolate_barycentric_coords(f, np.asarray(fi)[ok], np.asarray(bc)[ok], v)
     return idx[ok], d[ok], np.asarray(closest).reshape(-1, 3)
 
 
-_FORK_STATE: tuple | None = None
-PARALLEL_MIN_FACES = 400_000  # below this, starting processes costs more than it saves
-
-
-def _fork_chunk(chunk: list[int]):
-    parts, points, jobs, near = _FORK_STATE
-    return [_exact_query(parts[jobs[j][0]], points, jobs[j][1], near) for j in chunk]
-
-
-def _run_exact_queries(parts, points, jobs, near: float, workers: int):
-    """Exact queries for every (target part, candidate samples) job, in order.
-
-    pcu holds the GIL, so large shapes use forked processes (which inherit the parts
-    without pickling); inside a daemonic worker (corpus analysis already uses every
-    core) or for small shapes it runs serially.
-    """
-    import multiprocessing as mp
-
-    n_faces = sum(len(parts[t].faces) for t, _ in jobs)
-    if workers <= 1 or n_faces < PARALLEL_MIN_FACES or mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
-        return [_exact_query(parts[t], points, idx, near) for t, idx in jobs]
-    global _FORK_STATE
-    # balance chunks by face count (greedy, largest first)
-    load = [0] * workers
-    chunks: list[list[int]] = [[] for _ in range(workers)]
-    for j in sorted(range(len(jobs)), key=lambda j: -len(parts[jobs[j][0]].faces)):
-        k = load.index(min(load))
-        chunks[k].append(j)
-        load[k] += len(parts[jobs[j][0]].faces)
-    _FORK_STATE = (parts, points, jobs, near)
-    try:
-        with mp.get_context("fork").Pool(workers) as pool:
-            results = pool.map(_fork_chunk, chunks)
-    finally:
-        _FORK_STATE = None
-    out = [None] * len(jobs)
-    for chunk, res in zip(chunks, results):
-        for j, r in zip(chunk, res):
-            out[j] = r
-    return out
-
-
-_NEIGHBOURS = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
 _DILATE2 = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
 
 
@@ -204,9 +218,11 @@ def _faces_near(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray, near
     """
     cell = max(near, 1e-12)
     origin = query.min(0) - 3 * cell
-    qc = np.unique(np.floor((query - origin) / cell).astype(np.int64), axis=0)
+    qc = np.floor((query - origin) / cell).astype(np.int64)
+    dims = qc.max(0) + 6
+    qkey = np.unique((qc[:, 0] * dims[1] + qc[:, 1]) * dims[2] + qc[:, 2])
+    qc = np.stack([qkey // (dims[1] * dims[2]), (qkey // dims[2]) % dims[1], qkey % dims[2]], axis=1)
     marked = (qc[:, None, :] + _DILATE2[None]).reshape(-1, 3)
-    dims = marked.max(0) + 3
     occupied = np.unique((marked[:, 0] * dims[1] + marked[:, 1]) * dims[2] + marked[:, 2])
     v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
     lo = np.minimum(np.minimum(v0, v1), v2)

@@ -105,8 +105,9 @@ def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
 @dataclass
 class SymmetrySettings:
     support: float = 0.8          # fraction of parts that must map onto a similar part
-    position_tol: float = 0.02    # centre match tolerance, fraction of the parts' diagonal
+    position_tol: float = 0.01    # centre match tolerance, fraction of the parts' diagonal
     shape_tol: float = 0.15       # relative tolerance on singular values
+    shape_abs_tol: float = 0.001  # plus this fraction of the diagonal (tiny parts)
     trials: int = 400             # RANSAC candidates per kind (all pairs when fewer)
     seed: int = 0
 
@@ -137,7 +138,7 @@ def detect_symmetry(centers: np.ndarray, singular_values: np.ndarray, scale: flo
     scale = max(scale, 1e-9)
     tol = s.position_tol * scale
     rng = np.random.default_rng(s.seed)
-    similar = _similar_shape(sv, s.shape_tol, 0.005 * scale)
+    similar = _similar_shape(sv, s.shape_tol, s.shape_abs_tol * scale)
     tree = cKDTree(centers)
     ii, jj = np.nonzero(np.triu(similar, 1))
     far = np.linalg.norm(centers[jj] - centers[ii], axis=1) > tol

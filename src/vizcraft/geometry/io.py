@@ -101,15 +101,17 @@ def load_shape(path, name: str | None = None) -> Shape:
         for material, face_subset in groups:
             found, dropped = split_into_parts(vertices, faces[face_subset])
             n_dropped += dropped
-            pieces.extend((material, pv, pf, face_subset[ids]) for pv, pf, ids in found)
-        for k, (m, pv, pf, face_ids) in enumerate(pieces):
+            pieces.extend((material, pv, pf, face_subset[ids], areas) for pv, pf, ids, areas in found)
+        for k, (m, pv, pf, face_ids, areas) in enumerate(pieces):
             if face_colors is not None:
                 m = m.with_texture_color(_dominant_color(face_colors[face_ids], pv, pf))
             if m not in material_index:
                 material_index[m] = len(materials)
                 materials.append(m)
             part_name = node_name if len(pieces) == 1 else f"{node_name}#{k}"
-            parts.append(Part(part_name, pv, pf, material_index[m], node_name))
+            part = Part(part_name, pv, pf, material_index[m], node_name)
+            part.__dict__["face_areas"] = areas  # fills the cached property: computed once
+            parts.append(part)
     if n_dropped:
         warnings.append(f"{path}: dropped {n_dropped} degenerate or non-finite triangles")
     if not parts:

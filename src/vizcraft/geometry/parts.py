@@ -67,9 +67,10 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
 
     Returns
     -------
-    parts : list of (vertices (k, 3) float64, faces (j, 3) int64, face_ids (j,) int64)
+    parts : list of (vertices (k, 3) float64, faces (j, 3) int64, face_ids (j,) int64, areas (j,))
         One entry per connected component, ordered by its first face in the input;
-        ``face_ids`` index the input ``faces`` (to carry per-face attributes over).
+        ``face_ids`` index the input ``faces`` (to carry per-face attributes over);
+        ``areas`` are the triangles' areas.
     dropped : int
         Number of input triangles dropped (non-finite vertex, repeated index, zero area).
     """
@@ -98,7 +99,7 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
         & (welded_f[:, 0] != welded_f[:, 2])
         & (area2 > (scale * 1e-12) ** 2)
     )
-    welded_f, face_ids = welded_f[good], face_ids[good]
+    welded_f, face_ids, face_area = welded_f[good], face_ids[good], 0.5 * area2[good]
     dropped = len(faces) - len(face_ids)
     if len(face_ids) == 0:
         return [], dropped
@@ -115,7 +116,7 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
     graph = sp.coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
     n_comp, vertex_label = connected_components(graph, directed=False)
     if n_comp == 1:
-        return [(welded_v, welded_f, face_ids)], dropped
+        return [(welded_v, welded_f, face_ids, face_area)], dropped
     face_label = vertex_label[welded_f[:, 0]]
     # order components by first appearance so part order follows the file
     _, first_face = np.unique(face_label, return_index=True)
@@ -130,5 +131,5 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
         sel = order[bounds[c]:bounds[c + 1]]
         f = welded_f[sel]
         verts, local = np.unique(f, return_inverse=True)
-        parts.append((welded_v[verts], local.reshape(-1, 3).astype(np.int64), face_ids[sel]))
+        parts.append((welded_v[verts], local.reshape(-1, 3).astype(np.int64), face_ids[sel], face_area[sel]))
     return parts, dropped

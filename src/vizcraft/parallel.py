@@ -1,0 +1,58 @@
+"""Parallel map over items of one large job, on forked processes.
+
+Some steps of analysing one big shape (exact point-to-mesh queries) run in C++ code that
+holds the GIL, so threads do not help. Forked children inherit the job's arrays without
+pickling them; only the small per-item results travel back. Small jobs, platforms without
+``fork`` and daemonic workers (corpus analysis already runs one shape per core) run
+serially instead.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from typing import Any, Callable, Sequence
+
+_STATE: tuple[Callable, Any] | None = None
+
+
+def _run_chunk(chunk: list[int]) -> list:
+    func, context = _STATE
+    return [func(i, context) for i in chunk]
+
+
+def can_fork() -> bool:
+    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+
+
+def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weights: Sequence[float] | None = None,
+             workers: int = 1) -> list:
+    """``[func(i, context) for i in range(n_items)]``, split over ``workers`` processes.
+
+    Parameters
+    ----------
+    func : a module-level function ``func(index, context)``
+    context : whatever the items need (shared with the children by fork, not pickled)
+    weights : (n_items,) expected cost per item, used to balance the chunks
+    workers : processes; 1, or no fork available, runs in this process
+    """
+    if workers <= 1 or n_items < 2 or not can_fork():
+        return [func(i, context) for i in range(n_items)]
+    global _STATE
+    weights = [1.0] * n_items if weights is None else list(weights)
+    load = [0.0] * workers
+    chunks: list[list[int]] = [[] for _ in range(workers)]
+    for i in sorted(range(n_items), key=lambda i: -weights[i]):  # greedy, heaviest first
+        k = load.index(min(load))
+        chunks[k].append(i)
+        load[k] += weights[i]
+    _STATE = (func, context)
+    try:
+        with mp.get_context("fork").Pool(workers) as pool:
+            results = pool.map(_run_chunk, [c for c in chunks if c])
+    finally:
+        _STATE = None
+    out: list = [None] * n_items
+    for chunk, res in zip([c for c in chunks if c], results):
+        for i, r in zip(chunk, res):
+            out[i] = r
+    return out
