@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..analysis.pipeline import ANALYSIS_VERSION, ShapeAnalysis
-from ..geometry.io import MESH_SUFFIXES, atomic_path
+from ..fileio import atomic_path
+from ..geometry.io import MESH_SUFFIXES
 
 CATALOG = "catalog.sqlite"
 SCHEMA = """

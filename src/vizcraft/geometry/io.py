@@ -12,16 +12,14 @@ JSON (including ``KHR_materials_pbrSpecularGlossiness``) and MTL text are parsed
 from __future__ import annotations
 
 import json
-import os
 import struct
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 import trimesh
 
+from ..fileio import atomic_path
 from .material import Material, mtl_safe_name, parse_mtl
 from .parts import split_into_parts
 from .shape import Part, Shape
@@ -266,25 +264,6 @@ def linear_to_srgb(c):
 
 
 # ---------------------------------------------------------------------------- writing
-@contextmanager
-def atomic_path(path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
-
-    On any error the temporary file is removed and ``path`` is left as it was.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_shape(shape: Shape, path) -> Path:
     """Write ``shape`` to ``path``: ``.glb`` (default), ``.obj`` (+ ``.mtl``) or ``.ply``.
 

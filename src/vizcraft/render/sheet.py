@@ -5,12 +5,13 @@ from __future__ import annotations
 import colorsys
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
+
+from ..fileio import atomic_path
 
 __all__ = ["save_png", "contact_sheet", "distinct_colors", "to_uint8_rgb"]
 
@@ -70,20 +71,8 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> Path:
         pil = Image.fromarray(np.ascontiguousarray(a), mode="RGBA")
     else:
         pil = Image.fromarray(to_uint8_rgb(a), mode="RGB")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            pil.save(fh, format="PNG")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp:
+        pil.save(tmp, format="PNG")
     return path
 
 
