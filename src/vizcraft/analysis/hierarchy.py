@@ -83,14 +83,19 @@ class Hierarchy:
 
 @dataclass
 class HierarchySettings:
-    plane_tol: float = 0.02        # "on the plane": |distance| below this fraction of the node's diagonal
+    # a part lies "on" a splitting plane when the plane passes within this fraction of its
+    # own spread (std. dev. along the plane normal) of its centre, or within plane_tol of
+    # the node's diagonal (tiny parts)
+    on_plane_spread: float = 0.25
+    plane_tol: float = 0.005
     similar_size: float = 0.95     # keep groups within this fraction of the smallest kept area
     max_levels: int = 32
     symmetry: SymmetrySettings = field(default_factory=SymmetrySettings)
 
 
 def build_hierarchy(centers: np.ndarray, singular_values: np.ndarray, areas: np.ndarray,
-                    samples_of, edges: np.ndarray, settings: HierarchySettings | None = None) -> Hierarchy:
+                    samples_of, edges: np.ndarray, settings: HierarchySettings | None = None,
+                    axes: np.ndarray | None = None) -> Hierarchy:
     """Build the hierarchy of one shape.
 
     Parameters
@@ -100,8 +105,12 @@ def build_hierarchy(centers: np.ndarray, singular_values: np.ndarray, areas: np.
     areas : (P,) part surface areas, m^2
     samples_of : callable(list[int]) -> (N, 3) samples of those parts (for node PCA frames)
     edges : (E, 2) part adjacency (contacts, plus links joining floating groups)
+    axes : (P, 3, 3) part PCA axes (rows), to measure a part's spread along a plane normal;
+        default: isotropic spreads
     """
     s = settings or HierarchySettings()
+    if axes is None:
+        axes = np.broadcast_to(np.eye(3), (len(centers), 3, 3))
     n_parts = len(centers)
     adj = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_parts, n_parts)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()
@@ -125,12 +134,16 @@ def build_hierarchy(centers: np.ndarray, singular_values: np.ndarray, areas: np.
         groups: list[tuple[int, list[int]]] = []  # (parent id, parts)
         any_split = False
         for parent in previous:
-            children = _split(parent, centers, singular_values, s)
+            children = _split(parent, centers, singular_values, axes, s)
             any_split |= len(children) > 1
             groups.extend((parent.id, c) for c in children)
         if not any_split:
             break
-        groups = _enforce_connectivity(groups, adj, areas, s.similar_size)
+        groups = _enforce_connectivity(groups, adj, areas, s.similar_size,
+                                       lambda parts: pca_frame(samples_of(parts)).singular_values,
+                                       s.symmetry.shape_tol)
+        if sorted(tuple(p) for _, p in groups) == sorted(tuple(n.parts) for n in previous):
+            break  # every split was merged back: nothing more to gain
         level = len(levels)
         ids = []
         for parent_id, parts in groups:
@@ -149,13 +162,13 @@ def _diag(centers, sv) -> float:
     return float(np.linalg.norm(hi - lo))
 
 
-def _split(node: Node, centers, sv, s: HierarchySettings) -> list[list[int]]:
+def _split(node: Node, centers, sv, axes, s: HierarchySettings) -> list[list[int]]:
     """Children part lists of ``node``: by its symmetry plane, else its PCA planes."""
     parts = np.asarray(node.parts)
     if len(parts) < 2:
         return [list(parts)]
     c = centers[parts]
-    tol = s.plane_tol * _diag(c, sv[parts])
+    floor = s.plane_tol * _diag(c, sv[parts])
     planes = []
     plane = node.symmetry.split_plane(c) if node.symmetry.kind != "none" else None
     if plane is not None:
@@ -164,7 +177,9 @@ def _split(node: Node, centers, sv, s: HierarchySettings) -> list[list[int]]:
         planes.append((node.frame.axes[k], node.frame.center))
     for normal, point in planes:
         dist = (c - point) @ normal
-        on = np.abs(dist) <= tol
+        # each part's spread along the normal: sqrt(sum_k (axis_k . n)^2 s_k^2)
+        spread = np.sqrt(np.einsum("pk,pk->p", (axes[parts] @ normal) ** 2, sv[parts] ** 2))
+        on = np.abs(dist) <= np.maximum(floor, s.on_plane_spread * spread)
         neg, pos = (dist < 0) & ~on, (dist > 0) & ~on
         children = [parts[m].tolist() for m in (neg, pos, on) if m.any()]
         if len(children) >= 2:
@@ -172,8 +187,15 @@ def _split(node: Node, centers, sv, s: HierarchySettings) -> list[list[int]]:
     return [list(parts)]
 
 
-def _enforce_connectivity(groups, adj, areas, similar_size: float):
-    """Separate every group into contact-connected pieces, then merge back to the count."""
+def _enforce_connectivity(groups, adj, areas, similar_size: float, spread_of=None, shape_tol: float = 0.15):
+    """Separate every group into contact-connected pieces, then merge back to the count.
+
+    The largest pieces are kept, as many as there were groups (counted per parent).
+    Pieces tied with the smallest kept one are kept too (thesis: within 95 % of its area), so that equal limbs
+    stay apart however the sort broke the tie; we call pieces tied only when their PCA
+    spreads (``spread_of(parts)``) also agree within ``shape_tol``, so that a leg and a
+    slat of the same area by coincidence do not both escape merging.
+    """
     target = len(groups)
     # pieces = components of the adjacency restricted to edges inside one group (one call)
     n_parts = adj.shape[0]
@@ -193,15 +215,31 @@ def _enforce_connectivity(groups, adj, areas, similar_size: float):
         return pieces
     area = np.array([areas[p].sum() for _, p in pieces])
     order = np.argsort(-area, kind="stable")
-    kept = set(order[:target].tolist())
-    smallest_kept = area[order[target - 1]]
-    kept |= {i for i in order[target:].tolist() if area[i] >= similar_size * smallest_kept}
-    # every parent keeps its largest piece, so merges can stay inside the parent and the
-    # levels stay nested (a node's parts are always a subset of its parent's)
-    largest_of_parent: dict[int, int] = {}
+    # each parent keeps as many pieces as it had groups (so the level keeps its node
+    # count), chosen by area within the parent: a small node can split even when another
+    # parent's pieces are larger, and merges stay inside the parent (levels nest)
+    groups_of_parent: dict[int, int] = {}
+    for parent, _ in groups:
+        groups_of_parent[parent] = groups_of_parent.get(parent, 0) + 1
+    by_parent: dict[int, list[int]] = {}
     for i in order.tolist():
-        largest_of_parent.setdefault(pieces[i][0], i)
-    kept |= set(largest_of_parent.values())
+        by_parent.setdefault(pieces[i][0], []).append(i)
+    kept: set[int] = set()
+    for parent, ranked in by_parent.items():
+        n_keep = groups_of_parent[parent]
+        kept |= set(ranked[:n_keep])
+        smallest = ranked[n_keep - 1]
+        band = [i for i in ranked[n_keep:] if area[i] >= similar_size * area[smallest]]
+        if band and spread_of is not None:
+            ref = [k for k in ranked[:n_keep] if area[k] <= area[smallest] / similar_size]
+            ref_spread = [spread_of(pieces[k][1]) for k in ref]
+
+            def tied(i):
+                sp = spread_of(pieces[i][1])
+                return any(np.all(np.abs(sp - r) <= shape_tol * np.maximum(sp, r) + 1e-12) for r in ref_spread)
+
+            band = [i for i in band if tied(i)]
+        kept |= set(band)
     part_piece = np.empty(adj.shape[0], dtype=np.int64)
     for i, (_, p) in enumerate(pieces):
         part_piece[p] = i
@@ -224,14 +262,17 @@ def _enforce_connectivity(groups, adj, areas, similar_size: float):
         if not progressed:
             kept |= set(pending)  # pieces with no adjacency inside their parent stay apart
             break
-    return [(pieces[i][0], sorted(members[i])) for i in sorted(kept, key=lambda k: min(members[k]))]
+    return [(pieces[i][0], sorted(members[i])) for i in sorted(kept, key=lambda k: (pieces[k][0], min(members[k])))]
 
 
 def _assign_partners(h: Hierarchy, n_parts: int) -> None:
     """Partner and symmetry group of every node, level by level.
 
-    Node X's partner is the node Y on the same level whose part set an ancestor's symmetry
-    maps X's part set onto. Groups are the connected sets of that relation.
+    Node X's partner is the node Y on the same level whose part set the outermost ancestor's
+    symmetry (the most global one, usually the shape's dominant mirror) maps X's part set
+    onto. X's group joins every node that any ancestor's
+    symmetry maps it onto (a chair's four legs: left-right by the root's mirror, front-back
+    by a side's own symmetry), so blending can switch a whole group together.
     """
     next_group = 0
     for ids in h.levels:
@@ -240,8 +281,12 @@ def _assign_partners(h: Hierarchy, n_parts: int) -> None:
         parent_of = {n.id: n.parent for n in h.nodes}
         link: dict[int, set[int]] = {n.id: set() for n in level_nodes}
         for node in level_nodes:
+            ancestors = []
             anc = node.parent
-            while anc >= 0 and node.partner < 0:
+            while anc >= 0:
+                ancestors.append(anc)
+                anc = parent_of[anc]
+            for anc in reversed(ancestors):  # root first: the most global symmetry names the partner
                 a = h.nodes[anc]
                 sym = a.symmetry
                 if sym.kind != "none":
@@ -252,14 +297,12 @@ def _assign_partners(h: Hierarchy, n_parts: int) -> None:
                         mapped = [mapping[local[p]] for p in node.parts]
                         if min(mapped) < 0:
                             continue
-                        key = tuple(sorted(a.parts[m] for m in mapped))
-                        other = key_of.get(key)
+                        other = key_of.get(tuple(sorted(a.parts[m] for m in mapped)))
                         if other is not None and other != node.id:
-                            node.partner = other
+                            if node.partner < 0:
+                                node.partner = other
                             link[node.id].add(other)
                             link[other].add(node.id)
-                            break
-                anc = parent_of[anc]
         # groups: connected components of the partner links on this level
         seen: set[int] = set()
         for node in level_nodes:

@@ -219,7 +219,8 @@ def analyze_shape(shape: Shape, settings: AnalysisSettings | None = None,
     def samples_of(ids):
         return np.concatenate([samples.of_part(i) for i in ids])
 
-    hierarchy = build_hierarchy(centers, sv, areas, samples_of, edges, hs)
+    axes = np.stack([f.axes for f in frames])
+    hierarchy = build_hierarchy(centers, sv, areas, samples_of, edges, hs, axes=axes)
     timings["hierarchy_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t0
     warnings = list(shape.warnings)
