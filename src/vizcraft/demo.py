@@ -12,12 +12,13 @@ from .render.views import render_shape
 
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
-             seed: int = 0, cell: int = 320) -> dict:
+             seed: int = 0, cell: int = 256) -> dict:
     """Generate the procedural corpus, analyse it, and write contact sheets.
 
-    Writes under ``output``: ``models/`` (GLB files), ``corpus/`` (the analysed corpus),
-    ``hierarchy_levels.png`` (each shape coloured by its level-1, level-2 and finest nodes)
-    and ``materials.png`` (each shape with its materials). Returns the paths and counts.
+    Writes under ``output``: ``models/`` (GLB files with ``.truth.json`` sidecars),
+    ``corpus/`` (the analysed corpus) and ``hierarchy_levels.png`` (each shape with its
+    materials, then coloured by its level-1, level-2 and finest nodes). Returns the paths
+    and counts.
     """
     output = Path(output)
     models = output / "models"
@@ -29,27 +30,25 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
                            if progress else None)
     corpus = Corpus(corpus_dir)
     names = corpus.names()
-    level_images, level_labels, material_images = [], [], []
+    images, labels = [], []
     for i, name in enumerate(names):
         a = corpus.load(name)
         depth = a.hierarchy.depth
-        shown = sorted({min(1, depth - 1), min(2, depth - 1), depth - 1})
-        for k in shown:
-            level_images.append(render_shape(a, color_by=f"level:{k}", width=cell, height=cell))
-            level_labels.append(f"{name} L{k}/{depth - 1} ({len(a.hierarchy.levels[k])} nodes)")
-        material_images.append(render_shape(a, color_by="material", width=cell, height=cell))
+        images.append(render_shape(a, color_by="material", width=cell, height=cell))
+        labels.append(f"{name} ({a.symmetry.kind})")
+        # level 1, level 2 and the finest level (repeated when the hierarchy is shallower)
+        for k in (min(1, depth - 1), min(2, depth - 1), depth - 1):
+            images.append(render_shape(a, color_by=f"level:{k}", width=cell, height=cell))
+            labels.append(f"level {k}/{depth - 1}: {len(a.hierarchy.levels[k])} nodes")
         if progress:
             progress(i + 1, len(names), f"rendering {name}")
-    levels_png = save_png(output / "hierarchy_levels.png",
-                          contact_sheet(level_images, level_labels, columns=3,
-                                        title="vizcraft demo: hierarchy levels (colour = node)"))
-    materials_png = save_png(output / "materials.png",
-                             contact_sheet(material_images, names, columns=4, title="vizcraft demo: materials"))
+    sheet = contact_sheet(images, labels, columns=8,
+                          title="vizcraft demo: materials, then hierarchy levels (colour = node)")
+    levels_png = save_png(output / "hierarchy_levels.png", sheet)
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),
         "failed": report.failed,
         "shapes": names,
-        "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png),
-                    "materials": str(materials_png)},
+        "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png)},
     }

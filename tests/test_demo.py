@@ -1,0 +1,20 @@
+import numpy as np
+from PIL import Image
+
+from vizcraft.corpus import Corpus
+from vizcraft.demo import run_demo
+from vizcraft.fixtures import fixture_corpus_truth
+
+
+def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):
+    result = run_demo(tmp_path / "demo", per_category=1)
+    assert result["failed"] == []
+    corpus = Corpus(result["outputs"]["corpus"])
+    truths = fixture_corpus_truth(result["outputs"]["models"])
+    assert len(corpus.names()) == len(truths) >= 9
+    sheet = np.asarray(Image.open(result["outputs"]["hierarchy_levels"]).convert("RGB"))
+    assert sheet.shape[1] > 1000 and sheet.shape[0] > 500
+    assert len(np.unique(sheet.reshape(-1, 3)[::97], axis=0)) > 100  # rendered, coloured content
+    # running it again reuses the analysed corpus
+    again = run_demo(tmp_path / "demo", per_category=1)
+    assert again["analysed"] == 0 and again["unchanged"] == len(truths)
