@@ -106,7 +106,8 @@ def bench_large() -> dict:
         t1 = time.perf_counter()
         analysis = analyze_shape(shape, AnalysisSettings())
         t_analysis = time.perf_counter() - t1
-    distinct = len({tuple(np.round(f.singular_values / analysis.diagonal, 4)) for f in analysis.frames})
+    # distinct part shapes: same triangle count and the same area to 0.1 %
+    distinct = len({(len(p.faces), round(float(np.log(max(a, 1e-12))) / 0.001)) for p, a in zip(shape.parts, analysis.areas)})
     summary = analysis.summary()
     return {
         "triangles": shape.n_faces,

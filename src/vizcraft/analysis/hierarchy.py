@@ -140,7 +140,8 @@ def build_hierarchy(centers: np.ndarray, singular_values: np.ndarray, areas: np.
         if not any_split:
             break
         groups = _enforce_connectivity(groups, adj, areas, s.similar_size,
-                                       lambda parts: pca_frame(samples_of(parts)).singular_values,
+                                       lambda parts: singular_values[parts[0]] if len(parts) == 1
+                                       else pca_frame(samples_of(parts)).singular_values,
                                        s.symmetry.shape_tol)
         if sorted(tuple(p) for _, p in groups) == sorted(tuple(n.parts) for n in previous):
             break  # every split was merged back: nothing more to gain

@@ -12,6 +12,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .shape import triangle_areas
+
 
 def weld_vertices(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.0):
     """Merge vertices that share a position.
@@ -78,20 +80,22 @@ def split_into_parts(vertices: np.ndarray, faces: np.ndarray):
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(faces) == 0 or len(vertices) == 0:
         return [], len(faces)
-    in_range = (faces >= 0).all(axis=1) & (faces < len(vertices)).all(axis=1)
-    finite_vertex = np.isfinite(vertices).all(axis=1)
-    keep = in_range.copy()
-    keep[in_range] &= finite_vertex[faces[in_range]].all(axis=1)
-    face_ids = np.flatnonzero(keep)
-    if len(face_ids) == 0:
-        return [], len(faces)
+    if faces.min() >= 0 and faces.max() < len(vertices) and np.isfinite(vertices).all():
+        face_ids = np.arange(len(faces))  # the common case: skip the per-face checks
+    else:
+        in_range = (faces >= 0).all(axis=1) & (faces < len(vertices)).all(axis=1)
+        finite_vertex = np.isfinite(vertices).all(axis=1)
+        keep = in_range.copy()
+        keep[in_range] &= finite_vertex[faces[in_range]].all(axis=1)
+        face_ids = np.flatnonzero(keep)
+        if len(face_ids) == 0:
+            return [], len(faces)
     used_mask = np.zeros(len(vertices), dtype=bool)
     used_mask[faces[face_ids].ravel()] = True
     used = np.flatnonzero(used_mask)
     remap = np.cumsum(used_mask) - 1  # old vertex index -> index among used vertices
     welded_v, welded_f = weld_vertices(vertices[used], remap[faces[face_ids]])
-    tri = welded_v[welded_f]
-    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area2 = 2.0 * triangle_areas(welded_v, welded_f)
     scale = float(np.ptp(welded_v, axis=0).max()) or 1.0
     good = (
         (welded_f[:, 0] != welded_f[:, 1])

@@ -98,5 +98,12 @@ class Shape:
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m,) areas of the triangles ``faces`` (m, 3) over ``vertices`` (n, 3)."""
-    tri = vertices[faces]
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    v = np.asarray(vertices, dtype=np.float64)
+    a = v[faces[:, 0]]
+    u = v[faces[:, 1]] - a
+    w = v[faces[:, 2]] - a
+    # |u x w| written out: np.cross is several times slower on large arrays
+    cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
