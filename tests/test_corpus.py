@@ -1,5 +1,3 @@
-import json
-import os
 import signal
 import subprocess
 import sys
@@ -75,7 +73,7 @@ def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         report = analyze_paths([models], tmp_path / "cd", cluster=cluster.scheduler_address)
     assert sorted(r["name"] for r in report.analysed) == ["a/chair", "b/chair", "b/stack"]
-    local = analyze_paths([models], tmp_path / "cl", workers=1)
+    analyze_paths([models], tmp_path / "cl", workers=1)
     a, b = Corpus(tmp_path / "cd").load("b/stack"), Corpus(tmp_path / "cl").load("b/stack")
     assert a.summary() == b.summary()
     assert np.array_equal(a.samples.points, b.samples.points)

@@ -1,6 +1,5 @@
 """Integration: analyse every model in ../shared/data/models (skipped when absent)."""
 
-import json
 from collections import Counter
 
 import pytest

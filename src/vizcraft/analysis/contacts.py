@@ -7,7 +7,9 @@ surface distance and the contact points, so each tool applies its own threshold 
 Distances are measured from one part's samples to the other part's *triangles*: comparing
 samples with samples overestimates gaps by up to the sample spacing, which misses about
 half of the real contacts at practical sample counts. Candidates come from one k-d tree over
-all samples; exact point-to-triangle distances from point-cloud-utils' AABB tree.
+all samples; the vertices of parts whose boxes overlap join them (a rod's end resting on a
+face is exact at its vertices, however the samples fell); exact point-to-triangle distances
+come from point-cloud-utils' AABB tree, built only over the triangles near the queries.
 """
 
 from __future__ import annotations

@@ -208,7 +208,7 @@ def _enforce_connectivity(groups, adj, areas, similar_size: float, spread_of=Non
     sub = coo_matrix((np.ones(int(inside.sum())), (coo.row[inside], coo.col[inside])), shape=adj.shape)
     _, label = connected_components(sub, directed=False)
     pieces: list[tuple[int, list[int]]] = []
-    for g, (parent, parts) in enumerate(groups):
+    for parent, parts in groups:
         parts = np.asarray(parts)
         for c in np.unique(label[parts]):
             pieces.append((parent, parts[label[parts] == c].tolist()))
@@ -235,9 +235,9 @@ def _enforce_connectivity(groups, adj, areas, similar_size: float, spread_of=Non
             ref = [k for k in ranked[:n_keep] if area[k] <= area[smallest] / similar_size]
             ref_spread = [spread_of(pieces[k][1]) for k in ref]
 
-            def tied(i):
+            def tied(i, refs=ref_spread):
                 sp = spread_of(pieces[i][1])
-                return any(np.all(np.abs(sp - r) <= shape_tol * np.maximum(sp, r) + 1e-12) for r in ref_spread)
+                return any(np.all(np.abs(sp - r) <= shape_tol * np.maximum(sp, r) + 1e-12) for r in refs)
 
             band = [i for i in band if tied(i)]
         kept |= set(band)
