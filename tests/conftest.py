@@ -45,3 +45,12 @@ def chair() -> Shape:
 
 def requires_shared():
     return pytest.mark.skipif(not SHARED_MODELS.is_dir(), reason=f"shared models not found at {SHARED_MODELS}")
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Print the run summaries tests recorded with ``record_property("run_summary", text)``."""
+    for report in terminalreporter.stats.get("passed", []) + terminalreporter.stats.get("failed", []):
+        for key, value in getattr(report, "user_properties", []):
+            if key == "run_summary" and report.when == "call":
+                terminalreporter.write_sep("-", f"summary: {report.nodeid}")
+                terminalreporter.write_line(str(value))

@@ -38,6 +38,31 @@ def test_analyze_names_by_relative_path_and_reports_bad_files(models, tmp_path):
     assert not list(corpus_dir.rglob("*.tmp"))
 
 
+def test_every_kind_of_bad_file_is_reported_by_name_and_the_rest_analysed(tmp_path):
+    import trimesh
+
+    root = tmp_path / "bad"
+    root.mkdir()
+    (root / "empty.obj").write_text("")
+    (root / "garbage.stl").write_bytes(b"\x00\x01 not an stl")
+    nan = trimesh.Trimesh([[np.nan, 0, 0], [1, np.nan, 0], [0, 1, np.nan]], [[0, 1, 2]], process=False)
+    nan.export(root / "nan.ply")
+    flat = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], process=False)
+    flat.export(root / "zero_area.off")
+    write_shape(make_shape([box_part("only", [0, 0, 0], [1, 1, 1])]), root / "single.glb")
+    report = analyze_paths([root], tmp_path / "corpus", workers=2)
+    errors = {f["name"]: f["error"] for f in report.failed}
+    assert set(errors) == {"empty", "garbage", "nan", "zero_area"}
+    assert "empty.obj" in errors["empty"] and "empty" in errors["empty"]
+    assert "garbage.stl" in errors["garbage"]
+    assert "nan.ply" in errors["nan"] and "no usable triangles" in errors["nan"]
+    assert "zero_area.off" in errors["zero_area"] and "no usable triangles" in errors["zero_area"]
+    [single] = report.analysed
+    assert single["name"] == "single" and single["parts"] == 1
+    assert any("single part" in w for w in single["warnings"])
+    assert Corpus(tmp_path / "corpus").names() == ["single"]
+
+
 def test_rerun_skips_unchanged_and_redoes_changed(models, tmp_path):
     corpus_dir = tmp_path / "corpus"
     analyze_paths([models], corpus_dir, workers=1)

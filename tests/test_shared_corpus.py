@@ -11,21 +11,21 @@ from conftest import SHARED_MODELS, requires_shared
 pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
 
 
-def test_analyse_the_whole_shared_corpus(tmp_path):
+def test_analyse_the_whole_shared_corpus(tmp_path, record_property):
     report = analyze_paths([SHARED_MODELS], tmp_path / "corpus", workers=2)
     total = len(report.analysed) + len(report.failed)
     assert total == 216
     assert len(report.analysed) >= 205, report.failed
     rows = sorted(report.analysed, key=lambda r: r["name"])
-    print("\nshape                                                     parts contacts symmetry   levels")
-    for r in rows:
-        print(f"{r['name']:<58}{r['parts']:>5}{r['contacts']:>9} {r['symmetry']:<11}{r['levels']:>4}")
-    for f in report.failed:
-        print(f"FAILED {f['name']}: {f['error']}")
+    lines = [f"{'shape':<66}{'parts':>6}{'contacts':>9}  {'symmetry':<12}{'levels':>6}"]
+    lines += [f"{r['name']:<66}{r['parts']:>6}{r['contacts']:>9}  {r['symmetry']:<12}{r['levels']:>6}" for r in rows]
+    lines += [f"NOT ANALYSED {f['name']}: {f['error']}" for f in report.failed]
     kinds = Counter(r["symmetry"] for r in rows)
-    print("symmetry found:", dict(kinds))
     parts = sorted(r["parts"] for r in rows)
-    print("median parts:", parts[len(parts) // 2], "contacts total:", sum(r["contacts"] for r in rows))
+    lines.append(f"{len(rows)} of {total} analysed; symmetry found: {dict(kinds)}; median parts: "
+                 f"{parts[len(parts) // 2]}; contacts (0.1 %) in all: {sum(r['contacts'] for r in rows)}")
+    # printed at the end of the pytest run by conftest.pytest_terminal_summary (works under xdist)
+    record_property("run_summary", "\n".join(lines))
     # welding matters: the median shape has a handful of parts, not ~100 seam fragments
     assert 3 <= parts[len(parts) // 2] <= 30
     assert kinds["reflection"] >= 60
