@@ -71,6 +71,7 @@ def analyze(
     """Analyse shapes (parts, samples, contacts, symmetry, hierarchy) into a corpus."""
     from .analysis import AnalysisSettings
     from .corpus import analyze_paths
+    from .corpus.build import ClusterError
 
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
@@ -84,8 +85,12 @@ def analyze(
         def progress(done, total, name):
             bar.update(task, completed=done, total=total, description=name)
 
-        report = analyze_paths(paths, corpus, category=category, workers=workers, cluster=cluster,
-                               settings=settings, force=force, progress=progress)
+        try:
+            report = analyze_paths(paths, corpus, category=category, workers=workers, cluster=cluster,
+                                   settings=settings, force=force, progress=progress)
+        except ClusterError as exc:
+            bar.stop()
+            _fail(str(exc))
     if as_json:
         _emit_json({"command": "analyze", "corpus": str(corpus), **report.to_dict()})
     else:

@@ -204,10 +204,19 @@ def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
     pool.shutdown(wait=True)
 
 
+class ClusterError(RuntimeError):
+    """The dask scheduler could not be reached."""
+
+
 def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
     from dask.distributed import Client, as_completed as dask_completed
 
-    with Client(address, timeout="30s") as client:
+    try:
+        client = Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"cannot reach the dask scheduler at {address!r} ({exc}); start one with "
+                           "`dask scheduler` and workers with `dask worker ADDRESS`, or drop --cluster") from exc
+    with client:
         futures = []
         for src, name, h in todo:
             bundle = bundle_file(src)
