@@ -1,5 +1,7 @@
 # The two front-door commands: `make demo` and `make test`. Both build .venv from scratch
 # when it is missing or stale, so a fresh clone needs nothing else.
+SHELL := /bin/bash
+.SHELLFLAGS := -o pipefail -c
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -12,8 +14,10 @@ DEMO_OUT ?= demo-output
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	@echo "installing torch 2.13.0 (CPU) first, then vizcraft and its dependencies..."
-	@$(PIP) install -q "torch==2.13.0" 2>&1 | grep -v "is ignored: it is neither" || true
-	@$(PIP) install -q -e ".[test]" 2>&1 | grep -v "is ignored: it is neither" || true
+	@# (pip's notes about this machine's unused local index folders are filtered out;
+	@# pipefail keeps a failing install a failure)
+	@$(PIP) install -q "torch==2.13.0" 2>&1 | { grep -v "is ignored: it is neither" || true; }
+	@$(PIP) install -q -e ".[test]" 2>&1 | { grep -v "is ignored: it is neither" || true; }
 	@$(PY) -c "import vizcraft, torch, trimesh, moderngl; assert torch.__version__.startswith('2.13.0'), torch.__version__"
 	@touch $(STAMP)
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from .corpus import Corpus, analyze_paths
 from .fixtures import generate_corpus
 from .render import contact_sheet, save_png
@@ -36,10 +38,15 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
         depth = a.hierarchy.depth
         images.append(render_shape(a, color_by="material", width=cell, height=cell))
         labels.append(f"{name} ({a.symmetry.kind})")
-        # level 1, level 2 and the finest level (repeated when the hierarchy is shallower)
-        for k in (min(1, depth - 1), min(2, depth - 1), depth - 1):
+        # level 1, level 2 and the finest level; blank tiles where the hierarchy is shallower
+        shown = sorted({min(1, depth - 1), min(2, depth - 1), depth - 1})
+        for k in shown:
+            n = len(a.hierarchy.levels[k])
             images.append(render_shape(a, color_by=f"level:{k}", width=cell, height=cell))
-            labels.append(f"level {k}/{depth - 1}: {len(a.hierarchy.levels[k])} nodes")
+            labels.append(f"level {k}/{depth - 1}: {n} node{'s' if n != 1 else ''}")
+        for _ in range(3 - len(shown)):
+            images.append(np.full((cell, cell, 3), 255, np.uint8))
+            labels.append("")
         if progress:
             progress(i + 1, len(names), f"rendering {name}")
     sheet = contact_sheet(images, labels, columns=8,

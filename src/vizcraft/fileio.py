@@ -9,6 +9,13 @@ from pathlib import Path
 from typing import Iterator
 
 
+def _default_mode() -> int:
+    """The mode a plain ``open()`` would give a new file (0o666 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
@@ -29,6 +36,7 @@ def atomic_path(path) -> Iterator[Path]:
         yield Path(tmp)
         with open(tmp, "rb+") as fh:  # the data is on disk before the rename makes it visible
             os.fsync(fh.fileno())
+        os.chmod(tmp, _default_mode())  # mkstemp makes files private; outputs are not
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
