@@ -1,0 +1,210 @@
+"""Shape matching (thesis Algorithm 1): rebuild the target's hierarchy to mirror the source's.
+
+Level by level, every matched (source node, target node) pair is split the way the source
+hierarchy splits the source node: each target part goes to the child whose source
+counterpart is nearest in the parent's local frame; children left without target parts
+are dropped and their source parts merged into the nearest remaining sibling; target
+children are then made contact-connected without changing the node count. The result is
+a one-to-one node correspondence on every level.
+
+Local frames: the thesis uses each node's eigen-transformation ``p' = S R (p - c)``. The
+corpus is consistently aligned (a prerequisite of the thesis and the spec), so we keep
+``R`` as the world axes and use only the centre and per-axis spreads: PCA axes of two
+different shapes can swap or flip (a tall chair and a wide bench), which would match a
+leg to an armrest. Spreads come from per-part sample moments, so a node's frame costs a
+sum, not a new PCA.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..analysis.pipeline import ShapeAnalysis
+
+
+@dataclass
+class PartMoments:
+    """Per-part sample moments, so any group's centre and spread is a sum.
+
+    Attributes
+    ----------
+    count : (P,) samples per part
+    first : (P, 3) sum of sample positions
+    second : (P, 3) sum of squared sample coordinates (per axis)
+    area : (P,) surface areas
+    """
+
+    count: np.ndarray
+    first: np.ndarray
+    second: np.ndarray
+    area: np.ndarray
+
+    @classmethod
+    def of(cls, analysis: ShapeAnalysis) -> "PartMoments":
+        s = analysis.samples
+        n = len(analysis.parts)
+        count = np.bincount(s.part, minlength=n).astype(np.float64)
+        first = np.stack([np.bincount(s.part, weights=s.points[:, k], minlength=n) for k in range(3)], axis=1)
+        second = np.stack([np.bincount(s.part, weights=s.points[:, k] ** 2, minlength=n) for k in range(3)], axis=1)
+        return cls(count, first, second, np.asarray(analysis.areas, dtype=np.float64))
+
+    def frame(self, parts) -> tuple[np.ndarray, np.ndarray]:
+        """(centre (3,), spread (3,)) of the samples of ``parts``."""
+        parts = np.asarray(parts, dtype=np.int64)
+        n = max(self.count[parts].sum(), 1.0)
+        mean = self.first[parts].sum(0) / n
+        var = np.maximum(self.second[parts].sum(0) / n - mean ** 2, 0.0)
+        return mean, np.sqrt(var)
+
+
+@dataclass
+class Matching:
+    """One-to-one node correspondence between a source and a target, on every level.
+
+    ``source[k][j]`` and ``target[k][j]`` are the part lists of matched node ``j`` on level
+    ``k``; ``parent[k][j]`` is its parent's index on level ``k - 1`` (-1 on level 0).
+    """
+
+    source_name: str
+    target_name: str
+    source: list[list[list[int]]]
+    target: list[list[list[int]]]
+    parent: list[list[int]]
+    seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def depth(self) -> int:
+        return len(self.source)
+
+    @property
+    def finest(self) -> tuple[list[list[int]], list[list[int]]]:
+        return self.source[-1], self.target[-1]
+
+    def to_dict(self) -> dict:
+        return {"source_name": self.source_name, "target_name": self.target_name, "source": self.source,
+                "target": self.target, "parent": self.parent, "seconds": self.seconds, "notes": self.notes}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Matching":
+        return cls(d["source_name"], d["target_name"], d["source"], d["target"], d["parent"],
+                   d.get("seconds", 0.0), d.get("notes", []))
+
+
+def _local(points: np.ndarray, frame: tuple[np.ndarray, np.ndarray], floor: float) -> np.ndarray:
+    centre, spread = frame
+    return (np.asarray(points) - centre) / np.maximum(spread, floor)
+
+
+def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: np.ndarray | None = None,
+                 target_moments: PartMoments | None = None) -> Matching:
+    """Match ``target`` onto ``source``'s hierarchy (thesis Algorithm 1).
+
+    Parameters
+    ----------
+    source, target : analysed shapes
+    target_centers : (Pt, 3) target part centres in the frame the blend uses (default:
+        the target's own; the frames are scale-invariant, so this only matters for
+        readability)
+    target_moments : PartMoments of the target in that frame (default: from ``target``)
+    """
+    import time
+
+    t0 = time.perf_counter()
+    sm = PartMoments.of(source)
+    tm = target_moments or PartMoments.of(target)
+    s_centers = source.centers
+    t_centers = target.centers if target_centers is None else np.asarray(target_centers)
+    t_adj = _adjacency_csr(target)
+    floor_s = 1e-3 * source.diagonal
+    floor_t = 1e-3 * target.diagonal
+
+    src_levels = [[list(range(len(source.parts)))]]
+    tgt_levels = [[list(range(len(target.parts)))]]
+    parents = [[-1]]
+    notes: list[str] = []
+    hierarchy = source.hierarchy
+    for k in range(1, hierarchy.depth):
+        original = [set(n.parts) for n in hierarchy.level(k)]
+        new_s, new_t, new_p = [], [], []
+        for p, (sp, tp) in enumerate(zip(src_levels[-1], tgt_levels[-1])):
+            sp_set = set(sp)
+            children = [sorted(c) for c in original if c <= sp_set]
+            covered = sum(len(c) for c in children)
+            if covered != len(sp):  # cannot happen with a nested hierarchy; keep it whole
+                children = [sorted(sp)]
+            if len(children) == 1 or len(tp) == 0:
+                new_s.append(sorted(sp)), new_t.append(sorted(tp)), new_p.append(p)
+                continue
+            fs, ft = sm.frame(sp), tm.frame(tp)
+            child_pos = np.stack([_local(sm.frame(c)[0], fs, floor_s) for c in children])
+            part_pos = _local(t_centers[tp], ft, floor_t)
+            d = np.linalg.norm(part_pos[:, None] - child_pos[None], axis=2)
+            assign = np.argmin(d, axis=1)
+            t_children = [[tp[i] for i in np.flatnonzero(assign == j)] for j in range(len(children))]
+            # source children with no target part merge into their nearest non-empty sibling
+            while any(len(t) == 0 for t in t_children):
+                e = next(j for j, t in enumerate(t_children) if len(t) == 0)
+                alive = [j for j, t in enumerate(t_children) if len(t) > 0 and j != e]
+                m = min(alive, key=lambda j: (float(np.linalg.norm(child_pos[j] - child_pos[e])), j))
+                children[m] = sorted(children[m] + children[e])
+                child_pos[m] = _local(sm.frame(children[m])[0], fs, floor_s)
+                del children[e], t_children[e]
+                child_pos = np.delete(child_pos, e, axis=0)
+            t_children = _connect_keeping_count(t_children, t_adj, tm.area, t_centers)
+            for c, t in zip(children, t_children):
+                new_s.append(sorted(c)), new_t.append(sorted(t)), new_p.append(p)
+        src_levels.append(new_s)
+        tgt_levels.append(new_t)
+        parents.append(new_p)
+    return Matching(source.name, target.name, src_levels, tgt_levels, parents,
+                    seconds=time.perf_counter() - t0, notes=notes)
+
+
+def _adjacency_csr(a: ShapeAnalysis):
+    n = len(a.parts)
+    e = np.asarray(a.adjacency, dtype=np.int64).reshape(-1, 2)
+    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    return ((g + g.T) > 0).tocsr()
+
+
+def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, centers: np.ndarray) -> list[list[int]]:
+    """Make each target child contact-connected without changing how many there are.
+
+    Each child keeps its largest connected piece; other pieces join the smallest sibling
+    they touch (else the sibling with the nearest centre), repeatedly, as in the analysis
+    but never creating a node (thesis: the count is fixed during matching).
+    """
+    if len(children) < 2:
+        return children
+    owner = {p: j for j, c in enumerate(children) for p in c}
+    members = [list(c) for c in children]
+    for j, c in enumerate(children):
+        if len(c) < 2:
+            continue
+        idx = np.asarray(c)
+        n_comp, label = connected_components(adj[idx][:, idx], directed=False)
+        if n_comp == 1:
+            continue
+        sizes = np.bincount(label, weights=area[idx], minlength=n_comp)
+        keep = int(np.argmax(sizes))
+        for comp in range(n_comp):
+            if comp == keep:
+                continue
+            piece = idx[label == comp].tolist()
+            touching = {owner[q] for q in adj[piece].indices if q in owner and owner[q] != j}
+            if touching:
+                dest = min(touching, key=lambda t: (float(area[members[t]].sum()), t))
+            else:
+                pc = centers[piece].mean(0)
+                others = [t for t in range(len(members)) if t != j]
+                dest = min(others, key=lambda t: (float(np.linalg.norm(centers[members[t]].mean(0) - pc)), t))
+            for q in piece:
+                members[j].remove(q)
+                members[dest].append(q)
+                owner[q] = dest
+    return members

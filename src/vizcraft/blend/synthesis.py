@@ -1,0 +1,436 @@
+"""Blending two analysed shapes: interpolation on matched nodes and contact enforcement.
+
+:class:`BlendSession` matches a target onto a source once (thesis Algorithm 1), then
+answers every new weight ``w`` or brush selection quickly enough for a slider:
+
+1. **Interpolation** (thesis 5.2.2): the matched finest-level nodes are ordered; the first
+   ``w * n`` come from the target. Symmetric nodes form one *switch unit* and switch
+   together; a node never switches back as ``w`` grows. The default order puts the unit
+   with the largest conjoined (source + target) area at ``w = 0.5``, decreasing towards
+   both ends.
+2. **Contact enforcement**: a mass-spring system. Zero-length springs join the contact
+   points that must meet: mutual wishes always, one-sided wishes only between nodes that
+   mutual contacts do not already hold together. Where the thesis ties each contact mass
+   to its node centre with a spring that keeps its length and then fits a rigid motion to
+   the masses, we make each node one rigid mass that translates (the limit of infinitely
+   stiff centre springs): a fitted rotation from a handful of contact masses tilts legs
+   and backs for the sake of millimetres, and leaves gaps where the fit averages the
+   masses. It is relaxed Jacobi-style with over-relaxation; parts are never distorted.
+
+The target is first brought to the source's scale: uniform scaling by the ratio of
+bounding-box diagonals, with the bounding boxes' bottom centres made to coincide (shapes
+stand on the ground, Y up). ``w = 0`` reproduces the source exactly and ``w = 1`` the
+target under that one similarity transform.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..analysis.pipeline import ShapeAnalysis
+from ..geometry.shape import Part, Shape
+from .matching import Matching, PartMoments, match_shapes
+
+ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
+
+
+@dataclass
+class NodeContacts:
+    """Contacts between finest-level nodes of one shape.
+
+    ``pairs[k] = (a, b)`` with ``a != b``; ``point_a[k]`` is the mean contact point on
+    node ``a``'s side and ``point_b[k]`` on ``b``'s (metres, the blend's frame).
+    """
+
+    pairs: np.ndarray
+    point_a: np.ndarray
+    point_b: np.ndarray
+
+    def lookup(self) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+        out = {}
+        for (a, b), pa, pb in zip(self.pairs.tolist(), self.point_a, self.point_b):
+            out[(a, b)] = (pa, pb)
+            out[(b, a)] = (pb, pa)
+        return out
+
+
+def node_contacts(analysis: ShapeAnalysis, nodes: list[list[int]], threshold: float,
+                  transform=None) -> NodeContacts:
+    """Node-level contacts from the part contacts within ``threshold`` metres.
+
+    The contact points of all part pairs between two nodes are averaged (thesis), then
+    projected onto the two nodes' surfaces.
+    """
+    node_of = np.full(len(analysis.parts), -1, dtype=np.int64)
+    for j, parts in enumerate(nodes):
+        node_of[parts] = j
+    c = analysis.contacts
+    sums: dict[tuple[int, int], list] = {}
+    for k, (i, j) in enumerate(c.pairs.tolist()):
+        if c.distance[k] > threshold:
+            continue
+        a, b = int(node_of[i]), int(node_of[j])
+        if a == b or a < 0 or b < 0:
+            continue
+        pts, other, owner = c.points_of(k, threshold)
+        if len(pts) == 0:
+            continue
+        on_i = owner == i  # points on part i, with their closest points on part j
+        side_i = np.concatenate([pts[on_i], other[~on_i]])
+        side_j = np.concatenate([other[on_i], pts[~on_i]])
+        key, (si, sj) = ((a, b), (side_i, side_j)) if a < b else ((b, a), (side_j, side_i))
+        acc = sums.setdefault(key, [[], []])
+        acc[0].append(si)
+        acc[1].append(sj)
+    if not sums:
+        z = np.zeros((0, 3))
+        return NodeContacts(np.zeros((0, 2), np.int64), z, z)
+    keys = sorted(sums)
+    pa = np.array([np.concatenate(sums[k][0]).mean(0) for k in keys])
+    # the mean of a contact patch can lie off both surfaces (an L-shaped or split patch):
+    # project it onto node a's surface, then that point onto node b's, so both lie on
+    # their surfaces and a zero-length spring between them closes a real contact
+    pa = np.array([_closest_on_parts(analysis, nodes[a], p) for (a, _), p in zip(keys, pa)])
+    pb = np.array([_closest_on_parts(analysis, nodes[b], p) for (_, b), p in zip(keys, pa)])
+    if transform is not None:
+        pa, pb = transform(pa), transform(pb)
+    return NodeContacts(np.array(keys, dtype=np.int64), pa, pb)
+
+
+def _closest_on_parts(analysis: ShapeAnalysis, parts: list[int], point: np.ndarray) -> np.ndarray:
+    """The point of the parts' surfaces closest to ``point``."""
+    import point_cloud_utils as pcu
+
+    best, best_d = point, np.inf
+    for i in parts:
+        p = analysis.parts[i]
+        v = np.ascontiguousarray(p.vertices, dtype=np.float64)
+        f = np.ascontiguousarray(p.faces, dtype=np.int64)
+        d, fi, bc = pcu.closest_points_on_mesh(np.repeat(point[None].astype(np.float64), 2, axis=0), v, f)
+        d, fi, bc = np.atleast_1d(d), np.atleast_1d(fi), np.atleast_2d(bc)
+        if float(d[0]) < best_d:
+            best_d = float(d[0])
+            best = np.asarray(pcu.interpolate_barycentric_coords(f, fi[:1], bc[:1], v)).reshape(3)
+    return best
+
+
+@dataclass
+class BlendResult:
+    """One blended shape and how it was made."""
+
+    shape: Shape
+    from_target: np.ndarray          # (n,) bool per matched node
+    rotations: np.ndarray            # (n, 3, 3) rigid motion of each node ...
+    translations: np.ndarray         # (n, 3)   ... x -> R (x - c) + c + t, c = node centre
+    springs: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+class BlendSession:
+    """Blend ``target`` into ``source`` at any weight, or brush chosen nodes.
+
+    Examples
+    --------
+    >>> session = BlendSession(corpus.load("chair_00"), corpus.load("table_00"))  # doctest: +SKIP
+    >>> half = session.blend(0.5).shape                                            # doctest: +SKIP
+    >>> session.brush([0, 3]).shape                                                # doctest: +SKIP
+    """
+
+    def __init__(self, source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle",
+                 contact_fraction: float = 0.001, seed: int = 0, matching: Matching | None = None,
+                 iterations: int = 2000, omega: float = 1.5):
+        if order not in ORDERS:
+            raise ValueError(f"unknown order {order!r}: use one of {', '.join(ORDERS)}")
+        self.source, self.target = source, target
+        self.iterations, self.omega = iterations, omega
+        # bring the target to the source's scale: uniform scale, bottom centres together
+        s = source.diagonal / max(target.diagonal, 1e-12)
+        lo_s, hi_s = source.bounds
+        lo_t, hi_t = target.bounds
+        anchor_s = np.array([(lo_s[0] + hi_s[0]) / 2, lo_s[1], (lo_s[2] + hi_s[2]) / 2])
+        anchor_t = np.array([(lo_t[0] + hi_t[0]) / 2, lo_t[1], (lo_t[2] + hi_t[2]) / 2])
+        self.scale = float(s)
+        self.offset = anchor_s - s * anchor_t
+        self.matching = matching or match_shapes(source, target)
+        src_nodes, tgt_nodes = self.matching.finest
+        self.n = len(src_nodes)
+        self.src_nodes, self.tgt_nodes = src_nodes, tgt_nodes
+
+        sm, tm = PartMoments.of(source), PartMoments.of(target)
+        self.src_center = np.stack([sm.frame(p)[0] for p in src_nodes])
+        self.tgt_center = np.stack([self.to_blend(tm.frame(p)[0]) for p in tgt_nodes])
+        self.src_area = np.array([source.areas[p].sum() for p in src_nodes])
+        self.tgt_area = np.array([target.areas[p].sum() for p in tgt_nodes]) * s * s
+        thr_s = contact_fraction * source.diagonal
+        thr_t = contact_fraction * target.diagonal
+        self.contacts = (node_contacts(source, src_nodes, thr_s),
+                         node_contacts(target, tgt_nodes, thr_t, transform=self.to_blend))
+        self._lookup = (self.contacts[0].lookup(), self.contacts[1].lookup())
+        self._neighbours = [self._neighbour_lists(c) for c in self.contacts]
+        self.units = self._switch_units()
+        self.threshold = self._thresholds(order, seed)
+        self.contact_gap_limit = 0.005 * source.diagonal
+
+    # ---------------------------------------------------------------- frames
+    def to_blend(self, target_points: np.ndarray) -> np.ndarray:
+        """Target coordinates -> the blend's (source) frame."""
+        return self.scale * np.asarray(target_points, dtype=np.float64) + self.offset
+
+    # ---------------------------------------------------------------- interpolation
+    def _switch_units(self) -> np.ndarray:
+        """(n,) unit id per matched node: nodes that any symmetry maps onto each other."""
+        parent = list(range(self.n))
+
+        def find(x):
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for analysis, nodes in ((self.source, self.src_nodes), (self.target, self.tgt_nodes)):
+            h = analysis.hierarchy
+            group_of_part = np.full(len(analysis.parts), -1, dtype=np.int64)
+            for node in h.level(h.depth - 1):
+                group_of_part[node.parts] = node.group
+            first_node_of_group: dict[int, int] = {}
+            for j, parts in enumerate(nodes):
+                for g in set(group_of_part[parts].tolist()):
+                    if g < 0:
+                        continue
+                    if g in first_node_of_group:
+                        a, b = find(j), find(first_node_of_group[g])
+                        if a != b:
+                            parent[a] = b
+                    else:
+                        first_node_of_group[g] = j
+        roots = [find(j) for j in range(self.n)]
+        _, unit = np.unique(roots, return_inverse=True)
+        return unit
+
+    def _thresholds(self, order: str, seed: int) -> np.ndarray:
+        """(n,) the weight at which each node switches to the target (monotone in w)."""
+        n_units = int(self.units.max()) + 1
+        size = np.bincount(self.units, weights=self.src_area + self.tgt_area, minlength=n_units)
+        height = np.bincount(self.units, weights=self.src_center[:, 1], minlength=n_units) / np.bincount(
+            self.units, minlength=n_units)
+        ids = np.arange(n_units)
+        if order == "middle":
+            ranked = sorted(ids, key=lambda u: (-size[u], u))
+            left, right = [], []
+            for i, u in enumerate(ranked[1:]):
+                (left if i % 2 == 0 else right).append(u)
+            sequence = left[::-1] + ranked[:1] + right
+        elif order == "ascending":
+            sequence = sorted(ids, key=lambda u: (size[u], u))
+        elif order == "descending":
+            sequence = sorted(ids, key=lambda u: (-size[u], u))
+        elif order == "bottom-up":
+            sequence = sorted(ids, key=lambda u: (height[u], u))
+        elif order == "top-down":
+            sequence = sorted(ids, key=lambda u: (-height[u], u))
+        else:  # random
+            sequence = list(np.random.default_rng(seed).permutation(n_units))
+        counts = np.bincount(self.units, minlength=n_units)
+        cumulative = np.cumsum(counts[sequence])
+        unit_threshold = np.empty(n_units)
+        unit_threshold[sequence] = cumulative / self.n
+        return unit_threshold[self.units]
+
+    def selection(self, w: float) -> np.ndarray:
+        """(n,) True where node ``j`` comes from the target at weight ``w``."""
+        w = float(np.clip(w, 0.0, 1.0))
+        return self.threshold <= w + 1e-12
+
+    def brush_selection(self, nodes, base: np.ndarray | None = None) -> np.ndarray:
+        """Selection with the chosen matched nodes (and only those) switched to the target."""
+        sel = np.zeros(self.n, bool) if base is None else np.array(base, dtype=bool)
+        for j in nodes:
+            if not 0 <= int(j) < self.n:
+                raise ValueError(f"node {j} does not exist: matched nodes are 0..{self.n - 1} (see --list-nodes)")
+            sel[int(j)] = True
+        return sel
+
+    # ---------------------------------------------------------------- contacts
+    def _neighbour_lists(self, c: NodeContacts) -> list[list[int]]:
+        out = [[] for _ in range(self.n)]
+        for a, b in c.pairs.tolist():
+            out[a].append(b)
+            out[b].append(a)
+        return out
+
+    def _springs(self, sel: np.ndarray):
+        """Zero-length springs (node a, point on a, node b, point on b, mutual?) for ``sel``."""
+        wishes = {}
+        for j in range(self.n):
+            shape = int(sel[j])
+            for k in self._neighbours[shape][j]:
+                pa, pb = self._lookup[shape][(j, k)]
+                # my partner k as instantiated; if it came from the other shape I aim at the
+                # contact that shape knows, when it has one
+                wishes[(j, k)] = (pa, shape)
+        springs = []
+        seen = set()
+        for (j, k), (pa, shape_j) in wishes.items():
+            if (k, j) in seen or (j, k) in seen:
+                continue
+            mutual = (k, j) in wishes
+            if mutual:
+                pb = wishes[(k, j)][0]
+                seen.add((j, k))
+            else:
+                pb = None
+            springs.append((j, pa, k, pb, mutual))
+        return springs
+
+    def solve(self, sel: np.ndarray):
+        """Rigid motions (R (n,3,3), t (n,3)) that enforce the contacts of selection ``sel``.
+
+        Nodes are rigid masses (weight: their area, so big nodes move less); every enforced
+        contact is a zero-length spring between a point on one node and a point on the
+        other. Jacobi relaxation with over-relaxation moves every node by the weighted mean
+        pull of its springs until the springs are shorter than 1e-5 of the diagonal.
+        """
+        centers = np.where(sel[:, None], self.tgt_center, self.src_center)
+        # layout: nodes start where their own shape put them, shifted towards the matched
+        # node of the other shape in proportion to how much of the blend is the other shape
+        frac_t = float(sel.mean())
+        start = np.where(sel[:, None], self.tgt_center + (1 - frac_t) * (self.src_center - self.tgt_center),
+                         self.src_center + frac_t * (self.tgt_center - self.src_center))
+        T = start - centers
+        R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
+        springs = self._springs(sel)
+        if not springs:
+            return R, T, {"springs": 0, "mutual": 0, "one_sided": 0, "iterations": 0}
+        mutual_pairs = [(a, b) for a, _, b, _, m in springs if m]
+        comp = _components(self.n, mutual_pairs)
+        # one-sided wishes only where mutual contacts do not already hold the two together
+        kept = [sp for sp in springs if sp[4] or comp[sp[0]] != comp[sp[2]]]
+        a = np.array([sp[0] for sp in kept])
+        b = np.array([sp[2] for sp in kept])
+        pa = np.stack([sp[1] for sp in kept])
+        pb = np.stack([sp[3] if sp[3] is not None else self._nearest_point(sp[2], sel[sp[2]], sp[1] + T[sp[0]] - T[sp[2]])
+                       for sp in kept])
+        inv_mass = 1.0 / np.maximum(np.where(sel, self.tgt_area, self.src_area), 1e-12)
+        wa, wb = inv_mass[a], inv_mass[b]
+        share_a, share_b = wa / (wa + wb), wb / (wa + wb)
+        degree = np.maximum(np.bincount(np.concatenate([a, b]), minlength=self.n), 1).astype(np.float64)
+        tol = 1e-5 * self.source.diagonal
+        it = 0
+        for it in range(1, self.iterations + 1):
+            r = (pb + T[b]) - (pa + T[a])  # how far each spring is from closed
+            if np.abs(r).max() < tol:
+                break
+            delta = np.zeros_like(T)
+            for k in range(3):
+                delta[:, k] = (np.bincount(a, weights=share_a * r[:, k], minlength=self.n)
+                               - np.bincount(b, weights=share_b * r[:, k], minlength=self.n))
+            T += self.omega * delta / degree[:, None]
+        residual = float(np.abs((pb + T[b]) - (pa + T[a])).max())
+        info = {"springs": len(kept), "mutual": len(mutual_pairs), "one_sided": len(kept) - len(mutual_pairs),
+                "iterations": it, "residual": residual}
+        return R, T, info
+
+    def _nearest_point(self, node: int, from_target: bool, p: np.ndarray) -> np.ndarray:
+        analysis = self.target if from_target else self.source
+        parts = self.tgt_nodes[node] if from_target else self.src_nodes[node]
+        pts = np.concatenate([analysis.samples.of_part(i) for i in parts])
+        if from_target:
+            pts = self.to_blend(pts)
+        return pts[np.argmin(np.linalg.norm(pts - p, axis=1))]
+
+    # ---------------------------------------------------------------- results
+    def blend(self, w: float) -> BlendResult:
+        return self.instantiate(self.selection(w))
+
+    def brush(self, nodes, base: np.ndarray | None = None) -> BlendResult:
+        return self.instantiate(self.brush_selection(nodes, base))
+
+    def instantiate(self, sel: np.ndarray) -> BlendResult:
+        t0 = time.perf_counter()
+        sel = np.asarray(sel, dtype=bool)
+        if sel.all():  # the target itself, in the blend frame
+            R, t, info = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.zeros((self.n, 3)), {}
+        elif not sel.any():  # the source itself
+            R, t, info = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.zeros((self.n, 3)), {}
+        else:
+            R, t, info = self.solve(sel)
+        seconds = time.perf_counter() - t0
+        return BlendResult(self._assemble(sel, R, t), sel, R, t, info, seconds)
+
+    def _assemble(self, sel: np.ndarray, R: np.ndarray, t: np.ndarray) -> Shape:
+        materials = list(self.source.materials) + list(self.target.materials)
+        offset = len(self.source.materials)
+        parts = []
+        for j in range(self.n):
+            from_t = bool(sel[j])
+            analysis = self.target if from_t else self.source
+            c = self.tgt_center[j] if from_t else self.src_center[j]
+            for i in (self.tgt_nodes[j] if from_t else self.src_nodes[j]):
+                p = analysis.parts[i]
+                v = self.to_blend(p.vertices) if from_t else p.vertices
+                v = (v - c) @ R[j].T + c + t[j]
+                parts.append(Part(f"{'target' if from_t else 'source'}/{p.name}", v, p.faces,
+                                  p.material + (offset if from_t else 0), p.node))
+        name = f"{self.source.name}+{self.target.name}"
+        return Shape(name, parts, materials, None, [])
+
+
+def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
+    """(K,) mesh-to-mesh gap of every mutual contact of ``result`` (metres).
+
+    Measured on the placed meshes, not on the springs: from each node's samples and
+    vertices to the other node's triangles, both ways.
+    """
+    import point_cloud_utils as pcu
+
+    placed = {}
+
+    def node_mesh(j):
+        if j not in placed:
+            from_t = bool(result.from_target[j])
+            analysis = session.target if from_t else session.source
+            ids = session.tgt_nodes[j] if from_t else session.src_nodes[j]
+            c = session.tgt_center[j] if from_t else session.src_center[j]
+            vs, fs, pts, base = [], [], [], 0
+            for i in ids:
+                p = analysis.parts[i]
+                v = session.to_blend(p.vertices) if from_t else p.vertices
+                smp = analysis.samples.of_part(i)
+                smp = session.to_blend(smp) if from_t else smp
+                vs.append((v - c) @ result.rotations[j].T + c + result.translations[j])
+                pts.append((smp - c) @ result.rotations[j].T + c + result.translations[j])
+                fs.append(p.faces + base)
+                base += len(p.vertices)
+            V = np.concatenate(vs)
+            placed[j] = (V, np.concatenate(fs), np.concatenate(pts + [V]))
+        return placed[j]
+
+    gaps = []
+    for a, _, b, _, mutual in session._springs(result.from_target):
+        if not mutual:
+            continue
+        Va, Fa, Qa = node_mesh(a)
+        Vb, Fb, Qb = node_mesh(b)
+        d1 = np.asarray(pcu.closest_points_on_mesh(Qa, Vb, Fb)[0]).min()
+        d2 = np.asarray(pcu.closest_points_on_mesh(Qb, Va, Fa)[0]).min()
+        gaps.append(min(d1, d2))
+    return np.asarray(gaps)
+
+
+def _components(n: int, pairs) -> np.ndarray:
+    parent = list(range(n))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[ra] = rb
+    return np.array([find(i) for i in range(n)])

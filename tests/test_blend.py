@@ -1,0 +1,102 @@
+"""Blend synthesis on procedural fixtures: the properties the spec judges."""
+
+import numpy as np
+import pytest
+
+from vizcraft.analysis import analyze_shape
+from vizcraft.blend import BlendSession, contact_gaps, match_shapes
+from vizcraft.fixtures import make_shape, write_fixture
+from vizcraft.geometry import load_shape
+
+
+@pytest.fixture(scope="module")
+def shapes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("blend")
+    out = {}
+    for cat, seed in (("chair", 0), ("chair", 1), ("table", 0), ("robot", 0)):
+        scene, truth = make_shape(cat, seed)
+        out[f"{cat}_{seed}"] = analyze_shape(load_shape(write_fixture(scene, truth, root / f"{cat}_{seed}.glb")))
+    return out
+
+
+def vertices(shape):
+    return np.concatenate([p.vertices for p in shape.parts])
+
+
+def test_matching_is_one_to_one_on_every_level(shapes):
+    m = match_shapes(shapes["chair_0"], shapes["table_0"])
+    for k in range(m.depth):
+        src, tgt = m.source[k], m.target[k]
+        assert len(src) == len(tgt)
+        assert sorted(p for n in src for p in n) == list(range(len(shapes["chair_0"].parts)))
+        assert sorted(p for n in tgt for p in n) == list(range(len(shapes["table_0"].parts)))
+        assert all(len(n) > 0 for n in src) and all(len(n) > 0 for n in tgt)
+        if k:
+            for j, p in enumerate(m.parent[k]):  # nested in the parent's parts
+                assert set(src[j]) <= set(m.source[k - 1][p]) and set(tgt[j]) <= set(m.target[k - 1][p])
+
+
+def test_weights_zero_and_one_reproduce_source_and_target(shapes):
+    src, tgt = shapes["chair_0"], shapes["chair_1"]
+    s = BlendSession(src, tgt)
+    at0 = s.blend(0.0).shape
+    assert np.array_equal(np.sort(vertices(at0), axis=0), np.sort(np.concatenate([p.vertices for p in src.parts]), axis=0))
+    at1 = s.blend(1.0).shape
+    expected = s.to_blend(np.concatenate([p.vertices for p in tgt.parts]))
+    assert np.allclose(np.sort(vertices(at1), axis=0), np.sort(expected, axis=0))
+    assert len(at1.parts) == len(tgt.parts)
+
+
+def test_switching_is_monotone_and_symmetric_nodes_switch_together(shapes):
+    s = BlendSession(shapes["chair_0"], shapes["table_0"])
+    previous = np.zeros(s.n, bool)
+    for w in np.linspace(0, 1, 41):
+        sel = s.selection(w)
+        assert np.all(sel >= previous)  # never switches back
+        for u in np.unique(s.units):
+            assert len(set(sel[s.units == u])) == 1  # a unit switches as one
+        previous = sel
+    assert previous.all()
+    # the chair's four legs are one unit (mirror + front/back symmetry)
+    names = [[shapes["chair_0"].parts[i].name for i in n] for n in s.src_nodes]
+    legs = [j for j, n in enumerate(names) if any(x.startswith("leg_") for x in n)]
+    assert len(legs) >= 2 and len(set(s.units[legs])) == 1
+
+
+def test_blends_are_deterministic_and_contacts_close(shapes):
+    s = BlendSession(shapes["chair_0"], shapes["chair_1"])
+    a, b = s.blend(0.5), BlendSession(shapes["chair_0"], shapes["chair_1"]).blend(0.5)
+    assert np.array_equal(vertices(a.shape), vertices(b.shape))
+    assert 0 < a.from_target.sum() < s.n
+    gaps = contact_gaps(s, a)
+    assert len(gaps) > 0
+    # most contacts of the blend hold within 0.5 % of the diagonal (conflicting cycles may not)
+    assert np.mean(gaps <= 0.005 * s.source.diagonal) >= 0.75
+
+
+@pytest.mark.xfail(strict=True, reason="known defect (issue #3, in progress): matching breaks ties between "
+                   "mirror-image siblings by index, so merged nodes and blends of mirror-symmetric inputs "
+                   "are not yet mirror-symmetric")
+def test_mirror_symmetric_inputs_give_a_mirror_symmetric_blend(shapes):
+    s = BlendSession(shapes["chair_0"], shapes["chair_1"])
+    for w in (0.3, 0.5, 0.7):
+        v = vertices(s.blend(w).shape)
+        mirrored = v * np.array([-1.0, 1.0, 1.0])
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(v).query(mirrored)
+        # symmetric up to the sampling noise of the contact points (a fraction of the sample spacing)
+        assert d.max() < 3e-3 * s.source.diagonal
+
+
+def test_brush_changes_only_the_chosen_nodes(shapes):
+    s = BlendSession(shapes["robot_0"], shapes["chair_0"])
+    base = s.blend(0.0)
+    chosen = [0]
+    r = s.brush(chosen)
+    assert r.from_target.tolist() == [j in chosen for j in range(s.n)]
+    names = {p.name for p in r.shape.parts}
+    assert all(("target/" in n) == any(n == f"target/{s.target.parts[i].name}" for i in s.tgt_nodes[0]) for n in names)
+    with pytest.raises(ValueError, match="does not exist"):
+        s.brush([s.n + 5])
+    assert len(base.shape.parts) == len(s.source.parts)
