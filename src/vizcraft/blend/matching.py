@@ -120,6 +120,7 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
     s_centers = source.centers
     t_centers = target.centers if target_centers is None else np.asarray(target_centers)
     t_adj = _adjacency_csr(target)
+    s_mirror, t_mirror = _Mirror.of(source), _Mirror.of(target)
     floor_s = 1e-3 * source.diagonal
     floor_t = 1e-3 * target.diagonal
 
@@ -144,18 +145,11 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
             child_pos = np.stack([_local(sm.frame(c)[0], fs, floor_s) for c in children])
             part_pos = _local(t_centers[tp], ft, floor_t)
             d = np.linalg.norm(part_pos[:, None] - child_pos[None], axis=2)
-            assign = np.argmin(d, axis=1)
+            child_mirror = s_mirror.of_sets(children)
+            assign = _assign_symmetric(d, tp, child_mirror, t_mirror)
             t_children = [[tp[i] for i in np.flatnonzero(assign == j)] for j in range(len(children))]
-            # source children with no target part merge into their nearest non-empty sibling
-            while any(len(t) == 0 for t in t_children):
-                e = next(j for j, t in enumerate(t_children) if len(t) == 0)
-                alive = [j for j, t in enumerate(t_children) if len(t) > 0 and j != e]
-                m = min(alive, key=lambda j: (float(np.linalg.norm(child_pos[j] - child_pos[e])), j))
-                children[m] = sorted(children[m] + children[e])
-                child_pos[m] = _local(sm.frame(children[m])[0], fs, floor_s)
-                del children[e], t_children[e]
-                child_pos = np.delete(child_pos, e, axis=0)
-            t_children = _connect_keeping_count(t_children, t_adj, tm.area, t_centers)
+            children, t_children = _merge_empty(children, t_children, child_pos, child_mirror)
+            t_children = _connect_keeping_count(t_children, t_adj, tm.area, t_centers, t_mirror)
             for c, t in zip(children, t_children):
                 new_s.append(sorted(c)), new_t.append(sorted(t)), new_p.append(p)
         src_levels.append(new_s)
@@ -165,6 +159,103 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
                     seconds=time.perf_counter() - t0, notes=notes)
 
 
+class _Mirror:
+    """A shape's dominant reflection as a map on parts (identity-free when it has none).
+
+    Matching uses it to keep choices mirror-consistent: geometric ties between mirror-image
+    siblings would otherwise be broken by index, on one side only.
+    """
+
+    def __init__(self, part_map: np.ndarray | None):
+        self.map = part_map
+
+    @classmethod
+    def of(cls, a: ShapeAnalysis) -> "_Mirror":
+        sym = a.hierarchy.nodes[0].symmetry
+        if sym.kind != "reflection" or len(sym.part_map) != len(a.parts):
+            return cls(None)
+        return cls(np.asarray(sym.part_map, dtype=np.int64))
+
+    def part(self, i: int) -> int:
+        return -1 if self.map is None else int(self.map[i])
+
+    def of_sets(self, sets: list[list[int]]) -> list[int]:
+        """Index of the set each set mirrors onto (itself when self-symmetric), else -1."""
+        if self.map is None:
+            return [-1] * len(sets)
+        key = {frozenset(c): j for j, c in enumerate(sets)}
+        out = []
+        for c in sets:
+            img = [int(self.map[p]) for p in c]
+            out.append(key.get(frozenset(img), -1) if min(img) >= 0 else -1)
+        return out
+
+
+def _assign_symmetric(d: np.ndarray, tp: list[int], child_mirror: list[int], t_mirror: _Mirror) -> np.ndarray:
+    """Nearest child per target part, kept consistent with both shapes' mirrors.
+
+    A target part on its shape's mirror plane goes to the nearest child on the source's
+    mirror plane (if any); of a mirror pair of target parts, the second goes to the mirror
+    image of the first one's child.
+    """
+    assign = np.argmin(d, axis=1)
+    self_sym = [j for j, m in enumerate(child_mirror) if m == j]
+    if t_mirror.map is None or all(m < 0 for m in child_mirror):
+        return assign
+    row = {q: i for i, q in enumerate(tp)}
+    done = set()
+    for i, q in enumerate(tp):
+        q2 = t_mirror.part(q)
+        if q2 == q:
+            if self_sym:
+                assign[i] = self_sym[int(np.argmin(d[i, self_sym]))]
+        elif q2 in row and q not in done:
+            i2 = row[q2]
+            # the pair goes to a mirror pair of children: take the better-fitting orientation
+            c1, c2 = int(assign[i]), int(assign[i2])
+            m1, m2 = child_mirror[c1], child_mirror[c2]
+            cost1 = d[i, c1] + (d[i2, m1] if m1 >= 0 else np.inf)
+            cost2 = d[i2, c2] + (d[i, m2] if m2 >= 0 else np.inf)
+            if np.isfinite(min(cost1, cost2)):
+                if cost1 <= cost2:
+                    assign[i2] = m1
+                else:
+                    assign[i] = m2
+            done.update((q, q2))
+    return assign
+
+
+def _merge_empty(children, t_children, child_pos, child_mirror):
+    """Merge source children that got no target part into their nearest non-empty sibling.
+
+    Self-symmetric children prefer self-symmetric siblings, and a mirror pair of empty
+    children merges into a mirror pair of siblings, so merges keep the source's symmetry.
+    """
+    n = len(children)
+    children = [list(c) for c in children]
+    alive = [len(t) > 0 for t in t_children]
+    if not any(alive):
+        return [sorted(sum(children, []))], [sorted(sum(t_children, []))]
+    dest = {}
+    for e in range(n):
+        if alive[e] or e in dest:
+            continue
+        cands = [j for j in range(n) if alive[j]]
+        if child_mirror[e] == e:
+            self_sym = [j for j in cands if child_mirror[j] == j]
+            cands = self_sym or cands
+        m = min(cands, key=lambda j: (round(float(np.linalg.norm(child_pos[j] - child_pos[e])), 9), j))
+        dest[e] = m
+        e2 = child_mirror[e]
+        if e2 >= 0 and e2 != e and not alive[e2] and e2 not in dest:
+            m2 = child_mirror[m]
+            dest[e2] = m2 if m2 >= 0 and alive[m2] else m
+    for e, m in dest.items():
+        children[m].extend(children[e])
+    keep = [j for j in range(n) if alive[j]]
+    return [sorted(children[j]) for j in keep], [t_children[j] for j in keep]
+
+
 def _adjacency_csr(a: ShapeAnalysis):
     n = len(a.parts)
     e = np.asarray(a.adjacency, dtype=np.int64).reshape(-1, 2)
@@ -172,7 +263,8 @@ def _adjacency_csr(a: ShapeAnalysis):
     return ((g + g.T) > 0).tocsr()
 
 
-def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, centers: np.ndarray) -> list[list[int]]:
+def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, centers: np.ndarray,
+                           mirror: "_Mirror | None" = None) -> list[list[int]]:
     """Make each target child contact-connected without changing how many there are.
 
     Each child keeps its largest connected piece; other pieces join the smallest sibling
@@ -197,8 +289,17 @@ def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, cen
                 continue
             piece = idx[label == comp].tolist()
             touching = {owner[q] for q in adj[piece].indices if q in owner and owner[q] != j}
+            piece_c = centers[piece].mean(0)
+            self_sym = mirror is not None and mirror.map is not None and sorted(mirror.part(q) for q in piece) == sorted(piece)
             if touching:
-                dest = min(touching, key=lambda t: (float(area[members[t]].sum()), t))
+                # smallest touching sibling; equal sizes (mirror images) are told apart by
+                # distance, and a self-symmetric piece prefers a self-symmetric sibling
+                def rank(t):
+                    sib_sym = mirror is not None and mirror.map is not None and \
+                        sorted(mirror.part(q) for q in members[t]) == sorted(members[t])
+                    return (round(float(area[members[t]].sum()), 12), not (self_sym and sib_sym),
+                            round(float(np.linalg.norm(centers[members[t]].mean(0) - piece_c)), 9), t)
+                dest = min(touching, key=rank)
             else:
                 pc = centers[piece].mean(0)
                 others = [t for t in range(len(members)) if t != j]

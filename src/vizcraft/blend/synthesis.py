@@ -61,8 +61,8 @@ def node_contacts(analysis: ShapeAnalysis, nodes: list[list[int]], threshold: fl
                   transform=None) -> NodeContacts:
     """Node-level contacts from the part contacts within ``threshold`` metres.
 
-    The contact points of all part pairs between two nodes are averaged (thesis), then
-    projected onto the two nodes' surfaces.
+    The contact points of all part pairs between two nodes are averaged per side (thesis),
+    each part pair's mean counting once.
     """
     node_of = np.full(len(analysis.parts), -1, dtype=np.int64)
     for j, parts in enumerate(nodes):
@@ -83,38 +83,18 @@ def node_contacts(analysis: ShapeAnalysis, nodes: list[list[int]], threshold: fl
         side_j = np.concatenate([other[on_i], pts[~on_i]])
         key, (si, sj) = ((a, b), (side_i, side_j)) if a < b else ((b, a), (side_j, side_i))
         acc = sums.setdefault(key, [[], []])
-        acc[0].append(si)
-        acc[1].append(sj)
+        # one mean per part pair, so a part pair's sample count does not weigh in
+        acc[0].append(si.mean(0))
+        acc[1].append(sj.mean(0))
     if not sums:
         z = np.zeros((0, 3))
         return NodeContacts(np.zeros((0, 2), np.int64), z, z)
     keys = sorted(sums)
-    pa = np.array([np.concatenate(sums[k][0]).mean(0) for k in keys])
-    # the mean of a contact patch can lie off both surfaces (an L-shaped or split patch):
-    # project it onto node a's surface, then that point onto node b's, so both lie on
-    # their surfaces and a zero-length spring between them closes a real contact
-    pa = np.array([_closest_on_parts(analysis, nodes[a], p) for (a, _), p in zip(keys, pa)])
-    pb = np.array([_closest_on_parts(analysis, nodes[b], p) for (_, b), p in zip(keys, pa)])
+    pa = np.array([np.mean(sums[k][0], axis=0) for k in keys])
+    pb = np.array([np.mean(sums[k][1], axis=0) for k in keys])
     if transform is not None:
         pa, pb = transform(pa), transform(pb)
     return NodeContacts(np.array(keys, dtype=np.int64), pa, pb)
-
-
-def _closest_on_parts(analysis: ShapeAnalysis, parts: list[int], point: np.ndarray) -> np.ndarray:
-    """The point of the parts' surfaces closest to ``point``."""
-    import point_cloud_utils as pcu
-
-    best, best_d = point, np.inf
-    for i in parts:
-        p = analysis.parts[i]
-        v = np.ascontiguousarray(p.vertices, dtype=np.float64)
-        f = np.ascontiguousarray(p.faces, dtype=np.int64)
-        d, fi, bc = pcu.closest_points_on_mesh(np.repeat(point[None].astype(np.float64), 2, axis=0), v, f)
-        d, fi, bc = np.atleast_1d(d), np.atleast_1d(fi), np.atleast_2d(bc)
-        if float(d[0]) < best_d:
-            best_d = float(d[0])
-            best = np.asarray(pcu.interpolate_barycentric_coords(f, fi[:1], bc[:1], v)).reshape(3)
-    return best
 
 
 @dataclass
