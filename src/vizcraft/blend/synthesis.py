@@ -121,7 +121,7 @@ class BlendSession:
 
     def __init__(self, source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle",
                  contact_fraction: float = 0.001, seed: int = 0, matching: Matching | None = None,
-                 iterations: int = 2000, omega: float = 1.5):
+                 iterations: int = 2000, omega: float = 1.3):
         if order not in ORDERS:
             raise ValueError(f"unknown order {order!r}: use one of {', '.join(ORDERS)}")
         self.source, self.target = source, target
@@ -298,19 +298,32 @@ class BlendSession:
         share_a, share_b = wa / (wa + wb), wb / (wa + wb)
         degree = np.maximum(np.bincount(np.concatenate([a, b]), minlength=self.n), 1).astype(np.float64)
         tol = 1e-5 * self.source.diagonal
-        it = 0
-        for it in range(1, self.iterations + 1):
-            r = (pb + T[b]) - (pa + T[a])  # how far each spring is from closed
-            if np.abs(r).max() < tol:
+        T0, omega, it = T.copy(), self.omega, 0
+        r0 = float(np.abs((pb + T[b]) - (pa + T[a])).max())
+        while True:
+            T = T0.copy()
+            diverged = False
+            for it in range(1, self.iterations + 1):
+                r = (pb + T[b]) - (pa + T[a])  # how far each spring is from closed
+                worst = float(np.abs(r).max())
+                if worst < tol:
+                    break
+                if not np.isfinite(worst) or worst > 10.0 * r0 + 10.0 * tol:
+                    diverged = True
+                    break
+                delta = np.zeros_like(T)
+                for k in range(3):
+                    delta[:, k] = (np.bincount(a, weights=share_a * r[:, k], minlength=self.n)
+                                   - np.bincount(b, weights=share_b * r[:, k], minlength=self.n))
+                T += omega * delta / degree[:, None]
+            if not diverged or omega <= 0.26:
                 break
-            delta = np.zeros_like(T)
-            for k in range(3):
-                delta[:, k] = (np.bincount(a, weights=share_a * r[:, k], minlength=self.n)
-                               - np.bincount(b, weights=share_b * r[:, k], minlength=self.n))
-            T += self.omega * delta / degree[:, None]
+            omega *= 0.5  # over-relaxation too strong for this spring graph: relax gently
+        if not np.isfinite(T).all():
+            T = T0
         residual = float(np.abs((pb + T[b]) - (pa + T[a])).max())
         info = {"springs": len(kept), "mutual": len(mutual_pairs), "one_sided": len(kept) - len(mutual_pairs),
-                "iterations": it, "residual": residual}
+                "iterations": it, "residual": residual, "omega": omega}
         return R, T, info
 
     def _nearest_point(self, node: int, from_target: bool, p: np.ndarray) -> np.ndarray:
@@ -364,7 +377,7 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     Measured on the placed meshes, not on the springs: from each node's samples and
     vertices to the other node's triangles, both ways.
     """
-    import point_cloud_utils as pcu
+    from ..geometry.distance import point_mesh_distance
 
     placed = {}
 
@@ -394,8 +407,8 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
             continue
         Va, Fa, Qa = node_mesh(a)
         Vb, Fb, Qb = node_mesh(b)
-        d1 = np.asarray(pcu.closest_points_on_mesh(Qa, Vb, Fb)[0]).min()
-        d2 = np.asarray(pcu.closest_points_on_mesh(Qb, Va, Fa)[0]).min()
+        d1 = point_mesh_distance(Qa, Vb, Fb).min()
+        d2 = point_mesh_distance(Qb, Va, Fa).min()
         gaps.append(min(d1, d2))
     return np.asarray(gaps)
 

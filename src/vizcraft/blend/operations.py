@@ -1,0 +1,117 @@
+"""Batch blend operations: chained blends, the blend matrix and crowds of variations.
+
+Sessions are cached per ordered (source, target) pair for the life of the process, so a
+matrix or a crowd matches each pair once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..analysis.pipeline import ShapeAnalysis, analyze_shape
+from .synthesis import BlendResult, BlendSession, contact_gaps
+
+_SESSIONS: dict[tuple, BlendSession] = {}
+
+
+def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0) -> BlendSession:
+    """A (cached) BlendSession for the ordered pair; the matching is computed once."""
+    key = (source.name, id(source), target.name, id(target), order, seed)
+    if key not in _SESSIONS:
+        _SESSIONS[key] = BlendSession(source, target, order=order, seed=seed)
+    return _SESSIONS[key]
+
+
+@dataclass
+class ChainStep:
+    target: str
+    weight: float
+    result: BlendResult
+    session: BlendSession
+
+    def report(self) -> dict:
+        gaps = contact_gaps(self.session, self.result)
+        diag = self.session.source.diagonal
+        return {
+            "target": self.target,
+            "weight": self.weight,
+            "nodes": int(self.session.n),
+            "nodes_from_target": int(self.result.from_target.sum()),
+            "mutual_contacts": int(len(gaps)),
+            "max_gap_fraction": float(gaps.max() / diag) if len(gaps) else 0.0,
+            "contacts_within_0.5pct": int((gaps <= 0.005 * diag).sum()),
+            "matching_s": round(self.session.matching.seconds, 4),
+            "synthesis_s": round(self.result.seconds, 4),
+        }
+
+
+def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: list[float],
+                order: str = "middle", seed: int = 0) -> list[ChainStep]:
+    """Blend ``source`` towards each target in turn; each result is the next source.
+
+    Intermediate results are analysed (parts, contacts, hierarchy) so the next blend can
+    match against them.
+    """
+    if len(targets) != len(weights):
+        raise ValueError(f"{len(targets)} targets but {len(weights)} weights")
+    steps = []
+    current = source
+    for i, (target, w) in enumerate(zip(targets, weights)):
+        session = session_for(current, target, order, seed)
+        result = session.blend(w)
+        steps.append(ChainStep(target.name, float(w), result, session))
+        if i + 1 < len(targets):
+            current = analyze_shape(result.shape)
+            current.name = result.shape.name
+    return steps
+
+
+def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str = "middle"):
+    """``rows[i][j]``: shape ``i`` blended towards shape ``j`` at ``weight`` (diagonal: the
+    originals). Returns (rows of Shape, rows of reports or None)."""
+    shapes, reports = [], []
+    for a in analyses:
+        row, rep = [], []
+        for b in analyses:
+            if a is b:
+                row.append(a.as_shape())
+                rep.append(None)
+                continue
+            session = session_for(a, b, order)
+            result = session.blend(weight)
+            row.append(result.shape)
+            rep.append(ChainStep(b.name, weight, result, session).report())
+        shapes.append(row)
+        reports.append(rep)
+    return shapes, reports
+
+
+def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str = "middle",
+          weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None):
+    """``count`` distinct random blends among ``analyses``: (shape, description) pairs.
+
+    Each variation blends a random source towards a random other shape at a random weight;
+    two variations are the same when they take the same nodes from the same pair.
+    """
+    if len(analyses) < 2:
+        raise ValueError("a crowd needs at least two shapes")
+    rng = np.random.default_rng(seed)
+    seen, out = set(), []
+    tries = 0
+    max_tries = max_tries or 50 * count
+    while len(out) < count and tries < max_tries:
+        tries += 1
+        i, j = rng.choice(len(analyses), 2, replace=False)
+        w = float(rng.uniform(*weight_range))
+        session = session_for(analyses[i], analyses[j], order)
+        sel = session.selection(w)
+        key = (int(i), int(j), tuple(sel.tolist()))
+        if key in seen or not sel.any() or sel.all():
+            continue
+        seen.add(key)
+        result = session.instantiate(sel)
+        out.append((result.shape, {"source": analyses[i].name, "target": analyses[j].name, "weight": round(w, 3),
+                                   "nodes_from_target": int(sel.sum()), "nodes": int(session.n)}))
+    return out
