@@ -42,11 +42,15 @@ def bench_large() -> dict:
         m = match_shapes(a, b)
         times.append(time.perf_counter() - t)
     session = BlendSession(a, b, matching=m)
+    # the lattice's symmetry joins all its nodes into one switch unit, so time the step on
+    # brush-style selections of half the nodes (what a mid-slider blend instantiates)
+    rng = np.random.default_rng(0)
     steps = []
-    for w in np.linspace(0.05, 0.95, 10):
+    for _ in range(10):
+        sel = np.zeros(session.n, bool)
+        sel[rng.permutation(session.n)[: session.n // 2]] = True
         t = time.perf_counter()
-        sel = session.selection(w)
-        session.solve(sel)
+        _, _, info = session.solve(sel)
         steps.append(time.perf_counter() - t)
     t = time.perf_counter()
     result = session.blend(0.5)
@@ -61,7 +65,8 @@ def bench_large() -> dict:
         "synthesis_step_s_max": round(max(steps), 4),
         "synthesis_goal_s": 1 / 30,
         "blend_with_mesh_assembly_s": round(total, 4),
-        "springs_at_half": result.springs,
+        "springs_last_step": info,
+        "switch_units": int(session.units.max()) + 1,
     }
 
 

@@ -49,13 +49,6 @@ class NodeContacts:
     point_a: np.ndarray
     point_b: np.ndarray
 
-    def lookup(self) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
-        out = {}
-        for (a, b), pa, pb in zip(self.pairs.tolist(), self.point_a, self.point_b):
-            out[(a, b)] = (pa, pb)
-            out[(b, a)] = (pb, pa)
-        return out
-
 
 def node_contacts(analysis: ShapeAnalysis, nodes: list[list[int]], threshold: float,
                   transform=None) -> NodeContacts:
@@ -148,8 +141,7 @@ class BlendSession:
         thr_t = contact_fraction * target.diagonal
         self.contacts = (node_contacts(source, src_nodes, thr_s),
                          node_contacts(target, tgt_nodes, thr_t, transform=self.to_blend))
-        self._lookup = (self.contacts[0].lookup(), self.contacts[1].lookup())
-        self._neighbours = [self._neighbour_lists(c) for c in self.contacts]
+        self._directed_contacts = [self._directed(c) for c in self.contacts]
         self.units = self._switch_units()
         self.threshold = self._thresholds(order, seed)
         self.contact_gap_limit = 0.005 * source.diagonal
@@ -234,36 +226,36 @@ class BlendSession:
         return sel
 
     # ---------------------------------------------------------------- contacts
-    def _neighbour_lists(self, c: NodeContacts) -> list[list[int]]:
-        out = [[] for _ in range(self.n)]
-        for a, b in c.pairs.tolist():
-            out[a].append(b)
-            out[b].append(a)
-        return out
+    def _directed(self, c: NodeContacts):
+        """Each contact both ways: (node j, node k, point on j)."""
+        p = c.pairs
+        return (np.concatenate([p[:, 0], p[:, 1]]), np.concatenate([p[:, 1], p[:, 0]]),
+                np.concatenate([c.point_a, c.point_b]).reshape(-1, 3))
 
-    def _springs(self, sel: np.ndarray):
-        """Zero-length springs (node a, point on a, node b, point on b, mutual?) for ``sel``."""
-        wishes = {}
-        for j in range(self.n):
-            shape = int(sel[j])
-            for k in self._neighbours[shape][j]:
-                pa, pb = self._lookup[shape][(j, k)]
-                # my partner k as instantiated; if it came from the other shape I aim at the
-                # contact that shape knows, when it has one
-                wishes[(j, k)] = (pa, shape)
-        springs = []
-        seen = set()
-        for (j, k), (pa, shape_j) in wishes.items():
-            if (k, j) in seen or (j, k) in seen:
-                continue
-            mutual = (k, j) in wishes
-            if mutual:
-                pb = wishes[(k, j)][0]
-                seen.add((j, k))
-            else:
-                pb = None
-            springs.append((j, pa, k, pb, mutual))
-        return springs
+    def _springs(self, sel: np.ndarray) -> "Springs":
+        """The contact springs of selection ``sel``.
+
+        Node ``j`` (instantiated from shape A) wishes to touch each node ``k`` it touched
+        in A, wherever ``k`` now comes from, at the point A knew on ``j``. A pair whose
+        wishes go both ways is mutual: the spring joins the two known points. A one-sided
+        wish aims at the point of ``k`` nearest to its own (``pb`` is NaN here).
+        """
+        js, ks, ps = [], [], []
+        for shape, (dj, dk, dp) in enumerate(self._directed_contacts):
+            mask = sel[dj] == bool(shape)
+            js.append(dj[mask]), ks.append(dk[mask]), ps.append(dp[mask])
+        j, k, pj = np.concatenate(js), np.concatenate(ks), np.concatenate(ps)
+        if len(j) == 0:
+            return Springs.empty()
+        key, rev = j * self.n + k, k * self.n + j
+        order = np.argsort(key)
+        pos = np.searchsorted(key[order], rev)
+        pos = np.minimum(pos, len(key) - 1)
+        mutual = key[order][pos] == rev
+        partner = order[pos]
+        keep = ~mutual | (j < k)  # a mutual pair once
+        pb = np.where(mutual[:, None], pj[partner], np.nan)
+        return Springs(j[keep], pj[keep], k[keep], pb[keep], mutual[keep])
 
     def solve(self, sel: np.ndarray):
         """Rigid motions (R (n,3,3), t (n,3)) that enforce the contacts of selection ``sel``.
@@ -282,47 +274,59 @@ class BlendSession:
         T = start - centers
         R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
         springs = self._springs(sel)
-        if not springs:
+        if springs.count == 0:
             return R, T, {"springs": 0, "mutual": 0, "one_sided": 0, "iterations": 0}
-        mutual_pairs = [(a, b) for a, _, b, _, m in springs if m]
-        comp = _components(self.n, mutual_pairs)
+        comp = _components(self.n, np.stack([springs.a[springs.mutual], springs.b[springs.mutual]], axis=1))
         # one-sided wishes only where mutual contacts do not already hold the two together
-        kept = [sp for sp in springs if sp[4] or comp[sp[0]] != comp[sp[2]]]
-        a = np.array([sp[0] for sp in kept])
-        b = np.array([sp[2] for sp in kept])
-        pa = np.stack([sp[1] for sp in kept])
-        pb = np.stack([sp[3] if sp[3] is not None else self._nearest_point(sp[2], sel[sp[2]], sp[1] + T[sp[0]] - T[sp[2]])
-                       for sp in kept])
+        kept = springs.mutual | (comp[springs.a] != comp[springs.b])
+        a, b, pa, pb = springs.a[kept], springs.b[kept], springs.pa[kept], springs.pb[kept].copy()
+        for i in np.flatnonzero(np.isnan(pb[:, 0])):
+            pb[i] = self._nearest_point(int(b[i]), bool(sel[b[i]]), pa[i] + T[a[i]] - T[b[i]])
+        n_mutual = int(springs.mutual.sum())
+        # a spring between two nodes of the same shape keeps their original offset (the
+        # contact already holds there); between shapes it closes to zero length
+        same = sel[a] == sel[b]
+        rest = np.where(same[:, None], pb - pa, 0.0)
         inv_mass = 1.0 / np.maximum(np.where(sel, self.tgt_area, self.src_area), 1e-12)
         wa, wb = inv_mass[a], inv_mass[b]
         share_a, share_b = wa / (wa + wb), wb / (wa + wb)
         degree = np.maximum(np.bincount(np.concatenate([a, b]), minlength=self.n), 1).astype(np.float64)
+        # node update = sum over its springs of its share of the residual, as one sparse product
+        from scipy.sparse import coo_matrix
+
+        m = len(a)
+        pull = coo_matrix((np.concatenate([share_a, -share_b]) , (np.concatenate([a, b]), np.concatenate([np.arange(m)] * 2))),
+                          shape=(self.n, m)).tocsr()
+        pull = pull.multiply(1.0 / degree[:, None]).tocsr()
+        target = pb - pa - rest
         tol = 1e-5 * self.source.diagonal
         T0, omega, it = T.copy(), self.omega, 0
-        r0 = float(np.abs((pb + T[b]) - (pa + T[a])).max())
+        r0 = float(np.abs(target + T[b] - T[a]).max())
         while True:
             T = T0.copy()
             diverged = False
+            checkpoint = np.inf
             for it in range(1, self.iterations + 1):
-                r = (pb + T[b]) - (pa + T[a])  # how far each spring is from closed
+                r = target + T[b] - T[a]  # how far each spring is from its rest offset
                 worst = float(np.abs(r).max())
                 if worst < tol:
                     break
+                if it % 25 == 0:
+                    # conflicting contacts settle at a compromise: stop once it stops moving
+                    if worst > 0.999 * checkpoint - tol:
+                        break
+                    checkpoint = worst
                 if not np.isfinite(worst) or worst > 10.0 * r0 + 10.0 * tol:
                     diverged = True
                     break
-                delta = np.zeros_like(T)
-                for k in range(3):
-                    delta[:, k] = (np.bincount(a, weights=share_a * r[:, k], minlength=self.n)
-                                   - np.bincount(b, weights=share_b * r[:, k], minlength=self.n))
-                T += omega * delta / degree[:, None]
+                T += omega * (pull @ r)
             if not diverged or omega <= 0.26:
                 break
             omega *= 0.5  # over-relaxation too strong for this spring graph: relax gently
         if not np.isfinite(T).all():
             T = T0
-        residual = float(np.abs((pb + T[b]) - (pa + T[a])).max())
-        info = {"springs": len(kept), "mutual": len(mutual_pairs), "one_sided": len(kept) - len(mutual_pairs),
+        residual = float(np.abs(target + T[b] - T[a]).max())
+        info = {"springs": int(len(a)), "mutual": n_mutual, "one_sided": int(len(a)) - n_mutual,
                 "iterations": it, "residual": residual, "omega": omega}
         return R, T, info
 
@@ -402,9 +406,8 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
         return placed[j]
 
     gaps = []
-    for a, _, b, _, mutual in session._springs(result.from_target):
-        if not mutual:
-            continue
+    springs = session._springs(result.from_target)
+    for a, b in zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist()):
         Va, Fa, Qa = node_mesh(a)
         Vb, Fb, Qb = node_mesh(b)
         d1 = point_mesh_distance(Qa, Vb, Fb).min()
@@ -413,17 +416,31 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     return np.asarray(gaps)
 
 
-def _components(n: int, pairs) -> np.ndarray:
-    parent = list(range(n))
+@dataclass
+class Springs:
+    """Zero-length contact springs: node ``a`` at ``pa`` to node ``b`` at ``pb`` (NaN: one-sided)."""
 
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
+    a: np.ndarray
+    pa: np.ndarray
+    b: np.ndarray
+    pb: np.ndarray
+    mutual: np.ndarray
 
-    for a, b in pairs:
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[ra] = rb
-    return np.array([find(i) for i in range(n)])
+    @property
+    def count(self) -> int:
+        return len(self.a)
+
+    @classmethod
+    def empty(cls) -> "Springs":
+        z = np.zeros((0, 3))
+        return cls(np.zeros(0, np.int64), z, np.zeros(0, np.int64), z, np.zeros(0, bool))
+
+
+def _components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """(n,) connected-component label of each node under the given pairs."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(g, directed=False)[1]
