@@ -98,3 +98,64 @@ def test_brush_changes_only_the_chosen_nodes(shapes):
     with pytest.raises(ValueError, match="does not exist"):
         s.brush([s.n + 5])
     assert len(base.shape.parts) == len(s.source.parts)
+
+
+def test_chain_of_three_contains_parts_of_all_three(shapes):
+    from vizcraft.blend.operations import blend_chain
+
+    steps = blend_chain(shapes["chair_0"], [shapes["chair_1"], shapes["table_0"]], [0.5, 0.5])
+    final = steps[-1].result.shape
+    origins = {p.name.split("/")[0] for p in final.parts}
+    # names nest: "source/source/seat" came from chair_0, "source/target/..." from chair_1, "target/..." from table_0
+    from_first = [p for p in final.parts if p.name.startswith("source/source/")]
+    from_second = [p for p in final.parts if p.name.startswith("source/target/")]
+    from_third = [p for p in final.parts if p.name.startswith("target/")]
+    assert from_first and from_second and from_third, origins
+
+
+def test_cli_blend_brush_matrix_and_crowd(shapes, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from vizcraft.cli import app
+    from vizcraft.corpus import analyze_paths
+    from vizcraft.fixtures import make_shape, write_fixture
+
+    models = tmp_path / "models"
+    for cat, seed in (("chair", 0), ("chair", 1), ("table", 0)):
+        write_fixture(*make_shape(cat, seed), models / cat / f"{cat}_{seed}.glb")
+    corpus = tmp_path / "corpus"
+    analyze_paths([models], corpus, workers=1)
+    run = CliRunner().invoke
+    r = run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "--list-nodes", "--json"])
+    assert r.exit_code == 0, r.output
+    nodes = json.loads(r.stdout)["nodes"]
+    assert nodes and all(n["source_parts"] and n["target_parts"] for n in nodes)
+    out = tmp_path / "half.glb"
+    r = run(app, ["blend", "chair/chair_0", "chair/chair_1", "table/table_0", "--weights", "0.5,0.4", "--corpus",
+                  str(corpus), "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    payload = json.loads(r.stdout)
+    assert len(payload["steps"]) == 2 and out.is_file()
+    assert len(load_shape(out).parts) == payload["parts"]
+    for suffix in (".obj", ".ply"):
+        assert run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "-o",
+                         str(tmp_path / f"b{suffix}")]).exit_code == 0
+    r = run(app, ["brush", "chair/chair_0", "table/table_0", "--nodes", "0", "--corpus", str(corpus),
+                  "-o", str(tmp_path / "brush.glb"), "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["nodes_from_target"] == 1
+    bad = run(app, ["brush", "chair/chair_0", "table/table_0", "--nodes", "99", "--corpus", str(corpus),
+                    "-o", str(tmp_path / "x.glb")])
+    assert bad.exit_code == 2 and "does not exist" in bad.output
+    r = run(app, ["blend-matrix", "chair/chair_0", "chair/chair_1", "table/table_0", "--corpus", str(corpus),
+                  "-o", str(tmp_path / "m.png"), "--cell", "96"])
+    assert r.exit_code == 0 and (tmp_path / "m.png").is_file()
+    r = run(app, ["crowd", "chair/chair_0", "chair/chair_1", "table/table_0", "-n", "4", "--corpus", str(corpus),
+                  "-o", str(tmp_path / "crowd"), "--json"])
+    assert r.exit_code == 0, r.output
+    variations = json.loads(r.stdout)["variations"]
+    assert 1 <= len(variations) <= 4 and (tmp_path / "crowd" / "crowd.png").is_file()
+    assert len({(v["source"], v["target"], v["nodes_from_target"], v["weight"]) for v in variations}) == len(variations)
+    assert run(app, ["blend", "chair/chair_0", "--corpus", str(corpus), "-o", str(out)]).exit_code == 2
+    assert run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "-o", str(tmp_path / "x.fbx")]).exit_code == 2

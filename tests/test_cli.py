@@ -12,7 +12,8 @@ from conftest import simple_chair
 
 runner = CliRunner()
 
-COMMANDS = [["analyze"], ["corpus", "list"], ["corpus", "show"], ["render"], ["fixtures"], ["demo"]]
+COMMANDS = [["analyze"], ["corpus", "list"], ["corpus", "show"], ["render"], ["fixtures"], ["demo"], ["blend"],
+            ["brush"], ["blend-matrix"], ["crowd"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))

@@ -15,6 +15,10 @@ def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):
     sheet = np.asarray(Image.open(result["outputs"]["hierarchy_levels"]).convert("RGB"))
     assert sheet.shape[1] > 1000 and sheet.shape[0] > 500
     assert len(np.unique(sheet.reshape(-1, 3)[::97], axis=0)) > 100  # rendered, coloured content
+    for key in ("blend_sequence", "blend_matrix"):
+        img = np.asarray(Image.open(result["outputs"][key]).convert("RGB"))
+        assert len(np.unique(img.reshape(-1, 3)[::53], axis=0)) > 50
+    assert result["outputs"]["blend_half"].endswith(".glb")
     # running it again reuses the analysed corpus
     again = run_demo(tmp_path / "demo", per_category=1)
     assert again["analysed"] == 0 and again["unchanged"] == len(truths)

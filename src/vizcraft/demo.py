@@ -52,10 +52,51 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
     sheet = contact_sheet(images, labels, columns=8,
                           title="vizcraft demo: materials, then hierarchy levels (colour = node)")
     levels_png = save_png(output / "hierarchy_levels.png", sheet)
+    blend_outputs = _blend_demo(corpus, output, cell, progress)
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),
         "failed": report.failed,
         "shapes": names,
-        "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png)},
+        "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png),
+                    **blend_outputs},
     }
+
+
+DEMO_SEQUENCE = ("chair/chair_00", "chair/chair_01")
+DEMO_MATRIX = ("chair/chair_00", "chair/chair_01", "table/table_00", "table/table_01")
+
+
+def _blend_demo(corpus: Corpus, output: Path, cell: int, progress) -> dict:
+    """A blend sequence (w = 0..1) and a 4x4 blend matrix of built-in shapes, as PNGs."""
+    from .blend import BlendSession
+    from .blend.operations import blend_matrix
+    from .geometry import write_shape
+
+    if progress:
+        progress(0, 1, "blending")
+    names = corpus.names()
+    # the built-in pairs, or (for a smaller demo corpus) the first multi-part shapes
+    fallback = [n for n in names if (corpus.entry(n).n_parts or 0) >= 3]
+    sequence_names = DEMO_SEQUENCE if all(n in names for n in DEMO_SEQUENCE) else tuple(fallback[:2])
+    matrix_names = DEMO_MATRIX if all(n in names for n in DEMO_MATRIX) else tuple(fallback[:4])
+    source, target = (corpus.load(n) for n in sequence_names)
+    session = BlendSession(source, target)
+    images, labels = [], []
+    for w in np.linspace(0.0, 1.0, 6):
+        result = session.blend(float(w))
+        images.append(render_shape(result.shape, width=cell, height=cell))
+        labels.append(f"w = {w:.1f}: {int(result.from_target.sum())}/{session.n} nodes from the target")
+    sequence = save_png(output / "blend_sequence.png", contact_sheet(
+        images, labels, columns=6, title=f"blend {sequence_names[0]} -> {sequence_names[1]}"))
+    half = write_shape(session.blend(0.5).shape, output / "blend_half.glb")
+    analyses = [corpus.load(n) for n in matrix_names]
+    rows, _ = blend_matrix(analyses, 0.5)
+    images = [render_shape(shape, width=cell, height=cell) for row in rows for shape in row]
+    labels = [matrix_names[i] if i == j else f"{matrix_names[i]} -> {matrix_names[j]}"
+              for i in range(len(rows)) for j in range(len(rows))]
+    matrix = save_png(output / "blend_matrix.png", contact_sheet(
+        images, labels, columns=len(rows), title="blend matrix at w = 0.5 (row: source, column: target)"))
+    if progress:
+        progress(1, 1, "blending")
+    return {"blend_sequence": str(sequence), "blend_matrix": str(matrix), "blend_half": str(half)}
