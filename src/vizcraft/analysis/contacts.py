@@ -17,9 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import point_cloud_utils as pcu
 from scipy.spatial import cKDTree
 
+from ..geometry.distance import closest_points
 from ..geometry.sampling import PartSamples
 from ..parallel import fork_map
 
@@ -196,13 +196,12 @@ def _target_contacts(t: int, ctx: _TargetContext):
     f = _faces_near(v, np.asarray(part.faces, dtype=np.int64), query, ctx.near)
     if len(f) == 0:
         return None
-    d, fi, bc = pcu.closest_points_on_mesh(query, v, f)
-    d = np.asarray(d)
+    d, closest, _ = closest_points(query, v, f)
     ok = d <= ctx.near
     if not ok.any():
         return None
-    closest = pcu.interpolate_barycentric_coords(f, np.asarray(fi)[ok], np.asarray(bc)[ok], v)
-    return idx[ok], d[ok], np.asarray(closest).reshape(-1, 3)
+    closest = closest[ok]
+    return idx[ok], d[ok], closest
 
 
 _DILATE2 = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)

@@ -114,11 +114,12 @@ class BlendSession:
 
     def __init__(self, source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle",
                  contact_fraction: float = 0.001, seed: int = 0, matching: Matching | None = None,
-                 iterations: int = 2000, omega: float = 1.3):
+                 iterations: int = 2000, omega: float = 1.3, close_gaps: bool = True):
         if order not in ORDERS:
             raise ValueError(f"unknown order {order!r}: use one of {', '.join(ORDERS)}")
         self.source, self.target = source, target
-        self.iterations, self.omega = iterations, omega
+        self.iterations, self.omega, self.close_gaps = iterations, omega, close_gaps
+        self._geometry: dict = {}
         # bring the target to the source's scale: uniform scale, bottom centres together
         s = source.diagonal / max(target.diagonal, 1e-12)
         lo_s, hi_s = source.bounds
@@ -354,8 +355,84 @@ class BlendSession:
             R, t, info = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.zeros((self.n, 3)), {}
         else:
             R, t, info = self.solve(sel)
+            if self.close_gaps:
+                t1 = time.perf_counter()
+                t, moves = self._close_gaps(sel, t)
+                info = {**info, "gap_closing_moves": moves, "gap_closing_s": round(time.perf_counter() - t1, 4)}
         seconds = time.perf_counter() - t0
         return BlendResult(self._assemble(sel, R, t), sel, R, t, info, seconds)
+
+    # ---------------------------------------------------------------- mesh-level contacts
+    def node_geometry(self, j: int, from_target: bool):
+        """(vertices, faces, probe points) of node ``j`` as instantiated, before its motion.
+
+        Probe points are the node's samples and vertices, in the blend frame.
+        """
+        key = (j, bool(from_target))
+        if key not in self._geometry:
+            analysis = self.target if from_target else self.source
+            ids = self.tgt_nodes[j] if from_target else self.src_nodes[j]
+            vs, fs, pts, base = [], [], [], 0
+            for i in ids:
+                p = analysis.parts[i]
+                v = self.to_blend(p.vertices) if from_target else np.asarray(p.vertices, dtype=np.float64)
+                smp = analysis.samples.of_part(i)
+                vs.append(v)
+                pts.append(self.to_blend(smp) if from_target else smp)
+                fs.append(np.asarray(p.faces, dtype=np.int64) + base)
+                base += len(v)
+            V = np.concatenate(vs)
+            self._geometry[key] = (V, np.concatenate(fs), np.concatenate(pts + [V]))
+        return self._geometry[key]
+
+    def mesh_gap(self, sel: np.ndarray, T: np.ndarray, a: int, b: int):
+        """Mesh-to-mesh gap between placed nodes ``a`` and ``b``: (distance, point on a, point on b)."""
+        from ..geometry.distance import closest_points
+
+        Va, Fa, Qa = self.node_geometry(a, sel[a])
+        Vb, Fb, Qb = self.node_geometry(b, sel[b])
+        d1, c1, _ = closest_points(Qa + T[a], Vb + T[b], Fb)
+        d2, c2, _ = closest_points(Qb + T[b], Va + T[a], Fa)
+        i1, i2 = int(np.argmin(d1)), int(np.argmin(d2))
+        if d1[i1] <= d2[i2]:
+            return float(d1[i1]), Qa[i1] + T[a], c1[i1]
+        return float(d2[i2]), c2[i2], Qb[i2] + T[b]
+
+    def _close_gaps(self, sel: np.ndarray, T: np.ndarray, rounds: int = 4):
+        """Close, on the meshes, the mutual contacts the springs left open.
+
+        Springs join mean contact points, which can lie off a surface (a split or bent
+        patch), so a closed spring is not always a closed contact. Each open mutual contact
+        between the two shapes moves the lighter side's same-shape assembly (the nodes its
+        own shape's contacts hold to it) by the mesh-to-mesh gap vector.
+        """
+        T = T.copy()
+        springs = self._springs(sel)
+        m = springs.mutual
+        cross = m & (sel[springs.a] != sel[springs.b])
+        same = m & ~cross
+        assembly = _components(self.n, np.stack([springs.a[same], springs.b[same]], axis=1))
+        area = np.where(sel, self.tgt_area, self.src_area)
+        assembly_area = np.bincount(assembly, weights=area)
+        limit = 0.001 * self.source.diagonal
+        moves = 0
+        pairs = list(zip(springs.a[cross].tolist(), springs.b[cross].tolist()))
+        for _ in range(rounds):
+            changed = False
+            for a, b in pairs:
+                gap, qa, qb = self.mesh_gap(sel, T, a, b)
+                if gap <= limit or assembly[a] == assembly[b]:
+                    continue
+                # move the lighter assembly so the closest points meet
+                if assembly_area[assembly[a]] <= assembly_area[assembly[b]]:
+                    T[assembly == assembly[a]] += qb - qa
+                else:
+                    T[assembly == assembly[b]] += qa - qb
+                moves += 1
+                changed = True
+            if not changed:
+                break
+        return T, moves
 
     def _assemble(self, sel: np.ndarray, R: np.ndarray, t: np.ndarray) -> Shape:
         materials = list(self.source.materials) + list(self.target.materials)
@@ -381,39 +458,9 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     Measured on the placed meshes, not on the springs: from each node's samples and
     vertices to the other node's triangles, both ways.
     """
-    from ..geometry.distance import point_mesh_distance
-
-    placed = {}
-
-    def node_mesh(j):
-        if j not in placed:
-            from_t = bool(result.from_target[j])
-            analysis = session.target if from_t else session.source
-            ids = session.tgt_nodes[j] if from_t else session.src_nodes[j]
-            c = session.tgt_center[j] if from_t else session.src_center[j]
-            vs, fs, pts, base = [], [], [], 0
-            for i in ids:
-                p = analysis.parts[i]
-                v = session.to_blend(p.vertices) if from_t else p.vertices
-                smp = analysis.samples.of_part(i)
-                smp = session.to_blend(smp) if from_t else smp
-                vs.append((v - c) @ result.rotations[j].T + c + result.translations[j])
-                pts.append((smp - c) @ result.rotations[j].T + c + result.translations[j])
-                fs.append(p.faces + base)
-                base += len(p.vertices)
-            V = np.concatenate(vs)
-            placed[j] = (V, np.concatenate(fs), np.concatenate(pts + [V]))
-        return placed[j]
-
-    gaps = []
     springs = session._springs(result.from_target)
-    for a, b in zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist()):
-        Va, Fa, Qa = node_mesh(a)
-        Vb, Fb, Qb = node_mesh(b)
-        d1 = point_mesh_distance(Qa, Vb, Fb).min()
-        d2 = point_mesh_distance(Qb, Va, Fa).min()
-        gaps.append(min(d1, d2))
-    return np.asarray(gaps)
+    pairs = zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist())
+    return np.asarray([session.mesh_gap(result.from_target, result.translations, a, b)[0] for a, b in pairs])
 
 
 @dataclass

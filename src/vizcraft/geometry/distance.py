@@ -32,6 +32,13 @@ def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
     d, fi, bc = pcu.closest_points_on_mesh(q, v, f)
     d, fi, bc = np.atleast_1d(np.asarray(d))[:n], np.atleast_1d(np.asarray(fi))[:n], np.atleast_2d(np.asarray(bc))[:n]
     closest = np.asarray(pcu.interpolate_barycentric_coords(f, fi, bc, v)).reshape(-1, 3)
+    bad = ~np.isfinite(closest).all(axis=1)
+    if bad.any():
+        # near-degenerate triangles can give NaN barycentrics: use the face's nearest corner
+        corners = v[f[fi[bad]]]
+        k = np.argmin(np.linalg.norm(corners - p[bad][:, None], axis=2), axis=1)
+        closest[bad] = corners[np.arange(len(k)), k]
+        d[bad] = np.linalg.norm(closest[bad] - p[bad], axis=1)
     return d.astype(np.float64), closest, fi.astype(np.int64)
 
 
