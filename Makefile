@@ -31,6 +31,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/analysis.py
+	$(PY) benchmarks/blend.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
