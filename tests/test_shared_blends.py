@@ -48,5 +48,6 @@ def test_blend_real_models_within_and_across_categories(tmp_path, record_propert
         shares[kind] = held / total
         lines.append(f"{kind}: {held}/{total} blends with every mutual contact within 0.5 % of the diagonal")
     record_property("run_summary", "\n".join(lines))
-    # issue #3's goal is 95 %; this guards the level reached so far (see benchmarks/RESULTS.md)
-    assert min(shares.values()) >= 0.6, shares
+    # issue #3 asks for 95 % over many blends (benchmarks/blend.py measures that); on this
+    # small sample allow one failing blend of twelve per kind
+    assert min(shares.values()) >= 11 / 12, shares

@@ -261,75 +261,79 @@ class BlendSession:
     def solve(self, sel: np.ndarray):
         """Rigid motions (R (n,3,3), t (n,3)) that enforce the contacts of selection ``sel``.
 
-        Nodes are rigid masses (weight: their area, so big nodes move less); every enforced
-        contact is a zero-length spring between a point on one node and a point on the
-        other. Jacobi relaxation with over-relaxation moves every node by the weighted mean
-        pull of its springs until the springs are shorter than 1e-5 of the diagonal.
+        Nodes held together by their own shape's contacts form one rigid *assembly* (their
+        contacts already hold and must keep holding). Every contact wish between two
+        assemblies is a zero-length spring; assemblies are masses weighted by area (big
+        ones move less). Jacobi relaxation with over-relaxation moves each assembly by the
+        weighted mean pull of its springs until they are shorter than 1e-5 of the diagonal,
+        or stop shortening (conflicting wishes settle at a compromise).
         """
+        from scipy.sparse import coo_matrix
+
         centers = np.where(sel[:, None], self.tgt_center, self.src_center)
         # layout: nodes start where their own shape put them, shifted towards the matched
         # node of the other shape in proportion to how much of the blend is the other shape
         frac_t = float(sel.mean())
         start = np.where(sel[:, None], self.tgt_center + (1 - frac_t) * (self.src_center - self.tgt_center),
                          self.src_center + frac_t * (self.tgt_center - self.src_center))
-        T = start - centers
+        shift = start - centers
         R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
         springs = self._springs(sel)
-        if springs.count == 0:
-            return R, T, {"springs": 0, "mutual": 0, "one_sided": 0, "iterations": 0}
-        comp = _components(self.n, np.stack([springs.a[springs.mutual], springs.b[springs.mutual]], axis=1))
+        area = np.maximum(np.where(sel, self.tgt_area, self.src_area), 1e-12)
+        same = springs.mutual & (sel[springs.a] == sel[springs.b])
+        body = _components(self.n, np.stack([springs.a[same], springs.b[same]], axis=1))
+        n_body = int(body.max()) + 1
+        body_area = np.bincount(body, weights=area, minlength=n_body)
+        # an assembly starts at the area-weighted mean of its nodes' shifts (kept rigid)
+        Tb = np.stack([np.bincount(body, weights=area * shift[:, k], minlength=n_body) for k in range(3)], 1)
+        Tb /= body_area[:, None]
+        between = body[springs.a] != body[springs.b]
+        mutual_all = _components(self.n, np.stack([springs.a[springs.mutual], springs.b[springs.mutual]], axis=1))
         # one-sided wishes only where mutual contacts do not already hold the two together
-        kept = springs.mutual | (comp[springs.a] != comp[springs.b])
+        kept = between & (springs.mutual | (mutual_all[springs.a] != mutual_all[springs.b]))
+        info = {"assemblies": n_body, "springs": int(kept.sum()), "mutual": int((kept & springs.mutual).sum()),
+                "one_sided": int((kept & ~springs.mutual).sum()), "iterations": 0, "residual": 0.0}
+        if not kept.any():
+            return R, Tb[body], info
         a, b, pa, pb = springs.a[kept], springs.b[kept], springs.pa[kept], springs.pb[kept].copy()
         for i in np.flatnonzero(np.isnan(pb[:, 0])):
-            pb[i] = self._nearest_point(int(b[i]), bool(sel[b[i]]), pa[i] + T[a[i]] - T[b[i]])
-        n_mutual = int(springs.mutual.sum())
-        # a spring between two nodes of the same shape keeps their original offset (the
-        # contact already holds there); between shapes it closes to zero length
-        same = sel[a] == sel[b]
-        rest = np.where(same[:, None], pb - pa, 0.0)
-        inv_mass = 1.0 / np.maximum(np.where(sel, self.tgt_area, self.src_area), 1e-12)
-        wa, wb = inv_mass[a], inv_mass[b]
+            pb[i] = self._nearest_point(int(b[i]), bool(sel[b[i]]), pa[i] + Tb[body[a[i]]] - Tb[body[b[i]]])
+        ba, bb = body[a], body[b]
+        wa, wb = 1.0 / body_area[ba], 1.0 / body_area[bb]
         share_a, share_b = wa / (wa + wb), wb / (wa + wb)
-        degree = np.maximum(np.bincount(np.concatenate([a, b]), minlength=self.n), 1).astype(np.float64)
-        # node update = sum over its springs of its share of the residual, as one sparse product
-        from scipy.sparse import coo_matrix
-
+        degree = np.maximum(np.bincount(np.concatenate([ba, bb]), minlength=n_body), 1).astype(np.float64)
         m = len(a)
-        pull = coo_matrix((np.concatenate([share_a, -share_b]) , (np.concatenate([a, b]), np.concatenate([np.arange(m)] * 2))),
-                          shape=(self.n, m)).tocsr()
-        pull = pull.multiply(1.0 / degree[:, None]).tocsr()
-        target = pb - pa - rest
+        # assembly update = sum over its springs of its share of the residual, one sparse product
+        pull = coo_matrix((np.concatenate([share_a, -share_b]), (np.concatenate([ba, bb]), np.concatenate([np.arange(m)] * 2))),
+                          shape=(n_body, m)).tocsr().multiply(1.0 / degree[:, None]).tocsr()
+        gap = pb - pa
         tol = 1e-5 * self.source.diagonal
-        T0, omega, it = T.copy(), self.omega, 0
-        r0 = float(np.abs(target + T[b] - T[a]).max())
+        T0, omega, it = Tb.copy(), self.omega, 0
+        r0 = float(np.abs(gap + T0[bb] - T0[ba]).max())
         while True:
-            T = T0.copy()
+            Tb = T0.copy()
             diverged = False
             checkpoint = np.inf
             for it in range(1, self.iterations + 1):
-                r = target + T[b] - T[a]  # how far each spring is from its rest offset
+                r = gap + Tb[bb] - Tb[ba]  # how far each spring is from closed
                 worst = float(np.abs(r).max())
                 if worst < tol:
                     break
                 if it % 25 == 0:
-                    # conflicting contacts settle at a compromise: stop once it stops moving
-                    if worst > 0.999 * checkpoint - tol:
+                    if worst > 0.999 * checkpoint - tol:  # settled at a compromise
                         break
                     checkpoint = worst
                 if not np.isfinite(worst) or worst > 10.0 * r0 + 10.0 * tol:
                     diverged = True
                     break
-                T += omega * (pull @ r)
+                Tb += omega * (pull @ r)
             if not diverged or omega <= 0.26:
                 break
             omega *= 0.5  # over-relaxation too strong for this spring graph: relax gently
-        if not np.isfinite(T).all():
-            T = T0
-        residual = float(np.abs(target + T[b] - T[a]).max())
-        info = {"springs": int(len(a)), "mutual": n_mutual, "one_sided": int(len(a)) - n_mutual,
-                "iterations": it, "residual": residual, "omega": omega}
-        return R, T, info
+        if not np.isfinite(Tb).all():
+            Tb = T0
+        info.update(iterations=it, residual=float(np.abs(gap + Tb[bb] - Tb[ba]).max()), omega=omega)
+        return R, Tb[body], info
 
     def _nearest_point(self, node: int, from_target: bool, p: np.ndarray) -> np.ndarray:
         analysis = self.target if from_target else self.source
