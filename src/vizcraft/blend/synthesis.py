@@ -8,14 +8,17 @@ answers every new weight ``w`` or brush selection quickly enough for a slider:
    together; a node never switches back as ``w`` grows. The default order puts the unit
    with the largest conjoined (source + target) area at ``w = 0.5``, decreasing towards
    both ends.
-2. **Contact enforcement**: a mass-spring system. Zero-length springs join the contact
-   points that must meet: mutual wishes always, one-sided wishes only between nodes that
-   mutual contacts do not already hold together. Where the thesis ties each contact mass
-   to its node centre with a spring that keeps its length and then fits a rigid motion to
-   the masses, we make each node one rigid mass that translates (the limit of infinitely
-   stiff centre springs): a fitted rotation from a handful of contact masses tilts legs
-   and backs for the sake of millimetres, and leaves gaps where the fit averages the
-   masses. It is relaxed Jacobi-style with over-relaxation; parts are never distorted.
+2. **Contact enforcement**: a mass-spring system. Nodes that their own shape's contacts
+   hold together form one rigid assembly, so those contacts keep holding. Zero-length
+   springs join the contact points that must meet between assemblies: mutual wishes
+   always, one-sided wishes only between nodes that mutual contacts do not already hold
+   together. It is relaxed Jacobi-style with over-relaxation. Where the thesis ties each
+   contact mass to its node centre with a length-keeping spring and then fits a rigid
+   motion to the masses, our assemblies translate (the limit of infinitely stiff centre
+   springs): a rotation fitted to a handful of contact masses tilts legs and backs for the
+   sake of millimetres. Parts are never distorted. A last pass checks every mutual contact
+   between the shapes mesh to mesh and moves the lighter assembly to close what the
+   springs (which join *mean* contact points) left open.
 
 The target is first brought to the source's scale: uniform scaling by the ratio of
 bounding-box diagonals, with the bounding boxes' bottom centres made to coincide (shapes
