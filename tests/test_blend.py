@@ -13,7 +13,7 @@ from vizcraft.geometry import load_shape
 def shapes(tmp_path_factory):
     root = tmp_path_factory.mktemp("blend")
     out = {}
-    for cat, seed in (("chair", 0), ("chair", 1), ("table", 0), ("robot", 0)):
+    for cat, seed in (("chair", 0), ("chair", 1), ("table", 0), ("table", 1), ("robot", 0), ("robot", 1)):
         scene, truth = make_shape(cat, seed)
         out[f"{cat}_{seed}"] = analyze_shape(load_shape(write_fixture(scene, truth, root / f"{cat}_{seed}.glb")))
     return out
@@ -72,6 +72,15 @@ def test_blends_are_deterministic_and_contacts_close(shapes):
     assert len(gaps) > 0
     # most contacts of the blend hold within 0.5 % of the diagonal (conflicting cycles may not)
     assert np.mean(gaps <= 0.005 * s.source.diagonal) >= 0.75
+
+
+@pytest.mark.parametrize("pair", [("table_0", "table_1"), ("robot_0", "robot_1"), ("chair_0", "table_0")])
+def test_every_mutual_contact_closes_mesh_to_mesh(shapes, pair):
+    s = BlendSession(shapes[pair[0]], shapes[pair[1]])
+    for w in np.linspace(0.1, 0.9, 9):
+        result = s.blend(w)
+        gaps = contact_gaps(s, result)
+        assert len(gaps) and gaps.max() <= 0.005 * s.source.diagonal, (w, gaps.max() / s.source.diagonal)
 
 
 def test_mirror_symmetric_inputs_give_a_mirror_symmetric_blend(shapes):
