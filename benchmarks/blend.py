@@ -52,8 +52,10 @@ def bench_large() -> dict:
         t = time.perf_counter()
         _, _, info = session.solve(sel)
         steps.append(time.perf_counter() - t)
+    # the whole instantiation of such a selection: springs, the mesh-level gap pass and
+    # the placed meshes of every part
     t = time.perf_counter()
-    result = session.blend(0.5)
+    result = session.instantiate(sel)
     total = time.perf_counter() - t
     return {
         "polygons": [int(sum(len(p.faces) for p in x.parts)) for x in (a, b)],
@@ -64,7 +66,8 @@ def bench_large() -> dict:
         "synthesis_step_s_median": round(statistics.median(steps), 4),
         "synthesis_step_s_max": round(max(steps), 4),
         "synthesis_goal_s": 1 / 30,
-        "blend_with_mesh_assembly_s": round(total, 4),
+        "instantiate_with_gap_pass_and_meshes_s": round(total, 4),
+        "gap_pass_s": result.springs.get("gap_closing_s"),
         "springs_last_step": info,
         "switch_units": int(session.units.max()) + 1,
     }

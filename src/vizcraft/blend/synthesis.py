@@ -37,6 +37,7 @@ from ..analysis.pipeline import ShapeAnalysis
 from ..geometry.shape import Part, Shape
 from .matching import Matching, PartMoments, match_shapes
 
+PROBE_VERTEX_LIMIT = 2000  # nodes with more vertices probe contacts with their samples only
 ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
 
 
@@ -373,7 +374,8 @@ class BlendSession:
     def node_geometry(self, j: int, from_target: bool):
         """(vertices, faces, probe points) of node ``j`` as instantiated, before its motion.
 
-        Probe points are the node's samples and vertices, in the blend frame.
+        Probe points are the node's samples (and, for low-poly nodes, its vertices), in the
+        blend frame.
         """
         key = (j, bool(from_target))
         if key not in self._geometry:
@@ -389,21 +391,48 @@ class BlendSession:
                 fs.append(np.asarray(p.faces, dtype=np.int64) + base)
                 base += len(v)
             V = np.concatenate(vs)
-            self._geometry[key] = (V, np.concatenate(fs), np.concatenate(pts + [V]))
+            # probes: the samples, plus the vertices of low-poly nodes (their corners are
+            # where contacts are exact); detailed nodes are covered densely by samples
+            probes = np.concatenate(pts + [V]) if len(V) <= PROBE_VERTEX_LIMIT else np.concatenate(pts)
+            self._geometry[key] = (V, np.concatenate(fs), probes)
         return self._geometry[key]
 
     def mesh_gap(self, sel: np.ndarray, T: np.ndarray, a: int, b: int):
-        """Mesh-to-mesh gap between placed nodes ``a`` and ``b``: (distance, point on a, point on b)."""
+        """Mesh-to-mesh gap between placed nodes ``a`` and ``b``: (distance, point on a, point on b).
+
+        Only the probes of one node inside the other's box (grown by the 0.5 % contact
+        tolerance) and the triangles near them are compared, so a contact between two
+        detailed nodes costs its contact region, not their whole meshes. Nodes farther apart
+        than the tolerance report the gap between their closest probes.
+        """
+        from ..analysis.contacts import _faces_near
         from ..geometry.distance import closest_points
 
-        Va, Fa, Qa = self.node_geometry(a, sel[a])
-        Vb, Fb, Qb = self.node_geometry(b, sel[b])
-        d1, c1, _ = closest_points(Qa + T[a], Vb + T[b], Fb)
-        d2, c2, _ = closest_points(Qb + T[b], Va + T[a], Fa)
-        i1, i2 = int(np.argmin(d1)), int(np.argmin(d2))
-        if d1[i1] <= d2[i2]:
-            return float(d1[i1]), Qa[i1] + T[a], c1[i1]
-        return float(d2[i2]), c2[i2], Qb[i2] + T[b]
+        margin = 0.005 * self.source.diagonal
+        geo = {j: self.node_geometry(j, sel[j]) for j in (a, b)}
+        best = (np.inf, None, None)
+        for p, q in ((a, b), (b, a)):
+            _, _, Qp = geo[p]
+            Vq, Fq, _ = geo[q]
+            probes = Qp + T[p]
+            verts = Vq + T[q]
+            lo, hi = verts.min(0) - margin, verts.max(0) + margin
+            probes = probes[np.all((probes >= lo) & (probes <= hi), axis=1)]
+            if len(probes) == 0:
+                continue
+            faces = _faces_near(verts, Fq, probes, margin)
+            d, c, _ = closest_points(probes, verts, faces)
+            i = int(np.argmin(d))
+            if d[i] < best[0]:
+                best = (float(d[i]), probes[i], c[i]) if p == a else (float(d[i]), c[i], probes[i])
+        if best[1] is None:  # farther apart than the tolerance: closest probes of the two
+            from scipy.spatial import cKDTree
+
+            Qa, Qb = geo[a][2] + T[a], geo[b][2] + T[b]
+            d, j = cKDTree(Qb).query(Qa)
+            i = int(np.argmin(d))
+            best = (float(d[i]), Qa[i], Qb[j[i]])
+        return best
 
     def _close_gaps(self, sel: np.ndarray, T: np.ndarray, rounds: int = 4):
         """Close, on the meshes, the mutual contacts the springs left open.
