@@ -117,7 +117,6 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
     t0 = time.perf_counter()
     sm = PartMoments.of(source)
     tm = target_moments or PartMoments.of(target)
-    s_centers = source.centers
     t_centers = target.centers if target_centers is None else np.asarray(target_centers)
     t_adj = _adjacency_csr(target)
     s_mirror, t_mirror = _Mirror.of(source), _Mirror.of(target)
@@ -294,7 +293,7 @@ def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, cen
             if touching:
                 # smallest touching sibling; equal sizes (mirror images) are told apart by
                 # distance, and a self-symmetric piece prefers a self-symmetric sibling
-                def rank(t):
+                def rank(t, self_sym=self_sym, piece_c=piece_c):
                     sib_sym = mirror is not None and mirror.map is not None and \
                         sorted(mirror.part(q) for q in members[t]) == sorted(members[t])
                     return (round(float(area[members[t]].sum()), 12), not (self_sym and sib_sym),
