@@ -481,7 +481,8 @@ class BlendSession:
             for i in (self.tgt_nodes[j] if from_t else self.src_nodes[j]):
                 p = analysis.parts[i]
                 v = self.to_blend(p.vertices) if from_t else p.vertices
-                v = (v - c) @ R[j].T + c + t[j]
+                if not (np.array_equal(R[j], np.eye(3)) and not t[j].any()):  # exact when unmoved
+                    v = (v - c) @ R[j].T + c + t[j]
                 parts.append(Part(f"{'target' if from_t else 'source'}/{p.name}", v, p.faces,
                                   p.material + (offset if from_t else 0), p.node))
         name = f"{self.source.name}+{self.target.name}"
