@@ -147,6 +147,20 @@ def test_cli_blend_brush_matrix_and_crowd(shapes, tmp_path):
     assert r.exit_code == 0, r.output
     payload = json.loads(r.stdout)
     assert len(payload["steps"]) == 2 and out.is_file()
+    # the first pair's matching is cached in the corpus and reused by the next run
+    cached = list((corpus / "matches").glob("*.json"))
+    assert cached
+    from vizcraft.blend.operations import _SESSIONS
+
+    _SESSIONS.clear()
+    again = json.loads(run(app, ["blend", "chair/chair_0", "chair/chair_1", "table/table_0", "--weights", "0.5,0.4",
+                                 "--corpus", str(corpus), "-o", str(tmp_path / "again.glb"), "--json"]).stdout)
+    assert again["steps"][0]["matching_s"] == 0.0
+    assert again["steps"][0]["nodes_from_target"] == payload["steps"][0]["nodes_from_target"]
+    (cached[0]).write_text("{not json")  # a damaged entry is recomputed, not fatal
+    _SESSIONS.clear()
+    assert run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "-o",
+                     str(tmp_path / "third.glb")]).exit_code == 0
     assert len(load_shape(out).parts) == payload["parts"]
     for suffix in (".obj", ".ply"):
         assert run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "-o",

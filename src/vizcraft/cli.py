@@ -282,6 +282,12 @@ def _parse_weights(weight: float, weights: Optional[str], n_targets: int) -> lis
     return values
 
 
+def _corpus_or_none(corpus: Optional[Path]):
+    from .corpus import Corpus
+
+    return Corpus(corpus) if corpus is not None and (corpus / "catalog.sqlite").is_file() else None
+
+
 def _check_output_suffix(output: Path) -> None:
     if output.suffix.lower() not in (".glb", ".obj", ".ply"):
         _fail(f"{output}: write .glb (default), .obj or .ply", 2)
@@ -310,7 +316,7 @@ def blend(
         _fail(f"--order {order!r}: use one of {', '.join(ORDERS)}", 2)
     analyses = [_resolve_shape(s, corpus, need_analysis=True) for s in shapes]
     if list_nodes:
-        session = session_for(analyses[0], analyses[1], order)
+        session = session_for(analyses[0], analyses[1], order, corpus=_corpus_or_none(corpus))
         rows = [{"node": j, "unit": int(session.units[j]), "switches_at": round(float(session.threshold[j]), 4),
                  "source_parts": [analyses[0].parts[i].name for i in session.src_nodes[j]],
                  "target_parts": [analyses[1].parts[i].name for i in session.tgt_nodes[j]]} for j in range(session.n)]
@@ -327,7 +333,7 @@ def blend(
         _fail("give -o OUT.glb (or --list-nodes)", 2)
     _check_output_suffix(output)
     ws = _parse_weights(weight, weights, len(shapes) - 1)
-    steps = blend_chain(analyses[0], analyses[1:], ws, order=order)
+    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=_corpus_or_none(corpus))
     final = steps[-1].result.shape
     write_shape(final, output)
     if render_png:
@@ -365,7 +371,7 @@ def brush(
     except ValueError:
         _fail(f"--nodes {nodes!r}: use comma-separated node ids, e.g. 0,3", 2)
     a, b = _resolve_shape(source, corpus, True), _resolve_shape(target, corpus, True)
-    session = session_for(a, b)
+    session = session_for(a, b, corpus=_corpus_or_none(corpus))
     try:
         result = session.brush(ids)
     except ValueError as exc:
@@ -395,7 +401,7 @@ def blend_matrix_cmd(
     if len(shapes) < 2:
         _fail("a blend matrix needs at least two shapes", 2)
     analyses = [_resolve_shape(s, corpus, True) for s in shapes]
-    rows, reports = blend_matrix(analyses, weight)
+    rows, reports = blend_matrix(analyses, weight, corpus=_corpus_or_none(corpus))
     images, labels = [], []
     for i, row in enumerate(rows):
         for j, shape in enumerate(row):
@@ -428,7 +434,7 @@ def crowd(
     if len(shapes) < 2:
         _fail("a crowd needs at least two shapes", 2)
     analyses = [_resolve_shape(s, corpus, True) for s in shapes]
-    variations = make_crowd(analyses, count, seed=seed)
+    variations = make_crowd(analyses, count, seed=seed, corpus=_corpus_or_none(corpus))
     files, images, labels = [], [], []
     for k, (shape, info) in enumerate(variations):
         path = write_shape(shape, output / f"variation_{k:03d}.glb")

@@ -14,14 +14,69 @@ from ..analysis.pipeline import ShapeAnalysis, analyze_shape
 from .synthesis import BlendResult, BlendSession, contact_gaps
 
 _SESSIONS: dict[tuple, BlendSession] = {}
+MATCHING_VERSION = 1
 
 
-def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0) -> BlendSession:
-    """A (cached) BlendSession for the ordered pair; the matching is computed once."""
+def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0,
+                corpus=None) -> BlendSession:
+    """A (cached) BlendSession for the ordered pair; the matching is computed once.
+
+    With ``corpus`` (a :class:`~vizcraft.corpus.Corpus` holding both shapes) the matching is
+    also kept on disk, under ``matches/``, keyed by both shapes' source hashes, so later
+    runs reuse it.
+    """
     key = (source.name, id(source), target.name, id(target), order, seed)
     if key not in _SESSIONS:
-        _SESSIONS[key] = BlendSession(source, target, order=order, seed=seed)
+        matching = load_cached_matching(corpus, source, target) if corpus is not None else None
+        session = BlendSession(source, target, order=order, seed=seed, matching=matching)
+        if corpus is not None and matching is None:
+            store_matching(corpus, source, target, session.matching)
+        _SESSIONS[key] = session
     return _SESSIONS[key]
+
+
+def _matching_path(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
+    import hashlib
+
+    entries = [corpus.entry(source.name), corpus.entry(target.name)]
+    if any(e is None or e.status != "ok" for e in entries):
+        return None
+    key = "|".join([f"v{MATCHING_VERSION}"] + [f"{e.name}:{e.source_hash}:{e.analysis_version}:{e.settings_hash}"
+                                                for e in entries])
+    return corpus.root / "matches" / f"{hashlib.sha256(key.encode()).hexdigest()[:32]}.json"
+
+
+def load_cached_matching(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
+    """The stored matching of this ordered pair, or None (missing, stale or unreadable)."""
+    import json
+
+    from .matching import Matching
+
+    path = _matching_path(corpus, source, target)
+    if path is None or not path.is_file():
+        return None
+    try:
+        m = Matching.from_dict(json.loads(path.read_text()))
+    except (OSError, ValueError, KeyError):
+        return None  # a damaged cache entry is recomputed
+    m.seconds = 0.0
+    m.notes = list(m.notes) + ["loaded from the corpus's matching cache"]
+    return m
+
+
+def store_matching(corpus, source: ShapeAnalysis, target: ShapeAnalysis, matching) -> None:
+    import json
+
+    from ..fileio import atomic_path
+
+    path = _matching_path(corpus, source, target)
+    if path is None:
+        return
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(matching.to_dict()))
+    except OSError:
+        pass  # a read-only corpus: the cache is only a speed-up
 
 
 @dataclass
@@ -48,7 +103,7 @@ class ChainStep:
 
 
 def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: list[float],
-                order: str = "middle", seed: int = 0) -> list[ChainStep]:
+                order: str = "middle", seed: int = 0, corpus=None) -> list[ChainStep]:
     """Blend ``source`` towards each target in turn; each result is the next source.
 
     Intermediate results are analysed (parts, contacts, hierarchy) so the next blend can
@@ -59,7 +114,8 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     steps = []
     current = source
     for i, (target, w) in enumerate(zip(targets, weights)):
-        session = session_for(current, target, order, seed)
+        # only the first step's pair is a corpus pair; later sources are fresh blends
+        session = session_for(current, target, order, seed, corpus=corpus if i == 0 else None)
         result = session.blend(w)
         steps.append(ChainStep(target.name, float(w), result, session))
         if i + 1 < len(targets):
@@ -68,7 +124,7 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     return steps
 
 
-def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str = "middle"):
+def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str = "middle", corpus=None):
     """``rows[i][j]``: shape ``i`` blended towards shape ``j`` at ``weight`` (diagonal: the
     originals). Returns (rows of Shape, rows of reports or None)."""
     shapes, reports = [], []
@@ -79,7 +135,7 @@ def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str 
                 row.append(a.as_shape())
                 rep.append(None)
                 continue
-            session = session_for(a, b, order)
+            session = session_for(a, b, order, corpus=corpus)
             result = session.blend(weight)
             row.append(result.shape)
             rep.append(ChainStep(b.name, weight, result, session).report())
@@ -89,7 +145,7 @@ def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str 
 
 
 def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str = "middle",
-          weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None):
+          weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None, corpus=None):
     """``count`` distinct random blends among ``analyses``: (shape, description) pairs.
 
     Each variation blends a random source towards a random other shape at a random weight;
@@ -105,7 +161,7 @@ def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str =
         tries += 1
         i, j = rng.choice(len(analyses), 2, replace=False)
         w = float(rng.uniform(*weight_range))
-        session = session_for(analyses[i], analyses[j], order)
+        session = session_for(analyses[i], analyses[j], order, corpus=corpus)
         sel = session.selection(w)
         key = (int(i), int(j), tuple(sel.tolist()))
         if key in seen or not sel.any() or sel.all():
