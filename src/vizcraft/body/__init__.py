@@ -1,0 +1,10 @@
+"""The body model: Anny in project conventions, measurements in real units, the PCA shape
+space with its attribute maps, edits, person detection and fitting to images.
+
+Modules: :mod:`~vizcraft.body.model` (Anny, Y-up, reduced pose), :mod:`~vizcraft.body.measure`
+(tape-measure girths, height, weight, inseam), :mod:`~vizcraft.body.shape_space` (population
+PCA, attribute maps), :mod:`~vizcraft.body.edit` (bodies and edits in cm/kg with locks),
+:mod:`~vizcraft.body.detect` (mediapipe or user files), :mod:`~vizcraft.body.posing` (fast
+differentiable posing), :mod:`~vizcraft.body.fit` (shape and pose from one image).
+Importing this package does not build the model; the first use does (cached on disk).
+"""

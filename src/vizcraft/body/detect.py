@@ -1,0 +1,273 @@
+"""People in images: a person mask and 2D keypoints, from mediapipe or from the user's files.
+
+The detector is mediapipe 0.10.21's legacy pose solution (``model_complexity=1``, with
+segmentation), whose weights ship inside its wheel: nothing is downloaded. It sees one person
+at a time, so where OpenCV's HOG people detector finds several, the chosen one (``person``:
+an index into the people sorted by size, largest first, or an ``x,y,w,h`` box) is cropped
+out first and the others are reported in :attr:`PersonObservation.notices`.
+
+Keypoints are always returned in Anny's 23-keypoint order (:data:`~vizcraft.body.model.KEYPOINTS`)
+with a confidence per keypoint (0: not seen).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .model import KEYPOINTS
+
+__all__ = ["PersonObservation", "detect_person", "find_people", "parse_person",
+           "keypoints_from_coco", "load_mask", "DetectionError", "MEDIAPIPE_TO_KEYPOINTS"]
+
+# mediapipe pose landmark index -> Anny keypoint name
+MEDIAPIPE_TO_KEYPOINTS = {
+    0: "nose", 2: "left_eye", 5: "right_eye", 7: "left_ear", 8: "right_ear",
+    11: "left_shoulder", 12: "right_shoulder", 13: "left_elbow", 14: "right_elbow",
+    15: "left_wrist", 16: "right_wrist", 23: "left_hip", 24: "right_hip", 25: "left_knee",
+    26: "right_knee", 27: "left_ankle", 28: "right_ankle", 29: "left_heel", 30: "right_heel",
+    31: "left_big_toe", 32: "right_big_toe",
+}
+
+
+class DetectionError(RuntimeError):
+    """No usable person in an image (the message names the image and what to do)."""
+
+
+@dataclass
+class PersonObservation:
+    """What is known about one person in one image.
+
+    keypoints : (23, 2) pixels (x right, y down), Anny keypoint order.
+    confidence : (23,) in [0, 1]; 0 where a keypoint is not seen.
+    mask : (H, W) bool person mask, or None.
+    box : (x, y, w, h) of the person (pixels).
+    """
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    mask: np.ndarray | None
+    box: tuple[float, float, float, float]
+    image_size: tuple[int, int]            # (width, height)
+    source: str = "mediapipe"
+    notices: list[str] = field(default_factory=list)
+
+    def height_px(self) -> float:
+        """Approximate standing height of the person in pixels (mask or keypoints)."""
+        if self.mask is not None and self.mask.any():
+            ys = np.flatnonzero(self.mask.any(1))
+            return float(ys[-1] - ys[0] + 1)
+        ok = self.confidence > 0.3
+        if ok.sum() < 2:
+            return float(self.box[3])
+        y = self.keypoints[ok, 1]
+        return float((y.max() - y.min()) * 1.12)   # eyes/nose to ankles is ~0.9 of stature
+
+
+_MP_LOCK = threading.Lock()
+
+
+@functools.lru_cache(maxsize=1)
+def _pose_solution():
+    import mediapipe as mp
+
+    return mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                  enable_segmentation=True, min_detection_confidence=0.4)
+
+
+def find_people(image: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """People boxes (x, y, w, h), largest first, from OpenCV's HOG people detector."""
+    h, w = image.shape[:2]
+    scale = min(1.0, 640.0 / max(h, w))
+    small = cv2.resize(image, (int(w * scale), int(h * scale))) if scale < 1 else image
+    hog = cv2.HOGDescriptor()
+    hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+    rects, weights = hog.detectMultiScale(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY),
+                                          winStride=(8, 8), padding=(8, 8), scale=1.05)
+    if len(rects) == 0:
+        return []
+    weights = np.ravel(weights)
+    keep = cv2.dnn.NMSBoxes([list(map(int, r)) for r in rects], weights.tolist(), 0.5, 0.3)
+    boxes = [tuple(int(round(v / scale)) for v in rects[i]) for i in np.ravel(keep)
+             if weights[i] > 0.5]
+    return sorted(boxes, key=lambda b: -b[2] * b[3])
+
+
+def parse_person(text: str | None):
+    """``None``, an index (``"1"``) or a box (``"x,y,w,h"``) from ``--person``."""
+    if text is None or str(text).strip() == "":
+        return None
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        if len(parts) == 1:
+            i = int(parts[0])
+            if i < 0:
+                raise ValueError
+            return i
+        if len(parts) == 4:
+            box = tuple(float(p) for p in parts)
+            if box[2] <= 0 or box[3] <= 0:
+                raise ValueError
+            return box
+    except ValueError:
+        pass
+    raise ValueError(f"--person {text!r}: expected an index (0 = largest) or a box x,y,w,h")
+
+
+def _mediapipe(image: np.ndarray):
+    with _MP_LOCK:
+        res = _pose_solution().process(np.ascontiguousarray(image))
+    return res
+
+
+def detect_person(image: np.ndarray, person=None, name: str = "image") -> PersonObservation:
+    """Mask and keypoints of one person in ``image`` (H, W, 3) uint8 RGB.
+
+    ``person``: None (the largest; a notice when several are seen), an int index, or an
+    (x, y, w, h) box. Raises :class:`DetectionError` when nobody is found.
+    """
+    h, w = image.shape[:2]
+    notices: list[str] = []
+    crop = (0, 0, w, h)
+    if isinstance(person, tuple):
+        x, y, bw, bh = person
+        crop = _expand((x, y, bw, bh), w, h)
+    else:
+        boxes = find_people(image)
+        if isinstance(person, int):
+            if person >= max(len(boxes), 1):
+                raise DetectionError(f"{name}: --person {person} asked for, but "
+                                     f"{len(boxes)} people were found (indices 0..{max(len(boxes) - 1, 0)})")
+            if boxes:
+                crop = _expand(boxes[person], w, h)
+        elif len(boxes) > 1:
+            crop = _expand(boxes[0], w, h)
+            notices.append(f"{name}: {len(boxes)} people seen; using the largest at x,y,w,h="
+                           f"{','.join(map(str, boxes[0]))} (pick another with --person INDEX or x,y,w,h)")
+    x0, y0, x1, y1 = crop
+    res = _mediapipe(image[y0:y1, x0:x1])
+    if res.pose_landmarks is None and crop != (0, 0, w, h):
+        x0, y0, x1, y1 = 0, 0, w, h
+        res = _mediapipe(image)
+    if res.pose_landmarks is None:
+        raise DetectionError(f"{name}: no person found (give a mask and keypoints, or a "
+                             f"--person box around the person)")
+    cw, ch = x1 - x0, y1 - y0
+    kp = np.zeros((len(KEYPOINTS), 2))
+    conf = np.zeros(len(KEYPOINTS))
+    lms = res.pose_landmarks.landmark
+    for i, key in MEDIAPIPE_TO_KEYPOINTS.items():
+        j = KEYPOINTS.index(key)
+        kp[j] = (x0 + lms[i].x * cw, y0 + lms[i].y * ch)
+        inside = 0 <= kp[j, 0] < w and 0 <= kp[j, 1] < h
+        conf[j] = float(lms[i].visibility) if inside else 0.0
+    mask = None
+    if res.segmentation_mask is not None:
+        mask = np.zeros((h, w), bool)
+        mask[y0:y1, x0:x1] = res.segmentation_mask > 0.5
+        mask = _largest_component(mask, kp[conf > 0.5])
+    ok = conf > 0.3
+    if ok.sum() < 4:
+        raise DetectionError(f"{name}: the person is barely visible ({int(ok.sum())} keypoints)")
+    lo, hi = kp[ok].min(0), kp[ok].max(0)
+    box = (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+    if mask is not None and mask.any():
+        ys, xs = np.nonzero(mask)
+        box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+    return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
+
+
+def _expand(box, w, h, margin: float = 0.25) -> tuple[int, int, int, int]:
+    x, y, bw, bh = box
+    x0 = int(max(0, x - margin * bw))
+    y0 = int(max(0, y - margin * bh))
+    x1 = int(min(w, x + bw * (1 + margin)))
+    y1 = int(min(h, y + bh * (1 + margin)))
+    return x0, y0, x1, y1
+
+
+def _largest_component(mask: np.ndarray, anchor_points: np.ndarray) -> np.ndarray:
+    """Keep the mask component(s) holding the person's keypoints (drops stray blobs)."""
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8))
+    if n <= 2:
+        return mask
+    keep = set()
+    for x, y in anchor_points:
+        xi, yi = int(round(x)), int(round(y))
+        if 0 <= yi < mask.shape[0] and 0 <= xi < mask.shape[1] and labels[yi, xi] > 0:
+            keep.add(int(labels[yi, xi]))
+    if not keep:
+        sizes = np.bincount(labels.ravel())[1:]
+        keep = {int(np.argmax(sizes)) + 1}
+    return np.isin(labels, list(keep))
+
+
+# -- user-supplied files ------------------------------------------------------------------
+
+def keypoints_from_coco(path, image: str | int | None = None, person: int | None = None,
+                        image_size: tuple[int, int] | None = None) -> PersonObservation:
+    """A person's keypoints from a COCO keypoints JSON (17 COCO joints, ``[x, y, v]`` triples).
+
+    ``image``: the image's file name or id (needed when the file covers several images);
+    ``person``: index among that image's annotations (default: the largest box).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DetectionError(f"{path}: cannot read keypoints ({e})") from e
+    anns = data.get("annotations", data if isinstance(data, list) else [])
+    images = {im["id"]: im for im in data.get("images", [])} if isinstance(data, dict) else {}
+    if image is not None and images:
+        ids = [i for i, im in images.items() if im.get("file_name") == image
+               or Path(im.get("file_name", "")).name == Path(str(image)).name or i == image]
+        if not ids:
+            raise DetectionError(f"{path}: no image {image!r} in the file")
+        anns = [a for a in anns if a.get("image_id") in ids]
+    anns = [a for a in anns if "keypoints" in a]
+    if not anns:
+        raise DetectionError(f"{path}: no keypoint annotations" + (f" for {image}" if image else ""))
+    names = None
+    cats = data.get("categories") if isinstance(data, dict) else None
+    if cats:
+        names = cats[0].get("keypoints")
+    names = names or list(KEYPOINTS[:17])
+    order = sorted(range(len(anns)), key=lambda i: -np.prod(anns[i].get("bbox", [0, 0, 1, 1])[2:]))
+    if person is not None:
+        if person >= len(anns):
+            raise DetectionError(f"{path}: person {person} asked for, {len(anns)} annotated")
+        chosen = anns[order[person]]
+    else:
+        chosen = anns[order[0]]
+    notices = [] if len(anns) == 1 or person is not None else [
+        f"{path}: {len(anns)} people annotated; using the largest (pick another with --person)"]
+    raw = np.asarray(chosen["keypoints"], float).reshape(-1, 3)
+    kp = np.zeros((len(KEYPOINTS), 2))
+    conf = np.zeros(len(KEYPOINTS))
+    for name, (x, y, v) in zip(names, raw):
+        if name in KEYPOINTS and v > 0:
+            j = KEYPOINTS.index(name)
+            kp[j], conf[j] = (x, y), 1.0
+    if conf.sum() < 4:
+        raise DetectionError(f"{path}: fewer than 4 usable keypoints for the chosen person")
+    box = tuple(chosen.get("bbox", (*kp[conf > 0].min(0), *np.ptp(kp[conf > 0], 0))))
+    size = image_size or (0, 0)
+    return PersonObservation(kp, conf, None, tuple(map(float, box)), size, "user", notices)
+
+
+def load_mask(path, shape: tuple[int, int]) -> np.ndarray:
+    """A person mask PNG (non-zero = person) of ``shape`` (H, W)."""
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise DetectionError(f"{path}: cannot read the mask image")
+    if m.shape != tuple(shape):
+        raise DetectionError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, the image "
+                             f"{shape[1]}x{shape[0]}")
+    if not (m > 127).any():
+        raise DetectionError(f"{path}: the mask is empty")
+    return m > 127

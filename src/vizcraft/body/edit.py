@@ -1,0 +1,258 @@
+"""Bodies and their edits in real units (thesis section 4.4.1).
+
+A :class:`Body` is a rest shape: Anny blendshape coefficients (exact for phenotype bodies) and,
+where known, its muscle phenotype. :func:`edit_body` applies offsets such as ``{"weight": +8,
+"waist": -4}`` (kg, cm) with some attributes locked:
+
+1. the unlocked, unedited attributes follow the population's correlations (their conditional
+   mean given the edited and locked changes), so "taller" also grows the legs unless told not to;
+2. the thesis's linear map turns the full attribute offset into a PCA offset, ``dLam = S df``;
+3. the edit is then refined on the mesh: measure, and correct the edited and locked attributes
+   with the smallest step in population standard deviations (Gauss-Newton on the learned
+   attribute Jacobian) until each is within ``tol`` of its target.
+
+Example
+-------
+>>> body = Body.default()
+>>> result = edit_body(body, {"weight": 10.0}, locks=["height"])
+>>> round(result.after["weight"] - result.before["weight"])
+10
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..fileio import atomic_write_bytes
+from .measure import measure_mesh
+from .model import LOCAL_CHANGES, PHENOTYPES, body_model
+from .shape_space import ATTRIBUTES, UNITS, ShapeSpace, shape_space
+
+__all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "BodyFileError"]
+
+# What the reshaping interface preselects when one attribute is edited (the thesis's example:
+# editing height keeps the waist girth).
+SUGGESTED_LOCKS = {
+    "height": ("waist",),
+    "weight": ("height",),
+    "chest": ("height", "waist"),
+    "waist": ("height", "chest", "hips"),
+    "hips": ("height", "waist"),
+    "leg": ("waist",),
+    "muscle": ("height", "weight"),
+}
+
+_UNIT_FACTORS = {  # to the attribute's own unit
+    "cm": {"cm": 1.0, "mm": 0.1, "m": 100.0, "in": 2.54},
+    "kg": {"kg": 1.0, "g": 0.001, "lb": 0.45359237},
+    "%": {"%": 1.0},
+}
+
+
+class BodyFileError(ValueError):
+    """A body parameter file that cannot be read."""
+
+
+def parse_offset(attribute: str, text: str | float) -> float:
+    """An offset such as ``"+8kg"``, ``"-4cm"``, ``"+20%"``, ``"-0.5in"`` or ``3`` (the
+    attribute's own unit) in the attribute's unit (:data:`UNITS`)."""
+    if attribute not in UNITS:
+        raise ValueError(f"unknown body attribute {attribute!r}; choose from {', '.join(ATTRIBUTES)}")
+    if isinstance(text, (int, float)):
+        return float(text)
+    m = re.fullmatch(r"\s*([+-]?\d+(?:\.\d*)?|[+-]?\.\d+)\s*([a-z%]*)\s*", str(text).lower())
+    if not m:
+        raise ValueError(f"--{attribute} {text!r}: expected a signed number with a unit, "
+                         f"e.g. +5{UNITS[attribute]}")
+    value, unit = float(m.group(1)), m.group(2) or UNITS[attribute]
+    factors = _UNIT_FACTORS[UNITS[attribute]]
+    if unit not in factors:
+        raise ValueError(f"--{attribute} {text!r}: unit {unit!r} is not a {UNITS[attribute]} "
+                         f"unit (use {', '.join(factors)})")
+    return value * factors[unit]
+
+
+@dataclass
+class Body:
+    """A body's rest shape.
+
+    coefficients : (K,) Anny blendshape coefficients.
+    muscle : Anny's muscle phenotype in % when the body came from phenotypes (else predicted).
+    """
+    coefficients: np.ndarray
+    muscle: float | None = None
+    source: dict = field(default_factory=dict)
+
+    @classmethod
+    def default(cls) -> "Body":
+        """The documented default: the mean adult of the shape space's population."""
+        sp = shape_space()
+        return cls(sp.mean_coefficients.copy(), None, {"default": "population mean"})
+
+    @classmethod
+    def from_pca(cls, lam, space: ShapeSpace | None = None) -> "Body":
+        sp = space or shape_space()
+        return cls(sp.coefficients(lam)[0].numpy(), None, {"pca": list(map(float, np.ravel(lam)))})
+
+    @classmethod
+    def from_phenotypes(cls, phenotypes: dict, local_changes: dict | None = None) -> "Body":
+        """From Anny phenotypes (0-1, missing ones 0.5) and local changes (-1..1, missing 0)."""
+        unknown = set(phenotypes) - set(PHENOTYPES)
+        if unknown:
+            raise BodyFileError(f"unknown phenotypes {sorted(unknown)}; known: {PHENOTYPES}")
+        bm = body_model()
+        local_changes = local_changes or {}
+        bad = set(local_changes) - set(bm.local_change_labels)
+        if bad:
+            raise BodyFileError(f"unknown local changes {sorted(bad)}; known: {LOCAL_CHANGES}")
+        p = [[float(phenotypes.get(k, 0.5)) for k in PHENOTYPES]]
+        lc = [[float(local_changes.get(k, 0.0)) for k in bm.local_change_labels]]
+        c = bm.coefficients(p, lc)[0].detach().numpy()
+        return cls(c, 100.0 * p[0][PHENOTYPES.index("muscle")],
+                   {"phenotypes": dict(phenotypes), "local_changes": dict(local_changes)})
+
+    def pca(self, space: ShapeSpace | None = None) -> np.ndarray:
+        return (space or shape_space()).project(self.coefficients)[0]
+
+    def rest_mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rest-pose vertices (V, 3) in metres, Y up, feet on y = 0; and faces (F, 3)."""
+        bm = body_model()
+        with torch.no_grad():
+            v = bm.rest_vertices(torch.as_tensor(self.coefficients)[None])[0].numpy()
+        v = v - [0.0, v[:, 1].min(), 0.0]
+        return v, bm.faces
+
+    def measure(self, space: ShapeSpace | None = None) -> dict[str, float]:
+        """The seven attributes (:data:`ATTRIBUTES`, units :data:`UNITS`)."""
+        sp = space or shape_space()
+        v, f = self.rest_mesh()
+        m = measure_mesh(v, f)
+        out = {a: float(m[a]) for a in ATTRIBUTES[:-1]}
+        out["muscle"] = (self.muscle if self.muscle is not None else
+                         float(sp.predict_attributes(self.pca(sp))[0, -1]))
+        return out
+
+    # -- files ---------------------------------------------------------------------------
+    def to_json(self) -> dict:
+        return {"version": 1, "kind": "vizcraft-body", "coefficients": self.coefficients.tolist(),
+                "muscle": self.muscle, "source": self.source}
+
+    def save(self, path) -> None:
+        atomic_write_bytes(Path(path), json.dumps(self.to_json(), indent=1).encode())
+
+    @classmethod
+    def load(cls, path) -> "Body":
+        """A body file: this class's JSON, or ``{"phenotypes": {...}, "local_changes": {...}}``,
+        or ``{"pca": [...]}``."""
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise BodyFileError(f"{path}: cannot read body parameters ({e})") from e
+        if not isinstance(d, dict):
+            raise BodyFileError(f"{path}: expected a JSON object")
+        try:
+            if "coefficients" in d:
+                c = np.asarray(d["coefficients"], float)
+                if c.shape != (body_model().n_coefficients,) or not np.isfinite(c).all():
+                    raise BodyFileError(f"{path}: 'coefficients' must be "
+                                        f"{body_model().n_coefficients} finite numbers")
+                return cls(c, d.get("muscle"), d.get("source", {}))
+            if "phenotypes" in d:
+                return cls.from_phenotypes(d["phenotypes"], d.get("local_changes"))
+            if "pca" in d:
+                lam = np.asarray(d["pca"], float)
+                if lam.shape != (shape_space().n_components,):
+                    raise BodyFileError(f"{path}: 'pca' must have {shape_space().n_components} values")
+                return cls.from_pca(lam)
+        except BodyFileError:
+            raise
+        except (TypeError, ValueError) as e:
+            raise BodyFileError(f"{path}: {e}") from e
+        raise BodyFileError(f"{path}: expected 'coefficients', 'phenotypes' or 'pca'")
+
+
+@dataclass
+class EditResult:
+    body: Body
+    before: dict[str, float]
+    after: dict[str, float]
+    requested: dict[str, float]
+    locks: tuple[str, ...]
+    iterations: int
+    sigma: float          # largest |PCA coefficient| / population stdev of the edited body
+    pca_offset: np.ndarray
+
+    def residuals(self) -> dict[str, float]:
+        """Achieved minus requested change for the edited and locked attributes."""
+        return {a: (self.after[a] - self.before[a]) - self.requested.get(a, 0.0)
+                for a in (*self.requested, *self.locks)}
+
+
+def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
+              max_iter: int = 12, space: ShapeSpace | None = None) -> EditResult:
+    """Apply attribute offsets (units :data:`UNITS`) with ``locks`` held fixed.
+
+    Raises ValueError for unknown attributes or an attribute both edited and locked.
+    """
+    sp = space or shape_space()
+    offsets = {a: float(v) for a, v in offsets.items() if v is not None}
+    locks = tuple(dict.fromkeys(locks))
+    for a in (*offsets, *locks):
+        if a not in ATTRIBUTES:
+            raise ValueError(f"unknown body attribute {a!r}; choose from {', '.join(ATTRIBUTES)}")
+    both = set(offsets) & set(locks)
+    if both:
+        raise ValueError(f"{', '.join(sorted(both))}: an attribute cannot be both edited and locked")
+    q = len(ATTRIBUTES)
+    idx = {a: i for i, a in enumerate(ATTRIBUTES)}
+    lam0 = body.pca(sp)
+    before = body.measure(sp)
+    if not offsets or all(v == 0 for v in offsets.values()):
+        return EditResult(body, before, dict(before), offsets, locks, 0, float(sp.sigma_distance(lam0)[0]),
+                          np.zeros_like(lam0))
+
+    constrained = [idx[a] for a in (*offsets, *locks)]
+    target_delta = np.array([offsets.get(a, 0.0) for a in (*offsets, *locks)])
+    free = [i for i in range(q) if i not in constrained]
+    # 1. free attributes follow the population's correlations.
+    cov = sp.attribute_covariance()
+    df = np.zeros(q)
+    df[constrained] = target_delta
+    if free:
+        df[free] = cov[np.ix_(free, constrained)] @ np.linalg.solve(
+            cov[np.ix_(constrained, constrained)] + 1e-9 * np.eye(len(constrained)), target_delta)
+    # 2. the thesis's linear map.
+    dlam = sp.to_shape[:, :q] @ df
+    # 3. refine on the mesh with minimum-norm steps in standard deviations.
+    jac = sp.to_attributes[:, :-1][constrained]                  # (C, M)
+    d = sp.stdev ** 2
+    lhs = (jac * d) @ jac.T + 1e-9 * np.eye(len(constrained))
+    base = np.array([before[ATTRIBUTES[i]] for i in constrained])
+    muscle_rows = [k for k, i in enumerate(constrained) if ATTRIBUTES[i] == "muscle"]
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        edited = Body(body.coefficients + dlam @ sp.directions, None)
+        m = edited.measure(sp)
+        achieved = np.array([m[ATTRIBUTES[i]] for i in constrained])
+        for k in muscle_rows:   # muscle is the linear prediction's change on top of the original
+            achieved[k] = before["muscle"] + float(jac[k] @ dlam)
+        resid = base + target_delta - achieved
+        if not np.isfinite(resid).all():
+            raise ValueError("the edited body could not be measured (the edit left the body "
+                             "model's range); try a smaller change")
+        if np.abs(resid).max() <= tol:
+            break
+        dlam = dlam + d * (jac.T @ np.linalg.solve(lhs, resid))
+    muscle = before["muscle"] + float(sp.to_attributes[idx["muscle"], :-1] @ dlam)
+    new = Body(body.coefficients + dlam @ sp.directions, muscle,
+               {"edited_from": body.source, "offsets": offsets, "locks": list(locks)})
+    after = new.measure(sp)
+    return EditResult(new, before, after, offsets, locks, iterations,
+                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam)

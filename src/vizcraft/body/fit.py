@@ -1,0 +1,267 @@
+"""Fitting body shape and pose to a person in one image (thesis 4.3.2 and 4.6.2).
+
+Scaled-orthographic camera, ``uv = s (X, -Y) + t`` for a posed Y-up body whose root rotation
+carries its orientation. The energy, minimised with torch autograd (Adam, in stages):
+
+* keypoints: Anny's regressed keypoints against the detector's (or the user's), robust
+  (Geman-McClure) and weighted by confidence, in units of the person's pixel height;
+* silhouette: projected vertices outside the mask (distance transform of the outside) and
+  mask boundary points far from every projected vertex (the model must reach the outline) -
+  the thesis's closest-point silhouette term, both directions;
+* priors: PCA shape coefficients in population standard deviations, joint rotations, and
+  soft limits that keep knees and elbows from bending backwards.
+
+The result, :class:`BodyFit`, carries everything the warp engine and the trackers need.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from ..geometry.camera import OrthoCamera, PinholeCamera
+from .detect import PersonObservation
+from .model import KEYPOINTS, POSE_JOINTS, body_model
+from .posing import FastPoser
+from .shape_space import ShapeSpace, shape_space
+
+__all__ = ["FitSettings", "BodyFit", "fit_person", "silhouette_of", "KEYPOINT_WEIGHTS"]
+
+# Detector and model disagree most about hips and face points: trust them less.
+KEYPOINT_WEIGHTS = {"nose": 0.5, "left_eye": 0.3, "right_eye": 0.3, "left_ear": 0.3,
+                    "right_ear": 0.3, "left_hip": 0.6, "right_hip": 0.6,
+                    "left_big_toe": 0.3, "right_big_toe": 0.3, "left_small_toe": 0.0,
+                    "right_small_toe": 0.0, "left_heel": 0.4, "right_heel": 0.4}
+
+_J = {name: i for i, name in enumerate(POSE_JOINTS)}
+
+
+@dataclass
+class FitSettings:
+    """Weights and schedule of :func:`fit_person` (defaults suit full-body photos)."""
+    iterations: tuple[int, int, int] = (60, 120, 120)   # camera+torso, pose, pose+shape+silhouette
+    keypoint_sigma: float = 0.04       # robust scale, fraction of body height
+    silhouette_weight: float = 20.0
+    shape_prior: float = 0.002
+    pose_prior: float = 0.002
+    fit_shape: bool = True
+    n_silhouette_vertices: int = 5000
+    n_boundary_points: int = 500
+    seed: int = 0
+
+
+@dataclass
+class BodyFit:
+    """A fitted body in an image.
+
+    lam : (M,) PCA shape; coefficients : (K,) Anny blendshape coefficients; rotvecs (13, 3);
+    camera : the scaled-orthographic camera; vertices : (V, 3) posed body (Y up, root frame);
+    keypoints_2d : (23, 2) projected model keypoints; height_px : the observation's height.
+    """
+    lam: np.ndarray
+    coefficients: np.ndarray
+    rotvecs: np.ndarray
+    camera: OrthoCamera
+    vertices: np.ndarray
+    keypoints_2d: np.ndarray
+    image_size: tuple[int, int]
+    height_px: float
+    losses: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        return self.camera.project(points)
+
+    def posed(self, coefficients: np.ndarray) -> np.ndarray:
+        """Vertices (V, 3) of another shape in this fit's pose (same root frame)."""
+        bm = body_model()
+        with torch.no_grad():
+            out = bm.forward(torch.as_tensor(coefficients)[None],
+                             torch.as_tensor(self.rotvecs)[None])
+        return out["vertices"][0].numpy()
+
+    def silhouette(self) -> np.ndarray:
+        return silhouette_of(self.vertices, self.camera, self.image_size)
+
+    def to_dict(self) -> dict:
+        return {"lam": self.lam.tolist(), "coefficients": self.coefficients.tolist(),
+                "rotvecs": self.rotvecs.tolist(), "camera": self.camera.to_dict(),
+                "image_size": list(self.image_size), "height_px": self.height_px,
+                "losses": self.losses, "seconds": self.seconds}
+
+
+def silhouette_of(vertices: np.ndarray, camera: OrthoCamera, image_size) -> np.ndarray:
+    """(H, W) bool silhouette of a mesh of the body topology under an orthographic camera
+    (rendered with a very distant pinhole, < 0.1 px from orthographic)."""
+    from ..render.human import render_body
+
+    w, h = image_size
+    far = 1000.0
+    # Image axes are (X, -Y): a camera on +Z looking at -Z; move it far away and zoom in.
+    pin = PinholeCamera(np.array([[camera.scale * far, 0, camera.offset[0]],
+                                  [0, camera.scale * far, camera.offset[1]], [0, 0, 1]]),
+                        camera.R, np.array([0.0, 0.0, far]), int(w), int(h))
+    r = render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), pin,
+                    np.zeros((h, w, 3), np.uint8), samples=0)
+    return r.mask
+
+
+def _sample_grid(img: torch.Tensor, uv: torch.Tensor, w: int, h: int) -> torch.Tensor:
+    g = torch.stack([2 * uv[..., 0] / (w - 1) - 1, 2 * uv[..., 1] / (h - 1) - 1], -1)
+    return torch.nn.functional.grid_sample(img, g[None, None], align_corners=True,
+                                           padding_mode="border")[0, 0, 0]
+
+
+class single_thread:
+    """Run torch on one thread inside the block: the fitter's many small ops are far faster
+    so on a busy two-core machine (thread hand-offs dominate otherwise)."""
+
+    def __enter__(self):
+        self.n = torch.get_num_threads()
+        torch.set_num_threads(1)
+
+    def __exit__(self, *exc):
+        torch.set_num_threads(self.n)
+
+
+_POSERS: dict = {}
+
+
+def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
+    key = (n_vertices, seed, space.key, id(space))
+    if key not in _POSERS:
+        rng = np.random.default_rng(seed)
+        ids = np.sort(rng.choice(body_model().n_vertices, min(n_vertices, body_model().n_vertices),
+                                 replace=False))
+        _POSERS.clear()
+        _POSERS[key] = FastPoser(ids, space)
+    return _POSERS[key]
+
+
+def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
+               space: ShapeSpace | None = None, init: BodyFit | None = None) -> BodyFit:
+    """Fit shape, pose and camera to one observed person (see module docstring)."""
+    with single_thread():
+        return _fit_person(obs, settings, space, init)
+
+
+def _fit_person(obs, settings, space, init) -> BodyFit:
+    t_start = time.perf_counter()
+    s = settings or FitSettings()
+    sp = space or shape_space()
+    bm = body_model()
+    dt = torch.float64
+    w, h = obs.image_size
+    h_px = max(obs.height_px(), 10.0)
+
+    conf = torch.as_tensor(obs.confidence, dtype=dt)
+    weights = torch.tensor([KEYPOINT_WEIGHTS.get(k, 1.0) for k in KEYPOINTS], dtype=dt)
+    kp_w = conf * weights
+    kp_obs = torch.as_tensor(obs.keypoints, dtype=dt)
+
+    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    use_sil = obs.mask is not None and obs.mask.any()
+    if use_sil:
+        outside = cv2.distanceTransform((~obs.mask).astype(np.uint8), cv2.DIST_L2, 5)
+        dt_out = torch.as_tensor(outside / h_px, dtype=dt)[None, None]
+        contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_NONE)
+        boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+        if len(boundary) > s.n_boundary_points:
+            boundary = boundary[np.linspace(0, len(boundary) - 1, s.n_boundary_points).astype(int)]
+        boundary_t = torch.as_tensor(boundary, dtype=dt)
+
+    # -- parameters: shape in standard deviations, pose, camera (log scale, offset) -------
+    sigma = torch.as_tensor(sp.stdev, dtype=dt)
+    if init is not None:
+        z = torch.as_tensor(init.lam, dtype=dt) / sigma
+        rot = torch.as_tensor(init.rotvecs, dtype=dt).clone()
+        log_s = torch.tensor(np.log(init.camera.scale), dtype=dt)
+        off = torch.as_tensor(init.camera.offset, dtype=dt).clone()
+    else:
+        z = torch.zeros(sp.n_components, dtype=dt)
+        rot = torch.zeros(len(POSE_JOINTS), 3, dtype=dt)
+        # Facing: the person's left shoulder on the image's right means facing the camera.
+        ls, rs = KEYPOINTS.index("left_shoulder"), KEYPOINTS.index("right_shoulder")
+        if conf[ls] > 0.3 and conf[rs] > 0.3 and obs.keypoints[ls, 0] < obs.keypoints[rs, 0]:
+            rot[0, 1] = np.pi
+        with torch.no_grad():
+            v0 = poser(z[None] * sigma, rot[None])["vertices"][0]
+        model_h = float(v0[:, 1].max() - v0[:, 1].min())
+        scale0 = h_px / model_h
+        x, y, bw, bh = obs.box
+        centre = torch.tensor([x + bw / 2, y + bh / 2], dtype=dt)
+        model_c = torch.stack([(v0[:, 0].max() + v0[:, 0].min()) / 2, -(v0[:, 1].max() + v0[:, 1].min()) / 2])
+        log_s = torch.tensor(np.log(scale0), dtype=dt)
+        off = centre - scale0 * model_c
+    z.requires_grad_(True)
+    rot.requires_grad_(True)
+    log_s.requires_grad_(True)
+    off.requires_grad_(True)
+
+    flip = torch.tensor([1.0, -1.0], dtype=dt)
+    knee_elbow = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
+                  (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
+
+    def energy(stage: int):
+        out = poser((z * sigma)[None], rot[None])
+        scale = torch.exp(log_s)
+        kp2 = scale * out["keypoints"][0, :, :2] * flip + off
+        r2 = ((kp2 - kp_obs) ** 2).sum(-1) / h_px ** 2
+        sig2 = (s.keypoint_sigma * (2.5 if stage == 0 else 1.0)) ** 2
+        e_kp = (kp_w * r2 / (r2 + sig2)).sum() / kp_w.sum().clamp_min(1e-9)
+        e = e_kp
+        terms = {"keypoints": float(e_kp.detach())}
+        if stage >= 2 and use_sil:
+            uv = scale * out["vertices"][0, :, :2] * flip + off
+            # Charbonnier (smooth L1) distances: a few pixels off still pull firmly.
+            eps = 1.0 / h_px
+            d_out = _sample_grid(dt_out, uv, w, h)
+            e_out = (torch.sqrt(d_out ** 2 + eps ** 2) - eps).mean()
+            d = torch.cdist(boundary_t, uv).min(1).values / h_px
+            e_cover = (torch.sqrt(d ** 2 + eps ** 2) - eps).mean()
+            e = e + s.silhouette_weight * (e_out + e_cover)
+            terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
+        e_shape = s.shape_prior * (z ** 2).mean()
+        e_pose = s.pose_prior * (rot[1:] ** 2).sum()
+        # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
+        e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in knee_elbow)
+        e = e + e_shape + e_pose + 0.05 * e_limit
+        terms["total"] = float(e.detach())
+        return e, terms
+
+    stages = [
+        ([rot, log_s, off], 0.03, s.iterations[0]),
+        ([rot, log_s, off], 0.02, s.iterations[1]),
+        ([rot, log_s, off] + ([z] if s.fit_shape else []), 0.015, s.iterations[2]),
+    ]
+    if init is not None:
+        stages = stages[1:]
+    terms = {}
+    for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
+        if n_it <= 0:
+            continue
+        opt = torch.optim.Adam([{"params": [p], "lr": lr * (3.0 if p is z else 1.0)} for p in params])
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
+        for _ in range(n_it):
+            opt.zero_grad()
+            e, terms = energy(stage_i)
+            e.backward()
+            if stage_i == 0:        # the first stage turns the root and moves the camera only
+                rot.grad[1:] = 0
+            opt.step()
+            sched.step()
+
+    with torch.no_grad():
+        lam = (z * sigma).numpy().copy()
+        coeffs = sp.coefficients(lam)[0].numpy()
+        out = bm.forward(torch.as_tensor(coeffs)[None], rot.detach()[None])
+        verts = out["vertices"][0].numpy()
+        cam = OrthoCamera(float(torch.exp(log_s)), off.detach().numpy().copy())
+        kp2 = cam.project(out["keypoints"][0].numpy())
+    return BodyFit(lam, coeffs, rot.detach().numpy().copy(), cam, verts, kp2, (w, h), h_px,
+                   terms, time.perf_counter() - t_start)

@@ -1,0 +1,203 @@
+"""The Anny body model in project conventions: metres, Y up, one instance per process.
+
+Anny works Z-up with the person facing -Y; every array this module hands out is Y-up with the
+person facing +Z (glTF), converted here and nowhere else. A body is described by Anny's
+blendshape coefficients ``(B, K)``; :mod:`vizcraft.body.shape_space` maps its PCA shape
+coefficients onto them, so any point of the PCA space can be posed with Anny's own rig.
+
+Pose is a reduced skeleton, as in the thesis (15 joints there): :data:`POSE_JOINTS` names the
+Anny bones that move, each with a rotation vector in world-aligned axes (Y-up), plus a root
+translation. Hands, toes and face stay at rest.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import warnings
+
+import numpy as np
+import torch
+
+__all__ = [
+    "LOCAL_CHANGES", "POSE_JOINTS", "PHENOTYPES", "BodyModel", "body_model", "to_y_up",
+    "KEYPOINTS", "axis_angle_to_matrix",
+]
+
+log = logging.getLogger(__name__)
+
+# Anny's local shape changes that matter for girths and leg length (the phenotypes alone tie
+# waist, hips and chest together too tightly to edit them separately).
+LOCAL_CHANGES = (
+    "measure-bust-circ-incr", "measure-underbust-circ-incr", "measure-waist-circ-incr",
+    "measure-hips-circ-incr", "buttocks-volume-incr", "stomach-pregnant-incr",
+    "measure-thigh-circ-incr", "measure-upperarm-circ-incr", "upperlegs-height-incr",
+    "lowerlegs-height-incr", "measure-shoulder-dist-incr", "torso-muscle-pectoral-incr",
+)
+PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
+
+# The bones a pose moves (thesis: 15 joints, 28 parameters; here 13 joints x 3 + translation).
+POSE_JOINTS = (
+    "root", "spine03", "neck01",
+    "upperarm01.L", "upperarm01.R", "lowerarm01.L", "lowerarm01.R",
+    "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R", "foot.L", "foot.R",
+)
+
+# Anny's COCO regressor labels, in its order (23: the 17 COCO joints plus 6 foot points).
+KEYPOINTS = (
+    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
+    "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip",
+    "left_knee", "right_knee", "left_ankle", "right_ankle", "left_big_toe", "right_big_toe",
+    "left_small_toe", "right_small_toe", "left_heel", "right_heel",
+)
+
+# p_yup = Z_TO_Y @ p_zup: (x, y, z) -> (x, z, -y); Anny's front (-Y) becomes +Z.
+Z_TO_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+
+
+def to_y_up(points: torch.Tensor) -> torch.Tensor:
+    """(..., 3) Anny Z-up points -> Y-up (a rotation: lengths and volumes are unchanged)."""
+    return torch.stack([points[..., 0], points[..., 2], -points[..., 1]], dim=-1)
+
+
+def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
+    """Rodrigues' formula, differentiable at zero. ``rotvec`` (..., 3) radians -> (..., 3, 3)."""
+    theta2 = (rotvec * rotvec).sum(-1, keepdim=True)
+    theta = torch.sqrt(theta2 + 1e-24)
+    # sin(t)/t and (1-cos t)/t^2 with their Taylor series near zero (no NaN gradients).
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / (theta2 + 1e-30))
+    x, y, z = rotvec.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*rotvec.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(k)
+    return eye + a[..., None] * k + b[..., None] * (k @ k)
+
+
+@functools.lru_cache(maxsize=1)
+def _anny():
+    """The one Anny instance of this process (first build ~1-2 min, then cached on disk)."""
+    import anny
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        log.info("building the Anny body model (first run only takes a minute or two)...")
+        model = anny.Anny(rig="anny", topology="anny", local_changes=list(LOCAL_CHANGES),
+                          skinning_method="lbs")
+    model.requires_grad_(False)
+    return model
+
+
+class BodyModel:
+    """Anny in project conventions.
+
+    Use :func:`body_model` to get the shared instance. All tensors are float64.
+
+    Attributes
+    ----------
+    faces : (F, 3) int64 numpy array of triangles.
+    n_vertices : int
+    bone_labels : list of Anny bone names.
+    local_change_labels : list of the local changes, in Anny's order.
+    """
+
+    def __init__(self, anny_model):
+        import anny
+
+        self.anny = anny_model
+        self.dtype = anny_model.dtype
+        self.faces = anny_model.faces.detach().cpu().numpy().astype(np.int64)
+        self.n_vertices = int(anny_model.template_vertices.shape[0])
+        self.bone_labels = list(anny_model.bone_labels)
+        self.local_change_labels = list(anny_model.local_change_labels)
+        self.phenotype_labels = list(anny_model.phenotype_labels)
+        assert tuple(self.phenotype_labels) == PHENOTYPES, self.phenotype_labels
+        self.pose_bone_indices = torch.tensor([self.bone_labels.index(b) for b in POSE_JOINTS])
+        self._keypoints = anny.KeypointsRegressor.coco(anny_model)
+        assert tuple(self._keypoints.labels) == KEYPOINTS, self._keypoints.labels
+        # Dominant bone per vertex (for part-wise control points and clothing colours).
+        w = anny_model.vertex_bone_weights.detach()
+        idx = anny_model.vertex_bone_indices.detach()
+        self.vertex_bone = idx.gather(1, w.argmax(1, keepdim=True))[:, 0].cpu().numpy()
+        self._basis = anny_model.blendshapes.reshape(anny_model.blendshapes.shape[0], -1)
+        self.n_coefficients = int(self._basis.shape[0])
+
+    # -- shape ---------------------------------------------------------------------------
+    def coefficients(self, phenotypes, local_changes=None) -> torch.Tensor:
+        """Blendshape coefficients ``(B, K)`` of phenotype values ``(B, 6)`` in [0, 1] (order
+        :data:`PHENOTYPES`) and local changes ``(B, 12)`` in [-1, 1] (order
+        :attr:`local_change_labels`; zeros when None)."""
+        p = torch.as_tensor(phenotypes, dtype=self.dtype).reshape(-1, len(PHENOTYPES))
+        lc = (torch.zeros(p.shape[0], len(self.local_change_labels), dtype=self.dtype)
+              if local_changes is None else
+              torch.as_tensor(local_changes, dtype=self.dtype).reshape(p.shape[0], -1))
+        fa = torch.zeros(p.shape[0], 0, dtype=self.dtype)
+        return self.anny._get_phenotype_blendshape_coefficients(p, lc, fa)
+
+    def rest_vertices(self, coefficients: torch.Tensor) -> torch.Tensor:
+        """Rest-pose (A-pose) vertices ``(B, V, 3)``, Y-up, metres, root at the origin."""
+        c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
+        return to_y_up(self.anny.get_rest_vertices(c))
+
+    def flat_rest_vertices(self, coefficients: torch.Tensor) -> torch.Tensor:
+        """Rest vertices in Anny's own frame, flattened ``(B, 3V)`` (for PCA)."""
+        c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
+        return (self.anny.template_vertices.reshape(1, -1) + c @ self._basis)
+
+    def coefficients_from_flat(self, flat: torch.Tensor) -> torch.Tensor:
+        """Least-squares blendshape coefficients of flattened Anny-frame rest vertices
+        ``(B, 3V)`` (exact for meshes in the model's span)."""
+        if not hasattr(self, "_basis_pinv"):
+            self._basis_pinv = torch.linalg.pinv(self._basis)   # (3V, K)
+        return (flat - self.anny.template_vertices.reshape(1, -1)) @ self._basis_pinv
+
+    # -- pose ----------------------------------------------------------------------------
+    def delta_transforms(self, rotvecs: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """Anny 'local-ref' delta transforms ``(B, J, 4, 4)`` from rotation vectors
+        ``(B, len(POSE_JOINTS), 3)`` in Y-up world-aligned axes and a root translation (B, 3)."""
+        rotvecs = torch.as_tensor(rotvecs, dtype=self.dtype)
+        b = rotvecs.shape[0]
+        # Y-up axes -> Anny Z-up axes: (x, y, z)_yup = (x, z, -y)_zup, so v_z = (x, -z, y).
+        rz = torch.stack([rotvecs[..., 0], -rotvecs[..., 2], rotvecs[..., 1]], -1)
+        tz = torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3)
+        tz = torch.stack([tz[..., 0], -tz[..., 2], tz[..., 1]], -1)
+        eye = torch.eye(4, dtype=self.dtype).expand(b, len(self.bone_labels), 4, 4)
+        rot = axis_angle_to_matrix(rz)                          # (B, P, 3, 3)
+        top = torch.cat([rot, torch.zeros(b, rot.shape[1], 3, 1, dtype=self.dtype)], -1)
+        bottom = eye[:, :1, 3:4, :].expand(b, rot.shape[1], 1, 4)
+        moved = torch.cat([top, bottom], -2)
+        moved = moved.clone()
+        moved[:, 0, :3, 3] = tz
+        out = eye.clone()
+        out[:, self.pose_bone_indices] = moved
+        return out
+
+    def forward(self, coefficients: torch.Tensor, rotvecs: torch.Tensor | None = None,
+                translation: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Posed body. Returns ``vertices`` (B, V, 3) and ``keypoints`` (B, 23, 3), Y-up.
+
+        ``rotvecs`` (B, 13, 3) and ``translation`` (B, 3) default to the rest pose."""
+        from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
+
+        c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
+        b = c.shape[0] if rotvecs is None else max(c.shape[0], rotvecs.shape[0])
+        if rotvecs is None:
+            rotvecs = torch.zeros(b, len(POSE_JOINTS), 3, dtype=self.dtype)
+        if translation is None:
+            translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.dtype)
+        deltas = self.delta_transforms(rotvecs, translation)
+        out = RiggedModelWithLinearBlendShapes.forward(self.anny, deltas, c)
+        keypoints = self._keypoints(out)
+        return {"vertices": to_y_up(out["vertices"]), "keypoints": to_y_up(keypoints),
+                "rest_vertices": to_y_up(out["rest_vertices"])}
+
+    def keypoints(self, vertices_y_up: torch.Tensor) -> torch.Tensor:
+        """The 23 keypoints (B, 23, 3) regressed from any posed vertices of this topology."""
+        return self._keypoints({"vertices": vertices_y_up})
+
+
+@functools.lru_cache(maxsize=1)
+def body_model() -> BodyModel:
+    """The process-wide :class:`BodyModel` (built on first use)."""
+    return BodyModel(_anny())

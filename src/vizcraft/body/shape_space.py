@@ -1,0 +1,246 @@
+"""The morphable shape space: PCA of a sampled adult population and the attribute maps.
+
+The thesis learns PCA from 550 registered scans (both genders, ages 17-61) and a linear map
+from seven semantic attributes to the PCA coefficients by pseudo-inverse (eq. 4.3). Here the
+population is sampled from Anny (its WHO-calibrated phenotype distribution, morphological ages
+17-61, both genders, plus random local changes) and measured with :mod:`vizcraft.body.measure`.
+
+Because Anny's rest mesh is linear in its blendshape coefficients ``c`` (K of them), the PCA is
+computed in coefficient space under the vertex metric ``G = B B^T`` - the same components as a
+PCA of the stacked vertex vectors, without ever forming the (N, 3V) matrix. A PCA point maps
+back to coefficients exactly, ``c = c_mean + lam @ directions``, so every point of the space can
+be posed with Anny's own rig.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import io
+import json
+import logging
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..fileio import atomic_write_bytes
+from .measure import measure_mesh
+from .model import LOCAL_CHANGES, PHENOTYPES, body_model
+
+__all__ = ["ATTRIBUTES", "UNITS", "ShapeSpace", "shape_space", "sample_population", "cache_dir"]
+
+log = logging.getLogger(__name__)
+
+ATTRIBUTES = ("height", "weight", "chest", "waist", "hips", "leg", "muscle")
+UNITS = {"height": "cm", "weight": "kg", "chest": "cm", "waist": "cm", "hips": "cm",
+         "leg": "cm", "muscle": "%"}
+N_COMPONENTS = 20
+POPULATION = 800
+AGE_RANGE = (17.0, 61.0)
+LOCAL_CHANGE_SIGMA = 0.3
+SPACE_VERSION = 1
+
+
+def cache_dir() -> Path:
+    """Where derived body data is cached (``$VIZCRAFT_CACHE`` or ``~/.cache/vizcraft``)."""
+    return Path(os.environ.get("VIZCRAFT_CACHE", Path.home() / ".cache" / "vizcraft"))
+
+
+class _TwoGenders:
+    """Gender values near 0 (male) or 1 (female), half each, as the thesis's scan set."""
+
+    def __init__(self, dtype):
+        self.dtype = dtype
+
+    def sample(self, shape):
+        female = torch.rand(shape, dtype=self.dtype) < 0.5
+        jitter = 0.15 * torch.rand(shape, dtype=self.dtype)
+        return torch.where(female, 1.0 - jitter, jitter)
+
+
+def sample_population(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Phenotypes ``(n, 6)`` and local changes ``(n, 12)`` of ``n`` sampled adults."""
+    from anny.shape_distribution import SimpleShapeDistribution
+
+    bm = body_model()
+    dtype = bm.dtype
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        dist = SimpleShapeDistribution(
+            bm.anny,
+            morphological_age_distribution=torch.distributions.Uniform(
+                torch.tensor(AGE_RANGE[0], dtype=dtype), torch.tensor(AGE_RANGE[1], dtype=dtype)),
+            gender_distribution=_TwoGenders(dtype))
+        _, pheno = dist.sample(n)
+        local = (LOCAL_CHANGE_SIGMA * torch.randn(n, len(LOCAL_CHANGES), dtype=dtype)).clamp(-1, 1)
+    phenotypes = torch.stack([pheno[k] for k in PHENOTYPES], 1).clamp(0, 1)
+    return phenotypes, local
+
+
+def measure_coefficients(coefficients: torch.Tensor) -> np.ndarray:
+    """Measured attributes ``(B, 6)`` (all but muscle, order :data:`ATTRIBUTES`) of bodies."""
+    bm = body_model()
+    with torch.no_grad():
+        verts = bm.rest_vertices(coefficients).numpy()
+    out = np.empty((len(verts), len(ATTRIBUTES) - 1))
+    for i, v in enumerate(verts):
+        m = measure_mesh(v, bm.faces)
+        out[i] = [m[a] for a in ATTRIBUTES[:-1]]
+    return out
+
+
+@dataclass
+class ShapeSpace:
+    """PCA shape space with attribute maps. Arrays are float64 numpy.
+
+    mean_coefficients : (K,) blendshape coefficients of the population mean body.
+    directions : (M, K) coefficient change per unit of each PCA coefficient.
+    stdev : (M,) population standard deviation of each PCA coefficient (m).
+    explained : (M,) fraction of the population's vertex variance each component captures.
+    population : (N, M) PCA coefficients of the population; attributes : (N, Q) their
+        attributes (order :data:`ATTRIBUTES`, units :data:`UNITS`).
+    to_shape : (M, Q+1) the thesis's map S: ``lam = to_shape @ [f, 1]`` (pseudo-inverse).
+    to_attributes : (Q, M+1) the least-squares inverse: ``f = to_attributes @ [lam, 1]``.
+    """
+    mean_coefficients: np.ndarray
+    directions: np.ndarray
+    stdev: np.ndarray
+    explained: np.ndarray
+    population: np.ndarray
+    attributes: np.ndarray
+    to_shape: np.ndarray
+    to_attributes: np.ndarray
+    key: str = ""
+
+    @property
+    def n_components(self) -> int:
+        return len(self.stdev)
+
+    def coefficients(self, lam) -> torch.Tensor:
+        """Anny blendshape coefficients ``(B, K)`` of PCA coefficients ``(B, M)``."""
+        lam = torch.as_tensor(np.asarray(lam, float)).reshape(-1, self.n_components)
+        return (torch.as_tensor(self.mean_coefficients) + lam @ torch.as_tensor(self.directions))
+
+    def coefficients_torch(self, lam: torch.Tensor) -> torch.Tensor:
+        """Differentiable version of :meth:`coefficients` for a float64 tensor ``(B, M)``."""
+        return self._mean_t + lam @ self._dir_t
+
+    def __post_init__(self):
+        self._mean_t = torch.as_tensor(self.mean_coefficients)
+        self._dir_t = torch.as_tensor(self.directions)
+        self._metric = None
+
+    def project(self, coefficients) -> np.ndarray:
+        """PCA coefficients ``(B, M)`` of Anny blendshape coefficients ``(B, K)`` (the closest
+        point of the space in the vertex metric)."""
+        c = np.asarray(coefficients, float).reshape(-1, len(self.mean_coefficients))
+        if self._metric is None:
+            bm = body_model()
+            basis = bm._basis.numpy()
+            g = basis @ basis.T
+            # lam = (c - c_mean) G a^T (G^-1 in the metric of the directions, normalised).
+            self._metric = g @ self.directions.T @ np.linalg.inv(
+                self.directions @ g @ self.directions.T)
+        return (c - self.mean_coefficients) @ self._metric
+
+    def predict_attributes(self, lam) -> np.ndarray:
+        """Linear attribute prediction ``(B, Q)`` from PCA coefficients (used for muscle)."""
+        lam = np.asarray(lam, float).reshape(-1, self.n_components)
+        return np.c_[lam, np.ones(len(lam))] @ self.to_attributes.T
+
+    def sigma_distance(self, lam) -> np.ndarray:
+        """Largest |lam_k| / stdev_k of each body ``(B,)``: 3 means three standard deviations."""
+        lam = np.asarray(lam, float).reshape(-1, self.n_components)
+        return np.abs(lam / self.stdev).max(1)
+
+    def attribute_covariance(self) -> np.ndarray:
+        return np.cov(self.attributes.T)
+
+    # -- persistence -----------------------------------------------------------------------
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, **{k: getattr(self, k) for k in (
+            "mean_coefficients", "directions", "stdev", "explained", "population", "attributes",
+            "to_shape", "to_attributes")}, key=np.array(self.key))
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "ShapeSpace":
+        with np.load(io.BytesIO(data)) as z:
+            fields = {k: z[k] for k in z.files if k != "key"}
+            return cls(**fields, key=str(z["key"]))
+
+
+def build_shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS,
+                      seed: int = 0, progress: bool = True) -> ShapeSpace:
+    """Sample, measure and analyse a population (about a minute on two cores)."""
+    from tqdm import tqdm
+
+    bm = body_model()
+    phenotypes, local = sample_population(n, seed)
+    coeffs = bm.coefficients(phenotypes, local).detach().numpy()       # (N, K)
+    basis = bm._basis.numpy()                                          # (K, 3V)
+    g = basis @ basis.T                                                # vertex metric
+    c_mean = coeffs.mean(0)
+    y = coeffs - c_mean
+    evals_g, evecs_g = np.linalg.eigh(g)
+    keep = evals_g > evals_g.max() * 1e-12
+    g_half = (evecs_g[:, keep] * np.sqrt(evals_g[keep])) @ evecs_g[:, keep].T
+    g_half_inv = (evecs_g[:, keep] / np.sqrt(evals_g[keep])) @ evecs_g[:, keep].T
+    cov = g_half @ (y.T @ y / (n - 1)) @ g_half
+    evals, evecs = np.linalg.eigh(cov)
+    order = np.argsort(evals)[::-1]
+    evals, evecs = np.clip(evals[order], 0, None), evecs[:, order]
+    z = evecs[:, :n_components]                                        # (K, M) unit
+    directions = (g_half_inv @ z).T                                    # (M, K)
+    lam = y @ g_half @ z                                               # (N, M)
+    explained = evals[:n_components] / evals.sum()
+
+    attrs = np.empty((n, len(ATTRIBUTES)))
+    it = range(0, n, 50)
+    for s in tqdm(it, desc="measuring body population", unit="x50", disable=not progress):
+        attrs[s:s + 50, :-1] = measure_coefficients(torch.as_tensor(coeffs[s:s + 50]))
+    attrs[:, -1] = 100.0 * phenotypes[:, PHENOTYPES.index("muscle")].numpy()
+    ok = np.isfinite(attrs).all(1)
+    if not ok.all():
+        log.warning("%d of %d sampled bodies could not be measured and are left out of the "
+                    "attribute maps", int((~ok).sum()), n)
+    f1 = np.c_[attrs[ok], np.ones(ok.sum())]
+    to_shape = np.linalg.pinv(f1) @ lam[ok]                           # (Q+1, M)
+    l1 = np.c_[lam[ok], np.ones(ok.sum())]
+    to_attributes = np.linalg.lstsq(l1, attrs[ok], rcond=None)[0]     # (M+1, Q)
+    return ShapeSpace(c_mean, directions, lam.std(0, ddof=1), explained, lam[ok], attrs[ok],
+                      to_shape.T, to_attributes.T)
+
+
+def _space_key(n, n_components, seed) -> str:
+    import anny
+
+    desc = json.dumps([SPACE_VERSION, anny.__version__, LOCAL_CHANGES, n, n_components, seed,
+                       AGE_RANGE, LOCAL_CHANGE_SIGMA])
+    return hashlib.sha256(desc.encode()).hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS, seed: int = 0) -> ShapeSpace:
+    """The project's shape space, built once and cached on disk (a file lock keeps parallel
+    processes from building it twice)."""
+    key = _space_key(n, n_components, seed)
+    path = cache_dir() / f"shape_space_{key}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            try:
+                return ShapeSpace.from_bytes(path.read_bytes())
+            except Exception as e:   # damaged cache: rebuild
+                log.warning("rebuilding the damaged body shape-space cache %s (%s)", path, e)
+        log.info("building the body shape space (first run only)...")
+        space = build_shape_space(n, n_components, seed)
+        space.key = key
+        atomic_write_bytes(path, space.to_bytes())
+        return space

@@ -1,0 +1,158 @@
+"""Photo-like rendering of a body mesh through an OpenCV pinhole camera (headless, moderngl).
+
+Smooth vertex normals, per-vertex colours (skin and clothing), a key light, a fill light and a
+soft rim, composited over a background image. Returns the image and the exact coverage mask,
+which the project uses only as ground truth: fits on rendered images always use the detector.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.camera import PinholeCamera
+from .offscreen import _LOCK, _STATE, get_context
+
+__all__ = ["RenderedBody", "render_body", "vertex_normals"]
+
+_VS = """
+#version 330
+uniform mat4 u_view;   // world -> OpenCV camera
+uniform mat4 u_proj;   // OpenCV camera -> clip
+in vec3 in_pos; in vec3 in_normal; in vec3 in_color;
+out vec3 v_normal; out vec3 v_color; out vec3 v_cam;
+void main() {
+    vec4 pc = u_view * vec4(in_pos, 1.0);
+    v_cam = pc.xyz;
+    v_normal = mat3(u_view) * in_normal;
+    v_color = in_color;
+    gl_Position = u_proj * pc;
+}
+"""
+
+_FS = """
+#version 330
+in vec3 v_normal; in vec3 v_color; in vec3 v_cam;
+out vec4 f_color;
+void main() {
+    vec3 n = normalize(v_normal);
+    vec3 view = normalize(-v_cam);
+    if (dot(n, view) < 0.0) n = -n;
+    // camera axes: x right, y down, z forward; lights come from the camera's upper left
+    vec3 key = normalize(vec3(-0.5, -0.8, -0.6));
+    vec3 fill = normalize(vec3(0.7, -0.1, -0.7));
+    float diff = max(dot(n, key), 0.0);
+    float fill_d = max(dot(n, fill), 0.0);
+    float rim = pow(1.0 - max(dot(n, view), 0.0), 3.0);
+    float spec = pow(max(dot(n, normalize(key + view)), 0.0), 24.0);
+    vec3 albedo = v_color;
+    vec3 c = albedo * (0.28 + 0.80 * diff + 0.25 * fill_d) + 0.10 * rim + 0.06 * spec;
+    f_color = vec4(pow(clamp(c, 0.0, 1.0), vec3(1.0 / 2.2)), 1.0);
+}
+"""
+
+
+@dataclass
+class RenderedBody:
+    image: np.ndarray   # (H, W, 3) uint8 composite
+    mask: np.ndarray    # (H, W) bool: pixels the body covers (over half a pixel)
+    coverage: np.ndarray  # (H, W) float32 in [0, 1] (antialiased)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3)."""
+    v = np.asarray(vertices, np.float64)
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def _projection(K: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
+    return np.array([
+        [2 * fx / width, 2 * K[0, 1] / width, 2 * cx / width - 1, 0],
+        [0, -2 * fy / height, 1 - 2 * cy / height, 0],
+        [0, 0, (far + near) / (far - near), -2 * far * near / (far - near)],
+        [0, 0, 1, 0]])
+
+
+def _program(ctx):
+    key = ("human_prog", id(ctx), os.getpid())
+    if _STATE.get("human_key") != key:
+        _STATE["human_prog"] = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+        _STATE["human_key"] = key
+    return _STATE["human_prog"]
+
+
+def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
+                camera: PinholeCamera, background: np.ndarray | None = None,
+                samples: int = 4) -> RenderedBody:
+    """Render a mesh (metres, Y up) with per-vertex linear RGB ``colors`` (V, 3) in [0, 1].
+
+    ``background`` (H, W, 3) uint8 matching the camera's size; grey when None. Lens
+    distortion is ignored (render undistorted images).
+    """
+    w, h = camera.width, camera.height
+    v = np.asarray(vertices, np.float64)
+    f = np.ascontiguousarray(faces, np.uint32)
+    pc = camera.to_camera(v)
+    zs = pc[:, 2][pc[:, 2] > 1e-6]
+    if len(zs) == 0:
+        raise ValueError("the body is behind the camera")
+    near, far = max(zs.min() * 0.5, 1e-3), zs.max() * 2.0
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = camera.R, camera.t
+    proj = _projection(camera.K, w, h, near, far)
+    normals = vertex_normals(v, f.astype(np.int64))
+    data = np.hstack([v, normals, np.clip(colors, 0, 1)]).astype(np.float32)
+    with _LOCK:
+        ctx = get_context()
+        prog = _program(ctx)
+        with ctx:
+            samples = min(int(samples), int(ctx.max_samples)) if samples > 1 else 0
+            color_rb = ctx.renderbuffer((w, h), components=4, samples=samples)
+            depth_rb = ctx.depth_renderbuffer((w, h), samples=samples)
+            fbo = ctx.framebuffer(color_attachments=[color_rb], depth_attachment=depth_rb)
+            resources = [fbo, color_rb, depth_rb]
+            try:
+                if samples:
+                    out_rb = ctx.renderbuffer((w, h), components=4)
+                    out = ctx.framebuffer(color_attachments=[out_rb])
+                    resources += [out, out_rb]
+                else:
+                    out = fbo
+                fbo.use()
+                ctx.viewport = (0, 0, w, h)
+                ctx.enable(ctx.DEPTH_TEST)
+                ctx.disable(ctx.CULL_FACE)
+                ctx.disable(ctx.BLEND)
+                ctx.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                prog["u_view"].write(view.T.astype(np.float32).tobytes())
+                prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
+                vbo = ctx.buffer(data.tobytes())
+                ibo = ctx.buffer(f.tobytes())
+                vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")],
+                                       index_buffer=ibo, index_element_size=4)
+                resources += [vbo, ibo, vao]
+                vao.render(ctx.TRIANGLES)
+                if out is not fbo:
+                    ctx.copy_framebuffer(out, fbo)
+                raw = out.read(viewport=(0, 0, w, h), components=4, alignment=1)
+            finally:
+                for obj in resources:
+                    obj.release()
+    rgba = np.frombuffer(raw, np.uint8).reshape(h, w, 4)[::-1].astype(np.float32) / 255.0
+    alpha = rgba[..., 3:4]
+    if background is None:
+        background = np.full((h, w, 3), 128, np.uint8)
+    if background.shape[:2] != (h, w):
+        raise ValueError(f"background is {background.shape[1]}x{background.shape[0]}, "
+                         f"the camera {w}x{h}")
+    # MSAA resolve averages premultiplied colour (clear colour is transparent black).
+    comp = rgba[..., :3] + (1.0 - alpha) * (background.astype(np.float32) / 255.0)
+    image = np.clip(np.round(comp * 255.0), 0, 255).astype(np.uint8)
+    return RenderedBody(image, alpha[..., 0] > 0.5, alpha[..., 0])

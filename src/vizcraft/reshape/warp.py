@@ -1,0 +1,154 @@
+"""Moving-least-squares image deformation (Schaefer et al. 2006; thesis eq. 4.5).
+
+Control points ``src -> dst`` (pixels) define, for every point ``v``, the affine (or
+similarity, or rigid) transform that best maps the ``src`` points to the ``dst`` points with
+weights ``1 / |v - src_i|^(2 alpha)``. Images are resampled backwards: the map from output
+pixels to input pixels is the MLS deformation with the roles of ``src`` and ``dst`` swapped,
+computed on a coarse grid, interpolated to every pixel and applied with ``cv2.remap``.
+
+:func:`warp_image` pins the image border (control points that map to themselves) and takes
+optional extra fixed anchors, e.g. background points away from the person, so that straight
+lines in the background stay straight.
+
+Example
+-------
+>>> img = np.zeros((120, 160, 3), np.uint8)
+>>> src = np.array([[60.0, 60.0], [100.0, 60.0]]); dst = src + [[-5, 0], [5, 0]]
+>>> out = warp_image(img, src, dst)
+>>> out.shape
+(120, 160, 3)
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "KINDS"]
+
+KINDS = ("affine", "similarity", "rigid")
+
+
+def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
+               alpha: float = 1.0) -> np.ndarray:
+    """Deform ``points`` (N, 2) by the MLS transform of controls ``src`` -> ``dst`` (C, 2).
+
+    Vectorised over all points at once (float32; memory ~ 4 N C floats). A point on a control
+    maps exactly onto its target.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"unknown MLS kind {kind!r}; choose from {KINDS}")
+    v = np.asarray(points, np.float64).reshape(-1, 2)
+    p = np.asarray(src, np.float64).reshape(-1, 2)
+    q = np.asarray(dst, np.float64).reshape(-1, 2)
+    if len(p) != len(q):
+        raise ValueError(f"src and dst must have the same length ({len(p)} != {len(q)})")
+    if len(p) == 0:
+        return v.astype(np.float32)
+    # Centred, unit-scale coordinates keep the moment differences below precise.
+    centre = p.mean(0)
+    scale = max(float(np.abs(np.r_[p - centre, q - centre]).max()), 1.0)
+    v, p, q = [((x - centre) / scale).astype(np.float32) for x in (v, p, q)]
+    return (_mls(v, p, q, kind, alpha) * scale + centre).astype(np.float32)
+
+
+def _mls(v: np.ndarray, p: np.ndarray, q: np.ndarray, kind: str, alpha: float) -> np.ndarray:
+    # All sums below are weighted moments of the controls, so each is one (N, C) @ (C, k)
+    # product: sum_i w_i (p_i - p*)(q_i - q*)^T = sum_i w_i p_i q_i^T - W p* q*^T.
+    dx = v[:, 0:1] - p[None, :, 0]
+    dy = v[:, 1:2] - p[None, :, 1]
+    d2 = dx * dx
+    d2 += dy * dy
+    on_control = d2 < 1e-12
+    np.maximum(d2, 1e-12, out=d2)
+    w = np.reciprocal(d2, out=d2) if alpha == 1.0 else d2 ** -alpha
+    if on_control.any():        # exact interpolation at the controls
+        rows = on_control.any(1)
+        w[rows] = on_control[rows]
+    wsum = w.sum(1)
+    p_star = (w @ p) / wsum[:, None]                                       # (N, 2)
+    q_star = (w @ q) / wsum[:, None]
+    vp = v - p_star
+    if kind == "affine":
+        # M = (sum w ph^T ph)^-1 sum w ph^T qh, per point.
+        pp = w @ np.c_[p[:, 0] * p[:, 0], p[:, 0] * p[:, 1], p[:, 1] * p[:, 1]]
+        pq = w @ np.c_[p[:, 0] * q[:, 0], p[:, 0] * q[:, 1], p[:, 1] * q[:, 0], p[:, 1] * q[:, 1]]
+        a00 = pp[:, 0] - wsum * p_star[:, 0] ** 2
+        a01 = pp[:, 1] - wsum * p_star[:, 0] * p_star[:, 1]
+        a11 = pp[:, 2] - wsum * p_star[:, 1] ** 2
+        b00 = pq[:, 0] - wsum * p_star[:, 0] * q_star[:, 0]
+        b01 = pq[:, 1] - wsum * p_star[:, 0] * q_star[:, 1]
+        b10 = pq[:, 2] - wsum * p_star[:, 1] * q_star[:, 0]
+        b11 = pq[:, 3] - wsum * p_star[:, 1] * q_star[:, 1]
+        det = a00 * a11 - a01 * a01
+        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+        # (vp A^-1) B with A^-1 = [[a11, -a01], [-a01, a00]] / det
+        u0 = (vp[:, 0] * a11 - vp[:, 1] * a01) / det
+        u1 = (-vp[:, 0] * a01 + vp[:, 1] * a00) / det
+        return np.c_[u0 * b00 + u1 * b10, u0 * b01 + u1 * b11] + q_star
+    # similarity / rigid: f(v) = sum_i qh_i A_i (/ mu) = s1 vp + s2 vp_perp with
+    # s1 = sum w qh.ph, s2 = sum w ph x qh, mu = sum w |ph|^2.
+    mom = w @ np.c_[(p * q).sum(1), p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0], (p * p).sum(1)]
+    s1 = mom[:, 0] - wsum * (p_star * q_star).sum(1)
+    s2 = mom[:, 1] - wsum * (p_star[:, 0] * q_star[:, 1] - p_star[:, 1] * q_star[:, 0])
+    vp_perp = np.stack([-vp[:, 1], vp[:, 0]], -1)
+    fvec = s1[:, None] * vp + s2[:, None] * vp_perp
+    if kind == "similarity":
+        mu = mom[:, 2] - wsum * (p_star ** 2).sum(1)
+        return fvec / np.maximum(mu, 1e-12)[:, None] + q_star
+    norm = np.linalg.norm(fvec, axis=1, keepdims=True)
+    return np.linalg.norm(vp, axis=1, keepdims=True) * fvec / np.maximum(norm, 1e-12) + q_star
+
+
+def border_points(width: int, height: int, per_side: int = 8) -> np.ndarray:
+    """(4 per_side, 2) points spread along the image border (pixels)."""
+    t = np.linspace(0.0, 1.0, per_side, endpoint=False)
+    w, h = width - 1.0, height - 1.0
+    return np.concatenate([
+        np.c_[t * w, np.zeros_like(t)], np.c_[np.full_like(t, w), t * h],
+        np.c_[w - t * w, np.full_like(t, h)], np.c_[np.zeros_like(t), h - t * h]])
+
+
+def backward_map(width: int, height: int, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
+                 grid_step: int = 8, anchors: np.ndarray | None = None,
+                 pin_border: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel source coordinates ``(map_x, map_y)`` (H, W) float32 for ``cv2.remap`` of the
+    image deformation that moves ``src`` to ``dst``.
+
+    The inverse map is the MLS deformation ``dst -> src``, evaluated at the centres of a
+    ``grid_step``-pixel grid and interpolated bilinearly (cv2.resize's pixel-centre
+    convention, so grid and pixels line up exactly).
+    """
+    src = np.asarray(src, np.float32).reshape(-1, 2)
+    dst = np.asarray(dst, np.float32).reshape(-1, 2)
+    fixed = []
+    if pin_border:
+        fixed.append(border_points(width, height))
+    if anchors is not None and len(anchors):
+        fixed.append(np.asarray(anchors, np.float32).reshape(-1, 2))
+    if fixed:
+        f = np.concatenate(fixed).astype(np.float32)
+        src = np.concatenate([src, f])
+        dst = np.concatenate([dst, f])
+    nx = max(2, int(np.ceil(width / grid_step)))
+    ny = max(2, int(np.ceil(height / grid_step)))
+    gx = (np.arange(nx) + 0.5) * (width / nx) - 0.5
+    gy = (np.arange(ny) + 0.5) * (height / ny) - 0.5
+    grid = np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2).astype(np.float32)
+    back = mls_deform(grid, dst, src, kind)
+    disp = (back - grid).reshape(ny, nx, 2)
+    disp = cv2.resize(disp, (width, height), interpolation=cv2.INTER_LINEAR)
+    xs = np.arange(width, dtype=np.float32)[None, :]
+    ys = np.arange(height, dtype=np.float32)[:, None]
+    return disp[..., 0] + xs, disp[..., 1] + ys
+
+
+def warp_image(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
+               grid_step: int = 8, anchors: np.ndarray | None = None,
+               pin_border: bool = True) -> np.ndarray:
+    """Warp ``image`` (H, W[, C]) so that content at ``src`` moves to ``dst`` (pixels, x right
+    y down). See :func:`backward_map` for the parameters."""
+    h, w = image.shape[:2]
+    map_x, map_y = backward_map(w, h, src, dst, kind, grid_step, anchors, pin_border)
+    return cv2.remap(image, map_x, map_y, interpolation=cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
