@@ -7,46 +7,24 @@ the reason, and exit with status 1 (2 for bad arguments).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from . import __version__
 
-JSON_VERSION = 1
+from .clikit import JSON_VERSION, err, out  # noqa: F401  (JSON_VERSION: public)
+from .clikit import emit_json as _emit_json
+from .clikit import fail as _fail
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="vizcraft: data-driven tools for making new 3D and video content.")
 corpus_app = typer.Typer(no_args_is_help=True, help="Inspect an analysed corpus.")
 app.add_typer(corpus_app, name="corpus")
-
-err = Console(stderr=True, soft_wrap=True)
-out = Console()
-
-
-def _emit_json(payload: dict) -> None:
-    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable) + "\n")
-
-
-def _jsonable(o):
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-
-def _fail(message: str, code: int = 1) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
-    raise typer.Exit(code)
 
 
 @app.callback(invoke_without_command=True)
@@ -489,6 +467,13 @@ def demo(
     else:
         for k, v in result["outputs"].items():
             out.print(f"{k}: {v}")
+
+
+# --------------------------------------------------------------------------- body, reshape
+from .reshape.cli import body_app, reshape as _reshape_command  # noqa: E402
+
+app.add_typer(body_app, name="body")
+app.command("reshape")(_reshape_command)
 
 
 def main() -> None:  # pragma: no cover

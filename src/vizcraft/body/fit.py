@@ -43,7 +43,8 @@ _J = {name: i for i, name in enumerate(POSE_JOINTS)}
 @dataclass
 class FitSettings:
     """Weights and schedule of :func:`fit_person` (defaults suit full-body photos)."""
-    iterations: tuple[int, int, int] = (60, 120, 120)   # camera+torso, pose, pose+shape+silhouette
+    # camera and root; pose (wide basin); pose; pose, shape and silhouette
+    iterations: tuple[int, int, int, int] = (50, 80, 60, 120)
     keypoint_sigma: float = 0.04       # robust scale, fraction of body height
     silhouette_weight: float = 20.0
     shape_prior: float = 0.002
@@ -212,11 +213,13 @@ def _fit_person(obs, settings, space, init) -> BodyFit:
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
         r2 = ((kp2 - kp_obs) ** 2).sum(-1) / h_px ** 2
-        sig2 = (s.keypoint_sigma * (2.5 if stage == 0 else 1.0)) ** 2
+        # Wide robust scales first (nearly least squares: far-off limbs still pull), then the
+        # robust one (a wrong detection stops mattering).
+        sig2 = (s.keypoint_sigma * (7.5, 4.0, 1.25, 1.0)[stage]) ** 2
         e_kp = (kp_w * r2 / (r2 + sig2)).sum() / kp_w.sum().clamp_min(1e-9)
         e = e_kp
         terms = {"keypoints": float(e_kp.detach())}
-        if stage >= 2 and use_sil:
+        if stage >= 3 and use_sil:
             uv = scale * out["vertices"][0, :, :2] * flip + off
             # Charbonnier (smooth L1) distances: a few pixels off still pull firmly.
             eps = 1.0 / h_px
@@ -236,8 +239,9 @@ def _fit_person(obs, settings, space, init) -> BodyFit:
 
     stages = [
         ([rot, log_s, off], 0.03, s.iterations[0]),
-        ([rot, log_s, off], 0.02, s.iterations[1]),
-        ([rot, log_s, off] + ([z] if s.fit_shape else []), 0.015, s.iterations[2]),
+        ([rot, log_s, off], 0.03, s.iterations[1]),
+        ([rot, log_s, off], 0.015, s.iterations[2]),
+        ([rot, log_s, off] + ([z] if s.fit_shape else []), 0.015, s.iterations[3]),
     ]
     if init is not None:
         stages = stages[1:]

@@ -1,0 +1,41 @@
+"""Shared pieces of the command line: consoles, JSON output, errors.
+
+Tool packages that define their own typer sub-apps use these so every command prints JSON and
+errors the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import typer
+from rich.console import Console
+
+__all__ = ["JSON_VERSION", "err", "out", "emit_json", "fail"]
+
+JSON_VERSION = 1
+
+err = Console(stderr=True, soft_wrap=True)
+out = Console()
+
+
+def _jsonable(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def emit_json(payload: dict) -> None:
+    """Print one JSON object with the schema ``"version"`` first."""
+    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable) + "\n")
+
+
+def fail(message: str, code: int = 1) -> None:
+    """Print ``error: message`` to stderr and exit with ``code``."""
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)

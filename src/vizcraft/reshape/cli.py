@@ -1,0 +1,284 @@
+"""``vizcraft body measure|edit`` and ``vizcraft reshape``: thin layers over the Python API."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from ..clikit import emit_json, err, fail, out
+
+body_app = typer.Typer(no_args_is_help=True,
+                       help="Measure and edit bodies in real units (cm, kg, %).")
+
+_ATTR_HELP = "signed change with a unit"
+PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
+
+
+def _offsets(**values) -> dict[str, float]:
+    from ..body.edit import parse_offset
+
+    offsets = {}
+    for attr, text in values.items():
+        if text is None:
+            continue
+        try:
+            offsets[attr] = parse_offset(attr, text)
+        except ValueError as e:
+            fail(str(e), 2)
+    return offsets
+
+
+def _check_locks(locks) -> list[str]:
+    from ..body.shape_space import ATTRIBUTES
+
+    bad = [lk for lk in locks if lk not in ATTRIBUTES]
+    if bad:
+        fail(f"--lock {', '.join(bad)}: unknown attribute (choose from {', '.join(ATTRIBUTES)})", 2)
+    return list(locks)
+
+
+def _table(title: str, rows: dict[str, dict[str, float]]) -> Table:
+    from ..body.shape_space import ATTRIBUTES, UNITS
+
+    cols = list(rows)
+    t = Table("attribute", *cols, "unit", title=title)
+    for a in ATTRIBUTES:
+        vals = [rows[c].get(a) for c in cols]
+        if all(v is None for v in vals):
+            continue
+        t.add_row(a, *("" if v is None or not np.isfinite(v) else f"{v:.1f}" for v in vals), UNITS[a])
+    return t
+
+
+def load_body_mesh(path: Path, up: str = "auto", units: str = "auto"):
+    """(vertices (V, 3) metres Y-up, faces, notices) of a mesh file."""
+    import trimesh
+
+    notices = []
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+        raise ValueError(f"{path}: cannot read the mesh ({e})") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: no triangles in the file")
+    v = np.asarray(mesh.vertices, float)
+    f = np.asarray(mesh.faces, np.int64)
+    ext = np.ptp(v, axis=0)
+    if up == "auto":
+        up = "xyz"[int(np.argmax(ext))]
+        if up != "y":
+            notices.append(f"{path}: the tallest axis is {up}; measuring with {up} as up (use --up y to override)")
+    if up == "z":
+        v = np.c_[v[:, 0], v[:, 2], -v[:, 1]]
+    elif up == "x":
+        v = np.c_[-v[:, 1], v[:, 0], v[:, 2]]
+    height = np.ptp(v[:, 1])
+    if units == "auto":
+        units = "m" if height < 3 else "cm" if height < 300 else "mm"
+        if units != "m":
+            notices.append(f"{path}: {height:.0f} units tall; reading it in {units} (use --units to override)")
+    v = v * {"m": 1.0, "cm": 0.01, "mm": 0.001}[units]
+    return v, f, notices
+
+
+@body_app.command("measure")
+def body_measure(
+    source: Path = typer.Argument(..., help="A body mesh (PLY, OBJ, GLB, STL, OFF) or a body parameter JSON."),
+    up: str = typer.Option("auto", help="Up axis of a mesh: auto, x, y or z."),
+    units: str = typer.Option("auto", help="Length unit of a mesh: auto, m, cm or mm."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Measure height, weight, chest, waist, hips, inseam (and muscle, for model parameters)."""
+    from ..body.edit import Body, BodyFileError
+    from ..body.measure import measure_mesh
+
+    if not source.exists():
+        fail(f"no such file: {source}")
+    notices = []
+    if source.suffix.lower() == ".json":
+        try:
+            body = Body.load(source)
+        except BodyFileError as e:
+            fail(str(e))
+        m = body.measure()
+        kind = "parameters"
+    else:
+        try:
+            v, f, notices = load_body_mesh(source, up, units)
+        except ValueError as e:
+            fail(str(e))
+        full = measure_mesh(v, f)
+        m = {k: full[k] for k in ("height", "weight", "chest", "waist", "hips", "leg")}
+        kind = "mesh"
+    for n in notices:
+        err.print(f"[yellow]note:[/] {n}", highlight=False)
+    if as_json:
+        emit_json({"command": "body measure", "source": str(source), "kind": kind,
+                   "measurements": {k: (None if not np.isfinite(v) else v) for k, v in m.items()},
+                   "notices": notices})
+    else:
+        out.print(_table(str(source), {"value": m}))
+
+
+@body_app.command("edit")
+def body_edit(
+    output: Path = typer.Option(..., "-o", "--output", help="Edited rest-pose mesh (.ply, .obj, .glb, .stl), metres, Y up."),
+    from_: Optional[Path] = typer.Option(None, "--from", help="Body parameter JSON to start from (default: the population's mean adult)."),
+    height: Optional[str] = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm)."),
+    weight: Optional[str] = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg)."),
+    chest: Optional[str] = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}."),
+    waist: Optional[str] = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm)."),
+    hips: Optional[str] = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}."),
+    leg: Optional[str] = typer.Option(None, help=f"Inseam, {_ATTR_HELP}."),
+    muscle: Optional[str] = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%)."),
+    lock: List[str] = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable)."),
+    suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests for the edited attributes."),
+    save_params: Optional[Path] = typer.Option(None, "--save-params", help="Also write the edited body's parameters (JSON, usable with --from)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Edit a body by offsets in real units and write the edited mesh; prints before/after."""
+    import trimesh
+
+    from ..body.edit import SUGGESTED_LOCKS, Body, BodyFileError, edit_body
+    from ..fileio import atomic_path
+
+    offsets = _offsets(height=height, weight=weight, chest=chest, waist=waist, hips=hips,
+                       leg=leg, muscle=muscle)
+    locks = _check_locks(lock)
+    suggestions = sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    if suggested_locks:
+        locks += suggestions
+    if output.suffix.lower() not in {".ply", ".obj", ".glb", ".stl", ".off"}:
+        fail(f"{output}: use a .ply, .obj, .glb, .stl or .off output", 2)
+    if from_ is not None:
+        if not from_.exists():
+            fail(f"no such file: {from_}")
+        try:
+            body = Body.load(from_)
+        except BodyFileError as e:
+            fail(str(e))
+    else:
+        body = Body.default()
+    try:
+        result = edit_body(body, offsets, locks)
+    except ValueError as e:
+        fail(str(e), 2)
+    v, f = result.body.rest_mesh()
+    with atomic_path(output) as tmp:
+        trimesh.Trimesh(v, f, process=False).export(str(tmp), file_type=output.suffix.lower()[1:])
+    if save_params:
+        result.body.save(save_params)
+    residuals = result.residuals()
+    if as_json:
+        emit_json({"command": "body edit", "output": str(output), "from": str(from_) if from_ else "default",
+                   "requested": offsets, "locks": locks, "suggested_locks": suggestions,
+                   "before": result.before, "after": result.after, "residuals": residuals,
+                   "sigma": result.sigma, "iterations": result.iterations})
+        return
+    out.print(_table("body edit", {"before": result.before, "after": result.after,
+                                    "change": {a: result.after[a] - result.before[a] for a in result.after}}))
+    if locks:
+        out.print(f"locked: {', '.join(locks)}")
+    if suggestions and not suggested_locks:
+        out.print(f"suggested locks: {' '.join('--lock ' + s for s in suggestions)} (or --suggested-locks)")
+    if result.sigma > 3:
+        err.print(f"[yellow]note:[/] the edited body is {result.sigma:.1f} standard deviations from "
+                  "the population on some shape component (outside the range of real bodies)")
+    out.print(f"wrote {output}")
+
+
+def reshape(
+    input: Path = typer.Argument(..., help="A photo (JPEG, PNG, ...)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Reshaped photo (.jpg or .png)."),
+    height: Optional[str] = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm)."),
+    weight: Optional[str] = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg)."),
+    chest: Optional[str] = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}."),
+    waist: Optional[str] = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm)."),
+    hips: Optional[str] = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}."),
+    leg: Optional[str] = typer.Option(None, help=f"Inseam, {_ATTR_HELP}."),
+    muscle: Optional[str] = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%)."),
+    lock: List[str] = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable)."),
+    suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests."),
+    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
+    mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
+    keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's)."),
+    kind: str = typer.Option("affine", help="MLS transform: affine (thesis), similarity or rigid."),
+    anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
+    debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Write mask, keypoints, fitted model and control points here."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Reshape the person in a photo: taller, heavier, slimmer waist... in cm, kg and %."""
+    import cv2
+
+    from ..body.detect import DetectionError, detect_person, keypoints_from_coco, load_mask, parse_person
+    from ..body.edit import SUGGESTED_LOCKS
+    from ..fileio import atomic_write_bytes
+    from .photo import reshape_photo, write_debug
+    from .warp import KINDS
+
+    if not input.exists():
+        fail(f"no such file: {input}")
+    if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
+        fail(f"{input}: video and image-folder reshaping is not available in this version; "
+             "give a single photo", 2)
+    if output.suffix.lower() not in {".jpg", ".jpeg", ".png"}:
+        fail(f"{output}: use a .jpg or .png output", 2)
+    if output.resolve() == input.resolve():
+        fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+    if kind not in KINDS:
+        fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
+    offsets = _offsets(height=height, weight=weight, chest=chest, waist=waist, hips=hips,
+                       leg=leg, muscle=muscle)
+    locks = _check_locks(lock)
+    if suggested_locks:
+        locks += sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
+    if bgr is None:
+        fail(f"{input}: cannot read the image")
+    image = np.ascontiguousarray(bgr[..., ::-1])
+    try:
+        who = parse_person(person)
+    except ValueError as e:
+        fail(str(e), 2)
+    try:
+        if keypoints is not None:
+            obs = keypoints_from_coco(keypoints, input.name, who if isinstance(who, int) else None,
+                                      (image.shape[1], image.shape[0]))
+            if mask is not None:
+                obs.mask = load_mask(mask, image.shape[:2])
+            else:
+                try:
+                    obs.mask = detect_person(image, who, str(input)).mask
+                except DetectionError:
+                    obs.mask = None
+        else:
+            obs = detect_person(image, who, str(input))
+            if mask is not None:
+                obs.mask = load_mask(mask, image.shape[:2])
+        with err.status("fitting the body model and warping..."):
+            result = reshape_photo(image, offsets, locks, observation=obs, kind=kind,
+                                   anchors=anchors, name=str(input))
+    except DetectionError as e:
+        fail(str(e))
+    except ValueError as e:
+        fail(f"{input}: {e}")
+    for n in result.notices:
+        err.print(f"[yellow]note:[/] {n}", highlight=False)
+    ok, data = cv2.imencode(output.suffix.lower(), result.image[..., ::-1])
+    if not ok:
+        fail(f"{output}: could not encode the image")
+    atomic_write_bytes(output, data.tobytes())
+    if debug_dir:
+        write_debug(result, image, debug_dir)
+    if as_json:
+        emit_json({"command": "reshape", "input": str(input), "output": str(output),
+                   **{k: v for k, v in result.report().items() if k != "version"}})
+        return
+    r = result.edit
+    out.print(_table(f"reshape {input.name}", {"before": r.before, "after": r.after}))
+    out.print(f"wrote {output}" + (f" (debug images in {debug_dir})" if debug_dir else ""))

@@ -1,0 +1,179 @@
+"""Reshaping a person in one photo: detect, fit, edit in real units, warp (thesis 4.6.2).
+
+The fitted (source) body and the edited (target) body are posed identically; the warp
+controls are the fixed model vertices of :func:`~vizcraft.reshape.controls.control_vertices`
+projected with both. The edited body keeps its feet where the source's are (a taller person
+grows upwards from the floor). Background anchors - points well outside the person - stay
+put, and the displacement fades to zero a little further out, so the room does not bend.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..body.detect import PersonObservation, detect_person
+from ..body.edit import Body, EditResult, edit_body
+from ..body.fit import BodyFit, FitSettings, fit_person
+from ..fileio import atomic_write_bytes
+from .controls import contour_vertices, control_vertices
+from .warp import backward_map
+
+__all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "background_anchors",
+           "background_falloff", "feet_aligned", "apply_warp", "write_debug"]
+
+log = logging.getLogger(__name__)
+
+
+def feet_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``target`` vertices moved vertically so their lowest point matches ``source``'s."""
+    return target + [0.0, source[:, 1].min() - target[:, 1].min(), 0.0]
+
+
+def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int = 250,
+                  vertex_ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Source and target control points (N, 2) in pixels for an edited shape: the fixed
+    per-part set plus ``n_contour`` visible outline vertices of this view."""
+    fixed = control_vertices() if vertex_ids is None else vertex_ids
+    outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour)
+               if n_contour else np.zeros(0, int))
+    ids = np.union1d(fixed, outline)
+    target = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
+    return fit.project(fit.vertices[ids]), fit.project(target[ids])
+
+
+def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
+                       ring_spacing: float = 0.04, grid_spacing: float = 0.12) -> np.ndarray:
+    """Fixed points (N, 2): a ring around the person ``margin`` x person height outside the
+    mask (one every ``ring_spacing`` x height) and a grid further out, so the deformation
+    stops before the background."""
+    h, w = mask.shape
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    ring = (dist > margin * height_px).astype(np.uint8)
+    contours, _ = cv2.findContours(1 - ring, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    step = max(4, int(ring_spacing * height_px))
+    pts = [c[::step, 0, :] for c in contours if len(c) > step]
+    gstep = max(8, int(grid_spacing * height_px))
+    ys, xs = np.mgrid[gstep // 2:h:gstep, gstep // 2:w:gstep]
+    grid = np.c_[xs.ravel(), ys.ravel()]
+    grid = grid[dist[grid[:, 1], grid[:, 0]] > 2 * margin * height_px]
+    out = np.concatenate(pts + [grid]).astype(np.float32) if pts else grid.astype(np.float32)
+    # border points are pinned separately
+    inside = (out[:, 0] > 1) & (out[:, 0] < w - 2) & (out[:, 1] > 1) & (out[:, 1] < h - 2)
+    return out[inside]
+
+
+def background_falloff(mask: np.ndarray, height_px: float, inner: float = 0.08,
+                       outer: float = 0.15) -> np.ndarray:
+    """(H, W) float32 weight: 1 within ``inner`` x person height of the mask, 0 beyond
+    ``outer``, smooth in between. Multiplying the warp's displacement by it leaves the far
+    background exactly where it was (straight lines stay straight)."""
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    t = np.clip((outer * height_px - dist) / max((outer - inner) * height_px, 1e-6), 0, 1)
+    return (t * t * (3 - 2 * t)).astype(np.float32)
+
+
+def apply_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
+               anchors: np.ndarray | None = None, grid_step: int | None = None,
+               falloff: np.ndarray | None = None):
+    """(warped image, (map_x, map_y)) of the MLS warp ``src -> dst`` with a pinned border,
+    its displacement scaled by ``falloff`` (H, W) where given."""
+    h, w = image.shape[:2]
+    # ~6000 grid points whatever the size: the displacement field is smooth at body scale.
+    step = grid_step or max(6, int(round(np.sqrt(w * h / 6000.0))))
+    map_x, map_y = backward_map(w, h, src, dst, kind, step, anchors)
+    if falloff is not None:
+        xs = np.arange(w, dtype=np.float32)[None, :]
+        ys = np.arange(h, dtype=np.float32)[:, None]
+        map_x = xs + (map_x - xs) * falloff
+        map_y = ys + (map_y - ys) * falloff
+    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out, (map_x, map_y)
+
+
+@dataclass
+class PhotoReshape:
+    """The outcome of :func:`reshape_photo`."""
+    image: np.ndarray
+    observation: PersonObservation
+    fit: BodyFit
+    edit: EditResult
+    src: np.ndarray
+    dst: np.ndarray
+    anchors: np.ndarray
+    maps: tuple[np.ndarray, np.ndarray]
+    notices: list[str] = field(default_factory=list)
+
+    def report(self) -> dict:
+        r = self.edit
+        return {
+            "version": 1,
+            "before": r.before, "after": r.after, "requested": r.requested,
+            "locks": list(r.locks), "sigma": r.sigma,
+            "fit": {"seconds": self.fit.seconds, "losses": self.fit.losses,
+                    "height_px": self.fit.height_px},
+            "controls": len(self.src), "anchors": len(self.anchors),
+            "notices": self.notices,
+        }
+
+
+def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person=None,
+                  observation: PersonObservation | None = None, kind: str = "affine",
+                  anchors: bool = True, fit_settings: FitSettings | None = None,
+                  name: str = "photo") -> PhotoReshape:
+    """Reshape the person in ``image`` (H, W, 3) uint8 RGB by attribute ``offsets``."""
+    obs = observation or detect_person(image, person, name)
+    fit = fit_person(obs, fit_settings)
+    result = edit_body(Body(fit.coefficients), offsets, locks)
+    src, dst = warp_controls(fit, result.body.coefficients)
+    mask = obs.mask if obs.mask is not None else fit.silhouette()
+    if anchors:
+        anchor_pts = background_anchors(mask, fit.height_px)
+        falloff = background_falloff(mask, fit.height_px)
+    else:
+        anchor_pts, falloff = np.zeros((0, 2)), None
+    out, maps = apply_warp(image, src, dst, kind, anchor_pts, falloff=falloff)
+    return PhotoReshape(out, obs, fit, result, src, dst, anchor_pts, maps, list(obs.notices))
+
+
+def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:
+    """Mask, keypoints, fitted-model overlay and control points (before/after) as PNGs."""
+    from ..render.sheet import save_png
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    written = []
+    obs, fit = result.observation, result.fit
+    if obs.mask is not None:
+        m = image.copy()
+        m[~obs.mask] = (m[~obs.mask] * 0.3).astype(np.uint8)
+        save_png(d / "mask.png", m)
+        written.append(d / "mask.png")
+    k = image.copy()
+    for (x, y), c in zip(obs.keypoints, obs.confidence):
+        if c > 0.3:
+            cv2.circle(k, (int(x), int(y)), max(2, image.shape[0] // 200), (255, 40, 40), -1)
+    save_png(d / "keypoints.png", k)
+    sil = fit.silhouette()
+    o = image.copy()
+    o[sil] = (0.5 * o[sil] + [0, 110, 0]).astype(np.uint8)
+    for x, y in fit.keypoints_2d:
+        cv2.circle(o, (int(x), int(y)), max(2, image.shape[0] // 200), (255, 255, 0), -1)
+    save_png(d / "fit_overlay.png", o)
+    c = image.copy()
+    r = max(2, image.shape[0] // 250)
+    for (sx, sy), (tx, ty) in zip(result.src, result.dst):
+        cv2.line(c, (int(sx), int(sy)), (int(tx), int(ty)), (255, 255, 255), 1)
+        cv2.circle(c, (int(sx), int(sy)), r, (230, 30, 30), -1)
+        cv2.circle(c, (int(tx), int(ty)), r, (30, 200, 30), -1)
+    for x, y in result.anchors:
+        cv2.drawMarker(c, (int(x), int(y)), (60, 60, 255), cv2.MARKER_CROSS, 3 * r)
+    save_png(d / "controls.png", c)
+    atomic_write_bytes(d / "report.json", json.dumps(result.report(), indent=1).encode())
+    written += [d / "keypoints.png", d / "fit_overlay.png", d / "controls.png", d / "report.json"]
+    return written

@@ -1,0 +1,204 @@
+"""The body model: measurements, shape space, edits in real units, posing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from vizcraft.body.edit import Body, BodyFileError, edit_body, parse_offset, SUGGESTED_LOCKS
+from vizcraft.body.measure import BODY_DENSITY, hull_perimeter, measure_mesh, mesh_volume
+from vizcraft.body.model import KEYPOINTS, POSE_JOINTS, body_model
+from vizcraft.body.posing import FastPoser
+from vizcraft.body.shape_space import ATTRIBUTES, sample_population, shape_space
+
+
+def _upright(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """trimesh primitives are Z-up; make them Y-up, standing on y = 0."""
+    mesh = mesh.copy()
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+    mesh.apply_translation([0, -mesh.bounds[0, 1], 0])
+    return mesh
+
+
+# -- measurements on analytic shapes ------------------------------------------------------
+def test_cylinder_girth_is_its_circumference():
+    r, n = 0.15, 256
+    cyl = _upright(trimesh.creation.cylinder(radius=r, height=1.7, sections=n))
+    m = measure_mesh(cyl.vertices, cyl.faces)
+    polygon = 2 * n * r * np.sin(np.pi / n)           # perimeter of the inscribed n-gon
+    for girth in ("chest", "waist", "hips"):
+        assert m[girth] == pytest.approx(polygon * 100, rel=1e-6)
+    assert m["height"] == pytest.approx(170.0, rel=1e-9)
+    assert np.isnan(m["leg"])        # one loop at every height: there is no crotch
+
+
+def test_box_volume_and_weight():
+    box = trimesh.creation.box(extents=[0.3, 1.8, 0.2])     # already Y-up: 1.8 m tall
+    box.apply_translation([0, 0.9, 0])
+    assert mesh_volume(box.vertices, box.faces) == pytest.approx(0.3 * 1.8 * 0.2, rel=1e-12)
+    m = measure_mesh(box.vertices, box.faces)
+    assert m["weight"] == pytest.approx(0.3 * 1.8 * 0.2 * BODY_DENSITY, rel=1e-12)
+    assert m["waist"] == pytest.approx(2 * (0.3 + 0.2) * 100, rel=1e-9)   # hull of a rectangle
+
+
+def test_two_legs_give_an_inseam():
+    """Two 'legs' (boxes) under a 'torso' box: the inseam is the legs' height."""
+    legs = [trimesh.creation.box(extents=[0.12, 0.8, 0.12]) for _ in range(2)]
+    legs[0].apply_translation([-0.1, 0.4, 0])
+    legs[1].apply_translation([0.1, 0.4, 0])
+    torso = trimesh.creation.box(extents=[0.4, 0.9, 0.25])
+    torso.apply_translation([0, 0.8 + 0.45, 0])
+    # one connected surface: the union, so the leg loops really join at the crotch
+    body = trimesh.boolean.union([torso, *legs]) if trimesh.boolean.engines_available else None
+    if body is None:
+        pytest.skip("no boolean engine for the union")
+    m = measure_mesh(body.vertices, body.faces)
+    assert m["leg"] == pytest.approx(80.0, abs=0.5)
+
+
+def test_hull_perimeter_bridges_concavities():
+    star = np.array([[1, 0], [0.2, 0.2], [0, 1], [-0.2, 0.2], [-1, 0], [-0.2, -0.2], [0, -1], [0.2, -0.2]])
+    assert hull_perimeter(star) == pytest.approx(4 * np.sqrt(2))
+
+
+# -- offsets -----------------------------------------------------------------------------
+def test_parse_offset_units():
+    assert parse_offset("weight", "+8kg") == 8
+    assert parse_offset("waist", "-4cm") == -4
+    assert parse_offset("height", "+50mm") == pytest.approx(5)
+    assert parse_offset("height", "+1in") == pytest.approx(2.54)
+    assert parse_offset("muscle", "+20%") == 20
+    assert parse_offset("weight", "3") == 3
+    with pytest.raises(ValueError, match="not a kg unit"):
+        parse_offset("weight", "+3cm")
+    with pytest.raises(ValueError, match="unknown body attribute"):
+        parse_offset("shoe", "+1cm")
+    with pytest.raises(ValueError, match="signed number"):
+        parse_offset("height", "tall")
+
+
+# -- model and shape space ----------------------------------------------------------------
+def test_model_is_y_up_and_faces_plus_z():
+    bm = body_model()
+    out = bm.forward(torch.as_tensor(shape_space().mean_coefficients)[None])
+    v, kp = out["vertices"][0].numpy(), out["keypoints"][0].numpy()
+    ext = np.ptp(v, axis=0)
+    assert ext[1] > 1.4 and ext[1] > 2 * ext[2]                # tall along y
+    nose, l_ear = kp[KEYPOINTS.index("nose")], kp[KEYPOINTS.index("left_ear")]
+    assert nose[2] > l_ear[2] + 0.03                           # the face points to +z
+    assert kp[KEYPOINTS.index("left_shoulder"), 0] > 0         # the person's left is +x
+    assert kp[KEYPOINTS.index("nose"), 1] > kp[KEYPOINTS.index("left_ankle"), 1] + 1.2
+
+
+def test_shape_space_variance_and_exact_mapping(record_property):
+    sp = shape_space()
+    captured = float(sp.explained.sum())
+    record_property("run_summary", f"PCA: first 20 components capture {captured:.4f} of the "
+                    f"population's vertex variance (first: {sp.explained[0]:.3f})")
+    assert sp.n_components == 20 and captured > 0.95
+    assert np.all(np.diff(sp.explained) <= 1e-12)
+    lam = sp.population[:5]
+    assert np.allclose(sp.project(sp.coefficients(lam).numpy()), lam, atol=1e-9)
+    # population attributes are adult-like
+    mean = dict(zip(ATTRIBUTES, sp.attributes.mean(0)))
+    assert 150 < mean["height"] < 190 and 50 < mean["weight"] < 95
+    assert mean["waist"] < mean["hips"] and mean["leg"] < mean["height"] / 2
+
+
+def test_fast_poser_matches_the_full_model():
+    bm, sp = body_model(), shape_space()
+    ids = np.arange(0, bm.n_vertices, 7)
+    poser = FastPoser(ids)
+    g = torch.Generator().manual_seed(3)
+    lam = torch.randn(2, sp.n_components, generator=g, dtype=torch.float64) * torch.as_tensor(sp.stdev)
+    rot = 0.4 * torch.randn(2, len(POSE_JOINTS), 3, generator=g, dtype=torch.float64)
+    fast = poser(lam, rot)
+    ref = bm.forward(sp.coefficients_torch(lam), rot)
+    assert torch.allclose(fast["vertices"], ref["vertices"][:, ids], atol=1e-10)
+    assert torch.allclose(fast["keypoints"], ref["keypoints"], atol=1e-10)
+
+
+# -- edits ---------------------------------------------------------------------------------
+def _plausible_bodies(n: int, seed: int = 7) -> list[Body]:
+    """Sampled adults that lie within 2.5 population standard deviations."""
+    sp, bm = shape_space(), body_model()
+    phen, local = sample_population(4 * n, seed)
+    bodies = []
+    for i in range(len(phen)):
+        c = bm.coefficients(phen[i:i + 1], local[i:i + 1])[0].numpy()
+        b = Body(c, float(phen[i, 2]) * 100)
+        if sp.sigma_distance(b.pca())[0] <= 2.5:
+            bodies.append(b)
+        if len(bodies) == n:
+            break
+    return bodies
+
+
+@pytest.mark.parametrize("attribute,offset", [("weight", 10.0), ("height", 5.0), ("waist", -4.0)])
+def test_edits_land_within_tolerance_with_locks(attribute, offset, record_property):
+    bodies = _plausible_bodies(4)
+    assert len(bodies) == 4
+    locks = SUGGESTED_LOCKS[attribute]
+    lines = []
+    for b in bodies:
+        r = edit_body(b, {attribute: offset}, locks=locks)
+        achieved = r.after[attribute] - r.before[attribute]
+        assert achieved == pytest.approx(offset, abs=1.0)
+        for lk in locks:
+            assert abs(r.after[lk] - r.before[lk]) <= 1.0, (lk, r.before[lk], r.after[lk])
+        assert r.sigma <= 3.0
+        lines.append(f"{attribute} {offset:+g}: achieved {achieved:+.2f}, locked drift "
+                     + ", ".join(f"{lk} {r.after[lk] - r.before[lk]:+.2f}" for lk in locks)
+                     + f", sigma {r.sigma:.2f}")
+    record_property("run_summary", "\n".join(lines))
+
+
+def test_combined_edit_and_free_attributes_follow_correlations():
+    b = Body.default()
+    r = edit_body(b, {"height": 10.0}, locks=[])
+    assert r.after["height"] - r.before["height"] == pytest.approx(10, abs=1)
+    assert r.after["leg"] > r.before["leg"] + 2       # taller people have longer legs
+    r2 = edit_body(b, {"weight": 10.0, "height": 5.0, "waist": -4.0})
+    for a, d in {"weight": 10, "height": 5, "waist": -4}.items():
+        assert r2.after[a] - r2.before[a] == pytest.approx(d, abs=1.0)
+
+
+def test_edit_is_deterministic_and_validates():
+    a = edit_body(Body.default(), {"weight": 5.0}, locks=["height"])
+    b = edit_body(Body.default(), {"weight": 5.0}, locks=["height"])
+    assert np.array_equal(a.body.coefficients, b.body.coefficients)
+    with pytest.raises(ValueError, match="both edited and locked"):
+        edit_body(Body.default(), {"weight": 5.0}, locks=["weight"])
+    with pytest.raises(ValueError, match="unknown body attribute"):
+        edit_body(Body.default(), {"nose": 1.0})
+    same = edit_body(Body.default(), {})
+    assert np.array_equal(same.body.coefficients, Body.default().coefficients)
+
+
+def test_body_files_round_trip_and_errors(tmp_path):
+    b = Body.from_phenotypes({"gender": 0.9, "weight": 0.7}, {"measure-waist-circ-incr": 0.3})
+    b.save(tmp_path / "b.json")
+    again = Body.load(tmp_path / "b.json")
+    assert np.array_equal(again.coefficients, b.coefficients) and again.muscle == b.muscle
+    (tmp_path / "p.json").write_text(json.dumps({"phenotypes": {"height": 0.8}}))
+    assert Body.load(tmp_path / "p.json").measure()["height"] > Body.from_phenotypes({}).measure()["height"]
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(BodyFileError, match="bad.json"):
+        Body.load(tmp_path / "bad.json")
+    (tmp_path / "bad2.json").write_text(json.dumps({"phenotypes": {"shoe_size": 1}}))
+    with pytest.raises(BodyFileError, match="shoe_size"):
+        Body.load(tmp_path / "bad2.json")
+    (tmp_path / "bad3.json").write_text(json.dumps({"pca": [1, 2]}))
+    with pytest.raises(BodyFileError, match="bad3.json"):
+        Body.load(tmp_path / "bad3.json")
+
+
+def test_rest_mesh_is_metres_on_the_floor():
+    v, f = Body.default().rest_mesh()
+    assert v[:, 1].min() == pytest.approx(0.0, abs=1e-12)
+    assert 1.4 < v[:, 1].max() < 2.1
+    assert f.shape[1] == 3 and f.max() < len(v)

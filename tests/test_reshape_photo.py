@@ -1,0 +1,188 @@
+"""Reshaping photos: the MLS warp, fitting a synthetic person, the warp's effect, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_coco
+from vizcraft.body.edit import edit_body
+from vizcraft.body.fit import fit_person
+from vizcraft.body.model import KEYPOINTS, body_model
+from vizcraft.cli import app
+from vizcraft.fixtures.humans import make_synthetic_photo, pose_body
+from vizcraft.render.human import render_body
+from vizcraft.reshape.photo import feet_aligned, reshape_photo
+from vizcraft.reshape.warp import KINDS, backward_map, mls_deform, warp_image
+
+EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
+
+
+# -- MLS ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", KINDS)
+def test_mls_interpolates_controls(kind):
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 500, (30, 2))
+    q = p + rng.normal(0, 8, p.shape)
+    assert np.abs(mls_deform(p, p, q, kind) - q).max() < 1e-2
+
+
+def test_affine_mls_reproduces_a_global_affine_map():
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 400, (25, 2))
+    A, b = np.array([[1.1, 0.2], [-0.1, 0.95]]), np.array([5.0, -3.0])
+    v = rng.uniform(0, 400, (500, 2))
+    assert np.abs(mls_deform(v, p, p @ A.T + b, "affine") - (v @ A.T + b)).max() < 1e-2
+
+
+@pytest.mark.parametrize("kind", ["similarity", "rigid"])
+def test_similarity_and_rigid_reproduce_a_rotation(kind):
+    rng = np.random.default_rng(2)
+    p = rng.uniform(0, 300, (20, 2))
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s], [s, c]])
+    v = rng.uniform(0, 300, (200, 2))
+    assert np.abs(mls_deform(v, p, p @ R.T, kind) - v @ R.T).max() < 1e-2
+
+
+def test_identity_warp_leaves_the_image_unchanged():
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (300, 420, 3), dtype=np.uint8)
+    pts = rng.uniform(50, 250, (80, 2))
+    anchors = rng.uniform(0, 300, (20, 2))
+    for kind in KINDS:
+        assert np.array_equal(warp_image(img, pts, pts, kind, anchors=anchors), img)
+
+
+def test_border_is_pinned():
+    w, h = 320, 240
+    src = np.array([[160.0, 120.0], [180.0, 120.0]])
+    map_x, map_y = backward_map(w, h, src, src + [[-15, 0], [15, 0]])
+    border = np.r_[map_x[0] - np.arange(w), map_x[-1] - np.arange(w)]
+    assert np.abs(border).max() < 1.0          # the frame stays put within a pixel
+    assert np.abs(map_x[120, 150:190] - np.arange(150, 190)).max() > 3   # the middle moves
+
+
+# -- fitting and warping a synthetic person -------------------------------------------------
+@pytest.fixture(scope="module")
+def photo():
+    return make_synthetic_photo()
+
+
+@pytest.fixture(scope="module")
+def reshaped(photo):
+    return reshape_photo(photo.image, EDIT)
+
+
+def _iou(a, b):
+    return (a & b).sum() / (a | b).sum()
+
+
+def test_fit_to_synthetic_photo(photo, reshaped, record_property):
+    fit = reshaped.fit
+    iou = _iou(fit.silhouette(), photo.mask)
+    err = np.linalg.norm(fit.keypoints_2d[:17] - photo.keypoints_2d[:17], axis=1) / photo.height_px
+    record_property("run_summary", f"synthetic photo fit: silhouette IoU {iou:.3f}, joint error "
+                    f"mean {100 * err.mean():.2f} % / max {100 * err.max():.2f} % of body height, "
+                    f"{fit.seconds:.1f} s")
+    assert reshaped.observation.source == "mediapipe"     # the detector, not the renderer's mask
+    assert iou >= 0.9
+    assert err.mean() <= 0.03
+
+
+def test_warp_closes_the_gap_to_the_edited_body(photo, reshaped, record_property):
+    """Symmetric difference between the person's silhouette and the rendered silhouette of
+    the truly edited body, before and after warping, shrinks by at least 70 %."""
+    truth = edit_body(photo.body, EDIT)
+    v_src, _ = pose_body(photo.body, photo.rotvecs)
+    v_dst = feet_aligned(v_src, pose_body(truth.body, photo.rotvecs)[0])
+    target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5),
+                         photo.camera, photo.image).mask
+    map_x, map_y = reshaped.maps
+    warped = cv2.remap(photo.mask.astype(np.uint8) * 255, map_x, map_y, cv2.INTER_LINEAR) > 127
+    before, after = (photo.mask ^ target).sum(), (warped ^ target).sum()
+    record_property("run_summary", f"warp: symmetric difference {before} px -> {after} px "
+                    f"({100 * (1 - after / before):.1f} % closed)")
+    assert after <= 0.3 * before
+    # the background far from the person is untouched
+    far = cv2.distanceTransform((~photo.mask).astype(np.uint8), cv2.DIST_L2, 5) > 0.15 * photo.height_px
+    diff = np.abs(reshaped.image.astype(int) - photo.image.astype(int)).max(-1)
+    assert np.percentile(diff[far], 99) <= 8
+
+
+def test_identity_edit_through_the_full_path(photo, reshaped):
+    same = reshape_photo(photo.image, {}, observation=reshaped.observation)
+    assert np.array_equal(same.image, photo.image)
+
+
+# -- detection inputs -----------------------------------------------------------------------
+def test_no_person_is_a_clear_error():
+    blank = np.full((240, 320, 3), 200, np.uint8)
+    with pytest.raises(DetectionError, match="empty.png: no person found"):
+        detect_person(blank, name="empty.png")
+
+
+def test_user_keypoints_file(tmp_path, photo):
+    kp = photo.keypoints_2d[:17]
+    data = {"images": [{"id": 1, "file_name": "p.png"}],
+            "categories": [{"keypoints": list(KEYPOINTS[:17])}],
+            "annotations": [{"image_id": 1, "bbox": [0, 0, 10, 10],
+                             "keypoints": np.c_[kp, np.full(17, 2)].ravel().tolist()}]}
+    (tmp_path / "k.json").write_text(json.dumps(data))
+    obs = keypoints_from_coco(tmp_path / "k.json", "p.png", image_size=(640, 800))
+    assert np.allclose(obs.keypoints[:17], kp) and obs.confidence[:17].min() == 1
+    with pytest.raises(DetectionError, match="no image 'q.png'"):
+        keypoints_from_coco(tmp_path / "k.json", "q.png")
+
+
+# -- CLI ------------------------------------------------------------------------------------
+def test_cli_reshape_photo(tmp_path, photo):
+    src = tmp_path / "person.png"
+    cv2.imwrite(str(src), photo.image[..., ::-1])
+    before = src.read_bytes()
+    runner = CliRunner()
+    res = runner.invoke(app, ["reshape", str(src), "--weight", "+8kg", "--waist", "-3cm",
+                              "-o", str(tmp_path / "out.jpg"), "--debug-dir", str(tmp_path / "dbg"), "--json"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    assert report["version"] == 1 and report["after"]["weight"] - report["before"]["weight"] == pytest.approx(8, abs=1)
+    out = cv2.imread(str(tmp_path / "out.jpg"))
+    assert out.shape == photo.image.shape
+    assert np.abs(out.astype(int) - photo.image[..., ::-1].astype(int)).max() > 30
+    for name in ("mask.png", "keypoints.png", "fit_overlay.png", "controls.png", "report.json"):
+        assert (tmp_path / "dbg" / name).is_file()
+    assert src.read_bytes() == before
+    # never overwrite the input; bad flags and files are clear errors
+    res = runner.invoke(app, ["reshape", str(src), "--weight", "+8kg", "-o", str(src)])
+    assert res.exit_code == 2 and "overwrite" in res.output
+    res = runner.invoke(app, ["reshape", str(src), "--weight", "+8cm", "-o", str(tmp_path / "x.jpg")])
+    assert res.exit_code == 2 and "not a kg unit" in res.output
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    res = runner.invoke(app, ["reshape", str(tmp_path / "junk.png"), "-o", str(tmp_path / "y.jpg")])
+    assert res.exit_code == 1 and "junk.png: cannot read the image" in res.output
+
+
+def test_cli_body_edit_and_measure(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["body", "edit", "--weight", "+10kg", "--height", "+5cm", "--waist", "-4cm",
+                              "--lock", "hips", "-o", str(tmp_path / "b.ply"),
+                              "--save-params", str(tmp_path / "b.json"), "--json"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    for a, d in {"weight": 10, "height": 5, "waist": -4, "hips": 0}.items():
+        assert r["after"][a] - r["before"][a] == pytest.approx(d, abs=1)
+    res = runner.invoke(app, ["body", "measure", str(tmp_path / "b.ply"), "--json"])
+    m = json.loads(res.stdout)["measurements"]
+    assert m["weight"] == pytest.approx(r["after"]["weight"], abs=0.05)
+    res = runner.invoke(app, ["body", "measure", str(tmp_path / "b.json"), "--json"])
+    assert json.loads(res.stdout)["measurements"]["muscle"] == pytest.approx(r["after"]["muscle"], abs=0.01)
+    # the same command twice gives the same mesh
+    runner.invoke(app, ["body", "edit", "--weight", "+10kg", "--height", "+5cm", "--waist", "-4cm",
+                        "--lock", "hips", "-o", str(tmp_path / "c.ply")])
+    assert (tmp_path / "b.ply").read_bytes() == (tmp_path / "c.ply").read_bytes()
+    res = runner.invoke(app, ["body", "edit", "--weight", "+1kg", "--lock", "weight", "-o", str(tmp_path / "d.ply")])
+    assert res.exit_code == 2 and "both edited and locked" in res.output
