@@ -19,6 +19,9 @@ def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):
         img = np.asarray(Image.open(result["outputs"][key]).convert("RGB"))
         assert len(np.unique(img.reshape(-1, 3)[::53], axis=0)) > 50
     assert result["outputs"]["blend_half"].endswith(".glb")
+    pair = np.asarray(Image.open(result["outputs"]["reshape_before_after"]).convert("RGB"))
+    half = pair.shape[1] // 2
+    assert np.abs(pair[:, :half].astype(int) - pair[:, half:].astype(int)).max() > 50   # reshaped
     # running it again reuses the analysed corpus
-    again = run_demo(tmp_path / "demo", per_category=1)
+    again = run_demo(tmp_path / "demo", per_category=1, tools=())
     assert again["analysed"] == 0 and again["unchanged"] == len(truths)

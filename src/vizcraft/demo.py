@@ -1,4 +1,5 @@
-"""The built-in demo (``make demo``): procedural corpus -> analysis -> contact sheets."""
+"""The built-in demo (``make demo``): procedural corpus -> analysis -> contact sheets and
+blends; a synthetic photo reshaped (heavier, taller, slimmer waist)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from .render.views import render_shape
 
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
-             seed: int = 0, cell: int = 256) -> dict:
+             seed: int = 0, cell: int = 256, tools: tuple[str, ...] = ("blend", "reshape")) -> dict:
     """Generate the procedural corpus, analyse it, and write contact sheets.
 
     Writes under ``output``: ``models/`` (GLB files with ``.truth.json`` sidecars),
@@ -52,14 +53,19 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
     sheet = contact_sheet(images, labels, columns=8,
                           title="vizcraft demo: materials, then hierarchy levels (colour = node)")
     levels_png = save_png(output / "hierarchy_levels.png", sheet)
-    blend_outputs = _blend_demo(corpus, output, cell, progress)
+    blend_outputs = _blend_demo(corpus, output, cell, progress) if "blend" in tools else {}
+    reshape_outputs = {}
+    if "reshape" in tools:
+        from .reshape.demo import run_reshape_demo
+
+        reshape_outputs = run_reshape_demo(output, progress)
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),
         "failed": report.failed,
         "shapes": names,
         "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png),
-                    **blend_outputs},
+                    **blend_outputs, **reshape_outputs},
     }
 
 

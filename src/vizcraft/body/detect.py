@@ -74,6 +74,11 @@ _MP_LOCK = threading.Lock()
 
 @functools.lru_cache(maxsize=1)
 def _pose_solution():
+    import os
+
+    # mediapipe's C++ logging is chatty on stderr; keep warnings and errors only
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     import mediapipe as mp
 
     return mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,

@@ -111,8 +111,8 @@ def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
     data = np.hstack([v, normals, np.clip(colors, 0, 1)]).astype(np.float32)
     with _LOCK:
         ctx = get_context()
-        prog = _program(ctx)
         with ctx:
+            prog = _program(ctx)
             samples = min(int(samples), int(ctx.max_samples)) if samples > 1 else 0
             color_rb = ctx.renderbuffer((w, h), components=4, samples=samples)
             depth_rb = ctx.depth_renderbuffer((w, h), samples=samples)
