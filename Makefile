@@ -32,6 +32,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/analysis.py
 	$(PY) benchmarks/blend.py
+	$(PY) benchmarks/reshape_photo.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

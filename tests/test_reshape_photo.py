@@ -186,3 +186,19 @@ def test_cli_body_edit_and_measure(tmp_path):
     assert (tmp_path / "b.ply").read_bytes() == (tmp_path / "c.ply").read_bytes()
     res = runner.invoke(app, ["body", "edit", "--weight", "+1kg", "--lock", "weight", "-o", str(tmp_path / "d.ply")])
     assert res.exit_code == 2 and "both edited and locked" in res.output
+
+
+def test_several_people_largest_by_default_or_chosen():
+    from vizcraft.fixtures.humans import make_group_photo
+
+    image, masks = make_group_photo()
+    obs = detect_person(image, name="group.png")
+    assert any("2 people seen" in n and "group.png" in n for n in obs.notices)
+    assert _iou(obs.mask, masks[0]) > 0.8          # the larger (nearer) person
+    other = detect_person(image, 1, name="group.png")
+    assert _iou(other.mask, masks[1]) > 0.8
+    x, y, w, h = (int(v) for v in other.box)
+    boxed = detect_person(image, (x, y, w, h), name="group.png")
+    assert _iou(boxed.mask, masks[1]) > 0.8 and not boxed.notices
+    with pytest.raises(DetectionError, match="--person 5"):
+        detect_person(image, 5, name="group.png")

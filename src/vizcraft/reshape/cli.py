@@ -15,6 +15,15 @@ body_app = typer.Typer(no_args_is_help=True,
                        help="Measure and edit bodies in real units (cm, kg, %).")
 
 _ATTR_HELP = "signed change with a unit"
+# The attribute flags, shared by `body edit` and `reshape` (one table of attributes).
+_HEIGHT = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm).")
+_WEIGHT = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg).")
+_CHEST = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}.")
+_WAIST = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm).")
+_HIPS = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}.")
+_LEG = typer.Option(None, help=f"Inseam, {_ATTR_HELP}.")
+_MUSCLE = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%).")
+_LOCK = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable).")
 PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
 
@@ -129,14 +138,9 @@ def body_measure(
 def body_edit(
     output: Path = typer.Option(..., "-o", "--output", help="Edited rest-pose mesh (.ply, .obj, .glb, .stl), metres, Y up."),
     from_: Optional[Path] = typer.Option(None, "--from", help="Body parameter JSON to start from (default: the population's mean adult)."),
-    height: Optional[str] = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm)."),
-    weight: Optional[str] = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg)."),
-    chest: Optional[str] = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}."),
-    waist: Optional[str] = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm)."),
-    hips: Optional[str] = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}."),
-    leg: Optional[str] = typer.Option(None, help=f"Inseam, {_ATTR_HELP}."),
-    muscle: Optional[str] = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%)."),
-    lock: List[str] = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable)."),
+    height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
+    chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
+    leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests for the edited attributes."),
     save_params: Optional[Path] = typer.Option(None, "--save-params", help="Also write the edited body's parameters (JSON, usable with --from)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
@@ -195,14 +199,9 @@ def body_edit(
 def reshape(
     input: Path = typer.Argument(..., help="A photo (JPEG, PNG, ...)."),
     output: Path = typer.Option(..., "-o", "--output", help="Reshaped photo (.jpg or .png)."),
-    height: Optional[str] = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm)."),
-    weight: Optional[str] = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg)."),
-    chest: Optional[str] = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}."),
-    waist: Optional[str] = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm)."),
-    hips: Optional[str] = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}."),
-    leg: Optional[str] = typer.Option(None, help=f"Inseam, {_ATTR_HELP}."),
-    muscle: Optional[str] = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%)."),
-    lock: List[str] = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable)."),
+    height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
+    chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
+    leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),

@@ -48,7 +48,7 @@ def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int 
 
 
 def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
-                       ring_spacing: float = 0.04, grid_spacing: float = 0.12) -> np.ndarray:
+                       ring_spacing: float = 0.05, grid_spacing: float = 0.12) -> np.ndarray:
     """Fixed points (N, 2): a ring around the person ``margin`` x person height outside the
     mask (one every ``ring_spacing`` x height) and a grid further out, so the deformation
     stops before the background."""
@@ -86,7 +86,8 @@ def apply_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = 
     h, w = image.shape[:2]
     # ~6000 grid points whatever the size: the displacement field is smooth at body scale.
     step = grid_step or max(6, int(round(np.sqrt(w * h / 6000.0))))
-    map_x, map_y = backward_map(w, h, src, dst, kind, step, anchors)
+    active = None if falloff is None else falloff > 0
+    map_x, map_y = backward_map(w, h, src, dst, kind, step, anchors, active=active)
     if falloff is not None:
         xs = np.arange(w, dtype=np.float32)[None, :]
         ys = np.arange(h, dtype=np.float32)[:, None]

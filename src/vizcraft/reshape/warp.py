@@ -111,13 +111,18 @@ def border_points(width: int, height: int, per_side: int = 8) -> np.ndarray:
 
 def backward_map(width: int, height: int, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
                  grid_step: int = 8, anchors: np.ndarray | None = None,
-                 pin_border: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                 pin_border: bool = True, active: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel source coordinates ``(map_x, map_y)`` (H, W) float32 for ``cv2.remap`` of the
     image deformation that moves ``src`` to ``dst``.
 
     The inverse map is the MLS deformation ``dst -> src``, evaluated at the centres of a
     ``grid_step``-pixel grid and interpolated bilinearly (cv2.resize's pixel-centre
     convention, so grid and pixels line up exactly).
+
+    ``active`` (H, W) bool, optional: where the deformation may be non-zero (e.g. the
+    person and a margin); grid points whose cell does not touch it are not evaluated and
+    keep zero displacement, which saves most of the work when the person is small.
     """
     src = np.asarray(src, np.float32).reshape(-1, 2)
     dst = np.asarray(dst, np.float32).reshape(-1, 2)
@@ -135,8 +140,17 @@ def backward_map(width: int, height: int, src: np.ndarray, dst: np.ndarray, kind
     gx = (np.arange(nx) + 0.5) * (width / nx) - 0.5
     gy = (np.arange(ny) + 0.5) * (height / ny) - 0.5
     grid = np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2).astype(np.float32)
-    back = mls_deform(grid, dst, src, kind)
-    disp = (back - grid).reshape(ny, nx, 2)
+    disp = np.zeros((ny * nx, 2), np.float32)
+    if active is None:
+        todo = np.arange(len(grid))
+    else:
+        # a grid point matters if any pixel it interpolates (one cell around it) is active
+        cells = cv2.resize(active.astype(np.uint8), (nx, ny), interpolation=cv2.INTER_AREA) > 0
+        cells = cv2.dilate(cells.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        todo = np.flatnonzero(cells.ravel())
+    if len(todo):
+        disp[todo] = mls_deform(grid[todo], dst, src, kind) - grid[todo]
+    disp = disp.reshape(ny, nx, 2)
     disp = cv2.resize(disp, (width, height), interpolation=cv2.INTER_LINEAR)
     xs = np.arange(width, dtype=np.float32)[None, :]
     ys = np.arange(height, dtype=np.float32)[:, None]
