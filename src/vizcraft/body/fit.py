@@ -144,13 +144,18 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
 
 
 def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
-               space: ShapeSpace | None = None, init: BodyFit | None = None) -> BodyFit:
-    """Fit shape, pose and camera to one observed person (see module docstring)."""
+               space: ShapeSpace | None = None, init: BodyFit | None = None,
+               progress=None) -> BodyFit:
+    """Fit shape, pose and camera to one observed person (see module docstring).
+
+    ``init``: a previous fit to start from (tracking: skips the camera/root stage);
+    ``progress(done, total)``: called every iteration.
+    """
     with single_thread():
-        return _fit_person(obs, settings, space, init)
+        return _fit_person(obs, settings, space, init, progress)
 
 
-def _fit_person(obs, settings, space, init) -> BodyFit:
+def _fit_person(obs, settings, space, init, progress) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
     sp = space or shape_space()
@@ -246,6 +251,7 @@ def _fit_person(obs, settings, space, init) -> BodyFit:
     if init is not None:
         stages = stages[1:]
     terms = {}
+    total, done = sum(n for _, _, n in stages), 0
     for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
         if n_it <= 0:
             continue
@@ -259,6 +265,9 @@ def _fit_person(obs, settings, space, init) -> BodyFit:
                 rot.grad[1:] = 0
             opt.step()
             sched.step()
+            done += 1
+            if progress:
+                progress(done, total)
 
     with torch.no_grad():
         lam = (z * sigma).numpy().copy()

@@ -7,6 +7,7 @@ from typing import List, Optional
 
 import numpy as np
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ..clikit import emit_json, err, fail, out
@@ -259,9 +260,12 @@ def reshape(
             obs = detect_person(image, who, str(input))
             if mask is not None:
                 obs.mask = load_mask(mask, image.shape[:2])
-        with err.status("fitting the body model and warping..."):
+        with Progress(TextColumn("fitting the body"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=err, transient=True) as bar:
+            task = bar.add_task("fit", total=None)
             result = reshape_photo(image, offsets, locks, observation=obs, kind=kind,
-                                   anchors=anchors, name=str(input))
+                                   anchors=anchors, name=str(input),
+                                   progress=lambda d, t: bar.update(task, completed=d, total=t))
     except DetectionError as e:
         fail(str(e))
     except ValueError as e:

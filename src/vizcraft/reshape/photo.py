@@ -126,10 +126,11 @@ class PhotoReshape:
 def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person=None,
                   observation: PersonObservation | None = None, kind: str = "affine",
                   anchors: bool = True, fit_settings: FitSettings | None = None,
-                  name: str = "photo") -> PhotoReshape:
-    """Reshape the person in ``image`` (H, W, 3) uint8 RGB by attribute ``offsets``."""
+                  name: str = "photo", progress=None) -> PhotoReshape:
+    """Reshape the person in ``image`` (H, W, 3) uint8 RGB by attribute ``offsets``
+    (``progress(done, total)`` follows the fit)."""
     obs = observation or detect_person(image, person, name)
-    fit = fit_person(obs, fit_settings)
+    fit = fit_person(obs, fit_settings, progress=progress)
     result = edit_body(Body(fit.coefficients), offsets, locks)
     src, dst = warp_controls(fit, result.body.coefficients)
     mask = obs.mask if obs.mask is not None else fit.silhouette()

@@ -1,0 +1,214 @@
+"""Reading videos and image folders, writing H.264 MP4 that keeps fps, size and audio.
+
+>>> src = FrameSource("clip.mp4")                       # doctest: +SKIP
+>>> frames = (255 - f for _, f in src.frames())          # doctest: +SKIP
+>>> write_video("out.mp4", frames, src.info, audio_from=src)   # doctest: +SKIP
+
+Frames are (H, W, 3) uint8 RGB. Writes go to a temporary file beside the destination and are
+renamed into place when complete, so an interrupted run never leaves a half-written video and
+an existing file is replaced only by a finished one.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+
+__all__ = ["VideoError", "VideoInfo", "FrameSource", "write_video", "parse_frame_range",
+           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+
+
+class VideoError(ValueError):
+    """An unreadable or unwritable video (the message names the file or frame)."""
+
+
+@dataclass
+class VideoInfo:
+    """path; fps (frames per second, exact fraction); width, height (pixels); n_frames;
+    has_audio; kind: "video" or "images"."""
+    path: Path
+    fps: Fraction
+    width: int
+    height: int
+    n_frames: int
+    has_audio: bool
+    kind: str
+
+    def to_dict(self) -> dict:
+        return {"path": str(self.path), "fps": float(self.fps), "width": self.width,
+                "height": self.height, "frames": self.n_frames, "audio": self.has_audio,
+                "kind": self.kind}
+
+
+def parse_frame_range(text: str | None, n_frames: int) -> range:
+    """``"A:B"`` (B exclusive; either may be empty), ``"A"`` (one frame) or None (all)."""
+    if text is None or str(text).strip() in ("", ":"):
+        return range(n_frames)
+    t = str(text).strip()
+    try:
+        if ":" in t:
+            a, b = t.split(":", 1)
+            start = int(a) if a.strip() else 0
+            stop = int(b) if b.strip() else n_frames
+        else:
+            start = int(t)
+            stop = start + 1
+    except ValueError:
+        raise VideoError(f"--frames {text!r}: expected A:B (frame numbers, B exclusive)") from None
+    if start < 0 or stop > n_frames or start >= stop:
+        raise VideoError(f"--frames {text!r}: the input has frames 0..{n_frames - 1}")
+    return range(start, stop)
+
+
+class FrameSource:
+    """Frames of a video file or of an image folder (files sorted by name).
+
+    ``fps`` for an image folder defaults to 25 (override with ``fps=``).
+    """
+
+    def __init__(self, path, fps: float | None = None):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise VideoError(f"{self.path}: no such file or folder")
+        if self.path.is_dir():
+            files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise VideoError(f"{self.path}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+            first = cv2.imread(str(files[0]), cv2.IMREAD_COLOR)
+            if first is None:
+                raise VideoError(f"{files[0]}: cannot read the image")
+            self._files = files
+            self.info = VideoInfo(self.path, Fraction(fps or 25).limit_denominator(1001),
+                                  first.shape[1], first.shape[0], len(files), False, "images")
+            return
+        import av
+
+        self._files = None
+        try:
+            with av.open(str(self.path)) as c:
+                if not c.streams.video:
+                    raise VideoError(f"{self.path}: no video stream")
+                vs = c.streams.video[0]
+                rate = vs.average_rate or vs.guessed_rate or Fraction(25)
+                n = vs.frames
+                if not n:   # some containers do not store the count: count by decoding
+                    n = sum(1 for _ in c.decode(video=0))
+                self.info = VideoInfo(self.path, Fraction(rate) if fps is None else Fraction(fps),
+                                      vs.codec_context.width, vs.codec_context.height, int(n),
+                                      bool(c.streams.audio), "video")
+        except VideoError:
+            raise
+        except Exception as e:   # noqa: BLE001 - PyAV raises many error types
+            raise VideoError(f"{self.path}: cannot read the video ({e})") from e
+
+    def __len__(self) -> int:
+        return self.info.n_frames
+
+    def frames(self, indices: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, frame)`` for ``indices`` (ascending; default all)."""
+        wanted = range(len(self)) if indices is None else sorted(set(int(i) for i in indices))
+        if not wanted:
+            return
+        if self._files is not None:
+            for i in wanted:
+                img = cv2.imread(str(self._files[i]), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise VideoError(f"{self._files[i]}: cannot read frame {i}")
+                if img.shape[:2] != (self.info.height, self.info.width):
+                    raise VideoError(f"{self._files[i]}: frame {i} is {img.shape[1]}x{img.shape[0]}, "
+                                     f"the first frame {self.info.width}x{self.info.height}")
+                yield i, np.ascontiguousarray(img[..., ::-1])
+            return
+        import av
+
+        want = set(wanted)
+        last = max(wanted)
+        try:
+            with av.open(str(self.path)) as c:
+                for i, frame in enumerate(c.decode(video=0)):
+                    if i in want:
+                        yield i, frame.to_ndarray(format="rgb24")
+                    if i >= last:
+                        break
+        except Exception as e:   # noqa: BLE001
+            raise VideoError(f"{self.path}: decoding failed near frame {i if 'i' in dir() else 0} ({e})") from e
+
+    def read(self, index: int) -> np.ndarray:
+        """One frame (decodes from the start for a video: use :meth:`frames` for many)."""
+        for _, f in self.frames([index]):
+            return f
+        raise VideoError(f"{self.path}: no frame {index}")
+
+
+def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from: FrameSource | None = None,
+                frame_range: range | None = None, crf: int = 18, progress=None) -> Path:
+    """Encode ``frames`` to H.264 MP4 at ``info``'s fps and size, atomically.
+
+    ``audio_from``: copy that video's audio track (cut to ``frame_range`` when given, so it
+    stays in sync). ``progress(done, total)`` after each frame. Returns the path.
+    """
+    import av
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
+    os.close(fd)
+    total = len(frame_range) if frame_range is not None else info.n_frames
+    try:
+        with av.open(tmp, "w", format="mp4") as out:
+            vs = out.add_stream("libx264", rate=info.fps)
+            vs.width, vs.height = info.width, info.height
+            # 4:2:0 needs even sizes; odd ones keep their exact size in 4:4:4
+            even = info.width % 2 == 0 and info.height % 2 == 0
+            vs.pix_fmt = "yuv420p" if even else "yuv444p"
+            vs.options = {"crf": str(crf), "preset": "medium"}
+            a_in = a_out = None
+            if audio_from is not None and audio_from.info.has_audio:
+                src = av.open(str(audio_from.path))
+                a_in = src.streams.audio[0]
+                a_out = out.add_stream_from_template(a_in)
+            n = 0
+            for frame in frames:
+                frame = np.asarray(frame)
+                if frame.shape != (info.height, info.width, 3) or frame.dtype != np.uint8:
+                    raise VideoError(f"{path}: frame {n} is {frame.shape} {frame.dtype}, expected "
+                                     f"({info.height}, {info.width}, 3) uint8")
+                for packet in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")):
+                    out.mux(packet)
+                n += 1
+                if progress:
+                    progress(n, total)
+            for packet in vs.encode():
+                out.mux(packet)
+            if a_in is not None:
+                start_t = float(frame_range.start / info.fps) if frame_range is not None else 0.0
+                stop_t = float(frame_range.stop / info.fps) if frame_range is not None else float("inf")
+                tb = a_in.time_base
+                shift = int(round(start_t / tb)) if tb else 0
+                for packet in src.demux(a_in):
+                    if packet.dts is None or packet.pts is None:
+                        continue
+                    t = float(packet.pts * tb)
+                    if t < start_t or t >= stop_t:
+                        continue
+                    packet.pts -= shift
+                    packet.dts -= shift
+                    packet.stream = a_out
+                    out.mux(packet)
+                src.close()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

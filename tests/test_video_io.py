@@ -1,0 +1,132 @@
+"""Video I/O: frames in and out, frame rate, size, audio, image folders, atomic writes."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pytest
+
+from vizcraft.video import FrameSource, VideoError, parse_frame_range, write_video
+from vizcraft.video.io import VideoInfo
+
+SHARED_VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
+
+
+def _frames(n, w=160, h=96):
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), (0, 0), 3)
+    return [np.roll(base, 3 * i, axis=1) for i in range(n)]
+
+
+def _clip_with_audio(path: Path, n=24, fps=12, w=160, h=96):
+    """A test clip with a 440 Hz AAC track, made with PyAV."""
+    with av.open(str(path), "w") as out:
+        vs = out.add_stream("libx264", rate=fps)
+        vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
+        aus = out.add_stream("aac", rate=44100)
+        for f in _frames(n, w, h):
+            for p in vs.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                out.mux(p)
+        for p in vs.encode():
+            out.mux(p)
+        t = np.arange(int(44100 * n / fps)) / 44100
+        samples = (0.3 * np.sin(2 * np.pi * 440 * t)).astype(np.float32)[None]
+        for s in range(0, samples.shape[1], 1024):
+            fr = av.AudioFrame.from_ndarray(np.ascontiguousarray(samples[:, s:s + 1024]), format="fltp", layout="mono")
+            fr.sample_rate = 44100
+            for p in aus.encode(fr):
+                out.mux(p)
+        for p in aus.encode():
+            out.mux(p)
+
+
+def test_write_and_read_back(tmp_path):
+    frames = _frames(20)
+    info = VideoInfo(tmp_path / "x", Fraction(25), 160, 96, 20, False, "video")
+    write_video(tmp_path / "a.mp4", iter(frames), info)
+    src = FrameSource(tmp_path / "a.mp4")
+    assert (src.info.width, src.info.height, len(src), src.info.fps) == (160, 96, 20, 25)
+    back = [f for _, f in src.frames()]
+    assert len(back) == 20
+    assert np.mean([np.abs(a.astype(int) - b.astype(int)).mean() for a, b in zip(frames, back)]) < 3
+    assert np.array_equal(src.read(7), back[7])
+    assert [i for i, _ in src.frames([3, 1, 3])] == [1, 3]
+
+
+def test_odd_sizes_keep_their_size(tmp_path):
+    frames = _frames(5, 161, 95)
+    info = VideoInfo(tmp_path / "x", Fraction(30000, 1001), 161, 95, 5, False, "video")
+    write_video(tmp_path / "odd.mp4", frames, info)
+    src = FrameSource(tmp_path / "odd.mp4")
+    assert (src.info.width, src.info.height, src.info.fps) == (161, 95, Fraction(30000, 1001))
+
+
+def test_audio_is_kept_and_cut_with_the_frames(tmp_path):
+    _clip_with_audio(tmp_path / "in.mp4")
+    src = FrameSource(tmp_path / "in.mp4")
+    assert src.info.has_audio and len(src) == 24
+    rng = parse_frame_range("6:18", len(src))
+    write_video(tmp_path / "out.mp4", (f for _, f in src.frames(rng)), src.info, audio_from=src,
+                frame_range=rng)
+    with av.open(str(tmp_path / "out.mp4")) as c:
+        assert c.streams.video[0].frames == 12
+        audio = c.streams.audio[0]
+        dur = sum(float(p.duration * audio.time_base) for p in c.demux(audio) if p.duration)
+    assert dur == pytest.approx(1.0, abs=0.1)        # 12 frames at 12 fps
+
+
+def test_image_folder_source(tmp_path):
+    for i, f in enumerate(_frames(4)):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), f[..., ::-1])
+    src = FrameSource(tmp_path, fps=10)
+    assert src.info.kind == "images" and len(src) == 4 and src.info.fps == 10
+    assert np.array_equal(src.read(2), _frames(4)[2])
+    cv2.imwrite(str(tmp_path / "f999.png"), np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(VideoError, match="f999.png: frame 4 is 10x10"):
+        list(FrameSource(tmp_path).frames())
+
+
+def test_bad_inputs_are_named(tmp_path):
+    with pytest.raises(VideoError, match="nope.mp4: no such file"):
+        FrameSource(tmp_path / "nope.mp4")
+    (tmp_path / "junk.mp4").write_bytes(b"\x00" * 100)
+    with pytest.raises(VideoError, match="junk.mp4: cannot read the video"):
+        FrameSource(tmp_path / "junk.mp4")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(VideoError, match="no images"):
+        FrameSource(tmp_path / "empty")
+    with pytest.raises(VideoError, match="frames 0..9"):
+        parse_frame_range("5:20", 10)
+    assert parse_frame_range("3:", 10) == range(3, 10) and parse_frame_range(None, 4) == range(4)
+
+
+def test_interrupted_write_keeps_the_old_file(tmp_path):
+    target = tmp_path / "keep.mp4"
+    target.write_bytes(b"old")
+    info = VideoInfo(tmp_path / "x", Fraction(25), 160, 96, 5, False, "video")
+
+    def broken():
+        yield _frames(1)[0]
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_video(target, broken(), info)
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.mp4"]
+    with pytest.raises(VideoError, match="frame 0 is"):
+        write_video(target, [np.zeros((10, 10, 3), np.uint8)], info)
+    assert target.read_bytes() == b"old"
+
+
+@pytest.mark.skipif(not (SHARED_VIDEO / "romp_sample_video2.mp4").is_file(), reason="shared video absent")
+def test_real_clip_keeps_fps_size_and_audio(tmp_path):
+    src = FrameSource(SHARED_VIDEO / "romp_sample_video2.mp4")
+    rng = parse_frame_range("0:15", len(src))
+    write_video(tmp_path / "r.mp4", (f for _, f in src.frames(rng)), src.info, audio_from=src, frame_range=rng)
+    out = FrameSource(tmp_path / "r.mp4")
+    assert (out.info.width, out.info.height, out.info.fps, len(out)) == (1920, 1080, src.info.fps, 15)
+    assert out.info.has_audio
