@@ -470,10 +470,11 @@ def demo(
 
 
 # --------------------------------------------------------------------------- body, reshape
-from .reshape.cli import body_app, reshape as _reshape_command  # noqa: E402
+from .reshape.cli import body_app, reshape as _reshape_command, track as _track_command  # noqa: E402
 
 app.add_typer(body_app, name="body")
 app.command("reshape")(_reshape_command)
+app.command("track")(_track_command)
 
 
 def main() -> None:  # pragma: no cover

@@ -29,7 +29,8 @@ from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .posing import FastPoser
 from .shape_space import ShapeSpace, shape_space
 
-__all__ = ["FitSettings", "BodyFit", "fit_person", "silhouette_of", "KEYPOINT_WEIGHTS"]
+__all__ = ["FitSettings", "BodyFit", "fit_person", "fit_vertex_ids", "silhouette_of",
+           "KEYPOINT_WEIGHTS"]
 
 # Detector and model disagree most about hips and face points: trust them less.
 KEYPOINT_WEIGHTS = {"nose": 0.5, "left_eye": 0.3, "right_eye": 0.3, "left_ear": 0.3,
@@ -53,6 +54,8 @@ class FitSettings:
     n_silhouette_vertices: int = 5000
     n_boundary_points: int = 500
     seed: int = 0
+    temporal_weight: float = 2.0      # tracking: pull towards the previous frame's pose
+    point_weight: float = 1.0         # tracking: feature tracks attached to model vertices
 
 
 @dataclass
@@ -143,19 +146,28 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
     return _POSERS[key]
 
 
+def fit_vertex_ids(settings: FitSettings | None = None, space: ShapeSpace | None = None) -> np.ndarray:
+    """The model vertices the fitter evaluates (feature points must attach to these)."""
+    s = settings or FitSettings()
+    return _poser(s.n_silhouette_vertices, s.seed, space or shape_space()).vertex_ids.numpy()
+
+
 def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
                space: ShapeSpace | None = None, init: BodyFit | None = None,
-               progress=None) -> BodyFit:
+               progress=None, points=None, smooth_to: BodyFit | None = None) -> BodyFit:
     """Fit shape, pose and camera to one observed person (see module docstring).
 
     ``init``: a previous fit to start from (tracking: skips the camera/root stage);
-    ``progress(done, total)``: called every iteration.
+    ``progress(done, total)``: called every iteration; ``points``: ``(k, uv)`` - positions
+    in :func:`fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2) (KLT feature
+    tracks); ``smooth_to``: a fit whose pose and camera this one should stay near (temporal
+    smoothness).
     """
     with single_thread():
-        return _fit_person(obs, settings, space, init, progress)
+        return _fit_person(obs, settings, space, init, progress, points, smooth_to)
 
 
-def _fit_person(obs, settings, space, init, progress) -> BodyFit:
+def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
     sp = space or shape_space()
@@ -187,7 +199,7 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
         z = torch.as_tensor(init.lam, dtype=dt) / sigma
         rot = torch.as_tensor(init.rotvecs, dtype=dt).clone()
         log_s = torch.tensor(np.log(init.camera.scale), dtype=dt)
-        off = torch.as_tensor(init.camera.offset, dtype=dt).clone()
+        off_n = torch.as_tensor(init.camera.offset, dtype=dt).clone() / h_px
     else:
         z = torch.zeros(sp.n_components, dtype=dt)
         rot = torch.zeros(len(POSE_JOINTS), 3, dtype=dt)
@@ -203,17 +215,26 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
         centre = torch.tensor([x + bw / 2, y + bh / 2], dtype=dt)
         model_c = torch.stack([(v0[:, 0].max() + v0[:, 0].min()) / 2, -(v0[:, 1].max() + v0[:, 1].min()) / 2])
         log_s = torch.tensor(np.log(scale0), dtype=dt)
-        off = centre - scale0 * model_c
+        off_n = (centre - scale0 * model_c) / h_px
     z.requires_grad_(True)
     rot.requires_grad_(True)
     log_s.requires_grad_(True)
-    off.requires_grad_(True)
+    # the image offset is optimised in units of the person's height (steps of ~1 px)
+    off_n.requires_grad_(True)
 
     flip = torch.tensor([1.0, -1.0], dtype=dt)
+    if points is not None:
+        pt_idx = torch.as_tensor(np.asarray(points[0], np.int64))
+        pt_uv = torch.as_tensor(np.asarray(points[1], float), dtype=dt)
+    if smooth_to is not None:
+        prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
+        prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
+        prev_off = torch.as_tensor(smooth_to.camera.offset, dtype=dt)
     knee_elbow = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
                   (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
 
     def energy(stage: int):
+        off = off_n * h_px
         out = poser((z * sigma)[None], rot[None])
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
@@ -234,6 +255,17 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
             e_cover = (torch.sqrt(d ** 2 + eps ** 2) - eps).mean()
             e = e + s.silhouette_weight * (e_out + e_cover)
             terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
+        if points is not None and len(points[0]):
+            uvp = scale * out["vertices"][0, pt_idx, :2] * flip + off
+            rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
+            e_pts = (rp2 / (rp2 + (s.keypoint_sigma) ** 2)).mean()
+            e = e + s.point_weight * e_pts
+            terms["points"] = float(e_pts.detach())
+        if smooth_to is not None:
+            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) ** 2) \
+                + (((off - prev_off) / h_px) ** 2).sum()
+            e = e + s.temporal_weight * 0.01 * e_t
+            terms["temporal"] = float(e_t.detach())
         e_shape = s.shape_prior * (z ** 2).mean()
         e_pose = s.pose_prior * (rot[1:] ** 2).sum()
         # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
@@ -243,10 +275,10 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
         return e, terms
 
     stages = [
-        ([rot, log_s, off], 0.03, s.iterations[0]),
-        ([rot, log_s, off], 0.03, s.iterations[1]),
-        ([rot, log_s, off], 0.015, s.iterations[2]),
-        ([rot, log_s, off] + ([z] if s.fit_shape else []), 0.015, s.iterations[3]),
+        ([rot, log_s, off_n], 0.03, s.iterations[0]),
+        ([rot, log_s, off_n], 0.03, s.iterations[1]),
+        ([rot, log_s, off_n], 0.015, s.iterations[2]),
+        ([rot, log_s, off_n] + ([z] if s.fit_shape else []), 0.015, s.iterations[3]),
     ]
     if init is not None:
         stages = stages[1:]
@@ -255,7 +287,8 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
     for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
         if n_it <= 0:
             continue
-        opt = torch.optim.Adam([{"params": [p], "lr": lr * (3.0 if p is z else 1.0)} for p in params])
+        lr_scale = {id(z): 3.0, id(off_n): 0.1}
+        opt = torch.optim.Adam([{"params": [p], "lr": lr * lr_scale.get(id(p), 1.0)} for p in params])
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
         for _ in range(n_it):
             opt.zero_grad()
@@ -274,7 +307,7 @@ def _fit_person(obs, settings, space, init, progress) -> BodyFit:
         coeffs = sp.coefficients(lam)[0].numpy()
         out = bm.forward(torch.as_tensor(coeffs)[None], rot.detach()[None])
         verts = out["vertices"][0].numpy()
-        cam = OrthoCamera(float(torch.exp(log_s)), off.detach().numpy().copy())
+        cam = OrthoCamera(float(torch.exp(log_s)), (off_n.detach() * h_px).numpy().copy())
         kp2 = cam.project(out["keypoints"][0].numpy())
     return BodyFit(lam, coeffs, rot.detach().numpy().copy(), cam, verts, kp2, (w, h), h_px,
                    terms, time.perf_counter() - t_start)

@@ -142,7 +142,7 @@ def body_edit(
     height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
     chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
     leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
-    suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests for the edited attributes."),
+    suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests for the edited attributes (e.g. height when editing weight); off: unlocked attributes follow the population's correlations."),
     save_params: Optional[Path] = typer.Option(None, "--save-params", help="Also write the edited body's parameters (JSON, usable with --from)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
@@ -190,7 +190,7 @@ def body_edit(
     if locks:
         out.print(f"locked: {', '.join(locks)}")
     if suggestions and not suggested_locks:
-        out.print(f"suggested locks: {' '.join('--lock ' + s for s in suggestions)} (or --suggested-locks)")
+        out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
     if result.sigma > 3:
         err.print(f"[yellow]note:[/] the edited body is {result.sigma:.1f} standard deviations from "
                   "the population on some shape component (outside the range of real bodies)")
@@ -203,16 +203,19 @@ def reshape(
     height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
     chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
     leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
-    suggested_locks: bool = typer.Option(False, "--suggested-locks", help="Also lock what the editor suggests."),
+    suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests (e.g. height when editing weight)."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
     keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's)."),
     kind: str = typer.Option("affine", help="MLS transform: affine (thesis), similarity or rigid."),
     anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
-    debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Write mask, keypoints, fitted model and control points here."),
+    debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
+    track: Optional[Path] = typer.Option(None, "--track", help="Videos: a track from `vizcraft track` (default: OUT.track.npz, made when missing)."),
+    frames: Optional[str] = typer.Option(None, "--frames", help="Videos: frame range A:B (B exclusive) when tracking."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
-    """Reshape the person in a photo: taller, heavier, slimmer waist... in cm, kg and %."""
+    """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
     import cv2
 
     from ..body.detect import DetectionError, detect_person, keypoints_from_coco, load_mask, parse_person
@@ -224,8 +227,10 @@ def reshape(
     if not input.exists():
         fail(f"no such file: {input}")
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
-        fail(f"{input}: video and image-folder reshaping is not available in this version; "
-             "give a single photo", 2)
+        return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
+                                                  hips=hips, leg=leg, muscle=muscle),
+                              lock, suggested_locks, person, masks, keypoints, kind, anchors,
+                              track, frames, as_json)
     if output.suffix.lower() not in {".jpg", ".jpeg", ".png"}:
         fail(f"{output}: use a .jpg or .png output", 2)
     if output.resolve() == input.resolve():
@@ -285,3 +290,128 @@ def reshape(
     r = result.edit
     out.print(_table(f"reshape {input.name}", {"before": r.before, "after": r.after}))
     out.print(f"wrote {output}" + (f" (debug images in {debug_dir})" if debug_dir else ""))
+
+
+def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool):
+    from .track import track_video
+
+    with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=quiet) as bar:
+        task = bar.add_task("track", total=len(frame_range))
+        return track_video(src, frame_range, output, person=person, masks_dir=masks,
+                           keypoints=keypoints,
+                           progress=lambda d, n: bar.update(task, completed=d, total=n))
+
+
+def _open_video(path: Path):
+    from ..video import FrameSource, VideoError
+
+    try:
+        return FrameSource(path)
+    except VideoError as e:
+        fail(str(e))
+
+
+def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
+                   anchors, track_path, frames, as_json):
+    from ..body.detect import parse_person
+    from ..body.edit import SUGGESTED_LOCKS
+    from ..video import VideoError, parse_frame_range
+    from .track import Track, TrackError
+    from .video import report_path, reshape_video
+    from .warp import KINDS
+
+    if output.suffix.lower() != ".mp4":
+        fail(f"{output}: video output must be .mp4", 2)
+    if output.resolve() == input.resolve():
+        fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+    if kind not in KINDS:
+        fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
+    offsets = _offsets(**attrs)
+    locks = _check_locks(lock)
+    if suggested_locks:
+        locks += sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    try:
+        who = parse_person(person)
+    except ValueError as e:
+        fail(str(e), 2)
+    src = _open_video(input)
+    if track_path is not None:
+        try:
+            track = Track.load(track_path)
+        except TrackError as e:
+            fail(str(e))
+        if Path(track.source).resolve() != input.resolve():
+            fail(f"{track_path}: tracks {track.source}, not {input}; track this input with `vizcraft track`")
+    else:
+        try:
+            frame_range = parse_frame_range(frames, len(src))
+        except VideoError as e:
+            fail(str(e), 2)
+        track_path = output.with_name(output.stem + ".track.npz")
+        track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json)
+    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=as_json) as bar:
+        task = bar.add_task("render", total=len(track.frames))
+        try:
+            report = reshape_video(src, track, offsets, output, locks, kind, anchors,
+                                   progress=lambda d, n: bar.update(task, completed=d, total=n))
+        except ValueError as e:
+            fail(str(e))
+    for p in report["passed_through"]:
+        err.print(f"[yellow]note:[/] frame {p['frame']} passed through unwarped: {p['reason']}", highlight=False)
+    if as_json:
+        emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
+                   "track": str(track_path), "report": str(report_path(output))})
+        return
+    out.print(_table(f"reshape {input.name}", {"before": report["before"], "after": report["after"]}))
+    out.print(f"wrote {output} ({report['frames']} frames; report {report_path(output)}; track {track_path})")
+
+
+def track(
+    input: Path = typer.Argument(..., help="A video file or an image folder."),
+    output: Path = typer.Option(..., "-o", "--output", help="Track file (.npz); an existing one for the same job is resumed."),
+    frames: Optional[str] = typer.Option(None, "--frames", help="Frame range A:B (B exclusive)."),
+    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person mask PNGs, one per frame."),
+    keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number)."),
+    overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write the fitted model over the video (.mp4)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Track the person's shape and pose through a clip (monocular), saved for `reshape --track`."""
+    from ..body.detect import parse_person
+    from ..video import VideoError, parse_frame_range, write_video
+
+    if not input.exists():
+        fail(f"no such file or folder: {input}")
+    if output.suffix.lower() != ".npz":
+        fail(f"{output}: the track file must be .npz", 2)
+    try:
+        who = parse_person(person)
+    except ValueError as e:
+        fail(str(e), 2)
+    src = _open_video(input)
+    try:
+        frame_range = parse_frame_range(frames, len(src))
+    except VideoError as e:
+        fail(str(e), 2)
+    t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json)
+    failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
+    if overlay is not None:
+        def frames_with_model():
+            for k, (_, frame) in enumerate(src.frames(t.frames)):
+                if t.ok[k]:
+                    sil = t.fit(k).silhouette()
+                    frame = frame.copy()
+                    frame[sil] = (0.55 * frame[sil] + [0, 105, 0]).astype(np.uint8)
+                yield frame
+        write_video(overlay, frames_with_model(), src.info, audio_from=src, frame_range=frame_range)
+    if as_json:
+        emit_json({"command": "track", "input": str(input), "output": str(output),
+                   "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed,
+                   "shape": t.lam.tolist(), "overlay": str(overlay) if overlay else None})
+        return
+    for f in failed:
+        err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
+    out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"
+              + (f"; overlay {overlay}" if overlay else ""))

@@ -36,15 +36,32 @@ def feet_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int = 250,
-                  vertex_ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  vertex_ids: np.ndarray | None = None, mask: np.ndarray | None = None,
+                  snap_px: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
     """Source and target control points (N, 2) in pixels for an edited shape: the fixed
-    per-part set plus ``n_contour`` visible outline vertices of this view."""
+    per-part set plus ``n_contour`` visible outline vertices of this view.
+
+    With the person's ``mask``, each outline control within ``snap_px`` of the mask's
+    outline is moved onto it, its target by the same amount: the warp then moves the
+    person's actual outline, not the fitted model's (which is a few pixels off).
+    """
     fixed = control_vertices() if vertex_ids is None else vertex_ids
     outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour)
                if n_contour else np.zeros(0, int))
-    ids = np.union1d(fixed, outline)
     target = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
-    return fit.project(fit.vertices[ids]), fit.project(target[ids])
+    src_fixed, dst_fixed = fit.project(fit.vertices[fixed]), fit.project(target[fixed])
+    src_out, dst_out = fit.project(fit.vertices[outline]), fit.project(target[outline])
+    if mask is not None and len(outline) and mask.any():
+        from scipy.spatial import cKDTree
+
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        edge = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+        d, j = cKDTree(edge).query(src_out)
+        near = d <= snap_px * max(1.0, fit.height_px / 600.0)
+        shift = np.where(near[:, None], edge[j] - src_out, 0.0)
+        src_out, dst_out = src_out + shift, dst_out + shift
+    keep = ~np.isin(outline, fixed)
+    return np.r_[src_fixed, src_out[keep]], np.r_[dst_fixed, dst_out[keep]]
 
 
 def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
@@ -132,8 +149,8 @@ def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person
     obs = observation or detect_person(image, person, name)
     fit = fit_person(obs, fit_settings, progress=progress)
     result = edit_body(Body(fit.coefficients), offsets, locks)
-    src, dst = warp_controls(fit, result.body.coefficients)
     mask = obs.mask if obs.mask is not None else fit.silhouette()
+    src, dst = warp_controls(fit, result.body.coefficients, mask=obs.mask)
     if anchors:
         anchor_pts = background_anchors(mask, fit.height_px)
         falloff = background_falloff(mask, fit.height_px)

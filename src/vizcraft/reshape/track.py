@@ -1,0 +1,283 @@
+"""Monocular tracking of one person through a clip (thesis 4.3.2), saved and resumable.
+
+Per frame the fitter (:func:`~vizcraft.body.fit.fit_person`) minimises keypoint, silhouette,
+feature-track and temporal terms, initialised from the previous frame:
+
+1. person masks and keypoints per frame (mediapipe, or the user's mask PNGs / COCO JSON);
+2. KLT feature tracks for the whole clip first (OpenCV pyramidal Lucas-Kanade with a
+   forward-backward check), each point attached to the model vertex under it in the previous
+   frame, whose projection must then follow it;
+3. shape and pose on the first ``shape_frames`` frames (each frame's shape estimate; their
+   median becomes the clip's shape), then pose only, every frame from the previous one.
+
+Frames where the detector finds nobody (or the fit fails) are kept in the track as failed,
+with the reason, and the next good frame restarts from scratch. The track file (``.npz``) is
+rewritten atomically every few frames; a rerun with the same output resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ..body.detect import DetectionError, PersonObservation, detect_person
+from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids
+from ..body.model import body_model
+from ..body.shape_space import shape_space
+from ..fileio import atomic_write_bytes
+from ..geometry.camera import OrthoCamera
+from ..video.io import FrameSource
+
+__all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError"]
+
+log = logging.getLogger(__name__)
+TRACK_VERSION = 1
+
+
+class TrackError(ValueError):
+    """A track file that cannot be used (named, with the reason)."""
+
+
+def fit_from_state(lam, rotvecs, scale, offset, image_size, height_px) -> BodyFit:
+    """A :class:`BodyFit` rebuilt from stored parameters (full-resolution vertices)."""
+    sp, bm = shape_space(), body_model()
+    coeffs = sp.coefficients(np.asarray(lam))[0].numpy()
+    with torch.no_grad():
+        out = bm.forward(torch.as_tensor(coeffs)[None], torch.as_tensor(np.asarray(rotvecs))[None])
+    cam = OrthoCamera(float(scale), np.asarray(offset, float))
+    verts = out["vertices"][0].numpy()
+    return BodyFit(np.asarray(lam, float), coeffs, np.asarray(rotvecs, float), cam, verts,
+                   cam.project(out["keypoints"][0].numpy()), tuple(image_size), float(height_px))
+
+
+@dataclass
+class Track:
+    """A tracked clip. Arrays are indexed by position in ``frames``.
+
+    frames (F,) frame numbers; ok (F,) bool; lam (M,) the clip's shape; rotvecs (F, 13, 3);
+    scale (F,), offset (F, 2): the scaled-orthographic camera; height_px (F,); masks: PNG
+    bytes per frame (b"" where none); reasons: {frame: why it failed}; source: the input.
+    """
+    source: str
+    info: dict
+    frames: np.ndarray
+    ok: np.ndarray
+    lam: np.ndarray
+    rotvecs: np.ndarray
+    scale: np.ndarray
+    offset: np.ndarray
+    height_px: np.ndarray
+    masks: list = field(default_factory=list)
+    reasons: dict = field(default_factory=dict)
+    done: int = 0            # how many of ``frames`` are tracked (resume point)
+
+    def fit(self, k: int) -> BodyFit:
+        size = (self.info["width"], self.info["height"])
+        return fit_from_state(self.lam, self.rotvecs[k], self.scale[k], self.offset[k], size,
+                              self.height_px[k])
+
+    def mask(self, k: int) -> np.ndarray | None:
+        if not self.masks or not self.masks[k]:
+            return None
+        return cv2.imdecode(np.frombuffer(self.masks[k], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+
+    def save(self, path) -> Path:
+        buf = io.BytesIO()
+        meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
+                "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
+                "shape_space": shape_space().key}
+        masks = np.array([np.frombuffer(m, np.uint8) for m in self.masks] + [np.zeros(0, np.uint8)],
+                         dtype=object)[:-1]
+        np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
+                            lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
+                            height_px=self.height_px, masks=masks)
+        return atomic_write_bytes(Path(path), buf.getvalue())
+
+    @classmethod
+    def load(cls, path) -> "Track":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=True) as z:
+                meta = json.loads(str(z["meta"]))
+                if meta.get("version") != TRACK_VERSION:
+                    raise TrackError(f"{path}: track version {meta.get('version')}, expected {TRACK_VERSION}")
+                if meta.get("shape_space") != shape_space().key:
+                    raise TrackError(f"{path}: made with another body shape space; track again")
+                return cls(meta["source"], meta["info"], z["frames"], z["ok"], z["lam"], z["rotvecs"],
+                           z["scale"], z["offset"], z["height_px"], [bytes(m) for m in z["masks"]],
+                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]))
+        except TrackError:
+            raise
+        except Exception as e:   # noqa: BLE001
+            raise TrackError(f"{path}: not a readable track file ({e})") from e
+
+
+def klt_tracks(frames: list[np.ndarray], masks: list[np.ndarray | None], max_points: int = 150
+               ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each frame t >= 1, ``(points at t-1, the same points at t)`` (each (P, 2)): corners
+    inside the person at t-1 tracked by pyramidal Lucas-Kanade, kept when tracking back
+    returns within a pixel."""
+    out = [(np.zeros((0, 2)), np.zeros((0, 2)))]
+    lk = dict(winSize=(21, 21), maxLevel=3,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    grey = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
+    for t in range(1, len(frames)):
+        m = masks[t - 1]
+        mask8 = None if m is None else cv2.erode(m.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
+        p0 = cv2.goodFeaturesToTrack(grey[t - 1], max_points, 0.01, 5, mask=mask8)
+        if p0 is None:
+            out.append((np.zeros((0, 2)), np.zeros((0, 2))))
+            continue
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(grey[t - 1], grey[t], p0, None, **lk)
+        pb, stb, _ = cv2.calcOpticalFlowPyrLK(grey[t], grey[t - 1], p1, None, **lk)
+        good = (st[:, 0] == 1) & (stb[:, 0] == 1) & (np.linalg.norm((pb - p0)[:, 0], axis=1) < 1.0)
+        out.append((p0[good, 0].astype(float), p1[good, 0].astype(float)))
+    return out
+
+
+def _attach(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
+    """Positions in ``vertex_ids`` of the front-facing fitted vertex under each point, and a
+    mask of the points that found one within ``max_px``."""
+    from scipy.spatial import cKDTree
+
+    from ..render.human import vertex_normals
+
+    if len(points) == 0:
+        return np.zeros(0, int), np.zeros(0, bool)
+    normals = vertex_normals(fit.vertices, body_model().faces)[vertex_ids]
+    front = normals @ (-np.asarray(fit.camera.R)[2]) > 0.2     # facing the camera
+    uv = fit.project(fit.vertices[vertex_ids])
+    cand = np.flatnonzero(front)
+    if len(cand) == 0:
+        return np.zeros(len(points), int), np.zeros(len(points), bool)
+    d, j = cKDTree(uv[cand]).query(points)
+    return cand[j], d <= max_px
+
+
+def _observe(frame, k, idx, masks_dir, keypoints, person, source_name):
+    """The observation of one frame (detector or user files)."""
+    from ..body.detect import keypoints_from_coco, load_mask
+
+    name = f"{source_name} frame {idx}"
+    if keypoints is not None:
+        obs = keypoints_from_coco(keypoints, idx, person if isinstance(person, int) else None,
+                                  (frame.shape[1], frame.shape[0]))
+    else:
+        obs = detect_person(frame, person, name)
+    if masks_dir is not None:
+        files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
+        if k >= len(files):
+            raise DetectionError(f"{masks_dir}: no mask for {name} ({len(files)} mask files)")
+        obs.mask = load_mask(files[k], frame.shape[:2])
+    return obs
+
+
+def _refit_with_clip_shape(track: Track, observations, settings: FitSettings) -> None:
+    """Once the clip's shape is settled, refit the shape frames' poses with it."""
+    for k in range(track.done):
+        if not track.ok[k] or observations[k] is None:
+            continue
+        init = track.fit(k)
+        fit = fit_person(observations[k], settings, init=init)
+        track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
+
+
+def track_video(source: FrameSource, frame_range: range | None = None, output=None, person=None,
+                masks_dir=None, keypoints=None, shape_frames: int = 20,
+                settings: FitSettings | None = None, progress=None, save_every: int = 5) -> Track:
+    """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
+    ``.npz``) as it goes and resumes from it when it already holds part of the same job."""
+    frame_range = frame_range or range(len(source))
+    frames_idx = np.array(list(frame_range))
+    n = len(frames_idx)
+    sp = shape_space()
+    track = None
+    if output is not None and Path(output).exists():
+        try:
+            old = Track.load(output)
+            if old.source == str(source.path) and np.array_equal(old.frames, frames_idx):
+                track = old
+                log.info("resuming %s at frame %d of %d", output, old.done, n)
+        except Exception as e:   # noqa: BLE001 - an unusable old track is simply redone
+            log.warning("%s: starting over (%s)", output, e)
+    if track is None:
+        track = Track(str(source.path), source.info.to_dict(), frames_idx, np.zeros(n, bool),
+                      np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.ones(n), np.zeros((n, 2)),
+                      np.zeros(n), [b""] * n, {}, 0)
+
+    # Frame to frame the body moves little: fewer vertices and iterations than a photo fit.
+    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
+    first = FitSettings(**{**base.__dict__})
+    follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
+    follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
+    vids = fit_vertex_ids(base)
+
+    frames = [f for _, f in source.frames(frames_idx)]
+    observations: list[PersonObservation | None] = [None] * n
+    for k in range(n):
+        try:
+            observations[k] = _observe(frames[k], k, int(frames_idx[k]), masks_dir, keypoints,
+                                       person, source.path.name)
+        except DetectionError as e:
+            observations[k] = None
+            track.reasons[int(frames_idx[k])] = str(e)
+    klt = klt_tracks(frames, [o.mask if o is not None else None for o in observations])
+
+    shapes = []
+    prev: BodyFit | None = track.fit(track.done - 1) if track.done and track.ok[track.done - 1] else None
+    if track.done:
+        shapes = [track.lam] * min(track.done, shape_frames)
+    for k in range(track.done, n):
+        obs = observations[k]
+        idx = int(frames_idx[k])
+        if obs is None:
+            prev = None
+        else:
+            shape_phase = k < shape_frames
+            if prev is None:
+                init = None
+                if not shape_phase and shapes:   # restart with the clip's shape fixed
+                    fit = fit_person(obs, FitSettings(**{**first.__dict__, "fit_shape": False}),
+                                     init=None)
+                    fit = fit_from_state(track.lam, fit.rotvecs, fit.camera.scale, fit.camera.offset,
+                                         fit.image_size, fit.height_px)
+                else:
+                    fit = fit_person(obs, first, init=init)
+            else:
+                pts_prev, pts_cur = klt[k]
+                ids, ok_pts = _attach(pts_prev, prev, vids)
+                points = (ids[ok_pts], pts_cur[ok_pts]) if ok_pts.any() else None
+                init = prev
+                if not shape_phase:   # the clip's shape from here on
+                    init = fit_from_state(track.lam, prev.rotvecs, prev.camera.scale,
+                                          prev.camera.offset, prev.image_size, prev.height_px)
+                fit = fit_person(obs, follow if shape_phase else follow_fixed, init=init,
+                                 points=points, smooth_to=prev)
+            if shape_phase:
+                shapes.append(fit.lam)
+                track.lam = np.median(np.array(shapes), axis=0)
+            track.ok[k] = True
+            track.rotvecs[k], track.scale[k] = fit.rotvecs, fit.camera.scale
+            track.offset[k], track.height_px[k] = fit.camera.offset, fit.height_px
+            if obs.mask is not None:
+                track.masks[k] = cv2.imencode(".png", obs.mask.astype(np.uint8) * 255)[1].tobytes()
+            prev = fit
+            track.reasons.pop(idx, None)
+        track.done = k + 1
+        if track.done == min(shape_frames, n):
+            _refit_with_clip_shape(track, observations,
+                                   FitSettings(**{**follow_fixed.__dict__, "iterations": (0, 0, 0, 20)}))
+        if output is not None and (track.done % save_every == 0 or track.done == n):
+            track.save(output)
+        if progress:
+            progress(track.done, n)
+    if output is not None:
+        track.save(output)
+    return track

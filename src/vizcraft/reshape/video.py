@@ -1,0 +1,69 @@
+"""Reshaping every frame of a tracked clip consistently (thesis 4.4.2).
+
+One edit of the clip's shape (the tracked shape is constant), applied in every frame's
+tracked pose: the same warp controls as for photos, projected per frame. Frames without a
+usable fit pass through unwarped and are listed, with the reason, in the JSON report written
+beside the output. The input is never overwritten; the output is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..body.edit import Body, edit_body
+from ..fileio import atomic_write_bytes
+from ..video.io import FrameSource, write_video
+from .photo import apply_warp, background_anchors, background_falloff, warp_controls
+from .track import Track
+
+__all__ = ["reshape_video", "report_path"]
+
+
+def report_path(output) -> Path:
+    """``out.mp4`` -> ``out.report.json``."""
+    output = Path(output)
+    return output.with_name(output.stem + ".report.json")
+
+
+def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
+                  kind: str = "affine", anchors: bool = True, progress=None) -> dict:
+    """Warp every tracked frame of ``source`` by the edit; returns the report (also saved)."""
+    output = Path(output)
+    if output.resolve() == Path(source.path).resolve():
+        raise ValueError(f"{output}: refusing to overwrite the input")
+    body = Body.from_pca(track.lam)
+    edit = edit_body(body, offsets, locks)
+    passed: dict[int, str] = {}
+    frames_idx = [int(i) for i in track.frames]
+
+    def frames():
+        for k, (idx, frame) in enumerate(source.frames(frames_idx)):
+            if not track.ok[k]:
+                passed[idx] = track.reasons.get(idx, "no fit")
+                yield frame
+                continue
+            fit = track.fit(k)
+            mask = track.mask(k)
+            if mask is None:
+                mask = fit.silhouette()
+            src, dst = warp_controls(fit, edit.body.coefficients, mask=mask)
+            if anchors:
+                a, fall = background_anchors(mask, fit.height_px), background_falloff(mask, fit.height_px)
+            else:
+                a, fall = np.zeros((0, 2)), None
+            out, _ = apply_warp(frame, src, dst, kind, a, falloff=fall)
+            yield out
+
+    frame_range = range(frames_idx[0], frames_idx[-1] + 1)
+    write_video(output, frames(), source.info, audio_from=source, frame_range=frame_range,
+                progress=progress)
+    report = {"version": 1, "input": str(source.path), "output": str(output),
+              "frames": len(frames_idx), "first_frame": frames_idx[0],
+              "passed_through": [{"frame": f, "reason": r} for f, r in sorted(passed.items())],
+              "before": edit.before, "after": edit.after, "requested": edit.requested,
+              "locks": list(edit.locks), "sigma": edit.sigma, "video": source.info.to_dict()}
+    atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
+    return report

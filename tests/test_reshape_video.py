@@ -1,0 +1,125 @@
+"""Tracking a synthetic clip and reshaping every frame; track files; the video commands."""
+
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vizcraft.cli import app
+from vizcraft.fixtures.humans import make_synthetic_clip, room_background
+from vizcraft.reshape.track import Track, TrackError, track_video
+from vizcraft.reshape.video import report_path, reshape_video
+from vizcraft.video import FrameSource, write_video
+from vizcraft.video.io import VideoInfo
+
+N, W, H, BLANK = 10, 320, 400, 6
+
+
+@pytest.fixture(scope="module")
+def clip_file(tmp_path_factory):
+    """A 10-frame synthetic clip whose frame 6 shows nobody (the empty room)."""
+    clip = make_synthetic_clip(N, W, H)
+    frames = list(clip.frames)
+    frames[BLANK] = room_background(W, H, 0)
+    path = tmp_path_factory.mktemp("clip") / "walk.mp4"
+    write_video(path, frames, VideoInfo(path, Fraction(12), W, H, N, False, "video"))
+    return clip, path
+
+
+@pytest.fixture(scope="module")
+def tracked(clip_file, tmp_path_factory):
+    clip, path = clip_file
+    out = tmp_path_factory.mktemp("track") / "walk.track.npz"
+    return track_video(FrameSource(path), output=out, shape_frames=4), out
+
+
+def test_tracking_follows_the_person(clip_file, tracked, record_property):
+    clip, _ = clip_file
+    track, _ = tracked
+    assert list(track.ok) == [k != BLANK for k in range(N)]
+    assert "no person found" in track.reasons[BLANK] and "walk.mp4 frame 6" in track.reasons[BLANK]
+    ious, errs = [], []
+    for k in range(N):
+        if k == BLANK:
+            continue
+        fit = track.fit(k)
+        sil = fit.silhouette()
+        ious.append((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum())
+        errs.append(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
+                    / clip.height_px)
+    record_property("run_summary", f"tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
+                    f"joint error max {100 * max(errs):.2f} % of body height")
+    assert min(ious) >= 0.85 and max(errs) <= 0.03
+
+
+def test_track_file_round_trip_and_errors(tracked, tmp_path):
+    track, path = tracked
+    again = Track.load(path)
+    assert np.array_equal(again.ok, track.ok) and np.allclose(again.rotvecs, track.rotvecs)
+    assert again.mask(0) is not None and again.mask(0).any()
+    (tmp_path / "bad.npz").write_bytes(b"junk")
+    with pytest.raises(TrackError, match="bad.npz: not a readable track file"):
+        Track.load(tmp_path / "bad.npz")
+
+
+def test_interrupted_tracking_resumes(clip_file, tmp_path):
+    _, path = clip_file
+    out = tmp_path / "t.npz"
+    src = FrameSource(path)
+
+    def stop_at_3(done, total):
+        if done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        track_video(src, range(0, 5), out, shape_frames=2, save_every=1, progress=stop_at_3)
+    assert Track.load(out).done == 3
+    seen = []
+    t = track_video(src, range(0, 5), out, shape_frames=2, save_every=1,
+                    progress=lambda d, n: seen.append(d))
+    assert seen == [4, 5] and t.done == 5 and t.ok.all()
+
+
+def test_reshape_every_frame(clip_file, tracked, tmp_path):
+    clip, path = clip_file
+    track, _ = tracked
+    src = FrameSource(path)
+    out = tmp_path / "fat.mp4"
+    report = reshape_video(src, track, {"weight": 10.0}, out, locks=["height"])
+    res = FrameSource(out)
+    assert (res.info.width, res.info.height, len(res), res.info.fps) == (W, H, N, Fraction(12))
+    assert report["passed_through"] == [{"frame": BLANK, "reason": track.reasons[BLANK]}]
+    assert json.loads(report_path(out).read_text())["after"]["weight"] == pytest.approx(
+        report["before"]["weight"] + 10, abs=1)
+    before = [f for _, f in src.frames()]
+    after = [f for _, f in res.frames()]
+    # pixels that changed by more than re-encoding does (it changes a few levels at most)
+    changed = [(np.abs(a.astype(int) - b.astype(int)).max(-1) > 40).mean() for a, b in zip(before, after)]
+    assert changed[BLANK] < 0.001                     # passed through
+    assert all(c > 0.005 for k, c in enumerate(changed) if k != BLANK), changed
+    with pytest.raises(ValueError, match="overwrite the input"):
+        reshape_video(src, track, {"weight": 1.0}, path)
+
+
+def test_cli_track_then_reshape(clip_file, tmp_path):
+    _, path = clip_file
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(path), "-o", str(tmp_path / "t.npz"), "--frames", "0:3",
+                              "--overlay", str(tmp_path / "overlay.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert r["tracked"] == 3 and r["failed"] == [] and len(FrameSource(tmp_path / "overlay.mp4")) == 3
+    res = runner.invoke(app, ["reshape", str(path), "--track", str(tmp_path / "t.npz"), "--waist", "-4cm",
+                              "-o", str(tmp_path / "slim.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert r["frames"] == 3 and r["after"]["waist"] - r["before"]["waist"] == pytest.approx(-4, abs=1)
+    assert "height" in r["locks"]                     # the suggested locks are on by default
+    res = runner.invoke(app, ["reshape", str(path), "--weight", "+1kg", "-o", str(path)])
+    assert res.exit_code == 2 and "overwrite" in res.output
+    res = runner.invoke(app, ["track", str(tmp_path / "missing.mp4"), "-o", str(tmp_path / "x.npz")])
+    assert res.exit_code == 1 and "missing.mp4" in res.output
