@@ -6,8 +6,9 @@ edits land within 1 cm / 1 kg with locked attributes drifting <= 1 cm / 1 kg, th
 bodies within 3 population standard deviations.
 
 The warp is timed as a video frame would be: the controls (fixed per-part set plus outline
-vertices of the fitted body), anchors and falloff are given, and the timing covers the
-backward map on the coarse grid, its interpolation, the falloff and cv2.remap.
+vertices of the fitted body, projected) are given; the timing covers the frame's background
+anchors and falloff (from its mask), the backward map on the coarse grid, its interpolation
+and cv2.remap.
 
     .venv/bin/python benchmarks/reshape_photo.py [--bodies 100] [--repeats 20]
 """
@@ -27,23 +28,30 @@ def time_warp(width: int, height: int, repeats: int) -> dict:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.fit import fit_person
     from vizcraft.fixtures.humans import make_synthetic_photo
-    from vizcraft.reshape.photo import apply_warp, background_anchors, background_falloff, warp_controls
+    from vizcraft.reshape.photo import (apply_warp, background_anchors, background_falloff,
+                                        outside_distance, warp_controls)
 
     # a person filling ~80 % of the frame height, as in the thesis's footage
     photo = make_synthetic_photo(width=width, height=height, distance=14.0)
     obs = detect_person(photo.image)
     fit = fit_person(obs)
     edited = edit_body(Body(fit.coefficients), {"weight": 8.0, "waist": -4.0})
-    src, dst = warp_controls(fit, edited.body.coefficients)
+    src, dst = warp_controls(fit, edited.body.coefficients, mask=obs.mask)
     anchors = background_anchors(obs.mask, fit.height_px)
-    falloff = background_falloff(obs.mask, fit.height_px)
-    apply_warp(photo.image, src, dst, "affine", anchors, falloff=falloff)   # warm-up
+
+    def frame(kind):
+        dist = outside_distance(obs.mask)
+        a = background_anchors(obs.mask, fit.height_px, dist=dist)
+        fall = background_falloff(obs.mask, fit.height_px, dist=dist)
+        return apply_warp(photo.image, src, dst, kind, a, falloff=fall)
+
+    frame("affine")   # warm-up
     times = {}
     for kind in ("affine", "similarity", "rigid"):
         t = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            apply_warp(photo.image, src, dst, kind, anchors, falloff=falloff)
+            frame(kind)
             t.append(time.perf_counter() - t0)
         times[kind] = round(1000 * statistics.median(t), 2)
     return {"size": f"{width}x{height}", "controls": int(len(src)), "anchors": int(len(anchors)),

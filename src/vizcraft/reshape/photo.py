@@ -25,7 +25,7 @@ from .controls import contour_vertices, control_vertices
 from .warp import backward_map
 
 __all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "background_anchors",
-           "background_falloff", "feet_aligned", "apply_warp", "write_debug"]
+           "background_falloff", "outside_distance", "feet_aligned", "apply_warp", "write_debug"]
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +64,19 @@ def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int 
     return np.r_[src_fixed, src_out[keep]], np.r_[dst_fixed, dst_out[keep]]
 
 
+def outside_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 distance (px) from each pixel to the person's mask (0 inside)."""
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+
+
 def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
-                       ring_spacing: float = 0.05, grid_spacing: float = 0.12) -> np.ndarray:
+                       ring_spacing: float = 0.08, grid_spacing: float = 0.12,
+                       dist: np.ndarray | None = None) -> np.ndarray:
     """Fixed points (N, 2): a ring around the person ``margin`` x person height outside the
     mask (one every ``ring_spacing`` x height) and a grid further out, so the deformation
-    stops before the background."""
+    stops before the background. ``dist``: :func:`outside_distance` of the mask, if known."""
     h, w = mask.shape
-    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    dist = outside_distance(mask) if dist is None else dist
     ring = (dist > margin * height_px).astype(np.uint8)
     contours, _ = cv2.findContours(1 - ring, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     step = max(4, int(ring_spacing * height_px))
@@ -86,11 +92,11 @@ def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
 
 
 def background_falloff(mask: np.ndarray, height_px: float, inner: float = 0.08,
-                       outer: float = 0.15) -> np.ndarray:
+                       outer: float = 0.15, dist: np.ndarray | None = None) -> np.ndarray:
     """(H, W) float32 weight: 1 within ``inner`` x person height of the mask, 0 beyond
     ``outer``, smooth in between. Multiplying the warp's displacement by it leaves the far
     background exactly where it was (straight lines stay straight)."""
-    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    dist = outside_distance(mask) if dist is None else dist
     t = np.clip((outer * height_px - dist) / max((outer - inner) * height_px, 1e-6), 0, 1)
     return (t * t * (3 - 2 * t)).astype(np.float32)
 
@@ -152,8 +158,9 @@ def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person
     mask = obs.mask if obs.mask is not None else fit.silhouette()
     src, dst = warp_controls(fit, result.body.coefficients, mask=obs.mask)
     if anchors:
-        anchor_pts = background_anchors(mask, fit.height_px)
-        falloff = background_falloff(mask, fit.height_px)
+        dist = outside_distance(mask)
+        anchor_pts = background_anchors(mask, fit.height_px, dist=dist)
+        falloff = background_falloff(mask, fit.height_px, dist=dist)
     else:
         anchor_pts, falloff = np.zeros((0, 2)), None
     out, maps = apply_warp(image, src, dst, kind, anchor_pts, falloff=falloff)

@@ -16,7 +16,7 @@ import numpy as np
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..video.io import FrameSource, write_video
-from .photo import apply_warp, background_anchors, background_falloff, warp_controls
+from .photo import apply_warp, background_anchors, background_falloff, outside_distance, warp_controls
 from .track import Track
 
 __all__ = ["reshape_video", "report_path"]
@@ -51,7 +51,9 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
                 mask = fit.silhouette()
             src, dst = warp_controls(fit, edit.body.coefficients, mask=mask)
             if anchors:
-                a, fall = background_anchors(mask, fit.height_px), background_falloff(mask, fit.height_px)
+                dist = outside_distance(mask)
+                a = background_anchors(mask, fit.height_px, dist=dist)
+                fall = background_falloff(mask, fit.height_px, dist=dist)
             else:
                 a, fall = np.zeros((0, 2)), None
             out, _ = apply_warp(frame, src, dst, kind, a, falloff=fall)
