@@ -143,8 +143,14 @@ def test_interrupting_analyze_stops_promptly_and_keeps_finished_work(tmp_path, s
         [sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir), "--workers", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    def catalogued() -> int:   # entries the catalog holds (a shape file alone is not finished)
+        try:
+            return len(Corpus(corpus_dir).names()) if (corpus_dir / "catalog.sqlite").exists() else 0
+        except Exception:   # noqa: BLE001 - the catalog may be mid-creation
+            return 0
+
     deadline = time.time() + 60
-    while time.time() < deadline and len(list((corpus_dir / "shapes").glob("*.npz"))) < 2:
+    while time.time() < deadline and catalogued() < 2:
         time.sleep(0.05)
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=20)
