@@ -22,6 +22,10 @@ def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):
     pair = np.asarray(Image.open(result["outputs"]["reshape_before_after"]).convert("RGB"))
     half = pair.shape[1] // 2
     assert np.abs(pair[:, :half].astype(int) - pair[:, half:].astype(int)).max() > 50   # reshaped
+    from vizcraft.video import FrameSource
+
+    video = FrameSource(result["outputs"]["reshape_video_before_after"])
+    assert len(video) == 12 and video.info.width == 2 * 320
     # running it again reuses the analysed corpus
     again = run_demo(tmp_path / "demo", per_category=1, tools=())
     assert again["analysed"] == 0 and again["unchanged"] == len(truths)

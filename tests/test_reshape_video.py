@@ -123,3 +123,25 @@ def test_cli_track_then_reshape(clip_file, tmp_path):
     assert res.exit_code == 2 and "overwrite" in res.output
     res = runner.invoke(app, ["track", str(tmp_path / "missing.mp4"), "-o", str(tmp_path / "x.npz")])
     assert res.exit_code == 1 and "missing.mp4" in res.output
+
+
+MOCAP = __import__("pathlib").Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
+
+
+@pytest.mark.skipif(not (MOCAP / "cmu_via_bvh11" / "131_02.bvh").is_file(), reason="shared mocap absent")
+def test_tracking_a_retargeted_mocap_clip(tmp_path, record_property):
+    """An Anny body of known shape moving as CMU subject 131, tracked from its pixels."""
+    clip = make_synthetic_clip(14, W, H, motion=MOCAP / "cmu_via_bvh11" / "131_02.bvh", fps=10)
+    path = tmp_path / "mocap.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(10), W, H, 14, False, "video"))
+    track = track_video(FrameSource(path), shape_frames=6)
+    ious, errs = [], []
+    for k in range(14):
+        fit = track.fit(k)
+        sil = fit.silhouette()
+        ious.append((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum())
+        errs.append(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
+                    / clip.height_px)
+    record_property("run_summary", f"mocap clip tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
+                    f"joint error mean {100 * np.mean(errs):.2f} % max {100 * max(errs):.2f} %")
+    assert track.ok.all() and min(ious) >= 0.78 and max(errs) <= 0.03

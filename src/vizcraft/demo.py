@@ -15,7 +15,8 @@ from .render.views import render_shape
 
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
-             seed: int = 0, cell: int = 256, tools: tuple[str, ...] = ("blend", "reshape")) -> dict:
+             seed: int = 0, cell: int = 256,
+             tools: tuple[str, ...] = ("blend", "reshape", "video")) -> dict:
     """Generate the procedural corpus, analyse it, and write contact sheets.
 
     Writes under ``output``: ``models/`` (GLB files with ``.truth.json`` sidecars),
@@ -59,6 +60,10 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
         from .reshape.demo import run_reshape_demo
 
         reshape_outputs = run_reshape_demo(output, progress)
+    if "video" in tools:
+        from .reshape.demo import run_video_demo
+
+        reshape_outputs.update(run_video_demo(output, progress))
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),

@@ -55,3 +55,32 @@ def run_reshape_demo(output, progress=None) -> dict:
     if progress:
         progress(3, 3, "reshape: done")
     return {k: str(v) for k, v in paths.items()}
+
+
+def run_video_demo(output, progress=None, n_frames: int = 12) -> dict:
+    """Track and reshape a built-in synthetic clip; writes ``reshape_video_before_after.mp4``
+    (input and result side by side), the reshaped clip and its report."""
+    from fractions import Fraction
+
+    from ..fixtures.humans import make_synthetic_clip
+    from ..video import FrameSource, write_video
+    from ..video.io import VideoInfo
+    from .track import track_video
+    from .video import report_path, reshape_video
+
+    output = Path(output)
+    clip = make_synthetic_clip(n_frames)
+    h, w = clip.frames[0].shape[:2]
+    src_path = output / "reshape_video_input.mp4"
+    write_video(src_path, clip.frames, VideoInfo(src_path, Fraction(12), w, h, n_frames, False, "video"))
+    src = FrameSource(src_path)
+    track = track_video(src, output=output / "reshape_video.track.npz",
+                        progress=(lambda d, n: progress(d, n, "video: tracking")) if progress else None)
+    out = output / "reshape_video_output.mp4"
+    reshape_video(src, track, {"weight": 12.0, "waist": -3.0}, out, locks=["height"],
+                  progress=(lambda d, n: progress(d, n, "video: reshaping")) if progress else None)
+    both = output / "reshape_video_before_after.mp4"
+    pairs = (np.hstack([a, b]) for (_, a), (_, b) in zip(src.frames(), FrameSource(out).frames()))
+    write_video(both, pairs, VideoInfo(both, Fraction(12), 2 * w, h, n_frames, False, "video"))
+    return {"reshape_video_before_after": str(both), "reshape_video_output": str(out),
+            "reshape_video_report": str(report_path(out))}
