@@ -50,6 +50,7 @@ class FitSettings:
     silhouette_weight: float = 20.0
     shape_prior: float = 0.002
     pose_prior: float = 0.002
+    upright_prior: float = 0.005
     fit_shape: bool = True
     n_silhouette_vertices: int = 5000
     n_boundary_points: int = 500
@@ -267,7 +268,9 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             e = e + s.temporal_weight * 0.01 * e_t
             terms["temporal"] = float(e_t.detach())
         e_shape = s.shape_prior * (z ** 2).mean()
-        e_pose = s.pose_prior * (rot[1:] ** 2).sum()
+        e_pose = s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
+        # people mostly stand upright: a weak prior against pitching or rolling the whole body
+        e_pose = e_pose + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
         # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
         e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in knee_elbow)
         e = e + e_shape + e_pose + 0.05 * e_limit

@@ -43,6 +43,11 @@ POSE_JOINTS = (
     "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R", "foot.L", "foot.R",
 )
 
+# The shoulder girdle follows the arm: this share of each upper-arm rotation is applied at the
+# shoulder (shoulder01) bone, the rest at the upper arm, so raised arms do not tear the armpit
+# (linear blend skinning collapses skin blended across one large joint rotation).
+SHOULDER_SHARE = 0.3
+
 # Anny's COCO regressor labels, in its order (23: the 17 COCO joints plus 6 foot points).
 KEYPOINTS = (
     "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
@@ -114,6 +119,9 @@ class BodyModel:
         self.phenotype_labels = list(anny_model.phenotype_labels)
         assert tuple(self.phenotype_labels) == PHENOTYPES, self.phenotype_labels
         self.pose_bone_indices = torch.tensor([self.bone_labels.index(b) for b in POSE_JOINTS])
+        self._arm_joints = torch.tensor([POSE_JOINTS.index("upperarm01.L"), POSE_JOINTS.index("upperarm01.R")])
+        self._shoulder_bones = torch.tensor([self.bone_labels.index("shoulder01.L"),
+                                             self.bone_labels.index("shoulder01.R")])
         self._keypoints = anny.KeypointsRegressor.coco(anny_model)
         assert tuple(self._keypoints.labels) == KEYPOINTS, self._keypoints.labels
         # Dominant bone per vertex (for part-wise control points and clothing colours).
@@ -163,14 +171,18 @@ class BodyModel:
         tz = torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3)
         tz = torch.stack([tz[..., 0], -tz[..., 2], tz[..., 1]], -1)
         eye = torch.eye(4, dtype=self.dtype).expand(b, len(self.bone_labels), 4, 4)
-        rot = axis_angle_to_matrix(rz)                          # (B, P, 3, 3)
+        arm = rz[:, self._arm_joints]
+        share = torch.ones(rz.shape[1], 1, dtype=self.dtype)
+        share[self._arm_joints] = 1.0 - SHOULDER_SHARE
+        # same axis, so shoulder then upper arm compose to the full rotation
+        rot = axis_angle_to_matrix(torch.cat([rz * share, SHOULDER_SHARE * arm], 1))
+        idx = torch.cat([self.pose_bone_indices, self._shoulder_bones])
         top = torch.cat([rot, torch.zeros(b, rot.shape[1], 3, 1, dtype=self.dtype)], -1)
         bottom = eye[:, :1, 3:4, :].expand(b, rot.shape[1], 1, 4)
-        moved = torch.cat([top, bottom], -2)
-        moved = moved.clone()
+        moved = torch.cat([top, bottom], -2).clone()
         moved[:, 0, :3, 3] = tz
         out = eye.clone()
-        out[:, self.pose_bone_indices] = moved
+        out[:, idx] = moved
         return out
 
     def forward(self, coefficients: torch.Tensor, rotvecs: torch.Tensor | None = None,

@@ -1,0 +1,39 @@
+"""Real clips (../shared/data/video): track a few frames and reshape them end to end, writing
+the overlay and output videos. Skipped when the shared data is absent."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vizcraft.cli import app
+from vizcraft.video import FrameSource
+
+VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
+CLIPS = ["romp_sample_video2.mp4", "mmhuman3d_single_person_demo.mp4", "mmpose_demo.mp4"]
+
+
+@pytest.mark.skipif(not VIDEO.is_dir(), reason=f"shared videos not found at {VIDEO}")
+@pytest.mark.parametrize("name", CLIPS)
+def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
+    src = VIDEO / name
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(src), "-o", str(tmp_path / "t.npz"), "--frames", "0:4",
+                              "--overlay", str(tmp_path / "overlay.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["reshape", str(src), "--track", str(tmp_path / "t.npz"),
+                              "--weight", "+8kg", "-o", str(tmp_path / "out.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    inp, out = FrameSource(src), FrameSource(tmp_path / "out.mp4")
+    assert (out.info.width, out.info.height, out.info.fps, len(out)) == (
+        inp.info.width, inp.info.height, inp.info.fps, 4)
+    assert out.info.has_audio == inp.info.has_audio
+    assert len(FrameSource(tmp_path / "overlay.mp4")) == 4
+    changed = [np.abs(a.astype(int) - b.astype(int)).max(-1).__gt__(40).mean()
+               for (_, a), (_, b) in zip(inp.frames(range(4)), out.frames())]
+    record_property("run_summary", f"{name}: {inp.info.width}x{inp.info.height}, share of pixels "
+                    f"changed per frame {', '.join(f'{c:.3f}' for c in changed)}")
+    assert all(c > 0.0005 for c in changed)
