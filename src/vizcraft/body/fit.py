@@ -50,7 +50,7 @@ class FitSettings:
     silhouette_weight: float = 20.0
     shape_prior: float = 0.002
     pose_prior: float = 0.002
-    upright_prior: float = 0.005
+    upright_prior: float = 0.001
     fit_shape: bool = True
     n_silhouette_vertices: int = 5000
     n_boundary_points: int = 500

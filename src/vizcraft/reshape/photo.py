@@ -25,7 +25,7 @@ from .controls import contour_vertices, control_vertices
 from .warp import backward_map
 
 __all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "background_anchors",
-           "background_falloff", "outside_distance", "feet_aligned", "apply_warp", "write_debug"]
+           "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug"]
 
 log = logging.getLogger(__name__)
 
@@ -155,16 +155,34 @@ def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person
     obs = observation or detect_person(image, person, name)
     fit = fit_person(obs, fit_settings, progress=progress)
     result = edit_body(Body(fit.coefficients), offsets, locks)
-    mask = obs.mask if obs.mask is not None else fit.silhouette()
-    src, dst = warp_controls(fit, result.body.coefficients, mask=obs.mask)
+    w = warp_person(image, fit, result.body.coefficients, obs.mask, kind, anchors)
+    return PhotoReshape(w.image, obs, fit, result, w.src, w.dst, w.anchors, w.maps, list(obs.notices))
+
+
+@dataclass
+class PersonWarp:
+    """One warped image: the result, its backward maps, the controls and anchors used."""
+    image: np.ndarray
+    maps: tuple[np.ndarray, np.ndarray]
+    src: np.ndarray
+    dst: np.ndarray
+    anchors: np.ndarray
+
+
+def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray,
+                mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True) -> PersonWarp:
+    """Warp the fitted person in ``image`` into the edited shape (same pose). ``mask``: the
+    person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff."""
+    outline_mask = mask if mask is not None else fit.silhouette()
+    src, dst = warp_controls(fit, edited_coefficients, mask=mask)
     if anchors:
-        dist = outside_distance(mask)
-        anchor_pts = background_anchors(mask, fit.height_px, dist=dist)
-        falloff = background_falloff(mask, fit.height_px, dist=dist)
+        dist = outside_distance(outline_mask)
+        anchor_pts = background_anchors(outline_mask, fit.height_px, dist=dist)
+        falloff = background_falloff(outline_mask, fit.height_px, dist=dist)
     else:
         anchor_pts, falloff = np.zeros((0, 2)), None
     out, maps = apply_warp(image, src, dst, kind, anchor_pts, falloff=falloff)
-    return PhotoReshape(out, obs, fit, result, src, dst, anchor_pts, maps, list(obs.notices))
+    return PersonWarp(out, maps, src, dst, anchor_pts)
 
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:

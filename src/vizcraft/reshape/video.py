@@ -11,12 +11,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..video.io import FrameSource, write_video
-from .photo import apply_warp, background_anchors, background_falloff, outside_distance, warp_controls
+from .photo import warp_person
 from .track import Track
 
 __all__ = ["reshape_video", "report_path"]
@@ -45,19 +43,8 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
                 passed[idx] = track.reasons.get(idx, "no fit")
                 yield frame
                 continue
-            fit = track.fit(k)
-            mask = track.mask(k)
-            if mask is None:
-                mask = fit.silhouette()
-            src, dst = warp_controls(fit, edit.body.coefficients, mask=mask)
-            if anchors:
-                dist = outside_distance(mask)
-                a = background_anchors(mask, fit.height_px, dist=dist)
-                fall = background_falloff(mask, fit.height_px, dist=dist)
-            else:
-                a, fall = np.zeros((0, 2)), None
-            out, _ = apply_warp(frame, src, dst, kind, a, falloff=fall)
-            yield out
+            yield warp_person(frame, track.fit(k), edit.body.coefficients, track.mask(k),
+                              kind, anchors).image
 
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
     write_video(output, frames(), source.info, audio_from=source, frame_range=frame_range,

@@ -1,0 +1,101 @@
+"""Benchmark: video reshaping - tracking time per frame, whole-pipeline speed, accuracy.
+
+Prints one JSON object. Goals (issue #6, spec reshape.md) on this 2-core CPU machine:
+tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for four views
+(not implemented yet: reported as null); warping <= 20 ms per frame at 720x576 and <= 60 ms at
+1080p (measured by benchmarks/reshape_photo.py, repeated here); the whole reshaping pipeline
+(decode, warp, encode) in frames per second; on a synthetic clip with ground truth, silhouette
+IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
+body that the warp closes in every frame (goal >= 70 %).
+
+    .venv/bin/python benchmarks/reshape_video.py [--frames 20] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reshape_photo import time_warp  # noqa: E402  (the same per-frame warp timing)
+
+EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
+
+
+def main() -> None:
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.body.model import body_model
+    from vizcraft.fixtures.humans import make_synthetic_clip, pose_body
+    from vizcraft.render.human import render_body
+    from vizcraft.reshape.photo import feet_aligned, warp_person
+    from vizcraft.reshape.track import track_video
+    from vizcraft.reshape.video import reshape_video
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    default_mocap = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap" / "cmu_via_bvh11" / "131_02.bvh"
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--width", type=int, default=480)
+    ap.add_argument("--height", type=int, default=600)
+    ap.add_argument("--mocap", type=Path, default=default_mocap if default_mocap.is_file() else None)
+    args = ap.parse_args()
+    n, w, h = args.frames, args.width, args.height
+    clip = make_synthetic_clip(n, w, h, motion=args.mocap, fps=10)
+    result = {"benchmark": "reshape_video", "machine": "2-core CPU, no GPU",
+              "clip": {"frames": n, "size": f"{w}x{h}", "motion": str(args.mocap) if args.mocap else "built-in blend"},
+              "goals": {"track_s_per_frame_mono": 1.0, "track_s_per_frame_4view": 3.0,
+                        "warp_720x576_ms": 20, "warp_1080p_ms": 60, "symdiff_closed": 0.7}}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clip.mp4"
+        write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
+        src = FrameSource(path)
+        times = []
+        t0 = time.perf_counter()
+        track = track_video(src, progress=lambda d, total: times.append(time.perf_counter()))
+        t_total = time.perf_counter() - t0
+        per_frame = np.diff([t0] + times)
+        result["tracking"] = {"s_per_frame_median": round(float(np.median(per_frame)), 3),
+                              "s_first_frame": round(float(per_frame[0]), 2),
+                              "s_total": round(t_total, 1), "four_view_s_per_frame": None}
+        t0 = time.perf_counter()
+        reshape_video(src, track, EDIT, Path(tmp) / "out.mp4")
+        t_pipe = time.perf_counter() - t0
+        result["pipeline_fps"] = round(n / t_pipe, 2)
+
+        truth = edit_body(clip.body, EDIT)
+        faces = body_model().faces
+        fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
+        ious, errs, closed = [], [], []
+        for k in range(n):
+            fit = track.fit(k)
+            sil = fit.silhouette()
+            ious.append(float((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum()))
+            errs.append(float(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
+                              / clip.height_px))
+            v_src, _ = pose_body(clip.body, clip.rotvecs[k], clip.translations[k])
+            v_dst = feet_aligned(v_src, pose_body(truth.body, clip.rotvecs[k], clip.translations[k])[0])
+            target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), clip.camera, clip.frames[k]).mask
+            maps = warp_person(clip.frames[k], fit, fitted_edit.body.coefficients, track.mask(k)).maps
+            warped = cv2.remap(clip.masks[k].astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
+            closed.append(1 - float((warped ^ target).sum()) / max(1, int((clip.masks[k] ^ target).sum())))
+        result["accuracy"] = {
+            "silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
+            "joint_error_pct_height_max": round(100 * max(errs), 2),
+            "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
+            "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
+        }
+    result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
