@@ -1,0 +1,141 @@
+"""Sum-product loopy belief propagation on pairwise factor graphs, vectorised.
+
+The graph has N variables with C states each, a positive unary potential per variable
+(N, C) and F pairwise factors, factor f joining variables ``edges[f] = (i, j)`` with a
+positive (C, C) potential ``pairwise[f][c_i, c_j]``.
+
+Messages live in the log domain (so products of many messages never under- or overflow),
+but each update is done as a batched matrix product in a *shifted exponential* domain: the
+cavity ``log q`` of every directed edge is shifted by its own maximum, exponentiated, and
+multiplied by the factor matrix (``(2F, 1, C) @ (2F, C, C)``); the log of the result is the
+new message. That is exact (the shift cancels in the normalisation) and is one BLAS call
+per iteration instead of an element-wise log-sum-exp over (2F, C, C).
+
+Updates are parallel ("flooding") with damping in the log domain, ``m <- (1 - lam) m_new +
+lam m_old``; the run stops when the largest change of any normalised log message falls
+below ``tol`` (or after ``max_iter`` iterations; ``fixed_iterations=True`` never stops
+early, for benchmarks). On a tree the fixed point gives the exact marginals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TINY = 1e-300
+
+
+@dataclass
+class BPResult:
+    """Marginals (N, C) (rows sum to 1), iterations run, whether it converged, last max change."""
+
+    marginals: np.ndarray
+    iterations: int
+    converged: bool
+    max_change: float
+    messages: np.ndarray | None = None
+
+
+class PairwiseBP:
+    """Loopy BP on a fixed graph; the directed-edge bookkeeping is prepared once.
+
+    The loop runs on torch CPU tensors (a declared dependency): its batched matrix product
+    and small element-wise kernels have less per-call overhead than numpy's on (2F, C) arrays.
+
+    Parameters
+    ----------
+    n_vars : N
+    edges : (F, 2) int variable pairs (i != j)
+    pairwise : (F, C, C) positive potentials, rows indexed by the state of ``edges[f, 0]``
+    dtype : numpy float64 (exact tests, default) or float32 (about twice as fast)
+    """
+
+    def __init__(self, n_vars: int, edges: np.ndarray, pairwise: np.ndarray, dtype=np.float64):
+        import torch
+
+        self.n = int(n_vars)
+        self.edges = np.asarray(edges, np.int64).reshape(-1, 2)
+        F = len(self.edges)
+        self.F = F
+        pairwise = np.asarray(pairwise, np.float64)
+        self.C = pairwise.shape[1] if F else 0
+        self.tdtype = torch.float32 if np.dtype(dtype) == np.float32 else torch.float64
+        # directed edge d < F: i -> j uses psi[f]; d >= F: j -> i uses psi[f].T (source state on rows)
+        src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
+        dst = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
+        rev = np.concatenate([np.arange(F, 2 * F), np.arange(F)])
+        self.src, self.dst, self.rev = (torch.from_numpy(a.astype(np.int64)) for a in (src, dst, rev))
+        mats = np.concatenate([pairwise, pairwise.transpose(0, 2, 1)]) if F else np.zeros((0, 1, 1))
+        self.matrices = torch.from_numpy(np.ascontiguousarray(mats)).to(self.tdtype)
+
+    def run(self, unary: np.ndarray, max_iter: int = 100, damping: float = 0.5, tol: float = 1e-6,
+            fixed_iterations: bool = False, init: np.ndarray | None = None, keep_messages: bool = False) -> BPResult:
+        """Run BP from uniform messages (or ``init`` (2F, C) log messages).
+
+        Parameters
+        ----------
+        unary : (N, C) positive unary potentials
+        max_iter, damping, tol : iteration cap, damping factor in [0, 1), convergence threshold
+            on the largest change of a normalised log message
+        fixed_iterations : run exactly ``max_iter`` iterations (no convergence test)
+        """
+        import torch
+
+        unary = np.asarray(unary, np.float64)
+        log_unary_np = np.log(np.maximum(unary, TINY))
+        if self.F == 0:
+            return BPResult(_normalise(log_unary_np), 0, True, 0.0)
+        log_unary = torch.from_numpy(log_unary_np).to(self.tdtype)
+        C = unary.shape[1]
+        log_msg = torch.zeros((2 * self.F, C), dtype=self.tdtype) if init is None \
+            else torch.from_numpy(np.asarray(init)).to(self.tdtype).clone()
+        tiny = torch.finfo(self.tdtype).tiny
+        change, it, converged = float("inf"), 0, False
+        with torch.no_grad():
+            for it in range(1, max_iter + 1):
+                belief = log_unary.index_add(0, self.dst, log_msg)
+                cavity = belief[self.src] - log_msg[self.rev]
+                cavity = cavity - cavity.max(1, keepdim=True).values        # per-message shift
+                out = torch.bmm(cavity.exp_()[:, None, :], self.matrices)[:, 0, :]
+                new = out.clamp_min_(tiny).log_()
+                new = new - new.max(1, keepdim=True).values                 # max message = 0
+                if damping > 0:
+                    new = new.mul_(1.0 - damping).add_(log_msg, alpha=damping)
+                if not fixed_iterations or it == max_iter:
+                    change = float((new - log_msg).abs().max())
+                log_msg = new
+                if not fixed_iterations and change < tol:
+                    converged = True
+                    break
+            belief = log_unary.index_add(0, self.dst, log_msg)
+        return BPResult(_normalise(belief.double().numpy()), it, converged or change < tol, change,
+                        log_msg.double().numpy() if keep_messages else None)
+
+
+def _normalise(log_belief: np.ndarray) -> np.ndarray:
+    b = np.asarray(log_belief, np.float64)
+    b = np.exp(b - b.max(1, keepdims=True))
+    return b / b.sum(1, keepdims=True)
+
+
+def loopy_bp(unary: np.ndarray, edges: np.ndarray, pairwise: np.ndarray, **kwargs) -> BPResult:
+    """One-shot :class:`PairwiseBP` run; see :meth:`PairwiseBP.run` for the options."""
+    unary = np.asarray(unary, float)
+    return PairwiseBP(len(unary), edges, pairwise).run(unary, **kwargs)
+
+
+def brute_force_marginals(unary: np.ndarray, edges: np.ndarray, pairwise: np.ndarray) -> np.ndarray:
+    """Exact marginals (N, C) by enumerating all C^N states (small graphs only: tests)."""
+    unary = np.asarray(unary, float)
+    n, c = unary.shape
+    states = np.stack(np.meshgrid(*[np.arange(c)] * n, indexing="ij"), -1).reshape(-1, n)
+    logp = np.log(unary[np.arange(n), states]).sum(1)
+    for (i, j), psi in zip(np.asarray(edges).reshape(-1, 2), pairwise):
+        logp += np.log(psi[states[:, i], states[:, j]])
+    p = np.exp(logp - logp.max())
+    p /= p.sum()
+    out = np.zeros((n, c))
+    for v in range(n):
+        out[v] = np.bincount(states[:, v], weights=p, minlength=c)
+    return out

@@ -1,0 +1,260 @@
+"""The factor graph of a query's unknown materials (thesis section 6.2, Eqs. 6.5-6.8).
+
+Variables: one per query part, states = the candidate materials ``C``.
+
+* Unary (Eq. 6.5): ``phi_n(c) = sum_k rho_mat(c, M_k) rho_part(P_n, P_k) rho_shp(S, S(P_k))``
+  over the material-bearing parts ``k`` of the ``similar_objects`` database objects most
+  similar to the query (the thesis's threshold on ``rho_shp``, as a fixed count so query
+  time does not grow with the database).
+* Contact (Eq. 6.6), on every query pair in contact:
+  ``psi_d(c_i, c_j) = sum_(u,v) rho_mat(c_i, M_u) rho_mat(c_j, M_v) rho_part(i, u)
+  rho_part(j, v) rho_dis(d_ij, d_uv) rho_shp(S, S(P_u))`` over the database contact pairs of
+  those objects, both orientations; only the ``max_contact_terms`` largest weights per query
+  pair are summed (the rest are negligible: they multiply two peaked part similarities).
+* Similar shape (Eq. 6.7), on every query pair with ``rho_part >= shape_edge_threshold``:
+  ``psi_s(c_i, c_j) = rho_mat(c_i, c_j)``.
+* Joint (Eq. 6.8): ``prod phi * prod psi_d^alpha * prod psi_s^beta``; a pair that is both
+  in contact and similar gets one factor ``psi_d^alpha psi_s^beta``.
+
+Honest flat results: every unary and contact sum gets a pseudo-count :data:`PRIOR_MASS`
+(1 % of the mass one identical database part or pair contributes) spread evenly over the
+candidates, so a part unlike anything in the database gets a flat distribution instead of
+one decided by the least-unlike part. The ``1 / |E_d|`` of Eq. 6.6 is dropped: potentials are
+defined up to scale.
+
+:class:`QueryFactors` keeps the raw sums and the weights behind them, so a new candidate
+material (a user's slider material) extends every factor by one state exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .material_space import l1_distances
+from .memex import Database, ObjectRecord, pairwise_l1
+from .similarity import gaussian, object_bandwidth, part_bandwidth_direct, spatial_similarity
+
+PRIOR_MASS = 0.01
+MAX_REFERENCE_PARTS = 4096
+"""The query parts' bandwidths sigma_p are the 1 % quantile of their distances to the
+database parts; above this many parts, to a fixed random sample of them."""
+
+
+@dataclass
+class QueryGraph:
+    """The query memex graph: contact and similar-shape edges between query parts.
+
+    edges : (F, 2) i < j;  is_contact, is_similar : (F,) bool;
+    centre_distance : (F,) centre-of-mass distance / diagonal;  part_similarity : (F,) rho_part
+    """
+
+    edges: np.ndarray
+    is_contact: np.ndarray
+    is_similar: np.ndarray
+    centre_distance: np.ndarray
+    part_similarity: np.ndarray
+
+
+@dataclass
+class QueryFactors:
+    """Raw potentials of one query against one database, plus what they were summed from.
+
+    Attributes
+    ----------
+    unary_raw : (N, C) Eq. 6.5 sums
+    contact_raw : (F, C, C) Eq. 6.6 sums (zero for edges that are not contacts)
+    graph : QueryGraph
+    candidate_vectors : (C, 8)
+    candidate_materials : list of Material (C)
+    sigma_material : float
+    unary_weights : (N, Ks) rho_part * rho_shp of the selected database parts
+    unary_vectors : (Ks, 8) their materials
+    contact_weights : (F, T) the kept Eq. 6.6 weights per edge (0 for non-contact edges)
+    contact_u, contact_v : (F, T, 8) materials of the kept database pair's two parts
+    similar_objects : (S,) database object indices used, most similar first
+    object_similarity : (S,) rho_shp of those
+    """
+
+    unary_raw: np.ndarray
+    contact_raw: np.ndarray
+    graph: QueryGraph
+    candidate_vectors: np.ndarray
+    candidate_materials: list
+    sigma_material: float
+    unary_weights: np.ndarray
+    unary_vectors: np.ndarray
+    contact_weights: np.ndarray
+    contact_u: np.ndarray
+    contact_v: np.ndarray
+    similar_objects: np.ndarray
+    object_similarity: np.ndarray
+    alpha: float = 1.0
+    beta: float = 20.0
+
+    @property
+    def n_vars(self) -> int:
+        return len(self.unary_raw)
+
+    @property
+    def n_candidates(self) -> int:
+        return self.unary_raw.shape[1]
+
+    def potentials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(unary (N, C), edges (F, 2), pairwise (F, C, C)): normalised, positive, finite."""
+        C = self.n_candidates
+        unary = self.unary_raw + PRIOR_MASS / C
+        unary = unary / unary.sum(1, keepdims=True)
+        g = self.graph
+        F = len(g.edges)
+        pair = np.ones((F, C, C))
+        if F:
+            if g.is_contact.any():
+                c = self.contact_raw[g.is_contact] + PRIOR_MASS / (C * C)
+                c = c / c.max(axis=(1, 2), keepdims=True)
+                pair[g.is_contact] *= c ** self.alpha
+            if g.is_similar.any():
+                rho = gaussian(l1_distances(self.candidate_vectors, self.candidate_vectors), self.sigma_material)
+                # floor: exp(-beta d²/sigma²) underflows to 0 for far candidates; keep it positive
+                pair[g.is_similar] *= np.maximum(rho, 1e-150) ** self.beta
+            pair = np.maximum(pair, 1e-300)
+        return np.nan_to_num(unary, nan=1.0 / C), g.edges, pair
+
+    def add_candidate(self, vector: np.ndarray, material) -> int:
+        """Add one candidate material (its (8,) descriptor): every factor grows by one state.
+
+        Returns the new candidate's index.
+        """
+        v = np.asarray(vector, float).reshape(1, -1)
+        rho_new = gaussian(l1_distances(v, self.unary_vectors), self.sigma_material)[0]      # (Ks,)
+        col = self.unary_weights @ rho_new
+        self.unary_raw = np.concatenate([self.unary_raw, col[:, None]], axis=1)
+        F, T = self.contact_weights.shape
+        C = self.n_candidates - 1
+        new_raw = np.zeros((F, C + 1, C + 1))
+        new_raw[:, :C, :C] = self.contact_raw
+        if F and T:
+            cand = np.concatenate([self.candidate_vectors, v])
+            ru = gaussian(_l1_batched(cand, self.contact_u), self.sigma_material)   # (F, C+1, T)
+            rv = gaussian(_l1_batched(cand, self.contact_v), self.sigma_material)
+            w = self.contact_weights[:, None, :]
+            new_raw[:, C, :] = np.matmul(ru[:, C:C + 1, :] * w, rv.transpose(0, 2, 1))[:, 0, :]
+            new_raw[:, :, C] = np.matmul(ru * w, rv[:, C:C + 1, :].transpose(0, 2, 1))[:, :, 0]
+        self.contact_raw = new_raw
+        self.candidate_vectors = np.concatenate([self.candidate_vectors, v])
+        self.candidate_materials = list(self.candidate_materials) + [material]
+        return self.n_candidates - 1
+
+
+def _l1_batched(cand: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """(F, C, T) L1 distances between candidates (C, 8) and per-edge vectors (F, T, 8)."""
+    out = np.zeros((vectors.shape[0], len(cand), vectors.shape[1]))
+    for k in range(cand.shape[1]):
+        out += np.abs(cand[None, :, k, None] - vectors[:, None, :, k])
+    return out
+
+
+def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray, contact_fraction: float,
+                shape_edge_threshold: float) -> QueryGraph:
+    """Contact edges (gap <= ``contact_fraction``) and similar-shape edges of a query.
+
+    Parameters
+    ----------
+    record : the query's ObjectRecord
+    part_dist : (N, N) L1 distances between the query's part descriptors
+    sigma_q : (N,) the query parts' bandwidths
+    """
+    n = len(record.part_names)
+    pairs = record.contact_pairs[record.contact_gap <= contact_fraction] if len(record.contact_pairs) \
+        else np.zeros((0, 2), np.int64)
+    iu, ju = np.triu_indices(n, 1)
+    rho = gaussian(part_dist[iu, ju], 0.5 * (sigma_q[iu] + sigma_q[ju])) if n > 1 else np.zeros(0)
+    sim = rho >= shape_edge_threshold
+    contact_set = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a != b}
+    sim_set = {(int(a), int(b)) for a, b in zip(iu[sim], ju[sim])}
+    all_edges = sorted(contact_set | sim_set)
+    edges = np.array(all_edges, np.int64).reshape(-1, 2)
+    is_contact = np.array([e in contact_set for e in all_edges], bool)
+    is_similar = np.array([e in sim_set for e in all_edges], bool)
+    c = record.part_centres
+    cd = np.linalg.norm(c[edges[:, 0]] - c[edges[:, 1]], axis=1) if len(edges) else np.zeros(0)
+    ps = gaussian(part_dist[edges[:, 0], edges[:, 1]], 0.5 * (sigma_q[edges[:, 0]] + sigma_q[edges[:, 1]])) \
+        if len(edges) else np.zeros(0)
+    return QueryGraph(edges, is_contact, is_similar, cd, ps)
+
+
+def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
+    """All potentials of a query (its :class:`ObjectRecord`) against a :class:`Database` view."""
+    m = db.memex
+    s = db.settings
+    n = len(record.part_names)
+    q_desc = np.asarray(record.part_descriptors, np.float64)
+    # object similarity (Eq. 6.3) and the most similar objects
+    d_obj = np.abs(m.object_descriptors[db.objects].astype(np.float64) - record.object_descriptor[None]).sum(1)
+    sigma_s = object_bandwidth(d_obj, s.object_neighbours)
+    order = np.argsort(d_obj, kind="stable")[: s.similar_objects]
+    sel_obj = db.objects[order]
+    rho_obj = gaussian(d_obj[order], sigma_s)
+    obj_weight = np.zeros(m.n_objects)
+    obj_weight[sel_obj] = rho_obj
+    # parts of those objects, and the query parts' bandwidths from all database parts
+    sel_parts = db.parts[np.isin(m.part_object[db.parts], sel_obj)]
+    if len(db.parts) > MAX_REFERENCE_PARTS:
+        rng = np.random.default_rng(s.seed)
+        ref = np.sort(rng.choice(db.parts, MAX_REFERENCE_PARTS, replace=False))
+    else:
+        ref = db.parts
+    d_ref = pairwise_l1(q_desc, m.part_descriptors[ref])
+    sigma_q = part_bandwidth_direct(d_ref, s.part_fraction)
+    if ref is db.parts:
+        col = np.searchsorted(db.parts, sel_parts)
+        d_sel = d_ref[:, col]
+    else:
+        d_sel = pairwise_l1(q_desc, m.part_descriptors[sel_parts])
+    rho_part = gaussian(d_sel, 0.5 * (sigma_q[:, None] + db.sigma_part[sel_parts][None, :]))   # (N, Ks)
+    unary_w = rho_part * obj_weight[m.part_object[sel_parts]][None, :]
+    vec_sel = m.part_vectors[sel_parts]
+    cand = db.candidate_vectors
+    rho_mat_sel = gaussian(l1_distances(cand, vec_sel), db.sigma_material)                    # (C, Ks)
+    unary_raw = unary_w @ rho_mat_sel.T
+    # query graph
+    qd = pairwise_l1(q_desc, q_desc).astype(np.float64)
+    graph = query_graph(record, qd, sigma_q, s.contact_fraction, s.shape_edge_threshold)
+    F, C = len(graph.edges), len(cand)
+    T = s.max_contact_terms
+    contact_raw = np.zeros((F, C, C))
+    cw = np.zeros((F, 0))
+    cu = np.zeros((F, 0, 8))
+    cv = np.zeros((F, 0, 8))
+    dbc = db.contacts[np.isin(m.part_object[m.contact_pairs[db.contacts, 0]], sel_obj)] if len(db.contacts) \
+        else np.zeros(0, np.int64)
+    ce = np.flatnonzero(graph.is_contact)
+    if len(ce) and len(dbc):
+        col_of = {int(k): c for c, k in enumerate(sel_parts)}
+        u = np.concatenate([m.contact_pairs[dbc, 0], m.contact_pairs[dbc, 1]])   # both orientations
+        v = np.concatenate([m.contact_pairs[dbc, 1], m.contact_pairs[dbc, 0]])
+        duv = np.concatenate([m.contact_centre_distance[dbc]] * 2)
+        cu_idx = np.array([col_of[int(k)] for k in u])
+        cv_idx = np.array([col_of[int(k)] for k in v])
+        qi, qj = graph.edges[ce, 0], graph.edges[ce, 1]
+        w = (rho_part[qi][:, cu_idx] * rho_part[qj][:, cv_idx]
+             * spatial_similarity(graph.centre_distance[ce], duv, db.sigma_spatial)
+             * obj_weight[m.part_object[u]][None, :])                                       # (Fc, 2E)
+        t = min(T, w.shape[1])
+        top = np.argpartition(-w, t - 1, axis=1)[:, :t] if t < w.shape[1] else np.tile(np.arange(t), (len(ce), 1))
+        wt = np.take_along_axis(w, top, 1)                                                  # (Fc, t)
+        ru = rho_mat_sel[:, cu_idx[top]].transpose(1, 0, 2)                                 # (Fc, C, t)
+        rv = rho_mat_sel[:, cv_idx[top]].transpose(1, 0, 2)
+        contact_raw[ce] = np.matmul(ru * wt[:, None, :], rv.transpose(0, 2, 1))
+        cw = np.zeros((F, t))
+        cw[ce] = wt
+        cu = np.zeros((F, t, 8))
+        cv = np.zeros((F, t, 8))
+        cu[ce] = vec_sel[cu_idx[top]]
+        cv[ce] = vec_sel[cv_idx[top]]
+    return QueryFactors(
+        unary_raw=np.nan_to_num(unary_raw), contact_raw=np.nan_to_num(contact_raw), graph=graph,
+        candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
+        sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=vec_sel, contact_weights=cw,
+        contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta)
