@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -142,14 +143,25 @@ def bootstrap_interval(values: np.ndarray, n_boot: int = 1000, seed: int = 0) ->
     return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
+def split_of(name: str) -> str:
+    """``"dev"`` for objects with ``crc32(name) % 3 == 0`` (the only ones any setting was tuned on), else ``"heldout"``."""
+    return "dev" if zlib.crc32(name.encode("utf-8")) % 3 == 0 else "heldout"
+
+
 def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool = True, seed: int = 0,
-             progress: Callable[[int, int, str], None] | None = None) -> dict:
-    """Leave-one-out over the memex's objects (the first ``limit`` in a seeded random order).
+             split: str = "all", progress: Callable[[int, int, str], None] | None = None) -> dict:
+    """Leave-one-out over the memex's objects (``limit`` of them, drawn in a seeded random order).
+
+    ``split``: ``"all"``, ``"heldout"`` or ``"dev"`` (see :func:`split_of`). Whatever the
+    split, each left-out object's database is all the other objects.
 
     Returns a JSON-ready dict: per method and metric the mean and bootstrap 95 % interval,
     paired differences of ``full`` against each baseline, and per-object rows.
     """
-    objects = np.arange(memex.n_objects)
+    if split not in ("all", "dev", "heldout"):
+        raise ValueError(f"split {split!r}: use all, dev or heldout")
+    objects = np.array([o for o in range(memex.n_objects)
+                        if split == "all" or split_of(memex.object_names[o]) == split], np.int64)
     if limit is not None and limit < len(objects):
         objects = np.sort(np.random.default_rng(seed).choice(objects, limit, replace=False))
     results: list[ObjectResult] = []
@@ -175,6 +187,7 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
             lo, hi = bootstrap_interval(diff, seed=seed)
             differences[m][metric] = {"mean": float(diff.mean()) if len(diff) else float("nan"), "ci95": [lo, hi]}
     return {
+        "split": split,
         "objects": len(results),
         "parts_scored": int(sum(r.n_parts for r in results)),
         "seconds": round(time.perf_counter() - t0, 2),

@@ -16,10 +16,14 @@ Variables: one per query part, states = the candidate materials ``C``.
 * Joint (Eq. 6.8): ``prod phi * prod psi_d^alpha * prod psi_s^beta``; a pair that is both
   in contact and similar gets one factor ``psi_d^alpha psi_s^beta``.
 
-Honest flat results: every unary and contact sum gets a pseudo-count :data:`PRIOR_MASS`
-(1 % of the mass one identical database part or pair contributes) spread evenly over the
-candidates, so a part unlike anything in the database gets a flat distribution instead of
-one decided by the least-unlike part. The ``1 / |E_d|`` of Eq. 6.6 is dropped: potentials are
+Honest flat results: every unary sum gets a pseudo-count :data:`PRIOR_MASS` (1 % of the mass
+one identical database part contributes) spread evenly over the candidates, so a part unlike
+anything in the database gets a flat distribution instead of one decided by the least-unlike
+part. Each contact sum gets a pseudo-count ``contact_prior`` (default 1.0: the mass of one
+identical database pair) spread over the C x C cells. Without it a contact factor summed from
+one or two database pairs is a near-delta (peak / floor ratios of 10^5) that overrides the
+unary evidence; 1.0 was chosen on a documented development split of the shared corpus
+(objects with ``crc32(name) % 3 == 0``), never on the held-out objects. The ``1 / |E_d|`` of Eq. 6.6 is dropped: potentials are
 defined up to scale.
 
 :class:`QueryFactors` keeps the raw sums and the weights behind them, so a new candidate
@@ -92,6 +96,8 @@ class QueryFactors:
     object_similarity: np.ndarray
     alpha: float = 1.0
     beta: float = 20.0
+    contact_mode: str = "thesis"
+    contact_prior: float = 1.0
 
     @property
     def n_vars(self) -> int:
@@ -111,7 +117,11 @@ class QueryFactors:
         pair = np.ones((F, C, C))
         if F:
             if g.is_contact.any():
-                c = self.contact_raw[g.is_contact] + PRIOR_MASS / (C * C)
+                c = self.contact_raw[g.is_contact] + self.contact_prior / (C * C)
+                if self.contact_mode == "compatibility":
+                    # divide out the pair's own marginals: the factor keeps only how the two
+                    # materials co-occur, not each part's evidence again (the unary has it)
+                    c = c * c.sum(axis=(1, 2), keepdims=True) / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))
                 c = c / c.max(axis=(1, 2), keepdims=True)
                 pair[g.is_contact] *= c ** self.alpha
             if g.is_similar.any():
@@ -257,4 +267,5 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         unary_raw=np.nan_to_num(unary_raw), contact_raw=np.nan_to_num(contact_raw), graph=graph,
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=vec_sel, contact_weights=cw,
-        contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta)
+        contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
+        contact_prior=s.contact_prior)

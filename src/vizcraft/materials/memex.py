@@ -69,6 +69,7 @@ class MemexSettings:
     material_edge_threshold: float = 0.5
     edge_neighbours: int = 16
     max_clusters: int = 100
+    contact_prior: float = 1.0            # pseudo-count added to each contact sum (see factor_graph)
     alpha: float = 1.0                    # exponent of the contact potential (Eq. 6.8)
     beta: float = 20.0                    # exponent of the similar-shape potential
     resolution: int = D.RESOLUTION
