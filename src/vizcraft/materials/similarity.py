@@ -27,6 +27,12 @@ OBJECT_NEIGHBOURS = 15
 MIN_DISTANCE = 1e-9
 """Distances at or below this count as exact repeats and are left out of the quantiles."""
 MIN_SIGMA = 1e-6
+PART_SIGMA_FLOOR = 5.0
+"""Lower bound of sigma_p (L1 units of the part descriptor). Identical parts whose PCA frames
+differ (equal singular values leave the in-plane axes arbitrary, e.g. wheels) differ by up to
+~3.5 through rasterisation and facets (measured on the procedural vehicle); different
+primitives differ by 30-50. In a small database the 1 % quantile can fall below that noise
+and would then call two copies of one wheel dissimilar. Chosen on procedural data."""
 
 
 def gaussian(distance, sigma) -> np.ndarray:
@@ -89,7 +95,8 @@ def material_bandwidth(vectors, fraction: float = MATERIAL_FRACTION, max_pairs: 
 
 
 def part_bandwidths_from_neighbours(nearest_distance: np.ndarray, nearest_object: np.ndarray, n_parts: int,
-                                    excluded_objects=(), fraction: float = PART_FRACTION) -> np.ndarray:
+                                    excluded_objects=(), fraction: float = PART_FRACTION,
+                                    floor: float = PART_SIGMA_FLOOR) -> np.ndarray:
     """Per-part ``sigma_p(i)`` from each part's stored nearest distances, with objects left out.
 
     Parameters
@@ -104,7 +111,7 @@ def part_bandwidths_from_neighbours(nearest_distance: np.ndarray, nearest_object
     Returns
     -------
     (K,) the ``fraction`` quantile of each part's distances to the remaining parts (the
-    ``ceil(fraction * K')``-th smallest), clamped below by :data:`MIN_SIGMA`.
+    ``ceil(fraction * K')``-th smallest), clamped below by ``floor`` (:data:`PART_SIGMA_FLOOR`).
     """
     d = np.asarray(nearest_distance, float)
     keep = d > MIN_DISTANCE
@@ -121,16 +128,20 @@ def part_bandwidths_from_neighbours(nearest_distance: np.ndarray, nearest_object
         finite = np.where(np.isfinite(masked), masked, -np.inf).max(1)
         out[bad] = finite[bad]
     out[~np.isfinite(out)] = 1.0
-    return np.maximum(out, MIN_SIGMA)
+    return np.maximum(out, floor)
 
 
-def part_bandwidth_direct(distances: np.ndarray, fraction: float = PART_FRACTION) -> np.ndarray:
-    """Per-row ``sigma_p``: the ``fraction`` quantile of each row of (N, K) distances to the database parts."""
+def part_bandwidth_direct(distances: np.ndarray, fraction: float = PART_FRACTION,
+                          floor: float = PART_SIGMA_FLOOR) -> np.ndarray:
+    """Per-row ``sigma_p``: the ``fraction`` quantile of each row of (N, K) distances to the database parts.
+
+    Zeros (exact repeats) are left out, as in :func:`positive_quantile`; clamped below by ``floor``.
+    """
     d = np.asarray(distances, float)
     out = np.empty(len(d))
     for i, row in enumerate(d):
         out[i] = positive_quantile(row, fraction, default=1.0)
-    return out
+    return np.maximum(out, floor)
 
 
 def object_bandwidth(distances, neighbours: int = OBJECT_NEIGHBOURS) -> float:

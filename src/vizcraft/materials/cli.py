@@ -1,0 +1,323 @@
+"""``vizcraft materials ...``: a typer sub-app (mounted by the main CLI with ``add_typer``).
+
+Commands: ``build`` (precompute the memex), ``assign`` (materials for every part of a query),
+``suggest`` (ranked materials for one part, with fixations), ``eval`` (leave-one-out with
+baselines). ``--json`` prints one object with ``"version": 1``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+JSON_VERSION = 1
+
+app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Automatic material assignment and ranked suggestions (material memex).")
+err = Console(stderr=True, soft_wrap=True)
+out = Console()
+
+
+def _emit(payload: dict) -> None:
+    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable,
+                                allow_nan=False) + "\n")
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _fail(message: str, code: int = 1):
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _progress(quiet: bool):
+    """A rich progress bar on stderr (a no-op context when ``quiet``)."""
+    if quiet:
+        class _Null:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *a):
+                return False
+
+            def callback(self, label):
+                return None
+        return _Null()
+
+    class _Bar:
+        def __enter__(self):
+            self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                              TimeElapsedColumn(), TextColumn("{task.fields[item]}"), console=err, transient=True)
+            self.p.__enter__()
+            self.tasks = {}
+            return self
+
+        def __exit__(self, *a):
+            return self.p.__exit__(*a)
+
+        def callback(self, label):
+            def cb(done, total, item):
+                if label not in self.tasks:
+                    self.tasks[label] = self.p.add_task(label, total=total, item="")
+                self.p.update(self.tasks[label], completed=done, total=total, item=str(item)[-40:])
+            return cb
+    return _Bar()
+
+
+def _settings(contact: float | None, seed: int):
+    from .memex import MemexSettings
+
+    s = MemexSettings(seed=seed)
+    if contact is not None:
+        s.contact_fraction = contact / 100.0
+    return s
+
+
+def _open_memex(corpus: Path, settings, workers: int, quiet: bool):
+    from ..corpus import Corpus
+    from .memex import MemexError, load_or_build_memex
+
+    if not (corpus / "catalog.sqlite").is_file():
+        _fail(f"{corpus}: not a vizcraft corpus (no catalog.sqlite); run `vizcraft analyze FILES --corpus {corpus}`")
+    try:
+        with _progress(quiet) as bar:
+            memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers,
+                                                 progress=bar.callback("material memex"))
+    except MemexError as exc:
+        _fail(str(exc))
+    return memex, rebuilt
+
+
+def _query_record(query: str, corpus: Path, memex):
+    """(record, shape, excluded object index or None): a mesh file (analysed now) or a corpus name."""
+    from ..analysis import analyze_shape
+    from ..corpus import Corpus
+    from ..geometry import ShapeFileError, load_shape
+    from .memex import describe_analysis
+
+    if query in memex.object_names and not Path(query).is_file():
+        o = memex.object_index(query)
+        analysis = Corpus(corpus).load(query)
+        return describe_analysis(analysis, memex.settings.resolution), analysis, o
+    if not Path(query).is_file():
+        _fail(f"{query}: no such file, and no shape of that name in {corpus}")
+    try:
+        shape = load_shape(query)
+        analysis = analyze_shape(shape)
+    except (ShapeFileError, ValueError) as exc:
+        _fail(f"{query}: {exc}")
+    return describe_analysis(analysis, memex.settings.resolution), analysis, None
+
+
+def _session(query: str, corpus: Path, contact, seed, workers, quiet):
+    from .memex import MemexError, database_view
+    from .session import MaterialSession
+
+    settings = _settings(contact, seed)
+    memex, rebuilt = _open_memex(corpus, settings, workers, quiet)
+    record, analysis, own = _query_record(query, corpus, memex)
+    try:
+        db = database_view(memex, exclude=[] if own is None else [own])
+    except MemexError as exc:
+        _fail(str(exc))
+    session = MaterialSession.from_record(record, db)
+    notes = list(analysis.warnings)
+    if own is not None:
+        notes.append(f"{query}: a corpus shape; it was left out of the database (its own materials are not used)")
+    if len(record.part_names) == 1:
+        notes.append(f"{query}: a single part: no context; the suggestion comes from similar database parts alone")
+    elif not session.factors.graph.is_contact.any():
+        notes.append(f"{query}: no parts in contact at {settings.contact_fraction * 100:g} % of the object size; "
+                     "only shape similarity links parts (try --contact 0.1)")
+    return session, analysis, memex, notes, rebuilt
+
+
+def _parse_fix(session, fixes: list[str]) -> None:
+    for f in fixes or []:
+        if "=" not in f:
+            _fail(f"--fix {f!r}: use PART=CANDIDATE (a part name or index, a candidate index or material name)", 2)
+        p, c = f.split("=", 1)
+        try:
+            session.fixed[session.part_index(p)] = session.candidate_index(c)
+        except KeyError as exc:
+            _fail(f"--fix {f!r}: {str(exc).strip(chr(34))}", 2)
+    session.infer()
+
+
+@app.command()
+def build(
+    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus directory."),
+    workers: int = typer.Option(2, min=1, help="Processes for the descriptors."),
+    force: bool = typer.Option(False, help="Rebuild even when the stored memex is current."),
+    seed: int = typer.Option(0, help="Seed (bandwidth pair sampling, k-means)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Precompute the database memex of a corpus (saved in CORPUS/materials/, rebuilt when the corpus changes)."""
+    from ..corpus import Corpus
+    from .memex import MemexError, load_or_build_memex, memex_path
+
+    if not (corpus / "catalog.sqlite").is_file():
+        _fail(f"{corpus}: not a vizcraft corpus (no catalog.sqlite); run `vizcraft analyze FILES --corpus {corpus}`")
+    settings = _settings(None, seed)
+    try:
+        with _progress(as_json) as bar:
+            memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers, force=force,
+                                                 progress=bar.callback("material memex"))
+    except MemexError as exc:
+        _fail(str(exc))
+    payload = {"command": "materials build", "corpus": str(corpus), "memex": str(memex_path(corpus)),
+               "rebuilt": rebuilt, "key": memex.key, "objects": memex.n_objects, "parts": memex.n_parts,
+               "parts_with_material": int(memex.part_has_material.sum()), "materials": len(memex.materials),
+               "contact_pairs_by_threshold_percent": {f"{float(k) * 100:g}": v for k, v in
+                                                      memex.contact_counts([1e-4, 1e-3, 5e-3]).items()},
+               "shape_edges": int(len(memex.shape_edges)), "material_edges": int(len(memex.material_edges)),
+               "timings": memex.timings}
+    if as_json:
+        _emit(payload)
+    else:
+        out.print(f"{'built' if rebuilt else 'up to date'}: {payload['memex']} ({memex.n_objects} objects, "
+                  f"{memex.n_parts} parts, {len(memex.contact_pairs)} stored contact pairs)")
+
+
+@app.command()
+def assign(
+    query: str = typer.Argument(..., help="Query mesh file (its materials are ignored) or a corpus shape name."),
+    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus = the material database."),
+    output: Path = typer.Option(..., "-o", "--output", help="Result: .glb, .obj (+.mtl) or .ply."),
+    contact: Optional[float] = typer.Option(None, help="Contact threshold, % of the object size (default 0.01)."),
+    render_png: Optional[Path] = typer.Option(None, "--render", help="Also write a PNG preview."),
+    workers: int = typer.Option(2, min=1, help="Processes if the memex must be (re)built."),
+    seed: int = typer.Option(0, help="Seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Assign a plausible material to every part of QUERY and write the result."""
+    from ..geometry import write_shape
+
+    if output.suffix.lower() not in (".glb", ".obj", ".ply"):
+        _fail(f"{output}: write .glb, .obj or .ply", 2)
+    session, analysis, memex, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
+    shape = session.assigned_shape(analysis)
+    write_shape(shape, output)
+    if render_png is not None:
+        from ..render import save_png
+        from ..render.views import render_shape
+
+        save_png(render_png, render_shape(shape, width=768, height=768))
+    choice = session.assignment()
+    parts = [{"part": session.part_names[i], "candidate": int(choice[i]), "material": session.candidates[choice[i]].name,
+              "probability": round(float(session.marginals[i, choice[i]]), 6)} for i in range(session.n_parts)]
+    if as_json:
+        _emit({"command": "materials assign", "query": query, "corpus": str(corpus), "output": str(output),
+               "render": str(render_png) if render_png else None, **session.summary(), "assignment": parts,
+               "warnings": notes})
+    else:
+        for n in notes:
+            err.print(f"[yellow]warning:[/] {n}", highlight=False)
+        for p in parts:
+            out.print(f"{p['part']}: {p['material']} (p = {p['probability']:.2f})", highlight=False)
+        out.print(f"wrote {output}")
+
+
+def _swatches(suggestions, title: str, path: Path) -> None:
+    """Render each suggested material on a sphere, labelled with its rank and probability."""
+    import trimesh
+
+    from ..render import RenderMesh, contact_sheet, render_meshes, save_png
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    images, labels = [], []
+    for rank, s in enumerate(suggestions, 1):
+        m = s.material
+        mesh = RenderMesh(np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(m.display_color),
+                          m.metallic, m.roughness)
+        images.append(render_meshes([mesh], width=160, height=160))
+        labels.append(f"{rank}. {s.name} {s.probability:.2f}")
+    save_png(path, contact_sheet(images, labels, columns=min(5, len(images)), title=title))
+
+
+@app.command()
+def suggest(
+    query: str = typer.Argument(..., help="Query mesh file or corpus shape name."),
+    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus = the material database."),
+    part: str = typer.Option(..., "--part", help="Part name or index to rank materials for."),
+    fix: Optional[List[str]] = typer.Option(None, "--fix", help="PART=CANDIDATE fixation (repeatable)."),
+    top: int = typer.Option(10, min=1, help="How many suggestions."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="PNG with the suggested materials as swatches."),
+    contact: Optional[float] = typer.Option(None, help="Contact threshold, % of the object size (default 0.01)."),
+    workers: int = typer.Option(2, min=1),
+    seed: int = typer.Option(0),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Ranked material suggestions for one part, after the given fixations."""
+    session, _, _, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
+    try:
+        p = session.part_index(part)
+    except KeyError as exc:
+        _fail(f"--part: {str(exc).strip(chr(34))}", 2)
+    _parse_fix(session, fix)
+    suggestions = session.suggest(p, top)
+    if output is not None:
+        _swatches(suggestions, f"{Path(query).name}: {session.part_names[p]}", output)
+    if as_json:
+        _emit({"command": "materials suggest", "query": query, "part": session.part_names[p],
+               "output": str(output) if output else None, **session.summary(),
+               "suggestions": [s.to_dict() for s in suggestions], "warnings": notes})
+    else:
+        for n in notes:
+            err.print(f"[yellow]warning:[/] {n}", highlight=False)
+        for rank, s in enumerate(suggestions, 1):
+            out.print(f"{rank:2d}. [{s.candidate}] {s.name}  p = {s.probability:.3f}", highlight=False)
+
+
+@app.command("eval")
+def eval_cmd(
+    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus."),
+    limit: Optional[int] = typer.Option(None, min=1, help="Evaluate only this many objects (seeded draw)."),
+    split: str = typer.Option("all", help="all | heldout | dev (dev: the objects settings were tuned on)."),
+    no_user: bool = typer.Option(False, "--no-user", help="Skip the simulated-user fixation count for the full model."),
+    contact: Optional[float] = typer.Option(None, help="Contact threshold, % of the object size (default 0.01)."),
+    workers: int = typer.Option(2, min=1),
+    seed: int = typer.Option(0),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON (includes per-object rows)."),
+):
+    """Leave-one-out evaluation: the full model against most-frequent, 1-NN and unary-only."""
+    from .evaluate import METHODS, evaluate
+
+    settings = _settings(contact, seed)
+    memex, _ = _open_memex(corpus, settings, workers, as_json)
+    try:
+        with _progress(as_json) as bar:
+            result = evaluate(memex, limit=limit, simulate_user=not no_user, seed=seed, split=split,
+                              progress=bar.callback("leave-one-out"))
+    except ValueError as exc:
+        _fail(str(exc), 2)
+    if as_json:
+        _emit({"command": "materials eval", "corpus": str(corpus), **result})
+        return
+    from rich.table import Table
+
+    table = Table(title=f"leave-one-out on {result['objects']} objects ({result['parts_scored']} parts), 95 % CI")
+    for col in ("method", "L1 error", "top-1", "top-5", "fixations to 90 %"):
+        table.add_column(col)
+    for m in METHODS:
+        r = result["methods"][m]
+
+        def f(k, pct=False):
+            v = r[k]
+            s = 100.0 if pct else 1.0
+            return f"{v['mean'] * s:.3g} [{v['ci95'][0] * s:.3g}, {v['ci95'][1] * s:.3g}]"
+        table.add_row(m, f("error"), f("top1", True) + " %", f("top5", True) + " %", f("fixations"))
+    out.print(table)
