@@ -12,7 +12,8 @@ Variables: one per query part, states = the candidate materials ``C``.
   those objects, both orientations; only the ``max_contact_terms`` largest weights per query
   pair are summed (the rest are negligible: they multiply two peaked part similarities).
 * Similar shape (Eq. 6.7), on every query pair with ``rho_part >= shape_edge_threshold``:
-  ``psi_s(c_i, c_j) = rho_mat(c_i, c_j)``.
+  ``psi_s(c_i, c_j) = rho_mat(c_i, c_j)``, raised to beta and then balanced to unit row sums
+  (:func:`balanced`; a deviation: see there).
 * Joint (Eq. 6.8): ``prod phi * prod psi_d^alpha * prod psi_s^beta``; a pair that is both
   in contact and similar gets one factor ``psi_d^alpha psi_s^beta``.
 
@@ -127,7 +128,7 @@ class QueryFactors:
             if g.is_similar.any():
                 rho = gaussian(l1_distances(self.candidate_vectors, self.candidate_vectors), self.sigma_material)
                 # floor: exp(-beta d²/sigma²) underflows to 0 for far candidates; keep it positive
-                pair[g.is_similar] *= np.maximum(rho, 1e-150) ** self.beta
+                pair[g.is_similar] *= balanced(np.maximum(rho, 1e-150) ** self.beta)
             pair = np.maximum(pair, 1e-300)
         return np.nan_to_num(unary, nan=1.0 / C), g.edges, pair
 
@@ -157,6 +158,22 @@ class QueryFactors:
         return self.n_candidates - 1
 
 
+def balanced(matrix: np.ndarray, iterations: int = 50) -> np.ndarray:
+    """Symmetric Sinkhorn scaling ``diag(s) M diag(s)`` of a symmetric positive (C, C) matrix to unit row sums.
+
+    Used on the similar-shape potential: ``rho_mat^beta`` has larger row sums for candidates
+    that happen to have near-duplicate candidates, and BP on a clique of similar parts would
+    amplify that into a confident choice without any evidence. Balanced, a flat unary stays
+    flat, and the potential still only prefers equal (similar) materials.
+    """
+    m = np.asarray(matrix, float)
+    s = np.ones(len(m))
+    for _ in range(iterations):
+        s = np.sqrt(s / np.maximum(m @ s, 1e-300))
+    out = s[:, None] * m * s[None, :]
+    return out / out.max()
+
+
 def _l1_batched(cand: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """(F, C, T) L1 distances between candidates (C, 8) and per-edge vectors (F, T, 8)."""
     out = np.zeros((vectors.shape[0], len(cand), vectors.shape[1]))
@@ -179,7 +196,7 @@ def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray
     pairs = record.contact_pairs[record.contact_gap <= contact_fraction] if len(record.contact_pairs) \
         else np.zeros((0, 2), np.int64)
     iu, ju = np.triu_indices(n, 1)
-    rho = gaussian(part_dist[iu, ju], 0.5 * (sigma_q[iu] + sigma_q[ju])) if n > 1 else np.zeros(0)
+    rho = gaussian(part_dist[iu, ju], np.minimum(sigma_q[iu], sigma_q[ju])) if n > 1 else np.zeros(0)
     sim = rho >= shape_edge_threshold
     contact_set = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a != b}
     sim_set = {(int(a), int(b)) for a, b in zip(iu[sim], ju[sim])}
@@ -189,7 +206,7 @@ def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray
     is_similar = np.array([e in sim_set for e in all_edges], bool)
     c = record.part_centres
     cd = np.linalg.norm(c[edges[:, 0]] - c[edges[:, 1]], axis=1) if len(edges) else np.zeros(0)
-    ps = gaussian(part_dist[edges[:, 0], edges[:, 1]], 0.5 * (sigma_q[edges[:, 0]] + sigma_q[edges[:, 1]])) \
+    ps = gaussian(part_dist[edges[:, 0], edges[:, 1]], np.minimum(sigma_q[edges[:, 0]], sigma_q[edges[:, 1]])) \
         if len(edges) else np.zeros(0)
     return QueryGraph(edges, is_contact, is_similar, cd, ps)
 
@@ -222,7 +239,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         d_sel = d_ref[:, col]
     else:
         d_sel = pairwise_l1(q_desc, m.part_descriptors[sel_parts])
-    rho_part = gaussian(d_sel, 0.5 * (sigma_q[:, None] + db.sigma_part[sel_parts][None, :]))   # (N, Ks)
+    rho_part = gaussian(d_sel, np.minimum(sigma_q[:, None], db.sigma_part[sel_parts][None, :]))   # (N, Ks)
     unary_w = rho_part * obj_weight[m.part_object[sel_parts]][None, :]
     vec_sel = m.part_vectors[sel_parts]
     cand = db.candidate_vectors

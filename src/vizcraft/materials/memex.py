@@ -45,7 +45,7 @@ from .material_space import candidate_materials, l1_distances, material_vectors
 from .similarity import (MATERIAL_FRACTION, PART_FRACTION, SPATIAL_FRACTION, gaussian, material_bandwidth,
                          part_bandwidths_from_neighbours, spatial_bandwidth)
 
-MEMEX_VERSION = 1
+MEMEX_VERSION = 2
 MEMEX_DIR = "materials"
 MEMEX_FILE = "memex.npz"
 
@@ -349,7 +349,7 @@ def assemble_memex(records: list, settings: MemexSettings, corpus_name: str = ""
     sigma_p = part_bandwidths_from_neighbours(near_d, near_o, K, fraction=settings.part_fraction)
     # similar-shape edges among each part's nearest parts
     E = min(settings.edge_neighbours, R)
-    sp = 0.5 * (sigma_p[:, None] + sigma_p[near_p[:, :E]])
+    sp = np.minimum(sigma_p[:, None], sigma_p[near_p[:, :E]])
     rho = gaussian(near_d[:, :E], sp)
     ii, jj = np.nonzero(rho >= settings.shape_edge_threshold)
     shape_edges = _undirected(np.arange(K)[ii], near_p[ii, jj])

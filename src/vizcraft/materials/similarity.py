@@ -5,7 +5,10 @@
   distances (Eq. 6.1);
 * part shape ``rho_part = exp(-L1^2 / sigma_p(i, j)^2)`` with ``sigma_p(i) `` the 1 % quantile
   of the L1 distances from part i to every other database part and ``sigma_p(i, j) =
-  (sigma_p(i) + sigma_p(j)) / 2`` (Eq. 6.2: "a function of P_i or P_j");
+  min(sigma_p(i), sigma_p(j))`` (Eq. 6.2: the quantile of "all L1-distances that involve
+  either P_i or P_j"; the low tail of that union comes from the part with the smaller
+  distances, so its quantile is close to the smaller sigma. A mean would let a part unlike
+  everything, whose own sigma is huge, look similar to whatever is least unlike it);
 * object shape ``rho_shp = exp(-L1^2 / sigma_s^2)`` with ``sigma_s`` the 15th smallest L1
   distance from the query object to the database objects (Eq. 6.3);
 * material ``rho_mat = exp(-L1^2 / sigma_m^2)`` with ``sigma_m`` the 1 % quantile of all

@@ -1,0 +1,407 @@
+"""Material memex: BP, fixations, descriptors, material mapping, bandwidths, bad input, CLI."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from vizcraft.analysis import analyze_shape
+from vizcraft.corpus import Corpus, analyze_paths
+from vizcraft.fixtures import generate_corpus, make_shape, write_fixture
+from vizcraft.geometry import Material, load_shape
+from vizcraft.geometry.frames import pca_frame
+from vizcraft.materials import descriptors as D
+from vizcraft.materials.bp import PairwiseBP, brute_force_marginals, loopy_bp
+from vizcraft.materials.cli import app
+from vizcraft.materials.factor_graph import QueryFactors, QueryGraph, compute_factors
+from vizcraft.materials.material_space import (candidate_materials, material_from_vector, material_vector)
+from vizcraft.materials.memex import (MemexError, ObjectRecord, database_view, describe_analysis,
+                                      load_or_build_memex, memex_path, memex_record, pairwise_l1)
+from vizcraft.materials.session import MaterialSession, transfer_materials
+from vizcraft.materials.similarity import (material_bandwidth, object_bandwidth, part_bandwidth_direct,
+                                           part_bandwidths_from_neighbours, spatial_bandwidth)
+
+runner = CliRunner()
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def proc(tmp_path_factory):
+    """A procedural database (vehicles, chairs, tables, robots) with its memex, and a query car."""
+    root = tmp_path_factory.mktemp("materials")
+    generate_corpus(root / "models", per_category=2, seed=0, categories=("vehicle", "chair", "table", "robot"),
+                    exploded=())
+    analyze_paths([root / "models"], root / "corpus", workers=1)
+    corpus = Corpus(root / "corpus")
+    memex, rebuilt = load_or_build_memex(corpus, workers=1)
+    scene, truth = make_shape("vehicle", 7)
+    car_path = write_fixture(scene, truth, root / "query" / "car.glb")
+    car = analyze_shape(load_shape(car_path))
+    return {"root": root, "corpus": corpus, "memex": memex, "rebuilt": rebuilt, "car_path": car_path,
+            "car": car, "car_record": describe_analysis(car)}
+
+
+def random_graph_problem(rng, n, c, edges, strength=1.0):
+    unary = rng.random((n, c)) + 0.05
+    pair = np.exp(strength * rng.standard_normal((len(edges), c, c)))
+    return unary, np.asarray(edges), pair
+
+
+# ----------------------------------------------------------------------------- belief propagation
+def test_bp_is_exact_on_trees():
+    rng = np.random.default_rng(1)
+    edges = [(0, 1), (1, 2), (1, 3), (3, 4), (3, 5), (5, 6)]
+    for trial in range(5):
+        unary, e, pair = random_graph_problem(rng, 7, 3, edges, strength=1.5)
+        exact = brute_force_marginals(unary, e, pair)
+        for damping in (0.0, 0.5):
+            res = loopy_bp(unary, e, pair, damping=damping, tol=1e-12, max_iter=500)
+            assert res.converged
+            assert np.abs(res.marginals - exact).max() < 1e-9
+
+
+def test_bp_converges_on_loopy_graphs_close_to_exact():
+    rng = np.random.default_rng(2)
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (0, 2), (3, 4)]  # two triangles sharing an edge
+    worst = 0.0
+    for trial in range(5):
+        unary, e, pair = random_graph_problem(rng, 5, 3, edges, strength=0.3)
+        res = loopy_bp(unary, e, pair, damping=0.5, tol=1e-10, max_iter=1000)
+        assert res.converged and res.iterations < 1000
+        worst = max(worst, np.abs(res.marginals - brute_force_marginals(unary, e, pair)).max())
+    assert worst < 0.02  # weak loops: BP is a close approximation
+    # a strongly coupled loop still converges (with damping) to a proper distribution
+    unary, e, pair = random_graph_problem(rng, 5, 4, edges, strength=2.0)
+    res = loopy_bp(unary, e, pair, damping=0.5, tol=1e-8, max_iter=2000)
+    assert res.converged and np.allclose(res.marginals.sum(1), 1.0)
+
+
+def test_bp_fixed_iterations_and_float32():
+    rng = np.random.default_rng(3)
+    unary, e, pair = random_graph_problem(rng, 6, 5, [(0, 1), (1, 2), (2, 0), (3, 4), (4, 5), (5, 3)])
+    res = PairwiseBP(6, e, pair).run(unary, max_iter=17, fixed_iterations=True, tol=1.0)
+    assert res.iterations == 17
+    r64 = PairwiseBP(6, e, pair).run(unary, tol=1e-9, max_iter=500)
+    r32 = PairwiseBP(6, e, pair, dtype=np.float32).run(unary, tol=1e-6, max_iter=500)
+    assert np.abs(r64.marginals - r32.marginals).max() < 1e-4
+
+
+# ----------------------------------------------------------------------------- fixation semantics
+def synthetic_factors(rng, n=5, c=4):
+    edges = np.array([(0, 1), (1, 2), (2, 3), (1, 4)])  # a tree: BP is exact
+    g = QueryGraph(edges, np.ones(len(edges), bool), np.zeros(len(edges), bool), np.ones(len(edges)),
+                   np.zeros(len(edges)))
+    return QueryFactors(
+        unary_raw=rng.random((n, c)) + 0.1, contact_raw=rng.random((len(edges), c, c)) + 0.1, graph=g,
+        candidate_vectors=rng.random((c, 8)), candidate_materials=[Material(name=f"m{k}") for k in range(c)],
+        sigma_material=0.1, unary_weights=np.zeros((n, 0)), unary_vectors=np.zeros((0, 8)),
+        contact_weights=np.zeros((len(edges), 0)), contact_u=np.zeros((len(edges), 0, 8)),
+        contact_v=np.zeros((len(edges), 0, 8)), similar_objects=np.zeros(0, np.int64),
+        object_similarity=np.zeros(0))
+
+
+def test_fixing_removes_the_variable_and_reduces_pairwise_factors_to_unaries():
+    rng = np.random.default_rng(4)
+    f = synthetic_factors(rng)
+    s = MaterialSession(f, [f"p{i}" for i in range(5)], dtype=np.float64, tol=1e-12, max_iter=500)
+    unary, edges, pair = f.potentials()
+    before = s.marginals.copy()
+    assert np.allclose(before, brute_force_marginals(unary, edges, pair), atol=1e-8)
+    s.fix("p1", 2)
+    free, u, e, pw = s.reduced_problem()
+    assert list(free) == [0, 2, 3, 4]
+    assert len(e) == 1  # only (2, 3) survives; (0,1), (1,2), (1,4) became unaries
+    expect0 = unary[0] * pair[0][:, 2]
+    assert np.allclose(u[0], expect0 / expect0.sum())
+    expect2 = unary[2] * pair[1][2, :]
+    assert np.allclose(u[1], expect2 / expect2.sum())
+    # the marginals are the exact conditionals given p1 = 2
+    exact = brute_force_marginals(unary, edges, pair)  # unconditioned, for shape
+    cond = _conditional(unary, edges, pair, var=1, state=2)
+    assert np.allclose(s.marginals[[0, 2, 3, 4]], cond[[0, 2, 3, 4]], atol=1e-8)
+    assert s.marginals[1, 2] == 1.0 and exact.shape == cond.shape
+    s.unfix("p1")
+    assert np.array_equal(s.marginals, before)  # restored exactly
+
+
+def _conditional(unary, edges, pair, var, state):
+    u = unary.copy()
+    u[var] = 0.0
+    u[var, state] = 1.0
+    return brute_force_marginals(np.maximum(u, 1e-300), edges, pair)
+
+
+def test_fixing_one_wheel_moves_the_similar_wheels(proc):
+    db = database_view(proc["memex"])
+    s = MaterialSession.from_record(proc["car_record"], db)
+    names = s.part_names
+    wheels = [i for i, n in enumerate(names) if n.startswith("wheel")]
+    assert len(wheels) >= 4
+    first = wheels[0]
+    current = int(s.assignment()[first])
+    alt = next(x.candidate for x in s.suggest(first, 100) if x.candidate != current)
+    changed = s.fix(first, alt)
+    assert all(int(s.assignment()[w]) == alt for w in wheels)
+    assert set(wheels[1:]) <= set(changed)
+    s.unfix(first)
+    assert int(s.assignment()[wheels[1]]) == current
+
+
+def test_added_material_grows_every_factor_consistently(proc):
+    db = database_view(proc["memex"])
+    f = compute_factors(proc["car_record"], db)
+    C, F = f.n_candidates, len(f.graph.edges)
+    k = 1
+    new = f.add_candidate(f.candidate_vectors[k], replace(f.candidate_materials[k], name="copy"))
+    assert new == C and f.unary_raw.shape == (f.n_vars, C + 1) and f.contact_raw.shape == (F, C + 1, C + 1)
+    # a copy of candidate k gets exactly candidate k's sums
+    assert np.allclose(f.unary_raw[:, C], f.unary_raw[:, k])
+    ce = f.graph.is_contact
+    assert np.allclose(f.contact_raw[ce][:, C, :C], f.contact_raw[ce][:, k, :C], rtol=1e-6, atol=1e-12)
+    assert np.allclose(f.contact_raw[ce][:, :C, C], f.contact_raw[ce][:, :C, k], rtol=1e-6, atol=1e-12)
+    s = MaterialSession(f, proc["car_record"].part_names)
+    c2 = s.add_material(np.array([0.9, 0.1, 0.1, 0.3, 0.3, 0.3, 0.5, 0.0]), name="slider red")
+    assert c2 == C + 1 and s.marginals.shape[1] == C + 2 and np.isfinite(s.marginals).all()
+    s.fix(0, c2)
+    assert s.assignment()[0] == c2
+
+
+# ----------------------------------------------------------------------------- materials
+def test_phong_and_pbr_map_to_the_thesis_8_vector():
+    m = Material.from_phong("steel", kd=(0.1, 0.2, 0.3), ks=(0.8, 0.027, 0.0), ns=300 * 0.5 ** 4, d=0.75)
+    v = material_vector(m)
+    assert np.allclose(v, [0.1, 0.2, 0.3, 0.8 ** (1 / 3), 0.3, 0.0, 0.5, 0.25])
+    # glossiness is capped at 300
+    assert material_vector(Material.from_phong("x", ns=900))[6] == 1.0
+    # metallic-roughness goes through the record's Phong view
+    pbr = Material.from_metallic_roughness("gold", (1.0, 0.8, 0.2, 1.0), metallic=1.0, roughness=0.5)
+    vp = material_vector(pbr)
+    assert np.allclose(vp[:3], 0.0) and np.allclose(vp[3:6], np.cbrt([1.0, 0.8, 0.2]))
+    assert np.isclose(vp[6], (min(2 / 0.5 ** 4 - 2, 300) / 300) ** 0.25)
+    glass = Material.from_metallic_roughness("glass", (0.9, 0.9, 0.9, 1.0), 0.0, 0.1, transmission=1.0)
+    assert material_vector(glass)[7] == 1.0
+    # a dielectric: Kd = base, Ks = 0.04
+    plastic = Material.from_metallic_roughness("p", (0.5, 0.25, 0.0, 1.0), 0.0, 1.0)
+    assert np.allclose(material_vector(plastic)[:6], [0.5, 0.25, 0.0, *([0.04 ** (1 / 3)] * 3)])
+    # specular-glossiness is read as Phong; a palette texture colour multiplies the diffuse
+    sg = Material.from_specular_glossiness("sg", diffuse=(0.5, 0.5, 0.5, 1), specular=(0.2, 0.2, 0.2), glossiness=0.8)
+    assert np.allclose(material_vector(sg)[:6], [0.5] * 3 + [0.2 ** (1 / 3)] * 3)
+    tex = plastic.with_texture_color((0.5, 1.0, 1.0, 1.0))
+    assert np.isclose(material_vector(tex)[0], 0.25)
+    # back to a Phong material and through glTF (KHR_materials_specular) without loss
+    back = material_from_vector(v)
+    assert np.allclose(material_vector(back), v, atol=1e-9)
+    assert np.allclose(material_vector(Material.from_gltf(back.to_gltf())), v, atol=1e-6)
+
+
+def test_candidates_are_real_materials_one_per_cluster():
+    rng = np.random.default_rng(5)
+    centres = rng.random((6, 8))
+    vectors = np.repeat(centres, 30, axis=0) + 0.01 * rng.random((180, 8))
+    idx = candidate_materials(vectors, max_clusters=6, seed=0)
+    assert len(idx) == 6
+    # one per true cluster
+    owner = np.argmin(np.abs(vectors[idx][:, None] - centres[None]).sum(-1), axis=1)
+    assert sorted(owner) == list(range(6))
+    few = candidate_materials(centres[:3], max_clusters=100)
+    assert sorted(few) == [0, 1, 2]
+
+
+# ----------------------------------------------------------------------------- bandwidths
+def test_bandwidths_follow_the_thesis_definitions():
+    d = np.array([0.1, 0.2, 0.3, 0.35, 1.0])
+    diffs = np.abs(d[:, None] - d[None])[np.triu_indices(5, 1)]
+    assert np.isclose(spatial_bandwidth(d, 0.03), np.quantile(diffs, 0.03))
+    rng = np.random.default_rng(6)
+    v = rng.random((40, 8))
+    v[:10] = v[0]  # exact repeats do not count
+    l1 = np.abs(v[:, None] - v[None]).sum(-1)[np.triu_indices(40, 1)]
+    assert np.isclose(material_bandwidth(v, 0.01), np.quantile(l1[l1 > 1e-9], 0.01))
+    obj = rng.random(50) * 10
+    assert np.isclose(object_bandwidth(obj, 15), np.sort(obj)[14])
+    # per-part sigma_p from stored neighbours with objects left out == direct quantile
+    desc = rng.random((60, 5)) * 10
+    objects = np.repeat(np.arange(12), 5)
+    full = np.abs(desc[:, None] - desc[None]).sum(-1)
+    np.fill_diagonal(full, np.inf)
+    order = np.argsort(full, axis=1)[:, :59]
+    near_d = np.take_along_axis(full, order, 1)
+    sig = part_bandwidths_from_neighbours(near_d, objects[order], 55, excluded_objects=[3], fraction=0.1, floor=0)
+    keep = objects != 3
+    for i in np.flatnonzero(keep)[:10]:
+        row = np.sort(full[i, keep & (np.arange(60) != i)])
+        assert np.isclose(sig[i], row[int(np.ceil(0.1 * 54)) - 1])
+    direct = part_bandwidth_direct(full[:3, :][:, keep], 0.1, floor=0)
+    assert np.allclose(direct, [np.quantile(full[i, keep][np.isfinite(full[i, keep])], 0.1) for i in range(3)])
+
+
+# ----------------------------------------------------------------------------- descriptors
+def test_rasteriser_matches_a_per_pixel_oracle():
+    rng = np.random.default_rng(7)
+    res = 48
+    tri = rng.random((1, 40, 3, 2)) * res
+    tri[0, 20:] = tri[0, 20:, :1] + rng.random((20, 3, 2)) * 3  # small ones too
+    img = D.rasterize_silhouettes(tri, res)[0]
+    yy, xx = np.mgrid[0:res, 0:res] + 0.5
+    oracle = np.zeros((res, res), bool)
+    for a, b, c in tri[0]:
+        def edge(p, q):
+            return (q[0] - p[0]) * (yy - p[1]) - (q[1] - p[1]) * (xx - p[0])
+        e = np.stack([edge(a, b), edge(b, c), edge(c, a)])
+        oracle |= (e >= 0).all(0) | (e <= 0).all(0)
+        for p in (a, b, c):
+            oracle[min(int(p[1]), res - 1), min(int(p[0]), res - 1)] = True
+    assert (img != oracle).mean() < 0.003
+
+
+def _frame_descriptor(mesh, diag):
+    pts = trimesh.sample.sample_surface_even(mesh, 3000, seed=0)[0]
+    fr = pca_frame(pts, center=mesh.center_mass if mesh.is_volume else pts.mean(0))
+    return D.part_descriptor(mesh.vertices, mesh.faces, fr.center, fr.axes, diag)
+
+
+def test_descriptor_is_invariant_to_pose_and_separates_shapes():
+    box = trimesh.creation.box([0.6, 0.3, 0.1])
+    moved = box.copy()
+    moved.apply_transform(trimesh.transformations.random_rotation_matrix(np.random.default_rng(8).random(3)))
+    moved.apply_translation([3.0, -1.0, 2.0])
+    a, b = _frame_descriptor(box, 1.0), _frame_descriptor(moved, 1.0)
+    cyl = _frame_descriptor(trimesh.creation.cylinder(0.2, 0.6, sections=32), 1.0)
+    sphere = _frame_descriptor(trimesh.creation.icosphere(3, 0.3), 1.0)
+    same = np.abs(a - b).sum()
+    assert same < 3.0
+    assert np.abs(a - cyl).sum() > 5 * same and np.abs(a - sphere).sum() > 5 * same
+    # scaling the whole object with its diagonal keeps the descriptor; the extents are size-aware
+    big = box.copy()
+    big.apply_scale(2.0)
+    assert np.abs(_frame_descriptor(big, 2.0) - a).sum() < 3.0
+    assert np.abs(_frame_descriptor(big, 1.0)[-3:] - a[-3:]).sum() > 5.0
+    assert a.shape == (D.PART_DIM,) and np.isfinite(a).all()
+
+
+# ----------------------------------------------------------------------------- memex and views
+def test_memex_is_saved_and_rebuilt_when_the_corpus_changes(proc, tmp_path):
+    corpus = proc["corpus"]
+    assert memex_path(corpus.root).is_file()
+    again, rebuilt = load_or_build_memex(corpus)
+    assert not rebuilt and again.key == proc["memex"].key
+    # another corpus: adding a shape changes the key
+    generate_corpus(tmp_path / "m", per_category=1, categories=("chair", "table"), exploded=())
+    analyze_paths([tmp_path / "m"], tmp_path / "c", workers=1)
+    c2 = Corpus(tmp_path / "c")
+    first, r1 = load_or_build_memex(c2)
+    scene, truth = make_shape("vehicle", 0)
+    write_fixture(scene, truth, tmp_path / "m" / "vehicle" / "car.glb")
+    analyze_paths([tmp_path / "m"], tmp_path / "c", workers=1)
+    second, r2 = load_or_build_memex(c2)
+    assert r1 and r2 and first.key != second.key and second.n_objects == first.n_objects + 1
+
+
+def test_leave_one_out_removes_the_object_everywhere(proc):
+    m = proc["memex"]
+    o = 0
+    db = database_view(m, exclude=[o])
+    assert not np.isin(db.parts, m.parts_of(o)).any()
+    assert o not in set(db.objects.tolist())
+    assert not np.isin(m.part_object[m.contact_pairs[db.contacts, 0]], [o]).any()
+    assert not np.isin(m.part_object[db.candidates], [o]).any()
+    full = database_view(m)
+    assert len(full.parts) > len(db.parts)
+
+
+def test_material_transfer_uses_only_the_source_objects_materials(proc):
+    m = proc["memex"]
+    source = next(n for n in m.object_names if n.startswith("vehicle"))
+    o = m.object_index(source)
+    src_vectors = m.part_vectors[m.parts_of(o)]
+    queries = [proc["car_record"], memex_record(m, m.object_index(next(n for n in m.object_names
+                                                                      if n.startswith("chair"))))]
+    sessions = transfer_materials(m, source, queries)
+    for s in sessions:
+        chosen = s.factors.candidate_vectors[s.assignment()]
+        assert all(np.abs(src_vectors - c).sum(1).min() < 1e-9 for c in chosen)
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_one_part_and_no_contact_queries_get_finite_results(proc, tmp_path):
+    db = database_view(proc["memex"])
+    scene, truth = make_shape("vase", 0)
+    vase = describe_analysis(analyze_shape(load_shape(write_fixture(scene, truth, tmp_path / "vase.glb"))))
+    s = MaterialSession.from_record(vase, db)
+    assert s.n_parts == 1 and np.isfinite(s.marginals).all() and np.isclose(s.marginals.sum(), 1.0)
+    scene, truth = make_shape("chair", 3, exploded=True)
+    exploded = describe_analysis(analyze_shape(load_shape(write_fixture(scene, truth, tmp_path / "ex.glb"))))
+    s = MaterialSession.from_record(exploded, db)
+    assert not s.factors.graph.is_contact.any()
+    assert np.isfinite(s.marginals).all() and np.allclose(s.marginals.sum(1), 1.0)
+
+
+def test_parts_unlike_anything_get_flat_probabilities(proc):
+    db = database_view(proc["memex"])
+    rec = proc["car_record"]
+    rng = np.random.default_rng(9)
+    alien = replace(rec, part_descriptors=(1e4 * rng.random(rec.part_descriptors.shape)).astype(np.float32),
+                    contact_pairs=np.zeros((0, 2), np.int64), contact_gap=np.zeros(0))
+    s = MaterialSession.from_record(alien, db)
+    C = s.factors.n_candidates
+    assert np.isfinite(s.marginals).all()
+    assert s.marginals.max() < 1.5 / C  # flat, not decided by the least-unlike part
+    # identical alien parts (all linked by similar-shape edges) stay flat too: psi_s is balanced
+    same = replace(alien, part_descriptors=np.full_like(rec.part_descriptors, 1e4))
+    s = MaterialSession.from_record(same, db)
+    assert s.factors.graph.is_similar.all() and s.marginals.max() < 1.5 / C
+
+
+def test_materials_free_database_is_a_clear_error(tmp_path):
+    shape = load_shape(write_fixture(*make_shape("table", 0), tmp_path / "t.glb"))
+    # STL carries no materials: every part gets the default material
+    (tmp_path / "plain").mkdir()
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces) for p in shape.parts])
+    mesh.export(tmp_path / "plain" / "table.stl")
+    analyze_paths([tmp_path / "plain"], tmp_path / "corpus", workers=1)
+    with pytest.raises(MemexError, match=str(tmp_path / "corpus")):
+        load_or_build_memex(Corpus(tmp_path / "corpus"))
+    r = runner.invoke(app, ["build", "--corpus", str(tmp_path / "corpus")])
+    assert r.exit_code == 1 and "material" in r.output
+    empty = tmp_path / "empty"
+    Corpus(empty).create()
+    r = runner.invoke(app, ["assign", str(tmp_path / "t.glb"), "--corpus", str(empty), "-o", str(tmp_path / "o.glb")])
+    assert r.exit_code == 1 and "no analysed shapes" in r.output
+
+
+# ----------------------------------------------------------------------------- CLI end to end
+def test_cli_build_assign_suggest_eval(proc, tmp_path):
+    corpus = str(proc["corpus"].root)
+    r = runner.invoke(app, ["build", "--corpus", corpus, "--json"])
+    assert r.exit_code == 0, r.output
+    b = json.loads(r.stdout)
+    assert b["version"] == 1 and b["rebuilt"] is False and b["objects"] == proc["memex"].n_objects
+    out = tmp_path / "car.glb"
+    r = runner.invoke(app, ["assign", str(proc["car_path"]), "--corpus", corpus, "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    a = json.loads(r.stdout)
+    assert a["version"] == 1 and len(a["assignment"]) == len(proc["car"].parts)
+    result = load_shape(out)
+    assert len(result.parts) == len(proc["car"].parts) and len(result.materials) >= 2
+    names = {p["part"]: p["material"] for p in a["assignment"]}
+    assert names["wheel_0_left"] == names["wheel_0_right"]
+    swatches = tmp_path / "sw.png"
+    r = runner.invoke(app, ["suggest", str(proc["car_path"]), "--corpus", corpus, "--part", "wheel_0_right",
+                            "--fix", "wheel_0_left=0", "--top", "3", "-o", str(swatches), "--json"])
+    assert r.exit_code == 0, r.output
+    sg = json.loads(r.stdout)
+    assert len(sg["suggestions"]) == 3 and sg["suggestions"][0]["candidate"] == 0 and swatches.is_file()
+    assert sg["fixed"] == {"wheel_0_left": sg["suggestions"][0]["name"]}
+    r = runner.invoke(app, ["suggest", str(proc["car_path"]), "--corpus", corpus, "--part", "nosuchpart"])
+    assert r.exit_code == 2 and "nosuchpart" in r.output
+    r = runner.invoke(app, ["eval", "--corpus", corpus, "--limit", "3", "--json"])
+    assert r.exit_code == 0, r.output
+    ev = json.loads(r.stdout)
+    assert ev["version"] == 1 and ev["objects"] == 3
+    for method in ("full", "unary_only", "nearest_part", "most_frequent"):
+        for metric in ("error", "top1", "top5", "fixations"):
+            v = ev["methods"][method][metric]
+            assert np.isfinite(v["mean"]) and v["ci95"][0] <= v["mean"] + 1e-12 <= v["ci95"][1] + 2e-12
