@@ -1,0 +1,168 @@
+"""Material memex benchmarks; prints one JSON object.
+
+Usage::
+
+    PYTHONPATH=src python benchmarks/materials.py [--corpus DIR] [--skip-build]
+
+* ``bp_50_iterations``: exactly 50 iterations (no early stop) of loopy BP on a graph of 211
+  unary and 623 pairwise factors with 50 candidates (thesis: 4,897 ms CPU, 158 ms GPU; goal
+  <= 50 ms). The graph is procedural: 211 random points in a box, each joined to its nearest
+  neighbours until there are 623 edges (loopy, like a contact + similar-shape graph), random
+  positive potentials.
+* ``factors``: computing every potential for the largest real query (the shared corpus's
+  239-part Kenney/Quaternius model closest to 250 parts, left out of the database) against
+  the database (goal <= 300 ms); the query's descriptors are timed separately.
+* ``fixation``: one fixation (fix a part, rebuild the reduced graph, BP to convergence) on
+  that query (goal <= 100 ms).
+* ``precompute``: building the memex of the whole database corpus from its analyses
+  (descriptors, neighbour tables, graph; thesis: 10 h for 276 shapes; goal <= 10 min for 300).
+
+The default corpus is the 216 shared models plus 90 procedural shapes (10 per category,
+seed 100), analysed into ``/tmp/vizcraft_materials_bench`` if absent: 306 objects.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "models"
+
+
+def bp_benchmark(repeats: int = 7, seed: int = 0) -> dict:
+    from scipy.spatial import cKDTree
+
+    from vizcraft.materials.bp import PairwiseBP
+
+    rng = np.random.default_rng(seed)
+    n, f_target, c = 211, 623, 50
+    pts = rng.random((n, 3))
+    tree = cKDTree(pts)
+    edges: set = set()
+    k = 2
+    while len(edges) < f_target:
+        _, idx = tree.query(pts, k + 1)
+        for i in range(n):
+            for j in idx[i, 1:]:
+                if len(edges) < f_target:
+                    edges.add((min(i, int(j)), max(i, int(j))))
+        k += 1
+    e = np.array(sorted(edges))
+    unary = rng.random((n, c)) + 1e-3
+    pair = np.exp(rng.standard_normal((len(e), c, c)))
+    out = {"graph": "procedural random geometric graph", "unary_factors": n, "pairwise_factors": int(len(e)),
+           "candidates": c, "iterations": 50}
+    for name, dtype in (("float32", np.float32), ("float64", np.float64)):
+        bp = PairwiseBP(n, e, pair, dtype=dtype)
+        bp.run(unary, max_iter=3, fixed_iterations=True)  # warm-up
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            res = bp.run(unary, max_iter=50, fixed_iterations=True)
+            times.append(time.perf_counter() - t)
+            assert res.iterations == 50
+        out[f"{name}_ms_median"] = round(1000 * float(np.median(times)), 2)
+        out[f"{name}_ms_min"] = round(1000 * float(np.min(times)), 2)
+    out["goal_ms"] = 50
+    out["thesis_ms"] = {"cpu": 4897, "gpu_gtx275": 158}
+    return out
+
+
+def ensure_corpus(root: Path) -> Path:
+    from vizcraft.corpus import Corpus, analyze_paths
+    from vizcraft.fixtures import generate_corpus
+
+    if (root / "catalog.sqlite").is_file() and len(Corpus(root)) >= 300:
+        return root
+    models = root.parent / (root.name + "_procedural")
+    generate_corpus(models / "procedural", per_category=10, seed=100)
+    analyze_paths([SHARED, models], root, workers=min(2, os.cpu_count() or 1))
+    return root
+
+
+def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> dict:
+    from vizcraft.corpus import Corpus
+    from vizcraft.materials.factor_graph import compute_factors
+    from vizcraft.materials.memex import build_memex, database_view, describe_analysis, load_or_build_memex
+    from vizcraft.materials.session import MaterialSession
+
+    corpus = Corpus(corpus_dir)
+    out: dict = {}
+    if not skip_build:
+        t = time.perf_counter()
+        memex = build_memex(corpus, workers=2)
+        out["precompute"] = {"objects": memex.n_objects, "parts": memex.n_parts, "workers": 2,
+                             "seconds": round(time.perf_counter() - t, 2), "breakdown": memex.timings,
+                             "goal_s": 600, "thesis_s": 36000, "thesis_objects": 276,
+                             "database": "216 shared models + 90 procedural shapes"}
+    memex, _ = load_or_build_memex(corpus, workers=2)
+    # the object with the part count closest to 250
+    counts = np.diff(memex.object_part_offsets)
+    o = int(np.argmin(np.abs(counts - 250)))
+    name = memex.object_names[o]
+    analysis = corpus.load(name)
+    t = time.perf_counter()
+    record = describe_analysis(analysis)
+    t_desc = time.perf_counter() - t
+    db = database_view(memex, exclude=[o])
+    compute_factors(record, db)  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        factors = compute_factors(record, db)
+        times.append(time.perf_counter() - t)
+    out["factors"] = {"query": name, "query_parts": len(record.part_names), "database_objects": int(len(db.objects)),
+                      "database_parts": int(len(db.parts)), "candidates": factors.n_candidates,
+                      "pairwise_factors": int(len(factors.graph.edges)),
+                      "contact_factors": int(factors.graph.is_contact.sum()),
+                      "similar_shape_factors": int(factors.graph.is_similar.sum()),
+                      "ms_median": round(1000 * float(np.median(times)), 1), "ms_min": round(1000 * min(times), 1),
+                      "query_descriptor_ms": round(1000 * t_desc, 1), "goal_ms": 300, "thesis_ms": [500, 3000]}
+    session = MaterialSession(factors, record.part_names)
+    t = time.perf_counter()
+    session.infer()
+    t_first = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    fix_times, iters = [], []
+    for p in rng.choice(session.n_parts, repeats, replace=False):
+        alt = int(np.argsort(-session.marginals[p])[1])
+        t = time.perf_counter()
+        session.fix(int(p), alt)
+        fix_times.append(time.perf_counter() - t)
+        iters.append(session.last_result.iterations)
+        session.fixed.clear()
+        session.infer()
+    out["fixation"] = {"query_parts": session.n_parts, "candidates": session.factors.n_candidates,
+                       "full_inference_ms": round(1000 * t_first, 1),
+                       "ms_median": round(1000 * float(np.median(fix_times)), 1),
+                       "ms_max": round(1000 * max(fix_times), 1), "bp_iterations": iters, "goal_ms": 100}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--corpus", type=Path, default=Path("/tmp/vizcraft_materials_bench"))
+    ap.add_argument("--skip-build", action="store_true", help="Reuse the stored memex (no precompute timing).")
+    args = ap.parse_args()
+    import torch
+
+    result = {"version": 1, "benchmark": "materials", "machine": {"cpus": os.cpu_count(), "torch_threads":
+                                                                   torch.get_num_threads(),
+                                                                   "python": platform.python_version()}}
+    result["bp_50_iterations"] = bp_benchmark()
+    if SHARED.is_dir() or (args.corpus / "catalog.sqlite").is_file():
+        corpus = ensure_corpus(args.corpus)
+        result.update(query_benchmarks(corpus, args.skip_build))
+    else:
+        result["note"] = f"shared models not found at {SHARED}: only the BP benchmark ran"
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
