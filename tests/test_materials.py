@@ -405,3 +405,16 @@ def test_cli_build_assign_suggest_eval(proc, tmp_path):
         for metric in ("error", "top1", "top5", "fixations"):
             v = ev["methods"][method][metric]
             assert np.isfinite(v["mean"]) and v["ci95"][0] <= v["mean"] + 1e-12 <= v["ci95"][1] + 2e-12
+
+
+def test_demo_writes_before_after_and_the_fixation_suggestions(tmp_path):
+    from vizcraft.materials.demo import run_materials_demo
+
+    out = run_materials_demo(tmp_path / "demo")
+    for key in ("before", "after", "assigned", "suggest_before", "suggest_after", "suggestions"):
+        assert (tmp_path / "demo" / out[key].split("/")[-1]).is_file()
+    payload = json.loads((tmp_path / "demo" / "suggestions.json").read_text())
+    assert payload["version"] == 1
+    # the wheel next to the fixed one follows it
+    assert payload["after"][0]["name"] == payload["fixed_to"] != payload["before"][0]["name"]
+    assert payload["part"] in payload["changed_parts"]
