@@ -67,7 +67,12 @@ class PairwiseBP:
         rev = np.concatenate([np.arange(F, 2 * F), np.arange(F)])
         self.src, self.dst, self.rev = (torch.from_numpy(a.astype(np.int64)) for a in (src, dst, rev))
         mats = np.concatenate([pairwise, pairwise.transpose(0, 2, 1)]) if F else np.zeros((0, 1, 1))
-        self.matrices = torch.from_numpy(np.ascontiguousarray(mats)).to(self.tdtype)
+        self.matrices = torch.from_numpy(np.ascontiguousarray(mats, dtype=np.dtype(dtype)))
+        # incidence (N, 2F): sums each variable's incoming messages in one sparse product
+        # (torch's index_add with repeated indices is serial and slow on CPU)
+        from scipy.sparse import csr_matrix
+
+        self.incoming = csr_matrix((np.ones(2 * F, np.dtype(dtype)), (dst, np.arange(2 * F))), shape=(self.n, 2 * F))
 
     def run(self, unary: np.ndarray, max_iter: int = 100, damping: float = 0.5, tol: float = 1e-6,
             fixed_iterations: bool = False, init: np.ndarray | None = None, keep_messages: bool = False) -> BPResult:
@@ -90,11 +95,23 @@ class PairwiseBP:
         C = unary.shape[1]
         log_msg = torch.zeros((2 * self.F, C), dtype=self.tdtype) if init is None \
             else torch.from_numpy(np.asarray(init)).to(self.tdtype).clone()
-        tiny = torch.finfo(self.tdtype).tiny
+        # one intra-op thread: the tensors are small, and on a loaded machine torch's thread
+        # pool costs more than it gains (measured 10-50x slower per kernel on 2 busy cores)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._loop(log_unary, log_msg, C, max_iter, damping, tol, fixed_iterations, keep_messages)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _loop(self, log_unary, log_msg, C, max_iter, damping, tol, fixed_iterations, keep_messages) -> BPResult:
+        import torch
+
         change, it, converged = float("inf"), 0, False
+        tiny = torch.finfo(self.tdtype).tiny
         with torch.no_grad():
             for it in range(1, max_iter + 1):
-                belief = log_unary.index_add(0, self.dst, log_msg)
+                belief = log_unary + torch.from_numpy(self.incoming @ log_msg.numpy())
                 cavity = belief[self.src] - log_msg[self.rev]
                 cavity = cavity - cavity.max(1, keepdim=True).values        # per-message shift
                 out = torch.bmm(cavity.exp_()[:, None, :], self.matrices)[:, 0, :]
@@ -108,7 +125,7 @@ class PairwiseBP:
                 if not fixed_iterations and change < tol:
                     converged = True
                     break
-            belief = log_unary.index_add(0, self.dst, log_msg)
+            belief = log_unary + torch.from_numpy(self.incoming @ log_msg.numpy())
         return BPResult(_normalise(belief.double().numpy()), it, converged or change < tol, change,
                         log_msg.double().numpy() if keep_messages else None)
 

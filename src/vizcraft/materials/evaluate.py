@@ -88,6 +88,12 @@ def _session_fixations(session: MaterialSession, scored: np.ndarray, true_c: np.
     return len(scored)
 
 
+USER_MAX_PARTS = 100
+"""The simulated user runs BP after every fixation; above this many scored parts (7 of the 216
+shared models, up to 426 parts) that is minutes per object, so those objects get no
+fixation count for any method (``fixations`` is NaN and they are left out of its mean)."""
+
+
 def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) -> ObjectResult | None:
     """Leave object ``o`` out, assign its materials with every method, score them."""
     t0 = time.perf_counter()
@@ -122,10 +128,15 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     freq = np.bincount(db_cand, minlength=C)
     order = np.argsort(-freq, kind="stable")
     out["most_frequent"] = _rank_metrics(np.tile(order, (len(scored), 1)), true_c, cand_vec, truth, areas)
+    user = len(scored) <= USER_MAX_PARTS
     for name in ("unary_only", "nearest_part", "most_frequent"):
-        out[name]["fixations"] = _static_fixations(out[name]["_top"] == true_c)
-    out["full"]["fixations"] = _session_fixations(session, scored, true_c, truth) if simulate_user \
-        else _static_fixations(out["full"]["_top"] == true_c)
+        out[name]["fixations"] = _static_fixations(out[name]["_top"] == true_c) if user else float("nan")
+    if not user:
+        out["full"]["fixations"] = float("nan")
+    elif simulate_user:
+        out["full"]["fixations"] = _session_fixations(session, scored, true_c, truth)
+    else:
+        out["full"]["fixations"] = _static_fixations(out["full"]["_top"] == true_c)
     metrics = {}
     for name, m in out.items():
         metrics[name] = {k: v for k, v in m.items() if not k.startswith("_")}
@@ -177,6 +188,7 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
         summary[m] = {}
         for metric in METRICS:
             vals = np.array([r.metrics[m][metric] for r in results], float)
+            vals = vals[np.isfinite(vals)]
             lo, hi = bootstrap_interval(vals, seed=seed)
             summary[m][metric] = {"mean": float(vals.mean()) if len(vals) else float("nan"), "ci95": [lo, hi]}
     differences = {}
@@ -184,17 +196,20 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
         differences[m] = {}
         for metric in ("error", "top1", "top5", "fixations"):
             diff = np.array([r.metrics["full"][metric] - r.metrics[m][metric] for r in results], float)
+            diff = diff[np.isfinite(diff)]
             lo, hi = bootstrap_interval(diff, seed=seed)
             differences[m][metric] = {"mean": float(diff.mean()) if len(diff) else float("nan"), "ci95": [lo, hi]}
     return {
         "split": split,
         "objects": len(results),
         "parts_scored": int(sum(r.n_parts for r in results)),
+        "objects_with_fixation_count": int(sum(r.n_parts <= USER_MAX_PARTS for r in results)),
         "seconds": round(time.perf_counter() - t0, 2),
         "settings": memex.settings.to_dict(),
         "methods": summary,
         "full_minus_baseline": differences,
         "per_object": [{"name": r.name, "parts": r.n_parts, "seconds": round(r.seconds, 3),
-                        **{m: {k: round(float(v), 4) for k, v in r.metrics[m].items()} for m in METHODS}}
+                        **{m: {k: (round(float(v), 4) if np.isfinite(v) else None) for k, v in r.metrics[m].items()}
+                           for m in METHODS}}
                        for r in results],
     }

@@ -183,7 +183,7 @@ def _l1_batched(cand: np.ndarray, vectors: np.ndarray) -> np.ndarray:
 
 
 def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray, contact_fraction: float,
-                shape_edge_threshold: float) -> QueryGraph:
+                shape_edge_threshold: float, max_similar: int = 6) -> QueryGraph:
     """Contact edges (gap <= ``contact_fraction``) and similar-shape edges of a query.
 
     Parameters
@@ -195,11 +195,21 @@ def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray
     n = len(record.part_names)
     pairs = record.contact_pairs[record.contact_gap <= contact_fraction] if len(record.contact_pairs) \
         else np.zeros((0, 2), np.int64)
-    iu, ju = np.triu_indices(n, 1)
-    rho = gaussian(part_dist[iu, ju], np.minimum(sigma_q[iu], sigma_q[ju])) if n > 1 else np.zeros(0)
-    sim = rho >= shape_edge_threshold
+    # similar-shape edges: pairs with rho_part >= threshold, each part keeping only its
+    # ``max_similar`` most similar partners (a kNN graph, symmetrised): a shelf of 300 equal
+    # books would otherwise be a clique of 45,000 factors; a kNN graph of a clique is still
+    # connected, so a fixation still reaches every copy
+    sim_set = set()
+    if n > 1:
+        rho = gaussian(part_dist, np.minimum(sigma_q[:, None], sigma_q[None, :]))
+        np.fill_diagonal(rho, 0.0)
+        k = min(max_similar, n - 1)
+        nearest = np.argsort(-rho, axis=1, kind="stable")[:, :k]
+        for i in range(n):
+            for j in nearest[i]:
+                if rho[i, j] >= shape_edge_threshold:
+                    sim_set.add((min(i, int(j)), max(i, int(j))))
     contact_set = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a != b}
-    sim_set = {(int(a), int(b)) for a, b in zip(iu[sim], ju[sim])}
     all_edges = sorted(contact_set | sim_set)
     edges = np.array(all_edges, np.int64).reshape(-1, 2)
     is_contact = np.array([e in contact_set for e in all_edges], bool)
@@ -247,7 +257,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     unary_raw = unary_w @ rho_mat_sel.T
     # query graph
     qd = pairwise_l1(q_desc, q_desc).astype(np.float64)
-    graph = query_graph(record, qd, sigma_q, s.contact_fraction, s.shape_edge_threshold)
+    graph = query_graph(record, qd, sigma_q, s.contact_fraction, s.shape_edge_threshold, s.max_similar_edges)
     F, C = len(graph.edges), len(cand)
     T = s.max_contact_terms
     contact_raw = np.zeros((F, C, C))

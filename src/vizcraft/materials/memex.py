@@ -66,6 +66,7 @@ class MemexSettings:
     similar_objects: int = 30             # sums restricted to this many most similar objects
     max_contact_terms: int = 64           # per query contact edge: the most similar database pairs
     shape_edge_threshold: float = 0.5     # rho_part above which two parts get a similar-shape edge
+    max_similar_edges: int = 6            # per query part: its most similar partners only
     material_edge_threshold: float = 0.5
     edge_neighbours: int = 16
     max_clusters: int = 100
