@@ -174,6 +174,18 @@ def balanced(matrix: np.ndarray, iterations: int = 50) -> np.ndarray:
     return out / out.max()
 
 
+def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` for stacks (B, n, k) @ (B, k, m), via single-threaded torch (faster than numpy's loop)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return torch.bmm(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b))).numpy()
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _l1_batched(cand: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """(F, C, T) L1 distances between candidates (C, 8) and per-edge vectors (F, T, 8)."""
     out = np.zeros((vectors.shape[0], len(cand), vectors.shape[1]))
@@ -205,11 +217,14 @@ def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray
         np.fill_diagonal(rho, 0.0)
         k = min(max_similar, n - 1)
         nearest = np.argsort(-rho, axis=1, kind="stable")[:, :k]
-        for i in range(n):
-            for j in nearest[i]:
-                if rho[i, j] >= shape_edge_threshold:
-                    sim_set.add((min(i, int(j)), max(i, int(j))))
-    contact_set = {(int(min(a, b)), int(max(a, b))) for a, b in pairs if a != b}
+        rows = np.repeat(np.arange(n), k)
+        cols = nearest.reshape(-1)
+        ok = rho[rows, cols] >= shape_edge_threshold
+        a, b = np.minimum(rows[ok], cols[ok]), np.maximum(rows[ok], cols[ok])
+        sim_set = set(zip(a.tolist(), b.tolist()))
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    contact_set = set(zip(np.minimum(pairs[:, 0], pairs[:, 1]).tolist(), np.maximum(pairs[:, 0], pairs[:, 1]).tolist()))
     all_edges = sorted(contact_set | sim_set)
     edges = np.array(all_edges, np.int64).reshape(-1, 2)
     is_contact = np.array([e in contact_set for e in all_edges], bool)
@@ -268,12 +283,11 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         else np.zeros(0, np.int64)
     ce = np.flatnonzero(graph.is_contact)
     if len(ce) and len(dbc):
-        col_of = {int(k): c for c, k in enumerate(sel_parts)}
         u = np.concatenate([m.contact_pairs[dbc, 0], m.contact_pairs[dbc, 1]])   # both orientations
         v = np.concatenate([m.contact_pairs[dbc, 1], m.contact_pairs[dbc, 0]])
         duv = np.concatenate([m.contact_centre_distance[dbc]] * 2)
-        cu_idx = np.array([col_of[int(k)] for k in u])
-        cv_idx = np.array([col_of[int(k)] for k in v])
+        cu_idx = np.searchsorted(sel_parts, u)   # sel_parts is sorted (a filtered db.parts)
+        cv_idx = np.searchsorted(sel_parts, v)
         qi, qj = graph.edges[ce, 0], graph.edges[ce, 1]
         w = (rho_part[qi][:, cu_idx] * rho_part[qj][:, cv_idx]
              * spatial_similarity(graph.centre_distance[ce], duv, db.sigma_spatial)
@@ -283,7 +297,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         wt = np.take_along_axis(w, top, 1)                                                  # (Fc, t)
         ru = rho_mat_sel[:, cu_idx[top]].transpose(1, 0, 2)                                 # (Fc, C, t)
         rv = rho_mat_sel[:, cv_idx[top]].transpose(1, 0, 2)
-        contact_raw[ce] = np.matmul(ru * wt[:, None, :], rv.transpose(0, 2, 1))
+        contact_raw[ce] = _batched_products(ru * wt[:, None, :], rv.transpose(0, 2, 1))
         cw = np.zeros((F, t))
         cw[ce] = wt
         cu = np.zeros((F, t, 8))
@@ -291,7 +305,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         cu[ce] = vec_sel[cu_idx[top]]
         cv[ce] = vec_sel[cv_idx[top]]
     return QueryFactors(
-        unary_raw=np.nan_to_num(unary_raw), contact_raw=np.nan_to_num(contact_raw), graph=graph,
+        unary_raw=np.nan_to_num(unary_raw), contact_raw=contact_raw, graph=graph,
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=vec_sel, contact_weights=cw,
         contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
