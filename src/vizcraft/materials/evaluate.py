@@ -199,7 +199,7 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
             diff = diff[np.isfinite(diff)]
             lo, hi = bootstrap_interval(diff, seed=seed)
             differences[m][metric] = {"mean": float(diff.mean()) if len(diff) else float("nan"), "ci95": [lo, hi]}
-    return {
+    return _finite_or_none({
         "split": split,
         "objects": len(results),
         "parts_scored": int(sum(r.n_parts for r in results)),
@@ -212,4 +212,15 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
                         **{m: {k: (round(float(v), 4) if np.isfinite(v) else None) for k, v in r.metrics[m].items()}
                            for m in METHODS}}
                        for r in results],
-    }
+    })
+
+
+def _finite_or_none(obj):
+    """NaN/Inf (an empty mean) become None, so the JSON output stays valid."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_or_none(v) for v in obj]
+    return obj
