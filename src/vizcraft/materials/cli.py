@@ -318,6 +318,8 @@ def eval_cmd(
         def f(k, pct=False):
             v = r[k]
             s = 100.0 if pct else 1.0
+            if v["mean"] is None or None in v["ci95"]:
+                return "n/a"
             return f"{v['mean'] * s:.3g} [{v['ci95'][0] * s:.3g}, {v['ci95'][1] * s:.3g}]"
         table.add_row(m, f("error"), f("top1", True) + " %", f("top5", True) + " %", f("fixations"))
     out.print(table)
