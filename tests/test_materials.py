@@ -123,6 +123,9 @@ def test_fixing_removes_the_variable_and_reduces_pairwise_factors_to_unaries():
     cond = _conditional(unary, edges, pair, var=1, state=2)
     assert np.allclose(s.marginals[[0, 2, 3, 4]], cond[[0, 2, 3, 4]], atol=1e-8)
     assert s.marginals[1, 2] == 1.0 and exact.shape == cond.shape
+    # BP on the reduced graph gives the same marginals as the session's clamped, warm-started run
+    reduced = PairwiseBP(len(free), e, pw).run(u, max_iter=500, tol=1e-12)
+    assert np.allclose(reduced.marginals, s.marginals[free], atol=1e-8)
     s.unfix("p1")
     assert np.array_equal(s.marginals, before)  # restored exactly
 

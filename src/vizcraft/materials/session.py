@@ -59,6 +59,9 @@ class MaterialSession:
         self.damping, self.max_iter, self.tol, self.dtype = damping, max_iter, tol, dtype
         self.fixed: dict[int, int] = {}
         self._potentials = None
+        self._bp = None            # PairwiseBP of the full graph (rebuilt when candidates change)
+        self._messages = None      # last BP messages, to warm-start the next run
+        self._cache: dict = {}     # (candidates, fixations) -> (marginals, BPResult)
         self.marginals = np.zeros((factors.n_vars, factors.n_candidates))
         self.last_result = None
         self.infer()
@@ -135,18 +138,47 @@ class MaterialSession:
         u = np.where(np.isfinite(u) & (u.sum(1, keepdims=True) > 0), u, 1.0 / u.shape[1])
         return free, u, local[edges[keep]].reshape(-1, 2), pair[keep]
 
-    def infer(self) -> list[int]:
-        """Re-run BP; returns the parts whose top suggestion changed."""
-        before = self.marginals.argmax(1) if self.marginals.size else None
-        free, u, e, pw = self.reduced_problem()
-        C = self.factors.n_candidates
-        marg = np.zeros((self.n_parts, C))
-        if len(free):
-            res = PairwiseBP(len(free), e, pw, dtype=self.dtype).run(u, self.max_iter, self.damping, self.tol)
-            marg[free] = np.nan_to_num(res.marginals, nan=1.0 / C)
-            self.last_result = res
+    def clamped_unary(self) -> np.ndarray:
+        """(N, C) unaries with every fixed part's row one-hot at its fixed state.
+
+        BP on the full graph with these unaries runs the same equations as BP on
+        :meth:`reduced_problem`: a clamped part's outgoing messages are exactly the rows
+        (columns) of its pairwise factors at the fixed state, i.e. the factors reduced to
+        unaries of its free neighbours, and nothing flows through it. Running on the full
+        graph keeps the prepared factor matrices and lets BP start from the last messages.
+        """
+        unary = self._full_potentials()[0].copy()
         for p, c in self.fixed.items():
-            marg[p, c] = 1.0
+            unary[p] = 0.0
+            unary[p, c] = 1.0
+        return unary
+
+    def infer(self) -> list[int]:
+        """Re-run BP (warm-started from the last messages); returns the parts whose top suggestion changed.
+
+        A state seen before (e.g. after ``unfix`` undoes a ``fix``) returns its stored marginals
+        exactly.
+        """
+        before = self.marginals.argmax(1) if self.marginals.size else None
+        key = (self.factors.n_candidates, tuple(sorted(self.fixed.items())))
+        if key in self._cache:
+            marg, self.last_result = self._cache[key]
+            marg = marg.copy()
+        else:
+            if self._bp is None:
+                _, edges, pair = self._full_potentials()
+                self._bp = PairwiseBP(self.n_parts, edges, pair, dtype=self.dtype)
+                self._messages = None
+            res = self._bp.run(self.clamped_unary(), self.max_iter, self.damping, self.tol, init=self._messages,
+                               keep_messages=True)
+            self._messages = res.messages
+            C = self.factors.n_candidates
+            marg = np.nan_to_num(res.marginals, nan=1.0 / C)
+            for p, c in self.fixed.items():
+                marg[p] = 0.0
+                marg[p, c] = 1.0
+            self.last_result = replace(res, messages=None)
+            self._cache[key] = (marg.copy(), self.last_result)
         self.marginals = marg
         after = marg.argmax(1)
         if before is None or len(before) != len(after) or before.size == 0:
@@ -175,6 +207,8 @@ class MaterialSession:
             mat = material_from_vector(vec, name or f"custom_{self.factors.n_candidates}")
         c = self.factors.add_candidate(vec, mat)
         self._potentials = None
+        self._bp = None
+        self._messages = None
         self.marginals = np.concatenate([self.marginals, np.zeros((self.n_parts, 1))], axis=1)
         self.infer()
         return c
