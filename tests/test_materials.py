@@ -87,6 +87,15 @@ def test_bp_fixed_iterations_and_float32():
     r64 = PairwiseBP(6, e, pair).run(unary, tol=1e-9, max_iter=500)
     r32 = PairwiseBP(6, e, pair, dtype=np.float32).run(unary, tol=1e-6, max_iter=500)
     assert np.abs(r64.marginals - r32.marginals).max() < 1e-4
+    # factors sharing one symmetric potential take the dense-GEMM path: same result
+    shared = np.exp(rng.standard_normal((5, 5)))
+    shared = shared + shared.T
+    is_shared = np.array([True, False, True, False, True, True])
+    mixed = pair.copy()
+    mixed[is_shared] = shared
+    plain = PairwiseBP(6, e, mixed).run(unary, tol=1e-10, max_iter=500)
+    fast = PairwiseBP(6, e, mixed, shared=shared, is_shared=is_shared).run(unary, tol=1e-10, max_iter=500)
+    assert np.abs(plain.marginals - fast.marginals).max() < 1e-9
 
 
 # ----------------------------------------------------------------------------- fixation semantics

@@ -51,22 +51,47 @@ class PairwiseBP:
     dtype : numpy float64 (exact tests, default) or float32 (about twice as fast)
     """
 
-    def __init__(self, n_vars: int, edges: np.ndarray, pairwise: np.ndarray, dtype=np.float64):
+    def __init__(self, n_vars: int, edges: np.ndarray, pairwise: np.ndarray | None, dtype=np.float64,
+                 shared: np.ndarray | None = None, is_shared: np.ndarray | None = None):
+        """``shared`` (C, C), symmetric, with ``is_shared`` (F,) bool: those factors all have this
+        potential (their ``pairwise`` entries are ignored; ``pairwise`` may then hold only the
+        other factors, in order). Their messages are one dense GEMM ``q @ shared`` instead of a
+        batched product: the similar-shape factors of a query all share ``rho_mat^beta``."""
         import torch
 
         self.n = int(n_vars)
         self.edges = np.asarray(edges, np.int64).reshape(-1, 2)
         F = len(self.edges)
         self.F = F
+        is_shared = np.zeros(F, bool) if is_shared is None or shared is None else np.asarray(is_shared, bool)
+        if shared is not None and pairwise is not None and len(pairwise) == F:
+            pairwise = np.asarray(pairwise)[~is_shared]
+        if pairwise is None:
+            pairwise = np.zeros((0, len(shared), len(shared)))
         pairwise = np.asarray(pairwise, np.float64)
-        self.C = pairwise.shape[1] if F else 0
+        C = len(shared) if shared is not None else (pairwise.shape[1] if F else 0)
+        self.C = C
+        own = np.flatnonzero(~is_shared)
+        shr = np.flatnonzero(is_shared)
+        # directed edges ordered [own i->j, own j->i, shared i->j, shared j->i]
+        order = np.concatenate([own, shr]) if F else np.zeros(0, np.int64)
+        self.edges = self.edges[order]
+        self.n_own = len(own)
+        self.shared = None if shared is None or not len(shr) else \
+            torch.from_numpy(np.ascontiguousarray(shared, dtype=np.dtype(dtype)))
+        self.order = order
         self.tdtype = torch.float32 if np.dtype(dtype) == np.float32 else torch.float64
-        # directed edge d < F: i -> j uses psi[f]; d >= F: j -> i uses psi[f].T (source state on rows)
-        src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
-        dst = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
-        rev = np.concatenate([np.arange(F, 2 * F), np.arange(F)])
+        # directed edges: own factors first (i -> j uses psi, j -> i uses psi.T: source state on
+        # rows), then the shared ones
+        e_own, e_shr = self.edges[:self.n_own], self.edges[self.n_own:]
+        src = np.concatenate([e_own[:, 0], e_own[:, 1], e_shr[:, 0], e_shr[:, 1]])
+        dst = np.concatenate([e_own[:, 1], e_own[:, 0], e_shr[:, 1], e_shr[:, 0]])
+        no, ns = self.n_own, len(e_shr)
+        rev = np.concatenate([np.arange(no, 2 * no), np.arange(no),
+                              2 * no + np.arange(ns, 2 * ns), 2 * no + np.arange(ns)])
+        self.n_own_dir = 2 * no
         self.src, self.dst, self.rev = (torch.from_numpy(a.astype(np.int64)) for a in (src, dst, rev))
-        mats = np.concatenate([pairwise, pairwise.transpose(0, 2, 1)]) if F else np.zeros((0, 1, 1))
+        mats = np.concatenate([pairwise, pairwise.transpose(0, 2, 1)]) if no else np.zeros((0, max(C, 1), max(C, 1)))
         self.matrices = torch.from_numpy(np.ascontiguousarray(mats, dtype=np.dtype(dtype)))
         # incidence (N, 2F): sums each variable's incoming messages in one sparse product
         # (torch's index_add with repeated indices is serial and slow on CPU)
@@ -76,7 +101,7 @@ class PairwiseBP:
 
     def run(self, unary: np.ndarray, max_iter: int = 100, damping: float = 0.5, tol: float = 1e-6,
             fixed_iterations: bool = False, init: np.ndarray | None = None, keep_messages: bool = False) -> BPResult:
-        """Run BP from uniform messages (or ``init`` (2F, C) log messages).
+        """Run BP from uniform messages (or ``init`` (2F, C) log messages as a previous run returned them).
 
         Parameters
         ----------
@@ -114,7 +139,12 @@ class PairwiseBP:
                 belief = log_unary + torch.from_numpy(self.incoming @ log_msg.numpy())
                 cavity = belief[self.src] - log_msg[self.rev]
                 cavity = cavity - cavity.max(1, keepdim=True).values        # per-message shift
-                out = torch.bmm(cavity.exp_()[:, None, :], self.matrices)[:, 0, :]
+                q = cavity.exp_()
+                if self.shared is None:
+                    out = torch.bmm(q[:, None, :], self.matrices)[:, 0, :]
+                else:
+                    k = self.n_own_dir
+                    out = torch.cat([torch.bmm(q[:k, None, :], self.matrices)[:, 0, :], q[k:] @ self.shared])
                 new = out.clamp_min_(tiny).log_()
                 new = new - new.max(1, keepdim=True).values                 # max message = 0
                 if damping > 0:

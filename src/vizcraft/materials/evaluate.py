@@ -53,6 +53,7 @@ class ObjectResult:
     n_parts: int
     metrics: dict          # method -> metric -> value
     seconds: float
+    bp_converged: bool = True
 
 
 def _rank_metrics(ranking: np.ndarray, true_c: np.ndarray, cand_vec: np.ndarray, truth: np.ndarray,
@@ -112,6 +113,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     out = {}
     factors = compute_factors(rec, db)
     session = MaterialSession(factors, rec.part_names)
+    converged = bool(session.last_result is None or session.last_result.converged)
     full_rank = np.argsort(-session.marginals[scored], axis=1, kind="stable")
     out["full"] = _rank_metrics(full_rank, true_c, cand_vec, truth, areas)
     unary = factors.potentials()[0]
@@ -141,7 +143,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     for name, m in out.items():
         metrics[name] = {k: v for k, v in m.items() if not k.startswith("_")}
         metrics[name]["fixations_fraction"] = m["fixations"] / len(scored)
-    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0)
+    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged)
 
 
 def bootstrap_interval(values: np.ndarray, n_boot: int = 1000, seed: int = 0) -> tuple[float, float]:
@@ -204,6 +206,7 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
         "objects": len(results),
         "parts_scored": int(sum(r.n_parts for r in results)),
         "objects_with_fixation_count": int(sum(r.n_parts <= USER_MAX_PARTS for r in results)),
+        "bp_converged": int(sum(r.bp_converged for r in results)),
         "seconds": round(time.perf_counter() - t0, 2),
         "settings": memex.settings.to_dict(),
         "methods": summary,

@@ -42,7 +42,7 @@ from .memex import Database, ObjectRecord, pairwise_l1
 from .similarity import gaussian, object_bandwidth, part_bandwidth_direct, spatial_similarity
 
 PRIOR_MASS = 0.01
-MAX_REFERENCE_PARTS = 4096
+MAX_REFERENCE_PARTS = 2048
 """The query parts' bandwidths sigma_p are the 1 % quantile of their distances to the
 database parts; above this many parts, to a fixed random sample of them."""
 
@@ -181,7 +181,9 @@ def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return torch.bmm(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b))).numpy()
+        # float32: these are sums of products of similarities in [0, 1]; 7 digits are plenty
+        return torch.bmm(torch.from_numpy(np.ascontiguousarray(a, np.float32)),
+                         torch.from_numpy(np.ascontiguousarray(b, np.float32))).numpy().astype(np.float64)
     finally:
         torch.set_num_threads(threads)
 

@@ -52,8 +52,8 @@ class MaterialSession:
     dtype : BP precision (float32 for interactive speed; float64 for exact checks)
     """
 
-    def __init__(self, factors: QueryFactors, part_names, damping: float = 0.5, max_iter: int = 100,
-                 tol: float = 1e-5, dtype=np.float32):
+    def __init__(self, factors: QueryFactors, part_names, damping: float = 0.25, max_iter: int = 100,
+                 tol: float = 1e-3, dtype=np.float32):
         self.factors = factors
         self.part_names = list(part_names)
         self.damping, self.max_iter, self.tol, self.dtype = damping, max_iter, tol, dtype
@@ -167,7 +167,11 @@ class MaterialSession:
         else:
             if self._bp is None:
                 _, edges, pair = self._full_potentials()
-                self._bp = PairwiseBP(self.n_parts, edges, pair, dtype=self.dtype)
+                g = self.factors.graph
+                only_similar = g.is_similar & ~g.is_contact   # these all share one potential
+                shared = pair[np.flatnonzero(only_similar)[0]] if only_similar.any() else None
+                self._bp = PairwiseBP(self.n_parts, edges, pair, dtype=self.dtype, shared=shared,
+                                      is_shared=only_similar)
                 self._messages = None
             res = self._bp.run(self.clamped_unary(), self.max_iter, self.damping, self.tol, init=self._messages,
                                keep_messages=True)
