@@ -12,8 +12,8 @@ new message. That is exact (the shift cancels in the normalisation) and is one B
 per iteration instead of an element-wise log-sum-exp over (2F, C, C).
 
 Updates are parallel ("flooding") with damping in the log domain, ``m <- (1 - lam) m_new +
-lam m_old``; the run stops when the largest change of any normalised log message falls
-below ``tol`` (or after ``max_iter`` iterations; ``fixed_iterations=True`` never stops
+lam m_old``; the run stops when the largest change of any log message (each is the log of a
+product with a max-shifted vector, so its scale is fixed) falls below ``tol`` (or after ``max_iter`` iterations; ``fixed_iterations=True`` never stops
 early, for benchmarks). On a tree the fixed point gives the exact marginals.
 """
 
@@ -145,10 +145,11 @@ class PairwiseBP:
                 else:
                     k = self.n_own_dir
                     out = torch.cat([torch.bmm(q[:k, None, :], self.matrices)[:, 0, :], q[k:] @ self.shared])
+                # no re-normalisation needed: q's max is 1, so log(out) stays within
+                # [log(tiny), log(C max psi)] and scales cancel in the beliefs
                 new = out.clamp_min_(tiny).log_()
-                new = new - new.max(1, keepdim=True).values                 # max message = 0
                 if damping > 0:
-                    new = new.mul_(1.0 - damping).add_(log_msg, alpha=damping)
+                    new = torch.lerp(log_msg, new, 1.0 - damping)
                 if not fixed_iterations or it == max_iter:
                     change = float((new - log_msg).abs().max())
                 log_msg = new

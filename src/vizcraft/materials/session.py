@@ -173,8 +173,12 @@ class MaterialSession:
                 self._bp = PairwiseBP(self.n_parts, edges, pair, dtype=self.dtype, shared=shared,
                                       is_shared=only_similar)
                 self._messages = None
-            res = self._bp.run(self.clamped_unary(), self.max_iter, self.damping, self.tol, init=self._messages,
-                               keep_messages=True)
+            unary = self.clamped_unary()
+            res = self._bp.run(unary, self.max_iter, self.damping, self.tol, init=self._messages, keep_messages=True)
+            if not res.converged and self.damping < 0.5:
+                # light damping is fast after a click but can oscillate on a strongly coupled
+                # loop: continue from where it stopped with heavier damping
+                res = self._bp.run(unary, 2 * self.max_iter, 0.5, self.tol, init=res.messages, keep_messages=True)
             self._messages = res.messages
             C = self.factors.n_candidates
             marg = np.nan_to_num(res.marginals, nan=1.0 / C)
