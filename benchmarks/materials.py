@@ -124,10 +124,10 @@ def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> di
                       "similar_shape_factors": int(factors.graph.is_similar.sum()),
                       "ms_median": round(1000 * float(np.median(times)), 1), "ms_min": round(1000 * min(times), 1),
                       "query_descriptor_ms": round(1000 * t_desc, 1), "goal_ms": 300, "thesis_ms": [500, 3000]}
-    session = MaterialSession(factors, record.part_names)
     t = time.perf_counter()
-    session.infer()
+    session = MaterialSession(factors, record.part_names)   # potentials + first BP run
     t_first = time.perf_counter() - t
+    first_iterations = session.last_result.iterations
     rng = np.random.default_rng(0)
     fix_times, iters = [], []
     for p in rng.choice(session.n_parts, repeats, replace=False):
@@ -139,7 +139,7 @@ def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> di
         session.fixed.clear()
         session.infer()
     out["fixation"] = {"query_parts": session.n_parts, "candidates": session.factors.n_candidates,
-                       "full_inference_ms": round(1000 * t_first, 1),
+                       "first_inference_ms": round(1000 * t_first, 1), "first_bp_iterations": first_iterations,
                        "ms_median": round(1000 * float(np.median(fix_times)), 1),
                        "ms_max": round(1000 * max(fix_times), 1), "bp_iterations": iters, "goal_ms": 100}
     return out

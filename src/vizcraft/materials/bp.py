@@ -136,10 +136,9 @@ class PairwiseBP:
         tiny = torch.finfo(self.tdtype).tiny
         with torch.no_grad():
             for it in range(1, max_iter + 1):
-                belief = log_unary + torch.from_numpy(self.incoming @ log_msg.numpy())
-                cavity = belief[self.src] - log_msg[self.rev]
-                cavity = cavity - cavity.max(1, keepdim=True).values        # per-message shift
-                q = cavity.exp_()
+                belief = torch.from_numpy(self.incoming @ log_msg.numpy()).add_(log_unary)
+                cavity = belief.index_select(0, self.src).sub_(log_msg.index_select(0, self.rev))
+                q = cavity.sub_(cavity.amax(1, keepdim=True)).exp_()        # per-message shift
                 if self.shared is None:
                     out = torch.bmm(q[:, None, :], self.matrices)[:, 0, :]
                 else:
