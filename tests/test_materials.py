@@ -409,6 +409,11 @@ def test_cli_build_assign_suggest_eval(proc, tmp_path):
     assert sg["fixed"] == {"wheel_0_left": sg["suggestions"][0]["name"]}
     r = runner.invoke(app, ["suggest", str(proc["car_path"]), "--corpus", corpus, "--part", "nosuchpart"])
     assert r.exit_code == 2 and "nosuchpart" in r.output
+    # a file that is itself in the corpus is left out of its own database
+    member = proc["root"] / "models" / "vehicle" / "vehicle_00.glb"
+    r = runner.invoke(app, ["assign", str(member), "--corpus", corpus, "-o", str(tmp_path / "m.glb"), "--json"])
+    assert r.exit_code == 0, r.output
+    assert any("left out of the database" in w for w in json.loads(r.stdout)["warnings"])
     r = runner.invoke(app, ["eval", "--corpus", corpus, "--limit", "3", "--json"])
     assert r.exit_code == 0, r.output
     ev = json.loads(r.stdout)

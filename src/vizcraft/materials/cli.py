@@ -119,7 +119,14 @@ def _query_record(query: str, corpus: Path, memex):
         analysis = analyze_shape(shape)
     except (ShapeFileError, ValueError) as exc:
         _fail(f"{query}: {exc}")
-    return describe_analysis(analysis, memex.settings.resolution), analysis, None
+    # the file itself may be in the corpus: then it must not be its own database
+    own = None
+    resolved = Path(query).resolve()
+    for e in Corpus(corpus).entries():
+        if e.name in memex.object_names and Path(e.source).resolve() == resolved:
+            own = memex.object_index(e.name)
+            break
+    return describe_analysis(analysis, memex.settings.resolution), analysis, own
 
 
 def _session(query: str, corpus: Path, contact, seed, workers, quiet):
