@@ -18,8 +18,8 @@ from vizcraft.materials.bp import PairwiseBP, brute_force_marginals, loopy_bp
 from vizcraft.materials.cli import app
 from vizcraft.materials.factor_graph import QueryFactors, QueryGraph, compute_factors
 from vizcraft.materials.material_space import (candidate_materials, material_from_vector, material_vector)
-from vizcraft.materials.memex import (MemexError, ObjectRecord, database_view, describe_analysis,
-                                      load_or_build_memex, memex_path, memex_record, pairwise_l1)
+from vizcraft.materials.memex import (MemexError, database_view, describe_analysis,
+                                      load_or_build_memex, memex_path, memex_record)
 from vizcraft.materials.session import MaterialSession, transfer_materials
 from vizcraft.materials.similarity import (material_bandwidth, object_bandwidth, part_bandwidth_direct,
                                            part_bandwidths_from_neighbours, spatial_bandwidth)

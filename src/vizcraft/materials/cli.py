@@ -215,7 +215,7 @@ def assign(
 
     if output.suffix.lower() not in (".glb", ".obj", ".ply"):
         _fail(f"{output}: write .glb, .obj or .ply", 2)
-    session, analysis, memex, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
+    session, analysis, _, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
     shape = session.assigned_shape(analysis)
     write_shape(shape, output)
     if render_png is not None:
@@ -322,7 +322,7 @@ def eval_cmd(
     for m in METHODS:
         r = result["methods"][m]
 
-        def f(k, pct=False):
+        def f(k, pct=False, r=r):
             v = r[k]
             s = 100.0 if pct else 1.0
             if v["mean"] is None or None in v["ci95"]:

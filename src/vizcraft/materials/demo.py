@@ -18,7 +18,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
 DEMO_CATEGORIES = ("vehicle", "chair", "table", "robot")
 QUERY_SEED = 7

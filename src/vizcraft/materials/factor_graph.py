@@ -242,7 +242,6 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     """All potentials of a query (its :class:`ObjectRecord`) against a :class:`Database` view."""
     m = db.memex
     s = db.settings
-    n = len(record.part_names)
     q_desc = np.asarray(record.part_descriptors, np.float64)
     # object similarity (Eq. 6.3) and the most similar objects
     d_obj = np.abs(m.object_descriptors[db.objects].astype(np.float64) - record.object_descriptor[None]).sum(1)
