@@ -33,6 +33,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/analysis.py
 	$(PY) benchmarks/blend.py
 	$(PY) benchmarks/reshape_photo.py
+	$(PY) benchmarks/reshape_video.py
+	$(PY) benchmarks/materials.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

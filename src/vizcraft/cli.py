@@ -476,6 +476,10 @@ app.add_typer(body_app, name="body")
 app.command("reshape")(_reshape_command)
 app.command("track")(_track_command)
 
+from .materials.cli import app as _materials_app  # noqa: E402
+
+app.add_typer(_materials_app, name="materials")
+
 
 def main() -> None:  # pragma: no cover
     app()

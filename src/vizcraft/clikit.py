@@ -30,9 +30,11 @@ def _jsonable(o):
     return str(o)
 
 
-def emit_json(payload: dict) -> None:
-    """Print one JSON object with the schema ``"version"`` first."""
-    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable) + "\n")
+def emit_json(payload: dict, allow_nan: bool = True) -> None:
+    """Print one JSON object with the schema ``"version"`` first (``allow_nan=False``: raise
+    rather than print the non-standard NaN/Infinity)."""
+    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable,
+                                allow_nan=allow_nan) + "\n")
 
 
 def fail(message: str, code: int = 1) -> None:

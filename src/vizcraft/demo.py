@@ -16,7 +16,7 @@ from .render.views import render_shape
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
              seed: int = 0, cell: int = 256,
-             tools: tuple[str, ...] = ("blend", "reshape", "video")) -> dict:
+             tools: tuple[str, ...] = ("blend", "reshape", "video", "materials")) -> dict:
     """Generate the procedural corpus, analyse it, and write contact sheets.
 
     Writes under ``output``: ``models/`` (GLB files with ``.truth.json`` sidecars),
@@ -64,13 +64,20 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
         from .reshape.demo import run_video_demo
 
         reshape_outputs.update(run_video_demo(output, progress))
+    materials_outputs = {}
+    if "materials" in tools:
+        from .materials.demo import run_materials_demo
+
+        m = run_materials_demo(output / "materials", progress)
+        materials_outputs = {f"materials_{k}": m[k] for k in
+                             ("before", "after", "assigned", "suggest_before", "suggest_after", "suggestions")}
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),
         "failed": report.failed,
         "shapes": names,
         "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png),
-                    **blend_outputs, **reshape_outputs},
+                    **blend_outputs, **reshape_outputs, **materials_outputs},
     }
 
 

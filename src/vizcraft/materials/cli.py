@@ -7,40 +7,22 @@ baselines). ``--json`` prints one object with ``"version": 1``.
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-JSON_VERSION = 1
+from ..clikit import emit_json, err, out
+from ..clikit import fail as _fail
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Automatic material assignment and ranked suggestions (material memex).")
-err = Console(stderr=True, soft_wrap=True)
-out = Console()
 
 
 def _emit(payload: dict) -> None:
-    sys.stdout.write(json.dumps({"version": JSON_VERSION, **payload}, indent=2, default=_jsonable,
-                                allow_nan=False) + "\n")
-
-
-def _jsonable(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-
-def _fail(message: str, code: int = 1):
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
-    raise typer.Exit(code)
+    emit_json(payload, allow_nan=False)   # NaN never reaches the output
 
 
 def _progress(quiet: bool):
