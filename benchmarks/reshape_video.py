@@ -33,7 +33,7 @@ EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import make_synthetic_clip, pose_body
+    from vizcraft.fixtures.humans import make_synthetic_clip, pose_body, track_accuracy
     from vizcraft.render.human import render_body
     from vizcraft.reshape.photo import feet_aligned, warp_person
     from vizcraft.reshape.track import track_video
@@ -74,13 +74,10 @@ def main() -> None:
         truth = edit_body(clip.body, EDIT)
         faces = body_model().faces
         fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
-        ious, errs, closed = [], [], []
+        ious, errs = track_accuracy(track.fit, clip)
+        closed = []
         for k in range(n):
             fit = track.fit(k)
-            sil = fit.silhouette()
-            ious.append(float((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum()))
-            errs.append(float(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
-                              / clip.height_px))
             v_src, _ = pose_body(clip.body, clip.rotvecs[k], clip.translations[k])
             v_dst = feet_aligned(v_src, pose_body(truth.body, clip.rotvecs[k], clip.translations[k])[0])
             target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), clip.camera, clip.frames[k]).mask

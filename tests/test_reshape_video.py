@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_synthetic_clip, room_background
+from vizcraft.fixtures.humans import make_synthetic_clip, room_background, track_accuracy
 from vizcraft.reshape.track import Track, TrackError, track_video
 from vizcraft.reshape.video import report_path, reshape_video
 from vizcraft.video import FrameSource, write_video
@@ -42,15 +42,7 @@ def test_tracking_follows_the_person(clip_file, tracked, record_property):
     track, _ = tracked
     assert list(track.ok) == [k != BLANK for k in range(N)]
     assert "no person found" in track.reasons[BLANK] and "walk.mp4 frame 6" in track.reasons[BLANK]
-    ious, errs = [], []
-    for k in range(N):
-        if k == BLANK:
-            continue
-        fit = track.fit(k)
-        sil = fit.silhouette()
-        ious.append((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum())
-        errs.append(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
-                    / clip.height_px)
+    ious, errs = track_accuracy(track.fit, clip, [k for k in range(N) if k != BLANK])
     record_property("run_summary", f"tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error max {100 * max(errs):.2f} % of body height")
     assert min(ious) >= 0.85 and max(errs) <= 0.03
@@ -135,13 +127,7 @@ def test_tracking_a_retargeted_mocap_clip(tmp_path, record_property):
     path = tmp_path / "mocap.mp4"
     write_video(path, clip.frames, VideoInfo(path, Fraction(10), W, H, 14, False, "video"))
     track = track_video(FrameSource(path), shape_frames=6)
-    ious, errs = [], []
-    for k in range(14):
-        fit = track.fit(k)
-        sil = fit.silhouette()
-        ious.append((sil & clip.masks[k]).sum() / (sil | clip.masks[k]).sum())
-        errs.append(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
-                    / clip.height_px)
+    ious, errs = track_accuracy(track.fit, clip)
     record_property("run_summary", f"mocap clip tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error mean {100 * np.mean(errs):.2f} % max {100 * max(errs):.2f} %")
     assert track.ok.all() and min(ious) >= 0.78 and max(errs) <= 0.03
