@@ -292,14 +292,15 @@ def reshape(
     out.print(f"wrote {output}" + (f" (debug images in {debug_dir})" if debug_dir else ""))
 
 
-def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool):
+def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool,
+                         mask_options: dict | None = None):
     from .track import track_video
 
     with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=quiet) as bar:
         task = bar.add_task("track", total=len(frame_range))
         return track_video(src, frame_range, output, person=person, masks_dir=masks,
-                           keypoints=keypoints,
+                           keypoints=keypoints, **(mask_options or {}),
                            progress=lambda d, n: bar.update(task, completed=d, total=n))
 
 
@@ -376,6 +377,10 @@ def track(
     masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person mask PNGs, one per frame."),
     keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number)."),
     overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write the fitted model over the video (.mp4)."),
+    mask_source: str = typer.Option("detector", "--mask-source", help="Person masks: detector (mediapipe), chroma (green screen) or background (static camera)."),
+    background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (default: the clip's median)."),
+    key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
+    grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Track the person's shape and pose through a clip (monocular), saved for `reshape --track`."""
@@ -395,7 +400,27 @@ def track(
         frame_range = parse_frame_range(frames, len(src))
     except VideoError as e:
         fail(str(e), 2)
-    t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json)
+    from .masks import MASK_METHODS
+
+    if mask_source not in MASK_METHODS:
+        fail(f"--mask-source {mask_source}: choose from {', '.join(MASK_METHODS)}", 2)
+    try:
+        key = tuple(int(v) for v in key_color.split(","))
+        assert len(key) == 3 and all(0 <= v <= 255 for v in key)
+    except (ValueError, AssertionError):
+        fail(f"--key-color {key_color!r}: expected R,G,B with values 0-255", 2)
+    plate = None
+    if background is not None:
+        import cv2
+
+        img = cv2.imread(str(background), cv2.IMREAD_COLOR)
+        if img is None:
+            fail(f"{background}: cannot read the background image")
+        if img.shape[:2] != (src.info.height, src.info.width):
+            fail(f"{background}: {img.shape[1]}x{img.shape[0]}, the video {src.info.width}x{src.info.height}")
+        plate = img[..., ::-1].copy()
+    t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json,
+                             dict(mask_source=mask_source, background=plate, key_rgb=key, grabcut=grabcut))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     if overlay is not None:
         def frames_with_model():

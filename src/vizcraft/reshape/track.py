@@ -191,9 +191,21 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings) ->
 
 def track_video(source: FrameSource, frame_range: range | None = None, output=None, person=None,
                 masks_dir=None, keypoints=None, shape_frames: int = 20,
-                settings: FitSettings | None = None, progress=None, save_every: int = 5) -> Track:
+                settings: FitSettings | None = None, progress=None, save_every: int = 5,
+                mask_source: str = "detector", background=None, key_rgb=(0, 177, 64),
+                grabcut: bool = False) -> Track:
     """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
-    ``.npz``) as it goes and resumes from it when it already holds part of the same job."""
+    ``.npz``) as it goes and resumes from it when it already holds part of the same job.
+
+    ``mask_source``: "detector" (mediapipe's segmentation), "chroma" (key colour ``key_rgb``)
+    or "background" (static camera: difference to ``background``, an (H, W, 3) clean plate,
+    or the clip's per-pixel median when None); ``grabcut`` refines each mask with GrabCut,
+    starting from the previous frame's projected model where there is one. Keypoints always
+    come from the detector (or ``keypoints``)."""
+    from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
+
+    if mask_source not in MASK_METHODS:
+        raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
     frame_range = frame_range or range(len(source))
     frames_idx = np.array(list(frame_range))
     n = len(frames_idx)
@@ -220,11 +232,19 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     vids = fit_vertex_ids(base)
 
     frames = [f for _, f in source.frames(frames_idx)]
+    plate = None
+    if mask_source == "background":
+        plate = median_background(frames) if background is None else np.asarray(background)
     observations: list[PersonObservation | None] = [None] * n
     for k in range(n):
         try:
-            observations[k] = _observe(frames[k], k, int(frames_idx[k]), masks_dir, keypoints,
-                                       person, source.path.name)
+            obs = _observe(frames[k], k, int(frames_idx[k]), masks_dir, keypoints,
+                           person, source.path.name)
+            if masks_dir is None and mask_source == "chroma":
+                obs.mask = chroma_key_mask(frames[k], key_rgb)
+            elif masks_dir is None and mask_source == "background":
+                obs.mask = background_mask(frames[k], plate)
+            observations[k] = obs
         except DetectionError as e:
             observations[k] = None
             track.reasons[int(frames_idx[k])] = str(e)
@@ -237,6 +257,9 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     for k in range(track.done, n):
         obs = observations[k]
         idx = int(frames_idx[k])
+        if obs is not None and grabcut and obs.mask is not None:
+            rough = prev.silhouette() | obs.mask if prev is not None else obs.mask
+            obs.mask = grabcut_refine(frames[k], rough)
         if obs is None:
             prev = None
         else:
