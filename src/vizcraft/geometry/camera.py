@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation"]
+__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "load_cameras", "save_cameras",
+           "CameraFileError"]
 
 
 def look_at_rotation(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
@@ -100,3 +101,95 @@ class OrthoCamera:
     def from_dict(cls, d: dict) -> "OrthoCamera":
         return cls(float(d["scale"]), np.asarray(d["offset"], float),
                    np.asarray(d.get("R", np.diag([1.0, -1.0, -1.0])), float))
+
+
+class CameraFileError(ValueError):
+    """A camera file that cannot be used (named, with the camera and the reason)."""
+
+
+def load_cameras(path) -> dict[str, PinholeCamera]:
+    """Calibrated cameras by name from a JSON or OpenCV YAML/XML camera file.
+
+    JSON: ``{"cameras": {"NAME": {"K": 3x3, "dist": [k1, k2, p1, p2, k3], "R": 3x3 (or
+    "rvec": 3), "t": 3, "width": W, "height": H}, ...}}`` (OpenCV conventions: ``x_cam = R X +
+    t``, metres, world Y up). OpenCV FileStorage (``.yml``/``.yaml``/``.xml``): a ``cameras``
+    sequence of names, and for each name ``NAME_K``, ``NAME_dist``, ``NAME_R`` (or
+    ``NAME_rvec``), ``NAME_t``, ``NAME_width``, ``NAME_height``.
+    """
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise CameraFileError(f"{path}: no such camera file")
+    out: dict[str, PinholeCamera] = {}
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text())
+            cams = data["cameras"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise CameraFileError(f"{path}: expected {{\"cameras\": {{name: {{K, R, t, ...}}}}}} ({e})") from e
+        items = cams.items() if isinstance(cams, dict) else ((c.get("name", str(i)), c) for i, c in enumerate(cams))
+        for name, c in items:
+            out[str(name)] = _camera_from_fields(path, str(name), c.get("K"), c.get("dist"), c.get("R"),
+                                                 c.get("rvec"), c.get("t"), c.get("width"), c.get("height"))
+    else:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        if not fs.isOpened():
+            raise CameraFileError(f"{path}: not a readable OpenCV YAML/XML file")
+        node = fs.getNode("cameras")
+        names = [node.at(i).string() for i in range(node.size())] if not node.empty() else []
+        if not names:
+            raise CameraFileError(f"{path}: no 'cameras' list of names")
+
+        def mat(key):
+            n = fs.getNode(key)
+            if n.empty():
+                return None
+            if n.isInt() or n.isReal():
+                return n.real()
+            return n.mat()
+
+        for name in names:
+            out[name] = _camera_from_fields(path, name, mat(f"{name}_K"), mat(f"{name}_dist"), mat(f"{name}_R"),
+                                            mat(f"{name}_rvec"), mat(f"{name}_t"), mat(f"{name}_width"),
+                                            mat(f"{name}_height"))
+        fs.release()
+    if not out:
+        raise CameraFileError(f"{path}: no cameras")
+    return out
+
+
+def _camera_from_fields(path, name, K, dist, R, rvec, t, width, height) -> PinholeCamera:
+    import cv2
+
+    def arr(v, shape, what):
+        try:
+            a = np.asarray(v, float).reshape(shape)
+        except (TypeError, ValueError):
+            raise CameraFileError(f"{path}: camera {name}: '{what}' must have {int(np.prod(shape))} numbers") from None
+        if not np.isfinite(a).all():
+            raise CameraFileError(f"{path}: camera {name}: '{what}' is not finite")
+        return a
+
+    if K is None or t is None or (R is None and rvec is None) or width is None or height is None:
+        raise CameraFileError(f"{path}: camera {name}: needs K, R (or rvec), t, width and height")
+    K = arr(K, (3, 3), "K")
+    R = arr(R, (3, 3), "R") if R is not None else cv2.Rodrigues(arr(rvec, (3,), "rvec"))[0]
+    if abs(np.linalg.det(R) - 1) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
+        raise CameraFileError(f"{path}: camera {name}: R is not a rotation")
+    d = np.zeros(5) if dist is None else np.r_[np.ravel(arr(dist, (-1,), "dist")), np.zeros(5)][:5]
+    return PinholeCamera(K, R, arr(t, (3,), "t"), int(np.ravel(width)[0]), int(np.ravel(height)[0]), d)
+
+
+def save_cameras(cameras: dict[str, PinholeCamera], path) -> None:
+    """Write cameras as the JSON camera file :func:`load_cameras` reads (atomically)."""
+    import json
+    from pathlib import Path
+
+    from ..fileio import atomic_write_bytes
+
+    data = {"cameras": {name: c.to_dict() for name, c in cameras.items()}}
+    atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
