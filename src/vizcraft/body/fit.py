@@ -168,6 +168,55 @@ def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
         return _fit_person(obs, settings, space, init, progress, points, smooth_to)
 
 
+class ViewTerms:
+    """The image terms of one view: robust keypoints and the two-way silhouette distance.
+
+    Distances are in units of the person's pixel height in this view, so views of any size
+    weigh alike. :meth:`energy` takes the projected keypoints (23, 2) and, from stage 3, the
+    projected silhouette vertices (S, 2).
+    """
+
+    def __init__(self, obs: PersonObservation, s: FitSettings):
+        dt = torch.float64
+        self.s = s
+        self.w, self.h = obs.image_size
+        self.h_px = max(obs.height_px(), 10.0)
+        self.conf = torch.as_tensor(obs.confidence, dtype=dt)
+        weights = torch.tensor([KEYPOINT_WEIGHTS.get(k, 1.0) for k in KEYPOINTS], dtype=dt)
+        self.kp_w = self.conf * weights
+        self.kp_obs = torch.as_tensor(obs.keypoints, dtype=dt)
+        self.use_sil = obs.mask is not None and obs.mask.any()
+        if self.use_sil:
+            outside = cv2.distanceTransform((~obs.mask).astype(np.uint8), cv2.DIST_L2, 5)
+            self.dt_out = torch.as_tensor(outside / self.h_px, dtype=dt)[None, None]
+            contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                           cv2.CHAIN_APPROX_NONE)
+            boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+            if len(boundary) > s.n_boundary_points:
+                boundary = boundary[np.linspace(0, len(boundary) - 1, s.n_boundary_points).astype(int)]
+            self.boundary = torch.as_tensor(boundary, dtype=dt)
+
+    def energy(self, kp2: torch.Tensor, uv: torch.Tensor | None, stage: int):
+        s, h_px = self.s, self.h_px
+        r2 = ((kp2 - self.kp_obs) ** 2).sum(-1) / h_px ** 2
+        # Wide robust scales first (nearly least squares: far-off limbs still pull), then the
+        # robust one (a wrong detection stops mattering).
+        sig2 = (s.keypoint_sigma * (7.5, 4.0, 1.25, 1.0)[stage]) ** 2
+        e_kp = (self.kp_w * r2 / (r2 + sig2)).sum() / self.kp_w.sum().clamp_min(1e-9)
+        e = e_kp
+        terms = {"keypoints": float(e_kp.detach())}
+        if stage >= 3 and self.use_sil and uv is not None:
+            # Charbonnier (smooth L1) distances: a few pixels off still pull firmly.
+            eps = 1.0 / h_px
+            d_out = _sample_grid(self.dt_out, uv, self.w, self.h)
+            e_out = (torch.sqrt(d_out ** 2 + eps ** 2) - eps).mean()
+            d = torch.cdist(self.boundary, uv).min(1).values / h_px
+            e_cover = (torch.sqrt(d ** 2 + eps ** 2) - eps).mean()
+            e = e + s.silhouette_weight * (e_out + e_cover)
+            terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
+        return e, terms
+
+
 def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
@@ -177,22 +226,9 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     w, h = obs.image_size
     h_px = max(obs.height_px(), 10.0)
 
-    conf = torch.as_tensor(obs.confidence, dtype=dt)
-    weights = torch.tensor([KEYPOINT_WEIGHTS.get(k, 1.0) for k in KEYPOINTS], dtype=dt)
-    kp_w = conf * weights
-    kp_obs = torch.as_tensor(obs.keypoints, dtype=dt)
-
+    view = ViewTerms(obs, s)
+    conf = view.conf
     poser = _poser(s.n_silhouette_vertices, s.seed, sp)
-    use_sil = obs.mask is not None and obs.mask.any()
-    if use_sil:
-        outside = cv2.distanceTransform((~obs.mask).astype(np.uint8), cv2.DIST_L2, 5)
-        dt_out = torch.as_tensor(outside / h_px, dtype=dt)[None, None]
-        contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                       cv2.CHAIN_APPROX_NONE)
-        boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
-        if len(boundary) > s.n_boundary_points:
-            boundary = boundary[np.linspace(0, len(boundary) - 1, s.n_boundary_points).astype(int)]
-        boundary_t = torch.as_tensor(boundary, dtype=dt)
 
     # -- parameters: shape in standard deviations, pose, camera (log scale, offset) -------
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
@@ -239,23 +275,8 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         out = poser((z * sigma)[None], rot[None])
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
-        r2 = ((kp2 - kp_obs) ** 2).sum(-1) / h_px ** 2
-        # Wide robust scales first (nearly least squares: far-off limbs still pull), then the
-        # robust one (a wrong detection stops mattering).
-        sig2 = (s.keypoint_sigma * (7.5, 4.0, 1.25, 1.0)[stage]) ** 2
-        e_kp = (kp_w * r2 / (r2 + sig2)).sum() / kp_w.sum().clamp_min(1e-9)
-        e = e_kp
-        terms = {"keypoints": float(e_kp.detach())}
-        if stage >= 3 and use_sil:
-            uv = scale * out["vertices"][0, :, :2] * flip + off
-            # Charbonnier (smooth L1) distances: a few pixels off still pull firmly.
-            eps = 1.0 / h_px
-            d_out = _sample_grid(dt_out, uv, w, h)
-            e_out = (torch.sqrt(d_out ** 2 + eps ** 2) - eps).mean()
-            d = torch.cdist(boundary_t, uv).min(1).values / h_px
-            e_cover = (torch.sqrt(d ** 2 + eps ** 2) - eps).mean()
-            e = e + s.silhouette_weight * (e_out + e_cover)
-            terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
+        uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
+        e, terms = view.energy(kp2, uv, stage)
         if points is not None and len(points[0]):
             uvp = scale * out["vertices"][0, pt_idx, :2] * flip + off
             rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
