@@ -1,0 +1,161 @@
+"""Fitting shape and pose to one frame seen by several calibrated cameras (thesis 4.3.2,
+multi-view case: perspective projection, metric scale observable).
+
+The body (PCA shape, 13 joint rotations, a world translation) is projected into every camera
+(OpenCV pinhole, lens distortion applied to the model's points) and each view contributes the
+same keypoint and silhouette terms as the monocular fitter (:class:`~vizcraft.body.fit.ViewTerms`).
+The root is initialised by triangulating the hips and shoulders from the two most confident
+views.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from ..geometry.camera import PinholeCamera
+from .detect import PersonObservation
+from .fit import FitSettings, ViewTerms, _poser, single_thread
+from .model import KEYPOINTS, POSE_JOINTS, body_model
+from .shape_space import ShapeSpace, shape_space
+
+__all__ = ["MultiViewFit", "fit_multiview", "triangulate"]
+
+_J = {name: i for i, name in enumerate(POSE_JOINTS)}
+
+
+@dataclass
+class MultiViewFit:
+    """lam (M,), coefficients (K,), rotvecs (13, 3), translation (3,) metres (world, Y up);
+    vertices (V, 3) and keypoints (23, 3) in the world."""
+    lam: np.ndarray
+    coefficients: np.ndarray
+    rotvecs: np.ndarray
+    translation: np.ndarray
+    vertices: np.ndarray
+    keypoints: np.ndarray
+    losses: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def triangulate(points_2d: list[np.ndarray], cameras: list[PinholeCamera]) -> np.ndarray:
+    """Least-squares (DLT) 3D points (P, 3) from their pixels (P, 2) in two or more views."""
+    rows = []
+    P = [c.K @ np.c_[c.R, c.t] for c in cameras]
+    pts = np.stack(points_2d)                                   # (V, P, 2)
+    out = np.zeros((pts.shape[1], 3))
+    for j in range(pts.shape[1]):
+        rows = []
+        for v, Pv in enumerate(P):
+            x, y = pts[v, j]
+            rows += [x * Pv[2] - Pv[0], y * Pv[2] - Pv[1]]
+        _, _, vt = np.linalg.svd(np.array(rows))
+        out[j] = vt[-1, :3] / vt[-1, 3]
+    return out
+
+
+def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
+    """Differentiable OpenCV projection of (N, 3) world points, with distortion."""
+    R = torch.as_tensor(cam.R, dtype=points.dtype)
+    t = torch.as_tensor(cam.t, dtype=points.dtype)
+    pc = points @ R.T + t
+    z = pc[:, 2:3].clamp_min(1e-6)
+    x, y = pc[:, 0:1] / z, pc[:, 1:2] / z
+    k1, k2, p1, p2, k3 = (list(np.ravel(cam.dist)) + [0.0] * 5)[:5]
+    if any((k1, k2, p1, p2, k3)):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+        x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+    K = cam.K
+    return torch.cat([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], 1)
+
+
+def fit_multiview(observations: list[PersonObservation | None], cameras: list[PinholeCamera],
+                  settings: FitSettings | None = None, space: ShapeSpace | None = None,
+                  init: MultiViewFit | None = None) -> MultiViewFit:
+    """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody)."""
+    with single_thread():
+        return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init)
+
+
+def _fit(observations, cameras, s, sp, init) -> MultiViewFit:
+    t_start = time.perf_counter()
+    bm = body_model()
+    dt = torch.float64
+    views = [(ViewTerms(o, s), c) for o, c in zip(observations, cameras) if o is not None]
+    if len(views) < 2:
+        raise ValueError(f"multi-view fitting needs the person in at least two views ({len(views)} seen)")
+    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    sigma = torch.as_tensor(sp.stdev, dtype=dt)
+    if init is not None:
+        z = torch.as_tensor(init.lam, dtype=dt) / sigma
+        rot = torch.as_tensor(init.rotvecs, dtype=dt).clone()
+        trans = torch.as_tensor(init.translation, dtype=dt).clone()
+    else:
+        z = torch.zeros(sp.n_components, dtype=dt)
+        rot = torch.zeros(len(POSE_JOINTS), 3, dtype=dt)
+        # root from the triangulated hips and shoulders of the two most confident views
+        ids = [KEYPOINTS.index(k) for k in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")]
+        good = sorted(range(len(views)), key=lambda v: -float(views[v][0].conf[ids].sum()))[:2]
+        X = triangulate([views[v][0].kp_obs.numpy()[ids] for v in good], [views[v][1] for v in good])
+        left = (X[0] + X[2]) - (X[1] + X[3])
+        rot[0, 1] = float(np.arctan2(-left[2], left[0]))        # the model's +X (its left) onto it
+        with torch.no_grad():
+            kp0 = poser(z[None], rot[None])["keypoints"][0].numpy()
+        trans = torch.as_tensor(X[:2].mean(0) - kp0[ids[:2]].mean(0), dtype=dt)
+    z.requires_grad_(True)
+    rot.requires_grad_(True)
+    trans.requires_grad_(True)
+
+    def energy(stage):
+        out = poser((z * sigma)[None], rot[None])
+        verts = out["vertices"][0] + trans
+        kps = out["keypoints"][0] + trans
+        e = 0.0
+        terms: dict = {}
+        for view, cam in views:
+            uv = _project(verts, cam) if stage >= 3 else None
+            ev, tv = view.energy(_project(kps, cam), uv, stage)
+            e = e + ev / len(views)
+            for k, v in tv.items():
+                terms[k] = terms.get(k, 0.0) + v / len(views)
+        e = e + s.shape_prior * (z ** 2).mean()
+        e = e + s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
+        e = e + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
+        knee_elbow = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
+                      (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
+        e = e + 0.05 * sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in knee_elbow)
+        terms["total"] = float(e.detach())
+        return e, terms
+
+    stages = [([rot, trans], 0.03, s.iterations[0]), ([rot, trans], 0.03, s.iterations[1]),
+              ([rot, trans], 0.015, s.iterations[2]), ([rot, trans] + ([z] if s.fit_shape else []), 0.015, s.iterations[3])]
+    if init is not None:
+        stages = stages[1:]
+    terms = {}
+    for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
+        if n_it <= 0:
+            continue
+        scale = {id(z): 3.0, id(trans): 0.3}
+        opt = torch.optim.Adam([{"params": [p], "lr": lr * scale.get(id(p), 1.0)} for p in params])
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
+        for _ in range(n_it):
+            opt.zero_grad()
+            e, terms = energy(stage_i)
+            e.backward()
+            if stage_i == 0:
+                rot.grad[1:] = 0
+            opt.step()
+            sched.step()
+    with torch.no_grad():
+        lam = (z * sigma).numpy().copy()
+        coeffs = sp.coefficients(lam)[0].numpy()
+        out = bm.forward(torch.as_tensor(coeffs)[None], rot.detach()[None])
+        t = trans.detach().numpy().copy()
+    return MultiViewFit(lam, coeffs, rot.detach().numpy().copy(), t, out["vertices"][0].numpy() + t,
+                        out["keypoints"][0].numpy() + t, terms, time.perf_counter() - t_start)
