@@ -11,7 +11,6 @@ from typer.testing import CliRunner
 
 from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_coco
 from vizcraft.body.edit import edit_body
-from vizcraft.body.fit import fit_person
 from vizcraft.body.model import KEYPOINTS, body_model
 from vizcraft.cli import app
 from vizcraft.fixtures.humans import make_synthetic_photo, pose_body

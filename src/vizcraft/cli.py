@@ -7,7 +7,6 @@ the reason, and exit with status 1 (2 for bad arguments).
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import List, Optional
 
