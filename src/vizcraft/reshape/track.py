@@ -38,7 +38,7 @@ from ..video.io import FrameSource
 __all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError"]
 
 log = logging.getLogger(__name__)
-TRACK_VERSION = 1
+TRACK_VERSION = 2
 
 
 class TrackError(ValueError):
@@ -93,25 +93,29 @@ class Track:
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
                 "shape_space": shape_space().key}
-        masks = np.array([np.frombuffer(m, np.uint8) for m in self.masks] + [np.zeros(0, np.uint8)],
-                         dtype=object)[:-1]
+        # masks: their PNG bytes end to end, with offsets (no pickled objects in the file)
+        blobs = [bytes(m) for m in self.masks]
+        offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
                             lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
-                            height_px=self.height_px, masks=masks)
+                            height_px=self.height_px, mask_bytes=np.frombuffer(b"".join(blobs), np.uint8),
+                            mask_offsets=offsets)
         return atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
     def load(cls, path) -> "Track":
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=True) as z:
+            with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
                 if meta.get("version") != TRACK_VERSION:
                     raise TrackError(f"{path}: track version {meta.get('version')}, expected {TRACK_VERSION}")
                 if meta.get("shape_space") != shape_space().key:
                     raise TrackError(f"{path}: made with another body shape space; track again")
+                data, offs = z["mask_bytes"].tobytes(), z["mask_offsets"]
+                masks = [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
                 return cls(meta["source"], meta["info"], z["frames"], z["ok"], z["lam"], z["rotvecs"],
-                           z["scale"], z["offset"], z["height_px"], [bytes(m) for m in z["masks"]],
+                           z["scale"], z["offset"], z["height_px"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]))
         except TrackError:
             raise
