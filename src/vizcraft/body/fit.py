@@ -217,6 +217,57 @@ class ViewTerms:
         return e, terms
 
 
+_KNEES_ELBOWS = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
+                 (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
+
+
+def add_body_priors(e: torch.Tensor, z: torch.Tensor, rot: torch.Tensor, s: FitSettings) -> torch.Tensor:
+    """``e`` plus the body priors: PCA shape in standard deviations, joint rotations (the
+    neck more), an upright root, and knees and elbows not bending the wrong way."""
+    e_shape = s.shape_prior * (z ** 2).mean()
+    e_pose = s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
+    # people mostly stand upright: a weak prior against pitching or rolling the whole body
+    e_pose = e_pose + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
+    # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
+    e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in _KNEES_ELBOWS)
+    return e + e_shape + e_pose + 0.05 * e_limit
+
+
+def run_stages(energy, rot: torch.Tensor, placement: list, z: torch.Tensor, s: FitSettings,
+               initialised: bool, lr_scale: dict, progress=None) -> dict:
+    """The fitter's schedule: Adam with a cosine learning rate, stage by stage.
+
+    Stage 0 moves only the root rotation and the ``placement`` parameters (camera or world
+    translation); stages 1-2 all joints; stage 3 also the shape ``z`` (when ``s.fit_shape``).
+    ``initialised`` (from a previous fit) skips stage 0. ``lr_scale``: per-parameter (by id)
+    learning-rate factors. ``energy(stage)`` returns ``(e, terms)``; the last terms are
+    returned.
+    """
+    base = [rot] + placement
+    stages = [(base, 0.03, s.iterations[0]), (base, 0.03, s.iterations[1]),
+              (base, 0.015, s.iterations[2]), (base + ([z] if s.fit_shape else []), 0.015, s.iterations[3])]
+    if initialised:
+        stages = stages[1:]
+    total, done, terms = sum(n for _, _, n in stages), 0, {}
+    for stage_i, (params, lr, n_it) in enumerate(stages, start=1 if initialised else 0):
+        if n_it <= 0:
+            continue
+        opt = torch.optim.Adam([{"params": [p], "lr": lr * lr_scale.get(id(p), 1.0)} for p in params])
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
+        for _ in range(n_it):
+            opt.zero_grad()
+            e, terms = energy(stage_i)
+            e.backward()
+            if stage_i == 0:        # the first stage turns the root and places the body only
+                rot.grad[1:] = 0
+            opt.step()
+            sched.step()
+            done += 1
+            if progress:
+                progress(done, total)
+    return terms
+
+
 def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
@@ -267,9 +318,6 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
         prev_off = torch.as_tensor(smooth_to.camera.offset, dtype=dt)
-    knee_elbow = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
-                  (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
-
     def energy(stage: int):
         off = off_n * h_px
         out = poser((z * sigma)[None], rot[None])
@@ -288,43 +336,12 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
                 + (((off - prev_off) / h_px) ** 2).sum()
             e = e + s.temporal_weight * 0.01 * e_t
             terms["temporal"] = float(e_t.detach())
-        e_shape = s.shape_prior * (z ** 2).mean()
-        e_pose = s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
-        # people mostly stand upright: a weak prior against pitching or rolling the whole body
-        e_pose = e_pose + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
-        # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
-        e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in knee_elbow)
-        e = e + e_shape + e_pose + 0.05 * e_limit
+        e = add_body_priors(e, z, rot, s)
         terms["total"] = float(e.detach())
         return e, terms
 
-    stages = [
-        ([rot, log_s, off_n], 0.03, s.iterations[0]),
-        ([rot, log_s, off_n], 0.03, s.iterations[1]),
-        ([rot, log_s, off_n], 0.015, s.iterations[2]),
-        ([rot, log_s, off_n] + ([z] if s.fit_shape else []), 0.015, s.iterations[3]),
-    ]
-    if init is not None:
-        stages = stages[1:]
-    terms = {}
-    total, done = sum(n for _, _, n in stages), 0
-    for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
-        if n_it <= 0:
-            continue
-        lr_scale = {id(z): 3.0, id(off_n): 0.1}
-        opt = torch.optim.Adam([{"params": [p], "lr": lr * lr_scale.get(id(p), 1.0)} for p in params])
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
-        for _ in range(n_it):
-            opt.zero_grad()
-            e, terms = energy(stage_i)
-            e.backward()
-            if stage_i == 0:        # the first stage turns the root and moves the camera only
-                rot.grad[1:] = 0
-            opt.step()
-            sched.step()
-            done += 1
-            if progress:
-                progress(done, total)
+    terms = run_stages(energy, rot, [log_s, off_n], z, s, init is not None,
+                       {id(z): 3.0, id(off_n): 0.1}, progress)
 
     with torch.no_grad():
         lam = (z * sigma).numpy().copy()

@@ -16,16 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..geometry.camera import PinholeCamera
+from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import FitSettings, ViewTerms, _poser, single_thread
+from .fit import FitSettings, ViewTerms, _poser, add_body_priors, run_stages, single_thread
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["MultiViewFit", "fit_multiview", "triangulate"]
-
-_J = {name: i for i, name in enumerate(POSE_JOINTS)}
-
 
 @dataclass
 class MultiViewFit:
@@ -64,12 +61,7 @@ def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
     pc = points @ R.T + t
     z = pc[:, 2:3].clamp_min(1e-6)
     x, y = pc[:, 0:1] / z, pc[:, 1:2] / z
-    k1, k2, p1, p2, k3 = (list(np.ravel(cam.dist)) + [0.0] * 5)[:5]
-    if any((k1, k2, p1, p2, k3)):
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
-        x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+    x, y = distort(x, y, cam.dist)
     K = cam.K
     return torch.cat([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], 1)
 
@@ -123,34 +115,11 @@ def _fit(observations, cameras, s, sp, init) -> MultiViewFit:
             e = e + ev / len(views)
             for k, v in tv.items():
                 terms[k] = terms.get(k, 0.0) + v / len(views)
-        e = e + s.shape_prior * (z ** 2).mean()
-        e = e + s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
-        e = e + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
-        knee_elbow = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
-                      (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
-        e = e + 0.05 * sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in knee_elbow)
+        e = add_body_priors(e, z, rot, s)
         terms["total"] = float(e.detach())
         return e, terms
 
-    stages = [([rot, trans], 0.03, s.iterations[0]), ([rot, trans], 0.03, s.iterations[1]),
-              ([rot, trans], 0.015, s.iterations[2]), ([rot, trans] + ([z] if s.fit_shape else []), 0.015, s.iterations[3])]
-    if init is not None:
-        stages = stages[1:]
-    terms = {}
-    for stage_i, (params, lr, n_it) in enumerate(stages, start=0 if init is None else 1):
-        if n_it <= 0:
-            continue
-        scale = {id(z): 3.0, id(trans): 0.3}
-        opt = torch.optim.Adam([{"params": [p], "lr": lr * scale.get(id(p), 1.0)} for p in params])
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
-        for _ in range(n_it):
-            opt.zero_grad()
-            e, terms = energy(stage_i)
-            e.backward()
-            if stage_i == 0:
-                rot.grad[1:] = 0
-            opt.step()
-            sched.step()
+    terms = run_stages(energy, rot, [trans], z, s, init is not None, {id(z): 3.0, id(trans): 0.3})
     with torch.no_grad():
         lam = (z * sigma).numpy().copy()
         coeffs = sp.coefficients(lam)[0].numpy()

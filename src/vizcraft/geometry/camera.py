@@ -11,8 +11,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "load_cameras", "save_cameras",
+__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "distort", "load_cameras", "save_cameras",
            "CameraFileError"]
+
+
+def distort(x, y, dist):
+    """OpenCV lens distortion (``k1 k2 p1 p2 k3``) of normalised image coordinates ``x, y``.
+
+    Plain arithmetic, so it serves numpy arrays and (differentiable) torch tensors alike.
+    """
+    k1, k2, p1, p2, k3 = (list(np.ravel(dist)) + [0.0] * 5)[:5]
+    if not any((k1, k2, p1, p2, k3)):
+        return x, y
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
 
 
 def look_at_rotation(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
@@ -63,12 +77,7 @@ class PinholeCamera:
         pc = self.to_camera(points)
         z = np.where(np.abs(pc[:, 2]) < 1e-12, 1e-12, pc[:, 2])
         x, y = pc[:, 0] / z, pc[:, 1] / z
-        k1, k2, p1, p2, k3 = (list(np.ravel(self.dist)) + [0.0] * 5)[:5]
-        if any((k1, k2, p1, p2, k3)):
-            r2 = x * x + y * y
-            radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
-            x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                    y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+        x, y = distort(x, y, self.dist)
         return np.c_[self.K[0, 0] * x + self.K[0, 1] * y + self.K[0, 2], self.K[1, 1] * y + self.K[1, 2]]
 
     def to_dict(self) -> dict:
