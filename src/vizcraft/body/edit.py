@@ -34,7 +34,8 @@ from .measure import measure_mesh
 from .model import LOCAL_CHANGES, PHENOTYPES, body_model
 from .shape_space import ATTRIBUTES, UNITS, ShapeSpace, shape_space
 
-__all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "BodyFileError"]
+__all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
+           "BodyFileError"]
 
 # What the reshaping interface preselects when one attribute is edited (the thesis's example:
 # editing height keeps the waist girth).
@@ -47,6 +48,12 @@ SUGGESTED_LOCKS = {
     "leg": ("waist",),
     "muscle": ("height", "weight"),
 }
+
+def suggested_locks(offsets, locks=()) -> list[str]:
+    """The locks :data:`SUGGESTED_LOCKS` proposes for the edited attributes, less those
+    edited or already locked, sorted."""
+    return sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+
 
 _UNIT_FACTORS = {  # to the attribute's own unit
     "cm": {"cm": 1.0, "mm": 0.1, "m": 100.0, "in": 2.54},

@@ -43,6 +43,24 @@ def _offsets(**values) -> dict[str, float]:
     return offsets
 
 
+def _edit_request(attrs: dict, lock, suggested: bool) -> tuple[dict, list[str], list[str]]:
+    """(offsets, locks, suggestions) from the attribute flags, ``--lock`` and
+    ``--suggested-locks`` (suggestions are added to the locks when ``suggested``)."""
+    from ..body.edit import suggested_locks
+
+    offsets = _offsets(**attrs)
+    locks = _check_locks(lock)
+    suggestions = suggested_locks(offsets, locks)
+    return offsets, locks + suggestions if suggested else locks, suggestions
+
+
+def _check_output(output: Path, input: Path, suffixes: set, what: str) -> None:
+    if output.suffix.lower() not in suffixes:
+        fail(f"{output}: {what} output must be {' or '.join(sorted(suffixes))}", 2)
+    if output.resolve() == input.resolve():
+        fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+
+
 def _check_locks(locks) -> list[str]:
     from ..body.shape_space import ATTRIBUTES
 
@@ -149,15 +167,12 @@ def body_edit(
     """Edit a body by offsets in real units and write the edited mesh; prints before/after."""
     import trimesh
 
-    from ..body.edit import SUGGESTED_LOCKS, Body, BodyFileError, edit_body
+    from ..body.edit import Body, BodyFileError, edit_body
     from ..fileio import atomic_path
 
-    offsets = _offsets(height=height, weight=weight, chest=chest, waist=waist, hips=hips,
-                       leg=leg, muscle=muscle)
-    locks = _check_locks(lock)
-    suggestions = sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
-    if suggested_locks:
-        locks += suggestions
+    offsets, locks, suggestions = _edit_request(
+        dict(height=height, weight=weight, chest=chest, waist=waist, hips=hips, leg=leg, muscle=muscle),
+        lock, suggested_locks)
     if output.suffix.lower() not in {".ply", ".obj", ".glb", ".stl", ".off"}:
         fail(f"{output}: use a .ply, .obj, .glb, .stl or .off output", 2)
     if from_ is not None:
@@ -219,7 +234,6 @@ def reshape(
     import cv2
 
     from ..body.detect import DetectionError, detect_person, keypoints_from_coco, load_mask, parse_person
-    from ..body.edit import SUGGESTED_LOCKS
     from ..fileio import atomic_write_bytes
     from .photo import reshape_photo, write_debug
     from .warp import KINDS
@@ -231,17 +245,12 @@ def reshape(
                                                   hips=hips, leg=leg, muscle=muscle),
                               lock, suggested_locks, person, masks, keypoints, kind, anchors,
                               track, frames, as_json)
-    if output.suffix.lower() not in {".jpg", ".jpeg", ".png"}:
-        fail(f"{output}: use a .jpg or .png output", 2)
-    if output.resolve() == input.resolve():
-        fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+    _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
-    offsets = _offsets(height=height, weight=weight, chest=chest, waist=waist, hips=hips,
-                       leg=leg, muscle=muscle)
-    locks = _check_locks(lock)
-    if suggested_locks:
-        locks += sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    offsets, locks, _ = _edit_request(
+        dict(height=height, weight=weight, chest=chest, waist=waist, hips=hips, leg=leg, muscle=muscle),
+        lock, suggested_locks)
     bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
     if bgr is None:
         fail(f"{input}: cannot read the image")
@@ -296,12 +305,18 @@ def _track_with_progress(src, frame_range, output, person, masks, keypoints, qui
                          mask_options: dict | None = None):
     from .track import track_video
 
+    from ..body.detect import DetectionError
+
     with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=quiet) as bar:
         task = bar.add_task("track", total=len(frame_range))
-        return track_video(src, frame_range, output, person=person, masks_dir=masks,
-                           keypoints=keypoints, **(mask_options or {}),
-                           progress=lambda d, n: bar.update(task, completed=d, total=n))
+        try:
+            return track_video(src, frame_range, output, person=person, masks_dir=masks,
+                               keypoints=keypoints, **(mask_options or {}),
+                               progress=lambda d, n: bar.update(task, completed=d, total=n))
+        except (DetectionError, ValueError) as e:
+            bar.stop()
+            fail(str(e))
 
 
 def _open_video(path: Path):
@@ -316,22 +331,15 @@ def _open_video(path: Path):
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
                    anchors, track_path, frames, as_json):
     from ..body.detect import parse_person
-    from ..body.edit import SUGGESTED_LOCKS
     from ..video import VideoError, parse_frame_range
     from .track import Track, TrackError
     from .video import report_path, reshape_video
     from .warp import KINDS
 
-    if output.suffix.lower() != ".mp4":
-        fail(f"{output}: video output must be .mp4", 2)
-    if output.resolve() == input.resolve():
-        fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+    _check_output(output, input, {".mp4"}, "video")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
-    offsets = _offsets(**attrs)
-    locks = _check_locks(lock)
-    if suggested_locks:
-        locks += sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
     try:
         who = parse_person(person)
     except ValueError as e:

@@ -165,8 +165,9 @@ def _attach(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: fl
     return cand[j], d <= max_px
 
 
-def _observe(frame, k, idx, masks_dir, keypoints, person, source_name):
-    """The observation of one frame (detector or user files)."""
+def _observe(frame, k, idx, mask_files, keypoints, person, source_name):
+    """The observation of one frame (detector or user files; ``mask_files``: the user's mask
+    PNGs in frame order, or None)."""
     from ..body.detect import keypoints_from_coco, load_mask
 
     name = f"{source_name} frame {idx}"
@@ -175,11 +176,10 @@ def _observe(frame, k, idx, masks_dir, keypoints, person, source_name):
                                   (frame.shape[1], frame.shape[0]))
     else:
         obs = detect_person(frame, person, name)
-    if masks_dir is not None:
-        files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
-        if k >= len(files):
-            raise DetectionError(f"{masks_dir}: no mask for {name} ({len(files)} mask files)")
-        obs.mask = load_mask(files[k], frame.shape[:2])
+    if mask_files is not None:
+        if k >= len(mask_files):
+            raise DetectionError(f"no mask file for {name} ({len(mask_files)} mask files)")
+        obs.mask = load_mask(mask_files[k], frame.shape[:2])
     return obs
 
 
@@ -239,10 +239,15 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     plate = None
     if mask_source == "background":
         plate = median_background(frames) if background is None else np.asarray(background)
+    mask_files = None
+    if masks_dir is not None:
+        if not Path(masks_dir).is_dir():
+            raise DetectionError(f"{masks_dir}: no such mask folder")
+        mask_files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
     observations: list[PersonObservation | None] = [None] * n
     for k in range(n):
         try:
-            obs = _observe(frames[k], k, int(frames_idx[k]), masks_dir, keypoints,
+            obs = _observe(frames[k], k, int(frames_idx[k]), mask_files, keypoints,
                            person, source.path.name)
             if masks_dir is None and mask_source == "chroma":
                 obs.mask = chroma_key_mask(frames[k], key_rgb)
