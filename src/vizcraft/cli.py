@@ -479,6 +479,11 @@ from .materials.cli import app as _materials_app  # noqa: E402
 
 app.add_typer(_materials_app, name="materials")
 
+# --------------------------------------------------------------------------- augment
+from .augment.cli import augment as _augment_command  # noqa: E402
+
+app.command("augment")(_augment_command)
+
 
 def main() -> None:  # pragma: no cover
     app()

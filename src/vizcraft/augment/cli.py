@@ -1,0 +1,119 @@
+"""``vizcraft augment IMAGES --annotations FILE -n N -o OUT``: the command (mounted by the main
+CLI). ``--json`` prints one object with ``"version": 1``."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ..clikit import emit_json, err, fail, out
+
+
+def augment(
+    images: Path = typer.Argument(..., help="The folder the annotated images are in."),
+    annotations: Path = typer.Option(..., "--annotations", help="COCO keypoints JSON, LSP joints.mat or LSP JSON."),
+    output: Path = typer.Option(..., "-o", "--output", help="Output folder (new or empty)."),
+    n: int = typer.Option(10, "-n", min=1, help="Samples per annotated person."),
+    shape_sigma: float = typer.Option(1.5, "--shape-sigma", min=0.0, max=3.0, help="Shape offset in population standard deviations (0: keep the shape)."),
+    pose_radius: float = typer.Option(90.0, "--pose-radius", min=0.0, help="Largest mean joint distance (mm) of a database pose to the fitted pose (0: keep the pose)."),
+    mocap: Optional[Path] = typer.Option(None, "--mocap", help="Folder of BVH motion capture for the pose database (default: the shared CMU clips, or $VIZCRAFT_MOCAP)."),
+    backgrounds: Optional[Path] = typer.Option(None, "--backgrounds", help="Folder of people-free images to paste the person onto (default: inpaint the source)."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person masks <image stem>.png or <stem>_p<k>.png (default: GrabCut around the fitted body)."),
+    person: Optional[int] = typer.Option(None, "--person", min=0, help="Only this annotated person of each image (index in the file)."),
+    seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same output)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (people are spread over them)."),
+    out_format: str = typer.Option("coco", "--format", help="Output annotations: coco or lsp."),
+    min_height: float = typer.Option(64.0, "--min-height", min=8.0, help="Skip people shorter than this (pixels)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Turn pose-annotated photos into many training images with new body shapes and nearby
+    poses, with exact joint labels and person masks."""
+    from .annotations import AnnotationError, load_annotations
+    from .dataset import AugmentJob, augment_dataset, load_backgrounds
+    from .synthesis import AugmentSettings
+
+    if out_format not in ("coco", "lsp"):
+        fail(f"--format {out_format}: choose coco or lsp", 2)
+    if not images.is_dir():
+        fail(f"{images}: no such images folder")
+    if not annotations.exists():
+        fail(f"{annotations}: no such annotation file")
+    if output.exists() and (not output.is_dir() or any(output.iterdir())):
+        fail(f"{output}: exists and is not empty; choose a new or empty output folder "
+             f"(nothing is overwritten)")
+    if output.resolve() == images.resolve():
+        fail("the output folder must not be the images folder")
+    try:
+        entries = load_annotations(annotations, images)
+    except AnnotationError as e:
+        fail(str(e))
+    bgs = []
+    if backgrounds is not None:
+        try:
+            bgs = load_backgrounds(backgrounds)
+        except FileNotFoundError as e:
+            fail(str(e))
+    if masks is not None and not masks.is_dir():
+        fail(f"{masks}: no such masks folder")
+    database = None
+    notes = []
+    if pose_radius > 0:
+        from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder
+
+        folder = mocap or default_mocap_folder()
+        if folder is None:
+            notes.append("no motion capture folder (--mocap): poses are not varied")
+        else:
+            try:
+                with _bar("pose database", as_json) as cb:
+                    database = PoseDatabase.from_folder(folder, progress=cb)
+            except (PoseDatabaseError, FileNotFoundError) as e:
+                fail(str(e))
+    job = AugmentJob(output, n, AugmentSettings(shape_sigma=shape_sigma, pose_radius_mm=pose_radius),
+                     seed, person, bgs, out_format, workers, min_height, masks)
+    logging.getLogger("vizcraft.augment").setLevel(logging.WARNING)
+    try:
+        with _bar("augmenting", as_json) as cb:
+            report = augment_dataset(entries, job, database=database, progress=cb)
+    except (AnnotationError, ValueError) as e:
+        fail(str(e))
+    for s in report.skipped:
+        err.print(f"[yellow]skipped:[/] {s['image']} person {s['person']}: {s['reason']}", highlight=False)
+    for m in notes:
+        err.print(f"[yellow]note:[/] {m}", highlight=False)
+    if as_json:
+        emit_json({"command": "augment", "input": str(annotations), "output": str(output), **report.to_dict(),
+                   "notes": notes})
+        return
+    out.print(f"{len(report.samples)} samples of {report.people} people in {output}"
+              + (f" ({len(report.skipped)} skipped)" if report.skipped else ""))
+    if database is not None:
+        out.print(f"pose database: {len(database)} poses; {report.people_with_pose_in_range} of "
+                  f"{report.people} fitted poses had one within {pose_radius:.0f} mm")
+    if "contact_sheet" in report.outputs:
+        out.print(f"contact sheet: {report.outputs['contact_sheet']}")
+
+
+class _bar:
+    """A rich progress bar on stderr whose ``callback(done, total)`` updates it."""
+
+    def __init__(self, label: str, quiet: bool):
+        self.label, self.quiet = label, quiet
+
+    def __enter__(self):
+        if self.quiet:
+            return lambda done, total: None
+        self.p = Progress(TextColumn(self.label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                          TimeRemainingColumn(), console=err, transient=True)
+        self.p.__enter__()
+        task = self.p.add_task(self.label, total=None)
+        return lambda done, total: self.p.update(task, completed=done, total=total)
+
+    def __exit__(self, *exc):
+        if not self.quiet:
+            self.p.__exit__(*exc)
+        return False

@@ -1,0 +1,357 @@
+"""Augment a whole annotated image set: every usable person, N samples each, written to disk.
+
+Output folder layout::
+
+    OUT/images/<image>_p<person>_<k>.jpg|png   generated images
+    OUT/masks/<same name>.png                  the varied person's mask (255 = person)
+    OUT/annotations.json                       COCO keypoints JSON (or LSP JSON): every person
+                                               of every sample, joints carried exactly
+    OUT/samples.json                           per sample: source, person, seed, shape offset,
+                                               pose source; per skipped person: the reason;
+                                               the pose database's reach
+    OUT/contact_sheet.png                      originals next to samples, joints drawn
+
+Each sample's random generator is seeded from ``(seed, image index, person index, sample
+index)``, so output does not depend on the number of workers or on which people are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..fileio import atomic_path, atomic_write_bytes
+from .annotations import (ImageAnnotations, PersonAnnotation, convert, load_annotations,
+                          skip_reason, write_coco, write_lsp)
+from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
+
+__all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
+           "augment_person"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class AugmentJob:
+    """Everything :func:`augment_dataset` needs besides the annotations."""
+    out_dir: Path
+    n: int = 10
+    settings: AugmentSettings = field(default_factory=AugmentSettings)
+    seed: int = 0
+    person: int | None = None          # only this annotated person of each image
+    backgrounds: list[Path] = field(default_factory=list)
+    out_format: str = "coco"
+    workers: int = 1
+    min_height_px: float = 64.0
+    masks_dir: Path | None = None      # person masks: <masks_dir>/<image stem>[_p<k>].png
+
+
+@dataclass
+class AugmentReport:
+    samples: list[dict]
+    skipped: list[dict]
+    people: int
+    people_with_pose_in_range: int
+    database_poses: int
+    seconds_fitting: float
+    seconds_sampling: float
+    outputs: dict
+
+    def to_dict(self) -> dict:
+        return {"samples": len(self.samples), "people": self.people, "skipped": self.skipped,
+                "pose_database": {"poses": self.database_poses,
+                                  "people_with_pose_in_range": self.people_with_pose_in_range},
+                "seconds": {"fitting": round(self.seconds_fitting, 2),
+                            "sampling": round(self.seconds_sampling, 2)},
+                "outputs": self.outputs}
+
+
+def load_backgrounds(folder) -> list[Path]:
+    """The image files (jpg/png) of a backgrounds folder, sorted; an error names the folder
+    when it has none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: no such backgrounds folder")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in {".jpg", ".jpeg", ".png"})
+    if not files:
+        raise FileNotFoundError(f"{folder}: no .jpg or .png background images in it")
+    return files
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"{path}: cannot read the image")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def _background_for(path: Path, width: int, height: int) -> np.ndarray:
+    """A background image scaled to cover (width, height) and centre-cropped."""
+    img = _read_rgb(path)
+    h, w = img.shape[:2]
+    s = max(width / w, height / h)
+    img = cv2.resize(img, (max(width, int(round(w * s))), max(height, int(round(h * s)))),
+                     interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    y0, x0 = (img.shape[0] - height) // 2, (img.shape[1] - width) // 2
+    return np.ascontiguousarray(img[y0:y0 + height, x0:x0 + width])
+
+
+def _person_mask(job: AugmentJob, entry: ImageAnnotations, k: int) -> np.ndarray | None:
+    if job.masks_dir is None:
+        return None
+    stem = Path(entry.file_name).stem
+    for name in (f"{stem}_p{k}.png", f"{stem}.png"):
+        p = Path(job.masks_dir) / name
+        if p.exists():
+            from ..body.detect import load_mask
+
+            return load_mask(p, (entry.height, entry.width))
+    return None
+
+
+def _encode(path: Path, image: np.ndarray) -> bytes:
+    ext = path.suffix.lower()
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if ext in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(ext, image[..., ::-1] if image.ndim == 3 else image, params)
+    if not ok:
+        raise ValueError(f"{path}: cannot encode the image")
+    return buf.tobytes()
+
+
+def _moved_person(person: PersonAnnotation, mapper, width: int, height: int, on_person: bool) -> PersonAnnotation:
+    lab = person.visibility > 0
+    joints = person.joints.copy()
+    vis = person.visibility.copy()
+    if lab.any():
+        joints[lab] = mapper(person.joints[lab], on_person)
+    out = (joints[:, 0] < -0.5) | (joints[:, 0] > width - 0.5) | (joints[:, 1] < -0.5) | (joints[:, 1] > height - 0.5)
+    vis[lab & out] = 0
+    joints[vis == 0] = 0.0
+    moved = person.with_joints(joints, vis)
+    moved.extra = {k: v for k, v in person.extra.items() if k not in ("segmentation", "area")}
+    return moved
+
+
+def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: AugmentJob,
+                   database, image_index: int, progress=None) -> tuple[list[dict], dict | None]:
+    """Fit person ``k`` of ``entry`` and write ``job.n`` samples. Returns the sample records
+    (with their annotations) and, when the person could not be used, a skip record."""
+    person = entry.people[k]
+    where = f"{entry.file_name} person {k}"
+    reason = skip_reason(person, entry.width, entry.height, job.min_height_px)
+    if reason:
+        return [], {"image": entry.file_name, "person": k, "reason": reason}
+    kp, conf = person.fitter_keypoints()
+    others = None
+    t0 = time.perf_counter()
+    try:
+        prep = prepare_person(image, kp, conf, _person_mask(job, entry, k), database,
+                              job.settings, others, name=where)
+    except (SkipPerson, ValueError) as e:
+        return [], {"image": entry.file_name, "person": k, "reason": str(e)}
+    fit_seconds = time.perf_counter() - t0
+    records = []
+    t1 = time.perf_counter()
+    stem = Path(entry.file_name).stem
+    ext = Path(entry.file_name).suffix.lower() if Path(entry.file_name).suffix.lower() in (".png",) else ".jpg"
+    for i in range(job.n):
+        seed = [job.seed, image_index, k, i]
+        rng = np.random.default_rng(seed)
+        var = choose_variation(prep, rng, database, job.settings)
+        bg_path = None
+        background = None
+        if job.backgrounds:
+            bg_path = job.backgrounds[int(rng.integers(len(job.backgrounds)))]
+            background = _background_for(bg_path, entry.width, entry.height)
+        sample = synthesize(prep, var, background)
+        name = f"{stem}_p{k}_{i:03d}"
+        img_path = job.out_dir / "images" / f"{name}{ext}"
+        mask_path = job.out_dir / "masks" / f"{name}.png"
+        atomic_write_bytes(img_path, _encode(img_path, sample.image))
+        atomic_write_bytes(mask_path, _encode(mask_path, sample.mask.astype(np.uint8) * 255))
+        people = []
+        for j, other in enumerate(entry.people):
+            if j != k and background is not None:
+                continue          # pasted onto a new background: the others are not there
+            people.append(_moved_person(other, sample.map_points, entry.width, entry.height, j == k))
+        rec = {"image": f"images/{name}{ext}", "mask": f"masks/{name}.png",
+               "source": entry.file_name, "person": k, "sample": i, "seed": seed,
+               "background": None if bg_path is None else str(bg_path),
+               "joint_motion": round(sample.joint_motion, 4), "mask_source": prep.mask_source,
+               **var.record()}
+        records.append({"record": rec, "people": people, "width": entry.width, "height": entry.height})
+        if progress:
+            progress(1)
+    sample_seconds = time.perf_counter() - t1
+    for r in records:
+        r["record"]["free_limbs"] = list(prep.free_limbs)
+        r["stats"] = {"fit_seconds": fit_seconds, "sample_seconds": sample_seconds / max(job.n, 1),
+                      "pose_in_range": prep.pose_in_range}
+    if not records:
+        return [], None
+    records[0]["stats"]["person_done"] = True
+    return records, None
+
+
+# -- parallel driver ------------------------------------------------------------------
+
+_STATE: dict = {}
+
+
+def _run_task(task) -> tuple[list[dict], dict | None]:
+    image_index, k = task
+    entry = _STATE["entries"][image_index]
+    image = _read_rgb(entry.path)
+    return augment_person(image, entry, k, _STATE["job"], _STATE["database"], image_index)
+
+
+def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None,
+                    progress=None) -> AugmentReport:
+    """Augment every usable annotated person of ``annotations`` (a file path or the list
+    :func:`~vizcraft.augment.annotations.load_annotations` returns) into ``job.out_dir``.
+
+    ``progress(done, total)`` counts samples. Returns the report (also in samples.json).
+    """
+    entries = annotations if isinstance(annotations, list) else load_annotations(annotations, images_dir)
+    out = Path(job.out_dir)
+    tasks = []
+    skipped = []
+    for i, entry in enumerate(entries):
+        if not entry.people:
+            skipped.append({"image": entry.file_name, "person": None, "reason": "no annotated person"})
+            continue
+        ks = range(len(entry.people)) if job.person is None else [job.person]
+        for k in ks:
+            if k >= len(entry.people):
+                skipped.append({"image": entry.file_name, "person": k,
+                                "reason": f"--person {k}: the image has {len(entry.people)} annotated people"})
+                continue
+            tasks.append((i, k))
+    total = len(tasks) * job.n
+    done = [0]
+
+    def tick(n=1):
+        done[0] += n
+        if progress:
+            progress(min(done[0], total), total)
+
+    t0 = time.perf_counter()
+    results = []
+    if job.workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
+        _STATE.update(entries=entries, job=job, database=database)
+        try:
+            with mp.get_context("fork").Pool(min(job.workers, len(tasks))) as pool:
+                for res in pool.imap_unordered(_run_task, tasks):
+                    results.append(res)
+                    tick(len(res[0]) or job.n)
+        finally:
+            _STATE.clear()
+    else:
+        for i, k in tasks:
+            entry = entries[i]
+            image = _read_rgb(entry.path)
+            recs, skip = augment_person(image, entry, k, job, database, i, progress=tick)
+            if skip:
+                tick(job.n)
+            results.append((recs, skip))
+    wall = time.perf_counter() - t0
+    samples, fit_s, sample_s, people, in_range = [], 0.0, 0.0, 0, 0
+    for recs, skip in results:
+        if skip:
+            skipped.append(skip)
+            log.warning("skipped %s person %s: %s", skip["image"], skip["person"], skip["reason"])
+        samples.extend(recs)
+        for r in recs:
+            if r["stats"].get("person_done"):
+                people += 1
+                in_range += int(r["stats"]["pose_in_range"])
+                fit_s += r["stats"]["fit_seconds"]
+                sample_s += r["stats"]["sample_seconds"] * job.n
+    samples.sort(key=lambda r: (r["record"]["source"], r["record"]["person"], r["record"]["sample"]))
+    outputs = _write_outputs(out, samples, entries, job, skipped, people, in_range, database)
+    report = AugmentReport([r["record"] for r in samples], skipped, people, in_range,
+                           0 if database is None else len(database), fit_s, sample_s, outputs)
+    meta = {"version": 1, **report.to_dict(), "wall_seconds": round(wall, 2),
+            "settings": {"n": job.n, "shape_sigma": job.settings.shape_sigma,
+                         "pose_radius_mm": job.settings.pose_radius_mm, "seed": job.seed,
+                         "format": job.out_format, "min_pose_move": job.settings.min_pose_move},
+            "records": report.samples}
+    with atomic_path(out / "samples.json") as tmp:
+        tmp.write_text(json.dumps(meta, indent=1))
+    return report
+
+
+def _write_outputs(out: Path, samples, entries, job: AugmentJob, skipped, people, in_range, database) -> dict:
+    images = []
+    for i, r in enumerate(samples):
+        rec = r["record"]
+        people_out = [convert(p, job.out_format) for p in r["people"]]
+        images.append(ImageAnnotations(rec["image"], out / rec["image"], r["width"], r["height"],
+                                       people_out, id=i + 1))
+    ann_path = out / "annotations.json"
+    (write_coco if job.out_format == "coco" else write_lsp)(ann_path, images)
+    outputs = {"annotations": str(ann_path), "samples": str(out / "samples.json"),
+               "images": str(out / "images"), "masks": str(out / "masks")}
+    if samples:
+        sheet = contact_sheet_for(samples, entries, out)
+        outputs["contact_sheet"] = str(sheet)
+    return outputs
+
+
+COCO_BONES = [(5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16), (5, 6),
+              (11, 12), (5, 11), (6, 12)]
+
+
+def draw_joints(image: np.ndarray, person: PersonAnnotation, color=(255, 60, 60)) -> np.ndarray:
+    """``image`` with the person's skeleton drawn (COCO bones; LSP people are converted)."""
+    p = convert(person, "coco")
+    out = image.copy()
+    r = max(2, int(round(max(image.shape[:2]) / 160)))
+    for a, b in COCO_BONES:
+        if p.visibility[a] > 0 and p.visibility[b] > 0:
+            cv2.line(out, tuple(np.rint(p.joints[a]).astype(int)), tuple(np.rint(p.joints[b]).astype(int)),
+                     color, max(1, r // 2), cv2.LINE_AA)
+    for j in np.flatnonzero(p.visibility > 0):
+        cv2.circle(out, tuple(np.rint(p.joints[j]).astype(int)), r, (255, 230, 0), -1, cv2.LINE_AA)
+    return out
+
+
+def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_people: int = 8) -> Path:
+    """A sheet of rows: each source person's original (joints drawn) then up to
+    ``per_person`` of its samples (emitted joints drawn)."""
+    from ..render.sheet import contact_sheet, save_png
+
+    by_source = {}
+    for r in samples:
+        key = (r["record"]["source"], r["record"]["person"])
+        by_source.setdefault(key, []).append(r)
+    name_to_entry = {e.file_name: e for e in entries}
+    cells, labels = [], []
+    for (source, k), recs in list(by_source.items())[:max_people]:
+        entry = name_to_entry[source]
+        cells.append(draw_joints(_read_rgb(entry.path), entry.people[k]))
+        labels.append(f"{Path(source).name} p{k} (original)")
+        for r in recs[:per_person]:
+            img = _read_rgb(out / r["record"]["image"])
+            varied = r["people"][0] if r["record"]["background"] else r["people"][k]
+            cells.append(draw_joints(img, varied))
+            rec = r["record"]
+            what = []
+            if rec["shape_offset_norm_sigma"] > 0:
+                what.append(f"shape {rec['shape_offset_norm_sigma']:.1f}σ")
+            if rec["moved_limbs"]:
+                what.append("pose " + ",".join(rec["moved_limbs"]))
+            labels.append(" ".join(what) or "unchanged")
+        for _ in range(per_person - min(per_person, len(recs))):
+            cells.append(np.full_like(cells[-1], 255))
+            labels.append("")
+    sheet = contact_sheet(cells, labels, columns=per_person + 1, cell=220,
+                          title="vizcraft augment: originals and generated samples")
+    return save_png(out / "contact_sheet.png", sheet)

@@ -1,0 +1,522 @@
+"""New training images of an annotated person: other body shapes, nearby poses (thesis 4.7).
+
+For each annotated person (:func:`prepare_person`, once):
+
+1. fit the body model to the annotated joints (and the person mask, given or cut out by
+   GrabCut around the projected fitted model);
+2. build the person's 2D mesh with bounded biharmonic weights over the projected skeleton,
+   inpaint the background behind them, find which limbs hang free in the image (neither
+   occluded nor occluding) and which motion-capture poses lie within the pose radius.
+
+For each sample (:func:`synthesize`):
+
+3. pose: the free limbs take a database pose's joint rotations; the mesh is skinned to the
+   new projected bones and rendered with the person's own pixels over the inpainted (or a
+   new) background;
+4. shape: a body drawn from the shape distribution around the fitted one, applied with the
+   reshape tool's model-driven MLS warp (the fitted body in the new pose -> the new body);
+5. labels: every annotated point is carried through both deformations exactly - the pose
+   step by its barycentric place in the mesh, the warp by inverting its backward map - so
+   the labels are the images of the original labels, not re-predicted joints.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+import torch
+
+from ..body.detect import PersonObservation
+from ..body.fit import BodyFit, FitSettings, fit_person
+from ..body.model import KEYPOINTS, POSE_JOINTS, body_model
+from ..body.shape_space import ATTRIBUTES, shape_space
+from ..reshape.controls import BODY_PARTS, part_of_vertices
+from ..reshape.masks import grabcut_refine
+from ..reshape.photo import warp_person
+from .mesh2d import PersonMesh, bone_transform, map_points, person_mesh, render_mesh
+
+__all__ = ["AugmentSettings", "PreparedPerson", "Variation", "Sample", "SkipPerson",
+           "prepare_person", "choose_variation", "synthesize", "invert_backward_map",
+           "LIMBS", "skeleton_bones", "limb_overlaps"]
+
+log = logging.getLogger(__name__)
+
+_K = {name: i for i, name in enumerate(KEYPOINTS)}
+_J = {name: i for i, name in enumerate(POSE_JOINTS)}
+
+# limb -> (its pose joints, its bones as keypoint pairs, its body parts, the joint it hangs from)
+LIMBS = {
+    "arm.L": (("upperarm01.L", "lowerarm01.L"),
+              {"upperarm.L": ("left_shoulder", "left_elbow"), "forearm.L": ("left_elbow", "left_wrist")},
+              ("upperarm.L", "forearm.L", "hand.L"), "left_shoulder"),
+    "arm.R": (("upperarm01.R", "lowerarm01.R"),
+              {"upperarm.R": ("right_shoulder", "right_elbow"), "forearm.R": ("right_elbow", "right_wrist")},
+              ("upperarm.R", "forearm.R", "hand.R"), "right_shoulder"),
+    "leg.L": (("upperleg01.L", "lowerleg01.L", "foot.L"),
+              {"thigh.L": ("left_hip", "left_knee"), "shin.L": ("left_knee", "left_ankle"),
+               "foot.L": ("left_ankle", "left_big_toe")},
+              ("thigh.L", "shin.L", "foot.L"), "left_hip"),
+    "leg.R": (("upperleg01.R", "lowerleg01.R", "foot.R"),
+              {"thigh.R": ("right_hip", "right_knee"), "shin.R": ("right_knee", "right_ankle"),
+               "foot.R": ("right_ankle", "right_big_toe")},
+              ("thigh.R", "shin.R", "foot.R"), "right_hip"),
+}
+
+# Annotated shoulders (and pelvis/thorax points) sit where annotators see them, not at the
+# skeleton's joints (thesis 4.7): the fit trusts them less than the limb joints.
+ANNOTATION_CONFIDENCE = {"left_shoulder": 0.3, "right_shoulder": 0.3}
+
+# The joints a pose distance averages over (as in the pose database).
+DISTANCE_JOINTS = ("nose", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+                   "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee",
+                   "right_knee", "left_ankle", "right_ankle")
+
+
+class SkipPerson(ValueError):
+    """A person that cannot be varied (the message is the reason, for the log)."""
+
+
+@dataclass
+class AugmentSettings:
+    """What to vary and how much.
+
+    shape_sigma : size of the shape offset, in population standard deviations (0: no shape
+        change); pose_radius_mm : largest mean 3D joint distance of a database pose to the
+        fitted pose (0 or no database: no pose change); min_pose_move : a pose variant must
+        move its limbs' joints by at least this share of the body height on average;
+    n_mesh_vertices : size of the person's 2D mesh.
+    """
+    shape_sigma: float = 1.5
+    pose_radius_mm: float = 90.0
+    min_pose_move: float = 0.05
+    shape_components: int = 10
+    max_shape_sigma: float = 3.0
+    n_mesh_vertices: int = 1500
+    pose_tries: int = 12
+    fit: FitSettings = field(default_factory=FitSettings)
+
+
+@dataclass
+class PreparedPerson:
+    """One annotated person ready for sampling (see :func:`prepare_person`)."""
+    image: np.ndarray                  # (H, W, 3) uint8 the source image
+    fit: BodyFit
+    mask: np.ndarray                   # (H, W) bool person mask
+    cover: np.ndarray                  # (H, W) bool mask a little wider (moves with them)
+    background: np.ndarray             # (H, W, 3) uint8 the image with the person inpainted
+    mesh: PersonMesh
+    free_limbs: tuple[str, ...]
+    limb_reasons: dict[str, str]
+    limb_distances: dict[str, np.ndarray]   # free limb -> (N,) summed joint motion (m) of
+                                            # every database pose applied to that limb only
+    mask_source: str = "given"
+    pose_radius_m: float = 0.09
+    notices: list[str] = field(default_factory=list)
+
+    @property
+    def height_px(self) -> float:
+        return self.fit.height_px
+
+    def pose_distances(self, limbs) -> np.ndarray:
+        """(N,) mean 3D joint distance (m) between the fitted pose and each database pose
+        applied to ``limbs`` (the other joints keep the fitted pose)."""
+        if not self.limb_distances:
+            return np.zeros(0)
+        return sum(self.limb_distances[limb] for limb in limbs) / len(DISTANCE_JOINTS)
+
+    @property
+    def pose_in_range(self) -> bool:
+        """Whether any database pose, on any free limb, is within the settings' radius."""
+        return bool(self.limb_distances) and any(
+            (self.pose_distances([limb]) <= self.pose_radius_m).any() for limb in self.free_limbs)
+
+
+@dataclass
+class Variation:
+    """One sample's change: PCA shape offset (sigma units, (M,)), new pose rotations
+    (13, 3), the limbs moved and where their pose came from."""
+    shape_offset: np.ndarray
+    rotvecs: np.ndarray
+    moved_limbs: tuple[str, ...] = ()
+    pose_source: str | None = None
+    pose_distance_mm: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def record(self) -> dict:
+        sp = shape_space()
+        return {"shape_offset_sigma": [round(float(v), 4) for v in self.shape_offset],
+                "shape_offset_norm_sigma": round(float(np.linalg.norm(self.shape_offset)), 4),
+                "moved_limbs": list(self.moved_limbs), "pose_source": self.pose_source,
+                "pose_distance_mm": None if self.pose_distance_mm is None else round(self.pose_distance_mm, 1),
+                "attribute_change": {a: round(float(v), 2) for a, v in zip(
+                    ATTRIBUTES, sp.predict_attributes(self.shape_offset * sp.stdev)[0]
+                    - sp.predict_attributes(np.zeros(sp.n_components))[0])},
+                "notes": list(self.notes)}
+
+
+@dataclass
+class Sample:
+    """A generated image: (H, W, 3) uint8, the varied person's mask, where every input point
+    went (``map_points``), and the variation."""
+    image: np.ndarray
+    mask: np.ndarray
+    variation: Variation
+    pose_map: object = None            # callable (N, 2) -> (N, 2): the pose step
+    warp_maps: tuple | None = None     # backward maps of the shape step
+    joint_motion: float = 0.0          # mean moved-joint displacement / body height
+
+    def map_points(self, points: np.ndarray, on_person: bool = True) -> np.ndarray:
+        """Where points (N, 2) of the source image are in this sample: points on the varied
+        person go through the pose step and the warp, others through the warp only."""
+        p = np.asarray(points, float).reshape(-1, 2)
+        if on_person and self.pose_map is not None:
+            p = self.pose_map(p)
+        if self.warp_maps is not None:
+            p = invert_backward_map(p, *self.warp_maps)
+        return p
+
+
+# -- geometry helpers --------------------------------------------------------------------
+
+def skeleton_bones(keypoints_2d: np.ndarray) -> dict[str, np.ndarray]:
+    """The 2D skeleton (name -> (k, 2) polyline, pixels) from projected model keypoints (23, 2):
+    a torso (hip line, spine, shoulder line), a head, and each limb's bones."""
+    P = lambda n: np.asarray(keypoints_2d[_K[n]], float)  # noqa: E731
+    hips = (P("left_hip") + P("right_hip")) / 2
+    shoulders = (P("left_shoulder") + P("right_shoulder")) / 2
+    bones = {"torso": np.array([P("left_hip"), P("right_hip"), hips, shoulders,
+                                P("left_shoulder"), P("right_shoulder")]),
+             "head": np.array([shoulders, P("nose")])}
+    for limb in LIMBS.values():
+        for bone, (a, b) in limb[1].items():
+            bones[bone] = np.array([P(a), P(b)])
+    return bones
+
+
+@dataclass
+class _Posed:
+    vertices: np.ndarray     # (V, 3)
+    keypoints: np.ndarray    # (23, 3)
+    uv: np.ndarray           # (V, 2)
+    kp_uv: np.ndarray        # (23, 2)
+
+
+def _pose(coefficients: np.ndarray, rotvecs: np.ndarray, fit: BodyFit) -> _Posed:
+    from ..body.fit import single_thread
+
+    bm = body_model()
+    with torch.no_grad(), single_thread():
+        out = bm.forward(torch.as_tensor(coefficients)[None], torch.as_tensor(rotvecs, dtype=bm.dtype)[None])
+    v, k = out["vertices"][0].numpy(), out["keypoints"][0].numpy()
+    return _Posed(v, k, fit.camera.project(v), fit.camera.project(k))
+
+
+_PART_FACES: dict = {}
+
+
+def _limb_faces() -> dict[str, np.ndarray]:
+    """Face indices of each limb (by the parts of their vertices) and of the rest of the body."""
+    if not _PART_FACES:
+        faces = body_model().faces
+        part = part_of_vertices()[faces[:, 0]]
+        names = list(BODY_PARTS)
+        used = np.zeros(len(faces), bool)
+        for limb, (_, _, parts, _) in LIMBS.items():
+            sel = np.isin(part, [names.index(p) for p in parts])
+            _PART_FACES[limb] = np.flatnonzero(sel)
+            used |= sel
+        _PART_FACES["rest"] = np.flatnonzero(~used)
+    return _PART_FACES
+
+
+def _fill(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    img = np.zeros((h, w), np.uint8)
+    tris = np.round(uv[faces] * 4).astype(np.int32)       # 2 bits of sub-pixel precision
+    cv2.fillPoly(img, list(tris), 1, lineType=cv2.LINE_8, shift=2)
+    return img > 0
+
+
+def limb_overlaps(uv: np.ndarray, kp_uv: np.ndarray, size: tuple[int, int],
+                  height_px: float) -> dict[str, float]:
+    """For each limb, the share of its projected area that overlaps the rest of the body
+    (torso, head and the other limbs) away from the joint it hangs from: ~0 for a limb hanging
+    free in the image, large for one in front of or behind the body."""
+    faces = body_model().faces
+    groups = _limb_faces()
+    masks = {name: _fill(uv, faces[idx], size) for name, idx in groups.items()}
+    out = {}
+    h, w = size[1], size[0]
+    yy, xx = np.mgrid[0:h, 0:w]
+    for limb, (_, _, _, root) in LIMBS.items():
+        others = masks["rest"].copy()
+        for other in LIMBS:
+            if other != limb:
+                others |= masks[other]
+        # the limb always touches the body where it joins it
+        radius = (0.07 if limb.startswith("arm") else 0.11) * height_px
+        cx, cy = kp_uv[_K[root]]
+        near_root = (xx - cx) ** 2 + (yy - cy) ** 2 < radius ** 2
+        area = masks[limb].sum()
+        out[limb] = float((masks[limb] & others & ~near_root).sum() / max(area, 1))
+    return out
+
+
+def invert_backward_map(points: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
+                        iterations: int = 30, tol: float = 1e-3) -> np.ndarray:
+    """Where source points (N, 2) land under a warp given by its backward maps (output pixel
+    -> source pixel, as for ``cv2.remap``): solves ``map(x) = p`` by fixed-point iteration
+    (the maps are smooth and close to the identity)."""
+    from scipy.ndimage import map_coordinates
+
+    p = np.asarray(points, float).reshape(-1, 2)
+    x = p.copy()
+    for _ in range(iterations):
+        coords = [x[:, 1], x[:, 0]]
+        mx = map_coordinates(map_x, coords, order=1, mode="nearest")
+        my = map_coordinates(map_y, coords, order=1, mode="nearest")
+        r = p - np.c_[mx, my]
+        x = x + r
+        if np.abs(r).max() < tol:
+            break
+    return x
+
+
+def _inpaint(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
+    """The image with ``hole`` filled by Telea inpainting (at reduced size for big images)."""
+    h, w = hole.shape
+    scale = min(1.0, max_side / max(h, w))
+    if scale < 1.0:
+        small = cv2.resize(image, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_AREA)
+        small_hole = cv2.resize(hole.astype(np.uint8), small.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+        small_hole = cv2.dilate(small_hole, np.ones((3, 3), np.uint8))
+        filled = cv2.inpaint(small, small_hole * 255, 5, cv2.INPAINT_TELEA)
+        big = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
+        out = image.copy()
+        out[hole] = big[hole]
+        return out
+    return cv2.inpaint(image, hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+
+
+# -- per person ------------------------------------------------------------------------
+
+def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
+                   mask: np.ndarray | None = None, database=None,
+                   settings: AugmentSettings | None = None, others_mask: np.ndarray | None = None,
+                   progress=None, name: str = "image") -> PreparedPerson:
+    """Fit and prepare one annotated person.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB
+    keypoints, confidence : (23, 2) pixels and (23,) in [0, 1] in the fitter's
+        :data:`~vizcraft.body.model.KEYPOINTS` order (see ``PersonAnnotation.fitter_keypoints``)
+    mask : (H, W) bool person mask, or None (GrabCut from the fitted model)
+    database : a :class:`~vizcraft.augment.pose_database.PoseDatabase` (None: no pose change)
+    others_mask : (H, W) bool pixels of other people, kept out of this person's GrabCut mask
+    """
+    s = settings or AugmentSettings()
+    h, w = image.shape[:2]
+    conf = np.asarray(confidence, float).copy()
+    for k, scale in ANNOTATION_CONFIDENCE.items():
+        conf[_K[k]] *= scale
+    ok = conf > 0
+    kp = np.asarray(keypoints, float)
+    x0, y0 = kp[ok].min(0)
+    x1, y1 = kp[ok].max(0)
+    box = (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
+    notices = []
+    obs = PersonObservation(kp, conf, mask, box, (w, h), "annotation")
+    fit = fit_person(obs, s.fit, progress=progress)
+    mask_source = "given"
+    if mask is None:
+        rough = fit.silhouette()
+        if others_mask is not None:
+            rough &= ~others_mask
+        mask = grabcut_refine(image, rough)
+        if others_mask is not None:
+            mask &= ~others_mask
+        if mask.sum() < 0.5 * rough.sum():
+            notices.append(f"{name}: GrabCut kept too little of the fitted body; using the model's silhouette")
+            mask = rough
+        mask_source = "grabcut"
+        obs = replace(obs, mask=mask)
+        short = replace(s.fit, iterations=(0, 20, 20, 60))
+        fit = fit_person(obs, short, init=fit)
+    mask = np.asarray(mask, bool)
+    if mask.sum() < 64:
+        raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
+    cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    hole = cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    background = _inpaint(image, hole)
+    mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
+    overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
+    free, reasons = [], {}
+    for limb, share in overlaps.items():
+        if share > 0.04:
+            reasons[limb] = f"overlaps the body ({share:.0%} of it)"
+        elif not _limb_inside(fit.keypoints_2d, limb, mask):
+            reasons[limb] = "its joints are not on the person mask"
+        else:
+            free.append(limb)
+    limb_distances = {}
+    if database is not None and len(database) and s.pose_radius_mm > 0 and free:
+        limb_distances = _limb_distances(fit, database, free)
+    return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
+                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices)
+
+
+def _limb_distances(fit: BodyFit, database, limbs) -> dict[str, np.ndarray]:
+    """Per limb, (N,) summed 3D distance of the :data:`DISTANCE_JOINTS` when that limb alone
+    takes each database pose (distances of several limbs add up: a limb moves only its own
+    joints)."""
+    sel = [_K[n] for n in DISTANCE_JOINTS]
+    base = database.joints(fit.lam, fit.rotvecs[0], fit.rotvecs[None])[0, sel]
+    out = {}
+    for limb in limbs:
+        hybrid = np.repeat(fit.rotvecs[None], len(database), 0)
+        for joint in LIMBS[limb][0]:
+            hybrid[:, _J[joint]] = database.rotvecs[:, _J[joint]]
+        kp = database.joints(fit.lam, fit.rotvecs[0], hybrid)[:, sel]
+        out[limb] = np.linalg.norm(kp - base, axis=-1).sum(1)
+    return out
+
+
+def _limb_inside(kp_uv: np.ndarray, limb: str, mask: np.ndarray) -> bool:
+    h, w = mask.shape
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    names = {n for pair in LIMBS[limb][1].values() for n in pair}
+    for n in names:
+        x, y = np.rint(kp_uv[_K[n]]).astype(int)
+        if not (0 <= x < w and 0 <= y < h and near[y, x]):
+            return False
+    return True
+
+
+# -- per sample ------------------------------------------------------------------------
+
+def choose_variation(prep: PreparedPerson, rng: np.random.Generator, database=None,
+                     settings: AugmentSettings | None = None, vary_shape: bool = True,
+                     vary_pose: bool = True) -> Variation:
+    """Draw a shape offset and a nearby database pose for the person's free limbs."""
+    s = settings or AugmentSettings()
+    sp = shape_space()
+    fit = prep.fit
+    offset = np.zeros(sp.n_components)
+    notes = []
+    if vary_shape and s.shape_sigma > 0:
+        k = min(s.shape_components, sp.n_components)
+        d = rng.standard_normal(k)
+        offset[:k] = s.shape_sigma * d / max(np.linalg.norm(d), 1e-9)
+        z = fit.lam / sp.stdev + offset
+        over = np.abs(z).max()
+        if over > s.max_shape_sigma:      # stay inside the population
+            offset = z * (s.max_shape_sigma / over) - fit.lam / sp.stdev
+            notes.append(f"shape offset shortened to stay within {s.max_shape_sigma} sigma")
+    rot = fit.rotvecs.copy()
+    var = Variation(offset, rot, notes=notes)
+    if not (vary_pose and database is not None and s.pose_radius_mm > 0):
+        return var
+    if not prep.free_limbs:
+        var.notes.append("no free limb to move (" + "; ".join(f"{k}: {v}" for k, v in prep.limb_reasons.items()) + ")")
+        return var
+    radius = s.pose_radius_mm / 1000.0
+    if not prep.pose_in_range:
+        var.notes.append(f"no database pose within {s.pose_radius_mm:.0f} mm of the fitted pose")
+        return var
+    # which free limbs move: a random non-empty subset, tried in random order
+    free = list(prep.free_limbs)
+    subsets = [tuple(l for b, l in enumerate(free) if m >> b & 1) for m in range(1, 2 ** len(free))]
+    w, h = fit.image_size
+    tries, best = 0, None
+    for si in rng.permutation(len(subsets)):
+        limbs = subsets[si]
+        dist = prep.pose_distances(limbs)
+        cands = np.flatnonzero(dist <= radius)
+        for c in rng.permutation(cands)[:3]:
+            tries += 1
+            new = fit.rotvecs.copy()
+            for limb in limbs:
+                for joint in LIMBS[limb][0]:
+                    new[_J[joint]] = database.rotvecs[c, _J[joint]]
+            posed = _pose(fit.coefficients, new, fit)
+            moved = _moved_joints(limbs)
+            motion = float(np.linalg.norm(posed.kp_uv[moved] - fit.keypoints_2d[moved], axis=1).mean() / fit.height_px)
+            if motion < s.min_pose_move:
+                continue
+            if not ((posed.uv >= 1) & (posed.uv <= [w - 2, h - 2])).all():
+                continue
+            ov = limb_overlaps(posed.uv, posed.kp_uv, (w, h), fit.height_px)
+            if any(ov[limb] > 0.04 for limb in limbs):
+                continue
+            best = (int(c), new, limbs, float(dist[c]))
+            break
+        if best is not None or tries >= s.pose_tries:
+            break
+    if best is None:
+        var.notes.append(f"none of {tries} nearby poses kept the moved limbs free, in the "
+                         f"image and moving >= {s.min_pose_move:.0%} of the height")
+        return var
+    c, new, limbs, dist = best
+    var.rotvecs = new
+    var.moved_limbs = limbs
+    var.pose_source = database.sources[c]
+    var.pose_distance_mm = 1000.0 * dist
+    return var
+
+
+def _moved_joints(limbs) -> list[int]:
+    return sorted({_K[n] for limb in limbs for pair in LIMBS[limb][1].values() for n in pair[1:]})
+
+
+def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarray | None = None) -> Sample:
+    """Render one variation of the prepared person. ``background`` (H, W, 3) uint8: a
+    people-free image to paste the person onto (default: the inpainted source)."""
+    fit = prep.fit
+    sp = shape_space()
+    w, h = fit.image_size
+    image, mask = prep.image, prep.mask
+    pose_map = None
+    motion = 0.0
+    posed_fit = fit
+    bg = prep.background if background is None else background
+    if variation.moved_limbs:
+        posed = _pose(fit.coefficients, variation.rotvecs, fit)
+        mesh = prep.mesh
+        T = np.tile(np.c_[np.eye(2), np.zeros(2)], (len(mesh.bones), 1, 1))
+        old, new = fit.keypoints_2d, posed.kp_uv
+        depth_of = {}
+        for limb in variation.moved_limbs:
+            for bone, (a, b) in LIMBS[limb][1].items():
+                T[mesh.bones.index(bone)] = bone_transform(old[_K[a]], old[_K[b]], new[_K[a]], new[_K[b]])
+                depth_of[bone] = (posed.keypoints[_K[a], 2] + posed.keypoints[_K[b], 2]) / 2
+        moved_v = mesh.deformed(T)
+        # nearer the camera (larger Z in the root frame) is drawn in front
+        z_torso = float(posed.keypoints[[_K["left_hip"], _K["right_hip"]], 2].mean())
+        bone_depth = np.array([depth_of.get(b, z_torso) for b in mesh.bones])
+        depth = -np.clip((mesh.weights @ bone_depth - z_torso) / 2.0, -0.9, 0.9)
+        rgb, coverage, mask = render_mesh(image, prep.cover, prep.mask, mesh.vertices, mesh.faces,
+                                          moved_v, depth)
+        a = coverage[..., None]
+        image = np.clip(rgb * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
+        src_v, faces = mesh.vertices, mesh.faces
+        pose_map = lambda p: map_points(p, src_v, faces, moved_v)  # noqa: E731
+        posed_fit = replace(fit, rotvecs=variation.rotvecs, vertices=posed.vertices,
+                            keypoints_2d=posed.kp_uv)
+        moved = _moved_joints(variation.moved_limbs)
+        motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
+    elif background is not None:
+        soft = cv2.GaussianBlur(prep.mask.astype(np.float32), (3, 3), 0)[..., None]
+        image = np.clip(image * soft + bg * (1 - soft) + 0.5, 0, 255).astype(np.uint8)
+    warp_maps = None
+    if np.any(variation.shape_offset != 0):
+        lam = fit.lam + variation.shape_offset * sp.stdev
+        coeffs = sp.coefficients(lam)[0].numpy()
+        warped = warp_person(image, posed_fit, coeffs, mask)
+        image = warped.image
+        warp_maps = warped.maps
+        mask = cv2.remap(mask.astype(np.uint8) * 255, *warped.maps, cv2.INTER_LINEAR) > 127
+    return Sample(image, mask, variation, pose_map, warp_maps, motion)

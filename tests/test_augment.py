@@ -1,0 +1,210 @@
+"""augment on synthetic people with known bodies: generated images against direct renderings
+of the varied body, exact labels, identity, skipping, and the command end to end."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from vizcraft.augment import mesh2d
+from vizcraft.augment.annotations import load_annotations
+from vizcraft.augment.pose_database import PoseDatabase
+from vizcraft.augment.synthesis import (LIMBS, AugmentSettings, Variation, choose_variation,
+                                        invert_backward_map, prepare_person, synthesize)
+from vizcraft.body.edit import Body
+from vizcraft.body.model import POSE_JOINTS
+from vizcraft.body.shape_space import shape_space
+from vizcraft.fixtures.humans import (make_synthetic_photo, render_person, standing_pose,
+                                      write_annotated_set)
+
+J = {n: i for i, n in enumerate(POSE_JOINTS)}
+
+
+def _iou(a, b):
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def _database() -> PoseDatabase:
+    """A small database of body-relative poses near the standing poses: arms and legs swung."""
+    poses = []
+    for k in range(8):
+        r = standing_pose(0).copy()
+        r[J["upperarm01.L"]] = [0.15 * (k % 3) - 0.15, 0, -0.25 + 0.2 + 0.12 * k]
+        r[J["lowerarm01.L"]] = [-0.2 - 0.1 * (k % 2), 0, 0]
+        r[J["upperleg01.R"]] = [0.06 - 0.08 * (k % 4), 0, -0.05 - 0.04 * (k % 3)]
+        r[J["lowerleg01.R"]] = [0.1 * (k % 3), 0, 0]
+        poses.append(r)
+    return PoseDatabase(np.array(poses), [f"made#{k}" for k in range(8)], np.zeros(8))
+
+
+@pytest.fixture(scope="module")
+def person():
+    """A known person (true mask and joints given, as annotations would) and its preparation."""
+    photo = make_synthetic_photo(pose_variant=0, width=400, height=500, seed=3)
+    conf = np.zeros(23)
+    conf[:17] = 1.0
+    db = _database()
+    settings = AugmentSettings(shape_sigma=1.0, pose_radius_mm=120.0)
+    prep = prepare_person(photo.image, photo.keypoints_2d, conf, photo.mask, db, settings)
+    return photo, prep, db, settings
+
+
+def _direct(photo, var: Variation):
+    """The varied body rendered directly: the true body plus the same PCA offset, in the true
+    pose with the moved limbs taking the variation's rotations."""
+    sp = shape_space()
+    body = Body(photo.body.coefficients + (var.shape_offset * sp.stdev) @ sp.directions)
+    rot = photo.rotvecs.copy()
+    for limb in var.moved_limbs:
+        for joint in LIMBS[limb][0]:
+            rot[J[joint]] = var.rotvecs[J[joint]]
+    r, _, kps = render_person(body, rot, photo.camera, np.zeros_like(photo.image))
+    return r.mask, photo.camera.project(kps)[:17]
+
+
+def test_identity_variation_reproduces_the_input(person):
+    photo, prep, _, _ = person
+    var = Variation(np.zeros(shape_space().n_components), prep.fit.rotvecs.copy())
+    s = synthesize(prep, var)
+    assert np.array_equal(s.image, photo.image)
+    assert np.array_equal(s.mask, prep.mask)
+    assert np.allclose(s.map_points(photo.keypoints_2d), photo.keypoints_2d)
+
+
+def test_shape_variant_matches_a_direct_rendering(person):
+    photo, prep, db, settings = person
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        var = choose_variation(prep, rng, db, settings, vary_pose=False)
+        assert np.linalg.norm(var.shape_offset) >= 1.0 - 1e-9          # a real change
+        s = synthesize(prep, var)
+        mask, joints = _direct(photo, var)
+        assert _iou(s.mask, mask) >= 0.85
+        err = np.linalg.norm(s.map_points(photo.keypoints_2d[:17]) - joints, axis=1)
+        assert err.mean() / photo.height_px <= 0.03
+
+
+def test_pose_variant_moves_joints_and_matches_a_direct_rendering(person):
+    photo, prep, db, settings = person
+    assert prep.free_limbs and prep.pose_in_range
+    rng = np.random.default_rng(2)
+    motions = []
+    for _ in range(3):
+        var = choose_variation(prep, rng, db, settings, vary_shape=False)
+        assert var.moved_limbs, var.notes
+        assert var.pose_distance_mm <= settings.pose_radius_mm
+        s = synthesize(prep, var)
+        motions.append(s.joint_motion)
+        mask, joints = _direct(photo, var)
+        assert _iou(s.mask, mask) >= 0.85
+        emitted = s.map_points(photo.keypoints_2d[:17])
+        err = np.linalg.norm(emitted - joints, axis=1)
+        assert err.mean() / photo.height_px <= 0.03
+        # the labels are where the person is: every emitted limb joint lies on the new mask
+        near = cv2.dilate(s.mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        xy = np.rint(emitted[5:]).astype(int)
+        assert near[xy[:, 1], xy[:, 0]].all()
+    assert np.mean(motions) >= 0.05
+
+
+def test_shape_and_pose_together(person):
+    photo, prep, db, settings = person
+    var = choose_variation(prep, np.random.default_rng(5), db, settings)
+    assert var.moved_limbs and np.linalg.norm(var.shape_offset) >= 1.0 - 1e-9
+    s = synthesize(prep, var)
+    mask, joints = _direct(photo, var)
+    assert _iou(s.mask, mask) >= 0.85
+    assert np.linalg.norm(s.map_points(photo.keypoints_2d[:17]) - joints, axis=1).mean() / photo.height_px <= 0.03
+
+
+def test_no_pose_in_range_falls_back_with_a_reason(person):
+    photo, prep, db, settings = person
+    tight = AugmentSettings(shape_sigma=1.0, pose_radius_mm=1.0)
+    far = PoseDatabase(db.rotvecs[:1] * 0 + standing_pose(3)[None], ["far#0"], np.zeros(1))
+    p2 = prepare_person(photo.image, photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)],
+                        photo.mask, far, tight)
+    var = choose_variation(p2, np.random.default_rng(0), far, tight)
+    assert not var.moved_limbs and any("no database pose within" in n for n in var.notes)
+
+
+def test_mesh_skinning_is_exact_at_handles_and_maps_points_like_the_texture():
+    mask = np.zeros((120, 160), bool)
+    mask[20:100, 30:60] = True          # a body
+    mask[40:50, 60:140] = True          # an arm held out sideways
+    bones = {"body": np.array([[45.0, 25.0], [45.0, 95.0]]), "arm": np.array([[62.0, 45.0], [135.0, 45.0]])}
+    m = mesh2d.person_mesh(mask, bones, 600)
+    assert np.allclose(m.weights.sum(1), 1.0)
+    T = np.tile(np.c_[np.eye(2), np.zeros(2)], (2, 1, 1))
+    T[1] = mesh2d.bone_transform([62, 45], [135, 45], [62, 45], [62, 118])    # arm swung down
+    new = m.deformed(T)
+    tip = mesh2d.map_points(np.array([[135.0, 45.0]]), m.vertices, m.faces, new)[0]
+    assert np.allclose(tip, [62, 118], atol=1.5)
+    body_pt = mesh2d.map_points(np.array([[40.0, 80.0]]), m.vertices, m.faces, new)[0]
+    assert np.allclose(body_pt, [40, 80], atol=0.5)                 # the body stays
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[mask] = (200, 100, 50)
+    rgb, cov, out_mask = mesh2d.render_mesh(img, mask, mask, m.vertices, m.faces, new)
+    assert out_mask[100:115, 55:70].any() and not out_mask[42:48, 110:140].any()
+
+
+def test_invert_backward_map_recovers_a_smooth_warp():
+    h, w = 80, 100
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    # output pixel (x, y) shows source pixel (x - 3 - 0.02 y, y + 2)
+    map_x, map_y = xs - 3 - 0.02 * ys, ys + 2
+    src = np.array([[50.0, 40.0], [20.0, 10.0]])
+    dst = invert_backward_map(src, map_x, map_y)
+    assert np.allclose(dst, [[50 + 3 + 0.02 * 38, 38], [20 + 3 + 0.02 * 8, 8]], atol=1e-3)
+
+
+def test_command_end_to_end_with_skips(tmp_path):
+    from typer.testing import CliRunner
+
+    from vizcraft.cli import app
+
+    photos = write_annotated_set(tmp_path / "set", count=1, width=256, height=320, seed=1)
+    ann = json.loads((tmp_path / "set" / "annotations.json").read_text())
+    good = ann["annotations"][0]
+    # a second image: one person with a joint outside the image, one tiny person
+    ann["images"].append({"id": 2, "file_name": "person_0.png", "width": 256, "height": 320})
+    ann["images"][-1]["file_name"] = "copy.png"
+    (tmp_path / "set" / "images" / "copy.png").write_bytes((tmp_path / "set" / "images" / "person_0.png").read_bytes())
+    outside = dict(good, id=2, image_id=2, keypoints=list(good["keypoints"]))
+    outside["keypoints"][9 * 3] = 400.0            # left wrist x beyond the 256 px width
+    tiny = dict(good, id=3, image_id=2, keypoints=[v * 0.1 if i % 3 < 2 else v for i, v in enumerate(good["keypoints"])],
+                bbox=[v * 0.1 for v in good["bbox"]])
+    ann["annotations"] += [outside, tiny]
+    (tmp_path / "set" / "annotations.json").write_text(json.dumps(ann))
+    bvh_free = tmp_path / "no_mocap"
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["augment", str(tmp_path / "set" / "images"), "--annotations",
+                                 str(tmp_path / "set" / "annotations.json"), "-n", "2", "-o", str(out),
+                                 "--pose-radius", "0", "--seed", "4", "--format", "lsp", "--json"])
+    assert r.exit_code == 0, r.output
+    payload = json.loads(r.stdout[r.stdout.index("{"):])
+    assert payload["samples"] == 2 and payload["people"] == 1
+    reasons = {(s["image"], s["person"]): s["reason"] for s in payload["skipped"]}
+    assert "outside the image" in reasons[("copy.png", 0)] or "outside the image" in reasons[("copy.png", 1)]
+    assert any("too small" in v for v in reasons.values())
+    entries = load_annotations(out / "annotations.json", out)
+    assert len(entries) == 2 and all(e.path.exists() for e in entries)
+    for e in entries:
+        assert e.people[0].layout == "lsp"
+        m = cv2.imread(str(out / "masks" / (e.path.stem + ".png")), cv2.IMREAD_GRAYSCALE) > 0
+        near = cv2.dilate(m.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        p = e.people[0]
+        xy = np.rint(p.joints[p.visibility > 0]).astype(int)
+        assert near[xy[:, 1], xy[:, 0]].mean() >= 0.9       # labels sit on the person
+    meta = json.loads((out / "samples.json").read_text())
+    assert all(rec["seed"][0] == 4 and rec["shape_offset_norm_sigma"] > 0 for rec in meta["records"])
+    assert (out / "contact_sheet.png").exists()
+    # a second run into the same folder is refused, nothing overwritten
+    before = (out / "annotations.json").read_bytes()
+    r2 = CliRunner().invoke(app, ["augment", str(tmp_path / "set" / "images"), "--annotations",
+                                  str(tmp_path / "set" / "annotations.json"), "-o", str(out)])
+    assert r2.exit_code != 0 and "not empty" in r2.output
+    assert (out / "annotations.json").read_bytes() == before
+    assert not bvh_free.exists() and photos
