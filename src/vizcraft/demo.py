@@ -1,5 +1,6 @@
 """The built-in demo (``make demo``): procedural corpus -> analysis -> contact sheets and
-blends; a synthetic photo reshaped (heavier, taller, slimmer waist)."""
+blends; a synthetic photo reshaped (heavier, taller, slimmer waist); a video reshaped;
+materials assigned; a small annotated set augmented."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from .render.views import render_shape
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
              seed: int = 0, cell: int = 256,
-             tools: tuple[str, ...] = ("blend", "reshape", "video", "materials")) -> dict:
+             tools: tuple[str, ...] = ("blend", "reshape", "video", "materials", "augment")) -> dict:
     """Generate the procedural corpus, analyse it, and write contact sheets.
 
     Writes under ``output``: ``models/`` (GLB files with ``.truth.json`` sidecars),
@@ -71,13 +72,19 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
         m = run_materials_demo(output / "materials", progress)
         materials_outputs = {f"materials_{k}": m[k] for k in
                              ("before", "after", "assigned", "suggest_before", "suggest_after", "suggestions")}
+    augment_outputs = {}
+    if "augment" in tools:
+        from .augment.demo import run_augment_demo
+
+        augment_outputs = run_augment_demo(output, progress)
     return {
         "analysed": len(report.analysed),
         "unchanged": len(report.skipped),
         "failed": report.failed,
         "shapes": names,
         "outputs": {"models": str(models), "corpus": str(corpus_dir), "hierarchy_levels": str(levels_png),
-                    **blend_outputs, **reshape_outputs, **materials_outputs},
+                    **blend_outputs, **reshape_outputs, **materials_outputs,
+                    **augment_outputs},
     }
 
 

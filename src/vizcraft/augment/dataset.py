@@ -323,6 +323,17 @@ def draw_joints(image: np.ndarray, person: PersonAnnotation, color=(255, 60, 60)
     return out
 
 
+def _person_crop(person: PersonAnnotation, width: int, height: int, margin: float = 0.45):
+    """A function cropping images to the person (their joints' box, widened by ``margin``)."""
+    lab = person.visibility > 0
+    (x0, y0), (x1, y1) = person.joints[lab].min(0), person.joints[lab].max(0)
+    side = max(x1 - x0, y1 - y0) * (1 + 2 * margin)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    a = (int(max(0, cx - side / 2)), int(max(0, cy - side / 2)))
+    b = (int(min(width, cx + side / 2)), int(min(height, cy + side / 2)))
+    return lambda img: np.ascontiguousarray(img[a[1]:b[1], a[0]:b[0]])
+
+
 def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_people: int = 8) -> Path:
     """A sheet of rows: each source person's original (joints drawn) then up to
     ``per_person`` of its samples (emitted joints drawn)."""
@@ -336,16 +347,17 @@ def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_peop
     cells, labels = [], []
     for (source, k), recs in list(by_source.items())[:max_people]:
         entry = name_to_entry[source]
-        cells.append(draw_joints(_read_rgb(entry.path), entry.people[k]))
+        crop = _person_crop(entry.people[k], entry.width, entry.height)
+        cells.append(crop(draw_joints(_read_rgb(entry.path), entry.people[k])))
         labels.append(f"{Path(source).name} p{k} (original)")
         for r in recs[:per_person]:
             img = _read_rgb(out / r["record"]["image"])
             varied = r["people"][0] if r["record"]["background"] else r["people"][k]
-            cells.append(draw_joints(img, varied))
+            cells.append(crop(draw_joints(img, varied)))
             rec = r["record"]
             what = []
             if rec["shape_offset_norm_sigma"] > 0:
-                what.append(f"shape {rec['shape_offset_norm_sigma']:.1f}σ")
+                what.append(f"shape {rec['shape_offset_norm_sigma']:.1f} sd")
             if rec["moved_limbs"]:
                 what.append("pose " + ",".join(rec["moved_limbs"]))
             labels.append(" ".join(what) or "unchanged")
