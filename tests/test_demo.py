@@ -26,6 +26,12 @@ def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):
 
     video = FrameSource(result["outputs"]["reshape_video_before_after"])
     assert len(video) == 12 and video.info.width == 2 * 320
+    from vizcraft.augment.annotations import load_annotations
+
+    augmented = load_annotations(result["outputs"]["augment_annotations"])
+    assert len(augmented) == 12 and all(e.path.exists() and e.people for e in augmented)
+    sheet = np.asarray(Image.open(result["outputs"]["augment_contact_sheet"]).convert("RGB"))
+    assert sheet.shape[0] > 500 and len(np.unique(sheet.reshape(-1, 3)[::53], axis=0)) > 50
     # running it again reuses the analysed corpus
     again = run_demo(tmp_path / "demo", per_category=1, tools=())
     assert again["analysed"] == 0 and again["unchanged"] == len(truths)

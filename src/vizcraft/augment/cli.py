@@ -66,7 +66,8 @@ def augment(
 
         folder = mocap or default_mocap_folder()
         if folder is None:
-            notes.append("no motion capture folder (--mocap): poses are not varied")
+            notes.append("no motion capture folder (--mocap): using the built-in gait poses")
+            database = PoseDatabase.procedural()
         else:
             try:
                 with _bar("pose database", as_json) as cb:

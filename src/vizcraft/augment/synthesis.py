@@ -85,7 +85,9 @@ class AugmentSettings:
 
     shape_sigma : size of the shape offset, in population standard deviations (0: no shape
         change); pose_radius_mm : largest mean 3D joint distance of a database pose to the
-        fitted pose (0 or no database: no pose change); min_pose_move : a pose variant must
+        pose with only the moved limbs taken from the database (0 or no database: no pose
+        change); the database pose as a whole must lie within ``whole_pose_factor`` times
+        that radius of the fitted pose; min_pose_move : a pose variant must
         move its limbs' joints by at least this share of the body height on average;
     n_mesh_vertices : size of the person's 2D mesh.
     """
@@ -96,6 +98,7 @@ class AugmentSettings:
     max_shape_sigma: float = 3.0
     n_mesh_vertices: int = 1500
     pose_tries: int = 12
+    whole_pose_factor: float = 2.0
     fit: FitSettings = field(default_factory=FitSettings)
 
 
@@ -365,6 +368,14 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     limb_distances = {}
     if database is not None and len(database) and s.pose_radius_mm > 0 and free:
         limb_distances = _limb_distances(fit, database, free)
+        # Only limbs move, but the pose they come from must resemble the fitted one as a
+        # whole (within twice the radius): a kick or a crouch does not lend a standing
+        # person its leg.
+        similar, _ = database.nearby(fit.lam, fit.rotvecs, s.whole_pose_factor * s.pose_radius_mm / 1000.0)
+        unlike = np.ones(len(database), bool)
+        unlike[similar] = False
+        for d in limb_distances.values():
+            d[unlike] = np.inf
     return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
                           limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices)
 

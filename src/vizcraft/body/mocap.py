@@ -210,10 +210,17 @@ class Retargeted:
 
 
 def retarget(motion: Motion, frames=None, coefficients=None, face_camera: bool = True,
-             iterations: tuple[int, int] = (200, 40)) -> Retargeted:
+             iterations: int | tuple[int, ...] = 200, batch: int = 64) -> Retargeted:
     """Retarget ``motion`` (optionally a frame selection) onto the body with Anny blendshape
     ``coefficients`` (default: the shape space's mean). ``face_camera`` turns the motion
-    about the vertical so the first frame faces +Z."""
+    about the vertical so the first frame faces +Z.
+
+    Frames are solved ``batch`` at a time (independent problems summed into one loss, Adam for
+    ``iterations`` steps; a tuple means its largest value). The spine and neck are held to
+    their rest more firmly than the limbs, so the pelvis carries the torso's lean: without
+    that, the pelvis tilt is a free gauge (the thighs and spine make up for it) and the same
+    capture pose could come out with different body-relative limb rotations.
+    """
     from .fit import single_thread
     from .model import POSE_JOINTS, body_model, to_y_up
     from .shape_space import shape_space
@@ -258,26 +265,35 @@ def retarget(motion: Motion, frames=None, coefficients=None, face_camera: bool =
     translation[:, 1] -= root[0, 1]
 
     n = len(idx)
+    n_it = int(max(iterations)) if isinstance(iterations, (tuple, list)) else int(iterations)
     rot_out = np.zeros((n, len(POSE_JOINTS), 3))
     resid = np.zeros(n)
-    rot = torch.zeros(1, len(POSE_JOINTS), 3, dtype=bm.dtype, requires_grad=True)
+    reg = torch.full((len(POSE_JOINTS), 1), 1e-3, dtype=bm.dtype)
+    reg[0] = 0.0
+    reg[POSE_JOINTS.index("spine03")] = 0.05
+    reg[POSE_JOINTS.index("neck01")] = 0.02
     with single_thread():
-        for f in range(n):
-            opt = torch.optim.Adam([rot], lr=0.05 if f == 0 else 0.02)
-            for _ in range(iterations[0] if f == 0 else iterations[1]):
+        for start in range(0, n, batch):
+            sel = slice(start, min(n, start + batch))
+            b = sel.stop - sel.start
+            rot = torch.zeros(b, len(POSE_JOINTS), 3, dtype=bm.dtype, requires_grad=True)
+            opt = torch.optim.Adam([rot], lr=0.05)
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=0.005)
+            for _ in range(n_it):
                 opt.zero_grad()
-                deltas = bm.delta_transforms(rot, torch.zeros(1, 3, dtype=bm.dtype))
+                deltas = bm.delta_transforms(rot, torch.zeros(b, 3, dtype=bm.dtype))
                 T, _ = bm.anny.get_bone_transforms(deltas, rest_poses)
-                Tj = T[0, bone_ids]
-                heads = to_y_up(torch.einsum("jik,jk->ji", Tj[:, :3, :3], heads_rest) + Tj[:, :3, 3])
-                d = heads[b_i] - heads[a_i]
+                Tj = T[:, bone_ids]
+                heads = to_y_up(torch.einsum("bjik,jk->bji", Tj[..., :3, :3], heads_rest) + Tj[..., :3, 3])
+                d = heads[:, b_i] - heads[:, a_i]
                 d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-                loss = (w_b * ((d - tdir[f]) ** 2).sum(-1)).sum() + 1e-3 * (rot[:, 1:] ** 2).sum()
+                loss = (w_b * ((d - tdir[sel]) ** 2).sum(-1)).sum() + (reg * rot ** 2).sum()
                 loss.backward()
                 opt.step()
+                sched.step()
             with torch.no_grad():
-                cosines = (d * tdir[f]).sum(-1).clamp(-1, 1)
-                resid[f] = float(torch.arccos(cosines).mean())
-                rot_out[f] = rot[0].detach().numpy()
+                cosines = (d * tdir[sel]).sum(-1).clamp(-1, 1)
+                resid[sel] = torch.arccos(cosines).mean(-1).numpy()
+                rot_out[sel] = rot.detach().numpy()
     fps = 1.0 / motion.frame_time if motion.frame_time > 0 else 30.0
     return Retargeted(rot_out, translation, fps, resid)
