@@ -195,7 +195,12 @@ def test_command_end_to_end_with_skips(tmp_path):
 
     from vizcraft.cli import app
 
-    photos = write_annotated_set(tmp_path / "set", count=1, width=256, height=320, seed=1)
+    photos = write_annotated_set(tmp_path / "set", count=1, width=256, height=320, seed=1, masks=True)
+    bg_dir = tmp_path / "backgrounds"
+    bg_dir.mkdir()
+    background = np.zeros((320, 256, 3), np.uint8)
+    background[:, :, 1] = np.linspace(40, 220, 256)[None].astype(np.uint8)     # a green ramp
+    cv2.imwrite(str(bg_dir / "ramp.png"), background[..., ::-1])
     ann = json.loads((tmp_path / "set" / "annotations.json").read_text())
     good = ann["annotations"][0]
     # a second image: one person with a joint outside the image, one tiny person
@@ -212,7 +217,8 @@ def test_command_end_to_end_with_skips(tmp_path):
     out = tmp_path / "out"
     r = CliRunner().invoke(app, ["augment", str(tmp_path / "set" / "images"), "--annotations",
                                  str(tmp_path / "set" / "annotations.json"), "-n", "2", "-o", str(out),
-                                 "--pose-radius", "0", "--seed", "4", "--format", "lsp", "--json"])
+                                 "--pose-radius", "0", "--seed", "4", "--format", "lsp", "--json",
+                                 "--masks", str(tmp_path / "set" / "masks"), "--backgrounds", str(bg_dir)])
     assert r.exit_code == 0, r.output
     payload = json.loads(r.stdout[r.stdout.index("{"):])
     assert payload["samples"] == 2 and payload["people"] == 1
@@ -228,8 +234,13 @@ def test_command_end_to_end_with_skips(tmp_path):
         p = e.people[0]
         xy = np.rint(p.joints[p.visibility > 0]).astype(int)
         assert near[xy[:, 1], xy[:, 0]].mean() >= 0.9       # labels sit on the person
+        # pasted onto the new background: away from the person it is the background image
+        img = cv2.imread(str(e.path))[..., ::-1]
+        far = cv2.dilate(m.astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
+        assert np.abs(img[far].astype(int) - background[far].astype(int)).max() <= 2
     meta = json.loads((out / "samples.json").read_text())
     assert all(rec["seed"][0] == 4 and rec["shape_offset_norm_sigma"] > 0 for rec in meta["records"])
+    assert all(rec["mask_source"] == "given" and rec["background"].endswith("ramp.png") for rec in meta["records"])
     assert (out / "contact_sheet.png").exists()
     # a second run into the same folder is refused, nothing overwritten
     before = (out / "annotations.json").read_bytes()

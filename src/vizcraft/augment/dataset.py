@@ -244,10 +244,17 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
 
     t0 = time.perf_counter()
     results = []
-    if job.workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
+    from ..render.offscreen import _STATE as _GL
+
+    workers = job.workers
+    if workers > 1 and _GL.get("ctx") is not None:
+        # this process has rendered: Mesa's threads do not survive fork(), so stay serial
+        log.warning("augment: this process has already rendered; running serially")
+        workers = 1
+    if workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
         _STATE.update(entries=entries, job=job, database=database)
         try:
-            with mp.get_context("fork").Pool(min(job.workers, len(tasks))) as pool:
+            with mp.get_context("fork").Pool(min(workers, len(tasks))) as pool:
                 for res in pool.imap_unordered(_run_task, tasks):
                     results.append(res)
                     tick(len(res[0]) or job.n)
@@ -345,6 +352,7 @@ def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_peop
         by_source.setdefault(key, []).append(r)
     name_to_entry = {e.file_name: e for e in entries}
     cells, labels = [], []
+    per_person = min(per_person, max(len(v) for v in by_source.values()))
     for (source, k), recs in list(by_source.items())[:max_people]:
         entry = name_to_entry[source]
         crop = _person_crop(entry.people[k], entry.width, entry.height)

@@ -493,7 +493,7 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
     pose_map = None
     motion = 0.0
     posed_fit = fit
-    bg = prep.background if background is None else background
+    bg = prep.background
     if variation.moved_limbs:
         posed = _pose(fit.coefficients, variation.rotvecs, fit)
         mesh = prep.mesh
@@ -519,9 +519,6 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
                             keypoints_2d=posed.kp_uv)
         moved = _moved_joints(variation.moved_limbs)
         motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
-    elif background is not None:
-        soft = cv2.GaussianBlur(prep.mask.astype(np.float32), (3, 3), 0)[..., None]
-        image = np.clip(image * soft + bg * (1 - soft) + 0.5, 0, 255).astype(np.uint8)
     warp_maps = None
     if np.any(variation.shape_offset != 0):
         lam = fit.lam + variation.shape_offset * sp.stdev
@@ -530,4 +527,8 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         image = warped.image
         warp_maps = warped.maps
         mask = cv2.remap(mask.astype(np.uint8) * 255, *warped.maps, cv2.INTER_LINEAR) > 127
+    if background is not None:
+        # pasted last, so the shape warp never bends the new background
+        soft = cv2.GaussianBlur(mask.astype(np.float32), (3, 3), 0)[..., None]
+        image = np.clip(image * soft + background * (1 - soft) + 0.5, 0, 255).astype(np.uint8)
     return Sample(image, mask, variation, pose_map, warp_maps, motion)
