@@ -150,6 +150,13 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
         return [], {"image": entry.file_name, "person": k, "reason": reason}
     kp, conf = person.fitter_keypoints()
     others = None
+    if len(entry.people) > 1:
+        # other people's limbs, drawn thick, are kept out of this person's GrabCut mask
+        others = np.zeros((entry.height, entry.width), bool)
+        for j, other in enumerate(entry.people):
+            if j != k:
+                others |= skeleton_mask(other, entry.width, entry.height)
+        others &= ~skeleton_mask(person, entry.width, entry.height)
     t0 = time.perf_counter()
     try:
         prep = prepare_person(image, kp, conf, _person_mask(job, entry, k), database,
@@ -314,6 +321,17 @@ def _write_outputs(out: Path, samples, entries, job: AugmentJob, skipped, people
 
 COCO_BONES = [(5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16), (5, 6),
               (11, 12), (5, 11), (6, 12)]
+
+
+def skeleton_mask(person: PersonAnnotation, width: int, height: int, thickness: float = 0.08) -> np.ndarray:
+    """(H, W) bool: the person's labelled bones drawn ``thickness`` x their height wide."""
+    p = convert(person, "coco")
+    out = np.zeros((height, width), np.uint8)
+    t = max(2, int(round(thickness * person.height_px())))
+    for a, b in COCO_BONES + [(0, 5), (0, 6)]:
+        if p.visibility[a] > 0 and p.visibility[b] > 0:
+            cv2.line(out, tuple(np.rint(p.joints[a]).astype(int)), tuple(np.rint(p.joints[b]).astype(int)), 1, t)
+    return out > 0
 
 
 def draw_joints(image: np.ndarray, person: PersonAnnotation, color=(255, 60, 60)) -> np.ndarray:
