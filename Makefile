@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip --disable-pip-version-check
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= demo-output
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench clean browser
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -26,7 +26,14 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/vizcraft demo -o $(DEMO_OUT)
 
-test: $(STAMP)
+# Debian's chromium for the browser tests of `vizcraft ui` (Playwright drives it); without
+# root or network the browser tests skip and say so
+browser:
+	@command -v chromium >/dev/null 2>&1 || { echo "installing Debian's chromium for the browser tests..."; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null 2>&1 \
+	  || echo "could not install chromium: the browser tests will be skipped"; }
+
+test: $(STAMP) browser
 	@# build the body model and shape space caches once, in one process, before the
 	@# parallel test workers need them (seconds when cached; ~1.5 min on a fresh machine)
 	$(PY) -c "from vizcraft.body.shape_space import shape_space; shape_space()"
@@ -38,6 +45,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/reshape_photo.py
 	$(PY) benchmarks/reshape_video.py
 	$(PY) benchmarks/materials.py
+	$(PY) benchmarks/augment.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

@@ -485,6 +485,35 @@ from .augment.cli import augment as _augment_command  # noqa: E402
 app.command("augment")(_augment_command)
 
 
+# --------------------------------------------------------------------------- ui
+@app.command()
+def ui(
+    photo: Optional[Path] = typer.Option(None, "--photo", help="A photo to reshape."),
+    video: Optional[Path] = typer.Option(None, "--video", help="A video (or image folder) to reshape; tracked on load."),
+    track: Optional[Path] = typer.Option(None, "--track", help="The video's track from `vizcraft track`."),
+    samples: Optional[Path] = typer.Option(None, "--samples", help="An `augment` output folder to browse."),
+    images: Optional[Path] = typer.Option(None, "--images", help="The folder of the augmented set's source images."),
+    out_dir: Path = typer.Option(Path("vizcraft-ui-output"), "--out-dir", help="Where tracks, renders and demo data go."),
+    port: int = typer.Option(8080, "--port", help="Port on 127.0.0.1."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (default: this machine only)."),
+):
+    """Open the interactive tools in the browser (reshape sliders, augmented samples)."""
+    import time
+
+    from .ui.app import UiApp, UiSources
+
+    for p in (photo, video, track, samples, images):
+        if p is not None and not p.exists():
+            _fail(f"{p}: no such file or folder")
+    app_ = UiApp(UiSources(photo, video, track, samples, images, out_dir), host=host, port=port)
+    out.print(f"vizcraft ui at {app_.url} (Ctrl+C to stop)")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        app_.stop()
+
+
 def main() -> None:  # pragma: no cover
     app()
 

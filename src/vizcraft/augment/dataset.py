@@ -192,6 +192,8 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
                "source": entry.file_name, "person": k, "sample": i, "seed": seed,
                "background": None if bg_path is None else str(bg_path),
                "joint_motion": round(sample.joint_motion, 4), "mask_source": prep.mask_source,
+               "source_joints": {"layout": person.layout,
+                                 "joints": np.c_[person.joints, person.visibility].round(2).tolist()},
                **var.record()}
         records.append({"record": rec, "people": people, "width": entry.width, "height": entry.height})
         if progress:

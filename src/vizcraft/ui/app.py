@@ -1,0 +1,98 @@
+"""``vizcraft ui``: one local web app (viser) with a page per tool.
+
+The pages are thin: every algorithm lives in the tool packages. Without arguments the app
+opens on built-in demo data: a synthetic photo to reshape, and a small augmented set.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class UiSources:
+    """What the app shows. None means the built-in demo data where there is one."""
+    photo: Path | None = None
+    video: Path | None = None
+    track: Path | None = None
+    samples: Path | None = None
+    images: Path | None = None
+    out_dir: Path = Path("vizcraft-ui-output")
+
+
+class UiApp:
+    """The running app: ``server`` (viser), ``reshape`` and ``augment`` pages."""
+
+    def __init__(self, sources: UiSources | None = None, host: str = "127.0.0.1", port: int = 8080):
+        import viser
+
+        self.sources = s = sources or UiSources()
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False)
+        self.server.gui.set_panel_label("vizcraft")
+        self.port = self.server.get_port()
+        tabs = self.server.gui.add_tab_group()
+        with tabs.add_tab("Reshape"):
+            self.reshape = self._reshape_page(s)
+        with tabs.add_tab("Augment"):
+            self.augment = self._augment_page(s)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def _reshape_page(self, s: UiSources):
+        from .reshape_page import ReshapePage
+
+        if s.video is not None:
+            return ReshapePage(self.server, video=s.video, track=s.track, out_dir=s.out_dir,
+                               name=str(s.video))
+        if s.photo is not None:
+            import cv2
+            import numpy as np
+
+            bgr = cv2.imread(str(s.photo), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise FileNotFoundError(f"{s.photo}: cannot read the photo")
+            return ReshapePage(self.server, photo=np.ascontiguousarray(bgr[..., ::-1]), out_dir=s.out_dir,
+                               name=str(s.photo))
+        from ..fixtures.humans import make_synthetic_photo
+
+        return ReshapePage(self.server, photo=make_synthetic_photo(width=960, height=720).image,
+                           out_dir=s.out_dir, name="built-in synthetic photo")
+
+    def _augment_page(self, s: UiSources):
+        from .augment_page import AugmentPage
+
+        if s.samples is not None:
+            return AugmentPage(self.server, s.samples, s.images)
+        page = AugmentPage(self.server, None)
+        demo_dir = s.out_dir / "augment-demo"
+        if (demo_dir / "augment" / "samples.json").exists():
+            page.samples_dir = demo_dir / "augment"
+            page.load()
+            return page
+
+        def build():
+            from ..augment.demo import run_augment_demo
+
+            page.status.content = "Making the built-in augmented set (three synthetic people)..."
+            try:
+                run_augment_demo(demo_dir)
+                page.samples_dir = demo_dir / "augment"
+                page.load()
+            except Exception as e:     # noqa: BLE001 - shown in the page
+                log.exception("augment demo")
+                page.error.content = f"**Error:** {e}"
+                page.error.visible = True
+
+        threading.Thread(target=build, daemon=True).start()
+        return page
+
+    def stop(self):
+        self.server.stop()
