@@ -24,7 +24,7 @@ from ..fileio import atomic_write_bytes
 from .controls import contour_vertices, control_vertices
 from .warp import backward_map
 
-__all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "background_anchors",
+__all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",
            "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug"]
 
 log = logging.getLogger(__name__)
@@ -35,33 +35,50 @@ def feet_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return target + [0.0, source[:, 1].min() - target[:, 1].min(), 0.0]
 
 
+class PersonControls:
+    """The source side of the warp controls of one fitted person, computed once: the fixed
+    per-part vertices plus ``n_contour`` visible outline vertices of this view, their source
+    pixels, and (with the person's ``mask``) each outline control within ``snap_px`` of the
+    mask's outline moved onto it - its target then moves by the same amount, so the warp
+    moves the person's actual outline, not the fitted model's (a few pixels off).
+    :meth:`targets` gives the target pixels of any edited shape.
+    """
+
+    def __init__(self, fit: BodyFit, n_contour: int = 250, vertex_ids: np.ndarray | None = None,
+                 mask: np.ndarray | None = None, snap_px: float = 6.0):
+        self.fit = fit
+        fixed = control_vertices() if vertex_ids is None else vertex_ids
+        outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour)
+                   if n_contour else np.zeros(0, int))
+        keep = ~np.isin(outline, fixed)
+        self.ids = np.r_[fixed, outline[keep]].astype(np.int64)
+        src = fit.project(fit.vertices[self.ids])
+        self.shift = np.zeros_like(src)
+        if mask is not None and keep.any() and mask.any():
+            from scipy.spatial import cKDTree
+
+            contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            edge = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+            n_fixed = len(fixed)
+            d, j = cKDTree(edge).query(src[n_fixed:])
+            near = d <= snap_px * max(1.0, fit.height_px / 600.0)
+            self.shift[n_fixed:] = np.where(near[:, None], edge[j] - src[n_fixed:], 0.0)
+        self.source = src + self.shift
+
+    def targets(self, edited_coefficients: np.ndarray) -> np.ndarray:
+        """(N, 2) target pixels of the controls for the edited shape (same pose, feet kept)."""
+        fit = self.fit
+        target = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
+        return fit.project(target[self.ids]) + self.shift
+
+
 def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int = 250,
                   vertex_ids: np.ndarray | None = None, mask: np.ndarray | None = None,
                   snap_px: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
-    """Source and target control points (N, 2) in pixels for an edited shape: the fixed
-    per-part set plus ``n_contour`` visible outline vertices of this view.
-
-    With the person's ``mask``, each outline control within ``snap_px`` of the mask's
-    outline is moved onto it, its target by the same amount: the warp then moves the
-    person's actual outline, not the fitted model's (which is a few pixels off).
-    """
-    fixed = control_vertices() if vertex_ids is None else vertex_ids
-    outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour)
-               if n_contour else np.zeros(0, int))
-    target = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
-    src_fixed, dst_fixed = fit.project(fit.vertices[fixed]), fit.project(target[fixed])
-    src_out, dst_out = fit.project(fit.vertices[outline]), fit.project(target[outline])
-    if mask is not None and len(outline) and mask.any():
-        from scipy.spatial import cKDTree
-
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        edge = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
-        d, j = cKDTree(edge).query(src_out)
-        near = d <= snap_px * max(1.0, fit.height_px / 600.0)
-        shift = np.where(near[:, None], edge[j] - src_out, 0.0)
-        src_out, dst_out = src_out + shift, dst_out + shift
-    keep = ~np.isin(outline, fixed)
-    return np.r_[src_fixed, src_out[keep]], np.r_[dst_fixed, dst_out[keep]]
+    """Source and target control points (N, 2) in pixels for an edited shape (see
+    :class:`PersonControls`)."""
+    controls = PersonControls(fit, n_contour, vertex_ids, mask, snap_px)
+    return controls.source, controls.targets(edited_coefficients)
 
 
 def outside_distance(mask: np.ndarray) -> np.ndarray:
@@ -169,20 +186,41 @@ class PersonWarp:
     anchors: np.ndarray
 
 
+class PreparedWarp:
+    """Everything of :func:`warp_person` that depends on the fitted person only - controls,
+    background anchors, falloff - computed once, so an interactive edit pays only for the
+    edited body and the warp itself.
+
+    Example
+    -------
+    >>> prepared = PreparedWarp(fit, mask)                          # doctest: +SKIP
+    >>> for coeffs in edits:                                        # doctest: +SKIP
+    ...     out = prepared.warp(image, coeffs).image
+    """
+
+    def __init__(self, fit: BodyFit, mask: np.ndarray | None = None, kind: str = "affine",
+                 anchors: bool = True):
+        self.fit, self.kind = fit, kind
+        outline_mask = mask if mask is not None else fit.silhouette()
+        self.controls = PersonControls(fit, mask=mask)
+        if anchors:
+            dist = outside_distance(outline_mask)
+            self.anchors = background_anchors(outline_mask, fit.height_px, dist=dist)
+            self.falloff = background_falloff(outline_mask, fit.height_px, dist=dist)
+        else:
+            self.anchors, self.falloff = np.zeros((0, 2)), None
+
+    def warp(self, image: np.ndarray, edited_coefficients: np.ndarray) -> PersonWarp:
+        src, dst = self.controls.source, self.controls.targets(edited_coefficients)
+        out, maps = apply_warp(image, src, dst, self.kind, self.anchors, falloff=self.falloff)
+        return PersonWarp(out, maps, src, dst, self.anchors)
+
+
 def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray,
                 mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True) -> PersonWarp:
     """Warp the fitted person in ``image`` into the edited shape (same pose). ``mask``: the
     person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff."""
-    outline_mask = mask if mask is not None else fit.silhouette()
-    src, dst = warp_controls(fit, edited_coefficients, mask=mask)
-    if anchors:
-        dist = outside_distance(outline_mask)
-        anchor_pts = background_anchors(outline_mask, fit.height_px, dist=dist)
-        falloff = background_falloff(outline_mask, fit.height_px, dist=dist)
-    else:
-        anchor_pts, falloff = np.zeros((0, 2)), None
-    out, maps = apply_warp(image, src, dst, kind, anchor_pts, falloff=falloff)
-    return PersonWarp(out, maps, src, dst, anchor_pts)
+    return PreparedWarp(fit, mask, kind, anchors).warp(image, edited_coefficients)
 
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:

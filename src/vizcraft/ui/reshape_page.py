@@ -67,6 +67,7 @@ class ReshapePage:
         self.last_latency_s: float | None = None
         self.previews = 0
         self._auto_locks: set[str] = set()
+        self._prepared = None       # the warp's per-person part, reused while sliding
         gui = server.gui
         self.status = gui.add_markdown("Preparing: detecting and fitting the person...")
         self.progress = gui.add_progress_bar(0.0, animated=True)
@@ -201,7 +202,7 @@ class ReshapePage:
         self._worker.submit(time.perf_counter())
 
     def _preview(self, requested_at: float):
-        from ..reshape.photo import warp_person
+        from ..reshape.photo import PreparedWarp
 
         if self.frame_image is None:
             return
@@ -213,7 +214,9 @@ class ReshapePage:
                 if offsets:
                     body = Body.from_pca(self.track.lam) if self.track is not None else Body(self.fit.coefficients)
                     edit = edit_body(body, offsets, locks)
-                    image = warp_person(image, self.fit, edit.body.coefficients, self.mask).image
+                    if self._prepared is None or self._prepared.fit is not self.fit:
+                        self._prepared = PreparedWarp(self.fit, self.mask)
+                    image = self._prepared.warp(image, edit.body.coefficients).image
                     self.status.content = ("After: " + ", ".join(
                         f"{a} {edit.after[a]:.1f} {UNITS[a]}" for a in ("height", "weight", "waist")))
                 if self.overlay.value:
