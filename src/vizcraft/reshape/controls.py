@@ -26,10 +26,10 @@ BODY_PARTS = {
     "pelvis": ("root", "pelvis"),
     "upperarm.L": ("upperarm01.L", "upperarm02.L"), "upperarm.R": ("upperarm01.R", "upperarm02.R"),
     "forearm.L": ("lowerarm01.L", "lowerarm02.L"), "forearm.R": ("lowerarm01.R", "lowerarm02.R"),
-    "hand.L": ("wrist.L", "finger", "metacarpal"), "hand.R": ("wrist.R",),
+    "hand.L": ("wrist.L", "finger", "metacarpal"), "hand.R": ("wrist.R", "finger", "metacarpal"),
     "thigh.L": ("upperleg01.L", "upperleg02.L"), "thigh.R": ("upperleg01.R", "upperleg02.R"),
     "shin.L": ("lowerleg01.L", "lowerleg02.L"), "shin.R": ("lowerleg01.R", "lowerleg02.R"),
-    "foot.L": ("foot.L", "toe"), "foot.R": ("foot.R",),
+    "foot.L": ("foot.L", "toe"), "foot.R": ("foot.R", "toe"),
 }
 
 
