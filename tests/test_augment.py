@@ -249,3 +249,36 @@ def test_command_end_to_end_with_skips(tmp_path):
     assert r2.exit_code != 0 and "not empty" in r2.output
     assert (out / "annotations.json").read_bytes() == before
     assert not bvh_free.exists() and photos
+
+
+def test_a_given_3d_pose_resolves_depth():
+    """Arm reaching forward, body turned: the 2D joints leave the depths ambiguous (the fit
+    without them is ~25 mm off on average); the annotation's 3D pose pins them."""
+    import torch
+
+    from vizcraft.augment.annotations import PersonAnnotation
+    from vizcraft.augment.dataset import joints_3d_of
+    from vizcraft.body.detect import PersonObservation
+    from vizcraft.body.fit import fit_person
+    from vizcraft.body.model import body_model
+    from vizcraft.fixtures.humans import pose_body
+
+    photo = make_synthetic_photo(pose_variant=2, width=400, height=500)
+    _, kps = pose_body(photo.body, photo.rotvecs)
+    cam = photo.camera.to_camera(kps)[:17]                     # x right, y down, z away
+    person = PersonAnnotation(photo.keypoints_2d[:17], np.full(17, 2), "coco",
+                              extra={"keypoints_3d": cam.ravel().tolist()})
+    j3 = joints_3d_of(person)
+    assert np.allclose(j3[:17], cam) and np.isnan(j3[17:]).all()
+    conf = np.r_[np.ones(17), np.zeros(6)]
+    box = (*photo.keypoints_2d[:17].min(0), *np.ptp(photo.keypoints_2d[:17], 0))
+    fit = fit_person(PersonObservation(photo.keypoints_2d, conf, photo.mask, box, (400, 500),
+                                       "annotation", joints_3d=j3))
+    k = body_model().forward(torch.as_tensor(fit.coefficients)[None],
+                             torch.as_tensor(fit.rotvecs)[None])["keypoints"][0].numpy()[:17]
+    model_depth = k[:, 2] - k[[11, 12], 2].mean()
+    true_depth = -(cam[:, 2] - cam[[11, 12], 2].mean())
+    assert np.abs(model_depth - true_depth).mean() < 0.010
+    with pytest.raises(ValueError, match="keypoints_3d has 3 joints"):
+        joints_3d_of(PersonAnnotation(photo.keypoints_2d[:17], np.full(17, 2), "coco",
+                                      extra={"keypoints_3d": [0.0] * 9}))

@@ -139,6 +139,28 @@ def _moved_person(person: PersonAnnotation, mapper, width: int, height: int, on_
     return moved
 
 
+def joints_3d_of(person: PersonAnnotation, where: str = "") -> np.ndarray | None:
+    """The person's optional 3D pose from the annotation's ``keypoints_3d`` field - ``[x, y,
+    z] * J`` in metres, camera axes (x right, y down, z away from the camera), in the
+    annotation's joint order, null or NaN where unknown - as (23, 3) in the fitter's order."""
+    from ..body.model import KEYPOINTS
+
+    raw = person.extra.get("keypoints_3d")
+    if raw is None:
+        return None
+    try:
+        j = np.asarray([np.nan if v is None else v for v in raw], float).reshape(-1, 3)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: keypoints_3d is not [x, y, z] * {len(person.names)} numbers ({e})") from e
+    if len(j) != len(person.names):
+        raise ValueError(f"{where}: keypoints_3d has {len(j)} joints, the {person.layout} layout {len(person.names)}")
+    out = np.full((len(KEYPOINTS), 3), np.nan)
+    for name, p in zip(person.names, j):
+        if name in KEYPOINTS:
+            out[KEYPOINTS.index(name)] = p
+    return out
+
+
 def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: AugmentJob,
                    database, image_index: int, progress=None) -> tuple[list[dict], dict | None]:
     """Fit person ``k`` of ``entry`` and write ``job.n`` samples. Returns the sample records
@@ -160,7 +182,7 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
     t0 = time.perf_counter()
     try:
         prep = prepare_person(image, kp, conf, _person_mask(job, entry, k), database,
-                              job.settings, others, name=where)
+                              job.settings, others, name=where, joints_3d=joints_3d_of(person, where))
     except (SkipPerson, ValueError) as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
     fit_seconds = time.perf_counter() - t0

@@ -309,7 +309,7 @@ def _inpaint(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.nda
 def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
                    mask: np.ndarray | None = None, database=None,
                    settings: AugmentSettings | None = None, others_mask: np.ndarray | None = None,
-                   progress=None, name: str = "image") -> PreparedPerson:
+                   progress=None, name: str = "image", joints_3d: np.ndarray | None = None) -> PreparedPerson:
     """Fit and prepare one annotated person.
 
     Parameters
@@ -320,6 +320,8 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     mask : (H, W) bool person mask, or None (GrabCut from the fitted model)
     database : a :class:`~vizcraft.augment.pose_database.PoseDatabase` (None: no pose change)
     others_mask : (H, W) bool pixels of other people, kept out of this person's GrabCut mask
+    joints_3d : (23, 3) a given 3D pose (metres, camera axes x right, y down, z away; NaN
+        where unknown): the fit takes its relative joint depths (else depth comes from priors)
     """
     s = settings or AugmentSettings()
     h, w = image.shape[:2]
@@ -332,7 +334,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     x1, y1 = kp[ok].max(0)
     box = (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
     notices = []
-    obs = PersonObservation(kp, conf, mask, box, (w, h), "annotation")
+    obs = PersonObservation(kp, conf, mask, box, (w, h), "annotation", joints_3d=joints_3d)
     fit = fit_person(obs, s.fit, progress=progress)
     mask_source = "given"
     if mask is None:

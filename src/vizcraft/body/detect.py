@@ -48,6 +48,8 @@ class PersonObservation:
     confidence : (23,) in [0, 1]; 0 where a keypoint is not seen.
     mask : (H, W) bool person mask, or None.
     box : (x, y, w, h) of the person (pixels).
+    joints_3d : (23, 3) optional 3D pose in metres, camera axes (x right, y down, z away from
+        the camera), NaN where unknown; only its relative depths are used.
     """
     keypoints: np.ndarray
     confidence: np.ndarray
@@ -56,6 +58,9 @@ class PersonObservation:
     image_size: tuple[int, int]            # (width, height)
     source: str = "mediapipe"
     notices: list[str] = field(default_factory=list)
+    # (23, 3) metres, camera axes (x right, y down, z away from the camera), NaN where
+    # unknown: a 3D pose (e.g. from motion capture) that resolves the fit's depth ambiguity
+    joints_3d: np.ndarray | None = None
 
     def height_px(self) -> float:
         """Approximate standing height of the person in pixels (mask or keypoints)."""

@@ -56,6 +56,7 @@ class FitSettings:
     n_boundary_points: int = 500
     seed: int = 0
     temporal_weight: float = 2.0      # tracking: pull towards the previous frame's pose
+    depth_weight: float = 0.5         # a given 3D pose: relative joint depths (per 10 cm)
     point_weight: float = 1.0         # tracking: feature tracks attached to model vertices
 
 
@@ -314,6 +315,16 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     if points is not None:
         pt_idx = torch.as_tensor(np.asarray(points[0], np.int64))
         pt_uv = torch.as_tensor(np.asarray(points[1], float), dtype=dt)
+    depth = None
+    if obs.joints_3d is not None:
+        # given 3D joints: their depths relative to the hips (camera z away -> model -Z)
+        j3 = np.asarray(obs.joints_3d, float)
+        hips = [KEYPOINTS.index("left_hip"), KEYPOINTS.index("right_hip")]
+        known = np.isfinite(j3).all(1)
+        if known[hips].all() and known.sum() >= 4:
+            rel = -(j3[:, 2] - j3[hips, 2].mean())
+            depth = (torch.as_tensor(np.where(known, rel, 0.0), dtype=dt),
+                     torch.as_tensor(known, dtype=dt), hips)
     if smooth_to is not None:
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
@@ -325,6 +336,13 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
         uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
         e, terms = view.energy(kp2, uv, stage)
+        if depth is not None:
+            target, known, hips = depth
+            kz = out["keypoints"][0, :, 2]
+            r = (kz - kz[hips].mean() - target) / 0.1
+            e_d = (known * r * r).sum() / known.sum()
+            e = e + s.depth_weight * e_d
+            terms["depth"] = float(e_d.detach())
         if points is not None and len(points[0]):
             uvp = scale * out["vertices"][0, pt_idx, :2] * flip + off
             rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
