@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/reshape_video.py
 	$(PY) benchmarks/materials.py
 	$(PY) benchmarks/augment.py
+	$(PY) benchmarks/ui.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache

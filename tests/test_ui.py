@@ -75,7 +75,7 @@ def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
         box.fill("12")
         box.press("Enter")
         _wait(lambda: app.reshape.previews > n and app.reshape.sliders["weight"].value == 12, 60, "the preview")
-        _wait(lambda: app.reshape._worker.idle(), 60, "the preview worker")
+        _wait(lambda: app.reshape._worker.idle() and app.reshape.exact, 60, "the exact preview")
         after = app.reshape.last_preview
         assert np.abs(after.astype(int) - before.astype(int)).max() > 40          # the person changed
         assert app.reshape.locks["height"].value                                   # suggested lock
@@ -99,8 +99,8 @@ def test_augment_page_shows_samples_next_to_sources(browser, tmp_path):
     job = AugmentJob(tmp_path / "out", n=2, masks_dir=tmp_path / "set" / "masks")
     augment_dataset(tmp_path / "set" / "annotations.json", job, images_dir=tmp_path / "set" / "images",
                     database=PoseDatabase.procedural(60))
-    app = UiApp(UiSources(photo=tmp_path / "set" / "images" / "person_0.png", samples=tmp_path / "out",
-                          images=tmp_path / "set" / "images", out_dir=tmp_path / "ui"), port=_free_port())
+    app = UiApp(UiSources(samples=tmp_path / "out", images=tmp_path / "set" / "images",
+                          out_dir=tmp_path / "ui", pages=("augment",)), port=_free_port())
     try:
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(app.url)

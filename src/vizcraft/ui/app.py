@@ -23,6 +23,7 @@ class UiSources:
     samples: Path | None = None
     images: Path | None = None
     out_dir: Path = Path("vizcraft-ui-output")
+    pages: tuple[str, ...] = ("reshape", "augment")
 
 
 class UiApp:
@@ -37,10 +38,13 @@ class UiApp:
         self.server.gui.set_panel_label("vizcraft")
         self.port = self.server.get_port()
         tabs = self.server.gui.add_tab_group()
-        with tabs.add_tab("Reshape"):
-            self.reshape = self._reshape_page(s)
-        with tabs.add_tab("Augment"):
-            self.augment = self._augment_page(s)
+        self.reshape = self.augment = None
+        if "reshape" in s.pages:
+            with tabs.add_tab("Reshape"):
+                self.reshape = self._reshape_page(s)
+        if "augment" in s.pages:
+            with tabs.add_tab("Augment"):
+                self.augment = self._augment_page(s)
 
     @property
     def url(self) -> str:

@@ -68,6 +68,7 @@ class ReshapePage:
         self.previews = 0
         self._auto_locks: set[str] = set()
         self._prepared = None       # the warp's per-person part, reused while sliding
+        self.exact = False          # whether the shown preview is the exact edit
         gui = server.gui
         self.status = gui.add_markdown("Preparing: detecting and fitting the person...")
         self.progress = gui.add_progress_bar(0.0, animated=True)
@@ -198,12 +199,17 @@ class ReshapePage:
         self.request_preview()
 
     def request_preview(self):
-        """Ask for a new preview; while one is being made, only the latest request waits."""
-        self._worker.submit(time.perf_counter())
+        """Ask for a new preview; while one is being made, only the latest request waits.
 
-    def _preview(self, requested_at: float):
+        Two passes: a quick one (the thesis's linear attribute map, no refinement on the mesh:
+        within ~0.5 cm / kg) answers the slider at once; when no newer request is waiting, the
+        exact edit (what "render video" and the command line produce) replaces it."""
+        self._worker.submit((time.perf_counter(), False))
+
+    def _preview(self, request):
         from ..reshape.photo import PreparedWarp
 
+        requested_at, exact = request
         if self.frame_image is None:
             return
         image = self.frame_image
@@ -213,7 +219,7 @@ class ReshapePage:
                 locks = [a for a in self.locked() if a not in offsets]
                 if offsets:
                     body = Body.from_pca(self.track.lam) if self.track is not None else Body(self.fit.coefficients)
-                    edit = edit_body(body, offsets, locks)
+                    edit = edit_body(body, offsets, locks, max_iter=12 if exact else 0)
                     if self._prepared is None or self._prepared.fit is not self.fit:
                         self._prepared = PreparedWarp(self.fit, self.mask)
                     image = self._prepared.warp(image, edit.body.coefficients).image
@@ -227,7 +233,11 @@ class ReshapePage:
         except ValueError as e:
             self.show_error(str(e))
         self._show(image)
-        self.last_latency_s = time.perf_counter() - requested_at
+        if not exact:
+            self.last_latency_s = time.perf_counter() - requested_at
+            if self._worker.idle_but_me():
+                self._worker.submit((requested_at, True))
+        self.exact = exact
         self.previews += 1
 
     def _show(self, image: np.ndarray):

@@ -30,6 +30,11 @@ class LatestOnly:
         with self._cond:
             return not self._pending and not self._busy
 
+    def idle_but_me(self) -> bool:
+        """From inside ``func``: whether no newer request is waiting."""
+        with self._cond:
+            return not self._pending
+
     def _loop(self):
         while True:
             with self._cond:
