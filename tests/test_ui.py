@@ -61,7 +61,7 @@ def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
 
     cv2.imwrite(str(photo), make_synthetic_photo(width=480, height=600).image[..., ::-1])
     samples = tmp_path / "none"
-    app = UiApp(UiSources(photo=photo, out_dir=tmp_path / "ui"), port=_free_port())
+    app = UiApp(UiSources(photo=photo, out_dir=tmp_path / "ui", pages=("reshape",)), port=_free_port())
     try:
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(app.url)
@@ -111,5 +111,58 @@ def test_augment_page_shows_samples_next_to_sources(browser, tmp_path):
         img.wait_for(timeout=30000)
         assert img.bounding_box()["width"] > 100
         page.screenshot(path=str(ARTIFACTS / "augment_page.png"))
+    finally:
+        app.stop()
+
+
+def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_path):
+    from vizcraft.corpus import analyze_paths
+    from vizcraft.fixtures import make_shape, write_fixture
+    from vizcraft.ui.app import UiApp, UiSources
+
+    models = tmp_path / "models"
+    for cat, seed in (("chair", 0), ("chair", 1)):
+        write_fixture(*make_shape(cat, seed), models / cat / f"{cat}_{seed}.glb")
+    analyze_paths([models], tmp_path / "corpus", workers=1)
+    app = UiApp(UiSources(corpus=tmp_path / "corpus", out_dir=tmp_path / "ui", pages=("blend",)),
+                port=_free_port())
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(app.url)
+        blend = app.blend
+        _wait(lambda: blend.result is not None, 120, "the first blend")
+        page.get_by_text("matched nodes from").wait_for(timeout=30000)
+        assert not blend.error.visible
+        shot_half = page.locator("canvas").first.screenshot()
+        at_half = blend.selection.copy()
+        # the weight slider to 1: every node from the target
+        n = blend.updates
+        box = page.get_by_text("weight", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").last
+        box.fill("1")
+        box.press("Enter")
+        _wait(lambda: blend.updates > n and blend.selection.all(), 60, "the blend at weight 1")
+        assert not np.array_equal(blend.selection, at_half)
+        page.wait_for_timeout(1500)
+        assert page.locator("canvas").first.screenshot() != shot_half      # the view changed
+        # the object brush: a click on a part in the 3D view swaps exactly one node
+        before = blend.selection.copy()
+        n = blend.updates
+        # the model is centred in the default view: click around the middle until a part
+        # is hit (a click on empty space does nothing)
+        box = page.locator("canvas").first.bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        for dx, dy in ((0, 0), (0, -40), (0, 40), (-40, 0), (40, 0), (0, -80), (0, 80)):
+            page.mouse.click(cx + dx, cy + dy)
+            try:
+                _wait(lambda: blend.updates > n, 5, "the brush click")
+                break
+            except AssertionError:
+                continue
+        assert blend.updates > n, "no click hit a part of the model"
+        assert (blend.selection != before).sum() == 1
+        path = blend.export_glb()
+        assert path.exists() and path.suffix == ".glb"
+        _canvas_not_blank(page, ARTIFACTS / "blend.png")
+        page.screenshot(path=str(ARTIFACTS / "blend_page.png"))
     finally:
         app.stop()

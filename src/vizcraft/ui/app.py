@@ -23,11 +23,12 @@ class UiSources:
     samples: Path | None = None
     images: Path | None = None
     out_dir: Path = Path("vizcraft-ui-output")
-    pages: tuple[str, ...] = ("reshape", "augment")
+    corpus: Path | None = None
+    pages: tuple[str, ...] = ("reshape", "blend", "augment")
 
 
 class UiApp:
-    """The running app: ``server`` (viser), ``reshape`` and ``augment`` pages."""
+    """The running app: ``server`` (viser), ``reshape``, ``blend`` and ``augment`` pages."""
 
     def __init__(self, sources: UiSources | None = None, host: str = "127.0.0.1", port: int = 8080):
         import viser
@@ -38,10 +39,15 @@ class UiApp:
         self.server.gui.set_panel_label("vizcraft")
         self.port = self.server.get_port()
         tabs = self.server.gui.add_tab_group()
-        self.reshape = self.augment = None
+        self.reshape = self.augment = self.blend = None
         if "reshape" in s.pages:
             with tabs.add_tab("Reshape"):
                 self.reshape = self._reshape_page(s)
+        if "blend" in s.pages:
+            from .blend_page import BlendPage
+
+            with tabs.add_tab("Blend"):
+                self.blend = BlendPage(self.server, s.corpus, s.out_dir)
         if "augment" in s.pages:
             with tabs.add_tab("Augment"):
                 self.augment = self._augment_page(s)

@@ -45,6 +45,9 @@ class AugmentPage:
         self.annotations = {}
         self.picker = None
         self.image = None
+        # the browser's controls go in here, also when they are made later on another thread
+        # (viser places elements by the creating thread's current container)
+        self.box = gui.add_folder("Samples")
         if self.samples_dir is not None:
             try:
                 self.load()
@@ -69,10 +72,11 @@ class AugmentPage:
         gui = self.server.gui
         if not options:
             return
-        self.picker = gui.add_dropdown("sample", options=options, initial_value=options[0])
-        self.picker.on_update(lambda ev: self.show(int(self.picker.value.split(":")[0])))
-        self.details = gui.add_markdown("")
-        self.image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="source | sample")
+        with self.box:
+            self.picker = gui.add_dropdown("sample", options=options, initial_value=options[0])
+            self.picker.on_update(lambda ev: self.show(int(self.picker.value.split(":")[0])))
+            self.details = gui.add_markdown("")
+            self.image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="source | sample")
         self.show(0)
 
     def _source_path(self, rec: dict) -> Path:
