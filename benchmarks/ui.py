@@ -113,15 +113,88 @@ def reshape_latency(repeats: int) -> dict:
                      "is the same measurement without any edit")}
 
 
+def blend_latency(repeats: int) -> dict:
+    """Server side: weight slider event in -> blend instantiated and its part meshes pushed
+    (two procedural chairs), driven by typed weights in the browser; end to end polled by
+    canvas screenshots as for reshape."""
+    import time as _time
+
+    from playwright.sync_api import sync_playwright
+
+    from vizcraft.corpus import analyze_paths
+    from vizcraft.fixtures import make_shape, write_fixture
+    from vizcraft.ui.app import UiApp, UiSources
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        return {"measured": False, "reason": "chromium not installed", "goal_ms": 100.0}
+    tmp = Path(tempfile.mkdtemp())
+    for cat, seed in (("chair", 0), ("chair", 1)):
+        write_fixture(*make_shape(cat, seed), tmp / "models" / cat / f"{cat}_{seed}.glb")
+    analyze_paths([tmp / "models"], tmp / "corpus", workers=1)
+    app = UiApp(UiSources(corpus=tmp / "corpus", out_dir=tmp / "ui", pages=("blend",)), port=_free_port())
+    blend = app.blend
+    server_s, end_to_end = [], []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium,
+                                        args=["--enable-unsafe-swiftshader", "--no-sandbox", "--use-angle=swiftshader"])
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(app.url)
+            t0 = _time.time()
+            while blend.result is None:
+                if _time.time() - t0 > 120:
+                    raise RuntimeError("the first blend did not appear")
+                _time.sleep(0.2)
+            page.wait_for_timeout(1500)
+            show = blend.show
+
+            def timed(selection):
+                t = time.perf_counter()
+                show(selection)
+                server_s.append(time.perf_counter() - t)
+            blend.show = timed
+            box = page.get_by_text("weight", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").last
+            canvas = page.locator("canvas").first
+            weights = [0.3, 0.7] * ((repeats + 1) // 2 + 1)
+            for w in weights[:repeats + 1]:
+                before = canvas.screenshot()
+                n = blend.updates
+                t = time.perf_counter()
+                box.fill(str(w))
+                box.press("Enter")
+                while True:
+                    if blend.updates > n and canvas.screenshot() != before:
+                        break
+                    if time.perf_counter() - t > 30:
+                        raise RuntimeError("the view did not change")
+                end_to_end.append(time.perf_counter() - t)
+                page.wait_for_timeout(300)
+            browser.close()
+    finally:
+        app.stop()
+    ms = lambda v: round(1000 * v, 1)  # noqa: E731
+    return {"measured": True, "pair": "chair/chair_0 -> chair/chair_1 (procedural)", "repeats": repeats,
+            "server_ms_median": ms(statistics.median(server_s[1:] or server_s)),
+            "server_ms_max": ms(max(server_s)),
+            "end_to_end_ms_median": ms(statistics.median(end_to_end[1:] or end_to_end)),
+            "goal_ms": 100.0, "server_meets_goal": statistics.median(server_s[1:] or server_s) <= 0.1,
+            "note": "weights alternate 0.3 and 0.7 (mixed blends: springs solved, gaps closed); end to end is polled by screenshots"}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=8)
     args = ap.parse_args()
     import torch
 
+    import contextlib
+
+    # viser prints its address banner on stdout: keep stdout for the JSON alone
+    with contextlib.redirect_stdout(sys.stderr):
+        reshape, blend = reshape_latency(args.repeats), blend_latency(args.repeats)
     result = {"benchmark": "ui", "machine": {"cpus": 2, "torch": torch.__version__},
-              "reshape": reshape_latency(args.repeats),
-              "blend": {"measured": False, "reason": "the blend page is not built yet", "goal_ms": 100.0},
+              "reshape": reshape, "blend": blend,
               "materials": {"measured": False, "reason": "the materials page is not built yet", "goal_ms": 200.0}}
     print(json.dumps(result, indent=1))
 
