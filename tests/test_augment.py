@@ -212,8 +212,11 @@ def test_command_end_to_end_with_skips(tmp_path):
     tiny = dict(good, id=3, image_id=2, keypoints=[v * 0.1 if i % 3 < 2 else v for i, v in enumerate(good["keypoints"])],
                 bbox=[v * 0.1 for v in good["bbox"]])
     ann["annotations"] += [outside, tiny]
+    # a third image that is not an image at all
+    ann["images"].append({"id": 3, "file_name": "corrupt.png", "width": 256, "height": 320})
+    (tmp_path / "set" / "images" / "corrupt.png").write_bytes(b"not a png")
+    ann["annotations"].append(dict(good, id=4, image_id=3))
     (tmp_path / "set" / "annotations.json").write_text(json.dumps(ann))
-    bvh_free = tmp_path / "no_mocap"
     out = tmp_path / "out"
     r = CliRunner().invoke(app, ["augment", str(tmp_path / "set" / "images"), "--annotations",
                                  str(tmp_path / "set" / "annotations.json"), "-n", "2", "-o", str(out),
@@ -225,6 +228,7 @@ def test_command_end_to_end_with_skips(tmp_path):
     reasons = {(s["image"], s["person"]): s["reason"] for s in payload["skipped"]}
     assert "outside the image" in reasons[("copy.png", 0)] or "outside the image" in reasons[("copy.png", 1)]
     assert any("too small" in v for v in reasons.values())
+    assert "cannot read the image" in reasons[("corrupt.png", 0)]
     entries = load_annotations(out / "annotations.json", out)
     assert len(entries) == 2 and all(e.path.exists() for e in entries)
     for e in entries:
@@ -248,7 +252,7 @@ def test_command_end_to_end_with_skips(tmp_path):
                                   str(tmp_path / "set" / "annotations.json"), "-o", str(out)])
     assert r2.exit_code != 0 and "not empty" in r2.output
     assert (out / "annotations.json").read_bytes() == before
-    assert not bvh_free.exists() and photos
+    assert len(photos) == 1
 
 
 def test_a_given_3d_pose_resolves_depth():

@@ -60,7 +60,6 @@ def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
     import cv2
 
     cv2.imwrite(str(photo), make_synthetic_photo(width=480, height=600).image[..., ::-1])
-    samples = tmp_path / "none"
     app = UiApp(UiSources(photo=photo, out_dir=tmp_path / "ui", pages=("reshape",)), port=_free_port())
     try:
         page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -84,7 +83,6 @@ def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
         assert shot_after != shot_before                                           # the page shows it
         _canvas_not_blank(page, ARTIFACTS / "reshape.png")
         page.screenshot(path=str(ARTIFACTS / "reshape_page.png"))
-        assert not samples.exists()
     finally:
         app.stop()
 

@@ -506,7 +506,10 @@ def ui(
     for p in (photo, video, track, samples, images, corpus):
         if p is not None and not p.exists():
             _fail(f"{p}: no such file or folder")
-    app_ = UiApp(UiSources(photo, video, track, samples, images, out_dir, corpus), host=host, port=port)
+    try:
+        app_ = UiApp(UiSources(photo, video, track, samples, images, out_dir, corpus), host=host, port=port)
+    except (FileNotFoundError, ValueError, OSError) as e:
+        _fail(str(e))
     out.print(f"vizcraft ui at {app_.url} (Ctrl+C to stop)")
     try:
         while True:

@@ -236,11 +236,19 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
 _STATE: dict = {}
 
 
+def _augment_task(entries, i: int, k: int, job: AugmentJob, database, progress=None):
+    """One person of one image; an unreadable image becomes a skip record, not a failure."""
+    entry = entries[i]
+    try:
+        image = _read_rgb(entry.path)
+    except ValueError as e:
+        return [], {"image": entry.file_name, "person": k, "reason": str(e)}
+    return augment_person(image, entry, k, job, database, i, progress=progress)
+
+
 def _run_task(task) -> tuple[list[dict], dict | None]:
     image_index, k = task
-    entry = _STATE["entries"][image_index]
-    image = _read_rgb(entry.path)
-    return augment_person(image, entry, k, _STATE["job"], _STATE["database"], image_index)
+    return _augment_task(_STATE["entries"], image_index, k, _STATE["job"], _STATE["database"])
 
 
 def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None,
@@ -293,9 +301,7 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
             _STATE.clear()
     else:
         for i, k in tasks:
-            entry = entries[i]
-            image = _read_rgb(entry.path)
-            recs, skip = augment_person(image, entry, k, job, database, i, progress=tick)
+            recs, skip = _augment_task(entries, i, k, job, database, progress=tick)
             if skip:
                 tick(job.n)
             results.append((recs, skip))

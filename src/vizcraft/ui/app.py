@@ -14,6 +14,16 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 
+def _read_photo(path: Path):
+    import cv2
+    import numpy as np
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{path}: cannot read the photo (not an image file?)")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
 @dataclass
 class UiSources:
     """What the app shows. None means the built-in demo data where there is one."""
@@ -34,6 +44,8 @@ class UiApp:
         import viser
 
         self.sources = s = sources or UiSources()
+        if s.photo is not None:       # checked before the server starts
+            self._photo = _read_photo(s.photo)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.set_panel_label("vizcraft")
@@ -63,14 +75,7 @@ class UiApp:
             return ReshapePage(self.server, video=s.video, track=s.track, out_dir=s.out_dir,
                                name=str(s.video))
         if s.photo is not None:
-            import cv2
-            import numpy as np
-
-            bgr = cv2.imread(str(s.photo), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise FileNotFoundError(f"{s.photo}: cannot read the photo")
-            return ReshapePage(self.server, photo=np.ascontiguousarray(bgr[..., ::-1]), out_dir=s.out_dir,
-                               name=str(s.photo))
+            return ReshapePage(self.server, photo=self._photo, out_dir=s.out_dir, name=str(s.photo))
         from ..fixtures.humans import make_synthetic_photo
 
         return ReshapePage(self.server, photo=make_synthetic_photo(width=960, height=720).image,

@@ -31,8 +31,8 @@ def side_by_side(left: np.ndarray, right: np.ndarray, height: int = 360) -> np.n
 
 class AugmentPage:
     """Controls for browsing ``samples_dir`` (an ``augment`` output folder), built into the
-    current GUI container. ``source_dirs``: folders the source images may be in (default:
-    the ``source`` paths as written, relative to the folder's parent, and ``images_dir``)."""
+    current GUI container. Source images are looked up in ``images_dir``, then as written,
+    then in the built-in demo's ``augment_input/images``."""
 
     def __init__(self, server, samples_dir: Path | None, images_dir: Path | None = None):
         self.server = server
