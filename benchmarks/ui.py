@@ -34,6 +34,38 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+CHROMIUM_ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--use-angle=swiftshader"]
+
+
+def _wait_for(cond, timeout: float, what: str) -> None:
+    t0 = time.time()
+    while not cond():
+        if time.time() - t0 > timeout:
+            raise RuntimeError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def _slider_box(page, label: str):
+    """The number box of the slider labelled ``label`` (typing there moves the slider)."""
+    return page.get_by_text(label, exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").last
+
+
+def _time_to_change(canvas, act, ready) -> float:
+    """Seconds from ``act()`` until ``ready()`` holds and the canvas shows another picture."""
+    before = canvas.screenshot()
+    t = time.perf_counter()
+    act()
+    while not (ready() and canvas.screenshot() != before):
+        if time.perf_counter() - t > 30:
+            raise RuntimeError("the view did not change")
+    return time.perf_counter() - t
+
+
+def _type_value(box, value) -> None:
+    box.fill(str(value))
+    box.press("Enter")
+
+
 def reshape_latency(repeats: int) -> dict:
     import numpy as np
 
@@ -54,48 +86,30 @@ def reshape_latency(repeats: int) -> dict:
     end_to_end, server, bare = [], [], []
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium,
-                                        args=["--enable-unsafe-swiftshader", "--no-sandbox", "--use-angle=swiftshader"])
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(app.url)
-            t0 = time.time()
-            while page_state.fit is None or page_state.previews < 1:
-                if time.time() - t0 > 300:
-                    raise RuntimeError("the fit did not finish")
-                time.sleep(0.2)
+            _wait_for(lambda: page_state.fit is not None and page_state.previews >= 1, 300, "the fit")
             page.get_by_text("Move a slider").wait_for(timeout=60000)
             page.wait_for_timeout(1000)
-            box = page.get_by_text("weight (kg)").locator("xpath=ancestor::*[.//input][1]").locator("input").last
+            box = _slider_box(page, "weight (kg)")
             canvas = page.locator("canvas").first
             for i in range(repeats + 1):
-                value = 4 + 2 * i
-                before = canvas.screenshot()
                 n = page_state.previews
-                t = time.perf_counter()
-                box.fill(str(value))
-                box.press("Enter")
-                while True:
-                    shot = canvas.screenshot()
-                    if shot != before and page_state.previews > n:
-                        break
-                    if time.perf_counter() - t > 30:
-                        raise RuntimeError("the view did not change")
+                dt = _time_to_change(canvas, lambda: _type_value(box, 4 + 2 * i),
+                                     lambda: page_state.previews > n)
                 if i:                       # the first one warms the caches up
-                    end_to_end.append(time.perf_counter() - t)
+                    end_to_end.append(dt)
                     server.append(page_state.last_latency_s)
                 page.wait_for_timeout(300)
             # the same measurement for a bare frame push (no edit, no warp): what the browser
             # and the screenshot polling alone cost
             rng = np.random.default_rng(0)
             for i in range(repeats):
-                before = canvas.screenshot()
                 frame = rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8)
-                t = time.perf_counter()
-                app.server.scene.set_background_image(frame, format="jpeg", jpeg_quality=85)
-                while canvas.screenshot() == before:
-                    if time.perf_counter() - t > 30:
-                        raise RuntimeError("the pushed frame never showed")
-                bare.append(time.perf_counter() - t)
+                bare.append(_time_to_change(
+                    canvas, lambda: app.server.scene.set_background_image(frame, format="jpeg", jpeg_quality=85),
+                    lambda: True))
                 page.wait_for_timeout(300)
             browser.close()
     finally:
@@ -117,8 +131,6 @@ def blend_latency(repeats: int) -> dict:
     """Server side: weight slider event in -> blend instantiated and its part meshes pushed
     (two procedural chairs), driven by typed weights in the browser; end to end polled by
     canvas screenshots as for reshape."""
-    import time as _time
-
     from playwright.sync_api import sync_playwright
 
     from vizcraft.corpus import analyze_paths
@@ -137,15 +149,10 @@ def blend_latency(repeats: int) -> dict:
     server_s, end_to_end = [], []
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium,
-                                        args=["--enable-unsafe-swiftshader", "--no-sandbox", "--use-angle=swiftshader"])
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(app.url)
-            t0 = _time.time()
-            while blend.result is None:
-                if _time.time() - t0 > 120:
-                    raise RuntimeError("the first blend did not appear")
-                _time.sleep(0.2)
+            _wait_for(lambda: blend.result is not None, 120, "the first blend")
             page.wait_for_timeout(1500)
             show = blend.show
 
@@ -154,21 +161,13 @@ def blend_latency(repeats: int) -> dict:
                 show(selection)
                 server_s.append(time.perf_counter() - t)
             blend.show = timed
-            box = page.get_by_text("weight", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").last
+            box = _slider_box(page, "weight")
             canvas = page.locator("canvas").first
             weights = [0.3, 0.7] * ((repeats + 1) // 2 + 1)
             for w in weights[:repeats + 1]:
-                before = canvas.screenshot()
                 n = blend.updates
-                t = time.perf_counter()
-                box.fill(str(w))
-                box.press("Enter")
-                while True:
-                    if blend.updates > n and canvas.screenshot() != before:
-                        break
-                    if time.perf_counter() - t > 30:
-                        raise RuntimeError("the view did not change")
-                end_to_end.append(time.perf_counter() - t)
+                end_to_end.append(_time_to_change(canvas, lambda: _type_value(box, w),
+                                                  lambda: blend.updates > n))
                 page.wait_for_timeout(300)
             browser.close()
     finally:

@@ -33,7 +33,7 @@ from .annotations import (ImageAnnotations, PersonAnnotation, convert, load_anno
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
-           "augment_person"]
+           "augment_person", "read_rgb"]
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,8 @@ def load_backgrounds(folder) -> list[Path]:
     return files
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def read_rgb(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file; ValueError naming the file when unreadable."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError(f"{path}: cannot read the image")
@@ -94,7 +95,7 @@ def _read_rgb(path: Path) -> np.ndarray:
 
 def _background_for(path: Path, width: int, height: int) -> np.ndarray:
     """A background image scaled to cover (width, height) and centre-cropped."""
-    img = _read_rgb(path)
+    img = read_rgb(path)
     h, w = img.shape[:2]
     s = max(width / w, height / h)
     img = cv2.resize(img, (max(width, int(round(w * s))), max(height, int(round(h * s)))),
@@ -240,7 +241,7 @@ def _augment_task(entries, i: int, k: int, job: AugmentJob, database, progress=N
     """One person of one image; an unreadable image becomes a skip record, not a failure."""
     entry = entries[i]
     try:
-        image = _read_rgb(entry.path)
+        image = read_rgb(entry.path)
     except ValueError as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
     return augment_person(image, entry, k, job, database, i, progress=progress)
@@ -404,10 +405,10 @@ def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_peop
     for (source, k), recs in list(by_source.items())[:max_people]:
         entry = name_to_entry[source]
         crop = _person_crop(entry.people[k], entry.width, entry.height)
-        cells.append(crop(draw_joints(_read_rgb(entry.path), entry.people[k])))
+        cells.append(crop(draw_joints(read_rgb(entry.path), entry.people[k])))
         labels.append(f"{Path(source).name} p{k} (original)")
         for r in recs[:per_person]:
-            img = _read_rgb(out / r["record"]["image"])
+            img = read_rgb(out / r["record"]["image"])
             varied = r["people"][0] if r["record"]["background"] else r["people"][k]
             cells.append(crop(draw_joints(img, varied)))
             rec = r["record"]

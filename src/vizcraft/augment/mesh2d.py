@@ -293,7 +293,7 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
     -------
     rgb (H, W, 3) uint8, coverage (H, W) float32 in [0, 1] for compositing, mask (H, W) bool.
     """
-    from ..render.offscreen import _LOCK, get_context
+    from ..render.offscreen import _LOCK, begin_pass, get_context
 
     h, w = image.shape[:2]
     uv = (np.asarray(vertices, float) + 0.5) / [w, h]
@@ -323,12 +323,7 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
             vao = ctx.vertex_array(prog, [(vbo, "2f 2f 1f", "in_pos", "in_uv", "in_depth")],
                                    index_buffer=ibo, index_element_size=4)
             try:
-                fbo.use()
-                ctx.viewport = (0, 0, w, h)
-                ctx.enable(ctx.DEPTH_TEST)
-                ctx.disable(ctx.CULL_FACE)
-                ctx.disable(ctx.BLEND)
-                ctx.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                begin_pass(ctx, fbo, w, h)
                 tex.use(0)
                 mtex.use(1)
                 prog["u_image"].value = 0

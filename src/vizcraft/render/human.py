@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.camera import PinholeCamera
-from .offscreen import _LOCK, _STATE, get_context
+from .offscreen import _LOCK, _STATE, begin_pass, get_context
 
 __all__ = ["RenderedBody", "render_body", "vertex_normals"]
 
@@ -125,12 +125,7 @@ def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                     resources += [out, out_rb]
                 else:
                     out = fbo
-                fbo.use()
-                ctx.viewport = (0, 0, w, h)
-                ctx.enable(ctx.DEPTH_TEST)
-                ctx.disable(ctx.CULL_FACE)
-                ctx.disable(ctx.BLEND)
-                ctx.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+                begin_pass(ctx, fbo, w, h)
                 prog["u_view"].write(view.T.astype(np.float32).tobytes())
                 prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
                 vbo = ctx.buffer(data.tobytes())

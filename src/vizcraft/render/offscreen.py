@@ -316,6 +316,17 @@ _INSTALL_HINT = (
 )
 
 
+def begin_pass(ctx, fbo, width: int, height: int) -> None:
+    """Bind ``fbo`` for an opaque, depth-tested pass over the whole ``width`` x ``height``
+    image, cleared to transparent black (culling and blending off)."""
+    fbo.use()
+    ctx.viewport = (0, 0, width, height)
+    ctx.enable(ctx.DEPTH_TEST)
+    ctx.disable(ctx.CULL_FACE)
+    ctx.disable(ctx.BLEND)
+    ctx.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+
+
 def get_context() -> Any:
     """The process-wide :class:`moderngl.Context`, created on first use.
 

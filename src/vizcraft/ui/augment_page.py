@@ -10,14 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..augment.dataset import read_rgb
+
 log = logging.getLogger(__name__)
-
-
-def _read_rgb(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"{path}: cannot read the image")
-    return np.ascontiguousarray(img[..., ::-1])
 
 
 def side_by_side(left: np.ndarray, right: np.ndarray, height: int = 360) -> np.ndarray:
@@ -94,12 +89,12 @@ class AugmentPage:
 
         rec = self.records[i]
         entry = self.annotations[rec["image"]]
-        sample = _read_rgb(self.samples_dir / rec["image"])
+        sample = read_rgb(self.samples_dir / rec["image"])
         people = entry.people
         varied = people[0] if rec.get("background") else people[min(rec["person"], len(people) - 1)]
         right = draw_joints(sample, varied)
         try:
-            left = _read_rgb(self._source_path(rec))
+            left = read_rgb(self._source_path(rec))
             if rec.get("source_joints"):
                 from ..augment.annotations import PersonAnnotation
 
