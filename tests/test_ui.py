@@ -43,6 +43,16 @@ def browser():
         b.close()
 
 
+def _screen_point(camera, point, box) -> tuple[float, float]:
+    """Page coordinates of a 3D point in a viser client's view (OpenCV camera axes)."""
+    import viser.transforms as tf
+
+    R = tf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    x, y, z = R.T @ (np.asarray(point, float) - np.asarray(camera.position))
+    f = box["height"] / 2 / np.tan(camera.fov / 2)
+    return box["x"] + box["width"] / 2 + f * x / z, box["y"] + box["height"] / 2 + f * y / z
+
+
 def _canvas_not_blank(page, path: Path) -> None:
     from PIL import Image
 
@@ -158,9 +168,86 @@ def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_
                 continue
         assert blend.updates > n, "no click hit a part of the model"
         assert (blend.selection != before).sum() == 1
+        # chain: the brushed blend becomes the source of the next blend
+        brushed = blend.result.shape
+        n = blend.updates
+        page.get_by_role("button", name="chain: blend this result with another target").click()
+        _wait(lambda: len(blend.chain) == 1 and blend.updates > n, 120, "the chained blend")
+        assert blend.session.source.name == blend.chain[0][1]
+        assert sum(len(p.faces) for p in blend.session.source.parts) == sum(len(p.faces) for p in brushed.parts)
+        page.get_by_text("Source: the blend").wait_for(timeout=10000)
+        assert not blend.error.visible, blend.error.content
         path = blend.export_glb()
-        assert path.exists() and path.suffix == ".glb"
+        assert path.exists() and path.suffix == ".glb" and path.stem.count("+") == 2
         _canvas_not_blank(page, ARTIFACTS / "blend.png")
         page.screenshot(path=str(ARTIFACTS / "blend_page.png"))
+    finally:
+        app.stop()
+
+
+def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(browser, tmp_path):
+    from vizcraft.ui.app import UiApp, UiSources
+    from vizcraft.ui.materials_page import similar_parts
+
+    # the built-in data: a procedural car (outside the database) and the procedural database
+    app = UiApp(UiSources(out_dir=tmp_path / "ui", pages=("materials",)), port=_free_port())
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(app.url)
+        m = app.materials
+        _wait(lambda: m.session is not None or m.error.visible, 300, "the material session")
+        assert not m.error.visible, m.error.content
+        page.get_by_text("candidate materials").wait_for(timeout=30000)
+        page.wait_for_timeout(1500)
+        s = m.session
+        # a real click on a part in the 3D view lists its suggestions: click where a part
+        # that has similar parts (a wheel, a lamp, an axle...) is drawn
+        client = next(iter(app.server.get_clients().values()))
+        box = page.locator("canvas").first.bounding_box()
+        centre, k = m._frame()
+        hit = None
+        for p in [p for p in range(s.n_parts) if similar_parts(s, p)]:
+            point = (np.asarray(m.analysis.parts[p].vertices, float).mean(0) - centre) * k
+            x, y = _screen_point(client.camera, point, box)
+            page.mouse.click(x, y)
+            try:
+                _wait(lambda: m.selected is not None and similar_parts(s, m.selected), 3, "a part selected")
+            except AssertionError:
+                continue            # hidden behind another part
+            hit = m.selected
+            break
+        assert hit is not None, "no click hit a part that has similar parts"
+        name = s.part_names[hit]
+        page.get_by_text(name).first.wait_for(timeout=10000)
+        buttons = page.get_by_role("button").filter(has_text="%")
+        _wait(lambda: buttons.count() == 5, 10, "five suggestion buttons")
+        assert m.swatches.visible
+        # fix the part to its second suggestion (not its current material) by a click
+        similar = similar_parts(s, hit)
+        marg_before = s.marginals[similar].copy()
+        current = int(s.assignment()[hit])
+        second = s.suggest(hit, 2)[1]
+        assert second.candidate != current
+        shot = page.locator("canvas").first.screenshot()
+        n = m.updates
+        page.get_by_role("button", name=f"2. {second.name}", exact=False).first.click()
+        _wait(lambda: m.updates > n, 30, "the fixation")
+        assert s.fixed == {hit: second.candidate}
+        assert np.abs(s.marginals[similar] - marg_before).max() > 0.05     # similar parts moved
+        page.get_by_text("Similar parts").wait_for(timeout=10000)           # the page says so
+        if m.last_changed:
+            page.get_by_text("Material changed on").wait_for(timeout=10000)
+        page.wait_for_timeout(1500)
+        assert page.locator("canvas").first.screenshot() != shot              # the view changed
+        _canvas_not_blank(page, ARTIFACTS / "materials.png")
+        page.screenshot(path=str(ARTIFACTS / "materials_page.png"))
+        # unfix restores the marginals exactly
+        n = m.updates
+        page.get_by_role("button", name="unfix this part").click()
+        _wait(lambda: m.updates > n, 30, "the unfix")
+        assert not s.fixed
+        np.testing.assert_allclose(s.marginals[similar], marg_before)
+        path = m.export_glb()
+        assert path.exists() and path.suffix == ".glb"
     finally:
         app.stop()

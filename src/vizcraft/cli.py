@@ -492,13 +492,14 @@ def ui(
     video: Optional[Path] = typer.Option(None, "--video", help="A video (or image folder) to reshape; tracked on load."),
     track: Optional[Path] = typer.Option(None, "--track", help="The video's track from `vizcraft track`."),
     samples: Optional[Path] = typer.Option(None, "--samples", help="An `augment` output folder to browse."),
-    corpus: Optional[Path] = typer.Option(None, "--corpus", help="An analysed corpus to blend (default: the built-in procedural one)."),
+    corpus: Optional[Path] = typer.Option(None, "--corpus", help="An analysed corpus to blend and to take materials from (default: the built-in procedural ones)."),
+    query: Optional[str] = typer.Option(None, "--query", help="A model (file, or a corpus shape name) to give materials (default: the corpus's first shape, or the built-in car)."),
     images: Optional[Path] = typer.Option(None, "--images", help="The folder of the augmented set's source images."),
     out_dir: Path = typer.Option(Path("vizcraft-ui-output"), "--out-dir", help="Where tracks, renders and demo data go."),
     port: int = typer.Option(8080, "--port", help="Port on 127.0.0.1."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (default: this machine only)."),
 ):
-    """Open the interactive tools in the browser (reshape sliders, blending, augmented samples)."""
+    """Open the interactive tools in the browser (reshape sliders, blending, materials, augmented samples)."""
     import time
 
     from .ui.app import UiApp, UiSources
@@ -507,7 +508,7 @@ def ui(
         if p is not None and not p.exists():
             _fail(f"{p}: no such file or folder")
     try:
-        app_ = UiApp(UiSources(photo, video, track, samples, images, out_dir, corpus), host=host, port=port)
+        app_ = UiApp(UiSources(photo, video, track, samples, images, out_dir, corpus, query), host=host, port=port)
     except (FileNotFoundError, ValueError, OSError) as e:
         _fail(str(e))
     out.print(f"vizcraft ui at {app_.url} (Ctrl+C to stop)")

@@ -83,55 +83,16 @@ def _open_memex(corpus: Path, settings, workers: int, quiet: bool):
     return memex, rebuilt
 
 
-def _query_record(query: str, corpus: Path, memex):
-    """(record, shape, excluded object index or None): a mesh file (analysed now) or a corpus name."""
-    from ..analysis import analyze_shape
-    from ..corpus import Corpus
-    from ..geometry import ShapeFileError, load_shape
-    from .memex import describe_analysis
-
-    if query in memex.object_names and not Path(query).is_file():
-        o = memex.object_index(query)
-        analysis = Corpus(corpus).load(query)
-        return describe_analysis(analysis, memex.settings.resolution), analysis, o
-    if not Path(query).is_file():
-        _fail(f"{query}: no such file, and no shape of that name in {corpus}")
-    try:
-        shape = load_shape(query)
-        analysis = analyze_shape(shape)
-    except (ShapeFileError, ValueError) as exc:
-        _fail(f"{query}: {exc}")
-    # the file itself may be in the corpus: then it must not be its own database
-    own = None
-    resolved = Path(query).resolve()
-    for e in Corpus(corpus).entries():
-        if e.name in memex.object_names and Path(e.source).resolve() == resolved:
-            own = memex.object_index(e.name)
-            break
-    return describe_analysis(analysis, memex.settings.resolution), analysis, own
-
-
 def _session(query: str, corpus: Path, contact, seed, workers, quiet):
-    from .memex import MemexError, database_view
-    from .session import MaterialSession
+    from .query import QueryError, open_query, query_session
 
-    settings = _settings(contact, seed)
-    memex, rebuilt = _open_memex(corpus, settings, workers, quiet)
-    record, analysis, own = _query_record(query, corpus, memex)
+    memex, rebuilt = _open_memex(corpus, _settings(contact, seed), workers, quiet)
     try:
-        db = database_view(memex, exclude=[] if own is None else [own])
-    except MemexError as exc:
+        q = open_query(query, corpus, memex)
+        session = query_session(q, memex)
+    except QueryError as exc:
         _fail(str(exc))
-    session = MaterialSession.from_record(record, db)
-    notes = list(analysis.warnings)
-    if own is not None:
-        notes.append(f"{query}: a corpus shape; it was left out of the database (its own materials are not used)")
-    if len(record.part_names) == 1:
-        notes.append(f"{query}: a single part: no context; the suggestion comes from similar database parts alone")
-    elif not session.factors.graph.is_contact.any():
-        notes.append(f"{query}: no parts in contact at {settings.contact_fraction * 100:g} % of the object size; "
-                     "only shape similarity links parts (try --contact 0.1)")
-    return session, analysis, memex, notes, rebuilt
+    return session, q.analysis, memex, q.notes, rebuilt
 
 
 def _parse_fix(session, fixes: list[str]) -> None:
@@ -221,20 +182,11 @@ def assign(
 
 
 def _swatches(suggestions, title: str, path: Path) -> None:
-    """Render each suggested material on a sphere, labelled with its rank and probability."""
-    import trimesh
+    """Write the suggestions as labelled material swatches."""
+    from ..render import save_png
+    from .swatches import swatch_sheet
 
-    from ..render import RenderMesh, contact_sheet, render_meshes, save_png
-
-    sphere = trimesh.creation.icosphere(subdivisions=3)
-    images, labels = [], []
-    for rank, s in enumerate(suggestions, 1):
-        m = s.material
-        mesh = RenderMesh(np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(m.display_color),
-                          m.metallic, m.roughness)
-        images.append(render_meshes([mesh], width=160, height=160))
-        labels.append(f"{rank}. {s.name} {s.probability:.2f}")
-    save_png(path, contact_sheet(images, labels, columns=min(5, len(images)), title=title))
+    save_png(path, swatch_sheet(suggestions, title))
 
 
 @app.command()

@@ -23,6 +23,32 @@ DEMO_CATEGORIES = ("vehicle", "chair", "table", "robot")
 QUERY_SEED = 7
 
 
+def demo_database(out_dir, per_category: int = 2, seed: int = 0, progress=None) -> Path:
+    """The procedural material database (vehicles, chairs, tables, robots), analysed:
+    ``out_dir/models`` and the corpus ``out_dir/corpus`` (returned). Reused when present.
+
+    ``progress(done, total, item)`` is called during the analysis.
+    """
+    from ..corpus import Corpus, analyze_paths
+    from ..fixtures import generate_corpus
+
+    out = Path(out_dir)
+    corpus_dir = out / "corpus"
+    if (corpus_dir / "catalog.sqlite").is_file() and Corpus(corpus_dir).names():
+        return corpus_dir
+    generate_corpus(out / "models", per_category=per_category, seed=seed, categories=DEMO_CATEGORIES, exploded=())
+    analyze_paths([out / "models"], corpus_dir, workers=1, progress=progress)
+    return corpus_dir
+
+
+def demo_query(out_dir) -> Path:
+    """The demo's query: a procedural car outside the database, written to ``out_dir/query_car.glb``."""
+    from ..fixtures import make_shape, write_fixture
+
+    scene, truth = make_shape("vehicle", QUERY_SEED)
+    return write_fixture(scene, truth, Path(out_dir) / "query_car.glb")
+
+
 def run_materials_demo(out_dir, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
                        seed: int = 0) -> dict:
     """Build the demo database, assign materials to a held-out procedural car, show a fixation.
@@ -30,28 +56,25 @@ def run_materials_demo(out_dir, progress: Callable[[int, int, str], None] | None
     Returns the output paths and the assignment summary (JSON-ready).
     """
     from ..analysis import analyze_shape
-    from ..corpus import Corpus, analyze_paths
+    from ..corpus import Corpus
     from ..fileio import atomic_write_bytes
-    from ..fixtures import generate_corpus, make_shape, write_fixture
     from ..geometry import Material, load_shape, write_shape
     from ..render import save_png
     from ..render.views import render_shape
-    from .cli import _swatches
     from .memex import database_view, describe_analysis, load_or_build_memex
     from .session import MaterialSession
+    from .swatches import swatch_sheet
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     step = (lambda k, msg: progress(k, 5, msg)) if progress else (lambda k, msg: None)
     step(0, "generating the procedural database")
-    generate_corpus(out / "models", per_category=per_category, seed=seed, categories=DEMO_CATEGORIES, exploded=())
-    analyze_paths([out / "models"], out / "corpus", workers=1)
+    corpus_dir = demo_database(out, per_category, seed)
     step(1, "building the material memex")
-    memex, _ = load_or_build_memex(Corpus(out / "corpus"), workers=1)
+    memex, _ = load_or_build_memex(Corpus(corpus_dir), workers=1)
     db = database_view(memex)
     step(2, "assigning materials to the query car")
-    scene, truth = make_shape("vehicle", QUERY_SEED)
-    query_path = write_fixture(scene, truth, out / "query_car.glb")
+    query_path = demo_query(out)
     shape = load_shape(query_path)
     grey = Material.from_metallic_roughness("unassigned", (0.6, 0.6, 0.6, 1.0), 0.0, 0.8)
     blank = replace(shape, materials=[grey], parts=[replace(p, material=0) for p in shape.parts])
@@ -74,8 +97,8 @@ def run_materials_demo(out_dir, progress: Callable[[int, int, str], None] | None
     alt = next(s.candidate for s in session.suggest(other, session.factors.n_candidates) if s.candidate != current)
     changed = session.fix(other, alt)
     after = session.suggest(wheel, 5)
-    _swatches(before, f"{wheel}: before fixing {other}", out / "suggest_before.png")
-    _swatches(after, f"{wheel}: after fixing {other} to {session.candidates[alt].name}", out / "suggest_after.png")
+    save_png(out / "suggest_before.png", swatch_sheet(before, f"{wheel}: before fixing {other}"))
+    save_png(out / "suggest_after.png", swatch_sheet(after, f"{wheel}: after fixing {other} to {session.candidates[alt].name}"))
     payload = {
         "version": 1, "query": str(query_path), "part": wheel, "fixed_part": other,
         "fixed_to": session.candidates[alt].name, "changed_parts": [names[i] for i in changed],

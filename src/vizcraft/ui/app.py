@@ -1,7 +1,8 @@
 """``vizcraft ui``: one local web app (viser) with a page per tool.
 
 The pages are thin: every algorithm lives in the tool packages. Without arguments the app
-opens on built-in demo data: a synthetic photo to reshape, and a small augmented set.
+opens on built-in demo data: a synthetic photo to reshape, the procedural corpus to blend,
+a procedural car to give materials from a procedural database, and a small augmented set.
 """
 
 from __future__ import annotations
@@ -34,14 +35,18 @@ class UiSources:
     images: Path | None = None
     out_dir: Path = Path("vizcraft-ui-output")
     corpus: Path | None = None
-    pages: tuple[str, ...] = ("reshape", "blend", "augment")
+    query: Path | str | None = None
+    pages: tuple[str, ...] = ("reshape", "blend", "materials", "augment")
 
 
 class UiApp:
-    """The running app: ``server`` (viser), ``reshape``, ``blend`` and ``augment`` pages."""
+    """The running app: ``server`` (viser), ``reshape``, ``blend``, ``materials`` and
+    ``augment`` pages, and ``scene`` (which page the shared 3D view shows)."""
 
     def __init__(self, sources: UiSources | None = None, host: str = "127.0.0.1", port: int = 8080):
         import viser
+
+        from .scene import SceneOwner
 
         self.sources = s = sources or UiSources()
         if s.photo is not None:       # checked before the server starts
@@ -50,16 +55,28 @@ class UiApp:
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
         self.server.gui.set_panel_label("vizcraft")
         self.port = self.server.get_port()
+        # glTF models are Y up; the first view is a three-quarter front view, close enough
+        # that a model scaled to ~2 units (see scene.view_transform) fills the view
+        self.server.scene.set_up_direction("+y")
+        self.server.initial_camera.position = (1.7, 1.3, 2.5)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.scene = SceneOwner(self.server)
         tabs = self.server.gui.add_tab_group()
-        self.reshape = self.augment = self.blend = None
+        self.reshape = self.augment = self.blend = self.materials = None
         if "reshape" in s.pages:
             with tabs.add_tab("Reshape"):
                 self.reshape = self._reshape_page(s)
+                self.scene.claim("reshape")        # the first tab is the one open
         if "blend" in s.pages:
             from .blend_page import BlendPage
 
             with tabs.add_tab("Blend"):
-                self.blend = BlendPage(self.server, s.corpus, s.out_dir)
+                self.blend = BlendPage(self.server, s.corpus, s.out_dir, self.scene)
+        if "materials" in s.pages:
+            from .materials_page import MaterialsPage
+
+            with tabs.add_tab("Materials"):
+                self.materials = MaterialsPage(self.server, s.corpus, s.query, s.out_dir, self.scene)
         if "augment" in s.pages:
             with tabs.add_tab("Augment"):
                 self.augment = self._augment_page(s)
@@ -72,13 +89,13 @@ class UiApp:
         from .reshape_page import ReshapePage
 
         if s.video is not None:
-            return ReshapePage(self.server, video=s.video, track=s.track, out_dir=s.out_dir,
+            return ReshapePage(self.server, self.scene, video=s.video, track=s.track, out_dir=s.out_dir,
                                name=str(s.video))
         if s.photo is not None:
-            return ReshapePage(self.server, photo=self._photo, out_dir=s.out_dir, name=str(s.photo))
+            return ReshapePage(self.server, self.scene, photo=self._photo, out_dir=s.out_dir, name=str(s.photo))
         from ..fixtures.humans import make_synthetic_photo
 
-        return ReshapePage(self.server, photo=make_synthetic_photo(width=960, height=720).image,
+        return ReshapePage(self.server, self.scene, photo=make_synthetic_photo(width=960, height=720).image,
                            out_dir=s.out_dir, name="built-in synthetic photo")
 
     def _augment_page(self, s: UiSources):

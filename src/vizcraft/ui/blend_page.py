@@ -1,6 +1,6 @@
 """The blend page: the corpus as a catalogue, pick a source and a target, one weight slider,
-the object brush by clicking parts in the 3D view, export GLB. A thin layer over
-:class:`vizcraft.blend.BlendSession`."""
+the object brush by clicking parts in the 3D view, chain a further target (the blend becomes
+the source), export GLB. A thin layer over :class:`vizcraft.blend.BlendSession`."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import threading
 from pathlib import Path
 
 import numpy as np
+
+from .scene import view_transform
 
 log = logging.getLogger(__name__)
 
@@ -25,12 +27,16 @@ def part_nodes(session, selection: np.ndarray) -> list[int]:
 
 class BlendPage:
     """Controls built into the current GUI container; the corpus loads on a thread (the
-    built-in procedural corpus is generated and analysed when ``corpus_dir`` is None)."""
+    built-in procedural corpus is generated and analysed when ``corpus_dir`` is None).
 
-    def __init__(self, server, corpus_dir: Path | None, out_dir: Path):
-        self.server, self.out_dir = server, Path(out_dir)
+    ``scene`` is the app's :class:`~vizcraft.ui.scene.SceneOwner` (the 3D view is shared by
+    the tabs)."""
+
+    def __init__(self, server, corpus_dir: Path | None, out_dir: Path, scene):
+        self.server, self.out_dir, self.scene = server, Path(out_dir), scene
         self.corpus_dir = Path(corpus_dir) if corpus_dir else None
         gui = server.gui
+        self.claim_button = scene.register("blend", self._show_scene, self._hide_scene)
         self.status = gui.add_markdown("Loading the corpus...")
         self.progress = gui.add_progress_bar(0.0, animated=True)
         self.error = gui.add_markdown("", visible=False)
@@ -40,6 +46,9 @@ class BlendPage:
         self.selection: np.ndarray | None = None
         self.result = None
         self.updates = 0
+        # chained blends: (analysed blend, label, its target) per step; the last is the source
+        self.chain: list[tuple[object, str, str]] = []
+        self._root = server.scene.add_frame("/blend", show_axes=False, visible=False)
         self._handles: list = []
         self._lock = threading.Lock()
         threading.Thread(target=self._load, daemon=True).start()
@@ -88,31 +97,82 @@ class BlendPage:
             self.source = gui.add_dropdown("source", options=names, initial_value=names[0])
             self.target = gui.add_dropdown("target", options=names, initial_value=names[1])
             self.weight = gui.add_slider("weight", min=0.0, max=1.0, step=0.05, initial_value=0.5)
+            self.chain_info = gui.add_markdown("", visible=False)
+            self.chain_button = gui.add_button("chain: blend this result with another target")
+            self.unchain_button = gui.add_button("undo the last chain step", visible=False)
             self.export = gui.add_button("export GLB")
             self.exported = gui.add_markdown("", visible=False)
-        self.source.on_update(lambda ev: self.pick())
-        self.target.on_update(lambda ev: self.pick())
-        self.weight.on_update(lambda ev: self.set_weight(float(self.weight.value)))
+        self.source.on_update(lambda ev: self._user(self.unchain_all))
+        self.target.on_update(lambda ev: self._user(self.pick))
+        self.weight.on_update(lambda ev: self._user(lambda: self.set_weight(float(self.weight.value))))
+        self.chain_button.on_click(lambda ev: self._user(self.chain_result))
+        self.unchain_button.on_click(lambda ev: self._user(self.unchain))
         self.export.on_click(lambda ev: self.export_glb())
 
+    def _user(self, action):
+        """A user action on this page: the 3D view shows this page, then the action runs."""
+        self.scene.claim("blend")
+        action()
+
     # -- interaction ---------------------------------------------------------------------
+    def source_label(self) -> str:
+        return self.chain[-1][1] if self.chain else self.source.value
+
     def pick(self):
-        """A new source/target pair: match them (cached) and show the blend at the weight."""
+        """A new source/target pair: match them (cached for corpus pairs) and show the blend
+        at the weight. The source is the last chained blend, if any, else the picked shape."""
         from ..blend.operations import session_for
 
-        src, tgt = self.source.value, self.target.value
-        if src == tgt:
+        src, tgt = self.source_label(), self.target.value
+        if not self.chain and src == tgt:
             self.show_error("source and target are the same shape: pick another target")
             return
         self.status.content = f"Matching {src} and {tgt}..."
         try:
-            self.session = session_for(self.corpus.load(src), self.corpus.load(tgt), corpus=self.corpus)
+            if self.chain:
+                # a chained source is a fresh blend: no stored matching to reuse
+                self.session = session_for(self.chain[-1][0], self.corpus.load(tgt))
+            else:
+                self.session = session_for(self.corpus.load(src), self.corpus.load(tgt), corpus=self.corpus)
         except Exception as e:     # noqa: BLE001 - shown in the page
             log.exception("blend pick")
             self.show_error(f"{src} -> {tgt}: {e}")
             return
         self.error.visible = False
         self.set_weight(float(self.weight.value))
+
+    def chain_result(self):
+        """The current blend becomes the source; the next target is blended into it."""
+        from ..analysis import analyze_shape
+
+        if self.result is None:
+            self.show_error("nothing to chain yet")
+            return
+        label = f"({self.source_label()} + {self.target.value} @ {float(self.weight.value):.2f})"
+        self.status.content = "Analysing the blend to chain it..."
+        try:
+            analysis = analyze_shape(self.result.shape)
+        except Exception as e:     # noqa: BLE001 - shown in the page
+            log.exception("blend chain")
+            self.show_error(f"chain {label}: {e}")
+            return
+        analysis.name = label
+        self.chain.append((analysis, label, self.target.value))
+        self._chain_changed()
+
+    def unchain(self):
+        if self.chain:
+            self.chain.pop()
+        self._chain_changed()
+
+    def unchain_all(self):
+        self.chain.clear()
+        self._chain_changed()
+
+    def _chain_changed(self):
+        self.chain_info.content = f"Source: the blend **{self.source_label()}**; pick the next target."
+        self.chain_info.visible = self.unchain_button.visible = bool(self.chain)
+        self.pick()
 
     def set_weight(self, w: float):
         if self.session is not None:
@@ -126,29 +186,32 @@ class BlendPage:
         sel[node] = not sel[node]
         self.show(sel)
 
+    def _show_scene(self):
+        self.server.scene.set_background_image(None)
+        self.server.scene.set_up_direction("+y")
+        self._root.visible = True
+
+    def _hide_scene(self):
+        self._root.visible = False
+
     def show(self, selection: np.ndarray):
         with self._lock:
             s = self.session
             self.result = s.instantiate(selection)
             self.selection = np.asarray(selection, bool).copy()
-            self.server.scene.set_background_image(None)     # the reshape page's photo
-            self.server.scene.set_up_direction("+y")
+            self.scene.claim_if_free("blend")
             for h in self._handles:
                 h.remove()
             self._handles = []
             nodes = part_nodes(s, self.selection)
             shape = self.result.shape
-            # shown centred at the origin, ~2 units across: in the default view, whatever the
-            # corpus's units
-            lo, hi = s.source.bounds
-            centre, size = (np.asarray(lo) + np.asarray(hi)) / 2, float(np.linalg.norm(np.subtract(hi, lo)))
-            k = 2.0 / max(size, 1e-9)
+            centre, k = view_transform(s.source.bounds)
             for i, (part, node) in enumerate(zip(shape.parts, nodes)):
                 color = shape.materials[part.material].base_color[:3] if shape.materials else (0.7, 0.7, 0.7)
                 h = self.server.scene.add_mesh_simple(
                     f"/blend/part_{i}", np.asarray((part.vertices - centre) * k, np.float32),
                     np.asarray(part.faces, np.int32), color=tuple(int(255 * c) for c in color), side="double")
-                h.on_click(lambda ev, j=node: self.brush(j))
+                h.on_click(lambda ev, j=node: self._user(lambda: self.brush(j)))
                 self._handles.append(h)
             self.updates += 1
             self.status.content = (f"{int(self.selection.sum())} of {s.n} matched nodes from "
@@ -160,7 +223,8 @@ class BlendPage:
         if self.result is None:
             self.show_error("nothing to export yet")
             return None
-        path = self.out_dir / f"{self.source.value.replace('/', '_')}+{self.target.value.replace('/', '_')}.glb"
+        stem = "+".join([self.source.value] + [t for _, _, t in self.chain] + [self.target.value])
+        path = self.out_dir / f"{stem.replace('/', '_').replace(' ', '')}.glb"
         write_shape(self.result.shape, path)
         self.exported.content = f"Exported: `{path.resolve()}`"
         self.exported.visible = True

@@ -48,15 +48,16 @@ class ReshapePage:
     Parameters
     ----------
     server : viser.ViserServer
+    scene : the app's :class:`~vizcraft.ui.scene.SceneOwner` (the 3D view is shared by the tabs)
     photo : (H, W, 3) uint8 RGB, or None
     video : a video file or image folder (tracked on load, or ``track`` given), or None
     out_dir : where tracks and rendered videos go
     """
 
-    def __init__(self, server, photo: np.ndarray | None = None, video: Path | None = None,
+    def __init__(self, server, scene, photo: np.ndarray | None = None, video: Path | None = None,
                  track: Path | None = None, out_dir: Path = Path("vizcraft-ui-output"),
                  name: str = "photo"):
-        self.server, self.photo, self.video, self.track_path = server, photo, video, track
+        self.server, self.scene, self.photo, self.video, self.track_path = server, scene, photo, video, track
         self.out_dir, self.name = Path(out_dir), name
         self.fit = None
         self.mask = None
@@ -70,6 +71,7 @@ class ReshapePage:
         self._prepared = None       # the warp's per-person part, reused while sliding
         self.exact = False          # whether the shown preview is the exact edit
         gui = server.gui
+        self.claim_button = scene.register("reshape", self._show_scene, self._hide_scene)
         self.status = gui.add_markdown("Preparing: detecting and fitting the person...")
         self.progress = gui.add_progress_bar(0.0, animated=True)
         self.error = gui.add_markdown("", visible=False)
@@ -80,23 +82,23 @@ class ReshapePage:
                 lo, hi, step = SLIDER_RANGES[attr]
                 s = gui.add_slider(f"{attr} ({UNITS[attr]})", min=lo, max=hi, step=step, initial_value=0.0,
                                    disabled=True)
-                s.on_update(lambda ev, a=attr: self._slider_moved(a))
+                s.on_update(lambda ev, a=attr: self._user(lambda: self._slider_moved(a)))
                 self.sliders[attr] = s
         with gui.add_folder("Locks"):
             for attr in ATTRIBUTES:
                 c = gui.add_checkbox(f"lock {attr}", False)
-                c.on_update(lambda ev, a=attr: self._lock_toggled(a))
+                c.on_update(lambda ev, a=attr: self._user(lambda: self._lock_toggled(a)))
                 self.locks[attr] = c
         self.overlay = gui.add_checkbox("show fitted model", False)
-        self.overlay.on_update(lambda ev: self.request_preview())
+        self.overlay.on_update(lambda ev: self._user(self.request_preview))
         self.reset = gui.add_button("reset")
-        self.reset.on_click(lambda ev: self._reset())
+        self.reset.on_click(lambda ev: self._user(self._reset))
         self.frame_slider = None
         self.render_button = None
         self.result_link = None
         if video is not None:
             self.frame_slider = gui.add_slider("frame", min=0, max=1, step=1, initial_value=0, disabled=True)
-            self.frame_slider.on_update(lambda ev: self._frame_changed())
+            self.frame_slider.on_update(lambda ev: self._user(self._frame_changed))
             self.render_button = gui.add_button("render video", disabled=True)
             self.render_button.on_click(lambda ev: threading.Thread(target=self._render_video, daemon=True).start())
             self.render_progress = gui.add_progress_bar(0.0, visible=False)
@@ -158,6 +160,11 @@ class ReshapePage:
         self.mask = self.track.mask(k)
 
     # -- interaction ---------------------------------------------------------------------
+    def _user(self, action):
+        """A user action on this page: the 3D view shows this page, then the action runs."""
+        self.scene.claim("reshape")
+        action()
+
     def offsets(self) -> dict[str, float]:
         return {a: float(s.value) for a, s in self.sliders.items() if abs(float(s.value)) > 1e-9}
 
@@ -242,6 +249,12 @@ class ReshapePage:
 
     def _show(self, image: np.ndarray):
         self.last_preview = image
+        if self.scene.owns("reshape"):
+            self._show_scene()
+
+    def _show_scene(self):
+        if self.last_preview is None:
+            return
         aspect = 16 / 10
         for client in self.server.get_clients().values():
             try:
@@ -250,7 +263,11 @@ class ReshapePage:
                 pass
             break
         # the background fills the viewport: pad the frame to its shape so it is not stretched
-        self.server.scene.set_background_image(letterbox(image, aspect), format="jpeg", jpeg_quality=85)
+        self.server.scene.set_background_image(letterbox(self.last_preview, aspect), format="jpeg",
+                                               jpeg_quality=85)
+
+    def _hide_scene(self):
+        self.server.scene.set_background_image(None)
 
     def show_error(self, message: str):
         self.error.content = f"**Error:** {message}"

@@ -1,0 +1,87 @@
+"""Open a material query: a mesh file or a corpus shape, analysed and turned into a session.
+
+Shared by the command line (``vizcraft materials assign|suggest``) and the web app, so both
+read a query the same way and report the same notes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .memex import MaterialMemex, MemexError, ObjectRecord, database_view, describe_analysis
+from .session import MaterialSession
+
+
+class QueryError(ValueError):
+    """A query that cannot be opened; the message names the file or shape and the reason."""
+
+
+@dataclass
+class Query:
+    """An opened query.
+
+    record : the query's descriptors and contact graph
+    analysis : its ShapeAnalysis (parts in record order)
+    own : the memex object index of the query when it is itself a corpus shape, else None
+    name : the query as given (file path or shape name), for messages
+    notes : warnings worth showing the user (analysis warnings, no context, ...)
+    """
+    name: str
+    record: ObjectRecord
+    analysis: object
+    own: int | None
+    notes: list[str] = field(default_factory=list)
+
+
+def open_query(query: str | Path, corpus_dir: Path, memex: MaterialMemex) -> Query:
+    """Analyse ``query`` (a mesh file, whose materials are ignored, or a corpus shape name).
+
+    A corpus shape, given by name or by its source file, is marked as ``own`` so that it is
+    left out of its own database.
+    """
+    from ..analysis import analyze_shape
+    from ..corpus import Corpus
+    from ..geometry import ShapeFileError, load_shape
+
+    query = str(query)
+    corpus_dir = Path(corpus_dir)
+    if query in memex.object_names and not Path(query).is_file():
+        o = memex.object_index(query)
+        analysis = Corpus(corpus_dir).load(query)
+        return Query(query, describe_analysis(analysis, memex.settings.resolution), analysis, o,
+                     list(analysis.warnings))
+    if not Path(query).is_file():
+        raise QueryError(f"{query}: no such file, and no shape of that name in {corpus_dir}")
+    try:
+        analysis = analyze_shape(load_shape(query))
+    except (ShapeFileError, ValueError) as exc:
+        raise QueryError(f"{query}: {exc}") from exc
+    own = None
+    resolved = Path(query).resolve()
+    for e in Corpus(corpus_dir).entries():
+        if e.name in memex.object_names and Path(e.source).resolve() == resolved:
+            own = memex.object_index(e.name)
+            break
+    return Query(query, describe_analysis(analysis, memex.settings.resolution), analysis, own, list(analysis.warnings))
+
+
+def query_session(q: Query, memex: MaterialMemex, **kwargs) -> MaterialSession:
+    """A :class:`MaterialSession` for the opened query against the memex (less the query itself).
+
+    Adds to ``q.notes`` what the user should know about the result (own shape left out, a
+    single part, no contacts). Raises :class:`QueryError` when the database is unusable.
+    """
+    try:
+        db = database_view(memex, exclude=[] if q.own is None else [q.own])
+    except MemexError as exc:
+        raise QueryError(str(exc)) from exc
+    session = MaterialSession.from_record(q.record, db, **kwargs)
+    if q.own is not None:
+        q.notes.append(f"{q.name}: a corpus shape; it was left out of the database (its own materials are not used)")
+    if len(q.record.part_names) == 1:
+        q.notes.append(f"{q.name}: a single part: no context; the suggestion comes from similar database parts alone")
+    elif not session.factors.graph.is_contact.any():
+        q.notes.append(f"{q.name}: no parts in contact at {memex.settings.contact_fraction * 100:g} % of the object "
+                       "size; only shape similarity links parts (try --contact 0.1)")
+    return session
