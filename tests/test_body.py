@@ -167,6 +167,21 @@ def test_combined_edit_and_free_attributes_follow_correlations():
         assert r2.after[a] - r2.before[a] == pytest.approx(d, abs=1.0)
 
 
+def test_quick_edit_predicts_what_the_mesh_measures():
+    # the interactive preview's quick pass: the linear map alone, measurements predicted
+    b = Body.default()
+    before = b.measure()
+    quick = edit_body(b, {"weight": 8.0}, locks=["height"], max_iter=0, before=before, measure_result=False)
+    assert quick.iterations == 0 and quick.before == before
+    measured = quick.body.measure()
+    for a in ("height", "weight", "waist"):
+        assert abs(quick.after[a] - measured[a]) < 1.5, (a, quick.after[a], measured[a])
+    assert abs((quick.after["weight"] - before["weight"]) - 8.0) < 0.3     # what the map promises
+    # the same first step as the measured edit
+    exact0 = edit_body(b, {"weight": 8.0}, locks=["height"], max_iter=0)
+    np.testing.assert_allclose(quick.body.coefficients, exact0.body.coefficients)
+
+
 def test_edit_is_deterministic_and_validates():
     a = edit_body(Body.default(), {"weight": 5.0}, locks=["height"])
     b = edit_body(Body.default(), {"weight": 5.0}, locks=["height"])

@@ -247,7 +247,63 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
         _wait(lambda: m.updates > n, 30, "the unfix")
         assert not s.fixed
         np.testing.assert_allclose(s.marginals[similar], marg_before)
-        path = m.export_glb()
-        assert path.exists() and path.suffix == ".glb"
+        # export from the page, then download the file through the browser
+        page.get_by_role("button", name="export GLB").click()
+        _wait(lambda: m.exported.visible, 60, "the export")
+        with page.expect_download(timeout=30000) as download:
+            page.get_by_role("button", name="download the GLB").click()
+        got = tmp_path / "downloaded.glb"
+        download.value.save_as(got)
+        assert got.read_bytes() == m.exported.path.read_bytes() and got.read_bytes()[:4] == b"glTF"
+        assert m.export_glb() != m.exported.path or m.exported.path.name.endswith("-2.glb")  # never overwritten
+    finally:
+        app.stop()
+
+
+def test_reshape_video_scrub_preview_and_render(browser, tmp_path):
+    from fractions import Fraction
+
+    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.ui.app import UiApp, UiSources
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    n, w, h = 5, 240, 320
+    clip = make_synthetic_clip(n, w, h)
+    video = tmp_path / "walk.mp4"
+    write_video(video, clip.frames, VideoInfo(video, Fraction(12), w, h, n, False, "video"))
+    app = UiApp(UiSources(video=video, out_dir=tmp_path / "ui", pages=("reshape",)), port=_free_port())
+    r = app.reshape
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(app.url)
+        _wait(lambda: r.track is not None and r.previews >= 1 or r.error.visible, 600, "the track")
+        assert not r.error.visible, r.error.content
+        page.get_by_text("Move a slider").wait_for(timeout=30000)
+        assert (tmp_path / "ui" / "walk.track.npz").exists()          # the track is kept
+        # scrub to frame 3: the preview shows that frame
+        n_prev = r.previews
+        box = page.get_by_text("frame", exact=True).locator("xpath=ancestor::*[.//input][1]").locator("input").last
+        box.fill("3")
+        _wait(lambda: r.previews > n_prev and int(r.frame_slider.value) == 3 and r._worker.idle(), 60, "frame 3")
+        np.testing.assert_array_equal(r.frame_image, FrameSource(video).read(3))
+        # an edit on that frame
+        n_prev = r.previews
+        weight = page.get_by_text("weight (kg)").locator("xpath=ancestor::*[.//input][1]").locator("input").last
+        weight.fill("12")
+        _wait(lambda: r.previews > n_prev and r._worker.idle() and r.exact, 120, "the edited frame")
+        assert np.abs(r.last_preview.astype(int) - r.frame_image.astype(int)).max() > 40
+        # render the whole clip with the edit
+        page.get_by_role("button", name="render video").click()
+        _wait(lambda: r.result_link.visible or r.error.visible, 600, "the rendered video")
+        assert not r.error.visible, r.error.content
+        page.get_by_text("Rendered:").wait_for(timeout=30000)
+        out = tmp_path / "ui" / "walk_reshaped.mp4"
+        src = FrameSource(out)
+        assert (src.info.width, src.info.height) == (w, h)
+        frames = [f for _, f in src.frames(range(n))]
+        assert len(frames) == n
+        assert np.abs(frames[3].astype(int) - clip.frames[3].astype(int)).max() > 40     # reshaped
+        page.screenshot(path=str(ARTIFACTS / "reshape_video_page.png"))
     finally:
         app.stop()

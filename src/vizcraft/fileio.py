@@ -49,3 +49,15 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+def unused_path(path) -> Path:
+    """``path``, or when it exists ``stem-2.ext``, ``stem-3.ext``...: the first free name
+    (for results an app writes again and again, so an earlier one is never overwritten)."""
+    path = Path(path)
+    k = 2
+    candidate = path
+    while candidate.exists():
+        candidate = path.with_name(f"{path.stem}-{k}{path.suffix}")
+        k += 1
+    return candidate

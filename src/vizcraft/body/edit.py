@@ -203,8 +203,14 @@ class EditResult:
 
 
 def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
-              max_iter: int = 12, space: ShapeSpace | None = None) -> EditResult:
+              max_iter: int = 12, space: ShapeSpace | None = None, before: dict | None = None,
+              measure_result: bool = True) -> EditResult:
     """Apply attribute offsets (units :data:`UNITS`) with ``locks`` held fixed.
+
+    ``before``: the body's measurements (``body.measure()``), when the caller already has
+    them (an interactive preview edits the same body many times). ``measure_result=False``
+    with ``max_iter=0`` is the quick edit: the thesis's linear map alone, and ``after`` is
+    its linear prediction instead of a measurement of the new mesh (no model evaluation).
 
     Raises ValueError for unknown attributes or an attribute both edited and locked.
     """
@@ -220,7 +226,7 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     q = len(ATTRIBUTES)
     idx = {a: i for i, a in enumerate(ATTRIBUTES)}
     lam0 = body.pca(sp)
-    before = body.measure(sp)
+    before = dict(before) if before is not None else body.measure(sp)
     if not offsets or all(v == 0 for v in offsets.values()):
         return EditResult(body, before, dict(before), offsets, locks, 0, float(sp.sigma_distance(lam0)[0]),
                           np.zeros_like(lam0))
@@ -260,6 +266,10 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     muscle = before["muscle"] + float(sp.to_attributes[idx["muscle"], :-1] @ dlam)
     new = Body(body.coefficients + dlam @ sp.directions, muscle,
                {"edited_from": body.source, "offsets": offsets, "locks": list(locks)})
-    after = new.measure(sp)
+    if measure_result or iterations:
+        after = new.measure(sp)
+    else:                       # the linear prediction (see the docstring)
+        predicted = sp.to_attributes[:, :-1] @ dlam
+        after = {a: before[a] + float(predicted[i]) for i, a in enumerate(ATTRIBUTES)}
     return EditResult(new, before, after, offsets, locks, iterations,
                       float(sp.sigma_distance(lam0 + dlam)[0]), dlam)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .scene import view_transform
+from .widgets import ResultLink
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +45,7 @@ class BlendPage:
         self.corpus = None
         self.session = None
         self.selection: np.ndarray | None = None
+        self._shown_session = None
         self.result = None
         self.updates = 0
         # chained blends: (analysed blend, label, its target) per step; the last is the source
@@ -101,7 +103,7 @@ class BlendPage:
             self.chain_button = gui.add_button("chain: blend this result with another target")
             self.unchain_button = gui.add_button("undo the last chain step", visible=False)
             self.export = gui.add_button("export GLB")
-            self.exported = gui.add_markdown("", visible=False)
+            self.exported = ResultLink(gui, "download the GLB")
         self.source.on_update(lambda ev: self._user(self.unchain_all))
         self.target.on_update(lambda ev: self._user(self.pick))
         self.weight.on_update(lambda ev: self._user(lambda: self.set_weight(float(self.weight.value))))
@@ -175,8 +177,14 @@ class BlendPage:
         self.pick()
 
     def set_weight(self, w: float):
-        if self.session is not None:
-            self.show(self.session.selection(w))
+        if self.session is None:
+            return
+        selection = self.session.selection(w)
+        # a drag moves the weight in small steps; the blend changes only where it crosses a
+        # node's threshold
+        if self._shown_session is self.session and np.array_equal(selection, self.selection):
+            return
+        self.show(selection)
 
     def brush(self, node: int):
         """Swap one matched node to the other shape (the object brush)."""
@@ -199,6 +207,7 @@ class BlendPage:
             s = self.session
             self.result = s.instantiate(selection)
             self.selection = np.asarray(selection, bool).copy()
+            self._shown_session = s
             self.scene.claim_if_free("blend")
             for h in self._handles:
                 h.remove()
@@ -218,16 +227,16 @@ class BlendPage:
                                    f"{self.target.value}; click a part to swap it.")
 
     def export_glb(self) -> Path | None:
+        from ..fileio import unused_path
         from ..geometry import write_shape
 
         if self.result is None:
             self.show_error("nothing to export yet")
             return None
         stem = "+".join([self.source.value] + [t for _, _, t in self.chain] + [self.target.value])
-        path = self.out_dir / f"{stem.replace('/', '_').replace(' ', '')}.glb"
+        path = unused_path(self.out_dir / f"{stem.replace('/', '_').replace(' ', '')}.glb")
         write_shape(self.result.shape, path)
-        self.exported.content = f"Exported: `{path.resolve()}`"
-        self.exported.visible = True
+        self.exported.show(path, "Exported")
         return path
 
     def show_error(self, message: str):

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .widgets import ResultLink
+
 log = logging.getLogger(__name__)
 
 TOP_SUGGESTIONS = 5
@@ -134,7 +136,7 @@ class MaterialsPage:
                 self.new_preview = gui.add_image(self._new_swatch(), label="preview")
                 self.new_add = gui.add_button("add and fix to the selected part")
             self.export = gui.add_button("export GLB")
-            self.exported = gui.add_markdown("", visible=False)
+            self.exported = ResultLink(gui, "download the GLB")
         self.part.on_update(lambda ev: self._part_picked())
         self.unfix.on_click(lambda ev: self.unfix_part(self.selected))
         self.unfix_all.on_click(lambda ev: self.unfix_everything())
@@ -324,15 +326,15 @@ class MaterialsPage:
         self.fix(self.selected, c)
 
     def export_glb(self) -> Path | None:
+        from ..fileio import unused_path
         from ..geometry import write_shape
 
         if self.session is None:
             self.show_error("nothing to export yet")
             return None
-        path = self.out_dir / f"{Path(str(self.query)).stem}_materials.glb"
+        path = unused_path(self.out_dir / f"{Path(str(self.query)).stem}_materials.glb")
         write_shape(self.session.assigned_shape(self.analysis), path)
-        self.exported.content = f"Exported: `{path.resolve()}`"
-        self.exported.visible = True
+        self.exported.show(path, "Exported")
         return path
 
     def show_error(self, message: str):

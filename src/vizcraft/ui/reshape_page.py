@@ -14,6 +14,8 @@ import numpy as np
 
 from ..body.edit import Body, edit_body, suggested_locks
 from ..body.shape_space import ATTRIBUTES, UNITS
+from ..fileio import unused_path
+from .widgets import ResultLink
 from .worker import LatestOnly
 
 log = logging.getLogger(__name__)
@@ -69,6 +71,7 @@ class ReshapePage:
         self.previews = 0
         self._auto_locks: set[str] = set()
         self._prepared = None       # the warp's per-person part, reused while sliding
+        self._measured = None       # (fit, body, its measurements), reused while sliding
         self.exact = False          # whether the shown preview is the exact edit
         gui = server.gui
         self.claim_button = scene.register("reshape", self._show_scene, self._hide_scene)
@@ -102,7 +105,7 @@ class ReshapePage:
             self.render_button = gui.add_button("render video", disabled=True)
             self.render_button.on_click(lambda ev: threading.Thread(target=self._render_video, daemon=True).start())
             self.render_progress = gui.add_progress_bar(0.0, visible=False)
-            self.result_link = gui.add_markdown("", visible=False)
+            self.result_link = ResultLink(gui, "download the video")
         self._worker = LatestOnly(self._preview)
         threading.Thread(target=self._prepare, daemon=True).start()
 
@@ -225,8 +228,10 @@ class ReshapePage:
                 offsets = self.offsets()
                 locks = [a for a in self.locked() if a not in offsets]
                 if offsets:
-                    body = Body.from_pca(self.track.lam) if self.track is not None else Body(self.fit.coefficients)
-                    edit = edit_body(body, offsets, locks, max_iter=12 if exact else 0)
+                    body, before = self._body()
+                    # the quick pass evaluates no body model: linear map, predicted measurements
+                    edit = edit_body(body, offsets, locks, max_iter=12 if exact else 0, before=before,
+                                     measure_result=exact)
                     if self._prepared is None or self._prepared.fit is not self.fit:
                         self._prepared = PreparedWarp(self.fit, self.mask)
                     image = self._prepared.warp(image, edit.body.coefficients).image
@@ -246,6 +251,13 @@ class ReshapePage:
                 self._worker.submit((requested_at, True))
         self.exact = exact
         self.previews += 1
+
+    def _body(self):
+        """The person's body and its measurements (measured once per fit)."""
+        if self._measured is None or self._measured[0] is not self.fit:
+            body = Body.from_pca(self.track.lam) if self.track is not None else Body(self.fit.coefficients)
+            self._measured = (self.fit, body, body.measure())
+        return self._measured[1], self._measured[2]
 
     def _show(self, image: np.ndarray):
         self.last_preview = image
@@ -280,15 +292,14 @@ class ReshapePage:
         if not offsets:
             self.show_error("move a slider first: there is no edit to render")
             return
-        out = self.out_dir / f"{Path(self.video).stem}_reshaped.mp4"
+        out = unused_path(self.out_dir / f"{Path(self.video).stem}_reshaped.mp4")
         self.render_progress.visible = True
         self.render_button.disabled = True
         try:
             reshape_video(self.source, self.track, offsets, out,
                           [a for a in self.locked() if a not in offsets],
                           progress=lambda d, t: setattr(self.render_progress, "value", 100.0 * d / max(t, 1)))
-            self.result_link.content = f"Rendered: `{out.resolve()}`"
-            self.result_link.visible = True
+            self.result_link.show(out, "Rendered")
         except Exception as e:     # noqa: BLE001 - shown in the page
             log.exception("render video")
             self.show_error(f"render video: {e}")
