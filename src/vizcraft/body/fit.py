@@ -65,8 +65,11 @@ class BodyFit:
     """A fitted body in an image.
 
     lam : (M,) PCA shape; coefficients : (K,) Anny blendshape coefficients; rotvecs (13, 3);
-    camera : the scaled-orthographic camera; vertices : (V, 3) posed body (Y up, root frame);
-    keypoints_2d : (23, 2) projected model keypoints; height_px : the observation's height.
+    camera : the scaled-orthographic camera (or, for a calibrated view, a PinholeCamera);
+    vertices : (V, 3) posed body (Y up; root frame plus ``translation``);
+    keypoints_2d : (23, 2) projected model keypoints; height_px : the observation's height;
+    translation : (3,) the root's position in the camera's world (zero for monocular fits,
+    whose root frame is the world).
     """
     lam: np.ndarray
     coefficients: np.ndarray
@@ -78,17 +81,18 @@ class BodyFit:
     height_px: float
     losses: dict = field(default_factory=dict)
     seconds: float = 0.0
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def project(self, points: np.ndarray) -> np.ndarray:
         return self.camera.project(points)
 
     def posed(self, coefficients: np.ndarray) -> np.ndarray:
-        """Vertices (V, 3) of another shape in this fit's pose (same root frame)."""
+        """Vertices (V, 3) of another shape in this fit's pose and place."""
         bm = body_model()
         with torch.no_grad():
             out = bm.forward(torch.as_tensor(coefficients)[None],
                              torch.as_tensor(self.rotvecs)[None])
-        return out["vertices"][0].numpy()
+        return out["vertices"][0].numpy() + np.asarray(self.translation, float)
 
     def silhouette(self) -> np.ndarray:
         return silhouette_of(self.vertices, self.camera, self.image_size)
@@ -100,12 +104,16 @@ class BodyFit:
                 "losses": self.losses, "seconds": self.seconds}
 
 
-def silhouette_of(vertices: np.ndarray, camera: OrthoCamera, image_size) -> np.ndarray:
+def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
     """(H, W) bool silhouette of a mesh of the body topology under an orthographic camera
-    (rendered with a very distant pinhole, < 0.1 px from orthographic)."""
+    (rendered with a very distant pinhole, < 0.1 px from orthographic) or a calibrated
+    PinholeCamera."""
     from ..render.human import render_body
 
     w, h = image_size
+    if isinstance(camera, PinholeCamera):
+        return render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), camera,
+                           np.zeros((h, w, 3), np.uint8), samples=0).mask
     far = 1000.0
     # Image axes are (X, -Y): a camera on +Z looking at -Z; move it far away and zoom in.
     pin = PinholeCamera(np.array([[camera.scale * far, 0, camera.offset[0]],

@@ -68,13 +68,18 @@ def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
 
 def fit_multiview(observations: list[PersonObservation | None], cameras: list[PinholeCamera],
                   settings: FitSettings | None = None, space: ShapeSpace | None = None,
-                  init: MultiViewFit | None = None) -> MultiViewFit:
-    """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody)."""
+                  init: MultiViewFit | None = None, shape: np.ndarray | None = None) -> MultiViewFit:
+    """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody).
+
+    ``init``: start from this fit (the previous frame); otherwise the root is placed from the
+    triangulated hips and shoulders, with the PCA shape ``shape`` (M,) when given (a clip's
+    known shape; keep it with ``settings.fit_shape = False``), else the mean shape.
+    """
     with single_thread():
-        return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init)
+        return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape)
 
 
-def _fit(observations, cameras, s, sp, init) -> MultiViewFit:
+def _fit(observations, cameras, s, sp, init, shape=None) -> MultiViewFit:
     t_start = time.perf_counter()
     bm = body_model()
     dt = torch.float64
@@ -88,7 +93,8 @@ def _fit(observations, cameras, s, sp, init) -> MultiViewFit:
         rot = torch.as_tensor(init.rotvecs, dtype=dt).clone()
         trans = torch.as_tensor(init.translation, dtype=dt).clone()
     else:
-        z = torch.zeros(sp.n_components, dtype=dt)
+        z = (torch.zeros(sp.n_components, dtype=dt) if shape is None
+             else torch.as_tensor(np.asarray(shape, float), dtype=dt) / sigma)
         rot = torch.zeros(len(POSE_JOINTS), 3, dtype=dt)
         # root from the triangulated hips and shoulders of the two most confident views
         ids = [KEYPOINTS.index(k) for k in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")]

@@ -227,7 +227,8 @@ def reshape(
     debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
     track: Optional[Path] = typer.Option(None, "--track", help="Videos: a track from `vizcraft track` (default: OUT.track.npz, made when missing)."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Videos: frame range A:B (B exclusive) when tracking."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking (multi-view: one sub-folder per camera)."),
+    cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML); INPUT is a folder with one video or image folder per camera and OUT a folder (one video per camera)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -240,6 +241,10 @@ def reshape(
 
     if not input.exists():
         fail(f"no such file: {input}")
+    if cameras is not None:
+        return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
+                                                               waist=waist, hips=hips, leg=leg, muscle=muscle),
+                                  lock, suggested_locks, masks, track, frames, as_json)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
@@ -377,8 +382,118 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
     out.print(f"wrote {output} ({report['frames']} frames; report {report_path(output)}; track {track_path})")
 
 
+def _open_multiview(input: Path, cameras: Path):
+    from ..geometry.camera import CameraFileError
+    from ..video import VideoError
+    from .multiview import MultiViewError, open_multiview
+
+    try:
+        return open_multiview(input, cameras)
+    except (MultiViewError, CameraFileError, VideoError) as e:
+        fail(str(e))
+
+
+def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool):
+    from .multiview import MultiViewError, track_multiview
+
+    with Progress(TextColumn(f"tracking ({len(mv.names)} views)"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, transient=quiet) as bar:
+        task = bar.add_task("track", total=len(frame_range))
+        try:
+            return track_multiview(mv, frame_range, output, masks_dir=masks,
+                                   progress=lambda d, n: bar.update(task, completed=d, total=n))
+        except (MultiViewError, ValueError) as e:
+            bar.stop()
+            fail(str(e))
+
+
+def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json):
+    from ..video import VideoError, parse_frame_range
+    from .multiview import MultiViewError, MultiViewTrack, reshape_multiview
+
+    if output.suffix:
+        fail(f"{output}: with --cameras the output is a folder (one video per camera)", 2)
+    if output.exists() and any(output.iterdir()):
+        fail(f"{output}: the output folder must be new or empty (nothing there is overwritten)")
+    offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
+    mv = _open_multiview(input, cameras)
+    if track_path is not None:
+        try:
+            track = MultiViewTrack.load(track_path)
+        except MultiViewError as e:
+            fail(str(e))
+        if Path(track.source).resolve() != input.resolve() or track.names != mv.names:
+            fail(f"{track_path}: tracks {track.source} ({', '.join(track.names)}), not {input}; "
+                 f"track this input with `vizcraft track --cameras`")
+    else:
+        try:
+            frame_range = parse_frame_range(frames, mv.n_frames)
+        except VideoError as e:
+            fail(str(e), 2)
+        track_path = output.parent / f"{output.name}.track.npz"
+        track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json)
+    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=as_json) as bar:
+        task = bar.add_task("render", total=len(track.frames) * len(mv.names))
+        try:
+            result = reshape_multiview(mv, track, offsets, output, locks,
+                                       progress=lambda d, n: bar.update(task, completed=d, total=n))
+        except ValueError as e:
+            fail(str(e))
+    first = result["reports"][0]
+    for p in first["passed_through"]:
+        err.print(f"[yellow]note:[/] frame {p['frame']} passed through unwarped: {p['reason']}", highlight=False)
+    if as_json:
+        emit_json({"command": "reshape", "input": str(input), "cameras": str(cameras), "outputs": result["outputs"],
+                   "reports": [str(p) for p in result["report_paths"]], "track": str(track_path),
+                   "frames": first["frames"], "passed_through": first["passed_through"],
+                   "before": first["before"], "after": first["after"], "requested": first["requested"],
+                   "locks": first["locks"]})
+        return
+    out.print(_table(f"reshape {input.name}", {"before": first["before"], "after": first["after"]}))
+    out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
+
+
+def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json):
+    from ..video import VideoError, parse_frame_range, write_video
+
+    mv = _open_multiview(input, cameras)
+    try:
+        frame_range = parse_frame_range(frames, mv.n_frames)
+    except VideoError as e:
+        fail(str(e), 2)
+    t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json)
+    failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
+    overlays = []
+    if overlay is not None:
+        for v, (name, src) in enumerate(zip(mv.names, mv.sources)):
+            path = overlay.with_name(f"{overlay.stem}.{name}{overlay.suffix or '.mp4'}")
+            write_video(path, _frames_with_model(src, t.frames, t.ok, lambda k, v=v: t.fit(k, v)), src.info,
+                        audio_from=src, frame_range=frame_range)
+            overlays.append(str(path))
+    if as_json:
+        emit_json({"command": "track", "input": str(input), "cameras": str(cameras), "views": mv.names,
+                   "output": str(output), "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed,
+                   "shape": t.lam.tolist(), "overlays": overlays})
+        return
+    for f in failed:
+        err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
+    out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames in {len(mv.names)} views -> {output}"
+              + (f"; overlays {', '.join(overlays)}" if overlays else ""))
+
+
+def _frames_with_model(src, frames, ok, fit_of):
+    """The clip's frames with the tracked model's silhouette tinted green where tracked."""
+    for k, (_, frame) in enumerate(src.frames(frames)):
+        if ok[k]:
+            sil = fit_of(k).silhouette()
+            frame = frame.copy()
+            frame[sil] = (0.55 * frame[sil] + [0, 105, 0]).astype(np.uint8)
+        yield frame
+
+
 def track(
-    input: Path = typer.Argument(..., help="A video file or an image folder."),
+    input: Path = typer.Argument(..., help="A video file or an image folder (multi-view: a folder with one per camera)."),
     output: Path = typer.Option(..., "-o", "--output", help="Track file (.npz); an existing one for the same job is resumed."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Frame range A:B (B exclusive)."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
@@ -389,9 +504,10 @@ def track(
     background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (default: the clip's median)."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
+    cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML) of the views in INPUT."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
-    """Track the person's shape and pose through a clip (monocular), saved for `reshape --track`."""
+    """Track the person's shape and pose through a clip (monocular, or calibrated multi-view with --cameras), saved for `reshape --track`."""
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range, write_video
 
@@ -399,6 +515,8 @@ def track(
         fail(f"no such file or folder: {input}")
     if output.suffix.lower() != ".npz":
         fail(f"{output}: the track file must be .npz", 2)
+    if cameras is not None:
+        return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json)
     try:
         who = parse_person(person)
     except ValueError as e:
@@ -431,14 +549,8 @@ def track(
                              dict(mask_source=mask_source, background=plate, key_rgb=key, grabcut=grabcut))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     if overlay is not None:
-        def frames_with_model():
-            for k, (_, frame) in enumerate(src.frames(t.frames)):
-                if t.ok[k]:
-                    sil = t.fit(k).silhouette()
-                    frame = frame.copy()
-                    frame[sil] = (0.55 * frame[sil] + [0, 105, 0]).astype(np.uint8)
-                yield frame
-        write_video(overlay, frames_with_model(), src.info, audio_from=src, frame_range=frame_range)
+        write_video(overlay, _frames_with_model(src, t.frames, t.ok, t.fit), src.info, audio_from=src,
+                    frame_range=frame_range)
     if as_json:
         emit_json({"command": "track", "input": str(input), "output": str(output),
                    "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed,

@@ -6,6 +6,13 @@ weights ``1 / |v - src_i|^(2 alpha)``. Images are resampled backwards: the map f
 pixels to input pixels is the MLS deformation with the roles of ``src`` and ``dst`` swapped,
 computed on a coarse grid, interpolated to every pixel and applied with ``cv2.remap``.
 
+The weight exponent defaults to ``alpha = 1.5`` (:data:`MLS_ALPHA`), not the thesis's 1
+(eq. 4.5: ``1 / |x - s_i|^2``): more local weights let the image follow the body's outline
+controls into the narrow gaps between arms and torso and between the legs. With a perfect
+fit, the share of the symmetric difference to the edited body's silhouette that the warp
+closes rises from 0.65-0.68 to 0.76-0.78 (four views, person 480-640 px tall); see
+``tests/test_reshape_multiview.py`` and ``benchmarks/RESULTS.md``.
+
 :func:`warp_image` pins the image border (control points that map to themselves) and takes
 optional extra fixed anchors, e.g. background points away from the person, so that straight
 lines in the background stay straight.
@@ -24,13 +31,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "KINDS"]
+__all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "KINDS", "MLS_ALPHA"]
 
 KINDS = ("affine", "similarity", "rigid")
+MLS_ALPHA = 1.5
 
 
 def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
-               alpha: float = 1.0) -> np.ndarray:
+               alpha: float = MLS_ALPHA) -> np.ndarray:
     """Deform ``points`` (N, 2) by the MLS transform of controls ``src`` -> ``dst`` (C, 2).
 
     Vectorised over all points at once (float32; memory ~ 4 N C floats). A point on a control
@@ -61,7 +69,12 @@ def _mls(v: np.ndarray, p: np.ndarray, q: np.ndarray, kind: str, alpha: float) -
     d2 += dy * dy
     on_control = d2 < 1e-12
     np.maximum(d2, 1e-12, out=d2)
-    w = np.reciprocal(d2, out=d2) if alpha == 1.0 else d2 ** -alpha
+    if alpha == 1.0:
+        w = np.reciprocal(d2, out=d2)
+    elif alpha == 1.5:                  # the default: sqrt and a product beat a general power
+        w = np.reciprocal(np.sqrt(d2) * d2, out=d2)
+    else:
+        w = d2 ** -alpha
     if on_control.any():        # exact interpolation at the controls
         rows = on_control.any(1)
         w[rows] = on_control[rows]

@@ -1,0 +1,341 @@
+"""Calibrated multi-view tracking and reshaping (thesis 4.3.2 and 4.4.2, multi-view case).
+
+Input: one video or image folder per camera in a folder, plus a camera file
+(:func:`~vizcraft.geometry.camera.load_cameras`: per camera intrinsics, distortion, rotation,
+translation, OpenCV conventions) whose names are the views' file or folder names (without
+extension). The views are frame-synchronised: frame ``t`` of every view shows the same
+instant.
+
+Tracking fits one body (PCA shape, 13 joint rotations, a world translation, metres) to all
+views of a frame at once (:func:`~vizcraft.body.fit_multiview.fit_multiview`: perspective
+projection, so the metric scale is observed): shape and pose on the first ``shape_frames``
+frames, whose median shape becomes the clip's, then pose only, each frame from the previous
+one. The track (``.npz``) is saved every few frames and a rerun resumes it.
+
+Reshaping warps every view with the same edit of the clip's shape, each view through its own
+projection of the tracked body, writing one output per camera.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ..body.detect import DetectionError, PersonObservation, detect_person
+from ..body.fit import BodyFit, FitSettings
+from ..body.fit_multiview import MultiViewFit, fit_multiview
+from ..body.model import body_model
+from ..body.shape_space import shape_space
+from ..fileio import atomic_write_bytes
+from ..geometry.camera import PinholeCamera, load_cameras
+from ..video.io import VIDEO_SUFFIXES, FrameSource
+
+__all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
+           "MULTIVIEW_TRACK_VERSION"]
+
+log = logging.getLogger(__name__)
+MULTIVIEW_TRACK_VERSION = 1
+
+
+class MultiViewError(ValueError):
+    """A multi-view input or track that cannot be used (named, with the reason)."""
+
+
+@dataclass
+class MultiViewInput:
+    """The views of a multi-view clip: ``names[v]``, ``sources[v]`` (FrameSource) and
+    ``cameras[v]`` (PinholeCamera), all with ``n_frames`` synchronised frames."""
+    folder: Path
+    names: list[str]
+    sources: list[FrameSource]
+    cameras: list[PinholeCamera]
+    n_frames: int
+
+
+def open_multiview(folder, cameras_file) -> MultiViewInput:
+    """The views in ``folder`` (a video file or an image folder per camera, named as in
+    ``cameras_file``). Every camera of the file must have a view and vice versa; frame sizes
+    must match the calibration. Views of different lengths are cut to the shortest (logged)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise MultiViewError(f"{folder}: a multi-view input is a folder with one video or image folder per camera")
+    cams = load_cameras(cameras_file)
+    entries = {}
+    for p in sorted(folder.iterdir()):
+        if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES:
+            entries[p.stem if p.is_file() else p.name] = p
+    missing = [n for n in cams if n not in entries]
+    if missing:
+        raise MultiViewError(f"{folder}: no video or image folder for camera(s) {', '.join(missing)} of "
+                             f"{cameras_file} (found: {', '.join(entries) or 'nothing'})")
+    names = list(cams)
+    sources = [FrameSource(entries[n]) for n in names]
+    for n, s in zip(names, sources):
+        c = cams[n]
+        if (s.info.width, s.info.height) != (c.width, c.height):
+            raise MultiViewError(f"{entries[n]}: frames are {s.info.width}x{s.info.height} but camera {n} in "
+                                 f"{cameras_file} is calibrated for {c.width}x{c.height}")
+    lengths = [len(s) for s in sources]
+    if len(set(lengths)) > 1:
+        log.warning("%s: views have %s frames; using the first %d of each", folder, lengths, min(lengths))
+    return MultiViewInput(folder, names, sources, [cams[n] for n in names], min(lengths))
+
+
+def view_fit(lam, coefficients, rotvecs, translation, camera: PinholeCamera) -> BodyFit:
+    """The tracked body of one frame as a :class:`BodyFit` in one calibrated view (world
+    vertices, the view's perspective camera), for the photo warp."""
+    with torch.no_grad():
+        out = body_model().forward(torch.as_tensor(coefficients)[None], torch.as_tensor(rotvecs)[None])
+    t = np.asarray(translation, float)
+    verts = out["vertices"][0].numpy() + t
+    kps = camera.project(out["keypoints"][0].numpy() + t)
+    height_px = float(np.ptp(camera.project(verts)[:, 1]))
+    return BodyFit(np.asarray(lam, float), np.asarray(coefficients, float), np.asarray(rotvecs, float), camera,
+                   verts, kps, (camera.width, camera.height), height_px, translation=t)
+
+
+@dataclass
+class MultiViewTrack:
+    """A tracked multi-view clip. Arrays are indexed by position in ``frames``.
+
+    names (V,) and cameras (V,) of the views; frames (F,); ok (F,); lam (M,) the clip's
+    shape; rotvecs (F, 13, 3); translation (F, 3) metres; masks[k][v] PNG bytes (b"" where
+    none); reasons {frame: why it failed}; done: how many frames are tracked (resume point).
+    """
+    source: str
+    names: list[str]
+    cameras: list[PinholeCamera]
+    frames: np.ndarray
+    ok: np.ndarray
+    lam: np.ndarray
+    rotvecs: np.ndarray
+    translation: np.ndarray
+    masks: list = field(default_factory=list)
+    reasons: dict = field(default_factory=dict)
+    done: int = 0
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        return shape_space().coefficients(self.lam)[0].numpy()
+
+    def joints(self, k: int) -> np.ndarray:
+        """(23, 3) world keypoints of frame ``k`` (metres)."""
+        with torch.no_grad():
+            out = body_model().forward(torch.as_tensor(self.coefficients)[None],
+                                       torch.as_tensor(self.rotvecs[k])[None])
+        return out["keypoints"][0].numpy() + self.translation[k]
+
+    def fit(self, k: int, v: int) -> BodyFit:
+        return view_fit(self.lam, self.coefficients, self.rotvecs[k], self.translation[k], self.cameras[v])
+
+    def mask(self, k: int, v: int) -> np.ndarray | None:
+        if not self.masks or not self.masks[k][v]:
+            return None
+        return cv2.imdecode(np.frombuffer(self.masks[k][v], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+
+    def view(self, v: int) -> "ViewTrack":
+        return ViewTrack(self, v)
+
+    def save(self, path) -> Path:
+        buf = io.BytesIO()
+        meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
+                "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
+                "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key}
+        blobs = [bytes(m) for row in self.masks for m in row]
+        offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
+        np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
+                            rotvecs=self.rotvecs, translation=self.translation,
+                            mask_bytes=np.frombuffer(b"".join(blobs), np.uint8), mask_offsets=offsets)
+        return atomic_write_bytes(Path(path), buf.getvalue())
+
+    @classmethod
+    def load(cls, path) -> "MultiViewTrack":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                if meta.get("version") != MULTIVIEW_TRACK_VERSION or "names" not in meta:
+                    raise MultiViewError(f"{path}: not a multi-view track (version {meta.get('version')})")
+                if meta.get("shape_space") != shape_space().key:
+                    raise MultiViewError(f"{path}: made with another body shape space; track again")
+                data, offs = z["mask_bytes"].tobytes(), z["mask_offsets"]
+                flat = [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
+                nv = len(meta["names"])
+                masks = [flat[k * nv:(k + 1) * nv] for k in range(len(flat) // nv)]
+                return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],
+                           z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
+                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]))
+        except MultiViewError:
+            raise
+        except Exception as e:   # noqa: BLE001
+            raise MultiViewError(f"{path}: not a readable multi-view track file ({e})") from e
+
+
+@dataclass
+class ViewTrack:
+    """One view of a :class:`MultiViewTrack` with the monocular track's interface
+    (``frames``, ``ok``, ``lam``, ``reasons``, ``fit(k)``, ``mask(k)``), so the video
+    reshaper treats it like any track."""
+    track: MultiViewTrack
+    v: int
+
+    @property
+    def frames(self):
+        return self.track.frames
+
+    @property
+    def ok(self):
+        return self.track.ok
+
+    @property
+    def lam(self):
+        return self.track.lam
+
+    @property
+    def reasons(self):
+        return self.track.reasons
+
+    def fit(self, k: int) -> BodyFit:
+        return self.track.fit(k, self.v)
+
+    def mask(self, k: int):
+        return self.track.mask(k, self.v)
+
+
+def _observe_views(images, names, idx, mask_files) -> list[PersonObservation | None]:
+    from ..body.detect import load_mask
+
+    out = []
+    for v, (img, name) in enumerate(zip(images, names)):
+        try:
+            obs = detect_person(img, None, f"{name} frame {idx}")
+            if mask_files is not None:
+                obs.mask = load_mask(mask_files[v][idx], img.shape[:2])
+            out.append(obs)
+        except (DetectionError, IndexError):
+            out.append(None)
+    return out
+
+
+def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
+                    shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
+                    progress=None, save_every: int = 5) -> MultiViewTrack:
+    """Track the person through ``frame_range`` of every view; saves to ``output`` as it goes
+    and resumes from it when it holds part of the same job.
+
+    ``masks_dir``: the user's person masks, one sub-folder of PNGs per camera name (frame
+    order); by default mediapipe's segmentation. A frame seen by fewer than two views is
+    kept as failed, with the reason, and the next good frame restarts from scratch.
+    """
+    frame_range = frame_range or range(mv.n_frames)
+    frames_idx = np.array(list(frame_range))
+    n, nv = len(frames_idx), len(mv.names)
+    sp = shape_space()
+    track = None
+    if output is not None and Path(output).exists():
+        try:
+            old = MultiViewTrack.load(output)
+            if old.source == str(mv.folder) and old.names == mv.names and np.array_equal(old.frames, frames_idx):
+                track = old
+                log.info("resuming %s at frame %d of %d", output, old.done, n)
+        except MultiViewError as e:
+            log.warning("%s: starting over (%s)", output, e)
+    if track is None:
+        track = MultiViewTrack(str(mv.folder), list(mv.names), list(mv.cameras), frames_idx, np.zeros(n, bool),
+                               np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.zeros((n, 3)),
+                               [[b""] * nv for _ in range(n)], {}, 0)
+    mask_files = None
+    if masks_dir is not None:
+        mask_files = []
+        for name in mv.names:
+            d = Path(masks_dir) / name
+            if not d.is_dir():
+                raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
+            mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
+
+    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
+    follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
+    follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
+    first_fixed = FitSettings(**{**base.__dict__, "fit_shape": False})
+
+    readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
+    shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
+    prev: MultiViewFit | None = None
+    if track.done and track.ok[track.done - 1]:
+        k = track.done - 1
+        prev = MultiViewFit(track.lam, track.coefficients, track.rotvecs[k], track.translation[k],
+                            np.zeros((0, 3)), track.joints(k))
+    for k in range(track.done, n):
+        idx = int(frames_idx[k])
+        images = [next(r)[1] for r in readers]
+        observations = _observe_views(images, mv.names, idx, mask_files)
+        seen = sum(o is not None for o in observations)
+        shape_phase = k < shape_frames
+        fit = None
+        if seen < 2:
+            missing = [mv.names[v] for v, o in enumerate(observations) if o is None]
+            track.reasons[idx] = f"frame {idx}: the person is found in {seen} view(s) (not in {', '.join(missing)})"
+        else:
+            try:
+                if prev is None:         # from scratch (first frame, or after a failed one)
+                    fixed = not shape_phase and bool(shapes)
+                    fit = fit_multiview(observations, mv.cameras, first_fixed if fixed else base,
+                                        shape=track.lam if fixed else None)
+                else:
+                    init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
+                                                                 prev.translation, prev.vertices, prev.keypoints)
+                    fit = fit_multiview(observations, mv.cameras, follow if shape_phase else follow_fixed, init=init)
+            except ValueError as e:
+                track.reasons[idx] = f"frame {idx}: {e}"
+        if fit is None:
+            track.ok[k] = False
+            prev = None
+        else:
+            if shape_phase:
+                shapes.append(fit.lam)
+                track.lam = np.median(np.array(shapes), axis=0)
+            track.ok[k] = True
+            track.rotvecs[k], track.translation[k] = fit.rotvecs, fit.translation
+            track.masks[k] = [b"" if o is None or o.mask is None else
+                              cv2.imencode(".png", o.mask.astype(np.uint8) * 255)[1].tobytes() for o in observations]
+            track.reasons.pop(idx, None)
+            prev = fit
+        track.done = k + 1
+        if output is not None and (track.done % save_every == 0 or track.done == n):
+            track.save(output)
+        if progress:
+            progress(track.done, n)
+    if output is not None:
+        track.save(output)
+    return track
+
+
+def reshape_multiview(mv: MultiViewInput, track: MultiViewTrack, offsets: dict, out_dir, locks=(),
+                      progress=None) -> dict:
+    """Reshape every view with the same edit; writes ``out_dir/<camera>.mp4`` (and each one's
+    JSON report) and returns ``{"outputs": [...], "reports": [...], "report_paths": [...]}``."""
+    from .video import report_path, reshape_video
+
+    if track.names != mv.names:
+        raise MultiViewError(f"the track's cameras ({', '.join(track.names)}) are not the input's "
+                             f"({', '.join(mv.names)})")
+    out_dir = Path(out_dir)
+    if out_dir.resolve() == Path(mv.folder).resolve():
+        raise MultiViewError(f"{out_dir}: refusing to write into the input folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    outputs, reports = [], []
+    total = len(mv.names) * len(track.frames)
+    for v, (name, source) in enumerate(zip(mv.names, mv.sources)):
+        out = out_dir / f"{name}.mp4"
+        done0 = v * len(track.frames)
+        cb = (lambda d, t, done0=done0: progress(done0 + d, total)) if progress else None
+        reports.append(reshape_video(source, track.view(v), offsets, out, locks, progress=cb))
+        outputs.append(str(out))
+    return {"outputs": outputs, "reports": reports, "report_paths": [str(report_path(o)) for o in outputs]}
