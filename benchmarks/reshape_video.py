@@ -2,13 +2,16 @@
 
 Prints one JSON object. Goals (issue #6, spec reshape.md) on this 2-core CPU machine:
 tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for four views
-(not implemented yet: reported as null); warping <= 20 ms per frame at 720x576 and <= 60 ms at
+(thesis: 22 s); warping <= 20 ms per frame at 720x576 and <= 60 ms at
 1080p (measured by benchmarks/reshape_photo.py, repeated here); the whole reshaping pipeline
 (decode, warp, encode) in frames per second; on a synthetic clip with ground truth, silhouette
 IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
-body that the warp closes in every frame (goal >= 70 %).
+body that the warp closes in every frame (goal >= 70 %); for the four-view clip
+(``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
+2 cm) and the same closure in every view.
 
     .venv/bin/python benchmarks/reshape_video.py [--frames 20] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
+        [--views-frames 12]
 """
 
 from __future__ import annotations
@@ -30,6 +33,53 @@ from reshape_photo import time_warp  # noqa: E402  (the same per-frame warp timi
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 
 
+def four_view(n: int, w: int = 480, h: int = 600) -> dict:
+    """Track and reshape a four-view synthetic clip; times and accuracy against its truth."""
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.body.model import body_model
+    from vizcraft.fixtures.humans import make_multiview_clip, pose_body
+    from vizcraft.render.human import render_body
+    from vizcraft.reshape.multiview import open_multiview, reshape_multiview, track_multiview
+    from vizcraft.reshape.photo import feet_aligned, warp_person
+
+    clip = make_multiview_clip(n, 4, w, h)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder, cams = clip.write(Path(tmp) / "views")
+        mv = open_multiview(folder, cams)
+        times = []
+        t0 = time.perf_counter()
+        track = track_multiview(mv, progress=lambda d, total: times.append(time.perf_counter()))
+        per_frame = np.diff([t0] + times)
+        t0 = time.perf_counter()
+        reshape_multiview(mv, track, EDIT, Path(tmp) / "out")
+        t_reshape = time.perf_counter() - t0
+    errors = [1000 * float(np.linalg.norm(track.joints(k)[:17] - clip.keypoints[k][:17], axis=1).mean())
+              for k in range(n)]
+    truth = edit_body(clip.body, EDIT)
+    fitted = edit_body(Body.from_pca(track.lam), EDIT)
+    faces = body_model().faces
+    closed = []
+    for k in range(n):
+        v_src, _ = pose_body(clip.body, clip.rotvecs[k], clip.translations[k])
+        v_dst = feet_aligned(v_src, pose_body(truth.body, clip.rotvecs[k], clip.translations[k])[0])
+        for v, cam in enumerate(clip.cameras):
+            target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), cam, clip.views[v][k]).mask
+            maps = warp_person(clip.views[v][k], track.fit(k, v), fitted.body.coefficients, track.mask(k, v)).maps
+            warped = cv2.remap(clip.masks[v][k].astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
+            closed.append(1 - float((warped ^ target).sum()) / max(1, int((clip.masks[v][k] ^ target).sum())))
+    true_height = clip.body.measure()["height"]
+    height = Body.from_pca(track.lam).measure()["height"]
+    return {"clip": {"frames": n, "views": 4, "size": f"{w}x{h}"},
+            "s_per_frame_median": round(float(np.median(per_frame)), 3),
+            "s_first_frame": round(float(per_frame[0]), 2),
+            "reshape_all_views_fps": round(4 * n / t_reshape, 2),
+            "joint_error_3d_mm_mean": round(float(np.mean(errors)), 1),
+            "joint_error_3d_mm_max": round(max(errors), 1),
+            "height_cm": round(height, 2), "true_height_cm": round(true_height, 2),
+            "height_error_cm": round(height - true_height, 2),
+            "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3)}
+
+
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.model import body_model
@@ -47,6 +97,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=480)
     ap.add_argument("--height", type=int, default=600)
     ap.add_argument("--mocap", type=Path, default=default_mocap if default_mocap.is_file() else None)
+    ap.add_argument("--views-frames", type=int, default=12, help="frames of the four-view clip (480x600)")
     args = ap.parse_args()
     n, w, h = args.frames, args.width, args.height
     clip = make_synthetic_clip(n, w, h, motion=args.mocap, fps=10)
@@ -65,7 +116,7 @@ def main() -> None:
         per_frame = np.diff([t0] + times)
         result["tracking"] = {"s_per_frame_median": round(float(np.median(per_frame)), 3),
                               "s_first_frame": round(float(per_frame[0]), 2),
-                              "s_total": round(t_total, 1), "four_view_s_per_frame": None}
+                              "s_total": round(t_total, 1)}
         t0 = time.perf_counter()
         reshape_video(src, track, EDIT, Path(tmp) / "out.mp4")
         t_pipe = time.perf_counter() - t0
@@ -90,6 +141,7 @@ def main() -> None:
             "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
             "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
         }
+    result["four_view"] = four_view(args.views_frames)
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
     print(json.dumps(result, indent=2))
 

@@ -168,6 +168,9 @@ def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_
                 continue
         assert blend.updates > n, "no click hit a part of the model"
         assert (blend.selection != before).sum() == 1
+        # the category picker narrows the catalogue and the target list
+        blend.category.value = "chair"
+        assert list(blend.target.options) == ["chair/chair_1"] and blend.target.value == "chair/chair_1"
         # chain: the brushed blend becomes the source of the next blend
         brushed = blend.result.shape
         n = blend.updates

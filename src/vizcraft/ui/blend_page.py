@@ -88,14 +88,18 @@ class BlendPage:
         return Corpus(corpus_dir)
 
     def _build_controls(self, names: list[str]):
-        from ..render.sheet import contact_sheet
         from ..render.views import render_shape
 
         gui = self.server.gui
-        thumbs = [render_shape(self.corpus.load(n), width=96, height=96) for n in names]
+        self.names = names
+        self.thumbs = {n: render_shape(self.corpus.load(n), width=96, height=96) for n in names}
+        # the corpus's category, else the name's first folder
+        self.categories = {n: self.corpus.entry(n).category or (n.split("/")[0] if "/" in n else "other")
+                           for n in names}
+        groups = ["all"] + sorted(set(self.categories.values()))
         with self.box:
-            self.catalogue = gui.add_image(contact_sheet(thumbs, names, columns=4, cell=96),
-                                           label="catalogue")
+            self.category = gui.add_dropdown("category", options=groups, initial_value="all")
+            self.catalogue = gui.add_image(self._catalogue("all"), label="catalogue")
             self.source = gui.add_dropdown("source", options=names, initial_value=names[0])
             self.target = gui.add_dropdown("target", options=names, initial_value=names[1])
             self.weight = gui.add_slider("weight", min=0.0, max=1.0, step=0.05, initial_value=0.5)
@@ -104,12 +108,36 @@ class BlendPage:
             self.unchain_button = gui.add_button("undo the last chain step", visible=False)
             self.export = gui.add_button("export GLB")
             self.exported = ResultLink(gui, "download the GLB")
+        self.category.on_update(lambda ev: self._user(self.show_category))
         self.source.on_update(lambda ev: self._user(self.unchain_all))
         self.target.on_update(lambda ev: self._user(self.pick))
         self.weight.on_update(lambda ev: self._user(lambda: self.set_weight(float(self.weight.value))))
         self.chain_button.on_click(lambda ev: self._user(self.chain_result))
         self.unchain_button.on_click(lambda ev: self._user(self.unchain))
         self.export.on_click(lambda ev: self.export_glb())
+
+    def _catalogue(self, category: str) -> np.ndarray:
+        from ..render.sheet import contact_sheet
+
+        shown = [n for n in self.names if category == "all" or self.categories[n] == category]
+        return contact_sheet([self.thumbs[n] for n in shown], [n.rsplit("/", 1)[-1] for n in shown],
+                             columns=4, cell=96, title=None if category == "all" else category)
+
+    def show_category(self):
+        """The catalogue and the target list show one category (or all); the source stays, so
+        a shape can be blended with one of another category."""
+        c = self.category.value
+        shown = [n for n in self.names if c == "all" or self.categories[n] == c]
+        self.catalogue.image = self._catalogue(c)
+        targets = [n for n in shown if n != self.source.value] or shown
+        if not targets or targets == [self.source.value] and not self.chain:
+            self.show_error(f"category {c}: no other shape to blend the source with; pick another category")
+            return
+        self.error.visible = False
+        tgt = self.target.value
+        self.target.options = targets            # (a value must be one of the options)
+        # assigning a new value runs its callback: the new target is blended at once
+        self.target.value = tgt if tgt in targets else targets[0]
 
     def _user(self, action):
         """A user action on this page: the 3D view shows this page, then the action runs."""
