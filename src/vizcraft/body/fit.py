@@ -58,6 +58,7 @@ class FitSettings:
     temporal_weight: float = 2.0      # tracking: pull towards the previous frame's pose
     depth_weight: float = 0.5         # a given 3D pose: relative joint depths (per 10 cm)
     point_weight: float = 1.0         # tracking: feature tracks attached to model vertices
+    constraint_weight: float = 5.0    # tracking: the user's point tracks (constraints file)
 
 
 @dataclass
@@ -164,17 +165,19 @@ def fit_vertex_ids(settings: FitSettings | None = None, space: ShapeSpace | None
 
 def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
                space: ShapeSpace | None = None, init: BodyFit | None = None,
-               progress=None, points=None, smooth_to: BodyFit | None = None) -> BodyFit:
+               progress=None, points=None, smooth_to: BodyFit | None = None,
+               constraints=None) -> BodyFit:
     """Fit shape, pose and camera to one observed person (see module docstring).
 
     ``init``: a previous fit to start from (tracking: skips the camera/root stage);
     ``progress(done, total)``: called every iteration; ``points``: ``(k, uv)`` - positions
     in :func:`fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2) (KLT feature
     tracks); ``smooth_to``: a fit whose pose and camera this one should stay near (temporal
-    smoothness).
+    smoothness); ``constraints``: ``(k, uv)`` like ``points``, the user's point tracks,
+    weighted by ``settings.constraint_weight``.
     """
     with single_thread():
-        return _fit_person(obs, settings, space, init, progress, points, smooth_to)
+        return _fit_person(obs, settings, space, init, progress, points, smooth_to, constraints)
 
 
 class ViewTerms:
@@ -277,7 +280,7 @@ def run_stages(energy, rot: torch.Tensor, placement: list, z: torch.Tensor, s: F
     return terms
 
 
-def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None) -> BodyFit:
+def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None, constraints=None) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
     sp = space or shape_space()
@@ -323,6 +326,11 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     if points is not None:
         pt_idx = torch.as_tensor(np.asarray(points[0], np.int64))
         pt_uv = torch.as_tensor(np.asarray(points[1], float), dtype=dt)
+    if constraints is not None and len(constraints[0]):
+        c_idx = torch.as_tensor(np.asarray(constraints[0], np.int64))
+        c_uv = torch.as_tensor(np.asarray(constraints[1], float), dtype=dt)
+    else:
+        constraints = None
     depth = None
     if obs.joints_3d is not None:
         # given 3D joints: their depths relative to the hips (camera z away -> model -Z)
@@ -357,6 +365,13 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             e_pts = (rp2 / (rp2 + (s.keypoint_sigma) ** 2)).mean()
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
+        if constraints is not None:
+            uvc = scale * out["vertices"][0, c_idx, :2] * flip + off
+            rc2 = ((uvc - c_uv) ** 2).sum(-1) / h_px ** 2
+            # robust at a quarter of the keypoint scale: the user's points are exact
+            e_c = (rc2 / (rc2 + (0.25 * s.keypoint_sigma) ** 2)).mean()
+            e = e + s.constraint_weight * e_c
+            terms["constraints"] = float(e_c.detach())
         if smooth_to is not None:
             e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) ** 2) \
                 + (((off - prev_off) / h_px) ** 2).sum()

@@ -229,6 +229,7 @@ def reshape(
     frames: Optional[str] = typer.Option(None, "--frames", help="Videos: frame range A:B (B exclusive) when tracking."),
     masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking (multi-view: one sub-folder per camera)."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML); INPUT is a folder with one video or image folder per camera and OUT a folder (one video per camera)."),
+    constraints: Optional[Path] = typer.Option(None, "--constraints", help="Videos: the user's point tracks (JSON, see the README) when tracking."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -249,7 +250,7 @@ def reshape(
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
                               lock, suggested_locks, person, masks, keypoints, kind, anchors,
-                              track, frames, as_json)
+                              track, frames, as_json, constraints)
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
@@ -333,8 +334,19 @@ def _open_video(path: Path):
         fail(str(e))
 
 
+def _load_constraints(path: Path | None):
+    from .constraints import ConstraintError, load_constraints
+
+    if path is None:
+        return None
+    try:
+        return load_constraints(path)
+    except ConstraintError as e:
+        fail(str(e))
+
+
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                   anchors, track_path, frames, as_json):
+                   anchors, track_path, frames, as_json, constraints=None):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track import Track, TrackError
@@ -363,7 +375,8 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.with_name(output.stem + ".track.npz")
-        track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json)
+        track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
+                                     dict(constraints=_load_constraints(constraints)))
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
@@ -505,6 +518,7 @@ def track(
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML) of the views in INPUT."),
+    constraints: Optional[Path] = typer.Option(None, "--constraints", help="The user's point tracks (JSON, see the README): each point's body vertex follows it."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Track the person's shape and pose through a clip (monocular, or calibrated multi-view with --cameras), saved for `reshape --track`."""
@@ -516,6 +530,8 @@ def track(
     if output.suffix.lower() != ".npz":
         fail(f"{output}: the track file must be .npz", 2)
     if cameras is not None:
+        if constraints is not None:
+            fail("--constraints: not supported with --cameras yet (monocular tracking only)", 2)
         return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json)
     try:
         who = parse_person(person)
@@ -546,7 +562,8 @@ def track(
             fail(f"{background}: {img.shape[1]}x{img.shape[0]}, the video {src.info.width}x{src.info.height}")
         plate = img[..., ::-1].copy()
     t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json,
-                             dict(mask_source=mask_source, background=plate, key_rgb=key, grabcut=grabcut))
+                             dict(mask_source=mask_source, background=plate, key_rgb=key, grabcut=grabcut,
+                                  constraints=_load_constraints(constraints)))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     if overlay is not None:
         write_video(overlay, _frames_with_model(src, t.frames, t.ok, t.fit), src.info, audio_from=src,

@@ -8,7 +8,9 @@ feature-track and temporal terms, initialised from the previous frame:
    forward-backward check), each point attached to the model vertex under it in the previous
    frame, whose projection must then follow it;
 3. shape and pose on the first ``shape_frames`` frames (each frame's shape estimate; their
-   median becomes the clip's shape), then pose only, every frame from the previous one.
+   median becomes the clip's shape), then pose only, every frame from the previous one;
+4. optionally the user's point tracks (:mod:`vizcraft.reshape.constraints`), each attached
+   to the vertex under its first point and followed from then on.
 
 Frames where the detector finds nobody (or the fit fails) are kept in the track as failed,
 with the reason, and the next good frame restarts from scratch. The track file (``.npz``) is
@@ -183,13 +185,15 @@ def _observe(frame, k, idx, mask_files, keypoints, person, source_name):
     return obs
 
 
-def _refit_with_clip_shape(track: Track, observations, settings: FitSettings) -> None:
-    """Once the clip's shape is settled, refit the shape frames' poses with it."""
+def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None) -> None:
+    """Once the clip's shape is settled, refit the shape frames' poses with it
+    (``constraints_at(k)``: the user's point constraints of frame ``k``, if any)."""
     for k in range(track.done):
         if not track.ok[k] or observations[k] is None:
             continue
         init = track.fit(k)
-        fit = fit_person(observations[k], settings, init=init)
+        fit = fit_person(observations[k], settings, init=init,
+                         constraints=constraints_at(k) if constraints_at else None)
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
@@ -197,7 +201,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 masks_dir=None, keypoints=None, shape_frames: int = 20,
                 settings: FitSettings | None = None, progress=None, save_every: int = 5,
                 mask_source: str = "detector", background=None, key_rgb=(0, 177, 64),
-                grabcut: bool = False) -> Track:
+                grabcut: bool = False, constraints=None) -> Track:
     """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
     ``.npz``) as it goes and resumes from it when it already holds part of the same job.
 
@@ -205,7 +209,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     or "background" (static camera: difference to ``background``, an (H, W, 3) clean plate,
     or the clip's per-pixel median when None); ``grabcut`` refines each mask with GrabCut,
     starting from the previous frame's projected model where there is one. Keypoints always
-    come from the detector (or ``keypoints``)."""
+    come from the detector (or ``keypoints``). ``constraints``: the user's point tracks
+    (:class:`~vizcraft.reshape.constraints.PointConstraints`)."""
     from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
 
     if mask_source not in MASK_METHODS:
@@ -258,6 +263,29 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             observations[k] = None
             track.reasons[int(frames_idx[k])] = str(e)
     klt = klt_tracks(frames, [o.mask if o is not None else None for o in observations])
+    if constraints is not None:
+        constraints.check_image(source.info.width, source.info.height)
+    attached: dict[str, int] = {}       # constraint track -> position in vids
+
+    def attach(fit: BodyFit, idx: int):
+        for name, xy in (constraints.at(idx).items() if constraints is not None else ()):
+            if name not in attached:
+                ids, ok_pt = _attach(np.array([xy], float), fit, vids, max_px=0.03 * fit.height_px)
+                if ok_pt[0]:
+                    attached[name] = int(ids[0])
+                else:
+                    log.warning("%s: track %r, frame %d: no front-facing body point under %s; "
+                                "the track starts at its next frame", constraints.source, name, idx, xy)
+
+    def constrained(idx: int):
+        if constraints is None:
+            return None
+        pts = [(attached[n], xy) for n, xy in constraints.at(idx).items() if n in attached]
+        return (np.array([p[0] for p in pts], int), np.array([p[1] for p in pts], float)) if pts else None
+
+    for k in range(track.done):         # resuming: the tracks attached before
+        if track.ok[k]:
+            attach(track.fit(k), int(frames_idx[k]))
 
     shapes = []
     prev: BodyFit | None = track.fit(track.done - 1) if track.done and track.ok[track.done - 1] else None
@@ -277,11 +305,11 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 init = None
                 if not shape_phase and shapes:   # restart with the clip's shape fixed
                     fit = fit_person(obs, FitSettings(**{**first.__dict__, "fit_shape": False}),
-                                     init=None)
+                                     init=None, constraints=constrained(idx))
                     fit = fit_from_state(track.lam, fit.rotvecs, fit.camera.scale, fit.camera.offset,
                                          fit.image_size, fit.height_px)
                 else:
-                    fit = fit_person(obs, first, init=init)
+                    fit = fit_person(obs, first, init=init, constraints=constrained(idx))
             else:
                 pts_prev, pts_cur = klt[k]
                 ids, ok_pts = _attach(pts_prev, prev, vids)
@@ -291,7 +319,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     init = fit_from_state(track.lam, prev.rotvecs, prev.camera.scale,
                                           prev.camera.offset, prev.image_size, prev.height_px)
                 fit = fit_person(obs, follow if shape_phase else follow_fixed, init=init,
-                                 points=points, smooth_to=prev)
+                                 points=points, smooth_to=prev, constraints=constrained(idx))
             if shape_phase:
                 shapes.append(fit.lam)
                 track.lam = np.median(np.array(shapes), axis=0)
@@ -301,11 +329,13 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             if obs.mask is not None:
                 track.masks[k] = cv2.imencode(".png", obs.mask.astype(np.uint8) * 255)[1].tobytes()
             prev = fit
+            attach(fit, idx)
             track.reasons.pop(idx, None)
         track.done = k + 1
         if track.done == min(shape_frames, n):
             _refit_with_clip_shape(track, observations,
-                                   FitSettings(**{**follow_fixed.__dict__, "iterations": (0, 0, 0, 20)}))
+                                   FitSettings(**{**follow_fixed.__dict__, "iterations": (0, 0, 0, 20)}),
+                                   lambda k: constrained(int(frames_idx[k])))
         if output is not None and (track.done % save_every == 0 or track.done == n):
             track.save(output)
         if progress:
