@@ -259,6 +259,13 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
         download.value.save_as(got)
         assert got.read_bytes() == m.exported.path.read_bytes() and got.read_bytes()[:4] == b"glTF"
         assert m.export_glb() != m.exported.path or m.exported.path.name.endswith("-2.glb")  # never overwritten
+        # a new material from the perceptual sliders becomes a candidate fixed to the part
+        n_cand = s.factors.n_candidates
+        m.new_colour.value = (30, 200, 60)
+        m.new_gloss.value = 0.9
+        m.add_new_material()
+        assert s.factors.n_candidates == n_cand + 1 and s.fixed == {hit: n_cand}
+        assert np.allclose(s.factors.candidate_vectors[n_cand][6], 0.9)
     finally:
         app.stop()
 
