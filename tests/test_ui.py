@@ -43,6 +43,14 @@ def browser():
         b.close()
 
 
+def _canvas_box(page) -> dict:
+    """The 3D canvas's bounding box, once it has a size (it is 0x0 until the page's layout
+    settles, which takes long on a loaded machine)."""
+    page.wait_for_function("(() => { const c = document.querySelector('canvas'); "
+                           "return c && c.width > 0 && c.height > 0; })()", timeout=120000)
+    return page.locator("canvas").first.bounding_box()
+
+
 def _screen_point(camera, point, box) -> tuple[float, float]:
     """Page coordinates of a 3D point in a viser client's view (OpenCV camera axes)."""
     import viser.transforms as tf
@@ -157,7 +165,7 @@ def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_
         n = blend.updates
         # the model is centred in the default view: click around the middle until a part
         # is hit (a click on empty space does nothing)
-        box = page.locator("canvas").first.bounding_box()
+        box = _canvas_box(page)
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         for dx, dy in ((0, 0), (0, -40), (0, 40), (-40, 0), (40, 0), (0, -80), (0, 80)):
             page.mouse.click(cx + dx, cy + dy)
@@ -206,7 +214,7 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
         # a real click on a part in the 3D view lists its suggestions: click where a part
         # that has similar parts (a wheel, a lamp, an axle...) is drawn
         client = next(iter(app.server.get_clients().values()))
-        box = page.locator("canvas").first.bounding_box()
+        box = _canvas_box(page)
         centre, k = m._frame()
         hit = None
         for p in [p for p in range(s.n_parts) if similar_parts(s, p)]:

@@ -10,7 +10,11 @@ feature-track and temporal terms, initialised from the previous frame:
 3. shape and pose on the first ``shape_frames`` frames (each frame's shape estimate; their
    median becomes the clip's shape), then pose only, every frame from the previous one;
 4. optionally the user's point tracks (:mod:`vizcraft.reshape.constraints`), each attached
-   to the vertex under its first point and followed from then on.
+   to the vertex under its first point and followed from then on;
+5. a global search (:mod:`vizcraft.reshape.global_search`) for limbs whose keypoint error
+   stays above a threshold after the local fit (a fast swing leaves the local optimiser
+   behind): their joint rotations are sampled, scored in one batch, and the best seeds a
+   short refit.
 
 Frames where the detector finds nobody (or the fit fails) are kept in the track as failed,
 with the reason, and the next good frame restarts from scratch. The track file (``.npz``) is
@@ -79,6 +83,7 @@ class Track:
     masks: list = field(default_factory=list)
     reasons: dict = field(default_factory=dict)
     done: int = 0            # how many of ``frames`` are tracked (resume point)
+    searched: dict = field(default_factory=dict)   # {frame: limbs the global search fixed}
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -94,7 +99,7 @@ class Track:
         buf = io.BytesIO()
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
-                "shape_space": shape_space().key}
+                "searched": {str(k): v for k, v in self.searched.items()}, "shape_space": shape_space().key}
         # masks: their PNG bytes end to end, with offsets (no pickled objects in the file)
         blobs = [bytes(m) for m in self.masks]
         offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
@@ -118,7 +123,8 @@ class Track:
                 masks = [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
                 return cls(meta["source"], meta["info"], z["frames"], z["ok"], z["lam"], z["rotvecs"],
                            z["scale"], z["offset"], z["height_px"], masks,
-                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]))
+                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
+                           {int(k): v for k, v in meta.get("searched", {}).items()})
         except TrackError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -201,7 +207,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 masks_dir=None, keypoints=None, shape_frames: int = 20,
                 settings: FitSettings | None = None, progress=None, save_every: int = 5,
                 mask_source: str = "detector", background=None, key_rgb=(0, 177, 64),
-                grabcut: bool = False, constraints=None) -> Track:
+                grabcut: bool = False, constraints=None, search_threshold: float | None = 0.08) -> Track:
     """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
     ``.npz``) as it goes and resumes from it when it already holds part of the same job.
 
@@ -210,7 +216,11 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     or the clip's per-pixel median when None); ``grabcut`` refines each mask with GrabCut,
     starting from the previous frame's projected model where there is one. Keypoints always
     come from the detector (or ``keypoints``). ``constraints``: the user's point tracks
-    (:class:`~vizcraft.reshape.constraints.PointConstraints`)."""
+    (:class:`~vizcraft.reshape.constraints.PointConstraints`). ``search_threshold``: a limb
+    whose keypoint error exceeds this fraction of the person's height after the local fit is
+    searched globally (None: never)."""
+    from .global_search import refine_bad_chains
+
     from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
 
     if mask_source not in MASK_METHODS:
@@ -320,6 +330,14 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                                           prev.camera.offset, prev.image_size, prev.height_px)
                 fit = fit_person(obs, follow if shape_phase else follow_fixed, init=init,
                                  points=points, smooth_to=prev, constraints=constrained(idx))
+            if search_threshold is not None:
+                settings_k = follow if shape_phase else follow_fixed
+
+                def refit(init, obs=obs, idx=idx, settings_k=settings_k):
+                    return fit_person(obs, settings_k, init=init, constraints=constrained(idx))
+                fit, fixed = refine_bad_chains(fit, obs, refit, search_threshold, seed=idx)
+                if fixed:
+                    track.searched[idx] = fixed
             if shape_phase:
                 shapes.append(fit.lam)
                 track.lam = np.median(np.array(shapes), axis=0)

@@ -1,0 +1,127 @@
+"""Global search for badly tracked limbs (thesis 4.3.2: a particle-filter search for
+kinematic sub-chains whose error stays above a threshold after the local optimisation).
+
+The local tracker starts every frame from the previous one, and its robust keypoint term
+gives no pull once a limb is far off (a fast arm swing): the limb then stays behind. After
+each frame's fit, the 2D error of every limb chain (upper and lower arm, upper and lower
+leg) against the detector's keypoints is checked; for a chain above the threshold, joint
+rotations of that chain are sampled around the current ones and at random, scored in one
+batch through the fast poser (keypoint error plus the pose prior and the elbow / knee
+limits), resampled around the best, and the winner seeds a short local refit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from ..body.detect import PersonObservation
+from ..body.fit import BodyFit, FitSettings, _poser
+from ..body.model import KEYPOINTS, POSE_JOINTS
+from ..body.shape_space import shape_space
+
+__all__ = ["CHAINS", "chain_errors", "search_chain"]
+
+# chain -> (its joints, the keypoints they move, their root keypoint)
+CHAINS = {
+    "left arm": (("upperarm01.L", "lowerarm01.L"), ("left_elbow", "left_wrist"), "left_shoulder"),
+    "right arm": (("upperarm01.R", "lowerarm01.R"), ("right_elbow", "right_wrist"), "right_shoulder"),
+    "left leg": (("upperleg01.L", "lowerleg01.L"), ("left_knee", "left_ankle"), "left_hip"),
+    "right leg": (("upperleg01.R", "lowerleg01.R"), ("right_knee", "right_ankle"), "right_hip"),
+}
+_J = {n: i for i, n in enumerate(POSE_JOINTS)}
+_K = {n: i for i, n in enumerate(KEYPOINTS)}
+# the lower joint bends one way only (the fitter's limit): knee +x, elbow -x
+_BEND_SIGN = {"lowerleg01.L": 1.0, "lowerleg01.R": 1.0, "lowerarm01.L": -1.0, "lowerarm01.R": -1.0}
+
+
+def chain_errors(fit: BodyFit, obs: PersonObservation, min_conf: float = 0.3) -> dict[str, float]:
+    """Mean 2D error of each chain's keypoints (fraction of the person's height), for the
+    chains whose keypoints the detector saw (``confidence >= min_conf``)."""
+    out = {}
+    h = max(float(fit.height_px), 1.0)
+    for name, (_, kps, _) in CHAINS.items():
+        ids = [_K[k] for k in kps]
+        if (obs.confidence[ids] >= min_conf).all():
+            out[name] = float(np.linalg.norm(fit.keypoints_2d[ids] - obs.keypoints[ids], axis=1).mean() / h)
+    return out
+
+
+def _score(fit: BodyFit, obs: PersonObservation, rot: torch.Tensor, chain: str, poser, lam) -> torch.Tensor:
+    """(P,) cost of P candidate poses (P, 13, 3): chain keypoint error (fraction of height)
+    plus the pose prior and the bending limit of the chain's lower joint."""
+    joints, kps, _ = CHAINS[chain]
+    with torch.no_grad():
+        out = poser(lam.expand(len(rot), -1), rot)
+    ids = [_K[k] for k in kps]
+    p3 = out["keypoints"][:, ids].numpy()                                # (P, 2, 3)
+    uv = fit.camera.project(p3.reshape(-1, 3)).reshape(len(rot), len(ids), 2)
+    err = np.linalg.norm(uv - obs.keypoints[ids][None], axis=2).mean(1) / max(float(fit.height_px), 1.0)
+    js = [_J[j] for j in joints]
+    prior = 0.002 * (rot[:, js] ** 2).sum((1, 2)).numpy()
+    lower = joints[1]
+    limit = torch.relu(-_BEND_SIGN[lower] * rot[:, _J[lower], 0]).numpy() ** 2
+    return torch.as_tensor(err + prior + 0.05 * limit)
+
+
+def search_chain(fit: BodyFit, obs: PersonObservation, chain: str, n_particles: int = 256,
+                 rounds: int = 3, seed: int = 0, settings: FitSettings | None = None) -> tuple[np.ndarray, float]:
+    """(rotvecs (13, 3), chain error) of the best pose found for ``chain``: half the particles
+    around the current joint rotations, half anywhere (rotations up to pi), then ``rounds``
+    of resampling around the best eighth with shrinking spread."""
+    s = settings or FitSettings()
+    sp = shape_space()
+    # scoring needs keypoints only: a poser carrying a single mesh vertex keeps the batch cheap
+    poser = _poser(1, s.seed, sp)
+    lam = torch.as_tensor(fit.lam, dtype=torch.float64)[None]
+    rng = np.random.default_rng(seed)
+    joints = [_J[j] for j in CHAINS[chain][0]]
+    base = torch.as_tensor(fit.rotvecs, dtype=torch.float64)
+    cand = base.repeat(n_particles, 1, 1)
+    half = n_particles // 2
+    for j in joints:
+        near = rng.normal(0.0, 0.6, (half, 3))
+        axis = rng.normal(size=(n_particles - half, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        anywhere = axis * rng.uniform(0.0, np.pi, (n_particles - half, 1))
+        cand[:half, j] = base[j] + torch.as_tensor(near)
+        cand[half:, j] = torch.as_tensor(anywhere)
+    cost = _score(fit, obs, cand, chain, poser, lam)
+    sigma = 0.3
+    for _ in range(rounds):
+        keep = cand[torch.argsort(cost)[: max(1, n_particles // 8)]]
+        pick = keep[rng.integers(0, len(keep), n_particles)]
+        new = pick.clone()
+        for j in joints:
+            new[:, j] += torch.as_tensor(rng.normal(0.0, sigma, (n_particles, 3)))
+        cand = torch.cat([keep, new])
+        cost = _score(fit, obs, cand, chain, poser, lam)
+        sigma *= 0.5
+    best = int(torch.argmin(cost))
+    return cand[best].numpy(), float(cost[best])
+
+
+def refine_bad_chains(fit: BodyFit, obs: PersonObservation, refit, threshold: float = 0.08,
+                      seed: int = 0) -> tuple[BodyFit, list[str]]:
+    """Search every chain whose error exceeds ``threshold`` (fraction of the height), then
+    refit locally from the best pose (``refit(init) -> BodyFit``); keeps the result only if
+    the searched chains got better. Returns (fit, the chains it fixed)."""
+    errors = chain_errors(fit, obs)
+    bad = [c for c, e in errors.items() if e > threshold]
+    if not bad:
+        return fit, []
+    rot = fit.rotvecs.copy()
+    trial = fit
+    for k, c in enumerate(bad):
+        r, _ = search_chain(trial, obs, c, seed=seed + k)
+        js = [_J[j] for j in CHAINS[c][0]]
+        rot[js] = r[js]
+        trial = replace(trial, rotvecs=rot.copy())
+    new = refit(trial)
+    after = chain_errors(new, obs)
+    fixed = [c for c in bad if after.get(c, np.inf) < errors[c]]
+    if not fixed or sum(after.get(c, np.inf) for c in bad) >= sum(errors[c] for c in bad):
+        return fit, []
+    return new, fixed
