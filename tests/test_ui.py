@@ -44,11 +44,14 @@ def browser():
 
 
 def _canvas_box(page) -> dict:
-    """The 3D canvas's bounding box, once it has a size (it is 0x0 until the page's layout
-    settles, which takes long on a loaded machine)."""
-    page.wait_for_function("(() => { const c = document.querySelector('canvas'); "
-                           "return c && c.width > 0 && c.height > 0; })()", timeout=120000)
-    return page.locator("canvas").first.bounding_box()
+    """The 3D canvas's bounding box (with a long timeout: on a loaded machine the page's
+    layout can take more than Playwright's default 30 s to settle)."""
+    box = None
+    t0 = time.time()
+    while not box or box["width"] <= 0:
+        assert time.time() - t0 < 120, "the 3D canvas never got a size"
+        box = page.locator("canvas").first.bounding_box(timeout=120000)
+    return box
 
 
 def _screen_point(camera, point, box) -> tuple[float, float]:
