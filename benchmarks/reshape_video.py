@@ -24,7 +24,6 @@ import time
 from fractions import Fraction
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -36,11 +35,8 @@ EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 def four_view(n: int, w: int = 480, h: int = 600) -> dict:
     """Track and reshape a four-view synthetic clip; times and accuracy against its truth."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import make_multiview_clip, pose_body
-    from vizcraft.render.human import render_body
+    from vizcraft.fixtures.humans import make_multiview_clip, warp_closure
     from vizcraft.reshape.multiview import open_multiview, reshape_multiview, track_multiview
-    from vizcraft.reshape.photo import feet_aligned, warp_person
 
     clip = make_multiview_clip(n, 4, w, h)
     with tempfile.TemporaryDirectory() as tmp:
@@ -57,16 +53,9 @@ def four_view(n: int, w: int = 480, h: int = 600) -> dict:
               for k in range(n)]
     truth = edit_body(clip.body, EDIT)
     fitted = edit_body(Body.from_pca(track.lam), EDIT)
-    faces = body_model().faces
-    closed = []
-    for k in range(n):
-        v_src, _ = pose_body(clip.body, clip.rotvecs[k], clip.translations[k])
-        v_dst = feet_aligned(v_src, pose_body(truth.body, clip.rotvecs[k], clip.translations[k])[0])
-        for v, cam in enumerate(clip.cameras):
-            target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), cam, clip.views[v][k]).mask
-            maps = warp_person(clip.views[v][k], track.fit(k, v), fitted.body.coefficients, track.mask(k, v)).maps
-            warped = cv2.remap(clip.masks[v][k].astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
-            closed.append(1 - float((warped ^ target).sum()) / max(1, int((clip.masks[v][k] ^ target).sum())))
+    closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], cam, clip.views[v][k],
+                           clip.masks[v][k], track.fit(k, v), fitted.body.coefficients, track.mask(k, v))
+              for k in range(n) for v, cam in enumerate(clip.cameras)]
     true_height = clip.body.measure()["height"]
     height = Body.from_pca(track.lam).measure()["height"]
     return {"clip": {"frames": n, "views": 4, "size": f"{w}x{h}"},
@@ -82,10 +71,7 @@ def four_view(n: int, w: int = 480, h: int = 600) -> dict:
 
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import make_synthetic_clip, pose_body, track_accuracy
-    from vizcraft.render.human import render_body
-    from vizcraft.reshape.photo import feet_aligned, warp_person
+    from vizcraft.fixtures.humans import make_synthetic_clip, track_accuracy, warp_closure
     from vizcraft.reshape.track import track_video
     from vizcraft.reshape.video import reshape_video
     from vizcraft.video import FrameSource, write_video
@@ -123,18 +109,11 @@ def main() -> None:
         result["pipeline_fps"] = round(n / t_pipe, 2)
 
         truth = edit_body(clip.body, EDIT)
-        faces = body_model().faces
         fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
         ious, errs = track_accuracy(track.fit, clip)
-        closed = []
-        for k in range(n):
-            fit = track.fit(k)
-            v_src, _ = pose_body(clip.body, clip.rotvecs[k], clip.translations[k])
-            v_dst = feet_aligned(v_src, pose_body(truth.body, clip.rotvecs[k], clip.translations[k])[0])
-            target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), clip.camera, clip.frames[k]).mask
-            maps = warp_person(clip.frames[k], fit, fitted_edit.body.coefficients, track.mask(k)).maps
-            warped = cv2.remap(clip.masks[k].astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
-            closed.append(1 - float((warped ^ target).sum()) / max(1, int((clip.masks[k] ^ target).sum())))
+        closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
+                               clip.frames[k], clip.masks[k], track.fit(k), fitted_edit.body.coefficients,
+                               track.mask(k)) for k in range(n)]
         result["accuracy"] = {
             "silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
             "joint_error_pct_height_max": round(100 * max(errs), 2),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -54,3 +56,20 @@ def pytest_terminal_summary(terminalreporter):
             if key == "run_summary" and report.when == "call":
                 terminalreporter.write_sep("-", f"summary: {report.nodeid}")
                 terminalreporter.write_line(str(value))
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (for a web app under test)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(cond, timeout: float, what: str) -> None:
+    """Poll ``cond()`` until it holds; fail naming ``what`` after ``timeout`` seconds."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if cond():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")

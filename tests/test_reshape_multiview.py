@@ -4,19 +4,15 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from vizcraft.body.edit import Body, edit_body
-from vizcraft.body.model import body_model
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_multiview_clip, pose_body, room_background
-from vizcraft.render.human import render_body
+from vizcraft.fixtures.humans import make_multiview_clip, room_background, warp_closure
 from vizcraft.reshape.multiview import (MultiViewError, MultiViewTrack, open_multiview, reshape_multiview,
                                         track_multiview)
-from vizcraft.reshape.photo import feet_aligned, warp_person
 from vizcraft.video import FrameSource
 
 N, W, H = 8, 480, 600
@@ -61,16 +57,9 @@ def test_warp_closes_the_gap_to_the_edited_body_in_every_view(clip, tracked, rec
     track, _ = tracked
     truth = edit_body(c.body, EDIT, locks=["height"])
     fitted = edit_body(Body.from_pca(track.lam), EDIT, locks=["height"])
-    faces = body_model().faces
-    closed = []
-    for k in (0, 3, 7):
-        v_src, _ = pose_body(c.body, c.rotvecs[k], c.translations[k])
-        v_dst = feet_aligned(v_src, pose_body(truth.body, c.rotvecs[k], c.translations[k])[0])
-        for v, cam in enumerate(c.cameras):
-            target = render_body(v_dst, faces, np.full((len(v_dst), 3), 0.5), cam, c.views[v][k]).mask
-            maps = warp_person(c.views[v][k], track.fit(k, v), fitted.body.coefficients, track.mask(k, v)).maps
-            warped = cv2.remap(c.masks[v][k].astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
-            closed.append(1 - (warped ^ target).sum() / max(1, (c.masks[v][k] ^ target).sum()))
+    closed = [warp_closure(c.body, truth.body, c.rotvecs[k], c.translations[k], cam, c.views[v][k], c.masks[v][k],
+                           track.fit(k, v), fitted.body.coefficients, track.mask(k, v))
+              for k in (0, 3, 7) for v, cam in enumerate(c.cameras)]
     record_property("run_summary", f"four-view warp: symmetric difference closed min {100 * min(closed):.1f} %, "
                     f"mean {100 * np.mean(closed):.1f} %")
     # the goal is 0.7 in every frame; measured 0.64 min / 0.69 mean here (0.76 / 0.77
@@ -156,6 +145,10 @@ def test_cli_track_and_reshape_with_cameras(clip, tracked, tmp_path):
     res = runner.invoke(app, ["reshape", str(folder), "--cameras", str(cams), "--track", str(track_path),
                               "--weight", "+1kg", "-o", str(tmp_path / "slim")])
     assert res.exit_code == 1 and "must be new or empty" in res.output
+    # a multi-view track where a monocular one is expected says so
+    res = runner.invoke(app, ["reshape", str(folder / "cam0.mp4"), "--track", str(track_path), "--weight", "+1kg",
+                              "-o", str(tmp_path / "mono.mp4")])
+    assert res.exit_code == 1 and "a multi-view track" in res.output and not (tmp_path / "mono.mp4").exists()
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(tmp_path / "none.json"),
                               "-o", str(tmp_path / "x.npz")])
     assert res.exit_code == 1 and "none.json" in res.output

@@ -5,7 +5,6 @@ go to tests/artifacts/ui/. Skipped when no chromium is installed (`make test` in
 from __future__ import annotations
 
 import shutil
-import socket
 import time
 from pathlib import Path
 
@@ -17,19 +16,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "ui"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(cond, timeout: float, what: str):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if cond():
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+from conftest import free_port as _free_port, wait_until as _wait  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,11 @@ browser tests, and export what they show."""
 
 from __future__ import annotations
 
-import socket
-import time
-
 import numpy as np
 import pytest
 
 from conftest import SHARED_MODELS, requires_shared
+from conftest import free_port as _free_port, wait_until as _wait
 
 pytestmark = [requires_shared(), pytest.mark.shared]
 
@@ -19,19 +17,6 @@ MODELS = ["kenney_starter_kit_racing/vehicle-truck-green.glb",
           "kenney_starter_kit_racing/vehicle-motorcycle.glb",
           "kenney_furniture_fbx2glb/desk.glb"]
 QUERY = "kenney_starter_kit_racing/vehicle-truck-yellow.glb"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(cond, timeout: float, what: str):
-    t0 = time.time()
-    while not cond():
-        assert time.time() - t0 < timeout, f"timed out after {timeout:.0f} s waiting for {what}"
-        time.sleep(0.2)
 
 
 def test_blend_and_materials_pages_on_real_models(tmp_path):

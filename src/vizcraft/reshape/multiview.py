@@ -36,6 +36,7 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
+from .track import pack_blobs, unpack_blobs
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -148,11 +149,9 @@ class MultiViewTrack:
         meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
                 "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key}
-        blobs = [bytes(m) for row in self.masks for m in row]
-        offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
                             rotvecs=self.rotvecs, translation=self.translation,
-                            mask_bytes=np.frombuffer(b"".join(blobs), np.uint8), mask_offsets=offsets)
+                            **pack_blobs(m for row in self.masks for m in row))
         return atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
@@ -161,12 +160,14 @@ class MultiViewTrack:
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
-                if meta.get("version") != MULTIVIEW_TRACK_VERSION or "names" not in meta:
-                    raise MultiViewError(f"{path}: not a multi-view track (version {meta.get('version')})")
+                if "names" not in meta:
+                    raise MultiViewError(f"{path}: a monocular track; use it without --cameras")
+                if meta.get("version") != MULTIVIEW_TRACK_VERSION:
+                    raise MultiViewError(f"{path}: multi-view track version {meta.get('version')}, "
+                                         f"expected {MULTIVIEW_TRACK_VERSION}")
                 if meta.get("shape_space") != shape_space().key:
                     raise MultiViewError(f"{path}: made with another body shape space; track again")
-                data, offs = z["mask_bytes"].tobytes(), z["mask_offsets"]
-                flat = [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
+                flat = unpack_blobs(z)
                 nv = len(meta["names"])
                 masks = [flat[k * nv:(k + 1) * nv] for k in range(len(flat) // nv)]
                 return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],

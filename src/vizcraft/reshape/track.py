@@ -51,6 +51,20 @@ class TrackError(ValueError):
     """A track file that cannot be used (named, with the reason)."""
 
 
+def pack_blobs(blobs) -> dict[str, np.ndarray]:
+    """Byte strings (masks' PNG bytes) as two arrays for an ``.npz``: the bytes end to end
+    and their offsets (no pickled objects in the file). :func:`unpack_blobs` reverses it."""
+    blobs = [bytes(b) for b in blobs]
+    offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
+    return {"mask_bytes": np.frombuffer(b"".join(blobs), np.uint8), "mask_offsets": offsets}
+
+
+def unpack_blobs(z) -> list[bytes]:
+    """The byte strings stored by :func:`pack_blobs` in the loaded ``.npz`` ``z``."""
+    data, offs = z["mask_bytes"].tobytes(), z["mask_offsets"]
+    return [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
+
+
 def fit_from_state(lam, rotvecs, scale, offset, image_size, height_px) -> BodyFit:
     """A :class:`BodyFit` rebuilt from stored parameters (full-resolution vertices)."""
     sp, bm = shape_space(), body_model()
@@ -100,13 +114,9 @@ class Track:
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
                 "searched": {str(k): v for k, v in self.searched.items()}, "shape_space": shape_space().key}
-        # masks: their PNG bytes end to end, with offsets (no pickled objects in the file)
-        blobs = [bytes(m) for m in self.masks]
-        offsets = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
                             lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
-                            height_px=self.height_px, mask_bytes=np.frombuffer(b"".join(blobs), np.uint8),
-                            mask_offsets=offsets)
+                            height_px=self.height_px, **pack_blobs(self.masks))
         return atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
@@ -115,12 +125,14 @@ class Track:
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
+                if "names" in meta and "cameras" in meta:
+                    raise TrackError(f"{path}: a multi-view track (cameras {', '.join(meta['names'])}); "
+                                     "use it with --cameras")
                 if meta.get("version") != TRACK_VERSION:
                     raise TrackError(f"{path}: track version {meta.get('version')}, expected {TRACK_VERSION}")
                 if meta.get("shape_space") != shape_space().key:
                     raise TrackError(f"{path}: made with another body shape space; track again")
-                data, offs = z["mask_bytes"].tobytes(), z["mask_offsets"]
-                masks = [data[offs[i]:offs[i + 1]] for i in range(len(offs) - 1)]
+                masks = unpack_blobs(z)
                 return cls(meta["source"], meta["info"], z["frames"], z["ok"], z["lam"], z["rotvecs"],
                            z["scale"], z["offset"], z["height_px"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
