@@ -196,7 +196,7 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(app.url)
         m = app.materials
-        _wait(lambda: m.session is not None or m.error.visible, 300, "the material session")
+        _wait(lambda: m.ready or m.error.visible, 300, "the material page")
         assert not m.error.visible, m.error.content
         page.get_by_text("candidate materials").wait_for(timeout=30000)
         page.wait_for_timeout(1500)
@@ -212,7 +212,7 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
             x, y = _screen_point(client.camera, point, box)
             page.mouse.click(x, y)
             try:
-                _wait(lambda: m.selected is not None and similar_parts(s, m.selected), 3, "a part selected")
+                _wait(lambda: m.selected is not None and similar_parts(s, m.selected), 8, "a part selected")
             except AssertionError:
                 continue            # hidden behind another part
             hit = m.selected

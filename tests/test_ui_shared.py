@@ -30,7 +30,7 @@ def test_blend_and_materials_pages_on_real_models(tmp_path):
                           pages=("blend", "materials")), port=_free_port())
     try:
         m, b = app.materials, app.blend
-        _wait(lambda: (m.session is not None or m.error.visible) and (b.result is not None or b.error.visible),
+        _wait(lambda: (m.ready or m.error.visible) and (b.result is not None or b.error.visible),
               600, "both pages")
         assert not m.error.visible, m.error.content
         assert not b.error.visible, b.error.content

@@ -69,6 +69,7 @@ class MaterialsPage:
         self.last_similar: dict[int, tuple[float, float]] = {}
         self.last_latency_s: float | None = None
         self.updates = 0
+        self.ready = False          # the session, its controls and the view are all built
         self._root = None
         self._handles: dict[int, object] = {}
         self._shown: dict[int, int] = {}       # part -> candidate shown in the view
@@ -115,6 +116,7 @@ class MaterialsPage:
         self.status.content = (f"**{Path(str(self.query)).name}**: {self.session.n_parts} parts, "
                                f"{self.session.factors.n_candidates} candidate materials. "
                                f"Click a part (or pick it below) to see its suggestions.{notes}")
+        self.ready = True
 
     def _build_controls(self):
         gui = self.server.gui
