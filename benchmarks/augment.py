@@ -78,12 +78,6 @@ def _torso_error(pred12: np.ndarray, ref17: np.ndarray) -> np.ndarray:
 
 # -- rendering ---------------------------------------------------------------------------
 
-def random_phenotypes(rng: np.random.Generator) -> dict:
-    return {"gender": float(rng.uniform(0, 1)), "age": float(rng.uniform(0.35, 0.7)),
-            "muscle": float(rng.uniform(0.3, 0.7)), "weight": float(rng.uniform(0.3, 0.7)),
-            "height": float(rng.uniform(0.3, 0.7)), "proportions": float(rng.uniform(0.3, 0.7))}
-
-
 def framing_camera(body, width: int, height: int, distance: float = 14.0):
     """The framing of ``make_synthetic_photo``: the standing body fills 80 % of the height."""
     from vizcraft.geometry.camera import PinholeCamera
@@ -111,11 +105,11 @@ def _train_person(k: int) -> dict:
         synthesize,
     )
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.fixtures.humans import make_synthetic_photo, random_adult_phenotypes
 
     cfg, db, settings = _STATE["cfg"], _STATE["aug_db"], _STATE["settings"]
     rng = np.random.default_rng([cfg["seed"], 1, k])
-    photo = make_synthetic_photo(Body.from_phenotypes(random_phenotypes(rng)), pose_variant=k % 4,
+    photo = make_synthetic_photo(Body.from_phenotypes(random_adult_phenotypes(rng)), pose_variant=k % 4,
                                  width=cfg["width"], height=cfg["height"], seed=cfg["seed"] + k)
     kp17 = photo.keypoints_2d[:17].copy()
     out = {"k": k, "image": photo.image, "keypoints": kp17, "height_px": photo.height_px}
@@ -150,11 +144,11 @@ def _throughput_person(k: int):
     depend on where the mask came from)."""
     from vizcraft.augment.synthesis import prepare_person
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.fixtures.humans import make_synthetic_photo, random_adult_phenotypes
 
     cfg = _STATE["cfg"]
     rng = np.random.default_rng([cfg["seed"], 3, k])
-    photo = make_synthetic_photo(Body.from_phenotypes(random_phenotypes(rng)), pose_variant=k % 4,
+    photo = make_synthetic_photo(Body.from_phenotypes(random_adult_phenotypes(rng)), pose_variant=k % 4,
                                  width=256, height=256, seed=cfg["seed"] + 500 + k)
     return prepare_person(photo.image, photo.keypoints_2d, ANNOTATED, photo.mask, _STATE["full_db"],
                           _STATE["settings"], name=f"throughput person {k}")
@@ -165,14 +159,14 @@ def _test_people(start: int, count: int) -> list[dict]:
     yaw, rendered with the training framing; a pose that puts a joint outside the image is
     redrawn (decided from the true joints only)."""
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import render_person, room_background
+    from vizcraft.fixtures.humans import random_adult_phenotypes, render_person, room_background
 
     cfg, poses = _STATE["cfg"], _STATE["test_poses"]
     w, h = cfg["width"], cfg["height"]
     out = []
     for k in range(start, start + count):
         rng = np.random.default_rng([cfg["seed"], 4, k])
-        body = Body.from_phenotypes(random_phenotypes(rng))
+        body = Body.from_phenotypes(random_adult_phenotypes(rng))
         cam = framing_camera(body, w, h)
         bg = room_background(w, h, seed=cfg["seed"] + 10_000 + k)
         for _ in range(20):

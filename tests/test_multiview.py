@@ -8,7 +8,7 @@ import pytest
 from vizcraft.body.detect import detect_person
 from vizcraft.body.edit import Body
 from vizcraft.body.fit_multiview import fit_multiview, triangulate
-from vizcraft.fixtures.humans import make_multiview_frame, multiview_cameras
+from vizcraft.fixtures.humans import MULTIVIEW_PHENOTYPES, make_multiview_frame, multiview_cameras
 
 
 def test_triangulation_is_exact_for_exact_pixels():
@@ -18,7 +18,7 @@ def test_triangulation_is_exact_for_exact_pixels():
 
 
 def test_four_view_fit_recovers_3d_joints_and_height(record_property):
-    body = Body.from_phenotypes({"gender": 0.2, "height": 0.7, "weight": 0.6})
+    body = Body.from_phenotypes(MULTIVIEW_PHENOTYPES)
     images, cams, truth, _ = make_multiview_frame(body)
     obs = [detect_person(im, name=f"view {i}") for i, im in enumerate(images)]
     fit = fit_multiview(obs, cams)

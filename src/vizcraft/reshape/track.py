@@ -45,6 +45,11 @@ __all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSIO
 
 log = logging.getLogger(__name__)
 TRACK_VERSION = 2
+# After the short per-frame schedule, a keypoint energy above this (robust, ~0.01-0.03 when
+# the body follows its detections) means a fast movement left the pose behind: refit it with
+# the longer schedule below (stages 1-3 of the photo fitter).
+RECOVER_KEYPOINT_ENERGY = 0.05
+RECOVER_ITERATIONS = (0, 60, 40, 60)
 
 
 class TrackError(ValueError):
@@ -98,6 +103,7 @@ class Track:
     reasons: dict = field(default_factory=dict)
     done: int = 0            # how many of ``frames`` are tracked (resume point)
     searched: dict = field(default_factory=dict)   # {frame: limbs the global search fixed}
+    recovered: list = field(default_factory=list)  # frames refitted with the longer schedule
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -113,7 +119,8 @@ class Track:
         buf = io.BytesIO()
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
-                "searched": {str(k): v for k, v in self.searched.items()}, "shape_space": shape_space().key}
+                "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
+                "shape_space": shape_space().key}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
                             lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
                             height_px=self.height_px, **pack_blobs(self.masks))
@@ -136,7 +143,8 @@ class Track:
                 return cls(meta["source"], meta["info"], z["frames"], z["ok"], z["lam"], z["rotvecs"],
                            z["scale"], z["offset"], z["height_px"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
-                           {int(k): v for k, v in meta.get("searched", {}).items()})
+                           {int(k): v for k, v in meta.get("searched", {}).items()},
+                           [int(k) for k in meta.get("recovered", [])])
         except TrackError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -340,10 +348,20 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 if not shape_phase:   # the clip's shape from here on
                     init = fit_from_state(track.lam, prev.rotvecs, prev.camera.scale,
                                           prev.camera.offset, prev.image_size, prev.height_px)
-                fit = fit_person(obs, follow if shape_phase else follow_fixed, init=init,
-                                 points=points, smooth_to=prev, constraints=constrained(idx))
-            if search_threshold is not None:
                 settings_k = follow if shape_phase else follow_fixed
+                fit = fit_person(obs, settings_k, init=init,
+                                 points=points, smooth_to=prev, constraints=constrained(idx))
+                if fit.losses.get("keypoints", 0.0) > RECOVER_KEYPOINT_ENERGY:
+                    # a fast movement: the short schedule stopped short of the detections;
+                    # the photo fitter's pose schedule from here (no feature terms: the
+                    # features of a fast limb are the least reliable)
+                    longer = FitSettings(**{**settings_k.__dict__, "iterations": RECOVER_ITERATIONS})
+                    again = fit_person(obs, longer, init=fit, smooth_to=prev, constraints=constrained(idx))
+                    if again.losses["keypoints"] < fit.losses["keypoints"]:
+                        fit = again
+                        track.recovered.append(idx)
+            if search_threshold is not None:
+                settings_k = follow if shape_phase else follow_fixed     # (a restart sets none)
 
                 def refit(init, obs=obs, idx=idx, settings_k=settings_k):
                     return fit_person(obs, settings_k, init=init, constraints=constrained(idx))
