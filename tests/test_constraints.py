@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from vizcraft.body.fit import fit_vertex_ids
 from vizcraft.cli import app
 from vizcraft.fixtures.humans import make_synthetic_clip
 from vizcraft.reshape.constraints import ConstraintError, load_constraints
-from vizcraft.reshape.track import _attach, track_video
+from vizcraft.reshape.track import track_video
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
@@ -62,14 +61,9 @@ def clip_and_hand(tmp_path_factory):
     return clip, path, points
 
 
-def _follow_error(track, points):
-    """Per frame >= 1: pixels between the user's point and the vertex attached at frame 0."""
-    vids = fit_vertex_ids(None)
-    f0 = track.fit(0)
-    ids, ok = _attach(points[:1], f0, vids, max_px=0.03 * f0.height_px)
-    assert ok[0]
-    v = vids[ids[0]]
-    return np.array([np.linalg.norm(track.fit(k).project(track.fit(k).vertices[v:v + 1])[0] - points[k])
+def _follow_error(track, points, vertex):
+    """Per frame >= 1: pixels between the user's point and the model ``vertex``."""
+    return np.array([np.linalg.norm(track.fit(k).project(track.fit(k).vertices[vertex:vertex + 1])[0] - points[k])
                      for k in range(1, N)])
 
 
@@ -85,7 +79,9 @@ def test_tracking_follows_the_users_linked_point_track(clip_and_hand, tmp_path, 
     settings = FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
     free = track_video(FrameSource(path), shape_frames=3, settings=settings)
     steered = track_video(FrameSource(path), shape_frames=3, settings=settings, constraints=constraints)
-    e_free, e_steered = _follow_error(free, points), _follow_error(steered, points)
+    assert set(steered.attached) == {"hand"}            # the link continues the same track
+    vertex = steered.attached["hand"]
+    e_free, e_steered = _follow_error(free, points, vertex), _follow_error(steered, points, vertex)
     record_property("run_summary", f"constraints: hand vertex to the user's point, frames 3-7: "
                     f"{np.median(e_free[2:]):.1f} px without, {np.median(e_steered[2:]):.1f} px with")
     assert steered.ok.all()

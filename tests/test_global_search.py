@@ -39,13 +39,16 @@ def _wrist_errors(track, clip):
 def test_a_limb_the_local_tracker_loses_is_found_again(swing, tmp_path, record_property):
     clip, path = swing
     settings = FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
-    local = track_video(FrameSource(path), shape_frames=3, settings=settings, search_threshold=None)
+    # the short per-frame schedule alone, then with the global search alone
+    local = track_video(FrameSource(path), shape_frames=3, settings=settings, search_threshold=None,
+                        recover_threshold=None)
     out = tmp_path / "t.npz"
-    searched = track_video(FrameSource(path), output=out, shape_frames=3, settings=settings)
+    searched = track_video(FrameSource(path), output=out, shape_frames=3, settings=settings,
+                           recover_threshold=None)
     e_local, e_search = _wrist_errors(local, clip), _wrist_errors(searched, clip)
     record_property("run_summary", f"global search: left wrist error after the swing "
                     f"{e_local[SWING:].mean():.0f} px local only, {e_search[SWING:].mean():.1f} px with the search")
-    assert e_local[SWING:].min() > 40              # the local tracker stays behind
+    assert e_local[SWING] > 40                     # the short local schedule stays behind
     assert e_search[SWING:].max() < 10             # the search finds the arm
     assert e_search[:SWING].max() < 10 and not any(f < SWING for f in searched.searched)
     assert searched.searched.get(SWING) == ["left arm"]
@@ -57,3 +60,14 @@ def _observation(clip, k):
     from vizcraft.body.detect import detect_person
 
     return detect_person(clip.frames[k])
+
+
+def test_a_frame_left_behind_is_refitted_with_the_longer_schedule(swing):
+    """Without the search, the keypoint energy after the short schedule flags the swing and
+    the longer schedule catches the arm."""
+    clip, path = swing
+    settings = FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
+    track = track_video(FrameSource(path), shape_frames=3, settings=settings, search_threshold=None)
+    e = _wrist_errors(track, clip)
+    assert SWING in track.recovered and not any(f < SWING for f in track.recovered)
+    assert e.max() < 10

@@ -104,6 +104,7 @@ class Track:
     done: int = 0            # how many of ``frames`` are tracked (resume point)
     searched: dict = field(default_factory=dict)   # {frame: limbs the global search fixed}
     recovered: list = field(default_factory=list)  # frames refitted with the longer schedule
+    attached: dict = field(default_factory=dict)   # {constraint track: model vertex it moves}
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -120,6 +121,7 @@ class Track:
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
                 "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
+                "attached": self.attached,
                 "shape_space": shape_space().key}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
                             lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
@@ -144,7 +146,8 @@ class Track:
                            z["scale"], z["offset"], z["height_px"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
                            {int(k): v for k, v in meta.get("searched", {}).items()},
-                           [int(k) for k in meta.get("recovered", [])])
+                           [int(k) for k in meta.get("recovered", [])],
+                           {str(k): int(v) for k, v in meta.get("attached", {}).items()})
         except TrackError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -176,7 +179,9 @@ def klt_tracks(frames: list[np.ndarray], masks: list[np.ndarray | None], max_poi
 
 def _attach(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
     """Positions in ``vertex_ids`` of the front-facing fitted vertex under each point, and a
-    mask of the points that found one within ``max_px``."""
+    mask of the points that found one within ``max_px``. Where parts overlap (a hand in front
+    of the thigh) the point belongs to the nearest to the camera of the vertices within a
+    couple of pixels of it, not merely the closest in the image."""
     from scipy.spatial import cKDTree
 
     from ..render.human import vertex_normals
@@ -189,8 +194,14 @@ def _attach(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: fl
     cand = np.flatnonzero(front)
     if len(cand) == 0:
         return np.zeros(len(points), int), np.zeros(len(points), bool)
-    d, j = cKDTree(uv[cand]).query(points)
-    return cand[j], d <= max_px
+    k = min(16, len(cand))
+    d, j = cKDTree(uv[cand]).query(points, k=k)
+    d, j = d.reshape(len(points), k), j.reshape(len(points), k)
+    depth = (fit.vertices[vertex_ids[cand]] @ np.asarray(fit.camera.R, float).T)[:, 2]   # away from the camera
+    near = d <= d[:, :1] + 2.0
+    best = np.argmin(np.where(near, depth[j], np.inf), axis=1)
+    rows = np.arange(len(points))
+    return cand[j[rows, best]], d[rows, best] <= max_px
 
 
 def _observe(frame, k, idx, mask_files, keypoints, person, source_name):
@@ -227,7 +238,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 masks_dir=None, keypoints=None, shape_frames: int = 20,
                 settings: FitSettings | None = None, progress=None, save_every: int = 5,
                 mask_source: str = "detector", background=None, key_rgb=(0, 177, 64),
-                grabcut: bool = False, constraints=None, search_threshold: float | None = 0.08) -> Track:
+                grabcut: bool = False, constraints=None, search_threshold: float | None = 0.08,
+                recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY) -> Track:
     """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
     ``.npz``) as it goes and resumes from it when it already holds part of the same job.
 
@@ -238,7 +250,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     come from the detector (or ``keypoints``). ``constraints``: the user's point tracks
     (:class:`~vizcraft.reshape.constraints.PointConstraints`). ``search_threshold``: a limb
     whose keypoint error exceeds this fraction of the person's height after the local fit is
-    searched globally (None: never)."""
+    searched globally (None: never). ``recover_threshold``: a frame whose keypoint energy after
+    the short schedule exceeds this is refitted with a longer one (None: never)."""
     from .global_search import refine_bad_chains
 
     from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
@@ -303,6 +316,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 ids, ok_pt = _attach(np.array([xy], float), fit, vids, max_px=0.03 * fit.height_px)
                 if ok_pt[0]:
                     attached[name] = int(ids[0])
+                    track.attached[name] = int(vids[ids[0]])
                 else:
                     log.warning("%s: track %r, frame %d: no front-facing body point under %s; "
                                 "the track starts at its next frame", constraints.source, name, idx, xy)
@@ -351,13 +365,16 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 settings_k = follow if shape_phase else follow_fixed
                 fit = fit_person(obs, settings_k, init=init,
                                  points=points, smooth_to=prev, constraints=constrained(idx))
-                if fit.losses.get("keypoints", 0.0) > RECOVER_KEYPOINT_ENERGY:
+                if recover_threshold is not None and fit.losses.get("keypoints", 0.0) > recover_threshold:
                     # a fast movement: the short schedule stopped short of the detections;
                     # the photo fitter's pose schedule from here (no feature terms: the
                     # features of a fast limb are the least reliable)
                     longer = FitSettings(**{**settings_k.__dict__, "iterations": RECOVER_ITERATIONS})
                     again = fit_person(obs, longer, init=fit, smooth_to=prev, constraints=constrained(idx))
-                    if again.losses["keypoints"] < fit.losses["keypoints"]:
+                    # the better of the two on everything but the feature terms (which the
+                    # refit leaves out); the user's constraints count in both
+                    without_points = lambda f: f.losses["total"] - settings_k.point_weight * f.losses.get("points", 0.0)  # noqa: E731
+                    if without_points(again) < without_points(fit):
                         fit = again
                         track.recovered.append(idx)
             if search_threshold is not None:
