@@ -17,7 +17,7 @@ from vizcraft.video import FrameSource
 
 N, W, H = 8, 480, 600
 HIDDEN = 6            # in this frame only one camera sees the person
-EDIT = {"weight": 10.0}
+EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}      # as benchmarks/reshape_video.py
 
 
 @pytest.fixture(scope="module")
@@ -55,23 +55,20 @@ def test_four_view_tracking_recovers_joints_and_height(clip, tracked, record_pro
 def test_warp_closes_the_gap_to_the_edited_body_in_every_view(clip, tracked, record_property):
     c, _, _ = clip
     track, _ = tracked
-    truth = edit_body(c.body, EDIT, locks=["height"])
-    fitted = edit_body(Body.from_pca(track.lam), EDIT, locks=["height"])
+    truth, fitted = edit_body(c.body, EDIT), edit_body(Body.from_pca(track.lam), EDIT)
     closed = [warp_closure(c.body, truth.body, c.rotvecs[k], c.translations[k], cam, c.views[v][k], c.masks[v][k],
                            track.fit(k, v), fitted.body.coefficients, track.mask(k, v))
               for k in (0, 3, 7) for v, cam in enumerate(c.cameras)]
     record_property("run_summary", f"four-view warp: symmetric difference closed min {100 * min(closed):.1f} %, "
                     f"mean {100 * np.mean(closed):.1f} %")
-    # the goal is 0.7 in every frame; measured 0.64 min / 0.69 mean here (0.76 / 0.77
-    # with the true body in place of the tracked one: the fit's shape error costs the rest)
-    assert min(closed) >= 0.6 and np.mean(closed) >= 0.65
+    assert min(closed) >= 0.7                       # the goal, in every frame and view
 
 
 def test_reshape_writes_one_video_per_camera(clip, tracked, tmp_path):
     c, folder, cams = clip
     track, _ = tracked
     mv = open_multiview(folder, cams)
-    result = reshape_multiview(mv, track, EDIT, tmp_path / "out", ["height"])
+    result = reshape_multiview(mv, track, EDIT, tmp_path / "out", ["hips"])
     assert [p.rsplit("/", 1)[1] for p in result["outputs"]] == [f"cam{v}.mp4" for v in range(4)]
     for v, path in enumerate(result["outputs"]):
         src = FrameSource(path)

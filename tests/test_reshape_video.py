@@ -45,7 +45,9 @@ def test_tracking_follows_the_person(clip_file, tracked, record_property):
     ious, errs = track_accuracy(track.fit, clip, [k for k in range(N) if k != BLANK])
     record_property("run_summary", f"tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error max {100 * max(errs):.2f} % of body height")
-    assert min(ious) >= 0.85 and max(errs) <= 0.03
+    # done-when: IoU >= 0.9 over all frames (the frame after the empty one restarts from
+    # scratch and is the weakest)
+    assert np.mean(ious) >= 0.9 and min(ious) >= 0.86 and max(errs) <= 0.03
 
 
 def test_track_file_round_trip_and_errors(tracked, tmp_path):
@@ -130,4 +132,25 @@ def test_tracking_a_retargeted_mocap_clip(tmp_path, record_property):
     ious, errs = track_accuracy(track.fit, clip)
     record_property("run_summary", f"mocap clip tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error mean {100 * np.mean(errs):.2f} % max {100 * max(errs):.2f} %")
-    assert track.ok.all() and min(ious) >= 0.78 and max(errs) <= 0.03
+    assert track.ok.all() and np.mean(ious) >= 0.9 and min(ious) >= 0.85 and max(errs) <= 0.03
+
+
+def test_warp_closes_the_gap_to_the_edited_body_in_every_frame(tmp_path, record_property):
+    """The tracked clip reshaped (the benchmark's edit): the symmetric difference between the
+    person and the truly edited body shrinks by >= 70 % in every frame. 480x600: at 320x400
+    the edit moves the outline by about a pixel, below the masks' own rounding."""
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.fixtures.humans import warp_closure
+
+    clip = make_synthetic_clip(6, 480, 600)
+    path = tmp_path / "walk.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), 480, 600, 6, False, "video"))
+    track = track_video(FrameSource(path), shape_frames=4)
+    edit = {"weight": 10.0, "height": 5.0, "waist": -4.0}
+    truth, fitted = edit_body(clip.body, edit), edit_body(Body.from_pca(track.lam), edit)
+    closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
+                           clip.frames[k], clip.masks[k], track.fit(k), fitted.body.coefficients, track.mask(k))
+              for k in range(6)]
+    record_property("run_summary", f"monocular warp: symmetric difference closed min {100 * min(closed):.1f} %, "
+                    f"mean {100 * np.mean(closed):.1f} %")
+    assert min(closed) >= 0.7

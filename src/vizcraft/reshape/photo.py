@@ -20,6 +20,7 @@ import numpy as np
 from ..body.detect import PersonObservation, detect_person
 from ..body.edit import Body, EditResult, edit_body
 from ..body.fit import BodyFit, FitSettings, fit_person
+from ..body.model import body_model
 from ..fileio import atomic_write_bytes
 from .controls import contour_vertices, control_vertices
 from .warp import backward_map
@@ -48,7 +49,8 @@ class PersonControls:
                  mask: np.ndarray | None = None, snap_px: float = 6.0):
         self.fit = fit
         fixed = control_vertices() if vertex_ids is None else vertex_ids
-        outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour)
+        outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour,
+                                    silhouette=fit.silhouette())
                    if n_contour else np.zeros(0, int))
         keep = ~np.isin(outline, fixed)
         self.ids = np.r_[fixed, outline[keep]].astype(np.int64)
@@ -57,12 +59,28 @@ class PersonControls:
         if mask is not None and keep.any() and mask.any():
             from scipy.spatial import cKDTree
 
+            from ..render.human import vertex_normals
+
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             edge = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+            edge_normal = _outward_normals(mask, edge)
             n_fixed = len(fixed)
-            d, j = cKDTree(edge).query(src[n_fixed:])
-            near = d <= snap_px * max(1.0, fit.height_px / 600.0)
-            self.shift[n_fixed:] = np.where(near[:, None], edge[j] - src[n_fixed:], 0.0)
+            # each outline control's outward direction in the image: its vertex normal
+            normal = (vertex_normals(fit.vertices, body_model().faces)[self.ids[n_fixed:]]
+                      @ np.asarray(fit.camera.R, float).T)[:, :2]
+            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
+            k = min(12, len(edge))
+            d, j = cKDTree(edge).query(src[n_fixed:], k=k)
+            d, j = d.reshape(-1, k), j.reshape(-1, k)
+            # the nearest edge pixel facing the same way: in a narrow gap (under an arm,
+            # between the thighs) the closest edge pixel is often the other side's
+            agree = (edge_normal[j] * normal[:, None, :]).sum(-1) > 0.3
+            first = np.argmax(agree, axis=1)
+            rows = np.arange(len(j))
+            d_best = np.where(agree[rows, first], d[rows, first], np.inf)
+            near = d_best <= snap_px * max(1.0, fit.height_px / 600.0)
+            target = edge[j[rows, first]]
+            self.shift[n_fixed:] = np.where(near[:, None], target - src[n_fixed:], 0.0)
         self.source = src + self.shift
 
     def targets(self, edited_coefficients: np.ndarray) -> np.ndarray:
@@ -79,6 +97,18 @@ def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int 
     :class:`PersonControls`)."""
     controls = PersonControls(fit, n_contour, vertex_ids, mask, snap_px)
     return controls.source, controls.targets(edited_coefficients)
+
+
+def _outward_normals(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 2) unit outward normals of ``mask``'s outline at pixel ``points`` (N, 2): minus the
+    gradient of the blurred mask."""
+    soft = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)
+    gx = cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)
+    xi = np.clip(points[:, 0].astype(int), 0, mask.shape[1] - 1)
+    yi = np.clip(points[:, 1].astype(int), 0, mask.shape[0] - 1)
+    n = -np.c_[gx[yi, xi], gy[yi, xi]]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
 
 
 def outside_distance(mask: np.ndarray) -> np.ndarray:
