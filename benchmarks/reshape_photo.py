@@ -28,7 +28,7 @@ def time_warp(width: int, height: int, repeats: int) -> dict:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.fit import fit_person
     from vizcraft.fixtures.humans import make_synthetic_photo
-    from vizcraft.reshape.photo import (apply_warp, background_anchors, background_falloff,
+    from vizcraft.reshape.photo import (DISTANCE_REACH, apply_warp, background_anchors, background_falloff,
                                         outside_distance, warp_controls)
 
     # a person filling ~80 % of the frame height, as in the thesis's footage
@@ -40,7 +40,7 @@ def time_warp(width: int, height: int, repeats: int) -> dict:
     anchors = background_anchors(obs.mask, fit.height_px)
 
     def frame(kind):
-        dist = outside_distance(obs.mask)
+        dist = outside_distance(obs.mask, DISTANCE_REACH * fit.height_px)     # as PreparedWarp
         a = background_anchors(obs.mask, fit.height_px, dist=dist)
         fall = background_falloff(obs.mask, fit.height_px, dist=dist)
         return apply_warp(photo.image, src, dst, kind, a, falloff=fall)

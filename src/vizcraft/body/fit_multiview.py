@@ -68,18 +68,23 @@ def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
 
 def fit_multiview(observations: list[PersonObservation | None], cameras: list[PinholeCamera],
                   settings: FitSettings | None = None, space: ShapeSpace | None = None,
-                  init: MultiViewFit | None = None, shape: np.ndarray | None = None) -> MultiViewFit:
+                  init: MultiViewFit | None = None, shape: np.ndarray | None = None,
+                  smooth_to: MultiViewFit | None = None) -> MultiViewFit:
     """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody).
 
     ``init``: start from this fit (the previous frame); otherwise the root is placed from the
     triangulated hips and shoulders, with the PCA shape ``shape`` (M,) when given (a clip's
     known shape; keep it with ``settings.fit_shape = False``), else the mean shape.
+    ``smooth_to``: a fit (the previous frame's) whose pose and place this one should stay
+    near, weighted by ``settings.temporal_weight`` as in monocular tracking (translation in
+    units of 10 cm).
     """
     with single_thread():
-        return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape)
+        return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape,
+                    smooth_to)
 
 
-def _fit(observations, cameras, s, sp, init, shape=None) -> MultiViewFit:
+def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> MultiViewFit:
     t_start = time.perf_counter()
     bm = body_model()
     dt = torch.float64
@@ -108,6 +113,9 @@ def _fit(observations, cameras, s, sp, init, shape=None) -> MultiViewFit:
     z.requires_grad_(True)
     rot.requires_grad_(True)
     trans.requires_grad_(True)
+    if smooth_to is not None:
+        prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
+        prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
     def energy(stage):
         out = poser((z * sigma)[None], rot[None])
@@ -121,6 +129,10 @@ def _fit(observations, cameras, s, sp, init, shape=None) -> MultiViewFit:
             e = e + ev / len(views)
             for k, v in tv.items():
                 terms[k] = terms.get(k, 0.0) + v / len(views)
+        if smooth_to is not None:
+            e_t = ((rot - prev_rot) ** 2).sum() + (((trans - prev_trans) / 0.1) ** 2).sum()
+            e = e + s.temporal_weight * 0.01 * e_t
+            terms["temporal"] = float(e_t.detach())
         e = add_body_priors(e, z, rot, s)
         terms["total"] = float(e.detach())
         return e, terms

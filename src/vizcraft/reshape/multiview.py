@@ -10,7 +10,9 @@ Tracking fits one body (PCA shape, 13 joint rotations, a world translation, metr
 views of a frame at once (:func:`~vizcraft.body.fit_multiview.fit_multiview`: perspective
 projection, so the metric scale is observed): shape and pose on the first ``shape_frames``
 frames, whose median shape becomes the clip's, then pose only, each frame from the previous
-one. The track (``.npz``) is saved every few frames and a rerun resumes it.
+one and kept near it by the temporal term; a frame whose keypoints the short per-frame
+schedule leaves behind (a fast limb) is refitted with the longer one, as in monocular
+tracking. The track (``.npz``) is saved every few frames and a rerun resumes it.
 
 Reshaping warps every view with the same edit of the clip's shape, each view through its own
 projection of the tracked body, writing one output per camera.
@@ -36,7 +38,7 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
-from .track import pack_blobs, unpack_blobs
+from .track import RECOVER_ITERATIONS, RecoveryGate, pack_blobs, unpack_blobs
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -268,6 +270,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
+    gate = RecoveryGate()
     prev: MultiViewFit | None = None
     if track.done and track.ok[track.done - 1]:
         k = track.done - 1
@@ -292,7 +295,15 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 else:
                     init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
                                                                  prev.translation, prev.vertices, prev.keypoints)
-                    fit = fit_multiview(observations, mv.cameras, follow if shape_phase else follow_fixed, init=init)
+                    settings_k = follow if shape_phase else follow_fixed
+                    fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev)
+                    if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
+                        # a fast movement left the short schedule behind (as in track_video)
+                        longer = FitSettings(**{**settings_k.__dict__, "iterations": RECOVER_ITERATIONS})
+                        again = fit_multiview(observations, mv.cameras, longer, init=fit, smooth_to=prev)
+                        if again.losses["total"] < fit.losses["total"]:
+                            fit = again
+                gate.record(fit.losses.get("keypoints"))
             except ValueError as e:
                 track.reasons[idx] = f"frame {idx}: {e}"
         if fit is None:

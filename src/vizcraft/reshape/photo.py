@@ -111,9 +111,26 @@ def _outward_normals(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
 
 
-def outside_distance(mask: np.ndarray) -> np.ndarray:
-    """(H, W) float32 distance (px) from each pixel to the person's mask (0 inside)."""
-    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+# How far from the person the warp's anchors and falloff look, in person heights (the
+# falloff ends at 0.15, the anchor grid starts at 0.16).
+DISTANCE_REACH = 0.2
+
+
+def outside_distance(mask: np.ndarray, limit: float | None = None) -> np.ndarray:
+    """(H, W) float32 distance (px) from each pixel to the person's mask (0 inside).
+    ``limit`` (px): only distances up to it are needed; farther pixels get ``limit + 1``
+    (computed in the mask's box grown by ``limit``: a fraction of the frame's cost)."""
+    if limit is None or not mask.any():
+        return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    h, w = mask.shape
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    pad = int(np.ceil(limit)) + 2
+    y0, y1 = max(0, rows[0] - pad), min(h, rows[-1] + 1 + pad)
+    x0, x1 = max(0, cols[0] - pad), min(w, cols[-1] + 1 + pad)
+    out = np.full((h, w), limit + 1.0, np.float32)
+    inner = cv2.distanceTransform((~mask[y0:y1, x0:x1]).astype(np.uint8), cv2.DIST_L2, 5)
+    out[y0:y1, x0:x1] = np.minimum(inner, limit + 1.0)
+    return out
 
 
 def background_anchors(mask: np.ndarray, height_px: float, margin: float = 0.08,
@@ -143,9 +160,15 @@ def background_falloff(mask: np.ndarray, height_px: float, inner: float = 0.08,
     """(H, W) float32 weight: 1 within ``inner`` x person height of the mask, 0 beyond
     ``outer``, smooth in between. Multiplying the warp's displacement by it leaves the far
     background exactly where it was (straight lines stay straight)."""
-    dist = outside_distance(mask) if dist is None else dist
-    t = np.clip((outer * height_px - dist) / max((outer - inner) * height_px, 1e-6), 0, 1)
-    return (t * t * (3 - 2 * t)).astype(np.float32)
+    dist = outside_distance(mask, DISTANCE_REACH * height_px) if dist is None else dist
+    near = dist < outer * height_px
+    out = np.zeros(mask.shape, np.float32)
+    rows, cols = np.flatnonzero(near.any(1)), np.flatnonzero(near.any(0))
+    if len(rows):                       # the rest is 0: compute the person's box only
+        box = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        t = np.clip((outer * height_px - dist[box]) / max((outer - inner) * height_px, 1e-6), 0, 1)
+        out[box] = t * t * (3 - 2 * t)
+    return out
 
 
 def apply_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
@@ -154,17 +177,27 @@ def apply_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = 
     """(warped image, (map_x, map_y)) of the MLS warp ``src -> dst`` with a pinned border,
     its displacement scaled by ``falloff`` (H, W) where given."""
     h, w = image.shape[:2]
-    # ~6000 grid points whatever the size: the displacement field is smooth at body scale.
-    step = grid_step or max(6, int(round(np.sqrt(w * h / 6000.0))))
+    # ~4000 grid points whatever the size: the displacement field is smooth at body scale
+    # (a finer grid closes no more of the gap to the edited body, tested down to 2 px).
+    step = grid_step or max(6, int(round(np.sqrt(w * h / 4000.0))))
     active = None if falloff is None else falloff > 0
     map_x, map_y = backward_map(w, h, src, dst, kind, step, anchors, active=active)
-    if falloff is not None:
-        xs = np.arange(w, dtype=np.float32)[None, :]
-        ys = np.arange(h, dtype=np.float32)[:, None]
-        map_x = xs + (map_x - xs) * falloff
-        map_y = ys + (map_y - ys) * falloff
-    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out, (map_x, map_y)
+    if falloff is None:
+        out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out, (map_x, map_y)
+    # outside the falloff's support the map is the identity: scale and resample its box only
+    out = image.copy()
+    ident_x = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w)).copy()
+    ident_y = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)).copy()
+    rows, cols = np.flatnonzero(active.any(1)), np.flatnonzero(active.any(0))
+    if len(rows):
+        box = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        f = falloff[box]
+        ident_x[box] += (map_x[box] - ident_x[box]) * f
+        ident_y[box] += (map_y[box] - ident_y[box]) * f
+        out[box] = cv2.remap(image, ident_x[box], ident_y[box], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+    return out, (ident_x, ident_y)
 
 
 @dataclass
@@ -234,7 +267,7 @@ class PreparedWarp:
         outline_mask = mask if mask is not None else fit.silhouette()
         self.controls = PersonControls(fit, mask=mask)
         if anchors:
-            dist = outside_distance(outline_mask)
+            dist = outside_distance(outline_mask, DISTANCE_REACH * fit.height_px)
             self.anchors = background_anchors(outline_mask, fit.height_px, dist=dist)
             self.falloff = background_falloff(outline_mask, fit.height_px, dist=dist)
         else:

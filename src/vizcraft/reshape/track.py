@@ -41,15 +41,37 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
 
-__all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError"]
+__all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError",
+           "RecoveryGate"]
 
 log = logging.getLogger(__name__)
 TRACK_VERSION = 2
-# After the short per-frame schedule, a keypoint energy above this (robust, ~0.01-0.03 when
-# the body follows its detections) means a fast movement left the pose behind: refit it with
+# After the short per-frame schedule, a keypoint energy above this floor and above twice the
+# clip's usual (the median of the frames before; ~0.01-0.03 monocular, ~0.05 over four views
+# whose side views detect worse) means a fast movement left the pose behind: refit it with
 # the longer schedule below (stages 1-3 of the photo fitter).
 RECOVER_KEYPOINT_ENERGY = 0.05
 RECOVER_ITERATIONS = (0, 60, 40, 60)
+
+
+class RecoveryGate:
+    """Decides which frames the longer schedule refits: those whose keypoint energy after
+    the short schedule exceeds ``floor`` and twice the median of the last ``window`` frames'
+    (None: never)."""
+
+    def __init__(self, floor: float | None = RECOVER_KEYPOINT_ENERGY, window: int = 20):
+        self.floor, self.window, self.history = floor, window, []
+
+    def needs_refit(self, energy: float) -> bool:
+        if self.floor is None:
+            return False
+        usual = float(np.median(self.history[-self.window:])) if self.history else 0.0
+        return energy > max(self.floor, 2.0 * usual)
+
+    def record(self, energy: float | None) -> None:
+        """Note an accepted frame's keypoint energy (None: a fit that has none)."""
+        if energy is not None:
+            self.history.append(float(energy))
 
 
 class TrackError(ValueError):
@@ -251,7 +273,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (:class:`~vizcraft.reshape.constraints.PointConstraints`). ``search_threshold``: a limb
     whose keypoint error exceeds this fraction of the person's height after the local fit is
     searched globally (None: never). ``recover_threshold``: a frame whose keypoint energy after
-    the short schedule exceeds this is refitted with a longer one (None: never)."""
+    the short schedule exceeds this (and twice the clip's usual) is refitted with a longer one
+    (None: never; see :class:`RecoveryGate`)."""
     from .global_search import refine_bad_chains
 
     from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
@@ -332,6 +355,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             attach(track.fit(k), int(frames_idx[k]))
 
     shapes = []
+    gate = RecoveryGate(recover_threshold)
     prev: BodyFit | None = track.fit(track.done - 1) if track.done and track.ok[track.done - 1] else None
     if track.done:
         shapes = [track.lam] * min(track.done, shape_frames)
@@ -365,7 +389,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 settings_k = follow if shape_phase else follow_fixed
                 fit = fit_person(obs, settings_k, init=init,
                                  points=points, smooth_to=prev, constraints=constrained(idx))
-                if recover_threshold is not None and fit.losses.get("keypoints", 0.0) > recover_threshold:
+                if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
                     # a fast movement: the short schedule stopped short of the detections;
                     # the photo fitter's pose schedule from here (no feature terms: the
                     # features of a fast limb are the least reliable)
@@ -377,6 +401,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     if without_points(again) < without_points(fit):
                         fit = again
                         track.recovered.append(idx)
+            gate.record(fit.losses.get("keypoints"))
             if search_threshold is not None:
                 settings_k = follow if shape_phase else follow_fixed     # (a restart sets none)
 
