@@ -102,7 +102,9 @@ def main() -> None:
         per_frame = np.diff([t0] + times)
         result["tracking"] = {"s_per_frame_median": round(float(np.median(per_frame)), 3),
                               "s_first_frame": round(float(per_frame[0]), 2),
-                              "s_total": round(t_total, 1)}
+                              "s_total": round(t_total, 1),
+                              "frames_refitted_longer": len(track.recovered),
+                              "frames_searched": len(track.searched)}
         t0 = time.perf_counter()
         reshape_video(src, track, EDIT, Path(tmp) / "out.mp4")
         t_pipe = time.perf_counter() - t0
@@ -119,6 +121,8 @@ def main() -> None:
             "joint_error_pct_height_max": round(100 * max(errs), 2),
             "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
             "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
+            "per_frame": {"silhouette_iou": [round(x, 3) for x in ious],
+                          "symdiff_closed": [round(x, 3) for x in closed]},
         }
     result["four_view"] = four_view(args.views_frames)
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]

@@ -83,22 +83,26 @@ def _mls(v: np.ndarray, p: np.ndarray, q: np.ndarray, kind: str, alpha: float) -
     q_star = (w @ q) / wsum[:, None]
     vp = v - p_star
     if kind == "affine":
-        # M = (sum w ph^T ph)^-1 sum w ph^T qh, per point.
+        # M = (sum w ph^T ph)^-1 sum w ph^T qh, per point, written for the displacements
+        # d = q - p: f(v) = v + (vp A^-1) D + d*, with D = sum w ph^T dh. Identical controls
+        # then give exactly no displacement, however badly conditioned A is near a control.
+        d = q - p
+        d_star = q_star - p_star
         pp = w @ np.c_[p[:, 0] * p[:, 0], p[:, 0] * p[:, 1], p[:, 1] * p[:, 1]]
-        pq = w @ np.c_[p[:, 0] * q[:, 0], p[:, 0] * q[:, 1], p[:, 1] * q[:, 0], p[:, 1] * q[:, 1]]
+        pd = w @ np.c_[p[:, 0] * d[:, 0], p[:, 0] * d[:, 1], p[:, 1] * d[:, 0], p[:, 1] * d[:, 1]]
         a00 = pp[:, 0] - wsum * p_star[:, 0] ** 2
         a01 = pp[:, 1] - wsum * p_star[:, 0] * p_star[:, 1]
         a11 = pp[:, 2] - wsum * p_star[:, 1] ** 2
-        b00 = pq[:, 0] - wsum * p_star[:, 0] * q_star[:, 0]
-        b01 = pq[:, 1] - wsum * p_star[:, 0] * q_star[:, 1]
-        b10 = pq[:, 2] - wsum * p_star[:, 1] * q_star[:, 0]
-        b11 = pq[:, 3] - wsum * p_star[:, 1] * q_star[:, 1]
+        b00 = pd[:, 0] - wsum * p_star[:, 0] * d_star[:, 0]
+        b01 = pd[:, 1] - wsum * p_star[:, 0] * d_star[:, 1]
+        b10 = pd[:, 2] - wsum * p_star[:, 1] * d_star[:, 0]
+        b11 = pd[:, 3] - wsum * p_star[:, 1] * d_star[:, 1]
         det = a00 * a11 - a01 * a01
         det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-        # (vp A^-1) B with A^-1 = [[a11, -a01], [-a01, a00]] / det
+        # (vp A^-1) D with A^-1 = [[a11, -a01], [-a01, a00]] / det
         u0 = (vp[:, 0] * a11 - vp[:, 1] * a01) / det
         u1 = (-vp[:, 0] * a01 + vp[:, 1] * a00) / det
-        return np.c_[u0 * b00 + u1 * b10, u0 * b01 + u1 * b11] + q_star
+        return v + np.c_[u0 * b00 + u1 * b10, u0 * b01 + u1 * b11] + d_star
     # similarity / rigid: f(v) = sum_i qh_i A_i (/ mu) = s1 vp + s2 vp_perp with
     # s1 = sum w qh.ph, s2 = sum w ph x qh, mu = sum w |ph|^2.
     mom = w @ np.c_[(p * q).sum(1), p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0], (p * p).sum(1)]
