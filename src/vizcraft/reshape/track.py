@@ -11,7 +11,9 @@ feature-track and temporal terms, initialised from the previous frame:
    median becomes the clip's shape), then pose only, every frame from the previous one;
 4. optionally the user's point tracks (:mod:`vizcraft.reshape.constraints`), each attached
    to the vertex under its first point and followed from then on;
-5. a global search (:mod:`vizcraft.reshape.global_search`) for limbs whose keypoint error
+5. a frame whose keypoint energy stays high after the short per-frame schedule (a fast
+   movement) is refitted with the longer one (:class:`RecoveryGate`);
+6. a global search (:mod:`vizcraft.reshape.global_search`) for limbs whose keypoint error
    stays above a threshold after the local fit (a fast swing leaves the local optimiser
    behind): their joint rotations are sampled, scored in one batch, and the best seeds a
    short refit.
