@@ -10,7 +10,7 @@ body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
 2 cm) and the same closure in every view.
 
-    .venv/bin/python benchmarks/reshape_video.py [--frames 20] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
+    .venv/bin/python benchmarks/reshape_video.py [--frames 30] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
         [--views-frames 12]
 """
 
@@ -79,7 +79,7 @@ def main() -> None:
 
     default_mocap = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap" / "cmu_via_bvh11" / "131_02.bvh"
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--width", type=int, default=480)
     ap.add_argument("--height", type=int, default=600)
     ap.add_argument("--mocap", type=Path, default=default_mocap if default_mocap.is_file() else None)
@@ -100,7 +100,12 @@ def main() -> None:
         track = track_video(src, progress=lambda d, total: times.append(time.perf_counter()))
         t_total = time.perf_counter() - t0
         per_frame = np.diff([t0] + times)
+        shape_frames = 20      # track_video's default: shape and pose, then pose only
         result["tracking"] = {"s_per_frame_median": round(float(np.median(per_frame)), 3),
+                              "s_per_frame_mean": round(float(np.mean(per_frame[1:])), 3),
+                              "s_per_frame_median_shape_phase": round(float(np.median(per_frame[1:shape_frames])), 3),
+                              "s_per_frame_median_pose_phase": (round(float(np.median(per_frame[shape_frames:])), 3)
+                                                                if n > shape_frames else None),
                               "s_first_frame": round(float(per_frame[0]), 2),
                               "s_total": round(t_total, 1),
                               "frames_refitted_longer": len(track.recovered),

@@ -5,9 +5,12 @@ carries its orientation. The energy, minimised with torch autograd (Adam, in sta
 
 * keypoints: Anny's regressed keypoints against the detector's (or the user's), robust
   (Geman-McClure) and weighted by confidence, in units of the person's pixel height;
-* silhouette: projected vertices outside the mask (distance transform of the outside) and
-  mask boundary points far from every projected vertex (the model must reach the outline) -
-  the thesis's closest-point silhouette term, both directions;
+* silhouette: projected vertices outside the mask (distance transform of the outside), the
+  body's own outline vertices (those on its rendered silhouette's boundary, found again every
+  few iterations) off the mask's outline, and mask boundary points far from every outline
+  vertex - the thesis's closest-point silhouette term, both directions, on the outline itself
+  (with any vertex standing in for the outline, the sparse vertex sample left the fitted
+  silhouette 2-4 % of IoU short of the true pose's);
 * priors: PCA shape coefficients in population standard deviations, joint rotations, and
   soft limits that keep knees and elbows from bending backwards.
 
@@ -22,6 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from ..geometry.camera import OrthoCamera, PinholeCamera
 from .detect import PersonObservation
@@ -39,6 +43,7 @@ KEYPOINT_WEIGHTS = {"nose": 0.5, "left_eye": 0.3, "right_eye": 0.3, "left_ear": 
                     "right_small_toe": 0.0, "left_heel": 0.4, "right_heel": 0.4}
 
 _J = {name: i for i, name in enumerate(POSE_JOINTS)}
+SCALE_STEP = 0.02     # temporal term: a frame-to-frame change of the camera scale, relative
 
 
 @dataclass
@@ -54,6 +59,11 @@ class FitSettings:
     fit_shape: bool = True
     n_silhouette_vertices: int = 5000
     n_boundary_points: int = 500
+    # silhouette: the body's own outline vertices (those on its rendered silhouette's
+    # boundary) must lie on the person's outline; re-found every ``outline_every`` iterations
+    # (0 vertices: the older term, the outline reached by any vertex)
+    n_outline_vertices: int = 400
+    outline_every: int = 20
     seed: int = 0
     temporal_weight: float = 2.0      # tracking: pull towards the previous frame's pose
     depth_weight: float = 0.5         # a given 3D pose: relative joint depths (per 10 cm)
@@ -157,6 +167,49 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
     return _POSERS[key]
 
 
+def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: FitSettings):
+    """``pose(stage, rot)``: the poser's output for shape ``z * sigma`` in pose ``rot`` (13, 3),
+    the shape's state computed once for the stages that hold the shape fixed (all but a
+    shape-fitting stage 3), which saves most of the cost of an iteration."""
+    held = {}
+
+    def pose(stage: int, rot: torch.Tensor, extra: dict | None = None):
+        if stage >= 3 and s.fit_shape:
+            return poser.pose(poser.shape_state((z * sigma)[None]), rot[None], extra=extra)
+        if "state" not in held:
+            with torch.no_grad():
+                held["state"] = poser.shape_state((z * sigma)[None])
+        return poser.pose(held["state"], rot[None], extra=extra)
+    return pose
+
+
+class Outline:
+    """The fitted body's outline vertices in one view (:func:`~vizcraft.body.outline.
+    contour_vertices` on its rendered silhouette), found again every ``every`` calls of
+    :meth:`vertices` as the pose changes. ``project(points)`` maps (N, 3) model points to
+    pixels with the current camera."""
+
+    def __init__(self, poser: FastPoser, image_size, n: int, every: int):
+        self.poser, self.image_size, self.n, self.every = poser, image_size, n, max(1, every)
+        self.calls, self.set = 0, None
+
+    def vertices(self, posed, stage: int, rot: torch.Tensor, camera) -> dict | None:
+        """The :meth:`FastPoser.vertex_set` of the outline (None: none found); ``camera()``
+        gives the current camera (an OrthoCamera or PinholeCamera) and the translation."""
+        from .outline import contour_vertices
+
+        if self.set is None or self.calls % self.every == 0:
+            with torch.no_grad():
+                full = posed(stage, rot.detach(), extra=self.poser.all_vertices())["extra"][0].numpy()
+            cam, translation = camera()
+            full = full + translation
+            sil = silhouette_of(full, cam, self.image_size)
+            ids = contour_vertices(full, cam, self.image_size, self.n, silhouette=sil)
+            self.set = self.poser.vertex_set(ids) if len(ids) >= 10 else None
+        self.calls += 1
+        return self.set
+
+
 def fit_vertex_ids(settings: FitSettings | None = None, space: ShapeSpace | None = None) -> np.ndarray:
     """The model vertices the fitter evaluates (feature points must attach to these)."""
     s = settings or FitSettings()
@@ -201,14 +254,20 @@ class ViewTerms:
         if self.use_sil:
             outside = cv2.distanceTransform((~obs.mask).astype(np.uint8), cv2.DIST_L2, 5)
             self.dt_out = torch.as_tensor(outside / self.h_px, dtype=dt)[None, None]
+            m8 = obs.mask.astype(np.uint8)
+            edge = m8 - cv2.erode(m8, np.ones((3, 3), np.uint8))
+            to_edge = cv2.distanceTransform(1 - edge, cv2.DIST_L2, 5)
+            self.dt_edge = torch.as_tensor(to_edge / self.h_px, dtype=dt)[None, None]
             contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                            cv2.CHAIN_APPROX_NONE)
             boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
             if len(boundary) > s.n_boundary_points:
                 boundary = boundary[np.linspace(0, len(boundary) - 1, s.n_boundary_points).astype(int)]
+            self.boundary_np = boundary
             self.boundary = torch.as_tensor(boundary, dtype=dt)
 
-    def energy(self, kp2: torch.Tensor, uv: torch.Tensor | None, stage: int):
+    def energy(self, kp2: torch.Tensor, uv: torch.Tensor | None, stage: int,
+               outline_uv: torch.Tensor | None = None):
         s, h_px = self.s, self.h_px
         r2 = ((kp2 - self.kp_obs) ** 2).sum(-1) / h_px ** 2
         # Wide robust scales first (nearly least squares: far-off limbs still pull), then the
@@ -222,10 +281,20 @@ class ViewTerms:
             eps = 1.0 / h_px
             d_out = _sample_grid(self.dt_out, uv, self.w, self.h)
             e_out = (torch.sqrt(d_out ** 2 + eps ** 2) - eps).mean()
-            d = torch.cdist(self.boundary, uv).min(1).values / h_px
-            e_cover = (torch.sqrt(d ** 2 + eps ** 2) - eps).mean()
+            # each boundary point to its nearest projected (outline) vertex: the pairing from
+            # a k-d tree (no gradient needed), the distance differentiable through the vertex
+            reach = uv if outline_uv is None else outline_uv
+            nearest = cKDTree(reach.detach().numpy()).query(self.boundary_np)[1]
+            d2 = ((self.boundary - reach[torch.as_tensor(nearest)]) ** 2).sum(-1) / h_px ** 2
+            e_cover = (torch.sqrt(d2 + eps ** 2) - eps).mean()
             e = e + s.silhouette_weight * (e_out + e_cover)
             terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
+            if outline_uv is not None:
+                # the body's outline vertices on the person's outline (either side of it)
+                d_edge = _sample_grid(self.dt_edge, outline_uv, self.w, self.h)
+                e_edge = (torch.sqrt(d_edge ** 2 + eps ** 2) - eps).mean()
+                e = e + s.silhouette_weight * e_edge
+                terms["edge"] = float(e_edge.detach())
         return e, terms
 
 
@@ -345,13 +414,22 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
         prev_off = torch.as_tensor(smooth_to.camera.offset, dtype=dt)
+    posed = held_shape_poser(poser, z, sigma, s)
+    outline = Outline(poser, (w, h), s.n_outline_vertices, s.outline_every) \
+        if s.n_outline_vertices > 0 and view.use_sil else None
+
+    def current_camera():
+        return OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0
+
     def energy(stage: int):
         off = off_n * h_px
-        out = poser((z * sigma)[None], rot[None])
+        extra = outline.vertices(posed, stage, rot, current_camera) if stage >= 3 and outline else None
+        out = posed(stage, rot, extra)
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
         uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
-        e, terms = view.energy(kp2, uv, stage)
+        uv_outline = scale * out["extra"][0, :, :2] * flip + off if extra is not None else None
+        e, terms = view.energy(kp2, uv, stage, uv_outline)
         if depth is not None:
             target, known, hips = depth
             kz = out["keypoints"][0, :, 2]
@@ -373,7 +451,9 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             e = e + s.constraint_weight * e_c
             terms["constraints"] = float(e_c.detach())
         if smooth_to is not None:
-            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) ** 2) \
+            # the scale in steps of 2 %: a person's distance changes slowly, and a free scale
+            # trades off against the body's size and the limbs' poses frame by frame
+            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) / SCALE_STEP) ** 2 \
                 + (((off - prev_off) / h_px) ** 2).sum()
             e = e + s.temporal_weight * 0.01 * e_t
             terms["temporal"] = float(e_t.detach())

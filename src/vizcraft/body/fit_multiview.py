@@ -18,7 +18,7 @@ import torch
 
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import FitSettings, ViewTerms, _poser, add_body_priors, run_stages, single_thread
+from .fit import FitSettings, ViewTerms, _poser, add_body_priors, held_shape_poser, run_stages, single_thread
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -117,8 +117,10 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
+    posed = held_shape_poser(poser, z, sigma, s)
+
     def energy(stage):
-        out = poser((z * sigma)[None], rot[None])
+        out = posed(stage, rot)
         verts = out["vertices"][0] + trans
         kps = out["keypoints"][0] + trans
         e = 0.0

@@ -1,0 +1,75 @@
+"""The body's outline in a view: which model vertices lie on its silhouette's boundary.
+
+Both the fitter's silhouette term (those vertices must lie on the person's outline) and the
+warp's outline controls (they move the outline) need them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .model import body_model
+
+__all__ = ["contour_vertices", "farthest_points"]
+
+
+def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
+    """Indices of ``k`` points spread by farthest-point sampling, starting from the point
+    farthest from the centroid (deterministic)."""
+    k = min(k, len(points))
+    chosen = [int(np.argmax(((points - points.mean(0)) ** 2).sum(1)))]
+    d = ((points - points[chosen[0]]) ** 2).sum(1)
+    for _ in range(k - 1):
+        chosen.append(int(np.argmax(d)))
+        d = np.minimum(d, ((points - points[chosen[-1]]) ** 2).sum(1))
+    return np.array(chosen)
+
+
+def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
+                     grazing: float = 0.15, silhouette: np.ndarray | None = None) -> np.ndarray:
+    """Ids of up to ``n`` visible vertices on the body's outline in this view.
+
+    A vertex is on the outline when its normal is nearly perpendicular to the viewing ray
+    (``|cos| < grazing``) and visible when no other part of the body lies in front of it (a
+    z-buffer splatted from all vertices). The outline moves most when the body changes, so
+    these controls make the warp follow it; hidden ones (an arm in front of the torso) are
+    left out so they do not drag what covers them. Spread evenly in the image by
+    farthest-point sampling.
+
+    ``silhouette`` (H, W) bool, optional: the body's rendered silhouette in this view. Then a
+    vertex is visible on the outline when it projects within 1.5 px of the silhouette's
+    boundary - exact in the narrow gaps under the arms and between the thighs, where the
+    splatted z-buffer lets the nearer part hide the other side's outline.
+    """
+    from ..render.human import vertex_normals
+
+    v = np.asarray(vertices, float)
+    w, h = image_size
+    uv = camera.project(v)
+    cam_pts = v @ np.asarray(camera.R).T + (np.asarray(camera.t) if hasattr(camera, "t") else 0.0)
+    depth = cam_pts[:, 2]
+    if hasattr(camera, "K"):
+        rays = cam_pts / np.maximum(np.linalg.norm(cam_pts, axis=1, keepdims=True), 1e-12)
+    else:
+        rays = np.tile([0.0, 0.0, 1.0], (len(v), 1))
+    normals = vertex_normals(v, body_model().faces) @ np.asarray(camera.R).T
+    cos = (normals * rays).sum(1)
+    ui = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    if silhouette is not None:
+        sil = silhouette.astype(np.uint8)
+        boundary = sil - cv2.erode(sil, np.ones((3, 3), np.uint8))
+        to_boundary = cv2.distanceTransform(1 - boundary, cv2.DIST_L2, 3)
+        on_outline = to_boundary[ui[:, 1], ui[:, 0]] <= 1.5
+        cand = np.flatnonzero((np.abs(cos) < grazing) & on_outline & inside)
+        return np.sort(cand[farthest_points(uv[cand], n)]) if len(cand) else cand
+    zbuf = np.full((h, w), np.inf, np.float32)
+    np.minimum.at(zbuf, (ui[:, 1], ui[:, 0]), depth.astype(np.float32))
+    zbuf = cv2.erode(zbuf, np.ones((5, 5), np.uint8))     # fill gaps between splats
+    size = np.ptp(v, axis=0).max()
+    visible = depth <= zbuf[ui[:, 1], ui[:, 0]] + 0.02 * size
+    cand = np.flatnonzero((np.abs(cos) < grazing) & visible & inside)
+    if len(cand) == 0:
+        return cand
+    return np.sort(cand[farthest_points(uv[cand], n)])
