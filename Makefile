@@ -37,7 +37,7 @@ test: $(STAMP) browser
 	@# build the body model and shape space caches once, in one process, before the
 	@# parallel test workers need them (seconds when cached; ~1.5 min on a fresh machine)
 	$(PY) -c "from vizcraft.body.shape_space import shape_space; shape_space()"
-	$(PY) -m pytest -q -n 2 --timeout=900
+	$(PY) -m pytest -q -n 2 --timeout=900 --durations=15
 
 bench: $(STAMP)
 	$(PY) benchmarks/analysis.py

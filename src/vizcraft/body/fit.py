@@ -56,18 +56,24 @@ class FitSettings:
     shape_prior: float = 0.002
     pose_prior: float = 0.002
     upright_prior: float = 0.001
+    # the spine's twist about the vertical: hips and shoulders turn together unless the image
+    # says otherwise (one view barely tells a turn of the hips from its mirror image)
+    twist_prior: float = 0.02
     fit_shape: bool = True
     n_silhouette_vertices: int = 5000
     n_boundary_points: int = 500
     # silhouette: the body's own outline vertices (those on its rendered silhouette's
     # boundary) must lie on the person's outline; re-found every ``outline_every`` iterations
     # (0 vertices: the older term, the outline reached by any vertex)
-    n_outline_vertices: int = 400
-    outline_every: int = 20
+    n_outline_vertices: int = 800
+    outline_every: int = 10
     seed: int = 0
     temporal_weight: float = 2.0      # tracking: pull towards the previous frame's pose
     depth_weight: float = 0.5         # a given 3D pose: relative joint depths (per 10 cm)
-    point_weight: float = 1.0         # tracking: feature tracks attached to model vertices
+    # tracking: feature tracks attached to model vertices (they tell a turn from its mirror
+    # image, which the outline and keypoints of one view barely do; 1 -> 3 closed 0.67 -> 0.75
+    # of the edit's gap on average over the 30-frame benchmark clip)
+    point_weight: float = 3.0
     constraint_weight: float = 5.0    # tracking: the user's point tracks (constraints file)
 
 
@@ -309,6 +315,7 @@ def add_body_priors(e: torch.Tensor, z: torch.Tensor, rot: torch.Tensor, s: FitS
     e_pose = s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
     # people mostly stand upright: a weak prior against pitching or rolling the whole body
     e_pose = e_pose + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
+    e_pose = e_pose + s.twist_prior * rot[_J["spine03"], 1] ** 2
     # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
     e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in _KNEES_ELBOWS)
     return e + e_shape + e_pose + 0.05 * e_limit

@@ -302,7 +302,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                       np.zeros(n), [b""] * n, {}, 0)
 
     # Frame to frame the body moves little: fewer vertices and iterations than a photo fit.
-    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
+    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300,
+                                   n_outline_vertices=400, outline_every=20)
     first = FitSettings(**{**base.__dict__})
     follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
     follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
