@@ -42,7 +42,7 @@ def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str =
     """Deform ``points`` (N, 2) by the MLS transform of controls ``src`` -> ``dst`` (C, 2).
 
     Vectorised over all points at once (float32; memory ~ 4 N C floats). A point on a control
-    maps exactly onto its target.
+    maps exactly onto its target, and one within :data:`NEAR_CONTROL` of it moves with it.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown MLS kind {kind!r}; choose from {KINDS}")
@@ -60,36 +60,48 @@ def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str =
     return (_mls(v, p, q, kind, alpha) * scale + centre).astype(np.float32)
 
 
+# A point this close to a control (in the centred unit coordinates of :func:`mls_deform`,
+# ~0.3 px for a person 500 px tall) moves with that control: its weight dominates the
+# moments so completely that their float32 differences lose every digit (a 1e17 px
+# displacement in about one frame in a hundred otherwise).
+NEAR_CONTROL = 1e-3
+
+
 def _mls(v: np.ndarray, p: np.ndarray, q: np.ndarray, kind: str, alpha: float) -> np.ndarray:
-    # All sums below are weighted moments of the controls, so each is one (N, C) @ (C, k)
+    # All sums below are weighted moments of the controls, so they are one (N, C) @ (C, k)
     # product: sum_i w_i (p_i - p*)(q_i - q*)^T = sum_i w_i p_i q_i^T - W p* q*^T.
     dx = v[:, 0:1] - p[None, :, 0]
     dy = v[:, 1:2] - p[None, :, 1]
     d2 = dx * dx
     d2 += dy * dy
-    on_control = d2 < 1e-12
+    near = d2 < NEAR_CONTROL ** 2
+    nearest = np.argmax(near, axis=1)           # the (first) close control, where there is one
+    near = near.any(1)
     np.maximum(d2, 1e-12, out=d2)
     if alpha == 1.0:
         w = np.reciprocal(d2, out=d2)
     elif alpha == 1.5:                  # the default: sqrt and a product beat a general power
-        w = np.reciprocal(np.sqrt(d2) * d2, out=d2)
+        w = np.sqrt(d2)
+        w *= d2
+        w = np.reciprocal(w, out=w)
     else:
         w = d2 ** -alpha
-    if on_control.any():        # exact interpolation at the controls
-        rows = on_control.any(1)
-        w[rows] = on_control[rows]
-    wsum = w.sum(1)
-    p_star = (w @ p) / wsum[:, None]                                       # (N, 2)
-    q_star = (w @ q) / wsum[:, None]
+    d = q - p
+    if kind == "affine":
+        cols = [p, d, p[:, 0] * p[:, 0], p[:, 0] * p[:, 1], p[:, 1] * p[:, 1],
+                p[:, 0] * d[:, 0], p[:, 0] * d[:, 1], p[:, 1] * d[:, 0], p[:, 1] * d[:, 1]]
+    else:
+        cols = [p, q, (p * q).sum(1), p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0], (p * p).sum(1)]
+    m = w @ np.c_[tuple([np.ones(len(p))] + cols)].astype(np.float32)   # one pass over w
+    wsum = m[:, 0]
+    p_star = m[:, 1:3] / wsum[:, None]                                     # (N, 2)
     vp = v - p_star
     if kind == "affine":
         # M = (sum w ph^T ph)^-1 sum w ph^T qh, per point, written for the displacements
         # d = q - p: f(v) = v + (vp A^-1) D + d*, with D = sum w ph^T dh. Identical controls
         # then give exactly no displacement, however badly conditioned A is near a control.
-        d = q - p
-        d_star = q_star - p_star
-        pp = w @ np.c_[p[:, 0] * p[:, 0], p[:, 0] * p[:, 1], p[:, 1] * p[:, 1]]
-        pd = w @ np.c_[p[:, 0] * d[:, 0], p[:, 0] * d[:, 1], p[:, 1] * d[:, 0], p[:, 1] * d[:, 1]]
+        d_star = m[:, 3:5] / wsum[:, None]
+        pp, pd = m[:, 5:8], m[:, 8:12]
         a00 = pp[:, 0] - wsum * p_star[:, 0] ** 2
         a01 = pp[:, 1] - wsum * p_star[:, 0] * p_star[:, 1]
         a11 = pp[:, 2] - wsum * p_star[:, 1] ** 2
@@ -102,19 +114,24 @@ def _mls(v: np.ndarray, p: np.ndarray, q: np.ndarray, kind: str, alpha: float) -
         # (vp A^-1) D with A^-1 = [[a11, -a01], [-a01, a00]] / det
         u0 = (vp[:, 0] * a11 - vp[:, 1] * a01) / det
         u1 = (-vp[:, 0] * a01 + vp[:, 1] * a00) / det
-        return v + np.c_[u0 * b00 + u1 * b10, u0 * b01 + u1 * b11] + d_star
-    # similarity / rigid: f(v) = sum_i qh_i A_i (/ mu) = s1 vp + s2 vp_perp with
-    # s1 = sum w qh.ph, s2 = sum w ph x qh, mu = sum w |ph|^2.
-    mom = w @ np.c_[(p * q).sum(1), p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0], (p * p).sum(1)]
-    s1 = mom[:, 0] - wsum * (p_star * q_star).sum(1)
-    s2 = mom[:, 1] - wsum * (p_star[:, 0] * q_star[:, 1] - p_star[:, 1] * q_star[:, 0])
-    vp_perp = np.stack([-vp[:, 1], vp[:, 0]], -1)
-    fvec = s1[:, None] * vp + s2[:, None] * vp_perp
-    if kind == "similarity":
-        mu = mom[:, 2] - wsum * (p_star ** 2).sum(1)
-        return fvec / np.maximum(mu, 1e-12)[:, None] + q_star
-    norm = np.linalg.norm(fvec, axis=1, keepdims=True)
-    return np.linalg.norm(vp, axis=1, keepdims=True) * fvec / np.maximum(norm, 1e-12) + q_star
+        out = v + np.c_[u0 * b00 + u1 * b10, u0 * b01 + u1 * b11] + d_star
+    else:
+        # similarity / rigid: f(v) = sum_i qh_i A_i (/ mu) = s1 vp + s2 vp_perp with
+        # s1 = sum w qh.ph, s2 = sum w ph x qh, mu = sum w |ph|^2.
+        q_star = m[:, 3:5] / wsum[:, None]
+        s1 = m[:, 5] - wsum * (p_star * q_star).sum(1)
+        s2 = m[:, 6] - wsum * (p_star[:, 0] * q_star[:, 1] - p_star[:, 1] * q_star[:, 0])
+        vp_perp = np.stack([-vp[:, 1], vp[:, 0]], -1)
+        fvec = s1[:, None] * vp + s2[:, None] * vp_perp
+        if kind == "similarity":
+            mu = m[:, 7] - wsum * (p_star ** 2).sum(1)
+            out = fvec / np.maximum(mu, 1e-12)[:, None] + q_star
+        else:
+            norm = np.linalg.norm(fvec, axis=1, keepdims=True)
+            out = np.linalg.norm(vp, axis=1, keepdims=True) * fvec / np.maximum(norm, 1e-12) + q_star
+    if near.any():              # exact at the controls, their translation right beside them
+        out[near] = v[near] + d[nearest[near]]
+    return out
 
 
 def border_points(width: int, height: int, per_side: int = 8) -> np.ndarray:
