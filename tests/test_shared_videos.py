@@ -3,6 +3,7 @@ the overlay and output videos. Skipped when the shared data is absent."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -36,4 +37,9 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
                for (_, a), (_, b) in zip(inp.frames(range(4)), out.frames())]
     record_property("run_summary", f"{name}: {inp.info.width}x{inp.info.height}, share of pixels "
                     f"changed per frame {', '.join(f'{c:.3f}' for c in changed)}")
-    assert all(c > 0.0005 for c in changed)
+    # every frame warped: none passed through, and each changed where the same pipeline with
+    # an identity edit changes no pixel by more than 40 levels (the person in the crowded
+    # mmpose clip is ~170 px tall, so +8 kg moves a few hundred edge pixels)
+    report = json.loads((tmp_path / "out.report.json").read_text())
+    assert report["passed_through"] == []
+    assert all(c > 0.0002 for c in changed)

@@ -74,6 +74,7 @@ class FitSettings:
     # image, which the outline and keypoints of one view barely do; 1 -> 3 closed 0.67 -> 0.75
     # of the edit's gap on average over the 30-frame benchmark clip)
     point_weight: float = 3.0
+    point_sigma: float = 0.04         # their robust scale, fraction of body height
     constraint_weight: float = 5.0    # tracking: the user's point tracks (constraints file)
 
 
@@ -189,31 +190,60 @@ def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: 
     return pose
 
 
+def _cropped_view(camera, points: np.ndarray, image_size, margin: int = 4):
+    """``(camera, (width, height))`` of the part of the image around the projected
+    ``points`` (N, 3), a few pixels of margin kept (rendering only the person's box is what
+    keeps the outline search cheap in large photos); None when they fall outside."""
+    uv = camera.project(points)
+    w, h = image_size
+    x0, y0 = np.maximum(np.floor(uv.min(0)).astype(int) - margin, 0)
+    x1, y1 = np.minimum(np.ceil(uv.max(0)).astype(int) + margin + 1, [w, h])
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    if isinstance(camera, PinholeCamera):
+        K = np.array(camera.K, float)
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        crop = PinholeCamera(K, camera.R, camera.t, int(x1 - x0), int(y1 - y0), camera.dist)
+    else:
+        crop = OrthoCamera(camera.scale, np.asarray(camera.offset, float) - [x0, y0], camera.R)
+    return crop, (int(x1 - x0), int(y1 - y0))
+
+
 class Outline:
-    """The fitted body's outline vertices in one view (:func:`~vizcraft.body.outline.
+    """The fitted body's outline vertices in each view (:func:`~vizcraft.body.outline.
     contour_vertices` on its rendered silhouette), found again every ``every`` calls of
-    :meth:`vertices` as the pose changes. ``project(points)`` maps (N, 3) model points to
-    pixels with the current camera."""
+    :meth:`vertices` as the pose changes. ``image_sizes``: (width, height) per view."""
 
-    def __init__(self, poser: FastPoser, image_size, n: int, every: int):
-        self.poser, self.image_size, self.n, self.every = poser, image_size, n, max(1, every)
-        self.calls, self.set = 0, None
+    def __init__(self, poser: FastPoser, image_sizes, n: int, every: int):
+        self.poser, self.image_sizes, self.n, self.every = poser, list(image_sizes), n, max(1, every)
+        self.calls, self.set, self.slices = 0, None, [None] * len(self.image_sizes)
 
-    def vertices(self, posed, stage: int, rot: torch.Tensor, camera) -> dict | None:
-        """The :meth:`FastPoser.vertex_set` of the outline (None: none found); ``camera()``
-        gives the current camera (an OrthoCamera or PinholeCamera) and the translation."""
+    def vertices(self, posed, stage: int, rot: torch.Tensor, cameras):
+        """``(vertex_set, slices)``: one :meth:`FastPoser.vertex_set` of every view's outline
+        vertices (None: none found) and each view's slice of it (None where a view has fewer
+        than 10). ``cameras()`` gives the current ``(camera, translation)`` of each view (an
+        OrthoCamera or PinholeCamera, and the body's (3,) translation in its world)."""
         from .outline import contour_vertices
 
-        if self.set is None or self.calls % self.every == 0:
+        if self.calls % self.every == 0:
             with torch.no_grad():
                 full = posed(stage, rot.detach(), extra=self.poser.all_vertices())["extra"][0].numpy()
-            cam, translation = camera()
-            full = full + translation
-            sil = silhouette_of(full, cam, self.image_size)
-            ids = contour_vertices(full, cam, self.image_size, self.n, silhouette=sil)
-            self.set = self.poser.vertex_set(ids) if len(ids) >= 10 else None
+            ids, self.slices, start = [], [], 0
+            for size, (cam, translation) in zip(self.image_sizes, cameras()):
+                placed = full + translation
+                crop = _cropped_view(cam, placed, size)
+                found = [] if crop is None else contour_vertices(
+                    placed, *crop, self.n, silhouette=silhouette_of(placed, *crop))
+                if len(found) < 10:
+                    self.slices.append(None)
+                    continue
+                ids.append(found)
+                self.slices.append(slice(start, start + len(found)))
+                start += len(found)
+            self.set = self.poser.vertex_set(np.concatenate(ids)) if ids else None
         self.calls += 1
-        return self.set
+        return self.set, self.slices
 
 
 def fit_vertex_ids(settings: FitSettings | None = None, space: ShapeSpace | None = None) -> np.ndarray:
@@ -422,15 +452,15 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
         prev_off = torch.as_tensor(smooth_to.camera.offset, dtype=dt)
     posed = held_shape_poser(poser, z, sigma, s)
-    outline = Outline(poser, (w, h), s.n_outline_vertices, s.outline_every) \
+    outline = Outline(poser, [(w, h)], s.n_outline_vertices, s.outline_every) \
         if s.n_outline_vertices > 0 and view.use_sil else None
 
     def current_camera():
-        return OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0
+        return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
 
     def energy(stage: int):
         off = off_n * h_px
-        extra = outline.vertices(posed, stage, rot, current_camera) if stage >= 3 and outline else None
+        extra = outline.vertices(posed, stage, rot, current_camera)[0] if stage >= 3 and outline else None
         out = posed(stage, rot, extra)
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
@@ -447,7 +477,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         if points is not None and len(points[0]):
             uvp = scale * out["vertices"][0, pt_idx, :2] * flip + off
             rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
-            e_pts = (rp2 / (rp2 + (s.keypoint_sigma) ** 2)).mean()
+            e_pts = (rp2 / (rp2 + s.point_sigma ** 2)).mean()
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
         if constraints is not None:

@@ -18,7 +18,8 @@ import torch
 
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import FitSettings, ViewTerms, _poser, add_body_priors, held_shape_poser, run_stages, single_thread
+from .fit import (FitSettings, Outline, ViewTerms, _poser, add_body_priors, held_shape_poser, run_stages,
+                  single_thread)
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -118,16 +119,29 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
     posed = held_shape_poser(poser, z, sigma, s)
+    with_mask = [v for v in views if v[0].use_sil]
+    outline = Outline(poser, [(c.width, c.height) for _, c in with_mask], s.n_outline_vertices,
+                      s.outline_every) if s.n_outline_vertices > 0 and with_mask else None
+
+    def current_cameras():
+        t = trans.detach().numpy().copy()
+        return [(c, t) for _, c in with_mask]
 
     def energy(stage):
-        out = posed(stage, rot)
+        extra, slices = outline.vertices(posed, stage, rot, current_cameras) \
+            if stage >= 3 and outline else (None, [])
+        out = posed(stage, rot, extra)
         verts = out["vertices"][0] + trans
         kps = out["keypoints"][0] + trans
+        outline_of = {}
+        for (view, cam), part in zip(with_mask, slices):
+            if part is not None and extra is not None:
+                outline_of[id(view)] = _project(out["extra"][0, part] + trans, cam)
         e = 0.0
         terms: dict = {}
         for view, cam in views:
             uv = _project(verts, cam) if stage >= 3 else None
-            ev, tv = view.energy(_project(kps, cam), uv, stage)
+            ev, tv = view.energy(_project(kps, cam), uv, stage, outline_of.get(id(view)))
             e = e + ev / len(views)
             for k, v in tv.items():
                 terms[k] = terms.get(k, 0.0) + v / len(views)

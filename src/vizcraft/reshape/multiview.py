@@ -263,7 +263,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
             mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
 
-    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
+    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300,
+                                   n_outline_vertices=400, outline_every=20)
     follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
     follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
     first_fixed = FitSettings(**{**base.__dict__, "fit_shape": False})
