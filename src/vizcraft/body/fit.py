@@ -27,9 +27,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry.camera import OrthoCamera, PinholeCamera
+from ..geometry.camera import OrthoCamera, PinholeCamera, cropped_camera
 from .detect import PersonObservation
 from .model import KEYPOINTS, POSE_JOINTS, body_model
+from .outline import contour_vertices, distance_to_outline
 from .posing import FastPoser
 from .shape_space import ShapeSpace, shape_space
 
@@ -148,6 +149,12 @@ def _sample_grid(img: torch.Tensor, uv: torch.Tensor, w: int, h: int) -> torch.T
                                            padding_mode="border")[0, 0, 0]
 
 
+def _charbonnier(d2: torch.Tensor, eps: float) -> torch.Tensor:
+    """Smooth L1 of distances given squared (``sqrt(d^2 + eps^2) - eps``): a few pixels off
+    still pull firmly, and the gradient stays finite at zero."""
+    return torch.sqrt(d2 + eps ** 2) - eps
+
+
 class single_thread:
     """Run torch on one thread inside the block: the fitter's many small ops are far faster
     so on a busy two-core machine (thread hand-offs dominate otherwise)."""
@@ -194,20 +201,13 @@ def _cropped_view(camera, points: np.ndarray, image_size, margin: int = 4):
     """``(camera, (width, height))`` of the part of the image around the projected
     ``points`` (N, 3), a few pixels of margin kept (rendering only the person's box is what
     keeps the outline search cheap in large photos); None when they fall outside."""
-    uv = camera.project(points)
     w, h = image_size
+    uv = camera.project(points)
     x0, y0 = np.maximum(np.floor(uv.min(0)).astype(int) - margin, 0)
     x1, y1 = np.minimum(np.ceil(uv.max(0)).astype(int) + margin + 1, [w, h])
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
-    if isinstance(camera, PinholeCamera):
-        K = np.array(camera.K, float)
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        crop = PinholeCamera(K, camera.R, camera.t, int(x1 - x0), int(y1 - y0), camera.dist)
-    else:
-        crop = OrthoCamera(camera.scale, np.asarray(camera.offset, float) - [x0, y0], camera.R)
-    return crop, (int(x1 - x0), int(y1 - y0))
+    return cropped_camera(camera, x0, y0, x1 - x0, y1 - y0), (int(x1 - x0), int(y1 - y0))
 
 
 class Outline:
@@ -224,8 +224,6 @@ class Outline:
         vertices (None: none found) and each view's slice of it (None where a view has fewer
         than 10). ``cameras()`` gives the current ``(camera, translation)`` of each view (an
         OrthoCamera or PinholeCamera, and the body's (3,) translation in its world)."""
-        from .outline import contour_vertices
-
         if self.calls % self.every == 0:
             with torch.no_grad():
                 full = posed(stage, rot.detach(), extra=self.poser.all_vertices())["extra"][0].numpy()
@@ -290,10 +288,7 @@ class ViewTerms:
         if self.use_sil:
             outside = cv2.distanceTransform((~obs.mask).astype(np.uint8), cv2.DIST_L2, 5)
             self.dt_out = torch.as_tensor(outside / self.h_px, dtype=dt)[None, None]
-            m8 = obs.mask.astype(np.uint8)
-            edge = m8 - cv2.erode(m8, np.ones((3, 3), np.uint8))
-            to_edge = cv2.distanceTransform(1 - edge, cv2.DIST_L2, 5)
-            self.dt_edge = torch.as_tensor(to_edge / self.h_px, dtype=dt)[None, None]
+            self.dt_edge = torch.as_tensor(distance_to_outline(obs.mask) / self.h_px, dtype=dt)[None, None]
             contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                            cv2.CHAIN_APPROX_NONE)
             boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
@@ -316,19 +311,19 @@ class ViewTerms:
             # Charbonnier (smooth L1) distances: a few pixels off still pull firmly.
             eps = 1.0 / h_px
             d_out = _sample_grid(self.dt_out, uv, self.w, self.h)
-            e_out = (torch.sqrt(d_out ** 2 + eps ** 2) - eps).mean()
+            e_out = _charbonnier(d_out ** 2, eps).mean()
             # each boundary point to its nearest projected (outline) vertex: the pairing from
             # a k-d tree (no gradient needed), the distance differentiable through the vertex
             reach = uv if outline_uv is None else outline_uv
             nearest = cKDTree(reach.detach().numpy()).query(self.boundary_np)[1]
             d2 = ((self.boundary - reach[torch.as_tensor(nearest)]) ** 2).sum(-1) / h_px ** 2
-            e_cover = (torch.sqrt(d2 + eps ** 2) - eps).mean()
+            e_cover = _charbonnier(d2, eps).mean()
             e = e + s.silhouette_weight * (e_out + e_cover)
             terms.update(outside=float(e_out.detach()), cover=float(e_cover.detach()))
             if outline_uv is not None:
                 # the body's outline vertices on the person's outline (either side of it)
                 d_edge = _sample_grid(self.dt_edge, outline_uv, self.w, self.h)
-                e_edge = (torch.sqrt(d_edge ** 2 + eps ** 2) - eps).mean()
+                e_edge = _charbonnier(d_edge ** 2, eps).mean()
                 e = e + s.silhouette_weight * e_edge
                 terms["edge"] = float(e_edge.detach())
         return e, terms

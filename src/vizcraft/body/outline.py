@@ -11,7 +11,16 @@ import numpy as np
 
 from .model import body_model
 
-__all__ = ["contour_vertices", "farthest_points"]
+__all__ = ["contour_vertices", "farthest_points", "distance_to_outline"]
+
+
+def distance_to_outline(mask: np.ndarray, mask_size: int = 5) -> np.ndarray:
+    """(H, W) float32 distance in pixels from every pixel to the nearest boundary pixel of the
+    bool ``mask`` (its pixels with a neighbour outside), on either side of the outline.
+    ``mask_size``: OpenCV's distance-transform mask (3 is coarser and faster)."""
+    m8 = np.asarray(mask).astype(np.uint8)
+    boundary = m8 - cv2.erode(m8, np.ones((3, 3), np.uint8))
+    return cv2.distanceTransform(1 - boundary, cv2.DIST_L2, mask_size)
 
 
 def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
@@ -58,9 +67,7 @@ def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
     ui = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     if silhouette is not None:
-        sil = silhouette.astype(np.uint8)
-        boundary = sil - cv2.erode(sil, np.ones((3, 3), np.uint8))
-        to_boundary = cv2.distanceTransform(1 - boundary, cv2.DIST_L2, 3)
+        to_boundary = distance_to_outline(silhouette, mask_size=3)
         on_outline = to_boundary[ui[:, 1], ui[:, 0]] <= 1.5
         cand = np.flatnonzero((np.abs(cos) < grazing) & on_outline & inside)
         return np.sort(cand[farthest_points(uv[cand], n)]) if len(cand) else cand

@@ -112,6 +112,17 @@ class OrthoCamera:
                    np.asarray(d.get("R", np.diag([1.0, -1.0, -1.0])), float))
 
 
+def cropped_camera(camera, x0: int, y0: int, width: int, height: int):
+    """The camera (PinholeCamera or OrthoCamera) of the ``width`` x ``height`` window of its
+    image whose top-left pixel is ``(x0, y0)``: the same projection, shifted."""
+    if isinstance(camera, PinholeCamera):
+        K = np.array(camera.K, float)
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return PinholeCamera(K, camera.R, camera.t, int(width), int(height), camera.dist)
+    return OrthoCamera(camera.scale, np.asarray(camera.offset, float) - [x0, y0], camera.R)
+
+
 class CameraFileError(ValueError):
     """A camera file that cannot be used (named, with the camera and the reason)."""
 

@@ -38,7 +38,7 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
-from .track import RECOVER_ITERATIONS, RecoveryGate, pack_blobs, unpack_blobs
+from .track import RecoveryGate, pack_blobs, tracking_schedules, unpack_blobs
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -263,11 +263,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
             mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
 
-    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300,
-                                   n_outline_vertices=400, outline_every=20)
-    follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
-    follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
-    first_fixed = FitSettings(**{**base.__dict__, "fit_shape": False})
+    sched = tracking_schedules(settings)
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
@@ -291,17 +287,16 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             try:
                 if prev is None:         # from scratch (first frame, or after a failed one)
                     fixed = not shape_phase and bool(shapes)
-                    fit = fit_multiview(observations, mv.cameras, first_fixed if fixed else base,
+                    fit = fit_multiview(observations, mv.cameras, sched.first_fixed if fixed else sched.first,
                                         shape=track.lam if fixed else None)
                 else:
                     init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
                                                                  prev.translation, prev.vertices, prev.keypoints)
-                    settings_k = follow if shape_phase else follow_fixed
+                    settings_k = sched.follow if shape_phase else sched.follow_fixed
                     fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev)
                     if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
                         # a fast movement left the short schedule behind (as in track_video)
-                        longer = FitSettings(**{**settings_k.__dict__, "iterations": RECOVER_ITERATIONS})
-                        again = fit_multiview(observations, mv.cameras, longer, init=fit, smooth_to=prev)
+                        again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit, smooth_to=prev)
                         if again.losses["total"] < fit.losses["total"]:
                             fit = again
                 gate.record(fit.losses.get("keypoints"))

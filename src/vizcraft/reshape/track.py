@@ -28,7 +28,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -44,7 +44,7 @@ from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
 
 __all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError",
-           "RecoveryGate"]
+           "RecoveryGate", "TrackingSchedules", "tracking_schedules"]
 
 log = logging.getLogger(__name__)
 TRACK_VERSION = 2
@@ -54,6 +54,33 @@ TRACK_VERSION = 2
 # the longer schedule below (stages 1-3 of the photo fitter).
 RECOVER_KEYPOINT_ENERGY = 0.05
 RECOVER_ITERATIONS = (0, 60, 40, 60)
+FOLLOW_ITERATIONS = (0, 0, 15, 25)     # each frame from the previous one
+
+
+@dataclass(frozen=True)
+class TrackingSchedules:
+    """The fitter's settings for each kind of tracked frame (monocular and multi-view alike).
+
+    first: a frame with no previous fit (the full photo schedule); first_fixed: the same with
+    the clip's shape held; follow / follow_fixed: the short schedule from the previous frame,
+    with and without the shape; longer(settings): that frame's refit schedule."""
+    first: FitSettings
+    first_fixed: FitSettings
+    follow: FitSettings
+    follow_fixed: FitSettings
+
+    @staticmethod
+    def longer(settings: FitSettings) -> FitSettings:
+        return replace(settings, iterations=RECOVER_ITERATIONS)
+
+
+def tracking_schedules(settings: FitSettings | None = None) -> TrackingSchedules:
+    """:class:`TrackingSchedules` from ``settings`` (default: frame to frame the body moves
+    little, so fewer vertices and outline points than a photo fit, and a short schedule)."""
+    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300,
+                                   n_outline_vertices=400, outline_every=20)
+    follow = replace(base, iterations=FOLLOW_ITERATIONS)
+    return TrackingSchedules(base, replace(base, fit_shape=False), follow, replace(follow, fit_shape=False))
 
 
 class RecoveryGate:
@@ -301,13 +328,9 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                       np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.ones(n), np.zeros((n, 2)),
                       np.zeros(n), [b""] * n, {}, 0)
 
-    # Frame to frame the body moves little: fewer vertices and iterations than a photo fit.
-    base = settings or FitSettings(n_silhouette_vertices=2000, n_boundary_points=300,
-                                   n_outline_vertices=400, outline_every=20)
-    first = FitSettings(**{**base.__dict__})
-    follow = FitSettings(**{**base.__dict__, "iterations": (0, 0, 15, 25)})
-    follow_fixed = FitSettings(**{**follow.__dict__, "fit_shape": False})
-    vids = fit_vertex_ids(base)
+    sched = tracking_schedules(settings)
+    first, follow, follow_fixed = sched.first, sched.follow, sched.follow_fixed
+    vids = fit_vertex_ids(first)
 
     frames = [f for _, f in source.frames(frames_idx)]
     plate = None
@@ -375,7 +398,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             if prev is None:
                 init = None
                 if not shape_phase and shapes:   # restart with the clip's shape fixed
-                    fit = fit_person(obs, FitSettings(**{**first.__dict__, "fit_shape": False}),
+                    fit = fit_person(obs, sched.first_fixed,
                                      init=None, constraints=constrained(idx))
                     fit = fit_from_state(track.lam, fit.rotvecs, fit.camera.scale, fit.camera.offset,
                                          fit.image_size, fit.height_px)
@@ -396,8 +419,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     # a fast movement: the short schedule stopped short of the detections;
                     # the photo fitter's pose schedule from here (no feature terms: the
                     # features of a fast limb are the least reliable)
-                    longer = FitSettings(**{**settings_k.__dict__, "iterations": RECOVER_ITERATIONS})
-                    again = fit_person(obs, longer, init=fit, smooth_to=prev, constraints=constrained(idx))
+                    again = fit_person(obs, sched.longer(settings_k), init=fit, smooth_to=prev, constraints=constrained(idx))
                     # the better of the two on everything but the feature terms (which the
                     # refit leaves out); the user's constraints count in both
                     without_points = lambda f: f.losses["total"] - settings_k.point_weight * f.losses.get("points", 0.0)  # noqa: E731
@@ -427,7 +449,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         track.done = k + 1
         if track.done == min(shape_frames, n):
             _refit_with_clip_shape(track, observations,
-                                   FitSettings(**{**follow_fixed.__dict__, "iterations": (0, 0, 0, 20)}),
+                                   replace(follow_fixed, iterations=(0, 0, 0, 20)),
                                    lambda k: constrained(int(frames_idx[k])))
         if output is not None and (track.done % save_every == 0 or track.done == n):
             track.save(output)
