@@ -116,10 +116,19 @@ def test_fast_poser_matches_the_full_model():
     g = torch.Generator().manual_seed(3)
     lam = torch.randn(2, sp.n_components, generator=g, dtype=torch.float64) * torch.as_tensor(sp.stdev)
     rot = 0.4 * torch.randn(2, len(POSE_JOINTS), 3, generator=g, dtype=torch.float64)
-    fast = poser(lam, rot)
-    ref = bm.forward(sp.coefficients_torch(lam), rot)
+    translation = torch.randn(2, 3, generator=g, dtype=torch.float64)
+    fast = poser(lam, rot, translation)
+    ref = bm.forward(sp.coefficients_torch(lam), rot, translation)
     assert torch.allclose(fast["vertices"], ref["vertices"][:, ids], atol=1e-10)
     assert torch.allclose(fast["keypoints"], ref["keypoints"], atol=1e-10)
+    # another vertex set posed alike, and the held-shape path (state computed once)
+    state = poser.shape_state(lam)
+    every = poser.pose(state, rot, translation, extra=poser.all_vertices())["extra"]
+    assert torch.allclose(every, ref["vertices"], atol=1e-10)
+    # the main-bone kinematics' closed-form rest skeleton is Anny's chain of products
+    rest = poser.rest_bone_poses(sp.coefficients_torch(lam))
+    _, world = bm.anny.get_bone_transforms(torch.eye(4, dtype=torch.float64).expand(2, len(bm.bone_labels), 4, 4), rest)
+    assert torch.allclose(poser.rig.rest_world(rest), world[..., :3, :], atol=1e-12)
 
 
 # -- edits ---------------------------------------------------------------------------------

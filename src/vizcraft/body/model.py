@@ -161,28 +161,40 @@ class BodyModel:
         return (flat - self.anny.template_vertices.reshape(1, -1)) @ self._basis_pinv
 
     # -- pose ----------------------------------------------------------------------------
-    def delta_transforms(self, rotvecs: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
-        """Anny 'local-ref' delta transforms ``(B, J, 4, 4)`` from rotation vectors
-        ``(B, len(POSE_JOINTS), 3)`` in Y-up world-aligned axes and a root translation (B, 3)."""
+    @property
+    def moving_bones(self) -> torch.Tensor:
+        """Indices (15,) of the bones a pose moves, in :meth:`pose_rotations` order: the
+        :data:`POSE_JOINTS` bones, then the two shoulder bones that take a share of the arms."""
+        return torch.cat([self.pose_bone_indices, self._shoulder_bones])
+
+    def pose_rotations(self, rotvecs: torch.Tensor, translation: torch.Tensor):
+        """The moving bones' rotations ``(B, 15, 3, 3)`` and the root translation (B, 3), in
+        Anny's Z-up world-aligned axes, from rotation vectors ``(B, len(POSE_JOINTS), 3)``
+        in Y-up axes and a Y-up root translation (B, 3)."""
         rotvecs = torch.as_tensor(rotvecs, dtype=self.dtype)
         b = rotvecs.shape[0]
         # Y-up axes -> Anny Z-up axes: (x, y, z)_yup = (x, z, -y)_zup, so v_z = (x, -z, y).
         rz = torch.stack([rotvecs[..., 0], -rotvecs[..., 2], rotvecs[..., 1]], -1)
         tz = torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3)
         tz = torch.stack([tz[..., 0], -tz[..., 2], tz[..., 1]], -1)
-        eye = torch.eye(4, dtype=self.dtype).expand(b, len(self.bone_labels), 4, 4)
         arm = rz[:, self._arm_joints]
         share = torch.ones(rz.shape[1], 1, dtype=self.dtype)
         share[self._arm_joints] = 1.0 - SHOULDER_SHARE
         # same axis, so shoulder then upper arm compose to the full rotation
-        rot = axis_angle_to_matrix(torch.cat([rz * share, SHOULDER_SHARE * arm], 1))
-        idx = torch.cat([self.pose_bone_indices, self._shoulder_bones])
+        return axis_angle_to_matrix(torch.cat([rz * share, SHOULDER_SHARE * arm], 1)), tz
+
+    def delta_transforms(self, rotvecs: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """Anny 'local-ref' delta transforms ``(B, J, 4, 4)`` from rotation vectors
+        ``(B, len(POSE_JOINTS), 3)`` in Y-up world-aligned axes and a root translation (B, 3)."""
+        rot, tz = self.pose_rotations(rotvecs, translation)
+        b = rot.shape[0]
+        eye = torch.eye(4, dtype=self.dtype).expand(b, len(self.bone_labels), 4, 4)
         top = torch.cat([rot, torch.zeros(b, rot.shape[1], 3, 1, dtype=self.dtype)], -1)
         bottom = eye[:, :1, 3:4, :].expand(b, rot.shape[1], 1, 4)
         moved = torch.cat([top, bottom], -2).clone()
         moved[:, 0, :3, 3] = tz
         out = eye.clone()
-        out[:, idx] = moved
+        out[:, self.moving_bones] = moved
         return out
 
     def forward(self, coefficients: torch.Tensor, rotvecs: torch.Tensor | None = None,
