@@ -130,16 +130,18 @@ def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
     from ..render.human import render_body
 
     w, h = image_size
+    # a mask needs no shading: zero normals save computing them
+    flat = dict(samples=0, normals=np.zeros_like(vertices))
     if isinstance(camera, PinholeCamera):
         return render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), camera,
-                           np.zeros((h, w, 3), np.uint8), samples=0).mask
+                           np.zeros((h, w, 3), np.uint8), **flat).mask
     far = 1000.0
     # Image axes are (X, -Y): a camera on +Z looking at -Z; move it far away and zoom in.
     pin = PinholeCamera(np.array([[camera.scale * far, 0, camera.offset[0]],
                                   [0, camera.scale * far, camera.offset[1]], [0, 0, 1]]),
                         camera.R, np.array([0.0, 0.0, far]), int(w), int(h))
     r = render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), pin,
-                    np.zeros((h, w, 3), np.uint8), samples=0)
+                    np.zeros((h, w, 3), np.uint8), **flat)
     return r.mask
 
 

@@ -64,10 +64,14 @@ class RenderedBody:
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (V, 3)."""
     v = np.asarray(vertices, np.float64)
-    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    a, b = v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]
+    # the cross product by components (np.cross is ~3x slower)
+    fn = np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                   a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
+    # summed onto the corners by bincount (np.add.at is ~10x slower on a 27k-face body)
+    corners = np.asarray(faces).ravel()
+    n = np.stack([np.bincount(corners, weights=np.repeat(fn[:, c], 3), minlength=len(v))
+                  for c in range(3)], 1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
@@ -90,11 +94,13 @@ def _program(ctx):
 
 def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                 camera: PinholeCamera, background: np.ndarray | None = None,
-                samples: int = 4) -> RenderedBody:
+                samples: int = 4, normals: np.ndarray | None = None) -> RenderedBody:
     """Render a mesh (metres, Y up) with per-vertex linear RGB ``colors`` (V, 3) in [0, 1].
 
     ``background`` (H, W, 3) uint8 matching the camera's size; grey when None. Lens
-    distortion is ignored (render undistorted images).
+    distortion is ignored (render undistorted images). ``normals`` (V, 3): the vertex
+    normals for shading when already known (computed when None; the mask and coverage do
+    not depend on them).
     """
     w, h = camera.width, camera.height
     v = np.asarray(vertices, np.float64)
@@ -107,7 +113,7 @@ def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
     view = np.eye(4)
     view[:3, :3], view[:3, 3] = camera.R, camera.t
     proj = _projection(camera.K, w, h, near, far)
-    normals = vertex_normals(v, f.astype(np.int64))
+    normals = vertex_normals(v, f.astype(np.int64)) if normals is None else np.asarray(normals)
     data = np.hstack([v, normals, np.clip(colors, 0, 1)]).astype(np.float32)
     with _LOCK:
         ctx = get_context()
