@@ -51,9 +51,13 @@ TRACK_VERSION = 2
 # After the short per-frame schedule, a keypoint energy above this floor and above twice the
 # clip's usual (the median of the frames before; ~0.01-0.03 monocular, ~0.05 over four views
 # whose side views detect worse) means a fast movement left the pose behind: refit it with
-# the longer schedule below (stages 1-3 of the photo fitter).
+# the longer schedule below (stages 1-3 of the photo fitter). The wide basin first matters
+# most; its last, silhouette stage can be short: over the 30-frame benchmark clip (0, 60, 40,
+# 30) closed as much of the edit's gap as (0, 60, 40, 60) (mean 0.75) with 30 fewer
+# iterations, where (0, 20, 40, 60) closed 0.71; 20 iterations there cost silhouette IoU
+# (0.852 against 0.880 in the worst frame of the 14-frame mocap test clip, 0.862 with 30).
 RECOVER_KEYPOINT_ENERGY = 0.05
-RECOVER_ITERATIONS = (0, 60, 40, 60)
+RECOVER_ITERATIONS = (0, 60, 40, 30)
 FOLLOW_ITERATIONS = (0, 0, 15, 25)     # each frame from the previous one
 
 
