@@ -129,6 +129,13 @@ def test_fast_poser_matches_the_full_model():
     rest = poser.rest_bone_poses(sp.coefficients_torch(lam))
     _, world = bm.anny.get_bone_transforms(torch.eye(4, dtype=torch.float64).expand(2, len(bm.bone_labels), 4, 4), rest)
     assert torch.allclose(poser.rig.rest_world(rest), world[..., :3, :], atol=1e-12)
+    # the fitter's first-order skeleton: exact at its shape, sub-millimetre 0.1 sigma away
+    linear = poser.linear_skeleton(lam[0])
+    near = lam[:1] + 0.1 * torch.randn(1, sp.n_components, generator=g, dtype=torch.float64) * torch.as_tensor(sp.stdev)
+    for shape, tol in ((lam[:1], 1e-9), (near, 3e-4)):
+        exact = poser.pose(poser.shape_state(shape), rot[:1])["vertices"]
+        approx = poser.pose(poser.shape_state(shape, skeleton=linear), rot[:1])["vertices"]
+        assert (exact - approx).abs().max() < tol
 
 
 # -- edits ---------------------------------------------------------------------------------

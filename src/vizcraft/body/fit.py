@@ -183,19 +183,29 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
     return _POSERS[key]
 
 
+RELINEARISE_EVERY = 10    # shape-fitting iterations between two linearisations of the skeleton
+
+
 def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: FitSettings):
     """``pose(stage, rot)``: the poser's output for shape ``z * sigma`` in pose ``rot`` (13, 3),
     the shape's state computed once for the stages that hold the shape fixed (all but a
-    shape-fitting stage 3), which saves most of the cost of an iteration."""
-    held = {}
+    shape-fitting stage 3), which saves most of the cost of an iteration. While the shape is
+    fitted, the rest skeleton's dependence on it is linearised every ``RELINEARISE_EVERY``
+    iterations (:meth:`FastPoser.linear_skeleton`): the exact one (a Procrustes per bone,
+    and its gradient) cost more than the rest of the iteration."""
+    held = {"calls": 0}
 
-    def pose(stage: int, rot: torch.Tensor, extra: dict | None = None):
+    def pose(stage: int, rot: torch.Tensor, extra: dict | None = None, vertices: bool = True):
         if stage >= 3 and s.fit_shape:
-            return poser.pose(poser.shape_state((z * sigma)[None]), rot[None], extra=extra)
+            if held["calls"] % RELINEARISE_EVERY == 0:
+                held["skeleton"] = poser.linear_skeleton(z * sigma)
+            held["calls"] += 1
+            state = poser.shape_state((z * sigma)[None], skeleton=held["skeleton"])
+            return poser.pose(state, rot[None], extra=extra, vertices=vertices)
         if "state" not in held:
             with torch.no_grad():
                 held["state"] = poser.shape_state((z * sigma)[None])
-        return poser.pose(held["state"], rot[None], extra=extra)
+        return poser.pose(held["state"], rot[None], extra=extra, vertices=vertices)
     return pose
 
 
@@ -455,10 +465,23 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     def current_camera():
         return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
 
+    # Before the silhouette stage only the vertices the feature tracks and the user's
+    # constraints hold are needed: pose those alone (skinning the whole sample costs more
+    # than the rest of such an iteration)
+    held = torch.cat([pt_idx if points is not None else torch.zeros(0, dtype=torch.int64),
+                      c_idx if constraints is not None else torch.zeros(0, dtype=torch.int64)])
+    held_set = poser.vertex_set(poser.vertex_ids[held]) if len(held) else None
+
     def energy(stage: int):
         off = off_n * h_px
-        extra = outline.vertices(posed, stage, rot, current_camera)[0] if stage >= 3 and outline else None
-        out = posed(stage, rot, extra)
+        if stage >= 3:
+            extra = outline.vertices(posed, stage, rot, current_camera)[0] if outline else None
+            out = posed(stage, rot, extra)
+            tracked = out["vertices"][0, held] if len(held) else None
+        else:
+            extra = None
+            out = posed(stage, rot, held_set, vertices=False)
+            tracked = out["extra"][0] if held_set is not None else None
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
         uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
@@ -472,13 +495,13 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             e = e + s.depth_weight * e_d
             terms["depth"] = float(e_d.detach())
         if points is not None and len(points[0]):
-            uvp = scale * out["vertices"][0, pt_idx, :2] * flip + off
+            uvp = scale * tracked[:len(pt_idx), :2] * flip + off
             rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
             e_pts = (rp2 / (rp2 + s.point_sigma ** 2)).mean()
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
         if constraints is not None:
-            uvc = scale * out["vertices"][0, c_idx, :2] * flip + off
+            uvc = scale * tracked[len(held) - len(c_idx):, :2] * flip + off
             rc2 = ((uvc - c_uv) ** 2).sum(-1) / h_px ** 2
             # robust at a quarter of the keypoint scale: the user's points are exact
             e_c = (rc2 / (rc2 + (0.25 * s.keypoint_sigma) ** 2)).mean()

@@ -130,8 +130,9 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
     def energy(stage):
         extra, slices = outline.vertices(posed, stage, rot, current_cameras) \
             if stage >= 3 and outline else (None, [])
-        out = posed(stage, rot, extra)
-        verts = out["vertices"][0] + trans
+        # the vertices only for the silhouette stage (keypoints alone before it)
+        out = posed(stage, rot, extra, vertices=stage >= 3)
+        verts = out["vertices"][0] + trans if stage >= 3 else None
         kps = out["keypoints"][0] + trans
         outline_of = {}
         for (view, cam), part in zip(with_mask, slices):

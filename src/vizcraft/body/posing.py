@@ -7,12 +7,15 @@ per-pose work on the 15 bones a pose moves only (:class:`MainBones`), not Anny's
 
 * rest positions of the subset are linear in the PCA coefficients (precomputed basis);
 * a bone that no pose moves keeps its rest placement relative to the nearest moving bone at
-  or above it, so its skinning transform is that bone's posed transform times a matrix of
-  the shape alone; skinning then blends 15 transforms with per-vertex moments
-  ``u_va = sum_(b in a) w_vb S_b [v, 1]`` computed once per shape;
-* keypoints are linear in the posed vertices, so they are ``kp_j = sum_a W_a m_ja`` with
-  keypoint moments built the same way from the regressor's weights;
-* the rest skeleton's world poses have a closed form (no chain over Anny's 17 levels).
+  or above it, so its skinning transform is that bone's posed transform times an offset of
+  the shape alone (``T_b = W_group(b) S_b``): only the 15 moving bones are chained per pose;
+* the rest skeleton's world poses, which those offsets need, have a closed form (no chain
+  over Anny's 17 levels);
+* skinning weights form a dense (S, 104) matrix, so blending the bone transforms is one
+  matrix product (and so is its gradient);
+* keypoints are linear in the posed vertices and those are linear in the bone transforms, so
+  ``kp_j = sum_b T_b m_jb`` with per-keypoint bone moments ``m_jb = sum_v W_jv w_vb [v_v, 1]``,
+  themselves linear in the PCA coefficients (exact, no full-mesh skinning).
 
 Everything is exact up to round-off against :meth:`BodyModel.forward` (tested).
 """
@@ -202,13 +205,37 @@ class FastPoser:
             poses[:, 0, :3, :3] = torch.eye(3, dtype=poses.dtype)
         return poses
 
-    def shape_state(self, lam: torch.Tensor) -> dict[str, torch.Tensor]:
+    def skeleton(self, lam: torch.Tensor):
+        """The main bones' rest transforms ``(S, K)`` (:meth:`MainBones.shape_transforms`)
+        of PCA shapes ``lam`` (B, M)."""
+        return self.rig.shape_transforms(self.rest_bone_poses(self.c_mean + lam.to(self.bm.dtype) @ self.dirs))
+
+    def linear_skeleton(self, lam0: torch.Tensor, step: float = 1e-5) -> dict[str, torch.Tensor]:
+        """:meth:`skeleton` near the shape ``lam0`` (M,) to first order (forward differences
+        of ``step`` standard deviations), for :meth:`shape_state`. The bone heads are linear
+        in the shape and the orientations nearly so: a shape 0.1 (0.3) standard deviations
+        from ``lam0`` in every component poses within 0.04 (0.3) mm of the exact skeleton's,
+        at a fraction of its cost and gradient."""
+        with torch.no_grad():
+            lam0 = lam0.detach().to(self.bm.dtype).reshape(-1)
+            h = step * torch.as_tensor(self.sp.stdev, dtype=self.bm.dtype)
+            S, K = self.skeleton(torch.cat([lam0[None], lam0[None] + torch.diag(h)]))
+            return {"lam0": lam0, "S": S[:1], "K": K[:1],
+                    "dS": (S[1:] - S[:1]) / h[:, None, None, None], "dK": (K[1:] - K[:1]) / h[:, None, None, None]}
+
+    def shape_state(self, lam: torch.Tensor, skeleton: dict | None = None) -> dict[str, torch.Tensor]:
         """Everything about PCA shapes ``lam`` (B, M) that posing needs: the main bones' rest
-        transforms (:meth:`MainBones.shape_transforms`), the subset's rest vertices and the
-        keypoints' bone moments. Compute it once (under ``torch.no_grad()``) while the shape
-        is held and pass it to :meth:`pose`."""
+        transforms (:meth:`skeleton`, or its first-order ``skeleton`` from
+        :meth:`linear_skeleton`), the subset's rest vertices and the keypoints' bone moments.
+        Compute it once (under ``torch.no_grad()``) while the shape is held and pass it to
+        :meth:`pose`."""
         lam = lam.to(self.bm.dtype)
-        S, K = self.rig.shape_transforms(self.rest_bone_poses(self.c_mean + lam @ self.dirs))
+        if skeleton is None:
+            S, K = self.skeleton(lam)
+        else:
+            d = lam - skeleton["lam0"]
+            S = skeleton["S"] + torch.einsum("bm,mjik->bjik", d, skeleton["dS"])
+            K = skeleton["K"] + torch.einsum("bm,mjik->bjik", d, skeleton["dK"])
         return {"lam": lam, "S": S, "K": K, "rest": self._rest_of(self.subset, lam),
                 "moments": self.kp_mean[None] + torch.einsum("nm,mjkd->njkd", lam, self.kp_dirs)}
 
@@ -237,18 +264,21 @@ class FastPoser:
         return _compose(W[:, self.rig.group], state["S"])
 
     def pose(self, state: dict[str, torch.Tensor], rotvecs: torch.Tensor,
-             translation: torch.Tensor | None = None, extra: dict | None = None) -> dict[str, torch.Tensor]:
+             translation: torch.Tensor | None = None, extra: dict | None = None,
+             vertices: bool = True) -> dict[str, torch.Tensor]:
         """``vertices`` (B, S, 3) and ``keypoints`` (B, 23, 3), Y up, of the shapes in
         ``state`` (:meth:`shape_state`) in poses ``rotvecs`` (B, 13, 3); with ``extra`` (a
-        :meth:`vertex_set`), also ``extra`` (B, E, 3), those vertices posed alike."""
+        :meth:`vertex_set`), also ``extra`` (B, E, 3), those vertices posed alike.
+        ``vertices=False`` leaves the subset's vertices out (keypoints and ``extra`` only)."""
         m = state["moments"]
         T34 = self.bone_transforms(state, rotvecs, translation)
-        verts = self._skin(T34, self.subset["weights"], state["rest"])
         # kp_j = sum_k T_k m_jk: one product over (bone, homogeneous coordinate)
-        b, n_bones = verts.shape[0], T34.shape[1]
+        b, n_bones = max(T34.shape[0], m.shape[0]), T34.shape[1]
         kps = torch.matmul(m.expand(b, -1, -1, -1).reshape(b, m.shape[1], n_bones * 4),
                            T34.transpose(-1, -2).reshape(T34.shape[0], n_bones * 4, 3))
-        out = {"vertices": to_y_up(verts), "keypoints": to_y_up(kps)}
+        out = {"keypoints": to_y_up(kps)}
+        if vertices:
+            out["vertices"] = to_y_up(self._skin(T34, self.subset["weights"], state["rest"]))
         if extra is not None:
             out["extra"] = to_y_up(self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"])))
         return out
