@@ -30,3 +30,45 @@ def test_four_view_fit_recovers_3d_joints_and_height(record_property):
     assert abs(h_fit - h_true) <= 2.0
     with pytest.raises(ValueError, match="at least two views"):
         fit_multiview([obs[0], None], cams[:2])
+
+
+def test_feature_tracks_pull_the_multiview_fit_onto_their_pixels(record_property):
+    """KLT-style feature tracks in a calibrated multi-view fit: the tracked vertices' projections
+    must end up on their pixels (here the true body's at the frame), closer than without."""
+    import torch
+
+    from vizcraft.body.fit import fit_vertex_ids
+    from vizcraft.body.fit_multiview import MultiViewFit
+    from vizcraft.body.model import body_model
+    from vizcraft.fixtures.humans import make_multiview_clip
+    from vizcraft.reshape.track import tracking_schedules
+
+    clip = make_multiview_clip(3, 4, 240, 300)
+    sched = tracking_schedules()
+    obs = [detect_person(clip.views[v][2], name=f"view {v}") for v in range(4)]
+    start = MultiViewFit(clip.body.pca(), clip.body.coefficients, clip.rotvecs[0], clip.translations[0],
+                         np.zeros((0, 3)), np.zeros((0, 3)))
+    ids = fit_vertex_ids(sched.first)
+    chosen = np.arange(0, len(ids), 40)                        # 50 of the fitter's vertices
+    with torch.no_grad():
+        true_verts = body_model().forward(torch.as_tensor(clip.body.coefficients)[None],
+                                          torch.as_tensor(clip.rotvecs[2])[None])["vertices"][0].numpy()
+    true_verts = true_verts[ids[chosen]] + clip.translations[2]
+    points = [(chosen, cam.project(true_verts)) for cam in clip.cameras]
+
+    def reprojection_px(fit):
+        with torch.no_grad():
+            v = body_model().forward(torch.as_tensor(fit.coefficients)[None],
+                                     torch.as_tensor(fit.rotvecs)[None])["vertices"][0].numpy()
+        v = v[ids[chosen]] + fit.translation
+        return float(np.mean([np.linalg.norm(cam.project(v) - uv, axis=1).mean()
+                              for cam, (_, uv) in zip(clip.cameras, points)]))
+
+    settings = sched.follow_fixed
+    without = fit_multiview(obs, clip.cameras, settings, init=start, smooth_to=start)
+    with_points = fit_multiview(obs, clip.cameras, settings, init=start, smooth_to=start, points=points)
+    a, b = reprojection_px(without), reprojection_px(with_points)
+    record_property("run_summary", f"multi-view feature tracks: tracked vertices {a:.1f} px from their "
+                    f"pixels without the term, {b:.1f} px with it")
+    assert "points" in with_points.losses and "points" not in without.losses
+    assert b < 0.7 * a and b < 3.0

@@ -70,7 +70,7 @@ def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
 def fit_multiview(observations: list[PersonObservation | None], cameras: list[PinholeCamera],
                   settings: FitSettings | None = None, space: ShapeSpace | None = None,
                   init: MultiViewFit | None = None, shape: np.ndarray | None = None,
-                  smooth_to: MultiViewFit | None = None) -> MultiViewFit:
+                  smooth_to: MultiViewFit | None = None, points: list | None = None) -> MultiViewFit:
     """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody).
 
     ``init``: start from this fit (the previous frame); otherwise the root is placed from the
@@ -78,18 +78,21 @@ def fit_multiview(observations: list[PersonObservation | None], cameras: list[Pi
     known shape; keep it with ``settings.fit_shape = False``), else the mean shape.
     ``smooth_to``: a fit (the previous frame's) whose pose and place this one should stay
     near, weighted by ``settings.temporal_weight`` as in monocular tracking (translation in
-    units of 10 cm).
+    units of 10 cm). ``points``: per view, None or ``(k, uv)`` - positions in
+    :func:`~vizcraft.body.fit.fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2)
+    in that view (KLT feature tracks, robust as in monocular tracking).
     """
     with single_thread():
         return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape,
-                    smooth_to)
+                    smooth_to, points)
 
 
-def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> MultiViewFit:
+def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=None) -> MultiViewFit:
     t_start = time.perf_counter()
     bm = body_model()
     dt = torch.float64
-    views = [(ViewTerms(o, s), c) for o, c in zip(observations, cameras) if o is not None]
+    seen = [v for v, o in enumerate(observations) if o is not None]
+    views = [(ViewTerms(observations[v], s), cameras[v]) for v in seen]
     if len(views) < 2:
         raise ValueError(f"multi-view fitting needs the person in at least two views ({len(views)} seen)")
     poser = _poser(s.n_silhouette_vertices, s.seed, sp)
@@ -118,6 +121,17 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
+    # feature tracks: one vertex set over the views (posed alone before the silhouette stage)
+    tracks, held = [], []
+    for k, v in enumerate(seen):
+        if points is not None and points[v] is not None and len(points[v][0]):
+            start = sum(len(h) for h in held)
+            held.append(np.asarray(points[v][0], np.int64))
+            tracks.append((k, slice(start, start + len(held[-1])),
+                           torch.as_tensor(np.asarray(points[v][1], float), dtype=dt)))
+    held = torch.as_tensor(np.concatenate(held)) if held else torch.zeros(0, dtype=torch.int64)
+    held_set = poser.vertex_set(poser.vertex_ids[held]) if len(held) else None
+
     posed = held_shape_poser(poser, z, sigma, s)
     with_mask = [v for v in views if v[0].use_sil]
     outline = Outline(poser, [(c.width, c.height) for _, c in with_mask], s.n_outline_vertices,
@@ -130,9 +144,15 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
     def energy(stage):
         extra, slices = outline.vertices(posed, stage, rot, current_cameras) \
             if stage >= 3 and outline else (None, [])
-        # the vertices only for the silhouette stage (keypoints alone before it)
-        out = posed(stage, rot, extra, vertices=stage >= 3)
-        verts = out["vertices"][0] + trans if stage >= 3 else None
+        # the vertices only for the silhouette stage (keypoints and feature tracks before it)
+        if stage >= 3:
+            out = posed(stage, rot, extra)
+            verts = out["vertices"][0] + trans
+            tracked = verts[held] if len(held) else None
+        else:
+            out = posed(stage, rot, held_set, vertices=False)
+            verts = None
+            tracked = out["extra"][0] + trans if held_set is not None else None
         kps = out["keypoints"][0] + trans
         outline_of = {}
         for (view, cam), part in zip(with_mask, slices):
@@ -146,6 +166,12 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None) -> Mult
             e = e + ev / len(views)
             for k, v in tv.items():
                 terms[k] = terms.get(k, 0.0) + v / len(views)
+        for k, part, target in tracks:
+            view, cam = views[k]
+            rp2 = ((_project(tracked[part], cam) - target) ** 2).sum(-1) / view.h_px ** 2
+            e_pts = (rp2 / (rp2 + s.point_sigma ** 2)).mean()
+            e = e + s.point_weight * e_pts / len(views)
+            terms["points"] = terms.get("points", 0.0) + float(e_pts.detach()) / len(views)
         if smooth_to is not None:
             e_t = ((rot - prev_rot) ** 2).sum() + (((trans - prev_trans) / 0.1) ** 2).sum()
             e = e + s.temporal_weight * 0.01 * e_t

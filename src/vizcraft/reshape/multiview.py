@@ -23,7 +23,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -31,14 +31,14 @@ import numpy as np
 import torch
 
 from ..body.detect import DetectionError, PersonObservation, detect_person
-from ..body.fit import BodyFit, FitSettings
+from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
 from ..body.fit_multiview import MultiViewFit, fit_multiview
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
-from .track import RecoveryGate, pack_blobs, tracking_schedules, unpack_blobs
+from .track import RecoveryGate, attach_features, klt_step, pack_blobs, tracking_schedules, unpack_blobs
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -227,6 +227,25 @@ def _observe_views(images, names, idx, mask_files) -> list[PersonObservation | N
     return out
 
 
+def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observations, vertex_ids):
+    """Per view, the KLT feature tracks from frame ``k - 1`` (its ``previous`` grey images and
+    observations) to this one, each attached to the fitted vertex under it in the previous
+    frame: ``(positions in vertex_ids, pixels now)``, or None."""
+    if previous is None or k == 0 or not track.ok[k - 1]:
+        return None
+    grey_prev, obs_prev = previous
+    body = track.fit(k - 1, 0)          # the posed body is the same in every view
+    out = []
+    for v, cam in enumerate(track.cameras):
+        if observations[v] is None or obs_prev[v] is None:
+            out.append(None)
+            continue
+        p0, p1 = klt_step(grey_prev[v], grey[v], obs_prev[v].mask)
+        ids, ok = attach_features(p0, replace(body, camera=cam), vertex_ids)
+        out.append((ids[ok], p1[ok]) if ok.any() else None)
+    return out
+
+
 def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
                     progress=None, save_every: int = 5) -> MultiViewTrack:
@@ -264,6 +283,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
 
     sched = tracking_schedules(settings)
+    vids = fit_vertex_ids(sched.first)
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
@@ -273,10 +293,12 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         k = track.done - 1
         prev = MultiViewFit(track.lam, track.coefficients, track.rotvecs[k], track.translation[k],
                             np.zeros((0, 3)), track.joints(k))
+    previous = None           # (grey images, observations) of the frame before, per view
     for k in range(track.done, n):
         idx = int(frames_idx[k])
         images = [next(r)[1] for r in readers]
         observations = _observe_views(images, mv.names, idx, mask_files)
+        grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
         seen = sum(o is not None for o in observations)
         shape_phase = k < shape_frames
         fit = None
@@ -293,11 +315,14 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                     init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
                                                                  prev.translation, prev.vertices, prev.keypoints)
                     settings_k = sched.follow if shape_phase else sched.follow_fixed
-                    fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev)
+                    points = _feature_tracks(track, k, previous, grey, observations, vids)
+                    fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev,
+                                        points=points)
                     if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
-                        # a fast movement left the short schedule behind (as in track_video)
+                        # a fast movement left the short schedule behind (as in track_video:
+                        # the refit without the feature terms, compared without them)
                         again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit, smooth_to=prev)
-                        if again.losses["total"] < fit.losses["total"]:
+                        if again.losses["total"] < fit.losses["total"] - settings_k.point_weight * fit.losses.get("points", 0.0):
                             fit = again
                 gate.record(fit.losses.get("keypoints"))
             except ValueError as e:
@@ -315,6 +340,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                               cv2.imencode(".png", o.mask.astype(np.uint8) * 255)[1].tobytes() for o in observations]
             track.reasons.pop(idx, None)
             prev = fit
+        previous = (grey, observations) if fit is not None else None
         track.done = k + 1
         if output is not None and (track.done % save_every == 0 or track.done == n):
             track.save(output)

@@ -43,7 +43,8 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
 
-__all__ = ["Track", "track_video", "klt_tracks", "fit_from_state", "TRACK_VERSION", "TrackError",
+__all__ = ["Track", "track_video", "klt_tracks", "klt_step", "attach_features", "fit_from_state",
+           "TRACK_VERSION", "TrackError",
            "RecoveryGate", "TrackingSchedules", "tracking_schedules"]
 
 log = logging.getLogger(__name__)
@@ -209,30 +210,35 @@ class Track:
             raise TrackError(f"{path}: not a readable track file ({e})") from e
 
 
+KLT_PARAMS = dict(winSize=(21, 21), maxLevel=3,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+
+
+def klt_step(grey_prev: np.ndarray, grey: np.ndarray, mask_prev: np.ndarray | None,
+             max_points: int = 150) -> tuple[np.ndarray, np.ndarray]:
+    """``(points in the previous frame, the same points in this one)`` (each (P, 2)): corners
+    inside the person's previous mask (eroded) tracked by pyramidal Lucas-Kanade, kept when
+    tracking back returns within a pixel. ``grey_*``: (H, W) uint8 frames."""
+    mask8 = None if mask_prev is None else cv2.erode(mask_prev.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
+    p0 = cv2.goodFeaturesToTrack(grey_prev, max_points, 0.01, 5, mask=mask8)
+    if p0 is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey, p0, None, **KLT_PARAMS)
+    pb, stb, _ = cv2.calcOpticalFlowPyrLK(grey, grey_prev, p1, None, **KLT_PARAMS)
+    good = (st[:, 0] == 1) & (stb[:, 0] == 1) & (np.linalg.norm((pb - p0)[:, 0], axis=1) < 1.0)
+    return p0[good, 0].astype(float), p1[good, 0].astype(float)
+
+
 def klt_tracks(frames: list[np.ndarray], masks: list[np.ndarray | None], max_points: int = 150
                ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each frame t >= 1, ``(points at t-1, the same points at t)`` (each (P, 2)): corners
-    inside the person at t-1 tracked by pyramidal Lucas-Kanade, kept when tracking back
-    returns within a pixel."""
-    out = [(np.zeros((0, 2)), np.zeros((0, 2)))]
-    lk = dict(winSize=(21, 21), maxLevel=3,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    """For each frame t >= 1, :func:`klt_step` from frame t-1 (RGB frames, person masks or
+    None); frame 0 gets no points."""
     grey = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
-    for t in range(1, len(frames)):
-        m = masks[t - 1]
-        mask8 = None if m is None else cv2.erode(m.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
-        p0 = cv2.goodFeaturesToTrack(grey[t - 1], max_points, 0.01, 5, mask=mask8)
-        if p0 is None:
-            out.append((np.zeros((0, 2)), np.zeros((0, 2))))
-            continue
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(grey[t - 1], grey[t], p0, None, **lk)
-        pb, stb, _ = cv2.calcOpticalFlowPyrLK(grey[t], grey[t - 1], p1, None, **lk)
-        good = (st[:, 0] == 1) & (stb[:, 0] == 1) & (np.linalg.norm((pb - p0)[:, 0], axis=1) < 1.0)
-        out.append((p0[good, 0].astype(float), p1[good, 0].astype(float)))
-    return out
+    return [(np.zeros((0, 2)), np.zeros((0, 2)))] + [
+        klt_step(grey[t - 1], grey[t], masks[t - 1], max_points) for t in range(1, len(frames))]
 
 
-def _attach(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
+def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
     """Positions in ``vertex_ids`` of the front-facing fitted vertex under each point, and a
     mask of the points that found one within ``max_px``. Where parts overlap (a hand in front
     of the thigh) the point belongs to the nearest to the camera of the vertices within a
@@ -366,7 +372,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     def attach(fit: BodyFit, idx: int):
         for name, xy in (constraints.at(idx).items() if constraints is not None else ()):
             if name not in attached:
-                ids, ok_pt = _attach(np.array([xy], float), fit, vids, max_px=0.03 * fit.height_px)
+                ids, ok_pt = attach_features(np.array([xy], float), fit, vids, max_px=0.03 * fit.height_px)
                 if ok_pt[0]:
                     attached[name] = int(ids[0])
                     track.attached[name] = int(vids[ids[0]])
@@ -410,7 +416,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     fit = fit_person(obs, first, init=init, constraints=constrained(idx))
             else:
                 pts_prev, pts_cur = klt[k]
-                ids, ok_pts = _attach(pts_prev, prev, vids)
+                ids, ok_pts = attach_features(pts_prev, prev, vids)
                 points = (ids[ok_pts], pts_cur[ok_pts]) if ok_pts.any() else None
                 init = prev
                 if not shape_phase:   # the clip's shape from here on
