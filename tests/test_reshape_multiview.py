@@ -149,3 +149,34 @@ def test_cli_track_and_reshape_with_cameras(clip, tracked, tmp_path):
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(tmp_path / "none.json"),
                               "-o", str(tmp_path / "x.npz")])
     assert res.exit_code == 1 and "none.json" in res.output
+
+
+def test_global_search_finds_a_limb_lost_in_every_view(tmp_path, record_property):
+    """An arm raised at once between two frames, seen by four cameras: the short multi-view
+    schedule stays behind; the limb search (scored in all views at once) finds it."""
+    from vizcraft.body.model import KEYPOINTS, POSE_JOINTS
+    from vizcraft.fixtures.humans import standing_pose
+
+    n, swing = 5, 3
+    j = {name: i for i, name in enumerate(POSE_JOINTS)}
+    poses = np.stack([standing_pose(0)] * n)
+    poses[swing:, j["upperarm01.L"]] = [0.0, 0.0, 1.5]
+    poses[swing:, j["lowerarm01.L"]] = 0.0
+    clip = make_multiview_clip(n, 4, 240, 300, poses=poses)
+    folder, cams = clip.write(tmp_path / "views")
+    mv = open_multiview(folder, cams)
+    wrist = KEYPOINTS.index("left_wrist")
+
+    def wrist_mm(track):
+        return np.array([1000 * np.linalg.norm(track.joints(k)[wrist] - clip.keypoints[k][wrist]) for k in range(n)])
+
+    local = track_multiview(mv, shape_frames=2, search_threshold=None, recover_threshold=None)
+    out = tmp_path / "mv.npz"
+    searched = track_multiview(mv, output=out, shape_frames=2, recover_threshold=None)
+    e_local, e_search = wrist_mm(local), wrist_mm(searched)
+    record_property("run_summary", f"multi-view global search: left wrist 3D error after the swing "
+                    f"{e_local[swing:].mean():.0f} mm local only, {e_search[swing:].mean():.0f} mm with the search")
+    assert e_local[swing] > 150                   # the short schedule stays behind
+    assert e_search[swing:].max() < 60            # the search finds the arm
+    assert searched.searched.get(swing) == ["left arm"]
+    assert MultiViewTrack.load(out).searched == searched.searched

@@ -22,7 +22,7 @@ from ..body.fit import BodyFit, FitSettings, _poser
 from ..body.model import KEYPOINTS, POSE_JOINTS
 from ..body.shape_space import shape_space
 
-__all__ = ["CHAINS", "chain_errors", "search_chain"]
+__all__ = ["CHAINS", "chain_errors", "mean_chain_errors", "search_chain", "refine_bad_chains"]
 
 # chain -> (its joints, the keypoints they move, their root keypoint)
 CHAINS = {
@@ -49,16 +49,29 @@ def chain_errors(fit: BodyFit, obs: PersonObservation, min_conf: float = 0.3) ->
     return out
 
 
-def _score(fit: BodyFit, obs: PersonObservation, rot: torch.Tensor, chain: str, poser, lam) -> torch.Tensor:
-    """(P,) cost of P candidate poses (P, 13, 3): chain keypoint error (fraction of height)
-    plus the pose prior and the bending limit of the chain's lower joint."""
+def mean_chain_errors(views) -> dict[str, float]:
+    """:func:`chain_errors` averaged over ``views`` (pairs of a fit and its observation),
+    each chain over the views that saw it."""
+    per = [chain_errors(fit, obs) for fit, obs in views]
+    return {c: float(np.mean([e[c] for e in per if c in e])) for c in CHAINS if any(c in e for e in per)}
+
+
+def _score(views, rot: torch.Tensor, chain: str, poser, lam) -> torch.Tensor:
+    """(P,) cost of P candidate poses (P, 13, 3): the chain's keypoint error (fraction of
+    height, averaged over the ``views`` that saw it) plus the pose prior and the bending
+    limit of the chain's lower joint."""
     joints, kps, _ = CHAINS[chain]
     with torch.no_grad():
         out = poser(lam.expand(len(rot), -1), rot)
     ids = [_K[k] for k in kps]
-    p3 = out["keypoints"][:, ids].numpy()                                # (P, 2, 3)
-    uv = fit.camera.project(p3.reshape(-1, 3)).reshape(len(rot), len(ids), 2)
-    err = np.linalg.norm(uv - obs.keypoints[ids][None], axis=2).mean(1) / max(float(fit.height_px), 1.0)
+    p3 = out["keypoints"][:, ids].numpy().reshape(-1, 3)                  # (P * 2, 3)
+    errors = []
+    for fit, obs in views:
+        if (obs.confidence[ids] < 0.3).any():
+            continue
+        uv = fit.camera.project(p3 + np.asarray(fit.translation, float)).reshape(len(rot), len(ids), 2)
+        errors.append(np.linalg.norm(uv - obs.keypoints[ids][None], axis=2).mean(1) / max(float(fit.height_px), 1.0))
+    err = np.mean(errors, axis=0) if errors else np.zeros(len(rot))
     js = [_J[j] for j in joints]
     prior = 0.002 * (rot[:, js] ** 2).sum((1, 2)).numpy()
     lower = joints[1]
@@ -66,13 +79,16 @@ def _score(fit: BodyFit, obs: PersonObservation, rot: torch.Tensor, chain: str, 
     return torch.as_tensor(err + prior + 0.05 * limit)
 
 
-def search_chain(fit: BodyFit, obs: PersonObservation, chain: str, n_particles: int = 256,
-                 rounds: int = 3, seed: int = 0, settings: FitSettings | None = None) -> tuple[np.ndarray, float]:
-    """(rotvecs (13, 3), chain error) of the best pose found for ``chain``: half the particles
-    around the current joint rotations, half anywhere (rotations up to pi), then ``rounds``
-    of resampling around the best eighth with shrinking spread."""
+def search_chain(views, chain: str, n_particles: int = 256, rounds: int = 3, seed: int = 0,
+                 settings: FitSettings | None = None) -> tuple[np.ndarray, float]:
+    """(rotvecs (13, 3), cost) of the best pose found for ``chain`` of the body in ``views``
+    (pairs of a :class:`BodyFit` and its observation: one for a monocular frame, one per
+    calibrated view; the fits share shape and pose): half the particles around the current
+    joint rotations, half anywhere (rotations up to pi), then ``rounds`` of resampling around
+    the best eighth with shrinking spread."""
     s = settings or FitSettings()
     sp = shape_space()
+    fit = views[0][0]
     # scoring needs keypoints only: a poser carrying a single mesh vertex keeps the batch cheap
     poser = _poser(1, s.seed, sp)
     lam = torch.as_tensor(fit.lam, dtype=torch.float64)[None]
@@ -88,7 +104,7 @@ def search_chain(fit: BodyFit, obs: PersonObservation, chain: str, n_particles: 
         anywhere = axis * rng.uniform(0.0, np.pi, (n_particles - half, 1))
         cand[:half, j] = base[j] + torch.as_tensor(near)
         cand[half:, j] = torch.as_tensor(anywhere)
-    cost = _score(fit, obs, cand, chain, poser, lam)
+    cost = _score(views, cand, chain, poser, lam)
     sigma = 0.3
     for _ in range(rounds):
         keep = cand[torch.argsort(cost)[: max(1, n_particles // 8)]]
@@ -97,31 +113,32 @@ def search_chain(fit: BodyFit, obs: PersonObservation, chain: str, n_particles: 
         for j in joints:
             new[:, j] += torch.as_tensor(rng.normal(0.0, sigma, (n_particles, 3)))
         cand = torch.cat([keep, new])
-        cost = _score(fit, obs, cand, chain, poser, lam)
+        cost = _score(views, cand, chain, poser, lam)
         sigma *= 0.5
     best = int(torch.argmin(cost))
     return cand[best].numpy(), float(cost[best])
 
 
-def refine_bad_chains(fit: BodyFit, obs: PersonObservation, refit, threshold: float = 0.08,
-                      seed: int = 0) -> tuple[BodyFit, list[str]]:
-    """Search every chain whose error exceeds ``threshold`` (fraction of the height), then
-    refit locally from the best pose (``refit(init) -> BodyFit``); keeps the result only if
-    the searched chains got better. Returns (fit, the chains it fixed)."""
-    errors = chain_errors(fit, obs)
+def refine_bad_chains(views, refit, threshold: float = 0.08, seed: int = 0) -> tuple[object, list[str]]:
+    """Search every chain whose error (averaged over ``views``, pairs of a :class:`BodyFit`
+    and its observation) exceeds ``threshold`` (fraction of the height), then refit locally
+    from the best pose: ``refit(rotvecs) -> (fit, its views)``. Returns ``(the refit, the
+    chains it fixed)``, or ``(None, [])`` when none was searched or the searched chains got
+    no better."""
+    errors = mean_chain_errors(views)
     bad = [c for c, e in errors.items() if e > threshold]
     if not bad:
-        return fit, []
-    rot = fit.rotvecs.copy()
-    trial = fit
+        return None, []
+    rot = views[0][0].rotvecs.copy()
+    trial = list(views)
     for k, c in enumerate(bad):
-        r, _ = search_chain(trial, obs, c, seed=seed + k)
+        r, _ = search_chain(trial, c, seed=seed + k)
         js = [_J[j] for j in CHAINS[c][0]]
         rot[js] = r[js]
-        trial = replace(trial, rotvecs=rot.copy())
-    new = refit(trial)
-    after = chain_errors(new, obs)
+        trial = [(replace(f, rotvecs=rot.copy()), o) for f, o in trial]
+    new, new_views = refit(rot)
+    after = mean_chain_errors(new_views)
     fixed = [c for c in bad if after.get(c, np.inf) < errors[c]]
     if not fixed or sum(after.get(c, np.inf) for c in bad) >= sum(errors[c] for c in bad):
-        return fit, []
+        return None, []
     return new, fixed

@@ -38,7 +38,7 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
-from .track import RecoveryGate, attach_features, klt_step, pack_blobs, tracking_schedules, unpack_blobs
+from .track import RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, klt_step, pack_blobs, tracking_schedules, unpack_blobs
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -110,7 +110,8 @@ class MultiViewTrack:
 
     names (V,) and cameras (V,) of the views; frames (F,); ok (F,); lam (M,) the clip's
     shape; rotvecs (F, 13, 3); translation (F, 3) metres; masks[k][v] PNG bytes (b"" where
-    none); reasons {frame: why it failed}; done: how many frames are tracked (resume point).
+    none); reasons {frame: why it failed}; done: how many frames are tracked (resume point);
+    searched {frame: limbs the global search fixed}.
     """
     source: str
     names: list[str]
@@ -123,6 +124,7 @@ class MultiViewTrack:
     masks: list = field(default_factory=list)
     reasons: dict = field(default_factory=dict)
     done: int = 0
+    searched: dict = field(default_factory=dict)
 
     @property
     def coefficients(self) -> np.ndarray:
@@ -150,7 +152,8 @@ class MultiViewTrack:
         buf = io.BytesIO()
         meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
                 "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
-                "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key}
+                "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key,
+                "searched": {str(k): v for k, v in self.searched.items()}}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
                             rotvecs=self.rotvecs, translation=self.translation,
                             **pack_blobs(m for row in self.masks for m in row))
@@ -174,7 +177,8 @@ class MultiViewTrack:
                 masks = [flat[k * nv:(k + 1) * nv] for k in range(len(flat) // nv)]
                 return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],
                            z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
-                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]))
+                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
+                           {int(k): v for k, v in meta.get("searched", {}).items()})
         except MultiViewError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -227,6 +231,18 @@ def _observe_views(images, names, idx, mask_files) -> list[PersonObservation | N
     return out
 
 
+def _view_fits(fit: MultiViewFit, cameras, observations) -> list[tuple[BodyFit, PersonObservation]]:
+    """The fit's keypoints in every view that saw the person, as light :class:`BodyFit` s
+    (no vertices) paired with the view's observation, for the global limb search."""
+    out = []
+    for cam, obs in zip(cameras, observations):
+        if obs is not None:
+            out.append((BodyFit(fit.lam, fit.coefficients, fit.rotvecs, cam, np.zeros((0, 3)),
+                                cam.project(fit.keypoints), (cam.width, cam.height), max(obs.height_px(), 1.0),
+                                translation=np.asarray(fit.translation, float)), obs))
+    return out
+
+
 def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observations, vertex_ids):
     """Per view, the KLT feature tracks from frame ``k - 1`` (its ``previous`` grey images and
     observations) to this one, each attached to the fitted vertex under it in the previous
@@ -248,14 +264,22 @@ def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observation
 
 def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
-                    progress=None, save_every: int = 5) -> MultiViewTrack:
+                    progress=None, save_every: int = 5,
+                    search_threshold: float | None = 0.08,
+                    recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY) -> MultiViewTrack:
     """Track the person through ``frame_range`` of every view; saves to ``output`` as it goes
     and resumes from it when it holds part of the same job.
 
     ``masks_dir``: the user's person masks, one sub-folder of PNGs per camera name (frame
     order); by default mediapipe's segmentation. A frame seen by fewer than two views is
     kept as failed, with the reason, and the next good frame restarts from scratch.
+    ``search_threshold``: a limb whose keypoint error, averaged over the views, exceeds this
+    fraction of the person's height after the local fit is searched globally, as in
+    monocular tracking (None: never). ``recover_threshold``: as in monocular tracking, the
+    keypoint energy above which a frame is refitted with the longer schedule (None: never).
     """
+    from .global_search import refine_bad_chains
+
     frame_range = frame_range or range(mv.n_frames)
     frames_idx = np.array(list(frame_range))
     n, nv = len(frames_idx), len(mv.names)
@@ -287,7 +311,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
-    gate = RecoveryGate()
+    gate = RecoveryGate(recover_threshold)
     prev: MultiViewFit | None = None
     if track.done and track.ok[track.done - 1]:
         k = track.done - 1
@@ -324,6 +348,16 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                         again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit, smooth_to=prev)
                         if again.losses["total"] < fit.losses["total"] - settings_k.point_weight * fit.losses.get("points", 0.0):
                             fit = again
+                    if search_threshold is not None:
+                        def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations):
+                            new = fit_multiview(observations, mv.cameras, settings_k,
+                                                init=replace(fit, rotvecs=rotvecs), smooth_to=prev)
+                            return new, _view_fits(new, mv.cameras, observations)
+                        searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations), refit,
+                                                            search_threshold, seed=idx)
+                        if fixed:
+                            fit = searched
+                            track.searched[idx] = fixed
                 gate.record(fit.losses.get("keypoints"))
             except ValueError as e:
                 track.reasons[idx] = f"frame {idx}: {e}"

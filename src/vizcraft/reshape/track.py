@@ -440,10 +440,13 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             if search_threshold is not None:
                 settings_k = follow if shape_phase else follow_fixed     # (a restart sets none)
 
-                def refit(init, obs=obs, idx=idx, settings_k=settings_k):
-                    return fit_person(obs, settings_k, init=init, constraints=constrained(idx))
-                fit, fixed = refine_bad_chains(fit, obs, refit, search_threshold, seed=idx)
+                def refit(rotvecs, obs=obs, idx=idx, settings_k=settings_k, fit=fit):
+                    new = fit_person(obs, settings_k, init=replace(fit, rotvecs=rotvecs),
+                                     constraints=constrained(idx))
+                    return new, [(new, obs)]
+                searched, fixed = refine_bad_chains([(fit, obs)], refit, search_threshold, seed=idx)
                 if fixed:
+                    fit = searched
                     track.searched[idx] = fixed
             if shape_phase:
                 shapes.append(fit.lam)
