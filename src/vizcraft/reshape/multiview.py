@@ -38,7 +38,8 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
-from .track import RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, klt_step, pack_blobs, tracking_schedules, unpack_blobs
+from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
+                    pack_blobs, tracking_schedules, unpack_blobs)
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -345,8 +346,9 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                     if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
                         # a fast movement left the short schedule behind (as in track_video:
                         # the refit without the feature terms, compared without them)
-                        again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit, smooth_to=prev)
-                        if again.losses["total"] < fit.losses["total"] - settings_k.point_weight * fit.losses.get("points", 0.0):
+                        again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit,
+                                              smooth_to=prev)
+                        if energy_without_features(again, settings_k) < energy_without_features(fit, settings_k):
                             fit = again
                     if search_threshold is not None:
                         def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations):

@@ -44,7 +44,7 @@ from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
 
 __all__ = ["Track", "track_video", "klt_tracks", "klt_step", "attach_features", "fit_from_state",
-           "TRACK_VERSION", "TrackError",
+           "energy_without_features", "TRACK_VERSION", "TrackError",
            "RecoveryGate", "TrackingSchedules", "tracking_schedules"]
 
 log = logging.getLogger(__name__)
@@ -106,6 +106,12 @@ class RecoveryGate:
         """Note an accepted frame's keypoint energy (None: a fit that has none)."""
         if energy is not None:
             self.history.append(float(energy))
+
+
+def energy_without_features(fit, settings: FitSettings) -> float:
+    """A fit's total energy less its feature-track term: refits leave that term out (the
+    features of a fast limb are the least reliable), so a fit and its refit compare on the rest."""
+    return fit.losses["total"] - settings.point_weight * fit.losses.get("points", 0.0)
 
 
 class TrackError(ValueError):
@@ -429,11 +435,11 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     # a fast movement: the short schedule stopped short of the detections;
                     # the photo fitter's pose schedule from here (no feature terms: the
                     # features of a fast limb are the least reliable)
-                    again = fit_person(obs, sched.longer(settings_k), init=fit, smooth_to=prev, constraints=constrained(idx))
+                    again = fit_person(obs, sched.longer(settings_k), init=fit, smooth_to=prev,
+                                       constraints=constrained(idx))
                     # the better of the two on everything but the feature terms (which the
                     # refit leaves out); the user's constraints count in both
-                    without_points = lambda f: f.losses["total"] - settings_k.point_weight * f.losses.get("points", 0.0)  # noqa: E731
-                    if without_points(again) < without_points(fit):
+                    if energy_without_features(again, settings_k) < energy_without_features(fit, settings_k):
                         fit = again
                         track.recovered.append(idx)
             gate.record(fit.losses.get("keypoints"))
