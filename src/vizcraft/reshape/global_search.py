@@ -8,6 +8,11 @@ leg) against the detector's keypoints is checked; for a chain above the threshol
 rotations of that chain are sampled around the current ones and at random, scored in one
 batch through the fast poser (keypoint error plus the pose prior and the elbow / knee
 limits), resampled around the best, and the winner seeds a short local refit.
+
+Monocular and calibrated multi-view tracking share it: the functions take ``views``, pairs of
+a :class:`~vizcraft.body.fit.BodyFit` (one body, seen through that view's camera) and its
+observation - one pair for a monocular frame, one per view that saw the person - and a
+chain's error and a candidate's cost are averaged over the views that saw the chain.
 """
 
 from __future__ import annotations
