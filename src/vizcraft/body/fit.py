@@ -157,6 +157,24 @@ def _charbonnier(d2: torch.Tensor, eps: float) -> torch.Tensor:
     return torch.sqrt(d2 + eps ** 2) - eps
 
 
+def robust_point_energy(uv: torch.Tensor, target: torch.Tensor, h_px: float, sigma: float) -> torch.Tensor:
+    """Mean Geman-McClure cost of projected points ``uv`` (N, 2) against pixels ``target``
+    (N, 2), distances in units of the person's pixel height ``h_px``, robust scale ``sigma``
+    (feature tracks and the user's point constraints)."""
+    r2 = ((uv - target) ** 2).sum(-1) / h_px ** 2
+    return (r2 / (r2 + sigma ** 2)).mean()
+
+
+def tracked_vertex_set(poser: FastPoser, *positions) -> tuple[torch.Tensor, dict | None]:
+    """``(positions, vertex_set)``: positions in the poser's subset (arrays, concatenated)
+    that feature tracks or constraints hold, and their :meth:`FastPoser.vertex_set` (None
+    when there are none) - before the silhouette stage only these vertices need posing
+    (skinning the whole sample costs more than the rest of such an iteration)."""
+    held = torch.cat([torch.as_tensor(np.asarray(p, np.int64)) for p in positions]
+                     or [torch.zeros(0, dtype=torch.int64)])
+    return held, (poser.vertex_set(poser.vertex_ids[held]) if len(held) else None)
+
+
 class single_thread:
     """Run torch on one thread inside the block: the fitter's many small ops are far faster
     so on a busy two-core machine (thread hand-offs dominate otherwise)."""
@@ -465,12 +483,8 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     def current_camera():
         return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
 
-    # Before the silhouette stage only the vertices the feature tracks and the user's
-    # constraints hold are needed: pose those alone (skinning the whole sample costs more
-    # than the rest of such an iteration)
-    held = torch.cat([pt_idx if points is not None else torch.zeros(0, dtype=torch.int64),
-                      c_idx if constraints is not None else torch.zeros(0, dtype=torch.int64)])
-    held_set = poser.vertex_set(poser.vertex_ids[held]) if len(held) else None
+    held, held_set = tracked_vertex_set(poser, *([pt_idx] if points is not None else []),
+                                        *([c_idx] if constraints is not None else []))
 
     def energy(stage: int):
         off = off_n * h_px
@@ -496,15 +510,13 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             terms["depth"] = float(e_d.detach())
         if points is not None and len(points[0]):
             uvp = scale * tracked[:len(pt_idx), :2] * flip + off
-            rp2 = ((uvp - pt_uv) ** 2).sum(-1) / h_px ** 2
-            e_pts = (rp2 / (rp2 + s.point_sigma ** 2)).mean()
+            e_pts = robust_point_energy(uvp, pt_uv, h_px, s.point_sigma)
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
         if constraints is not None:
             uvc = scale * tracked[len(held) - len(c_idx):, :2] * flip + off
-            rc2 = ((uvc - c_uv) ** 2).sum(-1) / h_px ** 2
             # robust at a quarter of the keypoint scale: the user's points are exact
-            e_c = (rc2 / (rc2 + (0.25 * s.keypoint_sigma) ** 2)).mean()
+            e_c = robust_point_energy(uvc, c_uv, h_px, 0.25 * s.keypoint_sigma)
             e = e + s.constraint_weight * e_c
             terms["constraints"] = float(e_c.detach())
         if smooth_to is not None:

@@ -18,8 +18,8 @@ import torch
 
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import (FitSettings, Outline, ViewTerms, _poser, add_body_priors, held_shape_poser, run_stages,
-                  single_thread)
+from .fit import (FitSettings, Outline, ViewTerms, _poser, add_body_priors, held_shape_poser,
+                  robust_point_energy, run_stages, single_thread, tracked_vertex_set)
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -122,15 +122,14 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
     # feature tracks: one vertex set over the views (posed alone before the silhouette stage)
-    tracks, held = [], []
+    tracks, ids, start = [], [], 0
     for k, v in enumerate(seen):
         if points is not None and points[v] is not None and len(points[v][0]):
-            start = sum(len(h) for h in held)
-            held.append(np.asarray(points[v][0], np.int64))
-            tracks.append((k, slice(start, start + len(held[-1])),
+            ids.append(points[v][0])
+            tracks.append((k, slice(start, start + len(ids[-1])),
                            torch.as_tensor(np.asarray(points[v][1], float), dtype=dt)))
-    held = torch.as_tensor(np.concatenate(held)) if held else torch.zeros(0, dtype=torch.int64)
-    held_set = poser.vertex_set(poser.vertex_ids[held]) if len(held) else None
+            start += len(ids[-1])
+    held, held_set = tracked_vertex_set(poser, *ids)
 
     posed = held_shape_poser(poser, z, sigma, s)
     with_mask = [v for v in views if v[0].use_sil]
@@ -168,8 +167,7 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
                 terms[k] = terms.get(k, 0.0) + v / len(views)
         for k, part, target in tracks:
             view, cam = views[k]
-            rp2 = ((_project(tracked[part], cam) - target) ** 2).sum(-1) / view.h_px ** 2
-            e_pts = (rp2 / (rp2 + s.point_sigma ** 2)).mean()
+            e_pts = robust_point_energy(_project(tracked[part], cam), target, view.h_px, s.point_sigma)
             e = e + s.point_weight * e_pts / len(views)
             terms["points"] = terms.get("points", 0.0) + float(e_pts.detach()) / len(views)
         if smooth_to is not None:

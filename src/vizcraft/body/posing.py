@@ -255,8 +255,8 @@ class FastPoser:
     def bone_transforms(self, state: dict[str, torch.Tensor], rotvecs: torch.Tensor,
                         translation: torch.Tensor | None = None) -> torch.Tensor:
         """Skinning transforms (B, J, 3, 4) of all Anny's bones for the shapes in ``state``
-        in poses ``rotvecs`` (B, 13, 3): the moving bones' posed transforms, each bone's
-        its group's times its rest offset (``T_b = W_group(b) S_b``)."""
+        in poses ``rotvecs`` (B, 13, 3): each bone's is its moving group's posed transform
+        times its rest offset (``T_b = W_group(b) S_b``)."""
         if translation is None:
             translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
         rotations, root = self.bm.pose_rotations(rotvecs, translation)
