@@ -47,6 +47,25 @@ def test_links_join_broken_tracks_and_errors_name_the_problem(tmp_path):
         load_constraints(_write(tmp_path, {"tracks": {"a": {"0": [400, 2]}}})).check_image(W, H)
 
 
+
+def test_multiview_file_names_one_body_point_across_cameras(tmp_path):
+    from vizcraft.reshape.constraints import load_multiview_constraints
+
+    sizes = {"cam0": (W, H), "cam1": (W, H)}
+    # camera 1 saw the piece named "b" first: the linked point is "b" in both cameras
+    c = load_multiview_constraints(_write(tmp_path, {"version": 1, "views": {
+        "cam0": {"tracks": {"a": {"3": [1, 2]}, "b": {"9": [5, 6]}}},
+        "cam1": {"tracks": {"b": {"1": [7, 8]}}}}, "links": [["a", "b"]]}), sizes)
+    assert c.names == ["b"] and c.views["cam0"].merged["b"] == ["b", "a"]
+    assert c.at(3, "cam0") == {"b": (1.0, 2.0)} and c.at(1, "cam1") == {"b": (7.0, 8.0)} and c.at(1, "cam9") == {}
+    with pytest.raises(ConstraintError, match=r"\(camera cam0\): linked tracks a, b both have a point in frame 3"):
+        load_multiview_constraints(_write(tmp_path, {"views": {"cam0": {"tracks": {
+            "a": {"3": [1, 2]}, "b": {"3": [5, 6]}}}}, "links": [["a", "b"]]}), sizes)
+    with pytest.raises(ConstraintError, match="use it with --cameras"):
+        load_constraints(_write(tmp_path, {"views": {"cam0": {"tracks": {"a": {"3": [1, 2]}}}}}))
+    with pytest.raises(ConstraintError, match=r"camera 'cam2' is not in the camera file \(cameras: cam0, cam1\)"):
+        load_multiview_constraints(_write(tmp_path, {"views": {"cam2": {"tracks": {}}}}), sizes)
+
 @pytest.fixture(scope="module")
 def clip_and_hand(tmp_path_factory):
     """The clip, its file, and the user's track of a point on the left hand: its true

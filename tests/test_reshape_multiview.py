@@ -180,3 +180,76 @@ def test_global_search_finds_a_limb_lost_in_every_view(tmp_path, record_property
     assert e_search[swing:].max() < 60            # the search finds the arm
     assert searched.searched.get(swing) == ["left arm"]
     assert MultiViewTrack.load(out).searched == searched.searched
+
+
+def _hand_constraints(c, views, n_frames, shift):
+    """The user's "hand" track in ``views``: the true left wrist, moved by ``shift`` (m,
+    world) from frame 2 on, as each camera sees it; and those 3D targets (F, 3)."""
+    from vizcraft.body.model import KEYPOINTS
+
+    wrist = c.keypoints[:n_frames, KEYPOINTS.index("left_wrist")]
+    target = wrist + np.where(np.arange(n_frames)[:, None] >= 2, shift, 0.0)
+    data = {"version": 1, "views": {c.names[v]: {"tracks": {"hand": {
+        str(k): c.cameras[v].project(target[k:k + 1])[0].tolist() for k in range(n_frames)}}} for v in views}}
+    return data, target
+
+
+def test_multiview_tracking_follows_the_users_point_in_3d(clip, tracked, tmp_path, record_property):
+    """The user marks the hand in three of the four views, 6.7 cm from where the detector
+    sees it from frame 2 on: the one body point moves there in 3D, so it lands on the point
+    in the unmarked view as well."""
+    from vizcraft.reshape.constraints import load_multiview_constraints
+
+    c, folder, cams = clip
+    free, _ = tracked
+    n = HIDDEN                                    # frames 0-5: every view sees the person
+    data, target = _hand_constraints(c, (0, 1, 2), n, np.array([0.06, 0.03, 0.0]))
+    path = tmp_path / "constraints.json"
+    path.write_text(json.dumps(data))
+    mv = open_multiview(folder, cams)
+    constraints = load_multiview_constraints(path, {name: (W, H) for name in mv.names})
+    out = tmp_path / "steered.npz"
+    steered = track_multiview(mv, range(n), out, shape_frames=4, constraints=constraints)
+    assert set(steered.attached) == {"hand"} and MultiViewTrack.load(out).attached == steered.attached
+    vertex = steered.attached["hand"]
+
+    def off_mm(track):
+        return np.array([1000 * np.linalg.norm(track.fit(k, 0).vertices[vertex] - target[k]) for k in range(2, n)])
+
+    def off_px_unmarked(track):
+        return np.array([np.linalg.norm(track.fit(k, 3).project(track.fit(k, 3).vertices[vertex:vertex + 1])[0]
+                                        - c.cameras[3].project(target[k:k + 1])[0]) for k in range(2, n)])
+
+    record_property("run_summary", f"multi-view constraints: hand vertex to the user's 3D point, frames 2-5: "
+                    f"{off_mm(free).mean():.0f} mm without, {off_mm(steered).mean():.0f} mm with; in the "
+                    f"unmarked view {off_px_unmarked(free).mean():.1f} px / {off_px_unmarked(steered).mean():.1f} px")
+    assert steered.ok.all()
+    assert off_mm(free).min() > 50                 # the detections keep the hand where it is
+    assert off_mm(steered).max() < 15              # the user's points move it, in 3D
+    assert off_px_unmarked(steered).max() < 3.0
+
+
+def test_cli_track_with_cameras_takes_a_constraints_file(clip, tmp_path):
+    c, folder, cams = clip
+    data, _ = _hand_constraints(c, (0, 1), 2, 0.0)
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(data))
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "t.npz"),
+                              "--frames", "0:2", "--constraints", str(good), "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["tracked"] == 2 and "hand" in MultiViewTrack.load(tmp_path / "t.npz").attached
+    bad = {"other_camera.json": ({"views": {"cam7": {"tracks": {"a": {"0": [1, 2]}}}}}, "camera 'cam7' is not in"),
+           "outside.json": ({"views": {"cam1": {"tracks": {"a": {"0": [900, 2]}}}}},
+                            "(camera cam1): track 'a', frame 0: point (900, 2) is outside the 480x600 frame"),
+           "mono.json": ({"tracks": {"a": {"0": [1, 2]}}}, "with --cameras the points are per camera")}
+    for name, (content, message) in bad.items():
+        (tmp_path / name).write_text(json.dumps(content))
+        res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "x.npz"),
+                                  "--constraints", str(tmp_path / name)])
+        assert res.exit_code == 1 and message in " ".join(res.output.split()) and name in res.output, res.output
+        assert not (tmp_path / "x.npz").exists()
+    # and a per-camera file where a monocular one is expected
+    res = runner.invoke(app, ["track", str(folder / "cam0.mp4"), "-o", str(tmp_path / "y.npz"),
+                              "--constraints", str(good)])
+    assert res.exit_code == 1 and "a multi-view constraints file" in res.output

@@ -70,7 +70,8 @@ def _project(points: torch.Tensor, cam: PinholeCamera) -> torch.Tensor:
 def fit_multiview(observations: list[PersonObservation | None], cameras: list[PinholeCamera],
                   settings: FitSettings | None = None, space: ShapeSpace | None = None,
                   init: MultiViewFit | None = None, shape: np.ndarray | None = None,
-                  smooth_to: MultiViewFit | None = None, points: list | None = None) -> MultiViewFit:
+                  smooth_to: MultiViewFit | None = None, points: list | None = None,
+                  constraints: list | None = None) -> MultiViewFit:
     """Fit one frame seen by ``cameras`` (``observations[v]`` None where view v saw nobody).
 
     ``init``: start from this fit (the previous frame); otherwise the root is placed from the
@@ -80,14 +81,17 @@ def fit_multiview(observations: list[PersonObservation | None], cameras: list[Pi
     near, weighted by ``settings.temporal_weight`` as in monocular tracking (translation in
     units of 10 cm). ``points``: per view, None or ``(k, uv)`` - positions in
     :func:`~vizcraft.body.fit.fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2)
-    in that view (KLT feature tracks, robust as in monocular tracking).
+    in that view (KLT feature tracks, robust as in monocular tracking). ``constraints``: the
+    same per view, the user's point tracks (weighted by ``settings.constraint_weight``, robust
+    at a quarter of the keypoint scale, as in monocular tracking).
     """
     with single_thread():
         return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape,
-                    smooth_to, points)
+                    smooth_to, points, constraints)
 
 
-def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=None) -> MultiViewFit:
+def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=None,
+         constraints=None) -> MultiViewFit:
     t_start = time.perf_counter()
     bm = body_model()
     dt = torch.float64
@@ -121,14 +125,18 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
         prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
-    # feature tracks: one vertex set over the views (posed alone before the silhouette stage)
+    # feature tracks and the user's points: one vertex set over the views (posed alone
+    # before the silhouette stage); (view, slice of the set, pixels, weight, robust scale)
     tracks, ids, start = [], [], 0
-    for k, v in enumerate(seen):
-        if points is not None and points[v] is not None and len(points[v][0]):
-            ids.append(points[v][0])
-            tracks.append((k, slice(start, start + len(ids[-1])),
-                           torch.as_tensor(np.asarray(points[v][1], float), dtype=dt)))
-            start += len(ids[-1])
+    for per_view, weight, robust in ((points, s.point_weight, s.point_sigma),
+                                     (constraints, s.constraint_weight, 0.25 * s.keypoint_sigma)):
+        for k, v in enumerate(seen):
+            if per_view is not None and per_view[v] is not None and len(per_view[v][0]):
+                ids.append(per_view[v][0])
+                tracks.append((k, slice(start, start + len(ids[-1])),
+                               torch.as_tensor(np.asarray(per_view[v][1], float), dtype=dt), weight, robust,
+                               "points" if per_view is points else "constraints"))
+                start += len(ids[-1])
     held, held_set = tracked_vertex_set(poser, *ids)
 
     posed = held_shape_poser(poser, z, sigma, s)
@@ -165,11 +173,11 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
             e = e + ev / len(views)
             for k, v in tv.items():
                 terms[k] = terms.get(k, 0.0) + v / len(views)
-        for k, part, target in tracks:
+        for k, part, target, weight, robust, name in tracks:
             view, cam = views[k]
-            e_pts = robust_point_energy(_project(tracked[part], cam), target, view.h_px, s.point_sigma)
-            e = e + s.point_weight * e_pts / len(views)
-            terms["points"] = terms.get("points", 0.0) + float(e_pts.detach()) / len(views)
+            e_pts = robust_point_energy(_project(tracked[part], cam), target, view.h_px, robust)
+            e = e + weight * e_pts / len(views)
+            terms[name] = terms.get(name, 0.0) + float(e_pts.detach()) / len(views)
         if smooth_to is not None:
             e_t = ((rot - prev_rot) ** 2).sum() + (((trans - prev_trans) / 0.1) ** 2).sum()
             e = e + s.temporal_weight * 0.01 * e_t

@@ -229,7 +229,7 @@ def reshape(
     frames: Optional[str] = typer.Option(None, "--frames", help="Videos: frame range A:B (B exclusive) when tracking."),
     masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking (multi-view: one sub-folder per camera)."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML); INPUT is a folder with one video or image folder per camera and OUT a folder (one video per camera)."),
-    constraints: Optional[Path] = typer.Option(None, "--constraints", help="Videos: the user's point tracks (JSON, see the README) when tracking."),
+    constraints: Optional[Path] = typer.Option(None, "--constraints", help="Videos: the user's point tracks (JSON, see the README; per camera with --cameras) when tracking."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -245,7 +245,7 @@ def reshape(
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
                                                                waist=waist, hips=hips, leg=leg, muscle=muscle),
-                                  lock, suggested_locks, masks, track, frames, as_json)
+                                  lock, suggested_locks, masks, track, frames, as_json, constraints)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
@@ -334,12 +334,16 @@ def _open_video(path: Path):
         fail(str(e))
 
 
-def _load_constraints(path: Path | None):
-    from .constraints import ConstraintError, load_constraints
+def _load_constraints(path: Path | None, mv=None):
+    """The constraints file at ``path`` (None: none); per camera when ``mv`` (a multi-view
+    input) is given."""
+    from .constraints import ConstraintError, load_constraints, load_multiview_constraints
 
     if path is None:
         return None
     try:
+        if mv is not None:
+            return load_multiview_constraints(path, {n: (c.width, c.height) for n, c in zip(mv.names, mv.cameras)})
         return load_constraints(path)
     except ConstraintError as e:
         fail(str(e))
@@ -406,21 +410,22 @@ def _open_multiview(input: Path, cameras: Path):
         fail(str(e))
 
 
-def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool):
+def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, constraints=None):
     from .multiview import MultiViewError, track_multiview
 
     with Progress(TextColumn(f"tracking ({len(mv.names)} views)"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=err, transient=quiet) as bar:
         task = bar.add_task("track", total=len(frame_range))
         try:
-            return track_multiview(mv, frame_range, output, masks_dir=masks,
+            return track_multiview(mv, frame_range, output, masks_dir=masks, constraints=constraints,
                                    progress=lambda d, n: bar.update(task, completed=d, total=n))
         except (MultiViewError, ValueError) as e:
             bar.stop()
             fail(str(e))
 
 
-def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json):
+def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json,
+                       constraints=None):
     from ..video import VideoError, parse_frame_range
     from .multiview import MultiViewError, MultiViewTrack, reshape_multiview
 
@@ -444,7 +449,8 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.parent / f"{output.name}.track.npz"
-        track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json)
+        track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
+                                               _load_constraints(constraints, mv))
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
@@ -467,7 +473,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
 
 
-def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json):
+def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints=None):
     from ..video import VideoError, parse_frame_range, write_video
 
     mv = _open_multiview(input, cameras)
@@ -475,7 +481,7 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         frame_range = parse_frame_range(frames, mv.n_frames)
     except VideoError as e:
         fail(str(e), 2)
-    t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json)
+    t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json, _load_constraints(constraints, mv))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     overlays = []
     if overlay is not None:
@@ -518,7 +524,7 @@ def track(
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML) of the views in INPUT."),
-    constraints: Optional[Path] = typer.Option(None, "--constraints", help="The user's point tracks (JSON, see the README): each point's body vertex follows it."),
+    constraints: Optional[Path] = typer.Option(None, "--constraints", help="The user's point tracks (JSON, see the README; per camera with --cameras): each point's body vertex follows it."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Track the person's shape and pose through a clip (monocular, or calibrated multi-view with --cameras), saved for `reshape --track`."""
@@ -530,9 +536,7 @@ def track(
     if output.suffix.lower() != ".npz":
         fail(f"{output}: the track file must be .npz", 2)
     if cameras is not None:
-        if constraints is not None:
-            fail("--constraints: not supported with --cameras yet (monocular tracking only)", 2)
-        return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json)
+        return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints)
     try:
         who = parse_person(person)
     except ValueError as e:

@@ -32,7 +32,7 @@ import torch
 
 from ..body.detect import DetectionError, PersonObservation, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
-from ..body.fit_multiview import MultiViewFit, fit_multiview
+from ..body.fit_multiview import MultiViewFit, fit_multiview, triangulate
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
@@ -46,6 +46,9 @@ __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multivie
 
 log = logging.getLogger(__name__)
 MULTIVIEW_TRACK_VERSION = 1
+# a constraint marked in several views attaches to a sampled vertex at most this far (m)
+# from its triangulated point (the 2,000 sampled vertices lie ~3 cm apart)
+ATTACH_MAX_M = 0.06
 
 
 class MultiViewError(ValueError):
@@ -112,7 +115,8 @@ class MultiViewTrack:
     names (V,) and cameras (V,) of the views; frames (F,); ok (F,); lam (M,) the clip's
     shape; rotvecs (F, 13, 3); translation (F, 3) metres; masks[k][v] PNG bytes (b"" where
     none); reasons {frame: why it failed}; done: how many frames are tracked (resume point);
-    searched {frame: limbs the global search fixed}.
+    searched {frame: limbs the global search fixed}; attached {constraint name: the model
+    vertex it moves}.
     """
     source: str
     names: list[str]
@@ -126,6 +130,7 @@ class MultiViewTrack:
     reasons: dict = field(default_factory=dict)
     done: int = 0
     searched: dict = field(default_factory=dict)
+    attached: dict = field(default_factory=dict)
 
     @property
     def coefficients(self) -> np.ndarray:
@@ -154,7 +159,7 @@ class MultiViewTrack:
         meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
                 "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key,
-                "searched": {str(k): v for k, v in self.searched.items()}}
+                "searched": {str(k): v for k, v in self.searched.items()}, "attached": self.attached}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
                             rotvecs=self.rotvecs, translation=self.translation,
                             **pack_blobs(m for row in self.masks for m in row))
@@ -179,7 +184,8 @@ class MultiViewTrack:
                 return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],
                            z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
-                           {int(k): v for k, v in meta.get("searched", {}).items()})
+                           {int(k): v for k, v in meta.get("searched", {}).items()},
+                           {str(k): int(v) for k, v in meta.get("attached", {}).items()})
         except MultiViewError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -267,7 +273,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
                     progress=None, save_every: int = 5,
                     search_threshold: float | None = 0.08,
-                    recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY) -> MultiViewTrack:
+                    recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY,
+                    constraints=None) -> MultiViewTrack:
     """Track the person through ``frame_range`` of every view; saves to ``output`` as it goes
     and resumes from it when it holds part of the same job.
 
@@ -278,6 +285,10 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     fraction of the person's height after the local fit is searched globally, as in
     monocular tracking (None: never). ``recover_threshold``: as in monocular tracking, the
     keypoint energy above which a frame is refitted with the longer schedule (None: never).
+    ``constraints``: the user's point tracks per camera
+    (:class:`~vizcraft.reshape.constraints.MultiViewConstraints`); each name is attached to
+    the body vertex under its first point (first view, first frame with a fit) and that vertex
+    is pulled onto the name's points in every view (``MultiViewTrack.attached``).
     """
     from .global_search import refine_bad_chains
 
@@ -309,6 +320,58 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
 
     sched = tracking_schedules(settings)
     vids = fit_vertex_ids(sched.first)
+    if constraints is not None:
+        unknown = set(constraints.views) - set(mv.names)
+        if unknown:
+            raise MultiViewError(f"{constraints.source}: camera(s) {', '.join(sorted(unknown))} are not views of "
+                                 f"{mv.folder}")
+    attached: dict[str, int] = {}       # constraint name -> position in vids
+
+    def attach(k: int, idx: int):
+        """Attach the names that start in frame ``idx`` (position ``k``) to the tracked body:
+        a name marked in two or more views to the sampled vertex nearest its triangulated
+        point, one marked in a single view to the front-facing vertex under it there."""
+        if constraints is None:
+            return
+        marks: dict[str, list] = {}
+        for v, name in enumerate(mv.names):
+            for point, xy in constraints.at(idx, name).items():
+                if point not in attached:
+                    marks.setdefault(point, []).append((v, xy))
+        for point, seen_in in marks.items():
+            body = track.fit(k, seen_in[0][0])
+            if len(seen_in) >= 2:
+                X = triangulate([np.array([xy], float) for _, xy in seen_in], [mv.cameras[v] for v, _ in seen_in])
+                d = np.linalg.norm(body.vertices[vids] - X, axis=1)
+                if d.min() <= ATTACH_MAX_M:
+                    attached[point] = int(np.argmin(d))
+                    track.attached[point] = int(vids[attached[point]])
+                    continue
+                log.warning("%s: track %r, frame %d: its point seen from %s is %.0f mm from the tracked body; "
+                            "attached in camera %s alone", constraints.source, point, idx,
+                            ", ".join(mv.names[v] for v, _ in seen_in), 1000 * d.min(), mv.names[seen_in[0][0]])
+            v, xy = seen_in[0]
+            ids, ok = attach_features(np.array([xy], float), body, vids, max_px=0.03 * body.height_px)
+            if ok[0]:
+                attached[point] = int(ids[0])
+                track.attached[point] = int(vids[ids[0]])
+            else:
+                log.warning("%s: camera %s, track %r, frame %d: no front-facing body point under %s",
+                            constraints.source, mv.names[v], point, idx, xy)
+
+    def constrained(idx: int):
+        """Per view, the user's points of frame ``idx`` whose names are attached, or None."""
+        if constraints is None:
+            return None
+        out = []
+        for name in mv.names:
+            pts = [(attached[n], xy) for n, xy in constraints.at(idx, name).items() if n in attached]
+            out.append((np.array([p[0] for p in pts], int), np.array([p[1] for p in pts], float)) if pts else None)
+        return out if any(o is not None for o in out) else None
+
+    for k in range(track.done):         # resuming: the names attached before
+        if track.ok[k]:
+            attach(k, int(frames_idx[k]))
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
@@ -335,25 +398,26 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 if prev is None:         # from scratch (first frame, or after a failed one)
                     fixed = not shape_phase and bool(shapes)
                     fit = fit_multiview(observations, mv.cameras, sched.first_fixed if fixed else sched.first,
-                                        shape=track.lam if fixed else None)
+                                        shape=track.lam if fixed else None, constraints=constrained(idx))
                 else:
                     init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
                                                                  prev.translation, prev.vertices, prev.keypoints)
                     settings_k = sched.follow if shape_phase else sched.follow_fixed
                     points = _feature_tracks(track, k, previous, grey, observations, vids)
                     fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev,
-                                        points=points)
+                                        points=points, constraints=constrained(idx))
                     if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
                         # a fast movement left the short schedule behind (as in track_video:
                         # the refit without the feature terms, compared without them)
                         again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit,
-                                              smooth_to=prev)
+                                              smooth_to=prev, constraints=constrained(idx))
                         if energy_without_features(again, settings_k) < energy_without_features(fit, settings_k):
                             fit = again
                     if search_threshold is not None:
                         def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations):
                             new = fit_multiview(observations, mv.cameras, settings_k,
-                                                init=replace(fit, rotvecs=rotvecs), smooth_to=prev)
+                                                init=replace(fit, rotvecs=rotvecs), smooth_to=prev,
+                                                constraints=constrained(idx))
                             return new, _view_fits(new, mv.cameras, observations)
                         searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations), refit,
                                                             search_threshold, seed=idx)
@@ -376,6 +440,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                               cv2.imencode(".png", o.mask.astype(np.uint8) * 255)[1].tobytes() for o in observations]
             track.reasons.pop(idx, None)
             prev = fit
+            attach(k, idx)
         previous = (grey, observations) if fit is not None else None
         track.done = k + 1
         if output is not None and (track.done % save_every == 0 or track.done == n):
