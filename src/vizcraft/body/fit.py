@@ -196,7 +196,8 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
         rng = np.random.default_rng(seed)
         ids = np.sort(rng.choice(body_model().n_vertices, min(n_vertices, body_model().n_vertices),
                                  replace=False))
-        _POSERS.clear()
+        if len(_POSERS) >= 3:        # a few live side by side (the fitters' and the searches')
+            _POSERS.pop(next(iter(_POSERS)))
         _POSERS[key] = FastPoser(ids, space)
     return _POSERS[key]
 
