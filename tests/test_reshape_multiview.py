@@ -253,3 +253,42 @@ def test_cli_track_with_cameras_takes_a_constraints_file(clip, tmp_path):
     res = runner.invoke(app, ["track", str(folder / "cam0.mp4"), "-o", str(tmp_path / "y.npz"),
                               "--constraints", str(good)])
     assert res.exit_code == 1 and "a multi-view constraints file" in res.output
+
+
+def test_cli_track_with_cameras_takes_the_users_keypoints_and_masks(clip, tmp_path):
+    """One COCO keypoints file per camera (here the true joints, as the user's annotation
+    tool would give them) and one mask folder per camera instead of the detector's."""
+    import cv2
+
+    from vizcraft.body.model import KEYPOINTS
+
+    c, folder, cams = clip
+    kp_dir, mask_dir = tmp_path / "keypoints", tmp_path / "masks"
+    kp_dir.mkdir()
+    frames = range(3)
+    for v, name in enumerate(c.names):
+        images, anns = [], []
+        for k in frames:
+            uv = c.cameras[v].project(c.keypoints[k][:17])
+            images.append({"id": k, "file_name": f"{k:04d}.png", "width": W, "height": H})
+            anns.append({"id": k, "image_id": k, "category_id": 1,
+                         "keypoints": np.c_[uv, np.full(17, 2.0)].ravel().tolist()})
+        (kp_dir / f"{name}.json").write_text(json.dumps({
+            "images": images, "annotations": anns,
+            "categories": [{"id": 1, "name": "person", "keypoints": list(KEYPOINTS[:17])}]}))
+        (mask_dir / name).mkdir(parents=True)
+        for k in range(N):
+            cv2.imwrite(str(mask_dir / name / f"{k:04d}.png"), c.masks[v][k].astype(np.uint8) * 255)
+    runner = CliRunner()
+    out = tmp_path / "t.npz"
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(out), "--frames", "0:3",
+                              "--keypoints", str(kp_dir), "--masks", str(mask_dir), "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["tracked"] == 3
+    track = MultiViewTrack.load(out)
+    errors = [1000 * np.linalg.norm(track.joints(k)[:17] - c.keypoints[k][:17], axis=1).mean() for k in frames]
+    assert max(errors) < 25.0, errors
+    (kp_dir / "cam2.json").unlink()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
+                              "--keypoints", str(kp_dir)])
+    assert res.exit_code == 1 and "no keypoints file cam2.json" in res.output

@@ -78,6 +78,19 @@ def test_interrupted_tracking_resumes(clip_file, tmp_path):
     assert seen == [4, 5] and t.done == 5 and t.ok.all()
 
 
+def test_user_masks_are_the_videos_frames_whatever_range_is_tracked(clip_file, tmp_path):
+    import cv2
+
+    clip, path = clip_file
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for k, m in enumerate(clip.masks):
+        cv2.imwrite(str(masks / f"{k:04d}.png"), m.astype(np.uint8) * 255)
+    t = track_video(FrameSource(path), range(3, 5), masks_dir=masks, shape_frames=2)
+    assert t.ok.all()
+    assert np.array_equal(t.mask(0), clip.masks[3]) and np.array_equal(t.mask(1), clip.masks[4])
+
+
 def test_reshape_every_frame(clip_file, tracked, tmp_path):
     clip, path = clip_file
     track, _ = tracked

@@ -221,7 +221,7 @@ def reshape(
     suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests (e.g. height when editing weight)."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
-    keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's)."),
+    keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's; videos: one image entry per frame, id = frame number; multi-view: a folder with one <camera>.json per camera)."),
     kind: str = typer.Option("affine", help="MLS transform: affine (thesis), similarity or rigid."),
     anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
     debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
@@ -245,7 +245,7 @@ def reshape(
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
                                                                waist=waist, hips=hips, leg=leg, muscle=muscle),
-                                  lock, suggested_locks, masks, track, frames, as_json, constraints)
+                                  lock, suggested_locks, masks, track, frames, as_json, constraints, keypoints)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
@@ -410,14 +410,15 @@ def _open_multiview(input: Path, cameras: Path):
         fail(str(e))
 
 
-def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, constraints=None):
+def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, constraints=None, keypoints=None):
     from .multiview import MultiViewError, track_multiview
 
     with Progress(TextColumn(f"tracking ({len(mv.names)} views)"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=err, transient=quiet) as bar:
         task = bar.add_task("track", total=len(frame_range))
         try:
-            return track_multiview(mv, frame_range, output, masks_dir=masks, constraints=constraints,
+            return track_multiview(mv, frame_range, output, masks_dir=masks, keypoints_dir=keypoints,
+                                   constraints=constraints,
                                    progress=lambda d, n: bar.update(task, completed=d, total=n))
         except (MultiViewError, ValueError) as e:
             bar.stop()
@@ -425,7 +426,7 @@ def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, 
 
 
 def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json,
-                       constraints=None):
+                       constraints=None, keypoints=None):
     from ..video import VideoError, parse_frame_range
     from .multiview import MultiViewError, MultiViewTrack, reshape_multiview
 
@@ -450,7 +451,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
             fail(str(e), 2)
         track_path = output.parent / f"{output.name}.track.npz"
         track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
-                                               _load_constraints(constraints, mv))
+                                               _load_constraints(constraints, mv), keypoints)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
@@ -473,7 +474,8 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
 
 
-def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints=None):
+def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints=None,
+                             keypoints=None):
     from ..video import VideoError, parse_frame_range, write_video
 
     mv = _open_multiview(input, cameras)
@@ -481,7 +483,8 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         frame_range = parse_frame_range(frames, mv.n_frames)
     except VideoError as e:
         fail(str(e), 2)
-    t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json, _load_constraints(constraints, mv))
+    t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json, _load_constraints(constraints, mv),
+                                       keypoints)
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     overlays = []
     if overlay is not None:
@@ -516,8 +519,8 @@ def track(
     output: Path = typer.Option(..., "-o", "--output", help="Track file (.npz); an existing one for the same job is resumed."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Frame range A:B (B exclusive)."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person mask PNGs, one per frame."),
-    keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number)."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person mask PNGs, one per frame of the video (multi-view: one sub-folder per camera)."),
+    keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number); multi-view: a folder with one <camera>.json per camera."),
     overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write the fitted model over the video (.mp4)."),
     mask_source: str = typer.Option("detector", "--mask-source", help="Person masks: detector (mediapipe), chroma (green screen) or background (static camera)."),
     background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (default: the clip's median)."),
@@ -536,7 +539,8 @@ def track(
     if output.suffix.lower() != ".npz":
         fail(f"{output}: the track file must be .npz", 2)
     if cameras is not None:
-        return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints)
+        return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints,
+                                        keypoints)
     try:
         who = parse_person(person)
     except ValueError as e:

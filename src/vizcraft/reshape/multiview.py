@@ -223,13 +223,19 @@ class ViewTrack:
         return self.track.mask(k, self.v)
 
 
-def _observe_views(images, names, idx, mask_files) -> list[PersonObservation | None]:
-    from ..body.detect import load_mask
+def _observe_views(images, names, idx, mask_files, keypoint_files=None) -> list[PersonObservation | None]:
+    """Per view, the person seen in frame ``idx`` (None where nobody is): the detector's, or
+    the user's keypoints (``keypoint_files[v]``, COCO JSON, image id = frame number) and
+    masks (``mask_files[v]``, PNGs in frame order)."""
+    from ..body.detect import keypoints_from_coco, load_mask
 
     out = []
     for v, (img, name) in enumerate(zip(images, names)):
         try:
-            obs = detect_person(img, None, f"{name} frame {idx}")
+            if keypoint_files is not None:
+                obs = keypoints_from_coco(keypoint_files[v], idx, None, (img.shape[1], img.shape[0]))
+            else:
+                obs = detect_person(img, None, f"{name} frame {idx}")
             if mask_files is not None:
                 obs.mask = load_mask(mask_files[v][idx], img.shape[:2])
             out.append(obs)
@@ -271,7 +277,7 @@ def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observation
 
 def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
-                    progress=None, save_every: int = 5,
+                    progress=None, save_every: int = 5, keypoints_dir=None,
                     search_threshold: float | None = 0.08,
                     recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY,
                     constraints=None) -> MultiViewTrack:
@@ -279,7 +285,10 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     and resumes from it when it holds part of the same job.
 
     ``masks_dir``: the user's person masks, one sub-folder of PNGs per camera name (frame
-    order); by default mediapipe's segmentation. A frame seen by fewer than two views is
+    order); by default mediapipe's segmentation. ``keypoints_dir``: the user's keypoints, one
+    COCO keypoints JSON per camera name (``<camera>.json``, image id = frame number; a view
+    whose file has no entry for a frame did not see the person there); by default
+    mediapipe's. A frame seen by fewer than two views is
     kept as failed, with the reason, and the next good frame restarts from scratch.
     ``search_threshold``: a limb whose keypoint error, averaged over the views, exceeds this
     fraction of the person's height after the local fit is searched globally, as in
@@ -317,6 +326,14 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             if not d.is_dir():
                 raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
             mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
+
+    keypoint_files = None
+    if keypoints_dir is not None:
+        keypoint_files = [Path(keypoints_dir) / f"{name}.json" for name in mv.names]
+        missing = [f.name for f in keypoint_files if not f.is_file()]
+        if missing:
+            raise MultiViewError(f"{keypoints_dir}: no keypoints file {', '.join(missing)} (one COCO keypoints "
+                                 f"JSON per camera, named after it)")
 
     sched = tracking_schedules(settings)
     vids = fit_vertex_ids(sched.first)
@@ -385,7 +402,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     for k in range(track.done, n):
         idx = int(frames_idx[k])
         images = [next(r)[1] for r in readers]
-        observations = _observe_views(images, mv.names, idx, mask_files)
+        observations = _observe_views(images, mv.names, idx, mask_files, keypoint_files)
         grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
         seen = sum(o is not None for o in observations)
         shape_phase = k < shape_frames

@@ -271,9 +271,9 @@ def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, ma
     return cand[j[rows, best]], d[rows, best] <= max_px
 
 
-def _observe(frame, k, idx, mask_files, keypoints, person, source_name):
-    """The observation of one frame (detector or user files; ``mask_files``: the user's mask
-    PNGs in frame order, or None)."""
+def _observe(frame, idx, mask_files, keypoints, person, source_name):
+    """The observation of frame ``idx`` (detector or user files; ``mask_files``: the user's
+    mask PNGs of every frame of the video in order, or None)."""
     from ..body.detect import keypoints_from_coco, load_mask
 
     name = f"{source_name} frame {idx}"
@@ -282,10 +282,10 @@ def _observe(frame, k, idx, mask_files, keypoints, person, source_name):
                                   (frame.shape[1], frame.shape[0]))
     else:
         obs = detect_person(frame, person, name)
-    if mask_files is not None:
-        if k >= len(mask_files):
+    if mask_files is not None:        # the i-th PNG is frame i, whatever range is tracked
+        if idx >= len(mask_files):
             raise DetectionError(f"no mask file for {name} ({len(mask_files)} mask files)")
-        obs.mask = load_mask(mask_files[k], frame.shape[:2])
+        obs.mask = load_mask(mask_files[idx], frame.shape[:2])
     return obs
 
 
@@ -360,7 +360,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     observations: list[PersonObservation | None] = [None] * n
     for k in range(n):
         try:
-            obs = _observe(frames[k], k, int(frames_idx[k]), mask_files, keypoints,
+            obs = _observe(frames[k], int(frames_idx[k]), mask_files, keypoints,
                            person, source.path.name)
             if masks_dir is None and mask_source == "chroma":
                 obs.mask = chroma_key_mask(frames[k], key_rgb)
