@@ -292,3 +292,28 @@ def test_cli_track_with_cameras_takes_the_users_keypoints_and_masks(clip, tmp_pa
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
                               "--keypoints", str(kp_dir)])
     assert res.exit_code == 1 and "no keypoints file cam2.json" in res.output
+
+
+def test_cli_track_with_cameras_subtracts_each_views_background(clip, tmp_path):
+    """Static cameras: ``--mask-source background`` with one clean plate per camera gives
+    each view's person mask (the detector still gives the keypoints)."""
+    import cv2
+
+    c, folder, cams = clip
+    plates = tmp_path / "plates"
+    plates.mkdir()
+    for v, name in enumerate(c.names):
+        cv2.imwrite(str(plates / f"{name}.png"), room_background(W, H, v)[..., ::-1])
+    out = tmp_path / "t.npz"
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(out), "--frames", "0:2",
+                              "--mask-source", "background", "--background", str(plates), "--json"])
+    assert res.exit_code == 0, res.output
+    track = MultiViewTrack.load(out)
+    ious = [(track.mask(k, v) & c.masks[v][k]).sum() / (track.mask(k, v) | c.masks[v][k]).sum()
+            for k in range(2) for v in range(len(c.names))]
+    assert min(ious) >= 0.92, ious           # (as the monocular background test: 0.9)
+    (plates / "cam3.png").unlink()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
+                              "--mask-source", "background", "--background", str(plates)])
+    assert res.exit_code == 1 and "no background image for camera cam3" in res.output

@@ -410,7 +410,8 @@ def _open_multiview(input: Path, cameras: Path):
         fail(str(e))
 
 
-def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, constraints=None, keypoints=None):
+def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, constraints=None, keypoints=None,
+                                   options=None):
     from .multiview import MultiViewError, track_multiview
 
     with Progress(TextColumn(f"tracking ({len(mv.names)} views)"), BarColumn(), MofNCompleteColumn(),
@@ -418,7 +419,7 @@ def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, 
         task = bar.add_task("track", total=len(frame_range))
         try:
             return track_multiview(mv, frame_range, output, masks_dir=masks, keypoints_dir=keypoints,
-                                   constraints=constraints,
+                                   constraints=constraints, **(options or {}),
                                    progress=lambda d, n: bar.update(task, completed=d, total=n))
         except (MultiViewError, ValueError) as e:
             bar.stop()
@@ -474,8 +475,47 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
 
 
+def _mask_options(mask_source: str, key_color: str, grabcut: bool) -> dict:
+    """The tracker's mask options from the command line (exits on a bad value)."""
+    from .masks import MASK_METHODS
+
+    if mask_source not in MASK_METHODS:
+        fail(f"--mask-source {mask_source}: choose from {', '.join(MASK_METHODS)}", 2)
+    try:
+        key = tuple(int(v) for v in key_color.split(","))
+        assert len(key) == 3 and all(0 <= v <= 255 for v in key)
+    except (ValueError, AssertionError):
+        fail(f"--key-color {key_color!r}: expected R,G,B with values 0-255", 2)
+    return dict(mask_source=mask_source, key_rgb=key, grabcut=grabcut)
+
+
+def _read_plate(path: Path, width: int, height: int, what: str):
+    """A clean background plate (H, W, 3) RGB from ``path``, checked against ``what``'s size."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        fail(f"{path}: cannot read the background image")
+    if img.shape[:2] != (height, width):
+        fail(f"{path}: {img.shape[1]}x{img.shape[0]}, {what} {width}x{height}")
+    return img[..., ::-1].copy()
+
+
+def _view_plates(folder: Path, mv) -> list:
+    """One clean plate per camera from ``folder`` (``<camera>.png`` or ``.jpg``)."""
+    if not folder.is_dir():
+        fail(f"{folder}: with --cameras, --background is a folder with one image per camera (<camera>.png)")
+    plates = []
+    for name, cam in zip(mv.names, mv.cameras):
+        found = [folder / f"{name}{ext}" for ext in (".png", ".jpg", ".jpeg") if (folder / f"{name}{ext}").is_file()]
+        if not found:
+            fail(f"{folder}: no background image for camera {name} ({name}.png)")
+        plates.append(_read_plate(found[0], cam.width, cam.height, f"camera {name}"))
+    return plates
+
+
 def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints=None,
-                             keypoints=None):
+                             keypoints=None, options=None, background=None):
     from ..video import VideoError, parse_frame_range, write_video
 
     mv = _open_multiview(input, cameras)
@@ -483,8 +523,11 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         frame_range = parse_frame_range(frames, mv.n_frames)
     except VideoError as e:
         fail(str(e), 2)
+    options = dict(options or {})
+    if background is not None:
+        options["backgrounds"] = _view_plates(background, mv)
     t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json, _load_constraints(constraints, mv),
-                                       keypoints)
+                                       keypoints, options)
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     overlays = []
     if overlay is not None:
@@ -523,7 +566,7 @@ def track(
     keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number); multi-view: a folder with one <camera>.json per camera."),
     overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write the fitted model over the video (.mp4)."),
     mask_source: str = typer.Option("detector", "--mask-source", help="Person masks: detector (mediapipe), chroma (green screen) or background (static camera)."),
-    background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (default: the clip's median)."),
+    background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (default: the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML) of the views in INPUT."),
@@ -538,9 +581,10 @@ def track(
         fail(f"no such file or folder: {input}")
     if output.suffix.lower() != ".npz":
         fail(f"{output}: the track file must be .npz", 2)
+    options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
         return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints,
-                                        keypoints)
+                                        keypoints, options, background)
     try:
         who = parse_person(person)
     except ValueError as e:
@@ -550,28 +594,9 @@ def track(
         frame_range = parse_frame_range(frames, len(src))
     except VideoError as e:
         fail(str(e), 2)
-    from .masks import MASK_METHODS
-
-    if mask_source not in MASK_METHODS:
-        fail(f"--mask-source {mask_source}: choose from {', '.join(MASK_METHODS)}", 2)
-    try:
-        key = tuple(int(v) for v in key_color.split(","))
-        assert len(key) == 3 and all(0 <= v <= 255 for v in key)
-    except (ValueError, AssertionError):
-        fail(f"--key-color {key_color!r}: expected R,G,B with values 0-255", 2)
-    plate = None
-    if background is not None:
-        import cv2
-
-        img = cv2.imread(str(background), cv2.IMREAD_COLOR)
-        if img is None:
-            fail(f"{background}: cannot read the background image")
-        if img.shape[:2] != (src.info.height, src.info.width):
-            fail(f"{background}: {img.shape[1]}x{img.shape[0]}, the video {src.info.width}x{src.info.height}")
-        plate = img[..., ::-1].copy()
+    plate = None if background is None else _read_plate(background, src.info.width, src.info.height, "the video")
     t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json,
-                             dict(mask_source=mask_source, background=plate, key_rgb=key, grabcut=grabcut,
-                                  constraints=_load_constraints(constraints)))
+                             dict(**options, background=plate, constraints=_load_constraints(constraints)))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     if overlay is not None:
         write_video(overlay, _frames_with_model(src, t.frames, t.ok, t.fit), src.info, audio_from=src,

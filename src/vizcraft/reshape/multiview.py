@@ -278,6 +278,7 @@ def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observation
 def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
                     progress=None, save_every: int = 5, keypoints_dir=None,
+                    mask_source: str = "detector", backgrounds=None, key_rgb=(0, 177, 64), grabcut: bool = False,
                     search_threshold: float | None = 0.08,
                     recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY,
                     constraints=None) -> MultiViewTrack:
@@ -288,7 +289,9 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     order); by default mediapipe's segmentation. ``keypoints_dir``: the user's keypoints, one
     COCO keypoints JSON per camera name (``<camera>.json``, image id = frame number; a view
     whose file has no entry for a frame did not see the person there); by default
-    mediapipe's. A frame seen by fewer than two views is
+    mediapipe's. ``mask_source``, ``key_rgb`` and ``grabcut`` as in monocular tracking, per
+    view; ``backgrounds``: with "background", one clean plate (H, W, 3) per view, or None
+    for each view's per-pixel median over the clip. A frame seen by fewer than two views is
     kept as failed, with the reason, and the next good frame restarts from scratch.
     ``search_threshold``: a limb whose keypoint error, averaged over the views, exceeds this
     fraction of the person's height after the local fit is searched globally, as in
@@ -327,6 +330,21 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
             mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
 
+    from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
+
+    if mask_source not in MASK_METHODS:
+        raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
+    plates = None
+    if mask_source == "background" and masks_dir is None:
+        if backgrounds is not None:
+            plates = [np.asarray(b) for b in backgrounds]
+            for name, src, plate in zip(mv.names, mv.sources, plates):
+                if plate.shape != (src.info.height, src.info.width, 3):
+                    raise MultiViewError(f"background of camera {name}: {plate.shape[1]}x{plate.shape[0]}, its view "
+                                         f"{src.info.width}x{src.info.height}")
+        else:                    # each view's median over up to 60 frames spread over the clip
+            pick = frames_idx[np.linspace(0, n - 1, min(n, 60)).astype(int)]
+            plates = [median_background([f for _, f in src.frames(pick)]) for src in mv.sources]
     keypoint_files = None
     if keypoints_dir is not None:
         keypoint_files = [Path(keypoints_dir) / f"{name}.json" for name in mv.names]
@@ -403,6 +421,17 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         idx = int(frames_idx[k])
         images = [next(r)[1] for r in readers]
         observations = _observe_views(images, mv.names, idx, mask_files, keypoint_files)
+        for v, obs in enumerate(observations):
+            if obs is None:
+                continue
+            if mask_files is None and mask_source == "chroma":
+                obs.mask = chroma_key_mask(images[v], key_rgb)
+            elif plates is not None:
+                obs.mask = background_mask(images[v], plates[v])
+            if grabcut and obs.mask is not None:
+                # from the previous frame's projected model where there is one, as in track_video
+                rough = obs.mask | track.fit(k - 1, v).silhouette() if k and track.ok[k - 1] else obs.mask
+                obs.mask = grabcut_refine(images[v], rough)
         grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
         seen = sum(o is not None for o in observations)
         shape_phase = k < shape_frames
