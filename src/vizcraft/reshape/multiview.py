@@ -275,6 +275,126 @@ def _feature_tracks(track: "MultiViewTrack", k: int, previous, grey, observation
     return out
 
 
+class _ViewInputs:
+    """Where each view's person masks and keypoints come from (see :func:`track_multiview`):
+    the detector, the user's files, a chroma key or a clean plate, optionally refined by
+    GrabCut. Checks them all before any frame is tracked."""
+
+    def __init__(self, mv: MultiViewInput, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds,
+                 key_rgb, grabcut):
+        from .masks import MASK_METHODS, median_background
+
+        if mask_source not in MASK_METHODS:
+            raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
+        self.names, self.mask_source, self.key_rgb, self.grabcut = mv.names, mask_source, key_rgb, grabcut
+        self.mask_files = None
+        if masks_dir is not None:
+            self.mask_files = []
+            for name in mv.names:
+                d = Path(masks_dir) / name
+                if not d.is_dir():
+                    raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
+                self.mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
+        self.keypoint_files = None
+        if keypoints_dir is not None:
+            self.keypoint_files = [Path(keypoints_dir) / f"{name}.json" for name in mv.names]
+            missing = [f.name for f in self.keypoint_files if not f.is_file()]
+            if missing:
+                raise MultiViewError(f"{keypoints_dir}: no keypoints file {', '.join(missing)} (one COCO keypoints "
+                                     f"JSON per camera, named after it)")
+        self.plates = None
+        if mask_source == "background" and masks_dir is None:
+            if backgrounds is not None:
+                self.plates = [np.asarray(b) for b in backgrounds]
+                for name, src, plate in zip(mv.names, mv.sources, self.plates):
+                    if plate.shape != (src.info.height, src.info.width, 3):
+                        raise MultiViewError(f"background of camera {name}: {plate.shape[1]}x{plate.shape[0]}, "
+                                             f"its view {src.info.width}x{src.info.height}")
+            else:                # each view's median over up to 60 frames spread over the clip
+                n = len(frames_idx)
+                pick = np.asarray(frames_idx)[np.linspace(0, n - 1, min(n, 60)).astype(int)]
+                self.plates = [median_background([f for _, f in src.frames(pick)]) for src in mv.sources]
+
+    def observe(self, images, idx: int, previous_fit=None) -> list[PersonObservation | None]:
+        """Per view, the person in frame ``idx`` (None where nobody is); ``previous_fit(v)``:
+        the previous frame's fit in view v, where there is one (GrabCut starts from it)."""
+        from .masks import background_mask, chroma_key_mask, grabcut_refine
+
+        observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files)
+        for v, obs in enumerate(observations):
+            if obs is None:
+                continue
+            if self.mask_files is None and self.mask_source == "chroma":
+                obs.mask = chroma_key_mask(images[v], self.key_rgb)
+            elif self.plates is not None:
+                obs.mask = background_mask(images[v], self.plates[v])
+            if self.grabcut and obs.mask is not None:
+                rough = obs.mask | previous_fit(v).silhouette() if previous_fit is not None else obs.mask
+                obs.mask = grabcut_refine(images[v], rough)
+        return observations
+
+
+class _UserPoints:
+    """The user's point tracks of a multi-view clip (a
+    :class:`~vizcraft.reshape.constraints.MultiViewConstraints`, or None), attached to the
+    tracked body: ``attach(k, idx)`` after each tracked frame, ``at(idx)`` for the fitter."""
+
+    def __init__(self, constraints, mv: MultiViewInput, vids: np.ndarray, track: MultiViewTrack):
+        if constraints is not None:
+            unknown = set(constraints.views) - set(mv.names)
+            if unknown:
+                raise MultiViewError(f"{constraints.source}: camera(s) {', '.join(sorted(unknown))} are not views "
+                                     f"of {mv.folder}")
+        self.constraints, self.mv, self.vids, self.track = constraints, mv, vids, track
+        self.attached: dict[str, int] = {}         # name -> position in vids
+
+    def attach(self, k: int, idx: int) -> None:
+        """Attach the names that start in frame ``idx`` (position ``k``) to the tracked body:
+        a name marked in two or more views to the sampled vertex nearest its triangulated
+        point, one marked in a single view to the front-facing vertex under it there."""
+        c, mv, vids = self.constraints, self.mv, self.vids
+        if c is None:
+            return
+        marks: dict[str, list] = {}
+        for v, name in enumerate(mv.names):
+            for point, xy in c.at(idx, name).items():
+                if point not in self.attached:
+                    marks.setdefault(point, []).append((v, xy))
+        for point, seen_in in marks.items():
+            body = self.track.fit(k, seen_in[0][0])
+            if len(seen_in) >= 2:
+                X = triangulate([np.array([xy], float) for _, xy in seen_in], [mv.cameras[v] for v, _ in seen_in])
+                d = np.linalg.norm(body.vertices[vids] - X, axis=1)
+                if d.min() <= ATTACH_MAX_M:
+                    self._keep(point, int(np.argmin(d)))
+                    continue
+                log.warning("%s: track %r, frame %d: its point seen from %s is %.0f mm from the tracked body; "
+                            "attached in camera %s alone", c.source, point, idx,
+                            ", ".join(mv.names[v] for v, _ in seen_in), 1000 * d.min(), mv.names[seen_in[0][0]])
+            v, xy = seen_in[0]
+            ids, ok = attach_features(np.array([xy], float), body, vids, max_px=0.03 * body.height_px)
+            if ok[0]:
+                self._keep(point, int(ids[0]))
+            else:
+                log.warning("%s: camera %s, track %r, frame %d: no front-facing body point under %s",
+                            c.source, mv.names[v], point, idx, xy)
+
+    def _keep(self, point: str, position: int) -> None:
+        self.attached[point] = position
+        self.track.attached[point] = int(self.vids[position])
+
+    def at(self, idx: int):
+        """Per view, ``(positions in vids, pixels)`` of the attached names' points in frame
+        ``idx`` (None for a view without any), or None when no view has one."""
+        if self.constraints is None:
+            return None
+        out = []
+        for name in self.mv.names:
+            pts = [(self.attached[n], xy) for n, xy in self.constraints.at(idx, name).items() if n in self.attached]
+            out.append((np.array([p[0] for p in pts], int), np.array([p[1] for p in pts], float)) if pts else None)
+        return out if any(o is not None for o in out) else None
+
+
 def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output=None,
                     shape_frames: int = 20, settings: FitSettings | None = None, masks_dir=None,
                     progress=None, save_every: int = 5, keypoints_dir=None,
@@ -321,92 +441,13 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         track = MultiViewTrack(str(mv.folder), list(mv.names), list(mv.cameras), frames_idx, np.zeros(n, bool),
                                np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.zeros((n, 3)),
                                [[b""] * nv for _ in range(n)], {}, 0)
-    mask_files = None
-    if masks_dir is not None:
-        mask_files = []
-        for name in mv.names:
-            d = Path(masks_dir) / name
-            if not d.is_dir():
-                raise MultiViewError(f"{masks_dir}: no mask folder for camera {name}")
-            mask_files.append(sorted(p for p in d.iterdir() if p.suffix.lower() == ".png"))
-
-    from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
-
-    if mask_source not in MASK_METHODS:
-        raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
-    plates = None
-    if mask_source == "background" and masks_dir is None:
-        if backgrounds is not None:
-            plates = [np.asarray(b) for b in backgrounds]
-            for name, src, plate in zip(mv.names, mv.sources, plates):
-                if plate.shape != (src.info.height, src.info.width, 3):
-                    raise MultiViewError(f"background of camera {name}: {plate.shape[1]}x{plate.shape[0]}, its view "
-                                         f"{src.info.width}x{src.info.height}")
-        else:                    # each view's median over up to 60 frames spread over the clip
-            pick = frames_idx[np.linspace(0, n - 1, min(n, 60)).astype(int)]
-            plates = [median_background([f for _, f in src.frames(pick)]) for src in mv.sources]
-    keypoint_files = None
-    if keypoints_dir is not None:
-        keypoint_files = [Path(keypoints_dir) / f"{name}.json" for name in mv.names]
-        missing = [f.name for f in keypoint_files if not f.is_file()]
-        if missing:
-            raise MultiViewError(f"{keypoints_dir}: no keypoints file {', '.join(missing)} (one COCO keypoints "
-                                 f"JSON per camera, named after it)")
-
+    inputs = _ViewInputs(mv, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds, key_rgb, grabcut)
     sched = tracking_schedules(settings)
     vids = fit_vertex_ids(sched.first)
-    if constraints is not None:
-        unknown = set(constraints.views) - set(mv.names)
-        if unknown:
-            raise MultiViewError(f"{constraints.source}: camera(s) {', '.join(sorted(unknown))} are not views of "
-                                 f"{mv.folder}")
-    attached: dict[str, int] = {}       # constraint name -> position in vids
-
-    def attach(k: int, idx: int):
-        """Attach the names that start in frame ``idx`` (position ``k``) to the tracked body:
-        a name marked in two or more views to the sampled vertex nearest its triangulated
-        point, one marked in a single view to the front-facing vertex under it there."""
-        if constraints is None:
-            return
-        marks: dict[str, list] = {}
-        for v, name in enumerate(mv.names):
-            for point, xy in constraints.at(idx, name).items():
-                if point not in attached:
-                    marks.setdefault(point, []).append((v, xy))
-        for point, seen_in in marks.items():
-            body = track.fit(k, seen_in[0][0])
-            if len(seen_in) >= 2:
-                X = triangulate([np.array([xy], float) for _, xy in seen_in], [mv.cameras[v] for v, _ in seen_in])
-                d = np.linalg.norm(body.vertices[vids] - X, axis=1)
-                if d.min() <= ATTACH_MAX_M:
-                    attached[point] = int(np.argmin(d))
-                    track.attached[point] = int(vids[attached[point]])
-                    continue
-                log.warning("%s: track %r, frame %d: its point seen from %s is %.0f mm from the tracked body; "
-                            "attached in camera %s alone", constraints.source, point, idx,
-                            ", ".join(mv.names[v] for v, _ in seen_in), 1000 * d.min(), mv.names[seen_in[0][0]])
-            v, xy = seen_in[0]
-            ids, ok = attach_features(np.array([xy], float), body, vids, max_px=0.03 * body.height_px)
-            if ok[0]:
-                attached[point] = int(ids[0])
-                track.attached[point] = int(vids[ids[0]])
-            else:
-                log.warning("%s: camera %s, track %r, frame %d: no front-facing body point under %s",
-                            constraints.source, mv.names[v], point, idx, xy)
-
-    def constrained(idx: int):
-        """Per view, the user's points of frame ``idx`` whose names are attached, or None."""
-        if constraints is None:
-            return None
-        out = []
-        for name in mv.names:
-            pts = [(attached[n], xy) for n, xy in constraints.at(idx, name).items() if n in attached]
-            out.append((np.array([p[0] for p in pts], int), np.array([p[1] for p in pts], float)) if pts else None)
-        return out if any(o is not None for o in out) else None
-
+    user_points = _UserPoints(constraints, mv, vids, track)
     for k in range(track.done):         # resuming: the names attached before
         if track.ok[k]:
-            attach(k, int(frames_idx[k]))
+            user_points.attach(k, int(frames_idx[k]))
 
     readers = [s.frames(frames_idx[track.done:]) for s in mv.sources]
     shapes = [track.lam] * min(track.done, shape_frames) if track.done else []
@@ -420,18 +461,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     for k in range(track.done, n):
         idx = int(frames_idx[k])
         images = [next(r)[1] for r in readers]
-        observations = _observe_views(images, mv.names, idx, mask_files, keypoint_files)
-        for v, obs in enumerate(observations):
-            if obs is None:
-                continue
-            if mask_files is None and mask_source == "chroma":
-                obs.mask = chroma_key_mask(images[v], key_rgb)
-            elif plates is not None:
-                obs.mask = background_mask(images[v], plates[v])
-            if grabcut and obs.mask is not None:
-                # from the previous frame's projected model where there is one, as in track_video
-                rough = obs.mask | track.fit(k - 1, v).silhouette() if k and track.ok[k - 1] else obs.mask
-                obs.mask = grabcut_refine(images[v], rough)
+        observations = inputs.observe(images, idx, (lambda v: track.fit(k - 1, v)) if k and track.ok[k - 1] else None)
         grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
         seen = sum(o is not None for o in observations)
         shape_phase = k < shape_frames
@@ -444,26 +474,26 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 if prev is None:         # from scratch (first frame, or after a failed one)
                     fixed = not shape_phase and bool(shapes)
                     fit = fit_multiview(observations, mv.cameras, sched.first_fixed if fixed else sched.first,
-                                        shape=track.lam if fixed else None, constraints=constrained(idx))
+                                        shape=track.lam if fixed else None, constraints=user_points.at(idx))
                 else:
                     init = prev if shape_phase else MultiViewFit(track.lam, track.coefficients, prev.rotvecs,
                                                                  prev.translation, prev.vertices, prev.keypoints)
                     settings_k = sched.follow if shape_phase else sched.follow_fixed
                     points = _feature_tracks(track, k, previous, grey, observations, vids)
                     fit = fit_multiview(observations, mv.cameras, settings_k, init=init, smooth_to=prev,
-                                        points=points, constraints=constrained(idx))
+                                        points=points, constraints=user_points.at(idx))
                     if gate.needs_refit(fit.losses.get("keypoints", 0.0)):
                         # a fast movement left the short schedule behind (as in track_video:
                         # the refit without the feature terms, compared without them)
                         again = fit_multiview(observations, mv.cameras, sched.longer(settings_k), init=fit,
-                                              smooth_to=prev, constraints=constrained(idx))
+                                              smooth_to=prev, constraints=user_points.at(idx))
                         if energy_without_features(again, settings_k) < energy_without_features(fit, settings_k):
                             fit = again
                     if search_threshold is not None:
                         def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations):
                             new = fit_multiview(observations, mv.cameras, settings_k,
                                                 init=replace(fit, rotvecs=rotvecs), smooth_to=prev,
-                                                constraints=constrained(idx))
+                                                constraints=user_points.at(idx))
                             return new, _view_fits(new, mv.cameras, observations)
                         searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations), refit,
                                                             search_threshold, seed=idx)
@@ -486,7 +516,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                               cv2.imencode(".png", o.mask.astype(np.uint8) * 255)[1].tobytes() for o in observations]
             track.reasons.pop(idx, None)
             prev = fit
-            attach(k, idx)
+            user_points.attach(k, idx)
         previous = (grey, observations) if fit is not None else None
         track.done = k + 1
         if output is not None and (track.done % save_every == 0 or track.done == n):
