@@ -199,5 +199,9 @@ def test_several_people_largest_by_default_or_chosen():
     x, y, w, h = (int(v) for v in other.box)
     boxed = detect_person(image, (x, y, w, h), name="group.png")
     assert _iou(boxed.mask, masks[1]) > 0.8 and not boxed.notices
+    # a video follows its person: the one overlapping where it was in the frame before
+    ys, xs = np.nonzero(masks[1])
+    followed = detect_person(image, name="group.png", near=(xs.min() + 5, ys.min() + 10, np.ptp(xs), np.ptp(ys)))
+    assert _iou(followed.mask, masks[1]) > 0.8 and not followed.notices
     with pytest.raises(DetectionError, match="--person 5"):
         detect_person(image, 5, name="group.png")

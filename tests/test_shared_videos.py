@@ -43,3 +43,11 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     report = json.loads((tmp_path / "out.report.json").read_text())
     assert report["passed_through"] == []
     assert all(c > 0.0002 for c in changed)
+    # one person throughout: the tracked body does not jump to someone else (in the crowded
+    # mmpose clip the largest person changes between frames; the tracker follows its own)
+    from vizcraft.reshape.track import Track
+
+    track = Track.load(tmp_path / "t.npz")
+    centres = np.array([np.argwhere(track.fit(k).silhouette()).mean(0) for k in range(4)])
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1) / max(inp.info.width, inp.info.height)
+    assert steps.max() < 0.05, steps

@@ -135,11 +135,15 @@ def _mediapipe(image: np.ndarray):
     return res
 
 
-def detect_person(image: np.ndarray, person=None, name: str = "image") -> PersonObservation:
+def detect_person(image: np.ndarray, person=None, name: str = "image", near=None) -> PersonObservation:
     """Mask and keypoints of one person in ``image`` (H, W, 3) uint8 RGB.
 
     ``person``: None (the largest; a notice when several are seen), an int index, or an
-    (x, y, w, h) box. Raises :class:`DetectionError` when nobody is found.
+    (x, y, w, h) box. ``near``: with ``person`` None, the (x, y, w, h) box where the person
+    was in the frame before: when several people are seen, the one overlapping it most is
+    taken, and when none of them overlaps it, the person is looked for there (a video
+    follows its person rather than whoever is largest). Raises
+    :class:`DetectionError` when nobody is found.
     """
     h, w = image.shape[:2]
     notices: list[str] = []
@@ -155,6 +159,12 @@ def detect_person(image: np.ndarray, person=None, name: str = "image") -> Person
                                      f"{len(boxes)} people were found (indices 0..{max(len(boxes) - 1, 0)})")
             if boxes:
                 crop = _expand(boxes[person], w, h)
+        elif near is not None and boxes:
+            best = max(boxes, key=lambda b: _overlap(b, near))
+            if _overlap(best, near) == 0:      # the people seen are others: look where it was
+                crop = _expand(near, w, h)
+            elif len(boxes) > 1:
+                crop = _expand(best, w, h)
         elif len(boxes) > 1:
             crop = _expand(boxes[0], w, h)
             notices.append(f"{name}: {len(boxes)} people seen; using the largest at x,y,w,h="
@@ -184,12 +194,43 @@ def detect_person(image: np.ndarray, person=None, name: str = "image") -> Person
     ok = conf > 0.3
     if ok.sum() < 4:
         raise DetectionError(f"{name}: the person is barely visible ({int(ok.sum())} keypoints)")
+    missed = _missed_keypoints(mask, kp, ok) if mask is not None else []
+    if missed:
+        # a segmentation that leaves out limbs the pose model sees (dark trousers on a light
+        # wall) would squeeze the fitted body into what it kept: fit to the keypoints alone
+        notices.append(f"{name}: the person mask leaves out the {', '.join(missed)}; fitting to keypoints only")
+        mask = None
     lo, hi = kp[ok].min(0), kp[ok].max(0)
     box = (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
     if mask is not None and mask.any():
         ys, xs = np.nonzero(mask)
         box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
+
+
+# a seen keypoint this far outside the mask (fraction of the keypoints' height) shows that
+# the segmentation missed part of the person
+MASK_MISS = 0.08
+
+
+def _missed_keypoints(mask: np.ndarray, kp: np.ndarray, seen: np.ndarray) -> list[str]:
+    """Names of the ``seen`` keypoints (23, 2) lying more than :data:`MASK_MISS` of the
+    keypoints' height outside ``mask``."""
+    if not mask.any() or seen.sum() < 2:
+        return []
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
+    h, w = mask.shape
+    xy = np.clip(np.round(kp).astype(int), 0, [w - 1, h - 1])
+    limit = MASK_MISS * float(np.ptp(kp[seen, 1]))
+    return [KEYPOINTS[j] for j in np.flatnonzero(seen) if dist[xy[j, 1], xy[j, 0]] > limit]
+
+
+def _overlap(a, b) -> float:
+    """Intersection over union of two (x, y, w, h) boxes."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-9)
 
 
 def _expand(box, w, h, margin: float = 0.25) -> tuple[int, int, int, int]:

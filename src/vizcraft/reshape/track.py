@@ -271,15 +271,18 @@ def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, ma
     return cand[j[rows, best]], d[rows, best] <= max_px
 
 
-def _observe(frame, idx, mask_files, keypoints, person, source_name):
+def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
     """The observation of frame ``idx`` (detector or user files; ``mask_files``: the user's
-    mask PNGs of every frame of the video in order, or None)."""
+    mask PNGs of every frame of the video in order, or None; ``near``: the person's box in
+    the frame before, which the detector follows among several people)."""
     from ..body.detect import keypoints_from_coco, load_mask
 
     name = f"{source_name} frame {idx}"
     if keypoints is not None:
         obs = keypoints_from_coco(keypoints, idx, person if isinstance(person, int) else None,
                                   (frame.shape[1], frame.shape[0]))
+    elif near is not None:              # --person picks the person in the first frame only
+        obs = detect_person(frame, None, name, near=near)
     else:
         obs = detect_person(frame, person, name)
     if mask_files is not None:        # the i-th PNG is frame i, whatever range is tracked
@@ -358,10 +361,12 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             raise DetectionError(f"{masks_dir}: no such mask folder")
         mask_files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
     observations: list[PersonObservation | None] = [None] * n
+    near = None             # the person's box in the frame before (the detector follows it)
     for k in range(n):
         try:
             obs = _observe(frames[k], int(frames_idx[k]), mask_files, keypoints,
-                           person, source.path.name)
+                           person, source.path.name, near)
+            near = obs.box
             if masks_dir is None and mask_source == "chroma":
                 obs.mask = chroma_key_mask(frames[k], key_rgb)
             elif masks_dir is None and mask_source == "background":
@@ -369,6 +374,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             observations[k] = obs
         except DetectionError as e:
             observations[k] = None
+            near = None
             track.reasons[int(frames_idx[k])] = str(e)
     klt = klt_tracks(frames, [o.mask if o is not None else None for o in observations])
     if constraints is not None:
