@@ -223,10 +223,11 @@ class ViewTrack:
         return self.track.mask(k, self.v)
 
 
-def _observe_views(images, names, idx, mask_files, keypoint_files=None) -> list[PersonObservation | None]:
+def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=None) -> list[PersonObservation | None]:
     """Per view, the person seen in frame ``idx`` (None where nobody is): the detector's, or
     the user's keypoints (``keypoint_files[v]``, COCO JSON, image id = frame number) and
-    masks (``mask_files[v]``, PNGs in frame order)."""
+    masks (``mask_files[v]``, PNGs in frame order). ``near[v]``: the person's box in view v
+    in the frame before (or None), which the detector follows among several people."""
     from ..body.detect import keypoints_from_coco, load_mask
 
     out = []
@@ -235,7 +236,7 @@ def _observe_views(images, names, idx, mask_files, keypoint_files=None) -> list[
             if keypoint_files is not None:
                 obs = keypoints_from_coco(keypoint_files[v], idx, None, (img.shape[1], img.shape[0]))
             else:
-                obs = detect_person(img, None, f"{name} frame {idx}")
+                obs = detect_person(img, None, f"{name} frame {idx}", near=near[v] if near else None)
             if mask_files is not None:
                 obs.mask = load_mask(mask_files[v][idx], img.shape[:2])
             out.append(obs)
@@ -287,6 +288,7 @@ class _ViewInputs:
         if mask_source not in MASK_METHODS:
             raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
         self.names, self.mask_source, self.key_rgb, self.grabcut = mv.names, mask_source, key_rgb, grabcut
+        self.near = None                # per view, the person's box in the frame before
         self.mask_files = None
         if masks_dir is not None:
             self.mask_files = []
@@ -320,7 +322,8 @@ class _ViewInputs:
         the previous frame's fit in view v, where there is one (GrabCut starts from it)."""
         from .masks import background_mask, chroma_key_mask, grabcut_refine
 
-        observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files)
+        observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near)
+        self.near = [None if o is None else o.box for o in observations]
         for v, obs in enumerate(observations):
             if obs is None:
                 continue
