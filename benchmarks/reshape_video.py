@@ -69,6 +69,39 @@ def four_view(n: int, w: int = 480, h: int = 600) -> dict:
             "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3)}
 
 
+def warp_steadiness(clip, track, truth, fitted_edit) -> dict:
+    """The spec's other warp judgements, on the monocular clip: how far the background's
+    straight lines bend (px; outside the person and a margin of 5 % of their height) and the
+    edit's flicker (mean absolute second difference over frames of the mean displacement over
+    the person, px), for the tracked warp and for the same warp driven by the true body and
+    pose (what the edit itself does)."""
+    import cv2
+
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.warp_quality import edit_flicker, line_deviation, mean_displacement
+
+    lines = {"tracked": [], "true": []}
+    moved = {"tracked": [], "true": []}
+    for k in range(len(clip.frames)):
+        mask = clip.masks[k]
+        margin = int(0.05 * clip.height_px) * 2 + 1
+        keep_out = cv2.dilate(mask.astype(np.uint8), np.ones((margin, margin), np.uint8)) > 0
+        true_fit = clip.true_fit(k)
+        for name, fit, coefficients, fit_mask in (
+                ("tracked", track.fit(k), fitted_edit.body.coefficients, track.mask(k)),
+                ("true", true_fit, truth.body.coefficients, mask)):
+            maps = warp_person(clip.frames[k], fit, coefficients, fit_mask).maps
+            lines[name].append(line_deviation(*maps, keep_out))
+            moved[name].append(mean_displacement(*maps, mask))
+    out = {}
+    for name in lines:
+        out[name] = {"line_deviation_px_median": round(float(np.median(lines[name])), 2),
+                     "line_deviation_px_max": round(float(np.max(lines[name])), 2),
+                     "mean_displacement_px": round(float(np.mean(moved[name])), 2),
+                     "edit_flicker_px": round(edit_flicker(moved[name]), 3)}
+    return out
+
+
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.fixtures.humans import make_synthetic_clip, track_accuracy, warp_closure
@@ -121,6 +154,7 @@ def main() -> None:
         closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
                                clip.frames[k], clip.masks[k], track.fit(k), fitted_edit.body.coefficients,
                                track.mask(k)) for k in range(n)]
+        steadiness = warp_steadiness(clip, track, truth, fitted_edit)
         result["accuracy"] = {
             "silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
             "joint_error_pct_height_max": round(100 * max(errs), 2),
@@ -129,6 +163,7 @@ def main() -> None:
             "per_frame": {"silhouette_iou": [round(x, 3) for x in ious],
                           "symdiff_closed": [round(x, 3) for x in closed]},
         }
+        result["warp_quality"] = steadiness
     result["four_view"] = four_view(args.views_frames)
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
     print(json.dumps(result, indent=2))
