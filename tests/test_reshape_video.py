@@ -91,6 +91,27 @@ def test_user_masks_are_the_videos_frames_whatever_range_is_tracked(clip_file, t
     assert np.array_equal(t.mask(0), clip.masks[3]) and np.array_equal(t.mask(1), clip.masks[4])
 
 
+def test_a_person_leaving_the_frame_is_tracked_while_seen_then_reported(tmp_path):
+    """The person drifts off the right edge: tracked while mostly visible, then the frames
+    where the detector finds nobody pass through, and their reason says the person was at
+    the edge."""
+    clip = make_synthetic_clip(8, W, H)
+    frames = []
+    for k, frame in enumerate(clip.frames):
+        shift = 40 * k
+        out = room_background(W, H, 0)
+        out[:, shift:] = frame[:, :W - shift]
+        frames.append(out)
+    path = tmp_path / "leave.mp4"
+    write_video(path, frames, VideoInfo(path, Fraction(12), W, H, 8, False, "video"))
+    track = track_video(FrameSource(path), shape_frames=3)
+    assert track.ok[:4].all() and not track.ok[-1]
+    lost = [k for k in range(8) if not track.ok[k]]
+    assert "may have left it" in track.reasons[lost[0]] and "frame %d" % lost[0] in track.reasons[lost[0]]
+    report = reshape_video(FrameSource(path), track, {"weight": 8.0}, tmp_path / "out.mp4")
+    assert [p["frame"] for p in report["passed_through"]] == lost
+
+
 def test_reshape_every_frame(clip_file, tracked, tmp_path):
     clip, path = clip_file
     track, _ = tracked

@@ -271,6 +271,13 @@ def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, ma
     return cand[j[rows, best]], d[rows, best] <= max_px
 
 
+def _at_edge(box, width: int, height: int, margin: float = 0.02) -> bool:
+    """Whether an (x, y, w, h) box touches the frame's border (within ``margin`` of its size)."""
+    x, y, w, h = box
+    mx, my = margin * width, margin * height
+    return x <= mx or y <= my or x + w >= width - mx or y + h >= height - my
+
+
 def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
     """The observation of frame ``idx`` (detector or user files; ``mask_files``: the user's
     mask PNGs of every frame of the video in order, or None; ``near``: the person's box in
@@ -374,8 +381,11 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             observations[k] = obs
         except DetectionError as e:
             observations[k] = None
+            reason = str(e)
+            if near is not None and _at_edge(near, source.info.width, source.info.height):
+                reason += " - the person was at the edge of the frame before: they may have left it"
             near = None
-            track.reasons[int(frames_idx[k])] = str(e)
+            track.reasons[int(frames_idx[k])] = reason
     klt = klt_tracks(frames, [o.mask if o is not None else None for o in observations])
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
