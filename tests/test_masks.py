@@ -80,3 +80,28 @@ def test_track_with_background_subtraction_cli(clip, tmp_path):
     assert json.loads(res.stdout)["tracked"] == 2
     res = CliRunner().invoke(app, ["track", str(path), "-o", str(tmp_path / "t2.npz"), "--mask-source", "magic"])
     assert res.exit_code == 2 and "choose from" in res.output
+
+
+def test_reshape_with_background_subtraction_cli(clip, tmp_path):
+    """``reshape`` takes the mask options too: a video tracked on its clean plate's masks,
+    and a photo whose mask is the plate's difference."""
+    from vizcraft.reshape.track import Track
+
+    path = tmp_path / "c.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), 320, 400, 6, False, "video"))
+    plate = tmp_path / "plate.png"
+    cv2.imwrite(str(plate), room_background(320, 400, 0)[..., ::-1])
+    res = CliRunner().invoke(app, ["reshape", str(path), "--frames", "0:2", "--weight", "+5kg",
+                                   "--mask-source", "background", "--background", str(plate),
+                                   "-o", str(tmp_path / "out.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    track = Track.load(tmp_path / "out.track.npz")
+    assert _iou(track.mask(0), clip.masks[0]) >= 0.9
+    photo = tmp_path / "frame0.png"
+    cv2.imwrite(str(photo), clip.frames[0][..., ::-1])
+    res = CliRunner().invoke(app, ["reshape", str(photo), "--weight", "+5kg", "--mask-source", "background",
+                                   "--background", str(plate), "-o", str(tmp_path / "out.png")])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(app, ["reshape", str(photo), "--weight", "+5kg", "--mask-source", "background",
+                                   "-o", str(tmp_path / "out2.png")])
+    assert res.exit_code == 2 and "needs --background" in res.output and not (tmp_path / "out2.png").exists()

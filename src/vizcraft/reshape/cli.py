@@ -230,6 +230,10 @@ def reshape(
     masks: Optional[Path] = typer.Option(None, "--masks", help="Videos: folder of person mask PNGs, one per frame, when tracking (multi-view: one sub-folder per camera)."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML); INPUT is a folder with one video or image folder per camera and OUT a folder (one video per camera)."),
     constraints: Optional[Path] = typer.Option(None, "--constraints", help="Videos: the user's point tracks (JSON, see the README; per camera with --cameras) when tracking."),
+    mask_source: str = typer.Option("detector", "--mask-source", help="Person masks: detector (mediapipe), chroma (green screen) or background (static camera)."),
+    background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
+    key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
+    grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -242,15 +246,17 @@ def reshape(
 
     if not input.exists():
         fail(f"no such file: {input}")
+    options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
                                                                waist=waist, hips=hips, leg=leg, muscle=muscle),
-                                  lock, suggested_locks, masks, track, frames, as_json, constraints, keypoints)
+                                  lock, suggested_locks, masks, track, frames, as_json, constraints, keypoints,
+                                  options, background)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
                               lock, suggested_locks, person, masks, keypoints, kind, anchors,
-                              track, frames, as_json, constraints)
+                              track, frames, as_json, constraints, options, background)
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
@@ -280,6 +286,8 @@ def reshape(
             obs = detect_person(image, who, str(input))
             if mask is not None:
                 obs.mask = load_mask(mask, image.shape[:2])
+        if mask is None:
+            obs.mask = _photo_mask(image, obs.mask, options, background, input)
         with Progress(TextColumn("fitting the body"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=True) as bar:
             task = bar.add_task("fit", total=None)
@@ -349,8 +357,24 @@ def _load_constraints(path: Path | None, mv=None):
         fail(str(e))
 
 
+def _photo_mask(image, mask, options: dict, background: Path | None, input: Path):
+    """A photo's person mask from ``--mask-source`` (``mask``: the detector's) and
+    ``--grabcut``."""
+    from .masks import background_mask, chroma_key_mask, grabcut_refine
+
+    if options["mask_source"] == "chroma":
+        mask = chroma_key_mask(image, options["key_rgb"])
+    elif options["mask_source"] == "background":
+        if background is None:
+            fail("--mask-source background needs --background PNG (a clean plate) for a photo", 2)
+        mask = background_mask(image, _read_plate(background, image.shape[1], image.shape[0], f"the photo {input}"))
+    if options["grabcut"] and mask is not None:
+        mask = grabcut_refine(image, mask)
+    return mask
+
+
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                   anchors, track_path, frames, as_json, constraints=None):
+                   anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track import Track, TrackError
@@ -379,8 +403,11 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.with_name(output.stem + ".track.npz")
+        plate = None if background is None else _read_plate(background, src.info.width, src.info.height,
+                                                             "the video")
         track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
-                                     dict(constraints=_load_constraints(constraints)))
+                                     dict(**(options or {}), background=plate,
+                                          constraints=_load_constraints(constraints)))
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
@@ -427,7 +454,7 @@ def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, 
 
 
 def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json,
-                       constraints=None, keypoints=None):
+                       constraints=None, keypoints=None, options=None, background=None):
     from ..video import VideoError, parse_frame_range
     from .multiview import MultiViewError, MultiViewTrack, reshape_multiview
 
@@ -451,8 +478,11 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.parent / f"{output.name}.track.npz"
+        options = dict(options or {})
+        if background is not None:
+            options["backgrounds"] = _view_plates(background, mv)
         track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
-                                               _load_constraints(constraints, mv), keypoints)
+                                               _load_constraints(constraints, mv), keypoints, options)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
