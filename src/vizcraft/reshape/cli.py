@@ -360,14 +360,14 @@ def _load_constraints(path: Path | None, mv=None):
 def _photo_mask(image, mask, options: dict, background: Path | None, input: Path):
     """A photo's person mask from ``--mask-source`` (``mask``: the detector's) and
     ``--grabcut``."""
-    from .masks import background_mask, chroma_key_mask, grabcut_refine
+    from .masks import grabcut_refine, source_mask
 
-    if options["mask_source"] == "chroma":
-        mask = chroma_key_mask(image, options["key_rgb"])
-    elif options["mask_source"] == "background":
+    plate = None
+    if options["mask_source"] == "background":
         if background is None:
             fail("--mask-source background needs --background PNG (a clean plate) for a photo", 2)
-        mask = background_mask(image, _read_plate(background, image.shape[1], image.shape[0], f"the photo {input}"))
+        plate = _read_plate(background, image.shape[1], image.shape[0], f"the photo {input}")
+    mask = source_mask(image, mask, options["mask_source"], options["key_rgb"], plate)
     if options["grabcut"] and mask is not None:
         mask = grabcut_refine(image, mask)
     return mask

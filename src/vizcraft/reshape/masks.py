@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 __all__ = ["chroma_key_mask", "median_background", "background_mask", "grabcut_refine",
-           "clean_mask", "MASK_METHODS"]
+           "clean_mask", "source_mask", "MASK_METHODS"]
 
 MASK_METHODS = ("detector", "chroma", "background")
 
@@ -82,3 +82,17 @@ def grabcut_refine(frame: np.ndarray, rough: np.ndarray, band_px: int | None = N
     cv2.grabCut(np.ascontiguousarray(frame[..., ::-1]), gc, None, bgd, fgd, iterations,
                 cv2.GC_INIT_WITH_MASK)
     return clean_mask((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD))
+
+
+def source_mask(frame: np.ndarray, detected: np.ndarray | None, source: str, key_rgb=(0, 177, 64),
+                plate: np.ndarray | None = None) -> np.ndarray | None:
+    """The person mask of ``frame`` from ``source`` (one of :data:`MASK_METHODS`):
+    ``detected`` (the detector's) for "detector", the chroma key of ``key_rgb``, or the
+    difference to the clean ``plate`` for "background"."""
+    if source == "chroma":
+        return chroma_key_mask(frame, key_rgb)
+    if source == "background":
+        if plate is None:
+            raise ValueError("background subtraction needs a clean plate")
+        return background_mask(frame, plate)
+    return detected

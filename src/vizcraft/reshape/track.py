@@ -332,7 +332,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (None: never; see :class:`RecoveryGate`)."""
     from .global_search import refine_bad_chains
 
-    from .masks import MASK_METHODS, background_mask, chroma_key_mask, grabcut_refine, median_background
+    from .masks import MASK_METHODS, grabcut_refine, median_background, source_mask
 
     if mask_source not in MASK_METHODS:
         raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
@@ -374,10 +374,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             obs = _observe(frames[k], int(frames_idx[k]), mask_files, keypoints,
                            person, source.path.name, near)
             near = obs.box
-            if masks_dir is None and mask_source == "chroma":
-                obs.mask = chroma_key_mask(frames[k], key_rgb)
-            elif masks_dir is None and mask_source == "background":
-                obs.mask = background_mask(frames[k], plate)
+            if masks_dir is None:
+                obs.mask = source_mask(frames[k], obs.mask, mask_source, key_rgb, plate)
             observations[k] = obs
         except DetectionError as e:
             observations[k] = None
