@@ -292,6 +292,11 @@ def test_cli_track_with_cameras_takes_the_users_keypoints_and_masks(clip, tmp_pa
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
                               "--keypoints", str(kp_dir)])
     assert res.exit_code == 1 and "no keypoints file cam2.json" in res.output
+    (kp_dir / "cam2.json").write_text("{junk")
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
+                              "--keypoints", str(kp_dir)])
+    assert res.exit_code == 1 and "cam2.json: not a readable COCO keypoints JSON" in " ".join(res.output.split())
+    assert not (tmp_path / "u.npz").exists()
 
 
 def test_cli_track_with_cameras_subtracts_each_views_background(clip, tmp_path):

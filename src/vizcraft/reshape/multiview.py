@@ -304,6 +304,15 @@ class _ViewInputs:
             if missing:
                 raise MultiViewError(f"{keypoints_dir}: no keypoints file {', '.join(missing)} (one COCO keypoints "
                                      f"JSON per camera, named after it)")
+            for f in self.keypoint_files:    # a bad file is an error, not a view that saw nobody
+                try:
+                    data = json.loads(f.read_text())
+                except (OSError, ValueError) as e:
+                    raise MultiViewError(f"{f}: not a readable COCO keypoints JSON ({e})") from e
+                if not isinstance(data, dict) or not isinstance(data.get("images"), list) \
+                        or not isinstance(data.get("annotations"), list):
+                    raise MultiViewError(f'{f}: expected COCO keypoints JSON with "images" (id = frame number) '
+                                         f'and "annotations"')
         self.plates = None
         if mask_source == "background" and masks_dir is None:
             if backgrounds is not None:
@@ -320,17 +329,16 @@ class _ViewInputs:
     def observe(self, images, idx: int, previous_fit=None) -> list[PersonObservation | None]:
         """Per view, the person in frame ``idx`` (None where nobody is); ``previous_fit(v)``:
         the previous frame's fit in view v, where there is one (GrabCut starts from it)."""
-        from .masks import background_mask, chroma_key_mask, grabcut_refine
+        from .masks import grabcut_refine, source_mask
 
         observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near)
         self.near = [None if o is None else o.box for o in observations]
         for v, obs in enumerate(observations):
             if obs is None:
                 continue
-            if self.mask_files is None and self.mask_source == "chroma":
-                obs.mask = chroma_key_mask(images[v], self.key_rgb)
-            elif self.plates is not None:
-                obs.mask = background_mask(images[v], self.plates[v])
+            if self.mask_files is None:
+                obs.mask = source_mask(images[v], obs.mask, self.mask_source, self.key_rgb,
+                                       self.plates[v] if self.plates is not None else None)
             if self.grabcut and obs.mask is not None:
                 rough = obs.mask | previous_fit(v).silhouette() if previous_fit is not None else obs.mask
                 obs.mask = grabcut_refine(images[v], rough)
