@@ -10,7 +10,8 @@ from typer.testing import CliRunner
 
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_multiview_clip, room_background, warp_closure
+from vizcraft.fixtures.humans import (make_multiview_clip, make_two_person_multiview_clip, room_background,
+                                      warp_closure)
 from vizcraft.reshape.multiview import (MultiViewError, MultiViewTrack, open_multiview, reshape_multiview,
                                         track_multiview)
 from vizcraft.video import FrameSource
@@ -322,3 +323,40 @@ def test_cli_track_with_cameras_subtracts_each_views_background(clip, tmp_path):
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "u.npz"),
                               "--mask-source", "background", "--background", str(plates)])
     assert res.exit_code == 1 and "no background image for camera cam3" in res.output
+
+
+def test_every_view_tracks_the_same_person_among_two(tmp_path, record_property):
+    """Two people in the room; the other one is the larger in the second view. Every view
+    must take the person the first view takes (by their keypoints' agreement across the
+    calibrated views), and ``--person CAMERA:INDEX`` picks the other one in all views."""
+    c = make_two_person_multiview_clip(3)
+    folder, cams = c.write(tmp_path / "views")
+    mv = open_multiview(folder, cams)
+    track = track_multiview(mv, shape_frames=2)
+    ious = [[_iou(track.fit(k, v).silhouette(), c.masks[v][k]) for v in range(2)] for k in range(3)]
+    errors = [1000 * np.linalg.norm(track.joints(k)[:17] - c.keypoints[k][:17], axis=1).mean() for k in range(3)]
+    record_property("run_summary", f"two people: IoU with the person min {np.min(ious):.3f}; "
+                    f"3D joint error max {max(errors):.0f} mm")
+    assert track.ok.all() and np.min(ious) >= 0.85 and max(errors) <= 40
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "other.npz"),
+                              "--person", "cam0:1", "--json"])
+    assert res.exit_code == 0, res.output
+    other = MultiViewTrack.load(tmp_path / "other.npz")
+    assert other.ok.all()
+    for k in range(3):
+        # the bystander, 1.2 m to the side, in both views: none of the person's pixels
+        assert all(_iou(other.fit(k, v).silhouette(), c.masks[v][k]) < 0.05 for v in range(2))
+        assert np.mean(other.joints(k)[:17, 0] - c.keypoints[k][:17, 0]) == pytest.approx(1.2, abs=0.15)
+    for bad, message in (("cam9:0", "no camera 'cam9'"), ("cam0:x", "expected an index")):
+        res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "x.npz"),
+                                  "--person", bad])
+        assert res.exit_code == 2 and message in res.output and not (tmp_path / "x.npz").exists()
+    res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "x.npz"),
+                              "--person", "cam1:5"])
+    assert res.exit_code == 1 and "cam1 frame 0" in res.output and "--person 5" in res.output
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))

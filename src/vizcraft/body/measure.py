@@ -16,7 +16,7 @@ Example
 -------
 >>> import trimesh
 >>> cyl = trimesh.creation.cylinder(radius=0.15, height=1.7, sections=128)
->>> cyl.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+>>> cyl = cyl.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
 >>> m = measure_mesh(cyl.vertices, cyl.faces)
 >>> round(m["waist"], 1)   # 2 pi r in cm
 94.2

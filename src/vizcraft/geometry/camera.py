@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "distort", "load_cameras", "save_cameras",
-           "CameraFileError"]
+__all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "distort", "epipolar_distance", "load_cameras",
+           "save_cameras", "CameraFileError"]
 
 
 def distort(x, y, dist):
@@ -41,6 +41,42 @@ def look_at_rotation(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return np.stack([x, y, z])
+
+
+def epipolar_distance(cam_a: "PinholeCamera", points_a: np.ndarray, cam_b: "PinholeCamera",
+                      points_b: np.ndarray) -> np.ndarray:
+    """How far apart (pixels) two calibrated views' points are from being one 3D point each.
+
+    ``points_a`` and ``points_b`` : (N, 2) pixels of N supposed correspondences in the views of
+    ``cam_a`` and ``cam_b``. Returns (N,): for each pair, the mean of each point's distance to
+    the epipolar line of the other (lens distortion removed first; the distances are scaled
+    to pixels by each view's focal length). Zero for a true correspondence; a point of one
+    3D point and one of another lie off the line unless both sit on one epipolar plane.
+
+    >>> a = PinholeCamera.looking_at([0, 1, 5], [0, 1, 0], 800, 640, 480)
+    >>> b = PinholeCamera.looking_at([4, 1, 3], [0, 1, 0], 800, 640, 480)
+    >>> X = np.array([[0.1, 1.5, 0.2], [0.3, 0.2, -0.1]])
+    >>> bool(epipolar_distance(a, a.project(X), b, b.project(X)).max() < 1e-6)
+    True
+    >>> bool(epipolar_distance(a, a.project(X), b, b.project(X[::-1])).min() > 10)
+    True
+    """
+    import cv2
+
+    def normalised(cam, pts):
+        pts = np.asarray(pts, float).reshape(-1, 1, 2)
+        xy = cv2.undistortPoints(pts, np.asarray(cam.K, float), np.ravel(cam.dist).astype(float)).reshape(-1, 2)
+        return np.c_[xy, np.ones(len(xy))]
+
+    xa, xb = normalised(cam_a, points_a), normalised(cam_b, points_b)
+    R = cam_b.R @ cam_a.R.T                      # view a's camera frame to view b's
+    t = np.ravel(cam_b.t) - R @ np.ravel(cam_a.t)
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R     # xb' E xa = 0
+    line_b, line_a = xa @ E.T, xb @ E
+    residual = np.abs((xb * line_b).sum(1))
+    d_b = residual / np.maximum(np.hypot(line_b[:, 0], line_b[:, 1]), 1e-12) * 0.5 * (cam_b.K[0, 0] + cam_b.K[1, 1])
+    d_a = residual / np.maximum(np.hypot(line_a[:, 0], line_a[:, 1]), 1e-12) * 0.5 * (cam_a.K[0, 0] + cam_a.K[1, 1])
+    return 0.5 * (d_a + d_b)
 
 
 @dataclass

@@ -219,7 +219,7 @@ def reshape(
     chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
     leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests (e.g. height when editing weight)."),
-    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
+    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
     keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's; videos: one image entry per frame, id = frame number; multi-view: a folder with one <camera>.json per camera)."),
     kind: str = typer.Option("affine", help="MLS transform: affine (thesis), similarity or rigid."),
@@ -251,7 +251,7 @@ def reshape(
         return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
                                                                waist=waist, hips=hips, leg=leg, muscle=muscle),
                                   lock, suggested_locks, masks, track, frames, as_json, constraints, keypoints,
-                                  options, background)
+                                  options, background, person)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
         return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
                                                   hips=hips, leg=leg, muscle=muscle),
@@ -454,7 +454,7 @@ def _track_multiview_with_progress(mv, frame_range, output, masks, quiet: bool, 
 
 
 def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track_path, frames, as_json,
-                       constraints=None, keypoints=None, options=None, background=None):
+                       constraints=None, keypoints=None, options=None, background=None, person=None):
     from ..video import VideoError, parse_frame_range
     from .multiview import MultiViewError, MultiViewTrack, reshape_multiview
 
@@ -478,11 +478,9 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.parent / f"{output.name}.track.npz"
-        options = dict(options or {})
-        if background is not None:
-            options["backgrounds"] = _view_plates(background, mv)
         track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
-                                               _load_constraints(constraints, mv), keypoints, options)
+                                               _load_constraints(constraints, mv), keypoints,
+                                               _multiview_options(options, background, person, mv))
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
@@ -503,6 +501,22 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         return
     out.print(_table(f"reshape {input.name}", {"before": first["before"], "after": first["after"]}))
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
+
+
+def _multiview_options(options, background, person, mv) -> dict:
+    """The multi-view tracker's options: the mask options plus each camera's clean plate
+    (``--background`` folder) and who to track (``--person [CAMERA:]INDEX|x,y,w,h``);
+    exits on a bad value."""
+    from .multiview import MultiViewError, parse_view_person
+
+    options = dict(options or {})
+    if background is not None:
+        options["backgrounds"] = _view_plates(background, mv)
+    try:
+        options["person"] = parse_view_person(person, mv.names)
+    except MultiViewError as e:
+        fail(str(e), 2)
+    return options
 
 
 def _mask_options(mask_source: str, key_color: str, grabcut: bool) -> dict:
@@ -545,7 +559,7 @@ def _view_plates(folder: Path, mv) -> list:
 
 
 def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints=None,
-                             keypoints=None, options=None, background=None):
+                             keypoints=None, options=None, background=None, person=None):
     from ..video import VideoError, parse_frame_range, write_video
 
     mv = _open_multiview(input, cameras)
@@ -553,11 +567,8 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         frame_range = parse_frame_range(frames, mv.n_frames)
     except VideoError as e:
         fail(str(e), 2)
-    options = dict(options or {})
-    if background is not None:
-        options["backgrounds"] = _view_plates(background, mv)
     t = _track_multiview_with_progress(mv, frame_range, output, masks, as_json, _load_constraints(constraints, mv),
-                                       keypoints, options)
+                                       keypoints, _multiview_options(options, background, person, mv))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     overlays = []
     if overlay is not None:
@@ -591,7 +602,7 @@ def track(
     input: Path = typer.Argument(..., help="A video file or an image folder (multi-view: a folder with one per camera)."),
     output: Path = typer.Option(..., "-o", "--output", help="Track file (.npz); an existing one for the same job is resumed."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Frame range A:B (B exclusive)."),
-    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h."),
+    person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person mask PNGs, one per frame of the video (multi-view: one sub-folder per camera)."),
     keypoints: Optional[Path] = typer.Option(None, "--keypoints", help="COCO keypoints JSON with one image entry per frame (id = frame number); multi-view: a folder with one <camera>.json per camera."),
     overlay: Optional[Path] = typer.Option(None, "--overlay", help="Also write the fitted model over the video (.mp4)."),
@@ -614,7 +625,7 @@ def track(
     options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
         return _track_multiview_command(input, cameras, output, frames, masks, overlay, as_json, constraints,
-                                        keypoints, options, background)
+                                        keypoints, options, background, person)
     try:
         who = parse_person(person)
     except ValueError as e:

@@ -223,26 +223,150 @@ class ViewTrack:
         return self.track.mask(k, self.v)
 
 
-def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=None) -> list[PersonObservation | None]:
+# a view's person whose keypoints lie further than this (median, fraction of their height)
+# from the other views' epipolar lines is probably someone else
+CROSS_VIEW_MISMATCH = 0.05
+
+
+def parse_view_person(text: str | None, names: list[str]):
+    """``--person`` of a multi-view clip: None, or (view index, person) where person is an
+    index (0 = largest) or an (x, y, w, h) box in that view, from ``"CAMERA:INDEX"``,
+    ``"CAMERA:x,y,w,h"``, or ``"INDEX"`` / ``"x,y,w,h"`` for the first camera.
+
+    >>> parse_view_person("cam1:2", ["cam0", "cam1"])
+    (1, 2)
+    >>> parse_view_person("10,20,30,40", ["cam0", "cam1"])
+    (0, (10.0, 20.0, 30.0, 40.0))
+    """
+    from ..body.detect import parse_person
+
+    if text is None or not str(text).strip():
+        return None
+    name, sep, rest = str(text).partition(":")
+    if not sep:
+        name, rest = names[0], str(text)
+    if name not in names:
+        raise MultiViewError(f"--person {text!r}: no camera {name!r} (cameras: {', '.join(names)})")
+    try:
+        return names.index(name), parse_person(rest)
+    except ValueError as e:
+        raise MultiViewError(str(e)) from e
+
+
+def cross_view_mismatch(obs: PersonObservation, camera: PinholeCamera, others) -> float:
+    """How badly ``obs`` (one view's person, seen by ``camera``) agrees with ``others``, a
+    list of (camera, observation) of the person in other views: the median epipolar distance
+    of the keypoints seen well in both (:func:`~vizcraft.geometry.camera.epipolar_distance`),
+    as a fraction of the person's height in pixels, averaged over the other views (inf when
+    they share fewer than four keypoints)."""
+    from ..geometry.camera import epipolar_distance
+
+    scores = []
+    for cam_o, o in others:
+        both = (obs.confidence > 0.5) & (o.confidence > 0.5)
+        if both.sum() >= 4:
+            d = epipolar_distance(camera, obs.keypoints[both], cam_o, o.keypoints[both])
+            scores.append(float(np.median(d)) / max(obs.height_px(), 1.0))
+    return float(np.mean(scores)) if scores else float("inf")
+
+
+def consistent_person(image: np.ndarray, camera: PinholeCamera, others, name: str) -> PersonObservation:
+    """The person in ``image`` (one view, seen by ``camera``) who is the one ``others`` (a
+    list of (camera, observation) in other views) see: among the people the detector finds,
+    the one whose keypoints agree best with theirs (:func:`cross_view_mismatch`); a warning
+    when even the best lies off (another person, or a bad calibration). Raises
+    :class:`DetectionError` when nobody is found."""
+    from ..body.detect import find_people
+
+    boxes = find_people(image)
+    candidates = []
+    for box in boxes if len(boxes) > 1 else [None]:
+        try:
+            candidates.append(detect_person(image, box, name))
+        except DetectionError:
+            if len(boxes) <= 1:
+                raise
+    if not candidates:
+        raise DetectionError(f"{name}: no person found")
+    scores = [cross_view_mismatch(c, camera, others) for c in candidates]
+    best = int(np.argmin(scores))
+    if len(candidates) > 1:
+        log.info("%s: %d people seen; taking the one at x,y,w,h=%s, whose keypoints agree with the other views "
+                 "(%.1f %% of their height off their epipolar lines)", name, len(candidates),
+                 ",".join(f"{v:.0f}" for v in candidates[best].box), 100 * scores[best])
+    if np.isfinite(scores[best]) and scores[best] > CROSS_VIEW_MISMATCH:
+        log.warning("%s: the person found lies %.0f %% of their height off the other views' epipolar lines: another "
+                    "person, or a camera file that does not fit (pick the person with --person CAMERA:INDEX)",
+                    name, 100 * scores[best])
+    return candidates[best]
+
+
+def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=None, cameras=None,
+                   person=None) -> list[PersonObservation | None]:
     """Per view, the person seen in frame ``idx`` (None where nobody is): the detector's, or
     the user's keypoints (``keypoint_files[v]``, COCO JSON, image id = frame number) and
-    masks (``mask_files[v]``, PNGs in frame order). ``near[v]``: the person's box in view v
-    in the frame before (or None), which the detector follows among several people."""
+    masks (``mask_files[v]``, PNGs in frame order).
+
+    The detector follows the person: ``near[v]`` is their box in view v in the frame before
+    (or None), and among several people it takes the one there. A view without such a box
+    takes the person whose keypoints agree with the views that have one
+    (:func:`consistent_person`, needs ``cameras``); when no view has one (the first frame, or
+    after a frame that could not be fitted), ``person`` = (view, index or box) picks them in
+    that view first (None: the largest in the first view).
+    """
     from ..body.detect import keypoints_from_coco, load_mask
 
-    out = []
-    for v, (img, name) in enumerate(zip(images, names)):
-        try:
-            if keypoint_files is not None:
-                obs = keypoints_from_coco(keypoint_files[v], idx, None, (img.shape[1], img.shape[0]))
+    nv = len(images)
+    labels = [f"{name} frame {idx}" for name in names]
+    out: list[PersonObservation | None] = [None] * nv
+    if keypoint_files is not None:
+        for v, img in enumerate(images):
+            try:
+                out[v] = keypoints_from_coco(keypoint_files[v], idx, None, (img.shape[1], img.shape[0]))
+            except (DetectionError, IndexError):
+                pass
+    else:
+        def detect(v, who=None, follow=None):
+            try:
+                return detect_person(images[v], who, labels[v], near=follow)
+            except DetectionError as e:
+                if who is not None:         # the person asked for is not there: say so
+                    raise MultiViewError(str(e)) from e
+                return None
+
+        following = [v for v in range(nv) if near is not None and near[v] is not None]
+        for v in following:
+            out[v] = detect(v, follow=near[v])
+        found = [v for v in following if out[v] is not None]
+        if not found:
+            ref, who = person if person is not None else (0, None)
+            out[ref] = detect(ref, who)
+            found = [ref] if out[ref] is not None else []
+        for v in range(nv):
+            if out[v] is not None or v in following or v in found:
+                continue
+            if found and cameras is not None:
+                try:
+                    out[v] = consistent_person(images[v], cameras[v], [(cameras[u], out[u]) for u in found],
+                                               labels[v])
+                except DetectionError:
+                    pass
             else:
-                obs = detect_person(img, None, f"{name} frame {idx}", near=near[v] if near else None)
-            if mask_files is not None:
-                obs.mask = load_mask(mask_files[v][idx], img.shape[:2])
-            out.append(obs)
-        except (DetectionError, IndexError):
-            out.append(None)
+                out[v] = detect(v)
+    if mask_files is not None:
+        for v, obs in enumerate(out):
+            if obs is not None:
+                try:
+                    obs.mask = load_mask(mask_files[v][idx], images[v].shape[:2])
+                except (DetectionError, IndexError):
+                    out[v] = None
     return out
+
+
+def _keypoint_box(fit: BodyFit) -> tuple[float, float, float, float]:
+    """The (x, y, w, h) box of a fit's projected keypoints."""
+    lo, hi = fit.keypoints_2d.min(0), fit.keypoints_2d.max(0)
+    return float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])
 
 
 def _view_fits(fit: MultiViewFit, cameras, observations) -> list[tuple[BodyFit, PersonObservation]]:
@@ -282,12 +406,14 @@ class _ViewInputs:
     GrabCut. Checks them all before any frame is tracked."""
 
     def __init__(self, mv: MultiViewInput, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds,
-                 key_rgb, grabcut):
+                 key_rgb, grabcut, person=None):
         from .masks import MASK_METHODS, median_background
 
         if mask_source not in MASK_METHODS:
             raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
         self.names, self.mask_source, self.key_rgb, self.grabcut = mv.names, mask_source, key_rgb, grabcut
+        self.cameras = mv.cameras
+        self.person = parse_view_person(person, mv.names) if isinstance(person, str) else person
         self.near = None                # per view, the person's box in the frame before
         self.mask_files = None
         if masks_dir is not None:
@@ -331,7 +457,8 @@ class _ViewInputs:
         the previous frame's fit in view v, where there is one (GrabCut starts from it)."""
         from .masks import grabcut_refine, source_mask
 
-        observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near)
+        observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near,
+                                      self.cameras, self.person)
         self.near = [None if o is None else o.box for o in observations]
         for v, obs in enumerate(observations):
             if obs is None:
@@ -412,7 +539,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                     mask_source: str = "detector", backgrounds=None, key_rgb=(0, 177, 64), grabcut: bool = False,
                     search_threshold: float | None = 0.08,
                     recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY,
-                    constraints=None) -> MultiViewTrack:
+                    constraints=None, person=None) -> MultiViewTrack:
     """Track the person through ``frame_range`` of every view; saves to ``output`` as it goes
     and resumes from it when it holds part of the same job.
 
@@ -432,6 +559,10 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     (:class:`~vizcraft.reshape.constraints.MultiViewConstraints`); each name is attached to
     the body vertex under its first point (first view, first frame with a fit) and that vertex
     is pulled onto the name's points in every view (``MultiViewTrack.attached``).
+    ``person``: who to track when several people are seen, picked in one view of the first
+    frame: (view index, index or (x, y, w, h) box) or its text (:func:`parse_view_person`);
+    None: the largest in the first view. The other views take the person whose keypoints
+    agree with that view's (:func:`consistent_person`), and each view then follows its person.
     """
     from .global_search import refine_bad_chains
 
@@ -452,7 +583,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         track = MultiViewTrack(str(mv.folder), list(mv.names), list(mv.cameras), frames_idx, np.zeros(n, bool),
                                np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.zeros((n, 3)),
                                [[b""] * nv for _ in range(n)], {}, 0)
-    inputs = _ViewInputs(mv, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds, key_rgb, grabcut)
+    inputs = _ViewInputs(mv, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds, key_rgb, grabcut,
+                         person)
     sched = tracking_schedules(settings)
     vids = fit_vertex_ids(sched.first)
     user_points = _UserPoints(constraints, mv, vids, track)
@@ -468,6 +600,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         k = track.done - 1
         prev = MultiViewFit(track.lam, track.coefficients, track.rotvecs[k], track.translation[k],
                             np.zeros((0, 3)), track.joints(k))
+        # resuming: each view follows the person where the track left them
+        inputs.near = [_keypoint_box(track.fit(k, v)) for v in range(nv)]
     previous = None           # (grey images, observations) of the frame before, per view
     for k in range(track.done, n):
         idx = int(frames_idx[k])
