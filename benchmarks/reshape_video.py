@@ -8,7 +8,9 @@ tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for
 IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
 body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
-2 cm) and the same closure in every view.
+2 cm) and the same closure in every view. The warp's background line deviation and edit
+flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
+shows what the edit itself does: goals at most 1 px and 0.1 px above it.
 
     .venv/bin/python benchmarks/reshape_video.py [--frames 30] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
         [--views-frames 12]
@@ -123,7 +125,10 @@ def main() -> None:
     result = {"benchmark": "reshape_video", "machine": "2-core CPU, no GPU",
               "clip": {"frames": n, "size": f"{w}x{h}", "motion": str(args.mocap) if args.mocap else "built-in blend"},
               "goals": {"track_s_per_frame_mono": 1.0, "track_s_per_frame_4view": 3.0,
-                        "warp_720x576_ms": 20, "warp_1080p_ms": 60, "symdiff_closed": 0.7}}
+                        "warp_720x576_ms": 20, "warp_1080p_ms": 60, "symdiff_closed": 0.7,
+                        # the spec names these two without figures: the tracked warp should
+                        # add little to what the edit itself does (the true-pose warp)
+                        "line_deviation_px_over_true": 1.0, "edit_flicker_px_over_true": 0.1}}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "clip.mp4"
         write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
@@ -164,6 +169,10 @@ def main() -> None:
                           "symdiff_closed": [round(x, 3) for x in closed]},
         }
         result["warp_quality"] = steadiness
+        tr, ideal = steadiness["tracked"], steadiness["true"]
+        steadiness["line_deviation_px_over_true"] = round(tr["line_deviation_px_median"]
+                                                          - ideal["line_deviation_px_median"], 2)
+        steadiness["edit_flicker_px_over_true"] = round(tr["edit_flicker_px"] - ideal["edit_flicker_px"], 3)
     result["four_view"] = four_view(args.views_frames)
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
     print(json.dumps(result, indent=2))

@@ -187,6 +187,23 @@ def test_cli_body_edit_and_measure(tmp_path):
     assert res.exit_code == 2 and "both edited and locked" in res.output
 
 
+def test_a_box_round_part_of_the_person_is_widened_to_all_of_them():
+    """A people box round the upper body only (as OpenCV's pedestrian detector gave on the
+    first frame of romp_sample_video2.mp4, whose legs the fit then missed): the crop grows
+    where the person's mask runs into its edge, so the legs are found too."""
+    from vizcraft.body.detect import KEYPOINTS
+    from vizcraft.fixtures.humans import make_synthetic_photo
+
+    photo = make_synthetic_photo(width=480, height=600)
+    ys, xs = np.nonzero(photo.mask)
+    top = (int(xs.min()), int(ys.min()), int(np.ptp(xs)), int(0.4 * np.ptp(ys)))
+    obs = detect_person(photo.image, top, name="upper.png")
+    assert _iou(obs.mask, photo.mask) > 0.85
+    ankles = [KEYPOINTS.index(k) for k in ("left_ankle", "right_ankle")]
+    assert (obs.confidence[ankles] > 0.5).all()
+    assert np.abs(obs.keypoints[ankles] - photo.keypoints_2d[ankles]).max() < 0.03 * np.ptp(ys)
+
+
 def test_several_people_largest_by_default_or_chosen():
     from vizcraft.fixtures.humans import make_group_photo
 

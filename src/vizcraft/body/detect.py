@@ -171,7 +171,17 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
                            f"{','.join(map(str, boxes[0]))} (pick another with --person INDEX or x,y,w,h)")
     x0, y0, x1, y1 = crop
     res = _mediapipe(image[y0:y1, x0:x1])
-    if res.pose_landmarks is None and crop != (0, 0, w, h):
+    for _ in range(CROP_GROWTHS):
+        # a people box can hold part of the person only (a pedestrian detector's box round
+        # the upper body): where their mask runs into the crop's edge, widen it that way
+        cut = _cut_sides(res, (x0, y0, x1, y1), w, h)
+        if not cut:
+            break
+        gx, gy = (x1 - x0) // 2, (y1 - y0) // 2
+        x0, x1 = max(0, x0 - gx * ("left" in cut)), min(w, x1 + gx * ("right" in cut))
+        y0, y1 = max(0, y0 - gy * ("top" in cut)), min(h, y1 + gy * ("bottom" in cut))
+        res = _mediapipe(image[y0:y1, x0:x1])
+    if res.pose_landmarks is None and (x0, y0, x1, y1) != (0, 0, w, h):
         x0, y0, x1, y1 = 0, 0, w, h
         res = _mediapipe(image)
     if res.pose_landmarks is None:
@@ -223,6 +233,23 @@ def _missed_keypoints(mask: np.ndarray, kp: np.ndarray, seen: np.ndarray) -> lis
     xy = np.clip(np.round(kp).astype(int), 0, [w - 1, h - 1])
     limit = MASK_MISS * float(np.ptp(kp[seen, 1]))
     return [KEYPOINTS[j] for j in np.flatnonzero(seen) if dist[xy[j, 1], xy[j, 0]] > limit]
+
+
+# how often a crop is widened where the person runs out of it
+CROP_GROWTHS = 2
+# the share of a crop's edge the person's mask must cover to count as cut there
+CUT_EDGE = 0.02
+
+
+def _cut_sides(res, crop, w: int, h: int) -> set[str]:
+    """The sides of ``crop`` (x0, y0, x1, y1) inside the image where mediapipe's person mask
+    (``res``, found in the crop) runs into the crop's edge."""
+    if res.pose_landmarks is None or res.segmentation_mask is None:
+        return set()
+    m = res.segmentation_mask > 0.5
+    x0, y0, x1, y1 = crop
+    edges = {"top": (m[0], y0 > 0), "bottom": (m[-1], y1 < h), "left": (m[:, 0], x0 > 0), "right": (m[:, -1], x1 < w)}
+    return {side for side, (edge, inside) in edges.items() if inside and edge.mean() > CUT_EDGE}
 
 
 def _overlap(a, b) -> float:
