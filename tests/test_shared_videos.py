@@ -51,3 +51,14 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     centres = np.array([np.argwhere(track.fit(k).silhouette()).mean(0) for k in range(4)])
     steps = np.linalg.norm(np.diff(centres, axis=0), axis=1) / max(inp.info.width, inp.info.height)
     assert steps.max() < 0.05, steps
+    # the fit covers the person the detector segments, in every frame (0.79-0.85 on these
+    # clips: hair and loose clothes lie outside the body). On romp's frame 0 the detector
+    # used to search a box round the upper body only, lost the legs, dropped the mask and the
+    # fit stood with straight legs between the person's spread feet.
+    ious = []
+    for k in range(4):
+        mask = track.mask(k)
+        assert mask is not None, f"{name} frame {k}: no person mask"
+        sil = track.fit(k).silhouette()
+        ious.append(float((mask & sil).sum() / (mask | sil).sum()))
+    assert min(ious) >= 0.7, ious
