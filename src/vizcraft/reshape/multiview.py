@@ -39,7 +39,7 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
 from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
-                    pack_blobs, tracking_schedules, unpack_blobs)
+                    mask_from_png, mask_to_png, pack_blobs, tracking_schedules, unpack_blobs)
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -147,9 +147,7 @@ class MultiViewTrack:
         return view_fit(self.lam, self.coefficients, self.rotvecs[k], self.translation[k], self.cameras[v])
 
     def mask(self, k: int, v: int) -> np.ndarray | None:
-        if not self.masks or not self.masks[k][v]:
-            return None
-        return cv2.imdecode(np.frombuffer(self.masks[k][v], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+        return mask_from_png(self.masks[k][v]) if self.masks else None
 
     def view(self, v: int) -> "ViewTrack":
         return ViewTrack(self, v)
@@ -657,8 +655,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                 track.lam = np.median(np.array(shapes), axis=0)
             track.ok[k] = True
             track.rotvecs[k], track.translation[k] = fit.rotvecs, fit.translation
-            track.masks[k] = [b"" if o is None or o.mask is None else
-                              cv2.imencode(".png", o.mask.astype(np.uint8) * 255)[1].tobytes() for o in observations]
+            track.masks[k] = [mask_to_png(None if o is None else o.mask) for o in observations]
             track.reasons.pop(idx, None)
             prev = fit
             user_points.attach(k, idx)

@@ -43,7 +43,7 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
 
-__all__ = ["Track", "track_video", "klt_tracks", "klt_step", "attach_features", "fit_from_state",
+__all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
            "energy_without_features", "TRACK_VERSION", "TrackError",
            "RecoveryGate", "TrackingSchedules", "tracking_schedules"]
 
@@ -174,9 +174,7 @@ class Track:
                               self.height_px[k])
 
     def mask(self, k: int) -> np.ndarray | None:
-        if not self.masks or not self.masks[k]:
-            return None
-        return cv2.imdecode(np.frombuffer(self.masks[k], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+        return mask_from_png(self.masks[k]) if self.masks else None
 
     def save(self, path) -> Path:
         buf = io.BytesIO()
@@ -235,15 +233,6 @@ def klt_step(grey_prev: np.ndarray, grey: np.ndarray, mask_prev: np.ndarray | No
     return p0[good, 0].astype(float), p1[good, 0].astype(float)
 
 
-def klt_tracks(frames: list[np.ndarray], masks: list[np.ndarray | None], max_points: int = 150
-               ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each frame t >= 1, :func:`klt_step` from frame t-1 (RGB frames, person masks or
-    None); frame 0 gets no points."""
-    grey = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
-    return [(np.zeros((0, 2)), np.zeros((0, 2)))] + [
-        klt_step(grey[t - 1], grey[t], masks[t - 1], max_points) for t in range(1, len(frames))]
-
-
 def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
     """Positions in ``vertex_ids`` of the front-facing fitted vertex under each point, and a
     mask of the points that found one within ``max_px``. Where parts overlap (a hand in front
@@ -299,6 +288,16 @@ def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
     return obs
 
 
+def mask_to_png(mask: np.ndarray | None) -> bytes:
+    """A person mask as PNG bytes (b"" for None): ~20 KB at 1080p instead of 2 MB."""
+    return b"" if mask is None else cv2.imencode(".png", mask.astype(np.uint8) * 255)[1].tobytes()
+
+
+def mask_from_png(data: bytes) -> np.ndarray | None:
+    """The (H, W) bool mask of :func:`mask_to_png` bytes (None for b"")."""
+    return None if not data else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+
+
 def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None) -> None:
     """Once the clip's shape is settled, refit the shape frames' poses with it
     (``constraints_at(k)``: the user's point constraints of frame ``k``, if any)."""
@@ -306,8 +305,9 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
         if not track.ok[k] or observations[k] is None:
             continue
         init = track.fit(k)
-        fit = fit_person(observations[k], settings, init=init,
-                         constraints=constraints_at(k) if constraints_at else None)
+        # the mask the frame was fitted to is the track's (the detector's, or GrabCut's)
+        obs = replace(observations[k], mask=track.mask(k))
+        fit = fit_person(obs, settings, init=init, constraints=constraints_at(k) if constraints_at else None)
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
@@ -358,33 +358,47 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     first, follow, follow_fixed = sched.first, sched.follow, sched.follow_fixed
     vids = fit_vertex_ids(first)
 
-    frames = [f for _, f in source.frames(frames_idx)]
     plate = None
     if mask_source == "background":
-        plate = median_background(frames) if background is None else np.asarray(background)
+        if background is None:          # the median of up to 60 frames spread over the clip
+            pick = frames_idx[np.linspace(0, n - 1, min(n, 60)).astype(int)]
+            plate = median_background([f for _, f in source.frames(pick)])
+        else:
+            plate = np.asarray(background)
     mask_files = None
     if masks_dir is not None:
         if not Path(masks_dir).is_dir():
             raise DetectionError(f"{masks_dir}: no such mask folder")
         mask_files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
+    # One decoding pass for the observations and the KLT tracks of the whole clip. Only the
+    # masks are kept, as PNG bytes: a clip's frames held in memory would take ~8 MB each at
+    # 1080p (a minute of video, 15 GB).
     observations: list[PersonObservation | None] = [None] * n
+    masks_png: list[bytes] = [b""] * n
+    klt = [(np.zeros((0, 2)), np.zeros((0, 2)))] * n
     near = None             # the person's box in the frame before (the detector follows it)
-    for k in range(n):
+    before = None           # (grey image, person mask) of the frame before
+    for k, (_, frame) in enumerate(source.frames(frames_idx)):
         try:
-            obs = _observe(frames[k], int(frames_idx[k]), mask_files, keypoints,
+            obs = _observe(frame, int(frames_idx[k]), mask_files, keypoints,
                            person, source.path.name, near)
             near = obs.box
             if masks_dir is None:
-                obs.mask = source_mask(frames[k], obs.mask, mask_source, key_rgb, plate)
-            observations[k] = obs
+                obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
         except DetectionError as e:
-            observations[k] = None
+            obs = None
             reason = str(e)
             if near is not None and _at_edge(near, source.info.width, source.info.height):
                 reason += " - the person was at the edge of the frame before: they may have left it"
             near = None
             track.reasons[int(frames_idx[k])] = reason
-    klt = klt_tracks(frames, [o.mask if o is not None else None for o in observations])
+        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        if k:
+            klt[k] = klt_step(before[0], grey, before[1])
+        before = (grey, obs.mask if obs is not None else None)
+        if obs is not None:
+            masks_png[k] = mask_to_png(obs.mask)
+            observations[k] = replace(obs, mask=None)
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
     attached: dict[str, int] = {}       # constraint track -> position in vids
@@ -415,12 +429,16 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     prev: BodyFit | None = track.fit(track.done - 1) if track.done and track.ok[track.done - 1] else None
     if track.done:
         shapes = [track.lam] * min(track.done, shape_frames)
+    rgb = source.frames(frames_idx[track.done:]) if grabcut else None     # GrabCut needs the frames again
     for k in range(track.done, n):
+        frame = next(rgb)[1] if rgb is not None else None
         obs = observations[k]
         idx = int(frames_idx[k])
+        if obs is not None:
+            obs = replace(obs, mask=mask_from_png(masks_png[k]))
         if obs is not None and grabcut and obs.mask is not None:
             rough = prev.silhouette() | obs.mask if prev is not None else obs.mask
-            obs.mask = grabcut_refine(frames[k], rough)
+            obs.mask = grabcut_refine(frame, rough)
         if obs is None:
             prev = None
         else:
@@ -475,7 +493,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             track.rotvecs[k], track.scale[k] = fit.rotvecs, fit.camera.scale
             track.offset[k], track.height_px[k] = fit.camera.offset, fit.height_px
             if obs.mask is not None:
-                track.masks[k] = cv2.imencode(".png", obs.mask.astype(np.uint8) * 255)[1].tobytes()
+                track.masks[k] = mask_to_png(obs.mask)
             prev = fit
             attach(fit, idx)
             track.reasons.pop(idx, None)
