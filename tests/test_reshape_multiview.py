@@ -338,11 +338,15 @@ def test_every_view_tracks_the_same_person_among_two(tmp_path, record_property):
     record_property("run_summary", f"two people: IoU with the person min {np.min(ious):.3f}; "
                     f"3D joint error max {max(errors):.0f} mm")
     assert track.ok.all() and np.min(ious) >= 0.85 and max(errors) <= 40
+    # the user hears whom each view took
+    assert any(n.startswith("cam1 frame 0: 2 people seen; taking the one") and "agree with the other views" in n
+               for n in track.notes), track.notes
 
     runner = CliRunner()
     res = runner.invoke(app, ["track", str(folder), "--cameras", str(cams), "-o", str(tmp_path / "other.npz"),
                               "--person", "cam0:1", "--json"])
     assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["notes"] == MultiViewTrack.load(tmp_path / "other.npz").notes
     other = MultiViewTrack.load(tmp_path / "other.npz")
     assert other.ok.all()
     for k in range(3):

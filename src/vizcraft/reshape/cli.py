@@ -408,6 +408,8 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
                                      dict(**(options or {}), background=plate,
                                           constraints=_load_constraints(constraints)))
+        for note in track.notes:
+            err.print(f"[yellow]note:[/] {note}", highlight=False)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
@@ -481,6 +483,8 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
                                                _load_constraints(constraints, mv), keypoints,
                                                _multiview_options(options, background, person, mv))
+        for note in track.notes:
+            err.print(f"[yellow]note:[/] {note}", highlight=False)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
@@ -580,8 +584,11 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
     if as_json:
         emit_json({"command": "track", "input": str(input), "cameras": str(cameras), "views": mv.names,
                    "output": str(output), "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed,
+                   "notes": t.notes,
                    "shape": t.lam.tolist(), "overlays": overlays})
         return
+    for note in t.notes:
+        err.print(f"[yellow]note:[/] {note}", highlight=False)
     for f in failed:
         err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames in {len(mv.names)} views -> {output}"
@@ -644,9 +651,11 @@ def track(
                     frame_range=frame_range)
     if as_json:
         emit_json({"command": "track", "input": str(input), "output": str(output),
-                   "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed,
+                   "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed, "notes": t.notes,
                    "shape": t.lam.tolist(), "overlay": str(overlay) if overlay else None})
         return
+    for note in t.notes:
+        err.print(f"[yellow]note:[/] {note}", highlight=False)
     for f in failed:
         err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"

@@ -39,7 +39,7 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
 from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
-                    mask_from_png, mask_to_png, pack_blobs, tracking_schedules, unpack_blobs)
+                    mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules, unpack_blobs)
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -116,7 +116,8 @@ class MultiViewTrack:
     shape; rotvecs (F, 13, 3); translation (F, 3) metres; masks[k][v] PNG bytes (b"" where
     none); reasons {frame: why it failed}; done: how many frames are tracked (resume point);
     searched {frame: limbs the global search fixed}; attached {constraint name: the model
-    vertex it moves}.
+    vertex it moves}; notes: what the detector noticed (several people, whom each view took),
+    one line per kind and view.
     """
     source: str
     names: list[str]
@@ -131,6 +132,7 @@ class MultiViewTrack:
     done: int = 0
     searched: dict = field(default_factory=dict)
     attached: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
 
     @property
     def coefficients(self) -> np.ndarray:
@@ -157,7 +159,8 @@ class MultiViewTrack:
         meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
                 "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key,
-                "searched": {str(k): v for k, v in self.searched.items()}, "attached": self.attached}
+                "searched": {str(k): v for k, v in self.searched.items()}, "attached": self.attached,
+                "notes": self.notes}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
                             rotvecs=self.rotvecs, translation=self.translation,
                             **pack_blobs(m for row in self.masks for m in row))
@@ -183,7 +186,8 @@ class MultiViewTrack:
                            z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
                            {int(k): v for k, v in meta.get("searched", {}).items()},
-                           {str(k): int(v) for k, v in meta.get("attached", {}).items()})
+                           {str(k): int(v) for k, v in meta.get("attached", {}).items()},
+                           [str(n) for n in meta.get("notes", [])])
         except MultiViewError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -288,15 +292,17 @@ def consistent_person(image: np.ndarray, camera: PinholeCamera, others, name: st
         raise DetectionError(f"{name}: no person found")
     scores = [cross_view_mismatch(c, camera, others) for c in candidates]
     best = int(np.argmin(scores))
+    chosen = candidates[best]
+    chosen.notices = [n for n in chosen.notices if "people seen" not in n]
     if len(candidates) > 1:
-        log.info("%s: %d people seen; taking the one at x,y,w,h=%s, whose keypoints agree with the other views "
-                 "(%.1f %% of their height off their epipolar lines)", name, len(candidates),
-                 ",".join(f"{v:.0f}" for v in candidates[best].box), 100 * scores[best])
+        chosen.notices.append(f"{name}: {len(candidates)} people seen; taking the one at x,y,w,h="
+                              f"{','.join(f'{v:.0f}' for v in chosen.box)}, whose keypoints agree with the other "
+                              f"views ({100 * scores[best]:.1f} % of their height off their epipolar lines)")
     if np.isfinite(scores[best]) and scores[best] > CROSS_VIEW_MISMATCH:
-        log.warning("%s: the person found lies %.0f %% of their height off the other views' epipolar lines: another "
-                    "person, or a camera file that does not fit (pick the person with --person CAMERA:INDEX)",
-                    name, 100 * scores[best])
-    return candidates[best]
+        chosen.notices.append(f"{name}: the person found lies {100 * scores[best]:.0f} % of their height off the "
+                              f"other views' epipolar lines: another person, or a camera file that does not fit "
+                              f"(pick the person with --person CAMERA:INDEX)")
+    return chosen
 
 
 def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=None, cameras=None,
@@ -413,6 +419,7 @@ class _ViewInputs:
         self.cameras = mv.cameras
         self.person = parse_view_person(person, mv.names) if isinstance(person, str) else person
         self.near = None                # per view, the person's box in the frame before
+        self.notices: list[str] = []    # the detector's, over the frames observed
         self.mask_files = None
         if masks_dir is not None:
             self.mask_files = []
@@ -457,6 +464,7 @@ class _ViewInputs:
 
         observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near,
                                       self.cameras, self.person)
+        self.notices += [n for o in observations if o is not None for n in o.notices]
         self.near = [None if o is None else o.box for o in observations]
         for v, obs in enumerate(observations):
             if obs is None:
@@ -665,6 +673,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             track.save(output)
         if progress:
             progress(track.done, n)
+    track.notes += [n for n in summarize_notices(inputs.notices) if n not in track.notes]
     if output is not None:
         track.save(output)
     return track

@@ -150,7 +150,8 @@ class Track:
 
     frames (F,) frame numbers; ok (F,) bool; lam (M,) the clip's shape; rotvecs (F, 13, 3);
     scale (F,), offset (F, 2): the scaled-orthographic camera; height_px (F,); masks: PNG
-    bytes per frame (b"" where none); reasons: {frame: why it failed}; source: the input.
+    bytes per frame (b"" where none); reasons: {frame: why it failed}; source: the input;
+    notes: what the detector noticed (several people, a mask it dropped), one line per kind.
     """
     source: str
     info: dict
@@ -167,6 +168,7 @@ class Track:
     searched: dict = field(default_factory=dict)   # {frame: limbs the global search fixed}
     recovered: list = field(default_factory=list)  # frames refitted with the longer schedule
     attached: dict = field(default_factory=dict)   # {constraint track: model vertex it moves}
+    notes: list = field(default_factory=list)
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -181,7 +183,7 @@ class Track:
         meta = {"version": TRACK_VERSION, "source": self.source, "info": self.info,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
                 "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
-                "attached": self.attached,
+                "attached": self.attached, "notes": self.notes,
                 "shape_space": shape_space().key}
         np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok,
                             lam=self.lam, rotvecs=self.rotvecs, scale=self.scale, offset=self.offset,
@@ -207,7 +209,8 @@ class Track:
                            {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
                            {int(k): v for k, v in meta.get("searched", {}).items()},
                            [int(k) for k in meta.get("recovered", [])],
-                           {str(k): int(v) for k, v in meta.get("attached", {}).items()})
+                           {str(k): int(v) for k, v in meta.get("attached", {}).items()},
+                           [str(n) for n in meta.get("notes", [])])
         except TrackError:
             raise
         except Exception as e:   # noqa: BLE001
@@ -286,6 +289,30 @@ def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
             raise DetectionError(f"no mask file for {name} ({len(mask_files)} mask files)")
         obs.mask = load_mask(mask_files[idx], frame.shape[:2])
     return obs
+
+
+def summarize_notices(notices: list[str]) -> list[str]:
+    """The detector's notices over a clip (``"<clip or view> frame N: what"``), one line per
+    kind of notice and clip or view: its first occurrence, and in how many other frames it
+    came up.
+
+    >>> summarize_notices(["a.mp4 frame 0: 2 people seen; using the largest",
+    ...                    "a.mp4 frame 4: 3 people seen; using the largest",
+    ...                    "a.mp4 frame 7: the person mask leaves out the left_knee"])
+    ['a.mp4 frame 0: 2 people seen; using the largest (and in 1 other frame)', 'a.mp4 frame 7: the person mask leaves out the left_knee']
+    """
+    import re
+
+    first: dict[str, str] = {}
+    count: dict[str, int] = {}
+    for n in notices:
+        where, _, what = n.partition(": ") if ": " in n else ("", "", n)
+        # the same kind of notice in the same clip or view: numbers aside, the same start
+        key = re.sub(r"\s*frame \d+", "", where) + ": " + " ".join(re.sub(r"\d+", "#", what).split()[:4])
+        first.setdefault(key, n)
+        count[key] = count.get(key, 0) + 1
+    return [first[k] + (f" (and in {count[k] - 1} other frame{'s' if count[k] > 2 else ''})" if count[k] > 1 else "")
+            for k in first]
 
 
 def mask_to_png(mask: np.ndarray | None) -> bytes:
@@ -378,6 +405,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     klt = [(np.zeros((0, 2)), np.zeros((0, 2)))] * n
     near = None             # the person's box in the frame before (the detector follows it)
     before = None           # (grey image, person mask) of the frame before
+    notices: list[str] = []
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
         try:
             obs = _observe(frame, int(frames_idx[k]), mask_files, keypoints,
@@ -399,6 +427,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         if obs is not None:
             masks_png[k] = mask_to_png(obs.mask)
             observations[k] = replace(obs, mask=None)
+            notices += obs.notices
+    track.notes = summarize_notices(notices)
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
     attached: dict[str, int] = {}       # constraint track -> position in vids
