@@ -275,9 +275,10 @@ def cross_view_mismatch(obs: PersonObservation, camera: PinholeCamera, others) -
 def consistent_person(image: np.ndarray, camera: PinholeCamera, others, name: str) -> PersonObservation:
     """The person in ``image`` (one view, seen by ``camera``) who is the one ``others`` (a
     list of (camera, observation) in other views) see: among the people the detector finds,
-    the one whose keypoints agree best with theirs (:func:`cross_view_mismatch`); a warning
-    when even the best lies off (another person, or a bad calibration). Raises
-    :class:`DetectionError` when nobody is found."""
+    the one whose keypoints agree best with theirs (:func:`cross_view_mismatch`). Its
+    ``notices`` say whom it took among several, and warn when even the best lies more than
+    :data:`CROSS_VIEW_MISMATCH` off (another person, or a camera file that does not fit).
+    Raises :class:`DetectionError` when nobody is found."""
     from ..body.detect import find_people
 
     boxes = find_people(image)
