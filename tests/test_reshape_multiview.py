@@ -362,5 +362,26 @@ def test_every_view_tracks_the_same_person_among_two(tmp_path, record_property):
     assert res.exit_code == 1 and "cam1 frame 0" in res.output and "--person 5" in res.output
 
 
+def test_a_view_that_agrees_with_no_one_is_flagged():
+    """The cross-view check on one frame: with the right cameras the person's keypoints lie on
+    the other view's epipolar lines; with a camera file that does not fit the views (the
+    second camera moved 1 m) even the best candidate lies off them, and the notice says so."""
+    from dataclasses import replace as dc_replace
+
+    from vizcraft.body.detect import detect_person
+    from vizcraft.reshape.multiview import CROSS_VIEW_MISMATCH, consistent_person, cross_view_mismatch
+
+    c = make_two_person_multiview_clip(1)
+    ref = detect_person(c.views[0][0], 1, "cam0 frame 0")
+    right = consistent_person(c.views[1][0], c.cameras[1], [(c.cameras[0], ref)], "cam1 frame 0")
+    assert _iou(right.mask, c.masks[1][0]) < 0.05          # the bystander, as in the first view
+    assert cross_view_mismatch(right, c.cameras[1], [(c.cameras[0], ref)]) < 0.02
+    assert not any("off the other views" in n for n in right.notices)
+    moved = dc_replace(c.cameras[1], t=c.cameras[1].t + np.array([0.0, 1.0, 0.0]))
+    wrong = consistent_person(c.views[1][0], moved, [(c.cameras[0], ref)], "cam1 frame 0")
+    assert cross_view_mismatch(wrong, moved, [(c.cameras[0], ref)]) > CROSS_VIEW_MISMATCH
+    assert any(n.startswith("cam1 frame 0: the person found lies") and "camera file" in n for n in wrong.notices)
+
+
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
