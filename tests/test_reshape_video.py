@@ -188,3 +188,33 @@ def test_warp_closes_the_gap_to_the_edited_body_in_every_frame(tmp_path, record_
     record_property("run_summary", f"monocular warp: symmetric difference closed min {100 * min(closed):.1f} %, "
                     f"mean {100 * np.mean(closed):.1f} %")
     assert min(closed) >= 0.7
+
+
+def test_checkpoints_save_periodically_but_spend_little_time_saving(tmp_path):
+    """A long clip's track file grows with every frame; the checkpoints keep saving it
+    (resume) without the saves taking over: at most ~5 % of the time, always at the end."""
+    import time
+
+    from vizcraft.reshape.track import Checkpoints
+
+    class SlowTrack:
+        saves = 0
+
+        def save(self, path):
+            time.sleep(0.02)
+            self.saves += 1
+
+    fast = SlowTrack()
+    cp = Checkpoints(fast, tmp_path / "t.npz", every=1)
+    for done in range(1, 41):         # frames done in no time: a save costs more than they do
+        cp.frame_done(done, 40)
+    assert 2 <= fast.saves <= 3       # the first, the end (and perhaps one between)
+    slow = SlowTrack()
+    cp = Checkpoints(slow, tmp_path / "t.npz", every=2)
+    for done in range(1, 7):          # frames of 0.5 s: every second frame saved
+        time.sleep(0.5)
+        cp.frame_done(done, 6)
+    assert slow.saves == 3
+    none = SlowTrack()
+    Checkpoints(none, None).frame_done(5, 5)
+    assert none.saves == 0

@@ -39,7 +39,8 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
 from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
-                    mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules, unpack_blobs)
+                    Checkpoints, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
+                    unpack_blobs)
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
@@ -610,6 +611,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         # resuming: each view follows the person where the track left them
         inputs.near = [_keypoint_box(track.fit(k, v)) for v in range(nv)]
     previous = None           # (grey images, observations) of the frame before, per view
+    checkpoints = Checkpoints(track, output, save_every)
     for k in range(track.done, n):
         idx = int(frames_idx[k])
         images = [next(r)[1] for r in readers]
@@ -670,8 +672,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             user_points.attach(k, idx)
         previous = (grey, observations) if fit is not None else None
         track.done = k + 1
-        if output is not None and (track.done % save_every == 0 or track.done == n):
-            track.save(output)
+        checkpoints.frame_done(track.done, n)
         if progress:
             progress(track.done, n)
     track.notes += [n for n in summarize_notices(inputs.notices) if n not in track.notes]

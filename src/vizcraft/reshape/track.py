@@ -315,6 +315,32 @@ def summarize_notices(notices: list[str]) -> list[str]:
             for k in first]
 
 
+class Checkpoints:
+    """Saves a track to ``output`` (None: never) as tracking goes, so an interrupted run
+    resumes: every ``every`` frames, but skipping a save while less time has passed since
+    the last one than it took over ``share``. A track file grows with the clip (every
+    frame's mask), so on a long clip a fixed period would spend ever more time saving:
+    1,800 frames of 1080p take 0.8 s to save.
+    """
+
+    def __init__(self, track, output, every: int = 5, share: float = 0.05):
+        self.track, self.output, self.every, self.share = track, output, max(1, int(every)), share
+        self.last_end, self.last_cost = None, 0.0
+
+    def frame_done(self, done: int, n: int) -> None:
+        """Call after frame ``done`` of ``n`` is tracked (saves at the period, and at the end)."""
+        import time
+
+        if self.output is None or (done % self.every and done != n):
+            return
+        now = time.perf_counter()
+        if done != n and self.last_end is not None and (now - self.last_end) * self.share < self.last_cost:
+            return
+        self.track.save(self.output)
+        self.last_end = time.perf_counter()
+        self.last_cost = self.last_end - now
+
+
 def mask_to_png(mask: np.ndarray | None) -> bytes:
     """A person mask as PNG bytes (b"" for None): ~20 KB at 1080p instead of 2 MB."""
     return b"" if mask is None else cv2.imencode(".png", mask.astype(np.uint8) * 255)[1].tobytes()
@@ -460,6 +486,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     if track.done:
         shapes = [track.lam] * min(track.done, shape_frames)
     rgb = source.frames(frames_idx[track.done:]) if grabcut else None     # GrabCut needs the frames again
+    checkpoints = Checkpoints(track, output, save_every)
     for k in range(track.done, n):
         frame = next(rgb)[1] if rgb is not None else None
         obs = observations[k]
@@ -532,8 +559,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             _refit_with_clip_shape(track, observations,
                                    replace(follow_fixed, iterations=(0, 0, 0, 20)),
                                    lambda k: constrained(int(frames_idx[k])))
-        if output is not None and (track.done % save_every == 0 or track.done == n):
-            track.save(output)
+        checkpoints.frame_done(track.done, n)
         if progress:
             progress(track.done, n)
     if output is not None:
