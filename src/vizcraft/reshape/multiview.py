@@ -318,7 +318,7 @@ def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=Non
     takes the person whose keypoints agree with the views that have one
     (:func:`consistent_person`, needs ``cameras``); when no view has one (the first frame, or
     after a frame that could not be fitted), ``person`` = (view, index or box) picks them in
-    that view first (None: the largest in the first view).
+    that view first (None: the largest in the first view that sees anyone).
     """
     from ..body.detect import keypoints_from_coco, load_mask
 
@@ -344,10 +344,13 @@ def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=Non
         for v in following:
             out[v] = detect(v, follow=near[v])
         found = [v for v in following if out[v] is not None]
-        if not found:
+        if not found:           # start from the view the user named, or the first that sees anyone
             ref, who = person if person is not None else (0, None)
-            out[ref] = detect(ref, who)
-            found = [ref] if out[ref] is not None else []
+            for v in [ref] + ([u for u in range(nv) if u != ref] if who is None else []):
+                out[v] = detect(v, who if v == ref else None)
+                if out[v] is not None:
+                    found = [v]
+                    break
         for v in range(nv):
             if out[v] is not None or v in following or v in found:
                 continue
