@@ -10,7 +10,9 @@ body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
 2 cm) and the same closure in every view. The warp's background line deviation and edit
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
-shows what the edit itself does: goals at most 1 px and 0.1 px above it.
+shows what the edit itself does: goals at most 1 px and 0.1 px above it. Memory: the most
+resident memory while tracking 10 and 70 frames of a 1080p clip, each in a fresh process, and
+the growth per frame between them (goal <= 2 MB a frame; holding the decoded frames: ~10).
 
     .venv/bin/python benchmarks/reshape_video.py [--frames 30] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
         [--views-frames 12]
@@ -104,6 +106,51 @@ def warp_steadiness(clip, track, truth, fitted_edit) -> dict:
     return out
 
 
+def _resident_mb() -> float:
+    """This process's resident memory now (MB; Linux /proc)."""
+    import os
+
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def _tracking_resident_mb(path: str, n: int) -> float:
+    """The most resident memory (MB) a fresh process holds while it tracks the first ``n``
+    frames of the clip at ``path``, sampled after every frame (so the model build's own
+    peak before tracking does not hide what tracking holds)."""
+    from vizcraft.reshape.track import track_video
+    from vizcraft.video import FrameSource
+
+    samples = []
+    track_video(FrameSource(Path(path)), range(n), progress=lambda done, total: samples.append(_resident_mb()))
+    return max(samples)
+
+
+def tracking_memory(short: int = 10, long: int = 70, w: int = 1920, h: int = 1080) -> dict:
+    """How tracking's memory grows with the clip: the most resident memory while tracking
+    ``short`` and ``long`` frames of a 1080p synthetic clip, each in a fresh process, and the
+    growth per frame between them (goal <= 2 MB: a tracker that held the decoded frames
+    grows by ~10 MB a frame at 1080p; two processes' allocators settle ~60 MB apart, so the
+    two runs are 60 frames apart)."""
+    import multiprocessing
+
+    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.video import write_video
+    from vizcraft.video.io import VideoInfo
+
+    clip = make_synthetic_clip(long, w, h)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clip1080.mp4"
+        write_video(path, clip.frames, VideoInfo(path, Fraction(25), w, h, long, False, "video"))
+        peaks = {}
+        for n in (short, long):
+            with multiprocessing.get_context("spawn").Pool(1) as pool:
+                peaks[n] = pool.apply(_tracking_resident_mb, (str(path), n))
+    return {"clip": f"{w}x{h}", "frames": [short, long],
+            "resident_mb_while_tracking": [round(peaks[short]), round(peaks[long])],
+            "growth_mb_per_frame": round((peaks[long] - peaks[short]) / (long - short), 2)}
+
+
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.fixtures.humans import make_synthetic_clip, track_accuracy, warp_closure
@@ -119,6 +166,7 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=600)
     ap.add_argument("--mocap", type=Path, default=default_mocap if default_mocap.is_file() else None)
     ap.add_argument("--views-frames", type=int, default=12, help="frames of the four-view clip (480x600)")
+    ap.add_argument("--no-memory", action="store_true", help="skip the 1080p tracking-memory measurement")
     args = ap.parse_args()
     n, w, h = args.frames, args.width, args.height
     clip = make_synthetic_clip(n, w, h, motion=args.mocap, fps=10)
@@ -128,7 +176,8 @@ def main() -> None:
                         "warp_720x576_ms": 20, "warp_1080p_ms": 60, "symdiff_closed": 0.7,
                         # the spec names these two without figures: the tracked warp should
                         # add little to what the edit itself does (the true-pose warp)
-                        "line_deviation_px_over_true": 1.0, "edit_flicker_px_over_true": 0.1}}
+                        "line_deviation_px_over_true": 1.0, "edit_flicker_px_over_true": 0.1,
+                        "tracking_memory_growth_mb_per_frame": 2.0}}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "clip.mp4"
         write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
@@ -174,6 +223,8 @@ def main() -> None:
                                                           - ideal["line_deviation_px_median"], 2)
         steadiness["edit_flicker_px_over_true"] = round(tr["edit_flicker_px"] - ideal["edit_flicker_px"], 3)
     result["four_view"] = four_view(args.views_frames)
+    if not args.no_memory:
+        result["tracking_memory"] = tracking_memory()
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
     print(json.dumps(result, indent=2))
 
