@@ -45,7 +45,8 @@ from ..video.io import FrameSource
 
 __all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
            "energy_without_features", "TRACK_VERSION", "TrackError",
-           "RecoveryGate", "TrackingSchedules", "tracking_schedules"]
+           "RecoveryGate", "TrackingSchedules", "tracking_schedules", "Checkpoints", "summarize_notices",
+           "mask_to_png", "mask_from_png"]
 
 log = logging.getLogger(__name__)
 TRACK_VERSION = 2
@@ -342,7 +343,7 @@ class Checkpoints:
 
 
 def mask_to_png(mask: np.ndarray | None) -> bytes:
-    """A person mask as PNG bytes (b"" for None): ~20 KB at 1080p instead of 2 MB."""
+    """A person mask as PNG bytes (b"" for None): ~10 KB at 1080p instead of 2 MB."""
     return b"" if mask is None else cv2.imencode(".png", mask.astype(np.uint8) * 255)[1].tobytes()
 
 
