@@ -408,8 +408,7 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
                                      dict(**(options or {}), background=plate,
                                           constraints=_load_constraints(constraints)))
-        for note in track.notes:
-            err.print(f"[yellow]note:[/] {note}", highlight=False)
+        _print_notes(track.notes)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
@@ -483,8 +482,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         track = _track_multiview_with_progress(mv, frame_range, track_path, masks, as_json,
                                                _load_constraints(constraints, mv), keypoints,
                                                _multiview_options(options, background, person, mv))
-        for note in track.notes:
-            err.print(f"[yellow]note:[/] {note}", highlight=False)
+        _print_notes(track.notes)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames) * len(mv.names))
@@ -505,6 +503,12 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         return
     out.print(_table(f"reshape {input.name}", {"before": first["before"], "after": first["after"]}))
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
+
+
+def _print_notes(notes: list[str]) -> None:
+    """The tracker's notes (what the detector noticed) on stderr."""
+    for note in notes:
+        err.print(f"[yellow]note:[/] {note}", highlight=False)
 
 
 def _multiview_options(options, background, person, mv) -> dict:
@@ -587,8 +591,7 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
                    "notes": t.notes,
                    "shape": t.lam.tolist(), "overlays": overlays})
         return
-    for note in t.notes:
-        err.print(f"[yellow]note:[/] {note}", highlight=False)
+    _print_notes(t.notes)
     for f in failed:
         err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames in {len(mv.names)} views -> {output}"
@@ -654,8 +657,7 @@ def track(
                    "frames": len(t.frames), "tracked": int(t.ok.sum()), "failed": failed, "notes": t.notes,
                    "shape": t.lam.tolist(), "overlay": str(overlay) if overlay else None})
         return
-    for note in t.notes:
-        err.print(f"[yellow]note:[/] {note}", highlight=False)
+    _print_notes(t.notes)
     for f in failed:
         err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"

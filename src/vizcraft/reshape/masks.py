@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["chroma_key_mask", "median_background", "background_mask", "grabcut_refine",
+__all__ = ["chroma_key_mask", "median_background", "clip_background", "background_mask", "grabcut_refine",
            "clean_mask", "source_mask", "MASK_METHODS"]
 
 MASK_METHODS = ("detector", "chroma", "background")
@@ -46,6 +46,16 @@ def median_background(frames, max_frames: int = 60) -> np.ndarray:
     frames = list(frames)
     pick = np.linspace(0, len(frames) - 1, min(len(frames), max_frames)).astype(int)
     return np.median(np.stack([frames[i] for i in pick]), axis=0).astype(np.uint8)
+
+
+def clip_background(source, frames_idx, max_frames: int = 60) -> np.ndarray:
+    """:func:`median_background` of a clip's frames ``frames_idx`` (a
+    :class:`~vizcraft.video.io.FrameSource`), decoding only the (up to ``max_frames``, evenly
+    spread) frames it uses."""
+    frames_idx = np.asarray(list(frames_idx))
+    n = len(frames_idx)
+    pick = frames_idx[np.linspace(0, n - 1, min(n, max_frames)).astype(int)]
+    return median_background([f for _, f in source.frames(pick)], max_frames)
 
 
 def background_mask(frame: np.ndarray, background: np.ndarray, threshold: float | None = None) -> np.ndarray:

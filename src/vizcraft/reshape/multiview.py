@@ -416,7 +416,7 @@ class _ViewInputs:
 
     def __init__(self, mv: MultiViewInput, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds,
                  key_rgb, grabcut, person=None):
-        from .masks import MASK_METHODS, median_background
+        from .masks import MASK_METHODS, clip_background
 
         if mask_source not in MASK_METHODS:
             raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
@@ -458,9 +458,7 @@ class _ViewInputs:
                         raise MultiViewError(f"background of camera {name}: {plate.shape[1]}x{plate.shape[0]}, "
                                              f"its view {src.info.width}x{src.info.height}")
             else:                # each view's median over up to 60 frames spread over the clip
-                n = len(frames_idx)
-                pick = np.asarray(frames_idx)[np.linspace(0, n - 1, min(n, 60)).astype(int)]
-                self.plates = [median_background([f for _, f in src.frames(pick)]) for src in mv.sources]
+                self.plates = [clip_background(src, frames_idx) for src in mv.sources]
 
     def observe(self, images, idx: int, previous_fit=None) -> list[PersonObservation | None]:
         """Per view, the person in frame ``idx`` (None where nobody is); ``previous_fit(v)``:

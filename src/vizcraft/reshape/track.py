@@ -386,7 +386,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (None: never; see :class:`RecoveryGate`)."""
     from .global_search import refine_bad_chains
 
-    from .masks import MASK_METHODS, grabcut_refine, median_background, source_mask
+    from .masks import MASK_METHODS, clip_background, grabcut_refine, source_mask
 
     if mask_source not in MASK_METHODS:
         raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
@@ -415,8 +415,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     plate = None
     if mask_source == "background":
         if background is None:          # the median of up to 60 frames spread over the clip
-            pick = frames_idx[np.linspace(0, n - 1, min(n, 60)).astype(int)]
-            plate = median_background([f for _, f in source.frames(pick)])
+            plate = clip_background(source, frames_idx)
         else:
             plate = np.asarray(background)
     mask_files = None
