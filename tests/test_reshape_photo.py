@@ -222,3 +222,6 @@ def test_several_people_largest_by_default_or_chosen():
     assert _iou(followed.mask, masks[1]) > 0.8 and not followed.notices
     with pytest.raises(DetectionError, match="--person 5"):
         detect_person(image, 5, name="group.png")
+    # a box round nobody is an error, not whoever the whole image shows
+    with pytest.raises(DetectionError, match="group.png: nobody in the --person box x,y,w,h=0,0,12,12"):
+        detect_person(image, (0, 0, 12, 12), name="group.png")

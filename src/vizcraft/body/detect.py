@@ -215,6 +215,9 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     if mask is not None and mask.any():
         ys, xs = np.nonzero(mask)
         box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+    if isinstance(person, tuple) and _overlap(box, person) == 0:
+        # nobody in the box: the search of the whole image found someone else
+        raise DetectionError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
 
 
