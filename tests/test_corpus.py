@@ -92,6 +92,29 @@ def test_parallel_workers_match_serial(models, tmp_path):
     assert strip(serial.analysed) == strip(parallel.analysed)
 
 
+def test_pool_workers_start_from_a_fresh_interpreter(models, tmp_path, monkeypatch):
+    # A forked worker inherits the caller's whole state, locks held by the caller's other
+    # threads included, and a CI run of the suite once hung that way. Spawned workers see
+    # none of it: here, not even a patched module of the caller.
+    import vizcraft.corpus.build as build
+
+    def caller_only(*args, **kwargs):
+        raise RuntimeError("the caller's patched analyze_shape ran in a worker")
+
+    monkeypatch.setattr(build, "analyze_shape", caller_only)
+    report = analyze_paths([models], tmp_path / "c", workers=2)
+    assert sorted(r["name"] for r in report.analysed) == ["a/chair", "b/chair", "b/stack"]
+    assert not [f for f in report.failed if "patched" in f["error"]]
+
+
+def test_a_pool_worker_runs_its_own_parallel_maps_serially():
+    # one shape per core already keeps every core busy: a nested fork_map stays in-process
+    code = ("import os; from vizcraft import parallel; parallel.run_serially(); "
+            "print(set(parallel.fork_map(lambda i, c: os.getpid(), 4, None, workers=2)) == {os.getpid()})")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True", out.stderr
+
+
 def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
     from dask.distributed import LocalCluster
 

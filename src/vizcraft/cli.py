@@ -7,6 +7,7 @@ the reason, and exit with status 1 (2 for bad arguments).
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import List, Optional
 
@@ -53,9 +54,8 @@ def analyze(
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         _fail(f"no such file or folder: {', '.join(missing)}")
-    _stop_on_sigterm()
     settings = AnalysisSettings(spacing=spacing)
-    with Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    with _stop_on_sigterm(), Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=err, transient=as_json) as bar:
         task = bar.add_task("", total=None)
 
@@ -85,14 +85,23 @@ def analyze(
         raise typer.Exit(130)
 
 
-def _stop_on_sigterm() -> None:
-    """Treat `kill` like Ctrl-C: stop cleanly, keeping every finished entry."""
+@contextlib.contextmanager
+def _stop_on_sigterm():
+    """Within the block, treat `kill` like Ctrl-C: stop cleanly, keeping every finished entry.
+
+    The previous handler comes back afterwards, so a caller that runs the command in its own
+    process (a test, a notebook) does not keep it.
+    """
     import signal
 
     def handler(signum, frame):
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, handler)
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 # --------------------------------------------------------------------------- corpus

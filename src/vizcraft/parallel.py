@@ -3,8 +3,8 @@
 Some steps of analysing one big shape (exact point-to-mesh queries) run in C++ code that
 holds the GIL, so threads do not help. Forked children inherit the job's arrays without
 pickling them; only the small per-item results travel back. Small jobs, platforms without
-``fork`` and daemonic workers (corpus analysis already runs one shape per core) run
-serially instead.
+``fork``, daemonic workers and processes that called :func:`run_serially` (corpus analysis's
+workers, which already run one shape per core) run serially instead.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import multiprocessing as mp
 from typing import Any, Callable, Sequence
 
 _STATE: tuple[Callable, Any] | None = None
+_SERIAL = False
 
 
 def _run_chunk(chunk: list[int]) -> list:
@@ -20,8 +21,15 @@ def _run_chunk(chunk: list[int]) -> list:
     return [func(i, context) for i in chunk]
 
 
+def run_serially() -> None:
+    """Make every later :func:`fork_map` of this process run in it: for a worker of a pool
+    that already keeps every core busy, where more processes would only compete."""
+    global _SERIAL
+    _SERIAL = True
+
+
 def can_fork() -> bool:
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+    return not _SERIAL and "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
 
 
 def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weights: Sequence[float] | None = None,

@@ -7,6 +7,7 @@ workers need no shared file system and a failure never leaves a half-written ent
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -180,15 +181,25 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
     return report
 
 
-def _ignore_sigint() -> None:
+def _start_worker() -> None:
     import signal
 
+    from .. import parallel
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    parallel.run_serially()  # the pool already runs one shape per core
 
 
 def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
-    """Analyse on ``n`` local processes; on Ctrl-C stop at once, keeping what finished."""
-    pool = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
+    """Analyse on ``n`` local processes; on Ctrl-C stop at once, keeping what finished.
+
+    The workers are spawned, not forked: a fork copies only the calling thread, so a lock
+    that another thread of this process (a BLAS or TBB pool, a dask client, an earlier
+    pool's feeder) held at that moment stays held in the child for ever, and the child
+    hangs the first time it needs it. A CI run of the test suite hung this way. Spawning
+    costs each worker ~1.5 s of imports, once per run.
+    """
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"), initializer=_start_worker)
     futures = [pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo]
     try:
         for fut in as_completed(futures):
