@@ -153,6 +153,20 @@ def test_cli_track_then_reshape(clip_file, tmp_path):
     assert res.exit_code == 1 and "missing.mp4" in res.output
 
 
+def test_cli_track_names_each_failed_frame_once_and_stops_on_an_empty_person_box(clip_file, tmp_path):
+    _, path = clip_file
+    runner = CliRunner()
+    res = runner.invoke(app, ["track", str(path), "-o", str(tmp_path / "t.npz"), "--frames", "5:8"])
+    assert res.exit_code == 0, res.output
+    notes = [line for line in res.output.splitlines() if "no person found" in line]
+    assert len(notes) == 1 and notes[0].count("frame 6") == 1, res.output
+    # a --person box round nobody: the first frame says so and tracking stops there
+    res = runner.invoke(app, ["track", str(path), "-o", str(tmp_path / "box.npz"), "--person", "0,0,12,12"])
+    assert res.exit_code == 1
+    assert "walk.mp4 frame 0: nobody in the --person box x,y,w,h=0,0,12,12" in res.output
+    assert not (tmp_path / "box.npz").exists()
+
+
 MOCAP = __import__("pathlib").Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
 
 

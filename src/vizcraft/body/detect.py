@@ -24,7 +24,7 @@ import numpy as np
 from .model import KEYPOINTS
 
 __all__ = ["PersonObservation", "detect_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "DetectionError", "MEDIAPIPE_TO_KEYPOINTS"]
+           "keypoints_from_coco", "load_mask", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -38,6 +38,10 @@ MEDIAPIPE_TO_KEYPOINTS = {
 
 class DetectionError(RuntimeError):
     """No usable person in an image (the message names the image and what to do)."""
+
+
+class NobodyInBoxError(DetectionError):
+    """The ``--person`` box the user gave holds nobody (someone else may be elsewhere)."""
 
 
 @dataclass
@@ -217,7 +221,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
     if isinstance(person, tuple) and _overlap(box, person) == 0:
         # nobody in the box: the search of the whole image found someone else
-        raise DetectionError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
+        raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
 
 

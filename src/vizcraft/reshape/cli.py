@@ -418,7 +418,7 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         except ValueError as e:
             fail(str(e))
     for p in report["passed_through"]:
-        err.print(f"[yellow]note:[/] frame {p['frame']} passed through unwarped: {p['reason']}", highlight=False)
+        err.print(f"[yellow]note:[/] passed through unwarped, {p['reason']}", highlight=False)
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
                    "track": str(track_path), "report": str(report_path(output))})
@@ -493,7 +493,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
             fail(str(e))
     first = result["reports"][0]
     for p in first["passed_through"]:
-        err.print(f"[yellow]note:[/] frame {p['frame']} passed through unwarped: {p['reason']}", highlight=False)
+        err.print(f"[yellow]note:[/] passed through unwarped, {p['reason']}", highlight=False)
     if as_json:
         emit_json({"command": "reshape", "input": str(input), "cameras": str(cameras), "outputs": result["outputs"],
                    "reports": [str(p) for p in result["report_paths"]], "track": str(track_path),
@@ -593,7 +593,7 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         return
     _print_notes(t.notes)
     for f in failed:
-        err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
+        err.print(f"[yellow]note:[/] {f['reason']}", highlight=False)     # it names the frame
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames in {len(mv.names)} views -> {output}"
               + (f"; overlays {', '.join(overlays)}" if overlays else ""))
 
@@ -659,6 +659,6 @@ def track(
         return
     _print_notes(t.notes)
     for f in failed:
-        err.print(f"[yellow]note:[/] frame {f['frame']}: {f['reason']}", highlight=False)
+        err.print(f"[yellow]note:[/] {f['reason']}", highlight=False)     # it names the frame
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"
               + (f"; overlay {overlay}" if overlay else ""))

@@ -39,7 +39,7 @@ from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource
 from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
-                    Checkpoints, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
+                    Checkpoints, frame_reason, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
                     unpack_blobs)
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
@@ -623,7 +623,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
         fit = None
         if seen < 2:
             missing = [mv.names[v] for v, o in enumerate(observations) if o is None]
-            track.reasons[idx] = f"frame {idx}: the person is found in {seen} view(s) (not in {', '.join(missing)})"
+            track.reasons[idx] = frame_reason(idx, f"the person is found in {seen} view(s) "
+                                                    f"(not in {', '.join(missing)})")
         else:
             try:
                 if prev is None:         # from scratch (first frame, or after a failed one)
@@ -657,7 +658,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                             track.searched[idx] = fixed
                 gate.record(fit.losses.get("keypoints"))
             except ValueError as e:
-                track.reasons[idx] = f"frame {idx}: {e}"
+                track.reasons[idx] = frame_reason(idx, str(e))
         if fit is None:
             track.ok[k] = False
             prev = None

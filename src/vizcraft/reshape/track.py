@@ -28,6 +28,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -35,7 +36,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..body.detect import DetectionError, PersonObservation, detect_person
+from ..body.detect import DetectionError, NobodyInBoxError, PersonObservation, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids
 from ..body.model import body_model
 from ..body.shape_space import shape_space
@@ -46,6 +47,7 @@ from ..video.io import FrameSource
 __all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
            "energy_without_features", "TRACK_VERSION", "TrackError",
            "RecoveryGate", "TrackingSchedules", "tracking_schedules", "Checkpoints", "summarize_notices",
+           "frame_reason",
            "mask_to_png", "mask_from_png"]
 
 log = logging.getLogger(__name__)
@@ -292,6 +294,19 @@ def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
     return obs
 
 
+def frame_reason(idx: int, message: str) -> str:
+    """Why frame ``idx`` has no fit, naming the frame once: ``message`` as it is when it
+    already names it (the detector's do: "clip.mp4 frame 6: no person found"), else with
+    "frame IDX: " before it.
+
+    >>> frame_reason(6, "clip.mp4 frame 6: no person found")
+    'clip.mp4 frame 6: no person found'
+    >>> frame_reason(6, "the person is found in 1 view(s)")
+    'frame 6: the person is found in 1 view(s)'
+    """
+    return message if re.search(rf"\bframe {idx}\b", message) else f"frame {idx}: {message}"
+
+
 def summarize_notices(notices: list[str]) -> list[str]:
     """The detector's notices over a clip (``"<clip or view> frame N: what"``), one line per
     kind of notice and clip or view: its first occurrence, and in how many other frames it
@@ -440,12 +455,16 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             if masks_dir is None:
                 obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
         except DetectionError as e:
+            if k == 0 and isinstance(e, NobodyInBoxError):
+                # the box was meant for this frame: every later frame would fail the same way
+                raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
+                                       "draw it round them there, or start --frames where they are seen)") from e
             obs = None
             reason = str(e)
             if near is not None and _at_edge(near, source.info.width, source.info.height):
                 reason += " - the person was at the edge of the frame before: they may have left it"
             near = None
-            track.reasons[int(frames_idx[k])] = reason
+            track.reasons[int(frames_idx[k])] = frame_reason(int(frames_idx[k]), reason)
         grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
         if k:
             klt[k] = klt_step(before[0], grey, before[1])
