@@ -125,6 +125,20 @@ def test_fast_poser_matches_the_full_model():
     state = poser.shape_state(lam)
     every = poser.pose(state, rot, translation, extra=poser.all_vertices())["extra"]
     assert torch.allclose(every, ref["vertices"], atol=1e-10)
+    # a held shape (no gradient) poses from the 15 moving bones alone: the same vertices,
+    # keypoints and pose gradients as the path through all 104 bones
+    some = poser.vertex_set(np.arange(3, bm.n_vertices, 50))
+    live = poser.shape_state(lam.clone().requires_grad_(True))
+    outs, grads = [], []
+    for st in (state, live):
+        r = rot.clone().requires_grad_(True)
+        out = poser.pose(st, r, translation, extra=some)
+        sum(v.square().sum() for v in out.values()).backward(inputs=[r])
+        outs.append(out)
+        grads.append(r.grad)
+    for key in ("vertices", "keypoints", "extra"):
+        assert torch.allclose(outs[0][key], outs[1][key].detach(), atol=1e-10)
+    assert torch.allclose(grads[0], grads[1], atol=1e-8)
     # the main-bone kinematics' closed-form rest skeleton is Anny's chain of products
     rest = poser.rest_bone_poses(sp.coefficients_torch(lam))
     _, world = bm.anny.get_bone_transforms(torch.eye(4, dtype=torch.float64).expand(2, len(bm.bone_labels), 4, 4), rest)

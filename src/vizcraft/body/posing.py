@@ -30,6 +30,8 @@ from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["FastPoser", "MainBones"]
 
+GROUPED_MAX_VERTICES = 4000   # larger vertex sets skip the held-shape grouping (see _pose_held)
+
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Rigid transforms (..., 3, 4) ``a`` after ``b``."""
@@ -148,6 +150,8 @@ class FastPoser:
         self.bm = bm = model or body_model()
         self.sp = sp = space or shape_space()
         self.rig = MainBones(bm)
+        # (G, J): 1 where bone j hangs from moving bone g (for the held-shape path)
+        self._group_of_bone = torch.nn.functional.one_hot(self.rig.group, len(self.rig.moving)).T.to(bm.dtype)
         a = bm.anny
         dt = bm.dtype
         self.vertex_ids = torch.as_tensor(np.asarray(vertex_ids, np.int64))
@@ -269,7 +273,12 @@ class FastPoser:
         """``vertices`` (B, S, 3) and ``keypoints`` (B, 23, 3), Y up, of the shapes in
         ``state`` (:meth:`shape_state`) in poses ``rotvecs`` (B, 13, 3); with ``extra`` (a
         :meth:`vertex_set`), also ``extra`` (B, E, 3), those vertices posed alike.
-        ``vertices=False`` leaves the subset's vertices out (keypoints and ``extra`` only)."""
+        ``vertices=False`` leaves the subset's vertices out (keypoints and ``extra`` only).
+
+        A state without gradients (a held shape: the tracker's every frame after the shape
+        phase) takes :meth:`_pose_held`, the same result from the 15 moving bones alone."""
+        if not any(state[k].requires_grad for k in ("S", "K", "rest", "moments")):
+            return self._pose_held(state, rotvecs, translation, extra, vertices)
         m = state["moments"]
         T34 = self.bone_transforms(state, rotvecs, translation)
         # kp_j = sum_k T_k m_jk: one product over (bone, homogeneous coordinate)
@@ -282,6 +291,65 @@ class FastPoser:
         if extra is not None:
             out["extra"] = to_y_up(self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"])))
         return out
+
+    def _pose_held(self, state: dict, rotvecs: torch.Tensor, translation: torch.Tensor | None,
+                   extra: dict | None, vertices: bool) -> dict[str, torch.Tensor]:
+        """:meth:`pose` for a fixed shape. Every bone's transform is its group's posed one
+        times a shape-only offset, ``T_b = W_g S_b``, so a skinned vertex is
+        ``sum_g W_g u_g`` with ``u_g = sum_{b in g} w_b S_b [v, 1]``: 15 transforms a vertex
+        instead of Anny's 104, the ``u_g`` computed once per shape (:meth:`_grouped`). On
+        the tracker's 2,000 vertices and outline this halves the cost of posing."""
+        if translation is None:
+            translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
+        rotations, root = self.bm.pose_rotations(rotvecs, translation)
+        W = self.rig.posed(state["K"], rotations, root)                      # (B, G, 3, 4)
+        Wt = W.transpose(-1, -2).reshape(W.shape[0], -1, 3)                  # (B, G*4, 3)
+        out = {"keypoints": to_y_up(self._grouped(state, "moments") @ Wt)}
+        if vertices:
+            out["vertices"] = to_y_up(self._grouped(state, "subset") @ Wt)
+        if extra is not None and len(extra["ids"]) > GROUPED_MAX_VERTICES:
+            # a set this large is posed a few times at most (the fitter's whole mesh, for the
+            # outline render): grouping it would cost more than skinning it
+            T34 = _compose(W[:, self.rig.group], state["S"])
+            out["extra"] = to_y_up(self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"])))
+        elif extra is not None:
+            out["extra"] = to_y_up(self._grouped(state, extra) @ Wt)
+        return out
+
+    def _grouped(self, state: dict, what) -> torch.Tensor:
+        """The per-group homogeneous vectors (B, N, G*4) of :meth:`_pose_held` for the
+        keypoints' moments ("moments"), the subset ("subset") or a :meth:`vertex_set`,
+        cached in ``state`` (the outline's vertex sets change as the pose does: the four
+        used last are kept, which covers the fitter's whole mesh, outline and feature sets)."""
+        cache = state.setdefault("_grouped", {})
+        key = what if isinstance(what, str) else id(what)
+        hit = cache.pop(key, None)
+        if hit is not None and (isinstance(what, str) or hit[0] is what):
+            cache[key] = hit                                                # most recent last
+            return hit[1]
+        S = state["S"]                                                      # (Bs, J, 3, 4)
+        n_groups = len(self.rig.moving)
+        if what == "moments":
+            m = state["moments"]                                            # (Bs, 23, J, 4)
+            xyz = (S[:, None, :, :, :3] * m[..., None, :3]).sum(-1) + S[:, None, :, :, 3] * m[..., 3:]
+            parts = torch.cat([xyz, m[..., 3:]], -1)                        # S_b m_jb: (Bs, 23, J, 4)
+            grouped = torch.zeros(*parts.shape[:2], n_groups, 4, dtype=parts.dtype).index_add_(
+                2, self.rig.group, parts)
+        else:
+            vs = self.subset if what == "subset" else what
+            rest = state["rest"] if what == "subset" else self._rest_of(vs, state["lam"])   # (Bs, N, 3)
+            # each vertex's blend of its group's offsets, sum_{b in g} w_b S_b: one product
+            by_group = self._group_of_bone.T[None, :, :, None] * S.flatten(2)[:, :, None, :]  # (Bs, J, G, 12)
+            A = torch.einsum("nj,bjgk->bngk", vs["weights"], by_group).reshape(*rest.shape[:2], n_groups, 3, 4)
+            xyz = (A[..., :3] * rest[:, :, None, None, :]).sum(-1) + A[..., 3]          # (Bs, N, G, 3)
+            mass = (vs["weights"] @ self._group_of_bone.T)[None].expand(rest.shape[0], -1, -1)
+            grouped = torch.cat([xyz, mass[..., None]], -1)
+        grouped = grouped.reshape(*grouped.shape[:2], n_groups * 4)
+        if not isinstance(what, str):
+            for old in [k for k in cache if not isinstance(k, str)][:-4]:   # keep the last used few
+                del cache[old]
+        cache[key] = (what, grouped)
+        return grouped
 
     def __call__(self, lam: torch.Tensor, rotvecs: torch.Tensor,
                  translation: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
