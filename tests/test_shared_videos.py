@@ -28,6 +28,8 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     notes = json.loads(res.stdout)["notes"]
     if name == "mmpose_demo.mp4":      # a crowd: the user hears who was taken, once
         assert len([n for n in notes if "people seen" in n]) == 1 and "--person" in notes[0], notes
+    else:                              # one person, though the people detector boxes romp's twice
+        assert not [n for n in notes if "people seen" in n], notes
     res = runner.invoke(app, ["reshape", str(src), "--track", str(tmp_path / "t.npz"),
                               "--weight", "+8kg", "-o", str(tmp_path / "out.mp4"), "--json"])
     assert res.exit_code == 0, res.output

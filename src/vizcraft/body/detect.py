@@ -24,7 +24,7 @@ import numpy as np
 from .model import KEYPOINTS
 
 __all__ = ["PersonObservation", "detect_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
+           "keypoints_from_coco", "load_mask", "box_cover", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -152,6 +152,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     h, w = image.shape[:2]
     notices: list[str] = []
     crop = (0, 0, w, h)
+    several = None          # the people boxes, when there are several to choose from
     if isinstance(person, tuple):
         x, y, bw, bh = person
         crop = _expand((x, y, bw, bh), w, h)
@@ -171,8 +172,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
                 crop = _expand(best, w, h)
         elif len(boxes) > 1:
             crop = _expand(boxes[0], w, h)
-            notices.append(f"{name}: {len(boxes)} people seen; using the largest at x,y,w,h="
-                           f"{','.join(map(str, boxes[0]))} (pick another with --person INDEX or x,y,w,h)")
+            several = boxes
     x0, y0, x1, y1 = crop
     res = _mediapipe(image[y0:y1, x0:x1])
     for _ in range(CROP_GROWTHS):
@@ -219,6 +219,13 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     if mask is not None and mask.any():
         ys, xs = np.nonzero(mask)
         box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+    if several is not None:
+        # the pedestrian detector often puts a second box on the same person (round the
+        # upper body, or shifted): only the boxes mostly outside this person are others
+        others = [b for b in several if box_cover(b, box) < SAME_PERSON_COVER]
+        if others:
+            notices.append(f"{name}: {1 + len(others)} people seen; using the largest at x,y,w,h="
+                           f"{','.join(f'{v:.0f}' for v in box)} (pick another with --person INDEX or x,y,w,h)")
     if isinstance(person, tuple) and _overlap(box, person) == 0:
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
@@ -257,6 +264,20 @@ def _cut_sides(res, crop, w: int, h: int) -> set[str]:
     x0, y0, x1, y1 = crop
     edges = {"top": (m[0], y0 > 0), "bottom": (m[-1], y1 < h), "left": (m[:, 0], x0 > 0), "right": (m[:, -1], x1 < w)}
     return {side for side, (edge, inside) in edges.items() if inside and edge.mean() > CUT_EDGE}
+
+
+SAME_PERSON_COVER = 0.7   # a people box this much inside the person's box is theirs
+
+
+def box_cover(a, b) -> float:
+    """The share of box ``a``'s area inside box ``b`` (both x, y, w, h).
+
+    >>> box_cover((0, 0, 10, 10), (5, 0, 100, 100))
+    0.5
+    """
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    return ix * iy / max(a[2] * a[3], 1e-9)
 
 
 def _overlap(a, b) -> float:

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..body.detect import DetectionError, PersonObservation, detect_person
+from ..body.detect import SAME_PERSON_COVER, DetectionError, PersonObservation, box_cover, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
 from ..body.fit_multiview import MultiViewFit, fit_multiview, triangulate
 from ..body.model import body_model
@@ -296,8 +296,10 @@ def consistent_person(image: np.ndarray, camera: PinholeCamera, others, name: st
     best = int(np.argmin(scores))
     chosen = candidates[best]
     chosen.notices = [n for n in chosen.notices if "people seen" not in n]
-    if len(candidates) > 1:
-        chosen.notices.append(f"{name}: {len(candidates)} people seen; taking the one at x,y,w,h="
+    # two people boxes on one person give the same person twice: count the others
+    n_people = 1 + sum(box_cover(c.box, chosen.box) < SAME_PERSON_COVER for c in candidates if c is not chosen)
+    if n_people > 1:
+        chosen.notices.append(f"{name}: {n_people} people seen; taking the one at x,y,w,h="
                               f"{','.join(f'{v:.0f}' for v in chosen.box)}, whose keypoints agree with the other "
                               f"views ({100 * scores[best]:.1f} % of their height off their epipolar lines)")
     if np.isfinite(scores[best]) and scores[best] > CROSS_VIEW_MISMATCH:
