@@ -78,6 +78,40 @@ def test_interrupted_tracking_resumes(clip_file, tmp_path):
     assert seen == [4, 5] and t.done == 5 and t.ok.all()
 
 
+def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch):
+    from vizcraft.reshape import track as track_module
+    from vizcraft.reshape.detections import detections_path
+
+    _, path = clip_file
+    src = FrameSource(path)
+    whole = track_video(src, range(4, 8), None, shape_frames=2)    # the same job, never stopped
+    out = tmp_path / "t.npz"
+
+    def stop_at_2(done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        track_video(src, range(4, 8), out, shape_frames=2, save_every=1, progress=stop_at_2)
+    assert detections_path(out).exists()
+    calls = []
+    real = track_module.detect_person
+    monkeypatch.setattr(track_module, "detect_person", lambda *a, **k: calls.append(1) or real(*a, **k))
+    t = track_video(src, range(4, 8), out, shape_frames=2, save_every=1)
+    assert calls == [] and t.done == 4
+    # the same track as the run that was never stopped, the empty frame's reason included
+    assert np.array_equal(t.ok, whole.ok) and np.allclose(t.rotvecs, whole.rotvecs, atol=1e-9)
+    assert t.reasons == whole.reasons and "walk.mp4 frame 6" in t.reasons[BLANK]
+    assert all(t.masks[k] == whole.masks[k] for k in range(4))
+    assert not detections_path(out).exists()          # the complete track needs it no more
+    # another job (more frames) detects every frame again
+    with pytest.raises(KeyboardInterrupt):
+        track_video(src, range(4, 8), out.with_name("u.npz"), shape_frames=2, save_every=1, progress=stop_at_2)
+    assert len(calls) == 4
+    track_video(src, range(3, 8), out.with_name("u.npz"), shape_frames=2)
+    assert len(calls) == 4 + 5
+
+
 def test_user_masks_are_the_videos_frames_whatever_range_is_tracked(clip_file, tmp_path):
     import cv2
 

@@ -36,13 +36,14 @@ import cv2
 import numpy as np
 import torch
 
-from ..body.detect import DetectionError, NobodyInBoxError, PersonObservation, detect_person
+from ..body.detect import DetectionError, NobodyInBoxError, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import OrthoCamera
 from ..video.io import FrameSource
+from .detections import ClipDetections, detection_key, detections_path
 
 __all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
            "energy_without_features", "TRACK_VERSION", "TrackError",
@@ -380,6 +381,48 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
+def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person, detector_masks: bool,
+                 mask_source: str, key_rgb, plate) -> ClipDetections:
+    """The detection pass of ``frames_idx``: one decoding pass for every frame's person
+    (keypoints, mask) and the KLT tracks from the frame before. Only the masks are kept, as
+    PNG bytes: a clip's frames held in memory would take ~8 MB each at 1080p (a minute of
+    video, 15 GB). ``detector_masks``: the masks are the detector's (or chroma / background),
+    not the user's files."""
+    from .masks import source_mask
+
+    n = len(frames_idx)
+    dets = ClipDetections([None] * n, [b""] * n, [(np.zeros((0, 2)), np.zeros((0, 2)))] * n)
+    near = None             # the person's box in the frame before (the detector follows it)
+    before = None           # (grey image, person mask) of the frame before
+    for k, (_, frame) in enumerate(source.frames(frames_idx)):
+        idx = int(frames_idx[k])
+        try:
+            obs = _observe(frame, idx, mask_files, keypoints, person, source.path.name, near)
+            near = obs.box
+            if detector_masks:
+                obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
+        except DetectionError as e:
+            if k == 0 and isinstance(e, NobodyInBoxError):
+                # the box was meant for this frame: every later frame would fail the same way
+                raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
+                                       "draw it round them there, or start --frames where they are seen)") from e
+            obs = None
+            reason = str(e)
+            if near is not None and _at_edge(near, source.info.width, source.info.height):
+                reason += " - the person was at the edge of the frame before: they may have left it"
+            near = None
+            dets.reasons[idx] = frame_reason(idx, reason)
+        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        if k:
+            dets.klt[k] = klt_step(before[0], grey, before[1])
+        before = (grey, obs.mask if obs is not None else None)
+        if obs is not None:
+            dets.masks[k] = mask_to_png(obs.mask)
+            dets.observations[k] = replace(obs, mask=None)
+            dets.notices += obs.notices
+    return dets
+
+
 def track_video(source: FrameSource, frame_range: range | None = None, output=None, person=None,
                 masks_dir=None, keypoints=None, shape_frames: int = 20,
                 settings: FitSettings | None = None, progress=None, save_every: int = 5,
@@ -401,7 +444,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (None: never; see :class:`RecoveryGate`)."""
     from .global_search import refine_bad_chains
 
-    from .masks import MASK_METHODS, clip_background, grabcut_refine, source_mask
+    from .masks import MASK_METHODS, clip_background, grabcut_refine
 
     if mask_source not in MASK_METHODS:
         raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
@@ -438,42 +481,19 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         if not Path(masks_dir).is_dir():
             raise DetectionError(f"{masks_dir}: no such mask folder")
         mask_files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
-    # One decoding pass for the observations and the KLT tracks of the whole clip. Only the
-    # masks are kept, as PNG bytes: a clip's frames held in memory would take ~8 MB each at
-    # 1080p (a minute of video, 15 GB).
-    observations: list[PersonObservation | None] = [None] * n
-    masks_png: list[bytes] = [b""] * n
-    klt = [(np.zeros((0, 2)), np.zeros((0, 2)))] * n
-    near = None             # the person's box in the frame before (the detector follows it)
-    before = None           # (grey image, person mask) of the frame before
-    notices: list[str] = []
-    for k, (_, frame) in enumerate(source.frames(frames_idx)):
-        try:
-            obs = _observe(frame, int(frames_idx[k]), mask_files, keypoints,
-                           person, source.path.name, near)
-            near = obs.box
-            if masks_dir is None:
-                obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
-        except DetectionError as e:
-            if k == 0 and isinstance(e, NobodyInBoxError):
-                # the box was meant for this frame: every later frame would fail the same way
-                raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
-                                       "draw it round them there, or start --frames where they are seen)") from e
-            obs = None
-            reason = str(e)
-            if near is not None and _at_edge(near, source.info.width, source.info.height):
-                reason += " - the person was at the edge of the frame before: they may have left it"
-            near = None
-            track.reasons[int(frames_idx[k])] = frame_reason(int(frames_idx[k]), reason)
-        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
-        if k:
-            klt[k] = klt_step(before[0], grey, before[1])
-        before = (grey, obs.mask if obs is not None else None)
-        if obs is not None:
-            masks_png[k] = mask_to_png(obs.mask)
-            observations[k] = replace(obs, mask=None)
-            notices += obs.notices
-    track.notes = summarize_notices(notices)
+    key = detection_key(source.path, frames_idx, person, masks_dir, keypoints, mask_source, key_rgb, plate)
+    det_file = detections_path(output) if output is not None else None
+    dets = ClipDetections.load(det_file, key) if det_file is not None and det_file.exists() else None
+    if dets is None:
+        dets = _detect_clip(source, frames_idx, mask_files, keypoints, person, masks_dir is None,
+                            mask_source, key_rgb, plate)
+        if det_file is not None and n > 1:     # a resumed run starts from here
+            dets.save(det_file, key)
+    else:
+        log.info("%s: the detections of an earlier run of this job", det_file)
+    observations, masks_png, klt = dets.observations, dets.masks, dets.klt
+    track.reasons.update(dets.reasons)      # frames without a person are never fitted
+    track.notes = summarize_notices(dets.notices)
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
     attached: dict[str, int] = {}       # constraint track -> position in vids
@@ -583,4 +603,6 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             progress(track.done, n)
     if output is not None:
         track.save(output)
+        if track.done == n and det_file is not None:
+            det_file.unlink(missing_ok=True)     # the complete track holds what reshaping needs
     return track
