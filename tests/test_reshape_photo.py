@@ -93,6 +93,22 @@ def test_fit_to_synthetic_photo(photo, reshaped, record_property):
     assert err.mean() <= 0.03
 
 
+def test_a_person_cut_by_the_image_edge_is_fitted_beyond_it(photo, record_property):
+    # the right third of the person outside the image: the mask's contour along the edge is
+    # no outline of the body, which goes on beyond it (counted as one, it squeezed the body
+    # into the frame: IoU 0.926)
+    from vizcraft.body.detect import detect_person
+    from vizcraft.body.fit import fit_person
+
+    xs = np.nonzero(photo.mask)[1]
+    x1 = int(xs.max() - 0.35 * (xs.max() - xs.min()))
+    image, mask = photo.image[:, :x1].copy(), photo.mask[:, :x1]
+    fit = fit_person(detect_person(image, None, "cut.png"))
+    iou = _iou(fit.silhouette(), mask)
+    record_property("run_summary", f"person cut by the image edge: silhouette IoU {iou:.3f}")
+    assert iou >= 0.95
+
+
 def test_warp_closes_the_gap_to_the_edited_body(photo, reshaped, record_property):
     """Symmetric difference between the person's silhouette and the rendered silhouette of
     the truly edited body, before and after warping, shrinks by at least 70 %."""

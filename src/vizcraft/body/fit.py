@@ -323,6 +323,12 @@ class ViewTerms:
             contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL,
                                            cv2.CHAIN_APPROX_NONE)
             boundary = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
+            # where the image's edge cuts the person, the mask's contour runs along it: those
+            # points are no outline of the body (which goes on beyond the edge) and would
+            # squeeze it into the frame
+            inside = ((boundary[:, 0] > 0) & (boundary[:, 0] < self.w - 1)
+                      & (boundary[:, 1] > 0) & (boundary[:, 1] < self.h - 1))
+            boundary = boundary[inside] if inside.sum() >= 10 else boundary
             if len(boundary) > s.n_boundary_points:
                 boundary = boundary[np.linspace(0, len(boundary) - 1, s.n_boundary_points).astype(int)]
             self.boundary_np = boundary
