@@ -10,9 +10,10 @@ body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
 2 cm) and the same closure in every view. The warp's background line deviation and edit
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
-shows what the edit itself does: goals at most 1 px and 0.1 px above it. Memory: the most
-resident memory while tracking 10 and 70 frames of a 1080p clip, each in a fresh process, and
-the growth per frame between them (goal <= 2 MB a frame; holding the decoded frames: ~10).
+shows what the edit itself does: goals at most 1 px and 0.1 px above it. Memory: resident
+memory after every frame while a fresh process tracks 70 frames of a 1080p clip, and its
+growth per frame over the detection pass (goal <= 2 MB a frame; holding the decoded frames:
+~10).
 
     .venv/bin/python benchmarks/reshape_video.py [--frames 30] [--mocap ../shared/data/mocap/cmu_via_bvh11/131_02.bvh]
         [--views-frames 12]
@@ -114,41 +115,66 @@ def _resident_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
-def _tracking_resident_mb(path: str, n: int) -> float:
-    """The most resident memory (MB) a fresh process holds while it tracks the first ``n``
-    frames of the clip at ``path``, sampled after every frame (so the model build's own
-    peak before tracking does not hide what tracking holds)."""
+class _SampledSource:
+    """A :class:`~vizcraft.video.FrameSource` that notes this process's resident memory each
+    time the tracker asks for the next frame (in its detection pass and again while it
+    fits, if it decodes again)."""
+
+    def __init__(self, source):
+        self.source, self.samples = source, []
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def frames(self, indices=None):
+        for item in self.source.frames(indices):
+            self.samples.append(_resident_mb())
+            yield item
+
+
+def _tracking_memory_samples(path: str, n: int) -> tuple[list[float], list[float]]:
+    """Resident memory (MB) in a fresh process tracking ``n`` frames of ``path``: after each
+    frame of the detection pass, and after each fitted frame."""
     from vizcraft.reshape.track import track_video
     from vizcraft.video import FrameSource
 
-    samples = []
-    track_video(FrameSource(Path(path)), range(n), progress=lambda done, total: samples.append(_resident_mb()))
-    return max(samples)
+    source, fitted = _SampledSource(FrameSource(Path(path))), []
+    track_video(source, range(n), progress=lambda done, total: fitted.append(_resident_mb()))
+    return source.samples[:n], fitted
 
 
-def tracking_memory(short: int = 10, long: int = 70, w: int = 1920, h: int = 1080) -> dict:
-    """How tracking's memory grows with the clip: the most resident memory while tracking
-    ``short`` and ``long`` frames of a 1080p synthetic clip, each in a fresh process, and the
-    growth per frame between them (goal <= 2 MB: a tracker that held the decoded frames
-    grows by ~10 MB a frame at 1080p; two processes' allocators settle ~60 MB apart, so the
-    two runs are 60 frames apart)."""
+def tracking_memory(n: int = 70, skip: int = 20, w: int = 1920, h: int = 1080) -> dict:
+    """How tracking's memory grows with the clip: one fresh process tracks ``n`` frames of a
+    1080p synthetic clip, its resident memory sampled after every frame. The growth per frame
+    is the least-squares slope over the detection pass's frames after the first ``skip`` (the
+    detectors settle in those), the pass that used to hold every decoded frame (~10 MB a
+    frame at 1080p). Goal <= 2 MB. One process, so no two allocators' different settling
+    (~60 MB apart) enters the figure, as it did when two runs of different lengths were
+    compared."""
     import multiprocessing
 
     from vizcraft.fixtures.humans import make_synthetic_clip
     from vizcraft.video import write_video
     from vizcraft.video.io import VideoInfo
 
-    clip = make_synthetic_clip(long, w, h)
+    clip = make_synthetic_clip(n, w, h)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "clip1080.mp4"
-        write_video(path, clip.frames, VideoInfo(path, Fraction(25), w, h, long, False, "video"))
-        peaks = {}
-        for n in (short, long):
-            with multiprocessing.get_context("spawn").Pool(1) as pool:
-                peaks[n] = pool.apply(_tracking_resident_mb, (str(path), n))
-    return {"clip": f"{w}x{h}", "frames": [short, long],
-            "resident_mb_while_tracking": [round(peaks[short]), round(peaks[long])],
-            "growth_mb_per_frame": round((peaks[long] - peaks[short]) / (long - short), 2)}
+        write_video(path, clip.frames, VideoInfo(path, Fraction(25), w, h, n, False, "video"))
+        with multiprocessing.get_context("spawn").Pool(1) as pool:
+            detection, fitted = pool.apply(_tracking_memory_samples, (str(path), n))
+    frames = np.arange(skip, len(detection))
+    slope = float(np.polyfit(frames, np.asarray(detection)[skip:], 1)[0])
+    fitted_slope = float(np.polyfit(np.arange(skip, len(fitted)), np.asarray(fitted)[skip:], 1)[0])
+    return {"clip": f"{w}x{h}", "frames": n,
+            "resident_mb_detection_pass": [round(detection[skip]), round(detection[-1])],
+            "resident_mb_fitting": [round(fitted[skip]), round(fitted[-1])],
+            "resident_mb_peak": round(max(detection + fitted)),
+            "growth_mb_per_frame": round(slope, 2),
+            "growth_mb_per_frame_fitting": round(fitted_slope, 2)}
 
 
 def main() -> None:
