@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 __all__ = ["VideoError", "VideoInfo", "FrameSource", "write_video", "parse_frame_range",
-           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "map_large_buffers"]
+           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -70,34 +70,6 @@ def parse_frame_range(text: str | None, n_frames: int) -> range:
     return range(start, stop)
 
 
-# glibc's mallopt parameter for the size from which malloc maps memory of its own
-_M_MMAP_THRESHOLD = -3
-LARGE_BUFFER_BYTES = 1 << 20
-_large_buffers_mapped = False
-
-
-def map_large_buffers() -> bool:
-    """Have glibc serve every allocation of 1 MB or more with its own memory mapping, which
-    goes back to the system when freed; True when it took effect (glibc only).
-
-    By default glibc raises that threshold to 32 MB after the first large buffer is freed.
-    The frames of a clip decoded one after another (6 MB each at 1080p), with small objects
-    kept in between, then fragment its heap: tracking a 1080p clip grew by ~1.2 MB a frame
-    without bound (0.2 MB with the fixed threshold, over 160 frames). Called by every
-    :class:`FrameSource`; process-wide and idempotent.
-    """
-    global _large_buffers_mapped
-    if not _large_buffers_mapped:
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL("libc.so.6")
-            _large_buffers_mapped = bool(libc.mallopt(_M_MMAP_THRESHOLD, LARGE_BUFFER_BYTES))
-        except (OSError, AttributeError):        # not glibc: its allocator is its own
-            return False
-    return _large_buffers_mapped
-
-
 class FrameSource:
     """Frames of a video file or of an image folder (files sorted by name).
 
@@ -105,7 +77,6 @@ class FrameSource:
     """
 
     def __init__(self, path, fps: float | None = None):
-        map_large_buffers()        # a long clip's frames must not fragment the heap
         self.path = Path(path)
         if not self.path.exists():
             raise VideoError(f"{self.path}: no such file or folder")
