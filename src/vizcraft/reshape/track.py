@@ -42,7 +42,7 @@ from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import OrthoCamera
-from ..video.io import FrameSource
+from ..video.io import FrameSource, release_free_memory
 from .detections import ClipDetections, detection_key, detections_path
 
 __all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
@@ -420,6 +420,7 @@ def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person,
             dets.masks[k] = mask_to_png(obs.mask)
             dets.observations[k] = replace(obs, mask=None)
             dets.notices += obs.notices
+        release_free_memory()     # each frame's buffers would stay with the allocator (~8 MB)
     return dets
 
 

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 __all__ = ["VideoError", "VideoInfo", "FrameSource", "write_video", "parse_frame_range",
-           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
+           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "release_free_memory"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -68,6 +68,34 @@ def parse_frame_range(text: str | None, n_frames: int) -> range:
     if start < 0 or stop > n_frames or start >= stop:
         raise VideoError(f"--frames {text!r}: the input has frames 0..{n_frames - 1}")
     return range(start, stop)
+
+
+def release_free_memory() -> None:
+    """Hand the memory the allocator holds free back to the system (glibc's
+    ``malloc_trim``; nothing elsewhere).
+
+    A clip's frames decoded one after another (6 MB each at 1080p), with small objects kept
+    in between, fragment glibc's heap: in the tracker's detection pass over a 1080p clip,
+    resident memory rose by ~8 MB a frame, none of it in use, and over 160 frames it kept
+    ~1.2 MB a frame of that. Trimming after every frame keeps it level, for ~1 % of the
+    pass's time (the pages are faulted in again). Mapping every buffer over 1 MB on its own
+    (``mallopt``) did as well, but it is process-wide and made the warp's per-frame buffers
+    60 % slower.
+    """
+    global _libc
+    if _libc is None:
+        try:
+            import ctypes
+
+            _libc = ctypes.CDLL("libc.so.6")
+            _libc.malloc_trim.argtypes = [ctypes.c_size_t]
+        except (OSError, AttributeError):     # not glibc: its allocator is its own
+            _libc = False
+    if _libc:
+        _libc.malloc_trim(0)
+
+
+_libc = None
 
 
 class FrameSource:
