@@ -198,7 +198,9 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
         m = app.materials
         _wait(lambda: m.ready or m.error.visible, 300, "the material page")
         assert not m.error.visible, m.error.content
-        page.get_by_text("candidate materials").wait_for(timeout=30000)
+        # the status follows the model's meshes down the websocket: on a loaded machine the
+        # browser took over 30 s to draw them first
+        page.get_by_text("candidate materials").wait_for(timeout=90000)
         page.wait_for_timeout(1500)
         s = m.session
         # a real click on a part in the 3D view lists its suggestions: click where a part
