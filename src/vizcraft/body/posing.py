@@ -298,7 +298,8 @@ class FastPoser:
         times a shape-only offset, ``T_b = W_g S_b``, so a skinned vertex is
         ``sum_g W_g u_g`` with ``u_g = sum_{b in g} w_b S_b [v, 1]``: 15 transforms a vertex
         instead of Anny's 104, the ``u_g`` computed once per shape (:meth:`_grouped`). On
-        the tracker's 2,000 vertices and outline this halves the cost of posing."""
+        the tracker's 2,000 vertices and 400 outline vertices, a forward and backward pass
+        took 2.8 ms instead of 4.1 (one thread, a microbenchmark)."""
         if translation is None:
             translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
         rotations, root = self.bm.pose_rotations(rotvecs, translation)
@@ -320,7 +321,7 @@ class FastPoser:
         """The per-group homogeneous vectors (B, N, G*4) of :meth:`_pose_held` for the
         keypoints' moments ("moments"), the subset ("subset") or a :meth:`vertex_set`,
         cached in ``state`` (the outline's vertex sets change as the pose does: the four
-        used last are kept, which covers the fitter's whole mesh, outline and feature sets)."""
+        used last are kept, which covers the fitter's outline and feature-track sets)."""
         cache = state.setdefault("_grouped", {})
         key = what if isinstance(what, str) else id(what)
         hit = cache.pop(key, None)

@@ -77,10 +77,12 @@ def release_free_memory() -> None:
     A clip's frames decoded one after another (6 MB each at 1080p), with small objects kept
     in between, fragment glibc's heap: in the tracker's detection pass over a 1080p clip,
     resident memory rose by ~8 MB a frame, none of it in use, and over 160 frames it kept
-    ~1.2 MB a frame of that. Trimming after every frame keeps it level, for ~1 % of the
-    pass's time (the pages are faulted in again). Mapping every buffer over 1 MB on its own
-    (``mallopt``) did as well, but it is process-wide and made the warp's per-frame buffers
-    60 % slower.
+    ~1.2 MB a frame of that. Trimming after every frame keeps it level (0.14 MB a frame over
+    70 frames), at a price: the pages given back are faulted in again, and the pass took
+    0.20 s a 1080p frame instead of 0.16 (two interleaved runs). Trimming only after 64 MB of
+    growth cost less but did not hold the level (2.8 MB a frame). Mapping every buffer over
+    1 MB on its own (``mallopt``) held it too, but it is process-wide and made the warp's
+    per-frame buffers 60 % slower.
     """
     global _libc
     if _libc is None:
