@@ -73,3 +73,11 @@ def wait_until(cond, timeout: float, what: str) -> None:
             return
         time.sleep(0.2)
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def interrupt_at(n: int):
+    """A ``progress(done, total)`` callback that stops a run like Ctrl-C once ``n`` are done."""
+    def progress(done, total):
+        if done == n:
+            raise KeyboardInterrupt
+    return progress

@@ -16,6 +16,8 @@ from vizcraft.reshape.multiview import (MultiViewError, MultiViewTrack, open_mul
                                         track_multiview)
 from vizcraft.video import FrameSource
 
+from conftest import interrupt_at
+
 N, W, H = 8, 480, 600
 HIDDEN = 6            # in this frame only one camera sees the person
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}      # as benchmarks/reshape_video.py
@@ -95,12 +97,8 @@ def test_track_file_round_trip_and_resume(clip, tracked, tmp_path):
     mv = open_multiview(folder, cams)
     out = tmp_path / "t.npz"
 
-    def stop_at_2(done, total):
-        if done == 2:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        track_multiview(mv, range(0, 3), out, shape_frames=2, save_every=1, progress=stop_at_2)
+        track_multiview(mv, range(0, 3), out, shape_frames=2, save_every=1, progress=interrupt_at(2))
     assert MultiViewTrack.load(out).done == 2
     seen = []
     t = track_multiview(mv, range(0, 3), out, shape_frames=2, save_every=1, progress=lambda d, n: seen.append(d))

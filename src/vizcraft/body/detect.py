@@ -275,16 +275,19 @@ def box_cover(a, b) -> float:
     >>> box_cover((0, 0, 10, 10), (5, 0, 100, 100))
     0.5
     """
+    return _intersection(a, b) / max(a[2] * a[3], 1e-9)
+
+
+def _intersection(a, b) -> float:
+    """The area two (x, y, w, h) boxes share."""
     ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
     iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    return ix * iy / max(a[2] * a[3], 1e-9)
+    return ix * iy
 
 
 def _overlap(a, b) -> float:
     """Intersection over union of two (x, y, w, h) boxes."""
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
+    inter = _intersection(a, b)
     return inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-9)
 
 
