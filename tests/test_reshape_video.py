@@ -16,6 +16,8 @@ from vizcraft.reshape.video import report_path, reshape_video
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
+from conftest import interrupt_at
+
 N, W, H, BLANK = 10, 320, 400, 6
 
 
@@ -65,12 +67,8 @@ def test_interrupted_tracking_resumes(clip_file, tmp_path):
     out = tmp_path / "t.npz"
     src = FrameSource(path)
 
-    def stop_at_3(done, total):
-        if done == 3:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        track_video(src, range(0, 5), out, shape_frames=2, save_every=1, progress=stop_at_3)
+        track_video(src, range(0, 5), out, shape_frames=2, save_every=1, progress=interrupt_at(3))
     assert Track.load(out).done == 3
     seen = []
     t = track_video(src, range(0, 5), out, shape_frames=2, save_every=1,
@@ -87,12 +85,8 @@ def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch)
     whole = track_video(src, range(4, 8), None, shape_frames=2)    # the same job, never stopped
     out = tmp_path / "t.npz"
 
-    def stop_at_2(done, total):
-        if done == 2:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        track_video(src, range(4, 8), out, shape_frames=2, save_every=1, progress=stop_at_2)
+        track_video(src, range(4, 8), out, shape_frames=2, save_every=1, progress=interrupt_at(2))
     assert detections_path(out).exists()
     calls = []
     real = track_module.detect_person
@@ -104,9 +98,15 @@ def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch)
     assert t.reasons == whole.reasons and "walk.mp4 frame 6" in t.reasons[BLANK]
     assert all(t.masks[k] == whole.masks[k] for k in range(4))
     assert not detections_path(out).exists()          # the complete track needs it no more
+    # a file of the user's under that name is neither replaced nor deleted
+    foreign = detections_path(out.with_name("v.npz"))
+    foreign.write_bytes(b"the user's own file")
+    track_video(src, range(4, 6), out.with_name("v.npz"), shape_frames=2)
+    assert foreign.read_bytes() == b"the user's own file"
+    calls.clear()
     # another job (more frames) detects every frame again
     with pytest.raises(KeyboardInterrupt):
-        track_video(src, range(4, 8), out.with_name("u.npz"), shape_frames=2, save_every=1, progress=stop_at_2)
+        track_video(src, range(4, 8), out.with_name("u.npz"), shape_frames=2, save_every=1, progress=interrupt_at(2))
     assert len(calls) == 4
     track_video(src, range(3, 8), out.with_name("u.npz"), shape_frames=2)
     assert len(calls) == 4 + 5

@@ -115,6 +115,18 @@ class ClipDetections:
             **pack_blobs(self.masks))
         return atomic_write_bytes(Path(path), buf.getvalue())
 
+    @staticmethod
+    def is_detections_file(path) -> bool:
+        """Whether ``path`` is a file of this kind (of any job or version): one that
+        tracking may replace or delete, unlike a file of the user's that happens to have
+        the name."""
+        try:
+            with np.load(Path(path), allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                return isinstance(meta, dict) and "key" in meta and "version" in meta and "seen" in z.files
+        except (OSError, ValueError, KeyError):
+            return False
+
     @classmethod
     def load(cls, path, key: str) -> "ClipDetections | None":
         """The detections saved at ``path`` under ``key``; None when there are none, they

@@ -484,6 +484,10 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         mask_files = sorted(p for p in Path(masks_dir).iterdir() if p.suffix.lower() == ".png")
     key = detection_key(source.path, frames_idx, person, masks_dir, keypoints, mask_source, key_rgb, plate)
     det_file = detections_path(output) if output is not None else None
+    if det_file is not None and det_file.exists() and not ClipDetections.is_detections_file(det_file):
+        log.warning("%s: not a detections file of vizcraft's; left as it is, and this run's "
+                    "detections are not kept for a resume", det_file)
+        det_file = None
     dets = ClipDetections.load(det_file, key) if det_file is not None and det_file.exists() else None
     if dets is None:
         dets = _detect_clip(source, frames_idx, mask_files, keypoints, person, masks_dir is None,
