@@ -16,7 +16,8 @@ from vizcraft.cli import app
 from vizcraft.fixtures.humans import make_synthetic_photo, pose_body
 from vizcraft.render.human import render_body
 from vizcraft.reshape.photo import feet_aligned, reshape_photo
-from vizcraft.reshape.warp import KINDS, backward_map, mls_deform, warp_image
+from vizcraft.reshape.warp import (KINDS, MIN_JACOBIAN, backward_map, map_jacobian_det, mls_deform, unfold,
+                                   warp_image)
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 
@@ -64,6 +65,36 @@ def test_border_is_pinned():
     border = np.r_[map_x[0] - np.arange(w), map_x[-1] - np.arange(w)]
     assert np.abs(border).max() < 1.0          # the frame stays put within a pixel
     assert np.abs(map_x[120, 150:190] - np.arange(150, 190)).max() > 3   # the middle moves
+
+
+def test_outlines_moved_past_each_other_do_not_fold_the_image():
+    """Two legs 30 px wide, 20 px apart, each widened by 20 px (an extreme edit): their
+    inner edges pass each other. The MLS field alone mirrors the image between them (a
+    ghost of a leg in the gap); the map :func:`backward_map` returns does not."""
+    w, h = 320, 240
+    ys = np.linspace(40, 200, 17)
+
+    def edge(x):
+        return np.c_[np.full_like(ys, x), ys]
+
+    src = np.r_[edge(120), edge(150), edge(170), edge(200)]
+    dst = np.r_[edge(115), edge(165), edge(155), edge(205)]
+    step = 8
+    gx, gy = np.meshgrid((np.arange(w // step) + 0.5) * step - 0.5, (np.arange(h // step) + 0.5) * step - 0.5)
+    grid = np.c_[gx.ravel(), gy.ravel()]
+    raw = (mls_deform(grid, dst, src) - grid).reshape(h // step, w // step, 2)
+    assert map_jacobian_det(raw, step, step).min() < 0          # the field alone folds
+    map_x, map_y = backward_map(w, h, src, dst, grid_step=step)
+    disp = np.stack([map_x - np.arange(w), map_y - np.arange(h)[:, None]], -1)
+    assert map_jacobian_det(disp).min() > 0.5 * MIN_JACOBIAN   # no pixel mirrors the input
+    # the legs' outer sides still move outwards (output pixels there show what was inside)
+    assert map_x[120, 110] - 110 > 3 and map_x[120, 210] - 210 < -3
+
+
+def test_a_map_without_folds_is_not_smoothed():
+    rng = np.random.default_rng(4)
+    disp = cv2.GaussianBlur(rng.normal(0, 2, (30, 40, 2)).astype(np.float32), (0, 0), 3)
+    assert unfold(disp, 8, 8) is disp
 
 
 # -- fitting and warping a synthetic person -------------------------------------------------

@@ -31,10 +31,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "KINDS", "MLS_ALPHA"]
+__all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "map_jacobian_det", "unfold",
+           "KINDS", "MLS_ALPHA", "MIN_JACOBIAN"]
 
 KINDS = ("affine", "similarity", "rigid")
 MLS_ALPHA = 1.5
+# The least local area ratio (input / output) that :func:`backward_map` allows its map. Below
+# it the output repeats (below 0: mirrors) a sliver of the input: a ghost of a leg between the
+# legs when an edit moves two nearby outlines past each other. Plausible edits stay within
+# 0.7-1.3.
+MIN_JACOBIAN = 0.25
 
 
 def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
@@ -184,11 +190,59 @@ def backward_map(width: int, height: int, src: np.ndarray, dst: np.ndarray, kind
         todo = np.flatnonzero(cells.ravel())
     if len(todo):
         disp[todo] = mls_deform(grid[todo], dst, src, kind) - grid[todo]
-    disp = disp.reshape(ny, nx, 2)
+    disp = unfold(disp.reshape(ny, nx, 2), width / nx, height / ny)
     disp = cv2.resize(disp, (width, height), interpolation=cv2.INTER_LINEAR)
     xs = np.arange(width, dtype=np.float32)[None, :]
     ys = np.arange(height, dtype=np.float32)[:, None]
     return disp[..., 0] + xs, disp[..., 1] + ys
+
+
+def map_jacobian_det(disp: np.ndarray, step_x: float = 1.0, step_y: float = 1.0) -> np.ndarray:
+    """(H-1, W-1) least Jacobian determinant, over each grid cell, of the bilinearly
+    interpolated map ``p -> p + disp(p)``, ``disp`` (H, W, 2) sampled every ``step_x`` /
+    ``step_y`` pixels: the local ratio of input to output area of a backward map (1: no
+    change; <= 0: the output mirrors the input there). The determinant of a bilinear map is
+    affine in each cell, so its least value is at one of the cell's corners.
+
+    >>> d = np.zeros((4, 5, 2), np.float32); d[..., 0] = 0.5 * np.arange(5)   # stretch x
+    >>> float(map_jacobian_det(d).min())
+    1.5
+    """
+    top, bottom = disp[:-1, 1:] - disp[:-1, :-1], disp[1:, 1:] - disp[1:, :-1]    # along x
+    left, right = disp[1:, :-1] - disp[:-1, :-1], disp[1:, 1:] - disp[:-1, 1:]    # along y
+    dets = [(1 + ex[..., 0] / step_x) * (1 + ey[..., 1] / step_y) - (ex[..., 1] / step_x) * (ey[..., 0] / step_y)
+            for ex in (top, bottom) for ey in (left, right)]
+    return np.minimum.reduce(dets)
+
+
+def unfold(disp: np.ndarray, step_x: float, step_y: float, min_det: float = MIN_JACOBIAN,
+           max_rounds: int = 100) -> np.ndarray:
+    """``disp`` (H, W, 2), a backward map's displacement on a grid of ``step_x`` by
+    ``step_y`` pixels, smoothed where its Jacobian falls below ``min_det`` (folds and
+    near-folds) until it no longer does (or ``max_rounds`` passes of a 3x3 mean over the
+    offending cells and two cells around them). A map without such cells is returned as it is.
+
+    >>> d = np.zeros((9, 9, 2), np.float32); d[:, 5:, 0] = -20.0   # a fold at x = 4..5
+    >>> float(map_jacobian_det(d, 8, 8).min()), bool(map_jacobian_det(unfold(d, 8, 8), 8, 8).min() >= MIN_JACOBIAN)
+    (-1.5, True)
+    """
+    bad = map_jacobian_det(disp, step_x, step_y) < min_det
+    if not bad.any():
+        return disp
+    disp = disp.copy()
+    ring = np.ones((5, 5), np.uint8)
+    for _ in range(max_rounds):
+        nodes = np.zeros(disp.shape[:2], np.uint8)      # the corners of the bad cells
+        for di in (0, 1):
+            for dj in (0, 1):
+                nodes[di:di + bad.shape[0], dj:dj + bad.shape[1]] |= bad
+        where = cv2.dilate(nodes, ring) > 0
+        smooth = cv2.blur(disp, (3, 3), borderType=cv2.BORDER_REPLICATE)
+        disp[where] = smooth[where]
+        bad = map_jacobian_det(disp, step_x, step_y) < min_det
+        if not bad.any():
+            break
+    return disp
 
 
 def warp_image(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
