@@ -187,6 +187,17 @@ def test_edits_land_within_tolerance_with_locks(attribute, offset, record_proper
     record_property("run_summary", "\n".join(lines))
 
 
+def test_an_edit_out_of_the_range_of_real_bodies_is_flagged():
+    b = Body.default()
+    assert edit_body(b, {"weight": 8.0}, locks=["height"]).plausibility_note() is None
+    # heavier with a slimmer waist and the chest, hips and height held: only the limbs and
+    # muscle can take the weight
+    far = edit_body(b, {"weight": 15.0, "waist": -8.0}, locks=["chest", "height", "hips"])
+    assert far.sigma > 3 and far.sigma >= far.sigma_before + 1
+    note = far.plausibility_note()
+    assert note is not None and f"{far.sigma:.1f} standard deviations" in note
+
+
 def test_combined_edit_and_free_attributes_follow_correlations():
     b = Body.default()
     r = edit_body(b, {"height": 10.0}, locks=[])

@@ -35,7 +35,11 @@ from .model import LOCAL_CHANGES, PHENOTYPES, body_model
 from .shape_space import ATTRIBUTES, UNITS, ShapeSpace, shape_space
 
 __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
-           "BodyFileError"]
+           "BodyFileError", "PLAUSIBLE_SIGMA"]
+
+# Real bodies lie within about 3 population standard deviations on every shape component
+# (the spec's plausibility bound); an edit beyond it is reported.
+PLAUSIBLE_SIGMA = 3.0
 
 # What the reshaping interface preselects when one attribute is edited (the thesis's example:
 # editing height keeps the waist girth).
@@ -195,6 +199,18 @@ class EditResult:
     iterations: int
     sigma: float          # largest |PCA coefficient| / population stdev of the edited body
     pca_offset: np.ndarray
+    sigma_before: float = 0.0   # the same of the body before the edit
+
+    def plausibility_note(self) -> str | None:
+        """A warning when the edit takes the body out of the range of real bodies: beyond
+        :data:`PLAUSIBLE_SIGMA` standard deviations on some shape component and at least one
+        further than the body was (a fitted body may already sit a little outside). None
+        otherwise."""
+        if self.sigma <= PLAUSIBLE_SIGMA or self.sigma < self.sigma_before + 1.0:
+            return None
+        return (f"the edited body is {self.sigma:.1f} standard deviations from the population on some "
+                f"shape component (the body was {self.sigma_before:.1f}): outside the range of real bodies, "
+                "so the picture may look distorted; try a smaller change or fewer locks")
 
     def residuals(self) -> dict[str, float]:
         """Achieved minus requested change for the edited and locked attributes."""
@@ -228,8 +244,8 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     lam0 = body.pca(sp)
     before = dict(before) if before is not None else body.measure(sp)
     if not offsets or all(v == 0 for v in offsets.values()):
-        return EditResult(body, before, dict(before), offsets, locks, 0, float(sp.sigma_distance(lam0)[0]),
-                          np.zeros_like(lam0))
+        sigma0 = float(sp.sigma_distance(lam0)[0])
+        return EditResult(body, before, dict(before), offsets, locks, 0, sigma0, np.zeros_like(lam0), sigma0)
 
     constrained = [idx[a] for a in (*offsets, *locks)]
     target_delta = np.array([offsets.get(a, 0.0) for a in (*offsets, *locks)])
@@ -272,4 +288,4 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
         predicted = sp.to_attributes[:, :-1] @ dlam
         after = {a: before[a] + float(predicted[i]) for i, a in enumerate(ATTRIBUTES)}
     return EditResult(new, before, after, offsets, locks, iterations,
-                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam)
+                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam, float(sp.sigma_distance(lam0)[0]))

@@ -206,9 +206,7 @@ def body_edit(
         out.print(f"locked: {', '.join(locks)}")
     if suggestions and not suggested_locks:
         out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
-    if result.sigma > 3:
-        err.print(f"[yellow]note:[/] the edited body is {result.sigma:.1f} standard deviations from "
-                  "the population on some shape component (outside the range of real bodies)")
+    _print_notes([result.plausibility_note()])
     out.print(f"wrote {output}")
 
 
@@ -298,8 +296,7 @@ def reshape(
         fail(str(e))
     except ValueError as e:
         fail(f"{input}: {e}")
-    for n in result.notices:
-        err.print(f"[yellow]note:[/] {n}", highlight=False)
+    _print_notes(result.notices + [result.edit.plausibility_note()])
     ok, data = cv2.imencode(output.suffix.lower(), result.image[..., ::-1])
     if not ok:
         fail(f"{output}: could not encode the image")
@@ -417,8 +414,8 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
                                    progress=lambda d, n: bar.update(task, completed=d, total=n))
         except ValueError as e:
             fail(str(e))
-    for p in report["passed_through"]:
-        err.print(f"[yellow]note:[/] passed through unwarped, {p['reason']}", highlight=False)
+    _print_notes([f"passed through unwarped, {p['reason']}" for p in report["passed_through"]]
+                 + [report["plausibility_note"]])
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
                    "track": str(track_path), "report": str(report_path(output))})
@@ -492,8 +489,8 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         except ValueError as e:
             fail(str(e))
     first = result["reports"][0]
-    for p in first["passed_through"]:
-        err.print(f"[yellow]note:[/] passed through unwarped, {p['reason']}", highlight=False)
+    _print_notes([f"passed through unwarped, {p['reason']}" for p in first["passed_through"]]
+                 + [first["plausibility_note"]])
     if as_json:
         emit_json({"command": "reshape", "input": str(input), "cameras": str(cameras), "outputs": result["outputs"],
                    "reports": [str(p) for p in result["report_paths"]], "track": str(track_path),
@@ -505,10 +502,12 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
 
 
-def _print_notes(notes: list[str]) -> None:
-    """The tracker's notes (what the detector noticed) on stderr."""
+def _print_notes(notes: list[str | None]) -> None:
+    """Notes on stderr: what the detector noticed, frames passed through, an implausible
+    edit (None entries are skipped)."""
     for note in notes:
-        err.print(f"[yellow]note:[/] {note}", highlight=False)
+        if note:
+            err.print(f"[yellow]note:[/] {note}", highlight=False)
 
 
 def _multiview_options(options, background, person, mv) -> dict:

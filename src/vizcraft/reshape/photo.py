@@ -218,7 +218,8 @@ class PhotoReshape:
         return {
             "version": 1,
             "before": r.before, "after": r.after, "requested": r.requested,
-            "locks": list(r.locks), "sigma": r.sigma,
+            "locks": list(r.locks), "sigma": r.sigma, "sigma_before": r.sigma_before,
+            "plausibility_note": r.plausibility_note(),
             "fit": {"seconds": self.fit.seconds, "losses": self.fit.losses,
                     "height_px": self.fit.height_px},
             "controls": len(self.src), "anchors": len(self.anchors),

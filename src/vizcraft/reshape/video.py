@@ -53,6 +53,7 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
               "frames": len(frames_idx), "first_frame": frames_idx[0],
               "passed_through": [{"frame": f, "reason": r} for f, r in sorted(passed.items())],
               "before": edit.before, "after": edit.after, "requested": edit.requested,
-              "locks": list(edit.locks), "sigma": edit.sigma, "video": source.info.to_dict()}
+              "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
+              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict()}
     atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
     return report

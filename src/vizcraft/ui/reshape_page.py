@@ -237,6 +237,9 @@ class ReshapePage:
                     image = self._prepared.warp(image, edit.body.coefficients).image
                     self.status.content = ("After: " + ", ".join(
                         f"{a} {edit.after[a]:.1f} {UNITS[a]}" for a in ("height", "weight", "waist")))
+                    note = edit.plausibility_note()
+                    if note:
+                        self.status.content += f". Note: {note}."
                 if self.overlay.value:
                     image = overlay_outline(image, self.fit.silhouette())
             elif self.track is not None:
