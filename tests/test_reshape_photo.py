@@ -234,6 +234,23 @@ def test_cli_body_edit_and_measure(tmp_path):
     assert res.exit_code == 2 and "both edited and locked" in res.output
 
 
+def test_cli_heavier_with_a_slimmer_waist_stays_a_real_body(tmp_path):
+    """The suggested locks of "+8 kg, -3 cm waist" hold the height only (the chest and hips
+    carry the weight); holding them too is the user's choice, and the CLI says the result is
+    out of the range of real bodies."""
+    runner = CliRunner()
+    res = runner.invoke(app, ["body", "edit", "--weight", "+8kg", "--waist", "-3cm", "--suggested-locks",
+                              "-o", str(tmp_path / "a.ply"), "--json"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert r["locks"] == ["height"] and r["sigma"] <= 3
+    assert r["after"]["chest"] > r["before"]["chest"] + 1 and r["after"]["hips"] > r["before"]["hips"] + 1
+    res = runner.invoke(app, ["body", "edit", "--weight", "+15kg", "--waist", "-8cm", "--lock", "chest",
+                              "--lock", "hips", "--lock", "height", "-o", str(tmp_path / "b.ply")])
+    assert res.exit_code == 0, res.output
+    assert "outside the range of real bodies" in res.output
+
+
 def test_a_box_round_part_of_the_person_is_widened_to_all_of_them():
     """A people box round the upper body only (as OpenCV's pedestrian detector gave on the
     first frame of romp_sample_video2.mp4, whose legs the fit then missed): the crop grows

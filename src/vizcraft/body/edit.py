@@ -53,10 +53,26 @@ SUGGESTED_LOCKS = {
     "muscle": ("height", "weight"),
 }
 
+# Where added or lost weight goes: an edit of the weight never suggests locking these.
+WEIGHT_CARRIERS = ("chest", "waist", "hips")
+
+
 def suggested_locks(offsets, locks=()) -> list[str]:
     """The locks :data:`SUGGESTED_LOCKS` proposes for the edited attributes, less those
-    edited or already locked, sorted."""
-    return sorted({s for a in offsets for s in SUGGESTED_LOCKS[a]} - set(offsets) - set(locks))
+    edited or already locked, sorted. With the weight edited, the girths that carry it
+    (:data:`WEIGHT_CARRIERS`) are not suggested: "+8 kg, -3 cm waist" with the chest and
+    hips held as well leaves only the limbs and muscle to take the weight (a body 4.8
+    standard deviations out on a real clip's person, against 2.8 with the height held alone).
+
+    >>> suggested_locks({"waist": -3.0})
+    ['chest', 'height', 'hips']
+    >>> suggested_locks({"weight": 8.0, "waist": -3.0})
+    ['height']
+    """
+    wanted = {s for a in offsets for s in SUGGESTED_LOCKS[a]}
+    if "weight" in offsets:
+        wanted -= set(WEIGHT_CARRIERS)
+    return sorted(wanted - set(offsets) - set(locks))
 
 
 _UNIT_FACTORS = {  # to the attribute's own unit
