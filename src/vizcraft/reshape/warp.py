@@ -38,8 +38,10 @@ KINDS = ("affine", "similarity", "rigid")
 MLS_ALPHA = 1.5
 # The least local area ratio (input / output) that :func:`backward_map` allows its map. Below
 # it the output repeats (below 0: mirrors) a sliver of the input: a ghost of a leg between the
-# legs when an edit moves two nearby outlines past each other. Plausible edits stay within
-# 0.7-1.3.
+# legs when an extreme edit moves two nearby outlines past each other. Plausible edits fold
+# too, in a cell or two where a part in front moves against the one behind (an arm over the
+# torso, crossed knees): 19 of the benchmark clip's 30 frames. Smoothing those changed the
+# share of the edit's gap closed from 0.574 / 0.756 to 0.570 / 0.755 (min / mean).
 MIN_JACOBIAN = 0.25
 
 
