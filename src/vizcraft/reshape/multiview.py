@@ -37,7 +37,7 @@ from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
-from ..video.io import VIDEO_SUFFIXES, FrameSource
+from ..video.io import VIDEO_SUFFIXES, FrameSource, release_free_memory
 from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
                     Checkpoints, frame_reason, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
                     unpack_blobs)
@@ -675,6 +675,10 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
             prev = fit
             user_points.attach(k, idx)
         previous = (grey, observations) if fit is not None else None
+        # each view's decoded frame leaves its buffers with the allocator: after 40 frames of
+        # four 1080p views the process held 1,200-1,226 MB without this, 991-1,039 with it
+        # (four fresh runs each), at the same time per frame (2.2-2.7 s either way)
+        release_free_memory()
         track.done = k + 1
         checkpoints.frame_done(track.done, n)
         if progress:
