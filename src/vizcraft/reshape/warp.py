@@ -159,8 +159,8 @@ def backward_map(width: int, height: int, src: np.ndarray, dst: np.ndarray, kind
     image deformation that moves ``src`` to ``dst``.
 
     The inverse map is the MLS deformation ``dst -> src``, evaluated at the centres of a
-    ``grid_step``-pixel grid and interpolated bilinearly (cv2.resize's pixel-centre
-    convention, so grid and pixels line up exactly).
+    ``grid_step``-pixel grid, smoothed where it would fold (:func:`unfold`) and interpolated
+    bilinearly (cv2.resize's pixel-centre convention, so grid and pixels line up exactly).
 
     ``active`` (H, W) bool, optional: where the deformation may be non-zero (e.g. the
     person and a margin); grid points whose cell does not touch it are not evaluated and
