@@ -137,6 +137,7 @@ def test_cli_track_and_reshape_with_cameras(clip, tracked, tmp_path):
     r = json.loads(res.stdout)
     assert len(r["outputs"]) == 4 and r["frames"] == N
     assert r["after"]["waist"] - r["before"]["waist"] == pytest.approx(-4, abs=1)
+    assert r["plausibility_note"] is None and r["sigma"] > 0 and r["sigma_before"] > 0   # a -4 cm waist is plausible
     assert r["passed_through"] == [{"frame": HIDDEN, "reason": MultiViewTrack.load(track_path).reasons[HIDDEN]}]
     res = runner.invoke(app, ["reshape", str(folder), "--cameras", str(cams), "--track", str(track_path),
                               "--weight", "+1kg", "-o", str(tmp_path / "slim")])

@@ -198,7 +198,8 @@ def body_edit(
         emit_json({"command": "body edit", "output": str(output), "from": str(from_) if from_ else "default",
                    "requested": offsets, "locks": locks, "suggested_locks": suggestions,
                    "before": result.before, "after": result.after, "residuals": residuals,
-                   "sigma": result.sigma, "iterations": result.iterations})
+                   "sigma": result.sigma, "sigma_before": result.sigma_before,
+                   "plausibility_note": result.plausibility_note(), "iterations": result.iterations})
         return
     out.print(_table("body edit", {"before": result.before, "after": result.after,
                                     "change": {a: result.after[a] - result.before[a] for a in result.after}}))
@@ -496,7 +497,8 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
                    "reports": [str(p) for p in result["report_paths"]], "track": str(track_path),
                    "frames": first["frames"], "passed_through": first["passed_through"],
                    "before": first["before"], "after": first["after"], "requested": first["requested"],
-                   "locks": first["locks"]})
+                   "locks": first["locks"], "sigma": first["sigma"], "sigma_before": first["sigma_before"],
+                   "plausibility_note": first["plausibility_note"]})
         return
     out.print(_table(f"reshape {input.name}", {"before": first["before"], "after": first["after"]}))
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
