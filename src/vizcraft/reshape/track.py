@@ -28,7 +28,9 @@ from __future__ import annotations
 import io
 import json
 import logging
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -37,7 +39,7 @@ import numpy as np
 import torch
 
 from ..body.detect import DetectionError, NobodyInBoxError, detect_person
-from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids
+from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, single_thread
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
@@ -368,16 +370,30 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
     return None if not data else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
 
 
-def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None) -> None:
-    """Once the clip's shape is settled, refit the shape frames' poses with it
-    (``constraints_at(k)``: the user's point constraints of frame ``k``, if any)."""
-    for k in range(track.done):
-        if not track.ok[k] or observations[k] is None:
-            continue
-        init = track.fit(k)
+# Threads for refitting the shape frames: the frames are independent, and torch's ops release
+# the GIL for part of each fit. On this 2-core machine two threads refitted 20 frames in 3.3-3.7
+# s instead of 4.4-5.5 (four runs each, interleaved), with identical results; more than two are
+# not measured.
+REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None,
+                           threads: int = REFIT_THREADS) -> None:
+    """Once the clip's shape is settled, refit the shape frames' poses with it, ``threads``
+    frames at a time (``constraints_at(k)``: the user's point constraints of frame ``k``, if
+    any)."""
+    frames = [k for k in range(track.done) if track.ok[k] and observations[k] is not None]
+
+    def refit(k: int) -> BodyFit:
         # the mask the frame was fitted to is the track's (the detector's, or GrabCut's)
         obs = replace(observations[k], mask=track.mask(k))
-        fit = fit_person(obs, settings, init=init, constraints=constraints_at(k) if constraints_at else None)
+        return fit_person(obs, settings, init=track.fit(k), constraints=constraints_at(k) if constraints_at else None)
+
+    # one torch thread for the whole pool: each fit sets (and restores) the process-wide
+    # thread count, which must not come back as two while another fit still runs
+    with single_thread(), ThreadPoolExecutor(max(1, min(threads, len(frames)))) as pool:
+        fits = list(pool.map(refit, frames))
+    for k, fit in zip(frames, fits):
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
