@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from fractions import Fraction
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
@@ -60,6 +62,31 @@ def test_track_file_round_trip_and_errors(tracked, tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"junk")
     with pytest.raises(TrackError, match="bad.npz: not a readable track file"):
         Track.load(tmp_path / "bad.npz")
+
+
+def test_the_shape_frames_refit_on_threads_as_in_one(clip_file, tracked):
+    """The refit with the clip's shape runs its frames on threads; the fits must be those of
+    one thread, frame for frame (no shared state between concurrent fits)."""
+    import copy
+
+    from vizcraft.reshape.track import _detect_clip, _refit_with_clip_shape, tracking_schedules
+
+    _, path = clip_file
+    track, _ = tracked
+    n = 5
+    dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+    settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 10))
+    torch_threads_before = torch.get_num_threads()
+    runs = []
+    for threads in (1, 2):
+        t = copy.deepcopy(track)
+        t.done = n
+        _refit_with_clip_shape(t, dets.observations, settings, threads=threads)
+        runs.append(t)
+    assert not np.array_equal(runs[0].rotvecs[:n], track.rotvecs[:n])      # the refit did refit
+    np.testing.assert_array_equal(runs[0].rotvecs, runs[1].rotvecs)
+    np.testing.assert_array_equal(runs[0].offset, runs[1].offset)
+    assert torch.get_num_threads() == torch_threads_before    # the process's setting comes back
 
 
 def test_interrupted_tracking_resumes(clip_file, tmp_path):
