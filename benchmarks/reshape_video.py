@@ -223,10 +223,16 @@ def main() -> None:
                               "s_total": round(t_total, 1),
                               "frames_refitted_longer": len(track.recovered),
                               "frames_searched": len(track.searched)}
-        t0 = time.perf_counter()
-        reshape_video(src, track, EDIT, Path(tmp) / "out.mp4")
-        t_pipe = time.perf_counter() - t0
-        result["pipeline_fps"] = round(n / t_pipe, 2)
+        # twice: the first run after tracking sometimes pays a one-off ~1 s (7.3-7.8 against
+        # 10.3-10.8 frames/s, in session 10's code and session 11's alike); the second is the
+        # steady rate
+        t_pipe = []
+        for run in range(2):
+            t0 = time.perf_counter()
+            reshape_video(src, track, EDIT, Path(tmp) / f"out{run}.mp4")
+            t_pipe.append(time.perf_counter() - t0)
+        result["pipeline_fps"] = round(n / t_pipe[1], 2)
+        result["pipeline_fps_first_run"] = round(n / t_pipe[0], 2)
 
         truth = edit_body(clip.body, EDIT)
         fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
