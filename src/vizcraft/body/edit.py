@@ -215,7 +215,7 @@ class EditResult:
     iterations: int
     sigma: float          # largest |PCA coefficient| / population stdev of the edited body
     pca_offset: np.ndarray
-    sigma_before: float = 0.0   # the same of the body before the edit
+    sigma_before: float   # the same of the body before the edit
 
     def plausibility_note(self) -> str | None:
         """A warning when the edit takes the body out of the range of real bodies: beyond
@@ -226,7 +226,7 @@ class EditResult:
             return None
         return (f"the edited body is {self.sigma:.1f} standard deviations from the population on some "
                 f"shape component (the body was {self.sigma_before:.1f}): outside the range of real bodies, "
-                "so the picture may look distorted; try a smaller change or fewer locks")
+                "so the result may look distorted; try a smaller change or fewer locks")
 
     def residuals(self) -> dict[str, float]:
         """Achieved minus requested change for the edited and locked attributes."""
@@ -258,9 +258,9 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     q = len(ATTRIBUTES)
     idx = {a: i for i, a in enumerate(ATTRIBUTES)}
     lam0 = body.pca(sp)
+    sigma0 = float(sp.sigma_distance(lam0)[0])
     before = dict(before) if before is not None else body.measure(sp)
     if not offsets or all(v == 0 for v in offsets.values()):
-        sigma0 = float(sp.sigma_distance(lam0)[0])
         return EditResult(body, before, dict(before), offsets, locks, 0, sigma0, np.zeros_like(lam0), sigma0)
 
     constrained = [idx[a] for a in (*offsets, *locks)]
@@ -304,4 +304,4 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
         predicted = sp.to_attributes[:, :-1] @ dlam
         after = {a: before[a] + float(predicted[i]) for i, a in enumerate(ATTRIBUTES)}
     return EditResult(new, before, after, offsets, locks, iterations,
-                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam, float(sp.sigma_distance(lam0)[0]))
+                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam, sigma0)

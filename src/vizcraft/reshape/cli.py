@@ -415,8 +415,7 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
                                    progress=lambda d, n: bar.update(task, completed=d, total=n))
         except ValueError as e:
             fail(str(e))
-    _print_notes([f"passed through unwarped, {p['reason']}" for p in report["passed_through"]]
-                 + [report["plausibility_note"]])
+    _print_report_notes(report)
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
                    "track": str(track_path), "report": str(report_path(output))})
@@ -490,8 +489,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
         except ValueError as e:
             fail(str(e))
     first = result["reports"][0]
-    _print_notes([f"passed through unwarped, {p['reason']}" for p in first["passed_through"]]
-                 + [first["plausibility_note"]])
+    _print_report_notes(first)
     if as_json:
         emit_json({"command": "reshape", "input": str(input), "cameras": str(cameras), "outputs": result["outputs"],
                    "reports": [str(p) for p in result["report_paths"]], "track": str(track_path),
@@ -510,6 +508,13 @@ def _print_notes(notes: list[str | None]) -> None:
     for note in notes:
         if note:
             err.print(f"[yellow]note:[/] {note}", highlight=False)
+
+
+def _print_report_notes(report: dict) -> None:
+    """A video reshaping report's notes on stderr: the frames passed through, an implausible
+    edit."""
+    _print_notes([f"passed through unwarped, {p['reason']}" for p in report["passed_through"]]
+                 + [report["plausibility_note"]])
 
 
 def _multiview_options(options, background, person, mv) -> dict:
