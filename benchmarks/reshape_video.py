@@ -222,6 +222,7 @@ def main() -> None:
                               "s_first_frame": round(float(per_frame[0]), 2),
                               "s_total": round(t_total, 1),
                               "frames_refitted_longer": len(track.recovered),
+                              "frames_polished": len(track.polished),
                               "frames_searched": len(track.searched)}
         # twice: the first run after tracking sometimes pays a one-off ~1 s (7.3-7.8 against
         # 10.3-10.8 frames/s, in session 10's code and session 11's alike); the second is the

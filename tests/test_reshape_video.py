@@ -49,15 +49,15 @@ def test_tracking_follows_the_person(clip_file, tracked, record_property):
     ious, errs = track_accuracy(track.fit, clip, [k for k in range(N) if k != BLANK])
     record_property("run_summary", f"tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error max {100 * max(errs):.2f} % of body height")
-    # done-when: IoU >= 0.9 over all frames (the frame after the empty one restarts from
-    # scratch and is the weakest)
-    assert np.mean(ious) >= 0.9 and min(ious) >= 0.86 and max(errs) <= 0.03
+    # done-when: IoU >= 0.9 and joint error <= 3 % of the height in every frame
+    assert min(ious) >= 0.9 and max(errs) <= 0.03
 
 
 def test_track_file_round_trip_and_errors(tracked, tmp_path):
     track, path = tracked
     again = Track.load(path)
     assert np.array_equal(again.ok, track.ok) and np.allclose(again.rotvecs, track.rotvecs)
+    assert (again.recovered, again.polished, again.searched) == (track.recovered, track.polished, track.searched)
     assert again.mask(0) is not None and again.mask(0).any()
     (tmp_path / "bad.npz").write_bytes(b"junk")
     with pytest.raises(TrackError, match="bad.npz: not a readable track file"):
@@ -241,7 +241,12 @@ def test_tracking_a_retargeted_mocap_clip(tmp_path, record_property):
     ious, errs = track_accuracy(track.fit, clip)
     record_property("run_summary", f"mocap clip tracking: IoU min {min(ious):.3f} mean {np.mean(ious):.3f}; "
                     f"joint error mean {100 * np.mean(errs):.2f} % max {100 * max(errs):.2f} %")
-    assert track.ok.all() and np.mean(ious) >= 0.9 and min(ious) >= 0.85 and max(errs) <= 0.03
+    assert track.ok.all() and min(ious) >= 0.9 and max(errs) <= 0.03
+    # the kick (frames 8-13) pulls the torso off the outline: the silhouette polish puts it back
+    assert track.polished and all(8 <= k <= 13 for k in track.polished)
+    untouched = track_video(FrameSource(path), shape_frames=6, polish_threshold=None)
+    assert not untouched.polished
+    assert min(track_accuracy(untouched.fit, clip)[0]) < min(ious)
 
 
 def test_warp_closes_the_gap_to_the_edited_body_in_every_frame(tmp_path, record_property):
