@@ -67,3 +67,19 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
         sil = track.fit(k).silhouette()
         ious.append(float((mask & sil).sum() / (mask | sil).sum()))
     assert min(ious) >= 0.7, ious
+
+
+@pytest.mark.skipif(not (VIDEO / "mmhuman3d_single_person_demo.mp4").is_file(),
+                    reason=f"shared videos not found at {VIDEO}")
+def test_the_fit_keeps_to_a_real_persons_outline_for_20_frames(record_property):
+    """mmhuman3d's basketball player bending over to dribble: without the silhouette polish
+    the fit's torso leaned off his (IoU with his mask 0.63 at frame 18); with it no frame of
+    the first 20 falls below 0.79."""
+    from vizcraft.reshape.track import silhouette_miss, track_video
+
+    track = track_video(FrameSource(VIDEO / "mmhuman3d_single_person_demo.mp4"), range(20))
+    ious = [1 - silhouette_miss(track.fit(k), track.mask(k), max_height=10_000) for k in range(20)]
+    record_property("run_summary", f"mmhuman3d 20 frames: fit-to-mask IoU min {min(ious):.3f} "
+                    f"mean {np.mean(ious):.3f}; polished frames {track.polished}")
+    assert track.ok.all() and track.polished
+    assert min(ious) >= 0.75, ious

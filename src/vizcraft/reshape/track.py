@@ -127,9 +127,9 @@ class RecoveryGate:
             self.history.append(float(error))
 
 
-def silhouette_miss(fit: BodyFit, mask: np.ndarray, max_height: int = 600) -> float:
+def silhouette_miss(fit: BodyFit, mask: np.ndarray, max_height: int = 400) -> float:
     """1 - IoU of the fit's rendered silhouette and the person's ``mask`` (H, W) bool, both
-    at most ``max_height`` pixels high (a 1080p render costs ~110 ms, one of 960x540 ~35)."""
+    at most ``max_height`` pixels high (a 1080p render costs ~110 ms, one of 711x400 ~25)."""
     w, h = fit.image_size
     f = min(1.0, max_height / h)
     if f < 1.0:
