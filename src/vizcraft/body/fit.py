@@ -190,15 +190,22 @@ class single_thread:
 _POSERS: dict = {}
 
 
-def _poser(n_vertices: int, seed: int, space: ShapeSpace) -> FastPoser:
-    key = (n_vertices, seed, space.key, id(space))
+def _poser(n_vertices: int, seed: int, space: ShapeSpace, keypoints: str = "coco") -> FastPoser:
+    """A cached poser of ``n_vertices`` random vertices (``seed``); ``keypoints``: "coco"
+    (Anny's regressor) or "detector" (where mediapipe puts them, :mod:`.detector_keypoints`)."""
+    key = (n_vertices, seed, space.key, id(space), keypoints)
     if key not in _POSERS:
         rng = np.random.default_rng(seed)
         ids = np.sort(rng.choice(body_model().n_vertices, min(n_vertices, body_model().n_vertices),
                                  replace=False))
         if len(_POSERS) >= 3:        # a few live side by side (the fitters' and the searches')
             _POSERS.pop(next(iter(_POSERS)))
-        _POSERS[key] = FastPoser(ids, space)
+        weights = None
+        if keypoints == "detector":
+            from .detector_keypoints import detector_regressor
+
+            weights = detector_regressor()
+        _POSERS[key] = FastPoser(ids, space, keypoint_weights=weights)
     return _POSERS[key]
 
 

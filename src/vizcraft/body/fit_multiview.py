@@ -99,7 +99,10 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
     views = [(ViewTerms(observations[v], s), cameras[v]) for v in seen]
     if len(views) < 2:
         raise ValueError(f"multi-view fitting needs the person in at least two views ({len(views)} seen)")
-    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    # mediapipe's keypoints are not Anny's anatomical joints; triangulated, the difference
+    # would go into the shape (the four-view benchmark's height 1.84 cm short, against 1.33)
+    detector = all(observations[v].source == "mediapipe" for v in seen)
+    poser = _poser(s.n_silhouette_vertices, s.seed, sp, "detector" if detector else "coco")
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
     if init is not None:
         z = torch.as_tensor(init.lam, dtype=dt) / sigma

@@ -146,7 +146,10 @@ class FastPoser:
     True
     """
 
-    def __init__(self, vertex_ids, space: ShapeSpace | None = None, model: BodyModel | None = None):
+    def __init__(self, vertex_ids, space: ShapeSpace | None = None, model: BodyModel | None = None,
+                 keypoint_weights: torch.Tensor | None = None):
+        """``keypoint_weights`` (23, V): the keypoint regressor (default Anny's COCO one; e.g.
+        :func:`~vizcraft.body.detector_keypoints.detector_regressor`)."""
         self.bm = bm = model or body_model()
         self.sp = sp = space or shape_space()
         self.rig = MainBones(bm)
@@ -164,7 +167,7 @@ class FastPoser:
         self._rest_mean, self._rest_dirs = rest_mean, rest_dirs
         self.subset = self.vertex_set(self.vertex_ids)
         # Keypoint bone moments m[j, b] = sum_v W[j, v] w[v, b] [v_v, 1], linear in lam.
-        W = bm._keypoints.regression_weights.to(dt)                        # (23, V)
+        W = (bm._keypoints.regression_weights if keypoint_weights is None else keypoint_weights).to(dt)  # (23, V)
         vb = self._dense_weights(torch.arange(bm.n_vertices))
         A = W[:, :, None] * vb[None]                                       # (23, V, J)
         ones = torch.ones(bm.n_vertices, 1, dtype=dt)
