@@ -40,11 +40,12 @@ def test_a_limb_the_local_tracker_loses_is_found_again(swing, tmp_path, record_p
     clip, path = swing
     settings = FitSettings(n_silhouette_vertices=2000, n_boundary_points=300)
     # the short per-frame schedule alone, then with the global search alone
+    # (the silhouette polish left out too: it would catch part of the arm by itself)
     local = track_video(FrameSource(path), shape_frames=3, settings=settings, search_threshold=None,
-                        recover_threshold=None)
+                        recover_threshold=None, polish_threshold=None)
     out = tmp_path / "t.npz"
     searched = track_video(FrameSource(path), output=out, shape_frames=3, settings=settings,
-                           recover_threshold=None)
+                           recover_threshold=None, polish_threshold=None)
     e_local, e_search = _wrist_errors(local, clip), _wrist_errors(searched, clip)
     record_property("run_summary", f"global search: left wrist error after the swing "
                     f"{e_local[SWING:].mean():.0f} px local only, {e_search[SWING:].mean():.1f} px with the search")

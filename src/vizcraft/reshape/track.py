@@ -69,15 +69,19 @@ FOLLOW_ITERATIONS = (0, 0, 15, 25)     # each frame from the previous one
 # After that, a frame whose fitted silhouette misses more of the person's mask than this
 # (1 - IoU) and 1.5 times the clip's usual miss has lost the outline: the keypoints and the
 # previous frame held it (in the benchmark's kick the torso sat 3-4 px off the mask's). Its
-# pose is polished against the silhouette alone, ten times the usual weight, pose only, and
-# kept if it overlaps the mask better. Over the 14-frame mocap test clip the worst IoU
-# against the truth went 0.866 -> 0.905 (x3, 60 iterations: 0.898; x1, 40: 0.887); over the
-# 30-frame benchmark clip 0.901 -> 0.920 with the same closure (0.570 / 0.755 against
-# 0.561 / 0.754). Relative to the clip's usual so that real footage, whose loose clothes and
+# pose is polished against the silhouette (ten times its usual weight, 120 iterations, pose
+# only) and kept if it overlaps the mask better. Over the 14-frame mocap test clip the worst
+# IoU against the truth went 0.866 -> 0.914 (x10 and 80 iterations: 0.905; x20, 60: 0.900;
+# x3, 60: 0.898; x1, 40: 0.887); over the 30-frame benchmark clip see benchmarks/RESULTS.md
+# (session 12). Relative to the clip's usual so that real footage, whose loose clothes and
 # hair keep every frame's IoU lower, polishes only the frames that drop.
 POLISH_MISS = 0.07
 POLISH_ITERATIONS = (0, 0, 0, 120)
 POLISH_SILHOUETTE_GAIN = 10.0
+# ... unless it moved the body off its detections: its keypoint energy may rise by this
+# factor at most (1.2-1.5 in the kick's polished frames; 2.0 and 3.1 where an arm raised at
+# once was the outline's odd part out and the polish took the wrist 6 px off the truth)
+POLISH_KEYPOINT_RISE = 1.75
 
 
 @dataclass(frozen=True)
@@ -632,12 +636,15 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 miss = silhouette_miss(fit, obs.mask)
                 if polish_gate.needs_refit(miss):
                     settings_k = follow if shape_phase else follow_fixed
+                    # the user's point tracks keep their say against the louder silhouette
+                    gain = POLISH_SILHOUETTE_GAIN
                     polished = fit_person(obs, replace(settings_k, iterations=POLISH_ITERATIONS, fit_shape=False,
-                                                       silhouette_weight=POLISH_SILHOUETTE_GAIN
-                                                       * settings_k.silhouette_weight),
+                                                       silhouette_weight=gain * settings_k.silhouette_weight,
+                                                       constraint_weight=gain * settings_k.constraint_weight),
                                           init=fit, points=points, smooth_to=prev, constraints=constrained(idx))
                     polished_miss = silhouette_miss(polished, obs.mask)
-                    if polished_miss < miss:
+                    if polished_miss < miss and (polished.losses.get("keypoints", 0.0)
+                                                 <= POLISH_KEYPOINT_RISE * fit.losses.get("keypoints", 0.0)):
                         fit, miss = polished, polished_miss
                         track.polished.append(idx)
                 polish_gate.record(miss)
