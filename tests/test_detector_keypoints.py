@@ -22,14 +22,7 @@ def test_the_shipped_regressor_predicts_the_detector_better_than_anatomy():
 
 def test_solving_keeps_weights_summing_to_one_and_fits_its_samples(tmp_path):
     samples = collect(n_bodies=1, poses_per_body=2, seed=7)
-    from vizcraft.body import detector_keypoints as dk
-
-    few = dk.MIN_SAMPLES
-    dk.MIN_SAMPLES = 4            # eight renders: enough for a fit to its own samples
-    try:
-        W = solve(samples)
-    finally:
-        dk.MIN_SAMPLES = few
+    W = solve(samples, min_samples=4)      # eight renders: enough for a fit to its own samples
     assert np.allclose(W.sum(1), 1.0, atol=1e-6)
     assert not ((W != 0) & (_coco_weights() == 0)).any()      # only on the COCO regressor's vertices
     assert np.nanmean(keypoint_errors(W, samples)[:, :17]) < np.nanmean(keypoint_errors(_coco_weights(), samples)[:, :17])

@@ -2,7 +2,7 @@
 calibrated on the project's own renders.
 
 Anny's COCO regressor gives anatomical joints; mediapipe, trained on people annotated by
-hand, puts the hips ~5 px higher and the ears ~7 px further out on a person 480 px tall.
+hand, puts the hips 4-7 px higher and the ears ~6 px further out on a person 480 px tall.
 Over the 17 body keypoints of 80 held-out renders (cameras all round, the detector's own
 mistakes included) the calibrated regressor is 7.0 px from the detections on average, the
 COCO one 8.2 px. A multi-view fit triangulates that difference into the body: with the COCO
@@ -16,7 +16,7 @@ detector on each render and solves, per keypoint, for weights on the COCO regres
 vertices (summing to one, a ridge towards the COCO weights, robust reweighting against the
 detector's gross mistakes) whose projections land on the detections. The result ships as
 ``data/mediapipe_keypoints.npz``; ``python -m vizcraft.body.detector_keypoints`` remakes it
-(~4 minutes).
+(~3 minutes).
 
 >>> W = detector_regressor()
 >>> tuple(W.shape), bool(torch.allclose(W.sum(1), torch.ones(len(W), dtype=W.dtype)))
@@ -52,7 +52,7 @@ class CalibrationSamples:
 
 
 def _coco_weights() -> np.ndarray:
-    return body_model()._keypoints.regression_weights.detach().numpy().astype(np.float64)
+    return body_model().keypoint_weights.detach().numpy().astype(np.float64)
 
 
 def _poses(rng: np.random.Generator, n: int, coefficients, motions) -> np.ndarray:
@@ -106,22 +106,25 @@ def collect(n_bodies: int = 16, poses_per_body: int = 10, seed: int = 0, motions
     return CalibrationSamples(support, np.array(uv), np.array(det), np.array(conf))
 
 
-def solve(samples: CalibrationSamples, ridge: float = 1.0, rounds: int = 6) -> np.ndarray:
+def solve(samples: CalibrationSamples, ridge: float = 1.0, rounds: int = 6,
+          min_samples: int = MIN_SAMPLES) -> np.ndarray:
     """(23, V) keypoint regressor: per keypoint, weights on the COCO regressor's vertices
     that sum to one and whose projections best land on the detections.
 
     Least squares in the weights' change ``d`` from the COCO weights ``w0`` (the projection
     of a weighted vertex sum is the weighted sum of projections for these near-orthographic
     views): ``min |A (w0 + d) - b|^2 + ridge * S |d|^2`` subject to the row summing to the
-    COCO row's sum (1; the COCO weights below 1e-6 are left out), solved through its KKT system, then reweighted ``rounds`` times (Cauchy, at 3x the median
-    residual) so that the detector's swaps and misses do not pull.
+    COCO row's sum (1; the COCO weights below 1e-6 are left out), solved through its KKT
+    system, then reweighted ``rounds`` times (Cauchy, at 3x the median residual) so that
+    the detector's swaps and misses do not pull. A keypoint detected confidently fewer than
+    ``min_samples`` times keeps its COCO weights.
     """
     W0 = _coco_weights()
     W = W0.copy()
     pos = {int(v): i for i, v in enumerate(samples.vertex_ids)}
     for j in range(len(KEYPOINTS)):
         ok = samples.confidence[:, j] > MIN_CONFIDENCE
-        if ok.sum() < MIN_SAMPLES:
+        if ok.sum() < min_samples:
             continue
         cand = np.flatnonzero(W0[j] > 1e-6)
         A = samples.uv[ok][:, [pos[int(v)] for v in cand], :].astype(np.float64)     # (S, C, 2)
@@ -168,13 +171,17 @@ def detector_regressor() -> torch.Tensor:
     """(23, V) weights: where mediapipe puts each keypoint, as a vertex combination of Anny's
     topology (the model's dtype). Raises ValueError when the shipped file does not fit it."""
     bm = body_model()
-    with np.load(REGRESSOR_FILE) as z:
-        shape = tuple(int(x) for x in z["shape"])
-        if shape != (len(KEYPOINTS), bm.n_vertices):
-            raise ValueError(f"{REGRESSOR_FILE}: a {shape} regressor for a body of "
-                             f"{bm.n_vertices} vertices; remake it (python -m vizcraft.body.detector_keypoints)")
-        W = np.zeros(shape)
-        W[z["rows"], z["cols"]] = z["values"]
+    remake = "remake it (python -m vizcraft.body.detector_keypoints)"
+    try:
+        with np.load(REGRESSOR_FILE) as z:
+            shape = tuple(int(x) for x in z["shape"])
+            rows, cols, values = z["rows"], z["cols"], z["values"]
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{REGRESSOR_FILE}: not a readable keypoint regressor ({e}); {remake}") from e
+    if shape != (len(KEYPOINTS), bm.n_vertices):
+        raise ValueError(f"{REGRESSOR_FILE}: a {shape} regressor for a body of {bm.n_vertices} vertices; {remake}")
+    W = np.zeros(shape)
+    W[rows, cols] = values
     return torch.as_tensor(W, dtype=bm.dtype)
 
 
@@ -198,6 +205,15 @@ def main(argv=None) -> None:
     ap.add_argument("-o", "--output", type=Path, default=REGRESSOR_FILE)
     args = ap.parse_args(argv)
     motions = args.motion or [m for m in default if m.is_file()]
+    from .mocap import BVHError, load_bvh
+
+    for m in motions:           # every file read before the minutes of rendering start
+        try:
+            load_bvh(m)
+        except BVHError as e:
+            ap.error(str(e))
+    if args.bodies < 1 or args.poses < 1:
+        ap.error("--bodies and --poses must be at least 1")
     bar = tqdm(total=args.bodies, desc="rendering and detecting", unit="body")
     W, samples = calibrate(args.bodies, args.poses, args.seed, motions,
                            progress=lambda done, total: bar.update(done - bar.n))

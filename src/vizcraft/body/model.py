@@ -220,6 +220,11 @@ class BodyModel:
         """The 23 keypoints (B, 23, 3) regressed from any posed vertices of this topology."""
         return self._keypoints({"vertices": vertices_y_up})
 
+    @property
+    def keypoint_weights(self) -> torch.Tensor:
+        """(23, V) the COCO keypoint regressor: each keypoint a weighted sum of vertices."""
+        return self._keypoints.regression_weights
+
 
 @functools.lru_cache(maxsize=1)
 def body_model() -> BodyModel:

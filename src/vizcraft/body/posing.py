@@ -167,7 +167,7 @@ class FastPoser:
         self._rest_mean, self._rest_dirs = rest_mean, rest_dirs
         self.subset = self.vertex_set(self.vertex_ids)
         # Keypoint bone moments m[j, b] = sum_v W[j, v] w[v, b] [v_v, 1], linear in lam.
-        W = (bm._keypoints.regression_weights if keypoint_weights is None else keypoint_weights).to(dt)  # (23, V)
+        W = (bm.keypoint_weights if keypoint_weights is None else keypoint_weights).to(dt)   # (23, V)
         vb = self._dense_weights(torch.arange(bm.n_vertices))
         A = W[:, :, None] * vb[None]                                       # (23, V, J)
         ones = torch.ones(bm.n_vertices, 1, dtype=dt)

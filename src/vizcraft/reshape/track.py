@@ -148,6 +148,23 @@ def silhouette_miss(fit: BodyFit, mask: np.ndarray, max_height: int = 400) -> fl
     return 1.0 - float((sil & mask).sum()) / max(1, int((sil | mask).sum()))
 
 
+def polish_silhouette(fit: BodyFit, obs, settings: FitSettings, miss: float, points=None,
+                      smooth_to: BodyFit | None = None, constraints=None) -> tuple[BodyFit, float] | None:
+    """``fit``'s pose refitted against the silhouette (:data:`POLISH_SILHOUETTE_GAIN` times
+    its weight in ``settings``, :data:`POLISH_ITERATIONS`, the shape held) and its miss, or
+    None when that overlaps ``obs.mask`` no better than ``miss`` or moved the body off its
+    detections (keypoint energy up more than :data:`POLISH_KEYPOINT_RISE` times)."""
+    gain = POLISH_SILHOUETTE_GAIN
+    # the user's point tracks keep their say against the louder silhouette
+    polished = fit_person(obs, replace(settings, iterations=POLISH_ITERATIONS, fit_shape=False,
+                                       silhouette_weight=gain * settings.silhouette_weight,
+                                       constraint_weight=gain * settings.constraint_weight),
+                          init=fit, points=points, smooth_to=smooth_to, constraints=constraints)
+    polished_miss = silhouette_miss(polished, obs.mask)
+    rise_ok = polished.losses.get("keypoints", 0.0) <= POLISH_KEYPOINT_RISE * fit.losses.get("keypoints", 0.0)
+    return (polished, polished_miss) if polished_miss < miss and rise_ok else None
+
+
 def energy_without_features(fit, settings: FitSettings) -> float:
     """A fit's total energy less its feature-track term: refits leave that term out (the
     features of a fast limb are the least reliable), so a fit and its refit compare on the rest."""
@@ -635,17 +652,10 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             if prev is not None and obs.mask is not None and polish_gate.floor is not None:
                 miss = silhouette_miss(fit, obs.mask)
                 if polish_gate.needs_refit(miss):
-                    settings_k = follow if shape_phase else follow_fixed
-                    # the user's point tracks keep their say against the louder silhouette
-                    gain = POLISH_SILHOUETTE_GAIN
-                    polished = fit_person(obs, replace(settings_k, iterations=POLISH_ITERATIONS, fit_shape=False,
-                                                       silhouette_weight=gain * settings_k.silhouette_weight,
-                                                       constraint_weight=gain * settings_k.constraint_weight),
-                                          init=fit, points=points, smooth_to=prev, constraints=constrained(idx))
-                    polished_miss = silhouette_miss(polished, obs.mask)
-                    if polished_miss < miss and (polished.losses.get("keypoints", 0.0)
-                                                 <= POLISH_KEYPOINT_RISE * fit.losses.get("keypoints", 0.0)):
-                        fit, miss = polished, polished_miss
+                    polished = polish_silhouette(fit, obs, follow if shape_phase else follow_fixed, miss,
+                                                 points=points, smooth_to=prev, constraints=constrained(idx))
+                    if polished is not None:
+                        fit, miss = polished
                         track.polished.append(idx)
                 polish_gate.record(miss)
             if search_threshold is not None:
