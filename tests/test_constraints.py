@@ -100,6 +100,10 @@ def test_tracking_follows_the_users_linked_point_track(clip_and_hand, tmp_path, 
     steered = track_video(FrameSource(path), shape_frames=3, settings=settings, constraints=constraints)
     assert set(steered.attached) == {"hand"}            # the link continues the same track
     vertex = steered.attached["hand"]
+    # the vertex under the user's first point, of the whole mesh: the fitter's sample
+    # lies ~3 cm apart, and attaching to its nearest would pull the body by the gap
+    first = steered.fit(0)
+    assert np.linalg.norm(first.project(first.vertices[vertex:vertex + 1])[0] - points[0]) < 1.5
     e_free, e_steered = _follow_error(free, points, vertex), _follow_error(steered, points, vertex)
     record_property("run_summary", f"constraints: hand vertex to the user's point, frames 3-7: "
                     f"{np.median(e_free[2:]):.1f} px without, {np.median(e_steered[2:]):.1f} px with")

@@ -165,14 +165,35 @@ def robust_point_energy(uv: torch.Tensor, target: torch.Tensor, h_px: float, sig
     return (r2 / (r2 + sigma ** 2)).mean()
 
 
-def tracked_vertex_set(poser: FastPoser, *positions) -> tuple[torch.Tensor, dict | None]:
-    """``(positions, vertex_set)``: positions in the poser's subset (arrays, concatenated)
-    that feature tracks or constraints hold, and their :meth:`FastPoser.vertex_set` (None
-    when there are none) - before the silhouette stage only these vertices need posing
-    (skinning the whole sample costs more than the rest of such an iteration)."""
-    held = torch.cat([torch.as_tensor(np.asarray(p, np.int64)) for p in positions]
-                     or [torch.zeros(0, dtype=torch.int64)])
-    return held, (poser.vertex_set(poser.vertex_ids[held]) if len(held) else None)
+def tracked_vertex_set(poser: FastPoser, *vertex_ids) -> dict | None:
+    """One :meth:`FastPoser.vertex_set` of the mesh vertices (arrays of ids, concatenated in
+    order) that feature tracks or constraints hold, or None when there are none. It is posed
+    as the poser's ``extra`` vertices in every stage: alone before the silhouette stage
+    (skinning the whole sample costs more than the rest of such an iteration), after the
+    outline's from then on (:class:`HeldWithOutline`)."""
+    ids = [np.asarray(v, np.int64) for v in vertex_ids if len(v)]
+    return poser.vertex_set(np.concatenate(ids)) if ids else None
+
+
+class HeldWithOutline:
+    """The outline's vertex set followed by the held one (:func:`tracked_vertex_set`), as
+    one set to pose in one call from the silhouette stage on. The joined set is made again
+    only when the outline's changes, so the poser's per-set cache keeps serving it."""
+
+    def __init__(self, held: dict | None):
+        self.held, self.of, self.joined = held, None, None
+
+    def __call__(self, outline: dict | None) -> tuple[dict | None, int]:
+        """``(the set to pose, how many of its vertices are the outline's)``."""
+        if self.held is None or outline is None:
+            return (outline if self.held is None else self.held), (0 if outline is None else len(outline["ids"]))
+        if self.of is not outline:
+            a, b = outline, self.held
+            self.of = outline
+            self.joined = {"ids": torch.cat([a["ids"], b["ids"]]), "mean": torch.cat([a["mean"], b["mean"]]),
+                           "dirs": torch.cat([a["dirs"], b["dirs"]], 1),
+                           "weights": torch.cat([a["weights"], b["weights"]])}
+        return self.joined, len(outline["ids"])
 
 
 class single_thread:
@@ -298,8 +319,9 @@ def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
     ``progress(done, total)``: called every iteration; ``points``: ``(k, uv)`` - positions
     in :func:`fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2) (KLT feature
     tracks); ``smooth_to``: a fit whose pose and camera this one should stay near (temporal
-    smoothness); ``constraints``: ``(k, uv)`` like ``points``, the user's point tracks,
-    weighted by ``settings.constraint_weight``.
+    smoothness); ``constraints``: ``(v, uv)``, the user's point tracks: mesh vertex ids
+    (k,) of any of the model's vertices (the one under the user's point, not the nearest
+    of the sample, which lies up to ~4 cm away), weighted by ``settings.constraint_weight``.
     """
     with single_thread():
         return _fit_person(obs, settings, space, init, progress, points, smooth_to, constraints)
@@ -497,23 +519,25 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     def current_camera():
         return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
 
-    held, held_set = tracked_vertex_set(poser, *([pt_idx] if points is not None else []),
-                                        *([c_idx] if constraints is not None else []))
+    n_pts = len(pt_idx) if points is not None else 0
+    held_set = tracked_vertex_set(poser, *([poser.vertex_ids[pt_idx]] if points is not None else []),
+                                  *([c_idx] if constraints is not None else []))
+    with_outline = HeldWithOutline(held_set)
 
     def energy(stage: int):
         off = off_n * h_px
         if stage >= 3:
-            extra = outline.vertices(posed, stage, rot, current_camera)[0] if outline else None
+            extra, n_outline = with_outline(outline.vertices(posed, stage, rot, current_camera)[0]
+                                            if outline else None)
             out = posed(stage, rot, extra)
-            tracked = out["vertices"][0, held] if len(held) else None
         else:
-            extra = None
+            n_outline = 0
             out = posed(stage, rot, held_set, vertices=False)
-            tracked = out["extra"][0] if held_set is not None else None
+        tracked = out["extra"][0, n_outline:] if held_set is not None else None
         scale = torch.exp(log_s)
         kp2 = scale * out["keypoints"][0, :, :2] * flip + off
         uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
-        uv_outline = scale * out["extra"][0, :, :2] * flip + off if extra is not None else None
+        uv_outline = scale * out["extra"][0, :n_outline, :2] * flip + off if n_outline else None
         e, terms = view.energy(kp2, uv, stage, uv_outline)
         if depth is not None:
             target, known, hips = depth
@@ -523,12 +547,12 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             e = e + s.depth_weight * e_d
             terms["depth"] = float(e_d.detach())
         if points is not None and len(points[0]):
-            uvp = scale * tracked[:len(pt_idx), :2] * flip + off
+            uvp = scale * tracked[:n_pts, :2] * flip + off
             e_pts = robust_point_energy(uvp, pt_uv, h_px, s.point_sigma)
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
         if constraints is not None:
-            uvc = scale * tracked[len(held) - len(c_idx):, :2] * flip + off
+            uvc = scale * tracked[n_pts:, :2] * flip + off
             # robust at a quarter of the keypoint scale: the user's points are exact
             e_c = robust_point_energy(uvc, c_uv, h_px, 0.25 * s.keypoint_sigma)
             e = e + s.constraint_weight * e_c

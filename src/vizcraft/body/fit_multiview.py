@@ -18,8 +18,8 @@ import torch
 
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import (FitSettings, Outline, ViewTerms, _poser, add_body_priors, held_shape_poser,
-                  robust_point_energy, run_stages, single_thread, tracked_vertex_set)
+from .fit import (FitSettings, HeldWithOutline, Outline, ViewTerms, _poser, add_body_priors,
+                  held_shape_poser, robust_point_energy, run_stages, single_thread, tracked_vertex_set)
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -81,9 +81,10 @@ def fit_multiview(observations: list[PersonObservation | None], cameras: list[Pi
     near, weighted by ``settings.temporal_weight`` as in monocular tracking (translation in
     units of 10 cm). ``points``: per view, None or ``(k, uv)`` - positions in
     :func:`~vizcraft.body.fit.fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2)
-    in that view (KLT feature tracks, robust as in monocular tracking). ``constraints``: the
-    same per view, the user's point tracks (weighted by ``settings.constraint_weight``, robust
-    at a quarter of the keypoint scale, as in monocular tracking).
+    in that view (KLT feature tracks, robust as in monocular tracking). ``constraints``: per
+    view, None or ``(v, uv)``, the user's point tracks: mesh vertex ids (k,) of any of the
+    model's vertices (weighted by ``settings.constraint_weight``, robust at a quarter of the
+    keypoint scale, as in monocular tracking).
     """
     with single_thread():
         return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape,
@@ -129,18 +130,22 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
         prev_trans = torch.as_tensor(smooth_to.translation, dtype=dt)
 
     # feature tracks and the user's points: one vertex set over the views (posed alone
-    # before the silhouette stage); (view, slice of the set, pixels, weight, robust scale)
+    # before the silhouette stage, after the outline's from it on); (view, slice of the set,
+    # pixels, weight, robust scale). Feature tracks hold positions in the sample, the user's
+    # points any mesh vertex.
     tracks, ids, start = [], [], 0
     for per_view, weight, robust in ((points, s.point_weight, s.point_sigma),
                                      (constraints, s.constraint_weight, 0.25 * s.keypoint_sigma)):
         for k, v in enumerate(seen):
             if per_view is not None and per_view[v] is not None and len(per_view[v][0]):
-                ids.append(per_view[v][0])
+                held = np.asarray(per_view[v][0], np.int64)
+                ids.append(poser.vertex_ids.numpy()[held] if per_view is points else held)
                 tracks.append((k, slice(start, start + len(ids[-1])),
                                torch.as_tensor(np.asarray(per_view[v][1], float), dtype=dt), weight, robust,
                                "points" if per_view is points else "constraints"))
                 start += len(ids[-1])
-    held, held_set = tracked_vertex_set(poser, *ids)
+    held_set = tracked_vertex_set(poser, *ids)
+    with_outline = HeldWithOutline(held_set)
 
     posed = held_shape_poser(poser, z, sigma, s)
     with_mask = [v for v in views if v[0].use_sil]
@@ -152,21 +157,22 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
         return [(c, t) for _, c in with_mask]
 
     def energy(stage):
-        extra, slices = outline.vertices(posed, stage, rot, current_cameras) \
+        outline_set, slices = outline.vertices(posed, stage, rot, current_cameras) \
             if stage >= 3 and outline else (None, [])
         # the vertices only for the silhouette stage (keypoints and feature tracks before it)
         if stage >= 3:
+            extra, n_outline = with_outline(outline_set)
             out = posed(stage, rot, extra)
             verts = out["vertices"][0] + trans
-            tracked = verts[held] if len(held) else None
         else:
+            n_outline = 0
             out = posed(stage, rot, held_set, vertices=False)
             verts = None
-            tracked = out["extra"][0] + trans if held_set is not None else None
+        tracked = out["extra"][0, n_outline:] + trans if held_set is not None else None
         kps = out["keypoints"][0] + trans
         outline_of = {}
         for (view, cam), part in zip(with_mask, slices):
-            if part is not None and extra is not None:
+            if part is not None and outline_set is not None:
                 outline_of[id(view)] = _project(out["extra"][0, part] + trans, cam)
         e = 0.0
         terms: dict = {}

@@ -47,8 +47,8 @@ __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multivie
 
 log = logging.getLogger(__name__)
 MULTIVIEW_TRACK_VERSION = 1
-# a constraint marked in several views attaches to a sampled vertex at most this far (m)
-# from its triangulated point (the 2,000 sampled vertices lie ~3 cm apart)
+# a constraint marked in several views attaches to the mesh vertex nearest its triangulated
+# point if that is at most this far (m) from it (the user's clicks, the body's fit)
 ATTACH_MAX_M = 0.06
 
 
@@ -488,20 +488,21 @@ class _UserPoints:
     :class:`~vizcraft.reshape.constraints.MultiViewConstraints`, or None), attached to the
     tracked body: ``attach(k, idx)`` after each tracked frame, ``at(idx)`` for the fitter."""
 
-    def __init__(self, constraints, mv: MultiViewInput, vids: np.ndarray, track: MultiViewTrack):
+    def __init__(self, constraints, mv: MultiViewInput, track: MultiViewTrack):
         if constraints is not None:
             unknown = set(constraints.views) - set(mv.names)
             if unknown:
                 raise MultiViewError(f"{constraints.source}: camera(s) {', '.join(sorted(unknown))} are not views "
                                      f"of {mv.folder}")
-        self.constraints, self.mv, self.vids, self.track = constraints, mv, vids, track
-        self.attached: dict[str, int] = {}         # name -> position in vids
+        self.constraints, self.mv, self.track = constraints, mv, track
+        self.attached: dict[str, int] = {}         # name -> the mesh vertex it moves
 
     def attach(self, k: int, idx: int) -> None:
         """Attach the names that start in frame ``idx`` (position ``k``) to the tracked body:
-        a name marked in two or more views to the sampled vertex nearest its triangulated
-        point, one marked in a single view to the front-facing vertex under it there."""
-        c, mv, vids = self.constraints, self.mv, self.vids
+        a name marked in two or more views to the mesh vertex nearest its triangulated point,
+        one marked in a single view to the front-facing vertex under it there (any of the
+        mesh's, ~1 cm apart: the fitter's sample lies ~3 cm apart)."""
+        c, mv = self.constraints, self.mv
         if c is None:
             return
         marks: dict[str, list] = {}
@@ -513,7 +514,7 @@ class _UserPoints:
             body = self.track.fit(k, seen_in[0][0])
             if len(seen_in) >= 2:
                 X = triangulate([np.array([xy], float) for _, xy in seen_in], [mv.cameras[v] for v, _ in seen_in])
-                d = np.linalg.norm(body.vertices[vids] - X, axis=1)
+                d = np.linalg.norm(body.vertices - X, axis=1)
                 if d.min() <= ATTACH_MAX_M:
                     self._keep(point, int(np.argmin(d)))
                     continue
@@ -521,19 +522,19 @@ class _UserPoints:
                             "attached in camera %s alone", c.source, point, idx,
                             ", ".join(mv.names[v] for v, _ in seen_in), 1000 * d.min(), mv.names[seen_in[0][0]])
             v, xy = seen_in[0]
-            ids, ok = attach_features(np.array([xy], float), body, vids, max_px=0.03 * body.height_px)
+            ids, ok = attach_features(np.array([xy], float), body, np.arange(len(body.vertices)),
+                                      max_px=0.03 * body.height_px)
             if ok[0]:
                 self._keep(point, int(ids[0]))
             else:
                 log.warning("%s: camera %s, track %r, frame %d: no front-facing body point under %s",
                             c.source, mv.names[v], point, idx, xy)
 
-    def _keep(self, point: str, position: int) -> None:
-        self.attached[point] = position
-        self.track.attached[point] = int(self.vids[position])
+    def _keep(self, point: str, vertex: int) -> None:
+        self.attached[point] = self.track.attached[point] = vertex
 
     def at(self, idx: int):
-        """Per view, ``(positions in vids, pixels)`` of the attached names' points in frame
+        """Per view, ``(mesh vertex ids, pixels)`` of the attached names' points in frame
         ``idx`` (None for a view without any), or None when no view has one."""
         if self.constraints is None:
             return None
@@ -598,7 +599,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                          person)
     sched = tracking_schedules(settings)
     vids = fit_vertex_ids(sched.first)
-    user_points = _UserPoints(constraints, mv, vids, track)
+    user_points = _UserPoints(constraints, mv, track)
     for k in range(track.done):         # resuming: the names attached before
         if track.ok[k]:
             user_points.attach(k, int(frames_idx[k]))

@@ -573,15 +573,18 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     track.notes = summarize_notices(dets.notices)
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
-    attached: dict[str, int] = {}       # constraint track -> position in vids
+    attached: dict[str, int] = {}       # constraint track -> the mesh vertex it moves
+    every_vertex = np.arange(body_model().n_vertices)
 
     def attach(fit: BodyFit, idx: int):
         for name, xy in (constraints.at(idx).items() if constraints is not None else ()):
             if name not in attached:
-                ids, ok_pt = attach_features(np.array([xy], float), fit, vids, max_px=0.03 * fit.height_px)
+                # the vertex under the point among all the mesh's (~1 cm apart): the nearest
+                # of the fitter's sample lies up to ~4 cm (13 px in a 600 px frame) away, and
+                # the track would pull the body by that much from its first frame on
+                ids, ok_pt = attach_features(np.array([xy], float), fit, every_vertex, max_px=0.03 * fit.height_px)
                 if ok_pt[0]:
-                    attached[name] = int(ids[0])
-                    track.attached[name] = int(vids[ids[0]])
+                    attached[name] = track.attached[name] = int(ids[0])
                 else:
                     log.warning("%s: track %r, frame %d: no front-facing body point under %s; "
                                 "the track starts at its next frame", constraints.source, name, idx, xy)
