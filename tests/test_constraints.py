@@ -100,10 +100,11 @@ def test_tracking_follows_the_users_linked_point_track(clip_and_hand, tmp_path, 
     steered = track_video(FrameSource(path), shape_frames=3, settings=settings, constraints=constraints)
     assert set(steered.attached) == {"hand"}            # the link continues the same track
     vertex = steered.attached["hand"]
-    # the vertex under the user's first point, of the whole mesh: the fitter's sample
-    # lies ~3 cm apart, and attaching to its nearest would pull the body by the gap
+    # the vertex under the user's first point, of the whole mesh (the fitter's sample lies
+    # ~3 cm apart, and attaching to its nearest pulled the body by the gap), held there in
+    # that frame too: the refit of the shape frames used to throw the arm 14-20 px off it
     first = steered.fit(0)
-    assert np.linalg.norm(first.project(first.vertices[vertex:vertex + 1])[0] - points[0]) < 1.5
+    assert np.linalg.norm(first.project(first.vertices[vertex:vertex + 1])[0] - points[0]) < 1.0
     e_free, e_steered = _follow_error(free, points, vertex), _follow_error(steered, points, vertex)
     record_property("run_summary", f"constraints: hand vertex to the user's point, frames 3-7: "
                     f"{np.median(e_free[2:]):.1f} px without, {np.median(e_steered[2:]):.1f} px with")
@@ -111,6 +112,7 @@ def test_tracking_follows_the_users_linked_point_track(clip_and_hand, tmp_path, 
     assert np.median(e_free[2:]) > 0.6 * SHIFT            # the detector keeps the hand where it is
     assert np.median(e_steered[2:]) < 0.35 * SHIFT        # the user's track moves it
     assert e_steered[3:].max() < 0.5 * SHIFT              # also after the link
+    assert e_steered.max() < 2.0                          # in every frame, the shape frames' too
 
 
 def test_cli_track_takes_a_constraints_file(clip_and_hand, tmp_path):

@@ -160,9 +160,22 @@ def _charbonnier(d2: torch.Tensor, eps: float) -> torch.Tensor:
 def robust_point_energy(uv: torch.Tensor, target: torch.Tensor, h_px: float, sigma: float) -> torch.Tensor:
     """Mean Geman-McClure cost of projected points ``uv`` (N, 2) against pixels ``target``
     (N, 2), distances in units of the person's pixel height ``h_px``, robust scale ``sigma``
-    (feature tracks and the user's point constraints)."""
+    (the KLT feature tracks: a wrong track stops mattering)."""
     r2 = ((uv - target) ** 2).sum(-1) / h_px ** 2
     return (r2 / (r2 + sigma ** 2)).mean()
+
+
+def constraint_energy(uv: torch.Tensor, target: torch.Tensor, h_px: float, s: FitSettings) -> torch.Tensor:
+    """Mean cost of the user's point tracks: the model points ``uv`` (N, 2) against the
+    user's pixels ``target`` (N, 2), as a smooth L1 of the distance in units of a quarter of
+    the keypoints' robust scale (``s.keypoint_sigma``, a fraction of the person's pixel
+    height ``h_px``), i.e. ~1 at 1 % of the height. Not redescending like the feature tracks'
+    term: the user's points are exact, so a point far off must still pull. (A Geman-McClure
+    well this narrow, at the weight the user's points get, threw a refit started at the
+    optimum off it: Adam's first steps leave the well, the well's steep gradients have
+    inflated Adam's step normalisation, and the limb then stays 20 px off.)"""
+    d2 = ((uv - target) ** 2).sum(-1) / h_px ** 2
+    return (_charbonnier(d2, 1.0 / h_px) / (0.25 * s.keypoint_sigma)).mean()
 
 
 def tracked_vertex_set(poser: FastPoser, *vertex_ids) -> dict | None:
@@ -321,7 +334,8 @@ def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
     tracks); ``smooth_to``: a fit whose pose and camera this one should stay near (temporal
     smoothness); ``constraints``: ``(v, uv)``, the user's point tracks: mesh vertex ids
     (k,) of any of the model's vertices (the one under the user's point, not the nearest
-    of the sample, which lies up to ~4 cm away), weighted by ``settings.constraint_weight``.
+    of the sample, which lies up to ~4 cm away), costed by :func:`constraint_energy` and
+    weighted by ``settings.constraint_weight``.
     """
     with single_thread():
         return _fit_person(obs, settings, space, init, progress, points, smooth_to, constraints)
@@ -553,8 +567,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
             terms["points"] = float(e_pts.detach())
         if constraints is not None:
             uvc = scale * tracked[n_pts:, :2] * flip + off
-            # robust at a quarter of the keypoint scale: the user's points are exact
-            e_c = robust_point_energy(uvc, c_uv, h_px, 0.25 * s.keypoint_sigma)
+            e_c = constraint_energy(uvc, c_uv, h_px, s)
             e = e + s.constraint_weight * e_c
             terms["constraints"] = float(e_c.detach())
         if smooth_to is not None:

@@ -19,7 +19,8 @@ import torch
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
 from .fit import (FitSettings, HeldWithOutline, Outline, ViewTerms, _poser, add_body_priors,
-                  held_shape_poser, robust_point_energy, run_stages, single_thread, tracked_vertex_set)
+                  constraint_energy, held_shape_poser, robust_point_energy, run_stages, single_thread,
+                  tracked_vertex_set)
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -83,8 +84,8 @@ def fit_multiview(observations: list[PersonObservation | None], cameras: list[Pi
     :func:`~vizcraft.body.fit.fit_vertex_ids` (k,) that must project to pixels ``uv`` (k, 2)
     in that view (KLT feature tracks, robust as in monocular tracking). ``constraints``: per
     view, None or ``(v, uv)``, the user's point tracks: mesh vertex ids (k,) of any of the
-    model's vertices (weighted by ``settings.constraint_weight``, robust at a quarter of the
-    keypoint scale, as in monocular tracking).
+    model's vertices (weighted by ``settings.constraint_weight``, costed by
+    :func:`~vizcraft.body.fit.constraint_energy` as in monocular tracking).
     """
     with single_thread():
         return _fit(observations, cameras, settings or FitSettings(), space or shape_space(), init, shape,
@@ -131,11 +132,12 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
 
     # feature tracks and the user's points: one vertex set over the views (posed alone
     # before the silhouette stage, after the outline's from it on); (view, slice of the set,
-    # pixels, weight, robust scale). Feature tracks hold positions in the sample, the user's
+    # pixels, weight, robust scale: None for the user's points, whose cost is
+    # constraint_energy's). Feature tracks hold positions in the sample, the user's
     # points any mesh vertex.
     tracks, ids, start = [], [], 0
     for per_view, weight, robust in ((points, s.point_weight, s.point_sigma),
-                                     (constraints, s.constraint_weight, 0.25 * s.keypoint_sigma)):
+                                     (constraints, s.constraint_weight, None)):
         for k, v in enumerate(seen):
             if per_view is not None and per_view[v] is not None and len(per_view[v][0]):
                 held = np.asarray(per_view[v][0], np.int64)
@@ -184,7 +186,9 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
                 terms[k] = terms.get(k, 0.0) + v / len(views)
         for k, part, target, weight, robust, name in tracks:
             view, cam = views[k]
-            e_pts = robust_point_energy(_project(tracked[part], cam), target, view.h_px, robust)
+            uv = _project(tracked[part], cam)
+            e_pts = (robust_point_energy(uv, target, view.h_px, robust) if robust is not None
+                     else constraint_energy(uv, target, view.h_px, s))
             e = e + weight * e_pts / len(views)
             terms[name] = terms.get(name, 0.0) + float(e_pts.detach()) / len(views)
         if smooth_to is not None:
