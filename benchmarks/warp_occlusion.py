@@ -24,6 +24,7 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}      # the video benchmark's
 WIDTH, HEIGHT = 480, 600
@@ -112,8 +113,6 @@ def main() -> None:
     miss = np.linalg.norm(back - src[over], axis=1)
     motion = dst - src
     # the torso's motion under each arm point: the nearest torso vertex in the image
-    from scipy.spatial import cKDTree
-
     _, near = cKDTree(src[torso]).query(src[over])
     inherit = np.linalg.norm(motion[torso][near] - motion[over], axis=1)
     result["arm_over_torso"] = {

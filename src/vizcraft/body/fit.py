@@ -190,22 +190,20 @@ def tracked_vertex_set(poser: FastPoser, *vertex_ids) -> dict | None:
 
 class HeldWithOutline:
     """The outline's vertex set followed by the held one (:func:`tracked_vertex_set`), as
-    one set to pose in one call from the silhouette stage on. The joined set is made again
-    only when the outline's changes, so the poser's per-set cache keeps serving it."""
+    one :meth:`FastPoser.vertex_set` to pose in one call from the silhouette stage on. The
+    joined set is made again only when the outline's changes, so the poser's per-set cache
+    keeps serving it."""
 
-    def __init__(self, held: dict | None):
-        self.held, self.of, self.joined = held, None, None
+    def __init__(self, poser: FastPoser, held: dict | None):
+        self.poser, self.held, self.of, self.joined = poser, held, None, None
 
     def __call__(self, outline: dict | None) -> tuple[dict | None, int]:
         """``(the set to pose, how many of its vertices are the outline's)``."""
         if self.held is None or outline is None:
             return (outline if self.held is None else self.held), (0 if outline is None else len(outline["ids"]))
         if self.of is not outline:
-            a, b = outline, self.held
             self.of = outline
-            self.joined = {"ids": torch.cat([a["ids"], b["ids"]]), "mean": torch.cat([a["mean"], b["mean"]]),
-                           "dirs": torch.cat([a["dirs"], b["dirs"]], 1),
-                           "weights": torch.cat([a["weights"], b["weights"]])}
+            self.joined = self.poser.vertex_set(torch.cat([outline["ids"], self.held["ids"]]))
         return self.joined, len(outline["ids"])
 
 
@@ -536,7 +534,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     n_pts = len(pt_idx) if points is not None else 0
     held_set = tracked_vertex_set(poser, *([poser.vertex_ids[pt_idx]] if points is not None else []),
                                   *([c_idx] if constraints is not None else []))
-    with_outline = HeldWithOutline(held_set)
+    with_outline = HeldWithOutline(poser, held_set)
 
     def energy(stage: int):
         off = off_n * h_px

@@ -147,7 +147,7 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
                                "points" if per_view is points else "constraints"))
                 start += len(ids[-1])
     held_set = tracked_vertex_set(poser, *ids)
-    with_outline = HeldWithOutline(held_set)
+    with_outline = HeldWithOutline(poser, held_set)
 
     posed = held_shape_poser(poser, z, sigma, s)
     with_mask = [v for v in views if v[0].use_sil]

@@ -522,8 +522,7 @@ class _UserPoints:
                             "attached in camera %s alone", c.source, point, idx,
                             ", ".join(mv.names[v] for v, _ in seen_in), 1000 * d.min(), mv.names[seen_in[0][0]])
             v, xy = seen_in[0]
-            ids, ok = attach_features(np.array([xy], float), body, np.arange(len(body.vertices)),
-                                      max_px=0.03 * body.height_px)
+            ids, ok = attach_features(np.array([xy], float), body, max_px=0.03 * body.height_px)
             if ok[0]:
                 self._keep(point, int(ids[0]))
             else:

@@ -295,15 +295,19 @@ def klt_step(grey_prev: np.ndarray, grey: np.ndarray, mask_prev: np.ndarray | No
     return p0[good, 0].astype(float), p1[good, 0].astype(float)
 
 
-def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray, max_px: float = 4.0):
-    """Positions in ``vertex_ids`` of the front-facing fitted vertex under each point, and a
-    mask of the points that found one within ``max_px``. Where parts overlap (a hand in front
-    of the thigh) the point belongs to the nearest to the camera of the vertices within a
-    couple of pixels of it, not merely the closest in the image."""
+def attach_features(points: np.ndarray, fit: BodyFit, vertex_ids: np.ndarray | None = None,
+                    max_px: float = 4.0):
+    """Positions in ``vertex_ids`` (None: every vertex of the mesh, so the positions are
+    vertex ids) of the front-facing fitted vertex under each point, and a mask of the points
+    that found one within ``max_px``. Where parts overlap (a hand in front of the thigh) the
+    point belongs to the nearest to the camera of the vertices within a couple of pixels of
+    it, not merely the closest in the image."""
     from scipy.spatial import cKDTree
 
     from ..render.human import vertex_normals
 
+    if vertex_ids is None:
+        vertex_ids = np.arange(len(fit.vertices))
     if len(points) == 0:
         return np.zeros(0, int), np.zeros(0, bool)
     normals = vertex_normals(fit.vertices, body_model().faces)[vertex_ids]
@@ -574,7 +578,6 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     if constraints is not None:
         constraints.check_image(source.info.width, source.info.height)
     attached: dict[str, int] = {}       # constraint track -> the mesh vertex it moves
-    every_vertex = np.arange(body_model().n_vertices)
 
     def attach(fit: BodyFit, idx: int):
         for name, xy in (constraints.at(idx).items() if constraints is not None else ()):
@@ -582,7 +585,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 # the vertex under the point among all the mesh's (~1 cm apart): the nearest
                 # of the fitter's sample lies up to ~4 cm (13 px in a 600 px frame) away, and
                 # the track would pull the body by that much from its first frame on
-                ids, ok_pt = attach_features(np.array([xy], float), fit, every_vertex, max_px=0.03 * fit.height_px)
+                ids, ok_pt = attach_features(np.array([xy], float), fit, max_px=0.03 * fit.height_px)
                 if ok_pt[0]:
                     attached[name] = track.attached[name] = int(ids[0])
                 else:
