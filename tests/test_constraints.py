@@ -127,3 +127,9 @@ def test_cli_track_takes_a_constraints_file(clip_and_hand, tmp_path):
     bad.write_text(json.dumps({"tracks": {"hand": {"0": [1e4, 5]}}}))
     res = runner.invoke(app, ["track", str(path), "-o", str(tmp_path / "u.npz"), "--constraints", str(bad)])
     assert res.exit_code == 1 and "outside the 320x400 frame" in res.output
+    # the message keeps its bracketed parts (rich would take "[x, y]" for markup)
+    short = tmp_path / "short.json"
+    short.write_text(json.dumps({"tracks": {"hand": {"0": [100]}}}))
+    res = runner.invoke(app, ["track", str(path), "-o", str(tmp_path / "v.npz"), "--constraints", str(short)])
+    assert res.exit_code == 1 and "expected a point [x, y], got [100]" in res.output
+    assert not (tmp_path / "v.npz").exists()

@@ -17,7 +17,7 @@ from rich.table import Table
 
 from . import __version__
 
-from .clikit import JSON_VERSION, err, out  # noqa: F401  (JSON_VERSION: public)
+from .clikit import JSON_VERSION, err, notice, out  # noqa: F401  (JSON_VERSION: public)
 from .clikit import emit_json as _emit_json
 from .clikit import fail as _fail
 
@@ -78,7 +78,7 @@ def analyze(
         if report.analysed:
             out.print(table)
         for f in report.failed:
-            err.print(f"[yellow]skipped[/] {f['name']}: {f['error']}", highlight=False)
+            notice("skipped", f"{f['name']}: {f['error']}")
         out.print(f"{len(report.analysed)} analysed, {len(report.skipped)} unchanged, {len(report.failed)} failed"
                   + (" (interrupted: the corpus holds everything finished so far)" if report.interrupted else ""))
     if report.interrupted:
@@ -170,7 +170,7 @@ def corpus_show(
                   + "  ".join(f"[{','.join(map(str, n['parts']))}]" + (f"~{n['partner']}" if n["partner"] >= 0 else "")
                               for n in lv["nodes"][:12]) + (" ..." if len(lv["nodes"]) > 12 else ""))
     for w in a.warnings:
-        err.print(f"[yellow]warning:[/] {w}", highlight=False)
+        notice("warning", w)
 
 
 def _describe(a) -> dict:

@@ -11,8 +11,9 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
-__all__ = ["JSON_VERSION", "err", "out", "emit_json", "fail"]
+__all__ = ["JSON_VERSION", "err", "out", "emit_json", "fail", "notice"]
 
 JSON_VERSION = 1
 
@@ -38,6 +39,14 @@ def emit_json(payload: dict, allow_nan: bool = True) -> None:
 
 
 def fail(message: str, code: int = 1) -> None:
-    """Print ``error: message`` to stderr and exit with ``code``."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    """Print ``error: message`` to stderr and exit with ``code``. The message is printed as
+    it is: rich would take a bracketed part of it ("a point [x, y]", "clip[1].mp4") for
+    markup and drop it."""
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
     raise typer.Exit(code)
+
+
+def notice(kind: str, message: str) -> None:
+    """Print ``kind: message`` (a note, warning, skipped item) to stderr, the message as it
+    is (see :func:`fail`)."""
+    err.print(f"[yellow]{kind}:[/] {escape(str(message))}", highlight=False)

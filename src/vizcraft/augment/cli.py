@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ..clikit import emit_json, err, fail, out
+from ..clikit import emit_json, err, fail, notice, out
 
 
 def augment(
@@ -83,9 +83,9 @@ def augment(
     except (AnnotationError, ValueError) as e:
         fail(str(e))
     for s in report.skipped:
-        err.print(f"[yellow]skipped:[/] {s['image']} person {s['person']}: {s['reason']}", highlight=False)
+        notice("skipped", f"{s['image']} person {s['person']}: {s['reason']}")
     for m in notes:
-        err.print(f"[yellow]note:[/] {m}", highlight=False)
+        notice("note", m)
     if as_json:
         emit_json({"command": "augment", "input": str(annotations), "output": str(output), **report.to_dict(),
                    "notes": notes})

@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from ..clikit import emit_json, err, out
+from ..clikit import emit_json, err, notice, out
 from ..clikit import fail as _fail
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
@@ -174,7 +175,7 @@ def assign(
                "warnings": notes})
     else:
         for n in notes:
-            err.print(f"[yellow]warning:[/] {n}", highlight=False)
+            notice("warning", n)
         for p in parts:
             out.print(f"{p['part']}: {p['material']} (p = {p['probability']:.2f})", highlight=False)
         out.print(f"wrote {output}")
@@ -217,9 +218,9 @@ def suggest(
                "suggestions": [s.to_dict() for s in suggestions], "warnings": notes})
     else:
         for n in notes:
-            err.print(f"[yellow]warning:[/] {n}", highlight=False)
+            notice("warning", n)
         for rank, s in enumerate(suggestions, 1):
-            out.print(f"{rank:2d}. [{s.candidate}] {s.name}  p = {s.probability:.3f}", highlight=False)
+            out.print(escape(f"{rank:2d}. [{s.candidate}] {s.name}  p = {s.probability:.3f}"), highlight=False)
 
 
 @app.command("eval")

@@ -10,7 +10,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ..clikit import emit_json, err, fail, out
+from ..clikit import emit_json, err, fail, notice, out
 
 body_app = typer.Typer(no_args_is_help=True,
                        help="Measure and edit bodies in real units (cm, kg, %).")
@@ -144,7 +144,7 @@ def body_measure(
         m = {k: full[k] for k in ("height", "weight", "chest", "waist", "hips", "leg")}
         kind = "mesh"
     for n in notices:
-        err.print(f"[yellow]note:[/] {n}", highlight=False)
+        notice("note", n)
     if as_json:
         emit_json({"command": "body measure", "source": str(source), "kind": kind,
                    "measurements": {k: (None if not np.isfinite(v) else v) for k, v in m.items()},
@@ -507,7 +507,7 @@ def _print_notes(notes: list[str | None]) -> None:
     edit (None entries are skipped)."""
     for note in notes:
         if note:
-            err.print(f"[yellow]note:[/] {note}", highlight=False)
+            notice("note", note)
 
 
 def _print_report_notes(report: dict) -> None:
@@ -599,7 +599,7 @@ def _track_multiview_command(input, cameras, output, frames, masks, overlay, as_
         return
     _print_notes(t.notes)
     for f in failed:
-        err.print(f"[yellow]note:[/] {f['reason']}", highlight=False)     # it names the frame
+        notice("note", f["reason"])     # it names the frame
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames in {len(mv.names)} views -> {output}"
               + (f"; overlays {', '.join(overlays)}" if overlays else ""))
 
@@ -665,6 +665,6 @@ def track(
         return
     _print_notes(t.notes)
     for f in failed:
-        err.print(f"[yellow]note:[/] {f['reason']}", highlight=False)     # it names the frame
+        notice("note", f["reason"])     # it names the frame
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"
               + (f"; overlay {overlay}" if overlay else ""))
