@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from dataclasses import replace
 from fractions import Fraction
 
@@ -101,6 +103,50 @@ def test_interrupted_tracking_resumes(clip_file, tmp_path):
     t = track_video(src, range(0, 5), out, shape_frames=2, save_every=1,
                     progress=lambda d, n: seen.append(d))
     assert seen == [4, 5] and t.done == 5 and t.ok.all()
+    # the detection pass, which ran beside the fitting, stopped with it
+    assert not any(th.name == "vizcraft-detection-pass" for th in threading.enumerate())
+
+
+def test_the_detection_pass_hands_each_frame_on_as_it_is_detected():
+    """The pass runs on a thread beside the fitting: a frame is handed on once detected,
+    the pass's error reaches the fitter at the frame where it stopped (not before), and a
+    pass that is cancelled stops."""
+    from vizcraft.body.detect import DetectionError
+    from vizcraft.reshape.track import DetectionPass
+
+    go, saved = threading.Event(), []
+
+    def run(into, frame_done, stop):
+        for k in range(3):
+            if k == 2:
+                go.wait(10)
+                raise DetectionError("clip.mp4 frame 2: cannot decode")
+            into.observations[k] = f"person {k}"
+            frame_done(k)
+
+    detection = DetectionPass(4, run, then=saved.append)
+    detection.wait(1)                       # frames 0 and 1, while the pass is held at frame 2
+    assert detection.detections.observations[:2] == ["person 0", "person 1"] and detection.running
+    go.set()
+    with pytest.raises(DetectionError, match="frame 2"):
+        detection.wait(2)
+    with pytest.raises(DetectionError, match="frame 2"):
+        detection.finish()
+    assert saved == []                      # an incomplete pass is not kept for a resume
+
+    def endless(into, frame_done, stop):
+        k = 0
+        while not stop.is_set():
+            frame_done(k)
+            k += 1
+            time.sleep(0.001)
+
+    forever = DetectionPass(10, endless, then=saved.append)
+    forever.wait(3)
+    forever.cancel()
+    assert not forever.running and saved == []
+    complete = DetectionPass(2, lambda into, frame_done, stop: [frame_done(k) for k in range(2)], then=saved.append)
+    assert complete.finish() is complete.detections and saved == [complete.detections]
 
 
 def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch):

@@ -30,8 +30,10 @@ import json
 import logging
 import os
 import re
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -454,20 +456,29 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
+def _empty_detections(n: int) -> ClipDetections:
+    return ClipDetections([None] * n, [b""] * n, [(np.zeros((0, 2)), np.zeros((0, 2)))] * n)
+
+
 def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person, detector_masks: bool,
-                 mask_source: str, key_rgb, plate) -> ClipDetections:
+                 mask_source: str, key_rgb, plate, into: ClipDetections | None = None,
+                 frame_done=None, stop: threading.Event | None = None) -> ClipDetections:
     """The detection pass of ``frames_idx``: one decoding pass for every frame's person
     (keypoints, mask) and the KLT tracks from the frame before. Only the masks are kept, as
     PNG bytes: a clip's frames held in memory would take ~8 MB each at 1080p (a minute of
     video, 15 GB). ``detector_masks``: the masks are the detector's (or chroma / background),
-    not the user's files."""
+    not the user's files. ``into``: the detections to fill (default new ones);
+    ``frame_done(k)`` is called once frame ``k`` is in them; the pass ends early once
+    ``stop`` is set."""
     from .masks import source_mask
 
     n = len(frames_idx)
-    dets = ClipDetections([None] * n, [b""] * n, [(np.zeros((0, 2)), np.zeros((0, 2)))] * n)
+    dets = into if into is not None else _empty_detections(n)
     near = None             # the person's box in the frame before (the detector follows it)
     before = None           # (grey image, person mask) of the frame before
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
+        if stop is not None and stop.is_set():
+            break
         idx = int(frames_idx[k])
         try:
             obs = _observe(frame, idx, mask_files, keypoints, person, source.path.name, near)
@@ -494,7 +505,79 @@ def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person,
             dets.observations[k] = replace(obs, mask=None)
             dets.notices += obs.notices
         release_free_memory()     # each frame's buffers would stay with the allocator (~8 MB)
+        if frame_done is not None:
+            frame_done(k)
     return dets
+
+
+class DetectionPass:
+    """:func:`_detect_clip` on a background thread, so that fitting starts as soon as the
+    first frame is detected and the two overlap: the fitter keeps to one core, and the
+    detectors (mediapipe's graph, OpenCV's HOG and Lucas-Kanade, PyAV's decoder) do their
+    work outside the GIL. On the 30-frame benchmark clip the pass took 6.4 s of the
+    tracking's 43 before it did (see benchmarks/RESULTS.md, session 14).
+
+    ``wait(k)`` blocks until frame ``k`` is detected and raises the pass's error if it
+    stopped before it; ``finish()`` waits for the whole pass (and ``then``, run on the
+    thread once the pass is complete: saving it for a resume); ``cancel()`` stops it early.
+    The detections are the same as a pass run first: frame by frame, in order.
+    """
+
+    def __init__(self, n: int, run, then=None):
+        """``run(into, frame_done, stop)``: the pass (:func:`_detect_clip` with all but
+        its last three arguments bound)."""
+        self.detections = _empty_detections(n)
+        self._cond = threading.Condition()
+        self._ready = 0                     # frames 0 .. ready-1 are detected
+        self._error: BaseException | None = None
+        self._over = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._work, args=(run, then), daemon=True,
+                                        name="vizcraft-detection-pass")
+        self._thread.start()
+
+    def _work(self, run, then) -> None:
+        try:
+            run(self.detections, self._frame_done, self._stop)
+            if then is not None and not self._stop.is_set():
+                then(self.detections)
+        except BaseException as e:      # noqa: BLE001 - handed to the fitting thread
+            self._error = e
+        finally:
+            with self._cond:
+                self._over = True
+                self._cond.notify_all()
+
+    def _frame_done(self, k: int) -> None:
+        with self._cond:
+            self._ready = k + 1
+            self._cond.notify_all()
+
+    def wait(self, k: int) -> None:
+        """Block until frame ``k`` is detected."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._ready > k or self._over)
+            if self._ready > k:
+                return
+        if self._error is not None:
+            raise self._error
+        raise RuntimeError(f"the detection pass stopped before frame {k}")
+
+    def finish(self) -> ClipDetections:
+        """The whole pass's detections, once it is over (raises its error)."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self.detections
+
+    def cancel(self) -> None:
+        """Stop the pass (after the frame it is on) and wait for it."""
+        self._stop.set()
+        self._thread.join()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
 
 
 def track_video(source: FrameSource, frame_range: range | None = None, output=None, person=None,
@@ -519,9 +602,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (None: never; see :class:`RecoveryGate`). ``polish_threshold``: a frame whose silhouette
     misses more than this share of the mask (1 - IoU; and 1.5 times the clip's usual) has its
     pose polished against the silhouette (None: never; ``Track.polished`` lists them)."""
-    from .global_search import refine_bad_chains
-
-    from .masks import MASK_METHODS, clip_background, grabcut_refine
+    from .masks import MASK_METHODS, clip_background
 
     if mask_source not in MASK_METHODS:
         raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
@@ -543,10 +624,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                       np.zeros(sp.n_components), np.zeros((n, 13, 3)), np.ones(n), np.zeros((n, 2)),
                       np.zeros(n), [b""] * n, {}, 0)
 
-    sched = tracking_schedules(settings)
-    first, follow, follow_fixed = sched.first, sched.follow, sched.follow_fixed
-    vids = fit_vertex_ids(first)
-
+    if constraints is not None:
+        constraints.check_image(source.info.width, source.info.height)
     plate = None
     if mask_source == "background":
         if background is None:          # the median of up to 60 frames spread over the clip
@@ -565,18 +644,46 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                     "detections are not kept for a resume", det_file)
         det_file = None
     dets = ClipDetections.load(det_file, key) if det_file is not None and det_file.exists() else None
+    detection = None        # the detection pass, when it runs beside the fitting
     if dets is None:
-        dets = _detect_clip(source, frames_idx, mask_files, keypoints, person, masks_dir is None,
-                            mask_source, key_rgb, plate)
-        if det_file is not None and n > 1:     # a resumed run starts from here
-            dets.save(det_file, key)
+        # a resumed run starts from the saved pass
+        save = (lambda d: d.save(det_file, key)) if det_file is not None and n > 1 else None
+        detection = DetectionPass(n, partial(_detect_clip, source, frames_idx, mask_files, keypoints, person,
+                                             masks_dir is None, mask_source, key_rgb, plate), then=save)
+        dets = detection.detections
     else:
         log.info("%s: the detections of an earlier run of this job", det_file)
-    observations, masks_png, klt = dets.observations, dets.masks, dets.klt
+    try:
+        _fit_clip(track, dets, detection, source, frames_idx, output, shape_frames, tracking_schedules(settings),
+                  constraints, search_threshold, recover_threshold, polish_threshold, grabcut, save_every,
+                  progress)
+        if detection is not None:
+            detection.finish()
+    finally:
+        if detection is not None:
+            detection.cancel()      # an error or interruption: the pass stops too
     track.reasons.update(dets.reasons)      # frames without a person are never fitted
     track.notes = summarize_notices(dets.notices)
-    if constraints is not None:
-        constraints.check_image(source.info.width, source.info.height)
+    if output is not None:
+        track.save(output)
+        if track.done == n and det_file is not None:
+            det_file.unlink(missing_ok=True)     # the complete track holds what reshaping needs
+    return track
+
+
+def _fit_clip(track: Track, dets: ClipDetections, detection: DetectionPass | None, source: FrameSource,
+              frames_idx: np.ndarray, output, shape_frames: int, sched: TrackingSchedules, constraints,
+              search_threshold, recover_threshold, polish_threshold, grabcut: bool, save_every: int,
+              progress) -> None:
+    """:func:`track_video`'s fitting, frame by frame from ``track.done`` on (each frame once
+    ``detection``, when the pass is still running, has it)."""
+    from .global_search import refine_bad_chains
+    from .masks import grabcut_refine
+
+    n = len(frames_idx)
+    first, follow, follow_fixed = sched.first, sched.follow, sched.follow_fixed
+    vids = fit_vertex_ids(first)
+    observations, masks_png, klt = dets.observations, dets.masks, dets.klt
     attached: dict[str, int] = {}       # constraint track -> the mesh vertex it moves
 
     def attach(fit: BodyFit, idx: int):
@@ -611,6 +718,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     rgb = source.frames(frames_idx[track.done:]) if grabcut else None     # GrabCut needs the frames again
     checkpoints = Checkpoints(track, output, save_every)
     for k in range(track.done, n):
+        if detection is not None:
+            detection.wait(k)
         frame = next(rgb)[1] if rgb is not None else None
         obs = observations[k]
         idx = int(frames_idx[k])
@@ -621,6 +730,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
             obs.mask = grabcut_refine(frame, rough)
         if obs is None:
             prev = None
+            if idx in dets.reasons:
+                track.reasons[idx] = dets.reasons[idx]
         else:
             shape_phase = k < shape_frames
             if prev is None:
@@ -694,8 +805,3 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         checkpoints.frame_done(track.done, n)
         if progress:
             progress(track.done, n)
-    if output is not None:
-        track.save(output)
-        if track.done == n and det_file is not None:
-            det_file.unlink(missing_ok=True)     # the complete track holds what reshaping needs
-    return track
