@@ -24,7 +24,7 @@ from .fit import (FitSettings, HeldWithOutline, Outline, ViewTerms, _poser, add_
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
-__all__ = ["MultiViewFit", "fit_multiview", "triangulate"]
+__all__ = ["MultiViewFit", "fit_multiview", "triangulate", "keypoint_regressor"]
 
 @dataclass
 class MultiViewFit:
@@ -38,6 +38,17 @@ class MultiViewFit:
     keypoints: np.ndarray
     losses: dict = field(default_factory=dict)
     seconds: float = 0.0
+
+
+def keypoint_regressor(observations: list[PersonObservation | None]) -> str:
+    """Which keypoints a multi-view fit to ``observations`` (per view; None where unseen)
+    matches to them: "detector" (where mediapipe puts them,
+    :func:`~vizcraft.body.detector_keypoints.detector_regressor`) when every view's come
+    from mediapipe, else "coco" (Anny's). Mediapipe's keypoints are not Anny's anatomical
+    joints; triangulated, the difference would go into the shape (the four-view benchmark's
+    height 1.84 cm short, against 1.33)."""
+    seen = [o for o in observations if o is not None]
+    return "detector" if seen and all(o.source == "mediapipe" for o in seen) else "coco"
 
 
 def triangulate(points_2d: list[np.ndarray], cameras: list[PinholeCamera]) -> np.ndarray:
@@ -101,10 +112,7 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
     views = [(ViewTerms(observations[v], s), cameras[v]) for v in seen]
     if len(views) < 2:
         raise ValueError(f"multi-view fitting needs the person in at least two views ({len(views)} seen)")
-    # mediapipe's keypoints are not Anny's anatomical joints; triangulated, the difference
-    # would go into the shape (the four-view benchmark's height 1.84 cm short, against 1.33)
-    detector = all(observations[v].source == "mediapipe" for v in seen)
-    poser = _poser(s.n_silhouette_vertices, s.seed, sp, "detector" if detector else "coco")
+    poser = _poser(s.n_silhouette_vertices, s.seed, sp, keypoint_regressor(observations))
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
     if init is not None:
         z = torch.as_tensor(init.lam, dtype=dt) / sigma

@@ -85,17 +85,19 @@ def _score(views, rot: torch.Tensor, chain: str, poser, lam) -> torch.Tensor:
 
 
 def search_chain(views, chain: str, n_particles: int = 256, rounds: int = 3, seed: int = 0,
-                 settings: FitSettings | None = None) -> tuple[np.ndarray, float]:
+                 settings: FitSettings | None = None, keypoints: str = "coco") -> tuple[np.ndarray, float]:
     """(rotvecs (13, 3), cost) of the best pose found for ``chain`` of the body in ``views``
     (pairs of a :class:`BodyFit` and its observation: one for a monocular frame, one per
     calibrated view; the fits share shape and pose): half the particles around the current
     joint rotations, half anywhere (rotations up to pi), then ``rounds`` of resampling around
-    the best eighth with shrinking spread."""
+    the best eighth with shrinking spread. ``keypoints``: the regressor the fitter matches
+    to the detections ("coco" or "detector", as in :func:`~vizcraft.body.fit._poser`), so
+    that the search scores the poses as the refit will."""
     s = settings or FitSettings()
     sp = shape_space()
     fit = views[0][0]
     # scoring needs keypoints only: a poser carrying a single mesh vertex keeps the batch cheap
-    poser = _poser(1, s.seed, sp)
+    poser = _poser(1, s.seed, sp, keypoints)
     lam = torch.as_tensor(fit.lam, dtype=torch.float64)[None]
     rng = np.random.default_rng(seed)
     joints = [_J[j] for j in CHAINS[chain][0]]
@@ -124,12 +126,14 @@ def search_chain(views, chain: str, n_particles: int = 256, rounds: int = 3, see
     return cand[best].numpy(), float(cost[best])
 
 
-def refine_bad_chains(views, refit, threshold: float = 0.08, seed: int = 0) -> tuple[object, list[str]]:
+def refine_bad_chains(views, refit, threshold: float = 0.08, seed: int = 0,
+                      keypoints: str = "coco") -> tuple[object, list[str]]:
     """Search every chain whose error (averaged over ``views``, pairs of a :class:`BodyFit`
     and its observation) exceeds ``threshold`` (fraction of the height), then refit locally
     from the best pose: ``refit(rotvecs) -> (fit, its views)``. Returns ``(the refit, the
     chains it fixed)``, or ``(None, [])`` when none was searched or the searched chains got
-    no better."""
+    no better. ``keypoints``: the fitter's regressor (:func:`search_chain`); the views' fits
+    carry their keypoints by the same one."""
     errors = mean_chain_errors(views)
     bad = [c for c, e in errors.items() if e > threshold]
     if not bad:
@@ -137,7 +141,7 @@ def refine_bad_chains(views, refit, threshold: float = 0.08, seed: int = 0) -> t
     rot = views[0][0].rotvecs.copy()
     trial = list(views)
     for k, c in enumerate(bad):
-        r, _ = search_chain(trial, c, seed=seed + k)
+        r, _ = search_chain(trial, c, seed=seed + k, keypoints=keypoints)
         js = [_J[j] for j in CHAINS[c][0]]
         rot[js] = r[js]
         trial = [(replace(f, rotvecs=rot.copy()), o) for f, o in trial]

@@ -32,7 +32,8 @@ import torch
 
 from ..body.detect import SAME_PERSON_COVER, DetectionError, PersonObservation, box_cover, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
-from ..body.fit_multiview import MultiViewFit, fit_multiview, triangulate
+from ..body.detector_keypoints import detector_regressor
+from ..body.fit_multiview import MultiViewFit, fit_multiview, keypoint_regressor, triangulate
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
@@ -382,12 +383,16 @@ def _keypoint_box(fit: BodyFit) -> tuple[float, float, float, float]:
 
 def _view_fits(fit: MultiViewFit, cameras, observations) -> list[tuple[BodyFit, PersonObservation]]:
     """The fit's keypoints in every view that saw the person, as light :class:`BodyFit` s
-    (no vertices) paired with the view's observation, for the global limb search."""
+    (no vertices) paired with the view's observation, for the global limb search: the
+    keypoints the fitter matched to the detections (:func:`keypoint_regressor`)."""
+    keypoints = fit.keypoints
+    if keypoint_regressor(observations) == "detector":
+        keypoints = detector_regressor().numpy() @ fit.vertices     # an affine combination: any frame
     out = []
     for cam, obs in zip(cameras, observations):
         if obs is not None:
             out.append((BodyFit(fit.lam, fit.coefficients, fit.rotvecs, cam, np.zeros((0, 3)),
-                                cam.project(fit.keypoints), (cam.width, cam.height), max(obs.height_px(), 1.0),
+                                cam.project(keypoints), (cam.width, cam.height), max(obs.height_px(), 1.0),
                                 translation=np.asarray(fit.translation, float)), obs))
     return out
 
@@ -654,7 +659,8 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                                                 constraints=user_points.at(idx))
                             return new, _view_fits(new, mv.cameras, observations)
                         searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations), refit,
-                                                            search_threshold, seed=idx)
+                                                            search_threshold, seed=idx,
+                                                            keypoints=keypoint_regressor(observations))
                         if fixed:
                             fit = searched
                             track.searched[idx] = fixed
