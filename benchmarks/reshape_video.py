@@ -8,7 +8,9 @@ tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for
 IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
 body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
-2 cm) and the same closure in every view. The warp's background line deviation and edit
+2 cm) and the same closure in every view. The monocular clip is a kick and a turn (CMU
+131_02); ``walk`` repeats the accuracy figures on the spec's own scene, a body walking (the
+pymo figure-of-eight walk, in place). The warp's background line deviation and edit
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
 shows what the edit itself does: goals at most 1 px and 0.1 px above it. Memory: resident
 memory after every frame while a fresh process tracks 70 frames of a 1080p clip, and its
@@ -177,9 +179,55 @@ def tracking_memory(n: int = 70, skip: int = 20, w: int = 1920, h: int = 1080) -
             "growth_mb_per_frame_fitting": round(fitted_slope, 2)}
 
 
+WALK = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap" / "pymo" / "AV_8Walk_Meredith_HVHA_Rep1.bvh"
+
+
+def accuracy(clip, track) -> dict:
+    """Silhouette IoU and 2D joint error of ``track`` against ``clip``'s truth, and the share
+    of the symmetric difference to the truly edited body that the warp closes, per frame."""
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.fixtures.humans import track_accuracy, warp_closure
+
+    truth = edit_body(clip.body, EDIT)
+    fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
+    ious, errs = track_accuracy(track.fit, clip)
+    closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
+                           clip.frames[k], clip.masks[k], track.fit(k), fitted_edit.body.coefficients,
+                           track.mask(k)) for k in range(len(clip.frames))]
+    return {"silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
+            "joint_error_pct_height_max": round(100 * max(errs), 2),
+            "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
+            "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
+            "per_frame": {"silhouette_iou": [round(x, 3) for x in ious],
+                          "symdiff_closed": [round(x, 3) for x in closed]}}
+
+
+def walk(n: int, w: int, h: int) -> dict | None:
+    """The spec's judged scene: the body walking (the pymo figure-of-eight walk, turning as it
+    goes), tracked from its pixels. In place, as on a treadmill: walked across the floor it
+    leaves this framing within 30 frames. None when the shared mocap is absent."""
+    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.reshape.track import track_video
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    if not WALK.is_file():
+        return None
+    clip = make_synthetic_clip(n, w, h, motion=WALK, fps=10, in_place=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "walk.mp4"
+        write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
+        t0 = time.perf_counter()
+        track = track_video(FrameSource(path))
+        t_total = time.perf_counter() - t0
+    return {"clip": {"frames": n, "size": f"{w}x{h}", "motion": f"{WALK} (in place)"},
+            "s_per_frame_overall": round(t_total / n, 3), "frames_refitted_longer": len(track.recovered),
+            "frames_polished": len(track.polished), "accuracy": accuracy(clip, track)}
+
+
 def main() -> None:
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.fixtures.humans import make_synthetic_clip, track_accuracy, warp_closure
+    from vizcraft.fixtures.humans import make_synthetic_clip
     from vizcraft.reshape.track import track_video
     from vizcraft.reshape.video import reshape_video
     from vizcraft.video import FrameSource, write_video
@@ -220,6 +268,8 @@ def main() -> None:
                               "s_per_frame_median_pose_phase": (round(float(np.median(per_frame[shape_frames:])), 3)
                                                                 if n > shape_frames else None),
                               "s_first_frame": round(float(per_frame[0]), 2),
+                              # everything: the detection pass (beside the fitting) and the first fit
+                              "s_per_frame_overall": round(t_total / n, 3),
                               "s_total": round(t_total, 1),
                               "frames_refitted_longer": len(track.recovered),
                               "frames_polished": len(track.polished),
@@ -237,24 +287,14 @@ def main() -> None:
 
         truth = edit_body(clip.body, EDIT)
         fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
-        ious, errs = track_accuracy(track.fit, clip)
-        closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
-                               clip.frames[k], clip.masks[k], track.fit(k), fitted_edit.body.coefficients,
-                               track.mask(k)) for k in range(n)]
+        result["accuracy"] = accuracy(clip, track)
         steadiness = warp_steadiness(clip, track, truth, fitted_edit)
-        result["accuracy"] = {
-            "silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
-            "joint_error_pct_height_max": round(100 * max(errs), 2),
-            "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
-            "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
-            "per_frame": {"silhouette_iou": [round(x, 3) for x in ious],
-                          "symdiff_closed": [round(x, 3) for x in closed]},
-        }
         result["warp_quality"] = steadiness
         tr, ideal = steadiness["tracked"], steadiness["true"]
         steadiness["line_deviation_px_over_true"] = round(tr["line_deviation_px_median"]
                                                           - ideal["line_deviation_px_median"], 2)
         steadiness["edit_flicker_px_over_true"] = round(tr["edit_flicker_px"] - ideal["edit_flicker_px"], 3)
+    result["walk"] = walk(n, w, h)
     result["four_view"] = four_view(args.views_frames)
     if not args.no_memory:
         result["tracking_memory"] = tracking_memory()
