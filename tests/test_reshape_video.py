@@ -185,6 +185,25 @@ def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch)
     assert len(calls) == 4 + 5
 
 
+def test_a_detections_cache_that_cannot_be_written_costs_the_track_nothing(clip_file, tmp_path, monkeypatch, caplog):
+    """The saved detection pass is only a cache for a resume: failing to write it (a full
+    disk) is logged, and the track is still tracked and written."""
+    from vizcraft.reshape.detections import ClipDetections, detections_path
+
+    _, path = clip_file
+
+    def disk_full(self, where, key):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ClipDetections, "save", disk_full)
+    out = tmp_path / "t.npz"
+    with caplog.at_level("WARNING", logger="vizcraft.reshape.track"):
+        t = track_video(FrameSource(path), range(0, 2), out, shape_frames=1)
+    assert t.done == 2 and t.ok.all() and Track.load(out).done == 2
+    assert "not kept for a resume" in caplog.text and "No space left" in caplog.text
+    assert not detections_path(out).exists()
+
+
 def test_user_masks_are_the_videos_frames_whatever_range_is_tracked(clip_file, tmp_path):
     import cv2
 

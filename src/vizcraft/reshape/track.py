@@ -510,6 +510,15 @@ def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person,
     return dets
 
 
+def _keep_detections(dets: ClipDetections, path: Path, key: str) -> None:
+    """Save a complete detection pass for a resume. It is a cache: a failure to write it
+    (a full disk) costs a resumed run the pass, not this run its track, so it is only logged."""
+    try:
+        dets.save(path, key)
+    except OSError as e:
+        log.warning("%s: the detections are not kept for a resume (%s)", path, e)
+
+
 class DetectionPass:
     """:func:`_detect_clip` on a background thread, so that fitting starts as soon as the
     first frame is detected and the two overlap: the fitter keeps to one core, and the
@@ -647,7 +656,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     detection = None        # the detection pass, when it runs beside the fitting
     if dets is None:
         # a resumed run starts from the saved pass
-        save = (lambda d: d.save(det_file, key)) if det_file is not None and n > 1 else None
+        save = partial(_keep_detections, path=det_file, key=key) if det_file is not None and n > 1 else None
         detection = DetectionPass(n, partial(_detect_clip, source, frames_idx, mask_files, keypoints, person,
                                              masks_dir is None, mask_source, key_rgb, plate), then=save)
         dets = detection.detections
