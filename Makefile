@@ -44,6 +44,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/blend.py
 	$(PY) benchmarks/reshape_photo.py
 	$(PY) benchmarks/reshape_video.py
+	$(PY) benchmarks/warp_occlusion.py
+	$(PY) benchmarks/reduced_topology.py
 	$(PY) benchmarks/materials.py
 	$(PY) benchmarks/augment.py
 	$(PY) benchmarks/ui.py
