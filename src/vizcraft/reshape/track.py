@@ -4,9 +4,11 @@ Per frame the fitter (:func:`~vizcraft.body.fit.fit_person`) minimises keypoint,
 feature-track and temporal terms, initialised from the previous frame:
 
 1. person masks and keypoints per frame (mediapipe, or the user's mask PNGs / COCO JSON);
-2. KLT feature tracks for the whole clip first (OpenCV pyramidal Lucas-Kanade with a
+2. KLT feature tracks between consecutive frames (OpenCV pyramidal Lucas-Kanade with a
    forward-backward check), each point attached to the model vertex under it in the previous
-   frame, whose projection must then follow it;
+   frame, whose projection must then follow it. Steps 1-2 are one pass over the clip from
+   the images alone, run on a thread beside the fitting (:class:`DetectionPass`): a frame is
+   fitted once it is detected;
 3. shape and pose on the first ``shape_frames`` frames (each frame's shape estimate; their
    median becomes the clip's shape), then pose only, every frame from the previous one;
 4. optionally the user's point tracks (:mod:`vizcraft.reshape.constraints`), each attached
