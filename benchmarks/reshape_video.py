@@ -12,7 +12,9 @@ body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 131_02); ``walk`` repeats the accuracy figures on the spec's own scene, a body walking (the
 pymo figure-of-eight walk, in place). The warp's background line deviation and edit
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
-shows what the edit itself does: goals at most 1 px and 0.1 px above it. Memory: resident
+shows what the edit itself does: goals at most 1 px and 0.1 px above it. The machine's CPU
+steal over the monocular tracking and the whole run (``benchmarks/machine.py``) comes with
+the timings. Memory: resident
 memory after every frame while a fresh process tracks 70 frames of a 1080p clip, and its
 growth per frame over the detection pass (goal <= 2 MB a frame; holding the decoded frames:
 ~10).
@@ -34,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import CpuTime  # noqa: E402
 from reshape_photo import time_warp  # noqa: E402  (the same per-frame warp timing)
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
@@ -226,6 +229,14 @@ def walk(n: int, w: int, h: int) -> dict | None:
 
 
 def main() -> None:
+    with CpuTime() as cpu:
+        result = measure()
+    # the timings above are this machine's on the day; "machine" says how contended it was
+    result["machine_during_run"] = cpu.to_dict()
+    print(json.dumps(result, indent=2))
+
+
+def measure() -> dict:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.fixtures.humans import make_synthetic_clip
     from vizcraft.reshape.track import track_video
@@ -258,7 +269,8 @@ def main() -> None:
         src = FrameSource(path)
         times = []
         t0 = time.perf_counter()
-        track = track_video(src, progress=lambda d, total: times.append(time.perf_counter()))
+        with CpuTime() as cpu:
+            track = track_video(src, progress=lambda d, total: times.append(time.perf_counter()))
         t_total = time.perf_counter() - t0
         per_frame = np.diff([t0] + times)
         shape_frames = 20      # track_video's default: shape and pose, then pose only
@@ -273,7 +285,7 @@ def main() -> None:
                               "s_total": round(t_total, 1),
                               "frames_refitted_longer": len(track.recovered),
                               "frames_polished": len(track.polished),
-                              "frames_searched": len(track.searched)}
+                              "frames_searched": len(track.searched), **cpu.to_dict()}
         # twice: the first run after tracking sometimes pays a one-off ~1 s (7.3-7.8 against
         # 10.3-10.8 frames/s, in session 10's code and session 11's alike); the second is the
         # steady rate
@@ -299,7 +311,7 @@ def main() -> None:
     if not args.no_memory:
         result["tracking_memory"] = tracking_memory()
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
-    print(json.dumps(result, indent=2))
+    return result
 
 
 if __name__ == "__main__":
