@@ -60,6 +60,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--mocap", type=Path, default=KICK)
     args = ap.parse_args()
+    if args.frames < 1:
+        ap.error(f"--frames {args.frames}: at least one frame")
 
     from vizcraft.body.model import body_model
     from vizcraft.fixtures.humans import make_synthetic_clip

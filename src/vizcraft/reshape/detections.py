@@ -87,6 +87,11 @@ class ClipDetections:
     reasons: dict = field(default_factory=dict)
     notices: list = field(default_factory=list)
 
+    @classmethod
+    def empty(cls, n: int) -> "ClipDetections":
+        """Detections of ``n`` frames with nothing found yet (a pass fills them in)."""
+        return cls([None] * n, [b""] * n, [(np.zeros((0, 2)), np.zeros((0, 2)))] * n)
+
     def save(self, path, key: str) -> Path:
         """Write to ``path`` (atomically) under ``key`` (:func:`detection_key`)."""
         from .track import pack_blobs

@@ -381,12 +381,12 @@ def _keypoint_box(fit: BodyFit) -> tuple[float, float, float, float]:
     return float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])
 
 
-def _view_fits(fit: MultiViewFit, cameras, observations) -> list[tuple[BodyFit, PersonObservation]]:
+def _view_fits(fit: MultiViewFit, cameras, observations, kind: str) -> list[tuple[BodyFit, PersonObservation]]:
     """The fit's keypoints in every view that saw the person, as light :class:`BodyFit` s
     (no vertices) paired with the view's observation, for the global limb search: the
-    keypoints the fitter matched to the detections (:func:`keypoint_regressor`)."""
+    keypoints the fitter matched to the detections (``kind``, :func:`keypoint_regressor`)."""
     keypoints = fit.keypoints
-    if keypoint_regressor(observations) == "detector":
+    if kind == "detector":
         keypoints = detector_regressor().numpy() @ fit.vertices     # an affine combination: any frame
     out = []
     for cam, obs in zip(cameras, observations):
@@ -653,14 +653,15 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
                         if energy_without_features(again, settings_k) < energy_without_features(fit, settings_k):
                             fit = again
                     if search_threshold is not None:
-                        def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations):
+                        kind = keypoint_regressor(observations)
+
+                        def refit(rotvecs, settings_k=settings_k, fit=fit, observations=observations, kind=kind):
                             new = fit_multiview(observations, mv.cameras, settings_k,
                                                 init=replace(fit, rotvecs=rotvecs), smooth_to=prev,
                                                 constraints=user_points.at(idx))
-                            return new, _view_fits(new, mv.cameras, observations)
-                        searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations), refit,
-                                                            search_threshold, seed=idx,
-                                                            keypoints=keypoint_regressor(observations))
+                            return new, _view_fits(new, mv.cameras, observations, kind)
+                        searched, fixed = refine_bad_chains(_view_fits(fit, mv.cameras, observations, kind), refit,
+                                                            search_threshold, seed=idx, keypoints=kind)
                         if fixed:
                             fit = searched
                             track.searched[idx] = fixed

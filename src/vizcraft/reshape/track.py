@@ -458,10 +458,6 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
-def _empty_detections(n: int) -> ClipDetections:
-    return ClipDetections([None] * n, [b""] * n, [(np.zeros((0, 2)), np.zeros((0, 2)))] * n)
-
-
 def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person, detector_masks: bool,
                  mask_source: str, key_rgb, plate, into: ClipDetections | None = None,
                  frame_done=None, stop: threading.Event | None = None) -> ClipDetections:
@@ -475,7 +471,7 @@ def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person,
     from .masks import source_mask
 
     n = len(frames_idx)
-    dets = into if into is not None else _empty_detections(n)
+    dets = into if into is not None else ClipDetections.empty(n)
     near = None             # the person's box in the frame before (the detector follows it)
     before = None           # (grey image, person mask) of the frame before
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
@@ -537,7 +533,7 @@ class DetectionPass:
     def __init__(self, n: int, run, then=None):
         """``run(into, frame_done, stop)``: the pass (:func:`_detect_clip` with all but
         its last three arguments bound)."""
-        self.detections = _empty_detections(n)
+        self.detections = ClipDetections.empty(n)
         self._cond = threading.Condition()
         self._ready = 0                     # frames 0 .. ready-1 are detected
         self._error: BaseException | None = None
