@@ -8,7 +8,8 @@ tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for
 IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
 body that the warp closes in every frame (goal >= 70 %); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
-2 cm) and the same closure in every view. The monocular clip is a kick and a turn (CMU
+2 cm) and the same closure in every view; ``real_footage``: the tracking time on the shared real
+clips, at their own frame rates. The monocular clip is a kick and a turn (CMU
 131_02); ``walk`` repeats the accuracy figures on the spec's own scene, a body walking (the
 pymo figure-of-eight walk, in place). The warp's background line deviation and edit
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
@@ -183,6 +184,7 @@ def tracking_memory(n: int = 70, skip: int = 20, w: int = 1920, h: int = 1080) -
 
 
 WALK = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap" / "pymo" / "AV_8Walk_Meredith_HVHA_Rep1.bvh"
+REAL_VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
 
 
 def accuracy(clip, track) -> dict:
@@ -228,6 +230,43 @@ def walk(n: int, w: int, h: int) -> dict | None:
             "frames_polished": len(track.polished), "accuracy": accuracy(clip, track)}
 
 
+# the shared real clips (``../shared/data/video``): the frames tracked and their rate
+REAL_CLIPS = (("romp_sample_video2.mp4", 60), ("mmhuman3d_single_person_demo.mp4", 40))
+
+
+def real_footage() -> list[dict]:
+    """Tracking time on the shared real clips, whose motion per frame is that of real video:
+    2 s of the 30 fps studio clip (1920x1080) and the whole 12 fps portrait clip (40 frames,
+    1080x1920), detection and the first fit included; with the fit's silhouette IoU against
+    the person's (detected) mask, which is all the truth a real clip has. Empty when the
+    shared clips are absent."""
+    from vizcraft.reshape.track import silhouette_miss, track_video
+    from vizcraft.video import FrameSource
+
+    out = []
+    for name, n in REAL_CLIPS:
+        path = REAL_VIDEO / name
+        if not path.is_file():
+            continue
+        src = FrameSource(path)
+        times = []
+        t0 = time.perf_counter()
+        with CpuTime() as cpu:
+            track = track_video(src, frame_range=range(0, min(n, len(src))),
+                                progress=lambda d, total: times.append(time.perf_counter()))
+        per_frame = np.diff([t0] + times)
+        ious = [1.0 - silhouette_miss(track.fit(k), track.mask(k)) for k in range(len(per_frame)) if track.ok[k]]
+        out.append({"clip": name, "frames": len(per_frame), "fps": round(float(src.info.fps), 2),
+                    "size": f"{src.info.width}x{src.info.height}",
+                    "s_per_frame_overall": round((times[-1] - t0) / len(per_frame), 3),
+                    "s_per_frame_median": round(float(np.median(per_frame)), 3),
+                    "s_first_frame": round(float(per_frame[0]), 2),
+                    "frames_refitted_longer": len(track.recovered), "frames_polished": len(track.polished),
+                    "fit_mask_iou_min": round(min(ious), 3), "fit_mask_iou_mean": round(float(np.mean(ious)), 3),
+                    **cpu.to_dict()})
+    return out
+
+
 def main() -> None:
     with CpuTime() as cpu:
         result = measure()
@@ -252,6 +291,7 @@ def measure() -> dict:
     ap.add_argument("--mocap", type=Path, default=default_mocap if default_mocap.is_file() else None)
     ap.add_argument("--views-frames", type=int, default=12, help="frames of the four-view clip (480x600)")
     ap.add_argument("--no-memory", action="store_true", help="skip the 1080p tracking-memory measurement")
+    ap.add_argument("--no-real", action="store_true", help="skip tracking the shared real clips")
     args = ap.parse_args()
     n, w, h = args.frames, args.width, args.height
     clip = make_synthetic_clip(n, w, h, motion=args.mocap, fps=10)
@@ -308,6 +348,8 @@ def measure() -> dict:
         steadiness["edit_flicker_px_over_true"] = round(tr["edit_flicker_px"] - ideal["edit_flicker_px"], 3)
     result["walk"] = walk(n, w, h)
     result["four_view"] = four_view(args.views_frames)
+    if not args.no_real:
+        result["real_footage"] = real_footage()
     if not args.no_memory:
         result["tracking_memory"] = tracking_memory()
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
