@@ -258,3 +258,24 @@ def test_rest_mesh_is_metres_on_the_floor():
     assert v[:, 1].min() == pytest.approx(0.0, abs=1e-12)
     assert 1.4 < v[:, 1].max() < 2.1
     assert f.shape[1] == 3 and f.max() < len(v)
+
+
+def test_the_outline_search_renders_a_tall_person_smaller_and_finds_the_same_outline():
+    from vizcraft.body.fit import OUTLINE_MAX_HEIGHT, _cropped_view, silhouette_of
+    from vizcraft.body.outline import contour_vertices
+    from vizcraft.geometry.camera import OrthoCamera
+
+    v, _ = Body.default().rest_mesh()
+    # a person ~1,500 px tall in portrait 1080p, as in the shared basketball clip
+    cam = OrthoCamera(1500.0 / np.ptp(v[:, 1]), np.array([540.0, 1700.0]))
+    full_cam, full_size = _cropped_view(cam, v, (1080, 1920), max_height=10**6)
+    small_cam, small_size = _cropped_view(cam, v, (1080, 1920))
+    assert full_size[1] > 1400 and small_size[1] == OUTLINE_MAX_HEIGHT
+    full = contour_vertices(v, full_cam, full_size, 400, silhouette=silhouette_of(v, full_cam, full_size))
+    small = contour_vertices(v, small_cam, small_size, 400, silhouette=silhouette_of(v, small_cam, small_size))
+    assert len(small) == len(full) == 400
+    # the vertices found at 600 px lie on the full-resolution outline: each within a few
+    # pixels (of 1,500) of a vertex found there, most of them the same vertices
+    uv = cam.project(v)
+    gap = np.linalg.norm(uv[small][:, None] - uv[full][None], axis=2).min(1)
+    assert np.median(gap) < 1.0 and np.percentile(gap, 95) < 7.0     # 5.7 px; 13 rendered 150 px high

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from vizcraft.geometry.camera import CameraFileError, PinholeCamera, load_cameras, save_cameras
+from vizcraft.geometry.camera import (CameraFileError, OrthoCamera, PinholeCamera, load_cameras, resized_camera,
+                                     save_cameras)
 
 
 def _cam(dist=(0, 0, 0, 0, 0)):
@@ -24,6 +25,15 @@ def test_projection_matches_opencv():
     c0 = _cam()
     assert np.allclose(c0.project(np.array([[0.0, 1.0, 0.0]])), [c0.K[0, 2], c0.K[1, 2]], atol=1e-9)
     assert c0.project(np.array([[0.0, 1.5, 0.0]]))[0, 1] < c0.K[1, 2]
+
+
+def test_a_resized_camera_projects_where_the_resized_image_has_the_point():
+    pts = np.random.default_rng(1).uniform(-0.5, 0.5, (50, 3)) + [0, 1, 0]
+    for cam in (_cam((-0.2, 0.05, 0.001, -0.002, 0.0)), OrthoCamera(300.0, np.array([320.0, 500.0]))):
+        small = resized_camera(cam, 0.25)
+        # pixel centres: pixel x of the full image covers [x - 0.5, x + 0.5], a quarter of that
+        assert np.abs(small.project(pts) - ((cam.project(pts) + 0.5) * 0.25 - 0.5)).max() < 1e-9
+    assert (resized_camera(_cam(), 0.5).width, resized_camera(_cam(), 0.5).height) == (320, 240)
 
 
 def test_json_round_trip(tmp_path):

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry.camera import OrthoCamera, PinholeCamera, cropped_camera
+from ..geometry.camera import OrthoCamera, PinholeCamera, cropped_camera, resized_camera
 from .detect import PersonObservation
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .outline import contour_vertices, distance_to_outline
@@ -267,17 +267,30 @@ def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: 
     return pose
 
 
-def _cropped_view(camera, points: np.ndarray, image_size, margin: int = 4):
+# The outline search renders the person's box at most this many pixels high: at 600 px a
+# pixel is ~3 mm of a standing adult, finer than the mesh's ~1 cm vertex spacing, so a
+# larger render finds the same outline vertices at up to 6x the cost (a 1,500 px tall
+# person in portrait 1080p: ~33 ms a render instead of ~8)
+OUTLINE_MAX_HEIGHT = 600
+
+
+def _cropped_view(camera, points: np.ndarray, image_size, margin: int = 4,
+                  max_height: int = OUTLINE_MAX_HEIGHT):
     """``(camera, (width, height))`` of the part of the image around the projected
     ``points`` (N, 3), a few pixels of margin kept (rendering only the person's box is what
-    keeps the outline search cheap in large photos); None when they fall outside."""
+    keeps the outline search cheap in large photos), resized to at most ``max_height``
+    pixels high; None when they fall outside."""
     w, h = image_size
     uv = camera.project(points)
     x0, y0 = np.maximum(np.floor(uv.min(0)).astype(int) - margin, 0)
     x1, y1 = np.minimum(np.ceil(uv.max(0)).astype(int) + margin + 1, [w, h])
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
-    return cropped_camera(camera, x0, y0, x1 - x0, y1 - y0), (int(x1 - x0), int(y1 - y0))
+    crop = cropped_camera(camera, x0, y0, x1 - x0, y1 - y0)
+    f = min(1.0, max_height / (y1 - y0))
+    if f < 1.0:
+        return resized_camera(crop, f), (max(8, int(round((x1 - x0) * f))), int(round((y1 - y0) * f)))
+    return crop, (int(x1 - x0), int(y1 - y0))
 
 
 class Outline:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "distort", "epipolar_distance", "load_cameras",
-           "save_cameras", "CameraFileError"]
+           "resized_camera", "save_cameras", "CameraFileError"]
 
 
 def distort(x, y, dist):
@@ -157,6 +157,23 @@ def cropped_camera(camera, x0: int, y0: int, width: int, height: int):
         K[1, 2] -= y0
         return PinholeCamera(K, camera.R, camera.t, int(width), int(height), camera.dist)
     return OrthoCamera(camera.scale, np.asarray(camera.offset, float) - [x0, y0], camera.R)
+
+
+def resized_camera(camera, factor: float):
+    """The camera (PinholeCamera or OrthoCamera) of its image resized by ``factor`` (pixel
+    centres map as ``(x + 0.5) * factor - 0.5``), for rendering a view at lower resolution.
+
+    >>> resized_camera(OrthoCamera(100.0, np.array([10.0, 20.0])), 0.5).offset
+    array([4.75, 9.75])
+    """
+    f = float(factor)
+    if isinstance(camera, PinholeCamera):
+        K = np.array(camera.K, float)
+        K[:2, :2] *= f
+        K[:2, 2] = (K[:2, 2] + 0.5) * f - 0.5
+        return PinholeCamera(K, camera.R, camera.t, int(round(camera.width * f)), int(round(camera.height * f)),
+                             camera.dist)
+    return OrthoCamera(camera.scale * f, (np.asarray(camera.offset, float) + 0.5) * f - 0.5, camera.R)
 
 
 class CameraFileError(ValueError):

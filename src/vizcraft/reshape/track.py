@@ -47,7 +47,7 @@ from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, silhoue
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
-from ..geometry.camera import OrthoCamera
+from ..geometry.camera import OrthoCamera, resized_camera
 from ..video.io import FrameSource, release_free_memory
 from .detections import ClipDetections, detection_key, detections_path
 
@@ -142,10 +142,7 @@ def silhouette_miss(fit: BodyFit, mask: np.ndarray, max_height: int = 400) -> fl
     f = min(1.0, max_height / h)
     if f < 1.0:
         size = (int(round(w * f)), int(round(h * f)))
-        # pixel centres map as (x + 0.5) * f - 0.5
-        cam = OrthoCamera(fit.camera.scale * f, (np.asarray(fit.camera.offset, float) + 0.5) * f - 0.5,
-                          fit.camera.R)
-        sil = silhouette_of(fit.vertices, cam, size)
+        sil = silhouette_of(fit.vertices, resized_camera(fit.camera, f), size)
         mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
     else:
         sil = fit.silhouette()
