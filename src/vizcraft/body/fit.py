@@ -127,22 +127,17 @@ def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
     """(H, W) bool silhouette of a mesh of the body topology under an orthographic camera
     (rendered with a very distant pinhole, < 0.1 px from orthographic) or a calibrated
     PinholeCamera."""
-    from ..render.human import render_body
+    from ..render.human import render_mask
 
     w, h = image_size
-    # a mask needs no shading: zero normals save computing them
-    flat = dict(samples=0, normals=np.zeros_like(vertices))
     if isinstance(camera, PinholeCamera):
-        return render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), camera,
-                           np.zeros((h, w, 3), np.uint8), **flat).mask
+        return render_mask(vertices, body_model().faces, camera)
     far = 1000.0
     # Image axes are (X, -Y): a camera on +Z looking at -Z; move it far away and zoom in.
     pin = PinholeCamera(np.array([[camera.scale * far, 0, camera.offset[0]],
                                   [0, camera.scale * far, camera.offset[1]], [0, 0, 1]]),
                         camera.R, np.array([0.0, 0.0, far]), int(w), int(h))
-    r = render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), pin,
-                    np.zeros((h, w, 3), np.uint8), **flat)
-    return r.mask
+    return render_mask(vertices, body_model().faces, pin)
 
 
 def _sample_grid(img: torch.Tensor, uv: torch.Tensor, w: int, h: int) -> torch.Tensor:

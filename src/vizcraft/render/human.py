@@ -15,7 +15,7 @@ import numpy as np
 from ..geometry.camera import PinholeCamera
 from .offscreen import _LOCK, _STATE, begin_pass, get_context
 
-__all__ = ["RenderedBody", "render_body", "vertex_normals"]
+__all__ = ["RenderedBody", "render_body", "render_mask", "vertex_normals"]
 
 _VS = """
 #version 330
@@ -92,6 +92,86 @@ def _program(ctx):
     return _STATE["human_prog"]
 
 
+_MASK_VS = """
+#version 330
+uniform mat4 u_view; uniform mat4 u_proj;
+in vec3 in_pos;
+void main() { gl_Position = u_proj * u_view * vec4(in_pos, 1.0); }
+"""
+_MASK_FS = """
+#version 330
+out float f_mask;
+void main() { f_mask = 1.0; }
+"""
+
+
+def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (4, 4) world-to-camera and camera-to-clip matrices that frame ``vertices``."""
+    pc = camera.to_camera(vertices)
+    zs = pc[:, 2][pc[:, 2] > 1e-6]
+    if len(zs) == 0:
+        raise ValueError("the body is behind the camera")
+    near, far = max(zs.min() * 0.5, 1e-3), zs.max() * 2.0
+    view = np.eye(4)
+    view[:3, :3], view[:3, 3] = camera.R, camera.t
+    return view, _projection(camera.K, camera.width, camera.height, near, far)
+
+
+def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """(H, W) bool coverage of the mesh (metres) through ``camera``, no shading or
+    multisampling: the same mask as :func:`render_body`'s at ~0.4 of its cost (the fitter
+    renders the body hundreds of times a clip). The faces' index buffer and the vertex
+    buffer stay on the GL context between calls; only the vertex positions are uploaded.
+
+    >>> import numpy as np
+    >>> from vizcraft.geometry.camera import PinholeCamera
+    >>> tri = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
+    >>> cam = PinholeCamera(np.array([[40.0, 0, 32], [0, 40.0, 32], [0, 0, 1]]), np.diag([1.0, -1.0, -1.0]),
+    ...                     np.array([0.0, 0.0, 4.0]), 64, 64)
+    >>> m = render_mask(tri, np.array([[0, 1, 2]]), cam)
+    >>> m.shape, bool(m[32, 32]), bool(m[2, 2])
+    ((64, 64), True, False)
+    """
+    w, h = camera.width, camera.height
+    v = np.ascontiguousarray(vertices, np.float32)
+    view, proj = _view_and_projection(camera, np.asarray(vertices, np.float64))
+    with _LOCK:
+        ctx = get_context()
+        with ctx:
+            # per context and process (a forked child never touches its parent's GL objects)
+            key = ("human_mask", id(ctx), os.getpid())
+            cached = _STATE.get("human_mask")
+            if cached is None or cached["key"] != key:
+                cached = _STATE["human_mask"] = {"key": key, "prog": ctx.program(
+                    vertex_shader=_MASK_VS, fragment_shader=_MASK_FS), "faces": None}
+            faces_u32 = np.ascontiguousarray(faces, np.uint32)
+            if cached["faces"] is None or cached["n_vertices"] != len(v) or not (
+                    cached["faces"].shape == faces_u32.shape and np.array_equal(cached["faces"], faces_u32)):
+                for name in ("vao", "vbo", "ibo"):
+                    if name in cached:
+                        cached.pop(name).release()
+                cached["ibo"] = ctx.buffer(faces_u32.tobytes())
+                cached["vbo"] = ctx.buffer(reserve=v.nbytes)
+                cached["vao"] = ctx.vertex_array(cached["prog"], [(cached["vbo"], "3f", "in_pos")],
+                                                 index_buffer=cached["ibo"], index_element_size=4)
+                cached["faces"], cached["n_vertices"] = faces_u32.copy(), len(v)
+            prog = cached["prog"]
+            mask_rb = ctx.renderbuffer((w, h), components=1)
+            depth_rb = ctx.depth_renderbuffer((w, h))
+            fbo = ctx.framebuffer(color_attachments=[mask_rb], depth_attachment=depth_rb)
+            try:
+                begin_pass(ctx, fbo, w, h)
+                prog["u_view"].write(view.T.astype(np.float32).tobytes())
+                prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
+                cached["vbo"].write(v.tobytes())
+                cached["vao"].render(ctx.TRIANGLES)
+                raw = fbo.read(viewport=(0, 0, w, h), components=1, alignment=1)
+            finally:
+                for obj in (fbo, mask_rb, depth_rb):
+                    obj.release()
+    return np.frombuffer(raw, np.uint8).reshape(h, w)[::-1] > 127
+
+
 def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
                 camera: PinholeCamera, background: np.ndarray | None = None,
                 samples: int = 4, normals: np.ndarray | None = None) -> RenderedBody:
@@ -105,14 +185,7 @@ def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
     w, h = camera.width, camera.height
     v = np.asarray(vertices, np.float64)
     f = np.ascontiguousarray(faces, np.uint32)
-    pc = camera.to_camera(v)
-    zs = pc[:, 2][pc[:, 2] > 1e-6]
-    if len(zs) == 0:
-        raise ValueError("the body is behind the camera")
-    near, far = max(zs.min() * 0.5, 1e-3), zs.max() * 2.0
-    view = np.eye(4)
-    view[:3, :3], view[:3, 3] = camera.R, camera.t
-    proj = _projection(camera.K, w, h, near, far)
+    view, proj = _view_and_projection(camera, v)
     normals = vertex_normals(v, f.astype(np.int64)) if normals is None else np.asarray(normals)
     data = np.hstack([v, normals, np.clip(colors, 0, 1)]).astype(np.float32)
     with _LOCK:
