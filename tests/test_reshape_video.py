@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import threading
 import time
@@ -10,7 +11,6 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
@@ -66,11 +66,10 @@ def test_track_file_round_trip_and_errors(tracked, tmp_path):
         Track.load(tmp_path / "bad.npz")
 
 
-def test_the_shape_frames_refit_on_threads_as_in_one(clip_file, tracked):
-    """The refit with the clip's shape runs its frames on threads; the fits must be those of
-    one thread, frame for frame (no shared state between concurrent fits)."""
-    import copy
-
+def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
+    """The refit with the clip's shape optimises its frames as one batch; each frame's fit
+    must be the one it gets alone (up to round-off), constraints included."""
+    from vizcraft.body.fit import fit_person, refit_poses
     from vizcraft.reshape.track import _detect_clip, _refit_with_clip_shape, tracking_schedules
 
     _, path = clip_file
@@ -78,17 +77,30 @@ def test_the_shape_frames_refit_on_threads_as_in_one(clip_file, tracked):
     n = 5
     dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 10))
-    torch_threads_before = torch.get_num_threads()
-    runs = []
-    for threads in (1, 2):
-        t = copy.deepcopy(track)
-        t.done = n
-        _refit_with_clip_shape(t, dets.observations, settings, threads=threads)
-        runs.append(t)
-    assert not np.array_equal(runs[0].rotvecs[:n], track.rotvecs[:n])      # the refit did refit
-    np.testing.assert_array_equal(runs[0].rotvecs, runs[1].rotvecs)
-    np.testing.assert_array_equal(runs[0].offset, runs[1].offset)
-    assert torch.get_num_threads() == torch_threads_before    # the process's setting comes back
+    obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
+    fits = [track.fit(k) for k in range(n)]
+    # a user's point track on frame 1 (a vertex held 5 px off where the fit has it)
+    vid = int(np.argmax(fits[1].vertices[:, 1]))
+    cons = [None, (np.array([vid]), fits[1].project(fits[1].vertices[[vid]]) + [5.0, 0.0]), None, None, None]
+    batch = refit_poses(obs, fits, settings, constraints=cons)
+    alone = [fit_person(o, settings, init=f, constraints=c) for o, f, c in zip(obs, fits, cons)]
+    for b, a, f in zip(batch, alone, fits):
+        assert not np.allclose(b.rotvecs, f.rotvecs)                       # it did refit
+        np.testing.assert_allclose(b.rotvecs, a.rotvecs, atol=1e-7)
+        np.testing.assert_allclose(b.camera.offset, a.camera.offset, atol=1e-5)
+        np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-6)
+        assert b.losses["total"] == pytest.approx(a.losses["total"], rel=1e-6)
+    assert "constraints" in batch[1].losses and "constraints" not in batch[0].losses
+    # the tracker's refit writes them into the track
+    t = copy.deepcopy(track)
+    t.done = n
+    _refit_with_clip_shape(t, dets.observations, settings)
+    np.testing.assert_allclose(t.rotvecs[:n], [a.rotvecs if k != 1 else fit_person(obs[1], settings, init=fits[1]).rotvecs
+                                               for k, a in enumerate(alone)], atol=1e-7)
+    with pytest.raises(ValueError, match="share one shape"):
+        refit_poses(obs[:2], [fits[0], replace(fits[1], lam=fits[1].lam + 0.1)], settings)
+    with pytest.raises(ValueError, match="fit_shape must be False"):
+        refit_poses(obs[:1], fits[:1], replace(settings, fit_shape=True))
 
 
 def test_interrupted_tracking_resumes(clip_file, tmp_path):

@@ -34,7 +34,7 @@ from .outline import contour_vertices, distance_to_outline
 from .posing import FastPoser
 from .shape_space import ShapeSpace, shape_space
 
-__all__ = ["FitSettings", "BodyFit", "fit_person", "fit_vertex_ids", "silhouette_of",
+__all__ = ["FitSettings", "BodyFit", "fit_person", "refit_poses", "fit_vertex_ids", "silhouette_of",
            "KEYPOINT_WEIGHTS"]
 
 # Detector and model disagree most about hips and face points: trust them less.
@@ -458,13 +458,198 @@ def run_stages(energy, rot: torch.Tensor, placement: list, z: torch.Tensor, s: F
             e, terms = energy(stage_i)
             e.backward()
             if stage_i == 0:        # the first stage turns the root and places the body only
-                rot.grad[1:] = 0
+                rot.grad[..., 1:, :] = 0     # (13, 3), or a batch's (B, 13, 3)
             opt.step()
             sched.step()
             done += 1
             if progress:
                 progress(done, total)
     return terms
+
+
+_FLIP = torch.tensor([1.0, -1.0], dtype=torch.float64)     # model Y up -> image y down
+
+
+class FrameTerms:
+    """One monocular frame's energy from the posed body: the view's image terms
+    (:class:`ViewTerms`), the given 3D joints' depths, the feature tracks (``points``), the
+    user's point tracks (``constraints``) and the temporal term (``smooth_to``), as
+    :func:`fit_person` takes them. :func:`refit_poses` sums one per frame of a batch."""
+
+    def __init__(self, obs: PersonObservation, s: FitSettings, points=None, smooth_to: BodyFit | None = None,
+                 constraints=None, view: ViewTerms | None = None):
+        dt = torch.float64
+        self.s, self.view = s, view or ViewTerms(obs, s)
+        self.h_px = self.view.h_px
+        self.points = self.constraints = self.depth = self.prev = None
+        if points is not None:
+            self.points = (torch.as_tensor(np.asarray(points[0], np.int64)),
+                           torch.as_tensor(np.asarray(points[1], float), dtype=dt))
+        if constraints is not None and len(constraints[0]):
+            self.constraints = (torch.as_tensor(np.asarray(constraints[0], np.int64)),
+                                torch.as_tensor(np.asarray(constraints[1], float), dtype=dt))
+        if obs.joints_3d is not None:
+            # given 3D joints: their depths relative to the hips (camera z away -> model -Z)
+            j3 = np.asarray(obs.joints_3d, float)
+            hips = [KEYPOINTS.index("left_hip"), KEYPOINTS.index("right_hip")]
+            known = np.isfinite(j3).all(1)
+            if known[hips].all() and known.sum() >= 4:
+                rel = -(j3[:, 2] - j3[hips, 2].mean())
+                self.depth = (torch.as_tensor(np.where(known, rel, 0.0), dtype=dt),
+                              torch.as_tensor(known, dtype=dt), hips)
+        if smooth_to is not None:
+            self.prev = (torch.as_tensor(smooth_to.rotvecs, dtype=dt),
+                         torch.tensor(np.log(smooth_to.camera.scale), dtype=dt),
+                         torch.as_tensor(smooth_to.camera.offset, dtype=dt))
+
+    def held_vertex_ids(self, poser: FastPoser) -> list:
+        """The mesh vertex ids the tracks hold, feature tracks first (posed as ``tracked``)."""
+        return ([poser.vertex_ids[self.points[0]]] if self.points is not None else []) + \
+            ([self.constraints[0]] if self.constraints is not None else [])
+
+    def energy(self, stage: int, keypoints: torch.Tensor, vertices: torch.Tensor | None,
+               outline: torch.Tensor | None, tracked: torch.Tensor | None, log_s: torch.Tensor,
+               off_n: torch.Tensor, rot: torch.Tensor):
+        """``(energy, terms)`` of posed ``keypoints`` (23, 3), the sample's ``vertices`` (S, 3)
+        (from stage 3; None before), the ``outline`` vertices (n, 3) or None, and the
+        ``tracked`` vertices (:meth:`held_vertex_ids`, posed alike) or None, for the camera
+        ``log_s`` (log scale) and ``off_n`` (2,) (offset in person heights), pose ``rot``
+        (13, 3). Without the body priors (:func:`add_body_priors`)."""
+        s, h_px = self.s, self.h_px
+        off = off_n * h_px
+        scale = torch.exp(log_s)
+        kp2 = scale * keypoints[:, :2] * _FLIP + off
+        uv = scale * vertices[:, :2] * _FLIP + off if vertices is not None else None
+        uv_outline = scale * outline[:, :2] * _FLIP + off if outline is not None else None
+        e, terms = self.view.energy(kp2, uv, stage, uv_outline)
+        if self.depth is not None:
+            target, known, hips = self.depth
+            kz = keypoints[:, 2]
+            r = (kz - kz[hips].mean() - target) / 0.1
+            e_d = (known * r * r).sum() / known.sum()
+            e = e + s.depth_weight * e_d
+            terms["depth"] = float(e_d.detach())
+        n_pts = len(self.points[0]) if self.points is not None else 0
+        if n_pts:
+            uvp = scale * tracked[:n_pts, :2] * _FLIP + off
+            e_pts = robust_point_energy(uvp, self.points[1], h_px, s.point_sigma)
+            e = e + s.point_weight * e_pts
+            terms["points"] = float(e_pts.detach())
+        if self.constraints is not None:
+            uvc = scale * tracked[n_pts:, :2] * _FLIP + off
+            e_c = constraint_energy(uvc, self.constraints[1], h_px, s)
+            e = e + s.constraint_weight * e_c
+            terms["constraints"] = float(e_c.detach())
+        if self.prev is not None:
+            prev_rot, prev_log_s, prev_off = self.prev
+            # the scale in steps of 2 %: a person's distance changes slowly, and a free scale
+            # trades off against the body's size and the limbs' poses frame by frame
+            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) / SCALE_STEP) ** 2 \
+                + (((off - prev_off) / h_px) ** 2).sum()
+            e = e + s.temporal_weight * 0.01 * e_t
+            terms["temporal"] = float(e_t.detach())
+        return e, terms
+
+
+def refit_poses(observations, fits, settings: FitSettings, constraints=None,
+                space: ShapeSpace | None = None) -> list[BodyFit]:
+    """Each of ``fits``' pose and camera refined against its observation, their one shape
+    held: what ``[fit_person(o, settings, init=f, constraints=c) for ...]`` gives, up to
+    round-off, in one optimisation over the batch. The frames are posed together (one
+    skeleton and skinning pass for all of them) and their energies summed; Adam's steps are
+    per element, so each frame takes the steps it would alone.
+
+    ``observations`` and ``fits`` (B,): one per frame, the fits sharing one shape;
+    ``settings.fit_shape`` must be False (a shared shape is not refitted per frame);
+    ``constraints``: None or (B,) of ``(vertex ids, uv)`` or None, as :func:`fit_person`'s.
+    The tracker refits its shape frames this way once the clip's shape is settled.
+    """
+    if settings.fit_shape:
+        raise ValueError("refit_poses holds the shape: settings.fit_shape must be False")
+    if len(observations) != len(fits):
+        raise ValueError(f"{len(observations)} observations for {len(fits)} fits")
+    if not fits:
+        return []
+    lam = np.asarray(fits[0].lam, float)
+    if any(not np.array_equal(np.asarray(f.lam, float), lam) for f in fits):
+        raise ValueError("refit_poses: the fits do not share one shape")
+    with single_thread():
+        return _refit_poses(observations, fits, settings, constraints or [None] * len(fits), space)
+
+
+def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list[BodyFit]:
+    t_start = time.perf_counter()
+    sp = space or shape_space()
+    bm, dt = body_model(), torch.float64
+    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    frames = [FrameTerms(o, s, constraints=c) for o, c in zip(observations, constraints)]
+    sigma = torch.as_tensor(sp.stdev, dtype=dt)
+    z = torch.as_tensor(fits[0].lam, dtype=dt) / sigma
+    with torch.no_grad():
+        state = poser.shape_state((z * sigma)[None])
+    rot = torch.stack([torch.as_tensor(f.rotvecs, dtype=dt) for f in fits]).requires_grad_(True)
+    log_s = torch.tensor([np.log(f.camera.scale) for f in fits], dtype=dt).requires_grad_(True)
+    off_n = torch.stack([torch.as_tensor(f.camera.offset, dtype=dt) / fr.h_px
+                         for f, fr in zip(fits, frames)]).requires_grad_(True)
+
+    def posed_one(stage, r, extra=None, vertices=True):     # one frame, for its outline search
+        return poser.pose(state, r[None], extra=extra, vertices=vertices)
+
+    def camera_of(b: int):
+        return lambda: [(OrthoCamera(float(torch.exp(log_s[b].detach())),
+                                     (off_n[b].detach() * frames[b].h_px).numpy().copy()), 0.0)]
+
+    outlines = [Outline(poser, [o.image_size], s.n_outline_vertices, s.outline_every)
+                if s.n_outline_vertices > 0 and fr.view.use_sil else None for o, fr in zip(observations, frames)]
+    held = [np.concatenate([np.asarray(v, np.int64) for v in fr.held_vertex_ids(poser)] or [np.zeros(0, np.int64)])
+            for fr in frames]
+    joined = {"of": None}
+
+    def union(outline_sets):
+        """One vertex set of every frame's outline and held vertices, and where each frame's
+        lie in it (made again only when an outline changes)."""
+        key = tuple(id(o) for o in outline_sets)
+        if joined["of"] != key:
+            ids = [np.concatenate([o["ids"].numpy() if o is not None else np.zeros(0, np.int64), h])
+                   for o, h in zip(outline_sets, held)]
+            every = np.unique(np.concatenate(ids))
+            joined.update(of=key, set=poser.vertex_set(every) if len(every) else None,
+                          where=[torch.as_tensor(np.searchsorted(every, i)) for i in ids],
+                          n_outline=[0 if o is None else len(o["ids"]) for o in outline_sets])
+        return joined["set"], joined["where"], joined["n_outline"]
+
+    def energy(stage: int):
+        if stage >= 3:
+            sets = [o.vertices(posed_one, stage, rot[b], camera_of(b))[0] if o else None
+                    for b, o in enumerate(outlines)]
+        else:
+            sets = [None] * len(frames)
+        extra, where, n_outline = union(sets)
+        out = poser.pose(state, rot, extra=extra, vertices=stage >= 3)
+        total, terms = 0.0, []
+        for b, fr in enumerate(frames):
+            mine = out["extra"][b, where[b]] if extra is not None else None
+            n = n_outline[b]
+            e, t = fr.energy(stage, out["keypoints"][b], out["vertices"][b] if stage >= 3 else None,
+                             mine[:n] if n else None, mine[n:] if len(held[b]) else None,
+                             log_s[b], off_n[b], rot[b])
+            e = add_body_priors(e, z, rot[b], s)
+            t["total"] = float(e.detach())
+            total, terms = total + e, terms + [t]
+        return total, terms
+
+    terms = run_stages(energy, rot, [log_s, off_n], z, s, True, {id(off_n): 0.1})
+    with torch.no_grad():
+        lam = (z * sigma).numpy().copy()
+        coeffs = sp.coefficients(lam)[0].numpy()
+        out = bm.forward(torch.as_tensor(coeffs)[None].expand(len(fits), -1), rot.detach())
+    seconds = (time.perf_counter() - t_start) / len(fits)
+    result = []
+    for b, (o, fr) in enumerate(zip(observations, frames)):
+        cam = OrthoCamera(float(torch.exp(log_s[b].detach())), (off_n[b].detach() * fr.h_px).numpy().copy())
+        result.append(BodyFit(lam, coeffs, rot[b].detach().numpy().copy(), cam, out["vertices"][b].numpy(),
+                              cam.project(out["keypoints"][b].numpy()), o.image_size, fr.h_px, terms[b], seconds))
+    return result
 
 
 def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None, constraints=None) -> BodyFit:
@@ -509,29 +694,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     # the image offset is optimised in units of the person's height (steps of ~1 px)
     off_n.requires_grad_(True)
 
-    flip = torch.tensor([1.0, -1.0], dtype=dt)
-    if points is not None:
-        pt_idx = torch.as_tensor(np.asarray(points[0], np.int64))
-        pt_uv = torch.as_tensor(np.asarray(points[1], float), dtype=dt)
-    if constraints is not None and len(constraints[0]):
-        c_idx = torch.as_tensor(np.asarray(constraints[0], np.int64))
-        c_uv = torch.as_tensor(np.asarray(constraints[1], float), dtype=dt)
-    else:
-        constraints = None
-    depth = None
-    if obs.joints_3d is not None:
-        # given 3D joints: their depths relative to the hips (camera z away -> model -Z)
-        j3 = np.asarray(obs.joints_3d, float)
-        hips = [KEYPOINTS.index("left_hip"), KEYPOINTS.index("right_hip")]
-        known = np.isfinite(j3).all(1)
-        if known[hips].all() and known.sum() >= 4:
-            rel = -(j3[:, 2] - j3[hips, 2].mean())
-            depth = (torch.as_tensor(np.where(known, rel, 0.0), dtype=dt),
-                     torch.as_tensor(known, dtype=dt), hips)
-    if smooth_to is not None:
-        prev_rot = torch.as_tensor(smooth_to.rotvecs, dtype=dt)
-        prev_log_s = torch.tensor(np.log(smooth_to.camera.scale), dtype=dt)
-        prev_off = torch.as_tensor(smooth_to.camera.offset, dtype=dt)
+    frame = FrameTerms(obs, s, points, smooth_to, constraints, view=view)
     posed = held_shape_poser(poser, z, sigma, s)
     outline = Outline(poser, [(w, h)], s.n_outline_vertices, s.outline_every) \
         if s.n_outline_vertices > 0 and view.use_sil else None
@@ -539,13 +702,10 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     def current_camera():
         return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
 
-    n_pts = len(pt_idx) if points is not None else 0
-    held_set = tracked_vertex_set(poser, *([poser.vertex_ids[pt_idx]] if points is not None else []),
-                                  *([c_idx] if constraints is not None else []))
+    held_set = tracked_vertex_set(poser, *frame.held_vertex_ids(poser))
     with_outline = HeldWithOutline(poser, held_set)
 
     def energy(stage: int):
-        off = off_n * h_px
         if stage >= 3:
             extra, n_outline = with_outline(outline.vertices(posed, stage, rot, current_camera)[0]
                                             if outline else None)
@@ -553,36 +713,9 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         else:
             n_outline = 0
             out = posed(stage, rot, held_set, vertices=False)
-        tracked = out["extra"][0, n_outline:] if held_set is not None else None
-        scale = torch.exp(log_s)
-        kp2 = scale * out["keypoints"][0, :, :2] * flip + off
-        uv = scale * out["vertices"][0, :, :2] * flip + off if stage >= 3 else None
-        uv_outline = scale * out["extra"][0, :n_outline, :2] * flip + off if n_outline else None
-        e, terms = view.energy(kp2, uv, stage, uv_outline)
-        if depth is not None:
-            target, known, hips = depth
-            kz = out["keypoints"][0, :, 2]
-            r = (kz - kz[hips].mean() - target) / 0.1
-            e_d = (known * r * r).sum() / known.sum()
-            e = e + s.depth_weight * e_d
-            terms["depth"] = float(e_d.detach())
-        if points is not None and len(points[0]):
-            uvp = scale * tracked[:n_pts, :2] * flip + off
-            e_pts = robust_point_energy(uvp, pt_uv, h_px, s.point_sigma)
-            e = e + s.point_weight * e_pts
-            terms["points"] = float(e_pts.detach())
-        if constraints is not None:
-            uvc = scale * tracked[n_pts:, :2] * flip + off
-            e_c = constraint_energy(uvc, c_uv, h_px, s)
-            e = e + s.constraint_weight * e_c
-            terms["constraints"] = float(e_c.detach())
-        if smooth_to is not None:
-            # the scale in steps of 2 %: a person's distance changes slowly, and a free scale
-            # trades off against the body's size and the limbs' poses frame by frame
-            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) / SCALE_STEP) ** 2 \
-                + (((off - prev_off) / h_px) ** 2).sum()
-            e = e + s.temporal_weight * 0.01 * e_t
-            terms["temporal"] = float(e_t.detach())
+        e, terms = frame.energy(stage, out["keypoints"][0], out["vertices"][0] if stage >= 3 else None,
+                                out["extra"][0, :n_outline] if n_outline else None,
+                                out["extra"][0, n_outline:] if held_set is not None else None, log_s, off_n, rot)
         e = add_body_priors(e, z, rot, s)
         terms["total"] = float(e.detach())
         return e, terms

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from ..body.detect import DetectionError, NobodyInBoxError, detect_person
-from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, silhouette_of, single_thread
+from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, refit_poses, silhouette_of, single_thread
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
@@ -428,29 +428,39 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
     return None if not data else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
 
 
-# Threads for refitting the shape frames: the frames are independent, and torch's ops release
-# the GIL for part of each fit. On this 2-core machine two threads refitted 20 frames in 3.3-3.7
-# s instead of 4.4-5.5 (four runs each, interleaved), with identical results; more than two are
-# not measured.
+# The shape frames' refit, once the clip's shape is settled, optimises the frames as batches
+# (body.fit.refit_poses: the same fits as one by one, to ~1e-15), one batch per thread: torch's
+# ops release the GIL for part of each iteration. On this 2-core machine the kick's 20 shape
+# frames took 1.8-2.0 s as two batches on two threads, 2.3-2.8 s as one batch, 1.9-2.2 s as
+# four on two, against 3.0-3.5 s one frame at a time on two threads (two runs each).
 REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
+# ... and a batch holds every frame's two float64 distance maps: at most this many bytes of them
+# (~16 frames of 1080p, all of a 30-frame 480x600 clip's)
+REFIT_BATCH_BYTES = 256 * 2**20
 
 
 def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None,
                            threads: int = REFIT_THREADS) -> None:
-    """Once the clip's shape is settled, refit the shape frames' poses with it, ``threads``
-    frames at a time (``constraints_at(k)``: the user's point constraints of frame ``k``, if
+    """Once the clip's shape is settled, refit the shape frames' poses with it, in ``threads``
+    batches at a time (``constraints_at(k)``: the user's point constraints of frame ``k``, if
     any)."""
     frames = [k for k in range(track.done) if track.ok[k] and observations[k] is not None]
+    if not frames:
+        return
+    # the mask a frame was fitted to is the track's (the detector's, or GrabCut's)
+    obs = {k: replace(observations[k], mask=track.mask(k)) for k in frames}
+    w, h = obs[frames[0]].image_size
+    per_batch = max(1, int(REFIT_BATCH_BYTES // (16 * w * h)))
+    batches = np.array_split(np.array(frames), max(min(threads, len(frames)), -(-len(frames) // per_batch)))
 
-    def refit(k: int) -> BodyFit:
-        # the mask the frame was fitted to is the track's (the detector's, or GrabCut's)
-        obs = replace(observations[k], mask=track.mask(k))
-        return fit_person(obs, settings, init=track.fit(k), constraints=constraints_at(k) if constraints_at else None)
+    def refit(batch) -> list[BodyFit]:
+        return refit_poses([obs[k] for k in batch], [track.fit(k) for k in batch], settings,
+                           constraints=[constraints_at(k) for k in batch] if constraints_at else None)
 
-    # one torch thread for the whole pool: each fit sets (and restores) the process-wide
-    # thread count, which must not come back as two while another fit still runs
-    with single_thread(), ThreadPoolExecutor(max(1, min(threads, len(frames)))) as pool:
-        fits = list(pool.map(refit, frames))
+    # one torch thread for the whole pool: each batch sets (and restores) the process-wide
+    # thread count, which must not come back as two while another batch still runs
+    with single_thread(), ThreadPoolExecutor(max(1, min(threads, len(batches)))) as pool:
+        fits = [fit for batch in pool.map(refit, batches) for fit in batch]
     for k, fit in zip(frames, fits):
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
