@@ -71,15 +71,21 @@ RECOVER_KEYPOINT_ENERGY = 0.05
 RECOVER_ITERATIONS = (0, 60, 40, 30)
 FOLLOW_ITERATIONS = (0, 0, 15, 25)     # each frame from the previous one
 # After that, a frame whose fitted silhouette misses more of the person's mask than this
-# (1 - IoU) and 1.5 times the clip's usual miss has lost the outline: the keypoints and the
-# previous frame held it (in the benchmark's kick the torso sat 3-4 px off the mask's). Its
-# pose is polished against the silhouette (ten times its usual weight, 120 iterations, pose
-# only) and kept if it overlaps the mask better. Over the 14-frame mocap test clip the worst
+# (1 - IoU) and POLISH_FACTOR times the clip's usual miss has lost the outline: the keypoints
+# and the previous frame held it (in the benchmark's kick the torso sat 3-4 px off the
+# mask's). Its pose is polished against the silhouette (ten times its usual weight, 120
+# iterations, pose only) and kept if it overlaps the mask better. Over the 14-frame mocap test clip the worst
 # IoU against the truth went 0.866 -> 0.914 (x10 and 80 iterations: 0.905; x20, 60: 0.900;
 # x3, 60: 0.898; x1, 40: 0.887); over the 30-frame benchmark clip see benchmarks/RESULTS.md
 # (session 12). Relative to the clip's usual so that real footage, whose loose clothes and
 # hair keep every frame's IoU lower, polishes only the frames that drop.
 POLISH_MISS = 0.07
+# 1.4, not session 12's 1.5: the walk's fit drifts off the mask as it turns (misses 0.05 in
+# its first frames, 0.07-0.11 later, the usual rising with them), and at 1.5 its frame 23
+# kept IoU 0.893 against the truth; at 1.4 the benchmark's walk polishes 6 frames instead
+# of 1 (min IoU 0.902) and its kick 3 instead of 2 (0.908 instead of 0.903); 1.3 polishes 9
+# walk frames for no better a minimum (0.901), 80 iterations instead of 120 leave it 0.869
+POLISH_FACTOR = 1.4
 POLISH_ITERATIONS = (0, 0, 0, 120)
 POLISH_SILHOUETTE_GAIN = 10.0
 # ... unless it moved the body off its detections: its keypoint energy may rise by this
@@ -614,8 +620,9 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     searched globally (None: never). ``recover_threshold``: a frame whose keypoint energy after
     the short schedule exceeds this (and twice the clip's usual) is refitted with a longer one
     (None: never; see :class:`RecoveryGate`). ``polish_threshold``: a frame whose silhouette
-    misses more than this share of the mask (1 - IoU; and 1.5 times the clip's usual) has its
-    pose polished against the silhouette (None: never; ``Track.polished`` lists them)."""
+    misses more than this share of the mask (1 - IoU; and :data:`POLISH_FACTOR` times the
+    clip's usual) has its pose polished against the silhouette (None: never;
+    ``Track.polished`` lists them)."""
     from .masks import MASK_METHODS, clip_background
 
     if mask_source not in MASK_METHODS:
@@ -725,7 +732,7 @@ def _fit_clip(track: Track, dets: ClipDetections, detection: DetectionPass | Non
 
     shapes = []
     gate = RecoveryGate(recover_threshold)
-    polish_gate = RecoveryGate(polish_threshold, factor=1.5)
+    polish_gate = RecoveryGate(polish_threshold, factor=POLISH_FACTOR)
     prev: BodyFit | None = track.fit(track.done - 1) if track.done and track.ok[track.done - 1] else None
     if track.done:
         shapes = [track.lam] * min(track.done, shape_frames)
