@@ -440,9 +440,11 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
 # frames took 1.8-2.0 s as two batches on two threads, 2.3-2.8 s as one batch, 1.9-2.2 s as
 # four on two, against 3.0-3.5 s one frame at a time on two threads (two runs each).
 REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
-# ... and a batch holds every frame's two float64 distance maps: at most this many bytes of them
-# (~16 frames of 1080p, all of a 30-frame 480x600 clip's)
-REFIT_BATCH_BYTES = 256 * 2**20
+# ... and a batch holds every frame's two float64 distance maps (16 bytes a pixel): all the
+# batches running at once hold at most this many bytes of them. 160 MB: two 1080p frames a
+# batch, 17 of 480x600. Refitting 20 frames of romp_sample_video2.mp4, the process peaked at
+# 1,173 MB resident (1,065 one frame a batch; 1,484 with 256 MB for each batch).
+REFIT_BATCH_BYTES = 160 * 2**20
 
 
 def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, constraints_at=None,
@@ -456,7 +458,7 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
     # the mask a frame was fitted to is the track's (the detector's, or GrabCut's)
     obs = {k: replace(observations[k], mask=track.mask(k)) for k in frames}
     w, h = obs[frames[0]].image_size
-    per_batch = max(1, int(REFIT_BATCH_BYTES // (16 * w * h)))
+    per_batch = max(1, int(REFIT_BATCH_BYTES // (16 * w * h * max(1, threads))))
     batches = np.array_split(np.array(frames), max(min(threads, len(frames)), -(-len(frames) // per_batch)))
 
     def refit(batch) -> list[BodyFit]:
