@@ -279,3 +279,23 @@ def test_the_outline_search_renders_a_tall_person_smaller_and_finds_the_same_out
     uv = cam.project(v)
     gap = np.linalg.norm(uv[small][:, None] - uv[full][None], axis=2).min(1)
     assert np.median(gap) < 1.0 and np.percentile(gap, 95) < 7.0     # 5.7 px; 13 rendered 150 px high
+
+
+def test_the_fitters_mask_renderer_draws_the_photo_renderers_mask():
+    """render_mask is render_body's coverage without shading or multisampling: pixel for pixel,
+    through a posed body and a pinhole camera, and again after other faces were drawn."""
+    from vizcraft.fixtures.humans import pose_body
+    from vizcraft.geometry.camera import PinholeCamera
+    from vizcraft.render.human import render_body, render_mask
+
+    faces = body_model().faces
+    rot = np.zeros((len(POSE_JOINTS), 3))
+    rot[POSE_JOINTS.index("upperarm01.L"), 2] = -1.0       # an arm raised across the outline
+    rot[0, 1] = 0.6
+    v, _ = pose_body(Body.default(), rot)
+    cam = PinholeCamera.looking_at([0.5, 1.2, 4.0], [0.0, 0.9, 0.0], 700.0, 320, 400)
+    photo = render_body(v, faces, np.full((len(v), 3), 0.5), cam, samples=0).mask
+    assert 5000 < photo.sum() < 0.5 * photo.size
+    np.testing.assert_array_equal(render_mask(v, faces, cam), photo)
+    render_mask(v[:3], np.array([[0, 1, 2]]), cam)          # other buffers, then the body again
+    np.testing.assert_array_equal(render_mask(v, faces, cam), photo)

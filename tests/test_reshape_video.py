@@ -11,6 +11,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
@@ -78,6 +79,7 @@ def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
     dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 10))
     obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
+    obs[3] = replace(obs[3], mask=None)         # a frame of keypoints alone: no outline search
     fits = [track.fit(k) for k in range(n)]
     # a user's point track on frame 1 (a vertex held 5 px off where the fit has it)
     vid = int(np.argmax(fits[1].vertices[:, 1]))
@@ -91,16 +93,23 @@ def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
         np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-6)
         assert b.losses["total"] == pytest.approx(a.losses["total"], rel=1e-6)
     assert "constraints" in batch[1].losses and "constraints" not in batch[0].losses
-    # the tracker's refit writes them into the track
+    assert "cover" in batch[2].losses and "cover" not in batch[3].losses
+    # the tracker's refit (the track's masks, no constraints) writes them into the track, in
+    # batches on two threads, and gives the process its torch thread count back
+    torch_threads_before = torch.get_num_threads()
     t = copy.deepcopy(track)
     t.done = n
-    _refit_with_clip_shape(t, dets.observations, settings)
-    np.testing.assert_allclose(t.rotvecs[:n], [a.rotvecs if k != 1 else fit_person(obs[1], settings, init=fits[1]).rotvecs
-                                               for k, a in enumerate(alone)], atol=1e-7)
+    _refit_with_clip_shape(t, dets.observations, settings, threads=2)
+    with_masks = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
+    np.testing.assert_allclose(t.rotvecs[:n], [fit_person(o, settings, init=f).rotvecs
+                                               for o, f in zip(with_masks, fits)], atol=1e-7)
+    assert torch.get_num_threads() == torch_threads_before
     with pytest.raises(ValueError, match="share one shape"):
         refit_poses(obs[:2], [fits[0], replace(fits[1], lam=fits[1].lam + 0.1)], settings)
     with pytest.raises(ValueError, match="fit_shape must be False"):
         refit_poses(obs[:1], fits[:1], replace(settings, fit_shape=True))
+    with pytest.raises(ValueError, match="2 constraint sets for 3 fits"):
+        refit_poses(obs[:3], fits[:3], settings, constraints=cons[:2])
 
 
 def test_interrupted_tracking_resumes(clip_file, tmp_path):

@@ -131,6 +131,8 @@ def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
 
     w, h = image_size
     if isinstance(camera, PinholeCamera):
+        if (camera.width, camera.height) != (int(w), int(h)):
+            raise ValueError(f"silhouette_of: the camera is {camera.width}x{camera.height}, the image {w}x{h}")
         return render_mask(vertices, body_model().faces, camera)
     far = 1000.0
     # Image axes are (X, -Y): a camera on +Z looking at -Z; move it far away and zoom in.
@@ -284,7 +286,11 @@ def _cropped_view(camera, points: np.ndarray, image_size, margin: int = 4,
     crop = cropped_camera(camera, x0, y0, x1 - x0, y1 - y0)
     f = min(1.0, max_height / (y1 - y0))
     if f < 1.0:
-        return resized_camera(crop, f), (max(8, int(round((x1 - x0) * f))), int(round((y1 - y0) * f)))
+        small = resized_camera(crop, f)
+        size = (max(8, int(round((x1 - x0) * f))), int(round((y1 - y0) * f)))
+        if isinstance(small, PinholeCamera):
+            small.width, small.height = size
+        return small, size
     return crop, (int(x1 - x0), int(y1 - y0))
 
 
@@ -568,6 +574,8 @@ def refit_poses(observations, fits, settings: FitSettings, constraints=None,
         raise ValueError("refit_poses holds the shape: settings.fit_shape must be False")
     if len(observations) != len(fits):
         raise ValueError(f"{len(observations)} observations for {len(fits)} fits")
+    if constraints is not None and len(constraints) != len(fits):
+        raise ValueError(f"{len(constraints)} constraint sets for {len(fits)} fits")
     if not fits:
         return []
     lam = np.asarray(fits[0].lam, float)
@@ -608,12 +616,11 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
     def union(outline_sets):
         """One vertex set of every frame's outline and held vertices, and where each frame's
         lie in it (made again only when an outline changes)."""
-        key = tuple(id(o) for o in outline_sets)
-        if joined["of"] != key:
+        if joined["of"] is None or any(a is not b for a, b in zip(joined["of"], outline_sets)):
             ids = [np.concatenate([o["ids"].numpy() if o is not None else np.zeros(0, np.int64), h])
                    for o, h in zip(outline_sets, held)]
             every = np.unique(np.concatenate(ids))
-            joined.update(of=key, set=poser.vertex_set(every) if len(every) else None,
+            joined.update(of=list(outline_sets), set=poser.vertex_set(every) if len(every) else None,
                           where=[torch.as_tensor(np.searchsorted(every, i)) for i in ids],
                           n_outline=[0 if o is None else len(o["ids"]) for o in outline_sets])
         return joined["set"], joined["where"], joined["n_outline"]
@@ -648,7 +655,8 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
     for b, (o, fr) in enumerate(zip(observations, frames)):
         cam = OrthoCamera(float(torch.exp(log_s[b].detach())), (off_n[b].detach() * fr.h_px).numpy().copy())
         result.append(BodyFit(lam, coeffs, rot[b].detach().numpy().copy(), cam, out["vertices"][b].numpy(),
-                              cam.project(out["keypoints"][b].numpy()), o.image_size, fr.h_px, terms[b], seconds))
+                              cam.project(out["keypoints"][b].numpy()), o.image_size, fr.h_px,
+                              terms[b] if terms else {}, seconds))
     return result
 
 

@@ -119,8 +119,8 @@ def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray) -> tuple[n
 
 def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) -> np.ndarray:
     """(H, W) bool coverage of the mesh (metres) through ``camera``, no shading or
-    multisampling: the same mask as :func:`render_body`'s at ~0.4 of its cost (the fitter
-    renders the body hundreds of times a clip). The faces' index buffer and the vertex
+    multisampling: the mask :func:`render_body` gives with ``samples=0``, at ~0.3 of its
+    cost (the fitter renders the body hundreds of times a clip). The faces' index buffer and the vertex
     buffer stay on the GL context between calls; only the vertex positions are uploaded.
 
     >>> import numpy as np
@@ -147,6 +147,7 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
             faces_u32 = np.ascontiguousarray(faces, np.uint32)
             if cached["faces"] is None or cached["n_vertices"] != len(v) or not (
                     cached["faces"].shape == faces_u32.shape and np.array_equal(cached["faces"], faces_u32)):
+                cached["faces"] = None          # until the new buffers all exist
                 for name in ("vao", "vbo", "ibo"):
                     if name in cached:
                         cached.pop(name).release()

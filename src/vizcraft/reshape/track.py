@@ -440,9 +440,9 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
 # frames took 1.8-2.0 s as two batches on two threads, 2.3-2.8 s as one batch, 1.9-2.2 s as
 # four on two, against 3.0-3.5 s one frame at a time on two threads (two runs each).
 REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
-# ... and a batch holds every frame's two float64 distance maps (16 bytes a pixel): all the
-# batches running at once hold at most this many bytes of them. 160 MB: two 1080p frames a
-# batch, 17 of 480x600. Refitting 20 frames of romp_sample_video2.mp4, the process peaked at
+# ... and a batch holds every frame's two float64 distance maps (16 bytes a pixel): the
+# batches running at once hold at most this many bytes of them (but a batch has at least one
+# frame, however large). 160 MiB: two 1080p frames a batch, 18 of 480x600. Refitting 20 frames of romp_sample_video2.mp4, the process peaked at
 # 1,173 MB resident (1,065 one frame a batch; 1,484 with 256 MB for each batch).
 REFIT_BATCH_BYTES = 160 * 2**20
 
