@@ -473,6 +473,23 @@ def run_stages(energy, rot: torch.Tensor, placement: list, z: torch.Tensor, s: F
     return terms
 
 
+def _ortho_camera(log_s: torch.Tensor, off_n: torch.Tensor, h_px: float) -> OrthoCamera:
+    """The camera of the fitter's parameters: log scale and offset in person heights."""
+    return OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy())
+
+
+def _fitted_bodies(sp: ShapeSpace, lam: np.ndarray, rot: torch.Tensor, cameras, image_sizes, heights,
+                   terms, seconds: float) -> list[BodyFit]:
+    """:class:`BodyFit` s of shape ``lam`` in poses ``rot`` (B, 13, 3) seen by ``cameras``
+    (B,): the whole mesh posed once for the batch."""
+    with torch.no_grad():
+        coeffs = sp.coefficients(lam)[0].numpy()
+        out = body_model().forward(torch.as_tensor(coeffs)[None].expand(len(cameras), -1), rot.detach())
+    return [BodyFit(lam, coeffs, rot[b].detach().numpy().copy(), cam, out["vertices"][b].numpy(),
+                    cam.project(out["keypoints"][b].numpy()), size, h, t, seconds)
+            for b, (cam, size, h, t) in enumerate(zip(cameras, image_sizes, heights, terms))]
+
+
 _FLIP = torch.tensor([1.0, -1.0], dtype=torch.float64)     # model Y up -> image y down
 
 
@@ -588,11 +605,11 @@ def refit_poses(observations, fits, settings: FitSettings, constraints=None,
 def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list[BodyFit]:
     t_start = time.perf_counter()
     sp = space or shape_space()
-    bm, dt = body_model(), torch.float64
+    dt = torch.float64
     poser = _poser(s.n_silhouette_vertices, s.seed, sp)
     frames = [FrameTerms(o, s, constraints=c) for o, c in zip(observations, constraints)]
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
-    z = torch.as_tensor(fits[0].lam, dtype=dt) / sigma
+    z = torch.as_tensor(fits[0].lam, dtype=dt) / sigma     # as fit_person holds it, bit for bit
     with torch.no_grad():
         state = poser.shape_state((z * sigma)[None])
     rot = torch.stack([torch.as_tensor(f.rotvecs, dtype=dt) for f in fits]).requires_grad_(True)
@@ -604,8 +621,7 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
         return poser.pose(state, r[None], extra=extra, vertices=vertices)
 
     def camera_of(b: int):
-        return lambda: [(OrthoCamera(float(torch.exp(log_s[b].detach())),
-                                     (off_n[b].detach() * frames[b].h_px).numpy().copy()), 0.0)]
+        return lambda: [(_ortho_camera(log_s[b], off_n[b], frames[b].h_px), 0.0)]
 
     outlines = [Outline(poser, [o.image_size], s.n_outline_vertices, s.outline_every)
                 if s.n_outline_vertices > 0 and fr.view.use_sil else None for o, fr in zip(observations, frames)]
@@ -646,25 +662,16 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
         return total, terms
 
     terms = run_stages(energy, rot, [log_s, off_n], z, s, True, {id(off_n): 0.1})
-    with torch.no_grad():
-        lam = (z * sigma).numpy().copy()
-        coeffs = sp.coefficients(lam)[0].numpy()
-        out = bm.forward(torch.as_tensor(coeffs)[None].expand(len(fits), -1), rot.detach())
-    seconds = (time.perf_counter() - t_start) / len(fits)
-    result = []
-    for b, (o, fr) in enumerate(zip(observations, frames)):
-        cam = OrthoCamera(float(torch.exp(log_s[b].detach())), (off_n[b].detach() * fr.h_px).numpy().copy())
-        result.append(BodyFit(lam, coeffs, rot[b].detach().numpy().copy(), cam, out["vertices"][b].numpy(),
-                              cam.project(out["keypoints"][b].numpy()), o.image_size, fr.h_px,
-                              terms[b] if terms else {}, seconds))
-    return result
+    return _fitted_bodies(sp, (z * sigma).numpy().copy(), rot,
+                          [_ortho_camera(log_s[b], off_n[b], fr.h_px) for b, fr in enumerate(frames)],
+                          [o.image_size for o in observations], [fr.h_px for fr in frames],
+                          terms or [{}] * len(frames), (time.perf_counter() - t_start) / len(fits))
 
 
 def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None, constraints=None) -> BodyFit:
     t_start = time.perf_counter()
     s = settings or FitSettings()
     sp = space or shape_space()
-    bm = body_model()
     dt = torch.float64
     w, h = obs.image_size
     h_px = max(obs.height_px(), 10.0)
@@ -708,7 +715,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
         if s.n_outline_vertices > 0 and view.use_sil else None
 
     def current_camera():
-        return [(OrthoCamera(float(torch.exp(log_s.detach())), (off_n.detach() * h_px).numpy().copy()), 0.0)]
+        return [(_ortho_camera(log_s, off_n, h_px), 0.0)]
 
     held_set = tracked_vertex_set(poser, *frame.held_vertex_ids(poser))
     with_outline = HeldWithOutline(poser, held_set)
@@ -731,12 +738,5 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
     terms = run_stages(energy, rot, [log_s, off_n], z, s, init is not None,
                        {id(z): 3.0, id(off_n): 0.1}, progress)
 
-    with torch.no_grad():
-        lam = (z * sigma).numpy().copy()
-        coeffs = sp.coefficients(lam)[0].numpy()
-        out = bm.forward(torch.as_tensor(coeffs)[None], rot.detach()[None])
-        verts = out["vertices"][0].numpy()
-        cam = OrthoCamera(float(torch.exp(log_s)), (off_n.detach() * h_px).numpy().copy())
-        kp2 = cam.project(out["keypoints"][0].numpy())
-    return BodyFit(lam, coeffs, rot.detach().numpy().copy(), cam, verts, kp2, (w, h), h_px,
-                   terms, time.perf_counter() - t_start)
+    return _fitted_bodies(sp, (z * sigma).detach().numpy().copy(), rot[None], [_ortho_camera(log_s, off_n, h_px)],
+                          [(w, h)], [h_px], [terms], time.perf_counter() - t_start)[0]

@@ -74,10 +74,10 @@ FOLLOW_ITERATIONS = (0, 0, 15, 25)     # each frame from the previous one
 # (1 - IoU) and POLISH_FACTOR times the clip's usual miss has lost the outline: the keypoints
 # and the previous frame held it (in the benchmark's kick the torso sat 3-4 px off the
 # mask's). Its pose is polished against the silhouette (ten times its usual weight, 120
-# iterations, pose only) and kept if it overlaps the mask better. Over the 14-frame mocap test clip the worst
-# IoU against the truth went 0.866 -> 0.914 (x10 and 80 iterations: 0.905; x20, 60: 0.900;
-# x3, 60: 0.898; x1, 40: 0.887); over the 30-frame benchmark clip see benchmarks/RESULTS.md
-# (session 12). Relative to the clip's usual so that real footage, whose loose clothes and
+# iterations, pose only) and kept if it overlaps the mask better. Over the 14-frame mocap
+# test clip the worst IoU against the truth went 0.866 -> 0.914 (x10 and 80 iterations:
+# 0.905; x20, 60: 0.900; x3, 60: 0.898; x1, 40: 0.887); over the 30-frame benchmark clip see
+# benchmarks/RESULTS.md (session 12). Relative to the clip's usual so that real footage, whose loose clothes and
 # hair keep every frame's IoU lower, polishes only the frames that drop.
 POLISH_MISS = 0.07
 # 1.4, not session 12's 1.5: the walk's fit drifts off the mask as it turns (misses 0.05 in
@@ -442,8 +442,9 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
 REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
 # ... and a batch holds every frame's two float64 distance maps (16 bytes a pixel): the
 # batches running at once hold at most this many bytes of them (but a batch has at least one
-# frame, however large). 160 MiB: two 1080p frames a batch, 18 of 480x600. Refitting 20 frames of romp_sample_video2.mp4, the process peaked at
-# 1,173 MB resident (1,065 one frame a batch; 1,484 with 256 MB for each batch).
+# frame, however large). 160 MiB: two 1080p frames a batch, 18 of 480x600. Refitting 20
+# frames of romp_sample_video2.mp4, the process peaked at 1,173 MB resident (1,065 one frame
+# a batch; 1,484 with 256 MB for each batch).
 REFIT_BATCH_BYTES = 160 * 2**20
 
 
