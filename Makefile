@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/reshape_video.py
 	$(PY) benchmarks/warp_occlusion.py
 	$(PY) benchmarks/reduced_topology.py
+	$(PY) benchmarks/fit_renders.py
 	$(PY) benchmarks/materials.py
 	$(PY) benchmarks/augment.py
 	$(PY) benchmarks/ui.py

@@ -266,8 +266,9 @@ def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: 
 
 # The outline search renders the person's box at most this many pixels high: at 600 px a
 # pixel is ~3 mm of a standing adult, finer than the mesh's ~1 cm vertex spacing, so a
-# larger render finds the same outline vertices at up to 6x the cost (a 1,500 px tall
-# person in portrait 1080p: ~33 ms a render instead of ~8)
+# larger render finds the same outline vertices at more cost (a 1,500 px tall person in
+# portrait 1080p: a search takes 19.8 ms instead of 27.1, its vertices a median 0 px and at
+# the 95th percentile 4.6 px from the full render's; benchmarks/fit_renders.py)
 OUTLINE_MAX_HEIGHT = 600
 
 

@@ -119,8 +119,8 @@ def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray) -> tuple[n
 
 def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) -> np.ndarray:
     """(H, W) bool coverage of the mesh (metres) through ``camera``, no shading or
-    multisampling: the mask :func:`render_body` gives with ``samples=0``, at ~0.3 of its
-    cost (the fitter renders the body hundreds of times a clip). The faces' index buffer and the vertex
+    multisampling: the mask :func:`render_body` gives with ``samples=0``, at a quarter to
+    two fifths of its cost (the fitter renders the body hundreds of times a clip). The faces' index buffer and the vertex
     buffer stay on the GL context between calls; only the vertex positions are uploaded.
 
     >>> import numpy as np

@@ -437,8 +437,9 @@ def mask_from_png(data: bytes) -> np.ndarray | None:
 # The shape frames' refit, once the clip's shape is settled, optimises the frames as batches
 # (body.fit.refit_poses: the same fits as one by one, to ~1e-15), one batch per thread: torch's
 # ops release the GIL for part of each iteration. On this 2-core machine the kick's 20 shape
-# frames took 1.8-2.0 s as two batches on two threads, 2.3-2.8 s as one batch, 1.9-2.2 s as
-# four on two, against 3.0-3.5 s one frame at a time on two threads (two runs each).
+# frames took 2.0-2.3 s as two batches on two threads against 3.3-3.4 s one frame at a time
+# on two threads (benchmarks/fit_renders.py); as one batch 2.3-2.8 s, as four on two threads
+# 1.9-2.2 s.
 REFIT_THREADS = max(1, min(4, os.cpu_count() or 1))
 # ... and a batch holds every frame's two float64 distance maps (16 bytes a pixel): the
 # batches running at once hold at most this many bytes of them (but a batch has at least one

@@ -1,0 +1,168 @@
+"""Benchmark: the fitter's renders and the shape frames' refit, each raced against the way
+it was done before session 15 (issue #6, tracking speed).
+
+Prints one JSON object:
+
+* ``silhouette``: milliseconds a silhouette of a posed body, the photo renderer's mask
+  (``render_body`` with no multisampling and zero normals, which ``silhouette_of`` used) against
+  ``render_mask``, on the tracker's 480x600 view and a person 1,500 px tall in portrait 1080p
+  (cropped to the box as the outline search does); and whether the masks are the same;
+* ``outline_search``: milliseconds an outline search (render the box, find the outline
+  vertices) of that tall person at full resolution and at ``OUTLINE_MAX_HEIGHT``, and how far
+  the capped search's vertices lie from the full-resolution ones (pixels);
+* ``shape_frame_refit``: seconds to refit 20 frames of the benchmark's kick clip with the
+  clip's shape (20 iterations each), one frame at a time on two threads (session 14) against
+  ``refit_poses`` as two batches on two threads (the tracker now), alternated, and their largest
+  difference in rotation (radians).
+
+    .venv/bin/python benchmarks/fit_renders.py [--repeats 20] [--refit-runs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import CpuTime  # noqa: E402
+
+KICK = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap" / "cmu_via_bvh11" / "131_02.bvh"
+
+
+def _ms(fn, repeats: int) -> float:
+    fn()
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return round(1000 * float(np.median(t)), 2)
+
+
+def _old_silhouette(vertices, camera, size):
+    """Session 14's silhouette_of: the photo renderer's mask, no multisampling, no normals."""
+    from vizcraft.body.model import body_model
+    from vizcraft.geometry.camera import OrthoCamera, PinholeCamera
+    from vizcraft.render.human import render_body
+
+    w, h = size
+    if isinstance(camera, OrthoCamera):
+        far = 1000.0
+        camera = PinholeCamera(np.array([[camera.scale * far, 0, camera.offset[0]],
+                                         [0, camera.scale * far, camera.offset[1]], [0, 0, 1]]),
+                               camera.R, np.array([0.0, 0.0, far]), int(w), int(h))
+    return render_body(vertices, body_model().faces, np.full((len(vertices), 3), 0.5), camera,
+                       np.zeros((h, w, 3), np.uint8), samples=0, normals=np.zeros_like(vertices)).mask
+
+
+def renders(repeats: int) -> dict:
+    from vizcraft.body.edit import Body
+    from vizcraft.body.fit import OUTLINE_MAX_HEIGHT, _cropped_view, silhouette_of
+    from vizcraft.body.model import POSE_JOINTS
+    from vizcraft.body.outline import contour_vertices
+    from vizcraft.fixtures.humans import pose_body
+    from vizcraft.geometry.camera import OrthoCamera
+
+    rot = np.zeros((len(POSE_JOINTS), 3))
+    rot[POSE_JOINTS.index("upperarm01.L"), 2] = -1.0
+    rot[0, 1] = 0.6
+    v, _ = pose_body(Body.default(), rot)
+    views = {
+        "480x600": (OrthoCamera(490 / np.ptp(v[:, 1]), np.array([240.0, 560.0])), (480, 600)),
+        "portrait 1080p person box": (OrthoCamera(1500.0 / np.ptp(v[:, 1]), np.array([540.0, 1700.0])), (1080, 1920)),
+    }
+    sil = {}
+    for name, (cam, size) in views.items():
+        crop_cam, crop_size = _cropped_view(cam, v, size, max_height=10**6)
+        same = bool(np.array_equal(_old_silhouette(v, crop_cam, crop_size), silhouette_of(v, crop_cam, crop_size)))
+        sil[name] = {"box": f"{crop_size[0]}x{crop_size[1]}", "same_mask": same,
+                     "photo_renderer_ms": _ms(lambda: _old_silhouette(v, crop_cam, crop_size), repeats),
+                     "render_mask_ms": _ms(lambda: silhouette_of(v, crop_cam, crop_size), repeats)}
+
+    cam, size = views["portrait 1080p person box"]
+    found, times = {}, {}
+    for label, max_h in (("full", 10**6), ("capped", OUTLINE_MAX_HEIGHT)):
+        def search():
+            c, s = _cropped_view(cam, v, size, max_height=max_h)
+            return contour_vertices(v, c, s, 400, silhouette=silhouette_of(v, c, s))
+        found[label] = search()
+        times[label] = _ms(search, repeats)
+    uv = cam.project(v)
+    gap = np.linalg.norm(uv[found["capped"]][:, None] - uv[found["full"]][None], axis=2).min(1)
+    outline = {"person_px": 1500, "max_height": OUTLINE_MAX_HEIGHT, "full_ms": times["full"],
+               "capped_ms": times["capped"], "capped_to_full_px_median": round(float(np.median(gap)), 2),
+               "capped_to_full_px_p95": round(float(np.percentile(gap, 95)), 2)}
+    return {"silhouette": sil, "outline_search": outline}
+
+
+def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dict | None:
+    from vizcraft.body.fit import fit_person, single_thread
+    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.reshape.track import _detect_clip, _refit_with_clip_shape, tracking_schedules, track_video
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    if not KICK.is_file():
+        return None
+    clip = make_synthetic_clip(n, w, h, motion=KICK, fps=10)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "kick.mp4"
+        write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
+        track = track_video(FrameSource(path), shape_frames=n + 1)     # the refit left to race
+        dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+    settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 20))
+    obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
+
+    def one_at_a_time():
+        with single_thread(), ThreadPoolExecutor(2) as pool:
+            return [f.rotvecs for f in pool.map(lambda k: fit_person(obs[k], settings, init=track.fit(k)), range(n))]
+
+    def batched():
+        t = copy.deepcopy(track)
+        t.done = n
+        _refit_with_clip_shape(t, dets.observations, settings)
+        return list(t.rotvecs[:n])
+
+    times = {"one_frame_at_a_time_2_threads_s": [], "batches_2_threads_s": []}
+    for _ in range(runs):
+        for key, fn in (("one_frame_at_a_time_2_threads_s", one_at_a_time), ("batches_2_threads_s", batched)):
+            t0 = time.perf_counter()
+            result = fn()
+            times[key].append(round(time.perf_counter() - t0, 2))
+            if key.startswith("one"):
+                alone = result
+            else:
+                together = result
+    return {"frames": n, "size": f"{w}x{h}", "iterations": 20, **times,
+            "max_rotation_difference_rad": float(np.abs(np.array(alone) - np.array(together)).max())}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=20, help="timed renders / searches (median)")
+    ap.add_argument("--refit-runs", type=int, default=2, help="alternated runs of each refit")
+    args = ap.parse_args()
+    if args.repeats < 1 or args.refit_runs < 1:
+        ap.error("--repeats and --refit-runs: at least 1")
+    from vizcraft.body.model import body_model
+
+    body_model()
+    with CpuTime() as cpu:
+        result = {"benchmark": "fit_renders", "machine": "2-core CPU, no GPU", **renders(args.repeats),
+                  "shape_frame_refit": shape_frame_refit(args.refit_runs)}
+    result["machine_during_run"] = cpu.to_dict()
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
