@@ -143,7 +143,9 @@ def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
 
 
 def _sample_grid(img: torch.Tensor, uv: torch.Tensor, w: int, h: int) -> torch.Tensor:
-    g = torch.stack([2 * uv[..., 0] / (w - 1) - 1, 2 * uv[..., 1] / (h - 1) - 1], -1)
+    """Bilinear samples of ``img`` (1, 1, h, w) at pixels ``uv`` (N, 2) (the border's value
+    outside)."""
+    g = uv * torch.tensor([2.0 / (w - 1), 2.0 / (h - 1)], dtype=uv.dtype) - 1.0
     return torch.nn.functional.grid_sample(img, g[None, None], align_corners=True,
                                            padding_mode="border")[0, 0, 0]
 
@@ -424,18 +426,38 @@ class ViewTerms:
 
 _KNEES_ELBOWS = [(_J["lowerleg01.L"], 1.0), (_J["lowerleg01.R"], 1.0),
                  (_J["lowerarm01.L"], -1.0), (_J["lowerarm01.R"], -1.0)]
+_LIMIT_JOINTS = torch.tensor([j for j, _ in _KNEES_ELBOWS])
+_LIMIT_SIGNS = torch.tensor([sign for _, sign in _KNEES_ELBOWS], dtype=torch.float64)
+
+
+def _pose_prior_weights(s: FitSettings) -> torch.Tensor:
+    """(13, 3) weights of the squared rotation components in the pose priors: every joint
+    but the root, the neck five times over, the root's pitch and roll (upright) and the
+    spine's twist (its y component)."""
+    key = (s.pose_prior, s.upright_prior, s.twist_prior)
+    if key not in _PRIOR_WEIGHTS:
+        w = torch.full((len(POSE_JOINTS), 3), s.pose_prior, dtype=torch.float64)
+        w[0] = 0.0
+        w[_J["neck01"]] *= 5.0
+        w[0, 0] = w[0, 2] = s.upright_prior
+        w[_J["spine03"], 1] += s.twist_prior
+        _PRIOR_WEIGHTS[key] = w
+    return _PRIOR_WEIGHTS[key]
+
+
+_PRIOR_WEIGHTS: dict = {}
 
 
 def add_body_priors(e: torch.Tensor, z: torch.Tensor, rot: torch.Tensor, s: FitSettings) -> torch.Tensor:
     """``e`` plus the body priors: PCA shape in standard deviations, joint rotations (the
-    neck more), an upright root, and knees and elbows not bending the wrong way."""
+    neck more), an upright root (people mostly stand: a weak prior against pitching or
+    rolling the whole body), little twist of the spine, and knees and elbows not bending the
+    wrong way. One weighted sum of squares, not a term per joint: the fitter's graph (and so
+    each iteration's backward pass) stays small."""
     e_shape = s.shape_prior * (z ** 2).mean()
-    e_pose = s.pose_prior * ((rot[1:] ** 2).sum() + 4.0 * (rot[_J["neck01"]] ** 2).sum())
-    # people mostly stand upright: a weak prior against pitching or rolling the whole body
-    e_pose = e_pose + s.upright_prior * (rot[0, 0] ** 2 + rot[0, 2] ** 2)
-    e_pose = e_pose + s.twist_prior * rot[_J["spine03"], 1] ** 2
+    e_pose = (_pose_prior_weights(s) * rot ** 2).sum()
     # knees bend backwards (+x rotation), elbows forwards (-x): penalise the other way
-    e_limit = sum(torch.relu(-sign * rot[j, 0]) ** 2 for j, sign in _KNEES_ELBOWS)
+    e_limit = (torch.relu(-_LIMIT_SIGNS * rot[_LIMIT_JOINTS, 0]) ** 2).sum()
     return e + e_shape + e_pose + 0.05 * e_limit
 
 
@@ -458,7 +480,7 @@ def run_stages(energy, rot: torch.Tensor, placement: list, z: torch.Tensor, s: F
     for stage_i, (params, lr, n_it) in enumerate(stages, start=1 if initialised else 0):
         if n_it <= 0:
             continue
-        opt = torch.optim.Adam([{"params": [p], "lr": lr * lr_scale.get(id(p), 1.0)} for p in params])
+        opt = torch.optim.Adam([{"params": [p], "lr": lr * lr_scale.get(id(p), 1.0)} for p in params], fused=True)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, n_it, eta_min=lr * 0.1)
         for _ in range(n_it):
             opt.zero_grad()
@@ -542,9 +564,14 @@ class FrameTerms:
         s, h_px = self.s, self.h_px
         off = off_n * h_px
         scale = torch.exp(log_s)
-        kp2 = scale * keypoints[:, :2] * _FLIP + off
-        uv = scale * vertices[:, :2] * _FLIP + off if vertices is not None else None
-        uv_outline = scale * outline[:, :2] * _FLIP + off if outline is not None else None
+        flipped = scale * _FLIP
+
+        def project(points):            # model (X, Y) -> image (x, -y), scaled and offset
+            return torch.addcmul(off, points[:, :2], flipped)
+
+        kp2 = project(keypoints)
+        uv = project(vertices) if vertices is not None else None
+        uv_outline = project(outline) if outline is not None else None
         e, terms = self.view.energy(kp2, uv, stage, uv_outline)
         if self.depth is not None:
             target, known, hips = self.depth
@@ -555,12 +582,12 @@ class FrameTerms:
             terms["depth"] = float(e_d.detach())
         n_pts = len(self.points[0]) if self.points is not None else 0
         if n_pts:
-            uvp = scale * tracked[:n_pts, :2] * _FLIP + off
+            uvp = project(tracked[:n_pts])
             e_pts = robust_point_energy(uvp, self.points[1], h_px, s.point_sigma)
             e = e + s.point_weight * e_pts
             terms["points"] = float(e_pts.detach())
         if self.constraints is not None:
-            uvc = scale * tracked[n_pts:, :2] * _FLIP + off
+            uvc = project(tracked[n_pts:])
             e_c = constraint_energy(uvc, self.constraints[1], h_px, s)
             e = e + s.constraint_weight * e_c
             terms["constraints"] = float(e_c.detach())
@@ -568,7 +595,7 @@ class FrameTerms:
             prev_rot, prev_log_s, prev_off = self.prev
             # the scale in steps of 2 %: a person's distance changes slowly, and a free scale
             # trades off against the body's size and the limbs' poses frame by frame
-            e_t = ((rot - prev_rot) ** 2).sum() + ((torch.log(scale) - prev_log_s) / SCALE_STEP) ** 2 \
+            e_t = ((rot - prev_rot) ** 2).sum() + ((log_s - prev_log_s) / SCALE_STEP) ** 2 \
                 + (((off - prev_off) / h_px) ** 2).sum()
             e = e + s.temporal_weight * 0.01 * e_t
             terms["temporal"] = float(e_t.detach())

@@ -57,12 +57,19 @@ KEYPOINTS = (
 )
 
 # p_yup = Z_TO_Y @ p_zup: (x, y, z) -> (x, z, -y); Anny's front (-Y) becomes +Z.
+_Z_UP_AXES, _Z_UP_SIGNS = torch.tensor([0, 2, 1]), torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)
 Z_TO_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
 
 
 def to_y_up(points: torch.Tensor) -> torch.Tensor:
     """(..., 3) Anny Z-up points -> Y-up (a rotation: lengths and volumes are unchanged)."""
     return torch.stack([points[..., 0], points[..., 2], -points[..., 1]], dim=-1)
+
+
+# [v]x = sum_c v_c B_c: B_c (3, 9), row c, the flattened generator of rotations about axis c
+_CROSS_BASIS = torch.tensor([[0, 0, 0, 0, 0, -1, 0, 1, 0],
+                             [0, 0, 1, 0, 0, 0, -1, 0, 0],
+                             [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64)
 
 
 def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
@@ -73,9 +80,9 @@ def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     small = theta2 < 1e-8
     a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
     b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / (theta2 + 1e-30))
-    x, y, z = rotvec.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*rotvec.shape[:-1], 3, 3)
+    # the cross-product matrix [v]x as one product with its constant basis (fewer graph nodes
+    # than stacking nine entries; the same values)
+    k = (rotvec @ _CROSS_BASIS.to(rotvec.dtype)).reshape(*rotvec.shape[:-1], 3, 3)
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(k)
     return eye + a[..., None] * k + b[..., None] * (k @ k)
 
@@ -174,7 +181,7 @@ class BodyModel:
         rotvecs = torch.as_tensor(rotvecs, dtype=self.dtype)
         b = rotvecs.shape[0]
         # Y-up axes -> Anny Z-up axes: (x, y, z)_yup = (x, z, -y)_zup, so v_z = (x, -z, y).
-        rz = torch.stack([rotvecs[..., 0], -rotvecs[..., 2], rotvecs[..., 1]], -1)
+        rz = rotvecs[..., _Z_UP_AXES] * _Z_UP_SIGNS.to(self.dtype)
         tz = torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3)
         tz = torch.stack([tz[..., 0], -tz[..., 2], tz[..., 1]], -1)
         arm = rz[:, self._arm_joints]

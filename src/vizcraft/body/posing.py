@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .model import BodyModel, body_model, to_y_up
+from .model import BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["FastPoser", "MainBones"]
@@ -34,14 +34,39 @@ GROUPED_MAX_VERTICES = 4000   # larger vertex sets skip the held-shape grouping 
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Rigid transforms (..., 3, 4) ``a`` after ``b``."""
-    return torch.cat([a[..., :3] @ b[..., :3], a[..., :3] @ b[..., 3:] + a[..., 3:]], -1)
+    """Rigid transforms (..., 3, 4) ``a`` after ``b``: ``a`` times ``b`` made homogeneous
+    (one product, which keeps the fitter's graph small)."""
+    bottom = _HOMOGENEOUS_ROW.to(b.dtype).expand(*b.shape[:-2], 1, 4)
+    return a @ torch.cat([b, bottom], -2)
+
+
+_HOMOGENEOUS_ROW = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=torch.float64)
 
 
 def _invert(a: torch.Tensor) -> torch.Tensor:
     """Inverse of rigid transforms (..., 3, 4) (or (..., 4, 4), read as their top rows)."""
     rt = a[..., :3, :3].transpose(-1, -2)
     return torch.cat([rt, -rt @ a[..., :3, 3:]], -1)
+
+
+# Anny's Z-up rows (x, y, z) -> the project's Y-up (x, z, -y): the same as to_y_up on every
+# posed point, applied once to the transforms instead (one node of the fitter's graph, not
+# five for each point set; negation is exact, so the points are equal to the last bit)
+_Y_UP_ROWS = torch.tensor([0, 2, 1])
+_Y_UP_SIGNS = torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)[:, None]
+
+
+def _y_up_rows(transforms: torch.Tensor) -> torch.Tensor:
+    """Transforms (..., 3, 4) that map into Anny's Z-up world, made to map into Y-up."""
+    return transforms[..., _Y_UP_ROWS, :] * _Y_UP_SIGNS.to(transforms.dtype)
+
+
+def _linear_in(coefficients: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+    """``sum_m c_bm D_m...`` for coefficients (B, M) and directions (M, ...): one matrix
+    product over the flattened directions (einsum's permutes and copies cost more than the
+    product at these sizes, in the forward and the backward pass alike)."""
+    flat = directions.reshape(directions.shape[0], -1)
+    return (coefficients @ flat).reshape(coefficients.shape[0], *directions.shape[1:])
 
 
 class MainBones:
@@ -172,8 +197,10 @@ class FastPoser:
         A = W[:, :, None] * vb[None]                                       # (23, V, J)
         ones = torch.ones(bm.n_vertices, 1, dtype=dt)
         self.kp_mean = torch.einsum("jvb,vd->jbd", A, torch.cat([rest_mean, ones], 1))
+        # contiguous: einsum's output is a permuted view, which every product with the shape
+        # would copy again (1 ms a shape-fitting iteration)
         self.kp_dirs = torch.einsum("jvb,mvd->mjbd", A, torch.cat(
-            [rest_dirs, torch.zeros(len(dirs), bm.n_vertices, 1, dtype=dt)], 2))
+            [rest_dirs, torch.zeros(len(dirs), bm.n_vertices, 1, dtype=dt)], 2)).contiguous()
 
     def _dense_weights(self, ids: torch.Tensor) -> torch.Tensor:
         a = self.bm.anny
@@ -241,20 +268,20 @@ class FastPoser:
             S, K = self.skeleton(lam)
         else:
             d = lam - skeleton["lam0"]
-            S = skeleton["S"] + torch.einsum("bm,mjik->bjik", d, skeleton["dS"])
-            K = skeleton["K"] + torch.einsum("bm,mjik->bjik", d, skeleton["dK"])
+            S = skeleton["S"] + _linear_in(d, skeleton["dS"])
+            K = skeleton["K"] + _linear_in(d, skeleton["dK"])
         return {"lam": lam, "S": S, "K": K, "rest": self._rest_of(self.subset, lam),
-                "moments": self.kp_mean[None] + torch.einsum("nm,mjkd->njkd", lam, self.kp_dirs)}
+                "moments": self.kp_mean[None] + _linear_in(lam, self.kp_dirs)}
 
     @staticmethod
     def _rest_of(vertex_set: dict, lam: torch.Tensor) -> torch.Tensor:
-        return vertex_set["mean"][None] + torch.einsum("bm,msd->bsd", lam, vertex_set["dirs"])
+        return vertex_set["mean"][None] + _linear_in(lam, vertex_set["dirs"])
 
     @staticmethod
     def _skin(T34: torch.Tensor, weights: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
         """Linear blend skinning of rest vertices (B, S, 3) by bone transforms (B, J, 3, 4)."""
         b = max(T34.shape[0], rest.shape[0])
-        blended = torch.einsum("sj,bjk->bsk", weights, T34.flatten(2))
+        blended = torch.matmul(weights, T34.flatten(2))                    # (B, S, 12)
         blended = blended.reshape(*blended.shape[:2], 3, 4).expand(b, -1, -1, -1)
         # products and a sum, not einsum: that becomes a batched matmul of S 3x3 blocks, ~5x slower
         return (blended[..., :3] * rest.expand(b, -1, -1)[:, :, None, :]).sum(-1) + blended[..., 3]
@@ -283,16 +310,16 @@ class FastPoser:
         if not any(state[k].requires_grad for k in ("S", "K", "rest", "moments")):
             return self._pose_held(state, rotvecs, translation, extra, vertices)
         m = state["moments"]
-        T34 = self.bone_transforms(state, rotvecs, translation)
+        T34 = _y_up_rows(self.bone_transforms(state, rotvecs, translation))
         # kp_j = sum_k T_k m_jk: one product over (bone, homogeneous coordinate)
         b, n_bones = max(T34.shape[0], m.shape[0]), T34.shape[1]
         kps = torch.matmul(m.expand(b, -1, -1, -1).reshape(b, m.shape[1], n_bones * 4),
                            T34.transpose(-1, -2).reshape(T34.shape[0], n_bones * 4, 3))
-        out = {"keypoints": to_y_up(kps)}
+        out = {"keypoints": kps}
         if vertices:
-            out["vertices"] = to_y_up(self._skin(T34, self.subset["weights"], state["rest"]))
+            out["vertices"] = self._skin(T34, self.subset["weights"], state["rest"])
         if extra is not None:
-            out["extra"] = to_y_up(self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"])))
+            out["extra"] = self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"]))
         return out
 
     def _pose_held(self, state: dict, rotvecs: torch.Tensor, translation: torch.Tensor | None,
@@ -307,17 +334,18 @@ class FastPoser:
             translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
         rotations, root = self.bm.pose_rotations(rotvecs, translation)
         W = self.rig.posed(state["K"], rotations, root)                      # (B, G, 3, 4)
-        Wt = W.transpose(-1, -2).reshape(W.shape[0], -1, 3)                  # (B, G*4, 3)
-        out = {"keypoints": to_y_up(self._grouped(state, "moments") @ Wt)}
+        Wy = _y_up_rows(W)
+        Wt = Wy.transpose(-1, -2).reshape(W.shape[0], -1, 3)                 # (B, G*4, 3)
+        out = {"keypoints": self._grouped(state, "moments") @ Wt}
         if vertices:
-            out["vertices"] = to_y_up(self._grouped(state, "subset") @ Wt)
+            out["vertices"] = self._grouped(state, "subset") @ Wt
         if extra is not None and len(extra["ids"]) > GROUPED_MAX_VERTICES:
             # a set this large is posed a few times at most (the fitter's whole mesh, for the
             # outline render): grouping it would cost more than skinning it
-            T34 = _compose(W[:, self.rig.group], state["S"])
-            out["extra"] = to_y_up(self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"])))
+            T34 = _compose(Wy[:, self.rig.group], state["S"])
+            out["extra"] = self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"]))
         elif extra is not None:
-            out["extra"] = to_y_up(self._grouped(state, extra) @ Wt)
+            out["extra"] = self._grouped(state, extra) @ Wt
         return out
 
     def _grouped(self, state: dict, what) -> torch.Tensor:
