@@ -142,22 +142,28 @@ class _SampledSource:
 
 
 def _tracking_memory_samples(path: str, n: int) -> tuple[list[float], list[float]]:
-    """Resident memory (MB) in a fresh process tracking ``n`` frames of ``path``: after each
-    frame of the detection pass, and after each fitted frame."""
-    from vizcraft.reshape.track import track_video
+    """Resident memory (MB) in a fresh process over ``n`` frames of ``path``: after each frame
+    of a detection pass run alone, then after each fitted frame of the tracking. Alone,
+    because the tracking runs its pass beside the fitting: once the fitter got fast enough to
+    reach the shape frames' batched refit (its distance maps, up to 160 MB) while the pass
+    was still decoding, the pass's samples rose with the refit and fell after it."""
+    from vizcraft.reshape.track import _detect_clip, track_video
     from vizcraft.video import FrameSource
 
-    source, fitted = _SampledSource(FrameSource(Path(path))), []
-    track_video(source, range(n), progress=lambda done, total: fitted.append(_resident_mb()))
-    return source.samples[:n], fitted
+    alone = _SampledSource(FrameSource(Path(path)))
+    _detect_clip(alone, np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+    fitted = []
+    track_video(FrameSource(Path(path)), range(n), progress=lambda done, total: fitted.append(_resident_mb()))
+    return alone.samples[:n], fitted
 
 
 def tracking_memory(n: int = 70, skip: int = 20, w: int = 1920, h: int = 1080) -> dict:
-    """How tracking's memory grows with the clip: one fresh process tracks ``n`` frames of a
-    1080p synthetic clip, its resident memory sampled after every frame. The growth per frame
-    is the least-squares slope over the detection pass's frames after the first ``skip`` (the
+    """How tracking's memory grows with the clip: one fresh process runs the detection pass
+    over ``n`` frames of a 1080p synthetic clip, then tracks them, its resident memory sampled
+    after every frame (:func:`_tracking_memory_samples`). The growth per frame is the
+    least-squares slope over the detection pass's frames after the first ``skip`` (the
     detectors settle in those), the pass that used to hold every decoded frame (~10 MB a
-    frame at 1080p). Goal <= 2 MB. One process, so no two allocators' different settling
+    frame at 1080p); the fitting's slope is given beside it. Goal <= 2 MB. One process, so no two allocators' different settling
     (~60 MB apart) enters the figure, as it did when two runs of different lengths were
     compared."""
     import multiprocessing

@@ -11,6 +11,7 @@ an existing file is replaced only by a finished one.
 
 from __future__ import annotations
 
+import gc
 import os
 import tempfile
 from dataclasses import dataclass
@@ -71,8 +72,14 @@ def parse_frame_range(text: str | None, n_frames: int) -> range:
 
 
 def release_free_memory() -> None:
-    """Hand the memory the allocator holds free back to the system (glibc's
-    ``malloc_trim``; nothing elsewhere).
+    """Free what only young reference cycles hold, then hand the memory the allocator holds
+    free back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    The cycles: mediapipe's pose solution builds a new ``SolutionOutputs`` class at every
+    call, and until the cyclic collector ran, each frame's outputs (the 8 MB float mask at
+    1080p among them) stayed with it: alone, the detection pass over a 1080p clip rose by
+    ~8 MB a frame and fell back every ~20 frames, a 160 MB sawtooth. Collecting the youngest
+    generation after each frame keeps the pass level (a fraction of a millisecond).
 
     A clip's frames decoded one after another (6 MB each at 1080p), with small objects kept
     in between, fragment glibc's heap: in the tracker's detection pass over a 1080p clip,
@@ -85,6 +92,7 @@ def release_free_memory() -> None:
     per-frame buffers 60 % slower.
     """
     global _libc
+    gc.collect(0)
     if _libc is None:
         try:
             import ctypes
