@@ -152,6 +152,39 @@ def test_fast_poser_matches_the_full_model():
         assert (exact - approx).abs().max() < tol
 
 
+@pytest.mark.parametrize("n_poses,n_shapes", [(1, 1), (3, 1), (3, 3)])
+def test_the_numpy_kinematic_chain_matches_autograd_through_the_torch_one(n_poses, n_shapes):
+    """posed_bones (one hand-differentiated node) against MainBones.posed after
+    pose_rotations (autograd through ~60 torch operations): the bones' transforms and the
+    gradients of a loss with respect to the rotations, the shape's rest transforms (a shape
+    batch of one broadcast over the poses, or one shape each) and the root translation;
+    including a joint at rest and one turned by 1e-5 rad, where Rodrigues' coefficients and
+    their derivatives switch to series."""
+    from vizcraft.body.kinematics import posed_bones
+
+    bm, sp = body_model(), shape_space()
+    poser = FastPoser(np.arange(0, bm.n_vertices, 97))
+    g = torch.Generator().manual_seed(11)
+    lam = 0.5 * torch.randn(n_shapes, sp.n_components, generator=g, dtype=torch.float64) * torch.as_tensor(sp.stdev)
+    with torch.no_grad():
+        _, K = poser.skeleton(lam)
+    K = K.clone().requires_grad_(True)
+    rot = 0.6 * torch.randn(n_poses, len(POSE_JOINTS), 3, generator=g, dtype=torch.float64)
+    rot[0, 3], rot[0, 4] = 0.0, torch.tensor([1e-5, 0.0, 0.0])
+    rot.requires_grad_(True)
+    translation = torch.randn(n_poses, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(n_poses, 15, 3, 4, generator=g, dtype=torch.float64)
+
+    reference = poser.rig.posed(K, *bm.pose_rotations(rot, translation))
+    fast = posed_bones(poser.rig, bm, K, rot, translation)
+    assert torch.allclose(fast, reference, atol=1e-13)
+    expected = torch.autograd.grad((reference * weights).sum(), [rot, K, translation])
+    got = torch.autograd.grad((fast * weights).sum(), [rot, K, translation])
+    for e, o in zip(expected, got):
+        assert o.shape == e.shape
+        assert torch.allclose(o, e, rtol=1e-9, atol=1e-11)
+
+
 # -- edits ---------------------------------------------------------------------------------
 def _plausible_bodies(n: int, seed: int = 7) -> list[Body]:
     """Sampled adults that lie within 2.5 population standard deviations."""

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .kinematics import posed_bones
 from .model import BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -148,7 +149,10 @@ class MainBones:
     def posed(self, K: torch.Tensor, rotations: torch.Tensor, root_translation: torch.Tensor) -> torch.Tensor:
         """Posed world transforms (B, 15, 3, 4) of the moving bones: ``W_c = W_a K_c E_c``,
         ``E_c = [U_c^T D_c U_c | U_c^T d_c]`` the delta in the bone's reference axes.
-        ``rotations`` (B, 15, 3, 3) in :meth:`BodyModel.pose_rotations` order."""
+        ``rotations`` (B, 15, 3, 3) in :meth:`BodyModel.pose_rotations` order.
+
+        The posers use :func:`~vizcraft.body.kinematics.posed_bones`, the same arithmetic
+        as one hand-differentiated node; this is its reference (tested against it)."""
         D = rotations[:, self.order]
         Um = self.U[self.moving]
         E_rot = Um.transpose(-1, -2) @ D @ Um
@@ -291,11 +295,16 @@ class FastPoser:
         """Skinning transforms (B, J, 3, 4) of all Anny's bones for the shapes in ``state``
         in poses ``rotvecs`` (B, 13, 3): each bone's is its moving group's posed transform
         times its rest offset (``T_b = W_group(b) S_b``)."""
+        W = self._posed_bones(state, rotvecs, translation)
+        return _compose(W[:, self.rig.group], state["S"])
+
+    def _posed_bones(self, state: dict, rotvecs: torch.Tensor, translation: torch.Tensor | None) -> torch.Tensor:
+        """The moving bones' world transforms (B, 15, 3, 4): :meth:`MainBones.posed` of
+        :meth:`BodyModel.pose_rotations`, as one numpy-computed autograd node
+        (:func:`~vizcraft.body.kinematics.posed_bones`)."""
         if translation is None:
             translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
-        rotations, root = self.bm.pose_rotations(rotvecs, translation)
-        W = self.rig.posed(state["K"], rotations, root)
-        return _compose(W[:, self.rig.group], state["S"])
+        return posed_bones(self.rig, self.bm, state["K"], rotvecs, translation)
 
     def pose(self, state: dict[str, torch.Tensor], rotvecs: torch.Tensor,
              translation: torch.Tensor | None = None, extra: dict | None = None,
@@ -330,10 +339,7 @@ class FastPoser:
         instead of Anny's 104, the ``u_g`` computed once per shape (:meth:`_grouped`). On
         the tracker's 2,000 vertices and 400 outline vertices, a forward and backward pass
         took 2.8 ms instead of 4.1 (one thread, a microbenchmark)."""
-        if translation is None:
-            translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.bm.dtype)
-        rotations, root = self.bm.pose_rotations(rotvecs, translation)
-        W = self.rig.posed(state["K"], rotations, root)                      # (B, G, 3, 4)
+        W = self._posed_bones(state, rotvecs, translation)                   # (B, G, 3, 4)
         Wy = _y_up_rows(W)
         Wt = Wy.transpose(-1, -2).reshape(W.shape[0], -1, 3)                 # (B, G*4, 3)
         out = {"keypoints": self._grouped(state, "moments") @ Wt}
