@@ -1,5 +1,5 @@
-"""Benchmark: the fitter's renders and the shape frames' refit, each raced against the way
-it was done before session 15 (issue #6, tracking speed).
+"""Benchmark: the fitter's renders, the shape frames' refit and the kinematic chain, each raced
+against the way it was done before (sessions 15-16; issue #6, tracking speed).
 
 Prints one JSON object:
 
@@ -13,7 +13,13 @@ Prints one JSON object:
 * ``shape_frame_refit``: seconds to refit 20 frames of the benchmark's kick clip with the
   clip's shape (20 iterations each), one frame at a time on two threads (session 14) against
   ``refit_poses`` as two batches on two threads (the tracker now), alternated, and their largest
-  difference in rotation (radians).
+  difference in rotation (radians);
+* ``kinematic_chain``: microseconds for the forward and backward pass of the chain from
+  rotation vectors to the 15 moving bones' transforms, autograd through the torch operations
+  (``MainBones.posed`` after ``pose_rotations``, session 15) against the hand-differentiated
+  numpy node (``body.kinematics.posed_bones``), for one pose and a batch of 20; and seconds
+  for whole fits of a synthetic photo with each (the tracker's per-frame schedule and its
+  longer refit), alternated, medians, with the largest difference between their rotations.
 
     .venv/bin/python benchmarks/fit_renders.py [--repeats 20] [--refit-runs 2]
 """
@@ -147,6 +153,67 @@ def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dic
             "max_rotation_difference_rad": float(np.abs(np.array(alone) - np.array(together)).max())}
 
 
+def _torch_chain(poser, state, rotvecs, translation):
+    """Session 15's chain, autograd through torch's operations (the reference)."""
+    import torch
+
+    if translation is None:
+        translation = torch.zeros(rotvecs.shape[0], 3, dtype=torch.float64)
+    return poser.rig.posed(state["K"], *poser.bm.pose_rotations(rotvecs, translation))
+
+
+def kinematic_chain(repeats: int) -> dict:
+    import torch
+
+    from vizcraft.body.detect import detect_person
+    from vizcraft.body.fit import _poser, fit_person, single_thread
+    from vizcraft.body.kinematics import posed_bones
+    from vizcraft.body.posing import FastPoser
+    from vizcraft.body.shape_space import shape_space
+    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.reshape.track import TrackingSchedules, tracking_schedules
+
+    sched = tracking_schedules()
+    poser = _poser(sched.follow.n_silhouette_vertices, sched.follow.seed, shape_space())
+    with torch.no_grad():
+        state = poser.shape_state(torch.zeros(1, shape_space().n_components, dtype=torch.float64))
+    g = torch.Generator().manual_seed(0)
+    chain_us = {}
+    with single_thread():
+        for batch in (1, 20):
+            rot = (0.3 * torch.randn(batch, 13, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+            zero = torch.zeros(batch, 3, dtype=torch.float64)
+            for name, fn in (("torch", lambda: _torch_chain(poser, state, rot, zero)),
+                             ("numpy", lambda: posed_bones(poser.rig, poser.bm, state["K"], rot, zero))):
+                chain_us[f"{name}_batch_{batch}_us"] = round(1000 * _ms(lambda: fn().sum().backward(), 20 * repeats), 1)
+
+    photo = make_synthetic_photo()
+    obs = detect_person(photo.image, name="synthetic photo")     # as the tracker sees a frame
+    start = fit_person(obs, sched.first)
+    moved = start.rotvecs.copy()
+    moved[1:] += 0.05 * np.random.default_rng(0).standard_normal(moved[1:].shape)   # a frame's motion
+    init = replace(start, rotvecs=moved)
+    numpy_chain = FastPoser._posed_bones
+    fits = {}
+    for kind, settings in (("follow", sched.follow_fixed), ("refit", TrackingSchedules.longer(sched.follow_fixed))):
+        seconds = {"torch": [], "numpy": []}
+        rotations = {}
+        try:
+            for _ in range(max(3, repeats // 4)):
+                for name, impl in (("torch", _torch_chain), ("numpy", numpy_chain)):
+                    FastPoser._posed_bones = impl
+                    t0 = time.perf_counter()
+                    rotations[name] = fit_person(obs, settings, init=init).rotvecs
+                    seconds[name].append(time.perf_counter() - t0)
+        finally:
+            FastPoser._posed_bones = numpy_chain
+        fits[kind] = {"iterations": sum(settings.iterations),
+                      "torch_s": round(float(np.median(seconds["torch"])), 3),
+                      "numpy_s": round(float(np.median(seconds["numpy"])), 3),
+                      "max_rotation_difference_rad": float(np.abs(rotations["torch"] - rotations["numpy"]).max())}
+    return {**chain_us, "fits": fits}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20, help="timed renders / searches (median)")
@@ -159,6 +226,7 @@ def main() -> None:
     body_model()
     with CpuTime() as cpu:
         result = {"benchmark": "fit_renders", "machine": "2-core CPU, no GPU", **renders(args.repeats),
+                  "kinematic_chain": kinematic_chain(args.repeats),
                   "shape_frame_refit": shape_frame_refit(args.refit_runs)}
     result["machine_during_run"] = cpu.to_dict()
     print(json.dumps(result, indent=2))

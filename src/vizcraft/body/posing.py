@@ -341,21 +341,28 @@ class FastPoser:
         took 2.8 ms instead of 4.1 (one thread, a microbenchmark)."""
         W = self._posed_bones(state, rotvecs, translation)                   # (B, G, 3, 4)
         Wy = _y_up_rows(W)
-        Wt = Wy.transpose(-1, -2).reshape(W.shape[0], -1, 3)                 # (B, G*4, 3)
-        out = {"keypoints": self._grouped(state, "moments") @ Wt}
+        # the points as (B, 3, N) products of (3, G*4) and (G*4, N), then viewed as (B, N, 3):
+        # BLAS multiplies an (N, G*4) matrix by a 3-column one ~3x slower (2,000 vertices:
+        # 231 us forward against 65, 389 against 187 with the backward)
+        rows = Wy.permute(0, 2, 1, 3).reshape(W.shape[0], 3, -1)            # (B, 3, G*4)
+
+        def posed(what):
+            return (rows @ self._grouped(state, what)).transpose(-1, -2)
+
+        out = {"keypoints": posed("moments")}
         if vertices:
-            out["vertices"] = self._grouped(state, "subset") @ Wt
+            out["vertices"] = posed("subset")
         if extra is not None and len(extra["ids"]) > GROUPED_MAX_VERTICES:
             # a set this large is posed a few times at most (the fitter's whole mesh, for the
             # outline render): grouping it would cost more than skinning it
             T34 = _compose(Wy[:, self.rig.group], state["S"])
             out["extra"] = self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"]))
         elif extra is not None:
-            out["extra"] = self._grouped(state, extra) @ Wt
+            out["extra"] = posed(extra)
         return out
 
     def _grouped(self, state: dict, what) -> torch.Tensor:
-        """The per-group homogeneous vectors (B, N, G*4) of :meth:`_pose_held` for the
+        """The per-group homogeneous vectors (B, G*4, N) of :meth:`_pose_held` for the
         keypoints' moments ("moments"), the subset ("subset") or a :meth:`vertex_set`,
         cached in ``state`` (the outline's vertex sets change as the pose does: the four
         used last are kept, which covers the fitter's outline and feature-track sets)."""
@@ -382,7 +389,7 @@ class FastPoser:
             xyz = (A[..., :3] * rest[:, :, None, None, :]).sum(-1) + A[..., 3]          # (Bs, N, G, 3)
             mass = (vs["weights"] @ self._group_of_bone.T)[None].expand(rest.shape[0], -1, -1)
             grouped = torch.cat([xyz, mass[..., None]], -1)
-        grouped = grouped.reshape(*grouped.shape[:2], n_groups * 4)
+        grouped = grouped.reshape(*grouped.shape[:2], n_groups * 4).transpose(1, 2).contiguous()
         if not isinstance(what, str):
             for old in [k for k in cache if not isinstance(k, str)][:-4]:   # keep the last used few
                 del cache[old]
