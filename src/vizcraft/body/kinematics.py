@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .model import SHOULDER_SHARE
+from .model import AXIS_SWAP, CROSS_BASIS, SHOULDER_SHARE, Y_UP_SIGNS, Z_UP_SIGNS
 
 __all__ = ["posed_bones", "rodrigues", "rodrigues_backward"]
 
@@ -29,21 +29,12 @@ _SMALL_GRAD = 1e-6     # ... and their derivatives (cancellation in the closed f
 
 def _cross(v: np.ndarray) -> np.ndarray:
     """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
-    k = np.zeros(v.shape + (3,))
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    k[..., 0, 1], k[..., 0, 2] = -z, y
-    k[..., 1, 0], k[..., 1, 2] = z, -x
-    k[..., 2, 0], k[..., 2, 1] = -y, x
-    return k
+    return (v @ CROSS_BASIS).reshape(*v.shape[:-1], 3, 3)
 
 
 def _vee_skew(m: np.ndarray) -> np.ndarray:
     """``<M, [e_i]x>`` for i = x, y, z: (M21 - M12, M02 - M20, M10 - M01), of (..., 3, 3)."""
-    flat = m.reshape(*m.shape[:-2], 9)
-    return flat[..., _SKEW_PLUS] - flat[..., _SKEW_MINUS]
-
-
-_SKEW_PLUS, _SKEW_MINUS = np.array([7, 2, 3]), np.array([5, 6, 1])     # flat (row * 3 + col)
+    return m.reshape(*m.shape[:-2], 9) @ CROSS_BASIS.T
 
 
 def rodrigues(v: np.ndarray):
@@ -93,13 +84,10 @@ class _PosedBones(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, rotvecs, K, translation, rig):
-        order, Um, levels, ancestor, arm = rig
+        order, Um, levels, ancestor, arm, share = rig
         rv, Kn, tr = rotvecs.detach().numpy(), K.detach().numpy(), translation.detach().numpy()
         B = max(rv.shape[0], Kn.shape[0])
-        # Y-up axes -> Anny's Z-up ones: (x, y, z)_yup = (x, z, -y)_zup, so v_z = (x, -z, y)
         rz, tz = _to_z_up(rv), _to_z_up(tr)
-        share = np.ones((rz.shape[1], 1))
-        share[arm] = 1.0 - SHOULDER_SHARE
         # the shoulders take a share of the upper arms' rotation (same axis: they compose)
         vecs = np.concatenate([rz * share, SHOULDER_SHARE * rz[:, arm]], 1)      # (B, 15, 3)
         R, saved_r = rodrigues(vecs)
@@ -114,14 +102,14 @@ class _PosedBones(torch.autograd.Function):
             a = W[:, ancestor[level]]
             W[:, level, :, :3] = a[..., :3] @ KE_R[:, level]
             W[:, level, :, 3:] = a[..., :3] @ Kt[:, level] + a[..., 3:]
-        ctx.saved = (saved_r, E, KR, KE_R, Kt, W, share, rig, Kn.shape[0], rv.shape[0], tr.shape[0])
+        ctx.saved = (saved_r, E, KR, KE_R, Kt, W, rig, Kn.shape[0], rv.shape[0], tr.shape[0])
         return torch.from_numpy(W)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_W):
-        saved_r, E, KR, KE_R, Kt, W, share, rig, n_k, n_rot, n_tr = ctx.saved
-        order, Um, levels, ancestor, arm = rig
+        saved_r, E, KR, KE_R, Kt, W, rig, n_k, n_rot, n_tr = ctx.saved
+        order, Um, levels, ancestor, arm, share = rig
         G = grad_W.numpy().copy()                                               # (B, 15, 3, 4)
         g_KE_R, g_Kt = np.zeros_like(KE_R), np.zeros_like(Kt)
         for level in reversed(levels):           # children first: their ancestors gather
@@ -159,24 +147,21 @@ def _summed_to(g: np.ndarray, n: int) -> np.ndarray:
 
 
 def _to_z_up(v: np.ndarray) -> np.ndarray:
-    return v[..., _SWAP_YZ] * _TO_Z_UP_SIGNS
+    """:func:`~vizcraft.body.model.to_z_up` of numpy vectors."""
+    return v[..., AXIS_SWAP] * Z_UP_SIGNS
 
 
 def _from_z_up(g: np.ndarray) -> np.ndarray:
     """The gradient with respect to Y-up vectors of one with respect to their Z-up forms
-    ``(x, -z, y)`` (:func:`_to_z_up`)."""
-    return g[..., _SWAP_YZ] * _FROM_Z_UP_SIGNS
-
-
-_SWAP_YZ = np.array([0, 2, 1])
-_TO_Z_UP_SIGNS, _FROM_Z_UP_SIGNS = np.array([1.0, -1.0, 1.0]), np.array([1.0, 1.0, -1.0])
+    (:func:`_to_z_up`): the map is a rotation, so its transpose is the way back to Y-up."""
+    return g[..., AXIS_SWAP] * Y_UP_SIGNS
 
 
 def _rig_arrays(rig, bm) -> tuple:
     """The constants of :class:`~vizcraft.body.posing.MainBones` ``rig`` as numpy arrays."""
     if not hasattr(rig, "_numpy"):
         rig._numpy = (rig.order.numpy(), rig.U[rig.moving].numpy(), [lv.numpy() for lv in rig.levels],
-                      rig.ancestor.numpy(), bm._arm_joints.numpy())
+                      rig.ancestor.numpy(), bm._arm_joints.numpy(), bm._joint_shares.numpy())
     return rig._numpy
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 __all__ = [
-    "LOCAL_CHANGES", "POSE_JOINTS", "PHENOTYPES", "BodyModel", "body_model", "to_y_up",
+    "LOCAL_CHANGES", "POSE_JOINTS", "PHENOTYPES", "BodyModel", "body_model", "to_y_up", "to_z_up",
     "KEYPOINTS", "axis_angle_to_matrix",
 ]
 
@@ -56,20 +56,33 @@ KEYPOINTS = (
     "left_small_toe", "right_small_toe", "left_heel", "right_heel",
 )
 
-# p_yup = Z_TO_Y @ p_zup: (x, y, z) -> (x, z, -y); Anny's front (-Y) becomes +Z.
-_Z_UP_AXES, _Z_UP_SIGNS = torch.tensor([0, 2, 1]), torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)
+# p_yup = Z_TO_Y @ p_zup: (x, y, z) -> (x, z, -y); Anny's front (-Y) becomes +Z. Both ways
+# are the last two axes swapped (AXIS_SWAP), then a sign: Y_UP_SIGNS into Y-up, Z_UP_SIGNS
+# back into Z-up ((x, y, z)_yup -> (x, -z, y)_zup). Negation is exact, so indexing and
+# multiplying gives the same values as building the vectors anew.
 Z_TO_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+AXIS_SWAP = np.array([0, 2, 1])
+Y_UP_SIGNS, Z_UP_SIGNS = np.array([1.0, 1.0, -1.0]), np.array([1.0, -1.0, 1.0])
+_AXIS_SWAP_T = torch.as_tensor(AXIS_SWAP)
+_Y_UP_SIGNS_T, _Z_UP_SIGNS_T = torch.as_tensor(Y_UP_SIGNS), torch.as_tensor(Z_UP_SIGNS)
 
 
 def to_y_up(points: torch.Tensor) -> torch.Tensor:
     """(..., 3) Anny Z-up points -> Y-up (a rotation: lengths and volumes are unchanged)."""
-    return torch.stack([points[..., 0], points[..., 2], -points[..., 1]], dim=-1)
+    return points[..., _AXIS_SWAP_T] * _Y_UP_SIGNS_T.to(points.dtype)
 
 
-# [v]x = sum_c v_c B_c: B_c (3, 9), row c, the flattened generator of rotations about axis c
-_CROSS_BASIS = torch.tensor([[0, 0, 0, 0, 0, -1, 0, 1, 0],
-                             [0, 0, 1, 0, 0, 0, -1, 0, 0],
-                             [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64)
+def to_z_up(vectors: torch.Tensor) -> torch.Tensor:
+    """(..., 3) Y-up vectors (rotation vectors, translations) -> Anny's Z-up axes."""
+    return vectors[..., _AXIS_SWAP_T] * _Z_UP_SIGNS_T.to(vectors.dtype)
+
+
+# [v]x = sum_c v_c B_c: CROSS_BASIS (3, 9), row c the flattened generator [e_c]x of rotations
+# about axis c; <M, [e_c]x> is then the flattened M times row c
+CROSS_BASIS = np.array([[0, 0, 0, 0, 0, -1, 0, 1, 0],
+                        [0, 0, 1, 0, 0, 0, -1, 0, 0],
+                        [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=np.float64)
+_CROSS_BASIS_T = torch.as_tensor(CROSS_BASIS)
 
 
 def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
@@ -82,7 +95,7 @@ def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / (theta2 + 1e-30))
     # the cross-product matrix [v]x as one product with its constant basis (fewer graph nodes
     # than stacking nine entries; the same values)
-    k = (rotvec @ _CROSS_BASIS.to(rotvec.dtype)).reshape(*rotvec.shape[:-1], 3, 3)
+    k = (rotvec @ _CROSS_BASIS_T.to(rotvec.dtype)).reshape(*rotvec.shape[:-1], 3, 3)
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(k)
     return eye + a[..., None] * k + b[..., None] * (k @ k)
 
@@ -129,6 +142,10 @@ class BodyModel:
         self._arm_joints = torch.tensor([POSE_JOINTS.index("upperarm01.L"), POSE_JOINTS.index("upperarm01.R")])
         self._shoulder_bones = torch.tensor([self.bone_labels.index("shoulder01.L"),
                                              self.bone_labels.index("shoulder01.R")])
+        # (13, 1): the share of each pose joint's rotation its own bone takes (the shoulders
+        # take SHOULDER_SHARE of the upper arms')
+        self._joint_shares = torch.ones(len(POSE_JOINTS), 1, dtype=self.dtype)
+        self._joint_shares[self._arm_joints] = 1.0 - SHOULDER_SHARE
         self._keypoints = anny.KeypointsRegressor.coco(anny_model)
         assert tuple(self._keypoints.labels) == KEYPOINTS, self._keypoints.labels
         # Dominant bone per vertex (for part-wise control points and clothing colours).
@@ -180,15 +197,11 @@ class BodyModel:
         in Y-up axes and a Y-up root translation (B, 3)."""
         rotvecs = torch.as_tensor(rotvecs, dtype=self.dtype)
         b = rotvecs.shape[0]
-        # Y-up axes -> Anny Z-up axes: (x, y, z)_yup = (x, z, -y)_zup, so v_z = (x, -z, y).
-        rz = rotvecs[..., _Z_UP_AXES] * _Z_UP_SIGNS.to(self.dtype)
-        tz = torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3)
-        tz = torch.stack([tz[..., 0], -tz[..., 2], tz[..., 1]], -1)
+        rz = to_z_up(rotvecs)
+        tz = to_z_up(torch.as_tensor(translation, dtype=self.dtype).reshape(b, 3))
         arm = rz[:, self._arm_joints]
-        share = torch.ones(rz.shape[1], 1, dtype=self.dtype)
-        share[self._arm_joints] = 1.0 - SHOULDER_SHARE
         # same axis, so shoulder then upper arm compose to the full rotation
-        return axis_angle_to_matrix(torch.cat([rz * share, SHOULDER_SHARE * arm], 1)), tz
+        return axis_angle_to_matrix(torch.cat([rz * self._joint_shares, SHOULDER_SHARE * arm], 1)), tz
 
     def delta_transforms(self, rotvecs: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
         """Anny 'local-ref' delta transforms ``(B, J, 4, 4)`` from rotation vectors

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from .kinematics import posed_bones
-from .model import BodyModel, body_model
+from .model import _AXIS_SWAP_T, _Y_UP_SIGNS_T, BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["FastPoser", "MainBones"]
@@ -50,16 +50,12 @@ def _invert(a: torch.Tensor) -> torch.Tensor:
     return torch.cat([rt, -rt @ a[..., :3, 3:]], -1)
 
 
-# Anny's Z-up rows (x, y, z) -> the project's Y-up (x, z, -y): the same as to_y_up on every
-# posed point, applied once to the transforms instead (one node of the fitter's graph, not
-# five for each point set; negation is exact, so the points are equal to the last bit)
-_Y_UP_ROWS = torch.tensor([0, 2, 1])
-_Y_UP_SIGNS = torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)[:, None]
-
-
 def _y_up_rows(transforms: torch.Tensor) -> torch.Tensor:
-    """Transforms (..., 3, 4) that map into Anny's Z-up world, made to map into Y-up."""
-    return transforms[..., _Y_UP_ROWS, :] * _Y_UP_SIGNS.to(transforms.dtype)
+    """Transforms (..., 3, 4) that map into Anny's Z-up world, made to map into Y-up: the
+    same as :func:`~vizcraft.body.model.to_y_up` on every posed point, applied once to the
+    transforms instead (one node of the fitter's graph, not one for each point set; equal to
+    the last bit)."""
+    return transforms[..., _AXIS_SWAP_T, :] * _Y_UP_SIGNS_T.to(transforms.dtype)[:, None]
 
 
 def _linear_in(coefficients: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
