@@ -67,6 +67,27 @@ def test_track_file_round_trip_and_errors(tracked, tmp_path):
         Track.load(tmp_path / "bad.npz")
 
 
+def test_tracking_leaves_a_users_file_at_the_output_path_alone(clip_file, tracked, tmp_path):
+    """Only a track file (of any job) may be replaced: a file of the user's that has the
+    output's name - an unrelated .npz, or not even that - stops the run before anything is
+    written, naming the file."""
+    from vizcraft.reshape.track import is_track_file
+
+    _, path = clip_file
+    _, track_path = tracked
+    theirs = tmp_path / "theirs.npz"
+    np.savez(theirs, weights=np.arange(5.0))
+    notes = tmp_path / "notes.npz"
+    notes.write_text("my notes")
+    assert is_track_file(track_path) and not is_track_file(theirs) and not is_track_file(notes)
+    for user_file in (theirs, notes):
+        before = user_file.read_bytes()
+        with pytest.raises(TrackError, match=f"{user_file.name}: exists and is not a vizcraft track file"):
+            track_video(FrameSource(path), range(2), output=user_file)
+        assert user_file.read_bytes() == before
+        assert not (tmp_path / (user_file.stem + ".detections.npz")).exists()
+
+
 def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
     """The refit with the clip's shape optimises its frames as one batch; each frame's fit
     must be the one it gets alone (up to round-off), constraints included."""

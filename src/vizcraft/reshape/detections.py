@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.detect import PersonObservation
-from ..fileio import atomic_write_bytes
+from ..fileio import atomic_write_bytes, npz_meta
 
 __all__ = ["ClipDetections", "detection_key", "detections_path", "DETECTIONS_VERSION"]
 
@@ -125,12 +125,8 @@ class ClipDetections:
         """Whether ``path`` is a file of this kind (of any job or version): one that
         tracking may replace or delete, unlike a file of the user's that happens to have
         the name."""
-        try:
-            with np.load(Path(path), allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                return isinstance(meta, dict) and "key" in meta and "version" in meta and "seen" in z.files
-        except (OSError, ValueError, KeyError):
-            return False
+        found = npz_meta(path)
+        return found is not None and "key" in found[0] and "version" in found[0] and "seen" in found[1]
 
     @classmethod
     def load(cls, path, key: str) -> "ClipDetections | None":

@@ -39,7 +39,8 @@ from ..body.shape_space import shape_space
 from ..fileio import atomic_write_bytes
 from ..geometry.camera import PinholeCamera, load_cameras
 from ..video.io import VIDEO_SUFFIXES, FrameSource, release_free_memory
-from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, energy_without_features, klt_step,
+from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, check_replaceable,
+                    energy_without_features, klt_step,
                     Checkpoints, frame_reason, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
                     unpack_blobs)
 
@@ -587,6 +588,7 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     n, nv = len(frames_idx), len(mv.names)
     sp = shape_space()
     track = None
+    check_replaceable(output)
     if output is not None and Path(output).exists():
         try:
             old = MultiViewTrack.load(output)

@@ -46,13 +46,13 @@ from ..body.detect import DetectionError, NobodyInBoxError, detect_person
 from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, refit_poses, silhouette_of, single_thread
 from ..body.model import body_model
 from ..body.shape_space import shape_space
-from ..fileio import atomic_write_bytes
+from ..fileio import atomic_write_bytes, npz_meta
 from ..geometry.camera import OrthoCamera, resized_camera
 from ..video.io import FrameSource, release_free_memory
 from .detections import ClipDetections, detection_key, detections_path
 
 __all__ = ["Track", "track_video", "klt_step", "attach_features", "fit_from_state",
-           "energy_without_features", "TRACK_VERSION", "TrackError",
+           "energy_without_features", "TRACK_VERSION", "TrackError", "is_track_file", "check_replaceable",
            "RecoveryGate", "TrackingSchedules", "tracking_schedules", "Checkpoints", "summarize_notices",
            "frame_reason",
            "mask_to_png", "mask_from_png"]
@@ -281,6 +281,22 @@ class Track:
             raise
         except Exception as e:   # noqa: BLE001
             raise TrackError(f"{path}: not a readable track file ({e})") from e
+
+
+def is_track_file(path) -> bool:
+    """Whether ``path`` is a track file of vizcraft's (monocular or multi-view, of any job or
+    version): one that tracking may replace, unlike a file of the user's that happens to
+    have the name."""
+    found = npz_meta(path)
+    return found is not None and "version" in found[0] and "done" in found[0] and "frames" in found[1]
+
+
+def check_replaceable(output) -> None:
+    """Raise :class:`TrackError` when ``output`` exists and is not a track file: tracking
+    would overwrite a file of the user's."""
+    if output is not None and Path(output).exists() and not is_track_file(output):
+        raise TrackError(f"{output}: exists and is not a vizcraft track file; left as it is "
+                         "(choose another output, or move the file)")
 
 
 KLT_PARAMS = dict(winSize=(21, 21), maxLevel=3,
@@ -636,6 +652,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     n = len(frames_idx)
     sp = shape_space()
     track = None
+    check_replaceable(output)
     if output is not None and Path(output).exists():
         try:
             old = Track.load(output)
