@@ -125,7 +125,7 @@ def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dic
         path = Path(tmp) / "kick.mp4"
         write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
         track = track_video(FrameSource(path), shape_frames=n + 1)     # the refit left to race
-        dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+        dets = _detect_clip(FrameSource(path), np.arange(n))
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 20))
     obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
 

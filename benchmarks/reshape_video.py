@@ -151,7 +151,7 @@ def _tracking_memory_samples(path: str, n: int) -> tuple[list[float], list[float
     from vizcraft.video import FrameSource
 
     alone = _SampledSource(FrameSource(Path(path)))
-    _detect_clip(alone, np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+    _detect_clip(alone, np.arange(n))
     fitted = []
     track_video(FrameSource(Path(path)), range(n), progress=lambda done, total: fitted.append(_resident_mb()))
     return alone.samples[:n], fitted

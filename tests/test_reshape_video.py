@@ -97,7 +97,7 @@ def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
     _, path = clip_file
     track, _ = tracked
     n = 5
-    dets = _detect_clip(FrameSource(path), np.arange(n), None, None, None, True, "detector", (0, 177, 64), None)
+    dets = _detect_clip(FrameSource(path), np.arange(n))
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 10))
     obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
     obs[3] = replace(obs[3], mask=None)         # a frame of keypoints alone: no outline search

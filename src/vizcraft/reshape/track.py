@@ -491,14 +491,16 @@ def _refit_with_clip_shape(track: Track, observations, settings: FitSettings, co
         track.rotvecs[k], track.scale[k], track.offset[k] = fit.rotvecs, fit.camera.scale, fit.camera.offset
 
 
-def _detect_clip(source: FrameSource, frames_idx, mask_files, keypoints, person, detector_masks: bool,
-                 mask_source: str, key_rgb, plate, into: ClipDetections | None = None,
-                 frame_done=None, stop: threading.Event | None = None) -> ClipDetections:
+def _detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None, person=None,
+                 detector_masks: bool = True, mask_source: str = "detector", key_rgb=(0, 177, 64), plate=None,
+                 into: ClipDetections | None = None, frame_done=None,
+                 stop: threading.Event | None = None) -> ClipDetections:
     """The detection pass of ``frames_idx``: one decoding pass for every frame's person
     (keypoints, mask) and the KLT tracks from the frame before. Only the masks are kept, as
     PNG bytes: a clip's frames held in memory would take ~8 MB each at 1080p (a minute of
     video, 15 GB). ``detector_masks``: the masks are the detector's (or chroma / background),
-    not the user's files. ``into``: the detections to fill (default new ones);
+    not the user's files (the defaults: the detector's keypoints and masks, as
+    :func:`track_video` runs it unless told otherwise). ``into``: the detections to fill (default new ones);
     ``frame_done(k)`` is called once frame ``k`` is in them; the pass ends early once
     ``stop`` is set."""
     from .masks import source_mask
