@@ -185,6 +185,50 @@ def test_the_numpy_kinematic_chain_matches_autograd_through_the_torch_one(n_pose
         assert torch.allclose(o, e, rtol=1e-9, atol=1e-11)
 
 
+@pytest.mark.parametrize("n_transforms,n_rest", [(1, 1), (3, 1), (1, 3), (3, 3)])
+def test_the_sparse_skinning_nodes_match_dense_torch_arithmetic(n_transforms, n_rest):
+    """skin (sparse weights, numpy) against the dense (N, J) weight product in torch, and
+    held_products against torch's batched product: values and gradients, with either
+    batch broadcast over the other, and with an output the loss leaves out (no gradient
+    arrives for it)."""
+    from vizcraft.body.skinning import held_products, skin, sparse_weights
+
+    bm = body_model()
+    a = bm.anny
+    ids = torch.arange(0, bm.n_vertices, 7)
+    g = torch.Generator().manual_seed(5)
+    dt = torch.float64
+    weights = sparse_weights(a.vertex_bone_indices[ids].numpy(), a.vertex_bone_weights[ids].numpy(),
+                             len(bm.bone_labels))
+    dense = torch.from_numpy(weights[0].toarray())
+    # the sparse matrix is Anny's weights: each vertex's add up to one
+    assert np.allclose(dense.sum(1).numpy(), 1.0, atol=1e-6)
+    T34 = torch.randn(n_transforms, len(bm.bone_labels), 3, 4, generator=g, dtype=dt, requires_grad=True)
+    rest = torch.randn(n_rest, len(ids), 3, generator=g, dtype=dt, requires_grad=True)
+    b = max(n_transforms, n_rest)
+    w_out = torch.randn(b, len(ids), 3, generator=g, dtype=dt)
+
+    blended = torch.matmul(dense, T34.flatten(2)).reshape(n_transforms, -1, 3, 4).expand(b, -1, -1, -1)
+    reference = (blended[..., :3] @ rest.expand(b, -1, -1)[..., None])[..., 0] + blended[..., 3]
+    fast = skin(T34, rest, weights)
+    assert fast.shape == reference.shape and torch.allclose(fast, reference, atol=1e-12)
+    expected = torch.autograd.grad((reference * w_out).sum(), [T34, rest])
+    got = torch.autograd.grad((fast * w_out).sum(), [T34, rest])
+    for e, o in zip(expected, got):
+        assert o.shape == e.shape and torch.allclose(o, e, rtol=1e-10, atol=1e-11)
+
+    rows = torch.randn(b, 3, 60, generator=g, dtype=dt, requires_grad=True)
+    grouped = [torch.randn(n, 60, m, generator=g, dtype=dt) for n, m in ((1, 23), (b, 500), (1, 40))]
+    reference = [(rows @ x).transpose(-1, -2) for x in grouped]
+    fast = held_products(rows, *grouped)
+    for e, o in zip(reference, fast):
+        assert o.shape == e.shape and torch.allclose(o, e, atol=1e-12)
+    loss_weights = [torch.randn(e.shape, generator=g, dtype=dt) for e in reference[:2]]   # the third unused
+    expected = torch.autograd.grad(sum((e * w).sum() for e, w in zip(reference, loss_weights)), rows)[0]
+    got = torch.autograd.grad(sum((o * w).sum() for o, w in zip(fast, loss_weights)), rows)[0]
+    assert torch.allclose(got, expected, rtol=1e-10, atol=1e-11)
+
+
 # -- edits ---------------------------------------------------------------------------------
 def _plausible_bodies(n: int, seed: int = 7) -> list[Body]:
     """Sampled adults that lie within 2.5 population standard deviations."""

@@ -11,8 +11,9 @@ per-pose work on the 15 bones a pose moves only (:class:`MainBones`), not Anny's
   the shape alone (``T_b = W_group(b) S_b``): only the 15 moving bones are chained per pose;
 * the rest skeleton's world poses, which those offsets need, have a closed form (no chain
   over Anny's 17 levels);
-* skinning weights form a dense (S, 104) matrix, so blending the bone transforms is one
-  matrix product (and so is its gradient);
+* skinning weights are sparse (a vertex hangs on 2.5 bones on average), so blending the
+  bone transforms is one sparse product, forward and backward (:mod:`~vizcraft.body.
+  skinning`, autograd nodes computed in numpy and scipy);
 * keypoints are linear in the posed vertices and those are linear in the bone transforms, so
   ``kp_j = sum_b T_b m_jb`` with per-keypoint bone moments ``m_jb = sum_v W_jv w_vb [v_v, 1]``,
   themselves linear in the PCA coefficients (exact, no full-mesh skinning).
@@ -26,6 +27,7 @@ import numpy as np
 import torch
 
 from .kinematics import posed_bones
+from .skinning import held_products, skin, sparse_weights
 from .model import _AXIS_SWAP_T, _Y_UP_SIGNS_T, BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -207,14 +209,17 @@ class FastPoser:
         return torch.zeros(len(ids), len(self.bm.bone_labels), dtype=self.bm.dtype).scatter_add_(
             1, a.vertex_bone_indices[ids], a.vertex_bone_weights[ids].to(self.bm.dtype))
 
-    def vertex_set(self, vertex_ids) -> dict[str, torch.Tensor]:
+    def vertex_set(self, vertex_ids) -> dict:
         """What posing vertices ``vertex_ids`` (S,) needs: their rest positions (mean and PCA
-        directions) and skinning weights as a dense (S, J) matrix - blending the bone
-        transforms is then one matrix product (and so is its gradient), not a gather of nine
-        transforms per vertex. Pass it to :meth:`pose` as ``extra``."""
+        directions) and skinning weights as sparse matrices (:func:`~vizcraft.body.skinning.
+        sparse_weights`: a vertex hangs on 2.5 bones on average, and blending the bone
+        transforms is then a sparse product, forward and backward). Pass it to :meth:`pose`
+        as ``extra``."""
         ids = torch.as_tensor(np.asarray(vertex_ids, np.int64))
+        a = self.bm.anny
         return {"ids": ids, "mean": self._rest_mean[ids], "dirs": self._rest_dirs[:, ids],
-                "weights": self._dense_weights(ids)}
+                "sparse": sparse_weights(a.vertex_bone_indices[ids].numpy(),
+                                         a.vertex_bone_weights[ids].numpy(), len(self.bm.bone_labels))}
 
     def all_vertices(self) -> dict[str, torch.Tensor]:
         """The :meth:`vertex_set` of the whole mesh (built once)."""
@@ -277,14 +282,6 @@ class FastPoser:
     def _rest_of(vertex_set: dict, lam: torch.Tensor) -> torch.Tensor:
         return vertex_set["mean"][None] + _linear_in(lam, vertex_set["dirs"])
 
-    @staticmethod
-    def _skin(T34: torch.Tensor, weights: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
-        """Linear blend skinning of rest vertices (B, S, 3) by bone transforms (B, J, 3, 4)."""
-        b = max(T34.shape[0], rest.shape[0])
-        blended = torch.matmul(weights, T34.flatten(2))                    # (B, S, 12)
-        blended = blended.reshape(*blended.shape[:2], 3, 4).expand(b, -1, -1, -1)
-        # products and a sum, not einsum: that becomes a batched matmul of S 3x3 blocks, ~5x slower
-        return (blended[..., :3] * rest.expand(b, -1, -1)[:, :, None, :]).sum(-1) + blended[..., 3]
 
     def bone_transforms(self, state: dict[str, torch.Tensor], rotvecs: torch.Tensor,
                         translation: torch.Tensor | None = None) -> torch.Tensor:
@@ -322,9 +319,9 @@ class FastPoser:
                            T34.transpose(-1, -2).reshape(T34.shape[0], n_bones * 4, 3))
         out = {"keypoints": kps}
         if vertices:
-            out["vertices"] = self._skin(T34, self.subset["weights"], state["rest"])
+            out["vertices"] = skin(T34, state["rest"], self.subset["sparse"])
         if extra is not None:
-            out["extra"] = self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"]))
+            out["extra"] = skin(T34, self._rest_of(extra, state["lam"]), extra["sparse"])
         return out
 
     def _pose_held(self, state: dict, rotvecs: torch.Tensor, translation: torch.Tensor | None,
@@ -341,20 +338,18 @@ class FastPoser:
         # BLAS multiplies an (N, G*4) matrix by a 3-column one ~3x slower (2,000 vertices:
         # 231 us forward against 65, 389 against 187 with the backward)
         rows = Wy.permute(0, 2, 1, 3).reshape(W.shape[0], 3, -1)            # (B, 3, G*4)
-
-        def posed(what):
-            return (rows @ self._grouped(state, what)).transpose(-1, -2)
-
-        out = {"keypoints": posed("moments")}
-        if vertices:
-            out["vertices"] = posed("subset")
-        if extra is not None and len(extra["ids"]) > GROUPED_MAX_VERTICES:
+        names = ["keypoints"] + (["vertices"] if vertices else [])
+        sets = ["moments"] + (["subset"] if vertices else [])
+        large = extra is not None and len(extra["ids"]) > GROUPED_MAX_VERTICES
+        if extra is not None and not large:
+            names.append("extra")
+            sets.append(extra)
+        out = dict(zip(names, held_products(rows, *[self._grouped(state, what) for what in sets])))
+        if large:
             # a set this large is posed a few times at most (the fitter's whole mesh, for the
             # outline render): grouping it would cost more than skinning it
             T34 = _compose(Wy[:, self.rig.group], state["S"])
-            out["extra"] = self._skin(T34, extra["weights"], self._rest_of(extra, state["lam"]))
-        elif extra is not None:
-            out["extra"] = posed(extra)
+            out["extra"] = skin(T34, self._rest_of(extra, state["lam"]), extra["sparse"])
         return out
 
     def _grouped(self, state: dict, what) -> torch.Tensor:
@@ -379,12 +374,17 @@ class FastPoser:
         else:
             vs = self.subset if what == "subset" else what
             rest = state["rest"] if what == "subset" else self._rest_of(vs, state["lam"])   # (Bs, N, 3)
-            # each vertex's blend of its group's offsets, sum_{b in g} w_b S_b: one product
-            by_group = self._group_of_bone.T[None, :, :, None] * S.flatten(2)[:, :, None, :]  # (Bs, J, G, 12)
-            A = torch.einsum("nj,bjgk->bngk", vs["weights"], by_group).reshape(*rest.shape[:2], n_groups, 3, 4)
-            xyz = (A[..., :3] * rest[:, :, None, None, :]).sum(-1) + A[..., 3]          # (Bs, N, G, 3)
-            mass = (vs["weights"] @ self._group_of_bone.T)[None].expand(rest.shape[0], -1, -1)
-            grouped = torch.cat([xyz, mass[..., None]], -1)
+            weights = vs["sparse"][0]                                       # (N, J)
+            one_hot = self._group_of_bone.T.numpy()                         # (J, G)
+            # each vertex's blend of its group's offsets, sum_{b in g} w_b S_b: one sparse
+            # product per shape
+            by_group = one_hot[None, :, :, None] * S.flatten(2).numpy()[:, :, None, :]   # (Bs, J, G, 12)
+            A = np.stack([weights @ x.reshape(len(one_hot), -1) for x in by_group])
+            A = A.reshape(*rest.shape[:2], n_groups, 3, 4)
+            r1 = np.concatenate([rest.numpy(), np.ones(rest.shape[:2] + (1,))], -1)
+            xyz = np.einsum("bngij,bnj->bngi", A, r1)                       # (Bs, N, G, 3)
+            mass = np.broadcast_to(weights @ one_hot, xyz.shape[:3])
+            grouped = torch.from_numpy(np.concatenate([xyz, mass[..., None]], -1))
         grouped = grouped.reshape(*grouped.shape[:2], n_groups * 4).transpose(1, 2).contiguous()
         if not isinstance(what, str):
             for old in [k for k in cache if not isinstance(k, str)][:-4]:   # keep the last used few
