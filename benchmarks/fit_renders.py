@@ -1,5 +1,6 @@
-"""Benchmark: the fitter's renders, the shape frames' refit and the kinematic chain, each raced
-against the way it was done before (sessions 15-16; issue #6, tracking speed).
+"""Benchmark: the fitter's renders, the shape frames' refit, the kinematic chain and the
+skinning, each raced against the way it was done before (sessions 15-17; issue #6, tracking
+speed).
 
 Prints one JSON object:
 
@@ -19,7 +20,13 @@ Prints one JSON object:
   (``MainBones.posed`` after ``pose_rotations``, session 15) against the hand-differentiated
   numpy node (``body.kinematics.posed_bones``), for one pose and a batch of 20; and seconds
   for whole fits of a synthetic photo with each (the tracker's per-frame schedule and its
-  longer refit), alternated, medians, with the largest difference between their rotations.
+  longer refit), alternated, medians, with the largest difference between their rotations;
+* ``skinning``: microseconds for posing the tracker's 2,000 vertices, 400 outline vertices and
+  the keypoints, forward and backward, with the shape fitted (its gradient through the
+  skinning) and with it held, and for posing the whole mesh for an outline search; dense
+  weights in torch (session 16) against the sparse numpy nodes (``body.skinning``); and
+  seconds for whole fits (the shape phase's per-frame schedule, and the pose phase's longer
+  refit), alternated, medians, with the largest difference between their rotations.
 
     .venv/bin/python benchmarks/fit_renders.py [--repeats 20] [--refit-runs 2]
 """
@@ -214,6 +221,104 @@ def kinematic_chain(repeats: int) -> dict:
     return {**chain_us, "fits": fits}
 
 
+_DENSE = {}
+
+
+def _torch_skin(T34, rest, weights):
+    """Session 16's skinning: the dense (N, J) weights times the bone transforms in torch."""
+    import torch
+
+    dense = _DENSE.setdefault(id(weights[0]), (weights, torch.from_numpy(weights[0].toarray())))[1]
+    b = max(T34.shape[0], rest.shape[0])
+    blended = torch.matmul(dense, T34.flatten(2)).reshape(T34.shape[0], -1, 3, 4).expand(b, -1, -1, -1)
+    return (blended[..., :3] * rest.expand(b, -1, -1)[:, :, None, :]).sum(-1) + blended[..., 3]
+
+
+def _torch_held_products(rows, *grouped):
+    """Session 16's held-shape products: torch's batched product."""
+    return tuple((rows @ g).transpose(-1, -2) for g in grouped)
+
+
+def skinning(repeats: int) -> dict:
+    import torch
+
+    import vizcraft.body.posing as posing
+    from vizcraft.body.detect import detect_person
+    from vizcraft.body.fit import _poser, fit_person, single_thread
+    from vizcraft.body.shape_space import shape_space
+    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.reshape.track import TrackingSchedules, tracking_schedules
+
+    sched = tracking_schedules()
+    sp = shape_space()
+    poser = _poser(sched.follow.n_silhouette_vertices, sched.follow.seed, sp)
+    g = torch.Generator().manual_seed(0)
+    dt = torch.float64
+    outline = poser.vertex_set(np.random.default_rng(0).choice(poser.bm.n_vertices, 400, replace=False))
+    rot = (0.3 * torch.randn(1, 13, 3, generator=g, dtype=dt)).requires_grad_(True)
+    lam = 0.3 * torch.randn(1, sp.n_components, generator=g, dtype=dt) * torch.as_tensor(sp.stdev)
+    linear = poser.linear_skeleton(lam[0])
+    with torch.no_grad():
+        held = poser.shape_state(lam, linear)
+    loss_weights = {"vertices": torch.randn(1, len(poser.vertex_ids), 3, generator=g, dtype=dt),
+                    "extra": torch.randn(1, 400, 3, generator=g, dtype=dt),
+                    "keypoints": torch.randn(1, 23, 3, generator=g, dtype=dt)}
+
+    def pose_backward(state_of):
+        out = poser.pose(state_of(), rot, extra=outline)
+        sum((out[k] * w).sum() for k, w in loss_weights.items()).backward()
+
+    def shape_fitted():
+        return poser.shape_state(lam.clone().requires_grad_(True), linear)
+
+    def whole_mesh():
+        with torch.no_grad():
+            poser.pose(held, rot, extra=poser.all_vertices(), vertices=False)
+
+    impls = {"torch": (_torch_skin, _torch_held_products), "numpy": (posing.skin, posing.held_products)}
+
+    def use(name):
+        posing.skin, posing.held_products = impls[name]
+
+    us = {}
+    try:
+        with single_thread():
+            for case, fn, n in (("shape_fitted", lambda: pose_backward(shape_fitted), 5 * repeats),
+                                ("shape_held", lambda: pose_backward(lambda: held), 10 * repeats),
+                                ("whole_mesh", whole_mesh, 2 * repeats)):
+                times = {"torch": [], "numpy": []}
+                for _ in range(3):
+                    for name in times:
+                        use(name)
+                        times[name].append(_ms(fn, n))
+                for name, t in times.items():
+                    us[f"{case}_{name}_us"] = round(1000 * min(t), 1)
+
+        photo = make_synthetic_photo()
+        obs = detect_person(photo.image, name="synthetic photo")
+        start = fit_person(obs, sched.first)
+        moved = start.rotvecs.copy()
+        moved[1:] += 0.05 * np.random.default_rng(0).standard_normal(moved[1:].shape)
+        init = replace(start, rotvecs=moved)
+        fits = {}
+        for kind, settings in (("shape_phase_follow", sched.follow),
+                               ("pose_phase_refit", TrackingSchedules.longer(sched.follow_fixed))):
+            seconds, rotations = {"torch": [], "numpy": []}, {}
+            for _ in range(max(3, repeats // 4)):
+                for name in seconds:
+                    use(name)
+                    t0 = time.perf_counter()
+                    rotations[name] = fit_person(obs, settings, init=init).rotvecs
+                    seconds[name].append(time.perf_counter() - t0)
+            fits[kind] = {"iterations": sum(settings.iterations), "fits_shape": settings.fit_shape,
+                          "torch_s": round(float(np.median(seconds["torch"])), 3),
+                          "numpy_s": round(float(np.median(seconds["numpy"])), 3),
+                          "max_rotation_difference_rad": float(np.abs(rotations["torch"] - rotations["numpy"]).max())}
+    finally:
+        use("numpy")
+    return {**us, "fits": fits}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20, help="timed renders / searches (median)")
@@ -226,7 +331,7 @@ def main() -> None:
     body_model()
     with CpuTime() as cpu:
         result = {"benchmark": "fit_renders", "machine": "2-core CPU, no GPU", **renders(args.repeats),
-                  "kinematic_chain": kinematic_chain(args.repeats),
+                  "kinematic_chain": kinematic_chain(args.repeats), "skinning": skinning(args.repeats),
                   "shape_frame_refit": shape_frame_refit(args.refit_runs)}
     result["machine_during_run"] = cpu.to_dict()
     print(json.dumps(result, indent=2))
