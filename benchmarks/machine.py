@@ -53,3 +53,32 @@ class CpuTime:
 
     def to_dict(self) -> dict:
         return {"cpu_steal_share": round(self.steal_share, 3), "cpu_busy_share": round(self.busy_share, 3)}
+
+
+def reference_ms(iterations: int = 200, repeats: int = 3) -> float:
+    """Milliseconds for a fixed workload like the fitter's (per iteration: a small torch
+    autograd graph over 2,000 points, forward and backward, and a few small numpy
+    products), the fastest of ``repeats``. Timed beside a benchmark's figures it says how
+    fast the machine ran then: on this shared machine the same code's timings move by a
+    third within an hour at low steal, and a run's figures compare with another run's only
+    in proportion to this."""
+    import time
+
+    import numpy as np
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    points = torch.randn(2000, 3, generator=g, dtype=torch.float64)
+    rows = torch.randn(3, 60, generator=g, dtype=torch.float64)
+    grouped = np.random.default_rng(0).standard_normal((60, 2000))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(iterations):
+            x = rows.clone().requires_grad_(True)
+            moved = points + torch.from_numpy(x.detach().numpy() @ grouped).T * 1e-3 + x.sum()
+            e = torch.sqrt(((moved[:, :2] - 0.5) ** 2).sum(-1) + 1e-6).mean() + (x ** 2).sum()
+            e.backward()
+            _ = x.grad.numpy() @ grouped
+        best = min(best, 1000 * (time.perf_counter() - t0))
+    return round(best, 1)

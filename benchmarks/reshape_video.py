@@ -15,7 +15,9 @@ pymo figure-of-eight walk, in place). The warp's background line deviation and e
 flicker (``warp_quality``) are compared with the same warp driven by the true pose, which
 shows what the edit itself does: goals at most 1 px and 0.1 px above it. The machine's CPU
 steal over the monocular tracking and the whole run (``benchmarks/machine.py``) comes with
-the timings. Memory: resident
+the timings, and ``machine_reference_ms``: one fixed fitter-like workload timed at the start,
+before the walk, before the four views and at the end (how fast the machine ran then; it
+drifts by a third within an hour at low steal). Memory: resident
 memory after every frame while a fresh process tracks 70 frames of a 1080p clip, and its
 growth per frame over the detection pass (goal <= 2 MB a frame; holding the decoded frames:
 ~10).
@@ -37,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import CpuTime  # noqa: E402
+from machine import CpuTime, reference_ms  # noqa: E402
 from reshape_photo import time_warp  # noqa: E402  (the same per-frame warp timing)
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
@@ -309,6 +311,9 @@ def measure() -> dict:
                         # add little to what the edit itself does (the true-pose warp)
                         "line_deviation_px_over_true": 1.0, "edit_flicker_px_over_true": 0.1,
                         "tracking_memory_growth_mb_per_frame": 2.0}}
+    # how fast the machine ran at each stage of the run (machine.reference_ms: one fixed
+    # fitter-like workload); timings of two runs compare in proportion to it
+    speed = result["machine_reference_ms"] = {"start": reference_ms()}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "clip.mp4"
         write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
@@ -352,13 +357,16 @@ def measure() -> dict:
         steadiness["line_deviation_px_over_true"] = round(tr["line_deviation_px_median"]
                                                           - ideal["line_deviation_px_median"], 2)
         steadiness["edit_flicker_px_over_true"] = round(tr["edit_flicker_px"] - ideal["edit_flicker_px"], 3)
+    speed["before_walk"] = reference_ms()
     result["walk"] = walk(n, w, h)
+    speed["before_four_view"] = reference_ms()
     result["four_view"] = four_view(args.views_frames)
     if not args.no_real:
         result["real_footage"] = real_footage()
     if not args.no_memory:
         result["tracking_memory"] = tracking_memory()
     result["warp"] = [time_warp(720, 576, 10), time_warp(1920, 1080, 10)]
+    speed["end"] = reference_ms()
     return result
 
 
