@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from .kinematics import posed_bones
-from .skinning import held_products, skin, sparse_weights
 from .model import _AXIS_SWAP_T, _Y_UP_SIGNS_T, BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
+from .skinning import held_products, skin, sparse_weights
 
 __all__ = ["FastPoser", "MainBones"]
 
