@@ -24,6 +24,7 @@ Everything is exact up to round-off against :meth:`BodyModel.forward` (tested).
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 import torch
 
 from .kinematics import posed_bones
@@ -34,6 +35,26 @@ from .skinning import held_products, skin, sparse_weights
 __all__ = ["FastPoser", "MainBones"]
 
 GROUPED_MAX_VERTICES = 4000   # larger vertex sets skip the held-shape grouping (see _pose_held)
+
+
+def _keypoint_moments(regressor: np.ndarray, weights, points: np.ndarray) -> np.ndarray:
+    """``m[s, j, b] = sum_v R[j, v] w[v, b] p[s, v]``: the keypoint regressor ``regressor``
+    (23, V) dense, the skinning weights ``weights`` (V, J) sparse, per-vertex 4-vectors
+    ``points`` (S, V, 4) (homogeneous rest positions, or PCA directions padded with 0).
+    Returns (S, 23, J, 4). Sparse: the dense (23, V, J) product of regressor and weights
+    would take 260 MB and ~0.4 s (13,718 vertices, 104 bones)."""
+    coo = weights.tocoo()
+    n_sets, n_vertices, _ = points.shape
+    n_bones = weights.shape[1]
+    # rows: vertices; columns: (set, bone, coordinate); one entry per weight and coordinate
+    cols = (np.arange(n_sets)[:, None, None] * n_bones * 4 + coo.col[None, :, None] * 4
+            + np.arange(4)[None, None, :])                                    # (S, nnz, 4)
+    vals = coo.data[None, :, None] * points[:, coo.row, :]                    # (S, nnz, 4)
+    rows = np.broadcast_to(coo.row[None, :, None], cols.shape)
+    spread = scipy.sparse.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())),
+                                     shape=(n_vertices, n_sets * n_bones * 4))
+    moments = np.asarray((spread.T @ regressor.T).T)                         # (23, S*J*4)
+    return moments.reshape(len(regressor), n_sets, n_bones, 4).transpose(1, 0, 2, 3)
 
 
 def _compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -195,19 +216,15 @@ class FastPoser:
         self.subset = self.vertex_set(self.vertex_ids)
         # Keypoint bone moments m[j, b] = sum_v W[j, v] w[v, b] [v_v, 1], linear in lam.
         W = (bm.keypoint_weights if keypoint_weights is None else keypoint_weights).to(dt)   # (23, V)
-        vb = self._dense_weights(torch.arange(bm.n_vertices))
-        A = W[:, :, None] * vb[None]                                       # (23, V, J)
-        ones = torch.ones(bm.n_vertices, 1, dtype=dt)
-        self.kp_mean = torch.einsum("jvb,vd->jbd", A, torch.cat([rest_mean, ones], 1))
-        # contiguous: einsum's output is a permuted view, which every product with the shape
-        # would copy again (1 ms a shape-fitting iteration)
-        self.kp_dirs = torch.einsum("jvb,mvd->mjbd", A, torch.cat(
-            [rest_dirs, torch.zeros(len(dirs), bm.n_vertices, 1, dtype=dt)], 2)).contiguous()
-
-    def _dense_weights(self, ids: torch.Tensor) -> torch.Tensor:
-        a = self.bm.anny
-        return torch.zeros(len(ids), len(self.bm.bone_labels), dtype=self.bm.dtype).scatter_add_(
-            1, a.vertex_bone_indices[ids], a.vertex_bone_weights[ids].to(self.bm.dtype))
+        n_bones = len(bm.bone_labels)
+        everyone = sparse_weights(a.vertex_bone_indices.numpy(), a.vertex_bone_weights.numpy(), n_bones)[0]
+        ones = np.ones((bm.n_vertices, 1))
+        self.kp_mean = torch.from_numpy(_keypoint_moments(
+            W.numpy(), everyone, np.concatenate([rest_mean.numpy(), ones], 1)[None]))[0]         # (23, J, 4)
+        # contiguous: a permuted view would be copied again at every product with the shape
+        # (1 ms a shape-fitting iteration)
+        self.kp_dirs = torch.from_numpy(np.ascontiguousarray(_keypoint_moments(
+            W.numpy(), everyone, np.concatenate([rest_dirs.numpy(), np.zeros((len(dirs), bm.n_vertices, 1))], 2))))
 
     def vertex_set(self, vertex_ids) -> dict:
         """What posing vertices ``vertex_ids`` (S,) needs: their rest positions (mean and PCA
