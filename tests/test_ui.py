@@ -289,7 +289,10 @@ def test_reshape_video_scrub_preview_and_render(browser, tmp_path):
         page.goto(app.url)
         _wait(lambda: r.track is not None and r.previews >= 1 or r.error.visible, 600, "the track")
         assert not r.error.visible, r.error.content
-        page.get_by_text("Move a slider").wait_for(timeout=30000)
+        assert "Move a slider" in r.status.content          # the page is ready, server side
+        # ... and the browser shows it: up to 90 s (a loaded fresh-clone run of the suite
+        # once waited more than 30 s for it, the server side long ready, as for materials)
+        page.get_by_text("Move a slider").wait_for(timeout=90000)
         assert (tmp_path / "ui" / "walk.track.npz").exists()          # the track is kept
         # scrub to frame 3: the preview shows that frame
         n_prev = r.previews
