@@ -126,9 +126,9 @@ class _PosedBones(torch.autograd.Function):
             g_K = np.zeros(G.shape)
             g_K[:, 1:, :, :3] = g_KE_R[:, 1:] @ np.swapaxes(E[:, 1:], -1, -2)
             g_K[:, 1:, :, 3:] = g_Kt[:, 1:]
-            g_K = torch.from_numpy(_summed_to(g_K, n_k))
+            g_K = torch.from_numpy(summed_to_batch(g_K, n_k))
         if ctx.needs_input_grad[2]:
-            g_t = torch.from_numpy(_summed_to(_from_z_up((Um[0] @ G[:, 0, :, 3:])[..., 0]), n_tr))
+            g_t = torch.from_numpy(summed_to_batch(_from_z_up((Um[0] @ G[:, 0, :, 3:])[..., 0]), n_tr))
         if ctx.needs_input_grad[0]:
             g_E = np.concatenate([G[:, :1, :, :3], np.swapaxes(KR[:, 1:], -1, -2) @ g_KE_R[:, 1:]], 1)
             g_R = np.empty_like(g_E)
@@ -137,12 +137,13 @@ class _PosedBones(torch.autograd.Function):
             n = len(share)
             g_rz = g_vecs[:, :n] * share
             np.add.at(g_rz, (slice(None), arm), SHOULDER_SHARE * g_vecs[:, n:])
-            g_rot = torch.from_numpy(_summed_to(_from_z_up(g_rz), n_rot))
+            g_rot = torch.from_numpy(summed_to_batch(_from_z_up(g_rz), n_rot))
         return g_rot, g_K, g_t, None
 
 
-def _summed_to(g: np.ndarray, n: int) -> np.ndarray:
-    """A batch's gradient (B, ...) summed back to an input broadcast from ``n`` = 1 rows."""
+def summed_to_batch(g: np.ndarray, n: int) -> np.ndarray:
+    """A batch's gradient (B, ...) summed back to an input broadcast from ``n`` = 1 rows
+    (``n`` = B: as it is). Shared by the numpy autograd nodes here and in ``skinning``."""
     return g.sum(0, keepdims=True) if n == 1 and g.shape[0] > 1 else g
 
 

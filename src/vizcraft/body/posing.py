@@ -30,7 +30,7 @@ import torch
 from .kinematics import posed_bones
 from .model import _AXIS_SWAP_T, _Y_UP_SIGNS_T, BodyModel, body_model
 from .shape_space import ShapeSpace, shape_space
-from .skinning import held_products, skin, sparse_weights
+from .skinning import held_products, homogeneous, skin, sparse_weights
 
 __all__ = ["FastPoser", "MainBones"]
 
@@ -218,13 +218,12 @@ class FastPoser:
         W = (bm.keypoint_weights if keypoint_weights is None else keypoint_weights).to(dt)   # (23, V)
         n_bones = len(bm.bone_labels)
         everyone = sparse_weights(a.vertex_bone_indices.numpy(), a.vertex_bone_weights.numpy(), n_bones)[0]
-        ones = np.ones((bm.n_vertices, 1))
         self.kp_mean = torch.from_numpy(_keypoint_moments(
-            W.numpy(), everyone, np.concatenate([rest_mean.numpy(), ones], 1)[None]))[0]         # (23, J, 4)
+            W.numpy(), everyone, homogeneous(rest_mean.numpy())[None]))[0]     # (23, J, 4)
         # contiguous: a permuted view would be copied again at every product with the shape
         # (1 ms a shape-fitting iteration)
         self.kp_dirs = torch.from_numpy(np.ascontiguousarray(_keypoint_moments(
-            W.numpy(), everyone, np.concatenate([rest_dirs.numpy(), np.zeros((len(dirs), bm.n_vertices, 1))], 2))))
+            W.numpy(), everyone, homogeneous(rest_dirs.numpy(), 0.0))))
 
     def vertex_set(self, vertex_ids) -> dict:
         """What posing vertices ``vertex_ids`` (S,) needs: their rest positions (mean and PCA
@@ -398,8 +397,7 @@ class FastPoser:
             by_group = one_hot[None, :, :, None] * S.flatten(2).numpy()[:, :, None, :]   # (Bs, J, G, 12)
             A = np.stack([weights @ x.reshape(len(one_hot), -1) for x in by_group])
             A = A.reshape(*rest.shape[:2], n_groups, 3, 4)
-            r1 = np.concatenate([rest.numpy(), np.ones(rest.shape[:2] + (1,))], -1)
-            xyz = np.einsum("bngij,bnj->bngi", A, r1)                       # (Bs, N, G, 3)
+            xyz = np.einsum("bngij,bnj->bngi", A, homogeneous(rest.numpy()))    # (Bs, N, G, 3)
             mass = np.broadcast_to(weights @ one_hot, xyz.shape[:3])
             grouped = torch.from_numpy(np.concatenate([xyz, mass[..., None]], -1))
         grouped = grouped.reshape(*grouped.shape[:2], n_groups * 4).transpose(1, 2).contiguous()

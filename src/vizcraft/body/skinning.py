@@ -22,7 +22,9 @@ import numpy as np
 import scipy.sparse
 import torch
 
-__all__ = ["held_products", "skin", "sparse_weights"]
+from .kinematics import summed_to_batch
+
+__all__ = ["held_products", "homogeneous", "skin", "sparse_weights"]
 
 
 def sparse_weights(bone_indices: np.ndarray, bone_weights: np.ndarray, n_bones: int):
@@ -45,9 +47,9 @@ def _dense(grad: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(g) if 0 in g.strides else g
 
 
-def _summed_to(g: np.ndarray, n: int) -> np.ndarray:
-    """A gradient over a broadcast batch, summed back to a batch of ``n`` (1 or the same)."""
-    return g if g.shape[0] == n else g.sum(0, keepdims=True)
+def homogeneous(points: np.ndarray, w: float = 1.0) -> np.ndarray:
+    """Points (..., 3) with a fourth coordinate ``w`` appended (1: positions; 0: directions)."""
+    return np.concatenate([points, np.full(points.shape[:-1] + (1,), w)], -1)
 
 
 class _Skin(torch.autograd.Function):
@@ -60,7 +62,7 @@ class _Skin(torch.autograd.Function):
         blended = np.stack([weights @ t.reshape(n_bones, 12) for t in Tn]).reshape(len(Tn), -1, 3, 4)
         b = max(len(Tn), len(rn))
         bl = np.broadcast_to(blended, (b,) + blended.shape[1:])
-        r1 = np.concatenate([rn, np.ones(rn.shape[:2] + (1,))], -1)          # homogeneous
+        r1 = homogeneous(rn)
         r1 = np.broadcast_to(r1, (b,) + r1.shape[1:])
         ctx.saved = (bl, r1, weights_t, len(Tn), len(rn))
         # einsum, not products and a sum over the last axis: 32 us against 230 (2,000 vertices)
@@ -73,10 +75,10 @@ class _Skin(torch.autograd.Function):
         g = _dense(grad)                                                    # (B, N, 3)
         g_T = g_rest = None
         if ctx.needs_input_grad[0]:
-            g_bl = _summed_to(g[..., :, None] * r1[:, :, None, :], n_t)     # (B, N, 3, 4)
+            g_bl = summed_to_batch(g[..., :, None] * r1[:, :, None, :], n_t)     # (B, N, 3, 4)
             g_T = torch.from_numpy(np.stack([weights_t @ x.reshape(-1, 12) for x in g_bl]).reshape(n_t, -1, 3, 4))
         if ctx.needs_input_grad[1]:
-            g_rest = torch.from_numpy(_summed_to(np.einsum("bnij,bni->bnj", bl[..., :3], g), n_r))
+            g_rest = torch.from_numpy(summed_to_batch(np.einsum("bnij,bni->bnj", bl[..., :3], g), n_r))
         return g_T, g_rest, None, None
 
 
@@ -106,7 +108,7 @@ class _HeldProducts(torch.autograd.Function):
                 term = np.swapaxes(_dense(grad), -1, -2) @ np.swapaxes(g, -1, -2)
                 total = term if total is None else total + term
         none = [None] * len(grads)
-        return (None if total is None else torch.from_numpy(_summed_to(total, ctx.n_rows)), *none)
+        return (None if total is None else torch.from_numpy(summed_to_batch(total, ctx.n_rows)), *none)
 
 
 def held_products(rows: torch.Tensor, *grouped: torch.Tensor) -> tuple[torch.Tensor, ...]:
