@@ -212,10 +212,13 @@ def test_the_sparse_skinning_nodes_match_dense_torch_arithmetic(n_transforms, n_
     reference = (blended[..., :3] @ rest.expand(b, -1, -1)[..., None])[..., 0] + blended[..., 3]
     fast = skin(T34, rest, weights)
     assert fast.shape == reference.shape and torch.allclose(fast, reference, atol=1e-12)
-    expected = torch.autograd.grad((reference * w_out).sum(), [T34, rest])
-    got = torch.autograd.grad((fast * w_out).sum(), [T34, rest])
+    expected = torch.autograd.grad((reference * w_out).sum(), [T34, rest], retain_graph=True)
+    got = torch.autograd.grad((fast * w_out).sum(), [T34, rest], retain_graph=True)
     for e, o in zip(expected, got):
         assert o.shape == e.shape and torch.allclose(o, e, rtol=1e-10, atol=1e-11)
+    # a plain sum's gradient arrives expanded (zero strides): the same gradients
+    for e, o in zip(torch.autograd.grad(reference.sum(), [T34, rest]), torch.autograd.grad(fast.sum(), [T34, rest])):
+        assert torch.allclose(o, e, rtol=1e-10, atol=1e-11)
 
     rows = torch.randn(b, 3, 60, generator=g, dtype=dt, requires_grad=True)
     grouped = [torch.randn(n, 60, m, generator=g, dtype=dt) for n, m in ((1, 23), (b, 500), (1, 40))]
@@ -224,8 +227,12 @@ def test_the_sparse_skinning_nodes_match_dense_torch_arithmetic(n_transforms, n_
     for e, o in zip(reference, fast):
         assert o.shape == e.shape and torch.allclose(o, e, atol=1e-12)
     loss_weights = [torch.randn(e.shape, generator=g, dtype=dt) for e in reference[:2]]   # the third unused
-    expected = torch.autograd.grad(sum((e * w).sum() for e, w in zip(reference, loss_weights)), rows)[0]
-    got = torch.autograd.grad(sum((o * w).sum() for o, w in zip(fast, loss_weights)), rows)[0]
+    expected = torch.autograd.grad(sum((e * w).sum() for e, w in zip(reference, loss_weights)), rows,
+                                   retain_graph=True)[0]
+    got = torch.autograd.grad(sum((o * w).sum() for o, w in zip(fast, loss_weights)), rows, retain_graph=True)[0]
+    assert torch.allclose(got, expected, rtol=1e-10, atol=1e-11)
+    expected = torch.autograd.grad(reference[1].sum(), rows)[0]
+    got = torch.autograd.grad(fast[1].sum(), rows)[0]
     assert torch.allclose(got, expected, rtol=1e-10, atol=1e-11)
 
 
