@@ -105,7 +105,7 @@ def _train_person(k: int) -> dict:
         synthesize,
     )
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import make_synthetic_photo, random_adult_phenotypes
+    from vizcraft.synthetic.humans import make_synthetic_photo, random_adult_phenotypes
 
     cfg, db, settings = _STATE["cfg"], _STATE["aug_db"], _STATE["settings"]
     rng = np.random.default_rng([cfg["seed"], 1, k])
@@ -144,7 +144,7 @@ def _throughput_person(k: int):
     depend on where the mask came from)."""
     from vizcraft.augment.synthesis import prepare_person
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import make_synthetic_photo, random_adult_phenotypes
+    from vizcraft.synthetic.humans import make_synthetic_photo, random_adult_phenotypes
 
     cfg = _STATE["cfg"]
     rng = np.random.default_rng([cfg["seed"], 3, k])
@@ -159,7 +159,7 @@ def _test_people(start: int, count: int) -> list[dict]:
     yaw, rendered with the training framing; a pose that puts a joint outside the image is
     redrawn (decided from the true joints only)."""
     from vizcraft.body.edit import Body
-    from vizcraft.fixtures.humans import random_adult_phenotypes, render_person, room_background
+    from vizcraft.synthetic.humans import random_adult_phenotypes, render_person, room_background
 
     cfg, poses = _STATE["cfg"], _STATE["test_poses"]
     w, h = cfg["width"], cfg["height"]

@@ -83,7 +83,7 @@ def renders(repeats: int) -> dict:
     from vizcraft.body.fit import OUTLINE_MAX_HEIGHT, _cropped_view, silhouette_of
     from vizcraft.body.model import POSE_JOINTS
     from vizcraft.body.outline import contour_vertices
-    from vizcraft.fixtures.humans import pose_body
+    from vizcraft.synthetic.humans import pose_body
     from vizcraft.geometry.camera import OrthoCamera
 
     rot = np.zeros((len(POSE_JOINTS), 3))
@@ -120,8 +120,10 @@ def renders(repeats: int) -> dict:
 
 def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dict | None:
     from vizcraft.body.fit import fit_person, single_thread
-    from vizcraft.fixtures.humans import make_synthetic_clip
-    from vizcraft.reshape.track import _detect_clip, _refit_with_clip_shape, tracking_schedules, track_video
+    from vizcraft.synthetic.humans import make_synthetic_clip
+    from vizcraft.reshape.detection_pass import detect_clip
+    from vizcraft.reshape.schedules import tracking_schedules
+    from vizcraft.reshape.track import refit_with_clip_shape, track_video
     from vizcraft.video import FrameSource, write_video
     from vizcraft.video.io import VideoInfo
 
@@ -132,7 +134,7 @@ def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dic
         path = Path(tmp) / "kick.mp4"
         write_video(path, clip.frames, VideoInfo(path, Fraction(10), w, h, n, False, "video"))
         track = track_video(FrameSource(path), shape_frames=n + 1)     # the refit left to race
-        dets = _detect_clip(FrameSource(path), np.arange(n))
+        dets = detect_clip(FrameSource(path), np.arange(n))
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 20))
     obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
 
@@ -143,7 +145,7 @@ def shape_frame_refit(runs: int, n: int = 20, w: int = 480, h: int = 600) -> dic
     def batched():
         t = copy.deepcopy(track)
         t.done = n
-        _refit_with_clip_shape(t, dets.observations, settings)
+        refit_with_clip_shape(t, dets.observations, settings)
         return list(t.rotvecs[:n])
 
     times = {"one_frame_at_a_time_2_threads_s": [], "batches_2_threads_s": []}
@@ -173,15 +175,15 @@ def kinematic_chain(repeats: int) -> dict:
     import torch
 
     from vizcraft.body.detect import detect_person
-    from vizcraft.body.fit import _poser, fit_person, single_thread
+    from vizcraft.body.fit import cached_poser, fit_person, single_thread
     from vizcraft.body.kinematics import posed_bones
     from vizcraft.body.posing import FastPoser
     from vizcraft.body.shape_space import shape_space
-    from vizcraft.fixtures.humans import make_synthetic_photo
-    from vizcraft.reshape.track import TrackingSchedules, tracking_schedules
+    from vizcraft.synthetic.humans import make_synthetic_photo
+    from vizcraft.reshape.schedules import TrackingSchedules, tracking_schedules
 
     sched = tracking_schedules()
-    poser = _poser(sched.follow.n_silhouette_vertices, sched.follow.seed, shape_space())
+    poser = cached_poser(sched.follow.n_silhouette_vertices, sched.follow.seed, shape_space())
     with torch.no_grad():
         state = poser.shape_state(torch.zeros(1, shape_space().n_components, dtype=torch.float64))
     g = torch.Generator().manual_seed(0)
@@ -244,14 +246,14 @@ def skinning(repeats: int) -> dict:
 
     import vizcraft.body.posing as posing
     from vizcraft.body.detect import detect_person
-    from vizcraft.body.fit import _poser, fit_person, single_thread
+    from vizcraft.body.fit import cached_poser, fit_person, single_thread
     from vizcraft.body.shape_space import shape_space
-    from vizcraft.fixtures.humans import make_synthetic_photo
-    from vizcraft.reshape.track import TrackingSchedules, tracking_schedules
+    from vizcraft.synthetic.humans import make_synthetic_photo
+    from vizcraft.reshape.schedules import TrackingSchedules, tracking_schedules
 
     sched = tracking_schedules()
     sp = shape_space()
-    poser = _poser(sched.follow.n_silhouette_vertices, sched.follow.seed, sp)
+    poser = cached_poser(sched.follow.n_silhouette_vertices, sched.follow.seed, sp)
     g = torch.Generator().manual_seed(0)
     dt = torch.float64
     outline = poser.vertex_set(np.random.default_rng(0).choice(poser.bm.n_vertices, 400, replace=False))

@@ -76,7 +76,7 @@ def bp_benchmark(repeats: int = 7, seed: int = 0) -> dict:
 
 def ensure_corpus(root: Path) -> Path:
     from vizcraft.corpus import Corpus, analyze_paths
-    from vizcraft.fixtures import generate_corpus
+    from vizcraft.synthetic import generate_corpus
 
     if (root / "catalog.sqlite").is_file() and len(Corpus(root)) >= 300:
         return root

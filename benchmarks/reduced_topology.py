@@ -64,7 +64,7 @@ def main() -> None:
         ap.error(f"--frames {args.frames}: at least one frame")
 
     from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.synthetic.humans import make_synthetic_clip
 
     bm = body_model()
     full = trimesh.Trimesh(bm.anny.template_vertices.double().numpy(), bm.faces, process=False)

@@ -27,7 +27,7 @@ def time_warp(width: int, height: int, repeats: int) -> dict:
     from vizcraft.body.detect import detect_person
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.fit import fit_person
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.synthetic.humans import make_synthetic_photo
     from vizcraft.reshape.photo import (DISTANCE_REACH, apply_warp, background_anchors, background_falloff,
                                         outside_distance, warp_controls)
 
@@ -61,7 +61,7 @@ def time_warp(width: int, height: int, repeats: int) -> dict:
 def fit_times(n: int) -> dict:
     from vizcraft.body.detect import detect_person
     from vizcraft.body.fit import fit_person
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.synthetic.humans import make_synthetic_photo
 
     t_det, t_fit, ious = [], [], []
     for variant in range(n):

@@ -48,7 +48,8 @@ EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 def four_view(n: int, w: int = 480, h: int = 600) -> dict:
     """Track and reshape a four-view synthetic clip; times and accuracy against its truth."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.fixtures.humans import make_multiview_clip, warp_closure
+    from vizcraft.reshape.warp_quality import warp_closure
+    from vizcraft.synthetic.humans import make_multiview_clip
     from vizcraft.reshape.multiview import open_multiview, reshape_multiview, track_multiview
 
     clip = make_multiview_clip(n, 4, w, h)
@@ -149,11 +150,12 @@ def _tracking_memory_samples(path: str, n: int) -> tuple[list[float], list[float
     because the tracking runs its pass beside the fitting: once the fitter got fast enough to
     reach the shape frames' batched refit (its distance maps, up to 160 MB) while the pass
     was still decoding, the pass's samples rose with the refit and fell after it."""
-    from vizcraft.reshape.track import _detect_clip, track_video
+    from vizcraft.reshape.detection_pass import detect_clip
+    from vizcraft.reshape.track import track_video
     from vizcraft.video import FrameSource
 
     alone = _SampledSource(FrameSource(Path(path)))
-    _detect_clip(alone, np.arange(n))
+    detect_clip(alone, np.arange(n))
     fitted = []
     track_video(FrameSource(Path(path)), range(n), progress=lambda done, total: fitted.append(_resident_mb()))
     return alone.samples[:n], fitted
@@ -170,7 +172,7 @@ def tracking_memory(n: int = 70, skip: int = 20, w: int = 1920, h: int = 1080) -
     compared."""
     import multiprocessing
 
-    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.synthetic.humans import make_synthetic_clip
     from vizcraft.video import write_video
     from vizcraft.video.io import VideoInfo
 
@@ -199,7 +201,7 @@ def accuracy(clip, track) -> dict:
     """Silhouette IoU and 2D joint error of ``track`` against ``clip``'s truth, and the share
     of the symmetric difference to the truly edited body that the warp closes, per frame."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.fixtures.humans import track_accuracy, warp_closure
+    from vizcraft.reshape.warp_quality import track_accuracy, warp_closure
 
     truth = edit_body(clip.body, EDIT)
     fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
@@ -219,7 +221,7 @@ def walk(n: int, w: int, h: int) -> dict | None:
     """The spec's judged scene: the body walking (the pymo figure-of-eight walk, turning as it
     goes), tracked from its pixels. In place, as on a treadmill: walked across the floor it
     leaves this framing within 30 frames. None when the shared mocap is absent."""
-    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.synthetic.humans import make_synthetic_clip
     from vizcraft.reshape.track import track_video
     from vizcraft.video import FrameSource, write_video
     from vizcraft.video.io import VideoInfo
@@ -248,7 +250,8 @@ def real_footage() -> list[dict]:
     1080x1920), detection and the first fit included; with the fit's silhouette IoU against
     the person's (detected) mask, which is all the truth a real clip has. Empty when the
     shared clips are absent."""
-    from vizcraft.reshape.track import silhouette_miss, track_video
+    from vizcraft.reshape.schedules import silhouette_miss
+    from vizcraft.reshape.track import track_video
     from vizcraft.video import FrameSource
 
     out = []
@@ -285,7 +288,7 @@ def main() -> None:
 
 def measure() -> dict:
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.synthetic.humans import make_synthetic_clip
     from vizcraft.reshape.track import track_video
     from vizcraft.reshape.video import reshape_video
     from vizcraft.video import FrameSource, write_video

@@ -137,7 +137,7 @@ def _timer(obj, name: str, store: list):
 def reshape_latency(repeats: int) -> dict:
     import cv2
 
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.synthetic.humans import make_synthetic_photo
     from vizcraft.reshape.photo import PreparedWarp
     from vizcraft.ui import reshape_page
     from vizcraft.ui.app import UiApp, UiSources
@@ -188,7 +188,7 @@ def reshape_latency(repeats: int) -> dict:
 
 def blend_latency(repeats: int) -> dict:
     from vizcraft.corpus import analyze_paths
-    from vizcraft.fixtures import make_shape, write_fixture
+    from vizcraft.synthetic import make_shape, write_fixture
     from vizcraft.ui.app import UiApp, UiSources
 
     tmp = Path(tempfile.mkdtemp())

@@ -34,7 +34,7 @@ def arm_across_pose():
     """The standing pose with the left upper arm turned in and the elbow bent, so that the
     forearm rises across the chest towards the face."""
     from vizcraft.body.model import POSE_JOINTS
-    from vizcraft.fixtures.humans import standing_pose
+    from vizcraft.synthetic.humans import standing_pose
 
     j = {n: i for i, n in enumerate(POSE_JOINTS)}
     rot = standing_pose(0)
@@ -68,7 +68,7 @@ def main() -> None:
     from vizcraft.body.detect import detect_person
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.fit import fit_person
-    from vizcraft.fixtures.humans import DEMO_PHENOTYPES, _framing_camera, render_person, room_background
+    from vizcraft.synthetic.humans import DEMO_PHENOTYPES, _framing_camera, render_person, room_background
     from vizcraft.reshape.controls import BODY_PARTS, part_of_vertices
     from vizcraft.reshape.photo import PreparedWarp, feet_aligned
 

@@ -17,7 +17,7 @@ from vizcraft.augment.synthesis import (LIMBS, AugmentSettings, Variation, choos
 from vizcraft.body.edit import Body
 from vizcraft.body.model import POSE_JOINTS
 from vizcraft.body.shape_space import shape_space
-from vizcraft.fixtures.humans import (make_synthetic_photo, render_person, standing_pose,
+from vizcraft.synthetic.humans import (make_synthetic_photo, render_person, standing_pose,
                                       write_annotated_set)
 
 J = {n: i for i, n in enumerate(POSE_JOINTS)}
@@ -265,7 +265,7 @@ def test_a_given_3d_pose_resolves_depth():
     from vizcraft.body.detect import PersonObservation
     from vizcraft.body.fit import fit_person
     from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import pose_body
+    from vizcraft.synthetic.humans import pose_body
 
     photo = make_synthetic_photo(pose_variant=2, width=400, height=500)
     _, kps = pose_body(photo.body, photo.rotvecs)

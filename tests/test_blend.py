@@ -5,7 +5,7 @@ import pytest
 
 from vizcraft.analysis import analyze_shape
 from vizcraft.blend import BlendSession, contact_gaps, match_shapes
-from vizcraft.fixtures import make_shape, write_fixture
+from vizcraft.synthetic import make_shape, write_fixture
 from vizcraft.geometry import load_shape
 
 
@@ -129,7 +129,7 @@ def test_cli_blend_brush_matrix_and_crowd(shapes, tmp_path):
 
     from vizcraft.cli import app
     from vizcraft.corpus import analyze_paths
-    from vizcraft.fixtures import make_shape, write_fixture
+    from vizcraft.synthetic import make_shape, write_fixture
 
     models = tmp_path / "models"
     for cat, seed in (("chair", 0), ("chair", 1), ("table", 0)):

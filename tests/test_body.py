@@ -368,7 +368,7 @@ def test_the_outline_search_renders_a_tall_person_smaller_and_finds_the_same_out
 def test_the_fitters_mask_renderer_draws_the_photo_renderers_mask():
     """render_mask is render_body's coverage without shading or multisampling: pixel for pixel,
     through a posed body and a pinhole camera, and again after other faces were drawn."""
-    from vizcraft.fixtures.humans import pose_body
+    from vizcraft.synthetic.humans import pose_body
     from vizcraft.geometry.camera import PinholeCamera
     from vizcraft.render.human import render_body, render_mask
 

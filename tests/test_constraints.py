@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_synthetic_clip
+from vizcraft.synthetic.humans import make_synthetic_clip
 from vizcraft.reshape.constraints import ConstraintError, load_constraints
 from vizcraft.reshape.track import track_video
 from vizcraft.video import FrameSource, write_video

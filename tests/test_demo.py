@@ -3,7 +3,7 @@ from PIL import Image
 
 from vizcraft.corpus import Corpus
 from vizcraft.demo import run_demo
-from vizcraft.fixtures import fixture_corpus_truth
+from vizcraft.synthetic import fixture_corpus_truth
 
 
 def test_demo_builds_the_procedural_corpus_and_contact_sheet(tmp_path):

@@ -6,7 +6,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from vizcraft.analysis import analyze_shape
-from vizcraft.fixtures import CATEGORIES, make_shape, write_fixture
+from vizcraft.synthetic import CATEGORIES, make_shape, write_fixture
 from vizcraft.geometry import load_shape
 
 CASES = [(c, s, e) for c in CATEGORIES for s in (0, 1) for e in (False, True)]

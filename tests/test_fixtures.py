@@ -1,4 +1,4 @@
-"""Tests for vizcraft.fixtures: procedural multi-part shapes and their known answers.
+"""Tests for vizcraft.synthetic: procedural multi-part shapes and their known answers.
 
 The truths are checked geometrically, independently of how the generator built them:
 
@@ -21,7 +21,7 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
-from vizcraft.fixtures import (
+from vizcraft.synthetic import (
     CATEGORIES,
     MATERIAL_SPECS,
     MIN_GAP_FRACTION,

@@ -9,9 +9,10 @@ import pytest
 
 from vizcraft.body.fit import FitSettings
 from vizcraft.body.model import KEYPOINTS, POSE_JOINTS
-from vizcraft.fixtures.humans import make_synthetic_clip, standing_pose
+from vizcraft.synthetic.humans import make_synthetic_clip, standing_pose
 from vizcraft.reshape.global_search import chain_errors
-from vizcraft.reshape.track import Track, track_video
+from vizcraft.reshape.track import track_video
+from vizcraft.reshape.track_file import Track
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from vizcraft.body.edit import Body
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_synthetic_clip, render_person, room_background, standing_pose
+from vizcraft.synthetic.humans import make_synthetic_clip, render_person, room_background, standing_pose
 from vizcraft.reshape.masks import (background_mask, chroma_key_mask, clean_mask, grabcut_refine,
                                     median_background)
 from vizcraft.video import write_video
@@ -85,7 +85,7 @@ def test_track_with_background_subtraction_cli(clip, tmp_path):
 def test_reshape_with_background_subtraction_cli(clip, tmp_path):
     """``reshape`` takes the mask options too: a video tracked on its clean plate's masks,
     and a photo whose mask is the plate's difference."""
-    from vizcraft.reshape.track import Track
+    from vizcraft.reshape.track_file import Track
 
     path = tmp_path / "c.mp4"
     write_video(path, clip.frames, VideoInfo(path, Fraction(12), 320, 400, 6, False, "video"))

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from vizcraft.analysis import analyze_shape
 from vizcraft.corpus import Corpus, analyze_paths
-from vizcraft.fixtures import generate_corpus, make_shape, write_fixture
+from vizcraft.synthetic import generate_corpus, make_shape, write_fixture
 from vizcraft.geometry import Material, load_shape
 from vizcraft.geometry.frames import pca_frame
 from vizcraft.materials import descriptors as D

@@ -8,7 +8,7 @@ import pytest
 from vizcraft.body.detect import detect_person
 from vizcraft.body.edit import Body
 from vizcraft.body.fit_multiview import fit_multiview, triangulate
-from vizcraft.fixtures.humans import MULTIVIEW_PHENOTYPES, make_multiview_frame, multiview_cameras
+from vizcraft.synthetic.humans import MULTIVIEW_PHENOTYPES, make_multiview_frame, multiview_cameras
 
 
 def test_triangulation_is_exact_for_exact_pixels():
@@ -40,8 +40,8 @@ def test_feature_tracks_pull_the_multiview_fit_onto_their_pixels(record_property
     from vizcraft.body.fit import fit_vertex_ids
     from vizcraft.body.fit_multiview import MultiViewFit
     from vizcraft.body.model import body_model
-    from vizcraft.fixtures.humans import make_multiview_clip
-    from vizcraft.reshape.track import tracking_schedules
+    from vizcraft.synthetic.humans import make_multiview_clip
+    from vizcraft.reshape.schedules import tracking_schedules
 
     clip = make_multiview_clip(3, 4, 240, 300)
     sched = tracking_schedules()

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import (make_multiview_clip, make_two_person_multiview_clip, room_background,
-                                      warp_closure)
+from vizcraft.reshape.warp_quality import warp_closure
+from vizcraft.synthetic.humans import make_multiview_clip, make_two_person_multiview_clip, room_background
 from vizcraft.reshape.multiview import (MultiViewError, MultiViewTrack, open_multiview, reshape_multiview,
                                         track_multiview)
 from vizcraft.video import FrameSource
@@ -155,7 +155,7 @@ def test_global_search_finds_a_limb_lost_in_every_view(tmp_path, record_property
     """An arm raised at once between two frames, seen by four cameras: the short multi-view
     schedule stays behind; the limb search (scored in all views at once) finds it."""
     from vizcraft.body.model import KEYPOINTS, POSE_JOINTS
-    from vizcraft.fixtures.humans import standing_pose
+    from vizcraft.synthetic.humans import standing_pose
 
     n, swing = 5, 3
     j = {name: i for i, name in enumerate(POSE_JOINTS)}

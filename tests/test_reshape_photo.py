@@ -13,7 +13,7 @@ from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_c
 from vizcraft.body.edit import edit_body
 from vizcraft.body.model import KEYPOINTS, body_model
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_synthetic_photo, pose_body
+from vizcraft.synthetic.humans import make_synthetic_photo, pose_body
 from vizcraft.render.human import render_body
 from vizcraft.reshape.photo import feet_aligned, reshape_photo
 from vizcraft.reshape.warp import (KINDS, MIN_JACOBIAN, backward_map, map_jacobian_det, mls_deform, unfold,
@@ -256,7 +256,7 @@ def test_a_box_round_part_of_the_person_is_widened_to_all_of_them():
     first frame of romp_sample_video2.mp4, whose legs the fit then missed): the crop grows
     where the person's mask runs into its edge, so the legs are found too."""
     from vizcraft.body.detect import KEYPOINTS
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.synthetic.humans import make_synthetic_photo
 
     photo = make_synthetic_photo(width=480, height=600)
     ys, xs = np.nonzero(photo.mask)
@@ -269,7 +269,7 @@ def test_a_box_round_part_of_the_person_is_widened_to_all_of_them():
 
 
 def test_several_people_largest_by_default_or_chosen():
-    from vizcraft.fixtures.humans import make_group_photo
+    from vizcraft.synthetic.humans import make_group_photo
 
     image, masks = make_group_photo()
     obs = detect_person(image, name="group.png")

@@ -15,8 +15,10 @@ import torch
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
-from vizcraft.fixtures.humans import make_synthetic_clip, room_background, track_accuracy
-from vizcraft.reshape.track import Track, TrackError, track_video
+from vizcraft.reshape.warp_quality import track_accuracy
+from vizcraft.synthetic.humans import make_synthetic_clip, room_background
+from vizcraft.reshape.track import track_video
+from vizcraft.reshape.track_file import Track, TrackError
 from vizcraft.reshape.video import report_path, reshape_video
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
@@ -71,7 +73,7 @@ def test_tracking_leaves_a_users_file_at_the_output_path_alone(clip_file, tracke
     """Only a track file (of any job) may be replaced: a file of the user's that has the
     output's name - an unrelated .npz, or not even that - stops the run before anything is
     written, naming the file."""
-    from vizcraft.reshape.track import is_track_file
+    from vizcraft.reshape.track_file import is_track_file
 
     _, path = clip_file
     _, track_path = tracked
@@ -92,12 +94,14 @@ def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
     """The refit with the clip's shape optimises its frames as one batch; each frame's fit
     must be the one it gets alone (up to round-off), constraints included."""
     from vizcraft.body.fit import fit_person, refit_poses
-    from vizcraft.reshape.track import _detect_clip, _refit_with_clip_shape, tracking_schedules
+    from vizcraft.reshape.detection_pass import detect_clip
+    from vizcraft.reshape.schedules import tracking_schedules
+    from vizcraft.reshape.track import refit_with_clip_shape
 
     _, path = clip_file
     track, _ = tracked
     n = 5
-    dets = _detect_clip(FrameSource(path), np.arange(n))
+    dets = detect_clip(FrameSource(path), np.arange(n))
     settings = replace(tracking_schedules().follow_fixed, iterations=(0, 0, 0, 10))
     obs = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
     obs[3] = replace(obs[3], mask=None)         # a frame of keypoints alone: no outline search
@@ -120,7 +124,7 @@ def test_the_shape_frames_refit_in_one_batch_as_one_by_one(clip_file, tracked):
     torch_threads_before = torch.get_num_threads()
     t = copy.deepcopy(track)
     t.done = n
-    _refit_with_clip_shape(t, dets.observations, settings, threads=2)
+    refit_with_clip_shape(t, dets.observations, settings, threads=2)
     with_masks = [replace(dets.observations[k], mask=track.mask(k)) for k in range(n)]
     np.testing.assert_allclose(t.rotvecs[:n], [fit_person(o, settings, init=f).rotvecs
                                                for o, f in zip(with_masks, fits)], atol=1e-7)
@@ -154,7 +158,7 @@ def test_the_detection_pass_hands_each_frame_on_as_it_is_detected():
     the pass's error reaches the fitter at the frame where it stopped (not before), and a
     pass that is cancelled stops."""
     from vizcraft.body.detect import DetectionError
-    from vizcraft.reshape.track import DetectionPass
+    from vizcraft.reshape.detection_pass import DetectionPass
 
     go, saved = threading.Event(), []
 
@@ -192,8 +196,8 @@ def test_the_detection_pass_hands_each_frame_on_as_it_is_detected():
 
 
 def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch):
-    from vizcraft.reshape import track as track_module
-    from vizcraft.reshape.detections import detections_path
+    from vizcraft.reshape import detection_pass as track_module
+    from vizcraft.reshape.detection_pass import detections_path
 
     _, path = clip_file
     src = FrameSource(path)
@@ -230,7 +234,7 @@ def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch)
 def test_a_detections_cache_that_cannot_be_written_costs_the_track_nothing(clip_file, tmp_path, monkeypatch, caplog):
     """The saved detection pass is only a cache for a resume: failing to write it (a full
     disk) is logged, and the track is still tracked and written."""
-    from vizcraft.reshape.detections import ClipDetections, detections_path
+    from vizcraft.reshape.detection_pass import ClipDetections, detections_path
 
     _, path = clip_file
 
@@ -361,7 +365,7 @@ def test_warp_closes_the_gap_to_the_edited_body_in_every_frame(tmp_path, record_
     person and the truly edited body shrinks by >= 70 % in every frame. 480x600: at 320x400
     the edit moves the outline by about a pixel, below the masks' own rounding."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.fixtures.humans import warp_closure
+    from vizcraft.reshape.warp_quality import warp_closure
 
     clip = make_synthetic_clip(6, 480, 600)
     path = tmp_path / "walk.mp4"

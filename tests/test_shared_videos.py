@@ -50,7 +50,7 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     assert all(c > 0.0002 for c in changed)
     # one person throughout: the tracked body does not jump to someone else (in the crowded
     # mmpose clip the largest person changes between frames; the tracker follows its own)
-    from vizcraft.reshape.track import Track
+    from vizcraft.reshape.track_file import Track
 
     track = Track.load(tmp_path / "t.npz")
     centres = np.array([np.argwhere(track.fit(k).silhouette()).mean(0) for k in range(4)])
@@ -75,7 +75,8 @@ def test_the_fit_keeps_to_a_real_persons_outline_for_20_frames(record_property):
     """mmhuman3d's basketball player bending over to dribble: without the silhouette polish
     the fit's torso leaned off his (IoU with his mask 0.63 at frame 18); with it no frame of
     the first 20 falls below 0.79."""
-    from vizcraft.reshape.track import silhouette_miss, track_video
+    from vizcraft.reshape.schedules import silhouette_miss
+    from vizcraft.reshape.track import track_video
 
     track = track_video(FrameSource(VIDEO / "mmhuman3d_single_person_demo.mp4"), range(20))
     ious = [1 - silhouette_miss(track.fit(k), track.mask(k), max_height=10_000) for k in range(20)]

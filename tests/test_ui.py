@@ -61,7 +61,7 @@ def _canvas_not_blank(page, path: Path) -> None:
 
 
 def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
-    from vizcraft.fixtures.humans import make_synthetic_photo
+    from vizcraft.synthetic.humans import make_synthetic_photo
     from vizcraft.ui.app import UiApp, UiSources
 
     photo = tmp_path / "photo.png"
@@ -98,7 +98,7 @@ def test_reshape_weight_slider_changes_the_preview(browser, tmp_path):
 def test_augment_page_shows_samples_next_to_sources(browser, tmp_path):
     from vizcraft.augment.dataset import AugmentJob, augment_dataset
     from vizcraft.augment.pose_database import PoseDatabase
-    from vizcraft.fixtures.humans import write_annotated_set
+    from vizcraft.synthetic.humans import write_annotated_set
     from vizcraft.ui.app import UiApp, UiSources
 
     write_annotated_set(tmp_path / "set", count=1, width=200, height=260, seed=2, masks=True)
@@ -123,7 +123,7 @@ def test_augment_page_shows_samples_next_to_sources(browser, tmp_path):
 
 def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_path):
     from vizcraft.corpus import analyze_paths
-    from vizcraft.fixtures import make_shape, write_fixture
+    from vizcraft.synthetic import make_shape, write_fixture
     from vizcraft.ui.app import UiApp, UiSources
 
     models = tmp_path / "models"
@@ -273,7 +273,7 @@ def test_materials_click_lists_suggestions_and_fixing_updates_similar_parts(brow
 def test_reshape_video_scrub_preview_and_render(browser, tmp_path):
     from fractions import Fraction
 
-    from vizcraft.fixtures.humans import make_synthetic_clip
+    from vizcraft.synthetic.humans import make_synthetic_clip
     from vizcraft.ui.app import UiApp, UiSources
     from vizcraft.video import FrameSource, write_video
     from vizcraft.video.io import VideoInfo

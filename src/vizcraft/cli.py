@@ -445,7 +445,7 @@ def fixtures(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Generate procedural multi-part objects with materials and known answers."""
-    from .fixtures import generate_corpus
+    from .synthetic import generate_corpus
 
     paths = generate_corpus(output, per_category=per_category, seed=seed)
     if as_json:

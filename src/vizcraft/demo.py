@@ -9,10 +9,13 @@ from typing import Callable
 
 import numpy as np
 
+from .blend import BlendSession
+from .blend.operations import blend_matrix
 from .corpus import Corpus, analyze_paths
-from .fixtures import generate_corpus
+from .geometry import write_shape
 from .render import contact_sheet, save_png
 from .render.views import render_shape
+from .synthetic import generate_corpus
 
 
 def run_demo(output, progress: Callable[[int, int, str], None] | None = None, per_category: int = 2,
@@ -94,10 +97,6 @@ DEMO_MATRIX = ("chair/chair_00", "chair/chair_01", "table/table_00", "table/tabl
 
 def _blend_demo(corpus: Corpus, output: Path, cell: int, progress) -> dict:
     """A blend sequence (w = 0..1) and a 4x4 blend matrix of built-in shapes, as PNGs."""
-    from .blend import BlendSession
-    from .blend.operations import blend_matrix
-    from .geometry import write_shape
-
     if progress:
         progress(0, 1, "blending")
     names = corpus.names()

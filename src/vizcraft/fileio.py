@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
+
+import numpy as np
 
 
 def _default_mode() -> int:
@@ -67,10 +70,6 @@ def npz_meta(path) -> tuple[dict, list[str]] | None:
     """``(meta, array names)`` of one of vizcraft's ``.npz`` files (a JSON ``meta`` entry
     beside its arrays); None when ``path`` is not such a file or cannot be read. For telling
     the project's own files (which it may replace) from a file of the user's."""
-    import json
-
-    import numpy as np
-
     try:
         with np.load(Path(path), allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))

@@ -24,7 +24,7 @@ def demo_database(progress=None):
 def run_augment_demo(output, progress=None, people: int = 3, n: int = 4) -> dict:
     """Writes ``augment/`` (images, masks, annotations.json, samples.json,
     contact_sheet.png) and ``augment_input/`` (the annotated set) under ``output``."""
-    from ..fixtures.humans import write_annotated_set
+    from ..synthetic.humans import write_annotated_set
     from .dataset import AugmentJob, augment_dataset
     from .synthesis import AugmentSettings
 

@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import mediapipe as mp
 import numpy as np
 
 from .model import KEYPOINTS
@@ -83,12 +85,9 @@ _MP_LOCK = threading.Lock()
 
 @functools.lru_cache(maxsize=1)
 def _pose_solution():
-    import os
-
     # mediapipe's C++ logging is chatty on stderr; keep warnings and errors only
     os.environ.setdefault("GLOG_minloglevel", "2")
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    import mediapipe as mp
 
     return mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
                                   enable_segmentation=True, min_detection_confidence=0.4)

@@ -35,7 +35,7 @@ from .model import LOCAL_CHANGES, PHENOTYPES, body_model
 from .shape_space import ATTRIBUTES, UNITS, ShapeSpace, shape_space
 
 __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
-           "BodyFileError", "PLAUSIBLE_SIGMA"]
+           "BodyFileError", "PLAUSIBLE_SIGMA", "pose_body"]
 
 # Real bodies lie within about 3 population standard deviations on every shape component
 # (the spec's plausibility bound); an edit beyond it is reported.
@@ -305,3 +305,15 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
         after = {a: before[a] + float(predicted[i]) for i, a in enumerate(ATTRIBUTES)}
     return EditResult(new, before, after, offsets, locks, iterations,
                       float(sp.sigma_distance(lam0 + dlam)[0]), dlam, sigma0)
+
+
+def pose_body(body: Body, rotvecs: np.ndarray, translation=None) -> tuple[np.ndarray, np.ndarray]:
+    """Posed vertices (V, 3) and keypoints (23, 3), feet of the rest pose at y = 0."""
+    bm = body_model()
+    with torch.no_grad():
+        out = bm.forward(torch.as_tensor(body.coefficients)[None],
+                         torch.as_tensor(rotvecs, dtype=torch.float64)[None],
+                         None if translation is None else torch.as_tensor(translation)[None])
+        rest = out["rest_vertices"][0].numpy()
+    lift = np.array([0.0, -rest[:, 1].min(), 0.0])
+    return out["vertices"][0].numpy() + lift, out["keypoints"][0].numpy() + lift

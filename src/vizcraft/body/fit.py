@@ -28,11 +28,14 @@ import torch
 from scipy.spatial import cKDTree
 
 from ..geometry.camera import OrthoCamera, PinholeCamera, cropped_camera, resized_camera
+from ..render.human import render_mask
 from .detect import PersonObservation
+from .detector_keypoints import detector_regressor
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .outline import contour_vertices, distance_to_outline
 from .posing import FastPoser
 from .shape_space import ShapeSpace, shape_space
+from .threads import single_thread
 
 __all__ = ["FitSettings", "BodyFit", "fit_person", "refit_poses", "fit_vertex_ids", "silhouette_of",
            "KEYPOINT_WEIGHTS"]
@@ -127,8 +130,6 @@ def silhouette_of(vertices: np.ndarray, camera, image_size) -> np.ndarray:
     """(H, W) bool silhouette of a mesh of the body topology under an orthographic camera
     (rendered with a very distant pinhole, < 0.1 px from orthographic) or a calibrated
     PinholeCamera."""
-    from ..render.human import render_mask
-
     w, h = image_size
     if isinstance(camera, PinholeCamera):
         if (camera.width, camera.height) != (int(w), int(h)):
@@ -206,22 +207,10 @@ class HeldWithOutline:
         return self.joined, len(outline["ids"])
 
 
-class single_thread:
-    """Run torch on one thread inside the block: the fitter's many small ops are far faster
-    so on a busy two-core machine (thread hand-offs dominate otherwise)."""
-
-    def __enter__(self):
-        self.n = torch.get_num_threads()
-        torch.set_num_threads(1)
-
-    def __exit__(self, *exc):
-        torch.set_num_threads(self.n)
-
-
 _POSERS: dict = {}
 
 
-def _poser(n_vertices: int, seed: int, space: ShapeSpace, keypoints: str = "coco") -> FastPoser:
+def cached_poser(n_vertices: int, seed: int, space: ShapeSpace, keypoints: str = "coco") -> FastPoser:
     """A cached poser of ``n_vertices`` random vertices (``seed``); ``keypoints``: "coco"
     (Anny's regressor) or "detector" (where mediapipe puts them, :mod:`.detector_keypoints`)."""
     key = (n_vertices, seed, space.key, id(space), keypoints)
@@ -231,11 +220,7 @@ def _poser(n_vertices: int, seed: int, space: ShapeSpace, keypoints: str = "coco
                                  replace=False))
         if len(_POSERS) >= 3:        # a few live side by side (the fitters' and the searches')
             _POSERS.pop(next(iter(_POSERS)))
-        weights = None
-        if keypoints == "detector":
-            from .detector_keypoints import detector_regressor
-
-            weights = detector_regressor()
+        weights = detector_regressor() if keypoints == "detector" else None
         _POSERS[key] = FastPoser(ids, space, keypoint_weights=weights)
     return _POSERS[key]
 
@@ -334,7 +319,7 @@ class Outline:
 def fit_vertex_ids(settings: FitSettings | None = None, space: ShapeSpace | None = None) -> np.ndarray:
     """The model vertices the fitter evaluates (feature points must attach to these)."""
     s = settings or FitSettings()
-    return _poser(s.n_silhouette_vertices, s.seed, space or shape_space()).vertex_ids.numpy()
+    return cached_poser(s.n_silhouette_vertices, s.seed, space or shape_space()).vertex_ids.numpy()
 
 
 def fit_person(obs: PersonObservation, settings: FitSettings | None = None,
@@ -634,7 +619,7 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
     t_start = time.perf_counter()
     sp = space or shape_space()
     dt = torch.float64
-    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    poser = cached_poser(s.n_silhouette_vertices, s.seed, sp)
     frames = [FrameTerms(o, s, constraints=c) for o, c in zip(observations, constraints)]
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
     z = torch.as_tensor(fits[0].lam, dtype=dt) / sigma     # as fit_person holds it, bit for bit
@@ -706,7 +691,7 @@ def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=Non
 
     view = ViewTerms(obs, s)
     conf = view.conf
-    poser = _poser(s.n_silhouette_vertices, s.seed, sp)
+    poser = cached_poser(s.n_silhouette_vertices, s.seed, sp)
 
     # -- parameters: shape in standard deviations, pose, camera (log scale, offset) -------
     sigma = torch.as_tensor(sp.stdev, dtype=dt)

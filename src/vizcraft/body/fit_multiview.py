@@ -18,9 +18,20 @@ import torch
 
 from ..geometry.camera import PinholeCamera, distort
 from .detect import PersonObservation
-from .fit import (FitSettings, HeldWithOutline, Outline, ViewTerms, _poser, add_body_priors,
-                  constraint_energy, held_shape_poser, robust_point_energy, run_stages, single_thread,
-                  tracked_vertex_set)
+from .fit import (
+    FitSettings,
+    HeldWithOutline,
+    Outline,
+    ViewTerms,
+    add_body_priors,
+    cached_poser,
+    constraint_energy,
+    held_shape_poser,
+    robust_point_energy,
+    run_stages,
+    single_thread,
+    tracked_vertex_set,
+)
 from .model import KEYPOINTS, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
@@ -112,7 +123,7 @@ def _fit(observations, cameras, s, sp, init, shape=None, smooth_to=None, points=
     views = [(ViewTerms(observations[v], s), cameras[v]) for v in seen]
     if len(views) < 2:
         raise ValueError(f"multi-view fitting needs the person in at least two views ({len(views)} seen)")
-    poser = _poser(s.n_silhouette_vertices, s.seed, sp, keypoint_regressor(observations))
+    poser = cached_poser(s.n_silhouette_vertices, s.seed, sp, keypoint_regressor(observations))
     sigma = torch.as_tensor(sp.stdev, dtype=dt)
     if init is not None:
         z = torch.as_tensor(init.lam, dtype=dt) / sigma

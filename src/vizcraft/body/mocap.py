@@ -17,6 +17,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .model import POSE_JOINTS, body_model, to_y_up
+from .shape_space import shape_space
+from .threads import single_thread
+
 __all__ = ["Motion", "load_bvh", "retarget", "Retargeted", "BVHError", "MAIN_JOINTS"]
 
 
@@ -221,10 +225,6 @@ def retarget(motion: Motion, frames=None, coefficients=None, face_camera: bool =
     that, the pelvis tilt is a free gauge (the thighs and spine make up for it) and the same
     capture pose could come out with different body-relative limb rotations.
     """
-    from .fit import single_thread
-    from .model import POSE_JOINTS, body_model, to_y_up
-    from .shape_space import shape_space
-
     bm, sp = body_model(), shape_space()
     roles = _role_indices(motion)
     idx = np.arange(motion.n_frames) if frames is None else np.asarray(list(frames))

@@ -16,8 +16,10 @@ import functools
 import logging
 import warnings
 
+import anny
 import numpy as np
 import torch
+from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
 
 __all__ = [
     "LOCAL_CHANGES", "POSE_JOINTS", "PHENOTYPES", "BodyModel", "body_model", "to_y_up", "to_z_up",
@@ -103,8 +105,6 @@ def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
 @functools.lru_cache(maxsize=1)
 def _anny():
     """The one Anny instance of this process (first build ~1-2 min, then cached on disk)."""
-    import anny
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         log.info("building the Anny body model (first run only takes a minute or two)...")
@@ -128,8 +128,6 @@ class BodyModel:
     """
 
     def __init__(self, anny_model):
-        import anny
-
         self.anny = anny_model
         self.dtype = anny_model.dtype
         self.faces = anny_model.faces.detach().cpu().numpy().astype(np.int64)
@@ -222,8 +220,6 @@ class BodyModel:
         """Posed body. Returns ``vertices`` (B, V, 3) and ``keypoints`` (B, 23, 3), Y-up.
 
         ``rotvecs`` (B, 13, 3) and ``translation`` (B, 3) default to the rest pose."""
-        from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
-
         c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
         b = c.shape[0] if rotvecs is None else max(c.shape[0], rotvecs.shape[0])
         if rotvecs is None:

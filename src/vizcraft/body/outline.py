@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..render.human import vertex_normals
 from .model import body_model
 
 __all__ = ["contour_vertices", "farthest_points", "distance_to_outline"]
@@ -64,8 +65,6 @@ def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
     boundary - exact in the narrow gaps under the arms and between the thighs, where the
     splatted z-buffer lets the nearer part hide the other side's outline.
     """
-    from ..render.human import vertex_normals
-
     v = np.asarray(vertices, float)
     w, h = image_size
     uv = camera.project(v)

@@ -24,6 +24,7 @@ Everything is exact up to round-off against :meth:`BodyModel.forward` (tested).
 from __future__ import annotations
 
 import numpy as np
+import roma
 import scipy.sparse
 import torch
 
@@ -245,8 +246,6 @@ class FastPoser:
 
     def rest_bone_poses(self, c: torch.Tensor) -> torch.Tensor:
         """Anny's rest bone poses (B, J, 4, 4) of coefficients ``c`` without the full mesh."""
-        import roma
-
         a = self.bm.anny
         heads = a.template_bone_heads[None] + torch.einsum("cpd,bc->bpd", a.bone_heads_blendshapes, c)
         M = a.bone_template_orientation_matrices[None] + torch.einsum(

@@ -7,9 +7,14 @@ monocular fitter assumes, ``u = s (R X)_x + tx, v = s (R X)_y + ty``.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
+import cv2
 import numpy as np
+
+from ..fileio import atomic_write_bytes
 
 __all__ = ["PinholeCamera", "OrthoCamera", "look_at_rotation", "distort", "epipolar_distance", "load_cameras",
            "resized_camera", "save_cameras", "CameraFileError"]
@@ -61,8 +66,6 @@ def epipolar_distance(cam_a: "PinholeCamera", points_a: np.ndarray, cam_b: "Pinh
     >>> bool(epipolar_distance(a, a.project(X), b, b.project(X[::-1])).min() > 10)
     True
     """
-    import cv2
-
     def normalised(cam, pts):
         pts = np.asarray(pts, float).reshape(-1, 1, 2)
         xy = cv2.undistortPoints(pts, np.asarray(cam.K, float), np.ravel(cam.dist).astype(float)).reshape(-1, 2)
@@ -189,11 +192,6 @@ def load_cameras(path) -> dict[str, PinholeCamera]:
     sequence of names, and for each name ``NAME_K``, ``NAME_dist``, ``NAME_R`` (or
     ``NAME_rvec``), ``NAME_t``, ``NAME_width``, ``NAME_height``.
     """
-    import json
-    from pathlib import Path
-
-    import cv2
-
     path = Path(path)
     if not path.is_file():
         raise CameraFileError(f"{path}: no such camera file")
@@ -236,8 +234,6 @@ def load_cameras(path) -> dict[str, PinholeCamera]:
 
 
 def _camera_from_fields(path, name, K, dist, R, rvec, t, width, height) -> PinholeCamera:
-    import cv2
-
     def arr(v, shape, what):
         try:
             a = np.asarray(v, float).reshape(shape)
@@ -259,10 +255,5 @@ def _camera_from_fields(path, name, K, dist, R, rvec, t, width, height) -> Pinho
 
 def save_cameras(cameras: dict[str, PinholeCamera], path) -> None:
     """Write cameras as the JSON camera file :func:`load_cameras` reads (atomically)."""
-    import json
-    from pathlib import Path
-
-    from ..fileio import atomic_write_bytes
-
     data = {"cameras": {name: c.to_dict() for name, c in cameras.items()}}
     atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())

@@ -30,7 +30,7 @@ def demo_database(out_dir, per_category: int = 2, seed: int = 0, progress=None) 
     ``progress(done, total, item)`` is called during the analysis.
     """
     from ..corpus import Corpus, analyze_paths
-    from ..fixtures import generate_corpus
+    from ..synthetic import generate_corpus
 
     out = Path(out_dir)
     corpus_dir = out / "corpus"
@@ -43,7 +43,7 @@ def demo_database(out_dir, per_category: int = 2, seed: int = 0, progress=None) 
 
 def demo_query(out_dir) -> Path:
     """The demo's query: a procedural car outside the database, written to ``out_dir/query_car.glb``."""
-    from ..fixtures import make_shape, write_fixture
+    from ..synthetic import make_shape, write_fixture
 
     scene, truth = make_shape("vehicle", QUERY_SEED)
     return write_fixture(scene, truth, Path(out_dir) / "query_car.glb")

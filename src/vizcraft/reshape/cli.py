@@ -375,7 +375,7 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
                    anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
-    from .track import Track, TrackError
+    from .track_file import Track, TrackError
     from .video import report_path, reshape_video
     from .warp import KINDS
 

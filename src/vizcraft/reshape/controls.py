@@ -11,9 +11,11 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+import torch
 
 from ..body.model import body_model
 from ..body.outline import contour_vertices, farthest_points
+from ..body.shape_space import shape_space
 
 __all__ = ["BODY_PARTS", "part_of_vertices", "control_vertices", "farthest_points",
            "contour_vertices"]
@@ -53,9 +55,6 @@ def part_of_vertices() -> np.ndarray:
 @lru_cache(maxsize=4)
 def control_vertices(per_part: int = 8) -> np.ndarray:
     """Sorted vertex ids of the warp's control set (``per_part`` per body part)."""
-    from ..body.shape_space import shape_space
-    import torch
-
     bm = body_model()
     sp = shape_space()
     with torch.no_grad():

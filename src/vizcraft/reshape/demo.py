@@ -4,6 +4,7 @@ slimmer at the waist, written before/after side by side."""
 from __future__ import annotations
 
 import json
+from fractions import Fraction
 from pathlib import Path
 
 import cv2
@@ -11,6 +12,12 @@ import numpy as np
 
 from ..fileio import atomic_write_bytes
 from ..render import save_png
+from ..synthetic.humans import make_synthetic_clip, make_synthetic_photo
+from ..video import FrameSource, write_video
+from ..video.io import VideoInfo
+from .photo import reshape_photo, write_debug
+from .track import track_video
+from .video import report_path, reshape_video
 
 DEMO_EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 
@@ -27,9 +34,6 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
 def run_reshape_demo(output, progress=None) -> dict:
     """Writes ``reshape_input.png``, ``reshape_before_after.png`` and ``reshape_report.json``
     under ``output``; returns their paths."""
-    from ..fixtures.humans import make_synthetic_photo
-    from .photo import reshape_photo, write_debug
-
     output = Path(output)
     if progress:
         progress(0, 3, "reshape: building the body model (first run only)")
@@ -60,14 +64,6 @@ def run_reshape_demo(output, progress=None) -> dict:
 def run_video_demo(output, progress=None, n_frames: int = 12) -> dict:
     """Track and reshape a built-in synthetic clip; writes ``reshape_video_before_after.mp4``
     (input and result side by side), the reshaped clip and its report."""
-    from fractions import Fraction
-
-    from ..fixtures.humans import make_synthetic_clip
-    from ..video import FrameSource, write_video
-    from ..video.io import VideoInfo
-    from .track import track_video
-    from .video import report_path, reshape_video
-
     output = Path(output)
     clip = make_synthetic_clip(n_frames)
     h, w = clip.frames[0].shape[:2]

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..body.detect import PersonObservation
-from ..body.fit import BodyFit, FitSettings, _poser
+from ..body.fit import BodyFit, FitSettings, cached_poser
 from ..body.model import KEYPOINTS, POSE_JOINTS
 from ..body.shape_space import shape_space
 
@@ -91,13 +91,13 @@ def search_chain(views, chain: str, n_particles: int = 256, rounds: int = 3, see
     calibrated view; the fits share shape and pose): half the particles around the current
     joint rotations, half anywhere (rotations up to pi), then ``rounds`` of resampling around
     the best eighth with shrinking spread. ``keypoints``: the regressor the fitter matches
-    to the detections ("coco" or "detector", as in :func:`~vizcraft.body.fit._poser`), so
+    to the detections ("coco" or "detector", as in :func:`~vizcraft.body.fit.cached_poser`), so
     that the search scores the poses as the refit will."""
     s = settings or FitSettings()
     sp = shape_space()
     fit = views[0][0]
     # scoring needs keypoints only: a poser carrying a single mesh vertex keeps the batch cheap
-    poser = _poser(1, s.seed, sp, keypoints)
+    poser = cached_poser(1, s.seed, sp, keypoints)
     lam = torch.as_tensor(fit.lam, dtype=torch.float64)[None]
     rng = np.random.default_rng(seed)
     joints = [_J[j] for j in CHAINS[chain][0]]

@@ -20,7 +20,6 @@ projection of the tracked body, writing one output per camera.
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 from dataclasses import dataclass, field, replace
@@ -30,25 +29,40 @@ import cv2
 import numpy as np
 import torch
 
-from ..body.detect import SAME_PERSON_COVER, DetectionError, PersonObservation, box_cover, detect_person
-from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
+from ..body.detect import (
+    SAME_PERSON_COVER,
+    DetectionError,
+    PersonObservation,
+    box_cover,
+    detect_person,
+    find_people,
+    keypoints_from_coco,
+    load_mask,
+    parse_person,
+)
 from ..body.detector_keypoints import detector_regressor
+from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
 from ..body.fit_multiview import MultiViewFit, fit_multiview, keypoint_regressor, triangulate
 from ..body.model import body_model
 from ..body.shape_space import shape_space
-from ..fileio import atomic_write_bytes
-from ..geometry.camera import PinholeCamera, load_cameras
-from ..video.io import VIDEO_SUFFIXES, FrameSource, release_free_memory
-from .track import (RECOVER_KEYPOINT_ENERGY, RecoveryGate, attach_features, check_replaceable,
-                    energy_without_features, klt_step,
-                    Checkpoints, frame_reason, mask_from_png, mask_to_png, pack_blobs, summarize_notices, tracking_schedules,
-                    unpack_blobs)
+from ..geometry.camera import PinholeCamera, epipolar_distance, load_cameras
+from ..npzfile import NpzError
+from ..video import FrameSource, source_type
+from ..video.io import release_free_memory
+from .features import attach_features, klt_step
+from .global_search import refine_bad_chains
+from .masks import MASK_METHODS, clip_background, grabcut_refine, source_mask
+from .notices import frame_reason, summarize_notices
+from .schedules import RECOVER_KEYPOINT_ENERGY, RecoveryGate, energy_without_features, tracking_schedules
+from .track import Checkpoints
+from .track_file import MULTIVIEW_TRACK, TRACK, check_replaceable, mask_from_png, mask_to_png, pack_blobs, unpack_blobs
+from .video import report_path, reshape_video
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",
            "MULTIVIEW_TRACK_VERSION"]
 
 log = logging.getLogger(__name__)
-MULTIVIEW_TRACK_VERSION = 1
+MULTIVIEW_TRACK_VERSION = MULTIVIEW_TRACK.version
 # a constraint marked in several views attaches to the mesh vertex nearest its triangulated
 # point if that is at most this far (m) from it (the user's clicks, the body's fit)
 ATTACH_MAX_M = 0.06
@@ -79,7 +93,7 @@ def open_multiview(folder, cameras_file) -> MultiViewInput:
     cams = load_cameras(cameras_file)
     entries = {}
     for p in sorted(folder.iterdir()):
-        if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES:
+        if source_type(p) is not None:
             entries[p.stem if p.is_file() else p.name] = p
     missing = [n for n in cams if n not in entries]
     if missing:
@@ -158,42 +172,43 @@ class MultiViewTrack:
         return ViewTrack(self, v)
 
     def save(self, path) -> Path:
-        buf = io.BytesIO()
-        meta = {"version": MULTIVIEW_TRACK_VERSION, "source": self.source, "names": self.names,
+        """Write the track to ``path`` atomically."""
+        meta = {"source": self.source, "names": self.names,
                 "cameras": [c.to_dict() for c in self.cameras], "done": self.done,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "shape_space": shape_space().key,
                 "searched": {str(k): v for k, v in self.searched.items()}, "attached": self.attached,
                 "notes": self.notes}
-        np.savez_compressed(buf, meta=np.array(json.dumps(meta)), frames=self.frames, ok=self.ok, lam=self.lam,
-                            rotvecs=self.rotvecs, translation=self.translation,
-                            **pack_blobs(m for row in self.masks for m in row))
-        return atomic_write_bytes(Path(path), buf.getvalue())
+        return MULTIVIEW_TRACK.write(path, meta, dict(frames=self.frames, ok=self.ok, lam=self.lam,
+                                                      rotvecs=self.rotvecs, translation=self.translation,
+                                                      **pack_blobs(m for row in self.masks for m in row)))
 
     @classmethod
     def load(cls, path) -> "MultiViewTrack":
+        """The multi-view track at ``path``; :class:`MultiViewError` naming the file when it
+        is not one of this version and shape space."""
         path = Path(path)
+        if TRACK.matches(path):
+            raise MultiViewError(f"{path}: a monocular track; use it without --cameras")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                if "names" not in meta:
-                    raise MultiViewError(f"{path}: a monocular track; use it without --cameras")
-                if meta.get("version") != MULTIVIEW_TRACK_VERSION:
-                    raise MultiViewError(f"{path}: multi-view track version {meta.get('version')}, "
-                                         f"expected {MULTIVIEW_TRACK_VERSION}")
-                if meta.get("shape_space") != shape_space().key:
-                    raise MultiViewError(f"{path}: made with another body shape space; track again")
-                flat = unpack_blobs(z)
-                nv = len(meta["names"])
-                masks = [flat[k * nv:(k + 1) * nv] for k in range(len(flat) // nv)]
-                return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],
-                           z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
-                           {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
-                           {int(k): v for k, v in meta.get("searched", {}).items()},
-                           {str(k): int(v) for k, v in meta.get("attached", {}).items()},
-                           [str(n) for n in meta.get("notes", [])])
+            f = MULTIVIEW_TRACK.read(path, check_version=False)
+            meta, z = f.meta, f.arrays
+            if f.version != MULTIVIEW_TRACK_VERSION:
+                raise MultiViewError(f"{path}: multi-view track version {f.version}, "
+                                     f"expected {MULTIVIEW_TRACK_VERSION}")
+            if meta.get("shape_space") != shape_space().key:
+                raise MultiViewError(f"{path}: made with another body shape space; track again")
+            flat = unpack_blobs(z)
+            nv = len(meta["names"])
+            masks = [flat[k * nv:(k + 1) * nv] for k in range(len(flat) // nv)]
+            return cls(meta["source"], meta["names"], [PinholeCamera.from_dict(c) for c in meta["cameras"]],
+                       z["frames"], z["ok"], z["lam"], z["rotvecs"], z["translation"], masks,
+                       {int(k): v for k, v in meta["reasons"].items()}, int(meta["done"]),
+                       {int(k): v for k, v in meta.get("searched", {}).items()},
+                       {str(k): int(v) for k, v in meta.get("attached", {}).items()},
+                       [str(n) for n in meta.get("notes", [])])
         except MultiViewError:
             raise
-        except Exception as e:   # noqa: BLE001
+        except (NpzError, KeyError, TypeError, ValueError) as e:
             raise MultiViewError(f"{path}: not a readable multi-view track file ({e})") from e
 
 
@@ -243,8 +258,6 @@ def parse_view_person(text: str | None, names: list[str]):
     >>> parse_view_person("10,20,30,40", ["cam0", "cam1"])
     (0, (10.0, 20.0, 30.0, 40.0))
     """
-    from ..body.detect import parse_person
-
     if text is None or not str(text).strip():
         return None
     name, sep, rest = str(text).partition(":")
@@ -264,8 +277,6 @@ def cross_view_mismatch(obs: PersonObservation, camera: PinholeCamera, others) -
     of the keypoints seen well in both (:func:`~vizcraft.geometry.camera.epipolar_distance`),
     as a fraction of the person's height in pixels, averaged over the other views (inf when
     they share fewer than four keypoints)."""
-    from ..geometry.camera import epipolar_distance
-
     scores = []
     for cam_o, o in others:
         both = (obs.confidence > 0.5) & (o.confidence > 0.5)
@@ -282,8 +293,6 @@ def consistent_person(image: np.ndarray, camera: PinholeCamera, others, name: st
     ``notices`` say whom it took among several, and warn when even the best lies more than
     :data:`CROSS_VIEW_MISMATCH` off (another person, or a camera file that does not fit).
     Raises :class:`DetectionError` when nobody is found."""
-    from ..body.detect import find_people
-
     boxes = find_people(image)
     candidates = []
     for box in boxes if len(boxes) > 1 else [None]:
@@ -324,8 +333,6 @@ def _observe_views(images, names, idx, mask_files, keypoint_files=None, near=Non
     after a frame that could not be fitted), ``person`` = (view, index or box) picks them in
     that view first (None: the largest in the first view that sees anyone).
     """
-    from ..body.detect import keypoints_from_coco, load_mask
-
     nv = len(images)
     labels = [f"{name} frame {idx}" for name in names]
     out: list[PersonObservation | None] = [None] * nv
@@ -424,8 +431,6 @@ class _ViewInputs:
 
     def __init__(self, mv: MultiViewInput, frames_idx, masks_dir, keypoints_dir, mask_source, backgrounds,
                  key_rgb, grabcut, person=None):
-        from .masks import MASK_METHODS, clip_background
-
         if mask_source not in MASK_METHODS:
             raise MultiViewError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
         self.names, self.mask_source, self.key_rgb, self.grabcut = mv.names, mask_source, key_rgb, grabcut
@@ -471,8 +476,6 @@ class _ViewInputs:
     def observe(self, images, idx: int, previous_fit=None) -> list[PersonObservation | None]:
         """Per view, the person in frame ``idx`` (None where nobody is); ``previous_fit(v)``:
         the previous frame's fit in view v, where there is one (GrabCut starts from it)."""
-        from .masks import grabcut_refine, source_mask
-
         observations = _observe_views(images, self.names, idx, self.mask_files, self.keypoint_files, self.near,
                                       self.cameras, self.person)
         self.notices += [n for o in observations if o is not None for n in o.notices]
@@ -581,8 +584,6 @@ def track_multiview(mv: MultiViewInput, frame_range: range | None = None, output
     None: the largest in the first view. The other views take the person whose keypoints
     agree with that view's (:func:`consistent_person`), and each view then follows its person.
     """
-    from .global_search import refine_bad_chains
-
     frame_range = frame_range or range(mv.n_frames)
     frames_idx = np.array(list(frame_range))
     n, nv = len(frames_idx), len(mv.names)
@@ -702,8 +703,6 @@ def reshape_multiview(mv: MultiViewInput, track: MultiViewTrack, offsets: dict, 
                       progress=None) -> dict:
     """Reshape every view with the same edit; writes ``out_dir/<camera>.mp4`` (and each one's
     JSON report) and returns ``{"outputs": [...], "reports": [...], "report_paths": [...]}``."""
-    from .video import report_path, reshape_video
-
     if track.names != mv.names:
         raise MultiViewError(f"the track's cameras ({', '.join(track.names)}) are not the input's "
                              f"({', '.join(mv.names)})")

@@ -22,6 +22,7 @@ from ..body.edit import Body, EditResult, edit_body
 from ..body.fit import BodyFit, FitSettings, fit_person
 from ..body.model import body_model
 from ..fileio import atomic_write_bytes
+from ..render.sheet import save_png
 from .controls import contour_vertices, control_vertices
 from .warp import backward_map
 
@@ -289,8 +290,6 @@ def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:
     """Mask, keypoints, fitted-model overlay and control points (before/after) as PNGs."""
-    from ..render.sheet import save_png
-
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     written = []

@@ -13,9 +13,9 @@ from pathlib import Path
 
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
-from ..video.io import FrameSource, write_video
+from ..video import FrameSource, write_video
 from .photo import warp_person
-from .track import Track
+from .track_file import Track
 
 __all__ = ["reshape_video", "report_path"]
 

@@ -1,6 +1,7 @@
-"""Measures of a warp's quality beyond the silhouette (the spec's judging of 4.4.2): how
-straight the background's straight lines stay, and how steadily the edit is applied from
-frame to frame.
+"""Measures of a warp's and a track's quality (the spec's judging of 4.4.2): how much of
+the gap to the truly edited body a warp closes (:func:`warp_closure`), how well a track
+fits a clip of known truth (:func:`track_accuracy`), how straight the background's straight
+lines stay, and how steadily the edit is applied from frame to frame.
 
 Both work on the backward maps ``(map_x, map_y)`` (H, W) float32 that
 :func:`~vizcraft.reshape.warp.backward_map` and the photo warp return: output pixel
@@ -16,9 +17,16 @@ Example
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-__all__ = ["line_deviation", "mean_displacement", "edit_flicker"]
+from ..body.edit import Body, pose_body
+from ..body.model import body_model
+from ..geometry.camera import PinholeCamera
+from ..render.human import render_body
+from .photo import feet_aligned, warp_person
+
+__all__ = ["warp_closure", "track_accuracy", "line_deviation", "mean_displacement", "edit_flicker"]
 
 
 def _crossings(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,3 +91,35 @@ def edit_flicker(per_frame: np.ndarray) -> float:
     if len(d) < 3:
         return 0.0
     return float(np.abs(d[1:-1] - 0.5 * (d[:-2] + d[2:])).mean())
+
+
+def warp_closure(body: Body, edited: Body, rotvecs, translation, camera: PinholeCamera, image: np.ndarray,
+                 mask: np.ndarray, fit, fitted_coefficients: np.ndarray, fit_mask: np.ndarray | None = None) -> float:
+    """How much of the gap to the truly edited body the warp closes, in one view.
+
+    The gap is the symmetric difference between the person's true silhouette ``mask`` and the
+    rendered silhouette of ``edited`` in the same pose (``rotvecs``, ``translation``, feet
+    kept). ``image`` is warped by the tracked ``fit`` towards ``fitted_coefficients`` (with
+    the tracker's ``fit_mask``); the result is 1 - (gap after) / (gap before): 1 when the
+    warped person lands exactly on the edited body.
+    """
+    v_src, _ = pose_body(body, rotvecs, translation)
+    v_dst = feet_aligned(v_src, pose_body(edited, rotvecs, translation)[0])
+    target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5), camera, image).mask
+    maps = warp_person(image, fit, fitted_coefficients, fit_mask).maps
+    warped = cv2.remap(mask.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
+    return 1 - float((warped ^ target).sum()) / max(1, int((mask ^ target).sum()))
+
+
+def track_accuracy(fits, clip, frames=None) -> tuple[list[float], list[float]]:
+    """Per frame: silhouette IoU of each fit against the clip's true mask, and the mean 2D
+    error of the 17 COCO joints as a fraction of the body's pixel height. ``fits`` maps a
+    frame index to a :class:`~vizcraft.body.fit.BodyFit` (e.g. ``track.fit``)."""
+    ious, errs = [], []
+    for k in (range(len(clip.frames)) if frames is None else frames):
+        fit = fits(k)
+        sil = fit.silhouette()
+        ious.append(float((sil & clip.masks[k]).sum() / max(1, (sil | clip.masks[k]).sum())))
+        errs.append(float(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
+                          / clip.height_px))
+    return ious, errs

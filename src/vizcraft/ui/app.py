@@ -12,13 +12,20 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
+import numpy as np
+import viser
+
+from ..augment.demo import run_augment_demo
+from ..synthetic.humans import make_synthetic_photo
+from .augment_page import AugmentPage
+from .reshape_page import ReshapePage
+from .scene import SceneOwner
+
 log = logging.getLogger(__name__)
 
 
 def _read_photo(path: Path):
-    import cv2
-    import numpy as np
-
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ValueError(f"{path}: cannot read the photo (not an image file?)")
@@ -44,10 +51,6 @@ class UiApp:
     ``augment`` pages, and ``scene`` (which page the shared 3D view shows)."""
 
     def __init__(self, sources: UiSources | None = None, host: str = "127.0.0.1", port: int = 8080):
-        import viser
-
-        from .scene import SceneOwner
-
         self.sources = s = sources or UiSources()
         if s.photo is not None:       # checked before the server starts
             self._photo = _read_photo(s.photo)
@@ -86,21 +89,16 @@ class UiApp:
         return f"http://127.0.0.1:{self.port}"
 
     def _reshape_page(self, s: UiSources):
-        from .reshape_page import ReshapePage
-
         if s.video is not None:
             return ReshapePage(self.server, self.scene, video=s.video, track=s.track, out_dir=s.out_dir,
                                name=str(s.video))
         if s.photo is not None:
             return ReshapePage(self.server, self.scene, photo=self._photo, out_dir=s.out_dir, name=str(s.photo))
-        from ..fixtures.humans import make_synthetic_photo
 
         return ReshapePage(self.server, self.scene, photo=make_synthetic_photo(width=960, height=720).image,
                            out_dir=s.out_dir, name="built-in synthetic photo")
 
     def _augment_page(self, s: UiSources):
-        from .augment_page import AugmentPage
-
         if s.samples is not None:
             return AugmentPage(self.server, s.samples, s.images)
         page = AugmentPage(self.server, None)
@@ -111,8 +109,6 @@ class UiApp:
             return page
 
         def build():
-            from ..augment.demo import run_augment_demo
-
             page.status.content = "Making the built-in augmented set (three synthetic people)..."
             try:
                 run_augment_demo(demo_dir)

@@ -10,7 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..augment.dataset import read_rgb
+from ..augment.annotations import load_annotations
+from ..augment.dataset import draw_joints, read_rgb
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +53,6 @@ class AugmentPage:
                 self.error.visible = True
 
     def load(self):
-        from ..augment.annotations import load_annotations
-
         meta_path = self.samples_dir / "samples.json"
         if not meta_path.exists():
             raise FileNotFoundError(f"{self.samples_dir}: no samples.json (not an augment output folder)")
@@ -85,8 +84,6 @@ class AugmentPage:
         raise FileNotFoundError(f"source image {rec['source']} not found (give --images)")
 
     def show(self, i: int):
-        from ..augment.dataset import draw_joints
-
         rec = self.records[i]
         entry = self.annotations[rec["image"]]
         sample = read_rgb(self.samples_dir / rec["image"])

@@ -10,6 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis import analyze_shape
+from ..blend.operations import session_for
+from ..corpus import Corpus, analyze_paths
+from ..fileio import unused_path
+from ..geometry import write_shape
+from ..render.sheet import contact_sheet
+from ..render.views import render_shape
+from ..synthetic import generate_corpus
 from .scene import view_transform
 from .widgets import ResultLink
 
@@ -72,11 +80,8 @@ class BlendPage:
         self.pick()
 
     def _open_corpus(self):
-        from ..corpus import Corpus, analyze_paths
-
         if self.corpus_dir is not None:
             return Corpus(self.corpus_dir)
-        from ..fixtures import generate_corpus
 
         models, corpus_dir = self.out_dir / "blend-models", self.out_dir / "blend-corpus"
         self.corpus_dir = corpus_dir
@@ -88,8 +93,6 @@ class BlendPage:
         return Corpus(corpus_dir)
 
     def _build_controls(self, names: list[str]):
-        from ..render.views import render_shape
-
         gui = self.server.gui
         self.names = names
         self.thumbs = {n: render_shape(self.corpus.load(n), width=96, height=96) for n in names}
@@ -117,8 +120,6 @@ class BlendPage:
         self.export.on_click(lambda ev: self.export_glb())
 
     def _catalogue(self, category: str) -> np.ndarray:
-        from ..render.sheet import contact_sheet
-
         shown = [n for n in self.names if category == "all" or self.categories[n] == category]
         return contact_sheet([self.thumbs[n] for n in shown], [n.rsplit("/", 1)[-1] for n in shown],
                              columns=4, cell=96, title=None if category == "all" else category)
@@ -151,8 +152,6 @@ class BlendPage:
     def pick(self):
         """A new source/target pair: match them (cached for corpus pairs) and show the blend
         at the weight. The source is the last chained blend, if any, else the picked shape."""
-        from ..blend.operations import session_for
-
         src, tgt = self.source_label(), self.target.value
         if not self.chain and src == tgt:
             self.show_error("source and target are the same shape: pick another target")
@@ -173,8 +172,6 @@ class BlendPage:
 
     def chain_result(self):
         """The current blend becomes the source; the next target is blended into it."""
-        from ..analysis import analyze_shape
-
         if self.result is None:
             self.show_error("nothing to chain yet")
             return
@@ -255,9 +252,6 @@ class BlendPage:
                                    f"{self.target.value}; click a part to swap it.")
 
     def export_glb(self) -> Path | None:
-        from ..fileio import unused_path
-        from ..geometry import write_shape
-
         if self.result is None:
             self.show_error("nothing to export yet")
             return None

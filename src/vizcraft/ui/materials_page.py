@@ -11,7 +11,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+import trimesh
+from trimesh.visual.material import PBRMaterial
 
+from ..corpus import Corpus
+from ..fileio import unused_path
+from ..geometry import write_shape
+from ..materials.material_space import material_from_vector
+from ..materials.memex import load_or_build_memex
+from ..materials.query import open_query, query_session
+from ..materials.swatches import swatch, swatch_sheet
+from .scene import view_transform
 from .widgets import ResultLink
 
 log = logging.getLogger(__name__)
@@ -30,9 +40,6 @@ def similar_parts(session, part: int) -> list[int]:
 
 def part_mesh(part, material, centre, scale):
     """A trimesh of one query part, centred and scaled for the view, with ``material`` as PBR."""
-    import trimesh
-    from trimesh.visual.material import PBRMaterial
-
     colour = np.clip(np.asarray(material.display_color, float), 0, 1)
     pbr = PBRMaterial(baseColorFactor=(colour * 255).astype(np.uint8), metallicFactor=float(material.metallic),
                       roughnessFactor=float(material.roughness), doubleSided=True,
@@ -80,10 +87,6 @@ class MaterialsPage:
 
     # -- loading -------------------------------------------------------------------------
     def _load(self):
-        from ..corpus import Corpus
-        from ..materials.memex import load_or_build_memex
-        from ..materials.query import open_query, query_session
-
         bar = lambda d, t, n="": setattr(self.progress, "value", 100.0 * d / max(t, 1))  # noqa: E731
         try:
             if self.corpus_dir is None:
@@ -149,8 +152,6 @@ class MaterialsPage:
 
     # -- the 3D view ---------------------------------------------------------------------
     def _frame(self):
-        from .scene import view_transform
-
         return view_transform(self.analysis.bounds)
 
     def show_model(self):
@@ -232,7 +233,6 @@ class MaterialsPage:
             self.part_info.content = ""
             self.swatches.visible = self.unfix.visible = False
             return
-        from ..materials.swatches import swatch_sheet
 
         s = self.session
         suggestions = s.suggest(p, TOP_SUGGESTIONS)
@@ -313,9 +313,6 @@ class MaterialsPage:
                                [self.new_gloss.value], [self.new_transparency.value]])
 
     def _new_swatch(self) -> np.ndarray:
-        from ..materials.material_space import material_from_vector
-        from ..materials.swatches import swatch
-
         return swatch(material_from_vector(self._new_vector(), "new"), 96)
 
     def add_new_material(self):
@@ -328,9 +325,6 @@ class MaterialsPage:
         self.fix(self.selected, c)
 
     def export_glb(self) -> Path | None:
-        from ..fileio import unused_path
-        from ..geometry import write_shape
-
         if self.session is None:
             self.show_error("nothing to export yet")
             return None

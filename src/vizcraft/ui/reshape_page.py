@@ -141,8 +141,9 @@ class ReshapePage:
         self.fit = fit_person(obs, progress=lambda d, t: setattr(self.progress, "value", 100.0 * d / t))
 
     def _prepare_video(self):
-        from ..reshape.track import Track, track_video
-        from ..video.io import FrameSource
+        from ..reshape.track import track_video
+        from ..reshape.track_file import Track
+        from ..video import FrameSource
 
         self.source = FrameSource(self.video)
         if self.track_path is not None and Path(self.track_path).exists():

@@ -1,5 +1,6 @@
-"""Reading videos and image folders, writing H.264 MP4 that keeps fps, size and audio.
+"""Writing H.264 MP4 that keeps a source's fps, size and audio; what every frame source shares.
 
+>>> from vizcraft.video import FrameSource
 >>> src = FrameSource("clip.mp4")                       # doctest: +SKIP
 >>> frames = (255 - f for _, f in src.frames())          # doctest: +SKIP
 >>> write_video("out.mp4", frames, src.info, audio_from=src)   # doctest: +SKIP
@@ -11,19 +12,20 @@ an existing file is replaced only by a finished one.
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import os
 import tempfile
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable
 
-import cv2
+import av
 import numpy as np
 
-__all__ = ["VideoError", "VideoInfo", "FrameSource", "write_video", "parse_frame_range",
-           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "release_free_memory"]
+__all__ = ["VideoError", "VideoInfo", "write_video", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
+           "release_free_memory"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -95,8 +97,6 @@ def release_free_memory() -> None:
     gc.collect(0)
     if _libc is None:
         try:
-            import ctypes
-
             _libc = ctypes.CDLL("libc.so.6")
             _libc.malloc_trim.argtypes = [ctypes.c_size_t]
         except (OSError, AttributeError):     # not glibc: its allocator is its own
@@ -108,95 +108,13 @@ def release_free_memory() -> None:
 _libc = None
 
 
-class FrameSource:
-    """Frames of a video file or of an image folder (files sorted by name).
-
-    ``fps`` for an image folder defaults to 25 (override with ``fps=``).
-    """
-
-    def __init__(self, path, fps: float | None = None):
-        self.path = Path(path)
-        if not self.path.exists():
-            raise VideoError(f"{self.path}: no such file or folder")
-        if self.path.is_dir():
-            files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-            if not files:
-                raise VideoError(f"{self.path}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
-            first = cv2.imread(str(files[0]), cv2.IMREAD_COLOR)
-            if first is None:
-                raise VideoError(f"{files[0]}: cannot read the image")
-            self._files = files
-            self.info = VideoInfo(self.path, Fraction(fps or 25).limit_denominator(1001),
-                                  first.shape[1], first.shape[0], len(files), False, "images")
-            return
-        import av
-
-        self._files = None
-        try:
-            with av.open(str(self.path)) as c:
-                if not c.streams.video:
-                    raise VideoError(f"{self.path}: no video stream")
-                vs = c.streams.video[0]
-                rate = vs.average_rate or vs.guessed_rate or Fraction(25)
-                n = vs.frames
-                if not n:   # some containers do not store the count: count by decoding
-                    n = sum(1 for _ in c.decode(video=0))
-                self.info = VideoInfo(self.path, Fraction(rate) if fps is None else Fraction(fps),
-                                      vs.codec_context.width, vs.codec_context.height, int(n),
-                                      bool(c.streams.audio), "video")
-        except VideoError:
-            raise
-        except Exception as e:   # noqa: BLE001 - PyAV raises many error types
-            raise VideoError(f"{self.path}: cannot read the video ({e})") from e
-
-    def __len__(self) -> int:
-        return self.info.n_frames
-
-    def frames(self, indices: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield ``(index, frame)`` for ``indices`` (ascending; default all)."""
-        wanted = range(len(self)) if indices is None else sorted(set(int(i) for i in indices))
-        if not wanted:
-            return
-        if self._files is not None:
-            for i in wanted:
-                img = cv2.imread(str(self._files[i]), cv2.IMREAD_COLOR)
-                if img is None:
-                    raise VideoError(f"{self._files[i]}: cannot read frame {i}")
-                if img.shape[:2] != (self.info.height, self.info.width):
-                    raise VideoError(f"{self._files[i]}: frame {i} is {img.shape[1]}x{img.shape[0]}, "
-                                     f"the first frame {self.info.width}x{self.info.height}")
-                yield i, np.ascontiguousarray(img[..., ::-1])
-            return
-        import av
-
-        want = set(wanted)
-        last = max(wanted)
-        try:
-            with av.open(str(self.path)) as c:
-                for i, frame in enumerate(c.decode(video=0)):
-                    if i in want:
-                        yield i, frame.to_ndarray(format="rgb24")
-                    if i >= last:
-                        break
-        except Exception as e:   # noqa: BLE001
-            raise VideoError(f"{self.path}: decoding failed near frame {i if 'i' in dir() else 0} ({e})") from e
-
-    def read(self, index: int) -> np.ndarray:
-        """One frame (decodes from the start for a video: use :meth:`frames` for many)."""
-        for _, f in self.frames([index]):
-            return f
-        raise VideoError(f"{self.path}: no frame {index}")
-
-
-def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from: FrameSource | None = None,
+def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=None,
                 frame_range: range | None = None, crf: int = 18, progress=None) -> Path:
     """Encode ``frames`` to H.264 MP4 at ``info``'s fps and size, atomically.
 
-    ``audio_from``: copy that video's audio track (cut to ``frame_range`` when given, so it
+    ``audio_from``: a frame source (:class:`~vizcraft.video.sources.FrameSource`): copy its audio track (cut to ``frame_range`` when given, so it
     stays in sync). ``progress(done, total)`` after each frame. Returns the path.
     """
-    import av
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
@@ -211,8 +129,8 @@ def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from:
             vs.pix_fmt = "yuv420p" if even else "yuv444p"
             vs.options = {"crf": str(crf), "preset": "medium"}
             a_in = a_out = None
-            if audio_from is not None and audio_from.info.has_audio:
-                src = av.open(str(audio_from.path))
+            if audio_from is not None and audio_from.info.has_audio and audio_from.audio_path is not None:
+                src = av.open(str(audio_from.audio_path))
                 a_in = src.streams.audio[0]
                 a_out = out.add_stream_from_template(a_in)
             n = 0
