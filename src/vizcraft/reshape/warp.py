@@ -11,7 +11,7 @@ The weight exponent defaults to ``alpha = 1.5`` (:data:`MLS_ALPHA`), not the the
 controls into the narrow gaps between arms and torso and between the legs (measured with a
 perfect fit, four views, person 480-640 px tall: the share of the symmetric difference to the
 edited body's silhouette that the warp closes rose from 0.65-0.68 to 0.76-0.78); see
-``tests/test_reshape_multiview.py`` and ``benchmarks/RESULTS.md`` for the current figures.
+``tests/reshape/test_reshape_multiview.py`` and ``benchmarks/RESULTS.md`` for the current figures.
 
 :func:`warp_image` pins the image border (control points that map to themselves) and takes
 optional extra fixed anchors, e.g. background points away from the person, so that straight

@@ -15,7 +15,9 @@ from vizcraft.augment.dataset import AugmentJob, augment_dataset
 from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import AugmentSettings
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from tests.helpers import SHARED_DATA
+
+DATA = SHARED_DATA
 pytestmark = pytest.mark.skipif(not (DATA / "images" / "mmpose_testdata").is_dir()
                                 or not (DATA / "mocap").is_dir(),
                                 reason=f"shared photos or mocap not found under {DATA}")

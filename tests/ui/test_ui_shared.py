@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import SHARED_MODELS, requires_shared
-from conftest import free_port as _free_port, wait_until as _wait
+from tests.helpers import SHARED_MODELS, requires_shared
+from tests.helpers import free_port as _free_port, wait_until as _wait
 
 pytestmark = [requires_shared(), pytest.mark.shared]
 

@@ -26,7 +26,9 @@ from vizcraft.augment.annotations import (
     write_lsp,
 )
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from tests.helpers import SHARED_DATA
+
+DATA = SHARED_DATA
 REAL_COCO = DATA / "images" / "mmpose_testdata" / "coco" / "test_coco.json"
 
 

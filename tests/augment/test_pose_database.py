@@ -14,7 +14,9 @@ from vizcraft.augment.pose_database import PoseDatabase, PoseDatabaseError
 from vizcraft.body.mocap import Retargeted
 from vizcraft.body.model import KEYPOINTS, POSE_JOINTS
 
-MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
+from tests.helpers import SHARED_DATA
+
+MOCAP = SHARED_DATA / "mocap"
 
 # A small humanoid (cm, Y up, facing +Z, its left at +X) with every joint the retargeting needs.
 _SKELETON = [  # name, parent, offset, end-site offset

@@ -13,7 +13,9 @@ import pytest
 from vizcraft.video import FrameSource, VideoError, parse_frame_range, write_video
 from vizcraft.video.io import VideoInfo
 
-SHARED_VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
+from tests.helpers import SHARED_DATA
+
+SHARED_VIDEO = SHARED_DATA / "video"
 
 
 def _frames(n, w=160, h=96):

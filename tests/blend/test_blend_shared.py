@@ -9,7 +9,7 @@ from vizcraft.blend import BlendSession, contact_gaps
 from vizcraft.corpus import Corpus, analyze_paths
 from vizcraft.geometry import load_shape, write_shape
 
-from conftest import SHARED_MODELS, requires_shared
+from tests.helpers import SHARED_MODELS, requires_shared
 
 pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
 

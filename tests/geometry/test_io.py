@@ -5,7 +5,7 @@ import trimesh
 from vizcraft.geometry import ShapeFileError, load_shape, write_shape
 from vizcraft.geometry.parts import split_into_parts
 
-from conftest import box_part, make_shape, simple_chair
+from tests.helpers import box_part, make_shape, simple_chair
 
 
 def test_welding_joins_seam_split_vertices():

@@ -4,7 +4,6 @@ the overlay and output videos. Skipped when the shared data is absent."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +12,9 @@ from typer.testing import CliRunner
 from vizcraft.cli import app
 from vizcraft.video import FrameSource
 
-VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
+from tests.helpers import SHARED_DATA
+
+VIDEO = SHARED_DATA / "video"
 CLIPS = ["romp_sample_video2.mp4", "mmhuman3d_single_person_demo.mp4", "mmpose_demo.mp4"]
 
 

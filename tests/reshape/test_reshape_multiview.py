@@ -16,7 +16,7 @@ from vizcraft.reshape.multiview import (MultiViewError, MultiViewTrack, open_mul
                                         track_multiview)
 from vizcraft.video import FrameSource
 
-from conftest import interrupt_at
+from tests.helpers import interrupt_at
 
 N, W, H = 8, 480, 600
 HIDDEN = 6            # in this frame only one camera sees the person

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 from vizcraft.cli import app
 from vizcraft.geometry import write_shape
 
-from conftest import simple_chair
+from tests.helpers import simple_chair
 
 runner = CliRunner()
 

@@ -9,7 +9,7 @@ from vizcraft.analysis.symmetry import rotation_matrix
 from vizcraft.geometry.frames import pca_frame
 from vizcraft.geometry.sampling import sample_parts
 
-from conftest import box_part, make_shape, simple_chair
+from tests.helpers import box_part, make_shape, simple_chair
 
 
 def pair_set(pairs):

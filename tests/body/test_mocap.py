@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from vizcraft.body.mocap import BVHError, load_bvh, retarget
 
-MOCAP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
+from tests.helpers import SHARED_DATA
+
+MOCAP = SHARED_DATA / "mocap"
 
 CHAIN = """HIERARCHY
 ROOT Hips

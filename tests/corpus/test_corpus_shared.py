@@ -6,7 +6,7 @@ import pytest
 
 from vizcraft.corpus import Corpus, analyze_paths
 
-from conftest import SHARED_MODELS, requires_shared
+from tests.helpers import SHARED_MODELS, requires_shared
 
 pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
 

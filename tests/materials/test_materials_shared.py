@@ -12,7 +12,7 @@ from vizcraft.materials.cli import app
 from vizcraft.materials.evaluate import evaluate
 from vizcraft.materials.memex import load_or_build_memex
 
-from conftest import SHARED_MODELS, requires_shared
+from tests.helpers import SHARED_MODELS, requires_shared
 
 pytestmark = [requires_shared(), pytest.mark.shared]
 

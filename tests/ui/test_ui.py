@@ -13,10 +13,10 @@ import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")
-ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "ui"
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "ui"
 
 
-from conftest import free_port as _free_port, wait_until as _wait  # noqa: E402
+from tests.helpers import free_port as _free_port, wait_until as _wait  # noqa: E402
 
 
 @pytest.fixture(scope="module")

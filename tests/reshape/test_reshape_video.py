@@ -21,7 +21,7 @@ from vizcraft.reshape.video import report_path, reshape_video
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
-from conftest import interrupt_at
+from tests.helpers import SHARED_DATA, interrupt_at
 
 N, W, H, BLANK = 10, 320, 400, 6
 
@@ -335,7 +335,7 @@ def test_cli_track_names_each_failed_frame_once_and_stops_on_an_empty_person_box
     assert not (tmp_path / "box.npz").exists()
 
 
-MOCAP = __import__("pathlib").Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "mocap"
+MOCAP = SHARED_DATA / "mocap"
 
 
 @pytest.mark.skipif(not (MOCAP / "cmu_via_bvh11" / "131_02.bvh").is_file(), reason="shared mocap absent")

@@ -3,18 +3,17 @@ each photo reshaped end to end. Skipped when the shared data is absent."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from photo_annotations import LIMB_JOINTS, single_person_photos
+from tests.helpers import LIMB_JOINTS, SHARED_DATA, single_person_photos
 from vizcraft.body.detect import detect_person
 from vizcraft.body.model import KEYPOINTS
 from vizcraft.reshape.photo import reshape_photo
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = SHARED_DATA
 pytestmark = pytest.mark.skipif(not (DATA / "images" / "mmpose_testdata").is_dir(),
                                 reason=f"shared photos not found at {DATA / 'images'}")
 

@@ -9,7 +9,7 @@ import pytest
 from vizcraft.corpus import Corpus, analyze_paths, find_mesh_files
 from vizcraft.geometry import write_shape
 
-from conftest import box_part, make_shape, simple_chair
+from tests.helpers import box_part, make_shape, simple_chair
 
 
 @pytest.fixture

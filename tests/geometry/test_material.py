@@ -11,7 +11,7 @@ from vizcraft.geometry.material import (
 )
 from vizcraft.geometry.io import read_gltf_json
 
-from conftest import box_part, make_shape
+from tests.helpers import box_part, make_shape
 
 
 def test_shininess_roughness_inverse():
