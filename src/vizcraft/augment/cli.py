@@ -11,6 +11,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ..clikit import emit_json, err, fail, notice, out
+from .annotations import AnnotationError, load_annotations
 
 
 def augment(
@@ -32,7 +33,8 @@ def augment(
 ):
     """Turn pose-annotated photos into many training images with new body shapes and nearby
     poses, with exact joint labels and person masks."""
-    from .annotations import AnnotationError, load_annotations
+    # dataset, synthesis and pose_database import torch and the body model (4 s, against the
+    # whole `vizcraft` command line's 0.3 s start): only when the command runs
     from .dataset import AugmentJob, augment_dataset, load_backgrounds
     from .synthesis import AugmentSettings
 
@@ -62,7 +64,7 @@ def augment(
     database = None
     notes = []
     if pose_radius > 0:
-        from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder
+        from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder  # torch: as above
 
         folder = mocap or default_mocap_folder()
         if folder is None:

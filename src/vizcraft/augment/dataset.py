@@ -27,7 +27,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..body.coco import in_keypoint_order
+from ..body.detect import load_mask
 from ..fileio import atomic_path, atomic_write_bytes
+from ..render.offscreen import _STATE as _GL
+from ..render.sheet import contact_sheet, save_png
 from .annotations import (ImageAnnotations, PersonAnnotation, convert, load_annotations,
                           skip_reason, write_coco, write_lsp)
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
@@ -111,8 +115,6 @@ def _person_mask(job: AugmentJob, entry: ImageAnnotations, k: int) -> np.ndarray
     for name in (f"{stem}_p{k}.png", f"{stem}.png"):
         p = Path(job.masks_dir) / name
         if p.exists():
-            from ..body.detect import load_mask
-
             return load_mask(p, (entry.height, entry.width))
     return None
 
@@ -144,8 +146,6 @@ def joints_3d_of(person: PersonAnnotation, where: str = "") -> np.ndarray | None
     """The person's optional 3D pose from the annotation's ``keypoints_3d`` field - ``[x, y,
     z] * J`` in metres, camera axes (x right, y down, z away from the camera), in the
     annotation's joint order, null or NaN where unknown - as (23, 3) in the fitter's order."""
-    from ..body.model import KEYPOINTS
-
     raw = person.extra.get("keypoints_3d")
     if raw is None:
         return None
@@ -155,11 +155,7 @@ def joints_3d_of(person: PersonAnnotation, where: str = "") -> np.ndarray | None
         raise ValueError(f"{where}: keypoints_3d is not [x, y, z] * {len(person.names)} numbers ({e})") from e
     if len(j) != len(person.names):
         raise ValueError(f"{where}: keypoints_3d has {len(j)} joints, the {person.layout} layout {len(person.names)}")
-    out = np.full((len(KEYPOINTS), 3), np.nan)
-    for name, p in zip(person.names, j):
-        if name in KEYPOINTS:
-            out[KEYPOINTS.index(name)] = p
-    return out
+    return in_keypoint_order(person.names, j, fill=np.nan)
 
 
 def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: AugmentJob,
@@ -284,8 +280,6 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
 
     t0 = time.perf_counter()
     results = []
-    from ..render.offscreen import _STATE as _GL
-
     workers = job.workers
     if workers > 1 and _GL.get("ctx") is not None:
         # this process has rendered: Mesa's threads do not survive fork(), so stay serial
@@ -393,8 +387,6 @@ def _person_crop(person: PersonAnnotation, width: int, height: int, margin: floa
 def contact_sheet_for(samples, entries, out: Path, per_person: int = 5, max_people: int = 8) -> Path:
     """A sheet of rows: each source person's original (joints drawn) then up to
     ``per_person`` of its samples (emitted joints drawn)."""
-    from ..render.sheet import contact_sheet, save_png
-
     by_source = {}
     for r in samples:
         key = (r["record"]["source"], r["record"]["person"])

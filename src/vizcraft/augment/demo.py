@@ -6,12 +6,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..fixtures.humans import write_annotated_set
+from .dataset import AugmentJob, augment_dataset
+from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder
+from .synthesis import AugmentSettings
+
 
 def demo_database(progress=None):
     """The shared motion capture when it is there (cached after the first build), else the
     built-in procedural gait poses."""
-    from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder
-
     folder = default_mocap_folder()
     if folder is not None:
         try:
@@ -24,10 +27,6 @@ def demo_database(progress=None):
 def run_augment_demo(output, progress=None, people: int = 3, n: int = 4) -> dict:
     """Writes ``augment/`` (images, masks, annotations.json, samples.json,
     contact_sheet.png) and ``augment_input/`` (the annotated set) under ``output``."""
-    from ..fixtures.humans import write_annotated_set
-    from .dataset import AugmentJob, augment_dataset
-    from .synthesis import AugmentSettings
-
     output = Path(output)
     if progress:
         progress(0, 3, "augment: rendering an annotated set")

@@ -14,8 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import igl
 import numpy as np
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, cKDTree
+
+from ..render.offscreen import _LOCK, begin_pass, get_context
 
 __all__ = ["PersonMesh", "triangulate_mask", "person_mesh", "bone_transform", "deform",
            "map_points", "render_mesh"]
@@ -95,8 +98,6 @@ def triangulate_mask(mask: np.ndarray, n_vertices: int = 1500, fixed_points=(),
     fixed_all = np.concatenate([p[ok] for p, ok in zip(fixed_sets, fixed_ok)]) if fixed_sets else np.zeros((0, 2))
     if len(fixed_all):
         # keep grid points off the skeleton (no slivers next to the handles)
-        from scipy.spatial import cKDTree
-
         d, _ = cKDTree(fixed_all).query(grid)
         grid = grid[d > 0.45 * spacing]
         d, _ = cKDTree(fixed_all).query(outline)
@@ -140,8 +141,6 @@ def person_mesh(mask: np.ndarray, bones: dict[str, np.ndarray], n_vertices: int 
     bones : name -> (k, 2) polyline of the bone in pixels (k >= 2; a torso may be several
         segments); bones wholly outside the mask get no handle and zero weight
     """
-    import igl
-
     names = tuple(bones)
     area = float(np.asarray(mask, bool).sum())
     spacing = max(2.0, np.sqrt(area / max(n_vertices, 10) * 1.15))
@@ -293,8 +292,6 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
     -------
     rgb (H, W, 3) uint8, coverage (H, W) float32 in [0, 1] for compositing, mask (H, W) bool.
     """
-    from ..render.offscreen import _LOCK, begin_pass, get_context
-
     h, w = image.shape[:2]
     uv = (np.asarray(vertices, float) + 0.5) / [w, h]
     z = np.zeros(len(vertices)) if depth is None else np.asarray(depth, float)

@@ -55,6 +55,7 @@ from ..body.fit import single_thread
 from ..body import mocap
 from ..body.mocap import load_bvh, retarget
 from ..body.model import KEYPOINTS, POSE_JOINTS
+from ..body.posing import FastPoser
 from ..body.shape_space import cache_dir, shape_space
 from ..fileio import atomic_write_bytes
 
@@ -98,8 +99,6 @@ def default_mocap_folder() -> Path | None:
 
 @lru_cache(maxsize=1)
 def _keypoint_poser():
-    from ..body.posing import FastPoser
-
     return FastPoser(np.zeros(0, np.int64), shape_space())
 
 
@@ -276,6 +275,8 @@ class PoseDatabase:
 
     @staticmethod
     def _cache_key(paths, names, frame_step, max_poses_per_file, dedupe_m) -> str:
+        # anny adds 1.9 s to this module's import and only a mocap folder's cache key needs
+        # it (the procedural database does not)
         import anny
 
         files = []

@@ -28,9 +28,10 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 import torch
+from scipy.ndimage import map_coordinates
 
 from ..body.detect import PersonObservation
-from ..body.fit import BodyFit, FitSettings, fit_person
+from ..body.fit import BodyFit, FitSettings, fit_person, single_thread
 from ..body.model import KEYPOINTS, POSE_JOINTS, body_model
 from ..body.shape_space import ATTRIBUTES, shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
@@ -208,8 +209,6 @@ class _Posed:
 
 
 def _pose(coefficients: np.ndarray, rotvecs: np.ndarray, fit: BodyFit) -> _Posed:
-    from ..body.fit import single_thread
-
     bm = body_model()
     with torch.no_grad(), single_thread():
         out = bm.forward(torch.as_tensor(coefficients)[None], torch.as_tensor(rotvecs, dtype=bm.dtype)[None])
@@ -273,8 +272,6 @@ def invert_backward_map(points: np.ndarray, map_x: np.ndarray, map_y: np.ndarray
     """Where source points (N, 2) land under a warp given by its backward maps (output pixel
     -> source pixel, as for ``cv2.remap``): solves ``map(x) = p`` by fixed-point iteration
     (the maps are smooth and close to the identity)."""
-    from scipy.ndimage import map_coordinates
-
     p = np.asarray(points, float).reshape(-1, 2)
     x = p.copy()
     for _ in range(iterations):

@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .coco import COCO_JOINTS, in_keypoint_order
 from .model import KEYPOINTS
 
 __all__ = ["PersonObservation", "detect_person", "find_people", "parse_person",
@@ -345,7 +346,7 @@ def keypoints_from_coco(path, image: str | int | None = None, person: int | None
     cats = data.get("categories") if isinstance(data, dict) else None
     if cats:
         names = cats[0].get("keypoints")
-    names = names or list(KEYPOINTS[:17])
+    names = names or list(COCO_JOINTS)
     order = sorted(range(len(anns)), key=lambda i: -np.prod(anns[i].get("bbox", [0, 0, 1, 1])[2:]))
     if person is not None:
         if person >= len(anns):
@@ -356,12 +357,9 @@ def keypoints_from_coco(path, image: str | int | None = None, person: int | None
     notices = [] if len(anns) == 1 or person is not None else [
         f"{path}: {len(anns)} people annotated; using the largest (pick another with --person)"]
     raw = np.asarray(chosen["keypoints"], float).reshape(-1, 3)
-    kp = np.zeros((len(KEYPOINTS), 2))
-    conf = np.zeros(len(KEYPOINTS))
-    for name, (x, y, v) in zip(names, raw):
-        if name in KEYPOINTS and v > 0:
-            j = KEYPOINTS.index(name)
-            kp[j], conf[j] = (x, y), 1.0
+    seen = raw[:, 2] > 0
+    kp = in_keypoint_order(names, raw[:, :2], seen)
+    conf = in_keypoint_order(names, np.ones(len(raw)), seen)
     if conf.sum() < 4:
         raise DetectionError(f"{path}: fewer than 4 usable keypoints for the chosen person")
     box = tuple(chosen.get("bbox", (*kp[conf > 0].min(0), *np.ptp(kp[conf > 0], 0))))
