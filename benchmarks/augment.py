@@ -182,7 +182,7 @@ def _test_people(start: int, count: int) -> list[dict]:
 
 
 def _task(task):
-    from vizcraft.body.fit import single_thread
+    from vizcraft.body.threads import single_thread
 
     kind, *args = task
     with single_thread():
@@ -225,7 +225,7 @@ def generate(cfg: dict, full_db, aug_db, test_poses, settings, workers: int) -> 
 
 def throughput(preps, db, settings, per_mode: int, seed: int) -> dict:
     from vizcraft.augment.synthesis import choose_variation, synthesize
-    from vizcraft.body.fit import single_thread
+    from vizcraft.body.threads import single_thread
 
     modes = {"shape_only": (True, False), "pose_only": (False, True), "shape_and_pose": (True, True)}
     times = {m: [] for m in modes}

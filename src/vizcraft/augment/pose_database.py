@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
-import io
 import json
 import logging
 import os
@@ -51,13 +50,14 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from ..body.fit import single_thread
 from ..body import mocap
 from ..body.mocap import load_bvh, retarget
 from ..body.model import KEYPOINTS, POSE_JOINTS
 from ..body.posing import FastPoser
 from ..body.shape_space import cache_dir, shape_space
+from ..body.threads import single_thread
 from ..fileio import atomic_write_bytes
+from ..npzfile import NpzError, NpzKind
 
 __all__ = ["PoseDatabase", "PoseDatabaseError", "default_mocap_folder", "NEARBY_JOINTS",
            "DATABASE_VERSION"]
@@ -66,6 +66,7 @@ log = logging.getLogger(__name__)
 
 #: Bump when building changes in a way that changes the poses (invalidates caches).
 DATABASE_VERSION = 2
+POSE_DATABASE = NpzKind("pose-database", DATABASE_VERSION, ("rotvecs", "sources", "residual"), compress=False)
 #: Adam iterations of :func:`~vizcraft.body.mocap.retarget` per batch of frames (each frame is
 #: solved from rest: median bone error ~0.4 degrees on the shared CMU clips).
 RETARGET_ITERATIONS = 250
@@ -348,11 +349,9 @@ class PoseDatabase:
 
     # -- persistence ---------------------------------------------------------------------
     def to_bytes(self) -> bytes:
-        """The database as ``.npz`` bytes (plain arrays, no pickled objects)."""
-        buf = io.BytesIO()
-        np.savez(buf, rotvecs=self.rotvecs, sources=np.array(self.sources, dtype=np.str_),
-                 residual=self.residual, version=np.array(DATABASE_VERSION))
-        return buf.getvalue()
+        """The database as ``.npz`` bytes (a :data:`POSE_DATABASE` container)."""
+        return POSE_DATABASE.to_bytes({}, dict(rotvecs=self.rotvecs, sources=np.array(self.sources, dtype=np.str_),
+                                              residual=self.residual))
 
     def save(self, path) -> Path:
         """Write the database to ``path`` (``.npz``, atomically: readers never see half a file)."""
@@ -362,16 +361,16 @@ class PoseDatabase:
     def load(cls, path) -> "PoseDatabase":
         """Read a database written by :meth:`save` (raises :class:`PoseDatabaseError`)."""
         try:
-            with np.load(Path(path), allow_pickle=False) as z:
-                version = int(z["version"])
-                if version != DATABASE_VERSION:
-                    raise PoseDatabaseError(f"{path}: pose database version {version}, "
-                                            f"expected {DATABASE_VERSION}")
-                sources = z["sources"]
-                return cls(z["rotvecs"], sources.reshape(-1).tolist(), z["residual"])
+            f = POSE_DATABASE.read(path, check_version=False)
+            # a database from before the container kept its version as an array
+            version = int(f.arrays["version"]) if f.legacy else f.version
+            if version != DATABASE_VERSION:
+                raise PoseDatabaseError(f"{path}: pose database version {version}, "
+                                        f"expected {DATABASE_VERSION}")
+            return cls(f.arrays["rotvecs"], f.arrays["sources"].reshape(-1).tolist(), f.arrays["residual"])
         except PoseDatabaseError:
             raise
-        except (OSError, KeyError, ValueError) as e:
+        except (NpzError, KeyError, ValueError, TypeError) as e:
             raise PoseDatabaseError(f"{path}: not a readable pose database ({e})") from e
 
     # -- keypoints and search ------------------------------------------------------------
