@@ -75,3 +75,16 @@ def test_the_foundations_never_import_the_tools():
             reached = nx.descendants(g, mod)
             up = sorted(r for r in reached if r.startswith(tools))
             assert not up, f"{mod} imports (directly or not) {', '.join(up)}"
+
+
+def test_every_package_names_its_public_api_and_every_name_resolves():
+    import importlib
+
+    packages = sorted(n for n, p in _modules().items() if p.name == "__init__.py" and n != "vizcraft")
+    for name in packages:
+        pkg = importlib.import_module(name)
+        assert getattr(pkg, "__doc__", None), f"{name}: no docstring"
+        public = getattr(pkg, "__all__", None)
+        assert public, f"{name}: no __all__ naming its public API"
+        for attr in public:
+            assert getattr(pkg, attr) is not None, f"{name}.{attr}"
