@@ -32,7 +32,7 @@ import torch
 from ..body.detect import PersonObservation
 from ..body.fit import BodyFit, FitSettings, fit_person
 from ..body.model import KEYPOINTS, POSE_JOINTS, body_model
-from ..body.shape_space import ATTRIBUTES, shape_space
+from ..body.shape_space import shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
 from ..reshape.masks import grabcut_refine
 from ..reshape.photo import warp_person
@@ -155,7 +155,7 @@ class Variation:
                 "moved_limbs": list(self.moved_limbs), "pose_source": self.pose_source,
                 "pose_distance_mm": None if self.pose_distance_mm is None else round(self.pose_distance_mm, 1),
                 "attribute_change": {a: round(float(v), 2) for a, v in zip(
-                    ATTRIBUTES, sp.predict_attributes(self.shape_offset * sp.stdev)[0]
+                    sp.registry.names(), sp.predict_attributes(self.shape_offset * sp.stdev)[0]
                     - sp.predict_attributes(np.zeros(sp.n_components))[0])},
                 "notes": list(self.notes)}
 

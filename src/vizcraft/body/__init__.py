@@ -1,7 +1,8 @@
 """The body model: Anny in project conventions, measurements in real units, the PCA shape
 space with its attribute maps, edits, person detection and fitting to images.
 
-Modules: :mod:`~vizcraft.body.model` (Anny, Y-up, reduced pose), :mod:`~vizcraft.body.measure`
+Modules: :mod:`~vizcraft.body.attributes` (the body attributes, each declared once),
+:mod:`~vizcraft.body.model` (Anny, Y-up, reduced pose), :mod:`~vizcraft.body.measure`
 (tape-measure girths, height, weight, inseam), :mod:`~vizcraft.body.shape_space` (population
 PCA, attribute maps), :mod:`~vizcraft.body.edit` (bodies and edits in cm/kg with locks),
 :mod:`~vizcraft.body.detect` (mediapipe or user files), :mod:`~vizcraft.body.posing` (fast

@@ -30,9 +30,10 @@ import numpy as np
 import torch
 
 from ..fileio import atomic_write_bytes
+from .attributes import DEFAULT, UNIT_FACTORS, WEIGHT, AttributeRegistry
 from .measure import measure_mesh
 from .model import LOCAL_CHANGES, PHENOTYPES, body_model
-from .shape_space import ATTRIBUTES, UNITS, ShapeSpace, shape_space
+from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
            "BodyFileError", "PLAUSIBLE_SIGMA"]
@@ -42,24 +43,16 @@ __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS",
 PLAUSIBLE_SIGMA = 3.0
 
 # What the reshaping interface preselects when one attribute is edited (the thesis's example:
-# editing height keeps the waist girth).
-SUGGESTED_LOCKS = {
-    "height": ("waist",),
-    "weight": ("height",),
-    "chest": ("height", "waist"),
-    "waist": ("height", "chest", "hips"),
-    "hips": ("height", "waist"),
-    "leg": ("waist",),
-    "muscle": ("height", "weight"),
-}
+# editing height keeps the waist girth), from the attribute declarations.
+SUGGESTED_LOCKS = DEFAULT.suggested_locks()
 
 # Where added or lost weight goes: an edit of the weight never suggests locking these.
-WEIGHT_CARRIERS = ("chest", "waist", "hips")
+WEIGHT_CARRIERS = DEFAULT.weight_carriers()
 
 
-def suggested_locks(offsets, locks=()) -> list[str]:
-    """The locks :data:`SUGGESTED_LOCKS` proposes for the edited attributes, less those
-    edited or already locked, sorted. With the weight edited, the girths that carry it
+def suggested_locks(offsets, locks=(), registry: AttributeRegistry = DEFAULT) -> list[str]:
+    """The locks the edited attributes' declarations suggest (:data:`SUGGESTED_LOCKS`), less
+    those edited or already locked, sorted. With the weight edited, the girths that carry it
     (:data:`WEIGHT_CARRIERS`) are not suggested: "+8 kg, -3 cm waist" with the chest and
     hips held as well leaves only the limbs and muscle to take the weight (a body 4.8
     standard deviations out on a real clip's person, against 2.8 with the height held alone).
@@ -69,38 +62,31 @@ def suggested_locks(offsets, locks=()) -> list[str]:
     >>> suggested_locks({"weight": 8.0, "waist": -3.0})
     ['height']
     """
-    wanted = {s for a in offsets for s in SUGGESTED_LOCKS[a]}
-    if "weight" in offsets:
-        wanted -= set(WEIGHT_CARRIERS)
+    table = registry.suggested_locks()
+    wanted = {s for a in offsets for s in table[a]}
+    if WEIGHT in offsets:
+        wanted -= set(registry.weight_carriers())
     return sorted(wanted - set(offsets) - set(locks))
-
-
-_UNIT_FACTORS = {  # to the attribute's own unit
-    "cm": {"cm": 1.0, "mm": 0.1, "m": 100.0, "in": 2.54},
-    "kg": {"kg": 1.0, "g": 0.001, "lb": 0.45359237},
-    "%": {"%": 1.0},
-}
 
 
 class BodyFileError(ValueError):
     """A body parameter file that cannot be read."""
 
 
-def parse_offset(attribute: str, text: str | float) -> float:
+def parse_offset(attribute: str, text: str | float, registry: AttributeRegistry = DEFAULT) -> float:
     """An offset such as ``"+8kg"``, ``"-4cm"``, ``"+20%"``, ``"-0.5in"`` or ``3`` (the
-    attribute's own unit) in the attribute's unit (:data:`UNITS`)."""
-    if attribute not in UNITS:
-        raise ValueError(f"unknown body attribute {attribute!r}; choose from {', '.join(ATTRIBUTES)}")
+    attribute's own unit) in the attribute's unit (``registry.get(attribute).unit``)."""
+    own = registry.get(attribute).unit
     if isinstance(text, (int, float)):
         return float(text)
     m = re.fullmatch(r"\s*([+-]?\d+(?:\.\d*)?|[+-]?\.\d+)\s*([a-z%]*)\s*", str(text).lower())
     if not m:
         raise ValueError(f"--{attribute} {text!r}: expected a signed number with a unit, "
-                         f"e.g. +5{UNITS[attribute]}")
-    value, unit = float(m.group(1)), m.group(2) or UNITS[attribute]
-    factors = _UNIT_FACTORS[UNITS[attribute]]
+                         f"e.g. +5{own}")
+    value, unit = float(m.group(1)), m.group(2) or own
+    factors = UNIT_FACTORS[own]
     if unit not in factors:
-        raise ValueError(f"--{attribute} {text!r}: unit {unit!r} is not a {UNITS[attribute]} "
+        raise ValueError(f"--{attribute} {text!r}: unit {unit!r} is not a {own} "
                          f"unit (use {', '.join(factors)})")
     return value * factors[unit]
 
@@ -110,7 +96,8 @@ class Body:
     """A body's rest shape.
 
     coefficients : (K,) Anny blendshape coefficients.
-    muscle : Anny's muscle phenotype in % when the body came from phenotypes (else predicted).
+    muscle : Anny's muscle phenotype in % when the body came from phenotypes or an edit of
+        such a body; None: predicted from the shape.
     """
     coefficients: np.ndarray
     muscle: float | None = None
@@ -155,14 +142,27 @@ class Body:
         v = v - [0.0, v[:, 1].min(), 0.0]
         return v, bm.faces
 
+    def phenotype(self, name: str) -> float | None:
+        """The body's known Anny phenotype ``name`` in %, or None: a body keeps its muscle only
+        (:attr:`muscle`); the others are predicted from the shape."""
+        return self.muscle if name == "muscle" else None
+
     def measure(self, space: ShapeSpace | None = None) -> dict[str, float]:
-        """The seven attributes (:data:`ATTRIBUTES`, units :data:`UNITS`)."""
+        """The attributes of ``space.registry`` (by default height, weight, chest, waist, hips,
+        leg in cm and kg, muscle in %): mesh attributes measured, phenotype ones known or
+        predicted from the shape."""
         sp = space or shape_space()
         v, f = self.rest_mesh()
         m = measure_mesh(v, f)
-        out = {a: float(m[a]) for a in ATTRIBUTES[:-1]}
-        out["muscle"] = (self.muscle if self.muscle is not None else
-                         float(sp.predict_attributes(self.pca(sp))[0, -1]))
+        out, predicted = {}, None
+        for i, a in enumerate(sp.registry):
+            if a.source == "mesh":
+                out[a.name] = float(m[a.key])
+                continue
+            known = self.phenotype(a.key)
+            if known is None and predicted is None:
+                predicted = sp.predict_attributes(self.pca(sp))[0]
+            out[a.name] = known if known is not None else float(predicted[i])
         return out
 
     # -- files ---------------------------------------------------------------------------
@@ -237,7 +237,8 @@ class EditResult:
 def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
               max_iter: int = 12, space: ShapeSpace | None = None, before: dict | None = None,
               measure_result: bool = True) -> EditResult:
-    """Apply attribute offsets (units :data:`UNITS`) with ``locks`` held fixed.
+    """Apply attribute offsets (the attributes of ``space.registry``, in their units) with
+    ``locks`` held fixed.
 
     ``before``: the body's measurements (``body.measure()``), when the caller already has
     them (an interactive preview edits the same body many times). ``measure_result=False``
@@ -247,16 +248,17 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     Raises ValueError for unknown attributes or an attribute both edited and locked.
     """
     sp = space or shape_space()
+    reg = sp.registry
+    names = reg.names()
     offsets = {a: float(v) for a, v in offsets.items() if v is not None}
     locks = tuple(dict.fromkeys(locks))
     for a in (*offsets, *locks):
-        if a not in ATTRIBUTES:
-            raise ValueError(f"unknown body attribute {a!r}; choose from {', '.join(ATTRIBUTES)}")
+        reg.get(a)   # ValueError naming the choices
     both = set(offsets) & set(locks)
     if both:
         raise ValueError(f"{', '.join(sorted(both))}: an attribute cannot be both edited and locked")
-    q = len(ATTRIBUTES)
-    idx = {a: i for i, a in enumerate(ATTRIBUTES)}
+    q = len(names)
+    idx = {a: i for i, a in enumerate(names)}
     lam0 = body.pca(sp)
     sigma0 = float(sp.sigma_distance(lam0)[0])
     before = dict(before) if before is not None else body.measure(sp)
@@ -279,15 +281,17 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     jac = sp.to_attributes[:, :-1][constrained]                  # (C, M)
     d = sp.stdev ** 2
     lhs = (jac * d) @ jac.T + 1e-9 * np.eye(len(constrained))
-    base = np.array([before[ATTRIBUTES[i]] for i in constrained])
-    muscle_rows = [k for k, i in enumerate(constrained) if ATTRIBUTES[i] == "muscle"]
+    base = np.array([before[names[i]] for i in constrained])
+    # A mesh does not show a phenotype: its edited value is the linear prediction's change on
+    # top of the original's.
+    phenotype_rows = [k for k, i in enumerate(constrained) if reg.attributes[i].source == "phenotype"]
     iterations = 0
     for iterations in range(1, max_iter + 1):
         edited = Body(body.coefficients + dlam @ sp.directions, None)
         m = edited.measure(sp)
-        achieved = np.array([m[ATTRIBUTES[i]] for i in constrained])
-        for k in muscle_rows:   # muscle is the linear prediction's change on top of the original
-            achieved[k] = before["muscle"] + float(jac[k] @ dlam)
+        achieved = np.array([m[names[i]] for i in constrained])
+        for k in phenotype_rows:
+            achieved[k] = before[names[constrained[k]]] + float(jac[k] @ dlam)
         resid = base + target_delta - achieved
         if not np.isfinite(resid).all():
             raise ValueError("the edited body could not be measured (the edit left the body "
@@ -295,13 +299,14 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
         if np.abs(resid).max() <= tol:
             break
         dlam = dlam + d * (jac.T @ np.linalg.solve(lhs, resid))
-    muscle = before["muscle"] + float(sp.to_attributes[idx["muscle"], :-1] @ dlam)
-    new = Body(body.coefficients + dlam @ sp.directions, muscle,
+    phenotypes = {a.key: before[a.name] + float(sp.to_attributes[idx[a.name], :-1] @ dlam)
+                  for a in reg.by_source("phenotype")}
+    new = Body(body.coefficients + dlam @ sp.directions, phenotypes.get("muscle"),
                {"edited_from": body.source, "offsets": offsets, "locks": list(locks)})
     if measure_result or iterations:
         after = new.measure(sp)
     else:                       # the linear prediction (see the docstring)
         predicted = sp.to_attributes[:, :-1] @ dlam
-        after = {a: before[a] + float(predicted[i]) for i, a in enumerate(ATTRIBUTES)}
+        after = {a: before[a] + float(predicted[i]) for i, a in enumerate(names)}
     return EditResult(new, before, after, offsets, locks, iterations,
                       float(sp.sigma_distance(lam0 + dlam)[0]), dlam, sigma0)

@@ -31,11 +31,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
 
+from .attributes import DEFAULT
+
 __all__ = ["BODY_DENSITY", "MEASURES", "TorsoSections", "torso_sections", "measure_mesh",
            "mesh_volume", "hull_perimeter"]
 
 BODY_DENSITY = 980.0   # kg/m^3, as Anny's anthropometry
-MEASURES = ("height", "weight", "chest", "waist", "hips", "leg")
+# The measure_mesh keys of the mesh-measured body attributes (:mod:`vizcraft.body.attributes`).
+MEASURES = tuple(a.key for a in DEFAULT.by_source("mesh"))
 
 # Section planes span this fraction of the height, every STEP metres.
 _LOW, _HIGH, _STEP = 0.25, 0.82, 0.004

@@ -26,23 +26,31 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..fileio import atomic_write_bytes
+from .attributes import DEFAULT, AttributeRegistry
 from .measure import measure_mesh
 from .model import LOCAL_CHANGES, PHENOTYPES, body_model
 
-__all__ = ["ATTRIBUTES", "UNITS", "ShapeSpace", "shape_space", "sample_population", "cache_dir"]
+__all__ = ["ATTRIBUTES", "UNITS", "ShapeSpace", "shape_space", "build_shape_space",
+           "measure_population", "attribute_maps", "sample_population", "cache_dir"]
 
 log = logging.getLogger(__name__)
 
-ATTRIBUTES = ("height", "weight", "chest", "waist", "hips", "leg", "muscle")
-UNITS = {"height": "cm", "weight": "kg", "chest": "cm", "waist": "cm", "hips": "cm",
-         "leg": "cm", "muscle": "%"}
+# The default attributes' names and units (declared in :mod:`vizcraft.body.attributes`).
+ATTRIBUTES = DEFAULT.names()
+UNITS = DEFAULT.units()
 N_COMPONENTS = 20
 POPULATION = 800
 AGE_RANGE = (17.0, 61.0)
 LOCAL_CHANGE_SIGMA = 0.3
 SPACE_VERSION = 1
+# The attribute set the cache key leaves out: keying it would rename every existing cache of these
+# seven. Any other set is part of the key, so a space never loads another set's columns.
+_UNKEYED_ATTRIBUTES = (("height", "mesh", "height"), ("weight", "mesh", "weight"),
+                       ("chest", "mesh", "chest"), ("waist", "mesh", "waist"), ("hips", "mesh", "hips"),
+                       ("leg", "mesh", "leg"), ("muscle", "phenotype", "muscle"))
 
 
 def cache_dir() -> Path:
@@ -81,16 +89,54 @@ def sample_population(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor
     return phenotypes, local
 
 
-def measure_coefficients(coefficients: torch.Tensor) -> np.ndarray:
-    """Measured attributes ``(B, 6)`` (all but muscle, order :data:`ATTRIBUTES`) of bodies."""
+def measure_coefficients(coefficients: torch.Tensor,
+                         registry: AttributeRegistry = DEFAULT) -> np.ndarray:
+    """The mesh-measured attributes ``(B, P)`` of bodies with blendshape coefficients ``(B, K)``:
+    the registry's ``source == "mesh"`` attributes, in registry order and their units."""
     bm = body_model()
+    mesh_attrs = registry.by_source("mesh")
     with torch.no_grad():
         verts = bm.rest_vertices(coefficients).numpy()
-    out = np.empty((len(verts), len(ATTRIBUTES) - 1))
+    out = np.empty((len(verts), len(mesh_attrs)))
     for i, v in enumerate(verts):
         m = measure_mesh(v, bm.faces)
-        out[i] = [m[a] for a in ATTRIBUTES[:-1]]
+        out[i] = [m[a.key] for a in mesh_attrs]
     return out
+
+
+def measure_population(coefficients: np.ndarray, phenotypes: torch.Tensor,
+                       registry: AttributeRegistry = DEFAULT, progress: bool = False) -> np.ndarray:
+    """Attributes ``(N, Q)`` (registry order and units) of bodies with blendshape coefficients
+    ``(N, K)`` and Anny phenotypes ``(N, 6)`` (0-1, order ``PHENOTYPES``): mesh attributes
+    measured on the rest mesh, phenotype attributes 100 x the phenotype (%). NaN where a body
+    cannot be measured."""
+    n = len(coefficients)
+    attrs = np.empty((n, len(registry)))
+    mesh_cols = [i for i, a in enumerate(registry) if a.source == "mesh"]
+    it = range(0, n, 50)
+    for s in tqdm(it, desc="measuring body population", unit="x50", disable=not progress):
+        attrs[s:s + 50, mesh_cols] = measure_coefficients(
+            torch.as_tensor(coefficients[s:s + 50]), registry)
+    for i, a in enumerate(registry):
+        if a.source == "phenotype":
+            attrs[:, i] = 100.0 * phenotypes[:, PHENOTYPES.index(a.key)].numpy()
+    return attrs
+
+
+def attribute_maps(lam: np.ndarray, attrs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thesis's attribute maps from a population's PCA coefficients ``lam`` (N, M) and
+    attributes ``attrs`` (N, Q), over the bodies whose attributes are all finite.
+
+    Returns ``ok`` (N,) bool (the bodies used), ``to_shape`` (M, Q+1) (pseudo-inverse,
+    ``lam = to_shape @ [f, 1]``) and ``to_attributes`` (Q, M+1) (least squares,
+    ``f = to_attributes @ [lam, 1]``).
+    """
+    ok = np.isfinite(attrs).all(1)
+    f1 = np.c_[attrs[ok], np.ones(ok.sum())]
+    to_shape = np.linalg.pinv(f1) @ lam[ok]                           # (Q+1, M)
+    l1 = np.c_[lam[ok], np.ones(ok.sum())]
+    to_attributes = np.linalg.lstsq(l1, attrs[ok], rcond=None)[0]     # (M+1, Q)
+    return ok, to_shape.T, to_attributes.T
 
 
 @dataclass
@@ -102,9 +148,11 @@ class ShapeSpace:
     stdev : (M,) population standard deviation of each PCA coefficient (m).
     explained : (M,) fraction of the population's vertex variance each component captures.
     population : (N, M) PCA coefficients of the population; attributes : (N, Q) their
-        attributes (order :data:`ATTRIBUTES`, units :data:`UNITS`).
+        attributes (order and units of ``registry``).
     to_shape : (M, Q+1) the thesis's map S: ``lam = to_shape @ [f, 1]`` (pseudo-inverse).
     to_attributes : (Q, M+1) the least-squares inverse: ``f = to_attributes @ [lam, 1]``.
+    registry : the attributes of the Q columns (not stored in the cache file, whose key
+        names the set).
     """
     mean_coefficients: np.ndarray
     directions: np.ndarray
@@ -115,6 +163,7 @@ class ShapeSpace:
     to_shape: np.ndarray
     to_attributes: np.ndarray
     key: str = ""
+    registry: AttributeRegistry = DEFAULT
 
     @property
     def n_components(self) -> int:
@@ -148,7 +197,8 @@ class ShapeSpace:
         return (c - self.mean_coefficients) @ self._metric
 
     def predict_attributes(self, lam) -> np.ndarray:
-        """Linear attribute prediction ``(B, Q)`` from PCA coefficients (used for muscle)."""
+        """Linear attribute prediction ``(B, Q)`` from PCA coefficients (used for the
+        phenotype attributes, which a mesh does not show)."""
         lam = np.asarray(lam, float).reshape(-1, self.n_components)
         return np.c_[lam, np.ones(len(lam))] @ self.to_attributes.T
 
@@ -169,17 +219,22 @@ class ShapeSpace:
         return buf.getvalue()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> "ShapeSpace":
+    def from_bytes(cls, data: bytes, registry: AttributeRegistry = DEFAULT) -> "ShapeSpace":
+        """A space saved by :meth:`to_bytes`, whose attribute columns are ``registry``'s."""
         with np.load(io.BytesIO(data)) as z:
             fields = {k: z[k] for k in z.files if k != "key"}
-            return cls(**fields, key=str(z["key"]))
+            key = str(z["key"])
+        if fields["attributes"].shape[1] != len(registry):
+            raise ValueError(f"{fields['attributes'].shape[1]} attribute columns, expected "
+                             f"{len(registry)} ({', '.join(registry.names())})")
+        return cls(**fields, key=key, registry=registry)
 
 
 def build_shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS,
-                      seed: int = 0, progress: bool = True) -> ShapeSpace:
-    """Sample, measure and analyse a population (about a minute on two cores)."""
-    from tqdm import tqdm
-
+                      seed: int = 0, progress: bool = True,
+                      registry: AttributeRegistry = DEFAULT) -> ShapeSpace:
+    """Sample, measure and analyse a population of ``n`` (the default: about a minute on two
+    cores; a few dozen bodies take seconds, enough to exercise a new attribute)."""
     bm = body_model()
     phenotypes, local = sample_population(n, seed)
     coeffs = bm.coefficients(phenotypes, local).detach().numpy()       # (N, K)
@@ -200,47 +255,43 @@ def build_shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS,
     lam = y @ g_half @ z                                               # (N, M)
     explained = evals[:n_components] / evals.sum()
 
-    attrs = np.empty((n, len(ATTRIBUTES)))
-    it = range(0, n, 50)
-    for s in tqdm(it, desc="measuring body population", unit="x50", disable=not progress):
-        attrs[s:s + 50, :-1] = measure_coefficients(torch.as_tensor(coeffs[s:s + 50]))
-    attrs[:, -1] = 100.0 * phenotypes[:, PHENOTYPES.index("muscle")].numpy()
-    ok = np.isfinite(attrs).all(1)
+    attrs = measure_population(coeffs, phenotypes, registry, progress)
+    ok, to_shape, to_attributes = attribute_maps(lam, attrs)
     if not ok.all():
         log.warning("%d of %d sampled bodies could not be measured and are left out of the "
                     "attribute maps", int((~ok).sum()), n)
-    f1 = np.c_[attrs[ok], np.ones(ok.sum())]
-    to_shape = np.linalg.pinv(f1) @ lam[ok]                           # (Q+1, M)
-    l1 = np.c_[lam[ok], np.ones(ok.sum())]
-    to_attributes = np.linalg.lstsq(l1, attrs[ok], rcond=None)[0]     # (M+1, Q)
     return ShapeSpace(c_mean, directions, lam.std(0, ddof=1), explained, lam[ok], attrs[ok],
-                      to_shape.T, to_attributes.T)
+                      to_shape, to_attributes, registry=registry)
 
 
-def _space_key(n, n_components, seed) -> str:
+def _space_key(n, n_components, seed, registry: AttributeRegistry = DEFAULT) -> str:
     import anny
 
-    desc = json.dumps([SPACE_VERSION, anny.__version__, LOCAL_CHANGES, n, n_components, seed,
-                       AGE_RANGE, LOCAL_CHANGE_SIGMA])
+    parts = [SPACE_VERSION, anny.__version__, LOCAL_CHANGES, n, n_components, seed,
+             AGE_RANGE, LOCAL_CHANGE_SIGMA]
+    if registry.measurement() != _UNKEYED_ATTRIBUTES:
+        parts.append([list(m) for m in registry.measurement()])
+    desc = json.dumps(parts)
     return hashlib.sha256(desc.encode()).hexdigest()[:16]
 
 
 @lru_cache(maxsize=1)
-def shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS, seed: int = 0) -> ShapeSpace:
+def shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS, seed: int = 0,
+                registry: AttributeRegistry = DEFAULT) -> ShapeSpace:
     """The project's shape space, built once and cached on disk (a file lock keeps parallel
-    processes from building it twice)."""
-    key = _space_key(n, n_components, seed)
+    processes from building it twice). ``registry``: its attribute columns."""
+    key = _space_key(n, n_components, seed, registry)
     path = cache_dir() / f"shape_space_{key}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.exists():
             try:
-                return ShapeSpace.from_bytes(path.read_bytes())
+                return ShapeSpace.from_bytes(path.read_bytes(), registry)
             except Exception as e:   # damaged cache: rebuild
                 log.warning("rebuilding the damaged body shape-space cache %s (%s)", path, e)
         log.info("building the body shape space (first run only)...")
-        space = build_shape_space(n, n_components, seed)
+        space = build_shape_space(n, n_components, seed, registry=registry)
         space.key = key
         atomic_write_bytes(path, space.to_bytes())
         return space

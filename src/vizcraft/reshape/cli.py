@@ -10,20 +10,15 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from ..body import attributes
+from ..body.cli_options import attribute_options
 from ..clikit import emit_json, err, fail, notice, out
 
 body_app = typer.Typer(no_args_is_help=True,
                        help="Measure and edit bodies in real units (cm, kg, %).")
 
-_ATTR_HELP = "signed change with a unit"
-# The attribute flags, shared by `body edit` and `reshape` (one table of attributes).
-_HEIGHT = typer.Option(None, help=f"Height, {_ATTR_HELP} (e.g. +5cm).")
-_WEIGHT = typer.Option(None, help=f"Weight, {_ATTR_HELP} (e.g. +8kg).")
-_CHEST = typer.Option(None, help=f"Chest girth, {_ATTR_HELP}.")
-_WAIST = typer.Option(None, help=f"Waist girth, {_ATTR_HELP} (e.g. -4cm).")
-_HIPS = typer.Option(None, help=f"Hip girth, {_ATTR_HELP}.")
-_LEG = typer.Option(None, help=f"Inseam, {_ATTR_HELP}.")
-_MUSCLE = typer.Option(None, help=f"Muscularity, {_ATTR_HELP} (e.g. +20%).")
+# `body edit` and `reshape` take one flag per body attribute (@attribute_options, from the
+# declarations in vizcraft.body.attributes) as a dict `attrs`.
 _LOCK = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable).")
 PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
@@ -62,24 +57,21 @@ def _check_output(output: Path, input: Path, suffixes: set, what: str) -> None:
 
 
 def _check_locks(locks) -> list[str]:
-    from ..body.shape_space import ATTRIBUTES
-
-    bad = [lk for lk in locks if lk not in ATTRIBUTES]
+    names = attributes.names()
+    bad = [lk for lk in locks if lk not in names]
     if bad:
-        fail(f"--lock {', '.join(bad)}: unknown attribute (choose from {', '.join(ATTRIBUTES)})", 2)
+        fail(f"--lock {', '.join(bad)}: unknown attribute (choose from {', '.join(names)})", 2)
     return list(locks)
 
 
 def _table(title: str, rows: dict[str, dict[str, float]]) -> Table:
-    from ..body.shape_space import ATTRIBUTES, UNITS
-
     cols = list(rows)
     t = Table("attribute", *cols, "unit", title=title)
-    for a in ATTRIBUTES:
-        vals = [rows[c].get(a) for c in cols]
+    for a in attributes.ATTRIBUTES:
+        vals = [rows[c].get(a.name) for c in cols]
         if all(v is None for v in vals):
             continue
-        t.add_row(a, *("" if v is None or not np.isfinite(v) else f"{v:.1f}" for v in vals), UNITS[a])
+        t.add_row(a.name, *("" if v is None or not np.isfinite(v) else f"{v:.1f}" for v in vals), a.unit)
     return t
 
 
@@ -141,7 +133,7 @@ def body_measure(
         except ValueError as e:
             fail(str(e))
         full = measure_mesh(v, f)
-        m = {k: full[k] for k in ("height", "weight", "chest", "waist", "hips", "leg")}
+        m = {a.name: full[a.key] for a in attributes.DEFAULT.by_source("mesh")}
         kind = "mesh"
     for n in notices:
         notice("note", n)
@@ -154,12 +146,11 @@ def body_measure(
 
 
 @body_app.command("edit")
+@attribute_options()
 def body_edit(
     output: Path = typer.Option(..., "-o", "--output", help="Edited rest-pose mesh (.ply, .obj, .glb, .stl), metres, Y up."),
     from_: Optional[Path] = typer.Option(None, "--from", help="Body parameter JSON to start from (default: the population's mean adult)."),
-    height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
-    chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
-    leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
+    attrs: Optional[dict] = None, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests for the edited attributes (e.g. height when editing weight); off: unlocked attributes follow the population's correlations."),
     save_params: Optional[Path] = typer.Option(None, "--save-params", help="Also write the edited body's parameters (JSON, usable with --from)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
@@ -170,9 +161,7 @@ def body_edit(
     from ..body.edit import Body, BodyFileError, edit_body
     from ..fileio import atomic_path
 
-    offsets, locks, suggestions = _edit_request(
-        dict(height=height, weight=weight, chest=chest, waist=waist, hips=hips, leg=leg, muscle=muscle),
-        lock, suggested_locks)
+    offsets, locks, suggestions = _edit_request(attrs, lock, suggested_locks)
     if output.suffix.lower() not in {".ply", ".obj", ".glb", ".stl", ".off"}:
         fail(f"{output}: use a .ply, .obj, .glb, .stl or .off output", 2)
     if from_ is not None:
@@ -211,12 +200,11 @@ def body_edit(
     out.print(f"wrote {output}")
 
 
+@attribute_options()
 def reshape(
     input: Path = typer.Argument(..., help="A photo (JPEG, PNG, ...)."),
     output: Path = typer.Option(..., "-o", "--output", help="Reshaped photo (.jpg or .png)."),
-    height: Optional[str] = _HEIGHT, weight: Optional[str] = _WEIGHT,
-    chest: Optional[str] = _CHEST, waist: Optional[str] = _WAIST, hips: Optional[str] = _HIPS,
-    leg: Optional[str] = _LEG, muscle: Optional[str] = _MUSCLE, lock: List[str] = _LOCK,
+    attrs: Optional[dict] = None, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests (e.g. height when editing weight)."),
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
@@ -247,21 +235,15 @@ def reshape(
         fail(f"no such file: {input}")
     options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
-        return _reshape_multiview(input, cameras, output, dict(height=height, weight=weight, chest=chest,
-                                                               waist=waist, hips=hips, leg=leg, muscle=muscle),
-                                  lock, suggested_locks, masks, track, frames, as_json, constraints, keypoints,
-                                  options, background, person)
+        return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
+                                  as_json, constraints, keypoints, options, background, person)
     if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
-        return _reshape_video(input, output, dict(height=height, weight=weight, chest=chest, waist=waist,
-                                                  hips=hips, leg=leg, muscle=muscle),
-                              lock, suggested_locks, person, masks, keypoints, kind, anchors,
-                              track, frames, as_json, constraints, options, background)
+        return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
+                              anchors, track, frames, as_json, constraints, options, background)
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
-    offsets, locks, _ = _edit_request(
-        dict(height=height, weight=weight, chest=chest, waist=waist, hips=hips, leg=leg, muscle=muscle),
-        lock, suggested_locks)
+    offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
     bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
     if bgr is None:
         fail(f"{input}: cannot read the image")

@@ -12,18 +12,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..body.attributes import DEFAULT, AttributeRegistry
 from ..body.edit import Body, edit_body, suggested_locks
-from ..body.shape_space import ATTRIBUTES, UNITS
 from ..fileio import unused_path
 from .widgets import ResultLink
 from .worker import LatestOnly
 
 log = logging.getLogger(__name__)
 
-# slider range and step per attribute, in its unit
-SLIDER_RANGES = {"height": (-20.0, 20.0, 0.5), "weight": (-25.0, 25.0, 0.5),
-                 "chest": (-15.0, 15.0, 0.5), "waist": (-15.0, 15.0, 0.5), "hips": (-15.0, 15.0, 0.5),
-                 "leg": (-10.0, 10.0, 0.5), "muscle": (-40.0, 40.0, 1.0)}
+# slider range and step per attribute, in its unit (from the attribute declarations)
+SLIDER_RANGES = DEFAULT.slider_ranges()
+
+
+def slider_specs(registry: AttributeRegistry = DEFAULT) -> list[tuple[str, str, float, float, float]]:
+    """(attribute, slider label, lo, hi, step) of each offset slider, in registry order."""
+    return [(a.name, f"{a.name} ({a.unit})", *a.slider) for a in registry]
 
 
 def overlay_outline(image: np.ndarray, silhouette: np.ndarray, color=(0, 255, 120)) -> np.ndarray:
@@ -81,14 +84,12 @@ class ReshapePage:
         self.sliders = {}
         self.locks = {}
         with gui.add_folder("Body (offsets)"):
-            for attr in ATTRIBUTES:
-                lo, hi, step = SLIDER_RANGES[attr]
-                s = gui.add_slider(f"{attr} ({UNITS[attr]})", min=lo, max=hi, step=step, initial_value=0.0,
-                                   disabled=True)
+            for attr, label, lo, hi, step in slider_specs():
+                s = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=0.0, disabled=True)
                 s.on_update(lambda ev, a=attr: self._user(lambda: self._slider_moved(a)))
                 self.sliders[attr] = s
         with gui.add_folder("Locks"):
-            for attr in ATTRIBUTES:
+            for attr in DEFAULT.names():
                 c = gui.add_checkbox(f"lock {attr}", False)
                 c.on_update(lambda ev, a=attr: self._user(lambda: self._lock_toggled(a)))
                 self.locks[attr] = c
@@ -236,7 +237,7 @@ class ReshapePage:
                         self._prepared = PreparedWarp(self.fit, self.mask)
                     image = self._prepared.warp(image, edit.body.coefficients).image
                     self.status.content = ("After: " + ", ".join(
-                        f"{a} {edit.after[a]:.1f} {UNITS[a]}" for a in ("height", "weight", "waist")))
+                        f"{a} {edit.after[a]:.1f} {DEFAULT.get(a).unit}" for a in ("height", "weight", "waist")))
                     note = edit.plausibility_note()
                     if note:
                         self.status.content += f". Note: {note}."
