@@ -9,3 +9,18 @@ PCA, attribute maps), :mod:`~vizcraft.body.edit` (bodies and edits in cm/kg with
 differentiable posing), :mod:`~vizcraft.body.fit` (shape and pose from one image).
 Importing this package does not build the model; the first use does (cached on disk).
 """
+
+from ..lazyapi import lazy_api
+
+__getattr__, __dir__, __all__ = lazy_api(__name__, {
+    "attributes": ["BodyAttribute", "AttributeRegistry", "register_attribute"],
+    "model": ["body_model", "BodyModel", "KEYPOINTS", "POSE_JOINTS"],
+    "measure": ["measure_mesh"],
+    "shape_space": ["shape_space", "ShapeSpace"],
+    "edit": ["Body", "EditResult", "edit_body", "parse_offset", "suggested_locks", "pose_body"],
+    "detect": ["PersonObservation", "detect_person", "find_people", "DetectionError"],
+    "fit": ["FitSettings", "BodyFit", "fit_person"],
+    "fit_multiview": ["fit_multiview", "MultiViewFit"],
+    "mocap": ["load_bvh", "retarget", "BVHError"],
+    "threads": ["single_thread"],
+})

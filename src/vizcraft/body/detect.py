@@ -26,7 +26,7 @@ import numpy as np
 from .coco import COCO_JOINTS, in_keypoint_order
 from .model import KEYPOINTS
 
-__all__ = ["PersonObservation", "detect_person", "find_people", "parse_person",
+__all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -377,3 +377,32 @@ def load_mask(path, shape: tuple[int, int]) -> np.ndarray:
     if not (m > 127).any():
         raise DetectionError(f"{path}: the mask is empty")
     return m > 127
+
+
+def observe_person(image: np.ndarray, name: str, person=None, keypoints=None, entry: str | int | None = None,
+                   mask_file=None, near=None, detector_mask: bool = False) -> PersonObservation:
+    """The person in ``image`` (H, W, 3) uint8 RGB from the user's files or the detector:
+    the one place a photo, a clip's frame and a view's frame are observed.
+
+    Keypoints come from the user's COCO file ``keypoints`` (its image ``entry``: a file name
+    or a frame number; ``person`` an index picks among its people) or else the detector
+    (``person``: an index or a box; ``near``: the box to follow from the frame before). The
+    mask comes from ``mask_file`` (a PNG), else the detector's; with the user's keypoints and
+    no mask file it is the detector's when ``detector_mask`` (None where it finds nobody).
+    ``name`` names the image in every message.
+    """
+    if keypoints is not None:
+        obs = keypoints_from_coco(keypoints, entry, person if isinstance(person, int) else None,
+                                  (image.shape[1], image.shape[0]))
+        if mask_file is None and detector_mask:
+            try:
+                obs.mask = detect_person(image, person, name).mask
+            except DetectionError:
+                obs.mask = None
+    elif near is not None:
+        obs = detect_person(image, None, name, near=near)
+    else:
+        obs = detect_person(image, person, name)
+    if mask_file is not None:
+        obs.mask = load_mask(mask_file, image.shape[:2])
+    return obs

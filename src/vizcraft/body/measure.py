@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
@@ -34,7 +35,7 @@ from scipy.spatial import ConvexHull
 from .attributes import DEFAULT
 
 __all__ = ["BODY_DENSITY", "MEASURES", "TorsoSections", "torso_sections", "measure_mesh",
-           "mesh_volume", "hull_perimeter"]
+           "mesh_volume", "hull_perimeter", "load_body_mesh"]
 
 BODY_DENSITY = 980.0   # kg/m^3, as Anny's anthropometry
 # The measure_mesh keys of the mesh-measured body attributes (:mod:`vizcraft.body.attributes`).
@@ -249,3 +250,34 @@ def measure_mesh(vertices: np.ndarray, faces: np.ndarray, density: float = BODY_
     for k in ("crotch", "hips", "waist", "chest"):
         out[f"{k}_height"] = (lm[f"{k}_y"] - s.floor) * cm
     return out
+
+
+def load_body_mesh(path, up: str = "auto", units: str = "auto"):
+    """(vertices (V, 3) metres Y-up, faces, notices) of a body mesh file: ``up`` "auto" takes
+    the tallest axis, ``units`` "auto" reads by the height (m below 3, cm below 300, else mm),
+    each guess said in ``notices``. ValueError naming the file when it holds no triangles."""
+    notices = []
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+        raise ValueError(f"{path}: cannot read the mesh ({e})") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: no triangles in the file")
+    v = np.asarray(mesh.vertices, float)
+    f = np.asarray(mesh.faces, np.int64)
+    ext = np.ptp(v, axis=0)
+    if up == "auto":
+        up = "xyz"[int(np.argmax(ext))]
+        if up != "y":
+            notices.append(f"{path}: the tallest axis is {up}; measuring with {up} as up (use --up y to override)")
+    if up == "z":
+        v = np.c_[v[:, 0], v[:, 2], -v[:, 1]]
+    elif up == "x":
+        v = np.c_[-v[:, 1], v[:, 0], v[:, 2]]
+    height = np.ptp(v[:, 1])
+    if units == "auto":
+        units = "m" if height < 3 else "cm" if height < 300 else "mm"
+        if units != "m":
+            notices.append(f"{path}: {height:.0f} units tall; reading it in {units} (use --units to override)")
+    v = v * {"m": 1.0, "cm": 0.01, "mm": 0.001}[units]
+    return v, f, notices

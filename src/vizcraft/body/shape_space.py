@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
-import io
 import json
 import logging
 import os
@@ -24,11 +23,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import anny
 import numpy as np
 import torch
+from anny.shape_distribution import SimpleShapeDistribution
 from tqdm import tqdm
 
 from ..fileio import atomic_write_bytes
+from ..npzfile import NpzKind
 from .attributes import DEFAULT, AttributeRegistry
 from .measure import measure_mesh
 from .model import LOCAL_CHANGES, PHENOTYPES, body_model
@@ -46,6 +48,9 @@ POPULATION = 800
 AGE_RANGE = (17.0, 61.0)
 LOCAL_CHANGE_SIGMA = 0.3
 SPACE_VERSION = 1
+SHAPE_SPACE = NpzKind("shape-space", SPACE_VERSION, ("mean_coefficients", "directions", "stdev", "explained",
+                                                    "population", "attributes", "to_shape", "to_attributes"),
+                      compress=False)
 # The attribute set the cache key leaves out: keying it would rename every existing cache of these
 # seven. Any other set is part of the key, so a space never loads another set's columns.
 _UNKEYED_ATTRIBUTES = (("height", "mesh", "height"), ("weight", "mesh", "weight"),
@@ -72,8 +77,6 @@ class _TwoGenders:
 
 def sample_population(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Phenotypes ``(n, 6)`` and local changes ``(n, 12)`` of ``n`` sampled adults."""
-    from anny.shape_distribution import SimpleShapeDistribution
-
     bm = body_model()
     dtype = bm.dtype
     with torch.random.fork_rng():
@@ -212,18 +215,17 @@ class ShapeSpace:
 
     # -- persistence -----------------------------------------------------------------------
     def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        np.savez(buf, **{k: getattr(self, k) for k in (
-            "mean_coefficients", "directions", "stdev", "explained", "population", "attributes",
-            "to_shape", "to_attributes")}, key=np.array(self.key))
-        return buf.getvalue()
+        """The space as a :data:`SHAPE_SPACE` container (the registry is not saved: the
+        key names it)."""
+        return SHAPE_SPACE.to_bytes({"key": self.key}, {k: getattr(self, k) for k in SHAPE_SPACE.arrays})
 
     @classmethod
     def from_bytes(cls, data: bytes, registry: AttributeRegistry = DEFAULT) -> "ShapeSpace":
         """A space saved by :meth:`to_bytes`, whose attribute columns are ``registry``'s."""
-        with np.load(io.BytesIO(data)) as z:
-            fields = {k: z[k] for k in z.files if k != "key"}
-            key = str(z["key"])
+        f = SHAPE_SPACE.read(data, check_version=False)
+        # a cache from before the container kept its key as an array
+        key = str(f.arrays["key"]) if f.legacy else str(f.meta["key"])
+        fields = {k: f.arrays[k] for k in SHAPE_SPACE.arrays}
         if fields["attributes"].shape[1] != len(registry):
             raise ValueError(f"{fields['attributes'].shape[1]} attribute columns, expected "
                              f"{len(registry)} ({', '.join(registry.names())})")
@@ -265,8 +267,6 @@ def build_shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS,
 
 
 def _space_key(n, n_components, seed, registry: AttributeRegistry = DEFAULT) -> str:
-    import anny
-
     parts = [SPACE_VERSION, anny.__version__, LOCAL_CHANGES, n, n_components, seed,
              AGE_RANGE, LOCAL_CHANGE_SIGMA]
     if registry.measurement() != _UNKEYED_ATTRIBUTES:

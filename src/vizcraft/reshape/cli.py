@@ -1,4 +1,11 @@
-"""``vizcraft body measure|edit`` and ``vizcraft reshape``: thin layers over the Python API."""
+"""``vizcraft body measure|edit``, ``vizcraft reshape`` and ``vizcraft track``: they parse,
+call :mod:`vizcraft.body` and :mod:`vizcraft.reshape`, and print.
+
+The tool modules are imported inside each command: the top-level command line imports this
+module to list its commands, and importing the tracker, the fitter and the detector (torch,
+mediapipe, Anny) takes ~13 s on this 2-core machine against ~1 s for ``vizcraft --help``
+(``benchmarks/cli_startup.py``).
+"""
 
 from __future__ import annotations
 
@@ -20,8 +27,6 @@ body_app = typer.Typer(no_args_is_help=True,
 # `body edit` and `reshape` take one flag per body attribute (@attribute_options, from the
 # declarations in vizcraft.body.attributes) as a dict `attrs`.
 _LOCK = typer.Option([], "--lock", help="Attribute to keep fixed (repeatable).")
-PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
-VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
 
 
 def _offsets(**values) -> dict[str, float]:
@@ -75,37 +80,6 @@ def _table(title: str, rows: dict[str, dict[str, float]]) -> Table:
     return t
 
 
-def load_body_mesh(path: Path, up: str = "auto", units: str = "auto"):
-    """(vertices (V, 3) metres Y-up, faces, notices) of a mesh file."""
-    import trimesh
-
-    notices = []
-    try:
-        mesh = trimesh.load(str(path), force="mesh", process=False)
-    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
-        raise ValueError(f"{path}: cannot read the mesh ({e})") from e
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{path}: no triangles in the file")
-    v = np.asarray(mesh.vertices, float)
-    f = np.asarray(mesh.faces, np.int64)
-    ext = np.ptp(v, axis=0)
-    if up == "auto":
-        up = "xyz"[int(np.argmax(ext))]
-        if up != "y":
-            notices.append(f"{path}: the tallest axis is {up}; measuring with {up} as up (use --up y to override)")
-    if up == "z":
-        v = np.c_[v[:, 0], v[:, 2], -v[:, 1]]
-    elif up == "x":
-        v = np.c_[-v[:, 1], v[:, 0], v[:, 2]]
-    height = np.ptp(v[:, 1])
-    if units == "auto":
-        units = "m" if height < 3 else "cm" if height < 300 else "mm"
-        if units != "m":
-            notices.append(f"{path}: {height:.0f} units tall; reading it in {units} (use --units to override)")
-    v = v * {"m": 1.0, "cm": 0.01, "mm": 0.001}[units]
-    return v, f, notices
-
-
 @body_app.command("measure")
 def body_measure(
     source: Path = typer.Argument(..., help="A body mesh (PLY, OBJ, GLB, STL, OFF) or a body parameter JSON."),
@@ -115,7 +89,7 @@ def body_measure(
 ):
     """Measure height, weight, chest, waist, hips, inseam (and muscle, for model parameters)."""
     from ..body.edit import Body, BodyFileError
-    from ..body.measure import measure_mesh
+    from ..body.measure import load_body_mesh, measure_mesh
 
     if not source.exists():
         fail(f"no such file: {source}")
@@ -226,7 +200,8 @@ def reshape(
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
     import cv2
 
-    from ..body.detect import DetectionError, detect_person, keypoints_from_coco, load_mask, parse_person
+    from ..body.detect import DetectionError, observe_person, parse_person
+    from ..video import is_frame_source
     from ..fileio import atomic_write_bytes
     from .photo import reshape_photo, write_debug
     from .warp import KINDS
@@ -237,7 +212,7 @@ def reshape(
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
                                   as_json, constraints, keypoints, options, background, person)
-    if input.suffix.lower() in VIDEO_SUFFIXES or input.is_dir():
+    if is_frame_source(input):      # a video file or an image folder (video.sources' table)
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
                               anchors, track, frames, as_json, constraints, options, background)
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
@@ -253,20 +228,7 @@ def reshape(
     except ValueError as e:
         fail(str(e), 2)
     try:
-        if keypoints is not None:
-            obs = keypoints_from_coco(keypoints, input.name, who if isinstance(who, int) else None,
-                                      (image.shape[1], image.shape[0]))
-            if mask is not None:
-                obs.mask = load_mask(mask, image.shape[:2])
-            else:
-                try:
-                    obs.mask = detect_person(image, who, str(input)).mask
-                except DetectionError:
-                    obs.mask = None
-        else:
-            obs = detect_person(image, who, str(input))
-            if mask is not None:
-                obs.mask = load_mask(mask, image.shape[:2])
+        obs = observe_person(image, str(input), who, keypoints, input.name, mask, detector_mask=True)
         if mask is None:
             obs.mask = _photo_mask(image, obs.mask, options, background, input)
         with Progress(TextColumn("fitting the body"), BarColumn(), MofNCompleteColumn(),

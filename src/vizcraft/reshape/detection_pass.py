@@ -26,14 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..body.detect import (
-    DetectionError,
-    NobodyInBoxError,
-    PersonObservation,
-    detect_person,
-    keypoints_from_coco,
-    load_mask,
-)
+from ..body.detect import DetectionError, NobodyInBoxError, PersonObservation, observe_person
 from ..npzfile import NpzError, NpzKind
 from ..video.io import release_free_memory
 from ..video.sources import FrameSource, file_identity
@@ -177,20 +170,15 @@ def _at_edge(box, width: int, height: int, margin: float = 0.02) -> bool:
 def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
     """The observation of frame ``idx`` (detector or user files; ``mask_files``: the user's
     mask PNGs of every frame of the video in order, or None; ``near``: the person's box in
-    the frame before, which the detector follows among several people)."""
+    the frame before, which the detector follows among several people; ``person`` picks the
+    person in the first frame only)."""
     name = f"{source_name} frame {idx}"
-    if keypoints is not None:
-        obs = keypoints_from_coco(keypoints, idx, person if isinstance(person, int) else None,
-                                  (frame.shape[1], frame.shape[0]))
-    elif near is not None:              # --person picks the person in the first frame only
-        obs = detect_person(frame, None, name, near=near)
-    else:
-        obs = detect_person(frame, person, name)
+    mask_file = None
     if mask_files is not None:        # the i-th PNG is frame i, whatever range is tracked
         if idx >= len(mask_files):
             raise DetectionError(f"no mask file for {name} ({len(mask_files)} mask files)")
-        obs.mask = load_mask(mask_files[idx], frame.shape[:2])
-    return obs
+        mask_file = mask_files[idx]
+    return observe_person(frame, name, person, keypoints, idx, mask_file, near)
 
 
 def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None, person=None,

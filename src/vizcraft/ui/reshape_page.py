@@ -13,8 +13,15 @@ import cv2
 import numpy as np
 
 from ..body.attributes import DEFAULT, AttributeRegistry
+from ..body.detect import detect_person
 from ..body.edit import Body, edit_body, suggested_locks
+from ..body.fit import fit_person
 from ..fileio import unused_path
+from ..reshape.photo import PreparedWarp
+from ..reshape.track import track_video
+from ..reshape.track_file import Track
+from ..reshape.video import reshape_video
+from ..video import FrameSource
 from .widgets import ResultLink
 from .worker import LatestOnly
 
@@ -132,9 +139,6 @@ class ReshapePage:
         self.request_preview()
 
     def _prepare_photo(self):
-        from ..body.detect import detect_person
-        from ..body.fit import fit_person
-
         self._show(self.photo)
         obs = detect_person(self.photo, None, self.name)
         self.mask = obs.mask
@@ -142,10 +146,6 @@ class ReshapePage:
         self.fit = fit_person(obs, progress=lambda d, t: setattr(self.progress, "value", 100.0 * d / t))
 
     def _prepare_video(self):
-        from ..reshape.track import track_video
-        from ..reshape.track_file import Track
-        from ..video import FrameSource
-
         self.source = FrameSource(self.video)
         if self.track_path is not None and Path(self.track_path).exists():
             self.track = Track.load(self.track_path)
@@ -219,8 +219,6 @@ class ReshapePage:
         self._worker.submit((time.perf_counter(), False))
 
     def _preview(self, request):
-        from ..reshape.photo import PreparedWarp
-
         requested_at, exact = request
         if self.frame_image is None:
             return
@@ -291,8 +289,6 @@ class ReshapePage:
         self.error.visible = True
 
     def _render_video(self):
-        from ..reshape.video import reshape_video
-
         offsets = self.offsets()
         if not offsets:
             self.show_error("move a slider first: there is no edit to render")
