@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
-
-import numpy as np
 
 
 def _default_mode() -> int:
@@ -64,15 +61,3 @@ def unused_path(path) -> Path:
         candidate = path.with_name(f"{path.stem}-{k}{path.suffix}")
         k += 1
     return candidate
-
-
-def npz_meta(path) -> tuple[dict, list[str]] | None:
-    """``(meta, array names)`` of one of vizcraft's ``.npz`` files (a JSON ``meta`` entry
-    beside its arrays); None when ``path`` is not such a file or cannot be read. For telling
-    the project's own files (which it may replace) from a file of the user's."""
-    try:
-        with np.load(Path(path), allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            return (meta, list(z.files)) if isinstance(meta, dict) else None
-    except (OSError, ValueError, KeyError):
-        return None
