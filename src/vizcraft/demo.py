@@ -9,12 +9,15 @@ from typing import Callable
 
 import numpy as np
 
+from .augment.demo import run_augment_demo
 from .blend import BlendSession
 from .blend.operations import blend_matrix
 from .corpus import Corpus, analyze_paths
 from .geometry import write_shape
+from .materials.demo import run_materials_demo
 from .render import contact_sheet, save_png
 from .render.views import render_shape
+from .reshape.demo import run_reshape_demo, run_video_demo
 from .synthetic import generate_corpus
 
 
@@ -61,24 +64,16 @@ def run_demo(output, progress: Callable[[int, int, str], None] | None = None, pe
     blend_outputs = _blend_demo(corpus, output, cell, progress) if "blend" in tools else {}
     reshape_outputs = {}
     if "reshape" in tools:
-        from .reshape.demo import run_reshape_demo
-
         reshape_outputs = run_reshape_demo(output, progress)
     if "video" in tools:
-        from .reshape.demo import run_video_demo
-
         reshape_outputs.update(run_video_demo(output, progress))
     materials_outputs = {}
     if "materials" in tools:
-        from .materials.demo import run_materials_demo
-
         m = run_materials_demo(output / "materials", progress)
         materials_outputs = {f"materials_{k}": m[k] for k in
                              ("before", "after", "assigned", "suggest_before", "suggest_after", "suggestions")}
     augment_outputs = {}
     if "augment" in tools:
-        from .augment.demo import run_augment_demo
-
         augment_outputs = run_augment_demo(output, progress)
     return {
         "analysed": len(report.analysed),

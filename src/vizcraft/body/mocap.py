@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .model import POSE_JOINTS, body_model, to_y_up
+from .posing import FastPoser
 from .shape_space import shape_space
 from .threads import single_thread
 
@@ -243,8 +244,6 @@ def retarget(motion: Motion, frames=None, coefficients=None, face_camera: bool =
     bone_ids = torch.tensor([bm.bone_labels.index(_ANNY_JOINTS[r]) for r in order])
     rest_poses = None
     with torch.no_grad():
-        from .posing import FastPoser
-
         poser = FastPoser(np.zeros(0, np.int64), sp)
         rest_poses = poser.rest_bone_poses(c.to(bm.dtype))
     heads_rest = rest_poses[0, bone_ids, :3, 3]

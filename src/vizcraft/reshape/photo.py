@@ -16,12 +16,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..body.detect import PersonObservation, detect_person
 from ..body.edit import Body, EditResult, edit_body
 from ..body.fit import BodyFit, FitSettings, fit_person
 from ..body.model import body_model
 from ..fileio import atomic_write_bytes
+from ..render.human import vertex_normals
 from ..render.sheet import save_png
 from .controls import contour_vertices, control_vertices
 from .warp import backward_map
@@ -58,10 +60,6 @@ class PersonControls:
         src = fit.project(fit.vertices[self.ids])
         self.shift = np.zeros_like(src)
         if mask is not None and keep.any() and mask.any():
-            from scipy.spatial import cKDTree
-
-            from ..render.human import vertex_normals
-
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             edge = np.concatenate([c[:, 0, :] for c in contours]).astype(float)
             edge_normal = _outward_normals(mask, edge)

@@ -19,6 +19,8 @@ import viser
 from ..augment.demo import run_augment_demo
 from ..synthetic.humans import make_synthetic_photo
 from .augment_page import AugmentPage
+from .blend_page import BlendPage
+from .materials_page import MaterialsPage
 from .reshape_page import ReshapePage
 from .scene import SceneOwner
 
@@ -71,13 +73,9 @@ class UiApp:
                 self.reshape = self._reshape_page(s)
                 self.scene.claim("reshape")        # the first tab is the one open
         if "blend" in s.pages:
-            from .blend_page import BlendPage
-
             with tabs.add_tab("Blend"):
                 self.blend = BlendPage(self.server, s.corpus, s.out_dir, self.scene)
         if "materials" in s.pages:
-            from .materials_page import MaterialsPage
-
             with tabs.add_tab("Materials"):
                 self.materials = MaterialsPage(self.server, s.corpus, s.query, s.out_dir, self.scene)
         if "augment" in s.pages:

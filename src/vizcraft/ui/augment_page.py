@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..augment.annotations import load_annotations
+from ..augment.annotations import PersonAnnotation, load_annotations
 from ..augment.dataset import draw_joints, read_rgb
 
 log = logging.getLogger(__name__)
@@ -93,8 +93,6 @@ class AugmentPage:
         try:
             left = read_rgb(self._source_path(rec))
             if rec.get("source_joints"):
-                from ..augment.annotations import PersonAnnotation
-
                 j = np.asarray(rec["source_joints"]["joints"], float)
                 left = draw_joints(left, PersonAnnotation(j[:, :2], j[:, 2].astype(int), rec["source_joints"]["layout"]))
             self.error.visible = False

@@ -17,6 +17,7 @@ from trimesh.visual.material import PBRMaterial
 from ..corpus import Corpus
 from ..fileio import unused_path
 from ..geometry import write_shape
+from ..materials.demo import demo_database, demo_query
 from ..materials.material_space import material_from_vector
 from ..materials.memex import load_or_build_memex
 from ..materials.query import open_query, query_session
@@ -90,8 +91,6 @@ class MaterialsPage:
         bar = lambda d, t, n="": setattr(self.progress, "value", 100.0 * d / max(t, 1))  # noqa: E731
         try:
             if self.corpus_dir is None:
-                from ..materials.demo import demo_database, demo_query
-
                 demo = self.out_dir / "materials-demo"
                 self.status.content = "Making the built-in procedural database (first use only)..."
                 self.corpus_dir = demo_database(demo, progress=bar)
