@@ -38,9 +38,9 @@ from typing import Callable
 import numpy as np
 
 from .factor_graph import compute_factors
-from .material_space import l1_distances
-from .memex import MaterialMemex, database_view, memex_record, pairwise_l1
+from .memex import MaterialMemex, database_view, memex_record
 from .session import MaterialSession
+from .similarity import l1_distances
 
 METHODS = ("full", "unary_only", "nearest_part", "most_frequent")
 METRICS = ("error", "top1", "top5", "fixations", "fixations_fraction")
@@ -119,7 +119,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     unary = factors.potentials()[0]
     out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), true_c, cand_vec, truth, areas)
     # 1-NN on the part descriptor
-    d = pairwise_l1(rec.part_descriptors[scored], memex.part_descriptors[db.parts])
+    d = l1_distances(rec.part_descriptors[scored], memex.part_descriptors[db.parts], np.float32)
     db_cand = np.argmin(l1_distances(memex.part_vectors[db.parts], cand_vec), axis=1)      # (K',)
     best = np.full((len(scored), C), np.inf)
     for c in range(C):  # nearest database part per candidate

@@ -37,9 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .material_space import l1_distances
-from .memex import Database, ObjectRecord, pairwise_l1
-from .similarity import gaussian, object_bandwidth, part_bandwidth_direct, spatial_similarity
+from .memex import Database, ObjectRecord
+from .similarity import gaussian, l1_distances, object_bandwidth, part_bandwidth_direct, spatial_similarity
 
 PRIOR_MASS = 0.01
 MAX_REFERENCE_PARTS = 2048
@@ -147,8 +146,8 @@ class QueryFactors:
         new_raw[:, :C, :C] = self.contact_raw
         if F and T:
             cand = np.concatenate([self.candidate_vectors, v])
-            ru = gaussian(_l1_batched(cand, self.contact_u), self.sigma_material)   # (F, C+1, T)
-            rv = gaussian(_l1_batched(cand, self.contact_v), self.sigma_material)
+            ru = gaussian(l1_distances(cand, self.contact_u), self.sigma_material)   # (F, C+1, T)
+            rv = gaussian(l1_distances(cand, self.contact_v), self.sigma_material)
             w = self.contact_weights[:, None, :]
             new_raw[:, C, :] = np.matmul(ru[:, C:C + 1, :] * w, rv.transpose(0, 2, 1))[:, 0, :]
             new_raw[:, :, C] = np.matmul(ru * w, rv[:, C:C + 1, :].transpose(0, 2, 1))[:, :, 0]
@@ -176,7 +175,7 @@ def balanced(matrix: np.ndarray, iterations: int = 50) -> np.ndarray:
 
 def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b`` for stacks (B, n, k) @ (B, k, m), via single-threaded torch (faster than numpy's loop)."""
-    import torch
+    import torch  # here, not at the top: 1.7-2.1 s of imports (see bp.py)
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -186,14 +185,6 @@ def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                          torch.from_numpy(np.ascontiguousarray(b, np.float32))).numpy().astype(np.float64)
     finally:
         torch.set_num_threads(threads)
-
-
-def _l1_batched(cand: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """(F, C, T) L1 distances between candidates (C, 8) and per-edge vectors (F, T, 8)."""
-    out = np.zeros((vectors.shape[0], len(cand), vectors.shape[1]))
-    for k in range(cand.shape[1]):
-        out += np.abs(cand[None, :, k, None] - vectors[:, None, :, k])
-    return out
 
 
 def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray, contact_fraction: float,
@@ -258,13 +249,13 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         ref = np.sort(rng.choice(db.parts, MAX_REFERENCE_PARTS, replace=False))
     else:
         ref = db.parts
-    d_ref = pairwise_l1(q_desc, m.part_descriptors[ref])
+    d_ref = l1_distances(q_desc, m.part_descriptors[ref], np.float32)
     sigma_q = part_bandwidth_direct(d_ref, s.part_fraction)
     if ref is db.parts:
         col = np.searchsorted(db.parts, sel_parts)
         d_sel = d_ref[:, col]
     else:
-        d_sel = pairwise_l1(q_desc, m.part_descriptors[sel_parts])
+        d_sel = l1_distances(q_desc, m.part_descriptors[sel_parts], np.float32)
     rho_part = gaussian(d_sel, np.minimum(sigma_q[:, None], db.sigma_part[sel_parts][None, :]))   # (N, Ks)
     unary_w = rho_part * obj_weight[m.part_object[sel_parts]][None, :]
     vec_sel = m.part_vectors[sel_parts]
@@ -272,7 +263,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     rho_mat_sel = gaussian(l1_distances(cand, vec_sel), db.sigma_material)                    # (C, Ks)
     unary_raw = unary_w @ rho_mat_sel.T
     # query graph
-    qd = pairwise_l1(q_desc, q_desc).astype(np.float64)
+    qd = l1_distances(q_desc, q_desc, np.float32).astype(np.float64)
     graph = query_graph(record, qd, sigma_q, s.contact_fraction, s.shape_edge_threshold, s.max_similar_edges)
     F, C = len(graph.edges), len(cand)
     T = s.max_contact_terms

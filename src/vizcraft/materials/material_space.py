@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.material import Material
+from .similarity import l1_distances
 
 MATERIAL_DIM = 8
 MAX_GLOSSINESS = 300.0
@@ -52,16 +53,6 @@ def material_from_vector(vector, name: str = "suggested") -> Material:
     return Material.from_phong(name, kd=v[:3], ks=v[3:6] ** 3, ns=MAX_GLOSSINESS * v[6] ** 4, d=1.0 - v[7])
 
 
-def l1_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, m) L1 distances between rows of a (n, d) and b (m, d), d small (material vectors)."""
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    out = np.zeros((len(a), len(b)))
-    for k in range(a.shape[1]):  # d passes over (n, m): no (n, m, d) temporary
-        out += np.abs(a[:, k, None] - b[None, :, k])
-    return out
-
-
 def candidate_materials(vectors: np.ndarray, max_clusters: int = MAX_CLUSTERS, seed: int = 0) -> np.ndarray:
     """Indices of the candidate materials: one real material per k-means cluster.
 
@@ -83,6 +74,9 @@ def candidate_materials(vectors: np.ndarray, max_clusters: int = MAX_CLUSTERS, s
     uniq, first = np.unique(np.round(vectors, 6), axis=0, return_index=True)
     if len(uniq) <= max_clusters:
         return np.sort(first)
+    # here, not at the top: sklearn.cluster adds 0.7-1.0 s (python -X importtime, on top of the
+    # materials modules) to every import of them, and only a database with more than
+    # ``max_clusters`` distinct materials needs it
     from sklearn.cluster import KMeans
 
     counts = np.bincount(np.unique(np.round(vectors, 6), axis=0, return_inverse=True)[1].reshape(-1))

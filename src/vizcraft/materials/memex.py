@@ -40,10 +40,11 @@ import numpy as np
 
 from ..fileio import atomic_write_bytes
 from ..geometry.material import Material
+from ..parallel import fork_map
 from . import descriptors as D
-from .material_space import candidate_materials, l1_distances, material_vectors
-from .similarity import (MATERIAL_FRACTION, PART_FRACTION, SPATIAL_FRACTION, gaussian, material_bandwidth,
-                         part_bandwidths_from_neighbours, spatial_bandwidth)
+from .material_space import candidate_materials, material_vectors
+from .similarity import (MATERIAL_FRACTION, PART_FRACTION, SPATIAL_FRACTION, gaussian, l1_distances,
+                         material_bandwidth, part_bandwidths_from_neighbours, spatial_bandwidth)
 
 MEMEX_VERSION = 2
 MEMEX_DIR = "materials"
@@ -249,18 +250,6 @@ def memex_key(corpus, settings: MemexSettings) -> str:
     return h.hexdigest()[:20]
 
 
-def pairwise_l1(a: np.ndarray, b: np.ndarray, chunk: int = 512) -> np.ndarray:
-    """(n, m) float32 L1 distances between rows of a (n, d) and b (m, d), in row chunks."""
-    from scipy.spatial.distance import cdist
-
-    a = np.asarray(a, np.float64)
-    b = np.asarray(b, np.float64)
-    out = np.empty((len(a), len(b)), np.float32)
-    for s in range(0, len(a), chunk):
-        out[s:s + chunk] = cdist(a[s:s + chunk], b, "cityblock")
-    return out
-
-
 def build_memex(corpus, settings: MemexSettings | None = None, workers: int = 1,
                 progress: Callable[[int, int, str], None] | None = None) -> MaterialMemex:
     """Compute the memex of every ``ok`` entry of ``corpus`` (a :class:`~vizcraft.corpus.Corpus`).
@@ -268,8 +257,6 @@ def build_memex(corpus, settings: MemexSettings | None = None, workers: int = 1,
     Raises :class:`MemexError` (naming the corpus) when it has no shapes or no part with a
     material.
     """
-    from ..parallel import fork_map
-
     settings = settings or MemexSettings()
     t0 = time.perf_counter()
     names = corpus.names()
@@ -335,7 +322,7 @@ def assemble_memex(records: list, settings: MemexSettings, corpus_name: str = ""
     near_p = np.zeros((K, R), np.int64)
     t = time.perf_counter()
     for s in range(0, K, 512):
-        d = pairwise_l1(part_desc[s:s + 512], part_desc)
+        d = l1_distances(part_desc[s:s + 512], part_desc, np.float32)
         rows = np.arange(s, min(s + 512, K))
         d[np.arange(len(rows)), rows] = np.inf            # not itself
         d[d <= 1e-9] = np.inf                             # exact repeats do not set bandwidths

@@ -22,6 +22,7 @@ the 1 % quantile over all pairs is 0 and the Gaussians would collapse to indicat
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 SPATIAL_FRACTION = 0.03
 PART_FRACTION = 0.01
@@ -36,6 +37,22 @@ differ (equal singular values leave the in-plane axes arbitrary, e.g. wheels) di
 ~3.5 through rasterisation and facets (measured on the procedural vehicle); different
 primitives differ by 30-50. In a small database the 1 % quantile can fall below that noise
 and would then call two copies of one wheel dissimilar. Chosen on procedural data."""
+
+
+def l1_distances(a: np.ndarray, b: np.ndarray, dtype=np.float64, chunk: int = 512) -> np.ndarray:
+    """(n, m) L1 distances between the rows of ``a`` (n, d) and those of ``b`` (m, d).
+
+    ``b`` may also be a stack (..., m, d) of row sets; the result is then (..., n, m). Summed
+    in float64, in chunks of ``chunk`` rows of ``a`` (no (n, m, d) temporary), and returned
+    as ``dtype`` (float32 for the large descriptor matrices).
+    """
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    rows = b.reshape(-1, b.shape[-1])
+    out = np.empty((len(a), len(rows)), dtype)
+    for s in range(0, len(a), chunk):
+        out[s:s + chunk] = cdist(a[s:s + chunk], rows, "cityblock")
+    return np.ascontiguousarray(np.moveaxis(out.reshape(len(a), *b.shape[:-1]), 0, -2))
 
 
 def gaussian(distance, sigma) -> np.ndarray:
