@@ -24,13 +24,20 @@ front; no per-triangle sorting).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
+
+try:
+    import moderngl
+except ImportError as _e:  # pragma: no cover - dependency of the package
+    moderngl = None
+    _MODERNGL_ERROR = _e
 
 __all__ = [
     "RenderMesh",
@@ -39,6 +46,9 @@ __all__ = [
     "scene_bounds",
     "render_meshes",
     "get_context",
+    "current_context",
+    "context_cache",
+    "has_context",
 ]
 
 
@@ -358,10 +368,9 @@ def get_context() -> Any:
                     "'forkserver' start method, or set LP_NUM_THREADS=0 in the environment "
                     "before the first render (fork-safe, single-threaded llvmpipe)."
                 )
-        try:
-            import moderngl
-        except ImportError as e:  # pragma: no cover - dependency of the package
-            raise RuntimeError(f"moderngl is not importable ({e}). {_INSTALL_HINT}") from e
+        if moderngl is None:  # pragma: no cover - dependency of the package
+            raise RuntimeError(f"moderngl is not importable ({_MODERNGL_ERROR}). {_INSTALL_HINT}") \
+                from _MODERNGL_ERROR
         errors = []
         for kwargs in ({"backend": "egl"}, {}):
             try:
@@ -380,6 +389,30 @@ def get_context() -> Any:
         _STATE.update(ctx=ctx, pid=os.getpid(), fork_safe=fork_safe, prog=ctx.program(
             vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER))
         return ctx
+
+
+@contextlib.contextmanager
+def current_context() -> Iterator[Any]:
+    """``with current_context() as ctx:`` the process's GL context (:func:`get_context`), made
+    current and held by this thread for the block: for drawing with one's own programs and
+    framebuffers without another thread's GL calls interleaving."""
+    with _LOCK:
+        ctx = get_context()
+        with ctx:
+            yield ctx
+
+
+def context_cache() -> dict[str, Any]:
+    """A dict for the GL objects (programs, buffers) a caller keeps with the context, used
+    inside :func:`current_context`. It goes with the context: a forked child that gets a new
+    context starts with an empty one and never touches its parent's objects."""
+    return _STATE.setdefault("cache", {})
+
+
+def has_context() -> bool:
+    """Whether this process holds a GL context (its own, or one inherited over fork): once it
+    has rendered, forked children must not render (see :func:`get_context`)."""
+    return _STATE.get("ctx") is not None
 
 
 _VERTEX_SHADER = """
@@ -639,96 +672,94 @@ def render_meshes(
     key /= np.linalg.norm(key)
     fill /= np.linalg.norm(fill)
 
-    with _LOCK:
-        ctx = get_context()
+    with current_context() as ctx:
         prog = _STATE["prog"]
-        with ctx:
-            samples = int(samples)
-            scale = 1
-            if samples > 1:
-                max_s = int(ctx.max_samples)
-                if max_s >= 2:
-                    samples = 1 << int(math.log2(min(samples, max_s)))
-                else:
-                    samples, scale = 0, 2
+        samples = int(samples)
+        scale = 1
+        if samples > 1:
+            max_s = int(ctx.max_samples)
+            if max_s >= 2:
+                samples = 1 << int(math.log2(min(samples, max_s)))
             else:
-                samples = 0
-            rw, rh = width * scale, height * scale
-            fbo, resolve = _framebuffers(ctx, rw, rh, samples)
-            fbo.use()
-            ctx.viewport = (0, 0, rw, rh)
-            ctx.disable(ctx.CULL_FACE)
-            ctx.enable(ctx.DEPTH_TEST)
-            ctx.depth_func = "<"
-            ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
+                samples, scale = 0, 2
+        else:
+            samples = 0
+        rw, rh = width * scale, height * scale
+        fbo, resolve = _framebuffers(ctx, rw, rh, samples)
+        fbo.use()
+        ctx.viewport = (0, 0, rw, rh)
+        ctx.disable(ctx.CULL_FACE)
+        ctx.enable(ctx.DEPTH_TEST)
+        ctx.depth_func = "<"
+        ctx.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
 
-            prog["u_mvp"].write(mvp.T.tobytes())
-            prog["u_eye"].value = tuple(eye.astype(np.float32))
-            prog["u_up"].value = tuple(up.astype(np.float32))
-            prog["u_key_dir"].value = tuple(key.astype(np.float32))
-            prog["u_fill_dir"].value = tuple(fill.astype(np.float32))
-            prog["u_face_tex"].value = 0
+        prog["u_mvp"].write(mvp.T.tobytes())
+        prog["u_eye"].value = tuple(eye.astype(np.float32))
+        prog["u_up"].value = tuple(up.astype(np.float32))
+        prog["u_key_dir"].value = tuple(key.astype(np.float32))
+        prog["u_fill_dir"].value = tuple(fill.astype(np.float32))
+        prog["u_face_tex"].value = 0
 
-            resources: list[Any] = []
-            draws = []
-            try:
-                max_tex = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 4096))
-                for p in prepared:
-                    vbo = ctx.buffer(p.vertices.tobytes())
-                    ibo = ctx.buffer(p.faces.tobytes())
-                    vao = ctx.vertex_array(prog, [(vbo, "3f", "in_pos")], index_buffer=ibo,
-                                           index_element_size=4)
-                    resources += [vao, vbo, ibo]
-                    tex = None
-                    if p.color.ndim == 2:
-                        m = len(p.color)
-                        tw = min(max_tex, 4096)
-                        th = -(-m // tw)
-                        if th > max_tex:
-                            raise ValueError(f"mesh with {m} faces exceeds per-face colour "
-                                             f"texture limits ({max_tex}x{max_tex})")
-                        texels = np.zeros((th * tw, 4), dtype=np.uint8)
-                        texels[:m] = np.round(p.color * 255.0).astype(np.uint8)
-                        tex = ctx.texture((tw, th), 4, texels.tobytes(), dtype="f1")
-                        tex.filter = (ctx.NEAREST, ctx.NEAREST)
-                        resources.append(tex)
-                    draws.append((p, vao, tex))
+        resources: list[Any] = []
+        draws = []
+        try:
+            max_tex = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 4096))
+            for p in prepared:
+                vbo = ctx.buffer(p.vertices.tobytes())
+                ibo = ctx.buffer(p.faces.tobytes())
+                vao = ctx.vertex_array(prog, [(vbo, "3f", "in_pos")], index_buffer=ibo,
+                                       index_element_size=4)
+                resources += [vao, vbo, ibo]
+                tex = None
+                if p.color.ndim == 2:
+                    m = len(p.color)
+                    tw = min(max_tex, 4096)
+                    th = -(-m // tw)
+                    if th > max_tex:
+                        raise ValueError(f"mesh with {m} faces exceeds per-face colour "
+                                         f"texture limits ({max_tex}x{max_tex})")
+                    texels = np.zeros((th * tw, 4), dtype=np.uint8)
+                    texels[:m] = np.round(p.color * 255.0).astype(np.uint8)
+                    tex = ctx.texture((tw, th), 4, texels.tobytes(), dtype="f1")
+                    tex.filter = (ctx.NEAREST, ctx.NEAREST)
+                    resources.append(tex)
+                draws.append((p, vao, tex))
 
-                def draw(p: _Prepared, vao: Any, tex: Any, pass_id: int) -> None:
-                    prog["u_pass"].value = pass_id
-                    prog["u_metallic"].value = p.metallic
-                    prog["u_roughness"].value = p.roughness
-                    if tex is not None:
-                        tex.use(0)
-                        prog["u_face_colors"].value = True
-                    else:
-                        prog["u_face_colors"].value = False
-                        prog["u_color"].value = tuple(p.color.tolist())
-                    vao.render(mode=ctx.TRIANGLES)
+            def draw(p: _Prepared, vao: Any, tex: Any, pass_id: int) -> None:
+                prog["u_pass"].value = pass_id
+                prog["u_metallic"].value = p.metallic
+                prog["u_roughness"].value = p.roughness
+                if tex is not None:
+                    tex.use(0)
+                    prog["u_face_colors"].value = True
+                else:
+                    prog["u_face_colors"].value = False
+                    prog["u_color"].value = tuple(p.color.tolist())
+                vao.render(mode=ctx.TRIANGLES)
 
-                ctx.disable(ctx.BLEND)
+            ctx.disable(ctx.BLEND)
+            ctx.depth_mask = True
+            for p, vao, tex in draws:
+                if p.has_opaque:
+                    draw(p, vao, tex, 0)
+
+            translucent = [d for d in draws if d[0].has_translucent]
+            if translucent:
+                translucent.sort(key=lambda d: -float(np.linalg.norm(d[0].centroid - eye)))
+                ctx.enable(ctx.BLEND)
+                ctx.blend_func = ctx.SRC_ALPHA, ctx.ONE_MINUS_SRC_ALPHA
+                ctx.depth_mask = False
+                for p, vao, tex in translucent:
+                    draw(p, vao, tex, 1)
                 ctx.depth_mask = True
-                for p, vao, tex in draws:
-                    if p.has_opaque:
-                        draw(p, vao, tex, 0)
+                ctx.disable(ctx.BLEND)
 
-                translucent = [d for d in draws if d[0].has_translucent]
-                if translucent:
-                    translucent.sort(key=lambda d: -float(np.linalg.norm(d[0].centroid - eye)))
-                    ctx.enable(ctx.BLEND)
-                    ctx.blend_func = ctx.SRC_ALPHA, ctx.ONE_MINUS_SRC_ALPHA
-                    ctx.depth_mask = False
-                    for p, vao, tex in translucent:
-                        draw(p, vao, tex, 1)
-                    ctx.depth_mask = True
-                    ctx.disable(ctx.BLEND)
-
-                if resolve is not fbo:
-                    ctx.copy_framebuffer(resolve, fbo)
-                data = resolve.read(viewport=(0, 0, rw, rh), components=3, alignment=1)
-            finally:
-                for obj in resources:
-                    obj.release()
+            if resolve is not fbo:
+                ctx.copy_framebuffer(resolve, fbo)
+            data = resolve.read(viewport=(0, 0, rw, rh), components=3, alignment=1)
+        finally:
+            for obj in resources:
+                obj.release()
 
     img = np.frombuffer(data, dtype=np.uint8).reshape(rh, rw, 3)[::-1]
     if scale > 1:
