@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from ..geometry.distance import closest_points
@@ -193,7 +195,7 @@ def _target_contacts(t: int, ctx: _TargetContext):
     part = ctx.parts[t]
     v = np.ascontiguousarray(part.vertices, dtype=np.float64)
     query = np.ascontiguousarray(ctx.points[idx])
-    f = _faces_near(v, np.asarray(part.faces, dtype=np.int64), query, ctx.near)
+    f = faces_near(v, np.asarray(part.faces, dtype=np.int64), query, ctx.near)
     if len(f) == 0:
         return None
     d, closest, _ = closest_points(query, v, f)
@@ -207,8 +209,10 @@ def _target_contacts(t: int, ctx: _TargetContext):
 _DILATE2 = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
 
 
-def _faces_near(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray, near: float) -> np.ndarray:
-    """The faces that can come within ``near`` of any query point (a superset, exact).
+def faces_near(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray, near: float) -> np.ndarray:
+    """The faces (rows of ``faces`` (F, 3) into ``vertices`` (V, 3)) that can come within
+    ``near`` of any of the ``query`` points (Q, 3): a superset of those that do, never
+    missing one, for an exact point-to-mesh query over fewer faces.
 
     Query points mark grid cells of size ``near``. A face no wider than a cell on any axis
     has all its points within one cell of its centroid, so if it comes within ``near`` of
@@ -245,9 +249,6 @@ def adjacency(n_parts: int, contacts: Contacts, threshold: float, centers: np.nd
     group (minimum stored distance, else nearest centres) — a minimum spanning forest
     over the groups. Returns (edges (E, 2), is_contact (E,) bool).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-
     edges = contacts.within(threshold)
     if n_parts <= 1:
         return edges.reshape(-1, 2), np.ones(len(edges), bool)

@@ -17,6 +17,7 @@ sum, not a new PCA.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,8 +113,6 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
         readability)
     target_moments : PartMoments of the target in that frame (default: from ``target``)
     """
-    import time
-
     t0 = time.perf_counter()
     sm = PartMoments.of(source)
     tm = target_moments or PartMoments.of(target)

@@ -6,11 +6,15 @@ matrix or a crowd matches each pair once.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..analysis.pipeline import ShapeAnalysis, analyze_shape
+from ..fileio import atomic_path
+from .matching import Matching
 from .synthesis import BlendResult, BlendSession, contact_gaps
 
 _SESSIONS: dict[tuple, BlendSession] = {}
@@ -36,8 +40,6 @@ def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "midd
 
 
 def _matching_path(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
-    import hashlib
-
     entries = [corpus.entry(source.name), corpus.entry(target.name)]
     if any(e is None or e.status != "ok" for e in entries):
         return None
@@ -48,10 +50,6 @@ def _matching_path(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
 
 def load_cached_matching(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
     """The stored matching of this ordered pair, or None (missing, stale or unreadable)."""
-    import json
-
-    from .matching import Matching
-
     path = _matching_path(corpus, source, target)
     if path is None or not path.is_file():
         return None
@@ -65,10 +63,6 @@ def load_cached_matching(corpus, source: ShapeAnalysis, target: ShapeAnalysis):
 
 
 def store_matching(corpus, source: ShapeAnalysis, target: ShapeAnalysis, matching) -> None:
-    import json
-
-    from ..fileio import atomic_path
-
     path = _matching_path(corpus, source, target)
     if path is None:
         return

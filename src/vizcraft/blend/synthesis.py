@@ -32,13 +32,22 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
+from ..analysis.contacts import faces_near
 from ..analysis.pipeline import ShapeAnalysis
+from ..geometry.distance import closest_points
 from ..geometry.shape import Part, Shape
 from .matching import Matching, PartMoments, match_shapes
 
 PROBE_VERTEX_LIMIT = 2000  # nodes with more vertices probe contacts with their samples only
 ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
+
+
+class UnknownNodeError(ValueError):
+    """A node id that is not one of the session's matched nodes."""
 
 
 @dataclass
@@ -222,11 +231,12 @@ class BlendSession:
         return self.threshold <= w + 1e-12
 
     def brush_selection(self, nodes, base: np.ndarray | None = None) -> np.ndarray:
-        """Selection with the chosen matched nodes (and only those) switched to the target."""
+        """Selection with the chosen matched nodes (and only those) switched to the target;
+        :class:`UnknownNodeError` for an id that is not a matched node."""
         sel = np.zeros(self.n, bool) if base is None else np.array(base, dtype=bool)
         for j in nodes:
             if not 0 <= int(j) < self.n:
-                raise ValueError(f"node {j} does not exist: matched nodes are 0..{self.n - 1} (see --list-nodes)")
+                raise UnknownNodeError(f"node {j} does not exist: matched nodes are 0..{self.n - 1}")
             sel[int(j)] = True
         return sel
 
@@ -272,8 +282,6 @@ class BlendSession:
         weighted mean pull of its springs until they are shorter than 1e-5 of the diagonal,
         or stop shortening (conflicting wishes settle at a compromise).
         """
-        from scipy.sparse import coo_matrix
-
         centers = np.where(sel[:, None], self.tgt_center, self.src_center)
         # layout: nodes start where their own shape put them, shifted towards the matched
         # node of the other shape in proportion to how much of the blend is the other shape
@@ -405,9 +413,6 @@ class BlendSession:
         detailed nodes costs its contact region, not their whole meshes. Nodes farther apart
         than the tolerance report the gap between their closest probes.
         """
-        from ..analysis.contacts import _faces_near
-        from ..geometry.distance import closest_points
-
         margin = 0.005 * self.source.diagonal
         geo = {j: self.node_geometry(j, sel[j]) for j in (a, b)}
         best = (np.inf, None, None)
@@ -420,14 +425,12 @@ class BlendSession:
             probes = probes[np.all((probes >= lo) & (probes <= hi), axis=1)]
             if len(probes) == 0:
                 continue
-            faces = _faces_near(verts, Fq, probes, margin)
+            faces = faces_near(verts, Fq, probes, margin)
             d, c, _ = closest_points(probes, verts, faces)
             i = int(np.argmin(d))
             if d[i] < best[0]:
                 best = (float(d[i]), probes[i], c[i]) if p == a else (float(d[i]), c[i], probes[i])
         if best[1] is None:  # farther apart than the tolerance: closest probes of the two
-            from scipy.spatial import cKDTree
-
             Qa, Qb = geo[a][2] + T[a], geo[b][2] + T[b]
             d, j = cKDTree(Qb).query(Qa)
             i = int(np.argmin(d))
@@ -522,9 +525,6 @@ class Springs:
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
     """(n,) connected-component label of each node under the given pairs."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     return connected_components(g, directed=False)[1]

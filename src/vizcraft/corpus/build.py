@@ -7,14 +7,18 @@ workers need no shared file system and a failure never leaves a half-written ent
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
+import signal
+import tempfile
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
+from .. import parallel
 from ..analysis.pipeline import AnalysisSettings, analyze_shape
 from ..geometry.io import ShapeFileError, load_shape
 from .store import Corpus, file_hash, find_mesh_files, settings_hash
@@ -70,8 +74,6 @@ def bundle_file(path) -> dict[str, bytes]:
     names = [path.name]
     suffix = path.suffix.lower()
     if suffix == ".gltf":
-        import json
-
         doc = json.loads(path.read_text(errors="replace"))
         for item in doc.get("buffers", []) + doc.get("images", []):
             uri = item.get("uri", "")
@@ -99,8 +101,6 @@ def bundle_file(path) -> dict[str, bytes]:
 def analyze_bundle(bundle: dict[str, bytes], filename: str, source: str, name: str, settings: dict,
                    category: str | None = None) -> dict:
     """:func:`analyze_file` on a bundle from :func:`bundle_file`, unpacked to a temp folder."""
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="vizcraft-") as tmp:
         for rel, data in bundle.items():
             target = Path(tmp) / rel
@@ -182,10 +182,6 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
 
 
 def _start_worker() -> None:
-    import signal
-
-    from .. import parallel
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     parallel.run_serially()  # the pool already runs one shape per core
 
@@ -216,17 +212,19 @@ def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
 
 
 class ClusterError(RuntimeError):
-    """The dask scheduler could not be reached."""
+    """The dask scheduler could not be reached (the message says how to start one)."""
 
 
 def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
+    # lazy: dask.distributed adds ~0.45 s (python -X importtime, on top of this module's own
+    # imports) to every import of this module, each spawned local worker's included
     from dask.distributed import Client, as_completed as dask_completed
 
     try:
         client = Client(address, timeout="20s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise ClusterError(f"cannot reach the dask scheduler at {address!r} ({exc}); start one with "
-                           "`dask scheduler` and workers with `dask worker ADDRESS`, or drop --cluster") from exc
+                           "`dask scheduler` and workers with `dask worker ADDRESS`") from exc
     with client:
         futures = []
         for src, name, h in todo:

@@ -22,9 +22,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..analysis.pipeline import ANALYSIS_VERSION, ShapeAnalysis
+from ..analysis.pipeline import ANALYSIS_VERSION, ShapeAnalysis, analyze_shape
 from ..fileio import atomic_path
-from ..geometry.io import MESH_SUFFIXES
+from ..geometry.io import MESH_SUFFIXES, load_shape
+from ..geometry.shape import Shape
 
 CATALOG = "catalog.sqlite"
 SCHEMA = """
@@ -113,6 +114,11 @@ def find_mesh_files(paths, collisions: list | None = None) -> list[tuple[Path, s
         else:
             add(given, shape_name(given, given.parent))
     return [(f, n) for n, f in sorted(out.items())]
+
+
+def is_corpus(path) -> bool:
+    """Whether ``path`` is a corpus directory (holds a :data:`CATALOG`)."""
+    return (Path(path) / CATALOG).is_file()
 
 
 class Corpus:
@@ -245,3 +251,38 @@ def settings_hash(settings) -> str:
     d.pop("workers", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
+
+class ShapeNotFoundError(FileNotFoundError):
+    """A shape given by name or path is neither a shape of the corpus nor an existing file."""
+
+
+def resolve_shape(shape, corpus: Corpus | None = None, *, analyse: bool = True, names=None,
+                  file_first: bool = False) -> tuple[ShapeAnalysis | Shape, bool]:
+    """The corpus shape named ``shape``, or else the mesh file at that path.
+
+    Parameters
+    ----------
+    shape : a corpus shape name or a mesh file path
+    corpus : the :class:`Corpus` names are looked up in (None: ``shape`` must be a file)
+    analyse : analyse a mesh file (a ShapeAnalysis, like a corpus shape); False: the loaded Shape
+    names : the names that count as the corpus's shapes (default: its analysed entries)
+    file_first : an existing file wins over a corpus name spelt the same
+
+    Returns
+    -------
+    (the ShapeAnalysis or Shape, whether it came from the corpus)
+
+    Raises :class:`ShapeNotFoundError` when ``shape`` is neither (its message names the shape
+    and, with a corpus, the corpus); what :meth:`Corpus.load` raises for a corpus shape, and
+    :class:`~vizcraft.geometry.ShapeFileError` or ``ValueError`` for a file that cannot be
+    read or analysed.
+    """
+    shape = str(shape)
+    is_file = Path(shape).is_file()
+    if corpus is not None and not (file_first and is_file) and shape in (corpus if names is None else names):
+        return corpus.load(shape), True
+    if not is_file:
+        where = f", and no shape of that name in {corpus.root}" if corpus is not None else ""
+        raise ShapeNotFoundError(f"{shape}: no such file{where}")
+    loaded = load_shape(shape)
+    return (analyze_shape(loaded) if analyse else loaded), False

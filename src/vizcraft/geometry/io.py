@@ -22,7 +22,7 @@ import trimesh
 from ..fileio import atomic_path
 from .material import Material, mtl_safe_name, parse_mtl
 from .parts import split_into_parts
-from .shape import Part, Shape
+from .shape import Part, Shape, triangle_areas
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".off", ".stl")
 WRITE_SUFFIXES = (".glb", ".obj", ".ply")
@@ -243,8 +243,6 @@ def _texture_face_colors(geom: trimesh.Trimesh) -> np.ndarray | None:
 
 def _dominant_color(face_colors: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """The area-weighted most common colour (palette textures are piecewise constant)."""
-    from .shape import triangle_areas
-
     quantised = np.round(face_colors * 255).astype(np.int64)
     keys = quantised @ np.array([1 << 24, 1 << 16, 1 << 8, 1], dtype=np.int64)
     uniq, inverse = np.unique(keys, return_inverse=True)

@@ -22,6 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
+
+# torch is imported in the functions that use it: it adds 1.7-2.1 s (python -X importtime, on
+# top of vizcraft.materials.session's own imports) to every import of this module and of
+# those importing it (materials.session, evaluate, the web app's materials page), long
+# before any inference needs it.
 
 TINY = 1e-300
 
@@ -95,8 +101,6 @@ class PairwiseBP:
         self.matrices = torch.from_numpy(np.ascontiguousarray(mats, dtype=np.dtype(dtype)))
         # incidence (N, 2F): sums each variable's incoming messages in one sparse product
         # (torch's index_add with repeated indices is serial and slow on CPU)
-        from scipy.sparse import csr_matrix
-
         self.incoming = csr_matrix((np.ones(2 * F, np.dtype(dtype)), (dst, np.arange(2 * F))), shape=(self.n, 2 * F))
 
     def run(self, unary: np.ndarray, max_iter: int = 100, damping: float = 0.5, tol: float = 1e-6,

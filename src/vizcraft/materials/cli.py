@@ -13,9 +13,14 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
 from ..clikit import emit_json, err, notice, out
 from ..clikit import fail as _fail
+
+# The memex, corpus, geometry and render modules are imported inside the commands: importing
+# them here (with scipy, trimesh, PIL) would make `vizcraft --help` take 2.2 s instead of
+# 0.65 s (as for corpus.cli and blend.cli; median of 10 runs each).
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Automatic material assignment and ranked suggestions (material memex).")
@@ -68,15 +73,17 @@ def _settings(contact: float | None, seed: int):
     return s
 
 
-def _open_memex(corpus: Path, settings, workers: int, quiet: bool):
-    from ..corpus import Corpus
+def _open_memex(corpus: Path, settings, workers: int, quiet: bool, force: bool = False):
+    """The memex of ``--corpus`` (built or rebuilt as needed, with a progress bar unless
+    ``quiet``) and whether it was (re)built; fails when the path is not a corpus."""
+    from ..corpus.store import CATALOG, Corpus, is_corpus
     from .memex import MemexError, load_or_build_memex
 
-    if not (corpus / "catalog.sqlite").is_file():
-        _fail(f"{corpus}: not a vizcraft corpus (no catalog.sqlite); run `vizcraft analyze FILES --corpus {corpus}`")
+    if not is_corpus(corpus):
+        _fail(f"{corpus}: not a vizcraft corpus (no {CATALOG}); run `vizcraft analyze FILES --corpus {corpus}`")
     try:
         with _progress(quiet) as bar:
-            memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers,
+            memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers, force=force,
                                                  progress=bar.callback("material memex"))
     except MemexError as exc:
         _fail(str(exc))
@@ -116,18 +123,9 @@ def build(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Precompute the database memex of a corpus (saved in CORPUS/materials/, rebuilt when the corpus changes)."""
-    from ..corpus import Corpus
-    from .memex import MemexError, load_or_build_memex, memex_path
+    from .memex import memex_path
 
-    if not (corpus / "catalog.sqlite").is_file():
-        _fail(f"{corpus}: not a vizcraft corpus (no catalog.sqlite); run `vizcraft analyze FILES --corpus {corpus}`")
-    settings = _settings(None, seed)
-    try:
-        with _progress(as_json) as bar:
-            memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers, force=force,
-                                                 progress=bar.callback("material memex"))
-    except MemexError as exc:
-        _fail(str(exc))
+    memex, rebuilt = _open_memex(corpus, _settings(None, seed), workers, as_json, force=force)
     payload = {"command": "materials build", "corpus": str(corpus), "memex": str(memex_path(corpus)),
                "rebuilt": rebuilt, "key": memex.key, "objects": memex.n_objects, "parts": memex.n_parts,
                "parts_with_material": int(memex.part_has_material.sum()), "materials": len(memex.materials),
@@ -155,6 +153,8 @@ def assign(
 ):
     """Assign a plausible material to every part of QUERY and write the result."""
     from ..geometry import write_shape
+    from ..render import save_png
+    from ..render.views import render_shape
 
     if output.suffix.lower() not in (".glb", ".obj", ".ply"):
         _fail(f"{output}: write .glb, .obj or .ply", 2)
@@ -162,9 +162,6 @@ def assign(
     shape = session.assigned_shape(analysis)
     write_shape(shape, output)
     if render_png is not None:
-        from ..render import save_png
-        from ..render.views import render_shape
-
         save_png(render_png, render_shape(shape, width=768, height=768))
     choice = session.assignment()
     parts = [{"part": session.part_names[i], "candidate": int(choice[i]), "material": session.candidates[choice[i]].name,
@@ -248,8 +245,6 @@ def eval_cmd(
     if as_json:
         _emit({"command": "materials eval", "corpus": str(corpus), **result})
         return
-    from rich.table import Table
-
     table = Table(title=f"leave-one-out on {result['objects']} objects ({result['parts_scored']} parts), 95 % CI")
     for col in ("method", "L1 error", "top-1", "top-5", "fixations to 90 %"):
         table.add_column(col)

@@ -18,6 +18,18 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
+from ..analysis import analyze_shape
+from ..corpus.build import analyze_paths
+from ..corpus.store import Corpus, is_corpus
+from ..fileio import atomic_write_bytes
+from ..fixtures import generate_corpus, make_shape, write_fixture
+from ..geometry import Material, load_shape, write_shape
+from ..render import save_png
+from ..render.views import render_shape
+from .memex import database_view, describe_analysis, load_or_build_memex
+from .session import MaterialSession
+from .swatches import swatch_sheet
+
 
 DEMO_CATEGORIES = ("vehicle", "chair", "table", "robot")
 QUERY_SEED = 7
@@ -29,12 +41,9 @@ def demo_database(out_dir, per_category: int = 2, seed: int = 0, progress=None) 
 
     ``progress(done, total, item)`` is called during the analysis.
     """
-    from ..corpus import Corpus, analyze_paths
-    from ..fixtures import generate_corpus
-
     out = Path(out_dir)
     corpus_dir = out / "corpus"
-    if (corpus_dir / "catalog.sqlite").is_file() and Corpus(corpus_dir).names():
+    if is_corpus(corpus_dir) and Corpus(corpus_dir).names():
         return corpus_dir
     generate_corpus(out / "models", per_category=per_category, seed=seed, categories=DEMO_CATEGORIES, exploded=())
     analyze_paths([out / "models"], corpus_dir, workers=1, progress=progress)
@@ -43,8 +52,6 @@ def demo_database(out_dir, per_category: int = 2, seed: int = 0, progress=None) 
 
 def demo_query(out_dir) -> Path:
     """The demo's query: a procedural car outside the database, written to ``out_dir/query_car.glb``."""
-    from ..fixtures import make_shape, write_fixture
-
     scene, truth = make_shape("vehicle", QUERY_SEED)
     return write_fixture(scene, truth, Path(out_dir) / "query_car.glb")
 
@@ -55,16 +62,6 @@ def run_materials_demo(out_dir, progress: Callable[[int, int, str], None] | None
 
     Returns the output paths and the assignment summary (JSON-ready).
     """
-    from ..analysis import analyze_shape
-    from ..corpus import Corpus
-    from ..fileio import atomic_write_bytes
-    from ..geometry import Material, load_shape, write_shape
-    from ..render import save_png
-    from ..render.views import render_shape
-    from .memex import database_view, describe_analysis, load_or_build_memex
-    from .session import MaterialSession
-    from .swatches import swatch_sheet
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     step = (lambda k, msg: progress(k, 5, msg)) if progress else (lambda k, msg: None)

@@ -27,6 +27,8 @@ from math import factorial
 
 import numpy as np
 
+from ..geometry.frames import pca_frame
+
 N_VIEWS = 10
 RESOLUTION = 64
 ZERNIKE_ORDER = 10
@@ -343,8 +345,6 @@ def analysis_descriptors(analysis, res: int = RESOLUTION) -> tuple[np.ndarray, n
     Uses the analysis's per-part PCA frames; the object's frame is the PCA frame of all
     its surface samples. Degenerate parts (no faces, zero extent) get a finite descriptor.
     """
-    from ..geometry.frames import pca_frame
-
     diag = float(analysis.diagonal) if analysis.diagonal > 0 else 1.0
     centers = np.stack([f.center for f in analysis.frames])
     axes = np.stack([f.axes for f in analysis.frames])

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..corpus.store import Corpus, ShapeNotFoundError, resolve_shape
+from ..geometry.io import ShapeFileError
 from .memex import MaterialMemex, MemexError, ObjectRecord, database_view, describe_analysis
 from .session import MaterialSession
 
@@ -40,29 +42,21 @@ def open_query(query: str | Path, corpus_dir: Path, memex: MaterialMemex) -> Que
     A corpus shape, given by name or by its source file, is marked as ``own`` so that it is
     left out of its own database.
     """
-    from ..analysis import analyze_shape
-    from ..corpus import Corpus
-    from ..geometry import ShapeFileError, load_shape
-
     query = str(query)
-    corpus_dir = Path(corpus_dir)
-    if query in memex.object_names and not Path(query).is_file():
-        o = memex.object_index(query)
-        analysis = Corpus(corpus_dir).load(query)
-        return Query(query, describe_analysis(analysis, memex.settings.resolution), analysis, o,
-                     list(analysis.warnings))
-    if not Path(query).is_file():
-        raise QueryError(f"{query}: no such file, and no shape of that name in {corpus_dir}")
+    corpus = Corpus(corpus_dir)
     try:
-        analysis = analyze_shape(load_shape(query))
+        analysis, from_corpus = resolve_shape(query, corpus, names=memex.object_names, file_first=True)
+    except ShapeNotFoundError as exc:
+        raise QueryError(str(exc)) from None
     except (ShapeFileError, ValueError) as exc:
         raise QueryError(f"{query}: {exc}") from exc
-    own = None
-    resolved = Path(query).resolve()
-    for e in Corpus(corpus_dir).entries():
-        if e.name in memex.object_names and Path(e.source).resolve() == resolved:
-            own = memex.object_index(e.name)
-            break
+    own = memex.object_index(query) if from_corpus else None
+    if not from_corpus:
+        resolved = Path(query).resolve()
+        for e in corpus.entries():
+            if e.name in memex.object_names and Path(e.source).resolve() == resolved:
+                own = memex.object_index(e.name)
+                break
     return Query(query, describe_analysis(analysis, memex.settings.resolution), analysis, own, list(analysis.warnings))
 
 

@@ -24,7 +24,7 @@ from ..geometry.material import Material
 from ..geometry.shape import Shape
 from .bp import PairwiseBP
 from .factor_graph import QueryFactors, compute_factors
-from .material_space import material_vector
+from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
 
 
@@ -205,8 +205,6 @@ class MaterialSession:
 
     def add_material(self, material: Material | np.ndarray, name: str | None = None) -> int:
         """Add a new candidate (a Material or an (8,) descriptor); re-infers; returns its index."""
-        from .material_space import material_from_vector
-
         if isinstance(material, Material):
             vec = material_vector(material)
             mat = material if name is None else replace(material, name=name)

@@ -10,23 +10,39 @@ from .sheet import distinct_colors
 COLOR_MODES = ("material", "part", "level:K")
 
 
+class ColorByError(ValueError):
+    """A ``color_by`` that cannot be used; ``reason`` names the value and why (the command
+    line puts its flag in front of it)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"color_by {self.reason}"
+
+
 def parse_color_by(color_by: str, depth: int | None = None) -> tuple[str, int | None]:
-    """``"material"``, ``"part"`` or ``"level:K"`` (K may be negative: -1 is the finest)."""
+    """``"material"``, ``"part"`` or ``"level:K"`` (K may be negative: -1 is the finest).
+
+    Raises :class:`ColorByError` for anything else, or a level the hierarchy (``depth``
+    levels) does not have.
+    """
     if color_by in ("material", "part"):
         return color_by, None
     if color_by.startswith("level:"):
         try:
             k = int(color_by.split(":", 1)[1])
         except ValueError:
-            raise ValueError(f"--color-by {color_by!r}: K must be an integer, as in level:2") from None
+            raise ColorByError(f"{color_by!r}: K must be an integer, as in level:2") from None
         if depth is not None:
             if depth == 0:
-                raise ValueError(f"--color-by {color_by!r}: this shape has no hierarchy (analyse it first)")
+                raise ColorByError(f"{color_by!r}: this shape has no hierarchy (analyse it first)")
             if not -depth <= k < depth:
-                raise ValueError(f"--color-by {color_by!r}: the hierarchy has levels 0..{depth - 1}")
+                raise ColorByError(f"{color_by!r}: the hierarchy has levels 0..{depth - 1}")
             k %= depth
         return "level", k
-    raise ValueError(f"--color-by {color_by!r}: use one of material, part, level:K")
+    raise ColorByError(f"{color_by!r}: use one of material, part, level:K")
 
 
 def shape_meshes(parts, materials, color_by: str = "material", hierarchy=None) -> list[RenderMesh]:
