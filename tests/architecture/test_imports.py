@@ -88,3 +88,15 @@ def test_every_package_names_its_public_api_and_every_name_resolves():
         assert public, f"{name}: no __all__ naming its public API"
         for attr in public:
             assert getattr(pkg, attr) is not None, f"{name}.{attr}"
+
+
+def test_the_command_line_starts_without_the_heavy_libraries():
+    """`vizcraft --help` imports every tool's cli module; none may pull in torch, mediapipe,
+    Anny or OpenGL (they take seconds: benchmarks/cli_startup.py)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, vizcraft.cli; "
+            "print(' '.join(m for m in ('torch', 'mediapipe', 'anny', 'moderngl', 'trimesh') if m in sys.modules))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "", f"importing vizcraft.cli loads {loaded}"

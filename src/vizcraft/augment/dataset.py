@@ -30,11 +30,24 @@ import numpy as np
 from ..body.coco import in_keypoint_order
 from ..body.detect import load_mask
 from ..fileio import atomic_path, atomic_write_bytes
-from ..render.offscreen import _STATE as _GL
+from ..render.offscreen import has_context
 from ..render.sheet import contact_sheet, save_png
-from .annotations import (ImageAnnotations, PersonAnnotation, convert, load_annotations,
-                          skip_reason, write_coco, write_lsp)
-from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
+from .annotations import (
+    ImageAnnotations,
+    PersonAnnotation,
+    convert,
+    load_annotations,
+    skip_reason,
+    write_coco,
+    write_lsp,
+)
+from .synthesis import (
+    AugmentSettings,
+    SkipPerson,
+    choose_variation,
+    prepare_person,
+    synthesize,
+)
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
            "augment_person", "read_rgb"]
@@ -281,7 +294,7 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
     t0 = time.perf_counter()
     results = []
     workers = job.workers
-    if workers > 1 and _GL.get("ctx") is not None:
+    if workers > 1 and has_context():
         # this process has rendered: Mesa's threads do not survive fork(), so stay serial
         log.warning("augment: this process has already rendered; running serially")
         workers = 1

@@ -1,6 +1,10 @@
 """blend: new 3D models from the parts of analysed ones (thesis chapter 5 synthesis)."""
 
-from .matching import Matching, PartMoments, match_shapes
-from .synthesis import ORDERS, BlendResult, BlendSession, contact_gaps, node_contacts
+from ..lazyapi import lazy_api
 
-__all__ = ["ORDERS", "BlendResult", "BlendSession", "Matching", "PartMoments", "contact_gaps", "match_shapes", "node_contacts"]
+# `vizcraft --help` imports this package (for blend.cli): the names load on first use
+# (benchmarks/cli_startup.py)
+__getattr__, __dir__, __all__ = lazy_api(__name__, {
+    "matching": ["Matching", "PartMoments", "match_shapes"],
+    "synthesis": ["ORDERS", "BlendResult", "BlendSession", "contact_gaps", "node_contacts"],
+})

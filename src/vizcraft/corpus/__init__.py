@@ -1,6 +1,10 @@
 """The corpus store (SQLite catalog + per-shape analysis files) and batch analysis."""
 
-from .build import AnalyzeReport, analyze_file, analyze_paths
-from .store import Corpus, CatalogEntry, find_mesh_files, shape_name
+from ..lazyapi import lazy_api
 
-__all__ = ["AnalyzeReport", "CatalogEntry", "Corpus", "analyze_file", "analyze_paths", "find_mesh_files", "shape_name"]
+# `vizcraft --help` imports this package (for corpus.cli): the names load on first use
+# (benchmarks/cli_startup.py)
+__getattr__, __dir__, __all__ = lazy_api(__name__, {
+    "build": ["AnalyzeReport", "analyze_file", "analyze_paths"],
+    "store": ["CatalogEntry", "Corpus", "find_mesh_files", "shape_name"],
+})

@@ -7,13 +7,12 @@ which the project uses only as ground truth: fits on rendered images always use 
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..geometry.camera import PinholeCamera
-from .offscreen import _LOCK, _STATE, begin_pass, get_context
+from .offscreen import begin_pass, context_cache, current_context
 
 __all__ = ["RenderedBody", "render_body", "render_mask", "vertex_normals"]
 
@@ -85,11 +84,10 @@ def _projection(K: np.ndarray, width: int, height: int, near: float, far: float)
 
 
 def _program(ctx):
-    key = ("human_prog", id(ctx), os.getpid())
-    if _STATE.get("human_key") != key:
-        _STATE["human_prog"] = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
-        _STATE["human_key"] = key
-    return _STATE["human_prog"]
+    cache = context_cache()
+    if "human_prog" not in cache:
+        cache["human_prog"] = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+    return cache["human_prog"]
 
 
 _MASK_VS = """
@@ -135,41 +133,38 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
     w, h = camera.width, camera.height
     v = np.ascontiguousarray(vertices, np.float32)
     view, proj = _view_and_projection(camera, np.asarray(vertices, np.float64))
-    with _LOCK:
-        ctx = get_context()
-        with ctx:
-            # per context and process (a forked child never touches its parent's GL objects)
-            key = ("human_mask", id(ctx), os.getpid())
-            cached = _STATE.get("human_mask")
-            if cached is None or cached["key"] != key:
-                cached = _STATE["human_mask"] = {"key": key, "prog": ctx.program(
-                    vertex_shader=_MASK_VS, fragment_shader=_MASK_FS), "faces": None}
-            faces_u32 = np.ascontiguousarray(faces, np.uint32)
-            if cached["faces"] is None or cached["n_vertices"] != len(v) or not (
-                    cached["faces"].shape == faces_u32.shape and np.array_equal(cached["faces"], faces_u32)):
-                cached["faces"] = None          # until the new buffers all exist
-                for name in ("vao", "vbo", "ibo"):
-                    if name in cached:
-                        cached.pop(name).release()
-                cached["ibo"] = ctx.buffer(faces_u32.tobytes())
-                cached["vbo"] = ctx.buffer(reserve=v.nbytes)
-                cached["vao"] = ctx.vertex_array(cached["prog"], [(cached["vbo"], "3f", "in_pos")],
-                                                 index_buffer=cached["ibo"], index_element_size=4)
-                cached["faces"], cached["n_vertices"] = faces_u32.copy(), len(v)
-            prog = cached["prog"]
-            mask_rb = ctx.renderbuffer((w, h), components=1)
-            depth_rb = ctx.depth_renderbuffer((w, h))
-            fbo = ctx.framebuffer(color_attachments=[mask_rb], depth_attachment=depth_rb)
-            try:
-                begin_pass(ctx, fbo, w, h)
-                prog["u_view"].write(view.T.astype(np.float32).tobytes())
-                prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
-                cached["vbo"].write(v.tobytes())
-                cached["vao"].render(ctx.TRIANGLES)
-                raw = fbo.read(viewport=(0, 0, w, h), components=1, alignment=1)
-            finally:
-                for obj in (fbo, mask_rb, depth_rb):
-                    obj.release()
+    with current_context() as ctx:
+        cache = context_cache()     # goes with the context (a forked child gets its own)
+        cached = cache.get("human_mask")
+        if cached is None:
+            cached = cache["human_mask"] = {"prog": ctx.program(
+                vertex_shader=_MASK_VS, fragment_shader=_MASK_FS), "faces": None}
+        faces_u32 = np.ascontiguousarray(faces, np.uint32)
+        if cached["faces"] is None or cached["n_vertices"] != len(v) or not (
+                cached["faces"].shape == faces_u32.shape and np.array_equal(cached["faces"], faces_u32)):
+            cached["faces"] = None          # until the new buffers all exist
+            for name in ("vao", "vbo", "ibo"):
+                if name in cached:
+                    cached.pop(name).release()
+            cached["ibo"] = ctx.buffer(faces_u32.tobytes())
+            cached["vbo"] = ctx.buffer(reserve=v.nbytes)
+            cached["vao"] = ctx.vertex_array(cached["prog"], [(cached["vbo"], "3f", "in_pos")],
+                                             index_buffer=cached["ibo"], index_element_size=4)
+            cached["faces"], cached["n_vertices"] = faces_u32.copy(), len(v)
+        prog = cached["prog"]
+        mask_rb = ctx.renderbuffer((w, h), components=1)
+        depth_rb = ctx.depth_renderbuffer((w, h))
+        fbo = ctx.framebuffer(color_attachments=[mask_rb], depth_attachment=depth_rb)
+        try:
+            begin_pass(ctx, fbo, w, h)
+            prog["u_view"].write(view.T.astype(np.float32).tobytes())
+            prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
+            cached["vbo"].write(v.tobytes())
+            cached["vao"].render(ctx.TRIANGLES)
+            raw = fbo.read(viewport=(0, 0, w, h), components=1, alignment=1)
+        finally:
+            for obj in (fbo, mask_rb, depth_rb):
+                obj.release()
     return np.frombuffer(raw, np.uint8).reshape(h, w)[::-1] > 127
 
 
@@ -189,37 +184,35 @@ def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,
     view, proj = _view_and_projection(camera, v)
     normals = vertex_normals(v, f.astype(np.int64)) if normals is None else np.asarray(normals)
     data = np.hstack([v, normals, np.clip(colors, 0, 1)]).astype(np.float32)
-    with _LOCK:
-        ctx = get_context()
-        with ctx:
-            prog = _program(ctx)
-            samples = min(int(samples), int(ctx.max_samples)) if samples > 1 else 0
-            color_rb = ctx.renderbuffer((w, h), components=4, samples=samples)
-            depth_rb = ctx.depth_renderbuffer((w, h), samples=samples)
-            fbo = ctx.framebuffer(color_attachments=[color_rb], depth_attachment=depth_rb)
-            resources = [fbo, color_rb, depth_rb]
-            try:
-                if samples:
-                    out_rb = ctx.renderbuffer((w, h), components=4)
-                    out = ctx.framebuffer(color_attachments=[out_rb])
-                    resources += [out, out_rb]
-                else:
-                    out = fbo
-                begin_pass(ctx, fbo, w, h)
-                prog["u_view"].write(view.T.astype(np.float32).tobytes())
-                prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
-                vbo = ctx.buffer(data.tobytes())
-                ibo = ctx.buffer(f.tobytes())
-                vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")],
-                                       index_buffer=ibo, index_element_size=4)
-                resources += [vbo, ibo, vao]
-                vao.render(ctx.TRIANGLES)
-                if out is not fbo:
-                    ctx.copy_framebuffer(out, fbo)
-                raw = out.read(viewport=(0, 0, w, h), components=4, alignment=1)
-            finally:
-                for obj in resources:
-                    obj.release()
+    with current_context() as ctx:
+        prog = _program(ctx)
+        samples = min(int(samples), int(ctx.max_samples)) if samples > 1 else 0
+        color_rb = ctx.renderbuffer((w, h), components=4, samples=samples)
+        depth_rb = ctx.depth_renderbuffer((w, h), samples=samples)
+        fbo = ctx.framebuffer(color_attachments=[color_rb], depth_attachment=depth_rb)
+        resources = [fbo, color_rb, depth_rb]
+        try:
+            if samples:
+                out_rb = ctx.renderbuffer((w, h), components=4)
+                out = ctx.framebuffer(color_attachments=[out_rb])
+                resources += [out, out_rb]
+            else:
+                out = fbo
+            begin_pass(ctx, fbo, w, h)
+            prog["u_view"].write(view.T.astype(np.float32).tobytes())
+            prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
+            vbo = ctx.buffer(data.tobytes())
+            ibo = ctx.buffer(f.tobytes())
+            vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")],
+                                   index_buffer=ibo, index_element_size=4)
+            resources += [vbo, ibo, vao]
+            vao.render(ctx.TRIANGLES)
+            if out is not fbo:
+                ctx.copy_framebuffer(out, fbo)
+            raw = out.read(viewport=(0, 0, w, h), components=4, alignment=1)
+        finally:
+            for obj in resources:
+                obj.release()
     rgba = np.frombuffer(raw, np.uint8).reshape(h, w, 4)[::-1].astype(np.float32) / 255.0
     alpha = rgba[..., 3:4]
     if background is None:
