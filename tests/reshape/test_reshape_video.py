@@ -208,8 +208,8 @@ def test_a_resumed_track_reuses_the_detections(clip_file, tmp_path, monkeypatch)
         track_video(src, range(4, 8), out, shape_frames=2, save_every=1, progress=interrupt_at(2))
     assert detections_path(out).exists()
     calls = []
-    real = track_module.detect_person
-    monkeypatch.setattr(track_module, "detect_person", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = track_module.observe_person
+    monkeypatch.setattr(track_module, "observe_person", lambda *a, **k: calls.append(1) or real(*a, **k))
     t = track_video(src, range(4, 8), out, shape_frames=2, save_every=1)
     assert calls == [] and t.done == 4
     # the same track as the run that was never stopped, the empty frame's reason included
