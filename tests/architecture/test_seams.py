@@ -19,42 +19,47 @@ from vizcraft.synthetic.humans import make_synthetic_clip
 from vizcraft.video import SOURCE_TYPES, FrameSource, VideoInfo, source_type
 
 
-class MemoryClip(FrameSource):
-    """A toy source: frames held in memory, opened from a ``("memory", frames)`` tuple."""
+def _memory_clip_class():
+    """A toy source: frames held in memory, opened from a ``("memory", frames)`` tuple. Made
+    inside the test: defining the class enters it in the process-wide table."""
 
-    kind = "memory"
+    class MemoryClip(FrameSource):
+        kind = "memory"
 
-    @classmethod
-    def matches(cls, location) -> bool:
-        return isinstance(location, tuple) and len(location) == 2 and location[0] == "memory"
+        @classmethod
+        def matches(cls, location) -> bool:
+            return isinstance(location, tuple) and len(location) == 2 and location[0] == "memory"
 
-    def __init__(self, location):
-        self.images = [np.asarray(f, np.uint8) for f in location[1]]
-        h, w = self.images[0].shape[:2]
-        self.path = Path("memory-clip")
-        self.info = VideoInfo(self.path, Fraction(12), w, h, len(self.images), False, "memory")
+        def __init__(self, location):
+            self.images = [np.asarray(f, np.uint8) for f in location[1]]
+            h, w = self.images[0].shape[:2]
+            self.path = Path("memory-clip")
+            self.info = VideoInfo(self.path, Fraction(12), w, h, len(self.images), False, "memory")
 
-    @property
-    def key(self) -> list:
-        return [hashlib.sha256(b"".join(f.tobytes() for f in self.images)).hexdigest()]
+        @property
+        def key(self) -> list:
+            return [hashlib.sha256(b"".join(f.tobytes() for f in self.images)).hexdigest()]
 
-    def frames(self, indices=None):
-        for i in self._wanted(indices, len(self)):
-            yield i, self.images[i]
+        def frames(self, indices=None):
+            for i in self._wanted(indices, len(self)):
+                yield i, self.images[i]
+
+    return MemoryClip
 
 
 @pytest.fixture
-def memory_source_registered():
-    yield
-    SOURCE_TYPES.remove(MemoryClip)
+def memory_clip_class():
+    cls = _memory_clip_class()
+    yield cls
+    SOURCE_TYPES.remove(cls)
 
 
-def test_a_new_frame_source_is_one_class_and_runs_tracking_and_reshaping(memory_source_registered, tmp_path):
+def test_a_new_frame_source_is_one_class_and_runs_tracking_and_reshaping(memory_clip_class, tmp_path):
     clip = make_synthetic_clip(n_frames=3, width=240, height=300)
     location = ("memory", clip.frames)
-    assert source_type(location) is MemoryClip and source_type("a.mp4").kind == "video"
+    assert source_type(location) is memory_clip_class and source_type("a.mp4").kind == "video"
     source = FrameSource(location)               # chosen from the table, like a file or a folder
-    assert isinstance(source, MemoryClip) and len(source) == 3
+    assert isinstance(source, memory_clip_class) and len(source) == 3
 
     track = track_video(source, output=tmp_path / "t.npz", shape_frames=2)
     assert track.ok.all() and Track.load(tmp_path / "t.npz").source == "memory-clip"

@@ -137,7 +137,10 @@ def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_
         page.goto(app.url)
         blend = app.blend
         _wait(lambda: blend.result is not None, 120, "the first blend")
-        page.get_by_text("matched nodes from").wait_for(timeout=30000)
+        assert "matched nodes from" in blend.status.content       # the page is ready, server side
+        # ... and the browser shows it: up to 90 s, as for the reshape page (a loaded run
+        # waits on the browser, the server side long ready)
+        page.get_by_text("matched nodes from").wait_for(timeout=90000)
         assert not blend.error.visible
         shot_half = page.locator("canvas").first.screenshot()
         at_half = blend.selection.copy()

@@ -10,7 +10,7 @@ Tracking, reshaping, the multi-view rig and the UI take any source.
 every subclass that names a ``kind`` enters itself (the first whose :meth:`~FrameSource.matches`
 accepts the location wins)::
 
-    >>> [t.kind for t in SOURCE_TYPES]
+    >>> [t.kind for t in SOURCE_TYPES[:2]]          # the built-in kinds
     ['images', 'video']
     >>> source_type("clip.mpg").kind, source_type("photo.jpg") is None
     ('video', True)
