@@ -16,14 +16,14 @@ from vizcraft.cli import app
 from vizcraft.synthetic.humans import make_synthetic_photo, pose_body
 from vizcraft.render.human import render_body
 from vizcraft.reshape.photo import feet_aligned, reshape_photo
-from vizcraft.reshape.warp import (KINDS, MIN_JACOBIAN, backward_map, map_jacobian_det, mls_deform, unfold,
+from vizcraft.reshape.warp import (MIN_JACOBIAN, MLS_KINDS, backward_map, map_jacobian_det, mls_deform, unfold,
                                    warp_image)
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 
 
 # -- MLS ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", MLS_KINDS)
 def test_mls_interpolates_controls(kind):
     rng = np.random.default_rng(0)
     p = rng.uniform(0, 500, (30, 2))
@@ -54,7 +54,7 @@ def test_identity_warp_leaves_the_image_unchanged():
     img = rng.integers(0, 256, (300, 420, 3), dtype=np.uint8)
     pts = rng.uniform(50, 250, (80, 2))
     anchors = rng.uniform(0, 300, (20, 2))
-    for kind in KINDS:
+    for kind in MLS_KINDS:
         assert np.array_equal(warp_image(img, pts, pts, kind, anchors=anchors), img)
 
 

@@ -183,7 +183,7 @@ def reshape(
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
     keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's; videos: one image entry per frame, id = frame number; multi-view: a folder with one <camera>.json per camera)."),
-    kind: str = typer.Option("affine", help="MLS transform: affine (thesis), similarity or rigid."),
+    kind: str = typer.Option("affine", help="Warp: MLS affine (thesis), similarity or rigid, or lines (background lines kept straight, the person layered over a filled background; photos)."),
     anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
     debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
     track: Optional[Path] = typer.Option(None, "--track", help="Videos: a track from `vizcraft track` (default: OUT.track.npz, made when missing)."),

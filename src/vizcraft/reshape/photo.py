@@ -26,7 +26,8 @@ from ..fileio import atomic_write_bytes
 from ..render.human import vertex_normals
 from ..render.sheet import save_png
 from .controls import contour_vertices, control_vertices
-from .warp import backward_map
+from . import line_warp as _line_warp
+from .warp import KINDS, backward_map
 
 __all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",
            "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug"]
@@ -262,11 +263,16 @@ class PreparedWarp:
     """
 
     def __init__(self, fit: BodyFit, mask: np.ndarray | None = None, kind: str = "affine",
-                 anchors: bool = True):
-        self.fit, self.kind = fit, kind
+                 anchors: bool = True, background: np.ndarray | None = None):
+        if kind not in KINDS:
+            raise ValueError(f"unknown warp kind {kind!r}; choose from {KINDS}")
+        self.fit, self.kind, self.background = fit, kind, background
         outline_mask = mask if mask is not None else fit.silhouette()
+        self.outline_mask = outline_mask
         self.controls = PersonControls(fit, mask=mask)
-        if anchors:
+        if kind == "lines":         # the mesh warp holds the background itself
+            self.anchors, self.falloff = np.zeros((0, 2)), None
+        elif anchors:
             dist = outside_distance(outline_mask, DISTANCE_REACH * fit.height_px)
             self.anchors = background_anchors(outline_mask, fit.height_px, dist=dist)
             self.falloff = background_falloff(outline_mask, fit.height_px, dist=dist)
@@ -275,15 +281,23 @@ class PreparedWarp:
 
     def warp(self, image: np.ndarray, edited_coefficients: np.ndarray) -> PersonWarp:
         src, dst = self.controls.source, self.controls.targets(edited_coefficients)
+        if self.kind == "lines":
+            lw = _line_warp.line_warp(image, src, dst, self.outline_mask, self.fit.height_px, background=self.background)
+            return PersonWarp(lw.image, lw.maps, src, dst, self.anchors)
         out, maps = apply_warp(image, src, dst, self.kind, self.anchors, falloff=self.falloff)
         return PersonWarp(out, maps, src, dst, self.anchors)
 
 
 def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray,
-                mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True) -> PersonWarp:
+                mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True,
+                background: np.ndarray | None = None) -> PersonWarp:
     """Warp the fitted person in ``image`` into the edited shape (same pose). ``mask``: the
-    person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff."""
-    return PreparedWarp(fit, mask, kind, anchors).warp(image, edited_coefficients)
+    person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff.
+    ``kind``: one of :data:`~vizcraft.reshape.warp.KINDS` - an MLS transform, or ``"lines"``
+    (:func:`~vizcraft.reshape.line_warp.line_warp`: background lines kept straight, the
+    person layered over the unmoved background, what a slimmer person uncovers filled from
+    ``background`` (H, W, 3), a clean plate, when given, else inpainted)."""
+    return PreparedWarp(fit, mask, kind, anchors, background).warp(image, edited_coefficients)
 
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:

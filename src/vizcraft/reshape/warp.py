@@ -32,9 +32,12 @@ import cv2
 import numpy as np
 
 __all__ = ["mls_deform", "warp_image", "border_points", "backward_map", "map_jacobian_det", "unfold",
-           "KINDS", "MLS_ALPHA", "MIN_JACOBIAN"]
+           "KINDS", "MLS_KINDS", "MLS_ALPHA", "MIN_JACOBIAN"]
 
-KINDS = ("affine", "similarity", "rigid")
+# The photo warp's kinds: the MLS transforms of this module, and "lines", the line-preserving
+# layered mesh warp of :mod:`vizcraft.reshape.line_warp` (which takes the same controls).
+MLS_KINDS = ("affine", "similarity", "rigid")
+KINDS = MLS_KINDS + ("lines",)
 MLS_ALPHA = 1.5
 # The least local area ratio (input / output) that :func:`backward_map` allows its map. Below
 # it the output repeats (below 0: mirrors) a sliver of the input: a ghost of a leg between the
@@ -52,8 +55,8 @@ def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str =
     Vectorised over all points at once (float32; memory ~ 4 N C floats). A point on a control
     maps exactly onto its target, and one within :data:`NEAR_CONTROL` of it moves with it.
     """
-    if kind not in KINDS:
-        raise ValueError(f"unknown MLS kind {kind!r}; choose from {KINDS}")
+    if kind not in MLS_KINDS:
+        raise ValueError(f"unknown MLS kind {kind!r}; choose from {MLS_KINDS}")
     v = np.asarray(points, np.float64).reshape(-1, 2)
     p = np.asarray(src, np.float64).reshape(-1, 2)
     q = np.asarray(dst, np.float64).reshape(-1, 2)

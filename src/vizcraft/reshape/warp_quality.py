@@ -1,7 +1,9 @@
 """Measures of a warp's and a track's quality (the spec's judging of 4.4.2): how much of
 the gap to the truly edited body a warp closes (:func:`warp_closure`), how well a track
 fits a clip of known truth (:func:`track_accuracy`), how straight the background's straight
-lines stay, and how steadily the edit is applied from frame to frame.
+lines stay (:func:`line_deviation` from the maps beyond a margin; :func:`segment_straightness`
+from the output image, right up to the person), how well uncovered background is filled
+(:func:`fill_error`), and how steadily the edit is applied from frame to frame.
 
 Both work on the backward maps ``(map_x, map_y)`` (H, W) float32 that
 :func:`~vizcraft.reshape.warp.backward_map` and the photo warp return: output pixel
@@ -26,7 +28,8 @@ from ..geometry.camera import PinholeCamera
 from ..render.human import render_body
 from .photo import feet_aligned, warp_person
 
-__all__ = ["warp_closure", "track_accuracy", "line_deviation", "mean_displacement", "edit_flicker"]
+__all__ = ["warp_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
+           "mean_displacement", "edit_flicker"]
 
 
 def _crossings(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +76,93 @@ def line_deviation(map_x: np.ndarray, map_y: np.ndarray, keep_out: np.ndarray, s
     return worst
 
 
+def _grey(image: np.ndarray) -> np.ndarray:
+    return (image.astype(np.float32).mean(-1) if image.ndim == 3 else image.astype(np.float32))
+
+
+def segment_straightness(output: np.ndarray, truth: np.ndarray, segments: np.ndarray, keep_out: np.ndarray,
+                         clearance: float = 2.0, step: float = 2.0, half: float = 6.0,
+                         search: float = 4.0, min_contrast: float = 3.0) -> list[dict]:
+    """How straight each known background segment looks in ``output``, right up to the person.
+
+    ``output`` and ``truth`` (H, W[, 3]): the warped image and the true background (the same
+    scene without the person); ``segments`` (L, 4) the true straight structures ``x1, y1,
+    x2, y2`` (e.g. :func:`vizcraft.synthetic.humans.room_lines`); ``keep_out`` (H, W) bool:
+    the edited person as the output shows them. Every ``step`` px along a segment the output's
+    grey profile across it (``half`` px either side) is aligned with the truth's, to a tenth
+    of a pixel within ``search`` px: the segment's apparent offset there. Profiles that come
+    within ``clearance`` px of ``keep_out``, leave the image or cross no structure (contrast
+    below ``min_contrast`` grey levels) are not used, so the measure reaches to ``clearance``
+    px from the person's outline (and a line the person cuts is measured on both sides).
+
+    Per segment (with at least 3 profiles): ``deviation`` (px), the largest distance of the
+    offsets from their least-squares line; ``slope_deg``, that line's angle to the true one;
+    ``profiles``, how many were used; ``nearest`` (px), the least distance of a used
+    profile from the person. An unmoved background gives 0 and 0.
+    """
+    h, w = keep_out.shape
+    out_g, true_g = _grey(output), _grey(truth)
+    r = int(np.ceil(clearance))
+    grown = cv2.dilate(keep_out.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+    dist = cv2.distanceTransform((~keep_out).astype(np.uint8), cv2.DIST_L2, 5)
+    u = np.arange(-half, half + 1e-6, 0.5)                               # output profile offsets
+    fine = np.arange(-half - search, half + search + 1e-6, 0.1)          # truth profile offsets
+    shifts = np.arange(-search, search + 1e-6, 0.1)
+    idx = np.rint((u[None, :] - shifts[:, None] - fine[0]) / 0.1).astype(int)      # (K, U)
+    results = []
+    for x_a, y_a, x_b, y_b in np.asarray(segments, np.float64).reshape(-1, 4):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        n = np.array([-d[1], d[0]])
+        t = np.arange(0.0, length + 1e-6, step)
+        centre = np.c_[x_a + t * d[0], y_a + t * d[1]]
+        pts = centre[:, None, :] + u[None, :, None] * n                 # (T, U, 2)
+        ok = ((pts[..., 0] >= 0) & (pts[..., 0] <= w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= h - 1)).all(1)
+        xi = np.clip(np.rint(pts[..., 0]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(pts[..., 1]).astype(int), 0, h - 1)
+        ok &= ~grown[yi, xi].any(1)
+        if ok.sum() < 3:
+            results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(ok.sum()),
+                            "deviation": None, "slope_deg": None, "nearest": None})
+            continue
+        t, centre, pts = t[ok], centre[ok], pts[ok]
+        tp = centre[:, None, :] + fine[None, :, None] * n
+        o_prof = cv2.remap(out_g, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR)
+        t_prof = cv2.remap(true_g, tp[..., 0].astype(np.float32), tp[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        contrast = t_prof[:, idx[len(shifts) // 2]].std(1) >= min_contrast
+        ssd = ((o_prof[:, None, :] - t_prof[:, idx]) ** 2).sum(-1)                # (T, K)
+        k = np.clip(np.argmin(ssd, 1), 1, len(shifts) - 2)
+        rows = np.arange(len(k))
+        a, b, c = ssd[rows, k - 1], ssd[rows, k], ssd[rows, k + 1]
+        off = shifts[k] + 0.1 * 0.5 * (a - c) / np.where(np.abs(a - 2 * b + c) > 1e-9, a - 2 * b + c, np.inf)
+        used = contrast
+        if used.sum() < 3:
+            results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(used.sum()),
+                            "deviation": None, "slope_deg": None, "nearest": None})
+            continue
+        A = np.c_[t[used], np.ones(used.sum())]
+        coef, *_ = np.linalg.lstsq(A, off[used], rcond=None)
+        near = dist[np.clip(np.rint(pts[used][..., 1]).astype(int), 0, h - 1),
+                    np.clip(np.rint(pts[used][..., 0]).astype(int), 0, w - 1)].min()
+        results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(used.sum()),
+                        "deviation": float(np.abs(off[used] - A @ coef).max()),
+                        "slope_deg": float(np.degrees(np.arctan(coef[0]))), "nearest": float(near)})
+    return results
+
+
+def fill_error(output: np.ndarray, truth: np.ndarray, region: np.ndarray) -> float:
+    """Mean absolute grey-level difference between ``output`` and the true background
+    ``truth`` (H, W[, 3]) over ``region`` (H, W) bool, e.g. what a slimmer person uncovers
+    (0 when the region is empty)."""
+    if not region.any():
+        return 0.0
+    return float(np.abs(_grey(output) - _grey(truth))[region].mean())
+
+
 def mean_displacement(map_x: np.ndarray, map_y: np.ndarray, region: np.ndarray) -> float:
     """Mean length (px) of the warp's displacement over the pixels of ``region`` (H, W) bool."""
     h, w = map_x.shape
@@ -94,19 +184,20 @@ def edit_flicker(per_frame: np.ndarray) -> float:
 
 
 def warp_closure(body: Body, edited: Body, rotvecs, translation, camera: PinholeCamera, image: np.ndarray,
-                 mask: np.ndarray, fit, fitted_coefficients: np.ndarray, fit_mask: np.ndarray | None = None) -> float:
+                 mask: np.ndarray, fit, fitted_coefficients: np.ndarray, fit_mask: np.ndarray | None = None,
+                 kind: str = "affine") -> float:
     """How much of the gap to the truly edited body the warp closes, in one view.
 
     The gap is the symmetric difference between the person's true silhouette ``mask`` and the
     rendered silhouette of ``edited`` in the same pose (``rotvecs``, ``translation``, feet
     kept). ``image`` is warped by the tracked ``fit`` towards ``fitted_coefficients`` (with
-    the tracker's ``fit_mask``); the result is 1 - (gap after) / (gap before): 1 when the
+    the tracker's ``fit_mask``, by the warp ``kind``); the result is 1 - (gap after) / (gap before): 1 when the
     warped person lands exactly on the edited body.
     """
     v_src, _ = pose_body(body, rotvecs, translation)
     v_dst = feet_aligned(v_src, pose_body(edited, rotvecs, translation)[0])
     target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5), camera, image).mask
-    maps = warp_person(image, fit, fitted_coefficients, fit_mask).maps
+    maps = warp_person(image, fit, fitted_coefficients, fit_mask, kind).maps
     warped = cv2.remap(mask.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
     return 1 - float((warped ^ target).sum()) / max(1, int((mask ^ target).sum()))
 

@@ -1,0 +1,519 @@
+"""Line-preserving, layered reshaping of a person in a photo (issue #26).
+
+The moving-least-squares warp (:mod:`vizcraft.reshape.warp`) moves the background with the
+body, so a door frame beside an arm waves and a skirting board beside the feet bends. Here:
+
+1. :func:`detect_lines` finds the background's straight structures (OpenCV's line segment
+   detector) outside the person.
+2. :func:`mesh_warp` solves a content-preserving mesh warp (Liu et al. 2009): a grid over
+   the image whose vertices near the person are unknowns of one sparse least-squares problem
+   - the body's control displacements as data terms, a similarity term per grid triangle,
+   and for every detected line that crosses the person's band a term that keeps each of its
+   points on the line's original geometric line (so it may slide along itself, never bend or
+   tilt). Vertices beyond the band and on the image border stay fixed.
+3. :func:`composite_layers` lays the warped person (and a thin margin of warped background,
+   whose lines stay on their original lines) over a background that does not move; where the
+   slimmer person uncovers background it is filled - from a clean plate when the user has one,
+   otherwise by inpainting that first continues each background line across the hole along
+   its direction and fills the rest with OpenCV's Telea inpainting.
+
+All coordinates are pixels, x right and y down; backward maps ``(map_x, map_y)`` (H, W)
+float32 say which input pixel each output pixel shows, as everywhere in :mod:`reshape`.
+
+Example
+-------
+>>> img = np.full((120, 160, 3), 200, np.uint8); img[:, 40] = 60          # a vertical line
+>>> mask = np.zeros((120, 160), bool); mask[30:90, 70:90] = True          # the "person"
+>>> lines = detect_lines(img, mask)
+>>> src = np.array([[70.0, 60.0], [89.0, 60.0]]); dst = src + [[-6, 0], [6, 0]]
+>>> map_x, map_y = mesh_warp(img.shape[:2], src, dst, lines, cv2.dilate(mask.astype(np.uint8), np.ones((41, 41))) > 0)
+>>> bool(np.abs(map_x[:, 40] - 40).max() < 0.2)                           # the line stays put
+True
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
+
+__all__ = ["detect_lines", "mesh_warp", "mesh_grid_step", "invert_forward", "composite_layers",
+           "fill_background", "LineWarp", "line_warp"]
+
+# Term weights of :func:`mesh_warp`, relative to the data terms (one per control and axis).
+# Line points outweigh the controls so that where the two meet in one grid cell the line
+# wins (the person's outline then lands a fraction of a pixel off; a line bent by a pixel is
+# what the user notices); the similarity term keeps the grid's cells similar in shape.
+LINE_WEIGHT = 8.0
+SIMILARITY_WEIGHT = 0.6
+
+
+def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_length: float | None = None,
+                 box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """(L, 4) float32 segments ``x1, y1, x2, y2`` (pixels) of the straight structures in
+    ``image`` (H, W[, 3]) uint8 outside ``exclude_mask`` (H, W) bool (the person and a few
+    pixels around them: their outline is no background line).
+
+    OpenCV's line segment detector (LSD) on the grey image (within ``box`` = x0, y0, x1, y1
+    when given, for speed: only lines near the person matter to the warp); each segment is
+    cut where it enters the excluded region and pieces shorter than ``min_length`` (default
+    2 % of the image's smaller side, at least 12 px) are dropped. No lines: shape (0, 4).
+    """
+    h, w = image.shape[:2]
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else np.asarray(image, np.uint8)
+    x0, y0, x1, y1 = (0, 0, w, h) if box is None else (max(0, box[0]), max(0, box[1]), min(w, box[2]), min(h, box[3]))
+    min_length = max(12.0, 0.02 * min(h, w)) if min_length is None else float(min_length)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return np.zeros((0, 4), np.float32)
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(np.ascontiguousarray(grey[y0:y1, x0:x1]))[0]
+    if found is None:
+        return np.zeros((0, 4), np.float32)
+    segs = found.reshape(-1, 4).astype(np.float64) + [x0, y0, x0, y0]
+    length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    segs = segs[length >= min_length]
+    if exclude_mask is None or not exclude_mask.any():
+        return segs.astype(np.float32)
+    out = []
+    for x_a, y_a, x_b, y_b in segs:
+        n = int(np.ceil(np.hypot(x_b - x_a, y_b - y_a))) + 1
+        t = np.linspace(0.0, 1.0, n)
+        xs, ys = x_a + t * (x_b - x_a), y_a + t * (y_b - y_a)
+        free = ~exclude_mask[np.clip(np.round(ys).astype(int), 0, h - 1), np.clip(np.round(xs).astype(int), 0, w - 1)]
+        # runs of free samples: each becomes one segment
+        edges = np.diff(np.r_[0, free.astype(np.int8), 0])
+        for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
+            if (t[e] - t[s]) * (n - 1) >= min_length:
+                out.append((xs[s], ys[s], xs[e], ys[e]))
+    return np.array(out, np.float32).reshape(-1, 4)
+
+
+def mesh_grid_step(width: int, height: int) -> int:
+    """The grid spacing (px) of :func:`mesh_warp` for an image of this size: about 6000
+    cells whatever the size (8 px at 640 x 800, 19 px at 1920 x 1080)."""
+    return max(6, int(round(np.sqrt(width * height / 6000.0))))
+
+
+def _bilinear(points: np.ndarray, sx: float, sy: float, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex ids (N, 4) and bilinear weights (N, 4) of ``points`` (N, 2) on a grid of
+    ``nx`` x ``ny`` vertices ``sx`` x ``sy`` px apart."""
+    gx = np.clip(points[:, 0] / sx, 0, nx - 1 - 1e-6)
+    gy = np.clip(points[:, 1] / sy, 0, ny - 1 - 1e-6)
+    i, j = np.floor(gx).astype(int), np.floor(gy).astype(int)
+    fx, fy = gx - i, gy - j
+    ids = np.stack([j * nx + i, j * nx + i + 1, (j + 1) * nx + i, (j + 1) * nx + i + 1], 1)
+    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
+    return ids, wts
+
+
+def _line_points(lines: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 2) every ``spacing`` px along each segment of ``lines`` (L, 4), and their
+    segments' unit normals (N, 2)."""
+    pts, normals = [], []
+    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        t = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / spacing)) + 1))
+        pts.append(np.c_[x_a + t * d[0], y_a + t * d[1]])
+        normals.append(np.tile([-d[1] / length, d[0] / length], (len(t), 1)))
+    if not pts:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(pts), np.concatenate(normals)
+
+
+def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.ndarray, lines: np.ndarray,
+              band_mask: np.ndarray, grid: int | None = None, covered_margin: float = 2.0
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Backward maps ``(map_x, map_y)`` (H, W) float32 of the line-preserving mesh warp that
+    moves ``src_points`` (C, 2) to ``dst_points`` (C, 2), pixels.
+
+    ``shape``: (H, W). ``lines`` (L, 4): background segments (:func:`detect_lines`); each
+    point of a segment within the band stays on the segment's original (infinite) line, so
+    lines keep their place, straightness and slope and may only slide along themselves.
+    ``band_mask`` (H, W) bool: where the warp may move the image (the person and a margin);
+    grid vertices whose cells do not touch it, and those on the image border, stay fixed.
+    ``grid``: vertex spacing in px (default :func:`mesh_grid_step`). A line point that the
+    edited person will cover - within ``covered_margin`` px plus the outward displacement of
+    the nearest control from that control - is not constrained: the person hides it, and
+    holding it would hold the person's outline back. (A line point in a control's cell still
+    fights the control: on the tiled wall the grout lines cut the share of the gap to the
+    edited body closed from MLS's 0.74-0.82 to 0.59-0.67; a margin of one cell raises it to
+    0.65-0.76 but lets the room's skirting board bend by 0.7 px.)
+
+    The forward mesh (where each input grid vertex goes) is solved as one sparse linear
+    least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``) and inverted
+    into backward maps by :func:`invert_forward`. Nothing to move (no controls, an empty band)
+    gives the identity.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    ident_x, ident_y = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    src = np.asarray(src_points, np.float64).reshape(-1, 2)
+    dst = np.asarray(dst_points, np.float64).reshape(-1, 2)
+    if len(src) != len(dst):
+        raise ValueError(f"src_points and dst_points must have the same length ({len(src)} != {len(dst)})")
+    if band_mask.shape != (h, w):
+        raise ValueError(f"band_mask is {band_mask.shape}, the image {(h, w)}")
+    inside = (src[:, 0] >= 0) & (src[:, 0] <= w - 1) & (src[:, 1] >= 0) & (src[:, 1] <= h - 1)
+    src, dst = src[inside], dst[inside]
+    if not len(src) or not band_mask.any() or np.abs(dst - src).max() < 1e-6:
+        return ident_x, ident_y
+    step = grid or mesh_grid_step(w, h)
+    nx, ny = max(2, int(np.ceil((w - 1) / step)) + 1), max(2, int(np.ceil((h - 1) / step)) + 1)
+    sx, sy = (w - 1) / (nx - 1), (h - 1) / (ny - 1)
+    gx, gy = np.meshgrid(np.arange(nx) * sx, np.arange(ny) * sy)
+    rest = np.stack([gx.ravel(), gy.ravel()], 1)                     # (V, 2) rest positions
+
+    # free vertices: corners of cells that touch the band (the controls' cells included)
+    cells = np.zeros((ny - 1, nx - 1), bool)
+    ys, xs = np.nonzero(band_mask)
+    cells[np.minimum((ys / sy).astype(int), ny - 2), np.minimum((xs / sx).astype(int), nx - 2)] = True
+    ci, _ = _bilinear(np.r_[src, dst], sx, sy, nx, ny)
+    cells.ravel()[np.unique(ci[:, 0] - ci[:, 0] // nx)] = True       # the cell of vertex id k is k - row
+    free = np.zeros((ny, nx), bool)
+    for dj in (0, 1):
+        for di in (0, 1):
+            free[dj:dj + ny - 1, di:di + nx - 1] |= cells
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False      # the border stays put
+    free = free.ravel()
+    if not free.any():
+        return ident_x, ident_y
+    col = np.full(len(free), -1)
+    col[free] = np.arange(free.sum())
+    n_unknown = 2 * int(free.sum())
+
+    rows, cols, vals, rhs = [], [], [], []
+    n_rows = [0]
+
+    def add(vertex_ids, coef_x, coef_y, target, weight):
+        """Rows sum_k (coef_x[:, k] x_k + coef_y[:, k] y_k) = target, one per row of the (R, K)
+        arrays; fixed vertices (at rest) move to the right-hand side."""
+        r = n_rows[0] + np.arange(len(target))
+        t = np.asarray(target, np.float64).copy()
+        for coef, axis in ((coef_x, 0), (coef_y, 1)):
+            if coef is None:
+                continue
+            c = col[vertex_ids]
+            fixed = c < 0
+            t -= (coef * np.where(fixed, rest[vertex_ids, axis], 0.0)).sum(1)
+            keep = ~fixed & (coef != 0)
+            rr = np.broadcast_to(r[:, None], c.shape)[keep]
+            rows.append(rr)
+            cols.append(2 * c[keep] + axis)
+            vals.append(weight * coef[keep])
+        rhs.append(weight * t)
+        n_rows[0] += len(target)
+
+    # data: the controls' forward displacements
+    ids, wts = _bilinear(src, sx, sy, nx, ny)
+    add(ids, wts, None, dst[:, 0], 1.0)
+    add(ids, None, wts, dst[:, 1], 1.0)
+
+    # similarity: in each triangle of each cell touching a free vertex, the leg v from corner o
+    # stays the same rotation and scaling of the leg u as at rest: V_v - V_o = a (V_u - V_o) + b R (V_u - V_o)
+    cj, cii = np.nonzero(free.reshape(ny, nx)[:-1, :-1] | free.reshape(ny, nx)[1:, 1:]
+                         | free.reshape(ny, nx)[:-1, 1:] | free.reshape(ny, nx)[1:, :-1])
+    a_, b_ = cj * nx + cii, cj * nx + cii + 1
+    c_, d_ = (cj + 1) * nx + cii, (cj + 1) * nx + cii + 1
+    for o, u, v in ((a_, b_, c_), (b_, d_, a_), (d_, c_, b_), (c_, a_, d_)):
+        lu, lv = rest[u] - rest[o], rest[v] - rest[o]
+        n2 = (lu ** 2).sum(1)
+        a = (lu * lv).sum(1) / n2
+        b = (lu[:, 0] * lv[:, 1] - lu[:, 1] * lv[:, 0]) / n2
+        one = np.ones_like(a)
+        vid = np.stack([v, o, u], 1)
+        # x: V_v.x - V_o.x - a (V_u.x - V_o.x) + b (V_u.y - V_o.y) = 0   (R (x, y) = (-y, x))
+        add(vid, np.stack([one, a - 1, -a], 1), np.stack([0 * one, b, -b], 1), np.zeros(len(a)), SIMILARITY_WEIGHT)
+        # y: V_v.y - V_o.y - a (V_u.y - V_o.y) - b (V_u.x - V_o.x) = 0
+        add(vid, np.stack([0 * one, -b, b], 1), np.stack([one, a - 1, -a], 1), np.zeros(len(a)), SIMILARITY_WEIGHT)
+
+    # lines: each point within the free region stays on its line (n . V(p) = n . p)
+    pts, normals = _line_points(lines, 0.5 * min(sx, sy))
+    if len(pts):
+        ids, wts = _bilinear(pts, sx, sy, nx, ny)
+        keep = free[ids].any(1)
+        d, k = cKDTree(src).query(pts)
+        outward = ((dst[k] - src[k]) * (pts - src[k])).sum(1) / np.maximum(d, 1e-9)
+        keep &= d > np.maximum(outward, 0.0) + covered_margin
+        if keep.any():
+            n = normals[keep]
+            add(ids[keep], wts[keep] * n[:, :1], wts[keep] * n[:, 1:], (n * pts[keep]).sum(1), LINE_WEIGHT)
+
+    # a faint pull to rest: a free vertex that nothing else constrains stays put
+    fv = np.flatnonzero(free)[:, None]
+    add(fv, np.ones((len(fv), 1)), None, rest[fv[:, 0], 0], 1e-3)
+    add(fv, None, np.ones((len(fv), 1)), rest[fv[:, 0], 1], 1e-3)
+
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n_rows[0], n_unknown))
+    b = np.concatenate(rhs)
+    sol = spsolve((A.T @ A).tocsc(), A.T @ b)
+    forward = rest.copy()
+    forward[free] = sol.reshape(-1, 2)
+    disp = (forward - rest).reshape(ny, nx, 2).astype(np.float32)
+    return invert_forward(disp, sx, sy, w, h, free.reshape(ny, nx))
+
+
+def invert_forward(disp: np.ndarray, sx: float, sy: float, width: int, height: int,
+                   moving: np.ndarray | None = None, iterations: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Backward maps (H, W) float32 of the forward warp ``p -> p + D(p)``, ``disp`` = D on a
+    grid of vertices ``sx`` x ``sy`` px apart (ny, nx, 2), bilinear between them.
+
+    Fixed-point iteration ``B <- x - D(B)`` (it converges where the warp's displacement
+    changes by less than a pixel per pixel, i.e. wherever the warp does not fold), over the
+    box of the ``moving`` (ny, nx) bool vertices only; elsewhere the identity.
+    """
+    ident_x, ident_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    if moving is None:
+        moving = np.abs(disp).max(-1) > 0
+    if not moving.any():
+        return ident_x, ident_y
+    ny, nx = moving.shape
+    vj, vi = np.nonzero(moving)
+    reach = float(np.abs(disp).max()) + 2
+    x0 = max(0, int((vi.min() - 1) * sx - reach)); x1 = min(width, int(np.ceil((vi.max() + 1) * sx + reach)) + 1)
+    y0 = max(0, int((vj.min() - 1) * sy - reach)); y1 = min(height, int(np.ceil((vj.max() + 1) * sy + reach)) + 1)
+    bx, by = ident_x[y0:y1, x0:x1], ident_y[y0:y1, x0:x1]
+    d = np.ascontiguousarray(disp, np.float32)
+    qx, qy = bx.copy(), by.copy()
+    for _ in range(iterations):
+        dd = cv2.remap(d, qx / sx, qy / sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        qx, qy = bx - dd[..., 0], by - dd[..., 1]
+    map_x, map_y = ident_x.copy(), ident_y.copy()
+    map_x[y0:y1, x0:x1], map_y[y0:y1, x0:x1] = qx, qy
+    return map_x, map_y
+
+
+def _box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
+    """The bounding box of ``mask`` grown by ``pad``, as slices, or None when it is empty."""
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if not len(rows):
+        return None
+    h, w = mask.shape
+    return (slice(max(0, rows[0] - pad), min(h, rows[-1] + 1 + pad)),
+            slice(max(0, cols[0] - pad), min(w, cols[-1] + 1 + pad)))
+
+
+def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
+                    radius: int = 4, line_reach: float = 5.0, end_px: int = 6, continue_grey: float = 15.0) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
+
+    Structure first: each background line of ``lines`` (L, 4) is continued into the hole along
+    its own direction - a pixel of the hole within ``line_reach`` px of a line's extension takes
+    the value the line's profile has at the same offset from the line just outside the hole
+    (from both ends where the line continues on the other side, blended by distance). The rest
+    of the hole is filled by OpenCV's Telea inpainting (``radius``), which then sees the
+    continued lines as known. Only a segment end within ``end_px`` of the hole is continued,
+    and only where the line's profile beyond the hole differs from the one at the end by at
+    most ``continue_grey`` grey levels (mean absolute).
+    ``needed`` (H, W) bool, optional: only these pixels of the hole
+    are wanted (the fill is computed in their box, for speed).
+    """
+    out = image.copy()
+    want = hole if needed is None else (hole & needed)
+    box = _box(want, pad=int(3 * radius + line_reach + 8))
+    if box is None:
+        return out
+    ys, xs = box
+    sub, hole_b = out[ys, xs], hole[ys, xs]
+    hb, wb = hole_b.shape
+    acc = np.zeros((hb * wb, 3), np.float64)
+    wsum = np.zeros(hb * wb, np.float64)
+    hy, hx = np.nonzero(want[ys, xs])
+    p = np.c_[hx + xs.start, hy + ys.start].astype(np.float64)
+    src_img = sub.astype(np.float32)
+    near_hole = cv2.dilate(hole_b.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * end_px + 1,) * 2)) > 0
+    flat = hy * wb + hx
+    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        # beyond each end of the segment that the hole cut (a line that ends by itself,
+        # like a shelf's end or a book's edge, is no structure to continue), within reach of
+        # its extension
+        ends = [(end, sign) for end, sign in ((0.0, -1.0), (length, 1.0))
+                if 0 <= round(y_a + end * d[1]) - ys.start < hb and 0 <= round(x_a + end * d[0]) - xs.start < wb
+                and near_hole[int(round(y_a + end * d[1])) - ys.start, int(round(x_a + end * d[0])) - xs.start]]
+        # ... and only where it goes on beyond the hole: the profile across the line where its
+        # extension leaves the hole matches the profile at the cut end (a grout line that stops
+        # at a skirting board beside a leg is not carried on into the floor)
+        ends = [(end, sign) for end, sign in ends if _continues(src_img, hole_b, x_a - xs.start, y_a - ys.start,
+                                                                 d, end, sign, line_reach, continue_grey)]
+        if not ends:
+            continue
+        rel = p - [x_a, y_a]
+        along, off = rel @ d, rel @ [-d[1], d[0]]
+        for end, sign in ends:
+            beyond = sign * (along - end)
+            sel = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < 0.5 * max(hb, wb))
+            if not sel.any():
+                continue
+            # read the profile a few pixels inside the segment, at the same offset
+            back = end - sign * min(3.0, 0.5 * length)
+            q = np.c_[x_a + back * d[0] - off[sel] * d[1], y_a + back * d[1] + off[sel] * d[0]].astype(np.float32)
+            q -= [xs.start, ys.start]
+            val = cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+            qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
+            ok = ~hole_b[qi[:, 1], qi[:, 0]]
+            wgt = (1.0 / (1.0 + beyond[sel])) * (1.0 - np.abs(off[sel]) / (line_reach + 1.0)) * ok
+            at = flat[sel]
+            for ch in range(3):
+                acc[:, ch] += np.bincount(at, val[:, ch] * wgt, hb * wb)
+            wsum += np.bincount(at, wgt, hb * wb)
+    acc, wsum = acc.reshape(hb, wb, 3), wsum.reshape(hb, wb)
+    filled = wsum > 0
+    known = _smooth_fill(sub, hole_b)
+    known[filled] = np.clip(acc[filled] / wsum[filled, None], 0, 255).astype(np.uint8)
+    # Telea over the wanted pixels only (its cost grows with the pixels it fills); the rest of
+    # the hole, which it reads from, already holds a smooth fill of the background around it
+    # rather than the old body, whose colours would bleed in
+    rest = want[ys, xs] & ~filled
+    if rest.any():
+        known = cv2.inpaint(known, rest.astype(np.uint8), radius, cv2.INPAINT_TELEA)
+    out[ys, xs] = np.where(hole_b[..., None], known, sub)
+    return out
+
+
+def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray, end: float, sign: float,
+               reach: float, tol: float) -> bool:
+    """Whether the line through (x_a, y_a) along unit ``d`` (box pixels) shows the same profile
+    across it just beyond ``hole`` as at its ``end`` (segment parameter, px), ``sign`` the
+    direction out of the segment."""
+    hb, wb = hole.shape
+    offs = np.arange(-reach, reach + 1e-6, 1.0)
+    n = np.array([-d[1], d[0]])
+
+    def profile(t):
+        c = np.array([x_a, y_a]) + t * d
+        q = (c[None, :] + offs[:, None] * n).astype(np.float32)
+        return cv2.remap(img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+
+    t = end + sign * 2.0
+    limit = end + sign * float(hb + wb)
+    inside = False
+    while sign * (limit - t) > 0:
+        xi, yi = int(round(x_a + t * d[0])), int(round(y_a + t * d[1]))
+        if not (0 <= xi < wb and 0 <= yi < hb):
+            return False
+        if hole[yi, xi]:
+            inside = True
+        elif inside:
+            break
+        t += sign
+    else:
+        return False
+    at_end = profile(end - sign * 3.0)
+    beyond = profile(t + sign * 3.0)
+    return float(np.abs(at_end - beyond).mean()) <= tol
+
+
+def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """``image`` (h, w, 3) uint8 with ``hole`` (h, w) bool filled smoothly from the pixels
+    around it by pull-push (Gortler et al. 1996): the known pixels and their weights are
+    averaged down an image pyramid, and each level's holes take the coarser level's estimate,
+    blended by how much of the level's own footprint was known."""
+    known = (~hole).astype(np.float32)
+    levels = [(image.astype(np.float32) * known[..., None], known)]
+    while min(levels[-1][1].shape) > 4:
+        c, k = levels[-1]
+        levels.append((cv2.pyrDown(c), cv2.pyrDown(k)))
+    c, k = levels[-1]
+    est = c / np.maximum(k, 1e-6)[..., None]
+    for c, k in reversed(levels[:-1]):
+        up = cv2.pyrUp(est, dstsize=(k.shape[1], k.shape[0]))
+        a = np.clip(4.0 * k, 0.0, 1.0)[..., None]
+        est = a * (c / np.maximum(k, 1e-6)[..., None]) + (1 - a) * up
+    out = image.copy()
+    out[hole] = np.clip(est[hole], 0, 255).astype(np.uint8)
+    return out
+
+
+def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
+                     lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 2.0,
+                     feather_px: float = 2.0, hole_px: int = 3, box: tuple[slice, slice] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(output (H, W, 3) uint8, warped person mask (H, W) bool): the person warped by
+    ``maps`` laid over a background that does not move.
+
+    The layer is the warped image within ``margin_px`` of the warped ``person_mask``, fading
+    out over ``feather_px`` more (the mask is rarely exact to the pixel; the thin strip of
+    background it carries keeps its lines on their original lines under :func:`mesh_warp`).
+    Behind it: the input image, except where the person was (``person_mask`` grown by
+    ``hole_px``), which shows ``background`` (H, W, 3), a clean plate, when given and is
+    otherwise filled by :func:`fill_background` - only where the layer leaves it visible.
+    ``box`` (row slice, column slice): where the maps may move anything (default: found).
+    """
+    h, w = person_mask.shape
+    map_x, map_y = maps
+    out = image.copy()
+    hole = cv2.dilate(person_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * hole_px + 1,) * 2)) > 0
+    if box is None:
+        moved = (np.abs(map_x - np.arange(w, dtype=np.float32)) > 1e-3) | (np.abs(map_y - np.arange(h, dtype=np.float32)[:, None]) > 1e-3)
+        box = _box(moved | hole, pad=int(margin_px + feather_px + 2))
+    if box is None:
+        return out, person_mask.copy()
+    ys, xs = box
+    mx, my = map_x[ys, xs], map_y[ys, xs]
+    warped = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    m_warp = cv2.remap(person_mask.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.5
+    dist = cv2.distanceTransform((~m_warp).astype(np.uint8), cv2.DIST_L2, 5)
+    alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)[..., None]
+    needed = np.zeros((h, w), bool)
+    needed[ys, xs] = alpha[..., 0] < 1
+    if background is not None:
+        if background.shape != image.shape:
+            raise ValueError(f"background plate is {background.shape}, the image {image.shape}")
+        behind = np.where(hole[..., None], background, image)
+    else:
+        behind = fill_background(image, hole, lines, needed)
+    out[ys, xs] = np.clip(alpha * warped + (1 - alpha) * behind[ys, xs], 0, 255).astype(np.uint8)
+    full_mask = np.zeros((h, w), bool)
+    full_mask[ys, xs] = m_warp
+    return out, full_mask
+
+
+class LineWarp:
+    """The line-preserving, layered warp of one person in one image, its parts kept for
+    inspection: ``lines`` (L, 4) detected, ``maps`` the mesh warp's backward maps, ``image``
+    the composite, ``mask`` the warped person mask."""
+
+    def __init__(self, image, maps, lines, mask):
+        self.image, self.maps, self.lines, self.mask = image, maps, lines, mask
+
+
+def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: np.ndarray, height_px: float,
+              band: float = 0.08, background: np.ndarray | None = None, layered: bool = True,
+              grid: int | None = None) -> LineWarp:
+    """The whole line-preserving warp of ``image`` (H, W, 3) uint8: lines detected outside
+    ``person_mask`` (H, W) bool, the mesh warp of controls ``src -> dst`` (C, 2) within a band
+    of ``band`` x ``height_px`` (the person's height in pixels) around the person plus the
+    largest control displacement, and (``layered``) the person composited over the unmoved,
+    filled ``background`` (see :func:`composite_layers`); without layering, the mesh warp's
+    own resampling of the whole image.
+    """
+    h, w = person_mask.shape
+    if not person_mask.any():
+        ident = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        return LineWarp(image.copy(), tuple(ident), np.zeros((0, 4), np.float32), person_mask.copy())
+    src = np.asarray(src, np.float64).reshape(-1, 2)
+    dst = np.asarray(dst, np.float64).reshape(-1, 2)
+    reach = band * height_px + (float(np.abs(dst - src).max()) if len(src) else 0.0)
+    m8 = person_mask.astype(np.uint8)
+    # the band and everything the maps may move (the band's grid cells) lie in this box
+    band_box = _box(person_mask, pad=int(reach) + 2 * (grid or mesh_grid_step(w, h)) + 2)
+    ys, xs = band_box
+    near = np.zeros((h, w), bool)
+    near[ys, xs] = cv2.distanceTransform(1 - m8[ys, xs], cv2.DIST_L2, 5) <= reach
+    exclude = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
+    lines = detect_lines(image, exclude, box=(xs.start, ys.start, xs.stop, ys.stop))
+    maps = mesh_warp((h, w), src, dst, lines, near, grid)
+    if not layered:
+        out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mask = cv2.remap(m8.astype(np.float32), maps[0], maps[1], cv2.INTER_LINEAR) > 0.5
+        return LineWarp(out, maps, lines, mask)
+    out, mask = composite_layers(image, maps, person_mask, lines, background, box=band_box)
+    return LineWarp(out, maps, lines, mask)

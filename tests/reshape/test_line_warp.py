@@ -1,0 +1,135 @@
+"""The line-preserving, layered photo warp (issue #26) and the measure that judges it."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from vizcraft.body.detect import detect_person
+from vizcraft.body.edit import Body, edit_body
+from vizcraft.body.fit import fit_person
+from vizcraft.reshape.line_warp import detect_lines, fill_background, line_warp, mesh_warp
+from vizcraft.reshape.photo import warp_person
+from vizcraft.reshape.warp import backward_map
+from vizcraft.reshape.warp_quality import fill_error, segment_straightness, warp_closure
+from vizcraft.synthetic.humans import make_synthetic_photo, room_background, room_lines
+
+W, H = 320, 400
+SLIM = {"weight": -10.0, "waist": -6.0}
+DEMO = {"weight": 10.0, "height": 5.0, "waist": -4.0}
+
+
+def _toy(tiles=False):
+    """The room (``tiles``: with a tiled wall) with a grey box "person" between the door
+    frame and the shelf, and controls on its sides that narrow it by 8 px a side."""
+    bg = room_background(W, H, 0, tiles=tiles)
+    mask = np.zeros((H, W), bool)
+    mask[120:300, 130:190] = True
+    img = bg.copy()
+    img[mask] = (90, 110, 160)
+    ys = np.linspace(125, 295, 18)
+    src = np.r_[np.c_[np.full_like(ys, 130), ys], np.c_[np.full_like(ys, 189), ys]]
+    dst = src + np.r_[np.tile([8.0, 0], (18, 1)), np.tile([-8.0, 0], (18, 1))]
+    return bg, img, mask, src, dst
+
+
+def _warped_person(mask, maps):
+    return cv2.remap(mask.astype(np.float32), *maps, cv2.INTER_LINEAR) > 0.5
+
+
+def _worst(results):
+    used = [r for r in results if r["deviation"] is not None]
+    return max(r["deviation"] for r in used), max(abs(r["slope_deg"]) for r in used), len(used)
+
+
+@pytest.mark.parametrize("tiles", [False, pytest.param(True, marks=pytest.mark.xfail(
+    strict=True, reason="issue #26 not met on the tiled wall: 0.84 px (grout stubs at the outline)"))])
+def test_the_measure_sees_mls_bending_and_the_line_warp_keeps_lines_straight(tiles):
+    bg, img, mask, src, dst = _toy(tiles)
+    segs = room_lines(W, H, tiles=tiles)
+    r = line_warp(img, src, dst, mask, 180.0)
+    dev, slope, n = _worst(segment_straightness(r.image, bg, segs, _warped_person(mask, r.maps)))
+    assert n > 10 and dev <= 0.5 and slope <= 0.3
+    # the MLS warp with no anchors bends the grout lines beside the box by pixels
+    maps = backward_map(W, H, src, dst)
+    mls = cv2.remap(img, *maps, cv2.INTER_LINEAR)
+    dev_mls, _, _ = _worst(segment_straightness(mls, bg, segs, _warped_person(mask, maps)))
+    assert dev_mls > 2.0
+    # an unmoved background measures straight
+    assert _worst(segment_straightness(bg, bg, segs, mask))[0] < 0.05
+
+
+def test_the_uncovered_background_is_filled_not_smeared():
+    bg, img, mask, src, dst = _toy()
+    r = line_warp(img, src, dst, mask, 180.0)
+    person = _warped_person(mask, r.maps)
+    uncovered = mask & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    assert uncovered.sum() > 400
+    assert fill_error(r.image, bg, uncovered) <= 6.0
+    assert fill_error(r.image, bg, uncovered) < 0.5 * fill_error(img, bg, uncovered)     # no old body left
+    # a clean plate is used as it is
+    plate = line_warp(img, src, dst, mask, 180.0, background=bg)
+    assert fill_error(plate.image, bg, uncovered) < 1.0
+
+
+def test_detected_lines_avoid_the_person():
+    bg, img, mask, _, _ = _toy(tiles=True)
+    lines = detect_lines(img, cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)
+    assert len(lines) > 10
+    pts = np.concatenate([np.linspace(l[:2], l[2:], 20) for l in lines]).round().astype(int)
+    assert not mask[pts[:, 1], pts[:, 0]].any()
+
+
+def test_bad_input_is_handled():
+    bg, img, mask, src, dst = _toy()
+    empty = np.zeros_like(mask)
+    r = line_warp(img, src, dst, empty, 180.0)                     # no person: nothing moves
+    assert np.array_equal(r.image, img)
+    assert len(detect_lines(np.full((H, W, 3), 128, np.uint8), mask)) == 0     # a blank wall
+    mx, my = mesh_warp((H, W), src, dst, np.zeros((0, 4)), mask)   # no lines: still warps
+    assert np.abs(mx[200, 125:135] - np.arange(125, 135)).max() > 2
+    mx, my = mesh_warp((H, W), src[:0], dst[:0], np.zeros((0, 4)), mask)      # no controls
+    assert np.array_equal(mx, np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H))[0])
+    with pytest.raises(ValueError):
+        mesh_warp((H, W), src, dst[:-1], np.zeros((0, 4)), mask)
+    with pytest.raises(ValueError):
+        warp_person(img, None, None, mask, kind="wobbly")
+    assert np.array_equal(fill_background(img, empty, np.zeros((0, 4))), img)
+
+
+# -- the synthetic room, fitted with the detector --------------------------------------------
+@pytest.fixture(scope="module")
+def room():
+    photo = make_synthetic_photo()
+    obs = detect_person(photo.image)
+    return photo, obs, fit_person(obs)
+
+
+@pytest.mark.parametrize("edit", [DEMO, SLIM], ids=["demo", "slim"])
+def test_room_lines_stay_straight_up_to_the_person(room, edit, record_property):
+    photo, obs, fit = room
+    truth = room_background(*photo.image.shape[1::-1], 0)
+    segs = room_lines(*photo.image.shape[1::-1])
+    coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
+    figures = {}
+    for kind in ("lines", "affine"):
+        w = warp_person(photo.image, fit, coeffs, obs.mask, kind)
+        person = _warped_person(photo.mask, w.maps)
+        uncovered = photo.mask & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+        figures[kind] = (*_worst(segment_straightness(w.image, truth, segs, person)),
+                         fill_error(w.image, truth, uncovered))
+    record_property("run_summary", f"room {edit}: lines dev/slope/segments/fill {figures['lines']}, "
+                    f"MLS {figures['affine']}")
+    dev, slope, n, fill = figures["lines"]
+    assert n >= 10 and dev <= 0.5 and slope <= 0.3 and fill <= 6.0
+    assert figures["affine"][0] > 2.0           # MLS bends them: the measure sees it
+
+
+def test_slimming_closure_is_no_lower_than_mls(room):
+    photo, obs, fit = room
+    coeffs = edit_body(Body(fit.coefficients), SLIM).body.coefficients
+    truth = edit_body(photo.body, SLIM).body
+    c = {kind: warp_closure(photo.body, truth, photo.rotvecs, np.zeros(3), photo.camera, photo.image,
+                            photo.mask, fit, coeffs, obs.mask, kind) for kind in ("lines", "affine")}
+    assert c["lines"] >= c["affine"]
