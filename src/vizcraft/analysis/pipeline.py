@@ -7,8 +7,6 @@ format of the corpus store. Blend and materials read these files; they never re-
 
 from __future__ import annotations
 
-import io
-import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -19,11 +17,13 @@ from ..geometry.frames import PCAFrame, pca_frame
 from ..geometry.material import Material
 from ..geometry.sampling import PartSamples, sample_parts
 from ..geometry.shape import Part, Shape
+from ..npzfile import npz_bytes, read_npz
 from .contacts import Contacts, adjacency, find_contacts
 from .hierarchy import Hierarchy, HierarchySettings, build_hierarchy
 from .symmetry import SymmetrySettings
 
 ANALYSIS_VERSION = 1
+ANALYSIS_KIND = "shape-analysis"      # the npz container's kind
 
 
 @dataclass
@@ -116,7 +116,7 @@ class ShapeAnalysis:
 
     # ----------------------------------------------------------------- serialisation
     def to_bytes(self) -> bytes:
-        """One ``.npz`` holding arrays plus a JSON header."""
+        """One ``.npz`` (a :mod:`vizcraft.npzfile` container of kind ``shape-analysis``)."""
         arrays: dict[str, np.ndarray] = {}
         vo = np.cumsum([0] + [len(p.vertices) for p in self.parts])
         fo = np.cumsum([0] + [len(p.faces) for p in self.parts])
@@ -132,7 +132,6 @@ class ShapeAnalysis:
         arrays["areas"] = self.areas
         arrays["bounds"] = self.bounds
         header = {
-            "version": self.version,
             "name": self.name,
             "source": self.source,
             "category": self.category,
@@ -146,16 +145,12 @@ class ShapeAnalysis:
             "warnings": self.warnings,
             "timings": self.timings,
         }
-        arrays["header"] = np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        return buf.getvalue()
+        return npz_bytes(ANALYSIS_KIND, self.version, header, arrays, compress=False)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "ShapeAnalysis":
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        header = json.loads(arrays["header"].tobytes().decode("utf-8"))
+        f = read_npz(data, ANALYSIS_KIND)
+        arrays, header = f.arrays, {**f.meta, "version": f.version}
         if header.get("version") != ANALYSIS_VERSION:
             raise ValueError(f"analysis version {header.get('version')} != {ANALYSIS_VERSION}; re-run analyze")
         vo, fo = arrays["part_vertex_offsets"], arrays["part_face_offsets"]

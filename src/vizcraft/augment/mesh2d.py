@@ -18,7 +18,7 @@ import igl
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from ..render.offscreen import _LOCK, begin_pass, get_context
+from ..render.offscreen import begin_pass, current_context
 
 __all__ = ["PersonMesh", "triangulate_mask", "person_mesh", "bone_transform", "deform",
            "map_points", "render_mesh"]
@@ -299,39 +299,37 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
     masks = np.zeros((h, w, 4), np.uint8)
     masks[..., 0] = np.asarray(cover, bool) * 255
     masks[..., 1] = np.asarray(person, bool) * 255
-    with _LOCK:
-        ctx = get_context()
-        with ctx:
-            key = ("mesh2d_prog", id(ctx))
-            prog = _PROGRAMS.get(key)
-            if prog is None:
-                prog = _PROGRAMS[key] = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
-            tex = ctx.texture((w, h), 3, np.ascontiguousarray(image, np.uint8).tobytes(), alignment=1)
-            mtex = ctx.texture((w, h), 4, masks.tobytes(), alignment=1)
-            for t in (tex, mtex):
-                t.filter = (ctx.LINEAR, ctx.LINEAR)
-                t.repeat_x = t.repeat_y = False
-            color = ctx.renderbuffer((w, h), components=4)
-            aux = ctx.renderbuffer((w, h), components=4)
-            depth_rb = ctx.depth_renderbuffer((w, h))
-            fbo = ctx.framebuffer(color_attachments=[color, aux], depth_attachment=depth_rb)
-            vbo = ctx.buffer(data.tobytes())
-            ibo = ctx.buffer(np.ascontiguousarray(faces, np.uint32).tobytes())
-            vao = ctx.vertex_array(prog, [(vbo, "2f 2f 1f", "in_pos", "in_uv", "in_depth")],
-                                   index_buffer=ibo, index_element_size=4)
-            try:
-                begin_pass(ctx, fbo, w, h)
-                tex.use(0)
-                mtex.use(1)
-                prog["u_image"].value = 0
-                prog["u_masks"].value = 1
-                prog["u_size"].value = (float(w), float(h))
-                vao.render(ctx.TRIANGLES)
-                raw = fbo.read(viewport=(0, 0, w, h), components=4, attachment=0, alignment=1)
-                raw_m = fbo.read(viewport=(0, 0, w, h), components=4, attachment=1, alignment=1)
-            finally:
-                for obj in (vao, vbo, ibo, fbo, color, aux, depth_rb, tex, mtex):
-                    obj.release()
+    with current_context() as ctx:
+        key = ("mesh2d_prog", id(ctx))
+        prog = _PROGRAMS.get(key)
+        if prog is None:
+            prog = _PROGRAMS[key] = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+        tex = ctx.texture((w, h), 3, np.ascontiguousarray(image, np.uint8).tobytes(), alignment=1)
+        mtex = ctx.texture((w, h), 4, masks.tobytes(), alignment=1)
+        for t in (tex, mtex):
+            t.filter = (ctx.LINEAR, ctx.LINEAR)
+            t.repeat_x = t.repeat_y = False
+        color = ctx.renderbuffer((w, h), components=4)
+        aux = ctx.renderbuffer((w, h), components=4)
+        depth_rb = ctx.depth_renderbuffer((w, h))
+        fbo = ctx.framebuffer(color_attachments=[color, aux], depth_attachment=depth_rb)
+        vbo = ctx.buffer(data.tobytes())
+        ibo = ctx.buffer(np.ascontiguousarray(faces, np.uint32).tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "2f 2f 1f", "in_pos", "in_uv", "in_depth")],
+                               index_buffer=ibo, index_element_size=4)
+        try:
+            begin_pass(ctx, fbo, w, h)
+            tex.use(0)
+            mtex.use(1)
+            prog["u_image"].value = 0
+            prog["u_masks"].value = 1
+            prog["u_size"].value = (float(w), float(h))
+            vao.render(ctx.TRIANGLES)
+            raw = fbo.read(viewport=(0, 0, w, h), components=4, attachment=0, alignment=1)
+            raw_m = fbo.read(viewport=(0, 0, w, h), components=4, attachment=1, alignment=1)
+        finally:
+            for obj in (vao, vbo, ibo, fbo, color, aux, depth_rb, tex, mtex):
+                obj.release()
     rgba = np.frombuffer(raw, np.uint8).reshape(h, w, 4)[::-1]
     m = np.frombuffer(raw_m, np.uint8).reshape(h, w, 4)[::-1]
     return rgba[..., :3].copy(), rgba[..., 3].astype(np.float32) / 255.0, m[..., 0] > 127
