@@ -48,6 +48,8 @@ __all__ = ["detect_lines", "mesh_warp", "mesh_grid_step", "invert_forward", "com
 # what the user notices); the similarity term keeps the grid's cells similar in shape.
 LINE_WEIGHT = 8.0
 SIMILARITY_WEIGHT = 0.6
+# The smaller image side (px) above which :func:`detect_lines` works at a reduced scale.
+LSD_SIDE_PX = 640
 
 
 def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_length: float | None = None,
@@ -67,7 +69,10 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
     min_length = max(12.0, 0.02 * min(h, w)) if min_length is None else float(min_length)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return np.zeros((0, 4), np.float32)
-    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(np.ascontiguousarray(grey[y0:y1, x0:x1]))[0]
+    # LSD at its own 0.8 scale up to 640 px on the smaller side, coarser beyond (the
+    # structures that matter span tens of pixels; LSD's cost grows with the pixels it scans)
+    scale = min(0.8, 0.8 * LSD_SIDE_PX / min(h, w))
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, scale).detect(np.ascontiguousarray(grey[y0:y1, x0:x1]))[0]
     if found is None:
         return np.zeros((0, 4), np.float32)
     segs = found.reshape(-1, 4).astype(np.float64) + [x0, y0, x0, y0]
@@ -149,7 +154,6 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     gives the identity.
     """
     h, w = int(shape[0]), int(shape[1])
-    ident_x, ident_y = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     src = np.asarray(src_points, np.float64).reshape(-1, 2)
     dst = np.asarray(dst_points, np.float64).reshape(-1, 2)
     if len(src) != len(dst):
@@ -159,7 +163,7 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     inside = (src[:, 0] >= 0) & (src[:, 0] <= w - 1) & (src[:, 1] >= 0) & (src[:, 1] <= h - 1)
     src, dst = src[inside], dst[inside]
     if not len(src) or not band_mask.any() or np.abs(dst - src).max() < 1e-6:
-        return ident_x, ident_y
+        return _identity_maps(w, h)
     step = grid or mesh_grid_step(w, h)
     nx, ny = max(2, int(np.ceil((w - 1) / step)) + 1), max(2, int(np.ceil((h - 1) / step)) + 1)
     sx, sy = (w - 1) / (nx - 1), (h - 1) / (ny - 1)
@@ -167,9 +171,11 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     rest = np.stack([gx.ravel(), gy.ravel()], 1)                     # (V, 2) rest positions
 
     # free vertices: corners of cells that touch the band (the controls' cells included)
-    cells = np.zeros((ny - 1, nx - 1), bool)
-    ys, xs = np.nonzero(band_mask)
-    cells[np.minimum((ys / sy).astype(int), ny - 2), np.minimum((xs / sx).astype(int), nx - 2)] = True
+    # pixel (x, y) lies in cell (floor(y / sy), floor(x / sx)), the last row and column
+    # taking the image's last pixels: an "any" over each cell's rows, then its columns
+    row_starts = np.ceil(np.arange(ny - 1) * sy).astype(int)
+    col_starts = np.ceil(np.arange(nx - 1) * sx).astype(int)
+    cells = np.logical_or.reduceat(np.logical_or.reduceat(band_mask, row_starts, axis=0), col_starts, axis=1)
     ci, _ = _bilinear(np.r_[src, dst], sx, sy, nx, ny)
     cells.ravel()[np.unique(ci[:, 0] - ci[:, 0] // nx)] = True       # the cell of vertex id k is k - row
     free = np.zeros((ny, nx), bool)
@@ -179,7 +185,7 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = False      # the border stays put
     free = free.ravel()
     if not free.any():
-        return ident_x, ident_y
+        return _identity_maps(w, h)
     col = np.full(len(free), -1)
     col[free] = np.arange(free.sum())
     n_unknown = 2 * int(free.sum())
@@ -256,33 +262,53 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     return invert_forward(disp, sx, sy, w, h, free.reshape(ny, nx))
 
 
+def _identity_maps(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    map_x = np.empty((height, width), np.float32)
+    map_y = np.empty((height, width), np.float32)
+    map_x[:] = np.arange(width, dtype=np.float32)
+    map_y[:] = np.arange(height, dtype=np.float32)[:, None]
+    return map_x, map_y
+
+
 def invert_forward(disp: np.ndarray, sx: float, sy: float, width: int, height: int,
-                   moving: np.ndarray | None = None, iterations: int = 5) -> tuple[np.ndarray, np.ndarray]:
+                   moving: np.ndarray | None = None, iterations: int = 6, refine: int = 8
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Backward maps (H, W) float32 of the forward warp ``p -> p + D(p)``, ``disp`` = D on a
     grid of vertices ``sx`` x ``sy`` px apart (ny, nx, 2), bilinear between them.
 
     Fixed-point iteration ``B <- x - D(B)`` (it converges where the warp's displacement
-    changes by less than a pixel per pixel, i.e. wherever the warp does not fold), over the
-    box of the ``moving`` (ny, nx) bool vertices only; elsewhere the identity.
+    changes by less than a pixel per pixel, i.e. wherever the warp does not fold) at the
+    points of a grid ``refine`` times finer than the mesh over the box of the ``moving``
+    (ny, nx) bool vertices, and the backward displacement bilinear between them: the inverse
+    of a bilinear cell is smooth within it, so at an eighth of a cell this stays within 0.25 px
+    of the inverse iterated to convergence at every pixel (the demo's 1080p slimming edit)
+    for a sixth of the cost of iterating at every pixel; elsewhere the identity.
     """
-    ident_x, ident_y = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    map_x, map_y = _identity_maps(width, height)
     if moving is None:
         moving = np.abs(disp).max(-1) > 0
     if not moving.any():
-        return ident_x, ident_y
-    ny, nx = moving.shape
+        return map_x, map_y
     vj, vi = np.nonzero(moving)
     reach = float(np.abs(disp).max()) + 2
     x0 = max(0, int((vi.min() - 1) * sx - reach)); x1 = min(width, int(np.ceil((vi.max() + 1) * sx + reach)) + 1)
     y0 = max(0, int((vj.min() - 1) * sy - reach)); y1 = min(height, int(np.ceil((vj.max() + 1) * sy + reach)) + 1)
-    bx, by = ident_x[y0:y1, x0:x1], ident_y[y0:y1, x0:x1]
+    bw, bh = x1 - x0, y1 - y0
+    step = max(1.0, min(sx, sy) / refine)
+    n_x, n_y = max(2, int(np.ceil(bw / step))), max(2, int(np.ceil(bh / step)))
+    # sample points placed where cv2.resize's linear interpolation puts the source pixels'
+    # centres, so that resizing the (n_y, n_x) field to the box is the bilinear interpolation
+    px = (x0 + (np.arange(n_x, dtype=np.float32) + 0.5) * bw / n_x - 0.5)
+    py = (y0 + (np.arange(n_y, dtype=np.float32) + 0.5) * bh / n_y - 0.5)
+    bx, by = np.meshgrid(px, py)
     d = np.ascontiguousarray(disp, np.float32)
-    qx, qy = bx.copy(), by.copy()
+    qx, qy = bx, by
     for _ in range(iterations):
         dd = cv2.remap(d, qx / sx, qy / sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         qx, qy = bx - dd[..., 0], by - dd[..., 1]
-    map_x, map_y = ident_x.copy(), ident_y.copy()
-    map_x[y0:y1, x0:x1], map_y[y0:y1, x0:x1] = qx, qy
+    back = cv2.resize(np.dstack([qx - bx, qy - by]), (bw, bh), interpolation=cv2.INTER_LINEAR)
+    map_x[y0:y1, x0:x1] += back[..., 0]
+    map_y[y0:y1, x0:x1] += back[..., 1]
     return map_x, map_y
 
 
@@ -297,7 +323,7 @@ def _box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
 
 
 def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
-                    radius: int = 4, line_reach: float = 5.0, end_px: int = 6, continue_grey: float = 15.0) -> np.ndarray:
+                    radius: int = 2, line_reach: float = 5.0, end_px: int = 6, continue_grey: float = 15.0) -> np.ndarray:
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
 
     Structure first: each background line of ``lines`` (L, 4) is continued into the hole along
@@ -319,13 +345,18 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     ys, xs = box
     sub, hole_b = out[ys, xs], hole[ys, xs]
     hb, wb = hole_b.shape
-    acc = np.zeros((hb * wb, 3), np.float64)
-    wsum = np.zeros(hb * wb, np.float64)
     hy, hx = np.nonzero(want[ys, xs])
+    # accumulated per wanted pixel (a few percent of the box's pixels)
+    acc = np.zeros((len(hy), 3), np.float64)
+    wsum = np.zeros(len(hy), np.float64)
     p = np.c_[hx + xs.start, hy + ys.start].astype(np.float64)
+    # the wanted pixels by row (np.nonzero's order) and by column: a line's strip is found by
+    # two binary searches in whichever order it is narrower in, not by a test of every pixel
+    by_col = np.argsort(hx, kind="stable")
+    col_sorted = hx[by_col]
+    reach_px = 0.5 * max(hb, wb)
     src_img = sub.astype(np.float32)
     near_hole = cv2.dilate(hole_b.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * end_px + 1,) * 2)) > 0
-    flat = hy * wb + hx
     for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
         d = np.array([x_b - x_a, y_b - y_a])
         length = float(np.hypot(*d))
@@ -343,35 +374,41 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # at a skirting board beside a leg is not carried on into the floor)
         ends = [(end, sign) for end, sign in ends if _continues(src_img, hole_b, x_a - xs.start, y_a - ys.start,
                                                                  d, end, sign, line_reach, continue_grey)]
-        if not ends:
-            continue
-        rel = p - [x_a, y_a]
-        along, off = rel @ d, rel @ [-d[1], d[0]]
         for end, sign in ends:
-            beyond = sign * (along - end)
-            sel = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < 0.5 * max(hb, wb))
-            if not sel.any():
+            e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
+            e1 = e0 + sign * reach_px * d
+            lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
+            if hi[1] - lo[1] <= hi[0] - lo[0]:
+                cand = np.arange(np.searchsorted(hy, lo[1]), np.searchsorted(hy, hi[1], "right"))
+            else:
+                cand = by_col[np.searchsorted(col_sorted, lo[0]):np.searchsorted(col_sorted, hi[0], "right")]
+            if not len(cand):
                 continue
+            rel = p[cand] - [x_a, y_a]
+            along, off = rel @ d, rel @ [-d[1], d[0]]
+            beyond = sign * (along - end)
+            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < reach_px)
+            if not keep.any():
+                continue
+            sel, off, beyond = cand[keep], off[keep], beyond[keep]
             # read the profile a few pixels inside the segment, at the same offset
             back = end - sign * min(3.0, 0.5 * length)
-            q = np.c_[x_a + back * d[0] - off[sel] * d[1], y_a + back * d[1] + off[sel] * d[0]].astype(np.float32)
+            q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
             q -= [xs.start, ys.start]
             val = cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
             qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
             ok = ~hole_b[qi[:, 1], qi[:, 0]]
-            wgt = (1.0 / (1.0 + beyond[sel])) * (1.0 - np.abs(off[sel]) / (line_reach + 1.0)) * ok
-            at = flat[sel]
-            for ch in range(3):
-                acc[:, ch] += np.bincount(at, val[:, ch] * wgt, hb * wb)
-            wsum += np.bincount(at, wgt, hb * wb)
-    acc, wsum = acc.reshape(hb, wb, 3), wsum.reshape(hb, wb)
-    filled = wsum > 0
+            wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
+            acc[sel] += val * wgt[:, None]
+            wsum[sel] += wgt
+    done = wsum > 0
     known = _smooth_fill(sub, hole_b)
-    known[filled] = np.clip(acc[filled] / wsum[filled, None], 0, 255).astype(np.uint8)
+    known[hy[done], hx[done]] = np.clip(acc[done] / wsum[done, None], 0, 255).astype(np.uint8)
     # Telea over the wanted pixels only (its cost grows with the pixels it fills); the rest of
     # the hole, which it reads from, already holds a smooth fill of the background around it
     # rather than the old body, whose colours would bleed in
-    rest = want[ys, xs] & ~filled
+    rest = np.zeros((hb, wb), bool)
+    rest[hy[~done], hx[~done]] = True
     if rest.any():
         known = cv2.inpaint(known, rest.astype(np.uint8), radius, cv2.INPAINT_TELEA)
     out[ys, xs] = np.where(hole_b[..., None], known, sub)
@@ -392,20 +429,19 @@ def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.
         q = (c[None, :] + offs[:, None] * n).astype(np.float32)
         return cv2.remap(img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
-    t = end + sign * 2.0
-    limit = end + sign * float(hb + wb)
-    inside = False
-    while sign * (limit - t) > 0:
-        xi, yi = int(round(x_a + t * d[0])), int(round(y_a + t * d[1]))
-        if not (0 <= xi < wb and 0 <= yi < hb):
-            return False
-        if hole[yi, xi]:
-            inside = True
-        elif inside:
-            break
-        t += sign
-    else:
+    # walk the extension a pixel at a time: into the hole, then out of it, within the box
+    ts = end + sign * np.arange(2.0, float(hb + wb))
+    xi, yi = np.round(x_a + ts * d[0]).astype(int), np.round(y_a + ts * d[1]).astype(int)
+    outside_box = np.flatnonzero((xi < 0) | (xi >= wb) | (yi < 0) | (yi >= hb))
+    n_in = outside_box[0] if len(outside_box) else len(ts)
+    in_hole = hole[yi[:n_in], xi[:n_in]]
+    entered = np.flatnonzero(in_hole)
+    if not len(entered):
         return False
+    left = np.flatnonzero(~in_hole[entered[0]:])
+    if not len(left):
+        return False
+    t = ts[entered[0] + left[0]]
     at_end = profile(end - sign * 3.0)
     beyond = profile(t + sign * 3.0)
     return float(np.abs(at_end - beyond).mean()) <= tol
@@ -416,20 +452,28 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     around it by pull-push (Gortler et al. 1996): the known pixels and their weights are
     averaged down an image pyramid, and each level's holes take the coarser level's estimate,
     blended by how much of the level's own footprint was known."""
-    known = (~hole).astype(np.float32)
-    levels = [(image.astype(np.float32) * known[..., None], known)]
+    out = image.copy()
+    if not hole.any():
+        return out
+    # the first reduction in 8 bits (a quarter of a grey level of rounding) and the rest in
+    # floats: the full-resolution passes are most of the cost
+    known8 = (~hole).astype(np.uint8)
+    c = cv2.pyrDown(cv2.bitwise_and(image, image, mask=known8)).astype(np.float32)
+    k = cv2.pyrDown(known8 * np.uint8(255)).astype(np.float32) / 255.0
+    levels = [(None, None), (c, k)]
     while min(levels[-1][1].shape) > 4:
         c, k = levels[-1]
         levels.append((cv2.pyrDown(c), cv2.pyrDown(k)))
     c, k = levels[-1]
     est = c / np.maximum(k, 1e-6)[..., None]
-    for c, k in reversed(levels[:-1]):
+    for c, k in reversed(levels[1:-1]):
         up = cv2.pyrUp(est, dstsize=(k.shape[1], k.shape[0]))
         a = np.clip(4.0 * k, 0.0, 1.0)[..., None]
         est = a * (c / np.maximum(k, 1e-6)[..., None]) + (1 - a) * up
-    out = image.copy()
-    out[hole] = np.clip(est[hole], 0, 255).astype(np.uint8)
-    return out
+    # at full resolution a hole pixel's own footprint holds nothing known: it is the coarser
+    # estimate, needed at the hole's pixels only
+    up = cv2.pyrUp(np.clip(est, 0, 255).astype(np.uint8), dstsize=(hole.shape[1], hole.shape[0]))
+    return cv2.copyTo(up, known8 ^ 1, out)
 
 
 def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
@@ -449,28 +493,38 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     """
     h, w = person_mask.shape
     map_x, map_y = maps
-    out = image.copy()
-    hole = cv2.dilate(person_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * hole_px + 1,) * 2)) > 0
+    if background is not None and background.shape != image.shape:
+        raise ValueError(f"background plate is {background.shape}, the image {image.shape}")
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * hole_px + 1,) * 2)
+    m8 = person_mask.astype(np.uint8)
     if box is None:
+        hole = cv2.dilate(m8, disk) > 0
         moved = (np.abs(map_x - np.arange(w, dtype=np.float32)) > 1e-3) | (np.abs(map_y - np.arange(h, dtype=np.float32)[:, None]) > 1e-3)
         box = _box(moved | hole, pad=int(margin_px + feather_px + 2))
-    if box is None:
-        return out, person_mask.copy()
+        if box is None:
+            return image.copy(), person_mask.copy()
     ys, xs = box
+    # nothing changes outside the box: the hole, the layer and the blend are computed in it
+    hole = np.zeros((h, w), bool)
+    hole[ys, xs] = cv2.dilate(m8[ys, xs], disk) > 0
     mx, my = map_x[ys, xs], map_y[ys, xs]
     warped = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    m_warp = cv2.remap(person_mask.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 0.5
+    m_warp = cv2.remap(m8 * np.uint8(255), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 127
     dist = cv2.distanceTransform((~m_warp).astype(np.uint8), cv2.DIST_L2, 5)
-    alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)[..., None]
+    alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)
     needed = np.zeros((h, w), bool)
-    needed[ys, xs] = alpha[..., 0] < 1
+    needed[ys, xs] = alpha < 1
     if background is not None:
-        if background.shape != image.shape:
-            raise ValueError(f"background plate is {background.shape}, the image {image.shape}")
-        behind = np.where(hole[..., None], background, image)
+        out = image.copy()
+        out[hole] = background[hole]
     else:
-        behind = fill_background(image, hole, lines, needed)
-    out[ys, xs] = np.clip(alpha * warped + (1 - alpha) * behind[ys, xs], 0, 255).astype(np.uint8)
+        out = fill_background(image, hole, lines, needed)
+    layer = out[ys, xs]                                   # a view: written in place
+    opaque = alpha >= 1
+    layer[opaque] = warped[opaque]
+    part = (alpha > 0) & ~opaque
+    a = alpha[part][:, None]
+    layer[part] = np.clip(a * warped[part] + (1 - a) * layer[part], 0, 255).astype(np.uint8)
     full_mask = np.zeros((h, w), bool)
     full_mask[ys, xs] = m_warp
     return out, full_mask
@@ -508,7 +562,8 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     ys, xs = band_box
     near = np.zeros((h, w), bool)
     near[ys, xs] = cv2.distanceTransform(1 - m8[ys, xs], cv2.DIST_L2, 5) <= reach
-    exclude = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
+    exclude = np.zeros((h, w), bool)
+    exclude[ys, xs] = cv2.dilate(m8[ys, xs], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
     lines = detect_lines(image, exclude, box=(xs.start, ys.start, xs.stop, ys.stop))
     maps = mesh_warp((h, w), src, dst, lines, near, grid)
     if not layered:
