@@ -126,10 +126,11 @@ def test_room_lines_stay_straight_up_to_the_person(room, edit, record_property):
     assert figures["affine"][0] > 2.0           # MLS bends them: the measure sees it
 
 
-def test_slimming_closure_is_no_lower_than_mls(room):
+@pytest.mark.parametrize("edit", [DEMO, SLIM], ids=["demo", "slim"])
+def test_closure_is_no_lower_than_mls(room, edit):
     photo, obs, fit = room
-    coeffs = edit_body(Body(fit.coefficients), SLIM).body.coefficients
-    truth = edit_body(photo.body, SLIM).body
+    coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
+    truth = edit_body(photo.body, edit).body
     c = {kind: warp_closure(photo.body, truth, photo.rotvecs, np.zeros(3), photo.camera, photo.image,
                             photo.mask, fit, coeffs, obs.mask, kind) for kind in ("lines", "affine")}
     assert c["lines"] >= c["affine"]

@@ -42,11 +42,15 @@ from scipy.spatial import cKDTree
 __all__ = ["detect_lines", "mesh_warp", "mesh_grid_step", "invert_forward", "composite_layers",
            "fill_background", "LineWarp", "line_warp"]
 
-# Term weights of :func:`mesh_warp`, relative to the data terms (one per control and axis).
-# Line points outweigh the controls so that where the two meet in one grid cell the line
-# wins (the person's outline then lands a fraction of a pixel off; a line bent by a pixel is
-# what the user notices); the similarity term keeps the grid's cells similar in shape.
-LINE_WEIGHT = 8.0
+# Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
+# shape; the controls (one data row per control and axis) outweigh it, or the outline stops
+# short of the edited body (at a data weight of 1 the mesh closed 0.74 of the gap to the
+# edited body at the demo edit, MLS 0.80; at 2, 0.82; benchmarks/warp_lines.py). Line points
+# outweigh the controls by as much again, so that where the two meet in one grid cell the
+# line wins (the outline then lands a fraction of a pixel off; a line bent by a pixel is what
+# the user notices).
+DATA_WEIGHT = 2.0
+LINE_WEIGHT = 16.0
 SIMILARITY_WEIGHT = 0.6
 # The smaller image side (px) above which :func:`detect_lines` works at a reduced scale.
 LSD_SIDE_PX = 640
@@ -214,8 +218,8 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
 
     # data: the controls' forward displacements
     ids, wts = _bilinear(src, sx, sy, nx, ny)
-    add(ids, wts, None, dst[:, 0], 1.0)
-    add(ids, None, wts, dst[:, 1], 1.0)
+    add(ids, wts, None, dst[:, 0], DATA_WEIGHT)
+    add(ids, None, wts, dst[:, 1], DATA_WEIGHT)
 
     # similarity: in each triangle of each cell touching a free vertex, the leg v from corner o
     # stays the same rotation and scaling of the leg u as at rest: V_v - V_o = a (V_u - V_o) + b R (V_u - V_o)
