@@ -183,7 +183,7 @@ def reshape(
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
     keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's; videos: one image entry per frame, id = frame number; multi-view: a folder with one <camera>.json per camera)."),
-    kind: str = typer.Option("affine", help="Warp: MLS affine (thesis), similarity or rigid, or lines (background lines kept straight, the person layered over a filled background; photos)."),
+    kind: Optional[str] = typer.Option(None, help="Warp: lines (background lines kept straight, the person layered over a filled background; the photos' default), or MLS affine (thesis; the videos' default), similarity or rigid."),
     anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
     debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
     track: Optional[Path] = typer.Option(None, "--track", help="Videos: a track from `vizcraft track` (default: OUT.track.npz, made when missing)."),
@@ -213,8 +213,10 @@ def reshape(
         return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
                                   as_json, constraints, keypoints, options, background, person)
     if is_frame_source(input):      # a video file or an image folder (video.sources' table)
-        return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                              anchors, track, frames, as_json, constraints, options, background)
+        # the line warp's fill is not yet steady from frame to frame (issue #26): clips keep MLS
+        return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
+                              kind or "affine", anchors, track, frames, as_json, constraints, options, background)
+    kind = kind or "lines"
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)

@@ -523,12 +523,12 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
         out[hole] = background[hole]
     else:
         out = fill_background(image, hole, lines, needed)
-    layer = out[ys, xs]                                   # a view: written in place
     opaque = alpha >= 1
-    layer[opaque] = warped[opaque]
+    layer = cv2.copyTo(warped, opaque.astype(np.uint8), np.ascontiguousarray(out[ys, xs]))
     part = (alpha > 0) & ~opaque
     a = alpha[part][:, None]
     layer[part] = np.clip(a * warped[part] + (1 - a) * layer[part], 0, 255).astype(np.uint8)
+    out[ys, xs] = layer
     full_mask = np.zeros((h, w), bool)
     full_mask[ys, xs] = m_warp
     return out, full_mask
@@ -554,12 +554,14 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     own resampling of the whole image.
     """
     h, w = person_mask.shape
-    if not person_mask.any():
-        ident = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-        return LineWarp(image.copy(), tuple(ident), np.zeros((0, 4), np.float32), person_mask.copy())
     src = np.asarray(src, np.float64).reshape(-1, 2)
     dst = np.asarray(dst, np.float64).reshape(-1, 2)
-    reach = band * height_px + (float(np.abs(dst - src).max()) if len(src) else 0.0)
+    if len(src) != len(dst):
+        raise ValueError(f"src and dst must have the same length ({len(src)} != {len(dst)})")
+    if not person_mask.any() or not len(src) or np.abs(dst - src).max() < 1e-6:
+        # nothing moves: the image as it is (the layer's fill would redraw the outline's rim)
+        return LineWarp(image.copy(), _identity_maps(w, h), np.zeros((0, 4), np.float32), person_mask.copy())
+    reach = band * height_px + float(np.abs(dst - src).max())
     m8 = person_mask.astype(np.uint8)
     # the band and everything the maps may move (the band's grid cells) lie in this box
     band_box = _box(person_mask, pad=int(reach) + 2 * (grid or mesh_grid_step(w, h)) + 2)

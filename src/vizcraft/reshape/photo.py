@@ -228,11 +228,13 @@ class PhotoReshape:
 
 
 def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person=None,
-                  observation: PersonObservation | None = None, kind: str = "affine",
+                  observation: PersonObservation | None = None, kind: str = "lines",
                   anchors: bool = True, fit_settings: FitSettings | None = None,
                   name: str = "photo", progress=None) -> PhotoReshape:
     """Reshape the person in ``image`` (H, W, 3) uint8 RGB by attribute ``offsets``
-    (``progress(done, total)`` follows the fit)."""
+    (``progress(done, total)`` follows the fit). ``kind``: the warp, one of
+    :data:`~vizcraft.reshape.warp.KINDS`; ``"lines"`` keeps the background's lines straight
+    and layers the person over it, the MLS kinds move the background with the body."""
     obs = observation or detect_person(image, person, name)
     fit = fit_person(obs, fit_settings, progress=progress)
     result = edit_body(Body(fit.coefficients), offsets, locks)
@@ -272,6 +274,9 @@ class PreparedWarp:
         self.controls = PersonControls(fit, mask=mask)
         if kind == "lines":         # the mesh warp holds the background itself
             self.anchors, self.falloff = np.zeros((0, 2)), None
+            # the layer is the person and the fitted body together: a detector's mask that
+            # misses fingertips or a heel would leave them behind on the unmoved background
+            self.layer_mask = outline_mask | fit.silhouette() if mask is not None else outline_mask
         elif anchors:
             dist = outside_distance(outline_mask, DISTANCE_REACH * fit.height_px)
             self.anchors = background_anchors(outline_mask, fit.height_px, dist=dist)
@@ -282,7 +287,7 @@ class PreparedWarp:
     def warp(self, image: np.ndarray, edited_coefficients: np.ndarray) -> PersonWarp:
         src, dst = self.controls.source, self.controls.targets(edited_coefficients)
         if self.kind == "lines":
-            lw = _line_warp.line_warp(image, src, dst, self.outline_mask, self.fit.height_px, background=self.background)
+            lw = _line_warp.line_warp(image, src, dst, self.layer_mask, self.fit.height_px, background=self.background)
             return PersonWarp(lw.image, lw.maps, src, dst, self.anchors)
         out, maps = apply_warp(image, src, dst, self.kind, self.anchors, falloff=self.falloff)
         return PersonWarp(out, maps, src, dst, self.anchors)
