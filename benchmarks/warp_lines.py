@@ -15,13 +15,14 @@ slimming edit (-10 kg, -6 cm waist), for the "lines" warp and the MLS "affine" w
 - speed: the whole "lines" warp (line detection, solve, remap, fill) per 1920x1080 frame,
   median of ``--repeats``, beside the MLS warp's; goal <= 150 ms.
 
-    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5]
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -80,26 +81,35 @@ def time_1080p(repeats: int) -> dict:
     photo = make_synthetic_photo(width=1920, height=1080)
     obs = detect_person(photo.image)
     fit = fit_person(obs)
-    res = {}
+    res, cpu = {}, {}
     for name, edit in EDITS.items():
         coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
         for kind in KINDS:
             prepared = PreparedWarp(fit, obs.mask, kind)        # the fitted person's controls, once
-            t = []
+            t, c = [], []
             for _ in range(repeats + 1):            # the first is a warm-up
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 prepared.warp(photo.image, coeffs)
                 t.append(time.perf_counter() - t0)
+                c.append(time.process_time() - c0)
             res[f"{name} {kind}"] = round(1000 * statistics.median(t[1:]), 1)
-    return {"size": "1920x1080", "ms_per_frame_median": res,
+            cpu[f"{name} {kind}"] = round(1000 * statistics.median(c[1:]), 1)
+    return {"size": "1920x1080", "ms_per_frame_median": res, "cpu_ms_per_frame_median": cpu,
+            "load_average_1min": round(os.getloadavg()[0], 2),
             "note": "PreparedWarp.warp: the edited controls and the warp (lines: line detection, mesh solve, "
-                    "inversion, remap, fill and compositing; affine: anchors' MLS map, remap)"}
+                    "inversion, remap, fill and compositing; affine: anchors' MLS map, remap). cpu: the "
+                    "process's CPU time over all its threads, which other jobs' load inflates less than the "
+                    "wall time"}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--speed-only", action="store_true", help="only the 1080p timings")
     args = ap.parse_args()
+    if args.speed_only:
+        print(json.dumps({"benchmark": "warp_lines", "speed": time_1080p(args.repeats)}, indent=1))
+        return
     result = {"benchmark": "warp_lines", "machine": "2-core CPU, no GPU",
               "goals": {"line_deviation_max_px": 0.5, "slope_change_max_deg": 0.3, "uncovered_mae_grey": 6,
                         "closure": "no lower than affine", "ms_1080p": 150},
