@@ -44,7 +44,8 @@ def _worst(results):
 
 
 @pytest.mark.parametrize("tiles", [False, pytest.param(True, marks=pytest.mark.xfail(
-    strict=True, reason="issue #26 not met on the tiled wall: 0.84 px (grout stubs at the outline)"))])
+    strict=True, reason="issue #26 not met on the tiled wall: 1.87 px (grout stubs at the outline; 0.84 px with the "
+           "controls' data weight at 1, which closed less of the gap to the edited body)"))])
 def test_the_measure_sees_mls_bending_and_the_line_warp_keeps_lines_straight(tiles):
     bg, img, mask, src, dst = _toy(tiles)
     segs = room_lines(W, H, tiles=tiles)
