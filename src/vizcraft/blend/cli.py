@@ -11,7 +11,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from ..clikit import emit_json, err, fail, out
+from ..clikit import emit_json, err, fail, notice, out
 from ..corpus.cli import corpus_or_none, shape_argument
 
 # The blend, geometry and render modules are imported inside the commands: importing them
@@ -56,6 +56,7 @@ def blend(
     from ..render import save_png
     from ..render.views import render_shape
     from .operations import blend_chain, session_for
+    from .plausibility import check_blend, unmatched_parts
     from .synthesis import ORDERS
 
     if len(shapes) < 2:
@@ -86,15 +87,26 @@ def blend(
     write_shape(final, output)
     if render_png:
         save_png(render_png, render_shape(final))
-    reports = [st.report() for st in steps]
+    reports, verdicts = [], []
+    for st in steps:
+        verdict = check_blend(st.session, st.result)
+        verdicts.append(verdict)
+        reports.append({**st.report(), "checks": verdict.to_dict(), "unmatched": unmatched_parts(st.session)})
+    # a failed check is always said on the terminal (stderr, so --json stays parseable)
+    for r, verdict in zip(reports, verdicts):
+        for line in verdict.warnings():
+            notice("warning", f"-> {r['target']} at w={r['weight']:.2f}: {line}")
     if as_json:
         emit_json({"command": "blend", "source": shapes[0], "targets": shapes[1:], "output": str(output),
-                   "parts": len(final.parts), "steps": reports})
+                   "parts": len(final.parts), "checks": reports[-1]["checks"], "unmatched": reports[-1]["unmatched"],
+                   "steps": reports})
     else:
-        for r in reports:
+        for r, verdict in zip(reports, verdicts):
             out.print(f"-> {r['target']} at w={r['weight']:.2f}: {r['nodes_from_target']}/{r['nodes']} nodes from the target, "
-                      f"{r['contacts_within_0.5pct']}/{r['mutual_contacts']} contacts within 0.5 %")
-        out.print(f"wrote {output} ({len(final.parts)} parts)")
+                      f"{r['contacts_within_0.5pct']}/{r['mutual_contacts']} contacts within 0.5 %, "
+                      + ("passes all plausibility checks" if verdict.passed else f"fails {', '.join(verdict.failed)}"))
+        out.print(f"wrote {output} ({len(final.parts)} parts)" + ("" if verdicts[-1].passed else
+                  f": it fails the {', '.join(verdicts[-1].failed)} check(s)"))
 
 
 def brush(
