@@ -112,7 +112,10 @@ def test_brush_changes_only_the_chosen_nodes(shapes):
 def test_chain_of_three_contains_parts_of_all_three(shapes):
     from vizcraft.blend.operations import blend_chain
 
-    steps = blend_chain(shapes["chair_0"], [shapes["chair_1"], shapes["table_0"]], [0.5, 0.5])
+    # the plain switch order: with the plausibility plan (the default) the second step holds
+    # back to prefixes that pass the checks, which here replace all of chair_1's parts
+    # (tests/blend/test_plausibility.py checks the planned chain)
+    steps = blend_chain(shapes["chair_0"], [shapes["chair_1"], shapes["table_0"]], [0.5, 0.5], plausible=False)
     final = steps[-1].result.shape
     origins = {p.name.split("/")[0] for p in final.parts}
     # names nest: "source/source/seat" came from chair_0, "source/target/..." from chair_1, "target/..." from table_0

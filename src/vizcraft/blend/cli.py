@@ -49,6 +49,8 @@ def blend(
     order: str = typer.Option("middle", help="Switch order: middle | ascending | descending | bottom-up | top-down | random."),
     list_nodes: bool = typer.Option(False, "--list-nodes", help="List the matched nodes of SOURCE and TARGET and exit."),
     render_png: Optional[Path] = typer.Option(None, "--render", help="Also write a PNG preview."),
+    legacy_synthesis: bool = typer.Option(False, "--legacy-synthesis",
+                                          help="Switch in the plain order, without the plausibility checks choosing it."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Blend a source towards one or more targets (chained) and write the new model."""
@@ -65,7 +67,8 @@ def blend(
         fail(f"--order {order!r}: use one of {', '.join(ORDERS)}", 2)
     analyses = [shape_argument(s, corpus, need_analysis=True) for s in shapes]
     if list_nodes:
-        session = session_for(analyses[0], analyses[1], order, corpus=corpus_or_none(corpus))
+        session = session_for(analyses[0], analyses[1], order, corpus=corpus_or_none(corpus),
+                              plausible=not legacy_synthesis)
         rows = [{"node": j, "unit": int(session.units[j]), "switches_at": round(float(session.threshold[j]), 4),
                  "source_parts": [analyses[0].parts[i].name for i in session.src_nodes[j]],
                  "target_parts": [analyses[1].parts[i].name for i in session.tgt_nodes[j]]} for j in range(session.n)]
@@ -82,7 +85,8 @@ def blend(
         fail("give -o OUT.glb (or --list-nodes)", 2)
     _check_output_suffix(output)
     ws = _parse_weights(weight, weights, len(shapes) - 1)
-    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus))
+    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus),
+                        plausible=not legacy_synthesis)
     final = steps[-1].result.shape
     write_shape(final, output)
     if render_png:

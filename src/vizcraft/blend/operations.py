@@ -22,17 +22,17 @@ MATCHING_VERSION = 1
 
 
 def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0,
-                corpus=None) -> BlendSession:
+                corpus=None, plausible: bool = True) -> BlendSession:
     """A (cached) BlendSession for the ordered pair; the matching is computed once.
 
     With ``corpus`` (a :class:`~vizcraft.corpus.Corpus` holding both shapes) the matching is
     also kept on disk, under ``matches/``, keyed by both shapes' source hashes, so later
     runs reuse it.
     """
-    key = (source.name, id(source), target.name, id(target), order, seed)
+    key = (source.name, id(source), target.name, id(target), order, seed, plausible)
     if key not in _SESSIONS:
         matching = load_cached_matching(corpus, source, target) if corpus is not None else None
-        session = BlendSession(source, target, order=order, seed=seed, matching=matching)
+        session = BlendSession(source, target, order=order, seed=seed, matching=matching, plausible=plausible)
         if corpus is not None and matching is None:
             store_matching(corpus, source, target, session.matching)
         _SESSIONS[key] = session
@@ -97,11 +97,12 @@ class ChainStep:
 
 
 def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: list[float],
-                order: str = "middle", seed: int = 0, corpus=None) -> list[ChainStep]:
+                order: str = "middle", seed: int = 0, corpus=None, plausible: bool = True) -> list[ChainStep]:
     """Blend ``source`` towards each target in turn; each result is the next source.
 
     Intermediate results are analysed (parts, contacts, hierarchy) so the next blend can
-    match against them.
+    match against them. ``plausible=False`` blends without the plausibility-driven switch
+    order (see :class:`BlendSession`).
     """
     if len(targets) != len(weights):
         raise ValueError(f"{len(targets)} targets but {len(weights)} weights")
@@ -109,7 +110,7 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     current = source
     for i, (target, w) in enumerate(zip(targets, weights)):
         # only the first step's pair is a corpus pair; later sources are fresh blends
-        session = session_for(current, target, order, seed, corpus=corpus if i == 0 else None)
+        session = session_for(current, target, order, seed, corpus=corpus if i == 0 else None, plausible=plausible)
         result = session.blend(w)
         steps.append(ChainStep(target.name, float(w), result, session))
         if i + 1 < len(targets):

@@ -29,6 +29,7 @@ from __future__ import annotations
 import time
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import igl
 import numpy as np
@@ -39,7 +40,9 @@ from scipy.spatial import ConvexHull, QhullError
 from ..analysis.contacts import faces_near
 from ..analysis.pipeline import ShapeAnalysis
 from ..geometry.distance import closest_points
-from .synthesis import BlendResult, BlendSession
+
+if TYPE_CHECKING:  # synthesis runs these checks to choose its candidates: no import at run time
+    from .synthesis import BlendResult, BlendSession
 
 CONTACT_FRACTION = 0.005      # contact tolerance, fraction of the source's diagonal
 PENETRATION_LIMIT = 0.01      # share of a part's surface allowed deeper than the tolerance inside another
@@ -256,7 +259,7 @@ class _Reference:
         self.groups = [repeated_groups(session.source), repeated_groups(session.target)]
 
 
-_REFERENCES: "weakref.WeakKeyDictionary[BlendSession, _Reference]" = weakref.WeakKeyDictionary()
+_REFERENCES = weakref.WeakKeyDictionary()
 
 
 def _reference(session: BlendSession) -> _Reference:

@@ -20,6 +20,15 @@ answers every new weight ``w`` or brush selection quickly enough for a slider:
    between the shapes mesh to mesh and moves the lighter assembly to close what the
    springs (which join *mean* contact points) left open.
 
+With ``plausible=True`` (the default) the session also keeps the results a user would
+keep (issue #27, :mod:`.plausibility`): a switch unit holds every node of a repeated group
+of either shape (a chair's four legs, even where its symmetry pairs front and back legs
+separately), and the switch order is chosen unit by unit: the next unit in the requested
+order whose switch gives a blend that passes the attached, complete, interpenetration and
+standing checks and closes its mutual contacts, looking ahead up to ``candidates`` units, else the requested one. A
+weight whose prefix of the order fails still shows the last prefix before it that passed
+(so switching stays monotone in ``w``). ``plausible=False`` is the synthesis before that.
+
 The target is first brought to the source's scale: uniform scaling by the ratio of
 bounding-box diagonals, with the bounding boxes' bottom centres made to coincide (shapes
 stand on the ground, Y up). ``w = 0`` reproduces the source exactly and ``w = 1`` the
@@ -41,9 +50,12 @@ from ..analysis.pipeline import ShapeAnalysis
 from ..geometry.distance import closest_points
 from ..geometry.shape import Part, Shape
 from .matching import Matching, PartMoments, match_shapes
+from .plausibility import check_blend, repeated_groups
 
 PROBE_VERTEX_LIMIT = 2000  # nodes with more vertices probe contacts with their samples only
 ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
+# what the candidate search holds each prefix to ("ends" is a property of the session)
+PLAN_CHECKS = ("attached", "complete", "interpenetration", "standing")
 
 
 class UnknownNodeError(ValueError):
@@ -127,10 +139,17 @@ class BlendSession:
 
     def __init__(self, source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle",
                  contact_fraction: float = 0.001, seed: int = 0, matching: Matching | None = None,
-                 iterations: int = 2000, omega: float = 1.3, close_gaps: bool = True):
+                 iterations: int = 2000, omega: float = 1.3, close_gaps: bool = True,
+                 plausible: bool = True, candidates: int = 4):
         if order not in ORDERS:
             raise ValueError(f"unknown order {order!r}: use one of {', '.join(ORDERS)}")
+        if candidates < 1:
+            raise ValueError(f"candidates must be at least 1, got {candidates}")
         self.source, self.target = source, target
+        self.order, self.seed = order, seed
+        self.plausible, self.candidates = bool(plausible), int(candidates)
+        self._threshold: np.ndarray | None = None
+        self.plan: dict = {}
         self.iterations, self.omega, self.close_gaps = iterations, omega, close_gaps
         self._geometry: dict = {}
         # bring the target to the source's scale: uniform scale, bottom centres together
@@ -157,7 +176,6 @@ class BlendSession:
                          node_contacts(target, tgt_nodes, thr_t, transform=self.to_blend))
         self._directed_contacts = [self._directed(c) for c in self.contacts]
         self.units = self._switch_units()
-        self.threshold = self._thresholds(order, seed)
         self.contact_gap_limit = 0.005 * source.diagonal
 
     # ---------------------------------------------------------------- frames
@@ -181,6 +199,10 @@ class BlendSession:
             group_of_part = np.full(len(analysis.parts), -1, dtype=np.int64)
             for node in h.level(h.depth - 1):
                 group_of_part[node.parts] = node.group
+            if self.plausible:  # congruent symmetry groups switch as one (all four legs)
+                base = max((node.group for node in h.nodes), default=-1) + 1
+                for g, parts in enumerate(repeated_groups(analysis)):
+                    group_of_part[parts] = base + g
             first_node_of_group: dict[int, int] = {}
             for j, parts in enumerate(nodes):
                 for g in set(group_of_part[parts].tolist()):
@@ -196,8 +218,77 @@ class BlendSession:
         _, unit = np.unique(roots, return_inverse=True)
         return unit
 
-    def _thresholds(self, order: str, seed: int) -> np.ndarray:
-        """(n,) the weight at which each node switches to the target (monotone in w)."""
+    @property
+    def threshold(self) -> np.ndarray:
+        """(n,) the weight at which each node switches to the target (monotone in w).
+
+        Planned on first use: with ``plausible`` the plan instantiates and checks up to
+        ``candidates`` blends per switch unit (``self.plan`` says how many and which
+        prefixes failed).
+        """
+        if self._threshold is None:
+            sequence = self._sequence(self.order, self.seed)
+            if self.plausible:
+                sequence, passing = self._plan(sequence)
+            else:
+                passing = [True] * (len(sequence) + 1)
+            self._threshold = self._thresholds(sequence, passing)
+        return self._threshold
+
+    def _plan(self, sequence: list[int]) -> tuple[list[int], list[bool]]:
+        """Choose the switch order unit by unit: the first of the next ``candidates`` units
+        (in the requested order) whose switch passes :data:`PLAN_CHECKS` and closes every
+        mutual contact within 0.5 % of the diagonal (the spec's contact guarantee), else the
+        next one, its prefix marked failing.
+
+        Returns the order and, per prefix length 0..U, whether that prefix passed (the
+        empty and the full prefix are the inputs themselves).
+        """
+        t0 = time.perf_counter()
+        remaining, chosen, passing = list(sequence), [], [True]
+        sel = np.zeros(self.n, bool)
+        tried, rejected = 0, {}
+        while remaining:
+            pick, ok = remaining[0], True
+            if len(remaining) > 1:
+                ok = False
+                for u in remaining[: self.candidates]:
+                    trial = self.instantiate(sel | (self.units == u))
+                    verdict = check_blend(self, trial, PLAN_CHECKS)
+                    gaps = contact_gaps(self, trial)
+                    open_contact = bool(len(gaps) and gaps.max() > self.contact_gap_limit)
+                    tried += 1
+                    if verdict.passed and not open_contact:
+                        pick, ok = u, True
+                        break
+                    for name in verdict.failed + (["contact_gap"] if open_contact else []):
+                        rejected[name] = rejected.get(name, 0) + 1
+
+            remaining.remove(pick)
+            chosen.append(pick)
+            sel |= self.units == pick
+            passing.append(ok)
+        self.plan = {"candidates_checked": tried, "rejected_by": rejected,
+                     "failing_prefixes": [k for k, ok in enumerate(passing) if not ok],
+                     "seconds": round(time.perf_counter() - t0, 4)}
+        return chosen, passing
+
+    def _thresholds(self, sequence: list[int], passing: list[bool]) -> np.ndarray:
+        """(n,) switch weights from a unit order; a unit whose prefix failed switches with
+        the next prefix that passed."""
+        n_units = int(self.units.max()) + 1
+        counts = np.bincount(self.units, minlength=n_units)
+        cumulative = np.concatenate([[0.0], np.cumsum(counts[sequence]) / self.n])
+        unit_threshold = np.empty(n_units)
+        for i, u in enumerate(sequence):
+            k = i + 1
+            while not passing[k]:  # the full prefix always passes
+                k += 1
+            unit_threshold[u] = cumulative[k]
+        return unit_threshold[self.units]
+
+    def _sequence(self, order: str, seed: int) -> list[int]:
+        """Switch units in the requested ``order``."""
         n_units = int(self.units.max()) + 1
         size = np.bincount(self.units, weights=self.src_area + self.tgt_area, minlength=n_units)
         height = np.bincount(self.units, weights=self.src_center[:, 1], minlength=n_units) / np.bincount(
@@ -219,11 +310,7 @@ class BlendSession:
             sequence = sorted(ids, key=lambda u: (-height[u], u))
         else:  # random
             sequence = list(np.random.default_rng(seed).permutation(n_units))
-        counts = np.bincount(self.units, minlength=n_units)
-        cumulative = np.cumsum(counts[sequence])
-        unit_threshold = np.empty(n_units)
-        unit_threshold[sequence] = cumulative / self.n
-        return unit_threshold[self.units]
+        return [int(u) for u in sequence]
 
     def selection(self, w: float) -> np.ndarray:
         """(n,) True where node ``j`` comes from the target at weight ``w``."""
