@@ -6,7 +6,14 @@ enforce contacts) <= 33 ms. Quality over many blends of ../shared/data/models: t
 of blends whose every mutual contact, measured mesh to mesh, closes within 0.5 % of the
 bounding-box diagonal (issue goal: >= 95 %).
 
+``--plausibility`` (issue #27) adds each plausibility check's pass rate over every ordered
+pair within each category of the procedural corpus (``vizcraft.synthetic.generate_corpus``)
+at w = 0.25, 0.5 and 0.75, for the planned synthesis and, in the same run, the plain
+switch order (``plausible=False``, the synthesis before #27); and the checks' time on the
+large pair, apart from the synthesis step.
+
     .venv/bin/python benchmarks/blend.py [--shared ../shared/data/models] [--skip-shared] [--pairs N]
+                                         [--plausibility] [--skip-large]
 """
 
 from __future__ import annotations
@@ -27,10 +34,14 @@ from analysis import lattice_robot  # noqa: E402  (the same generated robot as t
 
 from vizcraft.analysis import analyze_shape  # noqa: E402
 from vizcraft.blend import BlendSession, contact_gaps, match_shapes  # noqa: E402
+from vizcraft.blend.plausibility import CHECKS, check_blend  # noqa: E402
 from vizcraft.geometry import load_shape  # noqa: E402
+from vizcraft.synthetic import generate_corpus  # noqa: E402
+
+WEIGHTS = (0.25, 0.5, 0.75)
 
 
-def bench_large() -> dict:
+def bench_large(plausibility: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         a_path, b_path = Path(tmp) / "a.glb", Path(tmp) / "b.glb"
         lattice_robot().export(a_path)
@@ -57,6 +68,13 @@ def bench_large() -> dict:
     t = time.perf_counter()
     result = session.instantiate(sel)
     total = time.perf_counter() - t
+    checks = {}
+    if plausibility:
+        verdict = check_blend(session, result)  # the first call also measures the inputs
+        again = check_blend(session, result)
+        checks = {"checks_first_s": round(verdict.seconds, 3), "checks_s": round(again.seconds, 3),
+                  "checks_failed": again.failed, "plan_s": session.plan.get("seconds"),
+                  "threshold_s": _timed(lambda: session.threshold)}
     return {
         "polygons": [int(sum(len(p.faces) for p in x.parts)) for x in (a, b)],
         "parts": [len(a.parts), len(b.parts)],
@@ -70,10 +88,77 @@ def bench_large() -> dict:
         "gap_pass_s": result.springs.get("gap_closing_s"),
         "springs_last_step": info,
         "switch_units": int(session.units.max()) + 1,
+        **checks,
     }
 
 
-def bench_shared(models: Path, max_pairs: int) -> dict:
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return round(time.perf_counter() - t, 4)
+
+
+def bench_plausibility(categories=None, per_category: int = 2) -> dict:
+    """Pass rates of the five checks, planned synthesis vs the plain order, on the procedural corpus."""
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = generate_corpus(Path(tmp), per_category=per_category, categories=categories)
+        shapes = {}
+        for f in paths:
+            a = analyze_shape(load_shape(f))
+            shapes[str(f.relative_to(tmp).with_suffix(""))] = a
+    by_cat: dict[str, list[str]] = {}
+    for name in sorted(shapes):
+        by_cat.setdefault(name.split("/")[0], []).append(name)
+    pairs = [p for names in by_cat.values() for p in itertools.permutations(names, 2)]
+    return {"shapes": len(shapes), **plausibility_rates(shapes, pairs)}
+
+
+def plausibility_rates(shapes: dict, pairs: list) -> dict:
+    """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, planned vs plain order."""
+    out = {"pairs": len(pairs), "weights": list(WEIGHTS)}
+    for label, plausible in (("planned", True), ("plain_order", False)):
+        passed = {c: 0 for c in CHECKS}
+        all_five, mixed, mixed_pass, blends, off, check_t, step_t, plan_t = 0, 0, 0, 0, [], [], [], []
+        failures: dict[str, int] = {}
+        for s_name, t_name in pairs:
+            session = BlendSession(shapes[s_name], shapes[t_name], plausible=plausible)
+            plan_t.append(_timed(lambda: session.threshold))
+            for w in WEIGHTS:
+                t = time.perf_counter()
+                result = session.blend(w)
+                step_t.append(time.perf_counter() - t)
+                verdict = check_blend(session, result)
+                check_t.append(verdict.seconds)
+                blends += 1
+                all_five += verdict.passed
+                for c in CHECKS:
+                    passed[c] += verdict.checks[c].passed
+                k = int(result.from_target.sum())
+                mixed += 0 < k < session.n
+                mixed_pass += (0 < k < session.n) and verdict.passed
+                off.append(abs(k / session.n - w))
+                if not verdict.passed:
+                    key = s_name.split("/")[0]
+                    failures[key] = failures.get(key, 0) + 1
+        out[label] = {
+            "blends": blends,
+            "all_five": round(all_five / blends, 3),
+            **{c: round(passed[c] / blends, 3) for c in CHECKS},
+            # a held-back blend can be one input itself: how many are real mixtures, and
+            # how far the share of target nodes is from w
+            "mixed": round(mixed / blends, 3),
+            "all_five_among_mixed": round(mixed_pass / max(mixed, 1), 3),
+            "mean_abs_target_share_minus_w": round(float(np.mean(off)), 3),
+            "failing_blends_by_category": failures,
+            "blend_s_median": round(statistics.median(step_t), 4),
+            "checks_s_median": round(statistics.median(check_t), 4),
+            "plan_s_median": round(statistics.median(plan_t), 4),
+        }
+    return out
+
+
+def shared_analyses(models: Path) -> dict:
+    """The shared models with at least 3 parts, analysed, by name (folder/stem)."""
     files = sorted(models.rglob("*.glb"))
     analyses = {}
     for f in files:
@@ -83,6 +168,11 @@ def bench_shared(models: Path, max_pairs: int) -> dict:
             continue
         if len(a.parts) >= 3:
             analyses[str(f.relative_to(models).with_suffix(""))] = a
+    return analyses
+
+
+def shared_pairs(analyses: dict, max_pairs: int) -> dict:
+    """Up to ``max_pairs`` random ordered pairs within a folder and as many across folders."""
     names = sorted(analyses)
     by_folder: dict[str, list[str]] = {}
     for n in names:
@@ -90,8 +180,13 @@ def bench_shared(models: Path, max_pairs: int) -> dict:
     within = [p for group in by_folder.values() for p in itertools.permutations(group, 2)]
     across = [(a, b) for a, b in itertools.permutations(names, 2) if a.split("/")[0] != b.split("/")[0]]
     rng = np.random.default_rng(0)
-    chosen = {"within": [within[i] for i in rng.permutation(len(within))[:max_pairs]],
-              "across": [across[i] for i in rng.permutation(len(across))[:max_pairs]]}
+    return {"within": [within[i] for i in rng.permutation(len(within))[:max_pairs]],
+            "across": [across[i] for i in rng.permutation(len(across))[:max_pairs]]}
+
+
+def bench_shared(analyses: dict, max_pairs: int) -> dict:
+    names = sorted(analyses)
+    chosen = shared_pairs(analyses, max_pairs)
     out = {}
     for kind, pairs in chosen.items():
         ok, total, worst, match_t, step_t = 0, 0, [], [], []
@@ -121,11 +216,26 @@ def main() -> None:
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "models")
     ap.add_argument("--skip-shared", action="store_true")
     ap.add_argument("--pairs", type=int, default=60, help="pairs per kind (within / across folders)")
+    ap.add_argument("--plausibility", action="store_true", help="check pass rates, planned vs plain order")
+    ap.add_argument("--skip-large", action="store_true")
+    ap.add_argument("--plausibility-pairs", type=int, default=10,
+                    help="shared pairs per kind for the plausibility rates (each pair is planned and checked)")
     args = ap.parse_args()
-    result = {"benchmark": "blend", "large_pair": bench_large()}
+    result = {"benchmark": "blend"}
+    if args.plausibility:
+        result["plausibility_procedural"] = bench_plausibility()
+    if not args.skip_large:
+        result["large_pair"] = bench_large(args.plausibility)
     if not args.skip_shared:
-        result["shared_blends"] = bench_shared(args.shared, args.pairs) if args.shared.is_dir() else {
-            "skipped": f"{args.shared} not found"}
+        if not args.shared.is_dir():
+            result["shared_blends"] = {"skipped": f"{args.shared} not found"}
+        else:
+            analyses = shared_analyses(args.shared)
+            result["shared_blends"] = bench_shared(analyses, args.pairs)
+            if args.plausibility:
+                chosen = shared_pairs(analyses, args.plausibility_pairs)
+                result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs)
+                                                 for kind, pairs in chosen.items()}
     print(json.dumps(result, indent=2))
 
 

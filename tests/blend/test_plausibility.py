@@ -144,3 +144,15 @@ def test_cli_blend_json_reports_checks_and_warns(shapes, tmp_path):
     assert set(CHECKS) <= set(payload["checks"]) and payload["unmatched"] == {"source": [], "target": []}
     assert payload["checks"]["interpenetration"]["passed"] is False
     assert "warning" in r.stderr and "interpenetration check" in r.stderr
+
+
+def test_crowd_keeps_only_plausible_variations_and_counts_the_rest(shapes):
+    from vizcraft.blend.operations import crowd
+
+    analyses = [shapes["chair_0"], shapes["chair_1"], shapes["table_0"]]
+    kept = crowd(analyses, 6, seed=1)
+    plain = crowd(analyses, 6, seed=1, plausible_only=False)
+    assert kept.candidates >= len(kept) and kept.rejected["total"] == kept.candidates - len(kept)
+    assert plain.rejected == {"total": 0}
+    reasons = {k for k in kept.rejected if k != "total"}
+    assert reasons <= {"attached", "complete", "interpenetration", "standing"}

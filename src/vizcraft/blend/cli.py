@@ -203,9 +203,15 @@ def crowd(
         images.append(render_shape(shape, width=256, height=256))
         labels.append(f"{k}: w={info['weight']:.2f}")
     sheet = save_png(output / "crowd.png", contact_sheet(images, labels, title=f"crowd of {len(variations)} variations"))
+    rejected = variations.rejected
+    if rejected["total"]:
+        reasons = ", ".join(f"{k} {v}" for k, v in rejected.items() if k != "total")
+        notice("note", f"rejected {rejected['total']} of {variations.candidates} candidates that fail the "
+                       f"plausibility checks ({reasons})")
     if len(variations) < count:
-        err.print(f"[yellow]only {len(variations)} distinct variations exist for these shapes[/]")
+        err.print(f"[yellow]only {len(variations)} distinct plausible variations exist for these shapes[/]")
     if as_json:
-        emit_json({"command": "crowd", "shapes": shapes, "output": str(output), "sheet": str(sheet), "variations": files})
+        emit_json({"command": "crowd", "shapes": shapes, "output": str(output), "sheet": str(sheet), "variations": files,
+                   "candidates": variations.candidates, "rejected": rejected})
     else:
         out.print(f"wrote {len(variations)} variations and {sheet}")

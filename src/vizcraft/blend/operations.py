@@ -15,7 +15,8 @@ import numpy as np
 from ..analysis.pipeline import ShapeAnalysis, analyze_shape
 from ..fileio import atomic_path
 from .matching import Matching
-from .synthesis import BlendResult, BlendSession, contact_gaps
+from .plausibility import check_blend
+from .synthesis import PLAN_CHECKS, BlendResult, BlendSession, contact_gaps
 
 _SESSIONS: dict[tuple, BlendSession] = {}
 MATCHING_VERSION = 1
@@ -139,17 +140,32 @@ def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str 
     return shapes, reports
 
 
+class Crowd(list):
+    """The variations of :func:`crowd` ((shape, description) pairs), with ``rejected``:
+    how many candidates failed the plausibility checks, per check, and ``candidates``:
+    how many distinct candidates were tried."""
+
+    def __init__(self, items=(), rejected: dict | None = None, candidates: int = 0):
+        super().__init__(items)
+        self.rejected = dict(rejected or {})
+        self.candidates = candidates
+
+
 def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str = "middle",
-          weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None, corpus=None):
+          weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None, corpus=None,
+          plausible_only: bool = True) -> Crowd:
     """``count`` distinct random blends among ``analyses``: (shape, description) pairs.
 
     Each variation blends a random source towards a random other shape at a random weight;
-    two variations are the same when they take the same nodes from the same pair.
+    two variations are the same when they take the same nodes from the same pair. With
+    ``plausible_only`` a candidate that fails any of the attached, complete,
+    interpenetration and standing checks is rejected (counted in ``Crowd.rejected``).
     """
     if len(analyses) < 2:
         raise ValueError("a crowd needs at least two shapes")
     rng = np.random.default_rng(seed)
     seen, out = set(), []
+    rejected: dict = {"total": 0}
     tries = 0
     max_tries = max_tries or 50 * count
     while len(out) < count and tries < max_tries:
@@ -163,6 +179,13 @@ def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str =
             continue
         seen.add(key)
         result = session.instantiate(sel)
+        if plausible_only:
+            verdict = check_blend(session, result, PLAN_CHECKS)
+            if not verdict.passed:
+                rejected["total"] += 1
+                for name in verdict.failed:
+                    rejected[name] = rejected.get(name, 0) + 1
+                continue
         out.append((result.shape, {"source": analyses[i].name, "target": analyses[j].name, "weight": round(w, 3),
                                    "nodes_from_target": int(sel.sum()), "nodes": int(session.n)}))
-    return out
+    return Crowd(out, rejected, len(seen))
