@@ -35,7 +35,7 @@ import igl
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from ..analysis.contacts import faces_near
 from ..analysis.pipeline import ShapeAnalysis
@@ -50,6 +50,7 @@ LEVEL_DEGREES = 3.0           # a resting face this close to level stands
 AREA_TOLERANCE = 0.01         # ends: relative area error
 CONGRUENT_TOLERANCE = 0.05    # relative tolerance on singular values and areas of congruent parts
 PROBE_VERTEX_LIMIT = 2000     # parts with more vertices probe contacts with their samples only
+HULL_POINT_LIMIT = 200_000    # more hull candidates than this are snapped to a grid first
 CHECKS = ("attached", "complete", "interpenetration", "standing", "ends")
 UP = np.array([0.0, 1.0, 0.0])  # shapes stand on the ground, Y up (as synthesis assumes)
 
@@ -192,58 +193,79 @@ def _one_way_gap(p: PlacedPart, q: PlacedPart, margin: float) -> float:
     return float(d.min())
 
 
-def contact_components(parts: list[PlacedPart], tolerance: float) -> np.ndarray:
-    """(P,) connected-component label of each part under contacts within ``tolerance`` metres."""
-    pairs = [(a, b) for a, b in _near_pairs(parts, tolerance).tolist()
-             if min(_one_way_gap(parts[a], parts[b], tolerance), _one_way_gap(parts[b], parts[a], tolerance)) <= tolerance]
+def in_contact(p: PlacedPart, q: PlacedPart, tolerance: float) -> bool:
+    """Whether the two placed parts come within ``tolerance`` metres, mesh to mesh.
+
+    Two samples that close settle it at once (a surface distance is at most a sample
+    distance); otherwise the probes of each are measured against the other's triangles.
+    """
+    lo = np.maximum(p.vertices.min(0), q.vertices.min(0)) - tolerance
+    hi = np.minimum(p.vertices.max(0), q.vertices.max(0)) + tolerance
+    sp = p.samples[np.all((p.samples >= lo) & (p.samples <= hi), axis=1)]
+    sq = q.samples[np.all((q.samples >= lo) & (q.samples <= hi), axis=1)]
+    if len(sp) and len(sq):
+        d, _ = cKDTree(sq).query(sp, distance_upper_bound=tolerance)
+        if np.isfinite(d).any():
+            return True
+    return min(_one_way_gap(p, q, tolerance), _one_way_gap(q, p, tolerance)) <= tolerance
+
+
+def contact_components(parts: list[PlacedPart], tolerance: float, known=None) -> np.ndarray:
+    """(P,) connected-component label of each part under contacts within ``tolerance`` metres.
+
+    ``known(a, b)`` may answer a pair from elsewhere (True/False) or return None to have it
+    measured; pairs whose boxes are farther apart than the tolerance are never in contact.
+    """
+    pairs = []
+    for a, b in _near_pairs(parts, tolerance).tolist():
+        answer = known(a, b) if known is not None else None
+        if answer is None:
+            answer = in_contact(parts[a], parts[b], tolerance)
+        if answer:
+            pairs.append((a, b))
     edges = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(parts), len(parts)))
     return connected_components(g, directed=False)[1]
 
 
-def _surface(parts: list[PlacedPart]) -> tuple[np.ndarray, np.ndarray]:
-    """All triangles' (centroids (F, 3), areas (F,)) of the placed parts."""
-    cs, ws = [], []
-    for p in parts:
-        tri = p.vertices[p.faces]
-        cs.append(tri.mean(1))
-        ws.append(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1))
-    return np.concatenate(cs), np.concatenate(ws)
+def _same_placement(p: PlacedPart, q: PlacedPart, diagonal: float) -> bool:
+    """Both parts from one input, keeping its relative placement (equal node translations)."""
+    return p.origin == q.origin and bool(np.all(np.abs(p.motion - q.motion) <= 1e-9 * diagonal))
 
 
 def resting_tilt(parts: list[PlacedPart]) -> dict:
     """How the parts, set on a floor, rest: the hull face straight below the centre of mass.
 
-    The centre of mass is the area-weighted surface centroid (a shell of uniform density).
-    The vertical line down from it leaves the convex hull through one face; set on a floor
-    the shape rests on that face's plane if it is level, and tips otherwise. Returns
-    ``{"tilt_deg": angle between that face and the floor, "centre_of_mass": (3,)}``.
+    The centre of mass is that of a shell of uniform density: each part's area times the
+    mean of its (area-uniform, blue-noise) samples. The vertical line down from it leaves
+    the convex hull of all vertices through one face; set on a floor the shape rests on
+    that face's plane if it is level, and tips otherwise. Returns ``{"tilt_deg": angle
+    between that face and the floor, "centre_of_mass": (3,) metres}``.
     """
-    centroids, weights = _surface(parts)
-    com = (weights @ centroids) / max(weights.sum(), 1e-300)
+    areas = np.array([p.area for p in parts])
+    means = np.array([p.samples.mean(0) for p in parts])
+    com = (areas @ means) / max(areas.sum(), 1e-300)
     points = np.concatenate([p.vertices for p in parts])
+    if len(points) > HULL_POINT_LIMIT:
+        # curved detailed parts put nearly every vertex on the hull: snap to a grid of
+        # 0.1 % of the extent first (a tilt changes by under 0.1 degree for a footprint of
+        # 10 % of the extent)
+        cell = 1e-3 * float(np.linalg.norm(np.ptp(points, axis=0)))
+        points = np.unique(np.round(points / cell).astype(np.int64), axis=0) * cell
     try:
-        # per-part hulls first: the global hull's vertices are among theirs, far fewer points
-        corners = []
-        for p in parts:
-            try:
-                corners.append(p.vertices[ConvexHull(p.vertices).vertices])
-            except (QhullError, ValueError):  # a flat or tiny part: keep all its vertices
-                corners.append(p.vertices)
-        hull = ConvexHull(np.concatenate(corners))
+        hull = ConvexHull(points)
     except (QhullError, ValueError):
         return {"tilt_deg": 90.0, "centre_of_mass": com.tolist(), "note": "flat shape: no convex hull"}
     normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
-    down = -UP
-    facing = normals @ down
+    facing = normals @ -UP
     exits = facing > 1e-12
-    # ray com + s * down leaves the half-space n.x + d <= 0 at s = -(n.com + d) / (n.down)
+    # the ray com - s * UP leaves the half-space n.x + d <= 0 at s = -(n.com + d) / (n.down)
     s = np.full(len(normals), np.inf)
     s[exits] = -(normals[exits] @ com + offsets[exits]) / facing[exits]
     s[s < -1e-9] = np.inf
     face = int(np.argmin(s))
     tilt = float(np.degrees(np.arccos(np.clip(facing[face], -1.0, 1.0))))
-    return {"tilt_deg": tilt, "centre_of_mass": com.tolist(), "floor_height": float(points[:, 1].min())}
+    return {"tilt_deg": tilt, "centre_of_mass": com.tolist()}
 
 
 # ------------------------------------------------------------------------- the checks
@@ -252,11 +274,18 @@ class _Reference:
     components, whether each stands, repeated groups and the ends' areas."""
 
     def __init__(self, session: BlendSession):
-        tol = CONTACT_FRACTION * session.source.diagonal
-        self.inputs = [input_parts(session, 0), input_parts(session, 1)]
-        self.components = [int(contact_components(p, tol).max()) + 1 for p in self.inputs]
-        self.tilts = [resting_tilt(p)["tilt_deg"] for p in self.inputs]
-        self.groups = [repeated_groups(session.source), repeated_groups(session.target)]
+        # the inputs' contacts within the tolerance are in their analyses (measured mesh to
+        # mesh up to 0.5 % of each shape's diagonal, the same fraction the blend is held to)
+        analyses = (session.source, session.target)
+        self.contacts = [{tuple(sorted(map(int, pair))) for pair in a.contact_pairs(CONTACT_FRACTION)}
+                         for a in analyses]
+        self.components = []
+        for a, pairs in zip(analyses, self.contacts):
+            edges = np.asarray(sorted(pairs), dtype=np.int64).reshape(-1, 2)
+            g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(a.parts),) * 2)
+            self.components.append(int(connected_components(g, directed=False)[0]))
+        self.tilts = [resting_tilt(input_parts(session, k))["tilt_deg"] for k in (0, 1)]
+        self.groups = [repeated_groups(a) for a in analyses]
 
 
 _REFERENCES = weakref.WeakKeyDictionary()
@@ -316,7 +345,15 @@ def check_attached(session: BlendSession, result: BlendResult, parts: list[Place
     """The blend has no more contact-connected groups of parts than the input with the most."""
     parts = parts if parts is not None else placed_parts(session, result)
     ref = _reference(session)
-    labels = contact_components(parts, CONTACT_FRACTION * session.source.diagonal)
+    diagonal = session.source.diagonal
+
+    def known(a, b):  # an input's own pair, placed as the input placed it: as in the input
+        p, q = parts[a], parts[b]
+        if _same_placement(p, q, diagonal):
+            return tuple(sorted((p.index, q.index))) in ref.contacts[p.origin]
+        return None
+
+    labels = contact_components(parts, CONTACT_FRACTION * diagonal, known)
     n = int(labels.max()) + 1
     limit = max(ref.components)
     detail = {"inputs": ref.components}
@@ -365,7 +402,7 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
     offenders = []
     for a, b in _near_pairs(parts, 0.0).tolist():
         pa, pb = parts[a], parts[b]
-        if pa.origin == pb.origin and np.all(np.abs(pa.motion - pb.motion) <= 1e-9 * session.source.diagonal):
+        if _same_placement(pa, pb, session.source.diagonal):
             continue  # the input's own design
         for p, q in ((pa, pb), (pb, pa)):
             share = _inside_share(p, q, tol)
