@@ -286,6 +286,7 @@ class _Reference:
             self.components.append(int(connected_components(g, directed=False)[0]))
         self.tilts = [resting_tilt(input_parts(session, k))["tilt_deg"] for k in (0, 1)]
         self.groups = [repeated_groups(a) for a in analyses]
+        self.ends: Check | None = None  # a property of the session: measured once
 
 
 _REFERENCES = weakref.WeakKeyDictionary()
@@ -463,6 +464,13 @@ def check_ends(session: BlendSession) -> Check:
     Value: the larger relative area error of the two ends, measured on the instantiated
     meshes. ``unmatched`` lists the parts the matching left out.
     """
+    ref = _reference(session)
+    if ref.ends is None:
+        ref.ends = _measure_ends(session)
+    return ref.ends
+
+
+def _measure_ends(session: BlendSession) -> Check:
     errors = []
     for sel, analysis, scale in ((np.zeros(session.n, bool), session.source, 1.0),
                                  (np.ones(session.n, bool), session.target, session.scale ** 2)):
