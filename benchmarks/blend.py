@@ -13,7 +13,8 @@ switch order (``plausible=False``, the synthesis before #27); and the checks' ti
 large pair, apart from the synthesis step.
 
     .venv/bin/python benchmarks/blend.py [--shared ../shared/data/models] [--skip-shared] [--pairs N]
-                                         [--plausibility] [--skip-large]
+                                         [--plausibility] [--plausibility-pairs N] [--skip-large]
+                                         [--skip-procedural]
 """
 
 from __future__ import annotations
@@ -218,11 +219,12 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=60, help="pairs per kind (within / across folders)")
     ap.add_argument("--plausibility", action="store_true", help="check pass rates, planned vs plain order")
     ap.add_argument("--skip-large", action="store_true")
+    ap.add_argument("--skip-procedural", action="store_true", help="with --plausibility: no procedural pass rates")
     ap.add_argument("--plausibility-pairs", type=int, default=10,
                     help="shared pairs per kind for the plausibility rates (each pair is planned and checked)")
     args = ap.parse_args()
     result = {"benchmark": "blend"}
-    if args.plausibility:
+    if args.plausibility and not args.skip_procedural:
         result["plausibility_procedural"] = bench_plausibility()
     if not args.skip_large:
         result["large_pair"] = bench_large(args.plausibility)
