@@ -14,7 +14,8 @@ measured value and the limit it was held to.
 - :func:`check_interpenetration`: no part passes through another beyond the contact
   tolerance: the share of a part's surface that lies inside another part's mesh (winding
   number > 1/2) deeper than 0.5 % of the diagonal. Pairs that keep their input's own
-  relative placement are the input's design and are not judged.
+  relative placement are the input's design and are not judged; two parts of one input
+  that moved apart are judged on what goes beyond their overlap in the input.
 - :func:`check_standing`: for inputs that both stand, the blend set on a floor rests on a
   face of its convex hull within 3 degrees of level, the one below its centre of mass.
 - :func:`check_ends`: ``w = 0`` is the source and ``w = 1`` the target, area within 1 %;
@@ -287,6 +288,18 @@ class _Reference:
         self.tilts = [resting_tilt(input_parts(session, k))["tilt_deg"] for k in (0, 1)]
         self.groups = [repeated_groups(a) for a in analyses]
         self.ends: Check | None = None  # a property of the session: measured once
+        self._inputs: dict[int, list[PlacedPart]] = {}
+        self._own_share: dict[tuple[int, int, int], float] = {}
+
+    def own_share(self, session: BlendSession, origin: int, i: int, j: int, tol: float) -> float:
+        """Share of part ``i``'s surface inside part ``j`` as its input ``origin`` placed them."""
+        key = (origin, i, j)
+        if key not in self._own_share:
+            if origin not in self._inputs:
+                self._inputs[origin] = input_parts(session, origin)
+            parts = self._inputs[origin]
+            self._own_share[key] = _inside_share(parts[i], parts[j], tol)
+        return self._own_share[key]
 
 
 _REFERENCES = weakref.WeakKeyDictionary()
@@ -399,6 +412,7 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
     """
     parts = parts if parts is not None else placed_parts(session, result)
     tol = CONTACT_FRACTION * session.source.diagonal
+    ref = _reference(session)
     worst, where = 0.0, None
     offenders = []
     for a, b in _near_pairs(parts, 0.0).tolist():
@@ -407,6 +421,10 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
             continue  # the input's own design
         for p, q in ((pa, pb), (pb, pa)):
             share = _inside_share(p, q, tol)
+            if share > 0 and p.origin == q.origin:
+                # two parts of one input moved apart: only what goes beyond the input's
+                # own overlap of the two (a leg its modeller sank into the seat) counts
+                share = max(0.0, share - ref.own_share(session, p.origin, p.index, q.index, tol))
             if share > PENETRATION_LIMIT:
                 offenders.append({"part": p.name, "inside": q.name, "share": round(share, 4)})
             if share > worst:
