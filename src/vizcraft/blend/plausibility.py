@@ -30,7 +30,6 @@ from __future__ import annotations
 import time
 import weakref
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import igl
 import numpy as np
@@ -42,8 +41,9 @@ from ..analysis.contacts import faces_near
 from ..analysis.pipeline import ShapeAnalysis
 from ..geometry.distance import closest_points
 
-if TYPE_CHECKING:  # synthesis runs these checks to choose its candidates: no import at run time
-    from .synthesis import BlendResult, BlendSession
+# The annotations name synthesis's BlendSession and BlendResult without importing them
+# (never evaluated, see the __future__ import): synthesis imports this module to choose its
+# switch order, and tests/architecture forbids the cycle.
 
 CONTACT_FRACTION = 0.005      # contact tolerance, fraction of the source's diagonal
 PENETRATION_LIMIT = 0.01      # share of a part's surface allowed deeper than the tolerance inside another
