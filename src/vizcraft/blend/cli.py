@@ -11,7 +11,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from ..clikit import emit_json, err, fail, out
+from ..clikit import emit_json, err, fail, notice, out
 from ..corpus.cli import corpus_or_none, shape_argument
 
 # The blend, geometry and render modules are imported inside the commands: importing them
@@ -49,6 +49,8 @@ def blend(
     order: str = typer.Option("middle", help="Switch order: middle | ascending | descending | bottom-up | top-down | random."),
     list_nodes: bool = typer.Option(False, "--list-nodes", help="List the matched nodes of SOURCE and TARGET and exit."),
     render_png: Optional[Path] = typer.Option(None, "--render", help="Also write a PNG preview."),
+    legacy_synthesis: bool = typer.Option(False, "--legacy-synthesis",
+                                          help="Switch in the plain order, without the plausibility checks choosing it."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Blend a source towards one or more targets (chained) and write the new model."""
@@ -56,6 +58,7 @@ def blend(
     from ..render import save_png
     from ..render.views import render_shape
     from .operations import blend_chain, session_for
+    from .plausibility import check_blend, unmatched_parts
     from .synthesis import ORDERS
 
     if len(shapes) < 2:
@@ -64,7 +67,8 @@ def blend(
         fail(f"--order {order!r}: use one of {', '.join(ORDERS)}", 2)
     analyses = [shape_argument(s, corpus, need_analysis=True) for s in shapes]
     if list_nodes:
-        session = session_for(analyses[0], analyses[1], order, corpus=corpus_or_none(corpus))
+        session = session_for(analyses[0], analyses[1], order, corpus=corpus_or_none(corpus),
+                              plausible=not legacy_synthesis)
         rows = [{"node": j, "unit": int(session.units[j]), "switches_at": round(float(session.threshold[j]), 4),
                  "source_parts": [analyses[0].parts[i].name for i in session.src_nodes[j]],
                  "target_parts": [analyses[1].parts[i].name for i in session.tgt_nodes[j]]} for j in range(session.n)]
@@ -81,20 +85,32 @@ def blend(
         fail("give -o OUT.glb (or --list-nodes)", 2)
     _check_output_suffix(output)
     ws = _parse_weights(weight, weights, len(shapes) - 1)
-    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus))
+    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus),
+                        plausible=not legacy_synthesis)
     final = steps[-1].result.shape
     write_shape(final, output)
     if render_png:
         save_png(render_png, render_shape(final))
-    reports = [st.report() for st in steps]
+    reports, verdicts = [], []
+    for st in steps:
+        verdict = check_blend(st.session, st.result)
+        verdicts.append(verdict)
+        reports.append({**st.report(), "checks": verdict.to_dict(), "unmatched": unmatched_parts(st.session)})
+    # a failed check is always said on the terminal (stderr, so --json stays parseable)
+    for r, verdict in zip(reports, verdicts):
+        for line in verdict.warnings():
+            notice("warning", f"-> {r['target']} at w={r['weight']:.2f}: {line}")
     if as_json:
         emit_json({"command": "blend", "source": shapes[0], "targets": shapes[1:], "output": str(output),
-                   "parts": len(final.parts), "steps": reports})
+                   "parts": len(final.parts), "checks": reports[-1]["checks"], "unmatched": reports[-1]["unmatched"],
+                   "steps": reports})
     else:
-        for r in reports:
+        for r, verdict in zip(reports, verdicts):
             out.print(f"-> {r['target']} at w={r['weight']:.2f}: {r['nodes_from_target']}/{r['nodes']} nodes from the target, "
-                      f"{r['contacts_within_0.5pct']}/{r['mutual_contacts']} contacts within 0.5 %")
-        out.print(f"wrote {output} ({len(final.parts)} parts)")
+                      f"{r['contacts_within_0.5pct']}/{r['mutual_contacts']} contacts within 0.5 %, "
+                      + ("passes all plausibility checks" if verdict.passed else f"fails {', '.join(verdict.failed)}"))
+        out.print(f"wrote {output} ({len(final.parts)} parts)" + ("" if verdicts[-1].passed else
+                  f": it fails the {', '.join(verdicts[-1].failed)} check(s)"))
 
 
 def brush(
@@ -187,9 +203,15 @@ def crowd(
         images.append(render_shape(shape, width=256, height=256))
         labels.append(f"{k}: w={info['weight']:.2f}")
     sheet = save_png(output / "crowd.png", contact_sheet(images, labels, title=f"crowd of {len(variations)} variations"))
+    rejected = variations.rejected
+    if rejected["total"]:
+        reasons = ", ".join(f"{k} {v}" for k, v in rejected.items() if k != "total")
+        notice("note", f"rejected {rejected['total']} of {variations.candidates} candidates that fail the "
+                       f"plausibility checks ({reasons})")
     if len(variations) < count:
-        err.print(f"[yellow]only {len(variations)} distinct variations exist for these shapes[/]")
+        err.print(f"[yellow]only {len(variations)} distinct plausible variations exist for these shapes[/]")
     if as_json:
-        emit_json({"command": "crowd", "shapes": shapes, "output": str(output), "sheet": str(sheet), "variations": files})
+        emit_json({"command": "crowd", "shapes": shapes, "output": str(output), "sheet": str(sheet), "variations": files,
+                   "candidates": variations.candidates, "rejected": rejected})
     else:
         out.print(f"wrote {len(variations)} variations and {sheet}")
