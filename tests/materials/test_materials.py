@@ -16,6 +16,7 @@ from vizcraft.geometry.frames import pca_frame
 from vizcraft.materials import descriptors as D
 from vizcraft.materials.bp import PairwiseBP, brute_force_marginals, loopy_bp
 from vizcraft.materials.cli import app
+from vizcraft.materials.evaluate import evaluate
 from vizcraft.materials.factor_graph import QueryFactors, QueryGraph, compute_factors
 from vizcraft.materials.material_space import (candidate_materials, material_from_vector, material_vector)
 from vizcraft.materials.memex import (MemexError, database_view, describe_analysis,
@@ -418,10 +419,15 @@ def test_cli_build_assign_suggest_eval(proc, tmp_path):
     assert r.exit_code == 0, r.output
     ev = json.loads(r.stdout)
     assert ev["version"] == 1 and ev["objects"] == 3
-    for method in ("full", "unary_only", "nearest_part", "most_frequent"):
-        for metric in ("error", "top1", "top5", "fixations"):
+    for method in ("full", "unary_only", "nearest_part", "similar_object", "most_frequent", "mean_colour"):
+        metrics = ("error", "colour_error", "plausibility") if method == "mean_colour" else \
+            ("error", "colour_error", "top1", "top5", "class_top1", "class_top3", "plausibility", "fixations")
+        for metric in metrics:
             v = ev["methods"][method][metric]
             assert np.isfinite(v["mean"]) and v["ci95"][0] <= v["mean"] + 1e-12 <= v["ci95"][1] + 2e-12
+    assert ev["methods"]["mean_colour"]["top1"]["mean"] is None
+    assert all(0.0 <= ev["methods"][m]["plausibility"]["mean"] <= 1.0 for m in ev["methods"])
+    assert ev["bp_converged"] == 3 and ev["bp_iterations"]["max"] >= 1
 
 
 def test_demo_writes_before_after_and_the_fixation_suggestions(tmp_path):
@@ -435,3 +441,31 @@ def test_demo_writes_before_after_and_the_fixation_suggestions(tmp_path):
     # the wheel next to the fixed one follows it
     assert payload["after"][0]["name"] == payload["fixed_to"] != payload["before"][0]["name"]
     assert payload["part"] in payload["changed_parts"]
+
+
+def _mismatched_pairwise(factors):
+    """Break the pairwise terms on purpose: every pairwise table gets its columns permuted.
+
+    ``psi'(a, b) = psi(a, pi(b))`` for a fixed derangement ``pi``: the contact and
+    similar-shape factors keep their strength but now favour pairs of materials that do
+    not go together (a wheel's tyre next to a wooden rim; similar parts in different materials).
+    """
+    potentials = factors.potentials
+
+    def broken():
+        unary, edges, pair = potentials()
+        C = pair.shape[-1]
+        pi = np.roll(np.arange(C), C // 2)
+        return unary, edges, pair[:, :, pi]
+
+    factors.potentials = broken
+
+
+def test_breaking_the_pairwise_terms_lowers_class_accuracy(proc):
+    good = evaluate(proc["memex"], simulate_user=False)
+    bad = evaluate(proc["memex"], simulate_user=False, factor_hook=_mismatched_pairwise)
+    g, b = good["methods"]["full"], bad["methods"]["full"]
+    # the unary-only baseline does not see the pairwise terms: the same either way
+    assert bad["methods"]["unary_only"]["class_top1"] == good["methods"]["unary_only"]["class_top1"]
+    assert b["class_top1"]["mean"] < g["class_top1"]["mean"] - 0.1
+    assert b["top1"]["mean"] < g["top1"]["mean"]

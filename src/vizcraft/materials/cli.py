@@ -231,7 +231,7 @@ def eval_cmd(
     seed: int = typer.Option(0),
     as_json: bool = typer.Option(False, "--json", help="Print JSON (includes per-object rows)."),
 ):
-    """Leave-one-out evaluation: the full model against most-frequent, 1-NN and unary-only."""
+    """Leave-one-out evaluation: the full model against unary-only, 1-NN, the most similar object, most-frequent and the mean-colour hedge."""
     from .evaluate import METHODS, evaluate
 
     settings = _settings(contact, seed)
@@ -246,7 +246,11 @@ def eval_cmd(
         _emit({"command": "materials eval", "corpus": str(corpus), **result})
         return
     table = Table(title=f"leave-one-out on {result['objects']} objects ({result['parts_scored']} parts), 95 % CI")
-    for col in ("method", "L1 error", "top-1", "top-5", "fixations to 90 %"):
+    columns = (("L1 error", "error", False), ("colour error", "colour_error", False), ("top-1", "top1", True),
+               ("top-5", "top5", True), ("class top-1", "class_top1", True), ("class top-3", "class_top3", True),
+               ("plausibility", "plausibility", False), ("fixations to 90 %", "fixations", False))
+    table.add_column("method")
+    for col, _, _ in columns:
         table.add_column(col)
     for m in METHODS:
         r = result["methods"][m]
@@ -256,6 +260,6 @@ def eval_cmd(
             s = 100.0 if pct else 1.0
             if v["mean"] is None or None in v["ci95"]:
                 return "n/a"
-            return f"{v['mean'] * s:.3g} [{v['ci95'][0] * s:.3g}, {v['ci95'][1] * s:.3g}]"
-        table.add_row(m, f("error"), f("top1", True) + " %", f("top5", True) + " %", f("fixations"))
+            return f"{v['mean'] * s:.3g} [{v['ci95'][0] * s:.3g}, {v['ci95'][1] * s:.3g}]" + (" %" if pct else "")
+        table.add_row(m, *(f(k, pct) for _, k, pct in columns))
     out.print(table)

@@ -1,4 +1,4 @@
-"""Leave-one-out evaluation of the material memex against three baselines (spec "How it is judged").
+"""Leave-one-out evaluation of the material memex against its baselines (spec "How it is judged", issue #28).
 
 For every evaluated object o, the database is the memex with o removed from everything
 derived from it (:func:`~vizcraft.materials.memex.database_view` with ``exclude=[o]``:
@@ -13,18 +13,35 @@ Methods, all choosing among the same candidates:
 * ``nearest_part``: 1-NN transfer: the material of the database part with the nearest part
   descriptor (L1), mapped to its nearest candidate; candidates ranked by the distance of
   their nearest database part;
-* ``most_frequent``: every part gets the candidate that is nearest to the most database parts.
+* ``similar_object``: copy from the most similar whole object (object descriptor, L1): each
+  part takes the candidate of the nearest part (part descriptor) of that one object; the
+  candidates that object does not use follow in ``nearest_part`` order;
+* ``most_frequent``: every part gets the candidate that is nearest to the most database parts;
+* ``mean_colour``: the hedge of issue #28: every part gets the area-weighted mean 8-vector of
+  the database parts (not a candidate, so only the colour figures and plausibility apply).
 
 Metrics per object, averaged over objects with bootstrap 95 % intervals (objects resampled):
 
-* ``error``: area-weighted mean L1 distance between the chosen candidate's 8-vector and the
-  true material's 8-vector (0..8);
+* ``error``: area-weighted mean L1 distance between the chosen material's 8-vector and the
+  true material's 8-vector (0..8); ``colour_error``: the same on the diffuse RGB only (0..3);
 * ``top1`` / ``top5``: fraction of parts whose true candidate (the one nearest the true
   material) is ranked first / among the first five;
+* ``class_top1`` / ``class_top3``: on the parts whose true material's name has a class
+  (:func:`~vizcraft.materials.classes.material_class`), the area-weighted fraction whose
+  chosen candidate has that class / whose class is among the first three distinct classes
+  of the ranking (a candidate without a class counts as one more label, "unknown");
+  objects without such parts are left out of these means;
+* ``plausibility``: how typical the chosen material is for such a part, judged without the
+  truth: the area-weighted mean of ``mean_k rho_mat(chosen, M_k)`` over the
+  :data:`PLAUSIBILITY_NEIGHBOURS` database parts nearest the part in shape (o itself is out of
+  the database), with the database's material bandwidth; 1 when all of them use exactly
+  that material, near 0 for a material none of them uses (a grey hedge);
 * ``fixations``: simulated user: repeatedly fix the part with the largest error to its true
   candidate (re-inferring where the method propagates: only ``full`` does) until at least
   90 % of the parts have their true candidate on top; reported as a count per object and as
   a fraction of the object's parts.
+
+BP is reported per object (iterations, converged).
 """
 
 from __future__ import annotations
@@ -37,14 +54,20 @@ from typing import Callable
 
 import numpy as np
 
+from .classes import candidate_classes, material_class
 from .factor_graph import compute_factors
 from .memex import MaterialMemex, database_view, memex_record
 from .session import MaterialSession
-from .similarity import l1_distances
+from .similarity import gaussian, l1_distances
 
-METHODS = ("full", "unary_only", "nearest_part", "most_frequent")
-METRICS = ("error", "top1", "top5", "fixations", "fixations_fraction")
+METHODS = ("full", "unary_only", "nearest_part", "similar_object", "most_frequent", "mean_colour")
+BASELINES = METHODS[1:]
+METRICS = ("error", "colour_error", "top1", "top5", "class_top1", "class_top3", "plausibility", "fixations",
+           "fixations_fraction")
+COMPARED = ("error", "colour_error", "top1", "top5", "class_top1", "class_top3", "plausibility", "fixations")
 TARGET_CORRECT = 0.9
+PLAUSIBILITY_NEIGHBOURS = 10
+"""Database parts nearest in shape whose materials define what is typical for a query part."""
 
 
 @dataclass
@@ -54,16 +77,73 @@ class ObjectResult:
     metrics: dict          # method -> metric -> value
     seconds: float
     bp_converged: bool = True
+    bp_iterations: int = 0
 
 
-def _rank_metrics(ranking: np.ndarray, true_c: np.ndarray, cand_vec: np.ndarray, truth: np.ndarray,
-                  areas: np.ndarray) -> dict:
-    """Metrics of ranked candidates (N, R) (best first) against the true candidates (N,)."""
+@dataclass
+class _Truth:
+    """What a method is scored against, for one object's scored parts."""
+
+    candidate: np.ndarray      # (N,) true candidate
+    vectors: np.ndarray        # (N, 8) true 8-vectors
+    areas: np.ndarray          # (N,)
+    classes: list              # (N,) true class or None
+    cand_classes: list         # (C,) class of each candidate or None
+    neighbour_vectors: np.ndarray   # (N, R, 8) materials of the nearest database parts in shape
+    sigma_material: float
+
+
+def _weights(areas: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray | None:
+    a = np.where(mask, areas, 0.0) if mask is not None else np.asarray(areas, float)
+    if mask is not None and not mask.any():
+        return None
+    if a.sum() <= 0:
+        a = np.where(mask, 1.0, 0.0) if mask is not None else np.ones(len(a))
+    return a / a.sum()
+
+
+def _plausibility(chosen: np.ndarray, t: _Truth) -> np.ndarray:
+    """(N,) mean material similarity of each chosen 8-vector to the part's shape neighbours' materials."""
+    d = np.abs(t.neighbour_vectors - chosen[:, None, :]).sum(-1)          # (N, R)
+    return gaussian(d, t.sigma_material).mean(1)
+
+
+def _vector_metrics(chosen: np.ndarray, t: _Truth) -> dict:
+    """The metrics of chosen 8-vectors (N, 8) that need no ranking."""
+    w = _weights(t.areas)
+    err = np.abs(chosen - t.vectors).sum(1)
+    return {"error": float((w * err).sum()),
+            "colour_error": float((w * np.abs(chosen[:, :3] - t.vectors[:, :3]).sum(1)).sum()),
+            "plausibility": float((w * _plausibility(chosen, t)).sum()), "_err": err}
+
+
+def _rank_metrics(ranking: np.ndarray, cand_vec: np.ndarray, t: _Truth) -> dict:
+    """Metrics of ranked candidates (N, R) (best first) against the truth."""
     top = ranking[:, 0]
-    err = np.abs(cand_vec[top] - truth).sum(1)
-    w = areas / areas.sum() if areas.sum() > 0 else np.full(len(areas), 1.0 / len(areas))
-    return {"error": float((w * err).sum()), "top1": float((top == true_c).mean()),
-            "top5": float((ranking[:, :5] == true_c[:, None]).any(1).mean()), "_top": top, "_err": err}
+    out = _vector_metrics(cand_vec[top], t)
+    out["top1"] = float((top == t.candidate).mean())
+    out["top5"] = float((ranking[:, :5] == t.candidate[:, None]).any(1).mean())
+    has = np.array([c is not None for c in t.classes], bool)
+    w = _weights(t.areas, has)
+    if w is None:
+        out["class_top1"] = out["class_top3"] = float("nan")
+    else:
+        hit1 = np.zeros(len(top))
+        hit3 = np.zeros(len(top))
+        for n in np.flatnonzero(has):
+            labels = []
+            for c in ranking[n]:
+                lab = t.cand_classes[int(c)]
+                if lab not in labels:
+                    labels.append(lab)
+                    if len(labels) == 3:
+                        break
+            hit1[n] = labels[0] == t.classes[n]
+            hit3[n] = t.classes[n] in labels
+        out["class_top1"] = float((w * hit1).sum())
+        out["class_top3"] = float((w * hit3).sum())
+    out["_top"] = top
+    return out
 
 
 def _static_fixations(correct: np.ndarray) -> int:
@@ -95,8 +175,13 @@ shared models, up to 426 parts) that is minutes per object, so those objects get
 fixation count for any method (``fixations`` is NaN and they are left out of its mean)."""
 
 
-def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) -> ObjectResult | None:
-    """Leave object ``o`` out, assign its materials with every method, score them."""
+def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
+                    factor_hook: Callable | None = None) -> ObjectResult | None:
+    """Leave object ``o`` out, assign its materials with every method, score them.
+
+    ``factor_hook``, when given, is called on the query's :class:`QueryFactors` before
+    inference (tests use it to break the pairwise terms on purpose).
+    """
     t0 = time.perf_counter()
     parts = memex.parts_of(o)
     has = memex.part_has_material[parts]
@@ -110,28 +195,54 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     truth = memex.part_vectors[parts][scored]
     areas = memex.part_areas[parts][scored]
     true_c = np.argmin(l1_distances(truth, cand_vec), axis=1)
+    d = l1_distances(rec.part_descriptors[scored], memex.part_descriptors[db.parts], np.float32)   # (N, K')
+    r = min(PLAUSIBILITY_NEIGHBOURS, d.shape[1])
+    near = np.argpartition(d, r - 1, axis=1)[:, :r] if r < d.shape[1] else np.tile(np.arange(r), (len(d), 1))
+    t = _Truth(candidate=true_c, vectors=truth, areas=areas,
+               classes=[material_class(memex.materials[memex.part_material[k]].name) for k in parts[scored]],
+               cand_classes=candidate_classes(db.candidate_materials),
+               neighbour_vectors=memex.part_vectors[db.parts][near], sigma_material=db.sigma_material)
     out = {}
     factors = compute_factors(rec, db)
+    if factor_hook is not None:
+        factor_hook(factors)
     session = MaterialSession(factors, rec.part_names)
-    converged = bool(session.last_result is None or session.last_result.converged)
+    res = session.last_result
+    converged = bool(res is None or res.converged)
+    iterations = int(res.iterations) if res is not None else 0
     full_rank = np.argsort(-session.marginals[scored], axis=1, kind="stable")
-    out["full"] = _rank_metrics(full_rank, true_c, cand_vec, truth, areas)
+    out["full"] = _rank_metrics(full_rank, cand_vec, t)
     unary = factors.potentials()[0]
-    out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), true_c, cand_vec, truth, areas)
-    # 1-NN on the part descriptor
-    d = l1_distances(rec.part_descriptors[scored], memex.part_descriptors[db.parts], np.float32)
+    out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), cand_vec, t)
+    # 1-NN on the part descriptor: candidates by the distance of their nearest database part
     db_cand = np.argmin(l1_distances(memex.part_vectors[db.parts], cand_vec), axis=1)      # (K',)
     best = np.full((len(scored), C), np.inf)
-    for c in range(C):  # nearest database part per candidate
+    for c in range(C):
         cols = db_cand == c
         if cols.any():
             best[:, c] = d[:, cols].min(1)
-    out["nearest_part"] = _rank_metrics(np.argsort(best, axis=1, kind="stable"), true_c, cand_vec, truth, areas)
+    out["nearest_part"] = _rank_metrics(np.argsort(best, axis=1, kind="stable"), cand_vec, t)
+    # the most similar whole object: its parts first, then the rest in 1-NN order
+    d_obj = np.abs(memex.object_descriptors[db.objects].astype(np.float64) - rec.object_descriptor[None]).sum(1)
+    best_obj = int(db.objects[int(np.argmin(d_obj))])
+    in_obj = memex.part_object[db.parts] == best_obj
+    own = np.full((len(scored), C), np.inf)
+    for c in np.unique(db_cand[in_obj]):
+        cols = in_obj & (db_cand == c)
+        own[:, c] = d[:, cols].min(1)
+    offset = np.nanmax(np.where(np.isfinite(best), best, np.nan)) + 1.0 if np.isfinite(best).any() else 1.0
+    score = np.where(np.isfinite(own), own, offset + best)
+    out["similar_object"] = _rank_metrics(np.argsort(score, axis=1, kind="stable"), cand_vec, t)
     freq = np.bincount(db_cand, minlength=C)
     order = np.argsort(-freq, kind="stable")
-    out["most_frequent"] = _rank_metrics(np.tile(order, (len(scored), 1)), true_c, cand_vec, truth, areas)
+    out["most_frequent"] = _rank_metrics(np.tile(order, (len(scored), 1)), cand_vec, t)
+    w_db = memex.part_areas[db.parts]
+    mean_vec = (w_db[:, None] * memex.part_vectors[db.parts]).sum(0) / max(float(w_db.sum()), 1e-12)
+    out["mean_colour"] = _vector_metrics(np.tile(mean_vec, (len(scored), 1)), t)
+    for name in ("top1", "top5", "class_top1", "class_top3", "fixations"):
+        out["mean_colour"][name] = float("nan")
     user = len(scored) <= USER_MAX_PARTS
-    for name in ("unary_only", "nearest_part", "most_frequent"):
+    for name in ("unary_only", "nearest_part", "similar_object", "most_frequent"):
         out[name]["fixations"] = _static_fixations(out[name]["_top"] == true_c) if user else float("nan")
     if not user:
         out["full"]["fixations"] = float("nan")
@@ -143,7 +254,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True) ->
     for name, m in out.items():
         metrics[name] = {k: v for k, v in m.items() if not k.startswith("_")}
         metrics[name]["fixations_fraction"] = m["fixations"] / len(scored)
-    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged)
+    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged, iterations)
 
 
 def bootstrap_interval(values: np.ndarray, n_boot: int = 1000, seed: int = 0) -> tuple[float, float]:
@@ -162,11 +273,13 @@ def split_of(name: str) -> str:
 
 
 def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool = True, seed: int = 0,
-             split: str = "all", progress: Callable[[int, int, str], None] | None = None) -> dict:
+             split: str = "all", progress: Callable[[int, int, str], None] | None = None,
+             factor_hook: Callable | None = None) -> dict:
     """Leave-one-out over the memex's objects (``limit`` of them, drawn in a seeded random order).
 
     ``split``: ``"all"``, ``"heldout"`` or ``"dev"`` (see :func:`split_of`). Whatever the
-    split, each left-out object's database is all the other objects.
+    split, each left-out object's database is all the other objects. ``factor_hook``: see
+    :func:`evaluate_object`.
 
     Returns a JSON-ready dict: per method and metric the mean and bootstrap 95 % interval,
     paired differences of ``full`` against each baseline, and per-object rows.
@@ -180,7 +293,7 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
     results: list[ObjectResult] = []
     t0 = time.perf_counter()
     for k, o in enumerate(objects):
-        r = evaluate_object(memex, int(o), simulate_user)
+        r = evaluate_object(memex, int(o), simulate_user, factor_hook)
         if r is not None:
             results.append(r)
         if progress:
@@ -194,9 +307,9 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
             lo, hi = bootstrap_interval(vals, seed=seed)
             summary[m][metric] = {"mean": float(vals.mean()) if len(vals) else float("nan"), "ci95": [lo, hi]}
     differences = {}
-    for m in METHODS[1:]:
+    for m in BASELINES:
         differences[m] = {}
-        for metric in ("error", "top1", "top5", "fixations"):
+        for metric in COMPARED:
             diff = np.array([r.metrics["full"][metric] - r.metrics[m][metric] for r in results], float)
             diff = diff[np.isfinite(diff)]
             lo, hi = bootstrap_interval(diff, seed=seed)
@@ -207,11 +320,14 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
         "parts_scored": int(sum(r.n_parts for r in results)),
         "objects_with_fixation_count": int(sum(r.n_parts <= USER_MAX_PARTS for r in results)),
         "bp_converged": int(sum(r.bp_converged for r in results)),
+        "bp_iterations": {"median": float(np.median([r.bp_iterations for r in results])) if results else None,
+                          "max": int(max((r.bp_iterations for r in results), default=0))},
         "seconds": round(time.perf_counter() - t0, 2),
         "settings": memex.settings.to_dict(),
         "methods": summary,
         "full_minus_baseline": differences,
         "per_object": [{"name": r.name, "parts": r.n_parts, "seconds": round(r.seconds, 3),
+                        "bp": {"iterations": r.bp_iterations, "converged": r.bp_converged},
                         **{m: {k: (round(float(v), 4) if np.isfinite(v) else None) for k, v in r.metrics[m].items()}
                            for m in METHODS}}
                        for r in results],

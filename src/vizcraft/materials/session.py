@@ -27,6 +27,11 @@ from .factor_graph import QueryFactors, compute_factors
 from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
 
+DAMPING_LADDER = (0.5, 0.75, 0.9)
+"""Heavier dampings tried in turn (each for twice ``max_iter`` iterations, warm-started) when
+BP has not converged: damping slows the oscillation of a strongly coupled loop until the
+convergence test passes."""
+
 
 @dataclass
 class Suggestion:
@@ -175,10 +180,17 @@ class MaterialSession:
                 self._messages = None
             unary = self.clamped_unary()
             res = self._bp.run(unary, self.max_iter, self.damping, self.tol, init=self._messages, keep_messages=True)
-            if not res.converged and self.damping < 0.5:
+            iterations = res.iterations
+            for damping in DAMPING_LADDER:
+                if res.converged:
+                    break
+                if damping <= self.damping:
+                    continue
                 # light damping is fast after a click but can oscillate on a strongly coupled
                 # loop: continue from where it stopped with heavier damping
-                res = self._bp.run(unary, 2 * self.max_iter, 0.5, self.tol, init=res.messages, keep_messages=True)
+                res = self._bp.run(unary, 2 * self.max_iter, damping, self.tol, init=res.messages, keep_messages=True)
+                iterations += res.iterations
+            res = replace(res, iterations=iterations)
             self._messages = res.messages
             C = self.factors.n_candidates
             marg = np.nan_to_num(res.marginals, nan=1.0 / C)
