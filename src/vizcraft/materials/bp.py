@@ -12,9 +12,9 @@ new message. That is exact (the shift cancels in the normalisation) and is one B
 per iteration instead of an element-wise log-sum-exp over (2F, C, C).
 
 Updates are parallel ("flooding") with damping in the log domain, ``m <- (1 - lam) m_new +
-lam m_old``; the run stops when the largest change of any log message (each is the log of a
-product with a max-shifted vector, so its scale is fixed) falls below ``tol`` (or after ``max_iter`` iterations; ``fixed_iterations=True`` never stops
-early, for benchmarks). On a tree the fixed point gives the exact marginals.
+lam m_old``; the run stops when the largest change of any message, scaled to maximum 1, in
+the probability domain (:func:`_message_change`) falls below ``tol`` (or after ``max_iter``
+iterations; ``fixed_iterations=True`` never stops early, for benchmarks). On a tree the fixed point gives the exact marginals.
 """
 
 from __future__ import annotations
@@ -154,7 +154,7 @@ class PairwiseBP:
                 if damping > 0:
                     new = torch.lerp(log_msg, new, 1.0 - damping)
                 if not fixed_iterations or it == max_iter:
-                    change = float((new - log_msg).abs().max())
+                    change = _message_change(new, log_msg)
                 log_msg = new
                 if not fixed_iterations and change < tol:
                     converged = True
@@ -162,6 +162,20 @@ class PairwiseBP:
             belief = log_unary + torch.from_numpy(self.incoming @ log_msg.numpy())
         return BPResult(_normalise(belief.double().numpy()), it, converged or change < tol, change,
                         log_msg.double().numpy() if keep_messages else None)
+
+
+def _message_change(new, old) -> float:
+    """Largest change of a message, each scaled to maximum 1, in the probability domain.
+
+    Not the change of the log messages: states a message all but rules out sit hundreds of
+    log units below its maximum, where they swing by whole units from one iteration to the
+    next without moving any belief (measured on the shared models: log changes of 0.1-1.6
+    after 400 iterations at any damping on 5 of 67 development objects, whose beliefs had
+    long settled).
+    """
+    a = (new - new.amax(1, keepdim=True)).exp_()
+    b = (old - old.amax(1, keepdim=True)).exp_()
+    return float((a - b).abs_().max())
 
 
 def _normalise(log_belief: np.ndarray) -> np.ndarray:

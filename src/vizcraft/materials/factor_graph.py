@@ -187,6 +187,39 @@ def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         torch.set_num_threads(threads)
 
 
+def _nearest_part_weights(q_desc: np.ndarray, db: Database, sel_parts: np.ndarray, sigma_q: np.ndarray,
+                          k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each query part's ``k`` nearest database parts (L1) that are not among ``sel_parts``.
+
+    Returns ``(parts (E,), weights (N, E))``: the union of those parts and each query part's
+    ``rho_part`` to them (zero where a part is not among that query part's own ``k``
+    nearest). The neighbours are shortlisted by L2 distance, one matrix product (the L1
+    distances to every database part cost 0.7 s for a 239-part query against 4,800 parts on
+    this machine; the product 20 ms), then ranked by the exact L1 distance among the ``4 k``
+    nearest in L2.
+    """
+    m = db.memex
+    P = m.part_descriptors[db.parts]
+    q = q_desc.astype(np.float32)
+    d2 = (P * P).sum(1)[None, :] - 2.0 * (q @ P.T)
+    L = min(4 * k, len(db.parts))
+    short = np.argpartition(d2, L - 1, axis=1)[:, :L] if L < len(db.parts) else np.tile(np.arange(L), (len(q), 1))
+    exact = np.abs(P[short] - q[:, None, :]).sum(-1, dtype=np.float64)                      # (N, L)
+    kk = min(k, L)
+    keep = np.argpartition(exact, kk - 1, axis=1)[:, :kk] if kk < L else np.tile(np.arange(L), (len(q), 1))
+    idx = np.take_along_axis(short, keep, 1)                                                # (N, kk) into db.parts
+    dist = np.take_along_axis(exact, keep, 1)
+    glob = db.parts[idx]
+    new = ~np.isin(glob, sel_parts)
+    extra = np.unique(glob[new])
+    w = np.zeros((len(q), len(extra)))
+    if len(extra):
+        rows = np.nonzero(new)
+        cols = np.searchsorted(extra, glob[new])
+        w[rows[0], cols] = gaussian(dist[new], np.minimum(sigma_q[rows[0]], db.sigma_part[glob[new]]))
+    return extra, w
+
+
 def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray, contact_fraction: float,
                 shape_edge_threshold: float, max_similar: int = 6) -> QueryGraph:
     """Contact edges (gap <= ``contact_fraction``) and similar-shape edges of a query.
@@ -257,11 +290,24 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     else:
         d_sel = l1_distances(q_desc, m.part_descriptors[sel_parts], np.float32)
     rho_part = gaussian(d_sel, np.minimum(sigma_q[:, None], db.sigma_part[sel_parts][None, :]))   # (N, Ks)
-    unary_w = rho_part * obj_weight[m.part_object[sel_parts]][None, :]
+    # the unary's object weights: rho_shp of every database object, at least object_weight_floor
+    unary_obj = np.zeros(m.n_objects)
+    unary_obj[db.objects] = np.maximum(gaussian(d_obj, sigma_s), s.object_weight_floor)
+    unary_parts, unary_rho = sel_parts, rho_part
+    if s.part_neighbours > 0:
+        # each query part's own nearest database parts, wherever they are: on the shared models
+        # only half of the parts' nearest database parts lie in the 30 most similar objects
+        extra, extra_rho = _nearest_part_weights(q_desc, db, sel_parts, sigma_q, s.part_neighbours)
+        if len(extra):
+            unary_parts = np.concatenate([sel_parts, extra])
+            unary_rho = np.concatenate([rho_part, extra_rho], axis=1)
+    unary_w = unary_rho * unary_obj[m.part_object[unary_parts]][None, :]                   # (N, Ku)
     vec_sel = m.part_vectors[sel_parts]
+    unary_vec = m.part_vectors[unary_parts]
     cand = db.candidate_vectors
-    rho_mat_sel = gaussian(l1_distances(cand, vec_sel), db.sigma_material)                    # (C, Ks)
-    unary_raw = unary_w @ rho_mat_sel.T
+    rho_mat_u = gaussian(l1_distances(cand, unary_vec), db.sigma_material)                  # (C, Ku)
+    rho_mat_sel = rho_mat_u[:, :len(sel_parts)]
+    unary_raw = unary_w @ rho_mat_u.T
     # query graph
     qd = l1_distances(q_desc, q_desc, np.float32).astype(np.float64)
     graph = query_graph(record, qd, sigma_q, s.contact_fraction, s.shape_edge_threshold, s.max_similar_edges)
@@ -299,6 +345,6 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     return QueryFactors(
         unary_raw=np.nan_to_num(unary_raw), contact_raw=contact_raw, graph=graph,
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
-        sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=vec_sel, contact_weights=cw,
+        sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=unary_vec, contact_weights=cw,
         contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
         contact_prior=s.contact_prior)

@@ -72,7 +72,9 @@ class MemexSettings:
     part_fraction: float = PART_FRACTION
     material_fraction: float = MATERIAL_FRACTION
     object_neighbours: int = 15           # sigma_s from the 15 nearest objects
-    similar_objects: int = 30             # sums restricted to this many most similar objects
+    similar_objects: int = 30             # sums restricted to this many most similar objects...
+    part_neighbours: int = 16             # ...plus each query part's this many nearest database parts
+    object_weight_floor: float = 0.0      # lower bound of an object's rho_shp weight in the unary
     max_contact_terms: int = 64           # per query contact edge: the most similar database pairs
     shape_edge_threshold: float = 0.5     # rho_part above which two parts get a similar-shape edge
     max_similar_edges: int = 6            # per query part: its most similar partners only
