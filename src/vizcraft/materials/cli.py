@@ -229,12 +229,25 @@ def eval_cmd(
     contact: Optional[float] = typer.Option(None, help="Contact threshold, % of the object size (default 0.01)."),
     workers: int = typer.Option(2, min=1),
     seed: int = typer.Option(0),
+    set_: List[str] = typer.Option([], "--set", help="A query-time setting KEY=VALUE (e.g. part_neighbours=0); "
+                                                      "repeatable."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON (includes per-object rows)."),
 ):
     """Leave-one-out evaluation: the full model against unary-only, 1-NN, the most similar object, most-frequent and the mean-colour hedge."""
     from .evaluate import METHODS, evaluate
+    from .memex import MemexSettings
 
     settings = _settings(contact, seed)
+    build_keys = set(settings.build_dict())
+    for item in set_:
+        key, _, value = item.partition("=")
+        if key not in MemexSettings.__dataclass_fields__ or key in build_keys or not value:
+            _fail(f"--set {item!r}: use KEY=VALUE with a query-time setting of MemexSettings "
+                  f"(not one that changes the build: {', '.join(sorted(build_keys))})", 2)
+        try:
+            setattr(settings, key, type(getattr(settings, key))(value))
+        except ValueError:
+            _fail(f"--set {item!r}: {value!r} is not a {type(getattr(settings, key)).__name__}", 2)
     memex, _ = _open_memex(corpus, settings, workers, as_json)
     try:
         with _progress(as_json) as bar:

@@ -6,11 +6,24 @@ Variables: one per query part, states = the candidate materials ``C``.
   over the material-bearing parts ``k`` of the ``similar_objects`` database objects most
   similar to the query (the thesis's threshold on ``rho_shp``, as a fixed count so query
   time does not grow with the database).
+  Added to those parts (``part_neighbours``, default 16): each query part's own nearest
+  database parts wherever they are, weighted the same way (their object's ``rho_shp``, at
+  least ``object_weight_floor``). On the development split of the shared models only half
+  of the query parts' nearest database parts lie in the 30 most similar objects, and 1-NN
+  restricted to those objects falls from 38.1 % to 31.7 % top-1; with the neighbours the
+  full model's top-1 rose from 32.8 % to 35.4 % and its plausibility from 0.142 to 0.167.
+  ``sigma_s`` is the distance of the 5th nearest object (``object_neighbours``; the 15th
+  gave error 1.116 and top-5 52.6 % there, the 5th 1.058 and 53.6 %).
 * Contact (Eq. 6.6), on every query pair in contact:
   ``psi_d(c_i, c_j) = sum_(u,v) rho_mat(c_i, M_u) rho_mat(c_j, M_v) rho_part(i, u)
   rho_part(j, v) rho_dis(d_ij, d_uv) rho_shp(S, S(P_u))`` over the database contact pairs of
   those objects, both orientations; only the ``max_contact_terms`` largest weights per query
   pair are summed (the rest are negligible: they multiply two peaked part similarities).
+  With ``contact_mode="compatibility"`` (the default) each contact sum is divided by the
+  product of its own row and column sums (times its total): the factor keeps how the two
+  materials co-occur, not each part's evidence a second time (the unary has it, from more
+  parts); on the development split class top-1 42.4 % -> 43.9 %, top-1 35.4 % -> 34.5 %
+  (both within noise), plausibility 0.178 -> 0.181. ``"thesis"`` is Eq. 6.6 as written.
 * Similar shape (Eq. 6.7), on every query pair with ``rho_part >= shape_edge_threshold``:
   ``psi_s(c_i, c_j) = rho_mat(c_i, c_j)``, raised to beta and then balanced to unit row sums
   (:func:`balanced`; a deviation: see there).
@@ -347,4 +360,4 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=unary_vec, contact_weights=cw,
         contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
-        contact_prior=s.contact_prior)
+        contact_prior=s.contact_prior, contact_mode=s.contact_mode)

@@ -71,7 +71,7 @@ class MemexSettings:
     spatial_fraction: float = SPATIAL_FRACTION
     part_fraction: float = PART_FRACTION
     material_fraction: float = MATERIAL_FRACTION
-    object_neighbours: int = 15           # sigma_s from the 15 nearest objects
+    object_neighbours: int = 5            # sigma_s: the 5th nearest object's distance (see factor_graph)
     similar_objects: int = 30             # sums restricted to this many most similar objects...
     part_neighbours: int = 16             # ...plus each query part's this many nearest database parts
     object_weight_floor: float = 0.0      # lower bound of an object's rho_shp weight in the unary
@@ -82,6 +82,7 @@ class MemexSettings:
     edge_neighbours: int = 16
     max_clusters: int = 100
     contact_prior: float = 1.0            # pseudo-count added to each contact sum (see factor_graph)
+    contact_mode: str = "compatibility"   # contact factors without the two parts' own evidence ("thesis": with)
     alpha: float = 1.0                    # exponent of the contact potential (Eq. 6.8)
     beta: float = 20.0                    # exponent of the similar-shape potential
     resolution: int = D.RESOLUTION
