@@ -208,15 +208,18 @@ def _nearest_part_weights(q_desc: np.ndarray, db: Database, sel_parts: np.ndarra
     ``rho_part`` to them (zero where a part is not among that query part's own ``k``
     nearest). The neighbours are shortlisted by L2 distance, one matrix product (the L1
     distances to every database part cost 0.7 s for a 239-part query against 4,800 parts on
-    this machine; the product 20 ms), then ranked by the exact L1 distance among the ``4 k``
+    this machine; the product 30 ms), then ranked by the exact L1 distance among the ``2 k``
     nearest in L2.
     """
+    import torch  # here, not at the top: 1.7-2.1 s of imports (see bp.py)
+
     m = db.memex
     P = m.part_descriptors[db.parts]
     q = q_desc.astype(np.float32)
     d2 = (P * P).sum(1)[None, :] - 2.0 * (q @ P.T)
-    L = min(4 * k, len(db.parts))
-    short = np.argpartition(d2, L - 1, axis=1)[:, :L] if L < len(db.parts) else np.tile(np.arange(L), (len(q), 1))
+    L = min(2 * k, len(db.parts))
+    # torch.topk: 11 ms where np.argpartition takes 29 ms on (239, 4828) on this machine
+    short = torch.topk(torch.from_numpy(d2), L, dim=1, largest=False).indices.numpy()
     exact = np.abs(P[short] - q[:, None, :]).sum(-1, dtype=np.float64)                      # (N, L)
     kk = min(k, L)
     keep = np.argpartition(exact, kk - 1, axis=1)[:, :kk] if kk < L else np.tile(np.arange(L), (len(q), 1))
