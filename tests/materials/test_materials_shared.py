@@ -50,5 +50,8 @@ def test_real_subset_build_assign_and_eval(tmp_path):
     assert all(np.isfinite(m.base_color).all() for m in result.materials)
     ev = evaluate(memex, limit=3)
     assert ev["objects"] == 3
-    for m in ev["methods"].values():
-        assert np.isfinite(m["error"]["mean"]) and 0.0 <= m["top1"]["mean"] <= 1.0
+    for name, m in ev["methods"].items():
+        assert np.isfinite(m["error"]["mean"]) and 0.0 <= m["plausibility"]["mean"] <= 1.0
+        if name != "mean_colour":   # the hedge has no ranking
+            assert 0.0 <= m["top1"]["mean"] <= 1.0 and 0.0 <= m["class_top1"]["mean"] <= 1.0
+    assert ev["bp_converged"] == 3
