@@ -173,8 +173,10 @@ def _message_change(new, old) -> float:
     after 400 iterations at any damping on 5 of 67 development objects, whose beliefs had
     long settled).
     """
-    a = (new - new.amax(1, keepdim=True)).exp_()
-    b = (old - old.amax(1, keepdim=True)).exp_()
+    # clamped at e^-40 (far below any tolerance): exp of the ruled-out states' log values
+    # gives float32 denormals, which made this test 8 ms of a 10 ms iteration on (2310, 100)
+    a = (new - new.amax(1, keepdim=True)).clamp_min_(-40.0).exp_()
+    b = (old - old.amax(1, keepdim=True)).clamp_min_(-40.0).exp_()
     return float((a - b).abs_().max())
 
 
