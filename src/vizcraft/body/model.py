@@ -150,8 +150,9 @@ class BodyModel:
         w = anny_model.vertex_bone_weights.detach()
         idx = anny_model.vertex_bone_indices.detach()
         self.vertex_bone = idx.gather(1, w.argmax(1, keepdim=True))[:, 0].cpu().numpy()
-        self._basis = anny_model.blendshapes.reshape(anny_model.blendshapes.shape[0], -1)
-        self.n_coefficients = int(self._basis.shape[0])
+        # (K, 3V) vertex offsets per blendshape coefficient: the rest mesh is linear in them
+        self.blendshape_basis = anny_model.blendshapes.reshape(anny_model.blendshapes.shape[0], -1)
+        self.n_coefficients = int(self.blendshape_basis.shape[0])
 
     # -- shape ---------------------------------------------------------------------------
     def coefficients(self, phenotypes, local_changes=None) -> torch.Tensor:
@@ -173,13 +174,13 @@ class BodyModel:
     def flat_rest_vertices(self, coefficients: torch.Tensor) -> torch.Tensor:
         """Rest vertices in Anny's own frame, flattened ``(B, 3V)`` (for PCA)."""
         c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
-        return (self.anny.template_vertices.reshape(1, -1) + c @ self._basis)
+        return (self.anny.template_vertices.reshape(1, -1) + c @ self.blendshape_basis)
 
     def coefficients_from_flat(self, flat: torch.Tensor) -> torch.Tensor:
         """Least-squares blendshape coefficients of flattened Anny-frame rest vertices
         ``(B, 3V)`` (exact for meshes in the model's span)."""
         if not hasattr(self, "_basis_pinv"):
-            self._basis_pinv = torch.linalg.pinv(self._basis)   # (3V, K)
+            self._basis_pinv = torch.linalg.pinv(self.blendshape_basis)   # (3V, K)
         return (flat - self.anny.template_vertices.reshape(1, -1)) @ self._basis_pinv
 
     # -- pose ----------------------------------------------------------------------------

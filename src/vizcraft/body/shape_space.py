@@ -192,7 +192,7 @@ class ShapeSpace:
         c = np.asarray(coefficients, float).reshape(-1, len(self.mean_coefficients))
         if self._metric is None:
             bm = body_model()
-            basis = bm._basis.numpy()
+            basis = bm.blendshape_basis.numpy()
             g = basis @ basis.T
             # lam = (c - c_mean) G a^T (G^-1 in the metric of the directions, normalised).
             self._metric = g @ self.directions.T @ np.linalg.inv(
@@ -240,7 +240,7 @@ def build_shape_space(n: int = POPULATION, n_components: int = N_COMPONENTS,
     bm = body_model()
     phenotypes, local = sample_population(n, seed)
     coeffs = bm.coefficients(phenotypes, local).detach().numpy()       # (N, K)
-    basis = bm._basis.numpy()                                          # (K, 3V)
+    basis = bm.blendshape_basis.numpy()                                          # (K, 3V)
     g = basis @ basis.T                                                # vertex metric
     c_mean = coeffs.mean(0)
     y = coeffs - c_mean
