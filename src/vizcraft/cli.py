@@ -62,8 +62,8 @@ def fixtures(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Generate procedural multi-part objects with materials and known answers."""
-    # here, not at the top (as in the tool CLIs): fixtures and demo each add 0.7-0.9 s
-    # (python -X importtime) to `vizcraft --help`
+    # here, not at the top (as in the tool CLIs): the synthetic generators and the demo
+    # import the tools, which `vizcraft --help` must not (benchmarks/cli_startup.py)
     from .synthetic import generate_corpus
 
     paths = generate_corpus(output, per_category=per_category, seed=seed)
@@ -122,8 +122,8 @@ def ui(
     host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (default: this machine only)."),
 ):
     """Open the interactive tools in the browser (reshape sliders, blending, materials, augmented samples)."""
-    # here, not at the top: the app's pages import every tool, ~12 s against ~1 s for
-    # `vizcraft --help` (benchmarks/cli_startup.py)
+    # here, not at the top: the app's pages import every tool, which `vizcraft --help` must
+    # not (benchmarks/cli_startup.py)
     from .ui.app import UiApp, UiSources
 
     for p in (photo, video, track, samples, images, corpus):

@@ -15,8 +15,8 @@ from ..clikit import emit_json, err, fail, notice, out
 from ..corpus.cli import corpus_or_none, shape_argument
 
 # The blend, geometry and render modules are imported inside the commands: importing them
-# here (with scipy, trimesh, PIL) would make `vizcraft --help` take 2.2 s instead of 0.65 s
-# (median of 10 runs each, python -X importtime: ~1.5 s of imports).
+# here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
+# commands (benchmarks/cli_startup.py measures the start-up against importing the tools).
 
 
 def _parse_weights(weight: float, weights: Optional[str], n_targets: int) -> list[float]:

@@ -19,8 +19,8 @@ from rich.table import Table
 from ..clikit import emit_json, err, fail, notice, out
 
 # The analysis, geometry and render modules are imported inside the commands: importing them
-# here (with scipy, trimesh, PIL) would make `vizcraft --help` take 2.2 s instead of 0.65 s
-# (median of 10 runs each, python -X importtime: ~1.5 s of imports).
+# here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
+# commands (benchmarks/cli_startup.py measures the start-up against importing the tools).
 
 corpus_app = typer.Typer(no_args_is_help=True, help="Inspect an analysed corpus.")
 

@@ -18,9 +18,9 @@ from rich.table import Table
 from ..clikit import emit_json, err, notice, out
 from ..clikit import fail as _fail
 
-# The memex, corpus, geometry and render modules are imported inside the commands: importing
-# them here (with scipy, trimesh, PIL) would make `vizcraft --help` take 2.2 s instead of
-# 0.65 s (as for corpus.cli and blend.cli; median of 10 runs each).
+# The memex, corpus, geometry and render modules are imported inside the commands: importing them
+# here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
+# commands (benchmarks/cli_startup.py measures the start-up against importing the tools).
 
 app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Automatic material assignment and ranked suggestions (material memex).")

@@ -3,8 +3,8 @@ call :mod:`vizcraft.body` and :mod:`vizcraft.reshape`, and print.
 
 The tool modules are imported inside each command: the top-level command line imports this
 module to list its commands, and importing the tracker, the fitter and the detector (torch,
-mediapipe, Anny) takes ~13 s on this 2-core machine against ~1 s for ``vizcraft --help``
-(``benchmarks/cli_startup.py``).
+mediapipe, Anny) takes many times as long as ``vizcraft --help`` (``benchmarks/cli_startup.py``;
+figures in ``benchmarks/RESULTS.md``).
 """
 
 from __future__ import annotations
