@@ -137,7 +137,8 @@ def test_blend_slider_changes_the_model_and_a_brush_swaps_one_node(browser, tmp_
         page.goto(app.url)
         blend = app.blend
         _wait(lambda: blend.result is not None, 120, "the first blend")
-        assert "matched nodes from" in blend.status.content       # the page is ready, server side
+        # the page is ready, server side (the status follows the result)
+        _wait(lambda: "matched nodes from" in blend.status.content, 60, "the blend's status")
         # ... and the browser shows it: up to 90 s, as for the reshape page (a loaded run
         # waits on the browser, the server side long ready)
         page.get_by_text("matched nodes from").wait_for(timeout=90000)
