@@ -1,7 +1,7 @@
 """The ``vizcraft`` command line: a thin layer over the Python API.
 
 Every command that reports results takes ``--json`` and then prints one JSON object with a
-``"version"`` field (schemas in the README). Errors go to stderr, name the file or shape and
+``"version"`` field (schemas in docs/file-formats.md). Errors go to stderr, name the file or shape and
 the reason, and exit with status 1 (2 for bad arguments).
 """
 

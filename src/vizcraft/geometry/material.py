@@ -13,7 +13,7 @@ Files describe materials in three dialects, and the tools need all of them:
 conversions below, so each tool reads the view it needs. Colours are linear RGB in [0, 1]
 in every view (MTL values are taken as given, the convention of most converters).
 
-Conversions (documented in the README, tested in ``tests/geometry/test_material.py``):
+Conversions (documented in docs/file-formats.md, tested in ``tests/geometry/test_material.py``):
 
 * metallic-roughness -> Phong: ``Kd = base * (1 - metallic)``,
   ``Ks = lerp(0.04, base, metallic)`` (the Fresnel F0), Blinn-Phong exponent from the GGX
