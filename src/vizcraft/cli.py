@@ -23,6 +23,7 @@ from rich.progress import (
 from . import __version__
 from .augment.cli import augment as _augment_command
 from .blend.cli import blend, blend_matrix_cmd, brush, crowd
+from .blender.cli import blender_addon
 from .clikit import JSON_VERSION, err, out  # noqa: F401  (JSON_VERSION: public)
 from .clikit import emit_json as _emit_json
 from .clikit import fail as _fail
@@ -105,6 +106,10 @@ app.add_typer(_materials_app, name="materials")
 
 # --------------------------------------------------------------------------- augment
 app.command("augment")(_augment_command)
+
+
+# --------------------------------------------------------------------------- blender
+app.command("blender-addon")(blender_addon)
 
 
 # --------------------------------------------------------------------------- ui
