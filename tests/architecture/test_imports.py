@@ -100,3 +100,13 @@ def test_the_command_line_starts_without_the_heavy_libraries():
             "print(' '.join(m for m in ('torch', 'mediapipe', 'anny', 'moderngl', 'trimesh') if m in sys.modules))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert loaded == "", f"importing vizcraft.cli loads {loaded}"
+
+
+def test_the_blender_addon_stands_alone():
+    """vizcraft.blender.addon runs inside Blender's Python, which has no vizcraft: it imports no
+    vizcraft module, and none imports it (it imports bpy)."""
+    g = import_graph()
+    addon = "vizcraft.blender.addon"
+    assert addon in g
+    assert not list(g.successors(addon)), f"{addon} imports {sorted(g.successors(addon))}"
+    assert not list(g.predecessors(addon)), f"{addon} is imported by {sorted(g.predecessors(addon))}"

@@ -30,6 +30,24 @@ def polygon_materials(obj) -> list:
                    if obj.material_slots[p.material_index].material is not None})
 
 
+def touching_faces() -> list:
+    """Materials a cube gets from two result cubes stacked face on face (the upper one 10 um
+    higher, as a float32 round trip may leave it): its bottom face lies on the lower cube's
+    top face, yet faces the other way, so it keeps the upper cube's material."""
+    import vizcraft_addon
+
+    def cube(z, material):
+        bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, z))
+        obj = bpy.context.active_object
+        if material:
+            obj.data.materials.append(bpy.data.materials.new(material))
+        return obj
+
+    lower, upper, target = cube(0.5, "lower"), cube(1.5 + 1e-5, "upper"), cube(1.5, None)
+    vizcraft_addon.transfer_materials([target], [lower, upper])
+    return polygon_materials(target)
+
+
 def main(config_path: str, out_path: str) -> None:
     config = json.loads(Path(config_path).read_text())
     out = {}
@@ -89,6 +107,7 @@ def main(config_path: str, out_path: str) -> None:
     out["body_objects"] = [{"name": o.name, "type": o.type, "vertices": len(o.data.vertices) if o.type == "MESH" else 0,
                             "dimensions": list(o.dimensions)} for o in bpy.data.objects if o not in before]
     out["missing_body"] = call(bpy.ops.vizcraft.import_body, filepath=config["body"] + ".missing.glb")
+    out["touching_faces"] = touching_faces()
     out["disable"] = call(bpy.ops.preferences.addon_disable, module="vizcraft_addon")
     out["unregistered"] = {"scene_settings": hasattr(bpy.types.Scene, "vizcraft"),
                            "panel": hasattr(bpy.types, "VIZCRAFT_PT_panel")}

@@ -38,8 +38,13 @@ def test_the_zip_holds_the_addon_and_the_recorded_python(tmp_path):
         recorded = json.loads(zf.read(f"{ADDON_MODULE}/recorded.json"))
     assert source == ADDON_SOURCE.read_text()
     assert recorded["python"] == str(Path(sys.executable).absolute())
-    # this very checkout's vizcraft: the add-on puts its folder on PYTHONPATH
-    assert recorded["source_path"] in ("", str(Path(vizcraft.__file__).resolve().parents[1]))
+    # the recorded Python, with the recorded folder on its PYTHONPATH, runs this very vizcraft
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    if recorded["source_path"]:
+        env["PYTHONPATH"] = recorded["source_path"]
+    found = subprocess.run([recorded["python"], "-c", "import vizcraft; print(vizcraft.__file__)"], env=env,
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(found).resolve() == Path(vizcraft.__file__).resolve()
     assert recorded["vizcraft_version"] == vizcraft.__version__
 
     # Blender reads bl_info without running the module: it must be a literal
@@ -118,6 +123,8 @@ def test_the_addon_blends_assigns_materials_and_imports_a_body_in_blender(tmp_pa
     assert seen["objects_added_by_assign"] == 0 and seen["selection_after_assign"] == seen["model"]
     given = {part: [_strip_copy_suffix(m) for m in mats] for part, mats in seen["materials"].items()}
     assert given == {p["part"]: [p["material"]] for p in expected["assignment"]}
+
+    assert seen["touching_faces"] == ["upper"]
 
     # failures reach Blender's UI naming the command and its error
     assert "`vizcraft materials assign" in seen["bad_corpus"]["error"] and "no_such_corpus" in seen["bad_corpus"]["error"]
