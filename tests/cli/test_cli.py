@@ -12,7 +12,7 @@ from tests.helpers import simple_chair
 
 runner = CliRunner()
 
-COMMANDS = [["analyze"], ["corpus", "list"], ["corpus", "show"], ["render"], ["fixtures"], ["demo"], ["blend"],
+COMMANDS = [["analyze"], ["corpus", "list"], ["corpus", "show"], ["render"], ["fixtures"], ["demo"], ["blend"], ["blender-addon"],
             ["brush"], ["blend-matrix"], ["crowd"]]
 
 

@@ -237,6 +237,15 @@ def _remove_objects(objects) -> None:
 
 
 # --------------------------------------------------------------------------- operators
+def _object_mode(cls, context) -> bool:
+    """The glTF exporter and importer work on Object Mode data (Edit Mode edits are not in
+    the mesh yet)."""
+    if context.mode != "OBJECT":
+        cls.poll_message_set("switch to Object Mode first")
+        return False
+    return True
+
+
 class VIZCRAFT_OT_refresh_library(bpy.types.Operator):
     """List the models of the library (the corpus folder, or the command line's default)"""
 
@@ -268,6 +277,10 @@ class VIZCRAFT_OT_blend(bpy.types.Operator):
     bl_idname = "vizcraft.blend"
     bl_label = "Blend"
     bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _object_mode(cls, context)
 
     def execute(self, context):
         settings = _settings(context)
@@ -315,6 +328,10 @@ class VIZCRAFT_OT_assign_materials(bpy.types.Operator):
     bl_label = "Assign materials"
     bl_options = {"REGISTER", "UNDO"}
 
+    @classmethod
+    def poll(cls, context):
+        return _object_mode(cls, context)
+
     def execute(self, context):
         selected, active = list(context.selected_objects), context.view_layer.objects.active
         try:
@@ -349,6 +366,10 @@ class VIZCRAFT_OT_import_body(bpy.types.Operator, ImportHelper):
     bl_idname = "vizcraft.import_body"
     bl_label = "Import body"
     bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _object_mode(cls, context)
 
     filename_ext = ".glb"
     filter_glob: StringProperty(default="*.glb;*.gltf", options={"HIDDEN"})
