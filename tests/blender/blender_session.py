@@ -98,6 +98,8 @@ def main(config_path: str, out_path: str) -> None:
     prefs.python = str(Path(config["corpus"]).parent / "no_such_python")
     out["bad_python"] = call(bpy.ops.vizcraft.blend)
     prefs.python = python
+    settings.other = ""
+    out["no_other_model"] = call(bpy.ops.vizcraft.blend)
     for o in bpy.context.selected_objects:
         o.select_set(False)
     out["nothing_selected"] = call(bpy.ops.vizcraft.blend)

@@ -130,6 +130,9 @@ def test_the_addon_blends_assigns_materials_and_imports_a_body_in_blender(tmp_pa
     assert "`vizcraft materials assign" in seen["bad_corpus"]["error"] and "no_such_corpus" in seen["bad_corpus"]["error"]
     assert "no_such_python: no such Python" in seen["bad_python"]["error"]
     assert "select a model first" in seen["nothing_selected"]["error"]
+    # no other model: the command line gets the selection alone (and chooses a partner, or says why not)
+    no_other = seen["no_other_model"]
+    assert no_other == {"result": ["FINISHED"]} or re.search(r"`vizcraft blend \S+\.glb --weight", no_other["error"]), no_other
 
     # body: one mesh with the file's vertices, 1.69 m tall (Blender's Z up)
     assert seen["body"] == {"result": ["FINISHED"]}

@@ -287,8 +287,6 @@ class VIZCRAFT_OT_blend(bpy.types.Operator):
         other_file = bpy.path.abspath(settings.other_file).strip()
         other = other_file or settings.other.strip()
         try:
-            if not other:
-                raise VizcraftError("choose the other model: a library model (Refresh library) or a model file")
             if other_file and not Path(other_file).is_file():
                 raise VizcraftError(f"{other_file}: no such model file")
             model = _selected_model(context)
@@ -296,13 +294,16 @@ class VIZCRAFT_OT_blend(bpy.types.Operator):
                 source = Path(tmp) / f"{_model_name(model)}.glb"
                 result = Path(tmp) / "blend.glb"
                 _export_glb(context, model, source, apply_modifiers=True)
-                report = run_vizcraft(context, ["blend", str(source), other, "--weight", f"{settings.weight:.4f}",
-                                                "-o", str(result), *_corpus_args(context), "--json"])
+                # no other model: the command line chooses one (its default partner), or says why not
+                report = run_vizcraft(context, ["blend", str(source), *([other] if other else []), "--weight",
+                                                f"{settings.weight:.4f}", "-o", str(result), *_corpus_args(context),
+                                                "--json"])
                 new = _import_glb(context, result)
         except VizcraftError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        label = Path(other).stem if other_file else other
+        chosen = (report.get("targets") or [other])[-1]
+        label = Path(other_file).stem if other_file else chosen
         root = bpy.data.objects.new(f"blend {_model_name(model)} x {label} w={settings.weight:.2f}", None)
         context.collection.objects.link(root)
         for o in new:
@@ -422,7 +423,8 @@ class VizcraftSettings(bpy.types.PropertyGroup):
                            description="An analysed vizcraft corpus (`vizcraft analyze FILES --corpus DIR`); "
                                        "empty: the command line's default")
     library: CollectionProperty(type=VizcraftLibraryItem)
-    other: StringProperty(name="Other model", description="The library model to blend with")
+    other: StringProperty(name="Other model", description="The library model to blend with; empty: the one "
+                                                          "the command line chooses")
     other_file: StringProperty(name="or file", subtype="FILE_PATH",
                                description="A model file to blend with instead of a library model")
     weight: FloatProperty(name="w", min=0.0, max=1.0, default=0.5, subtype="FACTOR",
