@@ -25,6 +25,7 @@ nav:
       - Materials: materials.md
       - Corpus and analysis: corpus.md
       - Web app: ui.md
+      - Blender add-on: addon.md
   - Reference:
       - Python API: api.md
       - File formats: file-formats.md
