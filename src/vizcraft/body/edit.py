@@ -32,11 +32,11 @@ import torch
 from ..fileio import atomic_write_bytes
 from .attributes import DEFAULT, UNIT_FACTORS, WEIGHT, AttributeRegistry
 from .measure import measure_mesh
-from .model import LOCAL_CHANGES, PHENOTYPES, body_model
+from .model import LOCAL_CHANGES, PHENOTYPES, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
-           "BodyFileError", "PLAUSIBLE_SIGMA", "pose_body"]
+           "BodyFileError", "PLAUSIBLE_SIGMA", "pose_body", "load_pose"]
 
 # Real bodies lie within about 3 population standard deviations on every shape component
 # (the spec's plausibility bound); an edit beyond it is reported.
@@ -170,8 +170,15 @@ class Body:
         return {"version": 1, "kind": "vizcraft-body", "coefficients": self.coefficients.tolist(),
                 "muscle": self.muscle, "source": self.source}
 
-    def save(self, path) -> None:
-        atomic_write_bytes(Path(path), json.dumps(self.to_json(), indent=1).encode())
+    def save(self, path, rotvecs=None, translation=None) -> None:
+        """Write the body's JSON to ``path`` atomically; with ``rotvecs`` (13, 3) (and the root
+        ``translation`` (3,), metres), also the pose it was seen in (:func:`load_pose`)."""
+        d = self.to_json()
+        if rotvecs is not None:
+            d["pose"] = {"rotvecs": np.asarray(rotvecs, float).tolist(),
+                         "translation": np.zeros(3).tolist() if translation is None
+                         else np.asarray(translation, float).tolist()}
+        atomic_write_bytes(Path(path), json.dumps(d, indent=1).encode())
 
     @classmethod
     def load(cls, path) -> "Body":
@@ -203,6 +210,31 @@ class Body:
         except (TypeError, ValueError) as e:
             raise BodyFileError(f"{path}: {e}") from e
         raise BodyFileError(f"{path}: expected 'coefficients', 'phenotypes' or 'pca'")
+
+
+def load_pose(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The pose stored with a body file (:meth:`Body.save` with ``rotvecs``): rotation
+    vectors (13, 3) of :data:`~vizcraft.body.model.POSE_JOINTS` (radians, Y-up axes) and the
+    root translation (3,) in metres; None when the file holds no pose. Raises
+    :class:`BodyFileError` naming the file when it is unreadable or the pose malformed."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise BodyFileError(f"{path}: cannot read body parameters ({e})") from e
+    pose = d.get("pose") if isinstance(d, dict) else None
+    if pose is None:
+        return None
+    try:
+        rotvecs = np.asarray(pose["rotvecs"], float)
+        translation = np.asarray(pose.get("translation", [0.0, 0.0, 0.0]), float)
+    except (KeyError, TypeError, ValueError) as e:
+        raise BodyFileError(f"{path}: 'pose' must hold 'rotvecs' and 'translation' ({e})") from e
+    if rotvecs.shape != (len(POSE_JOINTS), 3) or translation.shape != (3,) \
+            or not (np.isfinite(rotvecs).all() and np.isfinite(translation).all()):
+        raise BodyFileError(f"{path}: 'pose' must hold {len(POSE_JOINTS)} x 3 finite rotation vectors "
+                            f"and 3 translation values, not {rotvecs.shape} and {translation.shape}")
+    return rotvecs, translation
 
 
 @dataclass

@@ -174,6 +174,96 @@ def body_edit(
     out.print(f"wrote {output}")
 
 
+@body_app.command("export")
+@attribute_options()
+def body_export(
+    output: Path = typer.Option(..., "-o", "--output", help="The body as glTF 2.0 binary (.glb): mesh, skeleton, skin (and the clip's animation with --track)."),
+    from_: Optional[Path] = typer.Option(None, "--from", help="A body parameter JSON (from `body edit --save-params`, or a photo's fit: `reshape --debug-dir DIR` writes DIR/body.json and DIR/body_edited.json), or such a DIR (its body.json). Default: the population's mean adult."),
+    track: Optional[Path] = typer.Option(None, "--track", help="A clip's track from `vizcraft track`: the tracked body, animated (one keyframe per tracked frame)."),
+    fps: Optional[float] = typer.Option(None, "--fps", min=0.001, help="With --track: keyframes per second (default: the clip's frame rate)."),
+    attrs: Optional[dict] = None, lock: List[str] = _LOCK,
+    suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests for the edited attributes (as `body edit`)."),
+    rest_pose: bool = typer.Option(False, "--rest-pose", help="Write the body in its rest pose, not the photo's pose (a --from file that holds one)."),
+    all_influences: bool = typer.Option(False, "--all-influences", help="Keep every bone influence of Anny's skinning (up to 9 a vertex, in several JOINTS_n/WEIGHTS_n sets) instead of the 4 largest that most engines read."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """Export a body (a photo's fit, a clip's tracked body, edited or not) as a rigged glTF (.glb)."""
+    from ..body.edit import Body, BodyFileError, edit_body, load_pose
+    from ..body.export import INFLUENCES_PER_SET, export_body
+    from ..body.shape_space import shape_space
+    from ..fileio import atomic_write_bytes
+    from .track_file import MULTIVIEW_TRACK, Track, TrackError
+
+    offsets, locks, suggestions = _edit_request(attrs, lock, suggested_locks)
+    if output.suffix.lower() != ".glb":
+        fail(f"{output}: the export is glTF binary: use a .glb output", 2)
+    if from_ is not None and track is not None:
+        fail("give --from or --track, not both", 2)
+    if fps is not None and track is None:
+        fail("--fps needs --track", 2)
+    for given in (from_, track):
+        if given is not None and not given.exists():
+            fail(f"no such file: {given}")
+        if given is not None and given.resolve() == output.resolve():
+            fail(f"{output}: refusing to overwrite the input; choose another output name", 2)
+    rotvecs = translation = times = frames = None
+    if track is not None:
+        if MULTIVIEW_TRACK.matches(track):
+            fail(f"{track}: a multi-view track; export takes a monocular track (`vizcraft track` without --cameras)")
+        try:
+            tr = Track.load(track)
+            frames, times, rotvecs, translation = tr.keyframes(fps)
+        except TrackError as e:
+            fail(str(e))
+        body = Body(shape_space().coefficients(tr.lam)[0].numpy(), None, {"track": str(track)})
+        source = str(track)
+    elif from_ is not None:
+        params = from_ / "body.json" if from_.is_dir() else from_
+        if not params.is_file():
+            fail(f"{from_}: a folder without body.json (run `vizcraft reshape PHOTO --debug-dir {from_}` to make one)")
+        try:
+            body = Body.load(params)
+            pose = None if rest_pose else load_pose(params)
+        except BodyFileError as e:
+            fail(str(e))
+        if pose is not None:
+            rotvecs, translation = pose
+        source = str(params)
+    else:
+        body, source = Body.default(), "default"
+    result = None
+    if offsets:
+        try:
+            result = edit_body(body, offsets, locks)
+        except ValueError as e:
+            fail(str(e), 2)
+        body = result.body
+    max_influences = None if all_influences else INFLUENCES_PER_SET
+    try:
+        glb = export_body(body, rotvecs, translation, times, max_influences=max_influences, name=output.stem)
+    except ValueError as e:
+        fail(f"{source}: {e}")
+    atomic_write_bytes(output, glb)
+    pose_kind = "animated" if times is not None else ("posed" if rotvecs is not None else "rest")
+    report = {"command": "body export", "output": str(output), "from": source, "pose": pose_kind,
+              "keyframes": 0 if times is None else len(times),
+              "frames": [] if frames is None else [int(f) for f in frames],
+              "max_influences": max_influences, "bytes": len(glb), "requested": offsets, "locks": locks}
+    if result is not None:
+        report.update(before=result.before, after=result.after, residuals=result.residuals(),
+                      plausibility_note=result.plausibility_note())
+    if as_json:
+        emit_json(report)
+        return
+    if result is not None:
+        out.print(_table("body export", {"before": result.before, "after": result.after}))
+        if suggestions and not suggested_locks:
+            out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
+        _print_notes([result.plausibility_note()])
+    what = {"animated": f"animated, {len(times)} keyframes", "posed": "posed", "rest": "rest pose"}[pose_kind]
+    out.print(f"wrote {output} ({what}; from {source})")
+
+
 @attribute_options()
 def reshape(
     input: Path = typer.Argument(..., help="A photo (JPEG, PNG, ...)."),

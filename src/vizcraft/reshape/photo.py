@@ -337,5 +337,9 @@ def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path
         cv2.drawMarker(c, (int(x), int(y)), (60, 60, 255), cv2.MARKER_CROSS, 3 * r)
     save_png(d / "controls.png", c)
     atomic_write_bytes(d / "report.json", json.dumps(result.report(), indent=1).encode())
-    written += [d / "keypoints.png", d / "fit_overlay.png", d / "controls.png", d / "report.json"]
+    # the fitted and the edited body in the photo's pose, for `vizcraft body export --from`
+    Body(fit.coefficients, None, {"fit": "photo"}).save(d / "body.json", fit.rotvecs, fit.translation)
+    result.edit.body.save(d / "body_edited.json", fit.rotvecs, fit.translation)
+    written += [d / "keypoints.png", d / "fit_overlay.png", d / "controls.png", d / "report.json",
+                d / "body.json", d / "body_edited.json"]
     return written

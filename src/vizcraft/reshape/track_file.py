@@ -109,6 +109,30 @@ class Track:
         return fit_from_state(self.lam, self.rotvecs[k], self.scale[k], self.offset[k], size,
                               self.height_px[k])
 
+    def keyframes(self, fps: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The tracked frames' motion: ``(frames (F,), times (F,) seconds, rotvecs (F, 13, 3),
+        translation (F, 3) metres)`` of the frames with a fit.
+
+        ``times`` = frame number / ``fps`` (default: the clip's, else 25 as image folders).
+        A monocular track knows no depth, so the root's translation is its movement across
+        the image, at the body's scale: the root's image position, relative to the image
+        centre, divided by the frame's pixels per metre, less the first tracked frame's
+        (x right, y up, z 0). Raises :class:`TrackError` when no frame has a fit."""
+        tracked = np.nonzero(np.asarray(self.ok, bool)[:self.done])[0]     # done: how far tracking got
+        if len(tracked) == 0:
+            raise TrackError(f"{self.source}: the track has no tracked frame")
+        fps = float(fps or self.info.get("fps") or 25.0)
+        if not fps > 0:
+            raise TrackError(f"{self.source}: frames per second must be positive, not {fps}")
+        centre = np.array([self.info.get("width", 0), self.info.get("height", 0)], float) / 2
+        scale = np.asarray(self.scale, float)[tracked]
+        offset = np.asarray(self.offset, float)[tracked]
+        xy = (offset - centre) / scale[:, None] * [1.0, -1.0]        # the image's y points down
+        translation = np.zeros((len(tracked), 3))
+        translation[:, :2] = xy - xy[0]
+        frames = np.asarray(self.frames)[tracked]
+        return frames, frames / fps, np.asarray(self.rotvecs, float)[tracked], translation
+
     def mask(self, k: int) -> np.ndarray | None:
         return mask_from_png(self.masks[k]) if self.masks else None
 

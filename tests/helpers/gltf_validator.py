@@ -1,0 +1,81 @@
+"""The Khronos glTF validator (npm ``gltf-validator``) for tests: :func:`validate_glb` runs
+it on GLB bytes and returns its report; :func:`validator_or_skip` finds (or, once, installs)
+it and skips the calling test, with the reason, where node or the package is missing.
+
+The package lives in ``~/.cache/vizcraft/node`` (``VIZCRAFT_NODE_PREFIX`` overrides), out of
+the repository; ``make gltf-validator`` installs it, and so does the first call here when npm
+can reach its registry.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import pytest
+
+__all__ = ["validator_or_skip", "validate_glb", "errors_of", "NODE_PREFIX"]
+
+NODE_PREFIX = Path(os.environ.get("VIZCRAFT_NODE_PREFIX", Path.home() / ".cache" / "vizcraft" / "node"))
+
+# reads the GLB named on the command line and prints the validator's JSON report
+_SCRIPT = """
+const fs = require('fs');
+const validator = require('gltf-validator');
+const data = new Uint8Array(fs.readFileSync(process.argv[process.argv.length - 1]));
+validator.validateBytes(data, {maxIssues: 200})
+  .then((report) => { console.log(JSON.stringify(report)); })
+  .catch((error) => { console.error(String(error)); process.exit(3); });
+"""
+
+
+@functools.lru_cache(maxsize=1)
+def _find() -> tuple[str | None, str]:
+    """(the node executable, "") when node and the validator are ready, else (None, why)."""
+    node = shutil.which("node")
+    if node is None:
+        return None, "node is not installed (apt-get install nodejs npm)"
+    package = NODE_PREFIX / "node_modules" / "gltf-validator"
+    if not package.exists():
+        npm = shutil.which("npm")
+        if npm is None:
+            return None, f"the npm package gltf-validator is not in {NODE_PREFIX} and npm is missing"
+        try:
+            subprocess.run([npm, "install", "--prefix", str(NODE_PREFIX), "--no-audit", "--no-fund",
+                            "gltf-validator@2"], check=True, capture_output=True, timeout=180)
+        except (subprocess.SubprocessError, OSError) as e:
+            return None, f"could not install gltf-validator into {NODE_PREFIX} ({e})"
+    return node, ""
+
+
+def validator_or_skip() -> str:
+    """The node executable when the validator can run; skips the test otherwise."""
+    node, why = _find()
+    if node is None:
+        pytest.skip(f"glTF validator unavailable: {why}")
+    return node
+
+
+def validate_glb(data: bytes) -> dict:
+    """The validator's report (its JSON, ``issues.messages`` the findings) of GLB ``data``."""
+    node = validator_or_skip()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "file.glb"
+        path.write_bytes(data)
+        env = {**os.environ, "NODE_PATH": str(NODE_PREFIX / "node_modules")}
+        done = subprocess.run([node, "-e", _SCRIPT, str(path)], capture_output=True, text=True, env=env,
+                              timeout=120)
+    if done.returncode != 0:
+        raise RuntimeError(f"gltf-validator failed: {done.stderr.strip()}")
+    return json.loads(done.stdout)
+
+
+def errors_of(report: dict) -> list[str]:
+    """The report's errors (severity 0) as 'CODE at POINTER: message' lines."""
+    return [f"{m['code']} at {m.get('pointer', '')}: {m['message']}"
+            for m in report["issues"]["messages"] if m["severity"] == 0]
