@@ -1,6 +1,7 @@
-"""The Khronos glTF validator (npm ``gltf-validator``) for tests: :func:`validate_glb` runs
-it on GLB bytes and returns its report; :func:`validator_or_skip` finds (or, once, installs)
-it and skips the calling test, with the reason, where node or the package is missing.
+"""The Khronos glTF validator (npm ``gltf-validator``) for tests: :func:`validate_files` runs
+it on GLB files (:func:`validate_glb` on bytes) and returns its reports;
+:func:`validator_or_skip` finds (or, once, installs) it and skips the calling test, with the
+reason, where node or the package is missing.
 
 The package lives in ``~/.cache/vizcraft/node`` (``VIZCRAFT_NODE_PREFIX`` overrides), out of
 the repository; ``make gltf-validator`` installs it, and so does the first call here when npm
@@ -19,17 +20,17 @@ from pathlib import Path
 
 import pytest
 
-__all__ = ["validator_or_skip", "validate_glb", "errors_of", "NODE_PREFIX"]
+__all__ = ["validator_or_skip", "validate_glb", "validate_files", "errors_of", "NODE_PREFIX"]
 
 NODE_PREFIX = Path(os.environ.get("VIZCRAFT_NODE_PREFIX", Path.home() / ".cache" / "vizcraft" / "node"))
 
-# reads the GLB named on the command line and prints the validator's JSON report
+# validates each GLB of the JSON list of paths on stdin; prints one JSON list of the reports
 _SCRIPT = """
 const fs = require('fs');
 const validator = require('gltf-validator');
-const data = new Uint8Array(fs.readFileSync(process.argv[process.argv.length - 1]));
-validator.validateBytes(data, {maxIssues: 200})
-  .then((report) => { console.log(JSON.stringify(report)); })
+const paths = JSON.parse(fs.readFileSync(0, 'utf8'));
+Promise.all(paths.map((p) => validator.validateBytes(new Uint8Array(fs.readFileSync(p)), {maxIssues: 200})))
+  .then((reports) => { console.log(JSON.stringify(reports)); })
   .catch((error) => { console.error(String(error)); process.exit(3); });
 """
 
@@ -61,18 +62,25 @@ def validator_or_skip() -> str:
     return node
 
 
-def validate_glb(data: bytes) -> dict:
-    """The validator's report (its JSON, ``issues.messages`` the findings) of GLB ``data``."""
+def validate_files(paths) -> dict[Path, dict]:
+    """The validator's report (its JSON; ``issues.messages`` the findings) of each GLB file
+    in ``paths``, by path (one node process for all)."""
     node = validator_or_skip()
+    paths = [Path(p) for p in paths]
+    env = {**os.environ, "NODE_PATH": str(NODE_PREFIX / "node_modules")}
+    done = subprocess.run([node, "-e", _SCRIPT], input=json.dumps([str(p) for p in paths]), capture_output=True,
+                          text=True, env=env, timeout=300)
+    if done.returncode != 0:
+        raise RuntimeError(f"gltf-validator failed: {done.stderr.strip()}")
+    return dict(zip(paths, json.loads(done.stdout)))
+
+
+def validate_glb(data: bytes) -> dict:
+    """The validator's report of GLB bytes ``data``."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "file.glb"
         path.write_bytes(data)
-        env = {**os.environ, "NODE_PATH": str(NODE_PREFIX / "node_modules")}
-        done = subprocess.run([node, "-e", _SCRIPT, str(path)], capture_output=True, text=True, env=env,
-                              timeout=120)
-    if done.returncode != 0:
-        raise RuntimeError(f"gltf-validator failed: {done.stderr.strip()}")
-    return json.loads(done.stdout)
+        return validate_files([path])[path]
 
 
 def errors_of(report: dict) -> list[str]:

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_coco
-from vizcraft.body.edit import edit_body
+from vizcraft.body.edit import Body, edit_body, load_pose
 from vizcraft.body.model import KEYPOINTS, body_model
 from vizcraft.cli import app
 from vizcraft.synthetic.humans import make_synthetic_photo, pose_body
@@ -199,8 +199,16 @@ def test_cli_reshape_photo(tmp_path, photo):
     out = cv2.imread(str(tmp_path / "out.jpg"))
     assert out.shape == photo.image.shape
     assert np.abs(out.astype(int) - photo.image[..., ::-1].astype(int)).max() > 30
-    for name in ("mask.png", "keypoints.png", "fit_overlay.png", "controls.png", "report.json"):
+    for name in ("mask.png", "keypoints.png", "fit_overlay.png", "controls.png", "report.json", "body.json",
+                 "body_edited.json"):
         assert (tmp_path / "dbg" / name).is_file()
+    # the fitted and the edited body, in the photo's pose, for `body export --from`
+    fitted, edited = Body.load(tmp_path / "dbg" / "body.json"), Body.load(tmp_path / "dbg" / "body_edited.json")
+    assert edited.measure()["weight"] - fitted.measure()["weight"] == pytest.approx(8, abs=1)
+    rotvecs, translation = load_pose(tmp_path / "dbg" / "body.json")
+    assert np.abs(rotvecs).max() > 0.05 and np.array_equal(rotvecs, load_pose(tmp_path / "dbg" / "body_edited.json")[0])
+    res = runner.invoke(app, ["body", "export", "--from", str(tmp_path / "dbg"), "-o", str(tmp_path / "fit.glb"), "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["pose"] == "posed", res.output
     assert src.read_bytes() == before
     # never overwrite the input; bad flags and files are clear errors
     res = runner.invoke(app, ["reshape", str(src), "--weight", "+8kg", "-o", str(src)])

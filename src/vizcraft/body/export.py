@@ -18,9 +18,11 @@ strong pose (``tests/body/test_export.py`` measures it).
 
 Example
 -------
->>> glb = export_body(Body.default())                      # doctest: +SKIP
->>> glb[:4]                                                 # doctest: +SKIP
-b'glTF'
+``export_body(Body.default())`` is the default body's GLB bytes; the influences it keeps:
+
+>>> idx, w = limit_influences(np.array([[3, 5, 3, 7, 2, 9]]), np.array([[0.3, 0.1, 0.2, 0.2, 0.1, 0.1]]))
+>>> idx.tolist(), np.round(w, 3).tolist()
+([[3, 7, 5, 2]], [[0.556, 0.222, 0.111, 0.111]])
 """
 
 from __future__ import annotations

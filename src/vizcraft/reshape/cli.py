@@ -260,7 +260,7 @@ def body_export(
         if suggestions and not suggested_locks:
             out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
         _print_notes([result.plausibility_note()])
-    what = {"animated": f"animated, {len(times)} keyframes", "posed": "posed", "rest": "rest pose"}[pose_kind]
+    what = {"animated": f"animated, {report['keyframes']} keyframes", "posed": "posed", "rest": "rest pose"}[pose_kind]
     out.print(f"wrote {output} ({what}; from {source})")
 
 
