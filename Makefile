@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip --disable-pip-version-check
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= demo-output
 
-.PHONY: install demo test bench clean browser
+.PHONY: install demo test bench clean browser gltf-validator
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -33,7 +33,15 @@ browser:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null 2>&1 \
 	  || echo "could not install chromium: the browser tests will be skipped"; }
 
-test: $(STAMP) browser
+# the Khronos glTF validator (npm gltf-validator) for the GLB tests, out of the repository;
+# without node or network those tests skip and say so
+NODE_PREFIX ?= $(HOME)/.cache/vizcraft/node
+gltf-validator:
+	@test -d $(NODE_PREFIX)/node_modules/gltf-validator || { command -v npm >/dev/null 2>&1 \
+	  && npm install --prefix $(NODE_PREFIX) --no-audit --no-fund gltf-validator@2.0.0-dev.3.10 >/dev/null 2>&1; } \
+	  || echo "could not install gltf-validator: the GLB validation tests will be skipped"
+
+test: $(STAMP) browser gltf-validator
 	@# build the body model and shape space caches once, in one process, before the
 	@# parallel test workers need them (seconds when cached; ~1.5 min on a fresh machine)
 	$(PY) -c "from vizcraft.body.shape_space import shape_space; shape_space()"

@@ -22,6 +22,9 @@ import pytest
 
 __all__ = ["validator_or_skip", "validate_glb", "validate_files", "errors_of", "NODE_PREFIX"]
 
+# the validator's only releases are pre-releases, which a range such as "@2" does not match;
+# the Makefile's gltf-validator target installs the same
+VALIDATOR_PACKAGE = "gltf-validator@2.0.0-dev.3.10"
 NODE_PREFIX = Path(os.environ.get("VIZCRAFT_NODE_PREFIX", Path.home() / ".cache" / "vizcraft" / "node"))
 
 # validates each GLB of the JSON list of paths on stdin; prints one JSON list of the reports
@@ -48,7 +51,7 @@ def _find() -> tuple[str | None, str]:
             return None, f"the npm package gltf-validator is not in {NODE_PREFIX} and npm is missing"
         try:
             subprocess.run([npm, "install", "--prefix", str(NODE_PREFIX), "--no-audit", "--no-fund",
-                            "gltf-validator@2"], check=True, capture_output=True, timeout=180)
+                            VALIDATOR_PACKAGE], check=True, capture_output=True, timeout=180)
         except (subprocess.SubprocessError, OSError) as e:
             return None, f"could not install gltf-validator into {NODE_PREFIX} ({e})"
     return node, ""
