@@ -6,8 +6,12 @@ through the exporter's own arithmetic."""
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,6 +120,27 @@ def test_a_tracked_clip_exports_one_keyframe_per_tracked_frame(tmp_path, body):
     res = runner.invoke(app, ["body", "export", "--track", str(path), "-o", str(out), "--fps", "10"])
     assert res.exit_code == 0, res.output
     np.testing.assert_allclose(animation_times(load_glb(out.read_bytes())), [1.0, 1.1, 1.3], rtol=1e-6)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("bpy") is None,
+                    reason="Blender as a Python module (bpy, the `blender` extra) is not installed")
+def test_blender_imports_the_animation_as_the_projects_body(tmp_path, body):
+    """Blender's own glTF importer: an armature of Anny's 104 bones, the keyframes on the
+    clip's frames (30 fps), and the deformed mesh on the project's body at each of them."""
+    path, rotvecs, moves = _track(tmp_path, body.pca())
+    frames, times, rv, translation = Track.load(path).keyframes()
+    clip_body = Body(shape_space().coefficients(body.pca())[0].numpy())
+    (tmp_path / "clip.glb").write_bytes(export_body(clip_body, rv, translation, times, max_influences=None))
+    np.savez(tmp_path / "expected.npz", frames=frames,
+             **{f"f{f}": pose_body(clip_body, r, t)[0] for f, r, t in zip(frames, rv, translation)})
+    script = Path(__file__).with_name("blender_import.py")
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "clip.glb"), str(tmp_path / "expected.npz"),
+                           str(tmp_path / "out.json")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads((tmp_path / "out.json").read_text())
+    assert result["bones"] == 104 and result["vertex_groups"] == 104 and result["modifiers"] == ["ARMATURE"]
+    assert result["action_frames"] == [10.0, 13.0]
+    assert max(result["max_error_mm"].values()) < 1.0, result["max_error_mm"]
 
 
 def test_a_photo_fit_exports_posed_and_edited(tmp_path, body):

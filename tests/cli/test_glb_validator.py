@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pygltflib
 import pytest
 from typer.testing import CliRunner
 
@@ -16,6 +17,7 @@ from vizcraft.body.edit import Body
 from vizcraft.body.model import POSE_JOINTS
 from vizcraft.body.shape_space import shape_space
 from vizcraft.cli import app
+from vizcraft.geometry import load_shape, write_shape
 from vizcraft.reshape.track_file import Track
 
 from tests.helpers import SHARED_MODELS, requires_shared
@@ -40,8 +42,6 @@ def _assert_valid(paths):
 def test_the_validator_sees_an_error():
     """A GLB with a broken accessor (count past its buffer) is reported, so a clean report means something."""
     validator_or_skip()
-    import pygltflib
-
     gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0"), buffers=[pygltflib.Buffer(byteLength=12)],
                            bufferViews=[pygltflib.BufferView(buffer=0, byteLength=12)],
                            accessors=[pygltflib.Accessor(bufferView=0, componentType=pygltflib.FLOAT, count=9,
@@ -89,8 +89,6 @@ def test_every_glb_writer_passes_the_validator(tmp_path):
 @requires_shared()
 def test_real_models_rewritten_pass_the_validator(tmp_path):
     """The shape writer (blends, assignments) on a spread of the real models' materials."""
-    from vizcraft.geometry import load_shape, write_shape
-
     validator_or_skip()
     models = sorted(SHARED_MODELS.rglob("*.glb"))[::25]
     out = [write_shape(load_shape(m), tmp_path / f"{k:02d}.glb") for k, m in enumerate(models)]

@@ -155,12 +155,13 @@ def body_skeleton(coefficients: np.ndarray) -> tuple[Skeleton, np.ndarray, np.nd
 
 
 def body_poses(coefficients: np.ndarray, rotvecs: np.ndarray, translation: np.ndarray | None = None,
-               batch: int = 256) -> np.ndarray:
+               batch: int = 256, progress=None) -> np.ndarray:
     """The bones' world transforms (F, J, 4, 4) (metres, Y up, rest feet at y = 0) of the
     body of ``coefficients`` (K,) in F poses: ``rotvecs`` (F, 13, 3) the
     :data:`~vizcraft.body.model.POSE_JOINTS` rotation vectors, ``translation`` (F, 3) the
     root's (zeros when None), as :func:`~vizcraft.body.edit.pose_body` poses the body.
-    ``batch`` poses are evaluated at a time."""
+    ``batch`` poses are evaluated at a time (~5 ms a pose), ``progress(done, total)`` called
+    after each batch."""
     bm = body_model()
     rotvecs = np.asarray(rotvecs, float).reshape(-1, len(POSE_JOINTS), 3)
     translation = (np.zeros((len(rotvecs), 3)) if translation is None
@@ -175,6 +176,8 @@ def body_poses(coefficients: np.ndarray, rotvecs: np.ndarray, translation: np.nd
                                          torch.as_tensor(translation[start:start + batch]))
             _, posed = bm.anny.get_bone_transforms(deltas, rest["rest_bone_poses"])
             out.append(_to_y_up_transforms(posed.numpy()))
+            if progress is not None:
+                progress(min(start + batch, len(rotvecs)), len(rotvecs))
     poses = np.concatenate(out) if out else np.zeros((0, len(bm.bone_labels), 4, 4))
     poses[..., 1, 3] += lift
     return poses
@@ -182,13 +185,13 @@ def body_poses(coefficients: np.ndarray, rotvecs: np.ndarray, translation: np.nd
 
 def export_body(body: Body, rotvecs: np.ndarray | None = None, translation: np.ndarray | None = None,
                 times: np.ndarray | None = None, max_influences: int | None = INFLUENCES_PER_SET,
-                name: str = "body") -> bytes:
+                name: str = "body", progress=None) -> bytes:
     """A body as GLB bytes (see the module's docstring).
 
     ``rotvecs`` None: the rest pose; (13, 3) (and ``translation`` (3,)): the nodes posed so;
     (F, 13, 3) with ``times`` (F,) seconds (and ``translation`` (F, 3)): an animation with one
     keyframe per pose, the nodes at rest. ``max_influences``: bone influences kept a vertex
-    (None: all of Anny's)."""
+    (None: all of Anny's). ``progress(done, total)`` follows the posing of an animation."""
     skeleton, vertices, _ = body_skeleton(body.coefficients)
     bm = body_model()
     idx, w = limit_influences(bm.anny.vertex_bone_indices.numpy(), bm.anny.vertex_bone_weights.numpy(),
@@ -206,7 +209,7 @@ def export_body(body: Body, rotvecs: np.ndarray | None = None, translation: np.n
             if rotvecs.ndim != 3 or len(rotvecs) != len(times):
                 raise ValueError(f"an animation needs one pose (13, 3) per keyframe time: rotation vectors "
                                  f"{rotvecs.shape}, {len(times)} times")
-            animation = BodyAnimation(times, body_poses(body.coefficients, rotvecs, translation))
+            animation = BodyAnimation(times, body_poses(body.coefficients, rotvecs, translation, progress=progress))
     return body_to_glb(vertices, bm.faces, skeleton, idx, w, pose=pose, animation=animation, name=name,
                        extras={"vizcraft": {"body": body.source}})
 

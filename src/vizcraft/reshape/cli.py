@@ -239,10 +239,14 @@ def body_export(
             fail(str(e), 2)
         body = result.body
     max_influences = None if all_influences else INFLUENCES_PER_SET
-    try:
-        glb = export_body(body, rotvecs, translation, times, max_influences=max_influences, name=output.stem)
-    except ValueError as e:
-        fail(f"{source}: {e}")
+    with Progress(TextColumn("posing the keyframes"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=True, disable=times is None) as bar:
+        task = bar.add_task("pose", total=None if times is None else len(times))
+        try:
+            glb = export_body(body, rotvecs, translation, times, max_influences=max_influences, name=output.stem,
+                              progress=lambda d, t: bar.update(task, completed=d, total=t))
+        except ValueError as e:
+            fail(f"{source}: {e}")
     atomic_write_bytes(output, glb)
     pose_kind = "animated" if times is not None else ("posed" if rotvecs is not None else "rest")
     report = {"command": "body export", "output": str(output), "from": source, "pose": pose_kind,
