@@ -172,6 +172,8 @@ def test_bad_requests_are_clear_errors(tmp_path):
     assert res.exit_code == 2 and "x.obj" in res.output and ".glb" in res.output
     res = runner.invoke(app, ["body", "export", "--from", "a.json", "--track", "b.npz", "-o", str(tmp_path / "x.glb")])
     assert res.exit_code == 2 and "not both" in res.output
+    res = runner.invoke(app, ["body", "export", "--track", "b.npz", "--rest-pose", "-o", str(tmp_path / "x.glb")])
+    assert res.exit_code == 2 and "--rest-pose" in res.output
     res = runner.invoke(app, ["body", "export", "--from", str(tmp_path / "none.json"), "-o", str(tmp_path / "x.glb")])
     assert res.exit_code == 1 and "none.json" in res.output
     res = runner.invoke(app, ["body", "export", "--from", str(tmp_path), "-o", str(tmp_path / "x.glb")])

@@ -46,7 +46,7 @@ __all__ = ["Skeleton", "BodyAnimation", "body_to_glb", "export_body", "body_skel
 # glTF's JOINTS_n / WEIGHTS_n attributes hold four influences each
 INFLUENCES_PER_SET = 4
 
-# the project's Z-up -> Y-up rotation as a 4x4 transform
+# Anny's Z-up axes -> the project's (and glTF's) Y-up, as a 4x4 transform
 _Z_TO_Y4 = np.eye(4)
 _Z_TO_Y4[:3, :3] = Z_TO_Y
 

@@ -201,6 +201,8 @@ def body_export(
         fail("give --from or --track, not both", 2)
     if fps is not None and track is None:
         fail("--fps needs --track", 2)
+    if rest_pose and track is not None:
+        fail("--rest-pose is for a --from body; a track's export is its animation", 2)
     for given in (from_, track):
         if given is not None and not given.exists():
             fail(f"no such file: {given}")
