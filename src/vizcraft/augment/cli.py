@@ -8,9 +8,17 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from ..clikit import emit_json, err, fail, notice, out
+from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 from .annotations import AnnotationError, load_annotations
 
 
@@ -27,6 +35,7 @@ def augment(
     person: Optional[int] = typer.Option(None, "--person", min=0, help="Only this annotated person of each image (index in the file)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same output)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (people are spread over them)."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP + " One task per annotated person."),
     out_format: str = typer.Option("coco", "--format", help="Output annotations: coco or lsp."),
     min_height: float = typer.Option(64.0, "--min-height", min=8.0, help="Skip people shorter than this (pixels)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
@@ -64,7 +73,11 @@ def augment(
     database = None
     notes = []
     if pose_radius > 0:
-        from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder  # torch: as above
+        from .pose_database import (  # torch: as above
+            PoseDatabase,
+            PoseDatabaseError,
+            default_mocap_folder,
+        )
 
         folder = mocap or default_mocap_folder()
         if folder is None:
@@ -80,10 +93,13 @@ def augment(
                      seed, person, bgs, out_format, workers, min_height, masks)
     logging.getLogger("vizcraft.augment").setLevel(logging.WARNING)
     try:
-        with _bar("augmenting", as_json) as cb:
-            report = augment_dataset(entries, job, database=database, progress=cb)
-    except (AnnotationError, ValueError) as e:
+        with stop_on_signals(), optional_client(cluster, workers) as client, _bar("augmenting", as_json) as cb:
+            report = augment_dataset(entries, job, database=database, progress=cb, client=client)
+    except (AnnotationError, ValueError, ClusterError) as e:
         fail(str(e))
+    except KeyboardInterrupt:
+        fail(f"interrupted: {output} holds the images finished so far, but no annotations; "
+             "run again into a new folder", 130)
     for s in report.skipped:
         notice("skipped", f"{s['image']} person {s['person']}: {s['reason']}")
     for m in notes:

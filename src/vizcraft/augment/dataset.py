@@ -17,19 +17,25 @@ index)``, so output does not depend on the number of workers or on which people 
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import multiprocessing as mp
+import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..body.coco import in_keypoint_order
 from ..body.detect import load_mask
+from ..body.threads import single_thread
 from ..fileio import atomic_path, atomic_write_bytes
+from ..jobs import check_stop, run_tasks
 from ..render.offscreen import has_context
 from ..render.sheet import contact_sheet, save_png
 from .annotations import (
@@ -172,9 +178,11 @@ def joints_3d_of(person: PersonAnnotation, where: str = "") -> np.ndarray | None
 
 
 def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: AugmentJob,
-                   database, image_index: int, progress=None) -> tuple[list[dict], dict | None]:
+                   database, image_index: int, progress=None,
+                   write: Callable[[Path, bytes], object] = atomic_write_bytes) -> tuple[list[dict], dict | None]:
     """Fit person ``k`` of ``entry`` and write ``job.n`` samples. Returns the sample records
-    (with their annotations) and, when the person could not be used, a skip record."""
+    (with their annotations) and, when the person could not be used, a skip record.
+    ``write(path, data)`` writes each image and mask (a cluster task collects them instead)."""
     person = entry.people[k]
     where = f"{entry.file_name} person {k}"
     reason = skip_reason(person, entry.width, entry.height, job.min_height_px)
@@ -213,8 +221,8 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
         name = f"{stem}_p{k}_{i:03d}"
         img_path = job.out_dir / "images" / f"{name}{ext}"
         mask_path = job.out_dir / "masks" / f"{name}.png"
-        atomic_write_bytes(img_path, _encode(img_path, sample.image))
-        atomic_write_bytes(mask_path, _encode(mask_path, sample.mask.astype(np.uint8) * 255))
+        write(img_path, _encode(img_path, sample.image))
+        write(mask_path, _encode(mask_path, sample.mask.astype(np.uint8) * 255))
         people = []
         for j, other in enumerate(entry.people):
             if j != k and background is not None:
@@ -246,14 +254,22 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
 _STATE: dict = {}
 
 
-def _augment_task(entries, i: int, k: int, job: AugmentJob, database, progress=None):
-    """One person of one image; an unreadable image becomes a skip record, not a failure."""
+def _augment_task(entries, i: int, k: int, job: AugmentJob, database, progress=None,
+                  write=atomic_write_bytes, image_index: int | None = None):
+    """One person of one image; an unreadable image becomes a skip record, not a failure.
+
+    BLAS, OpenMP and torch keep to one thread: a sum split over threads is rounded
+    differently for each thread count, and the fit amplifies that into other pixels, so
+    without it a person's samples would depend on the machine (a dask worker has one BLAS
+    thread). The fitter's small products gain nothing from more threads."""
     entry = entries[i]
     try:
         image = read_rgb(entry.path)
     except ValueError as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
-    return augment_person(image, entry, k, job, database, i, progress=progress)
+    with threadpool_limits(limits=1), single_thread():
+        return augment_person(image, entry, k, job, database, i if image_index is None else image_index,
+                              progress=progress, write=write)
 
 
 def _run_task(task) -> tuple[list[dict], dict | None]:
@@ -261,12 +277,84 @@ def _run_task(task) -> tuple[list[dict], dict | None]:
     return _augment_task(_STATE["entries"], image_index, k, _STATE["job"], _STATE["database"])
 
 
+def _inputs_of(entry: ImageAnnotations, k: int, job: AugmentJob) -> dict[str, bytes]:
+    """The files a cluster task of person ``k`` reads, by role: ``image`` and, when given,
+    ``mask`` (a worker need not share this machine's file system)."""
+    files = {"image": Path(entry.path).read_bytes()} if Path(entry.path).is_file() else {}
+    if job.masks_dir is not None:
+        stem = Path(entry.file_name).stem
+        for name in (f"{stem}_p{k}.png", f"{stem}.png"):
+            if (Path(job.masks_dir) / name).exists():
+                files["mask"] = (Path(job.masks_dir) / name).read_bytes()
+                break
+    return files
+
+
+def augment_on_worker(job: AugmentJob, database, backgrounds: list[bytes], entry: ImageAnnotations,
+                      image_index: int, k: int, inputs: dict[str, bytes]):
+    """One person as a cluster task: the inputs arrive as bytes (:func:`_inputs_of`, and the
+    backgrounds in ``job.backgrounds``' order), are unpacked into a temporary folder, and the
+    samples come back as ``(records, skip, files)``, ``files`` mapping each output path
+    relative to ``job.out_dir`` to its bytes, for the client to write once."""
+    files: dict[str, bytes] = {}
+    out = Path(job.out_dir)
+    with tempfile.TemporaryDirectory(prefix="vizcraft-augment-") as tmp:
+        tmp = Path(tmp)
+        local_entry = copy.copy(entry)
+        local_entry.path = tmp / ("image" + Path(entry.file_name).suffix)
+        if "image" in inputs:
+            local_entry.path.write_bytes(inputs["image"])
+        masks_dir = None
+        if "mask" in inputs:
+            masks_dir = tmp / "masks"
+            masks_dir.mkdir()
+            (masks_dir / f"{Path(entry.file_name).stem}_p{k}.png").write_bytes(inputs["mask"])
+        bg_paths = []
+        for i, (path, data) in enumerate(zip(job.backgrounds, backgrounds)):
+            bg_paths.append(tmp / f"background_{i}{Path(path).suffix}")
+            bg_paths[-1].write_bytes(data)
+        local_job = replace(job, masks_dir=masks_dir, backgrounds=bg_paths)
+        records, skip = _augment_task([local_entry], 0, k, local_job, database,
+                                      write=lambda path, data: files.__setitem__(
+                                          Path(path).relative_to(out).as_posix(), data),
+                                      image_index=image_index)
+    by_temp = {str(t): str(p) for t, p in zip(bg_paths, job.backgrounds)}
+    for r in records:
+        if r["record"]["background"] is not None:
+            r["record"]["background"] = by_temp[r["record"]["background"]]
+    if skip is not None:
+        skip["image"] = entry.file_name
+    return records, skip, files
+
+
+def _run_on_cluster(client, entries, tasks, job: AugmentJob, database, tick) -> list:
+    """:func:`augment_on_worker` for every (image, person) task; the client writes the files."""
+    # read here, once: every task gets the backgrounds by reference
+    backgrounds = [Path(p).read_bytes() for p in job.backgrounds]
+    results: list = [None] * len(tasks)
+
+    def on_result(t: int, result) -> None:
+        records, skip, files = result
+        for rel, data in sorted(files.items()):
+            atomic_write_bytes(Path(job.out_dir) / rel, data)
+        results[t] = (records, skip)
+        tick(len(records) or job.n)
+
+    run_tasks(client, augment_on_worker,
+              [(entries[i], i, k, _inputs_of(entries[i], k, job)) for i, k in tasks], on_result,
+              shared=(job, database, backgrounds), label="augment")
+    return results
+
+
 def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None,
-                    progress=None) -> AugmentReport:
+                    progress=None, client=None) -> AugmentReport:
     """Augment every usable annotated person of ``annotations`` (a file path or the list
     :func:`~vizcraft.augment.annotations.load_annotations` returns) into ``job.out_dir``.
 
-    ``progress(done, total)`` counts samples. Returns the report (also in samples.json).
+    ``progress(done, total)`` counts samples. ``client``: a dask client
+    (:func:`vizcraft.jobs.cluster_client`) to run one task per person on, instead of
+    ``job.workers`` local processes; the output is the same. Returns the report (also in
+    samples.json).
     """
     entries = annotations if isinstance(annotations, list) else load_annotations(annotations, images_dir)
     out = Path(job.out_dir)
@@ -294,17 +382,20 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
     t0 = time.perf_counter()
     results = []
     workers = job.workers
-    if workers > 1 and has_context():
+    if client is None and workers > 1 and has_context():
         # this process has rendered: Mesa's threads do not survive fork(), so stay serial
         log.warning("augment: this process has already rendered; running serially")
         workers = 1
-    if workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
+    if client is not None:
+        results = _run_on_cluster(client, entries, tasks, job, database, tick)
+    elif workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
         _STATE.update(entries=entries, job=job, database=database)
         try:
             with mp.get_context("fork").Pool(min(workers, len(tasks))) as pool:
                 for res in pool.imap_unordered(_run_task, tasks):
                     results.append(res)
                     tick(len(res[0]) or job.n)
+                    check_stop()
         finally:
             _STATE.clear()
     else:
@@ -313,6 +404,7 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
             if skip:
                 tick(job.n)
             results.append((recs, skip))
+            check_stop()
     wall = time.perf_counter() - t0
     samples, fit_s, sample_s, people, in_range = [], 0.0, 0.0, 0, 0
     for recs, skip in results:

@@ -5,6 +5,7 @@ with ``"version": 1``.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import List, Optional
 
@@ -13,6 +14,7 @@ from rich.table import Table
 
 from ..clikit import emit_json, err, fail, notice, out
 from ..corpus.cli import corpus_or_none, shape_argument
+from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 
 # The blend, geometry and render modules are imported inside the commands: importing them
 # here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
@@ -153,6 +155,8 @@ def blend_matrix_cmd(
     corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus the names refer to."),
     weight: float = typer.Option(0.5, "--weight", "-w", min=0.0, max=1.0, help="Blend weight off the diagonal."),
     cell: int = typer.Option(256, min=64, max=1024, help="Pixels per image."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP + " One task per blend."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Processes of --cluster local (default: all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """All ordered pairs blended at w≈0.5 as one image; the diagonal shows the originals."""
@@ -163,7 +167,8 @@ def blend_matrix_cmd(
     if len(shapes) < 2:
         fail("a blend matrix needs at least two shapes", 2)
     analyses = [shape_argument(s, corpus, True) for s in shapes]
-    rows, reports = blend_matrix(analyses, weight, corpus=corpus_or_none(corpus))
+    with _cluster_errors(), optional_client(cluster, workers) as client:
+        rows, reports = blend_matrix(analyses, weight, corpus=corpus_or_none(corpus), client=client)
     images, labels = [], []
     for i, row in enumerate(rows):
         for j, shape in enumerate(row):
@@ -184,6 +189,8 @@ def crowd(
     output: Path = typer.Option(..., "-o", "--output", help="Folder for the GLB files and contact sheet."),
     corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus the names refer to."),
     seed: int = typer.Option(0, help="Random seed."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP + " One task per pair of shapes and round."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Processes of --cluster local (default: all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """A crowd of K distinct random variations of the given shapes, plus a contact sheet."""
@@ -195,7 +202,8 @@ def crowd(
     if len(shapes) < 2:
         fail("a crowd needs at least two shapes", 2)
     analyses = [shape_argument(s, corpus, True) for s in shapes]
-    variations = make_crowd(analyses, count, seed=seed, corpus=corpus_or_none(corpus))
+    with _cluster_errors(), optional_client(cluster, workers) as client:
+        variations = make_crowd(analyses, count, seed=seed, corpus=corpus_or_none(corpus), client=client)
     files, images, labels = [], [], []
     for k, (shape, info) in enumerate(variations):
         path = write_shape(shape, output / f"variation_{k:03d}.glb")
@@ -215,3 +223,16 @@ def crowd(
                    "candidates": variations.candidates, "rejected": rejected})
     else:
         out.print(f"wrote {len(variations)} variations and {sheet}")
+
+
+@contextlib.contextmanager
+def _cluster_errors():
+    """Ctrl-C and ``kill`` stop the blends cleanly (nothing is written yet); a scheduler
+    that cannot be reached is a clear failure."""
+    try:
+        with stop_on_signals():
+            yield
+    except ClusterError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        fail("interrupted: nothing written", 130)

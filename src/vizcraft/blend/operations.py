@@ -14,6 +14,7 @@ import numpy as np
 
 from ..analysis.pipeline import ShapeAnalysis, analyze_shape
 from ..fileio import atomic_path
+from ..jobs import run_tasks
 from .matching import Matching
 from .plausibility import check_blend
 from .synthesis import PLAN_CHECKS, BlendResult, BlendSession, contact_gaps
@@ -120,24 +121,52 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     return steps
 
 
-def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str = "middle", corpus=None):
+def blend_matrix(analyses: list[ShapeAnalysis], weight: float = 0.5, order: str = "middle", corpus=None,
+                 client=None, progress=None):
     """``rows[i][j]``: shape ``i`` blended towards shape ``j`` at ``weight`` (diagonal: the
-    originals). Returns (rows of Shape, rows of reports or None)."""
-    shapes, reports = [], []
-    for a in analyses:
-        row, rep = [], []
-        for b in analyses:
-            if a is b:
-                row.append(a.as_shape())
-                rep.append(None)
-                continue
-            session = session_for(a, b, order, corpus=corpus)
+    originals). Returns (rows of Shape, rows of reports or None). ``progress(done, total)``
+    is called after each blend.
+
+    ``client`` (:func:`vizcraft.jobs.cluster_client`): one task per blend on its cluster,
+    the shapes sent once; matchings cached in ``corpus`` are sent with their task and new
+    ones stored here. The result is the same."""
+    n = len(analyses)
+    shapes = [[a.as_shape() if i == j else None for j, a in enumerate(analyses)] for i in range(n)]
+    reports = [[None] * n for _ in range(n)]
+    pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
+    done: list = []
+    if client is None:
+        for i, j in pairs:
+            session = session_for(analyses[i], analyses[j], order, corpus=corpus)
             result = session.blend(weight)
-            row.append(result.shape)
-            rep.append(ChainStep(b.name, weight, result, session).report())
-        shapes.append(row)
-        reports.append(rep)
+            shapes[i][j] = result.shape
+            reports[i][j] = ChainStep(analyses[j].name, weight, result, session).report()
+            done.append((i, j))
+            if progress:
+                progress(len(done), len(pairs))
+        return shapes, reports
+
+    def on_result(k: int, res) -> None:
+        i, j = pairs[k]
+        shapes[i][j], reports[i][j], matching = res
+        if corpus is not None:
+            store_matching(corpus, analyses[i], analyses[j], matching)
+        done.append((i, j))
+        if progress:
+            progress(len(done), len(pairs))
+
+    cached = [load_cached_matching(corpus, analyses[i], analyses[j]) if corpus is not None else None
+              for i, j in pairs]
+    run_tasks(client, blend_on_worker, [(i, j, weight, order, m) for (i, j), m in zip(pairs, cached)],
+              on_result, shared=(analyses,), label="blend")
     return shapes, reports
+
+
+def blend_on_worker(analyses: list[ShapeAnalysis], i: int, j: int, weight: float, order: str, matching):
+    """One blend of a matrix as a cluster task: (shape, report, matching)."""
+    session = BlendSession(analyses[i], analyses[j], order=order, matching=matching)
+    result = session.blend(weight)
+    return result.shape, ChainStep(analyses[j].name, weight, result, session).report(), session.matching
 
 
 class Crowd(list):
@@ -153,39 +182,119 @@ class Crowd(list):
 
 def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str = "middle",
           weight_range: tuple[float, float] = (0.2, 0.8), max_tries: int | None = None, corpus=None,
-          plausible_only: bool = True) -> Crowd:
+          plausible_only: bool = True, client=None) -> Crowd:
     """``count`` distinct random blends among ``analyses``: (shape, description) pairs.
 
     Each variation blends a random source towards a random other shape at a random weight;
     two variations are the same when they take the same nodes from the same pair. With
     ``plausible_only`` a candidate that fails any of the attached, complete,
     interpenetration and standing checks is rejected (counted in ``Crowd.rejected``).
+
+    ``client`` (:func:`vizcraft.jobs.cluster_client`): the candidates are tried on its
+    cluster, one task per pair of shapes and round, in rounds of ``2 * count`` draws until
+    ``count`` are accepted; they are taken in the order of the draws, so the crowd is the
+    one this machine makes alone.
     """
     if len(analyses) < 2:
         raise ValueError("a crowd needs at least two shapes")
     rng = np.random.default_rng(seed)
+    max_tries = max_tries or 50 * count
+    # every try draws a pair and a weight, whatever becomes of it: the draws are known upfront
+    draws = []
+    for _ in range(max_tries):
+        i, j = rng.choice(len(analyses), 2, replace=False)
+        draws.append((int(i), int(j), float(rng.uniform(*weight_range))))
+    if client is None:
+        outcomes = _outcomes_here(analyses, draws, order, corpus, plausible_only)
+    else:
+        outcomes = _outcomes_on_cluster(client, analyses, draws, count, order, corpus, plausible_only)
     seen, out = set(), []
     rejected: dict = {"total": 0}
-    tries = 0
-    max_tries = max_tries or 50 * count
-    while len(out) < count and tries < max_tries:
-        tries += 1
-        i, j = rng.choice(len(analyses), 2, replace=False)
-        w = float(rng.uniform(*weight_range))
-        session = session_for(analyses[i], analyses[j], order, corpus=corpus)
-        sel = session.selection(w)
-        key = (int(i), int(j), tuple(sel.tolist()))
-        if key in seen or not sel.any() or sel.all():
+    for (i, j, w), (sel, shape, failed) in zip(draws, outcomes):
+        key = (i, j, sel)
+        if key in seen or not any(sel) or all(sel):
             continue
         seen.add(key)
-        result = session.instantiate(sel)
-        if plausible_only:
-            verdict = check_blend(session, result, PLAN_CHECKS)
-            if not verdict.passed:
-                rejected["total"] += 1
-                for name in verdict.failed:
-                    rejected[name] = rejected.get(name, 0) + 1
-                continue
-        out.append((result.shape, {"source": analyses[i].name, "target": analyses[j].name, "weight": round(w, 3),
-                                   "nodes_from_target": int(sel.sum()), "nodes": int(session.n)}))
+        if failed:
+            rejected["total"] += 1
+            for name in failed:
+                rejected[name] = rejected.get(name, 0) + 1
+            continue
+        out.append((shape, {"source": analyses[i].name, "target": analyses[j].name, "weight": round(w, 3),
+                            "nodes_from_target": int(sum(sel)), "nodes": len(sel)}))
+        if len(out) == count:
+            break
     return Crowd(out, rejected, len(seen))
+
+
+def _try_candidate(session: BlendSession, w: float, plausible_only: bool, skip=()):
+    """(selection as a tuple of bools, shape or None, names of the failed checks) of the
+    blend at ``w``; selections in ``skip`` (or taking no node or all of them) are not built."""
+    sel = tuple(bool(x) for x in session.selection(w))
+    if sel in skip or not any(sel) or all(sel):
+        return sel, None, []
+    result = session.instantiate(np.asarray(sel))
+    failed = list(check_blend(session, result, PLAN_CHECKS).failed) if plausible_only else []
+    return sel, (None if failed else result.shape), failed
+
+
+def crowd_pair_on_worker(analyses: list[ShapeAnalysis], i: int, j: int, weights: list[float], order: str,
+                         matching, plausible_only: bool):
+    """The candidates of one pair of a crowd as a cluster task: ``_try_candidate`` per
+    weight (each distinct selection built once), and the pair's matching."""
+    session = BlendSession(analyses[i], analyses[j], order=order, matching=matching)
+    outcomes, built = [], set()
+    for w in weights:
+        outcomes.append(_try_candidate(session, w, plausible_only, skip=built))
+        built.add(outcomes[-1][0])
+    return outcomes, session.matching
+
+
+def _outcomes_here(analyses, draws, order: str, corpus, plausible_only: bool):
+    """The outcome of each draw, in order, on this machine (a repeated selection of a pair
+    is not built again: the caller drops repeats)."""
+    built: dict = {}
+    for i, j, w in draws:
+        done = built.setdefault((i, j), set())
+        outcome = _try_candidate(session_for(analyses[i], analyses[j], order, corpus=corpus), w, plausible_only,
+                                 skip=done)
+        done.add(outcome[0])
+        yield outcome
+
+
+def _outcomes_on_cluster(client, analyses, draws, count: int, order: str, corpus, plausible_only: bool):
+    """The outcome of each draw, in order, computed a round of ``2 * count`` draws at a time."""
+    matchings: dict = {}
+    ref = client.scatter([analyses], broadcast=False, hash=False)[0]
+    accepted, seen = 0, set()
+    for start in range(0, len(draws), 2 * count):
+        chunk = draws[start:start + 2 * count]
+        by_pair: dict = {}
+        for k, (i, j, w) in enumerate(chunk):
+            by_pair.setdefault((i, j), []).append(k)
+        pairs = list(by_pair)
+        for i, j in pairs:
+            if (i, j) not in matchings and corpus is not None:
+                matchings[(i, j)] = load_cached_matching(corpus, analyses[i], analyses[j])
+        results: list = [None] * len(chunk)
+
+        def on_result(t: int, res, pairs=pairs, by_pair=by_pair, chunk=chunk, results=results) -> None:
+            outcomes, matching = res
+            i, j = pairs[t]
+            if matchings.get((i, j)) is None and corpus is not None:
+                store_matching(corpus, analyses[i], analyses[j], matching)
+            matchings[(i, j)] = matching
+            for k, outcome in zip(by_pair[(i, j)], outcomes):
+                results[k] = outcome
+
+        run_tasks(client, crowd_pair_on_worker,
+                  [(i, j, [chunk[k][2] for k in by_pair[(i, j)]], order, matchings.get((i, j)), plausible_only)
+                   for i, j in pairs], on_result, shared=(ref,), label="crowd")
+        for (i, j, _), outcome in zip(chunk, results):
+            key = (i, j, outcome[0])
+            if key not in seen and any(outcome[0]) and not all(outcome[0]):
+                seen.add(key)
+                accepted += outcome[1] is not None
+            yield outcome
+        if accepted >= count:
+            return

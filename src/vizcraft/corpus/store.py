@@ -222,6 +222,15 @@ class Corpus:
 
     # ---------------------------------------------------------------- reading
     def load(self, name: str) -> ShapeAnalysis:
+        """The analysis of shape ``name``; KeyError (naming close names) when there is none,
+        ValueError naming the file when it is unreadable."""
+        data = self.analysis_bytes(name)
+        e = self.entry(name)
+        return load_analysis(data, str(self.root / e.file), e.category)
+
+    def analysis_bytes(self, name: str) -> bytes:
+        """The stored analysis file of shape ``name``, as bytes (what a cluster worker that
+        does not share this file system is sent; :func:`load_analysis` reads it)."""
         e = self.entry(name)
         if e is None:
             close = [n for n in self.names() if name.lower() in n.lower()][:5]
@@ -231,11 +240,9 @@ class Corpus:
             raise KeyError(f"{self.root}: shape {name!r} failed analysis: {e.error}")
         path = self.root / e.file
         try:
-            analysis = ShapeAnalysis.from_bytes(path.read_bytes())
-        except (OSError, ValueError) as exc:
+            return path.read_bytes()
+        except OSError as exc:
             raise ValueError(f"{path}: unreadable analysis ({exc}); re-run analyze") from exc
-        analysis.category = e.category
-        return analysis
 
     def __contains__(self, name: str) -> bool:
         e = self.entry(name)
@@ -286,3 +293,13 @@ def resolve_shape(shape, corpus: Corpus | None = None, *, analyse: bool = True, 
         raise ShapeNotFoundError(f"{shape}: no such file{where}")
     loaded = load_shape(shape)
     return (analyze_shape(loaded) if analyse else loaded), False
+
+
+def load_analysis(data: bytes, where: str, category: str | None = None) -> ShapeAnalysis:
+    """A stored analysis from its bytes (``where`` names the file in errors)."""
+    try:
+        analysis = ShapeAnalysis.from_bytes(data)
+    except ValueError as exc:
+        raise ValueError(f"{where}: unreadable analysis ({exc}); re-run analyze") from exc
+    analysis.category = category
+    return analysis

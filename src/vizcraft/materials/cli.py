@@ -12,11 +12,18 @@ from typing import List, Optional
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..clikit import emit_json, err, notice, out
 from ..clikit import fail as _fail
+from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 
 # The memex, corpus, geometry and render modules are imported inside the commands: importing them
 # here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
@@ -73,20 +80,23 @@ def _settings(contact: float | None, seed: int):
     return s
 
 
-def _open_memex(corpus: Path, settings, workers: int, quiet: bool, force: bool = False):
+def _open_memex(corpus: Path, settings, workers: int, quiet: bool, force: bool = False, cluster: str | None = None):
     """The memex of ``--corpus`` (built or rebuilt as needed, with a progress bar unless
-    ``quiet``) and whether it was (re)built; fails when the path is not a corpus."""
+    ``quiet``, on ``cluster`` when given) and whether it was (re)built; fails when the path
+    is not a corpus."""
     from ..corpus.store import CATALOG, Corpus, is_corpus
     from .memex import MemexError, load_or_build_memex
 
     if not is_corpus(corpus):
         _fail(f"{corpus}: not a vizcraft corpus (no {CATALOG}); run `vizcraft analyze FILES --corpus {corpus}`")
     try:
-        with _progress(quiet) as bar:
+        with stop_on_signals(), optional_client(cluster, workers) as client, _progress(quiet) as bar:
             memex, rebuilt = load_or_build_memex(Corpus(corpus), settings, workers=workers, force=force,
-                                                 progress=bar.callback("material memex"))
-    except MemexError as exc:
+                                                 progress=bar.callback("material memex"), client=client)
+    except (MemexError, ClusterError) as exc:
         _fail(str(exc))
+    except KeyboardInterrupt:
+        _fail(f"interrupted: {corpus}'s stored memex is unchanged", 130)
     return memex, rebuilt
 
 
@@ -118,6 +128,7 @@ def _parse_fix(session, fixes: list[str]) -> None:
 def build(
     corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus directory."),
     workers: int = typer.Option(2, min=1, help="Processes for the descriptors."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP + " One task per shape."),
     force: bool = typer.Option(False, help="Rebuild even when the stored memex is current."),
     seed: int = typer.Option(0, help="Seed (bandwidth pair sampling, k-means)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
@@ -125,7 +136,7 @@ def build(
     """Precompute the database memex of a corpus (saved in CORPUS/materials/, rebuilt when the corpus changes)."""
     from .memex import memex_path
 
-    memex, rebuilt = _open_memex(corpus, _settings(None, seed), workers, as_json, force=force)
+    memex, rebuilt = _open_memex(corpus, _settings(None, seed), workers, as_json, force=force, cluster=cluster)
     payload = {"command": "materials build", "corpus": str(corpus), "memex": str(memex_path(corpus)),
                "rebuilt": rebuilt, "key": memex.key, "objects": memex.n_objects, "parts": memex.n_parts,
                "parts_with_material": int(memex.part_has_material.sum()), "materials": len(memex.materials),

@@ -37,8 +37,10 @@ from typing import Callable
 
 import numpy as np
 
+from ..corpus.store import load_analysis
 from ..fileio import atomic_write_bytes
 from ..geometry.material import Material
+from ..jobs import check_stop, run_tasks
 from ..npzfile import NpzKind, read_npz
 from ..parallel import fork_map
 from . import descriptors as D
@@ -248,6 +250,38 @@ def _describe_entry(i: int, ctx) -> ObjectRecord | str:
         return f"{names[i]}: skipped ({exc})"
 
 
+def describe_on_worker(resolution: int, name: str, where: str, category: str | None, data: bytes) -> ObjectRecord | str:
+    """:func:`describe_analysis` as a cluster task: the stored analysis arrives as bytes."""
+    try:
+        return describe_analysis(load_analysis(data, where, category), resolution)
+    except ValueError as exc:
+        return f"{name}: skipped ({exc})"
+
+
+def _describe_on_cluster(client, corpus, names: list[str], resolution: int, progress) -> list:
+    """One :func:`describe_on_worker` task per shape; the results in ``names``' order."""
+    tasks, results = [], [None] * len(names)
+    for i, name in enumerate(names):
+        try:
+            e = corpus.entry(name)
+            tasks.append((name, str(corpus.root / e.file), e.category, corpus.analysis_bytes(name)))
+        except (KeyError, ValueError) as exc:
+            tasks.append(None)
+            results[i] = f"{name}: skipped ({exc})"
+    todo = [i for i, t in enumerate(tasks) if t is not None]
+    done = [len(names) - len(todo)]
+
+    def on_result(k: int, record) -> None:
+        results[todo[k]] = record
+        done[0] += 1
+        if progress:
+            progress(done[0], len(names), names[todo[k]])
+
+    run_tasks(client, describe_on_worker, [tasks[i] for i in todo], on_result, shared=(resolution,),
+              label="describe")
+    return results
+
+
 # ---------------------------------------------------------------------- build
 def memex_key(corpus, settings: MemexSettings) -> str:
     """Hash of the corpus catalog and the build settings (changes whenever a rebuild is needed)."""
@@ -261,8 +295,12 @@ def memex_key(corpus, settings: MemexSettings) -> str:
 
 
 def build_memex(corpus, settings: MemexSettings | None = None, workers: int = 1,
-                progress: Callable[[int, int, str], None] | None = None) -> MaterialMemex:
+                progress: Callable[[int, int, str], None] | None = None, client=None) -> MaterialMemex:
     """Compute the memex of every ``ok`` entry of ``corpus`` (a :class:`~vizcraft.corpus.Corpus`).
+
+    The descriptors are computed per shape on ``workers`` local processes, or with
+    ``client`` (:func:`vizcraft.jobs.cluster_client`) one task per shape on its cluster; the
+    graph is then assembled here. The memex is the same either way.
 
     Raises :class:`MemexError` (naming the corpus) when it has no shapes or no part with a
     material.
@@ -274,13 +312,17 @@ def build_memex(corpus, settings: MemexSettings | None = None, workers: int = 1,
         raise MemexError(f"{corpus.root}: the corpus has no analysed shapes; run `vizcraft analyze FILES --corpus {corpus.root}`")
     records: list[ObjectRecord] = []
     skipped: list[str] = []
+    if client is not None:
+        for r in _describe_on_cluster(client, corpus, names, settings.resolution, progress):
+            (skipped if isinstance(r, str) else records).append(r)
     batch = max(1, 4 * max(workers, 1))
-    for start in range(0, len(names), batch):
+    for start in range(0, len(names) if client is None else 0, batch):
         idx = list(range(start, min(start + batch, len(names))))
         sub = [names[i] for i in idx]
         results = fork_map(_describe_entry, len(sub), (corpus, sub, settings.resolution), workers=workers)
         for r in results:
             (skipped if isinstance(r, str) else records).append(r)
+        check_stop()
         if progress:
             progress(min(start + batch, len(names)), len(names), sub[-1])
     if not records:
@@ -406,7 +448,7 @@ def load_memex(corpus_root) -> MaterialMemex | None:
 
 
 def load_or_build_memex(corpus, settings: MemexSettings | None = None, workers: int = 1, force: bool = False,
-                        progress=None) -> tuple[MaterialMemex, bool]:
+                        progress=None, client=None) -> tuple[MaterialMemex, bool]:
     """The corpus's memex, rebuilt (and saved atomically) when missing, stale or ``force``.
 
     Returns (memex, rebuilt). Query-time settings (thresholds, alpha, beta, neighbours) are
@@ -419,7 +461,7 @@ def load_or_build_memex(corpus, settings: MemexSettings | None = None, workers: 
         if stored is not None and stored.key == key:
             stored.settings = settings
             return stored, False
-    memex = build_memex(corpus, settings, workers=workers, progress=progress)
+    memex = build_memex(corpus, settings, workers=workers, progress=progress, client=client)
     try:
         atomic_write_bytes(memex_path(corpus.root), memex.to_bytes())
     except OSError:

@@ -89,6 +89,10 @@ def grabcut_refine(frame: np.ndarray, rough: np.ndarray, band_px: int | None = N
     gc[rough] = cv2.GC_PR_FGD
     gc[inner] = cv2.GC_FGD
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    # GrabCut seeds its colour models' k-means from OpenCV's global generator: seeded here,
+    # the mask depends on this frame only, not on the calls made before (an augment job's
+    # people come out the same in any order, on any worker)
+    cv2.setRNGSeed(0)
     cv2.grabCut(np.ascontiguousarray(frame[..., ::-1]), gc, None, bgd, fgd, iterations,
                 cv2.GC_INIT_WITH_MASK)
     return clean_mask((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD))
