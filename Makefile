@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip --disable-pip-version-check
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= demo-output
 
-.PHONY: install demo test bench clean browser
+.PHONY: install demo test bench clean browser dist dist-check
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -51,5 +51,24 @@ bench: $(STAMP)
 	$(PY) benchmarks/augment.py
 	$(PY) benchmarks/ui.py
 
+# the wheel and sdist (with the body data and the built-in libraries) in dist/
+dist: $(STAMP)
+	rm -rf dist
+	$(PY) -m build --outdir dist .
+
+# the wheel installed into a new venv (torch 2.13.0 CPU first, as `install` does; no editable
+# install) and run from a temporary folder outside the checkout: `vizcraft --version`, `vizcraft demo`
+DIST_TMP ?= $(shell mktemp -d -t vizcraft-dist-XXXXXX)
+dist-check: dist
+	@set -e; tmp="$(DIST_TMP)"; echo "dist-check in $$tmp"; \
+	  $(PYTHON) -m venv "$$tmp/venv" || python3 -m venv "$$tmp/venv"; \
+	  "$$tmp/venv/bin/python" -m pip install --disable-pip-version-check -q "torch==2.13.0" 2>&1 | { grep -v "is ignored: it is neither" || true; }; \
+	  "$$tmp/venv/bin/python" -m pip install --disable-pip-version-check -q dist/vizcraft-*.whl 2>&1 | { grep -v "is ignored: it is neither" || true; }; \
+	  cd "$$tmp"; \
+	  "$$tmp/venv/bin/vizcraft" --version; \
+	  "$$tmp/venv/bin/python" -c "import vizcraft, pathlib; p = pathlib.Path(vizcraft.__file__); assert 'site-packages' in str(p), p; print('vizcraft from', p.parent)"; \
+	  "$$tmp/venv/bin/vizcraft" demo -o "$$tmp/demo"; \
+	  echo "dist-check passed: the wheel installs and runs ($$tmp)"
+
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache dist build

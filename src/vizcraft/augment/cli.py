@@ -4,11 +4,19 @@ CLI). ``--json`` prints one object with ``"version": 1``."""
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from ..clikit import emit_json, err, fail, notice, out
 from .annotations import AnnotationError, load_annotations
@@ -21,7 +29,7 @@ def augment(
     n: int = typer.Option(10, "-n", min=1, help="Samples per annotated person."),
     shape_sigma: float = typer.Option(1.5, "--shape-sigma", min=0.0, max=3.0, help="Shape offset in population standard deviations (0: keep the shape)."),
     pose_radius: float = typer.Option(90.0, "--pose-radius", min=0.0, help="Largest mean joint distance (mm) of a database pose to the fitted pose (0: keep the pose)."),
-    mocap: Optional[Path] = typer.Option(None, "--mocap", help="Folder of BVH motion capture for the pose database (default: the shared CMU clips, or $VIZCRAFT_MOCAP)."),
+    mocap: Optional[Path] = typer.Option(None, "--mocap", help="Folder of BVH motion capture for the pose database (default: $VIZCRAFT_MOCAP, else the built-in CMU pose library)."),
     backgrounds: Optional[Path] = typer.Option(None, "--backgrounds", help="Folder of people-free images to paste the person onto (default: inpaint the source)."),
     masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person masks <image stem>.png or <stem>_p<k>.png (default: GrabCut around the fitted body)."),
     person: Optional[int] = typer.Option(None, "--person", min=0, help="Only this annotated person of each image (index in the file)."),
@@ -64,12 +72,16 @@ def augment(
     database = None
     notes = []
     if pose_radius > 0:
-        from .pose_database import PoseDatabase, PoseDatabaseError, default_mocap_folder  # torch: as above
+        from .pose_database import PoseDatabase, PoseDatabaseError  # torch: as above
 
-        folder = mocap or default_mocap_folder()
+        folder = mocap or (Path(os.environ["VIZCRAFT_MOCAP"]) if os.environ.get("VIZCRAFT_MOCAP") else None)
         if folder is None:
-            notes.append("no motion capture folder (--mocap): using the built-in gait poses")
-            database = PoseDatabase.procedural()
+            try:
+                database = PoseDatabase.builtin()
+            except PoseDatabaseError as e:
+                fail(str(e))
+            notes.append(f"using the built-in pose library ({len(database)} poses from CMU mocap; "
+                         "pass --mocap to use your own)")
         else:
             try:
                 with _bar("pose database", as_json) as cb:

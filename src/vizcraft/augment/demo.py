@@ -14,14 +14,14 @@ from .synthesis import AugmentSettings
 
 def demo_database(progress=None):
     """The shared motion capture when it is there (cached after the first build), else the
-    built-in procedural gait poses."""
+    built-in pose library (CMU motion capture shipped in the package)."""
     folder = default_mocap_folder()
     if folder is not None:
         try:
             return PoseDatabase.from_folder(folder, progress=progress), str(folder)
         except PoseDatabaseError:
             pass
-    return PoseDatabase.procedural(), "built-in gait poses"
+    return PoseDatabase.builtin(), "built-in pose library"
 
 
 def run_augment_demo(output, progress=None, people: int = 3, n: int = 4) -> dict:

@@ -57,6 +57,7 @@ from ..body.posing import FastPoser
 from ..body.shape_space import cache_dir, shape_space
 from ..body.threads import single_thread
 from ..fileio import atomic_write_bytes
+from ..library import POSES_FILE, library_path
 from ..npzfile import NpzError, NpzKind
 
 __all__ = ["PoseDatabase", "PoseDatabaseError", "default_mocap_folder", "NEARBY_JOINTS",
@@ -85,14 +86,19 @@ class PoseDatabaseError(ValueError):
 def default_mocap_folder() -> Path | None:
     """The motion-capture folder to build the default database from.
 
-    ``$VIZCRAFT_MOCAP`` if set, else the first existing of ``<repo>/../shared/data/mocap`` and
-    ``<repo>/shared/data/mocap`` (``<repo>`` being the checkout this package runs from), else None.
+    ``$VIZCRAFT_MOCAP`` if set, else ``$VIZCRAFT_SHARED_DATA/mocap`` when
+    ``$VIZCRAFT_SHARED_DATA`` is set (None when that folder does not exist), else the first
+    existing of ``<repo>/../shared/data/mocap`` and ``<repo>/shared/data/mocap`` (``<repo>``
+    being the checkout this package runs from), else None.
     """
     env = os.environ.get("VIZCRAFT_MOCAP")
     if env:
         return Path(env)
     repo = Path(__file__).resolve().parents[3]
-    for candidate in (repo.parent / "shared" / "data" / "mocap", repo / "shared" / "data" / "mocap"):
+    shared = os.environ.get("VIZCRAFT_SHARED_DATA")
+    candidates = ((Path(shared) / "mocap",) if shared else
+                  (repo.parent / "shared" / "data" / "mocap", repo / "shared" / "data" / "mocap"))
+    for candidate in candidates:
         if candidate.is_dir():
             return candidate
     return None
@@ -230,15 +236,30 @@ class PoseDatabase:
         return cls(poses, [f"gait#{k}" for k in range(n)], np.zeros(n))
 
     @classmethod
+    def builtin(cls) -> "PoseDatabase":
+        """The pose library shipped in the package (:mod:`vizcraft.library`): CMU motion
+        capture built by ``scripts/build_libraries.py`` with :meth:`from_files`' defaults.
+
+        Raises :class:`PoseDatabaseError` when this installation lacks it.
+        """
+        try:
+            return cls.load(library_path(POSES_FILE))
+        except FileNotFoundError as e:
+            raise PoseDatabaseError(str(e)) from e
+
+    @classmethod
     def from_files(cls, paths, frame_step: float = 0.25, max_poses_per_file: int = 400,
                    dedupe_m: float = 0.03, cache: bool = True,
-                   progress: Callable[[int, int], None] | None = None) -> "PoseDatabase":
+                   progress: Callable[[int, int], None] | None = None,
+                   names: Sequence[str] | None = None) -> "PoseDatabase":
         """:meth:`from_folder` for an explicit list of BVH files (in the given order; sources
-        name the files by their file names)."""
+        name the files by ``names``, default their file names)."""
         paths = [Path(p) for p in paths]
         if not paths:
             raise PoseDatabaseError("no BVH files given")
-        names = [p.name for p in paths]
+        names = [p.name for p in paths] if names is None else [str(n) for n in names]
+        if len(names) != len(paths):
+            raise ValueError(f"{len(names)} names for {len(paths)} BVH files")
         what = ", ".join(str(p) for p in paths[:5]) + (" ..." if len(paths) > 5 else "")
         return cls._build(paths, names, what, frame_step, max_poses_per_file, dedupe_m, cache,
                           progress)

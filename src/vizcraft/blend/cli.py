@@ -40,8 +40,26 @@ def _check_output_suffix(output: Path) -> None:
         fail(f"{output}: write .glb (default), .obj or .ply", 2)
 
 
+def _with_library_partner(shapes: list[str], analyses: list) -> None:
+    """A single shape gets the built-in library model nearest to it in proportions as its
+    partner (appended to both lists), said in one line on stderr."""
+    from ..corpus.library import nearest_library_shape
+    from ..library import LibraryError
+
+    try:
+        partner = nearest_library_shape(analyses[0])
+    except LibraryError as exc:
+        fail(f"{exc}; give a second shape")
+    analyses.append(shape_argument(partner, None, True))
+    shapes.append(partner)
+    notice("note", f"using the built-in blend library: {partner} ({analyses[-1].category}), the nearest in "
+                   "proportions; name a second shape (a file, a corpus name or library:NAME) to choose")
+
+
 def blend(
-    shapes: List[str] = typer.Argument(..., help="SOURCE TARGET [TARGET2 ...]: corpus names or mesh files."),
+    shapes: List[str] = typer.Argument(..., help="SOURCE [TARGET ...]: corpus names, mesh files or built-in "
+                                                 "library models (library:chair_00); with SOURCE alone, the "
+                                                 "nearest library model is the target."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Blended model: .glb, .obj (+.mtl) or .ply."),
     corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus the names refer to."),
     weight: float = typer.Option(0.5, "--weight", "-w", min=0.0, max=1.0, help="Blend weight (0 = source, 1 = target)."),
@@ -61,11 +79,12 @@ def blend(
     from .plausibility import check_blend, unmatched_parts
     from .synthesis import ORDERS
 
-    if len(shapes) < 2:
-        fail("give a SOURCE and at least one TARGET", 2)
     if order not in ORDERS:
         fail(f"--order {order!r}: use one of {', '.join(ORDERS)}", 2)
+    shapes = list(shapes)
     analyses = [shape_argument(s, corpus, need_analysis=True) for s in shapes]
+    if len(shapes) == 1:
+        _with_library_partner(shapes, analyses)
     if list_nodes:
         session = session_for(analyses[0], analyses[1], order, corpus=corpus_or_none(corpus),
                               plausible=not legacy_synthesis)
@@ -179,7 +198,8 @@ def blend_matrix_cmd(
 
 
 def crowd(
-    shapes: List[str] = typer.Argument(..., help="Two or more shapes to recombine."),
+    shapes: List[str] = typer.Argument(..., help="Shapes to recombine (files, corpus names, library:NAME); "
+                                                 "one alone is recombined with the nearest library model."),
     count: int = typer.Option(8, "-n", min=1, max=500, help="How many distinct variations."),
     output: Path = typer.Option(..., "-o", "--output", help="Folder for the GLB files and contact sheet."),
     corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus the names refer to."),
@@ -192,9 +212,10 @@ def crowd(
     from ..render.views import render_shape
     from .operations import crowd as make_crowd
 
-    if len(shapes) < 2:
-        fail("a crowd needs at least two shapes", 2)
+    shapes = list(shapes)
     analyses = [shape_argument(s, corpus, True) for s in shapes]
+    if len(shapes) == 1:
+        _with_library_partner(shapes, analyses)
     variations = make_crowd(analyses, count, seed=seed, corpus=corpus_or_none(corpus))
     files, images, labels = [], [], []
     for k, (shape, info) in enumerate(variations):

@@ -13,7 +13,13 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..clikit import emit_json, err, fail, notice, out
@@ -119,7 +125,7 @@ def shape_argument(shape: str, corpus: Optional[Path], need_analysis: bool):
         return resolve_shape(shape, c, analyse=need_analysis)[0]
     except ShapeNotFoundError as exc:
         if c is None:
-            fail(f"{exc} (to use a corpus name, pass --corpus DIR)")
+            fail(str(exc) if shape.startswith("library:") else f"{exc} (to use a corpus name, pass --corpus DIR)")
         try:
             c.load(shape)  # raises the reason: no such name (with close ones), or a failed analysis
         except (KeyError, ValueError) as exc:

@@ -26,6 +26,7 @@ from ..analysis.pipeline import ANALYSIS_VERSION, ShapeAnalysis, analyze_shape
 from ..fileio import atomic_path
 from ..geometry.io import MESH_SUFFIXES, load_shape
 from ..geometry.shape import Shape
+from .library import is_library_name, load_library_shape
 
 CATALOG = "catalog.sqlite"
 SCHEMA = """
@@ -258,11 +259,12 @@ class ShapeNotFoundError(FileNotFoundError):
 
 def resolve_shape(shape, corpus: Corpus | None = None, *, analyse: bool = True, names=None,
                   file_first: bool = False) -> tuple[ShapeAnalysis | Shape, bool]:
-    """The corpus shape named ``shape``, or else the mesh file at that path.
+    """The corpus shape named ``shape``, a built-in library model (``library:chair_00``), or
+    else the mesh file at that path.
 
     Parameters
     ----------
-    shape : a corpus shape name or a mesh file path
+    shape : a corpus shape name, a library model name or a mesh file path
     corpus : the :class:`Corpus` names are looked up in (None: ``shape`` must be a file)
     analyse : analyse a mesh file (a ShapeAnalysis, like a corpus shape); False: the loaded Shape
     names : the names that count as the corpus's shapes (default: its analysed entries)
@@ -279,6 +281,11 @@ def resolve_shape(shape, corpus: Corpus | None = None, *, analyse: bool = True, 
     """
     shape = str(shape)
     is_file = Path(shape).is_file()
+    if is_library_name(shape) and not is_file:
+        try:
+            return load_library_shape(shape), False
+        except KeyError as exc:
+            raise ShapeNotFoundError(str(exc).strip('"')) from None
     if corpus is not None and not (file_first and is_file) and shape in (corpus if names is None else names):
         return corpus.load(shape), True
     if not is_file:

@@ -12,7 +12,13 @@ from typing import List, Optional
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..clikit import emit_json, err, notice, out
@@ -90,10 +96,26 @@ def _open_memex(corpus: Path, settings, workers: int, quiet: bool, force: bool =
     return memex, rebuilt
 
 
-def _session(query: str, corpus: Path, contact, seed, workers, quiet):
+def _builtin_memex(settings):
+    """The material library shipped in the package, said in one line on stderr."""
+    from .memex import MemexError, builtin_memex
+
+    try:
+        memex = builtin_memex(settings)
+    except MemexError as exc:
+        _fail(str(exc))
+    notice("note", f"using the built-in material library ({memex.n_objects} CC0 models, {len(memex.materials)} "
+                   "materials; pass --corpus to use your own)")
+    return memex
+
+
+def _session(query: str, corpus: Optional[Path], contact, seed, workers, quiet):
     from .query import QueryError, open_query, query_session
 
-    memex, rebuilt = _open_memex(corpus, _settings(contact, seed), workers, quiet)
+    if corpus is None:
+        memex, rebuilt = _builtin_memex(_settings(contact, seed)), False
+    else:
+        memex, rebuilt = _open_memex(corpus, _settings(contact, seed), workers, quiet)
     try:
         q = open_query(query, corpus, memex)
         session = query_session(q, memex)
@@ -143,7 +165,8 @@ def build(
 @app.command()
 def assign(
     query: str = typer.Argument(..., help="Query mesh file (its materials are ignored) or a corpus shape name."),
-    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus = the material database."),
+    corpus: Optional[Path] = typer.Option(None, "--corpus", help="Analysed corpus = the material database "
+                                                                 "(default: the built-in library)."),
     output: Path = typer.Option(..., "-o", "--output", help="Result: .glb, .obj (+.mtl) or .ply."),
     contact: Optional[float] = typer.Option(None, help="Contact threshold, % of the object size (default 0.01)."),
     render_png: Optional[Path] = typer.Option(None, "--render", help="Also write a PNG preview."),
@@ -167,7 +190,8 @@ def assign(
     parts = [{"part": session.part_names[i], "candidate": int(choice[i]), "material": session.candidates[choice[i]].name,
               "probability": round(float(session.marginals[i, choice[i]]), 6)} for i in range(session.n_parts)]
     if as_json:
-        _emit({"command": "materials assign", "query": query, "corpus": str(corpus), "output": str(output),
+        _emit({"command": "materials assign", "query": query, "corpus": str(corpus) if corpus else "built-in",
+               "output": str(output),
                "render": str(render_png) if render_png else None, **session.summary(), "assignment": parts,
                "warnings": notes})
     else:
@@ -189,7 +213,8 @@ def _swatches(suggestions, title: str, path: Path) -> None:
 @app.command()
 def suggest(
     query: str = typer.Argument(..., help="Query mesh file or corpus shape name."),
-    corpus: Path = typer.Option(..., "--corpus", help="Analysed corpus = the material database."),
+    corpus: Optional[Path] = typer.Option(None, "--corpus", help="Analysed corpus = the material database "
+                                                                 "(default: the built-in library)."),
     part: str = typer.Option(..., "--part", help="Part name or index to rank materials for."),
     fix: Optional[List[str]] = typer.Option(None, "--fix", help="PART=CANDIDATE fixation (repeatable)."),
     top: int = typer.Option(10, min=1, help="How many suggestions."),

@@ -39,7 +39,9 @@ import numpy as np
 
 from ..fileio import atomic_write_bytes
 from ..geometry.material import Material
-from ..npzfile import NpzKind, read_npz
+from ..library import MEMEX_FILE as LIBRARY_MEMEX_FILE
+from ..library import library_path
+from ..npzfile import NpzError, NpzKind, npz_bytes, read_npz
 from ..parallel import fork_map
 from . import descriptors as D
 from .material_space import candidate_materials, material_vectors
@@ -184,20 +186,36 @@ class MaterialMemex:
                "contact_gap", "contact_centre_distance", "nearest_distance", "nearest_object", "nearest_part",
                "shape_edges", "material_edges")
 
-    def to_bytes(self) -> bytes:
-        """The memex as a :data:`MEMEX` container."""
+    def to_bytes(self, compact: bool = False) -> bytes:
+        """The memex as a :data:`MEMEX` container.
+
+        ``compact``: zip-compressed, index arrays stored as int32 and no timings (the built-in
+        library's form: a third of the size; :meth:`from_bytes` widens the indices back).
+        """
         header = {"key": self.key, "settings": self.settings.to_dict(),
                   "corpus": self.corpus, "object_names": list(self.object_names),
                   "part_names": list(self.part_names), "materials": [m.to_dict() for m in self.materials],
-                  "timings": self.timings}
-        return MEMEX.to_bytes(header, {k: getattr(self, k) for k in self._ARRAYS})
+                  "timings": {} if compact else self.timings}
+        arrays = {k: getattr(self, k) for k in self._ARRAYS}
+        if not compact:
+            return MEMEX.to_bytes(header, arrays)
+        for k, a in arrays.items():
+            if a.dtype == np.int64 and (a.size == 0 or np.abs(a).max() < 2 ** 31):
+                arrays[k] = a.astype(np.int32)
+        return npz_bytes(MEMEX.name, MEMEX.version, header, arrays, compress=True)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "MaterialMemex":
-        f = read_npz(data, MEMEX.name)
+        return cls.from_npz(read_npz(data, MEMEX.name))
+
+    @classmethod
+    def from_npz(cls, f) -> "MaterialMemex":
+        """The memex of a read :data:`MEMEX` container (a :class:`~vizcraft.npzfile.NpzFile`)."""
         header, arrays = f.meta, f.arrays
         if f.version != MEMEX_VERSION:
             raise ValueError(f"memex version {f.version} != {MEMEX_VERSION}")
+        # a compact memex stores its indices as int32; every consumer indexes with int64
+        arrays = {k: (a.astype(np.int64) if a.dtype == np.int32 else a) for k, a in arrays.items()}
         return cls(key=header["key"], settings=MemexSettings.from_dict(header["settings"]), corpus=header["corpus"],
                    object_names=header["object_names"], part_names=header["part_names"],
                    materials=[Material.from_dict(m) for m in header["materials"]],
@@ -425,6 +443,26 @@ def load_or_build_memex(corpus, settings: MemexSettings | None = None, workers: 
     except OSError:
         pass  # a read-only corpus still answers queries, rebuilding each time
     return memex, True
+
+
+def builtin_memex(settings: MemexSettings | None = None) -> MaterialMemex:
+    """The material memex shipped in the package (:mod:`vizcraft.library`), for queries when
+    the user names no corpus. Its build settings are the library's; the query-time ones
+    (thresholds, neighbours, alpha, beta) are taken from ``settings``.
+
+    Raises :class:`MemexError` naming the file when this installation lacks it or it is unreadable.
+    """
+    try:
+        path = library_path(LIBRARY_MEMEX_FILE)
+        memex = MaterialMemex.from_npz(MEMEX.read(path))
+    except FileNotFoundError as exc:
+        raise MemexError(str(exc)) from exc
+    except (NpzError, ValueError, KeyError) as exc:
+        raise MemexError(f"{LIBRARY_MEMEX_FILE}: unreadable built-in material library ({exc})") from exc
+    if settings is not None:
+        built = memex.settings.build_dict()
+        memex.settings = MemexSettings.from_dict({**settings.to_dict(), **built})
+    return memex
 
 
 # ---------------------------------------------------------------------- database views

@@ -9,9 +9,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..corpus.library import LIBRARY_PREFIX, is_library_name, library_index
 from ..corpus.store import Corpus, ShapeNotFoundError, resolve_shape
 from ..geometry.io import ShapeFileError
-from .memex import MaterialMemex, MemexError, ObjectRecord, database_view, describe_analysis
+from .memex import (
+    MaterialMemex,
+    MemexError,
+    ObjectRecord,
+    database_view,
+    describe_analysis,
+)
 from .session import MaterialSession
 
 
@@ -36,14 +43,15 @@ class Query:
     notes: list[str] = field(default_factory=list)
 
 
-def open_query(query: str | Path, corpus_dir: Path, memex: MaterialMemex) -> Query:
-    """Analyse ``query`` (a mesh file, whose materials are ignored, or a corpus shape name).
+def open_query(query: str | Path, corpus_dir: Path | None, memex: MaterialMemex) -> Query:
+    """Analyse ``query`` (a mesh file, whose materials are ignored, or a corpus shape name;
+    ``corpus_dir`` None, as with the built-in memex: a mesh file or a library model).
 
     A corpus shape, given by name or by its source file, is marked as ``own`` so that it is
     left out of its own database.
     """
     query = str(query)
-    corpus = Corpus(corpus_dir)
+    corpus = Corpus(corpus_dir) if corpus_dir is not None else None
     try:
         analysis, from_corpus = resolve_shape(query, corpus, names=memex.object_names, file_first=True)
     except ShapeNotFoundError as exc:
@@ -51,12 +59,16 @@ def open_query(query: str | Path, corpus_dir: Path, memex: MaterialMemex) -> Que
     except (ShapeFileError, ValueError) as exc:
         raise QueryError(f"{query}: {exc}") from exc
     own = memex.object_index(query) if from_corpus else None
-    if not from_corpus:
+    if not from_corpus and corpus is not None:
         resolved = Path(query).resolve()
         for e in corpus.entries():
             if e.name in memex.object_names and Path(e.source).resolve() == resolved:
                 own = memex.object_index(e.name)
                 break
+    if own is None and is_library_name(query):
+        # a library model is one of the built-in memex's objects: leave it out like a corpus shape
+        source = library_index()[query[len(LIBRARY_PREFIX):]]["source"]
+        own = memex.object_index(source) if source in memex.object_names else None
     return Query(query, describe_analysis(analysis, memex.settings.resolution), analysis, own, list(analysis.warnings))
 
 
