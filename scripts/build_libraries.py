@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from vizcraft.augment.pose_database import DATABASE_VERSION, PoseDatabase
 from vizcraft.corpus.build import analyze_paths
-from vizcraft.corpus.library import library_shape_bytes
+from vizcraft.corpus.library import library_analysis, library_shape_bytes
 from vizcraft.corpus.store import Corpus, file_hash
 from vizcraft.fileio import atomic_write_bytes
 from vizcraft.library import (
@@ -187,15 +187,6 @@ def content_key(names: list[str], corpus: Corpus) -> str:
     for n in names:
         h.update(f"{n}\0{corpus.entry(n).source_hash}\n".encode())
     return h.hexdigest()[:20]
-
-
-def library_analysis(analysis, source_file: Path, category: str):
-    """The analysis as the library keeps it: its source named relative to the shared models
-    folder (``quaternius_glb/ships/Boat.glb``, also inside its warnings), its category, no timings."""
-    rel = Path(analysis.name).with_suffix(source_file.suffix).as_posix()
-    analysis.warnings = [w.replace(str(source_file), rel) for w in analysis.warnings]
-    analysis.source, analysis.category, analysis.timings = rel, category, {}
-    return analysis
 
 
 def build_blend(corpus: Corpus, out: Path) -> tuple[dict, dict]:

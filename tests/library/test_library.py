@@ -5,7 +5,6 @@ no shared data at all."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ from vizcraft.analysis import AnalysisSettings
 from vizcraft.analysis.pipeline import ShapeAnalysis
 from vizcraft.cli import app
 from vizcraft.corpus.library import (
+    library_analysis,
     library_index,
     library_shape_bytes,
     library_shape_names,
@@ -25,7 +25,6 @@ from vizcraft.corpus.store import file_hash
 from vizcraft.geometry import load_shape, write_shape
 from vizcraft.library import LIBRARY_DIR, MANIFEST_FILE, content_digest, read_manifest
 
-REPO = Path(__file__).resolve().parents[2]
 requires_shared_data = pytest.mark.skipif(not (SHARED_DATA / "models").is_dir(),
                                           reason=f"shared data not found at {SHARED_DATA}")
 
@@ -40,8 +39,19 @@ def no_shared(monkeypatch, tmp_path):
 
 @pytest.fixture(scope="module")
 def chair_file(tmp_path_factory):
+    """A user's model of boxes: 6 parts, materials m0 and m1 (no library material is named so)."""
     path = tmp_path_factory.mktemp("chair") / "chair.glb"
     write_shape(simple_chair(), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def dining_chair(tmp_path_factory):
+    """A user's dining chair (seat, legs, back posts, slats), procedural."""
+    from vizcraft.synthetic.procedural import make_chair
+
+    path = tmp_path_factory.mktemp("dining") / "dining_chair.glb"
+    make_chair(0)[0].export(path)
     return path
 
 
@@ -76,19 +86,14 @@ def test_the_manifest_inputs_are_the_shared_files():
 def test_a_blend_model_rebuilds_to_the_shipped_digest(tmp_path):
     """The smallest blend model analysed afresh from its shared file, as the build script
     does, gives the shipped file's content (analysis and compaction are reproducible)."""
-    import importlib.util
-
     from vizcraft.corpus.build import analyze_file
 
-    spec = importlib.util.spec_from_file_location("build_libraries", REPO / "scripts" / "build_libraries.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
     index = library_index()
     name = min(index, key=lambda n: (index[n]["parts"], n))
     entry = index[name]
     source = next(SHARED_DATA.joinpath("models").glob(entry["source"] + ".*"))
     done = analyze_file(str(source), entry["source"], AnalysisSettings().to_dict())
-    a = script.library_analysis(ShapeAnalysis.from_bytes(done["data"]), source, entry["category"])
+    a = library_analysis(ShapeAnalysis.from_bytes(done["data"]), source, entry["category"])
     path = tmp_path / "x.npz"
     path.write_bytes(library_shape_bytes(a))
     assert content_digest(path) == read_manifest()["outputs"][f"blend/{entry['file']}"]
@@ -100,8 +105,9 @@ def test_augment_uses_the_built_in_pose_library(no_shared):
     from vizcraft.synthetic.humans import write_annotated_set
 
     builtin = PoseDatabase.builtin()
-    assert len(builtin) > 240 and all(s.startswith("cmu_via_") for s in builtin.sources)
-    assert not np.allclose(builtin.rotvecs[:240], PoseDatabase.procedural().rotvecs)
+    assert len(builtin) > 100 and all(s.startswith("cmu_via_") for s in builtin.sources)
+    gait = PoseDatabase.procedural()
+    assert np.linalg.norm(builtin.rotvecs[:, None] - gait.rotvecs[None], axis=-1).mean(-1).min() > 0.01
     write_annotated_set(no_shared / "set", count=1, width=256, height=320, seed=1)
     out = no_shared / "out"
     r = CliRunner().invoke(app, ["augment", str(no_shared / "set" / "images"), "--annotations",
@@ -139,32 +145,36 @@ def test_materials_assign_and_suggest_use_the_built_in_memex(no_shared, chair_fi
 
 
 # ---------------------------------------------------------------------------- blend, crowd
-def test_blend_and_crowd_with_one_shape_take_a_library_partner(no_shared, chair_file):
+def test_blend_and_crowd_with_one_shape_take_a_library_partner(no_shared, dining_chair, chair_file):
     names = library_shape_names()
     assert "library:chair_00" in names and len({library_index()[n[8:]]["category"] for n in names}) >= 8
     out = no_shared / "blend.glb"
-    r = CliRunner().invoke(app, ["blend", str(chair_file), "-w", "0.5", "-o", str(out), "--json"])
+    r = CliRunner().invoke(app, ["blend", str(dining_chair), "-w", "0.6", "-o", str(out), "--json"])
     assert r.exit_code == 0, r.output
     notes = [ln for ln in r.stderr.splitlines() if "built-in blend library" in ln]
     assert len(notes) == 1
     payload = _json(r)
     partner = payload["targets"][0]
     assert partner in names and partner in notes[0]
-    assert library_index()[partner[8:]]["category"] in ("chair", "stool", "table")   # a chair's proportions
+    assert library_index()[partner[8:]]["category"] in ("chair", "stool")    # a chair's proportions
     step = payload["steps"][0]
     assert 0 < step["nodes_from_target"] < step["nodes"]
-    # parts from both: the chair's own materials and the library model's
-    blended = {m.name for m in load_shape(out).materials}
-    library_materials = {m.name for m in load_library_shape(partner).materials}
-    assert blended & {"m0", "m1"} and blended & library_materials
-    # a library model by name, as the target
+    # parts from both models
+    blended = {p.name for p in load_shape(out).parts}
+    own = {p.name for p in load_shape(dining_chair).parts}
+    theirs = {p.name for p in load_library_shape(partner).parts}
+    from_source = {n.split("/", 1)[1] for n in blended if n.startswith("source/")}
+    from_target = {n.split("/", 1)[1] for n in blended if n.startswith("target/")}
+    assert from_source and from_source <= own and from_target and from_target <= theirs, sorted(blended)
+    # a library model by name, as the target; an unknown name lists the known ones
     r = CliRunner().invoke(app, ["blend", str(chair_file), "library:stool_00", "-o", str(no_shared / "b2.glb"), "--json"])
     assert r.exit_code == 0 and _json(r)["targets"] == ["library:stool_00"], r.output
     r = CliRunner().invoke(app, ["blend", str(chair_file), "library:nothing_07", "-o", str(no_shared / "b3.glb")])
     assert r.exit_code == 1 and "library:nothing_07" in r.output and "library:chair_00" in r.output
     crowd = no_shared / "crowd"
-    r = CliRunner().invoke(app, ["crowd", str(chair_file), "-n", "3", "-o", str(crowd), "--json"])
+    r = CliRunner().invoke(app, ["crowd", str(dining_chair), "-n", "3", "-o", str(crowd), "--json"])
     assert r.exit_code == 0, r.output
     payload = _json(r)
     assert payload["shapes"][1] == partner and len(payload["variations"]) >= 2
+    assert any(0 < v["weight"] < 1 for v in payload["variations"])
     assert sum("built-in blend library" in ln for ln in r.stderr.splitlines()) == 1

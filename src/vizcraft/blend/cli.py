@@ -41,19 +41,19 @@ def _check_output_suffix(output: Path) -> None:
 
 
 def _with_library_partner(shapes: list[str], analyses: list) -> None:
-    """A single shape gets the built-in library model nearest to it in proportions as its
-    partner (appended to both lists), said in one line on stderr."""
-    from ..corpus.library import nearest_library_shape
+    """A single shape gets a built-in library model as its partner (appended to both lists;
+    :func:`~vizcraft.blend.operations.library_partner`), said in one line on stderr."""
     from ..library import LibraryError
+    from .operations import library_partner
 
     try:
-        partner = nearest_library_shape(analyses[0])
+        partner = library_partner(analyses[0])
     except LibraryError as exc:
         fail(f"{exc}; give a second shape")
-    analyses.append(shape_argument(partner, None, True))
-    shapes.append(partner)
-    notice("note", f"using the built-in blend library: {partner} ({analyses[-1].category}), the nearest in "
-                   "proportions; name a second shape (a file, a corpus name or library:NAME) to choose")
+    analyses.append(partner)
+    shapes.append(partner.name)
+    notice("note", f"using the built-in blend library: {partner.name} ({partner.category}), near in proportions; "
+                   "name a second shape (a file, a corpus name or library:NAME) to choose")
 
 
 def blend(

@@ -13,13 +13,34 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis.pipeline import ShapeAnalysis, analyze_shape
+from ..corpus.library import load_library_shape, ranked_library_shapes
 from ..fileio import atomic_path
+from ..library import LibraryError
 from .matching import Matching
 from .plausibility import check_blend
 from .synthesis import PLAN_CHECKS, BlendResult, BlendSession, contact_gaps
 
 _SESSIONS: dict[tuple, BlendSession] = {}
 MATCHING_VERSION = 1
+
+
+def library_partner(source: ShapeAnalysis, candidates: int = 5) -> ShapeAnalysis:
+    """A built-in library model to blend ``source`` with when the user names none.
+
+    Of the ``candidates`` library models nearest to ``source`` in proportions
+    (:func:`~vizcraft.corpus.library.ranked_library_shapes`), the nearest whose plausible
+    session switches a node before ``w = 1`` (so that intermediate weights mix parts of both);
+    the nearest when none does. About 50 ms per candidate. Raises
+    :class:`~vizcraft.library.LibraryError` when the library is missing.
+    """
+    ranked = ranked_library_shapes(source)
+    if not ranked:
+        raise LibraryError("the built-in blend library has no model to choose")
+    for name in ranked[:candidates]:
+        target = load_library_shape(name)
+        if (session_for(source, target).threshold < 1.0).any():
+            return target
+    return load_library_shape(ranked[0])
 
 
 def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0,

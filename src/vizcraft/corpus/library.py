@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -21,7 +22,8 @@ from ..library import BLEND_DIR, BLEND_INDEX, LibraryError, library_path
 from ..npzfile import NpzError, npz_bytes, read_npz
 
 __all__ = ["LIBRARY_PREFIX", "is_library_name", "library_index", "library_shape_names",
-           "load_library_shape", "nearest_library_shape", "library_shape_bytes"]
+           "load_library_shape", "nearest_library_shape", "ranked_library_shapes", "library_shape_bytes",
+           "library_analysis"]
 
 LIBRARY_PREFIX = "library:"
 #: Arrays stored in float32 / int32 in the library (the large ones: samples, contact points).
@@ -85,6 +87,17 @@ def library_shape_bytes(analysis: ShapeAnalysis) -> bytes:
     return npz_bytes(ANALYSIS_KIND, f.version, meta, arrays, compress=True)
 
 
+def library_analysis(analysis: ShapeAnalysis, source_file, category: str) -> ShapeAnalysis:
+    """The analysis as the library keeps it (``scripts/build_libraries.py``): its source named
+    by its corpus name plus the file's suffix (``quaternius_glb/ships/Boat.glb``, also inside
+    its warnings, so no build machine's paths are shipped), its category, no timings."""
+    source_file = Path(source_file)
+    rel = Path(analysis.name).with_suffix(source_file.suffix).as_posix()
+    analysis.warnings = [w.replace(str(source_file), rel) for w in analysis.warnings]
+    analysis.source, analysis.category, analysis.timings = rel, category, {}
+    return analysis
+
+
 def _proportions(analysis) -> np.ndarray:
     """(4,) bounding-box extents over the diagonal (x, y, z; Y up) and 0.1 log part count."""
     bounds = np.asarray(analysis.bounds, float)
@@ -93,21 +106,23 @@ def _proportions(analysis) -> np.ndarray:
     return np.concatenate([ext / diag, [0.1 * np.log(max(len(analysis.parts), 1))]])
 
 
-def nearest_library_shape(analysis, exclude=()) -> str:
-    """The library model (full name) nearest to ``analysis`` in proportions: bounding-box
-    extents relative to the diagonal (a chair is tall and square, a car long and low) and
-    part count; ties go to the first name. ``exclude``: full names not to choose."""
+def ranked_library_shapes(analysis, exclude=()) -> list[str]:
+    """The library models (full names), nearest to ``analysis`` in proportions first:
+    bounding-box extents relative to the diagonal (a chair is tall and square, a car long
+    and low) and part count, L1; ties in name order. ``exclude``: full names to leave out
+    (``analysis`` itself too when it is a library model)."""
     mine = _proportions(analysis)
-    best, best_d = None, np.inf
-    for name in library_shape_names():
-        if name in exclude or name == getattr(analysis, "name", None):
-            continue
-        d = float(np.abs(_proportions(_library_summary(name)) - mine).sum())
-        if d < best_d:
-            best, best_d = name, d
-    if best is None:
+    names = [n for n in library_shape_names() if n not in exclude and n != getattr(analysis, "name", None)]
+    dist = [float(np.abs(_proportions(_library_summary(n)) - mine).sum()) for n in names]
+    return [names[i] for i in np.argsort(dist, kind="stable")]
+
+
+def nearest_library_shape(analysis, exclude=()) -> str:
+    """The first of :func:`ranked_library_shapes`; raises :class:`LibraryError` when none is left."""
+    ranked = ranked_library_shapes(analysis, exclude)
+    if not ranked:
         raise LibraryError("the built-in blend library has no model to choose")
-    return best
+    return ranked[0]
 
 
 class _Summary:
