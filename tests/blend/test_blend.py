@@ -183,5 +183,7 @@ def test_cli_blend_brush_matrix_and_crowd(shapes, tmp_path):
     variations = json.loads(r.stdout)["variations"]
     assert 1 <= len(variations) <= 4 and (tmp_path / "crowd" / "crowd.png").is_file()
     assert len({(v["source"], v["target"], v["nodes_from_target"], v["weight"]) for v in variations}) == len(variations)
-    assert run(app, ["blend", "chair/chair_0", "--corpus", str(corpus), "-o", str(out)]).exit_code == 2
+    # a source alone blends with a built-in library model (tests/library covers the result)
+    r = run(app, ["blend", "chair/chair_0", "--corpus", str(corpus), "-o", str(tmp_path / "alone.glb")])
+    assert r.exit_code == 0 and "built-in blend library" in r.output, r.output
     assert run(app, ["blend", "chair/chair_0", "chair/chair_1", "--corpus", str(corpus), "-o", str(tmp_path / "x.fbx")]).exit_code == 2
