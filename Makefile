@@ -57,7 +57,8 @@ dist: $(STAMP)
 	$(PY) -m build --outdir dist .
 
 # the wheel installed into a new venv (torch 2.13.0 CPU first, as `install` does; no editable
-# install) and run from a temporary folder outside the checkout: `vizcraft --version`, `vizcraft demo`
+# install) and run from a temporary folder outside the checkout: `vizcraft --version`, `vizcraft demo`;
+# the folder is removed when all pass and kept for a look when one fails
 DIST_TMP ?= $(shell mktemp -d -t vizcraft-dist-XXXXXX)
 dist-check: dist
 	@set -e; tmp="$(DIST_TMP)"; echo "dist-check in $$tmp"; \
@@ -68,7 +69,7 @@ dist-check: dist
 	  "$$tmp/venv/bin/vizcraft" --version; \
 	  "$$tmp/venv/bin/python" -c "import vizcraft, pathlib; p = pathlib.Path(vizcraft.__file__); assert 'site-packages' in str(p), p; print('vizcraft from', p.parent)"; \
 	  "$$tmp/venv/bin/vizcraft" demo -o "$$tmp/demo"; \
-	  echo "dist-check passed: the wheel installs and runs ($$tmp)"
+	  rm -rf "$$tmp"; echo "dist-check passed: the wheel installs and runs"
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache dist build
