@@ -9,7 +9,7 @@ PIP    := $(PY) -m pip --disable-pip-version-check
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= demo-output
 
-.PHONY: install demo test bench clean browser gltf-validator
+.PHONY: install demo test bench clean browser gltf-validator dist dist-check
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -45,7 +45,7 @@ test: $(STAMP) browser gltf-validator
 	@# build the body model and shape space caches once, in one process, before the
 	@# parallel test workers need them (seconds when cached; ~1.5 min on a fresh machine)
 	$(PY) -c "from vizcraft.body.shape_space import shape_space; shape_space()"
-	$(PY) -m pytest -q -n 2 --timeout=900 --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadgroup --timeout=900 --durations=15
 
 bench: $(STAMP)
 	$(PY) benchmarks/analysis.py
@@ -59,5 +59,25 @@ bench: $(STAMP)
 	$(PY) benchmarks/augment.py
 	$(PY) benchmarks/ui.py
 
+# the wheel and sdist (with the body data and the built-in libraries) in dist/
+dist: $(STAMP)
+	rm -rf dist
+	$(PY) -m build --outdir dist .
+
+# the wheel installed into a new venv (torch 2.13.0 CPU first, as `install` does; no editable
+# install) and run from a temporary folder outside the checkout: `vizcraft --version`, `vizcraft demo`;
+# the folder is removed when all pass and kept for a look when one fails
+DIST_TMP ?= $(shell mktemp -d -t vizcraft-dist-XXXXXX)
+dist-check: dist
+	@set -e; tmp="$(DIST_TMP)"; echo "dist-check in $$tmp"; \
+	  $(PYTHON) -m venv "$$tmp/venv" || python3 -m venv "$$tmp/venv"; \
+	  "$$tmp/venv/bin/python" -m pip install --disable-pip-version-check -q "torch==2.13.0" 2>&1 | { grep -v "is ignored: it is neither" || true; }; \
+	  "$$tmp/venv/bin/python" -m pip install --disable-pip-version-check -q dist/vizcraft-*.whl 2>&1 | { grep -v "is ignored: it is neither" || true; }; \
+	  cd "$$tmp"; \
+	  "$$tmp/venv/bin/vizcraft" --version; \
+	  "$$tmp/venv/bin/python" -c "import vizcraft, pathlib; p = pathlib.Path(vizcraft.__file__); assert 'site-packages' in str(p), p; print('vizcraft from', p.parent)"; \
+	  "$$tmp/venv/bin/vizcraft" demo -o "$$tmp/demo"; \
+	  rm -rf "$$tmp"; echo "dist-check passed: the wheel installs and runs"
+
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache dist build

@@ -27,6 +27,7 @@ nav:
       - Web app: ui.md
       - Export to glTF: export.md
       - Blender add-on: addon.md
+      - Dask cluster: cluster.md
   - Reference:
       - Python API: api.md
       - File formats: file-formats.md
