@@ -13,7 +13,7 @@ import os
 import signal
 import tempfile
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -21,6 +21,7 @@ from typing import Callable, Iterable
 from .. import parallel
 from ..analysis.pipeline import AnalysisSettings, analyze_shape
 from ..geometry.io import ShapeFileError, load_shape
+from ..jobs import POLL_S, check_stop, cluster_client, run_tasks
 from .store import Corpus, file_hash, find_mesh_files, settings_hash
 
 
@@ -174,6 +175,7 @@ def analyze_paths(paths: Iterable, corpus_dir, category: str | None = None, work
             if n == 1:
                 for src, name, _ in todo:
                     record(analyze_file(src, name, sdict, category))
+                    check_stop()
             else:
                 _run_on_local_pool(n, todo, sdict, category, record)
     except KeyboardInterrupt:
@@ -196,10 +198,14 @@ def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
     costs each worker ~1.5 s of imports, once per run.
     """
     pool = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"), initializer=_start_worker)
-    futures = [pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo]
+    pending = {pool.submit(analyze_file, src, name, sdict, category) for src, name, _ in todo}
     try:
-        for fut in as_completed(futures):
-            record(fut.result())
+        while pending:
+            # a short wait, so that a stop request (jobs.stop_on_signals) is seen between results
+            done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            for fut in done:
+                record(fut.result())
+            check_stop()
     except BaseException:
         # the running tasks' results are not wanted: end their processes now
         # (ProcessPoolExecutor has no public way to do so)
@@ -211,25 +217,10 @@ def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
     pool.shutdown(wait=True)
 
 
-class ClusterError(RuntimeError):
-    """The dask scheduler could not be reached (the message says how to start one)."""
-
-
 def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
-    # lazy: dask.distributed adds ~0.45 s (python -X importtime, on top of this module's own
-    # imports) to every import of this module, each spawned local worker's included
-    from dask.distributed import Client, as_completed as dask_completed
-
-    try:
-        client = Client(address, timeout="20s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise ClusterError(f"cannot reach the dask scheduler at {address!r} ({exc}); start one with "
-                           "`dask scheduler` and workers with `dask worker ADDRESS`") from exc
-    with client:
-        futures = []
-        for src, name, h in todo:
-            bundle = bundle_file(src)
-            futures.append(client.submit(analyze_bundle, bundle, Path(src).name, src, name, sdict, category,
-                                         key=f"vizcraft-analyze-{h[:16]}-{len(futures)}", pure=False))
-        for fut in dask_completed(futures):
-            record(fut.result())
+    """One task per file; each file travels to its worker with its sidecar files, so the
+    workers need no shared file system."""
+    with cluster_client(address) as client:
+        run_tasks(client, analyze_bundle,
+                  [(bundle_file(src), Path(src).name, src, name, sdict, category) for src, name, _ in todo],
+                  lambda i, result: record(result), label="analyze")

@@ -7,8 +7,6 @@ commands (registered by the main CLI), and the corpus arguments other tools' com
 
 from __future__ import annotations
 
-import contextlib
-import signal
 from pathlib import Path
 from typing import List, Optional
 
@@ -23,6 +21,7 @@ from rich.progress import (
 from rich.table import Table
 
 from ..clikit import emit_json, err, fail, notice, out
+from ..jobs import CLUSTER_HELP, ClusterError, stop_on_signals
 
 # The analysis, geometry and render modules are imported inside the commands: importing them
 # here would put scipy, trimesh and PIL on every `vizcraft --help`, which lists every tool's
@@ -37,20 +36,20 @@ def analyze(
     corpus: Path = typer.Option(..., "--corpus", help="Corpus directory (created if missing)."),
     category: Optional[str] = typer.Option(None, help="Category stored with every shape of this run."),
     workers: Optional[int] = typer.Option(None, min=1, help="Local worker processes (default: all cores)."),
-    cluster: Optional[str] = typer.Option(None, help="dask.distributed scheduler address, e.g. tcp://host:8786."),
+    cluster: Optional[str] = typer.Option(None, help=CLUSTER_HELP + " One task per file."),
     spacing: float = typer.Option(0.01, min=1e-4, max=0.2, help="Sample spacing, fraction of the bounding-box diagonal."),
     force: bool = typer.Option(False, help="Re-analyse shapes even when unchanged."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON report."),
 ):
     """Analyse shapes (parts, samples, contacts, symmetry, hierarchy) into a corpus."""
     from ..analysis import AnalysisSettings
-    from .build import ClusterError, analyze_paths
+    from .build import analyze_paths
 
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         fail(f"no such file or folder: {', '.join(missing)}")
     settings = AnalysisSettings(spacing=spacing)
-    with _stop_on_sigterm(), Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    with stop_on_signals(), Progress(TextColumn("analysing"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.description}"), console=err, transient=as_json) as bar:
         task = bar.add_task("", total=None)
 
@@ -78,23 +77,6 @@ def analyze(
                   + (" (interrupted: the corpus holds everything finished so far)" if report.interrupted else ""))
     if report.interrupted:
         raise typer.Exit(130)
-
-
-@contextlib.contextmanager
-def _stop_on_sigterm():
-    """Within the block, treat `kill` like Ctrl-C: stop cleanly, keeping every finished entry.
-
-    The previous handler comes back afterwards, so a caller that runs the command in its own
-    process (a test, a notebook) does not keep it.
-    """
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 # --------------------------------------------------------------------------- shared arguments
