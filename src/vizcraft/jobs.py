@@ -20,21 +20,23 @@ that then stays held: the shutdown that follows waits on it for ever.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import os
 import signal
 import threading
 import uuid
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 __all__ = ["LOCAL", "CLUSTER_HELP", "ClusterError", "cluster_client", "optional_client", "run_tasks",
-           "stop_on_signals", "stop_requested", "check_stop"]
+           "results_in_order", "share", "stop_on_signals", "stop_requested", "check_stop"]
 
 LOCAL = "local"
 CLUSTER_HELP = ("Run the tasks on a dask.distributed scheduler (tcp://host:8786), or on a local cluster "
                 "of --workers processes with 'local'.")
 POLL_S = 0.2                 # how often a waiting task loop looks at the stop flag
+CONNECT_TIMEOUT = "20s"      # how long to wait for a scheduler that does not answer
 
 _STOP = threading.Event()
 
@@ -108,7 +110,7 @@ def cluster_client(address: str, workers: int | None = None) -> Iterator[Any]:
             yield client
         return
     try:
-        client = Client(address, timeout="20s")
+        client = Client(address, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ClusterError(f"cannot reach the dask scheduler at {address!r} ({exc}); start one with "
                            "`dask scheduler` and workers with `dask worker ADDRESS`, or use --cluster local") from exc
@@ -138,13 +140,11 @@ def run_tasks(client, func: Callable, tasks: Sequence[tuple], on_result: Callabl
     tasks on the others. On a stop request (:func:`stop_on_signals`) or an error the tasks
     not yet finished are cancelled and ``KeyboardInterrupt`` (or the error) is raised.
     """
-    from dask.distributed import Future, as_completed  # lazy: see cluster_client
+    from dask.distributed import as_completed  # lazy: see cluster_client
 
     if not tasks:
         return
-    # one element lists: scatter() would spread a list or dict over futures of its items
-    refs = [obj if isinstance(obj, Future) else client.scatter([obj], broadcast=False, hash=False)[0]
-            for obj in shared]
+    refs = _scattered(client, shared)
     run = uuid.uuid4().hex[:8]
     futures = [client.submit(func, *refs, *task, key=f"vizcraft-{label}-{run}-{i}", pure=False)
                for i, task in enumerate(tasks)]
@@ -170,3 +170,58 @@ def _wait_any(pending) -> None:
     with pending.thread_condition:
         if not pending.has_ready():
             pending.thread_condition.wait(POLL_S)
+
+
+def results_in_order(client, func: Callable, tasks: Iterable[tuple], shared: Sequence[Any] = (),
+                     label: str = "task", window: int = 8) -> Iterator[Any]:
+    """Yield ``func(*shared, *task)`` for each task, in the tasks' order, keeping at most
+    ``window`` tasks submitted and unread: a stream whose results this machine consumes in
+    order (the frames of a video to encode) without holding them all. Stops, errors and
+    lost workers as :func:`run_tasks`; closing the generator cancels what is in flight."""
+    from dask.distributed import wait  # lazy: see cluster_client
+
+    refs = _scattered(client, shared)
+    run = uuid.uuid4().hex[:8]
+    todo = iter(enumerate(tasks))
+    in_flight: collections.deque = collections.deque()
+
+    def submit_next() -> None:
+        for i, task in todo:
+            in_flight.append(client.submit(func, *refs, *task, key=f"vizcraft-{label}-{run}-{i}", pure=False))
+            return
+
+    try:
+        for _ in range(max(1, window)):
+            submit_next()
+        while in_flight:
+            head = in_flight[0]
+            while not head.done():
+                check_stop()
+                try:
+                    wait(head, timeout=POLL_S)
+                except TimeoutError:
+                    pass
+            check_stop()
+            result = head.result()
+            in_flight.popleft()
+            submit_next()
+            yield result
+    finally:
+        if in_flight:
+            client.cancel(list(in_flight))
+
+
+def share(client, obj: Any):
+    """``obj`` sent once to every worker, as a future to pass to several :func:`run_tasks`."""
+    return _scattered(client, [obj])[0]
+
+
+def _scattered(client, shared: Sequence[Any]) -> list:
+    """Each shared object sent once to every worker (a dask ``Future`` among them is kept as
+    it is): scattered data has no task to recompute it from, so a copy on one worker only
+    would die with that worker, and every task needing it would fail."""
+    from dask.distributed import Future  # lazy: see cluster_client
+
+    # one-element lists: scatter() would spread a list or dict over futures of its items
+    return [obj if isinstance(obj, Future) else client.scatter([obj], broadcast=True, hash=False)[0]
+            for obj in shared]

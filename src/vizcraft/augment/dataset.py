@@ -35,7 +35,7 @@ from ..body.coco import in_keypoint_order
 from ..body.detect import load_mask
 from ..body.threads import single_thread
 from ..fileio import atomic_path, atomic_write_bytes
-from ..jobs import check_stop, run_tasks
+from ..jobs import check_stop, results_in_order
 from ..render.offscreen import has_context
 from ..render.sheet import contact_sheet, save_png
 from .annotations import (
@@ -328,21 +328,20 @@ def augment_on_worker(job: AugmentJob, database, backgrounds: list[bytes], entry
 
 
 def _run_on_cluster(client, entries, tasks, job: AugmentJob, database, tick) -> list:
-    """:func:`augment_on_worker` for every (image, person) task; the client writes the files."""
+    """:func:`augment_on_worker` for every (image, person) task, the inputs read as the tasks
+    are submitted (a few per worker at a time); the client writes the files."""
     # read here, once: every task gets the backgrounds by reference
     backgrounds = [Path(p).read_bytes() for p in job.backgrounds]
-    results: list = [None] * len(tasks)
-
-    def on_result(t: int, result) -> None:
-        records, skip, files = result
+    workers = max(1, len(client.scheduler_info()["workers"]))
+    results = []
+    inputs = ((entries[i], i, k, _inputs_of(entries[i], k, job)) for i, k in tasks)
+    for records, skip, files in results_in_order(client, augment_on_worker, inputs,
+                                                 shared=(job, database, backgrounds), label="augment",
+                                                 window=4 * workers):
         for rel, data in sorted(files.items()):
             atomic_write_bytes(Path(job.out_dir) / rel, data)
-        results[t] = (records, skip)
+        results.append((records, skip))
         tick(len(records) or job.n)
-
-    run_tasks(client, augment_on_worker,
-              [(entries[i], i, k, _inputs_of(entries[i], k, job)) for i, k in tasks], on_result,
-              shared=(job, database, backgrounds), label="augment")
     return results
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from ..analysis.pipeline import ShapeAnalysis, analyze_shape
 from ..corpus.library import load_library_shape, ranked_library_shapes
 from ..fileio import atomic_path
-from ..jobs import run_tasks
+from ..jobs import run_tasks, share
 from ..library import LibraryError
 from .matching import Matching
 from .plausibility import check_blend
@@ -286,7 +286,7 @@ def _outcomes_here(analyses, draws, order: str, corpus, plausible_only: bool):
 def _outcomes_on_cluster(client, analyses, draws, count: int, order: str, corpus, plausible_only: bool):
     """The outcome of each draw, in order, computed a round of ``2 * count`` draws at a time."""
     matchings: dict = {}
-    ref = client.scatter([analyses], broadcast=False, hash=False)[0]
+    ref = share(client, analyses)
     accepted, seen = 0, set()
     for start in range(0, len(draws), 2 * count):
         chunk = draws[start:start + 2 * count]

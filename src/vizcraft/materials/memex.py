@@ -40,7 +40,7 @@ import numpy as np
 from ..corpus.store import load_analysis
 from ..fileio import atomic_write_bytes
 from ..geometry.material import Material
-from ..jobs import check_stop, run_tasks
+from ..jobs import check_stop, results_in_order
 from ..library import MEMEX_FILE as LIBRARY_MEMEX_FILE
 from ..library import library_path
 from ..npzfile import NpzError, NpzKind, npz_bytes, read_npz
@@ -268,8 +268,12 @@ def _describe_entry(i: int, ctx) -> ObjectRecord | str:
         return f"{names[i]}: skipped ({exc})"
 
 
-def describe_on_worker(resolution: int, name: str, where: str, category: str | None, data: bytes) -> ObjectRecord | str:
-    """:func:`describe_analysis` as a cluster task: the stored analysis arrives as bytes."""
+def describe_on_worker(resolution: int, name: str, where: str, category: str | None,
+                       data: bytes | str) -> ObjectRecord | str:
+    """:func:`describe_analysis` as a cluster task: the stored analysis arrives as bytes
+    (a string instead is why it could not be read: the task returns the skip)."""
+    if isinstance(data, str):
+        return f"{name}: skipped ({data})"
     try:
         return describe_analysis(load_analysis(data, where, category), resolution)
     except ValueError as exc:
@@ -277,26 +281,23 @@ def describe_on_worker(resolution: int, name: str, where: str, category: str | N
 
 
 def _describe_on_cluster(client, corpus, names: list[str], resolution: int, progress) -> list:
-    """One :func:`describe_on_worker` task per shape; the results in ``names``' order."""
-    tasks, results = [], [None] * len(names)
-    for i, name in enumerate(names):
-        try:
-            e = corpus.entry(name)
-            tasks.append((name, str(corpus.root / e.file), e.category, corpus.analysis_bytes(name)))
-        except (KeyError, ValueError) as exc:
-            tasks.append(None)
-            results[i] = f"{name}: skipped ({exc})"
-    todo = [i for i, t in enumerate(tasks) if t is not None]
-    done = [len(names) - len(todo)]
+    """One :func:`describe_on_worker` task per shape, read as the tasks are submitted (a few
+    per worker at a time); the results in ``names``' order."""
+    def tasks():
+        for name in names:
+            try:
+                e = corpus.entry(name)
+                yield name, str(corpus.root / e.file), e.category, corpus.analysis_bytes(name)
+            except (KeyError, ValueError) as exc:
+                yield name, "", None, str(exc)
 
-    def on_result(k: int, record) -> None:
-        results[todo[k]] = record
-        done[0] += 1
+    workers = max(1, len(client.scheduler_info()["workers"]))
+    results = []
+    for record in results_in_order(client, describe_on_worker, tasks(), shared=(resolution,), label="describe",
+                                   window=4 * workers):
+        results.append(record)
         if progress:
-            progress(done[0], len(names), names[todo[k]])
-
-    run_tasks(client, describe_on_worker, [tasks[i] for i in todo], on_result, shared=(resolution,),
-              label="describe")
+            progress(len(results), len(names), names[len(results) - 1])
     return results
 
 

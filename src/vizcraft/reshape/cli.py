@@ -14,12 +14,19 @@ from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..body import attributes
 from ..body.cli_options import attribute_options
 from ..clikit import emit_json, err, fail, notice, out
+from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 
 body_app = typer.Typer(no_args_is_help=True,
                        help="Measure and edit bodies in real units (cm, kg, %).")
@@ -291,14 +298,16 @@ def reshape(
     background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The warps run there in chunks of frames; the tracking stays here."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
     import cv2
 
     from ..body.detect import DetectionError, observe_person, parse_person
-    from ..video import is_frame_source
     from ..fileio import atomic_write_bytes
+    from ..video import is_frame_source
     from .photo import reshape_photo, write_debug
     from .warp import KINDS
 
@@ -311,7 +320,8 @@ def reshape(
     if is_frame_source(input):      # a video file or an image folder (video.sources' table)
         # the line warp's fill is not yet steady from frame to frame (issue #26): clips keep MLS
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
-                              kind or "affine", anchors, track, frames, as_json, constraints, options, background)
+                              kind or "affine", anchors, track, frames, as_json, constraints, options, background,
+                              cluster=(cluster, workers))
     kind = kind or "lines"
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
@@ -357,9 +367,8 @@ def reshape(
 
 def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool,
                          mask_options: dict | None = None):
-    from .track import track_video
-
     from ..body.detect import DetectionError
+    from .track import track_video
 
     with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=quiet) as bar:
@@ -385,7 +394,11 @@ def _open_video(path: Path):
 def _load_constraints(path: Path | None, mv=None):
     """The constraints file at ``path`` (None: none); per camera when ``mv`` (a multi-view
     input) is given."""
-    from .constraints import ConstraintError, load_constraints, load_multiview_constraints
+    from .constraints import (
+        ConstraintError,
+        load_constraints,
+        load_multiview_constraints,
+    )
 
     if path is None:
         return None
@@ -414,7 +427,8 @@ def _photo_mask(image, mask, options: dict, background: Path | None, input: Path
 
 
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                   anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
+                   anchors, track_path, frames, as_json, constraints=None, options=None, background=None,
+                   cluster=(None, None)):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track_file import Track, TrackError
@@ -453,10 +467,13 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
         try:
-            report = reshape_video(src, track, offsets, output, locks, kind, anchors,
-                                   progress=lambda d, n: bar.update(task, completed=d, total=n))
-        except ValueError as e:
+            with stop_on_signals(), optional_client(*cluster) as client:
+                report = reshape_video(src, track, offsets, output, locks, kind, anchors,
+                                       progress=lambda d, n: bar.update(task, completed=d, total=n), client=client)
+        except (ValueError, ClusterError) as e:
             fail(str(e))
+        except KeyboardInterrupt:
+            fail(f"interrupted: {output} is not written (the track {track_path} is kept)", 130)
     _print_report_notes(report)
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
