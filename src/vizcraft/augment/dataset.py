@@ -47,13 +47,7 @@ from .annotations import (
     write_coco,
     write_lsp,
 )
-from .synthesis import (
-    AugmentSettings,
-    SkipPerson,
-    choose_variation,
-    prepare_person,
-    synthesize,
-)
+from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
            "augment_person", "read_rgb"]

@@ -14,13 +14,7 @@ from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-)
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ..body import attributes
@@ -298,7 +292,7 @@ def reshape(
     background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
-    cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The warps run there in chunks of frames; the tracking stays here."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
@@ -429,6 +423,18 @@ def _photo_mask(image, mask, options: dict, background: Path | None, input: Path
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
                    anchors, track_path, frames, as_json, constraints=None, options=None, background=None,
                    cluster=(None, None)):
+    """Reshape a clip; with ``cluster`` (address, workers) its detection pass and warps run
+    there."""
+    try:
+        with optional_client(*cluster) as client:
+            return _reshape_video_on(client, input, output, attrs, lock, suggested_locks, person, masks, keypoints,
+                                     kind, anchors, track_path, frames, as_json, constraints, options, background)
+    except ClusterError as e:
+        fail(str(e))
+
+
+def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
+                      anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track_file import Track, TrackError
@@ -461,16 +467,16 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
                                                              "the video")
         track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
                                      dict(**(options or {}), background=plate,
-                                          constraints=_load_constraints(constraints)))
+                                          constraints=_load_constraints(constraints), client=client))
         _print_notes(track.notes)
     with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=as_json) as bar:
         task = bar.add_task("render", total=len(track.frames))
         try:
-            with stop_on_signals(), optional_client(*cluster) as client:
+            with stop_on_signals():
                 report = reshape_video(src, track, offsets, output, locks, kind, anchors,
                                        progress=lambda d, n: bar.update(task, completed=d, total=n), client=client)
-        except (ValueError, ClusterError) as e:
+        except ValueError as e:
             fail(str(e))
         except KeyboardInterrupt:
             fail(f"interrupted: {output} is not written (the track {track_path} is kept)", 130)
@@ -687,6 +693,8 @@ def track(
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine each mask with GrabCut from the projected model."),
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML) of the views in INPUT."),
     constraints: Optional[Path] = typer.Option(None, "--constraints", help="The user's point tracks (JSON, see the README; per camera with --cameras): each point's body vertex follows it."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help=CLUSTER_HELP + " The detection pass runs there in chunks of frames; the fitting stays here."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Processes of --cluster local (default: all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Track the person's shape and pose through a clip (monocular, or calibrated multi-view with --cameras), saved for `reshape --track`."""
@@ -711,8 +719,13 @@ def track(
     except VideoError as e:
         fail(str(e), 2)
     plate = None if background is None else _read_plate(background, src.info.width, src.info.height, "the video")
-    t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json,
-                             dict(**options, background=plate, constraints=_load_constraints(constraints)))
+    try:
+        with optional_client(cluster, workers) as client:
+            t = _track_with_progress(src, frame_range, output, who, masks, keypoints, as_json,
+                                     dict(**options, background=plate, constraints=_load_constraints(constraints),
+                                          client=client))
+    except ClusterError as e:
+        fail(str(e))
     failed = [{"frame": int(f), "reason": t.reasons.get(int(f), "no fit")} for f, ok in zip(t.frames, t.ok) if not ok]
     if overlay is not None:
         write_video(overlay, _frames_with_model(src, t.frames, t.ok, t.fit), src.info, audio_from=src,

@@ -184,7 +184,7 @@ def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
 def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None, person=None,
                 detector_masks: bool = True, mask_source: str = "detector", key_rgb=(0, 177, 64), plate=None,
                 into: ClipDetections | None = None, frame_done=None,
-                stop: threading.Event | None = None) -> ClipDetections:
+                stop: threading.Event | None = None, near=None, clip_start: bool = True) -> ClipDetections:
     """The detection pass of ``frames_idx``: one decoding pass for every frame's person
     (keypoints, mask) and the KLT tracks from the frame before. Only the masks are kept, as
     PNG bytes: a clip's frames held in memory would take ~8 MB each at 1080p (a minute of
@@ -192,10 +192,12 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
     not the user's files (the defaults: the detector's keypoints and masks, as
     :func:`track_video` runs it unless told otherwise). ``into``: the detections to fill (default new ones);
     ``frame_done(k)`` is called once frame ``k`` is in them; the pass ends early once
-    ``stop`` is set."""
+    ``stop`` is set. ``near``, ``clip_start``: a pass continuing another (a chunk of the
+    clip, :mod:`~vizcraft.reshape.detection_cluster`): the person's box in the frame before
+    its first, and False when its first frame is not the first one tracked."""
     n = len(frames_idx)
     dets = into if into is not None else ClipDetections.empty(n)
-    near = None             # the person's box in the frame before (the detector follows it)
+    # near: the person's box in the frame before (the detector follows it)
     before = None           # (grey image, person mask) of the frame before
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
         if stop is not None and stop.is_set():
@@ -207,7 +209,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
             if detector_masks:
                 obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
         except DetectionError as e:
-            if k == 0 and isinstance(e, NobodyInBoxError):
+            if k == 0 and clip_start and isinstance(e, NobodyInBoxError):
                 # the box was meant for this frame: every later frame would fail the same way
                 raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
                                        "draw it round them there, or start --frames where they are seen)") from e

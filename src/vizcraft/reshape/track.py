@@ -43,6 +43,7 @@ from ..body.detect import DetectionError
 from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, refit_poses, single_thread
 from ..body.shape_space import shape_space
 from ..video.sources import FrameSource
+from .detection_cluster import detect_on_cluster
 from .detection_pass import ClipDetections, DetectionPass, detect_clip, detection_key, detections_path, keep_detections
 from .features import attach_features
 from .global_search import refine_bad_chains
@@ -134,7 +135,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
                 mask_source: str = "detector", background=None, key_rgb=(0, 177, 64),
                 grabcut: bool = False, constraints=None, search_threshold: float | None = 0.08,
                 recover_threshold: float | None = RECOVER_KEYPOINT_ENERGY,
-                polish_threshold: float | None = POLISH_MISS) -> Track:
+                polish_threshold: float | None = POLISH_MISS, client=None) -> Track:
     """Track the person through ``frame_range`` of ``source``; saves to ``output`` (a track
     ``.npz``) as it goes and resumes from it when it already holds part of the same job.
 
@@ -150,7 +151,9 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     (None: never; see :class:`RecoveryGate`). ``polish_threshold``: a frame whose silhouette
     misses more than this share of the mask (1 - IoU; and :data:`POLISH_FACTOR` times the
     clip's usual) has its pose polished against the silhouette (None: never;
-    ``Track.polished`` lists them)."""
+    ``Track.polished`` lists them). ``client`` (:func:`vizcraft.jobs.cluster_client`): the
+    detection pass runs first, on its cluster in chunks (the same detections,
+    :mod:`~vizcraft.reshape.detection_cluster`); the fitting stays here, frame after frame."""
     if mask_source not in MASK_METHODS:
         raise ValueError(f"mask source {mask_source!r}: choose from {', '.join(MASK_METHODS)}")
     frame_range = frame_range or range(len(source))
@@ -193,6 +196,11 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         det_file = None
     dets = ClipDetections.load(det_file, key) if det_file is not None and det_file.exists() else None
     detection = None        # the detection pass, when it runs beside the fitting
+    if dets is None and client is not None:
+        dets = detect_on_cluster(client, source, frames_idx, (mask_files, keypoints, person, masks_dir is None,
+                                                              mask_source, key_rgb, plate))
+        if det_file is not None and n > 1:
+            keep_detections(dets, det_file, key)
     if dets is None:
         # a resumed run starts from the saved pass
         save = partial(keep_detections, path=det_file, key=key) if det_file is not None and n > 1 else None

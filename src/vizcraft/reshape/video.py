@@ -8,9 +8,7 @@ beside the output. The input is never overwritten; the output is written atomica
 
 from __future__ import annotations
 
-import contextlib
 import json
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -20,13 +18,13 @@ from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..jobs import results_in_order
 from ..video import FrameSource, write_video
+from ..video.payload import opened_source, source_payload
 from .photo import warp_person
 from .track_file import Track
 
 __all__ = ["reshape_video", "report_path"]
 
 CHUNKS_PER_WORKER = 3               # a video decodes from its start in each task: few, long chunks
-SEND_LIMIT_BYTES = 1 << 30          # larger sources are read by the workers from a shared path
 
 
 def report_path(output) -> Path:
@@ -88,45 +86,13 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
 
 
 # ------------------------------------------------------------------ cluster tasks
-def source_payload(source: FrameSource) -> tuple:
-    """What a worker needs to read ``source``'s frames: ``("path", path)`` when the source
-    is larger than :data:`SEND_LIMIT_BYTES` (the workers must then see it at the same
-    path), else ``("bytes", suffix, data)`` for a video file or ``("images", [(name,
-    data), ...])`` for a folder, sent once to each worker."""
-    path = Path(source.path)
-    files = [path] if path.is_file() else list(getattr(source, "files", []))
-    if sum(f.stat().st_size for f in files) > SEND_LIMIT_BYTES or not files:
-        return ("path", str(path))
-    if path.is_file():
-        return ("bytes", path.suffix, path.read_bytes(), float(source.info.fps))
-    return ("images", [(f.name, f.read_bytes()) for f in files], float(source.info.fps))
-
-
-@contextlib.contextmanager
-def _opened(payload: tuple):
-    """The frame source of a :func:`source_payload`, unpacked into a temporary folder."""
-    if payload[0] == "path":
-        yield FrameSource(payload[1])
-        return
-    with tempfile.TemporaryDirectory(prefix="vizcraft-frames-") as tmp:
-        if payload[0] == "bytes":
-            target = Path(tmp) / f"clip{payload[1]}"
-            target.write_bytes(payload[2])
-        else:
-            target = Path(tmp) / "frames"
-            target.mkdir()
-            for name, data in payload[1]:
-                (target / name).write_bytes(data)
-        yield FrameSource(target, fps=payload[-1])
-
-
-def warp_chunk_on_worker(payload: tuple, track: Track, coefficients, kind: str, anchors: bool,
+def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, anchors: bool,
                          ks: list[int]) -> list:
     """The warps of tracked frames ``ks`` (consecutive) as a cluster task: per frame the box
     ``(x0, y0, x1, y1)`` of the pixels its warp changed and their PNG (``None`` for a frame
     passed through or left unchanged)."""
     changes = []
-    with _opened(payload) as source:
+    with opened_source(payload) as source:
         for k, (_, frame) in zip(ks, source.frames([int(track.frames[k]) for k in ks])):
             if not track.ok[k]:
                 changes.append(None)
