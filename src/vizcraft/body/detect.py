@@ -27,7 +27,7 @@ from .coco import COCO_JOINTS, in_keypoint_order
 from .model import KEYPOINTS
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "box_cover", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
+           "keypoints_from_coco", "load_mask", "box_cover", "landmarks_in_image", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -191,20 +191,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     if res.pose_landmarks is None:
         raise DetectionError(f"{name}: no person found (give a mask and keypoints, or a "
                              f"--person box around the person)")
-    cw, ch = x1 - x0, y1 - y0
-    kp = np.zeros((len(KEYPOINTS), 2))
-    conf = np.zeros(len(KEYPOINTS))
-    lms = res.pose_landmarks.landmark
-    for i, key in MEDIAPIPE_TO_KEYPOINTS.items():
-        j = KEYPOINTS.index(key)
-        kp[j] = (x0 + lms[i].x * cw, y0 + lms[i].y * ch)
-        inside = 0 <= kp[j, 0] < w and 0 <= kp[j, 1] < h
-        conf[j] = float(lms[i].visibility) if inside else 0.0
-    mask = None
-    if res.segmentation_mask is not None:
-        mask = np.zeros((h, w), bool)
-        mask[y0:y1, x0:x1] = res.segmentation_mask > 0.5
-        mask = _largest_component(mask, kp[conf > 0.5])
+    kp, conf, mask = landmarks_in_image(res, (x0, y0, x1, y1), (w, h))
     ok = conf > 0.3
     if ok.sum() < 4:
         raise DetectionError(f"{name}: the person is barely visible ({int(ok.sum())} keypoints)")
@@ -230,6 +217,30 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
+
+
+def landmarks_in_image(res, crop: tuple[int, int, int, int], image_size: tuple[int, int]):
+    """``(keypoints (23, 2) px, confidence (23,), mask (H, W) bool or None)`` of a mediapipe
+    pose result ``res`` (with landmarks) computed on the ``crop`` (x0, y0, x1, y1) of an
+    image of ``image_size`` (width, height), in Anny's keypoint order; a keypoint outside
+    the image gets confidence 0, and the mask keeps the components holding the keypoints."""
+    x0, y0, x1, y1 = crop
+    w, h = image_size
+    cw, ch = x1 - x0, y1 - y0
+    kp = np.zeros((len(KEYPOINTS), 2))
+    conf = np.zeros(len(KEYPOINTS))
+    lms = res.pose_landmarks.landmark
+    for i, key in MEDIAPIPE_TO_KEYPOINTS.items():
+        j = KEYPOINTS.index(key)
+        kp[j] = (x0 + lms[i].x * cw, y0 + lms[i].y * ch)
+        inside = 0 <= kp[j, 0] < w and 0 <= kp[j, 1] < h
+        conf[j] = float(lms[i].visibility) if inside else 0.0
+    mask = None
+    if res.segmentation_mask is not None:
+        mask = np.zeros((h, w), bool)
+        mask[y0:y1, x0:x1] = res.segmentation_mask > 0.5
+        mask = _largest_component(mask, kp[conf > 0.5])
+    return kp, conf, mask
 
 
 # a seen keypoint this far outside the mask (fraction of the keypoints' height) shows that

@@ -37,7 +37,7 @@ from .posing import FastPoser
 from .shape_space import ShapeSpace, shape_space
 from .threads import single_thread
 
-__all__ = ["FitSettings", "BodyFit", "fit_person", "refit_poses", "fit_vertex_ids", "silhouette_of",
+__all__ = ["FitSettings", "BodyFit", "fit_person", "fit_pose", "refit_poses", "fit_vertex_ids", "silhouette_of",
            "KEYPOINT_WEIGHTS"]
 
 # Detector and model disagree most about hips and face points: trust them less.
@@ -679,6 +679,43 @@ def _refit_poses(observations, fits, s: FitSettings, constraints, space) -> list
                           [_ortho_camera(log_s[b], off_n[b], fr.h_px) for b, fr in enumerate(frames)],
                           [o.image_size for o in observations], [fr.h_px for fr in frames],
                           terms or [{}] * len(frames), (time.perf_counter() - t_start) / len(fits))
+
+
+def fit_pose(obs: PersonObservation, lam: np.ndarray, rotvecs: np.ndarray, camera: OrthoCamera,
+             settings: FitSettings | None = None, space: ShapeSpace | None = None
+             ) -> tuple[np.ndarray, OrthoCamera, dict]:
+    """Pose and camera of the held shape ``lam`` (M,) refined against ``obs``, starting from
+    ``rotvecs`` (13, 3) and ``camera``: :func:`fit_person` with ``init`` and the shape held
+    (stages 1-3 of ``settings.iterations``), without building the posed mesh of a
+    :class:`BodyFit` (a full-mesh forward pass, as long as the few iterations a video frame
+    needs). The live mirror's per-frame step. Returns ``(rotvecs (13, 3), camera, terms)``."""
+    s = settings or FitSettings(fit_shape=False)
+    if s.fit_shape:
+        raise ValueError("fit_pose holds the shape: settings.fit_shape must be False")
+    with single_thread():
+        sp = space or shape_space()
+        dt = torch.float64
+        view = ViewTerms(obs, s)
+        h_px = view.h_px
+        poser = cached_poser(s.n_silhouette_vertices, s.seed, sp)
+        sigma = torch.as_tensor(sp.stdev, dtype=dt)
+        z = torch.as_tensor(lam, dtype=dt) / sigma
+        rot = torch.as_tensor(np.asarray(rotvecs, float), dtype=dt).clone().requires_grad_(True)
+        log_s = torch.tensor(np.log(camera.scale), dtype=dt).requires_grad_(True)
+        off_n = (torch.as_tensor(np.asarray(camera.offset, float), dtype=dt) / h_px).requires_grad_(True)
+        frame = FrameTerms(obs, s, view=view)
+        posed = held_shape_poser(poser, z, sigma, s)
+
+        def energy(stage: int):
+            out = posed(stage, rot, None, vertices=stage >= 3 and view.use_sil)
+            e, terms = frame.energy(stage, out["keypoints"][0], out["vertices"][0] if "vertices" in out else None,
+                                    None, None, log_s, off_n, rot)
+            e = add_body_priors(e, z, rot, s)
+            terms["total"] = float(e.detach())
+            return e, terms
+
+        terms = run_stages(energy, rot, [log_s, off_n], z, s, True, {id(off_n): 0.1})
+        return rot.detach().numpy().copy(), _ortho_camera(log_s, off_n, h_px), terms
 
 
 def _fit_person(obs, settings, space, init, progress, points=None, smooth_to=None, constraints=None) -> BodyFit:
