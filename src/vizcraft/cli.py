@@ -28,6 +28,7 @@ from .clikit import JSON_VERSION, err, out  # noqa: F401  (JSON_VERSION: public)
 from .clikit import emit_json as _emit_json
 from .clikit import fail as _fail
 from .corpus.cli import analyze, corpus_app, render
+from .live.cli import live as _live_command
 from .materials.cli import app as _materials_app
 from .reshape.cli import body_app
 from .reshape.cli import reshape as _reshape_command
@@ -106,6 +107,10 @@ app.add_typer(_materials_app, name="materials")
 
 # --------------------------------------------------------------------------- augment
 app.command("augment")(_augment_command)
+
+
+# --------------------------------------------------------------------------- live
+app.command("live")(_live_command)
 
 
 # --------------------------------------------------------------------------- blender

@@ -68,7 +68,7 @@ def test_the_cycle_check_sees_a_cycle():
 def test_the_foundations_never_import_the_tools():
     """geometry, video and the file containers sit below every tool."""
     g = import_graph()
-    tools = ("vizcraft.reshape", "vizcraft.augment", "vizcraft.blend", "vizcraft.materials", "vizcraft.ui",
+    tools = ("vizcraft.reshape", "vizcraft.augment", "vizcraft.blend", "vizcraft.materials", "vizcraft.ui", "vizcraft.live",
              "vizcraft.cli", "vizcraft.demo")
     for base in ("vizcraft.geometry", "vizcraft.video", "vizcraft.npzfile", "vizcraft.fileio", "vizcraft.body"):
         for mod in [m for m in g if m == base or m.startswith(base + ".")]:

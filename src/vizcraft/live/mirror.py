@@ -179,6 +179,11 @@ class LiveMirror:
             self._shape, self._candidates, self._measure_from, self._prev = None, [], None, None
 
     @property
+    def requested_version(self) -> int:
+        """The version of the latest :meth:`set_edit`."""
+        return self._requested.version
+
+    @property
     def measured(self) -> dict | None:
         """The measured person's attributes (cm, kg, %) or None while measuring."""
         shape = self._shape

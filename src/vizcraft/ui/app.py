@@ -20,6 +20,7 @@ from ..augment.demo import run_augment_demo
 from ..synthetic.humans import make_synthetic_photo
 from .augment_page import AugmentPage
 from .blend_page import BlendPage
+from .live_page import LivePage
 from .materials_page import MaterialsPage
 from .reshape_page import ReshapePage
 from .scene import SceneOwner
@@ -45,12 +46,14 @@ class UiSources:
     out_dir: Path = Path("vizcraft-ui-output")
     corpus: Path | None = None
     query: Path | str | None = None
-    pages: tuple[str, ...] = ("reshape", "blend", "materials", "augment")
+    pages: tuple[str, ...] = ("reshape", "live", "blend", "materials", "augment")
+    camera: int | None = None       # the Live page's input: a local camera, a video played
+    live_source: Path | None = None  # in real time, or (neither) the browser's camera
 
 
 class UiApp:
-    """The running app: ``server`` (viser), ``reshape``, ``blend``, ``materials`` and
-    ``augment`` pages, and ``scene`` (which page the shared 3D view shows)."""
+    """The running app: ``server`` (viser), ``reshape``, ``live``, ``blend``, ``materials``
+    and ``augment`` pages, and ``scene`` (which page the shared 3D view shows)."""
 
     def __init__(self, sources: UiSources | None = None, host: str = "127.0.0.1", port: int = 8080):
         self.sources = s = sources or UiSources()
@@ -67,11 +70,14 @@ class UiApp:
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.scene = SceneOwner(self.server)
         tabs = self.server.gui.add_tab_group()
-        self.reshape = self.augment = self.blend = self.materials = None
+        self.reshape = self.live = self.augment = self.blend = self.materials = None
         if "reshape" in s.pages:
             with tabs.add_tab("Reshape"):
                 self.reshape = self._reshape_page(s)
                 self.scene.claim("reshape")        # the first tab is the one open
+        if "live" in s.pages:
+            with tabs.add_tab("Live"):
+                self.live = LivePage(self.server, s.out_dir, s.camera, s.live_source, host=host)
         if "blend" in s.pages:
             with tabs.add_tab("Blend"):
                 self.blend = BlendPage(self.server, s.corpus, s.out_dir, self.scene)
@@ -121,4 +127,6 @@ class UiApp:
         return page
 
     def stop(self):
+        if self.live is not None:
+            self.live.stop()
         self.server.stop()
