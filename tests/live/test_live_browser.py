@@ -27,8 +27,7 @@ def write_y4m(path, frames, fps: int = 15) -> None:
     h, w = frames[0].shape[:2]
     with open(path, "wb") as f:
         f.write(f"YUV4MPEG2 W{w} H{h} F{fps}:1 Ip A1:1 C420jpeg\n".encode())
-        for rgb in frames:
-            f.write(b"FRAME\n" + cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420).tobytes())
+        f.writelines(b"FRAME\n" + cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420).tobytes() for rgb in frames)
 
 
 def _png(data_url: str) -> np.ndarray:
@@ -95,7 +94,7 @@ def test_live_page_reshapes_the_browser_camera(person, tmp_path):
             # record: an MP4 of the live edit, written when recording stops
             live.toggle_recording()
             n0 = stream.evaluate("window.vizcraftLive.shown")
-            wait_until(lambda: stream.evaluate("window.vizcraftLive.shown") >= n0 + 4, 60, "frames to record")
+            wait_until(lambda: stream.evaluate("window.vizcraftLive.shown") >= n0 + 6, 60, "frames to record")
             live.toggle_recording()
             wait_until(lambda: live.last_recording is not None, 60, "the recording")
             browser.close()

@@ -11,7 +11,6 @@ from __future__ import annotations
 import time
 import webbrowser
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -22,8 +21,8 @@ from ..clikit import fail, out
 
 
 def live(
-    camera: Optional[int] = typer.Option(None, "--camera", min=0, help="Read this local camera (OpenCV index, 0 = the first) on the server instead of the browser's camera."),
-    source: Optional[Path] = typer.Option(None, "--source", help="Play this video (or image folder) in real time as the input instead of a camera."),
+    camera: int | None = typer.Option(None, "--camera", min=0, help="Read this local camera (OpenCV index, 0 = the first) on the server instead of the browser's camera."),
+    source: Path | None = typer.Option(None, "--source", help="Play this video (or image folder) in real time as the input instead of a camera."),
     out_dir: Path = typer.Option(Path("vizcraft-live-output"), "--out-dir", help="Where recordings go (nothing is written unless you press record)."),
     port: int = typer.Option(8090, "--port", help="Port of the app on 127.0.0.1 (the stream takes a free one beside it)."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (default: this machine only)."),

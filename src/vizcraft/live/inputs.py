@@ -12,7 +12,7 @@ import cv2
 
 from ..video import FrameSource
 
-__all__ = ["InputError", "CameraInput", "VideoInput", "open_input"]
+__all__ = ["CameraInput", "InputError", "VideoInput", "open_input"]
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ class _Feeder:
     def _run(self):
         try:
             self.feed()
-        except Exception as e:     # noqa: BLE001 - shown on the page
+        except Exception as e:
             log.exception("live input")
             self.error = str(e)
             self.session.error = str(e)

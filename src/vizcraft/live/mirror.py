@@ -41,9 +41,15 @@ from ..body.model import body_model
 from ..body.posing import FastPoser
 from ..body.shape_space import shape_space
 from ..reshape.controls import control_vertices
-from ..reshape.photo import DISTANCE_REACH, apply_warp, background_anchors, background_falloff, outside_distance
+from ..reshape.photo import (
+    DISTANCE_REACH,
+    apply_warp,
+    background_anchors,
+    background_falloff,
+    outside_distance,
+)
 
-__all__ = ["LiveSettings", "FrameStats", "LiveFrame", "LiveMirror", "control_ids"]
+__all__ = ["FrameStats", "LiveFrame", "LiveMirror", "LiveSettings", "control_ids"]
 
 log = logging.getLogger(__name__)
 
@@ -290,7 +296,7 @@ class LiveMirror:
                 self._prev = None
                 self._edit = _Edit(-1, {}, ())      # recomputed for the new shape on the next frame
                 self.error = None
-        except Exception as e:     # noqa: BLE001 - shown on screen; measuring starts again
+        except Exception as e:
             log.exception("live shape fit")
             with self._lock:
                 self.error = f"Could not measure the person ({e}); measuring again..."
@@ -320,7 +326,7 @@ class LiveMirror:
     def _exact_edit(self, shape: _Shape, req: _Edit) -> None:
         try:
             edit = self._make_edit(shape, req, exact=True)
-        except Exception:     # noqa: BLE001 - the quick edit stays on screen
+        except Exception:
             log.exception("live exact edit")
             return
         with self._lock:

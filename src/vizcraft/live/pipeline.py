@@ -14,8 +14,9 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,7 @@ class LiveWorker:
                 continue
             try:
                 result = self.process(frame)
-            except Exception as e:     # noqa: BLE001 - one bad frame must not stop the stream
+            except Exception as e:
                 log.exception("live frame %d", frame.seq)
                 if self.on_error:
                     self.on_error(e)

@@ -36,7 +36,7 @@ from ..video.io import VideoInfo, write_video
 from .mirror import LiveFrame, LiveMirror, LiveSettings
 from .pipeline import CapturedFrame, LatestFrame, LiveWorker, RateMeter
 
-__all__ = ["LiveSession", "LiveResult", "StreamServer", "decode_jpeg", "encode_jpeg"]
+__all__ = ["LiveResult", "LiveSession", "StreamServer", "decode_jpeg", "encode_jpeg"]
 
 log = logging.getLogger(__name__)
 

@@ -49,7 +49,7 @@ class LivePage:
                          f"[Open the mirror full size]({self.stream_url})")
         self.frame = gui.add_html(
             f'<iframe src="{self.stream_url}" allow="camera" title="live mirror" '
-            'style="width:100%;height:520px;border:0;background:#000"></iframe>')
+            'style="width:100%;height:430px;border:0;background:#000"></iframe>')
         self.status = gui.add_markdown("Waiting for the first frame...")
         self.sliders = {}
         self.locks = {}
@@ -136,7 +136,7 @@ class LivePage:
                 self.last_recording = path
                 self.result_link.show(path, "Recorded")
                 self.error.visible = False
-            except Exception as e:     # noqa: BLE001 - shown in the page
+            except Exception as e:
                 log.exception("live recording")
                 self.show_error(f"record: {e}")
 
@@ -166,7 +166,7 @@ class LivePage:
                     text += "  \n**Recording**"
                 if text != self.status.content:
                     self.status.content = text
-            except Exception:      # noqa: BLE001 - the status line must not stop
+            except Exception:
                 log.exception("live status")
 
     def stop(self):
