@@ -105,9 +105,13 @@ def test_unknown_attributes_are_refused(mirror):
 class _Echo:
     """A stand-in mirror for the session's plumbing: returns the frame as it came."""
 
-    def process(self, image, t):
+    def detect(self, image, t):
+        return image, t
+
+    def reshape(self, detection):
         from vizcraft.live.mirror import FrameStats, LiveFrame
 
+        image, t = detection
         return LiveFrame(image, FrameStats("live", True, "", 1.0, 0, t))
 
 

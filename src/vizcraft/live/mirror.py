@@ -40,16 +40,10 @@ from ..body.fit import BodyFit, FitSettings, fit_person, fit_pose
 from ..body.model import body_model
 from ..body.posing import FastPoser
 from ..body.shape_space import shape_space
-from ..reshape.controls import control_vertices
-from ..reshape.photo import (
-    DISTANCE_REACH,
-    apply_warp,
-    background_anchors,
-    background_falloff,
-    outside_distance,
-)
+from ..reshape.photo import (DISTANCE_REACH, PersonControls, apply_warp, background_anchors, background_falloff,
+                             outside_distance)
 
-__all__ = ["FrameStats", "LiveFrame", "LiveMirror", "LiveSettings", "control_ids"]
+__all__ = ["Detection", "FrameStats", "LiveFrame", "LiveMirror", "LiveSettings", "sole_ids"]
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +54,7 @@ class LiveSettings:
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
     # (keypoints only; the silhouette stage is left to the offline path)
-    pose_iterations: tuple[int, int, int, int] = (0, 4, 4, 0)
+    pose_iterations: tuple[int, int, int, int] = (0, 3, 2, 0)
     min_keypoints: int = 6            # fewer confident keypoints: nobody there
     keypoint_confidence: float = 0.5
     grid_step: int = 10               # px between the MLS grid points in the person's box
@@ -71,7 +65,8 @@ class LiveSettings:
 class FrameStats:
     """What happened to one frame: ``phase`` ("measuring", "live", "no person"), ``person``
     (whether one was seen), ``notice`` (a sentence for the screen, or ""), ``process_ms``
-    (time in :meth:`LiveMirror.process`), ``edit_version`` (which :meth:`LiveMirror.set_edit`
+    (from the start of :meth:`LiveMirror.detect` to the end of :meth:`LiveMirror.reshape`,
+    with any wait between the two stages), ``edit_version`` (which :meth:`LiveMirror.set_edit`
     the frame shows), ``box`` (x0, y0, x1, y1) the warped region or None, and ``t`` (the
     frame's capture time in seconds, as given)."""
     phase: str
@@ -104,13 +99,25 @@ class LiveFrame:
         return mx, my
 
 
-def control_ids(n_soles: int = 40) -> np.ndarray:
-    """Model vertex ids (N,) that drive the live warp: the photo path's fixed controls plus
-    the ``n_soles`` lowest vertices of the mean rest body (the feet stay where they are)."""
-    rest = body_model().forward(torch.as_tensor(shape_space().mean_coefficients)[None],
-                                torch.zeros(1, 13, 3, dtype=torch.float64))["vertices"][0].detach().numpy()
-    soles = np.argsort(rest[:, 1])[:n_soles]
-    return np.unique(np.r_[control_vertices(), soles]).astype(np.int64)
+def sole_ids(n_soles: int = 40) -> np.ndarray:
+    """The ``n_soles`` lowest vertices (N,) of the mean rest body: among the controls, they
+    keep the edited body's feet where the person's are (``photo.feet_aligned`` on the
+    controls alone)."""
+    with torch.no_grad():
+        rest = body_model().forward(torch.as_tensor(shape_space().mean_coefficients)[None],
+                                    torch.zeros(1, 13, 3, dtype=torch.float64))["vertices"][0].numpy()
+    return np.argsort(rest[:, 1])[:n_soles].astype(np.int64)
+
+
+@dataclass
+class Detection:
+    """A frame after :meth:`LiveMirror.detect`: the frame, the person seen (None: nobody),
+    its capture time, when processing started (``time.perf_counter()``) and the detector's ms."""
+    frame: np.ndarray
+    observation: PersonObservation | None
+    t: float
+    started: float
+    detect_ms: float
 
 
 @dataclass
@@ -119,7 +126,8 @@ class _Shape:
     fit: BodyFit
     body: Body
     measured: dict
-    state: dict            # FastPoser shape state of the fitted shape
+    poser: FastPoser       # poses the controls: the fixed ones, this person's outline, the soles
+    state: dict            # the poser's shape state of the fitted shape
 
 
 @dataclass
@@ -153,7 +161,7 @@ class LiveMirror:
         self._mp = mp.solutions.pose.Pose(static_image_mode=False, model_complexity=1,
                                           enable_segmentation=True, smooth_segmentation=True,
                                           min_detection_confidence=0.5, min_tracking_confidence=0.5)
-        self._poser = FastPoser(control_ids(s.n_soles))
+        self._soles = sole_ids(s.n_soles)
         self._pose_settings = FitSettings(iterations=s.pose_iterations, fit_shape=False,
                                           n_outline_vertices=0)
         self._background = background_shape_fit
@@ -165,6 +173,7 @@ class LiveMirror:
         self._requested = _Edit(0, {}, ())
         self._edit = _Edit(0, {}, ())
         self._prev: tuple[np.ndarray, object] | None = None     # (rotvecs, camera) of the last frame
+        self._prev_keypoints: np.ndarray | None = None         # (23, 2) its projected keypoints
         self.error: str | None = None
 
     # -- control (any thread) ------------------------------------------------------------
@@ -209,16 +218,26 @@ class LiveMirror:
 
     # -- the stream (one thread) -----------------------------------------------------------
     def process(self, frame: np.ndarray, t: float) -> LiveFrame:
-        """Reshape one frame (H, W, 3) uint8 RGB captured at ``t`` seconds."""
+        """Reshape one frame (H, W, 3) uint8 RGB captured at ``t`` seconds:
+        :meth:`reshape` of :meth:`detect`."""
+        return self.reshape(self.detect(frame, t))
+
+    def detect(self, frame: np.ndarray, t: float | None = None) -> "Detection":
+        """The first half of :meth:`process` (mediapipe's pose in video mode): call it on
+        the frames in order, from one thread; :meth:`reshape` may run on another, so a
+        two-stage pipeline detects the next frame while this one is warped."""
         t0 = time.perf_counter()
         frame = np.ascontiguousarray(frame)
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise ValueError(f"live frame: expected (H, W, 3) uint8 RGB, got {frame.shape} {frame.dtype}")
         h, w = frame.shape[:2]
-        timings = {}
         res = self._mp.process(frame)
-        timings["detect"] = 1e3 * (time.perf_counter() - t0)
-        obs = self._observation(res, w, h)
+        return Detection(frame, self._observation(res, w, h), t, t0, 1e3 * (time.perf_counter() - t0))
+
+    def reshape(self, detection: "Detection") -> LiveFrame:
+        """The second half of :meth:`process`: pose and warp of a :meth:`detect` ed frame."""
+        frame, obs, t, t0 = detection.frame, detection.observation, detection.t, detection.started
+        timings = {"detect": detection.detect_ms}
         self._apply_requested_edit()
         edit = self._edit
         if obs is None:
@@ -236,7 +255,7 @@ class LiveMirror:
         rot, camera = self._pose(obs, shape)
         timings["pose"] = 1e3 * (time.perf_counter() - t1)
         t1 = time.perf_counter()
-        src, dst = self._controls(rot, camera, shape.state, edit.state)
+        src, dst = self._controls(rot, camera, shape, edit.state)
         timings["controls"] = 1e3 * (time.perf_counter() - t1)
         t1 = time.perf_counter()
         out, maps, box = self._warp(frame, obs, src, dst)
@@ -289,10 +308,18 @@ class LiveMirror:
             fit = fit_person(obs)
             body = Body(fit.coefficients)
             measured = body.measure()
+            # the photo path's controls of the measured frame: the fixed vertices and the
+            # outline of this view, which stay near the outline while the person moves about
+            # facing the camera (the fixed ones alone closed 0.27-0.66 of the gap to the
+            # edited body on benchmarks/live.py's clip, these 0.75-0.78)
+            # (their snap onto the mask is left out: it holds for the measured frame only, and
+            # on the benchmark clip it changed the closure by under a point)
+            ids = PersonControls(fit, mask=obs.mask).ids
+            poser = FastPoser(np.r_[ids, self._soles[~np.isin(self._soles, ids)]])
             with torch.no_grad():
-                state = self._poser.shape_state(torch.as_tensor(fit.lam)[None])
+                state = poser.shape_state(torch.as_tensor(fit.lam)[None])
             with self._lock:
-                self._shape = _Shape(fit, body, measured, state)
+                self._shape = _Shape(fit, body, measured, poser, state)
                 self._prev = None
                 self._edit = _Edit(-1, {}, ())      # recomputed for the new shape on the next frame
                 self.error = None
@@ -320,7 +347,7 @@ class LiveMirror:
                            measure_result=exact)
         lam = np.asarray(shape.fit.lam, float) + result.pca_offset
         with torch.no_grad():
-            state = self._poser.shape_state(torch.as_tensor(lam)[None])
+            state = shape.poser.shape_state(torch.as_tensor(lam)[None])
         return _Edit(req.version, req.offsets, req.locks, state, exact, dict(result.after))
 
     def _exact_edit(self, shape: _Shape, req: _Edit) -> None:
@@ -336,18 +363,22 @@ class LiveMirror:
     # -- per frame -------------------------------------------------------------------------
     def _pose(self, obs: PersonObservation, shape: _Shape):
         if self._prev is None:
-            rot, camera = shape.fit.rotvecs, _camera_onto(shape.fit, obs)
+            rot, camera = shape.fit.rotvecs, _camera_onto(shape.fit.camera, shape.fit.keypoints_2d, obs)
         else:
-            rot, camera = self._prev
+            # the camera first moved with the keypoints: a few iterations cannot follow a
+            # person who moves a few pixels a frame, the box's shift is known at once
+            rot, camera = self._prev[0], _camera_onto(self._prev[1], self._prev_keypoints, obs)
         rot, camera, _ = fit_pose(obs, shape.fit.lam, rot, camera, self._pose_settings)
         self._prev = (rot, camera)
         return rot, camera
 
-    def _controls(self, rot, camera, source_state, edited_state) -> tuple[np.ndarray, np.ndarray]:
+    def _controls(self, rot, camera, shape: _Shape, edited_state) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             r = torch.as_tensor(rot)[None]
-            src = self._poser.pose(source_state, r)["vertices"][0].numpy()
-            dst = self._poser.pose(edited_state, r)["vertices"][0].numpy()
+            posed = shape.poser.pose(shape.state, r)
+            src = posed["vertices"][0].numpy()
+            dst = shape.poser.pose(edited_state, r)["vertices"][0].numpy()
+        self._prev_keypoints = camera.project(posed["keypoints"][0].numpy())
         dst = dst + [0.0, src[:, 1].min() - dst[:, 1].min(), 0.0]      # feet kept (photo.feet_aligned)
         return camera.project(src), camera.project(dst)
 
@@ -378,14 +409,14 @@ class LiveMirror:
         return out, maps, (x0, y0, x1, y1)
 
 
-def _camera_onto(fit: BodyFit, obs: PersonObservation):
-    """The shape fit's camera moved and scaled so its keypoints' box lands on ``obs``'s: a
-    start for the pose when the person comes back (or moved since the measuring)."""
+def _camera_onto(cam, keypoints_2d: np.ndarray, obs: PersonObservation):
+    """Camera ``cam``, whose model keypoints project to ``keypoints_2d`` (23, 2), moved and
+    scaled so they land on ``obs``'s confident keypoints (their mean and vertical spread): a
+    start for the pose from the previous frame's, or the measured frame's."""
     ok = obs.confidence > 0.3
-    a, b = fit.keypoints_2d[ok], obs.keypoints[ok]
+    a, b = keypoints_2d[ok], obs.keypoints[ok]
     ha = max(float(np.ptp(a[:, 1])), 1.0)
     k = float(np.ptp(b[:, 1])) / ha if ok.sum() >= 2 else 1.0
     k = k if k > 0 else 1.0
-    cam = fit.camera
     offset = b.mean(0) - k * (a.mean(0) - np.asarray(cam.offset, float))
     return type(cam)(cam.scale * k, offset, cam.R)

@@ -93,7 +93,12 @@ class LiveSession:
         self.error: str | None = None
         self._recording: list[tuple[float, bytes]] | None = None
         self._record_lock = threading.Lock()
-        self.worker = LiveWorker(self.slot, self._process, self._deliver, self._failed)
+        # two stages, each on its thread, a one-frame slot between them: the detector works
+        # on the next frame while this one is posed and warped (on two cores, the frame rate
+        # of the slower stage instead of their sum; the latency stays their sum)
+        self.detected = LatestFrame()
+        self.workers = [LiveWorker(self.slot, self._detect, self._detected, self._failed),
+                        LiveWorker(self.detected, self._reshape, self._delivered, self._failed)]
 
     # -- in and out ------------------------------------------------------------------------
     def offer(self, image: np.ndarray, t: float | None = None, tag=None) -> int:
@@ -109,8 +114,17 @@ class LiveSession:
                 self._mirror = LiveMirror(self._settings)
             return self._mirror
 
-    def _process(self, frame: CapturedFrame) -> LiveFrame:
-        return self.mirror.process(frame.image, frame.t)
+    def _detect(self, frame: CapturedFrame):
+        return self.mirror.detect(frame.image, frame.t)
+
+    def _detected(self, frame: CapturedFrame, detection) -> None:
+        self.detected.put(detection, frame.t, tag=frame)
+
+    def _reshape(self, item: CapturedFrame) -> LiveFrame:
+        return self.mirror.reshape(item.image)
+
+    def _delivered(self, item: CapturedFrame, frame: LiveFrame) -> None:
+        self._deliver(item.tag, frame)
 
     def _failed(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"
@@ -153,7 +167,7 @@ class LiveSession:
         return {"fps": round(self.rate.rate, 1),
                 "latency_ms": round(lat[len(lat) // 2], 1) if lat else None,
                 "process_ms": round(s.process_ms, 1) if s else None,
-                "frames": r.seq if r else 0, "dropped": self.slot.dropped,
+                "frames": r.seq if r else 0, "dropped": self.slot.dropped + self.detected.dropped,
                 "phase": s.phase if s else "waiting", "person": bool(s and s.person),
                 "notice": (self.error or (s.notice if s else "Waiting for the first frame...")),
                 "edit_version": s.edit_version if s else 0, "recording": self._recording is not None}
@@ -187,7 +201,8 @@ class LiveSession:
         return write_video(path, images, info, progress=progress)
 
     def close(self) -> None:
-        self.worker.stop()
+        for w in self.workers:
+            w.stop()
 
 
 def _page_html() -> bytes:

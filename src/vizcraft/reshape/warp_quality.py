@@ -28,7 +28,7 @@ from ..geometry.camera import PinholeCamera
 from ..render.human import render_body
 from .photo import feet_aligned, warp_person
 
-__all__ = ["warp_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
+__all__ = ["warp_closure", "maps_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
            "mean_displacement", "edit_flicker"]
 
 
@@ -194,10 +194,17 @@ def warp_closure(body: Body, edited: Body, rotvecs, translation, camera: Pinhole
     the tracker's ``fit_mask``, by the warp ``kind``); the result is 1 - (gap after) / (gap before): 1 when the
     warped person lands exactly on the edited body.
     """
+    maps = warp_person(image, fit, fitted_coefficients, fit_mask, kind).maps
+    return maps_closure(body, edited, rotvecs, translation, camera, image, mask, maps)
+
+
+def maps_closure(body: Body, edited: Body, rotvecs, translation, camera: PinholeCamera, image: np.ndarray,
+                 mask: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> float:
+    """:func:`warp_closure` of a warp given by its backward ``maps`` (H, W) float32 (from any
+    warp: the live mirror's, say), against the same truth."""
     v_src, _ = pose_body(body, rotvecs, translation)
     v_dst = feet_aligned(v_src, pose_body(edited, rotvecs, translation)[0])
     target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5), camera, image).mask
-    maps = warp_person(image, fit, fitted_coefficients, fit_mask, kind).maps
     warped = cv2.remap(mask.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
     return 1 - float((warped ^ target).sum()) / max(1, int((mask ^ target).sum()))
 
