@@ -25,6 +25,7 @@ nav:
       - Materials: materials.md
       - Corpus and analysis: corpus.md
       - Web app: ui.md
+      - Live mirror: live.md
       - Export to glTF: export.md
       - Blender add-on: addon.md
       - Dask cluster: cluster.md
