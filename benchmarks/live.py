@@ -121,9 +121,11 @@ def accuracy(clip, n: int) -> dict:
     frames = np.linspace(1, len(clip.frames) - 1, n).round().astype(int)
     mirror = LiveMirror(LiveSettings(measure_seconds=0.0), background_shape_fit=False)
     mirror.set_edit(EDIT, LOCKS)
-    live, offline = [], []
+    live, offline, stages = [], [], []
     for k in range(len(clip.frames)):       # every frame in order, as a stream
         out = mirror.process(clip.frames[k], k / 30.0)
+        if out.maps is not None:
+            stages.append(out.stats.timings_ms)
         if k not in frames:
             continue
         truth = (clip.body, edited, clip.rotvecs[k], clip.translations[k], clip.camera, clip.frames[k], clip.masks[k])
@@ -136,7 +138,9 @@ def accuracy(clip, n: int) -> dict:
             "offline_closure": [round(v, 3) for v in offline],
             "live_mean": round(float(np.mean(live)), 3), "offline_mean": round(float(np.mean(offline)), 3),
             "gap_points": round(100 * float(np.mean(offline) - np.mean(live)), 1),
-            "edit": EDIT, "locks": LOCKS, "warp": "affine MLS (both)"}
+            "edit": EDIT, "locks": LOCKS, "warp": "affine MLS (both)",
+            # each stage's median ms over the warped frames, one frame at a time (no stream)
+            "sequential_stage_ms": {k: round(float(np.median([t[k] for t in stages])), 1) for k in stages[0]}}
 
 
 def main() -> None:

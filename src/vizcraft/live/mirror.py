@@ -310,10 +310,9 @@ class LiveMirror:
             measured = body.measure()
             # the photo path's controls of the measured frame: the fixed vertices and the
             # outline of this view, which stay near the outline while the person moves about
-            # facing the camera (the fixed ones alone closed 0.27-0.66 of the gap to the
-            # edited body on benchmarks/live.py's clip, these 0.75-0.78)
-            # (their snap onto the mask is left out: it holds for the measured frame only, and
-            # on the benchmark clip it changed the closure by under a point)
+            # facing the camera (the fixed ones alone leave the outline, where an edit shows,
+            # to the interpolation). Their snap onto the mask is left out: it holds for the
+            # measured frame's pixels only.
             ids = PersonControls(fit, mask=obs.mask).ids
             poser = FastPoser(np.r_[ids, self._soles[~np.isin(self._soles, ids)]])
             with torch.no_grad():
