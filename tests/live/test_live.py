@@ -72,6 +72,9 @@ def test_the_mirror_measures_then_reshapes_the_person_only(mirror, person):
     version = mirror.set_edit({"weight": 20.0}, ["height"])
     out = mirror.process(person.image, 0.07)          # the next frame shows the edit
     assert out.stats.phase == "live" and out.stats.edit_version == version
+    # the per-frame pose (keypoints only, from the measured one) lands on the true joints
+    err = np.linalg.norm(mirror.last_keypoints[:17] - person.keypoints_2d[:17], axis=1).mean()
+    assert err / person.height_px < 0.03
     diff = np.abs(out.image.astype(int) - person.image.astype(int)).max(-1)
     ring = cv2.dilate(person.mask.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0
     assert (diff[ring] > 40).sum() > 500               # heavier: the outline moved out

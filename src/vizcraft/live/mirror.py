@@ -194,6 +194,11 @@ class LiveMirror:
             self._shape, self._candidates, self._measure_from, self._prev = None, [], None, None
 
     @property
+    def last_keypoints(self) -> np.ndarray | None:
+        """(23, 2) px: the last warped frame's fitted model keypoints (None before one)."""
+        return self._prev_keypoints
+
+    @property
     def requested_version(self) -> int:
         """The version of the latest :meth:`set_edit`."""
         return self._requested.version
