@@ -13,7 +13,7 @@ from tests.helpers import simple_chair
 runner = CliRunner()
 
 COMMANDS = [["analyze"], ["corpus", "list"], ["corpus", "show"], ["render"], ["fixtures"], ["demo"], ["blend"], ["blender-addon"],
-            ["brush"], ["blend-matrix"], ["crowd"]]
+            ["brush"], ["blend-matrix"], ["crowd"], ["live"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))
