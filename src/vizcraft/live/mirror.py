@@ -118,6 +118,7 @@ class Detection:
     t: float
     started: float
     detect_ms: float
+    measuring: bool = False     # not looked at: the shape fit was running
 
 
 @dataclass
@@ -214,6 +215,12 @@ class LiveMirror:
         """The attributes after the current edit (empty without one)."""
         return dict(self._edit.after)
 
+    @property
+    def fitting(self) -> bool:
+        """Whether the shape fit is running (in the background)."""
+        t = self._fitting
+        return t is not None and t.is_alive()
+
     def wait_measured(self, timeout: float = 120.0) -> bool:
         """Wait for a shape fit in progress; whether the person is measured."""
         t = self._fitting
@@ -236,6 +243,9 @@ class LiveMirror:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise ValueError(f"live frame: expected (H, W, 3) uint8 RGB, got {frame.shape} {frame.dtype}")
         h, w = frame.shape[:2]
+        if self.fitting:
+            # the frames pass unwarped until the shape is fitted: leave the cores to the fit
+            return Detection(frame, None, t, t0, 0.0, measuring=True)
         res = self._mp.process(frame)
         return Detection(frame, self._observation(res, w, h), t, t0, 1e3 * (time.perf_counter() - t0))
 
@@ -245,6 +255,9 @@ class LiveMirror:
         timings = {"detect": detection.detect_ms}
         self._apply_requested_edit()
         edit = self._edit
+        if detection.measuring:
+            return self._frame(frame, "measuring", True, "Measuring you: stand still, whole body in view...",
+                               t0, t, timings)
         if obs is None:
             self._prev = None
             return self._frame(frame, "no person", False, "No person found: showing the camera unwarped.",
@@ -292,7 +305,7 @@ class LiveMirror:
 
     # -- measuring -------------------------------------------------------------------------
     def _collect(self, obs: PersonObservation, t: float) -> None:
-        if self._fitting is not None and self._fitting.is_alive():
+        if self.fitting:
             return
         if self._measure_from is None:
             self._measure_from = t
