@@ -26,7 +26,7 @@ import logging
 import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import mediapipe as mp
@@ -299,8 +299,8 @@ class LiveMirror:
         if mask is not None and not mask.any():
             mask = None
         if mask is not None:
-            ys, xs = np.nonzero(mask)
-            box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+            x0, y0, x1, y1 = _mask_box(mask)
+            box = (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
         return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe-video")
 
     # -- measuring -------------------------------------------------------------------------
@@ -385,7 +385,8 @@ class LiveMirror:
             # the camera first moved with the keypoints: a few iterations cannot follow a
             # person who moves a few pixels a frame, the box's shift is known at once
             rot, camera = self._prev[0], _camera_onto(self._prev[1], self._prev_keypoints, obs)
-        rot, camera, _ = fit_pose(obs, shape.fit.lam, rot, camera, self._pose_settings)
+        # keypoints only: the mask's distance maps would cost more than the pose stages
+        rot, camera, _ = fit_pose(replace(obs, mask=None), shape.fit.lam, rot, camera, self._pose_settings)
         self._prev = (rot, camera)
         return rot, camera
 
@@ -408,12 +409,12 @@ class LiveMirror:
             cv2.fillConvexPoly(mask, cv2.convexHull(src.astype(np.int32)), 1)
             mask = mask.astype(bool)
         pts = np.r_[src, dst]
-        ys, xs = np.nonzero(mask)
+        mx0, my0, mx1, my1 = _mask_box(mask)
         pad = int(np.ceil(DISTANCE_REACH * h_px)) + 4
-        x0 = max(0, int(min(xs.min(), pts[:, 0].min())) - pad)
-        y0 = max(0, int(min(ys.min(), pts[:, 1].min())) - pad)
-        x1 = min(w, int(max(xs.max(), pts[:, 0].max())) + pad + 1)
-        y1 = min(h, int(max(ys.max(), pts[:, 1].max())) + pad + 1)
+        x0 = max(0, int(min(mx0, pts[:, 0].min())) - pad)
+        y0 = max(0, int(min(my0, pts[:, 1].min())) - pad)
+        x1 = min(w, int(max(mx1, pts[:, 0].max())) + pad + 1)
+        y1 = min(h, int(max(my1, pts[:, 1].max())) + pad + 1)
         crop = mask[y0:y1, x0:x1]
         dist = outside_distance(crop, DISTANCE_REACH * h_px)
         anchors = background_anchors(crop, h_px, dist=dist)
@@ -424,6 +425,12 @@ class LiveMirror:
         out = frame.copy()
         out[y0:y1, x0:x1] = warped
         return out, maps, (x0, y0, x1, y1)
+
+
+def _mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1), end exclusive, of a non-empty (H, W) bool mask."""
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
 def _camera_onto(cam, keypoints_2d: np.ndarray, obs: PersonObservation):
