@@ -81,7 +81,9 @@ def test_live_page_reshapes_the_browser_camera(person, tmp_path):
             live.sliders["weight"].value = -15.0
             version = live.session.mirror.requested_version
             wait_until(lambda: stream.evaluate("window.vizcraftLive.editVersion") >= version, 30, "the new edit")
-            assert stream.evaluate("window.vizcraftLive.shown") - shown <= 3
+            versions = stream.evaluate("window.vizcraftLive.versions")
+            first = next(k for k in range(shown + 1, len(versions)) if versions[k] >= version)
+            assert first - shown <= 3, f"the edit showed on the {first - shown}th frame after the change"
             snap2 = stream.evaluate("window.vizcraftSnapshot()")
             assert np.abs(_png(snap2["output"]) - out).max(-1)[ring].mean() > 2   # the stream shows it
 
