@@ -40,8 +40,14 @@ from ..body.fit import BodyFit, FitSettings, fit_person, fit_pose
 from ..body.model import body_model
 from ..body.posing import FastPoser
 from ..body.shape_space import shape_space
-from ..reshape.photo import (DISTANCE_REACH, PersonControls, apply_warp, background_anchors, background_falloff,
-                             outside_distance)
+from ..reshape.photo import (
+    DISTANCE_REACH,
+    PersonControls,
+    apply_warp,
+    background_anchors,
+    background_falloff,
+    outside_distance,
+)
 
 __all__ = ["Detection", "FrameStats", "LiveFrame", "LiveMirror", "LiveSettings", "sole_ids"]
 
@@ -50,7 +56,7 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class LiveSettings:
-    """The fast path's knobs (defaults: 640x480 at >= 15 fps on two CPU cores)."""
+    """The fast path's knobs (benchmarks/live.py measures what they cost and give)."""
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
     # (keypoints only; the silhouette stage is left to the offline path)
