@@ -240,7 +240,7 @@ class LiveMirror:
         :meth:`reshape` of :meth:`detect`."""
         return self.reshape(self.detect(frame, t))
 
-    def detect(self, frame: np.ndarray, t: float | None = None) -> "Detection":
+    def detect(self, frame: np.ndarray, t: float | None = None) -> Detection:
         """The first half of :meth:`process` (mediapipe's pose in video mode): call it on
         the frames in order, from one thread; :meth:`reshape` may run on another, so a
         two-stage pipeline detects the next frame while this one is warped."""
@@ -255,7 +255,7 @@ class LiveMirror:
         res = self._mp.process(frame)
         return Detection(frame, self._observation(res, w, h), t, t0, 1e3 * (time.perf_counter() - t0))
 
-    def reshape(self, detection: "Detection") -> LiveFrame:
+    def reshape(self, detection: Detection) -> LiveFrame:
         """The second half of :meth:`process`: pose and warp of a :meth:`detect` ed frame."""
         frame, obs, t, t0 = detection.frame, detection.observation, detection.t, detection.started
         timings = {"detect": detection.detect_ms}
