@@ -11,11 +11,11 @@ import threading
 from pathlib import Path
 
 from ..body.attributes import DEFAULT
-from ..body.edit import suggested_locks
 from ..live.inputs import open_input
 from ..live.mirror import LiveSettings
 from ..live.stream import LiveSession, StreamServer
 from .reshape_page import slider_specs
+from .edit_sliders import EditSliders
 from .widgets import ResultLink
 
 log = logging.getLogger(__name__)
@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 STATUS_EVERY_S = 0.5
 
 
-class LivePage:
+class LivePage(EditSliders):
     """Builds its controls into the current GUI container of ``server`` (a tab).
 
     ``camera`` (an OpenCV camera index) or ``source`` (a video, played in real time): a
@@ -77,39 +77,7 @@ class LivePage:
         threading.Thread(target=self._status_loop, daemon=True, name="live-status").start()
 
     # -- the edit ----------------------------------------------------------------------------
-    def offsets(self) -> dict[str, float]:
-        return {a: float(s.value) for a, s in self.sliders.items() if abs(float(s.value)) > 1e-9}
-
-    def locked(self) -> list[str]:
-        return [a for a, c in self.locks.items() if c.value]
-
-    def _slider_moved(self, attr: str):
-        offsets = self.offsets()
-        # the suggested locks follow the edited attributes unless the user set them (as on
-        # the Reshape page)
-        wanted = set(suggested_locks(offsets)) - set(offsets)
-        for a in list(self._auto_locks - wanted):
-            self._auto_locks.discard(a)
-            self.locks[a].value = False
-        for a in wanted:
-            if not self.locks[a].value:
-                self._auto_locks.add(a)
-                self.locks[a].value = True
-        if attr in offsets and self.locks[attr].value:
-            self._auto_locks.discard(attr)
-            self.locks[attr].value = False      # an edited attribute cannot be locked
-        self.send_edit()
-
-    def _lock_toggled(self, attr: str):
-        self._auto_locks.discard(attr)
-        self.send_edit()
-
-    def _reset(self):
-        for s in self.sliders.values():
-            s.value = 0.0
-        for c in self.locks.values():
-            c.value = False
-        self._auto_locks.clear()
+    def _edit_changed(self) -> None:
         self.send_edit()
 
     def send_edit(self) -> int:

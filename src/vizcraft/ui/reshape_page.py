@@ -14,7 +14,7 @@ import numpy as np
 
 from ..body.attributes import DEFAULT, AttributeRegistry
 from ..body.detect import detect_person
-from ..body.edit import Body, edit_body, suggested_locks
+from ..body.edit import Body, edit_body
 from ..body.fit import fit_person
 from ..fileio import unused_path
 from ..reshape.photo import PreparedWarp
@@ -22,6 +22,7 @@ from ..reshape.track import track_video
 from ..reshape.track_file import Track
 from ..reshape.video import reshape_video
 from ..video import FrameSource
+from .edit_sliders import EditSliders
 from .widgets import ResultLink
 from .worker import LatestOnly
 
@@ -54,7 +55,7 @@ def letterbox(image: np.ndarray, aspect: float, fill: int = 40) -> np.ndarray:
     return cv2.copyMakeBorder(image, pad // 2, pad - pad // 2, 0, 0, cv2.BORDER_CONSTANT, value=(fill,) * 3)
 
 
-class ReshapePage:
+class ReshapePage(EditSliders):
     """Builds its controls into the current GUI container of ``server`` (a tab).
 
     Parameters
@@ -170,38 +171,7 @@ class ReshapePage:
         self.scene.claim("reshape")
         action()
 
-    def offsets(self) -> dict[str, float]:
-        return {a: float(s.value) for a, s in self.sliders.items() if abs(float(s.value)) > 1e-9}
-
-    def locked(self) -> list[str]:
-        return [a for a, c in self.locks.items() if c.value]
-
-    def _slider_moved(self, attr: str):
-        offsets = self.offsets()
-        # the suggested locks follow the edited attributes unless the user set them
-        wanted = set(suggested_locks(offsets)) - set(offsets)
-        for a in list(self._auto_locks - wanted):
-            self._auto_locks.discard(a)
-            self.locks[a].value = False
-        for a in wanted:
-            if not self.locks[a].value:
-                self._auto_locks.add(a)
-                self.locks[a].value = True
-        if attr in offsets and self.locks[attr].value:
-            self._auto_locks.discard(attr)
-            self.locks[attr].value = False      # an edited attribute cannot be locked
-        self.request_preview()
-
-    def _lock_toggled(self, attr: str):
-        self._auto_locks.discard(attr)
-        self.request_preview()
-
-    def _reset(self):
-        for s in self.sliders.values():
-            s.value = 0.0
-        for c in self.locks.values():
-            c.value = False
-        self._auto_locks.clear()
+    def _edit_changed(self) -> None:
         self.request_preview()
 
     def _frame_changed(self):
