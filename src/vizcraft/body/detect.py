@@ -6,6 +6,12 @@ at a time, so where OpenCV's HOG people detector finds several, the chosen one (
 an index into the people sorted by size, largest first, or an ``x,y,w,h`` box) is cropped
 out first and the others are reported in :attr:`PersonObservation.notices`.
 
+Mediapipe misses people that fill little of its input (below ~25 % of a frame's height:
+a walker 110 px tall in a 960x540 street scene). Every crop it is given is therefore
+upscaled until it is :data:`CROP_PX` tall, and when the whole frame shows nobody, it is
+searched in overlapping tiles of half its height (:func:`search_tiles`); a clip's tracker
+looks first around the box predicted from the frames before (``near``).
+
 Keypoints are always returned in Anny's 23-keypoint order (:data:`~vizcraft.body.model.KEYPOINTS`)
 with a confidence per keypoint (0: not seen).
 """
@@ -27,7 +33,7 @@ from .coco import COCO_JOINTS, in_keypoint_order
 from .model import KEYPOINTS
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "box_cover", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
+           "keypoints_from_coco", "load_mask", "box_cover", "search_tiles", "CROP_PX", "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -139,6 +145,87 @@ def _mediapipe(image: np.ndarray):
     return res
 
 
+# a crop is upscaled to this height (pixels) before mediapipe sees it: its pose detector
+# finds a person filling a 180 px crop of a 640x360 frame once it is 540 px tall, not as is
+CROP_PX = 512
+
+
+@dataclass
+class _Seen:
+    """Mediapipe's answer for a crop: its landmarks (normalised to the crop) and its person
+    mask at the crop's own resolution (float in [0, 1]), or None for either."""
+    pose_landmarks: object
+    segmentation_mask: np.ndarray | None
+
+
+def _mediapipe_crop(image: np.ndarray, crop) -> _Seen:
+    """Mediapipe on ``image[y0:y1, x0:x1]`` (``crop``), upscaled to :data:`CROP_PX` tall when
+    it is smaller and is not the whole image; the mask comes back at the crop's size."""
+    x0, y0, x1, y1 = crop
+    part = image[y0:y1, x0:x1]
+    h, w = image.shape[:2]
+    ch, cw = part.shape[:2]
+    up = CROP_PX / max(ch, 1)
+    if up <= 1.0 or (x0, y0, x1, y1) == (0, 0, w, h):
+        res = _mediapipe(part)
+        return _Seen(res.pose_landmarks, res.segmentation_mask)
+    big = cv2.resize(part, (max(1, int(round(cw * up))), CROP_PX), interpolation=cv2.INTER_CUBIC)
+    res = _mediapipe(big)
+    seg = None
+    if res.segmentation_mask is not None:
+        seg = cv2.resize(np.asarray(res.segmentation_mask, np.float32), (cw, ch), interpolation=cv2.INTER_AREA)
+    return _Seen(res.pose_landmarks, seg)
+
+
+# a tile of the whole-frame search is this share of the frame's height, square, and tiles
+# overlap by half, so a person up to about half a tile tall lies wholly inside one
+TILE_SHARE = 0.5
+# a tile's answer counts when this many of its landmarks are visible (over 0.5)
+TILE_MIN_SEEN = 8
+
+
+def search_tiles(image: np.ndarray) -> tuple[float, float, float, float] | None:
+    """The (x, y, w, h) box of the most clearly seen person in overlapping square tiles of
+    ``image`` (each :data:`TILE_SHARE` of its height, upscaled), or None: the search for
+    a person too small for mediapipe to see in the whole frame. Costs one mediapipe call a
+    tile (21 on a 16:9 frame, ~40 ms each)."""
+    h, w = image.shape[:2]
+    side = max(64, int(TILE_SHARE * min(h, w)))
+    step = side // 2
+    xs = sorted({*range(0, max(w - side, 0) + 1, step), max(w - side, 0)})
+    ys = sorted({*range(0, max(h - side, 0) + 1, step), max(h - side, 0)})
+    best, best_seen = None, 0.0
+    for ty in ys:
+        for tx in xs:
+            crop = (tx, ty, min(w, tx + side), min(h, ty + side))
+            res = _mediapipe_crop(image, crop)
+            if res.pose_landmarks is None:
+                continue
+            vis = np.array([lm.visibility for lm in res.pose_landmarks.landmark])
+            seen = vis > 0.5
+            if seen.sum() < TILE_MIN_SEEN:
+                continue
+            pts = np.array([(crop[0] + lm.x * (crop[2] - crop[0]), crop[1] + lm.y * (crop[3] - crop[1]))
+                            for lm in res.pose_landmarks.landmark])[seen]
+            if float(vis[seen].sum()) > best_seen:
+                lo, hi = pts.min(0), pts.max(0)
+                best_seen, best = float(vis[seen].sum()), (float(lo[0]), float(lo[1]),
+                                                            float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+    return best
+
+
+def _around(box, w: int, h: int, margin: float = 0.3) -> tuple[int, int, int, int]:
+    """A crop (x0, y0, x1, y1) round the (x, y, w, h) ``box`` of a person: ``margin`` of
+    their height above and below, and at least 0.9 of it across (a person seen side-on or
+    from behind is narrow; mediapipe needs their surroundings to place them)."""
+    x, y, bw, bh = box
+    cx, cy = x + bw / 2, y + bh / 2
+    half_w = max(bw * (0.5 + margin), 0.45 * bh)
+    half_h = bh * (0.5 + margin)
+    return (int(max(0, cx - half_w)), int(max(0, cy - half_h)),
+            int(min(w, np.ceil(cx + half_w))), int(min(h, np.ceil(cy + half_h))))
+
+
 def detect_person(image: np.ndarray, person=None, name: str = "image", near=None) -> PersonObservation:
     """Mask and keypoints of one person in ``image`` (H, W, 3) uint8 RGB.
 
@@ -164,17 +251,19 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
                                      f"{len(boxes)} people were found (indices 0..{max(len(boxes) - 1, 0)})")
             if boxes:
                 crop = _expand(boxes[person], w, h)
-        elif near is not None and boxes:
-            best = max(boxes, key=lambda b: _overlap(b, near))
-            if _overlap(best, near) == 0:      # the people seen are others: look where it was
-                crop = _expand(near, w, h)
+        elif near is not None:
+            best = max(boxes, key=lambda b: _overlap(b, near)) if boxes else None
+            if best is None or _overlap(best, near) == 0:
+                # nobody seen there (the person too small for the people detector) or the
+                # people seen are others: look where the person was, or is predicted to be
+                crop = _around(near, w, h)
             elif len(boxes) > 1:
                 crop = _expand(best, w, h)
         elif len(boxes) > 1:
             crop = _expand(boxes[0], w, h)
             several = boxes
     x0, y0, x1, y1 = crop
-    res = _mediapipe(image[y0:y1, x0:x1])
+    res = _mediapipe_crop(image, crop)
     for _ in range(CROP_GROWTHS):
         # a people box can hold part of the person only (a pedestrian detector's box round
         # the upper body): where their mask runs into the crop's edge, widen it that way
@@ -184,10 +273,21 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         gx, gy = (x1 - x0) // 2, (y1 - y0) // 2
         x0, x1 = max(0, x0 - gx * ("left" in cut)), min(w, x1 + gx * ("right" in cut))
         y0, y1 = max(0, y0 - gy * ("top" in cut)), min(h, y1 + gy * ("bottom" in cut))
-        res = _mediapipe(image[y0:y1, x0:x1])
+        res = _mediapipe_crop(image, (x0, y0, x1, y1))
     if res.pose_landmarks is None and (x0, y0, x1, y1) != (0, 0, w, h):
         x0, y0, x1, y1 = 0, 0, w, h
-        res = _mediapipe(image)
+        res = _mediapipe_crop(image, (x0, y0, x1, y1))
+    if res.pose_landmarks is None and near is not None and crop == (0, 0, w, h):
+        # the whole frame, tried first because a people box overlapped the person's, shows
+        # nobody: look where they were, or are predicted to be
+        x0, y0, x1, y1 = _around(near, w, h)
+        res = _mediapipe_crop(image, (x0, y0, x1, y1))
+    if res.pose_landmarks is None and person is None and near is None:
+        # nobody in the whole frame: someone too small for mediapipe to see there
+        found = search_tiles(image)
+        if found is not None:
+            x0, y0, x1, y1 = _around(found, w, h)
+            res = _mediapipe_crop(image, (x0, y0, x1, y1))
     if res.pose_landmarks is None:
         raise DetectionError(f"{name}: no person found (give a mask and keypoints, or a "
                              f"--person box around the person)")

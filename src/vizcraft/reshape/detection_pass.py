@@ -9,6 +9,14 @@ time. :class:`ClipDetections` holds its results; :func:`track_video
 is over, reads them back when it resumes the same job, and deletes the file when the track
 is complete (the track then holds all that reshaping needs).
 
+A person the detector misses in a frame is not given up: the pass looks for them first in
+an upscaled crop round the box predicted from the frames before (:class:`BoxPredictor`,
+constant velocity), then in the whole frame; where even that fails, their observation is
+carried over from the frame before along the KLT tracks (:func:`carry_observation`: the
+previous keypoints and mask moved by the tracks' similarity transform; the fitter then
+follows the features and the silhouette, as the thesis's tracker does). A frame left without
+a person gets a cause (:data:`CAUSES`): out of frame, occluded, a shot cut, or not found.
+
 The file is keyed by everything the pass read (:func:`detection_key`): the video file's
 identity (:attr:`~vizcraft.video.sources.FrameSource.key`: a file's path, size and modification time), the frames, the person wanted and the mask options. Any
 change, or a file of another version, means the pass runs again.
@@ -26,7 +34,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..body.detect import DetectionError, NobodyInBoxError, PersonObservation, observe_person
+from ..body.detect import (
+    DetectionError,
+    NobodyInBoxError,
+    PersonObservation,
+    observe_person,
+)
 from ..npzfile import NpzError, NpzKind
 from ..video.io import release_free_memory
 from ..video.sources import FrameSource, file_identity
@@ -36,10 +49,11 @@ from .notices import frame_reason
 from .track_file import mask_to_png, pack_blobs, unpack_blobs
 
 __all__ = ["ClipDetections", "DetectionPass", "detect_clip", "keep_detections", "detection_key", "detections_path",
-           "DETECTIONS", "DETECTIONS_VERSION"]
+           "DETECTIONS", "DETECTIONS_VERSION", "BoxPredictor", "carry_observation", "is_shot_cut", "CAUSES",
+           "MAX_CARRY"]
 
 log = logging.getLogger(__name__)
-DETECTIONS_VERSION = 1      # bump when the detection pass changes what it finds
+DETECTIONS_VERSION = 2      # bump when the detection pass changes what it finds
 DETECTIONS = NpzKind("detections", DETECTIONS_VERSION,
                      ("seen", "keypoints", "confidence", "boxes", "sizes", "joints_3d", "klt_offsets",
                       "klt_before", "klt_after", "mask_bytes", "mask_offsets"),
@@ -95,6 +109,7 @@ class ClipDetections:
     klt: list
     reasons: dict = field(default_factory=dict)
     notices: list = field(default_factory=list)
+    causes: dict = field(default_factory=dict)     # {frame number: one of CAUSES}, where nobody was found
 
     @classmethod
     def empty(cls, n: int) -> "ClipDetections":
@@ -117,6 +132,7 @@ class ClipDetections:
         counts = [len(a) for a, _ in self.klt]
         meta = {"key": key, "sources": sources,
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "notices": self.notices,
+                "causes": {str(k): v for k, v in self.causes.items()},
                 "has_joints_3d": [o is not None and o.joints_3d is not None for o in self.observations]}
         return DETECTIONS.write(path, meta, dict(
             seen=seen, keypoints=kp, confidence=conf, boxes=boxes,
@@ -155,7 +171,7 @@ class ClipDetections:
                                                       box, size, meta["sources"][k], [], j3))
             klt = [(before[offs[k]:offs[k + 1]], after[offs[k]:offs[k + 1]]) for k in range(len(offs) - 1)]
             return cls(observations, unpack_blobs(z), klt, {int(k): v for k, v in meta["reasons"].items()},
-                       [str(v) for v in meta["notices"]])
+                       [str(v) for v in meta["notices"]], {int(k): str(v) for k, v in meta["causes"].items()})
         except (NpzError, ValueError, KeyError, IndexError):
             return None
 
@@ -165,6 +181,173 @@ def _at_edge(box, width: int, height: int, margin: float = 0.02) -> bool:
     x, y, w, h = box
     mx, my = margin * width, margin * height
     return x <= mx or y <= my or x + w >= width - mx or y + h >= height - my
+
+
+# why a frame has no person: the causes the report names
+OUT_OF_FRAME, OCCLUDED, SHOT_CUT, NOT_FOUND = "out of frame", "occluded", "shot cut", "not found"
+CAUSES = (OUT_OF_FRAME, OCCLUDED, SHOT_CUT, NOT_FOUND)
+# an observation is carried along the feature tracks for at most this many frames in a row
+# (its keypoints drift with every frame carried; the fitter's features hold the pose)
+MAX_CARRY = 12
+# ... from at least this many tracked points consistent with one similarity transform
+CARRY_MIN_POINTS = 6
+# the carried keypoints' confidence is the last detection's times this: the fit leans on
+# the features and the silhouette, which follow the person, more than on keypoints moved
+# rigidly (a limb swings on its own)
+CARRY_CONFIDENCE = 0.5
+# a box this much outside the frame (share of its area) is of a person who left it
+OUTSIDE_SHARE = 0.5
+
+
+class BoxPredictor:
+    """Where the person's (x, y, w, h) box is expected in a frame, from the boxes of the
+    frames before: its centre moves at the velocity of the last two boxes (constant
+    velocity), its size is the last box's. A detection far smaller or larger than predicted
+    (a mask of half the person, beside a post) moves the prediction's centre only.
+
+    >>> p = BoxPredictor()
+    >>> p.update(0, (10, 0, 20, 40)); p.update(1, (14, 0, 20, 40))
+    >>> p.predict(3)
+    (22.0, 0.0, 20.0, 40.0)
+    """
+
+    SIZE_JUMP = 1.4         # a box this many times larger or smaller than predicted keeps the predicted size
+
+    def __init__(self):
+        self.history: list[tuple[int, np.ndarray]] = []    # (frame position, (cx, cy, w, h))
+
+    def reset(self) -> None:
+        """Forget the boxes (after a shot cut)."""
+        self.history.clear()
+
+    def predict(self, k: int):
+        """The box expected at frame position ``k``, or None before any box."""
+        if not self.history:
+            return None
+        k1, b1 = self.history[-1]
+        c = b1.copy()
+        if len(self.history) > 1:
+            k0, b0 = self.history[-2]
+            c[:2] += (b1[:2] - b0[:2]) / max(k1 - k0, 1) * (k - k1)
+        return (float(c[0] - c[2] / 2), float(c[1] - c[3] / 2), float(c[2]), float(c[3]))
+
+    def velocity(self):
+        """The box centre's motion (2,) px a frame from the last two boxes, or None."""
+        if len(self.history) < 2:
+            return None
+        (k0, b0), (k1, b1) = self.history
+        return (b1[:2] - b0[:2]) / max(k1 - k0, 1)
+
+    def update(self, k: int, box) -> None:
+        """Record the person's box at frame position ``k``."""
+        x, y, w, h = (float(v) for v in box)
+        c = np.array([x + w / 2, y + h / 2, w, h])
+        if self.history:
+            size = self.history[-1][1][2:]
+            ratio = max(h / max(size[1], 1e-6), size[1] / max(h, 1e-6))
+            if ratio > self.SIZE_JUMP:      # part of the person: where they were expected
+                px, py, pw, ph = self.predict(k)
+                c = np.array([px + pw / 2, py + ph / 2, pw, ph])
+        self.history = (self.history + [(k, c)])[-2:]
+
+
+def _inside_share(box, width: int, height: int) -> float:
+    """The share of an (x, y, w, h) box's area inside a ``width`` x ``height`` frame."""
+    x, y, w, h = box
+    ix = max(0.0, min(x + w, width) - max(x, 0.0))
+    iy = max(0.0, min(y + h, height) - max(y, 0.0))
+    return ix * iy / max(w * h, 1e-9)
+
+
+def is_shot_cut(grey_prev: np.ndarray, grey: np.ndarray) -> bool:
+    """Whether two consecutive (H, W) uint8 frames belong to different shots: their grey
+    histograms disagree (correlation below 0.5) and, shrunk to 64 px wide, they differ by
+    more than 30 grey levels a pixel on average. A person walking, a camera panning or the
+    light changing moves neither figure that far.
+
+    >>> a = np.tile(np.arange(64, dtype=np.uint8) * 4, (36, 1))
+    >>> bool(is_shot_cut(a, a)), bool(is_shot_cut(a, 255 - a[:, ::-1] // 4))
+    (False, True)
+    """
+    hist = [cv2.calcHist([g], [0], None, [32], [0, 256]) for g in (grey_prev, grey)]
+    corr = cv2.compareHist(hist[0], hist[1], cv2.HISTCMP_CORREL)
+    h, w = grey.shape
+    size = (64, max(1, int(round(64 * h / w))))
+    small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA).astype(np.float32) for g in (grey_prev, grey)]
+    return bool(corr < 0.5 and float(np.abs(small[0] - small[1]).mean()) > 30.0)
+
+
+# a carried mask must find the person's own grey levels (within 20) under this share of it
+CARRY_MATCH = 0.3
+
+
+def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np.ndarray,
+                      name: str, velocity=None, greys=None) -> PersonObservation | None:
+    """``prev`` (an observation with its (H, W) mask) moved to this frame along the KLT
+    tracks ``pts_prev`` -> ``pts_cur`` (each (P, 2) pixels): the similarity transform (shift,
+    rotation, uniform scale) most of them agree on (RANSAC, 2 px) moves its keypoints, mask
+    and box; confidences are :data:`CARRY_CONFIDENCE` of the detection's.
+
+    ``velocity``: the person's predicted motion (2,) px a frame (:class:`BoxPredictor`), or
+    None. With it, points that stand still while the person moves are dropped (they lie on
+    something in front of them: a post's edges inside their mask), and where fewer than
+    :data:`CARRY_MIN_POINTS` points remain, the observation moves by ``velocity`` alone (a
+    person hidden for a few frames keeps walking). ``greys``: (the frame before, this frame)
+    as (H, W) uint8: the person must still be there, where the moved mask lies over this
+    frame's pixels matching theirs (:data:`CARRY_MATCH`), not a scene they left. None where
+    none of this holds, or where nothing of the moved mask stays in the frame."""
+    if prev is None or prev.mask is None:
+        return None
+    pts_prev, pts_cur = np.asarray(pts_prev, float).reshape(-1, 2), np.asarray(pts_cur, float).reshape(-1, 2)
+    if velocity is not None and np.linalg.norm(velocity) > 1.0:
+        moved = np.linalg.norm(pts_cur - pts_prev, axis=1)
+        keep = moved > 0.3 * float(np.linalg.norm(velocity))
+        pts_prev, pts_cur = pts_prev[keep], pts_cur[keep]
+    m = None
+    if len(pts_prev) >= CARRY_MIN_POINTS:
+        m, inliers = cv2.estimateAffinePartial2D(pts_prev.astype(np.float32), pts_cur.astype(np.float32),
+                                                 method=cv2.RANSAC, ransacReprojThreshold=2.0)
+        if m is not None and int(inliers.sum()) < CARRY_MIN_POINTS:
+            m = None
+    how = "along the feature tracks"
+    if m is None:
+        if velocity is None:
+            return None
+        m = np.array([[1.0, 0.0, velocity[0]], [0.0, 1.0, velocity[1]]])
+        how = "at its predicted velocity (too few feature tracks on it)"
+    h, w = prev.mask.shape
+    mask = cv2.warpAffine(prev.mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST) > 0
+    if not mask.any():
+        return None
+    if greys is not None:
+        moved = cv2.warpAffine(greys[0], m, (w, h), flags=cv2.INTER_LINEAR)
+        same = np.abs(moved[mask].astype(np.int16) - greys[1][mask].astype(np.int16)) < 20
+        if same.mean() < CARRY_MATCH:
+            return None
+    kp = prev.keypoints @ m[:, :2].T + m[:, 2]
+    inside = (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
+    conf = np.where(inside, prev.confidence * CARRY_CONFIDENCE, 0.0)
+    ys, xs = np.nonzero(mask)
+    box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+    return PersonObservation(kp, conf, mask, box, prev.image_size, "carried",
+                             [f"{name}: the person is carried over from the frame before {how}"],
+                             prev.joints_3d)
+
+
+def _cause(near_box, predicted, cut: bool, width: int, height: int, lost_points: bool) -> tuple[str, str]:
+    """Why nobody is in a frame: ``(one of CAUSES, the words for the report)``.
+    ``near_box``: the person's box in the last frame they were in (None: none yet);
+    ``predicted``: their box predicted here; ``lost_points``: the feature tracks on them
+    died (something covered them)."""
+    if cut:
+        return SHOT_CUT, "a shot cut: this frame shows another scene than the one before"
+    if predicted is not None and _inside_share(predicted, width, height) < OUTSIDE_SHARE:
+        return OUT_OF_FRAME, "out of frame: the person's predicted place lies outside it"
+    if near_box is not None and _at_edge(near_box, width, height):
+        return OUT_OF_FRAME, "the person was at the edge of the frame before: they may have left it"
+    if predicted is not None and lost_points:
+        return OCCLUDED, "occluded: the features tracked on the person were lost where they stood"
+    return NOT_FOUND, "not found"
 
 
 def _observe(frame, idx, mask_files, keypoints, person, source_name, near=None):
@@ -195,32 +378,64 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
     ``stop`` is set."""
     n = len(frames_idx)
     dets = into if into is not None else ClipDetections.empty(n)
-    near = None             # the person's box in the frame before (the detector follows it)
+    width, height = source.info.width, source.info.height
+    boxes = BoxPredictor()  # where the person is expected (the detector looks there first)
+    last = None             # the last observation of the person (with its mask), found or carried
+    carried = 0             # frames carried in a row
+    hidden = False          # the person's features were lost inside the frame: occluded until seen again
     before = None           # (grey image, person mask) of the frame before
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
         if stop is not None and stop.is_set():
             break
         idx = int(frames_idx[k])
+        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        cut = k > 0 and is_shot_cut(before[0], grey)
+        if cut:         # another scene: nothing of the frame before carries over
+            boxes.reset()
+            last, before = None, None
+        if before is not None:
+            dets.klt[k] = klt_step(before[0], grey, before[1])
+        predicted = boxes.predict(k)
         try:
-            obs = _observe(frame, idx, mask_files, keypoints, person, source.name, near)
-            near = obs.box
+            obs = _observe(frame, idx, mask_files, keypoints, person, source.name, predicted)
             if detector_masks:
                 obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
+            carried, hidden = 0, False
         except DetectionError as e:
             if k == 0 and isinstance(e, NobodyInBoxError):
                 # the box was meant for this frame: every later frame would fail the same way
                 raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
                                        "draw it round them there, or start --frames where they are seen)") from e
             obs = None
-            reason = str(e)
-            if near is not None and _at_edge(near, source.info.width, source.info.height):
-                reason += " - the person was at the edge of the frame before: they may have left it"
-            near = None
-            dets.reasons[idx] = frame_reason(idx, reason)
-        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
-        if k:
-            dets.klt[k] = klt_step(before[0], grey, before[1])
-        before = (grey, obs.mask if obs is not None else None)
+            pts_prev, pts_cur = dets.klt[k]
+            if mask_files is None and last is not None and carried < MAX_CARRY and \
+                    _inside_share(last.box, width, height) >= OUTSIDE_SHARE:
+                obs = carry_observation(last, pts_prev, pts_cur, f"{source.name} frame {idx}", boxes.velocity(),
+                                        (before[0], grey))
+                if obs is not None and _inside_share(obs.box, width, height) < OUTSIDE_SHARE:
+                    obs = None          # carried out of the frame: the person left it
+            if obs is not None:
+                carried += 1
+            else:
+                lost = hidden or (last is not None and len(pts_prev) < CARRY_MIN_POINTS)
+                cause, words = _cause(None if last is None else last.box, predicted, cut, width, height, lost)
+                dets.reasons[idx] = frame_reason(idx, f"{e} - {words}")
+                dets.causes[idx] = cause
+                hidden = cause == OCCLUDED
+                if cause in (OUT_OF_FRAME, SHOT_CUT) or carried >= MAX_CARRY:
+                    boxes.reset()       # look for them afresh
+                last, carried = None, 0
+        if obs is not None:
+            shape = obs
+            if obs.mask is None and last is not None:
+                # a detection without a mask (it left out limbs the keypoints show): the
+                # last mask, moved along the tracks, keeps the features and any later carry
+                moved = carry_observation(last, *dets.klt[k], "", boxes.velocity())
+                shape = replace(obs, mask=None if moved is None else moved.mask)
+            boxes.update(k, obs.box if obs.mask is not None or shape.mask is None else
+                         carry_observation(shape, np.zeros((0, 2)), np.zeros((0, 2)), "", (0.0, 0.0)).box)
+            last = shape
+        before = (grey, last.mask if obs is not None else None)
         if obs is not None:
             dets.masks[k] = mask_to_png(obs.mask)
             dets.observations[k] = replace(obs, mask=None)

@@ -211,6 +211,9 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         if detection is not None:
             detection.cancel()      # an error or interruption: the pass stops too
     track.reasons.update(dets.reasons)      # frames without a person are never fitted
+    track.causes = {f: c for f, c in dets.causes.items() if f in track.reasons}
+    track.carried = [int(frames_idx[k]) for k in range(track.done)
+                     if track.ok[k] and dets.observations[k] is not None and dets.observations[k].source == "carried"]
     track.notes = summarize_notices(dets.notices)
     if output is not None:
         track.save(output)

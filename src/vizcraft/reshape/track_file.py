@@ -103,6 +103,8 @@ class Track:
     attached: dict = field(default_factory=dict)   # {constraint track: model vertex it moves}
     notes: list = field(default_factory=list)
     polished: list = field(default_factory=list)   # frames whose pose the silhouette polished
+    causes: dict = field(default_factory=dict)     # {frame: why nobody is in it}: detection_pass.CAUSES
+    carried: list = field(default_factory=list)    # frames fitted to the observation carried from the one before
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -142,6 +144,7 @@ class Track:
                 "reasons": {str(k): v for k, v in self.reasons.items()}, "done": self.done,
                 "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
                 "attached": self.attached, "notes": self.notes, "polished": self.polished,
+                "causes": {str(k): v for k, v in self.causes.items()}, "carried": self.carried,
                 "shape_space": shape_space().key}
         return TRACK.write(path, meta, dict(frames=self.frames, ok=self.ok, lam=self.lam, rotvecs=self.rotvecs,
                                             scale=self.scale, offset=self.offset, height_px=self.height_px,
@@ -169,7 +172,9 @@ class Track:
                        [int(k) for k in meta.get("recovered", [])],
                        {str(k): int(v) for k, v in meta.get("attached", {}).items()},
                        [str(n) for n in meta.get("notes", [])],
-                       [int(k) for k in meta.get("polished", [])])
+                       [int(k) for k in meta.get("polished", [])],
+                       {int(k): str(v) for k, v in meta.get("causes", {}).items()},
+                       [int(k) for k in meta.get("carried", [])])
         except TrackError:
             raise
         except (NpzError, KeyError, TypeError, ValueError) as e:

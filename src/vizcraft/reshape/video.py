@@ -51,7 +51,9 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
                 progress=progress)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
-              "passed_through": [{"frame": f, "reason": r} for f, r in sorted(passed.items())],
+              "passed_through": [{"frame": f, "reason": r, "cause": track.causes.get(f, "not found")}
+                                 for f, r in sorted(passed.items())],
+              "carried": list(track.carried),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
               "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict()}

@@ -1,0 +1,96 @@
+"""Reshaping real footage's hard cases on clips the project renders: a small, distant person
+seen from behind, walking away and passing behind a post, is never passed through; a frame
+without them says why."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import cv2
+import numpy as np
+import pytest
+
+from vizcraft.body.detect import detect_person
+from vizcraft.reshape.detection_pass import (
+    CAUSES,
+    BoxPredictor,
+    carry_observation,
+    detect_clip,
+)
+from vizcraft.reshape.track import track_video
+from vizcraft.reshape.video import reshape_video
+from vizcraft.synthetic.humans import make_distant_walker_clip, room_background
+from vizcraft.video import FrameSource, write_video
+from vizcraft.video.io import VideoInfo
+
+N, W, H, PERSON_PX = 15, 640, 360, 90
+POST = (0.47, 0.5)       # the post the walker passes behind: frames ~4-7 hide most of them
+
+
+@pytest.fixture(scope="module")
+def walker(tmp_path_factory):
+    """The walker clip (90 px tall in 640x360: mediapipe sees nobody in the whole frame)."""
+    clip = make_distant_walker_clip(N, W, H, PERSON_PX, occluder=POST)
+    path = tmp_path_factory.mktemp("walker") / "walker.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), W, H, N, False, "video"))
+    return clip, path
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def test_a_small_walker_behind_a_post_is_tracked_and_reshaped_in_every_frame(walker, tmp_path):
+    clip, path = walker
+    track = track_video(FrameSource(path), shape_frames=4)
+    assert track.ok.all(), track.reasons
+    assert track.carried, "the frames behind the post are carried along the features"
+    behind = [k for k in range(N) if clip.masks[k].sum() < 0.6 * clip.masks[0].sum()]
+    assert behind, "the post hides most of the walker in some frames"
+    # the fit stays on the walker: its silhouette covers what is seen of them, in every frame
+    for k in range(N):
+        sil = track.fit(k).silhouette()
+        seen = clip.masks[k]
+        assert (sil & seen).sum() / seen.sum() > 0.6, k
+        if k not in behind:
+            assert _iou(sil, seen) > 0.6, k
+    report = reshape_video(FrameSource(path), track, {"weight": 15.0}, tmp_path / "out.mp4")
+    assert report["passed_through"] == []
+    assert report["carried"] == track.carried
+
+
+def test_a_frame_without_the_person_names_its_cause(walker, tmp_path):
+    """A shot cut to a scene without the walker is a shot cut; the frames after it, where
+    nobody was ever seen, are not found; the walker's own frames are all found or carried."""
+    clip, _ = walker
+    other = room_background(W, H, 3)[::-1].copy()        # another place, upside down
+    frames = list(clip.frames[:5]) + [255 - other] * 3
+    path = tmp_path / "cut.mp4"
+    write_video(path, frames, VideoInfo(path, Fraction(12), W, H, len(frames), False, "video"))
+    dets = detect_clip(FrameSource(path), list(range(len(frames))))
+    assert all(o is not None for o in dets.observations[:5])
+    assert dets.causes[5] == "shot cut" and "shot cut" in dets.reasons[5]
+    assert dets.causes[6] == dets.causes[7] == "not found"
+    assert set(dets.causes.values()) <= set(CAUSES)
+
+
+def test_a_person_who_vanishes_is_not_carried():
+    """The carry finds the person's own pixels under the moved mask: an empty room is not
+    them, however well its features track."""
+    clip = make_distant_walker_clip(2, W, H, PERSON_PX)
+    obs = detect_person(clip.frames[0])
+    grey0 = cv2.cvtColor(clip.frames[0], cv2.COLOR_RGB2GRAY)
+    empty = cv2.cvtColor(room_background(W, H, 0), cv2.COLOR_RGB2GRAY)
+    walk = cv2.cvtColor(clip.frames[1], cv2.COLOR_RGB2GRAY)
+    v = (float(np.ptp(clip.keypoints_2d[:, :, 0].mean(1))), 0.0)
+    assert carry_observation(obs, np.zeros((0, 2)), np.zeros((0, 2)), "x", v, (grey0, walk)) is not None
+    assert carry_observation(obs, np.zeros((0, 2)), np.zeros((0, 2)), "x", v, (grey0, empty)) is None
+
+
+def test_the_box_prediction_keeps_a_partial_detection_from_shrinking_it():
+    p = BoxPredictor()
+    p.update(0, (100, 50, 40, 90))
+    p.update(1, (108, 50, 40, 90))
+    p.update(2, (120, 95, 20, 45))          # half the person, beside a post
+    x, y, w, h = p.predict(3)
+    assert (w, h) == (40, 90) and x == pytest.approx(124) and y == pytest.approx(50)
