@@ -14,7 +14,13 @@ from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..body import attributes
@@ -297,8 +303,8 @@ def reshape(
     import cv2
 
     from ..body.detect import DetectionError, observe_person, parse_person
-    from ..video import is_frame_source
     from ..fileio import atomic_write_bytes
+    from ..video import is_frame_source
     from .photo import reshape_photo, write_debug
     from .warp import KINDS
 
@@ -357,9 +363,8 @@ def reshape(
 
 def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool,
                          mask_options: dict | None = None):
-    from .track import track_video
-
     from ..body.detect import DetectionError
+    from .track import track_video
 
     with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=quiet) as bar:
@@ -385,7 +390,11 @@ def _open_video(path: Path):
 def _load_constraints(path: Path | None, mv=None):
     """The constraints file at ``path`` (None: none); per camera when ``mv`` (a multi-view
     input) is given."""
-    from .constraints import ConstraintError, load_constraints, load_multiview_constraints
+    from .constraints import (
+        ConstraintError,
+        load_constraints,
+        load_multiview_constraints,
+    )
 
     if path is None:
         return None

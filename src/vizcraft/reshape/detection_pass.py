@@ -201,17 +201,19 @@ OUTSIDE_SHARE = 0.5
 
 class BoxPredictor:
     """Where the person's (x, y, w, h) box is expected in a frame, from the boxes of the
-    frames before: its centre moves at the velocity of the last two boxes (constant
-    velocity), its size is the last box's. A detection far smaller or larger than predicted
-    (a mask of half the person, beside a post) moves the prediction's centre only.
+    frames before: its centre moves at constant velocity (the least-squares line through
+    the last :attr:`KEEP` centres: one box of half the person, beside a post, barely bends
+    it), its size is the last box's. A box far smaller or larger than predicted (a mask of
+    half the person) is taken as the predicted one.
 
     >>> p = BoxPredictor()
     >>> p.update(0, (10, 0, 20, 40)); p.update(1, (14, 0, 20, 40))
-    >>> p.predict(3)
-    (22.0, 0.0, 20.0, 40.0)
+    >>> [round(v, 6) + 0.0 for v in p.predict(3)]
+    [22.0, 0.0, 20.0, 40.0]
     """
 
     SIZE_JUMP = 1.4         # a box this many times larger or smaller than predicted keeps the predicted size
+    KEEP = 4                # boxes the velocity is fitted to
 
     def __init__(self):
         self.history: list[tuple[int, np.ndarray]] = []    # (frame position, (cx, cy, w, h))
@@ -226,17 +228,25 @@ class BoxPredictor:
             return None
         k1, b1 = self.history[-1]
         c = b1.copy()
-        if len(self.history) > 1:
-            k0, b0 = self.history[-2]
-            c[:2] += (b1[:2] - b0[:2]) / max(k1 - k0, 1) * (k - k1)
+        v = self.velocity()
+        if v is not None:
+            c[:2] = self._line_end() + v * (k - k1)
         return (float(c[0] - c[2] / 2), float(c[1] - c[3] / 2), float(c[2]), float(c[3]))
 
     def velocity(self):
         """The box centre's motion (2,) px a frame from the last two boxes, or None."""
         if len(self.history) < 2:
             return None
-        (k0, b0), (k1, b1) = self.history
-        return (b1[:2] - b0[:2]) / max(k1 - k0, 1)
+        ks = np.array([k for k, _ in self.history], float)
+        xy = np.array([b[:2] for _, b in self.history])
+        return np.polyfit(ks, xy, 1)[0]
+
+    def _line_end(self) -> np.ndarray:
+        """The fitted line's centre (2,) at the last box's frame."""
+        ks = np.array([k for k, _ in self.history], float)
+        xy = np.array([b[:2] for _, b in self.history])
+        slope, intercept = np.polyfit(ks, xy, 1)
+        return slope * ks[-1] + intercept
 
     def update(self, k: int, box) -> None:
         """Record the person's box at frame position ``k``."""
@@ -248,7 +258,13 @@ class BoxPredictor:
             if ratio > self.SIZE_JUMP:      # part of the person: where they were expected
                 px, py, pw, ph = self.predict(k)
                 c = np.array([px + pw / 2, py + ph / 2, pw, ph])
-        self.history = (self.history + [(k, c)])[-2:]
+        self.history = (self.history + [(k, c)])[-self.KEEP:]
+
+
+def _keypoint_height(obs: PersonObservation) -> float:
+    """The vertical extent (px) of ``obs``'s keypoints seen with confidence over 0.3."""
+    seen = obs.confidence > 0.3
+    return float(np.ptp(obs.keypoints[seen, 1])) if seen.sum() > 1 else 0.0
 
 
 def _inside_share(box, width: int, height: int) -> float:
@@ -265,8 +281,10 @@ def is_shot_cut(grey_prev: np.ndarray, grey: np.ndarray) -> bool:
     more than 30 grey levels a pixel on average. A person walking, a camera panning or the
     light changing moves neither figure that far.
 
-    >>> a = np.tile(np.arange(64, dtype=np.uint8) * 4, (36, 1))
-    >>> bool(is_shot_cut(a, a)), bool(is_shot_cut(a, 255 - a[:, ::-1] // 4))
+    >>> rng = np.random.default_rng(0)
+    >>> dark = rng.integers(0, 100, (36, 64), dtype=np.uint8)
+    >>> bright = rng.integers(150, 256, (36, 64), dtype=np.uint8)
+    >>> is_shot_cut(dark, dark), is_shot_cut(dark, bright)
     (False, True)
     """
     hist = [cv2.calcHist([g], [0], None, [32], [0, 256]) for g in (grey_prev, grey)]
@@ -400,6 +418,12 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
             obs = _observe(frame, idx, mask_files, keypoints, person, source.name, predicted)
             if detector_masks:
                 obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
+            if predicted is not None and last is not None and keypoints is None and mask_files is None and \
+                    _keypoint_height(obs) * BoxPredictor.SIZE_JUMP < predicted[3]:
+                # mediapipe's pose of the half of a person it sees (beside a post) is a
+                # huddle of keypoints: carried, the person keeps their whole body
+                raise DetectionError(f"{source.name} frame {idx}: only part of the person is seen "
+                                     f"(keypoints {_keypoint_height(obs):.0f} px tall, {predicted[3]:.0f} expected)")
             carried, hidden = 0, False
         except DetectionError as e:
             if k == 0 and isinstance(e, NobodyInBoxError):
@@ -435,6 +459,12 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
             boxes.update(k, obs.box if obs.mask is not None or shape.mask is None else
                          carry_observation(shape, np.zeros((0, 2)), np.zeros((0, 2)), "", (0.0, 0.0)).box)
             last = shape
+            if obs.mask is None and shape.mask is not None and mask_files is None:
+                # ... and the fit's silhouette: without one, a detection of half the person
+                # (beside a post) would pull the body into the half it saw
+                obs.mask = shape.mask
+                obs.notices.append(f"{source.name} frame {idx}: the person mask is the frame before's, "
+                                   "moved along the feature tracks")
         before = (grey, last.mask if obs is not None else None)
         if obs is not None:
             dets.masks[k] = mask_to_png(obs.mask)

@@ -42,7 +42,12 @@ from ..body.detect import (
 )
 from ..body.detector_keypoints import detector_regressor
 from ..body.fit import BodyFit, FitSettings, fit_vertex_ids
-from ..body.fit_multiview import MultiViewFit, fit_multiview, keypoint_regressor, triangulate
+from ..body.fit_multiview import (
+    MultiViewFit,
+    fit_multiview,
+    keypoint_regressor,
+    triangulate,
+)
 from ..body.model import body_model
 from ..body.shape_space import shape_space
 from ..geometry.camera import PinholeCamera, epipolar_distance, load_cameras
@@ -53,9 +58,22 @@ from .features import attach_features, klt_step
 from .global_search import refine_bad_chains
 from .masks import MASK_METHODS, clip_background, grabcut_refine, source_mask
 from .notices import frame_reason, summarize_notices
-from .schedules import RECOVER_KEYPOINT_ENERGY, RecoveryGate, energy_without_features, tracking_schedules
+from .schedules import (
+    RECOVER_KEYPOINT_ENERGY,
+    RecoveryGate,
+    energy_without_features,
+    tracking_schedules,
+)
 from .track import Checkpoints
-from .track_file import MULTIVIEW_TRACK, TRACK, check_replaceable, mask_from_png, mask_to_png, pack_blobs, unpack_blobs
+from .track_file import (
+    MULTIVIEW_TRACK,
+    TRACK,
+    check_replaceable,
+    mask_from_png,
+    mask_to_png,
+    pack_blobs,
+    unpack_blobs,
+)
 from .video import report_path, reshape_video
 
 __all__ = ["MultiViewInput", "MultiViewTrack", "open_multiview", "track_multiview", "reshape_multiview",

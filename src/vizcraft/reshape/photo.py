@@ -25,8 +25,8 @@ from ..body.model import body_model
 from ..fileio import atomic_write_bytes
 from ..render.human import vertex_normals
 from ..render.sheet import save_png
-from .controls import contour_vertices, control_vertices
 from . import line_warp as _line_warp
+from .controls import contour_vertices, control_vertices
 from .warp import KINDS, backward_map
 
 __all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",

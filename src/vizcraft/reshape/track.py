@@ -40,10 +40,25 @@ from pathlib import Path
 import numpy as np
 
 from ..body.detect import DetectionError
-from ..body.fit import BodyFit, FitSettings, fit_person, fit_vertex_ids, refit_poses, single_thread
+from ..body.fit import (
+    BodyFit,
+    FitSettings,
+    fit_person,
+    fit_vertex_ids,
+    refit_poses,
+    single_thread,
+)
 from ..body.shape_space import shape_space
 from ..video.sources import FrameSource
-from .detection_pass import ClipDetections, DetectionPass, detect_clip, detection_key, detections_path, keep_detections
+from .detection_pass import (
+    CARRY_CONFIDENCE,
+    ClipDetections,
+    DetectionPass,
+    detect_clip,
+    detection_key,
+    detections_path,
+    keep_detections,
+)
 from .features import attach_features
 from .global_search import refine_bad_chains
 from .masks import MASK_METHODS, clip_background, grabcut_refine
@@ -59,7 +74,13 @@ from .schedules import (
     silhouette_miss,
     tracking_schedules,
 )
-from .track_file import Track, check_replaceable, fit_from_state, mask_from_png, mask_to_png
+from .track_file import (
+    Track,
+    check_replaceable,
+    fit_from_state,
+    mask_from_png,
+    mask_to_png,
+)
 
 __all__ = ["track_video", "refit_with_clip_shape", "Checkpoints", "REFIT_THREADS", "REFIT_BATCH_BYTES"]
 
@@ -222,6 +243,21 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     return track
 
 
+def _carried_from_fit(obs, prev: BodyFit, prev_mask):
+    """A carried observation (:func:`~vizcraft.reshape.detection_pass.carry_observation`)
+    whose keypoints are the previous frame's fitted ones, moved as its mask moved (the shift
+    of the mask's centroid from ``prev_mask``'s), rather than the last detection's moved
+    rigidly: where the last detection saw half the person, the fit knows the whole body.
+    The confidences stay the carried ones. Its mask is left out of the fit: a carried mask
+    is what was seen of the person in a frame before, and where something hides part of
+    them it is that part only, which the silhouette term would squeeze the body into."""
+    if obs.mask is None or prev_mask is None or not obs.mask.any() or not prev_mask.any():
+        return obs
+    shift = np.argwhere(obs.mask)[:, ::-1].mean(0) - np.argwhere(prev_mask)[:, ::-1].mean(0)
+    conf = np.where(obs.confidence > 0, obs.confidence, CARRY_CONFIDENCE * 0.5)
+    return replace(obs, keypoints=np.asarray(prev.keypoints_2d, float) + shift, confidence=conf, mask=None)
+
+
 def _fit_clip(track: Track, dets: ClipDetections, detection: DetectionPass | None, source: FrameSource,
               frames_idx: np.ndarray, output, shape_frames: int, sched: TrackingSchedules, constraints,
               search_threshold, recover_threshold, polish_threshold, grabcut: bool, save_every: int,
@@ -273,6 +309,8 @@ def _fit_clip(track: Track, dets: ClipDetections, detection: DetectionPass | Non
         idx = int(frames_idx[k])
         if obs is not None:
             obs = replace(obs, mask=mask_from_png(masks_png[k]))
+            if obs.source == "carried" and prev is not None and k and track.ok[k - 1]:
+                obs = _carried_from_fit(obs, prev, mask_from_png(masks_png[k - 1]))
         if obs is not None and grabcut and obs.mask is not None:
             rough = prev.silhouette() | obs.mask if prev is not None else obs.mask
             obs.mask = grabcut_refine(frame, rough)
