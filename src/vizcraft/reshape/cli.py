@@ -297,6 +297,7 @@ def reshape(
     background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
+    crf: int = typer.Option(18, "--crf", min=0, max=51, help="Videos: H.264 constant rate factor of the output, 0 (lossless) to 51; 18, the default, is visually lossless (each 6 more halves the size)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -317,7 +318,8 @@ def reshape(
     if is_frame_source(input):      # a video file or an image folder (video.sources' table)
         # the line warp's fill is not yet steady from frame to frame (issue #26): clips keep MLS
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
-                              kind or "affine", anchors, track, frames, as_json, constraints, options, background)
+                              kind or "affine", anchors, track, frames, as_json, constraints, options, background,
+                              crf)
     kind = kind or "lines"
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
@@ -423,7 +425,8 @@ def _photo_mask(image, mask, options: dict, background: Path | None, input: Path
 
 
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                   anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
+                   anchors, track_path, frames, as_json, constraints=None, options=None, background=None,
+                   crf: int = 18):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track_file import Track, TrackError
@@ -463,7 +466,7 @@ def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, k
         task = bar.add_task("render", total=len(track.frames))
         try:
             report = reshape_video(src, track, offsets, output, locks, kind, anchors,
-                                   progress=lambda d, n: bar.update(task, completed=d, total=n))
+                                   progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf)
         except ValueError as e:
             fail(str(e))
     _print_report_notes(report)

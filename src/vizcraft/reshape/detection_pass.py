@@ -297,10 +297,15 @@ def is_shot_cut(grey_prev: np.ndarray, grey: np.ndarray) -> bool:
 
 # a carried mask must find the person's own grey levels (within 20) under this share of it
 CARRY_MATCH = 0.3
+# the most a carried observation's scale changes in a frame (a person walking away shrinks
+# by a few per cent a frame at most)
+CARRY_SCALE = 0.1
+# a carried mask keeps at least this share of the last detected mask's area in the frame
+CARRY_AREA = 0.5
 
 
 def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np.ndarray,
-                      name: str, velocity=None, greys=None) -> PersonObservation | None:
+                      name: str, velocity=None, greys=None, min_area: float = 0.0) -> PersonObservation | None:
     """``prev`` (an observation with its (H, W) mask) moved to this frame along the KLT
     tracks ``pts_prev`` -> ``pts_cur`` (each (P, 2) pixels): the similarity transform (shift,
     rotation, uniform scale) most of them agree on (RANSAC, 2 px) moves its keypoints, mask
@@ -312,8 +317,10 @@ def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np
     :data:`CARRY_MIN_POINTS` points remain, the observation moves by ``velocity`` alone (a
     person hidden for a few frames keeps walking). ``greys``: (the frame before, this frame)
     as (H, W) uint8: the person must still be there, where the moved mask lies over this
-    frame's pixels matching theirs (:data:`CARRY_MATCH`), not a scene they left. None where
-    none of this holds, or where nothing of the moved mask stays in the frame."""
+    frame's pixels matching theirs (:data:`CARRY_MATCH`), not a scene they left. A transform
+    that scales by more than :data:`CARRY_SCALE` in a frame is not the person's (points
+    stuck at the frame's edge as they leave it). None where none of this holds, or where
+    less than ``min_area`` pixels of the moved mask stay in the frame (the person left it)."""
     if prev is None or prev.mask is None:
         return None
     pts_prev, pts_cur = np.asarray(pts_prev, float).reshape(-1, 2), np.asarray(pts_cur, float).reshape(-1, 2)
@@ -325,7 +332,8 @@ def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np
     if len(pts_prev) >= CARRY_MIN_POINTS:
         m, inliers = cv2.estimateAffinePartial2D(pts_prev.astype(np.float32), pts_cur.astype(np.float32),
                                                  method=cv2.RANSAC, ransacReprojThreshold=2.0)
-        if m is not None and int(inliers.sum()) < CARRY_MIN_POINTS:
+        if m is not None and (int(inliers.sum()) < CARRY_MIN_POINTS or
+                              abs(np.sqrt(abs(np.linalg.det(m[:, :2]))) - 1.0) > CARRY_SCALE):
             m = None
     how = "along the feature tracks"
     if m is None:
@@ -334,8 +342,13 @@ def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np
         m = np.array([[1.0, 0.0, velocity[0]], [0.0, 1.0, velocity[1]]])
         how = "at its predicted velocity (too few feature tracks on it)"
     h, w = prev.mask.shape
+    x, y, bw, bh = prev.box
+    corners = np.array([[x, y], [x + bw, y], [x, y + bh], [x + bw, y + bh]]) @ m[:, :2].T + m[:, 2]
+    lo, hi = corners.min(0), corners.max(0)
+    if _inside_share((lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]), w, h) < OUTSIDE_SHARE:
+        return None             # moved out of the frame: the person left it
     mask = cv2.warpAffine(prev.mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST) > 0
-    if not mask.any():
+    if not mask.any() or mask.sum() < min_area:
         return None
     if greys is not None:
         moved = cv2.warpAffine(greys[0], m, (w, h), flags=cv2.INTER_LINEAR)
@@ -400,7 +413,9 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
     boxes = BoxPredictor()  # where the person is expected (the detector looks there first)
     last = None             # the last observation of the person (with its mask), found or carried
     carried = 0             # frames carried in a row
-    hidden = False          # the person's features were lost inside the frame: occluded until seen again
+    gone = None             # why the person is not seen, once out of frame or occluded: so until seen again
+    gone_since = None
+    seen_area = 0.0         # the area (px) of the last detected person mask
     before = None           # (grey image, person mask) of the frame before
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
         if stop is not None and stop.is_set():
@@ -424,7 +439,9 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                 # huddle of keypoints: carried, the person keeps their whole body
                 raise DetectionError(f"{source.name} frame {idx}: only part of the person is seen "
                                      f"(keypoints {_keypoint_height(obs):.0f} px tall, {predicted[3]:.0f} expected)")
-            carried, hidden = 0, False
+            carried, gone = 0, None
+            if obs.mask is not None:
+                seen_area = float(obs.mask.sum())
         except DetectionError as e:
             if k == 0 and isinstance(e, NobodyInBoxError):
                 # the box was meant for this frame: every later frame would fail the same way
@@ -435,17 +452,20 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
             if mask_files is None and last is not None and carried < MAX_CARRY and \
                     _inside_share(last.box, width, height) >= OUTSIDE_SHARE:
                 obs = carry_observation(last, pts_prev, pts_cur, f"{source.name} frame {idx}", boxes.velocity(),
-                                        (before[0], grey))
-                if obs is not None and _inside_share(obs.box, width, height) < OUTSIDE_SHARE:
-                    obs = None          # carried out of the frame: the person left it
+                                        (before[0], grey), CARRY_AREA * seen_area)
             if obs is not None:
                 carried += 1
             else:
-                lost = hidden or (last is not None and len(pts_prev) < CARRY_MIN_POINTS)
+                lost = last is not None and len(pts_prev) < CARRY_MIN_POINTS
                 cause, words = _cause(None if last is None else last.box, predicted, cut, width, height, lost)
+                if cause == NOT_FOUND and gone is not None:
+                    cause, words = gone, f"{gone}, since frame {gone_since}"
                 dets.reasons[idx] = frame_reason(idx, f"{e} - {words}")
                 dets.causes[idx] = cause
-                hidden = cause == OCCLUDED
+                if cause in (OUT_OF_FRAME, OCCLUDED) and gone is None:
+                    gone, gone_since = cause, idx
+                elif cause == SHOT_CUT:
+                    gone = None
                 if cause in (OUT_OF_FRAME, SHOT_CUT) or carried >= MAX_CARRY:
                     boxes.reset()       # look for them afresh
                 last, carried = None, 0

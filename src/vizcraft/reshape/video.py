@@ -14,6 +14,7 @@ from pathlib import Path
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..video import FrameSource, write_video
+from ..video.io import DEFAULT_CRF
 from .photo import warp_person
 from .track_file import Track
 
@@ -27,8 +28,9 @@ def report_path(output) -> Path:
 
 
 def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
-                  kind: str = "affine", anchors: bool = True, progress=None) -> dict:
-    """Warp every tracked frame of ``source`` by the edit; returns the report (also saved)."""
+                  kind: str = "affine", anchors: bool = True, progress=None, crf: int = DEFAULT_CRF) -> dict:
+    """Warp every tracked frame of ``source`` by the edit; returns the report (also saved).
+    ``crf``: the output's H.264 constant rate factor (:func:`~vizcraft.video.io.write_video`)."""
     output = Path(output)
     if output.resolve() == Path(source.path).resolve():
         raise ValueError(f"{output}: refusing to overwrite the input")
@@ -48,7 +50,7 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
 
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
     write_video(output, frames(), source.info, audio_from=source, frame_range=frame_range,
-                progress=progress)
+                crf=crf, progress=progress)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
               "passed_through": [{"frame": f, "reason": r, "cause": track.causes.get(f, "not found")}
@@ -56,6 +58,6 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
               "carried": list(track.carried),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
-              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict()}
+              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict(), "crf": int(crf)}
     atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
     return report

@@ -3,7 +3,9 @@ the gap to the truly edited body a warp closes (:func:`warp_closure`), how well 
 fits a clip of known truth (:func:`track_accuracy`), how straight the background's straight
 lines stay (:func:`line_deviation` from the maps beyond a margin; :func:`segment_straightness`
 from the output image, right up to the person), how well uncovered background is filled
-(:func:`fill_error`), and how steadily the edit is applied from frame to frame.
+(:func:`fill_error`), how steadily the edit is applied from frame to frame
+(:func:`edit_flicker`; :func:`apparent_edit` and :func:`edit_consistency`: issue #25's
+figures), and how far from the person an output matches its input (:func:`far_background_psnr`).
 
 Both work on the backward maps ``(map_x, map_y)`` (H, W) float32 that
 :func:`~vizcraft.reshape.warp.backward_map` and the photo warp return: output pixel
@@ -19,6 +21,8 @@ Example
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -29,7 +33,8 @@ from ..render.human import render_body
 from .photo import feet_aligned, warp_person
 
 __all__ = ["warp_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
-           "mean_displacement", "edit_flicker"]
+           "mean_displacement", "edit_flicker", "apparent_edit", "edit_consistency", "far_background_psnr",
+           "EditConsistency"]
 
 
 def _crossings(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -181,6 +186,108 @@ def edit_flicker(per_frame: np.ndarray) -> float:
     if len(d) < 3:
         return 0.0
     return float(np.abs(d[1:-1] - 0.5 * (d[:-2] + d[2:])).mean())
+
+
+def apparent_edit(map_x: np.ndarray, map_y: np.ndarray, mask: np.ndarray) -> float:
+    """How far the warp moves the person's outline outwards, on average (px; negative:
+    inwards): at each pixel of the outline of ``mask`` (H, W) bool, the warp's forward
+    displacement (the pixel less where it is taken from: ``(x, y) - map(x, y)``, to first
+    order) along the outline's outward normal. 0 without an outline.
+
+    >>> h, w = 60, 60
+    >>> yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    >>> disk = (xx - 30) ** 2 + (yy - 30) ** 2 < 15 ** 2
+    >>> grow = 1 - 2 / np.maximum(np.hypot(xx - 30, yy - 30), 1)    # 2 px outwards at the edge
+    >>> round(apparent_edit(30 + (xx - 30) * grow, 30 + (yy - 30) * grow, disk), 1)
+    2.0
+    """
+    if not mask.any():
+        return 0.0
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = np.concatenate([c[:, 0] for c in contours]).astype(int)
+    soft = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)
+    gy, gx = np.gradient(soft)
+    normal = -np.stack([gx[pts[:, 1], pts[:, 0]], gy[pts[:, 1], pts[:, 0]]], 1)
+    length = np.linalg.norm(normal, axis=1)
+    ok = length > 1e-6
+    if not ok.any():
+        return 0.0
+    normal = normal[ok] / length[ok, None]
+    pts = pts[ok]
+    fwd = np.stack([pts[:, 0] - map_x[pts[:, 1], pts[:, 0]], pts[:, 1] - map_y[pts[:, 1], pts[:, 0]]], 1)
+    return float(np.mean(np.sum(fwd * normal, 1)))
+
+
+@dataclass
+class EditConsistency:
+    """Issue #25's figures of how the same edit looks over a clip.
+
+    apparent_edit : (F,) per frame, :func:`apparent_edit` over the person's height (a share:
+        0.02 = the outline moves out by 2 % of their height);
+    cv : the coefficient of variation of ``apparent_edit`` over the clip (its standard
+        deviation over its mean's magnitude; goal <= 0.15; inf where the mean is 0);
+    background_change_px : (F - 1,) per pair of consecutive frames, the mean change (px) of
+        the warp's displacement over the pixels outside the person's band in both (goal
+        <= 0.5: the background does not swim);
+    """
+    apparent_edit: np.ndarray
+    cv: float
+    background_change_px: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"apparent_edit_mean": round(float(np.mean(self.apparent_edit)), 4) if len(self.apparent_edit) else None,
+                "cv": round(float(self.cv), 4),
+                "background_change_px_max": round(float(np.max(self.background_change_px)), 3)
+                if len(self.background_change_px) else 0.0}
+
+
+def edit_consistency(maps, masks, heights_px, band: float = 0.1) -> EditConsistency:
+    """:class:`EditConsistency` of a clip's warps: ``maps`` per frame the backward maps
+    ``(map_x, map_y)`` (H, W); ``masks`` per frame the person's (H, W) bool mask (the edit's
+    outline; e.g. the tracked or true silhouette); ``heights_px`` per frame their height
+    (px); ``band``: the person's band, which the background measure leaves out, is their
+    mask grown by this share of their height."""
+    shares, changes = [], []
+    prev = None
+    for (mx, my), mask, hp in zip(maps, masks, heights_px):
+        shares.append(apparent_edit(mx, my, mask) / max(float(hp), 1e-9))
+        h, w = mask.shape
+        d = np.stack([mx - np.arange(w, dtype=np.float32)[None, :], my - np.arange(h, dtype=np.float32)[:, None]])
+        r = max(1, int(round(band * float(hp))))
+        out = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) == 0
+        if prev is not None:
+            both = out & prev[1]
+            changes.append(float(np.hypot(*(d - prev[0]))[both].mean()) if both.any() else 0.0)
+        prev = (d, out)
+    shares = np.array(shares, float)
+    mean = float(np.mean(shares)) if len(shares) else 0.0
+    cv = float(np.std(shares) / abs(mean)) if mean != 0 else float("inf")
+    return EditConsistency(shares, cv, np.array(changes, float))
+
+
+def far_background_psnr(inputs, outputs, masks, margin: float = 0.25, heights_px=None) -> float:
+    """PSNR (dB) of ``outputs`` against ``inputs`` (per frame (H, W, 3) uint8) over the pixels
+    far from the person: outside their ``masks`` (H, W) bool grown by ``margin`` of their
+    height (``heights_px`` per frame; default each mask's own height). What an output
+    changes there is the codec's noise alone. inf where the pixels are equal.
+
+    >>> a = np.zeros((20, 20, 3), np.uint8); m = np.zeros((20, 20), bool); m[5:10, 5:10] = True
+    >>> b = a.copy(); b[5:10, 5:10] = 200; b[19, 19] = 1
+    >>> round(far_background_psnr([a], [b], [m]), 1)
+    73.6
+    """
+    err, count = 0.0, 0
+    for k, (a, b, m) in enumerate(zip(inputs, outputs, masks)):
+        rows = np.flatnonzero(m.any(1))
+        hp = heights_px[k] if heights_px is not None else (rows[-1] - rows[0] + 1 if len(rows) else 0)
+        r = max(1, int(round(margin * float(hp))))
+        far = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) == 0
+        diff = a.astype(np.float64)[far] - b.astype(np.float64)[far]
+        err += float(np.sum(diff ** 2))
+        count += diff.size
+    if count == 0:
+        raise ValueError("far_background_psnr: no pixel lies far from the person")
+    return float("inf") if err == 0 else float(10 * np.log10(255.0 ** 2 * count / err))
 
 
 def warp_closure(body: Body, edited: Body, rotvecs, translation, camera: PinholeCamera, image: np.ndarray,

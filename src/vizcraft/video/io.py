@@ -23,8 +23,9 @@ from typing import Iterable
 
 import av
 import numpy as np
+from av.video.reformatter import ColorRange
 
-__all__ = ["VideoError", "VideoInfo", "write_video", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
+__all__ = ["VideoError", "VideoInfo", "write_video", "output_format", "DEFAULT_CRF", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
            "release_free_memory"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -38,7 +39,9 @@ class VideoError(ValueError):
 @dataclass
 class VideoInfo:
     """path; fps (frames per second, exact fraction); width, height (pixels); n_frames;
-    has_audio; kind: "video" or "images"."""
+    has_audio; kind: "video" or "images"; pix_fmt: the video's pixel format (FFmpeg's name,
+    e.g. "yuv420p"; None for images); color_range: "tv" (limited, 16-235), "pc" (full) or
+    None (unspecified: tv)."""
     path: Path
     fps: Fraction
     width: int
@@ -46,11 +49,13 @@ class VideoInfo:
     n_frames: int
     has_audio: bool
     kind: str
+    pix_fmt: str | None = None
+    color_range: str | None = None
 
     def to_dict(self) -> dict:
         return {"path": str(self.path), "fps": float(self.fps), "width": self.width,
                 "height": self.height, "frames": self.n_frames, "audio": self.has_audio,
-                "kind": self.kind}
+                "kind": self.kind, "pix_fmt": self.pix_fmt, "color_range": self.color_range}
 
 
 def parse_frame_range(text: str | None, n_frames: int) -> range:
@@ -107,14 +112,51 @@ def release_free_memory() -> None:
 
 _libc = None
 
+RANGES = {"tv": ColorRange.MPEG, "pc": ColorRange.JPEG}
+
+
+# H.264's constant rate factor by default: 18 is the customary "visually lossless" (0 is
+# lossless, 23 libx264's default; each 6 up halves the bitrate)
+DEFAULT_CRF = 18
+# the input pixel formats libx264 encodes as they are (others become 4:2:0, or 4:4:4 where
+# the size is odd); the JPEG "yuvj" formats are these at full range
+X264_PIX_FMTS = {"yuv420p": "yuv420p", "yuv422p": "yuv422p", "yuv444p": "yuv444p",
+                 "yuvj420p": "yuv420p", "yuvj422p": "yuv422p", "yuvj444p": "yuv444p",
+                 "yuv420p10le": "yuv420p10le", "yuv422p10le": "yuv422p10le", "yuv444p10le": "yuv444p10le"}
+
+
+def output_format(info: VideoInfo) -> tuple[str, str]:
+    """``(pixel format, colour range)`` a video like ``info`` is written in: the input's
+    where libx264 takes them, else 4:2:0 (4:4:4 for an odd size, which 4:2:x cannot hold)
+    at limited ("tv") range.
+
+    >>> from fractions import Fraction
+    >>> output_format(VideoInfo("a.mp4", Fraction(25), 640, 360, 1, False, "video", "yuvj420p", None))
+    ('yuv420p', 'pc')
+    >>> output_format(VideoInfo("a", Fraction(25), 641, 360, 1, False, "images"))
+    ('yuv444p', 'tv')
+    """
+    even = info.width % 2 == 0 and info.height % 2 == 0
+    fmt = X264_PIX_FMTS.get(info.pix_fmt or "")
+    if fmt is None or (not even and not fmt.startswith("yuv444")):
+        fmt = "yuv420p" if even else "yuv444p"
+    full = info.color_range == "pc" or (info.pix_fmt or "").startswith("yuvj")
+    return fmt, "pc" if full else "tv"
+
 
 def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=None,
-                frame_range: range | None = None, crf: int = 18, progress=None) -> Path:
+                frame_range: range | None = None, crf: int = DEFAULT_CRF, progress=None) -> Path:
     """Encode ``frames`` to H.264 MP4 at ``info``'s fps and size, atomically.
 
-    ``audio_from``: a frame source (:class:`~vizcraft.video.sources.FrameSource`): copy its audio track (cut to ``frame_range`` when given, so it
-    stays in sync). ``progress(done, total)`` after each frame. Returns the path.
+    ``crf``: H.264's constant rate factor, 0 (lossless) to 51 (:data:`DEFAULT_CRF`: visually
+    lossless); the pixel format and colour range are the input's where libx264 allows
+    (:func:`output_format`). ``audio_from``: a frame source
+    (:class:`~vizcraft.video.sources.FrameSource`): copy its audio track (cut to
+    ``frame_range`` when given, so it stays in sync). ``progress(done, total)`` after each
+    frame. Returns the path.
     """
+    if not 0 <= int(crf) <= 51:
+        raise VideoError(f"{path}: crf {crf} is outside H.264's 0 (lossless) to 51")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
@@ -124,10 +166,10 @@ def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=
         with av.open(tmp, "w", format="mp4") as out:
             vs = out.add_stream("libx264", rate=info.fps)
             vs.width, vs.height = info.width, info.height
-            # 4:2:0 needs even sizes; odd ones keep their exact size in 4:4:4
-            even = info.width % 2 == 0 and info.height % 2 == 0
-            vs.pix_fmt = "yuv420p" if even else "yuv444p"
-            vs.options = {"crf": str(crf), "preset": "medium"}
+            pix_fmt, color_range = output_format(info)
+            vs.pix_fmt = pix_fmt
+            vs.codec_context.color_range = RANGES[color_range]
+            vs.options = {"crf": str(int(crf)), "preset": "medium"}
             a_in = a_out = None
             if audio_from is not None and audio_from.info.has_audio and audio_from.audio_path is not None:
                 src = av.open(str(audio_from.audio_path))
@@ -139,7 +181,10 @@ def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=
                 if frame.shape != (info.height, info.width, 3) or frame.dtype != np.uint8:
                     raise VideoError(f"{path}: frame {n} is {frame.shape} {frame.dtype}, expected "
                                      f"({info.height}, {info.width}, 3) uint8")
-                for packet in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")):
+                rgb = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
+                # converted here, not by the encoder, to name the range the pixels go to
+                yuv = rgb.reformat(format=pix_fmt, dst_color_range=RANGES[color_range])
+                for packet in vs.encode(yuv):
                     out.mux(packet)
                 n += 1
                 if progress:

@@ -179,9 +179,14 @@ class VideoFile(FrameSource):
                 n = vs.frames
                 if not n:   # some containers do not store the count: count by decoding
                     n = sum(1 for _ in c.decode(video=0))
+                cc = vs.codec_context
+                color_range = int(cc.color_range or 0)
+                if not color_range:     # many streams tell their range in their frames only
+                    c.seek(0)
+                    color_range = int(next(c.decode(video=0), None).color_range or 0)
                 self.info = VideoInfo(self.path, Fraction(rate) if fps is None else Fraction(fps),
-                                      vs.codec_context.width, vs.codec_context.height, int(n),
-                                      bool(c.streams.audio), "video")
+                                      cc.width, cc.height, int(n), bool(c.streams.audio), "video",
+                                      cc.pix_fmt, {1: "tv", 2: "pc"}.get(color_range))
         except VideoError:
             raise
         except Exception as e:   # noqa: BLE001 - PyAV raises many error types
