@@ -7,13 +7,16 @@ the causes it gave, and its seconds per frame:
 
 - ``synthetic_walker``: a person 90 px tall in 640x360, seen from behind, walking away and
   behind a post (``make_distant_walker_clip``), visible in every frame: the goal is 0;
+  with ``--reshape``, ``synthetic_walker_reshape``: the same clip tracked and reshaped
+  (+15 kg): frames passed through, silhouette IoU, issue #25's edit consistency (goals:
+  CV <= 0.15, background change <= 0.5 px) and the far-background PSNR (goal >= 40 dB);
 - the real clips in ``../shared/data/video`` (every frame, or the first ``--frames``).
 
 To compare with another checkout's pass (which may know no carrying or causes: those fields
 are then absent, and it may have no walker clip to render), save the walker clip and run the
 other's sources on it:
 
-    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4]
+    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4] [--reshape]
     PYTHONPATH=OTHER/src .venv/bin/python benchmarks/reshape_footage.py --walker walker.mp4
 """
 
@@ -53,11 +56,57 @@ def detection_counts(path: Path, frames: int | None) -> dict:
     return out
 
 
+def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
+    """Track and reshape (+``weight`` kg) the walker clip at ``path``: frames passed through,
+    carried, silhouette IoU against the true body (all frames, and those where the post hides
+    under 10 % of them), issue #25's edit consistency (:func:`edit_consistency` over the
+    tracked warps, outlines from the true silhouettes), the far-background PSNR of the output
+    against the input, and seconds per frame."""
+    import numpy as np
+
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.track import track_video
+    from vizcraft.reshape.video import reshape_video
+    from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
+    from vizcraft.video import FrameSource
+
+    n = len(clip.frames)
+    t0 = time.perf_counter()
+    track = track_video(FrameSource(path), shape_frames=4)
+    t_track = time.perf_counter() - t0
+    truth = [clip.true_fit(k).silhouette() for k in range(n)]
+    iou = [float((track.fit(k).silhouette() & truth[k]).sum() / (track.fit(k).silhouette() | truth[k]).sum())
+           if track.ok[k] else 0.0 for k in range(n)]
+    whole = [k for k in range(n) if clip.masks[k].sum() > 0.9 * truth[k].sum()]
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
+    maps = [warp_person(clip.frames[k], track.fit(k), coefficients, track.mask(k)).maps
+            for k in range(n) if track.ok[k]]
+    ok = [k for k in range(n) if track.ok[k]]
+    consistency = edit_consistency(maps, [truth[k] for k in ok], [clip.height_px] * len(ok))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.mp4"
+        report = reshape_video(FrameSource(path), track, {"weight": weight}, out)
+        before = [f for _, f in FrameSource(path).frames()]
+        after = [f for _, f in FrameSource(out).frames()]
+    return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
+            "iou_min": round(min(iou), 3), "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
+            "iou_median": round(float(np.median(iou)), 3),
+            "edit_consistency": consistency.to_dict(),
+            "edit_consistency_seen_whole": edit_consistency(
+                [maps[ok.index(k)] for k in whole if k in ok], [truth[k] for k in whole if k in ok],
+                [clip.height_px] * sum(k in ok for k in whole)).to_dict(),
+            "far_background_psnr_db": round(far_background_psnr(before, after, truth), 2),
+            "track_s_per_frame": round(t_track / n, 2)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames of each real clip (default 60; 0: none)")
     ap.add_argument("--walker", type=Path, help="the walker clip saved by --save-walker (default: render it)")
     ap.add_argument("--save-walker", type=Path, help="keep the rendered walker clip here")
+    ap.add_argument("--reshape", action="store_true",
+                    help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
     args = ap.parse_args()
 
     result = {}
@@ -72,6 +121,11 @@ def main() -> None:
             path = args.save_walker or Path(tmp) / "walker.mp4"
             write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 360, 15, False, "video"))
         result["synthetic_walker"] = detection_counts(path, None)
+        if args.reshape:
+            from vizcraft.synthetic.humans import make_distant_walker_clip
+
+            truth = make_distant_walker_clip(15, 640, 360, 90, occluder=(0.47, 0.5))
+            result["synthetic_walker_reshape"] = walker_reshape(path, truth)
     if SHARED_VIDEO.is_dir() and args.frames > 0:
         for path in sorted(SHARED_VIDEO.glob("*.mp4")):
             result[path.name] = detection_counts(path, args.frames)

@@ -9,8 +9,10 @@ from fractions import Fraction
 import cv2
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from vizcraft.body.detect import detect_person
+from vizcraft.cli import app
 from vizcraft.reshape.detection_pass import (
     CAUSES,
     BoxPredictor,
@@ -19,11 +21,12 @@ from vizcraft.reshape.detection_pass import (
 )
 from vizcraft.reshape.track import track_video
 from vizcraft.reshape.video import reshape_video
+from vizcraft.reshape.warp_quality import far_background_psnr
 from vizcraft.synthetic.humans import make_distant_walker_clip, room_background
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
-N, W, H, PERSON_PX = 12, 640, 360, 90
+N, W, H, PERSON_PX = 9, 640, 360, 90
 POST = (0.47, 0.5)       # the post the walker passes behind: frames 3-6 hide part of them
 
 
@@ -55,6 +58,18 @@ def test_a_small_walker_behind_a_post_is_tracked_and_reshaped_in_every_frame(wal
     report = reshape_video(FrameSource(path), track, {"weight": 15.0}, tmp_path / "out.mp4")
     assert report["passed_through"] == []
     assert report["carried"] == track.carried
+    # far from the walker the output is the input up to the codec's noise (CRF 18)
+    before = [f for _, f in FrameSource(path).frames()]
+    after = [f for _, f in FrameSource(tmp_path / "out.mp4").frames()]
+    truth = [clip.true_fit(k).silhouette() for k in range(N)]
+    assert far_background_psnr(before, after, truth) >= 40.0
+    # the command line takes --crf (here with the track made above): a coarser one is smaller
+    track.save(tmp_path / "walker.track.npz")
+    res = CliRunner().invoke(app, ["reshape", str(path), "--track", str(tmp_path / "walker.track.npz"),
+                                   "--weight", "15", "--crf", "30", "-o", str(tmp_path / "coarse.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "coarse.mp4").stat().st_size < 0.7 * (tmp_path / "out.mp4").stat().st_size
+    assert far_background_psnr(before, [f for _, f in FrameSource(tmp_path / "coarse.mp4").frames()], truth) < 40.0
 
 
 def test_a_frame_without_the_person_names_its_cause(walker, tmp_path):

@@ -292,7 +292,8 @@ def test_reshape_every_frame(clip_file, tracked, tmp_path):
     report = reshape_video(src, track, {"weight": 10.0}, out, locks=["height"])
     res = FrameSource(out)
     assert (res.info.width, res.info.height, len(res), res.info.fps) == (W, H, N, Fraction(12))
-    assert report["passed_through"] == [{"frame": BLANK, "reason": track.reasons[BLANK]}]
+    # the person vanishes where they stood: to the camera, hidden
+    assert report["passed_through"] == [{"frame": BLANK, "reason": track.reasons[BLANK], "cause": "occluded"}]
     assert json.loads(report_path(out).read_text())["after"]["weight"] == pytest.approx(
         report["before"]["weight"] + 10, abs=1)
     before = [f for _, f in src.frames()]

@@ -132,3 +132,48 @@ def test_real_clip_keeps_fps_size_and_audio(tmp_path):
     out = FrameSource(tmp_path / "r.mp4")
     assert (out.info.width, out.info.height, out.info.fps, len(out)) == (1920, 1080, src.info.fps, 15)
     assert out.info.has_audio
+
+
+def _encoded(path: Path, pix_fmt: str, color_range, n=4, w=160, h=96) -> Path:
+    """A clip in ``pix_fmt`` at ``color_range`` (a ColorRange), made with PyAV."""
+    from av.video.reformatter import ColorRange
+
+    with av.open(str(path), "w") as out:
+        vs = out.add_stream("libx264", rate=12)
+        vs.width, vs.height, vs.pix_fmt = w, h, pix_fmt
+        vs.codec_context.color_range = color_range
+        for f in _frames(n, w, h):
+            frame = av.VideoFrame.from_ndarray(f, format="rgb24").reformat(format=pix_fmt, dst_color_range=color_range)
+            for p in vs.encode(frame):
+                out.mux(p)
+        for p in vs.encode():
+            out.mux(p)
+    assert color_range in (ColorRange.MPEG, ColorRange.JPEG)
+    return path
+
+
+def test_the_inputs_pixel_format_and_colour_range_are_kept(tmp_path):
+    from av.video.reformatter import ColorRange
+
+    for fmt, rng, want in (("yuv444p", ColorRange.JPEG, ("yuv444p", "pc")),
+                           ("yuv420p", ColorRange.JPEG, ("yuv420p", "pc")),
+                           ("yuv422p", ColorRange.MPEG, ("yuv422p", None))):
+        src = FrameSource(_encoded(tmp_path / f"in_{fmt}.mp4", fmt, rng))
+        # FFmpeg's decoder names full range in the format too: yuvj444p is yuv444p at "pc"
+        assert (src.info.pix_fmt.replace("yuvj", "yuv"), src.info.color_range) == (fmt, want[1])
+        out = write_video(tmp_path / f"out_{fmt}.mp4", (f for _, f in src.frames()), src.info)
+        back = FrameSource(out)
+        assert (back.info.pix_fmt.replace("yuvj", "yuv"), back.info.color_range) == want
+        # full range decoded and encoded again: the pixels stay where they were
+        a = np.array([f for _, f in src.frames()], float)
+        b = np.array([f for _, f in back.frames()], float)
+        assert 10 * np.log10(255 ** 2 / np.mean((a - b) ** 2)) > 40
+
+
+def test_crf_sets_the_quality_and_is_checked(tmp_path):
+    info = VideoInfo(tmp_path / "x.mp4", Fraction(12), 160, 96, 6, False, "video")
+    fine = write_video(tmp_path / "fine.mp4", _frames(6), info, crf=10)
+    coarse = write_video(tmp_path / "coarse.mp4", _frames(6), info, crf=35)
+    assert coarse.stat().st_size < 0.5 * fine.stat().st_size
+    with pytest.raises(VideoError, match="crf 52"):
+        write_video(tmp_path / "bad.mp4", _frames(2), info, crf=52)
