@@ -7,7 +7,12 @@ import numpy as np
 from vizcraft.body.edit import edit_body
 from vizcraft.reshape.photo import warp_person
 from vizcraft.reshape.warp import backward_map
-from vizcraft.reshape.warp_quality import edit_consistency, edit_flicker, line_deviation, mean_displacement
+from vizcraft.reshape.warp_quality import (
+    edit_consistency,
+    edit_flicker,
+    line_deviation,
+    mean_displacement,
+)
 from vizcraft.synthetic.humans import make_synthetic_clip
 
 H, W = 300, 400

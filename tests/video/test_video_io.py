@@ -10,10 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.helpers import SHARED_DATA
 from vizcraft.video import FrameSource, VideoError, parse_frame_range, write_video
 from vizcraft.video.io import VideoInfo
-
-from tests.helpers import SHARED_DATA
 
 SHARED_VIDEO = SHARED_DATA / "video"
 

@@ -21,8 +21,12 @@ feature-track and temporal terms, initialised from the previous frame:
    behind): their joint rotations are sampled, scored in one batch, and the best seeds a
    short refit.
 
-Frames where the detector finds nobody (or the fit fails) are kept in the track as failed,
-with the reason, and the next good frame restarts from scratch. The track file
+Frames where the detector finds nobody are first carried from the frame before along the
+feature tracks (:mod:`vizcraft.reshape.detection_pass`; the fit then follows the features
+from the previous fit); frames where even that fails are kept in the track as failed, with
+the reason and its cause (out of frame, occluded, shot cut, not found), and the next good
+frame restarts from scratch. Short runs of "not found" between fitted frames are
+interpolated (:func:`fill_short_gaps`). The track file
 (:mod:`vizcraft.reshape.track_file`) is rewritten atomically every few frames; a rerun with
 the same output resumes where it stopped.
 """
@@ -38,6 +42,7 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..body.detect import DetectionError
 from ..body.fit import (
@@ -52,6 +57,7 @@ from ..body.shape_space import shape_space
 from ..video.sources import FrameSource
 from .detection_pass import (
     CARRY_CONFIDENCE,
+    NOT_FOUND,
     ClipDetections,
     DetectionPass,
     detect_clip,
@@ -82,7 +88,7 @@ from .track_file import (
     mask_to_png,
 )
 
-__all__ = ["track_video", "refit_with_clip_shape", "Checkpoints", "REFIT_THREADS", "REFIT_BATCH_BYTES"]
+__all__ = ["track_video", "fill_short_gaps", "INTERPOLATE_GAP", "refit_with_clip_shape", "Checkpoints", "REFIT_THREADS", "REFIT_BATCH_BYTES"]
 
 log = logging.getLogger(__name__)
 
@@ -235,12 +241,60 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     track.causes = {f: c for f, c in dets.causes.items() if f in track.reasons}
     track.carried = [int(frames_idx[k]) for k in range(track.done)
                      if track.ok[k] and dets.observations[k] is not None and dets.observations[k].source == "carried"]
+    if track.done == n:
+        fill_short_gaps(track)
     track.notes = summarize_notices(dets.notices)
     if output is not None:
         track.save(output)
         if track.done == n and det_file is not None:
             det_file.unlink(missing_ok=True)     # the complete track holds what reshaping needs
     return track
+
+
+# the longest run of frames whose fit is interpolated from the frames either side
+INTERPOLATE_GAP = 3
+
+
+def fill_short_gaps(track: Track, max_gap: int = INTERPOLATE_GAP) -> list[int]:
+    """Interpolate the fit over each run of at most ``max_gap`` frames that tracking left
+    without one although the person should be there: frames whose cause is "not found" (or
+    that have none: a fit that failed), with fitted frames on both sides. Frames the person
+    is known to be absent from (out of frame, occluded, a shot cut) stay as they are, to be
+    passed through. Joint rotations are interpolated on the sphere (slerp), the camera's
+    scale and offset linearly; the mask is the interpolated body's silhouette. Returns the
+    frame numbers filled (also appended to ``track.interpolated``)."""
+    ok = np.asarray(track.ok, bool)
+    frames = [int(f) for f in track.frames]
+    filled = []
+    k = 0
+    while k < len(ok):
+        if ok[k]:
+            k += 1
+            continue
+        end = k
+        while end < len(ok) and not ok[end]:
+            end += 1
+        gap = range(k, end)
+        absent = any(track.causes.get(frames[g], NOT_FOUND) != NOT_FOUND for g in gap)
+        if k > 0 and end < len(ok) and len(gap) <= max_gap and not absent:
+            a, b = k - 1, end
+            for g in gap:
+                t = (g - a) / (b - a)
+                rot = Rotation.from_rotvec(np.concatenate([track.rotvecs[a], track.rotvecs[b]]))
+                ra, rb = rot[:len(track.rotvecs[a])], rot[len(track.rotvecs[a]):]
+                # slerp per joint: the relative rotation's angle, scaled by t
+                track.rotvecs[g] = (ra * Rotation.from_rotvec(t * (ra.inv() * rb).as_rotvec())).as_rotvec()
+                track.scale[g] = (1 - t) * track.scale[a] + t * track.scale[b]
+                track.offset[g] = (1 - t) * np.asarray(track.offset[a]) + t * np.asarray(track.offset[b])
+                track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
+                track.ok[g] = True
+                track.masks[g] = mask_to_png(track.fit(g).silhouette())
+                track.reasons.pop(frames[g], None)
+                track.causes.pop(frames[g], None)
+                filled.append(frames[g])
+        k = end
+    track.interpolated += filled
+    return filled
 
 
 def _carried_from_fit(obs, prev: BodyFit, prev_mask):

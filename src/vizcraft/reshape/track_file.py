@@ -105,6 +105,7 @@ class Track:
     polished: list = field(default_factory=list)   # frames whose pose the silhouette polished
     causes: dict = field(default_factory=dict)     # {frame: why nobody is in it}: detection_pass.CAUSES
     carried: list = field(default_factory=list)    # frames fitted to the observation carried from the one before
+    interpolated: list = field(default_factory=list)   # frames whose fit is interpolated over a short gap
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -145,6 +146,7 @@ class Track:
                 "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
                 "attached": self.attached, "notes": self.notes, "polished": self.polished,
                 "causes": {str(k): v for k, v in self.causes.items()}, "carried": self.carried,
+                "interpolated": self.interpolated,
                 "shape_space": shape_space().key}
         return TRACK.write(path, meta, dict(frames=self.frames, ok=self.ok, lam=self.lam, rotvecs=self.rotvecs,
                                             scale=self.scale, offset=self.offset, height_px=self.height_px,
@@ -174,7 +176,8 @@ class Track:
                        [str(n) for n in meta.get("notes", [])],
                        [int(k) for k in meta.get("polished", [])],
                        {int(k): str(v) for k, v in meta.get("causes", {}).items()},
-                       [int(k) for k in meta.get("carried", [])])
+                       [int(k) for k in meta.get("carried", [])],
+                       [int(k) for k in meta.get("interpolated", [])])
         except TrackError:
             raise
         except (NpzError, KeyError, TypeError, ValueError) as e:

@@ -55,7 +55,7 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
               "frames": len(frames_idx), "first_frame": frames_idx[0],
               "passed_through": [{"frame": f, "reason": r, "cause": track.causes.get(f, "not found")}
                                  for f, r in sorted(passed.items())],
-              "carried": list(track.carried),
+              "carried": list(track.carried), "interpolated": list(track.interpolated),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
               "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict(), "crf": int(crf)}
