@@ -261,6 +261,12 @@ class BoxPredictor:
         self.history = (self.history + [(k, c)])[-self.KEEP:]
 
 
+def _mask_box(mask: np.ndarray) -> tuple[float, float, float, float]:
+    """The (x, y, w, h) box of a non-empty (H, W) bool mask."""
+    ys, xs = np.nonzero(mask)
+    return float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1)
+
+
 def _keypoint_height(obs: PersonObservation) -> float:
     """The vertical extent (px) of ``obs``'s keypoints seen with confidence over 0.3."""
     seen = obs.confidence > 0.3
@@ -358,9 +364,7 @@ def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np
     kp = prev.keypoints @ m[:, :2].T + m[:, 2]
     inside = (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
     conf = np.where(inside, prev.confidence * CARRY_CONFIDENCE, 0.0)
-    ys, xs = np.nonzero(mask)
-    box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
-    return PersonObservation(kp, conf, mask, box, prev.image_size, "carried",
+    return PersonObservation(kp, conf, mask, _mask_box(mask), prev.image_size, "carried",
                              [f"{name}: the person is carried over from the frame before {how}"],
                              prev.joints_3d)
 
@@ -429,6 +433,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
         if before is not None:
             dets.klt[k] = klt_step(before[0], grey, before[1])
         predicted = boxes.predict(k)
+        partial = None          # a detection of part of the person, kept where no carry is possible
         try:
             obs = _observe(frame, idx, mask_files, keypoints, person, source.name, predicted)
             if detector_masks:
@@ -437,6 +442,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                     _keypoint_height(obs) * BoxPredictor.SIZE_JUMP < predicted[3]:
                 # mediapipe's pose of the half of a person it sees (beside a post) is a
                 # huddle of keypoints: carried, the person keeps their whole body
+                partial = obs
                 raise DetectionError(f"{source.name} frame {idx}: only part of the person is seen "
                                      f"(keypoints {_keypoint_height(obs):.0f} px tall, {predicted[3]:.0f} expected)")
             carried, gone = 0, None
@@ -455,6 +461,8 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                                         (before[0], grey), CARRY_AREA * seen_area)
             if obs is not None:
                 carried += 1
+            elif partial is not None:
+                obs, carried, gone = partial, 0, None
             else:
                 lost = last is not None and len(pts_prev) < CARRY_MIN_POINTS
                 cause, words = _cause(None if last is None else last.box, predicted, cut, width, height, lost)
@@ -476,8 +484,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                 # last mask, moved along the tracks, keeps the features and any later carry
                 moved = carry_observation(last, *dets.klt[k], "", boxes.velocity())
                 shape = replace(obs, mask=None if moved is None else moved.mask)
-            boxes.update(k, obs.box if obs.mask is not None or shape.mask is None else
-                         carry_observation(shape, np.zeros((0, 2)), np.zeros((0, 2)), "", (0.0, 0.0)).box)
+            boxes.update(k, obs.box if obs.mask is not None or shape.mask is None else _mask_box(shape.mask))
             last = shape
             if obs.mask is None and shape.mask is not None and mask_files is None:
                 # ... and the fit's silhouette: without one, a detection of half the person
