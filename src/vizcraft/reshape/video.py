@@ -53,9 +53,11 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
                 crf=crf, progress=progress)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
-              "passed_through": [{"frame": f, "reason": r, "cause": track.causes.get(f, "not found")}
+              # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
+              "passed_through": [{"frame": f, "reason": r} | ({"cause": track.causes.get(f, "not found")}
+                                                               if hasattr(track, "causes") else {})
                                  for f, r in sorted(passed.items())],
-              "carried": list(track.carried), "interpolated": list(track.interpolated),
+              "carried": list(getattr(track, "carried", [])), "interpolated": list(getattr(track, "interpolated", [])),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
               "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict(), "crf": int(crf)}
