@@ -44,7 +44,7 @@ def clip_path(tmp_path_factory):
 
 def _same_detections(a, b) -> None:
     assert [pickle.dumps(o) for o in a.observations] == [pickle.dumps(o) for o in b.observations]
-    assert a.masks == b.masks and a.reasons == b.reasons and a.notices == b.notices
+    assert a.masks == b.masks and a.reasons == b.reasons and a.notices == b.notices and a.causes == b.causes
     for (p, q), (r, t) in zip(a.klt, b.klt):
         assert np.array_equal(p, r) and np.array_equal(q, t)
 

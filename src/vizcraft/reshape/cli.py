@@ -14,7 +14,13 @@ from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from ..body import attributes
@@ -294,6 +300,7 @@ def reshape(
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
+    crf: int = typer.Option(18, "--crf", min=0, max=51, help="Videos: H.264 constant rate factor of the output, 0 (lossless) to 51; 18, the default, is visually lossless (each 6 more halves the size)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -315,7 +322,7 @@ def reshape(
         # the line warp's fill is not yet steady from frame to frame (issue #26): clips keep MLS
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
                               kind or "affine", anchors, track, frames, as_json, constraints, options, background,
-                              cluster=(cluster, workers))
+                              crf, cluster=(cluster, workers))
     kind = kind or "lines"
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
@@ -422,19 +429,20 @@ def _photo_mask(image, mask, options: dict, background: Path | None, input: Path
 
 def _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
                    anchors, track_path, frames, as_json, constraints=None, options=None, background=None,
-                   cluster=(None, None)):
+                   crf: int = 18, cluster=(None, None)):
     """Reshape a clip; with ``cluster`` (address, workers) its detection pass and warps run
     there."""
     try:
         with optional_client(*cluster) as client:
             return _reshape_video_on(client, input, output, attrs, lock, suggested_locks, person, masks, keypoints,
-                                     kind, anchors, track_path, frames, as_json, constraints, options, background)
+                                     kind, anchors, track_path, frames, as_json, constraints, options, background, crf)
     except ClusterError as e:
         fail(str(e))
 
 
 def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, person, masks, keypoints, kind,
-                      anchors, track_path, frames, as_json, constraints=None, options=None, background=None):
+                      anchors, track_path, frames, as_json, constraints=None, options=None, background=None,
+                      crf: int = 18):
     from ..body.detect import parse_person
     from ..video import VideoError, parse_frame_range
     from .track_file import Track, TrackError
@@ -475,7 +483,8 @@ def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, perso
         try:
             with stop_on_signals():
                 report = reshape_video(src, track, offsets, output, locks, kind, anchors,
-                                       progress=lambda d, n: bar.update(task, completed=d, total=n), client=client)
+                                       progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf,
+                                       client=client)
         except ValueError as e:
             fail(str(e))
         except KeyboardInterrupt:

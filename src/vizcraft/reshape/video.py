@@ -18,6 +18,7 @@ from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..jobs import results_in_order
 from ..video import FrameSource, write_video
+from ..video.io import DEFAULT_CRF
 from ..video.payload import opened_source, source_payload
 from .photo import warp_person
 from .track_file import Track
@@ -34,9 +35,10 @@ def report_path(output) -> Path:
 
 
 def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
-                  kind: str = "affine", anchors: bool = True, progress=None, client=None,
+                  kind: str = "affine", anchors: bool = True, progress=None, crf: int = DEFAULT_CRF, client=None,
                   chunk_frames: int | None = None) -> dict:
     """Warp every tracked frame of ``source`` by the edit; returns the report (also saved).
+    ``crf``: the output's H.264 constant rate factor (:func:`~vizcraft.video.io.write_video`).
 
     ``client`` (:func:`vizcraft.jobs.cluster_client`): the warps run on its cluster, one
     task per ``chunk_frames`` frames (default: :data:`CHUNKS_PER_WORKER` tasks per worker);
@@ -74,13 +76,17 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
 
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
     write_video(output, frames_here() if client is None else frames_on_cluster(), source.info, audio_from=source,
-                frame_range=frame_range, progress=progress)
+                frame_range=frame_range, crf=crf, progress=progress)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
-              "passed_through": [{"frame": f, "reason": r} for f, r in sorted(passed.items())],
+              # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
+              "passed_through": [{"frame": f, "reason": r} | ({"cause": track.causes.get(f, "not found")}
+                                                               if hasattr(track, "causes") else {})
+                                 for f, r in sorted(passed.items())],
+              "carried": list(getattr(track, "carried", [])), "interpolated": list(getattr(track, "interpolated", [])),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
-              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict()}
+              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict(), "crf": int(crf)}
     atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
     return report
 
