@@ -2,10 +2,12 @@
 workers on this machine, the scaling ratio, and the per-task overhead.
 
 Prints one JSON object (progress on stderr). Each job runs on a local cluster of 1 and then
-2 worker processes (one thread each), twice: the first run warms the workers up (imports,
-the body model, caches), the second is timed; the figure is the job's wall time, client
-included. Goals on this 2-core machine: scaling >= 1.7x for augment and
-materials build, >= 1.5x for the video warp. ``overhead_ms``: the wall time per task of a
+2 worker processes (one thread each): a first run warms the workers up (imports, the body
+model, caches), then the job is timed, the median of three runs for jobs under ten seconds;
+the figure is the job's wall time, client included. Goals on this 2-core machine: scaling >= 1.7x for augment and
+materials build, >= 1.5x for the video warp. ``video_track`` is the tracking with its
+detection pass on the cluster and the fitting, frame after frame, on the client (no goal:
+the fitting does not scale with workers). ``overhead_ms``: the wall time per task of a
 job of tasks that do nothing, on 2 workers.
 
     .venv/bin/python benchmarks/cluster.py [--quick]
@@ -24,6 +26,7 @@ import time
 from fractions import Fraction
 from pathlib import Path
 
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -43,6 +46,10 @@ from vizcraft.reshape.video import reshape_video  # noqa: E402
 from vizcraft.synthetic import generate_corpus  # noqa: E402
 from vizcraft.synthetic.humans import make_synthetic_clip, write_annotated_set  # noqa: E402
 from vizcraft.video import FrameSource, VideoInfo, write_video  # noqa: E402
+
+
+REPEATS = 3         # timed runs of a short job (the median is reported)
+LONG_S = 10.0       # a job taking longer is timed once
 
 
 def log(msg: str) -> None:
@@ -85,6 +92,7 @@ def main() -> None:
         "crowd": (None, lambda c, k: crowd(analyses, 6, seed=1, client=c)),
         "video_warp": (len(track.frames), lambda c, k: reshape_video(
             FrameSource(video), track, {"weight": 10.0}, tmp / f"out{k}.mp4", client=c)),
+        "video_track": (len(track.frames), lambda c, k: track_video(FrameSource(video), shape_frames=2, client=c)),
     }
     results: dict = {}
     with CpuTime() as cpu:
@@ -94,9 +102,12 @@ def main() -> None:
                 with cluster_client("local", n) as client:
                     log(f"{name}: {n} worker(s)")
                     run(client, f"{name}{n}-warm")
-                    t0 = time.perf_counter()
-                    run(client, f"{name}{n}")
-                    walls[n] = time.perf_counter() - t0
+                    times = []
+                    while len(times) < (1 if times and times[0] > LONG_S else REPEATS):
+                        t0 = time.perf_counter()
+                        run(client, f"{name}{n}-{len(times)}")
+                        times.append(time.perf_counter() - t0)
+                    walls[n] = float(np.median(times))
             results[name] = {"items": items, "seconds_1_worker": round(walls[1], 2),
                              "seconds_2_workers": round(walls[2], 2),
                              "scaling": round(walls[1] / walls[2], 2)}
