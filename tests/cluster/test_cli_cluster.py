@@ -5,18 +5,14 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
-import time
 
 import pytest
 from typer.testing import CliRunner
 
-from tests.helpers import simple_chair
+from tests.helpers import interrupted_analyze
 from vizcraft import jobs
 from vizcraft.cli import app
 from vizcraft.corpus import Corpus
-from vizcraft.geometry import write_shape
 from vizcraft.materials.memex import load_memex
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cluster")]
@@ -41,28 +37,9 @@ def test_a_scheduler_that_does_not_answer_is_a_clear_failure(monkeypatch, tmp_pa
 
 
 def test_ctrl_c_of_analyze_on_a_local_cluster_stops_and_keeps_finished_work(tmp_path):
-    root = tmp_path / "many"
-    for i in range(16):
-        write_shape(simple_chair(), root / f"chair{i:02d}.glb")
-    corpus_dir = tmp_path / "corpus"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir),
-         "--cluster", "local", "--workers", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-    def catalogued() -> int:
-        try:
-            return len(Corpus(corpus_dir).names()) if (corpus_dir / "catalog.sqlite").exists() else 0
-        except Exception:   # noqa: BLE001 - the catalog may be mid-creation
-            return 0
-
-    deadline = time.time() + 120
-    while time.time() < deadline and catalogued() < 2:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in out
+    code, out, corpus_dir = interrupted_analyze(tmp_path, signal.SIGINT, "--cluster", "local", "--workers", "2",
+                                                timeout=60)
+    assert code == 130 and "interrupted" in out
     names = Corpus(corpus_dir).names()
     assert 2 <= len(names) <= 16
     for n in names:

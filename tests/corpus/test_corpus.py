@@ -9,7 +9,7 @@ import pytest
 from vizcraft.corpus import Corpus, analyze_paths, find_mesh_files
 from vizcraft.geometry import write_shape
 
-from tests.helpers import box_part, make_shape, simple_chair
+from tests.helpers import box_part, interrupted_analyze, make_shape, simple_chair
 
 
 @pytest.fixture
@@ -158,27 +158,9 @@ def test_killing_analyze_leaves_a_valid_corpus(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "kill"])
 def test_interrupting_analyze_stops_promptly_and_keeps_finished_work(tmp_path, sig):
-    root = tmp_path / "many"
-    for i in range(16):
-        write_shape(simple_chair(), root / f"chair{i:02d}.glb")
-    corpus_dir = tmp_path / "corpus"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir), "--workers", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    def catalogued() -> int:   # entries the catalog holds (a shape file alone is not finished)
-        try:
-            return len(Corpus(corpus_dir).names()) if (corpus_dir / "catalog.sqlite").exists() else 0
-        except Exception:   # noqa: BLE001 - the catalog may be mid-creation
-            return 0
-
-    deadline = time.time() + 60
-    while time.time() < deadline and catalogued() < 2:
-        time.sleep(0.05)
-    proc.send_signal(sig)
     # 45 s: under a loaded suite run the message was printed but the pool took over 20 s to wind down
-    out, _ = proc.communicate(timeout=45)
-    assert proc.returncode == 130
+    code, out, corpus_dir = interrupted_analyze(tmp_path, sig, "--workers", "2", timeout=45)
+    assert code == 130
     assert "interrupted" in out
     names = Corpus(corpus_dir).names()
     assert 2 <= len(names) <= 16

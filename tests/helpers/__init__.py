@@ -5,7 +5,10 @@ and interrupt helpers, and the annotated photos of ``../shared/data/images``
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -22,7 +25,7 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 SHARED_MODELS = SHARED_DATA / "models"
 
 __all__ = ["SHARED_DATA", "SHARED_MODELS", "box_part", "make_shape", "simple_chair",
-           "requires_shared", "free_port", "wait_until", "interrupt_at",
+           "requires_shared", "free_port", "wait_until", "interrupt_at", "interrupted_analyze",
            "LIMB_JOINTS", "body_height_px", "single_person_photos"]
 
 
@@ -78,3 +81,32 @@ def interrupt_at(n: int):
         if done == n:
             raise KeyboardInterrupt
     return progress
+
+
+def interrupted_analyze(tmp_path: Path, sig: int, *options: str, timeout: float = 45.0) -> tuple[int, str, Path]:
+    """Run ``vizcraft analyze`` of 16 chairs (with ``options``) in a subprocess and send it
+    ``sig`` once two shapes are catalogued; returns (exit status, stdout, corpus folder)."""
+    from vizcraft.corpus import Corpus
+    from vizcraft.geometry import write_shape
+
+    root = tmp_path / "many"
+    for i in range(16):
+        write_shape(simple_chair(), root / f"chair{i:02d}.glb")
+    corpus_dir = tmp_path / "corpus"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vizcraft.cli", "analyze", str(root), "--corpus", str(corpus_dir), *options],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+    def catalogued() -> int:   # entries the catalog holds (a shape file alone is not finished)
+        try:
+            return len(Corpus(corpus_dir).names()) if (corpus_dir / "catalog.sqlite").exists() else 0
+        except Exception:   # noqa: BLE001 - the catalog may be mid-creation
+            return 0
+
+    deadline = time.time() + 120
+    while time.time() < deadline and catalogued() < 2:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=timeout)
+    return proc.returncode, out, corpus_dir

@@ -33,9 +33,11 @@ def test_the_wheel_carries_the_package_and_its_data(tmp_path):
     body_data = {f"vizcraft/{p.relative_to(PACKAGE).as_posix()}" for p in (PACKAGE / "body" / "data").glob("*.npz")}
     assert body_data and not library - names and not body_data - names, sorted((library | body_data) - names)
     assert "vizcraft/py.typed" in names
+    pages = {f"vizcraft/{p.relative_to(PACKAGE).as_posix()}" for p in PACKAGE.rglob("*.html")}
+    assert pages and not pages - names, f"web pages missing from the wheel: {sorted(pages - names)}"
     # nothing else: no tests, no shared models, clips or images, no stray files
     package_files = {n for n in names if not n.split("/")[0].endswith(".dist-info")}
-    extra = package_files - modules - library - body_data - {"vizcraft/py.typed"}
+    extra = package_files - modules - library - body_data - pages - {"vizcraft/py.typed"}
     assert not extra, f"unexpected files in the wheel: {sorted(extra)[:10]}"
     assert not any(n.startswith("tests/") for n in names)
     assert len(library) == len([p for p in LIBRARY_DIR.rglob("*") if p.is_file()])

@@ -55,7 +55,9 @@ def test_real_photo_lines_near_the_person_stay_straight(record_property):
         obs = detect_person(image, (lo[0] - pad, lo[1] - pad, hi[0] - lo[0] + 2 * pad, hi[1] - lo[1] + 2 * pad),
                             str(path))
         result = reshape_photo(image, EDIT, observation=obs)          # the photo default: "lines"
-        person = obs.mask | result.fit.silhouette()
+        # a detector mask that leaves out limbs its keypoints show is dropped (fitting to the
+        # keypoints alone): the fitted silhouette is then the person
+        person = result.fit.silhouette() if obs.mask is None else obs.mask | result.fit.silhouette()
         segs = _near_segments(image, person, result.fit.height_px)
         mls = warp_person(image, result.fit, result.edit.body.coefficients, obs.mask, "affine")
         figures = {"lines": _median_deviation(result.image, image, segs, result.maps, person),
