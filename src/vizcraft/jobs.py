@@ -133,9 +133,9 @@ def run_tasks(client, func: Callable, tasks: Sequence[tuple], on_result: Callabl
     """Run ``func(*shared, *tasks[i])`` for every ``i`` on the cluster; call
     ``on_result(i, result)`` on this machine as each finishes (in completion order).
 
-    ``shared`` objects (a pose database, an analysed shape) are scattered to the workers
-    once and passed to every task by reference, not pickled into each task (a dask
-    ``Future`` among them is passed as it is: data scattered once for several calls). A task that
+    ``shared`` objects (a pose database, an analysed shape) are sent to the cluster once
+    and passed to every task by reference, not pickled into each task (a dask ``Future``
+    among them, from :func:`share`, is passed as it is: data sent once for several calls). A task that
     raises stops the job with its error; a worker lost mid-task costs only a rerun of its
     tasks on the others. On a stop request (:func:`stop_on_signals`) or an error the tasks
     not yet finished are cancelled and ``KeyboardInterrupt`` (or the error) is raised.
@@ -144,7 +144,7 @@ def run_tasks(client, func: Callable, tasks: Sequence[tuple], on_result: Callabl
 
     if not tasks:
         return
-    refs = _scattered(client, shared)
+    refs = _shared_futures(client, shared)
     run = uuid.uuid4().hex[:8]
     futures = [client.submit(func, *refs, *task, key=f"vizcraft-{label}-{run}-{i}", pure=False)
                for i, task in enumerate(tasks)]
@@ -180,7 +180,7 @@ def results_in_order(client, func: Callable, tasks: Iterable[tuple], shared: Seq
     lost workers as :func:`run_tasks`; closing the generator cancels what is in flight."""
     from dask.distributed import wait  # lazy: see cluster_client
 
-    refs = _scattered(client, shared)
+    refs = _shared_futures(client, shared)
     run = uuid.uuid4().hex[:8]
     todo = iter(enumerate(tasks))
     in_flight: collections.deque = collections.deque()
@@ -212,16 +212,24 @@ def results_in_order(client, func: Callable, tasks: Iterable[tuple], shared: Seq
 
 
 def share(client, obj: Any):
-    """``obj`` sent once to every worker, as a future to pass to several :func:`run_tasks`."""
-    return _scattered(client, [obj])[0]
+    """``obj`` sent to the cluster once, as a future to pass to several :func:`run_tasks`."""
+    return _shared_futures(client, [obj])[0]
 
 
-def _scattered(client, shared: Sequence[Any]) -> list:
-    """Each shared object sent once to every worker (a dask ``Future`` among them is kept as
-    it is): scattered data has no task to recompute it from, so a copy on one worker only
-    would die with that worker, and every task needing it would fail."""
+def shared_value(value: Any) -> Any:
+    """The task that holds a shared object (see :func:`_shared_futures`)."""
+    return value
+
+
+def _shared_futures(client, shared: Sequence[Any]) -> list:
+    """Each shared object as the result of a task of its own (a dask ``Future`` among them
+    is kept as it is). Not ``client.scatter``: scattered data has no task to recompute it
+    from, so when every worker holding it dies (one of two, killed while the other was still
+    restarting, in a test run) every task needing it fails; a task's result is recomputed.
+    The object travels once through the scheduler, then from worker to worker."""
     from dask.distributed import Future  # lazy: see cluster_client
 
-    # one-element lists: scatter() would spread a list or dict over futures of its items
-    return [obj if isinstance(obj, Future) else client.scatter([obj], broadcast=True, hash=False)[0]
-            for obj in shared]
+    run = uuid.uuid4().hex[:8]
+    return [obj if isinstance(obj, Future) else
+            client.submit(shared_value, obj, key=f"vizcraft-shared-{run}-{i}", pure=False)
+            for i, obj in enumerate(shared)]
