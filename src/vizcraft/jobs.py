@@ -99,8 +99,8 @@ def cluster_client(address: str, workers: int | None = None) -> Iterator[Any]:
     if address == LOCAL:
         n = max(1, workers or os.cpu_count() or 1)
         try:
-            # the workers' statistical profiler samples every thread's stack each 10 ms: on a
-            # fit's deep Python stacks that took a fifth more CPU per task (benchmarks/cluster.py)
+            # the workers' statistical profiler samples every thread's stack every 10 ms: CPU
+            # time taken from tasks whose deep Python stacks (the fitter's) it walks each time
             with dask.config.set({"distributed.worker.profile.enabled": False}):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                        silence_logs=logging.ERROR)
@@ -224,8 +224,8 @@ def shared_value(value: Any) -> Any:
 def _shared_futures(client, shared: Sequence[Any]) -> list:
     """Each shared object as the result of a task of its own (a dask ``Future`` among them
     is kept as it is). Not ``client.scatter``: scattered data has no task to recompute it
-    from, so when every worker holding it dies (one of two, killed while the other was still
-    restarting, in a test run) every task needing it fails; a task's result is recomputed.
+    from, so when every worker holding it dies (a worker killed while the others are still
+    starting) every task needing it fails; a task's result is recomputed.
     The object travels once through the scheduler, then from worker to worker."""
     from dask.distributed import Future  # lazy: see cluster_client
 
