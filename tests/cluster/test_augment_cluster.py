@@ -24,8 +24,8 @@ def test_augment_on_a_cluster_with_a_worker_killed_equals_the_local_run(client, 
                           masks_dir=tmp_path / "set" / "masks")
 
     local = augment_dataset(entries, job(tmp_path / "local"), database=database)
-    killer = WorkerKiller(client)
-    remote = augment_dataset(entries, job(tmp_path / "cluster"), database=database, client=client, progress=killer)
+    with WorkerKiller(client) as killer:
+        remote = augment_dataset(entries, job(tmp_path / "cluster"), database=database, client=client)
     assert killer.killed is not None and killer.running      # a worker died with a task on it
     assert len(remote.samples) == len(local.samples) == 4
     assert tree_digest(tmp_path / "cluster", skip={"samples.json"}) == \

@@ -26,8 +26,8 @@ def analyses(corpus):
 
 def test_blend_matrix_on_a_cluster_with_a_worker_killed_equals_the_local_one(client, analyses):
     local_rows, local_reports = blend_matrix(analyses, 0.5)
-    killer = WorkerKiller(client)
-    rows, reports = blend_matrix(analyses, 0.5, client=client, progress=killer)
+    with WorkerKiller(client) as killer:
+        rows, reports = blend_matrix(analyses, 0.5, client=client)
     assert killer.killed is not None and killer.running
     for i, row in enumerate(rows):
         for j, shape in enumerate(row):

@@ -13,8 +13,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cluster")]
 
 def test_memex_built_on_a_cluster_with_a_worker_killed_equals_the_local_build(client, corpus):
     local = build_memex(corpus, workers=1)
-    killer = WorkerKiller(client)
-    remote = build_memex(corpus, client=client, progress=killer)
+    with WorkerKiller(client) as killer:
+        remote = build_memex(corpus, client=client)
     assert killer.killed is not None and killer.running
     assert remote.object_names == local.object_names and remote.part_names == local.part_names
     assert [m.to_dict() for m in remote.materials] == [m.to_dict() for m in local.materials]

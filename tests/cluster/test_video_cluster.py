@@ -58,8 +58,8 @@ def test_the_detection_pass_in_chunks_on_a_cluster_is_the_pass_run_here(client, 
     here = detect_clip(source, frames, *args)
     if not chains_meet:      # as if the warm-up had followed someone else: each chunk is redone here
         monkeypatch.setattr(detection_cluster, "_same_state", lambda *a: False)
-    killer = WorkerKiller(client)
-    there = detect_on_cluster(client, source, frames, args, progress=killer, chunk_frames=3)
+    with WorkerKiller(client) as killer:
+        there = detect_on_cluster(client, source, frames, args, chunk_frames=3)
     assert killer.killed is not None
     _same_detections(there, here)
     assert 6 in there.reasons and there.observations[6] is None
@@ -73,9 +73,8 @@ def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_fi
     assert np.array_equal(tracked_there.ok, track.ok) and np.array_equal(tracked_there.lam, track.lam)
     assert np.array_equal(tracked_there.rotvecs, track.rotvecs) and tracked_there.reasons == track.reasons
     local = reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "local.mp4")
-    killer = WorkerKiller(client)
-    remote = reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "cluster.mp4", client=client,
-                           progress=killer)
+    with WorkerKiller(client) as killer:
+        remote = reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "cluster.mp4", client=client)
     assert killer.killed is not None and killer.running
     assert (tmp_path / "cluster.mp4").read_bytes() == (tmp_path / "local.mp4").read_bytes()
     assert {k: v for k, v in remote.items() if k != "output"} == {k: v for k, v in local.items() if k != "output"}

@@ -6,30 +6,49 @@ import hashlib
 import json
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
 
 class WorkerKiller:
-    """A progress callback that, on its first call, kills a worker that is running a task
-    (SIGKILL to its process, as the kernel's out-of-memory killer would). The nanny restarts
-    it; ``killed`` names it and ``running`` the tasks it held."""
+    """Kills a worker while it runs one of the job's tasks (SIGKILL to its process, as the
+    kernel's out-of-memory killer would); the nanny restarts it. Use as a context around the
+    job: a thread watches the scheduler from the start, so the kill cannot miss the job (a
+    callback on the job's first result could come after the last task had finished).
+    ``killed`` names the worker and ``running`` the job's tasks it held.
 
-    def __init__(self, client):
-        self.client, self.killed, self.running = client, None, []
+    >>> with WorkerKiller(client) as killer:           # doctest: +SKIP
+    ...     run_the_job(client=client)
+    >>> assert killer.killed is not None
+    """
 
-    def __call__(self, *args) -> None:
-        if self.killed is not None:
-            return
-        deadline = time.time() + 30
-        while time.time() < deadline:
-            busy = {w: keys for w, keys in self.client.processing().items() if keys}
-            if busy:
-                self.killed, self.running = next(iter(busy.items()))
-                pid = self.client.run(os.getpid, workers=[self.killed])[self.killed]
-                os.kill(pid, signal.SIGKILL)
-                return
-            time.sleep(0.05)
+    def __init__(self, client, timeout_s: float = 60.0):
+        self.client, self.timeout_s = client, timeout_s
+        self.killed, self.running = None, []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="worker-killer", daemon=True)
+
+    def __enter__(self) -> "WorkerKiller":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _watch(self) -> None:
+        deadline = time.time() + self.timeout_s
+        while not self._stop.is_set() and time.time() < deadline:
+            for worker, keys in self.client.processing().items():
+                # the job's own tasks, not the shared inputs they wait for
+                job_keys = [k for k in keys if str(k).startswith("vizcraft-") and "-shared-" not in str(k)]
+                if job_keys:
+                    pid = self.client.run(os.getpid, workers=[worker])[worker]
+                    os.kill(pid, signal.SIGKILL)
+                    self.killed, self.running = worker, job_keys
+                    return
+            self._stop.wait(0.02)
 
 
 def tree_digest(folder, skip=()) -> dict[str, str]:
