@@ -282,6 +282,30 @@ def test_an_edit_out_of_the_range_of_real_bodies_is_flagged():
     assert note is not None and f"{far.sigma:.1f} standard deviations" in note
 
 
+def test_side_effects_beyond_the_populations_correlations_are_reported():
+    b = Body.default()
+    usual = edit_body(b, {"weight": 10.0, "height": 5.0, "waist": -4.0})
+    assert usual.side_effects() == {} and usual.warnings() == []
+    assert usual.after["waist"] - usual.before["waist"] == pytest.approx(-4.0, abs=0.5)
+    # lighter with the height and waist held: the model takes hip girth the wrong way
+    odd = edit_body(b, {"weight": -25.0}, locks=["height", "waist"])
+    effects = odd.side_effects()
+    assert "hips" in effects and effects["hips"]["change"] > 0 > effects["hips"]["expected"]
+    assert "height" not in effects and "waist" not in effects and "weight" not in effects
+    assert any("also moved what was not asked for: hips" in w for w in odd.warnings())
+
+
+def test_a_fit_out_of_the_range_of_real_bodies_is_flagged_where_it_came_from():
+    b = Body.default()
+    far = Body.from_pca(b.pca() + np.eye(len(b.pca()))[0] * 4.2 * shape_space().stdev[0])
+    r = edit_body(far, {"weight": 2.0})
+    assert r.sigma_before == pytest.approx(4.2, abs=0.05)
+    assert not any("probably not one whole person" in w for w in r.warnings())     # a body file is the user's
+    note = r.warnings("the body fitted to frames 3-22")[0]
+    assert note.startswith("the body fitted to frames 3-22 is 4.2 standard deviations") and "--person" in note
+    assert edit_body(b, {"weight": 2.0}).warnings("the body fitted to the photo") == []
+
+
 def test_combined_edit_and_free_attributes_follow_correlations():
     b = Body.default()
     r = edit_body(b, {"height": 10.0}, locks=[])

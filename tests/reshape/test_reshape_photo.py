@@ -196,6 +196,7 @@ def test_cli_reshape_photo(tmp_path, photo):
     assert res.exit_code == 0, res.output
     report = json.loads(res.stdout)
     assert report["version"] == 1 and report["after"]["weight"] - report["before"]["weight"] == pytest.approx(8, abs=1)
+    assert report["warnings"] == [] and report["side_effects"] == {}     # a plausible fit and edit
     out = cv2.imread(str(tmp_path / "out.jpg"))
     assert out.shape == photo.image.shape
     assert np.abs(out.astype(int) - photo.image[..., ::-1].astype(int)).max() > 30

@@ -14,6 +14,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from vizcraft.body.shape_space import shape_space
 from vizcraft.cli import app
 from vizcraft.reshape.warp_quality import track_accuracy
 from vizcraft.synthetic.humans import make_synthetic_clip, room_background
@@ -63,6 +64,7 @@ def test_track_file_round_trip_and_errors(tracked, tmp_path):
     again = Track.load(path)
     assert np.array_equal(again.ok, track.ok) and np.allclose(again.rotvecs, track.rotvecs)
     assert (again.recovered, again.polished, again.searched) == (track.recovered, track.polished, track.searched)
+    assert again.shape_frames == track.shape_frames == [0, 1, 2, 3]     # the first 4 tracked frames
     assert again.mask(0) is not None and again.mask(0).any()
     (tmp_path / "bad.npz").write_bytes(b"junk")
     with pytest.raises(TrackError, match="bad.npz: not a readable track file"):
@@ -304,6 +306,22 @@ def test_reshape_every_frame(clip_file, tracked, tmp_path):
     assert all(c > 0.005 for k, c in enumerate(changed) if k != BLANK), changed
     with pytest.raises(ValueError, match="overwrite the input"):
         reshape_video(src, track, {"weight": 1.0}, path)
+    assert report["warnings"] == [] and report["side_effects"] == {}
+
+
+def test_a_fit_outside_the_population_is_reported_with_the_frames_it_came_from(clip_file, tracked, tmp_path):
+    _, path = clip_file
+    track, _ = tracked
+    space = shape_space()
+    far = copy.copy(track)        # as if two people had been fitted as one: 4.2 sd on the first component
+    far.lam = track.lam.copy()
+    far.lam[0] = 4.2 * space.stdev[0]
+    report = reshape_video(FrameSource(path), far, {"weight": 5.0}, tmp_path / "far.mp4")
+    assert report["sigma_before"] == pytest.approx(4.2, abs=0.05)
+    assert len(report["warnings"]) >= 1
+    assert report["warnings"][0].startswith("the body fitted to frames 0-3 is 4.2 standard deviations")
+    assert "--person" in report["warnings"][0]
+    assert json.loads(report_path(tmp_path / "far.mp4").read_text())["warnings"] == report["warnings"]
 
 
 def test_cli_track_then_reshape(clip_file, tmp_path):

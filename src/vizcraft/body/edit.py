@@ -36,11 +36,19 @@ from .model import LOCAL_CHANGES, PHENOTYPES, POSE_JOINTS, body_model
 from .shape_space import ShapeSpace, shape_space
 
 __all__ = ["Body", "EditResult", "edit_body", "parse_offset", "SUGGESTED_LOCKS", "suggested_locks",
-           "BodyFileError", "PLAUSIBLE_SIGMA", "pose_body", "load_pose"]
+           "BodyFileError", "PLAUSIBLE_SIGMA", "SIDE_EFFECT_LIMIT", "implausible_fit_note", "pose_body",
+           "load_pose"]
 
 # Real bodies lie within about 3 population standard deviations on every shape component
 # (the spec's plausibility bound); an edit beyond it is reported.
 PLAUSIBLE_SIGMA = 3.0
+
+# An attribute the user neither edits nor locks follows the population's correlations with the
+# edited ones (more weight: a larger waist). One that moves further than those correlations
+# predict, by more than its unit's limit here, is a side effect of the body model, not part of
+# the request (a locked height bought with a shorter leg), and is reported. Muscle points
+# (slider -40..40) get a fifth of the slider's half range.
+SIDE_EFFECT_LIMIT = {"cm": 3.0, "kg": 3.0, "%": 8.0}
 
 # What the reshaping interface preselects when one attribute is edited (the thesis's example:
 # editing height keeps the waist girth), from the attribute declarations.
@@ -248,6 +256,8 @@ class EditResult:
     sigma: float          # largest |PCA coefficient| / population stdev of the edited body
     pca_offset: np.ndarray
     sigma_before: float   # the same of the body before the edit
+    # each attribute's change the population's correlations predict for the request
+    expected: dict[str, float] = field(default_factory=dict)
 
     def plausibility_note(self) -> str | None:
         """A warning when the edit takes the body out of the range of real bodies: beyond
@@ -260,10 +270,61 @@ class EditResult:
                 f"shape component (the body was {self.sigma_before:.1f}): outside the range of real bodies, "
                 "so the result may look distorted; try a smaller change or fewer locks")
 
+    def side_effects(self, limits: dict[str, float] = SIDE_EFFECT_LIMIT) -> dict[str, dict[str, float]]:
+        """The attributes neither edited nor locked whose change departs from the
+        population's prediction (``expected``) by more than ``limits[unit]``:
+        ``{name: {"change": achieved, "expected": predicted}}``.
+
+        >>> r = EditResult(None, {"leg": 80.0}, {"leg": 61.0}, {"weight": 15.0}, ("height",), 3,
+        ...                2.0, None, 2.0, expected={"leg": 0.4})
+        >>> r.side_effects()
+        {'leg': {'change': -19.0, 'expected': 0.4}}
+        """
+        out = {}
+        for a, value in self.after.items():
+            if a in self.requested or a in self.locks or a not in self.before or a not in DEFAULT.names():
+                continue
+            change, expected = value - self.before[a], self.expected.get(a, 0.0)
+            if abs(change - expected) > limits.get(DEFAULT.get(a).unit, float("inf")):
+                out[a] = {"change": round(change, 2), "expected": round(expected, 2)}
+        return out
+
+    def warnings(self, fitted: str | None = None) -> list[str]:
+        """What makes this result probably wrong, one sentence each: the body it started from
+        outside the population (``fitted`` names where that body came from, e.g. "the body
+        fitted to frames 0-19"; None for a body the user gave, which is theirs to choose), the
+        edit taking it outside (:meth:`plausibility_note`), side effects (:meth:`side_effects`)."""
+        notes = [implausible_fit_note(self.sigma_before, fitted) if fitted else None, self.plausibility_note()]
+        effects = self.side_effects()
+        if effects:
+            moved = ", ".join(f"{a} {v['change']:+.1f} {DEFAULT.get(a).unit} (the population's correlations predict "
+                              f"{v['expected']:+.1f})" for a, v in effects.items())
+            notes.append(f"the edit also moved what was not asked for: {moved}; lock them (--lock) or make "
+                         "a smaller change")
+        return [n for n in notes if n]
+
     def residuals(self) -> dict[str, float]:
         """Achieved minus requested change for the edited and locked attributes."""
         return {a: (self.after[a] - self.before[a]) - self.requested.get(a, 0.0)
                 for a in (*self.requested, *self.locks)}
+
+
+def implausible_fit_note(sigma: float, fitted: str = "the fitted body") -> str | None:
+    """A warning when a body fitted to images lies beyond :data:`PLAUSIBLE_SIGMA` standard
+    deviations on some shape component: such a fit is seldom one whole, real person (two
+    people fitted as one, a person half hidden or cut off by the frame). None otherwise.
+
+    >>> implausible_fit_note(4.2, "the body fitted to frames 0-19")[:60]
+    'the body fitted to frames 0-19 is 4.2 standard deviations fr'
+    >>> implausible_fit_note(2.1) is None
+    True
+    """
+    if sigma <= PLAUSIBLE_SIGMA:
+        return None
+    return (f"{fitted} is {sigma:.1f} standard deviations from the population on some shape component: "
+            "probably not one whole person (two people fitted as one, a person partly hidden or cut off); "
+            "look at the fitted outline (reshape --debug-dir for a photo, vizcraft track --overlay for a "
+            "clip) and pick the person with --person INDEX or x,y,w,h")
 
 
 def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
@@ -295,7 +356,8 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
     sigma0 = float(sp.sigma_distance(lam0)[0])
     before = dict(before) if before is not None else body.measure(sp)
     if not offsets or all(v == 0 for v in offsets.values()):
-        return EditResult(body, before, dict(before), offsets, locks, 0, sigma0, np.zeros_like(lam0), sigma0)
+        return EditResult(body, before, dict(before), offsets, locks, 0, sigma0, np.zeros_like(lam0), sigma0,
+                          {a: 0.0 for a in names})
 
     constrained = [idx[a] for a in (*offsets, *locks)]
     target_delta = np.array([offsets.get(a, 0.0) for a in (*offsets, *locks)])
@@ -341,7 +403,8 @@ def edit_body(body: Body, offsets: dict[str, float], locks=(), tol: float = 0.2,
         predicted = sp.to_attributes[:, :-1] @ dlam
         after = {a: before[a] + float(predicted[i]) for i, a in enumerate(names)}
     return EditResult(new, before, after, offsets, locks, iterations,
-                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam, sigma0)
+                      float(sp.sigma_distance(lam0 + dlam)[0]), dlam, sigma0,
+                      {a: float(df[i]) for i, a in enumerate(names)})
 
 
 def pose_body(body: Body, rotvecs: np.ndarray, translation=None) -> tuple[np.ndarray, np.ndarray]:

@@ -169,7 +169,8 @@ def body_edit(
                    "requested": offsets, "locks": locks, "suggested_locks": suggestions,
                    "before": result.before, "after": result.after, "residuals": residuals,
                    "sigma": result.sigma, "sigma_before": result.sigma_before,
-                   "plausibility_note": result.plausibility_note(), "iterations": result.iterations})
+                   "plausibility_note": result.plausibility_note(), "warnings": result.warnings(),
+                   "side_effects": result.side_effects(), "iterations": result.iterations})
         return
     out.print(_table("body edit", {"before": result.before, "after": result.after,
                                     "change": {a: result.after[a] - result.before[a] for a in result.after}}))
@@ -177,7 +178,7 @@ def body_edit(
         out.print(f"locked: {', '.join(locks)}")
     if suggestions and not suggested_locks:
         out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
-    _print_notes([result.plausibility_note()])
+    _print_notes(result.warnings())
     out.print(f"wrote {output}")
 
 
@@ -264,7 +265,7 @@ def body_export(
               "max_influences": max_influences, "bytes": len(glb), "requested": offsets, "locks": locks}
     if result is not None:
         report.update(before=result.before, after=result.after, residuals=result.residuals(),
-                      plausibility_note=result.plausibility_note())
+                      plausibility_note=result.plausibility_note(), warnings=result.warnings())
     if as_json:
         emit_json(report)
         return
@@ -272,7 +273,7 @@ def body_export(
         out.print(_table("body export", {"before": result.before, "after": result.after}))
         if suggestions and not suggested_locks:
             out.print(f"suggested locks (not applied): {' '.join('--lock ' + s for s in suggestions)}")
-        _print_notes([result.plausibility_note()])
+        _print_notes(result.warnings())
     what = {"animated": f"animated, {report['keyframes']} keyframes", "posed": "posed", "rest": "rest pose"}[pose_kind]
     out.print(f"wrote {output} ({what}; from {source})")
 
@@ -309,7 +310,7 @@ def reshape(
     from ..body.detect import DetectionError, observe_person, parse_person
     from ..fileio import atomic_write_bytes
     from ..video import is_frame_source
-    from .photo import reshape_photo, write_debug
+    from .photo import FITTED, reshape_photo, write_debug
     from .warp import KINDS
 
     if not input.exists():
@@ -350,7 +351,7 @@ def reshape(
         fail(str(e))
     except ValueError as e:
         fail(f"{input}: {e}")
-    _print_notes(result.notices + [result.edit.plausibility_note()])
+    _print_notes(result.notices + result.edit.warnings(FITTED))
     ok, data = cv2.imencode(output.suffix.lower(), result.image[..., ::-1])
     if not ok:
         fail(f"{output}: could not encode the image")
@@ -570,7 +571,7 @@ def _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, mas
                    "frames": first["frames"], "passed_through": first["passed_through"],
                    "before": first["before"], "after": first["after"], "requested": first["requested"],
                    "locks": first["locks"], "sigma": first["sigma"], "sigma_before": first["sigma_before"],
-                   "plausibility_note": first["plausibility_note"]})
+                   "plausibility_note": first["plausibility_note"], "warnings": first["warnings"]})
         return
     out.print(_table(f"reshape {input.name}", {"before": first["before"], "after": first["after"]}))
     out.print(f"wrote {len(result['outputs'])} videos to {output} ({first['frames']} frames each; track {track_path})")
@@ -588,7 +589,7 @@ def _print_report_notes(report: dict) -> None:
     """A video reshaping report's notes on stderr: the frames passed through, an implausible
     edit."""
     _print_notes([f"passed through unwarped, {p['reason']}" for p in report["passed_through"]]
-                 + [report["plausibility_note"]])
+                 + report["warnings"])
 
 
 def _multiview_options(options, background, person, mv) -> dict:

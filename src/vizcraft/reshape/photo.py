@@ -200,6 +200,10 @@ def apply_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = 
     return out, (ident_x, ident_y)
 
 
+# how a photo's warnings name the body (see EditResult.warnings)
+FITTED = "the body fitted to the photo"
+
+
 @dataclass
 class PhotoReshape:
     """The outcome of :func:`reshape_photo`."""
@@ -220,6 +224,7 @@ class PhotoReshape:
             "before": r.before, "after": r.after, "requested": r.requested,
             "locks": list(r.locks), "sigma": r.sigma, "sigma_before": r.sigma_before,
             "plausibility_note": r.plausibility_note(),
+            "warnings": r.warnings(FITTED), "side_effects": r.side_effects(),
             "fit": {"seconds": self.fit.seconds, "losses": self.fit.losses,
                     "height_px": self.fit.height_px},
             "controls": len(self.src), "anchors": len(self.anchors),

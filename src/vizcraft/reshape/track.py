@@ -429,6 +429,7 @@ def _fit_clip(track: Track, dets: ClipDetections, detection: DetectionPass | Non
             if shape_phase:
                 shapes.append(fit.lam)
                 track.lam = np.median(np.array(shapes), axis=0)
+                track.shape_frames.append(idx)
             track.ok[k] = True
             track.rotvecs[k], track.scale[k] = fit.rotvecs, fit.camera.scale
             track.offset[k], track.height_px[k] = fit.camera.offset, fit.height_px

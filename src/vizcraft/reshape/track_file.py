@@ -106,6 +106,14 @@ class Track:
     causes: dict = field(default_factory=dict)     # {frame: why nobody is in it}: detection_pass.CAUSES
     carried: list = field(default_factory=list)    # frames fitted to the observation carried from the one before
     interpolated: list = field(default_factory=list)   # frames whose fit is interpolated over a short gap
+    shape_frames: list = field(default_factory=list)   # the frames whose shape estimates made ``lam``
+
+    def shape_source(self) -> str:
+        """Where the clip's body came from, for messages: "the body fitted to frames 0-19"."""
+        if not self.shape_frames:
+            return "the body fitted to this clip"
+        a, b = min(self.shape_frames), max(self.shape_frames)
+        return f"the body fitted to frame {a}" if a == b else f"the body fitted to frames {a}-{b}"
 
     def fit(self, k: int) -> BodyFit:
         size = (self.info["width"], self.info["height"])
@@ -146,7 +154,7 @@ class Track:
                 "searched": {str(k): v for k, v in self.searched.items()}, "recovered": self.recovered,
                 "attached": self.attached, "notes": self.notes, "polished": self.polished,
                 "causes": {str(k): v for k, v in self.causes.items()}, "carried": self.carried,
-                "interpolated": self.interpolated,
+                "interpolated": self.interpolated, "shape_frames": self.shape_frames,
                 "shape_space": shape_space().key}
         return TRACK.write(path, meta, dict(frames=self.frames, ok=self.ok, lam=self.lam, rotvecs=self.rotvecs,
                                             scale=self.scale, offset=self.offset, height_px=self.height_px,
@@ -177,7 +185,8 @@ class Track:
                        [int(k) for k in meta.get("polished", [])],
                        {int(k): str(v) for k, v in meta.get("causes", {}).items()},
                        [int(k) for k in meta.get("carried", [])],
-                       [int(k) for k in meta.get("interpolated", [])])
+                       [int(k) for k in meta.get("interpolated", [])],
+                       [int(k) for k in meta.get("shape_frames", [])])
         except TrackError:
             raise
         except (NpzError, KeyError, TypeError, ValueError) as e:

@@ -86,7 +86,10 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
               "carried": list(getattr(track, "carried", [])), "interpolated": list(getattr(track, "interpolated", [])),
               "before": edit.before, "after": edit.after, "requested": edit.requested,
               "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
-              "plausibility_note": edit.plausibility_note(), "video": source.info.to_dict(), "crf": int(crf)}
+              "plausibility_note": edit.plausibility_note(),
+              "warnings": edit.warnings(track.shape_source() if hasattr(track, "shape_source") else
+                                        "the body fitted to this clip"),
+              "side_effects": edit.side_effects(), "video": source.info.to_dict(), "crf": int(crf)}
     atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
     return report
 

@@ -17,7 +17,7 @@ from ..body.detect import detect_person
 from ..body.edit import Body, edit_body
 from ..body.fit import fit_person
 from ..fileio import unused_path
-from ..reshape.photo import PreparedWarp
+from ..reshape.photo import FITTED, PreparedWarp
 from ..reshape.track import track_video
 from ..reshape.track_file import Track
 from ..reshape.video import reshape_video
@@ -207,8 +207,7 @@ class ReshapePage(EditSliders):
                     image = self._prepared.warp(image, edit.body.coefficients).image
                     self.status.content = ("After: " + ", ".join(
                         f"{a} {edit.after[a]:.1f} {DEFAULT.get(a).unit}" for a in ("height", "weight", "waist")))
-                    note = edit.plausibility_note()
-                    if note:
+                    for note in edit.warnings(self.track.shape_source() if self.track is not None else FITTED):
                         self.status.content += f". Note: {note}."
                 if self.overlay.value:
                     image = overlay_outline(image, self.fit.silhouette())
