@@ -10,13 +10,21 @@ the causes it gave, and its seconds per frame:
   with ``--reshape``, ``synthetic_walker_reshape``: the same clip tracked and reshaped
   (+15 kg): frames passed through, silhouette IoU, issue #25's edit consistency (goals:
   CV <= 0.15, background change <= 0.5 px) and the far-background PSNR (goal >= 40 dB);
-- the real clips in ``../shared/data/video`` (every frame, or the first ``--frames``).
+- the real clips in ``../shared/data/video`` (every frame, or the first ``--frames``);
+- with ``--touching N``, ``touching_pairs``: N photos of two people overlapping
+  (``make_touching_pair``, seeds 0..N-1; seeds from 16 were never looked at while the
+  separation was built), each person asked for by index (``--person 0`` and ``1``), with
+  the faces' separation and without it (``separate=False``, the detector as it was) in the
+  same run: people found (of 2N), detections that mixed two people (keypoint error over
+  20 px), masks kept, and the median mask IoU and keypoint error of the people found, for
+  the person in front and the one behind.
 
 To compare with another checkout's pass (which may know no carrying or causes: those fields
 are then absent, and it may have no walker clip to render), save the walker clip and run the
 other's sources on it:
 
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4] [--reshape]
+    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --touching 32
     PYTHONPATH=OTHER/src .venv/bin/python benchmarks/reshape_footage.py --walker walker.mp4
 """
 
@@ -100,6 +108,43 @@ def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
             "track_s_per_frame": round(t_track / n, 2)}
 
 
+def touching_pairs(n: int, separate: bool) -> dict:
+    """``--touching``: the detector on ``n`` synthetic touching pairs (see the module doc)."""
+    import numpy as np
+
+    from vizcraft.body.detect import DetectionError, detect_person
+    from vizcraft.reshape.warp_quality import detection_accuracy
+    from vizcraft.synthetic.humans import make_touching_pair
+
+    found, rows, seconds = set(), [], []
+    for seed in range(n):
+        pair = make_touching_pair(seed)
+        for person in (0, 1):
+            t0 = time.perf_counter()
+            try:
+                obs = detect_person(pair.image, person, f"pair {seed}", separate=separate)
+            except DetectionError:
+                continue
+            seconds.append(time.perf_counter() - t0)
+            row = detection_accuracy(obs, pair.masks, pair.keypoints_2d)
+            row["front"] = row["person"] == len(pair.masks) - 1       # the one drawn last
+            if row["keypoint_error_px"] <= 20:
+                found.add((seed, row["person"]))
+            rows.append(row)
+
+    def median(values):
+        return round(float(np.median(values)), 3) if values else None
+
+    good = [r for r in rows if r["keypoint_error_px"] <= 20]
+    return {"pairs": n, "people_found": len(found), "of": 2 * n,
+            "mixed_detections": sum(r["keypoint_error_px"] > 20 for r in rows),
+            "masks_kept": sum(r["mask_iou"] > 0 for r in good), "detections": len(rows),
+            "mask_iou_median": {"front": median([r["mask_iou"] for r in good if r["front"]]),
+                                "behind": median([r["mask_iou"] for r in good if not r["front"]])},
+            "keypoint_error_px_median": median([r["keypoint_error_px"] for r in good]),
+            "seconds_per_detection_median": median(seconds)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames of each real clip (default 60; 0: none)")
@@ -107,6 +152,7 @@ def main() -> None:
     ap.add_argument("--save-walker", type=Path, help="keep the rendered walker clip here")
     ap.add_argument("--reshape", action="store_true",
                     help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
+    ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
     args = ap.parse_args()
 
     result = {}
@@ -129,6 +175,9 @@ def main() -> None:
     if SHARED_VIDEO.is_dir() and args.frames > 0:
         for path in sorted(SHARED_VIDEO.glob("*.mp4")):
             result[path.name] = detection_counts(path, args.frames)
+    if args.touching > 0:
+        result["touching_pairs"] = {"separated": touching_pairs(args.touching, True),
+                                    "as_the_pose_solution_sees": touching_pairs(args.touching, False)}
     print(json.dumps(result, indent=1))
 
 

@@ -12,6 +12,12 @@ upscaled until it is :data:`CROP_PX` tall, and when the whole frame shows nobody
 searched in overlapping tiles of half its height (:func:`search_tiles`); a clip's tracker
 looks first around the box predicted from the frames before (``near``).
 
+People who touch (a hug, arm in arm) are one box to the people detector and one blend to the
+pose solution. Their faces tell them apart (:mod:`vizcraft.body.touching`): a people box
+holding several faces is one person per face, and where the person found shares their box
+with other faces, each of them is detected again with the others' faces blurred out; the one
+in front keeps their mask, those behind what it leaves.
+
 Keypoints are always returned in Anny's 23-keypoint order (:data:`~vizcraft.body.model.KEYPOINTS`)
 with a confidence per keypoint (0: not seen).
 """
@@ -31,10 +37,11 @@ import numpy as np
 
 from .coco import COCO_JOINTS, in_keypoint_order
 from .model import KEYPOINTS
+from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve_contested
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "landmarks_in_image", "search_tiles", "CROP_PX",
-           "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS"]
+           "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -101,8 +108,9 @@ def _pose_solution():
                                   enable_segmentation=True, min_detection_confidence=0.4)
 
 
-def find_people(image: np.ndarray) -> list[tuple[int, int, int, int]]:
-    """People boxes (x, y, w, h), largest first, from OpenCV's HOG people detector."""
+def find_people(image: np.ndarray, by_faces: bool = True) -> list[tuple[int, int, int, int]]:
+    """People boxes (x, y, w, h), largest first, from OpenCV's HOG people detector; with
+    ``by_faces``, a box holding several faces (people touching) is one box per face."""
     h, w = image.shape[:2]
     scale = min(1.0, 640.0 / max(h, w))
     small = cv2.resize(image, (int(w * scale), int(h * scale))) if scale < 1 else image
@@ -116,7 +124,26 @@ def find_people(image: np.ndarray) -> list[tuple[int, int, int, int]]:
     keep = cv2.dnn.NMSBoxes([list(map(int, r)) for r in rects], weights.tolist(), 0.5, 0.3)
     boxes = [tuple(int(round(v / scale)) for v in rects[i]) for i in np.ravel(keep)
              if weights[i] > 0.5]
-    return sorted(boxes, key=lambda b: -b[2] * b[3])
+    faces = find_faces(image) if boxes and by_faces else []
+    return sorted([part for b in boxes for part in _one_box_per_face(b, faces)], key=lambda b: -b[2] * b[3])
+
+
+def _one_box_per_face(box, faces) -> list[tuple[int, int, int, int]]:
+    """A people box holding several faces (people touching) as one box per face: from the
+    face's top to the box's bottom, as wide as the box's share per face or three faces,
+    whichever is wider. A box with one face or none is itself."""
+    inside = faces_in(box, faces)
+    if len(inside) < 2:
+        return [box]
+    x, y, bw, bh = box
+    parts = []
+    for fx, fy, fw, fh in inside:
+        half = max(bw / (2 * len(inside)), 1.5 * fw)
+        cx = fx + fw / 2
+        x0, x1 = max(x, cx - half), min(x + bw, cx + half)
+        top = max(y, fy - 0.3 * fh)
+        parts.append((int(round(x0)), int(round(top)), int(round(x1 - x0)), int(round(y + bh - top))))
+    return parts
 
 
 def parse_person(text: str | None):
@@ -227,15 +254,17 @@ def _around(box, w: int, h: int, margin: float = 0.3) -> tuple[int, int, int, in
             int(min(w, np.ceil(cx + half_w))), int(min(h, np.ceil(cy + half_h))))
 
 
-def detect_person(image: np.ndarray, person=None, name: str = "image", near=None) -> PersonObservation:
+def detect_person(image: np.ndarray, person=None, name: str = "image", near=None,
+                  separate: bool = True) -> PersonObservation:
     """Mask and keypoints of one person in ``image`` (H, W, 3) uint8 RGB.
 
     ``person``: None (the largest; a notice when several are seen), an int index, or an
     (x, y, w, h) box. ``near``: with ``person`` None, the (x, y, w, h) box where the person
     was in the frame before: when several people are seen, the one overlapping it most is
     taken, and when none of them overlaps it, the person is looked for there (a video
-    follows its person rather than whoever is largest). Raises
-    :class:`DetectionError` when nobody is found.
+    follows its person rather than whoever is largest). ``separate``: tell touching people
+    apart by their faces (:func:`separate_touching`; False: take what the pose solution sees,
+    for comparison). Raises :class:`DetectionError` when nobody is found.
     """
     h, w = image.shape[:2]
     notices: list[str] = []
@@ -245,7 +274,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         x, y, bw, bh = person
         crop = _expand((x, y, bw, bh), w, h)
     else:
-        boxes = find_people(image)
+        boxes = find_people(image, by_faces=separate)
         if isinstance(person, int):
             if person >= max(len(boxes), 1):
                 raise DetectionError(f"{name}: --person {person} asked for, but "
@@ -296,6 +325,18 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     ok = conf > 0.3
     if ok.sum() < 4:
         raise DetectionError(f"{name}: the person is barely visible ({int(ok.sum())} keypoints)")
+    # whose face to keep if the person found touches others: the one asked for, else the one
+    # followed from the frame before, else the detection's own
+    chosen = boxes[person] if isinstance(person, int) and person < len(boxes) else person
+    anchor = _head_of(chosen if isinstance(chosen, tuple) else near)
+    apart = separate_touching(image, (x0, y0, x1, y1), kp, conf, mask, anchor) if separate else None
+    if apart is not None:
+        kp, conf, mask, n_touching = apart
+        ok = conf > 0.3
+        notices.append(f"{name}: {n_touching} people touching; keypoints and mask of the one at face "
+                       f"x,y={kp[KEYPOINTS.index('nose')].round().astype(int).tolist()} (the others' faces "
+                       "hidden from the pose detector; behind someone, their mask is what the person in front leaves); "
+                       "pick another with --person INDEX or x,y,w,h")
     missed = _missed_keypoints(mask, kp, ok) if mask is not None else []
     if missed:
         # a segmentation that leaves out limbs the pose model sees (dark trousers on a light
@@ -318,6 +359,114 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
+
+
+def _head_of(box):
+    """Where the head of the person in the (x, y, w, h) ``box`` is (their face sits at the top
+    of a people box), or None for no box."""
+    if box is None or not isinstance(box, tuple):
+        return None
+    x, y, bw, bh = box
+    return np.array([x + bw / 2, y + 0.07 * bh])
+
+
+# faces this far beside the person's box (share of its width, height) count as touching them:
+# a neighbour's face beside the shoulder, where the pose solution may have taken a leg of theirs
+TOUCH_PAD = np.array([0.3, 0.1])
+# the narrow crop round a face lost in the shared one: this many face widths either side
+NARROW_FACES = 2.0
+# the face of the person found must lie this near (fraction of the face's width) to their nose
+FACE_NOSE = 0.75
+
+
+def separate_touching(image: np.ndarray, crop, kp: np.ndarray, conf: np.ndarray, mask=None, anchor=None):
+    """Where the person found in ``crop`` (x0, y0, x1, y1) by mediapipe (keypoints ``kp``
+    (23, 2) px, ``conf`` (23,), ``mask`` (H, W) bool or None) shares their box (the
+    keypoints' and the mask's) with other faces: ``(keypoints,
+    confidence, mask, number of people)`` of the one person whose face is nearest ``anchor``
+    (x, y) (default: the detection's own head), found again with the other faces blurred
+    (:func:`~vizcraft.body.touching.hide_faces`). Behind someone
+    (:func:`~vizcraft.body.touching.in_front_scores`), their mask is what the masks of those
+    in front leave and their keypoints there are dropped; keypoints two people share go to
+    the one seen more clearly, and keypoints outside the mask are dropped (the mask is what
+    tells the people apart). None where the box holds one face or none, or the new
+    detection does not sit under its face."""
+    h, w = image.shape[:2]
+    seen = conf > 0.3
+    lo, hi = kp[seen].min(0), kp[seen].max(0)
+    if mask is not None and mask.any():
+        ys, xs = np.nonzero(mask)
+        lo, hi = np.minimum(lo, [xs.min(), ys.min()]), np.maximum(hi, [xs.max(), ys.max()])
+    pad = TOUCH_PAD * (hi - lo)
+    # faces round the person, the crop's edges included: a crop from a people box can cut
+    # through the face of the one beside them
+    x0, y0, x1, y1 = crop
+    # (the face detector's answers depend on the scale: the whole image's faces too)
+    faces = find_faces(image, _expand((x0, y0, x1 - x0, y1 - y0), w, h, 0.5), upscale_to=CROP_PX)
+    faces += [f for f in find_faces(image) if all(_overlap(f, g) < 0.3 for g in faces)]
+    mine = faces_in((*(lo - pad), *(hi - lo + 2 * pad)), faces)
+    if len(mine) < 2:
+        return None
+    head = [KEYPOINTS.index(k) for k in ("nose", "left_eye", "right_eye", "left_ear", "right_ear")]
+    if anchor is None:
+        anchor = kp[head][seen[head]].mean(0) if seen[head].any() else np.array([(lo[0] + hi[0]) / 2, lo[1]])
+    centre = lambda f: np.array([f[0] + f[2] / 2, f[1] + f[3] / 2])      # noqa: E731
+    target = min(mine, key=lambda f: float(np.linalg.norm(centre(f) - anchor)))
+    # one crop holding every one of them whole (a standing body is about eight faces tall),
+    # so that each mask taken away from another is complete
+    for fx, fy, fw, fh in mine:
+        x0, y0 = min(x0, int(max(0, fx - 2.5 * fw))), min(y0, int(max(0, fy - 0.5 * fh)))
+        x1, y1 = max(x1, int(min(w, fx + 3.5 * fw))), max(y1, int(min(h, fy + 9 * fh)))
+    crop = (x0, y0, x1, y1)
+
+    def detect_with_only(face, where):
+        res = _mediapipe_crop(hide_faces(image, [f for f in faces if f is not face]), where)
+        if res.pose_landmarks is None:
+            return None
+        kp_f, conf_f, mask_f = landmarks_in_image(res, where, (w, h))
+        nose = KEYPOINTS.index("nose")
+        if conf_f[nose] <= 0.3 or np.linalg.norm(kp_f[nose] - centre(face)) > FACE_NOSE * face[2]:
+            return None     # the pose detector took someone else (or nobody) for this face
+        return kp_f, conf_f, mask_f
+
+    def detect_person_of(face):
+        # a person half hidden behind another is often lost in the shared crop: then in one
+        # round their face alone, as wide as a body with the arms at its sides
+        found = detect_with_only(face, crop)
+        if found is None:
+            fx, _, fw, _ = face
+            narrow = (int(max(crop[0], fx - NARROW_FACES * fw)), crop[1],
+                      int(min(crop[2], fx + (1 + NARROW_FACES) * fw)), crop[3])
+            found = detect_with_only(face, narrow)
+        return found
+
+    found = {id(f): detect_person_of(f) for f in mine}
+    if found[id(target)] is None:
+        return None
+    people = [found[id(target)]] + [found[id(f)] for f in mine if f is not target and found[id(f)] is not None]
+    kp_t, conf_t, mask_t = people[0]
+    if len(people) > 1:
+        ahead_score = in_front_scores(image, people)
+        front = [i for i in range(1, len(people)) if ahead_score[i] > ahead_score[0]]
+        # a hidden limb placed on the other person's visible one is neither ours to fit nor
+        # to claim their pixels with
+        conf_t = resolve_contested([(k, c) for k, c, _ in people])[0][1]
+        if front and mask_t is not None:
+            # behind others: our pixels are what their masks leave, and our keypoints inside
+            # them are the detector's guesses at hidden limbs
+            ahead = np.zeros_like(mask_t)
+            for i in front:
+                if people[i][2] is not None:
+                    ahead |= people[i][2]
+            ahead = cv2.dilate(ahead.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+            mask_t = _largest_component(mask_t & ~ahead, kp_t[conf_t > 0.5])
+            xy = np.clip(np.round(kp_t).astype(int), 0, [w - 1, h - 1])
+            conf_t = np.where(ahead[xy[:, 1], xy[:, 0]], 0.0, conf_t)
+        if mask_t is not None:
+            # the mask is what tells touching people apart: a keypoint outside it (a foot the
+            # segmentation cut short, a limb on someone else) is dropped, not the mask
+            conf_t[[KEYPOINTS.index(k) for k in _missed_keypoints(mask_t, kp_t, conf_t > 0.3)]] = 0.0
+    return kp_t, conf_t, mask_t, len(mine)
 
 
 def landmarks_in_image(res, crop: tuple[int, int, int, int], image_size: tuple[int, int]):

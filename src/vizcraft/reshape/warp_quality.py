@@ -5,7 +5,8 @@ lines stay (:func:`line_deviation` from the maps beyond a margin; :func:`segment
 from the output image, right up to the person), how well uncovered background is filled
 (:func:`fill_error`), how steadily the edit is applied from frame to frame
 (:func:`edit_flicker`; :func:`apparent_edit` and :func:`edit_consistency`: issue #25's
-figures), and how far from the person an output matches its input (:func:`far_background_psnr`).
+figures), how far from the person an output matches its input (:func:`far_background_psnr`),
+and whom a detection among several people found and how well (:func:`detection_accuracy`).
 
 Both work on the backward maps ``(map_x, map_y)`` (H, W) float32 that
 :func:`~vizcraft.reshape.warp.backward_map` and the photo warp return: output pixel
@@ -34,7 +35,7 @@ from .photo import feet_aligned, warp_person
 
 __all__ = ["warp_closure", "maps_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
            "mean_displacement", "edit_flicker", "apparent_edit", "edit_consistency", "far_background_psnr",
-           "EditConsistency"]
+           "EditConsistency", "detection_accuracy"]
 
 
 def _crossings(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -328,3 +329,19 @@ def track_accuracy(fits, clip, frames=None) -> tuple[list[float], list[float]]:
         errs.append(float(np.linalg.norm(fit.keypoints_2d[:17] - clip.keypoints_2d[k, :17], axis=1).mean()
                           / clip.height_px))
     return ious, errs
+
+
+def detection_accuracy(observation, masks, keypoints_2d) -> dict:
+    """Whom a detection (a :class:`~vizcraft.body.detect.PersonObservation`) found among
+    people of known truth (``masks``: each person's visible (H, W) bool silhouette;
+    ``keypoints_2d``: each one's (23, 2) true keypoints), and how well: ``{"person": index
+    of the one its seen keypoints lie nearest, "keypoint_error_px": their median distance
+    to that person's, "mask_iou": its mask's IoU with that person's silhouette (0 without a
+    mask)}``. A keypoint error of tens of pixels means the detection mixed people."""
+    seen = observation.confidence > 0.3
+    errors = [float(np.median(np.linalg.norm(observation.keypoints[seen] - k[seen], axis=1))) for k in keypoints_2d]
+    who = int(np.argmin(errors))
+    mask, truth = observation.mask, masks[who]
+    iou = 0.0 if mask is None else float((mask & truth).sum()) / max(float((mask | truth).sum()), 1.0)
+    return {"person": who, "keypoint_error_px": round(errors[who], 2), "mask_iou": round(iou, 4)}
+
