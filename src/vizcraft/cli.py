@@ -31,6 +31,7 @@ from .corpus.cli import analyze, corpus_app, render
 from .live.cli import live as _live_command
 from .materials.cli import app as _materials_app
 from .reshape.cli import body_app
+from .reshape.cli import people as _people_command
 from .reshape.cli import reshape as _reshape_command
 from .reshape.cli import track as _track_command
 
@@ -102,6 +103,7 @@ def demo(
 app.add_typer(body_app, name="body")
 app.command("reshape")(_reshape_command)
 app.command("track")(_track_command)
+app.command("people")(_people_command)
 
 app.add_typer(_materials_app, name="materials")
 

@@ -73,3 +73,32 @@ def test_contested_keypoints_go_to_the_one_seen_more_clearly():
     (_, ra), (_, rb) = resolve_contested([(a, ca), (b, cb)])
     assert ra[knee] == 0.99 and rb[knee] == 0.0
     assert (ra[np.arange(len(KEYPOINTS)) != knee] == 0.9).all() and (rb[np.arange(len(KEYPOINTS)) != knee] == 0.95).all()
+
+
+def test_cli_people_lists_both_with_the_index_person_takes_and_writes_a_preview(tmp_path):
+    import json
+
+    import cv2
+    from typer.testing import CliRunner
+
+    from vizcraft.cli import app
+    from vizcraft.synthetic.humans import room_background
+
+    pair = make_touching_pair(SEEDS[1])
+    photo = tmp_path / "pair.png"
+    cv2.imwrite(str(photo), pair.image[..., ::-1])
+    runner = CliRunner()
+    res = runner.invoke(app, ["people", str(photo), "-o", str(tmp_path / "who.png"), "--json"])
+    assert res.exit_code == 0, res.output
+    listed = json.loads(res.stdout)["people"]
+    assert [p["index"] for p in listed] == [0, 1] and all(p["same_as"] is None and p["mask"] for p in listed)
+    for p in listed:      # each listed box is round the person `--person INDEX` then reshapes
+        obs = detect_person(pair.image, p["index"], "pair")
+        assert np.allclose(p["box"], obs.box, atol=0.1)
+    preview = cv2.imread(str(tmp_path / "who.png"))
+    assert preview.shape == pair.image.shape and np.abs(preview.astype(int) - pair.image[..., ::-1]).max() > 50
+    cv2.imwrite(str(tmp_path / "empty.png"), room_background(320, 240, 0)[..., ::-1])
+    res = runner.invoke(app, ["people", str(tmp_path / "empty.png")])
+    assert res.exit_code == 0 and "nobody found" in " ".join(res.output.split())
+    res = runner.invoke(app, ["people", str(photo), "-o", str(photo)])
+    assert res.exit_code == 2 and "overwrite" in res.output

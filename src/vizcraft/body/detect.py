@@ -336,7 +336,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         notices.append(f"{name}: {n_touching} people touching; keypoints and mask of the one at face "
                        f"x,y={kp[KEYPOINTS.index('nose')].round().astype(int).tolist()} (the others' faces "
                        "hidden from the pose detector; behind someone, their mask is what the person in front leaves); "
-                       "pick another with --person INDEX or x,y,w,h")
+                       "pick another with --person INDEX or x,y,w,h (vizcraft people lists them)")
     missed = _missed_keypoints(mask, kp, ok) if mask is not None else []
     if missed:
         # a segmentation that leaves out limbs the pose model sees (dark trousers on a light
@@ -354,7 +354,8 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         others = [b for b in several if box_cover(b, box) < SAME_PERSON_COVER]
         if others:
             notices.append(f"{name}: {1 + len(others)} people seen; using the largest at x,y,w,h="
-                           f"{','.join(f'{v:.0f}' for v in box)} (pick another with --person INDEX or x,y,w,h)")
+                           f"{','.join(f'{v:.0f}' for v in box)} (pick another with --person INDEX or x,y,w,h; "
+                           "vizcraft people lists them)")
     if isinstance(person, tuple) and _overlap(box, person) == 0:
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")

@@ -750,3 +750,61 @@ def track(
         notice("note", f["reason"])     # it names the frame
     out.print(f"tracked {int(t.ok.sum())} of {len(t.frames)} frames -> {output}"
               + (f"; overlay {overlay}" if overlay else ""))
+
+
+def people(
+    input: Path = typer.Argument(..., help="A photo, a video file or an image folder."),
+    frame: int = typer.Option(0, "--frame", min=0, help="A video's frame to look at."),
+    preview: Optional[Path] = typer.Option(None, "-o", "--preview", help="Write the numbered people over the image (.png or .jpg)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+):
+    """List the people in a photo or a video frame, with the index `--person` takes for each (0: the largest)."""
+    import cv2
+
+    from ..fileio import atomic_write_bytes
+    from ..video import is_frame_source
+    from .people import draw_people, list_people
+
+    if not input.exists():
+        fail(f"no such file or folder: {input}")
+    if preview is not None:
+        _check_output(preview, input, {".png", ".jpg", ".jpeg"}, "the preview")
+    if is_frame_source(input):
+        src = _open_video(input)
+        if frame >= len(src):
+            fail(f"{input}: --frame {frame}: the video has {len(src)} frames (0..{len(src) - 1})", 2)
+        image = next(src.frames([frame]))[1]
+        name = f"{input} frame {frame}"
+    else:
+        bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
+        if bgr is None:
+            fail(f"{input}: cannot read the image")
+        image, name = np.ascontiguousarray(bgr[..., ::-1]), str(input)
+    with Progress(TextColumn("looking for people"), BarColumn(), TimeElapsedColumn(), console=err,
+                  transient=True) as bar:
+        bar.add_task("people", total=None)
+        entries = list_people(image, name)
+    if preview is not None:
+        ok, data = cv2.imencode(preview.suffix.lower(), draw_people(image, entries)[..., ::-1])
+        if not ok:
+            fail(f"{preview}: could not encode the image")
+        atomic_write_bytes(preview, data.tobytes())
+    if as_json:
+        emit_json({"command": "people", "input": str(input), "frame": frame if is_frame_source(input) else None,
+                   "people": [e.to_dict() for e in entries], "preview": str(preview) if preview else None})
+        return
+    if not entries:
+        out.print(f"{name}: nobody found")
+        return
+    table = Table(title=f"people in {name}")
+    for col in ("--person", "box x,y,w,h", "keypoints", "note"):
+        table.add_column(col)
+    for e in entries:
+        d = e.to_dict()
+        box = ",".join(f"{v:.0f}" for v in d["box"]) if d["box"] else "-"
+        note = (f"the same person as {e.same_as}" if e.same_as is not None else
+                e.reason or ("touching others" if any("touching" in n for n in e.notices) else ""))
+        table.add_row(str(e.index), box, str(d["keypoints_seen"] or "-"), note)
+    out.print(table)
+    if preview is not None:
+        out.print(f"wrote {preview}")
