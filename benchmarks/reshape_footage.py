@@ -17,14 +17,20 @@ the causes it gave, and its seconds per frame:
   the faces' separation and without it (``separate=False``, the detector as it was) in the
   same run: people found (of 2N), detections that mixed two people (keypoint error over
   20 px), masks kept, and the median mask IoU and keypoint error of the people found, for
-  the person in front and the one behind.
+  the person in front and the one behind;
+- with ``--crossing``, ``crossing``: the detection pass over a clip of a person standing
+  while a second walks across in front of them (``make_crossing_clip``, 14 frames,
+  640x400; ``stops_beside``: the second stops shoulder to shoulder instead), with the
+  re-identification by clothes' colours and without it (``reidentify=False``) in the same
+  run: frames whose detection is the other person (identity switches), frames detected as
+  the person, frames carried.
 
 To compare with another checkout's pass (which may know no carrying or causes: those fields
 are then absent, and it may have no walker clip to render), save the walker clip and run the
 other's sources on it:
 
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4] [--reshape]
-    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --touching 32
+    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --touching 32 --crossing
     PYTHONPATH=OTHER/src .venv/bin/python benchmarks/reshape_footage.py --walker walker.mp4
 """
 
@@ -145,6 +151,32 @@ def touching_pairs(n: int, separate: bool) -> dict:
             "seconds_per_detection_median": median(seconds)}
 
 
+def crossing(touching: bool, reidentify: bool) -> dict:
+    """``--crossing``: whom the detection pass finds, frame by frame (see the module doc)."""
+    import numpy as np
+
+    from vizcraft.reshape.detection_pass import detect_clip
+    from vizcraft.reshape.warp_quality import detection_accuracy
+    from vizcraft.synthetic.humans import make_crossing_clip
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    frames, groups = make_crossing_clip(14, touching=touching)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "crossing.mp4"
+        write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, len(frames), False, "video"))
+        ys, xs = np.nonzero(groups[0].masks[0])
+        box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+        t0 = time.perf_counter()
+        dets = detect_clip(FrameSource(path), list(range(len(frames))), person=box, reidentify=reidentify)
+        seconds = time.perf_counter() - t0
+    who = [None if o is None else "carried" if o.source == "carried" else
+           detection_accuracy(o, g.masks, g.keypoints_2d)["person"] for o, g in zip(dets.observations, groups)]
+    return {"frames": len(frames), "the_other_person": who.count(1), "the_person": who.count(0),
+            "carried": who.count("carried"), "none": who.count(None), "s_per_frame": round(seconds / len(frames), 3),
+            "per_frame": who}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames of each real clip (default 60; 0: none)")
@@ -152,6 +184,7 @@ def main() -> None:
     ap.add_argument("--save-walker", type=Path, help="keep the rendered walker clip here")
     ap.add_argument("--reshape", action="store_true",
                     help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
+    ap.add_argument("--crossing", action="store_true", help="the detection pass over the synthetic crossing clips")
     ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
     args = ap.parse_args()
 
@@ -178,6 +211,10 @@ def main() -> None:
     if args.touching > 0:
         result["touching_pairs"] = {"separated": touching_pairs(args.touching, True),
                                     "as_the_pose_solution_sees": touching_pairs(args.touching, False)}
+    if args.crossing:
+        result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
+                                     "whoever_is_there": crossing(kind == "stops_beside", False)}
+                              for kind in ("walks_past", "stops_beside")}
     print(json.dumps(result, indent=1))
 
 

@@ -22,8 +22,8 @@ from vizcraft.reshape.detection_pass import (
 )
 from vizcraft.reshape.track import fill_short_gaps, track_video
 from vizcraft.reshape.video import reshape_video
-from vizcraft.reshape.warp_quality import far_background_psnr
-from vizcraft.synthetic.humans import make_distant_walker_clip, room_background
+from vizcraft.reshape.warp_quality import detection_accuracy, far_background_psnr
+from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip, room_background
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
@@ -136,3 +136,30 @@ def test_short_gaps_where_the_person_was_not_found_are_interpolated(walker_track
         for k in gap:
             t.ok[k], t.causes[k], t.reasons[k] = False, cause, "x"
         assert fill_short_gaps(t) == [] and not t.ok[list(gap)].any()
+
+
+@pytest.fixture(scope="module")
+def crossing(tmp_path_factory):
+    """A person standing while a second walks across in front of them (frames 6-8 hide most of
+    the first), both facing the camera, in other clothes."""
+    frames, groups = make_crossing_clip(14)
+    path = tmp_path_factory.mktemp("crossing") / "crossing.mp4"
+    write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, 14, False, "video"))
+    ys, xs = np.nonzero(groups[0].masks[0])
+    return path, groups, (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+
+
+def test_the_person_keeps_their_identity_when_someone_walks_in_front(crossing):
+    path, groups, first_box = crossing
+    frames = list(range(len(groups)))
+
+    def who(dets):
+        return [None if o is None or o.source == "carried" else
+                detection_accuracy(o, g.masks, g.keypoints_2d)["person"] for o, g in zip(dets.observations, groups)]
+
+    kept = who(detect_clip(FrameSource(path), frames, person=first_box))
+    assert 1 not in kept, kept                                   # never the one walking past
+    assert kept[:5] == [0] * 5 and kept[-5:] == [0] * 5, kept    # and found again once they have passed
+    # whoever stands where the person was expected: the one walking in front, for some frames
+    switched = who(detect_clip(FrameSource(path), frames, person=first_box, reidentify=False))
+    assert 1 in switched, switched

@@ -26,7 +26,8 @@ import numpy as np
 
 from .model import KEYPOINTS
 
-__all__ = ["find_faces", "faces_in", "hide_faces", "resolve_contested", "in_front_scores"]
+__all__ = ["find_faces", "faces_in", "hide_faces", "resolve_contested", "in_front_scores", "clothes_histogram",
+           "appearance_distance"]
 
 _FACE_LOCK = threading.Lock()
 
@@ -168,3 +169,43 @@ def in_front_scores(image: np.ndarray, people) -> list[float]:
             inside = max(float((masks[i] & m).sum()) / float(masks[i].sum()) for j, m in enumerate(masks) if j != i)
         scores.append(colour + inside + float(conf[_LIMBS].mean()))
     return scores
+
+
+# the torso and legs, whose clothes tell people apart (faces and hands are skin on everyone)
+_CLOTHES = [(a, b) for a, b in [
+    ("left_shoulder", "left_hip"), ("right_shoulder", "right_hip"), ("left_hip", "left_knee"),
+    ("right_hip", "right_knee"), ("left_knee", "left_ankle"), ("right_knee", "right_ankle"),
+    ("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow")]]
+_CLOTHES_IDS = [(KEYPOINTS.index(a), KEYPOINTS.index(b)) for a, b in _CLOTHES]
+# chroma histogram bins (CIE Lab a and b) and lightness bins of the clothes' colours
+_LOOK_BINS = (4, 12, 12)
+
+
+def clothes_histogram(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
+                      mask: np.ndarray | None = None) -> np.ndarray | None:
+    """The normalised Lab colour histogram (float32, :data:`_LOOK_BINS`) of a person's clothes:
+    the pixels along their seen torso and limb bones (a band a tenth of their keypoints'
+    height wide), inside their ``mask`` when there is one. None when too little is seen."""
+    seen = confidence > 0.3
+    if seen.sum() < 4:
+        return None
+    h, w = image.shape[:2]
+    band = np.zeros((h, w), np.uint8)
+    thick = max(2, int(round(0.1 * float(np.ptp(keypoints[seen, 1])))))
+    for i, j in _CLOTHES_IDS:
+        if seen[i] and seen[j]:
+            cv2.line(band, tuple(int(round(v)) for v in keypoints[i]), tuple(int(round(v)) for v in keypoints[j]),
+                     1, thick)
+    if mask is not None:
+        band &= mask.astype(np.uint8)
+    if band.sum() < 50:
+        return None
+    lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB)
+    hist = cv2.calcHist([lab], [0, 1, 2], band, list(_LOOK_BINS), [0, 256, 0, 256, 0, 256])
+    return (hist / hist.sum()).astype(np.float32)
+
+
+def appearance_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """The Bhattacharyya distance of two :func:`clothes_histogram` (0: the same colours,
+    1: none in common)."""
+    return float(cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))

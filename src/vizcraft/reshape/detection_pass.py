@@ -17,6 +17,11 @@ previous keypoints and mask moved by the tracks' similarity transform; the fitte
 follows the features and the silhouette, as the thesis's tracker does). A frame left without
 a person gets a cause (:data:`CAUSES`): out of frame, occluded, a shot cut, or not found.
 
+The person keeps their identity when someone walks in front of them: a detection whose
+clothes' colours (:func:`~vizcraft.body.touching.clothes_histogram`) are far from the last
+detection's is someone else, and the person is looked for among the other people by those
+colours; when nobody else matches they are carried (hidden behind the other one).
+
 The file is keyed by everything the pass read (:func:`detection_key`): the video file's
 identity (:attr:`~vizcraft.video.sources.FrameSource.key`: a file's path, size and modification time), the frames, the person wanted and the mask options. Any
 change, or a file of another version, means the pass runs again.
@@ -38,8 +43,12 @@ from ..body.detect import (
     DetectionError,
     NobodyInBoxError,
     PersonObservation,
+    box_cover,
+    detect_person,
+    find_people,
     observe_person,
 )
+from ..body.touching import appearance_distance, clothes_histogram
 from ..npzfile import NpzError, NpzKind
 from ..video.io import release_free_memory
 from ..video.sources import FrameSource, file_identity
@@ -189,6 +198,12 @@ CAUSES = (OUT_OF_FRAME, OCCLUDED, SHOT_CUT, NOT_FOUND)
 # an observation is carried along the feature tracks for at most this many frames in a row
 # (its keypoints drift with every frame carried; the fitter's features hold the pose)
 MAX_CARRY = 12
+
+# a detection whose clothes' colours lie this far (Bhattacharyya distance) from the last
+# detection's is someone else (one walking in front of the person): consecutive detections of one
+# person in the shared clips lie within 0.19, two people of the synthetic pairs and crossings
+# 0.42 and more apart
+SOMEONE_ELSE = 0.35
 # ... from at least this many tracked points consistent with one similarity transform
 CARRY_MIN_POINTS = 6
 # the carried keypoints' confidence is the last detection's times this: the fit leans on
@@ -414,12 +429,35 @@ class PassState:
     seen_area: float = 0.0                  # the area (px) of the last detected person mask
     before: tuple | None = None             # (grey image, person mask) of the frame before
     started: bool = False                   # a frame of the clip was detected (the first frame is special)
+    look: np.ndarray | None = None          # the clothes' colours of the last detection (touching.clothes_histogram)
+
+
+def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, not_box):
+    """``(observation, its clothes histogram)`` of the person in ``frame`` who looks most like
+    ``look`` (within :data:`SOMEONE_ELSE`) among the people boxes away from ``not_box`` (the
+    someone else already found), or ``(None, None)``."""
+    best, best_look, best_apart = None, None, SOMEONE_ELSE
+    for box in find_people(frame):
+        if box_cover(box, not_box) > 0.7:
+            continue
+        try:
+            obs = detect_person(frame, tuple(float(v) for v in box), name)
+        except DetectionError:
+            continue
+        candidate = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
+        if candidate is not None and appearance_distance(look, candidate) < best_apart:
+            best, best_look, best_apart = obs, candidate, appearance_distance(look, candidate)
+    if best is not None:
+        best.notices.append(f"{name}: someone else stood where the person was expected; the person is found "
+                            f"again by the colours of their clothes at x,y,w,h={','.join(f'{v:.0f}' for v in best.box)}")
+    return best, best_look
 
 
 def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None, person=None,
                 detector_masks: bool = True, mask_source: str = "detector", key_rgb=(0, 177, 64), plate=None,
                 into: ClipDetections | None = None, frame_done=None,
-                stop: threading.Event | None = None, state: PassState | None = None) -> ClipDetections:
+                stop: threading.Event | None = None, state: PassState | None = None,
+                reidentify: bool = True) -> ClipDetections:
     """The detection pass of ``frames_idx``: one decoding pass for every frame's person
     (keypoints, mask) and the KLT tracks from the frame before. Only the masks are kept, as
     PNG bytes: a clip's frames held in memory would take ~8 MB each at 1080p (a minute of
@@ -428,7 +466,10 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
     :func:`track_video` runs it unless told otherwise). ``into``: the detections to fill (default new ones);
     ``frame_done(k)`` is called once frame ``k`` is in them; the pass ends early once
     ``stop`` is set. ``state``: the :class:`PassState` to continue from and update (default:
-    a new pass, from the clip's first frame)."""
+    a new pass, from the clip's first frame). ``reidentify``: a detection whose clothes'
+    colours are not the tracked person's (:data:`SOMEONE_ELSE`) is someone else: the person
+    is looked for among the other people by those colours, else carried or reported hidden
+    (False: whoever is found where the person was expected is taken, for comparison)."""
     n = len(frames_idx)
     dets = into if into is not None else ClipDetections.empty(n)
     width, height = source.info.width, source.info.height
@@ -443,7 +484,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
         cut = before is not None and is_shot_cut(before[0], grey)
         if cut:         # another scene: nothing of the frame before carries over
             boxes.reset()
-            last, before = None, None
+            last, before, st.look = None, None, None
         if before is not None:
             dets.klt[k] = klt_step(before[0], grey, before[1])
         predicted = boxes.predict(idx)
@@ -459,6 +500,22 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                 partial = obs
                 raise DetectionError(f"{source.name} frame {idx}: only part of the person is seen "
                                      f"(keypoints {_keypoint_height(obs):.0f} px tall, {predicted[3]:.0f} expected)")
+            if reidentify and keypoints is None and mask_files is None:
+                look = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
+                if look is not None and st.look is not None and last is not None:
+                    apart = appearance_distance(st.look, look)
+                    if apart > SOMEONE_ELSE:
+                        # someone else where the person was expected: the person may be elsewhere
+                        # (the box followed the other one), or hidden behind them
+                        obs, look = _find_by_look(frame, f"{source.name} frame {idx}", st.look, obs.box)
+                        if obs is None:
+                            raise DetectionError(f"{source.name} frame {idx}: the person found there is someone "
+                                                 f"else (their clothes' colours {apart:.2f} apart from the "
+                                                 "tracked person's), and nobody else looks like them")
+                        if detector_masks:
+                            obs.mask = source_mask(frame, obs.mask, mask_source, key_rgb, plate)
+                if look is not None:
+                    st.look = look
             carried, gone = 0, None
             if obs.mask is not None:
                 seen_area = float(obs.mask.sum())
