@@ -78,6 +78,10 @@ class ObjectResult:
     seconds: float
     bp_converged: bool = True
     bp_iterations: int = 0
+    details: dict | None = None
+    """With ``keep_details``: ``rankings`` (method -> (N, C) candidates best first), ``truth``
+    (N,) true candidates, ``areas`` (N,), ``classes`` (N,) true classes, ``unary`` and
+    ``marginals`` (N, C) of the scored parts, ``candidate_classes`` (C,); for diagnosis."""
 
 
 @dataclass
@@ -143,6 +147,7 @@ def _rank_metrics(ranking: np.ndarray, cand_vec: np.ndarray, t: _Truth) -> dict:
         out["class_top1"] = float((w * hit1).sum())
         out["class_top3"] = float((w * hit3).sum())
     out["_top"] = top
+    out["_ranking"] = ranking
     return out
 
 
@@ -176,11 +181,12 @@ fixation count for any method (``fixations`` is NaN and they are left out of its
 
 
 def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
-                    factor_hook: Callable | None = None) -> ObjectResult | None:
+                    factor_hook: Callable | None = None, keep_details: bool = False) -> ObjectResult | None:
     """Leave object ``o`` out, assign its materials with every method, score them.
 
     ``factor_hook``, when given, is called on the query's :class:`QueryFactors` before
-    inference (tests use it to break the pairwise terms on purpose).
+    inference (tests use it to break the pairwise terms on purpose). ``keep_details`` keeps
+    each method's ranking and the model's unary and marginals (:attr:`ObjectResult.details`).
     """
     t0 = time.perf_counter()
     parts = memex.parts_of(o)
@@ -210,7 +216,8 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
     res = session.last_result
     converged = bool(res is None or res.converged)
     iterations = int(res.iterations) if res is not None else 0
-    full_rank = np.argsort(-session.marginals[scored], axis=1, kind="stable")
+    marginals = session.marginals[scored].copy()     # before the simulated user's fixations
+    full_rank = np.argsort(-marginals, axis=1, kind="stable")
     out["full"] = _rank_metrics(full_rank, cand_vec, t)
     unary = factors.potentials()[0]
     out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), cand_vec, t)
@@ -254,7 +261,13 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
     for name, m in out.items():
         metrics[name] = {k: v for k, v in m.items() if not k.startswith("_")}
         metrics[name]["fixations_fraction"] = m["fixations"] / len(scored)
-    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged, iterations)
+    details = None
+    if keep_details:
+        rankings = {name: m["_ranking"] for name, m in out.items() if "_ranking" in m}
+        details = {"rankings": rankings, "truth": true_c, "areas": areas, "classes": t.classes,
+                   "candidate_classes": t.cand_classes, "unary": unary[scored], "marginals": marginals}
+    return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged, iterations,
+                        details)
 
 
 def bootstrap_interval(values: np.ndarray, n_boot: int = 1000, seed: int = 0) -> tuple[float, float]:

@@ -14,6 +14,19 @@ Variables: one per query part, states = the candidate materials ``C``.
   full model's top-1 rose from 32.8 % to 35.4 % and its plausibility from 0.142 to 0.167.
   ``sigma_s`` is the distance of the 5th nearest object (``object_neighbours``; the 15th
   gave error 1.116 and top-5 52.6 % there, the 5th 1.058 and 53.6 %).
+  Two retrieval terms join the same sum, as more weighted database parts (so a new candidate
+  extends them exactly): **nearest parts** (``retrieval_weight`` 3, ``retrieval_neighbours``
+  8) with weights ``rho_part(P_n, P_k)`` times :func:`adaptive_weights` of width
+  ``retrieval_width`` (0.5) relative to the part's own nearest distance, and the **most
+  similar object's parts** (``object_copy_weight`` 0.3) with weights ``rho_shp`` of that
+  object times the same sharp kernel over its parts times ``rho_part``. Both are scaled by
+  the absolute ``rho_part``, so a part unlike everything stays flat. Why: on the development split the
+  kernel sum alone is smooth (the unary's first choice has median probability 0.27 over an
+  effective 12 candidates), and where 1-NN was right and the full model wrong the unary had
+  ranked the truth first on 2 of 82 parts (median rank 6): the context factors had not moved
+  it, the unary had hedged (``benchmarks/materials_diagnose.py``). With both terms the dev
+  split's full top-1 rose from 33.8 % to 38.8 %, top-5 from 54.2 % to 59.1 % (1-NN 38.1 %,
+  the most similar object's copy 57.3 %).
 * Contact (Eq. 6.6), on every query pair in contact:
   ``psi_d(c_i, c_j) = sum_(u,v) rho_mat(c_i, M_u) rho_mat(c_j, M_v) rho_part(i, u)
   rho_part(j, v) rho_dis(d_ij, d_uv) rho_shp(S, S(P_u))`` over the database contact pairs of
@@ -51,7 +64,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .memex import Database, ObjectRecord
-from .similarity import gaussian, l1_distances, object_bandwidth, part_bandwidth_direct, spatial_similarity
+from .similarity import (
+    PART_SIGMA_FLOOR,
+    gaussian,
+    l1_distances,
+    object_bandwidth,
+    part_bandwidth_direct,
+    spatial_similarity,
+)
 
 PRIOR_MASS = 0.01
 MAX_REFERENCE_PARTS = 2048
@@ -111,6 +131,7 @@ class QueryFactors:
     beta: float = 20.0
     contact_mode: str = "thesis"
     contact_prior: float = 1.0
+    contact_marginal_power: float = 1.0
 
     @property
     def n_vars(self) -> int:
@@ -134,7 +155,8 @@ class QueryFactors:
                 if self.contact_mode == "compatibility":
                     # divide out the pair's own marginals: the factor keeps only how the two
                     # materials co-occur, not each part's evidence again (the unary has it)
-                    c = c * c.sum(axis=(1, 2), keepdims=True) / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))
+                    c = c * (c.sum(axis=(1, 2), keepdims=True)
+                             / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))) ** self.contact_marginal_power
                 c = c / c.max(axis=(1, 2), keepdims=True)
                 pair[g.is_contact] *= c ** self.alpha
             if g.is_similar.any():
@@ -200,16 +222,14 @@ def _batched_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         torch.set_num_threads(threads)
 
 
-def _nearest_part_weights(q_desc: np.ndarray, db: Database, sel_parts: np.ndarray, sigma_q: np.ndarray,
-                          k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each query part's ``k`` nearest database parts (L1) that are not among ``sel_parts``.
+def _nearest_parts(q_desc: np.ndarray, db: Database, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each query part's ``k`` nearest database parts in shape (L1), nearest first.
 
-    Returns ``(parts (E,), weights (N, E))``: the union of those parts and each query part's
-    ``rho_part`` to them (zero where a part is not among that query part's own ``k``
-    nearest). The neighbours are shortlisted by L2 distance, one matrix product (the L1
-    distances to every database part cost 0.7 s for a 239-part query against 4,800 parts on
-    this machine; the product 30 ms), then ranked by the exact L1 distance among the ``2 k``
-    nearest in L2.
+    Returns ``(parts (N, k'), distances (N, k'))``: global part indices and their L1
+    descriptor distances, ``k' = min(k, database parts)``. The neighbours are shortlisted by
+    L2 distance, one matrix product (the L1 distances to every database part cost 0.7 s for
+    a 239-part query against 4,800 parts on this machine; the product 30 ms), then ranked by
+    the exact L1 distance among the ``2 k`` nearest in L2.
     """
     import torch  # here, not at the top: 1.7-2.1 s of imports (see bp.py)
 
@@ -221,19 +241,46 @@ def _nearest_part_weights(q_desc: np.ndarray, db: Database, sel_parts: np.ndarra
     # torch.topk: 11 ms where np.argpartition takes 29 ms on (239, 4828) on this machine
     short = torch.topk(torch.from_numpy(d2), L, dim=1, largest=False).indices.numpy()
     exact = np.abs(P[short] - q[:, None, :]).sum(-1, dtype=np.float64)                      # (N, L)
-    kk = min(k, L)
-    keep = np.argpartition(exact, kk - 1, axis=1)[:, :kk] if kk < L else np.tile(np.arange(L), (len(q), 1))
-    idx = np.take_along_axis(short, keep, 1)                                                # (N, kk) into db.parts
-    dist = np.take_along_axis(exact, keep, 1)
-    glob = db.parts[idx]
+    order = np.argsort(exact, axis=1, kind="stable")[:, :min(k, L)]
+    return db.parts[np.take_along_axis(short, order, 1)], np.take_along_axis(exact, order, 1)
+
+
+def _neighbour_weights(near: np.ndarray, near_dist: np.ndarray, db: Database, sel_parts: np.ndarray,
+                       sigma_q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The unary's extra parts: each query part's ``k`` nearest database parts not among ``sel_parts``.
+
+    ``near``, ``near_dist`` : (N, >= k) from :func:`_nearest_parts`. Returns ``(parts (E,),
+    weights (N, E))``: the union of those parts and each query part's ``rho_part`` to them
+    (zero where a part is not among that query part's own ``k`` nearest).
+    """
+    glob, dist = near[:, :k], near_dist[:, :k]
     new = ~np.isin(glob, sel_parts)
     extra = np.unique(glob[new])
-    w = np.zeros((len(q), len(extra)))
+    w = np.zeros((len(glob), len(extra)))
     if len(extra):
         rows = np.nonzero(new)
         cols = np.searchsorted(extra, glob[new])
         w[rows[0], cols] = gaussian(dist[new], np.minimum(sigma_q[rows[0]], db.sigma_part[glob[new]]))
     return extra, w
+
+
+def adaptive_weights(distances: np.ndarray, width: float, floor: float = PART_SIGMA_FLOOR) -> np.ndarray:
+    """Sharp, scale-free kernel weights over each row's candidates, summing to 1 per row.
+
+    ``distances`` : (N, R) L1 distances (inf where a column does not apply). Row n's weights
+    are ``exp(-(d^2 - d_min^2) / (width * max(d_min, floor))^2)``, normalised: with the
+    nearest at distance ``d_min``, one at ``1.5 d_min`` keeps ``exp(-1.25 / width^2)`` of its
+    weight. The bandwidth follows the row's own nearest distance, so a part with a close
+    match copies it and one with only distant matches averages over its few nearest.
+    """
+    d = np.asarray(distances, float)
+    finite = np.isfinite(d)
+    dmin = np.where(finite, d, np.inf).min(1, keepdims=True)
+    dmin = np.where(np.isfinite(dmin), dmin, 0.0)
+    h = width * np.maximum(dmin, floor)
+    w = np.where(finite, np.exp(-(np.where(finite, d, 0.0) ** 2 - dmin ** 2) / (h * h)), 0.0)
+    total = w.sum(1, keepdims=True)
+    return np.divide(w, total, out=np.zeros_like(w), where=total > 0)
 
 
 def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray, contact_fraction: float,
@@ -310,14 +357,45 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     unary_obj = np.zeros(m.n_objects)
     unary_obj[db.objects] = np.maximum(gaussian(d_obj, sigma_s), s.object_weight_floor)
     unary_parts, unary_rho = sel_parts, rho_part
+    k_near = max(s.part_neighbours, s.retrieval_neighbours if s.retrieval_weight > 0 else 0)
+    if k_near > 0:
+        near, near_dist = _nearest_parts(q_desc, db, k_near)
     if s.part_neighbours > 0:
         # each query part's own nearest database parts, wherever they are: on the shared models
         # only half of the parts' nearest database parts lie in the 30 most similar objects
-        extra, extra_rho = _nearest_part_weights(q_desc, db, sel_parts, sigma_q, s.part_neighbours)
+        extra, extra_rho = _neighbour_weights(near, near_dist, db, sel_parts, sigma_q, s.part_neighbours)
         if len(extra):
             unary_parts = np.concatenate([sel_parts, extra])
             unary_rho = np.concatenate([rho_part, extra_rho], axis=1)
     unary_w = unary_rho * unary_obj[m.part_object[unary_parts]][None, :]                   # (N, Ku)
+    blocks_w, blocks_p = [unary_w], [unary_parts]
+    if s.retrieval_weight > 0 and k_near > 0:
+        # retrieval evidence: the query part's few nearest database parts wherever they are,
+        # under a sharp kernel scaled to its own nearest distance (1-NN when one match is
+        # clearly closest), times their absolute similarity (a part unlike everything stays flat)
+        r = min(s.retrieval_neighbours, near.shape[1])
+        g, dist = near[:, :r], near_dist[:, :r]
+        absolute = gaussian(dist, np.minimum(sigma_q[:, None], db.sigma_part[g]))
+        w = s.retrieval_weight * adaptive_weights(dist, s.retrieval_width) * absolute
+        parts_r, inv = np.unique(g, return_inverse=True)
+        wr = np.zeros((len(q_desc), len(parts_r)))
+        np.add.at(wr, (np.repeat(np.arange(len(q_desc)), r), inv.reshape(-1)), w.reshape(-1))
+        blocks_w.append(wr)
+        blocks_p.append(parts_r)
+    if s.object_copy_weight > 0 and len(order):
+        # the most similar whole object's parts: each query part's nearest ones under the same
+        # sharp kernel, so that object's materials come early in every part's ranking; times
+        # their absolute similarity, as above
+        best = sel_obj[0]
+        cols = np.flatnonzero(m.part_object[sel_parts] == best)
+        if len(cols):
+            dist = d_sel[:, cols].astype(np.float64)
+            w = s.object_copy_weight * rho_obj[0] * adaptive_weights(dist, s.retrieval_width) * rho_part[:, cols]
+            blocks_w.append(w)
+            blocks_p.append(sel_parts[cols])
+    if len(blocks_w) > 1:
+        unary_w = np.concatenate(blocks_w, axis=1)
+        unary_parts = np.concatenate(blocks_p)
     vec_sel = m.part_vectors[sel_parts]
     unary_vec = m.part_vectors[unary_parts]
     cand = db.candidate_vectors
@@ -363,4 +441,4 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=unary_vec, contact_weights=cw,
         contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
-        contact_prior=s.contact_prior, contact_mode=s.contact_mode)
+        contact_prior=s.contact_prior, contact_mode=s.contact_mode, contact_marginal_power=s.contact_marginal_power)

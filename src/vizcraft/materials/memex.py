@@ -79,6 +79,10 @@ class MemexSettings:
     similar_objects: int = 30             # sums restricted to this many most similar objects...
     part_neighbours: int = 16             # ...plus each query part's this many nearest database parts
     object_weight_floor: float = 0.0      # lower bound of an object's rho_shp weight in the unary
+    retrieval_weight: float = 3.0         # unary: mass of each part's nearest database parts (sharp kernel)
+    retrieval_neighbours: int = 8         # ...how many of them
+    retrieval_width: float = 0.5          # ...kernel width relative to the nearest distance
+    object_copy_weight: float = 0.3       # unary: mass of the most similar object's nearest parts
     max_contact_terms: int = 64           # per query contact edge: the most similar database pairs
     shape_edge_threshold: float = 0.5     # rho_part above which two parts get a similar-shape edge
     max_similar_edges: int = 6            # per query part: its most similar partners only
@@ -87,6 +91,7 @@ class MemexSettings:
     max_clusters: int = 100
     contact_prior: float = 1.0            # pseudo-count added to each contact sum (see factor_graph)
     contact_mode: str = "compatibility"   # contact factors without the two parts' own evidence ("thesis": with)
+    contact_marginal_power: float = 1.0   # compatibility: power of the divided-out marginals (0 = thesis)
     alpha: float = 1.0                    # exponent of the contact potential (Eq. 6.8)
     beta: float = 20.0                    # exponent of the similar-shape potential
     resolution: int = D.RESOLUTION

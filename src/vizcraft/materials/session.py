@@ -26,6 +26,7 @@ from .bp import PairwiseBP
 from .factor_graph import QueryFactors, compute_factors
 from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
+from .shading import class_shading
 
 DAMPING_LADDER = (0.5, 0.75, 0.9)
 """Heavier dampings tried in turn (each for twice ``max_iter`` iterations, warm-started) when
@@ -245,11 +246,15 @@ class MaterialSession:
                            self.factors.candidate_vectors[c].tolist(), self.candidates[c]) for c in order]
 
     def assigned_shape(self, shape) -> Shape:
-        """A copy of ``shape`` (Shape or ShapeAnalysis, parts in query order) with the assigned materials."""
+        """A copy of ``shape`` (Shape or ShapeAnalysis, parts in query order) with the assigned materials.
+
+        Glass-class materials are written transparent and light-class ones emissive
+        (:func:`~vizcraft.materials.shading.class_shading`).
+        """
         choice = self.assignment()
         used = sorted(set(int(c) for c in choice))
         remap = {c: k for k, c in enumerate(used)}
-        materials = [_finite_material(self.candidates[c]) for c in used]
+        materials = [class_shading(_finite_material(self.candidates[c])) for c in used]
         parts = [replace(p, material=remap[int(choice[i])]) for i, p in enumerate(shape.parts)]
         for p in parts:
             p.__dict__.pop("face_areas", None)
