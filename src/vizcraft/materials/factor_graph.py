@@ -132,6 +132,7 @@ class QueryFactors:
     contact_mode: str = "thesis"
     contact_prior: float = 1.0
     contact_marginal_power: float = 1.0
+    contact_evidence_mass: float = 0.0
 
     @property
     def n_vars(self) -> int:
@@ -158,7 +159,13 @@ class QueryFactors:
                     c = c * (c.sum(axis=(1, 2), keepdims=True)
                              / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))) ** self.contact_marginal_power
                 c = c / c.max(axis=(1, 2), keepdims=True)
-                pair[g.is_contact] *= c ** self.alpha
+                exponent = np.full((len(c), 1, 1), self.alpha)
+                if self.contact_evidence_mass > 0:
+                    # a factor summed from little evidence (parts of dissimilar objects) is
+                    # tempered toward flat: exponent alpha * m / (m + M), m its raw mass
+                    mass = self.contact_raw[g.is_contact].sum(axis=(1, 2))
+                    exponent *= (mass / (mass + self.contact_evidence_mass))[:, None, None]
+                pair[g.is_contact] *= c ** exponent
             if g.is_similar.any():
                 rho = gaussian(l1_distances(self.candidate_vectors, self.candidate_vectors), self.sigma_material)
                 # floor: exp(-beta d²/sigma²) underflows to 0 for far candidates; keep it positive
@@ -441,4 +448,5 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=unary_vec, contact_weights=cw,
         contact_u=cu, contact_v=cv, similar_objects=sel_obj, object_similarity=rho_obj, alpha=s.alpha, beta=s.beta,
-        contact_prior=s.contact_prior, contact_mode=s.contact_mode, contact_marginal_power=s.contact_marginal_power)
+        contact_prior=s.contact_prior, contact_mode=s.contact_mode, contact_marginal_power=s.contact_marginal_power,
+        contact_evidence_mass=s.contact_evidence_mass)

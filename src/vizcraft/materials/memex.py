@@ -92,6 +92,7 @@ class MemexSettings:
     contact_prior: float = 1.0            # pseudo-count added to each contact sum (see factor_graph)
     contact_mode: str = "compatibility"   # contact factors without the two parts' own evidence ("thesis": with)
     contact_marginal_power: float = 1.0   # compatibility: power of the divided-out marginals (0 = thesis)
+    contact_evidence_mass: float = 0.0    # contact exponent alpha * m / (m + this), m = the factor's raw mass
     alpha: float = 1.0                    # exponent of the contact potential (Eq. 6.8)
     beta: float = 20.0                    # exponent of the similar-shape potential
     resolution: int = D.RESOLUTION
