@@ -11,7 +11,9 @@ Usage::
   positive potentials.
 * ``factors``: computing every potential for the largest real query (the shared corpus's
   239-part Kenney/Quaternius model closest to 250 parts, left out of the database) against
-  the database (goal <= 300 ms); the query's descriptors are timed separately.
+  the database (goal <= 300 ms); the query's descriptors are timed separately;
+  ``retrieval_terms_ab``: the same with and without the unary's retrieval terms (issue #28),
+  interleaved, so both see the same load.
 * ``fixation``: one fixation (fix a part, rebuild the reduced graph, BP to convergence) on
   that query (goal <= 100 ms).
 * ``precompute``: building the memex of the whole database corpus from its analyses
@@ -28,6 +30,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +127,20 @@ def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> di
                       "similar_shape_factors": int(factors.graph.is_similar.sum()),
                       "ms_median": round(1000 * float(np.median(times)), 1), "ms_min": round(1000 * min(times), 1),
                       "query_descriptor_ms": round(1000 * t_desc, 1), "goal_ms": 300, "thesis_ms": [500, 3000]}
+    # what the unary's retrieval terms (issue #28) cost: with and without them, interleaved in
+    # this process so that both see the same machine load
+    model = memex.settings
+    without = replace(model, retrieval_weight=0.0, object_copy_weight=0.0)
+    with_t, without_t = [], []
+    for _ in range(repeats):
+        for target, settings in ((with_t, model), (without_t, without)):
+            memex.settings = settings     # the database view reads the memex's settings
+            t = time.perf_counter()
+            compute_factors(record, db)
+            target.append(time.perf_counter() - t)
+    memex.settings = model
+    out["factors"]["retrieval_terms_ab"] = {"with_ms_median": round(1000 * float(np.median(with_t)), 1),
+                                            "without_ms_median": round(1000 * float(np.median(without_t)), 1)}
     t = time.perf_counter()
     session = MaterialSession(factors, record.part_names)   # potentials + first BP run
     t_first = time.perf_counter() - t
