@@ -10,10 +10,19 @@ workers, which already run one shape per core) run serially instead.
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 from typing import Any, Callable, Sequence
 
 _STATE: tuple[Callable, Any] | None = None
 _SERIAL = False
+
+
+def _child_signals() -> None:
+    """A pool worker dies on SIGTERM, whatever handler it inherited: the pool's ``terminate``
+    (which ``with Pool()`` calls on exit) ends its workers with SIGTERM and waits for them, so a
+    worker forked inside :func:`vizcraft.jobs.stop_on_signals`, whose handler only sets a
+    flag, would keep the pool waiting for ever."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_chunk(chunk: list[int]) -> list:
@@ -55,7 +64,7 @@ def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weight
         load[k] += weights[i]
     _STATE = (func, context)
     try:
-        with mp.get_context("fork").Pool(workers) as pool:
+        with mp.get_context("fork").Pool(workers, initializer=_child_signals) as pool:
             results = pool.map(_run_chunk, [c for c in chunks if c])
     finally:
         _STATE = None
