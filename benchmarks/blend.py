@@ -14,7 +14,12 @@ large pair, apart from the synthesis step.
 
     .venv/bin/python benchmarks/blend.py [--shared ../shared/data/models] [--skip-shared] [--pairs N]
                                          [--plausibility] [--plausibility-pairs N] [--skip-large]
-                                         [--skip-procedural]
+                                         [--skip-procedural] [--corpus DIR]
+    .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
+                                         [--corpus DIR]
+
+``--sheet`` renders shared-model pairs (as many within a folder as across folders) as rows
+of source | blend at w = 0.25, 0.5, 0.75 | target, each blend with its checks written on it.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from analysis import lattice_robot  # noqa: E402  (the same generated robot as the analysis benchmark)
@@ -36,7 +43,10 @@ from analysis import lattice_robot  # noqa: E402  (the same generated robot as t
 from vizcraft.analysis import analyze_shape  # noqa: E402
 from vizcraft.blend import BlendSession, contact_gaps, match_shapes  # noqa: E402
 from vizcraft.blend.plausibility import CHECKS, check_blend  # noqa: E402
+from vizcraft.corpus import Corpus, analyze_paths  # noqa: E402
 from vizcraft.geometry import load_shape  # noqa: E402
+from vizcraft.render import contact_sheet, save_png  # noqa: E402
+from vizcraft.render.views import render_shape  # noqa: E402
 from vizcraft.synthetic import generate_corpus  # noqa: E402
 
 WEIGHTS = (0.25, 0.5, 0.75)
@@ -62,7 +72,7 @@ def bench_large(plausibility: bool = False) -> dict:
         sel = np.zeros(session.n, bool)
         sel[rng.permutation(session.n)[: session.n // 2]] = True
         t = time.perf_counter()
-        _, _, info = session.solve(sel)
+        info = session.solve(sel).info
         steps.append(time.perf_counter() - t)
     # the whole instantiation of such a selection: springs, the mesh-level gap pass and
     # the placed meshes of every part
@@ -109,21 +119,38 @@ def bench_plausibility(categories=None, per_category: int = 2) -> dict:
             shapes[str(f.relative_to(tmp).with_suffix(""))] = a
     by_cat: dict[str, list[str]] = {}
     for name in sorted(shapes):
-        by_cat.setdefault(name.split("/")[0], []).append(name)
+        by_cat.setdefault(category_of(name), []).append(name)
     pairs = [p for names in by_cat.values() for p in itertools.permutations(names, 2)]
     return {"shapes": len(shapes), **plausibility_rates(shapes, pairs)}
 
 
+# the syntheses compared: (plausible, fit_parts) of BlendSession
+SYNTHESES = {
+    # the switch order chosen by the checks, a step regrouped where needed; parts moved, else fitted to the layout
+    "planned": {"plausible": True},
+    # the plan of #27's first round: one unit per step, parts only moved
+    "planned_first_round": {"plausible": True, "placement": "moved", "regroup": False},
+    # the synthesis before #27
+    "plain_order": {"plausible": False, "placement": "moved"},
+}
+
+
 def plausibility_rates(shapes: dict, pairs: list) -> dict:
-    """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, planned vs plain order."""
+    """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, for each of :data:`SYNTHESES`."""
     out = {"pairs": len(pairs), "weights": list(WEIGHTS)}
-    for label, plausible in (("planned", True), ("plain_order", False)):
+    for label, options in SYNTHESES.items():
         passed = {c: 0 for c in CHECKS}
         all_five, mixed, mixed_pass, blends, off, check_t, step_t, plan_t = 0, 0, 0, 0, [], [], [], []
+        mixable, can_mix, placements, regrouped = 0, 0, {}, 0
         failures: dict[str, int] = {}
         for s_name, t_name in pairs:
-            session = BlendSession(shapes[s_name], shapes[t_name], plausible=plausible)
+            session = BlendSession(shapes[s_name], shapes[t_name], **options)
+            mixable += session.n > 1
             plan_t.append(_timed(lambda: session.threshold))
+            can_mix += int(session.units.max()) >= 1
+            regrouped += session.plan.get("regrouped_steps", 0)
+            for name, k in session.plan.get("placements", {}).items():
+                placements[name] = placements.get(name, 0) + k
             for w in WEIGHTS:
                 t = time.perf_counter()
                 result = session.blend(w)
@@ -139,7 +166,7 @@ def plausibility_rates(shapes: dict, pairs: list) -> dict:
                 mixed_pass += (0 < k < session.n) and verdict.passed
                 off.append(abs(k / session.n - w))
                 if not verdict.passed:
-                    key = s_name.split("/")[0]
+                    key = category_of(s_name)
                     failures[key] = failures.get(key, 0) + 1
         out[label] = {
             "blends": blends,
@@ -150,6 +177,12 @@ def plausibility_rates(shapes: dict, pairs: list) -> dict:
             "mixed": round(mixed / blends, 3),
             "all_five_among_mixed": round(mixed_pass / max(mixed, 1), 3),
             "mean_abs_target_share_minus_w": round(float(np.mean(off)), 3),
+            # a pair matched as one node cannot mix at all
+            "pairs_with_two_or_more_nodes": mixable,
+            # ... nor one whose repeated groups join every node into one switch unit
+            "pairs_with_two_or_more_switch_units": can_mix,
+            "plan_steps_by_placement": placements,
+            "plan_steps_regrouped": regrouped,
             "failing_blends_by_category": failures,
             "blend_s_median": round(statistics.median(step_t), 4),
             "checks_s_median": round(statistics.median(check_t), 4),
@@ -158,11 +191,23 @@ def plausibility_rates(shapes: dict, pairs: list) -> dict:
     return out
 
 
-def shared_analyses(models: Path) -> dict:
-    """The shared models with at least 3 parts, analysed, by name (folder/stem)."""
-    files = sorted(models.rglob("*.glb"))
+def shared_analyses(models: Path, corpus_dir: Path | None = None) -> dict:
+    """The shared models with at least 3 parts, analysed, by name (folder/stem).
+
+    With ``corpus_dir`` the analyses are kept in that corpus (``analyze_paths`` skips
+    unchanged files), so a second run loads them instead of analysing again (about two
+    minutes for the 216 models).
+    """
     analyses = {}
-    for f in files:
+    if corpus_dir is not None:
+        analyze_paths([models], corpus_dir, workers=1)
+        corpus = Corpus(corpus_dir)
+        for name in corpus.names():
+            entry = corpus.entry(name)
+            if entry.status == "ok" and (entry.n_parts or 0) >= 3:
+                analyses[name] = corpus.load(name)
+        return analyses
+    for f in tqdm(sorted(models.rglob("*.glb")), desc="analysing the shared models", file=sys.stderr):
         try:
             a = analyze_shape(load_shape(f))
         except Exception:  # a file the analysis rejects is reported by the analysis benchmark
@@ -172,14 +217,19 @@ def shared_analyses(models: Path) -> dict:
     return analyses
 
 
+def category_of(name: str) -> str:
+    """A shared model's category: the folder that holds it (``quaternius_glb/tanks``)."""
+    return name.rsplit("/", 1)[0]
+
+
 def shared_pairs(analyses: dict, max_pairs: int) -> dict:
     """Up to ``max_pairs`` random ordered pairs within a folder and as many across folders."""
     names = sorted(analyses)
     by_folder: dict[str, list[str]] = {}
     for n in names:
-        by_folder.setdefault(n.split("/")[0], []).append(n)
+        by_folder.setdefault(category_of(n), []).append(n)
     within = [p for group in by_folder.values() for p in itertools.permutations(group, 2)]
-    across = [(a, b) for a, b in itertools.permutations(names, 2) if a.split("/")[0] != b.split("/")[0]]
+    across = [(a, b) for a, b in itertools.permutations(names, 2) if category_of(a) != category_of(b)]
     rng = np.random.default_rng(0)
     return {"within": [within[i] for i in rng.permutation(len(within))[:max_pairs]],
             "across": [across[i] for i in rng.permutation(len(across))[:max_pairs]]}
@@ -212,6 +262,89 @@ def bench_shared(analyses: dict, max_pairs: int) -> dict:
     return out
 
 
+SHEET_CELL = 300
+
+
+def _annotated(image: np.ndarray, lines: list[tuple[str, tuple]]) -> np.ndarray:
+    """``image`` with coloured text lines drawn in its top-left corner."""
+    pil = Image.fromarray(np.ascontiguousarray(image))
+    draw = ImageDraw.Draw(pil)
+    try:
+        font = ImageFont.load_default(size=13)
+    except TypeError:  # Pillow without FreeType: the fixed bitmap font
+        font = ImageFont.load_default()
+    y = 3
+    for text, colour in lines:
+        draw.text((4, y), text, fill=colour, font=font)
+        y += 15
+    return np.asarray(pil)
+
+
+def _verdict_lines(session: BlendSession, result, verdict) -> list[tuple[str, tuple]]:
+    """What the sheet writes on a blend: nodes taken from the target, then each check."""
+    k, n = int(result.from_target.sum()), session.n
+    kind = "source itself" if k == 0 else "target itself" if k == n else "mixture"
+    lines = [(f"{k}/{n} nodes from target ({kind})", (0, 0, 0))]
+    green, red, grey = (0, 120, 0), (200, 0, 0), (120, 120, 120)
+    for name, c in verdict.checks.items():
+        if name == "ends":
+            continue  # a property of the pair, printed with the pair
+        if not c.applicable:
+            lines.append((f"{name}: n/a (inputs tip {', '.join(f'{t:.0f}' for t in c.detail['inputs_tilt_deg'])} deg)",
+                          grey))
+            continue
+        if name == "attached":
+            text = f"attached: {int(c.value)} groups (inputs {c.detail['inputs']})"
+        elif name == "complete":
+            text = "complete" if c.passed else f"complete: {int(c.value)} partial groups"
+        elif name == "interpenetration":
+            text = f"interpenetration: {100 * c.value:.1f} %"
+            if not c.passed:
+                a, b = c.detail["worst_pair"]
+                lines.append(("FAIL " + text, red))
+                text = f"  {a[:22]} in {b[:22]}"
+        else:
+            text = f"standing: tips {c.value:.1f} deg"
+        lines.append((("ok  " if c.passed else "FAIL ") + text, green if c.passed else red))
+    return lines
+
+
+def contact_sheet_of_checks(analyses: dict, pairs: list, path: Path, synthesis: str = "planned") -> dict:
+    """Render ``pairs`` as rows of source | blend at each of :data:`WEIGHTS` | target, each
+    blend with its check results written on it; the sheet goes to ``path`` (PNG).
+
+    Returns how many blends the sheet shows, how many are mixtures and how many pass.
+    """
+    images, labels = [], []
+    shown = mixed = passing = 0
+    for s_name, t_name in tqdm(pairs, desc="contact sheet", file=sys.stderr):
+        session = BlendSession(analyses[s_name], analyses[t_name], **SYNTHESES[synthesis])
+        ends = check_blend(session, session.blend(0.0), ("ends",)).checks["ends"]
+        camera_shape = session.blend(0.0).shape
+        images.append(_annotated(render_shape(camera_shape, width=SHEET_CELL, height=SHEET_CELL),
+                                 [("source", (0, 0, 0))]))
+        labels.append(s_name.rsplit("/", 1)[-1])
+        for w in WEIGHTS:
+            result = session.blend(w)
+            verdict = check_blend(session, result)
+            images.append(_annotated(render_shape(result.shape, width=SHEET_CELL, height=SHEET_CELL),
+                                     _verdict_lines(session, result, verdict)))
+            labels.append(f"w = {w:.2f}: " + ("passes" if verdict.passed else "fails " + ", ".join(verdict.failed)))
+            k = int(result.from_target.sum())
+            shown += 1
+            mixed += 0 < k < session.n
+            passing += verdict.passed
+        images.append(_annotated(render_shape(session.blend(1.0).shape, width=SHEET_CELL, height=SHEET_CELL),
+                                 [("target (source's scale)", (0, 0, 0)),
+                                  (f"ends: {'ok' if ends.passed else 'FAIL'} ({100 * ends.value:.1f} % area)",
+                                   (0, 120, 0) if ends.passed else (200, 0, 0))]))
+        labels.append(t_name.rsplit("/", 1)[-1])
+    sheet = contact_sheet(images, labels, columns=2 + len(WEIGHTS), cell=SHEET_CELL,
+                          title=f"blends of shared models, synthesis {synthesis!r}: source | w = 0.25, 0.5, 0.75 | target")
+    save_png(path, sheet)
+    return {"sheet": str(path), "pairs": len(pairs), "blends": shown, "mixed": mixed, "passing": passing}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "models")
@@ -222,7 +355,19 @@ def main() -> None:
     ap.add_argument("--skip-procedural", action="store_true", help="with --plausibility: no procedural pass rates")
     ap.add_argument("--plausibility-pairs", type=int, default=10,
                     help="shared pairs per kind for the plausibility rates (each pair is planned and checked)")
+    ap.add_argument("--corpus", type=Path, default=None,
+                    help="keep the shared models' analyses in this corpus folder (reused by later runs)")
+    ap.add_argument("--sheet", type=Path, default=None,
+                    help="write a contact sheet (PNG) of shared-model blends with their check results, then exit")
+    ap.add_argument("--sheet-pairs", type=int, default=6, help="pairs per kind (within / across) on the sheet")
+    ap.add_argument("--sheet-synthesis", choices=tuple(SYNTHESES), default="planned")
     args = ap.parse_args()
+    if args.sheet is not None:
+        analyses = shared_analyses(args.shared, args.corpus)
+        chosen = shared_pairs(analyses, args.sheet_pairs)
+        print(json.dumps(contact_sheet_of_checks(analyses, chosen["within"] + chosen["across"], args.sheet,
+                                                 args.sheet_synthesis), indent=2))
+        return
     result = {"benchmark": "blend"}
     if args.plausibility and not args.skip_procedural:
         result["plausibility_procedural"] = bench_plausibility()
@@ -232,7 +377,7 @@ def main() -> None:
         if not args.shared.is_dir():
             result["shared_blends"] = {"skipped": f"{args.shared} not found"}
         else:
-            analyses = shared_analyses(args.shared)
+            analyses = shared_analyses(args.shared, args.corpus)
             result["shared_blends"] = bench_shared(analyses, args.pairs)
             if args.plausibility:
                 chosen = shared_pairs(analyses, args.plausibility_pairs)

@@ -15,7 +15,9 @@ measured value and the limit it was held to.
   tolerance: the share of a part's surface that lies inside another part's mesh (winding
   number > 1/2) deeper than 0.5 % of the diagonal. Pairs that keep their input's own
   relative placement are the input's design and are not judged; two parts of one input
-  that moved apart are judged on what goes beyond their overlap in the input.
+  that moved apart are judged on what goes beyond their overlap in the input, and a part
+  inside a part of the other input on what goes beyond how deep the inputs bury it or the
+  other input's version of its node (a bulb inside a shade, :meth:`_Reference.allowance`).
 - :func:`check_standing`: for inputs that both stand, the blend set on a floor rests on a
   face of its convex hull within 3 degrees of level, the one below its centre of mass.
 - :func:`check_ends`: ``w = 0`` is the source and ``w = 1`` the target, area within 1 %;
@@ -106,10 +108,10 @@ class Plausibility:
 class PlacedPart:
     """One part as placed in a blend (or in an input, in the blend's frame).
 
-    ``vertices`` (V, 3) and ``probes`` (Q, 3) in metres; ``motion`` (3,) is the translation
-    of the part's node away from where its own shape put it (rigid motions: the
-    rotation's effect is folded into ``vertices``/``probes``, and ``motion`` then carries
-    a NaN so that the pair is judged).
+    ``vertices`` (V, 3) and ``probes`` (Q, 3) in metres, as placed; ``motion`` (12,) is
+    the motion of the part's node away from where its own shape put it: the linear part
+    (3x3, row-major: rotation and scales) and the translation (metres). Two parts of one
+    input with the same motion keep that input's relative placement.
     """
 
     origin: int            # 0: the source, 1: the target
@@ -121,6 +123,7 @@ class PlacedPart:
     samples: np.ndarray
     area: float
     motion: np.ndarray
+    node: int = -1         # the matched node it belongs to in the blend (-1: an input's part)
 
 
 # ------------------------------------------------------------------------- placing parts
@@ -131,18 +134,18 @@ def placed_parts(session: BlendSession, result: BlendResult) -> list[PlacedPart]
         from_t = bool(result.from_target[j])
         analysis = session.target if from_t else session.source
         ids = session.tgt_nodes[j] if from_t else session.src_nodes[j]
-        c = session.tgt_center[j] if from_t else session.src_center[j]
-        R, t = result.rotations[j], result.translations[j]
-        rotated = not np.allclose(R, np.eye(3))
+        linear, t = result.linear[j], result.translations[j]
+        motion = np.concatenate([np.ravel(linear), t]).astype(np.float64)
+        stretch = abs(float(np.linalg.det(linear))) ** (2.0 / 3.0)  # a scaled part's area, near enough for the centre of mass
         for i in ids:
             placed = result.shape.parts[k]
             k += 1
             smp = analysis.samples.of_part(i)
             smp = session.to_blend(smp) if from_t else np.asarray(smp, dtype=np.float64)
-            smp = (smp - c) @ R.T + c + t
-            motion = np.full(3, np.nan) if rotated else np.asarray(t, dtype=np.float64)
+            smp = session.place(j, from_t, smp, linear, t)
             out.append(_placed(int(from_t), int(i), placed.name, placed.vertices, placed.faces, smp,
-                               float(analysis.areas[i]) * (session.scale ** 2 if from_t else 1.0), motion))
+                               float(analysis.areas[i]) * (session.scale ** 2 if from_t else 1.0) * stretch, motion,
+                               j))
     return out
 
 
@@ -156,14 +159,14 @@ def input_parts(session: BlendSession, origin: int) -> list[PlacedPart]:
         smp = session.to_blend(smp) if origin else np.asarray(smp, dtype=np.float64)
         area = float(analysis.areas[i]) * (session.scale ** 2 if origin else 1.0)
         out.append(_placed(origin, i, f"{'target' if origin else 'source'}/{p.name}", v, p.faces, smp, area,
-                           np.zeros(3)))
+                           np.concatenate([np.eye(3).ravel(), np.zeros(3)])))
     return out
 
 
-def _placed(origin, index, name, vertices, faces, samples, area, motion) -> PlacedPart:
+def _placed(origin, index, name, vertices, faces, samples, area, motion, node=-1) -> PlacedPart:
     v = np.asarray(vertices, dtype=np.float64)
     probes = np.concatenate([samples, v]) if len(v) <= PROBE_VERTEX_LIMIT else samples
-    return PlacedPart(origin, index, name, v, np.asarray(faces, dtype=np.int64), probes, samples, area, motion)
+    return PlacedPart(origin, index, name, v, np.asarray(faces, dtype=np.int64), probes, samples, area, motion, node)
 
 
 # ------------------------------------------------------------------------- geometry helpers
@@ -230,8 +233,9 @@ def contact_components(parts: list[PlacedPart], tolerance: float, known=None) ->
 
 
 def _same_placement(p: PlacedPart, q: PlacedPart, diagonal: float) -> bool:
-    """Both parts from one input, keeping its relative placement (equal node translations)."""
-    return p.origin == q.origin and bool(np.all(np.abs(p.motion - q.motion) <= 1e-9 * diagonal))
+    """Both parts from one input, keeping its relative placement (equal node motions)."""
+    return (p.origin == q.origin and bool(np.all(np.abs(p.motion[:9] - q.motion[:9]) <= 1e-9))
+            and bool(np.all(np.abs(p.motion[9:] - q.motion[9:]) <= 1e-9 * diagonal)))
 
 
 def resting_tilt(parts: list[PlacedPart]) -> dict:
@@ -291,14 +295,45 @@ class _Reference:
         self._inputs: dict[int, list[PlacedPart]] = {}
         self._own_share: dict[tuple[int, int, int], float] = {}
 
+    def _parts(self, session: BlendSession, origin: int) -> list[PlacedPart]:
+        if origin not in self._inputs:
+            self._inputs[origin] = input_parts(session, origin)
+        return self._inputs[origin]
+
     def own_share(self, session: BlendSession, origin: int, i: int, j: int, tol: float) -> float:
         """Share of part ``i``'s surface inside part ``j`` as its input ``origin`` placed them."""
         key = (origin, i, j)
         if key not in self._own_share:
-            if origin not in self._inputs:
-                self._inputs[origin] = input_parts(session, origin)
-            parts = self._inputs[origin]
+            parts = self._parts(session, origin)
             self._own_share[key] = _inside_share(parts[i], parts[j], tol)
+        return self._own_share[key]
+
+    def buried(self, session: BlendSession, origin: int, i: int, tol: float, besides=()) -> float:
+        """The largest share of part ``i``'s surface inside one other part of its input
+        ``origin`` (not counting the parts ``besides``), as that input placed them."""
+        parts = self._parts(session, origin)
+        p = parts[i]
+        worst = 0.0
+        for k, q in enumerate(parts):
+            if k == i or k in besides or np.any(q.vertices.min(0) > p.vertices.max(0)) or np.any(
+                    q.vertices.max(0) < p.vertices.min(0)):
+                continue
+            worst = max(worst, self.own_share(session, origin, i, k, tol))
+        return worst
+
+    def allowance(self, session: BlendSession, p: PlacedPart, tol: float) -> float:
+        """How deep inside other parts the inputs themselves bury ``p``: the share of ``p``
+        inside another part of its own input, or that of the other input's version of
+        ``p``'s node inside that input's other parts (a bulb inside a lamp's shade in the
+        target may sit inside the shade when it is the source's bulb), whichever is larger."""
+        key = ("allowance", p.origin, p.index, p.node)
+        if key not in self._own_share:
+            share = self.buried(session, p.origin, p.index, tol)
+            if p.node >= 0:
+                other = 1 - p.origin
+                node = session.tgt_nodes[p.node] if other else session.src_nodes[p.node]
+                share = max([share] + [self.buried(session, other, int(i), tol, set(map(int, node))) for i in node])
+            self._own_share[key] = share
         return self._own_share[key]
 
 
@@ -425,6 +460,10 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
                 # two parts of one input moved apart: only what goes beyond the input's
                 # own overlap of the two (a leg its modeller sank into the seat) counts
                 share = max(0.0, share - ref.own_share(session, p.origin, p.index, q.index, tol))
+            if share > PENETRATION_LIMIT and p.origin != q.origin:
+                # parts of the two inputs: only what goes beyond the inputs' own burying of
+                # such a part counts
+                share = max(0.0, share - ref.allowance(session, p, tol))
             if share > PENETRATION_LIMIT:
                 offenders.append({"part": p.name, "inside": q.name, "share": round(share, 4)})
             if share > worst:

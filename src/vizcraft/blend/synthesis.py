@@ -53,6 +53,13 @@ from .matching import Matching, PartMoments, match_shapes
 from .plausibility import check_blend, repeated_groups
 
 PROBE_VERTEX_LIMIT = 2000  # nodes with more vertices probe contacts with their samples only
+ELONGATED = 3.0            # a node this many times longer than wide has a long axis to turn
+TURN_DEGREES = (3.0, 45.0)  # long axes this far apart are turned towards each other (below: not worth
+# a rotation; above: a different part, not the same part at another angle)
+ANISOTROPY = 2.0           # per-axis scales stay within this factor of their geometric mean
+# how the nodes of a blend are placed (BlendSession.layout); the plan tries them in this order
+PLACEMENTS = ("moved", "snapped", "interpolated")
+CLOSED_FRACTION = 0.001    # same-shape contacts the layout keeps within this fraction of the diagonal hold rigidly
 ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
 # what the candidate search holds each prefix to ("ends" is a property of the session)
 PLAN_CHECKS = ("attached", "complete", "interpenetration", "standing")
@@ -117,14 +124,47 @@ def node_contacts(analysis: ShapeAnalysis, nodes: list[list[int]], threshold: fl
 
 @dataclass
 class BlendResult:
-    """One blended shape and how it was made."""
+    """One blended shape and how it was made.
+
+    Node ``j`` (as its own shape placed it, in the blend frame) is moved by
+    ``x -> diag(scales[j]) rotations[j] (x - c) + c + translations[j]``, ``c`` its
+    bounding-box centre there (:meth:`BlendSession.origin`); metres.
+    """
 
     shape: Shape
     from_target: np.ndarray          # (n,) bool per matched node
-    rotations: np.ndarray            # (n, 3, 3) rigid motion of each node ...
-    translations: np.ndarray         # (n, 3)   ... x -> R (x - c) + c + t, c = node centre
+    rotations: np.ndarray            # (n, 3, 3)
+    translations: np.ndarray         # (n, 3) metres
     springs: dict = field(default_factory=dict)
     seconds: float = 0.0
+    scales: np.ndarray | None = None  # (n, 3) per world axis, after the rotation (None: all ones)
+
+    def __post_init__(self):
+        if self.scales is None:
+            self.scales = np.ones((len(self.from_target), 3))
+
+    @property
+    def linear(self) -> np.ndarray:
+        """(n, 3, 3) the linear part of each node's motion, ``diag(scales) @ rotations``."""
+        return self.scales[:, :, None] * self.rotations
+
+
+@dataclass
+class Placement:
+    """What :meth:`BlendSession.solve` found for one selection: each node's motion
+    (``rotations`` (n,3,3), ``scales`` (n,3), ``translations`` (n,3) metres, see
+    :class:`BlendResult`), the rigid assembly each node moves with (``body`` (n,)) and the
+    solver's ``info``."""
+
+    rotations: np.ndarray
+    scales: np.ndarray
+    translations: np.ndarray
+    info: dict
+    body: np.ndarray
+
+    @property
+    def linear(self) -> np.ndarray:
+        return self.scales[:, :, None] * self.rotations
 
 
 class BlendSession:
@@ -140,7 +180,8 @@ class BlendSession:
     def __init__(self, source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle",
                  contact_fraction: float = 0.001, seed: int = 0, matching: Matching | None = None,
                  iterations: int = 2000, omega: float = 1.3, close_gaps: bool = True,
-                 plausible: bool = True, candidates: int = 4):
+                 plausible: bool = True, candidates: int = 6, placement: str | None = None,
+                 regroup: bool = True):
         if order not in ORDERS:
             raise ValueError(f"unknown order {order!r}: use one of {', '.join(ORDERS)}")
         if candidates < 1:
@@ -148,6 +189,13 @@ class BlendSession:
         self.source, self.target = source, target
         self.order, self.seed = order, seed
         self.plausible, self.candidates = bool(plausible), int(candidates)
+        if placement is not None and placement not in PLACEMENTS:
+            raise ValueError(f"unknown placement {placement!r}: use one of {', '.join(PLACEMENTS)}")
+        # None: the plan tries every placement (in PLACEMENTS order); other selections are moved
+        self.placements = PLACEMENTS if placement is None else (placement,)
+        self.placement, self.regroup = self.placements[0], bool(regroup)
+        # the placement the plan chose for each prefix of its order (selection bytes -> name)
+        self._placement_of: dict[bytes, str] = {}
         self._threshold: np.ndarray | None = None
         self.plan: dict = {}
         self.iterations, self.omega, self.close_gaps = iterations, omega, close_gaps
@@ -168,6 +216,13 @@ class BlendSession:
         sm, tm = PartMoments.of(source), PartMoments.of(target)
         self.src_center = np.stack([sm.frame(p)[0] for p in src_nodes])
         self.tgt_center = np.stack([self.to_blend(tm.frame(p)[0]) for p in tgt_nodes])
+        self.src_box = _node_boxes(source, src_nodes)
+        self.tgt_box = self.to_blend(_node_boxes(target, tgt_nodes))  # a positive scale keeps lo <= hi
+        self.src_axis, self.src_elongation = _node_axes(source, src_nodes)
+        self.tgt_axis, self.tgt_elongation = _node_axes(target, tgt_nodes)
+        # long axes point the same way, so turning one towards the other takes the short way
+        flip = np.sum(self.src_axis * self.tgt_axis, axis=1) < 0
+        self.tgt_axis[flip] *= -1
         self.src_area = np.array([source.areas[p].sum() for p in src_nodes])
         self.tgt_area = np.array([target.areas[p].sum() for p in tgt_nodes]) * s * s
         thr_s = contact_fraction * source.diagonal
@@ -182,6 +237,89 @@ class BlendSession:
     def to_blend(self, target_points: np.ndarray) -> np.ndarray:
         """Target coordinates -> the blend's (source) frame."""
         return self.scale * np.asarray(target_points, dtype=np.float64) + self.offset
+
+    def origin(self, j: int, from_target: bool) -> np.ndarray:
+        """(3,) the point node ``j`` turns and scales about: its bounding-box centre as its
+        own shape placed it (blend frame, metres)."""
+        box = self.tgt_box[j] if from_target else self.src_box[j]
+        return box.mean(0)
+
+    def origins(self, sel: np.ndarray) -> np.ndarray:
+        """(n, 3) :meth:`origin` of every node of selection ``sel``."""
+        return np.where(np.asarray(sel, bool)[:, None], self.tgt_box.mean(1), self.src_box.mean(1))
+
+    # ---------------------------------------------------------------- layout
+    def layout(self, sel: np.ndarray, placement: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where each node of selection ``sel`` starts: (rotations (n,3,3), scales (n,3),
+        translations (n,3) metres), as in :class:`BlendResult`.
+
+        ``placement`` (default: the one the plan chose for this selection, else the
+        session's first, :data:`PLACEMENTS`):
+
+        - ``"moved"``: no rotation or scaling; each node's centre moves ``f`` (or ``1 - f``)
+          of the way to its match's, ``f`` the share of nodes from the target (the synthesis
+          before #27).
+        - ``"interpolated"``: the blend's layout is the interpolation of the two matched
+          layouts: node ``j``'s box is ``(1 - f)`` times the source node's box plus ``f``
+          times the target node's, and whichever shape the node comes from is fitted into
+          that box.
+        - ``"snapped"``: the layout of the shape most nodes come from (the source up to
+          ``f = 0.5``): its nodes stay, and each incoming node is fitted into the box of the
+          node it replaces. A target leg that replaces a shorter source leg so reaches the
+          floor and the seat the source leg reached.
+
+        Fitting into a box: an elongated node (a leg, a post, a rail) first turns its long
+        axis to the box's (the interpolated long axis of the two matched nodes, or the
+        replaced node's: the line between its contacts at either end), then it is scaled
+        per axis (within a factor :data:`ANISOTROPY` of uniform) and centred in the box.
+        """
+        sel = np.asarray(sel, bool)
+        placement = self.placement_for(sel) if placement is None else placement
+        n = self.n
+        R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        f = float(sel.mean())
+        if placement == "moved":
+            start = np.where(sel[:, None], self.tgt_center + (1 - f) * (self.src_center - self.tgt_center),
+                             self.src_center + f * (self.tgt_center - self.src_center))
+            return R, np.ones((n, 3)), start - np.where(sel[:, None], self.tgt_center, self.src_center)
+        if placement == "snapped":
+            f = 0.0 if f <= 0.5 else 1.0
+        box = (1 - f) * self.src_box + f * self.tgt_box
+        centre, extent = box.mean(1), box[:, 1] - box[:, 0]
+        own_box = np.where(sel[:, None, None], self.tgt_box, self.src_box)
+        own_extent = own_box[:, 1] - own_box[:, 0]
+        # turn elongated nodes' long axes towards the interpolated axis
+        cos = np.clip(np.sum(self.src_axis * self.tgt_axis, axis=1), -1.0, 1.0)
+        angle = np.degrees(np.arccos(cos))
+        turn = ((np.minimum(self.src_elongation, self.tgt_elongation) >= ELONGATED)
+                & (angle > TURN_DEGREES[0]) & (angle < TURN_DEGREES[1]))
+        if turn.any():
+            goal = (1 - f) * self.src_axis[turn] + f * self.tgt_axis[turn]
+            goal /= np.linalg.norm(goal, axis=1, keepdims=True)
+            own_axis = np.where(sel[turn, None], self.tgt_axis[turn], self.src_axis[turn])
+            R[turn] = _rotations_between(own_axis, goal)
+        # the turned node's box (of its turned box), then per-axis scales into the new box
+        turned_extent = np.einsum("nij,nj->ni", np.abs(R), own_extent)
+        thin = turned_extent < 1e-3 * self.source.diagonal
+        scales = extent / np.maximum(turned_extent, 1e-300)
+        logs = np.where(thin, 0.0, np.log(np.maximum(scales, 1e-300)))
+        counted = np.maximum((~thin).sum(1), 1)
+        mean_scale = np.exp(logs.sum(1) / counted)
+        mean_scale[(~thin).sum(1) == 0] = 1.0
+        scales = np.where(thin, mean_scale[:, None], scales)
+        scales = np.clip(scales, mean_scale[:, None] / ANISOTROPY, mean_scale[:, None] * ANISOTROPY)
+        return R, scales, centre - own_box.mean(1)
+
+    def placement_for(self, sel: np.ndarray) -> str:
+        """How selection ``sel`` is placed (:meth:`layout`): as the plan chose, else the
+        session's first placement."""
+        return self._placement_of.get(np.asarray(sel, bool).tobytes(), self.placement)
+
+    def place(self, j: int, from_target: bool, points: np.ndarray, linear: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``points`` (k, 3) of node ``j`` (as its shape placed them, blend frame) moved by
+        ``x -> linear (x - origin) + origin + t``."""
+        c = self.origin(j, from_target)
+        return (np.asarray(points, dtype=np.float64) - c) @ np.asarray(linear).T + c + t
 
     # ---------------------------------------------------------------- interpolation
     def _switch_units(self) -> np.ndarray:
@@ -236,10 +374,14 @@ class BlendSession:
         return self._threshold
 
     def _plan(self, sequence: list[int]) -> tuple[list[int], list[bool]]:
-        """Choose the switch order unit by unit: the first of the next ``candidates`` units
-        (in the requested order) whose switch passes :data:`PLAN_CHECKS` and closes every
-        mutual contact within 0.5 % of the diagonal (the spec's contact guarantee), else the
-        next one, its prefix marked failing.
+        """Choose the switch order step by step. A step is the first of these that passes
+        :data:`PLAN_CHECKS` and closes every mutual contact within 0.5 % of the diagonal
+        (the spec's contact guarantee): one of the next ``candidates`` units (in the
+        requested order), else the next unit regrouped with one of the following
+        ``candidates - 1`` (two units that only fit together: a seat and its legs; not with
+        ``regroup=False``); each placed
+        with each of the session's placements in turn (:meth:`layout`). Where none passes, the next unit is switched
+        and its prefix marked failing.
 
         Returns the order and, per prefix length 0..U, whether that prefix passed (the
         empty and the full prefix are the inputs themselves).
@@ -247,29 +389,42 @@ class BlendSession:
         t0 = time.perf_counter()
         remaining, chosen, passing = list(sequence), [], [True]
         sel = np.zeros(self.n, bool)
-        tried, rejected = 0, {}
+        tried, rejected, regrouped, placed = 0, {}, 0, {}
         while remaining:
-            pick, ok = remaining[0], True
+            pick, ok, placement = [remaining[0]], True, self.placement
             if len(remaining) > 1:
                 ok = False
-                for u in remaining[: self.candidates]:
-                    trial = self.instantiate(sel | (self.units == u))
-                    verdict = check_blend(self, trial, PLAN_CHECKS)
-                    gaps = contact_gaps(self, trial)
-                    open_contact = bool(len(gaps) and gaps.max() > self.contact_gap_limit)
-                    tried += 1
-                    if verdict.passed and not open_contact:
-                        pick, ok = u, True
+                head = remaining[: self.candidates]
+                options = [[u] for u in head] + ([[head[0], v] for v in head[1:]] if self.regroup else [])
+                for units in options:
+                    trial_sel = sel | np.isin(self.units, units)
+                    for placement in self.placements:
+                        trial = self.instantiate(trial_sel, placement)
+                        verdict = check_blend(self, trial, PLAN_CHECKS)
+                        gaps = contact_gaps(self, trial)
+                        open_contact = bool(len(gaps) and gaps.max() > self.contact_gap_limit)
+                        tried += 1
+                        if verdict.passed and not open_contact:
+                            pick, ok = units, True
+                            break
+                        for name in verdict.failed + (["contact_gap"] if open_contact else []):
+                            rejected[name] = rejected.get(name, 0) + 1
+                    if ok:
                         break
-                    for name in verdict.failed + (["contact_gap"] if open_contact else []):
-                        rejected[name] = rejected.get(name, 0) + 1
-
-            remaining.remove(pick)
-            chosen.append(pick)
-            sel |= self.units == pick
-            passing.append(ok)
-        self.plan = {"candidates_checked": tried, "rejected_by": rejected,
-                     "failing_prefixes": [k for k, ok in enumerate(passing) if not ok],
+                if not ok:
+                    pick, placement = [remaining[0]], self.placement
+            for k, u in enumerate(pick):
+                remaining.remove(u)
+                chosen.append(u)
+                sel |= self.units == u
+                # a regrouped unit's own prefix did not pass by itself
+                passing.append(ok and k == len(pick) - 1)
+            self._placement_of[sel.tobytes()] = placement
+            regrouped += ok and len(pick) > 1
+            if ok and remaining:
+                placed[placement] = placed.get(placement, 0) + 1
+        self.plan = {"candidates_checked": tried, "rejected_by": rejected, "regrouped_steps": regrouped,
+                     "placements": placed, "failing_prefixes": [k for k, ok in enumerate(passing) if not ok],
                      "seconds": round(time.perf_counter() - t0, 4)}
         return chosen, passing
 
@@ -359,44 +514,62 @@ class BlendSession:
         pb = np.where(mutual[:, None], pj[partner], np.nan)
         return Springs(j[keep], pj[keep], k[keep], pb[keep], mutual[keep])
 
-    def solve(self, sel: np.ndarray):
-        """Rigid motions (R (n,3,3), t (n,3)) that enforce the contacts of selection ``sel``.
+    def solve(self, sel: np.ndarray, placement: str | None = None) -> Placement:
+        """Each node's motion for selection ``sel``: the :meth:`layout`, then contacts enforced.
 
-        Nodes held together by their own shape's contacts form one rigid *assembly* (their
-        contacts already hold and must keep holding). Every contact wish between two
-        assemblies is a zero-length spring; assemblies are masses weighted by area (big
-        ones move less). Jacobi relaxation with over-relaxation moves each assembly by the
-        weighted mean pull of its springs until they are shorter than 1e-5 of the diagonal,
-        or stop shortening (conflicting wishes settle at a compromise).
+        Nodes that their own shape's contacts hold together, and that the layout keeps
+        together (within :data:`CLOSED_FRACTION` of the diagonal; for ``"moved"``: all
+        of them), form one rigid *assembly*: those contacts already hold and must keep
+        holding. Every other contact wish is a zero-length spring between assemblies; they
+        are masses weighted by area (big ones move less). Jacobi relaxation with
+        over-relaxation moves each assembly by the weighted mean pull of its springs until
+        they are shorter than 1e-5 of the diagonal, or stop shortening (conflicting wishes
+        settle at a compromise).
         """
-        centers = np.where(sel[:, None], self.tgt_center, self.src_center)
-        # layout: nodes start where their own shape put them, shifted towards the matched
-        # node of the other shape in proportion to how much of the blend is the other shape
-        frac_t = float(sel.mean())
-        start = np.where(sel[:, None], self.tgt_center + (1 - frac_t) * (self.src_center - self.tgt_center),
-                         self.src_center + frac_t * (self.tgt_center - self.src_center))
-        shift = start - centers
-        R = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
+        sel = np.asarray(sel, bool)
+        placement = self.placement_for(sel) if placement is None else placement
+        R, scales, shift = self.layout(sel, placement)
+        linear = scales[:, :, None] * R
+        origin = self.origins(sel)
         springs = self._springs(sel)
         area = np.maximum(np.where(sel, self.tgt_area, self.src_area), 1e-12)
-        same = springs.mutual & (sel[springs.a] == sel[springs.b])
+        # contact points where the layout puts them
+        pa = np.einsum("kij,kj->ki", linear[springs.a], springs.pa - origin[springs.a]) + origin[springs.a]
+        pb = springs.pb.copy()
+        known = ~np.isnan(pb[:, 0])
+        pb[known] = (np.einsum("kij,kj->ki", linear[springs.b[known]], pb[known] - origin[springs.b[known]])
+                     + origin[springs.b[known]])
+        if placement != "moved":
+            offset, start = shift, np.zeros_like(shift)
+            pa, pb = pa + shift[springs.a], pb + shift[springs.b]
+            closed = np.zeros(springs.count, bool)
+            closed[known] = np.linalg.norm(pb[known] - pa[known], axis=1) <= CLOSED_FRACTION * self.source.diagonal
+        else:
+            offset, start, closed = np.zeros_like(shift), shift, np.ones(springs.count, bool)
+        same = springs.mutual & (sel[springs.a] == sel[springs.b]) & closed
         body = _components(self.n, np.stack([springs.a[same], springs.b[same]], axis=1))
         n_body = int(body.max()) + 1
         body_area = np.bincount(body, weights=area, minlength=n_body)
-        # an assembly starts at the area-weighted mean of its nodes' shifts (kept rigid)
-        Tb = np.stack([np.bincount(body, weights=area * shift[:, k], minlength=n_body) for k in range(3)], 1)
+        # an assembly starts at the area-weighted mean of its nodes' start shifts (kept rigid)
+        Tb = np.stack([np.bincount(body, weights=area * start[:, k], minlength=n_body) for k in range(3)], 1)
         Tb /= body_area[:, None]
         between = body[springs.a] != body[springs.b]
         mutual_all = _components(self.n, np.stack([springs.a[springs.mutual], springs.b[springs.mutual]], axis=1))
         # one-sided wishes only where mutual contacts do not already hold the two together
         kept = between & (springs.mutual | (mutual_all[springs.a] != mutual_all[springs.b]))
         info = {"assemblies": n_body, "springs": int(kept.sum()), "mutual": int((kept & springs.mutual).sum()),
-                "one_sided": int((kept & ~springs.mutual).sum()), "iterations": 0, "residual": 0.0}
+                "one_sided": int((kept & ~springs.mutual).sum()), "iterations": 0, "residual": 0.0,
+                "turned": int((np.abs(R - np.eye(3)).sum((1, 2)) > 1e-12).sum())}
+
+        def placement(T):
+            return Placement(R, scales, offset + T[body], info, body)
+
         if not kept.any():
-            return R, Tb[body], info
-        a, b, pa, pb = springs.a[kept], springs.b[kept], springs.pa[kept], springs.pb[kept].copy()
+            return placement(Tb)
+        a, b, pa, pb = springs.a[kept], springs.b[kept], pa[kept], pb[kept]
         for i in np.flatnonzero(np.isnan(pb[:, 0])):
-            pb[i] = self._nearest_point(int(b[i]), bool(sel[b[i]]), pa[i] + Tb[body[a[i]]] - Tb[body[b[i]]])
+            j, k = int(a[i]), int(b[i])
+            pb[i] = self._nearest_point(k, bool(sel[k]), pa[i] + Tb[body[j]] - Tb[body[k]], linear[k], offset[k])
         ba, bb = body[a], body[b]
         wa, wb = 1.0 / body_area[ba], 1.0 / body_area[bb]
         share_a, share_b = wa / (wa + wb), wb / (wa + wb)
@@ -432,14 +605,17 @@ class BlendSession:
         if not np.isfinite(Tb).all():
             Tb = T0
         info.update(iterations=it, residual=float(np.abs(gap + Tb[bb] - Tb[ba]).max()), omega=omega)
-        return R, Tb[body], info
+        return placement(Tb)
 
-    def _nearest_point(self, node: int, from_target: bool, p: np.ndarray) -> np.ndarray:
+    def _nearest_point(self, node: int, from_target: bool, p: np.ndarray, linear: np.ndarray,
+                       t: np.ndarray) -> np.ndarray:
+        """The sample of ``node``, placed by ``x -> linear (x - origin) + origin + t``, nearest to ``p``."""
         analysis = self.target if from_target else self.source
         parts = self.tgt_nodes[node] if from_target else self.src_nodes[node]
         pts = np.concatenate([analysis.samples.of_part(i) for i in parts])
         if from_target:
             pts = self.to_blend(pts)
+        pts = self.place(node, from_target, pts, linear, t)
         return pts[np.argmin(np.linalg.norm(pts - p, axis=1))]
 
     # ---------------------------------------------------------------- results
@@ -449,21 +625,23 @@ class BlendSession:
     def brush(self, nodes, base: np.ndarray | None = None) -> BlendResult:
         return self.instantiate(self.brush_selection(nodes, base))
 
-    def instantiate(self, sel: np.ndarray) -> BlendResult:
+    def instantiate(self, sel: np.ndarray, placement: str | None = None) -> BlendResult:
+        """The blend of selection ``sel`` ((n,) True: node from the target); ``placement``:
+        see :meth:`layout`."""
         t0 = time.perf_counter()
         sel = np.asarray(sel, dtype=bool)
-        if sel.all():  # the target itself, in the blend frame
-            R, t, info = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.zeros((self.n, 3)), {}
-        elif not sel.any():  # the source itself
-            R, t, info = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.zeros((self.n, 3)), {}
+        R, scales = np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy(), np.ones((self.n, 3))
+        if sel.all() or not sel.any():  # the target or the source itself, in the blend frame
+            t, info = np.zeros((self.n, 3)), {}
         else:
-            R, t, info = self.solve(sel)
+            placed = self.solve(sel, placement)
+            R, scales, t, info = placed.rotations, placed.scales, placed.translations, placed.info
             if self.close_gaps:
                 t1 = time.perf_counter()
-                t, moves = self._close_gaps(sel, t)
+                t, moves = self._close_gaps(sel, t, placed.linear, placed.body)
                 info = {**info, "gap_closing_moves": moves, "gap_closing_s": round(time.perf_counter() - t1, 4)}
         seconds = time.perf_counter() - t0
-        return BlendResult(self._assemble(sel, R, t), sel, R, t, info, seconds)
+        return BlendResult(self._assemble(sel, R, t, scales), sel, R, t, info, seconds, scales)
 
     # ---------------------------------------------------------------- mesh-level contacts
     def node_geometry(self, j: int, from_target: bool):
@@ -492,8 +670,19 @@ class BlendSession:
             self._geometry[key] = (V, np.concatenate(fs), probes)
         return self._geometry[key]
 
-    def mesh_gap(self, sel: np.ndarray, T: np.ndarray, a: int, b: int):
+    def placed_geometry(self, j: int, from_target: bool, linear: np.ndarray | None, t: np.ndarray):
+        """(vertices, faces, probes) of node ``j`` moved by ``x -> linear (x - origin) + origin + t``
+        (``linear`` None: the identity)."""
+        V, F, Q = self.node_geometry(j, from_target)
+        if linear is None or np.array_equal(linear, np.eye(3)):
+            return V + t, F, Q + t
+        return self.place(j, from_target, V, linear, t), F, self.place(j, from_target, Q, linear, t)
+
+    def mesh_gap(self, sel: np.ndarray, T: np.ndarray, a: int, b: int, linear: np.ndarray | None = None):
         """Mesh-to-mesh gap between placed nodes ``a`` and ``b``: (distance, point on a, point on b).
+
+        ``T`` (n, 3) and ``linear`` (n, 3, 3, None: identities) are the nodes' motions
+        (:class:`BlendResult`).
 
         Only the probes of one node inside the other's box (grown by the 0.5 % contact
         tolerance) and the triangles near them are compared, so a contact between two
@@ -501,13 +690,11 @@ class BlendSession:
         than the tolerance report the gap between their closest probes.
         """
         margin = 0.005 * self.source.diagonal
-        geo = {j: self.node_geometry(j, sel[j]) for j in (a, b)}
+        geo = {j: self.placed_geometry(j, sel[j], None if linear is None else linear[j], T[j]) for j in (a, b)}
         best = (np.inf, None, None)
         for p, q in ((a, b), (b, a)):
-            _, _, Qp = geo[p]
-            Vq, Fq, _ = geo[q]
-            probes = Qp + T[p]
-            verts = Vq + T[q]
+            _, _, probes = geo[p]
+            verts, Fq, _ = geo[q]
             lo, hi = verts.min(0) - margin, verts.max(0) + margin
             probes = probes[np.all((probes >= lo) & (probes <= hi), axis=1)]
             if len(probes) == 0:
@@ -518,26 +705,25 @@ class BlendSession:
             if d[i] < best[0]:
                 best = (float(d[i]), probes[i], c[i]) if p == a else (float(d[i]), c[i], probes[i])
         if best[1] is None:  # farther apart than the tolerance: closest probes of the two
-            Qa, Qb = geo[a][2] + T[a], geo[b][2] + T[b]
+            Qa, Qb = geo[a][2], geo[b][2]
             d, j = cKDTree(Qb).query(Qa)
             i = int(np.argmin(d))
             best = (float(d[i]), Qa[i], Qb[j[i]])
         return best
 
-    def _close_gaps(self, sel: np.ndarray, T: np.ndarray, rounds: int = 4):
+    def _close_gaps(self, sel: np.ndarray, T: np.ndarray, linear: np.ndarray, assembly: np.ndarray,
+                    rounds: int = 4):
         """Close, on the meshes, the mutual contacts the springs left open.
 
         Springs join mean contact points, which can lie off a surface (a split or bent
         patch), so a closed spring is not always a closed contact. Each open mutual contact
-        between the two shapes moves the lighter side's same-shape assembly (the nodes its
-        own shape's contacts hold to it) by the mesh-to-mesh gap vector.
+        between the two shapes moves the lighter side's rigid ``assembly`` (the nodes its
+        own shape's contacts hold to it, :meth:`solve`) by the mesh-to-mesh gap vector.
         """
         T = T.copy()
         springs = self._springs(sel)
         m = springs.mutual
         cross = m & (sel[springs.a] != sel[springs.b])
-        same = m & ~cross
-        assembly = _components(self.n, np.stack([springs.a[same], springs.b[same]], axis=1))
         area = np.where(sel, self.tgt_area, self.src_area)
         assembly_area = np.bincount(assembly, weights=area)
         limit = 0.001 * self.source.diagonal
@@ -546,7 +732,7 @@ class BlendSession:
         for _ in range(rounds):
             changed = False
             for a, b in pairs:
-                gap, qa, qb = self.mesh_gap(sel, T, a, b)
+                gap, qa, qb = self.mesh_gap(sel, T, a, b, linear)
                 if gap <= limit or assembly[a] == assembly[b]:
                     continue
                 # move the lighter assembly so the closest points meet
@@ -560,19 +746,20 @@ class BlendSession:
                 break
         return T, moves
 
-    def _assemble(self, sel: np.ndarray, R: np.ndarray, t: np.ndarray) -> Shape:
+    def _assemble(self, sel: np.ndarray, R: np.ndarray, t: np.ndarray, scales: np.ndarray | None = None) -> Shape:
         materials = list(self.source.materials) + list(self.target.materials)
         offset = len(self.source.materials)
         parts = []
         for j in range(self.n):
             from_t = bool(sel[j])
             analysis = self.target if from_t else self.source
-            c = self.tgt_center[j] if from_t else self.src_center[j]
+            linear = R[j] if scales is None else scales[j][:, None] * R[j]
+            moved = not (np.array_equal(linear, np.eye(3)) and not t[j].any())
             for i in (self.tgt_nodes[j] if from_t else self.src_nodes[j]):
                 p = analysis.parts[i]
                 v = self.to_blend(p.vertices) if from_t else p.vertices
-                if not (np.array_equal(R[j], np.eye(3)) and not t[j].any()):  # exact when unmoved
-                    v = (v - c) @ R[j].T + c + t[j]
+                if moved:  # an unmoved node keeps its vertices exactly
+                    v = self.place(j, from_t, v, linear, t[j])
                 parts.append(Part(f"{'target' if from_t else 'source'}/{p.name}", v, p.faces,
                                   p.material + (offset if from_t else 0), p.node))
         name = f"{self.source.name}+{self.target.name}"
@@ -587,7 +774,8 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     """
     springs = session._springs(result.from_target)
     pairs = zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist())
-    return np.asarray([session.mesh_gap(result.from_target, result.translations, a, b)[0] for a, b in pairs])
+    return np.asarray([session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0]
+                       for a, b in pairs])
 
 
 @dataclass
@@ -608,6 +796,42 @@ class Springs:
     def empty(cls) -> "Springs":
         z = np.zeros((0, 3))
         return cls(np.zeros(0, np.int64), z, np.zeros(0, np.int64), z, np.zeros(0, bool))
+
+
+def _node_boxes(analysis: ShapeAnalysis, nodes: list[list[int]]) -> np.ndarray:
+    """(n, 2, 3) bounding box (lo, hi) of each node's vertices, in its shape's frame (metres)."""
+    lo = np.array([p.vertices.min(0) if len(p.vertices) else np.zeros(3) for p in analysis.parts])
+    hi = np.array([p.vertices.max(0) if len(p.vertices) else np.zeros(3) for p in analysis.parts])
+    return np.stack([np.stack([lo[ids].min(0), hi[ids].max(0)]) for ids in nodes])
+
+
+def _node_axes(analysis: ShapeAnalysis, nodes: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) unit long axis of each node's samples and (n,) how many times longer than wide
+    it is (ratio of the first two standard deviations along its principal axes)."""
+    axes, ratio = np.zeros((len(nodes), 3)), np.ones(len(nodes))
+    for j, ids in enumerate(nodes):
+        pts = np.concatenate([analysis.samples.of_part(i) for i in ids])
+        if len(pts) < 3:
+            axes[j] = (0.0, 1.0, 0.0)
+            continue
+        evals, evecs = np.linalg.eigh(np.cov(pts.T))
+        axes[j] = evecs[:, 2]
+        ratio[j] = np.sqrt(max(evals[2], 0.0) / max(evals[1], 1e-300))
+    return axes, ratio
+
+
+def _rotations_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(k, 3, 3) the smallest rotations taking unit vectors ``u`` (k, 3) to ``v`` (k, 3)
+    (Rodrigues; the vectors are less than 90 degrees apart here)."""
+    axis = np.cross(u, v)
+    sin = np.linalg.norm(axis, axis=1)
+    cos = np.sum(u * v, axis=1)
+    k = axis / np.maximum(sin, 1e-300)[:, None]
+    K = np.zeros((len(u), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + sin[:, None, None] * K + (1 - cos)[:, None, None] * (K @ K)
 
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
