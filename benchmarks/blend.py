@@ -42,6 +42,7 @@ from analysis import lattice_robot  # noqa: E402  (the same generated robot as t
 
 from vizcraft.analysis import analyze_shape  # noqa: E402
 from vizcraft.blend import BlendSession, contact_gaps, match_shapes  # noqa: E402
+from vizcraft.blend.operations import library_partner, session_for  # noqa: E402
 from vizcraft.blend.plausibility import CHECKS, check_blend  # noqa: E402
 from vizcraft.corpus import Corpus, analyze_paths  # noqa: E402
 from vizcraft.geometry import load_shape  # noqa: E402
@@ -262,6 +263,28 @@ def bench_shared(analyses: dict, max_pairs: int) -> dict:
     return out
 
 
+def bench_library_partners(analyses: dict, count: int) -> dict:
+    """For ``count`` random shared models, the built-in library partner ``vizcraft blend``
+    takes when given one shape (:func:`~vizcraft.blend.operations.library_partner`): how
+    often its blend at w = 0.5 mixes parts of both, and passes the five checks."""
+    rng = np.random.default_rng(1)
+    names = sorted(analyses)
+    chosen = [names[i] for i in rng.permutation(len(names))[:count]]
+    mixed = passing = 0
+    seconds = []
+    for name in tqdm(chosen, desc="library partners", file=sys.stderr):
+        t = time.perf_counter()
+        partner = library_partner(analyses[name])
+        seconds.append(time.perf_counter() - t)
+        session = session_for(analyses[name], partner)
+        result = session.blend(0.5)
+        k = int(result.from_target.sum())
+        mixed += 0 < k < session.n
+        passing += check_blend(session, result).passed
+    return {"sources": len(chosen), "mixed_at_0.5": mixed, "passing_all_five": passing,
+            "choice_s_median": round(statistics.median(seconds), 3) if seconds else None}
+
+
 SHEET_CELL = 300
 
 
@@ -361,6 +384,8 @@ def main() -> None:
                     help="write a contact sheet (PNG) of shared-model blends with their check results, then exit")
     ap.add_argument("--sheet-pairs", type=int, default=6, help="pairs per kind (within / across) on the sheet")
     ap.add_argument("--sheet-synthesis", choices=tuple(SYNTHESES), default="planned")
+    ap.add_argument("--library-partners", type=int, default=0,
+                    help="with the shared models: how often N random ones mix with their built-in library partner")
     args = ap.parse_args()
     if args.sheet is not None:
         analyses = shared_analyses(args.shared, args.corpus)
@@ -379,6 +404,8 @@ def main() -> None:
         else:
             analyses = shared_analyses(args.shared, args.corpus)
             result["shared_blends"] = bench_shared(analyses, args.pairs)
+            if args.library_partners:
+                result["library_partners"] = bench_library_partners(analyses, args.library_partners)
             if args.plausibility:
                 chosen = shared_pairs(analyses, args.plausibility_pairs)
                 result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs)

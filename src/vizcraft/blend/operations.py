@@ -30,18 +30,25 @@ def library_partner(source: ShapeAnalysis, candidates: int = 5) -> ShapeAnalysis
 
     Of the ``candidates`` library models nearest to ``source`` in proportions
     (:func:`~vizcraft.corpus.library.ranked_library_shapes`), the nearest whose plausible
-    session switches a node before ``w = 1`` (so that intermediate weights mix parts of both);
-    the nearest when none does. About 50 ms per candidate. Raises
+    session mixes parts of both at ``w = 0.5``; else the one that switches its first node
+    at the lowest weight below 1; else the nearest. Each candidate costs its matching and
+    its plan (tenths of a second on the library's models). Raises
     :class:`~vizcraft.library.LibraryError` when the library is missing.
     """
     ranked = ranked_library_shapes(source)
     if not ranked:
         raise LibraryError("the built-in blend library has no model to choose")
+    best, best_first = None, 1.0
     for name in ranked[:candidates]:
         target = load_library_shape(name)
-        if (session_for(source, target).threshold < 1.0).any():
+        session = session_for(source, target)
+        taken = int(session.selection(0.5).sum())
+        if 0 < taken < session.n:
             return target
-    return load_library_shape(ranked[0])
+        first = float(session.threshold.min())
+        if first < best_first:
+            best, best_first = target, first
+    return best if best is not None else load_library_shape(ranked[0])
 
 
 def session_for(source: ShapeAnalysis, target: ShapeAnalysis, order: str = "middle", seed: int = 0,

@@ -34,6 +34,18 @@ def part_nodes(session, selection: np.ndarray) -> list[int]:
     return out
 
 
+def plan_note(session) -> str:
+    """What the weight slider hides: the candidate blends the session's plan rejected, by the
+    check they failed (empty when it rejected none)."""
+    plan = getattr(session, "plan", None) or {}
+    rejected = plan.get("rejected_by") or {}
+    if not rejected:
+        return ""
+    reasons = ", ".join(f"{name} {k}" for name, k in sorted(rejected.items(), key=lambda kv: -kv[1]))
+    return (f" The slider shows only blends that pass the plausibility checks: "
+            f"{plan.get('candidates_checked', 0)} candidates checked, rejections by check: {reasons}.")
+
+
 class BlendPage:
     """Controls built into the current GUI container; the corpus loads on a thread (the
     built-in procedural corpus is generated and analysed when ``corpus_dir`` is None).
@@ -249,7 +261,7 @@ class BlendPage:
                 self._handles.append(h)
             self.updates += 1
             self.status.content = (f"{int(self.selection.sum())} of {s.n} matched nodes from "
-                                   f"{self.target.value}; click a part to swap it.")
+                                   f"{self.target.value}; click a part to swap it." + plan_note(s))
 
     def export_glb(self) -> Path | None:
         if self.result is None:
