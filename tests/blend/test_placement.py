@@ -113,3 +113,23 @@ def test_a_part_the_inputs_themselves_bury_may_stay_buried():
     ref = _reference(s)
     ref.allowance = lambda session, p, tol: 0.0
     assert not check_interpenetration(s, result).passed
+
+
+def test_a_run_of_failing_prefixes_shows_the_nearer_passing_one(furniture):
+    s = BlendSession(furniture["chair_0"], furniture["chair_1"], plausible=False)
+    n_units = int(s.units.max()) + 1
+    assert n_units >= 4
+    sequence = list(range(n_units))
+    counts = np.bincount(s.units, minlength=n_units)
+    c = np.concatenate([[0.0], np.cumsum(counts[sequence]) / s.n])
+    passing = [True] * (n_units + 1)
+    passing[1] = passing[2] = False  # prefixes 1 and 2 fail, 3 passes
+    threshold = s._thresholds(sequence, passing)
+    # units 0..2 switch together, shown from halfway between the empty prefix and prefix 3
+    assert np.allclose(threshold[np.isin(s.units, [0, 1, 2])], c[3] / 2)
+    # the passing prefixes after the run are shown from their own weight
+    assert np.allclose(threshold[s.units == 3], c[4])
+    # below halfway the source is shown, above it prefix 3: never a failing prefix
+    s._threshold = threshold
+    assert not s.selection(c[3] / 2 - 1e-6).any()
+    assert np.array_equal(s.selection(c[3] / 2 + 1e-6), np.isin(s.units, [0, 1, 2]))

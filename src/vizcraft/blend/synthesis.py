@@ -8,26 +8,34 @@ answers every new weight ``w`` or brush selection quickly enough for a slider:
    together; a node never switches back as ``w`` grows. The default order puts the unit
    with the largest conjoined (source + target) area at ``w = 0.5``, decreasing towards
    both ends.
-2. **Contact enforcement**: a mass-spring system. Nodes that their own shape's contacts
-   hold together form one rigid assembly, so those contacts keep holding. Zero-length
-   springs join the contact points that must meet between assemblies: mutual wishes
-   always, one-sided wishes only between nodes that mutual contacts do not already hold
-   together. It is relaxed Jacobi-style with over-relaxation. Where the thesis ties each
-   contact mass to its node centre with a length-keeping spring and then fits a rigid
-   motion to the masses, our assemblies translate (the limit of infinitely stiff centre
-   springs): a rotation fitted to a handful of contact masses tilts legs and backs for the
-   sake of millimetres. Parts are never distorted. A last pass checks every mutual contact
-   between the shapes mesh to mesh and moves the lighter assembly to close what the
-   springs (which join *mean* contact points) left open.
+2. **Placement** (:meth:`BlendSession.layout`): each node starts *moved* (where its own
+   shape had it, shifted towards its match), *snapped* (an incoming node fitted into the box
+   of the node it replaces, the majority shape's nodes staying) or *interpolated* (every
+   node fitted into the interpolation of the two matched boxes). Fitting turns an elongated
+   node's long axis onto the box's and scales it per axis (``BlendResult.rotations`` and
+   ``scales``).
+3. **Contact enforcement**: a mass-spring system. Nodes that their own shape's contacts
+   hold together (and that the placement keeps together) form one rigid assembly, so those
+   contacts keep holding. Zero-length springs join the contact points that must meet
+   between assemblies: mutual wishes always, one-sided wishes only between nodes that
+   mutual contacts do not already hold together. It is relaxed Jacobi-style with
+   over-relaxation. Where the thesis ties each contact mass to its node centre with a
+   length-keeping spring and then fits a rigid motion to the masses, our assemblies
+   translate (the limit of infinitely stiff centre springs): a rotation fitted to a handful
+   of contact masses tilts legs and backs for the sake of millimetres, so rotations come
+   from the placement's long axes instead. A last pass checks every mutual contact between
+   the shapes mesh to mesh and moves the lighter assembly to close what the springs (which
+   join *mean* contact points) left open.
 
 With ``plausible=True`` (the default) the session also keeps the results a user would
 keep (issue #27, :mod:`.plausibility`): a switch unit holds every node of a repeated group
 of either shape (a chair's four legs, even where its symmetry pairs front and back legs
-separately), and the switch order is chosen unit by unit: the next unit in the requested
-order whose switch gives a blend that passes the attached, complete, interpenetration and
-standing checks and closes its mutual contacts, looking ahead up to ``candidates`` units, else the requested one. A
-weight whose prefix of the order fails still shows the last prefix before it that passed
-(so switching stays monotone in ``w``). ``plausible=False`` is the synthesis before that.
+separately), and the switch order is planned step by step (:meth:`BlendSession._plan`):
+the next unit whose switch passes the attached, complete, interpenetration and standing
+checks and closes its mutual contacts, else two units regrouped into one step, each tried
+with every placement. A weight whose prefix of the order fails still shows the last prefix
+before it that passed (so switching stays monotone in ``w``). ``plausible=False`` is the
+synthesis before that.
 
 The target is first brought to the source's scale: uniform scaling by the ratio of
 bounding-box diagonals, with the bounding boxes' bottom centres made to coincide (shapes
@@ -429,17 +437,31 @@ class BlendSession:
         return chosen, passing
 
     def _thresholds(self, sequence: list[int], passing: list[bool]) -> np.ndarray:
-        """(n,) switch weights from a unit order; a unit whose prefix failed switches with
-        the next prefix that passed."""
+        """(n,) switch weights from a unit order and which of its prefixes passed.
+
+        Prefix ``k`` (the first ``k`` units) covers ``c_k`` of the nodes. Only passing
+        prefixes are shown: one that follows passing ones directly is shown from ``w = c_k``;
+        across a run of failing prefixes between two passing ones ``a < b`` the weights
+        show the nearer of the two, so ``b`` is shown from ``(c_a + c_b) / 2`` (neither
+        held back to ``a`` nor pushed on to ``b`` for the whole run). Monotone in ``w``;
+        the empty and the full prefix always pass.
+        """
         n_units = int(self.units.max()) + 1
         counts = np.bincount(self.units, minlength=n_units)
         cumulative = np.concatenate([[0.0], np.cumsum(counts[sequence]) / self.n])
+        shown_from = cumulative.copy()
+        previous = 0
+        for k in range(1, len(passing)):
+            if passing[k]:
+                if k - previous > 1:  # failing prefixes in between
+                    shown_from[k] = 0.5 * (cumulative[previous] + cumulative[k])
+                previous = k
         unit_threshold = np.empty(n_units)
         for i, u in enumerate(sequence):
             k = i + 1
             while not passing[k]:  # the full prefix always passes
                 k += 1
-            unit_threshold[u] = cumulative[k]
+            unit_threshold[u] = shown_from[k]
         return unit_threshold[self.units]
 
     def _sequence(self, order: str, seed: int) -> list[int]:
