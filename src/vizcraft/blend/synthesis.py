@@ -33,8 +33,8 @@ of either shape (a chair's four legs, even where its symmetry pairs front and ba
 separately), and the switch order is planned step by step (:meth:`BlendSession._plan`):
 the next unit whose switch passes the attached, complete, interpenetration and standing
 checks and closes its mutual contacts, else two units regrouped into one step, each tried
-with every placement. A weight whose prefix of the order fails still shows the last prefix
-before it that passed (so switching stays monotone in ``w``). ``plausible=False`` is the
+with every placement. A weight whose prefix of the order fails shows the nearer passing
+prefix around it (so switching stays monotone in ``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the
 synthesis before that.
 
 The target is first brought to the source's scale: uniform scaling by the ratio of
