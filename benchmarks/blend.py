@@ -144,7 +144,7 @@ def plausibility_rates(shapes: dict, pairs: list) -> dict:
         all_five, mixed, mixed_pass, blends, off, check_t, step_t, plan_t = 0, 0, 0, 0, [], [], [], []
         mixable, can_mix, placements, regrouped = 0, 0, {}, 0
         failures: dict[str, int] = {}
-        for s_name, t_name in pairs:
+        for s_name, t_name in tqdm(pairs, desc=f"plausibility, {label}", file=sys.stderr):
             session = BlendSession(shapes[s_name], shapes[t_name], **options)
             mixable += session.n > 1
             plan_t.append(_timed(lambda: session.threshold))
