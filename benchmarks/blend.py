@@ -176,6 +176,8 @@ def plausibility_rates(shapes: dict, pairs: list) -> dict:
             # a held-back blend can be one input itself: how many are real mixtures, and
             # how far the share of target nodes is from w
             "mixed": round(mixed / blends, 3),
+            # the same among the blends of pairs with two or more switch units (the others cannot mix)
+            "mixed_where_possible": round(mixed / max(len(WEIGHTS) * can_mix, 1), 3),
             "all_five_among_mixed": round(mixed_pass / max(mixed, 1), 3),
             "mean_abs_target_share_minus_w": round(float(np.mean(off)), 3),
             # a pair matched as one node cannot mix at all
