@@ -115,7 +115,7 @@ def test_a_part_the_inputs_themselves_bury_may_stay_buried():
     assert not check_interpenetration(s, result).passed
 
 
-def test_a_run_of_failing_prefixes_shows_the_nearer_passing_one(furniture):
+def test_a_run_of_failing_prefixes_shows_a_passing_mixture_rather_than_an_input(furniture):
     s = BlendSession(furniture["chair_0"], furniture["chair_1"], plausible=False)
     n_units = int(s.units.max()) + 1
     assert n_units >= 4
@@ -123,13 +123,21 @@ def test_a_run_of_failing_prefixes_shows_the_nearer_passing_one(furniture):
     counts = np.bincount(s.units, minlength=n_units)
     c = np.concatenate([[0.0], np.cumsum(counts[sequence]) / s.n])
     passing = [True] * (n_units + 1)
-    passing[1] = passing[2] = False  # prefixes 1 and 2 fail, 3 passes
+    passing[1] = passing[2] = False  # after the source, prefixes 1 and 2 fail, 3 passes
     threshold = s._thresholds(sequence, passing)
-    # units 0..2 switch together, shown from halfway between the empty prefix and prefix 3
-    assert np.allclose(threshold[np.isin(s.units, [0, 1, 2])], c[3] / 2)
-    # the passing prefixes after the run are shown from their own weight
+    # the mixture of prefix 3 is shown from where the run starts, not after the source
+    assert np.allclose(threshold[np.isin(s.units, [0, 1, 2])], c[1])
     assert np.allclose(threshold[s.units == 3], c[4])
-    # below halfway the source is shown, above it prefix 3: never a failing prefix
     s._threshold = threshold
-    assert not s.selection(c[3] / 2 - 1e-6).any()
-    assert np.array_equal(s.selection(c[3] / 2 + 1e-6), np.isin(s.units, [0, 1, 2]))
+    assert not s.selection(c[1] - 1e-6).any()
+    assert np.array_equal(s.selection(c[1] + 1e-6), np.isin(s.units, [0, 1, 2]))
+    # before the target, the last passing mixture is kept to the end of the run
+    passing = [True] * (n_units + 1)
+    passing[n_units - 1] = False
+    threshold = s._thresholds(sequence, passing)
+    assert np.allclose(threshold[s.units == n_units - 2], 1.0) and np.allclose(threshold[s.units == n_units - 1], 1.0)
+    # between two mixtures, the nearer one
+    passing = [True] * (n_units + 1)
+    passing[2] = False
+    threshold = s._thresholds(sequence, passing)
+    assert np.allclose(threshold[s.units == 1], (c[1] + c[3]) / 2)

@@ -33,8 +33,9 @@ of either shape (a chair's four legs, even where its symmetry pairs front and ba
 separately), and the switch order is planned step by step (:meth:`BlendSession._plan`):
 the next unit whose switch passes the attached, complete, interpenetration and standing
 checks and closes its mutual contacts, else two units regrouped into one step, each tried
-with every placement. A weight whose prefix of the order fails shows the nearer passing
-prefix around it (so switching stays monotone in ``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the
+with every placement. A weight whose prefix of the order fails shows a passing prefix
+around it, a mixture rather than an input where it can (so switching stays monotone in
+``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the
 synthesis before that.
 
 The target is first brought to the source's scale: uniform scaling by the ratio of
@@ -403,7 +404,8 @@ class BlendSession:
             if len(remaining) > 1:
                 ok = False
                 head = remaining[: self.candidates]
-                options = [[u] for u in head] + ([[head[0], v] for v in head[1:]] if self.regroup else [])
+                options = [[u] for u in head] + ([[u, v] for i, u in enumerate(head) for v in head[i + 1:]]
+                                                 if self.regroup else [])
                 for units in options:
                     trial_sel = sel | np.isin(self.units, units)
                     for placement in self.placements:
@@ -439,22 +441,28 @@ class BlendSession:
     def _thresholds(self, sequence: list[int], passing: list[bool]) -> np.ndarray:
         """(n,) switch weights from a unit order and which of its prefixes passed.
 
-        Prefix ``k`` (the first ``k`` units) covers ``c_k`` of the nodes. Only passing
-        prefixes are shown: one that follows passing ones directly is shown from ``w = c_k``;
-        across a run of failing prefixes between two passing ones ``a < b`` the weights
-        show the nearer of the two, so ``b`` is shown from ``(c_a + c_b) / 2`` (neither
-        held back to ``a`` nor pushed on to ``b`` for the whole run). Monotone in ``w``;
+        Prefix ``k`` (the first ``k`` of the ``U`` units) covers ``c_k`` of the nodes. Only
+        passing prefixes are shown: one that follows passing ones directly is shown from
+        ``w = c_k``. Across a run of failing prefixes between two passing ones ``a < b``, a
+        mixture is preferred to an input: after the source (``a = 0``) the mixture ``b`` is
+        shown from where the run starts, ``c_{a+1}``; before the target (``b = U``) the
+        mixture ``a`` is kept to the end of the run; between two mixtures (or the two inputs)
+        the weights show the nearer one, ``b`` from ``(c_a + c_b) / 2``. Monotone in ``w``;
         the empty and the full prefix always pass.
         """
         n_units = int(self.units.max()) + 1
         counts = np.bincount(self.units, minlength=n_units)
         cumulative = np.concatenate([[0.0], np.cumsum(counts[sequence]) / self.n])
+        last = len(passing) - 1
         shown_from = cumulative.copy()
         previous = 0
         for k in range(1, len(passing)):
             if passing[k]:
                 if k - previous > 1:  # failing prefixes in between
-                    shown_from[k] = 0.5 * (cumulative[previous] + cumulative[k])
+                    if previous == 0 and k < last:
+                        shown_from[k] = cumulative[1]
+                    elif not (previous > 0 and k == last):
+                        shown_from[k] = 0.5 * (cumulative[previous] + cumulative[k])
                 previous = k
         unit_threshold = np.empty(n_units)
         for i, u in enumerate(sequence):
