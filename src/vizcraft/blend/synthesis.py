@@ -32,7 +32,7 @@ keep (issue #27, :mod:`.plausibility`): a switch unit holds every node of a repe
 of either shape (a chair's four legs, even where its symmetry pairs front and back legs
 separately), and the switch order is planned step by step (:meth:`BlendSession._plan`):
 the next unit whose switch passes the attached, complete, interpenetration and standing
-checks and closes its mutual contacts, else two units regrouped into one step, each tried
+checks and closes its mutual contacts, else two of the candidate units regrouped into one step, each tried
 with every placement. A weight whose prefix of the order fails shows a passing prefix
 around it, a mixture rather than an input where it can (so switching stays monotone in
 ``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the
@@ -386,11 +386,10 @@ class BlendSession:
         """Choose the switch order step by step. A step is the first of these that passes
         :data:`PLAN_CHECKS` and closes every mutual contact within 0.5 % of the diagonal
         (the spec's contact guarantee): one of the next ``candidates`` units (in the
-        requested order), else the next unit regrouped with one of the following
-        ``candidates - 1`` (two units that only fit together: a seat and its legs; not with
-        ``regroup=False``); each placed
-        with each of the session's placements in turn (:meth:`layout`). Where none passes, the next unit is switched
-        and its prefix marked failing.
+        requested order), else two of them regrouped into one step (units that only fit
+        together: a seat and its legs; not with ``regroup=False``); each tried with each of
+        the session's placements in turn (:meth:`layout`). Where none passes, the next unit
+        is switched and its prefix marked failing.
 
         Returns the order and, per prefix length 0..U, whether that prefix passed (the
         empty and the full prefix are the inputs themselves).
