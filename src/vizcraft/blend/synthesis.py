@@ -32,11 +32,11 @@ keep (issue #27, :mod:`.plausibility`): a switch unit holds every node of a repe
 of either shape (a chair's four legs, even where its symmetry pairs front and back legs
 separately), and the switch order is planned step by step (:meth:`BlendSession._plan`):
 the next unit whose switch passes the attached, complete, interpenetration and standing
-checks and closes its mutual contacts, else two of the candidate units regrouped into one step, each tried
-with every placement. A weight whose prefix of the order fails shows a passing prefix
-around it, a mixture rather than an input where it can (so switching stays monotone in
-``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the
-synthesis before that.
+checks and closes its mutual contacts, else two of the candidate units regrouped into one
+step, each tried with every placement. A weight whose prefix of the order fails shows a
+passing prefix around it, a mixture rather than an input where it can (so switching stays
+monotone in ``w``, :meth:`BlendSession._thresholds`). ``plausible=False`` is the synthesis
+before that.
 
 The target is first brought to the source's scale: uniform scaling by the ratio of
 bounding-box diagonals, with the bounding boxes' bottom centres made to coincide (shapes
