@@ -8,5 +8,5 @@ __getattr__, __dir__, __all__ = lazy_api(__name__, {
     "matching": ["Matching", "PartMoments", "match_shapes"],
     "plausibility": ["CHECKS", "Check", "Plausibility", "check_blend", "check_attached", "check_complete",
                      "check_interpenetration", "check_standing", "check_ends", "unmatched_parts"],
-    "synthesis": ["ORDERS", "BlendResult", "BlendSession", "contact_gaps", "node_contacts"],
+    "synthesis": ["ORDERS", "PLACEMENTS", "BlendResult", "BlendSession", "Placement", "contact_gaps", "node_contacts"],
 })
