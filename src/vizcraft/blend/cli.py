@@ -225,6 +225,19 @@ def crowd(
         _with_library_partner(shapes, analyses)
     with _cluster_errors(), optional_client(cluster, workers) as client:
         variations = make_crowd(analyses, count, seed=seed, corpus=corpus_or_none(corpus), client=client)
+    rejected, planned = variations.rejected, variations.plan_rejected
+    reasons = ", ".join(f"{k} {v}" for k, v in rejected.items() if k != "total")
+    plan_reasons = ", ".join(f"{k} {v}" for k, v in planned.items() if k not in ("pairs", "candidates", "total"))
+    plan_note = (f"the plans of {planned['pairs']} pairs rejected {planned['total']} of {planned['candidates']} "
+                 f"candidate blends that fail the plausibility checks (failed checks: {plan_reasons})"
+                 if planned["total"] else "")
+    if not variations:
+        fail(f"no plausible variation of {', '.join(shapes)}: "
+             + (plan_note or "no pair of them mixes parts of both")
+             + (f"; {rejected['total']} drawn candidates failed the checks ({reasons})" if rejected["total"] else "")
+             + "; try other shapes or more of them")
+    if plan_note:
+        notice("note", plan_note)
     files, images, labels = [], [], []
     for k, (shape, info) in enumerate(variations):
         path = write_shape(shape, output / f"variation_{k:03d}.glb")
@@ -232,16 +245,14 @@ def crowd(
         images.append(render_shape(shape, width=256, height=256))
         labels.append(f"{k}: w={info['weight']:.2f}")
     sheet = save_png(output / "crowd.png", contact_sheet(images, labels, title=f"crowd of {len(variations)} variations"))
-    rejected = variations.rejected
     if rejected["total"]:
-        reasons = ", ".join(f"{k} {v}" for k, v in rejected.items() if k != "total")
         notice("note", f"rejected {rejected['total']} of {variations.candidates} candidates that fail the "
                        f"plausibility checks ({reasons})")
     if len(variations) < count:
         err.print(f"[yellow]only {len(variations)} distinct plausible variations exist for these shapes[/]")
     if as_json:
         emit_json({"command": "crowd", "shapes": shapes, "output": str(output), "sheet": str(sheet), "variations": files,
-                   "candidates": variations.candidates, "rejected": rejected})
+                   "candidates": variations.candidates, "rejected": rejected, "plan_rejected": planned})
     else:
         out.print(f"wrote {len(variations)} variations and {sheet}")
 

@@ -199,13 +199,17 @@ def blend_on_worker(analyses: list[ShapeAnalysis], i: int, j: int, weight: float
 
 class Crowd(list):
     """The variations of :func:`crowd` ((shape, description) pairs), with ``rejected``:
-    how many candidates failed the plausibility checks, per check, and ``candidates``:
-    how many distinct candidates were tried."""
+    how many candidates failed the plausibility checks, per check, ``candidates``: how
+    many distinct candidates were tried, and ``plan_rejected``: what the planned sessions
+    of the pairs tried rejected before any weight was drawn (``pairs``, ``candidates``
+    checked, ``total`` rejected and, per check, how many failed it)."""
 
-    def __init__(self, items=(), rejected: dict | None = None, candidates: int = 0):
+    def __init__(self, items=(), rejected: dict | None = None, candidates: int = 0,
+                 plan_rejected: dict | None = None):
         super().__init__(items)
         self.rejected = dict(rejected or {})
         self.candidates = candidates
+        self.plan_rejected = dict(plan_rejected or {"pairs": 0, "candidates": 0, "total": 0})
 
 
 def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str = "middle",
@@ -236,9 +240,17 @@ def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str =
         outcomes = _outcomes_here(analyses, draws, order, corpus, plausible_only)
     else:
         outcomes = _outcomes_on_cluster(client, analyses, draws, count, order, corpus, plausible_only)
-    seen, out = set(), []
+    seen, out, planned = set(), [], set()
     rejected: dict = {"total": 0}
-    for (i, j, w), (sel, shape, failed) in zip(draws, outcomes):
+    plan_rejected: dict = {"pairs": 0, "candidates": 0, "total": 0}
+    for (i, j, w), (sel, shape, failed, plan) in zip(draws, outcomes):
+        if (i, j) not in planned:  # a pair's plan is made once, whatever its draws
+            planned.add((i, j))
+            plan_rejected["pairs"] += 1
+            plan_rejected["candidates"] += plan.get("candidates_checked", 0)
+            plan_rejected["total"] += plan.get("candidates_rejected", 0)
+            for name, k in plan.get("rejected_by", {}).items():
+                plan_rejected[name] = plan_rejected.get(name, 0) + k
         key = (i, j, sel)
         if key in seen or not any(sel) or all(sel):
             continue
@@ -252,18 +264,19 @@ def crowd(analyses: list[ShapeAnalysis], count: int, seed: int = 0, order: str =
                             "nodes_from_target": int(sum(sel)), "nodes": len(sel)}))
         if len(out) == count:
             break
-    return Crowd(out, rejected, len(seen))
+    return Crowd(out, rejected, len(seen), plan_rejected)
 
 
 def _try_candidate(session: BlendSession, w: float, plausible_only: bool, skip=()):
-    """(selection as a tuple of bools, shape or None, names of the failed checks) of the
-    blend at ``w``; selections in ``skip`` (or taking no node or all of them) are not built."""
+    """(selection as a tuple of bools, shape or None, names of the failed checks, the
+    session's plan) of the blend at ``w``; selections in ``skip`` (or taking no node or all
+    of them) are not built."""
     sel = tuple(bool(x) for x in session.selection(w))
     if sel in skip or not any(sel) or all(sel):
-        return sel, None, []
+        return sel, None, [], session.plan
     result = session.instantiate(np.asarray(sel))
     failed = list(check_blend(session, result, PLAN_CHECKS).failed) if plausible_only else []
-    return sel, (None if failed else result.shape), failed
+    return sel, (None if failed else result.shape), failed, session.plan
 
 
 def crowd_pair_on_worker(analyses: list[ShapeAnalysis], i: int, j: int, weights: list[float], order: str,

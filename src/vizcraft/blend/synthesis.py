@@ -397,7 +397,7 @@ class BlendSession:
         t0 = time.perf_counter()
         remaining, chosen, passing = list(sequence), [], [True]
         sel = np.zeros(self.n, bool)
-        tried, rejected, regrouped, placed = 0, {}, 0, {}
+        tried, failed_trials, rejected, regrouped, placed = 0, 0, {}, 0, {}
         while remaining:
             pick, ok, placement = [remaining[0]], True, self.placement
             if len(remaining) > 1:
@@ -416,6 +416,7 @@ class BlendSession:
                         if verdict.passed and not open_contact:
                             pick, ok = units, True
                             break
+                        failed_trials += 1
                         for name in verdict.failed + (["contact_gap"] if open_contact else []):
                             rejected[name] = rejected.get(name, 0) + 1
                     if ok:
@@ -432,7 +433,7 @@ class BlendSession:
             regrouped += ok and len(pick) > 1
             if ok and remaining:
                 placed[placement] = placed.get(placement, 0) + 1
-        self.plan = {"candidates_checked": tried, "rejected_by": rejected, "regrouped_steps": regrouped,
+        self.plan = {"candidates_checked": tried, "candidates_rejected": failed_trials, "rejected_by": rejected, "regrouped_steps": regrouped,
                      "placements": placed, "failing_prefixes": [k for k, ok in enumerate(passing) if not ok],
                      "seconds": round(time.perf_counter() - t0, 4)}
         return chosen, passing
