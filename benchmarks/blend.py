@@ -14,7 +14,7 @@ large pair, apart from the synthesis step.
 
     .venv/bin/python benchmarks/blend.py [--shared ../shared/data/models] [--skip-shared] [--pairs N]
                                          [--plausibility] [--plausibility-pairs N] [--skip-large]
-                                         [--skip-procedural] [--corpus DIR]
+                                         [--skip-procedural] [--corpus DIR] [--library-partners N]
     .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
                                          [--corpus DIR]
 
