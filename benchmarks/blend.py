@@ -8,7 +8,7 @@ bounding-box diagonal (issue goal: >= 95 %).
 
 ``--plausibility`` (issue #27) adds each plausibility check's pass rate over every ordered
 pair within each category of the procedural corpus (``vizcraft.synthetic.generate_corpus``)
-at w = 0.25, 0.5 and 0.75, for the planned synthesis and, in the same run, the plain
+at w = 0.25, 0.5 and 0.75, for the planned synthesis and, in the same run, its first round and the plain
 switch order (``plausible=False``, the synthesis before #27); and the checks' time on the
 large pair, apart from the synthesis step.
 
@@ -375,7 +375,7 @@ def main() -> None:
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "models")
     ap.add_argument("--skip-shared", action="store_true")
     ap.add_argument("--pairs", type=int, default=60, help="pairs per kind (within / across folders)")
-    ap.add_argument("--plausibility", action="store_true", help="check pass rates, planned vs plain order")
+    ap.add_argument("--plausibility", action="store_true", help="check pass rates of each synthesis in SYNTHESES (planned, its first round, the plain order)")
     ap.add_argument("--skip-large", action="store_true")
     ap.add_argument("--skip-procedural", action="store_true", help="with --plausibility: no procedural pass rates")
     ap.add_argument("--plausibility-pairs", type=int, default=10,
