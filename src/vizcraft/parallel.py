@@ -17,7 +17,7 @@ _STATE: tuple[Callable, Any] | None = None
 _SERIAL = False
 
 
-def _child_signals() -> None:
+def pool_worker_signals() -> None:
     """A pool worker dies on SIGTERM, whatever handler it inherited: the pool's ``terminate``
     (which ``with Pool()`` calls on exit) ends its workers with SIGTERM and waits for them, so a
     worker forked inside :func:`vizcraft.jobs.stop_on_signals`, whose handler only sets a
@@ -64,7 +64,7 @@ def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weight
         load[k] += weights[i]
     _STATE = (func, context)
     try:
-        with mp.get_context("fork").Pool(workers, initializer=_child_signals) as pool:
+        with mp.get_context("fork").Pool(workers, initializer=pool_worker_signals) as pool:
             results = pool.map(_run_chunk, [c for c in chunks if c])
     finally:
         _STATE = None
