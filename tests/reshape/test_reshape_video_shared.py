@@ -4,13 +4,15 @@ the overlay and output videos. Skipped when the shared data is absent."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from vizcraft.cli import app
-from vizcraft.video import FrameSource
+from vizcraft.reshape.warp_quality import far_background_psnr
+from vizcraft.video import FrameSource, write_video
 
 from tests.helpers import SHARED_DATA
 
@@ -41,8 +43,8 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     assert len(FrameSource(tmp_path / "overlay.mp4")) == 4
     changed = [np.abs(a.astype(int) - b.astype(int)).max(-1).__gt__(40).mean()
                for (_, a), (_, b) in zip(inp.frames(range(4)), out.frames())]
-    record_property("run_summary", f"{name}: {inp.info.width}x{inp.info.height}, share of pixels "
-                    f"changed per frame {', '.join(f'{c:.3f}' for c in changed)}")
+    summary = (f"{name}: {inp.info.width}x{inp.info.height}, share of pixels changed per frame "
+               f"{', '.join(f'{c:.3f}' for c in changed)}")
     # every frame warped: none passed through, and each changed where the same pipeline with
     # an identity edit changes no pixel by more than 40 levels (the person in the crowded
     # mmpose clip is ~170 px tall, so +8 kg moves a few hundred edge pixels)
@@ -68,6 +70,17 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
         sil = track.fit(k).silhouette()
         ious.append(float((mask & sil).sum() / (mask | sil).sum()))
     assert min(ious) >= 0.7, ious
+    # away from the person the output is the input up to the codec's noise (issue #25: >= 40 dB
+    # at the default CRF); the input | output video for a look is kept with the test's files
+    inputs = [f for _, f in inp.frames(range(4))]
+    outputs = [f for _, f in out.frames()]
+    masks = [track.fit(k).silhouette() | track.mask(k) for k in range(4)]
+    psnr = far_background_psnr(inputs, outputs, masks, heights_px=track.height_px[:4])
+    write_video(tmp_path / "input_output.mp4", [np.hstack([a, b]) for a, b in zip(inputs, outputs)],
+                replace(inp.info, width=2 * inp.info.width, has_audio=False))
+    record_property("run_summary", f"{summary}; far-background PSNR {psnr:.1f} dB; IoU of fit and mask "
+                    f"{min(ious):.2f}-{max(ious):.2f}; input|output video {tmp_path / 'input_output.mp4'}")
+    assert psnr >= 40.0, psnr
 
 
 @pytest.mark.skipif(not (VIDEO / "mmhuman3d_single_person_demo.mp4").is_file(),
