@@ -178,3 +178,11 @@ def test_blend_and_crowd_with_one_shape_take_a_library_partner(no_shared, dining
     assert payload["shapes"][1] == partner and len(payload["variations"]) >= 2
     assert any(0 < v["weight"] < 1 for v in payload["variations"])
     assert sum("built-in blend library" in ln for ln in r.stderr.splitlines()) == 1
+
+
+def test_an_unknown_library_name_is_named_with_the_known_ones(tmp_path):
+    res = CliRunner().invoke(app, ["blend", "library:nosuch", "library:chair_00", "-o", str(tmp_path / "x.glb")])
+    assert res.exit_code != 0 and not (tmp_path / "x.glb").exists()
+    message = " ".join(res.output.split())
+    assert "library:nosuch: no such built-in library model (known: library:" in message
+    assert "'library:nosuch" not in message          # the message, not a KeyError's repr

@@ -292,7 +292,7 @@ def resolve_shape(shape, corpus: Corpus | None = None, *, analyse: bool = True, 
         try:
             return load_library_shape(shape), False
         except KeyError as exc:
-            raise ShapeNotFoundError(str(exc).strip('"')) from None
+            raise ShapeNotFoundError(str(exc.args[0])) from None      # str(KeyError) quotes it
     if corpus is not None and not (file_first and is_file) and shape in (corpus if names is None else names):
         return corpus.load(shape), True
     if not is_file:
