@@ -13,7 +13,7 @@ from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_c
 from vizcraft.body.edit import Body, edit_body, load_pose
 from vizcraft.body.model import KEYPOINTS, body_model
 from vizcraft.cli import app
-from vizcraft.synthetic.humans import make_synthetic_photo, pose_body
+from vizcraft.synthetic.humans import make_group_photo, make_synthetic_photo, pose_body
 from vizcraft.render.human import render_body
 from vizcraft.reshape.photo import feet_aligned, reshape_photo
 from vizcraft.reshape.warp import (MIN_JACOBIAN, MLS_KINDS, backward_map, map_jacobian_det, mls_deform, unfold,
@@ -298,3 +298,28 @@ def test_several_people_largest_by_default_or_chosen():
     # a box round nobody is an error, not whoever the whole image shows
     with pytest.raises(DetectionError, match="group.png: nobody in the --person box x,y,w,h=0,0,12,12"):
         detect_person(image, (0, 0, 12, 12), name="group.png")
+
+
+def test_two_people_of_a_photo_each_get_their_own_edit(tmp_path):
+    image, masks = make_group_photo()
+    src = tmp_path / "group.png"
+    cv2.imwrite(str(src), image[..., ::-1])
+    res = CliRunner().invoke(app, ["reshape", str(src), "--edit", "0:weight=+12kg", "--edit", "1:height=+8cm",
+                                   "-o", str(tmp_path / "out.png"), "--json"])
+    assert res.exit_code == 0, res.output
+    people = json.loads(res.stdout)["people"]
+    assert [p["person"] for p in people] == [0, 1]
+    weight, height = people[0], people[1]
+    assert weight["after"]["weight"] - weight["before"]["weight"] == pytest.approx(12, abs=1)
+    assert height["after"]["height"] - height["before"]["height"] == pytest.approx(8, abs=1)
+    out = cv2.imread(str(tmp_path / "out.png"))[..., ::-1]
+    changed = np.abs(out.astype(int) - image.astype(int)).max(-1) > 30
+    near = [cv2.dilate(m.astype(np.uint8), np.ones((41, 41), np.uint8)) > 0 for m in masks]
+    # each person changed where they stand, nothing far from both
+    assert all((changed & n).sum() > 200 for n in near), [(changed & n).sum() for n in near]
+    assert (changed & ~(near[0] | near[1])).mean() < 1e-4
+    res = CliRunner().invoke(app, ["reshape", str(src), "--edit", "0:weight=+1kg", "--edit", "0:height=+1cm",
+                                   "-o", str(tmp_path / "x.png")])
+    assert res.exit_code == 2 and "edited twice" in res.output
+    res = CliRunner().invoke(app, ["reshape", str(src), "--edit", "0:wait=+1kg", "-o", str(tmp_path / "x.png")])
+    assert res.exit_code == 2 and "not ATTR=VALUE" in " ".join(res.output.split())

@@ -40,7 +40,7 @@ from .model import KEYPOINTS
 from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve_contested
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "box_cover", "landmarks_in_image", "search_tiles", "CROP_PX",
+           "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "landmarks_in_image", "search_tiles", "CROP_PX",
            "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -282,8 +282,8 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
             if boxes:
                 crop = _expand(boxes[person], w, h)
         elif near is not None:
-            best = max(boxes, key=lambda b: _overlap(b, near)) if boxes else None
-            if best is None or _overlap(best, near) == 0:
+            best = max(boxes, key=lambda b: box_iou(b, near)) if boxes else None
+            if best is None or box_iou(best, near) == 0:
                 # nobody seen there (the person too small for the people detector) or the
                 # people seen are others: look where the person was, or is predicted to be
                 crop = _around(near, w, h)
@@ -356,7 +356,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
             notices.append(f"{name}: {1 + len(others)} people seen; using the largest at x,y,w,h="
                            f"{','.join(f'{v:.0f}' for v in box)} (pick another with --person INDEX or x,y,w,h; "
                            "vizcraft people lists them)")
-    if isinstance(person, tuple) and _overlap(box, person) == 0:
+    if isinstance(person, tuple) and box_iou(box, person) == 0:
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
@@ -404,7 +404,7 @@ def separate_touching(image: np.ndarray, crop, kp: np.ndarray, conf: np.ndarray,
     x0, y0, x1, y1 = crop
     # (the face detector's answers depend on the scale: the whole image's faces too)
     faces = find_faces(image, _expand((x0, y0, x1 - x0, y1 - y0), w, h, 0.5), upscale_to=CROP_PX)
-    faces += [f for f in find_faces(image) if all(_overlap(f, g) < 0.3 for g in faces)]
+    faces += [f for f in find_faces(image) if all(box_iou(f, g) < 0.3 for g in faces)]
     mine = faces_in((*(lo - pad), *(hi - lo + 2 * pad)), faces)
     if len(mine) < 2:
         return None
@@ -547,8 +547,12 @@ def _intersection(a, b) -> float:
     return ix * iy
 
 
-def _overlap(a, b) -> float:
-    """Intersection over union of two (x, y, w, h) boxes."""
+def box_iou(a, b) -> float:
+    """Intersection over union of two (x, y, w, h) boxes.
+
+    >>> box_iou((0, 0, 10, 10), (5, 0, 10, 10))
+    0.3333333333333333
+    """
     inter = _intersection(a, b)
     return inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-9)
 

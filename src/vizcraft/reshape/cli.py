@@ -302,6 +302,7 @@ def reshape(
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
     crf: int = typer.Option(18, "--crf", min=0, max=51, help="Videos: H.264 constant rate factor of the output, 0 (lossless) to 51; 18, the default, is visually lossless (each 6 more halves the size)."),
+    edit: List[str] = typer.Option([], "--edit", help="Photos: one person's own edit, PERSON:ATTR=VALUE[,ATTR=VALUE...] (e.g. 0:weight=+10kg,height=+5cm; PERSON as --person takes it); repeat for each person (`vizcraft people` lists them)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -315,6 +316,9 @@ def reshape(
 
     if not input.exists():
         fail(f"no such file: {input}")
+    if edit and (cameras is not None or is_frame_source(input)):
+        fail("--edit (several people, each their own edit) is for photos: a clip is reshaped one person at "
+             "a time (track each with --person into its own track, then reshape the output again)", 2)
     options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
@@ -328,6 +332,11 @@ def reshape(
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
+    if edit:
+        if any(v is not None for v in attrs.values()) or person is not None or mask is not None or keypoints is not None:
+            fail("--edit gives each person their own edit: use it without --person, --mask, --keypoints and "
+                 "the attribute options", 2)
+        return _reshape_people(input, output, edit, lock, suggested_locks, kind, anchors, as_json)
     offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
     bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
     if bgr is None:
@@ -365,6 +374,71 @@ def reshape(
     r = result.edit
     out.print(_table(f"reshape {input.name}", {"before": r.before, "after": r.after}))
     out.print(f"wrote {output}" + (f" (debug images in {debug_dir})" if debug_dir else ""))
+
+
+def _parse_edit(text: str, lock, suggested: bool):
+    """``(person, (offsets, locks))`` from an ``--edit PERSON:ATTR=VALUE,...``; exits on a bad one."""
+    from ..body.detect import parse_person
+
+    who, sep, rest = text.partition(":")      # PERSON holds no ':' (an index, or a box x,y,w,h)
+    try:
+        person = parse_person(who)
+    except ValueError as e:
+        fail(f"--edit {text!r}: {e}", 2)
+    if person is None or not sep:
+        fail(f"--edit {text!r}: expected PERSON:ATTR=VALUE[,ATTR=VALUE...] (e.g. 0:weight=+10kg)", 2)
+    values = {}
+    for item in filter(None, (i.strip() for i in rest.split(","))):
+        attr, eq, value = item.partition("=")
+        if not eq or attr.strip() not in attributes.names():
+            fail(f"--edit {text!r}: {item!r} is not ATTR=VALUE with ATTR one of {', '.join(attributes.names())}", 2)
+        values[attr.strip()] = value.strip()
+    if not values:
+        fail(f"--edit {text!r}: no attribute to change", 2)
+    offsets, locks, _ = _edit_request(values, lock, suggested)
+    return person, (offsets, locks)
+
+
+def _reshape_people(input: Path, output: Path, edits, lock, suggested: bool, kind: str, anchors: bool,
+                    as_json: bool) -> None:
+    """`reshape PHOTO --edit ... --edit ...`: several people of a photo, each by their own edit."""
+    import cv2
+
+    from ..body.detect import DetectionError
+    from ..fileio import atomic_write_bytes
+    from .photo import FITTED, reshape_people
+
+    requests = dict(_parse_edit(e, lock, suggested) for e in edits)
+    if len(requests) < len(edits):
+        fail("--edit: one person edited twice; give each person one --edit", 2)
+    bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
+    if bgr is None:
+        fail(f"{input}: cannot read the image")
+    image = np.ascontiguousarray(bgr[..., ::-1])
+    try:
+        with Progress(TextColumn("fitting the people"), BarColumn(), TimeElapsedColumn(), console=err,
+                      transient=True) as bar:
+            bar.add_task("fit", total=None)
+            result, people = reshape_people(image, requests, kind, anchors, name=str(input))
+    except DetectionError as e:
+        fail(str(e))
+    except ValueError as e:
+        fail(f"{input}: {e}")
+    for who, r in zip(requests, people):
+        _print_notes(r.notices + [f"person {who}: {w}" for w in r.edit.warnings(FITTED)])
+    ok, data = cv2.imencode(output.suffix.lower(), result[..., ::-1])
+    if not ok:
+        fail(f"{output}: could not encode the image")
+    atomic_write_bytes(output, data.tobytes())
+    if as_json:
+        emit_json({"command": "reshape", "input": str(input), "output": str(output),
+                   "people": [{"person": who if isinstance(who, int) else list(who),
+                               **{k: v for k, v in r.report().items() if k != "version"}}
+                              for who, r in zip(requests, people)]})
+        return
+    for who, r in zip(requests, people):
+        out.print(_table(f"reshape {input.name}, person {who}", {"before": r.edit.before, "after": r.edit.after}))
+    out.print(f"wrote {output}")
 
 
 def _track_with_progress(src, frame_range, output, person, masks, keypoints, quiet: bool,

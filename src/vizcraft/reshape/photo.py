@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..body.detect import PersonObservation, detect_person
+from ..body.detect import PersonObservation, box_iou, detect_person
 from ..body.edit import Body, EditResult, edit_body
 from ..body.fit import BodyFit, FitSettings, fit_person
 from ..body.model import body_model
@@ -29,7 +29,7 @@ from . import line_warp as _line_warp
 from .controls import contour_vertices, control_vertices
 from .warp import KINDS, backward_map
 
-__all__ = ["PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",
+__all__ = ["reshape_people", "PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",
            "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug"]
 
 log = logging.getLogger(__name__)
@@ -245,6 +245,42 @@ def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person
     result = edit_body(Body(fit.coefficients), offsets, locks)
     w = warp_person(image, fit, result.body.coefficients, obs.mask, kind, anchors)
     return PhotoReshape(w.image, obs, fit, result, w.src, w.dst, w.anchors, w.maps, list(obs.notices))
+
+
+def reshape_people(image: np.ndarray, edits: dict, kind: str = "lines", anchors: bool = True,
+                   fit_settings: FitSettings | None = None, name: str = "photo") -> tuple[np.ndarray, list[PhotoReshape]]:
+    """Reshape several people of ``image`` (H, W, 3) uint8 RGB, each by their own edit:
+    ``edits`` maps a person (the index or box ``--person`` takes) to ``(offsets, locks)``.
+    Returns the image and each person's :class:`PhotoReshape` (in ``edits``' order).
+
+    Everyone is detected and fitted in the original image; the warps are applied one after
+    the other, the person standing farthest back first (whose feet are highest in the image:
+    people stand on one floor), so a nearer person's warp lays their edited body over the
+    farther one's. Raises :class:`~vizcraft.body.detect.DetectionError` naming the person
+    when one is not found, and ValueError when two edits find the same person."""
+    people = []
+    for who, (offsets, locks) in edits.items():
+        obs = detect_person(image, who, f"{name} person {who}")
+        for other, seen in people:
+            if box_iou(obs.box, seen.box) > SAME_PERSON_IOU:
+                raise ValueError(f"{name}: --person {other} and --person {who} are the same person")
+        people.append((who, obs))
+    results = {}
+    for who, obs in people:
+        offsets, locks = edits[who]
+        fit = fit_person(obs, fit_settings)
+        results[who] = (obs, fit, edit_body(Body(fit.coefficients), offsets, locks))
+    out = image
+    for who, obs in sorted(people, key=lambda p: p[1].box[1] + p[1].box[3]):     # farthest back first
+        obs, fit, result = results[who]
+        w = warp_person(out, fit, result.body.coefficients, obs.mask, kind, anchors)
+        out = w.image
+        results[who] = PhotoReshape(w.image, obs, fit, result, w.src, w.dst, w.anchors, w.maps, list(obs.notices))
+    return out, [results[who] for who in edits]
+
+
+# two edits whose people's boxes overlap this much (intersection over union) name one person
+SAME_PERSON_IOU = 0.7
 
 
 @dataclass
