@@ -18,6 +18,12 @@ the causes it gave, and its seconds per frame:
   same run: people found (of 2N), detections that mixed two people (keypoint error over
   20 px), masks kept, and the median mask IoU and keypoint error of the people found, for
   the person in front and the one behind;
+- with ``--real-groups``, ``real_groups``: the photos of ``../shared/data/images/mmpose_testdata``
+  with several annotated people (COCO, OCHuman, CrowdPose: 7 photos, 19 people), every
+  ``--person`` index the people detector gives (or the one person found without a box), with
+  and without the faces' separation: how many annotated people some index finds (median
+  keypoint error under 15 % of the person's annotated height) and how many detections match
+  nobody;
 - with ``--crossing``, ``crossing``: the detection pass over a clip of a person standing
   while a second walks across in front of them (``make_crossing_clip``, 14 frames,
   640x400; ``stops_beside``: the second stops shoulder to shoulder instead), with the
@@ -177,6 +183,60 @@ def crossing(touching: bool, reidentify: bool) -> dict:
             "per_frame": who}
 
 
+SHARED_PHOTOS = SHARED_VIDEO.parent / "images" / "mmpose_testdata"
+
+
+def real_groups(separate: bool) -> dict:
+    """``--real-groups``: the shared photos of several people (see the module doc)."""
+    import cv2
+    import numpy as np
+
+    from vizcraft.body.detect import DetectionError, detect_person, find_people
+    from vizcraft.body.model import KEYPOINTS
+
+    total = found = unmatched = 0
+    for folder, name in (("coco", "test_coco.json"), ("ochuman", "test_ochuman.json"),
+                         ("crowdpose", "test_crowdpose.json")):
+        data = json.loads((SHARED_PHOTOS / folder / name).read_text())
+        names = data["categories"][0]["keypoints"]
+        by_image = {}
+        for a in data["annotations"]:
+            if a.get("num_keypoints", 1) > 0:
+                by_image.setdefault(a["image_id"], []).append(a)
+        for im in data["images"]:
+            anns = by_image.get(im["id"], [])
+            if len(anns) < 2:
+                continue
+            people = []
+            for a in anns:
+                kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
+                people.append({n: kp[i, :2] for i, n in enumerate(names) if kp[i, 2] > 0 and n in KEYPOINTS})
+            image = np.ascontiguousarray(cv2.imread(str(SHARED_PHOTOS / folder / im["file_name"]))[..., ::-1])
+            n = len(find_people(image, by_faces=separate))
+            matched = set()
+            for k in range(max(n, 1)):
+                try:
+                    obs = detect_person(image, k if n else None, im["file_name"], separate=separate)
+                except DetectionError:
+                    continue
+                best, best_error = None, float("inf")
+                for i, person in enumerate(people):
+                    common = [j for j in person if obs.confidence[KEYPOINTS.index(j)] > 0.3]
+                    if len(common) < 4:
+                        continue
+                    truth = np.array([person[j] for j in common])
+                    seen = np.array([obs.keypoints[KEYPOINTS.index(j)] for j in common])
+                    error = np.median(np.linalg.norm(seen - truth, axis=1)) / max(float(np.ptp(truth[:, 1])), 1.0)
+                    if error < best_error:
+                        best, best_error = i, error
+                if best is not None and best_error < 0.15:
+                    matched.add(best)
+                else:
+                    unmatched += 1
+            total, found = total + len(people), found + len(matched)
+    return {"people": total, "found": found, "unmatched_detections": unmatched}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames of each real clip (default 60; 0: none)")
@@ -184,6 +244,7 @@ def main() -> None:
     ap.add_argument("--save-walker", type=Path, help="keep the rendered walker clip here")
     ap.add_argument("--reshape", action="store_true",
                     help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
+    ap.add_argument("--real-groups", action="store_true", help="the shared photos of several annotated people")
     ap.add_argument("--crossing", action="store_true", help="the detection pass over the synthetic crossing clips")
     ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
     args = ap.parse_args()
@@ -211,6 +272,8 @@ def main() -> None:
     if args.touching > 0:
         result["touching_pairs"] = {"separated": touching_pairs(args.touching, True),
                                     "as_the_pose_solution_sees": touching_pairs(args.touching, False)}
+    if args.real_groups and SHARED_PHOTOS.is_dir():
+        result["real_groups"] = {"separated": real_groups(True), "as_the_pose_solution_sees": real_groups(False)}
     if args.crossing:
         result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
                                      "whoever_is_there": crossing(kind == "stops_beside", False)}
