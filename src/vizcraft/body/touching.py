@@ -31,8 +31,7 @@ __all__ = ["find_faces", "faces_in", "hide_faces", "resolve_contested", "in_fron
 
 _FACE_LOCK = threading.Lock()
 
-# a face counts from this detection score (the full-range model scores real faces of people
-# 50 px tall and up at 0.6-0.9 and background texture below 0.5)
+# a face counts from this detection score (mediapipe's own default for its face detector)
 FACE_SCORE = 0.5
 
 
@@ -124,6 +123,18 @@ _LIMBS = [KEYPOINTS.index(k) for k in ("left_shoulder", "right_shoulder", "left_
                                        "left_ankle", "right_ankle")]
 
 
+def _lab_cells(image: np.ndarray, bins) -> np.ndarray:
+    """(H, W) int: each pixel's cell of a CIE Lab histogram of ``bins`` (L, a, b) equal bins."""
+    lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB).astype(int)
+    return np.ravel_multi_index(tuple((lab * np.array(bins) // 256).transpose(2, 0, 1)), bins)
+
+
+def _histogram(cells: np.ndarray, region: np.ndarray, bins) -> np.ndarray:
+    """The normalised float32 histogram (shape ``bins``) of the :func:`_lab_cells` in ``region``."""
+    counts = np.bincount(cells[region], minlength=int(np.prod(bins))).astype(np.float32)
+    return (counts / counts.sum()).reshape(bins)
+
+
 # colour histograms of the pixels only one person's mask holds: 8 bins of lightness, 16 of
 # each chroma axis (CIE Lab), enough to tell two sets of clothes apart
 _LAB_BINS = (8, 16, 16)
@@ -143,9 +154,7 @@ def in_front_scores(image: np.ndarray, people) -> list[float]:
     - *visibility*: the pose solution reports limbs hidden behind someone as less visible:
       the mean visibility of the limbs' keypoints.
     """
-    lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB)
-    bins = np.array(_LAB_BINS)
-    cell = np.ravel_multi_index(tuple((lab.astype(int) * bins // 256).transpose(2, 0, 1)), _LAB_BINS)
+    cell = _lab_cells(image, _LAB_BINS)
     masks = [m if m is not None else np.zeros(image.shape[:2], bool) for _, _, m in people]
     shared = np.zeros(image.shape[:2], bool)
     for i in range(len(masks)):
@@ -157,8 +166,7 @@ def in_front_scores(image: np.ndarray, people) -> list[float]:
         if own.sum() < 50 or shared.sum() < 50:
             likes.append(None)
             continue
-        hist = np.bincount(cell[own], minlength=int(np.prod(bins))) / own.sum()
-        likes.append(hist[cell[shared]])
+        likes.append(_histogram(cell, own, _LAB_BINS).ravel()[cell[shared]])
     scores = []
     for i, (_, conf, _) in enumerate(people):
         colour = inside = 0.0
@@ -200,9 +208,7 @@ def clothes_histogram(image: np.ndarray, keypoints: np.ndarray, confidence: np.n
         band &= mask.astype(np.uint8)
     if band.sum() < 50:
         return None
-    lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB)
-    hist = cv2.calcHist([lab], [0, 1, 2], band, list(_LOOK_BINS), [0, 256, 0, 256, 0, 256])
-    return (hist / hist.sum()).astype(np.float32)
+    return _histogram(_lab_cells(image, _LOOK_BINS), band.astype(bool), _LOOK_BINS)
 
 
 def appearance_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -62,7 +62,7 @@ __all__ = ["ClipDetections", "DetectionPass", "detect_clip", "keep_detections", 
            "MAX_CARRY"]
 
 log = logging.getLogger(__name__)
-DETECTIONS_VERSION = 2      # bump when the detection pass changes what it finds
+DETECTIONS_VERSION = 3      # bump when the detection pass changes what it finds
 DETECTIONS = NpzKind("detections", DETECTIONS_VERSION,
                      ("seen", "keypoints", "confidence", "boxes", "sizes", "joints_3d", "klt_offsets",
                       "klt_before", "klt_after", "mask_bytes", "mask_offsets"),
@@ -199,10 +199,10 @@ CAUSES = (OUT_OF_FRAME, OCCLUDED, SHOT_CUT, NOT_FOUND)
 # (its keypoints drift with every frame carried; the fitter's features hold the pose)
 MAX_CARRY = 12
 
-# a detection whose clothes' colours lie this far (Bhattacharyya distance) from the last
-# detection's is someone else (one walking in front of the person): consecutive detections of one
-# person in the shared clips lie within 0.19, two people of the synthetic pairs and crossings
-# 0.42 and more apart
+# a detection whose clothes' colours lie this far (Bhattacharyya distance, 0-1) from the last
+# detection's is someone else (one walking in front of the person); it lies between the distances
+# of one person's consecutive detections on the shared clips and those of two differently
+# dressed people (benchmarks/reshape_footage.py --crossing measures what it does)
 SOMEONE_ELSE = 0.35
 # ... from at least this many tracked points consistent with one similarity transform
 CARRY_MIN_POINTS = 6
@@ -445,8 +445,9 @@ def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, not_box):
         except DetectionError:
             continue
         candidate = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
-        if candidate is not None and appearance_distance(look, candidate) < best_apart:
-            best, best_look, best_apart = obs, candidate, appearance_distance(look, candidate)
+        apart = SOMEONE_ELSE if candidate is None else appearance_distance(look, candidate)
+        if apart < best_apart:
+            best, best_look, best_apart = obs, candidate, apart
     if best is not None:
         best.notices.append(f"{name}: someone else stood where the person was expected; the person is found "
                             f"again by the colours of their clothes at x,y,w,h={','.join(f'{v:.0f}' for v in best.box)}")
