@@ -323,3 +323,6 @@ def test_two_people_of_a_photo_each_get_their_own_edit(tmp_path):
     assert res.exit_code == 2 and "edited twice" in res.output
     res = CliRunner().invoke(app, ["reshape", str(src), "--edit", "0:wait=+1kg", "-o", str(tmp_path / "x.png")])
     assert res.exit_code == 2 and "not ATTR=VALUE" in " ".join(res.output.split())
+    res = CliRunner().invoke(app, ["reshape", str(src), "--edit", "0:weight=lots", "-o", str(tmp_path / "x.png")])
+    assert res.exit_code == 2 and "--edit '0:weight=lots'" in " ".join(res.output.split())
+    assert not (tmp_path / "x.png").exists()

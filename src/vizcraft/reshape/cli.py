@@ -379,6 +379,7 @@ def reshape(
 def _parse_edit(text: str, lock, suggested: bool):
     """``(person, (offsets, locks))`` from an ``--edit PERSON:ATTR=VALUE,...``; exits on a bad one."""
     from ..body.detect import parse_person
+    from ..body.edit import parse_offset, suggested_locks
 
     who, sep, rest = text.partition(":")      # PERSON holds no ':' (an index, or a box x,y,w,h)
     try:
@@ -395,8 +396,12 @@ def _parse_edit(text: str, lock, suggested: bool):
         values[attr.strip()] = value.strip()
     if not values:
         fail(f"--edit {text!r}: no attribute to change", 2)
-    offsets, locks, _ = _edit_request(values, lock, suggested)
-    return person, (offsets, locks)
+    try:
+        offsets = {attr: parse_offset(attr, value) for attr, value in values.items()}
+    except ValueError as e:
+        fail(f"--edit {text!r}: {e}", 2)
+    locks = _check_locks(lock)
+    return person, (offsets, locks + suggested_locks(offsets, locks) if suggested else locks)
 
 
 def _reshape_people(input: Path, output: Path, edits, lock, suggested: bool, kind: str, anchors: bool,
