@@ -307,6 +307,9 @@ def test_reshape_every_frame(clip_file, tracked, tmp_path):
     with pytest.raises(ValueError, match="overwrite the input"):
         reshape_video(src, track, {"weight": 1.0}, path)
     assert report["warnings"] == [] and report["side_effects"] == {}
+    # the line warp, with the clip's own background plate: still camera, the blank frame not sampled
+    assert report["warp"] == "lines" and report["background"]["camera"] == "still"
+    assert BLANK not in report["background"]["sampled_frames"]
 
 
 def test_a_fit_outside_the_population_is_reported_with_the_frames_it_came_from(clip_file, tracked, tmp_path):
@@ -428,3 +431,73 @@ def test_checkpoints_save_periodically_but_spend_little_time_saving(tmp_path):
     none = SlowTrack()
     Checkpoints(none, None).frame_done(5, 5)
     assert none.saves == 0
+
+
+def _uncovered(true_mask, maps):
+    """What the slimmer person uncovers: the filmed person's pixels the warped one leaves,
+    less a 2 px rim of the warped person."""
+    import cv2
+
+    person = cv2.remap(true_mask.astype(np.float32), *maps, cv2.INTER_LINEAR) > 0.5
+    return true_mask & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+
+
+def test_the_clips_plate_fills_what_the_slimmer_person_uncovers_and_holds_it_still(clip_file, tracked):
+    """Issue #26 on a static camera: what a slimming edit uncovers comes from the frames where
+    the person stood elsewhere - within 3 grey levels of the true background in every frame
+    (the codec's own noise is about 2) - and it is the same in consecutive frames."""
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.plate import build_plate
+    from vizcraft.reshape.warp_quality import fill_error
+
+    clip, path = clip_file
+    track, _ = tracked
+    src = FrameSource(path)
+    plate = build_plate(src, track)
+    truth = room_background(W, H, 0)
+    assert plate.still and BLANK not in plate.samples and len(plate.samples) == N - 1
+    assert fill_error(plate.canvas, truth, plate.known) <= 3.0 and plate.known.mean() > 0.8
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": -10.0, "waist": -6.0}).body.coefficients
+    frames = [f for _, f in src.frames()]
+    out, fill = {"plate": {}, "inpainted": {}}, {"plate": [], "inpainted": []}
+    for k in [k for k in range(N) if track.ok[k]]:
+        for name in out:
+            background, known = plate.for_frame(k) if name == "plate" else (None, None)
+            w = warp_person(frames[k], track.fit(k), coefficients, track.mask(k), "lines",
+                            background=background, background_known=known)
+            region = _uncovered(clip.masks[k], w.maps)
+            assert region.sum() > 200
+            out[name][k] = (w.image, region)
+            fill[name].append(fill_error(w.image, truth, region))
+    assert max(fill["plate"]) <= 3.0, fill
+    assert np.mean(fill["plate"]) < np.mean(fill["inpainted"]), fill
+
+    def flicker(name):
+        """Mean grey change between consecutive frames where both show uncovered background."""
+        steps = []
+        for k in out[name]:
+            if k + 1 in out[name]:
+                (a, ra), (b, rb) = out[name][k], out[name][k + 1]
+                both = ra & rb
+                steps.append(float(np.abs(a.astype(int) - b.astype(int)).mean(-1)[both].mean()))
+        return np.mean(steps)
+
+    assert flicker("plate") <= 1.0 and flicker("plate") < 0.5 * flicker("inpainted")
+
+
+def test_a_users_clean_plate_fills_the_clip(clip_file, tracked, tmp_path):
+    import cv2
+
+    _, path = clip_file
+    _, track_path = tracked
+    plate = tmp_path / "plate.png"
+    cv2.imwrite(str(plate), room_background(W, H, 0)[..., ::-1])
+    res = CliRunner().invoke(app, ["reshape", str(path), "--track", str(track_path), "--weight", "-8",
+                                   "--background", str(plate), "-o", str(tmp_path / "slim.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["background"] == {"source": "given"}
+    cv2.imwrite(str(plate), room_background(W // 2, H, 0)[..., ::-1])
+    res = CliRunner().invoke(app, ["reshape", str(path), "--track", str(track_path), "--weight", "-8",
+                                   "--background", str(plate), "-o", str(tmp_path / "bad.mp4")])
+    assert res.exit_code != 0 and f"{W // 2}x{H}" in res.output and not (tmp_path / "bad.mp4").exists()

@@ -287,7 +287,7 @@ def reshape(
     person: Optional[str] = typer.Option(None, help="Which person: an index (0 = largest) or a box x,y,w,h (multi-view: CAMERA:INDEX or CAMERA:x,y,w,h; the other views take the same person)."),
     mask: Optional[Path] = typer.Option(None, help="Person mask PNG (instead of the detector's)."),
     keypoints: Optional[Path] = typer.Option(None, help="COCO keypoints JSON (instead of the detector's; videos: one image entry per frame, id = frame number; multi-view: a folder with one <camera>.json per camera)."),
-    kind: Optional[str] = typer.Option(None, help="Warp: lines (background lines kept straight, the person layered over a filled background; the photos' default), or MLS affine (thesis; the videos' default), similarity or rigid."),
+    kind: Optional[str] = typer.Option(None, help="Warp: lines (the default: background lines kept straight, the person layered over the background, what a slimmer person uncovers filled from the clip's other frames or inpainted), or MLS affine (the thesis's), similarity or rigid."),
     anchors: bool = typer.Option(True, help="Keep background points away from the person fixed."),
     debug_dir: Optional[Path] = typer.Option(None, "--debug-dir", help="Photos: write mask, keypoints, fitted model and control points here."),
     track: Optional[Path] = typer.Option(None, "--track", help="Videos: a track from `vizcraft track` (default: OUT.track.npz, made when missing)."),
@@ -296,7 +296,7 @@ def reshape(
     cameras: Optional[Path] = typer.Option(None, "--cameras", help="Multi-view: the camera file (JSON or OpenCV YAML); INPUT is a folder with one video or image folder per camera and OUT a folder (one video per camera)."),
     constraints: Optional[Path] = typer.Option(None, "--constraints", help="Videos: the user's point tracks (JSON, see the README; per camera with --cameras) when tracking."),
     mask_source: str = typer.Option("detector", "--mask-source", help="Person masks: detector (mediapipe), chroma (green screen) or background (static camera)."),
-    background: Optional[Path] = typer.Option(None, "--background", help="With --mask-source background: a clean plate image (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
+    background: Optional[Path] = typer.Option(None, "--background", help="A clean plate: the scene without the person (same size). The line warp fills what a slimmer person uncovers from it; with --mask-source background it also finds the person (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
@@ -324,9 +324,8 @@ def reshape(
         return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
                                   as_json, constraints, keypoints, options, background, person)
     if is_frame_source(input):      # a video file or an image folder (video.sources' table)
-        # the line warp's fill is not yet steady from frame to frame (issue #26): clips keep MLS
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
-                              kind or "affine", anchors, track, frames, as_json, constraints, options, background,
+                              kind or "lines", anchors, track, frames, as_json, constraints, options, background,
                               crf, cluster=(cluster, workers))
     kind = kind or "lines"
     _check_output(output, input, {".jpg", ".jpeg", ".png"}, "photo")
@@ -346,15 +345,17 @@ def reshape(
         who = parse_person(person)
     except ValueError as e:
         fail(str(e), 2)
+    plate = None if background is None else _read_plate(background, image.shape[1], image.shape[0],
+                                                         f"the photo {input}")
     try:
         obs = observe_person(image, str(input), who, keypoints, input.name, mask, detector_mask=True)
         if mask is None:
-            obs.mask = _photo_mask(image, obs.mask, options, background, input)
+            obs.mask = _photo_mask(image, obs.mask, options, plate)
         with Progress(TextColumn("fitting the body"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=True) as bar:
             task = bar.add_task("fit", total=None)
             result = reshape_photo(image, offsets, locks, observation=obs, kind=kind,
-                                   anchors=anchors, name=str(input),
+                                   anchors=anchors, name=str(input), background=plate,
                                    progress=lambda d, t: bar.update(task, completed=d, total=t))
     except DetectionError as e:
         fail(str(e))
@@ -491,17 +492,15 @@ def _load_constraints(path: Path | None, mv=None):
         fail(str(e))
 
 
-def _photo_mask(image, mask, options: dict, background: Path | None, input: Path):
-    """A photo's person mask from ``--mask-source`` (``mask``: the detector's) and
-    ``--grabcut``."""
+def _photo_mask(image, mask, options: dict, plate):
+    """A photo's person mask from ``--mask-source`` (``mask``: the detector's; ``plate``: the
+    ``--background`` image or None) and ``--grabcut``."""
     from .masks import grabcut_refine, source_mask
 
-    plate = None
-    if options["mask_source"] == "background":
-        if background is None:
-            fail("--mask-source background needs --background PNG (a clean plate) for a photo", 2)
-        plate = _read_plate(background, image.shape[1], image.shape[0], f"the photo {input}")
-    mask = source_mask(image, mask, options["mask_source"], options["key_rgb"], plate)
+    if options["mask_source"] == "background" and plate is None:
+        fail("--mask-source background needs --background PNG (a clean plate) for a photo", 2)
+    mask = source_mask(image, mask, options["mask_source"], options["key_rgb"],
+                       plate if options["mask_source"] == "background" else None)
     if options["grabcut"] and mask is not None:
         mask = grabcut_refine(image, mask)
     return mask
@@ -538,6 +537,7 @@ def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, perso
     except ValueError as e:
         fail(str(e), 2)
     src = _open_video(input)
+    plate = None if background is None else _read_plate(background, src.info.width, src.info.height, "the video")
     if track_path is not None:
         try:
             track = Track.load(track_path)
@@ -551,8 +551,6 @@ def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, perso
         except VideoError as e:
             fail(str(e), 2)
         track_path = output.with_name(output.stem + ".track.npz")
-        plate = None if background is None else _read_plate(background, src.info.width, src.info.height,
-                                                             "the video")
         track = _track_with_progress(src, frame_range, track_path, who, masks, keypoints, as_json,
                                      dict(**(options or {}), background=plate,
                                           constraints=_load_constraints(constraints), client=client))
@@ -564,7 +562,7 @@ def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, perso
             with stop_on_signals():
                 report = reshape_video(src, track, offsets, output, locks, kind, anchors,
                                        progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf,
-                                       client=client)
+                                       client=client, background=plate)
         except ValueError as e:
             fail(str(e))
         except KeyboardInterrupt:

@@ -482,8 +482,8 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
 
 def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
                      lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 2.0,
-                     feather_px: float = 2.0, hole_px: int = 3, box: tuple[slice, slice] | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     feather_px: float = 2.0, hole_px: int = 3, box: tuple[slice, slice] | None = None,
+                     background_known: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(output (H, W, 3) uint8, warped person mask (H, W) bool): the person warped by
     ``maps`` laid over a background that does not move.
 
@@ -493,7 +493,10 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     Behind it: the input image, except where the person was (``person_mask`` grown by
     ``hole_px``), which shows ``background`` (H, W, 3), a clean plate, when given and is
     otherwise filled by :func:`fill_background` - only where the layer leaves it visible.
-    ``box`` (row slice, column slice): where the maps may move anything (default: found).
+    ``background_known`` (H, W) bool: where ``background`` holds the true background (a plate
+    gathered from other frames of a clip knows only what they showed); the rest of the hole is
+    filled from around, the plate's pixels included. ``box`` (row slice, column slice): where
+    the maps may move anything (default: found).
     """
     h, w = person_mask.shape
     map_x, map_y = maps
@@ -518,9 +521,14 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)
     needed = np.zeros((h, w), bool)
     needed[ys, xs] = alpha < 1
+    if background is not None and background_known is not None and background_known.shape != (h, w):
+        raise ValueError(f"background_known is {background_known.shape}, the image {(h, w)}")
     if background is not None:
         out = image.copy()
-        out[hole] = background[hole]
+        given = hole if background_known is None else hole & background_known
+        out[given] = background[given]
+        if background_known is not None and (hole & ~given).any():
+            out = fill_background(out, hole & ~given, lines, needed)
     else:
         out = fill_background(image, hole, lines, needed)
     opaque = alpha >= 1
@@ -545,12 +553,13 @@ class LineWarp:
 
 def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: np.ndarray, height_px: float,
               band: float = 0.08, background: np.ndarray | None = None, layered: bool = True,
-              grid: int | None = None) -> LineWarp:
+              grid: int | None = None, background_known: np.ndarray | None = None) -> LineWarp:
     """The whole line-preserving warp of ``image`` (H, W, 3) uint8: lines detected outside
     ``person_mask`` (H, W) bool, the mesh warp of controls ``src -> dst`` (C, 2) within a band
     of ``band`` x ``height_px`` (the person's height in pixels) around the person plus the
     largest control displacement, and (``layered``) the person composited over the unmoved,
-    filled ``background`` (see :func:`composite_layers`); without layering, the mesh warp's
+    filled ``background``, known where ``background_known`` says (see :func:`composite_layers`);
+    without layering, the mesh warp's
     own resampling of the whole image.
     """
     h, w = person_mask.shape
@@ -576,5 +585,6 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
         out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mask = cv2.remap(m8.astype(np.float32), maps[0], maps[1], cv2.INTER_LINEAR) > 0.5
         return LineWarp(out, maps, lines, mask)
-    out, mask = composite_layers(image, maps, person_mask, lines, background, box=band_box)
+    out, mask = composite_layers(image, maps, person_mask, lines, background, box=band_box,
+                                 background_known=background_known)
     return LineWarp(out, maps, lines, mask)

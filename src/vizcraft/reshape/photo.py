@@ -235,15 +235,18 @@ class PhotoReshape:
 def reshape_photo(image: np.ndarray, offsets: dict[str, float], locks=(), person=None,
                   observation: PersonObservation | None = None, kind: str = "lines",
                   anchors: bool = True, fit_settings: FitSettings | None = None,
-                  name: str = "photo", progress=None) -> PhotoReshape:
+                  name: str = "photo", progress=None, background: np.ndarray | None = None) -> PhotoReshape:
     """Reshape the person in ``image`` (H, W, 3) uint8 RGB by attribute ``offsets``
     (``progress(done, total)`` follows the fit). ``kind``: the warp, one of
     :data:`~vizcraft.reshape.warp.KINDS`; ``"lines"`` keeps the background's lines straight
-    and layers the person over it, the MLS kinds move the background with the body."""
+    and layers the person over it, the MLS kinds move the background with the body;
+    ``background`` (H, W, 3) uint8, a clean plate, fills what a slimmer person uncovers."""
     obs = observation or detect_person(image, person, name)
     fit = fit_person(obs, fit_settings, progress=progress)
     result = edit_body(Body(fit.coefficients), offsets, locks)
-    w = warp_person(image, fit, result.body.coefficients, obs.mask, kind, anchors)
+    if background is not None and background.shape != image.shape:
+        raise ValueError(f"the background plate is {background.shape[1::-1]} px, the photo {image.shape[1::-1]}")
+    w = warp_person(image, fit, result.body.coefficients, obs.mask, kind, anchors, background=background)
     return PhotoReshape(w.image, obs, fit, result, w.src, w.dst, w.anchors, w.maps, list(obs.notices))
 
 
@@ -325,10 +328,16 @@ class PreparedWarp:
         else:
             self.anchors, self.falloff = np.zeros((0, 2)), None
 
-    def warp(self, image: np.ndarray, edited_coefficients: np.ndarray) -> PersonWarp:
+    def warp(self, image: np.ndarray, edited_coefficients: np.ndarray, background: np.ndarray | None = None,
+             background_known: np.ndarray | None = None) -> PersonWarp:
+        """The edited person in ``image``; ``background`` (H, W, 3) (default: the one given at
+        construction), known where ``background_known`` (H, W) bool says (default
+        everywhere), fills what a slimmer person uncovers (``kind="lines"`` only)."""
         src, dst = self.controls.source, self.controls.targets(edited_coefficients)
         if self.kind == "lines":
-            lw = _line_warp.line_warp(image, src, dst, self.layer_mask, self.fit.height_px, background=self.background)
+            plate = self.background if background is None else background
+            lw = _line_warp.line_warp(image, src, dst, self.layer_mask, self.fit.height_px, background=plate,
+                                      background_known=background_known if background is not None else None)
             return PersonWarp(lw.image, lw.maps, src, dst, self.anchors)
         out, maps = apply_warp(image, src, dst, self.kind, self.anchors, falloff=self.falloff)
         return PersonWarp(out, maps, src, dst, self.anchors)
@@ -336,14 +345,16 @@ class PreparedWarp:
 
 def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray,
                 mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True,
-                background: np.ndarray | None = None) -> PersonWarp:
+                background: np.ndarray | None = None, background_known: np.ndarray | None = None) -> PersonWarp:
     """Warp the fitted person in ``image`` into the edited shape (same pose). ``mask``: the
     person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff.
     ``kind``: one of :data:`~vizcraft.reshape.warp.KINDS` - an MLS transform, or ``"lines"``
     (:func:`~vizcraft.reshape.line_warp.line_warp`: background lines kept straight, the
     person layered over the unmoved background, what a slimmer person uncovers filled from
-    ``background`` (H, W, 3), a clean plate, when given, else inpainted)."""
-    return PreparedWarp(fit, mask, kind, anchors, background).warp(image, edited_coefficients)
+    ``background`` (H, W, 3), a clean plate, when given - where ``background_known`` (H, W)
+    bool says, when given: a clip's :class:`~vizcraft.reshape.plate.BackgroundPlate` knows
+    only what its frames showed - else inpainted)."""
+    return PreparedWarp(fit, mask, kind, anchors).warp(image, edited_coefficients, background, background_known)
 
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:

@@ -1,7 +1,10 @@
 """Reshaping every frame of a tracked clip consistently (thesis 4.4.2).
 
 One edit of the clip's shape (the tracked shape is constant), applied in every frame's
-tracked pose: the same warp controls as for photos, projected per frame. Frames without a
+tracked pose: the same warp controls as for photos, projected per frame. The line-preserving
+warp (the default) fills the background a slimmer person uncovers from the clip's
+:class:`~vizcraft.reshape.plate.BackgroundPlate` - the same pixels, seen in other frames, in
+every frame - or from a clean plate the user gives. Frames without a
 usable fit pass through unwarped and are listed, with the reason, in the JSON report written
 beside the output. The input is never overwritten; the output is written atomically.
 """
@@ -21,6 +24,7 @@ from ..video import FrameSource, write_video
 from ..video.io import DEFAULT_CRF
 from ..video.payload import opened_source, source_payload
 from .photo import warp_person
+from .plate import BackgroundPlate, build_plate
 from .track_file import Track
 
 __all__ = ["reshape_video", "report_path"]
@@ -35,10 +39,14 @@ def report_path(output) -> Path:
 
 
 def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
-                  kind: str = "affine", anchors: bool = True, progress=None, crf: int = DEFAULT_CRF, client=None,
-                  chunk_frames: int | None = None) -> dict:
+                  kind: str = "lines", anchors: bool = True, progress=None, crf: int = DEFAULT_CRF, client=None,
+                  chunk_frames: int | None = None, background: np.ndarray | None = None) -> dict:
     """Warp every tracked frame of ``source`` by the edit; returns the report (also saved).
     ``crf``: the output's H.264 constant rate factor (:func:`~vizcraft.video.io.write_video`).
+    ``kind``: the warp (:data:`~vizcraft.reshape.warp.KINDS`); with ``"lines"`` what a slimmer
+    person uncovers comes from ``background`` (H, W, 3) uint8, a clean plate of a static
+    camera, when given, else from the clip's own :func:`~vizcraft.reshape.plate.build_plate`
+    (one more pass over the frames, which ``progress(done, total)`` counts too).
 
     ``client`` (:func:`vizcraft.jobs.cluster_client`): the warps run on its cluster, one
     task per ``chunk_frames`` frames (default: :data:`CHUNKS_PER_WORKER` tasks per worker);
@@ -55,18 +63,31 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     passed = {int(idx): track.reasons.get(int(idx), "no fit") for k, idx in enumerate(track.frames) if not track.ok[k]}
     frames_idx = [int(i) for i in track.frames]
     coefficients = edit.body.coefficients
+    n = len(frames_idx)
+    plate = None
+    if kind == "lines":
+        if background is not None:
+            if background.shape != (source.info.height, source.info.width, 3):
+                raise ValueError(f"the background plate is {background.shape[1::-1]} px, the video "
+                                 f"{source.info.width}x{source.info.height}")
+            plate = BackgroundPlate(background, np.ones(background.shape[:2], bool),
+                                    np.repeat(np.eye(3)[None], n, axis=0), (source.info.width, source.info.height),
+                                    [], True)
+        elif track.ok.any():
+            plate = build_plate(source, track, progress=(lambda d, _: progress(d, 2 * n)) if progress else None)
+    rendered = (lambda d, _: progress(n + d, 2 * n)) if progress and plate is not None and background is None \
+        else progress
 
     def frames_here():
         for k, (idx, frame) in enumerate(source.frames(frames_idx)):
-            yield warp_person(frame, track.fit(k), coefficients, track.mask(k), kind, anchors).image if track.ok[k] \
-                else frame
+            yield warp_frame(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
 
     def frames_on_cluster():
         workers = max(1, len(client.scheduler_info()["workers"]))
         size = chunk_frames or max(1, -(-len(frames_idx) // (CHUNKS_PER_WORKER * workers)))
         chunks = [list(range(a, min(a + size, len(frames_idx)))) for a in range(0, len(frames_idx), size)]
         changes = results_in_order(client, warp_chunk_on_worker, [(chunk,) for chunk in chunks],
-                                   shared=(source_payload(source), track, coefficients, kind, anchors),
+                                   shared=(source_payload(source), track, coefficients, kind, anchors, plate),
                                    label="warp", window=2 * workers)
         decoded = source.frames(frames_idx)
         for chunk_changes in changes:
@@ -76,7 +97,7 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
 
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
     write_video(output, frames_here() if client is None else frames_on_cluster(), source.info, audio_from=source,
-                frame_range=frame_range, crf=crf, progress=progress)
+                frame_range=frame_range, crf=crf, progress=rendered)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
               # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
@@ -89,14 +110,35 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
               "plausibility_note": edit.plausibility_note(),
               "warnings": edit.warnings(track.shape_source() if hasattr(track, "shape_source") else
                                         "the body fitted to this clip"),
-              "side_effects": edit.side_effects(), "video": source.info.to_dict(), "crf": int(crf)}
+              "side_effects": edit.side_effects(), "video": source.info.to_dict(), "crf": int(crf),
+              "warp": kind, "background": plate_report(plate, background is not None)}
     atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
     return report
 
 
+def warp_frame(frame: np.ndarray, track: Track, k: int, coefficients, kind: str, anchors: bool,
+               plate: BackgroundPlate | None) -> np.ndarray:
+    """Tracked frame ``k`` (H, W, 3) uint8 warped into the edited body, what the person
+    uncovers filled from ``plate`` where it knows the background."""
+    background, known = plate.for_frame(k) if plate is not None else (None, None)
+    return warp_person(frame, track.fit(k), coefficients, track.mask(k), kind, anchors,
+                       background=background, background_known=known).image
+
+
+def plate_report(plate: BackgroundPlate | None, given: bool) -> dict | None:
+    """The report's account of the background plate: where it came from, which frames lent
+    it pixels, whether the camera moved."""
+    if plate is None:
+        return None
+    if given:
+        return {"source": "given"}
+    return {"source": "clip", "sampled_frames": plate.samples, "camera": "still" if plate.still else "moving",
+            "known_share": round(float(plate.known.mean()), 3)}
+
+
 # ------------------------------------------------------------------ cluster tasks
 def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, anchors: bool,
-                         ks: list[int]) -> list:
+                         plate: BackgroundPlate | None, ks: list[int]) -> list:
     """The warps of tracked frames ``ks`` (consecutive) as a cluster task: per frame the box
     ``(x0, y0, x1, y1)`` of the pixels its warp changed and their PNG (``None`` for a frame
     passed through or left unchanged)."""
@@ -106,7 +148,7 @@ def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, a
             if not track.ok[k]:
                 changes.append(None)
                 continue
-            warped = warp_person(frame, track.fit(k), coefficients, track.mask(k), kind, anchors).image
+            warped = warp_frame(frame, track, k, coefficients, kind, anchors, plate)
             changes.append(changed_box(frame, warped))
     return changes
 

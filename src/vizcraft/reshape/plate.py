@@ -1,0 +1,224 @@
+"""A clip's background plate: what is behind the person, gathered from the frames that show it.
+
+When the edited person is slimmer than the one filmed, the warp uncovers background that no
+single frame shows. In a video the same background is usually visible in other frames - the
+person has moved on, or the camera has. :func:`build_plate` gathers it once per clip:
+
+1. the camera's motion, frame to frame, as a homography fitted (RANSAC) to KLT corners on the
+   background - the person and a margin excluded - chained to the clip's first tracked
+   frame; a motion smaller than :data:`STILL_PX` at the image corners is taken as none, so a
+   static camera's plate does not drift;
+2. up to ``max_samples`` frames spread over the clip, each mapped into the first frame's
+   coordinates (a canvas grown to hold every frame's view), with the person in it masked out;
+3. per canvas pixel, of the frames that show it, the one whose brightness is the median: a
+   real observed colour, robust to another passer-by in a few frames.
+
+:meth:`BackgroundPlate.for_frame` maps the plate back into any tracked frame. What no sample
+shows (where the person never moved away) stays unknown, and the warp fills it from around
+(:func:`vizcraft.reshape.line_warp.composite_layers`). The same plate in every frame keeps a
+static background static in the output.
+
+All coordinates are pixels; homographies (3, 3) map homogeneous pixel coordinates
+``(x, y, 1)``.
+
+Example
+-------
+>>> plate = build_plate(source, track)                        # doctest: +SKIP
+>>> background, known = plate.for_frame(k)                    # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["BackgroundPlate", "build_plate", "background_homography", "STILL_PX"]
+
+# A frame-to-frame homography that moves no image corner by more than this (px) is the
+# identity: KLT's noise on a static camera is a few hundredths of a pixel, and chained over a
+# clip it would walk the plate off the background.
+STILL_PX = 0.3
+# A homography replaces the similarity between two frames only when it explains this many
+# times as many corners (a camera that turns a lot nearby, or a scene of one near plane).
+HOMOGRAPHY_GAIN = 1.15
+# The person's mask is grown by this many px before a frame lends its pixels to the plate:
+# the anti-aliased rim and the shadow at the feet are not background.
+PERSON_MARGIN_PX = 6
+# The camera's motion is measured on frames scaled down to this many px on their longer side.
+MOTION_SIDE_PX = 640
+# At most this many bytes of sampled frames are held while the plate is built.
+SAMPLE_BYTES = 400 * 2 ** 20
+# A canvas may hold at most this many times the frame's pixels (a long pan is cut off: what
+# lies beyond stays unknown).
+CANVAS_AREA = 4.0
+
+
+@dataclass
+class BackgroundPlate:
+    """The background behind the person over a clip, in canvas coordinates.
+
+    ``canvas`` (Hc, Wc, 3) uint8 RGB and ``known`` (Hc, Wc) bool: the gathered background and
+    where some sampled frame showed it; ``to_canvas`` (F, 3, 3): the homography from tracked
+    frame k's pixels to the canvas; ``frame_size`` (W, H); ``samples``: the frames used;
+    ``still``: the camera did not move (every ``to_canvas`` is the identity).
+    """
+    canvas: np.ndarray
+    known: np.ndarray
+    to_canvas: np.ndarray
+    frame_size: tuple[int, int]
+    samples: list
+    still: bool
+
+    def for_frame(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(background (H, W, 3) uint8, known (H, W) bool)`` in tracked frame ``k``'s pixels."""
+        w, h = self.frame_size
+        if self.still:
+            return self.canvas, self.known
+        m = self.to_canvas[k]
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        image = cv2.warpPerspective(self.canvas, m, (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        known = cv2.warpPerspective(self.known.astype(np.uint8) * 255, m, (w, h), flags=flags,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 254
+        return image, known
+
+
+def background_homography(grey_prev: np.ndarray, grey: np.ndarray, person_prev: np.ndarray | None,
+                          max_points: int = 300) -> np.ndarray:
+    """The homography (3, 3) taking ``grey_prev``'s pixels (H, W) uint8 to ``grey``'s, fitted by
+    RANSAC to KLT corners outside ``person_prev`` (H, W) bool - a similarity unless a full
+    homography fits :data:`HOMOGRAPHY_GAIN` times as many; the identity when the background
+    gives too few corners or the motion is below :data:`STILL_PX`."""
+    h, w = grey.shape
+    allowed = None
+    if person_prev is not None:
+        allowed = (cv2.dilate(person_prev.astype(np.uint8), np.ones((15, 15), np.uint8)) == 0).astype(np.uint8) * 255
+    p0 = cv2.goodFeaturesToTrack(grey_prev, max_points, 0.01, 8, mask=allowed)
+    if p0 is None or len(p0) < 12:
+        return np.eye(3)
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey, p0, None, winSize=(21, 21), maxLevel=3)
+    good = st[:, 0] == 1
+    if good.sum() < 12:
+        return np.eye(3)
+    a, b = p0[good], p1[good]
+    # a similarity (pan, tilt, zoom, roll) unless a homography explains clearly more corners:
+    # a wall's few corners cluster on its lines, and a homography fitted to them can tilt
+    # the far side of the image by pixels while fitting the corners to a tenth of one
+    sim, sim_in = cv2.estimateAffinePartial2D(a, b, method=cv2.RANSAC, ransacReprojThreshold=1.0)
+    hom, hom_in = cv2.findHomography(a, b, cv2.RANSAC, 1.0)
+    n_sim = 0 if sim is None else int(sim_in.sum())
+    n_hom = 0 if hom is None else int(hom_in.sum())
+    if max(n_sim, n_hom) < 12:
+        return np.eye(3)
+    m = hom if n_hom > HOMOGRAPHY_GAIN * n_sim else np.vstack([sim, [0.0, 0.0, 1.0]])
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
+    moved = cv2.perspectiveTransform(corners[None], m)[0]
+    return np.eye(3) if np.abs(moved - corners).max() < STILL_PX else m
+
+
+def _person(track, k: int) -> np.ndarray | None:
+    """Tracked frame ``k``'s person (H, W) bool - the mask and the fitted body together - or
+    None when the frame has no fit."""
+    if not track.ok[k]:
+        return None
+    fit = track.fit(k)
+    person = fit.silhouette()
+    mask = track.mask(k)
+    return person if mask is None else person | mask
+
+
+def build_plate(source, track, max_samples: int = 40, progress=None) -> BackgroundPlate:
+    """The :class:`BackgroundPlate` of ``track``'s frames of ``source`` (a
+    :class:`~vizcraft.video.FrameSource`): one pass over the frames (the camera's motion),
+    then the median of up to ``max_samples`` frames, spread over the clip, that have a fit.
+    ``progress(done, total)`` follows the pass."""
+    frames_idx = [int(i) for i in track.frames]
+    n = len(frames_idx)
+    w, h = int(source.info.width), int(source.info.height)
+    ok = np.flatnonzero(np.asarray(track.ok, bool)[:n])
+    max_samples = max(1, min(max_samples, SAMPLE_BYTES // (3 * w * h)))
+    picked = set(ok[np.unique(np.linspace(0, len(ok) - 1, min(max_samples, len(ok))).round().astype(int))]) \
+        if len(ok) else set()
+    scale = min(1.0, MOTION_SIDE_PX / max(w, h))
+    s = np.diag([scale, scale, 1.0])
+    s_inv = np.diag([1 / scale, 1 / scale, 1.0])
+    to_first = np.repeat(np.eye(3)[None], n, axis=0)       # frame k -> frame 0
+    sampled, people = {}, {}
+    prev_grey, prev_person = None, None
+    for k, (_, frame) in enumerate(source.frames(frames_idx)):
+        grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        if scale < 1.0:
+            grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        person = _person(track, k)
+        small = None if person is None else (cv2.resize(person.astype(np.uint8), grey.shape[::-1],
+                                                        interpolation=cv2.INTER_NEAREST) > 0)
+        if prev_grey is not None:
+            step = s_inv @ background_homography(prev_grey, grey, prev_person) @ s     # frame k-1 -> k
+            to_first[k] = to_first[k - 1] @ np.linalg.inv(step)
+        prev_grey, prev_person = grey, small
+        if k in picked:
+            sampled[k], people[k] = frame, person
+        if progress:
+            progress(k + 1, n)
+    still = bool(np.allclose(to_first, np.eye(3)))
+    offset = np.eye(3)
+    cw, ch = w, h
+    if not still:
+        corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], np.float64)
+        seen = np.concatenate([cv2.perspectiveTransform(corners[None], m)[0] for m in to_first])
+        lo, hi = seen.min(0), seen.max(0)
+        # a long pan: the canvas is centred on the first frame and cut to CANVAS_AREA frames
+        grow = min(1.0, np.sqrt(CANVAS_AREA * w * h / max((hi - lo).prod(), 1.0)))
+        centre = np.array([w / 2, h / 2])
+        lo, hi = centre + (lo - centre) * grow, centre + (hi - centre) * grow
+        offset = np.array([[1, 0, -np.floor(lo[0])], [0, 1, -np.floor(lo[1])], [0, 0, 1]], float)
+        cw, ch = int(np.ceil(hi[0] - np.floor(lo[0]))), int(np.ceil(hi[1] - np.floor(lo[1])))
+    to_canvas = offset[None] @ to_first
+    canvas, known = _median_of(sampled, people, to_canvas, (cw, ch), still)
+    return BackgroundPlate(canvas, known, to_canvas, (w, h), sorted(int(frames_idx[k]) for k in sampled), still)
+
+
+def _median_of(sampled: dict, people: dict, to_canvas: np.ndarray, size: tuple[int, int], still: bool,
+               block_rows: int = 96) -> tuple[np.ndarray, np.ndarray]:
+    """The canvas (Hc, Wc, 3) uint8 and its known pixels (Hc, Wc) bool: per pixel, of the
+    sampled frames that show it with no person on it, the one of median brightness. Worked
+    out ``block_rows`` canvas rows at a time, so the memory it takes beyond the samples
+    stays small whatever the clip's length and size."""
+    cw, ch = size
+    canvas = np.zeros((ch, cw, 3), np.uint8)
+    known = np.zeros((ch, cw), bool)
+    if not sampled:
+        return canvas, known
+    keys = sorted(sampled)
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * PERSON_MARGIN_PX + 1,) * 2)
+    # the frame's own border pixels are interpolated with the outside: not shown
+    free = {k: (cv2.erode((cv2.dilate(people[k].astype(np.uint8), grow) == 0).astype(np.uint8) * 255,
+                          np.ones((3, 3), np.uint8)) if not still else
+                (cv2.dilate(people[k].astype(np.uint8), grow) == 0)) for k in keys}
+    luma = np.array([77, 150, 29], np.uint16)
+    for y0 in range(0, ch, block_rows):
+        rows = min(block_rows, ch - y0)
+        colours = np.empty((len(keys), rows, cw, 3), np.uint8)
+        shows = np.empty((len(keys), rows, cw), bool)
+        shift = np.array([[1, 0, 0], [0, 1, -y0], [0, 0, 1]], float)
+        for i, k in enumerate(keys):
+            if still:
+                colours[i], shows[i] = sampled[k][y0:y0 + rows], free[k][y0:y0 + rows]
+                continue
+            m = shift @ to_canvas[k]
+            colours[i] = cv2.warpPerspective(sampled[k], m, (cw, rows), flags=cv2.INTER_LINEAR,
+                                             borderMode=cv2.BORDER_CONSTANT)
+            shows[i] = cv2.warpPerspective(free[k], m, (cw, rows), flags=cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 254
+        count = shows.sum(0)
+        # brightness with the hidden samples sorted last: the median of the shown ones is at
+        # (count - 1) // 2 of the sorted order
+        grey = (colours.astype(np.uint16) @ luma) >> 8
+        grey[~shows] = 1 << 10
+        order = np.argsort(grey, axis=0, kind="stable")
+        pick = np.take_along_axis(order, (np.maximum(count - 1, 0) // 2)[None], axis=0)[0]
+        block = np.take_along_axis(colours, pick[None, ..., None], axis=0)[0]
+        block[count == 0] = 0
+        canvas[y0:y0 + rows], known[y0:y0 + rows] = block, count > 0
+    return canvas, known
