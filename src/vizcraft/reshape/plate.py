@@ -43,9 +43,11 @@ STILL_PX = 0.3
 # A homography replaces the similarity between two frames only when it explains this many
 # times as many corners (a camera that turns a lot nearby, or a scene of one near plane).
 HOMOGRAPHY_GAIN = 1.15
-# The person's mask is grown by this many px before a frame lends its pixels to the plate:
-# the anti-aliased rim and the shadow at the feet are not background.
+# The person's mask is grown by this many px, or this share of its height if more, before a
+# frame lends its pixels to the plate: the anti-aliased rim, the shadow at the feet and what
+# a detector's mask leaves out at the outline are not background.
 PERSON_MARGIN_PX = 6
+PERSON_MARGIN_SHARE = 0.02
 # The camera's motion is measured on frames scaled down to this many px on their longer side.
 MOTION_SIDE_PX = 640
 # At most this many bytes of sampled frames are held while the plate is built.
@@ -118,14 +120,14 @@ def background_homography(grey_prev: np.ndarray, grey: np.ndarray, person_prev: 
 
 
 def _person(track, k: int) -> np.ndarray | None:
-    """Tracked frame ``k``'s person (H, W) bool - the mask and the fitted body together - or
-    None when the frame has no fit."""
+    """Tracked frame ``k``'s person (H, W) bool - its mask, else the fitted body's silhouette -
+    or None when the frame has no fit. (The mask alone: the fitted body costs a model
+    evaluation a frame, and a hand the detector's mask misses at one pixel in a few frames is
+    outvoted by the median.)"""
     if not track.ok[k]:
         return None
-    fit = track.fit(k)
-    person = fit.silhouette()
     mask = track.mask(k)
-    return person if mask is None else person | mask
+    return track.fit(k).silhouette() if mask is None else mask
 
 
 def build_plate(source, track, max_samples: int = 40, progress=None) -> BackgroundPlate:
@@ -191,11 +193,14 @@ def _median_of(sampled: dict, people: dict, to_canvas: np.ndarray, size: tuple[i
     if not sampled:
         return canvas, known
     keys = sorted(sampled)
-    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * PERSON_MARGIN_PX + 1,) * 2)
-    # the frame's own border pixels are interpolated with the outside: not shown
-    free = {k: (cv2.erode((cv2.dilate(people[k].astype(np.uint8), grow) == 0).astype(np.uint8) * 255,
-                          np.ones((3, 3), np.uint8)) if not still else
-                (cv2.dilate(people[k].astype(np.uint8), grow) == 0)) for k in keys}
+    free = {}
+    for k in keys:
+        rows = np.flatnonzero(people[k].any(1))
+        margin = max(PERSON_MARGIN_PX, int(PERSON_MARGIN_SHARE * (rows[-1] - rows[0] + 1))) if len(rows) else 0
+        shown = cv2.dilate(people[k].astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * margin + 1,) * 2)) == 0
+        # a moving camera's frame border is interpolated with the outside: not shown
+        free[k] = shown if still else cv2.erode(shown.astype(np.uint8) * 255, np.ones((3, 3), np.uint8))
     luma = np.array([77, 150, 29], np.uint16)
     for y0 in range(0, ch, block_rows):
         rows = min(block_rows, ch - y0)
