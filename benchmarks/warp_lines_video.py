@@ -14,7 +14,8 @@ the background instead:
 - still: a still camera (the person walking in front of the room) and ``pan``: the camera
   panning 4 px a frame (the plate's measured shift against the true one);
 - speed: per 1280x720 frame, the plate's pass over the clip (per frame) and the warp of one
-  frame (plate lookup, line detection, mesh solve, remap, fill, compositing) against MLS's
+  frame (plate lookup and agreement, line detection, mesh solve, remap, fill, compositing)
+  against MLS's
   in the same run; goal <= 100 ms a frame on top of tracking.
 
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines_video.py [--frames 12] [--repeats 3]
@@ -52,7 +53,7 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
     and with ``segments`` (L, 4), the still background's true lines, their worst deviation (px)
     and slope change (degrees) over the frames up to 2 px from the edited person."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.video import warp_frame
     from vizcraft.reshape.plate import build_plate
     from vizcraft.reshape.track import track_video
     from vizcraft.reshape.warp_quality import fill_error, segment_straightness
@@ -69,9 +70,8 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
     for kind in ("plate", "inpainted", "affine"):
         shown, errors, bends = {}, [], []
         for k in np.flatnonzero(track.ok):
-            background, known = plate.for_frame(k) if kind == "plate" else (None, None)
-            w = warp_person(decoded[k], track.fit(k), coefficients, track.mask(k),
-                            "affine" if kind == "affine" else "lines", background=background, background_known=known)
+            w = warp_frame(decoded[k], track.fit(k), track.mask(k), coefficients, "affine" if kind == "affine" else "lines",
+                           True, plate.for_frame(k) if kind == "plate" else None)
             person = cv2.remap(masks[k].astype(np.float32), *w.maps, cv2.INTER_LINEAR) > 0.5
             region = masks[k] & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
             errors.append(fill_error(w.image, backgrounds[k], region))
@@ -98,7 +98,7 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
 def speed_720p(n_frames: int, repeats: int, directory: Path) -> dict:
     """Per-frame time of the plate and of the warp at 1280x720 against MLS's."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.video import warp_frame
     from vizcraft.reshape.plate import build_plate
     from vizcraft.reshape.track import track_video
     from vizcraft.synthetic.humans import make_synthetic_clip
@@ -123,9 +123,7 @@ def speed_720p(n_frames: int, repeats: int, directory: Path) -> dict:
         for _ in range(repeats):
             for k in ok:
                 t, c = time.perf_counter(), time.process_time()
-                background, known = plate.for_frame(k) if kind == "lines" else (None, None)
-                warp_person(decoded[k], fits[k][0], coefficients, fits[k][1], kind, background=background,
-                            background_known=known)
+                warp_frame(decoded[k], *fits[k], coefficients, kind, True, plate.for_frame(k) if kind == "lines" else None)
                 wall.append(time.perf_counter() - t)
                 cpu.append(time.process_time() - c)
         return 1000 * statistics.median(wall), 1000 * statistics.median(cpu)

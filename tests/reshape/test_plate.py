@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from vizcraft.body.edit import Body, edit_body
-from vizcraft.reshape.photo import warp_person
-from vizcraft.reshape.plate import background_homography, build_plate
+from vizcraft.reshape.plate import agreeing, background_homography, build_plate
 from vizcraft.reshape.track import track_video
+from vizcraft.reshape.video import warp_frame
 from vizcraft.reshape.warp_quality import fill_error
 from vizcraft.synthetic.humans import make_panning_clip, room_background
 from vizcraft.video import FrameSource, write_video
@@ -42,8 +42,7 @@ def test_the_plate_follows_a_panning_camera_and_fills_from_other_frames(panning)
         background, known = plate.for_frame(k)
         region = clip.masks[k] & known
         assert fill_error(background, clip.backgrounds[k], region) <= 3.0     # the codec's noise is ~2
-        w = warp_person(frame, track.fit(k), coefficients, track.mask(k), "lines", background=background,
-                        background_known=known)
+        w = warp_frame(frame, track.fit(k), track.mask(k), coefficients, "lines", True, (background, known))
         person = cv2.remap(clip.masks[k].astype(np.float32), *w.maps, cv2.INTER_LINEAR) > 0.5
         uncovered = clip.masks[k] & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
         assert uncovered.sum() > 200
@@ -59,3 +58,22 @@ def test_a_still_camera_measures_still_and_a_blank_wall_gives_no_motion():
     moved = np.roll(wall, 3, axis=1)
     m = background_homography(wall, moved, None)
     assert abs(m[0, 2] - 3.0) < 0.2 and abs(m[1, 2]) < 0.2
+
+
+def test_the_plate_is_not_used_where_it_disagrees_with_the_frame_around_the_person():
+    """The person's own shadow moves with them: a plate from other frames shows the floor
+    lit there. Next to the shadow the plate is not trusted (the fill comes from around);
+    elsewhere around the person it is."""
+    plate = room_background(W, H, 0)
+    person = np.zeros((H, W), bool)
+    person[100:330, 140:180] = True
+    frame = plate.copy()
+    frame[person] = (60, 90, 160)
+    shadow = np.zeros((H, W), np.uint8)
+    cv2.ellipse(shadow, (200, 330), (45, 10), 0, 0, 360, 1, -1)
+    frame[shadow > 0] = (frame[shadow > 0] * 0.5).astype(np.uint8)
+    noisy = np.clip(frame.astype(int) + np.random.default_rng(1).integers(-3, 4, frame.shape), 0, 255).astype(np.uint8)
+    known = agreeing(noisy, plate, np.ones((H, W), bool), person)
+    assert not known[325:331, 175:180].any()            # the person's edge beside the shadow
+    assert known[150:250, 130:140].all() and known[150:250, 180:190].all()     # the shadowless sides
+    assert known[:50].all()                              # far away: untouched

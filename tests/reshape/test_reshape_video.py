@@ -447,8 +447,8 @@ def test_the_clips_plate_fills_what_the_slimmer_person_uncovers_and_holds_it_sti
     the person stood elsewhere - within 3 grey levels of the true background in every frame
     (the codec's own noise is about 2) - and it is the same in consecutive frames."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.photo import warp_person
     from vizcraft.reshape.plate import build_plate
+    from vizcraft.reshape.video import warp_frame
     from vizcraft.reshape.warp_quality import fill_error
 
     clip, path = clip_file
@@ -463,9 +463,8 @@ def test_the_clips_plate_fills_what_the_slimmer_person_uncovers_and_holds_it_sti
     out, fill = {"plate": {}, "inpainted": {}}, {"plate": [], "inpainted": []}
     for k in [k for k in range(N) if track.ok[k]]:
         for name in out:
-            background, known = plate.for_frame(k) if name == "plate" else (None, None)
-            w = warp_person(frames[k], track.fit(k), coefficients, track.mask(k), "lines",
-                            background=background, background_known=known)
+            w = warp_frame(frames[k], track.fit(k), track.mask(k), coefficients, "lines", True,
+                           plate.for_frame(k) if name == "plate" else None)
             region = _uncovered(clip.masks[k], w.maps)
             assert region.sum() > 200
             out[name][k] = (w.image, region)

@@ -34,7 +34,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["BackgroundPlate", "build_plate", "background_homography", "STILL_PX"]
+from .line_warp import _box
+
+__all__ = ["BackgroundPlate", "build_plate", "agreeing", "background_homography", "STILL_PX"]
 
 # A frame-to-frame homography that moves no image corner by more than this (px) is the
 # identity: KLT's noise on a static camera is a few hundredths of a pixel, and chained over a
@@ -48,6 +50,10 @@ HOMOGRAPHY_GAIN = 1.15
 # a detector's mask leaves out at the outline are not background.
 PERSON_MARGIN_PX = 6
 PERSON_MARGIN_SHARE = 0.02
+# Where the plate differs from the frame just around the person by more than this (grey
+# levels, mean over the neighbourhood), it is not used there: the codec's noise is a few
+# levels, a cast shadow or a change of light tens.
+AGREEMENT_GREY = 12.0
 # The camera's motion is measured on frames scaled down to this many px on their longer side.
 MOTION_SIDE_PX = 640
 # At most this many bytes of sampled frames are held while the plate is built.
@@ -84,6 +90,36 @@ class BackgroundPlate:
         known = cv2.warpPerspective(self.known.astype(np.uint8) * 255, m, (w, h), flags=flags,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 254
         return image, known
+
+
+def agreeing(frame: np.ndarray, background: np.ndarray, known: np.ndarray, person: np.ndarray,
+             ring_px: tuple[int, int] = (3, 10), sigma_px: float = 12.0, tolerance: float = AGREEMENT_GREY
+             ) -> np.ndarray:
+    """``known`` (H, W) bool less where the plate ``background`` (H, W, 3) disagrees with
+    ``frame`` (H, W, 3) around ``person`` (H, W) bool.
+
+    Around the person - between ``ring_px[0]`` and ``ring_px[1]`` px from them - frame and
+    plate both show background; where they differ there (the person's own shadow, which
+    moves with them; a light that changed; a camera motion the plate missed), the plate's
+    pixels next to it would show as a patch. The difference on that ring is spread into the
+    person's region by a Gaussian of ``sigma_px`` (the ring's local mean), and the plate is
+    trusted only where it stays within ``tolerance`` grey levels; the rest is inpainted.
+    """
+    box = _box(person, ring_px[1] + int(3 * sigma_px))
+    if box is None:
+        return known
+    ys, xs = box
+    p8 = person[ys, xs].astype(np.uint8)
+    inner = cv2.dilate(p8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px[0] + 1,) * 2))
+    outer = cv2.dilate(p8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px[1] + 1,) * 2))
+    ring = ((outer > 0) & (inner == 0) & known[ys, xs]).astype(np.float32)
+    grey_f = cv2.cvtColor(frame[ys, xs], cv2.COLOR_RGB2GRAY).astype(np.float32)
+    grey_b = cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    diff = np.abs(grey_f - grey_b) * ring
+    spread = cv2.GaussianBlur(diff, (0, 0), sigma_px) / np.maximum(cv2.GaussianBlur(ring, (0, 0), sigma_px), 1e-3)
+    out = known.copy()
+    out[ys, xs] &= spread <= tolerance
+    return out
 
 
 def background_homography(grey_prev: np.ndarray, grey: np.ndarray, person_prev: np.ndarray | None,

@@ -23,11 +23,11 @@ from ..jobs import results_in_order
 from ..video import FrameSource, write_video
 from ..video.io import DEFAULT_CRF
 from ..video.payload import opened_source, source_payload
-from .photo import warp_person
-from .plate import BackgroundPlate, build_plate
+from .photo import PersonWarp, warp_person
+from .plate import BackgroundPlate, agreeing, build_plate
 from .track_file import Track
 
-__all__ = ["reshape_video", "report_path"]
+__all__ = ["reshape_video", "report_path", "warp_frame"]
 
 CHUNKS_PER_WORKER = 3               # a video decodes from its start in each task: few, long chunks
 
@@ -80,7 +80,7 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
 
     def frames_here():
         for k, (idx, frame) in enumerate(source.frames(frames_idx)):
-            yield warp_frame(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
+            yield _warp_tracked(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
 
     def frames_on_cluster():
         workers = max(1, len(client.scheduler_info()["workers"]))
@@ -116,13 +116,26 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     return report
 
 
-def warp_frame(frame: np.ndarray, track: Track, k: int, coefficients, kind: str, anchors: bool,
-               plate: BackgroundPlate | None) -> np.ndarray:
-    """Tracked frame ``k`` (H, W, 3) uint8 warped into the edited body, what the person
-    uncovers filled from ``plate`` where it knows the background."""
-    background, known = plate.for_frame(k) if plate is not None else (None, None)
-    return warp_person(frame, track.fit(k), coefficients, track.mask(k), kind, anchors,
-                       background=background, background_known=known).image
+def warp_frame(frame: np.ndarray, fit, mask: np.ndarray | None, coefficients, kind: str, anchors: bool,
+               plate_view: tuple[np.ndarray, np.ndarray] | None = None) -> PersonWarp:
+    """``frame`` (H, W, 3) uint8 with the person of ``fit`` (and ``mask`` (H, W) bool) warped
+    into the edited body; ``plate_view``: ``(background, known)`` of the clip's plate in this
+    frame (:meth:`~vizcraft.reshape.plate.BackgroundPlate.for_frame`), which fills what the
+    person uncovers where it knows the background and agrees with the frame around the person
+    (:func:`~vizcraft.reshape.plate.agreeing`)."""
+    background, known = None, None
+    if plate_view is not None:
+        background, known = plate_view
+        known = agreeing(frame, background, known, fit.silhouette() if mask is None else mask)
+    return warp_person(frame, fit, coefficients, mask, kind, anchors, background=background,
+                       background_known=known)
+
+
+def _warp_tracked(frame, track: Track, k: int, coefficients, kind: str, anchors: bool,
+                  plate: BackgroundPlate | None) -> np.ndarray:
+    """Tracked frame ``k``, warped (:func:`warp_frame`)."""
+    return warp_frame(frame, track.fit(k), track.mask(k), coefficients, kind, anchors,
+                      None if plate is None else plate.for_frame(k)).image
 
 
 def plate_report(plate: BackgroundPlate | None, given: bool) -> dict | None:
@@ -148,7 +161,7 @@ def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, a
             if not track.ok[k]:
                 changes.append(None)
                 continue
-            warped = warp_frame(frame, track, k, coefficients, kind, anchors, plate)
+            warped = _warp_tracked(frame, track, k, coefficients, kind, anchors, plate)
             changes.append(changed_box(frame, warped))
     return changes
 
