@@ -153,7 +153,8 @@ def main() -> None:
             still = make_synthetic_clip(args.frames, 480, 600)
             result["still"] = fill_figures(still.frames, still.masks, [room_background(480, 600, 0)] * args.frames,
                                            directory, "still.mp4", room_lines(480, 600))
-            pan = make_panning_clip(args.frames, 480, 600, pan_px=4)
+            # the person steps 0.6 m over the clip whatever its length: they stay in the frame
+            pan = make_panning_clip(args.frames, 480, 600, pan_px=4, step_m=0.6 / args.frames)
             result["pan"] = fill_figures(pan.frames, pan.masks, pan.backgrounds, directory, "pan.mp4")
             result["pan"]["true_shift_px"] = [4.0 * k for k in range(args.frames)]
         result["speed"] = speed_720p(args.frames, args.repeats, directory)

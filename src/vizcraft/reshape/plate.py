@@ -116,7 +116,12 @@ def agreeing(frame: np.ndarray, background: np.ndarray, known: np.ndarray, perso
     grey_f = cv2.cvtColor(frame[ys, xs], cv2.COLOR_RGB2GRAY).astype(np.float32)
     grey_b = cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_RGB2GRAY).astype(np.float32)
     diff = np.abs(grey_f - grey_b) * ring
-    spread = cv2.GaussianBlur(diff, (0, 0), sigma_px) / np.maximum(cv2.GaussianBlur(ring, (0, 0), sigma_px), 1e-3)
+    # the local mean at a quarter of the resolution: a Gaussian of 12 px needs no finer grid
+    hb, wb = ring.shape
+    small = (max(1, wb // 4), max(1, hb // 4))
+    num = cv2.GaussianBlur(cv2.resize(diff, small, interpolation=cv2.INTER_AREA), (0, 0), sigma_px / 4)
+    den = cv2.GaussianBlur(cv2.resize(ring, small, interpolation=cv2.INTER_AREA), (0, 0), sigma_px / 4)
+    spread = cv2.resize(num / np.maximum(den, 1e-3), (wb, hb), interpolation=cv2.INTER_LINEAR)
     out = known.copy()
     out[ys, xs] &= spread <= tolerance
     return out
