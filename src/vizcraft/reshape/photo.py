@@ -46,15 +46,16 @@ class PersonControls:
     pixels, and (with the person's ``mask``) each outline control within ``snap_px`` of the
     mask's outline moved onto it - its target then moves by the same amount, so the warp
     moves the person's actual outline, not the fitted model's (a few pixels off).
-    :meth:`targets` gives the target pixels of any edited shape.
+    :meth:`targets` gives the target pixels of any edited shape. ``silhouette`` (H, W) bool:
+    the fit's own, when the caller has rendered it already.
     """
 
     def __init__(self, fit: BodyFit, n_contour: int = 250, vertex_ids: np.ndarray | None = None,
-                 mask: np.ndarray | None = None, snap_px: float = 6.0):
+                 mask: np.ndarray | None = None, snap_px: float = 6.0, silhouette: np.ndarray | None = None):
         self.fit = fit
         fixed = control_vertices() if vertex_ids is None else vertex_ids
         outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour,
-                                    silhouette=fit.silhouette())
+                                    silhouette=fit.silhouette() if silhouette is None else silhouette)
                    if n_contour else np.zeros(0, int))
         keep = ~np.isin(outline, fixed)
         self.ids = np.r_[fixed, outline[keep]].astype(np.int64)
@@ -313,14 +314,15 @@ class PreparedWarp:
         if kind not in KINDS:
             raise ValueError(f"unknown warp kind {kind!r}; choose from {KINDS}")
         self.fit, self.kind, self.background = fit, kind, background
-        outline_mask = mask if mask is not None else fit.silhouette()
+        silhouette = fit.silhouette()
+        outline_mask = mask if mask is not None else silhouette
         self.outline_mask = outline_mask
-        self.controls = PersonControls(fit, mask=mask)
+        self.controls = PersonControls(fit, mask=mask, silhouette=silhouette)
         if kind == "lines":         # the mesh warp holds the background itself
             self.anchors, self.falloff = np.zeros((0, 2)), None
             # the layer is the person and the fitted body together: a detector's mask that
             # misses fingertips or a heel would leave them behind on the unmoved background
-            self.layer_mask = outline_mask | fit.silhouette() if mask is not None else outline_mask
+            self.layer_mask = outline_mask | silhouette if mask is not None else outline_mask
         elif anchors:
             dist = outside_distance(outline_mask, DISTANCE_REACH * fit.height_px)
             self.anchors = background_anchors(outline_mask, fit.height_px, dist=dist)
