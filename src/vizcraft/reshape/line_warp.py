@@ -360,8 +360,11 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     col_sorted = hx[by_col]
     reach_px = 0.5 * max(hb, wb)
     src_img = sub.astype(np.float32)
+    known = _smooth_fill(sub, hole_b)
+    smooth = known.astype(np.float32)
     near_hole = cv2.dilate(hole_b.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * end_px + 1,) * 2)) > 0
-    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
+    all_lines = np.asarray(lines, np.float64).reshape(-1, 4)
+    for k, (x_a, y_a, x_b, y_b) in enumerate(all_lines):
         d = np.array([x_b - x_a, y_b - y_a])
         length = float(np.hypot(*d))
         if length < 1e-6:
@@ -373,12 +376,19 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         ends = [(end, sign) for end, sign in ((0.0, -1.0), (length, 1.0))
                 if 0 <= round(y_a + end * d[1]) - ys.start < hb and 0 <= round(x_a + end * d[0]) - xs.start < wb
                 and near_hole[int(round(y_a + end * d[1])) - ys.start, int(round(x_a + end * d[0])) - xs.start]]
-        # ... and only where it goes on beyond the hole: the profile across the line where its
-        # extension leaves the hole matches the profile at the cut end (a grout line that stops
-        # at a skirting board beside a leg is not carried on into the floor)
-        ends = [(end, sign) for end, sign in ends if _continues(src_img, hole_b, x_a - xs.start, y_a - ys.start,
-                                                                 d, end, sign, line_reach, continue_grey)]
-        for end, sign in ends:
+        # ... that does not end at a structure in front of it (a grout line ending at a door
+        # frame's edge runs behind the frame) ...
+        ends = [(end, sign) for end, sign in ends
+                if not _ends_behind(src_img, all_lines, k, end, sign, [xs.start, ys.start], line_reach, continue_grey)]
+        # ... as far as the line goes on: across the whole hole where its profile reappears
+        # beyond it, else as far as the surface either side of it stays what it is at the cut
+        # end (a grout line that stops at a skirting board beside a leg is not carried on into
+        # the board; one beside a slimmer shoulder goes on down the wall)
+        ends = [(end, sign, _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
+                                          line_reach, continue_grey, reach_px)) for end, sign in ends]
+        for end, sign, extent in ends:
+            if extent <= 0:
+                continue
             e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
             e1 = e0 + sign * reach_px * d
             lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
@@ -391,7 +401,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             rel = p[cand] - [x_a, y_a]
             along, off = rel @ d, rel @ [-d[1], d[0]]
             beyond = sign * (along - end)
-            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < reach_px)
+            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < extent)
             if not keep.any():
                 continue
             sel, off, beyond = cand[keep], off[keep], beyond[keep]
@@ -406,7 +416,6 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             acc[sel] += val * wgt[:, None]
             wsum[sel] += wgt
     done = wsum > 0
-    known = _smooth_fill(sub, hole_b)
     known[hy[done], hx[done]] = np.clip(acc[done] / wsum[done, None], 0, 255).astype(np.uint8)
     # Telea over the wanted pixels only (its cost grows with the pixels it fills); the rest of
     # the hole, which it reads from, already holds a smooth fill of the background around it
@@ -419,19 +428,65 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     return out
 
 
-def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray, end: float, sign: float,
-               reach: float, tol: float) -> bool:
-    """Whether the line through (x_a, y_a) along unit ``d`` (box pixels) shows the same profile
-    across it just beyond ``hole`` as at its ``end`` (segment parameter, px), ``sign`` the
-    direction out of the segment."""
+def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: float, origin, reach: float,
+                 tol: float, touch_px: float = 3.0, slack_px: float = 6.0) -> bool:
+    """Whether segment ``k`` of ``lines`` (L, 4; image pixels) ends, at ``end`` (px along it;
+    ``sign`` the direction out of it), on another segment crossing it (within ``touch_px`` of
+    that segment's line and ``slack_px`` of its extent, at more than 45 degrees) whose far side
+    shows a colour unlike either side of segment ``k`` (beyond ``tol`` grey levels, mean
+    absolute): a T-junction, segment ``k`` passing behind a structure in front (a grout line
+    ending at a door frame). A crossing of one of its own colours (grout crossing grout) is
+    not one. ``img`` (h, w, 3) float32 is the box at ``origin`` (x, y)."""
+    a, b = lines[k, :2], lines[k, 2:]
+    d = (b - a) / max(float(np.hypot(*(b - a))), 1e-9)
+    n = np.array([-d[1], d[0]])
+    e = a + end * d
+    out = sign * d
+    offs = np.arange(-reach, reach + 1e-6, 1.0)
+
+    def sample(points):
+        q = (np.asarray(points, np.float64) - origin).astype(np.float32).reshape(-1, 1, 2)
+        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+
+    a2, b2 = lines[:, :2], lines[:, 2:]
+    len2 = np.maximum(np.hypot(*(b2 - a2).T), 1e-9)
+    d2 = (b2 - a2) / len2[:, None]
+    n2 = np.c_[-d2[:, 1], d2[:, 0]]
+    rel = e - a2
+    along, across = (rel * d2).sum(1), (rel * n2).sum(1)
+    bars = np.flatnonzero((np.abs(d2 @ d) < np.cos(np.radians(45))) & (np.abs(across) <= touch_px)
+                          & (along >= -slack_px) & (along <= len2 + slack_px))
+    bars = bars[bars != k]
+    if not len(bars):
+        return False
+    # the line's colours either side of it, clear of the edge's own blend
+    own = sample(e - out * 3.0 + offs[np.abs(offs) >= 2, None] * n)
+    for j in bars:
+        side = np.sign(n2[j] @ out) or 1.0
+        c = a2[j] + np.clip(along[j], min(3.0, 0.5 * len2[j]), max(len2[j] - 3.0, 0.5 * len2[j])) * d2[j]
+        far = sample(c + side * np.array([1.0, 2.0, 3.0])[:, None] * n2[j]).mean(0)
+        if float(np.abs(own - far[None]).mean(1).min()) > tol:
+            return True
+    return False
+
+
+def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
+                  end: float, sign: float, reach: float, tol: float, limit: float) -> float:
+    """How far (px, up to ``limit``) the line through (x_a, y_a) along unit ``d`` (box pixels)
+    goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the direction out
+    of the segment): all of ``limit`` where the profile across it (``reach`` px either side)
+    reappears beyond the hole within ``tol`` grey levels (mean absolute) of the profile at the
+    end; otherwise as far as ``smooth`` (the hole filled smoothly from around it) keeps the
+    surface either side of the line within ``tol`` of what it is at the end; 0 when the
+    extension never enters the hole."""
     hb, wb = hole.shape
     offs = np.arange(-reach, reach + 1e-6, 1.0)
     n = np.array([-d[1], d[0]])
 
-    def profile(t):
+    def profile(t, source=img):
         c = np.array([x_a, y_a]) + t * d
         q = (c[None, :] + offs[:, None] * n).astype(np.float32)
-        return cv2.remap(img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        return cv2.remap(source, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
     # walk the extension a pixel at a time: into the hole, then out of it, within the box
     ts = end + sign * np.arange(2.0, float(hb + wb))
@@ -441,14 +496,43 @@ def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.
     in_hole = hole[yi[:n_in], xi[:n_in]]
     entered = np.flatnonzero(in_hole)
     if not len(entered):
-        return False
-    left = np.flatnonzero(~in_hole[entered[0]:])
-    if not len(left):
-        return False
-    t = ts[entered[0] + left[0]]
+        return 0.0
     at_end = profile(end - sign * 3.0)
-    beyond = profile(t + sign * 3.0)
-    return float(np.abs(at_end - beyond).mean()) <= tol
+    # between the end and the hole the line must go on, or cross a band of one of its own
+    # colours (a grout line crossing another): a grout line that ends at a door frame runs
+    # behind the frame, and carried on into the hole it would paint over the frame
+    for t in ts[:entered[0]]:
+        seen = profile(t)
+        if (float(np.abs(at_end - seen).mean()) > tol
+                and float(np.abs(at_end[:, None, :] - seen[None]).mean((1, 2)).min()) > tol):
+            return 0.0
+    left = np.flatnonzero(~in_hole[entered[0]:])
+    if len(left):
+        # beyond the hole, the first few places whose whole profile is clear of it: where the
+        # extension leaves the hole beside a leg or an arm, the profile's side may still cross
+        # the limb, and one such place is no evidence that the line stops
+        first = entered[0] + left[0]
+        for k in range(first, min(n_in, first + 4 * int(np.ceil(reach)) + 8)):
+            if in_hole[k]:
+                continue
+            t = ts[k] + sign * 1.0
+            q = np.rint(np.array([x_a, y_a]) + t * d + offs[:, None] * n).astype(int)
+            if ((q < 0) | (q >= [wb, hb])).any() or hole[q[:, 1], q[:, 0]].any():
+                continue
+            if float(np.abs(at_end - profile(t)).mean()) <= tol:
+                return float(limit)
+    # the surface beside the line: the profile's outer samples, clear of the line's own width
+    side = np.abs(offs) >= min(3.0, reach)
+    steps = ts[entered[0]:n_in]
+    if not side.any() or not len(steps):
+        return 0.0
+    c = np.array([x_a, y_a])[None, :] + steps[:, None] * d
+    q = (c[:, None, :] + offs[None, side, None] * n).astype(np.float32)          # (S, K, 2)
+    vals = cv2.remap(smooth, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    differs = np.abs(vals - at_end[side][None]).mean((1, 2)) > tol
+    stop = np.flatnonzero(differs)
+    extent = abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end)
+    return float(min(extent, limit))
 
 
 def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
@@ -478,6 +562,38 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     # estimate, needed at the hole's pixels only
     up = cv2.pyrUp(np.clip(est, 0, 255).astype(np.uint8), dstsize=(hole.shape[1], hole.shape[0]))
     return cv2.copyTo(up, known8 ^ 1, out)
+
+
+def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, near_px: float = 24.0,
+                    half_width: int = 2) -> np.ndarray | None:
+    """(h, w) uint8 (255 on, 0 off), or None when there is none: the pixels within ``ring_px``
+    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y) that lie within
+    ``half_width`` px of a background line of ``lines`` (L, 4; image pixels) drawn on from each
+    end whose extension enters the mask within ``near_px``, across the mask to its far side
+    (LSD ends a grid's line at each crossing, and the piece between the last crossing and the
+    person is often too short to detect, so the last detected piece may end well short of them)."""
+    if not len(lines):
+        return None
+    hb, wb = mask.shape
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)
+    ring = (cv2.dilate(mask, disk) > 0) & (mask == 0)
+    drawn = np.zeros((hb, wb), np.uint8)
+    span = float(hb + wb)
+    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]:
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        for e, out in (((x_a, y_a), -d), ((x_b, y_b), d)):
+            xi, yi = int(round(e[0])), int(round(e[1]))
+            ray = np.rint(np.asarray(e) + np.arange(0.0, near_px + 1e-6)[:, None] * out).astype(int)
+            ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
+            if len(ray) and mask[ray[:, 1], ray[:, 0]].any():
+                far = np.asarray(e) + span * out
+                cv2.line(drawn, (xi, yi), (int(round(far[0])), int(round(far[1]))), 255, 2 * half_width + 1)
+    drawn[~ring] = 0
+    return drawn if drawn.any() else None
 
 
 def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
@@ -516,6 +632,15 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     m_warp = cv2.remap(m8 * np.uint8(255), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 127
     dist = cv2.distanceTransform((~m_warp).astype(np.uint8), cv2.DIST_L2, 5)
     alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)
+    # the margin carries no background line: the lines the person cuts, drawn on through the
+    # ring around them (where a stub too short to detect may show), are background and stay
+    # with it - carried with the person they would step off their own line by the person's
+    # displacement
+    structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2)
+    if structure is not None:
+        carried = cv2.remap(structure, mx - np.float32(xs.start), my - np.float32(ys.start), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT)
+        alpha = np.where(m_warp, alpha, alpha * (1.0 - carried.astype(np.float32) / 255.0))
     needed = np.zeros((h, w), bool)
     needed[ys, xs] = alpha < 1
     if background is not None:
