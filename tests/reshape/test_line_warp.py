@@ -43,9 +43,7 @@ def _worst(results):
     return max(r["deviation"] for r in used), max(abs(r["slope_deg"]) for r in used), len(used)
 
 
-@pytest.mark.parametrize("tiles", [False, pytest.param(True, marks=pytest.mark.xfail(
-    strict=True, reason="issue #26 not met on the tiled wall: 1.87 px (grout stubs at the outline; 0.84 px with the "
-           "controls' data weight at 1, which closed less of the gap to the edited body)"))])
+@pytest.mark.parametrize("tiles", [False, True])
 def test_the_measure_sees_mls_bending_and_the_line_warp_keeps_lines_straight(tiles):
     bg, img, mask, src, dst = _toy(tiles)
     segs = room_lines(W, H, tiles=tiles)

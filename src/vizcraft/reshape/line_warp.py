@@ -327,7 +327,7 @@ def _box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
 
 
 def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
-                    radius: int = 2, line_reach: float = 5.0, end_px: int = 6, continue_grey: float = 15.0) -> np.ndarray:
+                    radius: int = 2, line_reach: float = 5.0, end_px: int = 16, continue_grey: float = 15.0) -> np.ndarray:
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
 
     Structure first: each background line of ``lines`` (L, 4) is continued into the hole along
@@ -335,7 +335,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     the value the line's profile has at the same offset from the line just outside the hole
     (from both ends where the line continues on the other side, blended by distance). The rest
     of the hole is filled by OpenCV's Telea inpainting (``radius``), which then sees the
-    continued lines as known. Only a segment end within ``end_px`` of the hole is continued,
+    continued lines as known. Only a segment end whose extension enters the hole within ``end_px`` is continued,
     and only where the line's profile beyond the hole differs from the one at the end by at
     most ``continue_grey`` grey levels (mean absolute).
     ``needed`` (H, W) bool, optional: only these pixels of the hole
@@ -362,8 +362,10 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     src_img = sub.astype(np.float32)
     known = _smooth_fill(sub, hole_b)
     smooth = known.astype(np.float32)
-    near_hole = cv2.dilate(hole_b.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * end_px + 1,) * 2)) > 0
     all_lines = np.asarray(lines, np.float64).reshape(-1, 4)
+    # the ends whose extension enters the hole within end_px (LSD may end a segment some
+    # pixels short of where the line meets the person, at a crossing or a blur)
+    cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
     for k, (x_a, y_a, x_b, y_b) in enumerate(all_lines):
         d = np.array([x_b - x_a, y_b - y_a])
         length = float(np.hypot(*d))
@@ -373,9 +375,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
         # its extension
-        ends = [(end, sign) for end, sign in ((0.0, -1.0), (length, 1.0))
-                if 0 <= round(y_a + end * d[1]) - ys.start < hb and 0 <= round(x_a + end * d[0]) - xs.start < wb
-                and near_hole[int(round(y_a + end * d[1])) - ys.start, int(round(x_a + end * d[0])) - xs.start]]
+        ends = [(end, sign) for end, sign, c in ((0.0, -1.0, cut[k, 0]), (length, 1.0, cut[k, 1])) if c]
         # ... that does not end at a structure in front of it (a grout line ending at a door
         # frame's edge runs behind the frame) ...
         ends = [(end, sign) for end, sign in ends
@@ -386,8 +386,8 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # the board; one beside a slimmer shoulder goes on down the wall)
         ends = [(end, sign, _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
                                           line_reach, continue_grey, reach_px)) for end, sign in ends]
-        for end, sign, extent in ends:
-            if extent <= 0:
+        for end, sign, (extent_neg, extent_pos) in ends:
+            if max(extent_neg, extent_pos) <= 0:
                 continue
             e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
             e1 = e0 + sign * reach_px * d
@@ -401,7 +401,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             rel = p[cand] - [x_a, y_a]
             along, off = rel @ d, rel @ [-d[1], d[0]]
             beyond = sign * (along - end)
-            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < extent)
+            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < np.where(off < 0, extent_neg, extent_pos))
             if not keep.any():
                 continue
             sel, off, beyond = cand[keep], off[keep], beyond[keep]
@@ -471,22 +471,27 @@ def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: f
 
 
 def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
-                  end: float, sign: float, reach: float, tol: float, limit: float) -> float:
-    """How far (px, up to ``limit``) the line through (x_a, y_a) along unit ``d`` (box pixels)
-    goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the direction out
-    of the segment): all of ``limit`` where the profile across it (``reach`` px either side)
-    reappears beyond the hole within ``tol`` grey levels (mean absolute) of the profile at the
-    end; otherwise as far as ``smooth`` (the hole filled smoothly from around it) keeps the
-    surface either side of the line within ``tol`` of what it is at the end; 0 when the
-    extension never enters the hole."""
+                  end: float, sign: float, reach: float, tol: float, limit: float) -> tuple[float, float]:
+    """How far (px, up to ``limit``) each side of the line through (x_a, y_a) along unit ``d``
+    (box pixels) goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the
+    direction out of the segment): (the side at negative offsets along the normal ``(-d_y,
+    d_x)``, the side at positive ones), the line itself with both.
+
+    A side goes all of ``limit`` where its half of the profile across the line (``reach`` px)
+    reappears beyond the hole within ``tol`` grey levels (mean absolute) of the half at the
+    end. A line within one surface (both sides alike, a grout line in a wall) that does not
+    reappear goes on as far as ``smooth`` (the hole filled smoothly from around it) keeps the
+    surface either side within ``tol`` of what it is at the end. (0, 0) when the extension
+    never enters the hole."""
     hb, wb = hole.shape
     offs = np.arange(-reach, reach + 1e-6, 1.0)
     n = np.array([-d[1], d[0]])
+    halves = (offs <= 0, offs >= 0)
 
-    def profile(t, source=img):
+    def profile(t):
         c = np.array([x_a, y_a]) + t * d
         q = (c[None, :] + offs[:, None] * n).astype(np.float32)
-        return cv2.remap(source, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        return cv2.remap(img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
     # walk the extension a pixel at a time: into the hole, then out of it, within the box
     ts = end + sign * np.arange(2.0, float(hb + wb))
@@ -496,7 +501,7 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     in_hole = hole[yi[:n_in], xi[:n_in]]
     entered = np.flatnonzero(in_hole)
     if not len(entered):
-        return 0.0
+        return 0.0, 0.0
     at_end = profile(end - sign * 3.0)
     # between the end and the hole the line must go on, or cross a band of one of its own
     # colours (a grout line crossing another): a grout line that ends at a door frame runs
@@ -505,7 +510,8 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
         seen = profile(t)
         if (float(np.abs(at_end - seen).mean()) > tol
                 and float(np.abs(at_end[:, None, :] - seen[None]).mean((1, 2)).min()) > tol):
-            return 0.0
+            return 0.0, 0.0
+    found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
     if len(left):
         # beyond the hole, the first few places whose whole profile is clear of it: where the
@@ -519,20 +525,31 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
             q = np.rint(np.array([x_a, y_a]) + t * d + offs[:, None] * n).astype(int)
             if ((q < 0) | (q >= [wb, hb])).any() or hole[q[:, 1], q[:, 0]].any():
                 continue
-            if float(np.abs(at_end - profile(t)).mean()) <= tol:
-                return float(limit)
+            diff = np.abs(at_end - profile(t)).mean(1)
+            for i, half in enumerate(halves):
+                found[i] |= float(diff[half].mean()) <= tol
+            if all(found):
+                break
+    if any(found):
+        # a boundary between two surfaces goes on where each does: a shelf's bottom edge over
+        # a grout line that ends beside an arm leaves only the grout's side to carry on
+        return float(limit) * found[0], float(limit) * found[1]
     # the surface beside the line: the profile's outer samples, clear of the line's own width
     side = np.abs(offs) >= min(3.0, reach)
     steps = ts[entered[0]:n_in]
     if not side.any() or not len(steps):
-        return 0.0
+        return 0.0, 0.0
+    # ... for a line within one surface only: the smoothed fill, blending every surface
+    # around the hole, cannot tell how far each of two surfaces goes
+    if float(np.abs(at_end[offs <= -min(3.0, reach)].mean(0) - at_end[offs >= min(3.0, reach)].mean(0)).mean()) > tol:
+        return 0.0, 0.0
     c = np.array([x_a, y_a])[None, :] + steps[:, None] * d
     q = (c[:, None, :] + offs[None, side, None] * n).astype(np.float32)          # (S, K, 2)
     vals = cv2.remap(smooth, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     differs = np.abs(vals - at_end[side][None]).mean((1, 2)) > tol
     stop = np.flatnonzero(differs)
-    extent = abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end)
-    return float(min(extent, limit))
+    extent = float(min(abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end), limit))
+    return extent, extent
 
 
 def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
@@ -564,14 +581,35 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     return cv2.copyTo(up, known8 ^ 1, out)
 
 
-def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, near_px: float = 24.0,
-                    half_width: int = 2) -> np.ndarray | None:
+def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.ndarray:
+    """(L, 2) bool: whether each end (first, second) of each segment of ``lines`` (L, 4; pixels
+    of ``mask``) runs on into ``mask`` (h, w) bool-like within ``near_px``: the line is cut by
+    the person there. LSD ends a grid's line at each crossing, and the piece between the last
+    crossing and the person is often too short to detect, so the last detected piece may end
+    well short of them."""
+    hb, wb = mask.shape
+    segs = np.asarray(lines, np.float64).reshape(-1, 4)
+    cut = np.zeros((len(segs), 2), bool)
+    steps = np.arange(0.0, near_px + 1e-6)
+    for i, (x_a, y_a, x_b, y_b) in enumerate(segs):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        for j, (e, out) in enumerate((((x_a, y_a), -d), ((x_b, y_b), d))):
+            ray = np.rint(np.asarray(e) + steps[:, None] * out).astype(int)
+            ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
+            cut[i, j] = bool(len(ray)) and bool(mask[ray[:, 1], ray[:, 0]].any())
+    return cut
+
+
+def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, half_width: int = 2
+                    ) -> np.ndarray | None:
     """(h, w) uint8 (255 on, 0 off), or None when there is none: the pixels within ``ring_px``
     outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y) that lie within
     ``half_width`` px of a background line of ``lines`` (L, 4; image pixels) drawn on from each
-    end whose extension enters the mask within ``near_px``, across the mask to its far side
-    (LSD ends a grid's line at each crossing, and the piece between the last crossing and the
-    person is often too short to detect, so the last detected piece may end well short of them)."""
+    end that the person cuts (:func:`_cut_ends`) across the mask to its far side."""
     if not len(lines):
         return None
     hb, wb = mask.shape
@@ -579,26 +617,22 @@ def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, n
     ring = (cv2.dilate(mask, disk) > 0) & (mask == 0)
     drawn = np.zeros((hb, wb), np.uint8)
     span = float(hb + wb)
-    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]:
+    segs = np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]
+    for (x_a, y_a, x_b, y_b), cut in zip(segs, _cut_ends(mask, segs)):
         d = np.array([x_b - x_a, y_b - y_a])
-        length = float(np.hypot(*d))
-        if length < 1e-6:
-            continue
-        d /= length
-        for e, out in (((x_a, y_a), -d), ((x_b, y_b), d)):
-            xi, yi = int(round(e[0])), int(round(e[1]))
-            ray = np.rint(np.asarray(e) + np.arange(0.0, near_px + 1e-6)[:, None] * out).astype(int)
-            ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
-            if len(ray) and mask[ray[:, 1], ray[:, 0]].any():
+        d /= max(float(np.hypot(*d)), 1e-9)
+        for e, out, c in (((x_a, y_a), -d, cut[0]), ((x_b, y_b), d, cut[1])):
+            if c:
                 far = np.asarray(e) + span * out
-                cv2.line(drawn, (xi, yi), (int(round(far[0])), int(round(far[1]))), 255, 2 * half_width + 1)
+                cv2.line(drawn, (int(round(e[0])), int(round(e[1]))), (int(round(far[0])), int(round(far[1]))), 255,
+                         2 * half_width + 1)
     drawn[~ring] = 0
     return drawn if drawn.any() else None
 
 
 def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
-                     lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 2.0,
-                     feather_px: float = 2.0, hole_px: int = 3, box: tuple[slice, slice] | None = None
+                     lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 1.0,
+                     feather_px: float = 1.0, hole_px: int = 3, box: tuple[slice, slice] | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """(output (H, W, 3) uint8, warped person mask (H, W) bool): the person warped by
     ``maps`` laid over a background that does not move.
@@ -696,7 +730,13 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     exclude = np.zeros((h, w), bool)
     exclude[ys, xs] = cv2.dilate(m8[ys, xs], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
     lines = detect_lines(image, exclude, box=(xs.start, ys.start, xs.stop, ys.stop))
-    maps = mesh_warp((h, w), src, dst, lines, near, grid)
+    held = lines
+    if layered and len(lines):
+        # layered, the warped background shows only in the layer's margin, which carries no
+        # line that the person cuts (:func:`composite_layers`): those need not be held, and
+        # held they fight the controls where they meet the outline
+        held = lines[~_cut_ends(m8, lines).any(1)]
+    maps = mesh_warp((h, w), src, dst, held, near, grid)
     if not layered:
         out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mask = cv2.remap(m8.astype(np.float32), maps[0], maps[1], cv2.INTER_LINEAR) > 0.5
