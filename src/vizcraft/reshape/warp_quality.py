@@ -31,9 +31,11 @@ from ..body.edit import Body, pose_body
 from ..body.model import body_model
 from ..geometry.camera import PinholeCamera
 from ..render.human import render_body
+from .line_warp import detect_lines
 from .photo import feet_aligned, warp_person
 
-__all__ = ["warp_closure", "maps_closure", "track_accuracy", "line_deviation", "segment_straightness", "fill_error",
+__all__ = ["warp_closure", "maps_closure", "track_accuracy", "line_deviation", "segment_straightness", "line_change",
+           "fill_error",
            "mean_displacement", "edit_flicker", "apparent_edit", "edit_consistency", "far_background_psnr",
            "EditConsistency", "detection_accuracy"]
 
@@ -86,6 +88,67 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return (image.astype(np.float32).mean(-1) if image.ndim == 3 else image.astype(np.float32))
 
 
+class _ProfileAligner:
+    """The offsets of known straight segments in an output against a reference image: every
+    ``step`` px along a segment the output's grey profile across it (``half`` px either side)
+    is aligned with the reference's, to a tenth of a pixel within ``search`` px. Profiles
+    within ``clearance`` px of ``keep_out`` (H, W) bool, off the image, or crossing no
+    structure (reference contrast below ``min_contrast`` grey levels) are not used."""
+
+    def __init__(self, output, reference, keep_out, clearance=2.0, step=2.0, half=6.0, search=4.0, min_contrast=3.0):
+        self.h, self.w = keep_out.shape
+        self.out_g, self.ref_g = _grey(output), _grey(reference)
+        r = int(np.ceil(clearance))
+        self.grown = cv2.dilate(keep_out.astype(np.uint8),
+                                cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+        self.dist = cv2.distanceTransform((~keep_out).astype(np.uint8), cv2.DIST_L2, 5)
+        self.step, self.min_contrast = step, min_contrast
+        self.u = np.arange(-half, half + 1e-6, 0.5)                                # output profile offsets
+        self.fine = np.arange(-half - search, half + search + 1e-6, 0.1)           # reference offsets
+        self.shifts = np.arange(-search, search + 1e-6, 0.1)
+        self.idx = np.rint((self.u[None, :] - self.shifts[:, None] - self.fine[0]) / 0.1).astype(int)   # (K, U)
+
+    def offsets(self, segment):
+        """(t (P,) px along the segment, offset (P,) px across it, nearest (px): the least
+        distance of a used profile from ``keep_out``) of the used profiles, or None when the
+        segment is degenerate; P may be 0."""
+        h, w, u, fine, shifts = self.h, self.w, self.u, self.fine, self.shifts
+        x_a, y_a, x_b, y_b = np.asarray(segment, np.float64)
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            return None
+        d /= length
+        n = np.array([-d[1], d[0]])
+        t = np.arange(0.0, length + 1e-6, self.step)
+        centre = np.c_[x_a + t * d[0], y_a + t * d[1]]
+        pts = centre[:, None, :] + u[None, :, None] * n                 # (T, U, 2)
+        ok = ((pts[..., 0] >= 0) & (pts[..., 0] <= w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= h - 1)).all(1)
+        xi = np.clip(np.rint(pts[..., 0]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(pts[..., 1]).astype(int), 0, h - 1)
+        ok &= ~self.grown[yi, xi].any(1)
+        empty = (np.zeros(0), np.zeros(0), None)
+        if ok.sum() < 1:
+            return empty
+        t, centre, pts = t[ok], centre[ok], pts[ok]
+        tp = centre[:, None, :] + fine[None, :, None] * n
+        o_prof = cv2.remap(self.out_g, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR)
+        t_prof = cv2.remap(self.ref_g, tp[..., 0].astype(np.float32), tp[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        used = t_prof[:, self.idx[len(shifts) // 2]].std(1) >= self.min_contrast
+        if not used.any():
+            return empty
+        ssd = ((o_prof[used][:, None, :] - t_prof[used][:, self.idx]) ** 2).sum(-1)       # (T, K)
+        k = np.clip(np.argmin(ssd, 1), 1, len(shifts) - 2)
+        rows = np.arange(len(k))
+        a, b, c = ssd[rows, k - 1], ssd[rows, k], ssd[rows, k + 1]
+        off = shifts[k] + 0.1 * 0.5 * (a - c) / np.where(np.abs(a - 2 * b + c) > 1e-9, a - 2 * b + c, np.inf)
+        p = pts[used]
+        near = self.dist[np.clip(np.rint(p[..., 1]).astype(int), 0, h - 1),
+                         np.clip(np.rint(p[..., 0]).astype(int), 0, w - 1)].min()
+        return t[used], off, float(near)
+
+
 def segment_straightness(output: np.ndarray, truth: np.ndarray, segments: np.ndarray, keep_out: np.ndarray,
                          clearance: float = 2.0, step: float = 2.0, half: float = 6.0,
                          search: float = 4.0, min_contrast: float = 3.0) -> list[dict]:
@@ -106,58 +169,79 @@ def segment_straightness(output: np.ndarray, truth: np.ndarray, segments: np.nda
     ``profiles``, how many were used; ``nearest`` (px), the least distance of a used
     profile from the person. An unmoved background gives 0 and 0.
     """
-    h, w = keep_out.shape
-    out_g, true_g = _grey(output), _grey(truth)
-    r = int(np.ceil(clearance))
-    grown = cv2.dilate(keep_out.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
-    dist = cv2.distanceTransform((~keep_out).astype(np.uint8), cv2.DIST_L2, 5)
-    u = np.arange(-half, half + 1e-6, 0.5)                               # output profile offsets
-    fine = np.arange(-half - search, half + search + 1e-6, 0.1)          # truth profile offsets
-    shifts = np.arange(-search, search + 1e-6, 0.1)
-    idx = np.rint((u[None, :] - shifts[:, None] - fine[0]) / 0.1).astype(int)      # (K, U)
+    aligner = _ProfileAligner(output, truth, keep_out, clearance, step, half, search, min_contrast)
     results = []
-    for x_a, y_a, x_b, y_b in np.asarray(segments, np.float64).reshape(-1, 4):
-        d = np.array([x_b - x_a, y_b - y_a])
-        length = float(np.hypot(*d))
-        if length < 1e-6:
+    for seg in np.asarray(segments, np.float64).reshape(-1, 4):
+        found = aligner.offsets(seg)
+        if found is None:
             continue
-        d /= length
-        n = np.array([-d[1], d[0]])
-        t = np.arange(0.0, length + 1e-6, step)
-        centre = np.c_[x_a + t * d[0], y_a + t * d[1]]
-        pts = centre[:, None, :] + u[None, :, None] * n                 # (T, U, 2)
-        ok = ((pts[..., 0] >= 0) & (pts[..., 0] <= w - 1) & (pts[..., 1] >= 0) & (pts[..., 1] <= h - 1)).all(1)
-        xi = np.clip(np.rint(pts[..., 0]).astype(int), 0, w - 1)
-        yi = np.clip(np.rint(pts[..., 1]).astype(int), 0, h - 1)
-        ok &= ~grown[yi, xi].any(1)
-        if ok.sum() < 3:
-            results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(ok.sum()),
-                            "deviation": None, "slope_deg": None, "nearest": None})
+        t, off, near = found
+        entry = {"segment": [float(v) for v in seg], "profiles": int(len(t))}
+        if len(t) < 3:
+            results.append({**entry, "deviation": None, "slope_deg": None, "nearest": None})
             continue
-        t, centre, pts = t[ok], centre[ok], pts[ok]
-        tp = centre[:, None, :] + fine[None, :, None] * n
-        o_prof = cv2.remap(out_g, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR)
-        t_prof = cv2.remap(true_g, tp[..., 0].astype(np.float32), tp[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
-        contrast = t_prof[:, idx[len(shifts) // 2]].std(1) >= min_contrast
-        ssd = ((o_prof[:, None, :] - t_prof[:, idx]) ** 2).sum(-1)                # (T, K)
-        k = np.clip(np.argmin(ssd, 1), 1, len(shifts) - 2)
-        rows = np.arange(len(k))
-        a, b, c = ssd[rows, k - 1], ssd[rows, k], ssd[rows, k + 1]
-        off = shifts[k] + 0.1 * 0.5 * (a - c) / np.where(np.abs(a - 2 * b + c) > 1e-9, a - 2 * b + c, np.inf)
-        used = contrast
-        if used.sum() < 3:
-            results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(used.sum()),
-                            "deviation": None, "slope_deg": None, "nearest": None})
-            continue
-        A = np.c_[t[used], np.ones(used.sum())]
-        coef, *_ = np.linalg.lstsq(A, off[used], rcond=None)
-        near = dist[np.clip(np.rint(pts[used][..., 1]).astype(int), 0, h - 1),
-                    np.clip(np.rint(pts[used][..., 0]).astype(int), 0, w - 1)].min()
-        results.append({"segment": [float(x_a), float(y_a), float(x_b), float(y_b)], "profiles": int(used.sum()),
-                        "deviation": float(np.abs(off[used] - A @ coef).max()),
-                        "slope_deg": float(np.degrees(np.arctan(coef[0]))), "nearest": float(near)})
+        A = np.c_[t, np.ones(len(t))]
+        coef, *_ = np.linalg.lstsq(A, off, rcond=None)
+        results.append({**entry, "deviation": float(np.abs(off - A @ coef).max()),
+                        "slope_deg": float(np.degrees(np.arctan(coef[0]))), "nearest": near})
     return results
+
+
+def line_change(before: np.ndarray, after: np.ndarray, person_before: np.ndarray, person_after: np.ndarray,
+                height_px: float, near: float = 0.1, clear_px: int = 9, min_length: float | None = None) -> dict:
+    """How far a warp moves the straight structures beside a person in a real photo, where no
+    true background is known: issue #26's "LSD segments outside the person, compared before
+    and after".
+
+    ``before``, ``after`` (H, W, 3) uint8: the input and the warped output; ``person_before``,
+    ``person_after`` (H, W) bool: the person in each (e.g. the detector's mask and that mask
+    warped by the output's maps); ``height_px``: the person's height (px). LSD segments
+    (:func:`~vizcraft.reshape.line_warp.detect_lines`) are found in ``before`` outside the
+    union of the two masks grown by ``clear_px`` (so that no profile reads the person); those
+    with a point within ``near`` x ``height_px`` of the union are "near the person". Along each,
+    every 2 px, the output's edge profile across it is aligned with the input's (as
+    :func:`segment_straightness` does, the input the reference): the offset (px) of the
+    output's line from where the input had it, there. A segment's change is the largest
+    absolute offset along it (0 for a background that does not move; a line bent by a warp
+    moves off its straight line by about its bend).
+
+    Returns ``{"segments": near segments measured, "median_px", "p90_px": of their changes
+    (None without segments), "changes_px": per segment, "segment_list": (S, 4) their ends}``.
+
+    >>> img = np.full((200, 200, 3), 190, np.uint8); img[:, 70:73] = 90     # a vertical line
+    >>> person = np.zeros((200, 200), bool); person[40:180, 90:130] = True
+    >>> line_change(img, img, person, person, 200.0)["median_px"] < 0.05                 # unmoved
+    True
+    >>> shifted = np.roll(img, 1, axis=1)                                  # the line moved 1 px
+    >>> round(line_change(img, shifted, person, person, 200.0)["median_px"], 1)
+    1.0
+    """
+    union = person_before | person_after
+    if not union.any():
+        raise ValueError("line_change: no person in either mask")
+    clear = cv2.dilate(union.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clear_px + 1,) * 2)) > 0
+    segs = detect_lines(before, clear, min_length)
+    dist = cv2.distanceTransform((~union).astype(np.uint8), cv2.DIST_L2, 5)
+    reach = near * float(height_px)
+    close = []
+    for seg in segs:
+        pts = np.linspace(seg[:2], seg[2:], 16).round().astype(int)
+        if dist[pts[:, 1], pts[:, 0]].min() <= reach:
+            close.append(seg)
+    aligner = _ProfileAligner(after, before, union)
+    changes, kept = [], []
+    for seg in close:
+        found = aligner.offsets(seg)
+        if found is None or len(found[0]) < 3:
+            continue
+        changes.append(float(np.abs(found[1]).max()))
+        kept.append(seg)
+    ch = np.array(changes)
+    return {"segments": len(ch),
+            "median_px": round(float(np.median(ch)), 3) if len(ch) else None,
+            "p90_px": round(float(np.percentile(ch, 90)), 3) if len(ch) else None,
+            "changes_px": [round(c, 3) for c in changes],
+            "segment_list": np.array(kept, np.float32).reshape(-1, 4)}
 
 
 def fill_error(output: np.ndarray, truth: np.ndarray, region: np.ndarray) -> float:
