@@ -15,7 +15,16 @@ slimming edit (-10 kg, -6 cm waist), for the "lines" warp and the MLS "affine" w
 - speed: the whole "lines" warp (line detection, solve, remap, fill) per 1920x1080 frame,
   median of ``--repeats``, beside the MLS warp's; goal <= 150 ms.
 
-    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only]
+With ``--real DIR``: the real photos of ``../shared/data/images/mmpose_testdata`` (those in
+which one person is seen; the others are listed as skipped, with the reason) and a few frames
+of each clip of ``../shared/data/video``, reshaped as a photo is (``detect_person``,
+``fit_person``, the demo edit, ``warp_person``) by both warps: per input
+``warp_quality.line_change`` (LSD segments of the input outside the person before and after,
+within 10 % of their height of them: per segment the largest offset of the output's edge from
+the input's line; goal: median <= 0.5 px), and a before | lines | MLS contact image in DIR.
+The clip ``mmhuman3d_single_person_demo.mp4`` is held out: nothing was tuned on it.
+
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR]
 """
 
 from __future__ import annotations
@@ -25,12 +34,17 @@ import json
 import os
 import statistics
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 EDITS = {"demo": {"weight": 10.0, "height": 5.0, "waist": -4.0}, "slim": {"weight": -10.0, "waist": -6.0}}
 KINDS = ("lines", "affine")
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+HELD_OUT = ("mmhuman3d_single_person_demo.mp4",)
+CLIP_FRAMES = 3             # frames of each clip, evenly spread
+MIN_HEIGHT = 0.25           # a person shorter than this share of the image is too small to judge
 
 
 def scene_figures(tiles: bool, width: int = 640, height: int = 800) -> dict:
@@ -102,11 +116,116 @@ def time_1080p(repeats: int) -> dict:
                     "wall time"}
 
 
+def real_inputs():
+    """(name, RGB image or None, why it is skipped or None) of the shared photos and a few
+    frames of each shared clip. A photo is used where its annotations show one person (the
+    test helpers' list, ``tests/helpers/photo_annotations.py``); of a clip, frames in which
+    the people detector sees one person."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))      # the repository, for tests.helpers
+    from tests.helpers.photo_annotations import single_person_photos
+    from vizcraft.video import FrameSource
+
+    root = SHARED / "images" / "mmpose_testdata"
+    single = {p.resolve() for p, _, _ in single_person_photos(SHARED)}
+    for path in sorted(p for p in root.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png")):
+        name = str(path.relative_to(root))
+        if path.resolve() not in single:
+            yield name, None, "not annotated as one person"
+            continue
+        image = cv2.imread(str(path))
+        yield (name, None, "unreadable") if image is None else (name, np.ascontiguousarray(image[..., ::-1]), None)
+    for path in sorted((SHARED / "video").glob("*.mp4")):
+        source = FrameSource(path)
+        n = len(source)
+        picks = sorted({int(round(k)) for k in np.linspace(0, n - 1, CLIP_FRAMES + 2)[1:-1]})
+        for k, frame in source.frames(picks):
+            yield f"{path.name}#{k}", np.ascontiguousarray(frame), None
+
+
+def contact_image(before, lines, mls, height=420):
+    """before | lines | MLS side by side (RGB uint8), each ``height`` px tall, labelled."""
+    tiles = []
+    for image, label in ((before, "before"), (lines, "lines"), (mls, "MLS affine")):
+        h, w = image.shape[:2]
+        tile = cv2.resize(image, (round(w * height / h), height), interpolation=cv2.INTER_AREA)
+        cv2.putText(tile, label, (8, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 4, cv2.LINE_AA)
+        cv2.putText(tile, label, (8, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
+        tiles.append(tile)
+    return np.concatenate(tiles, 1)
+
+
+def real_figures(out_dir: Path) -> dict:
+    from tqdm import tqdm
+
+    from vizcraft.body.detect import DetectionError, detect_person, find_people
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.body.fit import fit_person
+    from vizcraft.render.sheet import save_png
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.warp_quality import line_change
+
+    rows, skipped = [], {}
+    inputs = list(real_inputs())
+    for name, image, why in tqdm(inputs, desc="real photos and frames", unit="input"):
+        if why is not None:
+            skipped[name] = why
+            continue
+        seen = find_people(image) if "#" in name else []
+        if len(seen) > 1:
+            skipped[name] = f"{len(seen)} people seen"
+            continue
+        try:
+            obs = detect_person(image, None, name)
+        except DetectionError as e:
+            skipped[name] = f"no person found ({e})"
+            continue
+        fit = fit_person(obs)
+        if fit.height_px < MIN_HEIGHT * image.shape[0]:
+            skipped[name] = f"the person is {fit.height_px:.0f} px tall, under {MIN_HEIGHT:.0%} of the image"
+            continue
+        coeffs = edit_body(Body(fit.coefficients), EDITS["demo"]).body.coefficients
+        person = fit.silhouette() if obs.mask is None else obs.mask | fit.silhouette()
+        warps = {kind: warp_person(image, fit, coeffs, obs.mask, kind) for kind in KINDS}
+        # one set of segments for both warps: clear of the person wherever either puts them
+        after = np.zeros_like(person)
+        for w in warps.values():
+            after |= cv2.remap(person.astype(np.uint8) * 255, *w.maps, cv2.INTER_LINEAR) > 127
+        row = {"input": name, "held_out": name.split("#")[0] in HELD_OUT, "height_px": round(fit.height_px, 1)}
+        for kind, w in warps.items():
+            lc = line_change(image, w.image, person, after, fit.height_px)
+            row[kind] = {k: lc[k] for k in ("segments", "median_px", "p90_px")}
+        rows.append(row)
+        stem = name.replace("/", "_").replace(".mp4#", "_f").rsplit(".", 1)[0]
+        save_png(out_dir / f"{stem}.png", contact_image(image, warps["lines"].image, warps["affine"].image))
+    measured = [r for r in rows if r["lines"]["segments"]]
+    summary = {}
+    for held in (False, True):
+        group = [r for r in measured if r["held_out"] == held]
+        summary["held_out" if held else "tuned_on"] = {
+            kind: {"inputs": len(group),
+                   "median_of_medians_px": round(float(np.median([r[kind]["median_px"] for r in group])), 3)
+                   if group else None,
+                   "worst_median_px": max((r[kind]["median_px"] for r in group), default=None),
+                   "worst_p90_px": max((r[kind]["p90_px"] for r in group), default=None)}
+            for kind in KINDS}
+    return {"edit": EDITS["demo"], "goal": "median change <= 0.5 px", "inputs": rows, "skipped": skipped,
+            "summary": summary, "contact_images": str(out_dir)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--speed-only", action="store_true", help="only the 1080p timings")
+    ap.add_argument("--real", type=Path, metavar="DIR",
+                    help="only the shared real photos and clips; contact images into DIR")
     args = ap.parse_args()
+    if args.real:
+        args.real.mkdir(parents=True, exist_ok=True)
+        print(json.dumps({"benchmark": "warp_lines --real", "load_average_1min": round(os.getloadavg()[0], 2),
+                          "real": real_figures(args.real)}, indent=1))
+        return
     if args.speed_only:
         print(json.dumps({"benchmark": "warp_lines", "speed": time_1080p(args.repeats)}, indent=1))
         return

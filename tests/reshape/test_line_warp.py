@@ -6,13 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.helpers import SHARED_DATA
 from vizcraft.body.detect import detect_person
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.body.fit import fit_person
 from vizcraft.reshape.line_warp import detect_lines, fill_background, line_warp, mesh_warp
 from vizcraft.reshape.photo import warp_person
 from vizcraft.reshape.warp import backward_map
-from vizcraft.reshape.warp_quality import fill_error, segment_straightness, warp_closure
+from vizcraft.reshape.warp_quality import fill_error, line_change, segment_straightness, warp_closure
 from vizcraft.synthetic.humans import make_synthetic_photo, room_background, room_lines
 
 W, H = 320, 400
@@ -133,3 +134,71 @@ def test_closure_is_no_lower_than_mls(room, edit):
     c = {kind: warp_closure(photo.body, truth, photo.rotvecs, np.zeros(3), photo.camera, photo.image,
                             photo.mask, fit, coeffs, obs.mask, kind) for kind in ("lines", "affine")}
     assert c["lines"] >= c["affine"]
+
+
+def test_tiled_wall_lines_stay_straight_and_closure_holds_at_the_demo_edit(record_property):
+    """The tiled wall, fitted with the detector, at the demo edit: every grout line straight
+    up to the person, and the person's outline as close to the edited body as MLS puts it
+    (the grout lines the person cuts are not held by the mesh: the layer shows none of them).
+    At the slimming edit the tiled wall is not met yet (benchmarks/warp_lines.py)."""
+    truth = room_background(W, H, 0, tiles=True)
+    photo = make_synthetic_photo(width=W, height=H, background=truth)
+    obs = detect_person(photo.image)
+    fit = fit_person(obs)
+    coeffs = edit_body(Body(fit.coefficients), DEMO).body.coefficients
+    edited = edit_body(photo.body, DEMO).body
+    figures = {}
+    for kind in ("lines", "affine"):
+        w = warp_person(photo.image, fit, coeffs, obs.mask, kind)
+        dev, slope, n = _worst(segment_straightness(w.image, truth, room_lines(W, H, tiles=True),
+                                                    _warped_person(photo.mask, w.maps)))
+        figures[kind] = (dev, slope, n, warp_closure(photo.body, edited, photo.rotvecs, np.zeros(3), photo.camera,
+                                                     photo.image, photo.mask, fit, coeffs, obs.mask, kind))
+    record_property("run_summary", f"tiled wall, demo edit: lines dev/slope/segments/closure {figures['lines']}, "
+                    f"MLS {figures['affine']}")
+    dev, slope, n, closure = figures["lines"]
+    assert n >= 20 and dev <= 0.5 and slope <= 0.3
+    assert closure >= figures["affine"][3]
+
+
+def test_line_change_sees_the_bent_lines_beside_the_person():
+    """The real-photo measure on the toy, where the truth is known: the MLS warp bends the
+    grout lines beside the box by pixels, the line warp leaves them."""
+    _, img, mask, src, dst = _toy(tiles=True)
+    r = line_warp(img, src, dst, mask, 180.0)
+    maps = backward_map(W, H, src, dst)
+    mls = cv2.remap(img, *maps, cv2.INTER_LINEAR)
+    after = _warped_person(mask, r.maps) | _warped_person(mask, maps)
+    lines, bent = line_change(img, r.image, mask, after, 180.0), line_change(img, mls, mask, after, 180.0)
+    assert lines["segments"] == bent["segments"] >= 10
+    assert lines["median_px"] <= 0.1 and lines["p90_px"] <= 0.5
+    # MLS moves the grout beside the box by pixels (those above and below it hardly)
+    assert bent["p90_px"] > 2.0 and bent["median_px"] > 3 * lines["median_px"]
+    assert line_change(img, img, mask, mask, 180.0)["p90_px"] < 0.05
+    with pytest.raises(ValueError):
+        line_change(img, img, np.zeros_like(mask), np.zeros_like(mask), 180.0)
+
+
+REAL_PHOTO = SHARED_DATA / "images" / "mmpose_testdata" / "PHOTO_TBD"
+
+
+@pytest.mark.shared
+@pytest.mark.skipif(not REAL_PHOTO.exists(), reason=f"shared photo not found at {REAL_PHOTO}")
+def test_real_photo_lines_beside_the_person_stay_where_they_were(record_property):
+    """issue #26 on a real photo at the demo edit: the LSD segments within 10 % of the person's
+    height of them move by a median <= 0.5 px with the line warp; MLS moves them more."""
+    image = np.ascontiguousarray(cv2.imread(str(REAL_PHOTO))[..., ::-1])
+    obs = detect_person(image, None, REAL_PHOTO.name)
+    fit = fit_person(obs)
+    coeffs = edit_body(Body(fit.coefficients), DEMO).body.coefficients
+    person = fit.silhouette() if obs.mask is None else obs.mask | fit.silhouette()
+    warps = {kind: warp_person(image, fit, coeffs, obs.mask, kind) for kind in ("lines", "affine")}
+    after = np.zeros_like(person)
+    for w in warps.values():
+        after |= _warped_person(person, w.maps)
+    lc = {kind: line_change(image, w.image, person, after, fit.height_px) for kind, w in warps.items()}
+    record_property("run_summary", f"{REAL_PHOTO.name}: " + ", ".join(
+        f"{k} median {v['median_px']} p90 {v['p90_px']} px over {v['segments']} segments" for k, v in lc.items()))
+    assert lc["lines"]["segments"] >= 5
+    assert lc["lines"]["median_px"] <= 0.5
+    assert lc["affine"]["median_px"] > 2 * lc["lines"]["median_px"] + 0.2

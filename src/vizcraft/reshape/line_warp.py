@@ -11,11 +11,13 @@ body, so a door frame beside an arm waves and a skirting board beside the feet b
    and for every detected line that crosses the person's band a term that keeps each of its
    points on the line's original geometric line (so it may slide along itself, never bend or
    tilt). Vertices beyond the band and on the image border stay fixed.
-3. :func:`composite_layers` lays the warped person (and a thin margin of warped background,
-   whose lines stay on their original lines) over a background that does not move; where the
-   slimmer person uncovers background it is filled - from a clean plate when the user has one,
-   otherwise by inpainting that first continues each background line across the hole along
-   its direction and fills the rest with OpenCV's Telea inpainting.
+3. :func:`composite_layers` lays the warped person (and a one-pixel margin of warped
+   background, which carries no line that the person cuts) over a background that does not
+   move; where the slimmer person uncovers background it is filled - from a clean plate when
+   the user has one, otherwise by inpainting that first continues each background line the
+   person cuts into the hole along its direction (each side of it as far as the evidence
+   around the hole says it goes on; never behind a structure it ends at) and fills the rest
+   with OpenCV's Telea inpainting.
 
 All coordinates are pixels, x right and y down; backward maps ``(map_x, map_y)`` (H, W)
 float32 say which input pixel each output pixel shows, as everywhere in :mod:`reshape`.
@@ -148,9 +150,8 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     edited person will cover - within ``covered_margin`` px plus the outward displacement of
     the nearest control from that control - is not constrained: the person hides it, and
     holding it would hold the person's outline back. (A line point in a control's cell still
-    fights the control: on the tiled wall the grout lines cut the share of the gap to the
-    edited body closed from MLS's 0.74-0.82 to 0.59-0.67; a margin of one cell raises it to
-    0.65-0.76 but lets the room's skirting board bend by 0.7 px.)
+    fights the control, which then closes less of the gap to the edited body: the layered
+    :func:`line_warp` passes only the lines whose warped pixels it shows.)
 
     The forward mesh (where each input grid vertex goes) is solved as one sparse linear
     least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``) and inverted
@@ -335,9 +336,11 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     the value the line's profile has at the same offset from the line just outside the hole
     (from both ends where the line continues on the other side, blended by distance). The rest
     of the hole is filled by OpenCV's Telea inpainting (``radius``), which then sees the
-    continued lines as known. Only a segment end whose extension enters the hole within ``end_px`` is continued,
-    and only where the line's profile beyond the hole differs from the one at the end by at
-    most ``continue_grey`` grey levels (mean absolute).
+    continued lines as known. Only a segment end whose extension enters the hole within
+    ``end_px`` is continued, not one that ends at a crossing structure of another colour (a
+    grout line at a door frame runs behind it), and each side of the line only as far as
+    :func:`_continuation` finds it goes on (``continue_grey``: grey levels, mean absolute, by
+    which a profile may differ from the one at the end and still be the same).
     ``needed`` (H, W) bool, optional: only these pixels of the hole
     are wanted (the fill is computed in their box, for speed).
     """
@@ -638,8 +641,9 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     ``maps`` laid over a background that does not move.
 
     The layer is the warped image within ``margin_px`` of the warped ``person_mask``, fading
-    out over ``feather_px`` more (the mask is rarely exact to the pixel; the thin strip of
-    background it carries keeps its lines on their original lines under :func:`mesh_warp`).
+    out over ``feather_px`` more (the mask is rarely exact to the pixel), less the background
+    lines that the person cuts (:func:`_cut_lines_ring`: they stay with the background; the
+    others keep to their own lines under :func:`mesh_warp`).
     Behind it: the input image, except where the person was (``person_mask`` grown by
     ``hole_px``), which shows ``background`` (H, W, 3), a clean plate, when given and is
     otherwise filled by :func:`fill_background` - only where the layer leaves it visible.
@@ -710,7 +714,8 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     of ``band`` x ``height_px`` (the person's height in pixels) around the person plus the
     largest control displacement, and (``layered``) the person composited over the unmoved,
     filled ``background`` (see :func:`composite_layers`); without layering, the mesh warp's
-    own resampling of the whole image.
+    own resampling of the whole image. Layered, the mesh holds only the lines that the person
+    does not cut: the layer shows none of the others.
     """
     h, w = person_mask.shape
     src = np.asarray(src, np.float64).reshape(-1, 2)

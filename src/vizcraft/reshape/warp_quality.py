@@ -225,7 +225,7 @@ def line_change(before: np.ndarray, after: np.ndarray, person_before: np.ndarray
     reach = near * float(height_px)
     close = []
     for seg in segs:
-        pts = np.linspace(seg[:2], seg[2:], 16).round().astype(int)
+        pts = np.clip(np.linspace(seg[:2], seg[2:], 16).round().astype(int), 0, [union.shape[1] - 1, union.shape[0] - 1])
         if dist[pts[:, 1], pts[:, 0]].min() <= reach:
             close.append(seg)
     aligner = _ProfileAligner(after, before, union)
