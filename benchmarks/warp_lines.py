@@ -21,7 +21,9 @@ of each clip of ``../shared/data/video``, reshaped as a photo is (``detect_perso
 ``fit_person``, the demo edit, ``warp_person``) by both warps: per input
 ``warp_quality.line_change`` (LSD segments of the input outside the person before and after,
 within 10 % of their height of them: per segment the largest offset of the output's edge from
-the input's line; goal: median <= 0.5 px), and a before | lines | MLS contact image in DIR.
+the input's line; goal: median <= 0.5 px), and before | lines | MLS contact images in DIR, of
+the whole input and of the person's box (``docs/images/reshape_lines_real.png`` is the one of
+``coco/000000000785.jpg``'s person, quantized by ``scripts/docs_images.py``'s ``encode``).
 The clip ``mmhuman3d_single_person_demo.mp4`` is held out: nothing was tuned on it.
 
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR]
@@ -199,6 +201,12 @@ def real_figures(out_dir: Path) -> dict:
         rows.append(row)
         stem = name.replace("/", "_").replace(".mp4#", "_f").rsplit(".", 1)[0]
         save_png(out_dir / f"{stem}.png", contact_image(image, warps["lines"].image, warps["affine"].image))
+        # and the person's box, a tenth of their height around it: where the warps differ
+        rows_, cols_ = np.flatnonzero(person.any(1)), np.flatnonzero(person.any(0))
+        pad = int(0.1 * fit.height_px)
+        box = np.s_[max(0, rows_[0] - pad):rows_[-1] + pad, max(0, cols_[0] - pad):cols_[-1] + pad]
+        save_png(out_dir / f"{stem}_person.png",
+                 contact_image(image[box], warps["lines"].image[box], warps["affine"].image[box], height=600))
     measured = [r for r in rows if r["lines"]["segments"]]
     summary = {}
     for held in (False, True):

@@ -179,7 +179,7 @@ def test_line_change_sees_the_bent_lines_beside_the_person():
         line_change(img, img, np.zeros_like(mask), np.zeros_like(mask), 180.0)
 
 
-REAL_PHOTO = SHARED_DATA / "images" / "mmpose_testdata" / "PHOTO_TBD"
+REAL_PHOTO = SHARED_DATA / "images" / "mmpose_testdata" / "coco" / "000000000785.jpg"      # a skier, poles and skis
 
 
 @pytest.mark.shared
