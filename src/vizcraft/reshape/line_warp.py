@@ -408,13 +408,18 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             if not keep.any():
                 continue
             sel, off, beyond = cand[keep], off[keep], beyond[keep]
-            # read the profile a few pixels inside the segment, at the same offset
-            back = end - sign * min(3.0, 0.5 * length)
-            q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
-            q -= [xs.start, ys.start]
-            val = cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
-            qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
-            ok = ~hole_b[qi[:, 1], qi[:, 0]]
+            # read the profile a few pixels inside the segment, at the same offset: the median
+            # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
+            # end of a frame's edge) is not carried on along it
+            vals, oks = [], []
+            for back in end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length):
+                q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
+                q -= [xs.start, ys.start]
+                vals.append(cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE)[:, 0])
+                qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
+                oks.append(~hole_b[qi[:, 1], qi[:, 0]])
+            val, ok = np.median(vals, axis=0), np.all(oks, axis=0)
             wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
             acc[sel] += val * wgt[:, None]
             wsum[sel] += wgt
