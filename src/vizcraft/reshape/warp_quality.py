@@ -188,7 +188,7 @@ def segment_straightness(output: np.ndarray, truth: np.ndarray, segments: np.nda
 
 
 def line_change(before: np.ndarray, after: np.ndarray, person_before: np.ndarray, person_after: np.ndarray,
-                height_px: float, near: float = 0.1, clear_px: int = 9, min_length: float | None = None) -> dict:
+                height_px: float, near: float = 0.1, clear_px: int = 3, min_length: float | None = None) -> dict:
     """How far a warp moves the straight structures beside a person in a real photo, where no
     true background is known: issue #26's "LSD segments outside the person, compared before
     and after".
@@ -197,11 +197,12 @@ def line_change(before: np.ndarray, after: np.ndarray, person_before: np.ndarray
     ``person_after`` (H, W) bool: the person in each (e.g. the detector's mask and that mask
     warped by the output's maps); ``height_px``: the person's height (px). LSD segments
     (:func:`~vizcraft.reshape.line_warp.detect_lines`) are found in ``before`` outside the
-    union of the two masks grown by ``clear_px`` (so that no profile reads the person); those
-    with a point within ``near`` x ``height_px`` of the union are "near the person". Along each,
-    every 2 px, the output's edge profile across it is aligned with the input's (as
-    :func:`segment_straightness` does, the input the reference): the offset (px) of the
-    output's line from where the input had it, there. A segment's change is the largest
+    union of the two masks grown by ``clear_px`` (the person's outline is no background line);
+    those with a point within ``near`` x ``height_px`` of the union are "near the person". Along
+    each, every 2 px, the output's edge profile across it is aligned with the input's (as
+    :func:`segment_straightness` does, the input the reference, profiles within 2 px of the
+    union left out: there either image may show the person): the offset (px) of the output's
+    line from where the input had it, there. A segment's change is the largest
     absolute offset along it (0 for a background that does not move; a line bent by a warp
     moves off its straight line by about its bend).
 
