@@ -220,13 +220,15 @@ def line_change(before: np.ndarray, after: np.ndarray, person_before: np.ndarray
     union = person_before | person_after
     if not union.any():
         raise ValueError("line_change: no person in either mask")
-    clear = cv2.dilate(union.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clear_px + 1,) * 2)) > 0
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clear_px + 1,) * 2)
+    clear = cv2.dilate(union.astype(np.uint8), disk) > 0
     segs = detect_lines(before, clear, min_length)
     dist = cv2.distanceTransform((~union).astype(np.uint8), cv2.DIST_L2, 5)
     reach = near * float(height_px)
     close = []
     for seg in segs:
-        pts = np.clip(np.linspace(seg[:2], seg[2:], 16).round().astype(int), 0, [union.shape[1] - 1, union.shape[0] - 1])
+        pts = np.linspace(seg[:2], seg[2:], 16).round().astype(int)
+        pts = np.clip(pts, 0, [union.shape[1] - 1, union.shape[0] - 1])
         if dist[pts[:, 1], pts[:, 0]].min() <= reach:
             close.append(seg)
     aligner = _ProfileAligner(after, before, union)
