@@ -11,11 +11,13 @@ body, so a door frame beside an arm waves and a skirting board beside the feet b
    and for every detected line that crosses the person's band a term that keeps each of its
    points on the line's original geometric line (so it may slide along itself, never bend or
    tilt). Vertices beyond the band and on the image border stay fixed.
-3. :func:`composite_layers` lays the warped person (and a thin margin of warped background,
-   whose lines stay on their original lines) over a background that does not move; where the
-   slimmer person uncovers background it is filled - from a clean plate when the user has one,
-   otherwise by inpainting that first continues each background line across the hole along
-   its direction and fills the rest with OpenCV's Telea inpainting.
+3. :func:`composite_layers` lays the warped person (and a one-pixel margin of warped
+   background, which carries no line that the person cuts) over a background that does not
+   move; where the slimmer person uncovers background it is filled - from a clean plate when
+   the user has one, otherwise by inpainting that first continues each background line the
+   person cuts into the hole along its direction (each side of it as far as the evidence
+   around the hole says it goes on; never behind a structure it ends at) and fills the rest
+   with OpenCV's Telea inpainting.
 
 All coordinates are pixels, x right and y down; backward maps ``(map_x, map_y)`` (H, W)
 float32 say which input pixel each output pixel shows, as everywhere in :mod:`reshape`.
@@ -148,9 +150,8 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     edited person will cover - within ``covered_margin`` px plus the outward displacement of
     the nearest control from that control - is not constrained: the person hides it, and
     holding it would hold the person's outline back. (A line point in a control's cell still
-    fights the control: on the tiled wall the grout lines cut the share of the gap to the
-    edited body closed from MLS's 0.74-0.82 to 0.59-0.67; a margin of one cell raises it to
-    0.65-0.76 but lets the room's skirting board bend by 0.7 px.)
+    fights the control, which then closes less of the gap to the edited body: the layered
+    :func:`line_warp` passes only the lines whose warped pixels it shows.)
 
     The forward mesh (where each input grid vertex goes) is solved as one sparse linear
     least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``) and inverted
@@ -327,7 +328,7 @@ def _box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
 
 
 def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
-                    radius: int = 2, line_reach: float = 5.0, end_px: int = 6, continue_grey: float = 15.0) -> np.ndarray:
+                    radius: int = 2, line_reach: float = 5.0, end_px: int = 16, continue_grey: float = 15.0) -> np.ndarray:
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
 
     Structure first: each background line of ``lines`` (L, 4) is continued into the hole along
@@ -335,9 +336,11 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     the value the line's profile has at the same offset from the line just outside the hole
     (from both ends where the line continues on the other side, blended by distance). The rest
     of the hole is filled by OpenCV's Telea inpainting (``radius``), which then sees the
-    continued lines as known. Only a segment end within ``end_px`` of the hole is continued,
-    and only where the line's profile beyond the hole differs from the one at the end by at
-    most ``continue_grey`` grey levels (mean absolute).
+    continued lines as known. Only a segment end whose extension enters the hole within
+    ``end_px`` is continued, not one that ends at a crossing structure of another colour (a
+    grout line at a door frame runs behind it), and each side of the line only as far as
+    :func:`_continuation` finds it goes on (``continue_grey``: grey levels, mean absolute, by
+    which a profile may differ from the one at the end and still be the same).
     ``needed`` (H, W) bool, optional: only these pixels of the hole
     are wanted (the fill is computed in their box, for speed).
     """
@@ -360,8 +363,13 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     col_sorted = hx[by_col]
     reach_px = 0.5 * max(hb, wb)
     src_img = sub.astype(np.float32)
-    near_hole = cv2.dilate(hole_b.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * end_px + 1,) * 2)) > 0
-    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
+    known = _smooth_fill(sub, hole_b)
+    smooth = known.astype(np.float32)
+    all_lines = np.asarray(lines, np.float64).reshape(-1, 4)
+    # the ends whose extension enters the hole within end_px (LSD may end a segment some
+    # pixels short of where the line meets the person, at a crossing or a blur)
+    cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
+    for k, (x_a, y_a, x_b, y_b) in enumerate(all_lines):
         d = np.array([x_b - x_a, y_b - y_a])
         length = float(np.hypot(*d))
         if length < 1e-6:
@@ -370,15 +378,20 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
         # its extension
-        ends = [(end, sign) for end, sign in ((0.0, -1.0), (length, 1.0))
-                if 0 <= round(y_a + end * d[1]) - ys.start < hb and 0 <= round(x_a + end * d[0]) - xs.start < wb
-                and near_hole[int(round(y_a + end * d[1])) - ys.start, int(round(x_a + end * d[0])) - xs.start]]
-        # ... and only where it goes on beyond the hole: the profile across the line where its
-        # extension leaves the hole matches the profile at the cut end (a grout line that stops
-        # at a skirting board beside a leg is not carried on into the floor)
-        ends = [(end, sign) for end, sign in ends if _continues(src_img, hole_b, x_a - xs.start, y_a - ys.start,
-                                                                 d, end, sign, line_reach, continue_grey)]
-        for end, sign in ends:
+        ends = [(end, sign) for end, sign, c in ((0.0, -1.0, cut[k, 0]), (length, 1.0, cut[k, 1])) if c]
+        # ... that does not end at a structure in front of it (a grout line ending at a door
+        # frame's edge runs behind the frame) ...
+        ends = [(end, sign) for end, sign in ends
+                if not _ends_behind(src_img, all_lines, k, end, sign, [xs.start, ys.start], line_reach, continue_grey)]
+        # ... as far as the line goes on: across the whole hole where its profile reappears
+        # beyond it, else as far as the surface either side of it stays what it is at the cut
+        # end (a grout line that stops at a skirting board beside a leg is not carried on into
+        # the board; one beside a slimmer shoulder goes on down the wall)
+        ends = [(end, sign, _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
+                                          line_reach, continue_grey, reach_px)) for end, sign in ends]
+        for end, sign, (extent_neg, extent_pos) in ends:
+            if max(extent_neg, extent_pos) <= 0:
+                continue
             e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
             e1 = e0 + sign * reach_px * d
             lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
@@ -391,22 +404,26 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             rel = p[cand] - [x_a, y_a]
             along, off = rel @ d, rel @ [-d[1], d[0]]
             beyond = sign * (along - end)
-            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < reach_px)
+            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < np.where(off < 0, extent_neg, extent_pos))
             if not keep.any():
                 continue
             sel, off, beyond = cand[keep], off[keep], beyond[keep]
-            # read the profile a few pixels inside the segment, at the same offset
-            back = end - sign * min(3.0, 0.5 * length)
-            q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
-            q -= [xs.start, ys.start]
-            val = cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
-            qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
-            ok = ~hole_b[qi[:, 1], qi[:, 0]]
+            # read the profile a few pixels inside the segment, at the same offset: the median
+            # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
+            # end of a frame's edge) is not carried on along it
+            vals, oks = [], []
+            for back in end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length):
+                q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
+                q -= [xs.start, ys.start]
+                vals.append(cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE)[:, 0])
+                qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
+                oks.append(~hole_b[qi[:, 1], qi[:, 0]])
+            val, ok = np.median(vals, axis=0), np.all(oks, axis=0)
             wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
             acc[sel] += val * wgt[:, None]
             wsum[sel] += wgt
     done = wsum > 0
-    known = _smooth_fill(sub, hole_b)
     known[hy[done], hx[done]] = np.clip(acc[done] / wsum[done, None], 0, 255).astype(np.uint8)
     # Telea over the wanted pixels only (its cost grows with the pixels it fills); the rest of
     # the hole, which it reads from, already holds a smooth fill of the background around it
@@ -419,14 +436,65 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     return out
 
 
-def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray, end: float, sign: float,
-               reach: float, tol: float) -> bool:
-    """Whether the line through (x_a, y_a) along unit ``d`` (box pixels) shows the same profile
-    across it just beyond ``hole`` as at its ``end`` (segment parameter, px), ``sign`` the
-    direction out of the segment."""
+def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: float, origin, reach: float,
+                 tol: float, touch_px: float = 3.0, slack_px: float = 6.0) -> bool:
+    """Whether segment ``k`` of ``lines`` (L, 4; image pixels) ends, at ``end`` (px along it;
+    ``sign`` the direction out of it), on another segment crossing it (within ``touch_px`` of
+    that segment's line and ``slack_px`` of its extent, at more than 45 degrees) whose far side
+    shows a colour unlike either side of segment ``k`` (beyond ``tol`` grey levels, mean
+    absolute): a T-junction, segment ``k`` passing behind a structure in front (a grout line
+    ending at a door frame). A crossing of one of its own colours (grout crossing grout) is
+    not one. ``img`` (h, w, 3) float32 is the box at ``origin`` (x, y)."""
+    a, b = lines[k, :2], lines[k, 2:]
+    d = (b - a) / max(float(np.hypot(*(b - a))), 1e-9)
+    n = np.array([-d[1], d[0]])
+    e = a + end * d
+    out = sign * d
+    offs = np.arange(-reach, reach + 1e-6, 1.0)
+
+    def sample(points):
+        q = (np.asarray(points, np.float64) - origin).astype(np.float32).reshape(-1, 1, 2)
+        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+
+    a2, b2 = lines[:, :2], lines[:, 2:]
+    len2 = np.maximum(np.hypot(*(b2 - a2).T), 1e-9)
+    d2 = (b2 - a2) / len2[:, None]
+    n2 = np.c_[-d2[:, 1], d2[:, 0]]
+    rel = e - a2
+    along, across = (rel * d2).sum(1), (rel * n2).sum(1)
+    bars = np.flatnonzero((np.abs(d2 @ d) < np.cos(np.radians(45))) & (np.abs(across) <= touch_px)
+                          & (along >= -slack_px) & (along <= len2 + slack_px))
+    bars = bars[bars != k]
+    if not len(bars):
+        return False
+    # the line's colours either side of it, clear of the edge's own blend
+    own = sample(e - out * 3.0 + offs[np.abs(offs) >= 2, None] * n)
+    for j in bars:
+        side = np.sign(n2[j] @ out) or 1.0
+        c = a2[j] + np.clip(along[j], min(3.0, 0.5 * len2[j]), max(len2[j] - 3.0, 0.5 * len2[j])) * d2[j]
+        far = sample(c + side * np.array([1.0, 2.0, 3.0])[:, None] * n2[j]).mean(0)
+        if float(np.abs(own - far[None]).mean(1).min()) > tol:
+            return True
+    return False
+
+
+def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
+                  end: float, sign: float, reach: float, tol: float, limit: float) -> tuple[float, float]:
+    """How far (px, up to ``limit``) each side of the line through (x_a, y_a) along unit ``d``
+    (box pixels) goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the
+    direction out of the segment): (the side at negative offsets along the normal ``(-d_y,
+    d_x)``, the side at positive ones), the line itself with both.
+
+    A side goes all of ``limit`` where its half of the profile across the line (``reach`` px)
+    reappears beyond the hole within ``tol`` grey levels (mean absolute) of the half at the
+    end. A line within one surface (both sides alike, a grout line in a wall) that does not
+    reappear goes on as far as ``smooth`` (the hole filled smoothly from around it) keeps the
+    surface either side within ``tol`` of what it is at the end. (0, 0) when the extension
+    never enters the hole."""
     hb, wb = hole.shape
     offs = np.arange(-reach, reach + 1e-6, 1.0)
     n = np.array([-d[1], d[0]])
+    halves = (offs <= 0, offs >= 0)
 
     def profile(t):
         c = np.array([x_a, y_a]) + t * d
@@ -441,14 +509,55 @@ def _continues(img: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.
     in_hole = hole[yi[:n_in], xi[:n_in]]
     entered = np.flatnonzero(in_hole)
     if not len(entered):
-        return False
-    left = np.flatnonzero(~in_hole[entered[0]:])
-    if not len(left):
-        return False
-    t = ts[entered[0] + left[0]]
+        return 0.0, 0.0
     at_end = profile(end - sign * 3.0)
-    beyond = profile(t + sign * 3.0)
-    return float(np.abs(at_end - beyond).mean()) <= tol
+    # between the end and the hole the line must go on, or cross a band of one of its own
+    # colours (a grout line crossing another): a grout line that ends at a door frame runs
+    # behind the frame, and carried on into the hole it would paint over the frame
+    for t in ts[:entered[0]]:
+        seen = profile(t)
+        if (float(np.abs(at_end - seen).mean()) > tol
+                and float(np.abs(at_end[:, None, :] - seen[None]).mean((1, 2)).min()) > tol):
+            return 0.0, 0.0
+    found = [False, False]
+    left = np.flatnonzero(~in_hole[entered[0]:])
+    if len(left):
+        # beyond the hole, the first few places whose whole profile is clear of it: where the
+        # extension leaves the hole beside a leg or an arm, the profile's side may still cross
+        # the limb, and one such place is no evidence that the line stops
+        first = entered[0] + left[0]
+        for k in range(first, min(n_in, first + 4 * int(np.ceil(reach)) + 8)):
+            if in_hole[k]:
+                continue
+            t = ts[k] + sign * 1.0
+            q = np.rint(np.array([x_a, y_a]) + t * d + offs[:, None] * n).astype(int)
+            if ((q < 0) | (q >= [wb, hb])).any() or hole[q[:, 1], q[:, 0]].any():
+                continue
+            diff = np.abs(at_end - profile(t)).mean(1)
+            for i, half in enumerate(halves):
+                found[i] |= float(diff[half].mean()) <= tol
+            if all(found):
+                break
+    if any(found):
+        # a boundary between two surfaces goes on where each does: a shelf's bottom edge over
+        # a grout line that ends beside an arm leaves only the grout's side to carry on
+        return float(limit) * found[0], float(limit) * found[1]
+    # the surface beside the line: the profile's outer samples, clear of the line's own width
+    side = np.abs(offs) >= min(3.0, reach)
+    steps = ts[entered[0]:n_in]
+    if not side.any() or not len(steps):
+        return 0.0, 0.0
+    # ... for a line within one surface only: the smoothed fill, blending every surface
+    # around the hole, cannot tell how far each of two surfaces goes
+    if float(np.abs(at_end[offs <= -min(3.0, reach)].mean(0) - at_end[offs >= min(3.0, reach)].mean(0)).mean()) > tol:
+        return 0.0, 0.0
+    c = np.array([x_a, y_a])[None, :] + steps[:, None] * d
+    q = (c[:, None, :] + offs[None, side, None] * n).astype(np.float32)          # (S, K, 2)
+    vals = cv2.remap(smooth, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    differs = np.abs(vals - at_end[side][None]).mean((1, 2)) > tol
+    stop = np.flatnonzero(differs)
+    extent = float(min(abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end), limit))
+    return extent, extent
 
 
 def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
@@ -480,16 +589,66 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     return cv2.copyTo(up, known8 ^ 1, out)
 
 
+def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.ndarray:
+    """(L, 2) bool: whether each end (first, second) of each segment of ``lines`` (L, 4; pixels
+    of ``mask``) runs on into ``mask`` (h, w) bool-like within ``near_px``: the line is cut by
+    the person there. LSD ends a grid's line at each crossing, and the piece between the last
+    crossing and the person is often too short to detect, so the last detected piece may end
+    well short of them."""
+    hb, wb = mask.shape
+    segs = np.asarray(lines, np.float64).reshape(-1, 4)
+    cut = np.zeros((len(segs), 2), bool)
+    steps = np.arange(0.0, near_px + 1e-6)
+    for i, (x_a, y_a, x_b, y_b) in enumerate(segs):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        for j, (e, out) in enumerate((((x_a, y_a), -d), ((x_b, y_b), d))):
+            ray = np.rint(np.asarray(e) + steps[:, None] * out).astype(int)
+            ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
+            cut[i, j] = bool(len(ray)) and bool(mask[ray[:, 1], ray[:, 0]].any())
+    return cut
+
+
+def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, half_width: int = 2
+                    ) -> np.ndarray | None:
+    """(h, w) uint8 (255 on, 0 off), or None when there is none: the pixels within ``ring_px``
+    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y) that lie within
+    ``half_width`` px of a background line of ``lines`` (L, 4; image pixels) drawn on from each
+    end that the person cuts (:func:`_cut_ends`) across the mask to its far side."""
+    if not len(lines):
+        return None
+    hb, wb = mask.shape
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)
+    ring = (cv2.dilate(mask, disk) > 0) & (mask == 0)
+    drawn = np.zeros((hb, wb), np.uint8)
+    span = float(hb + wb)
+    segs = np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]
+    for (x_a, y_a, x_b, y_b), cut in zip(segs, _cut_ends(mask, segs)):
+        d = np.array([x_b - x_a, y_b - y_a])
+        d /= max(float(np.hypot(*d)), 1e-9)
+        for e, out, c in (((x_a, y_a), -d, cut[0]), ((x_b, y_b), d, cut[1])):
+            if c:
+                far = np.asarray(e) + span * out
+                cv2.line(drawn, (int(round(e[0])), int(round(e[1]))), (int(round(far[0])), int(round(far[1]))), 255,
+                         2 * half_width + 1)
+    drawn[~ring] = 0
+    return drawn if drawn.any() else None
+
+
 def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], person_mask: np.ndarray,
-                     lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 2.0,
-                     feather_px: float = 2.0, hole_px: int = 3, box: tuple[slice, slice] | None = None,
+                     lines: np.ndarray, background: np.ndarray | None = None, margin_px: float = 1.0,
+                     feather_px: float = 1.0, hole_px: int = 3, box: tuple[slice, slice] | None = None,
                      background_known: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(output (H, W, 3) uint8, warped person mask (H, W) bool): the person warped by
     ``maps`` laid over a background that does not move.
 
     The layer is the warped image within ``margin_px`` of the warped ``person_mask``, fading
-    out over ``feather_px`` more (the mask is rarely exact to the pixel; the thin strip of
-    background it carries keeps its lines on their original lines under :func:`mesh_warp`).
+    out over ``feather_px`` more (the mask is rarely exact to the pixel), less the background
+    lines that the person cuts (:func:`_cut_lines_ring`: they stay with the background; the
+    others keep to their own lines under :func:`mesh_warp`).
     Behind it: the input image, except where the person was (``person_mask`` grown by
     ``hole_px``), which shows ``background`` (H, W, 3), a clean plate, when given and is
     otherwise filled by :func:`fill_background` - only where the layer leaves it visible.
@@ -519,6 +678,15 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     m_warp = cv2.remap(m8 * np.uint8(255), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) > 127
     dist = cv2.distanceTransform((~m_warp).astype(np.uint8), cv2.DIST_L2, 5)
     alpha = np.clip((margin_px + feather_px - dist) / max(feather_px, 1e-6), 0.0, 1.0)
+    # the margin carries no background line: the lines the person cuts, drawn on through the
+    # ring around them (where a stub too short to detect may show), are background and stay
+    # with it - carried with the person they would step off their own line by the person's
+    # displacement
+    structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2)
+    if structure is not None:
+        carried = cv2.remap(structure, mx - np.float32(xs.start), my - np.float32(ys.start), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT)
+        alpha = np.where(m_warp, alpha, alpha * (1.0 - carried.astype(np.float32) / 255.0))
     needed = np.zeros((h, w), bool)
     needed[ys, xs] = alpha < 1
     if background is not None and background_known is not None and background_known.shape != (h, w):
@@ -559,8 +727,8 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     of ``band`` x ``height_px`` (the person's height in pixels) around the person plus the
     largest control displacement, and (``layered``) the person composited over the unmoved,
     filled ``background``, known where ``background_known`` says (see :func:`composite_layers`);
-    without layering, the mesh warp's
-    own resampling of the whole image.
+    without layering, the mesh warp's own resampling of the whole image. Layered, the mesh holds
+    only the lines that the person does not cut: the layer shows none of the others.
     """
     h, w = person_mask.shape
     src = np.asarray(src, np.float64).reshape(-1, 2)
@@ -580,7 +748,13 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     exclude = np.zeros((h, w), bool)
     exclude[ys, xs] = cv2.dilate(m8[ys, xs], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
     lines = detect_lines(image, exclude, box=(xs.start, ys.start, xs.stop, ys.stop))
-    maps = mesh_warp((h, w), src, dst, lines, near, grid)
+    held = lines
+    if layered and len(lines):
+        # layered, the warped background shows only in the layer's margin, which carries no
+        # line that the person cuts (:func:`composite_layers`): those need not be held, and
+        # held they fight the controls where they meet the outline
+        held = lines[~_cut_ends(m8, lines).any(1)]
+    maps = mesh_warp((h, w), src, dst, held, near, grid)
     if not layered:
         out = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mask = cv2.remap(m8.astype(np.float32), maps[0], maps[1], cv2.INTER_LINEAR) > 0.5
