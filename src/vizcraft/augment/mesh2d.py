@@ -283,7 +283,8 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
     Parameters
     ----------
     image : (H, W, 3) uint8 texture (the original photo)
-    cover : (H, W) bool, the pixels the mesh stands for (the person, slightly dilated)
+    cover : (H, W) bool or float in [0, 1], the pixels the mesh stands for (the person,
+        slightly dilated), or how much of each it carries (its opacity in the output)
     person : (H, W) bool, the person proper (becomes the output mask)
     vertices, new_vertices : (V, 2) texture and output positions (pixels); faces (F, 3)
     depth : (V,) in [-1, 1], smaller in front (overlapping parts); flat when None
@@ -297,7 +298,7 @@ def render_mesh(image: np.ndarray, cover: np.ndarray, person: np.ndarray, vertic
     z = np.zeros(len(vertices)) if depth is None else np.asarray(depth, float)
     data = np.hstack([np.asarray(new_vertices, float), uv, z[:, None]]).astype(np.float32)
     masks = np.zeros((h, w, 4), np.uint8)
-    masks[..., 0] = np.asarray(cover, bool) * 255
+    masks[..., 0] = np.rint(np.clip(np.asarray(cover, np.float32), 0.0, 1.0) * 255)
     masks[..., 1] = np.asarray(person, bool) * 255
     with current_context() as ctx:
         key = ("mesh2d_prog", id(ctx))

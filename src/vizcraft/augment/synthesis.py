@@ -35,13 +35,15 @@ from ..body.fit import BodyFit, FitSettings, fit_person, single_thread
 from ..body.model import KEYPOINTS, POSE_JOINTS, body_model
 from ..body.shape_space import shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
+from ..reshape.line_warp import detect_lines, fill_background
 from ..reshape.masks import grabcut_refine
 from ..reshape.photo import warp_person
 from .mesh2d import PersonMesh, bone_transform, map_points, person_mesh, render_mesh
 
 __all__ = ["AugmentSettings", "PreparedPerson", "Variation", "Sample", "SkipPerson",
            "prepare_person", "choose_variation", "synthesize", "invert_backward_map",
-           "LIMBS", "skeleton_bones", "limb_overlaps"]
+           "LIMBS", "skeleton_bones", "limb_overlaps", "background_hole", "fill_hole",
+           "carried_alpha", "BACKGROUND_FILLS", "HOLE_RIM_PX"]
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +92,10 @@ class AugmentSettings:
         change); the database pose as a whole must lie within ``whole_pose_factor`` times
         that radius of the fitted pose; min_pose_move : a pose variant must
         move its limbs' joints by at least this share of the body height on average;
-    n_mesh_vertices : size of the person's 2D mesh.
+    n_mesh_vertices : size of the person's 2D mesh;
+    background_fill : how the background behind the person is filled (:func:`fill_hole`:
+        ``"lines"`` continues the background's straight lines across, ``"telea"`` is plain
+        Telea inpainting, for comparison).
     """
     shape_sigma: float = 1.5
     pose_radius_mm: float = 90.0
@@ -100,7 +105,12 @@ class AugmentSettings:
     n_mesh_vertices: int = 1500
     pose_tries: int = 12
     whole_pose_factor: float = 2.0
+    background_fill: str = "lines"
     fit: FitSettings = field(default_factory=FitSettings)
+
+    def __post_init__(self):
+        if self.background_fill not in BACKGROUND_FILLS:
+            raise ValueError(f"unknown background fill {self.background_fill!r}; choose from {BACKGROUND_FILLS}")
 
 
 @dataclass
@@ -285,7 +295,59 @@ def invert_backward_map(points: np.ndarray, map_x: np.ndarray, map_y: np.ndarray
     return x
 
 
-def _inpaint(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
+# The person's hole in the background reaches this far (px) beyond the person mask and the
+# fitted body: a rendered or photographed outline is anti-aliased over about a pixel, and a
+# mask from GrabCut or a detector is off by a pixel or two more; every pixel of that rim left
+# outside the hole would keep the old limb's colour where the limb moves away.
+HOLE_RIM_PX = 4
+# The pixels just outside the person mask that move with a limb carry this share of their
+# own colour over the new background (the rest fades in from it): they are mostly the old
+# background, with a little of the anti-aliased outline.
+CARRIED_RIM_ALPHA = 0.4
+BACKGROUND_FILLS = ("lines", "telea")
+
+
+def background_hole(mask: np.ndarray, fitted_silhouette: np.ndarray | None = None,
+                    rim_px: int = HOLE_RIM_PX) -> np.ndarray:
+    """(H, W) bool: the pixels whose background is unknown behind a person - the person
+    ``mask`` (H, W) bool and the fitted body's ``fitted_silhouette`` (H, W) bool (a fingertip
+    or heel the mask misses is still the person), grown by ``rim_px`` pixels (a disc)."""
+    person = np.asarray(mask, bool)
+    if fitted_silhouette is not None:
+        person = person | np.asarray(fitted_silhouette, bool)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim_px + 1,) * 2)
+    return cv2.dilate(person.astype(np.uint8), disc) > 0
+
+
+def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from the background around it.
+
+    ``"lines"``: the reshape tool's structure-aware fill
+    (:func:`~vizcraft.reshape.line_warp.fill_background`) - the background's straight lines
+    (door frames, skirting, grout, floor boards; LSD outside the hole, within the hole's box)
+    continued across the hole along their direction, the rest filled smoothly (pull-push,
+    then Telea). ``"telea"``: OpenCV's Telea inpainting alone (at most 480 px on the long
+    side), which smears what surrounds a wide hole across it.
+    """
+    if method not in BACKGROUND_FILLS:
+        raise ValueError(f"unknown background fill {method!r}; choose from {BACKGROUND_FILLS}")
+    hole = np.asarray(hole, bool)
+    if not hole.any():
+        return image.copy()
+    if method == "telea":
+        return _inpaint_telea(image, hole)
+    h, w = hole.shape
+    rows, cols = np.flatnonzero(hole.any(1)), np.flatnonzero(hole.any(0))
+    # lines far from the hole never reach it: detect them in the hole's box and a margin
+    pad = max(16, int(0.1 * max(rows[-1] - rows[0], cols[-1] - cols[0])))
+    box = (int(cols[0]) - pad, int(rows[0]) - pad, int(cols[-1]) + 1 + pad, int(rows[-1]) + 1 + pad)
+    # the hole's own outline is no background line
+    exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    lines = detect_lines(image, exclude, box=box)
+    return fill_background(image, hole, lines)
+
+
+def _inpaint_telea(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
     """The image with ``hole`` filled by Telea inpainting (at reduced size for big images)."""
     h, w = hole.shape
     scale = min(1.0, max_side / max(h, w))
@@ -299,6 +361,15 @@ def _inpaint(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.nda
         out[hole] = big[hole]
         return out
     return cv2.inpaint(image, hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+
+
+def carried_alpha(mask: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: how much of each source pixel a moved limb carries - 1 on the
+    person ``mask``, :data:`CARRIED_RIM_ALPHA` on the ring of ``cover`` (H, W) bool just
+    outside it, 0 beyond (the rest of ``cover`` only keeps the mesh's outline smooth)."""
+    m8 = np.asarray(mask, bool).astype(np.uint8)
+    ring = (cv2.dilate(m8, np.ones((3, 3), np.uint8)) > 0) & np.asarray(cover, bool) & ~np.asarray(mask, bool)
+    return np.where(m8 > 0, 1.0, np.where(ring, CARRIED_RIM_ALPHA, 0.0)).astype(np.float32)
 
 
 # -- per person ------------------------------------------------------------------------
@@ -352,8 +423,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     if mask.sum() < 64:
         raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
     cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    hole = cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
-    background = _inpaint(image, hole)
+    background = fill_hole(image, background_hole(mask, fit.silhouette()), s.background_fill)
     mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
     overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
     free, reasons = [], {}
@@ -484,7 +554,12 @@ def _moved_joints(limbs) -> list[int]:
 
 def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarray | None = None) -> Sample:
     """Render one variation of the prepared person. ``background`` (H, W, 3) uint8: a
-    people-free image to paste the person onto (default: the inpainted source)."""
+    people-free image to put the person onto (default: the source with the person filled in).
+
+    Moved limbs are drawn over that background, so where they were shows it; the shape warp
+    is the reshape tool's line-preserving layered warp with the same background as its plate,
+    so the background around the person never moves or bends and what a slimmer body
+    uncovers shows the plate too."""
     fit = prep.fit
     sp = shape_space()
     w, h = fit.image_size
@@ -492,7 +567,10 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
     pose_map = None
     motion = 0.0
     posed_fit = fit
-    bg = prep.background
+    if background is not None and background.shape != prep.image.shape:
+        raise ValueError(f"background is {background.shape}, the image {prep.image.shape}")
+    bg = prep.background if background is None else background
+    alpha = carried_alpha(prep.mask, prep.cover)
     if variation.moved_limbs:
         posed = _pose(fit.coefficients, variation.rotvecs, fit)
         mesh = prep.mesh
@@ -508,7 +586,7 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         z_torso = float(posed.keypoints[[_K["left_hip"], _K["right_hip"]], 2].mean())
         bone_depth = np.array([depth_of.get(b, z_torso) for b in mesh.bones])
         depth = -np.clip((mesh.weights @ bone_depth - z_torso) / 2.0, -0.9, 0.9)
-        rgb, coverage, mask = render_mesh(image, prep.cover, prep.mask, mesh.vertices, mesh.faces,
+        rgb, coverage, mask = render_mesh(image, alpha, prep.mask, mesh.vertices, mesh.faces,
                                           moved_v, depth)
         a = coverage[..., None]
         image = np.clip(rgb * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
@@ -518,16 +596,15 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
                             keypoints_2d=posed.kp_uv)
         moved = _moved_joints(variation.moved_limbs)
         motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
+    elif background is not None:
+        a = alpha[..., None]
+        image = np.clip(image * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
     warp_maps = None
     if np.any(variation.shape_offset != 0):
         lam = fit.lam + variation.shape_offset * sp.stdev
         coeffs = sp.coefficients(lam)[0].numpy()
-        warped = warp_person(image, posed_fit, coeffs, mask)
+        warped = warp_person(image, posed_fit, coeffs, mask, kind="lines", background=bg)
         image = warped.image
         warp_maps = warped.maps
         mask = cv2.remap(mask.astype(np.uint8) * 255, *warped.maps, cv2.INTER_LINEAR) > 127
-    if background is not None:
-        # pasted last, so the shape warp never bends the new background
-        soft = cv2.GaussianBlur(mask.astype(np.float32), (3, 3), 0)[..., None]
-        image = np.clip(image * soft + background * (1 - soft) + 0.5, 0, 255).astype(np.uint8)
     return Sample(image, mask, variation, pose_map, warp_maps, motion)
