@@ -5,16 +5,19 @@ For each annotated person (:func:`prepare_person`, once):
 1. fit the body model to the annotated joints (and the person mask, given or cut out by
    GrabCut around the projected fitted model);
 2. build the person's 2D mesh with bounded biharmonic weights over the projected skeleton,
-   inpaint the background behind them, find which limbs hang free in the image (neither
+   fill the background behind them (the background's straight lines continued across the
+   hole, :func:`fill_hole`), find which limbs hang free in the image (neither
    occluded nor occluding) and which motion-capture poses lie within the pose radius.
 
 For each sample (:func:`synthesize`):
 
 3. pose: the free limbs take a database pose's joint rotations; the mesh is skinned to the
-   new projected bones and rendered with the person's own pixels over the inpainted (or a
-   new) background;
-4. shape: a body drawn from the shape distribution around the fitted one, applied with the
-   reshape tool's model-driven MLS warp (the fitted body in the new pose -> the new body);
+   new projected bones and rendered with the person's own pixels as a layer (colour and
+   opacity);
+4. shape: a body drawn from the shape distribution around the fitted one, applied to the
+   layer with the reshape tool's model-driven MLS warp (the fitted body in the new pose ->
+   the new body); the layer is then laid over the filled (or a new) background, which never
+   moves, so a moved limb leaves no remnant and the background's lines stay straight;
 5. labels: every annotated point is carried through both deformations exactly - the pose
    step by its barycentric place in the mesh, the warp by inverting its backward map - so
    the labels are the images of the original labels, not re-predicted joints.
@@ -184,9 +187,12 @@ class Sample:
 
     def map_points(self, points: np.ndarray, on_person: bool = True) -> np.ndarray:
         """Where points (N, 2) of the source image are in this sample: points on the varied
-        person go through the pose step and the warp, others through the warp only."""
+        person go through the pose step and the warp; others stay where they are (only the
+        person's layer moves, the background under it does not)."""
         p = np.asarray(points, float).reshape(-1, 2)
-        if on_person and self.pose_map is not None:
+        if not on_person:
+            return p.copy()
+        if self.pose_map is not None:
             p = self.pose_map(p)
         if self.warp_maps is not None:
             p = invert_backward_map(p, *self.warp_maps)
@@ -556,21 +562,24 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
     """Render one variation of the prepared person. ``background`` (H, W, 3) uint8: a
     people-free image to put the person onto (default: the source with the person filled in).
 
-    Moved limbs are drawn over that background, so where they were shows it; the shape warp
-    is the reshape tool's line-preserving layered warp with the same background as its plate,
-    so the background around the person never moves or bends and what a slimmer body
-    uncovers shows the plate too."""
+    The person is a layer - colour and opacity - over a background that never moves: the
+    pose step skins the person's mesh, the shape step moves the layer by the reshape tool's
+    model-driven MLS warp, and the layer is laid over the background once at the end. So
+    where a limb was, and what a slimmer body uncovers, shows the background, and the
+    background's lines stay where they are."""
     fit = prep.fit
     sp = shape_space()
-    w, h = fit.image_size
     image, mask = prep.image, prep.mask
     pose_map = None
     motion = 0.0
     posed_fit = fit
     if background is not None and background.shape != prep.image.shape:
         raise ValueError(f"background is {background.shape}, the image {prep.image.shape}")
+    reshaped = bool(np.any(variation.shape_offset != 0))
+    if not variation.moved_limbs and not reshaped and background is None:
+        return Sample(image.copy(), mask.copy(), variation)
     bg = prep.background if background is None else background
-    alpha = carried_alpha(prep.mask, prep.cover)
+    layer, alpha = image, carried_alpha(prep.mask, prep.cover)
     if variation.moved_limbs:
         posed = _pose(fit.coefficients, variation.rotvecs, fit)
         mesh = prep.mesh
@@ -586,25 +595,22 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         z_torso = float(posed.keypoints[[_K["left_hip"], _K["right_hip"]], 2].mean())
         bone_depth = np.array([depth_of.get(b, z_torso) for b in mesh.bones])
         depth = -np.clip((mesh.weights @ bone_depth - z_torso) / 2.0, -0.9, 0.9)
-        rgb, coverage, mask = render_mesh(image, alpha, prep.mask, mesh.vertices, mesh.faces,
-                                          moved_v, depth)
-        a = coverage[..., None]
-        image = np.clip(rgb * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
+        layer, alpha, mask = render_mesh(image, alpha, prep.mask, mesh.vertices, mesh.faces, moved_v, depth)
         src_v, faces = mesh.vertices, mesh.faces
         pose_map = lambda p: map_points(p, src_v, faces, moved_v)  # noqa: E731
         posed_fit = replace(fit, rotvecs=variation.rotvecs, vertices=posed.vertices,
                             keypoints_2d=posed.kp_uv)
         moved = _moved_joints(variation.moved_limbs)
         motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
-    elif background is not None:
-        a = alpha[..., None]
-        image = np.clip(image * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
     warp_maps = None
-    if np.any(variation.shape_offset != 0):
+    if reshaped:
         lam = fit.lam + variation.shape_offset * sp.stdev
         coeffs = sp.coefficients(lam)[0].numpy()
-        warped = warp_person(image, posed_fit, coeffs, mask, kind="lines", background=bg)
-        image = warped.image
-        warp_maps = warped.maps
-        mask = cv2.remap(mask.astype(np.uint8) * 255, *warped.maps, cv2.INTER_LINEAR) > 127
+        # only the layer's motion is used: the background it would bend is not drawn
+        warped = warp_person(layer, posed_fit, coeffs, mask)
+        layer, warp_maps = warped.image, warped.maps
+        alpha = cv2.remap(alpha, *warp_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        mask = cv2.remap(mask.astype(np.uint8) * 255, *warp_maps, cv2.INTER_LINEAR) > 127
+    a = alpha[..., None]
+    image = np.clip(layer * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
     return Sample(image, mask, variation, pose_map, warp_maps, motion)
