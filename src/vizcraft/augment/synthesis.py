@@ -38,15 +38,14 @@ from ..body.fit import BodyFit, FitSettings, fit_person, single_thread
 from ..body.model import KEYPOINTS, POSE_JOINTS, body_model
 from ..body.shape_space import shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
-from ..reshape.line_warp import detect_lines, fill_background
 from ..reshape.masks import grabcut_refine
 from ..reshape.photo import warp_person
+from .background import BACKGROUND_FILLS, background_hole, fill_hole
 from .mesh2d import PersonMesh, bone_transform, map_points, person_mesh, render_mesh
 
 __all__ = ["AugmentSettings", "PreparedPerson", "Variation", "Sample", "SkipPerson",
            "prepare_person", "choose_variation", "synthesize", "invert_backward_map",
-           "LIMBS", "skeleton_bones", "limb_overlaps", "background_hole", "fill_hole",
-           "carried_alpha", "BACKGROUND_FILLS", "HOLE_RIM_PX"]
+           "LIMBS", "skeleton_bones", "limb_overlaps", "carried_alpha"]
 
 log = logging.getLogger(__name__)
 
@@ -301,72 +300,10 @@ def invert_backward_map(points: np.ndarray, map_x: np.ndarray, map_y: np.ndarray
     return x
 
 
-# The person's hole in the background reaches this far (px) beyond the person mask and the
-# fitted body: a rendered or photographed outline is anti-aliased over about a pixel, and a
-# mask from GrabCut or a detector is off by a pixel or two more; every pixel of that rim left
-# outside the hole would keep the old limb's colour where the limb moves away.
-HOLE_RIM_PX = 4
 # The pixels just outside the person mask that move with a limb carry this share of their
 # own colour over the new background (the rest fades in from it): they are mostly the old
 # background, with a little of the anti-aliased outline.
 CARRIED_RIM_ALPHA = 0.4
-BACKGROUND_FILLS = ("lines", "telea")
-
-
-def background_hole(mask: np.ndarray, fitted_silhouette: np.ndarray | None = None,
-                    rim_px: int = HOLE_RIM_PX) -> np.ndarray:
-    """(H, W) bool: the pixels whose background is unknown behind a person - the person
-    ``mask`` (H, W) bool and the fitted body's ``fitted_silhouette`` (H, W) bool (a fingertip
-    or heel the mask misses is still the person), grown by ``rim_px`` pixels (a disc)."""
-    person = np.asarray(mask, bool)
-    if fitted_silhouette is not None:
-        person = person | np.asarray(fitted_silhouette, bool)
-    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim_px + 1,) * 2)
-    return cv2.dilate(person.astype(np.uint8), disc) > 0
-
-
-def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.ndarray:
-    """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from the background around it.
-
-    ``"lines"``: the reshape tool's structure-aware fill
-    (:func:`~vizcraft.reshape.line_warp.fill_background`) - the background's straight lines
-    (door frames, skirting, grout, floor boards; LSD outside the hole, within the hole's box)
-    continued across the hole along their direction, the rest filled smoothly (pull-push,
-    then Telea). ``"telea"``: OpenCV's Telea inpainting alone (at most 480 px on the long
-    side), which smears what surrounds a wide hole across it.
-    """
-    if method not in BACKGROUND_FILLS:
-        raise ValueError(f"unknown background fill {method!r}; choose from {BACKGROUND_FILLS}")
-    hole = np.asarray(hole, bool)
-    if not hole.any():
-        return image.copy()
-    if method == "telea":
-        return _inpaint_telea(image, hole)
-    h, w = hole.shape
-    rows, cols = np.flatnonzero(hole.any(1)), np.flatnonzero(hole.any(0))
-    # lines far from the hole never reach it: detect them in the hole's box and a margin
-    pad = max(16, int(0.1 * max(rows[-1] - rows[0], cols[-1] - cols[0])))
-    box = (int(cols[0]) - pad, int(rows[0]) - pad, int(cols[-1]) + 1 + pad, int(rows[-1]) + 1 + pad)
-    # the hole's own outline is no background line
-    exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    lines = detect_lines(image, exclude, box=box)
-    return fill_background(image, hole, lines)
-
-
-def _inpaint_telea(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
-    """The image with ``hole`` filled by Telea inpainting (at reduced size for big images)."""
-    h, w = hole.shape
-    scale = min(1.0, max_side / max(h, w))
-    if scale < 1.0:
-        small = cv2.resize(image, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_AREA)
-        small_hole = cv2.resize(hole.astype(np.uint8), small.shape[1::-1], interpolation=cv2.INTER_NEAREST)
-        small_hole = cv2.dilate(small_hole, np.ones((3, 3), np.uint8))
-        filled = cv2.inpaint(small, small_hole * 255, 5, cv2.INPAINT_TELEA)
-        big = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
-        out = image.copy()
-        out[hole] = big[hole]
-        return out
-    return cv2.inpaint(image, hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
 
 
 def carried_alpha(mask: np.ndarray, cover: np.ndarray) -> np.ndarray:

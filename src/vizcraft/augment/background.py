@@ -1,0 +1,313 @@
+"""The background behind an annotated person: where it is unknown, and how it is filled.
+
+A moved limb uncovers the background it hid, so what augment draws there is this fill. The
+fill first carries the background's straight structures across the hole - door frames,
+skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest smoothly:
+
+1. :func:`pair_line_ends` pairs each line segment with the nearest collinear segment that
+   resumes beyond the hole (LSD finds each edge of a grout line or a frame as its own
+   segment, and breaks a tiled wall's lines at every crossing: pairing by geometry is what
+   carries them across a body, its gaps and the crossings near it);
+2. :func:`continue_lines` paints each pair's strip across the hole with the two ends' profiles
+   across the line, blended along it, and carries an unpaired line on to the first continued
+   one it crosses in the hole (a grout line ending on the skirting board behind a leg);
+3. the rest of the hole is the reshape tool's
+   :func:`~vizcraft.reshape.line_warp.fill_background` (which continues a line across only
+   where its profile just beyond the hole matches, then pull-push and Telea). Run on the
+   hole left after step 2 instead, its test reads the continued strips as "beyond the hole"
+   and carries wall grout on into the floor; run on the whole hole, it only fills between
+   the strips.
+
+Coordinates are pixels, x right and y down; images are (H, W, 3) uint8 RGB.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..reshape.line_warp import detect_lines, fill_background
+
+__all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
+           "continue_lines"]
+
+# The person's hole in the background reaches this far (px) beyond the person mask and the
+# fitted body: a rendered or photographed outline is anti-aliased over about a pixel, and a
+# mask from GrabCut or a detector is off by a pixel or two more; every pixel of that rim left
+# outside the hole would keep the old limb's colour where the limb moves away.
+HOLE_RIM_PX = 4
+BACKGROUND_FILLS = ("lines", "telea")
+
+# Two segment ends continue each other across the hole when their directions differ by at
+# most this (degrees) and each end lies within MAX_OFFSET_PX of the other's line: LSD places
+# an edge to a fraction of a pixel, and a straight structure seen on both sides of a body
+# lines up to that.
+MAX_ANGLE_DEG = 2.0
+MAX_OFFSET_PX = 1.0
+# A segment end within this many pixels of the hole (along its direction) stops at the hole.
+END_PX = 6
+# The strip painted either side of a continued edge (px): an edge's profile spans the
+# structure it bounds (a 2 px grout line, a frame's side) and a little of what is beside it.
+STRIP_PX = 3.0
+# Where an edge's profile is read: these distances (px) back inside its segment, the median
+# taken (a crossing grout line at one of them is outvoted).
+PROFILE_BACK_PX = (2.0, 4.0, 6.0, 8.0)
+# Two pieces continue one structure only where they show the same profile across the edge
+# (mean absolute difference, grey levels, over the strip): a grout line that happens to lie
+# in line with a shelf's edge beyond a body is not blended into it.
+PROFILE_MATCH_GREY = 20.0
+# Where continued strips overlap (a tiled wall's crossings), each pixel leans towards the
+# strip whose edge it is nearest: weight exp(-(offset / this)^2 / 2), offset in px.
+STRIP_FALLOFF_PX = 1.0
+
+
+def background_hole(mask: np.ndarray, fitted_silhouette: np.ndarray | None = None,
+                    rim_px: int = HOLE_RIM_PX) -> np.ndarray:
+    """(H, W) bool: the pixels whose background is unknown behind a person - the person
+    ``mask`` (H, W) bool and the fitted body's ``fitted_silhouette`` (H, W) bool (a fingertip
+    or heel the mask misses is still the person), grown by ``rim_px`` pixels (a disc)."""
+    person = np.asarray(mask, bool)
+    if fitted_silhouette is not None:
+        person = person | np.asarray(fitted_silhouette, bool)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim_px + 1,) * 2)
+    return cv2.dilate(person.astype(np.uint8), disc) > 0
+
+
+def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from the background around it.
+
+    ``"lines"``: the background's straight edges (LSD outside the hole, in the hole's box and a
+    margin) continued across the hole (:func:`continue_lines`), the rest from
+    :func:`~vizcraft.reshape.line_warp.fill_background` over the whole hole. ``"telea"``: OpenCV's Telea
+    inpainting alone (at most 480 px on the long side), which smears what surrounds a wide
+    hole across it.
+    """
+    if method not in BACKGROUND_FILLS:
+        raise ValueError(f"unknown background fill {method!r}; choose from {BACKGROUND_FILLS}")
+    hole = np.asarray(hole, bool)
+    if hole.shape != image.shape[:2]:
+        raise ValueError(f"the hole is {hole.shape}, the image {image.shape[:2]}")
+    if not hole.any():
+        return image.copy()
+    if method == "telea":
+        return _inpaint_telea(image, hole)
+    rows, cols = np.flatnonzero(hole.any(1)), np.flatnonzero(hole.any(0))
+    # lines far from the hole never reach it: detect them in the hole's box and a margin
+    pad = max(16, int(0.1 * max(rows[-1] - rows[0], cols[-1] - cols[0])))
+    box = (int(cols[0]) - pad, int(rows[0]) - pad, int(cols[-1]) + 1 + pad, int(rows[-1]) + 1 + pad)
+    # the hole's own outline is no background line
+    exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    lines = detect_lines(image, exclude, box=box)
+    continued, painted = continue_lines(image, hole, lines)
+    out = fill_background(image, hole, lines)
+    out[painted] = continued[painted]
+    return out
+
+
+def _inpaint_telea(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
+    """The image with ``hole`` filled by Telea inpainting (at reduced size for big images)."""
+    h, w = hole.shape
+    scale = min(1.0, max_side / max(h, w))
+    if scale < 1.0:
+        small = cv2.resize(image, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_AREA)
+        small_hole = cv2.resize(hole.astype(np.uint8), small.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+        small_hole = cv2.dilate(small_hole, np.ones((3, 3), np.uint8))
+        filled = cv2.inpaint(small, small_hole * 255, 5, cv2.INPAINT_TELEA)
+        big = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
+        out = image.copy()
+        out[hole] = big[hole]
+        return out
+    return cv2.inpaint(image, hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+
+
+def _segment_ends(lines: np.ndarray, hole: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Both ends of every segment of ``lines`` (L, 4): their points (E, 2), outward unit
+    directions (E, 2) (from the segment away from it), segment indices (E,) and whether each
+    stops at ``hole`` (E,) bool (the hole lies within :data:`END_PX` along its direction)."""
+    h, w = hole.shape
+    points, outward, owner, at_hole = [], [], [], []
+    steps = np.arange(1.0, END_PX + 1.0)
+    for i, (x_a, y_a, x_b, y_b) in enumerate(np.asarray(lines, np.float64).reshape(-1, 4)):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length < 1e-6:
+            continue
+        d /= length
+        for end, u in ((np.array([x_a, y_a]), -d), (np.array([x_b, y_b]), d)):
+            q = np.rint(end[None] + steps[:, None] * u[None]).astype(int)
+            ok = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+            points.append(end)
+            outward.append(u)
+            owner.append(i)
+            at_hole.append(bool(ok.any() and hole[q[ok, 1], q[ok, 0]].any()))
+    if not points:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.zeros(0, bool)
+    return np.array(points), np.array(outward), np.array(owner), np.array(at_hole)
+
+
+def pair_line_ends(lines: np.ndarray, hole: np.ndarray, image: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Pairs (i, j) of :func:`_segment_ends` indices that continue each other across ``hole``
+    (H, W) bool. Two ends are consecutive pieces of one straight edge when they face each
+    other, are collinear within :data:`MAX_ANGLE_DEG` and :data:`MAX_OFFSET_PX`, and each is
+    the other's nearest such end (LSD breaks a tiled wall's grout at every crossing, so the
+    pieces pair up one after the other); a pair is kept where the gap between them crosses
+    the hole and, given the ``image`` (H, W, 3) uint8, where both show the same profile
+    across the edge (:data:`PROFILE_MATCH_GREY`)."""
+    points, outward, owner, _ = _segment_ends(lines, hole)
+    if len(points) < 2:
+        return []
+    h, w = hole.shape
+    rel = points[None, :, :] - points[:, None, :]               # (E, E, 2): i -> j
+    ahead = np.einsum("ijk,ik->ij", rel, outward)              # along i's outward direction
+    normal = np.c_[-outward[:, 1], outward[:, 0]]
+    offset_i = np.abs(np.einsum("ijk,ik->ij", rel, normal))    # j off i's line
+    facing = (outward @ outward.T) <= -np.cos(np.radians(MAX_ANGLE_DEG))
+    ok = facing & (ahead > -1.0) & (offset_i <= MAX_OFFSET_PX) & (offset_i.T <= MAX_OFFSET_PX)
+    ok &= owner[:, None] != owner[None, :]
+    dist = np.where(ok, ahead, np.inf)
+    nearest = np.argmin(dist, axis=1)
+    pairs = []
+    for i, j in enumerate(nearest):
+        if not (np.isfinite(dist[i, j]) and nearest[j] == i and i < j):
+            continue
+        n = max(2, int(np.ceil(np.hypot(*(points[j] - points[i])))) + 1)
+        q = np.rint(points[i][None] + np.linspace(0, 1, n)[:, None] * (points[j] - points[i])[None]).astype(int)
+        q = np.clip(q, 0, [w - 1, h - 1])
+        if not hole[q[:, 1], q[:, 0]].any():
+            continue
+        if image is not None:
+            offsets = np.arange(-STRIP_PX, STRIP_PX + 1e-6)
+            img = image.astype(np.float32)
+            prof_i = _read_across(img, ~hole, points[i], outward[i], offsets)
+            prof_j = _read_across(img, ~hole, points[j], outward[j], -offsets)   # j faces the other way
+            both = ~(np.isnan(prof_i).any(1) | np.isnan(prof_j).any(1))
+            grey = np.array([0.299, 0.587, 0.114])
+            if not both.any() or np.abs((prof_i[both] - prof_j[both]) @ grey).mean() > PROFILE_MATCH_GREY:
+                continue
+        pairs.append((i, int(j)))
+    return pairs
+
+
+def _read_across(img: np.ndarray, known: np.ndarray, end: np.ndarray, outward: np.ndarray,
+                 offsets: np.ndarray) -> np.ndarray:
+    """(N, 3) float colours across an edge at ``offsets`` (N,) px along its normal, read
+    :data:`PROFILE_BACK_PX` back inside its segment from ``end`` (2,) - the median over those
+    of the samples that fall on ``known`` pixels, NaN where none does. Each pixel is read at
+    its own offset (not interpolated from a profile at whole offsets, which would blur a
+    sharp edge by a second interpolation)."""
+    h, w = known.shape
+    normal = np.array([-outward[1], outward[0]])
+    back = np.asarray(PROFILE_BACK_PX)
+    q = end[None, None] - back[:, None, None] * outward + offsets[None, :, None] * normal     # (B, N, 2)
+    qc = np.clip(np.rint(q).astype(int), 0, [w - 1, h - 1])
+    good = known[qc[..., 1], qc[..., 0]] & (q[..., 0] > -0.5) & (q[..., 0] < w - 0.5) & (q[..., 1] > -0.5) & (q[..., 1] < h - 0.5)
+    qf = q.reshape(-1, 2).astype(np.float32)
+    val = cv2.remap(img, qf[:, :1], qf[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+    val = np.where(good.reshape(-1)[:, None], val, np.nan).reshape(len(back), len(offsets), 3)
+    out = np.full((len(offsets), 3), np.nan)
+    some = good.any(0)
+    if some.any():
+        out[some] = np.nanmedian(val[:, some], axis=0)
+    return out
+
+
+def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image (H, W, 3) uint8 with the continued edges painted into ``hole``, painted (H, W)
+    bool): each pair of :func:`pair_line_ends` joined by a strip :data:`STRIP_PX` wide either
+    side of the edge, its colour at each offset from the edge the two ends' profiles blended
+    by distance; then each unpaired end that stops at the hole carried on, with its own profile,
+    up to the first joined edge it crosses in the hole (a grout line ends on the skirting
+    board; beyond that where it ends is unknown). Where strips overlap they are
+    averaged, each pixel leaning towards the edge it is nearest (:data:`STRIP_FALLOFF_PX`). ``lines`` (L, 4) segments outside the hole.
+    """
+    h, w = hole.shape
+    out = image.copy()
+    painted = np.zeros((h, w), bool)
+    points, outward, _, at_hole = _segment_ends(lines, hole)
+    pairs = pair_line_ends(lines, hole, image)
+    if not pairs:
+        return out, painted
+    img = image.astype(np.float32)
+    known = ~hole
+    acc = np.zeros((h, w, 3), np.float64)
+    wsum = np.zeros((h, w), np.float64)
+
+    def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None) -> None:
+        """Paint the hole pixels of the strip from end ``a`` (outward ``u_a``) to ``b`` - the
+        pair's other end (outward ``u_b``) or, with ``u_b`` None, where an unpaired edge stops
+        - with what each end shows across its edge at the pixel's offset, blended along."""
+        d = b - a
+        length = float(np.hypot(*d))
+        if length < 1.0:
+            return
+        d /= length
+        n = np.array([-d[1], d[0]])
+        lo = np.floor(np.minimum(a, b) - STRIP_PX - 1).astype(int)
+        hi = np.ceil(np.maximum(a, b) + STRIP_PX + 1).astype(int)
+        x0, y0 = max(0, lo[0]), max(0, lo[1])
+        x1, y1 = min(w, hi[0] + 1), min(h, hi[1] + 1)
+        if x1 <= x0 or y1 <= y0:
+            return
+        yy, xx = np.nonzero(hole[y0:y1, x0:x1])
+        if not len(yy):
+            return
+        p = np.c_[xx + x0, yy + y0].astype(np.float64)
+        along, off = (p - a) @ d, (p - a) @ n
+        keep = (along >= 0) & (along <= length) & (np.abs(off) <= STRIP_PX)
+        if not keep.any():
+            return
+        p, along, off = p[keep], along[keep], off[keep]
+        val = _read_across(img, known, a, u_a, (p - a) @ np.array([-u_a[1], u_a[0]]))
+        if u_b is not None:
+            val_b = _read_across(img, known, b, u_b, (p - b) @ np.array([-u_b[1], u_b[0]]))
+            s = (along / length)[:, None]
+            val = np.where(np.isnan(val), val_b, np.where(np.isnan(val_b), val, (1 - s) * val + s * val_b))
+        ok = ~np.isnan(val).any(1)
+        wgt = np.exp(-0.5 * (off[ok] / STRIP_FALLOFF_PX) ** 2)
+        py, px = p[ok, 1].astype(int), p[ok, 0].astype(int)
+        np.add.at(acc, (py, px), val[ok] * wgt[:, None])
+        np.add.at(wsum, (py, px), wgt)
+
+    joined = []
+    paired = set()
+    for i, j in pairs:
+        paint(points[i], outward[i], points[j], outward[j])
+        joined.append((points[i], points[j]))
+        paired.update((i, j))
+    # an edge that stops at the hole with no partner beyond it
+    seg_a = np.array([a for a, _ in joined])
+    seg_b = np.array([b for _, b in joined])
+    for e in range(len(points)):
+        if e in paired or not at_hole[e]:
+            continue
+        a, u = points[e], outward[e]
+        v = seg_b - seg_a
+        denom = u[0] * v[:, 1] - u[1] * v[:, 0]
+        with np.errstate(all="ignore"):
+            r = seg_a - a
+            t_e = (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]) / denom       # along the end's ray
+            s_j = (r[:, 0] * u[1] - r[:, 1] * u[0]) / denom             # along the joined edge
+        # a crossing, not a parallel edge (at least 20 degrees apart), ahead, within the joined strip
+        lengths = np.hypot(v[:, 0], v[:, 1])
+        crossing = (np.abs(denom) > np.sin(np.radians(20)) * lengths) & (t_e > 0) & (s_j >= 0) & (s_j <= 1)
+        # ... before the ray leaves the hole; it stops at the first of them (going on to the
+        # last carried a shelf that ends beside a body on across it, through the grout lines
+        # continued behind the body)
+        steps = np.arange(float(END_PX), float(h + w))
+        ray = np.rint(a[None] + steps[:, None] * u[None]).astype(int)
+        inside = (ray[:, 0] >= 0) & (ray[:, 0] < w) & (ray[:, 1] >= 0) & (ray[:, 1] < h)
+        in_hole = inside & hole[np.clip(ray[:, 1], 0, h - 1), np.clip(ray[:, 0], 0, w - 1)]
+        first_in = np.flatnonzero(in_hole)
+        if not len(first_in):
+            continue
+        leaves = np.flatnonzero(~in_hole[first_in[0]:])
+        t_exit = steps[first_in[0] + leaves[0]] if len(leaves) else steps[-1]
+        crossing &= t_e < t_exit
+        if not crossing.any():
+            continue
+        t_hit = float(t_e[crossing].min())
+        paint(a, u, a + t_hit * u, None)
+    done = wsum > 0
+    painted[done] = True
+    out[done] = np.clip(acc[done] / wsum[done, None] + 0.5, 0, 255).astype(np.uint8)
+    return out, painted
