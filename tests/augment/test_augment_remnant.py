@@ -1,0 +1,92 @@
+"""A moved limb leaves no remnant (issue #26): where it was, the sample shows the background.
+
+Rendered people on rooms whose people-free image is known; the error is measured over the
+pixels of the original person that the new pose leaves uncovered (the new person grown by
+2 px left out), as in ``benchmarks/augment_remnant.py``."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from vizcraft.augment.background import background_hole, continue_lines, fill_hole, pair_line_ends
+from vizcraft.augment.pose_database import PoseDatabase
+from vizcraft.augment.synthesis import AugmentSettings, choose_variation, prepare_person, synthesize
+from vizcraft.body.edit import Body
+from vizcraft.reshape.line_warp import detect_lines
+from vizcraft.synthetic.humans import make_synthetic_photo, random_adult_phenotypes, room_background
+
+
+def _grey(image):
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
+
+
+def _vacated(original_mask, new_mask):
+    old = cv2.dilate(original_mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return old & ~(cv2.dilate(new_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0)
+
+
+def test_a_moved_leg_leaves_the_true_background_behind():
+    """Benchmark person 4 (a plain wall with a door frame, skirting board and floor boards),
+    its first pose change (the left leg): every vacated pixel within 20 grey levels of the
+    true background; the plain Telea fill of the same hole leaves a smear well beyond that."""
+    w, h, k = 320, 400, 4
+    truth = room_background(w, h, seed=26 + k)
+    body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, k])))
+    photo = make_synthetic_photo(body, pose_variant=k % 4, width=w, height=h, seed=26 + k, background=truth)
+    db = PoseDatabase.builtin()
+    settings = AugmentSettings(shape_sigma=1.5, pose_radius_mm=90.0)
+    prep = prepare_person(photo.image, photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)], photo.mask, db, settings)
+    var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings, vary_shape=False)
+    assert var.moved_limbs, var.notes
+    sample = synthesize(prep, var)
+    region = _vacated(photo.mask, sample.mask)
+    assert region.sum() > 300                     # the leg really moved off its old place
+    err = np.abs(_grey(sample.image) - _grey(truth))[region]
+    assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
+    hole = background_hole(prep.mask, prep.fit.silhouette())
+    telea = replace(prep, background=fill_hole(photo.image, hole, "telea"))
+    old = np.abs(_grey(synthesize(telea, var).image) - _grey(truth))[region]
+    assert old.max() > 40.0 and (old > 20).mean() > 0.01
+    # with a shape change too: the same, and the background beyond the person's old and new
+    # places is the photo's own, pixel for pixel (the shape warp moves the person only)
+    var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings)
+    assert var.moved_limbs and np.linalg.norm(var.shape_offset) > 1.0
+    sample = synthesize(prep, var)
+    region = _vacated(photo.mask, sample.mask)
+    assert np.abs(_grey(sample.image) - _grey(truth))[region].max() <= 20.0
+    near = cv2.dilate((hole | sample.mask).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert np.array_equal(sample.image[~near], photo.image[~near])
+
+
+def test_grout_lines_are_carried_across_a_hole():
+    """A tiled wall with a leg-sized hole over it: the grout lines crossing the hole are
+    painted across (pairs of collinear pieces found on both sides): under 2.5 % of the hole
+    more than 20 grey levels off the truth (1.9 % when written: a grout line that runs inside
+    the hole along its length, found on one side only, is not carried), Telea three times
+    as many (7.6 %)."""
+    truth = room_background(320, 400, seed=3, tiles=True)
+    hole = np.zeros((400, 320), bool)
+    cv2.ellipse(hole.view(np.uint8), (150, 200), (12, 70), 8, 0, 360, 1, -1)
+    image = truth.copy()
+    image[hole] = (70, 60, 160)                                   # the "person"
+    exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    lines = detect_lines(image, exclude)
+    pairs = pair_line_ends(lines, hole, image)
+    assert len(pairs) >= 6                                       # both edges of >= 3 grout lines
+    _, painted = continue_lines(image, hole, lines)
+    assert painted.sum() > 0.2 * hole.sum()
+    err = np.abs(_grey(fill_hole(image, hole)) - _grey(truth))[hole]
+    err_telea = np.abs(_grey(fill_hole(image, hole, "telea")) - _grey(truth))[hole]
+    assert (err > 20).mean() <= 0.025, (err > 20).mean()
+    assert (err_telea > 20).mean() >= 3 * (err > 20).mean()
+
+
+def test_unknown_fill_is_refused():
+    with pytest.raises(ValueError, match="background fill"):
+        AugmentSettings(background_fill="smear")
+    with pytest.raises(ValueError, match="the hole is"):
+        fill_hole(np.zeros((10, 10, 3), np.uint8), np.zeros((5, 5), bool))
