@@ -70,17 +70,20 @@ def error_stats(errors: np.ndarray) -> dict:
             "mean": round(float(errors.mean()), 2), "share_over_20": round(float((errors > GREY_LIMIT).mean()), 4)}
 
 
-def _crop(region: np.ndarray, pad: int = 24) -> tuple[slice, slice]:
-    ys, xs = np.nonzero(region)
+def _crop(region: np.ndarray, weight: np.ndarray, size: int = 120) -> tuple[slice, slice]:
+    """A ``size`` square around where ``weight`` (H, W) is largest within ``region``."""
     h, w = region.shape
-    return (slice(max(0, ys.min() - pad), min(h, ys.max() + 1 + pad)),
-            slice(max(0, xs.min() - pad), min(w, xs.max() + 1 + pad)))
+    blurred = cv2.blur(np.where(region, weight + 1.0, 0.0), (size // 2, size // 2))
+    cy, cx = np.unravel_index(np.argmax(blurred), blurred.shape)
+    y0, x0 = int(np.clip(cy - size // 2, 0, max(0, h - size))), int(np.clip(cx - size // 2, 0, max(0, w - size)))
+    return slice(y0, min(h, y0 + size)), slice(x0, min(w, x0 + size))
 
 
 def run(people: int, samples: int, masks: str, width: int, height: int, seed: int) -> tuple[dict, list]:
     db = PoseDatabase.builtin()
     fills = ("telea", "lines")
     pooled = {(f, m): [] for f in fills for m in ("pose", "pose+shape")}
+    by_wall = {(f, wall): [] for f in fills for wall in ("plain", "tiled")}
     per_sample, tiles = [], []
     for k in tqdm(range(people), desc="people", file=sys.stderr):
         rng = np.random.default_rng([seed, k])
@@ -112,13 +115,14 @@ def run(people: int, samples: int, masks: str, width: int, height: int, seed: in
                     region = vacated_region(photo.mask, s.mask)
                     err = np.abs(grey(s.image) - grey(truth))[region]
                     pooled[(f, mode)].append(err)
+                    by_wall[(f, "tiled" if k % 2 else "plain")].append(err)
                     row[f] = error_stats(err)
                     out[f] = s
                 per_sample.append(row)
                 if mode == "pose" and region.sum() > 50:
-                    ys, xs = _crop(region)
                     e = np.abs(grey(out["lines"].image) - grey(truth))
                     e[~region] = 0
+                    ys, xs = _crop(region, np.abs(grey(out["telea"].image) - grey(truth)) + e)
                     err_img = np.repeat(np.clip(4 * e, 0, 255).astype(np.uint8)[..., None], 3, 2)
                     tiles.append((row["lines"].get("max", 0),
                                   [out["telea"].image[ys, xs], out["lines"].image[ys, xs], truth[ys, xs],
@@ -129,12 +133,15 @@ def run(people: int, samples: int, masks: str, width: int, height: int, seed: in
                   and r["lines"].get("pixels")]
         summary[f"lines {mode}"]["samples_within_20"] = f"{sum(m <= GREY_LIMIT for m in maxima)}/{len(maxima)}"
         summary[f"lines {mode}"]["median_sample_max"] = float(np.median(maxima)) if maxima else None
-    return {"summary": summary, "samples": per_sample}, tiles
+    walls = {f"{f} {wall} wall (both modes)": error_stats(np.concatenate(v) if v else np.zeros(0))
+             for (f, wall), v in by_wall.items()}
+    return {"summary": summary, "by_wall": walls, "samples": per_sample}, tiles
 
 
 def contact(tiles: list, path: str, rows: int = 6) -> None:
-    """One row per sample (its vacated region): old fill | new fill | truth | error x4, each
-    scaled to 160 px high; the samples of the largest and the smallest new-fill error."""
+    """One row per sample (where its vacated region differs most): old fill | new fill | truth
+    | the new fill's error x4, each scaled to 160 px high; the samples of the largest and of
+    the smallest new-fill error."""
     tiles = sorted(tiles, key=lambda t: -t[0])
     pick = tiles[: rows // 2] + tiles[-(rows - rows // 2):] if len(tiles) > rows else tiles
     out_rows = []
