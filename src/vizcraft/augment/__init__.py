@@ -8,6 +8,7 @@ masks and exact labels in the input's format.
 
 Modules: ``annotation_model`` (people, joints, layouts), ``coco`` and ``lsp`` (the formats),
 ``annotations`` (the format table), ``pose_database``, ``synthesis`` (one new sample),
+``background`` (the hole behind a person and its line-continuing fill),
 ``mesh2d`` (the body's image-space mesh), ``dataset`` (the whole job).
 """
 
