@@ -131,6 +131,7 @@ class PreparedPerson:
     mask_source: str = "given"
     pose_radius_m: float = 0.09
     notices: list[str] = field(default_factory=list)
+    fitted_silhouette: np.ndarray | None = None    # (H, W) bool the fitted body's silhouette
 
     @property
     def height_px(self) -> float:
@@ -366,7 +367,8 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     if mask.sum() < 64:
         raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
     cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    background = fill_hole(image, background_hole(mask, fit.silhouette()), s.background_fill)
+    silhouette = fit.silhouette()
+    background = fill_hole(image, background_hole(mask, silhouette), s.background_fill)
     mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
     overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
     free, reasons = [], {}
@@ -389,7 +391,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         for d in limb_distances.values():
             d[unlike] = np.inf
     return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
-                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices)
+                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices, silhouette)
 
 
 def _limb_distances(fit: BodyFit, database, limbs) -> dict[str, np.ndarray]:
@@ -516,7 +518,14 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
     if not variation.moved_limbs and not reshaped and background is None:
         return Sample(image.copy(), mask.copy(), variation)
     bg = prep.background if background is None else background
-    layer, alpha = image, carried_alpha(prep.mask, prep.cover)
+    if variation.moved_limbs or background is not None or prep.fitted_silhouette is None:
+        alpha = carried_alpha(prep.mask, prep.cover)
+    else:
+        # nothing leaves its place and the scene stays: the layer is everything the hole was
+        # cut for, the mask and the fitted body (a fingertip the mask misses stays in view)
+        region = prep.mask | prep.fitted_silhouette
+        alpha = carried_alpha(region, cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    layer = image
     if variation.moved_limbs:
         posed = _pose(fit.coefficients, variation.rotvecs, fit)
         mesh = prep.mesh
