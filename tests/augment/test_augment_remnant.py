@@ -60,6 +60,11 @@ def test_a_moved_leg_leaves_the_true_background_behind():
     assert np.abs(_grey(sample.image) - _grey(truth))[region].max() <= 20.0
     near = cv2.dilate((hole | sample.mask).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     assert np.array_equal(sample.image[~near], photo.image[~near])
+    # a background plate the user gives: where the person was and all around shows the plate
+    plate = room_background(w, h, seed=99, tiles=True)
+    onto = synthesize(prep, var, plate)
+    away = ~(cv2.dilate(onto.mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)      # the carried rim
+    assert np.abs(_grey(onto.image) - _grey(plate))[away].max() <= 1.0
 
 
 def test_grout_lines_are_carried_across_a_hole():
