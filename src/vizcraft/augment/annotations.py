@@ -23,16 +23,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from .annotation_io import ImageFinder, read_json
-from .annotation_model import (
-    COCO_JOINTS,
-    LSP_JOINTS,
-    MIN_LABELLED_JOINTS,
-    AnnotationError,
-    ImageAnnotations,
-    PersonAnnotation,
-    convert,
-    skip_reason,
-)
+from .annotation_model import (COCO_JOINTS, LSP_JOINTS, MIN_LABELLED_JOINTS, AnnotationError,
+                               ImageAnnotations, PersonAnnotation, convert, skip_reason)
 from .coco import COCO_SKELETON, is_coco, read_coco, write_coco
 from .lsp import LSP_SKELETON, is_lsp_dict, is_lsp_list, read_lsp_dict, read_lsp_list, read_lsp_mat, write_lsp
 

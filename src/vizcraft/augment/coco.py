@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .annotation_io import ImageFinder, bbox_of, dump, entry_errors, entry_size, fmt, int_or_none, next_ids, triplets
-from .annotation_model import COCO_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation, convert, layout_of
+from .annotation_io import (ImageFinder, bbox_of, dump, entry_errors, entry_size, fmt, int_or_none,
+                            next_ids, triplets)
+from .annotation_model import (COCO_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation,
+                               convert, layout_of)
 
 __all__ = ["COCO_SKELETON", "is_coco", "read_coco", "write_coco"]
 

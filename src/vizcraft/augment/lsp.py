@@ -9,8 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from .annotation_io import ImageFinder, bbox_of, dump, entry_errors, entry_size, fmt, image_size, int_or_none, triplets
-from .annotation_model import LSP_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation, convert, norm_name
+from .annotation_io import (ImageFinder, bbox_of, dump, entry_errors, entry_size, fmt, image_size,
+                            int_or_none, triplets)
+from .annotation_model import (LSP_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation,
+                               convert, norm_name)
 
 __all__ = ["LSP_SKELETON", "is_lsp_dict", "is_lsp_list", "read_lsp_dict", "read_lsp_list",
            "read_lsp_mat", "write_lsp"]
