@@ -5,16 +5,19 @@ For each annotated person (:func:`prepare_person`, once):
 1. fit the body model to the annotated joints (and the person mask, given or cut out by
    GrabCut around the projected fitted model);
 2. build the person's 2D mesh with bounded biharmonic weights over the projected skeleton,
-   inpaint the background behind them, find which limbs hang free in the image (neither
+   fill the background behind them (the background's straight lines continued across the
+   hole, :func:`fill_hole`), find which limbs hang free in the image (neither
    occluded nor occluding) and which motion-capture poses lie within the pose radius.
 
 For each sample (:func:`synthesize`):
 
 3. pose: the free limbs take a database pose's joint rotations; the mesh is skinned to the
-   new projected bones and rendered with the person's own pixels over the inpainted (or a
-   new) background;
-4. shape: a body drawn from the shape distribution around the fitted one, applied with the
-   reshape tool's model-driven MLS warp (the fitted body in the new pose -> the new body);
+   new projected bones and rendered with the person's own pixels as a layer (colour and
+   opacity);
+4. shape: a body drawn from the shape distribution around the fitted one, applied to the
+   layer with the reshape tool's model-driven MLS warp (the fitted body in the new pose ->
+   the new body); the layer is then laid over the filled (or a new) background, which never
+   moves, so a moved limb leaves no remnant and the background's lines stay straight;
 5. labels: every annotated point is carried through both deformations exactly - the pose
    step by its barycentric place in the mesh, the warp by inverting its backward map - so
    the labels are the images of the original labels, not re-predicted joints.
@@ -37,11 +40,12 @@ from ..body.shape_space import shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
 from ..reshape.masks import grabcut_refine
 from ..reshape.photo import warp_person
+from .background import BACKGROUND_FILLS, background_hole, fill_hole
 from .mesh2d import PersonMesh, bone_transform, map_points, person_mesh, render_mesh
 
 __all__ = ["AugmentSettings", "PreparedPerson", "Variation", "Sample", "SkipPerson",
            "prepare_person", "choose_variation", "synthesize", "invert_backward_map",
-           "LIMBS", "skeleton_bones", "limb_overlaps"]
+           "LIMBS", "skeleton_bones", "limb_overlaps", "carried_alpha"]
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +94,10 @@ class AugmentSettings:
         change); the database pose as a whole must lie within ``whole_pose_factor`` times
         that radius of the fitted pose; min_pose_move : a pose variant must
         move its limbs' joints by at least this share of the body height on average;
-    n_mesh_vertices : size of the person's 2D mesh.
+    n_mesh_vertices : size of the person's 2D mesh;
+    background_fill : how the background behind the person is filled (:func:`fill_hole`:
+        ``"lines"`` continues the background's straight lines across, ``"telea"`` is plain
+        Telea inpainting, for comparison).
     """
     shape_sigma: float = 1.5
     pose_radius_mm: float = 90.0
@@ -100,7 +107,12 @@ class AugmentSettings:
     n_mesh_vertices: int = 1500
     pose_tries: int = 12
     whole_pose_factor: float = 2.0
+    background_fill: str = "lines"
     fit: FitSettings = field(default_factory=FitSettings)
+
+    def __post_init__(self):
+        if self.background_fill not in BACKGROUND_FILLS:
+            raise ValueError(f"unknown background fill {self.background_fill!r}; choose from {BACKGROUND_FILLS}")
 
 
 @dataclass
@@ -119,6 +131,7 @@ class PreparedPerson:
     mask_source: str = "given"
     pose_radius_m: float = 0.09
     notices: list[str] = field(default_factory=list)
+    fitted_silhouette: np.ndarray | None = None    # (H, W) bool the fitted body's silhouette
 
     @property
     def height_px(self) -> float:
@@ -174,9 +187,12 @@ class Sample:
 
     def map_points(self, points: np.ndarray, on_person: bool = True) -> np.ndarray:
         """Where points (N, 2) of the source image are in this sample: points on the varied
-        person go through the pose step and the warp, others through the warp only."""
+        person go through the pose step and the warp; others stay where they are (only the
+        person's layer moves, the background under it does not)."""
         p = np.asarray(points, float).reshape(-1, 2)
-        if on_person and self.pose_map is not None:
+        if not on_person:
+            return p.copy()
+        if self.pose_map is not None:
             p = self.pose_map(p)
         if self.warp_maps is not None:
             p = invert_backward_map(p, *self.warp_maps)
@@ -285,20 +301,19 @@ def invert_backward_map(points: np.ndarray, map_x: np.ndarray, map_y: np.ndarray
     return x
 
 
-def _inpaint(image: np.ndarray, hole: np.ndarray, max_side: int = 480) -> np.ndarray:
-    """The image with ``hole`` filled by Telea inpainting (at reduced size for big images)."""
-    h, w = hole.shape
-    scale = min(1.0, max_side / max(h, w))
-    if scale < 1.0:
-        small = cv2.resize(image, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_AREA)
-        small_hole = cv2.resize(hole.astype(np.uint8), small.shape[1::-1], interpolation=cv2.INTER_NEAREST)
-        small_hole = cv2.dilate(small_hole, np.ones((3, 3), np.uint8))
-        filled = cv2.inpaint(small, small_hole * 255, 5, cv2.INPAINT_TELEA)
-        big = cv2.resize(filled, (w, h), interpolation=cv2.INTER_LINEAR)
-        out = image.copy()
-        out[hole] = big[hole]
-        return out
-    return cv2.inpaint(image, hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+# The pixels just outside the person mask that move with a limb carry this share of their
+# own colour over the new background (the rest fades in from it): they are mostly the old
+# background, with a little of the anti-aliased outline.
+CARRIED_RIM_ALPHA = 0.4
+
+
+def carried_alpha(mask: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: how much of each source pixel a moved limb carries - 1 on the
+    person ``mask``, :data:`CARRIED_RIM_ALPHA` on the ring of ``cover`` (H, W) bool just
+    outside it, 0 beyond (the rest of ``cover`` only keeps the mesh's outline smooth)."""
+    m8 = np.asarray(mask, bool).astype(np.uint8)
+    ring = (cv2.dilate(m8, np.ones((3, 3), np.uint8)) > 0) & np.asarray(cover, bool) & ~np.asarray(mask, bool)
+    return np.where(m8 > 0, 1.0, np.where(ring, CARRIED_RIM_ALPHA, 0.0)).astype(np.float32)
 
 
 # -- per person ------------------------------------------------------------------------
@@ -352,8 +367,8 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     if mask.sum() < 64:
         raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
     cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    hole = cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
-    background = _inpaint(image, hole)
+    silhouette = fit.silhouette()
+    background = fill_hole(image, background_hole(mask, silhouette), s.background_fill)
     mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
     overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
     free, reasons = [], {}
@@ -376,7 +391,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         for d in limb_distances.values():
             d[unlike] = np.inf
     return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
-                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices)
+                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices, silhouette)
 
 
 def _limb_distances(fit: BodyFit, database, limbs) -> dict[str, np.ndarray]:
@@ -484,15 +499,33 @@ def _moved_joints(limbs) -> list[int]:
 
 def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarray | None = None) -> Sample:
     """Render one variation of the prepared person. ``background`` (H, W, 3) uint8: a
-    people-free image to paste the person onto (default: the inpainted source)."""
+    people-free image to put the person onto (default: the source with the person filled in).
+
+    The person is a layer - colour and opacity - over a background that never moves: the
+    pose step skins the person's mesh, the shape step moves the layer by the reshape tool's
+    model-driven MLS warp, and the layer is laid over the background once at the end. So
+    where a limb was, and what a slimmer body uncovers, shows the background, and the
+    background's lines stay where they are."""
     fit = prep.fit
     sp = shape_space()
-    w, h = fit.image_size
     image, mask = prep.image, prep.mask
     pose_map = None
     motion = 0.0
     posed_fit = fit
-    bg = prep.background
+    if background is not None and background.shape != prep.image.shape:
+        raise ValueError(f"background is {background.shape}, the image {prep.image.shape}")
+    reshaped = bool(np.any(variation.shape_offset != 0))
+    if not variation.moved_limbs and not reshaped and background is None:
+        return Sample(image.copy(), mask.copy(), variation)
+    bg = prep.background if background is None else background
+    if variation.moved_limbs or background is not None or prep.fitted_silhouette is None:
+        alpha = carried_alpha(prep.mask, prep.cover)
+    else:
+        # nothing leaves its place and the scene stays: the layer is everything the hole was
+        # cut for, the mask and the fitted body (a fingertip the mask misses stays in view)
+        region = prep.mask | prep.fitted_silhouette
+        alpha = carried_alpha(region, cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    layer = image
     if variation.moved_limbs:
         posed = _pose(fit.coefficients, variation.rotvecs, fit)
         mesh = prep.mesh
@@ -508,10 +541,7 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         z_torso = float(posed.keypoints[[_K["left_hip"], _K["right_hip"]], 2].mean())
         bone_depth = np.array([depth_of.get(b, z_torso) for b in mesh.bones])
         depth = -np.clip((mesh.weights @ bone_depth - z_torso) / 2.0, -0.9, 0.9)
-        rgb, coverage, mask = render_mesh(image, prep.cover, prep.mask, mesh.vertices, mesh.faces,
-                                          moved_v, depth)
-        a = coverage[..., None]
-        image = np.clip(rgb * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
+        layer, alpha, mask = render_mesh(image, alpha, prep.mask, mesh.vertices, mesh.faces, moved_v, depth)
         src_v, faces = mesh.vertices, mesh.faces
         pose_map = lambda p: map_points(p, src_v, faces, moved_v)  # noqa: E731
         posed_fit = replace(fit, rotvecs=variation.rotvecs, vertices=posed.vertices,
@@ -519,15 +549,14 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         moved = _moved_joints(variation.moved_limbs)
         motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
     warp_maps = None
-    if np.any(variation.shape_offset != 0):
+    if reshaped:
         lam = fit.lam + variation.shape_offset * sp.stdev
         coeffs = sp.coefficients(lam)[0].numpy()
-        warped = warp_person(image, posed_fit, coeffs, mask)
-        image = warped.image
-        warp_maps = warped.maps
-        mask = cv2.remap(mask.astype(np.uint8) * 255, *warped.maps, cv2.INTER_LINEAR) > 127
-    if background is not None:
-        # pasted last, so the shape warp never bends the new background
-        soft = cv2.GaussianBlur(mask.astype(np.float32), (3, 3), 0)[..., None]
-        image = np.clip(image * soft + background * (1 - soft) + 0.5, 0, 255).astype(np.uint8)
+        # only the layer's motion is used: the background it would bend is not drawn
+        warped = warp_person(layer, posed_fit, coeffs, mask)
+        layer, warp_maps = warped.image, warped.maps
+        alpha = cv2.remap(alpha, *warp_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        mask = cv2.remap(mask.astype(np.uint8) * 255, *warp_maps, cv2.INTER_LINEAR) > 127
+    a = alpha[..., None]
+    image = np.clip(layer * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
     return Sample(image, mask, variation, pose_map, warp_maps, motion)
