@@ -70,9 +70,8 @@ def test_a_moved_leg_leaves_the_true_background_behind():
 def test_grout_lines_are_carried_across_a_hole():
     """A tiled wall with a leg-sized hole over it: the grout lines crossing the hole are
     painted across (pairs of collinear pieces found on both sides): under 2.5 % of the hole
-    more than 20 grey levels off the truth (1.9 % when written: a grout line that runs inside
-    the hole along its length, found on one side only, is not carried), Telea three times
-    as many (7.6 %)."""
+    more than 20 grey levels off the truth (what is left: a grout line that runs inside the
+    hole along its length, found on one side only), Telea at least three times as many."""
     truth = room_background(320, 400, seed=3, tiles=True)
     hole = np.zeros((400, 320), bool)
     cv2.ellipse(hole.view(np.uint8), (150, 200), (12, 70), 8, 0, 360, 1, -1)

@@ -171,6 +171,11 @@ def test_blend_and_crowd_with_one_shape_take_a_library_partner(no_shared, dining
     assert r.exit_code == 0 and _json(r)["targets"] == ["library:stool_00"], r.output
     r = CliRunner().invoke(app, ["blend", str(chair_file), "library:nothing_07", "-o", str(no_shared / "b3.glb")])
     assert r.exit_code == 1 and "library:nothing_07" in r.output and "library:chair_00" in r.output
+    # `corpus list` with no corpus lists the library (what the Blender add-on's panel offers)
+    r = CliRunner().invoke(app, ["corpus", "list", "--json"])
+    assert r.exit_code == 0, r.output
+    assert [row["name"] for row in _json(r)["shapes"]] == names and _json(r)["corpus"] is None
+    assert len([ln for ln in r.stderr.splitlines() if "built-in blend library" in ln]) == 1
     crowd = no_shared / "crowd"
     r = CliRunner().invoke(app, ["crowd", str(dining_chair), "-n", "3", "-o", str(crowd), "--json"])
     assert r.exit_code == 0, r.output

@@ -93,7 +93,9 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
         return _inpaint_telea(image, hole)
     rows, cols = np.flatnonzero(hole.any(1)), np.flatnonzero(hole.any(0))
     # lines far from the hole never reach it: detect them in the hole's box and a margin
-    pad = max(16, int(0.1 * max(rows[-1] - rows[0], cols[-1] - cols[0])))
+    # (the reshape fill judges whether a line goes on by where it shows again beyond the hole:
+    # it needs the lines' pieces a few tiles out - tests/augment's tiled wall)
+    pad = max(48, int(0.1 * max(rows[-1] - rows[0], cols[-1] - cols[0])))
     box = (int(cols[0]) - pad, int(rows[0]) - pad, int(cols[-1]) + 1 + pad, int(rows[-1]) + 1 + pad)
     # the hole's own outline is no background line
     exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0

@@ -266,7 +266,7 @@ class VIZCRAFT_OT_refresh_library(bpy.types.Operator):
         names = [item.name for item in settings.library]
         if names and settings.other not in names:
             settings.other = names[0]
-        self.report({"INFO"}, f"library {listing.get('corpus', '(default)')}: {len(names)} models")
+        self.report({"INFO"}, f"library {listing.get('corpus') or '(built-in)'}: {len(names)} models")
         return {"FINISHED"}
 
 

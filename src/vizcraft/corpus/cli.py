@@ -114,26 +114,45 @@ def shape_argument(shape: str, corpus: Optional[Path], need_analysis: bool):
 # --------------------------------------------------------------------------- corpus
 @corpus_app.command("list")
 def corpus_list(
-    corpus: Path = typer.Option(..., "--corpus", help="Corpus directory."),
+    corpus: Optional[Path] = typer.Option(None, "--corpus", help="Corpus directory (default: the built-in blend "
+                                                                  "library, whose models are named library:NAME)."),
     errors: bool = typer.Option(False, help="Also list shapes that failed analysis."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """List the shapes of a corpus with part, contact and symmetry counts."""
-    c = open_corpus(corpus)
-    entries = c.entries(status=None if errors else "ok")
-    rows = [{"name": e.name, "category": e.category, "status": e.status, "parts": e.n_parts,
-             "contacts": e.n_contacts, "symmetry": e.symmetry, "levels": e.levels, "error": e.error,
-             "source": e.source} for e in entries]
+    if corpus is None:
+        rows = _library_rows()
+        notice("note", f"the built-in blend library ({len(rows)} CC0 models); pass --corpus to list your own")
+    else:
+        c = open_corpus(corpus)
+        entries = c.entries(status=None if errors else "ok")
+        rows = [{"name": e.name, "category": e.category, "status": e.status, "parts": e.n_parts,
+                 "contacts": e.n_contacts, "symmetry": e.symmetry, "levels": e.levels, "error": e.error,
+                 "source": e.source} for e in entries]
+    where = "built-in library" if corpus is None else str(corpus)
     if as_json:
-        emit_json({"command": "corpus list", "corpus": str(corpus), "shapes": rows})
+        emit_json({"command": "corpus list", "corpus": None if corpus is None else str(corpus), "shapes": rows})
         return
-    table = Table("name", "category", "parts", "contacts", "symmetry", "levels", title=f"{corpus} ({len(rows)} shapes)")
+    table = Table("name", "category", "parts", "contacts", "symmetry", "levels", title=f"{where} ({len(rows)} shapes)")
     for r in rows:
         if r["status"] == "ok":
             table.add_row(r["name"], r["category"] or "", str(r["parts"]), str(r["contacts"]), r["symmetry"], str(r["levels"]))
         else:
             table.add_row(r["name"], r["category"] or "", "-", "-", "[red]error[/]", r["error"] or "")
     out.print(table)
+
+
+def _library_rows() -> list[dict]:
+    """``corpus list``'s rows of the built-in blend library (what its index records)."""
+    from .library import LIBRARY_PREFIX, LibraryError, library_index
+
+    try:
+        index = library_index()
+    except LibraryError as e:
+        fail(str(e))
+    return [{"name": LIBRARY_PREFIX + name, "category": entry.get("category"), "status": "ok",
+             "parts": entry.get("parts"), "contacts": None, "symmetry": None, "levels": None, "error": None,
+             "source": entry.get("source")} for name, entry in sorted(index.items())]
 
 
 @corpus_app.command("show")
