@@ -63,6 +63,9 @@ def main(config_path: str, out_path: str) -> None:
     out["model"] = sorted(o.name for o in model)
 
     settings = bpy.context.scene.vizcraft
+    settings.corpus = ""                      # no library folder: the built-in blend library
+    out["refresh_builtin"] = call(bpy.ops.vizcraft.refresh_library)
+    out["library_builtin"] = [item.name for item in settings.library]
     settings.corpus = config["corpus"]
     out["refresh"] = call(bpy.ops.vizcraft.refresh_library)
     out["library"] = [item.name for item in settings.library]

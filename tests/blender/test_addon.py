@@ -108,6 +108,7 @@ def test_the_addon_blends_assigns_materials_and_imports_a_body_in_blender(tmp_pa
     assert seen["prefs"]["python"] == str(Path(sys.executable).absolute())
     assert (tmp_path / "blender" / "scripts" / "addons" / ADDON_MODULE / "__init__.py").is_file()
     assert seen["refresh"] == {"result": ["FINISHED"]} and sorted(seen["library"]) == ["chair0", "table0"]
+    assert seen["refresh_builtin"] == {"result": ["FINISHED"]} and "library:chair_00" in seen["library_builtin"]
 
     # blend: a new model beside the selection, under one empty, with parts of both models
     assert seen["blend"] == {"result": ["FINISHED"]}, seen["blend"]
