@@ -26,7 +26,10 @@ the whole input and of the person's box (``docs/images/reshape_lines_real.png`` 
 ``coco/000000000785.jpg``'s person, quantized by ``scripts/docs_images.py``'s ``encode``).
 The clip ``mmhuman3d_single_person_demo.mp4`` is held out: nothing was tuned on it.
 
-    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR]
+With ``--video``: the clip's warp with its background plate, against frame-by-frame
+inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 720p speed).
+
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--video]
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from warp_lines_video import video_figures     # the sibling script: benchmarks/ is on sys.path
 
 EDITS = {"demo": {"weight": 10.0, "height": 5.0, "waist": -4.0}, "slim": {"weight": -10.0, "waist": -6.0}}
 KINDS = ("lines", "affine")
@@ -228,7 +232,11 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true", help="only the 1080p timings")
     ap.add_argument("--real", type=Path, metavar="DIR",
                     help="only the shared real photos and clips; contact images into DIR")
+    ap.add_argument("--video", action="store_true", help="only the clips: warp_lines_video.py's figures (24 frames)")
     args = ap.parse_args()
+    if args.video:
+        print(json.dumps({"benchmark": "warp_lines --video", "video": video_figures(24, 3)}, indent=1))
+        return
     if args.real:
         args.real.mkdir(parents=True, exist_ok=True)
         print(json.dumps({"benchmark": "warp_lines --real", "load_average_1min": round(os.getloadavg()[0], 2),

@@ -11,6 +11,9 @@ the background instead:
 - flicker: between consecutive frames, where both show uncovered background, the mean grey
   change of the output beyond the true background's own change (a static background should
   stay static; under a pan, move as the scene does);
+- lines (still camera): per frame the worst background segment's deviation from its straight
+  line (px) up to 2 px from the edited person; the worst frame, the median frame, and the
+  frames within the goal's 0.5 px;
 - still: a still camera (the person walking in front of the room) and ``pan``: the camera
   panning 4 px a frame (the plate's measured shift against the true one);
 - speed: per 1280x720 frame, the plate's pass over the clip (per frame) and the warp of one
@@ -77,8 +80,8 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
             errors.append(fill_error(w.image, backgrounds[k], region))
             shown[int(k)] = (w.image, region)
             if segments is not None:
-                bends += [r for r in segment_straightness(w.image, backgrounds[k], segments, person)
-                          if r["deviation"] is not None]
+                bends.append([r for r in segment_straightness(w.image, backgrounds[k], segments, person)
+                              if r["deviation"] is not None])
         steps = []
         for k in shown:
             if k + 1 in shown:
@@ -90,8 +93,11 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
                      "fill_mae_grey_max": round(float(np.max(errors)), 2),
                      "flicker_grey": round(float(np.mean(steps)), 2)}
         if bends:
-            out[kind] |= {"line_deviation_max_px": round(max(r["deviation"] for r in bends), 3),
-                          "slope_change_max_deg": round(max(abs(r["slope_deg"]) for r in bends), 3)}
+            worst = [max(r["deviation"] for r in frame) for frame in bends if frame]
+            out[kind] |= {"line_deviation_max_px": round(max(worst), 3),
+                          "line_deviation_median_frame_px": round(float(np.median(worst)), 3),
+                          "frames_lines_within_0.5px": f"{sum(d <= 0.5 for d in worst)}/{len(worst)}",
+                          "slope_change_max_deg": round(max(abs(r["slope_deg"]) for f in bends for r in f), 3)}
     return out
 
 
@@ -138,27 +144,34 @@ def speed_720p(n_frames: int, repeats: int, directory: Path) -> dict:
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 
-def main() -> None:
+def video_figures(frames: int = 12, repeats: int = 3, speed_only: bool = False) -> dict:
+    """The whole benchmark as one dict (what ``main`` prints; ``warp_lines.py --video`` too)."""
     from vizcraft.synthetic.humans import make_panning_clip, make_synthetic_clip, room_background, room_lines
 
+    result = {"edit": SLIM, "load_average_before": [round(x, 2) for x in os.getloadavg()],
+              "goals": {"fill_mae_grey_still": 3, "fill_mae_grey": 6, "line_deviation_max_px": 0.5,
+                        "ms_720p_on_top_of_tracking": 100}}
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = Path(tmp)
+        if not speed_only:
+            still = make_synthetic_clip(frames, 480, 600)
+            result["still"] = fill_figures(still.frames, still.masks, [room_background(480, 600, 0)] * frames,
+                                           directory, "still.mp4", room_lines(480, 600))
+            # the person steps 0.6 m over the clip whatever its length: they stay in the frame
+            pan = make_panning_clip(frames, 480, 600, pan_px=4, step_m=0.6 / frames)
+            result["pan"] = fill_figures(pan.frames, pan.masks, pan.backgrounds, directory, "pan.mp4")
+            result["pan"]["true_shift_px"] = [4.0 * k for k in range(frames)]
+        result["speed"] = speed_720p(frames, repeats, directory)
+    return result
+
+
+def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=12, help="frames per clip")
     p.add_argument("--repeats", type=int, default=3, help="timing repeats (median)")
     p.add_argument("--speed-only", action="store_true")
     args = p.parse_args()
-    result = {"edit": SLIM, "load_average_before": [round(x, 2) for x in os.getloadavg()]}
-    with tempfile.TemporaryDirectory() as tmp:
-        directory = Path(tmp)
-        if not args.speed_only:
-            still = make_synthetic_clip(args.frames, 480, 600)
-            result["still"] = fill_figures(still.frames, still.masks, [room_background(480, 600, 0)] * args.frames,
-                                           directory, "still.mp4", room_lines(480, 600))
-            # the person steps 0.6 m over the clip whatever its length: they stay in the frame
-            pan = make_panning_clip(args.frames, 480, 600, pan_px=4, step_m=0.6 / args.frames)
-            result["pan"] = fill_figures(pan.frames, pan.masks, pan.backgrounds, directory, "pan.mp4")
-            result["pan"]["true_shift_px"] = [4.0 * k for k in range(args.frames)]
-        result["speed"] = speed_720p(args.frames, args.repeats, directory)
-    print(json.dumps(result, indent=1))
+    print(json.dumps(video_figures(args.frames, args.repeats, args.speed_only), indent=1))
 
 
 if __name__ == "__main__":
