@@ -5,6 +5,7 @@ no shared data at all."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -53,6 +54,9 @@ def dining_chair(tmp_path_factory):
     path = tmp_path_factory.mktemp("dining") / "dining_chair.glb"
     make_chair(0)[0].export(path)
     return path
+
+
+LIBRARY_SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "build_libraries.py"
 
 
 def _json(result) -> dict:
@@ -191,3 +195,19 @@ def test_an_unknown_library_name_is_named_with_the_known_ones(tmp_path):
     message = " ".join(res.output.split())
     assert "library:nosuch: no such built-in library model (known: library:" in message
     assert "'library:nosuch" not in message          # the message, not a KeyError's repr
+
+
+@requires_shared_data
+@pytest.mark.shared
+def test_the_pose_library_rebuilds_to_the_shipped_digest(tmp_path):
+    """scripts/build_libraries.py's pose step run afresh on the shared motion capture gives the
+    shipped file, byte for byte (so a change to retargeting or deduplication is caught)."""
+    import importlib.util
+
+    from vizcraft.library import POSES_FILE
+
+    spec = importlib.util.spec_from_file_location("build_libraries", LIBRARY_SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    digest, counts = script.build_poses(SHARED_DATA, tmp_path)
+    assert counts["poses"] > 0 and digest == read_manifest()["outputs"][POSES_FILE]
