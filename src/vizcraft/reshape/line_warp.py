@@ -41,7 +41,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "mesh_warp", "mesh_grid_step", "invert_forward", "composite_layers",
+__all__ = ["detect_lines", "mask_box", "mesh_warp", "mesh_grid_step", "invert_forward", "composite_layers",
            "fill_background", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
@@ -317,7 +317,7 @@ def invert_forward(disp: np.ndarray, sx: float, sy: float, width: int, height: i
     return map_x, map_y
 
 
-def _box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
+def mask_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
     """The bounding box of ``mask`` grown by ``pad``, as slices, or None when it is empty."""
     rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
     if not len(rows):
@@ -346,7 +346,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     """
     out = image.copy()
     want = hole if needed is None else (hole & needed)
-    box = _box(want, pad=int(3 * radius + line_reach + 8))
+    box = mask_box(want, pad=int(3 * radius + line_reach + 8))
     if box is None:
         return out
     ys, xs = box
@@ -666,7 +666,7 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     if box is None:
         hole = cv2.dilate(m8, disk) > 0
         moved = (np.abs(map_x - np.arange(w, dtype=np.float32)) > 1e-3) | (np.abs(map_y - np.arange(h, dtype=np.float32)[:, None]) > 1e-3)
-        box = _box(moved | hole, pad=int(margin_px + feather_px + 2))
+        box = mask_box(moved | hole, pad=int(margin_px + feather_px + 2))
         if box is None:
             return image.copy(), person_mask.copy()
     ys, xs = box
@@ -741,7 +741,7 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     reach = band * height_px + float(np.abs(dst - src).max())
     m8 = person_mask.astype(np.uint8)
     # the band and everything the maps may move (the band's grid cells) lie in this box
-    band_box = _box(person_mask, pad=int(reach) + 2 * (grid or mesh_grid_step(w, h)) + 2)
+    band_box = mask_box(person_mask, pad=int(reach) + 2 * (grid or mesh_grid_step(w, h)) + 2)
     ys, xs = band_box
     near = np.zeros((h, w), bool)
     near[ys, xs] = cv2.distanceTransform(1 - m8[ys, xs], cv2.DIST_L2, 5) <= reach

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .line_warp import _box
+from .line_warp import mask_box
 
 __all__ = ["BackgroundPlate", "build_plate", "agreeing", "background_homography", "STILL_PX"]
 
@@ -105,7 +105,7 @@ def agreeing(frame: np.ndarray, background: np.ndarray, known: np.ndarray, perso
     person's region by a Gaussian of ``sigma_px`` (the ring's local mean), and the plate is
     trusted only where it stays within ``tolerance`` grey levels; the rest is inpainted.
     """
-    box = _box(person, ring_px[1] + int(3 * sigma_px))
+    box = mask_box(person, ring_px[1] + int(3 * sigma_px))
     if box is None:
         return known
     ys, xs = box
