@@ -1,5 +1,5 @@
 """Every GLB the project writes passes the Khronos glTF validator with no error: bodies from
-`vizcraft body export` (rest, posed, animated, all influences) and `vizcraft body edit`,
+`vizcraft body export` (rest, posed, animated; every influence and four) and `vizcraft body edit`,
 blends from `vizcraft blend`, material assignments from `vizcraft materials assign`, and
 the procedural fixtures of `vizcraft fixtures`. Skips, saying why, without node or the
 validator (``tests.helpers.gltf_validator``)."""
@@ -54,13 +54,13 @@ def test_the_validator_sees_an_error():
 def test_every_glb_writer_passes_the_validator(tmp_path):
     validator_or_skip()
     written = []
-    # bodies: the default at rest (4 influences), posed from a body file, animated from a track
+    # bodies: the default at rest (every influence), posed from a body file with four, animated from a track
     _run("body", "export", "-o", tmp_path / "rest.glb")
     sp = shape_space()
     rng = np.random.default_rng(1)
     body = Body.from_pca(rng.normal(0, 1, sp.n_components) * sp.stdev)
     body.save(tmp_path / "body.json", rng.normal(0, 0.3, (len(POSE_JOINTS), 3)), [0.1, 0.0, 0.2])
-    _run("body", "export", "--from", tmp_path / "body.json", "--all-influences", "-o", tmp_path / "posed.glb")
+    _run("body", "export", "--from", tmp_path / "body.json", "--four-influences", "-o", tmp_path / "posed.glb")
     n = 5
     Track("clip.mp4", {"width": 320, "height": 240, "fps": 25.0}, np.arange(n), np.ones(n, bool), body.pca(),
           rng.normal(0, 0.3, (n, len(POSE_JOINTS), 3)), np.linspace(150, 170, n), rng.normal(160, 10, (n, 2)),

@@ -192,7 +192,7 @@ def body_export(
     attrs: Optional[dict] = None, lock: List[str] = _LOCK,
     suggested_locks: bool = typer.Option(True, "--suggested-locks/--no-suggested-locks", help="Also lock what the editor suggests for the edited attributes (as `body edit`)."),
     rest_pose: bool = typer.Option(False, "--rest-pose", help="Write the body in its rest pose, not the photo's pose (a --from file that holds one)."),
-    all_influences: bool = typer.Option(False, "--all-influences", help="Keep every bone influence of Anny's skinning (up to 9 a vertex, in several JOINTS_n/WEIGHTS_n sets) instead of the 4 largest that most engines read."),
+    all_influences: bool = typer.Option(True, "--all-influences/--four-influences", help="Keep every bone influence of Anny's skinning (the default: up to 9 a vertex, in several JOINTS_n/WEIGHTS_n sets; Blender reads them all and the body is the project's to well under a millimetre), or only the 4 largest, renormalised, for engines that read one JOINTS_0 set."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Export a body (a photo's fit, a clip's tracked body, edited or not) as a rigged glTF (.glb)."""
