@@ -22,19 +22,20 @@ of each clip of ``../shared/data/video``, reshaped as a photo is (``detect_perso
 ``warp_quality.line_change`` (LSD segments of the input outside the person before and after,
 within 10 % of their height of them: per segment the largest offset of the output's edge from
 the input's line; goal: median <= 0.5 px), and before | lines | MLS contact images in DIR, of
-the whole input and of the person's box (``docs/images/reshape_lines_real.png`` is the one of
-``coco/000000000785.jpg``'s person, quantized by ``scripts/docs_images.py``'s ``encode``).
-The clip ``mmhuman3d_single_person_demo.mp4`` is held out: nothing was tuned on it.
+the whole input and of the person's box (to look at: the shared data's pictures stay out of
+the repository). The clip ``mmhuman3d_single_person_demo.mp4`` is held out: nothing was tuned on it.
 
-With ``--video``: the clip's warp with its background plate, against frame-by-frame
+With ``--image PNG``: the picture of ``docs/images/reshape_lines_tiles.png`` (the tiled wall
+at the demo edit: before | lines | MLS). With ``--video``: the clip's warp with its background plate, against frame-by-frame
 inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 720p speed).
 
-    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--video]
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--image PNG] [--video]
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import statistics
@@ -226,14 +227,47 @@ def real_figures(out_dir: Path) -> dict:
             "summary": summary, "contact_images": str(out_dir)}
 
 
+def tiled_wall_contact(path: Path) -> Path:
+    """Write ``path`` (PNG): the tiled-wall room at the demo edit, fitted with the detector -
+    before | ``lines`` | MLS ``affine`` - cropped to the person and a margin, 256 colours."""
+    from PIL import Image
+
+    from vizcraft.body.detect import detect_person
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.body.fit import fit_person
+    from vizcraft.fileio import atomic_write_bytes
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.synthetic.humans import make_synthetic_photo, room_background
+
+    photo = make_synthetic_photo(width=640, height=800, background=room_background(640, 800, 0, tiles=True))
+    obs = detect_person(photo.image)
+    fit = fit_person(obs)
+    coefficients = edit_body(Body(fit.coefficients), EDITS["demo"]).body.coefficients
+    panels = [photo.image] + [warp_person(photo.image, fit, coefficients, obs.mask, kind).image for kind in KINDS]
+    rows, cols = np.flatnonzero(photo.mask.any(1)), np.flatnonzero(photo.mask.any(0))
+    y0, y1 = max(0, rows[0] - 40), min(800, rows[-1] + 40)
+    x0, x1 = max(0, cols[0] - 60), min(640, cols[-1] + 60)
+    gap = np.full((y1 - y0, 6, 3), 255, np.uint8)
+    row = np.hstack([part for im in panels for part in (im[y0:y1, x0:x1], gap)][:-1])
+    buf = io.BytesIO()
+    Image.fromarray(row).quantize(256, method=Image.MEDIANCUT, dither=Image.NONE).save(buf, "PNG", optimize=True)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--speed-only", action="store_true", help="only the 1080p timings")
     ap.add_argument("--real", type=Path, metavar="DIR",
                     help="only the shared real photos and clips; contact images into DIR")
+    ap.add_argument("--image", type=Path, metavar="PNG",
+                    help="only the picture: the tiled wall at the demo edit, before | lines | MLS")
     ap.add_argument("--video", action="store_true", help="only the clips: warp_lines_video.py's figures (24 frames)")
     args = ap.parse_args()
+    if args.image:
+        print(tiled_wall_contact(args.image))
+        return
     if args.video:
         print(json.dumps({"benchmark": "warp_lines --video", "video": video_figures(24, 3)}, indent=1))
         return
