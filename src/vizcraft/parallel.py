@@ -21,8 +21,26 @@ def pool_worker_signals() -> None:
     """A pool worker dies on SIGTERM, whatever handler it inherited: the pool's ``terminate``
     (which ``with Pool()`` calls on exit) ends its workers with SIGTERM and waits for them, so a
     worker forked inside :func:`vizcraft.jobs.stop_on_signals`, whose handler only sets a
-    flag, would keep the pool waiting for ever."""
+    flag, would keep the pool waiting for ever. The worker is forked with SIGTERM blocked
+    (:func:`fork_pool`), so one that the pool ends before it has run this still dies, here."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+
+
+def fork_pool(processes: int):
+    """A fork ``multiprocessing.Pool`` of ``processes`` workers that end on the pool's SIGTERM.
+
+    The workers are forked with SIGTERM blocked and unblock it only once their handler is the
+    default (:func:`pool_worker_signals`): a pool whose work is done before a worker has even
+    started - the other worker took every chunk - terminates that worker while it still has
+    the parent's handler, which under :func:`vizcraft.jobs.stop_on_signals` only sets a flag,
+    and would then wait for it for ever. This process's own SIGTERM waits, pending, for the
+    few milliseconds the forks take."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    try:
+        return mp.get_context("fork").Pool(processes, initializer=pool_worker_signals)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _run_chunk(chunk: list[int]) -> list:
@@ -64,7 +82,7 @@ def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weight
         load[k] += weights[i]
     _STATE = (func, context)
     try:
-        with mp.get_context("fork").Pool(workers, initializer=pool_worker_signals) as pool:
+        with fork_pool(workers) as pool:
             results = pool.map(_run_chunk, [c for c in chunks if c])
     finally:
         _STATE = None

@@ -33,3 +33,40 @@ def test_fork_map_pools_end_inside_stop_on_signals():
         raise AssertionError("fork_map's pool never ended: its workers ignored the pool's SIGTERM") from None
     assert child.returncode == 0, err
     assert out.split() == ["56"] * 20
+
+
+# a worker that the pool ends before it has set up its signals: the first worker takes every
+# chunk while the second is still starting (made slow here, as a loaded machine makes it), and
+# the pool's exit sends that second worker SIGTERM in its inherited handler's time
+SLOW_START = """
+import operator, os, tempfile, time
+from pathlib import Path
+import vizcraft.parallel as parallel
+from vizcraft.jobs import stop_on_signals
+marker = Path(tempfile.mkdtemp()) / "first"
+setup = parallel.pool_worker_signals
+def slow_second_worker():
+    try:
+        marker.touch(exist_ok=False)
+    except FileExistsError:
+        time.sleep(1.5)
+    setup()
+parallel.pool_worker_signals = slow_second_worker
+with stop_on_signals():
+    print(sum(parallel.fork_map(operator.mul, 8, 2, workers=2)))
+"""
+
+
+def test_a_pool_ends_a_worker_that_had_not_started():
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(vizcraft.__file__).parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    child = subprocess.Popen([sys.executable, "-c", SLOW_START], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env, start_new_session=True)
+    try:
+        out, err = child.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, 9)
+        child.communicate()
+        raise AssertionError("the pool waited for ever on a worker it ended before the worker had started") from None
+    assert child.returncode == 0, err
+    assert out.split() == ["56"]

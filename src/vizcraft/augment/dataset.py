@@ -36,7 +36,7 @@ from ..body.detect import load_mask
 from ..body.threads import single_thread
 from ..fileio import atomic_path, atomic_write_bytes
 from ..jobs import check_stop, results_in_order
-from ..parallel import pool_worker_signals
+from ..parallel import fork_pool
 from ..render.offscreen import has_context
 from ..render.sheet import contact_sheet, save_png
 from .annotations import (
@@ -385,7 +385,7 @@ def augment_dataset(annotations, job: AugmentJob, images_dir=None, database=None
     elif workers > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
         _STATE.update(entries=entries, job=job, database=database)
         try:
-            with mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=pool_worker_signals) as pool:
+            with fork_pool(min(workers, len(tasks))) as pool:
                 for res in pool.imap_unordered(_run_task, tasks):
                     results.append(res)
                     tick(len(res[0]) or job.n)
