@@ -20,18 +20,26 @@ with stop_on_signals():
 """
 
 
-def test_fork_map_pools_end_inside_stop_on_signals():
+def _run(script: str, timeout: float, hang: str) -> str:
+    """``script``'s standard output, run by this Python in its own session with this checkout's
+    package first on the path; a run past ``timeout`` s is killed with its pool and fails with
+    ``hang``."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(vizcraft.__file__).parents[1]),
                                                         os.environ.get("PYTHONPATH", "")])}
-    child = subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True, env=env, start_new_session=True)
     try:
-        out, err = child.communicate(timeout=60)
+        out, err = child.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(child.pid, 9)        # the child and its stuck pool workers
         child.communicate()
-        raise AssertionError("fork_map's pool never ended: its workers ignored the pool's SIGTERM") from None
+        raise AssertionError(hang) from None
     assert child.returncode == 0, err
+    return out
+
+
+def test_fork_map_pools_end_inside_stop_on_signals():
+    out = _run(SCRIPT, 60, "fork_map's pool never ended: its workers ignored the pool's SIGTERM")
     assert out.split() == ["56"] * 20
 
 
@@ -58,15 +66,5 @@ with stop_on_signals():
 
 
 def test_a_pool_ends_a_worker_that_had_not_started():
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(vizcraft.__file__).parents[1]),
-                                                        os.environ.get("PYTHONPATH", "")])}
-    child = subprocess.Popen([sys.executable, "-c", SLOW_START], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=env, start_new_session=True)
-    try:
-        out, err = child.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        os.killpg(child.pid, 9)
-        child.communicate()
-        raise AssertionError("the pool waited for ever on a worker it ended before the worker had started") from None
-    assert child.returncode == 0, err
+    out = _run(SLOW_START, 30, "the pool waited for ever on a worker it ended before the worker had started")
     assert out.split() == ["56"]

@@ -118,18 +118,24 @@ def _bilinear(points: np.ndarray, sx: float, sy: float, nx: int, ny: int) -> tup
     return ids, wts
 
 
+def _segments(lines: np.ndarray):
+    """For each segment ``x1, y1, x2, y2`` (pixels) of ``lines`` (L, 4) that has a length:
+    ``(index, x1, y1, x2, y2, unit direction (2,), length px)``."""
+    for k, (x_a, y_a, x_b, y_b) in enumerate(np.asarray(lines, np.float64).reshape(-1, 4)):
+        d = np.array([x_b - x_a, y_b - y_a])
+        length = float(np.hypot(*d))
+        if length >= 1e-6:
+            yield k, x_a, y_a, x_b, y_b, d / length, length
+
+
 def _line_points(lines: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 2) every ``spacing`` px along each segment of ``lines`` (L, 4), and their
     segments' unit normals (N, 2)."""
     pts, normals = [], []
-    for x_a, y_a, x_b, y_b in np.asarray(lines, np.float64).reshape(-1, 4):
-        d = np.array([x_b - x_a, y_b - y_a])
-        length = float(np.hypot(*d))
-        if length < 1e-6:
-            continue
+    for _, x_a, y_a, x_b, y_b, d, length in _segments(lines):
         t = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / spacing)) + 1))
-        pts.append(np.c_[x_a + t * d[0], y_a + t * d[1]])
-        normals.append(np.tile([-d[1] / length, d[0] / length], (len(t), 1)))
+        pts.append(np.c_[x_a + t * (x_b - x_a), y_a + t * (y_b - y_a)])
+        normals.append(np.tile([-d[1], d[0]], (len(t), 1)))
     if not pts:
         return np.zeros((0, 2)), np.zeros((0, 2))
     return np.concatenate(pts), np.concatenate(normals)
@@ -369,12 +375,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     # the ends whose extension enters the hole within end_px (LSD may end a segment some
     # pixels short of where the line meets the person, at a crossing or a blur)
     cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
-    for k, (x_a, y_a, x_b, y_b) in enumerate(all_lines):
-        d = np.array([x_b - x_a, y_b - y_a])
-        length = float(np.hypot(*d))
-        if length < 1e-6:
-            continue
-        d /= length
+    for k, x_a, y_a, _, _, d, length in _segments(all_lines):
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
         # its extension
@@ -599,12 +600,7 @@ def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.
     segs = np.asarray(lines, np.float64).reshape(-1, 4)
     cut = np.zeros((len(segs), 2), bool)
     steps = np.arange(0.0, near_px + 1e-6)
-    for i, (x_a, y_a, x_b, y_b) in enumerate(segs):
-        d = np.array([x_b - x_a, y_b - y_a])
-        length = float(np.hypot(*d))
-        if length < 1e-6:
-            continue
-        d /= length
+    for i, x_a, y_a, x_b, y_b, d, _ in _segments(segs):
         for j, (e, out) in enumerate((((x_a, y_a), -d), ((x_b, y_b), d))):
             ray = np.rint(np.asarray(e) + steps[:, None] * out).astype(int)
             ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
