@@ -38,8 +38,8 @@ from .line_warp import mask_box
 
 __all__ = ["BackgroundPlate", "build_plate", "agreeing", "background_homography", "STILL_PX"]
 
-# A frame-to-frame homography that moves no image corner by more than this (px) is the
-# identity: KLT's noise on a static camera is a few hundredths of a pixel, and chained over a
+# A frame-to-frame homography that moves no image corner by more than this (px, in the frame
+# as measured: at most MOTION_SIDE_PX on its longer side) is the identity: KLT's noise on a static camera is a few hundredths of a pixel, and chained over a
 # clip it would walk the plate off the background.
 STILL_PX = 0.3
 # A homography replaces the similarity between two frames only when it explains this many
