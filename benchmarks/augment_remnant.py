@@ -97,7 +97,7 @@ def run(people: int, samples: int, masks: str, width: int, height: int, seed: in
         except SkipPerson as e:
             per_sample.append({"person": k, "skipped": str(e)})
             continue
-        # the old fill over the same hole, everything else alike
+        # Telea, the comparison, over the same hole, everything else alike
         hole = background_hole(prep.mask, prep.fit.silhouette())
         preps = {"lines": prep, "telea": replace(prep, background=fill_hole(photo.image, hole, "telea"))}
         for i in range(samples):
