@@ -5,22 +5,19 @@ import itertools
 import numpy as np
 import pytest
 
+from tests.helpers import requires_shared
 from vizcraft.blend import BlendSession, contact_gaps
-from vizcraft.corpus import Corpus, analyze_paths
+from vizcraft.corpus import Corpus
 from vizcraft.geometry import load_shape, write_shape
 
-from tests.helpers import SHARED_MODELS, requires_shared
-
-pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
+pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow, pytest.mark.xdist_group("shared_corpus")]
 
 FOLDERS = ("kenney_furniture_fbx2glb", "quaternius_blend2glb/furniture_2017", "quaternius_glb/house_interior")
 
 
-def test_blend_real_models_within_and_across_categories(tmp_path, record_property):
-    paths = [SHARED_MODELS / f for f in FOLDERS]
-    analyze_paths(paths, tmp_path / "corpus", workers=2)
-    corpus = Corpus(tmp_path / "corpus")
-    names = [n for n in corpus.names() if (corpus.entry(n).n_parts or 0) >= 3]
+def test_blend_real_models_within_and_across_categories(shared_corpus, tmp_path, record_property):
+    corpus = Corpus(shared_corpus[1])
+    names = [n for n in corpus.names() if (corpus.entry(n).n_parts or 0) >= 3 and n.startswith(FOLDERS)]
     assert len(names) >= 20
     by_folder = {}
     for n in names:

@@ -4,15 +4,14 @@ from collections import Counter
 
 import pytest
 
-from vizcraft.corpus import Corpus, analyze_paths
+from tests.helpers import requires_shared
+from vizcraft.corpus import Corpus
 
-from tests.helpers import SHARED_MODELS, requires_shared
-
-pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow]
+pytestmark = [requires_shared(), pytest.mark.shared, pytest.mark.slow, pytest.mark.xdist_group("shared_corpus")]
 
 
-def test_analyse_the_whole_shared_corpus(tmp_path, record_property):
-    report = analyze_paths([SHARED_MODELS], tmp_path / "corpus", workers=2)
+def test_analyse_the_whole_shared_corpus(shared_corpus, record_property):
+    report, folder = shared_corpus
     total = len(report.analysed) + len(report.failed)
     assert total == 216
     assert len(report.analysed) >= 205, report.failed
@@ -30,7 +29,7 @@ def test_analyse_the_whole_shared_corpus(tmp_path, record_property):
     assert 3 <= parts[len(parts) // 2] <= 30
     assert kinds["reflection"] >= 60
     assert sum(r["contacts"] > 0 for r in rows) >= 150
-    corpus = Corpus(tmp_path / "corpus")
+    corpus = Corpus(folder)
     # names are relative paths: the duplicated file names stay distinct
     assert "quaternius_blend2glb/furniture_2017/Chair" in corpus
     assert "quaternius_fbx2glb/furniture_2019/Chair" in corpus

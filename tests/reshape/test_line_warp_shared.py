@@ -8,13 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.helpers import SHARED_DATA, single_person_photos
-from vizcraft.body.detect import detect_person
+from tests.helpers import SHARED_DATA
+from vizcraft.body.edit import Body, edit_body
 from vizcraft.reshape.line_warp import detect_lines
-from vizcraft.reshape.photo import reshape_photo, warp_person
+from vizcraft.reshape.photo import warp_person
 from vizcraft.reshape.warp_quality import segment_straightness
 
-pytestmark = [pytest.mark.shared,
+pytestmark = [pytest.mark.shared, pytest.mark.xdist_group("real_photos"),
               pytest.mark.skipif(not (SHARED_DATA / "images" / "mmpose_testdata").is_dir(),
                                  reason=f"shared photos not found at {SHARED_DATA / 'images'}")]
 
@@ -45,21 +45,16 @@ def _median_deviation(output, original, segs, maps, person):
     return float(np.median(res)) if res else None, len(res)
 
 
-def test_real_photo_lines_near_the_person_stay_straight(record_property):
+def test_real_photo_lines_near_the_person_stay_straight(real_photo_fits, record_property):
     rows, medians = [], {"lines": [], "affine": []}
-    for path, joints, height in single_person_photos(SHARED_DATA):
-        image = np.ascontiguousarray(cv2.imread(str(path))[..., ::-1])
-        pts = np.array(list(joints.values()))
-        lo, hi = pts.min(0), pts.max(0)
-        pad = 0.15 * (hi - lo).max()
-        obs = detect_person(image, (lo[0] - pad, lo[1] - pad, hi[0] - lo[0] + 2 * pad, hi[1] - lo[1] + 2 * pad),
-                            str(path))
-        result = reshape_photo(image, EDIT, observation=obs)          # the photo default: "lines"
+    for path, joints, height, image, obs, fit in real_photo_fits:
+        coefficients = edit_body(Body(fit.coefficients), EDIT).body.coefficients
+        result = warp_person(image, fit, coefficients, obs.mask, "lines")       # the photo default
         # a detector mask that leaves out limbs its keypoints show is dropped (fitting to the
         # keypoints alone): the fitted silhouette is then the person
-        person = result.fit.silhouette() if obs.mask is None else obs.mask | result.fit.silhouette()
-        segs = _near_segments(image, person, result.fit.height_px)
-        mls = warp_person(image, result.fit, result.edit.body.coefficients, obs.mask, "affine")
+        person = fit.silhouette() if obs.mask is None else obs.mask | fit.silhouette()
+        segs = _near_segments(image, person, fit.height_px)
+        mls = warp_person(image, fit, coefficients, obs.mask, "affine")
         figures = {"lines": _median_deviation(result.image, image, segs, result.maps, person),
                    "affine": _median_deviation(mls.image, image, segs, mls.maps, person)}
         before = _median_deviation(image, image, segs, result.maps, person)[0]
