@@ -29,7 +29,15 @@ the causes it gave, and its seconds per frame:
   640x400; ``stops_beside``: the second stops shoulder to shoulder instead), with the
   re-identification by clothes' colours and without it (``reidentify=False``) in the same
   run: frames whose detection is the other person (identity switches), frames detected as
-  the person, frames carried.
+  the person, frames carried;
+- with ``--two-people N``, ``two_people``: the N-frame clip of two people side by side, one
+  in front of the other (``make_two_person_clip``, 640x400, 0.75 m apart, and 0.5 m:
+  overlapping), each tracked
+  (``--person 0`` and ``1``) and reshaped by their own edit in one output
+  (``reshape_video_people``): per person the closure against their truly edited body and the
+  track's mask IoU (0 where not fitted) and the closure of their warp alone, the pixels of the person in front that differ from
+  warping them alone (depth-ordered, and the two warps one after the other, as photos did),
+  far-background PSNR, seconds per frame.
 
 To compare with another checkout's pass (which may know no carrying or causes: those fields
 are then absent, and it may have no walker clip to render), save the walker clip and run the
@@ -37,6 +45,7 @@ other's sources on it:
 
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4] [--reshape]
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --touching 32 --crossing
+    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --two-people 12
     PYTHONPATH=OTHER/src .venv/bin/python benchmarks/reshape_footage.py --walker walker.mp4
 """
 
@@ -183,6 +192,86 @@ def crossing(touching: bool, reidentify: bool) -> dict:
             "per_frame": who}
 
 
+def two_people(n_frames: int, gap_m: float) -> dict:
+    """``--two-people N``: two people of one clip, each tracked and reshaped by their own edit
+    in one output (see the module doc)."""
+    import cv2
+    import numpy as np
+
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.reshape.photo import PersonToWarp
+    from vizcraft.reshape.track import track_video
+    from vizcraft.reshape.video import ClipPerson, reshape_video_people, warp_frame, warp_frame_people
+    from vizcraft.reshape.warp_quality import far_background_psnr, maps_closure
+    from vizcraft.synthetic.humans import make_two_person_clip
+    from vizcraft.video import FrameSource, write_video
+    from vizcraft.video.io import VideoInfo
+
+    w, h = 640, 400
+    clip = make_two_person_clip(n_frames, w, h, gap_m=gap_m)
+    edits = [({"waist": -6.0}, ["height", "weight"]), ({"weight": 20.0}, ["height"])]   # --person 0, 1
+    truth_of = [1, 0]                 # --person 0 is the larger one, in front (drawn second)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "two.mp4"
+        write_video(path, clip.frames, VideoInfo(path, Fraction(12), w, h, n_frames, False, "video"))
+        src = FrameSource(path)
+        t0 = time.perf_counter()
+        tracks = [track_video(src, person=who) for who in (0, 1)]
+        tracked = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        report = reshape_video_people(src, [ClipPerson(t, o, tuple(lk), who)
+                                            for who, (t, (o, lk)) in enumerate(zip(tracks, edits))],
+                                      Path(tmp) / "out.mp4")
+        rendered = time.perf_counter() - t0
+        outputs = [f for _, f in FrameSource(Path(tmp) / "out.mp4").frames(range(n_frames))]
+        inputs = [f for _, f in src.frames(range(n_frames))]       # the codec's noise is the input's too
+    coefficients = [edit_body(Body.from_pca(t.lam), o, lk).body.coefficients for t, (o, lk) in zip(tracks, edits)]
+    closure, alone_closure, iou = {0: [], 1: []}, {0: [], 1: []}, {0: [], 1: []}
+    painted = {"depth_ordered": [], "one_after_the_other": []}
+    for k in range(n_frames):
+        fitted = [t.ok[k] for t in tracks]
+        people = [PersonToWarp(t.fit(k), t.mask(k), c) if ok else None
+                  for t, c, ok in zip(tracks, coefficients, fitted)]
+        if all(fitted):
+            _, warps = warp_frame_people(clip.frames[k], people, "lines", True)
+        for n, (person, (o, lk), i) in enumerate(zip(people, edits, truth_of)):
+            if person is None:
+                closure[n].append(0.0)
+                alone_closure[n].append(0.0)
+                iou[n].append(0.0)
+                continue
+            truth = edit_body(clip.bodies[i], o, lk).body
+            alone = warp_frame(clip.frames[k], person.fit, person.mask, person.coefficients, "lines", True).maps
+            for figures, maps in ((closure, warps[n].maps if all(fitted) else alone), (alone_closure, alone)):
+                figures[n].append(maps_closure(clip.bodies[i], truth, clip.rotvecs[i, k], clip.translations[i, k],
+                                               clip.camera, clip.frames[k], clip.groups[k].masks[i], maps))
+            m, true = person.region(), clip.groups[k].masks[i]
+            iou[n].append(float((m & true).sum() / max(1, (m | true).sum())))
+        if not all(fitted):
+            continue
+        # the person in front (their true mask, 3 px in): pixels that differ from warping them
+        # alone, depth-ordered and with the two warps simply one after the other
+        front, behind = people
+        inside = cv2.erode(clip.groups[k].masks[1].astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        alone = warp_frame(clip.frames[k], front.fit, front.mask, front.coefficients, "lines", True).image
+        after_behind = warp_frame(clip.frames[k], behind.fit, behind.mask, behind.coefficients, "lines", True).image
+        sequential = warp_frame(after_behind, front.fit, front.mask, front.coefficients, "lines", True).image
+        ordered, _ = warp_frame_people(clip.frames[k], people, "lines", True)
+        for key, image in (("depth_ordered", ordered), ("one_after_the_other", sequential)):
+            painted[key].append(int((np.abs(image.astype(int) - alone.astype(int)).max(-1) > 30)[inside].sum()))
+    both = [g.masks[0] | g.masks[1] for g in clip.groups]
+    return {"frames": n_frames, "size": [w, h], "gap_m": gap_m,
+            "edits": {"person 0 (in front)": edits[0][0], "person 1 (behind)": edits[1][0]},
+            "passed_through": [len(p["passed_through"]) for p in report["people"]],
+            "closure_min": [round(min(closure[n]), 3) for n in (0, 1)],
+            "closure_mean": [round(float(np.mean(closure[n])), 3) for n in (0, 1)],
+            "closure_mean_warped_alone": [round(float(np.mean(alone_closure[n])), 3) for n in (0, 1)],
+            "track_iou_min": [round(min(iou[n]), 3) for n in (0, 1)],
+            "front_pixels_painted_over": {key: int(sum(v)) for key, v in painted.items()},
+            "far_background_psnr_db": round(far_background_psnr(inputs, outputs, both), 1),
+            "s_per_frame": {"tracking_both": round(tracked / n_frames, 3), "rendering": round(rendered / n_frames, 3)}}
+
+
 SHARED_PHOTOS = SHARED_VIDEO.parent / "images" / "mmpose_testdata"
 
 
@@ -247,6 +336,8 @@ def main() -> None:
     ap.add_argument("--real-groups", action="store_true", help="the shared photos of several annotated people")
     ap.add_argument("--crossing", action="store_true", help="the detection pass over the synthetic crossing clips")
     ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
+    ap.add_argument("--two-people", type=int, default=0,
+                    help="frames of the synthetic two-person clip, each person reshaped by their own edit (default 0: none)")
     args = ap.parse_args()
 
     result = {}
@@ -278,6 +369,9 @@ def main() -> None:
         result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
                                      "whoever_is_there": crossing(kind == "stops_beside", False)}
                               for kind in ("walks_past", "stops_beside")}
+    if args.two_people > 0:
+        result["two_people"] = {"side_by_side": two_people(args.two_people, 0.75),
+                                "overlapping": two_people(args.two_people, 0.5)}
     print(json.dumps(result, indent=1))
 
 

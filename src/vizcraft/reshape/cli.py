@@ -302,7 +302,7 @@ def reshape(
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
     crf: int = typer.Option(18, "--crf", min=0, max=51, help="Videos: H.264 constant rate factor of the output, 0 (lossless) to 51; 18, the default, is visually lossless (each 6 more halves the size)."),
-    edit: List[str] = typer.Option([], "--edit", help="Photos: one person's own edit, PERSON:ATTR=VALUE[,ATTR=VALUE...] (e.g. 0:weight=+10kg,height=+5cm; PERSON as --person takes it); repeat for each person (`vizcraft people` lists them)."),
+    edit: List[str] = typer.Option([], "--edit", help="One person's own edit, PERSON:ATTR=VALUE[,ATTR=VALUE...] (e.g. 0:weight=+10kg,height=+5cm; PERSON as --person takes it); repeat for each person (`vizcraft people` lists them). Videos: each person is tracked into OUT.person<N>.track.npz and all are reshaped in one output."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Reshape the person in a photo or a video: taller, heavier, slimmer waist... in cm, kg and %."""
@@ -316,13 +316,20 @@ def reshape(
 
     if not input.exists():
         fail(f"no such file: {input}")
-    if edit and (cameras is not None or is_frame_source(input)):
-        fail("--edit (several people, each their own edit) is for photos: a clip is reshaped one person at "
-             "a time (track each with --person into its own track, then reshape the output again)", 2)
+    if edit and cameras is not None:
+        fail("--edit (several people, each their own edit) is for photos and single-camera clips: a multi-view "
+             "capture is reshaped one person at a time (--person)", 2)
+    if edit and (any(v is not None for v in attrs.values()) or person is not None or mask is not None
+                 or keypoints is not None or masks is not None or track is not None):
+        fail("--edit gives each person their own edit: use it without --person, --mask, --masks, --keypoints, "
+             "--track and the attribute options", 2)
     options = _mask_options(mask_source, key_color, grabcut)
     if cameras is not None:
         return _reshape_multiview(input, cameras, output, attrs, lock, suggested_locks, masks, track, frames,
                                   as_json, constraints, keypoints, options, background, person)
+    if is_frame_source(input) and edit:
+        return _reshape_video_people(input, output, edit, lock, suggested_locks, kind or "lines", anchors, frames,
+                                     as_json, options, background, crf, cluster=(cluster, workers))
     if is_frame_source(input):      # a video file or an image folder (video.sources' table)
         return _reshape_video(input, output, attrs, lock, suggested_locks, person, masks, keypoints,
                               kind or "lines", anchors, track, frames, as_json, constraints, options, background,
@@ -332,9 +339,6 @@ def reshape(
     if kind not in KINDS:
         fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
     if edit:
-        if any(v is not None for v in attrs.values()) or person is not None or mask is not None or keypoints is not None:
-            fail("--edit gives each person their own edit: use it without --person, --mask, --keypoints and "
-                 "the attribute options", 2)
         return _reshape_people(input, output, edit, lock, suggested_locks, kind, anchors, as_json)
     offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
     bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
@@ -405,6 +409,82 @@ def _parse_edit(text: str, lock, suggested: bool):
     return person, (offsets, locks + suggested_locks(offsets, locks) if suggested else locks)
 
 
+def _edit_requests(edits, lock, suggested: bool) -> dict:
+    """{person: (offsets, locks)} of the ``--edit`` options; exits when one person is edited twice."""
+    requests = dict(_parse_edit(e, lock, suggested) for e in edits)
+    if len(requests) < len(edits):
+        fail("--edit: one person edited twice; give each person one --edit", 2)
+    return requests
+
+
+def _reshape_video_people(input: Path, output: Path, edits, lock, suggested: bool, kind: str, anchors: bool,
+                          frames, as_json: bool, options=None, background=None, crf: int = 18, cluster=(None, None)):
+    """`reshape CLIP --edit ... --edit ...`: several people of a clip, each tracked into their
+    own track (OUT.person<N>.track.npz, N their place among the --edit options) and reshaped
+    by their own edit, all in one output."""
+    try:
+        with optional_client(*cluster) as client:
+            return _reshape_video_people_on(client, input, output, edits, lock, suggested, kind, anchors, frames,
+                                            as_json, options, background, crf)
+    except ClusterError as e:
+        fail(str(e))
+
+
+def _reshape_video_people_on(client, input, output, edits, lock, suggested, kind, anchors, frames, as_json,
+                             options, background, crf):
+    from ..video import VideoError, parse_frame_range
+    from .video import ClipPerson, report_path, reshape_video_people
+    from .warp import KINDS
+
+    _check_output(output, input, {".mp4"}, "video")
+    if kind not in KINDS:
+        fail(f"--kind {kind}: choose from {', '.join(KINDS)}", 2)
+    requests = _edit_requests(edits, lock, suggested)
+    src = _open_video(input)
+    plate = None if background is None else _read_plate(background, src.info.width, src.info.height, "the video")
+    try:
+        frame_range = parse_frame_range(frames, len(src))
+    except VideoError as e:
+        fail(str(e), 2)
+    people, tracks = [], []
+    for n, (who, (offsets, locks)) in enumerate(requests.items()):
+        track_path = output.with_name(f"{output.stem}.person{n}.track.npz")
+        if not as_json:
+            err.print(f"person {_person_name(who)}:")
+        track = _track_with_progress(src, frame_range, track_path, who, None, None, as_json,
+                                     dict(**(options or {}), background=plate, client=client))
+        _print_notes([f"person {_person_name(who)}: {note}" for note in track.notes])
+        people.append(ClipPerson(track, offsets, tuple(locks), _person_name(who)))
+        tracks.append(track_path)
+    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=as_json) as bar:
+        task = bar.add_task("render", total=len(frame_range))
+        try:
+            with stop_on_signals():
+                report = reshape_video_people(src, people, output, kind, anchors,
+                                              progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf,
+                                              client=client, background=plate)
+        except ValueError as e:
+            fail(str(e))
+        except KeyboardInterrupt:
+            fail(f"interrupted: {output} is not written (the tracks are kept)", 130)
+    for p in report["people"]:
+        _print_notes([f"person {p['person']}: passed through unwarped, {t['reason']}" for t in p["passed_through"]]
+                     + [f"person {p['person']}: {w}" for w in p["warnings"]])
+    if as_json:
+        emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
+                   "tracks": [str(t) for t in tracks], "report": str(report_path(output))})
+        return
+    for p in report["people"]:
+        out.print(_table(f"reshape {input.name}, person {p['person']}", {"before": p["before"], "after": p["after"]}))
+    out.print(f"wrote {output} ({report['frames']} frames, {len(people)} people; report {report_path(output)})")
+
+
+def _person_name(who) -> str:
+    """How a ``--person`` choice is written back: the index, or the box x,y,w,h."""
+    return str(who) if isinstance(who, int) else ",".join(str(int(v)) for v in who)
+
+
 def _reshape_people(input: Path, output: Path, edits, lock, suggested: bool, kind: str, anchors: bool,
                     as_json: bool) -> None:
     """`reshape PHOTO --edit ... --edit ...`: several people of a photo, each by their own edit."""
@@ -414,9 +494,7 @@ def _reshape_people(input: Path, output: Path, edits, lock, suggested: bool, kin
     from ..fileio import atomic_write_bytes
     from .photo import FITTED, reshape_people
 
-    requests = dict(_parse_edit(e, lock, suggested) for e in edits)
-    if len(requests) < len(edits):
-        fail("--edit: one person edited twice; give each person one --edit", 2)
+    requests = _edit_requests(edits, lock, suggested)
     bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
     if bgr is None:
         fail(f"{input}: cannot read the image")

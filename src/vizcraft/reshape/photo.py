@@ -30,7 +30,8 @@ from .controls import contour_vertices, control_vertices
 from .warp import KINDS, backward_map
 
 __all__ = ["reshape_people", "PhotoReshape", "reshape_photo", "warp_controls", "PersonControls", "PreparedWarp", "background_anchors",
-           "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug"]
+           "background_falloff", "outside_distance", "feet_aligned", "warp_person", "PersonWarp", "apply_warp", "write_debug",
+           "PersonToWarp", "warp_people", "feet_row"]
 
 log = logging.getLogger(__name__)
 
@@ -257,10 +258,9 @@ def reshape_people(image: np.ndarray, edits: dict, kind: str = "lines", anchors:
     ``edits`` maps a person (the index or box ``--person`` takes) to ``(offsets, locks)``.
     Returns the image and each person's :class:`PhotoReshape` (in ``edits``' order).
 
-    Everyone is detected and fitted in the original image; the warps are applied one after
-    the other, the person standing farthest back first (whose feet are highest in the image:
-    people stand on one floor), so a nearer person's warp lays their edited body over the
-    farther one's. Raises :class:`~vizcraft.body.detect.DetectionError` naming the person
+    Everyone is detected and fitted in the original image, then warped by
+    :func:`warp_people`: the person standing farthest back first, each nearer person keeping
+    their own pixels over the edited bodies behind them. Raises :class:`~vizcraft.body.detect.DetectionError` naming the person
     when one is not found, and ValueError when two edits find the same person."""
     people = []
     for who, (offsets, locks) in edits.items():
@@ -274,13 +274,61 @@ def reshape_people(image: np.ndarray, edits: dict, kind: str = "lines", anchors:
         offsets, locks = edits[who]
         fit = fit_person(obs, fit_settings)
         results[who] = (obs, fit, edit_body(Body(fit.coefficients), offsets, locks))
-    out = image
-    for who, obs in sorted(people, key=lambda p: p[1].box[1] + p[1].box[3]):     # farthest back first
-        obs, fit, result = results[who]
-        w = warp_person(out, fit, result.body.coefficients, obs.mask, kind, anchors)
-        out = w.image
+    out, warps = warp_people(image, [PersonToWarp(fit, obs.mask, result.body.coefficients)
+                                     for obs, fit, result in results.values()], kind, anchors)
+    for (who, (obs, fit, result)), w in zip(list(results.items()), warps):
         results[who] = PhotoReshape(w.image, obs, fit, result, w.src, w.dst, w.anchors, w.maps, list(obs.notices))
     return out, [results[who] for who in edits]
+
+
+@dataclass
+class PersonToWarp:
+    """One person of an image and their edit: the fit, their mask (H, W) bool (None: the
+    fitted silhouette) and the edited body's coefficients."""
+    fit: BodyFit
+    mask: np.ndarray | None
+    coefficients: np.ndarray
+
+    def region(self) -> np.ndarray:
+        """(H, W) bool: the mask, else the fitted silhouette."""
+        return self.fit.silhouette() if self.mask is None else self.mask
+
+
+def feet_row(region: np.ndarray) -> int:
+    """The lowest image row (px) of a person's ``region`` (H, W) bool: people stand on one
+    floor, so the lower the feet, the nearer the person (-1 for an empty region)."""
+    rows = np.flatnonzero(region.any(axis=1))
+    return int(rows[-1]) if len(rows) else -1
+
+
+def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "lines", anchors: bool = True,
+                background: np.ndarray | None = None, known_for=None) -> tuple[np.ndarray, list[PersonWarp]]:
+    """``image`` (H, W, 3) uint8 with each of ``people`` warped into their edited body, and
+    each one's :class:`PersonWarp` (in ``people``'s order).
+
+    The person standing farthest back (:func:`feet_row`) is warped first. After each warp the
+    people not yet warped get their own pixels back: they stand in front, so the edited body
+    of someone behind them (heavier, wider) passes behind them, not over them. ``background``
+    (H, W, 3): a clean plate for what a slimmer person uncovers (``kind="lines"``);
+    ``known_for(image, region)`` gives the plate's trusted pixels (H, W) bool for a person
+    of ``region`` in the image as it stands then (default: the whole plate)."""
+    regions = [p.region() for p in people]
+    order = sorted(range(len(people)), key=lambda i: feet_row(regions[i]))
+    out, warps = image, [None] * len(people)
+    for n, i in enumerate(order):
+        person = people[i]
+        known = None if background is None or known_for is None else known_for(out, regions[i])
+        w = warp_person(out, person.fit, person.coefficients, person.mask, kind, anchors,
+                        background=background, background_known=known)
+        in_front = np.zeros(image.shape[:2], bool)
+        for j in order[n + 1:]:
+            in_front |= regions[j]
+        warped = w.image
+        if in_front.any():
+            warped = np.where(in_front[..., None], out, warped)
+        warps[i] = PersonWarp(warped, w.maps, w.src, w.dst, w.anchors)
+        out = warped
+    return out, warps
 
 
 # two edits whose people's boxes overlap this much (intersection over union) name one person

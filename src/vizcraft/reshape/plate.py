@@ -171,15 +171,28 @@ def _person(track, k: int) -> np.ndarray | None:
     return track.fit(k).silhouette() if mask is None else mask
 
 
-def build_plate(source, track, max_samples: int = 40, progress=None) -> BackgroundPlate:
-    """The :class:`BackgroundPlate` of ``track``'s frames of ``source`` (a
+def _people(tracks, k: int) -> np.ndarray | None:
+    """Frame ``k``'s tracked people together (H, W) bool (:func:`_person`), or None when none
+    of them has a fit there."""
+    regions = [r for r in (_person(t, k) for t in tracks) if r is not None]
+    if not regions:
+        return None
+    return np.logical_or.reduce(regions) if len(regions) > 1 else regions[0]
+
+
+def build_plate(source, tracks, max_samples: int = 40, progress=None) -> BackgroundPlate:
+    """The :class:`BackgroundPlate` of the tracked frames of ``source`` (a
     :class:`~vizcraft.video.FrameSource`): one pass over the frames (the camera's motion),
     then the median of up to ``max_samples`` frames, spread over the clip, that have a fit.
-    ``progress(done, total)`` follows the pass."""
+    ``tracks``: a :class:`~vizcraft.reshape.track_file.Track`, or a list of them over the
+    same frames (several people: every one is left out of the plate; a frame is sampled
+    when someone has a fit in it). ``progress(done, total)`` follows the pass."""
+    tracks = list(tracks) if isinstance(tracks, (list, tuple)) else [tracks]
+    track = tracks[0]
     frames_idx = [int(i) for i in track.frames]
     n = len(frames_idx)
     w, h = int(source.info.width), int(source.info.height)
-    ok = np.flatnonzero(np.asarray(track.ok, bool)[:n])
+    ok = np.flatnonzero(np.logical_or.reduce([np.asarray(t.ok, bool)[:n] for t in tracks]))
     max_samples = max(1, min(max_samples, SAMPLE_BYTES // (3 * w * h)))
     picked = set(ok[np.unique(np.linspace(0, len(ok) - 1, min(max_samples, len(ok))).round().astype(int))]) \
         if len(ok) else set()
@@ -193,7 +206,7 @@ def build_plate(source, track, max_samples: int = 40, progress=None) -> Backgrou
         grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
         if scale < 1.0:
             grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        person = _person(track, k)
+        person = _people(tracks, k)
         small = None if person is None else (cv2.resize(person.astype(np.uint8), grey.shape[::-1],
                                                         interpolation=cv2.INTER_NEAREST) > 0)
         if prev_grey is not None:

@@ -12,22 +12,24 @@ beside the output. The input is never overwritten; the output is written atomica
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..body.detect import box_iou
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..jobs import results_in_order
 from ..video import FrameSource, write_video
 from ..video.io import DEFAULT_CRF
 from ..video.payload import opened_source, source_payload
-from .photo import PersonWarp, warp_person
+from .photo import SAME_PERSON_IOU, PersonToWarp, PersonWarp, warp_people
 from .plate import BackgroundPlate, agreeing, build_plate
 from .track_file import Track
 
-__all__ = ["reshape_video", "report_path", "warp_frame"]
+__all__ = ["ClipPerson", "reshape_video", "reshape_video_people", "report_path", "warp_frame", "warp_frame_people"]
 
 CHUNKS_PER_WORKER = 3               # a video decodes from its start in each task: few, long chunks
 
@@ -36,6 +38,17 @@ def report_path(output) -> Path:
     """``out.mp4`` -> ``out.report.json``."""
     output = Path(output)
     return output.with_name(output.stem + ".report.json")
+
+
+@dataclass
+class ClipPerson:
+    """One tracked person of a clip and their edit (as :func:`~vizcraft.body.edit.edit_body`
+    takes it): ``track``, ``offsets`` {attribute: change}, ``locks`` (attributes held);
+    ``name``: how the report names them (the ``--person`` they were picked by)."""
+    track: Track
+    offsets: dict
+    locks: tuple = ()
+    name: str | int | None = None
 
 
 def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
@@ -55,14 +68,71 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     decoded frames and encodes as one stream: the output is the same file as without a
     cluster, with no seam where chunks meet.
     """
+    common, (person,) = _render(source, [ClipPerson(track, offsets, tuple(locks))], output, kind, anchors,
+                                progress, crf, client, chunk_frames, background)
+    report = common | person
+    atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
+    return report
+
+
+def reshape_video_people(source: FrameSource, people: list[ClipPerson], output, kind: str = "lines",
+                         anchors: bool = True, progress=None, crf: int = DEFAULT_CRF, client=None,
+                         chunk_frames: int | None = None, background: np.ndarray | None = None) -> dict:
+    """:func:`reshape_video` for several people of one clip, each by their own edit, in one
+    output: in every frame the person standing farthest back is warped first and each
+    nearer person keeps their own pixels over the one behind
+    (:func:`~vizcraft.reshape.photo.warp_people`); the clip's plate leaves every tracked
+    person out. The tracks must cover the same frames. The report has the clip's figures
+    and one entry per person under ``people`` (``passed_through`` per person: the frames
+    where that one is not warped)."""
+    if not people:
+        raise ValueError("no person to reshape")
+    frames = people[0].track.frames
+    for p in people[1:]:
+        if not np.array_equal(p.track.frames, frames):
+            raise ValueError(f"person {p.name}: tracked over other frames than person {people[0].name}; "
+                             "track everyone over the same --frames")
+    _check_distinct(people)
+    common, parts = _render(source, people, output, kind, anchors, progress, crf, client, chunk_frames, background)
+    report = common | {"people": [{"person": p.name} | part for p, part in zip(people, parts)]}
+    atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
+    return report
+
+
+def _check_distinct(people: list[ClipPerson]) -> None:
+    """ValueError when two people's tracks hold one person: in the first frame both are
+    fitted in, their boxes overlap beyond :data:`~vizcraft.reshape.photo.SAME_PERSON_IOU`."""
+    for i, a in enumerate(people):
+        for b in people[i + 1:]:
+            both = np.flatnonzero(np.asarray(a.track.ok, bool) & np.asarray(b.track.ok, bool))
+            if not len(both):
+                continue
+            k = int(both[0])
+            boxes = [_region_box(PersonToWarp(p.track.fit(k), p.track.mask(k), None).region()) for p in (a, b)]
+            if None not in boxes and box_iou(*boxes) > SAME_PERSON_IOU:
+                raise ValueError(f"person {a.name} and person {b.name} are the same person (frame "
+                                 f"{int(a.track.frames[k])}): pick them apart with `vizcraft people`")
+
+
+def _region_box(region: np.ndarray):
+    """(x, y, w, h) px of a region (H, W) bool, None when empty."""
+    ys, xs = np.nonzero(region)
+    if not len(ys):
+        return None
+    return float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1)
+
+
+def _render(source: FrameSource, people: list[ClipPerson], output, kind, anchors, progress, crf, client,
+            chunk_frames, background) -> tuple[dict, list[dict]]:
+    """Edit each person's body, warp and write the clip; returns the report's figures of
+    the clip and of each person."""
     output = Path(output)
     if output.resolve() == Path(source.path).resolve():
         raise ValueError(f"{output}: refusing to overwrite the input")
-    body = Body.from_pca(track.lam)
-    edit = edit_body(body, offsets, locks)
-    passed = {int(idx): track.reasons.get(int(idx), "no fit") for k, idx in enumerate(track.frames) if not track.ok[k]}
-    frames_idx = [int(i) for i in track.frames]
-    coefficients = edit.body.coefficients
+    tracks = [p.track for p in people]
+    edits = [edit_body(Body.from_pca(p.track.lam), p.offsets, p.locks) for p in people]
+    coefficients = [e.body.coefficients for e in edits]
+    frames_idx = [int(i) for i in tracks[0].frames]
     n = len(frames_idx)
     plate = None
     if kind == "lines":
@@ -73,21 +143,21 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
             plate = BackgroundPlate(background, np.ones(background.shape[:2], bool),
                                     np.repeat(np.eye(3)[None], n, axis=0), (source.info.width, source.info.height),
                                     [], True)
-        elif track.ok.any():
-            plate = build_plate(source, track, progress=(lambda d, _: progress(d, 2 * n)) if progress else None)
+        elif any(t.ok.any() for t in tracks):
+            plate = build_plate(source, tracks, progress=(lambda d, _: progress(d, 2 * n)) if progress else None)
     rendered = (lambda d, _: progress(n + d, 2 * n)) if progress and plate is not None and background is None \
         else progress
 
     def frames_here():
         for k, (idx, frame) in enumerate(source.frames(frames_idx)):
-            yield _warp_tracked(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
+            yield _warp_tracked(frame, tracks, k, coefficients, kind, anchors, plate)
 
     def frames_on_cluster():
         workers = max(1, len(client.scheduler_info()["workers"]))
         size = chunk_frames or max(1, -(-len(frames_idx) // (CHUNKS_PER_WORKER * workers)))
         chunks = [list(range(a, min(a + size, len(frames_idx)))) for a in range(0, len(frames_idx), size)]
         changes = results_in_order(client, warp_chunk_on_worker, [(chunk,) for chunk in chunks],
-                                   shared=(source_payload(source), track, coefficients, kind, anchors, plate),
+                                   shared=(source_payload(source), tracks, coefficients, kind, anchors, plate),
                                    label="warp", window=2 * workers)
         decoded = source.frames(frames_idx)
         for chunk_changes in changes:
@@ -98,22 +168,29 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
     write_video(output, frames_here() if client is None else frames_on_cluster(), source.info, audio_from=source,
                 frame_range=frame_range, crf=crf, progress=rendered)
-    report = {"version": 1, "input": str(source.path), "output": str(output),
-              "frames": len(frames_idx), "first_frame": frames_idx[0],
-              # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
-              "passed_through": [{"frame": f, "reason": r} | ({"cause": track.causes.get(f, "not found")}
-                                                               if hasattr(track, "causes") else {})
-                                 for f, r in sorted(passed.items())],
-              "carried": list(getattr(track, "carried", [])), "interpolated": list(getattr(track, "interpolated", [])),
-              "before": edit.before, "after": edit.after, "requested": edit.requested,
-              "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
-              "plausibility_note": edit.plausibility_note(),
-              "warnings": edit.warnings(track.shape_source() if hasattr(track, "shape_source") else
-                                        "the body fitted to this clip"),
-              "side_effects": edit.side_effects(), "video": source.info.to_dict(), "crf": int(crf),
-              "warp": kind, "background": plate_report(plate, background is not None)}
-    atomic_write_bytes(report_path(output), json.dumps(report, indent=1).encode())
-    return report
+    common = {"version": 1, "input": str(source.path), "output": str(output),
+              "frames": len(frames_idx), "first_frame": frames_idx[0], "video": source.info.to_dict(),
+              "crf": int(crf), "warp": kind, "background": plate_report(plate, background is not None)}
+    return common, [_person_report(t, e) for t, e in zip(tracks, edits)]
+
+
+def _person_report(track: Track, edit) -> dict:
+    """The report's account of one person: the frames they were passed through in, carried
+    or interpolated; the edit (before, after, requested, locks, sigma) and its warnings."""
+    passed = {int(idx): track.reasons.get(int(idx), "no fit") for k, idx in enumerate(track.frames)
+              if not track.ok[k]}
+    return {
+        # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
+        "passed_through": [{"frame": f, "reason": r} | ({"cause": track.causes.get(f, "not found")}
+                                                         if hasattr(track, "causes") else {})
+                           for f, r in sorted(passed.items())],
+        "carried": list(getattr(track, "carried", [])), "interpolated": list(getattr(track, "interpolated", [])),
+        "before": edit.before, "after": edit.after, "requested": edit.requested,
+        "locks": list(edit.locks), "sigma": edit.sigma, "sigma_before": edit.sigma_before,
+        "plausibility_note": edit.plausibility_note(),
+        "warnings": edit.warnings(track.shape_source() if hasattr(track, "shape_source") else
+                                  "the body fitted to this clip"),
+        "side_effects": edit.side_effects()}
 
 
 def warp_frame(frame: np.ndarray, fit, mask: np.ndarray | None, coefficients, kind: str, anchors: bool,
@@ -123,19 +200,29 @@ def warp_frame(frame: np.ndarray, fit, mask: np.ndarray | None, coefficients, ki
     frame (:meth:`~vizcraft.reshape.plate.BackgroundPlate.for_frame`), which fills what the
     person uncovers where it knows the background and agrees with the frame around the person
     (:func:`~vizcraft.reshape.plate.agreeing`)."""
-    background, known = None, None
-    if plate_view is not None:
-        background, known = plate_view
-        known = agreeing(frame, background, known, fit.silhouette() if mask is None else mask)
-    return warp_person(frame, fit, coefficients, mask, kind, anchors, background=background,
-                       background_known=known)
+    _, (w,) = warp_frame_people(frame, [PersonToWarp(fit, mask, coefficients)], kind, anchors, plate_view)
+    return w
 
 
-def _warp_tracked(frame, track: Track, k: int, coefficients, kind: str, anchors: bool,
+def warp_frame_people(frame: np.ndarray, people: list[PersonToWarp], kind: str, anchors: bool,
+                      plate_view: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[PersonWarp]]:
+    """:func:`warp_frame` for several people of one frame (:func:`~vizcraft.reshape.photo.warp_people`:
+    farthest back first, nearer people kept in front): the frame and each one's warp."""
+    background, known = plate_view if plate_view is not None else (None, None)
+    return warp_people(frame, people, kind, anchors, background=background,
+                       known_for=None if known is None else (lambda image, region: agreeing(image, background,
+                                                                                            known, region)))
+
+
+def _warp_tracked(frame, tracks: list[Track], k: int, coefficients: list, kind: str, anchors: bool,
                   plate: BackgroundPlate | None) -> np.ndarray:
-    """Tracked frame ``k``, warped (:func:`warp_frame`)."""
-    return warp_frame(frame, track.fit(k), track.mask(k), coefficients, kind, anchors,
-                      None if plate is None else plate.for_frame(k)).image
+    """Tracked frame ``k`` with every person fitted in it warped (:func:`warp_frame_people`);
+    the frame itself when nobody is."""
+    people = [PersonToWarp(t.fit(k), t.mask(k), c) for t, c in zip(tracks, coefficients) if t.ok[k]]
+    if not people:
+        return frame
+    image, _ = warp_frame_people(frame, people, kind, anchors, None if plate is None else plate.for_frame(k))
+    return image
 
 
 def plate_report(plate: BackgroundPlate | None, given: bool) -> dict | None:
@@ -150,19 +237,16 @@ def plate_report(plate: BackgroundPlate | None, given: bool) -> dict | None:
 
 
 # ------------------------------------------------------------------ cluster tasks
-def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, anchors: bool,
+def warp_chunk_on_worker(payload: dict, tracks: list[Track], coefficients: list, kind: str, anchors: bool,
                          plate: BackgroundPlate | None, ks: list[int]) -> list:
     """The warps of tracked frames ``ks`` (consecutive) as a cluster task: per frame the box
-    ``(x0, y0, x1, y1)`` of the pixels its warp changed and their PNG (``None`` for a frame
+    ``(x0, y0, x1, y1)`` of the pixels its warps changed and their PNG (``None`` for a frame
     passed through or left unchanged)."""
     changes = []
     with opened_source(payload) as source:
-        for k, (_, frame) in zip(ks, source.frames([int(track.frames[k]) for k in ks])):
-            if not track.ok[k]:
-                changes.append(None)
-                continue
-            warped = _warp_tracked(frame, track, k, coefficients, kind, anchors, plate)
-            changes.append(changed_box(frame, warped))
+        for k, (_, frame) in zip(ks, source.frames([int(tracks[0].frames[k]) for k in ks])):
+            warped = _warp_tracked(frame, tracks, k, coefficients, kind, anchors, plate)
+            changes.append(None if warped is frame else changed_box(frame, warped))
     return changes
 
 
