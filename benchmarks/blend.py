@@ -15,6 +15,7 @@ large pair, apart from the synthesis step.
     .venv/bin/python benchmarks/blend.py [--shared ../shared/data/models] [--skip-shared] [--pairs N]
                                          [--plausibility] [--plausibility-pairs N] [--skip-large]
                                          [--skip-procedural] [--corpus DIR] [--library-partners N]
+                                         [--every-within] [--syntheses planned,plain_order] [--jobs N]
     .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
                                          [--corpus DIR]
 
@@ -46,6 +47,7 @@ from vizcraft.blend.operations import library_partner, session_for  # noqa: E402
 from vizcraft.blend.plausibility import CHECKS, check_blend  # noqa: E402
 from vizcraft.corpus import Corpus, analyze_paths  # noqa: E402
 from vizcraft.geometry import load_shape  # noqa: E402
+from vizcraft.parallel import fork_map  # noqa: E402
 from vizcraft.render import contact_sheet, save_png  # noqa: E402
 from vizcraft.render.views import render_shape  # noqa: E402
 from vizcraft.synthetic import generate_corpus  # noqa: E402
@@ -136,60 +138,71 @@ SYNTHESES = {
 }
 
 
-def plausibility_rates(shapes: dict, pairs: list) -> dict:
-    """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, for each of :data:`SYNTHESES`."""
+def _pair_figures(i: int, context) -> dict:
+    """One pair's blends at :data:`WEIGHTS` under one synthesis, checked (for
+    :func:`plausibility_rates`; a module-level function so that ``fork_map`` can run it)."""
+    shapes, pairs, options = context
+    s_name, t_name = pairs[i]
+    session = BlendSession(shapes[s_name], shapes[t_name], **options)
+    fig = {"category": category_of(s_name), "mixable": session.n > 1, "plan_s": _timed(lambda: session.threshold),
+           "can_mix": int(session.units.max()) >= 1, "regrouped": session.plan.get("regrouped_steps", 0),
+           "placements": dict(session.plan.get("placements", {})), "blends": []}
+    for w in WEIGHTS:
+        t = time.perf_counter()
+        result = session.blend(w)
+        step = time.perf_counter() - t
+        verdict = check_blend(session, result)
+        k = int(result.from_target.sum())
+        fig["blends"].append({"step_s": step, "check_s": verdict.seconds, "passed": verdict.passed,
+                              "checks": {c: verdict.checks[c].passed for c in CHECKS},
+                              "mixed": 0 < k < session.n, "off": abs(k / session.n - w)})
+    return fig
+
+
+def plausibility_rates(shapes: dict, pairs: list, syntheses=None, jobs: int = 1) -> dict:
+    """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, for each of ``syntheses``
+    (names of :data:`SYNTHESES`, default all), the pairs spread over ``jobs`` processes."""
     out = {"pairs": len(pairs), "weights": list(WEIGHTS)}
-    for label, options in SYNTHESES.items():
-        passed = {c: 0 for c in CHECKS}
-        all_five, mixed, mixed_pass, blends, off, check_t, step_t, plan_t = 0, 0, 0, 0, [], [], [], []
-        mixable, can_mix, placements, regrouped = 0, 0, {}, 0
+    for label in syntheses or SYNTHESES:
+        figures = []
+        batch = 8 * max(jobs, 1)            # a batch at a time over the processes: the bar moves
+        for a in tqdm(range(0, len(pairs), batch), desc=f"plausibility, {label} ({len(pairs)} pairs, {batch} a step)",
+                      file=sys.stderr):
+            part = pairs[a:a + batch]
+            figures += fork_map(_pair_figures, len(part), (shapes, part, SYNTHESES[label]), workers=jobs)
+        blends = [b for f in figures for b in f["blends"]]
+        n = len(blends)
+        mixed = sum(b["mixed"] for b in blends)
+        can_mix = sum(f["can_mix"] for f in figures)
+        placements: dict[str, int] = {}
         failures: dict[str, int] = {}
-        for s_name, t_name in tqdm(pairs, desc=f"plausibility, {label}", file=sys.stderr):
-            session = BlendSession(shapes[s_name], shapes[t_name], **options)
-            mixable += session.n > 1
-            plan_t.append(_timed(lambda: session.threshold))
-            can_mix += int(session.units.max()) >= 1
-            regrouped += session.plan.get("regrouped_steps", 0)
-            for name, k in session.plan.get("placements", {}).items():
+        for f in figures:
+            for name, k in f["placements"].items():
                 placements[name] = placements.get(name, 0) + k
-            for w in WEIGHTS:
-                t = time.perf_counter()
-                result = session.blend(w)
-                step_t.append(time.perf_counter() - t)
-                verdict = check_blend(session, result)
-                check_t.append(verdict.seconds)
-                blends += 1
-                all_five += verdict.passed
-                for c in CHECKS:
-                    passed[c] += verdict.checks[c].passed
-                k = int(result.from_target.sum())
-                mixed += 0 < k < session.n
-                mixed_pass += (0 < k < session.n) and verdict.passed
-                off.append(abs(k / session.n - w))
-                if not verdict.passed:
-                    key = category_of(s_name)
-                    failures[key] = failures.get(key, 0) + 1
+            failing = sum(not b["passed"] for b in f["blends"])
+            if failing:
+                failures[f["category"]] = failures.get(f["category"], 0) + failing
         out[label] = {
-            "blends": blends,
-            "all_five": round(all_five / blends, 3),
-            **{c: round(passed[c] / blends, 3) for c in CHECKS},
+            "blends": n,
+            "all_five": round(sum(b["passed"] for b in blends) / n, 3),
+            **{c: round(sum(b["checks"][c] for b in blends) / n, 3) for c in CHECKS},
             # a held-back blend can be one input itself: how many are real mixtures, and
             # how far the share of target nodes is from w
-            "mixed": round(mixed / blends, 3),
+            "mixed": round(mixed / n, 3),
             # the same among the blends of pairs with two or more switch units (the others cannot mix)
             "mixed_where_possible": round(mixed / max(len(WEIGHTS) * can_mix, 1), 3),
-            "all_five_among_mixed": round(mixed_pass / max(mixed, 1), 3),
-            "mean_abs_target_share_minus_w": round(float(np.mean(off)), 3),
+            "all_five_among_mixed": round(sum(b["mixed"] and b["passed"] for b in blends) / max(mixed, 1), 3),
+            "mean_abs_target_share_minus_w": round(float(np.mean([b["off"] for b in blends])), 3),
             # a pair matched as one node cannot mix at all
-            "pairs_with_two_or_more_nodes": mixable,
+            "pairs_with_two_or_more_nodes": sum(f["mixable"] for f in figures),
             # ... nor one whose repeated groups join every node into one switch unit
             "pairs_with_two_or_more_switch_units": can_mix,
             "plan_steps_by_placement": placements,
-            "plan_steps_regrouped": regrouped,
+            "plan_steps_regrouped": sum(f["regrouped"] for f in figures),
             "failing_blends_by_category": failures,
-            "blend_s_median": round(statistics.median(step_t), 4),
-            "checks_s_median": round(statistics.median(check_t), 4),
-            "plan_s_median": round(statistics.median(plan_t), 4),
+            "blend_s_median": round(statistics.median(b["step_s"] for b in blends), 4),
+            "checks_s_median": round(statistics.median(b["check_s"] for b in blends), 4),
+            "plan_s_median": round(statistics.median(f["plan_s"] for f in figures), 4),
         }
     return out
 
@@ -225,8 +238,9 @@ def category_of(name: str) -> str:
     return name.rsplit("/", 1)[0]
 
 
-def shared_pairs(analyses: dict, max_pairs: int) -> dict:
-    """Up to ``max_pairs`` random ordered pairs within a folder and as many across folders."""
+def shared_pairs(analyses: dict, max_pairs: int, every_within: bool = False) -> dict:
+    """Up to ``max_pairs`` random ordered pairs within a folder and as many across folders;
+    ``every_within``: every ordered pair within each folder instead of a sample."""
     names = sorted(analyses)
     by_folder: dict[str, list[str]] = {}
     for n in names:
@@ -234,7 +248,8 @@ def shared_pairs(analyses: dict, max_pairs: int) -> dict:
     within = [p for group in by_folder.values() for p in itertools.permutations(group, 2)]
     across = [(a, b) for a, b in itertools.permutations(names, 2) if category_of(a) != category_of(b)]
     rng = np.random.default_rng(0)
-    return {"within": [within[i] for i in rng.permutation(len(within))[:max_pairs]],
+    sample = [within[i] for i in rng.permutation(len(within))[:max_pairs]]
+    return {"within": within if every_within else sample,
             "across": [across[i] for i in rng.permutation(len(across))[:max_pairs]]}
 
 
@@ -382,6 +397,11 @@ def main() -> None:
                     help="shared pairs per kind for the plausibility rates (each pair is planned and checked)")
     ap.add_argument("--corpus", type=Path, default=None,
                     help="keep the shared models' analyses in this corpus folder (reused by later runs)")
+    ap.add_argument("--every-within", action="store_true",
+                    help="with --plausibility: every ordered pair within each folder, not --plausibility-pairs of them")
+    ap.add_argument("--syntheses", type=lambda t: [x for x in t.split(",") if x], default=None,
+                    help=f"with --plausibility: which of {', '.join(SYNTHESES)} (comma-separated; default all)")
+    ap.add_argument("--jobs", type=int, default=1, help="with --plausibility: processes the shared pairs spread over")
     ap.add_argument("--sheet", type=Path, default=None,
                     help="write a contact sheet (PNG) of shared-model blends with their check results, then exit")
     ap.add_argument("--sheet-pairs", type=int, default=6, help="pairs per kind (within / across) on the sheet")
@@ -409,8 +429,8 @@ def main() -> None:
             if args.library_partners:
                 result["library_partners"] = bench_library_partners(analyses, args.library_partners)
             if args.plausibility:
-                chosen = shared_pairs(analyses, args.plausibility_pairs)
-                result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs)
+                chosen = shared_pairs(analyses, args.plausibility_pairs, args.every_within)
+                result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs, args.syntheses, args.jobs)
                                                  for kind, pairs in chosen.items()}
     print(json.dumps(result, indent=2))
 

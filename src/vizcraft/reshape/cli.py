@@ -456,18 +456,9 @@ def _reshape_video_people_on(client, input, output, edits, lock, suggested, kind
         _print_notes([f"person {_person_name(who)}: {note}" for note in track.notes])
         people.append(ClipPerson(track, offsets, tuple(locks), _person_name(who)))
         tracks.append(track_path)
-    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err, transient=as_json) as bar:
-        task = bar.add_task("render", total=len(frame_range))
-        try:
-            with stop_on_signals():
-                report = reshape_video_people(src, people, output, kind, anchors,
-                                              progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf,
-                                              client=client, background=plate)
-        except ValueError as e:
-            fail(str(e))
-        except KeyboardInterrupt:
-            fail(f"interrupted: {output} is not written (the tracks are kept)", 130)
+    report = _render_with_progress(lambda progress: reshape_video_people(
+        src, people, output, kind, anchors, progress=progress, crf=crf, client=client, background=plate),
+        len(frame_range), as_json, f"interrupted: {output} is not written (the tracks are kept)")
     for p in report["people"]:
         _print_notes([f"person {p['person']}: passed through unwarped, {t['reason']}" for t in p["passed_through"]]
                      + [f"person {p['person']}: {w}" for w in p["warnings"]])
@@ -478,6 +469,21 @@ def _reshape_video_people_on(client, input, output, edits, lock, suggested, kind
     for p in report["people"]:
         out.print(_table(f"reshape {input.name}, person {p['person']}", {"before": p["before"], "after": p["after"]}))
     out.print(f"wrote {output} ({report['frames']} frames, {len(people)} people; report {report_path(output)})")
+
+
+def _render_with_progress(render, total: int, quiet: bool, interrupted: str) -> dict:
+    """``render(progress)`` (a clip's reshaping) under a progress bar and the signal guard;
+    exits with the error's message, or ``interrupted`` on Ctrl-C."""
+    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=quiet) as bar:
+        task = bar.add_task("render", total=total)
+        try:
+            with stop_on_signals():
+                return render(lambda d, n: bar.update(task, completed=d, total=n))
+        except ValueError as e:
+            fail(str(e))
+        except KeyboardInterrupt:
+            fail(interrupted, 130)
 
 
 def _person_name(who) -> str:
@@ -633,18 +639,10 @@ def _reshape_video_on(client, input, output, attrs, lock, suggested_locks, perso
                                      dict(**(options or {}), background=plate,
                                           constraints=_load_constraints(constraints), client=client))
         _print_notes(track.notes)
-    with Progress(TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err, transient=as_json) as bar:
-        task = bar.add_task("render", total=len(track.frames))
-        try:
-            with stop_on_signals():
-                report = reshape_video(src, track, offsets, output, locks, kind, anchors,
-                                       progress=lambda d, n: bar.update(task, completed=d, total=n), crf=crf,
-                                       client=client, background=plate)
-        except ValueError as e:
-            fail(str(e))
-        except KeyboardInterrupt:
-            fail(f"interrupted: {output} is not written (the track {track_path} is kept)", 130)
+    report = _render_with_progress(lambda progress: reshape_video(
+        src, track, offsets, output, locks, kind, anchors, progress=progress, crf=crf, client=client,
+        background=plate), len(track.frames), as_json,
+        f"interrupted: {output} is not written (the track {track_path} is kept)")
     _print_report_notes(report)
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
