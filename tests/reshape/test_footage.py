@@ -13,17 +13,24 @@ import pytest
 from typer.testing import CliRunner
 
 from vizcraft.body.detect import detect_person
+from vizcraft.body.touching import clothes_histogram
 from vizcraft.cli import app
 from vizcraft.reshape.detection_pass import (
     CAUSES,
     BoxPredictor,
+    _find_by_look,
     carry_observation,
     detect_clip,
 )
 from vizcraft.reshape.track import fill_short_gaps, track_video
 from vizcraft.reshape.video import reshape_video
 from vizcraft.reshape.warp_quality import detection_accuracy, far_background_psnr
-from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip, room_background
+from vizcraft.synthetic.humans import (
+    make_crossing_clip,
+    make_distant_walker_clip,
+    make_two_person_clip,
+    room_background,
+)
 from vizcraft.video import FrameSource, write_video
 from vizcraft.video.io import VideoInfo
 
@@ -163,3 +170,51 @@ def test_the_person_keeps_their_identity_when_someone_walks_in_front(crossing):
     # whoever stands where the person was expected: the one walking in front, for some frames
     switched = who(detect_clip(FrameSource(path), frames, person=first_box, reidentify=False))
     assert 1 in switched, switched
+
+
+@pytest.fixture(scope="module")
+def overlapping(tmp_path_factory):
+    """Two people overlapping (the one behind 0.5 m to the side), 12 frames, and the clip
+    as encoded."""
+    clip = make_two_person_clip(12, 640, 400, gap_m=0.5)
+    path = tmp_path_factory.mktemp("overlapping") / "two.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 400, 12, False, "video"))
+    return clip, path
+
+
+def test_a_person_behind_someone_is_found_with_the_one_in_front_hidden(overlapping):
+    """Where the people detector boxes only the one in front and the face detector misses the
+    one behind: where the person was expected the pose detector takes the one in front
+    (someone else by their clothes); painting them over finds the person behind them, with a
+    mask that leaves out the one in front."""
+    clip, _ = overlapping
+    first, frame, behind = clip.frames[0], clip.frames[5], clip.groups[5].masks[0]
+    seen = detect_person(first, 1, "frame 0")           # the one behind, by their face, in frame 0
+    look = clothes_histogram(first, seen.keypoints, seen.confidence, seen.mask)
+    in_front = detect_person(frame, None, "frame 5")
+    ys, xs = np.nonzero(clip.groups[4].masks[0])         # where they were in the frame before
+    where = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+    assert _find_by_look(frame, "frame 5", look, in_front)[0] is None      # no people box of theirs
+    found, _ = _find_by_look(frame, "frame 5", look, in_front, where)
+    assert found is not None and not (found.mask & in_front.mask).any()
+    assert "found behind them" in found.notices[-1]
+
+    def iou(mask):
+        return (mask & behind).sum() / (mask | behind).sum()
+    # the pose detector in the same box, the one in front left in view, mixes the two
+    assert iou(found.mask) > 0.9 > iou(detect_person(frame, where, "frame 5").mask) + 0.1
+
+
+def test_a_face_beside_the_one_people_box_is_a_person_of_their_own(overlapping):
+    """In the clip as encoded, the people detector boxes the two overlapping people as one,
+    round the one in front, and the face of the one behind lies just outside that box: it is
+    a person of its own (``--person 1``)."""
+    from vizcraft.body.detect import find_people
+
+    clip, path = overlapping
+    (_, frame), = FrameSource(path).frames([0])
+    assert len(find_people(frame, by_faces=False)) == 1
+    assert len(find_people(frame)) == 2
+    behind = detect_person(frame, 1, "two.mp4 frame 0")
+    mask = clip.groups[0].masks[0]
+    assert (behind.mask & mask).sum() / (behind.mask | mask).sum() > 0.75

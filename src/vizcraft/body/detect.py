@@ -125,7 +125,30 @@ def find_people(image: np.ndarray, by_faces: bool = True) -> list[tuple[int, int
     boxes = [tuple(int(round(v / scale)) for v in rects[i]) for i in np.ravel(keep)
              if weights[i] > 0.5]
     faces = find_faces(image) if boxes and by_faces else []
-    return sorted([part for b in boxes for part in _one_box_per_face(b, faces)], key=lambda b: -b[2] * b[3])
+    parts = [part for b in boxes for part in _one_box_per_face(b, faces)]
+    # a person touching someone the people detector boxed, whose own face lies outside every
+    # box (HOG's window takes the pair as one person, centred on the other)
+    parts += [_box_below_face(f, h) for f in faces if not any(faces_in(b, [f]) for b in boxes)
+              and any(_beside(f, b) for b in boxes)]
+    return sorted(parts, key=lambda b: -b[2] * b[3])
+
+
+def _beside(face, box) -> bool:
+    """Whether ``face`` (x, y, w, h) lies at the height of a person's head in ``box`` and
+    within two face widths of its side: someone standing next to that person."""
+    fx, fy, fw, fh = face
+    x, y, bw, bh = box
+    cx = fx + fw / 2
+    return y - fh <= fy <= y + 0.25 * bh and x - 2 * fw <= cx <= x + bw + 2 * fw
+
+
+def _box_below_face(face, image_h: int) -> tuple[int, int, int, int]:
+    """A standing person's box from their face alone: three faces wide, from the hair to
+    eight faces down (a head is about an eighth of a body), cut at the image's bottom."""
+    fx, fy, fw, fh = face
+    top = max(0.0, fy - 0.3 * fh)
+    bottom = min(float(image_h), fy + 8 * fh)
+    return (int(round(fx + fw / 2 - 1.5 * fw)), int(round(top)), int(round(3 * fw)), int(round(bottom - top)))
 
 
 def _one_box_per_face(box, faces) -> list[tuple[int, int, int, int]]:

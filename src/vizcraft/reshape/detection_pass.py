@@ -432,13 +432,15 @@ class PassState:
     look: np.ndarray | None = None          # the clothes' colours of the last detection (touching.clothes_histogram)
 
 
-def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, not_box):
+def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, other: PersonObservation, where=None):
     """``(observation, its clothes histogram)`` of the person in ``frame`` who looks most like
-    ``look`` (within :data:`SOMEONE_ELSE`) among the people boxes away from ``not_box`` (the
-    someone else already found), or ``(None, None)``."""
+    ``look`` (within :data:`SOMEONE_ELSE`), or ``(None, None)``: among the people boxes away
+    from ``other`` (the someone else found where the person was expected), else in ``where``
+    (x, y, w, h), the box the person was expected in, with ``other`` hidden (their mask
+    painted over: the person stands behind them, and the pose detector takes the nearer one)."""
     best, best_look, best_apart = None, None, SOMEONE_ELSE
     for box in find_people(frame):
-        if box_cover(box, not_box) > 0.7:
+        if box_cover(box, other.box) > 0.7:
             continue
         try:
             obs = detect_person(frame, tuple(float(v) for v in box), name)
@@ -451,7 +453,24 @@ def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, not_box):
     if best is not None:
         best.notices.append(f"{name}: someone else stood where the person was expected; the person is found "
                             f"again by the colours of their clothes at x,y,w,h={','.join(f'{v:.0f}' for v in best.box)}")
-    return best, best_look
+        return best, best_look
+    if where is None or other.mask is None:
+        return None, None
+    hidden_region = cv2.dilate(other.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    hidden = frame.copy()
+    hidden[hidden_region] = np.median(frame[~hidden_region], axis=0).astype(np.uint8)
+    try:
+        obs = detect_person(hidden, tuple(float(v) for v in where), name)
+    except DetectionError:
+        return None, None
+    if obs.mask is not None:
+        obs.mask = obs.mask & ~other.mask
+    candidate = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
+    if candidate is None or appearance_distance(look, candidate) >= SOMEONE_ELSE:
+        return None, None
+    obs.notices.append(f"{name}: someone else stood in front of the person; the person is found behind them by "
+                       "the colours of their clothes")
+    return obs, candidate
 
 
 def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None, person=None,
@@ -508,7 +527,8 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                     if apart > SOMEONE_ELSE:
                         # someone else where the person was expected: the person may be elsewhere
                         # (the box followed the other one), or hidden behind them
-                        obs, look = _find_by_look(frame, f"{source.name} frame {idx}", st.look, obs.box)
+                        obs, look = _find_by_look(frame, f"{source.name} frame {idx}", st.look, obs,
+                                                  predicted if predicted is not None else last.box)
                         if obs is None:
                             raise DetectionError(f"{source.name} frame {idx}: the person found there is someone "
                                                  f"else (their clothes' colours {apart:.2f} apart from the "
