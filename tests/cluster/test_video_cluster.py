@@ -1,4 +1,5 @@
-"""reshape of a video on a local dask cluster: the same output file as on one machine, a
+"""reshape of a video on a local dask cluster: the same frames, timestamps and report as on
+one machine, within the encoder's rounding (each chunk's piece is encoded on its worker), a
 killed worker included."""
 
 from __future__ import annotations
@@ -6,6 +7,7 @@ from __future__ import annotations
 import pickle
 from fractions import Fraction
 
+import av
 import numpy as np
 import pytest
 
@@ -14,22 +16,11 @@ from vizcraft.reshape import detection_cluster
 from vizcraft.reshape.detection_cluster import detect_on_cluster
 from vizcraft.reshape.detection_pass import detect_clip
 from vizcraft.reshape.track import track_video
-from vizcraft.reshape.video import changed_box, paste_change, reshape_video
+from vizcraft.reshape.video import CLUSTER_PSNR_FLOOR_DB, reshape_video
 from vizcraft.synthetic.humans import make_synthetic_clip
 from vizcraft.video import FrameSource, VideoInfo, write_video
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cluster")]
-
-
-def test_changed_box_round_trips_the_warped_frame():
-    rng = np.random.default_rng(0)
-    before = rng.integers(0, 255, (40, 50, 3), dtype=np.uint8)
-    after = before.copy()
-    after[10:20, 5:9] = 7
-    change = changed_box(before, after)
-    assert change[0] == (5, 10, 9, 20)
-    assert np.array_equal(paste_change(before, change), after)
-    assert changed_box(before, before.copy()) is None and paste_change(before, None) is before
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +56,7 @@ def test_the_detection_pass_in_chunks_on_a_cluster_is_the_pass_run_here(client, 
     assert 6 in there.reasons and there.observations[6] is None
 
 
-def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_file(client, clip_path, tmp_path):
+def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_frames(client, clip_path, tmp_path):
     path = clip_path
     track = track_video(FrameSource(path), shape_frames=2)
     assert not track.ok[6] and track.ok.sum() >= 8
@@ -76,6 +67,29 @@ def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_fi
     with WorkerKiller(client) as killer:
         remote = reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "cluster.mp4", client=client)
     assert killer.killed is not None and killer.running
-    assert (tmp_path / "cluster.mp4").read_bytes() == (tmp_path / "local.mp4").read_bytes()
+    assert _timestamps(tmp_path / "cluster.mp4") == _timestamps(tmp_path / "local.mp4")
+    here = [f for _, f in FrameSource(tmp_path / "local.mp4").frames()]
+    there = [f for _, f in FrameSource(tmp_path / "cluster.mp4").frames()]
+    assert len(there) == len(here) == len(track.frames)
+    assert min(_psnr(a, b) for a, b in zip(here, there)) > CLUSTER_PSNR_FLOOR_DB
     assert {k: v for k, v in remote.items() if k != "output"} == {k: v for k, v in local.items() if k != "output"}
     assert [p["frame"] for p in remote["passed_through"]] == [6]
+    # lossless, the pieces decode to the very frames of the run here
+    reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "local0.mp4", crf=0)
+    reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "cluster0.mp4", crf=0, client=client,
+                  chunk_frames=3)
+    here = FrameSource(tmp_path / "local0.mp4").frames()
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(here, FrameSource(tmp_path / "cluster0.mp4").frames()))
+
+
+def _timestamps(path):
+    """The video's packet presentation times (s), frame count and duration (s)."""
+    with av.open(str(path)) as c:
+        v = c.streams.video[0]
+        return (sorted(float(p.pts * v.time_base) for p in c.demux(v) if p.dts is not None), v.frames,
+                float(v.duration * v.time_base))
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(float) - b.astype(float)) ** 2)
+    return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)

@@ -12,7 +12,7 @@ import pytest
 
 from tests.helpers import SHARED_DATA
 from vizcraft.video import FrameSource, VideoError, parse_frame_range, write_video
-from vizcraft.video.io import VideoInfo
+from vizcraft.video.io import VideoInfo, encode_segment, join_segments
 
 SHARED_VIDEO = SHARED_DATA / "video"
 
@@ -78,6 +78,51 @@ def test_audio_is_kept_and_cut_with_the_frames(tmp_path):
         audio = c.streams.audio[0]
         dur = sum(float(p.duration * audio.time_base) for p in c.demux(audio) if p.duration)
     assert dur == pytest.approx(1.0, abs=0.1)        # 12 frames at 12 fps
+
+
+def _timestamps(path):
+    """Every video packet's presentation time and every audio packet's (time, bytes), in
+    seconds, and the video's frame count and duration."""
+    with av.open(str(path)) as c:
+        v, a = c.streams.video[0], c.streams.audio[0]
+        video = sorted(float(p.pts * v.time_base) for p in c.demux(v) if p.dts is not None)
+        c.seek(0)
+        audio = [(float(p.pts * a.time_base), bytes(p)) for p in c.demux(a) if p.dts is not None]
+        return video, audio, v.frames, float(v.duration * v.time_base)
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(float) - b.astype(float)) ** 2)
+    return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
+
+
+def test_pieces_encoded_apart_join_into_the_clip_written_whole(tmp_path):
+    _clip_with_audio(tmp_path / "in.mp4")
+    src = FrameSource(tmp_path / "in.mp4")
+    rng = parse_frame_range("2:21", len(src))
+    frames = [f for _, f in src.frames(rng)]
+    bounds = [0, 8, 16, 18, 19]                 # the short last pieces have fewer B-frames
+    for crf in (18, 0):
+        write_video(tmp_path / f"whole{crf}.mp4", frames, src.info, audio_from=src, frame_range=rng, crf=crf)
+        pieces = [(a, encode_segment(frames[a:b], src.info, crf)) for a, b in zip(bounds, bounds[1:])]
+        done = []
+        join_segments(tmp_path / f"joined{crf}.mp4", iter(pieces), src.info, audio_from=src, frame_range=rng,
+                      progress=lambda d, t: done.append((d, t)))
+        assert done[-1] == (19, 19)
+        assert _timestamps(tmp_path / f"joined{crf}.mp4") == _timestamps(tmp_path / f"whole{crf}.mp4")
+        whole = [f for _, f in FrameSource(tmp_path / f"whole{crf}.mp4").frames()]
+        joined = [f for _, f in FrameSource(tmp_path / f"joined{crf}.mp4").frames()]
+        assert len(joined) == 19
+        if crf:     # each piece's stream starts afresh: the encoder rounds its frames otherwise
+            assert min(_psnr(a, b) for a, b in zip(whole, joined)) > 40
+        else:       # lossless: the same frames
+            assert all(np.array_equal(a, b) for a, b in zip(whole, joined))
+    other = VideoInfo(tmp_path / "x", src.info.fps, 96, 64, 1, False, "video")
+    with pytest.raises(VideoError, match="frame 8 was encoded with other settings"):
+        join_segments(tmp_path / "bad.mp4", [pieces[0], (8, encode_segment(_frames(2, 96, 64), other))], src.info)
+    with pytest.raises(VideoError, match="frame 4 overlaps"):
+        join_segments(tmp_path / "bad.mp4", [pieces[0], (4, pieces[1][1])], src.info)
+    assert not (tmp_path / "bad.mp4").exists()
 
 
 def test_image_folder_source(tmp_path):

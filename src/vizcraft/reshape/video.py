@@ -14,14 +14,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..jobs import results_in_order
 from ..video import FrameSource, write_video
-from ..video.io import DEFAULT_CRF
+from ..video.io import DEFAULT_CRF, VideoInfo, encode_segment, join_segments
 from ..video.payload import opened_source, source_payload
 from .photo import PersonWarp, warp_person
 from .plate import BackgroundPlate, agreeing, build_plate
@@ -30,6 +29,9 @@ from .track_file import Track
 __all__ = ["reshape_video", "report_path", "warp_frame"]
 
 CHUNKS_PER_WORKER = 3               # a video decodes from its start in each task: few, long chunks
+# the lowest per-frame PSNR, in dB, of a clip rendered on a cluster against the same clip
+# rendered here at the default crf (tests/cluster/test_video_cluster.py holds it)
+CLUSTER_PSNR_FLOOR_DB = 40.0
 
 
 def report_path(output) -> Path:
@@ -48,12 +50,15 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     camera, when given, else from the clip's own :func:`~vizcraft.reshape.plate.build_plate`
     (one more pass over the frames, which ``progress(done, total)`` counts too).
 
-    ``client`` (:func:`vizcraft.jobs.cluster_client`): the warps run on its cluster, one
-    task per ``chunk_frames`` frames (default: :data:`CHUNKS_PER_WORKER` tasks per worker);
-    each task sends back only the pixels its warps
-    changed (a losslessly compressed box per frame), which this machine pastes into the
-    decoded frames and encodes as one stream: the output is the same file as without a
-    cluster, with no seam where chunks meet.
+    ``client`` (:func:`vizcraft.jobs.cluster_client`): the warps and the encoding run on its
+    cluster, one task per ``chunk_frames`` frames (default: :data:`CHUNKS_PER_WORKER` tasks
+    per worker), each sending back its frames as one H.264 piece, which this machine joins
+    into the output without decoding them (:func:`~vizcraft.video.io.join_segments`). The
+    output has the same frames, timestamps, audio and report as without a cluster; its
+    pixels differ only by the encoder's rounding, because each piece's stream starts afresh
+    (per-frame PSNR against the run without a cluster above
+    :data:`CLUSTER_PSNR_FLOOR_DB` dB at the default ``crf``; at ``crf`` 0, lossless, the
+    decoded frames are the same).
     """
     output = Path(output)
     if output.resolve() == Path(source.path).resolve():
@@ -82,22 +87,24 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
         for k, (idx, frame) in enumerate(source.frames(frames_idx)):
             yield _warp_tracked(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
 
-    def frames_on_cluster():
+    def segments_on_cluster():
         workers = max(1, len(client.scheduler_info()["workers"]))
         size = chunk_frames or max(1, -(-len(frames_idx) // (CHUNKS_PER_WORKER * workers)))
         chunks = [list(range(a, min(a + size, len(frames_idx)))) for a in range(0, len(frames_idx), size)]
-        changes = results_in_order(client, warp_chunk_on_worker, [(chunk,) for chunk in chunks],
-                                   shared=(source_payload(source), track, coefficients, kind, anchors, plate),
-                                   label="warp", window=2 * workers)
-        decoded = source.frames(frames_idx)
-        for chunk_changes in changes:
-            for change in chunk_changes:
-                _, frame = next(decoded)
-                yield paste_change(frame, change)
+        pieces = results_in_order(client, render_chunk_on_worker, [(chunk,) for chunk in chunks],
+                                  shared=(source_payload(source), source.info, int(crf), track, coefficients, kind,
+                                          anchors, plate),
+                                  label="warp", window=2 * workers)
+        for chunk, piece in zip(chunks, pieces):
+            yield chunk[0], piece
 
     frame_range = range(frames_idx[0], frames_idx[-1] + 1)
-    write_video(output, frames_here() if client is None else frames_on_cluster(), source.info, audio_from=source,
-                frame_range=frame_range, crf=crf, progress=rendered)
+    if client is None:
+        write_video(output, frames_here(), source.info, audio_from=source, frame_range=frame_range, crf=crf,
+                    progress=rendered)
+    else:
+        join_segments(output, segments_on_cluster(), source.info, audio_from=source, frame_range=frame_range,
+                      progress=rendered)
     report = {"version": 1, "input": str(source.path), "output": str(output),
               "frames": len(frames_idx), "first_frame": frames_idx[0],
               # a multi-view camera's track (multiview.ViewTrack) knows no causes, carries or gaps
@@ -150,38 +157,13 @@ def plate_report(plate: BackgroundPlate | None, given: bool) -> dict | None:
 
 
 # ------------------------------------------------------------------ cluster tasks
-def warp_chunk_on_worker(payload: dict, track: Track, coefficients, kind: str, anchors: bool,
-                         plate: BackgroundPlate | None, ks: list[int]) -> list:
-    """The warps of tracked frames ``ks`` (consecutive) as a cluster task: per frame the box
-    ``(x0, y0, x1, y1)`` of the pixels its warp changed and their PNG (``None`` for a frame
-    passed through or left unchanged)."""
-    changes = []
+def render_chunk_on_worker(payload: dict, info: VideoInfo, crf: int, track: Track, coefficients, kind: str,
+                           anchors: bool, plate: BackgroundPlate | None, ks: list[int]) -> bytes:
+    """Tracked frames ``ks`` (consecutive) as a cluster task: warped (a frame without a
+    usable fit as it is) and encoded like the output (``info``'s format, ``crf``) into one
+    MP4 piece (:func:`~vizcraft.video.io.encode_segment`), its bytes."""
     with opened_source(payload) as source:
-        for k, (_, frame) in zip(ks, source.frames([int(track.frames[k]) for k in ks])):
-            if not track.ok[k]:
-                changes.append(None)
-                continue
-            warped = _warp_tracked(frame, track, k, coefficients, kind, anchors, plate)
-            changes.append(changed_box(frame, warped))
-    return changes
-
-
-def changed_box(before: np.ndarray, after: np.ndarray):
-    """``((x0, y0, x1, y1), PNG bytes of after[y0:y1, x0:x1])`` of the pixels that differ,
-    or None when none does."""
-    ys, xs = np.nonzero((before != after).any(axis=2))
-    if not len(ys):
-        return None
-    x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
-    ok, png = cv2.imencode(".png", np.ascontiguousarray(after[y0:y1, x0:x1, ::-1]))
-    return (x0, y0, x1, y1), png.tobytes()
-
-
-def paste_change(frame: np.ndarray, change) -> np.ndarray:
-    """``frame`` with a :func:`changed_box` change pasted back (the warped frame, exactly)."""
-    if change is None:
-        return frame
-    (x0, y0, x1, y1), png = change
-    out = frame.copy()
-    out[y0:y1, x0:x1] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
-    return out
+        decoded = source.frames([int(track.frames[k]) for k in ks])
+        warped = (_warp_tracked(frame, track, k, coefficients, kind, anchors, plate) if track.ok[k] else frame
+                  for k, (_, frame) in zip(ks, decoded))
+        return encode_segment(warped, info, crf, name=f"{payload['name']} frames {ks[0]}-{ks[-1]}")

@@ -12,8 +12,11 @@ an existing file is replaced only by a finished one.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import gc
+import io
+import itertools
 import os
 import tempfile
 from dataclasses import dataclass
@@ -25,7 +28,7 @@ import av
 import numpy as np
 from av.video.reformatter import ColorRange
 
-__all__ = ["VideoError", "VideoInfo", "write_video", "output_format", "DEFAULT_CRF", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
+__all__ = ["VideoError", "VideoInfo", "write_video", "encode_segment", "join_segments", "output_format", "DEFAULT_CRF", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
            "release_free_memory"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -155,61 +158,157 @@ def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=
     ``frame_range`` when given, so it stays in sync). ``progress(done, total)`` after each
     frame. Returns the path.
     """
-    if not 0 <= int(crf) <= 51:
-        raise VideoError(f"{path}: crf {crf} is outside H.264's 0 (lossless) to 51")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
-    os.close(fd)
+    _check_crf(path, crf)
     total = len(frame_range) if frame_range is not None else info.n_frames
-    try:
-        with av.open(tmp, "w", format="mp4") as out:
-            vs = out.add_stream("libx264", rate=info.fps)
-            vs.width, vs.height = info.width, info.height
-            pix_fmt, color_range = output_format(info)
-            vs.pix_fmt = pix_fmt
-            vs.codec_context.color_range = RANGES[color_range]
-            vs.options = {"crf": str(int(crf)), "preset": "medium"}
-            a_in = a_out = None
-            if audio_from is not None and audio_from.info.has_audio and audio_from.audio_path is not None:
-                src = av.open(str(audio_from.audio_path))
-                a_in = src.streams.audio[0]
-                a_out = out.add_stream_from_template(a_in)
-            n = 0
-            for frame in frames:
-                frame = np.asarray(frame)
-                if frame.shape != (info.height, info.width, 3) or frame.dtype != np.uint8:
-                    raise VideoError(f"{path}: frame {n} is {frame.shape} {frame.dtype}, expected "
-                                     f"({info.height}, {info.width}, 3) uint8")
-                rgb = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
-                # converted here, not by the encoder, to name the range the pixels go to
-                yuv = rgb.reformat(format=pix_fmt, dst_color_range=RANGES[color_range])
-                for packet in vs.encode(yuv):
-                    out.mux(packet)
-                n += 1
+    with _atomic_mp4(path) as out:
+        vs = _h264_stream(out, info, crf)
+        with _audio_track(out, audio_from) as copy_audio:
+            for n, frame in enumerate(frames, 1):
+                _encode_frame(out, vs, frame, info, path, n - 1)
                 if progress:
                     progress(n, total)
             for packet in vs.encode():
                 out.mux(packet)
-            if a_in is not None:
-                start_t = float(frame_range.start / info.fps) if frame_range is not None else 0.0
-                stop_t = float(frame_range.stop / info.fps) if frame_range is not None else float("inf")
-                tb = a_in.time_base
-                shift = int(round(start_t / tb)) if tb else 0
-                for packet in src.demux(a_in):
-                    if packet.dts is None or packet.pts is None:
-                        continue
-                    t = float(packet.pts * tb)
-                    if t < start_t or t >= stop_t:
-                        continue
-                    packet.pts -= shift
-                    packet.dts -= shift
-                    packet.stream = a_out
-                    out.mux(packet)
-                src.close()
+            copy_audio(frame_range, info.fps)
+    return Path(path)
+
+
+def encode_segment(frames: Iterable[np.ndarray], info: VideoInfo, crf: int = DEFAULT_CRF, name: str = "segment") -> bytes:
+    """``frames`` (H, W, 3) uint8 RGB encoded as :func:`write_video` does (same codec,
+    pixel format, range and ``crf``) to an MP4 of their own, in memory, with timestamps from
+    0: one piece of a clip for :func:`join_segments`. The encoder runs on one thread (a
+    cluster worker has one core). ``name`` names the piece in messages."""
+    _check_crf(name, crf)
+    buffer = io.BytesIO()
+    with av.open(buffer, "w", format="mp4") as out:
+        vs = _h264_stream(out, info, crf, threads=1)
+        for k, frame in enumerate(frames):
+            _encode_frame(out, vs, frame, info, name, k)
+        for packet in vs.encode():
+            out.mux(packet)
+    return buffer.getvalue()
+
+
+def join_segments(path, segments: Iterable[tuple[int, bytes]], info: VideoInfo, audio_from=None,
+                  frame_range: range | None = None, progress=None) -> Path:
+    """One MP4 at ``path`` (atomically) of :func:`encode_segment` pieces, their H.264
+    packets copied, not decoded or encoded again. ``segments``: ``(first frame, MP4 bytes)``
+    in order, first frames counted from the output's first frame (0, then the sum of the
+    lengths before); each piece's timestamps are moved there. Audio, ``frame_range`` and
+    ``progress(done frames, total)`` as :func:`write_video`. Raises :class:`VideoError` when
+    the pieces were not encoded alike (their codec headers differ) or do not follow one
+    another."""
+    total = len(frame_range) if frame_range is not None else info.n_frames
+    with _atomic_mp4(path) as out:
+        last_dts, done = None, 0
+        segments = iter(segments)
+        first, data = next(segments, (None, None))
+        if data is None:
+            raise VideoError(f"{path}: no pieces to join")
+        with av.open(io.BytesIO(data)) as piece:        # the first piece's stream, added before the audio's
+            vs = out.add_stream_from_template(piece.streams.video[0])
+            header = bytes(piece.streams.video[0].codec_context.extradata or b"")
+        with _audio_track(out, audio_from) as copy_audio:
+            for first, data in itertools.chain([(first, data)], segments):
+                with av.open(io.BytesIO(data)) as piece:
+                    stream = piece.streams.video[0]
+                    if bytes(stream.codec_context.extradata or b"") != header:
+                        raise VideoError(f"{path}: the piece from frame {first} was encoded with other settings "
+                                         "(its H.264 headers differ from the first piece's)")
+                    shift = int(round(Fraction(first) / info.fps / stream.time_base))
+                    for packet in piece.demux(stream):
+                        if packet.dts is None:          # the demuxer's end-of-stream marker
+                            continue
+                        packet.pts += shift
+                        packet.dts += shift
+                        dts = packet.dts * stream.time_base
+                        if last_dts is not None and dts <= last_dts:
+                            raise VideoError(f"{path}: the piece from frame {first} overlaps the one before it")
+                        last_dts = dts
+                        packet.stream = vs
+                        out.mux(packet)
+                        done += 1
+                        if progress:
+                            progress(done, total)
+            copy_audio(frame_range, info.fps)
+    return Path(path)
+
+
+def _check_crf(name, crf: int) -> None:
+    if not 0 <= int(crf) <= 51:
+        raise VideoError(f"{name}: crf {crf} is outside H.264's 0 (lossless) to 51")
+
+
+@contextlib.contextmanager
+def _atomic_mp4(path):
+    """An MP4 output container writing a temporary file beside ``path``, renamed into place
+    when the block ends without error (removed otherwise)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
+    os.close(fd)
+    try:
+        with av.open(tmp, "w", format="mp4") as out:
+            yield out
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def _h264_stream(out, info: VideoInfo, crf: int, threads: int = 0):
+    """The libx264 stream of ``out`` for frames like ``info``'s (``threads`` 0: x264 picks)."""
+    vs = out.add_stream("libx264", rate=info.fps)
+    vs.width, vs.height = info.width, info.height
+    pix_fmt, color_range = output_format(info)
+    vs.pix_fmt = pix_fmt
+    vs.codec_context.color_range = RANGES[color_range]
+    if threads:
+        vs.thread_count = threads
+    vs.options = {"crf": str(int(crf)), "preset": "medium"}
+    return vs
+
+
+def _encode_frame(out, vs, frame, info: VideoInfo, name, n: int) -> None:
+    """Frame ``n`` (H, W, 3) uint8 RGB through ``vs``'s encoder into ``out``."""
+    frame = np.asarray(frame)
+    if frame.shape != (info.height, info.width, 3) or frame.dtype != np.uint8:
+        raise VideoError(f"{name}: frame {n} is {frame.shape} {frame.dtype}, expected "
+                         f"({info.height}, {info.width}, 3) uint8")
+    pix_fmt, color_range = output_format(info)
+    rgb = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
+    # converted here, not by the encoder, to name the range the pixels go to
+    yuv = rgb.reformat(format=pix_fmt, dst_color_range=RANGES[color_range])
+    for packet in vs.encode(yuv):
+        out.mux(packet)
+
+
+@contextlib.contextmanager
+def _audio_track(out, audio_from):
+    """A function ``copy(frame_range, fps)`` that copies ``audio_from``'s audio track into
+    ``out``, cut to the frames of ``frame_range`` when given (it does nothing without
+    audio). The stream is added now, before any packet is written."""
+    if audio_from is None or not audio_from.info.has_audio or audio_from.audio_path is None:
+        yield lambda frame_range, fps: None
+        return
+    with av.open(str(audio_from.audio_path)) as src:
+        a_in = src.streams.audio[0]
+        a_out = out.add_stream_from_template(a_in)
+
+        def copy(frame_range: range | None, fps) -> None:
+            start_t = float(frame_range.start / fps) if frame_range is not None else 0.0
+            stop_t = float(frame_range.stop / fps) if frame_range is not None else float("inf")
+            tb = a_in.time_base
+            shift = int(round(start_t / tb)) if tb else 0
+            for packet in src.demux(a_in):
+                if packet.dts is None or packet.pts is None:
+                    continue
+                t = float(packet.pts * tb)
+                if t < start_t or t >= stop_t:
+                    continue
+                packet.pts -= shift
+                packet.dts -= shift
+                packet.stream = a_out
+                out.mux(packet)
+        yield copy
