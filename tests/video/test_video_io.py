@@ -125,6 +125,43 @@ def test_pieces_encoded_apart_join_into_the_clip_written_whole(tmp_path):
     assert not (tmp_path / "bad.mp4").exists()
 
 
+def _keyframed_clip(path: Path, open_gop: bool, n=40) -> list[np.ndarray]:
+    """A clip with a keyframe every 8 frames and B-frames (closed or open GOPs); its frames."""
+    frames = _frames(n)
+    with av.open(str(path), "w") as out:
+        vs = out.add_stream("libx264", rate=12)
+        vs.width, vs.height, vs.pix_fmt = 160, 96, "yuv420p"
+        vs.options = {"g": "8", "bf": "3"} | ({"x264-params": "open-gop=1"} if open_gop else {})
+        for f in frames:
+            for p in vs.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                out.mux(p)
+        for p in vs.encode():
+            out.mux(p)
+    return frames
+
+
+@pytest.mark.parametrize("open_gop", [False, True], ids=["closed-gops", "open-gops"])
+def test_frames_decode_from_the_keyframe_before_them(tmp_path, open_gop):
+    _keyframed_clip(tmp_path / "k.mp4", open_gop)
+    src = FrameSource(tmp_path / "k.mp4")
+    assert src.timeline().keyframes == [0, 8, 16, 24, 32]
+    everything = [f for _, f in src._decode(list(range(40)), None, 0)]      # from the start
+    assert [i for i, _ in src._decode([20], src.timeline(), 16)] == [20]     # the seek lands on frame 16
+    for wanted in ([3], [8, 9], [9, 20], [17, 39], [31], list(range(5, 40, 7))):
+        got = list(src.frames(wanted))
+        assert [i for i, _ in got] == wanted
+        assert all(np.array_equal(f, everything[i]) for i, f in got)
+
+
+@pytest.mark.skipif(not (SHARED_VIDEO / "romp_sample_video2.mp4").is_file(), reason="shared video absent")
+def test_a_real_clip_seeks_to_the_exact_frame():
+    src = FrameSource(SHARED_VIDEO / "romp_sample_video2.mp4")
+    assert src.timeline().keyframes == [0, 81, 275]     # B-frames, keyframes where the scene changes
+    from_start = dict(src._decode([81, 83], None, 0))
+    got = dict(src.frames([81, 83]))
+    assert got.keys() == from_start.keys() and all(np.array_equal(got[i], from_start[i]) for i in got)
+
+
 def test_image_folder_source(tmp_path):
     for i, f in enumerate(_frames(4)):
         cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), f[..., ::-1])

@@ -26,7 +26,7 @@ from .detection_pass import ClipDetections, PassState, detect_clip
 __all__ = ["WARMUP", "detect_on_cluster"]
 
 WARMUP = 6                  # frames detected before a chunk's start (the box predictor keeps 4)
-CHUNKS_PER_WORKER = 3       # a video decodes from its start in each task: few, long chunks
+CHUNKS_PER_WORKER = 3       # few, long chunks: a task decodes from the keyframe before its warm-up
 
 
 def detect_on_cluster(client, source: FrameSource, frames_idx, detect_args: tuple, progress=None,

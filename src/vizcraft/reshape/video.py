@@ -28,7 +28,7 @@ from .track_file import Track
 
 __all__ = ["reshape_video", "report_path", "warp_frame"]
 
-CHUNKS_PER_WORKER = 3               # a video decodes from its start in each task: few, long chunks
+CHUNKS_PER_WORKER = 3               # few, long chunks: each piece starts with a keyframe of its own
 # the lowest per-frame PSNR, in dB, of a clip rendered on a cluster against the same clip
 # rendered here at the default crf (tests/cluster/test_video_cluster.py holds it)
 CLUSTER_PSNR_FLOOR_DB = 40.0

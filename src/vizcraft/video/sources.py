@@ -31,8 +31,8 @@ import numpy as np
 
 from .io import IMAGE_SUFFIXES, VIDEO_SUFFIXES, VideoError, VideoInfo
 
-__all__ = ["FrameSource", "VideoFile", "ImageFolder", "SOURCE_TYPES", "source_type", "is_frame_source",
-           "file_identity"]
+__all__ = ["FrameSource", "VideoFile", "ImageFolder", "Timeline", "SOURCE_TYPES", "source_type",
+           "is_frame_source", "file_identity"]
 
 SOURCE_TYPES: list[type["FrameSource"]] = []
 
@@ -93,7 +93,7 @@ class FrameSource:
         raise NotImplementedError
 
     def read(self, index: int) -> np.ndarray:
-        """One frame (a video decodes from its start: use :meth:`frames` for many)."""
+        """One frame (a video decodes from the keyframe before it: use :meth:`frames` for many)."""
         for _, f in self.frames([index]):
             return f
         raise VideoError(f"{self.path}: no frame {index}")
@@ -197,16 +197,90 @@ class VideoFile(FrameSource):
         return self.path if self.info.has_audio else None
 
     def frames(self, indices: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, frame)`` for ``indices`` (ascending, each once; default all),
+        decoding from the last keyframe at or before the first of them (:meth:`timeline`),
+        else from the start."""
         wanted = self._wanted(indices, len(self))
         if not wanted:
             return
-        want, last, i = set(wanted), max(wanted), 0
+        timeline = self.timeline() if wanted[0] else None
+        start = timeline.seek_point(wanted[0]) if timeline is not None else 0
+        if start:
+            seeking = self._decode(wanted, timeline, start)
+            first = next(seeking, None)
+            if first is not None:
+                yield first
+                yield from seeking
+                return
+            # the seek did not land on its keyframe (a stream whose packets mislead): decode
+            # from the start, which is right wherever it is slow
+        yield from self._decode(wanted, None, 0)
+
+    def _decode(self, wanted: list[int], timeline: "Timeline | None", start: int):
+        """Frames ``wanted`` (ascending), decoded from the start, or with ``timeline`` from
+        keyframe ``start`` (it yields nothing at all if the seek lands after it)."""
+        want, last, i = set(wanted), wanted[-1], 0
         try:
             with av.open(str(self.path)) as c:
-                for i, frame in enumerate(c.decode(video=0)):
+                stream = c.streams.video[0]
+                if timeline is not None:
+                    c.seek(timeline.pts[start], stream=stream, backward=True, any_frame=False)
+                for n, frame in enumerate(c.decode(stream)):
+                    if timeline is None:
+                        i = n
+                    else:
+                        i = timeline.index.get(frame.pts, -1)
+                        if n == 0 and not 0 <= i <= start:     # before start: an open GOP's leading frames
+                            return
+                        if i < 0:
+                            raise VideoError(f"{self.path}: a frame at {frame.pts} that its packets do not list")
                     if i in want:
                         yield i, frame.to_ndarray(format="rgb24")
                     if i >= last:
                         break
+        except VideoError:
+            raise
         except Exception as e:   # noqa: BLE001
             raise VideoError(f"{self.path}: decoding failed near frame {i} ({e})") from e
+
+    def timeline(self) -> "Timeline | None":
+        """Every frame's presentation time and the keyframes, from the container's packets
+        (read once, nothing decoded); None when they cannot place every frame exactly
+        (missing or repeated times, packets the decoder drops, a count that differs from
+        the stream's), and :meth:`frames` then decodes from the start."""
+        if not hasattr(self, "_timeline"):
+            self._timeline = Timeline.of(self.path, len(self))
+        return self._timeline
+
+
+class Timeline:
+    """A video stream's frames in presentation order: ``pts`` (the stream's time base) of
+    frame ``i`` at ``pts[i]``, ``index`` its inverse, ``keyframes`` the indices of the
+    frames a decoder can start from, ascending."""
+
+    def __init__(self, pts: list[int], keyframes: list[int]):
+        self.pts, self.keyframes = pts, keyframes
+        self.index = {p: i for i, p in enumerate(pts)}
+
+    @classmethod
+    def of(cls, path, n_frames: int) -> "Timeline | None":
+        """The timeline of the first video stream of ``path``, None where it is not exact
+        (see :meth:`VideoFile.timeline`)."""
+        try:
+            with av.open(str(path)) as c:
+                packets = [(p.pts, p.is_keyframe, p.is_discard) for p in c.demux(c.streams.video[0])
+                           if p.dts is not None or p.pts is not None]
+        except Exception:   # noqa: BLE001 - an unreadable file fails where its frames are decoded
+            return None
+        if any(pts is None or discard for pts, _, discard in packets) or len(packets) != n_frames:
+            return None
+        pts = sorted(p for p, _, _ in packets)
+        if len(set(pts)) != len(pts):
+            return None
+        timeline = cls(pts, [])
+        timeline.keyframes = sorted(timeline.index[p] for p, key, _ in packets if key)
+        return timeline
+
+    def seek_point(self, index: int) -> int:
+        """The last keyframe at or before frame ``index`` (0 when there is none)."""
+        return max((k for k in self.keyframes if k <= index), default=0)
