@@ -299,7 +299,7 @@ def reshape(
     background: Optional[Path] = typer.Option(None, "--background", help="A clean plate: the scene without the person (same size). The line warp fills what a slimmer person uncovers from it; with --mask-source background it also finds the person (videos: default the clip's median); multi-view: a folder with one <camera>.png per camera."),
     key_color: str = typer.Option("0,177,64", "--key-color", help="With --mask-source chroma: the screen colour R,G,B."),
     grabcut: bool = typer.Option(False, "--grabcut", help="Refine the person mask with GrabCut (videos: from the projected model)."),
-    cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection and the warps run there in chunks of frames; the fitting stays here."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="Videos: " + CLUSTER_HELP + " The detection, the warps and the encoding run there in chunks of frames; the fitting stays here. The frames match a run here within the encoder's rounding (identical with --crf 0)."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Videos: processes of --cluster local (default: all cores)."),
     crf: int = typer.Option(18, "--crf", min=0, max=51, help="Videos: H.264 constant rate factor of the output, 0 (lossless) to 51; 18, the default, is visually lossless (each 6 more halves the size)."),
     edit: List[str] = typer.Option([], "--edit", help="Photos: one person's own edit, PERSON:ATTR=VALUE[,ATTR=VALUE...] (e.g. 0:weight=+10kg,height=+5cm; PERSON as --person takes it); repeat for each person (`vizcraft people` lists them)."),
