@@ -9,10 +9,8 @@ materials build, >= 1.5x for the video warp. ``video_track`` is the tracking wit
 detection pass on the cluster and the fitting, frame after frame, on the client (no goal:
 the fitting does not scale with workers). ``overhead_ms``: the wall time per task of a
 job of tasks that do nothing, on 2 workers. ``cpu_s_client``, ``cpu_s_workers``: the CPU
-seconds of the client and of each worker over the last timed run with 1 and with 2 workers,
-and ``cpu_bound_scaling`` the scaling their lower bounds on the wall time of two idle cores
-give (:func:`cpu_bound`): less sensitive than the wall times to other work on the machine,
-which delays the job but adds little to its CPU time. ``video_breakdown``: where the video warp's
+seconds of the client and of each worker over the last timed run with 1 and with 2 workers
+(other work on the machine delays a job more than it adds to the job's CPU time). ``video_breakdown``: where the video warp's
 time goes, per frame, measured here on one thread (CPU seconds): what each worker task does
 (decode, warp, encode its piece), what the client does (the background plate before the
 tasks, joining the pieces after), and what the client did before the pieces were encoded
@@ -84,12 +82,6 @@ def cpu_seconds(client) -> tuple[float, list[float]]:
     """CPU seconds used so far by this process (the client, all its threads) and by each
     worker process (its tasks and its own communication)."""
     return time.process_time(), [t for _, t in sorted(client.run(time.process_time).items())]
-
-
-def cpu_bound(client_s: float, workers_s: list[float], cores: int = 2) -> float:
-    """The shortest wall time, in seconds, those CPU seconds allow on ``cores`` idle cores:
-    no process runs faster than its own CPU time, and all of them share the cores."""
-    return max([client_s, *workers_s, (client_s + sum(workers_s)) / cores])
 
 
 def video_breakdown(video: Path, track, tmp: Path) -> dict:
@@ -210,8 +202,7 @@ def main() -> None:
                               "seconds_2_workers": round(walls[2], 2),
                               "scaling": round(walls[1] / walls[2], 2),
                               "cpu_s_client": {n: round(c, 2) for n, (c, _) in cpus.items()},
-                              "cpu_s_workers": {n: [round(x, 2) for x in w] for n, (_, w) in cpus.items()},
-                              "cpu_bound_scaling": round(cpu_bound(*cpus[1]) / cpu_bound(*cpus[2]), 2)}
+                              "cpu_s_workers": {n: [round(x, 2) for x in w] for n, (_, w) in cpus.items()}}
             if items:
                 results[name]["items_per_second_2_workers"] = round(items / walls[2], 3)
             log(json.dumps({name: results[name]}))
