@@ -12,8 +12,8 @@ job of tasks that do nothing, on 2 workers. ``cpu_s_client``, ``cpu_s_workers``:
 seconds of the client and of each worker over the last timed run with 1 and with 2 workers
 (other work on the machine delays a job more than it adds to the job's CPU time). ``video_breakdown``: where the video warp's
 time goes, per frame, measured here on one thread (CPU seconds): what each worker task does
-(decode, warp, encode its piece), what the client does (the background plate before the
-tasks, joining the pieces after), and what the client did before the pieces were encoded
+(decode, warp, encode its piece), what the client does (the body's edit, once, and the
+background plate before the tasks; joining the pieces after), and what the client did before the pieces were encoded
 on the workers (decode the clip, encode it whole). ``load``: the machine's load average
 before each job (the cores are shared; a figure taken under load is depressed and noisy).
 
@@ -93,7 +93,9 @@ def video_breakdown(video: Path, track, tmp: Path) -> dict:
 
     source = FrameSource(video)
     n = len(track.frames)
+    t0 = time.process_time()
     coefficients = edit_body(Body.from_pca(track.lam), {"weight": 10.0}, ()).body.coefficients
+    edit_s = time.process_time() - t0
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     out: dict = {}
@@ -119,6 +121,7 @@ def video_breakdown(video: Path, track, tmp: Path) -> dict:
     finally:
         cv2.setNumThreads(threads)
     out["client_before_decode"] = out["decode"]
+    out["client_edit_s"] = round(edit_s, 3)          # once per job, not per frame
     out["piece_kb_per_frame"] = round(sum(len(p) for _, p in pieces) / n / 1024, 1)
     out["frame_kb_raw"] = round(frames[0].nbytes / 1024, 1)
     return out
