@@ -139,6 +139,7 @@ def main() -> None:
     chosen = [n for n in names if not only or any(n.startswith(w) for w in only)]
     if not chosen:
         ap.error(f"--only {args.only!r} names none of the jobs: {', '.join(names)}")
+    started = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="vizcraft-bench-cluster-"))
     log(f"inputs in {tmp}; jobs: {', '.join(chosen)}")
     load_start = load()
@@ -221,6 +222,7 @@ def main() -> None:
                       "overhead_ms_per_task": round(overhead_ms, 2),
                       "video_breakdown": breakdown,
                       "load": {"start": load_start, "end": load()},
+                      "total_seconds": round(time.perf_counter() - started, 1),
                       "machine": {"steal_share": round(cpu.steal_share, 3), "busy_share": round(cpu.busy_share, 3)}},
                      indent=1))
 
