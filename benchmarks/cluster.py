@@ -4,18 +4,20 @@ workers on this machine, the scaling ratio, and the per-task overhead.
 Prints one JSON object (progress on stderr). Each job runs on a local cluster of 1 and then
 2 worker processes (one thread each): a first run warms the workers up (imports, the body
 model, caches), then the job is timed, the median of three runs for jobs under ten seconds;
-the figure is the job's wall time, client included. Goals on this 2-core machine: scaling >= 1.7x for augment and
-materials build, >= 1.5x for the video warp. ``video_track`` is the tracking with its
-detection pass on the cluster and the fitting, frame after frame, on the client (no goal:
-the fitting does not scale with workers). ``overhead_ms``: the wall time per task of a
-job of tasks that do nothing, on 2 workers. ``cpu_s_client``, ``cpu_s_workers``: the CPU
-seconds of the client and of each worker over the last timed run with 1 and with 2 workers
-(other work on the machine delays a job more than it adds to the job's CPU time). ``video_breakdown``: where the video warp's
-time goes, per frame, measured here on one thread (CPU seconds): what each worker task does
-(decode, warp, encode its piece), what the client does (the body's edit, once, and the
-background plate before the tasks; joining the pieces after), and what the client did before the pieces were encoded
-on the workers (decode the clip, encode it whole). ``load``: the machine's load average
-before each job (the cores are shared; a figure taken under load is depressed and noisy).
+the figure is the job's wall time, client included. Goals on this 2-core machine: scaling
+>= 1.7x for augment and materials build, >= 1.5x for the video warp. ``video_track`` is the
+tracking with its detection pass on the cluster and the fitting, frame after frame, on the
+client (no goal: the fitting does not scale with workers). ``overhead_ms``: the wall time
+per task of a job of tasks that do nothing, on 2 workers. ``cpu_s_client``,
+``cpu_s_workers``: the CPU seconds of the client and of each worker over the last timed run
+with 1 and with 2 workers (other work on the machine delays a job more than it adds to the
+job's CPU time). ``video_breakdown``: where the video warp's time goes, per frame, measured
+here on one thread (CPU seconds): what each worker task does (decode, warp, encode its
+piece), what the client does (the body's edit, once, and the background plate, before the
+tasks; joining the pieces after), and what the client did before the pieces were encoded on
+the workers (decode the clip, encode it whole). ``load``: the machine's load average before
+each job (the cores are shared; a figure taken under load is depressed and noisy);
+``total_seconds``: the script's run time.
 
     .venv/bin/python benchmarks/cluster.py [--quick] [--only video,augment] [--no-breakdown]
 

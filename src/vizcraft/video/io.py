@@ -28,8 +28,8 @@ import av
 import numpy as np
 from av.video.reformatter import ColorRange
 
-__all__ = ["VideoError", "VideoInfo", "write_video", "encode_segment", "join_segments", "output_format", "DEFAULT_CRF", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES",
-           "release_free_memory"]
+__all__ = ["VideoError", "VideoInfo", "write_video", "encode_segment", "join_segments", "output_format",
+           "DEFAULT_CRF", "parse_frame_range", "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "release_free_memory"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -173,7 +173,8 @@ def write_video(path, frames: Iterable[np.ndarray], info: VideoInfo, audio_from=
     return Path(path)
 
 
-def encode_segment(frames: Iterable[np.ndarray], info: VideoInfo, crf: int = DEFAULT_CRF, name: str = "segment") -> bytes:
+def encode_segment(frames: Iterable[np.ndarray], info: VideoInfo, crf: int = DEFAULT_CRF,
+                   name: str = "segment") -> bytes:
     """``frames`` (H, W, 3) uint8 RGB encoded as :func:`write_video` does (same codec,
     pixel format, range and ``crf``) to an MP4 of their own, in memory, with timestamps from
     0: one piece of a clip for :func:`join_segments`. The encoder runs on one thread (a
