@@ -112,9 +112,9 @@ def video_breakdown(video: Path, track, tmp: Path) -> dict:
         with threadpool_limits(limits=1), single_thread():
             frames = timed("decode", lambda: [f for _, f in source.frames(track.frames)])
             plate = timed("client_plate", lambda: build_plate(source, track))
-            _warp_tracked(frames[0], track, 0, coefficients, "lines", True, plate)     # warm-up
-            warped = timed("warp", lambda: [_warp_tracked(f, track, k, coefficients, "lines", True, plate)
-                                            if track.ok[k] else f for k, f in enumerate(frames)])
+            _warp_tracked(frames[0], [track], 0, [coefficients], "lines", True, plate)     # warm-up
+            warped = timed("warp", lambda: [_warp_tracked(f, [track], k, [coefficients], "lines", True, plate)
+                                            for k, f in enumerate(frames)])
             pieces = timed("encode_piece", lambda: [(a, encode_segment(warped[a:a + 4], source.info))
                                                     for a in range(0, n, 4)])
             timed("client_join", lambda: join_segments(tmp / "joined.mp4", pieces, source.info))
