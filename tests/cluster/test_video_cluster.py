@@ -67,7 +67,13 @@ def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_fr
     with WorkerKiller(client) as killer:
         remote = reshape_video(FrameSource(path), track, {"weight": 10.0}, tmp_path / "cluster.mp4", client=client)
     assert killer.killed is not None and killer.running
-    assert _timestamps(tmp_path / "cluster.mp4") == _timestamps(tmp_path / "local.mp4")
+    (pts_there, n_there, seconds_there), (pts_here, n_here, seconds_here) = (
+        _timestamps(tmp_path / "cluster.mp4"), _timestamps(tmp_path / "local.mp4"))
+    assert pts_there == pts_here and n_there == n_here
+    # the MP4 muxer's track duration depends on the frame order of the stream's end (a piece of
+    # 3 or 4 frames comes out 4/12288 s short even alone): the pieces, whose number follows
+    # the workers alive when the job starts, may shift it by that
+    assert seconds_there == pytest.approx(seconds_here, abs=1e-3)
     here = [f for _, f in FrameSource(tmp_path / "local.mp4").frames()]
     there = [f for _, f in FrameSource(tmp_path / "cluster.mp4").frames()]
     assert len(there) == len(here) == len(track.frames)

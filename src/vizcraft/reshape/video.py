@@ -67,8 +67,9 @@ def reshape_video(source: FrameSource, track: Track, offsets: dict, output, lock
     cluster, one task per ``chunk_frames`` frames (default: :data:`CHUNKS_PER_WORKER` tasks
     per worker), each sending back its frames as one H.264 piece, which this machine joins
     into the output without decoding them (:func:`~vizcraft.video.io.join_segments`). The
-    output has the same frames, timestamps, audio and report as without a cluster; its
-    pixels differ only by the encoder's rounding, because each piece's stream starts afresh
+    output has the same frames, timestamps, audio and report as without a cluster (the
+    MP4's stated duration may differ by under a millisecond: the muxer's track duration
+    depends on how the pieces end); its pixels differ only by the encoder's rounding, because each piece's stream starts afresh
     (per-frame PSNR against the run without a cluster above
     :data:`CLUSTER_PSNR_FLOOR_DB` dB at the default ``crf``; at ``crf`` 0, lossless, the
     decoded frames are the same).
