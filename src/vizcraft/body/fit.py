@@ -228,14 +228,38 @@ def cached_poser(n_vertices: int, seed: int, space: ShapeSpace, keypoints: str =
 RELINEARISE_EVERY = 10    # shape-fitting iterations between two linearisations of the skeleton
 
 
-def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: FitSettings):
+# fit_pose's held shapes: (poser, the shape's float64 bytes, its FastPoser.shape_state), the
+# newest last. A live stream poses one held shape frame after frame, and its state (the rest
+# skeleton's Procrustes per bone, the poser's 5,000 rest vertices, the keypoints' grouped
+# moments) cost about as much as the frame's five pose iterations (benchmarks/live.py).
+_HELD_STATES: list = []
+HELD_STATES_KEPT = 2
+
+
+def _held_state(poser: FastPoser, lam: torch.Tensor) -> dict:
+    """The :meth:`FastPoser.shape_state` of PCA shape ``lam`` (M,), float64, without
+    gradients: computed once per (poser, shape) and reused by :func:`fit_pose`."""
+    key = lam.detach().numpy().tobytes()
+    for entry in _HELD_STATES:
+        if entry[0] is poser and entry[1] == key:
+            return entry[2]
+    with torch.no_grad():
+        state = poser.shape_state(lam.detach()[None])
+    # a new list, swapped in whole: another thread iterating over the old one is unaffected
+    _HELD_STATES[:] = (_HELD_STATES + [(poser, key, state)])[-HELD_STATES_KEPT:]
+    return state
+
+
+def held_shape_poser(poser: FastPoser, z: torch.Tensor, sigma: torch.Tensor, s: FitSettings,
+                     state: dict | None = None):
     """``pose(stage, rot)``: the poser's output for shape ``z * sigma`` in pose ``rot`` (13, 3),
     the shape's state computed once for the stages that hold the shape fixed (all but a
-    shape-fitting stage 3), which saves most of the cost of an iteration. While the shape is
+    shape-fitting stage 3), which saves most of the cost of an iteration (or given as
+    ``state``, computed before for the same shape). While the shape is
     fitted, the rest skeleton's dependence on it is linearised every ``RELINEARISE_EVERY``
     iterations (:meth:`FastPoser.linear_skeleton`): the exact one (a Procrustes per bone,
     and its gradient) cost more than the rest of the iteration."""
-    held = {"calls": 0}
+    held = {"calls": 0} if state is None else {"calls": 0, "state": state}
 
     def pose(stage: int, rot: torch.Tensor, extra: dict | None = None, vertices: bool = True):
         if stage >= 3 and s.fit_shape:
@@ -688,7 +712,8 @@ def fit_pose(obs: PersonObservation, lam: np.ndarray, rotvecs: np.ndarray, camer
     ``rotvecs`` (13, 3) and ``camera``: :func:`fit_person` with ``init`` and the shape held
     (stages 1-3 of ``settings.iterations``), without building the posed mesh of a
     :class:`BodyFit` (a full-mesh forward pass, as long as the few iterations a video frame
-    needs). The live mirror's per-frame step. Returns ``(rotvecs (13, 3), camera, terms)``."""
+    needs); the held shape's posing state is kept between calls for the same ``lam``. The
+    live mirror's per-frame step. Returns ``(rotvecs (13, 3), camera, terms)``."""
     s = settings or FitSettings(fit_shape=False)
     if s.fit_shape:
         raise ValueError("fit_pose holds the shape: settings.fit_shape must be False")
@@ -704,7 +729,7 @@ def fit_pose(obs: PersonObservation, lam: np.ndarray, rotvecs: np.ndarray, camer
         log_s = torch.tensor(np.log(camera.scale), dtype=dt).requires_grad_(True)
         off_n = (torch.as_tensor(np.asarray(camera.offset, float), dtype=dt) / h_px).requires_grad_(True)
         frame = FrameTerms(obs, s, view=view)
-        posed = held_shape_poser(poser, z, sigma, s)
+        posed = held_shape_poser(poser, z, sigma, s, _held_state(poser, z * sigma))
 
         def energy(stage: int):
             out = posed(stage, rot, None, vertices=stage >= 3 and view.use_sil)
