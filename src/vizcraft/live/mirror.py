@@ -60,7 +60,7 @@ class LiveSettings:
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
     # (keypoints only; the silhouette stage is left to the offline path)
-    pose_iterations: tuple[int, int, int, int] = (0, 3, 2, 0)
+    pose_iterations: tuple[int, int, int, int] = (0, 2, 1, 0)
     min_keypoints: int = 6            # fewer confident keypoints: nobody there
     keypoint_confidence: float = 0.5
     grid_step: int = 10               # px between the MLS grid points in the person's box
@@ -73,8 +73,11 @@ class FrameStats:
     (whether one was seen), ``notice`` (a sentence for the screen, or ""), ``process_ms``
     (from the start of :meth:`LiveMirror.detect` to the end of :meth:`LiveMirror.reshape`,
     with any wait between the two stages), ``edit_version`` (which :meth:`LiveMirror.set_edit`
-    the frame shows), ``box`` (x0, y0, x1, y1) the warped region or None, and ``t`` (the
-    frame's capture time in seconds, as given)."""
+    the frame shows), ``box`` (x0, y0, x1, y1) the warped region or None, ``t`` (the
+    frame's capture time in seconds, as given) and ``timings_ms``, the ms of each step the
+    frame went through: "detect", "pose", "controls", "warp" (those it reached), with a
+    :class:`~vizcraft.live.stream.LiveSession` also its waits in the slots before the two
+    stages ("wait_detect", "wait_reshape") and the JPEG encoding of the result ("encode")."""
     phase: str
     person: bool
     notice: str

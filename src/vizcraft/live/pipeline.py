@@ -28,12 +28,14 @@ log = logging.getLogger(__name__)
 @dataclass
 class CapturedFrame:
     """A frame (H, W, 3) uint8 RGB, its capture time ``t`` (s, ``time.monotonic()`` unless
-    the producer keeps another clock), its sequence number and anything the producer tags
-    it with (``tag``: e.g. the browser's own capture time)."""
+    the producer keeps another clock), its sequence number, anything the producer tags
+    it with (``tag``: e.g. the browser's own capture time) and when it was put in its slot
+    (``offered``, s, ``time.monotonic()``: the time it then waits there is the slot's)."""
     image: np.ndarray
     t: float
     seq: int
     tag: Any = None
+    offered: float = 0.0
 
 
 class LatestFrame:
@@ -54,7 +56,8 @@ class LatestFrame:
                 self.dropped += 1
             self._seq += 1
             self.offered += 1
-            self._frame = CapturedFrame(image, time.monotonic() if t is None else t, self._seq, tag)
+            now = time.monotonic()
+            self._frame = CapturedFrame(image, now if t is None else t, self._seq, tag, now)
             self._cond.notify_all()
             return self._seq
 

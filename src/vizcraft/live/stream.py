@@ -5,7 +5,9 @@ process, bound to 127.0.0.1 unless told otherwise (the person in front of the ca
 on this machine). The page (``mirror.html``) takes the browser's camera with getUserMedia,
 posts each frame as a JPEG (``POST /frame``, with the browser's capture time), and long-polls
 ``GET /result`` for the newest reshaped frame, which it shows with the frame rate and the
-capture-to-display latency it measures itself. With a server-side input (``--camera`` or
+capture-to-display latency it measures itself. A posted frame is answered once it has been
+through detection, and the page sends the next one only then (and while fewer than two are
+on their way): each frame finds the detector free. With a server-side input (``--camera`` or
 ``--source``) it only polls. Nothing is written to disk here.
 
 :class:`LiveSession` ties the pieces: the :class:`~vizcraft.live.pipeline.LatestFrame` slot,
@@ -90,6 +92,10 @@ class LiveSession:
         self._cond = threading.Condition()
         self._result: LiveResult | None = None
         self._latencies: list[float] = []
+        # the newest input frame (offer's number) the detector is done with: the page sends
+        # its next frame then (see wait_detected)
+        self._detected_seq = 0
+        self._detected_cond = threading.Condition()
         self.error: str | None = None
         self._recording: list[tuple[float, bytes]] | None = None
         self._record_lock = threading.Lock()
@@ -115,23 +121,50 @@ class LiveSession:
             return self._mirror
 
     def _detect(self, frame: CapturedFrame):
-        return self.mirror.detect(frame.image, frame.t)
+        waited = time.monotonic() - frame.offered
+        try:
+            return waited, self.mirror.detect(frame.image, frame.t)
+        finally:
+            with self._detected_cond:
+                self._detected_seq = max(self._detected_seq, frame.seq)
+                self._detected_cond.notify_all()
 
-    def _detected(self, frame: CapturedFrame, detection) -> None:
-        self.detected.put(detection, frame.t, tag=frame)
+    def wait_detected(self, seq: int, timeout: float = 1.0) -> bool:
+        """Wait (up to ``timeout`` s) until the detector is done with input frame ``seq``
+        (:meth:`offer`'s number) or a later one; whether it is. A client that sends its next
+        frame only then has it detected at once, while this one is posed and warped: sent
+        sooner, it would wait in the slot for the detector (its latency the longer), sent
+        later, the detector would idle."""
+        end = time.monotonic() + timeout
+        with self._detected_cond:
+            while self._detected_seq < seq:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._detected_cond.wait(left)
+            return True
+
+    def _detected(self, frame: CapturedFrame, waited_and_detection) -> None:
+        waited, detection = waited_and_detection
+        self.detected.put(detection, frame.t, tag=(frame, waited))
 
     def _reshape(self, item: CapturedFrame) -> LiveFrame:
-        return self.mirror.reshape(item.image)
+        waited_reshape = time.monotonic() - item.offered
+        frame = self.mirror.reshape(item.image)
+        frame.stats.timings_ms.update(wait_detect=1e3 * item.tag[1], wait_reshape=1e3 * waited_reshape)
+        return frame
 
     def _delivered(self, item: CapturedFrame, frame: LiveFrame) -> None:
-        self._deliver(item.tag, frame)
+        self._deliver(item.tag[0], frame)
 
     def _failed(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"
 
     def _deliver(self, captured: CapturedFrame, frame: LiveFrame) -> None:
+        t0 = time.monotonic()
         jpeg = encode_jpeg(frame.image)
         now = time.monotonic()
+        frame.stats.timings_ms["encode"] = 1e3 * (now - t0)
         with self._record_lock:
             if self._recording is not None:
                 self._recording.append((captured.t, jpeg))
@@ -272,6 +305,8 @@ class StreamServer:
                     return self._send(HTTPStatus.BAD_REQUEST, str(e).encode())
                 tag = self.headers.get("X-Capture-Ms")
                 seq = session.offer(image, tag=float(tag) if tag else None)
+                # answered once the frame is detected: the page sends its next one then
+                session.wait_detected(seq, timeout=1.0)
                 return self._send(HTTPStatus.OK, json.dumps({"seq": seq}).encode(), "application/json")
 
         self.httpd = ThreadingHTTPServer((host, port), Handler)
