@@ -74,7 +74,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
         raise SystemExit(f"--variant {text!r}: the settings after '=' must be a JSON object ({e})")
     from vizcraft.live.mirror import LiveSettings
 
-    fields = set(LiveSettings.__dataclass_fields__) | {"send_after_detection"}
+    fields = set(LiveSettings.__dataclass_fields__) | {"send_after_detection", "switch_interval_ms"}
     if not isinstance(knobs, dict) or not name or set(knobs) - fields:
         raise SystemExit(f"--variant {text!r}: expected NAME={{JSON}} with keys among {sorted(fields)}")
     return name, {k: tuple(v) if isinstance(v, list) else v for k, v in knobs.items()}
@@ -154,6 +154,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
             if time.monotonic() - t0 > 180:
                 raise RuntimeError("the live mirror never showed the edit")
         seqs[name], warmups[name] = drain(session, seq), round(time.monotonic() - t0, 1)
+    switch_interval = sys.getswitchinterval()
     frames = {name: [] for name in sessions}
     spans = {name: [0.0, 0] for name in sessions}    # seconds streamed, camera frames offered
     load_before = os.getloadavg()[0]
@@ -163,6 +164,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
         for _ in range(rounds):
             for name, session in sessions.items():
                 seq, offered0, start = seqs[name], feed["offered"], time.monotonic()
+                sys.setswitchinterval(1e-3 * variants[name].get("switch_interval_ms", 1e3 * switch_interval))
                 with lock:
                     feed["session"], feed["name"] = session, name
                 while time.monotonic() - start < seconds / rounds:

@@ -13,11 +13,18 @@ from vizcraft.body.detect import DetectionError, detect_person, keypoints_from_c
 from vizcraft.body.edit import Body, edit_body, load_pose
 from vizcraft.body.model import KEYPOINTS, body_model
 from vizcraft.cli import app
-from vizcraft.synthetic.humans import make_group_photo, make_synthetic_photo, pose_body
 from vizcraft.render.human import render_body
 from vizcraft.reshape.photo import feet_aligned, reshape_photo
-from vizcraft.reshape.warp import (MIN_JACOBIAN, MLS_KINDS, backward_map, map_jacobian_det, mls_deform, unfold,
-                                   warp_image)
+from vizcraft.reshape.warp import (
+    MIN_JACOBIAN,
+    MLS_KINDS,
+    backward_map,
+    map_jacobian_det,
+    mls_deform,
+    unfold,
+    warp_image,
+)
+from vizcraft.synthetic.humans import make_group_photo, make_synthetic_photo, pose_body
 
 EDIT = {"weight": 10.0, "height": 5.0, "waist": -4.0}
 
@@ -37,6 +44,18 @@ def test_affine_mls_reproduces_a_global_affine_map():
     A, b = np.array([[1.1, 0.2], [-0.1, 0.95]]), np.array([5.0, -3.0])
     v = rng.uniform(0, 400, (500, 2))
     assert np.abs(mls_deform(v, p, p @ A.T + b, "affine") - (v @ A.T + b)).max() < 1e-2
+
+
+@pytest.mark.parametrize("kind", MLS_KINDS)
+def test_mls_in_blocks_of_points_matches_one_block(kind):
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 400, (50, 2))
+    q = p + rng.normal(0, 6, p.shape)
+    # 64-point blocks (the least): the controls themselves, exact, fall in the last ones
+    v = np.r_[rng.uniform(0, 400, (300, 2)), p]
+    blocks = mls_deform(v, p, q, kind, block_pairs=1)
+    assert np.abs(blocks - mls_deform(v, p, q, kind, block_pairs=0)).max() < 1e-2     # float32 rounding
+    assert np.abs(blocks[300:] - q).max() < 1e-2
 
 
 @pytest.mark.parametrize("kind", ["similarity", "rigid"])

@@ -48,12 +48,21 @@ MLS_ALPHA = 1.5
 MIN_JACOBIAN = 0.25
 
 
+# mls_deform evaluates its points in blocks of about this many (point, control) pairs: each
+# of the dozen passes over the block's (points, controls) arrays then stays in the core's
+# cache (512 KiB of float32) instead of streaming from memory. On this machine's AMD EPYC
+# (1 MiB L2 per core), 1,300 points and 500 controls (a live frame's warp): 8.0 ms instead of
+# 12.5 in one block, the results within 1e-4 px (benchmarks/mls_blocks.py, load average 5).
+MLS_BLOCK_PAIRS = 1 << 17
+
+
 def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str = "affine",
-               alpha: float = MLS_ALPHA) -> np.ndarray:
+               alpha: float = MLS_ALPHA, block_pairs: int = MLS_BLOCK_PAIRS) -> np.ndarray:
     """Deform ``points`` (N, 2) by the MLS transform of controls ``src`` -> ``dst`` (C, 2).
 
-    Vectorised over all points at once (float32; memory ~ 4 N C floats). A point on a control
-    maps exactly onto its target, and one within :data:`NEAR_CONTROL` of it moves with it.
+    Vectorised over blocks of points (float32; memory ~ 4 ``block_pairs`` floats, at least 64
+    points a block; ``block_pairs=0``: all points at once). A point on a control maps exactly
+    onto its target, and one within :data:`NEAR_CONTROL` of it moves with it.
     """
     if kind not in MLS_KINDS:
         raise ValueError(f"unknown MLS kind {kind!r}; choose from {MLS_KINDS}")
@@ -68,7 +77,11 @@ def mls_deform(points: np.ndarray, src: np.ndarray, dst: np.ndarray, kind: str =
     centre = p.mean(0)
     scale = max(float(np.abs(np.r_[p - centre, q - centre]).max()), 1.0)
     v, p, q = [((x - centre) / scale).astype(np.float32) for x in (v, p, q)]
-    return (_mls(v, p, q, kind, alpha) * scale + centre).astype(np.float32)
+    block = max(64, block_pairs // len(p)) if block_pairs > 0 else len(v)
+    out = np.empty_like(v)
+    for i in range(0, len(v), block):
+        out[i:i + block] = _mls(v[i:i + block], p, q, kind, alpha)
+    return (out * scale + centre).astype(np.float32)
 
 
 # A point this close to a control (in the centred unit coordinates of :func:`mls_deform`,
