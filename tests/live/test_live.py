@@ -173,6 +173,40 @@ def test_the_stream_server_refuses_bad_frames_and_binds_localhost(tmp_path):
         session.close()
 
 
+class _SlowDetector(_Echo):
+    """An :class:`_Echo` whose detection takes ``seconds``."""
+
+    def __init__(self, seconds: float):
+        self.seconds = seconds
+
+    def detect(self, image, t):
+        time.sleep(self.seconds)
+        return image, t
+
+
+def test_a_posted_frame_is_answered_once_detected_with_its_steps_timed(tmp_path):
+    from vizcraft.live.stream import LiveSession, StreamServer
+
+    session = LiveSession(tmp_path, mirror=_SlowDetector(0.3))
+    server = StreamServer(session)
+    try:
+        assert not session.wait_detected(1, timeout=0.05)        # nothing offered yet
+        _, jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
+        conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=10)
+        t0 = time.monotonic()
+        conn.request("POST", "/frame", body=jpeg.tobytes())
+        r = conn.getresponse()
+        # the page sends its next frame on this answer: it comes when the detector is free
+        assert r.status == 200 and r.read() and time.monotonic() - t0 >= 0.3
+        assert session.wait_detected(1, timeout=0)
+        steps = session.wait_result(0, timeout=5).frame.stats.timings_ms
+        assert {"wait_detect", "wait_reshape", "encode"} <= set(steps)
+        assert all(0 <= steps[k] < 300 for k in ("wait_detect", "wait_reshape", "encode"))
+    finally:
+        server.stop()
+        session.close()
+
+
 def test_vizcraft_live_names_a_missing_source(tmp_path):
     from vizcraft.cli import app
 
