@@ -65,8 +65,11 @@ def _quantiles(values) -> dict:
 
 def parse_variant(text: str) -> tuple[str, dict]:
     """``NAME=JSON``: LiveSettings fields (e.g. ``before={"pose_iterations": [0, 3, 2, 0]}``)
-    and ``send_after_detection`` (default true: the page sends its next frame once the
-    server has detected the last one; false: as soon as fewer than two are on their way)."""
+    and the page's and interpreter's: ``send_after_detection`` (default true: the page sends
+    its next frame once the server has detected the last one; false: as soon as fewer than
+    ``max_in_flight`` are on their way), ``max_in_flight`` (default 2, the page's) and
+    ``switch_interval_ms`` (``sys.setswitchinterval``: how soon a thread waiting for the
+    interpreter's lock gets it; Python's default 5)."""
     name, _, spec = text.partition("=")
     try:
         knobs = json.loads(spec or "{}")
@@ -74,7 +77,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
         raise SystemExit(f"--variant {text!r}: the settings after '=' must be a JSON object ({e})")
     from vizcraft.live.mirror import LiveSettings
 
-    fields = set(LiveSettings.__dataclass_fields__) | {"send_after_detection", "switch_interval_ms"}
+    fields = set(LiveSettings.__dataclass_fields__) | {"send_after_detection", "switch_interval_ms", "max_in_flight"}
     if not isinstance(knobs, dict) or not name or set(knobs) - fields:
         raise SystemExit(f"--variant {text!r}: expected NAME={{JSON}} with keys among {sorted(fields)}")
     return name, {k: tuple(v) if isinstance(v, list) else v for k, v in knobs.items()}
@@ -87,6 +90,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
     from vizcraft.live.stream import LiveSession, decode_jpeg, encode_jpeg
 
     sends_after_detection = {name: knobs.get("send_after_detection", True) for name, knobs in variants.items()}
+    max_in_flight = {name: knobs.get("max_in_flight", 2) for name, knobs in variants.items()}
     sessions = {name: LiveSession(Path("unused"), _settings(knobs)) for name, knobs in variants.items()}
     for session in sessions.values():
         session.mirror.set_edit(EDIT, LOCKS)
@@ -97,16 +101,17 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
     feed = {"session": None, "name": None, "offered": 0, "in_flight": 0}
 
     def camera():
-        # a 30 fps camera: frame k at t0 + k / camera_fps; the page takes the newest one when it
-        # may send (at most two on their way and, unless the variant says otherwise, the last
-        # one detected: the server answers its POST then)
+        # a 30 fps camera: frame k at t0 + k / camera_fps; at each, the page takes it if it may
+        # send (at most two on their way and, unless the variant says otherwise, the last one
+        # detected: the server answers its POST then). Its capture time is when the page
+        # takes it, as the page's own clock has it.
         period, t0, k_seen = 1.0 / camera_fps, time.monotonic(), 0
         while not stop.is_set():
-            k = int((time.monotonic() - t0) / period)
-            t = t0 + k * period
+            t = time.monotonic()
+            k = int((t - t0) / period)
             with lock:
                 session, name = feed["session"], feed["name"]
-                send = session is not None and feed["in_flight"] < 2
+                send = session is not None and feed["in_flight"] < max_in_flight.get(name, 2)
                 if session is not None:       # the camera's frames since the last look; the page drops those it does not send
                     feed["offered"] += k - k_seen
                 feed["in_flight"] += send
@@ -114,7 +119,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
             if send:
                 image = decode_jpeg(encode_jpeg(clip.frames[k % len(clip.frames)]))    # the page's JPEG
                 seq = session.offer(image, t, tag=1e3 * (time.monotonic() - t))
-                if sends_after_detection[name]:
+                if sends_after_detection.get(name, True):
                     session.wait_detected(seq, timeout=1.0)
             time.sleep(max(0.0, t0 + (int((time.monotonic() - t0) / period) + 1) * period - time.monotonic()))
 

@@ -59,7 +59,9 @@ class LiveSettings:
     """The fast path's knobs (benchmarks/live.py measures what they cost and give)."""
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
-    # (keypoints only; the silhouette stage is left to the offline path)
+    # (keypoints only; the silhouette stage is left to the offline path). Three iterations
+    # close as much of the edit's gap as five did (0.751 against 0.755 of it on the
+    # benchmark's frames, the offline path 0.775) at half the pose's cost (benchmarks/live.py --ab)
     pose_iterations: tuple[int, int, int, int] = (0, 2, 1, 0)
     min_keypoints: int = 6            # fewer confident keypoints: nobody there
     keypoint_confidence: float = 0.5
