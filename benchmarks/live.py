@@ -42,7 +42,7 @@ from machine import CpuTime  # noqa: E402
 EDIT = {"weight": 15.0}
 LOCKS = ["height"]
 # --ab's "before": the knobs of the mirror before issue #32's latency work
-BEFORE = {"pose_iterations": [0, 3, 2, 0], "send_after_detection": False}
+BEFORE = {"pose_iterations": [0, 3, 2, 0], "blas_threads": None, "send_after_detection": False}
 
 
 def _settings(knobs: dict):

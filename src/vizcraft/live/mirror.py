@@ -22,6 +22,7 @@ answers at once, the exact one (what the command line computes) replaces it when
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -32,6 +33,7 @@ import cv2
 import mediapipe as mp
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
 from ..body.attributes import DEFAULT
 from ..body.detect import PersonObservation, landmarks_in_image
@@ -67,6 +69,11 @@ class LiveSettings:
     keypoint_confidence: float = 0.5
     grid_step: int = 10               # px between the MLS grid points in the person's box
     n_soles: int = 40                 # lowest rest-pose vertices among the controls (feet kept)
+    # numpy's BLAS threads while a frame is posed and warped (None: as many as it loaded
+    # with). Its idle threads wait for work spinning, on the core the other stage's
+    # detection needs: with one, the warp took 41 ms instead of 59 and the latency fell from
+    # 256 to 220 ms (a loaded machine; benchmarks/live.py --variant)
+    blas_threads: int | None = 1
 
 
 @dataclass
@@ -177,6 +184,7 @@ class LiveMirror:
         self._pose_settings = FitSettings(iterations=s.pose_iterations, fit_shape=False,
                                           n_outline_vertices=0)
         self._background = background_shape_fit
+        self._blas = ThreadpoolController()
         self._lock = threading.Lock()
         self._shape: _Shape | None = None
         self._fitting: threading.Thread | None = None
@@ -280,15 +288,17 @@ class LiveMirror:
             return self._frame(frame, "measuring", True, note, t0, t, timings)
         if edit.state is None:
             return self._frame(frame, "live", True, "", t0, t, timings)
-        t1 = time.perf_counter()
-        rot, camera = self._pose(obs, shape)
-        timings["pose"] = 1e3 * (time.perf_counter() - t1)
-        t1 = time.perf_counter()
-        src, dst = self._controls(rot, camera, shape, edit.state)
-        timings["controls"] = 1e3 * (time.perf_counter() - t1)
-        t1 = time.perf_counter()
-        out, maps, box = self._warp(frame, obs, src, dst)
-        timings["warp"] = 1e3 * (time.perf_counter() - t1)
+        n_blas = self.settings.blas_threads
+        with self._blas.limit(limits=n_blas, user_api="blas") if n_blas else contextlib.nullcontext():
+            t1 = time.perf_counter()
+            rot, camera = self._pose(obs, shape)
+            timings["pose"] = 1e3 * (time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            src, dst = self._controls(rot, camera, shape, edit.state)
+            timings["controls"] = 1e3 * (time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            out, maps, box = self._warp(frame, obs, src, dst)
+            timings["warp"] = 1e3 * (time.perf_counter() - t1)
         live = self._frame(out, "live", True, "", t0, t, timings, box)
         live.maps = maps
         return live
