@@ -71,8 +71,9 @@ class LiveSettings:
     n_soles: int = 40                 # lowest rest-pose vertices among the controls (feet kept)
     # numpy's BLAS threads while a frame is posed and warped (None: as many as it loaded
     # with). Its idle threads wait for work spinning, on the core the other stage's
-    # detection needs: with one, the warp took 41 ms instead of 59 and the latency fell from
-    # 256 to 220 ms (a loaded machine; benchmarks/live.py --variant)
+    # detection needs: with one, the warp's median and 95th percentile were 20 and 42 ms
+    # instead of 24 and 62, the latency's 95th percentile 207 ms instead of 237 (a machine
+    # loaded 7 times over; benchmarks/live.py --variant 'x={"blas_threads": null}')
     blas_threads: int | None = 1
 
 
