@@ -123,9 +123,12 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
                     session.wait_detected(seq, timeout=1.0)
             time.sleep(max(0.0, t0 + (int((time.monotonic() - t0) / period) + 1) * period - time.monotonic()))
 
-    def received() -> None:
+    def received(result, seq: int) -> int:
+        """Count the frames done since result ``seq`` (several when the newest result
+        replaced others before it was taken: the page shows only the newest); the result's."""
         with lock:
-            feed["in_flight"] = max(0, feed["in_flight"] - 1)
+            feed["in_flight"] = max(0, feed["in_flight"] - (result.seq - seq))
+        return result.seq
 
     def drain(session, seq: int) -> int:
         """Pause the camera and take the frames still on their way (a lost one after 3 s)."""
@@ -137,8 +140,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
                 with lock:
                     feed["in_flight"] = 0
                 break
-            seq = r.seq
-            received()
+            seq = received(r, seq)
         return seq
 
     threading.Thread(target=camera, daemon=True).start()
@@ -151,8 +153,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
         while True:
             r = session.wait_result(seq, timeout=5.0)
             if r is not None:
-                seq = r.seq
-                received()
+                seq = received(r, seq)
             if r is not None and r.frame.stats.phase == "live" and r.frame.stats.edit_version > 0 \
                     and r.frame.maps is not None:
                 break
@@ -176,8 +177,7 @@ def stream(clip, seconds: float, variants: dict[str, dict], rounds: int = 1, cam
                     r = session.wait_result(seq, timeout=2.0)
                     if r is None:
                         continue
-                    seq = r.seq
-                    received()
+                    seq = received(r, seq)
                     t0 = time.monotonic()
                     decode_jpeg(r.jpeg)                        # the display side
                     now = time.monotonic()
