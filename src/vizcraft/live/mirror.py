@@ -22,6 +22,7 @@ answers at once, the exact one (what the command line computes) replaces it when
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -32,6 +33,7 @@ import cv2
 import mediapipe as mp
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
 from ..body.attributes import DEFAULT
 from ..body.detect import PersonObservation, landmarks_in_image
@@ -59,12 +61,20 @@ class LiveSettings:
     """The fast path's knobs (benchmarks/live.py measures what they cost and give)."""
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
-    # (keypoints only; the silhouette stage is left to the offline path)
-    pose_iterations: tuple[int, int, int, int] = (0, 3, 2, 0)
+    # (keypoints only; the silhouette stage is left to the offline path). Three iterations
+    # close as much of the edit's gap as five did (0.751 against 0.755 of it on the
+    # benchmark's frames, the offline path 0.775) at half the pose's cost (benchmarks/live.py --ab)
+    pose_iterations: tuple[int, int, int, int] = (0, 2, 1, 0)
     min_keypoints: int = 6            # fewer confident keypoints: nobody there
     keypoint_confidence: float = 0.5
     grid_step: int = 10               # px between the MLS grid points in the person's box
     n_soles: int = 40                 # lowest rest-pose vertices among the controls (feet kept)
+    # numpy's BLAS threads while a frame is posed and warped (None: as many as it loaded
+    # with). Its idle threads wait for work spinning, on the core the other stage's
+    # detection needs: with one, the warp's median and 95th percentile were 20 and 42 ms
+    # instead of 24 and 62, the latency's 95th percentile 207 ms instead of 237 (a machine
+    # loaded 7 times over; benchmarks/live.py --variant 'x={"blas_threads": null}')
+    blas_threads: int | None = 1
 
 
 @dataclass
@@ -73,8 +83,11 @@ class FrameStats:
     (whether one was seen), ``notice`` (a sentence for the screen, or ""), ``process_ms``
     (from the start of :meth:`LiveMirror.detect` to the end of :meth:`LiveMirror.reshape`,
     with any wait between the two stages), ``edit_version`` (which :meth:`LiveMirror.set_edit`
-    the frame shows), ``box`` (x0, y0, x1, y1) the warped region or None, and ``t`` (the
-    frame's capture time in seconds, as given)."""
+    the frame shows), ``box`` (x0, y0, x1, y1) the warped region or None, ``t`` (the
+    frame's capture time in seconds, as given) and ``timings_ms``, the ms of each step the
+    frame went through: "detect", "pose", "controls", "warp" (those it reached), with a
+    :class:`~vizcraft.live.stream.LiveSession` also its waits in the slots before the two
+    stages ("wait_detect", "wait_reshape") and the JPEG encoding of the result ("encode")."""
     phase: str
     person: bool
     notice: str
@@ -172,6 +185,7 @@ class LiveMirror:
         self._pose_settings = FitSettings(iterations=s.pose_iterations, fit_shape=False,
                                           n_outline_vertices=0)
         self._background = background_shape_fit
+        self._blas = ThreadpoolController()
         self._lock = threading.Lock()
         self._shape: _Shape | None = None
         self._fitting: threading.Thread | None = None
@@ -275,15 +289,17 @@ class LiveMirror:
             return self._frame(frame, "measuring", True, note, t0, t, timings)
         if edit.state is None:
             return self._frame(frame, "live", True, "", t0, t, timings)
-        t1 = time.perf_counter()
-        rot, camera = self._pose(obs, shape)
-        timings["pose"] = 1e3 * (time.perf_counter() - t1)
-        t1 = time.perf_counter()
-        src, dst = self._controls(rot, camera, shape, edit.state)
-        timings["controls"] = 1e3 * (time.perf_counter() - t1)
-        t1 = time.perf_counter()
-        out, maps, box = self._warp(frame, obs, src, dst)
-        timings["warp"] = 1e3 * (time.perf_counter() - t1)
+        n_blas = self.settings.blas_threads
+        with self._blas.limit(limits=n_blas, user_api="blas") if n_blas else contextlib.nullcontext():
+            t1 = time.perf_counter()
+            rot, camera = self._pose(obs, shape)
+            timings["pose"] = 1e3 * (time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            src, dst = self._controls(rot, camera, shape, edit.state)
+            timings["controls"] = 1e3 * (time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            out, maps, box = self._warp(frame, obs, src, dst)
+            timings["warp"] = 1e3 * (time.perf_counter() - t1)
         live = self._frame(out, "live", True, "", t0, t, timings, box)
         live.maps = maps
         return live
