@@ -19,7 +19,7 @@ the workers (decode the clip, encode it whole). ``load``: the machine's load ave
 each job (the cores are shared; a figure taken under load is depressed and noisy);
 ``total_seconds``: the script's run time.
 
-    .venv/bin/python benchmarks/cluster.py [--quick] [--only video,augment] [--no-breakdown]
+    .venv/bin/python benchmarks/cluster.py [--quick] [--only video,augment] [--no-breakdown] [--video-frames N]
 
 ``--only``: the jobs whose names start with one of these. The inputs are made here
 (procedural models, rendered people and a rendered clip); outputs go to a temporary folder.
@@ -134,6 +134,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller jobs (a smoke run, not for RESULTS)")
     ap.add_argument("--only", default="", help="comma-separated job names (or their starts: 'video')")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the video warp's breakdown")
+    ap.add_argument("--video-frames", type=int, default=None,
+                    help="frames of the rendered clip of the video jobs (default 24, --quick 12)")
     args = ap.parse_args()
     scale = 1 if args.quick else 2
     only = [w.strip() for w in args.only.split(",") if w.strip()]
@@ -170,7 +172,7 @@ def main() -> None:
         # 480x600: a few seconds of warping per worker, while the tracking (whose fitting does
         # not grow with the size) stays short
         width, height = VIDEO_SIZE
-        clip = make_synthetic_clip(12 * scale, width, height)
+        clip = make_synthetic_clip(args.video_frames or 12 * scale, width, height)
         video = tmp / "clip.mp4"
         write_video(video, clip.frames, VideoInfo(video, Fraction(12), width, height, len(clip.frames), False,
                                                   "video"))
