@@ -234,3 +234,24 @@ def test_a_source_video_feeds_the_session_in_real_time(tmp_path):
     finally:
         feeder.stop()
         session.close()
+
+
+def test_a_dragged_slider_computes_one_exact_edit_at_a_time(mirror, person):
+    """A new edit every frame (a slider dragged): the quick edit shows at once, at most one
+    exact edit is computed at a time, and the last request ends up exact."""
+    import threading
+    import time
+
+    mirror.process(person.image, 2.0)
+    alive = []
+    for k in range(8):
+        version = mirror.set_edit({"weight": 2.0 * k + 1}, ["height"])
+        out = mirror.process(person.image, 2.1 + 0.05 * k)
+        assert out.stats.edit_version == version
+        alive.append(sum(t.name == "vizcraft-live-exact-edit" and t.is_alive() for t in threading.enumerate()))
+    assert max(alive) <= 1
+    deadline = time.monotonic() + 60
+    while not (mirror._edit.exact and mirror._edit.version == version) and time.monotonic() < deadline:
+        mirror.process(person.image, 3.0)
+        time.sleep(0.05)
+    assert mirror._edit.exact and mirror._edit.version == version

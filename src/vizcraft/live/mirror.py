@@ -193,6 +193,7 @@ class LiveMirror:
         self._measure_from: float | None = None
         self._requested = _Edit(0, {}, ())
         self._edit = _Edit(0, {}, ())
+        self._exacting: threading.Thread | None = None          # the exact edit being computed
         self._prev: tuple[np.ndarray, object] | None = None     # (rotvecs, camera) of the last frame
         self._prev_keypoints: np.ndarray | None = None         # (23, 2) its projected keypoints
         self.error: str | None = None
@@ -376,8 +377,13 @@ class LiveMirror:
             return
         if self._edit.version != req.version:
             self._edit = self._make_edit(shape, req, exact=False)
-            if self._edit.state is not None:
-                threading.Thread(target=self._exact_edit, args=(shape, req), daemon=True).start()
+        # one exact edit at a time, for the newest request: a dragged slider asks for a new
+        # edit every frame, and as many threads at once would take the frames' cores
+        if not self._edit.exact and self._edit.state is not None and \
+                (self._exacting is None or not self._exacting.is_alive()):
+            self._exacting = threading.Thread(target=self._exact_edit, args=(shape, req), daemon=True,
+                                              name="vizcraft-live-exact-edit")
+            self._exacting.start()
 
     def _make_edit(self, shape: _Shape, req: _Edit, exact: bool) -> _Edit:
         if not req.offsets:
