@@ -301,6 +301,18 @@ def feet_row(region: np.ndarray) -> int:
     return int(rows[-1]) if len(rows) else -1
 
 
+# the margin (a share of the person's height) round a person in front that keeps its own
+# pixels: a detector's mask stops a pixel or two inside their outline, and what the warp of
+# the one behind puts there (the wall, where their body moved) would show as a sliver
+IN_FRONT_MARGIN = 0.01
+
+
+def _grown(region: np.ndarray, height_px: float) -> np.ndarray:
+    """``region`` (H, W) bool grown by :data:`IN_FRONT_MARGIN` of ``height_px`` (at least 1 px)."""
+    r = max(1, int(round(IN_FRONT_MARGIN * height_px)))
+    return cv2.dilate(region.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+
+
 def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "lines", anchors: bool = True,
                 background: np.ndarray | None = None, known_for=None) -> tuple[np.ndarray, list[PersonWarp]]:
     """``image`` (H, W, 3) uint8 with each of ``people`` warped into their edited body, and
@@ -322,7 +334,7 @@ def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "line
                         background=background, background_known=known)
         in_front = np.zeros(image.shape[:2], bool)
         for j in order[n + 1:]:
-            in_front |= regions[j]
+            in_front |= _grown(regions[j], people[j].fit.height_px)
         warped = w.image
         if in_front.any():
             warped = np.where(in_front[..., None], out, warped)
