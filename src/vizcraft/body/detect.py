@@ -40,7 +40,8 @@ from .model import KEYPOINTS
 from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve_contested
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
-           "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "landmarks_in_image", "search_tiles", "CROP_PX",
+           "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "box_of_mask", "landmarks_in_image",
+           "search_tiles", "CROP_PX",
            "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -568,6 +569,19 @@ def _intersection(a, b) -> float:
     ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
     iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
     return ix * iy
+
+
+def box_of_mask(mask: np.ndarray) -> tuple[float, float, float, float] | None:
+    """The (x, y, w, h) box (px) of an (H, W) bool mask, None when it is empty.
+
+    >>> m = np.zeros((4, 6), bool); m[1:3, 2:5] = True
+    >>> box_of_mask(m)
+    (2.0, 1.0, 3.0, 2.0)
+    """
+    ys, xs = np.nonzero(mask)
+    if not len(ys):
+        return None
+    return float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1)
 
 
 def box_iou(a, b) -> float:

@@ -61,9 +61,9 @@ class LiveSettings:
     """The fast path's knobs (benchmarks/live.py measures what they cost and give)."""
     measure_seconds: float = 1.5      # stream time over which the shape is measured
     # the per-frame pose: stages 1 and 2 of the fitter from the previous frame's solution
-    # (keypoints only; the silhouette stage is left to the offline path). Three iterations
-    # close as much of the edit's gap as five did (0.751 against 0.755 of it on the
-    # benchmark's frames, the offline path 0.775) at half the pose's cost (benchmarks/live.py --ab)
+    # (keypoints only; the silhouette stage is left to the offline path); warm-started, a
+    # few iterations close the edit's gap as well as more would, at a fraction of the cost
+    # (benchmarks/live.py --ab; figures in benchmarks/RESULTS.md)
     pose_iterations: tuple[int, int, int, int] = (0, 2, 1, 0)
     min_keypoints: int = 6            # fewer confident keypoints: nobody there
     keypoint_confidence: float = 0.5
@@ -71,9 +71,7 @@ class LiveSettings:
     n_soles: int = 40                 # lowest rest-pose vertices among the controls (feet kept)
     # numpy's BLAS threads while a frame is posed and warped (None: as many as it loaded
     # with). Its idle threads wait for work spinning, on the core the other stage's
-    # detection needs: with one, the warp's median and 95th percentile were 20 and 42 ms
-    # instead of 24 and 62, the latency's 95th percentile 207 ms instead of 237 (a machine
-    # loaded 7 times over; benchmarks/live.py --variant 'x={"blas_threads": null}')
+    # detection needs (benchmarks/live.py --variant 'x={"blas_threads": null}' measures it)
     blas_threads: int | None = 1
 
 

@@ -44,6 +44,7 @@ from ..body.detect import (
     NobodyInBoxError,
     PersonObservation,
     box_cover,
+    box_of_mask,
     detect_person,
     find_people,
     observe_person,
@@ -276,12 +277,6 @@ class BoxPredictor:
         self.history = (self.history + [(k, c)])[-self.KEEP:]
 
 
-def _mask_box(mask: np.ndarray) -> tuple[float, float, float, float]:
-    """The (x, y, w, h) box of a non-empty (H, W) bool mask."""
-    ys, xs = np.nonzero(mask)
-    return float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1)
-
-
 def _keypoint_height(obs: PersonObservation) -> float:
     """The vertical extent (px) of ``obs``'s keypoints seen with confidence over 0.3."""
     seen = obs.confidence > 0.3
@@ -379,7 +374,7 @@ def carry_observation(prev: PersonObservation, pts_prev: np.ndarray, pts_cur: np
     kp = prev.keypoints @ m[:, :2].T + m[:, 2]
     inside = (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
     conf = np.where(inside, prev.confidence * CARRY_CONFIDENCE, 0.0)
-    return PersonObservation(kp, conf, mask, _mask_box(mask), prev.image_size, "carried",
+    return PersonObservation(kp, conf, mask, box_of_mask(mask), prev.image_size, "carried",
                              [f"{name}: the person is carried over from the frame before {how}"],
                              prev.joints_3d)
 
@@ -576,7 +571,7 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                 # last mask, moved along the tracks, keeps the features and any later carry
                 moved = carry_observation(last, *dets.klt[k], "", boxes.velocity())
                 shape = replace(obs, mask=None if moved is None else moved.mask)
-            boxes.update(idx, obs.box if obs.mask is not None or shape.mask is None else _mask_box(shape.mask))
+            boxes.update(idx, obs.box if obs.mask is not None or shape.mask is None else box_of_mask(shape.mask))
             last = shape
             if obs.mask is None and shape.mask is not None and mask_files is None:
                 # ... and the fit's silhouette: without one, a detection of half the person

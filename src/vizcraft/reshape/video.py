@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body.detect import box_iou
+from ..body.detect import box_iou, box_of_mask
 from ..body.edit import Body, edit_body
 from ..fileio import atomic_write_bytes
 from ..jobs import results_in_order
@@ -114,18 +114,10 @@ def _check_distinct(people: list[ClipPerson]) -> None:
             if not len(both):
                 continue
             k = int(both[0])
-            boxes = [_region_box(PersonToWarp(p.track.fit(k), p.track.mask(k), None).region()) for p in (a, b)]
+            boxes = [box_of_mask(PersonToWarp(p.track.fit(k), p.track.mask(k), None).region()) for p in (a, b)]
             if None not in boxes and box_iou(*boxes) > SAME_PERSON_IOU:
                 raise ValueError(f"person {a.name} and person {b.name} are the same person (frame "
                                  f"{int(a.track.frames[k])}): pick them apart with `vizcraft people`")
-
-
-def _region_box(region: np.ndarray):
-    """(x, y, w, h) px of a region (H, W) bool, None when empty."""
-    ys, xs = np.nonzero(region)
-    if not len(ys):
-        return None
-    return float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1)
 
 
 def _render(source: FrameSource, people: list[ClipPerson], output, kind, anchors, progress, crf, client,

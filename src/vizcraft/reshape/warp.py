@@ -50,9 +50,8 @@ MIN_JACOBIAN = 0.25
 
 # mls_deform evaluates its points in blocks of about this many (point, control) pairs: each
 # of the dozen passes over the block's (points, controls) arrays then stays in the core's
-# cache (512 KiB of float32) instead of streaming from memory. On this machine's AMD EPYC
-# (1 MiB L2 per core), 1,300 points and 500 controls (a live frame's warp): 8.0 ms instead of
-# 12.5 in one block, the results within 1e-4 px (benchmarks/mls_blocks.py, load average 5).
+# cache (512 KiB of float32) instead of streaming from memory; the results do not depend on
+# the block size beyond float rounding (benchmarks/mls_blocks.py times it).
 MLS_BLOCK_PAIRS = 1 << 17
 
 
