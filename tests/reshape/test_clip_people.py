@@ -59,7 +59,7 @@ def two_people(tmp_path_factory):
 def test_each_person_of_a_clip_gets_their_own_edit(two_people, record_property):
     clip, path, out, report = two_people
     people = report["people"]
-    assert [p["person"] for p in people] == ["0", "1"]
+    assert [p["person"] for p in people] == [0, 1]           # as the photo report names them
     assert people[0]["after"]["weight"] - people[0]["before"]["weight"] == pytest.approx(15, abs=1)
     assert people[1]["after"]["height"] - people[1]["before"]["height"] == pytest.approx(10, abs=1)
     assert all(not p["passed_through"] for p in people)
@@ -109,4 +109,7 @@ def test_clip_edits_that_cannot_be_done_say_why(two_people, tmp_path):
     res = CliRunner().invoke(app, ["reshape", str(path), "--edit", "0:weight=+1kg", "--edit", "0:height=+1cm",
                                    "-o", str(tmp_path / "x.mp4")])
     assert res.exit_code == 2 and "edited twice" in res.output
+    # a person the first frame does not have: an error, not whoever is largest
+    res = CliRunner().invoke(app, ["reshape", str(path), "--edit", "5:weight=+1kg", "-o", str(tmp_path / "x.mp4")])
+    assert res.exit_code == 1 and "--person 5 asked for, but 2 people" in " ".join(res.output.split())
     assert not (tmp_path / "x.mp4").exists()

@@ -42,7 +42,7 @@ from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "box_of_mask", "landmarks_in_image",
            "search_tiles", "CROP_PX",
-           "DetectionError", "NobodyInBoxError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
+           "DetectionError", "NobodyInBoxError", "NoSuchPersonError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
 MEDIAPIPE_TO_KEYPOINTS = {
@@ -60,6 +60,10 @@ class DetectionError(RuntimeError):
 
 class NobodyInBoxError(DetectionError):
     """The ``--person`` box the user gave holds nobody (someone else may be elsewhere)."""
+
+
+class NoSuchPersonError(DetectionError):
+    """The ``--person`` index the user gave is beyond the people found."""
 
 
 @dataclass
@@ -301,7 +305,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         boxes = find_people(image, by_faces=separate)
         if isinstance(person, int):
             if person >= max(len(boxes), 1):
-                raise DetectionError(f"{name}: --person {person} asked for, but "
+                raise NoSuchPersonError(f"{name}: --person {person} asked for, but "
                                      f"{len(boxes)} people were found (indices 0..{max(len(boxes) - 1, 0)})")
             if boxes:
                 crop = _expand(boxes[person], w, h)

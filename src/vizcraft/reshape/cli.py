@@ -454,20 +454,22 @@ def _reshape_video_people_on(client, input, output, edits, lock, suggested, kind
         track = _track_with_progress(src, frame_range, track_path, who, None, None, as_json,
                                      dict(**(options or {}), background=plate, client=client))
         _print_notes([f"person {_person_name(who)}: {note}" for note in track.notes])
-        people.append(ClipPerson(track, offsets, tuple(locks), _person_name(who)))
+        # the report names a person as the photo report does: the index, or the box as a list
+        people.append(ClipPerson(track, offsets, tuple(locks), who if isinstance(who, int) else list(who)))
         tracks.append(track_path)
     report = _render_with_progress(lambda progress: reshape_video_people(
         src, people, output, kind, anchors, progress=progress, crf=crf, client=client, background=plate),
         len(frame_range), as_json, f"interrupted: {output} is not written (the tracks are kept)")
-    for p in report["people"]:
-        _print_notes([f"person {p['person']}: passed through unwarped, {t['reason']}" for t in p["passed_through"]]
-                     + [f"person {p['person']}: {w}" for w in p["warnings"]])
+    names = [_person_name(who) for who in requests]
+    for name, p in zip(names, report["people"]):
+        _print_notes([f"person {name}: passed through unwarped, {t['reason']}" for t in p["passed_through"]]
+                     + [f"person {name}: {w}" for w in p["warnings"]])
     if as_json:
         emit_json({"command": "reshape", **{k: v for k, v in report.items() if k != "version"},
                    "tracks": [str(t) for t in tracks], "report": str(report_path(output))})
         return
-    for p in report["people"]:
-        out.print(_table(f"reshape {input.name}, person {p['person']}", {"before": p["before"], "after": p["after"]}))
+    for name, p in zip(names, report["people"]):
+        out.print(_table(f"reshape {input.name}, person {name}", {"before": p["before"], "after": p["after"]}))
     out.print(f"wrote {output} ({report['frames']} frames, {len(people)} people; report {report_path(output)})")
 
 

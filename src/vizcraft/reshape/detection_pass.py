@@ -42,6 +42,7 @@ import numpy as np
 from ..body.detect import (
     DetectionError,
     NobodyInBoxError,
+    NoSuchPersonError,
     PersonObservation,
     box_cover,
     box_of_mask,
@@ -540,6 +541,10 @@ def detect_clip(source: FrameSource, frames_idx, mask_files=None, keypoints=None
                 # the box was meant for this frame: every later frame would fail the same way
                 raise NobodyInBoxError(f"{e} (the box picks the person in the first frame tracked; "
                                        "draw it round them there, or start --frames where they are seen)") from e
+            if not st.started and isinstance(e, NoSuchPersonError):
+                # the index too: later frames would follow whoever is largest, not the one asked for
+                raise NoSuchPersonError(f"{e} in the first frame tracked (`vizcraft people` lists them; "
+                                        "or start --frames where they are seen)") from e
             obs = None
             pts_prev, pts_cur = dets.klt[k]
             if mask_files is None and last is not None and carried < MAX_CARRY and \

@@ -50,7 +50,7 @@ class ClipPerson:
     track: Track
     offsets: dict
     locks: tuple = ()
-    name: str | int | None = None
+    name: int | list | str | None = None
 
 
 def reshape_video(source: FrameSource, track: Track, offsets: dict, output, locks=(),
