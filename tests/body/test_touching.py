@@ -102,3 +102,18 @@ def test_cli_people_lists_both_with_the_index_person_takes_and_writes_a_preview(
     assert res.exit_code == 0 and "nobody found" in " ".join(res.output.split())
     res = runner.invoke(app, ["people", str(photo), "-o", str(photo)])
     assert res.exit_code == 2 and "overwrite" in res.output
+
+
+def test_a_person_the_separation_leaves_barely_visible_is_an_error_naming_the_image(monkeypatch):
+    """Where the one asked for, found again with the others' faces hidden, keeps fewer than
+    4 keypoints of their own (all of them on someone in front), the detection says so: the
+    pass then carries the person or names the cause, rather than failing on an empty box."""
+    import vizcraft.body.detect as detect
+
+    pair = make_touching_pair(SEEDS[0])
+
+    def leaves_nothing(image, crop, kp, conf, mask=None, anchor=None):
+        return kp, np.zeros_like(conf), mask, 2
+    monkeypatch.setattr(detect, "separate_touching", leaves_nothing)
+    with pytest.raises(DetectionError, match="pair: the person is barely visible beside the 1 touching them"):
+        detect_person(pair.image, 0, "pair")

@@ -22,7 +22,8 @@ from vizcraft.reshape.detection_pass import (
     carry_observation,
     detect_clip,
 )
-from vizcraft.reshape.track import fill_short_gaps, track_video
+from vizcraft.reshape.track import bridge_hidden_runs, fill_short_gaps, seen_whole, track_video
+from vizcraft.reshape.track_file import mask_to_png
 from vizcraft.reshape.video import reshape_video
 from vizcraft.reshape.warp_quality import detection_accuracy, far_background_psnr
 from vizcraft.synthetic.humans import (
@@ -59,16 +60,17 @@ def walker_track(walker):
 def test_a_small_walker_behind_a_post_is_tracked_and_reshaped_in_every_frame(walker, walker_track, tmp_path):
     """Mediapipe sees nobody in these frames whole (the pass before the crops passed every
     frame through, ``benchmarks/reshape_footage.py``): every frame is tracked now, the ones behind
-    the post carried, and the fit lies on the walker wherever they are seen whole (IoU 0.75:
-    the frame after the post, where the fit catches up, is below issue #25's 0.85)."""
+    the post carried and then bridged from the frames either side, and the fit lies on the
+    walker in every frame, behind the post too (IoU 0.77 there; fitted to what shows, 0.73.
+    The walker crosses the frame in 9 frames here: the benchmark's 15-frame walk gives 0.86)."""
     clip, path = walker
     track = copy.deepcopy(walker_track)
     assert track.ok.all(), track.reasons
     assert track.carried, "the frames behind the post are carried along the features"
+    assert set(track.carried) <= set(track.interpolated), "and bridged from the frames seen whole"
     for k in range(N):
         true = clip.true_fit(k).silhouette()
-        if clip.masks[k].sum() > 0.9 * true.sum():      # not behind the post
-            assert _iou(track.fit(k).silhouette(), true) > 0.75, k
+        assert _iou(track.fit(k).silhouette(), true) > 0.76, k
     report = reshape_video(FrameSource(path), track, {"weight": 15.0}, tmp_path / "out.mp4")
     assert report["passed_through"] == []
     assert report["carried"] == track.carried
@@ -133,7 +135,7 @@ def test_short_gaps_where_the_person_was_not_found_are_interpolated(walker_track
         track.rotvecs[k] = 0.0
         track.reasons[k] = f"frame {k}: no person found - not found"
         track.causes[k] = "not found"
-    assert fill_short_gaps(track) == [6, 7] and track.ok.all() and track.interpolated == [6, 7]
+    assert fill_short_gaps(track) == [6, 7] and track.ok.all() and track.interpolated[-2:] == [6, 7]
     assert not track.reasons and not track.causes
     # between its neighbours, near the fit tracked there (the walk is smooth)
     ious = [_iou(track.mask(k), truth.fit(k).silhouette()) for k in (6, 7)]
@@ -143,6 +145,56 @@ def test_short_gaps_where_the_person_was_not_found_are_interpolated(walker_track
         for k in gap:
             t.ok[k], t.causes[k], t.reasons[k] = False, cause, "x"
         assert fill_short_gaps(t) == [] and not t.ok[list(gap)].any()
+
+
+class _Areas:
+    """A track's stand-in for :func:`seen_whole`: fitted frames and their masks' areas."""
+
+    def __init__(self, areas):
+        self.ok = np.array([a is not None for a in areas])
+        self.areas = areas
+
+    def mask(self, k):
+        m = np.zeros(200 * 200, bool)
+        m[:self.areas[k] or 0] = True
+        return m.reshape(200, 200)
+
+
+def test_a_mask_that_suddenly_shrinks_is_part_of_the_person():
+    """A person walking away shrinks steadily: seen whole in every frame; a post cutting off
+    a third of them in two frames, and the frames carried, are not seen whole."""
+    steady = [int(20000 - 700 * k) for k in range(12)]
+    assert seen_whole(_Areas(steady), ["mediapipe"] * 12).all()
+    hidden = list(steady)
+    hidden[5], hidden[6] = int(0.65 * steady[5]), int(0.8 * steady[6])
+    sources = ["mediapipe"] * 12
+    sources[7] = "carried"
+    whole = seen_whole(_Areas(hidden), sources)
+    assert np.flatnonzero(~whole).tolist() == [5, 6, 7]
+
+
+def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
+    """A run of frames whose fit fell behind (moved here by 12 px) while the person was
+    partly hidden gets the fit between the frames seen whole either side; their masks stay
+    what was seen; a run reaching the clip's end has no far side and stays."""
+    track = copy.deepcopy(walker_track)
+    truth = copy.deepcopy(walker_track)
+    for k in range(N):      # every frame seen whole and fitted
+        track.masks[k] = mask_to_png(truth.fit(k).silhouette())
+    sources = ["mediapipe"] * N
+    for k in (3, 4):
+        track.offset[k] = np.asarray(track.offset[k]) + [12.0, 0.0]
+        sources[k] = "carried"
+    kept_mask = track.masks[3]
+    bridged = bridge_hidden_runs(track, sources)
+    # the carried run and the frame after it, fitted from the lagging carried fit
+    assert bridged == [3, 4, 5] and track.interpolated[-3:] == [3, 4, 5]
+    assert track.masks[3] == kept_mask
+    for k in (3, 4):
+        assert _iou(track.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.7, k
+    tail = copy.deepcopy(walker_track)
+    tail.masks = [mask_to_png(truth.fit(k).silhouette()) for k in range(N)]
+    assert bridge_hidden_runs(tail, ["mediapipe"] * (N - 2) + ["carried"] * 2) == []
 
 
 @pytest.fixture(scope="module")

@@ -361,6 +361,9 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     if apart is not None:
         kp, conf, mask, n_touching = apart
         ok = conf > 0.3
+        if ok.sum() < 4:
+            raise DetectionError(f"{name}: the person is barely visible beside the {n_touching - 1} touching "
+                                 f"them ({int(ok.sum())} keypoints of theirs)")
         notices.append(f"{name}: {n_touching} people touching; keypoints and mask of the one at face "
                        f"x,y={kp[KEYPOINTS.index('nose')].round().astype(int).tolist()} (the others' faces "
                        "hidden from the pose detector; behind someone, their mask is what the person in front leaves); "

@@ -26,7 +26,10 @@ feature tracks (:mod:`vizcraft.reshape.detection_pass`; the fit then follows the
 from the previous fit); frames where even that fails are kept in the track as failed, with
 the reason and its cause (out of frame, occluded, shot cut, not found), and the next good
 frame restarts from scratch. Short runs of "not found" between fitted frames are
-interpolated (:func:`fill_short_gaps`). The track file
+interpolated (:func:`fill_short_gaps`), and so are runs of frames where part of the person is
+hidden (carried, or a mask that suddenly shrinks) between frames where they are seen whole
+(:func:`bridge_hidden_runs`): fitted to what shows, the body squeezes into it and falls
+behind. The track file
 (:mod:`vizcraft.reshape.track_file`) is rewritten atomically every few frames; a rerun with
 the same output resumes where it stopped.
 """
@@ -43,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import theilslopes
 
 from ..body.detect import DetectionError
 from ..body.fit import (
@@ -81,7 +85,7 @@ from .track_file import (
     mask_to_png,
 )
 
-__all__ = ["track_video", "fill_short_gaps", "INTERPOLATE_GAP", "refit_with_clip_shape", "Checkpoints", "REFIT_THREADS", "REFIT_BATCH_BYTES"]
+__all__ = ["track_video", "fill_short_gaps", "bridge_hidden_runs", "seen_whole", "INTERPOLATE_GAP", "refit_with_clip_shape", "Checkpoints", "REFIT_THREADS", "REFIT_BATCH_BYTES"]
 
 log = logging.getLogger(__name__)
 
@@ -228,6 +232,7 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
         dets = detection.detections
     else:
         log.info("%s: the detections of an earlier run of this job", det_file)
+    resumed_whole = track.done == n     # a finished track read back: bridged and filled already
     try:
         _fit_clip(track, dets, detection, source, frames_idx, output, shape_frames, tracking_schedules(settings),
                   constraints, search_threshold, recover_threshold, polish_threshold, grabcut, save_every,
@@ -241,7 +246,8 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
     track.causes = {f: c for f, c in dets.causes.items() if f in track.reasons}
     track.carried = [int(frames_idx[k]) for k in range(track.done)
                      if track.ok[k] and dets.observations[k] is not None and dets.observations[k].source == "carried"]
-    if track.done == n:
+    if track.done == n and not resumed_whole:
+        bridge_hidden_runs(track, [None if o is None else o.source for o in dets.observations])
         fill_short_gaps(track)
     track.notes = summarize_notices(dets.notices)
     if output is not None:
@@ -253,6 +259,28 @@ def track_video(source: FrameSource, frame_range: range | None = None, output=No
 
 # the longest run of frames whose fit is interpolated from the frames either side
 INTERPOLATE_GAP = 3
+# a fitted frame whose mask covers less than this share of the area the person's mask has in
+# the detected frames around it (within HIDDEN_AREA_WINDOW frames) shows part of them only:
+# something in front hides the rest (a post, a parked car, someone passing)
+HIDDEN_AREA_SHARE = 0.9
+HIDDEN_AREA_WINDOW = 6
+# the longest run of partly hidden or carried frames bridged from the frames either side
+BRIDGE_GAP = 12
+
+
+def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
+    """Frame position ``g``'s fit set between those of fitted positions ``a < g < b``: joint
+    rotations interpolated on the sphere (slerp, per joint), the camera's scale, offset and
+    the person's height in pixels linearly."""
+    t = (g - a) / (b - a)
+    n_joints = len(track.rotvecs[a])
+    rot = Rotation.from_rotvec(np.concatenate([track.rotvecs[a], track.rotvecs[b]]))
+    ra, rb = rot[:n_joints], rot[n_joints:]
+    # slerp per joint: the relative rotation's angle, scaled by t
+    track.rotvecs[g] = (ra * Rotation.from_rotvec(t * (ra.inv() * rb).as_rotvec())).as_rotvec()
+    track.scale[g] = (1 - t) * track.scale[a] + t * track.scale[b]
+    track.offset[g] = (1 - t) * np.asarray(track.offset[a]) + t * np.asarray(track.offset[b])
+    track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
 
 
 def fill_short_gaps(track: Track, max_gap: int = INTERPOLATE_GAP) -> list[int]:
@@ -260,41 +288,89 @@ def fill_short_gaps(track: Track, max_gap: int = INTERPOLATE_GAP) -> list[int]:
     without one although the person should be there: frames whose cause is "not found" (or
     that have none: a fit that failed), with fitted frames on both sides. Frames the person
     is known to be absent from (out of frame, occluded, a shot cut) stay as they are, to be
-    passed through. Joint rotations are interpolated on the sphere (slerp), the camera's
-    scale and offset linearly; the mask is the interpolated body's silhouette. Returns the
-    frame numbers filled (also appended to ``track.interpolated``)."""
+    passed through. The fit is :func:`_interpolate_state`'s; the mask is the interpolated
+    body's silhouette. Returns the frame numbers filled (also appended to
+    ``track.interpolated``)."""
     ok = np.asarray(track.ok, bool)
     frames = [int(f) for f in track.frames]
     filled = []
-    k = 0
-    while k < len(ok):
-        if ok[k]:
-            k += 1
-            continue
-        end = k
-        while end < len(ok) and not ok[end]:
-            end += 1
+    for k, end in _runs(~ok):
         gap = range(k, end)
         absent = any(track.causes.get(frames[g], NOT_FOUND) != NOT_FOUND for g in gap)
         if k > 0 and end < len(ok) and len(gap) <= max_gap and not absent:
-            a, b = k - 1, end
             for g in gap:
-                t = (g - a) / (b - a)
-                rot = Rotation.from_rotvec(np.concatenate([track.rotvecs[a], track.rotvecs[b]]))
-                ra, rb = rot[:len(track.rotvecs[a])], rot[len(track.rotvecs[a]):]
-                # slerp per joint: the relative rotation's angle, scaled by t
-                track.rotvecs[g] = (ra * Rotation.from_rotvec(t * (ra.inv() * rb).as_rotvec())).as_rotvec()
-                track.scale[g] = (1 - t) * track.scale[a] + t * track.scale[b]
-                track.offset[g] = (1 - t) * np.asarray(track.offset[a]) + t * np.asarray(track.offset[b])
-                track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
+                _interpolate_state(track, k - 1, end, g)
                 track.ok[g] = True
                 track.masks[g] = mask_to_png(track.fit(g).silhouette())
                 track.reasons.pop(frames[g], None)
                 track.causes.pop(frames[g], None)
                 filled.append(frames[g])
-        k = end
     track.interpolated += filled
     return filled
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, end) positions of each run of True in ``flags`` (N,) bool, end exclusive."""
+    edges = np.diff(np.r_[0, np.asarray(flags, np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+
+
+def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
+               window: int = HIDDEN_AREA_WINDOW) -> np.ndarray:
+    """(N,) bool: the fitted frames whose person was detected (``sources[k]``, the
+    observation's source, is not "carried") with a mask at least ``share`` of the median
+    mask area that the other detected frames within ``window`` positions give at its position
+    (their robust linear trend). A mask that shrinks so suddenly is the visible part of the
+    person: their size changes slowly as they walk."""
+    n = len(track.ok)
+    detected = np.array([bool(track.ok[k]) and sources[k] not in (None, "carried") for k in range(n)])
+    areas = np.full(n, np.nan)
+    for k in np.flatnonzero(detected):
+        mask = track.mask(k)
+        if mask is not None:
+            areas[k] = float(mask.sum())
+    whole = detected & ~np.isfinite(areas)          # detected without a mask: nothing says part is hidden
+    reference = np.isfinite(areas)
+    # twice: the second time the frames found partly hidden are no reference for the others
+    # (two of them among five neighbours would tilt the trend at the clip's ends)
+    for _ in range(2):
+        for k in np.flatnonzero(np.isfinite(areas)):
+            near = np.r_[max(0, k - window):k, k + 1:min(n, k + 1 + window)]
+            near = near[reference[near]]
+            if len(near) < 2:
+                whole[k] = True
+                continue
+            # the area the trend of the frames around gives at k (Theil-Sen: robust to the
+            # hidden frames among them; a person walking away shrinks steadily)
+            slope, intercept, _, _ = theilslopes(areas[near], near)
+            whole[k] = areas[k] >= share * (intercept + slope * k)
+        reference = np.isfinite(areas) & whole
+    return whole
+
+
+def bridge_hidden_runs(track: Track, sources: list, max_gap: int = BRIDGE_GAP) -> list[int]:
+    """Interpolate the fit over each run of at most ``max_gap`` fitted frames in which the
+    person is partly hidden or carried (not :func:`seen_whole`), between frames where they are
+    seen whole on both sides. Behind a post the fit follows what is visible: the silhouette
+    term squeezes the body into the part that shows and carrying moves it by the features of
+    that part, so it falls behind; the frames either side know where the whole body was.
+    A frame keeps its own mask (the visible part: what is in front stays unwarped). Returns
+    the frame numbers bridged (also appended to ``track.interpolated``)."""
+    whole = seen_whole(track, sources)
+    frames = [int(f) for f in track.frames]
+    bridged = []
+    for k, end in _runs(~whole):
+        if k == 0 or end == len(whole) or end - k > max_gap or not track.ok[k:end].all():
+            continue
+        if sources[end - 1] == "carried" and end + 1 < len(whole) and whole[end + 1]:
+            # the first frame seen whole again is fitted from the carried one before it,
+            # which lags, and the temporal term holds it back: the next one is the end
+            end += 1
+        for g in range(k, end):
+            _interpolate_state(track, k - 1, end, g)
+            bridged.append(frames[g])
+    track.interpolated += bridged
+    return bridged
 
 
 def _carried_from_fit(obs, prev: BodyFit, prev_mask):

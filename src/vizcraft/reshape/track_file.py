@@ -105,7 +105,7 @@ class Track:
     polished: list = field(default_factory=list)   # frames whose pose the silhouette polished
     causes: dict = field(default_factory=dict)     # {frame: why nobody is in it}: detection_pass.CAUSES
     carried: list = field(default_factory=list)    # frames fitted to the observation carried from the one before
-    interpolated: list = field(default_factory=list)   # frames whose fit is interpolated over a short gap
+    interpolated: list = field(default_factory=list)   # frames whose fit is interpolated (a short gap, part of them hidden)
     shape_frames: list = field(default_factory=list)   # the frames whose shape estimates made ``lam``
 
     def shape_source(self) -> str:
