@@ -30,6 +30,10 @@ the causes it gave, and its seconds per frame:
   re-identification by clothes' colours and without it (``reidentify=False``) in the same
   run: frames whose detection is the other person (identity switches), frames detected as
   the person, frames carried;
+- with ``--hidden``, ``hidden_cases``: the walker behind the post, the same behind a wider
+  post for longer (30 frames), and the person someone walks across in front of, each tracked
+  and reshaped (+15 kg) as ``--reshape`` does, with the partly hidden runs bridged from the
+  frames either side (``track.bridge_hidden_runs``, the default) and as fitted, in one run;
 - with ``--two-people N``, ``two_people``: the N-frame clip of two people side by side, one
   in front of the other (``make_two_person_clip``, 640x400, 0.75 m apart, and 0.5 m:
   overlapping), each tracked
@@ -46,6 +50,7 @@ other's sources on it:
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py [--frames 60] [--save-walker walker.mp4] [--reshape]
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --touching 32 --crossing
     PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --two-people 12
+    PYTHONPATH=src .venv/bin/python benchmarks/reshape_footage.py --frames 0 --hidden
     PYTHONPATH=OTHER/src .venv/bin/python benchmarks/reshape_footage.py --walker walker.mp4
 """
 
@@ -57,6 +62,8 @@ import tempfile
 import time
 from fractions import Fraction
 from pathlib import Path
+
+import numpy as np
 
 SHARED_VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
 
@@ -85,14 +92,14 @@ def detection_counts(path: Path, frames: int | None) -> dict:
     return out
 
 
-def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
-    """Track and reshape (+``weight`` kg) the walker clip at ``path``: frames passed through,
-    carried, silhouette IoU against the true body (all frames, and those where the post hides
-    under 10 % of them), issue #25's edit consistency (:func:`edit_consistency` over the
-    tracked warps, outlines from the true silhouettes), the far-background PSNR of the output
-    against the input, and seconds per frame."""
-    import numpy as np
-
+def walker_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
+    """Track (``person``: as ``--person`` takes it) and reshape (+``weight`` kg) the clip at
+    ``path`` whose answer key is ``clip`` (``frames``, ``masks`` of what shows of the person,
+    ``true_fit(k)``, ``height_px``): frames passed through, carried and interpolated,
+    silhouette IoU against the true body (all frames, and those where something hides under
+    10 % of them), issue #25's edit consistency (:func:`edit_consistency` over the tracked
+    warps, outlines from the true silhouettes), the far-background PSNR of the output against
+    the input, and seconds per frame."""
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.reshape.photo import warp_person
     from vizcraft.reshape.track import track_video
@@ -102,7 +109,7 @@ def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
 
     n = len(clip.frames)
     t0 = time.perf_counter()
-    track = track_video(FrameSource(path), shape_frames=4)
+    track = track_video(FrameSource(path), shape_frames=4, person=person)
     t_track = time.perf_counter() - t0
     truth = [clip.true_fit(k).silhouette() for k in range(n)]
     iou = [float((track.fit(k).silhouette() & truth[k]).sum() / (track.fit(k).silhouette() | truth[k]).sum())
@@ -119,7 +126,9 @@ def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
         before = [f for _, f in FrameSource(path).frames()]
         after = [f for _, f in FrameSource(out).frames()]
     return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
-            "iou_min": round(min(iou), 3), "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
+            "interpolated": len(track.interpolated),
+            "partly_hidden_frames": int(sum(clip.masks[k].sum() < 0.9 * truth[k].sum() for k in range(n))),
+            "iou_per_frame": [round(v, 2) for v in iou], "iou_min": round(min(iou), 3), "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
             "iou_median": round(float(np.median(iou)), 3),
             "edit_consistency": consistency.to_dict(),
             "edit_consistency_seen_whole": edit_consistency(
@@ -131,8 +140,6 @@ def walker_reshape(path: Path, clip, weight: float = 15.0) -> dict:
 
 def touching_pairs(n: int, separate: bool) -> dict:
     """``--touching``: the detector on ``n`` synthetic touching pairs (see the module doc)."""
-    import numpy as np
-
     from vizcraft.body.detect import DetectionError, detect_person
     from vizcraft.reshape.warp_quality import detection_accuracy
     from vizcraft.synthetic.humans import make_touching_pair
@@ -168,8 +175,6 @@ def touching_pairs(n: int, separate: bool) -> dict:
 
 def crossing(touching: bool, reidentify: bool) -> dict:
     """``--crossing``: whom the detection pass finds, frame by frame (see the module doc)."""
-    import numpy as np
-
     from vizcraft.reshape.detection_pass import detect_clip
     from vizcraft.reshape.warp_quality import detection_accuracy
     from vizcraft.synthetic.humans import make_crossing_clip
@@ -192,11 +197,66 @@ def crossing(touching: bool, reidentify: bool) -> dict:
             "per_frame": who}
 
 
+class _CrossedPerson:
+    """The answer key of the person standing in ``make_crossing_clip`` (the one tracked) in
+    :func:`walker_reshape`'s terms."""
+
+    def __init__(self, frames, groups):
+        from vizcraft.synthetic.humans import standing_pose
+
+        self.frames, self.groups = frames, groups
+        self.masks = [g.masks[0] for g in groups]
+        cam = groups[0].camera
+        rest, _ = groups[0].bodies[0].rest_mesh()
+        depth = abs(float(cam.to_camera(np.zeros((1, 3)))[0, 2]))
+        self.height_px = float(rest[:, 1].max()) * float(cam.K[0, 0]) / depth
+        self.pose = standing_pose(0)
+
+    def true_fit(self, k: int):
+        from vizcraft.synthetic.humans import true_body_fit
+
+        h, w = self.frames[k].shape[:2]
+        return true_body_fit(self.groups[k].bodies[0], self.pose, np.zeros(3), self.groups[k].camera, (w, h),
+                             self.height_px)
+
+
+def hidden_cases(bridged: bool = True) -> dict:
+    """``--hidden``: the hard cases of someone partly hidden, tracked and reshaped by
+    :func:`walker_reshape`: the walker of ``--reshape`` (15 frames), the same walker behind a
+    wider post for longer (30 frames, 12 of them mostly hidden), and the person standing while
+    someone walks across in front of them (``make_crossing_clip``, 14 frames, picked by their
+    box in frame 0). ``bridged=False``: the tracks as fitted, the partly hidden runs not
+    bridged from the frames either side (``track.BRIDGE_GAP`` 0)."""
+    import vizcraft.reshape.track as tracking
+    from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip
+    from vizcraft.video import write_video
+    from vizcraft.video.io import VideoInfo
+
+    out = {}
+    gap, tracking.BRIDGE_GAP = tracking.BRIDGE_GAP, (tracking.BRIDGE_GAP if bridged else 0)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, n, post in (("walker_behind_a_post", 15, (0.47, 0.5)),
+                                  ("walker_behind_a_wide_post", 30, (0.45, 0.5))):
+                clip = make_distant_walker_clip(n, 640, 360, 90, occluder=post)
+                path = Path(tmp) / f"{name}.mp4"
+                write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 360, n, False, "video"))
+                out[name] = walker_reshape(path, clip)
+            frames, groups = make_crossing_clip(14)
+            path = Path(tmp) / "crossing.mp4"
+            write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, len(frames), False, "video"))
+            ys, xs = np.nonzero(groups[0].masks[0])
+            box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+            out["someone_walking_in_front"] = walker_reshape(path, _CrossedPerson(frames, groups), person=box)
+    finally:
+        tracking.BRIDGE_GAP = gap
+    return out
+
+
 def two_people(n_frames: int, gap_m: float) -> dict:
     """``--two-people N``: two people of one clip, each tracked and reshaped by their own edit
     in one output (see the module doc)."""
     import cv2
-    import numpy as np
 
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.reshape.photo import PersonToWarp
@@ -278,7 +338,6 @@ SHARED_PHOTOS = SHARED_VIDEO.parent / "images" / "mmpose_testdata"
 def real_groups(separate: bool) -> dict:
     """``--real-groups``: the shared photos of several people (see the module doc)."""
     import cv2
-    import numpy as np
 
     from vizcraft.body.detect import DetectionError, detect_person, find_people
     from vizcraft.body.model import KEYPOINTS
@@ -335,6 +394,9 @@ def main() -> None:
                     help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
     ap.add_argument("--real-groups", action="store_true", help="the shared photos of several annotated people")
     ap.add_argument("--crossing", action="store_true", help="the detection pass over the synthetic crossing clips")
+    ap.add_argument("--hidden", action="store_true",
+                    help="track and reshape the partly hidden hard cases: a longer walk behind a wider post, "
+                         "someone walking in front")
     ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
     ap.add_argument("--two-people", type=int, default=0,
                     help="frames of the synthetic two-person clip, each person reshaped by their own edit (default 0: none)")
@@ -369,6 +431,8 @@ def main() -> None:
         result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
                                      "whoever_is_there": crossing(kind == "stops_beside", False)}
                               for kind in ("walks_past", "stops_beside")}
+    if args.hidden:
+        result["hidden"] = {"bridged": hidden_cases(True), "as_fitted": hidden_cases(False)}
     if args.two_people > 0:
         result["two_people"] = {"side_by_side": two_people(args.two_people, 0.75),
                                 "overlapping": two_people(args.two_people, 0.5)}

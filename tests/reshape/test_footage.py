@@ -171,6 +171,11 @@ def test_a_mask_that_suddenly_shrinks_is_part_of_the_person():
     sources[7] = "carried"
     whole = seen_whole(_Areas(hidden), sources)
     assert np.flatnonzero(~whole).tolist() == [5, 6, 7]
+    # a hand behind the post in the frame before: a little short, beside a hidden frame
+    hidden[4] = int(0.95 * steady[4])
+    assert np.flatnonzero(~seen_whole(_Areas(hidden), sources)).tolist() == [4, 5, 6, 7]
+    steady[2] = int(0.95 * steady[2])         # ... and as short, away from any: seen whole
+    assert seen_whole(_Areas(steady), ["mediapipe"] * 12).all()
 
 
 def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):

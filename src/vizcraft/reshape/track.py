@@ -60,8 +60,16 @@ from ..body.fit import (
 from ..body.shape_space import shape_space
 from ..video.sources import FrameSource
 from .detection_cluster import detect_on_cluster
-from .detection_pass import (CARRY_CONFIDENCE, NOT_FOUND, ClipDetections, DetectionPass, detect_clip, detection_key,
-                             detections_path, keep_detections)
+from .detection_pass import (
+    CARRY_CONFIDENCE,
+    NOT_FOUND,
+    ClipDetections,
+    DetectionPass,
+    detect_clip,
+    detection_key,
+    detections_path,
+    keep_detections,
+)
 from .features import attach_features
 from .global_search import refine_bad_chains
 from .masks import MASK_METHODS, clip_background, grabcut_refine
@@ -264,8 +272,10 @@ INTERPOLATE_GAP = 3
 # something in front hides the rest (a post, a parked car, someone passing)
 HIDDEN_AREA_SHARE = 0.9
 HIDDEN_AREA_WINDOW = 6
+# ... and one beside such a frame whose mask covers less than this share of it: a hand behind the post
+HIDDEN_BESIDE_SHARE = 0.97
 # the longest run of partly hidden or carried frames bridged from the frames either side
-BRIDGE_GAP = 12
+BRIDGE_GAP = 24
 
 
 def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
@@ -316,7 +326,7 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
 
 
 def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
-               window: int = HIDDEN_AREA_WINDOW) -> np.ndarray:
+               window: int = HIDDEN_AREA_WINDOW, beside_share: float = HIDDEN_BESIDE_SHARE) -> np.ndarray:
     """(N,) bool: the fitted frames whose person was detected (``sources[k]``, the
     observation's source, is not "carried") with a mask at least ``share`` of the median
     mask area that the other detected frames within ``window`` positions give at its position
@@ -331,6 +341,7 @@ def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
             areas[k] = float(mask.sum())
     whole = detected & ~np.isfinite(areas)          # detected without a mask: nothing says part is hidden
     reference = np.isfinite(areas)
+    expected = np.full(n, np.nan)
     # twice: the second time the frames found partly hidden are no reference for the others
     # (two of them among five neighbours would tilt the trend at the clip's ends)
     for _ in range(2):
@@ -343,19 +354,29 @@ def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
             # the area the trend of the frames around gives at k (Theil-Sen: robust to the
             # hidden frames among them; a person walking away shrinks steadily)
             slope, intercept, _, _ = theilslopes(areas[near], near)
-            whole[k] = areas[k] >= share * (intercept + slope * k)
+            expected[k] = intercept + slope * k
+            whole[k] = areas[k] >= share * expected[k]
         reference = np.isfinite(areas) & whole
+    # a frame beside a hidden one with a mask a little short of the trend is where the
+    # hiding starts or ends (a hand behind the post): hidden too, as far as that goes on
+    changed = True
+    while changed:
+        beside = np.r_[False, ~whole[:-1]] | np.r_[~whole[1:], False]
+        grow = np.flatnonzero(whole & beside & (areas < beside_share * expected))
+        changed = bool(len(grow))
+        whole[grow] = False
     return whole
 
 
-def bridge_hidden_runs(track: Track, sources: list, max_gap: int = BRIDGE_GAP) -> list[int]:
-    """Interpolate the fit over each run of at most ``max_gap`` fitted frames in which the
-    person is partly hidden or carried (not :func:`seen_whole`), between frames where they are
-    seen whole on both sides. Behind a post the fit follows what is visible: the silhouette
-    term squeezes the body into the part that shows and carrying moves it by the features of
-    that part, so it falls behind; the frames either side know where the whole body was.
-    A frame keeps its own mask (the visible part: what is in front stays unwarped). Returns
+def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) -> list[int]:
+    """Interpolate the fit over each run of at most ``max_gap`` (default :data:`BRIDGE_GAP`)
+    fitted frames in which the person is partly hidden or carried (not :func:`seen_whole`),
+    between frames where they are seen whole on both sides. Behind a post the fit follows what
+    is visible: the silhouette term squeezes the body into the part that shows and carrying
+    moves it by the features of that part, so it falls behind; the frames either side know
+    where the whole body was. A frame keeps its own mask (the visible part: what is in front stays unwarped). Returns
     the frame numbers bridged (also appended to ``track.interpolated``)."""
+    max_gap = BRIDGE_GAP if max_gap is None else max_gap
     whole = seen_whole(track, sources)
     frames = [int(f) for f in track.frames]
     bridged = []
