@@ -30,6 +30,9 @@ the causes it gave, and its seconds per frame:
   re-identification by clothes' colours and without it (``reidentify=False``) in the same
   run: frames whose detection is the other person (identity switches), frames detected as
   the person, frames carried;
+- with ``--real-reshape N``, ``real_reshape``: the first N frames of each real clip tracked
+  and reshaped (+8 kg): frames passed through, edit consistency, far-background PSNR (with
+  ``--keep DIR`` their input | output videos, to look at);
 - with ``--hidden``, ``hidden_cases``: the walker behind the post, the same behind a wider
   post for longer (30 frames), and the person someone walks across in front of, each tracked
   and reshaped (+15 kg) as ``--reshape`` does, with the partly hidden runs bridged from the
@@ -195,6 +198,47 @@ def crossing(touching: bool, reidentify: bool) -> dict:
     return {"frames": len(frames), "the_other_person": who.count(1), "the_person": who.count(0),
             "carried": who.count("carried"), "none": who.count(None), "s_per_frame": round(seconds / len(frames), 3),
             "per_frame": who}
+
+
+def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | None = None) -> dict:
+    """``--real-reshape N``: the first ``n_frames`` of the real clip ``path`` tracked and
+    reshaped (+``weight`` kg) as ``vizcraft reshape`` does: frames passed through, carried and
+    interpolated, issue #25's edit consistency over the frames (outlines: the tracked
+    silhouettes), the far-background PSNR of the output against the input, and seconds per
+    frame; with ``keep`` (a folder) the input | output video is written there for a look."""
+    from dataclasses import replace
+
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.track import track_video
+    from vizcraft.reshape.video import reshape_video
+    from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
+    from vizcraft.video import FrameSource, write_video
+
+    source = FrameSource(path)
+    n = min(n_frames, len(source))
+    t0 = time.perf_counter()
+    track = track_video(source, range(n))
+    t_track = time.perf_counter() - t0
+    ok = [k for k in range(n) if track.ok[k]]
+    inputs = [f for _, f in source.frames(range(n))]
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
+    maps = [warp_person(inputs[k], track.fit(k), coefficients, track.mask(k)).maps for k in ok]
+    consistency = edit_consistency(maps, [track.fit(k).silhouette() for k in ok], [track.height_px[k] for k in ok])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.mp4"
+        report = reshape_video(source, track, {"weight": weight}, out)
+        outputs = [f for _, f in FrameSource(out).frames()]
+    people = [track.fit(k).silhouette() | (track.mask(k) if track.mask(k) is not None else False) for k in ok]
+    psnr = far_background_psnr([inputs[k] for k in ok], [outputs[k] for k in ok], people,
+                               heights_px=[track.height_px[k] for k in ok])
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+        write_video(keep / f"{path.stem}_input_output.mp4", [np.hstack([a, b]) for a, b in zip(inputs, outputs)],
+                    replace(source.info, width=2 * source.info.width, has_audio=False))
+    return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
+            "interpolated": len(track.interpolated), "edit_consistency": consistency.to_dict(),
+            "far_background_psnr_db": round(psnr, 2), "track_s_per_frame": round(t_track / n, 2)}
 
 
 class _CrossedPerson:
@@ -394,6 +438,9 @@ def main() -> None:
                     help="also track and reshape the walker (+15 kg): IoU, edit consistency, PSNR (needs this checkout)")
     ap.add_argument("--real-groups", action="store_true", help="the shared photos of several annotated people")
     ap.add_argument("--crossing", action="store_true", help="the detection pass over the synthetic crossing clips")
+    ap.add_argument("--real-reshape", type=int, default=0,
+                    help="track and reshape (+8 kg) the first N frames of each real clip: edit consistency, PSNR")
+    ap.add_argument("--keep", type=Path, help="with --real-reshape: write each clip's input | output video here")
     ap.add_argument("--hidden", action="store_true",
                     help="track and reshape the partly hidden hard cases: a longer walk behind a wider post, "
                          "someone walking in front")
@@ -431,6 +478,9 @@ def main() -> None:
         result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
                                      "whoever_is_there": crossing(kind == "stops_beside", False)}
                               for kind in ("walks_past", "stops_beside")}
+    if SHARED_VIDEO.is_dir() and args.real_reshape > 0:
+        result["real_reshape"] = {path.name: real_reshape(path, args.real_reshape, keep=args.keep)
+                                  for path in sorted(SHARED_VIDEO.glob("*.mp4"))}
     if args.hidden:
         result["hidden"] = {"bridged": hidden_cases(True), "as_fitted": hidden_cases(False)}
     if args.two_people > 0:

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from vizcraft.body.edit import Body, edit_body
 from vizcraft.cli import app
-from vizcraft.reshape.warp_quality import far_background_psnr
+from vizcraft.reshape.photo import warp_person
+from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
 from vizcraft.video import FrameSource, write_video
 
 from tests.helpers import SHARED_DATA
@@ -78,9 +80,16 @@ def test_real_clip_tracks_and_reshapes(name, tmp_path, record_property):
     psnr = far_background_psnr(inputs, outputs, masks, heights_px=track.height_px[:4])
     write_video(tmp_path / "input_output.mp4", [np.hstack([a, b]) for a, b in zip(inputs, outputs)],
                 replace(inp.info, width=2 * inp.info.width, has_audio=False))
+    # the same edit looks the same in every frame (issue #25: the apparent edit's coefficient
+    # of variation <= 0.15, the background's warp steady to 0.5 px between frames)
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": 8.0}).body.coefficients
+    maps = [warp_person(f, track.fit(k), coefficients, track.mask(k)).maps for k, f in enumerate(inputs)]
+    consistency = edit_consistency(maps, [track.fit(k).silhouette() for k in range(4)], track.height_px[:4])
     record_property("run_summary", f"{summary}; far-background PSNR {psnr:.1f} dB; IoU of fit and mask "
-                    f"{min(ious):.2f}-{max(ious):.2f}; input|output video {tmp_path / 'input_output.mp4'}")
+                    f"{min(ious):.2f}-{max(ious):.2f}; edit consistency {consistency.to_dict()}; "
+                    f"input|output video {tmp_path / 'input_output.mp4'}")
     assert psnr >= 40.0, psnr
+    assert consistency.cv <= 0.15 and consistency.background_change_px.max() <= 0.5, consistency.to_dict()
 
 
 @pytest.mark.skipif(not (VIDEO / "mmhuman3d_single_person_demo.mp4").is_file(),
