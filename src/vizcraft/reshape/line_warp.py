@@ -412,15 +412,13 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             # read the profile a few pixels inside the segment, at the same offset: the median
             # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
             # end of a frame's edge) is not carried on along it
-            vals, oks = [], []
-            for back in end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length):
-                q = np.c_[x_a + back * d[0] - off * d[1], y_a + back * d[1] + off * d[0]].astype(np.float32)
-                q -= [xs.start, ys.start]
-                vals.append(cv2.remap(src_img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR,
-                                      borderMode=cv2.BORDER_REPLICATE)[:, 0])
-                qi = np.clip(np.round(q).astype(int), 0, [wb - 1, hb - 1])
-                oks.append(~hole_b[qi[:, 1], qi[:, 0]])
-            val, ok = np.median(vals, axis=0), np.all(oks, axis=0)
+            backs = end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)           # (4,)
+            qx = (x_a - xs.start + backs[:, None] * d[0] - off[None] * d[1]).astype(np.float32)    # (4, M)
+            qy = (y_a - ys.start + backs[:, None] * d[1] + off[None] * d[0]).astype(np.float32)
+            vals = cv2.remap(src_img, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)   # (4, M, 3)
+            qi_x = np.clip(np.round(qx).astype(int), 0, wb - 1)
+            qi_y = np.clip(np.round(qy).astype(int), 0, hb - 1)
+            val, ok = np.median(vals, axis=0), ~hole_b[qi_y, qi_x].any(axis=0)
             wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
             acc[sel] += val * wgt[:, None]
             wsum[sel] += wgt
@@ -433,7 +431,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     rest[hy[~done], hx[~done]] = True
     if rest.any():
         known = cv2.inpaint(known, rest.astype(np.uint8), radius, cv2.INPAINT_TELEA)
-    out[ys, xs] = np.where(hole_b[..., None], known, sub)
+    np.copyto(out[ys, xs], known, where=hole_b[..., None])
     return out
 
 
@@ -497,10 +495,11 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     n = np.array([-d[1], d[0]])
     halves = (offs <= 0, offs >= 0)
 
-    def profile(t):
-        c = np.array([x_a, y_a]) + t * d
-        q = (c[None, :] + offs[:, None] * n).astype(np.float32)
-        return cv2.remap(img, q[:, :1], q[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+    def profiles(t):
+        """(T, K, 3): the profiles across the line at the places ``t`` (T,) along it."""
+        c = np.array([x_a, y_a])[None, :] + np.asarray(t, np.float64)[:, None] * d
+        q = (c[:, None, :] + offs[None, :, None] * n).astype(np.float32)             # (T, K, 2)
+        return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     # walk the extension a pixel at a time: into the hole, then out of it, within the box
     ts = end + sign * np.arange(2.0, float(hb + wb))
@@ -511,14 +510,16 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     entered = np.flatnonzero(in_hole)
     if not len(entered):
         return 0.0, 0.0
-    at_end = profile(end - sign * 3.0)
+    at_end = profiles([end - sign * 3.0])[0]
     # between the end and the hole the line must go on, or cross a band of one of its own
     # colours (a grout line crossing another): a grout line that ends at a door frame runs
     # behind the frame, and carried on into the hole it would paint over the frame
-    for t in ts[:entered[0]]:
-        seen = profile(t)
-        if (float(np.abs(at_end - seen).mean()) > tol
-                and float(np.abs(at_end[:, None, :] - seen[None]).mean((1, 2)).min()) > tol):
+    if entered[0]:
+        seen = profiles(ts[:entered[0]])                                            # (T, K, 3)
+        differs = np.abs(at_end[None] - seen).mean((1, 2)) > tol
+        # ... unless it is one of the line's own colours across the whole profile
+        own = np.abs(at_end[None, :, None, :] - seen[:, None, :, :]).mean((2, 3)).min(1) <= tol
+        if (differs & ~own).any():
             return 0.0, 0.0
     found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
@@ -527,18 +528,17 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
         # extension leaves the hole beside a leg or an arm, the profile's side may still cross
         # the limb, and one such place is no evidence that the line stops
         first = entered[0] + left[0]
-        for k in range(first, min(n_in, first + 4 * int(np.ceil(reach)) + 8)):
-            if in_hole[k]:
-                continue
-            t = ts[k] + sign * 1.0
-            q = np.rint(np.array([x_a, y_a]) + t * d + offs[:, None] * n).astype(int)
-            if ((q < 0) | (q >= [wb, hb])).any() or hole[q[:, 1], q[:, 0]].any():
-                continue
-            diff = np.abs(at_end - profile(t)).mean(1)
-            for i, half in enumerate(halves):
-                found[i] |= float(diff[half].mean()) <= tol
-            if all(found):
-                break
+        ks = np.arange(first, min(n_in, first + 4 * int(np.ceil(reach)) + 8))
+        ks = ks[~in_hole[ks]]
+        t = ts[ks] + sign * 1.0
+        q = np.rint(np.array([x_a, y_a])[None, None, :] + t[:, None, None] * d
+                    + offs[None, :, None] * n).astype(int)                             # (T, K, 2)
+        inside = ((q >= 0) & (q < [wb, hb])).all(axis=(1, 2))
+        clear = np.zeros(len(t), bool)
+        clear[inside] = ~hole[q[inside][..., 1], q[inside][..., 0]].any(axis=1)
+        if clear.any():
+            diff = np.abs(at_end[None] - profiles(t[clear])).mean(2)                 # (T, K)
+            found = [bool((diff[:, half].mean(1) <= tol).any()) for half in halves]
     if any(found):
         # a boundary between two surfaces goes on where each does: a shelf's bottom edge over
         # a grout line that ends beside an arm leaves only the grout's side to carry on
@@ -599,12 +599,20 @@ def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.
     hb, wb = mask.shape
     segs = np.asarray(lines, np.float64).reshape(-1, 4)
     cut = np.zeros((len(segs), 2), bool)
+    length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    has = length >= 1e-6
+    if not has.any():
+        return cut
+    d = (segs[has, 2:] - segs[has, :2]) / length[has, None]                     # (L, 2)
+    ends = np.stack([segs[has, :2], segs[has, 2:]], axis=1)                      # (L, 2 ends, 2)
+    outward = np.stack([-d, d], axis=1)                                           # (L, 2, 2)
     steps = np.arange(0.0, near_px + 1e-6)
-    for i, x_a, y_a, x_b, y_b, d, _ in _segments(segs):
-        for j, (e, out) in enumerate((((x_a, y_a), -d), ((x_b, y_b), d))):
-            ray = np.rint(np.asarray(e) + steps[:, None] * out).astype(int)
-            ray = ray[(ray[:, 0] >= 0) & (ray[:, 0] < wb) & (ray[:, 1] >= 0) & (ray[:, 1] < hb)]
-            cut[i, j] = bool(len(ray)) and bool(mask[ray[:, 1], ray[:, 0]].any())
+    # (L, 2, S, 2): the rays from both ends, a pixel a step
+    ray = np.rint(ends[:, :, None, :] + steps[None, None, :, None] * outward[:, :, None, :]).astype(int)
+    inside = (ray[..., 0] >= 0) & (ray[..., 0] < wb) & (ray[..., 1] >= 0) & (ray[..., 1] < hb)
+    on = np.zeros(inside.shape, bool)
+    on[inside] = np.asarray(mask)[ray[..., 1][inside], ray[..., 0][inside]] != 0
+    cut[has] = on.any(axis=2)
     return cut
 
 
