@@ -86,17 +86,30 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
     segs = segs[length >= min_length]
     if exclude_mask is None or not exclude_mask.any():
         return segs.astype(np.float32)
+    # every segment sampled a pixel apart at once; only those that meet the excluded region
+    # (the few beside the person) are cut into their free runs
+    n = np.ceil(np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])).astype(int) + 1
+    first = np.r_[0, np.cumsum(n)[:-1]]
+    owner = np.repeat(np.arange(len(segs)), n)
+    # as np.linspace(0, 1, n) per segment: i * (1 / (n - 1)), the last exactly 1
+    t = (np.arange(int(n.sum())) - first[owner]) * (1.0 / np.maximum(n[owner] - 1, 1))
+    t[first + n - 1] = 1.0
+    xs = segs[owner, 0] + t * (segs[owner, 2] - segs[owner, 0])
+    ys = segs[owner, 1] + t * (segs[owner, 3] - segs[owner, 1])
+    free = ~exclude_mask[np.clip(np.round(ys).astype(int), 0, h - 1), np.clip(np.round(xs).astype(int), 0, w - 1)]
+    blocked = np.zeros(len(segs), bool)
+    blocked[owner[~free]] = True
     out = []
-    for x_a, y_a, x_b, y_b in segs:
-        n = int(np.ceil(np.hypot(x_b - x_a, y_b - y_a))) + 1
-        t = np.linspace(0.0, 1.0, n)
-        xs, ys = x_a + t * (x_b - x_a), y_a + t * (y_b - y_a)
-        free = ~exclude_mask[np.clip(np.round(ys).astype(int), 0, h - 1), np.clip(np.round(xs).astype(int), 0, w - 1)]
+    for k in range(len(segs)):
+        a, b = first[k], first[k] + n[k]
+        if not blocked[k]:
+            out.append((xs[a], ys[a], xs[b - 1], ys[b - 1]))
+            continue
         # runs of free samples: each becomes one segment
-        edges = np.diff(np.r_[0, free.astype(np.int8), 0])
+        edges = np.diff(np.r_[0, free[a:b].astype(np.int8), 0])
         for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
-            if (t[e] - t[s]) * (n - 1) >= min_length:
-                out.append((xs[s], ys[s], xs[e], ys[e]))
+            if (t[a + e] - t[a + s]) * (n[k] - 1) >= min_length:
+                out.append((xs[a + s], ys[a + s], xs[a + e], ys[a + e]))
     return np.array(out, np.float32).reshape(-1, 4)
 
 
