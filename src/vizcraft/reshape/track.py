@@ -328,9 +328,10 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
 def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
                window: int = HIDDEN_AREA_WINDOW, beside_share: float = HIDDEN_BESIDE_SHARE) -> np.ndarray:
     """(N,) bool: the fitted frames whose person was detected (``sources[k]``, the
-    observation's source, is not "carried") with a mask at least ``share`` of the median
-    mask area that the other detected frames within ``window`` positions give at its position
-    (their robust linear trend). A mask that shrinks so suddenly is the visible part of the
+    observation's source, is not "carried") with a mask of at least ``share`` of the area
+    that the other detected frames within ``window`` positions give at its position (their
+    robust linear trend), and not beside a frame that fails this with less than
+    ``beside_share`` of it. A mask that shrinks so suddenly is the visible part of the
     person: their size changes slowly as they walk."""
     n = len(track.ok)
     detected = np.array([bool(track.ok[k]) and sources[k] not in (None, "carried") for k in range(n)])
@@ -374,8 +375,9 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
     between frames where they are seen whole on both sides. Behind a post the fit follows what
     is visible: the silhouette term squeezes the body into the part that shows and carrying
     moves it by the features of that part, so it falls behind; the frames either side know
-    where the whole body was. A frame keeps its own mask (the visible part: what is in front stays unwarped). Returns
-    the frame numbers bridged (also appended to ``track.interpolated``)."""
+    where the whole body was. A frame keeps its own mask (the visible part: what is in front
+    stays unwarped). Returns the frame numbers bridged (also appended to
+    ``track.interpolated``)."""
     max_gap = BRIDGE_GAP if max_gap is None else max_gap
     whole = seen_whole(track, sources)
     frames = [int(f) for f in track.frames]
