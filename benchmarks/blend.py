@@ -169,7 +169,10 @@ def plausibility_rates(shapes: dict, pairs: list, syntheses=None, jobs: int = 1)
         for a in tqdm(range(0, len(pairs), batch), desc=f"plausibility, {label} ({len(pairs)} pairs, {batch} a step)",
                       file=sys.stderr):
             part = pairs[a:a + batch]
-            figures += fork_map(_pair_figures, len(part), (shapes, part, SYNTHESES[label]), workers=jobs)
+            # a pair's cost grows with both models' parts (a 426-part model's pairs take minutes):
+            # the processes get equal shares of it
+            weights = [len(shapes[s].parts) * len(shapes[t].parts) for s, t in part]
+            figures += fork_map(_pair_figures, len(part), (shapes, part, SYNTHESES[label]), weights, workers=jobs)
         blends = [b for f in figures for b in f["blends"]]
         n = len(blends)
         mixed = sum(b["mixed"] for b in blends)
