@@ -34,7 +34,8 @@ the causes it gave, and its seconds per frame:
   and reshaped (+8 kg): frames passed through, edit consistency, far-background PSNR (with
   ``--keep DIR`` their input | output videos, to look at);
 - with ``--hidden``, ``hidden_cases``: the walker behind the post, the same behind a wider
-  post for longer (30 frames), and the person someone walks across in front of, each tracked
+  post for longer (30 frames), the person someone walks across in front of, and a person
+  filmed by a slowly panning camera, each tracked
   and reshaped (+15 kg) as ``--reshape`` does, with the partly hidden runs bridged from the
   frames either side (``track.bridge_hidden_runs``, the default) and as fitted, in one run;
 - with ``--two-people N``, ``two_people``: the N-frame clip of two people side by side, one
@@ -269,10 +270,12 @@ def hidden_cases(bridged: bool = True) -> dict:
     :func:`walker_reshape`: the walker of ``--reshape`` (15 frames), the same walker behind a
     wider post for longer (30 frames, 12 of them mostly hidden), and the person standing while
     someone walks across in front of them (``make_crossing_clip``, 14 frames, picked by their
-    box in frame 0). ``bridged=False``: the tracks as fitted, the partly hidden runs not
-    bridged from the frames either side (``track.BRIDGE_GAP`` 0)."""
+    box in frame 0), and, with nothing hidden, a person stepping sideways while the camera
+    pans 4 px a frame (``make_panning_clip``, 16 frames). ``bridged=False``: the tracks as
+    fitted, the partly hidden runs not bridged from the frames either side
+    (``track.BRIDGE_GAP`` 0)."""
     import vizcraft.reshape.track as tracking
-    from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip
+    from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip, make_panning_clip
     from vizcraft.video import write_video
     from vizcraft.video.io import VideoInfo
 
@@ -292,6 +295,10 @@ def hidden_cases(bridged: bool = True) -> dict:
             ys, xs = np.nonzero(groups[0].masks[0])
             box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
             out["someone_walking_in_front"] = walker_reshape(path, _CrossedPerson(frames, groups), person=box)
+            panning = make_panning_clip(16, 320, 400, 4)
+            path = Path(tmp) / "pan.mp4"
+            write_video(path, panning.frames, VideoInfo(path, Fraction(12), 320, 400, 16, False, "video"))
+            out["slow_camera_pan"] = walker_reshape(path, panning)
     finally:
         tracking.BRIDGE_GAP = gap
     return out
