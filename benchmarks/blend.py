@@ -16,6 +16,7 @@ large pair, apart from the synthesis step.
                                          [--plausibility] [--plausibility-pairs N] [--skip-large]
                                          [--skip-procedural] [--corpus DIR] [--library-partners N]
                                          [--every-within] [--syntheses planned,plain_order] [--jobs N]
+                                         [--pair-cache FILE.jsonl]
     .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
                                          [--corpus DIR]
 
@@ -26,6 +27,7 @@ of source | blend at w = 0.25, 0.5, 0.75 | target, each blend with its checks wr
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import statistics
@@ -159,20 +161,64 @@ def _pair_figures(i: int, context) -> dict:
     return fig
 
 
-def plausibility_rates(shapes: dict, pairs: list, syntheses=None, jobs: int = 1) -> dict:
+def blend_code_digest() -> str:
+    """A digest of the blend and analysis packages' sources: a cached pair's figures hold only
+    for the code that made them."""
+    root = Path(__file__).resolve().parents[1] / "src" / "vizcraft"
+    h = hashlib.sha256()
+    for f in sorted([*(root / "blend").glob("*.py"), *(root / "analysis").glob("*.py")]):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+class PairCache:
+    """The figures of pairs already planned and checked, one JSON line each in ``path``
+    (``--pair-cache``): a long run (every pair within the shared folders: hours on this
+    machine) goes on where an earlier one stopped. Lines of other code (another
+    :func:`blend_code_digest`) are ignored."""
+
+    def __init__(self, path: Path | None):
+        self.path, self.digest, self.known = path, blend_code_digest(), {}
+        if path is not None and path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:      # a line cut short by a run stopped mid-write
+                    continue
+                if row.get("code") == self.digest:
+                    self.known[(row["synthesis"], row["source"], row["target"])] = row["figures"]
+
+    def get(self, label: str, pair) -> dict | None:
+        return self.known.get((label, *pair))
+
+    def add(self, label: str, pairs, figures) -> None:
+        for pair, fig in zip(pairs, figures):
+            self.known[(label, *pair)] = fig
+        if self.path is not None:
+            with open(self.path, "a") as f:
+                for pair, fig in zip(pairs, figures):
+                    f.write(json.dumps({"code": self.digest, "synthesis": label, "source": pair[0],
+                                        "target": pair[1], "figures": fig}) + "\n")
+
+
+def plausibility_rates(shapes: dict, pairs: list, syntheses=None, jobs: int = 1, cache: PairCache | None = None) -> dict:
     """Each check's pass rate over ``pairs`` at :data:`WEIGHTS`, for each of ``syntheses``
-    (names of :data:`SYNTHESES`, default all), the pairs spread over ``jobs`` processes."""
+    (names of :data:`SYNTHESES`, default all), the pairs spread over ``jobs`` processes;
+    ``cache``: the pairs it holds are not planned again, and the new ones are added to it."""
     out = {"pairs": len(pairs), "weights": list(WEIGHTS)}
+    cache = cache or PairCache(None)
     for label in syntheses or SYNTHESES:
-        figures = []
+        todo = [pair for pair in pairs if cache.get(label, pair) is None]
         batch = 8 * max(jobs, 1)            # a batch at a time over the processes: the bar moves
-        for a in tqdm(range(0, len(pairs), batch), desc=f"plausibility, {label} ({len(pairs)} pairs, {batch} a step)",
-                      file=sys.stderr):
-            part = pairs[a:a + batch]
+        for a in tqdm(range(0, len(todo), batch), desc=f"plausibility, {label} ({len(todo)} of {len(pairs)} pairs "
+                      f"to plan, {batch} a step)", file=sys.stderr):
+            part = todo[a:a + batch]
             # a pair's cost grows with both models' parts (a 426-part model's pairs take minutes):
             # the processes get equal shares of it
             weights = [len(shapes[s].parts) * len(shapes[t].parts) for s, t in part]
-            figures += fork_map(_pair_figures, len(part), (shapes, part, SYNTHESES[label]), weights, workers=jobs)
+            cache.add(label, part, fork_map(_pair_figures, len(part), (shapes, part, SYNTHESES[label]), weights,
+                                            workers=jobs))
+        figures = [cache.get(label, pair) for pair in pairs]
         blends = [b for f in figures for b in f["blends"]]
         n = len(blends)
         mixed = sum(b["mixed"] for b in blends)
@@ -405,6 +451,9 @@ def main() -> None:
     ap.add_argument("--syntheses", type=lambda t: [x for x in t.split(",") if x], default=None,
                     help=f"with --plausibility: which of {', '.join(SYNTHESES)} (comma-separated; default all)")
     ap.add_argument("--jobs", type=int, default=1, help="with --plausibility: processes the shared pairs spread over")
+    ap.add_argument("--pair-cache", type=Path, default=None,
+                    help="with --plausibility: keep each shared pair's figures in this JSON-lines file and "
+                         "plan only the pairs it lacks (a stopped run goes on where it was)")
     ap.add_argument("--sheet", type=Path, default=None,
                     help="write a contact sheet (PNG) of shared-model blends with their check results, then exit")
     ap.add_argument("--sheet-pairs", type=int, default=6, help="pairs per kind (within / across) on the sheet")
@@ -433,7 +482,9 @@ def main() -> None:
                 result["library_partners"] = bench_library_partners(analyses, args.library_partners)
             if args.plausibility:
                 chosen = shared_pairs(analyses, args.plausibility_pairs, args.every_within)
-                result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs, args.syntheses, args.jobs)
+                cache = PairCache(args.pair_cache)
+                result["plausibility_shared"] = {kind: plausibility_rates(analyses, pairs, args.syntheses, args.jobs,
+                                                                          cache)
                                                  for kind, pairs in chosen.items()}
     print(json.dumps(result, indent=2))
 
