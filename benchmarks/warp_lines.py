@@ -30,15 +30,20 @@ at the demo edit: before | lines | MLS). With ``--video``: the clip's warp with 
 inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 720p speed).
 
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--image PNG] [--video]
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py --speed-against REV [--repeats 9]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import io
 import json
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -121,6 +126,64 @@ def time_1080p(repeats: int) -> dict:
                     "inversion, remap, fill and compositing; affine: anchors' MLS map, remap). cpu: the "
                     "process's CPU time over all its threads, which other jobs' load inflates less than the "
                     "wall time"}
+
+
+def line_warp_at(revision: str):
+    """``vizcraft.reshape.line_warp`` as it was at git ``revision``, loaded beside today's
+    (as ``vizcraft.reshape._line_warp_<revision>``)."""
+    root = Path(__file__).resolve().parents[1]
+    source = subprocess.run(["git", "show", f"{revision}:src/vizcraft/reshape/line_warp.py"], cwd=root,
+                            check=True, capture_output=True, text=True).stdout
+    name = f"vizcraft.reshape._line_warp_{revision}"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "line_warp.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        module.__package__ = "vizcraft.reshape"
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return module
+
+
+def time_against(revision: str, repeats: int) -> dict:
+    """``--speed-against REV``: the 1080p line warp of :func:`time_1080p` with today's
+    ``line_warp`` module and with the one at git ``revision``, in turns in one process (so
+    that other jobs' load falls on both alike): median wall ms of each, their ratio, and
+    whether the two give the same image."""
+    from vizcraft.body.detect import detect_person
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.body.fit import fit_person
+    from vizcraft.reshape import photo as photo_module
+    from vizcraft.reshape.photo import PreparedWarp
+    from vizcraft.synthetic.humans import make_synthetic_photo
+
+    modules = {"today": photo_module._line_warp, revision: line_warp_at(revision)}
+    photo = make_synthetic_photo(width=1920, height=1080)
+    obs = detect_person(photo.image)
+    fit = fit_person(obs)
+    out = {"size": "1920x1080", "against": revision}
+    try:
+        for name, edit in EDITS.items():
+            coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
+            prepared = PreparedWarp(fit, obs.mask, "lines")
+            times: dict[str, list[float]] = {k: [] for k in modules}
+            images = {}
+            for rep in range(repeats + 1):             # the first round is a warm-up
+                for label, module in modules.items():
+                    photo_module._line_warp = module
+                    t0 = time.perf_counter()
+                    images[label] = prepared.warp(photo.image, coeffs).image
+                    if rep:
+                        times[label].append(time.perf_counter() - t0)
+            med = {k: 1000 * statistics.median(v) for k, v in times.items()}
+            out[name] = {**{f"{k}_ms": round(v, 1) for k, v in med.items()},
+                         "ratio": round(med[revision] / med["today"], 3),
+                         "same_image": bool(np.array_equal(images["today"], images[revision]))}
+    finally:
+        photo_module._line_warp = modules["today"]
+    out["load_average_1min"] = round(os.getloadavg()[0], 2)
+    return out
 
 
 def real_inputs():
@@ -264,7 +327,13 @@ def main() -> None:
     ap.add_argument("--image", type=Path, metavar="PNG",
                     help="only the picture: the tiled wall at the demo edit, before | lines | MLS")
     ap.add_argument("--video", action="store_true", help="only the clips: warp_lines_video.py's figures (24 frames)")
+    ap.add_argument("--speed-against", metavar="REV",
+                    help="only the 1080p timings, today's line warp and the one at git REV in turns, and their ratio")
     args = ap.parse_args()
+    if args.speed_against:
+        print(json.dumps({"benchmark": "warp_lines --speed-against", "speed": time_against(args.speed_against,
+                                                                                          args.repeats)}, indent=1))
+        return
     if args.image:
         print(tiled_wall_contact(args.image))
         return
