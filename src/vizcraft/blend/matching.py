@@ -21,8 +21,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from ..analysis.pipeline import ShapeAnalysis
 
@@ -117,7 +115,7 @@ def match_shapes(source: ShapeAnalysis, target: ShapeAnalysis, target_centers: n
     sm = PartMoments.of(source)
     tm = target_moments or PartMoments.of(target)
     t_centers = target.centers if target_centers is None else np.asarray(target_centers)
-    t_adj = _adjacency_csr(target)
+    t_adj = _neighbours(target)
     s_mirror, t_mirror = _Mirror.of(source), _Mirror.of(target)
     floor_s = 1e-3 * source.diagonal
     floor_t = 1e-3 * target.diagonal
@@ -254,15 +252,41 @@ def _merge_empty(children, t_children, child_pos, child_mirror):
     return [sorted(children[j]) for j in keep], [t_children[j] for j in keep]
 
 
-def _adjacency_csr(a: ShapeAnalysis):
-    n = len(a.parts)
-    e = np.asarray(a.adjacency, dtype=np.int64).reshape(-1, 2)
-    g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    return ((g + g.T) > 0).tocsr()
+def _neighbours(a: ShapeAnalysis) -> list[set[int]]:
+    """Each part's contact neighbours (both directions of ``a.adjacency``)."""
+    out: list[set[int]] = [set() for _ in a.parts]
+    for i, j in np.asarray(a.adjacency, dtype=np.int64).reshape(-1, 2).tolist():
+        if i != j:
+            out[i].add(j)
+            out[j].add(i)
+    return out
 
 
-def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, centers: np.ndarray,
-                           mirror: "_Mirror | None" = None) -> list[list[int]]:
+def _components(idx: list[int], neighbours: list[set[int]]) -> tuple[int, np.ndarray]:
+    """(count, (len(idx),) label) of the contact-connected pieces of the parts ``idx``: the
+    labels of ``scipy.sparse.csgraph.connected_components`` on their subgraph (numbered in
+    the order of each piece's first part in ``idx``), without building it (matching asks
+    this of hundreds of small sets)."""
+    pos = {q: k for k, q in enumerate(idx)}
+    label = np.full(len(idx), -1, np.int64)
+    n = 0
+    for start in range(len(idx)):
+        if label[start] >= 0:
+            continue
+        label[start] = n
+        stack = [idx[start]]
+        while stack:
+            for q in neighbours[stack.pop()]:
+                k = pos.get(q)
+                if k is not None and label[k] < 0:
+                    label[k] = n
+                    stack.append(q)
+        n += 1
+    return n, label
+
+
+def _connect_keeping_count(children: list[list[int]], neighbours: list[set[int]], area: np.ndarray,
+                           centers: np.ndarray, mirror: "_Mirror | None" = None) -> list[list[int]]:
     """Make each target child contact-connected without changing how many there are.
 
     Each child keeps its largest connected piece; other pieces join the smallest sibling
@@ -277,7 +301,7 @@ def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, cen
         if len(c) < 2:
             continue
         idx = np.asarray(c)
-        n_comp, label = connected_components(adj[idx][:, idx], directed=False)
+        n_comp, label = _components(list(c), neighbours)
         if n_comp == 1:
             continue
         sizes = np.bincount(label, weights=area[idx], minlength=n_comp)
@@ -286,7 +310,7 @@ def _connect_keeping_count(children: list[list[int]], adj, area: np.ndarray, cen
             if comp == keep:
                 continue
             piece = idx[label == comp].tolist()
-            touching = {owner[q] for q in adj[piece].indices if q in owner and owner[q] != j}
+            touching = {owner[q] for p in piece for q in neighbours[p] if q in owner and owner[q] != j}
             piece_c = centers[piece].mean(0)
             self_sym = mirror is not None and mirror.map is not None and sorted(mirror.part(q) for q in piece) == sorted(piece)
             if touching:
