@@ -96,7 +96,7 @@ def detection_counts(path: Path, frames: int | None) -> dict:
     return out
 
 
-def walker_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
+def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     """Track (``person``: as ``--person`` takes it) and reshape (+``weight`` kg) the clip at
     ``path`` whose answer key is ``clip`` (``frames``, ``masks`` of what shows of the person,
     ``true_fit(k)``, ``height_px``): frames passed through, carried and interpolated,
@@ -244,7 +244,7 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
 
 class _CrossedPerson:
     """The answer key of the person standing in ``make_crossing_clip`` (the one tracked) in
-    :func:`walker_reshape`'s terms."""
+    :func:`clip_reshape`'s terms."""
 
     def __init__(self, frames, groups):
         from vizcraft.synthetic.humans import standing_pose
@@ -267,7 +267,7 @@ class _CrossedPerson:
 
 def hidden_cases(bridged: bool = True) -> dict:
     """``--hidden``: the hard cases of someone partly hidden, tracked and reshaped by
-    :func:`walker_reshape`: the walker of ``--reshape`` (15 frames), the same walker behind a
+    :func:`clip_reshape`: the walker of ``--reshape`` (15 frames), the same walker behind a
     wider post for longer (30 frames, 12 of them mostly hidden), and the person standing while
     someone walks across in front of them (``make_crossing_clip``, 14 frames, picked by their
     box in frame 0), and, with nothing hidden, a person stepping sideways while the camera
@@ -288,17 +288,17 @@ def hidden_cases(bridged: bool = True) -> dict:
                 clip = make_distant_walker_clip(n, 640, 360, 90, occluder=post)
                 path = Path(tmp) / f"{name}.mp4"
                 write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 360, n, False, "video"))
-                out[name] = walker_reshape(path, clip)
+                out[name] = clip_reshape(path, clip)
             frames, groups = make_crossing_clip(14)
             path = Path(tmp) / "crossing.mp4"
             write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, len(frames), False, "video"))
             ys, xs = np.nonzero(groups[0].masks[0])
             box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
-            out["someone_walking_in_front"] = walker_reshape(path, _CrossedPerson(frames, groups), person=box)
+            out["someone_walking_in_front"] = clip_reshape(path, _CrossedPerson(frames, groups), person=box)
             panning = make_panning_clip(16, 320, 400, 4)
             path = Path(tmp) / "pan.mp4"
             write_video(path, panning.frames, VideoInfo(path, Fraction(12), 320, 400, 16, False, "video"))
-            out["slow_camera_pan"] = walker_reshape(path, panning)
+            out["slow_camera_pan"] = clip_reshape(path, panning)
     finally:
         tracking.BRIDGE_GAP = gap
     return out
@@ -472,7 +472,7 @@ def main() -> None:
             from vizcraft.synthetic.humans import make_distant_walker_clip
 
             truth = make_distant_walker_clip(15, 640, 360, 90, occluder=(0.47, 0.5))
-            result["synthetic_walker_reshape"] = walker_reshape(path, truth)
+            result["synthetic_walker_reshape"] = clip_reshape(path, truth)
     if SHARED_VIDEO.is_dir() and args.frames > 0:
         for path in sorted(SHARED_VIDEO.glob("*.mp4")):
             result[path.name] = detection_counts(path, args.frames)
