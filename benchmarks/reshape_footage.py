@@ -72,6 +72,23 @@ import numpy as np
 SHARED_VIDEO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "video"
 
 
+def write_clip(path: Path, frames: list) -> Path:
+    """The rendered ``frames`` (F of (H, W, 3) uint8) as a 12 fps H.264 clip at ``path``, as a
+    user's file would be (the default CRF 18)."""
+    from vizcraft.video import write_video
+    from vizcraft.video.io import VideoInfo
+
+    h, w = frames[0].shape[:2]
+    return write_video(path, frames, VideoInfo(path, Fraction(12), w, h, len(frames), False, "video"))
+
+
+def first_box(mask: np.ndarray) -> tuple[float, float, float, float]:
+    """The (x, y, w, h) box that picks a rendered person by ``--person`` from their mask in
+    the first frame."""
+    ys, xs = np.nonzero(mask)
+    return float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys))
+
+
 def detection_counts(path: Path, frames: int | None) -> dict:
     """The detection pass over ``path``'s first ``frames`` frames (None: all)."""
     from vizcraft.reshape.detection_pass import detect_clip
@@ -96,6 +113,25 @@ def detection_counts(path: Path, frames: int | None) -> dict:
     return out
 
 
+def reshaped(path: Path, track, frames: list, weight: float) -> tuple[dict, list, dict]:
+    """The clip at ``path`` (its decoded ``frames``) reshaped (+``weight`` kg) by ``track`` as
+    ``vizcraft reshape`` does: (the report, the output's frames, each fitted frame's warp maps
+    by position: what :func:`edit_consistency` measures)."""
+    from vizcraft.body.edit import Body, edit_body
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.video import reshape_video
+    from vizcraft.video import FrameSource
+
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
+    maps = {k: warp_person(frames[k], track.fit(k), coefficients, track.mask(k)).maps
+            for k in range(len(frames)) if track.ok[k]}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.mp4"
+        report = reshape_video(FrameSource(path), track, {"weight": weight}, out)
+        outputs = [f for _, f in FrameSource(out).frames()]
+    return report, outputs, maps
+
+
 def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     """Track (``person``: as ``--person`` takes it) and reshape (+``weight`` kg) the clip at
     ``path`` whose answer key is ``clip`` (``frames``, ``masks`` of what shows of the person,
@@ -104,10 +140,7 @@ def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     10 % of them), issue #25's edit consistency (:func:`edit_consistency` over the tracked
     warps, outlines from the true silhouettes), the far-background PSNR of the output against
     the input, and seconds per frame."""
-    from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.photo import warp_person
     from vizcraft.reshape.track import track_video
-    from vizcraft.reshape.video import reshape_video
     from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
     from vizcraft.video import FrameSource
 
@@ -119,20 +152,16 @@ def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     iou = [float((track.fit(k).silhouette() & truth[k]).sum() / (track.fit(k).silhouette() | truth[k]).sum())
            if track.ok[k] else 0.0 for k in range(n)]
     whole = [k for k in range(n) if clip.masks[k].sum() > 0.9 * truth[k].sum()]
-    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
-    maps = [warp_person(clip.frames[k], track.fit(k), coefficients, track.mask(k)).maps
-            for k in range(n) if track.ok[k]]
     ok = [k for k in range(n) if track.ok[k]]
+    report, after, by_frame = reshaped(path, track, clip.frames, weight)
+    maps = [by_frame[k] for k in ok]
     consistency = edit_consistency(maps, [truth[k] for k in ok], [clip.height_px] * len(ok))
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "out.mp4"
-        report = reshape_video(FrameSource(path), track, {"weight": weight}, out)
-        before = [f for _, f in FrameSource(path).frames()]
-        after = [f for _, f in FrameSource(out).frames()]
+    before = [f for _, f in FrameSource(path).frames()]
     return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
             "interpolated": len(track.interpolated),
             "partly_hidden_frames": int(sum(clip.masks[k].sum() < 0.9 * truth[k].sum() for k in range(n))),
-            "iou_per_frame": [round(v, 2) for v in iou], "iou_min": round(min(iou), 3), "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
+            "iou_per_frame": [round(v, 2) for v in iou], "iou_min": round(min(iou), 3),
+            "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
             "iou_median": round(float(np.median(iou)), 3),
             "edit_consistency": consistency.to_dict(),
             "edit_consistency_seen_whole": edit_consistency(
@@ -182,15 +211,13 @@ def crossing(touching: bool, reidentify: bool) -> dict:
     from vizcraft.reshape.detection_pass import detect_clip
     from vizcraft.reshape.warp_quality import detection_accuracy
     from vizcraft.synthetic.humans import make_crossing_clip
-    from vizcraft.video import FrameSource, write_video
-    from vizcraft.video.io import VideoInfo
+    from vizcraft.video import FrameSource
 
     frames, groups = make_crossing_clip(14, touching=touching)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "crossing.mp4"
-        write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, len(frames), False, "video"))
-        ys, xs = np.nonzero(groups[0].masks[0])
-        box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+        write_clip(path, frames)
+        box = first_box(groups[0].masks[0])
         t0 = time.perf_counter()
         dets = detect_clip(FrameSource(path), list(range(len(frames))), person=box, reidentify=reidentify)
         seconds = time.perf_counter() - t0
@@ -209,10 +236,7 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
     frame; with ``keep`` (a folder) the input | output video is written there for a look."""
     from dataclasses import replace
 
-    from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.photo import warp_person
     from vizcraft.reshape.track import track_video
-    from vizcraft.reshape.video import reshape_video
     from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
     from vizcraft.video import FrameSource, write_video
 
@@ -223,13 +247,9 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
     t_track = time.perf_counter() - t0
     ok = [k for k in range(n) if track.ok[k]]
     inputs = [f for _, f in source.frames(range(n))]
-    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
-    maps = [warp_person(inputs[k], track.fit(k), coefficients, track.mask(k)).maps for k in ok]
-    consistency = edit_consistency(maps, [track.fit(k).silhouette() for k in ok], [track.height_px[k] for k in ok])
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "out.mp4"
-        report = reshape_video(source, track, {"weight": weight}, out)
-        outputs = [f for _, f in FrameSource(out).frames()]
+    report, outputs, maps = reshaped(path, track, inputs, weight)
+    consistency = edit_consistency([maps[k] for k in ok], [track.fit(k).silhouette() for k in ok],
+                                   [track.height_px[k] for k in ok])
     people = [track.fit(k).silhouette() | (track.mask(k) if track.mask(k) is not None else False) for k in ok]
     psnr = far_background_psnr([inputs[k] for k in ok], [outputs[k] for k in ok], people,
                                heights_px=[track.height_px[k] for k in ok])
@@ -276,8 +296,6 @@ def hidden_cases(bridged: bool = True) -> dict:
     (``track.BRIDGE_GAP`` 0)."""
     import vizcraft.reshape.track as tracking
     from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip, make_panning_clip
-    from vizcraft.video import write_video
-    from vizcraft.video.io import VideoInfo
 
     out = {}
     gap, tracking.BRIDGE_GAP = tracking.BRIDGE_GAP, (tracking.BRIDGE_GAP if bridged else 0)
@@ -287,17 +305,16 @@ def hidden_cases(bridged: bool = True) -> dict:
                                   ("walker_behind_a_wide_post", 30, (0.45, 0.5))):
                 clip = make_distant_walker_clip(n, 640, 360, 90, occluder=post)
                 path = Path(tmp) / f"{name}.mp4"
-                write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 360, n, False, "video"))
+                write_clip(path, clip.frames)
                 out[name] = clip_reshape(path, clip)
             frames, groups = make_crossing_clip(14)
             path = Path(tmp) / "crossing.mp4"
-            write_video(path, frames, VideoInfo(path, Fraction(12), 640, 400, len(frames), False, "video"))
-            ys, xs = np.nonzero(groups[0].masks[0])
-            box = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
+            write_clip(path, frames)
+            box = first_box(groups[0].masks[0])
             out["someone_walking_in_front"] = clip_reshape(path, _CrossedPerson(frames, groups), person=box)
             panning = make_panning_clip(16, 320, 400, 4)
             path = Path(tmp) / "pan.mp4"
-            write_video(path, panning.frames, VideoInfo(path, Fraction(12), 320, 400, 16, False, "video"))
+            write_clip(path, panning.frames)
             out["slow_camera_pan"] = clip_reshape(path, panning)
     finally:
         tracking.BRIDGE_GAP = gap
@@ -315,8 +332,7 @@ def two_people(n_frames: int, gap_m: float) -> dict:
     from vizcraft.reshape.video import ClipPerson, reshape_video_people, warp_frame, warp_frame_people
     from vizcraft.reshape.warp_quality import far_background_psnr, maps_closure
     from vizcraft.synthetic.humans import make_two_person_clip
-    from vizcraft.video import FrameSource, write_video
-    from vizcraft.video.io import VideoInfo
+    from vizcraft.video import FrameSource
 
     w, h = 640, 400
     clip = make_two_person_clip(n_frames, w, h, gap_m=gap_m)
@@ -324,7 +340,7 @@ def two_people(n_frames: int, gap_m: float) -> dict:
     truth_of = [1, 0]                 # --person 0 is the larger one, in front (drawn second)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "two.mp4"
-        write_video(path, clip.frames, VideoInfo(path, Fraction(12), w, h, n_frames, False, "video"))
+        write_clip(path, clip.frames)
         src = FrameSource(path)
         t0 = time.perf_counter()
         tracks = [track_video(src, person=who) for who in (0, 1)]
@@ -449,8 +465,8 @@ def main() -> None:
                     help="track and reshape (+8 kg) the first N frames of each real clip: edit consistency, PSNR")
     ap.add_argument("--keep", type=Path, help="with --real-reshape: write each clip's input | output video here")
     ap.add_argument("--hidden", action="store_true",
-                    help="track and reshape the partly hidden hard cases: a longer walk behind a wider post, "
-                         "someone walking in front")
+                    help="track and reshape the hard cases (the walker behind a post, a wider post for longer, "
+                         "someone walking in front, a panning camera), bridged and as fitted")
     ap.add_argument("--touching", type=int, default=0, help="synthetic touching pairs to detect (default 0: none)")
     ap.add_argument("--two-people", type=int, default=0,
                     help="frames of the synthetic two-person clip, each person reshaped by their own edit (default 0: none)")
@@ -461,12 +477,10 @@ def main() -> None:
         path = args.walker
         if path is None:
             from vizcraft.synthetic.humans import make_distant_walker_clip
-            from vizcraft.video import write_video
-            from vizcraft.video.io import VideoInfo
 
             clip = make_distant_walker_clip(15, 640, 360, 90, occluder=(0.47, 0.5))
             path = args.save_walker or Path(tmp) / "walker.mp4"
-            write_video(path, clip.frames, VideoInfo(path, Fraction(12), 640, 360, 15, False, "video"))
+            write_clip(path, clip.frames)
         result["synthetic_walker"] = detection_counts(path, None)
         if args.reshape:
             from vizcraft.synthetic.humans import make_distant_walker_clip

@@ -132,8 +132,11 @@ def line_warp_at(revision: str):
     """``vizcraft.reshape.line_warp`` as it was at git ``revision``, loaded beside today's
     (as ``vizcraft.reshape._line_warp_<revision>``)."""
     root = Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "show", f"{revision}:src/vizcraft/reshape/line_warp.py"], cwd=root,
-                            check=True, capture_output=True, text=True).stdout
+    shown = subprocess.run(["git", "show", f"{revision}:src/vizcraft/reshape/line_warp.py"], cwd=root,
+                           capture_output=True, text=True)
+    if shown.returncode != 0:
+        raise SystemExit(f"--speed-against {revision}: git has no line warp there ({shown.stderr.strip()})")
+    source = shown.stdout
     name = f"vizcraft.reshape._line_warp_{revision}"
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "line_warp.py"

@@ -377,8 +377,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     lo, hi = kp[ok].min(0), kp[ok].max(0)
     box = (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
     if mask is not None and mask.any():
-        ys, xs = np.nonzero(mask)
-        box = (float(xs.min()), float(ys.min()), float(np.ptp(xs) + 1), float(np.ptp(ys) + 1))
+        box = box_of_mask(mask)
     if several is not None:
         # the pedestrian detector often puts a second box on the same person (round the
         # upper body, or shifted): only the boxes mostly outside this person are others
