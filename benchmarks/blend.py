@@ -17,6 +17,7 @@ large pair, apart from the synthesis step.
                                          [--skip-procedural] [--corpus DIR] [--library-partners N]
                                          [--every-within] [--syntheses planned,plain_order] [--jobs N]
                                          [--pair-cache FILE.jsonl]
+    .venv/bin/python benchmarks/blend.py --matching-against REV [--pairs 300] [--corpus DIR]
     .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
                                          [--corpus DIR]
 
@@ -42,6 +43,7 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from analysis import lattice_robot  # noqa: E402  (the same generated robot as the analysis benchmark)
+from revisions import module_at  # noqa: E402
 
 from vizcraft.analysis import analyze_shape  # noqa: E402
 from vizcraft.blend import BlendSession, contact_gaps, match_shapes  # noqa: E402
@@ -57,12 +59,42 @@ from vizcraft.synthetic import generate_corpus  # noqa: E402
 WEIGHTS = (0.25, 0.5, 0.75)
 
 
-def bench_large(plausibility: bool = False) -> dict:
+def large_pair():
+    """The two generated 2.95 M-polygon lattice robots, written to GLB, read back and analysed."""
     with tempfile.TemporaryDirectory() as tmp:
         a_path, b_path = Path(tmp) / "a.glb", Path(tmp) / "b.glb"
         lattice_robot().export(a_path)
         lattice_robot(nx=4, ny=4, nz=5, pitch=0.55, node_subdiv=5, beam_count=(40, 40)).export(b_path)
-        a, b = analyze_shape(load_shape(a_path)), analyze_shape(load_shape(b_path))
+        return analyze_shape(load_shape(a_path)), analyze_shape(load_shape(b_path))
+
+
+def matching_against(revision: str, analyses: dict | None, n_pairs: int, repeats: int = 5) -> dict:
+    """``--matching-against REV``: today's ``match_shapes`` and the one at git ``revision``
+    on the robots (in turns, min of ``repeats`` each) and on ``n_pairs`` random ordered pairs
+    of the shared models: their times and how many matchings differ."""
+    old = module_at(revision, "vizcraft.blend.matching")
+    same = lambda m1, m2: (m1.source, m1.target, m1.parent, m1.notes) == (m2.source, m2.target, m2.parent, m2.notes)  # noqa: E731
+    a, b = large_pair()
+    times: dict[str, list[float]] = {"today": [], revision: []}
+    for _ in range(repeats + 1):                 # the first round is a warm-up
+        for label, match in (("today", match_shapes), (revision, old.match_shapes)):
+            t = time.perf_counter()
+            m = match(a, b)
+            times[label].append(time.perf_counter() - t)
+    out = {"against": revision, "robots_ms": {k: round(1000 * min(v[1:]), 1) for k, v in times.items()},
+           "robots_same": same(match_shapes(a, b), old.match_shapes(a, b))}
+    if analyses:
+        rng = np.random.default_rng(3)
+        names = sorted(analyses)
+        pairs = [tuple(names[i] for i in rng.choice(len(names), 2, replace=False)) for _ in range(n_pairs)]
+        out["shared_pairs"] = len(pairs)
+        out["shared_pairs_different"] = sum(not same(match_shapes(analyses[s], analyses[t]),
+                                                     old.match_shapes(analyses[s], analyses[t])) for s, t in pairs)
+    return out
+
+
+def bench_large(plausibility: bool = False) -> dict:
+    a, b = large_pair()
     times = []
     for _ in range(3):
         t = time.perf_counter()
@@ -451,6 +483,9 @@ def main() -> None:
     ap.add_argument("--syntheses", type=lambda t: [x for x in t.split(",") if x], default=None,
                     help=f"with --plausibility: which of {', '.join(SYNTHESES)} (comma-separated; default all)")
     ap.add_argument("--jobs", type=int, default=1, help="with --plausibility: processes the shared pairs spread over")
+    ap.add_argument("--matching-against", metavar="REV",
+                    help="only matching: today's and git REV's on the robots and --pairs random shared pairs, "
+                         "their times and how many matchings differ")
     ap.add_argument("--pair-cache", type=Path, default=None,
                     help="with --plausibility: keep each shared pair's figures in this JSON-lines file and "
                          "plan only the pairs it lacks (a stopped run goes on where it was)")
@@ -466,6 +501,11 @@ def main() -> None:
         chosen = shared_pairs(analyses, args.sheet_pairs)
         print(json.dumps(contact_sheet_of_checks(analyses, chosen["within"] + chosen["across"], args.sheet,
                                                  args.sheet_synthesis), indent=2))
+        return
+    if args.matching_against:
+        analyses = shared_analyses(args.shared, args.corpus) if args.shared.is_dir() and not args.skip_shared else None
+        print(json.dumps({"benchmark": "blend --matching-against",
+                          "matching": matching_against(args.matching_against, analyses, args.pairs)}, indent=2))
         return
     result = {"benchmark": "blend"}
     if args.plausibility and not args.skip_procedural:

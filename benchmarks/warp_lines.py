@@ -36,20 +36,17 @@ inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 72
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import io
 import json
 import os
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
-from warp_lines_video import video_figures     # the sibling script: benchmarks/ is on sys.path
+from revisions import module_at                # the sibling scripts: benchmarks/ is on sys.path
+from warp_lines_video import video_figures
 
 EDITS = {"demo": {"weight": 10.0, "height": 5.0, "waist": -4.0}, "slim": {"weight": -10.0, "waist": -6.0}}
 KINDS = ("lines", "affine")
@@ -128,27 +125,6 @@ def time_1080p(repeats: int) -> dict:
                     "wall time"}
 
 
-def line_warp_at(revision: str):
-    """``vizcraft.reshape.line_warp`` as it was at git ``revision``, loaded beside today's
-    (as ``vizcraft.reshape._line_warp_<revision>``)."""
-    root = Path(__file__).resolve().parents[1]
-    shown = subprocess.run(["git", "show", f"{revision}:src/vizcraft/reshape/line_warp.py"], cwd=root,
-                           capture_output=True, text=True)
-    if shown.returncode != 0:
-        raise SystemExit(f"--speed-against {revision}: git has no line warp there ({shown.stderr.strip()})")
-    source = shown.stdout
-    name = f"vizcraft.reshape._line_warp_{revision}"
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "line_warp.py"
-        path.write_text(source)
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        module.__package__ = "vizcraft.reshape"
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return module
-
-
 def time_against(revision: str, repeats: int) -> dict:
     """``--speed-against REV``: the 1080p line warp of :func:`time_1080p` with today's
     ``line_warp`` module and with the one at git ``revision``, in turns in one process (so
@@ -161,7 +137,7 @@ def time_against(revision: str, repeats: int) -> dict:
     from vizcraft.reshape.photo import PreparedWarp
     from vizcraft.synthetic.humans import make_synthetic_photo
 
-    modules = {"today": photo_module._line_warp, revision: line_warp_at(revision)}
+    modules = {"today": photo_module._line_warp, revision: module_at(revision, "vizcraft.reshape.line_warp")}
     photo = make_synthetic_photo(width=1920, height=1080)
     obs = detect_person(photo.image)
     fit = fit_person(obs)
