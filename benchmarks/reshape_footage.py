@@ -10,7 +10,9 @@ the causes it gave, and its seconds per frame:
   with ``--reshape``, ``synthetic_walker_reshape``: the same clip tracked and reshaped
   (+15 kg): frames passed through, silhouette IoU, issue #25's edit consistency (goals:
   CV <= 0.15, background change <= 0.5 px) and the far-background PSNR (goal >= 40 dB);
-- the real clips in ``../shared/data/video`` (every frame, or the first ``--frames``);
+- the real clips in ``../shared/data/video`` (every frame, or the first ``--frames``), with
+  the runs of frames that the tracker would take for partly hidden (``track.seen_whole``)
+  at its share of the masks' area trend and at stricter ones;
 - with ``--touching N``, ``touching_pairs``: N photos of two people overlapping
   (``make_touching_pair``, seeds 0..N-1; seeds from 16 were never looked at while the
   separation was built), each person asked for by index (``--person 0`` and ``1``), with
@@ -66,6 +68,7 @@ import tempfile
 import time
 from fractions import Fraction
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -110,6 +113,20 @@ def detection_counts(path: Path, frames: int | None) -> dict:
         for c in getattr(dets, "causes", {}).values():
             causes[c] = causes.get(c, 0) + 1
         out["causes"] = causes
+    try:
+        from vizcraft.reshape.track import HIDDEN_AREA_SHARE, seen_whole
+        from vizcraft.reshape.track_file import mask_from_png
+    except ImportError:         # another checkout's pass, which bridges nothing
+        return out
+    # the runs of frames the tracker would take for partly hidden (and bridge), at its share
+    # of the masks' area trend and at stricter ones
+    masks = [mask_from_png(m) if m else None for m in dets.masks]
+    stand_in = SimpleNamespace(ok=np.array([s is not None for s in sources]), mask=lambda k: masks[k])
+    out["partly_hidden_runs"] = {}
+    for share in (HIDDEN_AREA_SHARE, 0.93, 0.95):
+        hidden = np.r_[0, (~seen_whole(stand_in, sources, share=share)).astype(np.int8), 0]
+        starts, ends = np.flatnonzero(np.diff(hidden) == 1), np.flatnonzero(np.diff(hidden) == -1)
+        out["partly_hidden_runs"][f"share {share:.2f}"] = [[int(a), int(b) - 1] for a, b in zip(starts, ends)]
     return out
 
 
@@ -295,7 +312,11 @@ def hidden_cases(bridged: bool = True) -> dict:
     fitted, the partly hidden runs not bridged from the frames either side
     (``track.BRIDGE_GAP`` 0)."""
     import vizcraft.reshape.track as tracking
-    from vizcraft.synthetic.humans import make_crossing_clip, make_distant_walker_clip, make_panning_clip
+    from vizcraft.synthetic.humans import (
+        make_crossing_clip,
+        make_distant_walker_clip,
+        make_panning_clip,
+    )
 
     out = {}
     gap, tracking.BRIDGE_GAP = tracking.BRIDGE_GAP, (tracking.BRIDGE_GAP if bridged else 0)
@@ -329,7 +350,12 @@ def two_people(n_frames: int, gap_m: float) -> dict:
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.reshape.photo import PersonToWarp
     from vizcraft.reshape.track import track_video
-    from vizcraft.reshape.video import ClipPerson, reshape_video_people, warp_frame, warp_frame_people
+    from vizcraft.reshape.video import (
+        ClipPerson,
+        reshape_video_people,
+        warp_frame,
+        warp_frame_people,
+    )
     from vizcraft.reshape.warp_quality import far_background_psnr, maps_closure
     from vizcraft.synthetic.humans import make_two_person_clip
     from vizcraft.video import FrameSource
