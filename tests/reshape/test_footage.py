@@ -61,8 +61,9 @@ def test_a_small_walker_behind_a_post_is_tracked_and_reshaped_in_every_frame(wal
     """Mediapipe sees nobody in these frames whole (the pass before the crops passed every
     frame through, ``benchmarks/reshape_footage.py``): every frame is tracked now, the ones behind
     the post carried and then bridged from the frames either side, and the fit lies on the
-    walker in every frame, behind the post too (IoU 0.77 there; fitted to what shows, 0.73.
-    The walker crosses the frame in 9 frames here: the benchmark's 15-frame walk gives 0.86)."""
+    walker in every frame, behind the post too (the bound fails with the bridging off; the
+    walker crosses the frame in 9 frames here, faster than the benchmark's 15-frame walk,
+    which meets issue #25's 0.85: benchmarks/RESULTS.md)."""
     clip, path = walker
     track = copy.deepcopy(walker_track)
     assert track.ok.all(), track.reasons
