@@ -64,6 +64,35 @@ def test_table_to_chair_with_the_seat_under_the_tabletop_is_caught(shapes):
     assert verdict.warnings() and all("check" in line for line in verdict.warnings())
 
 
+def test_a_search_verdict_stops_at_the_first_failure_and_agrees_with_the_full_one(shapes):
+    order = ("complete", "standing", "interpenetration", "attached")
+    for a, b, w in (("chair_0", "chair_1", 0.6), ("table_0", "chair_0", 0.5), ("chair_0", "table_0", 0.5)):
+        s = legacy(shapes, a, b)
+        result = s.blend(w)
+        full = check_blend(s, result, order)
+        quick = check_blend(s, result, order, first_failure=True)
+        assert quick.passed == full.passed is False
+        assert quick.failed == full.failed[:1]  # the first failing check, and nothing run after it
+        assert list(quick.checks) == list(order[: order.index(full.failed[0]) + 1])
+        if quick.failed == ["interpenetration"]:  # stopped at an offender, but a real one
+            offenders = full.checks["interpenetration"].detail["offenders"]
+            assert quick.checks["interpenetration"].detail["offenders"][0] in offenders
+
+
+def test_the_plan_chooses_as_it_would_with_every_verdict_whole(shapes, monkeypatch):
+    from vizcraft.blend import synthesis
+
+    planned = {}
+    for whole in (False, True):
+        if whole:  # every candidate checked in full, every contact measured
+            monkeypatch.setattr(synthesis, "check_blend", lambda s, r, c, first_failure=False: check_blend(s, r, c))
+        for a, b in (("chair_0", "table_0"), ("table_0", "chair_0"), ("chair_0", "chair_1")):
+            s = BlendSession(shapes[a], shapes[b])
+            planned[whole, a, b] = (s.threshold.tolist(), s.plan["failing_prefixes"], s.plan["candidates_checked"])
+    for a, b in (("chair_0", "table_0"), ("table_0", "chair_0"), ("chair_0", "chair_1")):
+        assert planned[False, a, b] == planned[True, a, b]
+
+
 def test_a_part_pushed_through_another_fails_interpenetration(shapes):
     s = BlendSession(shapes["chair_1"], shapes["chair_0"])
     base = s.blend(0.0)

@@ -294,6 +294,9 @@ class _Reference:
         self.ends: Check | None = None  # a property of the session: measured once
         self._inputs: dict[int, list[PlacedPart]] = {}
         self._own_share: dict[tuple[int, int, int], float] = {}
+        # the (origin, part index) pair that last failed the interpenetration check: a
+        # search over candidate blends tests it first
+        self.last_offender: set[tuple[int, int]] | None = None
 
     def _parts(self, session: BlendSession, origin: int) -> list[PlacedPart]:
         if origin not in self._inputs:
@@ -436,7 +439,7 @@ def check_complete(session: BlendSession, result: BlendResult) -> Check:
 
 
 def check_interpenetration(session: BlendSession, result: BlendResult,
-                           parts: list[PlacedPart] | None = None) -> Check:
+                           parts: list[PlacedPart] | None = None, first_offender: bool = False) -> Check:
     """No part's surface lies inside another part deeper than the contact tolerance.
 
     For each pair of parts whose relative placement is not their input's own (different
@@ -444,13 +447,21 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
     box shrunk by the tolerance are tested with the fast winding number (inside: > 1/2)
     and, if inside, their distance to the other's surface (deeper than the tolerance).
     Value: the largest share of a part's surface area that passes through another.
+
+    ``first_offender``: stop at the first pair over the limit (the value is then a lower
+    bound), testing first the pair that offended last in this session: a search over
+    candidate blends that needs only pass or fail.
     """
     parts = parts if parts is not None else placed_parts(session, result)
     tol = CONTACT_FRACTION * session.source.diagonal
     ref = _reference(session)
     worst, where = 0.0, None
     offenders = []
-    for a, b in _near_pairs(parts, 0.0).tolist():
+    pairs = _near_pairs(parts, 0.0).tolist()
+    if first_offender and ref.last_offender is not None:
+        ident = [(p.origin, p.index) for p in parts]
+        pairs.sort(key=lambda ab: {ident[ab[0]], ident[ab[1]]} != ref.last_offender)
+    for a, b in pairs:
         pa, pb = parts[a], parts[b]
         if _same_placement(pa, pb, session.source.diagonal):
             continue  # the input's own design
@@ -466,8 +477,11 @@ def check_interpenetration(session: BlendSession, result: BlendResult,
                 share = max(0.0, share - ref.allowance(session, p, tol))
             if share > PENETRATION_LIMIT:
                 offenders.append({"part": p.name, "inside": q.name, "share": round(share, 4)})
+                ref.last_offender = {(p.origin, p.index), (q.origin, q.index)}
             if share > worst:
                 worst, where = share, (p.name, q.name)
+        if first_offender and offenders:
+            break
     detail = {"worst_pair": list(where) if where else None, "offenders": offenders}
     return Check("interpenetration", worst <= PENETRATION_LIMIT, worst, PENETRATION_LIMIT,
                  "share of a part's area inside another", detail)
@@ -542,8 +556,18 @@ def _measure_ends(session: BlendSession) -> Check:
                  "relative area error", detail)
 
 
-def check_blend(session: BlendSession, result: BlendResult, checks=CHECKS) -> Plausibility:
-    """Run the named checks (default all five) on one blend result."""
+def check_blend(session: BlendSession, result: BlendResult, checks=CHECKS,
+                first_failure: bool = False) -> Plausibility:
+    """Run the named checks (default all five) on one blend result.
+
+    ``first_failure``: run them in the order given and stop at the first that fails (and
+    the interpenetration check at its first offending pair): the verdict then holds only
+    the checks run, for a search that needs only pass or fail.
+
+    >>> verdict = check_blend(session, session.blend(0.5))      # doctest: +SKIP
+    >>> verdict.passed, verdict.failed                          # doctest: +SKIP
+    (True, [])
+    """
     unknown = [c for c in checks if c not in CHECKS]
     if unknown:
         raise ValueError(f"unknown plausibility checks {unknown}: use some of {', '.join(CHECKS)}")
@@ -552,11 +576,15 @@ def check_blend(session: BlendSession, result: BlendResult, checks=CHECKS) -> Pl
     runners = {
         "attached": lambda: check_attached(session, result, parts),
         "complete": lambda: check_complete(session, result),
-        "interpenetration": lambda: check_interpenetration(session, result, parts),
+        "interpenetration": lambda: check_interpenetration(session, result, parts, first_offender=first_failure),
         "standing": lambda: check_standing(session, result, parts),
         "ends": lambda: check_ends(session),
     }
-    out = {name: runners[name]() for name in checks}
+    out = {}
+    for name in checks:
+        out[name] = runners[name]()
+        if first_failure and not out[name].passed:
+            break
     return Plausibility(out, time.perf_counter() - t0)
 
 

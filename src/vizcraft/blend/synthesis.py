@@ -70,8 +70,9 @@ ANISOTROPY = 2.0           # per-axis scales stay within this factor of their ge
 PLACEMENTS = ("moved", "snapped", "interpolated")
 CLOSED_FRACTION = 0.001    # same-shape contacts the layout keeps within this fraction of the diagonal hold rigidly
 ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random")
-# what the candidate search holds each prefix to ("ends" is a property of the session)
-PLAN_CHECKS = ("attached", "complete", "interpenetration", "standing")
+# what the candidate search holds each prefix to ("ends" is a property of the session),
+# cheapest first: the search stops at the first that fails
+PLAN_CHECKS = ("complete", "standing", "interpenetration", "attached")
 
 
 class UnknownNodeError(ValueError):
@@ -227,6 +228,7 @@ class BlendSession:
         self.tgt_center = np.stack([self.to_blend(tm.frame(p)[0]) for p in tgt_nodes])
         self.src_box = _node_boxes(source, src_nodes)
         self.tgt_box = self.to_blend(_node_boxes(target, tgt_nodes))  # a positive scale keeps lo <= hi
+        self._centres = (self.src_box.mean(1), self.tgt_box.mean(1))  # (n, 3) each: :meth:`origin`
         self.src_axis, self.src_elongation = _node_axes(source, src_nodes)
         self.tgt_axis, self.tgt_elongation = _node_axes(target, tgt_nodes)
         # long axes point the same way, so turning one towards the other takes the short way
@@ -250,12 +252,11 @@ class BlendSession:
     def origin(self, j: int, from_target: bool) -> np.ndarray:
         """(3,) the point node ``j`` turns and scales about: its bounding-box centre as its
         own shape placed it (blend frame, metres)."""
-        box = self.tgt_box[j] if from_target else self.src_box[j]
-        return box.mean(0)
+        return self._centres[int(bool(from_target))][j]
 
     def origins(self, sel: np.ndarray) -> np.ndarray:
         """(n, 3) :meth:`origin` of every node of selection ``sel``."""
-        return np.where(np.asarray(sel, bool)[:, None], self.tgt_box.mean(1), self.src_box.mean(1))
+        return np.where(np.asarray(sel, bool)[:, None], self._centres[1], self._centres[0])
 
     # ---------------------------------------------------------------- layout
     def layout(self, sel: np.ndarray, placement: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -389,7 +390,9 @@ class BlendSession:
         requested order), else two of them regrouped into one step (units that only fit
         together: a seat and its legs; not with ``regroup=False``); each tried with each of
         the session's placements in turn (:meth:`layout`). Where none passes, the next unit
-        is switched and its prefix marked failing.
+        is switched and its prefix marked failing. A candidate is rejected at the first
+        check it fails (``self.plan["rejected_by"]`` counts it there): most fail, and a
+        large model's full verdict costs seconds.
 
         Returns the order and, per prefix length 0..U, whether that prefix passed (the
         empty and the full prefix are the inputs themselves).
@@ -409,9 +412,8 @@ class BlendSession:
                     trial_sel = sel | np.isin(self.units, units)
                     for placement in self.placements:
                         trial = self.instantiate(trial_sel, placement)
-                        verdict = check_blend(self, trial, PLAN_CHECKS)
-                        gaps = contact_gaps(self, trial)
-                        open_contact = bool(len(gaps) and gaps.max() > self.contact_gap_limit)
+                        verdict = check_blend(self, trial, PLAN_CHECKS, first_failure=True)
+                        open_contact = verdict.passed and _has_open_contact(self, trial, self.contact_gap_limit)
                         tried += 1
                         if verdict.passed and not open_contact:
                             pick, ok = units, True
@@ -806,6 +808,16 @@ def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     pairs = zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist())
     return np.asarray([session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0]
                        for a, b in pairs])
+
+
+def _has_open_contact(session: "BlendSession", result: BlendResult, limit: float) -> bool:
+    """Whether some mutual contact of ``result`` is open wider than ``limit`` metres (the
+    first such contact settles it; :func:`contact_gaps` measures them all)."""
+    springs = session._springs(result.from_target)
+    for a, b in zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist()):
+        if session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0] > limit:
+            return True
+    return False
 
 
 @dataclass

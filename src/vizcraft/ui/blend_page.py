@@ -36,14 +36,14 @@ def part_nodes(session, selection: np.ndarray) -> list[int]:
 
 def plan_note(session) -> str:
     """What the weight slider hides: the candidate blends the session's plan rejected, by the
-    check they failed (empty when it rejected none)."""
+    first check they failed (empty when it rejected none)."""
     plan = getattr(session, "plan", None) or {}
     rejected = plan.get("rejected_by") or {}
     if not rejected:
         return ""
     reasons = ", ".join(f"{name} {k}" for name, k in sorted(rejected.items(), key=lambda kv: -kv[1]))
     return (f" The slider shows only blends that pass the plausibility checks: "
-            f"{plan.get('candidates_checked', 0)} candidates checked, rejections by check: {reasons}.")
+            f"{plan.get('candidates_checked', 0)} candidates checked, rejections by the first check failed: {reasons}.")
 
 
 class BlendPage:
