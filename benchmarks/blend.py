@@ -18,6 +18,7 @@ large pair, apart from the synthesis step.
                                          [--every-within] [--syntheses planned,plain_order] [--jobs N]
                                          [--pair-cache FILE.jsonl]
     .venv/bin/python benchmarks/blend.py --matching-against REV [--pairs 300] [--corpus DIR]
+    .venv/bin/python benchmarks/blend.py --plan-against REV [--corpus DIR]
     .venv/bin/python benchmarks/blend.py --sheet OUT.png [--sheet-pairs N] [--sheet-synthesis NAME]
                                          [--corpus DIR]
 
@@ -91,6 +92,44 @@ def matching_against(revision: str, analyses: dict | None, n_pairs: int, repeats
         out["shared_pairs_different"] = sum(not same(match_shapes(analyses[s], analyses[t]),
                                                      old.match_shapes(analyses[s], analyses[t])) for s, t in pairs)
     return out
+
+
+def plan_against(revision: str, analyses: dict, per_folder: int = 1, max_part_product: int = 2500) -> dict:
+    """``--plan-against REV``: the plan of today's ``BlendSession`` and of the one at git
+    ``revision`` (its ``synthesis`` module beside today's other modules) on the largest
+    within-folder pair of each folder (most source parts times target parts, up to
+    ``max_part_product``: the plans before took minutes beyond) and ``per_folder`` random
+    ones: each pair's plan time under both, in turns, and whether the two plans agree
+    (switch weights and failing prefixes)."""
+    old = module_at(revision, "vizcraft.blend.synthesis")
+    by_folder: dict[str, list[str]] = {}
+    for name in sorted(analyses):
+        by_folder.setdefault(category_of(name), []).append(name)
+    rng = np.random.default_rng(5)
+    pairs = []
+    for names in by_folder.values():
+        if len(names) < 2:
+            continue
+        size = {n: len(analyses[n].parts) for n in names}
+        fitting = [p for p in itertools.permutations(names, 2) if size[p[0]] * size[p[1]] <= max_part_product]
+        if fitting:
+            pairs.append(max(fitting, key=lambda p: (size[p[0]] * size[p[1]], p)))
+        for _ in range(per_folder):
+            pairs.append(tuple(names[i] for i in rng.choice(len(names), 2, replace=False)))
+    rows, differ = [], 0
+    for s, t in tqdm(pairs, desc=f"plans, today and {revision}", file=sys.stderr):
+        row = {"source": s, "target": t, "parts": [len(analyses[s].parts), len(analyses[t].parts)]}
+        plans = {}
+        for label, cls in (("today", BlendSession), (revision, old.BlendSession)):
+            session = cls(analyses[s], analyses[t])
+            row[f"{label}_s"] = round(_timed(lambda: session.threshold), 3)
+            plans[label] = (session.threshold.tolist(), session.plan["failing_prefixes"])
+        row["same"] = plans["today"] == plans[revision]
+        differ += not row["same"]
+        rows.append(row)
+    today, before = sum(r["today_s"] for r in rows), sum(r[f"{revision}_s"] for r in rows)
+    return {"against": revision, "pairs": len(rows), "plans_different": differ, "today_s_total": round(today, 2),
+            f"{revision}_s_total": round(before, 2), "speedup": round(before / max(today, 1e-9), 2), "rows": rows}
 
 
 def bench_large(plausibility: bool = False) -> dict:
@@ -486,6 +525,9 @@ def main() -> None:
     ap.add_argument("--matching-against", metavar="REV",
                     help="only matching: today's and git REV's on the robots and --pairs random shared pairs, "
                          "their times and how many matchings differ")
+    ap.add_argument("--plan-against", metavar="REV",
+                    help="only the plan: today's and git REV's on the largest and one random pair within each "
+                         "shared folder, their times and whether the plans agree")
     ap.add_argument("--pair-cache", type=Path, default=None,
                     help="with --plausibility: keep each shared pair's figures in this JSON-lines file and "
                          "plan only the pairs it lacks (a stopped run goes on where it was)")
@@ -506,6 +548,11 @@ def main() -> None:
         analyses = shared_analyses(args.shared, args.corpus) if args.shared.is_dir() and not args.skip_shared else None
         print(json.dumps({"benchmark": "blend --matching-against",
                           "matching": matching_against(args.matching_against, analyses, args.pairs)}, indent=2))
+        return
+    if args.plan_against:
+        print(json.dumps({"benchmark": "blend --plan-against",
+                          "plan": plan_against(args.plan_against, shared_analyses(args.shared, args.corpus))},
+                         indent=2))
         return
     result = {"benchmark": "blend"}
     if args.plausibility and not args.skip_procedural:
