@@ -388,6 +388,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     # the ends whose extension enters the hole within end_px (LSD may end a segment some
     # pixels short of where the line meets the person, at a crossing or a blur)
     cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
+    frames = _line_frames(all_lines)
     for k, x_a, y_a, _, _, d, length in _segments(all_lines):
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
@@ -396,7 +397,8 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # ... that does not end at a structure in front of it (a grout line ending at a door
         # frame's edge runs behind the frame) ...
         ends = [(end, sign) for end, sign in ends
-                if not _ends_behind(src_img, all_lines, k, end, sign, [xs.start, ys.start], line_reach, continue_grey)]
+                if not _ends_behind(src_img, all_lines, k, end, sign, [xs.start, ys.start], line_reach, continue_grey,
+                                    frames=frames)]
         # ... as far as the line goes on: across the whole hole where its profile reappears
         # beyond it, else as far as the surface either side of it stays what it is at the cut
         # end (a grout line that stops at a skirting board beside a leg is not carried on into
@@ -431,7 +433,9 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
             vals = cv2.remap(src_img, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)   # (4, M, 3)
             qi_x = np.clip(np.round(qx).astype(int), 0, wb - 1)
             qi_y = np.clip(np.round(qy).astype(int), 0, hb - 1)
-            val, ok = np.median(vals, axis=0), ~hole_b[qi_y, qi_x].any(axis=0)
+            # the median of the four: the mean of the middle two (np.median's value, without its overhead)
+            four = np.sort(vals, axis=0)
+            val, ok = (four[1] + four[2]) / 2, ~hole_b[qi_y, qi_x].any(axis=0)
             wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
             acc[sel] += val * wgt[:, None]
             wsum[sel] += wgt
@@ -448,15 +452,25 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     return out
 
 
+def _line_frames(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each segment of ``lines`` (L, 4; pixels) as (start (L, 2), length (L,) px, at least
+    1e-9, unit direction (L, 2), unit normal (L, 2)): once per fill, for :func:`_ends_behind`."""
+    a, b = lines[:, :2], lines[:, 2:]
+    length = np.maximum(np.hypot(*(b - a).T), 1e-9)
+    d = (b - a) / length[:, None]
+    return a, length, d, np.c_[-d[:, 1], d[:, 0]]
+
+
 def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: float, origin, reach: float,
-                 tol: float, touch_px: float = 3.0, slack_px: float = 6.0) -> bool:
+                 tol: float, touch_px: float = 3.0, slack_px: float = 6.0, frames=None) -> bool:
     """Whether segment ``k`` of ``lines`` (L, 4; image pixels) ends, at ``end`` (px along it;
     ``sign`` the direction out of it), on another segment crossing it (within ``touch_px`` of
     that segment's line and ``slack_px`` of its extent, at more than 45 degrees) whose far side
     shows a colour unlike either side of segment ``k`` (beyond ``tol`` grey levels, mean
     absolute): a T-junction, segment ``k`` passing behind a structure in front (a grout line
     ending at a door frame). A crossing of one of its own colours (grout crossing grout) is
-    not one. ``img`` (h, w, 3) float32 is the box at ``origin`` (x, y)."""
+    not one. ``img`` (h, w, 3) float32 is the box at ``origin`` (x, y); ``frames``:
+    :func:`_line_frames` of ``lines``, computed here when not given."""
     a, b = lines[k, :2], lines[k, 2:]
     d = (b - a) / max(float(np.hypot(*(b - a))), 1e-9)
     n = np.array([-d[1], d[0]])
@@ -468,10 +482,7 @@ def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: f
         q = (np.asarray(points, np.float64) - origin).astype(np.float32).reshape(-1, 1, 2)
         return cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
 
-    a2, b2 = lines[:, :2], lines[:, 2:]
-    len2 = np.maximum(np.hypot(*(b2 - a2).T), 1e-9)
-    d2 = (b2 - a2) / len2[:, None]
-    n2 = np.c_[-d2[:, 1], d2[:, 0]]
+    a2, len2, d2, n2 = _line_frames(lines) if frames is None else frames
     rel = e - a2
     along, across = (rel * d2).sum(1), (rel * n2).sum(1)
     bars = np.flatnonzero((np.abs(d2 @ d) < np.cos(np.radians(45))) & (np.abs(across) <= touch_px)
@@ -506,7 +517,9 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     hb, wb = hole.shape
     offs = np.arange(-reach, reach + 1e-6, 1.0)
     n = np.array([-d[1], d[0]])
-    halves = (offs <= 0, offs >= 0)
+    # the profile's two halves, the line's own sample in both (offs is symmetric about 0)
+    mid = int(np.flatnonzero(offs >= 0)[0])
+    halves = (slice(0, int(np.flatnonzero(offs <= 0)[-1]) + 1), slice(mid, len(offs)))
 
     def profiles(t):
         """(T, K, 3): the profiles across the line at the places ``t`` (T,) along it."""
@@ -596,7 +609,11 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     for c, k in reversed(levels[1:-1]):
         up = cv2.pyrUp(est, dstsize=(k.shape[1], k.shape[0]))
         a = np.clip(4.0 * k, 0.0, 1.0)[..., None]
-        est = a * (c / np.maximum(k, 1e-6)[..., None]) + (1 - a) * up
+        # a * (c / k) + (1 - a) * up, in place (the same operations, fewer temporaries)
+        est = np.divide(c, np.maximum(k, 1e-6)[..., None])
+        est *= a
+        up *= 1 - a
+        est += up
     # at full resolution a hole pixel's own footprint holds nothing known: it is the coarser
     # estimate, needed at the hole's pixels only
     up = cv2.pyrUp(np.clip(est, 0, 255).astype(np.uint8), dstsize=(hole.shape[1], hole.shape[0]))
