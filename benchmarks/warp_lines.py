@@ -126,41 +126,40 @@ def time_1080p(repeats: int) -> dict:
 
 
 def time_against(revision: str, repeats: int) -> dict:
-    """``--speed-against REV``: the 1080p line warp of :func:`time_1080p` with today's
-    ``line_warp`` module and with the one at git ``revision``, in turns in one process (so
-    that other jobs' load falls on both alike): median wall ms of each, their ratio, and
-    whether the two give the same image."""
+    """``--speed-against REV``: the 1080p line warp of :func:`time_1080p` (``PreparedWarp.warp``:
+    the edited controls and the warp) with today's ``photo`` and ``line_warp`` modules and
+    with those at git ``revision``, in turns in one process (so that other jobs' load falls on
+    both alike): median wall ms of each, their ratio, and whether the two give the same
+    image."""
     from vizcraft.body.detect import detect_person
     from vizcraft.body.edit import Body, edit_body
     from vizcraft.body.fit import fit_person
     from vizcraft.reshape import photo as photo_module
-    from vizcraft.reshape.photo import PreparedWarp
     from vizcraft.synthetic.humans import make_synthetic_photo
 
-    modules = {"today": photo_module._line_warp, revision: module_at(revision, "vizcraft.reshape.line_warp")}
+    old_photo = module_at(revision, "vizcraft.reshape.photo")
+    old_photo._line_warp = module_at(revision, "vizcraft.reshape.line_warp")
+    modules = {"today": photo_module, revision: old_photo}
     photo = make_synthetic_photo(width=1920, height=1080)
     obs = detect_person(photo.image)
     fit = fit_person(obs)
     out = {"size": "1920x1080", "against": revision}
-    try:
-        for name, edit in EDITS.items():
-            coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
-            prepared = PreparedWarp(fit, obs.mask, "lines")
-            times: dict[str, list[float]] = {k: [] for k in modules}
-            images = {}
-            for rep in range(repeats + 1):             # the first round is a warm-up
-                for label, module in modules.items():
-                    photo_module._line_warp = module
-                    t0 = time.perf_counter()
-                    images[label] = prepared.warp(photo.image, coeffs).image
-                    if rep:
-                        times[label].append(time.perf_counter() - t0)
-            med = {k: 1000 * statistics.median(v) for k, v in times.items()}
-            out[name] = {**{f"{k}_ms": round(v, 1) for k, v in med.items()},
-                         "ratio": round(med[revision] / med["today"], 3),
-                         "same_image": bool(np.array_equal(images["today"], images[revision]))}
-    finally:
-        photo_module._line_warp = modules["today"]
+    for name, edit in EDITS.items():
+        coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
+        prepared = {label: module.PreparedWarp(fit, obs.mask, "lines") for label, module in modules.items()}
+        times: dict[str, list[float]] = {k: [] for k in modules}
+        images = {}
+        for rep in range(repeats + 1):             # the first round is a warm-up
+            for label in modules:
+                t0 = time.perf_counter()
+                images[label] = prepared[label].warp(photo.image, coeffs).image
+                if rep:
+                    times[label].append(time.perf_counter() - t0)
+        med = {k: 1000 * statistics.median(v) for k, v in times.items()}
+        out[name] = {**{f"{k}_ms": round(v, 1) for k, v in med.items()},
+                     "ratio": round(med[revision] / med["today"], 3),
+                     "same_image": bool(np.array_equal(images["today"], images[revision])),
+                     "largest_grey_difference": int(np.abs(images["today"].astype(int) - images[revision]).max())}
     out["load_average_1min"] = round(os.getloadavg()[0], 2)
     return out
 

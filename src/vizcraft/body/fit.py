@@ -108,13 +108,17 @@ class BodyFit:
     def project(self, points: np.ndarray) -> np.ndarray:
         return self.camera.project(points)
 
-    def posed(self, coefficients: np.ndarray) -> np.ndarray:
-        """Vertices (V, 3) of another shape in this fit's pose and place."""
+    def posed(self, coefficients: np.ndarray, vertex_ids: np.ndarray | None = None) -> np.ndarray:
+        """Vertices (V, 3) of another shape in this fit's pose and place; with ``vertex_ids``
+        (S,) only those (S, 3), computed alone (:meth:`BodyModel.posed_vertices`)."""
         bm = body_model()
         with torch.no_grad():
-            out = bm.forward(torch.as_tensor(coefficients)[None],
-                             torch.as_tensor(self.rotvecs)[None])
-        return out["vertices"][0].numpy() + np.asarray(self.translation, float)
+            if vertex_ids is not None:
+                v = bm.posed_vertices(torch.as_tensor(coefficients)[None], torch.as_tensor(self.rotvecs)[None],
+                                      vertex_ids)
+            else:
+                v = bm.forward(torch.as_tensor(coefficients)[None], torch.as_tensor(self.rotvecs)[None])["vertices"]
+        return v[0].numpy() + np.asarray(self.translation, float)
 
     def silhouette(self) -> np.ndarray:
         return silhouette_of(self.vertices, self.camera, self.image_size)

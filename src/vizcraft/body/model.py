@@ -20,6 +20,7 @@ import anny
 import numpy as np
 import torch
 from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
+from anny.skinning.skinning import dense_linear_blend_skinning
 
 __all__ = [
     "LOCAL_CHANGES", "POSE_JOINTS", "PHENOTYPES", "BodyModel", "body_model", "to_y_up", "to_z_up",
@@ -232,6 +233,25 @@ class BodyModel:
         keypoints = self._keypoints(out)
         return {"vertices": to_y_up(out["vertices"]), "keypoints": to_y_up(keypoints),
                 "rest_vertices": to_y_up(out["rest_vertices"])}
+
+    def posed_vertices(self, coefficients: torch.Tensor, rotvecs: torch.Tensor, vertex_ids,
+                       translation: torch.Tensor | None = None) -> torch.Tensor:
+        """The posed vertices ``vertex_ids`` (S,) only, ``(B, S, 3)`` Y-up: :meth:`forward`'s
+        ``vertices[:, vertex_ids]`` (to round-off) without skinning the other vertices or
+        regressing keypoints, for callers that need a few hundred vertices of each of many
+        shapes (a reshape slider's controls)."""
+        c = torch.as_tensor(coefficients, dtype=self.dtype).reshape(-1, self.n_coefficients)
+        rotvecs = torch.as_tensor(rotvecs, dtype=self.dtype)
+        if translation is None:
+            translation = torch.zeros(rotvecs.shape[0], 3, dtype=self.dtype)
+        ids = torch.as_tensor(np.asarray(vertex_ids, dtype=np.int64))
+        a = self.anny
+        if a._skinning_method is not dense_linear_blend_skinning:  # no per-vertex weights to pick from
+            return self.forward(c, rotvecs, translation)["vertices"][:, ids]
+        rest = a.get_rest_model(c)
+        transforms, _ = a.get_bone_transforms(self.delta_transforms(rotvecs, translation), rest["rest_bone_poses"])
+        rest_vertices = rest["rest_vertices"][:, ids].expand(transforms.shape[0], -1, -1)
+        return to_y_up(dense_linear_blend_skinning(rest_vertices, a.dense_vertex_bone_weights[ids], transforms))
 
     def keypoints(self, vertices_y_up: torch.Tensor) -> torch.Tensor:
         """The 23 keypoints (B, 23, 3) regressed from any posed vertices of this topology."""

@@ -36,6 +36,12 @@ __all__ = ["reshape_people", "PhotoReshape", "reshape_photo", "warp_controls", "
 log = logging.getLogger(__name__)
 
 
+# metres: the fit's vertices this close to its lowest hold the lowest vertex of any edited
+# shape in the same pose (an edit moves the surface there by a few centimetres;
+# tests/reshape/test_photo_controls.py)
+LOWEST_MARGIN_M = 0.1
+
+
 def feet_aligned(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``target`` vertices moved vertically so their lowest point matches ``source``'s."""
     return target + [0.0, source[:, 1].min() - target[:, 1].min(), 0.0]
@@ -60,6 +66,11 @@ class PersonControls:
                    if n_contour else np.zeros(0, int))
         keep = ~np.isin(outline, fixed)
         self.ids = np.r_[fixed, outline[keep]].astype(np.int64)
+        # the vertices an edited shape is posed at: the controls, and the fit's lowest ones,
+        # among which the edited body's lowest lies in the same pose (its feet are kept down)
+        lowest = np.flatnonzero(fit.vertices[:, 1] <= fit.vertices[:, 1].min() + LOWEST_MARGIN_M)
+        self._posed_ids, self._at = np.unique(np.r_[self.ids, lowest], return_inverse=True)
+        self._at = self._at[: len(self.ids)]
         src = fit.project(fit.vertices[self.ids])
         self.shift = np.zeros_like(src)
         if mask is not None and keep.any() and mask.any():
@@ -88,8 +99,8 @@ class PersonControls:
     def targets(self, edited_coefficients: np.ndarray) -> np.ndarray:
         """(N, 2) target pixels of the controls for the edited shape (same pose, feet kept)."""
         fit = self.fit
-        target = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
-        return fit.project(target[self.ids]) + self.shift
+        target = feet_aligned(fit.vertices, fit.posed(edited_coefficients, self._posed_ids))
+        return fit.project(target[self._at]) + self.shift
 
 
 def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int = 250,
