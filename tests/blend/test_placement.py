@@ -141,3 +141,26 @@ def test_a_run_of_failing_prefixes_shows_a_passing_mixture_rather_than_an_input(
     passing[2] = False
     threshold = s._thresholds(sequence, passing)
     assert np.allclose(threshold[s.units == 1], (c[1] + c[3]) / 2)
+
+
+def test_kept_mesh_gaps_are_the_measured_ones(furniture, monkeypatch):
+    # every blend and plan as with each gap measured afresh
+    from vizcraft.blend import synthesis
+
+    planned = {}
+    for fresh in (False, True):
+        if fresh:
+            monkeypatch.setattr(synthesis.BlendSession, "mesh_gap",
+                                lambda self, sel, T, a, b, linear=None: self._measure_gap(sel, T, a, b, linear))
+        for a, b in (("chair_0", "table_0"), ("table_0", "chair_0"), ("chair_0", "chair_1")):
+            s = BlendSession(furniture[a], furniture[b])
+            blends = [s.blend(w) for w in (0.25, 0.5, 0.75)]
+            planned[fresh, a, b] = (s.threshold.tolist(), [r.translations.tolist() for r in blends])
+    for a, b in (("chair_0", "table_0"), ("table_0", "chair_0"), ("chair_0", "chair_1")):
+        assert planned[False, a, b] == planned[True, a, b]
+    s = BlendSession(furniture["chair_0"], furniture["table_0"])
+    r = s.blend(0.5)
+    first = s.mesh_gap(r.from_target, r.translations, 0, 1, r.linear)
+    first[1][:] = 1e9  # what a caller does with the points it is given stays its own
+    again = s.mesh_gap(r.from_target, r.translations, 0, 1, r.linear)
+    assert again[0] == first[0] and np.all(again[1] < 1e9)

@@ -73,6 +73,7 @@ ORDERS = ("middle", "ascending", "descending", "bottom-up", "top-down", "random"
 # what the candidate search holds each prefix to ("ends" is a property of the session),
 # cheapest first: the search stops at the first that fails
 PLAN_CHECKS = ("complete", "standing", "interpenetration", "attached")
+GAP_MEMO_LIMIT = 200_000    # mesh-gap answers a session keeps (about 100 bytes each)
 
 
 class UnknownNodeError(ValueError):
@@ -210,6 +211,9 @@ class BlendSession:
         self.plan: dict = {}
         self.iterations, self.omega, self.close_gaps = iterations, omega, close_gaps
         self._geometry: dict = {}
+        # mesh_gap's answers by the two nodes' exact placements: the gap pass measures each
+        # contact again every round, and the plan's candidates place most nodes alike
+        self._gaps: dict = {}
         # bring the target to the source's scale: uniform scale, bottom centres together
         s = source.diagonal / max(target.diagonal, 1e-12)
         lo_s, hi_s = source.bounds
@@ -719,8 +723,22 @@ class BlendSession:
         Only the probes of one node inside the other's box (grown by the 0.5 % contact
         tolerance) and the triangles near them are compared, so a contact between two
         detailed nodes costs its contact region, not their whole meshes. Nodes farther apart
-        than the tolerance report the gap between their closest probes.
+        than the tolerance report the gap between their closest probes. Answers are kept by
+        the two nodes' exact placements: the gap pass measures its contacts again each round,
+        and the plan's candidates place most nodes alike.
         """
+        key = (a, b, bool(sel[a]), bool(sel[b]), T[a].tobytes(), T[b].tobytes(),
+               None if linear is None else linear[a].tobytes(), None if linear is None else linear[b].tobytes())
+        if key in self._gaps:
+            d, pa, pb = self._gaps[key]
+            return d, pa.copy(), pb.copy()
+        if len(self._gaps) >= GAP_MEMO_LIMIT:
+            self._gaps.clear()
+        best = self._measure_gap(sel, T, a, b, linear)
+        self._gaps[key] = (best[0], best[1].copy(), best[2].copy())
+        return best
+
+    def _measure_gap(self, sel: np.ndarray, T: np.ndarray, a: int, b: int, linear: np.ndarray | None):
         margin = 0.005 * self.source.diagonal
         geo = {j: self.placed_geometry(j, sel[j], None if linear is None else linear[j], T[j]) for j in (a, b)}
         best = (np.inf, None, None)

@@ -31,7 +31,8 @@ def closest_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
     q = p if n > 1 else np.repeat(p, 2, axis=0)  # pcu returns scalars for one point
     d, fi, bc = pcu.closest_points_on_mesh(q, v, f)
     d, fi, bc = np.atleast_1d(np.asarray(d))[:n], np.atleast_1d(np.asarray(fi))[:n], np.atleast_2d(np.asarray(bc))[:n]
-    closest = np.asarray(pcu.interpolate_barycentric_coords(f, fi, bc, v)).reshape(-1, 3)
+    with np.errstate(invalid="ignore"):  # NaN barycentrics are handled just below
+        closest = np.asarray(pcu.interpolate_barycentric_coords(f, fi, bc, v)).reshape(-1, 3)
     bad = ~np.isfinite(closest).all(axis=1)
     if bad.any():
         # near-degenerate triangles can give NaN barycentrics: use the face's nearest corner
