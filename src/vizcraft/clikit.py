@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import json
 import sys
+from contextlib import contextmanager
 
 import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-__all__ = ["JSON_VERSION", "err", "out", "emit_json", "fail", "notice"]
+__all__ = ["JSON_VERSION", "err", "out", "emit_json", "fail", "notice", "progress_bar"]
 
 JSON_VERSION = 1
 
@@ -49,3 +51,16 @@ def notice(kind: str, message: str) -> None:
     """Print ``kind: message`` (a note, warning, skipped item) to stderr, the message as it
     is (see :func:`fail`)."""
     err.print(f"[yellow]{kind}:[/] {escape(str(message))}", highlight=False)
+
+
+@contextmanager
+def progress_bar(label: str, quiet: bool):
+    """A rich progress bar on stderr, as a context whose value ``callback(done, total)``
+    updates it (a callback that does nothing when ``quiet``, e.g. with ``--json``)."""
+    if quiet:
+        yield lambda done, total: None
+        return
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                  console=err, transient=True) as bar:
+        task = bar.add_task(label, total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total)

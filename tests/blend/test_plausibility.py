@@ -185,3 +185,13 @@ def test_crowd_keeps_only_plausible_variations_and_counts_the_rest(shapes):
     assert plain.rejected == {"total": 0}
     reasons = {k for k in kept.rejected if k != "total"}
     assert reasons <= {"attached", "complete", "interpenetration", "standing"}
+
+
+def test_the_plan_reports_each_step(shapes):
+    s = BlendSession(shapes["chair_0"], shapes["table_0"])
+    calls = []
+    s.plan_progress = lambda done, total: calls.append((done, total))
+    s.threshold
+    units = int(s.units.max()) + 1
+    assert calls and calls[-1] == (units, units)
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls) and {t for _, t in calls} == {units}

@@ -9,9 +9,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ..clikit import emit_json, err, fail, notice, out
+from ..clikit import emit_json, fail, notice, out, progress_bar
 from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 from .annotations import AnnotationError, load_annotations
 
@@ -79,7 +78,7 @@ def augment(
                          "pass --mocap to use your own)")
         else:
             try:
-                with _bar("pose database", as_json) as cb:
+                with progress_bar("pose database", as_json) as cb:
                     database = PoseDatabase.from_folder(folder, progress=cb)
             except (PoseDatabaseError, FileNotFoundError) as e:
                 fail(str(e))
@@ -87,7 +86,7 @@ def augment(
                      seed, person, bgs, out_format, workers, min_height, masks)
     logging.getLogger("vizcraft.augment").setLevel(logging.WARNING)
     try:
-        with stop_on_signals(), optional_client(cluster, workers) as client, _bar("augmenting", as_json) as cb:
+        with stop_on_signals(), optional_client(cluster, workers) as client, progress_bar("augmenting", as_json) as cb:
             report = augment_dataset(entries, job, database=database, progress=cb, client=client)
     except (AnnotationError, ValueError, ClusterError) as e:
         fail(str(e))
@@ -109,24 +108,3 @@ def augment(
                   f"{report.people} fitted poses had one within {pose_radius:.0f} mm")
     if "contact_sheet" in report.outputs:
         out.print(f"contact sheet: {report.outputs['contact_sheet']}")
-
-
-class _bar:
-    """A rich progress bar on stderr whose ``callback(done, total)`` updates it."""
-
-    def __init__(self, label: str, quiet: bool):
-        self.label, self.quiet = label, quiet
-
-    def __enter__(self):
-        if self.quiet:
-            return lambda done, total: None
-        self.p = Progress(TextColumn(self.label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                          TimeRemainingColumn(), console=err, transient=True)
-        self.p.__enter__()
-        task = self.p.add_task(self.label, total=None)
-        return lambda done, total: self.p.update(task, completed=done, total=total)
-
-    def __exit__(self, *exc):
-        if not self.quiet:
-            self.p.__exit__(*exc)
-        return False

@@ -12,7 +12,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from ..clikit import emit_json, err, fail, notice, out
+from ..clikit import emit_json, err, fail, notice, out, progress_bar
 from ..corpus.cli import corpus_or_none, shape_argument
 from ..jobs import CLUSTER_HELP, ClusterError, optional_client, stop_on_signals
 
@@ -106,8 +106,9 @@ def blend(
         fail("give -o OUT.glb (or --list-nodes)", 2)
     _check_output_suffix(output)
     ws = _parse_weights(weight, weights, len(shapes) - 1)
-    steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus),
-                        plausible=not legacy_synthesis)
+    with progress_bar("planning which parts switch where", as_json) as plan_progress:
+        steps = blend_chain(analyses[0], analyses[1:], ws, order=order, corpus=corpus_or_none(corpus),
+                            plausible=not legacy_synthesis, plan_progress=plan_progress)
     final = steps[-1].result.shape
     write_shape(final, output)
     if render_png:

@@ -127,12 +127,14 @@ class ChainStep:
 
 
 def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: list[float],
-                order: str = "middle", seed: int = 0, corpus=None, plausible: bool = True) -> list[ChainStep]:
+                order: str = "middle", seed: int = 0, corpus=None, plausible: bool = True,
+                plan_progress=None) -> list[ChainStep]:
     """Blend ``source`` towards each target in turn; each result is the next source.
 
     Intermediate results are analysed (parts, contacts, hierarchy) so the next blend can
     match against them. ``plausible=False`` blends without the plausibility-driven switch
-    order (see :class:`BlendSession`).
+    order (see :class:`BlendSession`). ``plan_progress(done, total)``: called after each
+    step of each pair's plan (:attr:`BlendSession.plan_progress`).
     """
     if len(targets) != len(weights):
         raise ValueError(f"{len(targets)} targets but {len(weights)} weights")
@@ -141,7 +143,11 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     for i, (target, w) in enumerate(zip(targets, weights)):
         # only the first step's pair is a corpus pair; later sources are fresh blends
         session = session_for(current, target, order, seed, corpus=corpus if i == 0 else None, plausible=plausible)
-        result = session.blend(w)
+        session.plan_progress = plan_progress
+        try:
+            result = session.blend(w)
+        finally:
+            session.plan_progress = None       # the session is cached: the caller's bar is gone after this
         steps.append(ChainStep(target.name, float(w), result, session))
         if i + 1 < len(targets):
             current = analyze_shape(result.shape)

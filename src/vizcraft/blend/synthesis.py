@@ -214,6 +214,9 @@ class BlendSession:
         # mesh_gap's answers by the two nodes' exact placements: the gap pass measures each
         # contact again every round, and the plan's candidates place most nodes alike
         self._gaps: dict = {}
+        # called with (units switched so far, units in all) after each step of the plan,
+        # which takes up to a minute on detailed pairs (a progress bar, a status line)
+        self.plan_progress = None
         # bring the target to the source's scale: uniform scale, bottom centres together
         s = source.diagonal / max(target.diagonal, 1e-12)
         lo_s, hi_s = source.bounds
@@ -437,6 +440,8 @@ class BlendSession:
                 passing.append(ok and k == len(pick) - 1)
             self._placement_of[sel.tobytes()] = placement
             regrouped += ok and len(pick) > 1
+            if self.plan_progress is not None:
+                self.plan_progress(len(chosen), len(sequence))
             if ok and remaining:
                 placed[placement] = placed.get(placement, 0) + 1
         self.plan = {"candidates_checked": tried, "candidates_rejected": failed_trials, "rejected_by": rejected, "regrouped_steps": regrouped,
