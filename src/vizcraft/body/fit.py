@@ -112,7 +112,7 @@ class BodyFit:
         """Vertices (V, 3) of another shape in this fit's pose and place; with ``vertex_ids``
         (S,) only those (S, 3), computed alone (:meth:`BodyModel.posed_vertices`)."""
         bm = body_model()
-        with torch.no_grad():
+        with torch.no_grad(), single_thread():     # one body: small ops, which threads only slow
             if vertex_ids is not None:
                 v = bm.posed_vertices(torch.as_tensor(coefficients)[None], torch.as_tensor(self.rotvecs)[None],
                                       vertex_ids)
