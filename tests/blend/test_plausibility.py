@@ -190,8 +190,9 @@ def test_crowd_keeps_only_plausible_variations_and_counts_the_rest(shapes):
 def test_the_plan_reports_each_step(shapes):
     s = BlendSession(shapes["chair_0"], shapes["table_0"])
     calls = []
-    s.plan_progress = lambda done, total: calls.append((done, total))
-    s.threshold
+    with s.reporting_plan(lambda done, total: calls.append((done, total))):
+        s.threshold
+    assert s.plan_progress is None
     units = int(s.units.max()) + 1
     assert calls and calls[-1] == (units, units)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls) and {t for _, t in calls} == {units}

@@ -134,7 +134,7 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     Intermediate results are analysed (parts, contacts, hierarchy) so the next blend can
     match against them. ``plausible=False`` blends without the plausibility-driven switch
     order (see :class:`BlendSession`). ``plan_progress(done, total)``: called after each
-    step of each pair's plan (:attr:`BlendSession.plan_progress`).
+    step of each pair's plan (:meth:`BlendSession.reporting_plan`).
     """
     if len(targets) != len(weights):
         raise ValueError(f"{len(targets)} targets but {len(weights)} weights")
@@ -143,11 +143,8 @@ def blend_chain(source: ShapeAnalysis, targets: list[ShapeAnalysis], weights: li
     for i, (target, w) in enumerate(zip(targets, weights)):
         # only the first step's pair is a corpus pair; later sources are fresh blends
         session = session_for(current, target, order, seed, corpus=corpus if i == 0 else None, plausible=plausible)
-        session.plan_progress = plan_progress
-        try:
+        with session.reporting_plan(plan_progress):
             result = session.blend(w)
-        finally:
-            session.plan_progress = None       # the session is cached: the caller's bar is gone after this
         steps.append(ChainStep(target.name, float(w), result, session))
         if i + 1 < len(targets):
             current = analyze_shape(result.shape)

@@ -47,6 +47,7 @@ target under that one similarity transform.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -215,7 +216,8 @@ class BlendSession:
         # contact again every round, and the plan's candidates place most nodes alike
         self._gaps: dict = {}
         # called with (units switched so far, units in all) after each step of the plan,
-        # which takes up to a minute on detailed pairs (a progress bar, a status line)
+        # which takes up to a minute on detailed pairs (a progress bar, a status line):
+        # :meth:`reporting_plan`
         self.plan_progress = None
         # bring the target to the source's scale: uniform scale, bottom centres together
         s = source.diagonal / max(target.diagonal, 1e-12)
@@ -337,6 +339,16 @@ class BlendSession:
         ``x -> linear (x - origin) + origin + t``."""
         c = self.origin(j, from_target)
         return (np.asarray(points, dtype=np.float64) - c) @ np.asarray(linear).T + c + t
+
+    @contextmanager
+    def reporting_plan(self, progress):
+        """Within the block, the plan (made on first use of the weights) calls
+        ``progress(units switched so far, units in all)`` after each of its steps."""
+        self.plan_progress = progress
+        try:
+            yield self
+        finally:
+            self.plan_progress = None
 
     # ---------------------------------------------------------------- interpolation
     def _switch_units(self) -> np.ndarray:
@@ -821,26 +833,26 @@ class BlendSession:
         return Shape(name, parts, materials, None, [])
 
 
+def _mutual_gaps(session: "BlendSession", result: BlendResult):
+    """The mesh-to-mesh gap of each mutual contact of ``result`` (metres), one at a time."""
+    springs = session._springs(result.from_target)
+    for a, b in zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist()):
+        yield session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0]
+
+
 def contact_gaps(session: "BlendSession", result: BlendResult) -> np.ndarray:
     """(K,) mesh-to-mesh gap of every mutual contact of ``result`` (metres).
 
     Measured on the placed meshes, not on the springs: from each node's samples and
     vertices to the other node's triangles, both ways.
     """
-    springs = session._springs(result.from_target)
-    pairs = zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist())
-    return np.asarray([session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0]
-                       for a, b in pairs])
+    return np.asarray(list(_mutual_gaps(session, result)))
 
 
 def _has_open_contact(session: "BlendSession", result: BlendResult, limit: float) -> bool:
     """Whether some mutual contact of ``result`` is open wider than ``limit`` metres (the
-    first such contact settles it; :func:`contact_gaps` measures them all)."""
-    springs = session._springs(result.from_target)
-    for a, b in zip(springs.a[springs.mutual].tolist(), springs.b[springs.mutual].tolist()):
-        if session.mesh_gap(result.from_target, result.translations, a, b, result.linear)[0] > limit:
-            return True
-    return False
+    first such contact settles it)."""
+    return any(gap > limit for gap in _mutual_gaps(session, result))
 
 
 @dataclass

@@ -180,14 +180,11 @@ class BlendPage:
             self.show_error(f"{src} -> {tgt}: {e}")
             return
         self.error.visible = False
-        if self.session._threshold is None:   # not planned yet: the first weight plans it
-            self.session.plan_progress = lambda done, total: setattr(
+        # the first weight of a new pair plans it: the status line follows the plan's steps
+        with self.session.reporting_plan(lambda done, total: setattr(
                 self.status, "content", f"Planning which parts of {src} and {tgt} switch where "
-                                        f"(each candidate blend is checked): step {done} of {total}...")
-        try:
+                                        f"(each candidate blend is checked): step {done} of {total}...")):
             self.set_weight(float(self.weight.value))
-        finally:
-            self.session.plan_progress = None
 
     def chain_result(self):
         """The current blend becomes the source; the next target is blended into it."""
