@@ -28,9 +28,11 @@ the repository). The clip ``mmhuman3d_single_person_demo.mp4`` is held out: noth
 With ``--image PNG``: the picture of ``docs/images/reshape_lines_tiles.png`` (the tiled wall
 at the demo edit: before | lines | MLS). With ``--video``: the clip's warp with its background plate, against frame-by-frame
 inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 720p speed).
+With ``--solver``: the mesh's normal equations, banded Cholesky against SuperLU.
 
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--image PNG] [--video]
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py --speed-against REV [--repeats 9]
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py --solver [--repeats 5]
 """
 
 from __future__ import annotations
@@ -296,6 +298,43 @@ def tiled_wall_contact(path: Path) -> Path:
     return path
 
 
+def solver_race(repeats: int) -> list[dict]:
+    """The mesh's normal equations solved by ``line_warp.solve_normal_equations`` (banded
+    Cholesky) and by SuperLU (``scipy.sparse.linalg.spsolve``) in turns: for free regions
+    of a 1080p image from a person's width to the image's, with 200 random controls (seed 0)."""
+    import scipy.sparse.linalg as sla
+    from vizcraft.reshape import line_warp as lw
+
+    h, w = 1080, 1920
+    rng = np.random.default_rng(0)
+    systems = []
+    solve = lw.solve_normal_equations
+    try:
+        lw.solve_normal_equations = lambda A, b: systems.append((A, b)) or solve(A, b)
+        for width in (300, 600, 1000, 1500, 1900):
+            band = np.zeros((h, w), bool)
+            band[50:1030, (w - width) // 2:(w + width) // 2] = True
+            src = np.c_[rng.uniform((w - width) // 2 + 20, (w + width) // 2 - 20, 200), rng.uniform(100, 1000, 200)]
+            lw.mesh_warp((h, w), src, src + rng.normal(0, 3, src.shape), np.zeros((0, 4)), band)
+    finally:
+        lw.solve_normal_equations = solve
+    out = []
+    for width, (A, b) in zip((300, 600, 1000, 1500, 1900), systems):
+        banded, superlu = [], []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            x_banded = solve(A, b)
+            banded.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            x_superlu = sla.spsolve((A.T @ A).tocsc(), A.T @ b)
+            superlu.append(time.perf_counter() - t)
+        ms_b, ms_s = 1000 * statistics.median(banded), 1000 * statistics.median(superlu)
+        out.append({"free_width_px": width, "unknowns": int(A.shape[1]), "banded_ms": round(ms_b, 2),
+                    "superlu_ms": round(ms_s, 2), "superlu_over_banded": round(ms_s / ms_b, 2),
+                    "max_difference_px": float(np.abs(x_banded - x_superlu).max())})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
@@ -307,7 +346,13 @@ def main() -> None:
     ap.add_argument("--video", action="store_true", help="only the clips: warp_lines_video.py's figures (24 frames)")
     ap.add_argument("--speed-against", metavar="REV",
                     help="only the 1080p timings, today's line warp and the one at git REV in turns, and their ratio")
+    ap.add_argument("--solver", action="store_true",
+                    help="only the mesh solve: banded Cholesky against SuperLU on free regions of growing width")
     args = ap.parse_args()
+    if args.solver:
+        print(json.dumps({"benchmark": "warp_lines --solver", "load_average_1min": round(os.getloadavg()[0], 2),
+                          "solve": solver_race(args.repeats)}, indent=1))
+        return
     if args.speed_against:
         print(json.dumps({"benchmark": "warp_lines --speed-against", "speed": time_against(args.speed_against,
                                                                                           args.repeats)}, indent=1))

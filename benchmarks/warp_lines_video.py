@@ -74,7 +74,7 @@ def fill_figures(frames, masks, backgrounds, directory: Path, name: str, segment
         shown, errors, bends = {}, [], []
         for k in np.flatnonzero(track.ok):
             w = warp_frame(decoded[k], track.fit(k), track.mask(k), coefficients, "affine" if kind == "affine" else "lines",
-                           True, plate.for_frame(k) if kind == "plate" else None)
+                           True, plate.view(k) if kind == "plate" else None)
             person = cv2.remap(masks[k].astype(np.float32), *w.maps, cv2.INTER_LINEAR) > 0.5
             region = masks[k] & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
             errors.append(fill_error(w.image, backgrounds[k], region))
@@ -129,7 +129,7 @@ def speed_720p(n_frames: int, repeats: int, directory: Path) -> dict:
         for _ in range(repeats):
             for k in ok:
                 t, c = time.perf_counter(), time.process_time()
-                warp_frame(decoded[k], *fits[k], coefficients, kind, True, plate.for_frame(k) if kind == "lines" else None)
+                warp_frame(decoded[k], *fits[k], coefficients, kind, True, plate.view(k) if kind == "lines" else None)
                 wall.append(time.perf_counter() - t)
                 cpu.append(time.process_time() - c)
         return 1000 * statistics.median(wall), 1000 * statistics.median(cpu)

@@ -5,12 +5,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from tests.helpers import SHARED_DATA
 from vizcraft.body.detect import detect_person
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.body.fit import fit_person
-from vizcraft.reshape.line_warp import detect_lines, fill_background, line_warp, mesh_warp
+from vizcraft.reshape.line_warp import (cut_lines, detect_lines, fill_background, line_warp, mesh_warp,
+                                        solve_normal_equations)
 from vizcraft.reshape.photo import warp_person
 from vizcraft.reshape.warp import backward_map
 from vizcraft.reshape.warp_quality import fill_error, line_change, segment_straightness, warp_closure
@@ -73,6 +75,44 @@ def test_the_uncovered_background_is_filled_not_smeared():
     assert fill_error(plate.image, bg, uncovered) < 1.0
 
 
+@pytest.mark.parametrize("tiles", [False, True])
+def test_a_plates_lines_stand_for_the_images_own(tiles):
+    # a clip's plate knows the background except a strip through the box: the plate's lines
+    # are used where it knows, the image's own detected in the strip, and lines stay straight
+    bg, img, mask, src, dst = _toy(tiles)
+    segs = room_lines(W, H, tiles=tiles)
+    known = np.ones((H, W), bool)
+    known[:, 150:170] = False
+    plate_lines = detect_lines(bg, ~known)
+    r = line_warp(img, src, dst, mask, 180.0, background=bg, background_known=known, background_lines=plate_lines)
+    dev, slope, n = _worst(segment_straightness(r.image, bg, segs, _warped_person(mask, r.maps)))
+    assert n > 10 and dev <= 0.5 and slope <= 0.3
+    own = line_warp(img, src, dst, mask, 180.0, background=bg, background_known=known)
+    # the plate's pieces and the strip's own, cut at the strip's edges: as much line as the image's own
+    total = lambda ls: float(np.hypot(ls[:, 2] - ls[:, 0], ls[:, 3] - ls[:, 1]).sum())
+    assert total(r.lines) == pytest.approx(total(own.lines), rel=0.15)
+    # with no lines given, nothing holds the shelf beside the box: the given ones are the ones used
+    bare = line_warp(img, src, dst, mask, 180.0, background=bg, background_known=known,
+                     background_lines=np.zeros((0, 4), np.float32))
+    assert len(bare.lines) < len(r.lines)
+
+
+def test_cut_lines_cuts_at_the_mask_and_the_box():
+    exclude = np.zeros((100, 200), bool)
+    exclude[:, 90:110] = True
+    lines = np.array([[10, 50, 190, 50],          # crosses the mask: two pieces
+                      [10, 20, 80, 20],           # clear of it
+                      [150, 5, 150, 95],          # leaves the box at y = 60
+                      [10, 90, 60, 90]], float)   # wholly outside the box's columns
+    out = cut_lines(lines, exclude, 12.0, box=(0, 0, 170, 60))
+    assert len(out) == 4
+    assert np.all((out[:, [0, 2]] < 90) | (out[:, [0, 2]] >= 110))
+    assert np.all(out[:, [1, 3]] < 60)
+    long = out[np.argsort(-(out[:, 2] - out[:, 0]))][0]
+    assert long[0] == pytest.approx(10, abs=1) and long[2] == pytest.approx(89, abs=1)
+    assert len(cut_lines(lines, exclude, 100.0)) == 0                     # every piece too short
+
+
 def test_detected_lines_avoid_the_person():
     bg, img, mask, _, _ = _toy(tiles=True)
     lines = detect_lines(img, cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)
@@ -96,6 +136,20 @@ def test_bad_input_is_handled():
     with pytest.raises(ValueError):
         warp_person(img, None, None, mask, kind="wobbly")
     assert np.array_equal(fill_background(img, empty, np.zeros((0, 4))), img)
+
+
+def test_the_banded_solve_is_the_least_squares_solution():
+    # a grid's similarity-like rows, numbered row by row: A^T A is a band matrix
+    rng = np.random.default_rng(3)
+    n, width = 120, 8
+    rows = [np.eye(n)[i] - np.eye(n)[j] for i in range(n) for j in (i + 1, i + width) if j < n]
+    A = np.vstack(rows + [0.1 * np.eye(n)])
+    b = rng.normal(size=len(A))
+    x = solve_normal_equations(sp.csr_matrix(A), b)
+    assert np.abs(x - np.linalg.lstsq(A, b, rcond=None)[0]).max() < 1e-9
+    # rows that leave the unknowns free (no pull to rest): said, not a solution of noise
+    with pytest.raises(np.linalg.LinAlgError):
+        solve_normal_equations(sp.csr_matrix(np.vstack(rows)), b[:len(rows)])
 
 
 # -- the synthetic room, fitted with the detector --------------------------------------------

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vizcraft.body.edit import Body, edit_body
+from vizcraft.reshape.line_warp import detect_lines
 from vizcraft.reshape.plate import agreeing, background_homography, build_plate
 from vizcraft.reshape.track import track_video
 from vizcraft.reshape.video import warp_frame
@@ -39,14 +40,34 @@ def test_the_plate_follows_a_panning_camera_and_fills_from_other_frames(panning)
     assert np.abs(plate.to_canvas[:, :2, :2] - np.eye(2)).max() < 2e-3
     coefficients = edit_body(Body.from_pca(track.lam), {"weight": -10.0, "waist": -6.0}).body.coefficients
     for k, (_, frame) in enumerate(src.frames()):
-        background, known = plate.for_frame(k)
-        region = clip.masks[k] & known
-        assert fill_error(background, clip.backgrounds[k], region) <= 3.0     # the codec's noise is ~2
-        w = warp_frame(frame, track.fit(k), track.mask(k), coefficients, "lines", True, (background, known))
+        view = plate.view(k)
+        region = clip.masks[k] & view.known
+        assert fill_error(view.background, clip.backgrounds[k], region) <= 3.0     # the codec's noise is ~2
+        w = warp_frame(frame, track.fit(k), track.mask(k), coefficients, "lines", True, view)
         person = cv2.remap(clip.masks[k].astype(np.float32), *w.maps, cv2.INTER_LINEAR) > 0.5
         uncovered = clip.masks[k] & ~(cv2.dilate(person.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
         assert uncovered.sum() > 200
         assert fill_error(w.image, clip.backgrounds[k], uncovered) <= 3.0
+
+
+def test_the_plates_lines_follow_the_camera_into_each_frame(panning):
+    clip, src, track = panning
+    plate = build_plate(src, track)
+    assert len(plate.lines()) > 10 and plate.lines() is plate.lines()          # found once
+    for k, (_, frame) in enumerate(src.frames()):
+        view = plate.view(k)
+        person = cv2.dilate(clip.masks[k].astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        own = detect_lines(frame, person)
+        mid = (view.lines[:, :2] + view.lines[:, 2:]) / 2
+        inside = (mid[:, 0] > 8) & (mid[:, 0] < W - 8) & (mid[:, 1] > 8) & (mid[:, 1] < H - 8)
+        inside &= ~person[mid[:, 1].astype(int).clip(0, H - 1), mid[:, 0].astype(int).clip(0, W - 1)]
+        # each mapped line's midpoint lies on a line the frame itself shows (the pan moves
+        # them 4 px a frame: mapped the wrong way they would miss by 8 k px)
+        a, b = own[:, :2], own[:, 2:]
+        d = b - a
+        t = np.clip(((mid[inside, None] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0, 1)
+        gap = np.linalg.norm(mid[inside, None] - (a + t[..., None] * d), axis=-1).min(1)
+        assert inside.sum() > 10 and np.median(gap) < 0.5 and np.mean(gap < 1.5) > 0.8, (k, np.sort(gap)[-5:])
 
 
 def test_a_still_camera_measures_still_and_a_blank_wall_gives_no_motion():

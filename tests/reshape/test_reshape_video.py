@@ -464,7 +464,7 @@ def test_the_clips_plate_fills_what_the_slimmer_person_uncovers_and_holds_it_sti
     for k in [k for k in range(N) if track.ok[k]]:
         for name in out:
             w = warp_frame(frames[k], track.fit(k), track.mask(k), coefficients, "lines", True,
-                           plate.for_frame(k) if name == "plate" else None)
+                           plate.view(k) if name == "plate" else None)
             region = _uncovered(clip.masks[k], w.maps)
             assert region.sum() > 200
             out[name][k] = (w.image, region)

@@ -12,8 +12,10 @@ translation. Hands, toes and face stay at rest.
 
 from __future__ import annotations
 
+import collections
 import functools
 import logging
+import threading
 import warnings
 
 import anny
@@ -50,6 +52,8 @@ POSE_JOINTS = (
 # shoulder (shoulder01) bone, the rest at the upper arm, so raised arms do not tear the armpit
 # (linear blend skinning collapses skin blended across one large joint rotation).
 SHOULDER_SHARE = 0.3
+# How many rest models :meth:`BodyModel.posed_vertices` keeps (each ~0.3 MB).
+REST_MODELS_KEPT = 4
 
 # Anny's COCO regressor labels, in its order (23: the 17 COCO joints plus 6 foot points).
 KEYPOINTS = (
@@ -154,6 +158,9 @@ class BodyModel:
         # (K, 3V) vertex offsets per blendshape coefficient: the rest mesh is linear in them
         self.blendshape_basis = anny_model.blendshapes.reshape(anny_model.blendshapes.shape[0], -1)
         self.n_coefficients = int(self.blendshape_basis.shape[0])
+        # the last few rest models by their coefficients' bytes (:meth:`_rest_model`)
+        self._rest_models: collections.OrderedDict = collections.OrderedDict()
+        self._rest_lock = threading.Lock()
 
     # -- shape ---------------------------------------------------------------------------
     def coefficients(self, phenotypes, local_changes=None) -> torch.Tensor:
@@ -248,10 +255,30 @@ class BodyModel:
         a = self.anny
         if a._skinning_method is not dense_linear_blend_skinning:  # no per-vertex weights to pick from
             return self.forward(c, rotvecs, translation)["vertices"][:, ids]
-        rest = a.get_rest_model(c)
+        rest = self._rest_model(c)
         transforms, _ = a.get_bone_transforms(self.delta_transforms(rotvecs, translation), rest["rest_bone_poses"])
         rest_vertices = rest["rest_vertices"][:, ids].expand(transforms.shape[0], -1, -1)
         return to_y_up(dense_linear_blend_skinning(rest_vertices, a.dense_vertex_bone_weights[ids], transforms))
+
+    def _rest_model(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Anny's rest model (rest vertices and bone poses) of ``coefficients`` (B, K), kept
+        for the last :data:`REST_MODELS_KEPT` coefficients: a clip's edit poses the same
+        edited shape in every frame, and the rest model is half of what posing it costs.
+        Coefficients that require gradients are not kept (their graph is the caller's)."""
+        if coefficients.requires_grad:
+            return self.anny.get_rest_model(coefficients)
+        key = (tuple(coefficients.shape), coefficients.detach().cpu().numpy().tobytes())
+        with self._rest_lock:
+            rest = self._rest_models.get(key)
+            if rest is not None:
+                self._rest_models.move_to_end(key)
+                return rest
+        rest = self.anny.get_rest_model(coefficients)
+        with self._rest_lock:
+            self._rest_models[key] = rest
+            while len(self._rest_models) > REST_MODELS_KEPT:
+                self._rest_models.popitem(last=False)
+        return rest
 
     def keypoints(self, vertices_y_up: torch.Tensor) -> torch.Tensor:
         """The 23 keypoints (B, 23, 3) regressed from any posed vertices of this topology."""

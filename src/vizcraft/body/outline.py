@@ -50,7 +50,8 @@ def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
 
 
 def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
-                     grazing: float = 0.15, silhouette: np.ndarray | None = None) -> np.ndarray:
+                     grazing: float = 0.15, silhouette: np.ndarray | None = None,
+                     normals: np.ndarray | None = None) -> np.ndarray:
     """Ids of up to ``n`` visible vertices on the body's outline in this view.
 
     A vertex is on the outline when its normal is nearly perpendicular to the viewing ray
@@ -64,6 +65,8 @@ def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
     vertex is visible on the outline when it projects within 1.5 px of the silhouette's
     boundary - exact in the narrow gaps under the arms and between the thighs, where the
     splatted z-buffer lets the nearer part hide the other side's outline.
+    ``normals`` (V, 3): the vertices' unit normals, when the caller has them
+    (:func:`~vizcraft.render.human.vertex_normals`).
     """
     v = np.asarray(vertices, float)
     w, h = image_size
@@ -74,13 +77,21 @@ def contour_vertices(vertices: np.ndarray, camera, image_size, n: int = 150,
         rays = cam_pts / np.maximum(np.linalg.norm(cam_pts, axis=1, keepdims=True), 1e-12)
     else:
         rays = np.tile([0.0, 0.0, 1.0], (len(v), 1))
-    normals = vertex_normals(v, body_model().faces) @ np.asarray(camera.R).T
+    normals = (vertex_normals(v, body_model().faces) if normals is None else normals) @ np.asarray(camera.R).T
     cos = (normals * rays).sum(1)
     ui = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     if silhouette is not None:
-        to_boundary = distance_to_outline(silhouette, mask_size=3)
-        on_outline = to_boundary[ui[:, 1], ui[:, 0]] <= 1.5
+        # within 3 px of the silhouette's box: a distance of up to 1.5 px is found there alike
+        rows, cols = np.flatnonzero(silhouette.any(1)), np.flatnonzero(silhouette.any(0))
+        if not len(rows):
+            return np.zeros(0, np.int64)
+        y0, x0 = max(0, rows[0] - 3), max(0, cols[0] - 3)
+        y1, x1 = min(silhouette.shape[0], rows[-1] + 4), min(silhouette.shape[1], cols[-1] + 4)
+        to_boundary = distance_to_outline(silhouette[y0:y1, x0:x1], mask_size=3)
+        in_box = (ui[:, 0] >= x0) & (ui[:, 0] < x1) & (ui[:, 1] >= y0) & (ui[:, 1] < y1)
+        on_outline = np.zeros(len(v), bool)
+        on_outline[in_box] = to_boundary[ui[in_box, 1] - y0, ui[in_box, 0] - x0] <= 1.5
         cand = np.flatnonzero((np.abs(cos) < grazing) & on_outline & inside)
         return np.sort(cand[farthest_points(uv[cand], n)]) if len(cand) else cand
     zbuf = np.full((h, w), np.inf, np.float32)

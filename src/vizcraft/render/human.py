@@ -105,14 +105,17 @@ void main() { f_mask = 1.0; }
 
 def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The (4, 4) world-to-camera and camera-to-clip matrices that frame ``vertices``."""
-    pc = camera.to_camera(vertices)
-    zs = pc[:, 2][pc[:, 2] > 1e-6]
-    if len(zs) == 0:
-        raise ValueError("the body is behind the camera")
-    near, far = max(zs.min() * 0.5, 1e-3), zs.max() * 2.0
     view = np.eye(4)
     view[:3, :3], view[:3, 3] = camera.R, camera.t
-    return view, _projection(camera.K, camera.width, camera.height, near, far)
+    return view, _projection(camera.K, camera.width, camera.height, *_near_far(camera.to_camera(vertices)))
+
+
+def _near_far(points_camera: np.ndarray) -> tuple[float, float]:
+    """The clip planes (metres) that hold ``points_camera`` (N, 3), camera coordinates."""
+    zs = points_camera[:, 2][points_camera[:, 2] > 1e-6]
+    if len(zs) == 0:
+        raise ValueError("the body is behind the camera")
+    return max(zs.min() * 0.5, 1e-3), zs.max() * 2.0
 
 
 def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) -> np.ndarray:
@@ -133,6 +136,22 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
     w, h = camera.width, camera.height
     v = np.ascontiguousarray(vertices, np.float32)
     view, proj = _view_and_projection(camera, np.asarray(vertices, np.float64))
+    # rendered in the box the mesh projects to (2 px more each side), not the whole image: the
+    # same pixels, and the read-back - most of the cost at 720p and above - a fraction of it
+    pc = camera.to_camera(np.asarray(vertices, np.float64))
+    x0, y0, bw, bh = 0, 0, w, h
+    if len(pc) and (pc[:, 2] > 1e-6).all():
+        x, y = pc[:, 0] / pc[:, 2], pc[:, 1] / pc[:, 2]
+        u, vv = camera.K[0, 0] * x + camera.K[0, 1] * y + camera.K[0, 2], camera.K[1, 1] * y + camera.K[1, 2]
+        x0, x1 = max(0, int(np.floor(u.min())) - 2), min(w, int(np.ceil(u.max())) + 3)
+        y0, y1 = max(0, int(np.floor(vv.min())) - 2), min(h, int(np.ceil(vv.max())) + 3)
+        if x1 <= x0 or y1 <= y0:
+            return np.zeros((h, w), bool)
+        bw, bh = x1 - x0, y1 - y0
+        shifted = np.array(camera.K, np.float64)
+        shifted[0, 2] -= x0
+        shifted[1, 2] -= y0
+        proj = _projection(shifted, bw, bh, *_near_far(pc))
     with current_context() as ctx:
         cache = context_cache()     # goes with the context (a forked child gets its own)
         cached = cache.get("human_mask")
@@ -152,20 +171,22 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
                                              index_buffer=cached["ibo"], index_element_size=4)
             cached["faces"], cached["n_vertices"] = faces_u32.copy(), len(v)
         prog = cached["prog"]
-        mask_rb = ctx.renderbuffer((w, h), components=1)
-        depth_rb = ctx.depth_renderbuffer((w, h))
+        mask_rb = ctx.renderbuffer((bw, bh), components=1)
+        depth_rb = ctx.depth_renderbuffer((bw, bh))
         fbo = ctx.framebuffer(color_attachments=[mask_rb], depth_attachment=depth_rb)
         try:
-            begin_pass(ctx, fbo, w, h)
+            begin_pass(ctx, fbo, bw, bh)
             prog["u_view"].write(view.T.astype(np.float32).tobytes())
             prog["u_proj"].write(proj.T.astype(np.float32).tobytes())
             cached["vbo"].write(v.tobytes())
             cached["vao"].render(ctx.TRIANGLES)
-            raw = fbo.read(viewport=(0, 0, w, h), components=1, alignment=1)
+            raw = fbo.read(viewport=(0, 0, bw, bh), components=1, alignment=1)
         finally:
             for obj in (fbo, mask_rb, depth_rb):
                 obj.release()
-    return np.frombuffer(raw, np.uint8).reshape(h, w)[::-1] > 127
+    out = np.zeros((h, w), bool)
+    out[y0:y0 + bh, x0:x0 + bw] = np.frombuffer(raw, np.uint8).reshape(bh, bw)[::-1] > 127
+    return out
 
 
 def render_body(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray,

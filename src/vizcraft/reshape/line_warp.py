@@ -38,11 +38,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
+from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "mask_box", "mesh_warp", "mesh_grid_step", "invert_forward", "composite_layers",
-           "fill_background", "LineWarp", "line_warp"]
+__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "mesh_warp", "mesh_grid_step", "solve_normal_equations", "invert_forward",
+           "composite_layers", "fill_background", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
 # shape; the controls (one data row per control and axis) outweigh it, or the outline stops
@@ -70,24 +70,44 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
     2 % of the image's smaller side, at least 12 px) are dropped. No lines: shape (0, 4).
     """
     h, w = image.shape[:2]
-    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else np.asarray(image, np.uint8)
     x0, y0, x1, y1 = (0, 0, w, h) if box is None else (max(0, box[0]), max(0, box[1]), min(w, box[2]), min(h, box[3]))
-    min_length = max(12.0, 0.02 * min(h, w)) if min_length is None else float(min_length)
+    min_length = line_length_floor(w, h) if min_length is None else float(min_length)
     if x1 - x0 < 8 or y1 - y0 < 8:
         return np.zeros((0, 4), np.float32)
+    grey = (cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY) if image.ndim == 3
+            else np.asarray(image[y0:y1, x0:x1], np.uint8))
     # LSD at its own 0.8 scale up to 640 px on the smaller side, coarser beyond (the
     # structures that matter span tens of pixels; LSD's cost grows with the pixels it scans)
     scale = min(0.8, 0.8 * LSD_SIDE_PX / min(h, w))
-    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, scale).detect(np.ascontiguousarray(grey[y0:y1, x0:x1]))[0]
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, scale).detect(np.ascontiguousarray(grey))[0]
     if found is None:
         return np.zeros((0, 4), np.float32)
-    segs = found.reshape(-1, 4).astype(np.float64) + [x0, y0, x0, y0]
-    length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
-    segs = segs[length >= min_length]
-    if exclude_mask is None or not exclude_mask.any():
-        return segs.astype(np.float32)
+    return cut_lines(found.reshape(-1, 4).astype(np.float64) + [x0, y0, x0, y0], exclude_mask, min_length)
+
+
+def line_length_floor(width: int, height: int) -> float:
+    """The shortest segment (px) :func:`detect_lines` keeps by default in an image of this
+    size: 2 % of its smaller side, at least 12 px."""
+    return max(12.0, 0.02 * min(width, height))
+
+
+def cut_lines(lines: np.ndarray, exclude_mask: np.ndarray | None, min_length: float,
+              box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """(L', 4) float32: the segments of ``lines`` (L, 4; pixels) cut where they enter
+    ``exclude_mask`` (H, W) bool or leave ``box`` (x0, y0, x1, y1, when given); segments
+    and free pieces shorter than ``min_length`` px are dropped."""
+    segs = np.asarray(lines, np.float64).reshape(-1, 4)
+    segs = segs[np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1]) >= min_length]
+    if box is not None and len(segs):
+        # the segments whose bounding boxes meet the box: the others lie wholly outside it
+        meets = ((np.minimum(segs[:, 0], segs[:, 2]) < box[2]) & (np.maximum(segs[:, 0], segs[:, 2]) >= box[0])
+                 & (np.minimum(segs[:, 1], segs[:, 3]) < box[3]) & (np.maximum(segs[:, 1], segs[:, 3]) >= box[1]))
+        segs = segs[meets]
+    if not len(segs) or ((exclude_mask is None or not exclude_mask.any()) and box is None):
+        return segs.astype(np.float32).reshape(-1, 4)
+    h, w = exclude_mask.shape if exclude_mask is not None else (int(segs[:, 1::2].max()) + 1, int(segs[:, ::2].max()) + 1)
     # every segment sampled a pixel apart at once; only those that meet the excluded region
-    # (the few beside the person) are cut into their free runs
+    # or the box's edge are cut into their free runs
     n = np.ceil(np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])).astype(int) + 1
     first = np.r_[0, np.cumsum(n)[:-1]]
     owner = np.repeat(np.arange(len(segs)), n)
@@ -96,7 +116,12 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
     t[first + n - 1] = 1.0
     xs = segs[owner, 0] + t * (segs[owner, 2] - segs[owner, 0])
     ys = segs[owner, 1] + t * (segs[owner, 3] - segs[owner, 1])
-    free = ~exclude_mask[np.clip(np.round(ys).astype(int), 0, h - 1), np.clip(np.round(xs).astype(int), 0, w - 1)]
+    xi, yi = np.round(xs).astype(int), np.round(ys).astype(int)
+    free = np.ones(len(xs), bool)
+    if exclude_mask is not None:
+        free = ~exclude_mask[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
+    if box is not None:
+        free &= (xi >= box[0]) & (xi < box[2]) & (yi >= box[1]) & (yi < box[3])
     blocked = np.zeros(len(segs), bool)
     blocked[owner[~free]] = True
     out = []
@@ -107,9 +132,9 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
             continue
         # runs of free samples: each becomes one segment
         edges = np.diff(np.r_[0, free[a:b].astype(np.int8), 0])
-        for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
-            if (t[a + e] - t[a + s]) * (n[k] - 1) >= min_length:
-                out.append((xs[a + s], ys[a + s], xs[a + e], ys[a + e]))
+        for s_, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
+            if (t[a + e] - t[a + s_]) * (n[k] - 1) >= min_length:
+                out.append((xs[a + s_], ys[a + s_], xs[a + e], ys[a + e]))
     return np.array(out, np.float32).reshape(-1, 4)
 
 
@@ -173,7 +198,7 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     :func:`line_warp` passes only the lines whose warped pixels it shows.)
 
     The forward mesh (where each input grid vertex goes) is solved as one sparse linear
-    least-squares problem (normal equations, ``scipy.sparse.linalg.spsolve``) and inverted
+    least-squares problem (:func:`solve_normal_equations`) and inverted
     into backward maps by :func:`invert_forward`. Nothing to move (no controls, an empty band)
     gives the identity.
     """
@@ -279,11 +304,32 @@ def mesh_warp(shape: tuple[int, int], src_points: np.ndarray, dst_points: np.nda
     A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(n_rows[0], n_unknown))
     b = np.concatenate(rhs)
-    sol = spsolve((A.T @ A).tocsc(), A.T @ b)
+    sol = solve_normal_equations(A, b)
     forward = rest.copy()
     forward[free] = sol.reshape(-1, 2)
     disp = (forward - rest).reshape(ny, nx, 2).astype(np.float32)
     return invert_forward(disp, sx, sy, w, h, free.reshape(ny, nx))
+
+
+def solve_normal_equations(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
+    """The least-squares solution (N,) of ``A x = b`` (A: (R, N) sparse, b: (R,)) by its normal
+    equations ``A^T A x = A^T b``.
+
+    The mesh's unknowns are numbered row by row of the grid, so ``A^T A`` is a band matrix
+    (half-width about twice the free region's width in vertices), and LAPACK's banded Cholesky
+    solves it in 40-70 % of the time SuperLU (``scipy.sparse.linalg.spsolve``) takes, even
+    for a free region as wide as a 1080p image (``benchmarks/warp_lines.py --solver``).
+    ``A`` must have full column rank (:func:`mesh_warp`'s faint pull to rest sees to it);
+    otherwise ``numpy.linalg.LinAlgError``.
+    """
+    normal = (A.T @ A).tocoo()
+    rhs = A.T @ b
+    n = normal.shape[0]
+    upper = normal.row <= normal.col
+    half = int((normal.col[upper] - normal.row[upper]).max(initial=0))
+    bands = np.zeros((half + 1, n))
+    bands[half + normal.row[upper] - normal.col[upper], normal.col[upper]] = normal.data[upper]
+    return solveh_banded(bands, rhs, check_finite=False)
 
 
 def _identity_maps(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -727,10 +773,13 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
         raise ValueError(f"background_known is {background_known.shape}, the image {(h, w)}")
     if background is not None:
         out = image.copy()
-        given = hole if background_known is None else hole & background_known
-        out[given] = background[given]
-        if background_known is not None and (hole & ~given).any():
-            out = fill_background(out, hole & ~given, lines, needed)
+        # the hole lies in the box: the plate is copied there only
+        given = hole[ys, xs] if background_known is None else hole[ys, xs] & background_known[ys, xs]
+        np.copyto(out[ys, xs], background[ys, xs], where=given[..., None])
+        unknown = np.zeros((h, w), bool)
+        unknown[ys, xs] = hole[ys, xs] & ~given
+        if background_known is not None and unknown.any():
+            out = fill_background(out, unknown, lines, needed)
     else:
         out = fill_background(image, hole, lines, needed)
     opaque = alpha >= 1
@@ -755,7 +804,8 @@ class LineWarp:
 
 def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: np.ndarray, height_px: float,
               band: float = 0.08, background: np.ndarray | None = None, layered: bool = True,
-              grid: int | None = None, background_known: np.ndarray | None = None) -> LineWarp:
+              grid: int | None = None, background_known: np.ndarray | None = None,
+              background_lines: np.ndarray | None = None) -> LineWarp:
     """The whole line-preserving warp of ``image`` (H, W, 3) uint8: lines detected outside
     ``person_mask`` (H, W) bool, the mesh warp of controls ``src -> dst`` (C, 2) within a band
     of ``band`` x ``height_px`` (the person's height in pixels) around the person plus the
@@ -763,6 +813,12 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     filled ``background``, known where ``background_known`` says (see :func:`composite_layers`);
     without layering, the mesh warp's own resampling of the whole image. Layered, the mesh holds
     only the lines that the person does not cut: the layer shows none of the others.
+
+    ``background_lines`` (L, 4): the background's segments in this image's pixels, detected
+    once on a clip's plate (:meth:`~vizcraft.reshape.plate.BackgroundPlate.view`). They stand
+    for the image's own where the plate is known (``background_known``); lines are detected in
+    the image only where it is not. The same lines in every frame of a still camera also keep
+    the warp of what they hold from changing between frames.
     """
     h, w = person_mask.shape
     src = np.asarray(src, np.float64).reshape(-1, 2)
@@ -781,7 +837,20 @@ def line_warp(image: np.ndarray, src: np.ndarray, dst: np.ndarray, person_mask: 
     near[ys, xs] = cv2.distanceTransform(1 - m8[ys, xs], cv2.DIST_L2, 5) <= reach
     exclude = np.zeros((h, w), bool)
     exclude[ys, xs] = cv2.dilate(m8[ys, xs], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
-    lines = detect_lines(image, exclude, box=(xs.start, ys.start, xs.stop, ys.stop))
+    box = (xs.start, ys.start, xs.stop, ys.stop)
+    if background_lines is None:
+        lines = detect_lines(image, exclude, box=box)
+    else:
+        known = np.ones((h, w), bool) if background_known is None else background_known
+        floor = line_length_floor(w, h)
+        lines = cut_lines(background_lines, exclude | ~known, floor, box)
+        unknown = mask_box(~known[ys, xs])
+        if unknown is not None:
+            # where the plate does not know the background, the image's own lines
+            uy, ux = unknown
+            own = detect_lines(image, exclude | known, floor, box=(xs.start + ux.start, ys.start + uy.start,
+                                                                    xs.start + ux.stop, ys.start + uy.stop))
+            lines = np.concatenate([lines, own])
     held = lines
     if layered and len(lines):
         # layered, the warped background shows only in the layer's margin, which carries no

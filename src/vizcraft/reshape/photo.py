@@ -61,8 +61,11 @@ class PersonControls:
                  mask: np.ndarray | None = None, snap_px: float = 6.0, silhouette: np.ndarray | None = None):
         self.fit = fit
         fixed = control_vertices() if vertex_ids is None else vertex_ids
+        # the vertex normals once: the outline's visibility and the snapping's directions
+        normals = vertex_normals(fit.vertices, body_model().faces)
         outline = (contour_vertices(fit.vertices, fit.camera, fit.image_size, n_contour,
-                                    silhouette=fit.silhouette() if silhouette is None else silhouette)
+                                    silhouette=fit.silhouette() if silhouette is None else silhouette,
+                                    normals=normals)
                    if n_contour else np.zeros(0, int))
         keep = ~np.isin(outline, fixed)
         self.ids = np.r_[fixed, outline[keep]].astype(np.int64)
@@ -79,8 +82,7 @@ class PersonControls:
             edge_normal = _outward_normals(mask, edge)
             n_fixed = len(fixed)
             # each outline control's outward direction in the image: its vertex normal
-            normal = (vertex_normals(fit.vertices, body_model().faces)[self.ids[n_fixed:]]
-                      @ np.asarray(fit.camera.R, float).T)[:, :2]
+            normal = (normals[self.ids[n_fixed:]] @ np.asarray(fit.camera.R, float).T)[:, :2]
             normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
             k = min(12, len(edge))
             d, j = cKDTree(edge).query(src[n_fixed:], k=k)
@@ -115,11 +117,18 @@ def warp_controls(fit: BodyFit, edited_coefficients: np.ndarray, n_contour: int 
 def _outward_normals(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N, 2) unit outward normals of ``mask``'s outline at pixel ``points`` (N, 2): minus the
     gradient of the blurred mask."""
-    soft = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)
-    gx = cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)
     xi = np.clip(points[:, 0].astype(int), 0, mask.shape[1] - 1)
     yi = np.clip(points[:, 1].astype(int), 0, mask.shape[0] - 1)
+    # in the mask's box grown by more than the blur's and the gradient's reach (5 + 1 px): the
+    # same values at a fraction of the frame's cost
+    box = _line_warp.mask_box(mask, pad=8)
+    if box is None:
+        return np.zeros((len(points), 2))
+    ys, xs = box
+    soft = cv2.GaussianBlur(mask[ys, xs].astype(np.float32), (0, 0), 1.5)
+    gx = cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)
+    xi, yi = np.clip(xi - xs.start, 0, soft.shape[1] - 1), np.clip(yi - ys.start, 0, soft.shape[0] - 1)
     n = -np.c_[gx[yi, xi], gy[yi, xi]]
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
 
@@ -325,7 +334,8 @@ def _grown(region: np.ndarray, height_px: float) -> np.ndarray:
 
 
 def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "lines", anchors: bool = True,
-                background: np.ndarray | None = None, known_for=None) -> tuple[np.ndarray, list[PersonWarp]]:
+                background: np.ndarray | None = None, known_for=None,
+                background_lines: np.ndarray | None = None) -> tuple[np.ndarray, list[PersonWarp]]:
     """``image`` (H, W, 3) uint8 with each of ``people`` warped into their edited body, and
     each one's :class:`PersonWarp` (in ``people``'s order).
 
@@ -334,7 +344,9 @@ def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "line
     of someone behind them (heavier, wider) passes behind them, not over them. ``background``
     (H, W, 3): a clean plate for what a slimmer person uncovers (``kind="lines"``);
     ``known_for(image, region)`` gives the plate's trusted pixels (H, W) bool for a person
-    of ``region`` in the image as it stands then (default: the whole plate)."""
+    of ``region`` in the image as it stands then (default: the whole plate);
+    ``background_lines`` (L, 4): the plate's lines in the image's pixels (see
+    :func:`~vizcraft.reshape.line_warp.line_warp`)."""
     regions = [p.region() for p in people]
     order = sorted(range(len(people)), key=lambda i: feet_row(regions[i]))
     out, warps = image, [None] * len(people)
@@ -342,7 +354,7 @@ def warp_people(image: np.ndarray, people: list[PersonToWarp], kind: str = "line
         person = people[i]
         known = None if background is None or known_for is None else known_for(out, regions[i])
         w = warp_person(out, person.fit, person.coefficients, person.mask, kind, anchors,
-                        background=background, background_known=known)
+                        background=background, background_known=known, background_lines=background_lines)
         in_front = np.zeros(image.shape[:2], bool)
         for j in order[n + 1:]:
             in_front |= _grown(regions[j], people[j].fit.height_px)
@@ -402,15 +414,19 @@ class PreparedWarp:
             self.anchors, self.falloff = np.zeros((0, 2)), None
 
     def warp(self, image: np.ndarray, edited_coefficients: np.ndarray, background: np.ndarray | None = None,
-             background_known: np.ndarray | None = None) -> PersonWarp:
+             background_known: np.ndarray | None = None, background_lines: np.ndarray | None = None) -> PersonWarp:
         """The edited person in ``image``; ``background`` (H, W, 3) (default: the one given at
         construction), known where ``background_known`` (H, W) bool says (default
-        everywhere), fills what a slimmer person uncovers (``kind="lines"`` only)."""
+        everywhere), fills what a slimmer person uncovers, and ``background_lines`` (L, 4),
+        the lines of a given ``background``, stand for the image's own where it is known
+        (``kind="lines"`` only)."""
         src, dst = self.controls.source, self.controls.targets(edited_coefficients)
         if self.kind == "lines":
             plate = self.background if background is None else background
+            given = background is not None
             lw = _line_warp.line_warp(image, src, dst, self.layer_mask, self.fit.height_px, background=plate,
-                                      background_known=background_known if background is not None else None)
+                                      background_known=background_known if given else None,
+                                      background_lines=background_lines if given else None)
             return PersonWarp(lw.image, lw.maps, src, dst, self.anchors)
         out, maps = apply_warp(image, src, dst, self.kind, self.anchors, falloff=self.falloff)
         return PersonWarp(out, maps, src, dst, self.anchors)
@@ -418,7 +434,8 @@ class PreparedWarp:
 
 def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray,
                 mask: np.ndarray | None = None, kind: str = "affine", anchors: bool = True,
-                background: np.ndarray | None = None, background_known: np.ndarray | None = None) -> PersonWarp:
+                background: np.ndarray | None = None, background_known: np.ndarray | None = None,
+                background_lines: np.ndarray | None = None) -> PersonWarp:
     """Warp the fitted person in ``image`` into the edited shape (same pose). ``mask``: the
     person's mask (the fitted silhouette when None) for outline snapping, anchors and falloff.
     ``kind``: one of :data:`~vizcraft.reshape.warp.KINDS` - an MLS transform, or ``"lines"``
@@ -426,8 +443,10 @@ def warp_person(image: np.ndarray, fit: BodyFit, edited_coefficients: np.ndarray
     person layered over the unmoved background, what a slimmer person uncovers filled from
     ``background`` (H, W, 3), a clean plate, when given - where ``background_known`` (H, W)
     bool says, when given: a clip's :class:`~vizcraft.reshape.plate.BackgroundPlate` knows
-    only what its frames showed - else inpainted)."""
-    return PreparedWarp(fit, mask, kind, anchors).warp(image, edited_coefficients, background, background_known)
+    only what its frames showed - else inpainted; ``background_lines`` (L, 4): the plate's
+    lines, which stand for the image's own where it is known)."""
+    return PreparedWarp(fit, mask, kind, anchors).warp(image, edited_coefficients, background, background_known,
+                                                       background_lines)
 
 
 def write_debug(result: PhotoReshape, image: np.ndarray, directory) -> list[Path]:

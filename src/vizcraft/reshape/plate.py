@@ -11,9 +11,11 @@ person has moved on, or the camera has. :func:`build_plate` gathers it once per 
 2. up to ``max_samples`` frames spread over the clip, each mapped into the first frame's
    coordinates (a canvas grown to hold every frame's view), with the person in it masked out;
 3. per canvas pixel, of the frames that show it, the one whose brightness is the median: a
-   real observed colour, robust to another passer-by in a few frames.
+   real observed colour, robust to another passer-by in a few frames. Only where a frame's
+   warp reads the plate (within :data:`WARP_READS_PX` of a tracked person's grown mask);
+   elsewhere the first sample that shows the pixel.
 
-:meth:`BackgroundPlate.for_frame` maps the plate back into any tracked frame. What no sample
+:meth:`BackgroundPlate.view` maps the plate and its lines back into any tracked frame. What no sample
 shows (where the person never moved away) stays unknown, and the warp fills it from around
 (:func:`vizcraft.reshape.line_warp.composite_layers`). The same plate in every frame keeps a
 static background static in the output.
@@ -24,19 +26,20 @@ All coordinates are pixels; homographies (3, 3) map homogeneous pixel coordinate
 Example
 -------
 >>> plate = build_plate(source, track)                        # doctest: +SKIP
->>> background, known = plate.for_frame(k)                    # doctest: +SKIP
+>>> background, known, lines = plate.view(k)                  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
-from .line_warp import mask_box
+from .line_warp import detect_lines, line_length_floor, mask_box
 
-__all__ = ["BackgroundPlate", "build_plate", "agreeing", "background_homography", "STILL_PX"]
+__all__ = ["BackgroundPlate", "PlateView", "build_plate", "agreeing", "background_homography", "STILL_PX"]
 
 # A frame-to-frame homography that moves no image corner by more than this (px, in the frame
 # as measured: at most MOTION_SIDE_PX on its longer side) is the identity: KLT's noise on a static camera is a few hundredths of a pixel, and chained over a
@@ -54,13 +57,26 @@ PERSON_MARGIN_SHARE = 0.02
 # levels, mean over the neighbourhood), it is not used there: the codec's noise is a few
 # levels, a cast shadow or a change of light tens.
 AGREEMENT_GREY = 12.0
+# How far beyond a person's grown mask the warp reads the plate (px): the agreement ring
+# (:func:`agreeing`, 10 px) and the hole (3 px) lie within it, with a pixel of interpolation.
+WARP_READS_PX = 12
 # The camera's motion is measured on frames scaled down to this many px on their longer side.
 MOTION_SIDE_PX = 640
 # At most this many bytes of sampled frames are held while the plate is built.
 SAMPLE_BYTES = 400 * 2 ** 20
+# The most frames the plate's median takes (its sort key holds a sample's index in 7 bits).
+MAX_SAMPLES = 128
 # A canvas may hold at most this many times the frame's pixels (a long pan is cut off: what
 # lies beyond stays unknown).
 CANVAS_AREA = 4.0
+
+
+class PlateView(NamedTuple):
+    """A :class:`BackgroundPlate` in one frame's pixels: ``background`` (H, W, 3) uint8,
+    ``known`` (H, W) bool, ``lines`` (L, 4) float32 background segments."""
+    background: np.ndarray
+    known: np.ndarray
+    lines: np.ndarray
 
 
 @dataclass
@@ -78,6 +94,27 @@ class BackgroundPlate:
     frame_size: tuple[int, int]
     samples: list
     still: bool
+    _lines: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    def lines(self) -> np.ndarray:
+        """(L, 4) float32 segments ``x1, y1, x2, y2`` of the background's straight structures
+        in canvas pixels (:func:`~vizcraft.reshape.line_warp.detect_lines` where the plate is
+        known), found once and kept: every frame's warp takes its lines from here."""
+        if self._lines is None:
+            w, h = self.frame_size
+            unknown = cv2.dilate((~self.known).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+            self._lines = detect_lines(self.canvas, unknown, line_length_floor(w, h))
+        return self._lines
+
+    def view(self, k: int) -> PlateView:
+        """The plate in tracked frame ``k``'s pixels: :meth:`for_frame` and :meth:`lines`."""
+        background, known = self.for_frame(k)
+        lines = self.lines()
+        if not self.still and len(lines):
+            back = np.linalg.inv(self.to_canvas[k])
+            lines = cv2.perspectiveTransform(lines.reshape(1, -1, 2).astype(np.float64), back).reshape(-1, 4)
+            lines = lines.astype(np.float32)
+        return PlateView(background, known, lines)
 
     def for_frame(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """``(background (H, W, 3) uint8, known (H, W) bool)`` in tracked frame ``k``'s pixels."""
@@ -193,6 +230,8 @@ def build_plate(source, tracks, max_samples: int = 40, progress=None) -> Backgro
     n = len(frames_idx)
     w, h = int(source.info.width), int(source.info.height)
     ok = np.flatnonzero(np.logical_or.reduce([np.asarray(t.ok, bool)[:n] for t in tracks]))
+    if not 1 <= max_samples <= MAX_SAMPLES:
+        raise ValueError(f"max_samples must be 1 to {MAX_SAMPLES}, not {max_samples}")
     max_samples = max(1, min(max_samples, SAMPLE_BYTES // (3 * w * h)))
     picked = set(ok[np.unique(np.linspace(0, len(ok) - 1, min(max_samples, len(ok))).round().astype(int))]) \
         if len(ok) else set()
@@ -201,6 +240,7 @@ def build_plate(source, tracks, max_samples: int = 40, progress=None) -> Backgro
     s_inv = np.diag([1 / scale, 1 / scale, 1.0])
     to_first = np.repeat(np.eye(3)[None], n, axis=0)       # frame k -> frame 0
     sampled, people = {}, {}
+    reaches = {}        # frame k -> (x0, y0, x1, y1): its people's box grown by what the warp reads of the plate
     prev_grey, prev_person = None, None
     for k, (_, frame) in enumerate(source.frames(frames_idx)):
         grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
@@ -213,6 +253,10 @@ def build_plate(source, tracks, max_samples: int = 40, progress=None) -> Backgro
             step = s_inv @ background_homography(prev_grey, grey, prev_person) @ s     # frame k-1 -> k
             to_first[k] = to_first[k - 1] @ np.linalg.inv(step)
         prev_grey, prev_person = grey, small
+        if person is not None and person.any():
+            rows, cols = np.flatnonzero(person.any(1)), np.flatnonzero(person.any(0))
+            r = _person_margin(person) + WARP_READS_PX
+            reaches[k] = (cols[0] - r, rows[0] - r, cols[-1] + 1 + r, rows[-1] + 1 + r)
         if k in picked:
             sampled[k], people[k] = frame, person
         if progress:
@@ -231,16 +275,31 @@ def build_plate(source, tracks, max_samples: int = 40, progress=None) -> Backgro
         offset = np.array([[1, 0, -np.floor(lo[0])], [0, 1, -np.floor(lo[1])], [0, 0, 1]], float)
         cw, ch = int(np.ceil(hi[0] - np.floor(lo[0]))), int(np.ceil(hi[1] - np.floor(lo[1])))
     to_canvas = offset[None] @ to_first
-    canvas, known = _median_of(sampled, people, to_canvas, (cw, ch), still)
+    # where some frame's warp may read the plate: the median is taken there only
+    read = np.zeros((ch, cw), np.uint8)
+    for k, (x0, y0, x1, y1) in reaches.items():
+        quad = cv2.perspectiveTransform(np.array([[[x0, y0], [x1, y0], [x1, y1], [x0, y1]]], np.float64),
+                                        to_canvas[k])[0]
+        (qx0, qy0), (qx1, qy1) = np.floor(quad.min(0)).astype(int), np.ceil(quad.max(0)).astype(int)
+        read[max(0, qy0):max(0, qy1 + 1), max(0, qx0):max(0, qx1 + 1)] = 1
+    canvas, known = _median_of(sampled, people, to_canvas, (cw, ch), still, read.astype(bool))
     return BackgroundPlate(canvas, known, to_canvas, (w, h), sorted(int(frames_idx[k]) for k in sampled), still)
 
 
+def _person_margin(person: np.ndarray) -> int:
+    """How far (px) beyond ``person`` (H, W) bool a frame's pixels are not background
+    (:data:`PERSON_MARGIN_PX`, :data:`PERSON_MARGIN_SHARE` of their height)."""
+    rows = np.flatnonzero(person.any(1))
+    return max(PERSON_MARGIN_PX, int(PERSON_MARGIN_SHARE * (rows[-1] - rows[0] + 1))) if len(rows) else 0
+
+
 def _median_of(sampled: dict, people: dict, to_canvas: np.ndarray, size: tuple[int, int], still: bool,
-               block_rows: int = 96) -> tuple[np.ndarray, np.ndarray]:
+               read: np.ndarray | None = None, block_rows: int = 96) -> tuple[np.ndarray, np.ndarray]:
     """The canvas (Hc, Wc, 3) uint8 and its known pixels (Hc, Wc) bool: per pixel, of the
-    sampled frames that show it with no person on it, the one of median brightness. Worked
-    out ``block_rows`` canvas rows at a time, so the memory it takes beyond the samples
-    stays small whatever the clip's length and size."""
+    sampled frames that show it with no person on it, the one of median brightness - within
+    ``read`` (Hc, Wc) bool, where the warp reads the plate (default everywhere); elsewhere the
+    first sample that shows it. Worked out ``block_rows`` canvas rows at a time, so the
+    memory it takes beyond the samples stays small whatever the clip's length and size."""
     cw, ch = size
     canvas = np.zeros((ch, cw, 3), np.uint8)
     known = np.zeros((ch, cw), bool)
@@ -249,13 +308,22 @@ def _median_of(sampled: dict, people: dict, to_canvas: np.ndarray, size: tuple[i
     keys = sorted(sampled)
     free = {}
     for k in keys:
-        rows = np.flatnonzero(people[k].any(1))
-        margin = max(PERSON_MARGIN_PX, int(PERSON_MARGIN_SHARE * (rows[-1] - rows[0] + 1))) if len(rows) else 0
-        shown = cv2.dilate(people[k].astype(np.uint8), cv2.getStructuringElement(
-            cv2.MORPH_ELLIPSE, (2 * margin + 1,) * 2)) == 0
+        margin = _person_margin(people[k])
+        shown = ~people[k]
+        box = mask_box(people[k], margin)
+        if box is not None:
+            # dilated within the person's box grown by the margin: nothing beyond it changes
+            shown[box] = cv2.dilate(people[k][box].astype(np.uint8), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * margin + 1,) * 2)) == 0
         # a moving camera's frame border is interpolated with the outside: not shown
         free[k] = shown if still else cv2.erode(shown.astype(np.uint8) * 255, np.ones((3, 3), np.uint8))
     luma = np.array([77, 150, 29], np.uint16)
+    # per pixel and sample one uint16 key: the brightness (0-255; 256 where the sample does not
+    # show the pixel, so it sorts last) above the sample's index (ties go to the earlier sample),
+    # sorted along the samples: a plain sort of small integers, not an argsort
+    index_bits = max(1, int(np.ceil(np.log2(len(keys)))))
+    index = np.arange(len(keys), dtype=np.uint16)[:, None, None]
+    low = np.uint16((1 << index_bits) - 1)
     for y0 in range(0, ch, block_rows):
         rows = min(block_rows, ch - y0)
         colours = np.empty((len(keys), rows, cw, 3), np.uint8)
@@ -270,13 +338,18 @@ def _median_of(sampled: dict, people: dict, to_canvas: np.ndarray, size: tuple[i
                                              borderMode=cv2.BORDER_CONSTANT)
             shows[i] = cv2.warpPerspective(free[k], m, (cw, rows), flags=cv2.INTER_LINEAR,
                                            borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 254
-        count = shows.sum(0)
-        # brightness with the hidden samples sorted last: the median of the shown ones is at
-        # (count - 1) // 2 of the sorted order
-        grey = (colours.astype(np.uint16) @ luma) >> 8
-        grey[~shows] = 1 << 10
-        order = np.argsort(grey, axis=0, kind="stable")
-        pick = np.take_along_axis(order, (np.maximum(count - 1, 0) // 2)[None], axis=0)[0]
+        count = shows.sum(0, dtype=np.intp)
+        pick = np.argmax(shows, axis=0)                 # the first sample that shows each pixel
+        cols = np.flatnonzero(read[y0:y0 + rows].any(0)) if read is not None else np.arange(cw)
+        if len(cols):
+            c = slice(cols[0], cols[-1] + 1)
+            # with the hidden samples sorted last, the median of the shown ones is at
+            # (count - 1) // 2 of the sorted order
+            grey = (colours[:, :, c].astype(np.uint16) @ luma) >> 8
+            grey[~shows[:, :, c]] = 256
+            key = np.sort((grey << np.uint16(index_bits)) | index, axis=0)
+            kth = np.take_along_axis(key, (np.maximum(count[:, c] - 1, 0) // 2)[None], axis=0)[0]
+            pick[:, c] = kth & low
         block = np.take_along_axis(colours, pick[None, ..., None], axis=0)[0]
         block[count == 0] = 0
         canvas[y0:y0 + rows], known[y0:y0 + rows] = block, count > 0

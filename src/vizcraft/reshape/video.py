@@ -25,7 +25,7 @@ from ..video import FrameSource, write_video
 from ..video.io import DEFAULT_CRF, VideoInfo, encode_segment, join_segments
 from ..video.payload import opened_source, source_payload
 from .photo import SAME_PERSON_IOU, PersonToWarp, PersonWarp, warp_people
-from .plate import BackgroundPlate, agreeing, build_plate
+from .plate import BackgroundPlate, PlateView, agreeing, build_plate
 from .track_file import Track
 
 __all__ = ["ClipPerson", "reshape_video", "reshape_video_people", "report_path", "warp_frame", "warp_frame_people"]
@@ -194,24 +194,25 @@ def _person_report(track: Track, edit) -> dict:
 
 
 def warp_frame(frame: np.ndarray, fit, mask: np.ndarray | None, coefficients, kind: str, anchors: bool,
-               plate_view: tuple[np.ndarray, np.ndarray] | None = None) -> PersonWarp:
+               plate_view: PlateView | None = None) -> PersonWarp:
     """``frame`` (H, W, 3) uint8 with the person of ``fit`` (and ``mask`` (H, W) bool) warped
-    into the edited body; ``plate_view``: ``(background, known)`` of the clip's plate in this
-    frame (:meth:`~vizcraft.reshape.plate.BackgroundPlate.for_frame`), which fills what the
-    person uncovers where it knows the background and agrees with the frame around the person
-    (:func:`~vizcraft.reshape.plate.agreeing`)."""
+    into the edited body; ``plate_view``: the clip's plate in this frame
+    (:meth:`~vizcraft.reshape.plate.BackgroundPlate.view`), which fills what the person
+    uncovers where it knows the background and agrees with the frame around the person
+    (:func:`~vizcraft.reshape.plate.agreeing`), and gives the background's lines."""
     _, (w,) = warp_frame_people(frame, [PersonToWarp(fit, mask, coefficients)], kind, anchors, plate_view)
     return w
 
 
 def warp_frame_people(frame: np.ndarray, people: list[PersonToWarp], kind: str, anchors: bool,
-                      plate_view: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[PersonWarp]]:
+                      plate_view: PlateView | None = None) -> tuple[np.ndarray, list[PersonWarp]]:
     """:func:`warp_frame` for several people of one frame (:func:`~vizcraft.reshape.photo.warp_people`:
     farthest back first, nearer people kept in front): the frame and each one's warp."""
-    background, known = plate_view if plate_view is not None else (None, None)
+    background, known, lines = plate_view if plate_view is not None else (None, None, None)
     return warp_people(frame, people, kind, anchors, background=background,
                        known_for=None if known is None else (lambda image, region: agreeing(image, background,
-                                                                                            known, region)))
+                                                                                            known, region)),
+                       background_lines=lines)
 
 
 def _warp_tracked(frame, tracks: list[Track], k: int, coefficients: list, kind: str, anchors: bool,
@@ -221,7 +222,7 @@ def _warp_tracked(frame, tracks: list[Track], k: int, coefficients: list, kind: 
     people = [PersonToWarp(t.fit(k), t.mask(k), c) for t, c in zip(tracks, coefficients) if t.ok[k]]
     if not people:
         return frame
-    image, _ = warp_frame_people(frame, people, kind, anchors, None if plate is None else plate.for_frame(k))
+    image, _ = warp_frame_people(frame, people, kind, anchors, None if plate is None else plate.view(k))
     return image
 
 
