@@ -47,7 +47,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from revisions import module_at                # the sibling scripts: benchmarks/ is on sys.path
+from revisions import module_at  # the sibling scripts: benchmarks/ is on sys.path
 from warp_lines_video import video_figures
 
 EDITS = {"demo": {"weight": 10.0, "height": 5.0, "waist": -4.0}, "slim": {"weight": -10.0, "waist": -6.0}}
@@ -303,6 +303,7 @@ def solver_race(repeats: int) -> list[dict]:
     Cholesky) and by SuperLU (``scipy.sparse.linalg.spsolve``) in turns: for free regions
     of a 1080p image from a person's width to the image's, with 200 random controls (seed 0)."""
     import scipy.sparse.linalg as sla
+
     from vizcraft.reshape import line_warp as lw
 
     h, w = 1080, 1920

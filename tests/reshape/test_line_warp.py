@@ -11,8 +11,14 @@ from tests.helpers import SHARED_DATA
 from vizcraft.body.detect import detect_person
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.body.fit import fit_person
-from vizcraft.reshape.line_warp import (cut_lines, detect_lines, fill_background, line_warp, mesh_warp,
-                                        solve_normal_equations)
+from vizcraft.reshape.line_warp import (
+    cut_lines,
+    detect_lines,
+    fill_background,
+    line_warp,
+    mesh_warp,
+    solve_normal_equations,
+)
 from vizcraft.reshape.photo import warp_person
 from vizcraft.reshape.warp import backward_map
 from vizcraft.reshape.warp_quality import fill_error, line_change, segment_straightness, warp_closure
