@@ -17,7 +17,8 @@ from vizcraft.materials import descriptors as D
 from vizcraft.materials.bp import PairwiseBP, brute_force_marginals, loopy_bp
 from vizcraft.materials.cli import app
 from vizcraft.materials.evaluate import evaluate
-from vizcraft.materials.factor_graph import QueryFactors, QueryGraph, compute_factors
+from vizcraft.materials.factor_graph import (QueryFactors, QueryGraph, compute_factors, object_palette,
+                                             rank_alternatives)
 from vizcraft.materials.material_space import (candidate_materials, material_from_vector, material_vector)
 from vizcraft.materials.memex import (MemexError, database_view, describe_analysis,
                                       load_or_build_memex, memex_path, memex_record)
@@ -161,6 +162,27 @@ def test_fixing_one_wheel_moves_the_similar_wheels(proc):
     assert set(wheels[1:]) <= set(changed)
     s.unfix(first)
     assert int(s.assignment()[wheels[1]]) == current
+
+
+def test_alternatives_follow_the_first_choice_with_the_similar_objects_materials(proc):
+    marginals = np.array([[0.70, 0.20, 0.06, 0.04], [0.10, 0.10, 0.50, 0.30]])
+    palette = np.array([0.0, 0.0, 0.0, 1.0])
+    # no palette: the marginals' order
+    assert rank_alternatives(marginals, None, 0.0).tolist() == [[0, 1, 2, 3], [2, 3, 0, 1]]
+    # the most similar object's material comes first among the alternatives, never before
+    # the model's own choice
+    assert rank_alternatives(marginals, palette, 3.0).tolist() == [[0, 3, 1, 2], [2, 3, 0, 1]]
+    assert rank_alternatives(marginals, palette, 3.0, chosen=np.array([1, 0]))[:, 0].tolist() == [1, 0]
+    # the session ranks its suggestions so, and the palette is the most similar objects' materials
+    db = database_view(proc["memex"])
+    s = MaterialSession.from_record(proc["car_record"], db)
+    f = s.factors
+    assert f.palette is not None and f.palette.max() == 1.0 and f.palette_weight > 0
+    nearest = object_palette(proc["memex"], f.similar_objects[:1], db.parts, f.candidate_vectors)
+    assert np.array_equal(nearest > 0, f.palette == 1.0)
+    for part in range(s.n_parts):
+        got = [x.candidate for x in s.suggest(part, 5)]
+        assert got[0] == int(s.assignment()[part]) and got == s.ranking()[part, :5].tolist()
 
 
 def test_added_material_grows_every_factor_consistently(proc):

@@ -8,7 +8,9 @@ in the file are not scored.
 
 Methods, all choosing among the same candidates:
 
-* ``full``: BP marginals of the whole factor graph (unary + contact + similar shape);
+* ``full``: BP marginals of the whole factor graph (unary + contact + similar shape), the
+  alternatives after the first ranked with the most similar objects' materials first
+  (:meth:`~vizcraft.materials.session.MaterialSession.ranking`);
 * ``unary_only``: the normalised unary potentials (Eq. 6.5 alone);
 * ``nearest_part``: 1-NN transfer: the material of the database part with the nearest part
   descriptor (L1), mapped to its nearest candidate; candidates ranked by the distance of
@@ -217,7 +219,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
     converged = bool(res is None or res.converged)
     iterations = int(res.iterations) if res is not None else 0
     marginals = session.marginals[scored].copy()     # before the simulated user's fixations
-    full_rank = np.argsort(-marginals, axis=1, kind="stable")
+    full_rank = session.ranking()[scored]
     out["full"] = _rank_metrics(full_rank, cand_vec, t)
     unary = factors.potentials()[0]
     out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), cand_vec, t)

@@ -112,6 +112,9 @@ class QueryFactors:
     contact_u, contact_v : (F, T, 8) materials of the kept database pair's two parts
     similar_objects : (S,) database object indices used, most similar first
     object_similarity : (S,) rho_shp of those
+    palette : (C,) per candidate, 1 / rank (1 the most similar) of the most similar of the
+        ``palette_objects`` most similar objects that uses it, else 0 (:func:`rank_alternatives`)
+    palette_weight : how much earlier, in log-marginal units, the palette's candidates come
     """
 
     unary_raw: np.ndarray
@@ -133,6 +136,8 @@ class QueryFactors:
     contact_prior: float = 1.0
     contact_marginal_power: float = 1.0
     contact_evidence_mass: float = 0.0
+    palette: np.ndarray | None = None
+    palette_weight: float = 0.0
 
     @property
     def n_vars(self) -> int:
@@ -332,6 +337,38 @@ def query_graph(record: ObjectRecord, part_dist: np.ndarray, sigma_q: np.ndarray
     return QueryGraph(edges, is_contact, is_similar, cd, ps)
 
 
+def object_palette(memex, objects: np.ndarray, parts: np.ndarray, candidate_vectors: np.ndarray) -> np.ndarray:
+    """(C,) per candidate: ``1 / (r + 1)`` for the first of ``objects`` (database object
+    indices, most similar first; r its rank) whose parts among ``parts`` (database part
+    indices) have a material nearest that candidate (L1 on the 8-vectors), else 0."""
+    palette = np.zeros(len(candidate_vectors))
+    for rank, o in enumerate(np.asarray(objects)):
+        own = parts[memex.part_object[parts] == o]
+        if len(own):
+            used = np.unique(np.argmin(l1_distances(memex.part_vectors[own], candidate_vectors), axis=1))
+            palette[used] = np.maximum(palette[used], 1.0 / (rank + 1))
+    return palette
+
+
+def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight: float,
+                      chosen: np.ndarray | None = None) -> np.ndarray:
+    """(N, C) candidates per part, best first: the chosen one (default the marginal's
+    maximum), then the others by ``log marginal + weight * palette``.
+
+    The marginals of a converged graph are sharp: past the first few candidates they say
+    little about which alternative a user would pick next, and the materials the most
+    similar objects use are better alternatives (on the dev split, top-5 0.577 to 0.620;
+    ``benchmarks/materials_alternatives.py``). The first choice stays the model's.
+    """
+    marginals = np.asarray(marginals, np.float64)
+    first = marginals.argmax(1) if chosen is None else np.asarray(chosen)
+    score = np.log(np.maximum(marginals, 1e-300))
+    if palette is not None and weight:
+        score = score + weight * np.asarray(palette)[None, :]
+    score[np.arange(len(score)), first] = np.inf
+    return np.argsort(-score, axis=1, kind="stable")
+
+
 def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
     """All potentials of a query (its :class:`ObjectRecord`) against a :class:`Database` view."""
     m = db.memex
@@ -444,6 +481,7 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         cu[ce] = vec_sel[cu_idx[top]]
         cv[ce] = vec_sel[cv_idx[top]]
     return QueryFactors(
+        palette=object_palette(m, sel_obj[: s.palette_objects], sel_parts, cand), palette_weight=s.palette_weight,
         unary_raw=np.nan_to_num(unary_raw), contact_raw=contact_raw, graph=graph,
         candidate_vectors=cand.copy(), candidate_materials=list(db.candidate_materials),
         sigma_material=db.sigma_material, unary_weights=unary_w, unary_vectors=unary_vec, contact_weights=cw,

@@ -83,6 +83,8 @@ class MemexSettings:
     retrieval_neighbours: int = 8         # ...how many of them
     retrieval_width: float = 0.5          # ...kernel width relative to the nearest distance
     object_copy_weight: float = 0.3       # unary: mass of the most similar object's nearest parts
+    palette_objects: int = 3              # alternatives: the materials of this many most similar objects...
+    palette_weight: float = 3.0           # ...come this much earlier (log-marginal units, most similar first)
     max_contact_terms: int = 64           # per query contact edge: the most similar database pairs
     shape_edge_threshold: float = 0.5     # rho_part above which two parts get a similar-shape edge
     max_similar_edges: int = 6            # per query part: its most similar partners only

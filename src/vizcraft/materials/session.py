@@ -23,7 +23,7 @@ import numpy as np
 from ..geometry.material import Material
 from ..geometry.shape import Shape
 from .bp import PairwiseBP
-from .factor_graph import QueryFactors, compute_factors
+from .factor_graph import QueryFactors, compute_factors, rank_alternatives
 from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
 from .shading import class_shading
@@ -237,11 +237,17 @@ class MaterialSession:
         """(N,) chosen candidate per part: the fixed one, or the marginal's maximum."""
         return self.marginals.argmax(1)
 
+    def ranking(self) -> np.ndarray:
+        """(N, C) every part's candidates, best first: its assignment, then the alternatives
+        (:func:`~vizcraft.materials.factor_graph.rank_alternatives`)."""
+        return rank_alternatives(self.marginals, self.factors.palette, self.factors.palette_weight, self.assignment())
+
     def suggest(self, part, top: int = 10) -> list[Suggestion]:
-        """The part's candidates ranked by marginal probability (best first)."""
+        """The part's candidates, best first (:meth:`ranking`), with their marginal probabilities."""
         p = self.part_index(part)
         probs = self.marginals[p]
-        order = np.argsort(-probs, kind="stable")[:top]
+        order = rank_alternatives(probs[None], self.factors.palette, self.factors.palette_weight,
+                                  self.assignment()[p:p + 1])[0, :top]
         return [Suggestion(int(c), self.candidates[c].name, float(probs[c]),
                            self.factors.candidate_vectors[c].tolist(), self.candidates[c]) for c in order]
 
