@@ -4,20 +4,24 @@ killed worker included."""
 
 from __future__ import annotations
 
+import json
 import pickle
 from fractions import Fraction
 
 import av
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from tests.helpers.cluster import WorkerKiller
+from vizcraft.cli import app
 from vizcraft.reshape import detection_cluster
 from vizcraft.reshape.detection_cluster import detect_on_cluster
 from vizcraft.reshape.detection_pass import detect_clip
 from vizcraft.reshape.track import track_video
-from vizcraft.reshape.video import CLUSTER_PSNR_FLOOR_DB, reshape_video
-from vizcraft.synthetic.humans import make_synthetic_clip
+from vizcraft.reshape.track_file import Track
+from vizcraft.reshape.video import CLUSTER_PSNR_FLOOR_DB, ClipPerson, reshape_video, reshape_video_people
+from vizcraft.synthetic.humans import make_synthetic_clip, make_two_person_clip
 from vizcraft.video import FrameSource, VideoInfo, write_video
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cluster")]
@@ -86,6 +90,32 @@ def test_reshaping_a_video_on_a_cluster_with_a_worker_killed_writes_the_local_fr
                   chunk_frames=3)
     here = FrameSource(tmp_path / "local0.mp4").frames()
     assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(here, FrameSource(tmp_path / "cluster0.mp4").frames()))
+
+
+def test_two_people_reshaped_on_a_cluster_are_the_frames_of_the_run_here(client, tmp_path):
+    """Several people of one clip (issue #25), each by their own edit, warped in chunks on the
+    cluster: lossless, the very frames of the run here, and the same report."""
+    n, w, h = 4, 480, 320
+    clip = make_two_person_clip(n, w, h)
+    path = tmp_path / "two.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), w, h, n, False, "video"))
+    res = CliRunner().invoke(app, ["reshape", str(path), "--edit", "0:weight=+15kg", "--edit", "1:height=+10cm",
+                                   "--crf", "0", "-o", str(tmp_path / "here.mp4"), "--json"])
+    assert res.exit_code == 0, res.output
+    here_report = json.loads(res.stdout)
+    people = [ClipPerson(Track.load(t), p["requested"], tuple(p["locks"]), p["person"])
+              for t, p in zip(here_report["tracks"], here_report["people"])]
+    assert len(people) == 2 and all(p.track.ok.all() for p in people)
+    there_report = reshape_video_people(FrameSource(path), people, tmp_path / "there.mp4", crf=0, client=client,
+                                        chunk_frames=2)
+    here = [f for _, f in FrameSource(tmp_path / "here.mp4").frames()]
+    there = [f for _, f in FrameSource(tmp_path / "there.mp4").frames()]
+    assert len(here) == len(there) == n
+    assert all(np.array_equal(a, b) for a, b in zip(here, there))
+    assert not all(np.array_equal(a, b) for a, b in zip(here, clip.frames))      # the edits did change them
+    # the same report, bar where it was written (the command's own adds its track files)
+    assert {k: v for k, v in there_report.items() if k != "output"} == \
+        {k: v for k, v in here_report.items() if k not in ("output", "command", "report", "tracks")}
 
 
 def _timestamps(path):
