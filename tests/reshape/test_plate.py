@@ -10,7 +10,7 @@ import pytest
 
 from vizcraft.body.edit import Body, edit_body
 from vizcraft.reshape.line_warp import detect_lines
-from vizcraft.reshape.plate import agreeing, background_homography, build_plate
+from vizcraft.reshape.plate import _median_of, agreeing, background_homography, build_plate
 from vizcraft.reshape.track import track_video
 from vizcraft.reshape.video import warp_frame
 from vizcraft.reshape.warp_quality import fill_error
@@ -68,6 +68,26 @@ def test_the_plates_lines_follow_the_camera_into_each_frame(panning):
         t = np.clip(((mid[inside, None] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0, 1)
         gap = np.linalg.norm(mid[inside, None] - (a + t[..., None] * d), axis=-1).min(1)
         assert inside.sum() > 10 and np.median(gap) < 0.5 and np.mean(gap < 1.5) > 0.8, (k, np.sort(gap)[-5:])
+
+
+def test_the_median_is_taken_where_the_warp_reads_the_plate():
+    # three samples of a still camera; a passer-by (255) in the first over the whole width
+    h, w = 6, 40
+    samples = {k: np.full((h, w, 3), v, np.uint8) for k, v in ((0, 255), (1, 100), (2, 120))}
+    people = {k: np.zeros((h, w), bool) for k in samples}
+    people[2][:, :2] = True                   # the tracked person in one sample (grown by 6 px: columns 0-7)
+    read = np.zeros((h, w), bool)
+    read[:, :20] = True                       # where some frame's warp reads the plate
+    to_canvas = np.repeat(np.eye(3)[None], 3, axis=0)
+    canvas, known = _median_of(samples, people, to_canvas, (w, h), True, read)
+    assert known.all()
+    # within the read region the median of the samples that show it: 120 of (255, 100, 120),
+    # and 100 of (255, 100) where the person hid the third (the lower of an even count)
+    assert (canvas[:, 10:20] == 120).all() and (canvas[:, :2] == 100).all()
+    # elsewhere the first sample that shows the pixel, the passer-by included
+    assert (canvas[:, 20:] == 255).all()
+    whole, _ = _median_of(samples, people, to_canvas, (w, h), True)
+    assert (whole[:, 10:] == 120).all()       # no read region: the median everywhere
 
 
 def test_a_still_camera_measures_still_and_a_blank_wall_gives_no_motion():

@@ -143,6 +143,8 @@ def _render(source: FrameSource, people: list[ClipPerson], output, kind, anchors
                                     [], True)
         elif any(t.ok.any() for t in tracks):
             plate = build_plate(source, tracks, progress=(lambda d, _: progress(d, 2 * n)) if progress else None)
+        if plate is not None:
+            plate.lines()           # found here once: a cluster's chunks then take them with the plate
     rendered = (lambda d, _: progress(n + d, 2 * n)) if progress and plate is not None and background is None \
         else progress
 
