@@ -263,7 +263,7 @@ class BodyModel:
     def _rest_model(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:
         """Anny's rest model (rest vertices and bone poses) of ``coefficients`` (B, K), kept
         for the last :data:`REST_MODELS_KEPT` coefficients: a clip's edit poses the same
-        edited shape in every frame, and the rest model is half of what posing it costs.
+        edited shape in every frame, and the rest model is a large part of what posing it costs.
         Coefficients that require gradients are not kept (their graph is the caller's)."""
         if coefficients.requires_grad:
             return self.anny.get_rest_model(coefficients)

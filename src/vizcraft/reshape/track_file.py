@@ -57,7 +57,7 @@ def unpack_blobs(arrays) -> list[bytes]:
 
 def mask_to_png(mask: np.ndarray | None) -> bytes:
     """A person mask as PNG bytes (b"" for None): ~10 KB at 1080p instead of 2 MB. One bit a
-    pixel: smaller than 8, and it decodes in under half the time (every warped frame reads it)."""
+    pixel: smaller than 8 bits, and faster to decode (every warped frame reads it)."""
     if mask is None:
         return b""
     return cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1])[1].tobytes()
