@@ -144,8 +144,10 @@ def test_materials_assign_and_suggest_use_the_built_in_memex(no_shared, chair_fi
     assert r.exit_code == 0, r.output
     suggestions = _json(r)["suggestions"]
     assert len(suggestions) == 5 and all(s["name"] in names for s in suggestions)
+    # the model's choice first, the alternatives after it (the similar objects' materials early)
     probabilities = [s["probability"] for s in suggestions]
-    assert probabilities == sorted(probabilities, reverse=True) and probabilities[0] > probabilities[-1]
+    assert probabilities[0] == max(probabilities) and probabilities[0] > min(probabilities)
+    assert len({s["candidate"] for s in suggestions}) == 5
 
 
 # ---------------------------------------------------------------------------- blend, crowd

@@ -181,8 +181,10 @@ def test_alternatives_follow_the_first_choice_with_the_similar_objects_materials
     nearest = object_palette(proc["memex"], f.similar_objects[:1], db.parts, f.candidate_vectors)
     assert np.array_equal(nearest > 0, f.palette == 1.0)
     for part in range(s.n_parts):
-        got = [x.candidate for x in s.suggest(part, 5)]
+        suggestions = s.suggest(part, 5)
+        got = [x.candidate for x in suggestions]
         assert got[0] == int(s.assignment()[part]) and got == s.ranking()[part, :5].tolist()
+        assert [x.similar_objects for x in suggestions] == [bool(f.palette[c] > 0) for c in got]
 
 
 def test_added_material_grows_every_factor_consistently(proc):
@@ -200,8 +202,11 @@ def test_added_material_grows_every_factor_consistently(proc):
     s = MaterialSession(f, proc["car_record"].part_names)
     c2 = s.add_material(np.array([0.9, 0.1, 0.1, 0.3, 0.3, 0.3, 0.5, 0.0]), name="slider red")
     assert c2 == C + 1 and s.marginals.shape[1] == C + 2 and np.isfinite(s.marginals).all()
+    # no database object uses the new materials: the palette grows by nothing for them
+    assert len(f.palette) == C + 2 and (f.palette[C:] == 0).all()
     s.fix(0, c2)
     assert s.assignment()[0] == c2
+    assert [x.candidate for x in s.suggest(0, 3)][0] == c2 and s.ranking().shape == (s.n_parts, C + 2)
 
 
 # ----------------------------------------------------------------------------- materials

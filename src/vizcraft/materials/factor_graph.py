@@ -201,6 +201,8 @@ class QueryFactors:
         self.contact_raw = new_raw
         self.candidate_vectors = np.concatenate([self.candidate_vectors, v])
         self.candidate_materials = list(self.candidate_materials) + [material]
+        if self.palette is not None:
+            self.palette = np.r_[self.palette, 0.0]          # no database object uses a new material
         return self.n_candidates - 1
 
 
@@ -361,6 +363,8 @@ def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight:
     ``benchmarks/materials_alternatives.py``). The first choice stays the model's.
     """
     marginals = np.asarray(marginals, np.float64)
+    if palette is not None and len(palette) != marginals.shape[1]:
+        raise ValueError(f"the palette has {len(palette)} candidates, the marginals {marginals.shape[1]}")
     first = marginals.argmax(1) if chosen is None else np.asarray(chosen)
     score = np.log(np.maximum(marginals, 1e-300))
     if palette is not None and weight:

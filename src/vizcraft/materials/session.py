@@ -41,9 +41,11 @@ class Suggestion:
     probability: float
     vector: list
     material: Material
+    similar_objects: bool = False       # one of the most similar database objects uses it
 
     def to_dict(self) -> dict:
         return {"candidate": self.candidate, "name": self.name, "probability": round(self.probability, 6),
+                "similar_objects": self.similar_objects,
                 "descriptor": [round(float(x), 6) for x in self.vector], "material": self.material.to_gltf()}
 
 
@@ -248,8 +250,10 @@ class MaterialSession:
         probs = self.marginals[p]
         order = rank_alternatives(probs[None], self.factors.palette, self.factors.palette_weight,
                                   self.assignment()[p:p + 1])[0, :top]
+        palette = self.factors.palette
         return [Suggestion(int(c), self.candidates[c].name, float(probs[c]),
-                           self.factors.candidate_vectors[c].tolist(), self.candidates[c]) for c in order]
+                           self.factors.candidate_vectors[c].tolist(), self.candidates[c],
+                           bool(palette is not None and palette[c] > 0)) for c in order]
 
     def assigned_shape(self, shape) -> Shape:
         """A copy of ``shape`` (Shape or ShapeAnalysis, parts in query order) with the assigned materials.

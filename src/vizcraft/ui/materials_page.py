@@ -244,7 +244,9 @@ class MaterialsPage:
         self.unfix.visible = fixed
         with self.suggest_box:
             for rank, sg in enumerate(suggestions, 1):
-                b = gui.add_button(f"{rank}. {sg.name}  {100 * sg.probability:.0f} %")
+                # an alternative that the most similar objects use comes early: say why
+                why = "  · like similar objects" if rank > 1 and sg.similar_objects else ""
+                b = gui.add_button(f"{rank}. {sg.name}  {100 * sg.probability:.0f} %{why}")
                 b.on_click(lambda ev, c=sg.candidate: self.fix(self.selected, c))
                 self._buttons.append(b)
 
