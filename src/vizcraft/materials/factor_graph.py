@@ -359,8 +359,8 @@ def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight:
 
     The marginals of a converged graph are sharp: past the first few candidates they say
     little about which alternative a user would pick next, and the materials the most
-    similar objects use are better alternatives (on the dev split, top-5 0.577 to 0.620;
-    ``benchmarks/materials_alternatives.py``). The first choice stays the model's.
+    similar objects use are better alternatives (more true materials among the first five on
+    the dev split: ``benchmarks/materials_alternatives.py``). The first choice stays the model's.
     """
     marginals = np.asarray(marginals, np.float64)
     if palette is not None and len(palette) != marginals.shape[1]:

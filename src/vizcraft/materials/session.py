@@ -248,8 +248,7 @@ class MaterialSession:
         """The part's candidates, best first (:meth:`ranking`), with their marginal probabilities."""
         p = self.part_index(part)
         probs = self.marginals[p]
-        order = rank_alternatives(probs[None], self.factors.palette, self.factors.palette_weight,
-                                  self.assignment()[p:p + 1])[0, :top]
+        order = self.ranking()[p, :top]
         palette = self.factors.palette
         return [Suggestion(int(c), self.candidates[c].name, float(probs[c]),
                            self.factors.candidate_vectors[c].tolist(), self.candidates[c],

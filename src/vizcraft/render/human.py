@@ -103,11 +103,17 @@ void main() { f_mask = 1.0; }
 """
 
 
-def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The (4, 4) world-to-camera and camera-to-clip matrices that frame ``vertices``."""
+def _view_and_projection(camera: PinholeCamera, vertices: np.ndarray, box: tuple[int, int, int, int] | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """The (4, 4) world-to-camera and camera-to-clip matrices that frame ``vertices``, for the
+    ``box`` (x0, y0, width, height; pixels) of the image (default the whole image)."""
     view = np.eye(4)
     view[:3, :3], view[:3, 3] = camera.R, camera.t
-    return view, _projection(camera.K, camera.width, camera.height, *_near_far(camera.to_camera(vertices)))
+    x0, y0, bw, bh = (0, 0, camera.width, camera.height) if box is None else box
+    K = np.array(camera.K, np.float64)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return view, _projection(K, bw, bh, *_near_far(camera.to_camera(vertices)))
 
 
 def _near_far(points_camera: np.ndarray) -> tuple[float, float]:
@@ -135,9 +141,8 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
     """
     w, h = camera.width, camera.height
     v = np.ascontiguousarray(vertices, np.float32)
-    view, proj = _view_and_projection(camera, np.asarray(vertices, np.float64))
     # rendered in the box the mesh projects to (2 px more each side), not the whole image: the
-    # same pixels, and the read-back - most of the cost at 720p and above - a fraction of it
+    # same pixels, smaller buffers to clear, draw into and read back
     pc = camera.to_camera(np.asarray(vertices, np.float64))
     x0, y0, bw, bh = 0, 0, w, h
     if len(pc) and (pc[:, 2] > 1e-6).all():
@@ -148,10 +153,7 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: PinholeCamera) 
         if x1 <= x0 or y1 <= y0:
             return np.zeros((h, w), bool)
         bw, bh = x1 - x0, y1 - y0
-        shifted = np.array(camera.K, np.float64)
-        shifted[0, 2] -= x0
-        shifted[1, 2] -= y0
-        proj = _projection(shifted, bw, bh, *_near_far(pc))
+    view, proj = _view_and_projection(camera, np.asarray(vertices, np.float64), (x0, y0, bw, bh))
     with current_context() as ctx:
         cache = context_cache()     # goes with the context (a forked child gets its own)
         cached = cache.get("human_mask")

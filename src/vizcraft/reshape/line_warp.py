@@ -41,8 +41,8 @@ import scipy.sparse as sp
 from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "mesh_warp", "mesh_grid_step", "solve_normal_equations", "invert_forward",
-           "composite_layers", "fill_background", "LineWarp", "line_warp"]
+__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "mesh_warp", "mesh_grid_step",
+           "solve_normal_equations", "invert_forward", "composite_layers", "fill_background", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
 # shape; the controls (one data row per control and axis) outweigh it, or the outline stops
@@ -105,7 +105,6 @@ def cut_lines(lines: np.ndarray, exclude_mask: np.ndarray | None, min_length: fl
         segs = segs[meets]
     if not len(segs) or ((exclude_mask is None or not exclude_mask.any()) and box is None):
         return segs.astype(np.float32).reshape(-1, 4)
-    h, w = exclude_mask.shape if exclude_mask is not None else (int(segs[:, 1::2].max()) + 1, int(segs[:, ::2].max()) + 1)
     # every segment sampled a pixel apart at once; only those that meet the excluded region
     # or the box's edge are cut into their free runs
     n = np.ceil(np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])).astype(int) + 1
@@ -119,6 +118,7 @@ def cut_lines(lines: np.ndarray, exclude_mask: np.ndarray | None, min_length: fl
     xi, yi = np.round(xs).astype(int), np.round(ys).astype(int)
     free = np.ones(len(xs), bool)
     if exclude_mask is not None:
+        h, w = exclude_mask.shape
         free = ~exclude_mask[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
     if box is not None:
         free &= (xi >= box[0]) & (xi < box[2]) & (yi >= box[1]) & (yi < box[3])
@@ -132,9 +132,9 @@ def cut_lines(lines: np.ndarray, exclude_mask: np.ndarray | None, min_length: fl
             continue
         # runs of free samples: each becomes one segment
         edges = np.diff(np.r_[0, free[a:b].astype(np.int8), 0])
-        for s_, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
-            if (t[a + e] - t[a + s_]) * (n[k] - 1) >= min_length:
-                out.append((xs[a + s_], ys[a + s_], xs[a + e], ys[a + e]))
+        for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1):
+            if (t[a + e] - t[a + s]) * (n[k] - 1) >= min_length:
+                out.append((xs[a + s], ys[a + s], xs[a + e], ys[a + e]))
     return np.array(out, np.float32).reshape(-1, 4)
 
 
@@ -316,9 +316,9 @@ def solve_normal_equations(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
     equations ``A^T A x = A^T b``.
 
     The mesh's unknowns are numbered row by row of the grid, so ``A^T A`` is a band matrix
-    (half-width about twice the free region's width in vertices), and LAPACK's banded Cholesky
-    solves it in 40-70 % of the time SuperLU (``scipy.sparse.linalg.spsolve``) takes, even
-    for a free region as wide as a 1080p image (``benchmarks/warp_lines.py --solver``).
+    (half-width about twice the free region's width in vertices), which LAPACK's banded
+    Cholesky solves faster than SuperLU (``scipy.sparse.linalg.spsolve``) at every width
+    measured, up to a free region as wide as a 1080p image (``benchmarks/warp_lines.py --solver``).
     ``A`` must have full column rank (:func:`mesh_warp`'s faint pull to rest sees to it);
     otherwise ``numpy.linalg.LinAlgError``.
     """

@@ -253,10 +253,9 @@ def build_plate(source, tracks, max_samples: int = 40, progress=None) -> Backgro
             step = s_inv @ background_homography(prev_grey, grey, prev_person) @ s     # frame k-1 -> k
             to_first[k] = to_first[k - 1] @ np.linalg.inv(step)
         prev_grey, prev_person = grey, small
-        if person is not None and person.any():
-            rows, cols = np.flatnonzero(person.any(1)), np.flatnonzero(person.any(0))
-            r = _person_margin(person) + WARP_READS_PX
-            reaches[k] = (cols[0] - r, rows[0] - r, cols[-1] + 1 + r, rows[-1] + 1 + r)
+        box = None if person is None else mask_box(person, _person_margin(person) + WARP_READS_PX)
+        if box is not None:
+            reaches[k] = (box[1].start, box[0].start, box[1].stop, box[0].stop)
         if k in picked:
             sampled[k], people[k] = frame, person
         if progress:
