@@ -67,6 +67,29 @@ def test_a_moved_leg_leaves_the_true_background_behind():
     assert np.abs(_grey(onto.image) - _grey(plate))[away].max() <= 1.0
 
 
+def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
+    """Benchmark person 2: the shelf ends 7 px beside the shoulder, plain wall between; with
+    a shape change the slimmer shoulder uncovers the wall at the shelf's height, which stays
+    wall (within 20 grey levels of the truth): the shelf, which nothing shows going on
+    behind the person, is not carried on into the hole."""
+    w, h, k = 320, 400, 2
+    truth = room_background(w, h, seed=26 + k)
+    body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, k])))
+    photo = make_synthetic_photo(body, pose_variant=k % 4, width=w, height=h, seed=26 + k, background=truth)
+    db = PoseDatabase.builtin()
+    settings = AugmentSettings(shape_sigma=1.5, pose_radius_mm=90.0)
+    prep = prepare_person(photo.image, photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)], photo.mask, db, settings)
+    var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings)
+    assert var.moved_limbs and np.linalg.norm(var.shape_offset) > 1.0
+    sample = synthesize(prep, var)
+    region = _vacated(photo.mask, sample.mask)
+    shelf_rows = np.zeros_like(region)
+    shelf_rows[125:150] = True                       # the shelf lies at y 138-142
+    assert (region & shelf_rows).sum() > 50          # the shoulder really uncovered wall there
+    err = np.abs(_grey(sample.image) - _grey(truth))[region]
+    assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
+
+
 def test_grout_lines_are_carried_across_a_hole():
     """A tiled wall with a leg-sized hole over it: the grout lines crossing the hole are
     painted across (pairs of collinear pieces found on both sides): under 2.5 % of the hole

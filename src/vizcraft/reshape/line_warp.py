@@ -56,6 +56,10 @@ LINE_WEIGHT = 16.0
 SIMILARITY_WEIGHT = 0.6
 # The smaller image side (px) above which :func:`detect_lines` works at a reduced scale.
 LSD_SIDE_PX = 640
+# The widest band (px, along a line) of one of the line's own colours that :func:`fill_background`
+# takes for a crossing structure (a grout line across another) between a line's end and the
+# hole, rather than for the line having ended by itself.
+CROSSING_BAND_PX = 4
 
 
 def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_length: float | None = None,
@@ -593,6 +597,11 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
         own = np.abs(at_end[None, :, None, :] - seen[:, None, :, :]).mean((2, 3)).min(1) <= tol
         if (differs & ~own).any():
             return 0.0, 0.0
+        # ... and such a band is narrow: one colour of the line all the way from some place
+        # wider than a crossing band to the hole is the line ended by itself (a shelf ending
+        # a few pixels beside a shoulder leaves plain wall there, the colour of its lower side)
+        if _trailing_run(differs) > CROSSING_BAND_PX:
+            return 0.0, 0.0
     found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
     if len(left):
@@ -631,6 +640,12 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     stop = np.flatnonzero(differs)
     extent = float(min(abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end), limit))
     return extent, extent
+
+
+def _trailing_run(flags: np.ndarray) -> int:
+    """How many of the last entries of ``flags`` (T,) bool are True in a row."""
+    falses = np.flatnonzero(~np.asarray(flags, bool))
+    return int(len(flags) - 1 - falses[-1]) if len(falses) else int(len(flags))
 
 
 def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
