@@ -28,10 +28,13 @@ WEIGHTS = (0.0, 1.0, 2.0, 3.0, 5.0, 8.0)
 def sweep(corpus, split: str = "dev") -> dict:
     from tqdm import tqdm
 
+    from vizcraft.corpus.store import CATALOG, is_corpus
     from vizcraft.materials.evaluate import evaluate_object, split_of
     from vizcraft.materials.factor_graph import object_palette, rank_alternatives
     from vizcraft.materials.memex import database_view, load_memex
 
+    if not is_corpus(corpus):
+        raise SystemExit(f"{corpus}: not a vizcraft corpus (no {CATALOG}); run `vizcraft analyze FILES --corpus {corpus}`")
     memex = load_memex(corpus)
     if memex is None:
         raise SystemExit(f"{corpus}: no material memex (run `vizcraft materials build --corpus {corpus}`)")
