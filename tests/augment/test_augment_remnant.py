@@ -112,6 +112,27 @@ def test_grout_lines_are_carried_across_a_hole():
     assert (err_telea > 20).mean() >= 3 * (err > 20).mean()
 
 
+def test_a_grout_line_down_behind_a_leg_crosses_the_grout_and_stops_at_the_skirting():
+    """A tiled wall with a leg-sized hole over one vertical grout line, from a few tiles above
+    the skirting board down into the floor: the grout line, seen above the hole only, is drawn
+    on down across the horizontal grout continued through the hole, and stops at the
+    skirting board's edge."""
+    truth = room_background(320, 400, seed=3, tiles=True)
+    hole = np.zeros((400, 320), bool)
+    cv2.ellipse(hole.view(np.uint8), (126, 290), (9, 62), 0, 0, 360, 1, -1)
+    image = truth.copy()
+    image[hole] = (70, 60, 160)
+    filled = fill_hole(image, hole)
+    wall = np.zeros_like(hole)
+    wall[:300, 123:130] = True                       # the grout line at x 126 and the tiles beside it
+    err = np.abs(_grey(filled) - _grey(truth))
+    assert (hole & wall).sum() > 300
+    assert err[hole & wall].max() <= 20, err[hole & wall].max()
+    skirting = np.zeros_like(hole)
+    skirting[306:312] = True
+    assert err[hole & skirting].max() <= 20, err[hole & skirting].max()
+
+
 def test_unknown_fill_is_refused():
     with pytest.raises(ValueError, match="background fill"):
         AugmentSettings(background_fill="smear")

@@ -9,8 +9,10 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    segment, and breaks a tiled wall's lines at every crossing: pairing by geometry is what
    carries them across a body, its gaps and the crossings near it);
 2. :func:`continue_lines` paints each pair's strip across the hole with the two ends' profiles
-   across the line, blended along it, and carries an unpaired line on to the first continued
-   one it crosses in the hole (a grout line ending on the skirting board behind a leg);
+   across the line, blended along it, and carries an unpaired line on across the continued
+   ones of its own colours it crosses in the hole, up to the first of another kind (a grout
+   line down behind a leg crosses the grout and ends on the skirting board); where strips
+   cross, a thin line's core (grout, not the tile beside it) shows in front;
 3. the rest of the hole is the reshape tool's
    :func:`~vizcraft.reshape.line_warp.fill_background` (which continues a line across only
    where its profile just beyond the hole matches, then pull-push and Telea). Run on the
@@ -26,7 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..reshape.line_warp import detect_lines, fill_background
+from ..reshape.line_warp import CROSSING_BAND_PX, detect_lines, fill_background, trailing_run
 
 __all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
            "continue_lines"]
@@ -44,8 +46,10 @@ BACKGROUND_FILLS = ("lines", "telea")
 # lines up to that.
 MAX_ANGLE_DEG = 2.0
 MAX_OFFSET_PX = 1.0
-# A segment end within this many pixels of the hole (along its direction) stops at the hole.
-END_PX = 6
+# A segment end within this many pixels of the hole (along its direction) stops at the hole:
+# LSD ends a tiled wall's lines at each crossing, and the piece between the last crossing and
+# the person is often too short to detect (the reshape fill's reach, ``line_warp._cut_ends``).
+END_PX = 24
 # The strip painted either side of a continued edge (px): an edge's profile spans the
 # structure it bounds (a 2 px grout line, a frame's side) and a little of what is beside it.
 STRIP_PX = 3.0
@@ -56,6 +60,7 @@ PROFILE_BACK_PX = (2.0, 4.0, 6.0, 8.0)
 # (mean absolute difference, grey levels, over the strip): a grout line that happens to lie
 # in line with a shelf's edge beyond a body is not blended into it.
 PROFILE_MATCH_GREY = 20.0
+GREY = np.array([0.299, 0.587, 0.114])       # RGB to grey (ITU-R BT.601)
 # Where continued strips overlap (a tiled wall's crossings), each pixel leans towards the
 # strip whose edge it is nearest: weight exp(-(offset / this)^2 / 2), offset in px.
 STRIP_FALLOFF_PX = 1.0
@@ -183,8 +188,7 @@ def pair_line_ends(lines: np.ndarray, hole: np.ndarray, image: np.ndarray | None
             prof_i = _read_across(img, ~hole, points[i], outward[i], offsets)
             prof_j = _read_across(img, ~hole, points[j], outward[j], -offsets)   # j faces the other way
             both = ~(np.isnan(prof_i).any(1) | np.isnan(prof_j).any(1))
-            grey = np.array([0.299, 0.587, 0.114])
-            if not both.any() or np.abs((prof_i[both] - prof_j[both]) @ grey).mean() > PROFILE_MATCH_GREY:
+            if not both.any() or np.abs((prof_i[both] - prof_j[both]) @ GREY).mean() > PROFILE_MATCH_GREY:
                 continue
         pairs.append((i, int(j)))
     return pairs
@@ -213,14 +217,75 @@ def _read_across(img: np.ndarray, known: np.ndarray, end: np.ndarray, outward: n
     return out
 
 
+def _own_kind(across: np.ndarray, own: np.ndarray) -> bool:
+    """Whether every grey level of the profile ``across`` (N,) another edge shows (NaN where
+    unknown) lies within :data:`PROFILE_MATCH_GREY` of one of the grey levels ``own`` (N,)
+    that a line shows across itself: the edge is of the line's own colours (grout crossing
+    grout), not another structure (a skirting board)."""
+    a, o = across[np.isfinite(across)], own[np.isfinite(own)]
+    if not len(a) or not len(o):
+        return False
+    return bool((np.abs(a[:, None] - o[None, :]).min(1) <= PROFILE_MATCH_GREY).all())
+
+
+def _chain_line(lines: np.ndarray, end: np.ndarray, outward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(point (2,), unit direction (2,)): the line through a segment's ``end`` (2,), facing
+    ``outward`` (2,), fitted to every segment of ``lines`` (L, 4) behind the end that lies on
+    it (within :data:`MAX_ANGLE_DEG` and :data:`MAX_OFFSET_PX`): LSD breaks a tiled wall's
+    grout line at every crossing, and one short piece's direction, carried on far behind a
+    body, drifts off the line by pixels; the whole chain's does not."""
+    segs = np.asarray(lines, np.float64).reshape(-1, 4)
+    a, b = segs[:, :2], segs[:, 2:]
+    d = b - a
+    length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+    normal = np.array([-outward[1], outward[0]])
+    aligned = np.abs((d / length[:, None]) @ outward) >= np.cos(np.radians(MAX_ANGLE_DEG))
+    on_line = (np.abs((a - end) @ normal) <= MAX_OFFSET_PX) & (np.abs((b - end) @ normal) <= MAX_OFFSET_PX)
+    behind = (np.maximum((a - end) @ outward, (b - end) @ outward) <= 1.0)
+    chain = aligned & on_line & behind
+    if chain.sum() < 2:
+        return end, outward
+    pts = np.concatenate([a[chain], b[chain]])
+    centre = pts.mean(0)
+    direction = np.linalg.svd(pts - centre, full_matrices=False)[2][0]
+    direction = direction if direction @ outward > 0 else -direction
+    return centre + ((end - centre) @ direction) * direction, direction
+
+
+def _goes_on_to(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offsets: np.ndarray, steps: np.ndarray,
+                own: np.ndarray) -> bool:
+    """Whether the edge ending at ``end`` (2,) goes on along ``outward`` (2,) over the known
+    places ``steps`` (T,) px beyond it, up to the hole: at each the grey levels across it at
+    ``offsets`` (N,) are its own profile ``own`` (N,) (within :data:`PROFILE_MATCH_GREY`,
+    mean absolute), or a crossing band of its own colours (:func:`_own_kind`) no wider than
+    ``CROSSING_BAND_PX`` just before the hole. A grout line ending at a door frame, or a shelf
+    ending beside a body with plain wall between, does not go on."""
+    if not len(steps):
+        return True
+    normal = np.array([-outward[1], outward[0]])
+    q = (end[None, None] + steps[:, None, None] * outward + offsets[None, :, None] * normal).astype(np.float32)
+    seen = cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) @ GREY   # (T, N)
+    ok = np.isfinite(own)
+    differs = np.abs(seen[:, ok] - own[ok]).mean(1) > PROFILE_MATCH_GREY
+    band = np.array([_own_kind(p, own) for p in seen[differs]], bool)
+    if not band.all():
+        return False
+    return trailing_run(differs) <= CROSSING_BAND_PX
+
+
 def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(image (H, W, 3) uint8 with the continued edges painted into ``hole``, painted (H, W)
     bool): each pair of :func:`pair_line_ends` joined by a strip :data:`STRIP_PX` wide either
     side of the edge, its colour at each offset from the edge the two ends' profiles blended
-    by distance; then each unpaired end that stops at the hole carried on, with its own profile,
-    up to the first joined edge it crosses in the hole (a grout line ends on the skirting
-    board; beyond that where it ends is unknown). Where strips overlap they are
-    averaged, each pixel leaning towards the edge it is nearest (:data:`STRIP_FALLOFF_PX`). ``lines`` (L, 4) segments outside the hole.
+    by distance; then each unpaired end that stops at the hole and goes on up to it
+    (:func:`_goes_on_to`) carried on along its whole chain's line (:func:`_chain_line`), with
+    its own profile, across the joined edges of its own colours it crosses in the hole, up to
+    the first joined edge of another kind (a grout line crosses the grout continued behind a
+    leg and ends on the skirting board; beyond that where it ends is unknown), or not at all
+    when it crosses none. Where strips overlap they are averaged, each pixel leaning towards
+    the edge it is nearest (:data:`STRIP_FALLOFF_PX`), and a pixel that a thin line's core
+    reaches (its own colour, unlike the one surface either side of it) takes only the cores.
+    ``lines`` (L, 4) segments outside the hole.
     """
     h, w = hole.shape
     out = image.copy()
@@ -231,8 +296,10 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         return out, painted
     img = image.astype(np.float32)
     known = ~hole
-    acc = np.zeros((h, w, 3), np.float64)
-    wsum = np.zeros((h, w), np.float64)
+    # the strips' colours summed: all of them, and those that are a thin line's core
+    acc = np.zeros((2, h, w, 3), np.float64)
+    wsum = np.zeros((2, h, w), np.float64)
+    sides_at = np.array([-STRIP_PX, STRIP_PX])
 
     def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None) -> None:
         """Paint the hole pixels of the strip from end ``a`` (outward ``u_a``) to ``b`` - the
@@ -267,14 +334,25 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         ok = ~np.isnan(val).any(1)
         wgt = np.exp(-0.5 * (off[ok] / STRIP_FALLOFF_PX) ** 2)
         py, px = p[ok, 1].astype(int), p[ok, 0].astype(int)
-        np.add.at(acc, (py, px), val[ok] * wgt[:, None])
-        np.add.at(wsum, (py, px), wgt)
+        np.add.at(acc[0], (py, px), val[ok] * wgt[:, None])
+        np.add.at(wsum[0], (py, px), wgt)
+        # a thin line within one surface (the same either side: grout in a tiled wall) has a
+        # core, what is unlike that surface; where strips cross, a core shows in front of the
+        # plain surface another strip has there (grout crossing grout stays grout)
+        sides = _read_across(img, known, a, u_a, sides_at) @ GREY          # (2,)
+        if np.isfinite(sides).all() and abs(sides[0] - sides[1]) <= PROFILE_MATCH_GREY:
+            core = (np.abs((val[ok] @ GREY)[:, None] - sides[None]) > PROFILE_MATCH_GREY).all(1)
+            np.add.at(acc[1], (py[core], px[core]), val[ok][core] * wgt[core, None])
+            np.add.at(wsum[1], (py[core], px[core]), wgt[core])
 
     joined = []
     paired = set()
+    offsets = np.arange(-STRIP_PX, STRIP_PX + 1e-6)
+    joined_grey = []           # each joined edge's grey levels across it, at its first end
     for i, j in pairs:
         paint(points[i], outward[i], points[j], outward[j])
         joined.append((points[i], points[j]))
+        joined_grey.append(_read_across(img, known, points[i], outward[i], offsets) @ GREY)
         paired.update((i, j))
     # an edge that stops at the hole with no partner beyond it
     seg_a = np.array([a for a, _ in joined])
@@ -282,7 +360,7 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     for e in range(len(points)):
         if e in paired or not at_hole[e]:
             continue
-        a, u = points[e], outward[e]
+        a, u = _chain_line(lines, points[e], outward[e])
         v = seg_b - seg_a
         denom = u[0] * v[:, 1] - u[1] * v[:, 0]
         with np.errstate(all="ignore"):
@@ -292,24 +370,35 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         # a crossing, not a parallel edge (at least 20 degrees apart), ahead, within the joined strip
         lengths = np.hypot(v[:, 0], v[:, 1])
         crossing = (np.abs(denom) > np.sin(np.radians(20)) * lengths) & (t_e > 0) & (s_j >= 0) & (s_j <= 1)
-        # ... before the ray leaves the hole; it stops at the first of them (going on to the
-        # last carried a shelf that ends beside a body on across it, through the grout lines
-        # continued behind the body)
-        steps = np.arange(float(END_PX), float(h + w))
+        # ... before the ray leaves the hole (a shelf that ends beside a body is not carried
+        # across it through the grout lines continued behind the body: the shelf is of
+        # another kind than they)
+        steps = np.arange(1.0, float(h + w))
         ray = np.rint(a[None] + steps[:, None] * u[None]).astype(int)
         inside = (ray[:, 0] >= 0) & (ray[:, 0] < w) & (ray[:, 1] >= 0) & (ray[:, 1] < h)
         in_hole = inside & hole[np.clip(ray[:, 1], 0, h - 1), np.clip(ray[:, 0], 0, w - 1)]
         first_in = np.flatnonzero(in_hole)
         if not len(first_in):
             continue
+        own = _read_across(img, known, a, u, offsets) @ GREY
+        if not _goes_on_to(img, a, u, offsets, steps[:first_in[0]], own):
+            continue
         leaves = np.flatnonzero(~in_hole[first_in[0]:])
         t_exit = steps[first_in[0] + leaves[0]] if len(leaves) else steps[-1]
         crossing &= t_e < t_exit
         if not crossing.any():
             continue
-        t_hit = float(t_e[crossing].min())
+        # ... and goes on across a joined edge of its own kind (a grout line down a tiled wall
+        # crosses the continued horizontal grout; at the skirting board's edge it stops)
+        t_hit = None
+        for k in np.flatnonzero(crossing)[np.argsort(t_e[crossing])]:
+            t_hit = float(t_e[k])
+            if not _own_kind(joined_grey[k], own):
+                break
         paint(a, u, a + t_hit * u, None)
-    done = wsum > 0
+    on_core = wsum[1] > 0
+    acc[0][on_core], wsum[0][on_core] = acc[1][on_core], wsum[1][on_core]
+    done = wsum[0] > 0
     painted[done] = True
-    out[done] = np.clip(acc[done] / wsum[done, None] + 0.5, 0, 255).astype(np.uint8)
+    out[done] = np.clip(acc[0][done] / wsum[0][done, None] + 0.5, 0, 255).astype(np.uint8)
     return out, painted

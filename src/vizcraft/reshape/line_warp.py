@@ -41,7 +41,7 @@ import scipy.sparse as sp
 from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "mesh_warp", "mesh_grid_step",
+__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "trailing_run", "mesh_warp", "mesh_grid_step",
            "solve_normal_equations", "invert_forward", "composite_layers", "fill_background", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
@@ -600,7 +600,7 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
         # ... and such a band is narrow: one colour of the line all the way from some place
         # wider than a crossing band to the hole is the line ended by itself (a shelf ending
         # a few pixels beside a shoulder leaves plain wall there, the colour of its lower side)
-        if _trailing_run(differs) > CROSSING_BAND_PX:
+        if trailing_run(differs) > CROSSING_BAND_PX:
             return 0.0, 0.0
     found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
@@ -642,7 +642,7 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     return extent, extent
 
 
-def _trailing_run(flags: np.ndarray) -> int:
+def trailing_run(flags: np.ndarray) -> int:
     """How many of the last entries of ``flags`` (T,) bool are True in a row."""
     falses = np.flatnonzero(~np.asarray(flags, bool))
     return int(len(flags) - 1 - falses[-1]) if len(falses) else int(len(flags))
