@@ -29,17 +29,24 @@ def _vacated(original_mask, new_mask):
     return old & ~(cv2.dilate(new_mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0)
 
 
-def test_a_moved_leg_leaves_the_true_background_behind():
-    """Benchmark person 4 (a plain wall with a door frame, skirting board and floor boards),
-    its first pose change (the left leg): every vacated pixel within 20 grey levels of the
-    true background; the plain Telea fill of the same hole leaves a smear well beyond that."""
-    w, h, k = 320, 400, 4
+def _benchmark_person(k, w=320, h=400):
+    """``benchmarks/augment_remnant.py``'s person ``k`` on a plain wall (seed 26): (true
+    background, photo, pose database, settings, prepared person)."""
     truth = room_background(w, h, seed=26 + k)
     body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, k])))
     photo = make_synthetic_photo(body, pose_variant=k % 4, width=w, height=h, seed=26 + k, background=truth)
     db = PoseDatabase.builtin()
     settings = AugmentSettings(shape_sigma=1.5, pose_radius_mm=90.0)
     prep = prepare_person(photo.image, photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)], photo.mask, db, settings)
+    return truth, photo, db, settings, prep
+
+
+def test_a_moved_leg_leaves_the_true_background_behind():
+    """Benchmark person 4 (a plain wall with a door frame, skirting board and floor boards),
+    its first pose change (the left leg): every vacated pixel within 20 grey levels of the
+    true background; the plain Telea fill of the same hole leaves a smear well beyond that."""
+    k = 4
+    truth, photo, db, settings, prep = _benchmark_person(k)
     var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings, vary_shape=False)
     assert var.moved_limbs, var.notes
     sample = synthesize(prep, var)
@@ -61,7 +68,7 @@ def test_a_moved_leg_leaves_the_true_background_behind():
     near = cv2.dilate((hole | sample.mask).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
     assert np.array_equal(sample.image[~near], photo.image[~near])
     # a background plate the user gives: where the person was and all around shows the plate
-    plate = room_background(w, h, seed=99, tiles=True)
+    plate = room_background(*photo.image.shape[1::-1], seed=99, tiles=True)
     onto = synthesize(prep, var, plate)
     away = ~(cv2.dilate(onto.mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)      # the carried rim
     assert np.abs(_grey(onto.image) - _grey(plate))[away].max() <= 1.0
@@ -72,13 +79,8 @@ def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     a shape change the slimmer shoulder uncovers the wall at the shelf's height, which stays
     wall (within 20 grey levels of the truth): the shelf, which nothing shows going on
     behind the person, is not carried on into the hole."""
-    w, h, k = 320, 400, 2
-    truth = room_background(w, h, seed=26 + k)
-    body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, k])))
-    photo = make_synthetic_photo(body, pose_variant=k % 4, width=w, height=h, seed=26 + k, background=truth)
-    db = PoseDatabase.builtin()
-    settings = AugmentSettings(shape_sigma=1.5, pose_radius_mm=90.0)
-    prep = prepare_person(photo.image, photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)], photo.mask, db, settings)
+    k = 2
+    truth, photo, db, settings, prep = _benchmark_person(k)
     var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings)
     assert var.moved_limbs and np.linalg.norm(var.shape_offset) > 1.0
     sample = synthesize(prep, var)
