@@ -12,7 +12,13 @@ import cv2
 import numpy as np
 import pytest
 
-from vizcraft.augment.background import background_hole, continue_lines, fill_hole, pair_line_ends
+from vizcraft.augment.background import (
+    _nan_median_first_axis,
+    background_hole,
+    continue_lines,
+    fill_hole,
+    pair_line_ends,
+)
 from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import AugmentSettings, choose_variation, prepare_person, synthesize
 from vizcraft.body.edit import Body
@@ -133,6 +139,17 @@ def test_a_grout_line_down_behind_a_leg_crosses_the_grout_and_stops_at_the_skirt
     skirting = np.zeros_like(hole)
     skirting[306:312] = True
     assert err[hole & skirting].max() <= 20, err[hole & skirting].max()
+
+
+def test_the_profiles_median_is_numpys_nanmedian():
+    rng = np.random.default_rng(0)
+    for dtype in (np.float32, np.float64):
+        values = (rng.random((4, 50, 3)) * 255).astype(dtype)
+        values[rng.random(values.shape) < 0.4] = np.nan
+        values[:, 0] = np.nan                                  # a column with no value at all
+        with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+            expected = np.nanmedian(values, axis=0)
+        np.testing.assert_array_equal(_nan_median_first_axis(values), expected)
 
 
 def test_unknown_fill_is_refused():

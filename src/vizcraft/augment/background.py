@@ -210,11 +210,19 @@ def _read_across(img: np.ndarray, known: np.ndarray, end: np.ndarray, outward: n
     qf = q.reshape(-1, 2).astype(np.float32)
     val = cv2.remap(img, qf[:, :1], qf[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
     val = np.where(good.reshape(-1)[:, None], val, np.nan).reshape(len(back), len(offsets), 3)
-    out = np.full((len(offsets), 3), np.nan)
-    some = good.any(0)
-    if some.any():
-        out[some] = np.nanmedian(val[:, some], axis=0)
-    return out
+    return _nan_median_first_axis(val)
+
+
+def _nan_median_first_axis(values: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(values, axis=0)`` of (B, ...) floats, NaN where a column has no value,
+    without the masked arrays nanmedian builds (most of the fill's profile reading): NaNs sort
+    last, so the median of a column's k values is the mean of its sorted entries (k - 1) // 2
+    and k // 2."""
+    count = np.isfinite(values).sum(0)
+    ordered = np.sort(values, axis=0)
+    lo = np.take_along_axis(ordered, np.maximum(count - 1, 0)[None] // 2, 0)[0]
+    hi = np.take_along_axis(ordered, count[None] // 2, 0)[0]
+    return np.where(count > 0, (lo + hi) / 2, np.nan)
 
 
 def _own_kind(across: np.ndarray, own: np.ndarray) -> bool:
