@@ -393,13 +393,13 @@ def compute_factors(record: ObjectRecord, db: Database) -> QueryFactors:
         ref = np.sort(rng.choice(db.parts, MAX_REFERENCE_PARTS, replace=False))
     else:
         ref = db.parts
-    d_ref = l1_distances(q_desc, m.part_descriptors[ref], np.float32)
+    # the distances to the reference parts and to the similar objects' parts, each pair once
+    # (a random reference sample holds some of those parts too)
+    cols = np.union1d(ref, sel_parts)
+    d_cols = l1_distances(q_desc, m.part_descriptors[cols], np.float32)
+    d_ref = d_cols if len(cols) == len(ref) else d_cols[:, np.searchsorted(cols, ref)]
     sigma_q = part_bandwidth_direct(d_ref, s.part_fraction)
-    if ref is db.parts:
-        col = np.searchsorted(db.parts, sel_parts)
-        d_sel = d_ref[:, col]
-    else:
-        d_sel = l1_distances(q_desc, m.part_descriptors[sel_parts], np.float32)
+    d_sel = d_cols[:, np.searchsorted(cols, sel_parts)]
     rho_part = gaussian(d_sel, np.minimum(sigma_q[:, None], db.sigma_part[sel_parts][None, :]))   # (N, Ks)
     # the unary's object weights: rho_shp of every database object, at least object_weight_floor
     unary_obj = np.zeros(m.n_objects)

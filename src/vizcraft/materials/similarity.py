@@ -21,6 +21,9 @@ the 1 % quantile over all pairs is 0 and the Gaussians would collapse to indicat
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial.distance import cdist
 
@@ -39,19 +42,36 @@ primitives differ by 30-50. In a small database the 1 % quantile can fall below 
 and would then call two copies of one wheel dissimilar. Chosen on procedural data."""
 
 
+L1_THREADED_TERMS = 4_000_000
+"""Above this many terms (n * m * d) :func:`l1_distances` splits ``b``'s rows over the
+available cores (scipy's cdist releases the GIL; each pair's sum is the same either way)."""
+
+
 def l1_distances(a: np.ndarray, b: np.ndarray, dtype=np.float64, chunk: int = 512) -> np.ndarray:
     """(n, m) L1 distances between the rows of ``a`` (n, d) and those of ``b`` (m, d).
 
     ``b`` may also be a stack (..., m, d) of row sets; the result is then (..., n, m). Summed
     in float64, in chunks of ``chunk`` rows of ``a`` (no (n, m, d) temporary), and returned
-    as ``dtype`` (float32 for the large descriptor matrices).
+    as ``dtype`` (float32 for the large descriptor matrices); large products use a thread per
+    core (:data:`L1_THREADED_TERMS`).
     """
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)
     rows = b.reshape(-1, b.shape[-1])
     out = np.empty((len(a), len(rows)), dtype)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    parts = min(cores, len(rows)) if len(a) * len(rows) * rows.shape[1] > L1_THREADED_TERMS else 1
+    bounds = np.linspace(0, len(rows), parts + 1).astype(int)
+
+    def fill(s: int, lo: int, hi: int) -> None:
+        out[s:s + chunk, lo:hi] = cdist(a[s:s + chunk], rows[lo:hi], "cityblock")
+
     for s in range(0, len(a), chunk):
-        out[s:s + chunk] = cdist(a[s:s + chunk], rows, "cityblock")
+        if parts == 1:
+            fill(s, 0, len(rows))
+            continue
+        with ThreadPoolExecutor(parts) as pool:
+            list(pool.map(lambda k: fill(s, bounds[k], bounds[k + 1]), range(parts)))
     return np.ascontiguousarray(np.moveaxis(out.reshape(len(a), *b.shape[:-1]), 0, -2))
 
 
@@ -157,10 +177,23 @@ def part_bandwidth_direct(distances: np.ndarray, fraction: float = PART_FRACTION
 
     Zeros (exact repeats) are left out, as in :func:`positive_quantile`; clamped below by ``floor``.
     """
-    d = np.asarray(distances, float)
-    out = np.empty(len(d))
-    for i, row in enumerate(d):
-        out[i] = positive_quantile(row, fraction, default=1.0)
+    d = np.asarray(distances, float).reshape(len(distances), -1)
+    valid = np.isfinite(d) & (d > MIN_DISTANCE)
+    count = valid.sum(1)
+    # np.quantile's "linear" method on each row's valid values, all rows at once: the virtual
+    # index fraction * (n - 1) between two order statistics (the left-out values sort last),
+    # and numpy's own interpolation between them
+    virtual = fraction * np.maximum(count - 1, 0)
+    below = np.floor(virtual).astype(np.int64)
+    above = np.minimum(below + 1, np.maximum(count - 1, 0))
+    ordered = np.partition(np.where(valid, d, np.inf), np.unique(np.r_[below, above]), axis=1)
+    rows = np.arange(len(d))
+    a, b = ordered[rows, below], ordered[rows, above]
+    gamma = virtual - below
+    with np.errstate(invalid="ignore"):          # rows with no valid value: inf - inf, replaced below
+        diff = b - a
+        value = np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+    out = np.where(count > 0, np.maximum(value, MIN_SIGMA), 1.0)
     return np.maximum(out, floor)
 
 
