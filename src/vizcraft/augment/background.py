@@ -28,7 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..reshape.line_warp import CROSSING_BAND_PX, detect_lines, fill_background, trailing_run
+from ..reshape.line_warp import detect_lines, fill_background, goes_on_to_hole
 
 __all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
            "continue_lines"]
@@ -260,25 +260,18 @@ def _chain_line(lines: np.ndarray, end: np.ndarray, outward: np.ndarray) -> tupl
     return centre + ((end - centre) @ direction) * direction, direction
 
 
-def _goes_on_to(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offsets: np.ndarray, steps: np.ndarray,
-                own: np.ndarray) -> bool:
-    """Whether the edge ending at ``end`` (2,) goes on along ``outward`` (2,) over the known
-    places ``steps`` (T,) px beyond it, up to the hole: at each the grey levels across it at
-    ``offsets`` (N,) are its own profile ``own`` (N,) (within :data:`PROFILE_MATCH_GREY`,
-    mean absolute), or a crossing band of its own colours (:func:`_own_kind`) no wider than
-    ``CROSSING_BAND_PX`` just before the hole. A grout line ending at a door frame, or a shelf
-    ending beside a body with plain wall between, does not go on."""
-    if not len(steps):
-        return True
-    normal = np.array([-outward[1], outward[0]])
-    q = (end[None, None] + steps[:, None, None] * outward + offsets[None, :, None] * normal).astype(np.float32)
-    seen = cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) @ GREY   # (T, N)
+def _goes_on_to_hole(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offsets: np.ndarray,
+                     steps: np.ndarray, own: np.ndarray) -> bool:
+    """:func:`~vizcraft.reshape.line_warp.goes_on_to_hole` for the edge ending at ``end`` (2,)
+    along ``outward`` (2,): its grey levels ``own`` (N,) across it at ``offsets`` (N,; NaN
+    where unknown) against those at the known places ``steps`` (T,) px beyond the end."""
     ok = np.isfinite(own)
-    differs = np.abs(seen[:, ok] - own[ok]).mean(1) > PROFILE_MATCH_GREY
-    band = np.array([_own_kind(p, own) for p in seen[differs]], bool)
-    if not band.all():
+    if not ok.any():
         return False
-    return trailing_run(differs) <= CROSSING_BAND_PX
+    normal = np.array([-outward[1], outward[0]])
+    q = (end[None, None] + steps[:, None, None] * outward + offsets[ok][None, :, None] * normal).astype(np.float32)
+    seen = cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) @ GREY   # (T, N)
+    return goes_on_to_hole(own[ok][:, None], seen[..., None], PROFILE_MATCH_GREY)
 
 
 def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -286,7 +279,7 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     bool): each pair of :func:`pair_line_ends` joined by a strip :data:`STRIP_PX` wide either
     side of the edge, its colour at each offset from the edge the two ends' profiles blended
     by distance; then each unpaired end that stops at the hole and goes on up to it
-    (:func:`_goes_on_to`) carried on along its whole chain's line (:func:`_chain_line`), with
+    (:func:`_goes_on_to_hole`) carried on along its whole chain's line (:func:`_chain_line`), with
     its own profile, across the joined edges of its own colours it crosses in the hole, up to
     the first joined edge of another kind (a grout line crosses the grout continued behind a
     leg and ends on the skirting board; beyond that where it ends is unknown), or not at all
@@ -389,7 +382,7 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         if not len(first_in):
             continue
         own = _read_across(img, known, a, u, offsets) @ GREY
-        if not _goes_on_to(img, a, u, offsets, steps[:first_in[0]], own):
+        if not _goes_on_to_hole(img, a, u, offsets, steps[:first_in[0]], own):
             continue
         leaves = np.flatnonzero(~in_hole[first_in[0]:])
         t_exit = steps[first_in[0] + leaves[0]] if len(leaves) else steps[-1]
@@ -398,12 +391,9 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
             continue
         # ... and goes on across a joined edge of its own kind (a grout line down a tiled wall
         # crosses the continued horizontal grout; at the skirting board's edge it stops)
-        t_hit = None
-        for k in np.flatnonzero(crossing)[np.argsort(t_e[crossing])]:
-            t_hit = float(t_e[k])
-            if not _own_kind(joined_grey[k], own):
-                break
-        paint(a, u, a + t_hit * u, None)
+        ahead = np.flatnonzero(crossing)[np.argsort(t_e[crossing])]
+        other = [k for k in ahead if not _own_kind(joined_grey[k], own)]
+        paint(a, u, a + float(t_e[other[0] if other else ahead[-1]]) * u, None)
     on_core = wsum[1] > 0
     acc[0][on_core], wsum[0][on_core] = acc[1][on_core], wsum[1][on_core]
     done = wsum[0] > 0

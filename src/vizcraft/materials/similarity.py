@@ -63,15 +63,17 @@ def l1_distances(a: np.ndarray, b: np.ndarray, dtype=np.float64, chunk: int = 51
     parts = min(cores, len(rows)) if len(a) * len(rows) * rows.shape[1] > L1_THREADED_TERMS else 1
     bounds = np.linspace(0, len(rows), parts + 1).astype(int)
 
-    def fill(s: int, lo: int, hi: int) -> None:
+    def fill(job: tuple[int, int, int]) -> None:
+        s, lo, hi = job
         out[s:s + chunk, lo:hi] = cdist(a[s:s + chunk], rows[lo:hi], "cityblock")
 
-    for s in range(0, len(a), chunk):
-        if parts == 1:
-            fill(s, 0, len(rows))
-            continue
+    jobs = [(s, bounds[k], bounds[k + 1]) for s in range(0, len(a), chunk) for k in range(parts)]
+    if parts == 1:
+        for job in jobs:
+            fill(job)
+    else:
         with ThreadPoolExecutor(parts) as pool:
-            list(pool.map(lambda k: fill(s, bounds[k], bounds[k + 1]), range(parts)))
+            list(pool.map(fill, jobs))
     return np.ascontiguousarray(np.moveaxis(out.reshape(len(a), *b.shape[:-1]), 0, -2))
 
 

@@ -41,8 +41,9 @@ import scipy.sparse as sp
 from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "trailing_run", "mesh_warp", "mesh_grid_step",
-           "solve_normal_equations", "invert_forward", "composite_layers", "fill_background", "LineWarp", "line_warp"]
+__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
+           "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "fill_background",
+           "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
 # shape; the controls (one data row per control and axis) outweigh it, or the outline stops
@@ -587,21 +588,10 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     if not len(entered):
         return 0.0, 0.0
     at_end = profiles([end - sign * 3.0])[0]
-    # between the end and the hole the line must go on, or cross a band of one of its own
-    # colours (a grout line crossing another): a grout line that ends at a door frame runs
-    # behind the frame, and carried on into the hole it would paint over the frame
-    if entered[0]:
-        seen = profiles(ts[:entered[0]])                                            # (T, K, 3)
-        differs = np.abs(at_end[None] - seen).mean((1, 2)) > tol
-        # ... unless it is one of the line's own colours across the whole profile
-        own = np.abs(at_end[None, :, None, :] - seen[:, None, :, :]).mean((2, 3)).min(1) <= tol
-        if (differs & ~own).any():
-            return 0.0, 0.0
-        # ... and such a band is narrow: one colour of the line all the way from some place
-        # wider than a crossing band to the hole is the line ended by itself (a shelf ending
-        # a few pixels beside a shoulder leaves plain wall there, the colour of its lower side)
-        if trailing_run(differs) > CROSSING_BAND_PX:
-            return 0.0, 0.0
+    # between the end and the hole the line must go on (a grout line that ends at a door frame
+    # runs behind the frame, and carried on into the hole it would paint over the frame)
+    if entered[0] and not goes_on_to_hole(at_end, profiles(ts[:entered[0]]), tol):
+        return 0.0, 0.0
     found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
     if len(left):
@@ -642,7 +632,22 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     return extent, extent
 
 
-def trailing_run(flags: np.ndarray) -> int:
+def goes_on_to_hole(at_end: np.ndarray, seen: np.ndarray, tol: float, band_px: int = CROSSING_BAND_PX) -> bool:
+    """Whether a line whose profile across it at its end is ``at_end`` (K, C) goes on over the
+    places beyond the end up to the hole, whose profiles are ``seen`` (T, K, C), nearest the
+    end first: each is the end's profile (within ``tol``, mean absolute), or a band of one of
+    the line's own colours across the whole profile (a grout line crossing another), and such
+    a band just before the hole is at most ``band_px`` wide: one colour of the line from
+    further out to the hole is the line ended by itself (a shelf ending a few pixels beside a
+    shoulder leaves plain wall there, the colour of its lower side)."""
+    if not len(seen):
+        return True
+    differs = np.abs(at_end[None] - seen).mean((1, 2)) > tol
+    own = np.abs(at_end[None, :, None, :] - seen[:, None, :, :]).mean((2, 3)).min(1) <= tol
+    return not (differs & ~own).any() and _trailing_run(differs) <= band_px
+
+
+def _trailing_run(flags: np.ndarray) -> int:
     """How many of the last entries of ``flags`` (T,) bool are True in a row."""
     falses = np.flatnonzero(~np.asarray(flags, bool))
     return int(len(flags) - 1 - falses[-1]) if len(falses) else int(len(flags))
