@@ -3,6 +3,7 @@ of the varied body, exact labels, identity, skipping, and the command end to end
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -12,10 +13,10 @@ import pytest
 from vizcraft.augment import mesh2d
 from vizcraft.augment.annotations import load_annotations
 from vizcraft.augment.pose_database import PoseDatabase
-from vizcraft.augment.synthesis import (LIMBS, AugmentSettings, Variation, choose_variation,
+from vizcraft.augment.synthesis import (LIMBS, AugmentSettings, Variation, choose_variation, free_limbs,
                                         invert_backward_map, prepare_person, synthesize)
 from vizcraft.body.edit import Body
-from vizcraft.body.model import POSE_JOINTS
+from vizcraft.body.model import KEYPOINTS, POSE_JOINTS
 from vizcraft.body.shape_space import shape_space
 from vizcraft.synthetic.humans import (make_synthetic_photo, render_person, standing_pose,
                                       write_annotated_set)
@@ -140,6 +141,49 @@ def test_pose_variant_moves_joints_and_matches_a_direct_rendering(person):
     assert np.mean(ious) >= 0.85
 
 
+def _far_from_bones(points_sets, size, distance):
+    """(H, W) bool: pixels farther than ``distance`` from every segment of every (2, 2) pair."""
+    w, h = size
+    near = np.zeros((h, w), np.uint8)
+    for a, b in points_sets:
+        cv2.line(near, tuple(np.rint(a).astype(int)), tuple(np.rint(b).astype(int)), 1,
+                 int(2 * distance))
+    return near == 0
+
+
+def test_a_pose_change_leaves_the_rest_of_the_picture_as_it_was(person):
+    """Only where the moved limbs were and went does the picture change: the head, the other
+    limbs and the scene keep their pixels exactly (a face the mask left to someone standing in
+    front keeps its own pixels, it is not painted over with the background fill)."""
+    photo, prep, db, settings = person
+    head = np.zeros_like(prep.mask)
+    x, y = np.rint(photo.keypoints_2d[0]).astype(int)
+    head[y - 6:y + 6, x - 6:x + 6] = True                  # a patch of the face off the mask
+    notched = dataclasses.replace(prep, mask=prep.mask & ~head)
+    var = choose_variation(notched, np.random.default_rng(2), db, settings, vary_shape=False)
+    assert var.moved_limbs, var.notes
+    s = synthesize(notched, var)
+    new = s.map_points(photo.keypoints_2d)
+    k = KEYPOINTS.index
+    bones = [(kp[k(a)], kp[k(b)]) for limb in var.moved_limbs for a, b in LIMBS[limb][1].values()
+             for kp in (photo.keypoints_2d, new)]
+    far = _far_from_bones(bones, prep.fit.image_size, 0.12 * prep.height_px)
+    assert far[head].all()
+    # (the skinning weights reach a little into the torso: its texture there is resampled)
+    assert np.abs(s.image[far].astype(int) - photo.image[far]).max() <= 4
+
+
+def test_a_limb_the_fit_puts_off_its_labels_does_not_move(person):
+    photo, prep, _, _ = person
+    kp, conf = photo.keypoints_2d.copy(), np.r_[np.ones(17), np.zeros(6)]
+    free, reasons = free_limbs(prep.fit, kp, conf, prep.mask)
+    assert set(free) == set(prep.free_limbs) and "leg.R" in free
+    kp[16] += [0.0, 0.08 * prep.height_px]                 # the right ankle's label lower down
+    free, reasons = free_limbs(prep.fit, kp, conf, prep.mask)
+    assert "leg.R" not in free and "off its label" in reasons["leg.R"]
+    assert set(free) == set(prep.free_limbs) - {"leg.R"}
+
+
 def test_shape_and_pose_together(person):
     photo, prep, db, settings = person
     var = choose_variation(prep, np.random.default_rng(5), db, settings)
@@ -158,6 +202,34 @@ def test_no_pose_in_range_falls_back_with_a_reason(person):
                         photo.mask, far, tight)
     var = choose_variation(p2, np.random.default_rng(0), far, tight)
     assert not var.moved_limbs and any("no database pose within" in n for n in var.notes)
+
+
+def test_a_triangulation_libigl_cannot_skin_is_retried_then_reported(monkeypatch):
+    """libigl's bbw fails on some triangulations of a real mask (an OCHuman person at 1500
+    vertices): another vertex count is tried, and when none works the person is skipped
+    with a reason (a ValueError), not a crash."""
+    mask = np.zeros((120, 160), bool)
+    mask[20:100, 30:60] = True
+    mask[40:50, 60:140] = True
+    bones = {"body": np.array([[45.0, 25.0], [45.0, 95.0]]), "arm": np.array([[62.0, 45.0], [135.0, 45.0]])}
+    real, sizes = mesh2d.igl.bbw, []
+
+    def failing_once(v, *args, **kwargs):
+        sizes.append(len(v))
+        if len(sizes) == 1:
+            raise RuntimeError("bbw: failed to compute weights")
+        return real(v, *args, **kwargs)
+
+    monkeypatch.setattr(mesh2d.igl, "bbw", failing_once)
+    m = mesh2d.person_mesh(mask, bones, 600)
+    assert len(sizes) == 2 and sizes[0] != sizes[1] and np.allclose(m.weights.sum(1), 1.0)
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("bbw: failed to compute weights")
+
+    monkeypatch.setattr(mesh2d.igl, "bbw", failing)
+    with pytest.raises(ValueError, match="could not be skinned"):
+        mesh2d.person_mesh(mask, bones, 600)
 
 
 def test_mesh_skinning_is_exact_at_handles_and_maps_points_like_the_texture():

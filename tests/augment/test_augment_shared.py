@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from vizcraft.augment.annotations import load_annotations
-from vizcraft.augment.dataset import AugmentJob, augment_dataset
+from vizcraft.augment.dataset import AugmentJob, augment_dataset, head_line_of, others_mask
 from vizcraft.augment.pose_database import PoseDatabase
-from vizcraft.augment.synthesis import AugmentSettings
+from vizcraft.augment.synthesis import AugmentSettings, limb_errors, prepare_person
+from vizcraft.body.model import KEYPOINTS
 
 from tests.helpers import SHARED_DATA
 
@@ -56,3 +57,38 @@ def test_real_single_person_photos_augment_end_to_end(tmp_path):
         assert near[xy[:, 1], xy[:, 0]].mean() >= 0.8
         assert rec["shape_offset_norm_sigma"] >= 1.0 - 1e-6
     assert Path(report.outputs["contact_sheet"]).exists()
+
+
+def test_a_batters_dark_socks_stay_on_his_mask_and_his_fit_on_his_labels():
+    """The batter of COCO 196141 wears black socks beside dark shadows: GrabCut around his
+    fitted body gave them to the background, and the refit to that mask pulled his fitted
+    ankles 42 and 57 px off their labels (a moved leg then lost its foot and its label)."""
+    root = DATA / "images" / "mmpose_testdata" / "coco"
+    entry = next(e for e in load_annotations(root / "test_coco.json", root) if e.file_name == "000000196141.jpg")
+    image = cv2.imread(str(root / entry.file_name))[..., ::-1].copy()
+    kp, conf = entry.people[0].fitter_keypoints()
+    prep = prepare_person(image, kp, conf, None, None, AugmentSettings(), others_mask(entry, 0))
+    assert prep.mask_source == "grabcut"
+    for name in ("left_ankle", "right_ankle"):
+        x, y = np.rint(kp[KEYPOINTS.index(name)]).astype(int)
+        assert prep.mask[y - 2:y + 3, x - 2:x + 3].all(), name
+    errors = limb_errors(prep.fit, kp, conf)
+    assert errors["leg.L"] <= 0.05 and errors["leg.R"] <= 0.05, errors
+
+
+def test_a_head_labelled_at_neck_and_crown_is_on_the_mask():
+    """AI Challenger labels a head by its neck and crown only: the fit has no keypoint on it
+    and turned it out of its place, so GrabCut around the fitted body left the woman's face
+    out of her mask, and a shape change painted the background fill over her neck."""
+    root = DATA / "images" / "mmpose_testdata" / "aic"
+    entry = load_annotations(root / "test_aic.json", root)[0]
+    person = entry.people[2]
+    line = head_line_of(person)
+    assert line is not None
+    image = cv2.imread(str(root / entry.file_name))[..., ::-1].copy()
+    kp, conf = person.fitter_keypoints()
+    prep = prepare_person(image, kp, conf, None, None, AugmentSettings(), others_mask(entry, 2), head_line=line)
+    neck, top = line
+    for t in (0.3, 0.5, 0.7):                  # chin, mouth, eyes
+        x, y = np.rint(neck + t * (top - neck)).astype(int)
+        assert prep.mask[y - 2:y + 3, x - 2:x + 3].all(), t

@@ -51,7 +51,7 @@ from .annotations import (
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
-           "augment_person", "read_rgb"]
+           "augment_person", "read_rgb", "others_mask", "skeleton_mask"]
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +156,18 @@ def _moved_person(person: PersonAnnotation, mapper, width: int, height: int, on_
     return moved
 
 
+def head_line_of(person: PersonAnnotation) -> np.ndarray | None:
+    """(2, 2) pixels: the labelled neck and head top of a layout that has them and no face
+    points (LSP); None otherwise (COCO's face points put the fitted head in place)."""
+    names = list(person.names)
+    if "nose" in names or "neck" not in names or "head_top" not in names:
+        return None
+    i, j = names.index("neck"), names.index("head_top")
+    if person.visibility[i] == 0 or person.visibility[j] == 0:
+        return None
+    return person.joints[[i, j]].astype(float)
+
+
 def joints_3d_of(person: PersonAnnotation, where: str = "") -> np.ndarray | None:
     """The person's optional 3D pose from the annotation's ``keypoints_3d`` field - ``[x, y,
     z] * J`` in metres, camera axes (x right, y down, z away from the camera), in the
@@ -184,18 +196,12 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
     if reason:
         return [], {"image": entry.file_name, "person": k, "reason": reason}
     kp, conf = person.fitter_keypoints()
-    others = None
-    if len(entry.people) > 1:
-        # other people's limbs, drawn thick, are kept out of this person's GrabCut mask
-        others = np.zeros((entry.height, entry.width), bool)
-        for j, other in enumerate(entry.people):
-            if j != k:
-                others |= skeleton_mask(other, entry.width, entry.height)
-        others &= ~skeleton_mask(person, entry.width, entry.height)
+    others = others_mask(entry, k)
     t0 = time.perf_counter()
     try:
         prep = prepare_person(image, kp, conf, _person_mask(job, entry, k), database,
-                              job.settings, others, name=where, joints_3d=joints_3d_of(person, where))
+                              job.settings, others, name=where, joints_3d=joints_3d_of(person, where),
+                              head_line=head_line_of(person))
     except (SkipPerson, ValueError) as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
     fit_seconds = time.perf_counter() - t0
@@ -236,6 +242,8 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
     sample_seconds = time.perf_counter() - t1
     for r in records:
         r["record"]["free_limbs"] = list(prep.free_limbs)
+        r["record"]["fixed_limbs"] = dict(prep.limb_reasons)
+        r["record"]["fit_notes"] = list(prep.notices)
         r["stats"] = {"fit_seconds": fit_seconds, "sample_seconds": sample_seconds / max(job.n, 1),
                       "pose_in_range": prep.pose_in_range}
     if not records:
@@ -456,6 +464,18 @@ def skeleton_mask(person: PersonAnnotation, width: int, height: int, thickness: 
         if p.visibility[a] > 0 and p.visibility[b] > 0:
             cv2.line(out, tuple(np.rint(p.joints[a]).astype(int)), tuple(np.rint(p.joints[b]).astype(int)), 1, t)
     return out > 0
+
+
+def others_mask(entry: ImageAnnotations, k: int) -> np.ndarray | None:
+    """(H, W) bool: the other labelled people's bones, drawn thick (:func:`skeleton_mask`),
+    less person ``k``'s own - kept out of person ``k``'s GrabCut mask; None when alone."""
+    if len(entry.people) < 2:
+        return None
+    out = np.zeros((entry.height, entry.width), bool)
+    for j, other in enumerate(entry.people):
+        if j != k:
+            out |= skeleton_mask(other, entry.width, entry.height)
+    return out & ~skeleton_mask(entry.people[k], entry.width, entry.height)
 
 
 def draw_joints(image: np.ndarray, person: PersonAnnotation, color=(255, 60, 60)) -> np.ndarray:

@@ -140,7 +140,21 @@ def person_mesh(mask: np.ndarray, bones: dict[str, np.ndarray], n_vertices: int 
         outline moves with them)
     bones : name -> (k, 2) polyline of the bone in pixels (k >= 2; a torso may be several
         segments); bones wholly outside the mask get no handle and zero weight
+
+    Raises ValueError when fewer than two bones lie inside the mask, or when no
+    triangulation of it can be skinned.
     """
+    # libigl's active-set solve fails on some triangulations (it reports no more than that);
+    # a few percent more or fewer vertices give another triangulation of the same mask
+    for n in (n_vertices, round(n_vertices * 0.93), round(n_vertices * 1.07)):
+        try:
+            return _person_mesh(mask, bones, n)
+        except RuntimeError as e:
+            error = e
+    raise ValueError(f"the person's mesh could not be skinned (libigl bbw: {error})")
+
+
+def _person_mesh(mask: np.ndarray, bones: dict[str, np.ndarray], n_vertices: int) -> PersonMesh:
     names = tuple(bones)
     area = float(np.asarray(mask, bool).sum())
     spacing = max(2.0, np.sqrt(area / max(n_vertices, 10) * 1.15))

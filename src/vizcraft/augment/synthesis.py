@@ -40,12 +40,13 @@ from ..body.shape_space import shape_space
 from ..reshape.controls import BODY_PARTS, part_of_vertices
 from ..reshape.masks import grabcut_refine
 from ..reshape.photo import warp_person
-from .background import BACKGROUND_FILLS, background_hole, fill_hole
+from .background import BACKGROUND_FILLS, HOLE_RIM_PX, background_hole, fill_hole
 from .mesh2d import PersonMesh, bone_transform, map_points, person_mesh, render_mesh
 
 __all__ = ["AugmentSettings", "PreparedPerson", "Variation", "Sample", "SkipPerson",
            "prepare_person", "choose_variation", "synthesize", "invert_backward_map",
-           "LIMBS", "skeleton_bones", "limb_overlaps", "carried_alpha"]
+           "LIMBS", "skeleton_bones", "limb_overlaps", "carried_alpha", "free_limbs", "limb_errors",
+           "labelled_limbs", "vacated_region", "head_regions"]
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +70,11 @@ LIMBS = {
                "foot.R": ("right_ankle", "right_big_toe")},
               ("thigh.R", "shin.R", "foot.R"), "right_hip"),
 }
+
+# The limb bones whose labelled ends are both visible lie on the person all along (a
+# shoulder is labelled at the outline, not inside): GrabCut keeps them as person.
+SURE_BONES = (("left_elbow", "left_wrist"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
+              ("right_hip", "right_knee"), ("left_knee", "left_ankle"), ("right_knee", "right_ankle"))
 
 # Annotated shoulders (and pelvis/thorax points) sit where annotators see them, not at the
 # skeleton's joints (thesis 4.7): the fit trusts them less than the limb joints.
@@ -94,6 +100,11 @@ class AugmentSettings:
         change); the database pose as a whole must lie within ``whole_pose_factor`` times
         that radius of the fitted pose; min_pose_move : a pose variant must
         move its limbs' joints by at least this share of the body height on average;
+    keep_labelled_limbs : GrabCut keeps the labelled forearms, thighs and shins as person
+        (:data:`SURE_BONES`; False: GrabCut around the fitted body alone, for comparison);
+    max_limb_error : a limb moves only when the fit puts each of its labelled joints within
+        this share of the body height of its label (else the moved limb and its new labels
+        would be off the person);
     n_mesh_vertices : size of the person's 2D mesh;
     background_fill : how the background behind the person is filled (:func:`fill_hole`:
         ``"lines"`` continues the background's straight lines across, ``"telea"`` is plain
@@ -102,6 +113,8 @@ class AugmentSettings:
     shape_sigma: float = 1.5
     pose_radius_mm: float = 90.0
     min_pose_move: float = 0.05
+    max_limb_error: float = 0.05
+    keep_labelled_limbs: bool = True
     shape_components: int = 10
     max_shape_sigma: float = 3.0
     n_mesh_vertices: int = 1500
@@ -321,7 +334,8 @@ def carried_alpha(mask: np.ndarray, cover: np.ndarray) -> np.ndarray:
 def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
                    mask: np.ndarray | None = None, database=None,
                    settings: AugmentSettings | None = None, others_mask: np.ndarray | None = None,
-                   progress=None, name: str = "image", joints_3d: np.ndarray | None = None) -> PreparedPerson:
+                   progress=None, name: str = "image", joints_3d: np.ndarray | None = None,
+                   head_line: np.ndarray | None = None) -> PreparedPerson:
     """Fit and prepare one annotated person.
 
     Parameters
@@ -334,6 +348,9 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     others_mask : (H, W) bool pixels of other people, kept out of this person's GrabCut mask
     joints_3d : (23, 3) a given 3D pose (metres, camera axes x right, y down, z away; NaN
         where unknown): the fit takes its relative joint depths (else depth comes from priors)
+    head_line : (2, 2) pixels, the labelled neck and head top of a layout without face points
+        (LSP): the fit has no keypoint on such a head and may turn it out of its place, so the
+        head along this line joins GrabCut's rough mask and its core is kept as person
     """
     s = settings or AugmentSettings()
     h, w = image.shape[:2]
@@ -351,9 +368,17 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     mask_source = "given"
     if mask is None:
         rough = fit.silhouette()
+        sure = np.zeros((h, w), bool)
+        if s.keep_labelled_limbs:
+            sure = labelled_limbs(kp, np.asarray(confidence, float), (w, h), fit.height_px)
+        if head_line is not None:
+            head, core = head_regions(head_line, (w, h), fit.height_px)
+            rough |= head
+            sure |= core
         if others_mask is not None:
             rough &= ~others_mask
-        mask = grabcut_refine(image, rough)
+            sure &= ~others_mask
+        mask = grabcut_refine(image, rough, sure=sure)
         if others_mask is not None:
             mask &= ~others_mask
         if mask.sum() < 0.5 * rough.sum():
@@ -362,7 +387,16 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         mask_source = "grabcut"
         obs = replace(obs, mask=mask)
         short = replace(s.fit, iterations=(0, 20, 20, 60))
-        fit = fit_person(obs, short, init=fit)
+        refit = fit_person(obs, short, init=fit)
+        before, after = limb_errors(fit, kp, conf), limb_errors(refit, kp, conf)
+        # a mask that misses part of a limb (a dark sock GrabCut gives to the shadow) pulls
+        # the fitted limb off its labels: the labels win
+        lost = [limb for limb in LIMBS if after[limb] > s.max_limb_error >= before[limb]]
+        if lost:
+            notices.append(f"{name}: fitting the person mask pulled {', '.join(lost)} off the labels "
+                           f"({max(after[limb] for limb in lost):.0%} of the height); kept the fit to the labels")
+        else:
+            fit = refit
     mask = np.asarray(mask, bool)
     if mask.sum() < 64:
         raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
@@ -370,15 +404,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     silhouette = fit.silhouette()
     background = fill_hole(image, background_hole(mask, silhouette), s.background_fill)
     mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
-    overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
-    free, reasons = [], {}
-    for limb, share in overlaps.items():
-        if share > 0.04:
-            reasons[limb] = f"overlaps the body ({share:.0%} of it)"
-        elif not _limb_inside(fit.keypoints_2d, limb, mask):
-            reasons[limb] = "its joints are not on the person mask"
-        else:
-            free.append(limb)
+    free, reasons = free_limbs(fit, kp, conf, mask, s.max_limb_error)
     limb_distances = {}
     if database is not None and len(database) and s.pose_radius_mm > 0 and free:
         limb_distances = _limb_distances(fit, database, free)
@@ -392,6 +418,90 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
             d[unlike] = np.inf
     return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
                           limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices, silhouette)
+
+
+def free_limbs(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray, mask: np.ndarray,
+               max_limb_error: float = 0.05) -> tuple[list[str], dict[str, str]]:
+    """The limbs of :data:`LIMBS` a pose change may move, and for each other one why not: it
+    overlaps the rest of the body (occluded or occluding), the fit puts one of its labelled
+    joints more than ``max_limb_error`` of the height off its label (``keypoints`` (23, 2),
+    ``confidence`` (23,)), or its fitted joints are not on the person ``mask`` (H, W)."""
+    w, h = fit.image_size
+    overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
+    errors = limb_errors(fit, keypoints, confidence)
+    free, reasons = [], {}
+    for limb, share in overlaps.items():
+        if share > 0.04:
+            reasons[limb] = f"overlaps the body ({share:.0%} of it)"
+        elif errors[limb] > max_limb_error:
+            reasons[limb] = f"the fit puts a joint {errors[limb]:.0%} of the height off its label"
+        elif not _limb_inside(fit.keypoints_2d, limb, mask):
+            reasons[limb] = "its joints are not on the person mask"
+        else:
+            free.append(limb)
+    return free, reasons
+
+
+def head_regions(head_line: np.ndarray, size: tuple[int, int], height_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The head of a person labelled at the neck and the head top (``head_line`` (2, 2)
+    pixels; ``size`` (W, H)): (H, W) bool a head-wide band along the line (a head is about
+    0.7 of its neck-to-crown length wide), and its core, the line's lower 85 % (the crown
+    is labelled on the outline) ``0.015 * height_px`` wide."""
+    w, h = size
+    neck, top = np.asarray(head_line, float)
+    length = float(np.linalg.norm(top - neck))
+    band = np.zeros((h, w), np.uint8)
+    core = np.zeros((h, w), np.uint8)
+    pt = lambda p: tuple(np.rint(p).astype(int))  # noqa: E731
+    cv2.line(band, pt(neck), pt(top), 1, max(2, int(round(0.7 * length))))
+    cv2.line(core, pt(neck), pt(neck + 0.85 * (top - neck)), 1, max(2, int(round(0.015 * height_px))))
+    return band > 0, core > 0
+
+
+def limb_errors(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray) -> dict[str, float]:
+    """Per limb of :data:`LIMBS`, the largest distance of a labelled joint (confidence > 0;
+    the shoulder, labelled at the outline, left out) from the fit's, as a share of the body's
+    pixel height (0 when none is labelled)."""
+    d = np.linalg.norm(fit.keypoints_2d - np.asarray(keypoints, float), axis=1) / fit.height_px
+    out = {}
+    for limb, (_, bones, _, _) in LIMBS.items():
+        ids = [_K[n] for n in {n for pair in bones.values() for n in pair} if n not in ANNOTATION_CONFIDENCE]
+        ids = [i for i in ids if confidence[i] > 0]
+        out[limb] = float(d[ids].max()) if ids else 0.0
+    return out
+
+
+def labelled_limbs(keypoints: np.ndarray, confidence: np.ndarray, size: tuple[int, int],
+                   height_px: float, thickness: float = 0.015) -> np.ndarray:
+    """(H, W) bool: the :data:`SURE_BONES` whose two ends are labelled visible (confidence
+    1), drawn ``thickness`` x ``height_px`` wide (at least 2 px). ``keypoints`` (23, 2)
+    pixels and ``confidence`` (23,) in the fitter's order; ``size`` (W, H)."""
+    w, h = size
+    out = np.zeros((h, w), np.uint8)
+    t = max(2, int(round(thickness * height_px)))
+    for a, b in SURE_BONES:
+        if confidence[_K[a]] >= 1 and confidence[_K[b]] >= 1:
+            cv2.line(out, tuple(np.rint(keypoints[_K[a]]).astype(int)),
+                     tuple(np.rint(keypoints[_K[b]]).astype(int)), 1, t)
+    return out > 0
+
+
+def vacated_region(vertices: np.ndarray, faces: np.ndarray, moved_vertices: np.ndarray, fit: BodyFit,
+                   limbs, rim_px: int = HOLE_RIM_PX) -> np.ndarray:
+    """(H, W) bool: where moved limbs were - the person mesh's triangles (``vertices`` (V, 2)
+    pixels, ``faces`` (F, 3)) of which a vertex moves over half a pixel in ``moved_vertices``,
+    and the fitted body's ``limbs`` in the fitted pose, grown by ``rim_px`` as the background
+    hole is."""
+    size = fit.image_size
+    shift = np.linalg.norm(np.asarray(moved_vertices, float) - vertices, axis=1) > 0.5
+    region = _fill(np.asarray(vertices, float), faces[shift[faces].any(1)], size)
+    groups = _limb_faces()
+    body_faces = body_model().faces
+    uv = fit.project(fit.vertices)
+    for limb in limbs:
+        region |= _fill(uv, body_faces[groups[limb]], size)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim_px + 1,) * 2)
+    return cv2.dilate(region.astype(np.uint8), disc) > 0
 
 
 def _limb_distances(fit: BodyFit, database, limbs) -> dict[str, np.ndarray]:
@@ -548,6 +658,11 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
                             keypoints_2d=posed.kp_uv)
         moved = _moved_joints(variation.moved_limbs)
         motion = float(np.linalg.norm(posed.kp_uv[moved] - old[moved], axis=1).mean() / fit.height_px)
+        if not reshaped and background is None:
+            # the rest of the person stays where it is: the scene changes only where the
+            # moved limbs were (a face the mask left to someone in front of it keeps its pixels)
+            left = vacated_region(src_v, faces, moved_v, fit, variation.moved_limbs)
+            bg = np.where(left[..., None], bg, image)
     warp_maps = None
     if reshaped:
         lam = fit.lam + variation.shape_offset * sp.stdev

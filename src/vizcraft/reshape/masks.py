@@ -73,10 +73,12 @@ def background_mask(frame: np.ndarray, background: np.ndarray, threshold: float 
 
 
 def grabcut_refine(frame: np.ndarray, rough: np.ndarray, band_px: int | None = None,
-                   iterations: int = 3) -> np.ndarray:
+                   iterations: int = 3, sure: np.ndarray | None = None) -> np.ndarray:
     """Refine a rough person mask (the projected model, a detector's mask) with GrabCut: well
     inside is person, well outside is background, a band of ``band_px`` around the outline is
-    left to the colour model."""
+    left to the colour model. ``sure`` (H, W) bool: pixels known to be the person (labelled
+    limbs), kept as person where the band leaves no inside (a shin or forearm narrower than
+    twice the band)."""
     if not rough.any():
         return rough.copy()
     ys, xs = np.nonzero(rough)
@@ -88,6 +90,8 @@ def grabcut_refine(frame: np.ndarray, rough: np.ndarray, band_px: int | None = N
     gc[outer] = cv2.GC_PR_BGD
     gc[rough] = cv2.GC_PR_FGD
     gc[inner] = cv2.GC_FGD
+    if sure is not None:
+        gc[sure] = cv2.GC_FGD
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
     # GrabCut seeds its colour models' k-means from OpenCV's global generator: seeded here,
     # the mask depends on this frame only, not on the calls made before (an augment job's
