@@ -5,10 +5,12 @@ moved person.
 Every person at least ``--min-height`` px tall in the COCO-style sets of
 ``../shared/data/images/mmpose_testdata`` (``coco``, the set augment was tuned on; ``aic``,
 ``crowdpose`` and ``ochuman``, never tuned on) is prepared as ``vizcraft augment`` does
-(GrabCut around the fitted body, other people's bones kept out), twice: keeping the labelled
-forearms, thighs and shins as person (``AugmentSettings.keep_labelled_limbs``) and a head
-labelled by its neck and crown (``head_line``), as augment does; and with GrabCut alone
-around the fitted body. For each:
+with each person mask augment can use: the annotation's segmentation, where the set has
+one (COCO, OCHuman: what augment uses there); GrabCut around the fitted body keeping the
+labelled forearms, thighs and shins as person (``AugmentSettings.keep_labelled_limbs``) and
+a head labelled by its neck and crown (``head_line``), what augment uses without one; and
+GrabCut around the fitted body alone, for comparison. Other people are kept out of the mask
+(``others_mask``). For each:
 
 * ``joints_on_mask``: the share of the visible-labelled elbows, wrists, knees and ankles
   within 2 px of the person mask (a limb the mask misses is left behind when it moves, and
@@ -19,7 +21,7 @@ around the fitted body. For each:
 * ``free_limbs``: limbs a pose change may move; ``fit_notes``: people whose mask refit was
   refused for pulling a limb off its labels.
 
-With the default, ``--samples`` seeded pose changes per person (no shape change):
+With the mask augment uses, ``--samples`` seeded pose changes per person (no shape change):
 ``moved_labels_on_mask``, the share of the moved limbs' labelled joints whose new labels lie
 within 2 % of the height of the sample's person mask.
 
@@ -42,7 +44,7 @@ from tqdm import tqdm
 
 from vizcraft.augment.annotation_model import skip_reason
 from vizcraft.augment.annotations import load_annotations
-from vizcraft.augment.dataset import head_line_of, others_mask, read_rgb
+from vizcraft.augment.dataset import annotated_mask, head_line_of, others_mask, read_rgb
 from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import (
     LIMBS,
@@ -60,7 +62,7 @@ SETS = {"coco": "test_coco.json", "aic": "test_aic.json", "crowdpose": "test_cro
         "ochuman": "test_ochuman.json"}
 LIMB_JOINTS = ("left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_knee", "right_knee",
                "left_ankle", "right_ankle")
-VARIANTS = {"grabcut_keeping_labelled_limbs": True, "grabcut_alone": False}
+VARIANTS = {"annotated_segmentation": None, "grabcut_keeping_labelled_limbs": True, "grabcut_alone": False}
 
 
 def joints_on_mask(mask: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
@@ -124,12 +126,15 @@ def main() -> None:
         image = read_rgb(entry.path)
         kp, conf = entry.people[k].fitter_keypoints()
         row = {"set": set_name, "image": entry.file_name, "person": k}
+        segmentation = annotated_mask(entry, k)
         for variant, keep in VARIANTS.items():
             t = totals[set_name][variant]
-            settings = AugmentSettings(keep_labelled_limbs=keep)
+            if keep is None and segmentation is None:
+                continue
+            settings = AugmentSettings(keep_labelled_limbs=bool(keep))
             try:
-                prep = prepare_person(image, kp, conf, None, database, settings, others_mask(entry, k),
-                                      name=f"{entry.file_name} person {k}",
+                prep = prepare_person(image, kp, conf, segmentation if keep is None else None, database, settings,
+                                      others_mask(entry, k), name=f"{entry.file_name} person {k}",
                                       head_line=head_line_of(entry.people[k]) if keep else None)
             except (SkipPerson, ValueError) as e:
                 t["skipped"] += 1
@@ -151,8 +156,8 @@ def main() -> None:
             t["fit_notes"] += bool(prep.notices)
             row[variant] = {"joints_on_mask": f"{on}/{n}", "limbs_off_labels": off,
                             "free_limbs": list(prep.free_limbs), "fit_notes": prep.notices}
-            if not keep:
-                continue
+            if keep is False or (keep and segmentation is not None):
+                continue            # the pose changes: with the mask augment uses
             for i in range(args.samples):
                 var = choose_variation(prep, np.random.default_rng([0, k, i]), database, settings, vary_shape=False)
                 if not var.moved_limbs:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.io
 from PIL import Image
+from pycocotools import mask as coco_mask
 
 from vizcraft.augment.annotations import (
     COCO_JOINTS,
@@ -25,6 +26,7 @@ from vizcraft.augment.annotations import (
     write_coco,
     write_lsp,
 )
+from vizcraft.augment.coco import segmentation_mask
 
 from tests.helpers import SHARED_DATA
 
@@ -449,3 +451,22 @@ def test_real_coco_test_file():
     assert sum(len(im.people) for im in ims) == 12
     # every remaining person is usable (the smallest is 96 px tall, all joints inside)
     assert [skip_reason(p, im.width, im.height) for im in ims for p in im.people] == [None] * 12
+
+
+def test_a_coco_segmentation_decodes_from_polygons_and_run_lengths():
+    truth = np.zeros((40, 60), bool)
+    truth[10:30, 20:45] = True
+    rle = coco_mask.encode(np.asfortranarray(truth.astype(np.uint8)))
+    compressed = {"size": rle["size"], "counts": rle["counts"].decode()}
+    # uncompressed counts: alternating runs in column-major order, starting with zeros
+    flat = truth.T.reshape(-1)
+    edges = np.flatnonzero(np.diff(flat.astype(int))) + 1
+    runs = np.diff(np.r_[0, edges, flat.size]).tolist()
+    uncompressed = {"size": [40, 60], "counts": runs}
+    polygon = [[20, 10, 45, 10, 45, 30, 20, 30]]
+    for seg in (compressed, uncompressed):
+        assert np.array_equal(segmentation_mask(seg, 60, 40), truth)
+    assert np.abs(segmentation_mask(polygon, 60, 40).astype(int) - truth).sum() <= 45 + 20   # a rim, at most
+    assert segmentation_mask([], 60, 40) is None and segmentation_mask(None, 60, 40) is None
+    with pytest.raises(AnnotationError, match=r"img.jpg person 0: segmentation size \[40, 60\]"):
+        segmentation_mask(compressed, 80, 40, "img.jpg person 0")

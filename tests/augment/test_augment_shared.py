@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from vizcraft.augment.annotations import load_annotations
-from vizcraft.augment.dataset import AugmentJob, augment_dataset, head_line_of, others_mask
+from vizcraft.augment.dataset import AugmentJob, annotated_mask, augment_dataset, head_line_of, others_mask
 from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import AugmentSettings, limb_errors, prepare_person
 from vizcraft.body.model import KEYPOINTS
@@ -92,3 +92,23 @@ def test_a_head_labelled_at_neck_and_crown_is_on_the_mask():
     for t in (0.3, 0.5, 0.7):                  # chin, mouth, eyes
         x, y = np.rint(neck + t * (top - neck)).astype(int)
         assert prep.mask[y - 2:y + 3, x - 2:x + 3].all(), t
+
+
+def test_the_other_people_keep_their_pixels_in_a_persons_samples(tmp_path):
+    """OCHuman labels each person's segmentation: augment cuts the person out by it (not
+    GrabCut), and the other people, in front or beside, keep every pixel in the person's
+    samples (before, a shape change of a person behind dragged the one in front with it)."""
+    root = DATA / "images" / "mmpose_testdata" / "ochuman"
+    # the Spanish player behind the Croatian: his shape changes, the Croatian's pixels stay
+    entry = next(e for e in load_annotations(root / "test_ochuman.json", root) if e.file_name == "003896.jpg")
+    job = AugmentJob(tmp_path / "out", n=2, settings=AugmentSettings(shape_sigma=1.5), seed=0, person=1)
+    report = augment_dataset([entry], job, database=None)
+    assert len(report.samples) == 2 and {r["mask_source"] for r in report.samples} == {"annotation"}
+    source = cv2.imread(str(entry.path))
+    others = annotated_mask(entry, 0) & ~annotated_mask(entry, 1)
+    assert others.sum() > 10_000
+    for rec in report.samples:
+        out = cv2.imread(str(tmp_path / "out" / rec["image"]))
+        assert np.abs(out.astype(int) - source).max(-1)[~others].max() > 20          # the person changed
+        # JPEG-compressed: the others' pixels agree up to its noise, none moved
+        assert np.percentile(np.abs(out.astype(int) - source).max(-1)[others], 99) <= 12

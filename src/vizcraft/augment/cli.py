@@ -24,7 +24,7 @@ def augment(
     pose_radius: float = typer.Option(90.0, "--pose-radius", min=0.0, help="Largest mean joint distance (mm) of a database pose to the fitted pose (0: keep the pose)."),
     mocap: Optional[Path] = typer.Option(None, "--mocap", help="Folder of BVH motion capture for the pose database (default: $VIZCRAFT_MOCAP, else the built-in CMU pose library)."),
     backgrounds: Optional[Path] = typer.Option(None, "--backgrounds", help="Folder of people-free images to paste the person onto (default: inpaint the source)."),
-    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person masks <image stem>.png or <stem>_p<k>.png (default: GrabCut around the fitted body)."),
+    masks: Optional[Path] = typer.Option(None, "--masks", help="Folder of person masks <image stem>.png or <stem>_p<k>.png (default: the annotation's segmentation where it has one, else GrabCut around the fitted body)."),
     person: Optional[int] = typer.Option(None, "--person", min=0, help="Only this annotated person of each image (index in the file)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same output)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (people are spread over them)."),

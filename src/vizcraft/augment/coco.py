@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pycocotools import mask as coco_mask
 
 from .annotation_io import (ImageFinder, bbox_of, dump, entry_errors, entry_size, fmt, int_or_none,
                             next_ids, triplets)
 from .annotation_model import (COCO_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation,
                                convert, layout_of)
 
-__all__ = ["COCO_SKELETON", "is_coco", "read_coco", "write_coco"]
+__all__ = ["COCO_SKELETON", "is_coco", "read_coco", "write_coco", "segmentation_mask"]
 
 # The COCO person skeleton (1-based joint indices, as in the COCO keypoints files).
 COCO_SKELETON: tuple[tuple[int, int], ...] = (
@@ -30,6 +31,34 @@ COCO_SKELETON: tuple[tuple[int, int], ...] = (
 # Annotation fields the COCO writer computes itself; everything else is passed through.
 _COCO_OWN = frozenset({"id", "image_id", "category_id", "keypoints", "num_keypoints", "bbox",
                        "area", "iscrowd"})
+
+
+def segmentation_mask(segmentation, width: int, height: int, where: str = "annotation") -> np.ndarray | None:
+    """(H, W) bool: a COCO ``segmentation`` - polygons ``[[x, y, x, y, ...], ...]`` or a
+    run-length encoding ``{"size": [H, W], "counts": ...}`` (compressed string or list) -
+    decoded with pycocotools; None when there is none. AnnotationError naming ``where`` when
+    it is malformed or its size is not the image's."""
+    if not segmentation:
+        return None
+    try:
+        if isinstance(segmentation, dict):
+            size = [int(v) for v in segmentation.get("size", ())]
+            if size != [height, width]:
+                raise AnnotationError(f"{where}: segmentation size {size} is not the image's [{height}, {width}]")
+            rle = segmentation
+            if isinstance(rle.get("counts"), list):
+                rle = coco_mask.frPyObjects(rle, height, width)
+            m = coco_mask.decode(rle)
+        else:
+            polys = [list(map(float, p)) for p in segmentation if len(p) >= 6]
+            if not polys:
+                return None
+            m = coco_mask.decode(coco_mask.merge(coco_mask.frPyObjects(polys, height, width)))
+    except AnnotationError:
+        raise
+    except (TypeError, ValueError, KeyError) as e:
+        raise AnnotationError(f"{where}: cannot read its segmentation ({e})") from e
+    return np.asarray(m, bool).reshape(height, width)
 
 
 def is_coco(data) -> bool:

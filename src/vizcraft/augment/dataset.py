@@ -48,10 +48,11 @@ from .annotations import (
     write_coco,
     write_lsp,
 )
+from .coco import segmentation_mask
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
-           "augment_person", "read_rgb", "others_mask", "skeleton_mask"]
+           "augment_person", "read_rgb", "others_mask", "skeleton_mask", "annotated_mask", "head_line_of"]
 
 log = logging.getLogger(__name__)
 
@@ -122,15 +123,25 @@ def _background_for(path: Path, width: int, height: int) -> np.ndarray:
     return np.ascontiguousarray(img[y0:y0 + height, x0:x0 + width])
 
 
-def _person_mask(job: AugmentJob, entry: ImageAnnotations, k: int) -> np.ndarray | None:
-    if job.masks_dir is None:
-        return None
-    stem = Path(entry.file_name).stem
-    for name in (f"{stem}_p{k}.png", f"{stem}.png"):
-        p = Path(job.masks_dir) / name
-        if p.exists():
-            return load_mask(p, (entry.height, entry.width))
-    return None
+def _person_mask(job: AugmentJob, entry: ImageAnnotations, k: int) -> tuple[np.ndarray | None, str]:
+    """Person ``k``'s mask and where it came from: the user's ``--masks`` file ("given"),
+    else the annotation's segmentation ("annotation"), else none (GrabCut decides)."""
+    if job.masks_dir is not None:
+        stem = Path(entry.file_name).stem
+        for name in (f"{stem}_p{k}.png", f"{stem}.png"):
+            p = Path(job.masks_dir) / name
+            if p.exists():
+                return load_mask(p, (entry.height, entry.width)), "given"
+    seg = annotated_mask(entry, k)
+    return seg, "annotation" if seg is not None else "grabcut"
+
+
+def annotated_mask(entry: ImageAnnotations, k: int) -> np.ndarray | None:
+    """(H, W) bool: person ``k``'s segmentation in the annotation file (COCO polygons or
+    run-length encoding), or None when it has none or it is empty."""
+    m = segmentation_mask(entry.people[k].extra.get("segmentation"), entry.width, entry.height,
+                          f"{entry.file_name} person {k}")
+    return m if m is not None and m.any() else None
 
 
 def _encode(path: Path, image: np.ndarray) -> bytes:
@@ -199,9 +210,11 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
     others = others_mask(entry, k)
     t0 = time.perf_counter()
     try:
-        prep = prepare_person(image, kp, conf, _person_mask(job, entry, k), database,
+        mask, mask_source = _person_mask(job, entry, k)
+        prep = prepare_person(image, kp, conf, mask, database,
                               job.settings, others, name=where, joints_3d=joints_3d_of(person, where),
                               head_line=head_line_of(person))
+        prep = replace(prep, mask_source=mask_source)
     except (SkipPerson, ValueError) as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
     fit_seconds = time.perf_counter() - t0
@@ -455,27 +468,40 @@ COCO_BONES = [(5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14
               (11, 12), (5, 11), (6, 12)]
 
 
-def skeleton_mask(person: PersonAnnotation, width: int, height: int, thickness: float = 0.08) -> np.ndarray:
-    """(H, W) bool: the person's labelled bones drawn ``thickness`` x their height wide."""
+def skeleton_mask(person: PersonAnnotation, width: int, height: int, thickness: float = 0.08,
+                  visible_only: bool = False) -> np.ndarray:
+    """(H, W) bool: the person's labelled bones drawn ``thickness`` x their height wide.
+    ``visible_only``: only bones whose two ends are labelled visible, and the torso between
+    the shoulders and hips filled when all four are (what of the person is in view)."""
     p = convert(person, "coco")
     out = np.zeros((height, width), np.uint8)
     t = max(2, int(round(thickness * person.height_px())))
+    least = 2 if visible_only else 1
     for a, b in COCO_BONES + [(0, 5), (0, 6)]:
-        if p.visibility[a] > 0 and p.visibility[b] > 0:
+        if p.visibility[a] >= least and p.visibility[b] >= least:
             cv2.line(out, tuple(np.rint(p.joints[a]).astype(int)), tuple(np.rint(p.joints[b]).astype(int)), 1, t)
+    torso = [5, 6, 12, 11]
+    if visible_only and (p.visibility[torso] == 2).all():
+        cv2.fillPoly(out, [np.rint(p.joints[torso]).astype(np.int32)], 1)
     return out > 0
 
 
 def others_mask(entry: ImageAnnotations, k: int) -> np.ndarray | None:
-    """(H, W) bool: the other labelled people's bones, drawn thick (:func:`skeleton_mask`),
-    less person ``k``'s own - kept out of person ``k``'s GrabCut mask; None when alone."""
+    """(H, W) bool: what is in view of the other labelled people - their segmentation in the
+    annotation, else their visible bones drawn thick and their visible torsos
+    (:func:`skeleton_mask` ``visible_only``) - less person ``k``'s own segmentation (else
+    labelled bones). Kept out of person ``k``'s GrabCut mask, and as they were in
+    ``k``'s samples (an occluded bone of another lies behind someone, perhaps ``k``: it is
+    left out). None when alone."""
     if len(entry.people) < 2:
         return None
     out = np.zeros((entry.height, entry.width), bool)
     for j, other in enumerate(entry.people):
         if j != k:
-            out |= skeleton_mask(other, entry.width, entry.height)
-    return out & ~skeleton_mask(entry.people[k], entry.width, entry.height)
+            seg = annotated_mask(entry, j)
+            out |= seg if seg is not None else skeleton_mask(other, entry.width, entry.height, visible_only=True)
+    own = annotated_mask(entry, k)
+    return out & ~(own if own is not None else skeleton_mask(entry.people[k], entry.width, entry.height))
 
 
 def draw_joints(image: np.ndarray, person: PersonAnnotation, color=(255, 60, 60)) -> np.ndarray:

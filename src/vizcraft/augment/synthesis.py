@@ -136,7 +136,7 @@ class PreparedPerson:
     mask: np.ndarray                   # (H, W) bool person mask
     cover: np.ndarray                  # (H, W) bool mask a little wider (moves with them)
     background: np.ndarray             # (H, W, 3) uint8 the image with the person inpainted
-    mesh: PersonMesh
+    mesh: PersonMesh | None            # None: it could not be skinned (no pose changes)
     free_limbs: tuple[str, ...]
     limb_reasons: dict[str, str]
     limb_distances: dict[str, np.ndarray]   # free limb -> (N,) summed joint motion (m) of
@@ -145,6 +145,7 @@ class PreparedPerson:
     pose_radius_m: float = 0.09
     notices: list[str] = field(default_factory=list)
     fitted_silhouette: np.ndarray | None = None    # (H, W) bool the fitted body's silhouette
+    others: np.ndarray | None = None   # (H, W) bool other people in view, kept as they are
 
     @property
     def height_px(self) -> float:
@@ -345,7 +346,8 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         :data:`~vizcraft.body.model.KEYPOINTS` order (see ``PersonAnnotation.fitter_keypoints``)
     mask : (H, W) bool person mask, or None (GrabCut from the fitted model)
     database : a :class:`~vizcraft.augment.pose_database.PoseDatabase` (None: no pose change)
-    others_mask : (H, W) bool pixels of other people, kept out of this person's GrabCut mask
+    others_mask : (H, W) bool pixels of other people in view, kept out of this person's GrabCut
+        mask and as they are in the samples
     joints_3d : (23, 3) a given 3D pose (metres, camera axes x right, y down, z away; NaN
         where unknown): the fit takes its relative joint depths (else depth comes from priors)
     head_line : (2, 2) pixels, the labelled neck and head top of a layout without face points
@@ -403,8 +405,15 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     silhouette = fit.silhouette()
     background = fill_hole(image, background_hole(mask, silhouette), s.background_fill)
-    mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
     free, reasons = free_limbs(fit, kp, conf, mask, s.max_limb_error)
+    try:
+        mesh = person_mesh(cover, skeleton_bones(fit.keypoints_2d), s.n_mesh_vertices)
+    except ValueError as e:
+        # the mesh only carries moved limbs: without it the person still takes shape changes
+        mesh = None
+        reasons.update({limb: str(e) for limb in free})
+        free = []
+        notices.append(f"{name}: {e}; no pose changes")
     limb_distances = {}
     if database is not None and len(database) and s.pose_radius_mm > 0 and free:
         limb_distances = _limb_distances(fit, database, free)
@@ -417,7 +426,8 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         for d in limb_distances.values():
             d[unlike] = np.inf
     return PreparedPerson(image, fit, mask, cover, background, mesh, tuple(free), reasons,
-                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices, silhouette)
+                          limb_distances, mask_source, s.pose_radius_mm / 1000.0, notices, silhouette,
+                          None if others_mask is None else np.asarray(others_mask, bool))
 
 
 def free_limbs(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray, mask: np.ndarray,
@@ -674,4 +684,9 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
         mask = cv2.remap(mask.astype(np.uint8) * 255, *warp_maps, cv2.INTER_LINEAR) > 127
     a = alpha[..., None]
     image = np.clip(layer * a + bg * (1 - a) + 0.5, 0, 255).astype(np.uint8)
+    if prep.others is not None and background is None:
+        # the other people stay as they were, their labels too: this person passes behind
+        # what is in view of them, and neither the warp nor the fill reaches them
+        image[prep.others] = prep.image[prep.others]
+        mask = mask & ~prep.others
     return Sample(image, mask, variation, pose_map, warp_maps, motion)
