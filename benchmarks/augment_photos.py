@@ -135,7 +135,8 @@ def main() -> None:
             try:
                 prep = prepare_person(image, kp, conf, segmentation if keep is None else None, database, settings,
                                       others_mask(entry, k), name=f"{entry.file_name} person {k}",
-                                      head_line=head_line_of(entry.people[k]) if keep else None)
+                                      head_line=head_line_of(entry.people[k]) if keep else None,
+                                      mask_source="annotation" if keep is None else "given")
             except (SkipPerson, ValueError) as e:
                 t["skipped"] += 1
                 row[variant] = {"skipped": str(e)}
@@ -174,6 +175,8 @@ def main() -> None:
         summary[s] = {}
         for variant in VARIANTS:
             t = totals[s][variant]
+            if not t["people"] and not t["skipped"]:
+                continue                       # no segmentation in this set
             summary[s][variant] = {
                 "people": t["people"], "skipped": t["skipped"],
                 "joints_on_mask": round(t["joints_on"] / max(t["joints"], 1), 3),

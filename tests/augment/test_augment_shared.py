@@ -112,3 +112,10 @@ def test_the_other_people_keep_their_pixels_in_a_persons_samples(tmp_path):
         assert np.abs(out.astype(int) - source).max(-1)[~others].max() > 20          # the person changed
         # JPEG-compressed: the others' pixels agree up to its noise, none moved
         assert np.percentile(np.abs(out.astype(int) - source).max(-1)[others], 99) <= 12
+    # the written annotations carry each sample's segmentation: the varied person's is the
+    # sample's mask, the other's the source's (their pixels did not move)
+    written = load_annotations(tmp_path / "out" / "annotations.json", tmp_path / "out")
+    for e, rec in zip(written, report.samples):
+        mask = cv2.imread(str(tmp_path / "out" / rec["mask"]), cv2.IMREAD_GRAYSCALE) > 127
+        assert np.array_equal(annotated_mask(e, 1), mask)
+        assert np.array_equal(annotated_mask(e, 0), annotated_mask(entry, 0))

@@ -21,7 +21,7 @@ from .annotation_io import (ImageFinder, bbox_of, dump, entry_errors, entry_size
 from .annotation_model import (COCO_JOINTS, AnnotationError, ImageAnnotations, PersonAnnotation,
                                convert, layout_of)
 
-__all__ = ["COCO_SKELETON", "is_coco", "read_coco", "write_coco", "segmentation_mask"]
+__all__ = ["COCO_SKELETON", "is_coco", "read_coco", "write_coco", "segmentation_mask", "mask_segmentation"]
 
 # The COCO person skeleton (1-based joint indices, as in the COCO keypoints files).
 COCO_SKELETON: tuple[tuple[int, int], ...] = (
@@ -59,6 +59,13 @@ def segmentation_mask(segmentation, width: int, height: int, where: str = "annot
     except (TypeError, ValueError, KeyError) as e:
         raise AnnotationError(f"{where}: cannot read its segmentation ({e})") from e
     return np.asarray(m, bool).reshape(height, width)
+
+
+def mask_segmentation(mask: np.ndarray) -> dict:
+    """A COCO run-length ``segmentation`` (``{"size": [H, W], "counts": str}``) of ``mask``
+    (H, W) bool, as :func:`segmentation_mask` reads it."""
+    rle = coco_mask.encode(np.asfortranarray(np.asarray(mask, np.uint8)))
+    return {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")}
 
 
 def is_coco(data) -> bool:

@@ -48,7 +48,7 @@ from .annotations import (
     write_coco,
     write_lsp,
 )
-from .coco import segmentation_mask
+from .coco import mask_segmentation, segmentation_mask
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
@@ -163,7 +163,9 @@ def _moved_person(person: PersonAnnotation, mapper, width: int, height: int, on_
     vis[lab & out] = 0
     joints[vis == 0] = 0.0
     moved = person.with_joints(joints, vis)
-    moved.extra = {k: v for k, v in person.extra.items() if k not in ("segmentation", "area")}
+    # the other people keep their pixels, so their segmentation holds; the varied person's
+    # is set from the sample's mask by the caller
+    moved.extra = {k: v for k, v in person.extra.items() if k != "area"}
     return moved
 
 
@@ -213,8 +215,7 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
         mask, mask_source = _person_mask(job, entry, k)
         prep = prepare_person(image, kp, conf, mask, database,
                               job.settings, others, name=where, joints_3d=joints_3d_of(person, where),
-                              head_line=head_line_of(person))
-        prep = replace(prep, mask_source=mask_source)
+                              head_line=head_line_of(person), mask_source=mask_source)
     except (SkipPerson, ValueError) as e:
         return [], {"image": entry.file_name, "person": k, "reason": str(e)}
     fit_seconds = time.perf_counter() - t0
@@ -241,7 +242,10 @@ def augment_person(image: np.ndarray, entry: ImageAnnotations, k: int, job: Augm
         for j, other in enumerate(entry.people):
             if j != k and background is not None:
                 continue          # pasted onto a new background: the others are not there
-            people.append(_moved_person(other, sample.map_points, entry.width, entry.height, j == k))
+            moved = _moved_person(other, sample.map_points, entry.width, entry.height, j == k)
+            if j == k:
+                moved.extra["segmentation"] = mask_segmentation(sample.mask)
+            people.append(moved)
         rec = {"image": f"images/{name}{ext}", "mask": f"masks/{name}.png",
                "source": entry.file_name, "person": k, "sample": i, "seed": seed,
                "background": None if bg_path is None else str(bg_path),

@@ -71,6 +71,9 @@ LIMBS = {
               ("thigh.R", "shin.R", "foot.R"), "right_hip"),
 }
 
+# Where a person mask comes from (PreparedPerson.mask_source).
+MASK_SOURCES = ("given", "annotation", "grabcut")
+
 # The limb bones whose labelled ends are both visible lie on the person all along (a
 # shoulder is labelled at the outline, not inside): GrabCut keeps them as person.
 SURE_BONES = (("left_elbow", "left_wrist"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
@@ -336,7 +339,7 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
                    mask: np.ndarray | None = None, database=None,
                    settings: AugmentSettings | None = None, others_mask: np.ndarray | None = None,
                    progress=None, name: str = "image", joints_3d: np.ndarray | None = None,
-                   head_line: np.ndarray | None = None) -> PreparedPerson:
+                   head_line: np.ndarray | None = None, mask_source: str = "given") -> PreparedPerson:
     """Fit and prepare one annotated person.
 
     Parameters
@@ -345,6 +348,9 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     keypoints, confidence : (23, 2) pixels and (23,) in [0, 1] in the fitter's
         :data:`~vizcraft.body.model.KEYPOINTS` order (see ``PersonAnnotation.fitter_keypoints``)
     mask : (H, W) bool person mask, or None (GrabCut from the fitted model)
+    mask_source : what ``mask`` is (:data:`MASK_SOURCES`): "given" (exact, fitted from the
+        start) or "annotation" (a dataset's segmentation, fitted after the labels and only
+        where it keeps the fit on them, as GrabCut's is)
     database : a :class:`~vizcraft.augment.pose_database.PoseDatabase` (None: no pose change)
     others_mask : (H, W) bool pixels of other people in view, kept out of this person's GrabCut
         mask and as they are in the samples
@@ -365,9 +371,15 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
     x1, y1 = kp[ok].max(0)
     box = (float(x0), float(y0), float(x1 - x0), float(y1 - y0))
     notices = []
-    obs = PersonObservation(kp, conf, mask, box, (w, h), "annotation", joints_3d=joints_3d)
+    if mask_source not in MASK_SOURCES:
+        raise ValueError(f"unknown mask source {mask_source!r}; choose from {MASK_SOURCES}")
+    if mask is None:
+        mask_source = "grabcut"
+    # a given mask is trusted from the start; an annotated or GrabCut one comes after the
+    # labels, and must not pull the fit off them (a limb it misses, a coarse polygon)
+    obs = PersonObservation(kp, conf, mask if mask_source == "given" else None, box, (w, h), "annotation",
+                            joints_3d=joints_3d)
     fit = fit_person(obs, s.fit, progress=progress)
-    mask_source = "given"
     if mask is None:
         rough = fit.silhouette()
         sure = np.zeros((h, w), bool)
@@ -386,7 +398,10 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
         if mask.sum() < 0.5 * rough.sum():
             notices.append(f"{name}: GrabCut kept too little of the fitted body; using the model's silhouette")
             mask = rough
-        mask_source = "grabcut"
+    mask = np.asarray(mask, bool)
+    if mask.sum() < 64:
+        raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
+    if mask_source != "given":
         obs = replace(obs, mask=mask)
         short = replace(s.fit, iterations=(0, 20, 20, 60))
         refit = fit_person(obs, short, init=fit)
@@ -399,9 +414,6 @@ def prepare_person(image: np.ndarray, keypoints: np.ndarray, confidence: np.ndar
                            f"({max(after[limb] for limb in lost):.0%} of the height); kept the fit to the labels")
         else:
             fit = refit
-    mask = np.asarray(mask, bool)
-    if mask.sum() < 64:
-        raise SkipPerson(f"{name}: the person mask has only {int(mask.sum())} pixels")
     cover = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     silhouette = fit.silhouette()
     background = fill_hole(image, background_hole(mask, silhouette), s.background_fill)
