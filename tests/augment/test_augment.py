@@ -173,6 +173,18 @@ def test_a_pose_change_leaves_the_rest_of_the_picture_as_it_was(person):
     assert np.abs(s.image[far].astype(int) - photo.image[far]).max() <= 4
 
 
+def test_a_limb_never_moves_over_another_person(person):
+    """Who is in front is not known and the others keep their pixels: a limb moved over
+    another person would vanish behind them, its labels with it."""
+    photo, prep, db, settings = person
+    grown = cv2.dilate(prep.mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    crowded = dataclasses.replace(prep, others=~grown)         # someone all around them
+    var = choose_variation(crowded, np.random.default_rng(2), db, settings, vary_shape=False)
+    assert not var.moved_limbs and "off other people" in var.notes[-1]
+    s = synthesize(crowded, choose_variation(crowded, np.random.default_rng(2), db, settings, vary_pose=False))
+    assert np.array_equal(s.image[~grown], photo.image[~grown])   # and they keep their pixels
+
+
 def test_a_limb_the_fit_puts_off_its_labels_does_not_move(person):
     photo, prep, _, _ = person
     kp, conf = photo.keypoints_2d.copy(), np.r_[np.ones(17), np.zeros(6)]

@@ -609,13 +609,15 @@ def choose_variation(prep: PreparedPerson, rng: np.random.Generator, database=No
             ov = limb_overlaps(posed.uv, posed.kp_uv, (w, h), fit.height_px)
             if any(ov[limb] > 0.04 for limb in limbs):
                 continue
+            if prep.others is not None and _crosses_others(posed.uv, limbs, prep.others, (w, h)):
+                continue
             best = (int(c), new, limbs, float(dist[c]))
             break
         if best is not None or tries >= s.pose_tries:
             break
     if best is None:
         var.notes.append(f"none of {tries} nearby poses kept the moved limbs free, in the "
-                         f"image and moving >= {s.min_pose_move:.0%} of the height")
+                         f"image, off other people and moving >= {s.min_pose_move:.0%} of the height")
         return var
     c, new, limbs, dist = best
     var.rotvecs = new
@@ -623,6 +625,18 @@ def choose_variation(prep: PreparedPerson, rng: np.random.Generator, database=No
     var.pose_source = database.sources[c]
     var.pose_distance_mm = 1000.0 * dist
     return var
+
+
+def _crosses_others(uv: np.ndarray, limbs, others: np.ndarray, size: tuple[int, int],
+                    largest_share: float = 0.02) -> bool:
+    """Whether the moved ``limbs`` of the posed body (projected vertices ``uv`` (V, 2)) lie
+    over other people (``others`` (H, W) bool) by more than ``largest_share`` of their area:
+    who is in front there is not known, and the others keep their pixels, so such a limb
+    would vanish behind them with its labels."""
+    faces = body_model().faces
+    groups = _limb_faces()
+    area = _fill(uv, faces[np.concatenate([groups[limb] for limb in limbs])], size)
+    return bool((area & others).sum() > largest_share * max(area.sum(), 1))
 
 
 def _moved_joints(limbs) -> list[int]:
