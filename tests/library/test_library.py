@@ -4,6 +4,7 @@ no shared data at all."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from vizcraft.corpus.library import (
 )
 from vizcraft.corpus.store import file_hash
 from vizcraft.geometry import load_shape, write_shape
-from vizcraft.library import LIBRARY_DIR, MANIFEST_FILE, content_digest, read_manifest
+from vizcraft.library import LIBRARY_DIR, MANIFEST_FILE, POSES_FILE, content_digest, read_manifest
+from vizcraft.npzfile import read_npz
 
 requires_shared_data = pytest.mark.skipif(not (SHARED_DATA / "models").is_dir(),
                                           reason=f"shared data not found at {SHARED_DATA}")
@@ -201,15 +203,23 @@ def test_an_unknown_library_name_is_named_with_the_known_ones(tmp_path):
 
 @requires_shared_data
 @pytest.mark.shared
-def test_the_pose_library_rebuilds_to_the_shipped_digest(tmp_path):
+def test_the_pose_library_rebuilds_to_the_shipped_file(tmp_path):
     """scripts/build_libraries.py's pose step run afresh on the shared motion capture gives the
-    shipped file, byte for byte (so a change to retargeting or deduplication is caught)."""
-    import importlib.util
-
-    from vizcraft.library import POSES_FILE
-
+    shipped poses: the same clips and frames, the same rotations to 1e-9 rad (so a change to
+    retargeting or deduplication is caught). Not byte for byte: the inverse kinematics'
+    last bits differ between CPUs (1e-14 rad between two x86-64 machines)."""
     spec = importlib.util.spec_from_file_location("build_libraries", LIBRARY_SCRIPT)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    digest, counts = script.build_poses(SHARED_DATA, tmp_path)
-    assert counts["poses"] > 0 and digest == read_manifest()["outputs"][POSES_FILE]
+    _, counts = script.build_poses(SHARED_DATA, tmp_path)
+    built = read_npz((tmp_path / POSES_FILE).read_bytes(), "pose-database")
+    shipped = read_npz((LIBRARY_DIR / POSES_FILE).read_bytes(), "pose-database")
+    assert counts["poses"] > 0 and built.meta == shipped.meta
+    assert set(built.arrays) == set(shipped.arrays)
+    for name, a in shipped.arrays.items():
+        b = built.arrays[name]
+        assert b.shape == a.shape and b.dtype == a.dtype, name
+        if a.dtype.kind == "f":
+            assert np.allclose(b, a, rtol=0, atol=1e-9), (name, float(np.abs(b - a).max()))
+        else:
+            assert np.array_equal(b, a), name
