@@ -466,17 +466,22 @@ def free_limbs(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray, mask
 
 def head_regions(head_line: np.ndarray, size: tuple[int, int], height_px: float) -> tuple[np.ndarray, np.ndarray]:
     """The head of a person labelled at the neck and the head top (``head_line`` (2, 2)
-    pixels; ``size`` (W, H)): (H, W) bool a head-wide band along the line (a head is about
-    0.7 of its neck-to-crown length wide), and its core, the line's lower 85 % (the crown
-    is labelled on the outline) ``0.015 * height_px`` wide."""
+    pixels; ``size`` (W, H)): (H, W) bool a head-wide band from the neck to the crown (a
+    head is about 0.7 of its neck-to-crown length wide; it ends at the crown, which is
+    labelled on the outline, where a thick line's round cap would reach past it), and its
+    core, the line's lower 85 %, ``0.015 * height_px`` wide."""
     w, h = size
     neck, top = np.asarray(head_line, float)
-    length = float(np.linalg.norm(top - neck))
+    along = top - neck
+    length = float(np.linalg.norm(along))
     band = np.zeros((h, w), np.uint8)
     core = np.zeros((h, w), np.uint8)
+    if length > 0:
+        side = np.array([-along[1], along[0]]) / length * 0.35 * length
+        corners = np.array([neck - side, neck + side, top + side, top - side])
+        cv2.fillPoly(band, [np.rint(corners).astype(np.int32)], 1)
     pt = lambda p: tuple(np.rint(p).astype(int))  # noqa: E731
-    cv2.line(band, pt(neck), pt(top), 1, max(2, int(round(0.7 * length))))
-    cv2.line(core, pt(neck), pt(neck + 0.85 * (top - neck)), 1, max(2, int(round(0.015 * height_px))))
+    cv2.line(core, pt(neck), pt(neck + 0.85 * along), 1, max(2, int(round(0.015 * height_px))))
     return band > 0, core > 0
 
 
