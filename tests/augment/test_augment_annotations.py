@@ -470,3 +470,7 @@ def test_a_coco_segmentation_decodes_from_polygons_and_run_lengths():
     assert segmentation_mask([], 60, 40) is None and segmentation_mask(None, 60, 40) is None
     with pytest.raises(AnnotationError, match=r"img.jpg person 0: segmentation size \[40, 60\]"):
         segmentation_mask(compressed, 80, 40, "img.jpg person 0")
+    with pytest.raises(AnnotationError, match="img.jpg person 0: cannot read its segmentation"):
+        segmentation_mask({"size": [40, 60], "counts": "!!!garbage"}, 60, 40, "img.jpg person 0")
+    with pytest.raises(AnnotationError, match="img.jpg person 0: cannot read its segmentation"):
+        segmentation_mask([["x", 1, 2, 3, 4, 5]], 60, 40, "img.jpg person 0")

@@ -36,8 +36,9 @@ _COCO_OWN = frozenset({"id", "image_id", "category_id", "keypoints", "num_keypoi
 def segmentation_mask(segmentation, width: int, height: int, where: str = "annotation") -> np.ndarray | None:
     """(H, W) bool: a COCO ``segmentation`` - polygons ``[[x, y, x, y, ...], ...]`` or a
     run-length encoding ``{"size": [H, W], "counts": ...}`` (compressed string or list) -
-    decoded with pycocotools; None when there is none. AnnotationError naming ``where`` when
-    it is malformed or its size is not the image's."""
+    decoded with pycocotools; None when there is none (or only polygons of fewer than three
+    points). AnnotationError naming ``where`` when it is malformed or its size is not the
+    image's."""
     if not segmentation:
         return None
     try:
@@ -50,7 +51,9 @@ def segmentation_mask(segmentation, width: int, height: int, where: str = "annot
                 rle = coco_mask.frPyObjects(rle, height, width)
             m = coco_mask.decode(rle)
         else:
-            polys = [list(map(float, p)) for p in segmentation if len(p) >= 6]
+            # a polygon of fewer than three points outlines nothing (real sets have some)
+            polys = [[float(v) for v in p] for p in segmentation]
+            polys = [p for p in polys if len(p) >= 6]
             if not polys:
                 return None
             m = coco_mask.decode(coco_mask.merge(coco_mask.frPyObjects(polys, height, width)))
