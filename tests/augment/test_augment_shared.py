@@ -61,8 +61,8 @@ def test_real_single_person_photos_augment_end_to_end(tmp_path):
 
 def test_a_batters_dark_socks_stay_on_his_mask_and_his_fit_on_his_labels():
     """The batter of COCO 196141 wears black socks beside dark shadows: GrabCut around his
-    fitted body gave them to the background, and the refit to that mask pulled his fitted
-    ankles 42 and 57 px off their labels (a moved leg then lost its foot and its label)."""
+    fitted body alone gives them to the background, and a refit to that mask pulls his fitted
+    ankles off their labels (a moved leg would lose its foot and its label)."""
     root = DATA / "images" / "mmpose_testdata" / "coco"
     entry = next(e for e in load_annotations(root / "test_coco.json", root) if e.file_name == "000000196141.jpg")
     image = cv2.imread(str(root / entry.file_name))[..., ::-1].copy()
@@ -78,8 +78,8 @@ def test_a_batters_dark_socks_stay_on_his_mask_and_his_fit_on_his_labels():
 
 def test_a_head_labelled_at_neck_and_crown_is_on_the_mask():
     """AI Challenger labels a head by its neck and crown only: the fit has no keypoint on it
-    and turned it out of its place, so GrabCut around the fitted body left the woman's face
-    out of her mask, and a shape change painted the background fill over her neck."""
+    and may turn it out of its place, so GrabCut around the fitted body alone leaves the
+    woman's face out of her mask (a shape change would paint the fill over her neck)."""
     root = DATA / "images" / "mmpose_testdata" / "aic"
     entry = load_annotations(root / "test_aic.json", root)[0]
     person = entry.people[2]
@@ -97,7 +97,7 @@ def test_a_head_labelled_at_neck_and_crown_is_on_the_mask():
 def test_the_other_people_keep_their_pixels_in_a_persons_samples(tmp_path):
     """OCHuman labels each person's segmentation: augment cuts the person out by it (not
     GrabCut), and the other people, in front or beside, keep every pixel in the person's
-    samples (before, a shape change of a person behind dragged the one in front with it)."""
+    samples (a shape change of the person behind must not drag the one in front with it)."""
     root = DATA / "images" / "mmpose_testdata" / "ochuman"
     # the Spanish player behind the Croatian: his shape changes, the Croatian's pixels stay
     entry = next(e for e in load_annotations(root / "test_ochuman.json", root) if e.file_name == "003896.jpg")

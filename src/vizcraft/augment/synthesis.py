@@ -275,6 +275,12 @@ def _fill(uv: np.ndarray, faces: np.ndarray, size: tuple[int, int]) -> np.ndarra
     return img > 0
 
 
+def _limbs_area(uv: np.ndarray, limbs, size: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the body's ``limbs`` filled at projected vertices ``uv`` (V, 2)."""
+    groups = _limb_faces()
+    return _fill(uv, body_model().faces[np.concatenate([groups[limb] for limb in limbs])], size)
+
+
 def limb_overlaps(uv: np.ndarray, kp_uv: np.ndarray, size: tuple[int, int],
                   height_px: float) -> dict[str, float]:
     """For each limb, the share of its projected area that overlaps the rest of the body
@@ -522,11 +528,7 @@ def vacated_region(vertices: np.ndarray, faces: np.ndarray, moved_vertices: np.n
     size = fit.image_size
     shift = np.linalg.norm(np.asarray(moved_vertices, float) - vertices, axis=1) > 0.5
     region = _fill(np.asarray(vertices, float), faces[shift[faces].any(1)], size)
-    groups = _limb_faces()
-    body_faces = body_model().faces
-    uv = fit.project(fit.vertices)
-    for limb in limbs:
-        region |= _fill(uv, body_faces[groups[limb]], size)
+    region |= _limbs_area(fit.project(fit.vertices), limbs, size)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rim_px + 1,) * 2)
     return cv2.dilate(region.astype(np.uint8), disc) > 0
 
@@ -638,9 +640,7 @@ def _crosses_others(uv: np.ndarray, limbs, others: np.ndarray, size: tuple[int, 
     over other people (``others`` (H, W) bool) by more than ``largest_share`` of their area:
     who is in front there is not known, and the others keep their pixels, so such a limb
     would vanish behind them with its labels."""
-    faces = body_model().faces
-    groups = _limb_faces()
-    area = _fill(uv, faces[np.concatenate([groups[limb] for limb in limbs])], size)
+    area = _limbs_area(uv, limbs, size)
     return bool((area & others).sum() > largest_share * max(area.sum(), 1))
 
 
