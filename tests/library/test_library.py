@@ -207,7 +207,7 @@ def test_the_pose_library_rebuilds_to_the_shipped_file(tmp_path):
     """scripts/build_libraries.py's pose step run afresh on the shared motion capture gives the
     shipped poses: the same clips and frames, the same rotations to 1e-9 rad (so a change to
     retargeting or deduplication is caught). Not byte for byte: the inverse kinematics'
-    last bits differ between CPUs (1e-14 rad between two x86-64 machines)."""
+    last bits differ between CPUs."""
     spec = importlib.util.spec_from_file_location("build_libraries", LIBRARY_SCRIPT)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
