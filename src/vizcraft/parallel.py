@@ -10,6 +10,7 @@ workers, which already run one shape per core) run serially instead.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
 from typing import Any, Callable, Sequence
 
@@ -53,6 +54,13 @@ def run_serially() -> None:
     that already keeps every core busy, where more processes would only compete."""
     global _SERIAL
     _SERIAL = True
+
+
+def available_cores() -> int:
+    """How many cores this process may run on (its affinity where the platform tells)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def can_fork() -> bool:

@@ -297,6 +297,46 @@ def test_rasteriser_matches_a_per_pixel_oracle():
     assert (img != oracle).mean() < 0.003
 
 
+def test_silhouette_features_match_their_definitions():
+    rng = np.random.default_rng(3)
+    res = 32
+    sil = rng.random((5, res, res)) < 0.4
+    sil[0] = False                                   # an empty view has zero features
+    sil[1] = False
+    sil[1, 10:20, 8:24] = True
+    zern = D.zernike_features(sil)
+    flat = sil.reshape(5, -1).astype(float)
+    area = flat.sum(1, keepdims=True) * (2.0 / res) ** 2 / np.pi
+    assert np.allclose(zern, np.abs(flat @ D.zernike_basis(res).T) / np.maximum(area, 1e-12), rtol=1e-12, atol=0)
+    # the centroid-distance signature, one pixel at a time
+    four = D.fourier_features(sil)
+    for v in range(5):
+        signature = np.zeros(D.N_ANGLE_BINS)
+        r, c = np.nonzero(sil[v])
+        x, y = (c + 0.5) / (res / 2) - 1, 1 - (r + 0.5) / (res / 2)
+        for xi, yi in zip(x, y):
+            dx, dy = xi - x.mean(), yi - y.mean()
+            b = int((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * D.N_ANGLE_BINS) % D.N_ANGLE_BINS
+            signature[b] = max(signature[b], np.hypot(dx, dy) + 1 / res)
+        spectrum = np.abs(np.fft.rfft(signature))
+        assert np.allclose(four[v], spectrum[1:D.N_FOURIER + 1] / max(spectrum[0], 1e-12), rtol=1e-9, atol=1e-12)
+    assert not zern[0].any() and not four[0].any()
+
+
+def test_many_shapes_described_together_match_each_described_alone():
+    # more silhouettes than one chunk, so that they are split over chunks and threads
+    rng = np.random.default_rng(5)
+    meshes = [trimesh.creation.box(rng.random(3) + 0.1) for _ in range(D.IMAGE_CHUNK // D.N_VIEWS + 4)]
+    for m in meshes[::3]:
+        m.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
+    frames = [pca_frame(m.vertices) for m in meshes]
+    together = D.light_fields([(m.vertices, m.faces) for m in meshes], np.stack([f.center for f in frames]),
+                              np.stack([f.axes for f in frames]))
+    alone = np.stack([D.light_field(m.vertices, m.faces, f.center, f.axes) for m, f in zip(meshes, frames)])
+    assert together.shape == (len(meshes), D.PART_DIM - 3)
+    assert np.allclose(together, alone, rtol=1e-12, atol=1e-12)
+
+
 def _frame_descriptor(mesh, diag):
     pts = trimesh.sample.sample_surface_even(mesh, 3000, seed=0)[0]
     fr = pca_frame(pts, center=mesh.center_mass if mesh.is_volume else pts.mean(0))

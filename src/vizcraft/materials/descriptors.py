@@ -22,12 +22,14 @@ Distances between descriptors are L1.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from math import factorial
 
 import numpy as np
 
 from ..geometry.frames import pca_frame
+from ..parallel import available_cores
 
 N_VIEWS = 10
 RESOLUTION = 64
@@ -40,6 +42,8 @@ a part 10 % of the diagonal longer than another adds 1.0, about the light-field 
 two clearly different silhouette sets (measured on procedural parts)."""
 PART_COUNT_WEIGHT = 2.0
 """Weight of ``log2(part count)`` in the object descriptor: doubling the part count adds 2."""
+IMAGE_CHUNK = 128
+"""Silhouettes rasterised and described together by :func:`light_fields`."""
 
 
 @lru_cache(maxsize=None)
@@ -107,13 +111,22 @@ def rasterize_triangles(tri: np.ndarray, image_of: np.ndarray, n_images: int, re
     image_of : (M,) int     which image each triangle belongs to
     n_images : int
     res : int               image side in pixels
-    max_block : int         largest number of (triangle, pixel) tests evaluated at once
+    max_block : int         largest number of (triangle, row, edge) values evaluated at once
 
     Returns
     -------
     (n_images, res, res) bool
         A pixel is set when its centre lies inside (or on an edge of) a triangle, or when a
         triangle corner falls into it (so sub-pixel and edge-on triangles still leave a mark).
+
+    Examples
+    --------
+    >>> tri = np.array([[[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]]])
+    >>> rasterize_triangles(tri, np.array([0]), 1, res=4)[0].astype(int)
+    array([[1, 1, 1, 1],
+           [1, 1, 1, 0],
+           [1, 1, 0, 0],
+           [1, 0, 0, 0]])
     """
     tri = np.asarray(tri, dtype=np.float64)
     image_of = np.asarray(image_of, np.int64)
@@ -124,46 +137,58 @@ def rasterize_triangles(tri: np.ndarray, image_of: np.ndarray, n_images: int, re
     corner_px = np.clip(np.floor(tri).astype(np.int64), 0, res - 1)
     image[(image_of[:, None] * res + corner_px[..., 1]) * res + corner_px[..., 0]] = True
     # scanline fill: for every row centre a triangle spans, the x-interval it covers (from its
-    # three edges) is marked in a per-row difference array; work is O(rows), not O(pixels)
-    ylo = np.clip(np.ceil(tri[:, :, 1].min(1) - 0.5), 0, res - 1).astype(np.int64)
-    yhi = np.clip(np.floor(tri[:, :, 1].max(1) - 0.5), 0, res - 1).astype(np.int64)
+    # three edges) is marked in a per-row difference array; work is O(rows), not O(pixels).
+    # The (triangle, row) pairs are enumerated exactly, in blocks, one edge at a time on
+    # contiguous arrays: the temporaries stay small and no row is computed twice.
+    ymin, ymax = tri[:, :, 1].min(1), tri[:, :, 1].max(1)
+    ylo = np.clip(np.ceil(ymin - 0.5), 0, res - 1).astype(np.int64)
+    yhi = np.clip(np.floor(ymax - 0.5), 0, res - 1).astype(np.int64)
     height = yhi - ylo + 1
-    valid = (height > 0) & (tri[:, :, 1].max(1) - 0.5 >= 0) & (tri[:, :, 1].min(1) - 0.5 <= res - 1)
-    diff = np.zeros((n_images * res, res + 1), np.int32)
-    idx_valid = np.flatnonzero(valid)
-    hv = height[valid]
-    lower, s = 0, 1
-    while lower < res:
-        pick = idx_valid[(hv > lower) & (hv <= s)]
-        lower, win = s, min(s, res)
-        s *= 2
-        if len(pick) == 0:
-            continue
-        chunk = max(1, max_block // (8 * win))
-        for start in range(0, len(pick), chunk):
-            t = pick[start:start + chunk]
-            rows = ylo[t][:, None] + np.arange(win)[None]                     # (B, w)
-            yc = rows + 0.5
-            p = tri[t]                                                          # (B, 3, 2)
-            q = p[:, [1, 2, 0]]
-            py, qy = p[:, None, :, 1], q[:, None, :, 1]                         # (B, 1, 3)
-            px, qx = p[:, None, :, 0], q[:, None, :, 0]
-            y = yc[:, :, None]                                                  # (B, w, 1)
-            crosses = (np.minimum(py, qy) <= y) & (y <= np.maximum(py, qy)) & (py != qy)
+    valid = (height > 0) & (ymax - 0.5 >= 0) & (ymin - 0.5 <= res - 1)
+    spanning = np.flatnonzero(valid)
+    rows_of = height[spanning]
+    rows_before = np.cumsum(rows_of) - rows_of
+    start, end = tri[spanning], tri[spanning][:, [1, 2, 0]]         # each edge from its start corner
+    edges = [(np.ascontiguousarray(start[:, e, 0]), np.ascontiguousarray(start[:, e, 1]),
+              end[:, e, 0] - start[:, e, 0], end[:, e, 1] - start[:, e, 1],
+              np.minimum(start[:, e, 1], end[:, e, 1]), np.maximum(start[:, e, 1], end[:, e, 1]))
+             for e in range(3)]
+    n_lines = n_images * res
+    # column-major difference array: the prefix sum runs over res columns of n_lines values
+    diff = np.zeros((res, n_lines), np.int32)
+    flat = diff.reshape(-1)
+    block = max(1, max_block // 8)
+    first = 0
+    while first < len(spanning):
+        last = max(first + 1, int(np.searchsorted(rows_before, rows_before[first] + block, side="left")))
+        h = rows_of[first:last]
+        n_pairs = int(h.sum())
+        rows = np.repeat(ylo[spanning[first:last]] - (rows_before[first:last] - rows_before[first]), h) \
+            + np.arange(n_pairs)
+        y = rows + 0.5
+        xl = np.full(n_pairs, np.inf)
+        xr = np.full(n_pairs, -np.inf)
+        for px, py, dx, dy, lo, hi in edges:
+            py_r, dy_r = np.repeat(py[first:last], h), np.repeat(dy[first:last], h)
+            crosses = (np.repeat(lo[first:last], h) <= y) & (y <= np.repeat(hi[first:last], h)) & (dy_r != 0)
             with np.errstate(divide="ignore", invalid="ignore"):
-                x = px + (y - py) * (qx - px) / (qy - py)
-            xl = np.where(crosses, x, np.inf).min(-1)
-            xr = np.where(crosses, x, -np.inf).max(-1)
-            c0 = np.ceil(xl - 0.5)
-            c1 = np.floor(xr - 0.5)
-            ok = (rows <= yhi[t][:, None]) & np.isfinite(xl) & (c1 >= 0) & (c0 <= res - 1) & (c0 <= c1)
-            c0 = np.clip(c0, 0, res - 1).astype(np.int64)[ok]
-            c1 = np.clip(c1, 0, res - 1).astype(np.int64)[ok]
-            line = (image_of[t][:, None] * res + rows)[ok]
-            np.add.at(diff, (line, c0), 1)
-            np.add.at(diff, (line, c1 + 1), -1)
-    filled = np.cumsum(diff[:, :res], axis=1) > 0
-    image |= filled.reshape(-1)
+                x = np.repeat(px[first:last], h) + (y - py_r) * np.repeat(dx[first:last], h) / dy_r
+            np.minimum(xl, np.where(crosses, x, np.inf), out=xl)
+            np.maximum(xr, np.where(crosses, x, -np.inf), out=xr)
+        c0 = np.ceil(xl - 0.5)
+        c1 = np.floor(xr - 0.5)
+        ok = np.isfinite(xl) & (c1 >= 0) & (c0 <= res - 1) & (c0 <= c1)
+        line = (np.repeat(image_of[spanning[first:last]], h) * res + rows)[ok]
+        c0 = np.clip(c0[ok], 0, res - 1).astype(np.int64)
+        c1 = np.clip(c1[ok], 0, res - 1).astype(np.int64) + 1
+        # flat indices: numpy's fast path for ufunc.at
+        np.add.at(flat, c0 * n_lines + line, np.int32(1))
+        inside = c1 < res
+        np.add.at(flat, c1[inside] * n_lines + line[inside], np.int32(-1))
+        first = last
+    for c in range(1, res):
+        diff[c] += diff[c - 1]
+    image |= (diff > 0).T.reshape(-1)
     return image.reshape(n_images, res, res)
 
 
@@ -238,6 +263,14 @@ def zernike_basis(res: int = RESOLUTION, order: int = ZERNIKE_ORDER) -> np.ndarr
     return np.asarray(rows)
 
 
+@lru_cache(maxsize=8)
+def _zernike_real_basis(res: int) -> np.ndarray:
+    """(res * res, 2 Z) real and imaginary parts of :func:`zernike_basis`, side by side: one
+    real matrix product gives every moment."""
+    basis = zernike_basis(res)
+    return np.ascontiguousarray(np.concatenate([basis.real, basis.imag]).T)
+
+
 def zernike_features(silhouettes: np.ndarray) -> np.ndarray:
     """(V, 35) Zernike magnitudes of (V, res, res) silhouettes, divided by the silhouette area.
 
@@ -245,10 +278,19 @@ def zernike_features(silhouettes: np.ndarray) -> np.ndarray:
     pi: the area of the unit disk) makes a full disk's moments comparable to a thin shape's.
     """
     res = silhouettes.shape[-1]
-    flat = silhouettes.reshape(len(silhouettes), -1).astype(np.float64)
-    moments = flat @ zernike_basis(res).T                       # (V, Z) complex
-    area = flat.sum(1, keepdims=True) * (2.0 / res) ** 2 / np.pi
-    return np.abs(moments) / np.maximum(area, 1e-12)
+    flat = silhouettes.reshape(len(silhouettes), -1)
+    basis = _zernike_real_basis(res)
+    moments = flat.astype(np.float64) @ basis                           # (V, 2 Z): real | imaginary
+    n_moments = basis.shape[1] // 2
+    area = np.count_nonzero(flat, axis=1)[:, None] * (2.0 / res) ** 2 / np.pi
+    return np.hypot(moments[:, :n_moments], moments[:, n_moments:]) / np.maximum(area, 1e-12)
+
+
+@lru_cache(maxsize=8)
+def _pixel_centres(res: int) -> tuple[np.ndarray, np.ndarray]:
+    """(res * res,) x and y of every pixel centre in units of the image half-width, y up."""
+    c = (np.arange(res) + 0.5) / (res / 2.0) - 1.0
+    return np.tile(c, res), np.repeat(-c, res)
 
 
 def fourier_features(silhouettes: np.ndarray, n_coeff: int = N_FOURIER, n_bins: int = N_ANGLE_BINS) -> np.ndarray:
@@ -259,19 +301,19 @@ def fourier_features(silhouettes: np.ndarray, n_coeff: int = N_FOURIER, n_bins: 
     (radius in units of the image half-width). Empty bins stay 0.
     """
     n_views, res, _ = silhouettes.shape
-    v, r, c = np.nonzero(silhouettes)
-    signature = np.zeros((n_views, n_bins))
+    v, pixel = np.divmod(np.flatnonzero(silhouettes), res * res)
+    signature = np.zeros(n_views * n_bins)
     if len(v):
-        x = (c + 0.5) / (res / 2.0) - 1.0
-        y = 1.0 - (r + 0.5) / (res / 2.0)
+        px, py = _pixel_centres(res)
+        x, y = px[pixel], py[pixel]
         counts = np.bincount(v, minlength=n_views).astype(float)
         cx = np.bincount(v, weights=x, minlength=n_views) / np.maximum(counts, 1)
         cy = np.bincount(v, weights=y, minlength=n_views) / np.maximum(counts, 1)
         dx, dy = x - cx[v], y - cy[v]
         dist = np.sqrt(dx * dx + dy * dy) + 0.5 / (res / 2.0)  # a pixel's outer edge
         b = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
-        np.maximum.at(signature, (v, b), dist)
-    spectrum = np.abs(np.fft.rfft(signature, axis=1))
+        np.maximum.at(signature, v * n_bins + b, dist)      # flat indices: numpy's fast path
+    spectrum = np.abs(np.fft.rfft(signature.reshape(n_views, n_bins), axis=1))
     dc = np.maximum(spectrum[:, :1], 1e-12)
     return spectrum[:, 1:n_coeff + 1] / dc
 
@@ -331,11 +373,29 @@ def light_fields(meshes, centers: np.ndarray, axes: np.ndarray, res: int = RESOL
         tris.append(px[:, f].reshape(-1, 3, 2))
         image_of.append(np.repeat(s_idx * N_VIEWS + np.arange(N_VIEWS), len(f)))
     n_images = len(meshes) * N_VIEWS
-    if tris:
-        sil = rasterize_triangles(np.concatenate(tris), np.concatenate(image_of), n_images, res)
+    tri = np.concatenate(tris) if tris else np.zeros((0, 3, 2))
+    image_of = np.concatenate(image_of) if image_of else np.zeros(0, np.int64)
+    n_zernike = len(zernike_indices())
+    feats = np.zeros((n_images, n_zernike + N_FOURIER))
+
+    def describe(first: int) -> None:
+        # triangles are in image order, so a chunk's triangles are a slice
+        last = min(first + IMAGE_CHUNK, n_images)
+        lo, hi = np.searchsorted(image_of, [first, last])
+        sil = rasterize_triangles(tri[lo:hi], image_of[lo:hi] - first, last - first, res)
+        feats[first:last, :n_zernike] = zernike_features(sil)
+        feats[first:last, n_zernike:] = fourier_features(sil)
+
+    # chunks of images: the temporaries stay a few MB, and numpy releases the GIL in its
+    # loops, so the chunks of one large query run on a thread per core
+    firsts = range(0, n_images, IMAGE_CHUNK)
+    threads = min(len(firsts), available_cores())
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(describe, firsts))
     else:
-        sil = np.zeros((n_images, res, res), bool)
-    feats = np.concatenate([zernike_features(sil), fourier_features(sil)], axis=1)
+        for first in firsts:
+            describe(first)
     return feats.reshape(len(meshes), -1)
 
 

@@ -21,11 +21,12 @@ the 1 % quantile over all pairs is 0 and the Gaussians would collapse to indicat
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial.distance import cdist
+
+from ..parallel import available_cores
 
 SPATIAL_FRACTION = 0.03
 PART_FRACTION = 0.01
@@ -59,8 +60,7 @@ def l1_distances(a: np.ndarray, b: np.ndarray, dtype=np.float64, chunk: int = 51
     b = np.asarray(b, np.float64)
     rows = b.reshape(-1, b.shape[-1])
     out = np.empty((len(a), len(rows)), dtype)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    parts = min(cores, len(rows)) if len(a) * len(rows) * rows.shape[1] > L1_THREADED_TERMS else 1
+    parts = min(available_cores(), len(rows)) if len(a) * len(rows) * rows.shape[1] > L1_THREADED_TERMS else 1
     bounds = np.linspace(0, len(rows), parts + 1).astype(int)
 
     def fill(job: tuple[int, int, int]) -> None:
