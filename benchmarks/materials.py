@@ -3,6 +3,7 @@
 Usage::
 
     PYTHONPATH=src python benchmarks/materials.py [--corpus DIR] [--skip-build]
+    PYTHONPATH=src python benchmarks/materials.py --descriptors-against REV [--corpus DIR] [--repeats 7]
 
 * ``bp_50_iterations``: exactly 50 iterations (no early stop) of loopy BP on a graph of 211
   unary and 623 pairwise factors with 50 candidates (thesis: 4,897 ms CPU, 158 ms GPU; goal
@@ -11,11 +12,15 @@ Usage::
   positive potentials.
 * ``factors``: computing every potential for the largest real query (the shared corpus's
   239-part Kenney/Quaternius model closest to 250 parts, left out of the database) against
-  the database (goal <= 300 ms); the query's descriptors are timed separately;
+  the database (goal <= 300 ms); the query's descriptors are timed separately (the first
+  call, and the median of five more);
   ``retrieval_terms_ab``: the same with and without the unary's retrieval terms (issue #28),
   interleaved, so both see the same load.
 * ``fixation``: one fixation (fix a part, rebuild the reduced graph, BP to convergence) on
   that query (goal <= 100 ms).
+* ``--descriptors-against REV``: only the 239-part query's descriptors, with today's
+  ``materials.descriptors`` and with the one at git ``REV`` in turns in one process (other
+  jobs' load falls on both alike): median ms of each, their ratio, the largest difference.
 * ``precompute``: building the memex of the whole database corpus from its analyses
   (descriptors, neighbour tables, graph; thesis: 10 h for 276 shapes; goal <= 10 min for 300).
 
@@ -34,6 +39,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from revisions import module_at  # the sibling scripts: benchmarks/ is on sys.path
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "models"
 
@@ -89,6 +95,41 @@ def ensure_corpus(root: Path) -> Path:
     return root
 
 
+def largest_query(corpus, memex):
+    """(index in the memex, analysis) of the object whose part count is closest to 250."""
+    counts = np.diff(memex.object_part_offsets)
+    o = int(np.argmin(np.abs(counts - 250)))
+    return o, corpus.load(memex.object_names[o])
+
+
+def descriptors_against(corpus_dir: Path, revision: str, repeats: int) -> dict:
+    """``--descriptors-against REV``: the largest query's part and object descriptors by today's
+    module and by the one at ``revision``, in turns (the first round a warm-up)."""
+    from vizcraft.corpus import Corpus
+    from vizcraft.materials import descriptors as today
+    from vizcraft.materials.memex import load_or_build_memex
+
+    corpus = Corpus(corpus_dir)
+    memex, _ = load_or_build_memex(corpus, workers=2)
+    _, analysis = largest_query(corpus, memex)
+    modules = {"today": today, revision: module_at(revision, "vizcraft.materials.descriptors")}
+    times: dict[str, list[float]] = {k: [] for k in modules}
+    results = {}
+    for rep in range(repeats + 1):
+        for label, module in modules.items():
+            t = time.perf_counter()
+            results[label] = module.analysis_descriptors(analysis)
+            if rep:
+                times[label].append(time.perf_counter() - t)
+    med = {k: 1000 * float(np.median(v)) for k, v in times.items()}
+    (p_new, o_new), (p_old, o_old) = results["today"], results[revision]
+    return {"query": analysis.name, "parts": len(analysis.parts),
+            "triangles": int(sum(len(p.faces) for p in analysis.parts)), "against": revision,
+            **{f"{k}_ms": round(v, 1) for k, v in med.items()}, "ratio": round(med[revision] / med["today"], 2),
+            "largest_difference": float(max(np.abs(p_new - p_old).max(), np.abs(o_new - o_old).max())),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
 def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> dict:
     from vizcraft.corpus import Corpus
     from vizcraft.materials.factor_graph import compute_factors
@@ -105,14 +146,13 @@ def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> di
                              "goal_s": 600, "thesis_s": 36000, "thesis_objects": 276,
                              "database": "216 shared models + 90 procedural shapes"}
     memex, _ = load_or_build_memex(corpus, workers=2)
-    # the object with the part count closest to 250
-    counts = np.diff(memex.object_part_offsets)
-    o = int(np.argmin(np.abs(counts - 250)))
-    name = memex.object_names[o]
-    analysis = corpus.load(name)
-    t = time.perf_counter()
-    record = describe_analysis(analysis)
-    t_desc = time.perf_counter() - t
+    o, analysis = largest_query(corpus, memex)
+    name = analysis.name
+    desc_times = []
+    for _ in range(repeats + 1):
+        t = time.perf_counter()
+        record = describe_analysis(analysis)
+        desc_times.append(time.perf_counter() - t)
     db = database_view(memex, exclude=[o])
     compute_factors(record, db)  # warm-up
     times = []
@@ -126,7 +166,9 @@ def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> di
                       "contact_factors": int(factors.graph.is_contact.sum()),
                       "similar_shape_factors": int(factors.graph.is_similar.sum()),
                       "ms_median": round(1000 * float(np.median(times)), 1), "ms_min": round(1000 * min(times), 1),
-                      "query_descriptor_ms": round(1000 * t_desc, 1), "goal_ms": 300, "thesis_ms": [500, 3000]}
+                      "query_descriptor_ms_first": round(1000 * desc_times[0], 1),
+                      "query_descriptor_ms_median": round(1000 * float(np.median(desc_times[1:])), 1),
+                      "goal_ms": 300, "thesis_ms": [500, 3000]}
     # what the unary's retrieval terms (issue #28) cost: with and without them, interleaved in
     # this process so that both see the same machine load
     model = memex.settings
@@ -166,7 +208,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--corpus", type=Path, default=Path("/tmp/vizcraft_materials_bench"))
     ap.add_argument("--skip-build", action="store_true", help="Reuse the stored memex (no precompute timing).")
+    ap.add_argument("--descriptors-against", metavar="REV",
+                    help="only the query's descriptors, today's and those at git REV in turns, and their ratio")
+    ap.add_argument("--repeats", type=int, default=7, help="rounds of --descriptors-against")
     args = ap.parse_args()
+    if args.descriptors_against:
+        print(json.dumps({"benchmark": "materials --descriptors-against", "descriptors": descriptors_against(
+            ensure_corpus(args.corpus), args.descriptors_against, args.repeats)}, indent=2))
+        return
     import torch
 
     result = {"version": 1, "benchmark": "materials", "machine": {"cpus": os.cpu_count(), "torch_threads":
