@@ -22,6 +22,7 @@ from vizcraft.materials.factor_graph import (QueryFactors, QueryGraph, compute_f
 from vizcraft.materials.material_space import (candidate_materials, material_from_vector, material_vector)
 from vizcraft.materials.memex import (MemexError, database_view, describe_analysis,
                                       load_or_build_memex, memex_path, memex_record)
+from vizcraft.materials.novelty import object_novelty
 from vizcraft.materials.session import MaterialSession, transfer_materials
 from vizcraft.materials.similarity import (material_bandwidth, object_bandwidth, part_bandwidth_direct,
                                            part_bandwidths_from_neighbours, spatial_bandwidth)
@@ -495,6 +496,26 @@ def test_cli_build_assign_suggest_eval(proc, tmp_path):
     assert ev["methods"]["mean_colour"]["top1"]["mean"] is None
     assert all(0.0 <= ev["methods"][m]["plausibility"]["mean"] <= 1.0 for m in ev["methods"])
     assert ev["bp_converged"] == 3 and ev["bp_iterations"]["max"] >= 1
+    assert all(0.0 <= r["novelty_percentile"] <= 100.0 for r in ev["per_object"])
+    assert ev["novelty"]["novel_objects"] + ev["novelty"]["familiar_objects"] == 3
+
+
+def test_a_query_unlike_every_database_object_is_reported_as_a_guess(proc, tmp_path):
+    memex = proc["memex"]
+    car = object_novelty(memex, proc["car_record"].object_descriptor)
+    assert not car.novel and car.nearest.startswith("vehicle/")
+    # a lamp against vehicles, chairs, tables and robots: farther from them than any of them
+    # is from its own nearest
+    lamp = write_fixture(*make_shape("lamp", 7), tmp_path / "lamp.glb")
+    corpus = str(proc["corpus"].root)
+    for query, novel in ((lamp, True), (proc["car_path"], False)):
+        r = runner.invoke(app, ["assign", str(query), "--corpus", corpus, "-o", str(tmp_path / "out.glb"), "--json"])
+        assert r.exit_code == 0, r.output
+        a = json.loads(r.stdout)
+        assert a["novelty"]["novel"] is novel and (a["novelty"]["percentile"] == 100.0) is novel
+        assert any("unlike every object in the material database" in w for w in a["warnings"]) is novel
+    r = runner.invoke(app, ["assign", str(lamp), "--corpus", corpus, "-o", str(tmp_path / "out.glb")])
+    assert r.exit_code == 0 and "guesses" in r.output
 
 
 def test_demo_writes_before_after_and_the_fixation_suggestions(tmp_path):

@@ -119,7 +119,7 @@ def _session(query: str, corpus: Optional[Path], contact, seed, workers, quiet):
         session = query_session(q, memex)
     except QueryError as exc:
         _fail(str(exc))
-    return session, q.analysis, memex, q.notes, rebuilt
+    return session, q
 
 
 def _parse_fix(session, fixes: list[str]) -> None:
@@ -180,8 +180,9 @@ def assign(
 
     if output.suffix.lower() not in (".glb", ".obj", ".ply"):
         _fail(f"{output}: write .glb, .obj or .ply", 2)
-    session, analysis, _, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
-    shape = session.assigned_shape(analysis)
+    session, q = _session(query, corpus, contact, seed, workers, as_json)
+    notes = q.notes
+    shape = session.assigned_shape(q.analysis)
     write_shape(shape, output)
     if render_png is not None:
         save_png(render_png, render_shape(shape, width=768, height=768))
@@ -192,7 +193,7 @@ def assign(
         _emit({"command": "materials assign", "query": query, "corpus": str(corpus) if corpus else "built-in",
                "output": str(output),
                "render": str(render_png) if render_png else None, **session.summary(), "assignment": parts,
-               "warnings": notes})
+               "novelty": q.novelty.to_dict() if q.novelty else None, "warnings": notes})
     else:
         for n in notes:
             notice("warning", n)
@@ -224,7 +225,8 @@ def suggest(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Ranked material suggestions for one part, after the given fixations."""
-    session, _, _, notes, _ = _session(query, corpus, contact, seed, workers, as_json)
+    session, q = _session(query, corpus, contact, seed, workers, as_json)
+    notes = q.notes
     try:
         p = session.part_index(part)
     except KeyError as exc:
@@ -236,7 +238,8 @@ def suggest(
     if as_json:
         _emit({"command": "materials suggest", "query": query, "part": session.part_names[p],
                "output": str(output) if output else None, **session.summary(),
-               "suggestions": [s.to_dict() for s in suggestions], "warnings": notes})
+               "suggestions": [s.to_dict() for s in suggestions],
+               "novelty": q.novelty.to_dict() if q.novelty else None, "warnings": notes})
     else:
         for n in notes:
             notice("warning", n)

@@ -43,7 +43,10 @@ Metrics per object, averaged over objects with bootstrap 95 % intervals (objects
   90 % of the parts have their true candidate on top; reported as a count per object and as
   a fraction of the object's parts.
 
-BP is reported per object (iterations, converged).
+BP is reported per object (iterations, converged), and so is how novel the object is against
+the rest of the database (:func:`~vizcraft.materials.novelty.object_novelty`: the percentile
+of its nearest object's distance among the others' own nearest); ``novelty`` in the summary
+gives the full model's figures on the novel and the familiar objects apart.
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ import numpy as np
 from .classes import candidate_classes, material_class
 from .factor_graph import compute_factors
 from .memex import MaterialMemex, database_view, memex_record
+from .novelty import NOVEL_PERCENTILE, object_novelty
 from .session import MaterialSession
 from .similarity import gaussian, l1_distances
 
@@ -80,6 +84,7 @@ class ObjectResult:
     seconds: float
     bp_converged: bool = True
     bp_iterations: int = 0
+    novelty_percentile: float = float("nan")
     details: dict | None = None
     """With ``keep_details``: ``rankings`` (method -> (N, C) candidates best first), ``truth``
     (N,) true candidates, ``areas`` (N,), ``classes`` (N,) true classes, ``unary`` and
@@ -268,8 +273,9 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
         rankings = {name: m["_ranking"] for name, m in out.items() if "_ranking" in m}
         details = {"rankings": rankings, "truth": true_c, "areas": areas, "classes": t.classes,
                    "candidate_classes": t.cand_classes, "unary": unary[scored], "marginals": marginals}
+    novelty = object_novelty(memex, rec.object_descriptor, db.objects)
     return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged, iterations,
-                        details)
+                        novelty.percentile if novelty else float("nan"), details)
 
 
 def bootstrap_interval(values: np.ndarray, n_boot: int = 1000, seed: int = 0) -> tuple[float, float]:
@@ -321,6 +327,14 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
             vals = vals[np.isfinite(vals)]
             lo, hi = bootstrap_interval(vals, seed=seed)
             summary[m][metric] = {"mean": float(vals.mean()) if len(vals) else float("nan"), "ci95": [lo, hi]}
+    novel = np.array([r.novelty_percentile >= NOVEL_PERCENTILE for r in results], bool)
+    by_novelty = {"threshold_percentile": NOVEL_PERCENTILE, "novel_objects": int(novel.sum()),
+                  "familiar_objects": int((~novel).sum())}
+    for group, members in (("novel", novel), ("familiar", ~novel)):
+        for metric in ("top1", "class_top1", "plausibility"):
+            vals = np.array([r.metrics["full"][metric] for r, keep in zip(results, members) if keep], float)
+            vals = vals[np.isfinite(vals)]
+            by_novelty[f"full_{metric}_{group}"] = float(vals.mean()) if len(vals) else float("nan")
     differences = {}
     for m in BASELINES:
         differences[m] = {}
@@ -341,8 +355,10 @@ def evaluate(memex: MaterialMemex, limit: int | None = None, simulate_user: bool
         "settings": memex.settings.to_dict(),
         "methods": summary,
         "full_minus_baseline": differences,
+        "novelty": by_novelty,
         "per_object": [{"name": r.name, "parts": r.n_parts, "seconds": round(r.seconds, 3),
                         "bp": {"iterations": r.bp_iterations, "converged": r.bp_converged},
+                        "novelty_percentile": round(float(r.novelty_percentile), 1),
                         **{m: {k: (round(float(v), 4) if np.isfinite(v) else None) for k, v in r.metrics[m].items()}
                            for m in METHODS}}
                        for r in results],

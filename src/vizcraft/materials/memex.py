@@ -32,6 +32,7 @@ import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Callable
 
@@ -182,6 +183,11 @@ class MaterialMemex:
             return self.object_names.index(name)
         except ValueError:
             raise KeyError(f"{self.corpus}: no object named {name!r} in the material database") from None
+
+    @cached_property
+    def object_distances(self) -> np.ndarray:
+        """(L, L) L1 distances between the object descriptors (computed once)."""
+        return l1_distances(self.object_descriptors, self.object_descriptors)
 
     def parts_of(self, o: int) -> np.ndarray:
         return np.arange(self.object_part_offsets[o], self.object_part_offsets[o + 1])

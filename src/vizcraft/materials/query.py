@@ -19,6 +19,7 @@ from .memex import (
     database_view,
     describe_analysis,
 )
+from .novelty import Novelty, object_novelty
 from .session import MaterialSession
 
 
@@ -35,12 +36,14 @@ class Query:
     own : the memex object index of the query when it is itself a corpus shape, else None
     name : the query as given (file path or shape name), for messages
     notes : warnings worth showing the user (analysis warnings, no context, ...)
+    novelty : how unlike the database the query is (set by :func:`query_session`)
     """
     name: str
     record: ObjectRecord
     analysis: object
     own: int | None
     notes: list[str] = field(default_factory=list)
+    novelty: Novelty | None = None
 
 
 def open_query(query: str | Path, corpus_dir: Path | None, memex: MaterialMemex) -> Query:
@@ -75,14 +78,18 @@ def open_query(query: str | Path, corpus_dir: Path | None, memex: MaterialMemex)
 def query_session(q: Query, memex: MaterialMemex, **kwargs) -> MaterialSession:
     """A :class:`MaterialSession` for the opened query against the memex (less the query itself).
 
-    Adds to ``q.notes`` what the user should know about the result (own shape left out, a
-    single part, no contacts). Raises :class:`QueryError` when the database is unusable.
+    Sets ``q.novelty`` and adds to ``q.notes`` what the user should know about the result (own
+    shape left out, a single part, no contacts, a query unlike every database object).
+    Raises :class:`QueryError` when the database is unusable.
     """
     try:
         db = database_view(memex, exclude=[] if q.own is None else [q.own])
     except MemexError as exc:
         raise QueryError(str(exc)) from exc
     session = MaterialSession.from_record(q.record, db, **kwargs)
+    q.novelty = object_novelty(memex, q.record.object_descriptor, db.objects)
+    if q.novelty is not None and q.novelty.novel:
+        q.notes.append(q.novelty.note(q.name))
     if q.own is not None:
         q.notes.append(f"{q.name}: a corpus shape; it was left out of the database (its own materials are not used)")
     if len(q.record.part_names) == 1:
