@@ -538,15 +538,20 @@ def _mismatched_pairwise(factors):
     similar-shape factors keep their strength but now favour pairs of materials that do
     not go together (a wheel's tyre next to a wooden rim; similar parts in different materials).
     """
-    potentials = factors.potentials
+    pairwise, similar = factors.pairwise_potentials, factors.similar_potential
+    pi = np.roll(np.arange(factors.n_candidates), factors.n_candidates // 2)
 
-    def broken():
-        unary, edges, pair = potentials()
-        C = pair.shape[-1]
-        pi = np.roll(np.arange(C), C // 2)
-        return unary, edges, pair[:, :, pi]
+    def broken_similar():
+        return similar()[:, pi]
 
-    factors.potentials = broken
+    def broken_pairwise(which=None):
+        factors.similar_potential = similar          # a factor is permuted once, as a whole
+        try:
+            return pairwise(which)[:, :, pi]
+        finally:
+            factors.similar_potential = broken_similar
+
+    factors.pairwise_potentials, factors.similar_potential = broken_pairwise, broken_similar
 
 
 def test_breaking_the_pairwise_terms_lowers_class_accuracy(proc):

@@ -226,7 +226,7 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
     marginals = session.marginals[scored].copy()     # before the simulated user's fixations
     full_rank = session.ranking()[scored]
     out["full"] = _rank_metrics(full_rank, cand_vec, t)
-    unary = factors.potentials()[0]
+    unary = factors.unary_potential()
     out["unary_only"] = _rank_metrics(np.argsort(-unary[scored], axis=1, kind="stable"), cand_vec, t)
     # 1-NN on the part descriptor: candidates by the distance of their nearest database part
     db_cand = np.argmin(l1_distances(memex.part_vectors[db.parts], cand_vec), axis=1)      # (K',)

@@ -147,36 +147,54 @@ class QueryFactors:
     def n_candidates(self) -> int:
         return self.unary_raw.shape[1]
 
-    def potentials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(unary (N, C), edges (F, 2), pairwise (F, C, C)): normalised, positive, finite."""
+    def unary_potential(self) -> np.ndarray:
+        """(N, C) normalised, positive, finite unary potentials."""
         C = self.n_candidates
         unary = self.unary_raw + PRIOR_MASS / C
         unary = unary / unary.sum(1, keepdims=True)
+        return np.nan_to_num(unary, nan=1.0 / C)
+
+    def similar_potential(self) -> np.ndarray:
+        """(C, C) the potential every similar-shape factor has: balanced ``rho_mat^beta``."""
+        rho = gaussian(l1_distances(self.candidate_vectors, self.candidate_vectors), self.sigma_material)
+        # floor: exp(-beta d²/sigma²) underflows to 0 for far candidates; keep it positive
+        return balanced(np.maximum(rho, 1e-150) ** self.beta)
+
+    def pairwise_potentials(self, which: np.ndarray | None = None) -> np.ndarray:
+        """(F', C, C) positive pairwise potentials of the factors ``which`` selects ((F,) bool,
+        default all), rows indexed by the state of ``graph.edges[f, 0]``.
+
+        A query's similar-shape factors all have :meth:`similar_potential`; a session gives
+        only the others to BP (each (C, C) of a few hundred factors is large), and that one
+        matrix once."""
+        C = self.n_candidates
         g = self.graph
-        F = len(g.edges)
-        pair = np.ones((F, C, C))
-        if F:
-            if g.is_contact.any():
-                c = self.contact_raw[g.is_contact] + self.contact_prior / (C * C)
-                if self.contact_mode == "compatibility":
-                    # divide out the pair's own marginals: the factor keeps only how the two
-                    # materials co-occur, not each part's evidence again (the unary has it)
-                    c = c * (c.sum(axis=(1, 2), keepdims=True)
-                             / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))) ** self.contact_marginal_power
-                c = c / c.max(axis=(1, 2), keepdims=True)
-                exponent = np.full((len(c), 1, 1), self.alpha)
-                if self.contact_evidence_mass > 0:
-                    # a factor summed from little evidence (parts of dissimilar objects) is
-                    # tempered toward flat: exponent alpha * m / (m + M), m its raw mass
-                    mass = self.contact_raw[g.is_contact].sum(axis=(1, 2))
-                    exponent *= (mass / (mass + self.contact_evidence_mass))[:, None, None]
-                pair[g.is_contact] *= c ** exponent
-            if g.is_similar.any():
-                rho = gaussian(l1_distances(self.candidate_vectors, self.candidate_vectors), self.sigma_material)
-                # floor: exp(-beta d²/sigma²) underflows to 0 for far candidates; keep it positive
-                pair[g.is_similar] *= balanced(np.maximum(rho, 1e-150) ** self.beta)
-            pair = np.maximum(pair, 1e-300)
-        return np.nan_to_num(unary, nan=1.0 / C), g.edges, pair
+        which = np.ones(len(g.edges), bool) if which is None else np.asarray(which, bool)
+        pair = np.ones((int(which.sum()), C, C))
+        contact, similar = g.is_contact[which], g.is_similar[which]
+        if contact.any():
+            c = self.contact_raw[np.flatnonzero(which)[contact]] + self.contact_prior / (C * C)
+            # (a power of 1 is skipped: x ** 1.0 is x exactly, and the power is slow)
+            if self.contact_mode == "compatibility":
+                # divide out the pair's own marginals: the factor keeps only how the two
+                # materials co-occur, not each part's evidence again (the unary has it)
+                own = c.sum(axis=(1, 2), keepdims=True) / (c.sum(2, keepdims=True) * c.sum(1, keepdims=True))
+                c = c * (own if self.contact_marginal_power == 1.0 else own ** self.contact_marginal_power)
+            c = c / c.max(axis=(1, 2), keepdims=True)
+            exponent = np.full((len(c), 1, 1), self.alpha)
+            if self.contact_evidence_mass > 0:
+                # a factor summed from little evidence (parts of dissimilar objects) is
+                # tempered toward flat: exponent alpha * m / (m + M), m its raw mass
+                mass = self.contact_raw[np.flatnonzero(which)[contact]].sum(axis=(1, 2))
+                exponent *= (mass / (mass + self.contact_evidence_mass))[:, None, None]
+            pair[contact] *= c if (exponent == 1.0).all() else c ** exponent
+        if similar.any():
+            pair[similar] *= self.similar_potential()
+        return np.maximum(pair, 1e-300)
+
+    def potentials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(unary (N, C), edges (F, 2), pairwise (F, C, C)): normalised, positive, finite."""
+        return self.unary_potential(), self.graph.edges, self.pairwise_potentials()
 
     def add_candidate(self, vector: np.ndarray, material) -> int:
         """Add one candidate material (its (8,) descriptor): every factor grows by one state.

@@ -66,7 +66,8 @@ class MaterialSession:
         self.part_names = list(part_names)
         self.damping, self.max_iter, self.tol, self.dtype = damping, max_iter, tol, dtype
         self.fixed: dict[int, int] = {}
-        self._potentials = None
+        self._potentials = None    # (unary, edges, pairwise) of the whole graph, built on demand
+        self._unary = None
         self._bp = None            # PairwiseBP of the full graph (rebuilt when candidates change)
         self._messages = None      # last BP messages, to warm-start the next run
         self._cache: dict = {}     # (candidates, fixations) -> (marginals, BPResult)
@@ -121,6 +122,11 @@ class MaterialSession:
             self._potentials = self.factors.potentials()
         return self._potentials
 
+    def _unary_potential(self) -> np.ndarray:
+        if self._unary is None:
+            self._unary = self.factors.unary_potential()
+        return self._unary
+
     def reduced_problem(self):
         """The graph over the free parts: (free (M,), unary (M, C), edges (F', 2) local, pairwise (F', C, C))."""
         unary, edges, pair = self._full_potentials()
@@ -155,7 +161,7 @@ class MaterialSession:
         unaries of its free neighbours, and nothing flows through it. Running on the full
         graph keeps the prepared factor matrices and lets BP start from the last messages.
         """
-        unary = self._full_potentials()[0].copy()
+        unary = self._unary_potential().copy()
         for p, c in self.fixed.items():
             unary[p] = 0.0
             unary[p, c] = 1.0
@@ -174,12 +180,11 @@ class MaterialSession:
             marg = marg.copy()
         else:
             if self._bp is None:
-                _, edges, pair = self._full_potentials()
                 g = self.factors.graph
                 only_similar = g.is_similar & ~g.is_contact   # these all share one potential
-                shared = pair[np.flatnonzero(only_similar)[0]] if only_similar.any() else None
-                self._bp = PairwiseBP(self.n_parts, edges, pair, dtype=self.dtype, shared=shared,
-                                      is_shared=only_similar)
+                shared = np.maximum(self.factors.similar_potential(), 1e-300) if only_similar.any() else None
+                self._bp = PairwiseBP(self.n_parts, g.edges, self.factors.pairwise_potentials(~only_similar),
+                                      dtype=self.dtype, shared=shared, is_shared=only_similar)
                 self._messages = None
             unary = self.clamped_unary()
             res = self._bp.run(unary, self.max_iter, self.damping, self.tol, init=self._messages, keep_messages=True)
@@ -228,6 +233,7 @@ class MaterialSession:
             mat = material_from_vector(vec, name or f"custom_{self.factors.n_candidates}")
         c = self.factors.add_candidate(vec, mat)
         self._potentials = None
+        self._unary = None
         self._bp = None
         self._messages = None
         self.marginals = np.concatenate([self.marginals, np.zeros((self.n_parts, 1))], axis=1)
