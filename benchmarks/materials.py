@@ -4,6 +4,7 @@ Usage::
 
     PYTHONPATH=src python benchmarks/materials.py [--corpus DIR] [--skip-build]
     PYTHONPATH=src python benchmarks/materials.py --descriptors-against REV [--corpus DIR] [--repeats 7]
+    PYTHONPATH=src python benchmarks/materials.py --session-against REV [--corpus DIR] [--repeats 7]
 
 * ``bp_50_iterations``: exactly 50 iterations (no early stop) of loopy BP on a graph of 211
   unary and 623 pairwise factors with 50 candidates (thesis: 4,897 ms CPU, 158 ms GPU; goal
@@ -21,6 +22,9 @@ Usage::
 * ``--descriptors-against REV``: only the 239-part query's descriptors, with today's
   ``materials.descriptors`` and with the one at git ``REV`` in turns in one process (other
   jobs' load falls on both alike): median ms of each, their ratio, the largest difference.
+* ``--session-against REV``: only opening a session on that query (its potentials and the
+  first BP run) with today's ``materials.session`` and factors and with those of ``REV`` in
+  turns: median ms of each, their ratio, whether the marginals are equal.
 * ``precompute``: building the memex of the whole database corpus from its analyses
   (descriptors, neighbour tables, graph; thesis: 10 h for 276 shapes; goal <= 10 min for 300).
 
@@ -130,6 +134,40 @@ def descriptors_against(corpus_dir: Path, revision: str, repeats: int) -> dict:
             "load_average_1min": round(os.getloadavg()[0], 2)}
 
 
+def session_against(corpus_dir: Path, revision: str, repeats: int) -> dict:
+    """``--session-against REV``: a :class:`MaterialSession` opened on the largest query's
+    factors by today's module and by the one at ``revision``, in turns (the first round a
+    warm-up)."""
+    from vizcraft.corpus import Corpus
+    from vizcraft.materials import session as today
+    from vizcraft.materials.factor_graph import compute_factors
+    from vizcraft.materials.memex import database_view, describe_analysis, load_or_build_memex
+
+    corpus = Corpus(corpus_dir)
+    memex, _ = load_or_build_memex(corpus, workers=2)
+    o, analysis = largest_query(corpus, memex)
+    record = describe_analysis(analysis)
+    db = database_view(memex, exclude=[o])
+    factors = compute_factors(record, db)
+    # the session at REV over the factors of REV's factor graph (their potentials are its)
+    old_factors = module_at(revision, "vizcraft.materials.factor_graph").compute_factors(record, db)
+    modules = {"today": (today, factors), revision: (module_at(revision, "vizcraft.materials.session"), old_factors)}
+    times: dict[str, list[float]] = {k: [] for k in modules}
+    marginals = {}
+    for rep in range(repeats + 1):
+        for label, (module, query_factors) in modules.items():
+            t = time.perf_counter()
+            marginals[label] = module.MaterialSession(query_factors, record.part_names).marginals
+            if rep:
+                times[label].append(time.perf_counter() - t)
+    med = {k: 1000 * float(np.median(v)) for k, v in times.items()}
+    return {"query": analysis.name, "parts": len(record.part_names), "candidates": factors.n_candidates,
+            "pairwise_factors": int(len(factors.graph.edges)), "against": revision,
+            **{f"{k}_ms": round(v, 1) for k, v in med.items()}, "ratio": round(med[revision] / med["today"], 2),
+            "same_marginals": bool(np.array_equal(marginals["today"], marginals[revision])),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
 def query_benchmarks(corpus_dir: Path, skip_build: bool, repeats: int = 5) -> dict:
     from vizcraft.corpus import Corpus
     from vizcraft.materials.factor_graph import compute_factors
@@ -210,11 +248,18 @@ def main() -> None:
     ap.add_argument("--skip-build", action="store_true", help="Reuse the stored memex (no precompute timing).")
     ap.add_argument("--descriptors-against", metavar="REV",
                     help="only the query's descriptors, today's and those at git REV in turns, and their ratio")
-    ap.add_argument("--repeats", type=int, default=7, help="rounds of --descriptors-against")
+    ap.add_argument("--session-against", metavar="REV",
+                    help="only opening a session on the query, today's session module and the one at git REV in "
+                         "turns, and their ratio")
+    ap.add_argument("--repeats", type=int, default=7, help="rounds of --descriptors-against / --session-against")
     args = ap.parse_args()
     if args.descriptors_against:
         print(json.dumps({"benchmark": "materials --descriptors-against", "descriptors": descriptors_against(
             ensure_corpus(args.corpus), args.descriptors_against, args.repeats)}, indent=2))
+        return
+    if args.session_against:
+        print(json.dumps({"benchmark": "materials --session-against", "session": session_against(
+            ensure_corpus(args.corpus), args.session_against, args.repeats)}, indent=2))
         return
     import torch
 
