@@ -27,6 +27,7 @@ from functools import lru_cache
 from math import factorial
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..geometry.frames import pca_frame
 from ..parallel import available_cores
@@ -387,15 +388,18 @@ def light_fields(meshes, centers: np.ndarray, axes: np.ndarray, res: int = RESOL
         feats[first:last, n_zernike:] = fourier_features(sil)
 
     # chunks of images: the temporaries stay a few MB, and numpy releases the GIL in its
-    # loops, so the chunks of one large query run on a thread per core
+    # loops, so the chunks of one large query run on a thread per core. BLAS runs on one
+    # thread meanwhile: its products' last bits depend on how many threads share one, and a
+    # descriptor must not depend on the machine (a memex built on a cluster equals one built here)
     firsts = range(0, n_images, IMAGE_CHUNK)
     threads = min(len(firsts), available_cores())
-    if threads > 1:
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(describe, firsts))
-    else:
-        for first in firsts:
-            describe(first)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if threads > 1:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(describe, firsts))
+        else:
+            for first in firsts:
+                describe(first)
     return feats.reshape(len(meshes), -1)
 
 
