@@ -262,3 +262,36 @@ def test_real_photo_lines_beside_the_person_stay_where_they_were(record_property
     assert lc["lines"]["segments"] >= 5
     assert lc["lines"]["median_px"] <= 0.5
     assert lc["affine"]["median_px"] > 2 * lc["lines"]["median_px"] + 0.2
+
+
+def test_background_beside_a_loose_mask_is_kept_and_the_persons_rim_goes():
+    # a small dark object two pixels beside the person and the person's blurred rim just
+    # outside the mask: the object stays exactly as it was, the rim is replaced
+    bg, img, mask, src, dst = _toy()
+    bg, img = bg.copy(), img.copy()
+    bg[200:205, 192:195] = img[200:205, 192:195] = (40, 60, 90)
+    img[120:300, 190] = ((img[120:300, 189].astype(int) + bg[120:300, 190]) // 2).astype(np.uint8)
+    r = line_warp(img, src, dst, mask, 180.0)
+    assert np.array_equal(r.image[200:205, 192:195], img[200:205, 192:195])
+    rim = r.image[140:280, 190].astype(float)
+    assert np.abs(rim - bg[140:280, 190]).mean() < 6.0
+    assert np.abs(rim - img[140:280, 190]).mean() > 15.0
+
+
+def test_a_line_hidden_with_a_structure_in_front_of_it_stops_at_that_structure():
+    # a grout line runs behind a door frame; a hole hides where they cross: the frame is
+    # continued through the hole and the grout line stops at its edges, as it does where seen
+    img = np.full((120, 160, 3), 185, np.uint8)
+    img[58:61, :] = 138                                   # grout line
+    img[:, 70:84] = 110                                   # the frame, in front of it
+    hole = np.zeros((120, 160), bool)
+    hole[40:80, 55:100] = True
+    lines = detect_lines(img, hole)
+    truth = img.copy()
+    damaged = img.copy()
+    damaged[hole] = (200, 150, 100)
+    out = fill_background(damaged, hole, lines)
+    frame = np.s_[56:63, 72:82]
+    assert np.abs(out[frame].astype(int) - truth[frame]).mean() < 6.0
+    grout = np.s_[58:61, 56:68]                           # still drawn on where it shows, up to the frame
+    assert np.abs(out[grout].astype(int) - truth[grout]).mean() < 10.0

@@ -16,8 +16,11 @@ body, so a door frame beside an arm waves and a skirting board beside the feet b
    move; where the slimmer person uncovers background it is filled - from a clean plate when
    the user has one, otherwise by inpainting that first continues each background line the
    person cuts into the hole along its direction (each side of it as far as the evidence
-   around the hole says it goes on; never behind a structure it ends at) and fills the rest
-   with OpenCV's Telea inpainting.
+   around the hole says it goes on; never behind a structure it ends at or one in front of it
+   in the hole) and fills the rest
+   with OpenCV's Telea inpainting. The ring just outside the person's mask, replaced with
+   them because a mask is rarely exact, keeps the pixels that show the background
+   (:func:`ring_background`).
 
 All coordinates are pixels, x right and y down; backward maps ``(map_x, map_y)`` (H, W)
 float32 say which input pixel each output pixel shows, as everywhere in :mod:`reshape`.
@@ -35,6 +38,8 @@ True
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 import scipy.sparse as sp
@@ -42,7 +47,7 @@ from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
 __all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
-           "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "fill_background",
+           "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "ring_background", "fill_background",
            "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
@@ -398,7 +403,8 @@ def mask_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
 
 
 def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
-                    radius: int = 2, line_reach: float = 5.0, end_px: int = 16, continue_grey: float = 15.0) -> np.ndarray:
+                    radius: int = 2, line_reach: float = 5.0, end_px: int = 16, continue_grey: float = 15.0,
+                    seen: np.ndarray | None = None) -> np.ndarray:
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
 
     Structure first: each background line of ``lines`` (L, 4) is continued into the hole along
@@ -410,9 +416,13 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     ``end_px`` is continued, not one that ends at a crossing structure of another colour (a
     grout line at a door frame runs behind it), and each side of the line only as far as
     :func:`_continuation` finds it goes on (``continue_grey``: grey levels, mean absolute, by
-    which a profile may differ from the one at the end and still be the same).
+    which a profile may differ from the one at the end and still be the same), and not across
+    another continued line whose far side is of another colour (:func:`_stop_at_structures_in_front`).
     ``needed`` (H, W) bool, optional: only these pixels of the hole
-    are wanted (the fill is computed in their box, for speed).
+    are wanted (the fill is computed in their box, for speed). ``seen`` (H, W) bool, optional:
+    pixels of the hole that show the true background (:func:`ring_background`): the lines are
+    continued over the whole hole, which tells where they meet the person, and these pixels
+    then keep their own values, which the smooth fill reads as known.
     """
     out = image.copy()
     want = hole if needed is None else (hole & needed)
@@ -421,6 +431,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         return out
     ys, xs = box
     sub, hole_b = out[ys, xs], hole[ys, xs]
+    seen_b = np.zeros_like(hole_b) if seen is None else seen[ys, xs] & hole_b
     hb, wb = hole_b.shape
     hy, hx = np.nonzero(want[ys, xs])
     # accumulated per wanted pixel (a few percent of the box's pixels)
@@ -433,13 +444,14 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     col_sorted = hx[by_col]
     reach_px = 0.5 * max(hb, wb)
     src_img = sub.astype(np.float32)
-    known = _smooth_fill(sub, hole_b)
+    known = _smooth_fill(sub, hole_b & ~seen_b)
     smooth = known.astype(np.float32)
     all_lines = np.asarray(lines, np.float64).reshape(-1, 4)
     # the ends whose extension enters the hole within end_px (LSD may end a segment some
     # pixels short of where the line meets the person, at a crossing or a blur)
     cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
     frames = _line_frames(all_lines)
+    continued = []         # (segment, x_a, y_a, direction, length, end, sign, [extent_neg, extent_pos])
     for k, x_a, y_a, _, _, d, length in _segments(all_lines):
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
@@ -454,53 +466,122 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # beyond it, else as far as the surface either side of it stays what it is at the cut
         # end (a grout line that stops at a skirting board beside a leg is not carried on into
         # the board; one beside a slimmer shoulder goes on down the wall)
-        ends = [(end, sign, _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
-                                          line_reach, continue_grey, reach_px)) for end, sign in ends]
-        for end, sign, (extent_neg, extent_pos) in ends:
-            if max(extent_neg, extent_pos) <= 0:
-                continue
-            e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
-            e1 = e0 + sign * reach_px * d
-            lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
-            if hi[1] - lo[1] <= hi[0] - lo[0]:
-                cand = np.arange(np.searchsorted(hy, lo[1]), np.searchsorted(hy, hi[1], "right"))
-            else:
-                cand = by_col[np.searchsorted(col_sorted, lo[0]):np.searchsorted(col_sorted, hi[0], "right")]
-            if not len(cand):
-                continue
-            rel = p[cand] - [x_a, y_a]
-            along, off = rel @ d, rel @ [-d[1], d[0]]
-            beyond = sign * (along - end)
-            keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < np.where(off < 0, extent_neg, extent_pos))
-            if not keep.any():
-                continue
-            sel, off, beyond = cand[keep], off[keep], beyond[keep]
-            # read the profile a few pixels inside the segment, at the same offset: the median
-            # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
-            # end of a frame's edge) is not carried on along it
-            backs = end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)           # (4,)
-            qx = (x_a - xs.start + backs[:, None] * d[0] - off[None] * d[1]).astype(np.float32)    # (4, M)
-            qy = (y_a - ys.start + backs[:, None] * d[1] + off[None] * d[0]).astype(np.float32)
-            vals = cv2.remap(src_img, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)   # (4, M, 3)
-            qi_x = np.clip(np.round(qx).astype(int), 0, wb - 1)
-            qi_y = np.clip(np.round(qy).astype(int), 0, hb - 1)
-            # the median of the four: the mean of the middle two (np.median's value, without its overhead)
-            four = np.sort(vals, axis=0)
-            val, ok = (four[1] + four[2]) / 2, ~hole_b[qi_y, qi_x].any(axis=0)
-            wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
-            acc[sel] += val * wgt[:, None]
-            wsum[sel] += wgt
+        for end, sign in ends:
+            extents = _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
+                                    line_reach, continue_grey, reach_px)
+            if max(extents) > 0:
+                continued.append((k, x_a, y_a, d, length, end, sign, list(extents)))
+    # ... and not across a structure in front of it that is itself continued through the hole
+    # (a grout line hidden by an arm runs behind the door frame that the arm also hides)
+    _stop_at_structures_in_front(src_img, hole_b, continued, [xs.start, ys.start], line_reach, continue_grey)
+    for k, x_a, y_a, d, length, end, sign, (extent_neg, extent_pos) in continued:
+        e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
+        e1 = e0 + sign * reach_px * d
+        lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
+        if hi[1] - lo[1] <= hi[0] - lo[0]:
+            cand = np.arange(np.searchsorted(hy, lo[1]), np.searchsorted(hy, hi[1], "right"))
+        else:
+            cand = by_col[np.searchsorted(col_sorted, lo[0]):np.searchsorted(col_sorted, hi[0], "right")]
+        if not len(cand):
+            continue
+        rel = p[cand] - [x_a, y_a]
+        along, off = rel @ d, rel @ [-d[1], d[0]]
+        beyond = sign * (along - end)
+        keep = (np.abs(off) <= line_reach) & (beyond > 0) & (beyond < np.where(off < 0, extent_neg, extent_pos))
+        if not keep.any():
+            continue
+        sel, off, beyond = cand[keep], off[keep], beyond[keep]
+        # read the profile a few pixels inside the segment, at the same offset: the median
+        # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
+        # end of a frame's edge) is not carried on along it
+        backs = end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)           # (4,)
+        qx = (x_a - xs.start + backs[:, None] * d[0] - off[None] * d[1]).astype(np.float32)    # (4, M)
+        qy = (y_a - ys.start + backs[:, None] * d[1] + off[None] * d[0]).astype(np.float32)
+        vals = cv2.remap(src_img, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)   # (4, M, 3)
+        qi_x = np.clip(np.round(qx).astype(int), 0, wb - 1)
+        qi_y = np.clip(np.round(qy).astype(int), 0, hb - 1)
+        # the median of the four: the mean of the middle two (np.median's value, without its overhead)
+        four = np.sort(vals, axis=0)
+        val, ok = (four[1] + four[2]) / 2, ~hole_b[qi_y, qi_x].any(axis=0)
+        wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
+        acc[sel] += val * wgt[:, None]
+        wsum[sel] += wgt
     done = wsum > 0
-    known[hy[done], hx[done]] = np.clip(acc[done] / wsum[done, None], 0, 255).astype(np.uint8)
+    own = seen_b[hy, hx]
+    put = done & ~own
+    known[hy[put], hx[put]] = np.clip(acc[put] / wsum[put, None], 0, 255).astype(np.uint8)
     # Telea over the wanted pixels only (its cost grows with the pixels it fills); the rest of
     # the hole, which it reads from, already holds a smooth fill of the background around it
     # rather than the old body, whose colours would bleed in
     rest = np.zeros((hb, wb), bool)
-    rest[hy[~done], hx[~done]] = True
+    rest[hy[~done & ~own], hx[~done & ~own]] = True
     if rest.any():
         known = cv2.inpaint(known, rest.astype(np.uint8), radius, cv2.INPAINT_TELEA)
     np.copyto(out[ys, xs], known, where=hole_b[..., None])
     return out
+
+
+def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: list, origin, reach: float,
+                                 tol: float) -> None:
+    """Shorten, in place, the extents of the lines continued into a hole where they cross, in
+    the hole, another continued line (at more than 45 degrees) whose far side shows a colour
+    unlike either side of the line (beyond ``tol`` grey levels, mean absolute): that structure
+    is in front and the line runs behind it (a grout line hidden by an arm stops at the door
+    frame the arm also hides; a vertical grout line crossing another goes on).
+
+    ``continued``: (segment, x_a, y_a, unit direction (2,), length, end, sign, [extent_neg,
+    extent_pos]) per continued end, as :func:`fill_background` lists them (image pixels);
+    ``img`` (h, w, 3) float32 and ``hole`` (h, w) bool: the box at ``origin`` (x, y); ``reach``
+    px: the profile's half width. A side's colour is the median of its samples 3-9 px inside
+    the line's end, clear of the hole."""
+    if len(continued) < 2:
+        return
+    hb, wb = hole.shape
+    offs = np.arange(-reach, reach + 1e-6, 1.0)
+    offs = offs[np.abs(offs) >= 2.0]                                                # (K,) clear of the line's own width
+    start = np.array([[c[1], c[2]] for c in continued]) - origin                 # (E, 2)
+    d = np.array([c[3] for c in continued])                                        # (E, 2)
+    length = np.array([c[4] for c in continued])
+    end = np.array([c[5] for c in continued])
+    sign = np.array([c[6] for c in continued])
+    reach_of = np.array([max(c[7]) for c in continued])
+    n = np.c_[-d[:, 1], d[:, 0]]
+    # the sides' colours: samples 3-9 px inside each end (E, 4 places, K offsets), clear of the hole
+    backs = end[:, None] - sign[:, None] * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length[:, None])
+    q = (start[:, None, None, :] + backs[:, :, None, None] * d[:, None, None, :]
+         + offs[None, None, :, None] * n[:, None, None, :])                         # (E, 4, K, 2)
+    qi = np.clip(np.rint(q).astype(int), 0, [wb - 1, hb - 1])
+    vals = cv2.remap(img, q[..., 0].reshape(len(d), -1).astype(np.float32), q[..., 1].reshape(len(d), -1).astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(len(d), 4, len(offs), -1)
+    vals[hole[qi[..., 1], qi[..., 0]]] = np.nan
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)            # a side all in the hole is NaN: unknown
+        colours = np.stack([np.nanmedian(vals[:, :, offs < 0].reshape(len(d), -1, vals.shape[-1]), axis=1),
+                            np.nanmedian(vals[:, :, offs > 0].reshape(len(d), -1, vals.shape[-1]), axis=1)], 1)  # (E, 2, C)
+    e = start + end[:, None] * d
+    u = sign[:, None] * d
+    # every pair (a, b) of ends of different segments crossing at more than 45 degrees: where
+    # e_a + t u_a = e_b + s u_b, by Cramer's rule
+    seg = np.array([c[0] for c in continued])
+    det = u[:, None, 0] * (-u[None, :, 1]) - u[:, None, 1] * (-u[None, :, 0])          # (E, E)
+    rhs = e[None, :, :] - e[:, None, :]                                             # e_b - e_a
+    with np.errstate(all="ignore"):
+        t = (rhs[..., 0] * (-u[None, :, 1]) - rhs[..., 1] * (-u[None, :, 0])) / det
+        s_b = (u[:, None, 0] * rhs[..., 1] - u[:, None, 1] * rhs[..., 0]) / det
+    crossing = ((np.abs(d @ d.T) < np.cos(np.radians(45))) & (seg[:, None] != seg[None, :]) & (np.abs(det) > 1e-9)
+                & (t > 0) & (t < reach_of[:, None]) & (s_b > 0) & (s_b < reach_of[None, :]))
+    if not crossing.any():
+        return
+    a_i, b_i = np.nonzero(crossing)
+    # the far side of line b as line a meets it, against both of line a's sides
+    far = colours[b_i, (np.einsum("ij,ij->i", n[b_i], u[a_i]) > 0).astype(int)]            # (P, C)
+    unlike = np.abs(far[:, None, :] - colours[a_i]).mean(2)                           # (P, 2)
+    with np.errstate(invalid="ignore"):
+        in_front = np.nanmin(np.where(np.isnan(unlike), np.inf, unlike), axis=1) > tol
+    in_front &= ~np.isnan(far).any(1) & ~np.isnan(colours[a_i]).all((1, 2))
+    for a, t_ab in zip(a_i[in_front], t[a_i[in_front], b_i[in_front]]):
+        extents = continued[a][7]
+        extents[0], extents[1] = min(extents[0], float(t_ab)), min(extents[1], float(t_ab))
 
 
 def _line_frames(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -686,6 +767,88 @@ def _smooth_fill(image: np.ndarray, hole: np.ndarray) -> np.ndarray:
     return cv2.copyTo(up, known8 ^ 1, out)
 
 
+def ring_background(image: np.ndarray, mask: np.ndarray, grow_px: int = 3, tol: float = 8.0, ratio: float = 0.35,
+                    wanted: np.ndarray | None = None) -> np.ndarray:
+    """(h, w) bool: the pixels of the ring within ``grow_px`` outside ``mask`` (h, w) bool that
+    show the background, not the person's rim; of those in ``wanted`` (h, w) bool only, when
+    given (the rest of the ring is not judged and counts as rim).
+
+    A segmentation mask is rarely exact to the pixel, so the ring around it, which is replaced
+    with the person, may hold the person's rim, which must go; but mostly it holds true
+    background, which any fill only approximates (a shelf's end two pixels beside an arm). A
+    ring pixel of ``image`` (h, w, 3) is background when its colour is within ``tol`` grey
+    levels (mean absolute over the channels) of one of the background's samples just beyond the
+    ring, nearer to them than ``ratio`` times its distance to the person's samples a few pixels
+    inside the mask, and joined to the background beyond the ring through such pixels: a blend
+    of person and background (the rim) is near neither.
+
+    >>> img = np.full((40, 40, 3), 200, np.uint8); img[10:30, 10:30] = 60     # the person
+    >>> img[10:30, 30] = 130                                                    # their blurred rim
+    >>> m = np.zeros((40, 40), bool); m[10:30, 10:29] = True                    # a mask 2 px short
+    >>> seen = ring_background(img, m)
+    >>> bool(seen[20, 30]), bool(seen[20, 31]), bool(seen[20, 33])             # rim, wall, beyond the ring
+    (False, True, False)
+    """
+    full = np.zeros(np.shape(mask), bool)
+    # in the mask's box, grown by the ring and the samples' reach beyond it
+    box = mask_box(np.asarray(mask), pad=2 * grow_px + 6)
+    if box is None:
+        return full
+    m8 = np.asarray(mask)[box].astype(np.uint8)
+    image = image[box]
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1,) * 2)
+    hole = cv2.dilate(m8, disk) > 0
+    ring = hole & (m8 == 0)
+    if wanted is not None:
+        ring &= np.asarray(wanted)[box]
+    ring_y, ring_x = np.nonzero(ring)
+    if not len(ring_y):
+        return full
+    hb, wb = m8.shape
+    out_dist = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 5)
+    core = cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0    # 2 px or more inside
+    # outward: the gradient of the distance from the mask (central differences)
+    gx = out_dist[ring_y, np.minimum(ring_x + 1, wb - 1)] - out_dist[ring_y, np.maximum(ring_x - 1, 0)]
+    gy = out_dist[np.minimum(ring_y + 1, hb - 1), ring_x] - out_dist[np.maximum(ring_y - 1, 0), ring_x]
+    norm = np.maximum(np.hypot(gx, gy), 1e-6)
+    n = np.c_[gx / norm, gy / norm]                                               # (N, 2)
+    t = np.c_[-n[:, 1], n[:, 0]]
+    p = np.c_[ring_x, ring_y].astype(np.float32)
+    depth = out_dist[ring_y, ring_x]
+    # flat gathers of int16 colours (the sampling is most of this function's cost)
+    pixels = np.ascontiguousarray(image).reshape(-1, image.shape[-1])
+    own = pixels[ring_y * wb + ring_x].astype(np.int16)                           # (N, C)
+
+    def samples(along: np.ndarray, across: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """(N,) the least colour distance (grey levels, mean absolute) of each ring pixel to
+        its samples at ``along`` (N, S) px along the outward normal and ``across`` (S,) px
+        along the outline; inf where none is ``valid`` (hb * wb,) bool."""
+        qx = p[:, None, 0] + along * n[:, None, 0] + across[None] * t[:, None, 0]
+        qy = p[:, None, 1] + along * n[:, None, 1] + across[None] * t[:, None, 1]
+        idx = (np.clip(np.rint(qy), 0, hb - 1).astype(np.int32) * wb
+               + np.clip(np.rint(qx), 0, wb - 1).astype(np.int32))                  # (N, S)
+        d = np.abs(pixels[idx].astype(np.int16) - own[:, None, :]).sum(2) / np.float32(pixels.shape[1])
+        return np.where(valid[idx], d, np.inf).min(1)
+
+    steps = np.array([0.0, 1.0, 2.0, 0.0, 0.0], np.float32)
+    across = np.array([0.0, 0.0, 0.0, -2.0, 2.0], np.float32)
+    beyond = (grow_px + 1.5 - depth)[:, None] + steps[None]
+    inside = -(depth + 3.0)[:, None] - steps[None]
+    d_bg = samples(beyond, across, (out_dist > grow_px).ravel())
+    d_person = samples(inside, across, core.ravel())
+    keep = (d_bg <= tol) & (d_bg <= ratio * d_person)
+    # joined to the background beyond the ring: an island of background-like pixels amid the
+    # rim is the rim's own colour, not the background seen
+    kept = np.where(hole, 0, 255).astype(np.uint8)
+    candidates = np.zeros((hb, wb), np.uint8)
+    candidates[ring_y[keep], ring_x[keep]] = 255
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    for _ in range(grow_px):
+        kept |= cv2.dilate(kept, cross) & candidates
+    full[box] = (kept > 0) & hole
+    return full
+
+
 def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.ndarray:
     """(L, 2) bool: whether each end (first, second) of each segment of ``lines`` (L, 4; pixels
     of ``mask``) runs on into ``mask`` (h, w) bool-like within ``near_px``: the line is cut by
@@ -750,8 +913,9 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     lines that the person cuts (:func:`_cut_lines_ring`: they stay with the background; the
     others keep to their own lines under :func:`mesh_warp`).
     Behind it: the input image, except where the person was (``person_mask`` grown by
-    ``hole_px``), which shows ``background`` (H, W, 3), a clean plate, when given and is
-    otherwise filled by :func:`fill_background` - only where the layer leaves it visible.
+    ``hole_px``, less the ring's pixels that show the background, :func:`ring_background`),
+    which shows ``background`` (H, W, 3), a clean plate, when given and is otherwise filled by
+    :func:`fill_background` - only where the layer leaves it visible.
     ``background_known`` (H, W) bool: where ``background`` holds the true background (a plate
     gathered from other frames of a clip knows only what they showed); the rest of the hole is
     filled from around, the plate's pixels included. ``box`` (row slice, column slice): where
@@ -799,9 +963,9 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
         unknown = np.zeros((h, w), bool)
         unknown[ys, xs] = hole[ys, xs] & ~given
         if background_known is not None and unknown.any():
-            out = fill_background(out, unknown, lines, needed)
+            out = fill_background(out, unknown, lines, needed, seen=_seen(image, m8, hole_px, box, unknown & needed))
     else:
-        out = fill_background(image, hole, lines, needed)
+        out = fill_background(image, hole, lines, needed, seen=_seen(image, m8, hole_px, box, hole & needed))
     opaque = alpha >= 1
     layer = cv2.copyTo(warped, opaque.astype(np.uint8), np.ascontiguousarray(out[ys, xs]))
     part = (alpha > 0) & ~opaque
@@ -811,6 +975,16 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     full_mask = np.zeros((h, w), bool)
     full_mask[ys, xs] = m_warp
     return out, full_mask
+
+
+def _seen(image: np.ndarray, m8: np.ndarray, hole_px: int, box: tuple[slice, slice], wanted: np.ndarray
+          ) -> np.ndarray:
+    """(H, W) bool: :func:`ring_background` of the ``wanted`` pixels of the ring around mask
+    ``m8`` (H, W) uint8, computed in ``box``."""
+    ys, xs = box
+    seen = np.zeros(m8.shape, bool)
+    seen[ys, xs] = ring_background(image[ys, xs], m8[ys, xs] > 0, hole_px, wanted=wanted[ys, xs])
+    return seen
 
 
 class LineWarp:
