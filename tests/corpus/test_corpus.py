@@ -158,7 +158,7 @@ def test_killing_analyze_leaves_a_valid_corpus(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "kill"])
 def test_interrupting_analyze_stops_promptly_and_keeps_finished_work(tmp_path, sig):
-    # 45 s: under a loaded suite run the message was printed but the pool took over 20 s to wind down
+    # 45 s: two spawned workers import for seconds each under a loaded suite run
     code, out, corpus_dir = interrupted_analyze(tmp_path, sig, "--workers", "2", timeout=45)
     assert code == 130
     assert "interrupted" in out
@@ -166,6 +166,43 @@ def test_interrupting_analyze_stops_promptly_and_keeps_finished_work(tmp_path, s
     assert 2 <= len(names) <= 16
     for n in names:
         assert len(Corpus(corpus_dir).load(n).parts) == 6
+
+
+# A worker ended while it sends its result: the task writes the start of a result message (a
+# length, a few bytes) into the pool's result pipe and waits, as a worker that a stop ends
+# mid-send leaves it. Run in a fresh process, which must then exit.
+_HALF_SENT = """
+import multiprocessing as mp, os, struct, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from vizcraft.corpus.build import end_pool_now
+
+def half_sent(flag):
+    frame = sys._getframe(1)
+    while "result_queue" not in frame.f_locals:     # concurrent.futures.process._process_worker
+        frame = frame.f_back
+    os.write(frame.f_locals["result_queue"]._writer.fileno(), struct.pack("!i", 1 << 20) + b"partial")
+    open(flag, "w").close()
+    time.sleep(600)
+
+if __name__ == "__main__":
+    flag = sys.argv[1]
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+    future = pool.submit(half_sent, flag)
+    while not os.path.exists(flag):
+        time.sleep(0.01)
+    time.sleep(0.2)
+    end_pool_now(pool)
+    print("ended", future.done() and future.exception() is not None)
+"""
+
+
+def test_a_pool_ended_while_a_worker_sends_its_result_lets_the_process_exit(tmp_path):
+    script = tmp_path / "half_sent.py"
+    script.write_text(_HALF_SENT)
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "flag")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "ended" in proc.stdout
 
 
 def test_find_mesh_files_recurses_and_filters(models):

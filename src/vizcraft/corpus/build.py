@@ -207,14 +207,30 @@ def _run_on_local_pool(n: int, todo, sdict: dict, category, record) -> None:
                 record(fut.result())
             check_stop()
     except BaseException:
-        # the running tasks' results are not wanted: end their processes now
-        # (ProcessPoolExecutor has no public way to do so)
-        processes = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            proc.terminate()
+        end_pool_now(pool)
         raise
     pool.shutdown(wait=True)
+
+
+def end_pool_now(pool: ProcessPoolExecutor, join_s: float = 5.0) -> None:
+    """End ``pool``'s processes at once, their running tasks' results unwanted, so that this
+    process can exit (ProcessPoolExecutor has no public way to do so).
+
+    A worker ended while it sends a result leaves half a message in the result pipe, and the
+    pool's manager thread, which this process joins on exit, waits in ``recv`` for the rest
+    for ever: the pipe's write end that this process holds keeps it from seeing the end of
+    the file. So once the workers are gone that end is closed too, and the manager thread
+    reads EOF, takes the pool for broken and ends (``tests/corpus/test_corpus.py::
+    test_a_pool_ended_while_a_worker_sends_its_result_lets_the_process_exit``)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    results = getattr(pool, "_result_queue", None)      # shutdown forgets it
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(join_s)
+    if results is not None:
+        results._writer.close()
 
 
 def _run_on_cluster(address: str, todo, sdict: dict, category, record) -> None:
