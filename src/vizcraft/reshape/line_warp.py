@@ -38,8 +38,6 @@ True
 
 from __future__ import annotations
 
-import warnings
-
 import cv2
 import numpy as np
 import scipy.sparse as sp
@@ -554,10 +552,8 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     vals = cv2.remap(img, q[..., 0].reshape(len(d), -1).astype(np.float32), q[..., 1].reshape(len(d), -1).astype(np.float32),
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(len(d), 4, len(offs), -1)
     vals[hole[qi[..., 1], qi[..., 0]]] = np.nan
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)            # a side all in the hole is NaN: unknown
-        colours = np.stack([np.nanmedian(vals[:, :, offs < 0].reshape(len(d), -1, vals.shape[-1]), axis=1),
-                            np.nanmedian(vals[:, :, offs > 0].reshape(len(d), -1, vals.shape[-1]), axis=1)], 1)  # (E, 2, C)
+    colours = np.stack([_median_of_known(vals[:, :, offs < 0].reshape(len(d), -1, vals.shape[-1])),
+                        _median_of_known(vals[:, :, offs > 0].reshape(len(d), -1, vals.shape[-1]))], 1)  # (E, 2, C)
     e = start + end[:, None] * d
     u = sign[:, None] * d
     # every pair (a, b) of ends of different segments crossing at more than 45 degrees: where
@@ -582,6 +578,20 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     for a, t_ab in zip(a_i[in_front], t[a_i[in_front], b_i[in_front]]):
         extents = continued[a][7]
         extents[0], extents[1] = min(extents[0], float(t_ab)), min(extents[1], float(t_ab))
+
+
+def _median_of_known(values: np.ndarray) -> np.ndarray:
+    """(E, C): the median over axis 1 of ``values`` (E, S, C), NaN where unknown (a sample's
+    channels are known or unknown together); NaN where none is known. ``np.nanmedian``'s
+    value without its warning, which only a process-wide (and so not thread-safe) filter
+    would silence."""
+    ordered = np.sort(values, axis=1)                                            # NaN last
+    known = (~np.isnan(values[..., 0])).sum(1)                                   # (E,)
+    lo, hi = np.maximum(known - 1, 0) // 2, np.maximum(known, 1) // 2
+    rows = np.arange(len(values))
+    out = (ordered[rows, lo] + ordered[rows, hi]) / 2
+    out[known == 0] = np.nan
+    return out
 
 
 def _line_frames(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
