@@ -173,7 +173,8 @@ class QueryFactors:
         pair = np.ones((int(which.sum()), C, C))
         contact, similar = g.is_contact[which], g.is_similar[which]
         if contact.any():
-            c = self.contact_raw[np.flatnonzero(which)[contact]] + self.contact_prior / (C * C)
+            raw = self.contact_raw[np.flatnonzero(which)[contact]]
+            c = raw + self.contact_prior / (C * C)
             # (a power of 1 is skipped: x ** 1.0 is x exactly, and the power is slow)
             if self.contact_mode == "compatibility":
                 # divide out the pair's own marginals: the factor keeps only how the two
@@ -185,7 +186,7 @@ class QueryFactors:
             if self.contact_evidence_mass > 0:
                 # a factor summed from little evidence (parts of dissimilar objects) is
                 # tempered toward flat: exponent alpha * m / (m + M), m its raw mass
-                mass = self.contact_raw[np.flatnonzero(which)[contact]].sum(axis=(1, 2))
+                mass = raw.sum(axis=(1, 2))
                 exponent *= (mass / (mass + self.contact_evidence_mass))[:, None, None]
             pair[contact] *= c if (exponent == 1.0).all() else c ** exponent
         if similar.any():
