@@ -196,26 +196,29 @@ def test_closure_is_no_lower_than_mls(room, edit):
     assert c["lines"] >= c["affine"]
 
 
-def test_tiled_wall_lines_stay_straight_and_closure_holds_at_the_demo_edit(record_property):
-    """The tiled wall, fitted with the detector, at the demo edit: every grout line straight
-    up to the person, and the person's outline as close to the edited body as MLS puts it
-    (the grout lines the person cuts are not held by the mesh: the layer shows none of them).
-    At the slimming edit the tiled wall is not met yet (benchmarks/warp_lines.py)."""
-    truth = room_background(W, H, 0, tiles=True)
-    photo = make_synthetic_photo(width=W, height=H, background=truth)
+@pytest.mark.parametrize("edit, size", [(DEMO, (W, H)), (SLIM, (640, 800))], ids=["demo", "slim"])
+def test_tiled_wall_lines_stay_straight_and_closure_holds(edit, size, record_property):
+    """The tiled wall, fitted with the detector: every grout line straight up to the person,
+    and the person's outline as close to the edited body as MLS puts it (the grout lines the
+    person cuts are not held by the mesh: the layer shows none of them). The slimming edit at
+    the benchmark's size (benchmarks/warp_lines.py); at 320x400 a grout line that runs behind
+    the shelf's end is not known to go on there, and the wall stands in for it."""
+    width, height = size
+    truth = room_background(width, height, 0, tiles=True)
+    photo = make_synthetic_photo(width=width, height=height, background=truth)
     obs = detect_person(photo.image)
     fit = fit_person(obs)
-    coeffs = edit_body(Body(fit.coefficients), DEMO).body.coefficients
-    edited = edit_body(photo.body, DEMO).body
+    coeffs = edit_body(Body(fit.coefficients), edit).body.coefficients
+    edited = edit_body(photo.body, edit).body
     figures = {}
     for kind in ("lines", "affine"):
         w = warp_person(photo.image, fit, coeffs, obs.mask, kind)
-        dev, slope, n = _worst(segment_straightness(w.image, truth, room_lines(W, H, tiles=True),
+        dev, slope, n = _worst(segment_straightness(w.image, truth, room_lines(width, height, tiles=True),
                                                     _warped_person(photo.mask, w.maps)))
         figures[kind] = (dev, slope, n, warp_closure(photo.body, edited, photo.rotvecs, np.zeros(3), photo.camera,
                                                      photo.image, photo.mask, fit, coeffs, obs.mask, kind))
-    record_property("run_summary", f"tiled wall, demo edit: lines dev/slope/segments/closure {figures['lines']}, "
-                    f"MLS {figures['affine']}")
+    record_property("run_summary", f"tiled wall {width}x{height}, {edit}: lines dev/slope/segments/closure "
+                    f"{figures['lines']}, MLS {figures['affine']}")
     dev, slope, n, closure = figures["lines"]
     assert n >= 20 and dev <= 0.5 and slope <= 0.3
     assert closure >= figures["affine"][3]
@@ -295,3 +298,17 @@ def test_a_line_hidden_with_a_structure_in_front_of_it_stops_at_that_structure()
     assert np.abs(out[frame].astype(int) - truth[frame]).mean() < 6.0
     grout = np.s_[58:61, 56:68]                           # still drawn on where it shows, up to the frame
     assert np.abs(out[grout].astype(int) - truth[grout]).mean() < 10.0
+
+
+def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface_beside_it():
+    # a hole over the tiled wall where the shelf's end sits on a grout line: the grout line is
+    # continued, and the wall above it is filled from the wall, not from the grout's grey
+    truth = room_background(640, 800, 0, tiles=True)
+    hole = np.zeros(truth.shape[:2], bool)
+    hole[220:330, 330:420] = True
+    damaged = truth.copy()
+    damaged[hole] = (200, 150, 100)
+    out = fill_background(damaged, hole, detect_lines(truth, hole))
+    off = np.abs(out.astype(int) - truth).max(2) > 20
+    assert off[hole].mean() < 0.05
+    assert fill_error(out, truth, hole) < 4.5

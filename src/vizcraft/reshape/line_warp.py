@@ -435,6 +435,9 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     # accumulated per wanted pixel (a few percent of the box's pixels)
     acc = np.zeros((len(hy), 3), np.float64)
     wsum = np.zeros(len(hy), np.float64)
+    # the same for the surfaces that stand in for structures ending at the hole: used only
+    # where no line's own profile is continued
+    acc_stand, wsum_stand = np.zeros_like(acc), np.zeros_like(wsum)
     p = np.c_[hx + xs.start, hy + ys.start].astype(np.float64)
     # the wanted pixels by row (np.nonzero's order) and by column: a line's strip is found by
     # two binary searches in whichever order it is narrower in, not by a test of every pixel
@@ -466,13 +469,13 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # the board; one beside a slimmer shoulder goes on down the wall)
         for end, sign in ends:
             extents = _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
-                                    line_reach, continue_grey, reach_px)
-            if max(extents) > 0:
-                continued.append((k, x_a, y_a, d, length, end, sign, list(extents)))
+                                    line_reach, continue_grey, reach_px, length)
+            if max(extents[:2]) > 0:
+                continued.append((k, x_a, y_a, d, length, end, sign, list(extents[:2]), extents[2]))
     # ... and not across a structure in front of it that is itself continued through the hole
     # (a grout line hidden by an arm runs behind the door frame that the arm also hides)
     _stop_at_structures_in_front(src_img, hole_b, continued, [xs.start, ys.start], line_reach, continue_grey)
-    for k, x_a, y_a, d, length, end, sign, (extent_neg, extent_pos) in continued:
+    for k, x_a, y_a, d, length, end, sign, (extent_neg, extent_pos), stand_in in continued:
         e0 = np.array([x_a, y_a]) + end * d - [xs.start, ys.start]
         e1 = e0 + sign * reach_px * d
         lo, hi = np.minimum(e0, e1) - line_reach - 1, np.maximum(e0, e1) + line_reach + 1
@@ -502,8 +505,28 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         four = np.sort(vals, axis=0)
         val, ok = (four[1] + four[2]) / 2, ~hole_b[qi_y, qi_x].any(axis=0)
         wgt = (1.0 / (1.0 + beyond)) * (1.0 - np.abs(off) / (line_reach + 1.0)) * ok
+        if stand_in is not None:
+            # the side of a structure that does not reappear beyond the hole takes the surface
+            # of the line's other side: the structure ends where the hole begins (a shelf's
+            # end beside an arm), and neither its colour nor the line's spreads into the hole
+            other = 1.0 if stand_in == 0 else -1.0
+            across = other * np.arange(1.0, line_reach + 1e-6)                          # (R,)
+            sx = (x_a - xs.start + backs[:, None] * d[0] - across[None] * d[1]).astype(np.float32)
+            sy = (y_a - ys.start + backs[:, None] * d[1] + across[None] * d[0]).astype(np.float32)
+            kept_side = np.median(cv2.remap(src_img, sx, sy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                                  axis=0)                                               # (R, 3)
+            surface = np.median(kept_side[np.abs(across) >= 3.0], axis=0)
+            # ... and so does the line's own middle where it shows the structure's colour, not
+            # one of the kept side's (a shelf's bottom edge, not a grout line under the shelf)
+            unlike = np.abs(val[:, None, :] - kept_side[None]).mean(2).min(1) > continue_grey
+            beside = ((off < -0.5) if stand_in == 0 else (off > 0.5)) | ((np.abs(off) <= 1.5) & unlike)
+            acc_stand[sel[beside]] += surface * wgt[beside, None]
+            wsum_stand[sel[beside]] += wgt[beside]
+            wgt[beside] = 0.0
         acc[sel] += val * wgt[:, None]
         wsum[sel] += wgt
+    stands = (wsum_stand > 0) & ~(wsum > 0)
+    acc[stands], wsum[stands] = acc_stand[stands], wsum_stand[stands]
     done = wsum > 0
     own = seen_b[hy, hx]
     put = done & ~own
@@ -531,12 +554,13 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     extent_pos]) per continued end, as :func:`fill_background` lists them (image pixels);
     ``img`` (h, w, 3) float32 and ``hole`` (h, w) bool: the box at ``origin`` (x, y); ``reach``
     px: the profile's half width. A side's colour is the median of its samples 3-9 px inside
-    the line's end, clear of the hole."""
+    the line's end, clear of the hole; the line's own colours are those of its middle three
+    offsets, so that the far side of the other edge of a thin line (LSD finds a grout line's
+    two edges) is one of its colours, not a structure in front."""
     if len(continued) < 2:
         return
     hb, wb = hole.shape
-    offs = np.arange(-reach, reach + 1e-6, 1.0)
-    offs = offs[np.abs(offs) >= 2.0]                                                # (K,) clear of the line's own width
+    offs = np.arange(-reach, reach + 1e-6, 1.0)                                    # (K,)
     start = np.array([[c[1], c[2]] for c in continued]) - origin                 # (E, 2)
     d = np.array([c[3] for c in continued])                                        # (E, 2)
     length = np.array([c[4] for c in continued])
@@ -552,8 +576,10 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     vals = cv2.remap(img, q[..., 0].reshape(len(d), -1).astype(np.float32), q[..., 1].reshape(len(d), -1).astype(np.float32),
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(len(d), 4, len(offs), -1)
     vals[hole[qi[..., 1], qi[..., 0]]] = np.nan
-    colours = np.stack([_median_of_known(vals[:, :, offs < 0].reshape(len(d), -1, vals.shape[-1])),
-                        _median_of_known(vals[:, :, offs > 0].reshape(len(d), -1, vals.shape[-1]))], 1)  # (E, 2, C)
+    # (E, 5, C): the side at negative offsets, the side at positive ones (clear of the line's
+    # own width), then the line's own three middle offsets
+    groups = [(offs <= -2.0), (offs >= 2.0)] + [np.abs(offs - o) < 0.5 for o in (-1.0, 0.0, 1.0)]
+    colours = np.stack([_median_of_known(vals[:, :, g].reshape(len(d), -1, vals.shape[-1])) for g in groups], 1)
     e = start + end[:, None] * d
     u = sign[:, None] * d
     # every pair (a, b) of ends of different segments crossing at more than 45 degrees: where
@@ -571,7 +597,7 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     a_i, b_i = np.nonzero(crossing)
     # the far side of line b as line a meets it, against both of line a's sides
     far = colours[b_i, (np.einsum("ij,ij->i", n[b_i], u[a_i]) > 0).astype(int)]            # (P, C)
-    unlike = np.abs(far[:, None, :] - colours[a_i]).mean(2)                           # (P, 2)
+    unlike = np.abs(far[:, None, :] - colours[a_i]).mean(2)                           # (P, 5)
     with np.errstate(invalid="ignore"):
         in_front = np.nanmin(np.where(np.isnan(unlike), np.inf, unlike), axis=1) > tol
     in_front &= ~np.isnan(far).any(1) & ~np.isnan(colours[a_i]).all((1, 2))
@@ -644,10 +670,11 @@ def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: f
 
 
 def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
-                  end: float, sign: float, reach: float, tol: float, limit: float) -> tuple[float, float]:
+                  end: float, sign: float, reach: float, tol: float, limit: float, length: float
+                  ) -> tuple[float, float]:
     """How far (px, up to ``limit``) each side of the line through (x_a, y_a) along unit ``d``
     (box pixels) goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the
-    direction out of the segment): (the side at negative offsets along the normal ``(-d_y,
+    direction out of the segment; ``length`` px: the segment's): (the side at negative offsets along the normal ``(-d_y,
     d_x)``, the side at positive ones), the line itself with both.
 
     A side goes all of ``limit`` where its half of the profile across the line (``reach`` px)
@@ -677,12 +704,14 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     in_hole = hole[yi[:n_in], xi[:n_in]]
     entered = np.flatnonzero(in_hole)
     if not len(entered):
-        return 0.0, 0.0
-    at_end = profiles([end - sign * 3.0])[0]
+        return 0.0, 0.0, None
+    # the profile at the end: the median of four places 3-9 px in, as the fill reads it (a
+    # line crossing the segment near its end is not its profile)
+    at_end = np.median(profiles(end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)), axis=0)
     # between the end and the hole the line must go on (a grout line that ends at a door frame
     # runs behind the frame, and carried on into the hole it would paint over the frame)
     if entered[0] and not goes_on_to_hole(at_end, profiles(ts[:entered[0]]), tol):
-        return 0.0, 0.0
+        return 0.0, 0.0, None
     found = [False, False]
     left = np.flatnonzero(~in_hole[entered[0]:])
     if len(left):
@@ -703,24 +732,27 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
             found = [bool((diff[:, half].mean(1) <= tol).any()) for half in halves]
     if any(found):
         # a boundary between two surfaces goes on where each does: a shelf's bottom edge over
-        # a grout line that ends beside an arm leaves only the grout's side to carry on
-        return float(limit) * found[0], float(limit) * found[1]
+        # a grout line that ends beside an arm leaves only the grout's side to carry on, and
+        # the wall below stands in for the shelf
+        if all(found):
+            return float(limit), float(limit), None
+        return float(limit), float(limit), int(found[0])
     # the surface beside the line: the profile's outer samples, clear of the line's own width
     side = np.abs(offs) >= min(3.0, reach)
     steps = ts[entered[0]:n_in]
     if not side.any() or not len(steps):
-        return 0.0, 0.0
+        return 0.0, 0.0, None
     # ... for a line within one surface only: the smoothed fill, blending every surface
     # around the hole, cannot tell how far each of two surfaces goes
     if float(np.abs(at_end[offs <= -min(3.0, reach)].mean(0) - at_end[offs >= min(3.0, reach)].mean(0)).mean()) > tol:
-        return 0.0, 0.0
+        return 0.0, 0.0, None
     c = np.array([x_a, y_a])[None, :] + steps[:, None] * d
     q = (c[:, None, :] + offs[None, side, None] * n).astype(np.float32)          # (S, K, 2)
     vals = cv2.remap(smooth, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     differs = np.abs(vals - at_end[side][None]).mean((1, 2)) > tol
     stop = np.flatnonzero(differs)
     extent = float(min(abs(steps[stop[0]] - end) if len(stop) else abs(steps[-1] - end), limit))
-    return extent, extent
+    return extent, extent, None
 
 
 def goes_on_to_hole(at_end: np.ndarray, seen: np.ndarray, tol: float, band_px: int = CROSSING_BAND_PX) -> bool:
