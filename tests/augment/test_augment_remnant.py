@@ -98,6 +98,25 @@ def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
 
 
+def test_a_shelf_ending_a_few_pixels_beside_the_person_is_not_painted_on_into_them():
+    """Benchmark person 1 on the tiled wall: the shelf ends 4-6 px beside the hand, plain
+    wall between. That narrow band of wall is the shelf's own lower colour, not a crossing
+    structure (grout across grout), so the shelf is not painted on behind the person, where
+    the background a moved arm uncovers would show it (142 pixels of the shelf's colour in its
+    rows with the band taken for a crossing). The grout line that runs behind the shelf there
+    is not known to go on and is not drawn; that is not what this test is about."""
+    truth = room_background(320, 400, seed=27, tiles=True)
+    body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, 1])))
+    photo = make_synthetic_photo(body, pose_variant=1, width=320, height=400, seed=27, background=truth)
+    hole = cv2.dilate(photo.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    shelf = np.zeros_like(hole)
+    shelf[138:143, 150:210] = True                   # the shelf's rows, left of its end at x 209
+    assert (hole & shelf).sum() > 150 and not (hole[138:143, 209:214]).any()
+    assert _grey(truth)[hole & shelf].min() > 120                 # wall and grout, no shelf
+    shelf_coloured = _grey(fill_hole(photo.image, hole)) < 120      # the shelf is ~95 grey
+    assert (shelf_coloured & hole & shelf).sum() <= 15, (shelf_coloured & hole & shelf).sum()
+
+
 def test_grout_lines_are_carried_across_a_hole():
     """A tiled wall with a leg-sized hole over it: the grout lines crossing the hole are
     painted across (pairs of collinear pieces found on both sides): under 2.5 % of the hole

@@ -271,7 +271,8 @@ def _goes_on_to_hole(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offs
     normal = np.array([-outward[1], outward[0]])
     q = (end[None, None] + steps[:, None, None] * outward + offsets[ok][None, :, None] * normal).astype(np.float32)
     seen = cv2.remap(img, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) @ GREY   # (T, N)
-    return goes_on_to_hole(own[ok][:, None], seen[..., None], PROFILE_MATCH_GREY)
+    known = own[ok][:, None]
+    return goes_on_to_hole(known, seen[..., None], PROFILE_MATCH_GREY, surfaces=known[[0, -1]])
 
 
 def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

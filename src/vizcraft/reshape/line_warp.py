@@ -755,18 +755,24 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     return extent, extent, None
 
 
-def goes_on_to_hole(at_end: np.ndarray, seen: np.ndarray, tol: float, band_px: int = CROSSING_BAND_PX) -> bool:
+def goes_on_to_hole(at_end: np.ndarray, seen: np.ndarray, tol: float, band_px: int = CROSSING_BAND_PX,
+                    surfaces: np.ndarray | None = None) -> bool:
     """Whether a line whose profile across it at its end is ``at_end`` (K, C) goes on over the
     places beyond the end up to the hole, whose profiles are ``seen`` (T, K, C), nearest the
     end first: each is the end's profile (within ``tol``, mean absolute), or a band of one of
     the line's own colours across the whole profile (a grout line crossing another), and such
     a band just before the hole is at most ``band_px`` wide: one colour of the line from
     further out to the hole is the line ended by itself (a shelf ending a few pixels beside a
-    shoulder leaves plain wall there, the colour of its lower side)."""
+    shoulder leaves plain wall there, the colour of its lower side). ``surfaces`` (S, C),
+    optional: the colours of the surfaces either side of the line; a band of one of them is
+    no crossing structure but the surface, the line ended by itself however narrow the band
+    (a shelf ending 4 px beside an arm)."""
     if not len(seen):
         return True
     differs = np.abs(at_end[None] - seen).mean((1, 2)) > tol
     own = np.abs(at_end[None, :, None, :] - seen[:, None, :, :]).mean((2, 3)).min(1) <= tol
+    if surfaces is not None:
+        own &= np.abs(seen[:, None, :, :] - surfaces[None, :, None, :]).mean((2, 3)).min(1) > tol
     return not (differs & ~own).any() and _trailing_run(differs) <= band_px
 
 
