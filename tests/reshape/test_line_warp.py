@@ -300,15 +300,26 @@ def test_a_line_hidden_with_a_structure_in_front_of_it_stops_at_that_structure()
     assert np.abs(out[grout].astype(int) - truth[grout]).mean() < 10.0
 
 
-def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface_beside_it():
-    # a hole over the tiled wall where the shelf's end sits on a grout line: the grout line is
-    # continued, and the wall above it is filled from the wall, not from the grout's grey
+def _tiled_hole_fill(rows, cols):
     truth = room_background(640, 800, 0, tiles=True)
     hole = np.zeros(truth.shape[:2], bool)
-    hole[220:330, 330:420] = True
+    hole[rows, cols] = True
     damaged = truth.copy()
     damaged[hole] = (200, 150, 100)
     out = fill_background(damaged, hole, detect_lines(truth, hole))
-    off = np.abs(out.astype(int) - truth).max(2) > 20
-    assert off[hole].mean() < 0.05
-    assert fill_error(out, truth, hole) < 4.5
+    return (np.abs(out.astype(int) - truth).max(2) > 20)[hole].mean(), fill_error(out, truth, hole)
+
+
+def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface_beside_it():
+    # a hole over the tiled wall where the shelf's end sits on a grout line: the grout line is
+    # continued, and the wall above it is filled from the wall, not from the grout's grey
+    off, mae = _tiled_hole_fill(slice(220, 330), slice(330, 420))
+    assert off < 0.05 and mae < 4.5
+
+
+def test_a_grid_line_whose_last_piece_is_too_short_to_detect_is_continued():
+    # LSD ends a grid's line at each crossing, and the piece between the last crossing and
+    # the hole may be too short to detect: a line ending up to 48 px (a tile and a bit) short
+    # of the hole, whose profile goes on to it, is continued
+    off, _ = _tiled_hole_fill(slice(150, 260), slice(200, 300))
+    assert off < 0.01, off
