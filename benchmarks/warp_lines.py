@@ -30,7 +30,7 @@ at the demo edit: before | lines | MLS). With ``--video``: the clip's warp with 
 inpainting and MLS (``benchmarks/warp_lines_video.py``: fill, flicker, lines, 720p speed).
 With ``--solver``: the mesh's normal equations, banded Cholesky against SuperLU.
 
-    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--speed-only] [--real DIR] [--image PNG] [--video]
+    PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py [--repeats 5] [--size 640x800] [--speed-only] [--real DIR] [--image PNG] [--video]
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py --speed-against REV [--repeats 9]
     PYTHONPATH=src .venv/bin/python benchmarks/warp_lines.py --solver [--repeats 5]
 """
@@ -349,7 +349,10 @@ def main() -> None:
                     help="only the 1080p timings, today's line warp and the one at git REV in turns, and their ratio")
     ap.add_argument("--solver", action="store_true",
                     help="only the mesh solve: banded Cholesky against SuperLU on free regions of growing width")
+    ap.add_argument("--size", default="640x800", metavar="WxH",
+                    help="the synthetic scenes' size (the tests use 320x400)")
     args = ap.parse_args()
+    width, height = (int(v) for v in args.size.lower().split("x"))
     if args.solver:
         print(json.dumps({"benchmark": "warp_lines --solver", "load_average_1min": round(os.getloadavg()[0], 2),
                           "solve": solver_race(args.repeats)}, indent=1))
@@ -375,7 +378,7 @@ def main() -> None:
     result = {"benchmark": "warp_lines", "machine": "2-core CPU, no GPU",
               "goals": {"line_deviation_max_px": 0.5, "slope_change_max_deg": 0.3, "uncovered_mae_grey": 6,
                         "closure": "no lower than affine", "ms_1080p": 150},
-              "scenes": [scene_figures(False), scene_figures(True)],
+              "scenes": [scene_figures(False, width, height), scene_figures(True, width, height)],
               "speed": time_1080p(args.repeats)}
     print(json.dumps(result, indent=1))
 
