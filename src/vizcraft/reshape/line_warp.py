@@ -416,6 +416,9 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     :func:`_continuation` finds it goes on (``continue_grey``: grey levels, mean absolute, by
     which a profile may differ from the one at the end and still be the same), and not across
     another continued line whose far side is of another colour (:func:`_stop_at_structures_in_front`).
+    A boundary line only one side of which goes on (a shelf's edge beside the wall, the shelf
+    ending at the hole) has that side's surface drawn on its other side too, where no line's
+    own profile is continued: the structure ends where the hole begins.
     ``needed`` (H, W) bool, optional: only these pixels of the hole
     are wanted (the fill is computed in their box, for speed). ``seen`` (H, W) bool, optional:
     pixels of the hole that show the true background (:func:`ring_background`): the lines are
@@ -453,7 +456,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     # last piece before the person may be too short to detect: a tile's width and a bit)
     cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
     frames = _line_frames(all_lines)
-    continued = []         # (segment, x_a, y_a, direction, length, end, sign, [extent_neg, extent_pos])
+    continued = []   # (segment, x_a, y_a, direction, length, end, sign, [extent_neg, extent_pos], stand-in side)
     for k, x_a, y_a, _, _, d, length in _segments(all_lines):
         # beyond each end of the segment that the hole cut (a line that ends by itself,
         # like a shelf's end or a book's edge, is no structure to continue), within reach of
@@ -672,18 +675,21 @@ def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: f
 
 def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
                   end: float, sign: float, reach: float, tol: float, limit: float, length: float
-                  ) -> tuple[float, float]:
+                  ) -> tuple[float, float, int | None]:
     """How far (px, up to ``limit``) each side of the line through (x_a, y_a) along unit ``d``
     (box pixels) goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the
-    direction out of the segment; ``length`` px: the segment's): (the side at negative offsets along the normal ``(-d_y,
-    d_x)``, the side at positive ones), the line itself with both.
+    direction out of the segment; ``length`` px: the segment's): (the side at negative offsets
+    along the normal ``(-d_y, d_x)``, the side at positive ones, the stand-in side), the line
+    itself with both.
 
     A side goes all of ``limit`` where its half of the profile across the line (``reach`` px)
     reappears beyond the hole within ``tol`` grey levels (mean absolute) of the half at the
-    end. A line within one surface (both sides alike, a grout line in a wall) that does not
-    reappear goes on as far as ``smooth`` (the hole filled smoothly from around it) keeps the
-    surface either side within ``tol`` of what it is at the end. (0, 0) when the extension
-    never enters the hole."""
+    end; where only one half does, the other side (0: negative offsets, 1: positive) is the
+    stand-in side: a structure that ends at the hole, for which the reappearing side's surface
+    stands in (``fill_background``). A line within one surface (both sides alike, a grout line
+    in a wall) that does not reappear goes on as far as ``smooth`` (the hole filled smoothly
+    from around it) keeps the surface either side within ``tol`` of what it is at the end.
+    (0, 0, None) when the extension never enters the hole."""
     hb, wb = hole.shape
     offs = np.arange(-reach, reach + 1e-6, 1.0)
     n = np.array([-d[1], d[0]])
