@@ -118,3 +118,33 @@ def test_the_plate_is_not_used_where_it_disagrees_with_the_frame_around_the_pers
     assert not known[325:331, 175:180].any()            # the person's edge beside the shadow
     assert known[150:250, 130:140].all() and known[150:250, 180:190].all()     # the shadowless sides
     assert known[:50].all()                              # far away: untouched
+
+
+def test_a_still_clips_lines_stay_straight_where_the_plate_never_saw_a_shelfs_end(tmp_path):
+    """The still clip of benchmarks/warp_lines_video.py at the slimming edit: in frame 1 the
+    slimmer arm uncovers the end of a shelf that the person hides in 23 of the 24 frames, so
+    the plate does not know it. The shelf is seen at its full width up to the hole there, so
+    it is not ended at the hole's edge (that frame's shelf line 3.8 px off when it is): every
+    frame's lines within 0.5 px of straight up to 2 px from the person."""
+    from vizcraft.reshape.warp_quality import segment_straightness
+    from vizcraft.synthetic.humans import make_synthetic_clip, room_lines
+
+    n, w, h = 24, 480, 600
+    clip = make_synthetic_clip(n, w, h)
+    path = tmp_path / "still.mp4"
+    write_video(path, clip.frames, VideoInfo(path, Fraction(12), w, h, n, False, "video"))
+    src = FrameSource(path)
+    track = track_video(src, shape_frames=4)
+    plate = build_plate(src, track)
+    coefficients = edit_body(Body.from_pca(track.lam), {"weight": -10.0, "waist": -6.0}).body.coefficients
+    truth, segments = room_background(w, h, 0), room_lines(w, h)
+    worst = {}
+    for k, frame in src.frames():
+        if not track.ok[k]:
+            continue
+        out = warp_frame(frame, track.fit(k), track.mask(k), coefficients, "lines", True, plate.view(k))
+        person = cv2.remap(clip.masks[k].astype(np.float32), *out.maps, cv2.INTER_LINEAR) > 0.5
+        worst[k] = max(r["deviation"] for r in segment_straightness(out.image, truth, segments, person)
+                       if r["deviation"] is not None)
+    assert len(worst) == n
+    assert max(worst.values()) <= 0.5, {k: round(v, 2) for k, v in worst.items() if v > 0.5}

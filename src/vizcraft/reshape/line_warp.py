@@ -473,7 +473,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         # the board; one beside a slimmer shoulder goes on down the wall)
         for end, sign in ends:
             extents = _continuation(src_img, smooth, hole_b, x_a - xs.start, y_a - ys.start, d, end, sign,
-                                    line_reach, continue_grey, reach_px, length)
+                                    line_reach, continue_grey, reach_px, length, seen_b)
             if max(extents[:2]) > 0:
                 continued.append((k, x_a, y_a, d, length, end, sign, list(extents[:2]), extents[2]))
     # ... and not across a structure in front of it that is itself continued through the hole
@@ -674,8 +674,8 @@ def _ends_behind(img: np.ndarray, lines: np.ndarray, k: int, end: float, sign: f
 
 
 def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: float, y_a: float, d: np.ndarray,
-                  end: float, sign: float, reach: float, tol: float, limit: float, length: float
-                  ) -> tuple[float, float, int | None]:
+                  end: float, sign: float, reach: float, tol: float, limit: float, length: float,
+                  seen: np.ndarray | None = None) -> tuple[float, float, int | None]:
     """How far (px, up to ``limit``) each side of the line through (x_a, y_a) along unit ``d``
     (box pixels) goes on into ``hole`` beyond its ``end`` (segment parameter, px; ``sign`` the
     direction out of the segment; ``length`` px: the segment's): (the side at negative offsets
@@ -686,7 +686,9 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     reappears beyond the hole within ``tol`` grey levels (mean absolute) of the half at the
     end; where only one half does, the other side (0: negative offsets, 1: positive) is the
     stand-in side: a structure that ends at the hole, for which the reappearing side's surface
-    stands in (``fill_background``). A line within one surface (both sides alike, a grout line
+    stands in (``fill_background``), unless the structure shows at its full width at the last
+    place known before the hole (``seen`` (h, w) bool, optional: pixels of the hole that show
+    the background); then that side is left to the smooth fill. A line within one surface (both sides alike, a grout line
     in a wall) that does not reappear goes on as far as ``smooth`` (the hole filled smoothly
     from around it) keeps the surface either side within ``tol`` of what it is at the end.
     (0, 0, None) when the extension never enters the hole."""
@@ -743,7 +745,20 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
         # the wall below stands in for the shelf
         if all(found):
             return float(limit), float(limit), None
-        return float(limit), float(limit), int(found[0])
+        ended = int(found[0])
+        # ... unless the structure is seen at its full width up to the hole: at the last place
+        # known before it (outside the hole, or where the hole begins at the end, the last of
+        # the ring's pixels that show the background) the structure's half of the profile is
+        # still the end's. That structure may go on some way into the hole, by an unknown
+        # amount, and its side is left to the smooth fill; one that narrows there, or with
+        # nothing known between the end and the hole, ends where the hole begins
+        last = int(entered[0])
+        if not last and seen is not None:
+            unknown = np.flatnonzero((hole & ~seen)[yi[:n_in], xi[:n_in]])
+            last = int(unknown[0]) if len(unknown) else 0
+        if last and np.abs(at_end[halves[ended]] - profiles(ts[last - 1:last])[0][halves[ended]]).mean() <= tol:
+            return float(limit) * found[0], float(limit) * found[1], None
+        return float(limit), float(limit), ended
     # the surface beside the line: the profile's outer samples, clear of the line's own width
     side = np.abs(offs) >= min(3.0, reach)
     steps = ts[entered[0]:n_in]
