@@ -315,11 +315,3 @@ def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface
     # continued, and the wall above it is filled from the wall, not from the grout's grey
     off, mae = _tiled_hole_fill(slice(220, 330), slice(330, 420))
     assert off < 0.05 and mae < 4.5
-
-
-def test_a_grid_line_whose_last_piece_is_too_short_to_detect_is_continued():
-    # LSD ends a grid's line at each crossing, and the piece between the last crossing and
-    # the hole may be too short to detect: a line ending up to 48 px (a tile and a bit) short
-    # of the hole, whose profile goes on to it, is continued
-    off, _ = _tiled_hole_fill(slice(150, 260), slice(200, 300))
-    assert off < 0.01, off

@@ -401,7 +401,7 @@ def mask_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
 
 
 def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, needed: np.ndarray | None = None,
-                    radius: int = 2, line_reach: float = 5.0, end_px: int = 48, continue_grey: float = 15.0,
+                    radius: int = 2, line_reach: float = 5.0, end_px: int = 16, continue_grey: float = 15.0,
                     seen: np.ndarray | None = None) -> np.ndarray:
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from around it.
 
@@ -452,8 +452,7 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
     smooth = known.astype(np.float32)
     all_lines = np.asarray(lines, np.float64).reshape(-1, 4)
     # the ends whose extension enters the hole within end_px (LSD may end a segment some
-    # pixels short of where the line meets the person, at a crossing or a blur, and a grid's
-    # last piece before the person may be too short to detect: a tile's width and a bit)
+    # pixels short of where the line meets the person, at a crossing or a blur)
     cut = _cut_ends(hole_b, all_lines - [xs.start, ys.start, xs.start, ys.start], end_px)
     frames = _line_frames(all_lines)
     continued = []   # (segment, x_a, y_a, direction, length, end, sign, [extent_neg, extent_pos], stand-in side)
