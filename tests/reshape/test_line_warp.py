@@ -310,8 +310,10 @@ def _tiled_hole_fill(rows, cols):
     return (np.abs(out.astype(int) - truth).max(2) > 20)[hole].mean(), fill_error(out, truth, hole)
 
 
-def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface_beside_it():
+def test_a_line_continued_into_a_hole_does_not_smear_its_colour_into_the_surface_beside_it(record_property):
     # a hole over the tiled wall where the shelf's end sits on a grout line: the grout line is
     # continued, and the wall above it is filled from the wall, not from the grout's grey
     off, mae = _tiled_hole_fill(slice(220, 330), slice(330, 420))
+    record_property("run_summary", f"hole over the shelf's end: {100 * off:.2f} % over 20 grey levels, "
+                                   f"mean error {mae:.2f}")
     assert off < 0.05 and mae < 4.5
