@@ -98,7 +98,7 @@ def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
 
 
-def test_a_shelf_ending_a_few_pixels_beside_the_person_is_not_painted_on_into_them():
+def test_a_shelf_ending_a_few_pixels_beside_the_person_is_not_painted_on_into_them(record_property):
     """Benchmark person 1 on the tiled wall: the shelf ends 4-6 px beside the hand, plain
     wall between. That narrow band of wall is the shelf's own lower colour, not a crossing
     structure (grout across grout), so the shelf is not painted on behind the person, where
@@ -114,6 +114,7 @@ def test_a_shelf_ending_a_few_pixels_beside_the_person_is_not_painted_on_into_th
     assert (hole & shelf).sum() > 150 and not (hole[138:143, 209:214]).any()
     assert _grey(truth)[hole & shelf].min() > 120                 # wall and grout, no shelf
     shelf_coloured = _grey(fill_hole(photo.image, hole)) < 120      # the shelf is ~95 grey
+    record_property("run_summary", f"shelf-coloured pixels in the hole: {(shelf_coloured & hole & shelf).sum()}")
     assert (shelf_coloured & hole & shelf).sum() <= 15, (shelf_coloured & hole & shelf).sum()
 
 
