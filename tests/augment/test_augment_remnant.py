@@ -102,9 +102,8 @@ def test_a_shelf_ending_a_few_pixels_beside_the_person_is_not_painted_on_into_th
     """Benchmark person 1 on the tiled wall: the shelf ends 4-6 px beside the hand, plain
     wall between. That narrow band of wall is the shelf's own lower colour, not a crossing
     structure (grout across grout), so the shelf is not painted on behind the person, where
-    the background a moved arm uncovers would show it (142 pixels of the shelf's colour in its
-    rows with the band taken for a crossing). The grout line that runs behind the shelf there
-    is not known to go on and is not drawn; that is not what this test is about."""
+    the background a moved arm uncovers would show it. The grout line that runs behind the
+    shelf there is not known to go on and is not drawn; that is not what this test is about."""
     truth = room_background(320, 400, seed=27, tiles=True)
     body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, 1])))
     photo = make_synthetic_photo(body, pose_variant=1, width=320, height=400, seed=27, background=truth)

@@ -124,8 +124,8 @@ def test_a_still_clips_lines_stay_straight_where_the_plate_never_saw_a_shelfs_en
     """The still clip of benchmarks/warp_lines_video.py at the slimming edit: in frame 1 the
     slimmer arm uncovers the end of a shelf that the person hides in 23 of the 24 frames, so
     the plate does not know it. The shelf is seen at its full width up to the hole there, so
-    it is not ended at the hole's edge (that frame's shelf line 3.8 px off when it is): every
-    frame's lines within 0.5 px of straight up to 2 px from the person."""
+    it is not ended at the hole's edge, 4-7 px short of its true end: every frame's lines
+    within 0.5 px of straight up to 2 px from the person."""
     from vizcraft.reshape.warp_quality import segment_straightness
     from vizcraft.synthetic.humans import make_synthetic_clip, room_lines
 

@@ -45,8 +45,8 @@ from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
 __all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
-           "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "ring_background", "fill_background",
-           "LineWarp", "line_warp"]
+           "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "ring_background",
+           "fill_background", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
 # shape; the controls (one data row per control and axis) outweigh it, or the outline stops
@@ -64,6 +64,20 @@ LSD_SIDE_PX = 640
 # takes for a crossing structure (a grout line across another) between a line's end and the
 # hole, rather than for the line having ended by itself.
 CROSSING_BAND_PX = 4
+
+
+# How far inside a segment's end (px) its profile is read: the median of four places, so that
+# a line crossing the segment near its end (grout at the end of a frame's edge) is not taken
+# for the segment's own profile; never past the segment's middle.
+INNER_PLACES_PX = (3.0, 5.0, 7.0, 9.0)
+
+
+def _inner_places(end, sign, length) -> np.ndarray:
+    """(..., 4) segment parameters (px) of :data:`INNER_PLACES_PX` inside the end ``end``
+    (px along the segment; ``sign`` the direction out of it) of segments ``length`` px long;
+    ``end``, ``sign`` and ``length`` scalars or (E,) arrays alike."""
+    end, sign, length = (np.asarray(v, np.float64)[..., None] for v in (end, sign, length))
+    return end - sign * np.minimum(INNER_PLACES_PX, 0.5 * length)
 
 
 def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_length: float | None = None,
@@ -495,10 +509,8 @@ def fill_background(image: np.ndarray, hole: np.ndarray, lines: np.ndarray, need
         if not keep.any():
             continue
         sel, off, beyond = cand[keep], off[keep], beyond[keep]
-        # read the profile a few pixels inside the segment, at the same offset: the median
-        # of four places 3-9 px in, so that a line crossing the segment's end (grout at the
-        # end of a frame's edge) is not carried on along it
-        backs = end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)           # (4,)
+        # read the profile a few pixels inside the segment, at the same offset
+        backs = _inner_places(end, sign, length)                                       # (4,)
         qx = (x_a - xs.start + backs[:, None] * d[0] - off[None] * d[1]).astype(np.float32)    # (4, M)
         qy = (y_a - ys.start + backs[:, None] * d[1] + off[None] * d[0]).astype(np.float32)
         vals = cv2.remap(src_img, qx, qy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)   # (4, M, 3)
@@ -572,7 +584,7 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     reach_of = np.array([max(c[7]) for c in continued])
     n = np.c_[-d[:, 1], d[:, 0]]
     # the sides' colours: samples 3-9 px inside each end (E, 4 places, K offsets), clear of the hole
-    backs = end[:, None] - sign[:, None] * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length[:, None])
+    backs = _inner_places(end, sign, length)                                         # (E, 4)
     q = (start[:, None, None, :] + backs[:, :, None, None] * d[:, None, None, :]
          + offs[None, None, :, None] * n[:, None, None, :])                         # (E, 4, K, 2)
     qi = np.clip(np.rint(q).astype(int), 0, [wb - 1, hb - 1])
@@ -713,9 +725,8 @@ def _continuation(img: np.ndarray, smooth: np.ndarray, hole: np.ndarray, x_a: fl
     entered = np.flatnonzero(in_hole)
     if not len(entered):
         return 0.0, 0.0, None
-    # the profile at the end: the median of four places 3-9 px in, as the fill reads it (a
-    # line crossing the segment near its end is not its profile)
-    at_end = np.median(profiles(end - sign * np.minimum([3.0, 5.0, 7.0, 9.0], 0.5 * length)), axis=0)
+    # the profile at the end, read as the fill reads it
+    at_end = np.median(profiles(_inner_places(end, sign, length)), axis=0)
     # between the end and the hole the line must go on (a grout line that ends at a door frame
     # runs behind the frame, and carried on into the hole it would paint over the frame)
     if entered[0] and not goes_on_to_hole(at_end, profiles(ts[:entered[0]]), tol):
