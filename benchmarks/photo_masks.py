@@ -79,6 +79,9 @@ def main() -> None:
     ap.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     ap.add_argument("--min-height", type=float, default=120.0, help="px: smaller people are left out")
     args = ap.parse_args()
+    missing = [str(ROOT / name / SETS[name]) for name in args.sets if not (ROOT / name / SETS[name]).is_file()]
+    if missing:
+        ap.error(f"the annotated photos are not there: {', '.join(missing)} (../shared/data beside the repository)")
     rows, skipped = [], []
     for name, entry, k, truth in tqdm(list(people(args.sets, args.min_height)), desc="people", file=sys.stderr):
         image = read_rgb(entry.path)

@@ -336,6 +336,17 @@ def solver_race(repeats: int) -> list[dict]:
     return out
 
 
+def scene_size(text: str) -> tuple[int, int]:
+    """``--size``'s "WxH" as (width, height) px, each at least 64."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give the size as WxH, e.g. 640x800") from None
+    if min(width, height) < 64:
+        raise argparse.ArgumentTypeError(f"{text!r}: the scene must be at least 64x64 px")
+    return width, height
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
@@ -349,10 +360,10 @@ def main() -> None:
                     help="only the 1080p timings, today's line warp and the one at git REV in turns, and their ratio")
     ap.add_argument("--solver", action="store_true",
                     help="only the mesh solve: banded Cholesky against SuperLU on free regions of growing width")
-    ap.add_argument("--size", default="640x800", metavar="WxH",
+    ap.add_argument("--size", default="640x800", metavar="WxH", type=scene_size,
                     help="the synthetic scenes' size (the tests use 320x400)")
     args = ap.parse_args()
-    width, height = (int(v) for v in args.size.lower().split("x"))
+    width, height = args.size
     if args.solver:
         print(json.dumps({"benchmark": "warp_lines --solver", "load_average_1min": round(os.getloadavg()[0], 2),
                           "solve": solver_race(args.repeats)}, indent=1))
