@@ -179,6 +179,17 @@ def test_a_mask_that_suddenly_shrinks_is_part_of_the_person():
     assert seen_whole(_Areas(steady), ["mediapipe"] * 12).all()
 
 
+def test_frames_seen_whole_before_a_post_at_the_clips_start_are_seen_whole():
+    """The wider post's walker: four frames seen whole, then a post hides more and more of
+    them (the carried frames have no mask). The trend through the shrinking masks after them
+    must not make the first frames look too small for it: they keep their own fits."""
+    areas = [1444, 1448, 1360, 1360, 1398, 1086, 887, 812] + [None] * 7 + [877, 1028, 1177] \
+        + [int(1250 - 3 * k) for k in range(12)]
+    sources = ["mediapipe" if a is not None else "carried" for a in areas]
+    whole = seen_whole(_Areas(areas), sources)
+    assert whole[:5].all() and not whole[5:17].any() and whole[18:].all()
+
+
 def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
     """A run of frames whose fit fell behind (moved here by 12 px) while the person was
     partly hidden gets the fit between the frames seen whole either side; their masks stay

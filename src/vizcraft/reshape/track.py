@@ -342,6 +342,14 @@ def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
             areas[k] = float(mask.sum())
     whole = detected & ~np.isfinite(areas)          # detected without a mask: nothing says part is hidden
     reference = np.isfinite(areas)
+    # the first reference: the frames near the upper envelope of the areas around them. Hiding
+    # only takes area away, and a run of hidden frames at one side of a frame tilts a trend
+    # through all of them: at a clip's start, four frames seen whole before a post would take
+    # the trend of the frames going behind it and look too small for it
+    for k in np.flatnonzero(np.isfinite(areas)):
+        near = np.arange(max(0, k - window), min(n, k + 1 + window))
+        near = np.sort(areas[near][np.isfinite(areas[near])])
+        reference[k] = areas[k] >= share * np.median(near[len(near) // 2:])
     expected = np.full(n, np.nan)
     # twice: the second time the frames found partly hidden are no reference for the others
     # (two of them among five neighbours would tilt the trend at the clip's ends)
