@@ -1,10 +1,15 @@
-"""Parallel map over items of one large job, on forked processes.
+"""Parallel map over items of one large job: on forked processes, or on threads.
 
 Some steps of analysing one big shape (exact point-to-mesh queries) run in C++ code that
 holds the GIL, so threads do not help. Forked children inherit the job's arrays without
 pickling them; only the small per-item results travel back. Small jobs, platforms without
 ``fork``, daemonic workers and processes that called :func:`run_serially` (corpus analysis's
 workers, which already run one shape per core) run serially instead.
+
+Numpy and scipy release the GIL in their loops, so work on large arrays splits over threads
+(:func:`thread_map`), on one pool kept for the process: starting a thread costs about 2 ms,
+which a query of the material memex paid a dozen times. :func:`single_blas_thread` keeps BLAS
+on one thread meanwhile.
 """
 
 from __future__ import annotations
@@ -12,10 +17,29 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
-from typing import Any, Callable, Sequence
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Callable, Iterable, Sequence
+
+from threadpoolctl import ThreadpoolController
 
 _STATE: tuple[Callable, Any] | None = None
 _SERIAL = False
+_THREADS: ThreadPoolExecutor | None = None
+_IN_POOL = threading.local()
+_BLAS: ThreadpoolController | None = None
+_LOCK = threading.Lock()
+
+
+def _forget_threads() -> None:
+    # a forked child has the pool object but none of its threads (and maybe a lock another
+    # thread held): it starts its own
+    global _THREADS, _LOCK
+    _THREADS = None
+    _LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_threads)
 
 
 def pool_worker_signals() -> None:
@@ -99,3 +123,41 @@ def fork_map(func: Callable[[int, Any], Any], n_items: int, context: Any, weight
         for i, r in zip(chunk, res):
             out[i] = r
     return out
+
+
+def thread_map(func: Callable[[Any], Any], items: Iterable, threads: int) -> list:
+    """``[func(x) for x in items]``, on up to ``threads`` threads of the process's pool.
+
+    ``threads`` <= 1, a single item, or a call from inside one of the pool's own threads
+    (which would wait on the pool it occupies) runs in the calling thread.
+    """
+    global _THREADS
+    items = list(items)
+    if threads <= 1 or len(items) < 2 or getattr(_IN_POOL, "inside", False):
+        return [func(x) for x in items]
+    with _LOCK:
+        if _THREADS is None:
+            _THREADS = ThreadPoolExecutor(max(2, available_cores()), thread_name_prefix="vizcraft")
+        pool = _THREADS
+
+    def run(group: list) -> list:
+        _IN_POOL.inside = True
+        return [func(x) for x in group]
+
+    # ``threads`` interleaved groups: no more than that many run at once
+    groups = [items[k::threads] for k in range(min(threads, len(items)))]
+    results = list(pool.map(run, groups))
+    out: list = [None] * len(items)
+    for k, res in enumerate(results):
+        out[k::len(groups)] = res
+    return out
+
+
+def single_blas_thread():
+    """A context in which BLAS runs on one thread (threadpoolctl, on a controller found once:
+    finding the libraries reads the process's memory map, 4-6 ms a time)."""
+    global _BLAS
+    with _LOCK:
+        if _BLAS is None:
+            _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")

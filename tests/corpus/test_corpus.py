@@ -115,6 +115,22 @@ def test_a_pool_worker_runs_its_own_parallel_maps_serially():
     assert out.stdout.strip() == "True", out.stderr
 
 
+def test_the_shared_thread_pool_keeps_order_runs_nested_maps_in_place_and_works_after_a_fork():
+    # the pool is kept for the process: a nested map from one of its threads would wait on the
+    # pool it occupies, and a forked child has the pool object but none of its threads
+    code = ("import os, threading; from vizcraft import parallel\n"
+            "def inner(x): return (x, threading.current_thread().name)\n"
+            "def outer(x): return parallel.thread_map(inner, range(3), 2)\n"
+            "ok = parallel.thread_map(lambda x: x * x, range(7), 2) == [x * x for x in range(7)]\n"
+            "nested = parallel.thread_map(outer, range(4), 2)\n"
+            "ok &= all(len({t for _, t in row}) == 1 for row in nested)\n"
+            "ok &= parallel.fork_map(lambda i, c: parallel.thread_map(lambda x: x + i, range(5), 2), 2, None, "
+            "workers=2) == [[x + i for x in range(5)] for i in range(2)]\n"
+            "print(ok)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True", out.stderr
+
+
 def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
     from dask.distributed import LocalCluster
 

@@ -22,15 +22,12 @@ Distances between descriptors are L1.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from math import factorial
 
 import numpy as np
-from threadpoolctl import threadpool_limits
-
 from ..geometry.frames import pca_frame
-from ..parallel import available_cores
+from ..parallel import available_cores, single_blas_thread, thread_map
 
 N_VIEWS = 10
 RESOLUTION = 64
@@ -206,14 +203,34 @@ def project_views(points: np.ndarray, res: int = RESOLUTION, margin: float = 1.0
     centre and scaled so the farthest projected point lies ``margin`` pixels inside the
     inscribed circle (the unit disk of the Zernike basis).
     """
+    points = np.asarray(points, float)
+    return project_views_many(points, np.array([0, len(points)]), res, margin)
+
+
+def project_views_many(points: np.ndarray, starts: np.ndarray, res: int = RESOLUTION,
+                       margin: float = 1.0) -> np.ndarray:
+    """:func:`project_views` of several point sets at once, each normalised on its own.
+
+    Parameters
+    ----------
+    points : (n, 3) float, the sets one after the other, each in its own PCA frame
+    starts : (S + 1,) int, set ``s`` is ``points[starts[s]:starts[s + 1]]`` (none empty)
+
+    Returns
+    -------
+    (10, n, 2) float pixel coordinates
+    """
     bases = _view_bases()                                     # (V, 2, 3)
+    starts = np.asarray(starts, np.int64)
+    sizes = np.diff(starts)
     uv = np.einsum("vkd,nd->vnk", bases, np.asarray(points, float))
-    centre = 0.5 * (uv.min(1, keepdims=True) + uv.max(1, keepdims=True))
-    uv = uv - centre
-    radius = np.sqrt((uv ** 2).sum(-1)).max(1, keepdims=True)[..., None]   # (V, 1, 1)
+    lo = np.minimum.reduceat(uv, starts[:-1], axis=1)         # (V, S, 2)
+    hi = np.maximum.reduceat(uv, starts[:-1], axis=1)
+    uv = uv - np.repeat(0.5 * (lo + hi), sizes, axis=1)
+    radius = np.maximum.reduceat(np.sqrt((uv ** 2).sum(-1)), starts[:-1], axis=1)[..., None]   # (V, S, 1)
     radius = np.where(radius > 1e-12, radius, 1.0)
     scale = (res / 2.0 - margin) / radius
-    out = uv * scale + res / 2.0
+    out = uv * np.repeat(scale, sizes, axis=1) + res / 2.0
     out[..., 1] = res - out[..., 1]  # y down
     return out
 
@@ -364,18 +381,24 @@ def light_fields(meshes, centers: np.ndarray, axes: np.ndarray, res: int = RESOL
     meshes : sequence of (vertices (n, 3), faces (m, 3)) pairs
     centers : (S, 3) PCA centres; axes : (S, 3, 3) rows = principal axes
     """
-    tris, image_of = [], []
+    locals_, faces, shapes = [], [], []
     for s_idx, (v, f) in enumerate(meshes):
         f = np.asarray(f, np.int64)
         if len(f) == 0 or len(v) == 0:
             continue
-        local = (np.asarray(v, float) - centers[s_idx]) @ np.asarray(axes[s_idx], float).T
-        px = project_views(local, res)                         # (V, n, 2)
-        tris.append(px[:, f].reshape(-1, 3, 2))
-        image_of.append(np.repeat(s_idx * N_VIEWS + np.arange(N_VIEWS), len(f)))
+        locals_.append((np.asarray(v, float) - centers[s_idx]) @ np.asarray(axes[s_idx], float).T)
+        faces.append(f)
+        shapes.append(s_idx)
     n_images = len(meshes) * N_VIEWS
-    tri = np.concatenate(tris) if tris else np.zeros((0, 3, 2))
-    image_of = np.concatenate(image_of) if image_of else np.zeros(0, np.int64)
+    if shapes:
+        starts = np.cumsum([0] + [len(v) for v in locals_])
+        px = project_views_many(np.concatenate(locals_), starts, res)                  # (V, n, 2)
+        # each shape's triangles view after view, the shapes in order: images in order
+        tri = np.concatenate([px[:, f + first].reshape(-1, 3, 2) for f, first in zip(faces, starts)])
+        image_of = np.concatenate([np.repeat(s_idx * N_VIEWS + np.arange(N_VIEWS), len(f))
+                                   for s_idx, f in zip(shapes, faces)])
+    else:
+        tri, image_of = np.zeros((0, 3, 2)), np.zeros(0, np.int64)
     n_zernike = len(zernike_indices())
     feats = np.zeros((n_images, n_zernike + N_FOURIER))
 
@@ -393,13 +416,8 @@ def light_fields(meshes, centers: np.ndarray, axes: np.ndarray, res: int = RESOL
     # descriptor must not depend on the machine (a memex built on a cluster equals one built here)
     firsts = range(0, n_images, IMAGE_CHUNK)
     threads = min(len(firsts), available_cores())
-    with threadpool_limits(limits=1, user_api="blas"):
-        if threads > 1:
-            with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(describe, firsts))
-        else:
-            for first in firsts:
-                describe(first)
+    with single_blas_thread():
+        thread_map(describe, firsts, threads)
     return feats.reshape(len(meshes), -1)
 
 

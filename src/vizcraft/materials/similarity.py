@@ -21,12 +21,11 @@ the 1 % quantile over all pairs is 0 and the Gaussians would collapse to indicat
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from ..parallel import available_cores
+from ..parallel import available_cores, thread_map
 
 SPATIAL_FRACTION = 0.03
 PART_FRACTION = 0.01
@@ -68,12 +67,7 @@ def l1_distances(a: np.ndarray, b: np.ndarray, dtype=np.float64, chunk: int = 51
         out[s:s + chunk, lo:hi] = cdist(a[s:s + chunk], rows[lo:hi], "cityblock")
 
     jobs = [(s, bounds[k], bounds[k + 1]) for s in range(0, len(a), chunk) for k in range(parts)]
-    if parts == 1:
-        for job in jobs:
-            fill(job)
-    else:
-        with ThreadPoolExecutor(parts) as pool:
-            list(pool.map(fill, jobs))
+    thread_map(fill, jobs, parts)
     return np.ascontiguousarray(np.moveaxis(out.reshape(len(a), *b.shape[:-1]), 0, -2))
 
 
