@@ -142,6 +142,28 @@ def test_fixing_removes_the_variable_and_reduces_pairwise_factors_to_unaries():
     assert np.array_equal(s.marginals, before)  # restored exactly
 
 
+def test_the_choice_is_the_most_probable_kind_of_material_then_its_most_probable_shade():
+    """One wood candidate more probable than each of three metals, the metals more probable
+    together: the part is given the best metal (a material of the wrong kind is what users
+    see); candidates whose names say no class are not pooled; a fixed part keeps its choice."""
+    rng = np.random.default_rng(4)
+    f = synthetic_factors(rng, c=5)
+    f.candidate_materials = [Material(name=n) for n in ("DarkWood", "metalDark", "Metal", "Chrome", "Grey")]
+    f.graph = QueryGraph(np.zeros((0, 2), np.int64), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0))
+    f.contact_raw = np.zeros((0, 5, 5))
+    f.unary_raw = np.tile([0.3, 0.25, 0.2, 0.15, 0.1], (5, 1))
+    f.unary_raw[1] = [0.4, 0.15, 0.1, 0.1, 0.25]          # the wood outweighs the metals: wood
+    s = MaterialSession(f, [f"p{i}" for i in range(5)], dtype=np.float64)
+    assert s.marginals[0].argmax() == 0                      # the single most probable candidate: wood
+    assert s.assignment().tolist() == [1, 0, 1, 1, 1]
+    assert s.ranking()[0, 0] == 1 and s.suggest("p0", 2)[0].name == "metalDark"
+    f.candidate_materials[1:4] = [Material(name=n) for n in ("Grey", "Material.003", "F2F2F2")]
+    s = MaterialSession(f, [f"p{i}" for i in range(5)], dtype=np.float64)
+    assert s.assignment().tolist() == [0] * 5                # no class: nothing to pool
+    s.fix("p0", 4)
+    assert s.assignment()[0] == 4
+
+
 def _conditional(unary, edges, pair, var, state):
     u = unary.copy()
     u[var] = 0.0

@@ -371,6 +371,38 @@ def object_palette(memex, objects: np.ndarray, parts: np.ndarray, candidate_vect
     return palette
 
 
+def class_first_choice(marginals: np.ndarray, classes) -> np.ndarray:
+    """(N,) each part's choice: the most probable candidate of the most probable material class.
+
+    A class's probability is the sum of its candidates' marginals; a candidate without a
+    class (a name that says only a colour or a number) is a class of its own. The marginal's
+    maximum alone can pick a lone candidate of one kind over a kind that holds more of the
+    probability split among several shades (one wood at 0.3 against three metals at 0.25,
+    0.25, 0.2): that is the material of the wrong kind users see. Choosing the kind first is
+    the decision with the fewest expected class errors; on the dev split it raised class
+    top-1 from 41.2 to 44.5 % for 0.4 points of exact top-1 (39.5 -> 39.1 %,
+    ``benchmarks/materials_decision.py``).
+
+    marginals : (N, C);  classes : (C,) class name or None per candidate
+
+    >>> class_first_choice(np.array([[0.3, 0.25, 0.25, 0.2]]), ["wood", "metal", "metal", "metal"]).tolist()
+    [1]
+    >>> class_first_choice(np.array([[0.3, 0.25, 0.25, 0.2]]), ["wood", None, None, None]).tolist()
+    [0]
+    """
+    marginals = np.asarray(marginals, np.float64)
+    if len(classes) != marginals.shape[1]:
+        raise ValueError(f"{len(classes)} candidate classes for {marginals.shape[1]} candidates")
+    labels = [c if c is not None else ("", i) for i, c in enumerate(classes)]
+    index = {label: k for k, label in enumerate(dict.fromkeys(labels))}
+    group = np.array([index[label] for label in labels])
+    mass = np.zeros((len(marginals), len(index)))
+    np.add.at(mass, (slice(None), group), marginals)
+    best = mass.argmax(1)                                       # (N,) the most probable class
+    within = np.where(group[None, :] == best[:, None], marginals, -np.inf)
+    return within.argmax(1)
+
+
 def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight: float,
                       chosen: np.ndarray | None = None) -> np.ndarray:
     """(N, C) candidates per part, best first: the chosen one (default the marginal's

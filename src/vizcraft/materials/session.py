@@ -23,7 +23,8 @@ import numpy as np
 from ..geometry.material import Material
 from ..geometry.shape import Shape
 from .bp import PairwiseBP
-from .factor_graph import QueryFactors, compute_factors, rank_alternatives
+from .classes import candidate_classes
+from .factor_graph import QueryFactors, class_first_choice, compute_factors, rank_alternatives
 from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
 from .shading import class_shading
@@ -71,6 +72,7 @@ class MaterialSession:
         self._bp = None            # PairwiseBP of the full graph (rebuilt when candidates change)
         self._messages = None      # last BP messages, to warm-start the next run
         self._cache: dict = {}     # (candidates, fixations) -> (marginals, BPResult)
+        self._classes: list | None = None   # each candidate's material class, for the choice
         self.marginals = np.zeros((factors.n_vars, factors.n_candidates))
         self.last_result = None
         self.infer()
@@ -87,6 +89,12 @@ class MaterialSession:
     @property
     def candidates(self) -> list:
         return self.factors.candidate_materials
+
+    def candidate_classes(self) -> list:
+        """(C,) the material class of each candidate (None: its name says no class)."""
+        if self._classes is None or len(self._classes) != self.factors.n_candidates:
+            self._classes = candidate_classes(self.candidates)
+        return self._classes
 
     def part_index(self, part) -> int:
         """Index of a part given by index or name (a clear error naming the part otherwise)."""
@@ -173,7 +181,7 @@ class MaterialSession:
         A state seen before (e.g. after ``unfix`` undoes a ``fix``) returns its stored marginals
         exactly.
         """
-        before = self.marginals.argmax(1) if self.marginals.size else None
+        before = self.assignment() if self.marginals.size else None
         key = (self.factors.n_candidates, tuple(sorted(self.fixed.items())))
         if key in self._cache:
             marg, self.last_result = self._cache[key]
@@ -208,7 +216,7 @@ class MaterialSession:
             self.last_result = replace(res, messages=None)
             self._cache[key] = (marg.copy(), self.last_result)
         self.marginals = marg
-        after = marg.argmax(1)
+        after = self.assignment()
         if before is None or len(before) != len(after) or before.size == 0:
             return []
         return [int(p) for p in np.flatnonzero(before != after)]
@@ -242,8 +250,9 @@ class MaterialSession:
 
     # ------------------------------------------------------------------ results
     def assignment(self) -> np.ndarray:
-        """(N,) chosen candidate per part: the fixed one, or the marginal's maximum."""
-        return self.marginals.argmax(1)
+        """(N,) chosen candidate per part: the fixed one, or the most probable candidate of the
+        most probable material class (:func:`~vizcraft.materials.factor_graph.class_first_choice`)."""
+        return class_first_choice(self.marginals, self.candidate_classes())
 
     def ranking(self) -> np.ndarray:
         """(N, C) every part's candidates, best first: its assignment, then the alternatives
