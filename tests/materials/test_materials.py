@@ -157,6 +157,10 @@ def test_the_choice_is_the_most_probable_kind_of_material_then_its_most_probable
     assert s.marginals[0].argmax() == 0                      # the single most probable candidate: wood
     assert s.assignment().tolist() == [1, 0, 1, 1, 1]
     assert s.ranking()[0, 0] == 1 and s.suggest("p0", 2)[0].name == "metalDark"
+    first, second = s.suggest("p0", 2)
+    assert (first.material_class, second.material_class) == ("metal", "wood")
+    assert np.isclose(first.class_probability, s.marginals[0, 1:4].sum()) and first.class_probability > 0.5
+    assert np.isclose(second.class_probability, s.marginals[0, 0])
     f.candidate_materials[1:4] = [Material(name=n) for n in ("Grey", "Material.003", "F2F2F2")]
     s = MaterialSession(f, [f"p{i}" for i in range(5)], dtype=np.float64)
     assert s.assignment().tolist() == [0] * 5                # no class: nothing to pool

@@ -187,8 +187,10 @@ def assign(
     if render_png is not None:
         save_png(render_png, render_shape(shape, width=768, height=768))
     choice = session.assignment()
+    classes, by_class = session.candidate_classes(), session.class_probabilities()
     parts = [{"part": session.part_names[i], "candidate": int(choice[i]), "material": session.candidates[choice[i]].name,
-              "probability": round(float(session.marginals[i, choice[i]]), 6)} for i in range(session.n_parts)]
+              "probability": round(float(session.marginals[i, choice[i]]), 6), "class": classes[choice[i]],
+              "class_probability": round(float(by_class[i, choice[i]]), 6)} for i in range(session.n_parts)]
     if as_json:
         _emit({"command": "materials assign", "query": query, "corpus": str(corpus) if corpus else "built-in",
                "output": str(output),
@@ -198,7 +200,8 @@ def assign(
         for n in notes:
             notice("warning", n)
         for p in parts:
-            out.print(f"{p['part']}: {p['material']} (p = {p['probability']:.2f})", highlight=False)
+            kind = f", {p['class']} {p['class_probability']:.2f}" if p["class"] else ""
+            out.print(f"{p['part']}: {p['material']} (p = {p['probability']:.2f}{kind})", highlight=False)
         out.print(f"wrote {output}")
 
 
@@ -244,7 +247,8 @@ def suggest(
         for n in notes:
             notice("warning", n)
         for rank, s in enumerate(suggestions, 1):
-            out.print(escape(f"{rank:2d}. [{s.candidate}] {s.name}  p = {s.probability:.3f}"), highlight=False)
+            kind = f"  ({s.material_class} {s.class_probability:.3f})" if s.material_class else ""
+            out.print(escape(f"{rank:2d}. [{s.candidate}] {s.name}  p = {s.probability:.3f}{kind}"), highlight=False)
 
 
 @app.command("eval")

@@ -391,16 +391,35 @@ def class_first_choice(marginals: np.ndarray, classes) -> np.ndarray:
     [0]
     """
     marginals = np.asarray(marginals, np.float64)
-    if len(classes) != marginals.shape[1]:
-        raise ValueError(f"{len(classes)} candidate classes for {marginals.shape[1]} candidates")
-    labels = [c if c is not None else ("", i) for i, c in enumerate(classes)]
-    index = {label: k for k, label in enumerate(dict.fromkeys(labels))}
-    group = np.array([index[label] for label in labels])
-    mass = np.zeros((len(marginals), len(index)))
-    np.add.at(mass, (slice(None), group), marginals)
-    best = mass.argmax(1)                                       # (N,) the most probable class
+    mass = class_probabilities(marginals, classes)             # (N, C)
+    group = _class_groups(classes)                             # (C,)
+    best = group[mass.argmax(1)]                               # (N,) the most probable class
     within = np.where(group[None, :] == best[:, None], marginals, -np.inf)
     return within.argmax(1)
+
+
+def _class_groups(classes) -> np.ndarray:
+    """(C,) int: a group number per candidate, one per class and one per classless candidate."""
+    labels = [c if c is not None else ("", i) for i, c in enumerate(classes)]
+    index = {label: k for k, label in enumerate(dict.fromkeys(labels))}
+    return np.array([index[label] for label in labels], np.int64)
+
+
+def class_probabilities(marginals: np.ndarray, classes) -> np.ndarray:
+    """(N, C) per part and candidate, the probability of the candidate's material class: the
+    sum of the marginals of the candidates of that class (its own marginal for a candidate
+    without a class).
+
+    >>> class_probabilities(np.array([[0.3, 0.25, 0.25, 0.2]]), ["wood", "metal", "metal", None]).tolist()
+    [[0.3, 0.5, 0.5, 0.2]]
+    """
+    marginals = np.asarray(marginals, np.float64)
+    if len(classes) != marginals.shape[1]:
+        raise ValueError(f"{len(classes)} candidate classes for {marginals.shape[1]} candidates")
+    group = _class_groups(classes)
+    mass = np.zeros((len(marginals), group.max() + 1 if len(group) else 0))
+    np.add.at(mass, (slice(None), group), marginals)
+    return mass[:, group]
 
 
 def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight: float,

@@ -24,7 +24,13 @@ from ..geometry.material import Material
 from ..geometry.shape import Shape
 from .bp import PairwiseBP
 from .classes import candidate_classes
-from .factor_graph import QueryFactors, class_first_choice, compute_factors, rank_alternatives
+from .factor_graph import (
+    QueryFactors,
+    class_first_choice,
+    class_probabilities,
+    compute_factors,
+    rank_alternatives,
+)
 from .material_space import material_from_vector, material_vector
 from .memex import Database, MaterialMemex, ObjectRecord, database_view
 from .shading import class_shading
@@ -43,9 +49,12 @@ class Suggestion:
     vector: list
     material: Material
     similar_objects: bool = False       # one of the most similar database objects uses it
+    material_class: str | None = None   # what the material is (from its name), None: unknown
+    class_probability: float = 0.0      # the probability of that class (its own without one)
 
     def to_dict(self) -> dict:
         return {"candidate": self.candidate, "name": self.name, "probability": round(self.probability, 6),
+                "class": self.material_class, "class_probability": round(self.class_probability, 6),
                 "similar_objects": self.similar_objects,
                 "descriptor": [round(float(x), 6) for x in self.vector], "material": self.material.to_gltf()}
 
@@ -260,14 +269,23 @@ class MaterialSession:
         return rank_alternatives(self.marginals, self.factors.palette, self.factors.palette_weight, self.assignment())
 
     def suggest(self, part, top: int = 10) -> list[Suggestion]:
-        """The part's candidates, best first (:meth:`ranking`), with their marginal probabilities."""
+        """The part's candidates, best first (:meth:`ranking`), with their marginal probabilities
+        and those of their material classes."""
         p = self.part_index(part)
         probs = self.marginals[p]
+        classes = self.candidate_classes()
+        by_class = self.class_probabilities()[p]
         order = self.ranking()[p, :top]
         palette = self.factors.palette
         return [Suggestion(int(c), self.candidates[c].name, float(probs[c]),
                            self.factors.candidate_vectors[c].tolist(), self.candidates[c],
-                           bool(palette is not None and palette[c] > 0)) for c in order]
+                           bool(palette is not None and palette[c] > 0), classes[c], float(by_class[c]))
+                for c in order]
+
+    def class_probabilities(self) -> np.ndarray:
+        """(N, C) the probability of each candidate's material class, per part
+        (:func:`~vizcraft.materials.factor_graph.class_probabilities`)."""
+        return class_probabilities(self.marginals, self.candidate_classes())
 
     def assigned_shape(self, shape) -> Shape:
         """A copy of ``shape`` (Shape or ShapeAnalysis, parts in query order) with the assigned materials.

@@ -237,8 +237,9 @@ class MaterialsPage:
         suggestions = s.suggest(p, TOP_SUGGESTIONS)
         current = int(s.assignment()[p])
         fixed = p in s.fixed
-        self.part_info.content = (f"**{s.part_names[p]}**: {s.candidates[current].name} "
-                                  f"({'fixed' if fixed else f'p = {s.marginals[p, current]:.2f}'})")
+        kind = s.candidate_classes()[current]
+        odds = f"p = {s.marginals[p, current]:.2f}" + (f", {kind} {s.class_probabilities()[p, current]:.2f}" if kind else "")
+        self.part_info.content = f"**{s.part_names[p]}**: {s.candidates[current].name} ({'fixed' if fixed else odds})"
         self.swatches.image = swatch_sheet(suggestions, size=112, columns=TOP_SUGGESTIONS)
         self.swatches.visible = True
         self.unfix.visible = fixed
@@ -246,7 +247,8 @@ class MaterialsPage:
             for rank, sg in enumerate(suggestions, 1):
                 # an alternative that the most similar objects use comes early: say why
                 why = "  · like similar objects" if rank > 1 and sg.similar_objects else ""
-                b = gui.add_button(f"{rank}. {sg.name}  {100 * sg.probability:.0f} %{why}")
+                kind = f" ({sg.material_class} {100 * sg.class_probability:.0f} %)" if sg.material_class else ""
+                b = gui.add_button(f"{rank}. {sg.name}  {100 * sg.probability:.0f} %{kind}{why}")
                 b.on_click(lambda ev, c=sg.candidate: self.fix(self.selected, c))
                 self._buttons.append(b)
 
