@@ -60,7 +60,8 @@ def decisions(memex, split: str = "dev") -> dict:
                     rows[f"{source}, {rule}"][1].append(cls)
     return {"split": split, "objects": len(rows["unary, maximum"][0]),
             "top1_percent": {k: round(100 * float(np.mean(v[0])), 2) for k, v in rows.items()},
-            "class_top1_percent": {k: round(100 * float(np.mean(v[1])), 2) for k, v in rows.items()}}
+            "class_top1_percent": {k: round(100 * float(np.mean(v[1])), 2) if v[1] else None
+                                   for k, v in rows.items()}}
 
 
 def main() -> None:

@@ -18,7 +18,8 @@ import multiprocessing as mp
 import os
 import signal
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from typing import Any, Callable, Iterable, Sequence
 
 from threadpoolctl import ThreadpoolController
@@ -28,6 +29,8 @@ _SERIAL = False
 _THREADS: ThreadPoolExecutor | None = None
 _IN_POOL = threading.local()
 _BLAS: ThreadpoolController | None = None
+_BLAS_USERS = 0               # contexts of single_blas_thread open now, over all threads
+_BLAS_LIMIT = None
 _LOCK = threading.Lock()
 
 
@@ -129,7 +132,9 @@ def thread_map(func: Callable[[Any], Any], items: Iterable, threads: int) -> lis
     """``[func(x) for x in items]``, on up to ``threads`` threads of the process's pool.
 
     ``threads`` <= 1, a single item, or a call from inside one of the pool's own threads
-    (which would wait on the pool it occupies) runs in the calling thread.
+    (which would wait on the pool it occupies) runs in the calling thread. Where items fail,
+    every thread has stopped before the first failing item's exception (in item order)
+    reaches the caller, so none goes on writing into what the caller holds.
     """
     global _THREADS
     items = list(items)
@@ -139,25 +144,49 @@ def thread_map(func: Callable[[Any], Any], items: Iterable, threads: int) -> lis
         if _THREADS is None:
             _THREADS = ThreadPoolExecutor(max(2, available_cores()), thread_name_prefix="vizcraft")
         pool = _THREADS
+    n_groups = min(threads, len(items))
 
-    def run(group: list) -> list:
+    def run(k: int) -> tuple[list, tuple[int, BaseException] | None]:
+        # the items k, k + n_groups, ...: no more than n_groups threads run at once
         _IN_POOL.inside = True
-        return [func(x) for x in group]
+        done = []
+        for i in range(k, len(items), n_groups):
+            try:
+                done.append(func(items[i]))
+            except BaseException as exc:          # handed to the caller below, in item order
+                return done, (i, exc)
+        return done, None
 
-    # ``threads`` interleaved groups: no more than that many run at once
-    groups = [items[k::threads] for k in range(min(threads, len(items)))]
-    results = list(pool.map(run, groups))
+    futures = [pool.submit(run, k) for k in range(n_groups)]
+    wait(futures)
+    results = [f.result() for f in futures]
+    failed = [failure for _, failure in results if failure is not None]
+    if failed:
+        raise min(failed, key=lambda f: f[0])[1]
     out: list = [None] * len(items)
-    for k, res in enumerate(results):
-        out[k::len(groups)] = res
+    for k, (done, _) in enumerate(results):
+        out[k::n_groups] = done
     return out
 
 
+@contextmanager
 def single_blas_thread():
     """A context in which BLAS runs on one thread (threadpoolctl, on a controller found once:
-    finding the libraries reads the process's memory map, 4-6 ms a time)."""
-    global _BLAS
+    finding the libraries reads the process's memory map, 4-6 ms a time). Contexts entered by
+    several threads at once share one limit, set by the first to enter and lifted by the last
+    to leave (each setting its own would restore the others' limit early, or for good)."""
+    global _BLAS, _BLAS_USERS, _BLAS_LIMIT
     with _LOCK:
         if _BLAS is None:
             _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
+        if _BLAS_USERS == 0:
+            _BLAS_LIMIT = _BLAS.limit(limits=1, user_api="blas")
+        _BLAS_USERS += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _BLAS_USERS -= 1
+            if _BLAS_USERS == 0:
+                _BLAS_LIMIT.restore_original_limits()
+                _BLAS_LIMIT = None

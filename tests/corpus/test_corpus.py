@@ -131,6 +131,35 @@ def test_the_shared_thread_pool_keeps_order_runs_nested_maps_in_place_and_works_
     assert out.stdout.strip() == "True", out.stderr
 
 
+def test_a_failing_thread_map_stops_every_thread_first_and_overlapping_blas_limits_hold():
+    # the caller's arrays must not be written after the exception reaches it; two threads in
+    # single_blas_thread at once keep BLAS on one thread until the last leaves, then restore it
+    code = ("import threading, time, numpy; from threadpoolctl import threadpool_info\n"
+            "from vizcraft import parallel\n"
+            "done = []\n"
+            "def f(x):\n"
+            "    if x in (1, 2): time.sleep(0.02 * x); raise ValueError(x)\n"
+            "    time.sleep(0.1); done.append(x); return x\n"
+            "try: parallel.thread_map(f, range(6), 2)\n"
+            "except ValueError as e: first = e.args[0]\n"
+            "settled = sorted(done); time.sleep(0.3)\n"
+            "ok = first == 1 and sorted(done) == settled\n"
+            "blas = lambda: [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
+            "before, inside = blas(), []\n"
+            "a_in, b_in = threading.Event(), threading.Event()\n"
+            "def a():\n"
+            "    with parallel.single_blas_thread(): a_in.set(); b_in.wait()\n"
+            "def b():\n"
+            "    a_in.wait()\n"
+            "    with parallel.single_blas_thread(): b_in.set(); time.sleep(0.1); inside.extend(blas())\n"
+            "ts = [threading.Thread(target=a), threading.Thread(target=b)]\n"
+            "[t.start() for t in ts]; [t.join() for t in ts]\n"
+            "ok &= bool(inside) and set(inside) == {1} and blas() == before\n"
+            "print(ok)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True", out.stderr
+
+
 def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
     from dask.distributed import LocalCluster
 

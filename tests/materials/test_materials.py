@@ -362,6 +362,11 @@ def test_many_shapes_described_together_match_each_described_alone():
     alone = np.stack([D.light_field(m.vertices, m.faces, f.center, f.axes) for m, f in zip(meshes, frames)])
     assert together.shape == (len(meshes), D.PART_DIM - 3)
     assert np.allclose(together, alone, rtol=1e-12, atol=1e-12)
+    # the shapes' vertices are described together: a face index past its own shape's is an error
+    bad = [(m.vertices, m.faces) for m in meshes[:2]]
+    bad[0] = (bad[0][0], np.vstack([bad[0][1], [0, 1, len(bad[0][0])]]))
+    with pytest.raises(ValueError, match="shape 0: face indices"):
+        D.light_fields(bad, np.stack([f.center for f in frames[:2]]), np.stack([f.axes for f in frames[:2]]))
 
 
 def _frame_descriptor(mesh, diag):

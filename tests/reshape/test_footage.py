@@ -188,6 +188,14 @@ def test_frames_seen_whole_before_a_post_at_the_clips_start_are_seen_whole():
     sources = ["mediapipe" if a is not None else "carried" for a in areas]
     whole = seen_whole(_Areas(areas), sources)
     assert whole[:5].all() and not whole[5:17].any() and whole[18:].all()
+    # coming out from behind a post at the clip's start: no frame before is seen whole
+    out = [int(20000 * f) for f in (0.21, 0.35, 0.5, 0.65, 0.8, 0.95)] + [20000] * 14
+    assert np.flatnonzero(~seen_whole(_Areas(out), ["mediapipe"] * 20)).tolist() == [0, 1, 2, 3, 4, 5]
+    # a run of masks too large (a shadow taken in) hides nothing, nor the frames beside it
+    for run, area in ((slice(8, 13), 24000), (slice(8, 12), 27000)):
+        large = [20000] * 20
+        large[run] = [area] * (run.stop - run.start)
+        assert seen_whole(_Areas(large), ["mediapipe"] * 20).all()
 
 
 def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):

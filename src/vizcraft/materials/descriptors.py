@@ -386,6 +386,10 @@ def light_fields(meshes, centers: np.ndarray, axes: np.ndarray, res: int = RESOL
         f = np.asarray(f, np.int64)
         if len(f) == 0 or len(v) == 0:
             continue
+        if f.min() < 0 or f.max() >= len(v):
+            # the shapes' vertices are concatenated below: a bad index would read a neighbour's
+            raise ValueError(f"shape {s_idx}: face indices {int(f.min())}..{int(f.max())} outside its "
+                             f"{len(v)} vertices")
         locals_.append((np.asarray(v, float) - centers[s_idx]) @ np.asarray(axes[s_idx], float).T)
         faces.append(f)
         shapes.append(s_idx)

@@ -342,14 +342,16 @@ def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
             areas[k] = float(mask.sum())
     whole = detected & ~np.isfinite(areas)          # detected without a mask: nothing says part is hidden
     reference = np.isfinite(areas)
-    # the first reference: the frames near the upper envelope of the areas around them. Hiding
-    # only takes area away, and a run of hidden frames at one side of a frame tilts a trend
-    # through all of them: at a clip's start, four frames seen whole before a post would take
-    # the trend of the frames going behind it and look too small for it
+    # the first reference: the frames within a factor ``share`` of the median area of the
+    # frames around them. A run of hidden frames at one side of a frame tilts a trend through
+    # all of them (at a clip's start, four frames seen whole before a post would take the trend
+    # of the frames going behind it and look too small for it), and so does a run of masks
+    # too large (a shadow taken in)
     for k in np.flatnonzero(np.isfinite(areas)):
         near = np.arange(max(0, k - window), min(n, k + 1 + window))
-        near = np.sort(areas[near][np.isfinite(areas[near])])
-        reference[k] = areas[k] >= share * np.median(near[len(near) // 2:])
+        median = np.median(areas[near][np.isfinite(areas[near])])
+        reference[k] = share * median <= areas[k] <= median / share
+    first = reference.copy()
     expected = np.full(n, np.nan)
     # twice: the second time the frames found partly hidden are no reference for the others
     # (two of them among five neighbours would tilt the trend at the clip's ends)
@@ -358,7 +360,7 @@ def seen_whole(track: Track, sources: list, share: float = HIDDEN_AREA_SHARE,
             near = np.r_[max(0, k - window):k, k + 1:min(n, k + 1 + window)]
             near = near[reference[near]]
             if len(near) < 2:
-                whole[k] = True
+                whole[k] = first[k]        # no trend to judge by: near the median of the frames around
                 continue
             # the area the trend of the frames around gives at k (Theil-Sen: robust to the
             # hidden frames among them; a person walking away shrinks steadily)
