@@ -10,7 +10,10 @@ tuned on the held-out objects) and, pooling the scored parts of every object, co
 * ``top5``: parts where ``similar_object`` has the truth in its first five and the full model
   not, and the reverse, with the truth's rank in the full model;
 * ``sharpness``: over all scored parts, the median probability of the unary's first choice
-  and its effective number of candidates (``exp`` of the entropy).
+  and its effective number of candidates (``exp`` of the entropy);
+* ``top1_by_nearest_distance``: the scored parts in tenths by the L1 distance to their
+  nearest database part, and in each the share that 1-NN, the full model and the unary get
+  right (pooled over parts, not averaged over objects as ``materials eval`` does).
 
 Usage::
 
@@ -87,7 +90,18 @@ def diagnose(memex, split: str = "dev") -> dict:
     sharp = {"unary_p_first_median": round(float(np.median(unary.max(1))), 3),
              "unary_effective_candidates_median": round(float(np.median(np.exp(entropy))), 2),
              "full_p_first_median": round(float(np.median(marg.max(1))), 3)}
+    # where 1-NN wins: by how near the part's nearest database part is (tenths of the parts)
+    near = np.concatenate([d["nearest_distance"] for d in rows])
+    edges = np.quantile(near, np.linspace(0, 1, 11))
+    tenth = np.clip(np.searchsorted(edges, near, side="right") - 1, 0, 9)
+    by_distance = [{"nearest_distance": [round(float(edges[k]), 2), round(float(edges[k + 1]), 2)],
+                    "parts": int((tenth == k).sum()),
+                    "nearest_part_right": round(float((rank["nearest_part"][tenth == k] == 1).mean()), 3),
+                    "full_right": round(float((rank["full"][tenth == k] == 1).mean()), 3),
+                    "unary_right": round(float((rank["unary_only"][tenth == k] == 1).mean()), 3)}
+                   for k in range(10) if (tenth == k).any()]
     return {"split": split, "objects": len(rows), "top1": top1, "top5": top5, "sharpness": sharp,
+            "top1_by_nearest_distance": by_distance,
             "settings": memex.settings.to_dict()}
 
 

@@ -88,7 +88,8 @@ class ObjectResult:
     details: dict | None = None
     """With ``keep_details``: ``rankings`` (method -> (N, C) candidates best first), ``truth``
     (N,) true candidates, ``areas`` (N,), ``classes`` (N,) true classes, ``unary`` and
-    ``marginals`` (N, C) of the scored parts, ``candidate_classes`` (C,); for diagnosis."""
+    ``marginals`` (N, C) of the scored parts, ``candidate_classes`` (C,), ``nearest_distance``
+    (N,) each part's L1 descriptor distance to its nearest database part; for diagnosis."""
 
 
 @dataclass
@@ -272,7 +273,8 @@ def evaluate_object(memex: MaterialMemex, o: int, simulate_user: bool = True,
     if keep_details:
         rankings = {name: m["_ranking"] for name, m in out.items() if "_ranking" in m}
         details = {"rankings": rankings, "truth": true_c, "areas": areas, "classes": t.classes,
-                   "candidate_classes": t.cand_classes, "unary": unary[scored], "marginals": marginals}
+                   "candidate_classes": t.cand_classes, "unary": unary[scored], "marginals": marginals,
+                   "nearest_distance": d.min(1).astype(np.float64)}
     novelty = object_novelty(memex, rec.object_descriptor, db.objects)
     return ObjectResult(memex.object_names[o], len(scored), metrics, time.perf_counter() - t0, converged, iterations,
                         novelty.percentile if novelty else float("nan"), details)
