@@ -107,12 +107,18 @@ def test_pool_workers_start_from_a_fresh_interpreter(models, tmp_path, monkeypat
     assert not [f for f in report.failed if "patched" in f["error"]]
 
 
+def _prints_true(code: str) -> None:
+    """Run ``code`` in a fresh Python process (its own thread pool, BLAS state and forks), which
+    prints True when every check it makes holds."""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True", out.stderr
+
+
 def test_a_pool_worker_runs_its_own_parallel_maps_serially():
     # one shape per core already keeps every core busy: a nested fork_map stays in-process
     code = ("import os; from vizcraft import parallel; parallel.run_serially(); "
             "print(set(parallel.fork_map(lambda i, c: os.getpid(), 4, None, workers=2)) == {os.getpid()})")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.strip() == "True", out.stderr
+    _prints_true(code)
 
 
 def test_the_shared_thread_pool_keeps_order_runs_nested_maps_in_place_and_works_after_a_fork():
@@ -127,8 +133,7 @@ def test_the_shared_thread_pool_keeps_order_runs_nested_maps_in_place_and_works_
             "ok &= parallel.fork_map(lambda i, c: parallel.thread_map(lambda x: x + i, range(5), 2), 2, None, "
             "workers=2) == [[x + i for x in range(5)] for i in range(2)]\n"
             "print(ok)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.strip() == "True", out.stderr
+    _prints_true(code)
 
 
 def test_a_failing_thread_map_stops_every_thread_first_and_overlapping_blas_limits_hold():
@@ -156,8 +161,7 @@ def test_a_failing_thread_map_stops_every_thread_first_and_overlapping_blas_limi
             "[t.start() for t in ts]; [t.join() for t in ts]\n"
             "ok &= bool(inside) and set(inside) == {1} and blas() == before\n"
             "print(ok)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.strip() == "True", out.stderr
+    _prints_true(code)
 
 
 def test_dask_local_cluster_gives_the_same_corpus(models, tmp_path):
