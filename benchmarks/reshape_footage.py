@@ -36,8 +36,10 @@ the causes it gave, and its seconds per frame:
   and reshaped (+8 kg): frames passed through, edit consistency, far-background PSNR (with
   ``--keep DIR`` their input | output videos, to look at);
 - with ``--hidden``, ``hidden_cases``: the walker behind the post, the same behind a wider
-  post for longer (30 frames), the person someone walks across in front of, and a person
-  filmed by a slowly panning camera, each tracked
+  post for longer (30 frames), the walker going behind a post as the clip ends, the person
+  someone walks across in front of, the person
+  someone comes to stand touching, partly in front of them, and a person filmed by a slowly
+  panning camera, each tracked
   and reshaped (+15 kg) as ``--reshape`` does, with the partly hidden runs bridged from the
   frames either side (``track.bridge_hidden_runs``, the default) and as fitted, in one run;
 - with ``--two-people N``, ``two_people``: the N-frame clip of two people side by side, one
@@ -305,9 +307,12 @@ class _CrossedPerson:
 def hidden_cases(bridged: bool = True) -> dict:
     """``--hidden``: the hard cases of someone partly hidden, tracked and reshaped by
     :func:`clip_reshape`: the walker of ``--reshape`` (15 frames), the same walker behind a
-    wider post for longer (30 frames, 12 of them mostly hidden), and the person standing while
+    wider post for longer (30 frames, 12 of them mostly hidden), the walker going behind a post
+    as the clip ends (its last 6 frames partly hidden: held from the frames before), the
+    person standing while
     someone walks across in front of them (``make_crossing_clip``, 14 frames, picked by their
-    box in frame 0), and, with nothing hidden, a person stepping sideways while the camera
+    box in frame 0) and while someone comes to stand shoulder to shoulder with them, partly
+    in front (``touching=True``), and, with nothing hidden, a person stepping sideways while the camera
     pans 4 px a frame (``make_panning_clip``, 16 frames). ``bridged=False``: the tracks as
     fitted, the partly hidden runs not bridged from the frames either side
     (``track.BRIDGE_GAP`` 0)."""
@@ -323,16 +328,18 @@ def hidden_cases(bridged: bool = True) -> dict:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for name, n, post in (("walker_behind_a_post", 15, (0.47, 0.5)),
-                                  ("walker_behind_a_wide_post", 30, (0.45, 0.5))):
+                                  ("walker_behind_a_wide_post", 30, (0.45, 0.5)),
+                                  ("walker_going_behind_a_post_as_the_clip_ends", 15, (0.535, 0.585))):
                 clip = make_distant_walker_clip(n, 640, 360, 90, occluder=post)
                 path = Path(tmp) / f"{name}.mp4"
                 write_clip(path, clip.frames)
                 out[name] = clip_reshape(path, clip)
-            frames, groups = make_crossing_clip(14)
-            path = Path(tmp) / "crossing.mp4"
-            write_clip(path, frames)
-            box = first_box(groups[0].masks[0])
-            out["someone_walking_in_front"] = clip_reshape(path, _CrossedPerson(frames, groups), person=box)
+            for name, touching in (("someone_walking_in_front", False), ("someone_stopping_touching_them", True)):
+                frames, groups = make_crossing_clip(14, touching=touching)
+                path = Path(tmp) / f"{name}.mp4"
+                write_clip(path, frames)
+                box = first_box(groups[0].masks[0])
+                out[name] = clip_reshape(path, _CrossedPerson(frames, groups), person=box)
             panning = make_panning_clip(16, 320, 400, 4)
             path = Path(tmp) / "pan.mp4"
             write_clip(path, panning.frames)

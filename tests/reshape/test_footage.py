@@ -201,7 +201,8 @@ def test_frames_seen_whole_before_a_post_at_the_clips_start_are_seen_whole():
 def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
     """A run of frames whose fit fell behind (moved here by 12 px) while the person was
     partly hidden gets the fit between the frames seen whole either side; their masks stay
-    what was seen; a run reaching the clip's end has no far side and stays."""
+    what was seen; a run at the clip's end or start gets the fit of the frames seen whole on
+    its one side."""
     track = copy.deepcopy(walker_track)
     truth = copy.deepcopy(walker_track)
     for k in range(N):      # every frame seen whole and fitted
@@ -217,9 +218,17 @@ def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
     assert track.masks[3] == kept_mask
     for k in (3, 4):
         assert _iou(track.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.7, k
-    tail = copy.deepcopy(walker_track)
-    tail.masks = [mask_to_png(truth.fit(k).silhouette()) for k in range(N)]
-    assert bridge_hidden_runs(tail, ["mediapipe"] * (N - 2) + ["carried"] * 2) == []
+    # a run at the clip's end (or start) has one side only: held from the frames seen whole
+    # there, on their trend, where the fit would squeeze into the part that shows
+    for held_frames, sources in (([N - 2, N - 1], ["mediapipe"] * (N - 2) + ["carried"] * 2),
+                                 ([0, 1], ["carried"] * 2 + ["mediapipe"] * (N - 2))):
+        edge = copy.deepcopy(walker_track)
+        edge.masks = [mask_to_png(truth.fit(k).silhouette()) for k in range(N)]
+        for k in held_frames:
+            edge.offset[k] = np.asarray(edge.offset[k]) + [12.0, 0.0]
+        assert bridge_hidden_runs(edge, sources) == held_frames
+        for k in held_frames:
+            assert _iou(edge.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.7, k
 
 
 @pytest.fixture(scope="module")

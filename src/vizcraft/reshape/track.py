@@ -276,6 +276,10 @@ HIDDEN_AREA_WINDOW = 6
 HIDDEN_BESIDE_SHARE = 0.97
 # the longest run of partly hidden or carried frames bridged from the frames either side
 BRIDGE_GAP = 24
+# ... and the longest at a clip's start or end held from the frames seen whole on its one
+# side, on the trend of the last HOLD_TREND of them
+HOLD_GAP = 12
+HOLD_TREND = 6
 
 
 def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
@@ -291,6 +295,34 @@ def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
     track.scale[g] = (1 - t) * track.scale[a] + t * track.scale[b]
     track.offset[g] = (1 - t) * np.asarray(track.offset[a]) + t * np.asarray(track.offset[b])
     track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
+
+
+def _hold_state(track: Track, known: np.ndarray, g: int) -> None:
+    """Frame position ``g``'s fit from the fitted positions ``known`` (sorted, all on one side
+    of ``g``): the joint rotations of the nearest; the placement on the straight-line motion
+    through ``known``, in perspective. The camera's scale is focal length over depth and its
+    offset, less the image centre, the person's place across times the scale; so the depth
+    (1 / scale) and the place across ((offset - centre) / scale) go on in straight lines, the
+    image motion slowing as they walk away. The height in pixels keeps its ratio to the scale.
+    Fewer than two frames: the nearest's placement."""
+    nearest = int(known[np.argmin(np.abs(known - g))])
+    track.rotvecs[g] = np.array(track.rotvecs[nearest], float)
+    scale = np.array([float(track.scale[k]) for k in known])
+    if len(known) < 2 or (scale <= 0).any():
+        track.scale[g], track.height_px[g] = float(track.scale[nearest]), float(track.height_px[nearest])
+        track.offset[g] = np.array(track.offset[nearest], float)
+        return
+    centre = np.array([track.info["width"], track.info["height"]], float) / 2
+    across = (np.array([np.asarray(track.offset[k], float) for k in known]) - centre) / scale[:, None]
+    basis = np.c_[known, np.ones(len(known))]
+    at = np.array([g, 1.0])
+    inverse = float(at @ np.linalg.lstsq(basis, 1.0 / scale, rcond=None)[0])
+    if inverse <= 0:                      # walking "through" the camera: keep the nearest's depth
+        inverse = 1.0 / float(track.scale[nearest])
+    s = 1.0 / inverse
+    track.scale[g] = s
+    track.offset[g] = centre + s * (at @ np.linalg.lstsq(basis, across, rcond=None)[0])
+    track.height_px[g] = float(track.height_px[nearest]) * s / float(track.scale[nearest])
 
 
 def fill_short_gaps(track: Track, max_gap: int = INTERPOLATE_GAP) -> list[int]:
@@ -385,15 +417,30 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
     between frames where they are seen whole on both sides. Behind a post the fit follows what
     is visible: the silhouette term squeezes the body into the part that shows and carrying
     moves it by the features of that part, so it falls behind; the frames either side know
-    where the whole body was. A frame keeps its own mask (the visible part: what is in front
-    stays unwarped). Returns the frame numbers bridged (also appended to
+    where the whole body was. A run at the clip's start or end (at most :data:`HOLD_GAP`
+    frames) has one such side: its frames take the pose of the nearest frame seen whole and
+    the placement of the trend of the :data:`HOLD_TREND` frames seen whole beside the run
+    (:func:`_hold_state`). A frame keeps its own mask (the visible part: what is in front
+    stays unwarped). Returns the frame numbers bridged or held (also appended to
     ``track.interpolated``)."""
     max_gap = BRIDGE_GAP if max_gap is None else max_gap
     whole = seen_whole(track, sources)
     frames = [int(f) for f in track.frames]
+    n = len(whole)
     bridged = []
     for k, end in _runs(~whole):
-        if k == 0 or end == len(whole) or end - k > max_gap or not track.ok[k:end].all():
+        if end - k > max_gap or not track.ok[k:end].all():
+            continue
+        if k == 0 or end == n:
+            # at the clip's start or end there is one side only: the fit held from the frames
+            # seen whole there, placed on their trend
+            side = np.arange(end, min(n, end + HOLD_TREND)) if k == 0 else np.arange(max(0, k - HOLD_TREND), k)
+            known = side[whole[side]] if len(side) else side
+            if end - k > min(max_gap, HOLD_GAP) or not len(known):
+                continue
+            for g in range(k, end):
+                _hold_state(track, known, g)
+                bridged.append(frames[g])
             continue
         if sources[end - 1] == "carried" and end + 1 < len(whole) and whole[end + 1]:
             # the first frame seen whole again is fitted from the carried one before it,
