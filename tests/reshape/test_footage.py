@@ -226,9 +226,16 @@ def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
         edge.masks = [mask_to_png(truth.fit(k).silhouette()) for k in range(N)]
         for k in held_frames:
             edge.offset[k] = np.asarray(edge.offset[k]) + [12.0, 0.0]
+        leaving = copy.deepcopy(edge)
         assert bridge_hidden_runs(edge, sources) == held_frames
         for k in held_frames:
             assert _iou(edge.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.7, k
+        # ... unless the person is at the image's edge there: leaving the frame, fitted beyond it
+        for k in held_frames:
+            mask = truth.fit(k).silhouette()
+            mask[:, -1] = True
+            leaving.masks[k] = mask_to_png(mask)
+        assert bridge_hidden_runs(leaving, sources) == []
 
 
 @pytest.fixture(scope="module")

@@ -297,6 +297,12 @@ def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
     track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
 
 
+def _at_border(mask: np.ndarray | None) -> bool:
+    """Whether a person's mask reaches the image's edge: cut by the frame, not hidden (the fit
+    goes on beyond the edge), and going on out of it."""
+    return mask is not None and bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 def _hold_state(track: Track, known: np.ndarray, g: int) -> None:
     """Frame position ``g``'s fit from the fitted positions ``known`` (sorted, all on one side
     of ``g``): the joint rotations of the nearest; the placement on the straight-line motion
@@ -436,7 +442,8 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
             # seen whole there, placed on their trend
             side = np.arange(end, min(n, end + HOLD_TREND)) if k == 0 else np.arange(max(0, k - HOLD_TREND), k)
             known = side[whole[side]] if len(side) else side
-            if end - k > min(max_gap, HOLD_GAP) or not len(known):
+            leaving = any(_at_border(track.mask(g)) for g in range(k, end))
+            if end - k > min(max_gap, HOLD_GAP) or not len(known) or leaving:
                 continue
             for g in range(k, end):
                 _hold_state(track, known, g)
