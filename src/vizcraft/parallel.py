@@ -7,8 +7,8 @@ pickling them; only the small per-item results travel back. Small jobs, platform
 workers, which already run one shape per core) run serially instead.
 
 Numpy and scipy release the GIL in their loops, so work on large arrays splits over threads
-(:func:`thread_map`), on one pool kept for the process: starting a thread costs about 2 ms,
-which a query of the material memex paid a dozen times. :func:`single_blas_thread` keeps BLAS
+(:func:`thread_map`), on one pool kept for the process: starting threads costs milliseconds,
+and a query of the material memex maps over threads a dozen times. :func:`single_blas_thread` keeps BLAS
 on one thread meanwhile.
 """
 

@@ -379,10 +379,9 @@ def class_first_choice(marginals: np.ndarray, classes) -> np.ndarray:
     maximum alone can pick a lone candidate of one kind over a kind that holds more of the
     probability split among several shades (one wood at 0.3 against three metals at 0.25,
     0.25, 0.2): that is the material of the wrong kind users see. Where every candidate has a
-    class, choosing the kind first is the decision with the fewest expected class errors; on
-    the dev split it raised class
-    top-1 from 41.2 to 44.5 % for 0.4 points of exact top-1 (39.5 -> 39.1 %,
-    ``benchmarks/materials_decision.py``).
+    class, choosing the kind first is the decision with the fewest expected class errors, at
+    a small cost in exact top-1 (``benchmarks/materials_decision.py`` scores both decisions;
+    the figures are in ``benchmarks/RESULTS.md``).
 
     marginals : (N, C);  classes : (C,) class name or None per candidate
 

@@ -187,7 +187,7 @@ class ClipDetections:
             return None
 
 
-def _at_edge(box, width: int, height: int, margin: float = 0.02) -> bool:
+def at_frame_edge(box, width: int, height: int, margin: float = 0.02) -> bool:
     """Whether an (x, y, w, h) box touches the frame's border (within ``margin`` of its size)."""
     x, y, w, h = box
     mx, my = margin * width, margin * height
@@ -389,7 +389,7 @@ def _cause(near_box, predicted, cut: bool, width: int, height: int, lost_points:
         return SHOT_CUT, "a shot cut: this frame shows another scene than the one before"
     if predicted is not None and _inside_share(predicted, width, height) < OUTSIDE_SHARE:
         return OUT_OF_FRAME, "out of frame: the person's predicted place lies outside it"
-    if near_box is not None and _at_edge(near_box, width, height):
+    if near_box is not None and at_frame_edge(near_box, width, height):
         return OUT_OF_FRAME, "the person was at the edge of the frame before: they may have left it"
     if predicted is not None and lost_points:
         return OCCLUDED, "occluded: the features tracked on the person were lost where they stood"

@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import theilslopes
 
-from ..body.detect import DetectionError
+from ..body.detect import DetectionError, box_of_mask
 from ..body.fit import (
     BodyFit,
     FitSettings,
@@ -65,6 +65,7 @@ from .detection_pass import (
     NOT_FOUND,
     ClipDetections,
     DetectionPass,
+    at_frame_edge,
     detect_clip,
     detection_key,
     detections_path,
@@ -297,12 +298,6 @@ def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
     track.height_px[g] = (1 - t) * track.height_px[a] + t * track.height_px[b]
 
 
-def _at_border(mask: np.ndarray | None) -> bool:
-    """Whether a person's mask reaches the image's edge: cut by the frame, not hidden (the fit
-    goes on beyond the edge), and going on out of it."""
-    return mask is not None and bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-
-
 def _hold_state(track: Track, known: np.ndarray, g: int) -> None:
     """Frame position ``g``'s fit from the fitted positions ``known`` (sorted, all on one side
     of ``g``): the joint rotations of the nearest; the placement on the straight-line motion
@@ -433,6 +428,7 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
     whole = seen_whole(track, sources)
     frames = [int(f) for f in track.frames]
     n = len(whole)
+    size = (track.info["width"], track.info["height"])
     bridged = []
     for k, end in _runs(~whole):
         if end - k > max_gap or not track.ok[k:end].all():
@@ -442,7 +438,10 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
             # seen whole there, placed on their trend
             side = np.arange(end, min(n, end + HOLD_TREND)) if k == 0 else np.arange(max(0, k - HOLD_TREND), k)
             known = side[whole[side]] if len(side) else side
-            leaving = any(_at_border(track.mask(g)) for g in range(k, end))
+            # a person cut by the frame (a mask on its outermost pixels), leaving or entering
+            # it, is fitted beyond its edge
+            boxes = [box_of_mask(m) for m in map(track.mask, range(k, end)) if m is not None]
+            leaving = any(b is not None and at_frame_edge(b, *size, margin=0.0) for b in boxes)
             if end - k > min(max_gap, HOLD_GAP) or not len(known) or leaving:
                 continue
             for g in range(k, end):
