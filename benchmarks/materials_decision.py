@@ -26,7 +26,7 @@ from tqdm import tqdm
 from vizcraft.corpus import Corpus
 from vizcraft.materials.evaluate import evaluate_object, split_of
 from vizcraft.materials.factor_graph import class_first_choice
-from vizcraft.materials.memex import load_or_build_memex
+from vizcraft.materials.memex import MemexError, load_or_build_memex
 
 
 def _scores(chosen: np.ndarray, details: dict) -> tuple[float, float | None]:
@@ -69,7 +69,10 @@ def main() -> None:
     ap.add_argument("--corpus", type=str, required=True, help="an analysed corpus (vizcraft analyze)")
     ap.add_argument("--split", default="dev", choices=("dev", "heldout", "all"))
     args = ap.parse_args()
-    memex, _ = load_or_build_memex(Corpus(args.corpus), workers=2)
+    try:
+        memex, _ = load_or_build_memex(Corpus(args.corpus), workers=2)
+    except (FileNotFoundError, MemexError) as exc:
+        raise SystemExit(f"materials_decision: {exc}") from None
     print(json.dumps({"benchmark": "materials_decision", **decisions(memex, args.split)}, indent=2))
 
 

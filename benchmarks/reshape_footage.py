@@ -154,8 +154,9 @@ def reshaped(path: Path, track, frames: list, weight: float) -> tuple[dict, list
 def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     """Track (``person``: as ``--person`` takes it) and reshape (+``weight`` kg) the clip at
     ``path`` whose answer key is ``clip`` (``frames``, ``masks`` of what shows of the person,
-    ``true_fit(k)``, ``height_px``): frames passed through, carried and interpolated,
-    silhouette IoU against the true body (all frames, and those where something hides under
+    ``true_fit(k)``, ``height_px``): frames passed through, carried and interpolated, the
+    share of the true body's silhouette that shows in each frame, silhouette IoU against the
+    true body (all frames, and those where something hides under
     10 % of them), issue #25's edit consistency (:func:`edit_consistency` over the tracked
     warps, outlines from the true silhouettes), the far-background PSNR of the output against
     the input, and seconds per frame."""
@@ -179,6 +180,7 @@ def clip_reshape(path: Path, clip, weight: float = 15.0, person=None) -> dict:
     return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
             "interpolated": len(track.interpolated),
             "partly_hidden_frames": int(sum(clip.masks[k].sum() < 0.9 * truth[k].sum() for k in range(n))),
+            "visible_share_per_frame": [round(float(clip.masks[k].sum() / max(truth[k].sum(), 1)), 2) for k in range(n)],
             "iou_per_frame": [round(v, 2) for v in iou], "iou_min": round(min(iou), 3),
             "iou_min_seen_whole": round(min(iou[k] for k in whole), 3),
             "iou_median": round(float(np.median(iou)), 3),
