@@ -21,11 +21,12 @@ the causes it gave, and its seconds per frame:
   20 px), masks kept, and the median mask IoU and keypoint error of the people found, for
   the person in front and the one behind;
 - with ``--real-groups``, ``real_groups``: the photos of ``../shared/data/images/mmpose_testdata``
-  with several annotated people (COCO, OCHuman, CrowdPose: 7 photos, 19 people), every
-  ``--person`` index the people detector gives (or the one person found without a box), with
-  and without the faces' separation: how many annotated people some index finds (median
-  keypoint error under 15 % of the person's annotated height) and how many detections match
-  nobody;
+  with several annotated people, looked at while the people search was built (COCO, OCHuman,
+  CrowdPose: 7 photos, 19 people) and held out (AI Challenger, LV-MHP, HumanArt: 6 photos, 15
+  people), every ``--person`` index: the people detector's boxes only, with the pose search's
+  people beyond them (``detect.people_beyond``), and the boxes without the faces' separation:
+  how many annotated people some index finds (median keypoint error under 15 % of the
+  person's size) and how many detections match nobody, and seconds per photo;
 - with ``--crossing``, ``crossing``: the detection pass over a clip of a person standing
   while a second walks across in front of them (``make_crossing_clip``, 14 frames,
   640x400; ``stops_beside``: the second stops shoulder to shoulder instead), with the
@@ -437,54 +438,98 @@ def two_people(n_frames: int, gap_m: float) -> dict:
 SHARED_PHOTOS = SHARED_VIDEO.parent / "images" / "mmpose_testdata"
 
 
-def real_groups(separate: bool) -> dict:
-    """``--real-groups``: the shared photos of several people (see the module doc)."""
-    import cv2
+# the group photos: looked at while the people search and the faces' separation were built,
+# and held out (never looked at while building them); each (folder, annotation file)
+GROUP_SETS = {"looked_at": (("coco", "test_coco.json"), ("ochuman", "test_ochuman.json"),
+                            ("crowdpose", "test_crowdpose.json")),
+              "held_out": (("aic", "test_aic.json"), ("mhp", "test_mhp.json"), ("humanart", "test_humanart.json"))}
 
-    from vizcraft.body.detect import DetectionError, detect_person, find_people
+
+def _annotated_people(folder: str, name: str):
+    """(image path, people) for each photo of a COCO-style annotation file with several
+    annotated people; a person is {keypoint name: (x, y)} over the names Anny's keypoints
+    share (the set's names lower-cased, "Right Shoulder" and "Right-knee" read as COCO's),
+    labelled points only (AI Challenger's visibility 3 is "not labelled")."""
     from vizcraft.body.model import KEYPOINTS
 
-    total = found = unmatched = 0
-    for folder, name in (("coco", "test_coco.json"), ("ochuman", "test_ochuman.json"),
-                         ("crowdpose", "test_crowdpose.json")):
-        data = json.loads((SHARED_PHOTOS / folder / name).read_text())
-        names = data["categories"][0]["keypoints"]
-        by_image = {}
-        for a in data["annotations"]:
-            if a.get("num_keypoints", 1) > 0:
-                by_image.setdefault(a["image_id"], []).append(a)
-        for im in data["images"]:
-            anns = by_image.get(im["id"], [])
-            if len(anns) < 2:
-                continue
-            people = []
-            for a in anns:
-                kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
-                people.append({n: kp[i, :2] for i, n in enumerate(names) if kp[i, 2] > 0 and n in KEYPOINTS})
-            image = np.ascontiguousarray(cv2.imread(str(SHARED_PHOTOS / folder / im["file_name"]))[..., ::-1])
+    data = json.loads((SHARED_PHOTOS / folder / name).read_text())
+    names = [n.lower().replace(" ", "_").replace("-", "_") for n in data["categories"][0]["keypoints"]]
+    by_image = {}
+    for a in data["annotations"]:
+        if a.get("num_keypoints", 1) > 0:
+            by_image.setdefault(a["image_id"], []).append(a)
+    for im in data["images"]:
+        anns = by_image.get(im["id"], [])
+        if len(anns) < 2:
+            continue
+        people = []
+        for a in anns:
+            kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
+            people.append({n: kp[i, :2] for i, n in enumerate(names[:len(kp)])
+                           if 0 < kp[i, 2] < 3 and kp[i, :2].any() and n in KEYPOINTS})
+        path = SHARED_PHOTOS / folder / im["file_name"]
+        if not path.is_file():          # HumanArt's file names carry its own folders
+            path = next((SHARED_PHOTOS / folder).rglob(Path(im["file_name"]).name))
+        yield path, people
+
+
+def _matched_person(obs, people) -> int | None:
+    """The annotated person ``obs`` is: the one whose labelled keypoints it sees (at least 4)
+    lie nearest it, at a median error under 15 % of their size (the larger side of all their
+    labelled points' box); None for nobody."""
+    from vizcraft.body.model import KEYPOINTS
+
+    best, best_error = None, float("inf")
+    for i, person in enumerate(people):
+        common = [j for j in person if obs.confidence[KEYPOINTS.index(j)] > 0.3]
+        if len(common) < 4:
+            continue
+        truth = np.array([person[j] for j in common])
+        seen = np.array([obs.keypoints[KEYPOINTS.index(j)] for j in common])
+        every = np.array(list(person.values()))
+        size = max(float(np.ptp(every[:, 0])), float(np.ptp(every[:, 1])), 1.0)
+        error = np.median(np.linalg.norm(seen - truth, axis=1)) / size
+        if error < best_error:
+            best, best_error = i, error
+    return best if best_error < 0.15 else None
+
+
+def real_groups(sets, separate: bool = True, search: bool = True) -> dict:
+    """``--real-groups``: the shared photos of several people of ``sets`` (see the module
+    doc): every ``--person`` index, the people detector's boxes' (or the one person found
+    without a box) and, with ``search``, the people the pose search finds beyond them."""
+    import cv2
+
+    from vizcraft.body.detect import DetectionError, detect_person, find_people, people_beyond
+
+    total = found = unmatched = photos = 0
+    seconds = 0.0
+    for folder, name in sets:
+        for path, people in _annotated_people(folder, name):
+            image = np.ascontiguousarray(cv2.imread(str(path))[..., ::-1])
+            t0 = time.perf_counter()
             n = len(find_people(image, by_faces=separate))
-            matched = set()
+            seen = []
             for k in range(max(n, 1)):
                 try:
-                    obs = detect_person(image, k if n else None, im["file_name"], separate=separate)
+                    seen.append(detect_person(image, k if n else None, path.name, separate=separate))
                 except DetectionError:
+                    seen.append(None)
+            if search:
+                seen += people_beyond(image, seen, path.name)
+            seconds += time.perf_counter() - t0
+            matched = set()
+            for obs in seen:
+                if obs is None:
                     continue
-                best, best_error = None, float("inf")
-                for i, person in enumerate(people):
-                    common = [j for j in person if obs.confidence[KEYPOINTS.index(j)] > 0.3]
-                    if len(common) < 4:
-                        continue
-                    truth = np.array([person[j] for j in common])
-                    seen = np.array([obs.keypoints[KEYPOINTS.index(j)] for j in common])
-                    error = np.median(np.linalg.norm(seen - truth, axis=1)) / max(float(np.ptp(truth[:, 1])), 1.0)
-                    if error < best_error:
-                        best, best_error = i, error
-                if best is not None and best_error < 0.15:
-                    matched.add(best)
-                else:
+                best = _matched_person(obs, people)
+                if best is None:
                     unmatched += 1
-            total, found = total + len(people), found + len(matched)
-    return {"people": total, "found": found, "unmatched_detections": unmatched}
+                else:
+                    matched.add(best)
+            photos, total, found = photos + 1, total + len(people), found + len(matched)
+    return {"photos": photos, "people": total, "found": found, "unmatched_detections": unmatched,
+            "s_per_photo": round(seconds / max(photos, 1), 2)}
 
 
 def main() -> None:
@@ -529,7 +574,10 @@ def main() -> None:
         result["touching_pairs"] = {"separated": touching_pairs(args.touching, True),
                                     "as_the_pose_solution_sees": touching_pairs(args.touching, False)}
     if args.real_groups and SHARED_PHOTOS.is_dir():
-        result["real_groups"] = {"separated": real_groups(True), "as_the_pose_solution_sees": real_groups(False)}
+        result["real_groups"] = {
+            group: {"boxes_only": real_groups(sets, search=False), "with_the_pose_search": real_groups(sets),
+                    "boxes_only_not_separated": real_groups(sets, separate=False, search=False)}
+            for group, sets in GROUP_SETS.items()}
     if args.crossing:
         result["crossing"] = {kind: {"reidentified": crossing(kind == "stops_beside", True),
                                      "whoever_is_there": crossing(kind == "stops_beside", False)}

@@ -12,6 +12,11 @@ upscaled until it is :data:`CROP_PX` tall, and when the whole frame shows nobody
 searched in overlapping tiles of half its height (:func:`search_tiles`); a clip's tracker
 looks first around the box predicted from the frames before (``near``).
 
+The people detector misses many people of a real group photo (turned, seated, cut by the
+frame or by each other). The people beyond its boxes are found by the pose solution itself,
+one after another: each person it finds is painted out, and it looks again
+(:func:`search_people`); ``--person INDEX`` counts them after the boxes' people.
+
 People who touch (a hug, arm in arm) are one box to the people detector and one blend to the
 pose solution. Their faces tell them apart (:mod:`vizcraft.body.touching`): a people box
 holding several faces is one person per face, and where the person found shares their box
@@ -41,7 +46,7 @@ from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "box_of_mask", "landmarks_in_image",
-           "search_tiles", "CROP_PX",
+           "search_tiles", "search_people", "people_beyond", "SearchedPerson", "CROP_PX",
            "DetectionError", "NobodyInBoxError", "NoSuchPersonError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -270,6 +275,138 @@ def search_tiles(image: np.ndarray) -> tuple[float, float, float, float] | None:
     return best
 
 
+# the pose search: at most this many people, each with this many landmarks seen (visibility
+# over 0.5); a person is painted out along lines this wide (share of their size) between their
+# keypoints, over their torso and head, and over their mask near those
+SEARCH_MAX_PEOPLE = 8
+SEARCH_MIN_SEEN = 6
+PAINT_WIDTH = 0.12
+# two detections whose keypoints seen by both lie this near (median, share of the person's
+# size) are the same person
+SAME_KEYPOINTS = 0.1
+_BODY_LINES = [("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"), ("left_shoulder", "left_hip"),
+               ("right_shoulder", "right_hip"), ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+               ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("left_hip", "left_knee"),
+               ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
+               ("left_ankle", "left_heel"), ("right_ankle", "right_heel"), ("nose", "left_shoulder"),
+               ("nose", "right_shoulder")]
+_TORSO = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")
+
+
+@dataclass
+class SearchedPerson:
+    """A person :func:`search_people` found: ``keypoints`` (23, 2) px, ``confidence`` (23,),
+    their (x, y, w, h) ``box`` from the keypoints seen, and ``painted_before`` (H, W) bool:
+    the people found before them, painted out when they were found."""
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    box: tuple[float, float, float, float]
+    painted_before: np.ndarray
+
+
+def _size_of(kp: np.ndarray, seen: np.ndarray) -> float:
+    """A person's size in pixels: the larger side of their seen keypoints' box (at least 10)."""
+    pts = kp[seen]
+    return max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 10.0) if len(pts) else 10.0
+
+
+def body_region(kp: np.ndarray, conf: np.ndarray, mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: where a detected person is, to paint them out: lines :data:`PAINT_WIDTH`
+    of their size wide between their seen keypoints (confidence over 0.3), their torso and
+    head, and the part of their ``mask`` (a segmentation may hold neighbours too) near those."""
+    seen = conf > 0.3
+    size = _size_of(kp, seen)
+    width = max(2, int(round(PAINT_WIDTH * size)))
+    region = np.zeros(shape, np.uint8)
+    at = {k: tuple(int(round(v)) for v in kp[KEYPOINTS.index(k)]) for k in KEYPOINTS if seen[KEYPOINTS.index(k)]}
+    for a, b in _BODY_LINES:
+        if a in at and b in at:
+            cv2.line(region, at[a], at[b], 1, width)
+    if "nose" in at:
+        cv2.circle(region, at["nose"], width, 1, -1)
+    if all(k in at for k in _TORSO):
+        cv2.fillConvexPoly(region, np.array([at[k] for k in _TORSO], np.int32), 1)
+    out = region > 0
+    if mask is not None:
+        out |= mask & (cv2.dilate(region, np.ones((width, width), np.uint8)) > 0)
+    return out
+
+
+def paint_out(image: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """A copy of ``image`` with ``region`` (H, W) bool filled with the image's median colour:
+    a flat patch, which the pose solution takes for no one."""
+    out = image.copy()
+    if region.any():
+        out[region] = np.median(image.reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
+    return out
+
+
+def same_person(kp_a, conf_a, kp_b, conf_b) -> bool:
+    """Whether two detections are one person: at least 4 keypoints seen (confidence over
+    0.3) by both, lying within :data:`SAME_KEYPOINTS` of the person's size of each other."""
+    both = (np.asarray(conf_a) > 0.3) & (np.asarray(conf_b) > 0.3)
+    if both.sum() < 4:
+        return False
+    gap = np.median(np.linalg.norm(np.asarray(kp_a)[both] - np.asarray(kp_b)[both], axis=1))
+    return bool(gap <= SAME_KEYPOINTS * _size_of(np.asarray(kp_a), both))
+
+
+def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> list[SearchedPerson]:
+    """Everyone the pose solution finds in ``image`` (H, W, 3) uint8 RGB, one after another:
+    the person it sees in the whole image, then, with them painted out (:func:`body_region`,
+    :func:`paint_out`), the next, until it sees nobody with :data:`SEARCH_MIN_SEEN` landmarks
+    or ``max_people`` are found. A detection that is a person found before (what painting left
+    of them) is painted out and not returned. One mediapipe call a person, and one more."""
+    h, w = image.shape[:2]
+    work = image
+    painted = np.zeros((h, w), bool)
+    found: list[SearchedPerson] = []
+    for _ in range(max_people + 1):
+        res = _mediapipe_crop(work, (0, 0, w, h))
+        if res.pose_landmarks is None:
+            break
+        kp, conf, mask = landmarks_in_image(res, (0, 0, w, h), (w, h))
+        if (conf > 0.5).sum() < SEARCH_MIN_SEEN:
+            break
+        region = body_region(kp, conf, mask, (h, w))
+        if not (region & ~painted).any():
+            break                       # nothing new to paint: the search would see it again
+        if not any(same_person(kp, conf, p.keypoints, p.confidence) for p in found):
+            seen = conf > 0.3
+            lo, hi = kp[seen].min(0), kp[seen].max(0)
+            found.append(SearchedPerson(kp, conf, (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]),
+                                                   float(hi[1] - lo[1])), painted.copy()))
+            if len(found) == max_people:
+                break
+        painted |= region
+        work = paint_out(image, painted)
+    return found
+
+
+def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list:
+    """The people :func:`search_people` finds in ``image`` who are none of ``known`` (the
+    :class:`PersonObservation` of each person the people detector's boxes give; None where a
+    box held nobody), each detected again round their box with the people found before them
+    painted out, in the order found: the observations ``--person`` indices count after the
+    boxes' people."""
+    known = [o for o in known if o is not None]
+    extra: list[PersonObservation] = []
+    for p in search_people(image):
+        if any(same_person(p.keypoints, p.confidence, o.keypoints, o.confidence) for o in known + extra):
+            continue
+        try:
+            obs = detect_person(paint_out(image, p.painted_before), p.box, name)
+        except DetectionError:
+            continue
+        if any(same_person(obs.keypoints, obs.confidence, o.keypoints, o.confidence) for o in known + extra):
+            continue
+        obs.notices.append(f"{name}: the person at x,y,w,h={','.join(f'{v:.0f}' for v in obs.box)} was found by "
+                           "the pose solution with the people found before them painted out (the people "
+                           "detector did not box them)")
+        extra.append(obs)
+    return extra
+
+
 def _around(box, w: int, h: int, margin: float = 0.3) -> tuple[int, int, int, int]:
     """A crop (x0, y0, x1, y1) round the (x, y, w, h) ``box`` of a person: ``margin`` of
     their height above and below, and at least 0.9 of it across (a person seen side-on or
@@ -290,9 +427,11 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     (x, y, w, h) box. ``near``: with ``person`` None, the (x, y, w, h) box where the person
     was in the frame before: when several people are seen, the one overlapping it most is
     taken, and when none of them overlaps it, the person is looked for there (a video
-    follows its person rather than whoever is largest). ``separate``: tell touching people
-    apart by their faces (:func:`separate_touching`; False: take what the pose solution sees,
-    for comparison). Raises :class:`DetectionError` when nobody is found.
+    follows its person rather than whoever is largest). An index beyond the people boxes'
+    people is one of the people the pose search finds besides (:func:`people_beyond`).
+    ``separate``: tell touching people apart by their faces (:func:`separate_touching`) and
+    search for the people beyond the boxes (False: take what the pose solution sees, for
+    comparison). Raises :class:`DetectionError` when nobody is found.
     """
     h, w = image.shape[:2]
     notices: list[str] = []
@@ -304,9 +443,16 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     else:
         boxes = find_people(image, by_faces=separate)
         if isinstance(person, int):
-            if person >= max(len(boxes), 1):
-                raise NoSuchPersonError(f"{name}: --person {person} asked for, but "
-                                     f"{len(boxes)} people were found (indices 0..{max(len(boxes) - 1, 0)})")
+            counted = max(len(boxes), 1)       # with no box, index 0 is whoever the pose solution sees
+            if person >= counted:
+                # beyond the people detector's boxes: the people the pose search finds besides
+                known = [_detection_or_none(image, k if boxes else None, name, separate) for k in range(counted)]
+                extra = people_beyond(image, known, name) if separate else []
+                if person - counted < len(extra):
+                    return extra[person - counted]
+                total = sum(o is not None for o in known) + len(extra)
+                raise NoSuchPersonError(f"{name}: --person {person} asked for, but {total} people were found "
+                                        f"(indices 0..{counted + len(extra) - 1}; vizcraft people lists them)")
             if boxes:
                 crop = _expand(boxes[person], w, h)
         elif near is not None:
@@ -390,6 +536,14 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         # nobody in the box: the search of the whole image found someone else
         raise NobodyInBoxError(f"{name}: nobody in the --person box x,y,w,h={','.join(f'{v:g}' for v in person)}")
     return PersonObservation(kp, conf, mask, box, (w, h), "mediapipe", notices)
+
+
+def _detection_or_none(image: np.ndarray, person, name: str, separate: bool) -> PersonObservation | None:
+    """:func:`detect_person`, or None where it finds nobody."""
+    try:
+        return detect_person(image, person, name, separate=separate)
+    except DetectionError:
+        return None
 
 
 def _head_of(box):

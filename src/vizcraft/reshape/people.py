@@ -1,7 +1,8 @@
 """Who is in a picture: the people ``--person INDEX`` can pick, and a preview of them.
 
 :func:`list_people` detects every person the people detector counts (the index is the one
-``--person`` takes: 0 is the largest) and says which indices are the same person (a
+``--person`` takes: 0 is the largest), then the people the pose search finds beyond them
+(:func:`~vizcraft.body.detect.people_beyond`), and says which indices are the same person (a
 pedestrian detector often boxes one person twice); :func:`draw_people` draws them, each
 tinted in its own colour with its index, for the user to choose from.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..body.detect import DetectionError, PersonObservation, box_cover, detect_person, find_people
+from ..body.detect import DetectionError, PersonObservation, box_cover, detect_person, find_people, people_beyond
 
 __all__ = ["PersonEntry", "list_people", "draw_people"]
 
@@ -45,16 +46,17 @@ class PersonEntry:
 def list_people(image: np.ndarray, name: str = "image") -> list[PersonEntry]:
     """Every person ``--person INDEX`` can pick in ``image`` (H, W, 3) uint8 RGB, in index
     order. When the people detector counts nobody, the one person the pose solution finds
-    in the whole image is index 0 (``--person`` left out takes them); an empty list means
-    nobody was found at all."""
+    in the whole image is index 0 (``--person`` left out takes them). The people the pose
+    search finds besides follow, from index ``max(boxes, 1)`` on. An empty list means nobody
+    was found at all."""
     boxes = find_people(image)
     entries: list[PersonEntry] = []
     if not boxes:
         try:
             obs = detect_person(image, None, name)
         except DetectionError:
-            return []
-        return [PersonEntry(0, obs.box, obs, notices=list(obs.notices))]
+            obs = None
+        entries = [PersonEntry(0, obs.box, obs, notices=list(obs.notices))] if obs is not None else []
     for k, box in enumerate(boxes):
         try:
             obs = detect_person(image, k, name)
@@ -65,6 +67,11 @@ def list_people(image: np.ndarray, name: str = "image") -> list[PersonEntry]:
                      and box_cover(obs.box, e.observation.box) >= SAME_PERSON
                      and box_cover(e.observation.box, obs.box) >= SAME_PERSON), None)
         entries.append(PersonEntry(k, box, obs, same, notices=list(obs.notices)))
+    # the people beyond the boxes, found by the pose solution with those before painted out
+    # (their indices are the ones detect_person counts: after max(boxes, 1))
+    first = max(len(boxes), 1)
+    for k, obs in enumerate(people_beyond(image, [e.observation for e in entries], name), start=first):
+        entries.append(PersonEntry(k, obs.box, obs, notices=list(obs.notices)))
     return entries
 
 
