@@ -354,23 +354,36 @@ def same_person(kp_a, conf_a, kp_b, conf_b) -> bool:
 def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> list[SearchedPerson]:
     """Everyone the pose solution finds in ``image`` (H, W, 3) uint8 RGB, one after another:
     the person it sees in the whole image, then, with them painted out (:func:`body_region`,
-    :func:`paint_out`), the next, until it sees nobody with :data:`SEARCH_MIN_SEEN` landmarks
-    or ``max_people`` are found. A detection that is a person found before (what painting left
-    of them) is painted out and not returned. One mediapipe call a person, and one more."""
+    :func:`paint_out`), the next; once the whole image shows nobody more, the most clearly
+    seen person of its tiles (:func:`search_tiles`: people too small for the whole image),
+    until they show nobody with :data:`SEARCH_MIN_SEEN` landmarks or ``max_people`` are found.
+    A detection that is a person found before (what painting left of them) is painted out and
+    not returned. One mediapipe call a person in the whole image, one more, and a call a tile
+    for each round of the tiles (21 on a 16:9 image)."""
     h, w = image.shape[:2]
-    work = image
     painted = np.zeros((h, w), bool)
     found: list[SearchedPerson] = []
-    for _ in range(max_people + 1):
-        res = _mediapipe_crop(work, (0, 0, w, h))
-        if res.pose_landmarks is None:
+    whole = True
+    for _ in range(3 * max_people):        # each round paints someone new, or ends a stage
+        work = paint_out(image, painted)
+        crop = (0, 0, w, h)
+        if not whole:
+            box = search_tiles(work)
+            if box is None:
+                break
+            crop = _around(box, w, h)
+        res = _mediapipe_crop(work, crop)
+        kp = conf = region = None
+        if res.pose_landmarks is not None:
+            kp, conf, mask = landmarks_in_image(res, crop, (w, h))
+            if (conf > 0.5).sum() >= SEARCH_MIN_SEEN:
+                region = body_region(kp, conf, mask, (h, w))
+        if region is None or not (region & ~painted).any():
+            # nobody new there (nothing left to paint would show the same again)
+            if whole:
+                whole = False
+                continue
             break
-        kp, conf, mask = landmarks_in_image(res, (0, 0, w, h), (w, h))
-        if (conf > 0.5).sum() < SEARCH_MIN_SEEN:
-            break
-        region = body_region(kp, conf, mask, (h, w))
-        if not (region & ~painted).any():
-            break                       # nothing new to paint: the search would see it again
         if not any(same_person(kp, conf, p.keypoints, p.confidence) for p in found):
             seen = conf > 0.3
             lo, hi = kp[seen].min(0), kp[seen].max(0)
@@ -379,7 +392,6 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> lis
             if len(found) == max_people:
                 break
         painted |= region
-        work = paint_out(image, painted)
     return found
 
 
