@@ -82,7 +82,8 @@ def test_an_index_beyond_the_boxes_is_a_person_the_search_found(group, monkeypat
 @requires_shared()
 def test_a_real_group_photo_lists_people_the_boxes_miss():
     """COCO 196141 (four annotated players): the people detector's boxes give one of them;
-    with the pose search, three."""
+    with the pose search in the whole image, three; with its tiles (the small players behind),
+    all four."""
     path = SHARED_DATA / "images" / "mmpose_testdata" / "coco" / "000000196141.jpg"
     image = np.ascontiguousarray(cv2.imread(str(path))[..., ::-1])
     data = json.loads((path.parent / "test_coco.json").read_text())
@@ -103,4 +104,4 @@ def test_a_real_group_photo_lists_people_the_boxes_miss():
         return None
 
     found = {annotated(e.observation) for e in entries} - {None}
-    assert len(found) >= 3, [(e.index, annotated(e.observation)) for e in entries]
+    assert found == {0, 1, 2, 3}, [(e.index, annotated(e.observation)) for e in entries]
