@@ -88,7 +88,8 @@ def test_a_real_group_photo_lists_people_the_boxes_miss():
     image = np.ascontiguousarray(cv2.imread(str(path))[..., ::-1])
     data = json.loads((path.parent / "test_coco.json").read_text())
     names = data["categories"][0]["keypoints"]
-    people = [np.asarray(a["keypoints"], float).reshape(-1, 3) for a in data["annotations"] if a["image_id"] == 196141]
+    people = [np.asarray(a["keypoints"], float).reshape(-1, 3) for a in data["annotations"]
+              if a["image_id"] == 196141 and a["num_keypoints"] > 0]
     entries = [e for e in list_people(image, path.name) if e.observation is not None and e.same_as is None]
 
     def annotated(obs):
