@@ -106,3 +106,21 @@ def test_a_real_group_photo_lists_people_the_boxes_miss():
 
     found = {annotated(e.observation) for e in entries} - {None}
     assert found == {0, 1, 2, 3}, [(e.index, annotated(e.observation)) for e in entries]
+
+
+def test_someone_else_where_the_person_was_expected_is_told_apart_from_a_person_in_no_box(group, monkeypatch):
+    """The clip's detection pass, having found someone else where its person was expected,
+    looks for the person by their clothes among the people boxes and the people the pose
+    search finds beyond them: with no box at all, the person is still found."""
+    import vizcraft.reshape.detection_pass as detection_pass
+    from vizcraft.body.touching import clothes_histogram
+
+    image, masks = group
+    monkeypatch.setattr(detection_pass, "find_people", lambda image, by_faces=True: [])
+    half = image.shape[1] // 2
+    left = detect_person(image, (0, 0, half, image.shape[0]), "group.png")
+    right = detect_person(image, (half, 0, image.shape[1] - half, image.shape[0]), "group.png")
+    look = clothes_histogram(image, right.keypoints, right.confidence, right.mask)
+    found, _ = detection_pass._find_by_look(image, "frame 3", look, left)
+    assert found is not None
+    assert _whose(found.keypoints, found.confidence, masks) == _whose(right.keypoints, right.confidence, masks)

@@ -275,11 +275,14 @@ def overlapping(tmp_path_factory):
     return clip, path
 
 
-def test_a_person_behind_someone_is_found_with_the_one_in_front_hidden(overlapping):
+def test_a_person_behind_someone_is_found_with_the_one_in_front_hidden(overlapping, monkeypatch):
     """Where the people detector boxes only the one in front and the face detector misses the
     one behind: where the person was expected the pose detector takes the one in front
-    (someone else by their clothes); painting them over finds the person behind them, with a
+    (someone else by their clothes); the pose search, with them painted out, finds the person
+    behind them, and so does painting them over where the person was expected; each with a
     mask that leaves out the one in front."""
+    import vizcraft.reshape.detection_pass as detection_pass
+
     clip, _ = overlapping
     first, frame, behind = clip.frames[0], clip.frames[5], clip.groups[5].masks[0]
     seen = detect_person(first, 1, "frame 0")           # the one behind, by their face, in frame 0
@@ -287,13 +290,16 @@ def test_a_person_behind_someone_is_found_with_the_one_in_front_hidden(overlappi
     in_front = detect_person(frame, None, "frame 5")
     ys, xs = np.nonzero(clip.groups[4].masks[0])         # where they were in the frame before
     where = (float(xs.min()), float(ys.min()), float(np.ptp(xs)), float(np.ptp(ys)))
-    assert _find_by_look(frame, "frame 5", look, in_front)[0] is None      # no people box of theirs
-    found, _ = _find_by_look(frame, "frame 5", look, in_front, where)
-    assert found is not None and not (found.mask & in_front.mask).any()
-    assert "found behind them" in found.notices[-1]
 
     def iou(mask):
         return (mask & behind).sum() / (mask | behind).sum()
+    searched, _ = _find_by_look(frame, "frame 5", look, in_front)      # no people box of theirs
+    assert searched is not None and not (searched.mask & in_front.mask).any() and iou(searched.mask) > 0.8
+    monkeypatch.setattr(detection_pass, "people_beyond", lambda *args: [])
+    assert _find_by_look(frame, "frame 5", look, in_front)[0] is None
+    found, _ = _find_by_look(frame, "frame 5", look, in_front, where)
+    assert found is not None and not (found.mask & in_front.mask).any()
+    assert "found behind them" in found.notices[-1]
     # the pose detector in the same box, the one in front left in view, mixes the two
     assert iou(found.mask) > 0.9 > iou(detect_person(frame, where, "frame 5").mask) + 0.1
 

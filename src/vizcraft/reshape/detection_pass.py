@@ -49,6 +49,7 @@ from ..body.detect import (
     detect_person,
     find_people,
     observe_person,
+    people_beyond,
 )
 from ..body.touching import appearance_distance, clothes_histogram
 from ..npzfile import NpzError, NpzKind
@@ -431,17 +432,27 @@ class PassState:
 def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, other: PersonObservation, where=None):
     """``(observation, its clothes histogram)`` of the person in ``frame`` who looks most like
     ``look`` (within :data:`SOMEONE_ELSE`), or ``(None, None)``: among the people boxes away
-    from ``other`` (the someone else found where the person was expected), else in ``where``
-    (x, y, w, h), the box the person was expected in, with ``other`` hidden (their mask
-    painted over: the person stands behind them, and the pose detector takes the nearer one)."""
+    from ``other`` (the someone else found where the person was expected) and the people the
+    pose search finds beyond them (:func:`~vizcraft.body.detect.people_beyond`: many people of
+    a street are in no box), else in ``where`` (x, y, w, h), the box the person was expected
+    in, with ``other`` hidden (their mask painted over: the person stands behind them, and the
+    pose detector takes the nearer one)."""
     best, best_look, best_apart = None, None, SOMEONE_ELSE
+    boxed = []
     for box in find_people(frame):
         if box_cover(box, other.box) > 0.7:
             continue
         try:
-            obs = detect_person(frame, tuple(float(v) for v in box), name)
+            boxed.append(detect_person(frame, tuple(float(v) for v in box), name))
         except DetectionError:
             continue
+    beyond = people_beyond(frame, [other] + boxed, name)
+    for obs in beyond:
+        if obs.mask is not None and other.mask is not None:
+            # found with the someone else painted out, along their keypoints: the rest of
+            # their mask is theirs too
+            obs.mask = obs.mask & ~other.mask
+    for obs in boxed + beyond:
         candidate = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
         apart = SOMEONE_ELSE if candidate is None else appearance_distance(look, candidate)
         if apart < best_apart:
