@@ -46,7 +46,7 @@ from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "box_of_mask", "landmarks_in_image",
-           "search_tiles", "search_people", "people_beyond", "SearchedPerson", "CROP_PX",
+           "search_tiles", "search_people", "people_beyond", "SearchedPerson", "paint_out", "body_region", "CROP_PX",
            "DetectionError", "NobodyInBoxError", "NoSuchPersonError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -332,13 +332,20 @@ def body_region(kp: np.ndarray, conf: np.ndarray, mask: np.ndarray | None, shape
     return out
 
 
-def paint_out(image: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """A copy of ``image`` with ``region`` (H, W) bool filled with the image's median colour:
-    a flat patch, which the pose solution takes for no one."""
+def paint_out(image: np.ndarray, region: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
+    """A copy of ``image`` with ``region`` (H, W) bool filled with ``colour`` (default the
+    image's median colour, :func:`median_colour`): a flat patch, which the pose solution takes
+    for no one."""
     out = image.copy()
     if region.any():
-        out[region] = np.median(image.reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
+        out[region] = median_colour(image) if colour is None else colour
     return out
+
+
+def median_colour(image: np.ndarray) -> np.ndarray:
+    """(3,) the median colour of ``image`` (H, W, 3), in its dtype (0.4 s on a 12-megapixel
+    photo: the search takes it once)."""
+    return np.median(image.reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
 
 
 def same_person(kp_a, conf_a, kp_b, conf_b) -> bool:
@@ -362,10 +369,11 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> lis
     for each round of the tiles (21 on a 16:9 image)."""
     h, w = image.shape[:2]
     painted = np.zeros((h, w), bool)
+    colour = median_colour(image)
     found: list[SearchedPerson] = []
     whole = True
     for _ in range(3 * max_people):        # each round paints someone new, or ends a stage
-        work = paint_out(image, painted)
+        work = paint_out(image, painted, colour)
         crop = (0, 0, w, h)
         if not whole:
             box = search_tiles(work)
@@ -403,11 +411,12 @@ def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list:
     boxes' people."""
     known = [o for o in known if o is not None]
     extra: list[PersonObservation] = []
+    colour = median_colour(image)
     for p in search_people(image):
         if any(same_person(p.keypoints, p.confidence, o.keypoints, o.confidence) for o in known + extra):
             continue
         try:
-            obs = detect_person(paint_out(image, p.painted_before), p.box, name)
+            obs = detect_person(paint_out(image, p.painted_before, colour), p.box, name)
         except DetectionError:
             continue
         if any(same_person(obs.keypoints, obs.confidence, o.keypoints, o.confidence) for o in known + extra):
