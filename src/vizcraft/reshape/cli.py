@@ -913,7 +913,8 @@ def people(
     preview: Optional[Path] = typer.Option(None, "-o", "--preview", help="Write the numbered people over the image (.png or .jpg)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
-    """List the people in a photo or a video frame, with the index `--person` takes for each (0: the largest)."""
+    """List the people in a photo or a video frame, with the index `--person` takes for each (0: the largest
+    people box; those in no box, found by the pose search, after)."""
     import cv2
 
     from ..fileio import atomic_write_bytes
@@ -958,7 +959,9 @@ def people(
         d = e.to_dict()
         box = ",".join(f"{v:.0f}" for v in d["box"]) if d["box"] else "-"
         note = (f"the same person as {e.same_as}" if e.same_as is not None else
-                e.reason or ("touching others" if any("touching" in n for n in e.notices) else ""))
+                e.reason or ("touching others" if any("touching" in n for n in e.notices) else
+                             "in no people box: found by the pose search" if any("painted out" in n for n in e.notices)
+                             else ""))
         table.add_row(str(e.index), box, str(d["keypoints_seen"] or "-"), note)
     out.print(table)
     if preview is not None:
