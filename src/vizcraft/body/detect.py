@@ -403,7 +403,7 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> lis
     return found
 
 
-def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list:
+def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list[PersonObservation]:
     """The people :func:`search_people` finds in ``image`` who are none of ``known`` (the
     :class:`PersonObservation` of each person the people detector's boxes give; None where a
     box held nobody), each detected again round their box with the people found before them
