@@ -449,7 +449,8 @@ def _annotated_people(folder: str, name: str):
     """(image path, people) for each photo of a COCO-style annotation file with several
     annotated people; a person is {keypoint name: (x, y)} over the names Anny's keypoints
     share (the set's names lower-cased, "Right Shoulder" and "Right-knee" read as COCO's),
-    labelled points only (AI Challenger's visibility 3 is "not labelled")."""
+    labelled points only (visibility over 0, not at (0, 0)); a photo whose file is missing
+    is skipped."""
     from vizcraft.body.model import KEYPOINTS
 
     data = json.loads((SHARED_PHOTOS / folder / name).read_text())
@@ -466,11 +467,12 @@ def _annotated_people(folder: str, name: str):
         for a in anns:
             kp = np.asarray(a["keypoints"], float).reshape(-1, 3)
             people.append({n: kp[i, :2] for i, n in enumerate(names[:len(kp)])
-                           if 0 < kp[i, 2] < 3 and kp[i, :2].any() and n in KEYPOINTS})
+                           if kp[i, 2] > 0 and kp[i, :2].any() and n in KEYPOINTS})
         path = SHARED_PHOTOS / folder / im["file_name"]
-        if not path.is_file():          # HumanArt's file names carry its own folders
-            path = next((SHARED_PHOTOS / folder).rglob(Path(im["file_name"]).name))
-        yield path, people
+        if not path.is_file():          # HumanArt's file names start with its own folders
+            path = SHARED_PHOTOS / folder / Path(*Path(im["file_name"]).parts[2:])
+        if path.is_file():
+            yield path, people
 
 
 def _matched_person(obs, people) -> int | None:

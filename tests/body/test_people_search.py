@@ -54,7 +54,7 @@ def test_the_people_beyond_are_those_no_box_found(group):
     one = detect_person(image, (0, 0, image.shape[1] // 2, image.shape[0]), "group.png")
     beyond = people_beyond(image, [one, None], "group.png")
     assert [_whose(o.keypoints, o.confidence, masks) for o in beyond] == [1 - _whose(one.keypoints, one.confidence, masks)]
-    assert "painted out" in beyond[0].notices[-1]
+    assert "in no people box" in beyond[0].notices[-1]
     # the one found beyond keeps their own mask, not the painted-out person's
     other = masks[_whose(beyond[0].keypoints, beyond[0].confidence, masks)]
     assert beyond[0].mask is None or (beyond[0].mask & other).sum() >= 0.8 * beyond[0].mask.sum()
@@ -124,3 +124,25 @@ def test_someone_else_where_the_person_was_expected_is_told_apart_from_a_person_
     found, _ = detection_pass._find_by_look(image, "frame 3", look, left)
     assert found is not None
     assert _whose(found.keypoints, found.confidence, masks) == _whose(right.keypoints, right.confidence, masks)
+
+
+def test_with_no_box_the_listed_indices_are_those_detect_person_resolves(monkeypatch):
+    """A person too small for the pose solution to see in the whole image, and no people box:
+    `vizcraft people` lists them as index 0 (found in the image's tiles), and `--person 0`
+    finds the same person; index 1 is an error."""
+    import vizcraft.body.detect as detect
+    import vizcraft.reshape.people as people
+    from vizcraft.synthetic.humans import make_synthetic_photo
+
+    photo = make_synthetic_photo()
+    small = cv2.resize(photo.image, None, fx=0.2, fy=0.2, interpolation=cv2.INTER_AREA)
+    canvas = np.full((720, 1280, 3), np.median(photo.image.reshape(-1, 3), 0), np.uint8)
+    canvas[400:400 + small.shape[0], 300:300 + small.shape[1]] = small
+    monkeypatch.setattr(detect, "find_people", lambda image, by_faces=True: [])
+    monkeypatch.setattr(people, "find_people", detect.find_people)
+    listed = [e for e in people.list_people(canvas, "small.png") if e.observation is not None]
+    assert [e.index for e in listed] == [0]
+    found = detect_person(canvas, 0, "small.png")
+    assert np.allclose(found.keypoints, listed[0].observation.keypoints)
+    with pytest.raises(DetectionError, match="--person 1 asked for, but 1 people were found"):
+        detect_person(canvas, 1, "small.png")

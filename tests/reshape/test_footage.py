@@ -295,7 +295,7 @@ def test_a_person_behind_someone_is_found_with_the_one_in_front_hidden(overlappi
         return (mask & behind).sum() / (mask | behind).sum()
     searched, _ = _find_by_look(frame, "frame 5", look, in_front)      # no people box of theirs
     assert searched is not None and not (searched.mask & in_front.mask).any() and iou(searched.mask) > 0.8
-    monkeypatch.setattr(detection_pass, "people_beyond", lambda *args: [])
+    monkeypatch.setattr(detection_pass, "people_beyond", lambda *args, **kwargs: [])
     assert _find_by_look(frame, "frame 5", look, in_front)[0] is None
     found, _ = _find_by_look(frame, "frame 5", look, in_front, where)
     assert found is not None and not (found.mask & in_front.mask).any()

@@ -245,16 +245,22 @@ TILE_SHARE = 0.5
 TILE_MIN_SEEN = 8
 
 
-def search_tiles(image: np.ndarray) -> tuple[float, float, float, float] | None:
+def search_tiles(image: np.ndarray, within: tuple[float, float, float, float] | None = None
+                 ) -> tuple[float, float, float, float] | None:
     """The (x, y, w, h) box of the most clearly seen person in overlapping square tiles of
     ``image`` (each :data:`TILE_SHARE` of its height, upscaled), or None: the search for
     a person too small for mediapipe to see in the whole frame. Costs one mediapipe call a
-    tile (21 on a 16:9 frame, ~40 ms each)."""
+    tile (21 on a 16:9 frame, ~40 ms each). ``within`` (x, y, w, h): only the tiles that
+    overlap this box."""
     h, w = image.shape[:2]
     side = max(64, int(TILE_SHARE * min(h, w)))
     step = side // 2
     xs = sorted({*range(0, max(w - side, 0) + 1, step), max(w - side, 0)})
     ys = sorted({*range(0, max(h - side, 0) + 1, step), max(h - side, 0)})
+    if within is not None:
+        bx, by, bw, bh = within
+        xs = [x for x in xs if x < bx + bw and x + side > bx]
+        ys = [y for y in ys if y < by + bh and y + side > by]
     best, best_seen = None, 0.0
     for ty in ys:
         for tx in xs:
@@ -350,33 +356,41 @@ def median_colour(image: np.ndarray) -> np.ndarray:
 
 def same_person(kp_a, conf_a, kp_b, conf_b) -> bool:
     """Whether two detections are one person: at least 4 keypoints seen (confidence over
-    0.3) by both, lying within :data:`SAME_KEYPOINTS` of the person's size of each other."""
-    both = (np.asarray(conf_a) > 0.3) & (np.asarray(conf_b) > 0.3)
+    0.3) by both, lying within :data:`SAME_KEYPOINTS` of the person's size (the larger of the
+    two detections' own) of each other."""
+    seen_a, seen_b = np.asarray(conf_a) > 0.3, np.asarray(conf_b) > 0.3
+    both = seen_a & seen_b
     if both.sum() < 4:
         return False
-    gap = np.median(np.linalg.norm(np.asarray(kp_a)[both] - np.asarray(kp_b)[both], axis=1))
-    return bool(gap <= SAME_KEYPOINTS * _size_of(np.asarray(kp_a), both))
+    kp_a, kp_b = np.asarray(kp_a), np.asarray(kp_b)
+    gap = np.median(np.linalg.norm(kp_a[both] - kp_b[both], axis=1))
+    # the size from each one's own seen keypoints (those both see may be a huddle of a head's)
+    return bool(gap <= SAME_KEYPOINTS * max(_size_of(kp_a, seen_a), _size_of(kp_b, seen_b)))
 
 
-def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> list[SearchedPerson]:
+def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE, tiles: bool = True,
+                  colour: np.ndarray | None = None, near=None) -> list[SearchedPerson]:
     """Everyone the pose solution finds in ``image`` (H, W, 3) uint8 RGB, one after another:
     the person it sees in the whole image, then, with them painted out (:func:`body_region`,
     :func:`paint_out`), the next; once the whole image shows nobody more, the most clearly
     seen person of its tiles (:func:`search_tiles`: people too small for the whole image),
-    until they show nobody with :data:`SEARCH_MIN_SEEN` landmarks or ``max_people`` are found.
-    A detection that is a person found before (what painting left of them) is painted out and
-    not returned. One mediapipe call a person in the whole image, one more, and a call a tile
-    for each round of the tiles (21 on a 16:9 image)."""
+    until they show nobody with :data:`SEARCH_MIN_SEEN` landmarks or ``max_people`` are found
+    (``tiles`` False: the whole image only; ``near`` (x, y, w, h): only the tiles that
+    overlap this box). A detection that is a person found before (what
+    painting left of them) is painted out and not returned. One mediapipe call a person in the
+    whole image, one more, and a call a tile for each round of the tiles (21 on a 16:9 image).
+    ``colour``: the paint's, default :func:`median_colour`. The tile stage ends at the first
+    round whose best-seen person repaints nothing new, though other tiles may hold others."""
     h, w = image.shape[:2]
     painted = np.zeros((h, w), bool)
-    colour = median_colour(image)
+    colour = median_colour(image) if colour is None else colour
     found: list[SearchedPerson] = []
     whole = True
     for _ in range(3 * max_people):        # each round paints someone new, or ends a stage
         work = paint_out(image, painted, colour)
         crop = (0, 0, w, h)
         if not whole:
-            box = search_tiles(work)
+            box = search_tiles(work, near)
             if box is None:
                 break
             crop = _around(box, w, h)
@@ -388,7 +402,7 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> lis
                 region = body_region(kp, conf, mask, (h, w))
         if region is None or not (region & ~painted).any():
             # nobody new there (nothing left to paint would show the same again)
-            if whole:
+            if whole and tiles:
                 whole = False
                 continue
             break
@@ -403,16 +417,18 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE) -> lis
     return found
 
 
-def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list[PersonObservation]:
+def people_beyond(image: np.ndarray, known: list, name: str = "image", tiles: bool = True,
+                  near=None) -> list[PersonObservation]:
     """The people :func:`search_people` finds in ``image`` who are none of ``known`` (the
     :class:`PersonObservation` of each person the people detector's boxes give; None where a
     box held nobody), each detected again round their box with the people found before them
     painted out, in the order found: the observations ``--person`` indices count after the
-    boxes' people."""
+    boxes' people. The search finds up to :data:`SEARCH_MAX_PEOPLE` people besides the known
+    ones; ``tiles`` and ``near`` as :func:`search_people` takes them."""
     known = [o for o in known if o is not None]
     extra: list[PersonObservation] = []
     colour = median_colour(image)
-    for p in search_people(image):
+    for p in search_people(image, len(known) + SEARCH_MAX_PEOPLE, tiles, colour, near):
         if any(same_person(p.keypoints, p.confidence, o.keypoints, o.confidence) for o in known + extra):
             continue
         try:
@@ -421,9 +437,9 @@ def people_beyond(image: np.ndarray, known: list, name: str = "image") -> list[P
             continue
         if any(same_person(obs.keypoints, obs.confidence, o.keypoints, o.confidence) for o in known + extra):
             continue
-        obs.notices.append(f"{name}: the person at x,y,w,h={','.join(f'{v:.0f}' for v in obs.box)} was found by "
-                           "the pose solution with the people found before them painted out (the people "
-                           "detector did not box them)")
+        painted = " with the people found before them painted out" if p.painted_before.any() else ""
+        obs.notices.append(f"{name}: the person at x,y,w,h={','.join(f'{v:.0f}' for v in obs.box)} is in no "
+                           f"people box: found by the pose search{painted}")
         extra.append(obs)
     return extra
 
@@ -458,6 +474,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
     notices: list[str] = []
     crop = (0, 0, w, h)
     several = None          # the people boxes, when there are several to choose from
+    boxes: list = []
     if isinstance(person, tuple):
         x, y, bw, bh = person
         crop = _expand((x, y, bw, bh), w, h)
@@ -472,6 +489,8 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
                 if person - counted < len(extra):
                     return extra[person - counted]
                 total = sum(o is not None for o in known) + len(extra)
+                if not total:
+                    raise NoSuchPersonError(f"{name}: --person {person} asked for, but nobody was found")
                 raise NoSuchPersonError(f"{name}: --person {person} asked for, but {total} people were found "
                                         f"(indices 0..{counted + len(extra) - 1}; vizcraft people lists them)")
             if boxes:
@@ -507,8 +526,9 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         # nobody: look where they were, or are predicted to be
         x0, y0, x1, y1 = _around(near, w, h)
         res = _mediapipe_crop(image, (x0, y0, x1, y1))
-    if res.pose_landmarks is None and person is None and near is None:
-        # nobody in the whole frame: someone too small for mediapipe to see there
+    if res.pose_landmarks is None and (person is None or (isinstance(person, int) and not boxes)) and near is None:
+        # nobody in the whole frame: someone too small for mediapipe to see there (with no
+        # people box, index 0 is that person, as for no index)
         found = search_tiles(image)
         if found is not None:
             x0, y0, x1, y1 = _around(found, w, h)

@@ -958,10 +958,11 @@ def people(
     for e in entries:
         d = e.to_dict()
         box = ",".join(f"{v:.0f}" for v in d["box"]) if d["box"] else "-"
-        note = (f"the same person as {e.same_as}" if e.same_as is not None else
-                e.reason or ("touching others" if any("touching" in n for n in e.notices) else
-                             "in no people box: found by the pose search" if any("painted out" in n for n in e.notices)
-                             else ""))
+        notes = [f"the same person as {e.same_as}"] if e.same_as is not None else \
+            [e.reason] if e.reason else \
+            [label for label, said in (("in no people box: found by the pose search", "in no people box"),
+                                       ("touching others", "touching")) if any(said in n for n in e.notices)]
+        note = "; ".join(notes)
         table.add_row(str(e.index), box, str(d["keypoints_seen"] or "-"), note)
     out.print(table)
     if preview is not None:

@@ -446,12 +446,16 @@ def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, other: PersonO
             boxed.append(detect_person(frame, tuple(float(v) for v in box), name))
         except DetectionError:
             continue
-    beyond = people_beyond(frame, [other] + boxed, name)
+    # the tiles near where the person was expected only: a round of all of them costs a pose
+    # call a tile (21 on a 16:9 frame), which a person lost for a while would pay every frame
+    beyond = people_beyond(frame, [other] + boxed, name, near=where)
     for obs in beyond:
         if obs.mask is not None and other.mask is not None:
             # found with the someone else painted out, along their keypoints: the rest of
-            # their mask is theirs too
-            obs.mask = obs.mask & ~other.mask
+            # their mask is theirs too (unless it is everyone's foreground: a chroma key's)
+            own = obs.mask & ~other.mask
+            if own.sum() >= 0.5 * obs.mask.sum():
+                obs.mask, obs.box = own, box_of_mask(own)
     for obs in boxed + beyond:
         candidate = clothes_histogram(frame, obs.keypoints, obs.confidence, obs.mask)
         apart = SOMEONE_ELSE if candidate is None else appearance_distance(look, candidate)

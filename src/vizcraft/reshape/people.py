@@ -63,16 +63,21 @@ def list_people(image: np.ndarray, name: str = "image") -> list[PersonEntry]:
         except DetectionError as e:
             entries.append(PersonEntry(k, box, None, reason=str(e)))
             continue
-        same = next((e.index for e in entries if e.observation is not None and e.same_as is None
-                     and box_cover(obs.box, e.observation.box) >= SAME_PERSON
-                     and box_cover(e.observation.box, obs.box) >= SAME_PERSON), None)
-        entries.append(PersonEntry(k, box, obs, same, notices=list(obs.notices)))
+        entries.append(PersonEntry(k, box, obs, _same_as(obs, entries), notices=list(obs.notices)))
     # the people beyond the boxes, found by the pose solution with those before painted out
     # (their indices are the ones detect_person counts: after max(boxes, 1))
     first = max(len(boxes), 1)
     for k, obs in enumerate(people_beyond(image, [e.observation for e in entries], name), start=first):
-        entries.append(PersonEntry(k, obs.box, obs, notices=list(obs.notices)))
+        entries.append(PersonEntry(k, obs.box, obs, _same_as(obs, entries), notices=list(obs.notices)))
     return entries
+
+
+def _same_as(obs: PersonObservation, entries: list[PersonEntry]) -> int | None:
+    """The index of an earlier entry whose person ``obs`` is (their boxes each lie
+    :data:`SAME_PERSON` inside the other), or None."""
+    return next((e.index for e in entries if e.observation is not None and e.same_as is None
+                 and box_cover(obs.box, e.observation.box) >= SAME_PERSON
+                 and box_cover(e.observation.box, obs.box) >= SAME_PERSON), None)
 
 
 # the preview's colours (RGB), one per person in index order, repeating after the last
