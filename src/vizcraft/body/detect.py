@@ -46,7 +46,8 @@ from .touching import faces_in, find_faces, hide_faces, in_front_scores, resolve
 
 __all__ = ["PersonObservation", "detect_person", "observe_person", "find_people", "parse_person",
            "keypoints_from_coco", "load_mask", "box_cover", "box_iou", "box_of_mask", "landmarks_in_image",
-           "search_tiles", "search_people", "people_beyond", "SearchedPerson", "paint_out", "body_region", "CROP_PX",
+           "search_tiles", "search_people", "people_beyond", "SearchedPerson", "paint_out", "body_region",
+           "keypoint_box", "CROP_PX",
            "DetectionError", "NobodyInBoxError", "NoSuchPersonError", "MEDIAPIPE_TO_KEYPOINTS", "separate_touching"]
 
 # mediapipe pose landmark index -> Anny keypoint name
@@ -310,6 +311,16 @@ class SearchedPerson:
     painted_before: np.ndarray
 
 
+def keypoint_box(kp: np.ndarray, seen: np.ndarray) -> tuple[float, float, float, float]:
+    """The (x, y, w, h) box of the ``seen`` (23,) bool keypoints of ``kp`` (23, 2) px (at least one).
+
+    >>> keypoint_box(np.array([[1.0, 2.0], [4.0, 8.0], [9.0, 9.0]]), np.array([True, True, False]))
+    (1.0, 2.0, 3.0, 6.0)
+    """
+    lo, hi = kp[seen].min(0), kp[seen].max(0)
+    return float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])
+
+
 def _size_of(kp: np.ndarray, seen: np.ndarray) -> float:
     """A person's size in pixels: the larger side of their seen keypoints' box (at least 10)."""
     pts = kp[seen]
@@ -349,8 +360,8 @@ def paint_out(image: np.ndarray, region: np.ndarray, colour: np.ndarray | None =
 
 
 def median_colour(image: np.ndarray) -> np.ndarray:
-    """(3,) the median colour of ``image`` (H, W, 3), in its dtype (0.4 s on a 12-megapixel
-    photo: the search takes it once)."""
+    """(3,) the median colour of ``image`` (H, W, 3), in its dtype. It reads every pixel, so a
+    search takes it once."""
     return np.median(image.reshape(-1, image.shape[-1]), axis=0).astype(image.dtype)
 
 
@@ -407,10 +418,7 @@ def search_people(image: np.ndarray, max_people: int = SEARCH_MAX_PEOPLE, tiles:
                 continue
             break
         if not any(same_person(kp, conf, p.keypoints, p.confidence) for p in found):
-            seen = conf > 0.3
-            lo, hi = kp[seen].min(0), kp[seen].max(0)
-            found.append(SearchedPerson(kp, conf, (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]),
-                                                   float(hi[1] - lo[1])), painted.copy()))
+            found.append(SearchedPerson(kp, conf, keypoint_box(kp, conf > 0.3), painted.copy()))
             if len(found) == max_people:
                 break
         painted |= region
@@ -561,8 +569,7 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         # wall) would squeeze the fitted body into what it kept: fit to the keypoints alone
         notices.append(f"{name}: the person mask leaves out the {', '.join(missed)}; fitting to keypoints only")
         mask = None
-    lo, hi = kp[ok].min(0), kp[ok].max(0)
-    box = (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+    box = keypoint_box(kp, ok)
     if mask is not None and mask.any():
         box = box_of_mask(mask)
     if several is not None:

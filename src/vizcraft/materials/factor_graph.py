@@ -391,9 +391,8 @@ def class_first_choice(marginals: np.ndarray, classes) -> np.ndarray:
     [0]
     """
     marginals = np.asarray(marginals, np.float64)
-    mass = class_probabilities(marginals, classes)             # (N, C)
     group = _class_groups(classes)                             # (C,)
-    best = group[mass.argmax(1)]                               # (N,) the most probable class
+    best = _class_mass(marginals, group).argmax(1)             # (N,) the most probable class
     within = np.where(group[None, :] == best[:, None], marginals, -np.inf)
     return within.argmax(1)
 
@@ -414,12 +413,18 @@ def class_probabilities(marginals: np.ndarray, classes) -> np.ndarray:
     [[0.3, 0.5, 0.5, 0.2]]
     """
     marginals = np.asarray(marginals, np.float64)
-    if len(classes) != marginals.shape[1]:
-        raise ValueError(f"{len(classes)} candidate classes for {marginals.shape[1]} candidates")
     group = _class_groups(classes)
+    return _class_mass(marginals, group)[:, group]
+
+
+def _class_mass(marginals: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """(N, G) per part, the summed marginals (N, C) of each candidate group (``group`` (C,),
+    :func:`_class_groups`)."""
+    if len(group) != marginals.shape[1]:
+        raise ValueError(f"{len(group)} candidate classes for {marginals.shape[1]} candidates")
     mass = np.zeros((len(marginals), group.max() + 1 if len(group) else 0))
     np.add.at(mass, (slice(None), group), marginals)
-    return mass[:, group]
+    return mass
 
 
 def rank_alternatives(marginals: np.ndarray, palette: np.ndarray | None, weight: float,

@@ -49,6 +49,7 @@ from ..body.detect import (
     detect_person,
     find_people,
     observe_person,
+    paint_out,
     people_beyond,
 )
 from ..body.touching import appearance_distance, clothes_histogram
@@ -468,8 +469,7 @@ def _find_by_look(frame: np.ndarray, name: str, look: np.ndarray, other: PersonO
     if where is None or other.mask is None:
         return None, None
     hidden_region = cv2.dilate(other.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    hidden = frame.copy()
-    hidden[hidden_region] = np.median(frame[~hidden_region], axis=0).astype(np.uint8)
+    hidden = paint_out(frame, hidden_region, np.median(frame[~hidden_region], axis=0).astype(np.uint8))
     try:
         obs = detect_person(hidden, tuple(float(v) for v in where), name)
     except DetectionError:
