@@ -39,7 +39,8 @@ def _whose(kp: np.ndarray, conf: np.ndarray, masks) -> int | None:
 def test_the_pose_search_finds_each_person_once(group):
     image, masks = group
     found = search_people(image)
-    assert sorted(_whose(p.keypoints, p.confidence, masks) for p in found) == [0, 1]
+    whose = [_whose(p.keypoints, p.confidence, masks) for p in found]
+    assert None not in whose and sorted(whose) == [0, 1], whose
     # the second was found with the first painted out: their painted region covers the first
     first, second = found
     assert not first.painted_before.any()
@@ -71,7 +72,7 @@ def test_an_index_beyond_the_boxes_is_a_person_the_search_found(group, monkeypat
     monkeypatch.setattr(detect, "find_people", lambda image, by_faces=True: [])
     people = [_whose(detect_person(image, k, "group.png").keypoints,
                      detect_person(image, k, "group.png").confidence, masks) for k in (0, 1)]
-    assert sorted(people) == [0, 1]
+    assert None not in people and sorted(people) == [0, 1], people
     with pytest.raises(DetectionError, match="--person 2 asked for, but 2 people were found"):
         detect_person(image, 2, "group.png")
     # the comparison without the separations sees whoever the whole image shows only
