@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from vizcraft.augment.background import (
-    _nan_median_first_axis,
     background_hole,
     continue_lines,
     fill_hole,
@@ -23,6 +22,7 @@ from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import AugmentSettings, choose_variation, prepare_person, synthesize
 from vizcraft.body.edit import Body
 from vizcraft.reshape.line_warp import detect_lines
+from vizcraft.reshape.repeats import nan_median_first_axis
 from vizcraft.synthetic.humans import make_synthetic_photo, random_adult_phenotypes, room_background
 
 
@@ -36,9 +36,10 @@ def _vacated(original_mask, new_mask):
 
 
 def _benchmark_person(k, w=320, h=400):
-    """``benchmarks/augment_remnant.py``'s person ``k`` on a plain wall (seed 26): (true
-    background, photo, pose database, settings, prepared person)."""
-    truth = room_background(w, h, seed=26 + k)
+    """``benchmarks/augment_remnant.py``'s person ``k`` (seed 26; odd people on a tiled wall,
+    even ones on a plain wall): (true background, photo, pose database, settings, prepared
+    person)."""
+    truth = room_background(w, h, seed=26 + k, tiles=bool(k % 2))
     body = Body.from_phenotypes(random_adult_phenotypes(np.random.default_rng([26, k])))
     photo = make_synthetic_photo(body, pose_variant=k % 4, width=w, height=h, seed=26 + k, background=truth)
     db = PoseDatabase.builtin()
@@ -94,6 +95,23 @@ def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     shelf_rows = np.zeros_like(region)
     shelf_rows[125:150] = True                       # the shelf lies at y 138-142
     assert (region & shelf_rows).sum() > 50          # the shoulder really uncovered wall there
+    err = np.abs(_grey(sample.image) - _grey(truth))[region]
+    assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
+
+
+def test_a_grout_line_seen_beside_a_thin_strip_of_the_hole_comes_back_from_the_walls_period():
+    """Benchmark person 1 on the tiled wall, its first pose change (the right arm): the
+    horizontal grout line at y 140 crosses a thin strip of the hole left of the torso, whose
+    far side is the torso's hole, so no line pairs across it; the wall's period, found
+    beside the person, brings the line back (the fill without the repeats leaves 48 grey
+    levels there). Every vacated pixel within 20 grey levels of the truth."""
+    k = 1
+    truth, photo, db, settings, prep = _benchmark_person(k)
+    var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings, vary_shape=False)
+    assert var.moved_limbs, var.notes
+    sample = synthesize(prep, var)
+    region = _vacated(photo.mask, sample.mask)
+    assert region[139:142].sum() > 3                 # the moved arm uncovers the grout line's row
     err = np.abs(_grey(sample.image) - _grey(truth))[region]
     assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
 
@@ -168,7 +186,7 @@ def test_the_profiles_median_is_numpys_nanmedian():
         values[:, 0] = np.nan                                  # a column with no value at all
         with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
             expected = np.nanmedian(values, axis=0)
-        np.testing.assert_array_equal(_nan_median_first_axis(values), expected)
+        np.testing.assert_array_equal(nan_median_first_axis(values), expected)
 
 
 def test_unknown_fill_is_refused():

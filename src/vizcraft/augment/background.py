@@ -18,7 +18,13 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    where its profile just beyond the hole matches, then pull-push and Telea). Run on the
    hole left after step 2 instead, its test reads the continued strips as "beyond the hole"
    and carries wall grout on into the floor; run on the whole hole, it only fills between
-   the strips.
+   the strips;
+4. where the background repeats itself across the hole - a tiled wall's period, the floor's
+   boards along their length - :func:`~vizcraft.reshape.repeats.fill_from_repeats` takes the
+   pixels one, two ... periods away, over step 3's fill (a grout line that pairs with nothing
+   beside a thin strip of the hole, a crossing hidden under a leg, come back exactly); the
+   strips of step 2 stay in front of it (a door frame over the tiles does not repeat with
+   them, and where the repeats' test misses it, the frame's own continued strip holds).
 
 Coordinates are pixels, x right and y down; images are (H, W, 3) uint8 RGB.
 """
@@ -29,6 +35,7 @@ import cv2
 import numpy as np
 
 from ..reshape.line_warp import detect_lines, fill_background, goes_on_to_hole
+from ..reshape.repeats import fill_from_repeats, nan_median_first_axis
 
 __all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
            "continue_lines"]
@@ -82,7 +89,8 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
     """``image`` (H, W, 3) uint8 with ``hole`` (H, W) bool filled from the background around it.
 
     ``"lines"``: the background's straight edges (LSD outside the hole, in the hole's box and a
-    margin) continued across the hole (:func:`continue_lines`), the rest from
+    margin) continued across the hole (:func:`continue_lines`), in front of the background's
+    repeats (:func:`~vizcraft.reshape.repeats.fill_from_repeats`), the rest from
     :func:`~vizcraft.reshape.line_warp.fill_background` over the whole hole. ``"telea"``: OpenCV's Telea
     inpainting alone (at most 480 px on the long side), which smears what surrounds a wide
     hole across it.
@@ -107,6 +115,10 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
     lines = detect_lines(image, exclude, box=box)
     continued, painted = continue_lines(image, hole, lines)
     out = fill_background(image, hole, lines)
+    # the continued strips in front: a structure over the repeating surface (a door frame
+    # across tiles) is no repeat of it
+    repeated, explained = fill_from_repeats(image, hole)
+    out[explained] = repeated[explained]
     out[painted] = continued[painted]
     return out
 
@@ -210,19 +222,7 @@ def _read_across(img: np.ndarray, known: np.ndarray, end: np.ndarray, outward: n
     qf = q.reshape(-1, 2).astype(np.float32)
     val = cv2.remap(img, qf[:, :1], qf[:, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
     val = np.where(good.reshape(-1)[:, None], val, np.nan).reshape(len(back), len(offsets), 3)
-    return _nan_median_first_axis(val)
-
-
-def _nan_median_first_axis(values: np.ndarray) -> np.ndarray:
-    """``np.nanmedian(values, axis=0)`` of (B, ...) floats, NaN where a column has no value,
-    without the masked arrays nanmedian builds (most of the fill's profile reading): NaNs sort
-    last, so the median of a column's k values is the mean of its sorted entries (k - 1) // 2
-    and k // 2."""
-    count = np.isfinite(values).sum(0)
-    ordered = np.sort(values, axis=0)
-    lo = np.take_along_axis(ordered, np.maximum(count - 1, 0)[None] // 2, 0)[0]
-    hi = np.take_along_axis(ordered, count[None] // 2, 0)[0]
-    return np.where(count > 0, (lo + hi) / 2, np.nan)
+    return nan_median_first_axis(val)
 
 
 def _own_kind(across: np.ndarray, own: np.ndarray) -> bool:

@@ -1,0 +1,75 @@
+"""The background's repeats fill a hole (issue #26): a tiled wall behind a person comes back
+tile for tile, and what does not repeat is left to the other fills."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from vizcraft.reshape.repeats import fill_from_repeats, local_repeat_offsets, repeat_offsets
+from vizcraft.synthetic.humans import room_background
+
+TILE = 400 // 14                     # room_background's tile at 320 x 400
+
+
+def _grey(image):
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
+
+
+def _hole(center, axes, angle=0):
+    hole = np.zeros((400, 320), np.uint8)
+    cv2.ellipse(hole, center, axes, angle, 0, 360, 1, -1)
+    return hole.astype(bool)
+
+
+def _covered(truth, hole):
+    image = truth.copy()
+    image[hole] = (70, 60, 160)                                   # the "person"
+    return image
+
+
+def test_a_tiled_walls_two_periods_are_found_beside_a_leg_down_into_the_floor():
+    """Over the wall and the floor together the wall's vertical period is no repeat (the floor
+    does not repeat at it); the windows on the wall find it, and the horizontal one."""
+    truth = room_background(320, 400, seed=3, tiles=True)
+    hole = _hole((150, 260), (12, 70))
+    offsets = {tuple(abs(v) for v in d) for d in local_repeat_offsets(_grey(_covered(truth, hole)), hole)}
+    assert (TILE, 0) in offsets and (0, TILE) in offsets, offsets
+
+
+def test_noise_has_no_repeats():
+    grey = cv2.GaussianBlur(np.random.default_rng(0).normal(128, 20, (200, 200)), (0, 0), 1.0)
+    assert len(repeat_offsets(grey, np.ones((200, 200), bool))) == 0
+
+
+def test_a_grout_crossing_hidden_under_a_hole_comes_back_tile_for_tile():
+    """A hand-sized hole on the tiled wall over a crossing of two grout lines (x 126, y 140):
+    nearly all of it is filled from the repeats, within the wall's noise of the truth, the
+    crossing included."""
+    truth = room_background(320, 400, seed=3, tiles=True)
+    hole = _hole((128, 142), (14, 11), 20)
+    out, filled = fill_from_repeats(_covered(truth, hole), hole)
+    assert filled[hole].mean() > 0.95, filled[hole].mean()
+    err = np.abs(_grey(out) - _grey(truth))
+    assert err[filled].max() <= 8, err[filled].max()
+    assert filled[140, 126] and err[139:142, 125:128].max() <= 8
+
+
+def test_what_does_not_repeat_is_left_to_the_callers_fill():
+    """A leg from the tiled wall across the skirting board into the floor, a foot over the
+    image's lower edge, and an arm over the door frame's side: every pixel the repeats fill is within 20 grey levels of the truth
+    (the floor's boards are not carried up onto the wall, nor the wall down past the foot,
+    whose far side is beyond the image, the tiles not across the frame: what the repeats
+    cannot tell is left to the other fills)."""
+    truth = room_background(320, 400, seed=3, tiles=True)
+    leg = _hole((150, 300), (10, 50))
+    arm = _hole((83, 150), (18, 7))                               # the frame's side at x 80-84
+    foot = _hole((150, 340), (12, 66))                            # down to the lower edge
+    for hole in (leg, foot, arm):
+        out, filled = fill_from_repeats(_covered(truth, hole), hole)
+        assert filled.sum() > 0.5 * hole.sum()
+        err = np.abs(_grey(out) - _grey(truth))
+        assert err[filled].max() <= 20, err[filled].max()
+    frame = np.zeros_like(arm)
+    frame[:, 80:85] = True
+    assert (frame & arm).sum() > 50                               # the arm does hide the frame
