@@ -178,6 +178,21 @@ def test_a_grout_line_down_behind_a_leg_crosses_the_grout_and_stops_at_the_skirt
     assert err[hole & skirting].max() <= 20, err[hole & skirting].max()
 
 
+def test_a_door_frame_stays_in_front_of_the_grout_crossing_it_in_the_hole():
+    """Benchmark person 3 on the tiled wall: the hole behind them covers the door frame's
+    right side (x 81-85) where the grout line at y 112 meets it. The grout, seen either
+    side, is carried across the hole, and the frame, seen above and below, runs on through
+    it in front of the grout: the background there within 20 grey levels of the truth (with
+    the grout's strip drawn across the frame, 52)."""
+    truth, photo, db, settings, prep = _benchmark_person(3)
+    crossing = np.zeros(truth.shape[:2], bool)
+    crossing[108:117, 78:88] = True
+    hole = background_hole(prep.mask, prep.fit.silhouette())
+    assert (hole & crossing).sum() > 60
+    err = np.abs(_grey(prep.background) - _grey(truth))[hole & crossing]
+    assert err.max() <= 20, err.max()
+
+
 def test_the_profiles_median_is_numpys_nanmedian():
     rng = np.random.default_rng(0)
     for dtype in (np.float32, np.float64):

@@ -12,7 +12,9 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    across the line, blended along it, and carries an unpaired line on across the continued
    ones of its own colours it crosses in the hole, up to the first of another kind (a grout
    line down behind a leg crosses the grout and ends on the skirting board); where strips
-   cross, a thin line's core (grout, not the tile beside it) shows in front;
+   cross, a thin line's core (grout, not the tile beside it) shows in front, and a thin
+   line's strip stops at a structure it crosses whose far side is unlike its surface (the
+   grout runs behind a door frame's side, :func:`_structures_in_front`);
 3. the rest of the hole is the reshape tool's
    :func:`~vizcraft.reshape.line_warp.fill_background` (which continues a line across only
    where its profile just beyond the hole matches, then pull-push and Telea). Run on the
@@ -116,7 +118,7 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
     continued, painted = continue_lines(image, hole, lines)
     out = fill_background(image, hole, lines)
     # the continued strips in front: a structure over the repeating surface (a door frame
-    # across tiles) is no repeat of it
+    # across tiles) is no repeat of it, and hidden in the hole it escapes the repeats' test
     repeated, explained = fill_from_repeats(image, hole)
     out[explained] = repeated[explained]
     out[painted] = continued[painted]
@@ -275,6 +277,47 @@ def _goes_on_to_hole(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offs
     return goes_on_to_hole(known, seen[..., None], PROFILE_MATCH_GREY, surfaces=known[[0, -1]])
 
 
+def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.ndarray,
+                         joined_grey: list) -> list:
+    """The half strips (point (2,), normal (2,), side) of the joined edges that cross pair
+    ``n``'s edge (more than 45 degrees apart, between its ends) on the side of a structure in
+    front of it: for a thin line within one surface (the same grey either side: grout in a
+    tiled wall), the side of a crossing edge whose grey, :data:`STRIP_PX` from it, is unlike
+    that surface (a door frame's side across the grout; another grout line is no such
+    structure, nor is the wall on a frame's other side). ``joined_grey`` holds each pair's
+    grey levels across its edge at -STRIP_PX .. STRIP_PX."""
+    own = joined_grey[n]
+    if not (np.isfinite(own[[0, -1]]).all() and abs(own[0] - own[-1]) <= PROFILE_MATCH_GREY):
+        return []
+    i, j = pairs[n]
+    a, b = points[i], points[j]
+    d = b - a
+    length = float(np.hypot(*d))
+    if length < 1.0:
+        return []
+    d = d / length
+    out = []
+    for m, (k, q) in enumerate(pairs):
+        if m == n:
+            continue
+        e0, e1 = points[k], points[q]
+        v = e1 - e0
+        len_v = float(np.hypot(*v))
+        if len_v < 1.0 or abs(float(d @ (v / len_v))) > np.cos(np.radians(45)):
+            continue
+        denom = d[0] * v[1] - d[1] * v[0]
+        r = e0 - a
+        t = (r[0] * v[1] - r[1] * v[0]) / denom              # along pair n's edge, px
+        s = (r[0] * d[1] - r[1] * d[0]) / denom              # along the crossing edge, 0..1
+        if not (0.0 <= t <= length and 0.0 <= s <= 1.0):
+            continue
+        normal = np.array([-outward[k][1], outward[k][0]])
+        for side, grey in ((-1.0, joined_grey[m][0]), (1.0, joined_grey[m][-1])):
+            if np.isfinite(grey) and min(abs(grey - own[0]), abs(grey - own[-1])) > PROFILE_MATCH_GREY:
+                out.append((e0, normal, side))
+    return out
+
+
 def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(image (H, W, 3) uint8 with the continued edges painted into ``hole``, painted (H, W)
     bool): each pair of :func:`pair_line_ends` joined by a strip :data:`STRIP_PX` wide either
@@ -284,7 +327,8 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     its own profile, across the joined edges of its own colours it crosses in the hole, up to
     the first joined edge of another kind (a grout line crosses the grout continued behind a
     leg and ends on the skirting board; beyond that where it ends is unknown), or not at all
-    when it crosses none. Where strips overlap they are averaged, each pixel leaning towards
+    when it crosses none. A pair's strip leaves out the half strips of the structures it
+    runs behind (:func:`_structures_in_front`). Where strips overlap they are averaged, each pixel leaning towards
     the edge it is nearest (:data:`STRIP_FALLOFF_PX`), and a pixel that a thin line's core
     reaches (its own colour, unlike the one surface either side of it) takes only the cores.
     ``lines`` (L, 4) segments outside the hole.
@@ -303,10 +347,13 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     wsum = np.zeros((2, h, w), np.float64)
     sides_at = np.array([-STRIP_PX, STRIP_PX])
 
-    def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None) -> None:
+    def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None,
+              behind: list | None = None) -> None:
         """Paint the hole pixels of the strip from end ``a`` (outward ``u_a``) to ``b`` - the
         pair's other end (outward ``u_b``) or, with ``u_b`` None, where an unpaired edge stops
-        - with what each end shows across its edge at the pixel's offset, blended along."""
+        - with what each end shows across its edge at the pixel's offset, blended along;
+        not where it runs ``behind`` a structure in front of it (a list of (point (2,),
+        normal (2,), side): the half strip on that side of that edge)."""
         d = b - a
         length = float(np.hypot(*d))
         if length < 1.0:
@@ -325,6 +372,10 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         p = np.c_[xx + x0, yy + y0].astype(np.float64)
         along, off = (p - a) @ d, (p - a) @ n
         keep = (along >= 0) & (along <= length) & (np.abs(off) <= STRIP_PX)
+        if not keep.any():
+            return
+        for point, normal, side in behind or ():
+            keep &= ~(((p - point) @ normal * side > -0.25) & ((p - point) @ normal * side <= STRIP_PX))
         if not keep.any():
             return
         p, along, off = p[keep], along[keep], off[keep]
@@ -352,10 +403,12 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     offsets = np.arange(-STRIP_PX, STRIP_PX + 1e-6)
     joined_grey = []           # each joined edge's grey levels across it, at its first end
     for i, j in pairs:
-        paint(points[i], outward[i], points[j], outward[j])
         joined.append((points[i], points[j]))
         joined_grey.append(_read_across(img, known, points[i], outward[i], offsets) @ GREY)
         paired.update((i, j))
+    for n, (i, j) in enumerate(pairs):
+        paint(points[i], outward[i], points[j], outward[j],
+              _structures_in_front(n, pairs, points, outward, joined_grey))
     # an edge that stops at the hole with no partner beyond it
     seg_a = np.array([a for a, _ in joined])
     seg_b = np.array([b for _, b in joined])
