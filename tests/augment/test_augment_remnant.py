@@ -81,6 +81,21 @@ def test_a_moved_leg_leaves_the_true_background_behind():
     assert np.abs(_grey(onto.image) - _grey(plate))[away].max() <= 1.0
 
 
+def test_the_person_pixels_a_pose_change_keeps_are_in_the_samples_mask():
+    """Benchmark person 1 at 1920x1080, its first pose change (the right arm): the person
+    mesh simplifies the mask's outline, and strands of hair beside the head fell outside the
+    sample's mask though the sample shows them where they were (126 grey levels off the
+    background in the benchmark's measure). Every pixel of the person that the sample shows
+    unchanged away from the moved arm is labelled as the person."""
+    truth, photo, db, settings, prep = _benchmark_person(1, 1920, 1080)
+    var = choose_variation(prep, np.random.default_rng([26, 1, 0]), db, settings, vary_shape=False)
+    assert var.moved_limbs, var.notes
+    sample = synthesize(prep, var)
+    shown = photo.mask & (sample.image == photo.image).all(-1)
+    unlabelled = shown & ~sample.mask
+    assert shown.sum() > 10000 and unlabelled.sum() == 0, unlabelled.sum()
+
+
 def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     """Benchmark person 2: the shelf ends 7 px beside the shoulder, plain wall between; with
     a shape change the slimmer shoulder uncovers the wall at the shelf's height, which stays

@@ -704,6 +704,9 @@ def synthesize(prep: PreparedPerson, variation: Variation, background: np.ndarra
             # moved limbs were (a face the mask left to someone in front of it keeps its pixels)
             left = vacated_region(src_v, faces, moved_v, fit, variation.moved_limbs)
             bg = np.where(left[..., None], bg, image)
+            # ... and so does its label: the person's pixels that stay are theirs, where the
+            # mesh, which simplifies the outline, misses some (strands of hair at 1080p)
+            mask = mask | (prep.mask & ~left)
     warp_maps = None
     if reshaped:
         lam = fit.lam + variation.shape_offset * sp.stdev
