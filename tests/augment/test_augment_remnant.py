@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from vizcraft.augment.background import (
+    _chain_line,
     background_hole,
     continue_lines,
     fill_hole,
@@ -206,6 +207,23 @@ def test_a_door_frame_stays_in_front_of_the_grout_crossing_it_in_the_hole():
     assert (hole & crossing).sum() > 60
     err = np.abs(_grey(prep.background) - _grey(truth))[hole & crossing]
     assert err.max() <= 20, err.max()
+
+
+def test_a_grout_lines_chain_not_its_last_slanted_piece_sets_where_it_is_carried_on():
+    """LSD breaks a grout line at every crossing and may tilt a short piece by half a
+    degree; carried on from that piece alone, the line would land 3 px beside its place
+    337 px further down (a 1080p grout line behind a leg). The chain of pieces running the
+    same way sets the line; the grout's other edge, 4 px over and oriented the other way by
+    LSD, is not one of them."""
+    pieces = [(100.0, 0.0, 100.0, 60.0), (100.0, 70.0, 100.0, 130.0), (100.0, 140.0, 100.0, 200.0),
+              (100.0, 210.0, 100.4, 254.0)]                      # the last piece, slanted
+    other_edge = [(103.8, 254.0, 103.8, 0.0)]
+    lines = np.array(pieces + other_edge)
+    end = np.array([100.4, 254.0])
+    outward = np.array([0.4, 44.0]) / np.hypot(0.4, 44.0)
+    point, direction = _chain_line(lines, end, outward)
+    x_far = point[0] + direction[0] * (591.0 - point[1]) / direction[1]
+    assert abs(x_far - 100.0) <= 0.5, x_far
 
 
 def test_the_profiles_median_is_numpys_nanmedian():

@@ -241,25 +241,38 @@ def _own_kind(across: np.ndarray, own: np.ndarray) -> bool:
 def _chain_line(lines: np.ndarray, end: np.ndarray, outward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(point (2,), unit direction (2,)): the line through a segment's ``end`` (2,), facing
     ``outward`` (2,), fitted to every segment of ``lines`` (L, 4) behind the end that lies on
-    it (within :data:`MAX_ANGLE_DEG` and :data:`MAX_OFFSET_PX`): LSD breaks a tiled wall's
-    grout line at every crossing, and one short piece's direction, carried on far behind a
-    body, drifts off the line by pixels; the whole chain's does not."""
+    it: LSD breaks a tiled wall's grout line at every crossing, and one short piece's
+    direction, carried on far behind a body, drifts off the line by pixels; the whole chain's
+    does not. The chain's pieces run the way the end's own segment does (LSD orients a
+    segment by its edge's polarity, so the other edge of the same grout line is not one of
+    them), and lie within :data:`MAX_ANGLE_DEG` of the end's line as seen from the end
+    (pieces far along the line may lie pixels off the end piece's own direction, which is
+    what is being corrected), then within :data:`MAX_OFFSET_PX` of the line fitted to them."""
     segs = np.asarray(lines, np.float64).reshape(-1, 4)
     a, b = segs[:, :2], segs[:, 2:]
     d = b - a
     length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-    normal = np.array([-outward[1], outward[0]])
-    aligned = np.abs((d / length[:, None]) @ outward) >= np.cos(np.radians(MAX_ANGLE_DEG))
-    on_line = (np.abs((a - end) @ normal) <= MAX_OFFSET_PX) & (np.abs((b - end) @ normal) <= MAX_OFFSET_PX)
+    unit = d / length[:, None]
+    own = int(np.argmin(np.minimum(np.hypot(*(a - end).T), np.hypot(*(b - end).T))))
+    aligned = unit @ unit[own] >= np.cos(np.radians(MAX_ANGLE_DEG))
     behind = (np.maximum((a - end) @ outward, (b - end) @ outward) <= 1.0)
-    chain = aligned & on_line & behind
-    if chain.sum() < 2:
-        return end, outward
-    pts = np.concatenate([a[chain], b[chain]])
-    centre = pts.mean(0)
-    direction = np.linalg.svd(pts - centre, full_matrices=False)[2][0]
-    direction = direction if direction @ outward > 0 else -direction
-    return centre + ((end - centre) @ direction) * direction, direction
+
+    def near(point, direction, tan_angle):
+        normal = np.array([-direction[1], direction[0]])
+        return ((np.abs((a - point) @ normal) <= MAX_OFFSET_PX + tan_angle * np.abs((a - point) @ direction))
+                & (np.abs((b - point) @ normal) <= MAX_OFFSET_PX + tan_angle * np.abs((b - point) @ direction)))
+
+    point, direction = end, outward
+    for tan_angle in (np.tan(np.radians(MAX_ANGLE_DEG)), 0.0):
+        chain = aligned & behind & near(point, direction, tan_angle)
+        if chain.sum() < 2:
+            break
+        pts = np.concatenate([a[chain], b[chain]])
+        centre = pts.mean(0)
+        direction = np.linalg.svd(pts - centre, full_matrices=False)[2][0]
+        direction = direction if direction @ outward > 0 else -direction
+        point = centre + ((end - centre) @ direction) * direction
+    return point, direction
 
 
 def _goes_on_to_hole(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offsets: np.ndarray,
