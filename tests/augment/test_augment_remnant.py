@@ -97,6 +97,23 @@ def test_the_person_pixels_a_pose_change_keeps_are_in_the_samples_mask():
     assert shown.sum() > 10000 and unlabelled.sum() == 0, unlabelled.sum()
 
 
+def test_a_grout_line_read_beside_the_holes_rim_keeps_its_core_where_it_crosses_another():
+    """Benchmark person 3's third pose change (both legs): the vertical grout line at x 126 is
+    carried on down behind the old leg from its left edge, whose surface 3 px out falls in
+    the hole. Read a pixel nearer, that surface is the tiles either side, so the edge is a
+    thin line's and its core (the grout) stays in front of the horizontal grout's strip where
+    the two cross at y 252; it faded into the tiles there over 4 px before (34 grey levels)."""
+    k = 3
+    truth, photo, db, settings, prep = _benchmark_person(k)
+    var = choose_variation(prep, np.random.default_rng([26, k, 2]), db, settings, vary_shape=False)
+    assert var.moved_limbs, var.notes
+    sample = synthesize(prep, var)
+    region = _vacated(photo.mask, sample.mask)
+    assert region[246:258, 124:129].sum() > 20       # the crossing is uncovered
+    err = np.abs(_grey(sample.image) - _grey(truth))[region]
+    assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
+
+
 def test_a_shelf_ending_beside_a_slimmer_shoulder_is_not_drawn_on_behind_it():
     """Benchmark person 2: the shelf ends 7 px beside the shoulder, plain wall between; with
     a shape change the slimmer shoulder uncovers the wall at the shelf's height, which stays

@@ -358,7 +358,9 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     # the strips' colours summed: all of them, and those that are a thin line's core
     acc = np.zeros((2, h, w, 3), np.float64)
     wsum = np.zeros((2, h, w), np.float64)
-    sides_at = np.array([-STRIP_PX, STRIP_PX])
+    # the surfaces either side of an edge: read STRIP_PX out, or a pixel nearer where that
+    # place falls in the hole (an edge beside the hole's rim)
+    sides_at = np.array([-STRIP_PX, -STRIP_PX + 1.0, STRIP_PX - 1.0, STRIP_PX])
 
     def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None,
               behind: list | None = None) -> None:
@@ -405,7 +407,9 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         # a thin line within one surface (the same either side: grout in a tiled wall) has a
         # core, what is unlike that surface; where strips cross, a core shows in front of the
         # plain surface another strip has there (grout crossing grout stays grout)
-        sides = _read_across(img, known, a, u_a, sides_at) @ GREY          # (2,)
+        across4 = _read_across(img, known, a, u_a, sides_at) @ GREY        # (4,)
+        sides = np.array([across4[0] if np.isfinite(across4[0]) else across4[1],
+                          across4[3] if np.isfinite(across4[3]) else across4[2]])
         if np.isfinite(sides).all() and abs(sides[0] - sides[1]) <= PROFILE_MATCH_GREY:
             core = (np.abs((val[ok] @ GREY)[:, None] - sides[None]) > PROFILE_MATCH_GREY).all(1)
             np.add.at(acc[1], (py[core], px[core]), val[ok][core] * wgt[core, None])
