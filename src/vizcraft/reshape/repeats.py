@@ -17,6 +17,10 @@ for image completion", ECCV 2012, fill by the dominant offsets the image repeats
    fills the pixel with their median. A pixel no offset explains (books on
    a shelf, a door frame in front of the tiles) is left to the caller's fill.
 
+Used by augment's fill (:func:`vizcraft.augment.background.fill_hole`), once per person; the
+reshape tool's per-frame fill (:func:`~vizcraft.reshape.line_warp.fill_background`) does not
+use it: at 1080p the search and the fill take most of a second, where its budget is 150 ms.
+
 Coordinates are pixels, x right and y down; images are (H, W, 3) uint8 RGB; offsets (dx, dy).
 """
 
