@@ -22,8 +22,7 @@ from vizcraft.augment.background import (
 from vizcraft.augment.pose_database import PoseDatabase
 from vizcraft.augment.synthesis import AugmentSettings, choose_variation, prepare_person, synthesize
 from vizcraft.body.edit import Body
-from vizcraft.reshape.line_warp import detect_lines
-from vizcraft.reshape.repeats import nan_median_first_axis
+from vizcraft.reshape.line_warp import detect_lines, nan_median_first_axis
 from vizcraft.synthetic.humans import make_synthetic_photo, random_adult_phenotypes, room_background
 
 
@@ -241,6 +240,41 @@ def test_a_grout_lines_chain_not_its_last_slanted_piece_sets_where_it_is_carried
     point, direction = _chain_line(lines, end, outward)
     x_far = point[0] + direction[0] * (591.0 - point[1]) / direction[1]
     assert abs(x_far - 100.0) <= 0.5, x_far
+
+
+def test_a_lone_piece_with_no_chain_is_carried_on_along_its_own_line():
+    """An end piece (the hole beyond x 500) with only a same-polarity edge 8 px beside its
+    line far behind it: no chain through the end's own piece, so the line carried on is that
+    piece's own, not a fit that leans towards the other edge."""
+    lines = np.array([(440.0, 100.0, 500.0, 100.0), (0.0, 108.0, 100.0, 108.0)])
+    point, direction = _chain_line(lines, np.array([500.0, 100.0]), np.array([1.0, 0.0]))
+    np.testing.assert_allclose(point, [500.0, 100.0])
+    np.testing.assert_allclose(direction, [1.0, 0.0])
+
+
+def test_grout_is_not_carried_across_a_wide_frame_in_the_hole():
+    """A tiled wall (grout every 40 px) behind a door frame 30 px wide, a hole across the
+    frame: the grout lines are paired across the hole, but in the stretch between the frame's
+    two sides they run behind it, so none of their strip is painted there."""
+    rng = np.random.default_rng(0)
+    truth = np.full((300, 300, 3), 200.0, np.float32)
+    truth[::40] = truth[1::40] = 140.0
+    truth[:, ::40] = truth[:, 1::40] = 140.0
+    truth[:, 135:165] = (150.0, 110.0, 80.0)
+    truth += cv2.GaussianBlur(rng.normal(0, 3, (300, 300)).astype(np.float32), (0, 0), 1.0)[..., None]
+    truth = np.clip(truth, 0, 255).astype(np.uint8)
+    hole = np.zeros((300, 300), bool)
+    cv2.ellipse(hole.view(np.uint8), (150, 150), (45, 30), 0, 0, 360, 1, -1)
+    image = truth.copy()
+    image[hole] = (70, 60, 160)
+    exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    lines = detect_lines(image, exclude)
+    continued, painted = continue_lines(image, hole, lines)
+    inside = np.zeros_like(hole)
+    inside[:, 139:161] = True                         # the frame, short of its edges' strips
+    err = np.abs(_grey(continued) - _grey(truth))
+    assert painted[hole & ~inside].sum() > 100       # the grout is carried either side
+    assert (painted & hole & inside & (err > 20)).sum() == 0, (painted & hole & inside & (err > 20)).sum()
 
 
 def test_the_profiles_median_is_numpys_nanmedian():

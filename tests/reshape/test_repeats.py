@@ -73,3 +73,26 @@ def test_what_does_not_repeat_is_left_to_the_callers_fill():
     frame = np.zeros_like(arm)
     frame[:, 80:85] = True
     assert (frame & arm).sum() > 50                               # the arm does hide the frame
+
+
+def test_a_wide_structure_hidden_deep_in_the_hole_is_not_tiled_over():
+    """A tiled wall (period 40) with a door frame 30 px wide running down through a hole
+    112 px square: deep in the hole no known pixel near tells the frame from the tiles, and
+    across it the tiles either side agree. Along the frame its sources say frame, so the two
+    offsets disagree there and the pixel is left to the other fills; no filled pixel is more
+    than 20 grey levels off."""
+    rng = np.random.default_rng(0)
+    truth = np.full((400, 400, 3), 200.0, np.float32)
+    truth[::40] = truth[1::40] = 140.0                             # grout
+    truth[:, ::40] = truth[:, 1::40] = 140.0
+    truth[:, 185:215] = (150.0, 110.0, 80.0)                       # the frame, in front
+    truth += cv2.GaussianBlur(rng.normal(0, 4, (400, 400)).astype(np.float32), (0, 0), 1.0)[..., None]
+    truth = np.clip(truth, 0, 255).astype(np.uint8)
+    hole = np.zeros((400, 400), bool)
+    hole[144:256, 144:256] = True
+    # the offsets found, and the wall's two periods with the one across the frame first
+    for offsets in (None, np.array([[40, 0], [0, 40]])):
+        out, filled = fill_from_repeats(_covered(truth, hole), hole, offsets)
+        err = np.abs(_grey(out) - _grey(truth))
+        assert filled.sum() > 0.3 * hole.sum()                     # the tiles either side come back
+        assert err[filled].max() <= 20, (err[filled].max(), (err[filled] > 20).sum())

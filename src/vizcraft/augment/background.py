@@ -14,7 +14,7 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    line down behind a leg crosses the grout and ends on the skirting board); where strips
    cross, a thin line's core (grout, not the tile beside it) shows in front, and a thin
    line's strip stops at a structure it crosses whose far side is unlike its surface (the
-   grout runs behind a door frame's side, :func:`_structures_in_front`);
+   grout runs behind a door frame, :func:`_structures_in_front`);
 3. the rest of the hole is the reshape tool's
    :func:`~vizcraft.reshape.line_warp.fill_background` (which continues a line across only
    where its profile just beyond the hole matches, then pull-push and Telea). Run on the
@@ -26,7 +26,8 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    pixels one, two ... periods away, over step 3's fill (a grout line that pairs with nothing
    beside a thin strip of the hole, a crossing hidden under a leg, come back exactly); the
    strips of step 2 stay in front of it (a door frame over the tiles does not repeat with
-   them, and where the repeats' test misses it, the frame's own continued strip holds).
+   them: its continued edges hold where they reach; deeper in the hole the repeats leave a
+   pixel whose offsets along and across the frame disagree).
 
 Coordinates are pixels, x right and y down; images are (H, W, 3) uint8 RGB.
 """
@@ -36,8 +37,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..reshape.line_warp import detect_lines, fill_background, goes_on_to_hole
-from ..reshape.repeats import fill_from_repeats, nan_median_first_axis
+from ..reshape.line_warp import detect_lines, fill_background, goes_on_to_hole, nan_median_first_axis
+from ..reshape.repeats import fill_from_repeats
 
 __all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
            "continue_lines"]
@@ -118,7 +119,8 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
     continued, painted = continue_lines(image, hole, lines)
     out = fill_background(image, hole, lines)
     # the continued strips in front: a structure over the repeating surface (a door frame
-    # across tiles) is no repeat of it, and hidden in the hole it escapes the repeats' test
+    # across tiles) is no repeat of it, and near the hole's rim the repeats' test of their
+    # sources' surroundings may not see it
     repeated, explained = fill_from_repeats(image, hole)
     out[explained] = repeated[explained]
     out[painted] = continued[painted]
@@ -265,8 +267,9 @@ def _chain_line(lines: np.ndarray, end: np.ndarray, outward: np.ndarray) -> tupl
     point, direction = end, outward
     for tan_angle in (np.tan(np.radians(MAX_ANGLE_DEG)), 0.0):
         chain = aligned & behind & near(point, direction, tan_angle)
-        if chain.sum() < 2:
-            break
+        if chain.sum() < 2 or not chain[own]:
+            # no chain the end's own piece lies on: that piece's line, as it is
+            return end, outward
         pts = np.concatenate([a[chain], b[chain]])
         centre = pts.mean(0)
         direction = np.linalg.svd(pts - centre, full_matrices=False)[2][0]
@@ -290,17 +293,32 @@ def _goes_on_to_hole(img: np.ndarray, end: np.ndarray, outward: np.ndarray, offs
     return goes_on_to_hole(known, seen[..., None], PROFILE_MATCH_GREY, surfaces=known[[0, -1]])
 
 
+def _surfaces_either_side(profile: np.ndarray) -> np.ndarray:
+    """(2,) grey levels of the surfaces either side of an edge from its ``profile`` (N,) across
+    it, outermost first on each side (``[-STRIP_PX, -STRIP_PX + 1, ..., STRIP_PX - 1,
+    STRIP_PX]`` px): the outermost sample, or the one a pixel nearer where that falls in the
+    hole (NaN), an edge beside the hole's rim."""
+    return np.array([profile[0] if np.isfinite(profile[0]) else profile[1],
+                     profile[-1] if np.isfinite(profile[-1]) else profile[-2]])
+
+
+def _is_thin(sides: np.ndarray) -> bool:
+    """Whether an edge whose surfaces either side are ``sides`` (2,) grey is one of a thin
+    line within one surface (grout in a tiled wall): both known and alike."""
+    return bool(np.isfinite(sides).all() and abs(sides[0] - sides[1]) <= PROFILE_MATCH_GREY)
+
+
 def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.ndarray,
-                         joined_grey: list) -> list:
-    """The half strips (point (2,), normal (2,), side) of the joined edges that cross pair
-    ``n``'s edge (more than 45 degrees apart, between its ends) on the side of a structure in
-    front of it: for a thin line within one surface (the same grey either side: grout in a
-    tiled wall), the side of a crossing edge whose grey, :data:`STRIP_PX` from it, is unlike
-    that surface (a door frame's side across the grout; another grout line is no such
-    structure, nor is the wall on a frame's other side). ``joined_grey`` holds each pair's
-    grey levels across its edge at -STRIP_PX .. STRIP_PX."""
-    own = joined_grey[n]
-    if not (np.isfinite(own[[0, -1]]).all() and abs(own[0] - own[-1]) <= PROFILE_MATCH_GREY):
+                         joined_grey: list) -> list[tuple[float, float]]:
+    """The stretches ``(start, end)`` (px along pair ``n``'s edge from its first end) where
+    that edge, a thin line within one surface (grout in a tiled wall), runs behind a structure
+    in front of it: between the joined edges crossing it (more than 45 degrees apart, between
+    its ends) on whose sides the surface :data:`STRIP_PX` out is unlike its own (a door
+    frame's two sides across the grout), or from one such edge on to the strip's end where
+    the structure's other side is not crossed. Another grout line is no such structure.
+    ``joined_grey`` holds each pair's grey levels across its edge at -STRIP_PX .. STRIP_PX."""
+    own = _surfaces_either_side(joined_grey[n])
+    if not _is_thin(own):
         return []
     i, j = pairs[n]
     a, b = points[i], points[j]
@@ -309,7 +327,7 @@ def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.nd
     if length < 1.0:
         return []
     d = d / length
-    out = []
+    events = []        # (along, +1: the structure lies beyond, -1: before)
     for m, (k, q) in enumerate(pairs):
         if m == n:
             continue
@@ -325,10 +343,19 @@ def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.nd
         if not (0.0 <= t <= length and 0.0 <= s <= 1.0):
             continue
         normal = np.array([-outward[k][1], outward[k][0]])
-        for side, grey in ((-1.0, joined_grey[m][0]), (1.0, joined_grey[m][-1])):
-            if np.isfinite(grey) and min(abs(grey - own[0]), abs(grey - own[-1])) > PROFILE_MATCH_GREY:
-                out.append((e0, normal, side))
-    return out
+        for side, grey in zip((-1.0, 1.0), _surfaces_either_side(joined_grey[m])):
+            if np.isfinite(grey) and min(abs(grey - own[0]), abs(grey - own[1])) > PROFILE_MATCH_GREY:
+                events.append((t, 1 if side * float(normal @ d) > 0 else -1))
+    stretches, opened = [], None
+    for t, way in sorted(events):
+        if way > 0 and opened is None:
+            opened = t
+        elif way < 0:
+            stretches.append((-np.inf if opened is None else opened - 0.25, t + 0.25))
+            opened = None
+    if opened is not None:
+        stretches.append((opened - 0.25, np.inf))
+    return stretches
 
 
 def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -340,8 +367,8 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     its own profile, across the joined edges of its own colours it crosses in the hole, up to
     the first joined edge of another kind (a grout line crosses the grout continued behind a
     leg and ends on the skirting board; beyond that where it ends is unknown), or not at all
-    when it crosses none. A pair's strip leaves out the half strips of the structures it
-    runs behind (:func:`_structures_in_front`). Where strips overlap they are averaged, each pixel leaning towards
+    when it crosses none. A pair's strip leaves out the stretches where it runs behind a
+    structure (:func:`_structures_in_front`). Where strips overlap they are averaged, each pixel leaning towards
     the edge it is nearest (:data:`STRIP_FALLOFF_PX`), and a pixel that a thin line's core
     reaches (its own colour, unlike the one surface either side of it) takes only the cores.
     ``lines`` (L, 4) segments outside the hole.
@@ -358,17 +385,15 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     # the strips' colours summed: all of them, and those that are a thin line's core
     acc = np.zeros((2, h, w, 3), np.float64)
     wsum = np.zeros((2, h, w), np.float64)
-    # the surfaces either side of an edge: read STRIP_PX out, or a pixel nearer where that
-    # place falls in the hole (an edge beside the hole's rim)
-    sides_at = np.array([-STRIP_PX, -STRIP_PX + 1.0, STRIP_PX - 1.0, STRIP_PX])
+    sides_at = np.array([-STRIP_PX, -STRIP_PX + 1.0, STRIP_PX - 1.0, STRIP_PX])   # _surfaces_either_side
 
     def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None,
               behind: list | None = None) -> None:
         """Paint the hole pixels of the strip from end ``a`` (outward ``u_a``) to ``b`` - the
         pair's other end (outward ``u_b``) or, with ``u_b`` None, where an unpaired edge stops
         - with what each end shows across its edge at the pixel's offset, blended along;
-        not where it runs ``behind`` a structure in front of it (a list of (point (2,),
-        normal (2,), side): the half strip on that side of that edge)."""
+        not where it runs ``behind`` a structure in front of it (a list of (start, end)
+        stretches, px along the strip from ``a``)."""
         d = b - a
         length = float(np.hypot(*d))
         if length < 1.0:
@@ -389,8 +414,8 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         keep = (along >= 0) & (along <= length) & (np.abs(off) <= STRIP_PX)
         if not keep.any():
             return
-        for point, normal, side in behind or ():
-            keep &= ~(((p - point) @ normal * side > -0.25) & ((p - point) @ normal * side <= STRIP_PX))
+        for start, end in behind or ():
+            keep &= ~((along >= start) & (along <= end))
         if not keep.any():
             return
         p, along, off = p[keep], along[keep], off[keep]
@@ -407,10 +432,8 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         # a thin line within one surface (the same either side: grout in a tiled wall) has a
         # core, what is unlike that surface; where strips cross, a core shows in front of the
         # plain surface another strip has there (grout crossing grout stays grout)
-        across4 = _read_across(img, known, a, u_a, sides_at) @ GREY        # (4,)
-        sides = np.array([across4[0] if np.isfinite(across4[0]) else across4[1],
-                          across4[3] if np.isfinite(across4[3]) else across4[2]])
-        if np.isfinite(sides).all() and abs(sides[0] - sides[1]) <= PROFILE_MATCH_GREY:
+        sides = _surfaces_either_side(_read_across(img, known, a, u_a, sides_at) @ GREY)
+        if _is_thin(sides):
             core = (np.abs((val[ok] @ GREY)[:, None] - sides[None]) > PROFILE_MATCH_GREY).all(1)
             np.add.at(acc[1], (py[core], px[core]), val[ok][core] * wgt[core, None])
             np.add.at(wsum[1], (py[core], px[core]), wgt[core])

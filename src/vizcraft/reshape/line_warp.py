@@ -46,7 +46,7 @@ from scipy.spatial import cKDTree
 
 __all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
            "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "ring_background",
-           "fill_background", "LineWarp", "line_warp"]
+           "fill_background", "nan_median_first_axis", "LineWarp", "line_warp"]
 
 # Term weights of :func:`mesh_warp`. The similarity term keeps the grid's cells similar in
 # shape; the controls (one data row per control and axis) outweigh it, or the outline stops
@@ -594,7 +594,8 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
     # (E, 5, C): the side at negative offsets, the side at positive ones (clear of the line's
     # own width), then the line's own three middle offsets
     groups = [(offs <= -2.0), (offs >= 2.0)] + [np.abs(offs - o) < 0.5 for o in (-1.0, 0.0, 1.0)]
-    colours = np.stack([_median_of_known(vals[:, :, g].reshape(len(d), -1, vals.shape[-1])) for g in groups], 1)
+    colours = np.stack([nan_median_first_axis(np.moveaxis(vals[:, :, g].reshape(len(d), -1, vals.shape[-1]), 1, 0))
+                        for g in groups], 1)
     e = start + end[:, None] * d
     u = sign[:, None] * d
     # every pair (a, b) of ends of different segments crossing at more than 45 degrees: where
@@ -621,18 +622,16 @@ def _stop_at_structures_in_front(img: np.ndarray, hole: np.ndarray, continued: l
         extents[0], extents[1] = min(extents[0], float(t_ab)), min(extents[1], float(t_ab))
 
 
-def _median_of_known(values: np.ndarray) -> np.ndarray:
-    """(E, C): the median over axis 1 of ``values`` (E, S, C), NaN where unknown (a sample's
-    channels are known or unknown together); NaN where none is known. ``np.nanmedian``'s
-    value without its warning, which only a process-wide (and so not thread-safe) filter
-    would silence."""
-    ordered = np.sort(values, axis=1)                                            # NaN last
-    known = (~np.isnan(values[..., 0])).sum(1)                                   # (E,)
-    lo, hi = np.maximum(known - 1, 0) // 2, np.maximum(known, 1) // 2
-    rows = np.arange(len(values))
-    out = (ordered[rows, lo] + ordered[rows, hi]) / 2
-    out[known == 0] = np.nan
-    return out
+def nan_median_first_axis(values: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(values, axis=0)`` of (B, ...) floats, NaN where a column has no value,
+    without the masked arrays nanmedian builds (most of a fill's time): NaNs sort
+    last, so the median of a column's k values is the mean of its sorted entries (k - 1) // 2
+    and k // 2."""
+    count = np.isfinite(values).sum(0)
+    ordered = np.sort(values, axis=0)
+    lo = np.take_along_axis(ordered, np.maximum(count - 1, 0)[None] // 2, 0)[0]
+    hi = np.take_along_axis(ordered, count[None] // 2, 0)[0]
+    return np.where(count > 0, (lo + hi) / 2, np.nan)
 
 
 def _line_frames(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

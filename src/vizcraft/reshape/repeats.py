@@ -14,8 +14,10 @@ for image completion", ECCV 2012, fill by the dominant offsets the image repeats
 2. :func:`fill_from_repeats` takes, for each pixel of the hole, the best offset whose known
    pixels at ``k`` times it (``k = ±1 .. ±MULTIPLES``, known on both sides of the hole) agree
    within ``AGREE_GREY`` grey levels and which holds among the known pixels near it, and
-   fills the pixel with their median. A pixel no offset explains (books on
-   a shelf, a door frame in front of the tiles) is left to the caller's fill.
+   fills the pixel with their median; deep in the hole, where no known pixel near can test
+   the offset, only if no other offset of the lattice that agrees gives another value. A
+   pixel no offset explains (books on a shelf; a wide door frame in front of the tiles, where
+   the offsets along and across it disagree) is left to the caller's fill.
 
 Used by augment's fill (:func:`vizcraft.augment.background.fill_hole`), once per person; the
 reshape tool's per-frame fill (:func:`~vizcraft.reshape.line_warp.fill_background`) does not
@@ -30,9 +32,9 @@ import cv2
 import numpy as np
 from scipy import ndimage, signal
 
-from .line_warp import mask_box
+from .line_warp import mask_box, nan_median_first_axis
 
-__all__ = ["repeat_offsets", "local_repeat_offsets", "fill_from_repeats", "nan_median_first_axis"]
+__all__ = ["repeat_offsets", "local_repeat_offsets", "on_lattice", "fill_from_repeats"]
 
 # Offsets are looked for up to this far (px) and from this near: a repeat nearer than
 # MIN_OFFSET_PX is the image's own smoothness, not a period.
@@ -56,8 +58,9 @@ MIN_PAIRED_SHARE = 0.25
 MULTIPLES = 4
 SOURCES_EACH_SIDE = 2
 AGREE_GREY = 8.0
-# The repeats are looked for in the hole's box grown by this many pixels (and at least
-# two of the longest offsets, so that a period shows several times).
+# The repeats are looked for in the hole's box grown by this many pixels (two of the longest
+# offsets, so that a period shows several times). MAX_OFFSET_PX, MIN_OFFSET_PX, CONTEXT_PX
+# and WINDOW_PX are pixels of the image searched: above SEARCH_SIDE_PX, of the reduced one.
 CONTEXT_PX = 2 * MAX_OFFSET_PX
 # The windows in which the repeats are looked for (px; each holds a longest offset twice
 # over) and how many of each window's best offsets are kept.
@@ -76,6 +79,9 @@ REFINE_SAMPLES = 20000
 LOCAL_PX = 8
 LOCAL_BAD_SHARE = 0.2
 MIN_LOCAL_PAIRS = 20
+# An offset within this many px of a whole-number sum of the two best periods is one of the
+# lattice's (the search places each to a pixel; a stray minimum is several px off).
+LATTICE_PX = 1.5
 GREY = np.array([0.299, 0.587, 0.114], np.float32)   # RGB to grey (ITU-R BT.601)
 
 
@@ -213,18 +219,6 @@ def _refine_offset(grey: np.ndarray, known: np.ndarray, offset: tuple[int, int],
     return best
 
 
-def nan_median_first_axis(values: np.ndarray) -> np.ndarray:
-    """``np.nanmedian(values, axis=0)`` of (B, ...) floats, NaN where a column has no value,
-    without the masked arrays nanmedian builds (most of a fill's time): NaNs sort
-    last, so the median of a column's k values is the mean of its sorted entries (k - 1) // 2
-    and k // 2."""
-    count = np.isfinite(values).sum(0)
-    ordered = np.sort(values, axis=0)
-    lo = np.take_along_axis(ordered, np.maximum(count - 1, 0)[None] // 2, 0)[0]
-    hi = np.take_along_axis(ordered, count[None] // 2, 0)[0]
-    return np.where(count > 0, (lo + hi) / 2, np.nan)
-
-
 def _shifted(a: np.ndarray, box: tuple[slice, slice], dx: int, dy: int, outside) -> np.ndarray:
     """``a[y + dy, x + dx]`` for the (y, x) of ``box``, ``outside`` beyond the image."""
     ys, xs = box
@@ -238,11 +232,12 @@ def _shifted(a: np.ndarray, box: tuple[slice, slice], dx: int, dy: int, outside)
 
 
 def _holds_nearby(grey: np.ndarray, known: np.ndarray, box: tuple[slice, slice], dx: int, dy: int,
-                  agree_grey: float) -> np.ndarray:
-    """(box rows, box columns) bool: whether the repeat at ``(dx, dy)`` holds among the known
+                  agree_grey: float) -> tuple[np.ndarray, np.ndarray]:
+    """((box rows, box columns) bool: whether the repeat at ``(dx, dy)`` holds among the known
     pixels within :data:`LOCAL_PX` of each pixel of ``box`` - at most :data:`LOCAL_BAD_SHARE`
     of their pairs ``±(dx, dy)`` apart differ by more than ``agree_grey`` - or too few pairs
-    lie there to tell (the middle of a wide hole)."""
+    lie there to tell; the same shape bool: where too few lie there (the middle of a wide
+    hole))."""
     g, k = grey[box], known[box]
     bad = np.zeros(g.shape, np.float32)
     pairs = np.zeros(g.shape, np.float32)
@@ -253,11 +248,39 @@ def _holds_nearby(grey: np.ndarray, known: np.ndarray, box: tuple[slice, slice],
     size = (2 * LOCAL_PX + 1,) * 2
     bad = cv2.boxFilter(bad, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
     pairs = cv2.boxFilter(pairs, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    return (pairs < MIN_LOCAL_PAIRS) | (bad <= LOCAL_BAD_SHARE * pairs)
+    blind = pairs < MIN_LOCAL_PAIRS
+    return blind | (bad <= LOCAL_BAD_SHARE * pairs), blind
+
+
+def on_lattice(offsets: np.ndarray, tolerance: float = LATTICE_PX) -> np.ndarray:
+    """(K,) bool: which ``offsets`` (K, 2) ``(dx, dy)``, best first, are whole-number sums of
+    the first and the first one at least 30 degrees from it (within ``tolerance`` px): a
+    tiled wall's two periods and their combinations, not a stray minimum beside them.
+
+    Examples
+    --------
+    >>> on_lattice(np.array([[0, 28], [28, 0], [-56, 56], [-61, 59], [0, 6]])).tolist()
+    [True, True, True, False, False]
+    """
+    offsets = np.asarray(offsets, float).reshape(-1, 2)
+    if not len(offsets):
+        return np.zeros(0, bool)
+    d1 = offsets[0]
+    norms = np.hypot(offsets[:, 0], offsets[:, 1]) * np.hypot(*d1)
+    cross = np.abs(d1[0] * offsets[:, 1] - d1[1] * offsets[:, 0])
+    apart = np.flatnonzero(cross > np.sin(np.radians(30)) * np.maximum(norms, 1e-9))
+    basis = np.c_[d1, offsets[apart[0]]] if len(apart) else None
+    if basis is None:                      # one direction: whole multiples of the first
+        k = np.rint(offsets @ d1 / max(float(d1 @ d1), 1e-9))
+        residual = offsets - k[:, None] * d1[None]
+    else:
+        ab = np.rint(np.linalg.solve(basis, offsets.T))
+        residual = offsets - (basis @ ab).T
+    return np.hypot(residual[:, 0], residual[:, 1]) <= tolerance
 
 
 def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray | None = None,
-                      agree_grey: float = AGREE_GREY, wanted: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      agree_grey: float = AGREE_GREY) -> tuple[np.ndarray, np.ndarray]:
     """(image (H, W, 3) uint8 with the pixels of ``hole`` that the background's repeats
     explain filled, filled (H, W) bool: those pixels).
 
@@ -266,9 +289,12 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
     pixels ``k`` offsets away (``k = ±1 .. ±MULTIPLES``) agree, and their per-channel median:
     where at least :data:`SOURCES_EACH_SIDE` are known on either side, all of them lie within
     ``agree_grey`` grey levels of their grey median, and the offset holds among the known
-    pixels near the pixel (:func:`_holds_nearby`). The other pixels of the hole keep the
-    input's values and are not marked. ``wanted`` (H, W) bool, optional: only these pixels of
-    the hole are filled (the others are still unknown to the sources).
+    pixels near the pixel (:func:`_holds_nearby`). Deep in the hole, where too few known
+    pixels lie near to test that, a pixel is filled only when no other offset whose sources
+    agree gives another value: a structure hidden there that does not repeat with the surface
+    around it (a wide door frame across tiles) shows as two such offsets disagreeing (along
+    the frame, the frame; across it, the tiles). The other pixels of the hole keep the input's
+    values and are not marked.
 
     Examples
     --------
@@ -281,11 +307,13 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
     """
     image = np.asarray(image)
     hole = np.asarray(hole, bool)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"the image must be (H, W, 3) uint8 RGB, not {image.shape} {image.dtype}")
     if hole.shape != image.shape[:2]:
         raise ValueError(f"the hole is {hole.shape}, the image {image.shape[:2]}")
     out = image.copy()
     filled = np.zeros(hole.shape, bool)
-    hy, hx = np.nonzero(hole if wanted is None else hole & wanted)
+    hy, hx = np.nonzero(hole)
     if not len(hy):
         return out, filled
     h, w = hole.shape
@@ -297,10 +325,13 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
         return out, filled
     ks = np.r_[np.arange(-MULTIPLES, 0), np.arange(1, MULTIPLES + 1)]
     known = ~hole
-    ys, xs = mask_box(hole if wanted is None else hole & wanted, LOCAL_PX)
+    ys, xs = mask_box(hole, LOCAL_PX)
     agree = np.zeros(len(hy), bool)
-    best_value = np.zeros((len(hy), image.shape[2]), np.float32)
-    for dx, dy in offsets:
+    unseen = np.zeros(len(hy), bool)           # filled where the local test could not look
+    conflict = np.zeros(len(hy), bool)
+    value = np.zeros((len(hy), 3), np.float32)
+    lattice = on_lattice(offsets)
+    for n, (dx, dy) in enumerate(offsets):
         sx = hx[:, None] + ks[None, :] * dx                          # (N, 2 * MULTIPLES)
         sy = hy[:, None] + ks[None, :] * dy
         inside = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
@@ -310,15 +341,24 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
         g = np.where(ok, grey[syc, sxc], np.nan)
         centre = nan_median_first_axis(g.T)
         spread = np.max(np.where(ok, np.abs(g - centre[:, None]), 0.0), axis=1)
-        local = _holds_nearby(grey, known, (ys, xs), int(dx), int(dy), agree_grey)[hy - ys.start, hx - xs.start]
+        local, blind = _holds_nearby(grey, known, (ys, xs), int(dx), int(dy), agree_grey)
+        local, blind = local[hy - ys.start, hx - xs.start], blind[hy - ys.start, hx - xs.start]
+        passes = both & local & (spread <= agree_grey)
+        # another agreeing offset of the lattice where the first was taken blind: a second
+        # opinion (an offset off the lattice - a floor board's length, a stray minimum - is
+        # used, but not asked)
+        if lattice[n]:
+            conflict |= passes & agree & unseen & (np.abs(centre - value @ GREY) > agree_grey)
         # the first offset, best first, whose sources agree: a thin line's pixel (grout) is its
         # period's, not that of a short offset at which the tiles either side agree with each other
-        take = both & local & (spread <= agree_grey) & ~agree
+        take = passes & ~agree
         if not take.any():
             continue
         values = np.where(ok[take][..., None], image[syc[take], sxc[take]].astype(np.float32), np.nan)
-        best_value[take] = nan_median_first_axis(values.transpose(1, 0, 2))
+        value[take] = nan_median_first_axis(values.transpose(1, 0, 2))
+        unseen[take] = blind[take]
         agree |= take
-    out[hy[agree], hx[agree]] = np.clip(np.rint(best_value[agree]), 0, 255).astype(image.dtype)
+    agree &= ~conflict
+    out[hy[agree], hx[agree]] = np.clip(np.rint(value[agree]), 0, 255).astype(np.uint8)
     filled[hy[agree], hx[agree]] = True
     return out, filled
