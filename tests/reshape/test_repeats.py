@@ -96,3 +96,18 @@ def test_a_wide_structure_hidden_deep_in_the_hole_is_not_tiled_over():
         err = np.abs(_grey(out) - _grey(truth))
         assert filled.sum() > 0.3 * hole.sum()                     # the tiles either side come back
         assert err[filled].max() <= 20, (err[filled].max(), (err[filled] > 20).sum())
+
+
+def test_a_walls_second_period_is_not_crowded_out_by_multiples_of_its_first():
+    """A 1080p wall tiled 53 x 52 px, searched at a quarter size: each window's best offsets
+    were the vertical period and two of its multiples, so the horizontal period was never
+    tried and a quarter of a tall hole stayed unfilled. Multiples of a kept offset give way."""
+    img = np.full((1080, 1920, 3), 200, np.uint8)
+    img[::52] = 140
+    img[:, ::53] = 140
+    img = np.clip(img + np.random.default_rng(0).normal(0, 2, (1080, 1920, 1)), 0, 255).astype(np.uint8)
+    hole = np.zeros((1080, 1920), bool)
+    hole[300:800, 800:1000] = True
+    out, filled = fill_from_repeats(img, hole)
+    assert filled[hole].mean() > 0.95, filled[hole].mean()
+    assert np.abs(out.astype(int) - img)[filled].max() <= 12

@@ -140,9 +140,24 @@ def repeat_offsets(grey: np.ndarray, known: np.ndarray, max_offset: int = MAX_OF
     keep = finite & minima & (score < limit)
     # best first; of scores equal to a hundredth of the limit (a lattice's multiples) the shortest
     ratio = np.round(score[keep] / limit, 2)
-    order = np.lexsort((np.hypot(dx[keep], dy[keep]), ratio))[:max_count]
-    offsets = np.c_[dx[keep][order], dy[keep][order]].astype(int)
-    return (offsets, ratio[order]) if with_scores else offsets
+    order = np.lexsort((np.hypot(dx[keep], dy[keep]), ratio))
+    candidates = np.c_[dx[keep][order], dy[keep][order]].astype(int)
+    # a multiple of an offset kept adds nothing the fill's multiples do not reach: keep the
+    # other directions instead (a wall's second period, not its first one three times)
+    chosen: list[int] = []
+    for c, d in enumerate(candidates):
+        if len(chosen) == max_count:
+            break
+        if not any(_multiple_of(d, candidates[k]) for k in chosen):
+            chosen.append(c)
+    offsets = candidates[chosen].reshape(-1, 2)
+    return (offsets, ratio[order][chosen]) if with_scores else offsets
+
+
+def _multiple_of(d: np.ndarray, base: np.ndarray, tolerance: float = 1.0) -> bool:
+    """Whether offset ``d`` (2,) is within ``tolerance`` px of ``k * base`` for a whole k >= 2."""
+    k = round(float(d @ base) / max(float(base @ base), 1e-9))
+    return k >= 2 and float(np.hypot(*(d - k * base))) <= tolerance
 
 
 def local_repeat_offsets(grey: np.ndarray, hole: np.ndarray, window: int = WINDOW_PX,
