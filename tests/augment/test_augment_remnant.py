@@ -48,6 +48,17 @@ def _benchmark_person(k, w=320, h=400):
     return truth, photo, db, settings, prep
 
 
+def _benchmark_sample(k, i, vary_shape, w=320, h=400):
+    """Person ``k``'s sample ``i`` of ``benchmarks/augment_remnant.py`` (a pose change, with a
+    shape change when ``vary_shape``): (true background, photo, prepared person, sample, the
+    vacated region)."""
+    truth, photo, db, settings, prep = _benchmark_person(k, w, h)
+    var = choose_variation(prep, np.random.default_rng([26, k, i]), db, settings, vary_shape=vary_shape)
+    assert var.moved_limbs, var.notes
+    sample = synthesize(prep, var)
+    return truth, photo, prep, sample, _vacated(photo.mask, sample.mask)
+
+
 def test_a_moved_leg_leaves_the_true_background_behind():
     """Benchmark person 4 (a plain wall with a door frame, skirting board and floor boards),
     its first pose change (the left leg): every vacated pixel within 20 grey levels of the
@@ -87,10 +98,7 @@ def test_the_person_pixels_a_pose_change_keeps_are_in_the_samples_mask():
     sample's mask though the sample shows them where they were (126 grey levels off the
     background in the benchmark's measure). Every pixel of the person that the sample shows
     unchanged away from the moved arm is labelled as the person."""
-    truth, photo, db, settings, prep = _benchmark_person(1, 1920, 1080)
-    var = choose_variation(prep, np.random.default_rng([26, 1, 0]), db, settings, vary_shape=False)
-    assert var.moved_limbs, var.notes
-    sample = synthesize(prep, var)
+    truth, photo, prep, sample, _ = _benchmark_sample(1, 0, vary_shape=False, w=1920, h=1080)
     shown = photo.mask & (sample.image == photo.image).all(-1)
     unlabelled = shown & ~sample.mask
     assert shown.sum() > 10000 and unlabelled.sum() == 0, unlabelled.sum()
@@ -102,12 +110,7 @@ def test_a_grout_line_read_beside_the_holes_rim_keeps_its_core_where_it_crosses_
     the hole. Read a pixel nearer, that surface is the tiles either side, so the edge is a
     thin line's and its core (the grout) stays in front of the horizontal grout's strip where
     the two cross at y 252; it faded into the tiles there over 4 px before (34 grey levels)."""
-    k = 3
-    truth, photo, db, settings, prep = _benchmark_person(k)
-    var = choose_variation(prep, np.random.default_rng([26, k, 2]), db, settings, vary_shape=False)
-    assert var.moved_limbs, var.notes
-    sample = synthesize(prep, var)
-    region = _vacated(photo.mask, sample.mask)
+    truth, photo, prep, sample, region = _benchmark_sample(3, 2, vary_shape=False)
     assert region[246:258, 124:129].sum() > 20       # the crossing is uncovered
     err = np.abs(_grey(sample.image) - _grey(truth))[region]
     assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
@@ -137,12 +140,7 @@ def test_a_grout_line_seen_beside_a_thin_strip_of_the_hole_comes_back_from_the_w
     far side is the torso's hole, so no line pairs across it; the wall's period, found
     beside the person, brings the line back (the fill without the repeats leaves 48 grey
     levels there). Every vacated pixel within 20 grey levels of the truth."""
-    k = 1
-    truth, photo, db, settings, prep = _benchmark_person(k)
-    var = choose_variation(prep, np.random.default_rng([26, k, 0]), db, settings, vary_shape=False)
-    assert var.moved_limbs, var.notes
-    sample = synthesize(prep, var)
-    region = _vacated(photo.mask, sample.mask)
+    truth, photo, prep, sample, region = _benchmark_sample(1, 0, vary_shape=False)
     assert region[139:142].sum() > 3                 # the moved arm uncovers the grout line's row
     err = np.abs(_grey(sample.image) - _grey(truth))[region]
     assert err.max() <= 20.0, (err.max(), np.percentile(err, 99))
