@@ -196,6 +196,23 @@ def test_a_limb_the_fit_puts_off_its_labels_does_not_move(person):
     assert set(free) == set(prep.free_limbs) - {"leg.R"}
 
 
+def test_a_limb_someone_unannotated_stands_in_front_of_does_not_move(person):
+    """A band across the right shin taken out of the person mask, as a third player's leg in
+    front of it takes it out of an annotation's segmentation (OCHuman 003896): the mask over
+    the leg is in two pieces, so the leg is not free; moved, its thigh and its foot would part
+    with the background filled between them."""
+    photo, prep, _, _ = person
+    kp, conf = photo.keypoints_2d, np.r_[np.ones(17), np.zeros(6)]
+    knee, ankle = prep.fit.keypoints_2d[KEYPOINTS.index("right_knee")], prep.fit.keypoints_2d[KEYPOINTS.index("right_ankle")]
+    middle = (knee + ankle) / 2
+    cut = prep.mask.copy()
+    y = int(round(middle[1]))
+    cut[y - 4:y + 4, int(middle[0]) - 40:int(middle[0]) + 40] = False
+    free, reasons = free_limbs(prep.fit, kp, conf, cut)
+    assert "leg.R" not in free and "2 pieces" in reasons["leg.R"], reasons.get("leg.R")
+    assert set(free) == set(prep.free_limbs) - {"leg.R"}
+
+
 def test_shape_and_pose_together(person):
     photo, prep, db, settings = person
     var = choose_variation(prep, np.random.default_rng(5), db, settings)

@@ -71,6 +71,9 @@ LIMBS = {
               ("thigh.R", "shin.R", "foot.R"), "right_hip"),
 }
 
+# A piece of the person mask over a limb counts when it holds at least this share of the
+# limb's fitted area: a few stray pixels of the mask's outline are no piece of the limb.
+LIMB_PIECE_SHARE = 0.02
 # Where a person mask comes from (PreparedPerson.mask_source).
 MASK_SOURCES = ("given", "annotation", "grabcut")
 
@@ -453,9 +456,11 @@ def free_limbs(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray, mask
     """The limbs of :data:`LIMBS` a pose change may move, and for each other one why not: it
     overlaps the rest of the body (occluded or occluding), the fit puts one of its labelled
     joints more than ``max_limb_error`` of the height off its label (``keypoints`` (23, 2),
-    ``confidence`` (23,)), or its fitted joints are not on the person ``mask`` (H, W)."""
+    ``confidence`` (23,)), its fitted joints are not on the person ``mask`` (H, W), or the
+    mask over it is in pieces (:func:`limb_pieces`: something in front of part of it)."""
     w, h = fit.image_size
-    overlaps = limb_overlaps(fit.project(fit.vertices), fit.keypoints_2d, (w, h), fit.height_px)
+    uv = fit.project(fit.vertices)
+    overlaps = limb_overlaps(uv, fit.keypoints_2d, (w, h), fit.height_px)
     errors = limb_errors(fit, keypoints, confidence)
     free, reasons = [], {}
     for limb, share in overlaps.items():
@@ -465,9 +470,25 @@ def free_limbs(fit: BodyFit, keypoints: np.ndarray, confidence: np.ndarray, mask
             reasons[limb] = f"the fit puts a joint {errors[limb]:.0%} of the height off its label"
         elif not _limb_inside(fit.keypoints_2d, limb, mask):
             reasons[limb] = "its joints are not on the person mask"
+        elif (pieces := limb_pieces(uv, limb, mask, (w, h))) > 1:
+            reasons[limb] = (f"the person mask over it is in {pieces} pieces (something in front of part "
+                             "of it): moved, it would tear")
         else:
             free.append(limb)
     return free, reasons
+
+
+def limb_pieces(uv: np.ndarray, limb: str, mask: np.ndarray, size: tuple[int, int],
+                least_share: float = LIMB_PIECE_SHARE) -> int:
+    """How many pieces the person ``mask`` (H, W) bool is in over the fitted ``limb``
+    (projected body vertices ``uv`` (V, 2); its area grown by 3 px): the 8-connected parts
+    of at least ``least_share`` of the limb's area. A limb seen whole is one piece; one that
+    someone the annotation does not segment stands in front of shows on either side of them,
+    and a pose change would move its pieces apart with the background filled between."""
+    area = _limbs_area(uv, [limb], size)
+    near = cv2.dilate(area.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    _, _, stats, _ = cv2.connectedComponentsWithStats((near & np.asarray(mask, bool)).astype(np.uint8), connectivity=8)
+    return int((stats[1:, cv2.CC_STAT_AREA] >= least_share * max(int(area.sum()), 1)).sum())
 
 
 def head_regions(head_line: np.ndarray, size: tuple[int, int], height_px: float) -> tuple[np.ndarray, np.ndarray]:
