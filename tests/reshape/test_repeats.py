@@ -111,3 +111,20 @@ def test_a_walls_second_period_is_not_crowded_out_by_multiples_of_its_first():
     out, filled = fill_from_repeats(img, hole)
     assert filled[hole].mean() > 0.95, filled[hole].mean()
     assert np.abs(out.astype(int) - img)[filled].max() <= 12
+
+
+def test_two_colours_of_one_grey_are_not_mixed():
+    """A checker of red and green tiles of the same grey, with dark grout every 20 px: in
+    grey the wall repeats every 20 px, in colour every 40 (or diagonally). No pixel is filled
+    with a mix of the two colours: every filled pixel is within 20 levels of the truth in
+    every channel."""
+    yy, xx = np.mgrid[0:240, 0:240]
+    red = (yy // 20 + xx // 20) % 2 == 0
+    truth = np.where(red[..., None], np.array([200, 100, 100]), np.array([100, 150, 105])).astype(np.uint8)
+    truth[(yy % 20 == 0) | (xx % 20 == 0)] = (60, 60, 60)
+    hole = np.zeros((240, 240), bool)
+    hole[95:135, 100:125] = True
+    out, filled = fill_from_repeats(_covered(truth, hole), hole)
+    err = np.abs(out.astype(int) - truth).max(-1)
+    assert filled.sum() > 0.3 * hole.sum()
+    assert err[filled].max() <= 20, err[filled].max()

@@ -303,7 +303,7 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
     :func:`local_repeat_offsets`). Each pixel of the hole takes the first offset whose known
     pixels ``k`` offsets away (``k = ±1 .. ±MULTIPLES``) agree, and their per-channel median:
     where at least :data:`SOURCES_EACH_SIDE` are known on either side, all of them lie within
-    ``agree_grey`` grey levels of their grey median, and the offset holds among the known
+    ``agree_grey`` levels of their median in every channel, and the offset holds among the known
     pixels near the pixel (:func:`_holds_nearby`). Deep in the hole, where too few known
     pixels lie near to test that, a pixel is filled only when no other offset whose sources
     agree gives another value: a structure hidden there that does not repeat with the surface
@@ -354,23 +354,26 @@ def fill_from_repeats(image: np.ndarray, hole: np.ndarray, offsets: np.ndarray |
         ok = inside & ~hole[syc, sxc]
         both = (ok[:, :MULTIPLES].sum(1) >= SOURCES_EACH_SIDE) & (ok[:, MULTIPLES:].sum(1) >= SOURCES_EACH_SIDE)
         g = np.where(ok, grey[syc, sxc], np.nan)
-        centre = nan_median_first_axis(g.T)
-        spread = np.max(np.where(ok, np.abs(g - centre[:, None]), 0.0), axis=1)
+        spread = np.max(np.where(ok, np.abs(g - nan_median_first_axis(g.T)[:, None]), 0.0), axis=1)
         local, blind = _holds_nearby(grey, known, (ys, xs), int(dx), int(dy), agree_grey)
         local, blind = local[hy - ys.start, hx - xs.start], blind[hy - ys.start, hx - xs.start]
-        passes = both & local & (spread <= agree_grey)
-        # another agreeing offset of the lattice where the first was taken blind: a second
-        # opinion (an offset off the lattice - a floor board's length, a stray minimum - is
-        # used, but not asked)
-        if lattice[n]:
-            conflict |= passes & agree & unseen & (np.abs(centre - value @ GREY) > agree_grey)
+        # the pixels this offset may fill, and those taken blind that a lattice offset may
+        # give a second opinion on (an offset off the lattice - a floor board's length, a
+        # stray minimum - is used, but not asked)
+        ask = np.flatnonzero(both & local & (spread <= agree_grey) & (~agree | (unseen & lattice[n])))
+        # ... whose sources agree in every channel too: two colours of one grey (red and green
+        # tiles) are no repeat
+        sources = np.where(ok[ask][..., None], image[syc[ask], sxc[ask]].astype(np.float32), np.nan)  # (A, 2M, 3)
+        centre = np.zeros((len(hy), 3), np.float32)
+        centre[ask] = nan_median_first_axis(sources.transpose(1, 0, 2))
+        agrees = np.zeros(len(hy), bool)
+        agrees[ask] = np.max(np.where(ok[ask][..., None], np.abs(sources - centre[ask][:, None]), 0.0),
+                             axis=(1, 2)) <= agree_grey
+        conflict |= agrees & agree & (np.abs(centre - value).max(1) > agree_grey)
         # the first offset, best first, whose sources agree: a thin line's pixel (grout) is its
         # period's, not that of a short offset at which the tiles either side agree with each other
-        take = passes & ~agree
-        if not take.any():
-            continue
-        values = np.where(ok[take][..., None], image[syc[take], sxc[take]].astype(np.float32), np.nan)
-        value[take] = nan_median_first_axis(values.transpose(1, 0, 2))
+        take = agrees & ~agree
+        value[take] = centre[take]
         unseen[take] = blind[take]
         agree |= take
     agree &= ~conflict
