@@ -94,10 +94,10 @@ def test_a_moved_leg_leaves_the_true_background_behind():
 
 def test_the_person_pixels_a_pose_change_keeps_are_in_the_samples_mask():
     """Benchmark person 1 at 1920x1080, its first pose change (the right arm): the person
-    mesh simplifies the mask's outline, and strands of hair beside the head fell outside the
-    sample's mask though the sample shows them where they were (126 grey levels off the
-    background in the benchmark's measure). Every pixel of the person that the sample shows
-    unchanged away from the moved arm is labelled as the person."""
+    mesh simplifies the mask's outline, so strands of hair beside the head lie outside it,
+    but the sample shows them where they were and its mask must hold them (else the
+    benchmark's measure counts them as vacated, 126 grey levels off the background). Every
+    pixel of the person that the sample shows unchanged is labelled as the person."""
     truth, photo, prep, sample, _ = _benchmark_sample(1, 0, vary_shape=False, w=1920, h=1080)
     shown = photo.mask & (sample.image == photo.image).all(-1)
     unlabelled = shown & ~sample.mask
@@ -109,7 +109,8 @@ def test_a_grout_line_read_beside_the_holes_rim_keeps_its_core_where_it_crosses_
     carried on down behind the old leg from its left edge, whose surface 3 px out falls in
     the hole. Read a pixel nearer, that surface is the tiles either side, so the edge is a
     thin line's and its core (the grout) stays in front of the horizontal grout's strip where
-    the two cross at y 252; it faded into the tiles there over 4 px before (34 grey levels)."""
+    the two cross at y 252 (taken for an edge between two surfaces, it fades into the tiles
+    over 4 px: 34 grey levels)."""
     truth, photo, prep, sample, region = _benchmark_sample(3, 2, vary_shape=False)
     assert region[246:258, 124:129].sum() > 20       # the crossing is uncovered
     err = np.abs(_grey(sample.image) - _grey(truth))[region]

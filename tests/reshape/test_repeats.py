@@ -99,9 +99,10 @@ def test_a_wide_structure_hidden_deep_in_the_hole_is_not_tiled_over():
 
 
 def test_a_walls_second_period_is_not_crowded_out_by_multiples_of_its_first():
-    """A 1080p wall tiled 53 x 52 px, searched at a quarter size: each window's best offsets
-    were the vertical period and two of its multiples, so the horizontal period was never
-    tried and a quarter of a tall hole stayed unfilled. Multiples of a kept offset give way."""
+    """A 1080p wall tiled 53 x 52 px, searched at a quarter size: a window's best offsets can
+    be the vertical period and its multiples, which add nothing the fill's own multiples do
+    not reach, and crowd out the horizontal period (a quarter of a tall hole would stay
+    unfilled). Multiples of a kept offset give way."""
     img = np.full((1080, 1920, 3), 200, np.uint8)
     img[::52] = 140
     img[:, ::53] = 140

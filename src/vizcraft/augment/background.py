@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from ..reshape.line_warp import detect_lines, fill_background, goes_on_to_hole, nan_median_first_axis
-from ..reshape.repeats import fill_from_repeats
+from ..reshape.repeats import GREY, fill_from_repeats
 
 __all__ = ["HOLE_RIM_PX", "BACKGROUND_FILLS", "background_hole", "fill_hole", "pair_line_ends",
            "continue_lines"]
@@ -70,7 +70,6 @@ PROFILE_BACK_PX = (2.0, 4.0, 6.0, 8.0)
 # (mean absolute difference, grey levels, over the strip): a grout line that happens to lie
 # in line with a shelf's edge beyond a body is not blended into it.
 PROFILE_MATCH_GREY = 20.0
-GREY = np.array([0.299, 0.587, 0.114])       # RGB to grey (ITU-R BT.601)
 # Where continued strips overlap (a tiled wall's crossings), each pixel leans towards the
 # strip whose edge it is nearest: weight exp(-(offset / this)^2 / 2), offset in px.
 STRIP_FALLOFF_PX = 1.0

@@ -34,7 +34,7 @@ from scipy import ndimage, signal
 
 from .line_warp import mask_box, nan_median_first_axis
 
-__all__ = ["repeat_offsets", "local_repeat_offsets", "on_lattice", "fill_from_repeats"]
+__all__ = ["GREY", "repeat_offsets", "local_repeat_offsets", "on_lattice", "fill_from_repeats"]
 
 # Offsets are looked for up to this far (px) and from this near: a repeat nearer than
 # MIN_OFFSET_PX is the image's own smoothness, not a period.
@@ -44,7 +44,7 @@ MIN_OFFSET_PX = 4
 # over all offsets: a tiled wall's period is at a few percent of it (grout on grout, tile on
 # tile), an unrelated offset at about the median.
 REPEAT_SHARE = 0.35
-# At most this many offsets (the best, up to sign) are tried per pixel.
+# repeat_offsets returns at most this many offsets (the best, one of each ± pair).
 MAX_OFFSETS = 6
 # Only offsets with at least this share of the known pixels paired at them are scored: at
 # long offsets few pairs remain and their mean says little.
@@ -52,7 +52,7 @@ MIN_PAIRED_SHARE = 0.25
 # A pixel is filled from k = ±1 .. ±MULTIPLES periods away, where at least SOURCES_EACH_SIDE
 # of those pixels are known on either side (k < 0 and k > 0: the period interpolates across
 # the hole, from one side only it would carry the floor's boards up a leg onto the wall) and
-# each lies within AGREE_GREY grey levels of their median: sensor noise and a wall's shading
+# each lies within AGREE_GREY levels of their median in grey and in every channel: sensor noise and a wall's shading
 # over a period stay well inside it, a tile against its grout (tens of grey levels) or a book
 # against the wall do not.
 MULTIPLES = 4
@@ -82,11 +82,11 @@ MIN_LOCAL_PAIRS = 20
 # An offset within this many px of a whole-number sum of the two best periods is one of the
 # lattice's (the search places each to a pixel; a stray minimum is several px off).
 LATTICE_PX = 1.5
-GREY = np.array([0.299, 0.587, 0.114], np.float32)   # RGB to grey (ITU-R BT.601)
+GREY = np.array([0.299, 0.587, 0.114])       # RGB to grey (ITU-R BT.601)
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
-    return image.astype(np.float32) @ GREY
+    return image.astype(np.float32) @ GREY.astype(np.float32)
 
 
 def repeat_offsets(grey: np.ndarray, known: np.ndarray, max_offset: int = MAX_OFFSET_PX,
