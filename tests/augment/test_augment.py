@@ -387,3 +387,19 @@ def test_a_given_3d_pose_resolves_depth():
     with pytest.raises(ValueError, match="keypoints_3d has 3 joints"):
         joints_3d_of(PersonAnnotation(photo.keypoints_2d[:17], np.full(17, 2), "coco",
                                       extra={"keypoints_3d": [0.0] * 9}))
+
+
+def test_a_truncated_jpeg_is_refused_with_its_name(tmp_path):
+    """OpenCV decodes a JPEG cut short without an error (its missing rows grey); augment
+    must not learn from that picture: reading it says which file and why."""
+    from vizcraft.augment.dataset import read_rgb
+
+    image = (np.random.default_rng(0).random((120, 160, 3)) * 255).astype(np.uint8)
+    ok, data = cv2.imencode(".jpg", image)
+    assert ok
+    whole, cut = tmp_path / "whole.jpg", tmp_path / "cut.jpg"
+    whole.write_bytes(data.tobytes())
+    cut.write_bytes(data.tobytes()[: len(data) // 2])
+    assert read_rgb(whole).shape == (120, 160, 3)
+    with pytest.raises(ValueError, match="cut.jpg: the image file is damaged or cut short"):
+        read_rgb(cut)

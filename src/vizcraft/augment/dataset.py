@@ -29,6 +29,7 @@ from typing import Callable
 
 import cv2
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 from threadpoolctl import threadpool_limits
 
 from ..body.coco import in_keypoint_order
@@ -105,10 +106,19 @@ def load_backgrounds(folder) -> list[Path]:
 
 
 def read_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an image file; ValueError naming the file when unreadable."""
+    """(H, W, 3) uint8 RGB of an image file; ValueError naming the file when unreadable or
+    cut short (OpenCV decodes a truncated JPEG without an error, its missing rows grey:
+    Pillow's full decode is what tells)."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError(f"{path}: cannot read the image")
+    try:
+        with Image.open(path) as whole:
+            whole.load()
+    except UnidentifiedImageError:
+        pass                                   # a format only OpenCV reads: trusted as read
+    except OSError as e:
+        raise ValueError(f"{path}: the image file is damaged or cut short ({e})") from None
     return np.ascontiguousarray(img[..., ::-1])
 
 
