@@ -331,6 +331,8 @@ def test_silhouette_features_match_their_definitions():
     sil[0] = False                                   # an empty view has zero features
     sil[1] = False
     sil[1, 10:20, 8:24] = True
+    sil[2] = False                                   # one pixel: its bin's radius is the pixel's outer edge
+    sil[2, 5, 7] = True
     zern = D.zernike_features(sil)
     flat = sil.reshape(5, -1).astype(float)
     area = flat.sum(1, keepdims=True) * (2.0 / res) ** 2 / np.pi

@@ -319,18 +319,33 @@ def fourier_features(silhouettes: np.ndarray, n_coeff: int = N_FOURIER, n_bins: 
     (radius in units of the image half-width). Empty bins stay 0.
     """
     n_views, res, _ = silhouettes.shape
-    v, pixel = np.divmod(np.flatnonzero(silhouettes), res * res)
+    flat = silhouettes.reshape(n_views, -1)
+    v, pixel = np.divmod(np.flatnonzero(flat), res * res)
     signature = np.zeros(n_views * n_bins)
     if len(v):
         px, py = _pixel_centres(res)
         x, y = px[pixel], py[pixel]
-        counts = np.bincount(v, minlength=n_views).astype(float)
-        cx = np.bincount(v, weights=x, minlength=n_views) / np.maximum(counts, 1)
-        cy = np.bincount(v, weights=y, minlength=n_views) / np.maximum(counts, 1)
-        dx, dy = x - cx[v], y - cy[v]
-        dist = np.sqrt(dx * dx + dy * dy) + 0.5 / (res / 2.0)  # a pixel's outer edge
-        b = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64) % n_bins
-        np.maximum.at(signature, v * n_bins + b, dist)      # flat indices: numpy's fast path
+        counts = np.maximum(np.count_nonzero(flat, axis=1), 1)
+        cx = np.bincount(v, weights=x, minlength=n_views) / counts
+        cy = np.bincount(v, weights=y, minlength=n_views) / counts
+        x -= cx[v]
+        y -= cy[v]
+        angle = np.arctan2(y, x)
+        angle += np.pi
+        angle /= 2 * np.pi
+        angle *= n_bins
+        key = angle.astype(np.int64)
+        key %= n_bins
+        key += v * n_bins
+        # the farthest pixel of each bin by its squared distance: the square root and the
+        # pixel's outer edge are added to the maxima only (both are monotonic, so the same values)
+        x *= x
+        y *= y
+        x += y
+        squared = np.full(n_views * n_bins, -1.0)
+        np.maximum.at(squared, key, x)                        # flat indices: numpy's fast path
+        hit = squared >= 0
+        signature[hit] = np.sqrt(squared[hit]) + 0.5 / (res / 2.0)    # a pixel's outer edge
     spectrum = np.abs(np.fft.rfft(signature.reshape(n_views, n_bins), axis=1))
     dc = np.maximum(spectrum[:, :1], 1e-12)
     return spectrum[:, 1:n_coeff + 1] / dc
