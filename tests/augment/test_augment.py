@@ -392,7 +392,7 @@ def test_a_given_3d_pose_resolves_depth():
 def test_a_truncated_jpeg_is_refused_with_its_name(tmp_path):
     """OpenCV decodes a JPEG cut short without an error (its missing rows grey); augment
     must not learn from that picture: reading it says which file and why."""
-    from vizcraft.augment.dataset import read_rgb
+    from vizcraft.images import read_rgb
 
     image = (np.random.default_rng(0).random((120, 160, 3)) * 255).astype(np.uint8)
     ok, data = cv2.imencode(".jpg", image)

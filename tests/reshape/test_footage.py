@@ -238,6 +238,29 @@ def test_frames_where_part_of_the_person_is_hidden_are_bridged(walker_track):
         assert bridge_hidden_runs(leaving, sources) == []
 
 
+def test_frames_held_at_the_clips_end_are_moved_onto_what_shows_of_the_person(walker_track):
+    """The trend a held run is placed on drifts when the person's motion changes: here they
+    speed up over the last three frames (up to 6 px off the trend), half hidden. The held
+    frames are moved onto the outline of what shows; the one with nothing seen takes the
+    move between those either side."""
+    track = copy.deepcopy(walker_track)
+    truth = copy.deepcopy(walker_track)
+    held = [N - 3, N - 2, N - 1]
+    for j, k in enumerate(held, 1):
+        truth.offset[k] = np.asarray(truth.offset[k], float) + [2.0 * j, 0.0]
+    sources = ["mediapipe"] * (N - 3) + ["carried"] * 3
+    for k in range(N):
+        seen = truth.fit(k).silhouette()
+        if k in held:                       # the left half behind something in front
+            cols = np.flatnonzero(seen.any(0))
+            seen[:, :(cols[0] + cols[-1]) // 2] = False
+        track.masks[k] = mask_to_png(seen)
+    track.masks[N - 3] = mask_to_png(None)
+    assert bridge_hidden_runs(track, sources) == held
+    for k in held:
+        assert _iou(track.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.85, k
+
+
 @pytest.fixture(scope="module")
 def crossing(tmp_path_factory):
     """A person standing while a second walks across in front of them (frames 6-8 hide most of

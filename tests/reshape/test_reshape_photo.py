@@ -238,6 +238,14 @@ def test_cli_reshape_photo(tmp_path, photo):
     (tmp_path / "junk.png").write_bytes(b"not an image")
     res = runner.invoke(app, ["reshape", str(tmp_path / "junk.png"), "-o", str(tmp_path / "y.jpg")])
     assert res.exit_code == 1 and "junk.png: cannot read the image" in res.output
+    # a photo cut short (OpenCV would decode it, its missing rows grey) is refused by name
+    jpeg = cv2.imencode(".jpg", photo.image[..., ::-1])[1].tobytes()
+    (tmp_path / "cut.jpg").write_bytes(jpeg[: len(jpeg) // 2])
+    for command in (["reshape", str(tmp_path / "cut.jpg"), "--weight", "+8kg", "-o", str(tmp_path / "z.jpg")],
+                    ["people", str(tmp_path / "cut.jpg")]):
+        res = runner.invoke(app, command)
+        assert res.exit_code == 1 and "cut.jpg: the image file is damaged or cut short" in res.output, command
+    assert not (tmp_path / "z.jpg").exists()
 
 
 def test_cli_body_edit_and_measure(tmp_path):

@@ -29,13 +29,13 @@ from typing import Callable
 
 import cv2
 import numpy as np
-from PIL import Image, UnidentifiedImageError
 from threadpoolctl import threadpool_limits
 
 from ..body.coco import in_keypoint_order
 from ..body.detect import load_mask
 from ..body.threads import single_thread
 from ..fileio import atomic_path, atomic_write_bytes
+from ..images import read_rgb
 from ..jobs import check_stop, results_in_order
 from ..parallel import fork_pool
 from ..render.offscreen import has_context
@@ -53,7 +53,7 @@ from .coco import mask_segmentation, segmentation_mask
 from .synthesis import AugmentSettings, SkipPerson, choose_variation, prepare_person, synthesize
 
 __all__ = ["AugmentJob", "AugmentReport", "augment_dataset", "draw_joints", "load_backgrounds",
-           "augment_person", "read_rgb", "others_mask", "skeleton_mask", "annotated_mask", "head_line_of"]
+           "augment_person", "others_mask", "skeleton_mask", "annotated_mask", "head_line_of"]
 
 log = logging.getLogger(__name__)
 
@@ -103,23 +103,6 @@ def load_backgrounds(folder) -> list[Path]:
     if not files:
         raise FileNotFoundError(f"{folder}: no .jpg or .png background images in it")
     return files
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an image file; ValueError naming the file when unreadable or
-    cut short (OpenCV decodes a truncated JPEG without an error, its missing rows grey:
-    Pillow's full decode is what tells)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"{path}: cannot read the image")
-    try:
-        with Image.open(path) as whole:
-            whole.load()
-    except UnidentifiedImageError:
-        pass                                   # a format only OpenCV reads: trusted as read
-    except OSError as e:
-        raise ValueError(f"{path}: the image file is damaged or cut short ({e})") from None
-    return np.ascontiguousarray(img[..., ::-1])
 
 
 def _background_for(path: Path, width: int, height: int) -> np.ndarray:

@@ -341,10 +341,7 @@ def reshape(
     if edit:
         return _reshape_people(input, output, edit, lock, suggested_locks, kind, anchors, as_json)
     offsets, locks, _ = _edit_request(attrs, lock, suggested_locks)
-    bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
-    if bgr is None:
-        fail(f"{input}: cannot read the image")
-    image = np.ascontiguousarray(bgr[..., ::-1])
+    image = _read_photo(input)
     try:
         who = parse_person(person)
     except ValueError as e:
@@ -503,10 +500,7 @@ def _reshape_people(input: Path, output: Path, edits, lock, suggested: bool, kin
     from .photo import FITTED, reshape_people
 
     requests = _edit_requests(edits, lock, suggested)
-    bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
-    if bgr is None:
-        fail(f"{input}: cannot read the image")
-    image = np.ascontiguousarray(bgr[..., ::-1])
+    image = _read_photo(input)
     try:
         with Progress(TextColumn("fitting the people"), BarColumn(), TimeElapsedColumn(), console=err,
                       transient=True) as bar:
@@ -777,16 +771,23 @@ def _mask_options(mask_source: str, key_color: str, grabcut: bool) -> dict:
     return dict(mask_source=mask_source, key_rgb=key, grabcut=grabcut)
 
 
+def _read_photo(path: Path, what: str = "image"):
+    """(H, W, 3) RGB of the photo at ``path``; stops with the file's name and the reason when
+    it cannot be read or is damaged or cut short."""
+    from ..images import read_rgb
+
+    try:
+        return read_rgb(path, what)
+    except ValueError as e:
+        fail(str(e))
+
+
 def _read_plate(path: Path, width: int, height: int, what: str):
     """A clean background plate (H, W, 3) RGB from ``path``, checked against ``what``'s size."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        fail(f"{path}: cannot read the background image")
+    img = _read_photo(path, "background image")
     if img.shape[:2] != (height, width):
         fail(f"{path}: {img.shape[1]}x{img.shape[0]}, {what} {width}x{height}")
-    return img[..., ::-1].copy()
+    return img
 
 
 def _view_plates(folder: Path, mv) -> list:
@@ -932,10 +933,7 @@ def people(
         image = next(src.frames([frame]))[1]
         name = f"{input} frame {frame}"
     else:
-        bgr = cv2.imread(str(input), cv2.IMREAD_COLOR)
-        if bgr is None:
-            fail(f"{input}: cannot read the image")
-        image, name = np.ascontiguousarray(bgr[..., ::-1]), str(input)
+        image, name = _read_photo(input), str(input)
     with Progress(TextColumn("looking for people"), BarColumn(), TimeElapsedColumn(), console=err,
                   transient=True) as bar:
         bar.add_task("people", total=None)

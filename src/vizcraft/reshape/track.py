@@ -75,6 +75,7 @@ from .features import attach_features
 from .global_search import refine_bad_chains
 from .masks import MASK_METHODS, clip_background, grabcut_refine
 from .notices import summarize_notices
+from .outline_shift import outline_shift
 from .schedules import (
     POLISH_FACTOR,
     POLISH_MISS,
@@ -281,6 +282,10 @@ BRIDGE_GAP = 24
 # side, on the trend of the last HOLD_TREND of them
 HOLD_GAP = 12
 HOLD_TREND = 6
+# a held frame is moved onto what shows of the person (_place_on_outlines) when its mask has
+# this many outline pixels and the move lowers the outline match's cost to this share
+PLACE_MIN_OUTLINE_PX = 40
+PLACE_GAIN = 0.8
 
 
 def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
@@ -324,6 +329,40 @@ def _hold_state(track: Track, known: np.ndarray, g: int) -> None:
     track.scale[g] = s
     track.offset[g] = centre + s * (at @ np.linalg.lstsq(basis, across, rcond=None)[0])
     track.height_px[g] = float(track.height_px[nearest]) * s / float(track.scale[nearest])
+
+
+def _place_on_outlines(track: Track, held: range, known: np.ndarray, anchor: int) -> None:
+    """Move the frames ``held`` from a trend (:func:`_hold_state`) onto the outline of what
+    shows of the person in them (:func:`~vizcraft.reshape.outline_shift.outline_shift`).
+    A trend from a few fitted frames drifts as it goes on, and on a small person a pixel or
+    two across costs much of the silhouette's overlap with the body. A frame's shift is taken when its mask has at least
+    :data:`PLACE_MIN_OUTLINE_PX` outline pixels and the shift lowers the match's cost to
+    :data:`PLACE_GAIN` of the unshifted one or less; less the median shift of the fitted
+    frames ``known`` (a mask's outline lies a fraction of a pixel off the fit's everywhere).
+    Frames without one (no mask: carried) take the shift interpolated between those either
+    side, from 0 at ``anchor``, the fitted frame next to the run."""
+    def shift_of(g: int):
+        mask = track.mask(g)
+        if mask is None or not mask.any():
+            return None
+        return outline_shift(track.fit(g).silhouette(), mask, float(track.height_px[g]))
+
+    fitted = [r.shift for r in map(shift_of, known) if r is not None and r.outline_px >= PLACE_MIN_OUTLINE_PX]
+    if not fitted:
+        return
+    bias = np.median(fitted, axis=0)
+    at, shifts = [anchor], [np.zeros(2)]
+    for g in held:
+        r = shift_of(g)
+        if r is not None and r.outline_px >= PLACE_MIN_OUTLINE_PX and r.cost <= PLACE_GAIN * r.cost_unshifted:
+            at.append(g)
+            shifts.append(r.shift - bias)
+    if len(at) == 1:
+        return
+    order = np.argsort(at)
+    at, shifts = np.asarray(at)[order], np.asarray(shifts)[order]
+    for g in held:
+        track.offset[g] = np.asarray(track.offset[g], float) + [np.interp(g, at, shifts[:, i]) for i in (0, 1)]
 
 
 def fill_short_gaps(track: Track, max_gap: int = INTERPOLATE_GAP) -> list[int]:
@@ -447,6 +486,7 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
             for g in range(k, end):
                 _hold_state(track, known, g)
                 bridged.append(frames[g])
+            _place_on_outlines(track, range(k, end), known, end if k == 0 else k - 1)
             continue
         if sources[end - 1] == "carried" and end + 1 < len(whole) and whole[end + 1]:
             # the first frame seen whole again is fitted from the carried one before it,

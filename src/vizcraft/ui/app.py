@@ -12,11 +12,10 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
-import numpy as np
 import viser
 
 from ..augment.demo import run_augment_demo
+from ..images import read_rgb
 from ..synthetic.humans import make_synthetic_photo
 from .augment_page import AugmentPage
 from .blend_page import BlendPage
@@ -29,10 +28,7 @@ log = logging.getLogger(__name__)
 
 
 def _read_photo(path: Path):
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{path}: cannot read the photo (not an image file?)")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return read_rgb(path, "photo")
 
 
 @dataclass

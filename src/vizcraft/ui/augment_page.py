@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 
 from ..augment.annotations import PersonAnnotation, load_annotations
-from ..augment.dataset import draw_joints, read_rgb
+from ..augment.dataset import draw_joints
+from ..images import read_rgb
 
 log = logging.getLogger(__name__)
 

@@ -29,6 +29,7 @@ import av
 import cv2
 import numpy as np
 
+from ..images import read_rgb
 from .io import IMAGE_SUFFIXES, VIDEO_SUFFIXES, VideoError, VideoInfo
 
 __all__ = ["FrameSource", "VideoFile", "ImageFolder", "Timeline", "SOURCE_TYPES", "source_type",
@@ -150,13 +151,14 @@ class ImageFolder(FrameSource):
 
     def frames(self, indices: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
         for i in self._wanted(indices, len(self)):
-            img = cv2.imread(str(self.files[i]), cv2.IMREAD_COLOR)
-            if img is None:
-                raise VideoError(f"{self.files[i]}: cannot read frame {i}")
+            try:
+                img = read_rgb(self.files[i], f"frame {i}")
+            except ValueError as e:
+                raise VideoError(str(e)) from None
             if img.shape[:2] != (self.info.height, self.info.width):
                 raise VideoError(f"{self.files[i]}: frame {i} is {img.shape[1]}x{img.shape[0]}, "
                                  f"the first frame {self.info.width}x{self.info.height}")
-            yield i, np.ascontiguousarray(img[..., ::-1])
+            yield i, img
 
 
 class VideoFile(FrameSource):
