@@ -107,3 +107,18 @@ def test_the_fit_keeps_to_a_real_persons_outline_for_20_frames(record_property):
                     f"mean {np.mean(ious):.3f}; polished frames {track.polished}")
     assert track.ok.all() and track.polished
     assert min(ious) >= 0.75, ious
+
+
+@pytest.mark.skipif(not VIDEO.is_dir(), reason=f"shared videos not found at {VIDEO}")
+def test_a_small_person_beside_a_larger_one_is_looked_for_where_they_are_expected():
+    """mmpose_demo.mp4 frame 4: the man with a backpack (``--person 4``, 123 px tall) walks
+    beside a taller woman whose people box overlaps his predicted one. Her box's crop shows
+    nobody to mediapipe; the crop round where he is expected shows him. The whole frame (the
+    next try) shows a third person at the frame's right edge."""
+    from vizcraft.body.detect import detect_person
+
+    frame = next(FrameSource(VIDEO / "mmpose_demo.mp4").frames([4]))[1]
+    expected = (448.0, 159.0, 40.0, 123.0)          # the tracker's prediction from frames 0-3
+    obs = detect_person(frame, None, "mmpose_demo.mp4 frame 4", near=expected)
+    seen = obs.keypoints[obs.confidence > 0.3]
+    assert np.all((seen[:, 0] > 430) & (seen[:, 0] < 505)), seen[:, 0].round()

@@ -526,6 +526,13 @@ def detect_person(image: np.ndarray, person=None, name: str = "image", near=None
         x0, x1 = max(0, x0 - gx * ("left" in cut)), min(w, x1 + gx * ("right" in cut))
         y0, y1 = max(0, y0 - gy * ("top" in cut)), min(h, y1 + gy * ("bottom" in cut))
         res = _mediapipe_crop(image, (x0, y0, x1, y1))
+    if res.pose_landmarks is None and near is not None and crop != (0, 0, w, h) and \
+            (x0, y0, x1, y1) != _around(near, w, h):
+        # the people box that overlapped the person's shows nobody (a small person beside a
+        # larger one, whose box it is): look where they were, or are predicted to be, before
+        # the whole frame, which shows whoever stands out most in it
+        x0, y0, x1, y1 = _around(near, w, h)
+        res = _mediapipe_crop(image, (x0, y0, x1, y1))
     if res.pose_landmarks is None and (x0, y0, x1, y1) != (0, 0, w, h):
         x0, y0, x1, y1 = 0, 0, w, h
         res = _mediapipe_crop(image, (x0, y0, x1, y1))
