@@ -133,16 +133,22 @@ def detection_counts(path: Path, frames: int | None) -> dict:
     return out
 
 
+def edited_coefficients(track, weight: float) -> np.ndarray:
+    """The tracked body's coefficients after +``weight`` kg, as ``vizcraft reshape`` edits it."""
+    from vizcraft.body.edit import Body, edit_body
+
+    return edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
+
+
 def reshaped(path: Path, track, frames: list, weight: float) -> tuple[dict, list, dict]:
     """The clip at ``path`` (its decoded ``frames``) reshaped (+``weight`` kg) by ``track`` as
     ``vizcraft reshape`` does: (the report, the output's frames, each fitted frame's warp maps
     by position: what :func:`edit_consistency` measures)."""
-    from vizcraft.body.edit import Body, edit_body
     from vizcraft.reshape.photo import warp_person
     from vizcraft.reshape.video import reshape_video
     from vizcraft.video import FrameSource
 
-    coefficients = edit_body(Body.from_pca(track.lam), {"weight": weight}).body.coefficients
+    coefficients = edited_coefficients(track, weight)
     maps = {k: warp_person(frames[k], track.fit(k), coefficients, track.mask(k)).maps
             for k in range(len(frames)) if track.ok[k]}
     with tempfile.TemporaryDirectory() as tmp:
@@ -254,12 +260,14 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
     """``--real-reshape N``: the first ``n_frames`` of the real clip ``path`` tracked and
     reshaped (+``weight`` kg) as ``vizcraft reshape`` does: frames passed through, carried and
     interpolated, issue #25's edit consistency over the frames (outlines: the tracked
-    silhouettes), the far-background PSNR of the output against the input, and seconds per
+    silhouettes), the closure of the gap to the tracked body's own edit
+    (:func:`~vizcraft.reshape.warp_quality.own_edit_closure`: what one camera can judge of the
+    warp, which needs no answer key), the far-background PSNR of the output against the input, and seconds per
     frame; with ``keep`` (a folder) the input | output video is written there for a look."""
     from dataclasses import replace
 
     from vizcraft.reshape.track import track_video
-    from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr
+    from vizcraft.reshape.warp_quality import edit_consistency, far_background_psnr, own_edit_closure
     from vizcraft.video import FrameSource, write_video
 
     source = FrameSource(path)
@@ -273,6 +281,8 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
     consistency = edit_consistency([maps[k] for k in ok], [track.fit(k).silhouette() for k in ok],
                                    [track.height_px[k] for k in ok])
     people = [track.fit(k).silhouette() | (track.mask(k) if track.mask(k) is not None else False) for k in ok]
+    coefficients = edited_coefficients(track, weight)
+    own = [own_edit_closure(track.fit(k), coefficients, maps[k]) for k in ok]
     psnr = far_background_psnr([inputs[k] for k in ok], [outputs[k] for k in ok], people,
                                heights_px=[track.height_px[k] for k in ok])
     if keep is not None:
@@ -281,6 +291,7 @@ def real_reshape(path: Path, n_frames: int, weight: float = 8.0, keep: Path | No
                     replace(source.info, width=2 * source.info.width, has_audio=False))
     return {"frames": n, "passed_through": len(report["passed_through"]), "carried": len(track.carried),
             "interpolated": len(track.interpolated), "edit_consistency": consistency.to_dict(),
+            "own_edit_closed_min": round(min(own), 3), "own_edit_closed_median": round(float(np.median(own)), 3),
             "far_background_psnr_db": round(psnr, 2), "track_s_per_frame": round(t_track / n, 2)}
 
 

@@ -6,7 +6,10 @@ tracking <= 1 s per frame monocular (thesis: 9 s on a Core 2 Duo) and <= 3 s for
 1080p (measured by benchmarks/reshape_photo.py, repeated here); the whole reshaping pipeline
 (decode, warp, encode) in frames per second; on a synthetic clip with ground truth, silhouette
 IoU and 2D joint error per frame, and the share of the symmetric difference to the edited
-body that the warp closes in every frame (goal >= 70 %); for the four-view clip
+body that the warp closes in every frame (goal >= 70 %) and (issue #25, one camera's judge)
+the share of the gap to the tracked body's own edit (``warp_quality.own_edit_closure``; goals
+>= 70 % in every frame against its own edit, and against the true edited body >= 70 % in the
+median frame and >= 50 % in every frame); for the four-view clip
 (``make_multiview_clip``), the 3D joint error (goal <= 40 mm), the recovered height (within
 2 cm) and the same closure in every view; ``real_footage``: the tracking time on the shared real
 clips, at their own frame rates. The monocular clip is a kick and a turn (CMU
@@ -201,20 +204,28 @@ def accuracy(clip, track) -> dict:
     """Silhouette IoU and 2D joint error of ``track`` against ``clip``'s truth, and the share
     of the symmetric difference to the truly edited body that the warp closes, per frame."""
     from vizcraft.body.edit import Body, edit_body
-    from vizcraft.reshape.warp_quality import track_accuracy, warp_closure
+    from vizcraft.reshape.photo import warp_person
+    from vizcraft.reshape.warp_quality import maps_closure, own_edit_closure, track_accuracy
 
     truth = edit_body(clip.body, EDIT)
-    fitted_edit = edit_body(Body.from_pca(track.lam), EDIT)
+    fitted_edit = edit_body(Body.from_pca(track.lam), EDIT).body.coefficients
     ious, errs = track_accuracy(track.fit, clip)
-    closed = [warp_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
-                           clip.frames[k], clip.masks[k], track.fit(k), fitted_edit.body.coefficients,
-                           track.mask(k)) for k in range(len(clip.frames))]
+    closed, own = [], []
+    for k in range(len(clip.frames)):
+        maps = warp_person(clip.frames[k], track.fit(k), fitted_edit, track.mask(k), "affine").maps
+        closed.append(maps_closure(clip.body, truth.body, clip.rotvecs[k], clip.translations[k], clip.camera,
+                                   clip.frames[k], clip.masks[k], maps))
+        own.append(own_edit_closure(track.fit(k), fitted_edit, maps))
     return {"silhouette_iou_min": round(min(ious), 3), "silhouette_iou_mean": round(float(np.mean(ious)), 3),
             "joint_error_pct_height_max": round(100 * max(errs), 2),
             "joint_error_pct_height_mean": round(100 * float(np.mean(errs)), 2),
             "symdiff_closed_min": round(min(closed), 3), "symdiff_closed_mean": round(float(np.mean(closed)), 3),
+            "symdiff_closed_median": round(float(np.median(closed)), 3),
+            # issue #25: against the tracked body's own edit (what one camera can know)
+            "own_edit_closed_min": round(min(own), 3), "own_edit_closed_median": round(float(np.median(own)), 3),
             "per_frame": {"silhouette_iou": [round(x, 3) for x in ious],
-                          "symdiff_closed": [round(x, 3) for x in closed]}}
+                          "symdiff_closed": [round(x, 3) for x in closed],
+                          "own_edit_closed": [round(x, 3) for x in own]}}
 
 
 def walk(n: int, w: int, h: int) -> dict | None:

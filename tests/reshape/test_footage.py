@@ -261,6 +261,25 @@ def test_frames_held_at_the_clips_end_are_moved_onto_what_shows_of_the_person(wa
         assert _iou(track.fit(k).silhouette(), truth.fit(k).silhouette()) > 0.85, k
 
 
+def test_a_person_turning_sideways_is_not_bridged(walker_track):
+    """A mask that shrinks because the person turns sideways looks like one a post cuts; the
+    fits are right there, and the bodies of the frames either side, turned away, would not
+    cover what shows: the run is left as fitted."""
+    from scipy.spatial.transform import Rotation
+
+    track = copy.deepcopy(walker_track)
+    turned = range(3, 6)
+    for k in turned:
+        root = Rotation.from_rotvec(np.asarray(track.rotvecs[k][0], float))
+        track.rotvecs[k][0] = (Rotation.from_euler("y", 80, degrees=True) * root).as_rotvec()
+    fits = {k: track.fit(k).silhouette() for k in range(N)}
+    track.masks = [mask_to_png(fits[k]) for k in range(N)]
+    assert (~seen_whole(track, ["mediapipe"] * N))[list(turned)].all()     # taken for partly hidden
+    assert bridge_hidden_runs(track, ["mediapipe"] * N) == []
+    for k in turned:
+        assert np.array_equal(track.fit(k).silhouette(), fits[k]), k
+
+
 @pytest.fixture(scope="module")
 def crossing(tmp_path_factory):
     """A person standing while a second walks across in front of them (frames 6-8 hide most of

@@ -179,6 +179,18 @@ def test_warp_closes_the_gap_to_the_edited_body(photo, reshaped, record_property
     assert np.percentile(diff[far], 99) <= 8
 
 
+def test_the_warp_closes_the_gap_to_the_fitted_bodys_own_edit(photo, reshaped):
+    """What one camera can know: the fitted body's silhouette, warped, lands on the fitted
+    body's own edit (at least 70 % of the gap closed); no warp closes nothing."""
+    from vizcraft.reshape.warp_quality import own_edit_closure
+
+    edited = reshaped.edit.body.coefficients         # the edit the warp was made for
+    assert own_edit_closure(reshaped.fit, edited, reshaped.maps) >= 0.7
+    h, w = photo.mask.shape
+    identity = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    assert own_edit_closure(reshaped.fit, edited, tuple(identity)) == 0.0
+
+
 def test_identity_edit_through_the_full_path(photo, reshaped):
     same = reshape_photo(photo.image, {}, observation=reshaped.observation)
     assert np.array_equal(same.image, photo.image)

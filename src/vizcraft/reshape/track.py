@@ -286,6 +286,11 @@ HOLD_TREND = 6
 # this many outline pixels and the move lowers the outline match's cost to this share
 PLACE_MIN_OUTLINE_PX = 40
 PLACE_GAIN = 0.8
+# a bridged or held run is kept when its bodies cover what shows of the person within this
+# share of the mask of their fits' coverage, on average over its frames with a mask
+# (_covers_what_shows): behind a post the bridged bodies lose little of it; a walker turning
+# sideways, bridged from the frames either side, loses much
+BRIDGE_COVER_LOSS = 0.1
 
 
 def _interpolate_state(track: Track, a: int, b: int, g: int) -> None:
@@ -483,20 +488,54 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
             leaving = any(b is not None and at_frame_edge(b, *size, margin=0.0) for b in boxes)
             if end - k > min(max_gap, HOLD_GAP) or not len(known) or leaving:
                 continue
-            for g in range(k, end):
+            run = range(k, end)
+            fitted = _states(track, run)
+            for g in run:
                 _hold_state(track, known, g)
-                bridged.append(frames[g])
-            _place_on_outlines(track, range(k, end), known, end if k == 0 else k - 1)
-            continue
-        if sources[end - 1] == "carried" and end + 1 < len(whole) and whole[end + 1]:
-            # the first frame seen whole again is fitted from the carried one before it,
-            # which lags, and the temporal term holds it back: the next one is the end
-            end += 1
-        for g in range(k, end):
-            _interpolate_state(track, k - 1, end, g)
-            bridged.append(frames[g])
+            _place_on_outlines(track, run, known, end if k == 0 else k - 1)
+        else:
+            if sources[end - 1] == "carried" and end + 1 < len(whole) and whole[end + 1]:
+                # the first frame seen whole again is fitted from the carried one before it,
+                # which lags, and the temporal term holds it back: the next one is the end
+                end += 1
+            run = range(k, end)
+            fitted = _states(track, run)
+            for g in run:
+                _interpolate_state(track, k - 1, end, g)
+        if _covers_what_shows(track, run, fitted):
+            bridged += [frames[g] for g in run]
+        else:
+            _restore_states(track, run, fitted)
     track.interpolated += bridged
     return bridged
+
+
+def _states(track: Track, run: range) -> list:
+    """The fit of the frames ``run``: (rotvecs, scale, offset, height_px, silhouette) each."""
+    return [(np.array(track.rotvecs[g], float), float(track.scale[g]), np.array(track.offset[g], float),
+             float(track.height_px[g]), track.fit(g).silhouette()) for g in run]
+
+
+def _restore_states(track: Track, run: range, states: list) -> None:
+    for g, (rotvecs, scale, offset, height_px, _) in zip(run, states):
+        track.rotvecs[g], track.scale[g], track.offset[g], track.height_px[g] = rotvecs, scale, offset, height_px
+
+
+def _covers_what_shows(track: Track, run: range, fitted: list) -> bool:
+    """Whether the bridged (or held) bodies of ``run`` cover what shows of the person about as
+    well as their fits did (:data:`BRIDGE_COVER_LOSS`): behind a post the bridged body covers
+    the visible part and goes on behind it; a person only turning sideways, whose mask shrinks
+    as steadily as a post would cut it, is fitted right, and the bridge would put the body of
+    the frames either side where they have turned away. Frames without a mask (carried) do not
+    count; a run of those only is kept."""
+    losses = []
+    for g, state in zip(run, fitted):
+        mask = track.mask(g)
+        if mask is None or not mask.any():
+            continue
+        area = float(mask.sum())
+        losses.append(float((mask & state[-1]).sum()) / area - float((mask & track.fit(g).silhouette()).sum()) / area)
+    return not losses or float(np.mean(losses)) <= BRIDGE_COVER_LOSS
 
 
 def _carried_from_fit(obs, prev: BodyFit, prev_mask):

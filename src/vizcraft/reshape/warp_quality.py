@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from ..body.edit import Body, pose_body
+from ..body.fit import silhouette_of
 from ..body.model import body_model
 from ..geometry.camera import PinholeCamera
 from ..render.human import render_body
@@ -402,6 +403,23 @@ def maps_closure(body: Body, edited: Body, rotvecs, translation, camera: Pinhole
     target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5), camera, image).mask
     warped = cv2.remap(mask.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
     return 1 - float((warped ^ target).sum()) / max(1, int((mask ^ target).sum()))
+
+
+def own_edit_closure(fit, edited_coefficients: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> float:
+    """How much of the gap between the tracked body and its own edit the warp closes, in one
+    view: the judge a single camera can know (the true edited body also depends on the depth
+    and the turn of the limbs, which one view does not show).
+
+    The gap is the symmetric difference between ``fit``'s silhouette and that of the body
+    with ``edited_coefficients`` in the fit's pose and camera, feet kept (as the warp keeps
+    them); the fitted silhouette is warped by the backward ``maps`` (H, W) float32. 1 when it
+    lands exactly on the edited body, 0 for no warp.
+    """
+    source = fit.silhouette()
+    edited = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
+    target = silhouette_of(edited, fit.camera, fit.image_size)
+    warped = cv2.remap(source.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
+    return 1 - float((warped ^ target).sum()) / max(1, int((source ^ target).sum()))
 
 
 def track_accuracy(fits, clip, frames=None) -> tuple[list[float], list[float]]:
