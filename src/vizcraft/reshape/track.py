@@ -340,12 +340,13 @@ def _place_on_outlines(track: Track, held: range, known: np.ndarray, anchor: int
     """Move the frames ``held`` from a trend (:func:`_hold_state`) onto the outline of what
     shows of the person in them (:func:`~vizcraft.reshape.outline_shift.outline_shift`).
     A trend from a few fitted frames drifts as it goes on, and on a small person a pixel or
-    two across costs much of the silhouette's overlap with the body. A frame's shift is taken when its mask has at least
-    :data:`PLACE_MIN_OUTLINE_PX` outline pixels and the shift lowers the match's cost to
-    :data:`PLACE_GAIN` of the unshifted one or less; less the median shift of the fitted
-    frames ``known`` (a mask's outline lies a fraction of a pixel off the fit's everywhere).
-    Frames without one (no mask: carried) take the shift interpolated between those either
-    side, from 0 at ``anchor``, the fitted frame next to the run."""
+    two across costs much of the silhouette's overlap with the body. A frame's shift is taken
+    when its mask has at least :data:`PLACE_MIN_OUTLINE_PX` outline pixels and the shift
+    lowers the match's cost to :data:`PLACE_GAIN` of the unshifted one or less; less the
+    median shift of the fitted frames ``known`` (a mask's outline lies a fraction of a pixel
+    off the fit's everywhere). Frames without one (no mask: carried) take the shift
+    interpolated between those either side, from 0 at ``anchor``, the fitted frame next to
+    the run."""
     def shift_of(g: int):
         mask = track.mask(g)
         if mask is None or not mask.any():
@@ -465,9 +466,11 @@ def bridge_hidden_runs(track: Track, sources: list, max_gap: int | None = None) 
     where the whole body was. A run at the clip's start or end (at most :data:`HOLD_GAP`
     frames) has one such side: its frames take the pose of the nearest frame seen whole and
     the placement of the trend of the :data:`HOLD_TREND` frames seen whole beside the run
-    (:func:`_hold_state`). A frame keeps its own mask (the visible part: what is in front
-    stays unwarped). Returns the frame numbers bridged or held (also appended to
-    ``track.interpolated``)."""
+    (:func:`_hold_state`), then moved onto what shows of them (:func:`_place_on_outlines`).
+    A run is kept bridged or held only where its new bodies cover what shows of the person
+    about as well as the fits did (:func:`_covers_what_shows`); else it stays as fitted. A
+    frame keeps its own mask (the visible part: what is in front stays unwarped). Returns the
+    frame numbers bridged or held (also appended to ``track.interpolated``)."""
     max_gap = BRIDGE_GAP if max_gap is None else max_gap
     whole = seen_whole(track, sources)
     frames = [int(f) for f in track.frames]
