@@ -12,16 +12,21 @@ import numpy as np
 from ..render.human import vertex_normals
 from .model import body_model
 
-__all__ = ["contour_vertices", "farthest_points", "distance_to_outline"]
+__all__ = ["contour_vertices", "farthest_points", "distance_to_outline", "outline_pixels"]
+
+
+def outline_pixels(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the boundary pixels of the bool ``mask``, those with a neighbour (of
+    their 8) outside it."""
+    m8 = np.asarray(mask).astype(np.uint8)
+    return (m8 - cv2.erode(m8, np.ones((3, 3), np.uint8))) > 0
 
 
 def distance_to_outline(mask: np.ndarray, mask_size: int = 5) -> np.ndarray:
     """(H, W) float32 distance in pixels from every pixel to the nearest boundary pixel of the
-    bool ``mask`` (its pixels with a neighbour outside), on either side of the outline.
+    bool ``mask`` (:func:`outline_pixels`), on either side of the outline.
     ``mask_size``: OpenCV's distance-transform mask (3 is coarser and faster)."""
-    m8 = np.asarray(mask).astype(np.uint8)
-    boundary = m8 - cv2.erode(m8, np.ones((3, 3), np.uint8))
-    return cv2.distanceTransform(1 - boundary, cv2.DIST_L2, mask_size)
+    return cv2.distanceTransform((~outline_pixels(mask)).astype(np.uint8), cv2.DIST_L2, mask_size)
 
 
 def farthest_points(points: np.ndarray, k: int) -> np.ndarray:

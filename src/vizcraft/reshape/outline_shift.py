@@ -15,9 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
+
+from ..body.outline import distance_to_outline, outline_pixels
 
 SEARCH_SHARE = 0.08
 """The search reaches this share of the person's height in pixels each way."""
@@ -38,12 +39,6 @@ class OutlineShift:
     cost: float
     cost_unshifted: float
     outline_px: int
-
-
-def outline_pixels(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the pixels of ``mask`` with a 4-neighbour outside it."""
-    m = np.asarray(mask, np.uint8)
-    return (m - cv2.erode(m, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))) > 0
 
 
 def outline_shift(silhouette: np.ndarray, mask: np.ndarray, height_px: float) -> OutlineShift:
@@ -81,7 +76,7 @@ def outline_shift(silhouette: np.ndarray, mask: np.ndarray, height_px: float) ->
     clip = max(MIN_CLIP_PX, CLIP_SHARE * float(height_px))
     if not len(points) or not silhouette.any():
         return OutlineShift(np.zeros(2), 0.0, 0.0, len(points))
-    distance = cv2.distanceTransform((~outline_pixels(silhouette)).astype(np.uint8), cv2.DIST_L2, 5)
+    distance = distance_to_outline(silhouette)
 
     def costs(shifts: np.ndarray) -> np.ndarray:
         # the silhouette moved by (dx, dy) has its outline at p where the unmoved one has it at p - d

@@ -401,8 +401,14 @@ def maps_closure(body: Body, edited: Body, rotvecs, translation, camera: Pinhole
     v_src, _ = pose_body(body, rotvecs, translation)
     v_dst = feet_aligned(v_src, pose_body(edited, rotvecs, translation)[0])
     target = render_body(v_dst, body_model().faces, np.full((len(v_dst), 3), 0.5), camera, image).mask
-    warped = cv2.remap(mask.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
-    return 1 - float((warped ^ target).sum()) / max(1, int((mask ^ target).sum()))
+    return _closure(mask, target, maps)
+
+
+def _closure(source: np.ndarray, target: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> float:
+    """1 - |warped source ^ target| / |source ^ target| of (H, W) bool silhouettes, the
+    source warped by the backward ``maps``."""
+    warped = cv2.remap(source.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
+    return 1 - float((warped ^ target).sum()) / max(1, int((source ^ target).sum()))
 
 
 def own_edit_closure(fit, edited_coefficients: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> float:
@@ -417,9 +423,7 @@ def own_edit_closure(fit, edited_coefficients: np.ndarray, maps: tuple[np.ndarra
     """
     source = fit.silhouette()
     edited = feet_aligned(fit.vertices, fit.posed(edited_coefficients))
-    target = silhouette_of(edited, fit.camera, fit.image_size)
-    warped = cv2.remap(source.astype(np.uint8) * 255, *maps, cv2.INTER_LINEAR) > 127
-    return 1 - float((warped ^ target).sum()) / max(1, int((source ^ target).sum()))
+    return _closure(source, silhouette_of(edited, fit.camera, fit.image_size), maps)
 
 
 def track_accuracy(fits, clip, frames=None) -> tuple[list[float], list[float]]:
