@@ -209,6 +209,38 @@ def test_a_grout_line_down_behind_a_leg_crosses_the_grout_and_stops_at_the_skirt
     assert err[hole & skirting].max() <= 20, err[hole & skirting].max()
 
 
+def _filled_1080p_wall(centre, axes, angle):
+    """A 1920x1080 tiled wall (grout 3-4 px wide, as a 1080p photo shows it) with an
+    ellipse-shaped hole (centre, half axes px, angle deg) painted over: (truth, filled, hole)."""
+    truth = room_background(1920, 1080, seed=3, tiles=True)
+    hole = np.zeros((1080, 1920), bool)
+    cv2.ellipse(hole.view(np.uint8), centre, axes, angle, 0, 360, 1, -1)
+    image = truth.copy()
+    image[hole] = (70, 60, 160)
+    return truth, fill_hole(image, hole), hole
+
+
+def test_a_1080p_grout_crossing_in_the_hole_is_drawn_at_the_grouts_width():
+    """A hole over a grout crossing of a 1080p tiled wall. The grout is wider than the strip
+    either side of an edge (3 px), so an edge's strip read grout as the surface beyond it,
+    the crossing grout was taken for a structure in front, and the crossing came out with
+    gaps of wall colour (48 grey levels off). Now a thin line's surface is read beyond its
+    far edge and its strip reaches across its width."""
+    truth, filled, hole = _filled_1080p_wall((808, 462), (22, 22), 0)
+    err = np.abs(_grey(filled) - _grey(truth))[hole]
+    assert err.max() <= 20, err.max()
+
+
+def test_a_1080p_grout_line_running_down_to_the_skirting_keeps_its_last_pixels():
+    """A hole over a 1080p vertical grout line down to the skirting board: beside the
+    skirting's edge, that edge's strip showed the wall's plain surface over the grout's last
+    rows (55 grey levels off); where the wall's repeats explain a pixel with a colour unlike
+    both surfaces of every strip there, the repeats show."""
+    truth, filled, hole = _filled_1080p_wall((886, 790), (20, 110), 0)
+    err = np.abs(_grey(filled) - _grey(truth))[hole]
+    assert err.max() <= 20, err.max()
+
+
 def test_a_door_frame_stays_in_front_of_the_grout_crossing_it_in_the_hole():
     """Benchmark person 3 on the tiled wall: the hole behind them covers the door frame's
     right side (x 81-85) where the grout line at y 112 meets it. The grout, seen either

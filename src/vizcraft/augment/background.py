@@ -27,7 +27,9 @@ skirting, shelves, floor boards, the grout of a tiled wall - and fills the rest 
    beside a thin strip of the hole, a crossing hidden under a leg, come back exactly); the
    strips of step 2 stay in front of it (a door frame over the tiles does not repeat with
    them: its continued edges hold where they reach; deeper in the hole the repeats leave a
-   pixel whose offsets along and across the frame disagree).
+   pixel whose offsets along and across the frame disagree), except beside a strip's core
+   where the repeats show a colour unlike both of its edge's surfaces (another line crossing
+   that surface, which the strip does not know of).
 
 Coordinates are pixels, x right and y down; images are (H, W, 3) uint8 RGB.
 """
@@ -73,6 +75,14 @@ PROFILE_MATCH_GREY = 20.0
 # Where continued strips overlap (a tiled wall's crossings), each pixel leans towards the
 # strip whose edge it is nearest: weight exp(-(offset / this)^2 / 2), offset in px.
 STRIP_FALLOFF_PX = 1.0
+# A line at most this wide (px) with one surface either side is a thin line within that
+# surface (grout, 4 px wide in a 1080p photo of a tiled wall), whatever STRIP_PX sees of it;
+# a wider one (a shelf, a door frame's side: 7 px and more at 640x800) is a structure of its own.
+THIN_LINE_PX = 6
+# Where the surfaces either side of an edge are read: further back along it than its profile
+# (px), since beside the hole a thin line's far side is often hidden near its end (a grout
+# line running down beside a leg).
+SIDES_BACK_PX = (2.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
 
 
 def background_hole(mask: np.ndarray, fitted_silhouette: np.ndarray | None = None,
@@ -115,12 +125,12 @@ def fill_hole(image: np.ndarray, hole: np.ndarray, method: str = "lines") -> np.
     # the hole's own outline is no background line
     exclude = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     lines = detect_lines(image, exclude, box=box)
-    continued, painted = continue_lines(image, hole, lines)
+    repeated, explained = fill_from_repeats(image, hole)
+    continued, painted = continue_lines(image, hole, lines, (repeated, explained))
     out = fill_background(image, hole, lines)
     # the continued strips in front: a structure over the repeating surface (a door frame
     # across tiles) is no repeat of it, and near the hole's rim the repeats' test of their
     # sources' surroundings may not see it
-    repeated, explained = fill_from_repeats(image, hole)
     out[explained] = repeated[explained]
     out[painted] = continued[painted]
     return out
@@ -210,15 +220,15 @@ def pair_line_ends(lines: np.ndarray, hole: np.ndarray, image: np.ndarray | None
 
 
 def _read_across(img: np.ndarray, known: np.ndarray, end: np.ndarray, outward: np.ndarray,
-                 offsets: np.ndarray) -> np.ndarray:
+                 offsets: np.ndarray, back=PROFILE_BACK_PX) -> np.ndarray:
     """(N, 3) float colours across an edge at ``offsets`` (N,) px along its normal, read
-    :data:`PROFILE_BACK_PX` back inside its segment from ``end`` (2,) - the median over those
-    of the samples that fall on ``known`` pixels, NaN where none does. Each pixel is read at
-    its own offset (not interpolated from a profile at whole offsets, which would blur a
-    sharp edge by a second interpolation)."""
+    ``back`` (px, default :data:`PROFILE_BACK_PX`) back inside its segment from ``end`` (2,) -
+    the median over those of the samples that fall on ``known`` pixels, NaN where none does.
+    Each pixel is read at its own offset (not interpolated from a profile at whole offsets,
+    which would blur a sharp edge by a second interpolation)."""
     h, w = known.shape
     normal = np.array([-outward[1], outward[0]])
-    back = np.asarray(PROFILE_BACK_PX)
+    back = np.asarray(back, np.float64)
     q = end[None, None] - back[:, None, None] * outward + offsets[None, :, None] * normal     # (B, N, 2)
     qc = np.clip(np.rint(q).astype(int), 0, [w - 1, h - 1])
     good = known[qc[..., 1], qc[..., 0]] & (q[..., 0] > -0.5) & (q[..., 0] < w - 0.5) & (q[..., 1] > -0.5) & (q[..., 1] < h - 0.5)
@@ -301,6 +311,42 @@ def _surfaces_either_side(profile: np.ndarray) -> np.ndarray:
                      profile[-1] if np.isfinite(profile[-1]) else profile[-2]])
 
 
+def _surfaces_beside(img: np.ndarray, known: np.ndarray, end: np.ndarray,
+                     outward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sides (2,), reach (2,)): the grey levels of the surfaces either side of the edge ending
+    at ``end`` (2,) along ``outward`` (2,), and how far (px) its strip reaches on each side
+    (negative offsets first, as in :func:`_read_across`).
+
+    The surfaces are those :data:`STRIP_PX` out (:func:`_surfaces_either_side`) when they
+    differ, unless one side shows a line wider than that: when further out on one side, within
+    :data:`THIN_LINE_PX`, the other side's surface shows again, the edge is one side of a thin
+    line, that side's surface is read there and its strip reaches to a pixel short of it
+    (grout 4 px wide, of which LSD found one edge only, is drawn at its width; the blend at
+    its far edge is left to the other edge's strip and the smooth fill). Where they are alike
+    (a thin line), those :data:`THIN_LINE_PX` out if alike too: STRIP_PX out from one edge of
+    a line STRIP_PX wide is its other edge, a blend of the line and the surface. The strip
+    reaches :data:`STRIP_PX` either side otherwise."""
+    far = np.arange(STRIP_PX + 1.0, THIN_LINE_PX + 1e-6)
+    near = np.array([-STRIP_PX, -STRIP_PX + 1.0, STRIP_PX - 1.0, STRIP_PX])
+    g = _read_across(img, known, end, outward, np.r_[-far[::-1], near, far], SIDES_BACK_PX) @ GREY
+    beyond = (g[:len(far)][::-1], g[len(far) + len(near):])        # each side, outward from the edge
+    sides = _surfaces_either_side(g[len(far):len(far) + len(near)])
+    reach = np.array([STRIP_PX, STRIP_PX])
+    if not np.isfinite(sides).all():
+        return sides, reach
+    if abs(sides[0] - sides[1]) <= PROFILE_MATCH_GREY:
+        outer = np.array([beyond[0][-1], beyond[1][-1]])
+        return (outer if _is_thin(outer) else sides), reach
+    for side in (0, 1):
+        again = np.flatnonzero(np.abs(beyond[side] - sides[1 - side]) <= PROFILE_MATCH_GREY)
+        if len(again):
+            sides = sides.copy()
+            sides[side] = beyond[side][again[0]]
+            reach[side] = far[again[0]] - 1.0          # up to the line's far edge, not its blend
+            return sides, reach
+    return sides, reach
+
+
 def _is_thin(sides: np.ndarray) -> bool:
     """Whether an edge whose surfaces either side are ``sides`` (2,) grey is one of a thin
     line within one surface (grout in a tiled wall): both known and alike."""
@@ -308,15 +354,15 @@ def _is_thin(sides: np.ndarray) -> bool:
 
 
 def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.ndarray,
-                         joined_grey: list) -> list[tuple[float, float]]:
+                         joined_sides: list) -> list[tuple[float, float]]:
     """The stretches ``(start, end)`` (px along pair ``n``'s edge from its first end) where
     that edge, a thin line within one surface (grout in a tiled wall), runs behind a structure
     in front of it: between the joined edges crossing it (more than 45 degrees apart, between
     its ends) on whose sides the surface :data:`STRIP_PX` out is unlike its own (a door
     frame's two sides across the grout), or from one such edge on to the strip's end where
     the structure's other side is not crossed. Another grout line is no such structure.
-    ``joined_grey`` holds each pair's grey levels across its edge at -STRIP_PX .. STRIP_PX."""
-    own = _surfaces_either_side(joined_grey[n])
+    ``joined_sides`` holds each pair's surfaces either side of its edge (:func:`_surfaces_beside`)."""
+    own = joined_sides[n]
     if not _is_thin(own):
         return []
     i, j = pairs[n]
@@ -342,7 +388,7 @@ def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.nd
         if not (0.0 <= t <= length and 0.0 <= s <= 1.0):
             continue
         normal = np.array([-outward[k][1], outward[k][0]])
-        for side, grey in zip((-1.0, 1.0), _surfaces_either_side(joined_grey[m])):
+        for side, grey in zip((-1.0, 1.0), joined_sides[m]):
             if np.isfinite(grey) and min(abs(grey - own[0]), abs(grey - own[1])) > PROFILE_MATCH_GREY:
                 events.append((t, 1 if side * float(normal @ d) > 0 else -1))
     stretches, opened = [], None
@@ -357,7 +403,8 @@ def _structures_in_front(n: int, pairs: list, points: np.ndarray, outward: np.nd
     return stretches
 
 
-def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray,
+                   repeats: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(image (H, W, 3) uint8 with the continued edges painted into ``hole``, painted (H, W)
     bool): each pair of :func:`pair_line_ends` joined by a strip :data:`STRIP_PX` wide either
     side of the edge, its colour at each offset from the edge the two ends' profiles blended
@@ -370,7 +417,13 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     structure (:func:`_structures_in_front`). Where strips overlap they are averaged, each pixel leaning towards
     the edge it is nearest (:data:`STRIP_FALLOFF_PX`), and a pixel that a thin line's core
     reaches (its own colour, unlike the one surface either side of it) takes only the cores.
-    ``lines`` (L, 4) segments outside the hole.
+    ``lines`` (L, 4) segments outside the hole. Given ``repeats`` (the background's repeats,
+    (H, W, 3) uint8, and where they explain the hole, (H, W) bool:
+    :func:`~vizcraft.reshape.repeats.fill_from_repeats`), a pixel that no core reaches is left
+    out of ``painted`` where the repeats explain it with a colour unlike both surfaces of
+    every strip there: a strip shows one of its edge's surfaces beside the edge, and another
+    line crossing that surface in the hole (grout running down to the skirting board) is what
+    the repeats see and the strip does not.
     """
     h, w = hole.shape
     out = image.copy()
@@ -384,7 +437,10 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     # the strips' colours summed: all of them, and those that are a thin line's core
     acc = np.zeros((2, h, w, 3), np.float64)
     wsum = np.zeros((2, h, w), np.float64)
-    sides_at = np.array([-STRIP_PX, -STRIP_PX + 1.0, STRIP_PX - 1.0, STRIP_PX])   # _surfaces_either_side
+    # per pixel: the strips that reach it outside a core, and those of them whose surfaces
+    # are both unlike what the repeats explain there
+    beside, unlike_repeats = np.zeros((2, h, w), np.int32)
+    repeated_grey = None if repeats is None else repeats[0] @ GREY
 
     def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None,
               behind: list | None = None) -> None:
@@ -399,8 +455,9 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
             return
         d /= length
         n = np.array([-d[1], d[0]])
-        lo = np.floor(np.minimum(a, b) - STRIP_PX - 1).astype(int)
-        hi = np.ceil(np.maximum(a, b) + STRIP_PX + 1).astype(int)
+        sides, reach = _surfaces_beside(img, known, a, u_a)
+        lo = np.floor(np.minimum(a, b) - reach.max() - 1).astype(int)
+        hi = np.ceil(np.maximum(a, b) + reach.max() + 1).astype(int)
         x0, y0 = max(0, lo[0]), max(0, lo[1])
         x1, y1 = min(w, hi[0] + 1), min(h, hi[1] + 1)
         if x1 <= x0 or y1 <= y0:
@@ -410,7 +467,7 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
             return
         p = np.c_[xx + x0, yy + y0].astype(np.float64)
         along, off = (p - a) @ d, (p - a) @ n
-        keep = (along >= 0) & (along <= length) & (np.abs(off) <= STRIP_PX)
+        keep = (along >= 0) & (along <= length) & (off >= -reach[0]) & (off <= reach[1])
         if not keep.any():
             return
         for start, end in behind or ():
@@ -431,23 +488,31 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
         # a thin line within one surface (the same either side: grout in a tiled wall) has a
         # core, what is unlike that surface; where strips cross, a core shows in front of the
         # plain surface another strip has there (grout crossing grout stays grout)
-        sides = _surfaces_either_side(_read_across(img, known, a, u_a, sides_at) @ GREY)
+        core = np.zeros(len(py), bool)
         if _is_thin(sides):
             core = (np.abs((val[ok] @ GREY)[:, None] - sides[None]) > PROFILE_MATCH_GREY).all(1)
             np.add.at(acc[1], (py[core], px[core]), val[ok][core] * wgt[core, None])
             np.add.at(wsum[1], (py[core], px[core]), wgt[core])
+        y_s, x_s = py[~core], px[~core]
+        np.add.at(beside, (y_s, x_s), 1)
+        if repeated_grey is not None:
+            unlike = repeats[1][y_s, x_s] & (np.abs(repeated_grey[y_s, x_s][:, None] - sides[None])
+                                             > PROFILE_MATCH_GREY).all(1)
+            np.add.at(unlike_repeats, (y_s[unlike], x_s[unlike]), 1)
 
     joined = []
     paired = set()
     offsets = np.arange(-STRIP_PX, STRIP_PX + 1e-6)
     joined_grey = []           # each joined edge's grey levels across it, at its first end
+    joined_sides = []          # and the surfaces either side of it there
     for i, j in pairs:
         joined.append((points[i], points[j]))
         joined_grey.append(_read_across(img, known, points[i], outward[i], offsets) @ GREY)
+        joined_sides.append(_surfaces_beside(img, known, points[i], outward[i])[0])
         paired.update((i, j))
     for n, (i, j) in enumerate(pairs):
         paint(points[i], outward[i], points[j], outward[j],
-              _structures_in_front(n, pairs, points, outward, joined_grey))
+              _structures_in_front(n, pairs, points, outward, joined_sides))
     # an edge that stops at the hole with no partner beyond it
     seg_a = np.array([a for a, _ in joined])
     seg_b = np.array([b for _, b in joined])
@@ -490,6 +555,7 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray) -> tu
     on_core = wsum[1] > 0
     acc[0][on_core], wsum[0][on_core] = acc[1][on_core], wsum[1][on_core]
     done = wsum[0] > 0
-    painted[done] = True
     out[done] = np.clip(acc[0][done] / wsum[0][done, None] + 0.5, 0, 255).astype(np.uint8)
+    painted[done] = True
+    painted[~on_core & (beside > 0) & (unlike_repeats == beside)] = False
     return out, painted
