@@ -196,6 +196,27 @@ def test_closure_is_no_lower_than_mls(room, edit):
     assert c["lines"] >= c["affine"]
 
 
+def test_a_plank_line_beside_a_foot_stays_straight_at_high_resolution(record_property):
+    """The room at 1280x1600, fitted with the detector, at the demo edit: the floor's plank
+    lines (5 px thick here) stay straight beside the feet. The layer's margin carried the
+    plank line the person cuts up by the height edit's displacement (2.72 px off its line):
+    the two edges LSD places at its reduced scale left the line's middle row out of what the
+    margin leaves behind, the detector's mask reaches 2 px past the true outline, so the line
+    ran behind its rim, and the margin laid the floor brought from below over the unmoved
+    line."""
+    width, height = 1280, 1600
+    truth = room_background(width, height, 0)
+    photo = make_synthetic_photo(width=width, height=height, background=truth)
+    obs = detect_person(photo.image)
+    fit = fit_person(obs)
+    coeffs = edit_body(Body(fit.coefficients), DEMO).body.coefficients
+    w = warp_person(photo.image, fit, coeffs, obs.mask, "lines")
+    dev, slope, n = _worst(segment_straightness(w.image, truth, room_lines(width, height),
+                                                _warped_person(photo.mask, w.maps)))
+    record_property("run_summary", f"room 1280x1600, demo: lines dev/slope/segments {dev, slope, n}")
+    assert n >= 6 and dev <= 0.5 and slope <= 0.3, (dev, slope, n)
+
+
 @pytest.mark.parametrize("edit, size", [(DEMO, (W, H)), (SLIM, (640, 800))], ids=["demo", "slim"])
 def test_tiled_wall_lines_stay_straight_and_closure_holds(edit, size, record_property):
     """The tiled wall, fitted with the detector: every grout line straight up to the person,

@@ -44,7 +44,7 @@ import scipy.sparse as sp
 from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-__all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
+__all__ = ["detect_lines", "cut_lines", "lsd_scale", "line_length_floor", "mask_box", "goes_on_to_hole", "mesh_warp",
            "mesh_grid_step", "solve_normal_equations", "invert_forward", "composite_layers", "ring_background",
            "fill_background", "nan_median_first_axis", "LineWarp", "line_warp"]
 
@@ -58,6 +58,11 @@ __all__ = ["detect_lines", "cut_lines", "line_length_floor", "mask_box", "goes_o
 DATA_WEIGHT = 2.0
 LINE_WEIGHT = 16.0
 SIMILARITY_WEIGHT = 0.6
+# How deep (px) inside a person mask its rim may hold the background behind: an outline is
+# anti-aliased, and a detector's mask is a pixel or two off (more at high resolution). Where a
+# line the person cuts runs behind the rim, the layer leaves it to the background: carried with
+# the person, it would step off its own line by the person's displacement.
+RIM_PX = 3.0
 # The smaller image side (px) above which :func:`detect_lines` works at a reduced scale.
 LSD_SIDE_PX = 640
 # The widest band (px, along a line) of one of the line's own colours that :func:`fill_background`
@@ -98,13 +103,18 @@ def detect_lines(image: np.ndarray, exclude_mask: np.ndarray | None = None, min_
         return np.zeros((0, 4), np.float32)
     grey = (cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY) if image.ndim == 3
             else np.asarray(image[y0:y1, x0:x1], np.uint8))
-    # LSD at its own 0.8 scale up to 640 px on the smaller side, coarser beyond (the
-    # structures that matter span tens of pixels; LSD's cost grows with the pixels it scans)
-    scale = min(0.8, 0.8 * LSD_SIDE_PX / min(h, w))
-    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, scale).detect(np.ascontiguousarray(grey))[0]
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, lsd_scale(w, h)).detect(np.ascontiguousarray(grey))[0]
     if found is None:
         return np.zeros((0, 4), np.float32)
     return cut_lines(found.reshape(-1, 4).astype(np.float64) + [x0, y0, x0, y0], exclude_mask, min_length)
+
+
+def lsd_scale(width: int, height: int) -> float:
+    """The scale :func:`detect_lines` runs LSD at in an image of this size: LSD's own 0.8 up to
+    :data:`LSD_SIDE_PX` on the smaller side, coarser beyond (the structures that matter span
+    tens of pixels; LSD's cost grows with the pixels it scans). An edge is placed to about
+    ``1 / scale`` px at full size."""
+    return min(0.8, 0.8 * LSD_SIDE_PX / min(height, width))
 
 
 def line_length_floor(width: int, height: int) -> float:
@@ -954,17 +964,20 @@ def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.
     return cut
 
 
-def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, half_width: int = 2
-                    ) -> np.ndarray | None:
+def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, half_width: int = 2,
+                    inside_px: float = 0.0) -> np.ndarray | None:
     """(h, w) uint8 (255 on, 0 off), or None when there is none: the pixels within ``ring_px``
-    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y) that lie within
-    ``half_width`` px of a background line of ``lines`` (L, 4; image pixels) drawn on from each
-    end that the person cuts (:func:`_cut_ends`) across the mask to its far side."""
+    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y), and within
+    ``inside_px`` inside it, that lie within ``half_width`` px of a background line of
+    ``lines`` (L, 4; image pixels) drawn on from each end that the person cuts
+    (:func:`_cut_ends`) across the mask to its far side."""
     if not len(lines):
         return None
     hb, wb = mask.shape
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)
     ring = (cv2.dilate(mask, disk) > 0) & (mask == 0)
+    if inside_px > 0:
+        ring |= (mask > 0) & (cv2.distanceTransform((mask > 0).astype(np.uint8), cv2.DIST_L2, 5) <= inside_px)
     drawn = np.zeros((hb, wb), np.uint8)
     span = float(hb + wb)
     segs = np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]
@@ -1025,11 +1038,17 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     # ring around them (where a stub too short to detect may show), are background and stay
     # with it - carried with the person they would step off their own line by the person's
     # displacement
-    structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2)
+    # (as wide either side as LSD's placement of an edge is off at its scale: the two edges of
+    # a line 5 px thick at 1600 px, each placed a pixel or so off, left its middle row uncovered)
+    structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2,
+                                half_width=max(2, int(np.ceil(1.0 / lsd_scale(w, h)))), inside_px=RIM_PX)
     if structure is not None:
         carried = cv2.remap(structure, mx - np.float32(xs.start), my - np.float32(ys.start), cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_CONSTANT)
-        alpha = np.where(m_warp, alpha, alpha * (1.0 - carried.astype(np.float32) / 255.0))
+        # ... nor covers them where they are: beside the person the margin would lay what the
+        # displacement brings there (the floor below a plank line) over the unmoved line
+        over = np.where(m_warp, 0.0, structure.astype(np.float32) / 255.0)
+        alpha = alpha * (1.0 - carried.astype(np.float32) / 255.0) * (1.0 - over)
     needed = np.zeros((h, w), bool)
     needed[ys, xs] = alpha < 1
     if background is not None and background_known is not None and background_known.shape != (h, w):
