@@ -58,10 +58,10 @@ __all__ = ["detect_lines", "cut_lines", "lsd_scale", "line_length_floor", "mask_
 DATA_WEIGHT = 2.0
 LINE_WEIGHT = 16.0
 SIMILARITY_WEIGHT = 0.6
-# How deep (px) inside a person mask its rim may hold the background behind: an outline is
-# anti-aliased, and a detector's mask is a pixel or two off (more at high resolution). Where a
-# line the person cuts runs behind the rim, the layer leaves it to the background: carried with
-# the person, it would step off its own line by the person's displacement.
+# How deep (px) inside a person mask its rim may hold the background behind: a detector's mask
+# is a pixel or two off (more at high resolution). Where a line the person cuts runs behind
+# rim pixels that look like the background, the layer leaves them to the background: carried
+# with the person, the line would step off its own line by the person's displacement.
 RIM_PX = 3.0
 # The smaller image side (px) above which :func:`detect_lines` works at a reduced scale.
 LSD_SIDE_PX = 640
@@ -965,19 +965,18 @@ def _cut_ends(mask: np.ndarray, lines: np.ndarray, near_px: float = 24.0) -> np.
 
 
 def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, half_width: int = 2,
-                    inside_px: float = 0.0) -> np.ndarray | None:
+                    image: np.ndarray | None = None) -> np.ndarray | None:
     """(h, w) uint8 (255 on, 0 off), or None when there is none: the pixels within ``ring_px``
-    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y), and within
-    ``inside_px`` inside it, that lie within ``half_width`` px of a background line of
-    ``lines`` (L, 4; image pixels) drawn on from each end that the person cuts
+    outside ``mask`` (h, w) uint8 (a box of the image at ``origin`` x, y), and given the box's
+    ``image`` (h, w, 3) uint8 those of the mask's rim that show the background
+    (:func:`_rim_showing_background`), that lie within ``half_width`` px of a background line
+    of ``lines`` (L, 4; image pixels) drawn on from each end that the person cuts
     (:func:`_cut_ends`) across the mask to its far side."""
     if not len(lines):
         return None
     hb, wb = mask.shape
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1,) * 2)
     ring = (cv2.dilate(mask, disk) > 0) & (mask == 0)
-    if inside_px > 0:
-        ring |= (mask > 0) & (cv2.distanceTransform((mask > 0).astype(np.uint8), cv2.DIST_L2, 5) <= inside_px)
     drawn = np.zeros((hb, wb), np.uint8)
     span = float(hb + wb)
     segs = np.asarray(lines, np.float64).reshape(-1, 4) - [*origin, *origin]
@@ -989,6 +988,8 @@ def _cut_lines_ring(mask: np.ndarray, lines: np.ndarray, origin, ring_px: int, h
                 far = np.asarray(e) + span * out
                 cv2.line(drawn, (int(round(e[0])), int(round(e[1]))), (int(round(far[0])), int(round(far[1]))), 255,
                          2 * half_width + 1)
+    if image is not None:
+        ring |= _rim_showing_background(image, mask, drawn > 0)
     drawn[~ring] = 0
     return drawn if drawn.any() else None
 
@@ -1041,7 +1042,8 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     # (as wide either side as LSD's placement of an edge is off at its scale: the two edges of
     # a line 5 px thick at 1600 px, each placed a pixel or so off, left its middle row uncovered)
     structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2,
-                                half_width=max(2, int(np.ceil(1.0 / lsd_scale(w, h)))), inside_px=RIM_PX)
+                                half_width=max(2, int(np.ceil(1.0 / lsd_scale(w, h)))),
+                                image=image[ys, xs])
     if structure is not None:
         carried = cv2.remap(structure, mx - np.float32(xs.start), my - np.float32(ys.start), cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_CONSTANT)
@@ -1073,6 +1075,40 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     full_mask = np.zeros((h, w), bool)
     full_mask[ys, xs] = m_warp
     return out, full_mask
+
+
+def _rim_showing_background(image: np.ndarray, m8: np.ndarray, candidates: np.ndarray,
+                            rim_px: float = RIM_PX) -> np.ndarray:
+    """(h, w) bool: the pixels of ``candidates`` (h, w) bool that lie in a person mask ``m8``
+    (h, w) uint8 within ``rim_px`` of its outline and whose grey level in ``image`` (h, w, 3)
+    uint8 is nearer the background just outside (the mean a few pixels around) than the person
+    just inside: a detector's mask that reaches past the outline, not the person's own
+    anti-aliased edge. Computed in the candidates' box only."""
+    out = np.zeros(m8.shape, bool)
+    pad = int(np.ceil(rim_px)) + 2
+    box = mask_box(candidates & (m8 > 0), pad=2 * pad)
+    if box is None:
+        return out
+    inner = m8[box] > 0
+    depth = cv2.distanceTransform(inner.astype(np.uint8), cv2.DIST_L2, 3)
+    ry, rx = np.nonzero(candidates[box] & inner & (depth <= rim_px))
+    if not len(ry):
+        return out
+    size = (2 * pad - 1,) * 2
+    grey = cv2.cvtColor(np.ascontiguousarray(image[box]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+    def local_mean(where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w = where.astype(np.float32)
+        weight = cv2.boxFilter(w, -1, size, normalize=False)[ry, rx]
+        total = cv2.boxFilter(grey * w, -1, size, normalize=False)[ry, rx]
+        return total / np.maximum(weight, 1e-6), weight > 0
+
+    outside, has_out = local_mean(~inner)
+    person, has_in = local_mean(inner & (depth > rim_px))
+    g = grey[ry, rx]
+    keep = has_out & has_in & (np.abs(g - outside) < np.abs(g - person))
+    out[box][ry[keep], rx[keep]] = True
+    return out
 
 
 def _seen(image: np.ndarray, m8: np.ndarray, hole_px: int, box: tuple[slice, slice], wanted: np.ndarray
