@@ -217,6 +217,25 @@ def test_a_plank_line_beside_a_foot_stays_straight_at_high_resolution(record_pro
     assert n >= 6 and dev <= 0.5 and slope <= 0.3, (dev, slope, n)
 
 
+def test_the_persons_own_edge_is_not_cut_where_a_line_runs_behind_it():
+    """The room at 1920x1080 at the demo edit: where the skirting board (white) runs behind the
+    legs, the legs' own anti-aliased edge stays the person's. Leaving every rim pixel under a
+    cut line to the background cut a notch of skirting 2-3 px into each leg (32 skirting-white
+    pixels inside the warped person eroded by a pixel); only the rim pixels that look like
+    the background give way."""
+    photo = make_synthetic_photo(width=1920, height=1080)
+    obs = detect_person(photo.image)
+    fit = fit_person(obs)
+    coeffs = edit_body(Body(fit.coefficients), DEMO).body.coefficients
+    w = warp_person(photo.image, fit, coeffs, obs.mask, "lines")
+    person = cv2.erode(_warped_person(photo.mask, w.maps).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    white = cv2.cvtColor(w.image, cv2.COLOR_RGB2GRAY) > 200            # the skirting board; trousers are ~100
+    skirting = np.zeros_like(white)
+    skirting[int(1080 * 0.78) - 1080 // 60:int(1080 * 0.78)] = True    # synthetic.humans' room layout
+    assert (person & skirting).sum() > 500                             # the legs cross it
+    assert (person & white & skirting).sum() <= 8, (person & white & skirting).sum()
+
+
 @pytest.mark.parametrize("edit, size", [(DEMO, (W, H)), (SLIM, (640, 800))], ids=["demo", "slim"])
 def test_tiled_wall_lines_stay_straight_and_closure_holds(edit, size, record_property):
     """The tiled wall, fitted with the detector: every grout line straight up to the person,
