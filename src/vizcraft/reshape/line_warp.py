@@ -1039,8 +1039,9 @@ def composite_layers(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], per
     # ring around them (where a stub too short to detect may show), are background and stay
     # with it - carried with the person they would step off their own line by the person's
     # displacement
-    # (as wide either side as LSD's placement of an edge is off at its scale: the two edges of
-    # a line 5 px thick at 1600 px, each placed a pixel or so off, left its middle row uncovered)
+    # (as wide either side as LSD's placement of an edge is off at its scale: drawn 2 px either
+    # side of its two edges, each placed a pixel or so off, a line 5 px thick at 1600 px would
+    # keep its middle row in the margin)
     structure = _cut_lines_ring(m8[ys, xs], lines, (xs.start, ys.start), int(np.ceil(margin_px + feather_px)) + 2,
                                 half_width=max(2, int(np.ceil(1.0 / lsd_scale(w, h)))),
                                 image=image[ys, xs])
