@@ -221,11 +221,11 @@ def _filled_1080p_wall(centre, axes, angle):
 
 
 def test_a_1080p_grout_crossing_in_the_hole_is_drawn_at_the_grouts_width():
-    """A hole over a grout crossing of a 1080p tiled wall. The grout is wider than the strip
-    either side of an edge (3 px), so an edge's strip read grout as the surface beyond it,
-    the crossing grout was taken for a structure in front, and the crossing came out with
-    gaps of wall colour (48 grey levels off). Now a thin line's surface is read beyond its
-    far edge and its strip reaches across its width."""
+    """A hole over a grout crossing of a 1080p tiled wall, grout as wide as the strip either
+    side of an edge (3 px): the grout is a thin line (its surface read beyond its far edge,
+    its strip across its width), not a boundary whose crossing is a structure in front, so the
+    crossing is drawn whole, within 20 grey levels of the truth (RESULTS: 48 when the grout
+    was read as a surface)."""
     truth, filled, hole = _filled_1080p_wall((808, 462), (22, 22), 0)
     err = np.abs(_grey(filled) - _grey(truth))[hole]
     assert err.max() <= 20, err.max()
@@ -233,9 +233,9 @@ def test_a_1080p_grout_crossing_in_the_hole_is_drawn_at_the_grouts_width():
 
 def test_a_1080p_grout_line_running_down_to_the_skirting_keeps_its_last_pixels():
     """A hole over a 1080p vertical grout line down to the skirting board: beside the
-    skirting's edge, that edge's strip showed the wall's plain surface over the grout's last
-    rows (55 grey levels off); where the wall's repeats explain a pixel with a colour unlike
-    both surfaces of every strip there, the repeats show."""
+    skirting's edge, that edge's strip knows only the wall's plain surface, so where the
+    wall's repeats explain a pixel with a colour unlike both surfaces of every strip there
+    (the grout's last rows), the repeats show (RESULTS: 55 grey levels off otherwise)."""
     truth, filled, hole = _filled_1080p_wall((886, 790), (20, 110), 0)
     err = np.abs(_grey(filled) - _grey(truth))[hole]
     assert err.max() <= 20, err.max()

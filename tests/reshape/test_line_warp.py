@@ -198,12 +198,11 @@ def test_closure_is_no_lower_than_mls(room, edit):
 
 def test_a_plank_line_beside_a_foot_stays_straight_at_high_resolution(record_property):
     """The room at 1280x1600, fitted with the detector, at the demo edit: the floor's plank
-    lines (5 px thick here) stay straight beside the feet. The layer's margin carried the
-    plank line the person cuts up by the height edit's displacement (2.72 px off its line):
-    the two edges LSD places at its reduced scale left the line's middle row out of what the
-    margin leaves behind, the detector's mask reaches 2 px past the true outline, so the line
-    ran behind its rim, and the margin laid the floor brought from below over the unmoved
-    line."""
+    lines (5 px thick here) stay straight beside the feet, within 0.5 px. The layer's margin
+    must not carry a line the person cuts by the height edit's displacement: the line is left
+    out as wide as LSD, at its reduced scale, places its edges; the detector's mask reaches
+    past the true outline, so its rim pixels that look like the background give way too; and
+    the margin lays nothing over the line's own place (RESULTS: 2.72 px without these)."""
     width, height = 1280, 1600
     truth = room_background(width, height, 0)
     photo = make_synthetic_photo(width=width, height=height, background=truth)
@@ -219,10 +218,10 @@ def test_a_plank_line_beside_a_foot_stays_straight_at_high_resolution(record_pro
 
 def test_the_persons_own_edge_is_not_cut_where_a_line_runs_behind_it():
     """The room at 1920x1080 at the demo edit: where the skirting board (white) runs behind the
-    legs, the legs' own anti-aliased edge stays the person's. Leaving every rim pixel under a
-    cut line to the background cut a notch of skirting 2-3 px into each leg (32 skirting-white
-    pixels inside the warped person eroded by a pixel); only the rim pixels that look like
-    the background give way."""
+    legs, the legs' own anti-aliased edge stays the person's: only the rim pixels that look
+    like the background give way to a cut line, so no skirting-white pixel shows inside the
+    warped person eroded by a pixel (RESULTS: 32, a notch 2-3 px into each leg, when every rim
+    pixel under a cut line gives way)."""
     photo = make_synthetic_photo(width=1920, height=1080)
     obs = detect_person(photo.image)
     fit = fit_person(obs)

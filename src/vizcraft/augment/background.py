@@ -440,7 +440,6 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray,
     # per pixel: the strips that reach it outside a core, and those of them whose surfaces
     # are both unlike what the repeats explain there
     beside, unlike_repeats = np.zeros((2, h, w), np.int32)
-    repeated_grey = None if repeats is None else repeats[0] @ GREY
 
     def paint(a: np.ndarray, u_a: np.ndarray, b: np.ndarray, u_b: np.ndarray | None,
               behind: list | None = None) -> None:
@@ -495,8 +494,8 @@ def continue_lines(image: np.ndarray, hole: np.ndarray, lines: np.ndarray,
             np.add.at(wsum[1], (py[core], px[core]), wgt[core])
         y_s, x_s = py[~core], px[~core]
         np.add.at(beside, (y_s, x_s), 1)
-        if repeated_grey is not None:
-            unlike = repeats[1][y_s, x_s] & (np.abs(repeated_grey[y_s, x_s][:, None] - sides[None])
+        if repeats is not None:
+            unlike = repeats[1][y_s, x_s] & (np.abs((repeats[0][y_s, x_s] @ GREY)[:, None] - sides[None])
                                              > PROFILE_MATCH_GREY).all(1)
             np.add.at(unlike_repeats, (y_s[unlike], x_s[unlike]), 1)
 
