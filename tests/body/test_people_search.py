@@ -4,6 +4,8 @@ another, each found person painted out before it looks again."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -147,3 +149,15 @@ def test_with_no_box_the_listed_indices_are_those_detect_person_resolves(monkeyp
     assert np.allclose(found.keypoints, listed[0].observation.keypoints)
     with pytest.raises(DetectionError, match="--person 1 asked for, but 1 people were found"):
         detect_person(canvas, 1, "small.png")
+
+
+def test_an_image_smaller_than_the_people_detectors_window_holds_nobody():
+    """A 3x3 photo and one 40 px wide, both smaller than HOG's 64x128 window: no people box,
+    and the process goes on (OpenCV's detectMultiScale aborts it on such an image, so the
+    call runs in a child process: a crash there fails this test instead of the run)."""
+    code = ("import numpy as np\n"
+            "from vizcraft.body.detect import find_people\n"
+            "print(find_people(np.zeros((3, 3, 3), np.uint8)), find_people(np.zeros((400, 40, 3), np.uint8)))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["[]", "[]"]

@@ -126,6 +126,11 @@ def find_people(image: np.ndarray, by_faces: bool = True) -> list[tuple[int, int
     scale = min(1.0, 640.0 / max(h, w))
     small = cv2.resize(image, (int(w * scale), int(h * scale))) if scale < 1 else image
     hog = cv2.HOGDescriptor()
+    win_w, win_h = hog.winSize
+    if small.shape[1] < win_w or small.shape[0] < win_h:
+        # smaller than the detector's window, it holds no box; OpenCV 4.11's detectMultiScale
+        # aborts the process (a double free) on such an image
+        return []
     hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
     rects, weights = hog.detectMultiScale(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY),
                                           winStride=(8, 8), padding=(8, 8), scale=1.05)
